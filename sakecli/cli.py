@@ -1,0 +1,117 @@
+"""The ``sake`` command: a thin click shell over the stage layer."""
+
+import functools
+import sys
+
+import click
+
+from . import __version__
+from .artifacts import describe
+from .config import load_config
+from .errors import SakeError
+from .stages import STAGES, Reporter, run_all, run_stage
+
+
+def _fail(message):
+    click.echo(f"Error: {message}", err=True)
+    sys.exit(2)
+
+
+def handle_errors(fn):
+    """Turn user errors into 'Error: ...' on stderr and exit code 2."""
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        try:
+            return fn(*args, **kwargs)
+        except SakeError as exc:
+            _fail(str(exc))
+        except KeyboardInterrupt:
+            click.echo("Interrupted: finished artifacts are kept; `sake run` continues from them.", err=True)
+            sys.exit(130)
+        except MemoryError:
+            _fail("out of memory; lower local.chunk_size or use fewer points")
+
+    return wrapper
+
+
+def config_options(fn):
+    fn = click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
+                      help="Override a config key, e.g. --set neighborhoods.K=30 (repeatable).")(fn)
+    fn = click.option("--quiet", "-q", is_flag=True, help="No progress messages on stderr.")(fn)
+    fn = click.argument("config", type=click.Path(dir_okay=False))(fn)
+    return fn
+
+
+def _stage_line(stage, action, seconds, reason):
+    click.echo(f"{stage:14s} {action:8s} {seconds:8.2f} s   ({reason})")
+
+
+def print_summary(run):
+    """Final lines of `sake run`: the embedding and its errors against ground truth."""
+    art = run.load("solve")
+    Z = art["Z"]
+    lines = [f"embedding      {run.path('solve')}  Z {Z.shape[0]} x {Z.shape[1]}",
+             "eigenvalues    " + " ".join(f"{v:.3e}" for v in art["eigenvalues"])]
+    for key in ("affine_error", "rigid_error"):
+        if key in art.attrs:
+            lines.append(f"{key:14s} {art.attrs[key]:.3e}")
+    click.echo("\n".join(lines))
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="sake")
+def main():
+    """SAKE: spectral affine-kernel embeddings.
+
+    Each stage reads and writes HDF5 artifacts in the config's output folder;
+    `sake run CONFIG` runs every stage that is missing or stale.
+    """
+
+
+@main.command()
+@config_options
+@click.option("--force", is_flag=True, help="Rerun every stage, fresh or not.")
+@handle_errors
+def run(config, quiet, overrides, force):
+    """Run every missing or stale stage of CONFIG; skip fresh ones."""
+    cfg = load_config(config, overrides)
+    _, r = run_all(cfg, force=force, reporter=Reporter(quiet), on_stage=_stage_line)
+    print_summary(r)
+
+
+def _stage_command(stage, doc):
+    @config_options
+    @handle_errors
+    def command(config, quiet, overrides):
+        cfg = load_config(config, overrides)
+        art, seconds = run_stage(cfg, stage, Reporter(quiet))
+        click.echo(f"{stage:14s} ran      {seconds:8.2f} s   -> {art.path}")
+
+    command.__doc__ = doc
+    return main.command(name=stage)(command)
+
+
+for _stage, _doc in zip(STAGES, (
+        "Build the symmetric kNN proximity graph (graph.h5).",
+        "Geodesic K-neighborhoods by bounded Dijkstra (neighborhoods.h5).",
+        "Corrected local distances, local MDS and affine-kernel bases (local.h5).",
+        "Assemble the sparse quadratic form Q (assemble.h5).",
+        "Lowest eigenvectors of Q and the metric rescale (embedding.h5).")):
+    _stage_command(_stage, _doc)
+
+
+@main.command()
+@click.argument("file", type=click.Path(dir_okay=False))
+@handle_errors
+def inspect(file):
+    """Print an artifact's datasets, shapes and provenance."""
+    import os
+
+    if not os.path.exists(file):
+        raise SakeError(f"'{file}' does not exist")
+    click.echo(describe(file))
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

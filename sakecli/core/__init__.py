@@ -1,0 +1,1 @@
+"""Pure numerical functions of SAKE: arrays in, arrays out, no files, no printing."""

@@ -1,0 +1,413 @@
+"""Compiled (numba) kernels for the per-point and per-neighborhood loops.
+
+Each kernel is a pure function over arrays.  They are parallel over points or
+neighborhoods (``prange``) and write disjoint outputs, so results do not depend
+on the number of threads.  Ties are broken by node index, so every kernel is
+deterministic.
+"""
+
+import numpy as np
+from numba import njit, prange
+
+# --------------------------------------------------------------------------
+# binary heap on (key, node) pairs, smallest key first, ties by smaller node
+# --------------------------------------------------------------------------
+
+
+@njit(cache=True, inline="always")
+def _less(k1, v1, k2, v2):
+    return k1 < k2 or (k1 == k2 and v1 < v2)
+
+
+@njit(cache=True)
+def _heap_push(keys, nodes, size, key, node):
+    i = size
+    keys[i] = key
+    nodes[i] = node
+    while i > 0:
+        parent = (i - 1) >> 1
+        if _less(keys[i], nodes[i], keys[parent], nodes[parent]):
+            keys[i], keys[parent] = keys[parent], keys[i]
+            nodes[i], nodes[parent] = nodes[parent], nodes[i]
+            i = parent
+        else:
+            break
+    return size + 1
+
+
+@njit(cache=True)
+def _heap_pop(keys, nodes, size):
+    key = keys[0]
+    node = nodes[0]
+    size -= 1
+    keys[0] = keys[size]
+    nodes[0] = nodes[size]
+    i = 0
+    while True:
+        left = 2 * i + 1
+        if left >= size:
+            break
+        child = left
+        right = left + 1
+        if right < size and _less(keys[right], nodes[right], keys[left], nodes[left]):
+            child = right
+        if _less(keys[child], nodes[child], keys[i], nodes[i]):
+            keys[i], keys[child] = keys[child], keys[i]
+            nodes[i], nodes[child] = nodes[child], nodes[i]
+            i = child
+        else:
+            break
+    return key, node, size
+
+
+@njit(parallel=True, cache=True)
+def bounded_dijkstra(indptr, indices, weights, n_settle, n_blocks):
+    """Graph distances from every node to its ``n_settle`` closest nodes.
+
+    Dijkstra from each source stops as soon as ``n_settle`` nodes are settled,
+    so the cost per source is O(n_settle * degree * log), never O(n).
+
+    Parameters
+    ----------
+    indptr, indices, weights : arrays
+        The symmetric graph in CSR form (n nodes).
+    n_settle : int
+        K + 1: the source itself and its K geodesic neighbours.
+    n_blocks : int
+        Number of independent work blocks (each holds O(n) scratch).
+
+    Returns
+    -------
+    index : (n, n_settle) int64
+        Settled nodes in order of distance; column 0 is the source.  Entries
+        past ``count[i]`` are -1 (component smaller than n_settle).
+    dist : (n, n_settle) float64
+        Their graph distances from the source.
+    count : (n,) int64
+        Number of nodes actually settled.
+    """
+    n = indptr.size - 1
+    index = np.full((n, n_settle), -1, np.int64)
+    dist = np.full((n, n_settle), np.inf)
+    count = np.zeros(n, np.int64)
+    max_deg = 0
+    for a in range(n):
+        max_deg = max(max_deg, indptr[a + 1] - indptr[a])
+    cap = n_settle * max_deg + 1
+    block = (n + n_blocks - 1) // n_blocks
+    for b in prange(n_blocks):
+        settled = np.full(n, -1, np.int64)  # == source when settled
+        seen = np.full(n, -1, np.int64)  # == source when best[] is valid
+        best = np.empty(n)
+        keys = np.empty(cap)
+        nodes = np.empty(cap, np.int64)
+        for s in range(b * block, min(n, (b + 1) * block)):
+            size = _heap_push(keys, nodes, 0, 0.0, s)
+            seen[s] = s
+            best[s] = 0.0
+            m = 0
+            while size > 0 and m < n_settle:
+                key, v, size = _heap_pop(keys, nodes, size)
+                if settled[v] == s:
+                    continue
+                settled[v] = s
+                index[s, m] = v
+                dist[s, m] = key
+                m += 1
+                if m == n_settle:
+                    break
+                for t in range(indptr[v], indptr[v + 1]):
+                    u = indices[t]
+                    if settled[u] == s:
+                        continue
+                    nd = key + weights[t]
+                    if seen[u] != s or nd < best[u]:
+                        seen[u] = s
+                        best[u] = nd
+                        size = _heap_push(keys, nodes, size, nd, u)
+            count[s] = m
+    return index, dist, count
+
+
+# --------------------------------------------------------------------------
+# local geometry: shortest paths inside P_i and the geodesic correction (§2.3)
+# --------------------------------------------------------------------------
+
+
+@njit(cache=True)
+def _local_adjacency(members, indptr, indices, adj):
+    """adj[a, b] = True when members[a] and members[b] are graph neighbours."""
+    m = members.size
+    order = np.argsort(members)
+    sorted_members = members[order]
+    for a in range(m):
+        for b in range(m):
+            adj[a, b] = False
+        for t in range(indptr[members[a]], indptr[members[a] + 1]):
+            v = indices[t]
+            j = np.searchsorted(sorted_members, v)
+            if j < m and sorted_members[j] == v:
+                adj[a, order[j]] = True
+
+
+@njit(cache=True)
+def _floyd_warshall(gram, adj, dist, pred):
+    """All-pairs shortest paths on the induced subgraph, edge length from gram."""
+    m = gram.shape[0]
+    for a in range(m):
+        for b in range(m):
+            if a == b:
+                dist[a, b] = 0.0
+                pred[a, b] = a
+            elif adj[a, b]:
+                dist[a, b] = np.sqrt(max(gram[a, a] + gram[b, b] - 2.0 * gram[a, b], 0.0))
+                pred[a, b] = a
+            else:
+                dist[a, b] = np.inf
+                pred[a, b] = -1
+    for c in range(m):
+        for a in range(m):
+            dac = dist[a, c]
+            if dac == np.inf:
+                continue
+            for b in range(m):
+                nd = dac + dist[c, b]
+                if nd < dist[a, b]:
+                    dist[a, b] = nd
+                    pred[a, b] = pred[c, b]
+
+
+@njit(cache=True)
+def _corrected_length(p, q, gram, tangent, pred, path, proj):
+    """Geodesic-curvature-corrected length of the shortest path p -> q (§2.3).
+
+    With u the unit tangent direction of q - p, the path vertices are taken in
+    order of their projection s_r = (T_r - T_p).u, those projecting outside
+    (0, s_q) are dropped, and consecutive ones (a, b) add
+    sqrt(|x_b - x_a|^2 - |T_b - T_a|^2 + ((T_b - T_a).u)^2): the length of the
+    segment once its tangential part orthogonal to u is removed.  This equals
+    the paper's construction when the path is monotone along u and is exact on
+    flat data whatever the path (the paper's polyline doubles back otherwise).
+    """
+    d = tangent.shape[1]
+    # direction p -> q in the tangent plane
+    norm2 = 0.0
+    for c in range(d):
+        diff = tangent[q, c] - tangent[p, c]
+        norm2 += diff * diff
+    chord2 = max(gram[p, p] + gram[q, q] - 2.0 * gram[p, q], 0.0)
+    if norm2 <= 1e-24 * max(chord2, 1e-300):
+        return np.sqrt(chord2)
+    inv = 1.0 / np.sqrt(norm2)
+    # walk the path back from q
+    n_path = 0
+    v = q
+    while v != p:
+        path[n_path] = v
+        n_path += 1
+        v = pred[p, v]
+    path[n_path] = p
+    n_path += 1
+    s_q = np.sqrt(norm2)
+    n_keep = 0
+    for r in range(n_path):
+        v = path[r]
+        s = 0.0
+        for c in range(d):
+            s += (tangent[v, c] - tangent[p, c]) * (tangent[q, c] - tangent[p, c])
+        s *= inv
+        if v == p:
+            s = 0.0
+        elif v == q:
+            s = s_q
+        elif s <= 0.0 or s >= s_q:
+            continue
+        path[n_keep] = v
+        proj[n_keep] = s
+        n_keep += 1
+    order = np.argsort(proj[:n_keep], kind="mergesort")
+    total = 0.0
+    for r in range(n_keep - 1):
+        a = path[order[r]]
+        b = path[order[r + 1]]
+        full2 = max(gram[a, a] + gram[b, b] - 2.0 * gram[a, b], 0.0)
+        tan2 = 0.0
+        along = 0.0
+        for c in range(d):
+            diff = tangent[b, c] - tangent[a, c]
+            tan2 += diff * diff
+            along += diff * (tangent[q, c] - tangent[p, c])
+        along *= inv
+        total += np.sqrt(max(full2 - tan2 + along * along, 0.0))
+    return total
+
+
+@njit(parallel=True, cache=True)
+def local_squared_distances(members, gram, tangent, indptr, indices, correction):
+    """Squared geodesic distances between all pairs of every neighborhood.
+
+    Parameters
+    ----------
+    members : (c, m) int64
+        Global indices of each neighborhood P_i (m = K + 1).
+    gram : (c, m, m) float64
+        Gram blocks of the centred neighborhoods.
+    tangent : (c, m, d) float64
+        PCA tangent coordinates of each neighborhood.
+    indptr, indices : arrays
+        The proximity graph (CSR).
+    correction : bool
+        Apply the geodesic curvature correction; otherwise return the squared
+        shortest-path lengths inside the induced subgraph (local Isomap).
+
+    Returns
+    -------
+    sqdist : (c, m, m) float64
+    n_disconnected : (c,) int64
+        Pairs with no path inside P_i (their distance falls back to the chord).
+    """
+    c, m = members.shape
+    sqdist = np.empty((c, m, m))
+    n_disc = np.zeros(c, np.int64)
+    for i in prange(c):
+        adj = np.empty((m, m), np.bool_)
+        dist = np.empty((m, m))
+        pred = np.empty((m, m), np.int64)
+        path = np.empty(m, np.int64)
+        proj = np.empty(m)
+        g = gram[i]
+        _local_adjacency(members[i], indptr, indices, adj)
+        _floyd_warshall(g, adj, dist, pred)
+        for p in range(m):
+            sqdist[i, p, p] = 0.0
+            for q in range(p + 1, m):
+                if dist[p, q] == np.inf:
+                    n_disc[i] += 1
+                    length2 = max(g[p, p] + g[q, q] - 2.0 * g[p, q], 0.0)
+                elif correction:
+                    length = _corrected_length(p, q, g, tangent[i], pred, path, proj)
+                    length2 = length * length
+                else:
+                    length2 = dist[p, q] * dist[p, q]
+                sqdist[i, p, q] = length2
+                sqdist[i, q, p] = length2
+    return sqdist, n_disc
+
+
+# --------------------------------------------------------------------------
+# assembly of Q = sum_i w_i S_i^T (L_i^T L_i) S_i, row by row, no triplets
+# --------------------------------------------------------------------------
+
+
+@njit(parallel=True, cache=True)
+def _pattern_counts(nb_ptr, nb_idx, mem_ptr, mem_nb):
+    n = mem_ptr.size - 1
+    counts = np.zeros(n, np.int64)
+    for a in prange(n):
+        total = 0
+        for t in range(mem_ptr[a], mem_ptr[a + 1]):
+            i = mem_nb[t]
+            total += nb_ptr[i + 1] - nb_ptr[i]
+        buf = np.empty(total, np.int64)
+        pos = 0
+        for t in range(mem_ptr[a], mem_ptr[a + 1]):
+            i = mem_nb[t]
+            for s in range(nb_ptr[i], nb_ptr[i + 1]):
+                buf[pos] = nb_idx[s]
+                pos += 1
+        buf.sort()
+        unique = 0
+        for s in range(total):
+            if s == 0 or buf[s] != buf[s - 1]:
+                unique += 1
+        counts[a] = unique
+    return counts
+
+
+@njit(parallel=True, cache=True)
+def _fill_rows(nb_ptr, nb_idx, basis, basis_ptr, weight, mem_ptr, mem_nb, mem_pos, indptr, indices, data):
+    n = mem_ptr.size - 1
+    d = basis.shape[1]
+    for a in prange(n):
+        start = indptr[a]
+        # the sorted unique columns of row a
+        total = 0
+        for t in range(mem_ptr[a], mem_ptr[a + 1]):
+            i = mem_nb[t]
+            total += nb_ptr[i + 1] - nb_ptr[i]
+        buf = np.empty(total, np.int64)
+        pos = 0
+        for t in range(mem_ptr[a], mem_ptr[a + 1]):
+            i = mem_nb[t]
+            for s in range(nb_ptr[i], nb_ptr[i + 1]):
+                buf[pos] = nb_idx[s]
+                pos += 1
+        buf.sort()
+        ncol = 0
+        for s in range(total):
+            if s == 0 or buf[s] != buf[s - 1]:
+                indices[start + ncol] = buf[s]
+                data[start + ncol] = 0.0
+                ncol += 1
+        cols = indices[start:start + ncol]
+        w1 = np.empty(d)
+        # add row p of w_i * B^T (I - U U^T) B for each neighborhood i holding a
+        for t in range(mem_ptr[a], mem_ptr[a + 1]):
+            i = mem_nb[t]
+            p = mem_pos[t]
+            size = nb_ptr[i + 1] - nb_ptr[i]
+            kk = size - 1
+            u0 = basis_ptr[i]
+            wt = weight[i]
+            for c in range(d):
+                acc = 0.0
+                for j in range(kk):
+                    acc += basis[u0 + j, c]
+                w1[c] = acc  # U^T 1
+            for q in range(size):
+                if p == 0 and q == 0:
+                    val = kk
+                    for c in range(d):
+                        val -= w1[c] * w1[c]
+                elif p == 0 or q == 0:
+                    j = q - 1 if p == 0 else p - 1
+                    val = 1.0
+                    for c in range(d):
+                        val -= basis[u0 + j, c] * w1[c]
+                    val = -val
+                else:
+                    j = p - 1
+                    l = q - 1
+                    val = 1.0 if j == l else 0.0
+                    for c in range(d):
+                        val -= basis[u0 + j, c] * basis[u0 + l, c]
+                b = nb_idx[nb_ptr[i] + q]
+                k = np.searchsorted(cols, b)
+                data[start + k] += wt * val
+
+
+def assemble_rows(nb_ptr, nb_idx, basis, basis_ptr, weight, n):
+    """CSR arrays of Q = sum_i w_i S_i^T B^T (I - U_i U_i^T) B S_i.
+
+    Neighborhood i has members ``nb_idx[nb_ptr[i]:nb_ptr[i+1]]`` (its centre
+    first) and an orthonormal basis ``basis[basis_ptr[i]:basis_ptr[i]+K_i]``
+    (K_i x d) of the row space of its edge matrix E_i.  Each row of Q is built
+    by one thread from the neighborhoods that contain it, so no triplet list
+    is ever held.
+    """
+    mem_idx = nb_idx
+    owner = np.repeat(np.arange(nb_ptr.size - 1, dtype=np.int64), np.diff(nb_ptr))
+    local_pos = np.arange(nb_idx.size, dtype=np.int64) - nb_ptr[owner]
+    order = np.argsort(mem_idx, kind="stable")
+    mem_nb = owner[order]
+    mem_pos = local_pos[order]
+    mem_ptr = np.zeros(n + 1, np.int64)
+    np.cumsum(np.bincount(mem_idx, minlength=n), out=mem_ptr[1:])
+    del owner, local_pos, order
+    counts = _pattern_counts(nb_ptr, nb_idx, mem_ptr, mem_nb)
+    indptr = np.zeros(n + 1, np.int64)
+    np.cumsum(counts, out=indptr[1:])
+    indices = np.empty(indptr[-1], np.int64)
+    data = np.empty(indptr[-1])
+    _fill_rows(nb_ptr, nb_idx, basis, basis_ptr, weight, mem_ptr, mem_nb, mem_pos, indptr, indices, data)
+    return indptr, indices, data

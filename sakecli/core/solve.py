@@ -1,0 +1,183 @@
+"""Lowest eigenvectors of Q (paper §2.6) and the metric rescale (DESIGN.md)."""
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from ..errors import SolverError
+
+#: shift sigma = SHIFT * mean(diag Q); -1e-8 needed 21 solves where -1e-6 needed 72
+SHIFT = -1e-8
+
+
+def fix_signs(V):
+    """Flip each column so that its entry of largest magnitude is positive.
+
+    Parameters
+    ----------
+    V : (n, m) array
+
+    Returns
+    -------
+    (n, m) array, a deterministic sign convention for eigenvectors.
+    """
+    V = np.array(V, dtype=float, copy=True)
+    big = np.argmax(np.abs(V), axis=0)
+    signs = np.sign(V[big, np.arange(V.shape[1])])
+    signs[signs == 0] = 1.0
+    return V * signs
+
+
+def superlu_factor(A):
+    """Sparse LU of an SPD matrix, in SuperLU's symmetric mode (DESIGN.md speed notes)."""
+    return spla.splu(sp.csc_matrix(A), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                     options=dict(SymmetricMode=True))
+
+
+def lowest_eigenvectors(Q, m, seed=0, tol=0.0, maxiter=None, v0=None):
+    """The m lowest non-constant eigenpairs of the SPSD matrix Q.
+
+    Shift-invert Lanczos (ARPACK) on a sparse factorization of Q - sigma I with
+    sigma slightly negative.  The constant vector (Q 1 = 0) is deflated by
+    projecting it out of the operator and of the start vector, so it is never
+    returned.
+
+    Parameters
+    ----------
+    Q : (n, n) sparse SPSD matrix
+    m : int
+        Number of eigenpairs wanted (d for an embedding).
+    seed : int
+        Seed of the start vector (deterministic output).
+    tol : float
+        ARPACK relative tolerance (0 = machine precision).
+    v0 : (n,) array, optional
+        Start vector (e.g. a previous solution); seeded random otherwise.
+
+    Returns
+    -------
+    values : (m,) ascending eigenvalues
+    vectors : (n, m) orthonormal eigenvectors, sign-fixed (:func:`fix_signs`)
+    info : dict with the shift and the number of factor solves
+    """
+    n = Q.shape[0]
+    if m + 1 >= n:
+        raise SolverError(f"cannot compute {m} eigenvectors of a {n} x {n} matrix; give more points.")
+    diag = Q.diagonal()
+    sigma = SHIFT * float(np.mean(diag)) if np.mean(diag) > 0 else -1e-12
+    lu = superlu_factor(Q - sigma * sp.identity(n, format="csr"))
+    count = [0]
+
+    def deflate(x):
+        return x - x.mean(axis=0)
+
+    def apply_inverse(x):
+        count[0] += 1
+        return deflate(lu.solve(deflate(np.asarray(x, float))))
+
+    op = spla.LinearOperator((n, n), matvec=apply_inverse, dtype=float)
+    if v0 is None:
+        v0 = np.random.default_rng(seed).standard_normal(n)
+    v0 = deflate(np.asarray(v0, float))
+    ncv = min(n - 1, max(2 * m + 1, 20))
+    try:
+        values, vectors = spla.eigsh(Q, k=m, sigma=sigma, which="LM", OPinv=op, v0=v0, tol=tol,
+                                     ncv=ncv, maxiter=maxiter)
+    except spla.ArpackNoConvergence as exc:
+        raise SolverError(f"the eigensolver did not converge ({len(exc.eigenvalues)} of {m} eigenpairs); "
+                          f"try solve.tol larger or a larger neighborhoods.K.") from exc
+    order = np.argsort(values)
+    return values[order], fix_signs(vectors[:, order]), {"sigma": sigma, "n_solves": count[0]}
+
+
+def _pair_features(dZ):
+    """Rows phi with phi . vech(M) = dz^T M dz for symmetric M (off-diagonals doubled)."""
+    m = dZ.shape[-1]
+    iu, ju = np.triu_indices(m)
+    scale = np.where(iu == ju, 1.0, 2.0)
+    return dZ[..., iu] * dZ[..., ju] * scale
+
+
+def fit_metric(Z, index, Y, chunk=65536):
+    """Least-squares metric M (m x m, symmetric PSD) with dz^T M dz ~ |dy|^2.
+
+    The pairs are every centre-neighbour pair (i, j) of every neighborhood,
+    dz = z_j - z_i and dy = y_j - y_i from the local MDS coordinates.  Each pair
+    is weighted by 1/|dy|^2 (a relative fit), so short and long pairs count
+    alike.  Normal equations are accumulated in chunks.
+
+    Parameters
+    ----------
+    Z : (n, m) embedding coordinates
+    index : (n, K+1) neighborhoods, centre first
+    Y : (n, K+1, d) local coordinates
+
+    Returns
+    -------
+    M : (m, m) symmetric PSD matrix
+    residual : float, RMS relative error of the fitted squared lengths
+    """
+    n, m = Z.shape
+    p = m * (m + 1) // 2
+    AtA = np.zeros((p, p))
+    Atb = np.zeros(p)
+    btb = 0.0
+    for start in range(0, n, chunk):
+        stop = min(n, start + chunk)
+        idx = index[start:stop]
+        dZ = Z[idx[:, 1:]] - Z[idx[:, :1]]
+        dy2 = np.sum((Y[start:stop, 1:] - Y[start:stop, :1]) ** 2, axis=-1)
+        ok = dy2 > 0
+        A = _pair_features(dZ[ok]) / dy2[ok][:, None]
+        AtA += A.T @ A
+        Atb += A.sum(axis=0)
+        btb += ok.sum()
+    vech = np.linalg.lstsq(AtA, Atb, rcond=None)[0]
+    M = np.zeros((m, m))
+    iu, ju = np.triu_indices(m)
+    M[iu, ju] = vech
+    M[ju, iu] = vech
+    w, V = np.linalg.eigh(M)
+    M = (V * np.maximum(w, 0.0)) @ V.T
+    sq = vech @ AtA @ vech - 2 * vech @ Atb + btb
+    return M, float(np.sqrt(max(sq, 0.0) / max(btb, 1)))
+
+
+def metric_map(Z, M, d):
+    """Coordinates W = Z V_d Lambda_d^(1/2) in which squared lengths are dz^T M dz.
+
+    M = V Lambda V^T; keeping its top d directions gives the d-dimensional map
+    whose Euclidean metric best matches M.  W is centred and rotated to its
+    principal axes (sign-fixed), a deterministic frame.
+
+    Returns
+    -------
+    W : (n, d)
+    """
+    w, V = np.linalg.eigh(M)
+    w, V = w[::-1][:d], V[:, ::-1][:, :d]
+    W = (Z - Z.mean(axis=0)) @ (V * np.sqrt(np.maximum(w, 0.0)))
+    return principal_axes(W)
+
+
+def principal_axes(W):
+    """Centre W and rotate it to its principal axes, signs fixed."""
+    W = W - W.mean(axis=0)
+    _, V = np.linalg.eigh(W.T @ W)
+    return fix_signs(W @ V[:, ::-1])
+
+
+def relative_position_error(Z, index, basis):
+    """Per-point ||L_i S_i Z||_F / ||E_i(Z)||_F (paper Fig. 9, right).
+
+    With dZ = [z_j - z_i] the neighborhood's edges in the embedding,
+    ||L_i S_i Z||^2 = ||dZ||^2 - ||U_i^T dZ||^2.
+
+    Returns
+    -------
+    (n,) array
+    """
+    dZ = Z[index[:, 1:]] - Z[index[:, :1]]
+    total = np.sum(dZ * dZ, axis=(1, 2))
+    kept = np.sum(np.einsum("nkd,nke->nde", basis, dZ) ** 2, axis=(1, 2))
+    return np.sqrt(np.maximum(total - kept, 0.0) / np.maximum(total, 1e-300))

@@ -1,0 +1,257 @@
+"""Load the points named by a config's ``data`` section.
+
+Supported: ``.npy``, ``.csv``/``.txt``, ``.h5``/``.hdf5`` (``dataset``, optional
+``truth``), ``.mat`` (``variable``; the Isomap faces layout ``images`` D x n with
+``poses``), a folder of images (``images``), or a built-in ``generator``.
+"""
+
+import glob
+import hashlib
+import inspect
+import json
+import os
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .. import __version__
+from ..errors import DataError
+from . import generators
+
+IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".tif", ".tiff")
+
+
+def generator_registry():
+    """name -> generator function (every public function returning (X, U))."""
+    return {name: fn for name, fn in vars(generators).items()
+            if inspect.isfunction(fn) and not name.startswith("_") and fn.__module__ == generators.__name__
+            and name in generators.__all__}
+
+
+@dataclass
+class Dataset:
+    """Points, optional ground truth, labels, and a fingerprint of the source."""
+
+    X: np.ndarray
+    U: object = None
+    names: list = field(default_factory=list)
+    fingerprint: str = ""
+    description: str = ""
+
+
+def _hash_file(h, path):
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 22), b""):
+            h.update(block)
+
+
+def check_points(X, what="the data"):
+    """Validate a point matrix: 2-D, numeric, finite, at least 2 rows.
+
+    Returns
+    -------
+    (n, D) float array (float32 kept, anything else as float64)
+    """
+    X = np.asarray(X)
+    if X.dtype == object or not np.issubdtype(X.dtype, np.number):
+        raise DataError(f"{what} must be numeric, got dtype {X.dtype}")
+    if X.ndim == 1:
+        raise DataError(f"{what} is 1-D (shape {X.shape}); give an (n points x D coordinates) array, "
+                        f"e.g. X.reshape(-1, 1) for scalars")
+    if X.ndim != 2:
+        raise DataError(f"{what} must be an (n points x D coordinates) array, got shape {X.shape}")
+    if X.shape[0] < 2 or X.shape[1] < 1:
+        raise DataError(f"{what} is empty or too small (shape {X.shape}); it needs at least 2 points")
+    if X.dtype != np.float32:
+        X = X.astype(np.float64)
+    bad = ~np.isfinite(X).all(axis=1)
+    if bad.any():
+        rows = np.flatnonzero(bad)
+        shown = ", ".join(str(r) for r in rows[:5]) + (", ..." if rows.size > 5 else "")
+        raise DataError(f"{what} has {rows.size} rows with NaN or inf values (rows {shown}); "
+                        f"remove or repair them")
+    return X
+
+
+def _load_generator(cfg, fingerprint_only=False):
+    name = cfg["generator"]
+    registry = generator_registry()
+    if name not in registry:
+        raise DataError(f"unknown data.generator '{name}'; choose one of {', '.join(sorted(registry))}")
+    fn = registry[name]
+    params = dict(cfg.get("params") or {})
+    for key in ("n", "seed", "noise"):
+        if cfg.get(key) is not None:
+            params[key] = cfg[key]
+    accepted = inspect.signature(fn).parameters
+    unknown = [p for p in params if p not in accepted]
+    if unknown:
+        raise DataError(f"generator '{name}' has no parameter {unknown[0]!r}; it takes "
+                        f"{', '.join(accepted)}")
+    text = json.dumps({"generator": name, "params": params, "version": __version__}, sort_keys=True, default=str)
+    digest = hashlib.blake2b(text.encode(), digest_size=16).hexdigest()
+    if fingerprint_only:
+        return digest
+    try:
+        X, U = fn(**params)
+    except (TypeError, ValueError) as exc:
+        raise DataError(f"generator '{name}' rejected its parameters {params}: {exc}") from None
+    return Dataset(check_points(X, f"generator '{name}'"), U, [], digest, f"generator {name} {params}")
+
+
+def _load_h5(path, cfg):
+    import h5py
+
+    name = cfg.get("dataset") or "X"
+    try:
+        with h5py.File(path, "r") as f:
+            if name not in f:
+                raise DataError(f"'{path}' has no dataset '{name}' (it has {', '.join(f.keys()) or 'none'}); "
+                                f"set data.dataset")
+            X = f[name][()]
+            truth = cfg.get("truth") or ("U" if "U" in f else None)
+            if truth is not None and truth not in f:
+                raise DataError(f"'{path}' has no truth dataset '{truth}'")
+            U = f[truth][()] if truth else None
+            names = [n.decode() if isinstance(n, bytes) else str(n) for n in f["names"][()]] \
+                if "names" in f else []
+    except OSError as exc:
+        raise DataError(f"cannot read HDF5 file '{path}': {exc}") from None
+    return X, U, names
+
+
+def _load_mat(path, cfg):
+    import scipy.io
+
+    try:
+        mat = scipy.io.loadmat(path)
+    except Exception as exc:  # scipy raises several types for bad files
+        raise DataError(f"cannot read .mat file '{path}': {exc}") from None
+    var = cfg.get("variable")
+    if var is None:
+        var = "X" if "X" in mat else "images" if "images" in mat else None
+    if var is None or var not in mat:
+        found = ", ".join(k for k in mat if not k.startswith("__")) or "none"
+        raise DataError(f"'{path}' has no variable '{var or 'X'}' (it has {found}); set data.variable "
+                        f"(the faces layout needs 'images' as D x n)")
+    X = np.asarray(mat[var])
+    if var == "images":
+        X = X.T  # the faces layout stores one image per column
+    truth = cfg.get("truth") or ("U" if "U" in mat else "poses" if "poses" in mat else None)
+    U = None
+    if truth is not None:
+        if truth not in mat:
+            raise DataError(f"'{path}' has no truth variable '{truth}'")
+        U = np.asarray(mat[truth], float)
+        if U.shape[0] != X.shape[0] and U.shape[1] == X.shape[0]:
+            U = U.T
+    return X, U, []
+
+
+def _load_file(cfg):
+    path = cfg["path"]
+    if not os.path.isfile(path):
+        raise DataError(f"data file '{path}' does not exist (data.path)")
+    ext = os.path.splitext(path)[1].lower()
+    U, names = None, []
+    if ext == ".npy":
+        try:
+            X = np.load(path, allow_pickle=False)
+        except (ValueError, OSError) as exc:
+            raise DataError(f"cannot read .npy file '{path}': {exc}") from None
+    elif ext in (".csv", ".txt"):
+        try:
+            X = np.loadtxt(path, delimiter="," if ext == ".csv" else None, ndmin=2)
+        except ValueError as exc:
+            raise DataError(f"cannot parse '{path}' as numbers: {exc}") from None
+        if X.size == 0:
+            raise DataError(f"data file '{path}' is empty")
+    elif ext in (".h5", ".hdf5"):
+        X, U, names = _load_h5(path, cfg)
+    elif ext == ".mat":
+        X, U, names = _load_mat(path, cfg)
+    else:
+        raise DataError(f"data file '{path}' has an unknown extension '{ext}'; use .npy, .csv, .h5/.hdf5 or .mat")
+    X = check_points(X, f"data file '{path}'")
+    if U is not None:
+        U = np.asarray(U, float)
+        if U.ndim == 1:
+            U = U[:, None]
+        if U.shape[0] != X.shape[0]:
+            raise DataError(f"ground truth in '{path}' has {U.shape[0]} rows for {X.shape[0]} points")
+    return Dataset(X, U, names, data_fingerprint(cfg), f"file {path}")
+
+
+def list_images(folder):
+    """Image files of a folder, sorted by name."""
+    if not os.path.isdir(folder):
+        raise DataError(f"image folder '{folder}' does not exist (data.images)")
+    files = sorted(p for p in glob.glob(os.path.join(folder, "*")) if p.lower().endswith(IMAGE_EXTENSIONS))
+    if not files:
+        raise DataError(f"image folder '{folder}' holds no PNG/JPEG/TIFF images")
+    return files
+
+
+def load_images(folder):
+    """Every image of a folder as one row of X (float32 in [0, 1]).
+
+    Returns
+    -------
+    X : (n, H*W*C) float32
+    names : list of file names
+    """
+    import imageio.v3 as iio
+
+    files = list_images(folder)
+    first = None
+    X = None
+    for r, path in enumerate(files):
+        try:
+            img = np.asarray(iio.imread(path))
+        except Exception as exc:  # imageio raises many types
+            raise DataError(f"cannot read image '{path}': {exc}") from None
+        if first is None:
+            first = img.shape
+            X = np.empty((len(files), img.size), np.float32)
+        elif img.shape != first:
+            raise DataError(f"images in '{folder}' differ in size: '{os.path.basename(files[0])}' is {first}, "
+                            f"'{os.path.basename(path)}' is {img.shape}; resize them to one size")
+        scale = 1.0 / np.iinfo(img.dtype).max if np.issubdtype(img.dtype, np.integer) else 1.0
+        X[r] = img.reshape(-1).astype(np.float32) * np.float32(scale)
+    return X, [os.path.basename(p) for p in files]
+
+
+def _load_images(cfg):
+    folder = cfg["images"]
+    X, names = load_images(folder)
+    truth = os.path.join(folder, "truth.npy")
+    U = np.load(truth) if os.path.isfile(truth) else None
+    return Dataset(check_points(X, f"images in '{folder}'"), U, names, data_fingerprint(cfg), f"images {folder}")
+
+
+def data_fingerprint(cfg):
+    """Checksum of the data source (file bytes, image files, or generator parameters) without decoding it."""
+    h = hashlib.blake2b(digest_size=16)
+    if cfg.get("generator"):
+        return _load_generator(cfg, fingerprint_only=True)
+    if cfg.get("images"):
+        files = list_images(cfg["images"])
+        truth = os.path.join(cfg["images"], "truth.npy")
+        for path in files + ([truth] if os.path.isfile(truth) else []):
+            h.update(os.path.basename(path).encode())
+            _hash_file(h, path)
+        return h.hexdigest()
+    if not os.path.isfile(cfg["path"]):
+        raise DataError(f"data file '{cfg['path']}' does not exist (data.path)")
+    h.update(json.dumps({k: cfg.get(k) for k in ("dataset", "variable", "truth")}, sort_keys=True).encode())
+    _hash_file(h, cfg["path"])
+    return h.hexdigest()
+
+
+def load_data(cfg):
+    """Load the dataset described by a validated ``data`` config section."""
+    if cfg.get("generator"):
+        return _load_generator(cfg)
+    if cfg.get("images"):
+        return _load_images(cfg)
+    return _load_file(cfg)

@@ -1,0 +1,28 @@
+"""Exceptions raised by sakecli.
+
+Every error that a user can cause (a bad config, bad data, a missing or stale
+artifact) is a :class:`SakeError`; the command-line shell turns it into a clear
+message on stderr and exit code 2.  Anything else is a bug.
+"""
+
+
+class SakeError(Exception):
+    """A user-facing error: the message says what is wrong and how to fix it."""
+
+    exit_code = 2
+
+
+class ConfigError(SakeError, ValueError):
+    """The YAML config (or a ``--set`` override) is invalid."""
+
+
+class DataError(SakeError, ValueError):
+    """The input data cannot be embedded as given."""
+
+
+class ArtifactError(SakeError):
+    """An artifact is missing, stale, corrupted or not a sakecli artifact."""
+
+
+class SolverError(SakeError, RuntimeError):
+    """The sparse eigensolver failed even after its fallbacks."""

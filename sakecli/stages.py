@@ -1,0 +1,302 @@
+"""One function per stage: read artifacts -> core step -> write one artifact.
+
+Freshness works like make, on content: a stage is fresh when its artifact
+exists, verifies against its checksum, was written by this package version
+from the same stage config, and its recorded inputs (data fingerprint, input
+artifacts' checksums) equal the current ones.
+"""
+
+import contextlib
+import fcntl
+import os
+import sys
+import time
+
+import numpy as np
+
+from . import __version__
+from .artifacts import SCHEMAS, Artifact, artifact_path, read_artifact, read_provenance, write_artifact
+from .config import config_hash
+from .core import pipeline
+from .core.quality import affine_error, rigid_error
+from .data.loaders import data_fingerprint, load_data
+from .errors import ArtifactError, SakeError
+
+STAGES = ("graph", "neighborhoods", "local", "assemble", "solve")
+
+#: what each stage reads ("data" is the input data itself)
+INPUTS = {
+    "graph": ("data",),
+    "neighborhoods": ("graph",),
+    "local": ("data", "graph", "neighborhoods"),
+    "assemble": ("neighborhoods", "local"),
+    "solve": ("data", "graph", "neighborhoods", "local", "assemble"),
+}
+
+
+def stage_config(cfg, stage):
+    """The part of the config that a stage's result depends on."""
+    if stage == "graph":
+        return {"data": cfg["data"], "graph": cfg["graph"]}
+    if stage == "neighborhoods":
+        return {"K": cfg["neighborhoods"]["K"]}
+    if stage == "local":
+        return {"dim": cfg["dim"], "correction": cfg["local"]["correction"]}
+    if stage == "assemble":
+        return {}
+    if stage == "solve":
+        return {"dim": cfg["dim"], **cfg["solve"]}
+    raise KeyError(stage)
+
+
+class Reporter:
+    """Messages and progress on stderr, silent when quiet."""
+
+    def __init__(self, quiet=False, stream=None):
+        self.quiet = quiet
+        self.stream = stream or sys.stderr
+        self._last = 0.0
+
+    def log(self, message):
+        if not self.quiet:
+            print(message, file=self.stream, flush=True)
+
+    def progress(self, label, every=2.0):
+        """A ``progress(done, total)`` callable printing at most every ``every`` seconds."""
+        start = time.perf_counter()
+        self._last = start
+
+        def report(done, total):
+            now = time.perf_counter()
+            if self.quiet or (now - self._last < every and done < total):
+                return
+            if now - start < every and done >= total:
+                return  # quick loops print nothing
+            self._last = now
+            print(f"  {label}: {done}/{total} ({100.0 * done / max(total, 1):.0f}%, {now - start:.1f} s)",
+                  file=self.stream, flush=True)
+
+        return report
+
+
+class Run:
+    """The stages of one config, with freshness checks and a per-run cache of verified artifacts."""
+
+    def __init__(self, cfg, reporter=None):
+        self.cfg = cfg
+        self.output = cfg["output"]
+        self.reporter = reporter or Reporter()
+        self._fingerprint = None
+        self._dataset = None
+        self._status = {}
+        self._cache = {}
+
+    # -- inputs ----------------------------------------------------------
+    def fingerprint(self):
+        if self._fingerprint is None:
+            self._fingerprint = data_fingerprint(self.cfg["data"])
+        return self._fingerprint
+
+    def dataset(self):
+        if self._dataset is None:
+            self._dataset = load_data(self.cfg["data"])
+            self._fingerprint = self._dataset.fingerprint
+        return self._dataset
+
+    def path(self, stage):
+        return artifact_path(self.output, stage)
+
+    def config_hash(self, stage):
+        return config_hash(stage, stage_config(self.cfg, stage))
+
+    # -- freshness ---------------------------------------------------------
+    def status(self, stage):
+        """(state, reason) with state in 'fresh', 'missing', 'stale', 'corrupt'."""
+        if stage in self._status:
+            return self._status[stage]
+        result = self._compute_status(stage)
+        self._status[stage] = result
+        return result
+
+    def _compute_status(self, stage):
+        path = self.path(stage)
+        if not os.path.exists(path):
+            return "missing", f"{os.path.basename(path)} does not exist"
+        try:
+            prov = read_provenance(path)
+        except ArtifactError as exc:
+            return "corrupt", str(exc)
+        if prov["stage"] != stage:
+            return "corrupt", f"{path} was written by stage '{prov['stage']}'"
+        if prov["version"] != __version__:
+            return "stale", f"written by sakecli {prov['version']}"
+        if prov["config_hash"] != self.config_hash(stage):
+            return "stale", "its config changed"
+        for name in INPUTS[stage]:
+            if name == "data":
+                current = self.fingerprint()
+            else:
+                state, _ = self.status(name)
+                if state != "fresh":
+                    return "stale", f"its input {name} is {state}"
+                current = self.load(name).checksum
+            if prov["inputs"].get(name) != current:
+                return "stale", "the data changed" if name == "data" else f"its input {name} changed"
+        try:
+            self.load(stage)
+        except ArtifactError as exc:
+            return "corrupt", str(exc)
+        return "fresh", "up to date"
+
+    def load(self, stage):
+        """The verified artifact of a stage (cached for this run)."""
+        if stage not in self._cache:
+            self._cache[stage] = read_artifact(self.path(stage), stage)
+        return self._cache[stage]
+
+    def require_inputs(self, stage):
+        """Checksums of a stage's inputs; raise a clear error when one is not fresh."""
+        inputs = {}
+        for name in INPUTS[stage]:
+            if name == "data":
+                inputs[name] = self.fingerprint()
+                continue
+            state, reason = self.status(name)
+            if state != "fresh":
+                raise ArtifactError(f"stage '{stage}' needs a fresh {SCHEMAS[name][0]}, which is {state} "
+                                    f"({reason}); run `sake {name} CONFIG` first, or `sake run CONFIG`")
+            inputs[name] = self.load(name).checksum
+        return inputs
+
+    # -- execution -------------------------------------------------------
+    def execute(self, stage):
+        """Run one stage from its (fresh) inputs and write its artifact."""
+        inputs = self.require_inputs(stage)
+        datasets, attrs = getattr(self, f"_run_{stage}")()
+        path = self.path(stage)
+        digest = write_artifact(path, stage, datasets, attrs, self.config_hash(stage), inputs)
+        prov = {"stage": stage, "version": __version__, "config_hash": self.config_hash(stage),
+                "inputs": inputs, "checksum": digest}
+        self._cache[stage] = Artifact(path, stage, datasets, attrs, prov)
+        # everything downstream must be re-evaluated
+        self._status = {s: v for s, v in self._status.items() if STAGES.index(s) < STAGES.index(stage)}
+        self._status[stage] = ("fresh", "just written")
+        return self._cache[stage]
+
+    def _points(self):
+        X = self.dataset().X
+        return X[self.load("graph")["unique_rows"]]
+
+    def _graph(self):
+        g = self.load("graph")
+        return pipeline.graph_from_arrays(g["graph_indptr"], g["graph_indices"], g["graph_data"])
+
+    def _run_graph(self):
+        ds = self.dataset()
+        res = pipeline.step_graph(ds.X, self.cfg["graph"]["k"], self.cfg["graph"]["algorithm"])
+        G = res.pop("graph")
+        n, m = ds.X.shape[0], res["unique_rows"].size
+        if m < n:
+            self.reporter.log(f"  merged {n - m} duplicate points ({m} distinct); every input row keeps a coordinate")
+        res.update(graph_indptr=G.indptr.astype(np.int64), graph_indices=G.indices.astype(np.int64),
+                   graph_data=G.data)
+        return res, {"n_input": n, "n_points": m, "n_duplicates": n - m, "n_edges": int(G.nnz // 2),
+                     "k": self.cfg["graph"]["k"], "ambient_dim": int(ds.X.shape[1])}
+
+    def _run_neighborhoods(self):
+        res = pipeline.step_neighborhoods(self._graph(), self.cfg["neighborhoods"]["K"])
+        return res, {"K": self.cfg["neighborhoods"]["K"]}
+
+    def _run_local(self):
+        index = self.load("neighborhoods")["index"]
+        res = pipeline.step_local(self._points(), index, self._graph(), self.cfg["dim"],
+                                  self.cfg["local"]["correction"], self.cfg["local"]["chunk_size"],
+                                  self.reporter.progress("local"))
+        n_degenerate = int(np.sum(res["rank"] < self.cfg["dim"]))
+        if n_degenerate:
+            self.reporter.log(f"  {n_degenerate} degenerate neighborhoods (rank < dim): they constrain fewer "
+                              f"directions")
+        n_disc = res.pop("n_disconnected")
+        return res, {"n_degenerate": n_degenerate, "n_pairs_without_local_path": int(n_disc.sum()),
+                     "mean_mds_residual": float(res["mds_residual"].mean())}
+
+    def _run_assemble(self):
+        Q = pipeline.step_assemble(self.load("neighborhoods")["index"], self.load("local")["basis"])
+        return {"data": Q.data, "indices": Q.indices.astype(np.int64), "indptr": Q.indptr.astype(np.int64),
+                "shape": np.asarray(Q.shape, np.int64)}, {"nnz": int(Q.nnz)}
+
+    def _run_solve(self):
+        import scipy.sparse as sp
+
+        a = self.load("assemble")
+        Q = sp.csr_matrix((a["data"], a["indices"], a["indptr"]), shape=tuple(a["shape"]))
+        loc = self.load("local")
+        index = self.load("neighborhoods")["index"]
+        scfg = self.cfg["solve"]
+        res = pipeline.step_solve(Q, index, loc["Y"], loc["basis"], self.cfg["dim"], scfg["rescale"],
+                                  scfg["seed"], scfg["tol"])
+        inverse = self.load("graph")["inverse"]
+        datasets = {"Z": res["Z"][inverse], "eigenvalues": res["eigenvalues"],
+                    "eigenvectors": res["eigenvectors"], "metric": res["metric"],
+                    "mds_residual": loc["mds_residual"][inverse],
+                    "relative_position_error": res["relative_position_error"][inverse]}
+        attrs = {"n_solves": res["n_solves"], "metric_residual": res["metric_residual"]}
+        U = self.dataset().U
+        if U is not None:
+            datasets["truth"] = U
+            attrs["affine_error"] = affine_error(datasets["Z"], U)
+            attrs["rigid_error"] = rigid_error(datasets["Z"], U)
+        if self.dataset().names:
+            datasets["names"] = np.asarray(self.dataset().names, dtype="S")
+        return datasets, attrs
+
+
+@contextlib.contextmanager
+def output_lock(output):
+    """Exclusive lock on a run folder: a second `sake` on the same folder refuses."""
+    os.makedirs(output, exist_ok=True)
+    path = os.path.join(output, ".sake.lock")
+    fh = open(path, "a+")
+    try:
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise SakeError(f"another sake process is working in '{output}'; wait for it to finish") from None
+        yield
+    finally:
+        fh.close()
+
+
+def run_stage(cfg, stage, reporter=None):
+    """Run one stage (its inputs must be fresh). Returns (artifact, seconds)."""
+    run = Run(cfg, reporter)
+    with output_lock(cfg["output"]):
+        start = time.perf_counter()
+        art = run.execute(stage)
+        return art, time.perf_counter() - start
+
+
+def run_all(cfg, force=False, reporter=None, on_stage=None):
+    """Run every stage that is missing or stale (all with ``force``).
+
+    ``on_stage(stage, action, seconds, reason)`` is called after each stage.
+
+    Returns
+    -------
+    list of (stage, 'ran' | 'skipped', seconds, reason) and the Run.
+    """
+    reporter = reporter or Reporter()
+    run = Run(cfg, reporter)
+    report = []
+    with output_lock(cfg["output"]):
+        for stage in STAGES:
+            start = time.perf_counter()
+            state, reason = run.status(stage)
+            if state == "fresh" and not force:
+                report.append((stage, "skipped", time.perf_counter() - start, reason))
+            else:
+                run.execute(stage)
+                report.append((stage, "ran", time.perf_counter() - start, "forced" if force else reason))
+            if on_stage is not None:
+                on_stage(*report[-1])
+    return report, run
