@@ -1,12 +1,25 @@
 """scikit-learn estimator over the same numerical steps as the stages, without disk."""
 
 import numpy as np
+import scipy.sparse as sp
 from sklearn.base import BaseEstimator, TransformerMixin
-from sklearn.utils.validation import check_array
+from sklearn.neighbors import NearestNeighbors
+from sklearn.utils.validation import check_array, check_is_fitted
 
 from .config import default_K, default_k
 from .core import pipeline
+from .core import precomputed as _precomputed
+from .core import transform as _transform
+from .core.graph import choose_knn_algorithm
 from .errors import DataError
+
+try:  # scikit-learn >= 1.6
+    from sklearn.utils.validation import validate_data as _validate_data
+except ImportError:  # pragma: no cover
+    def _validate_data(estimator, X, reset=True, **kwargs):
+        return estimator._validate_data(X, reset=reset, **kwargs)
+
+METRICS = ("euclidean", "precomputed")
 
 
 class SAKE(TransformerMixin, BaseEstimator):
@@ -30,6 +43,17 @@ class SAKE(TransformerMixin, BaseEstimator):
         Seed of the eigensolver start vector.
     tol : float, default=0.0
         Eigensolver tolerance (0 = machine precision).
+    metric : {'euclidean', 'precomputed'}, default='euclidean'
+        'precomputed': X is an (n_samples, n_samples) distance graph, sparse
+        (stored entries are the edges, as from
+        ``sklearn.neighbors.kneighbors_graph(X, mode='distance')``) or dense
+        (a full distance matrix). With ``n_neighbors`` given (always for a
+        dense matrix) only the k shortest edges of each row are kept. The
+        local stage then knows only the graph's edge lengths: each
+        neighborhood is unfolded by classical MDS of its shortest-path
+        distances inside the neighborhood, without the geodesic curvature
+        correction (which needs coordinates).  ``transform`` then takes an
+        (n_queries, n_samples) matrix of distances to the training points.
 
     Attributes
     ----------
@@ -38,10 +62,16 @@ class SAKE(TransformerMixin, BaseEstimator):
     mds_residual_ : (n_samples,) array
     relative_position_error_ : (n_samples,) array
     n_features_in_ : int
+    n_neighbors_, n_geodesic_neighbors_ : int, the resolved k and K
+    fit_points_ : (n_distinct, n_features) array, the distinct training points
+        (None with ``metric='precomputed'``), kept for ``transform``
+    graph_ : (n_distinct, n_distinct) CSR proximity graph of the training points
+    unique_rows_ : (n_distinct,) int array, the training row of each distinct point
+    nbrs_ : NearestNeighbors on ``fit_points_`` (None with ``metric='precomputed'``)
     """
 
     def __init__(self, n_components=2, n_neighbors=None, n_geodesic_neighbors=None, geodesic_correction=True,
-                 rescale=True, chunk_size=4096, random_state=0, tol=0.0):
+                 rescale=True, chunk_size=4096, random_state=0, tol=0.0, metric="euclidean"):
         self.n_components = n_components
         self.n_neighbors = n_neighbors
         self.n_geodesic_neighbors = n_geodesic_neighbors
@@ -50,6 +80,14 @@ class SAKE(TransformerMixin, BaseEstimator):
         self.chunk_size = chunk_size
         self.random_state = random_state
         self.tol = tol
+        self.metric = metric
+
+    def __sklearn_tags__(self):
+        tags = super().__sklearn_tags__()
+        if self.metric == "precomputed":
+            tags.input_tags.pairwise = True
+            tags.input_tags.sparse = True
+        return tags
 
     def _resolved(self):
         d = int(self.n_components)
@@ -62,13 +100,16 @@ class SAKE(TransformerMixin, BaseEstimator):
         return d, k, K
 
     def fit(self, X, y=None):
-        """Compute the embedding of X (n_samples, n_features)."""
+        """Compute the embedding of X (n_samples, n_features), or of a distance graph with
+        ``metric='precomputed'``."""
+        if self.metric not in METRICS:
+            raise ValueError(f"metric must be one of {', '.join(METRICS)}, got {self.metric!r}")
+        if self.metric == "precomputed":
+            return self._fit_precomputed(X)
         X = check_array(X, dtype=[np.float64, np.float32], ensure_min_samples=2)
         self.n_features_in_ = X.shape[1]
         d, k, K = self._resolved()
-        seed = 0 if self.random_state is None else self.random_state
-        if not isinstance(seed, (int, np.integer)):
-            raise ValueError("random_state must be an integer seed (the output is deterministic)")
+        seed = self._seed()
         try:
             g = pipeline.step_graph(X, k)
             nb = pipeline.step_neighborhoods(g["graph"], K)
@@ -84,8 +125,99 @@ class SAKE(TransformerMixin, BaseEstimator):
         self.eigenvalues_ = res["eigenvalues"]
         self.mds_residual_ = loc["mds_residual"][inv]
         self.relative_position_error_ = res["relative_position_error"][inv]
+        # what transform needs: the distinct points, their graph and a search structure
+        self.n_neighbors_, self.n_geodesic_neighbors_ = k, K
+        self.fit_points_ = Xu
+        self.graph_ = g["graph"]
+        self.unique_rows_ = g["unique_rows"]
+        self.nbrs_ = NearestNeighbors(algorithm=choose_knn_algorithm(Xu.shape[1])).fit(Xu)
+        return self
+
+    def _seed(self):
+        seed = 0 if self.random_state is None else self.random_state
+        if not isinstance(seed, (int, np.integer)):
+            raise ValueError("random_state must be an integer seed (the output is deterministic)")
+        return int(seed)
+
+    def _fit_precomputed(self, X):
+        if sp.issparse(X):
+            X = check_array(X, accept_sparse="csr", dtype=[np.float64, np.float32], ensure_min_samples=2)
+            user_k = self.n_neighbors
+        else:
+            X = check_array(X, dtype=[np.float64, np.float32], ensure_min_samples=2)
+            user_k = self._resolved()[1]  # a dense matrix stores every pair: keep the k nearest
+            X = sp.csr_matrix(np.where(np.eye(*X.shape, dtype=bool), 0.0, X))
+        self.n_features_in_ = X.shape[1]
+        d, k, K = self._resolved()
+        try:
+            G = _precomputed.distance_graph(X, user_k)
+            count, _, sizes = pipeline._graph.components(G)
+            if count > 1:
+                raise DataError(f"the precomputed distance graph is disconnected: "
+                                f"{pipeline._graph.describe_components(sizes)}; store more neighbours")
+            nb = pipeline.step_neighborhoods(G, K)
+            loc = _precomputed.step_local_precomputed(nb["index"], G, d, self.chunk_size)
+            Q = pipeline.step_assemble(nb["index"], loc["basis"])
+            res = pipeline.step_solve(Q, nb["index"], loc["Y"], loc["basis"], d, self.rescale, self._seed(),
+                                      float(self.tol))
+        except DataError as exc:
+            raise ValueError(str(exc)) from None
+        self.embedding_ = res["Z"]
+        self.eigenvalues_ = res["eigenvalues"]
+        self.mds_residual_ = loc["mds_residual"]
+        self.relative_position_error_ = res["relative_position_error"]
+        self.n_neighbors_ = int(np.diff(G.indptr).min()) if user_k is None else int(user_k)
+        self.n_geodesic_neighbors_ = K
+        self.fit_points_ = None
+        self.graph_ = G
+        self.unique_rows_ = np.arange(G.shape[0], dtype=np.int64)
+        self.nbrs_ = None
         return self
 
     def fit_transform(self, X, y=None):
         """Fit and return the embedding (n_samples, n_components)."""
         return self.fit(X).embedding_
+
+    def transform(self, X):
+        """Place new points into the fitted embedding without refitting.
+
+        Each new point is joined to its k nearest training points, gets its
+        geodesic K-neighborhood through the training graph, has that
+        neighborhood unfolded as in the fit (§2.3), and is placed by the
+        least-squares affine map from its neighbours' local coordinates to
+        their fitted coordinates (:mod:`sakecli.core.transform`).  A point equal
+        to a training point gets that point's coordinate.
+
+        Parameters
+        ----------
+        X : (n_queries, n_features) array, or with ``metric='precomputed'`` an
+            (n_queries, n_samples_fit) matrix of distances to the training points
+            (sparse: the stored entries are the new point's edges)
+
+        Returns
+        -------
+        (n_queries, n_components) array
+        """
+        check_is_fitted(self, "embedding_")
+        d = int(self.n_components)
+        Z = self.embedding_[self.unique_rows_]
+        if self.metric == "precomputed":
+            X = _validate_data(self, X, reset=False, accept_sparse="csr", dtype=[np.float64, np.float32])
+            if not sp.issparse(X):
+                X = np.asarray(X, np.float64)
+                near = np.argsort(X, axis=1, kind="stable")[:, :self.n_neighbors_]
+                X = sp.csr_matrix((np.take_along_axis(X, near, 1).ravel(),
+                                   (np.repeat(np.arange(X.shape[0]), near.shape[1]), near.ravel())),
+                                  shape=X.shape)
+            seeds, dists = _transform.sparse_row_seeds(X, self.n_neighbors)
+            out = []
+            for start in range(0, seeds.shape[0], self.chunk_size):
+                stop = start + self.chunk_size
+                out.append(_transform.transform_chunk_precomputed(
+                    seeds[start:stop], dists[start:stop], self.graph_, Z, self.n_geodesic_neighbors_, d)["Z"])
+            return np.concatenate(out) if out else np.empty((0, Z.shape[1]))
+        X = _validate_data(self, X, reset=False, dtype=[np.float64, np.float32])
+        res = _transform.transform_points(X, self.fit_points_, self.graph_, Z, self.nbrs_, self.n_neighbors_,
+                                          self.n_geodesic_neighbors_, d, self.geodesic_correction,
+                                          self.chunk_size)
+        return res["Z"]

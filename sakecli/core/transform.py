@@ -1,0 +1,312 @@
+"""Out-of-sample extension: place new points into a fitted embedding.
+
+For each new point x (paper §5 lists out-of-sample extension as future work;
+this follows §2.2–2.4 for one extra point and keeps the training embedding
+fixed):
+
+1. its k nearest training points become its proximity-graph edges;
+2. bounded Dijkstra from x, through those edges and then the training graph,
+   settles its geodesic K-neighborhood N(x) (training points only);
+3. P = {x} ∪ N(x) is unfolded as in §2.3: Gram block, PCA tangent
+   coordinates, corrected local distances, local MDS -> y_x, y_j;
+4. x is placed by its affine relation to its neighbours: the affine map
+   y -> z fitted by least squares on the pairs (y_j, z_j), j in N(x), applied
+   to y_x.  Equivalently z_x = sum_j w_j z_j where w is the minimum-norm set of
+   affine weights (sum w_j = 1) reproducing y_x from the y_j: the "relative
+   coordinates" of §2.4 of x with respect to its neighbours, applied to their
+   fitted positions.
+
+A new point that coincides with a training point (distance exactly 0) is that
+point, as in the fit where duplicate rows share one coordinate: it gets its
+training coordinate.
+"""
+
+import numpy as np
+import scipy.sparse as sp
+from numba import njit, prange
+
+from .kernels import _heap_pop, _heap_push, local_squared_distances
+from .local import affine_kernel_basis, local_mds, tangent_coordinates
+
+
+@njit(parallel=True, cache=True)
+def seeded_dijkstra(indptr, indices, weights, seed_nodes, seed_dists, n_settle):
+    """Bounded Dijkstra from new points that are joined to the graph by seed edges.
+
+    Parameters
+    ----------
+    indptr, indices, weights : arrays
+        The training graph in CSR form (m nodes).
+    seed_nodes : (c, s) int64
+        Training nodes adjacent to each new point (-1 = no edge).
+    seed_dists : (c, s) float64
+        Lengths of those edges.
+    n_settle : int
+        Training nodes to settle per new point (K).
+
+    Returns
+    -------
+    index : (c, n_settle) int64, settled training nodes by graph distance (-1 past count)
+    dist : (c, n_settle) float64, their distances from the new point
+    count : (c,) int64
+    """
+    m = indptr.size - 1
+    c, s = seed_nodes.shape
+    index = np.full((c, n_settle), -1, np.int64)
+    dist = np.full((c, n_settle), np.inf)
+    count = np.zeros(c, np.int64)
+    max_deg = 0
+    for a in range(m):
+        max_deg = max(max_deg, indptr[a + 1] - indptr[a])
+    cap = n_settle * max_deg + s + 1
+    for i in prange(c):
+        # per-point scratch of size O(n_settle * degree): the touched nodes are tracked in a small table
+        keys = np.empty(cap)
+        nodes = np.empty(cap, np.int64)
+        settled_list = np.empty(n_settle, np.int64)
+        size = 0
+        for t in range(s):
+            if seed_nodes[i, t] >= 0:
+                size = _heap_push(keys, nodes, size, seed_dists[i, t], seed_nodes[i, t])
+        mcount = 0
+        while size > 0 and mcount < n_settle:
+            key, v, size = _heap_pop(keys, nodes, size)
+            done = False
+            for r in range(mcount):
+                if settled_list[r] == v:
+                    done = True
+                    break
+            if done:
+                continue
+            settled_list[mcount] = v
+            index[i, mcount] = v
+            dist[i, mcount] = key
+            mcount += 1
+            if mcount == n_settle:
+                break
+            for t in range(indptr[v], indptr[v + 1]):
+                u = indices[t]
+                known = False
+                for r in range(mcount):
+                    if settled_list[r] == u:
+                        known = True
+                        break
+                if not known:
+                    size = _heap_push(keys, nodes, size, key + weights[t], u)
+        count[i] = mcount
+    return index, dist, count
+
+
+def augmented_graph(graph, seed_nodes, seed_dists):
+    """The training graph with c new nodes (m .. m+c-1) joined by their seed edges.
+
+    Edges are symmetric; new nodes are never joined to each other, so a local
+    shortest path inside {x} ∪ N(x) only uses x's own edges and training edges.
+
+    Parameters
+    ----------
+    graph : (m, m) CSR
+    seed_nodes : (c, s) int64 (-1 = none)
+    seed_dists : (c, s) float64
+
+    Returns
+    -------
+    (m+c, m+c) CSR with sorted indices
+    """
+    m = graph.shape[0]
+    c = seed_nodes.shape[0]
+    ok = seed_nodes >= 0
+    rows = np.repeat(np.arange(c), seed_nodes.shape[1])[ok.ravel()] + m
+    cols = seed_nodes[ok]
+    vals = seed_dists[ok].astype(np.float64)
+    E = sp.csr_matrix((vals, (rows, cols)), shape=(m + c, m + c))
+    G = sp.block_diag([graph, sp.csr_matrix((c, c))], format="csr") + E + E.T
+    G = sp.csr_matrix(G)
+    G.sort_indices()
+    return G
+
+
+def affine_placement(Y, Z_neighbors):
+    """Place each centre by the least-squares affine map from its neighbours' local to global coordinates.
+
+    Parameters
+    ----------
+    Y : (c, K+1, d) local coordinates, the new point first
+    Z_neighbors : (c, K, d') fitted coordinates of the K neighbours
+
+    Returns
+    -------
+    Z : (c, d') placed points
+    weights : (c, K) the affine weights (each row sums to 1) with Z = weights @ Z_neighbors
+    """
+    c, m, d = Y.shape
+    centre = Y[:, 1:, :].mean(axis=1, keepdims=True)
+    A = Y[:, 1:, :] - centre  # (c, K, d)
+    a0 = Y[:, 0, :] - centre[:, 0, :]  # (c, d)
+    # minimum-norm weights w with sum w = 1 and A^T w = a0: w = 1/K + pinv(A^T) a0 (A has centred columns)
+    pinv = np.linalg.pinv(np.swapaxes(A, 1, 2), rcond=1e-10)  # (c, K, d)
+    weights = 1.0 / (m - 1) + np.einsum("ckd,cd->ck", pinv, a0)
+    return np.einsum("ck,cke->ce", weights, Z_neighbors), weights
+
+
+def knn_seeds(nbrs, X_train, X_new, k):
+    """The k nearest training points of each new point, with exact distances.
+
+    Parameters
+    ----------
+    nbrs : fitted sklearn.neighbors.NearestNeighbors on the training points
+    X_train : (m, D) the training points
+    X_new : (c, D)
+    k : int
+
+    Returns
+    -------
+    indices : (c, k) int64, distances : (c, k) float64 (recomputed exactly, so a
+    coincident point has distance 0 whatever the search algorithm)
+    """
+    _, ind = nbrs.kneighbors(X_new, n_neighbors=k)
+    diff = X_train[ind].astype(np.float64) - np.asarray(X_new, np.float64)[:, None, :]
+    dist = np.sqrt(np.einsum("ckD,ckD->ck", diff, diff))
+    order = np.argsort(dist, axis=1, kind="stable")
+    return np.take_along_axis(ind, order, 1).astype(np.int64), np.take_along_axis(dist, order, 1)
+
+
+def transform_chunk(X_new, X_train, graph, Z, seed_nodes, seed_dists, K, d, correction=True, snap=True):
+    """Out-of-sample coordinates of a chunk of new points (see the module docstring).
+
+    Parameters
+    ----------
+    X_new : (c, D) new points
+    X_train : (m, D) the distinct training points
+    graph : (m, m) CSR training proximity graph
+    Z : (m, d') fitted embedding of the distinct training points
+    seed_nodes, seed_dists : (c, s) each new point's graph edges (its k nearest training points)
+    K : int, geodesic neighborhood size
+    d : int, intrinsic dimension of the local unfolding
+    correction : bool, geodesic curvature correction (§2.3)
+    snap : bool, a point at distance 0 from a training point takes that point's coordinate
+
+    Returns
+    -------
+    dict with Z (c, d'), neighbors (c, K) int64 training indices, weights (c, K),
+    mds_residual (c,), n_disconnected (c,), snapped (c,) bool
+    """
+    c = X_new.shape[0]
+    m = X_train.shape[0]
+    index, _, count = seeded_dijkstra(graph.indptr.astype(np.int64), graph.indices.astype(np.int64),
+                                      graph.data.astype(np.float64), seed_nodes.astype(np.int64),
+                                      seed_dists.astype(np.float64), int(K))
+    if np.any(count < K):
+        bad = int(np.flatnonzero(count < K)[0])
+        raise ValueError(f"new point {bad} reaches only {count[bad]} of K = {K} training points through the graph")
+    members = np.concatenate([np.arange(m, m + c, dtype=np.int64)[:, None], index], axis=1)
+    P = np.concatenate([np.asarray(X_new, np.float64)[:, None, :], X_train[index].astype(np.float64)], axis=1)
+    P -= P.mean(axis=1, keepdims=True)
+    gram = P @ np.swapaxes(P, 1, 2)
+    G = augmented_graph(graph, seed_nodes, seed_dists)
+    T = tangent_coordinates(gram, d)
+    sqdist, n_disc = local_squared_distances(members, gram, T, G.indptr.astype(np.int64),
+                                             G.indices.astype(np.int64), bool(correction))
+    Y, residual = local_mds(sqdist, d)
+    return _place(Y, Z, index, residual, n_disc, seed_nodes, seed_dists, snap)
+
+
+def _place(Y, Z, index, residual, n_disc, seed_nodes, seed_dists, snap):
+    Znew, weights = affine_placement(Y, Z[index])
+    snapped = np.zeros(Y.shape[0], bool)
+    if snap:
+        snapped = (seed_dists[:, 0] == 0) & (seed_nodes[:, 0] >= 0)
+        Znew[snapped] = Z[seed_nodes[snapped, 0]]
+    return {"Z": Znew, "neighbors": index, "weights": weights, "mds_residual": residual,
+            "n_disconnected": n_disc, "snapped": snapped}
+
+
+def transform_chunk_precomputed(seed_nodes, seed_dists, graph, Z, K, d, snap=True):
+    """Out-of-sample coordinates from distances only (``metric='precomputed'``).
+
+    The new point's unfolding uses the shortest-path distances inside
+    {x} ∪ N(x) through its own edges and the training edges, then classical MDS
+    (no Gram block, hence no curvature correction; see
+    :mod:`sakecli.core.precomputed`).
+
+    Parameters
+    ----------
+    seed_nodes, seed_dists : (c, s) each new point's stored distances to training points
+    graph : (m, m) CSR training distance graph
+    Z : (m, d') fitted embedding
+    K, d : int
+
+    Returns
+    -------
+    dict as :func:`transform_chunk`
+    """
+    from .precomputed import local_geometry_from_graph
+
+    c = seed_nodes.shape[0]
+    m = graph.shape[0]
+    index, _, count = seeded_dijkstra(graph.indptr.astype(np.int64), graph.indices.astype(np.int64),
+                                      graph.data.astype(np.float64), seed_nodes.astype(np.int64),
+                                      seed_dists.astype(np.float64), int(K))
+    if np.any(count < K):
+        bad = int(np.flatnonzero(count < K)[0])
+        raise ValueError(f"new point {bad} reaches only {count[bad]} of K = {K} training points through the graph")
+    members = np.concatenate([np.arange(m, m + c, dtype=np.int64)[:, None], index], axis=1)
+    G = augmented_graph(graph, seed_nodes, seed_dists)
+    loc = local_geometry_from_graph(members, G, d)
+    return _place(loc["Y"], Z, index, loc["mds_residual"], loc["n_disconnected"], seed_nodes, seed_dists, snap)
+
+
+def sparse_row_seeds(D_new, k=None):
+    """Seed edges from a sparse (c, m) matrix of distances to training points.
+
+    Parameters
+    ----------
+    D_new : (c, m) scipy.sparse, stored entries = distances
+    k : int, optional, keep the k shortest of each row (all when None)
+
+    Returns
+    -------
+    seed_nodes (c, s) int64 (-1 padded), seed_dists (c, s) float64, sorted by distance
+    """
+    D_new = sp.csr_matrix(D_new, dtype=np.float64)
+    D_new.sort_indices()
+    counts = np.diff(D_new.indptr)
+    s = int(counts.max()) if counts.size else 0
+    if k is not None:
+        s = min(s, int(k))
+    s = max(s, 1)
+    nodes = np.full((D_new.shape[0], s), -1, np.int64)
+    dists = np.full((D_new.shape[0], s), np.inf)
+    for i in range(D_new.shape[0]):
+        lo, hi = D_new.indptr[i], D_new.indptr[i + 1]
+        order = np.argsort(D_new.data[lo:hi], kind="stable")[:s]
+        nodes[i, :order.size] = D_new.indices[lo:hi][order]
+        dists[i, :order.size] = D_new.data[lo:hi][order]
+    return nodes, dists
+
+
+def transform_points(X_new, X_train, graph, Z, nbrs, k, K, d, correction=True, chunk_size=4096, snap=True):
+    """Out-of-sample coordinates of any number of new points, in chunks.
+
+    Parameters
+    ----------
+    X_new : (c, D)
+    X_train : (m, D) distinct training points
+    graph : (m, m) CSR
+    Z : (m, d') fitted embedding of the distinct training points
+    nbrs : sklearn NearestNeighbors fitted on X_train
+    k, K, d : int
+    correction, snap : bool
+
+    Returns
+    -------
+    dict as :func:`transform_chunk` for all points
+    """
+    # the chunk's coordinate blocks hold c (K+1) D numbers: bound them for huge D
+    chunk_size = max(1, min(chunk_size, (1 << 26) // max(1, (K + 1) * X_train.shape[1])))
+    parts = []
+    for start in range(0, X_new.shape[0], chunk_size):
+        chunk = X_new[start:start + chunk_size]
+        seeds, dists = knn_seeds(nbrs, X_train, chunk, k)
+        parts.append(transform_chunk(chunk, X_train, graph, Z, seeds, dists, K, d, correction, snap))
+    return {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
