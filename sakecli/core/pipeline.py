@@ -59,7 +59,7 @@ def use_global_gram(n, D):
     return D >= GLOBAL_GRAM_MIN_DIM and n * n * 8 <= GLOBAL_GRAM_MAX_BYTES
 
 
-def step_local(X, index, graph, d, correction=True, chunk_size=4096, progress=None):
+def step_local(X, index, graph, d, correction=True, chunk_size=4096, progress=None, smooth=True):
     """Local MDS coordinates and affine-kernel bases of every neighborhood.
 
     Parameters
@@ -81,8 +81,14 @@ def step_local(X, index, graph, d, correction=True, chunk_size=4096, progress=No
         raise DataError(f"dim = {d} must be smaller than the data's dimension D = {X.shape[1]}")
     global_gram = None
     if use_global_gram(n, X.shape[1]):
-        Xc = X.astype(np.float64) - X.mean(axis=0, dtype=np.float64)
-        global_gram = Xc @ Xc.T
+        # centred Gram in float64, accumulated over column blocks of ~64 MB so that X
+        # (float32 for images) is never copied whole
+        global_gram = np.zeros((n, n))
+        step = max(1, (1 << 23) // max(n, 1))
+        for a in range(0, X.shape[1], step):
+            block = X[:, a:a + step].astype(np.float64)
+            block -= block.mean(axis=0)
+            global_gram += block @ block.T
         X = None
     out = {"Y": np.empty((n, m, d)), "basis": np.empty((n, m - 1, d)), "rank": np.empty(n, np.int64),
            "mds_residual": np.empty(n), "n_disconnected": np.empty(n, np.int64)}
@@ -91,7 +97,7 @@ def step_local(X, index, graph, d, correction=True, chunk_size=4096, progress=No
             stop = min(n, start + chunk_size)
             members = index[start:stop]
             gram = _local.gram_blocks(X, members, global_gram)
-            res = _local.local_geometry(gram, members, graph, d, correction)
+            res = _local.local_geometry(gram, members, graph, d, correction, smooth)
             for key in out:
                 out[key][start:stop] = res[key]
             if progress is not None:
