@@ -6,7 +6,6 @@ from sklearn.base import BaseEstimator, TransformerMixin
 from sklearn.neighbors import NearestNeighbors
 from sklearn.utils.validation import check_array, check_is_fitted
 
-from .config import default_K, default_k
 from .core import pipeline
 from .core import precomputed as _precomputed
 from .core import transform as _transform
@@ -89,12 +88,17 @@ class SAKE(TransformerMixin, BaseEstimator):
             tags.input_tags.sparse = True
         return tags
 
-    def _resolved(self):
+    def _resolved(self, X=None):
         d = int(self.n_components)
         if d < 1:
             raise ValueError(f"n_components must be a positive integer, got {self.n_components}")
-        k = int(self.n_neighbors) if self.n_neighbors is not None else default_k(d)
-        K = int(self.n_geodesic_neighbors) if self.n_geodesic_neighbors is not None else default_K(k, d)
+        k, K = self.n_neighbors, self.n_geodesic_neighbors
+        if X is not None:  # unset k / K follow the data's noise level, as in the graph stage
+            k, K, _ = pipeline.resolve_neighbors(X, d, k, K)
+        else:
+            k0, K0 = pipeline.default_neighbors(d, noisy=False)
+            k = int(k) if k is not None else k0
+            K = int(K) if K is not None else K0 * k // k0
         if K <= d:
             raise ValueError(f"n_geodesic_neighbors must exceed n_components = {d}, got {K}")
         return d, k, K
@@ -108,16 +112,20 @@ class SAKE(TransformerMixin, BaseEstimator):
             return self._fit_precomputed(X)
         X = check_array(X, dtype=[np.float64, np.float32], ensure_min_samples=2)
         self.n_features_in_ = X.shape[1]
-        d, k, K = self._resolved()
+        d = self._resolved()[0]
+        if X.shape[1] <= d:
+            raise ValueError(f"n_components = {d} must be smaller than n_features = {X.shape[1]}: a "
+                             f"{d}-dimensional embedding needs data of a higher dimension")
         seed = self._seed()
         try:
+            d, k, K = self._resolved(X)
             g = pipeline.step_graph(X, k)
             nb = pipeline.step_neighborhoods(g["graph"], K)
             Xu = X[g["unique_rows"]]
             loc = pipeline.step_local(Xu, nb["index"], g["graph"], d, self.geodesic_correction, self.chunk_size)
             Q = pipeline.step_assemble(nb["index"], loc["basis"])
             res = pipeline.step_solve(Q, nb["index"], loc["Y"], loc["basis"], d, self.rescale, int(seed),
-                                      float(self.tol))
+                                      float(self.tol), edges=(g["knn_indices"], g["knn_distances"]))
         except DataError as exc:
             raise ValueError(str(exc)) from None
         inv = g["inverse"]

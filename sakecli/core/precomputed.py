@@ -16,8 +16,7 @@ import scipy.sparse as sp
 from numba import njit, prange
 
 from ..errors import DataError
-from .kernels import local_squared_distances
-from .local import affine_kernel_basis, center_gram, local_mds
+from .local import center_gram, local_geometry
 
 
 def distance_graph(A, k=None):
@@ -101,8 +100,9 @@ def edge_gram_blocks(members, graph):
 
     For B = -1/2 J S J with S symmetric and zero on the diagonal,
     B_aa + B_bb - 2 B_ab = S_ab, so the shortest-path kernel
-    (:func:`sakecli.core.kernels.local_squared_distances`) reads the graph's
-    edge lengths from B as it reads |x_a - x_b| from a true Gram block.
+    of :func:`sakecli.core.local.local_geometry` (without correction) reads
+    the graph's edge lengths from B as it reads |x_a - x_b| from a true Gram
+    block.
 
     Parameters
     ----------
@@ -133,13 +133,7 @@ def local_geometry_from_graph(members, graph, d):
     dict with Y (c, m, d), basis (c, m-1, d), rank (c,), mds_residual (c,),
     n_disconnected (c,)
     """
-    gram = edge_gram_blocks(members, graph)
-    tangent = np.zeros(members.shape + (d,))
-    sqdist, n_disc = local_squared_distances(members, gram, tangent, graph.indptr.astype(np.int64),
-                                             graph.indices.astype(np.int64), False)
-    Y, residual = local_mds(sqdist, d)
-    basis, rank = affine_kernel_basis(Y)
-    return {"Y": Y, "basis": basis, "rank": rank, "mds_residual": residual, "n_disconnected": n_disc}
+    return local_geometry(edge_gram_blocks(members, graph), members, graph, d, correction=False)
 
 
 def step_local_precomputed(index, graph, d, chunk_size=4096):

@@ -25,8 +25,8 @@ import numpy as np
 import scipy.sparse as sp
 from numba import njit, prange
 
-from .kernels import _heap_pop, _heap_push, local_squared_distances
-from .local import affine_kernel_basis, local_mds, tangent_coordinates
+from .kernels import _heap_pop, _heap_push
+from .local import local_geometry
 
 
 @njit(parallel=True, cache=True)
@@ -204,11 +204,9 @@ def transform_chunk(X_new, X_train, graph, Z, seed_nodes, seed_dists, K, d, corr
     P -= P.mean(axis=1, keepdims=True)
     gram = P @ np.swapaxes(P, 1, 2)
     G = augmented_graph(graph, seed_nodes, seed_dists)
-    T = tangent_coordinates(gram, d)
-    sqdist, n_disc = local_squared_distances(members, gram, T, G.indptr.astype(np.int64),
-                                             G.indices.astype(np.int64), bool(correction))
-    Y, residual = local_mds(sqdist, d)
-    return _place(Y, Z, index, residual, n_disc, seed_nodes, seed_dists, snap)
+    # the same local unfolding as the fit's (§2.3), on the new point's neighborhood
+    loc = local_geometry(gram, members, G, d, correction)
+    return _place(loc["Y"], Z, index, loc["mds_residual"], loc["n_disconnected"], seed_nodes, seed_dists, snap)
 
 
 def _place(Y, Z, index, residual, n_disc, seed_nodes, seed_dists, snap):
