@@ -141,6 +141,11 @@ class SAKE(TransformerMixin, BaseEstimator):
         self.nbrs_ = NearestNeighbors(algorithm=choose_knn_algorithm(Xu.shape[1])).fit(Xu)
         return self
 
+    def _local_options(self):
+        """Keyword arguments of pipeline.step_local beyond (X, index, graph, d, correction, chunk_size),
+        shared by fit and transform so new neighborhoods are unfolded like the training ones."""
+        return {}
+
     def _seed(self):
         seed = 0 if self.random_state is None else self.random_state
         if not isinstance(seed, (int, np.integer)):
@@ -227,5 +232,5 @@ class SAKE(TransformerMixin, BaseEstimator):
         X = _validate_data(self, X, reset=False, dtype=[np.float64, np.float32])
         res = _transform.transform_points(X, self.fit_points_, self.graph_, Z, self.nbrs_, self.n_neighbors_,
                                           self.n_geodesic_neighbors_, d, self.geodesic_correction,
-                                          self.chunk_size)
+                                          self.chunk_size, local_options=self._local_options())
         return res["Z"]

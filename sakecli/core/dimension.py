@@ -9,8 +9,8 @@ each from a different property of a d-manifold:
 * **Local PCA**: the centred Gram block of a small neighbourhood has d large
   eigenvalues and D - d small ones (curvature and noise); the estimate is the
   smallest d whose leading mean eigenvalues hold 90% of the local variance.
-* **Q test** (§2.4–2.6): for each candidate d, the embedding from the lowest
-  eigenvectors of Q_d and its relative position error ||L_i S_i Z|| / ||E_i(Z)||
+* **Q test** (§2.4–2.6): for each candidate d, the embedding by the d lowest
+  non-constant eigenvectors of Q_d and its relative position error ||L_i S_i Z|| / ||E_i(Z)||
   (Fig. 9, right), the part of each neighbourhood's embedded edges that is not
   affine in its d-dimensional unfolding.  Below the true dimension the local
   unfoldings drop a direction that turns from patch to patch, so no global
@@ -177,14 +177,17 @@ def q_evidence(X, graph, index, candidates, correction=True):
         divided by mean(diag Q_d)
     """
     from . import pipeline
+    from .solve import lowest_eigenvectors, relative_position_error
 
     errors, values = [], []
     for d in candidates:
         loc = pipeline.step_local(X, index, graph, int(d), correction)
         Q = pipeline.step_assemble(index, loc["basis"])
-        res = pipeline.step_solve(Q, index, loc["Y"], loc["basis"], int(d))
-        values.append(res["eigenvalues"] / np.mean(Q.diagonal()))
-        errors.append(float(np.median(res["relative_position_error"])))
+        # the paper's embedding (eigenvectors 2..d+1, §2.6), scaled to entries of order one
+        w, V, _ = lowest_eigenvectors(Q, int(d))
+        V = V * np.sqrt(V.shape[0])
+        values.append(w / np.mean(Q.diagonal()))
+        errors.append(float(np.median(relative_position_error(V, index, loc["basis"]))))
     return np.asarray(errors), values
 
 

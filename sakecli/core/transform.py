@@ -25,8 +25,8 @@ import numpy as np
 import scipy.sparse as sp
 from numba import njit, prange
 
+from . import pipeline
 from .kernels import _heap_pop, _heap_push
-from .local import local_geometry
 
 
 @njit(parallel=True, cache=True)
@@ -171,7 +171,8 @@ def knn_seeds(nbrs, X_train, X_new, k):
     return np.take_along_axis(ind, order, 1).astype(np.int64), np.take_along_axis(dist, order, 1)
 
 
-def transform_chunk(X_new, X_train, graph, Z, seed_nodes, seed_dists, K, d, correction=True, snap=True):
+def transform_chunk(X_new, X_train, graph, Z, seed_nodes, seed_dists, K, d, correction=True, snap=True,
+                    local_options=None):
     """Out-of-sample coordinates of a chunk of new points (see the module docstring).
 
     Parameters
@@ -185,6 +186,9 @@ def transform_chunk(X_new, X_train, graph, Z, seed_nodes, seed_dists, K, d, corr
     d : int, intrinsic dimension of the local unfolding
     correction : bool, geodesic curvature correction (§2.3)
     snap : bool, a point at distance 0 from a training point takes that point's coordinate
+    local_options : dict, further keyword arguments of the fit's local step
+        (:func:`sakecli.core.pipeline.step_local`), so the new neighborhoods are
+        unfolded exactly like the training ones
 
     Returns
     -------
@@ -199,13 +203,15 @@ def transform_chunk(X_new, X_train, graph, Z, seed_nodes, seed_dists, K, d, corr
     if np.any(count < K):
         bad = int(np.flatnonzero(count < K)[0])
         raise ValueError(f"new point {bad} reaches only {count[bad]} of K = {K} training points through the graph")
-    members = np.concatenate([np.arange(m, m + c, dtype=np.int64)[:, None], index], axis=1)
-    P = np.concatenate([np.asarray(X_new, np.float64)[:, None, :], X_train[index].astype(np.float64)], axis=1)
-    P -= P.mean(axis=1, keepdims=True)
-    gram = P @ np.swapaxes(P, 1, 2)
-    G = augmented_graph(graph, seed_nodes, seed_dists)
-    # the same local unfolding as the fit's (§2.3), on the new point's neighborhood
-    loc = local_geometry(gram, members, G, d, correction)
+    # the small problem the fit's local step runs on: the new points (0..c-1), then the training
+    # points of their neighborhoods, with the graph induced on them plus the new points' edges
+    nodes = np.unique(index)
+    ids = np.concatenate([np.arange(m, m + c), nodes])
+    G = augmented_graph(graph, seed_nodes, seed_dists)[ids][:, ids].tocsr()
+    G.sort_indices()
+    members = np.concatenate([np.arange(c)[:, None], c + np.searchsorted(nodes, index)], axis=1)
+    X_sub = np.concatenate([np.asarray(X_new, X_train.dtype), X_train[nodes]])
+    loc = pipeline.step_local(X_sub, members.astype(np.int64), G, d, correction, **(local_options or {}))
     return _place(loc["Y"], Z, index, loc["mds_residual"], loc["n_disconnected"], seed_nodes, seed_dists, snap)
 
 
@@ -283,7 +289,8 @@ def sparse_row_seeds(D_new, k=None):
     return nodes, dists
 
 
-def transform_points(X_new, X_train, graph, Z, nbrs, k, K, d, correction=True, chunk_size=4096, snap=True):
+def transform_points(X_new, X_train, graph, Z, nbrs, k, K, d, correction=True, chunk_size=4096, snap=True,
+                     local_options=None):
     """Out-of-sample coordinates of any number of new points, in chunks.
 
     Parameters
@@ -295,6 +302,7 @@ def transform_points(X_new, X_train, graph, Z, nbrs, k, K, d, correction=True, c
     nbrs : sklearn NearestNeighbors fitted on X_train
     k, K, d : int
     correction, snap : bool
+    local_options : dict, see :func:`transform_chunk`
 
     Returns
     -------
@@ -306,5 +314,6 @@ def transform_points(X_new, X_train, graph, Z, nbrs, k, K, d, correction=True, c
     for start in range(0, X_new.shape[0], chunk_size):
         chunk = X_new[start:start + chunk_size]
         seeds, dists = knn_seeds(nbrs, X_train, chunk, k)
-        parts.append(transform_chunk(chunk, X_train, graph, Z, seeds, dists, K, d, correction, snap))
+        parts.append(transform_chunk(chunk, X_train, graph, Z, seeds, dists, K, d, correction, snap,
+                                     local_options))
     return {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
