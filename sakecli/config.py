@@ -32,35 +32,28 @@ SCHEMA = {
     },
     "dim": ((int,), 2, "target dimension d"),
     "graph": {
-        "k": ((int, type(None)), None, "proximity-graph valence (default 4*dim, at least 8)"),
+        "k": ((int, type(None)), None, "proximity-graph valence (default from the data's noise level: "
+                                       "max(8, 4*dim) clean, max(15, 4*dim) noisy)"),
         "algorithm": ((str,), "auto", "kNN search: auto, kd_tree, ball_tree or brute"),
     },
     "neighborhoods": {
-        "K": ((int, type(None)), None, "geodesic neighborhood size (default 2*k, K >= k)"),
+        "K": ((int, type(None)), None, "geodesic neighborhood size (default 2*k clean, 5*k noisy)"),
     },
     "local": {
         "correction": ((bool,), True, "geodesic curvature correction (paper §2.3)"),
         "chunk_size": ((int,), 4096, "neighborhoods processed per batch (memory bound)"),
+        "smooth": ((bool,), False, "fit the normal offsets used by the correction with a quadratic (noise)"),
     },
     "assemble": {},
     "solve": {
         "rescale": ((bool,), True, "metric rescale to true lengths"),
+        "modes": ((int, type(None)), None, "eigenvectors searched for the embedding (default dim + 2)"),
         "tol": (_ANY_NUMBER, 0.0, "eigensolver relative tolerance (0 = machine precision)"),
         "seed": ((int,), 0, "seed of the eigensolver start vector"),
     },
 }
 
 KNN_ALGORITHMS = ("auto", "kd_tree", "ball_tree", "brute")
-
-
-def default_k(dim):
-    """Proximity-graph valence when the config gives none (paper §2.2: k = 4d)."""
-    return max(8, 4 * dim)
-
-
-def default_K(k, dim):
-    """Geodesic neighborhood size when the config gives none (in [k, 2^d k])."""
-    return 2 * k
 
 
 def _suggest(key, options):
@@ -145,7 +138,8 @@ def validate(raw):
 
     Returns
     -------
-    dict: the full config, with ``graph.k`` and ``neighborhoods.K`` resolved.
+    dict: the full config with defaults filled in (``graph.k`` / ``neighborhoods.K``
+    left None are chosen from the data by the graph stage).
     """
     if raw is None:
         raw = {}
@@ -164,18 +158,17 @@ def validate(raw):
         raise ConfigError(f"config key 'graph.algorithm' must be one of {', '.join(KNN_ALGORITHMS)}, "
                           f"got '{cfg['graph']['algorithm']}'")
     k = cfg["graph"]["k"]
-    if k is None:
-        k = cfg["graph"]["k"] = default_k(dim)
-    if k < 1:
+    if k is not None and k < 1:
         raise ConfigError(f"config key 'graph.k' must be at least 1, got {k}")
     K = cfg["neighborhoods"]["K"]
-    if K is None:
-        K = cfg["neighborhoods"]["K"] = default_K(k, dim)
-    if K <= dim:
+    if K is not None and K <= dim:
         raise ConfigError(f"config key 'neighborhoods.K' must exceed dim = {dim} (an affine kernel needs "
                           f"more neighbours than dimensions), got {K}")
     if cfg["local"]["chunk_size"] < 1:
         raise ConfigError("config key 'local.chunk_size' must be at least 1")
+    modes = cfg["solve"]["modes"]
+    if modes is not None and modes < dim:
+        raise ConfigError(f"config key 'solve.modes' must be at least dim = {dim}, got {modes}")
     if cfg["solve"]["tol"] < 0:
         raise ConfigError("config key 'solve.tol' must be >= 0")
     return cfg

@@ -93,8 +93,9 @@ class SAKE(TransformerMixin, BaseEstimator):
         if d < 1:
             raise ValueError(f"n_components must be a positive integer, got {self.n_components}")
         k, K = self.n_neighbors, self.n_geodesic_neighbors
+        self.noise_level_ = None
         if X is not None:  # unset k / K follow the data's noise level, as in the graph stage
-            k, K, _ = pipeline.resolve_neighbors(X, d, k, K)
+            k, K, self.noise_level_ = pipeline.resolve_neighbors(X, d, k, K)
         else:
             k0, K0 = pipeline.default_neighbors(d, noisy=False)
             k = int(k) if k is not None else k0
@@ -125,7 +126,8 @@ class SAKE(TransformerMixin, BaseEstimator):
             loc = pipeline.step_local(Xu, nb["index"], g["graph"], d, self.geodesic_correction, self.chunk_size)
             Q = pipeline.step_assemble(nb["index"], loc["basis"])
             res = pipeline.step_solve(Q, nb["index"], loc["Y"], loc["basis"], d, self.rescale, int(seed),
-                                      float(self.tol), edges=(g["knn_indices"], g["knn_distances"]))
+                                      float(self.tol), edges=None if pipeline.is_noisy(self.noise_level_)
+                                      else (g["knn_indices"], g["knn_distances"]))
         except DataError as exc:
             raise ValueError(str(exc)) from None
         inv = g["inverse"]

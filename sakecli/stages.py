@@ -193,7 +193,12 @@ class Run:
 
     def _run_graph(self):
         ds = self.dataset()
-        res = pipeline.step_graph(ds.X, self.cfg["graph"]["k"], self.cfg["graph"]["algorithm"])
+        gcfg = self.cfg["graph"]
+        k, K, noise = pipeline.resolve_neighbors(ds.X, self.cfg["dim"], gcfg["k"],
+                                                 self.cfg["neighborhoods"]["K"], gcfg["algorithm"])
+        self.reporter.log(f"  noise level {noise:.1e} ({'noisy' if pipeline.is_noisy(noise) else 'clean'}): "
+                          f"k = {k}, K = {K}")
+        res = pipeline.step_graph(ds.X, k, gcfg["algorithm"])
         G = res.pop("graph")
         n, m = ds.X.shape[0], res["unique_rows"].size
         if m < n:
@@ -201,17 +206,18 @@ class Run:
         res.update(graph_indptr=G.indptr.astype(np.int64), graph_indices=G.indices.astype(np.int64),
                    graph_data=G.data)
         return res, {"n_input": n, "n_points": m, "n_duplicates": n - m, "n_edges": int(G.nnz // 2),
-                     "k": self.cfg["graph"]["k"], "ambient_dim": int(ds.X.shape[1])}
+                     "k": k, "K": K, "noise_level": noise, "ambient_dim": int(ds.X.shape[1])}
 
     def _run_neighborhoods(self):
-        res = pipeline.step_neighborhoods(self._graph(), self.cfg["neighborhoods"]["K"])
-        return res, {"K": self.cfg["neighborhoods"]["K"]}
+        K = self.cfg["neighborhoods"]["K"] or self.load("graph").attrs["K"]
+        res = pipeline.step_neighborhoods(self._graph(), K)
+        return res, {"K": K}
 
     def _run_local(self):
         index = self.load("neighborhoods")["index"]
-        res = pipeline.step_local(self._points(), index, self._graph(), self.cfg["dim"],
-                                  self.cfg["local"]["correction"], self.cfg["local"]["chunk_size"],
-                                  self.reporter.progress("local"))
+        lcfg = self.cfg["local"]
+        res = pipeline.step_local(self._points(), index, self._graph(), self.cfg["dim"], lcfg["correction"],
+                                  lcfg["chunk_size"], self.reporter.progress("local"), lcfg["smooth"])
         n_degenerate = int(np.sum(res["rank"] < self.cfg["dim"]))
         if n_degenerate:
             self.reporter.log(f"  {n_degenerate} degenerate neighborhoods (rank < dim): they constrain fewer "
@@ -225,6 +231,11 @@ class Run:
         return {"data": Q.data, "indices": Q.indices.astype(np.int64), "indptr": Q.indptr.astype(np.int64),
                 "shape": np.asarray(Q.shape, np.int64)}, {"nnz": int(Q.nnz)}
 
+    def _edges(self):
+        """kNN edges for the final scale, on clean data only (see pipeline.step_solve)."""
+        g = self.load("graph")
+        return None if pipeline.is_noisy(g.attrs["noise_level"]) else (g["knn_indices"], g["knn_distances"])
+
     def _run_solve(self):
         import scipy.sparse as sp
 
@@ -234,10 +245,12 @@ class Run:
         index = self.load("neighborhoods")["index"]
         scfg = self.cfg["solve"]
         res = pipeline.step_solve(Q, index, loc["Y"], loc["basis"], self.cfg["dim"], scfg["rescale"],
-                                  scfg["seed"], scfg["tol"])
+                                  scfg["seed"], scfg["tol"], modes=scfg["modes"],
+                                  edges=self._edges())
         inverse = self.load("graph")["inverse"]
         datasets = {"Z": res["Z"][inverse], "eigenvalues": res["eigenvalues"],
                     "eigenvectors": res["eigenvectors"], "metric": res["metric"],
+                    "metric_spectrum": res["metric_spectrum"],
                     "mds_residual": loc["mds_residual"][inverse],
                     "relative_position_error": res["relative_position_error"][inverse]}
         attrs = {"n_solves": res["n_solves"], "metric_residual": res["metric_residual"]}

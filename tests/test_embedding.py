@@ -22,7 +22,7 @@ def test_clean_swiss_roll_12_12():
     Z = model.fit_transform(X)
     assert affine_error(Z, U) <= 3e-3
     assert rigid_error(Z, U) <= 5e-3
-    assert model.eigenvalues_.shape == (2,)
+    assert model.eigenvalues_.shape[0] >= 2
     assert np.all(model.eigenvalues_ >= -1e-12)
 
 

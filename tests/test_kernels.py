@@ -98,7 +98,8 @@ def test_correction_is_exact_on_flat_patch_for_every_pair(k, K):
     from sakecli.core.kernels import local_squared_distances
 
     G = gr["graph"]
-    sq, _ = local_squared_distances(members, gram, T, G.indptr.astype(np.int64), G.indices.astype(np.int64), True)
+    N = lo.normal_gram(gram, T)
+    sq, _ = local_squared_distances(members, gram, T, G.indptr.astype(np.int64), G.indices.astype(np.int64), True, N)
     P = U[members]
     true = np.sum((P[:, :, None, :] - P[:, None, :, :]) ** 2, axis=-1)
     np.testing.assert_allclose(sq, true, rtol=1e-9, atol=1e-12)

@@ -178,7 +178,7 @@ def _floyd_warshall(gram, adj, dist, pred):
 
 
 @njit(cache=True)
-def _corrected_length(p, q, gram, tangent, pred, path, proj):
+def _corrected_length(p, q, gram, normal_gram, tangent, pred, path, proj):
     """Geodesic-curvature-corrected length of the shortest path p -> q (§2.3).
 
     With u the unit tangent direction of q - p, the path vertices are taken in
@@ -230,20 +230,28 @@ def _corrected_length(p, q, gram, tangent, pred, path, proj):
     for r in range(n_keep - 1):
         a = path[order[r]]
         b = path[order[r + 1]]
-        full2 = max(gram[a, a] + gram[b, b] - 2.0 * gram[a, b], 0.0)
-        tan2 = 0.0
         along = 0.0
         for c in range(d):
-            diff = tangent[b, c] - tangent[a, c]
-            tan2 += diff * diff
-            along += diff * (tangent[q, c] - tangent[p, c])
+            along += (tangent[b, c] - tangent[a, c]) * (tangent[q, c] - tangent[p, c])
         along *= inv
-        total += np.sqrt(max(full2 - tan2 + along * along, 0.0))
+        normal2 = normal_gram[a, a] + normal_gram[b, b] - 2.0 * normal_gram[a, b]
+        total += np.sqrt(max(normal2 + along * along, 0.0))
     return total
 
 
+def local_squared_distances(members, gram, tangent, indptr, indices, correction, normal_gram=None):
+    """Squared geodesic distances between all pairs of every neighborhood.
+
+    See :func:`_local_squared_distances`; ``normal_gram`` defaults to the raw
+    normal part G - T T^T.
+    """
+    if normal_gram is None:
+        normal_gram = gram - tangent @ np.swapaxes(tangent, 1, 2)
+    return _local_squared_distances(members, gram, normal_gram, tangent, indptr, indices, correction)
+
+
 @njit(parallel=True, cache=True)
-def local_squared_distances(members, gram, tangent, indptr, indices, correction):
+def _local_squared_distances(members, gram, normal_gram, tangent, indptr, indices, correction):
     """Squared geodesic distances between all pairs of every neighborhood.
 
     Parameters
@@ -252,6 +260,9 @@ def local_squared_distances(members, gram, tangent, indptr, indices, correction)
         Global indices of each neighborhood P_i (m = K + 1).
     gram : (c, m, m) float64
         Gram blocks of the centred neighborhoods.
+    normal_gram : (c, m, m) float64
+        Gram blocks of the normal parts used by the correction: the raw normal
+        part G - T T^T, or its smoothed version (see local.normal_gram).
     tangent : (c, m, d) float64
         PCA tangent coordinates of each neighborhood.
     indptr, indices : arrays
@@ -285,7 +296,7 @@ def local_squared_distances(members, gram, tangent, indptr, indices, correction)
                     n_disc[i] += 1
                     length2 = max(g[p, p] + g[q, q] - 2.0 * g[p, q], 0.0)
                 elif correction:
-                    length = _corrected_length(p, q, g, tangent[i], pred, path, proj)
+                    length = _corrected_length(p, q, g, normal_gram[i], tangent[i], pred, path, proj)
                     length2 = length * length
                 else:
                     length2 = dist[p, q] * dist[p, q]

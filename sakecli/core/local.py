@@ -83,6 +83,57 @@ def tangent_coordinates(gram, d):
     return top_eigenpairs(gram, d)[1]
 
 
+def quadratic_design(T):
+    """Columns [1, t_a, t_a t_b (a <= b)] of each neighborhood's tangent coordinates.
+
+    Parameters
+    ----------
+    T : (c, m, d)
+
+    Returns
+    -------
+    (c, m, 1 + d + d(d+1)/2)
+    """
+    c, m, d = T.shape
+    iu, ju = np.triu_indices(d)
+    return np.concatenate([np.ones((c, m, 1)), T, T[:, :, iu] * T[:, :, ju]], axis=2)
+
+
+def normal_gram(gram, T, smooth=True):
+    """Gram blocks of the normal parts of the neighborhoods, optionally smoothed.
+
+    The normal part of x_a is its offset from the PCA tangent plane; its Gram
+    block is G - T T^T.  With ``smooth`` the normal offsets are replaced by
+    their least-squares fit by a quadratic function of the tangent coordinates
+    (a height field with constant second fundamental form over the
+    neighborhood): N_hat = H N with H the hat matrix of the quadratic design,
+    so the smoothed Gram is H (G - T T^T) H.  This keeps the curvature that the
+    correction needs and drops the normal noise that would otherwise lengthen
+    every segment (paper §3.2, "Handling large noise": local smoothing).  It
+    needs more members than design columns; otherwise the raw part is used.
+
+    Parameters
+    ----------
+    gram : (c, m, m) centred Gram blocks
+    T : (c, m, d) tangent coordinates
+
+    Returns
+    -------
+    (c, m, m)
+    """
+    N = gram - T @ np.swapaxes(T, 1, 2)
+    c, m, d = T.shape
+    n_cols = 1 + d + d * (d + 1) // 2
+    if not smooth or m < n_cols + 3:
+        return N
+    A = quadratic_design(T)
+    # orthonormal basis of the design's column space: H = W W^T
+    W, s, _ = np.linalg.svd(A, full_matrices=False)
+    W = W * (s > 1e-10 * s[:, :1])[:, None, :]
+    H = W @ np.swapaxes(W, 1, 2)
+    return H @ N @ H
+
+
 def local_mds(sqdist, d):
     """Classical MDS of each neighborhood's squared distances.
 
@@ -131,7 +182,7 @@ def affine_kernel_basis(Y, tol=DEGENERATE_TOL):
     return U, keep.sum(axis=1).astype(np.int64)
 
 
-def local_geometry(gram, members, graph, d, correction=True):
+def local_geometry(gram, members, graph, d, correction=True, smooth=False):
     """Local coordinates and affine-kernel basis of a chunk of neighborhoods.
 
     Parameters
@@ -141,6 +192,7 @@ def local_geometry(gram, members, graph, d, correction=True):
     graph : scipy.sparse.csr_matrix, the proximity graph
     d : int, target dimension
     correction : bool, geodesic curvature correction (§2.3)
+    smooth : bool, smooth the normal offsets used by the correction (:func:`normal_gram`)
 
     Returns
     -------
@@ -153,7 +205,8 @@ def local_geometry(gram, members, graph, d, correction=True):
     """
     T = tangent_coordinates(gram, d)
     sqdist, n_disc = local_squared_distances(
-        members, gram, T, graph.indptr.astype(np.int64), graph.indices.astype(np.int64), bool(correction))
+        members, gram, T, graph.indptr.astype(np.int64), graph.indices.astype(np.int64), bool(correction),
+        normal_gram(gram, T, smooth and correction))
     Y, residual = local_mds(sqdist, d)
     basis, rank = affine_kernel_basis(Y)
     return {"Y": Y, "basis": basis, "rank": rank, "mds_residual": residual, "n_disconnected": n_disc}

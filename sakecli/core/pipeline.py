@@ -21,6 +21,78 @@ GLOBAL_GRAM_MAX_BYTES = 1 << 30
 GLOBAL_GRAM_MIN_DIM = 64
 
 
+#: median normal-energy fraction of the kNN patches above which data counts as noisy
+NOISE_THRESHOLD = 2e-3
+
+
+def noise_level(X, knn_indices, d, chunk=4096):
+    """Median fraction of each kNN patch's variance outside its top-d PCA plane.
+
+    Clean samples of a smooth manifold give (curvature x patch size)^2, about
+    1e-4 to 1e-3 on the Swiss roll; normal noise of sigma = 0.28 gives 4e-2.
+
+    Parameters
+    ----------
+    X : (n, D) points
+    knn_indices : (n, k) nearest neighbours
+    d : int
+
+    Returns
+    -------
+    float
+    """
+    n = X.shape[0]
+    members = np.concatenate([np.arange(n)[:, None], knn_indices], axis=1)
+    global_gram = None
+    if use_global_gram(n, X.shape[1]):
+        Xc = X - X.mean(axis=0)
+        global_gram = Xc @ Xc.T
+    fractions = np.empty(n)
+    with threadpool_limits(1):
+        for start in range(0, n, chunk):
+            G = _local.gram_blocks(X, members[start:start + chunk], global_gram)
+            w = np.linalg.eigvalsh(G)[:, ::-1]
+            fractions[start:start + chunk] = w[:, d:].sum(axis=1) / np.maximum(w.sum(axis=1), 1e-300)
+    return float(np.median(fractions))
+
+
+def default_neighbors(d, noisy):
+    """(k, K) defaults: (max(8, 4d), 2k) on clean data, (max(15, 4d), 5k) on noisy data.
+
+    Measured on the Swiss roll (n = 2000): clean, (8, 16) gave affine_error
+    1.5e-3; with Gaussian normal noise sigma = 0.28, (8, 16) failed (0.23)
+    while (15, 75) gave 6.9e-3 (Isomap 1.9e-2); with sparse noise (15, 75)
+    gave 2.4e-3 (Isomap 1.6e-2).
+    """
+    k = max(15, 4 * d) if noisy else max(8, 4 * d)
+    return k, (5 * k if noisy else 2 * k)
+
+
+def resolve_neighbors(X, d, k=None, K=None, algorithm="auto"):
+    """Resolve unset k / K from the noise level of the (distinct) points X.
+
+    Returns
+    -------
+    k, K : int
+    noise : float, see :func:`noise_level` (also decides how the final scale is fitted)
+    """
+    X = X[_graph.merge_duplicates(X)[0]]
+    probe = k if k is not None else max(8, 4 * d)
+    n = X.shape[0]
+    probe = min(probe, n - 1)
+    ind, _ = _graph.knn(X, probe, algorithm)
+    noise = noise_level(X, ind, d)
+    dk, dK = default_neighbors(d, noise > NOISE_THRESHOLD)
+    k = int(k) if k is not None else min(dk, n - 2)
+    K = int(K) if K is not None else max(k, min(dK if k == dk else dK * k // dk, n - 1))
+    return k, K, noise
+
+
+def is_noisy(noise):
+    """True when :func:`noise_level` says the samples are noisy."""
+    return noise is not None and noise > NOISE_THRESHOLD
+
+
 def step_graph(X, k, algorithm="auto"):
     """Merge duplicate points, build the symmetric kNN graph and check it is connected.
 
@@ -59,7 +131,7 @@ def use_global_gram(n, D):
     return D >= GLOBAL_GRAM_MIN_DIM and n * n * 8 <= GLOBAL_GRAM_MAX_BYTES
 
 
-def step_local(X, index, graph, d, correction=True, chunk_size=4096, progress=None, smooth=True):
+def step_local(X, index, graph, d, correction=True, chunk_size=4096, progress=None, smooth=False):
     """Local MDS coordinates and affine-kernel bases of every neighborhood.
 
     Parameters
@@ -111,19 +183,41 @@ def step_assemble(index, basis):
     return _assemble.assemble_q(*_assemble.regular_layout(index, basis), n)
 
 
-def step_solve(Q, index, Y, basis, d, rescale=True, seed=0, tol=0.0, v0=None):
-    """Lowest eigenvectors of Q, then the metric rescale.
+def default_modes(d):
+    """Eigenvectors searched for the embedding subspace: d + 2 (see :func:`step_solve`)."""
+    return d + 2
+
+
+def step_solve(Q, index, Y, basis, d, rescale=True, seed=0, tol=0.0, v0=None, modes=None, edges=None):
+    """Lowest eigenvectors of Q, the choice of the embedding subspace, the metric rescale.
+
+    The paper takes eigenvectors 2..d+1.  On long, thin or coarsely sampled
+    manifolds the errors of the local unfoldings bend those modes (or let a
+    non-affine "harmonic" undercut a true coordinate), so ``modes`` > d lowest
+    eigenvectors are computed and the d-dimensional map of them whose metric
+    best matches the local lengths is kept (:func:`solve.select_embedding`).
+    Measured on the clean Swiss roll, n = 2000, affine_error for d / d+1 / d+2
+    / d+6 modes: (10,10) 1.7e-3 / 1.2e-3 / 5.2e-4 / 1.5e-2; (8,24) 8.0e-3 /
+    6.4e-3 / 1.2e-3 / 1.8e-2; (10,30) 7.0e-3 / 4.5e-3 / 3.1e-3 / 3.3e-2.  Too
+    many modes overfit the local errors, hence the default d + 2.
+    ``edges`` = (knn_indices, knn_distances) sets the final scale on the
+    graph edges (:func:`solve.fit_metric_edges`); give it for clean data only:
+    normal noise lengthens every chord (Gaussian-noise roll: rigid_error
+    1.2e-2 from the local pairs, 4.1e-2 from the edges).
 
     Returns
     -------
-    dict with Z (m, d), eigenvalues (d,), eigenvectors (m, d), metric (d, d),
-    metric_residual, relative_position_error (m,), n_solves
+    dict with Z (m, d), eigenvalues (modes,), eigenvectors (m, modes), metric
+    (modes, modes), metric_spectrum (modes,), metric_residual,
+    relative_position_error (m,), n_solves
     """
-    values, vectors, info = _solve.lowest_eigenvectors(Q, d, seed=seed, tol=tol, v0=v0)
+    modes = default_modes(d) if modes is None else int(modes)
+    modes = max(d, min(modes, Q.shape[0] - 2))
+    values, vectors, info = _solve.lowest_eigenvectors(Q, modes, seed=seed, tol=tol, v0=v0)
     # unit-norm eigenvectors have entries ~ 1/sqrt(n): scale before the metric fit
     V = vectors * np.sqrt(vectors.shape[0])
-    M, residual = _solve.fit_metric(V, index, Y)
-    Z = _solve.metric_map(V, M, d) if rescale else _solve.principal_axes(V)
-    return {"Z": Z, "eigenvalues": values, "eigenvectors": vectors, "metric": M, "metric_residual": residual,
+    Z, M, residual = _solve.select_embedding(V, index, Y, d, rescale, edges)
+    return {"Z": Z, "eigenvalues": values, "eigenvectors": vectors, "metric": M,
+            "metric_spectrum": np.linalg.eigvalsh(M)[::-1], "metric_residual": residual,
             "relative_position_error": _solve.relative_position_error(Z, index, basis),
             "n_solves": info["n_solves"]}

@@ -98,6 +98,28 @@ def _pair_features(dZ):
     return dZ[..., iu] * dZ[..., ju] * scale
 
 
+def _accumulate(AtA, Atb, dZ, len2):
+    """Add the relative least-squares rows (phi(dz) / |dy|^2 . vech(M) = 1) of some pairs."""
+    ok = len2 > 0
+    A = _pair_features(dZ[ok]) / len2[ok][:, None]
+    AtA += A.T @ A
+    Atb += A.sum(axis=0)
+    return int(ok.sum())
+
+
+def _solve_psd(AtA, Atb, count, m):
+    """vech solution -> symmetric PSD M (negative eigenvalues clipped) and the RMS relative misfit."""
+    vech = np.linalg.lstsq(AtA, Atb, rcond=None)[0]
+    M = np.zeros((m, m))
+    iu, ju = np.triu_indices(m)
+    M[iu, ju] = vech
+    M[ju, iu] = vech
+    w, V = np.linalg.eigh(M)
+    M = (V * np.maximum(w, 0.0)) @ V.T
+    sq = vech @ AtA @ vech - 2 * vech @ Atb + count
+    return M, float(np.sqrt(max(sq, 0.0) / max(count, 1)))
+
+
 def fit_metric(Z, index, Y, chunk=65536):
     """Least-squares metric M (m x m, symmetric PSD) with dz^T M dz ~ |dy|^2.
 
@@ -119,28 +141,41 @@ def fit_metric(Z, index, Y, chunk=65536):
     """
     n, m = Z.shape
     p = m * (m + 1) // 2
-    AtA = np.zeros((p, p))
-    Atb = np.zeros(p)
-    btb = 0.0
+    AtA, Atb, count = np.zeros((p, p)), np.zeros(p), 0
     for start in range(0, n, chunk):
-        stop = min(n, start + chunk)
-        idx = index[start:stop]
-        dZ = Z[idx[:, 1:]] - Z[idx[:, :1]]
-        dy2 = np.sum((Y[start:stop, 1:] - Y[start:stop, :1]) ** 2, axis=-1)
-        ok = dy2 > 0
-        A = _pair_features(dZ[ok]) / dy2[ok][:, None]
-        AtA += A.T @ A
-        Atb += A.sum(axis=0)
-        btb += ok.sum()
-    vech = np.linalg.lstsq(AtA, Atb, rcond=None)[0]
-    M = np.zeros((m, m))
-    iu, ju = np.triu_indices(m)
-    M[iu, ju] = vech
-    M[ju, iu] = vech
-    w, V = np.linalg.eigh(M)
-    M = (V * np.maximum(w, 0.0)) @ V.T
-    sq = vech @ AtA @ vech - 2 * vech @ Atb + btb
-    return M, float(np.sqrt(max(sq, 0.0) / max(btb, 1)))
+        idx = index[start:start + chunk]
+        dy2 = np.sum((Y[start:start + chunk, 1:] - Y[start:start + chunk, :1]) ** 2, axis=-1)
+        count += _accumulate(AtA, Atb, Z[idx[:, 1:]] - Z[idx[:, :1]], dy2)
+    return _solve_psd(AtA, Atb, count, m)
+
+
+def fit_metric_edges(Z, knn_indices, knn_distances, chunk=65536):
+    """Least-squares metric M (m x m) with dz^T M dz ~ |x_j - x_i|^2 over the kNN edges.
+
+    Graph edges are the shortest, most reliable lengths of the data (a chord
+    differs from the geodesic by a factor 1 + kappa^2 l^2 / 24), so the final
+    scale is fitted on them: on the clean Swiss roll (n = 2000) this brought
+    rigid_error from 1.8e-3 to 6.7e-4 at (10,10) (affine_error 5.2e-4) and from
+    2.2e-3 to 1.1e-3 at (12,12) (affine_error 9.1e-4), where the local-MDS
+    lengths, shrunk by curvature, gave more.
+
+    Parameters
+    ----------
+    Z : (n, m) embedding coordinates
+    knn_indices, knn_distances : (n, k)
+
+    Returns
+    -------
+    M : (m, m), residual : float
+    """
+    n, m = Z.shape
+    p = m * (m + 1) // 2
+    AtA, Atb, count = np.zeros((p, p)), np.zeros(p), 0
+    for start in range(0, n, chunk):
+        idx = knn_indices[start:start + chunk]
+        rows = np.arange(start, start + idx.shape[0])[:, None]
+        count += _accumulate(AtA, Atb, Z[idx] - Z[rows], knn_distances[start:start + chunk] ** 2)
+    return _solve_psd(AtA, Atb, count, m)
 
 
 def metric_map(Z, M, d):
@@ -158,6 +193,36 @@ def metric_map(Z, M, d):
     w, V = w[::-1][:d], V[:, ::-1][:, :d]
     W = (Z - Z.mean(axis=0)) @ (V * np.sqrt(np.maximum(w, 0.0)))
     return principal_axes(W)
+
+
+def select_embedding(V, index, Y, d, rescale=True, edges=None):
+    """The d-dimensional map of the modes V whose metric best matches the local lengths.
+
+    Fits an m x m PSD metric M over all m columns of V (:func:`fit_metric`) and
+    keeps its top d directions.  With ``rescale`` the output has true lengths:
+    a d x d metric refitted on the chosen subspace, over the kNN ``edges``
+    (``(knn_indices, knn_distances)``, :func:`fit_metric_edges`) when given,
+    else over the local pairs; without, the same subspace with unit-variance
+    orthogonal coordinates.
+
+    Parameters
+    ----------
+    V : (n, m) modes (scaled eigenvectors)
+    index : (n, K+1) neighborhoods
+    Y : (n, K+1, d) local coordinates
+    d : int
+
+    Returns
+    -------
+    Z : (n, d), M : (m, m) the selection metric, residual : float its RMS relative misfit
+    """
+    M, residual = fit_metric(V, index, Y)
+    _, vecs = np.linalg.eigh(M)
+    W = principal_axes(V @ vecs[:, ::-1][:, :d])
+    if not rescale:
+        return W / np.sqrt(np.mean(W * W, axis=0)), M, residual
+    M2, _ = fit_metric_edges(W, *edges) if edges is not None else fit_metric(W, index, Y)
+    return metric_map(W, M2, d), M, residual
 
 
 def principal_axes(W):
