@@ -113,5 +113,37 @@ def inspect(file):
     click.echo(describe(file))
 
 
+@main.command()
+@config_options
+@click.option("--data", "data_path", required=True, type=click.Path(dir_okay=False),
+              help="New points (.npy, .csv, .h5 with X and optional truth U, .mat) with the training data's D.")
+@click.option("-o", "--output", "out_path", required=True, type=click.Path(dir_okay=False),
+              help="HDF5 file to write (Z, neighbors, weights, mds_residual, snapped).")
+@handle_errors
+def transform(config, quiet, overrides, data_path, out_path):
+    """Place new points into the fitted embedding of CONFIG without refitting."""
+    from .transform_stage import transform_file
+
+    cfg = load_config(config, overrides)
+    path, datasets, attrs = transform_file(cfg, data_path, out_path, Reporter(quiet))
+    Z = datasets["Z"]
+    click.echo(f"transform      {path}  Z {Z.shape[0]} x {Z.shape[1]}  ({attrs['n_snapped']} equal to training "
+               f"points)")
+    if "affine_error_training_frame" in attrs:
+        click.echo(f"affine_error   {attrs['affine_error_training_frame']:.3e}  (in the training points' frame)")
+
+
+@main.command()
+@config_options
+@click.option("--max-dim", type=int, default=None, help="Largest dimension considered (default min(D, 6)).")
+@handle_errors
+def dimension(config, quiet, overrides, max_dim):
+    """Estimate the intrinsic dimension of CONFIG's data, with the evidence."""
+    from .transform_stage import describe_dimension, dimension_of
+
+    cfg = load_config(config, overrides)
+    click.echo("\n".join(describe_dimension(dimension_of(cfg, max_dim))))
+
+
 if __name__ == "__main__":  # pragma: no cover
     main()
