@@ -124,7 +124,7 @@ def describe_dimension(res):
         for d, w in zip(res["q_candidates"], res["q_eigenvalues"]):
             lines.append(f"  eigenvalues of Q_{d} / mean diag   " + " ".join(f"{v:.2e}" for v in w))
     else:
-        lines.append("q test         -  (no candidate below the ambient dimension, or a disconnected graph)")
+        lines.append(f"q test         -  ({res['q_note']})")
     lines.append(f"dimension      {res['estimate']}")
     return lines
 

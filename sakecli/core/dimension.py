@@ -213,7 +213,7 @@ def estimate_dimension(X, k=8, K=16, max_dim=None, k_range=MLE_RANGE, n_pca=None
         pca : int, pca_spectrum : array (mean normalised local spectrum), pca_cumulative : array
         q : int or None, q_candidates : array, q_errors : array (median relative
         position error per candidate), q_eigenvalues : list of arrays (lowest
-        eigenvalues of Q_d / mean(diag Q_d))
+        eigenvalues of Q_d / mean(diag Q_d)), q_note : str (why the Q test was skipped)
     """
     from . import graph as _graph
     from . import neighborhoods as _neighborhoods
@@ -232,17 +232,20 @@ def estimate_dimension(X, k=8, K=16, max_dim=None, k_range=MLE_RANGE, n_pca=None
     pca, pca_cumulative = pca_dimension(spectrum, max_dim)
     candidates = np.arange(1, min(max_dim, D - 1, K - 1) + 1) if use_q else np.arange(0)
     q, q_errors, q_values = None, np.zeros(0), []
+    q_note = "" if candidates.size else "no candidate d below the ambient dimension and K"
     if candidates.size:
         G = _graph.symmetric_graph(*_graph.knn(Xu, k))
         count, _, sizes = _graph.components(G)
-        if count == 1:
+        if count > 1:
+            q_note = f"skipped: the proximity graph (k = {k}) is disconnected ({_graph.describe_components(sizes)})"
+        else:
             index, _ = _neighborhoods.geodesic_neighborhoods(G, K)
             q_errors, q_values = q_evidence(Xu, G, index, candidates, correction)
             q = q_dimension(q_errors, candidates)
             if q > max_dim:
                 q = max_dim
-        else:
+        if q is None:
             candidates = np.arange(0)
     return {"estimate": vote(mle, pca, q), "mle": mle, "mle_per_k": per_k, "mle_local": local,
             "pca": pca, "pca_spectrum": spectrum, "pca_cumulative": pca_cumulative, "q": q,
-            "q_candidates": candidates, "q_errors": q_errors, "q_eigenvalues": q_values}
+            "q_candidates": candidates, "q_errors": q_errors, "q_note": q_note, "q_eigenvalues": q_values}
