@@ -1,0 +1,877 @@
+"""Spectral as-rigid-as-possible deformation of meshes and point sets (paper §4).
+
+The deformed positions are the lowest eigenvectors of a quadratic form Q
+(Eq. 2) made of multi-Laplacians: one per point (its K nearest neighbours or
+its mesh rings, built from the rest positions), one extra per handle (built
+from the *target* positions of the other handles), and one per inside pole (a
+few skeletal points tied to their medial-ball contacts).  The eigenvectors
+[1, q2, q3, q4] are mapped onto the handle targets by a least-squares 3 x 4
+affine fit.  An optional local/global refinement (beyond the paper) then
+makes the result as rigid as ARAP, starting from the spectral solution.
+
+Everything here is pure: arrays in, arrays out.  Coordinates are scaled so
+that the bounding-box diagonal is 1 before anything is built, so tolerances
+and reported errors are relative to the diagonal.
+"""
+
+import time
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.spatial import Delaunay, cKDTree
+
+from ..errors import DataError, SolverError
+from .local import DEGENERATE_TOL
+from .solve import SHIFT, fix_signs, superlu_factor
+
+#: default number of nearest neighbours of each point (paper §2.2: k = 4d, K in [k, 8k])
+DEFAULT_K = 12
+#: each handle's H_h uses all other handles up to this many handles ...
+MAX_ALL_HANDLES = 64
+#: ... then this many nearest handles plus this many far ones drawn from a spread pool of anchors
+HANDLE_NEAR = 8
+HANDLE_FAR = 8
+HANDLE_ANCHORS = 64
+#: handle points below which the affine fit is undetermined
+MIN_HANDLES = 4
+
+
+# ---------------------------------------------------------------------------
+# small helpers
+# ---------------------------------------------------------------------------
+
+
+def normalize(X):
+    """Centre of the bounding box and its diagonal: X_n = (X - centre) / diag.
+
+    Returns
+    -------
+    centre : (3,), diag : float
+    """
+    lo, hi = X.min(axis=0), X.max(axis=0)
+    diag = float(np.linalg.norm(hi - lo))
+    return (lo + hi) / 2.0, (diag if diag > 0 else 1.0)
+
+
+def ragged(lists):
+    """(nb_ptr, nb_idx) of a list of index arrays."""
+    sizes = np.fromiter((len(a) for a in lists), np.int64, len(lists))
+    nb_ptr = np.zeros(len(lists) + 1, np.int64)
+    np.cumsum(sizes, out=nb_ptr[1:])
+    nb_idx = np.concatenate([np.asarray(a, np.int64) for a in lists]) if lists else np.zeros(0, np.int64)
+    return nb_ptr, nb_idx
+
+
+def farthest_point_sample(P, m, start=0):
+    """Indices of m points of P (c, 3) spread by farthest-point sampling from ``start``."""
+    c = P.shape[0]
+    if m >= c:
+        return np.arange(c)
+    chosen = np.empty(m, np.int64)
+    chosen[0] = start
+    dist = np.sum((P - P[start]) ** 2, axis=1)
+    for t in range(1, m):
+        chosen[t] = int(np.argmax(dist))
+        dist = np.minimum(dist, np.sum((P - P[chosen[t]]) ** 2, axis=1))
+    return chosen
+
+
+def mesh_edges(faces):
+    """Unique undirected edges (e, 2) of a triangle mesh, smaller index first."""
+    E = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    E.sort(axis=1)
+    return np.unique(E, axis=0)
+
+
+def vertex_normals(X, faces):
+    """Area-weighted outward vertex normals (n, 3), unit length (zero where isolated)."""
+    a, b, c = X[faces[:, 0]], X[faces[:, 1]], X[faces[:, 2]]
+    fn = np.cross(b - a, c - a)
+    N = np.zeros_like(X)
+    for k in range(3):
+        np.add.at(N, faces[:, k], fn)
+    norm = np.linalg.norm(N, axis=1, keepdims=True)
+    return N / np.maximum(norm, 1e-300)
+
+
+def rotation_matrix(axis, angle_deg):
+    """3 x 3 rotation by ``angle_deg`` degrees about ``axis`` (right-hand rule)."""
+    axis = np.asarray(axis, float)
+    axis = axis / np.linalg.norm(axis)
+    t = np.deg2rad(angle_deg)
+    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    return np.eye(3) + np.sin(t) * K + (1 - np.cos(t)) * K @ K
+
+
+def rigid_motion(X, axis=(0, 0, 1), angle=0.0, center=(0, 0, 0), translate=(0, 0, 0)):
+    """Rotate X (c, 3) by ``angle`` degrees about ``axis`` through ``center``, then translate."""
+    R = rotation_matrix(axis, angle)
+    c = np.asarray(center, float)
+    return (X - c) @ R.T + c + np.asarray(translate, float)
+
+
+# ---------------------------------------------------------------------------
+# neighborhoods (§4.2)
+# ---------------------------------------------------------------------------
+
+
+def knn_neighborhoods(X, K):
+    """The K nearest points of every point, centre first.
+
+    Parameters
+    ----------
+    X : (n, 3)
+    K : int
+
+    Returns
+    -------
+    nb_ptr : (n+1,), nb_idx : (n (K+1),) int64
+    """
+    n = X.shape[0]
+    _, ind = cKDTree(X).query(X, k=K + 1, workers=-1)
+    ind = np.asarray(ind, np.int64)
+    # a duplicate point may come back before the centre itself: put the centre first
+    own = np.arange(n)
+    bad = ind[:, 0] != own
+    if np.any(bad):
+        for i in np.flatnonzero(bad):
+            row = [j for j in ind[i] if j != i][:K]
+            ind[i] = [i] + row
+    return np.arange(0, n * (K + 1) + 1, K + 1, dtype=np.int64), ind.ravel()
+
+
+def ring_neighborhoods(n, faces, rings):
+    """Vertices within ``rings`` mesh rings of each vertex, centre first.
+
+    Returns
+    -------
+    nb_ptr : (n+1,), nb_idx : int64
+    """
+    E = mesh_edges(faces)
+    A = sp.csr_matrix((np.ones(2 * len(E)), (np.r_[E[:, 0], E[:, 1]], np.r_[E[:, 1], E[:, 0]])), shape=(n, n))
+    A = (A + sp.identity(n, format="csr")).astype(bool).astype(np.float64)
+    R = A.copy()
+    for _ in range(rings - 1):
+        R = (R @ A).astype(bool).astype(np.float64)
+    R = sp.csr_matrix(R)
+    R.setdiag(0)
+    R.eliminate_zeros()
+    R.sort_indices()
+    sizes = np.diff(R.indptr) + 1
+    nb_ptr = np.zeros(n + 1, np.int64)
+    np.cumsum(sizes, out=nb_ptr[1:])
+    nb_idx = np.empty(nb_ptr[-1], np.int64)
+    nb_idx[nb_ptr[:-1]] = np.arange(n)
+    mask = np.ones(nb_ptr[-1], bool)
+    mask[nb_ptr[:-1]] = False
+    nb_idx[mask] = R.indices
+    return nb_ptr, nb_idx
+
+
+def multi_laplacian_rows(P, nb_ptr, nb_idx, weight=1.0, max_rank=3):
+    """The stacked multi-Laplacians sqrt(w_i) L_i S_i of ragged neighborhoods, as one sparse matrix.
+
+    L_i (paper §2.4) has one row [sum_j w_j, -w^T] per vector w of the kernel
+    of the edge matrix E_i = [p_j - p_i] (K_i x 3): the last K_i - r left
+    singular vectors, r the numerical rank of E_i (at most ``max_rank``; fewer
+    kept directions give more, weaker constraints, §4.3).  Then
+    sum_i w_i S_i^T L_i^T L_i S_i = C^T C, the form that
+    :func:`sakecli.core.assemble.assemble_q` builds row by row; here one
+    sparse product makes it, which was measured 2-3x faster for these small
+    neighborhoods.  Neighborhoods are grouped by (size, rank) for batched SVDs.
+
+    Parameters
+    ----------
+    P : (N, 3) positions
+    nb_ptr, nb_idx : ragged neighborhoods, centre first
+    weight : float or (c,) weights w_i
+    max_rank : int or (c,) int
+
+    Returns
+    -------
+    C : (rows, N) CSR, rank : (c,) rank used per neighborhood
+    """
+    c = nb_ptr.size - 1
+    sizes = np.diff(nb_ptr)
+    weight = np.broadcast_to(np.asarray(weight, np.float64), (c,))
+    max_rank = np.broadcast_to(np.asarray(max_rank, np.int64), (c,))
+    rank = np.zeros(c, np.int64)
+    blocks = []
+    for m in np.unique(sizes):
+        sel = np.flatnonzero(sizes == m)
+        if m < 2:
+            continue
+        members = nb_idx[nb_ptr[sel][:, None] + np.arange(m)[None, :]]
+        E = P[members[:, 1:]] - P[members[:, :1]]
+        U, s, _ = np.linalg.svd(E, full_matrices=True)
+        r = np.sum(s > DEGENERATE_TOL * np.maximum(s[:, :1], 1e-300), axis=1)
+        r = np.minimum(r, max_rank[sel])
+        rank[sel] = r
+        for rr in np.unique(r):
+            sub = r == rr
+            W = U[sub][:, :, rr:]
+            if W.shape[2] == 0:
+                continue
+            L = np.concatenate([W.sum(axis=1)[:, :, None], -np.swapaxes(W, 1, 2)], axis=2)
+            L *= np.sqrt(weight[sel][sub])[:, None, None]
+            nrow = L.shape[0] * L.shape[1]
+            cols = np.broadcast_to(members[sub][:, None, :], L.shape)
+            blocks.append((L.reshape(nrow, m), cols.reshape(nrow, m)))
+    if not blocks:
+        return sp.csr_matrix((0, P.shape[0])), rank
+    data = np.concatenate([bl[0].ravel() for bl in blocks])
+    indices = np.concatenate([bl[1].ravel() for bl in blocks])
+    row_len = np.concatenate([np.full(bl[0].shape[0], bl[0].shape[1], np.int64) for bl in blocks])
+    indptr = np.zeros(row_len.size + 1, np.int64)
+    np.cumsum(row_len, out=indptr[1:])
+    C = sp.csr_matrix((data, indices.astype(np.int32), indptr.astype(np.int32)), shape=(row_len.size, P.shape[0]))
+    return C, rank
+
+
+def handle_neighborhoods(rest, max_all=None, near=None, far=None, anchors=None, seed=0):
+    """Virtual neighborhoods N(h) of the handles (handle-local indices, centre first).
+
+    All other handles while there are at most ``max_all`` of them.  Beyond,
+    each handle gets its ``near`` nearest handles plus ``far`` handles drawn
+    (seeded) from a spread pool of ``anchors`` handles (farthest-point
+    sample): "the K nearest handles" alone leaves clusters of handles that
+    each move rigidly untied to each other, and the shape collapses; drawing
+    the far ones per handle keeps every anchor in few neighborhoods, so the
+    rows of Q stay short.
+
+    Parameters
+    ----------
+    rest : (h, 3) rest positions of the handles
+
+    Returns
+    -------
+    list of h int64 arrays
+    """
+    max_all = MAX_ALL_HANDLES if max_all is None else max_all
+    near = HANDLE_NEAR if near is None else near
+    far = HANDLE_FAR if far is None else far
+    anchors = HANDLE_ANCHORS if anchors is None else anchors
+    h = rest.shape[0]
+    if h <= max_all:
+        everyone = np.arange(h)
+        return [np.r_[i, np.delete(everyone, i)] for i in range(h)]
+    start = int(np.argmax(np.linalg.norm(rest - rest.mean(axis=0), axis=1)))
+    pool = farthest_point_sample(rest, min(anchors, h), start=start)
+    rng = np.random.default_rng(seed)
+    draw = np.argsort(rng.random((h, pool.size)), axis=1)[:, :min(far, pool.size)]
+    _, ind = cKDTree(rest).query(rest, k=min(near + 1, h))
+    rows = np.concatenate([ind, pool[draw]], axis=1)
+    out = []
+    for i in range(h):
+        others = np.unique(rows[i])
+        out.append(np.r_[i, others[others != i]])
+    return out
+
+
+# ---------------------------------------------------------------------------
+# inside poles (§4.2, [AB99])
+# ---------------------------------------------------------------------------
+
+
+def winding_numbers(points, X, faces, chunk=2048):
+    """Generalized winding number of each point (c, 3) with respect to a triangle mesh."""
+    out = np.zeros(points.shape[0])
+    A, B, C = X[faces[:, 0]], X[faces[:, 1]], X[faces[:, 2]]
+    for s in range(0, points.shape[0], max(1, chunk * 64 // max(len(faces) // 1024, 1))):
+        p = points[s:s + chunk][:, None, :]
+        a, b, c = A[None] - p, B[None] - p, C[None] - p
+        la, lb, lc = (np.linalg.norm(v, axis=2) for v in (a, b, c))
+        num = np.einsum("pfk,pfk->pf", a, np.cross(b, c))
+        den = (la * lb * lc + np.einsum("pfk,pfk->pf", a, b) * lc + np.einsum("pfk,pfk->pf", a, c) * lb
+               + np.einsum("pfk,pfk->pf", b, c) * la)
+        out[s:s + chunk] = np.sum(2 * np.arctan2(num, den), axis=1) / (4 * np.pi)
+    return out
+
+
+def circumcenters(P, tets):
+    """Circumcentres (T, 3) and radii (T,) of tetrahedra; NaN where flat."""
+    a = P[tets[:, 0]]
+    M = P[tets[:, 1:]] - a[:, None, :]
+    rhs = 0.5 * np.sum(M * M, axis=2)
+    det = np.linalg.det(M)
+    scale = np.prod(np.linalg.norm(M, axis=2), axis=1)
+    ok = np.abs(det) > 1e-10 * np.maximum(scale, 1e-300)
+    c = np.full((len(tets), 3), np.nan)
+    c[ok] = np.linalg.solve(M[ok], rhs[ok][:, :, None])[:, :, 0]
+    return a + c, np.linalg.norm(c, axis=1)
+
+
+def inside_poles(X, normals, count, faces=None, seed=0, min_angle=100.0, min_radius=2.0, contact_tol=0.1,
+                 max_contacts=40, dominance=1.5):
+    """A spread subset of the inside Voronoi poles of the samples, with their medial-ball contacts.
+
+    The inside pole of a sample is the farthest vertex of its Voronoi cell on
+    the inner side of its normal [AB99].  Voronoi vertices are the Delaunay
+    circumcentres.  Poles are kept when their medial ball is large against
+    the local spacing (``min_radius`` x mean neighbour distance), when its
+    Delaunay contacts subtend a wide angle (``min_angle`` degrees: a ball
+    touching the surface on opposite sides, not a sliver near it), and when
+    they are inside (winding number > 1/2 when faces are given, otherwise on
+    the inner side of every contact's normal); a pole inside the ball of one
+    ``dominance`` times larger is a minor branch (near a sharp edge) and is
+    dropped; then ``count`` of them are picked by farthest-point sampling.
+
+    Parameters
+    ----------
+    X : (n, 3) samples (normalized coordinates), normals : (n, 3) outward unit normals
+    count : int, number of poles wanted
+    faces : (f, 3) optional, for the inside test
+
+    Returns
+    -------
+    poles : (m, 3), radii : (m,), contacts : list of m int64 arrays of sample indices (m <= count)
+    """
+    n = X.shape[0]
+    rng = np.random.default_rng(seed)
+    spacing = cKDTree(X).query(X, k=min(7, n))[0][:, 1:].mean(axis=1)
+    # a tiny jitter breaks the cospherical degeneracies of regular samplings (a cylinder's rings)
+    Xj = X + rng.standard_normal(X.shape) * 1e-7
+    tets = Delaunay(Xj).simplices.astype(np.int64)
+    cen, rad = circumcenters(Xj, tets)
+    good = np.isfinite(rad)
+    tets, cen, rad = tets[good], cen[good], rad[good]
+    # angle subtended by the contacts: the largest pairwise angle between rays from the centre
+    rays = X[tets] - cen[:, None, :]
+    rays /= np.maximum(np.linalg.norm(rays, axis=2, keepdims=True), 1e-300)
+    cosines = np.einsum("tak,tbk->tab", rays, rays)
+    wide = cosines.min(axis=(1, 2)) <= np.cos(np.deg2rad(min_angle))
+    # inner side of the normals of all four contacts
+    side = np.einsum("tak,tak->ta", -rays, normals[tets])
+    inner = np.all(side < 0, axis=1)
+    big = rad >= min_radius * spacing[tets].mean(axis=1)
+    cand = np.flatnonzero(wide & inner & big)
+    if cand.size == 0:
+        return np.zeros((0, 3)), np.zeros(0), []
+    # the pole of each sample = its farthest candidate vertex; keep the distinct ones
+    owner = tets[cand].ravel()
+    tet_of = np.repeat(cand, 4)
+    order = np.lexsort((-rad[tet_of], owner))
+    first = np.r_[True, owner[order][1:] != owner[order][:-1]]
+    pole_tets = np.unique(tet_of[order][first])
+    P, R = cen[pole_tets], rad[pole_tets]
+    # inside test on a spread pre-selection (winding numbers cost c x faces)
+    pre = farthest_point_sample(P, min(len(P), 8 * count), start=int(np.argmax(R)))
+    P, R, T = P[pre], R[pre], tets[pole_tets[pre]]
+    # drop minor branches: a pole inside the ball of a much larger one (near a sharp edge or corner)
+    inner = np.linalg.norm(P[:, None, :] - P[None, :, :], axis=2) < R[None, :]
+    minor = np.any(inner & (R[None, :] >= dominance * R[:, None]), axis=1)
+    P, R, T = P[~minor], R[~minor], T[~minor]
+    if faces is not None:
+        inside = winding_numbers(P, X, faces) > 0.5
+        P, R, T = P[inside], R[inside], T[inside]
+    if len(P) == 0:
+        return np.zeros((0, 3)), np.zeros(0), []
+    pick = farthest_point_sample(P, min(count, len(P)), start=int(np.argmax(R)))
+    P, R, T = P[pick], R[pick], T[pick]
+    tree = cKDTree(X)
+    contacts = []
+    for c, r, t in zip(P, R, T):
+        ball = np.asarray(tree.query_ball_point(c, r * (1 + contact_tol)), np.int64)
+        ball = np.unique(np.r_[t, ball])
+        if ball.size > max_contacts:
+            ball = ball[farthest_point_sample(X[ball], max_contacts)]
+        contacts.append(ball)
+    return P, R, contacts
+
+
+def pole_neighborhoods(poles, radii, contacts, n, skeletal=4, overlap=1.5):
+    """Neighborhoods of the poles: skeletal neighbours (overlapping medial balls) and contacts.
+
+    Pole p has global index n + p.  Its skeletal neighbours are its
+    ``skeletal`` nearest poles whose balls overlap (distance <= ``overlap`` x
+    the sum of the radii), so that poles of two nearby thin parts (two legs)
+    are not tied together.
+
+    Returns
+    -------
+    list of int64 arrays, centre first
+    """
+    m = poles.shape[0]
+    out = []
+    link = m > 1 and skeletal > 0
+    if link:
+        dist, ind = cKDTree(poles).query(poles, k=min(skeletal + 1, m))
+        dist, ind = dist.reshape(m, -1), ind.reshape(m, -1)
+    for p in range(m):
+        nb = []
+        if link:
+            for dd, q in zip(dist[p][1:], ind[p][1:]):
+                if dd <= overlap * (radii[p] + radii[q]):
+                    nb.append(n + q)
+        out.append(np.r_[n + p, np.asarray(nb, np.int64), contacts[p]].astype(np.int64))
+    return out
+
+
+# ---------------------------------------------------------------------------
+# the quadratic form of Eq. (2), the eigenvectors, the affine fit
+# ---------------------------------------------------------------------------
+
+
+def deformation_q(P, surface, handles, targets, poles=None, w_H=5.0, w_c=1.0, w_v=1.0):
+    """Q of Eq. (2).
+
+    Parameters
+    ----------
+    P : (n + m, 3) rest positions of the samples, then of the m inside poles
+    surface : (nb_ptr, nb_idx) neighborhoods of the n samples (centre first, in sample order)
+    handles : (h,) int64 handle indices (samples)
+    targets : (h, 3) their target positions
+    poles : list of m pole neighborhoods (global indices), optional
+    w_H, w_c, w_v : weights of Eq. (2)
+
+    Returns
+    -------
+    Q : (n + m, n + m) CSR, info : dict (sizes, ranks)
+    """
+    nb_ptr, nb_idx = surface
+    n = nb_ptr.size - 1
+    h = handles.size
+    w = np.ones(n)
+    w[handles] = w_H
+    C_s, s_rank = multi_laplacian_rows(P, nb_ptr, nb_idx, w)
+    # handle multi-Laplacians H_h from the target positions of the other handles
+    h_ptr, h_local = ragged(handle_neighborhoods(P[handles]))
+    # with <= 4 handles E_h has a trivial kernel: keep fewer directions (§4.3)
+    h_rank = np.minimum(3, np.maximum(np.diff(h_ptr) - 2, 0))
+    C_h, _ = multi_laplacian_rows(targets, h_ptr, h_local, w_c, h_rank)
+    # the handle rows act on the handles' columns of Q
+    C_h = sp.csr_matrix((C_h.data, handles[C_h.indices].astype(np.int32), C_h.indptr), shape=(C_h.shape[0], P.shape[0]))
+    parts = [C_s, C_h]
+    m = 0
+    if poles:
+        p_ptr, p_idx = ragged(poles)
+        C_p, _ = multi_laplacian_rows(P, p_ptr, p_idx, w_v)
+        parts.append(C_p)
+        m = len(poles)
+    C = sp.vstack(parts, format="csr")
+    Q = (C.T @ C).tocsr()
+    Q.sum_duplicates()
+    Q.sort_indices()
+    info = {"n_handles": h, "handle_neighborhood_size": int(np.diff(h_ptr).max()), "n_poles": m,
+            "n_degenerate": int(np.sum(s_rank < 3)), "nnz": int(Q.nnz)}
+    return Q, info
+
+
+def lowest_block(Q, m, start, seed=0, tol=1e-10, maxiter=100, factor=None, extra=1):
+    """The m lowest non-constant eigenpairs of SPSD Q by block shift-invert iteration.
+
+    Subspace iteration on (Q - sigma I)^-1 with Rayleigh-Ritz, the constant
+    deflated, started from ``start`` (the undeformed positions are a good
+    guess, §4.3) plus ``extra`` random vectors.  Unlike single-vector Lanczos
+    it finds repeated eigenvalues (a deformation that leaves the handles
+    where they are has a 3-fold zero eigenvalue besides the constant).
+
+    Parameters
+    ----------
+    Q : (N, N) sparse SPSD
+    m : int
+    start : (N, s) start block
+    tol : float, largest residual ||Q v - lambda v|| / mean(diag Q) of the wanted pairs
+    factor : a factorization of Q - sigma I with ``.solve`` (made here if None)
+
+    Returns
+    -------
+    values : (m,), vectors : (N, m) orthonormal, info : dict (sigma, iterations, n_solves, residual)
+    """
+    import scipy.linalg as sla
+
+    N = Q.shape[0]
+    scale = float(np.mean(Q.diagonal()))
+    scale = scale if scale > 0 else 1.0
+    sigma = SHIFT * scale
+    lu = factor if factor is not None else superlu_factor(Q - sigma * sp.identity(N, format="csr"))
+    rng = np.random.default_rng(seed)
+    V = np.column_stack([np.asarray(start, float).reshape(N, -1), rng.standard_normal((N, extra))])
+    V -= V.mean(axis=0)
+    V /= np.linalg.norm(V, axis=0)
+    b = V.shape[1]
+    solves = 0
+    res = np.inf
+    for it in range(1, maxiter + 1):
+        W = lu.solve(np.asfortranarray(V))
+        solves += b
+        W -= W.mean(axis=0)
+        W /= np.linalg.norm(W, axis=0)
+        QW = Q @ W
+        try:
+            values, S = sla.eigh(W.T @ QW, W.T @ W)
+        except np.linalg.LinAlgError:
+            W, _ = np.linalg.qr(W)
+            QW = Q @ W
+            values, S = np.linalg.eigh(W.T @ QW)
+        V, QV = W @ S, QW @ S
+        R = QV[:, :m] - V[:, :m] * values[:m]
+        res = float(np.max(np.linalg.norm(R, axis=0))) / scale
+        if res <= tol:
+            break
+    else:
+        raise SolverError(f"the deformation eigensolver did not converge in {maxiter} iterations "
+                          f"(residual {res:.1e}); check the handles, or raise solve.tol")
+    return values[:m], V[:, :m], {"sigma": sigma, "iterations": it, "n_solves": solves, "residual": res}
+
+
+def affine_fit(vectors, handles, targets):
+    """Least-squares 3 x 4 affine map A with A [1, q]_h ~ target_h.
+
+    Parameters
+    ----------
+    vectors : (N, 3) eigenvectors q2, q3, q4
+    handles : (h,), targets : (h, 3)
+
+    Returns
+    -------
+    Z : (N, 3) = [1, q] A^T, A : (3, 4)
+    """
+    Pm = np.column_stack([np.ones(vectors.shape[0]), vectors])
+    At, *_ = np.linalg.lstsq(Pm[handles], targets, rcond=None)
+    return Pm @ At, At.T
+
+
+# ---------------------------------------------------------------------------
+# local/global rigidity refinement (beyond the paper)
+# ---------------------------------------------------------------------------
+
+
+def cotangent_weights(X, faces, edges):
+    """Cotangent weights (e,) of the mesh edges, clamped to a small positive floor."""
+    n = X.shape[0]
+    W = sp.csr_matrix((n, n))
+    rows, cols, vals = [], [], []
+    for k in range(3):
+        i, j, o = faces[:, k], faces[:, (k + 1) % 3], faces[:, (k + 2) % 3]
+        u, v = X[i] - X[o], X[j] - X[o]
+        cot = np.einsum("fk,fk->f", u, v) / np.maximum(np.linalg.norm(np.cross(u, v), axis=1), 1e-300)
+        rows += [i, j]
+        cols += [j, i]
+        vals += [0.5 * cot, 0.5 * cot]
+    W = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n))
+    w = np.asarray(W[edges[:, 0], edges[:, 1]]).ravel()
+    floor = 1e-3 * np.mean(np.abs(w))
+    return np.maximum(w, floor)
+
+
+class Refiner:
+    """Local/global as-rigid-as-possible iterations with one kept factorization.
+
+    Energy sum_(i,j) w_ij |(z_j - z_i) - R_i (x_j - x_i)|^2 over directed
+    pairs (every mesh edge both ways with cotangent weights, or each point's
+    K nearest neighbours with unit weights), the handles held at their
+    targets.  The local step fits each R_i by SVD (Procrustes); the global
+    step solves the fixed Laplacian system of the free points.
+
+    Parameters
+    ----------
+    X : (n, 3) rest positions
+    pairs : (e, 2) directed pairs (i, j), weights : (e,)
+    handles : (h,) fixed indices
+    """
+
+    def __init__(self, X, pairs, weights, handles):
+        n = X.shape[0]
+        self.n, self.X = n, X
+        self.i, self.j, self.w = pairs[:, 0], pairs[:, 1], weights
+        self.d = X[self.j] - X[self.i]
+        e = len(pairs)
+        D = sp.csr_matrix((np.r_[-np.ones(e), np.ones(e)], (np.r_[np.arange(e), np.arange(e)], np.r_[self.i, self.j])),
+                          shape=(e, n))
+        self.DtW = (D.T @ sp.diags(weights)).tocsr()
+        L = (self.DtW @ D).tocsr()
+        free = np.ones(n, bool)
+        free[handles] = False
+        self.free, self.fixed = np.flatnonzero(free), np.asarray(handles)
+        self.L_fc = L[self.free][:, self.fixed]
+        self.lu = superlu_factor(L[self.free][:, self.free])
+
+    def rotations(self, Z):
+        """Best rotations (n, 3, 3) of every point's pairs (the local step)."""
+        dz = Z[self.j] - Z[self.i]
+        S = np.zeros((self.n, 3, 3))
+        np.add.at(S, self.i, self.w[:, None, None] * self.d[:, :, None] * dz[:, None, :])
+        U, _, Vt = np.linalg.svd(S)
+        R = np.swapaxes(Vt, 1, 2) @ np.swapaxes(U, 1, 2)
+        flip = np.linalg.det(R) < 0
+        if np.any(flip):
+            U[flip, :, 2] *= -1
+            R[flip] = np.swapaxes(Vt[flip], 1, 2) @ np.swapaxes(U[flip], 1, 2)
+        return R
+
+    def step(self, Z, fixed_targets):
+        """One local + global iteration; returns the new Z."""
+        R = self.rotations(Z)
+        r = np.einsum("eab,eb->ea", R[self.i], self.d)
+        rhs = self.DtW @ (r * 1.0)
+        out = np.empty_like(Z)
+        out[self.fixed] = fixed_targets
+        out[self.free] = self.lu.solve(rhs[self.free] - self.L_fc @ fixed_targets)
+        return out
+
+
+def refine_pairs(X, faces, nb_ptr, nb_idx):
+    """Directed pairs and weights of the refinement energy (mesh edges if faces, else neighborhoods)."""
+    if faces is not None:
+        E = mesh_edges(faces)
+        w = cotangent_weights(X, faces, E)
+        return np.r_[E, E[:, ::-1]], np.r_[w, w]
+    sizes = np.diff(nb_ptr)
+    centre = np.repeat(nb_idx[nb_ptr[:-1]], sizes - 1)
+    mask = np.ones(nb_idx.size, bool)
+    mask[nb_ptr[:-1]] = False
+    return np.column_stack([centre, nb_idx[mask]]), np.ones(int(mask.sum()))
+
+
+def truss_pairs(pole_nb, weight):
+    """Directed pairs (both ways) pole -> members of its neighborhood, each with ``weight``."""
+    centre = np.concatenate([np.full(len(nb) - 1, nb[0]) for nb in pole_nb])
+    other = np.concatenate([nb[1:] for nb in pole_nb])
+    pairs = np.r_[np.column_stack([centre, other]), np.column_stack([other, centre])]
+    return pairs, np.full(len(pairs), weight)
+
+
+# ---------------------------------------------------------------------------
+# quality measures
+# ---------------------------------------------------------------------------
+
+
+def mesh_volume(X, faces):
+    """Signed volume enclosed by a closed triangle mesh (divergence theorem)."""
+    a, b, c = X[faces[:, 0]], X[faces[:, 1]], X[faces[:, 2]]
+    return float(np.einsum("fk,fk->f", a, np.cross(b, c)).sum() / 6.0)
+
+
+def edge_length_change(X0, X1, edges):
+    """RMS of the relative edge-length changes |l1 - l0| / l0."""
+    l0 = np.linalg.norm(X0[edges[:, 1]] - X0[edges[:, 0]], axis=1)
+    l1 = np.linalg.norm(X1[edges[:, 1]] - X1[edges[:, 0]], axis=1)
+    return float(np.sqrt(np.mean(((l1 - l0) / np.maximum(l0, 1e-300)) ** 2)))
+
+
+def section_roundness(points):
+    """min / max distance of a cross-section's points (c, 3) to their centroid, in their best-fit plane."""
+    c = points - points.mean(axis=0)
+    _, _, Vt = np.linalg.svd(c, full_matrices=False)
+    flat = c @ Vt[:2].T
+    r = np.linalg.norm(flat, axis=1)
+    return float(r.min() / max(r.max(), 1e-300))
+
+
+# ---------------------------------------------------------------------------
+# the whole deformation
+# ---------------------------------------------------------------------------
+
+
+def check_inputs(vertices, handle_indices, handle_targets, faces=None):
+    """Validate the inputs of :func:`deform`; raise DataError with a fix otherwise.
+
+    Returns
+    -------
+    X (n, 3) float64, handles (h,) int64, targets (h, 3) float64, faces (f, 3) int64 or None
+    """
+    X = np.asarray(vertices, dtype=np.float64)
+    if X.ndim != 2 or X.shape[1] != 3:
+        raise DataError(f"vertices must be an (n, 3) array of 3D points, got shape {X.shape}")
+    n = X.shape[0]
+    bad = ~np.isfinite(X).all(axis=1)
+    if np.any(bad):
+        raise DataError(f"{int(bad.sum())} vertices have NaN or infinite coordinates (first: vertex "
+                        f"{int(np.flatnonzero(bad)[0])}); repair or remove them")
+    H = np.asarray(handle_indices)
+    if H.ndim != 1 or (H.size and not np.issubdtype(H.dtype, np.integer)):
+        raise DataError("handle indices must be a 1-D array of integer vertex indices")
+    H = H.astype(np.int64)
+    out = (H < 0) | (H >= n)
+    if np.any(out):
+        raise DataError(f"handle index {int(H[out][0])} is out of range: the input has {n} vertices "
+                        f"(indices 0..{n - 1})")
+    if np.unique(H).size != H.size:
+        raise DataError("a vertex is listed twice among the handles; give each handle vertex once")
+    T = np.asarray(handle_targets, dtype=np.float64)
+    if T.shape != (H.size, 3):
+        raise DataError(f"handle targets must be ({H.size}, 3), one 3D target per handle, got {T.shape}")
+    if not np.isfinite(T).all():
+        raise DataError("handle targets contain NaN or infinite coordinates")
+    if H.size < MIN_HANDLES:
+        raise DataError(f"{H.size} handle vertices cannot fix the 3 x 4 affine map of §4.2; give at least "
+                        f"{MIN_HANDLES} handle vertices, not all in one plane")
+    rest = X[H] - X[H].mean(axis=0)
+    s = np.linalg.svd(rest, compute_uv=False)
+    if s[-1] <= 1e-9 * max(s[0], 1e-300):
+        raise DataError("the handle vertices all lie in one plane (or on a line), so the deformation across "
+                        "it is undetermined; add a handle vertex off that plane")
+    F = None
+    if faces is not None:
+        F = np.asarray(faces)
+        if F.ndim != 2 or F.shape[1] != 3:
+            raise DataError(f"faces must be an (f, 3) array of triangles, got shape {F.shape}; "
+                            f"triangulate polygons first")
+        if F.size and not np.issubdtype(F.dtype, np.integer):
+            raise DataError("faces must hold integer vertex indices")
+        F = F.astype(np.int64)
+        wrong = (F < 0) | (F >= n)
+        if np.any(wrong):
+            f = int(np.flatnonzero(wrong.any(axis=1))[0])
+            raise DataError(f"face {f} uses vertex index {int(F[wrong][0])}, out of range for {n} vertices")
+    if n < 8:
+        raise DataError(f"{n} points are too few to deform; give at least 8")
+    return X, H, T, F
+
+
+def deform(vertices, handle_indices, handle_targets, faces=None, K=None, rings=None, poles=0, w_H=5.0, w_c=1.0,
+           w_v=1.0, refine=0, seed=0, tol=1e-10, return_info=False):
+    """Deform a mesh or point set so that the handles reach their targets (paper §4).
+
+    Parameters
+    ----------
+    vertices : (n, 3) rest positions
+    handle_indices : (h,) int, the handle vertices (h >= 4, not coplanar)
+    handle_targets : (h, 3) their target positions
+    faces : (f, 3) int, optional triangle mesh (used by ``rings``, ``poles`` and ``refine``)
+    K : int, nearest neighbours of each point (default 12); ignored with ``rings``
+    rings : int, optional, use the vertices within this many mesh rings instead
+    poles : int, number of inside poles to add for volume rigidity (needs faces; 0 = none)
+    w_H, w_c, w_v : weights of Eq. (2)
+    refine : int, local/global rigidity iterations after the spectral solve (0 = none)
+    seed : int, seed of the eigensolver's random start vectors
+    tol : float, eigensolver residual tolerance
+    return_info : bool, also return a dict of diagnostics
+
+    Returns
+    -------
+    Z : (n, 3) deformed positions; with ``return_info`` also a dict with
+    ``poles`` (m, 3) deformed pole positions, ``eigenvalues`` (4,), ``handle_residual`` (h,)
+    (relative to the bounding-box diagonal), ``spectral`` (n, 3) the result before
+    refinement, ``timings`` and sizes.
+    """
+    X, H, T, F = check_inputs(vertices, handle_indices, handle_targets, faces)
+    n = X.shape[0]
+    timings = {}
+    t0 = time.perf_counter()
+    centre, diag = normalize(X)
+    Xn = (X - centre) / diag
+    Tn = (T - centre) / diag
+    if rings is not None:
+        if F is None:
+            raise DataError("neighborhoods by mesh rings need faces; give faces or use K nearest neighbours")
+        if int(rings) < 1:
+            raise DataError(f"rings must be at least 1, got {rings}")
+        surface = ring_neighborhoods(n, F, int(rings))
+    else:
+        K = DEFAULT_K if K is None else int(K)
+        if K < 4:
+            raise DataError(f"K = {K} nearest neighbours cannot hold an affine kernel in 3D; use K >= 4")
+        if K >= n:
+            raise DataError(f"K = {K} nearest neighbours needs more than {K} points; the input has {n}")
+        surface = knn_neighborhoods(Xn, K)
+    base_surface = surface
+    pole_nb, P = None, Xn
+    pole_radii = np.zeros(0)
+    if poles:
+        if F is None:
+            raise DataError("inside poles need a closed triangle mesh (faces) to tell inside from outside")
+        pts, pole_radii, contacts = inside_poles(Xn, vertex_normals(Xn, F), int(poles), faces=F, seed=seed)
+        if len(pts):
+            P = np.vstack([Xn, pts])
+            pole_nb = pole_neighborhoods(pts, pole_radii, contacts, n)
+    timings["neighborhoods"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    Q, qinfo = deformation_q(P, surface, H, Tn, pole_nb, w_H, w_c, w_v)
+    timings["build"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    N = P.shape[0]
+    diag_q = Q.diagonal()
+    sigma = SHIFT * float(np.mean(diag_q))
+    lu = superlu_factor(Q - sigma * sp.identity(N, format="csr"))
+    timings["factor"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    values, vectors, sinfo = lowest_block(Q, 3, P, seed=seed, tol=tol, factor=lu)
+    Zn, A = affine_fit(vectors, H, Tn)
+    timings["eigensolve"] = time.perf_counter() - t0
+    spectral = Zn[:n] * diag + centre
+    residual = np.linalg.norm(Zn[H] - Tn, axis=1)
+    Z = spectral
+    refine_res = None
+    pole_out = Zn[n:]
+    if refine:
+        t0 = time.perf_counter()
+        pairs, wts = refine_pairs(Xn, F, *base_surface)
+        if pole_nb:
+            # the poles' trusses (pole -> skeletal neighbours and contacts) join the rigidity energy
+            tp, tw = truss_pairs(pole_nb, w_v * float(np.mean(wts)))
+            pairs, wts = np.r_[pairs, tp], np.r_[wts, tw]
+        ref = Refiner(P, pairs, wts, H)
+        Zr = Zn.copy()
+        Zr[H] = Tn
+        for _ in range(int(refine)):
+            Zr = ref.step(Zr, Tn)
+        Z = Zr[:n] * diag + centre
+        pole_out = Zr[n:]
+        refine_res = np.linalg.norm(Zr[H] - Tn, axis=1)
+        timings["refine"] = time.perf_counter() - t0
+    if not return_info:
+        return Z
+    info = {"poles": pole_out * diag + centre, "rest_poles": P[n:] * diag + centre, "pole_radii": pole_radii * diag,
+            "eigenvalues": np.r_[0.0, values], "handle_residual": residual if refine_res is None else refine_res,
+            "spectral_handle_residual": residual, "spectral": spectral, "affine": A, "timings": timings,
+            "diag": diag, **qinfo, **sinfo}
+    return Z, info
+
+
+# ---------------------------------------------------------------------------
+# a test shape
+# ---------------------------------------------------------------------------
+
+
+def bar_mesh(radius=0.5, length=4.0, segments=48):
+    """Closed triangle mesh of a capped cylinder along z, z in [0, length], near-uniform edges.
+
+    Parameters
+    ----------
+    radius, length : float
+    segments : int, vertices around the circumference (48 gives about 3,300 vertices)
+
+    Returns
+    -------
+    V : (n, 3), F : (f, 3) outward-oriented triangles
+    """
+    h = 2 * np.pi * radius / segments
+    rings = int(round(length / h))
+    theta = 2 * np.pi * np.arange(segments) / segments
+    z = np.linspace(0.0, length, rings + 1)
+    side = np.column_stack([np.tile(radius * np.cos(theta), rings + 1), np.tile(radius * np.sin(theta), rings + 1),
+                            np.repeat(z, segments)])
+    faces = []
+    s = segments
+    for r in range(rings):
+        a = r * s + np.arange(s)
+        b = r * s + (np.arange(s) + 1) % s
+        faces.append(np.column_stack([a, b, b + s]))
+        faces.append(np.column_stack([a, b + s, a + s]))
+    V = [side]
+    count = side.shape[0]
+    # caps: concentric rings, triangulated in the plane together with the boundary ring
+    m = int(round(radius / h))
+    disc = [np.zeros((1, 2))]
+    for k in range(1, m):
+        rk = radius * k / m
+        c = max(6, int(round(2 * np.pi * rk / h)))
+        t = 2 * np.pi * (np.arange(c) + 0.5 * (k % 2)) / c
+        disc.append(np.column_stack([rk * np.cos(t), rk * np.sin(t)]))
+    disc = np.vstack(disc)
+    boundary = np.column_stack([radius * np.cos(theta), radius * np.sin(theta)])
+    tri = Delaunay(np.vstack([disc, boundary])).simplices
+    for zc, ring0, up in ((0.0, 0, False), (length, rings * s, True)):
+        ids = np.r_[count + np.arange(len(disc)), ring0 + np.arange(s)]
+        V.append(np.column_stack([disc, np.full(len(disc), zc)]))
+        count += len(disc)
+        f = ids[tri]
+        # orient outward: +z on the top cap, -z on the bottom
+        P2 = np.vstack([disc, boundary])
+        e1, e2 = P2[tri[:, 1]] - P2[tri[:, 0]], P2[tri[:, 2]] - P2[tri[:, 0]]
+        ccw = (e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]) > 0
+        f = np.where((ccw == up)[:, None], f, f[:, ::-1])
+        faces.append(f)
+    return np.vstack(V), np.vstack(faces).astype(np.int64)
