@@ -52,7 +52,10 @@ def print_summary(run):
     art = run.load("solve")
     Z = art["Z"]
     lines = [f"embedding      {run.path('solve')}  Z {Z.shape[0]} x {Z.shape[1]}",
-             "eigenvalues    " + " ".join(f"{v:.3e}" for v in art["eigenvalues"])]
+             "eigenvalues    " + " ".join(f"{v:.3e}" for v in art["eigenvalues"]),
+             f"diagnostics    mds_residual {art.attrs['mean_mds_residual']:.2e} (mean), relative_position_error "
+             f"{art.attrs['mean_relative_position_error']:.2e} (mean), selection ambiguity "
+             f"{art.attrs['selection_ambiguity']:.2f}"]
     for key in ("affine_error", "rigid_error"):
         if key in art.attrs:
             lines.append(f"{key:14s} {art.attrs[key]:.3e}")
@@ -143,6 +146,26 @@ def dimension(config, quiet, overrides, max_dim):
 
     cfg = load_config(config, overrides)
     click.echo("\n".join(describe_dimension(dimension_of(cfg, max_dim))))
+
+
+@main.command()
+@config_options
+@handle_errors
+def deform(config, quiet, overrides):
+    """Deform a mesh or point set from moved handles (deform.h5 + the deformed mesh)."""
+    from .deform_stage import load_deform_config, run_deform
+
+    cfg = load_deform_config(config, overrides)
+    r = run_deform(cfg, Reporter(quiet))
+    a = r["attrs"]
+    lines = [f"deform         ran      {r['seconds']:8.2f} s   -> {r['path']}",
+             f"mesh           {r['mesh_path']}",
+             f"handle error   {a['max_handle_residual']:.3e} (of the bounding-box diagonal)",
+             "timings        " + "  ".join(f"{k} {v:.3f} s" for k, v in a["timings"].items())]
+    for key in ("edge_length_rms", "volume_change"):
+        if key in a:
+            lines.append(f"{key:14s} {a[key]:+.4f}")
+    click.echo("\n".join(lines))
 
 
 if __name__ == "__main__":  # pragma: no cover

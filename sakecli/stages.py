@@ -34,6 +34,10 @@ INPUTS = {
 }
 
 
+#: bumped when a stage's computation or schema changes, so older artifacts count as stale
+REVISION = {"graph": 2, "neighborhoods": 1, "local": 2, "assemble": 1, "solve": 2}
+
+
 def stage_config(cfg, stage):
     """The part of the config that a stage's result depends on."""
     if stage == "graph":
@@ -107,7 +111,7 @@ class Run:
         return artifact_path(self.output, stage)
 
     def config_hash(self, stage):
-        return config_hash(stage, stage_config(self.cfg, stage))
+        return config_hash(stage, REVISION[stage], stage_config(self.cfg, stage))
 
     # -- freshness ---------------------------------------------------------
     def status(self, stage):
@@ -253,7 +257,14 @@ class Run:
                     "metric_spectrum": res["metric_spectrum"],
                     "mds_residual": loc["mds_residual"][inverse],
                     "relative_position_error": res["relative_position_error"][inverse]}
-        attrs = {"n_solves": res["n_solves"], "metric_residual": res["metric_residual"]}
+        attrs = {"n_solves": res["n_solves"], "metric_residual": res["metric_residual"],
+                 "selection_ambiguity": res["ambiguity"], "modes": int(res["eigenvalues"].size),
+                 "mean_mds_residual": float(loc["mds_residual"].mean()),
+                 "mean_relative_position_error": float(res["relative_position_error"].mean())}
+        if res["ambiguity"] > pipeline.AMBIGUITY_WARNING:
+            self.reporter.log(f"  warning: the embedding subspace is ambiguous (the next direction carries "
+                              f"{100 * res['ambiguity']:.0f}% of the metric of the last kept one); the data may "
+                              f"have more than dim = {self.cfg['dim']} dimensions, or be too noisy for K")
         U = self.dataset().U
         if U is not None:
             datasets["truth"] = U

@@ -183,6 +183,21 @@ def step_assemble(index, basis):
     return _assemble.assemble_q(*_assemble.regular_layout(index, basis), n)
 
 
+#: selection_ambiguity above which `sake run` warns
+AMBIGUITY_WARNING = 0.25
+
+
+def selection_ambiguity(metric_spectrum, d):
+    """mu_{d+1} / mu_d of the selection metric: near 0 when exactly d directions carry length.
+
+    Measured (n = 2000-3000): clean roll 0.009, sparse-noise roll 0.06,
+    Gaussian-noise roll 0.19, bent 3-D box 2e-4, flat patch 1e-13.
+    """
+    if metric_spectrum.size <= d or metric_spectrum[d - 1] <= 0:
+        return 0.0 if metric_spectrum.size <= d else 1.0
+    return float(max(metric_spectrum[d], 0.0) / metric_spectrum[d - 1])
+
+
 def default_modes(d):
     """Eigenvectors searched for the embedding subspace: d + 2 (see :func:`step_solve`)."""
     return d + 2
@@ -208,7 +223,7 @@ def step_solve(Q, index, Y, basis, d, rescale=True, seed=0, tol=0.0, v0=None, mo
     Returns
     -------
     dict with Z (m, d), eigenvalues (modes,), eigenvectors (m, modes), metric
-    (modes, modes), metric_spectrum (modes,), metric_residual,
+    (modes, modes), metric_spectrum (modes,), ambiguity (:func:`selection_ambiguity`), metric_residual,
     relative_position_error (m,), n_solves
     """
     modes = default_modes(d) if modes is None else int(modes)
@@ -217,7 +232,9 @@ def step_solve(Q, index, Y, basis, d, rescale=True, seed=0, tol=0.0, v0=None, mo
     # unit-norm eigenvectors have entries ~ 1/sqrt(n): scale before the metric fit
     V = vectors * np.sqrt(vectors.shape[0])
     Z, M, residual = _solve.select_embedding(V, index, Y, d, rescale, edges)
+    spectrum = np.linalg.eigvalsh(M)[::-1]
     return {"Z": Z, "eigenvalues": values, "eigenvectors": vectors, "metric": M,
-            "metric_spectrum": np.linalg.eigvalsh(M)[::-1], "metric_residual": residual,
+            "metric_spectrum": spectrum, "ambiguity": selection_ambiguity(spectrum, d),
+            "metric_residual": residual,
             "relative_position_error": _solve.relative_position_error(Z, index, basis),
             "n_solves": info["n_solves"]}

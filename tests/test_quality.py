@@ -1,0 +1,76 @@
+"""Embedding quality across parameters, sizes, noise and dimension (affine_error against truth)."""
+
+import numpy as np
+import pytest
+from sklearn.manifold import Isomap
+
+from sakecli import SAKE
+from sakecli.core.quality import affine_error, rigid_error
+from sakecli.data import generators as gen
+
+GRID = [(10, 10), (12, 12), (10, 20), (8, 24), (10, 30)]
+
+
+def _errors(X, U, **kw):
+    Z = SAKE(**kw).fit_transform(X)
+    return affine_error(Z, U), rigid_error(Z, U)
+
+
+@pytest.mark.parametrize("n", [2000, 10000])
+def test_clean_roll_every_parameter_pair(n):
+    X, U = gen.swiss_roll(n, seed=0)
+    for k, K in GRID:
+        aff, rig = _errors(X, U, n_neighbors=k, n_geodesic_neighbors=K)
+        assert aff <= 5e-3, (n, k, K, aff)
+        # the output has true lengths: a rigid fit is nearly as good as an affine one
+        assert rig <= 1.5 * aff + 1e-4, (n, k, K, aff, rig)
+
+
+@pytest.mark.slow
+def test_clean_roll_50000_every_parameter_pair():
+    X, U = gen.swiss_roll(50000, seed=0)
+    for k, K in GRID:
+        aff, _ = _errors(X, U, n_neighbors=k, n_geodesic_neighbors=K)
+        assert aff <= 5e-3, (k, K, aff)
+
+
+def test_defaults_on_clean_roll():
+    X, U = gen.swiss_roll(2000, seed=0)
+    model = SAKE()
+    Z = model.fit_transform(X)
+    assert affine_error(Z, U) <= 3e-3
+    assert model.noise_level_ < 2e-3
+
+
+@pytest.mark.parametrize("kind,paper", [("gaussian", (15, 75)), ("sparse", (15, 30))])
+def test_noisy_rolls_beat_isomap(kind, paper):
+    if kind == "gaussian":
+        X, U = gen.swiss_roll_gaussian_noise(2000, seed=0)
+    else:
+        X, U = gen.swiss_roll_sparse_noise(2000, seed=0)
+    isomap = min(affine_error(Isomap(n_neighbors=k).fit_transform(X), U) for k in (10, 15))
+    default, _ = _errors(X, U)
+    at_paper, _ = _errors(X, U, n_neighbors=paper[0], n_geodesic_neighbors=paper[1])
+    assert default <= isomap, (default, isomap)
+    assert at_paper <= isomap, (at_paper, isomap)
+
+
+def test_bent_box_in_R5_is_recovered():
+    X, U = gen.bent_box(3000, seed=0)
+    aff, rig = _errors(X, U, n_components=3)
+    assert aff <= 1e-3
+    assert rig <= 1.5 * aff
+
+
+def test_more_modes_than_d_plus_2_overfit():
+    # the measurement behind the default: d + 2 modes beat d and d + 6 on a coarse roll
+    from sakecli.core import pipeline as pl
+
+    X, U = gen.swiss_roll(2000, seed=0)
+    g = pl.step_graph(X, 8)
+    nb = pl.step_neighborhoods(g["graph"], 24)
+    loc = pl.step_local(X, nb["index"], g["graph"], 2)
+    Q = pl.step_assemble(nb["index"], loc["basis"])
+    err = {m: affine_error(pl.step_solve(Q, nb["index"], loc["Y"], loc["basis"], 2, modes=m)["Z"], U)
+           for m in (2, 4, 8)}
+    assert err[4] < err[2] and err[4] < err[8], err
