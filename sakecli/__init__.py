@@ -13,7 +13,11 @@ def __getattr__(name):
         from .estimator import SAKE
 
         return SAKE
+    if name == "deform":
+        from .core.deform import deform
+
+        return deform
     raise AttributeError(name)
 
 
-__all__ = ["SAKE", "__version__"]
+__all__ = ["SAKE", "deform", "__version__"]

@@ -168,5 +168,25 @@ def deform(config, quiet, overrides):
     click.echo("\n".join(lines))
 
 
+@main.command()
+@config_options
+@handle_errors
+def deform(config, quiet, overrides):
+    """Deform a mesh or point set from moved handles (deform.h5 + the deformed mesh)."""
+    from .deform_stage import load_deform_config, run_deform
+
+    cfg = load_deform_config(config, overrides)
+    r = run_deform(cfg, Reporter(quiet))
+    a = r["attrs"]
+    lines = [f"deform         ran      {r['seconds']:8.2f} s   -> {r['path']}",
+             f"mesh           {r['mesh_path']}",
+             f"handle error   {a['max_handle_residual']:.3e} (of the bounding-box diagonal)",
+             "timings        " + "  ".join(f"{k} {v:.3f} s" for k, v in a["timings"].items())]
+    for key in ("edge_length_rms", "volume_change"):
+        if key in a:
+            lines.append(f"{key:14s} {a[key]:+.4f}")
+    click.echo("\n".join(lines))
+
+
 if __name__ == "__main__":  # pragma: no cover
     main()

@@ -1,0 +1,362 @@
+"""The ``deform`` stage: config schema and validation, handle selection, deform.h5 and the deformed mesh.
+
+A deform config names an input mesh or point set, one or more handle groups
+and the solver options::
+
+    output: runs/bar_bend
+    input: data/meshes/bar.off
+    neighborhoods: {K: 12}            # or {rings: 2} on a mesh
+    poles: 10                          # inside poles (0 = none)
+    refine: 0                          # local/global rigidity iterations after the spectral solve
+    handles:
+      - name: bottom                   # no motion: pinned
+        box: {min: [-1, -1, -1], max: [1, 1, 0.2]}
+      - name: top
+        box: {min: [-1, -1, 3.8], max: [1, 1, 5]}
+        motion: {axis: [0, 1, 0], angle: 120, center: [0, 0, 4], translate: [2.86, 0, -2.35]}
+
+A group selects vertices by ``indices`` (inline list), ``indices_file``
+(.npy or text, one index per entry), ``box`` ({min, max}; null or .inf for an
+open side) or ``sphere`` ({center, radius}); several selectors in one group
+are intersected.  Its targets are ``targets`` / ``targets_file`` (one 3D
+point per selected vertex, in selection order, for index selections only) or
+a rigid ``motion`` (rotation by ``angle`` degrees about ``axis`` through
+``center``, then ``translate``); with neither, the group is pinned.
+"""
+
+import copy
+import hashlib
+import os
+import time
+
+import numpy as np
+import yaml
+
+from .artifacts import write_artifact
+from .config import _check_section, _defaults, _merge, apply_overrides, config_hash
+from .core import deform as core
+from .errors import ConfigError, DataError
+from .mesh_io import read_geometry, write_geometry
+from .stages import Reporter, output_lock
+
+ARTIFACT = "deform.h5"
+
+_NUMBER = (int, float)
+SCHEMA = {
+    "output": ((str,), None, "folder for deform.h5 and the deformed mesh (required)"),
+    "input": ((str,), None, "mesh (.obj, .off, .ply) or point set (.npy, .ply) to deform (required)"),
+    "mesh_out": ((str,), None, "file name of the deformed geometry inside output (default deformed.<ext>)"),
+    "neighborhoods": {
+        "K": ((int, type(None)), None, "nearest neighbours of each point (default 12)"),
+        "rings": ((int, type(None)), None, "use the vertices within this many mesh rings instead of K nearest"),
+    },
+    "weights": {
+        "handle": (_NUMBER, 5.0, "w_H: weight of the handles' own neighborhoods (Eq. 2)"),
+        "constraint": (_NUMBER, 1.0, "w_c: weight of the handle-to-handle constraints H_h"),
+        "volume": (_NUMBER, 1.0, "w_v: weight of the inside poles' neighborhoods"),
+    },
+    "poles": ((int,), 0, "number of inside poles added for volume rigidity (closed meshes; 0 = none)"),
+    "refine": ((int,), 0, "local/global rigidity iterations after the spectral solve (0 = none)"),
+    "solve": {
+        "seed": ((int,), 0, "seed of the eigensolver's random start vector"),
+        "tol": (_NUMBER, 1e-10, "eigensolver residual tolerance"),
+    },
+}
+GROUP_KEYS = ("name", "indices", "indices_file", "box", "sphere", "targets", "targets_file", "motion")
+MOTION_KEYS = {"axis": [0.0, 0.0, 1.0], "angle": 0.0, "center": [0.0, 0.0, 0.0], "translate": [0.0, 0.0, 0.0]}
+
+
+def _vector(value, where, length=3):
+    try:
+        arr = np.asarray([np.inf if v is None else v for v in value] if isinstance(value, list) else value,
+                         dtype=np.float64)
+    except (TypeError, ValueError):
+        arr = None
+    if arr is None or arr.shape != (length,):
+        raise ConfigError(f"config key '{where}' must be a list of {length} numbers, got {value!r}")
+    return arr
+
+
+def _check_group(group, k):
+    where = f"handles[{k}]"
+    if not isinstance(group, dict):
+        raise ConfigError(f"'{where}' must be a mapping (name, box/sphere/indices, motion/targets), got {group!r}")
+    for key in group:
+        if key not in GROUP_KEYS:
+            import difflib
+
+            close = difflib.get_close_matches(key, GROUP_KEYS, n=1)
+            hint = f" (did you mean '{close[0]}'?)" if close else ""
+            raise ConfigError(f"unknown key '{where}.{key}'{hint}; a handle group takes {', '.join(GROUP_KEYS)}")
+    g = {"name": str(group.get("name", f"group{k}"))}
+    where = f"handles[{k}] ('{g['name']}')"
+    if not any(key in group for key in ("indices", "indices_file", "box", "sphere")):
+        raise ConfigError(f"{where} selects nothing: give indices, indices_file, box or sphere")
+    if "indices" in group:
+        idx = group["indices"]
+        if not isinstance(idx, list) or not all(isinstance(v, int) and not isinstance(v, bool) for v in idx):
+            raise ConfigError(f"{where}.indices must be a list of integer vertex indices")
+        g["indices"] = np.asarray(idx, np.int64)
+    if "indices_file" in group:
+        g["indices_file"] = str(group["indices_file"])
+    if "box" in group:
+        box = group["box"]
+        if not isinstance(box, dict) or set(box) - {"min", "max"} or not box:
+            raise ConfigError(f"{where}.box must be {{min: [x, y, z], max: [x, y, z]}}")
+        lo = _vector(box.get("min", [None, None, None]), f"{where}.box.min")
+        hi = _vector(box.get("max", [None, None, None]), f"{where}.box.max")
+        lo = np.where(np.isposinf(lo) & np.array([v is None for v in box.get("min", [None] * 3)]), -np.inf, lo)
+        if np.any(lo > hi):
+            raise ConfigError(f"{where}.box has min > max")
+        g["box"] = (lo, hi)
+    if "sphere" in group:
+        sph = group["sphere"]
+        if not isinstance(sph, dict) or set(sph) != {"center", "radius"}:
+            raise ConfigError(f"{where}.sphere must be {{center: [x, y, z], radius: r}}")
+        r = sph["radius"]
+        if not isinstance(r, _NUMBER) or isinstance(r, bool) or r <= 0:
+            raise ConfigError(f"{where}.sphere.radius must be a positive number, got {r!r}")
+        g["sphere"] = (_vector(sph["center"], f"{where}.sphere.center"), float(r))
+    given = [key for key in ("targets", "targets_file", "motion") if key in group]
+    if len(given) > 1:
+        raise ConfigError(f"{where} gives {' and '.join(given)}; give one way of placing the group")
+    if "targets" in group:
+        try:
+            T = np.asarray(group["targets"], np.float64)
+        except (TypeError, ValueError):
+            T = np.zeros((0, 0))
+        if T.ndim != 2 or T.shape[1] != 3:
+            raise ConfigError(f"{where}.targets must be a list of [x, y, z] points")
+        g["targets"] = T
+    if "targets_file" in group:
+        g["targets_file"] = str(group["targets_file"])
+    if ("targets" in g or "targets_file" in g) and ("box" in g or "sphere" in g):
+        raise ConfigError(f"{where}: explicit targets need an index selection (their order); use a motion "
+                          f"for a box or sphere")
+    if "motion" in group:
+        mot = group["motion"]
+        if not isinstance(mot, dict) or set(mot) - set(MOTION_KEYS):
+            raise ConfigError(f"{where}.motion takes {', '.join(MOTION_KEYS)}, got {mot!r}")
+        out = {}
+        for key, default in MOTION_KEYS.items():
+            value = mot.get(key, default)
+            if key == "angle":
+                if not isinstance(value, _NUMBER) or isinstance(value, bool):
+                    raise ConfigError(f"{where}.motion.angle must be a number of degrees, got {value!r}")
+                out[key] = float(value)
+            else:
+                out[key] = _vector(value, f"{where}.motion.{key}")
+                if not np.all(np.isfinite(out[key])):
+                    raise ConfigError(f"{where}.motion.{key} must be finite")
+        if np.linalg.norm(out["axis"]) == 0:
+            raise ConfigError(f"{where}.motion.axis must be a non-zero vector")
+        g["motion"] = out
+    return g
+
+
+def validate_deform(raw):
+    """Validate a raw deform config and fill in defaults.
+
+    Returns
+    -------
+    dict: the config, with ``handles`` a list of checked groups (arrays inside).
+    """
+    if raw is None:
+        raw = {}
+    if not isinstance(raw, dict):
+        raise ConfigError("a deform config must be a mapping of keys")
+    raw = dict(raw)
+    groups = raw.pop("handles", None)
+    cfg = _merge(_defaults(SCHEMA), _check_section(raw, SCHEMA, ""))
+    for key in ("output", "input"):
+        if not cfg[key]:
+            raise ConfigError(f"config key '{key}' is required: {SCHEMA[key][2]}")
+    if not isinstance(groups, list) or not groups:
+        raise ConfigError("config key 'handles' is required: a list of handle groups, each with a selection "
+                          "(box, sphere, indices) and optionally a motion or targets")
+    cfg["handles"] = [_check_group(g, k) for k, g in enumerate(groups)]
+    names = [g["name"] for g in cfg["handles"]]
+    dup = {n for n in names if names.count(n) > 1}
+    if dup:
+        raise ConfigError(f"handle group names must be distinct; repeated: {', '.join(sorted(dup))}")
+    nb = cfg["neighborhoods"]
+    if nb["K"] is not None and nb["rings"] is not None:
+        raise ConfigError("give either neighborhoods.K or neighborhoods.rings, not both")
+    if nb["K"] is not None and nb["K"] < 4:
+        raise ConfigError(f"neighborhoods.K must be at least 4 (an affine kernel in 3D), got {nb['K']}")
+    if nb["rings"] is not None and nb["rings"] < 1:
+        raise ConfigError(f"neighborhoods.rings must be at least 1, got {nb['rings']}")
+    for key in ("handle", "constraint", "volume"):
+        if cfg["weights"][key] <= 0:
+            raise ConfigError(f"weights.{key} must be positive, got {cfg['weights'][key]}")
+    if cfg["poles"] < 0 or cfg["refine"] < 0:
+        raise ConfigError("poles and refine must be >= 0")
+    if cfg["solve"]["tol"] <= 0:
+        raise ConfigError("solve.tol must be positive")
+    return cfg
+
+
+def load_deform_config(path, overrides=()):
+    """Read, override (``--set key=value``) and validate a deform config file."""
+    if not os.path.isfile(path):
+        raise ConfigError(f"config file '{path}' does not exist")
+    try:
+        with open(path) as fh:
+            raw = yaml.safe_load(fh)
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"config file '{path}' is not valid YAML: {exc}") from None
+    if raw is not None and not isinstance(raw, dict):
+        raise ConfigError(f"config file '{path}' must hold a mapping of keys")
+    return validate_deform(apply_overrides(raw or {}, overrides))
+
+
+def _read_array(path, what, where):
+    if not os.path.isfile(path):
+        raise ConfigError(f"{where}: {what} file '{path}' does not exist")
+    try:
+        return np.load(path, allow_pickle=False) if path.endswith(".npy") else np.loadtxt(path, ndmin=1)
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"{where}: cannot read {what} file '{path}': {exc}") from None
+
+
+def select_handles(V, groups):
+    """Handle indices, targets and group of each handle from the checked groups.
+
+    Returns
+    -------
+    indices : (h,) int64, targets : (h, 3), group : (h,) int64 (position in ``groups``)
+    """
+    n = V.shape[0]
+    lo, hi = V.min(axis=0), V.max(axis=0)
+    all_idx, all_tgt, all_grp = [], [], []
+    owner = np.full(n, -1)
+    for k, g in enumerate(groups):
+        where = f"handle group '{g['name']}'"
+        mask = np.ones(n, bool)
+        explicit = None
+        if "indices" in g or "indices_file" in g:
+            idx = g["indices"] if "indices" in g else _read_array(g["indices_file"], "indices", where)
+            idx = np.asarray(idx)
+            if idx.size and not np.all(np.equal(np.mod(idx, 1), 0)):
+                raise ConfigError(f"{where}: indices must be integers")
+            idx = idx.astype(np.int64).ravel()
+            bad = (idx < 0) | (idx >= n)
+            if np.any(bad):
+                raise ConfigError(f"{where}: vertex index {int(idx[bad][0])} is out of range; the input has {n} "
+                                  f"vertices (indices 0..{n - 1})")
+            if np.unique(idx).size != idx.size:
+                raise ConfigError(f"{where}: a vertex index is listed twice")
+            explicit = idx
+            sel = np.zeros(n, bool)
+            sel[idx] = True
+            mask &= sel
+        if "box" in g:
+            blo, bhi = g["box"]
+            mask &= np.all((V >= blo) & (V <= bhi), axis=1)
+        if "sphere" in g:
+            c, r = g["sphere"]
+            mask &= np.linalg.norm(V - c, axis=1) <= r
+        idx = explicit[mask[explicit]] if explicit is not None else np.flatnonzero(mask)
+        if idx.size == 0:
+            raise ConfigError(f"{where} selects no vertex; the input's bounding box is "
+                              f"[{', '.join(f'{v:.4g}' for v in lo)}] to [{', '.join(f'{v:.4g}' for v in hi)}]")
+        clash = owner[idx] >= 0
+        if np.any(clash):
+            other = groups[int(owner[idx][clash][0])]["name"]
+            raise ConfigError(f"{where} and handle group '{other}' both hold vertex {int(idx[clash][0])}; "
+                              f"make the selections disjoint")
+        owner[idx] = k
+        if "targets" in g or "targets_file" in g:
+            T = g["targets"] if "targets" in g else _read_array(g["targets_file"], "targets", where)
+            T = np.asarray(T, np.float64).reshape(-1, 3) if np.asarray(T).size % 3 == 0 else np.asarray(T)
+            if T.shape != (idx.size, 3):
+                raise ConfigError(f"{where}: {idx.size} vertices selected but {len(T)} targets given; give one "
+                                  f"[x, y, z] target per vertex")
+            if not np.isfinite(T).all():
+                raise ConfigError(f"{where}: targets contain NaN or infinite values")
+        elif "motion" in g:
+            m = g["motion"]
+            T = core.rigid_motion(V[idx], m["axis"], m["angle"], m["center"], m["translate"])
+        else:
+            T = V[idx].copy()
+        all_idx.append(idx)
+        all_tgt.append(T)
+        all_grp.append(np.full(idx.size, k))
+    return np.concatenate(all_idx), np.vstack(all_tgt), np.concatenate(all_grp)
+
+
+def file_fingerprint(path):
+    """blake2b of a file's bytes."""
+    h = hashlib.blake2b(digest_size=16)
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _stage_config(cfg):
+    out = copy.deepcopy({k: v for k, v in cfg.items() if k != "handles"})
+    out["handles"] = [{k: (v.tolist() if isinstance(v, np.ndarray) else
+                           [a.tolist() if isinstance(a, np.ndarray) else a for a in v] if isinstance(v, tuple) else
+                           {kk: (vv.tolist() if isinstance(vv, np.ndarray) else vv) for kk, vv in v.items()}
+                           if isinstance(v, dict) else v) for k, v in g.items()} for g in cfg["handles"]]
+    return out
+
+
+def run_deform(cfg, reporter=None):
+    """Run the deformation of a checked config; write deform.h5 and the deformed geometry.
+
+    Returns
+    -------
+    dict with path, mesh_path, datasets, attrs, seconds
+    """
+    reporter = reporter or Reporter()
+    start = time.perf_counter()
+    V, F = read_geometry(cfg["input"])
+    H, T, group = select_handles(V, cfg["handles"])
+    reporter.log(f"  {V.shape[0]} vertices{'' if F is None else f', {F.shape[0]} triangles'}, {H.size} handles "
+                 f"in {len(cfg['handles'])} groups")
+    if cfg["poles"] and F is None:
+        raise ConfigError("poles need a closed triangle mesh to tell inside from outside; the input is a point "
+                          "set: set poles: 0")
+    if cfg["neighborhoods"]["rings"] is not None and F is None:
+        raise ConfigError("neighborhoods.rings needs a mesh; the input is a point set: use neighborhoods.K")
+    w = cfg["weights"]
+    Z, info = core.deform(V, H, T, faces=F, K=cfg["neighborhoods"]["K"], rings=cfg["neighborhoods"]["rings"],
+                          poles=cfg["poles"], w_H=w["handle"], w_c=w["constraint"], w_v=w["volume"],
+                          refine=cfg["refine"], seed=cfg["solve"]["seed"], tol=cfg["solve"]["tol"],
+                          return_info=True)
+    res = info["handle_residual"]
+    group_res = np.array([res[group == k].max() for k in range(len(cfg["handles"]))])
+    datasets = {"positions": Z, "handle_indices": H, "handle_targets": T, "handle_group": group,
+                "handle_residual": res, "group_residual": group_res,
+                "eigenvalues": info["eigenvalues"], "poles": info["poles"], "rest_poles": info["rest_poles"]}
+    if cfg["refine"]:
+        datasets["spectral_positions"] = info["spectral"]
+        datasets["spectral_handle_residual"] = info["spectral_handle_residual"]
+    attrs = {"n_vertices": int(V.shape[0]), "n_faces": 0 if F is None else int(F.shape[0]),
+             "n_handles": int(H.size), "groups": [g["name"] for g in cfg["handles"]],
+             "max_handle_residual": float(res.max()), "bbox_diagonal": float(info["diag"]),
+             "n_poles": int(info["n_poles"]), "eigensolver_iterations": int(info["iterations"]),
+             "timings": {k: float(v) for k, v in info["timings"].items()}}
+    if F is not None:
+        edges = core.mesh_edges(F)
+        attrs["edge_length_rms"] = core.edge_length_change(V, Z, edges)
+        v0 = core.mesh_volume(V, F)
+        if abs(v0) > 0:
+            attrs["volume_change"] = core.mesh_volume(Z, F) / v0 - 1.0
+    ext = os.path.splitext(cfg["input"])[1].lower()
+    mesh_name = cfg["mesh_out"] or f"deformed{ext}"
+    out = cfg["output"]
+    path = os.path.join(out, ARTIFACT)
+    mesh_path = os.path.join(out, mesh_name)
+    attrs["mesh_file"] = mesh_name
+    with output_lock(out):
+        write_geometry(mesh_path, Z, F)
+        write_artifact(path, "deform", datasets, attrs, config_hash("deform", _stage_config(cfg)),
+                       {"input": file_fingerprint(cfg["input"])})
+    return {"path": path, "mesh_path": mesh_path, "datasets": datasets, "attrs": attrs,
+            "seconds": time.perf_counter() - start}
+
+
+__all__ = ["SCHEMA", "load_deform_config", "validate_deform", "select_handles", "run_deform"]
