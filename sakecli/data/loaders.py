@@ -214,7 +214,7 @@ def load_images(folder):
             first = img.shape
             X = np.empty((len(files), img.size), np.float32)
         elif img.shape != first:
-            raise DataError(f"images in '{folder}' differ in size: '{os.path.basename(files[0])}' is {first}, "
+            raise DataError(f"images in '{folder}' differ in size or channels: '{os.path.basename(files[0])}' is {first}, "
                             f"'{os.path.basename(path)}' is {img.shape}; resize them to one size")
         scale = 1.0 / np.iinfo(img.dtype).max if np.issubdtype(img.dtype, np.integer) else 1.0
         X[r] = img.reshape(-1).astype(np.float32) * np.float32(scale)
@@ -225,7 +225,17 @@ def _load_images(cfg):
     folder = cfg["images"]
     X, names = load_images(folder)
     truth = os.path.join(folder, "truth.npy")
-    U = np.load(truth) if os.path.isfile(truth) else None
+    U = None
+    if os.path.isfile(truth):
+        try:
+            U = np.asarray(np.load(truth, allow_pickle=False), float)
+        except (ValueError, OSError) as exc:
+            raise DataError(f"cannot read the ground truth '{truth}': {exc}") from None
+        if U.ndim == 1:
+            U = U[:, None]
+        if U.ndim != 2 or U.shape[0] != X.shape[0]:
+            raise DataError(f"ground truth '{truth}' has shape {U.shape} for {X.shape[0]} images; it needs one "
+                            f"row per image, in the sorted order of the file names")
     return Dataset(check_points(X, f"images in '{folder}'"), U, names, data_fingerprint(cfg), f"images {folder}")
 
 
