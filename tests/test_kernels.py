@@ -94,17 +94,19 @@ def test_correction_is_exact_on_flat_patch_for_every_pair(k, K):
     nb = pipeline.step_neighborhoods(gr["graph"], K)
     members = nb["index"]
     gram = lo.gram_blocks(X, members)
-    T = lo.tangent_coordinates(gram, 2)
     from sakecli.core.kernels import local_squared_distances
 
     G = gr["graph"]
-    N = lo.normal_gram(gram, T)
-    sq, _ = local_squared_distances(members, gram, T, G.indptr.astype(np.int64), G.indices.astype(np.int64), True, N)
+    args = (members, gram, G.indptr.astype(np.int64), G.indices.astype(np.int64), 2)
+    sq, _ = local_squared_distances(*args, True, False)
     P = U[members]
     true = np.sum((P[:, :, None, :] - P[:, None, :, :]) ** 2, axis=-1)
     np.testing.assert_allclose(sq, true, rtol=1e-9, atol=1e-12)
+    # smoothing the normal offsets changes nothing on flat data
+    smooth, _ = local_squared_distances(*args, True, True)
+    np.testing.assert_allclose(smooth, true, rtol=1e-9, atol=1e-12)
     # the uncorrected graph distances overestimate
-    raw, _ = local_squared_distances(members, gram, T, G.indptr.astype(np.int64), G.indices.astype(np.int64), False)
+    raw, _ = local_squared_distances(*args, False, False)
     assert (raw - true).max() > 1e-4
 
 
@@ -117,8 +119,11 @@ def test_merge_duplicates_maps_every_row():
 
 def test_degenerate_neighborhood_basis_has_no_nan():
     # all neighbours on a line: rank 1 < d = 2
-    Y = np.zeros((1, 6, 2))
-    Y[0, :, 0] = np.arange(6)
-    basis, rank = lo.affine_kernel_basis(Y)
-    assert rank[0] == 1
+    from sakecli.core.kernels import _edge_basis
+
+    Y = np.zeros((6, 2))
+    Y[:, 0] = np.arange(6)
+    basis = np.empty((5, 2))
+    assert _edge_basis(Y, 1e-8, basis) == 1
     assert np.isfinite(basis).all()
+    assert abs(np.linalg.norm(basis[:, 0]) - 1) < 1e-12 and np.all(basis[:, 1] == 0)

@@ -225,11 +225,21 @@ def _corrected_length(p, q, gram, normal_gram, tangent, pred, path, proj):
         path[n_keep] = v
         proj[n_keep] = s
         n_keep += 1
-    order = np.argsort(proj[:n_keep], kind="mergesort")
+    # insertion sort by projection (paths are a handful of vertices; stable, no allocation)
+    for r in range(1, n_keep):
+        key = proj[r]
+        v = path[r]
+        j = r - 1
+        while j >= 0 and proj[j] > key:
+            proj[j + 1] = proj[j]
+            path[j + 1] = path[j]
+            j -= 1
+        proj[j + 1] = key
+        path[j + 1] = v
     total = 0.0
     for r in range(n_keep - 1):
-        a = path[order[r]]
-        b = path[order[r + 1]]
+        a = path[r]
+        b = path[r + 1]
         along = 0.0
         for c in range(d):
             along += (tangent[b, c] - tangent[a, c]) * (tangent[q, c] - tangent[p, c])
@@ -239,37 +249,110 @@ def _corrected_length(p, q, gram, normal_gram, tangent, pred, path, proj):
     return total
 
 
-def local_squared_distances(members, gram, tangent, indptr, indices, correction, normal_gram=None):
-    """Squared geodesic distances between all pairs of every neighborhood.
+@njit(cache=True)
+def _tangent(gram, d, T):
+    """PCA coordinates T (m x d) of a centred neighborhood from its Gram block; returns all eigenvalues."""
+    m = gram.shape[0]
+    w, V = np.linalg.eigh(gram)
+    for c in range(d):
+        scale = np.sqrt(max(w[m - 1 - c], 0.0))
+        for a in range(m):
+            T[a, c] = V[a, m - 1 - c] * scale
+    return w
 
-    See :func:`_local_squared_distances`; ``normal_gram`` defaults to the raw
-    normal part G - T T^T.
+
+@njit(cache=True)
+def _normal_part(gram, T, smooth, N):
+    """Gram block N of the normal offsets from the tangent plane (G - T T^T), optionally smoothed.
+
+    With ``smooth`` the offsets are replaced by their least-squares fit by a
+    quadratic function of T (a height field with constant second fundamental
+    form over the neighborhood, paper §3.2 "local smoothing"): N <- H N H with
+    H the hat matrix of the design [1, t_a, t_a t_b].  This keeps the
+    curvature the correction needs and drops normal noise.  It needs more
+    members than design columns; otherwise the raw part is kept.
     """
-    if normal_gram is None:
-        normal_gram = gram - tangent @ np.swapaxes(tangent, 1, 2)
-    return _local_squared_distances(members, gram, normal_gram, tangent, indptr, indices, correction)
+    m, d = T.shape
+    for a in range(m):
+        for b in range(m):
+            acc = gram[a, b]
+            for c in range(d):
+                acc -= T[a, c] * T[b, c]
+            N[a, b] = acc
+    n_cols = 1 + d + d * (d + 1) // 2
+    if not smooth or m < n_cols + 3:
+        return
+    A = np.empty((m, n_cols))
+    for a in range(m):
+        A[a, 0] = 1.0
+        col = 1
+        for c in range(d):
+            A[a, col] = T[a, c]
+            col += 1
+        for c in range(d):
+            for e in range(c, d):
+                A[a, col] = T[a, c] * T[a, e]
+                col += 1
+    W, sv, _ = np.linalg.svd(A, full_matrices=False)
+    for c in range(n_cols):
+        if sv[c] <= 1e-10 * sv[0]:
+            W[:, c] = 0.0
+    H = W @ W.T
+    N[:, :] = H @ N @ H
+
+
+@njit(cache=True)
+def _neighborhood_sqdist(members, gram, d, indptr, indices, correction, smooth, sqdist):
+    """Squared local geodesic distances of one neighborhood (all pairs); returns the pairs without a path."""
+    m = members.size
+    T = np.empty((m, d))
+    N = np.empty((m, m))
+    adj = np.empty((m, m), np.bool_)
+    dist = np.empty((m, m))
+    pred = np.empty((m, m), np.int64)
+    path = np.empty(m, np.int64)
+    proj = np.empty(m)
+    if correction:
+        _tangent(gram, d, T)
+        _normal_part(gram, T, smooth, N)
+    _local_adjacency(members, indptr, indices, adj)
+    _floyd_warshall(gram, adj, dist, pred)
+    n_disc = 0
+    for p in range(m):
+        sqdist[p, p] = 0.0
+        for q in range(p + 1, m):
+            if dist[p, q] == np.inf:
+                n_disc += 1
+                length2 = max(gram[p, p] + gram[q, q] - 2.0 * gram[p, q], 0.0)
+            elif correction:
+                length = _corrected_length(p, q, gram, N, T, pred, path, proj)
+                length2 = length * length
+            else:
+                length2 = dist[p, q] * dist[p, q]
+            sqdist[p, q] = length2
+            sqdist[q, p] = length2
+    return n_disc
 
 
 @njit(parallel=True, cache=True)
-def _local_squared_distances(members, gram, normal_gram, tangent, indptr, indices, correction):
-    """Squared geodesic distances between all pairs of every neighborhood.
+def local_squared_distances(members, gram, indptr, indices, d, correction, smooth):
+    """Squared geodesic distances between all pairs of every neighborhood (paper §2.3).
 
     Parameters
     ----------
     members : (c, m) int64
-        Global indices of each neighborhood P_i (m = K + 1).
+        Global indices of each neighborhood P_i (m = K + 1), centre first.
     gram : (c, m, m) float64
         Gram blocks of the centred neighborhoods.
-    normal_gram : (c, m, m) float64
-        Gram blocks of the normal parts used by the correction: the raw normal
-        part G - T T^T, or its smoothed version (see local.normal_gram).
-    tangent : (c, m, d) float64
-        PCA tangent coordinates of each neighborhood.
     indptr, indices : arrays
         The proximity graph (CSR).
+    d : int
+        Dimension of the tangent planes.
     correction : bool
         Apply the geodesic curvature correction; otherwise return the squared
         shortest-path lengths inside the induced subgraph (local Isomap).
+    smooth : bool
+        Smooth the normal offsets used by the correction (:func:`_normal_part`).
 
     Returns
     -------
@@ -281,28 +364,98 @@ def _local_squared_distances(members, gram, normal_gram, tangent, indptr, indice
     sqdist = np.empty((c, m, m))
     n_disc = np.zeros(c, np.int64)
     for i in prange(c):
-        adj = np.empty((m, m), np.bool_)
-        dist = np.empty((m, m))
-        pred = np.empty((m, m), np.int64)
-        path = np.empty(m, np.int64)
-        proj = np.empty(m)
-        g = gram[i]
-        _local_adjacency(members[i], indptr, indices, adj)
-        _floyd_warshall(g, adj, dist, pred)
-        for p in range(m):
-            sqdist[i, p, p] = 0.0
-            for q in range(p + 1, m):
-                if dist[p, q] == np.inf:
-                    n_disc[i] += 1
-                    length2 = max(g[p, p] + g[q, q] - 2.0 * g[p, q], 0.0)
-                elif correction:
-                    length = _corrected_length(p, q, g, normal_gram[i], tangent[i], pred, path, proj)
-                    length2 = length * length
-                else:
-                    length2 = dist[p, q] * dist[p, q]
-                sqdist[i, p, q] = length2
-                sqdist[i, q, p] = length2
+        n_disc[i] = _neighborhood_sqdist(members[i], gram[i], d, indptr, indices, correction, smooth, sqdist[i])
     return sqdist, n_disc
+
+
+@njit(cache=True)
+def _local_mds(sqdist, d, Y):
+    """Classical MDS of one neighborhood into Y (m x d); returns the relative rank-d residual.
+
+    residual = sqrt(sum_{j>d} l_j^2 / sum_j l_j^2) over the eigenvalues l of
+    the double-centred Gram matrix (paper Fig. 9, left).
+    """
+    m = sqdist.shape[0]
+    B = -0.5 * sqdist
+    row = np.empty(m)
+    total = 0.0
+    for a in range(m):
+        row[a] = B[a].mean()
+        total += row[a]
+    total /= m
+    for a in range(m):
+        for b in range(m):
+            B[a, b] = B[a, b] - row[a] - row[b] + total
+    w, V = np.linalg.eigh(B)
+    energy = 0.0
+    kept = 0.0
+    for j in range(m):
+        energy += w[j] * w[j]
+    for c in range(d):
+        lam = max(w[m - 1 - c], 0.0)
+        kept += lam * lam
+        scale = np.sqrt(lam)
+        for a in range(m):
+            Y[a, c] = V[a, m - 1 - c] * scale
+    return np.sqrt(max(energy - kept, 0.0) / max(energy, 1e-300))
+
+
+@njit(cache=True)
+def _edge_basis(Y, tol, U):
+    """Orthonormal basis U (K x d) of the row space of E = [y_j - y_0] (paper §2.4); returns its rank.
+
+    With E^T = V S W^T, U = E^T W S^-1; directions whose singular value is
+    below tol * the largest are left at zero (a neighborhood of rank < d then
+    constrains fewer directions instead of inventing one).
+    """
+    m, d = Y.shape
+    K = m - 1
+    E = np.empty((K, d))
+    for j in range(K):
+        for c in range(d):
+            E[j, c] = Y[j + 1, c] - Y[0, c]
+    w, W = np.linalg.eigh(E.T @ E)
+    top = max(w[d - 1], 1e-300)
+    rank = 0
+    for c in range(d):
+        col = d - 1 - c
+        for j in range(K):
+            U[j, c] = 0.0
+        if w[col] <= tol * tol * top:
+            continue
+        rank += 1
+        inv = 1.0 / np.sqrt(w[col])
+        for j in range(K):
+            acc = 0.0
+            for e in range(d):
+                acc += E[j, e] * W[e, col]
+            U[j, c] = acc * inv
+    return rank
+
+
+@njit(parallel=True, cache=True)
+def local_geometry_kernel(members, gram, indptr, indices, d, correction, smooth, tol):
+    """Local MDS coordinates and affine-kernel bases of a chunk of neighborhoods.
+
+    Per neighborhood: tangent plane, corrected local distances, MDS, edge
+    basis, all in one pass (parallel over neighborhoods).
+
+    Returns
+    -------
+    Y : (c, m, d), basis : (c, m-1, d), rank : (c,), mds_residual : (c,), n_disconnected : (c,)
+    """
+    c, m = members.shape
+    Y = np.empty((c, m, d))
+    basis = np.empty((c, m - 1, d))
+    rank = np.empty(c, np.int64)
+    residual = np.empty(c)
+    n_disc = np.empty(c, np.int64)
+    for i in prange(c):
+        S = np.empty((m, m))
+        n_disc[i] = _neighborhood_sqdist(members[i], gram[i], d, indptr, indices, correction, smooth, S)
+        residual[i] = _local_mds(S, d, Y[i])
+        rank[i] = _edge_basis(Y[i], tol, basis[i])
+    return Y, basis, rank, residual, n_disc
 
 
 # --------------------------------------------------------------------------
