@@ -173,8 +173,9 @@ class SAKE(TransformerMixin, BaseEstimator):
             nb = pipeline.step_neighborhoods(G, K)
             loc = _precomputed.step_local_precomputed(nb["index"], G, d, self.chunk_size)
             Q = pipeline.step_assemble(nb["index"], loc["basis"])
+            # the paper's d lowest modes, scaled on the exact edge lengths (core/precomputed.py)
             res = pipeline.step_solve(Q, nb["index"], loc["Y"], loc["basis"], d, self.rescale, self._seed(),
-                                      float(self.tol))
+                                      float(self.tol), modes=d, edges=_precomputed.regular_edges(G))
         except DataError as exc:
             raise ValueError(str(exc)) from None
         self.embedding_ = res["Z"]

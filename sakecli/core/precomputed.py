@@ -9,6 +9,13 @@ then classical MDS of those distances.  The induced subgraph of a geodesic
 neighborhood is always connected: bounded Dijkstra settles the predecessor of
 every settled node first, so each member's shortest path from the centre lies
 inside P_i.
+
+The paper's rule for the embedding (eigenvectors 2..d+1) is used rather than
+a search over more modes: that search scores candidate maps by the local
+lengths, which graph distances bias.  Measured on a flat patch (n = 2000,
+k = 10, K = 20) affine_error 0.095 with d modes, 0.45 with d + 2; the graph's
+exact edge lengths set the final scale (rigid_error 0.099, 0.71 from the
+local lengths).
 """
 
 import numpy as np
@@ -74,6 +81,26 @@ def _keep_shortest(A, k):
         cols.append(A.indices[lo:hi][order])
         vals.append(A.data[lo:hi][order])
     return sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=A.shape)
+
+
+def regular_edges(graph):
+    """The same number of shortest edges from every node, as kNN-shaped arrays.
+
+    Returns
+    -------
+    indices : (n, kmin) int64, distances : (n, kmin) float64, with kmin the
+    smallest degree of the graph
+    """
+    deg = np.diff(graph.indptr)
+    kmin = int(deg.min())
+    ind = np.empty((graph.shape[0], kmin), np.int64)
+    dist = np.empty((graph.shape[0], kmin))
+    for i in range(graph.shape[0]):
+        lo, hi = graph.indptr[i], graph.indptr[i + 1]
+        order = np.argsort(graph.data[lo:hi], kind="stable")[:kmin]
+        ind[i] = graph.indices[lo:hi][order]
+        dist[i] = graph.data[lo:hi][order]
+    return ind, dist
 
 
 @njit(parallel=True, cache=True)
