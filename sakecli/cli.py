@@ -118,8 +118,9 @@ def inspect(file):
 
 @main.command()
 @config_options
-@click.option("--data", "data_path", required=True, type=click.Path(dir_okay=False),
-              help="New points (.npy, .csv, .h5 with X and optional truth U, .mat) with the training data's D.")
+@click.option("--data", "data_path", required=True, type=click.Path(),
+              help="New points (.npy, .csv, .h5 with X and optional truth U, .mat, or a folder of images) "
+                   "with the training data's D.")
 @click.option("-o", "--output", "out_path", required=True, type=click.Path(dir_okay=False),
               help="HDF5 file to write (Z, neighbors, weights, mds_residual, snapped).")
 @handle_errors

@@ -24,7 +24,9 @@ DIMENSION_K = 8
 
 
 def _new_data(path):
-    """Dataset of new points from a file (.npy, .csv, .h5 with X and optional U, .mat)."""
+    """Dataset of new points: a file (.npy, .csv, .h5 with X and optional U, .mat) or a folder of images."""
+    if os.path.isdir(path):
+        return load_data({"images": path})
     return load_data({"path": path, "dataset": None, "truth": None, "variable": None})
 
 
