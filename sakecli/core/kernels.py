@@ -6,6 +6,7 @@ on the number of threads.  Ties are broken by node index, so every kernel is
 deterministic.
 """
 
+import numba
 import numpy as np
 from numba import njit, prange
 
@@ -464,90 +465,91 @@ def local_geometry_kernel(members, gram, indptr, indices, d, correction, smooth,
 
 
 @njit(parallel=True, cache=True)
-def _pattern_counts(nb_ptr, nb_idx, mem_ptr, mem_nb):
+def _pattern_counts(nb_ptr, nb_idx, mem_ptr, mem_nb, n_blocks):
+    """Number of distinct columns of each row of Q (points sharing a neighborhood with it)."""
     n = mem_ptr.size - 1
     counts = np.zeros(n, np.int64)
-    for a in prange(n):
-        total = 0
-        for t in range(mem_ptr[a], mem_ptr[a + 1]):
-            i = mem_nb[t]
-            total += nb_ptr[i + 1] - nb_ptr[i]
-        buf = np.empty(total, np.int64)
-        pos = 0
-        for t in range(mem_ptr[a], mem_ptr[a + 1]):
-            i = mem_nb[t]
-            for s in range(nb_ptr[i], nb_ptr[i + 1]):
-                buf[pos] = nb_idx[s]
-                pos += 1
-        buf.sort()
-        unique = 0
-        for s in range(total):
-            if s == 0 or buf[s] != buf[s - 1]:
-                unique += 1
-        counts[a] = unique
+    block = (n + n_blocks - 1) // n_blocks
+    for blk in prange(n_blocks):
+        seen = np.full(n, -1, np.int64)  # == a when column already counted in row a
+        for a in range(blk * block, min(n, (blk + 1) * block)):
+            unique = 0
+            for t in range(mem_ptr[a], mem_ptr[a + 1]):
+                i = mem_nb[t]
+                for s in range(nb_ptr[i], nb_ptr[i + 1]):
+                    b = nb_idx[s]
+                    if seen[b] != a:
+                        seen[b] = a
+                        unique += 1
+            counts[a] = unique
     return counts
 
 
 @njit(parallel=True, cache=True)
-def _fill_rows(nb_ptr, nb_idx, basis, basis_ptr, weight, mem_ptr, mem_nb, mem_pos, indptr, indices, data):
+def _fill_rows(nb_ptr, nb_idx, basis, basis_ptr, ones_proj, weight, mem_ptr, mem_nb, mem_pos, indptr, indices,
+               data, n_blocks):
+    """Columns (sorted) and values of every row of Q; each row is written by one thread."""
     n = mem_ptr.size - 1
     d = basis.shape[1]
-    for a in prange(n):
-        start = indptr[a]
-        # the sorted unique columns of row a
-        total = 0
-        for t in range(mem_ptr[a], mem_ptr[a + 1]):
-            i = mem_nb[t]
-            total += nb_ptr[i + 1] - nb_ptr[i]
-        buf = np.empty(total, np.int64)
-        pos = 0
-        for t in range(mem_ptr[a], mem_ptr[a + 1]):
-            i = mem_nb[t]
-            for s in range(nb_ptr[i], nb_ptr[i + 1]):
-                buf[pos] = nb_idx[s]
-                pos += 1
-        buf.sort()
-        ncol = 0
-        for s in range(total):
-            if s == 0 or buf[s] != buf[s - 1]:
-                indices[start + ncol] = buf[s]
-                data[start + ncol] = 0.0
-                ncol += 1
-        cols = indices[start:start + ncol]
-        w1 = np.empty(d)
-        # add row p of w_i * B^T (I - U U^T) B for each neighborhood i holding a
-        for t in range(mem_ptr[a], mem_ptr[a + 1]):
-            i = mem_nb[t]
-            p = mem_pos[t]
-            size = nb_ptr[i + 1] - nb_ptr[i]
-            kk = size - 1
-            u0 = basis_ptr[i]
-            wt = weight[i]
+    block = (n + n_blocks - 1) // n_blocks
+    for blk in prange(n_blocks):
+        seen = np.full(n, -1, np.int64)
+        where = np.empty(n, np.int64)  # column -> position in the row being built
+        for a in range(blk * block, min(n, (blk + 1) * block)):
+            start = indptr[a]
+            ncol = 0
+            for t in range(mem_ptr[a], mem_ptr[a + 1]):
+                i = mem_nb[t]
+                for s in range(nb_ptr[i], nb_ptr[i + 1]):
+                    b = nb_idx[s]
+                    if seen[b] != a:
+                        seen[b] = a
+                        indices[start + ncol] = b
+                        ncol += 1
+            cols = indices[start:start + ncol]
+            cols.sort()
+            for r in range(ncol):
+                where[cols[r]] = start + r
+                data[start + r] = 0.0
+            # add row p of w_i * B^T (I - U U^T) B for each neighborhood i holding a
+            for t in range(mem_ptr[a], mem_ptr[a + 1]):
+                i = mem_nb[t]
+                p = mem_pos[t]
+                size = nb_ptr[i + 1] - nb_ptr[i]
+                kk = size - 1
+                u0 = basis_ptr[i]
+                wt = weight[i]
+                for q in range(size):
+                    if p == 0 and q == 0:
+                        val = kk
+                        for c in range(d):
+                            val -= ones_proj[i, c] * ones_proj[i, c]
+                    elif p == 0 or q == 0:
+                        j = q - 1 if p == 0 else p - 1
+                        val = 1.0
+                        for c in range(d):
+                            val -= basis[u0 + j, c] * ones_proj[i, c]
+                        val = -val
+                    else:
+                        j = p - 1
+                        l = q - 1
+                        val = 1.0 if j == l else 0.0
+                        for c in range(d):
+                            val -= basis[u0 + j, c] * basis[u0 + l, c]
+                    data[where[nb_idx[nb_ptr[i] + q]]] += wt * val
+
+
+@njit(parallel=True, cache=True)
+def _ones_projection(nb_ptr, basis, basis_ptr):
+    """U_i^T 1 for every neighborhood (N x d)."""
+    N = nb_ptr.size - 1
+    d = basis.shape[1]
+    out = np.zeros((N, d))
+    for i in prange(N):
+        for j in range(nb_ptr[i + 1] - nb_ptr[i] - 1):
             for c in range(d):
-                acc = 0.0
-                for j in range(kk):
-                    acc += basis[u0 + j, c]
-                w1[c] = acc  # U^T 1
-            for q in range(size):
-                if p == 0 and q == 0:
-                    val = kk
-                    for c in range(d):
-                        val -= w1[c] * w1[c]
-                elif p == 0 or q == 0:
-                    j = q - 1 if p == 0 else p - 1
-                    val = 1.0
-                    for c in range(d):
-                        val -= basis[u0 + j, c] * w1[c]
-                    val = -val
-                else:
-                    j = p - 1
-                    l = q - 1
-                    val = 1.0 if j == l else 0.0
-                    for c in range(d):
-                        val -= basis[u0 + j, c] * basis[u0 + l, c]
-                b = nb_idx[nb_ptr[i] + q]
-                k = np.searchsorted(cols, b)
-                data[start + k] += wt * val
+                out[i, c] += basis[basis_ptr[i] + j, c]
+    return out
 
 
 def assemble_rows(nb_ptr, nb_idx, basis, basis_ptr, weight, n):
@@ -568,10 +570,12 @@ def assemble_rows(nb_ptr, nb_idx, basis, basis_ptr, weight, n):
     mem_ptr = np.zeros(n + 1, np.int64)
     np.cumsum(np.bincount(mem_idx, minlength=n), out=mem_ptr[1:])
     del owner, local_pos, order
-    counts = _pattern_counts(nb_ptr, nb_idx, mem_ptr, mem_nb)
+    n_blocks = max(1, min(n, 4 * numba.get_num_threads()))
+    counts = _pattern_counts(nb_ptr, nb_idx, mem_ptr, mem_nb, n_blocks)
     indptr = np.zeros(n + 1, np.int64)
     np.cumsum(counts, out=indptr[1:])
     indices = np.empty(indptr[-1], np.int64)
     data = np.empty(indptr[-1])
-    _fill_rows(nb_ptr, nb_idx, basis, basis_ptr, weight, mem_ptr, mem_nb, mem_pos, indptr, indices, data)
+    _fill_rows(nb_ptr, nb_idx, basis, basis_ptr, _ones_projection(nb_ptr, basis, basis_ptr), weight, mem_ptr,
+               mem_nb, mem_pos, indptr, indices, data, n_blocks)
     return indptr, indices, data
