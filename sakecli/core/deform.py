@@ -18,6 +18,7 @@ import time
 
 import numpy as np
 import scipy.sparse as sp
+from numba import njit
 from scipy.spatial import Delaunay, cKDTree
 
 from ..errors import DataError, SolverError
@@ -29,11 +30,12 @@ DEFAULT_K = 12
 #: each handle's H_h uses all other handles up to this many handles ...
 MAX_ALL_HANDLES = 64
 #: ... then this many nearest handles plus this many far ones drawn from a spread pool of anchors
-HANDLE_NEAR = 8
+HANDLE_NEAR = 16
 HANDLE_FAR = 8
-HANDLE_ANCHORS = 64
-#: handle points below which the affine fit is undetermined
-MIN_HANDLES = 4
+HANDLE_ANCHORS = 16
+#: fewest handle points: with 4 or fewer the 3 x 4 affine fit interpolates any eigenvectors exactly and
+#: the multi-Laplacians H_h have (almost) trivial kernels (§4.3), so the result is not controlled
+MIN_HANDLES = 5
 
 
 # ---------------------------------------------------------------------------
@@ -228,6 +230,20 @@ def multi_laplacian_rows(P, nb_ptr, nb_idx, weight=1.0, max_rank=3):
     return C, rank
 
 
+def check_connected(n, nb_ptr, nb_idx, how):
+    """Raise DataError when the neighborhoods split the points into pieces (each would deform on its own)."""
+    from scipy.sparse.csgraph import connected_components
+
+    rows = np.repeat(np.arange(n), np.diff(nb_ptr))
+    A = sp.csr_matrix((np.ones(nb_idx.size), (rows, nb_idx)), shape=(n, n))
+    count, labels = connected_components(A + A.T, directed=False)
+    if count > 1:
+        sizes = np.sort(np.bincount(labels))[::-1]
+        shown = ", ".join(str(v) for v in sizes[:5]) + (", ..." if count > 5 else "")
+        raise DataError(f"the neighborhoods ({how}) split the input into {count} pieces ({shown} points), which "
+                        f"would move independently; raise neighborhoods.K, or use neighborhoods.rings on a mesh")
+
+
 def handle_neighborhoods(rest, max_all=None, near=None, far=None, anchors=None, seed=0):
     """Virtual neighborhoods N(h) of the handles (handle-local indices, centre first).
 
@@ -260,12 +276,14 @@ def handle_neighborhoods(rest, max_all=None, near=None, far=None, anchors=None, 
     rng = np.random.default_rng(seed)
     draw = np.argsort(rng.random((h, pool.size)), axis=1)[:, :min(far, pool.size)]
     _, ind = cKDTree(rest).query(rest, k=min(near + 1, h))
-    rows = np.concatenate([ind, pool[draw]], axis=1)
-    out = []
-    for i in range(h):
-        others = np.unique(rows[i])
-        out.append(np.r_[i, others[others != i]])
-    return out
+    rows = np.concatenate([ind.reshape(h, -1), pool[draw]], axis=1)
+    # centre first, then the other members once each
+    rows = np.where(rows == np.arange(h)[:, None], -1, rows)
+    rows.sort(axis=1)
+    keep = np.ones(rows.shape, bool)
+    keep[:, 1:] = rows[:, 1:] != rows[:, :-1]
+    keep &= rows >= 0
+    return [np.r_[i, r[k]] for i, (r, k) in enumerate(zip(rows, keep))]
 
 
 # ---------------------------------------------------------------------------
@@ -555,6 +573,60 @@ def cotangent_weights(X, faces, edges):
     return np.maximum(w, floor)
 
 
+@njit(cache=True)
+def _polar_rotations(S, iterations, tol, out, ok):
+    for c in range(S.shape[0]):
+        # X = S^T, entries a..i row by row
+        a, b, cc = S[c, 0, 0], S[c, 1, 0], S[c, 2, 0]
+        d, e, f = S[c, 0, 1], S[c, 1, 1], S[c, 2, 1]
+        g, h, i = S[c, 0, 2], S[c, 1, 2], S[c, 2, 2]
+        good = True
+        for _ in range(iterations):
+            # cofactors: X^-T = C / det
+            c00, c01, c02 = e * i - f * h, f * g - d * i, d * h - e * g
+            c10, c11, c12 = h * cc - i * b, i * a - g * cc, g * b - h * a
+            c20, c21, c22 = b * f - cc * e, cc * d - a * f, a * e - b * d
+            det = a * c00 + b * c01 + cc * c02
+            if not det > 0.0:
+                good = False
+                break
+            z = det ** (-1.0 / 3.0)
+            w = 1.0 / (z * det)
+            a, b, cc = 0.5 * (z * a + w * c00), 0.5 * (z * b + w * c01), 0.5 * (z * cc + w * c02)
+            d, e, f = 0.5 * (z * d + w * c10), 0.5 * (z * e + w * c11), 0.5 * (z * f + w * c12)
+            g, h, i = 0.5 * (z * g + w * c20), 0.5 * (z * h + w * c21), 0.5 * (z * i + w * c22)
+        err = max(abs(a * a + d * d + g * g - 1.0), abs(b * b + e * e + h * h - 1.0), abs(cc * cc + f * f + i * i - 1.0),
+                  abs(a * b + d * e + g * h), abs(a * cc + d * f + g * i), abs(b * cc + e * f + h * i))
+        ok[c] = good and err <= tol
+        out[c, 0, 0], out[c, 0, 1], out[c, 0, 2] = a, b, cc
+        out[c, 1, 0], out[c, 1, 1], out[c, 1, 2] = d, e, f
+        out[c, 2, 0], out[c, 2, 1], out[c, 2, 2] = g, h, i
+
+
+def best_rotations(S, iterations=10, tol=1e-9):
+    """argmax_R tr(R S), R a rotation, for a stack S (c, 3, 3): R = V U^T with S = U Sigma V^T.
+
+    R is the orthogonal polar factor of S^T, found by Higham's scaled Newton
+    iteration X <- (z X + X^-T / z) / 2 with z = det(X)^(-1/3) (a numba loop,
+    faster than batched SVDs); matrices where it has not converged, or with
+    det S <= 0 (a flat neighborhood, or a reflection), fall back to the SVD
+    with the sign fix.
+    """
+    S = np.ascontiguousarray(S, dtype=np.float64)
+    X = np.empty_like(S)
+    ok = np.zeros(len(S), np.bool_)
+    _polar_rotations(S, iterations, tol, X, ok)
+    redo = ~ok
+    if np.any(redo):
+        U, _, Vt = np.linalg.svd(S[redo])
+        R = np.swapaxes(Vt, 1, 2) @ np.swapaxes(U, 1, 2)
+        flip = np.linalg.det(R) < 0
+        U[flip, :, 2] *= -1
+        R[flip] = np.swapaxes(Vt[flip], 1, 2) @ np.swapaxes(U[flip], 1, 2)
+        X[redo] = R
+    return X
+
+
 class Refiner:
     """Local/global as-rigid-as-possible iterations with one kept factorization.
 
@@ -580,6 +652,9 @@ class Refiner:
         D = sp.csr_matrix((np.r_[-np.ones(e), np.ones(e)], (np.r_[np.arange(e), np.arange(e)], np.r_[self.i, self.j])),
                           shape=(e, n))
         self.DtW = (D.T @ sp.diags(weights)).tocsr()
+        # sums over the pairs of each point, as a sparse product (np.add.at is slow)
+        self.gather = sp.csr_matrix((np.ones(e), (self.i, np.arange(e))), shape=(n, e))
+        self.wd = weights[:, None] * self.d
         L = (self.DtW @ D).tocsr()
         free = np.ones(n, bool)
         free[handles] = False
@@ -590,24 +665,18 @@ class Refiner:
     def rotations(self, Z):
         """Best rotations (n, 3, 3) of every point's pairs (the local step)."""
         dz = Z[self.j] - Z[self.i]
-        S = np.zeros((self.n, 3, 3))
-        np.add.at(S, self.i, self.w[:, None, None] * self.d[:, :, None] * dz[:, None, :])
-        U, _, Vt = np.linalg.svd(S)
-        R = np.swapaxes(Vt, 1, 2) @ np.swapaxes(U, 1, 2)
-        flip = np.linalg.det(R) < 0
-        if np.any(flip):
-            U[flip, :, 2] *= -1
-            R[flip] = np.swapaxes(Vt[flip], 1, 2) @ np.swapaxes(U[flip], 1, 2)
-        return R
+        outer = (self.wd[:, :, None] * dz[:, None, :]).reshape(-1, 9)
+        S = np.asarray(self.gather @ outer).reshape(self.n, 3, 3)
+        return best_rotations(S)
 
     def step(self, Z, fixed_targets):
         """One local + global iteration; returns the new Z."""
         R = self.rotations(Z)
         r = np.einsum("eab,eb->ea", R[self.i], self.d)
-        rhs = self.DtW @ (r * 1.0)
+        rhs = self.DtW @ r
         out = np.empty_like(Z)
         out[self.fixed] = fixed_targets
-        out[self.free] = self.lu.solve(rhs[self.free] - self.L_fc @ fixed_targets)
+        out[self.free] = self.lu.solve(np.asfortranarray(rhs[self.free] - self.L_fc @ fixed_targets))
         return out
 
 
@@ -695,8 +764,9 @@ def check_inputs(vertices, handle_indices, handle_targets, faces=None):
     if not np.isfinite(T).all():
         raise DataError("handle targets contain NaN or infinite coordinates")
     if H.size < MIN_HANDLES:
-        raise DataError(f"{H.size} handle vertices cannot fix the 3 x 4 affine map of §4.2; give at least "
-                        f"{MIN_HANDLES} handle vertices, not all in one plane")
+        raise DataError(f"{H.size} handle vertices are too few: the 3 x 4 affine map of §4.2 would fit them exactly "
+                        f"whatever the rest does; give at least {MIN_HANDLES} handle vertices, not all in one plane "
+                        f"(a handle is usually a region: a box or a sphere)")
     rest = X[H] - X[H].mean(axis=0)
     s = np.linalg.svd(rest, compute_uv=False)
     if s[-1] <= 1e-9 * max(s[0], 1e-300):
@@ -727,7 +797,7 @@ def deform(vertices, handle_indices, handle_targets, faces=None, K=None, rings=N
     Parameters
     ----------
     vertices : (n, 3) rest positions
-    handle_indices : (h,) int, the handle vertices (h >= 4, not coplanar)
+    handle_indices : (h,) int, the handle vertices (h >= 5, not coplanar)
     handle_targets : (h, 3) their target positions
     faces : (f, 3) int, optional triangle mesh (used by ``rings``, ``poles`` and ``refine``)
     K : int, nearest neighbours of each point (default 12); ignored with ``rings``
@@ -766,6 +836,7 @@ def deform(vertices, handle_indices, handle_targets, faces=None, K=None, rings=N
         if K >= n:
             raise DataError(f"K = {K} nearest neighbours needs more than {K} points; the input has {n}")
         surface = knn_neighborhoods(Xn, K)
+    check_connected(n, *surface, f"{K} nearest neighbours" if rings is None else f"{int(rings)} mesh rings")
     base_surface = surface
     pole_nb, P = None, Xn
     pole_radii = np.zeros(0)
