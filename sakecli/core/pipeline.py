@@ -153,14 +153,15 @@ def step_local(X, index, graph, d, correction=True, chunk_size=4096, progress=No
         raise DataError(f"dim = {d} must be smaller than the data's dimension D = {X.shape[1]}")
     global_gram = None
     if use_global_gram(n, X.shape[1]):
-        # centred Gram in float64, accumulated over column blocks of ~64 MB so that X
-        # (float32 for images) is never copied whole
+        # centred Gram in float64, accumulated over column blocks of ~8 MB so that X
+        # (float32 for images) is never copied whole; each block is transposed into a
+        # contiguous (columns x n) array, which BLAS multiplies ~10x faster than X[:, a:b] @ X[:, a:b].T
         global_gram = np.zeros((n, n))
-        step = max(1, (1 << 23) // max(n, 1))
+        step = max(1, (1 << 20) // max(n, 1))
         for a in range(0, X.shape[1], step):
-            block = X[:, a:a + step].astype(np.float64)
-            block -= block.mean(axis=0)
-            global_gram += block @ block.T
+            block = np.array(X[:, a:a + step].T, dtype=np.float64, order="C")
+            block -= block.mean(axis=1, keepdims=True)
+            global_gram += block.T @ block
         X = None
     out = {"Y": np.empty((n, m, d)), "basis": np.empty((n, m - 1, d)), "rank": np.empty(n, np.int64),
            "mds_residual": np.empty(n), "n_disconnected": np.empty(n, np.int64)}
