@@ -148,7 +148,7 @@ def rasterize(xy, depth, faces, attributes, shape):
     return mask.reshape(H, W), values.reshape(H, W, -1)
 
 
-def render_mesh(V, F, N, rotation, light, size=64, scale=0.92, ambient=0.15, albedo=0.85, supersample=4):
+def render_mesh(V, F, N, rotation, light, size=64, scale=0.92, ambient=0.15, albedo=0.85, supersample=3):
     """Grayscale image of a mesh turned by ``rotation`` and lit by a directional light.
 
     Parameters
