@@ -30,6 +30,8 @@ SCHEMAS = {
     "local": ("local.h5", ("Y", "basis", "rank", "mds_residual")),
     "assemble": ("assemble.h5", ("data", "indices", "indptr", "shape")),
     "solve": ("embedding.h5", ("Z", "eigenvalues", "eigenvectors", "mds_residual", "relative_position_error")),
+    # written where the user asks (sake transform -o FILE); the name is only a default
+    "transform": ("transform.h5", ("Z", "neighbors", "weights", "mds_residual")),
 }
 
 

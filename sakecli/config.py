@@ -50,6 +50,10 @@ SCHEMA = {
         "modes": ((int, type(None)), None, "eigenvectors searched for the embedding (default dim + 2)"),
         "tol": (_ANY_NUMBER, 0.0, "eigensolver relative tolerance (0 = machine precision)"),
         "seed": ((int,), 0, "seed of the eigensolver start vector"),
+        "method": ((str,), "auto", "factorization of Q: auto (CHOLMOD when scikit-sparse imports, else "
+                                   "SuperLU), cholmod or superlu"),
+        "warm_start": ((bool,), False, "start the eigensolver from the previous embedding.h5 (faster after a "
+                                       "solve-only change, but not bit-identical to a fresh run)"),
     },
 }
 
@@ -169,6 +173,9 @@ def validate(raw):
     modes = cfg["solve"]["modes"]
     if modes is not None and modes < dim:
         raise ConfigError(f"config key 'solve.modes' must be at least dim = {dim}, got {modes}")
+    if cfg["solve"]["method"] not in ("auto", "cholmod", "superlu"):
+        raise ConfigError(f"config key 'solve.method' must be auto, cholmod or superlu, got "
+                          f"'{cfg['solve']['method']}'")
     if cfg["solve"]["tol"] < 0:
         raise ConfigError("config key 'solve.tol' must be >= 0")
     return cfg

@@ -49,7 +49,7 @@ def stage_config(cfg, stage):
     if stage == "assemble":
         return {}
     if stage == "solve":
-        return {"dim": cfg["dim"], **cfg["solve"]}
+        return {"dim": cfg["dim"], **{k: v for k, v in cfg["solve"].items() if k != "warm_start"}}
     raise KeyError(stage)
 
 
@@ -235,6 +235,19 @@ class Run:
         return {"data": Q.data, "indices": Q.indices.astype(np.int64), "indptr": Q.indptr.astype(np.int64),
                 "shape": np.asarray(Q.shape, np.int64)}, {"nnz": int(Q.nnz)}
 
+    def _warm_start(self, n):
+        """Start vector from the previous embedding.h5 when solve.warm_start is on (None otherwise)."""
+        if not self.cfg["solve"]["warm_start"] or not os.path.exists(self.path("solve")):
+            return None
+        try:
+            old = read_artifact(self.path("solve"), "solve")["eigenvectors"]
+        except ArtifactError:
+            return None
+        if old.shape[0] != n:
+            return None
+        self.reporter.log("  eigensolver started from the previous embedding")
+        return old.sum(axis=1)
+
     def _edges(self):
         """kNN edges for the final scale, on clean data only (see pipeline.step_solve)."""
         g = self.load("graph")
@@ -249,15 +262,16 @@ class Run:
         index = self.load("neighborhoods")["index"]
         scfg = self.cfg["solve"]
         res = pipeline.step_solve(Q, index, loc["Y"], loc["basis"], self.cfg["dim"], scfg["rescale"],
-                                  scfg["seed"], scfg["tol"], modes=scfg["modes"],
-                                  edges=self._edges())
+                                  scfg["seed"], scfg["tol"], v0=self._warm_start(Q.shape[0]), modes=scfg["modes"],
+                                  edges=self._edges(), method=scfg["method"])
         inverse = self.load("graph")["inverse"]
         datasets = {"Z": res["Z"][inverse], "eigenvalues": res["eigenvalues"],
                     "eigenvectors": res["eigenvectors"], "metric": res["metric"],
                     "metric_spectrum": res["metric_spectrum"],
                     "mds_residual": loc["mds_residual"][inverse],
                     "relative_position_error": res["relative_position_error"][inverse]}
-        attrs = {"n_solves": res["n_solves"], "metric_residual": res["metric_residual"],
+        attrs = {"n_solves": res["n_solves"], "factorization": res["factorization"],
+                 "metric_residual": res["metric_residual"],
                  "selection_ambiguity": res["ambiguity"], "modes": int(res["eigenvalues"].size),
                  "mean_mds_residual": float(loc["mds_residual"].mean()),
                  "mean_relative_position_error": float(res["relative_position_error"].mean())}

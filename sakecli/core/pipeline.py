@@ -204,7 +204,8 @@ def default_modes(d):
     return d + 2
 
 
-def step_solve(Q, index, Y, basis, d, rescale=True, seed=0, tol=0.0, v0=None, modes=None, edges=None):
+def step_solve(Q, index, Y, basis, d, rescale=True, seed=0, tol=0.0, v0=None, modes=None, edges=None,
+               method="auto"):
     """Lowest eigenvectors of Q, the choice of the embedding subspace, the metric rescale.
 
     The paper takes eigenvectors 2..d+1.  On long, thin or coarsely sampled
@@ -229,7 +230,7 @@ def step_solve(Q, index, Y, basis, d, rescale=True, seed=0, tol=0.0, v0=None, mo
     """
     modes = default_modes(d) if modes is None else int(modes)
     modes = max(d, min(modes, Q.shape[0] - 2))
-    values, vectors, info = _solve.lowest_eigenvectors(Q, modes, seed=seed, tol=tol, v0=v0)
+    values, vectors, info = _solve.lowest_eigenvectors(Q, modes, seed=seed, tol=tol, v0=v0, method=method)
     # unit-norm eigenvectors have entries ~ 1/sqrt(n): scale before the metric fit
     V = vectors * np.sqrt(vectors.shape[0])
     Z, M, residual = _solve.select_embedding(V, index, Y, d, rescale, edges)
@@ -238,4 +239,4 @@ def step_solve(Q, index, Y, basis, d, rescale=True, seed=0, tol=0.0, v0=None, mo
             "metric_spectrum": spectrum, "ambiguity": selection_ambiguity(spectrum, d),
             "metric_residual": residual,
             "relative_position_error": _solve.relative_position_error(Z, index, basis),
-            "n_solves": info["n_solves"]}
+            "n_solves": info["n_solves"], "factorization": info["method"]}

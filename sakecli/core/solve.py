@@ -34,7 +34,47 @@ def superlu_factor(A):
                      options=dict(SymmetricMode=True))
 
 
-def lowest_eigenvectors(Q, m, seed=0, tol=0.0, maxiter=None, v0=None):
+FACTORIZATIONS = ("auto", "cholmod", "superlu")
+
+
+def cholmod_available():
+    """True when scikit-sparse's CHOLMOD imports (the fast path; optional)."""
+    try:
+        import sksparse.cholmod  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def factorize(A, method="auto"):
+    """A solve function x -> A^{-1} x for a sparse SPD matrix.
+
+    ``auto`` takes CHOLMOD (supernodal Cholesky, scikit-sparse) when it imports,
+    else SuperLU in symmetric mode; both are exact direct solvers.
+
+    Returns
+    -------
+    solve : callable, method : str (the one used)
+    """
+    if method not in FACTORIZATIONS:
+        raise SolverError(f"solve.method must be one of {', '.join(FACTORIZATIONS)}, got '{method}'")
+    if method == "cholmod" and not cholmod_available():
+        raise SolverError("solve.method = cholmod needs scikit-sparse (pip install scikit-sparse, over the "
+                          "system's SuiteSparse headers, e.g. Debian's libsuitesparse-dev); or use superlu")
+    if method in ("auto", "cholmod") and cholmod_available():
+        from sksparse.cholmod import CholmodNotPositiveDefiniteError, cholesky
+
+        try:
+            factor = cholesky(sp.csc_matrix(A), mode="supernodal")
+            return factor, "cholmod"
+        except CholmodNotPositiveDefiniteError:
+            if method == "cholmod":
+                raise SolverError("CHOLMOD found Q - sigma I not positive definite") from None
+    lu = superlu_factor(A)
+    return lu.solve, "superlu"
+
+
+def lowest_eigenvectors(Q, m, seed=0, tol=0.0, maxiter=None, v0=None, method="auto"):
     """The m lowest non-constant eigenpairs of the SPSD matrix Q.
 
     Shift-invert Lanczos (ARPACK) on a sparse factorization of Q - sigma I with
@@ -53,19 +93,21 @@ def lowest_eigenvectors(Q, m, seed=0, tol=0.0, maxiter=None, v0=None):
         ARPACK relative tolerance (0 = machine precision).
     v0 : (n,) array, optional
         Start vector (e.g. a previous solution); seeded random otherwise.
+    method : {'auto', 'cholmod', 'superlu'}
+        Sparse factorization of Q - sigma I (:func:`factorize`).
 
     Returns
     -------
     values : (m,) ascending eigenvalues
     vectors : (n, m) orthonormal eigenvectors, sign-fixed (:func:`fix_signs`)
-    info : dict with the shift and the number of factor solves
+    info : dict with the shift, the number of factor solves and the factorization used
     """
     n = Q.shape[0]
     if m + 1 >= n:
         raise SolverError(f"cannot compute {m} eigenvectors of a {n} x {n} matrix; give more points.")
     diag = Q.diagonal()
     sigma = SHIFT * float(np.mean(diag)) if np.mean(diag) > 0 else -1e-12
-    lu = superlu_factor(Q - sigma * sp.identity(n, format="csr"))
+    solve, used = factorize(Q - sigma * sp.identity(n, format="csr"), method)
     count = [0]
 
     def deflate(x):
@@ -73,7 +115,7 @@ def lowest_eigenvectors(Q, m, seed=0, tol=0.0, maxiter=None, v0=None):
 
     def apply_inverse(x):
         count[0] += 1
-        return deflate(lu.solve(deflate(np.asarray(x, float))))
+        return deflate(solve(deflate(np.asarray(x, float))))
 
     op = spla.LinearOperator((n, n), matvec=apply_inverse, dtype=float)
     if v0 is None:
@@ -87,7 +129,7 @@ def lowest_eigenvectors(Q, m, seed=0, tol=0.0, maxiter=None, v0=None):
         raise SolverError(f"the eigensolver did not converge ({len(exc.eigenvalues)} of {m} eigenpairs); "
                           f"try solve.tol larger or a larger neighborhoods.K.") from exc
     order = np.argsort(values)
-    return values[order], fix_signs(vectors[:, order]), {"sigma": sigma, "n_solves": count[0]}
+    return values[order], fix_signs(vectors[:, order]), {"sigma": sigma, "n_solves": count[0], "method": used}
 
 
 def _pair_features(dZ):
