@@ -3,13 +3,13 @@
 # length 4 turning 120 degrees about y (an isometric bend): radius R = 4 / (2 pi / 3), end point
 # (R (1 - cos 120), 0, R sin 120), end tangent rotated by 120 degrees.
 #
-#   sake deform configs/fig13_bar_bend.yaml                      # with 20 inside poles + refinement
+#   sake deform configs/fig13_bar_bend.yaml                      # with 20 inside poles + 20 refinement iterations
 #   sake deform configs/fig13_bar_bend.yaml --set poles=0 --set refine=0 --set output=runs/fig13_bar_bend_plain
 output: runs/fig13_bar_bend
 input: data/meshes/bar.off
 neighborhoods: {K: 12}
 poles: 20
-refine: 30
+refine: 20
 handles:
   - name: bottom
     box: {min: [-1, -1, -1], max: [1, 1, 0.2]}

@@ -35,7 +35,7 @@ import yaml
 from .artifacts import write_artifact
 from .config import _check_section, _defaults, _merge, apply_overrides, config_hash
 from .core import deform as core
-from .errors import ConfigError, DataError
+from .errors import ConfigError
 from .mesh_io import read_geometry, write_geometry
 from .stages import Reporter, output_lock
 

@@ -23,7 +23,7 @@ from scipy.spatial import Delaunay, cKDTree
 
 from ..errors import DataError, SolverError
 from .local import DEGENERATE_TOL
-from .solve import SHIFT, fix_signs, superlu_factor
+from .solve import SHIFT, superlu_factor
 
 #: default number of nearest neighbours of each point (paper §2.2: k = 4d, K in [k, 8k])
 DEFAULT_K = 12
@@ -291,18 +291,23 @@ def handle_neighborhoods(rest, max_all=None, near=None, far=None, anchors=None, 
 # ---------------------------------------------------------------------------
 
 
-def winding_numbers(points, X, faces, chunk=2048):
-    """Generalized winding number of each point (c, 3) with respect to a triangle mesh."""
+def winding_numbers(points, X, faces, budget=1 << 22):
+    """Generalized winding number of each point (c, 3) with respect to a triangle mesh.
+
+    Sum of the signed solid angles of the triangles (Van Oosterom-Strackee) over 4 pi, in chunks of
+    points so that a chunk holds about ``budget`` point-triangle pairs.
+    """
     out = np.zeros(points.shape[0])
     A, B, C = X[faces[:, 0]], X[faces[:, 1]], X[faces[:, 2]]
-    for s in range(0, points.shape[0], max(1, chunk * 64 // max(len(faces) // 1024, 1))):
-        p = points[s:s + chunk][:, None, :]
+    step = max(1, budget // max(len(faces), 1))
+    for s in range(0, points.shape[0], step):
+        p = points[s:s + step][:, None, :]
         a, b, c = A[None] - p, B[None] - p, C[None] - p
         la, lb, lc = (np.linalg.norm(v, axis=2) for v in (a, b, c))
         num = np.einsum("pfk,pfk->pf", a, np.cross(b, c))
         den = (la * lb * lc + np.einsum("pfk,pfk->pf", a, b) * lc + np.einsum("pfk,pfk->pf", a, c) * lb
                + np.einsum("pfk,pfk->pf", b, c) * la)
-        out[s:s + chunk] = np.sum(2 * np.arctan2(num, den), axis=1) / (4 * np.pi)
+        out[s:s + step] = np.sum(2 * np.arctan2(num, den), axis=1) / (4 * np.pi)
     return out
 
 
@@ -558,7 +563,6 @@ def affine_fit(vectors, handles, targets):
 def cotangent_weights(X, faces, edges):
     """Cotangent weights (e,) of the mesh edges, clamped to a small positive floor."""
     n = X.shape[0]
-    W = sp.csr_matrix((n, n))
     rows, cols, vals = [], [], []
     for k in range(3):
         i, j, o = faces[:, k], faces[:, (k + 1) % 3], faces[:, (k + 2) % 3]
