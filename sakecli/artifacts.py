@@ -32,6 +32,7 @@ SCHEMAS = {
     "solve": ("embedding.h5", ("Z", "eigenvalues", "eigenvectors", "mds_residual", "relative_position_error")),
     # written where the user asks (sake transform -o FILE); the name is only a default
     "transform": ("transform.h5", ("Z", "neighbors", "weights", "mds_residual")),
+    "deform": ("deform.h5", ("positions", "handle_indices", "handle_targets", "handle_residual", "eigenvalues")),
 }
 
 

@@ -32,14 +32,14 @@ import time
 import numpy as np
 import yaml
 
-from .artifacts import write_artifact
+from .artifacts import SCHEMAS, write_artifact
 from .config import _check_section, _defaults, _merge, apply_overrides, config_hash
 from .core import deform as core
 from .errors import ConfigError
 from .mesh_io import read_geometry, write_geometry
 from .stages import Reporter, output_lock
 
-ARTIFACT = "deform.h5"
+ARTIFACT = SCHEMAS["deform"][0]
 
 _NUMBER = (int, float)
 SCHEMA = {

@@ -258,7 +258,7 @@ def test_cli_deform_writes_artifact_and_mesh(sake, write_config, tmp_path, bar_f
     result = sake("deform", cfg, "-q")
     assert result.exit_code == 0, result.output
     assert "handle error" in result.output
-    art = read_artifact(str(tmp_path / "run" / "deform.h5"))
+    art = read_artifact(str(tmp_path / "run" / "deform.h5"), "deform")
     assert art.stage == "deform"
     for name in ("positions", "handle_residual", "group_residual", "eigenvalues", "handle_indices"):
         assert name in art.datasets
