@@ -631,14 +631,37 @@ def best_rotations(S, iterations=10, tol=1e-9):
     return X
 
 
+@njit(cache=True)
+def _covariances(i, j, w, d, Z, S):
+    S[:] = 0.0
+    for e in range(i.size):
+        a, b = i[e], j[e]
+        for p in range(3):
+            wd = w[e] * d[e, p]
+            for q in range(3):
+                S[a, p, q] += wd * (Z[b, q] - Z[a, q])
+
+
+@njit(cache=True)
+def _rotated_rhs(i, j, w, d, R, rhs):
+    rhs[:] = 0.0
+    for e in range(i.size):
+        a, b = i[e], j[e]
+        for p in range(3):
+            r = w[e] * (R[a, p, 0] * d[e, 0] + R[a, p, 1] * d[e, 1] + R[a, p, 2] * d[e, 2])
+            rhs[a, p] -= r
+            rhs[b, p] += r
+
+
 class Refiner:
     """Local/global as-rigid-as-possible iterations with one kept factorization.
 
     Energy sum_(i,j) w_ij |(z_j - z_i) - R_i (x_j - x_i)|^2 over directed
     pairs (every mesh edge both ways with cotangent weights, or each point's
     K nearest neighbours with unit weights), the handles held at their
-    targets.  The local step fits each R_i by SVD (Procrustes); the global
-    step solves the fixed Laplacian system of the free points.
+    targets.  The local step fits each R_i (Procrustes, :func:`best_rotations`);
+    the global step solves the fixed Laplacian system of the free points with
+    a factorization made once.
 
     Parameters
     ----------
@@ -649,38 +672,35 @@ class Refiner:
 
     def __init__(self, X, pairs, weights, handles):
         n = X.shape[0]
-        self.n, self.X = n, X
-        self.i, self.j, self.w = pairs[:, 0], pairs[:, 1], weights
-        self.d = X[self.j] - X[self.i]
+        self.n = n
+        self.i = np.ascontiguousarray(pairs[:, 0], np.int64)
+        self.j = np.ascontiguousarray(pairs[:, 1], np.int64)
+        self.w = np.ascontiguousarray(weights, np.float64)
+        self.d = np.ascontiguousarray(X[self.j] - X[self.i])
         e = len(pairs)
         D = sp.csr_matrix((np.r_[-np.ones(e), np.ones(e)], (np.r_[np.arange(e), np.arange(e)], np.r_[self.i, self.j])),
                           shape=(e, n))
-        self.DtW = (D.T @ sp.diags(weights)).tocsr()
-        # sums over the pairs of each point, as a sparse product (np.add.at is slow)
-        self.gather = sp.csr_matrix((np.ones(e), (self.i, np.arange(e))), shape=(n, e))
-        self.wd = weights[:, None] * self.d
-        L = (self.DtW @ D).tocsr()
+        L = (D.T @ sp.diags(self.w) @ D).tocsr()
         free = np.ones(n, bool)
         free[handles] = False
         self.free, self.fixed = np.flatnonzero(free), np.asarray(handles)
         self.L_fc = L[self.free][:, self.fixed]
         self.lu = superlu_factor(L[self.free][:, self.free])
+        self._S = np.empty((n, 3, 3))
+        self._rhs = np.empty((n, 3))
 
     def rotations(self, Z):
         """Best rotations (n, 3, 3) of every point's pairs (the local step)."""
-        dz = Z[self.j] - Z[self.i]
-        outer = (self.wd[:, :, None] * dz[:, None, :]).reshape(-1, 9)
-        S = np.asarray(self.gather @ outer).reshape(self.n, 3, 3)
-        return best_rotations(S)
+        _covariances(self.i, self.j, self.w, self.d, np.ascontiguousarray(Z, np.float64), self._S)
+        return best_rotations(self._S)
 
     def step(self, Z, fixed_targets):
         """One local + global iteration; returns the new Z."""
         R = self.rotations(Z)
-        r = np.einsum("eab,eb->ea", R[self.i], self.d)
-        rhs = self.DtW @ r
+        _rotated_rhs(self.i, self.j, self.w, self.d, R, self._rhs)
         out = np.empty_like(Z)
         out[self.fixed] = fixed_targets
-        out[self.free] = self.lu.solve(np.asfortranarray(rhs[self.free] - self.L_fc @ fixed_targets))
+        out[self.free] = self.lu.solve(np.asfortranarray(self._rhs[self.free] - self.L_fc @ fixed_targets))
         return out
 
 
