@@ -30,7 +30,7 @@ DATASETS = {
     "fig07_swiss_roll_sparse_noise": ("swiss_roll_sparse_noise", {"n": 2000, "seed": 0}),
     "fig08_swiss_roll_gaussian_noise": ("swiss_roll_gaussian_noise", {"n": 2000, "seed": 0}),
     "fig10_s_shape_variable_density": ("s_shape_variable_density", {"n": 2000, "seed": 0}),
-    "fig15_s_curve_2d": ("s_curve_2d", {"n": 1000, "seed": 0}),
+    "fig15_s_curve_2d": ("s_curve_2d", {"n": 1000, "seed": 0, "width": 0.2}),
     "bent_box_r5": ("bent_box", {"n": 3000, "seed": 0}),
     "helix": ("helix", {"n": 500, "seed": 0}),
 }
