@@ -22,6 +22,7 @@ from numba import njit
 from scipy.spatial import Delaunay, cKDTree
 
 from ..errors import DataError, SolverError
+from .assemble import assemble_q
 from .local import DEGENERATE_TOL
 from .solve import SHIFT, superlu_factor
 
@@ -170,64 +171,38 @@ def ring_neighborhoods(n, faces, rings):
     return nb_ptr, nb_idx
 
 
-def multi_laplacian_rows(P, nb_ptr, nb_idx, weight=1.0, max_rank=3):
-    """The stacked multi-Laplacians sqrt(w_i) L_i S_i of ragged neighborhoods, as one sparse matrix.
+def edge_basis(P, nb_ptr, nb_idx, max_rank=3):
+    """Row-space bases U_i (K_i x r_i, zero-padded to 3 columns) of the edge matrices of ragged neighborhoods.
 
-    L_i (paper §2.4) has one row [sum_j w_j, -w^T] per vector w of the kernel
-    of the edge matrix E_i = [p_j - p_i] (K_i x 3): the last K_i - r left
-    singular vectors, r the numerical rank of E_i (at most ``max_rank``; fewer
-    kept directions give more, weaker constraints, §4.3).  Then
-    sum_i w_i S_i^T L_i^T L_i S_i = C^T C, the form that
-    :func:`sakecli.core.assemble.assemble_q` builds row by row; here one
-    sparse product makes it, which was measured 2-3x faster for these small
-    neighborhoods.  Neighborhoods are grouped by (size, rank) for batched SVDs.
-
-    Parameters
-    ----------
-    P : (N, 3) positions
-    nb_ptr, nb_idx : ragged neighborhoods, centre first
-    weight : float or (c,) weights w_i
-    max_rank : int or (c,) int
+    U_i spans the row space of E_i = [p_j - p_i] (paper §2.4, DESIGN.md: L_i^T L_i = B^T (I - U_i U_i^T) B),
+    the layout :func:`sakecli.core.assemble.assemble_q` takes.  Directions whose singular value is below
+    DEGENERATE_TOL x the largest, or beyond ``max_rank``, are zeroed.  Neighborhoods are grouped by
+    size for batched SVDs.
 
     Returns
     -------
-    C : (rows, N) CSR, rank : (c,) rank used per neighborhood
+    basis : (nnz - c, 3), basis_ptr : (c,), rank : (c,)
     """
     c = nb_ptr.size - 1
     sizes = np.diff(nb_ptr)
-    weight = np.broadcast_to(np.asarray(weight, np.float64), (c,))
     max_rank = np.broadcast_to(np.asarray(max_rank, np.int64), (c,))
+    basis = np.zeros((nb_idx.size - c, 3))
+    basis_ptr = nb_ptr[:-1] - np.arange(c)
     rank = np.zeros(c, np.int64)
-    blocks = []
     for m in np.unique(sizes):
         sel = np.flatnonzero(sizes == m)
         if m < 2:
             continue
         members = nb_idx[nb_ptr[sel][:, None] + np.arange(m)[None, :]]
         E = P[members[:, 1:]] - P[members[:, :1]]
-        U, s, _ = np.linalg.svd(E, full_matrices=True)
-        r = np.sum(s > DEGENERATE_TOL * np.maximum(s[:, :1], 1e-300), axis=1)
-        r = np.minimum(r, max_rank[sel])
-        rank[sel] = r
-        for rr in np.unique(r):
-            sub = r == rr
-            W = U[sub][:, :, rr:]
-            if W.shape[2] == 0:
-                continue
-            L = np.concatenate([W.sum(axis=1)[:, :, None], -np.swapaxes(W, 1, 2)], axis=2)
-            L *= np.sqrt(weight[sel][sub])[:, None, None]
-            nrow = L.shape[0] * L.shape[1]
-            cols = np.broadcast_to(members[sub][:, None, :], L.shape)
-            blocks.append((L.reshape(nrow, m), cols.reshape(nrow, m)))
-    if not blocks:
-        return sp.csr_matrix((0, P.shape[0])), rank
-    data = np.concatenate([bl[0].ravel() for bl in blocks])
-    indices = np.concatenate([bl[1].ravel() for bl in blocks])
-    row_len = np.concatenate([np.full(bl[0].shape[0], bl[0].shape[1], np.int64) for bl in blocks])
-    indptr = np.zeros(row_len.size + 1, np.int64)
-    np.cumsum(row_len, out=indptr[1:])
-    C = sp.csr_matrix((data, indices.astype(np.int32), indptr.astype(np.int32)), shape=(row_len.size, P.shape[0]))
-    return C, rank
+        U, sv, _ = np.linalg.svd(E, full_matrices=False)
+        keep = sv > DEGENERATE_TOL * np.maximum(sv[:, :1], 1e-300)
+        keep &= np.arange(sv.shape[1])[None, :] < max_rank[sel][:, None]
+        rank[sel] = keep.sum(axis=1)
+        U = U * keep[:, None, :]
+        rows = basis_ptr[sel][:, None] + np.arange(m - 1)[None, :]
+        basis[rows.ravel(), :U.shape[2]] = U.reshape(-1, U.shape[2])
+    return basis, basis_ptr, rank
 
 
 def check_connected(n, nb_ptr, nb_idx, how):
@@ -436,7 +411,7 @@ def pole_neighborhoods(poles, radii, contacts, n, skeletal=4, overlap=1.5):
 
 
 def deformation_q(P, surface, handles, targets, poles=None, w_H=5.0, w_c=1.0, w_v=1.0):
-    """Q of Eq. (2).
+    """Q of Eq. (2), assembled by :func:`sakecli.core.assemble.assemble_q`.
 
     Parameters
     ----------
@@ -456,25 +431,32 @@ def deformation_q(P, surface, handles, targets, poles=None, w_H=5.0, w_c=1.0, w_
     h = handles.size
     w = np.ones(n)
     w[handles] = w_H
-    C_s, s_rank = multi_laplacian_rows(P, nb_ptr, nb_idx, w)
+    s_basis, s_bptr, s_rank = edge_basis(P, nb_ptr, nb_idx)
+    parts = [(nb_ptr, nb_idx, s_basis, s_bptr, w)]
     # handle multi-Laplacians H_h from the target positions of the other handles
     h_ptr, h_local = ragged(handle_neighborhoods(P[handles]))
-    # with <= 4 handles E_h has a trivial kernel: keep fewer directions (§4.3)
+    # with few handles E_h has a (nearly) trivial kernel: keep fewer directions (§4.3)
     h_rank = np.minimum(3, np.maximum(np.diff(h_ptr) - 2, 0))
-    C_h, _ = multi_laplacian_rows(targets, h_ptr, h_local, w_c, h_rank)
-    # the handle rows act on the handles' columns of Q
-    C_h = sp.csr_matrix((C_h.data, handles[C_h.indices].astype(np.int32), C_h.indptr), shape=(C_h.shape[0], P.shape[0]))
-    parts = [C_s, C_h]
+    h_basis, h_bptr, _ = edge_basis(targets, h_ptr, h_local, h_rank)
+    parts.append((h_ptr, handles[h_local], h_basis, h_bptr, np.full(h, float(w_c))))
     m = 0
     if poles:
         p_ptr, p_idx = ragged(poles)
-        C_p, _ = multi_laplacian_rows(P, p_ptr, p_idx, w_v)
-        parts.append(C_p)
+        p_basis, p_bptr, _ = edge_basis(P, p_ptr, p_idx)
+        parts.append((p_ptr, p_idx, p_basis, p_bptr, np.full(len(poles), float(w_v))))
         m = len(poles)
-    C = sp.vstack(parts, format="csr")
-    Q = (C.T @ C).tocsr()
-    Q.sum_duplicates()
-    Q.sort_indices()
+    ptrs, idxs, bases, bptrs, weights = [np.zeros(1, np.int64)], [], [], [], []
+    off, boff = 0, 0
+    for ptr, idx, basis, bptr, wt in parts:
+        ptrs.append(ptr[1:] + off)
+        idxs.append(idx)
+        bases.append(basis)
+        bptrs.append(bptr + boff)
+        weights.append(wt)
+        off += idx.size
+        boff += basis.shape[0]
+    Q = assemble_q(np.concatenate(ptrs), np.concatenate(idxs), np.concatenate(bases), np.concatenate(bptrs),
+                   P.shape[0], np.concatenate(weights))
     info = {"n_handles": h, "handle_neighborhood_size": int(np.diff(h_ptr).max()), "n_poles": m,
             "n_degenerate": int(np.sum(s_rank < 3)), "nnz": int(Q.nnz)}
     return Q, info
