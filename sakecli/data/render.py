@@ -181,8 +181,8 @@ def render_mesh(V, F, N, rotation, light, size=64, scale=0.92, ambient=0.15, alb
     return img.reshape(size, s, size, s).mean(axis=(1, 3))
 
 
-def faces_images(n=698, seed=0, size=64, pan_range=(-60.0, 60.0), tilt_range=(-25.0, 25.0),
-                 light_range=(-45.0, 45.0), light_elevation=20.0):
+def faces_images(n=698, seed=0, size=64, pan_range=(-45.0, 45.0), tilt_range=(-30.0, 30.0),
+                 light_range=(-5.0, 5.0), light_elevation=20.0, zoom=0.92, head_centre=(0.0, 0.0, 0.0)):
     """The faces stand-in: the head from n random (pan, tilt, light) combinations.
 
     Parameters
@@ -192,6 +192,8 @@ def faces_images(n=698, seed=0, size=64, pan_range=(-60.0, 60.0), tilt_range=(-2
     pan_range, tilt_range : (deg, deg), uniform ranges of the camera pose
     light_range : (deg, deg), uniform range of the light's azimuth (about +y)
     light_elevation : float, the light's fixed elevation in degrees
+    zoom : float, image half-side in units of the mesh's bounding radius is 1 / zoom
+    head_centre : (3,) point of the mesh the camera orbits and centres (the head, not the neck)
 
     Returns
     -------
@@ -203,11 +205,12 @@ def faces_images(n=698, seed=0, size=64, pan_range=(-60.0, 60.0), tilt_range=(-2
                               rng.uniform(*light_range, n)])
     V, F = head_mesh()
     N = vertex_normals(V, F)
+    V = V - np.asarray(head_centre, float)
     el = np.radians(light_elevation)
     images = np.empty((n, size, size))
     for i, (pan, tilt, az) in enumerate(np.radians(params)):
         light = np.array([np.sin(az) * np.cos(el), np.sin(el), np.cos(az) * np.cos(el)])
-        images[i] = render_mesh(V, F, N, pose_rotation(pan, tilt), light, size)
+        images[i] = render_mesh(V, F, N, pose_rotation(pan, tilt), light, size, scale=zoom)
     return images, params
 
 
