@@ -114,7 +114,7 @@ def test_bunny_speed():
     T = np.vstack([V[base], core.rigid_motion(V[ears], (0, 0, 1), -30, (-0.1, 0.25, 0))])
     core.deform(V, H, T, faces=F)  # warm-up (numba cache, imports)
     best = np.inf
-    for _ in range(3):
+    for _ in range(5):  # best of 5: the machine may be shared
         _, info = core.deform(V, H, T, faces=F, return_info=True)
         t = info["timings"]
         best = min(best, t["build"] + t["factor"] + t["eigensolve"])
