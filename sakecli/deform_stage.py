@@ -326,6 +326,8 @@ def run_deform(cfg, reporter=None):
                           poles=cfg["poles"], w_H=w["handle"], w_c=w["constraint"], w_v=w["volume"],
                           refine=cfg["refine"], seed=cfg["solve"]["seed"], tol=cfg["solve"]["tol"],
                           return_info=True)
+    if cfg["poles"] and info["n_poles"] < cfg["poles"]:
+        reporter.log(f"  {info['n_poles']} of the {cfg['poles']} inside poles asked for passed the filters")
     res = info["handle_residual"]
     group_res = np.array([res[group == k].max() for k in range(len(cfg["handles"]))])
     datasets = {"positions": Z, "handle_indices": H, "handle_targets": T, "handle_group": group,

@@ -818,9 +818,12 @@ def deform(vertices, handle_indices, handle_targets, faces=None, K=None, rings=N
     Returns
     -------
     Z : (n, 3) deformed positions; with ``return_info`` also a dict with
-    ``poles`` (m, 3) deformed pole positions, ``eigenvalues`` (4,), ``handle_residual`` (h,)
-    (relative to the bounding-box diagonal), ``spectral`` (n, 3) the result before
-    refinement, ``timings`` and sizes.
+    ``poles`` (m, 3) deformed pole positions (``rest_poles``, ``pole_radii`` their rest state;
+    m < ``poles`` when fewer poles pass the filters), ``eigenvalues`` (4,) of Q (constant first;
+    coordinates scaled to a unit diagonal), ``handle_residual`` (h,) (relative to the bounding-box
+    diagonal; after refinement when refining, ``spectral_handle_residual`` before), ``spectral``
+    (n, 3) the result before refinement, ``affine`` (3, 4) the fitted map A (spectral z = A [1, q]),
+    ``timings`` (seconds per phase), and the eigensolver's iterations and residual.
     """
     X, H, T, F = check_inputs(vertices, handle_indices, handle_targets, faces)
     n = X.shape[0]
@@ -890,9 +893,12 @@ def deform(vertices, handle_indices, handle_targets, faces=None, K=None, rings=N
         timings["refine"] = time.perf_counter() - t0
     if not return_info:
         return Z
+    # the fitted affine map in the input's coordinates: spectral z = A_in [1, q]
+    A_in = A * diag
+    A_in[:, 0] += centre
     info = {"poles": pole_out * diag + centre, "rest_poles": P[n:] * diag + centre, "pole_radii": pole_radii * diag,
             "eigenvalues": np.r_[0.0, values], "handle_residual": residual if refine_res is None else refine_res,
-            "spectral_handle_residual": residual, "spectral": spectral, "affine": A, "timings": timings,
+            "spectral_handle_residual": residual, "spectral": spectral, "affine": A_in, "timings": timings,
             "diag": diag, **qinfo, **sinfo}
     return Z, info
 
