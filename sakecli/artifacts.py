@@ -24,12 +24,13 @@ MAGIC = "sakecli-artifact-1"
 
 #: stage -> file name and the datasets it must hold
 SCHEMAS = {
-    "graph": ("graph.h5", ("unique_rows", "inverse", "knn_indices", "knn_distances",
+    "graph": ("graph.h5", ("unique_rows", "inverse", "labels", "knn_indices", "knn_distances",
                            "graph_indptr", "graph_indices", "graph_data")),
     "neighborhoods": ("neighborhoods.h5", ("index", "distance")),
     "local": ("local.h5", ("Y", "basis", "rank", "mds_residual")),
     "assemble": ("assemble.h5", ("data", "indices", "indptr", "shape")),
-    "solve": ("embedding.h5", ("Z", "eigenvalues", "eigenvectors", "mds_residual", "relative_position_error")),
+    "solve": ("embedding.h5", ("Z", "input_rows", "eigenvalues", "eigenvectors", "mds_residual",
+                               "relative_position_error")),
     # written where the user asks (sake transform -o FILE); the name is only a default
     "transform": ("transform.h5", ("Z", "neighbors", "weights", "mds_residual")),
     "deform": ("deform.h5", ("positions", "handle_indices", "handle_targets", "handle_residual", "eigenvalues")),
@@ -119,7 +120,7 @@ def write_artifact(path, stage, datasets, attrs=None, config_hash="", inputs=Non
     except OSError as exc:
         with contextlib.suppress(OSError):
             os.remove(tmp)
-        if exc.errno == errno.ENOSPC:
+        if exc.errno == errno.ENOSPC or "No space left" in str(exc):
             raise ArtifactError(f"no space left on the device while writing '{path}'; free some space and "
                                 f"run again (the previous artifact, if any, is intact)") from None
         raise ArtifactError(f"cannot write '{path}': {exc.strerror or exc}") from None

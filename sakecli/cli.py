@@ -1,6 +1,7 @@
 """The ``sake`` command: a thin click shell over the stage layer."""
 
 import functools
+import signal
 import sys
 
 import click
@@ -17,11 +18,17 @@ def _fail(message):
     sys.exit(2)
 
 
+def _terminate(signum, frame):
+    # SIGTERM unwinds like Ctrl-C, so a half-written temporary file is removed
+    raise KeyboardInterrupt
+
+
 def handle_errors(fn):
     """Turn user errors into 'Error: ...' on stderr and exit code 2."""
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
+        signal.signal(signal.SIGTERM, _terminate)
         try:
             return fn(*args, **kwargs)
         except SakeError as exc:
@@ -147,26 +154,6 @@ def dimension(config, quiet, overrides, max_dim):
 
     cfg = load_config(config, overrides)
     click.echo("\n".join(describe_dimension(dimension_of(cfg, max_dim))))
-
-
-@main.command()
-@config_options
-@handle_errors
-def deform(config, quiet, overrides):
-    """Deform a mesh or point set from moved handles (deform.h5 + the deformed mesh)."""
-    from .deform_stage import load_deform_config, run_deform
-
-    cfg = load_deform_config(config, overrides)
-    r = run_deform(cfg, Reporter(quiet))
-    a = r["attrs"]
-    lines = [f"deform         ran      {r['seconds']:8.2f} s   -> {r['path']}",
-             f"mesh           {r['mesh_path']}",
-             f"handle error   {a['max_handle_residual']:.3e} (of the bounding-box diagonal)",
-             "timings        " + "  ".join(f"{k} {v:.3f} s" for k, v in a["timings"].items())]
-    for key in ("edge_length_rms", "volume_change"):
-        if key in a:
-            lines.append(f"{key:14s} {a[key]:+.4f}")
-    click.echo("\n".join(lines))
 
 
 @main.command()

@@ -35,6 +35,8 @@ SCHEMA = {
         "k": ((int, type(None)), None, "proximity-graph valence (default from the data's noise level: "
                                        "max(8, 4*dim) clean, max(15, 4*dim) noisy)"),
         "algorithm": ((str,), "auto", "kNN search: auto, kd_tree, ball_tree or brute"),
+        "components": ((str,), "refuse", "a disconnected graph: refuse, largest (embed only the largest "
+                                         "component) or each (embed every component, side by side)"),
     },
     "neighborhoods": {
         "K": ((int, type(None)), None, "geodesic neighborhood size (default 2*k clean, 5*k noisy)"),
@@ -161,6 +163,9 @@ def validate(raw):
     if cfg["graph"]["algorithm"] not in KNN_ALGORITHMS:
         raise ConfigError(f"config key 'graph.algorithm' must be one of {', '.join(KNN_ALGORITHMS)}, "
                           f"got '{cfg['graph']['algorithm']}'")
+    if cfg["graph"]["components"] not in ("refuse", "largest", "each"):
+        raise ConfigError(f"config key 'graph.components' must be refuse, largest or each, got "
+                          f"'{cfg['graph']['components']}'")
     k = cfg["graph"]["k"]
     if k is not None and k < 1:
         raise ConfigError(f"config key 'graph.k' must be at least 1, got {k}")

@@ -20,7 +20,7 @@ from .config import config_hash
 from .core import pipeline
 from .core.quality import affine_error, rigid_error
 from .data.loaders import data_fingerprint, load_data
-from .errors import ArtifactError, SakeError
+from .errors import ArtifactError, DataError, SakeError
 
 STAGES = ("graph", "neighborhoods", "local", "assemble", "solve")
 
@@ -35,7 +35,7 @@ INPUTS = {
 
 
 #: bumped when a stage's computation or schema changes, so older artifacts count as stale
-REVISION = {"graph": 2, "neighborhoods": 1, "local": 2, "assemble": 1, "solve": 2}
+REVISION = {"graph": 3, "neighborhoods": 1, "local": 2, "assemble": 1, "solve": 3}
 
 
 def stage_config(cfg, stage):
@@ -172,6 +172,23 @@ class Run:
             inputs[name] = self.load(name).checksum
         return inputs
 
+    def preflight(self):
+        """Check the data against the config before anything is written (clear errors, exit 2)."""
+        X = self.dataset().X
+        n, D = X.shape
+        d = self.cfg["dim"]
+        if d >= D:
+            raise DataError(f"dim = {d} must be smaller than the data's dimension D = {D}; lower dim")
+        m = pipeline._graph.merge_duplicates(X)[0].size
+        k, K = self.cfg["graph"]["k"], self.cfg["neighborhoods"]["K"]
+        if m < d + 3:
+            raise DataError(f"the data has {m} distinct points; embedding in dim = {d} needs at least {d + 3}")
+        if k is not None and k >= m:
+            raise DataError(f"graph.k = {k} must be smaller than the number of distinct points ({m}); lower it")
+        if K is not None and K + 1 > m:
+            raise DataError(f"neighborhoods.K = {K} needs at least K+1 = {K + 1} distinct points; the data has "
+                            f"{m}. Lower neighborhoods.K")
+
     # -- execution -------------------------------------------------------
     def execute(self, stage):
         """Run one stage from its (fresh) inputs and write its artifact."""
@@ -202,15 +219,22 @@ class Run:
                                                  self.cfg["neighborhoods"]["K"], gcfg["algorithm"])
         self.reporter.log(f"  noise level {noise:.1e} ({'noisy' if pipeline.is_noisy(noise) else 'clean'}): "
                           f"k = {k}, K = {K}")
-        res = pipeline.step_graph(ds.X, k, gcfg["algorithm"])
+        res = pipeline.step_graph(ds.X, k, gcfg["algorithm"], gcfg["components"])
         G = res.pop("graph")
+        sizes = res.pop("component_sizes")
         n, m = ds.X.shape[0], res["unique_rows"].size
-        if m < n:
-            self.reporter.log(f"  merged {n - m} duplicate points ({m} distinct); every input row keeps a coordinate")
+        n_dup = n - int(np.unique(res["inverse"][res["inverse"] >= 0]).size) - int(np.sum(res["inverse"] < 0))
+        if n_dup:
+            self.reporter.log(f"  merged {n_dup} duplicate points; every input row keeps a coordinate")
+        if len(sizes) > 1:
+            self.reporter.log(f"  the graph has {pipeline._graph.describe_components(sizes)}: "
+                              + ("embedding only the largest" if gcfg["components"] == "largest"
+                                 else "embedding each one"))
         res.update(graph_indptr=G.indptr.astype(np.int64), graph_indices=G.indices.astype(np.int64),
                    graph_data=G.data)
-        return res, {"n_input": n, "n_points": m, "n_duplicates": n - m, "n_edges": int(G.nnz // 2),
-                     "k": k, "K": K, "noise_level": noise, "ambient_dim": int(ds.X.shape[1])}
+        return res, {"n_input": n, "n_points": m, "n_duplicates": n_dup, "n_edges": int(G.nnz // 2),
+                     "component_sizes": [int(c) for c in sizes], "k": k, "K": K, "noise_level": noise,
+                     "ambient_dim": int(ds.X.shape[1])}
 
     def _run_neighborhoods(self):
         K = self.cfg["neighborhoods"]["K"] or self.load("graph").attrs["K"]
@@ -261,11 +285,15 @@ class Run:
         loc = self.load("local")
         index = self.load("neighborhoods")["index"]
         scfg = self.cfg["solve"]
-        res = pipeline.step_solve(Q, index, loc["Y"], loc["basis"], self.cfg["dim"], scfg["rescale"],
-                                  scfg["seed"], scfg["tol"], v0=self._warm_start(Q.shape[0]), modes=scfg["modes"],
-                                  edges=self._edges(), method=scfg["method"])
+        labels = self.load("graph")["labels"]
+        v0 = self._warm_start(Q.shape[0]) if labels.max() == 0 else None
+        res = pipeline.step_solve_components(Q, index, loc["Y"], loc["basis"], self.cfg["dim"], labels,
+                                             edges=self._edges(), rescale=scfg["rescale"], seed=scfg["seed"],
+                                             tol=scfg["tol"], v0=v0, modes=scfg["modes"], method=scfg["method"])
         inverse = self.load("graph")["inverse"]
-        datasets = {"Z": res["Z"][inverse], "eigenvalues": res["eigenvalues"],
+        rows = np.flatnonzero(inverse >= 0)  # input rows that get a coordinate (all unless components: largest)
+        inverse = inverse[rows]
+        datasets = {"Z": res["Z"][inverse], "input_rows": rows, "eigenvalues": res["eigenvalues"],
                     "eigenvectors": res["eigenvectors"], "metric": res["metric"],
                     "metric_spectrum": res["metric_spectrum"],
                     "mds_residual": loc["mds_residual"][inverse],
@@ -281,25 +309,33 @@ class Run:
                               f"have more than dim = {self.cfg['dim']} dimensions, or be too noisy for K")
         U = self.dataset().U
         if U is not None:
+            U = np.asarray(U)[rows]
             datasets["truth"] = U
             attrs["affine_error"] = affine_error(datasets["Z"], U)
             attrs["rigid_error"] = rigid_error(datasets["Z"], U)
         if self.dataset().names:
-            datasets["names"] = np.asarray(self.dataset().names, dtype="S")
+            datasets["names"] = np.asarray(self.dataset().names, dtype="S")[rows]
         return datasets, attrs
 
 
 @contextlib.contextmanager
 def output_lock(output):
     """Exclusive lock on a run folder: a second `sake` on the same folder refuses."""
-    os.makedirs(output, exist_ok=True)
-    path = os.path.join(output, ".sake.lock")
-    fh = open(path, "a+")
+    try:
+        os.makedirs(output, exist_ok=True)
+        fh = open(os.path.join(output, ".sake.lock"), "a+")
+    except OSError as exc:
+        raise SakeError(f"cannot use the output folder '{output}': {exc.strerror or exc}") from None
     try:
         try:
             fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             raise SakeError(f"another sake process is working in '{output}'; wait for it to finish") from None
+        # temporary files left by a killed run (we hold the lock, so nobody is writing them)
+        for name in os.listdir(output):
+            if name.startswith(".") and ".tmp-" in name:
+                with contextlib.suppress(OSError):
+                    os.remove(os.path.join(output, name))
         yield
     finally:
         fh.close()
@@ -310,6 +346,7 @@ def run_stage(cfg, stage, reporter=None):
     run = Run(cfg, reporter)
     with output_lock(cfg["output"]):
         start = time.perf_counter()
+        run.preflight()
         art = run.execute(stage)
         return art, time.perf_counter() - start
 
@@ -327,6 +364,8 @@ def run_all(cfg, force=False, reporter=None, on_stage=None):
     run = Run(cfg, reporter)
     report = []
     with output_lock(cfg["output"]):
+        if force or any(run.status(stage)[0] != "fresh" for stage in STAGES):
+            run.preflight()  # before any line is printed or any file written
         for stage in STAGES:
             start = time.perf_counter()
             state, reason = run.status(stage)

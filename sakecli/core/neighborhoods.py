@@ -35,6 +35,6 @@ def geodesic_neighborhoods(graph, K):
     short = np.flatnonzero(count < K + 1)
     if short.size:
         raise DataError(f"{short.size} points reach fewer than K+1 = {K + 1} points through the graph "
-                        f"(first: {short[:5].tolist()}); their component is too small. "
-                        f"Raise graph.k or lower neighborhoods.K.")
+                        f"(first: {short[:5].tolist()}); their component is too small to embed. "
+                        f"Raise graph.k, lower neighborhoods.K, or set graph.components: largest.")
     return index, distance

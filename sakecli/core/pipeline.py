@@ -93,25 +93,54 @@ def is_noisy(noise):
     return noise is not None and noise > NOISE_THRESHOLD
 
 
-def step_graph(X, k, algorithm="auto"):
-    """Merge duplicate points, build the symmetric kNN graph and check it is connected.
+COMPONENT_POLICIES = ("refuse", "largest", "each")
+
+
+def step_graph(X, k, algorithm="auto", components="refuse"):
+    """Merge duplicate points, build the symmetric kNN graph and check its connectivity.
+
+    Parameters
+    ----------
+    X : (n, D)
+    k : int
+    algorithm : kNN search
+    components : {'refuse', 'largest', 'each'}
+        A disconnected graph is an error ('refuse'), is cut down to its largest
+        component ('largest': the other points get no coordinate), or is kept
+        so that each component is embedded on its own ('each').
 
     Returns
     -------
-    dict with unique_rows (m,), inverse (n,), knn_indices (m, k), knn_distances (m, k),
-    graph (m x m CSR).
+    dict with unique_rows (m,), inverse (n,; -1 for dropped rows), knn_indices (m, k),
+    knn_distances (m, k), graph (m x m CSR), labels (m,) component of each point
+    (0 = the largest), component_sizes.
     """
     unique_rows, inverse = _graph.merge_duplicates(X)
     Xu = X[unique_rows]
     ind, dist = _graph.knn(Xu, k, algorithm)
     G = _graph.symmetric_graph(ind, dist)
     count, labels, sizes = _graph.components(G)
-    if count > 1:
+    if count > 1 and components == "refuse":
         raise DataError(f"the proximity graph (k = {k}) is disconnected: "
                         f"{_graph.describe_components(sizes)}. Raise graph.k so that the "
-                        f"pieces connect, or embed the pieces separately.")
+                        f"pieces connect, or set graph.components to 'largest' or 'each'.")
+    # relabel so that 0 is the largest component (ties: lowest label)
+    order = np.argsort(-np.bincount(labels), kind="stable")
+    rank = np.empty_like(order)
+    rank[order] = np.arange(order.size)
+    labels = rank[labels]
+    if count > 1 and components == "largest":
+        keep = np.flatnonzero(labels == 0)
+        new_index = np.full(labels.size, -1, np.int64)
+        new_index[keep] = np.arange(keep.size)
+        ind, dist = new_index[ind[keep]], dist[keep]
+        G = G[keep][:, keep].tocsr()
+        G.sort_indices()
+        unique_rows = unique_rows[keep]
+        inverse = new_index[inverse]
+        labels = np.zeros(keep.size, np.int64)
     return {"unique_rows": unique_rows, "inverse": inverse, "knn_indices": ind, "knn_distances": dist,
-            "graph": G}
+            "graph": G, "labels": labels.astype(np.int64), "component_sizes": sizes}
 
 
 def graph_from_arrays(indptr, indices, data):
@@ -240,3 +269,45 @@ def step_solve(Q, index, Y, basis, d, rescale=True, seed=0, tol=0.0, v0=None, mo
             "metric_residual": residual,
             "relative_position_error": _solve.relative_position_error(Z, index, basis),
             "n_solves": info["n_solves"], "factorization": info["method"]}
+
+
+def step_solve_components(Q, index, Y, basis, d, labels, edges=None, **kw):
+    """:func:`step_solve` on each connected component, placed side by side along the first axis.
+
+    Neighborhoods never cross components, so Q is block diagonal; each block
+    has its own constant null vector and is solved alone.  Component c's
+    embedding is shifted past the previous ones with a gap of a tenth of the
+    widest component.
+
+    Returns
+    -------
+    the dict of :func:`step_solve` for the largest component (label 0), with Z,
+    relative_position_error covering every point, and ``component_eigenvalues``.
+    """
+    n_comp = int(labels.max()) + 1 if labels.size else 1
+    if n_comp == 1:
+        return step_solve(Q, index, Y, basis, d, edges=edges, **kw)
+    n = Q.shape[0]
+    Z = np.empty((n, d))
+    rpe = np.empty(n)
+    parts, result, eig = [], None, []
+    for c in range(n_comp):
+        rows = np.flatnonzero(labels == c)
+        local = np.full(n, -1, np.int64)
+        local[rows] = np.arange(rows.size)
+        sub_edges = None if edges is None else (local[edges[0][rows]], edges[1][rows])
+        res = step_solve(Q[rows][:, rows].tocsr(), local[index[rows]], Y[rows], basis[rows], d,
+                         edges=sub_edges, **kw)
+        parts.append((rows, res["Z"]))
+        rpe[rows] = res["relative_position_error"]
+        eig.append(res["eigenvalues"])
+        if c == 0:
+            result = res
+    gap = 0.1 * max(np.ptp(z[:, 0]) for _, z in parts)
+    offset = 0.0
+    for rows, z in parts:
+        Z[rows] = z - z[:, 0].min() + offset
+        offset += np.ptp(z[:, 0]) + gap
+    result = dict(result)
+    result.update(Z=Z, relative_position_error=rpe, component_eigenvalues=eig)
+    return result

@@ -107,6 +107,38 @@ def lowest_eigenvectors(Q, m, seed=0, tol=0.0, maxiter=None, v0=None, method="au
         raise SolverError(f"cannot compute {m} eigenvectors of a {n} x {n} matrix; give more points.")
     diag = Q.diagonal()
     sigma = SHIFT * float(np.mean(diag)) if np.mean(diag) > 0 else -1e-12
+    if v0 is None:
+        v0 = np.random.default_rng(seed).standard_normal(n)
+    v0 = np.asarray(v0, float) - np.mean(v0)
+    ncv = min(n - 1, max(2 * m + 1, 20))
+    # attempts: as asked, then a wider Krylov space with more restarts and a larger shift
+    attempts = [(sigma, ncv, maxiter, method), (100 * sigma, min(n - 1, 2 * ncv), 10 * n, "superlu")]
+    failure = None
+    for shift, width, iters, how in attempts:
+        try:
+            values, vectors, info = _shift_invert(Q, m, shift, width, iters, how, v0, tol)
+            info["attempts"] = attempts.index((shift, width, iters, how)) + 1
+            order = np.argsort(values)
+            return values[order], fix_signs(vectors[:, order]), info
+        except (spla.ArpackNoConvergence, spla.ArpackError, RuntimeError) as exc:
+            failure = exc
+    if n <= DENSE_FALLBACK_MAX:
+        # lift the constant mode above the spectrum, keep the m lowest of the rest
+        dense = Q.toarray()
+        lift = 2.0 * max(np.abs(dense).sum(axis=1).max(), 1.0)
+        w, V = np.linalg.eigh(dense + lift / n)
+        return w[:m], fix_signs(V[:, :m]), {"sigma": 0.0, "n_solves": 0, "method": "dense", "attempts": 3}
+    raise SolverError(f"the eigensolver did not converge ({failure}); try a larger neighborhoods.K, "
+                      f"solve.tol > 0, or check the data for near-duplicate points") from failure
+
+
+#: below this many points a dense eigensolve is the last resort
+DENSE_FALLBACK_MAX = 4000
+
+
+def _shift_invert(Q, m, sigma, ncv, maxiter, method, v0, tol):
+    """ARPACK shift-invert Lanczos on the factorization of Q - sigma I, constant deflated."""
+    n = Q.shape[0]
     solve, used = factorize(Q - sigma * sp.identity(n, format="csr"), method)
     count = [0]
 
@@ -118,18 +150,9 @@ def lowest_eigenvectors(Q, m, seed=0, tol=0.0, maxiter=None, v0=None, method="au
         return deflate(solve(deflate(np.asarray(x, float))))
 
     op = spla.LinearOperator((n, n), matvec=apply_inverse, dtype=float)
-    if v0 is None:
-        v0 = np.random.default_rng(seed).standard_normal(n)
-    v0 = deflate(np.asarray(v0, float))
-    ncv = min(n - 1, max(2 * m + 1, 20))
-    try:
-        values, vectors = spla.eigsh(Q, k=m, sigma=sigma, which="LM", OPinv=op, v0=v0, tol=tol,
-                                     ncv=ncv, maxiter=maxiter)
-    except spla.ArpackNoConvergence as exc:
-        raise SolverError(f"the eigensolver did not converge ({len(exc.eigenvalues)} of {m} eigenpairs); "
-                          f"try solve.tol larger or a larger neighborhoods.K.") from exc
-    order = np.argsort(values)
-    return values[order], fix_signs(vectors[:, order]), {"sigma": sigma, "n_solves": count[0], "method": used}
+    values, vectors = spla.eigsh(Q, k=m, sigma=sigma, which="LM", OPinv=op, v0=v0, tol=tol, ncv=ncv,
+                                 maxiter=maxiter)
+    return values, vectors, {"sigma": sigma, "n_solves": count[0], "method": used}
 
 
 def _pair_features(dZ):

@@ -10,6 +10,7 @@ import hashlib
 import inspect
 import json
 import os
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -161,7 +162,9 @@ def _load_file(cfg):
             raise DataError(f"cannot read .npy file '{path}': {exc}") from None
     elif ext in (".csv", ".txt"):
         try:
-            X = np.loadtxt(path, delimiter="," if ext == ".csv" else None, ndmin=2)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", UserWarning)  # an empty file is reported below
+                X = np.loadtxt(path, delimiter="," if ext == ".csv" else None, ndmin=2)
         except ValueError as exc:
             raise DataError(f"cannot parse '{path}' as numbers: {exc}") from None
         if X.size == 0:
