@@ -21,7 +21,7 @@ import numpy as np
 from sakecli.data.render import faces_images
 
 DEFAULTS = {"n": 698, "seed": 0, "size": 64, "pan_range": [-45.0, 45.0], "tilt_range": [-30.0, 30.0],
-            "light_range": [-5.0, 5.0], "light_elevation": 20.0}
+            "light_range": [-5.0, 5.0], "light_elevation": 20.0, "zoom": 0.92, "head_centre": [0.0, 0.0, 0.0]}
 
 
 def main(argv=None):
