@@ -1,9 +1,21 @@
 PYTHON ?= python3
 
-.PHONY: install demo test test-all clean
+.PHONY: install install-fast demo test test-all bench bench-quality clean
 
+# the package and its test dependencies, then (best effort) the fast sparse Cholesky
 install:
 	$(PYTHON) -m pip install -e ".[test]"
+	-@$(MAKE) --no-print-directory install-fast
+
+# CHOLMOD through scikit-sparse: needs SuiteSparse's headers (Debian: libsuitesparse-dev, as root).
+# Without it sakecli uses scipy's SuperLU: same results, slower factorizations on large n.
+install-fast:
+	@if $(PYTHON) -c "import sksparse.cholmod" 2>/dev/null; then echo "fast path: CHOLMOD already available"; \
+	elif command -v apt-get >/dev/null && [ "$$(id -u)" = 0 ]; then \
+	  (apt-get update -qq && apt-get install -y -qq libsuitesparse-dev >/dev/null && \
+	   $(PYTHON) -m pip install -q "scikit-sparse==0.4.16" && echo "fast path: CHOLMOD installed") || \
+	  echo "fast path unavailable: using SuperLU"; \
+	else echo "fast path unavailable (needs apt-get as root for libsuitesparse-dev): using SuperLU"; fi
 
 # install, then embed the built-in Swiss roll with the shipped demo config
 demo: install
@@ -15,6 +27,14 @@ test:
 # include the slow, marked tests
 test-all:
 	$(PYTHON) -m pytest -q -m "slow or not slow"
+
+# speed and scale: SAKE per stage and end to end vs scikit-learn (n = 2k, 10k, 50k; SAKE alone 200k, 1M)
+bench:
+	$(PYTHON) benchmarks/bench_speed.py -o benchmarks/results/speed.md
+
+# quality: SAKE vs scikit-learn's manifold learners on every synthetic dataset of the paper
+bench-quality:
+	$(PYTHON) benchmarks/bench_quality.py -o benchmarks/results/quality.md
 
 clean:
 	rm -rf runs
