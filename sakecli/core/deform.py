@@ -24,7 +24,7 @@ from scipy.spatial import Delaunay, cKDTree
 from ..errors import DataError, SolverError
 from .assemble import assemble_q
 from .local import DEGENERATE_TOL
-from .solve import SHIFT, superlu_factor
+from .solve import SHIFT, factorize
 
 #: default number of nearest neighbours of each point (paper §2.2: k = 4d, K in [k, 8k])
 DEFAULT_K = 12
@@ -462,7 +462,7 @@ def deformation_q(P, surface, handles, targets, poles=None, w_H=5.0, w_c=1.0, w_
     return Q, info
 
 
-def lowest_block(Q, m, start, seed=0, tol=1e-10, maxiter=100, factor=None, extra=1):
+def lowest_block(Q, m, start, seed=0, tol=1e-10, maxiter=100, solve=None, extra=1):
     """The m lowest non-constant eigenpairs of SPSD Q by block shift-invert iteration.
 
     Subspace iteration on (Q - sigma I)^-1 with Rayleigh-Ritz, the constant
@@ -477,7 +477,7 @@ def lowest_block(Q, m, start, seed=0, tol=1e-10, maxiter=100, factor=None, extra
     m : int
     start : (N, s) start block
     tol : float, largest residual ||Q v - lambda v|| / mean(diag Q) of the wanted pairs
-    factor : a factorization of Q - sigma I with ``.solve`` (made here if None)
+    solve : callable x -> (Q - sigma I)^-1 x (a factorization made here if None)
 
     Returns
     -------
@@ -489,7 +489,8 @@ def lowest_block(Q, m, start, seed=0, tol=1e-10, maxiter=100, factor=None, extra
     scale = float(np.mean(Q.diagonal()))
     scale = scale if scale > 0 else 1.0
     sigma = SHIFT * scale
-    lu = factor if factor is not None else superlu_factor(Q - sigma * sp.identity(N, format="csr"))
+    if solve is None:
+        solve, _ = factorize(Q - sigma * sp.identity(N, format="csr"))
     rng = np.random.default_rng(seed)
     V = np.column_stack([np.asarray(start, float).reshape(N, -1), rng.standard_normal((N, extra))])
     V -= V.mean(axis=0)
@@ -498,7 +499,7 @@ def lowest_block(Q, m, start, seed=0, tol=1e-10, maxiter=100, factor=None, extra
     solves = 0
     res = np.inf
     for it in range(1, maxiter + 1):
-        W = lu.solve(np.asfortranarray(V))
+        W = solve(np.asfortranarray(V))
         solves += b
         W -= W.mean(axis=0)
         W /= np.linalg.norm(W, axis=0)
@@ -667,7 +668,7 @@ class Refiner:
         free[handles] = False
         self.free, self.fixed = np.flatnonzero(free), np.asarray(handles)
         self.L_fc = L[self.free][:, self.fixed]
-        self.lu = superlu_factor(L[self.free][:, self.free])
+        self.solve, _ = factorize(L[self.free][:, self.free])
         self._S = np.empty((n, 3, 3))
         self._rhs = np.empty((n, 3))
 
@@ -682,7 +683,7 @@ class Refiner:
         _rotated_rhs(self.i, self.j, self.w, self.d, R, self._rhs)
         out = np.empty_like(Z)
         out[self.fixed] = fixed_targets
-        out[self.free] = self.lu.solve(np.asfortranarray(self._rhs[self.free] - self.L_fc @ fixed_targets))
+        out[self.free] = self.solve(np.asfortranarray(self._rhs[self.free] - self.L_fc @ fixed_targets))
         return out
 
 
@@ -864,10 +865,10 @@ def deform(vertices, handle_indices, handle_targets, faces=None, K=None, rings=N
     N = P.shape[0]
     diag_q = Q.diagonal()
     sigma = SHIFT * float(np.mean(diag_q))
-    lu = superlu_factor(Q - sigma * sp.identity(N, format="csr"))
+    solve, factor_method = factorize(Q - sigma * sp.identity(N, format="csr"))
     timings["factor"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    values, vectors, sinfo = lowest_block(Q, 3, P, seed=seed, tol=tol, factor=lu)
+    values, vectors, sinfo = lowest_block(Q, 3, P, seed=seed, tol=tol, solve=solve)
     Zn, A = affine_fit(vectors, H, Tn)
     timings["eigensolve"] = time.perf_counter() - t0
     spectral = Zn[:n] * diag + centre
@@ -899,7 +900,7 @@ def deform(vertices, handle_indices, handle_targets, faces=None, K=None, rings=N
     info = {"poles": pole_out * diag + centre, "rest_poles": P[n:] * diag + centre, "pole_radii": pole_radii * diag,
             "eigenvalues": np.r_[0.0, values], "handle_residual": residual if refine_res is None else refine_res,
             "spectral_handle_residual": residual, "spectral": spectral, "affine": A_in, "timings": timings,
-            "diag": diag, **qinfo, **sinfo}
+            "diag": diag, "factorization": factor_method, **qinfo, **sinfo}
     return Z, info
 
 
