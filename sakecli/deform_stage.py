@@ -55,7 +55,7 @@ SCHEMA = {
         "constraint": (_NUMBER, 1.0, "w_c: weight of the handle-to-handle constraints H_h"),
         "volume": (_NUMBER, 1.0, "w_v: weight of the inside poles' neighborhoods"),
     },
-    "poles": ((int,), 0, "number of inside poles added for volume rigidity (closed meshes; 0 = none)"),
+    "poles": ((int,), 0, "number of inside poles added for volume rigidity (closed shapes; 0 = none)"),
     "refine": ((int,), 0, "local/global rigidity iterations after the spectral solve (0 = none)"),
     "solve": {
         "seed": ((int,), 0, "seed of the eigensolver's random start vector"),
@@ -316,9 +316,6 @@ def run_deform(cfg, reporter=None):
     H, T, group = select_handles(V, cfg["handles"])
     reporter.log(f"  {V.shape[0]} vertices{'' if F is None else f', {F.shape[0]} triangles'}, {H.size} handles "
                  f"in {len(cfg['handles'])} groups")
-    if cfg["poles"] and F is None:
-        raise ConfigError("poles need a closed triangle mesh to tell inside from outside; the input is a point "
-                          "set: set poles: 0")
     if cfg["neighborhoods"]["rings"] is not None and F is None:
         raise ConfigError("neighborhoods.rings needs a mesh; the input is a point set: use neighborhoods.K")
     w = cfg["weights"]

@@ -133,6 +133,23 @@ def test_arc_bend_with_poles_keeps_volume_and_section(bar):
     assert np.linalg.norm(Z[H] - T, axis=1).max() / diag(V) <= 1e-3
 
 
+def test_point_set_poles(bar):
+    # no faces: normals are estimated and oriented, the inside test uses them
+    V, F = bar
+    H, T = arc_bend(V)
+    Z, info = core.deform(V, H, T, poles=20, refine=20, return_info=True)
+    assert info["n_poles"] == 20
+    assert np.all(np.linalg.norm(info["rest_poles"][:, :2], axis=1) < 0.05)
+    assert abs(core.mesh_volume(Z, F) / core.mesh_volume(V, F) - 1) <= 0.05
+    assert core.section_roundness(Z[mid_ring(V)]) >= 0.9
+
+
+def test_point_normals_are_outward():
+    V, F = read_geometry(os.path.join(MESHES, "bunny10k.obj"))
+    agree = np.einsum("nk,nk->n", core.point_normals(V), core.vertex_normals(V, F))
+    assert np.mean(agree > 0.5) > 0.99
+
+
 def test_poles_on_another_shape():
     V, F = read_geometry(os.path.join(MESHES, "bunny10k.obj"))
     Xn = (V - V.mean(axis=0)) / diag(V)

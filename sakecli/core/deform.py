@@ -97,6 +97,36 @@ def vertex_normals(X, faces):
     return N / np.maximum(norm, 1e-300)
 
 
+def point_normals(X, K=12):
+    """Consistently oriented unit normals (n, 3) of a point set sampling a closed surface.
+
+    PCA normals of the K nearest neighbours, oriented by propagation along a
+    minimum spanning tree of the neighbour graph weighted by 1 - |n_i . n_j|
+    (Hoppe et al. 1992), starting from the point of largest x whose normal is
+    made to point to +x (outward on a closed surface).
+    """
+    from scipy.sparse.csgraph import breadth_first_order, minimum_spanning_tree
+
+    n = X.shape[0]
+    _, ind = cKDTree(X).query(X, k=min(K + 1, n), workers=-1)
+    P = X[ind] - X[ind].mean(axis=1, keepdims=True)
+    _, vecs = np.linalg.eigh(np.einsum("nki,nkj->nij", P, P))
+    N = vecs[:, :, 0]
+    rows = np.repeat(np.arange(n), ind.shape[1] - 1)
+    cols = ind[:, 1:].ravel()
+    w = 1.0 - np.abs(np.einsum("ek,ek->e", N[rows], N[cols])) + 1e-9
+    G = sp.csr_matrix((w, (rows, cols)), shape=(n, n))
+    T = minimum_spanning_tree(G + G.T)
+    start = int(np.argmax(X[:, 0]))
+    if N[start, 0] < 0:
+        N[start] *= -1
+    order, pred = breadth_first_order(T + T.T, start, directed=False)
+    for v in order[1:]:
+        if N[v] @ N[pred[v]] < 0:
+            N[v] *= -1
+    return N
+
+
 def rotation_matrix(axis, angle_deg):
     """3 x 3 rotation by ``angle_deg`` degrees about ``axis`` (right-hand rule)."""
     axis = np.asarray(axis, float)
@@ -809,7 +839,8 @@ def deform(vertices, handle_indices, handle_targets, faces=None, K=None, rings=N
     faces : (f, 3) int, optional triangle mesh (used by ``rings``, ``poles`` and ``refine``)
     K : int, nearest neighbours of each point (default 12); ignored with ``rings``
     rings : int, optional, use the vertices within this many mesh rings instead
-    poles : int, number of inside poles to add for volume rigidity (needs faces; 0 = none)
+    poles : int, number of inside poles to add for volume rigidity (0 = none); a point set must sample a
+        closed surface (its normals are estimated and oriented)
     w_H, w_c, w_v : weights of Eq. (2)
     refine : int, local/global rigidity iterations after the spectral solve (0 = none)
     seed : int, seed of the eigensolver's random start vectors
@@ -851,9 +882,9 @@ def deform(vertices, handle_indices, handle_targets, faces=None, K=None, rings=N
     pole_nb, P = None, Xn
     pole_radii = np.zeros(0)
     if poles:
-        if F is None:
-            raise DataError("inside poles need a closed triangle mesh (faces) to tell inside from outside")
-        pts, pole_radii, contacts = inside_poles(Xn, vertex_normals(Xn, F), int(poles), faces=F, seed=seed)
+        # a mesh gives outward normals and a winding-number inside test; a point set, oriented PCA normals
+        normals = vertex_normals(Xn, F) if F is not None else point_normals(Xn)
+        pts, pole_radii, contacts = inside_poles(Xn, normals, int(poles), faces=F, seed=seed)
         if len(pts):
             P = np.vstack([Xn, pts])
             pole_nb = pole_neighborhoods(pts, pole_radii, contacts, n)
