@@ -35,7 +35,7 @@ INPUTS = {
 
 
 #: bumped when a stage's computation or schema changes, so older artifacts count as stale
-REVISION = {"graph": 3, "neighborhoods": 1, "local": 2, "assemble": 1, "solve": 3}
+REVISION = {"graph": 4, "neighborhoods": 1, "local": 3, "assemble": 1, "solve": 3}
 
 
 def stage_config(cfg, stage):
@@ -215,11 +215,17 @@ class Run:
     def _run_graph(self):
         ds = self.dataset()
         gcfg = self.cfg["graph"]
+        distinct = pipeline._graph.merge_duplicates(ds.X)[0]
+        gram = None  # huge D, few points: one Gram matrix serves the kNN, the noise level and the local stage
+        if pipeline.use_global_gram(distinct.size, ds.X.shape[1]):
+            gram = pipeline._local.centred_gram(ds.X[distinct])
         k, K, noise = pipeline.resolve_neighbors(ds.X, self.cfg["dim"], gcfg["k"],
-                                                 self.cfg["neighborhoods"]["K"], gcfg["algorithm"])
+                                                 self.cfg["neighborhoods"]["K"], gcfg["algorithm"], gram=gram)
         self.reporter.log(f"  noise level {noise:.1e} ({'noisy' if pipeline.is_noisy(noise) else 'clean'}): "
                           f"k = {k}, K = {K}")
-        res = pipeline.step_graph(ds.X, k, gcfg["algorithm"], gcfg["components"])
+        res = pipeline.step_graph(ds.X, k, gcfg["algorithm"], gcfg["components"], gram=gram)
+        if res["gram"] is None:
+            res.pop("gram")
         G = res.pop("graph")
         sizes = res.pop("component_sizes")
         n, m = ds.X.shape[0], res["unique_rows"].size
@@ -244,8 +250,10 @@ class Run:
     def _run_local(self):
         index = self.load("neighborhoods")["index"]
         lcfg = self.cfg["local"]
-        res = pipeline.step_local(self._points(), index, self._graph(), self.cfg["dim"], lcfg["correction"],
-                                  lcfg["chunk_size"], self.reporter.progress("local"), lcfg["smooth"])
+        g = self.load("graph")
+        gram = g.datasets.get("gram")
+        res = pipeline.step_local(self._points() if gram is None else None, index, self._graph(), self.cfg["dim"], lcfg["correction"],
+                                  lcfg["chunk_size"], self.reporter.progress("local"), lcfg["smooth"], gram)
         n_degenerate = int(np.sum(res["rank"] < self.cfg["dim"]))
         if n_degenerate:
             self.reporter.log(f"  {n_degenerate} degenerate neighborhoods (rank < dim): they constrain fewer "

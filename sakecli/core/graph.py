@@ -18,6 +18,21 @@ def choose_knn_algorithm(n_features, algorithm="auto"):
     return "kd_tree" if n_features <= KDTREE_MAX_DIM else "brute"
 
 
+#: above this dimension duplicate rows are found by hashing rows instead of sorting them
+HASH_DUPLICATES_MIN_DIM = 64
+
+
+def _row_digests(X):
+    """A 16-byte blake2b digest of every row (no copy of X beyond one row at a time)."""
+    import hashlib
+
+    out = np.empty((X.shape[0], 16), np.uint8)
+    for r in range(X.shape[0]):
+        out[r] = np.frombuffer(hashlib.blake2b(np.ascontiguousarray(X[r]).tobytes(), digest_size=16).digest(),
+                               np.uint8)
+    return out
+
+
 def merge_duplicates(X):
     """Collapse exactly repeated rows.
 
@@ -32,9 +47,20 @@ def merge_duplicates(X):
     inverse : (n,) int64
         For each input row, the index of its distinct point (0..m-1).
     """
-    X = np.ascontiguousarray(X)
-    view = X.view(np.dtype((np.void, X.dtype.itemsize * X.shape[1]))).ravel()
-    _, first, inverse = np.unique(view, return_index=True, return_inverse=True)
+    if X.shape[1] >= HASH_DUPLICATES_MIN_DIM:
+        # wide rows (images): group by digest, then confirm equality inside each group
+        keys = _row_digests(X)
+        view = keys.view(np.dtype((np.void, 16))).ravel()
+        _, first, inverse = np.unique(view, return_index=True, return_inverse=True)
+        inverse = inverse.ravel()
+        for r in np.flatnonzero(first[inverse] != np.arange(X.shape[0])):
+            if not np.array_equal(X[r], X[first[inverse[r]]]):  # a digest collision: keep the row apart
+                first = np.append(first, r)
+                inverse[r] = first.size - 1
+    else:
+        X = np.ascontiguousarray(X)
+        view = X.view(np.dtype((np.void, X.dtype.itemsize * X.shape[1]))).ravel()
+        _, first, inverse = np.unique(view, return_index=True, return_inverse=True)
     # renumber distinct points in order of first appearance
     order = np.argsort(first, kind="stable")
     rank = np.empty_like(order)
@@ -71,6 +97,37 @@ def knn(X, k, algorithm="auto"):
     ind = ind[keep].reshape(n, k)
     dist = dist[keep].reshape(n, k)
     return ind.astype(np.int64), dist.astype(np.float64)
+
+
+def knn_from_gram(gram, k):
+    """The k nearest neighbours from a centred Gram matrix: |x_i - x_j|^2 = g_ii + g_jj - 2 g_ij.
+
+    Parameters
+    ----------
+    gram : (n, n) array
+    k : int
+
+    Returns
+    -------
+    indices : (n, k) int64, distances : (n, k) float64 (ascending; ties by index)
+    """
+    n = gram.shape[0]
+    if k >= n:
+        raise DataError(f"graph.k = {k} needs more than {k} distinct points; the data has {n}. "
+                        f"Lower graph.k or give more points.")
+    diag = np.diag(gram)
+    indices = np.empty((n, k), np.int64)
+    distances = np.empty((n, k))
+    for start in range(0, n, 1024):
+        rows = np.arange(start, min(n, start + 1024))
+        sq = np.maximum(diag[rows, None] + diag[None, :] - 2.0 * gram[rows], 0.0)
+        sq[np.arange(rows.size), rows] = np.inf
+        part = np.argpartition(sq, k - 1, axis=1)[:, :k]
+        part.sort(axis=1)  # ties broken by index: stable sort of index-ordered candidates
+        order = np.argsort(np.take_along_axis(sq, part, axis=1), axis=1, kind="stable")
+        indices[rows] = np.take_along_axis(part, order, axis=1)
+        distances[rows] = np.sqrt(np.take_along_axis(sq, indices[rows], axis=1))
+    return indices, distances
 
 
 def symmetric_graph(indices, distances):

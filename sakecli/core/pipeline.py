@@ -25,7 +25,7 @@ GLOBAL_GRAM_MIN_DIM = 64
 NOISE_THRESHOLD = 2e-3
 
 
-def noise_level(X, knn_indices, d, chunk=4096):
+def noise_level(X, knn_indices, d, chunk=4096, gram=None):
     """Median fraction of each kNN patch's variance outside its top-d PCA plane.
 
     Clean samples of a smooth manifold give (curvature x patch size)^2, about
@@ -43,10 +43,9 @@ def noise_level(X, knn_indices, d, chunk=4096):
     """
     n = X.shape[0]
     members = np.concatenate([np.arange(n)[:, None], knn_indices], axis=1)
-    global_gram = None
-    if use_global_gram(n, X.shape[1]):
-        Xc = X - X.mean(axis=0)
-        global_gram = Xc @ Xc.T
+    global_gram = gram
+    if global_gram is None and use_global_gram(n, X.shape[1]):
+        global_gram = _local.centred_gram(X)
     fractions = np.empty(n)
     with threadpool_limits(1):
         for start in range(0, n, chunk):
@@ -68,8 +67,10 @@ def default_neighbors(d, noisy):
     return k, (5 * k if noisy else 2 * k)
 
 
-def resolve_neighbors(X, d, k=None, K=None, algorithm="auto"):
+def resolve_neighbors(X, d, k=None, K=None, algorithm="auto", gram=None):
     """Resolve unset k / K from the noise level of the (distinct) points X.
+
+    ``gram`` is the centred Gram matrix of the distinct points, when known.
 
     Returns
     -------
@@ -80,8 +81,10 @@ def resolve_neighbors(X, d, k=None, K=None, algorithm="auto"):
     probe = k if k is not None else max(8, 4 * d)
     n = X.shape[0]
     probe = min(probe, n - 1)
-    ind, _ = _graph.knn(X, probe, algorithm)
-    noise = noise_level(X, ind, d)
+    if gram is None and use_global_gram(n, X.shape[1]):
+        gram = _local.centred_gram(X)
+    ind = _graph.knn_from_gram(gram, probe)[0] if gram is not None else _graph.knn(X, probe, algorithm)[0]
+    noise = noise_level(X, ind, d, gram=gram)
     dk, dK = default_neighbors(d, noise > NOISE_THRESHOLD)
     k = int(k) if k is not None else min(dk, n - 2)
     K = int(K) if K is not None else max(k, min(dK if k == dk else dK * k // dk, n - 1))
@@ -96,7 +99,7 @@ def is_noisy(noise):
 COMPONENT_POLICIES = ("refuse", "largest", "each")
 
 
-def step_graph(X, k, algorithm="auto", components="refuse"):
+def step_graph(X, k, algorithm="auto", components="refuse", gram=None):
     """Merge duplicate points, build the symmetric kNN graph and check its connectivity.
 
     Parameters
@@ -108,16 +111,24 @@ def step_graph(X, k, algorithm="auto", components="refuse"):
         A disconnected graph is an error ('refuse'), is cut down to its largest
         component ('largest': the other points get no coordinate), or is kept
         so that each component is embedded on its own ('each').
+    gram : (m, m) array, optional
+        Centred Gram matrix of the distinct points; with it (or when
+        :func:`use_global_gram` applies) the kNN come from the Gram matrix, so
+        huge-D data (images) are never copied or upcast.
 
     Returns
     -------
     dict with unique_rows (m,), inverse (n,; -1 for dropped rows), knn_indices (m, k),
     knn_distances (m, k), graph (m x m CSR), labels (m,) component of each point
-    (0 = the largest), component_sizes.
+    (0 = the largest), component_sizes, gram (the centred Gram matrix or None).
     """
     unique_rows, inverse = _graph.merge_duplicates(X)
-    Xu = X[unique_rows]
-    ind, dist = _graph.knn(Xu, k, algorithm)
+    if gram is None and use_global_gram(unique_rows.size, X.shape[1]):
+        gram = _local.centred_gram(X[unique_rows])
+    if gram is not None:
+        ind, dist = _graph.knn_from_gram(gram, k)
+    else:
+        ind, dist = _graph.knn(X[unique_rows], k, algorithm)
     G = _graph.symmetric_graph(ind, dist)
     count, labels, sizes = _graph.components(G)
     if count > 1 and components == "refuse":
@@ -139,8 +150,9 @@ def step_graph(X, k, algorithm="auto", components="refuse"):
         unique_rows = unique_rows[keep]
         inverse = new_index[inverse]
         labels = np.zeros(keep.size, np.int64)
+        gram = None if gram is None else gram[np.ix_(keep, keep)]
     return {"unique_rows": unique_rows, "inverse": inverse, "knn_indices": ind, "knn_distances": dist,
-            "graph": G, "labels": labels.astype(np.int64), "component_sizes": sizes}
+            "graph": G, "labels": labels.astype(np.int64), "component_sizes": sizes, "gram": gram}
 
 
 def graph_from_arrays(indptr, indices, data):
@@ -160,17 +172,20 @@ def use_global_gram(n, D):
     return D >= GLOBAL_GRAM_MIN_DIM and n * n * 8 <= GLOBAL_GRAM_MAX_BYTES
 
 
-def step_local(X, index, graph, d, correction=True, chunk_size=4096, progress=None, smooth=False):
+def step_local(X, index, graph, d, correction=True, chunk_size=4096, progress=None, smooth=False,
+               global_gram=None):
     """Local MDS coordinates and affine-kernel bases of every neighborhood.
 
     Parameters
     ----------
-    X : (m, D) distinct points
+    X : (m, D) distinct points (may be None when ``global_gram`` is given)
     index : (m, K+1) neighborhoods
     graph : CSR proximity graph
     d : int
     correction : bool
     chunk_size : int, neighborhoods per batch (working set O(chunk K^2))
+    global_gram : (m, m) array, optional, the centred Gram matrix of X (see
+        :func:`use_global_gram`; computed here when it applies and is not given)
 
     Returns
     -------
@@ -178,19 +193,11 @@ def step_local(X, index, graph, d, correction=True, chunk_size=4096, progress=No
     n_disconnected (m,)
     """
     n, m = index.shape
-    if d >= X.shape[1]:
+    if X is not None and d >= X.shape[1]:
         raise DataError(f"dim = {d} must be smaller than the data's dimension D = {X.shape[1]}")
-    global_gram = None
-    if use_global_gram(n, X.shape[1]):
-        # centred Gram in float64, accumulated over column blocks of ~8 MB so that X
-        # (float32 for images) is never copied whole; each block is transposed into a
-        # contiguous (columns x n) array, which BLAS multiplies ~10x faster than X[:, a:b] @ X[:, a:b].T
-        global_gram = np.zeros((n, n))
-        step = max(1, (1 << 20) // max(n, 1))
-        for a in range(0, X.shape[1], step):
-            block = np.array(X[:, a:a + step].T, dtype=np.float64, order="C")
-            block -= block.mean(axis=1, keepdims=True)
-            global_gram += block.T @ block
+    if global_gram is None and use_global_gram(n, X.shape[1]):
+        global_gram = _local.centred_gram(X)
+    if global_gram is not None:
         X = None
     out = {"Y": np.empty((n, m, d)), "basis": np.empty((n, m - 1, d)), "rank": np.empty(n, np.int64),
            "mds_residual": np.empty(n), "n_disconnected": np.empty(n, np.int64)}
