@@ -54,6 +54,7 @@ def measure_one(method, n):
         out["seconds"] = time.perf_counter() - start
         out["stages"] = stages
         out["factorization"] = res["factorization"]
+        out["n_solves"] = res["n_solves"]
         Z = res["Z"][g["inverse"]]
     else:
         from sakecli.compare import run_peer

@@ -266,7 +266,8 @@ def step_solve(Q, index, Y, basis, d, rescale=True, seed=0, tol=0.0, v0=None, mo
     """
     modes = default_modes(d) if modes is None else int(modes)
     modes = max(d, min(modes, Q.shape[0] - 2))
-    values, vectors, info = _solve.lowest_eigenvectors(Q, modes, seed=seed, tol=tol, v0=v0, method=method)
+    values, vectors, info = _solve.lowest_eigenvectors(Q, modes, seed=seed, tol=tol, v0=v0, method=method,
+                                                       intrinsic_dim=d)
     # unit-norm eigenvectors have entries ~ 1/sqrt(n): scale before the metric fit
     V = vectors * np.sqrt(vectors.shape[0])
     Z, M, residual = _solve.select_embedding(V, index, Y, d, rescale, edges)

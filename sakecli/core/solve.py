@@ -74,7 +74,26 @@ def factorize(A, method="auto"):
     return lu.solve, "superlu"
 
 
-def lowest_eigenvectors(Q, m, seed=0, tol=0.0, maxiter=None, v0=None, method="auto"):
+def default_shift(Q, intrinsic_dim=2):
+    """Shift sigma < 0 for shift-invert: close enough to 0 to separate the lowest modes.
+
+    Shift-invert converges at the rate (lambda_m - sigma) / (lambda_{m+1} - sigma);
+    a shift much deeper than the wanted eigenvalues makes that ratio ~1.  For a
+    d-manifold sampled at spacing h ~ n^(-1/d), Q's low eigenvalues scale like
+    h^4 ~ n^(-4/d) (a fourth-order operator), so the shift follows them:
+    sigma = -1e-8 mean(diag Q) (5e4 / n)^(4/d) below 5e4 points (DESIGN.md:
+    -1e-8 took 21 solves at 50k where -1e-6 took 72; at 200k the fixed -1e-8
+    took 37 and at 1M it stalled), never closer to 0 than 1e-13 mean(diag Q).
+    """
+    n = Q.shape[0]
+    scale = float(np.mean(Q.diagonal()))
+    if scale <= 0:
+        return -1e-12
+    rel = SHIFT * min(1.0, (5e4 / n) ** (4.0 / max(intrinsic_dim, 1)))
+    return min(rel, -1e-13) * scale
+
+
+def lowest_eigenvectors(Q, m, seed=0, tol=0.0, maxiter=None, v0=None, method="auto", intrinsic_dim=None):
     """The m lowest non-constant eigenpairs of the SPSD matrix Q.
 
     Shift-invert Lanczos (ARPACK) on a sparse factorization of Q - sigma I with
@@ -95,6 +114,9 @@ def lowest_eigenvectors(Q, m, seed=0, tol=0.0, maxiter=None, v0=None, method="au
         Start vector (e.g. a previous solution); seeded random otherwise.
     method : {'auto', 'cholmod', 'superlu'}
         Sparse factorization of Q - sigma I (:func:`factorize`).
+    intrinsic_dim : int, optional
+        Dimension of the manifold behind Q (sets the shift, :func:`default_shift`);
+        defaults to m (the embedding dimension is what matters).
 
     Returns
     -------
@@ -105,8 +127,7 @@ def lowest_eigenvectors(Q, m, seed=0, tol=0.0, maxiter=None, v0=None, method="au
     n = Q.shape[0]
     if m + 1 >= n:
         raise SolverError(f"cannot compute {m} eigenvectors of a {n} x {n} matrix; give more points.")
-    diag = Q.diagonal()
-    sigma = SHIFT * float(np.mean(diag)) if np.mean(diag) > 0 else -1e-12
+    sigma = default_shift(Q, intrinsic_dim or m)
     if v0 is None:
         v0 = np.random.default_rng(seed).standard_normal(n)
     v0 = np.asarray(v0, float) - np.mean(v0)
