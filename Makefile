@@ -1,6 +1,6 @@
 PYTHON ?= python3
 
-.PHONY: install install-fast demo test test-all bench bench-quality clean
+.PHONY: install install-fast demo test test-all bench bench-quality data data-synthetic data-faces data-lightstage bench-images clean
 
 # the package and its test dependencies, then (best effort) the fast sparse Cholesky
 install:
@@ -35,6 +35,20 @@ bench:
 # quality: SAKE vs scikit-learn's manifold learners on every synthetic dataset of the paper
 bench-quality:
 	$(PYTHON) benchmarks/bench_quality.py -o benchmarks/results/quality.md
+
+# generated inputs: synthetic HDF5 files and the rendered image stand-ins (faces, light stage)
+data: data-synthetic data-faces data-lightstage
+data-synthetic:
+	$(PYTHON) data_scripts/make_synthetic.py
+data-faces:
+	$(PYTHON) data_scripts/make_faces.py
+data-lightstage:
+	$(PYTHON) data_scripts/make_lightstage.py
+
+# SAKE vs scikit-learn on the image stand-ins
+bench-images: data-faces data-lightstage
+	$(PYTHON) benchmarks/faces_compare.py --images data/faces --k 6 --K 36
+	$(PYTHON) benchmarks/faces_compare.py --images data/lightstage --k 8 --K 16 --sklearn-k 6 8 10 12
 
 clean:
 	rm -rf runs
