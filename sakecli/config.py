@@ -186,8 +186,8 @@ def validate(raw):
     return cfg
 
 
-def load_config(path, overrides=()):
-    """Read, override and validate a YAML config file."""
+def read_yaml(path, overrides=()):
+    """A YAML config file as a raw mapping, with ``--set`` overrides applied (not validated)."""
     if not os.path.isfile(path):
         raise ConfigError(f"config file '{path}' does not exist")
     try:
@@ -197,7 +197,12 @@ def load_config(path, overrides=()):
         raise ConfigError(f"config file '{path}' is not valid YAML: {exc}") from None
     if raw is not None and not isinstance(raw, dict):
         raise ConfigError(f"config file '{path}' must hold a mapping of keys")
-    return validate(apply_overrides(raw or {}, overrides))
+    return apply_overrides(raw or {}, overrides)
+
+
+def load_config(path, overrides=()):
+    """Read, override and validate an embedding config file."""
+    return validate(read_yaml(path, overrides))
 
 
 def config_hash(*parts):

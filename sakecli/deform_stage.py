@@ -30,10 +30,9 @@ import os
 import time
 
 import numpy as np
-import yaml
 
 from .artifacts import SCHEMAS, write_artifact
-from .config import _check_section, _defaults, _merge, apply_overrides, config_hash
+from .config import _check_section, _defaults, _merge, config_hash, read_yaml
 from .core import deform as core
 from .errors import ConfigError
 from .mesh_io import read_geometry, write_geometry
@@ -198,16 +197,7 @@ def validate_deform(raw):
 
 def load_deform_config(path, overrides=()):
     """Read, override (``--set key=value``) and validate a deform config file."""
-    if not os.path.isfile(path):
-        raise ConfigError(f"config file '{path}' does not exist")
-    try:
-        with open(path) as fh:
-            raw = yaml.safe_load(fh)
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"config file '{path}' is not valid YAML: {exc}") from None
-    if raw is not None and not isinstance(raw, dict):
-        raise ConfigError(f"config file '{path}' must hold a mapping of keys")
-    return validate_deform(apply_overrides(raw or {}, overrides))
+    return validate_deform(read_yaml(path, overrides))
 
 
 def _read_array(path, what, where):

@@ -231,8 +231,7 @@ def knight_scene():
         R[i, i], R[i, j], R[j, i], R[j, j] = c, -s, s, c
         return R
 
-    steel, dark, cloth, gold, skin = ((0.62, 0.64, 0.70), (0.30, 0.31, 0.35), (0.55, 0.08, 0.10),
-                                      (0.80, 0.62, 0.20), (0.80, 0.62, 0.50))
+    steel, dark, cloth, gold = ((0.62, 0.64, 0.70), (0.30, 0.31, 0.35), (0.55, 0.08, 0.10), (0.80, 0.62, 0.20))
     parts = [
         # centre, radii, rotation, colour, specular, shininess, stripes
         ((0.00, 0.42, 0.00), (0.17, 0.16, 0.16), np.eye(3), steel, 0.9, 60.0, 0.0),    # helmet
