@@ -10,7 +10,6 @@ import argparse
 import os
 import sys
 
-import numpy as np
 
 from sakecli.compare import PEERS, run_peer, run_sake
 from sakecli.core.quality import affine_error, rigid_error

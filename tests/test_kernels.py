@@ -2,13 +2,12 @@
 
 import numpy as np
 import pytest
-import scipy.sparse as sp
 from scipy.sparse.csgraph import dijkstra
 
 from sakecli.core import graph as g
 from sakecli.core import local as lo
 from sakecli.core import pipeline
-from sakecli.core.assemble import assemble_q, regular_layout
+from sakecli.core.assemble import assemble_q
 from sakecli.data.generators import flat_patch, swiss_roll
 
 

@@ -1,6 +1,5 @@
 """Embedding quality across parameters, sizes, noise and dimension (affine_error against truth)."""
 
-import numpy as np
 import pytest
 from sklearn.manifold import Isomap
 
