@@ -176,5 +176,21 @@ def deform(config, quiet, overrides):
     click.echo("\n".join(lines))
 
 
+@main.command()
+@click.argument("artifact", type=click.Path(dir_okay=False))
+@click.option("-o", "--output", "out_path", type=click.Path(dir_okay=False), default=None,
+              help="PNG to write (default: the artifact's path with .png).")
+@click.option("--color", type=click.Choice(["truth", "mds_residual", "relative_position_error"]), default="truth",
+              show_default=True, help="Colour an embedding by its ground truth or a per-point diagnostic.")
+@click.option("--rest", "rest_path", type=click.Path(dir_okay=False), default=None,
+              help="deform.h5 only: the input mesh or point set, drawn as 'before'.")
+@handle_errors
+def plot(artifact, out_path, color, rest_path):
+    """Draw an embedding.h5 / transform.h5 (coloured) or a deform.h5 (before/after) into a PNG."""
+    from .plot import plot_artifact
+
+    click.echo(f"plot           {plot_artifact(artifact, out_path, color, rest_path)}")
+
+
 if __name__ == "__main__":  # pragma: no cover
     main()
