@@ -34,6 +34,9 @@ INPUTS = {
 }
 
 
+#: stages print what they start on inputs at least this large (they take seconds or more)
+LARGE = 50000
+
 #: bumped when a stage's computation or schema changes, so older artifacts count as stale
 REVISION = {"graph": 4, "neighborhoods": 1, "local": 3, "assemble": 1, "solve": 3}
 
@@ -215,6 +218,8 @@ class Run:
     def _run_graph(self):
         ds = self.dataset()
         gcfg = self.cfg["graph"]
+        if ds.X.shape[0] >= LARGE:
+            self.reporter.log(f"  nearest neighbours of {ds.X.shape[0]} points in R^{ds.X.shape[1]}")
         distinct = pipeline._graph.merge_duplicates(ds.X)[0]
         gram = None  # huge D, few points: one Gram matrix serves the kNN, the noise level and the local stage
         if pipeline.use_global_gram(distinct.size, ds.X.shape[1]):
@@ -244,7 +249,10 @@ class Run:
 
     def _run_neighborhoods(self):
         K = self.cfg["neighborhoods"]["K"] or self.load("graph").attrs["K"]
-        res = pipeline.step_neighborhoods(self._graph(), K)
+        graph = self._graph()
+        if graph.shape[0] >= LARGE:
+            self.reporter.log(f"  bounded Dijkstra from {graph.shape[0]} points (K = {K})")
+        res = pipeline.step_neighborhoods(graph, K)
         return res, {"K": K}
 
     def _run_local(self):
@@ -263,9 +271,27 @@ class Run:
                      "mean_mds_residual": float(res["mds_residual"].mean())}
 
     def _run_assemble(self):
-        Q = pipeline.step_assemble(self.load("neighborhoods")["index"], self.load("local")["basis"])
+        index = self.load("neighborhoods")["index"]
+        if index.shape[0] >= LARGE:
+            self.reporter.log(f"  assembling Q from {index.shape[0]} neighborhoods of {index.shape[1]} points")
+        Q = pipeline.step_assemble(index, self.load("local")["basis"])
         return {"data": Q.data, "indices": Q.indices.astype(np.int64), "indptr": Q.indptr.astype(np.int64),
                 "shape": np.asarray(Q.shape, np.int64)}, {"nnz": int(Q.nnz)}
+
+    def _solver_progress(self, every=2.0):
+        """Eigensolver events -> stderr lines (the factorization used, then solve counts every few seconds)."""
+        last = [time.perf_counter()]
+
+        def report(event, value):
+            now = time.perf_counter()
+            if event == "factorized":
+                self.reporter.log(f"  factorized with {value}; Lanczos iterations")
+                last[0] = now
+            elif now - last[0] >= every:
+                self.reporter.log(f"  eigensolve: {value} factor solves")
+                last[0] = now
+
+        return report
 
     def _warm_start(self, n):
         """Start vector from the previous embedding.h5 when solve.warm_start is on (None otherwise)."""
@@ -295,9 +321,11 @@ class Run:
         scfg = self.cfg["solve"]
         labels = self.load("graph")["labels"]
         v0 = self._warm_start(Q.shape[0]) if labels.max() == 0 else None
+        self.reporter.log(f"  factorizing Q ({Q.shape[0]} x {Q.shape[0]}, {Q.nnz} nonzeros)")
         res = pipeline.step_solve_components(Q, index, loc["Y"], loc["basis"], self.cfg["dim"], labels,
                                              edges=self._edges(), rescale=scfg["rescale"], seed=scfg["seed"],
-                                             tol=scfg["tol"], v0=v0, modes=scfg["modes"], method=scfg["method"])
+                                             tol=scfg["tol"], v0=v0, modes=scfg["modes"], method=scfg["method"],
+                                             progress=self._solver_progress())
         inverse = self.load("graph")["inverse"]
         rows = np.flatnonzero(inverse >= 0)  # input rows that get a coordinate (all unless components: largest)
         inverse = inverse[rows]

@@ -241,7 +241,7 @@ def default_modes(d):
 
 
 def step_solve(Q, index, Y, basis, d, rescale=True, seed=0, tol=0.0, v0=None, modes=None, edges=None,
-               method="auto"):
+               method="auto", progress=None):
     """Lowest eigenvectors of Q, the choice of the embedding subspace, the metric rescale.
 
     The paper takes eigenvectors 2..d+1.  On long, thin or coarsely sampled
@@ -255,6 +255,7 @@ def step_solve(Q, index, Y, basis, d, rescale=True, seed=0, tol=0.0, v0=None, mo
     many modes overfit the local errors, hence the default d + 2.
     ``edges`` = (knn_indices, knn_distances) sets the final scale on the
     graph edges (:func:`solve.fit_metric_edges`); give it for clean data only:
+    ``progress(event, value)`` follows the eigensolver (:func:`solve.lowest_eigenvectors`);
     normal noise lengthens every chord (Gaussian-noise roll: rigid_error
     1.2e-2 from the local pairs, 4.1e-2 from the edges).
 
@@ -267,7 +268,7 @@ def step_solve(Q, index, Y, basis, d, rescale=True, seed=0, tol=0.0, v0=None, mo
     modes = default_modes(d) if modes is None else int(modes)
     modes = max(d, min(modes, Q.shape[0] - 2))
     values, vectors, info = _solve.lowest_eigenvectors(Q, modes, seed=seed, tol=tol, v0=v0, method=method,
-                                                       intrinsic_dim=d)
+                                                       intrinsic_dim=d, progress=progress)
     # unit-norm eigenvectors have entries ~ 1/sqrt(n): scale before the metric fit
     V = vectors * np.sqrt(vectors.shape[0])
     Z, M, residual = _solve.select_embedding(V, index, Y, d, rescale, edges)

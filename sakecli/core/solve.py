@@ -93,7 +93,8 @@ def default_shift(Q, intrinsic_dim=2):
     return min(rel, -1e-13) * scale
 
 
-def lowest_eigenvectors(Q, m, seed=0, tol=0.0, maxiter=None, v0=None, method="auto", intrinsic_dim=None):
+def lowest_eigenvectors(Q, m, seed=0, tol=0.0, maxiter=None, v0=None, method="auto", intrinsic_dim=None,
+                        progress=None):
     """The m lowest non-constant eigenpairs of the SPSD matrix Q.
 
     Shift-invert Lanczos (ARPACK) on a sparse factorization of Q - sigma I with
@@ -117,6 +118,9 @@ def lowest_eigenvectors(Q, m, seed=0, tol=0.0, maxiter=None, v0=None, method="au
     intrinsic_dim : int, optional
         Dimension of the manifold behind Q (sets the shift, :func:`default_shift`);
         defaults to m (the embedding dimension is what matters).
+    progress : callable, optional
+        ``progress(event, value)``: ('factorized', method) once the factorization
+        is done, then ('solves', count) after each factor solve.
 
     Returns
     -------
@@ -137,7 +141,7 @@ def lowest_eigenvectors(Q, m, seed=0, tol=0.0, maxiter=None, v0=None, method="au
     failure = None
     for shift, width, iters, how in attempts:
         try:
-            values, vectors, info = _shift_invert(Q, m, shift, width, iters, how, v0, tol)
+            values, vectors, info = _shift_invert(Q, m, shift, width, iters, how, v0, tol, progress)
             info["attempts"] = attempts.index((shift, width, iters, how)) + 1
             order = np.argsort(values)
             return values[order], fix_signs(vectors[:, order]), info
@@ -157,10 +161,12 @@ def lowest_eigenvectors(Q, m, seed=0, tol=0.0, maxiter=None, v0=None, method="au
 DENSE_FALLBACK_MAX = 4000
 
 
-def _shift_invert(Q, m, sigma, ncv, maxiter, method, v0, tol):
+def _shift_invert(Q, m, sigma, ncv, maxiter, method, v0, tol, progress=None):
     """ARPACK shift-invert Lanczos on the factorization of Q - sigma I, constant deflated."""
     n = Q.shape[0]
     solve, used = factorize(Q - sigma * sp.identity(n, format="csr"), method)
+    if progress is not None:
+        progress("factorized", used)
     count = [0]
 
     def deflate(x):
@@ -168,6 +174,8 @@ def _shift_invert(Q, m, sigma, ncv, maxiter, method, v0, tol):
 
     def apply_inverse(x):
         count[0] += 1
+        if progress is not None:
+            progress("solves", count[0])
         return deflate(solve(deflate(np.asarray(x, float))))
 
     op = spla.LinearOperator((n, n), matvec=apply_inverse, dtype=float)
