@@ -373,6 +373,13 @@ class Driver:
             Z = art["Z"]
             aff = self.add_row("fig15", f"SAKE dim={dim}", Z, U, secs)
             Z = Z if dim != 2 else align(Z, X2)
+            if dim > 1:
+                ref = affine_error(Z, X2), rigid_error(Z[:, :2], X2) if dim == 2 else float("nan")
+                self.notes.setdefault("fig15", []).append(
+                    f"- dim = {dim}: against the input points themselves, affine_error {ref[0]:.3e}"
+                    + (f", rigid_error {ref[1]:.3e}" if dim == 2 else "")
+                    + (f"; spread of the extra coordinate / first coordinate {np.std(Z[:, 2]) / np.std(Z[:, 0]):.2e}"
+                       if dim == 3 else ""))
             ax = fig.add_subplot(1, 4, k + 2, projection="3d" if dim == 3 else None)
             plot.scatter_points(ax, Z, c, f"SAKE, dim = {dim}\naffine_error {aff:.2e} (vs arc length)")
         fig.suptitle("Choice of dimensionality: a planar S-shaped band", fontsize=9)
@@ -388,7 +395,7 @@ class Driver:
         spec = DEFORMS[fig_id]
         runs = spec["runs"][2:] if self.smoke else spec["runs"]
         plt = plot.pyplot()
-        fig = plt.figure(figsize=(max(2.6 * 2 * len(runs), 8.0), 4.2))
+        fig = plt.figure(figsize=(max(2.4 * 2 * len(runs), 8.0), 3.2))
         for k, (label, config, extra) in enumerate(runs):
             output = os.path.join(self.runs, f"{fig_id}_{k}")
             overrides = [f"output={output}", *extra]
@@ -408,13 +415,13 @@ class Driver:
                 ax = fig.add_subplot(1, 2 * len(runs), 2 * k + j + 1, projection="3d")
                 plot.render_geometry(ax, plot.view_transform(P, spec["up"]), F, H, colors, title=title,
                                      limits=both, elev=10, azim=-70 if spec["up"] == "y" else -60,
-                                     max_faces=30000, face_colors=stripes)
+                                     face_colors=stripes)
             row = (fig_id, label, a["max_handle_residual"], a.get("edge_length_rms", float("nan")),
                    a.get("volume_change", float("nan")), secs)
             self.notes.setdefault("deform", []).append(row)
             self.log(f"  {fig_id} {label:30s} handle residual {a['max_handle_residual']:.2e}  {secs:7.2f} s")
         fig.suptitle(spec["caption"] + " (red: moved handles, blue: pinned)", fontsize=9)
-        fig.tight_layout()
+        fig.subplots_adjust(left=0.0, right=1.0, bottom=0.0, top=0.88, wspace=0.0)
         plot.save(fig, self.png(fig_id, spec["name"]))
 
     # ----------------------------------------------------------------------- driver
@@ -455,6 +462,8 @@ class Driver:
                              f"{r[0] / r[1]:.2f}.")
         if "fig09" in self.notes:
             lines += ["", "## Fig. 9: SAKE's diagnostics on the noisy rolls", "", *self.notes["fig09"]]
+        if "fig15" in self.notes:
+            lines += ["", "## Fig. 15: the planar S reduced to 1, 2 and 3 dimensions", "", *self.notes["fig15"]]
         if "deform" in self.notes:
             lines += ["", "## Figs. 13, 14: deformations (`sake deform`)", "",
                       "| figure | model | max handle residual | edge_length_rms | volume_change | seconds |",
