@@ -304,7 +304,8 @@ class Driver:
         ax.set_xlabel("edges in the shortest path")
         ax.set_ylabel("relative L2 error of the distances (%)")
         ax.legend(fontsize=7)
-        ax.set_title(f"total: Dijkstra / corrected = {res['ratio']:.2f}", fontsize=8)
+        ax.set_title(f"total: Dijkstra / corrected = {res['ratio']:.2f}; ||(D - G) / G||: "
+                     f"{res['dijkstra_pairs']:.1f} -> {res['corrected_pairs']:.1f}", fontsize=8)
         fig.suptitle("Geodesic distance correction on a spherical cap (half-angle 60 deg), whole cap as one "
                      "neighborhood", fontsize=9)
         fig.tight_layout()
@@ -450,6 +451,9 @@ class Driver:
                       "| distances | relative L2 error |", "|---|---|",
                       f"| Dijkstra | {res['dijkstra']:.4e} |", f"| corrected | {res['corrected']:.4e} |",
                       f"| ratio Dijkstra / corrected | {res['ratio']:.2f} |", "",
+                      f"As the 2-norm of the per-pair relative errors ||(D - G) / G|| (not divided by the number "
+                      f"of pairs): Dijkstra {res['dijkstra_pairs']:.2f}, corrected {res['corrected_pairs']:.2f}, "
+                      f"ratio {res['dijkstra_pairs'] / res['corrected_pairs']:.2f}.", "",
                       "Binned by the number of edges in the shortest path:", "",
                       "| edges | pairs | Dijkstra | corrected | ratio |", "|---|---|---|---|---|"]
             b = res["bins"]
@@ -520,8 +524,9 @@ def cap_distance_errors(V, F, exact, local_K=(12, 24, 48)):
 
     Returns
     -------
-    dict: dijkstra, corrected, ratio (totals over all pairs i < j), bins (per number of path edges),
-    local {K: (dijkstra, corrected)}, n_vertices, n_pairs
+    dict: dijkstra, corrected, ratio (||D - G|| / ||G|| over all pairs i < j), dijkstra_pairs,
+    corrected_pairs (||(D - G) / G||, the 2-norm of the per-pair relative errors), bins (per number of
+    path edges), local {K: (dijkstra, corrected)}, n_vertices, n_pairs
     """
     from scipy.sparse.csgraph import shortest_path
 
@@ -556,8 +561,10 @@ def cap_distance_errors(V, F, exact, local_K=(12, 24, 48)):
         ii, jj = mem[:, a].ravel(), mem[:, b].ravel()
         local[K] = (rel(D[ii, jj], exact[ii, jj]), rel(np.sqrt(sqK[:, a, b]).ravel(), exact[ii, jj]))
     d_tot, c_tot = rel(dj, ex), rel(co, ex)
+    # the same totals as the 2-norm of the per-pair relative errors (not divided by the number of pairs)
+    d_pairs, c_pairs = (float(np.linalg.norm((a - ex) / ex)) for a in (dj, co))
     return {"dijkstra": d_tot, "corrected": c_tot, "ratio": d_tot / c_tot, "bins": bins, "local": local,
-            "n_vertices": n, "n_pairs": int(ex.size)}
+            "dijkstra_pairs": d_pairs, "corrected_pairs": c_pairs, "n_vertices": n, "n_pairs": int(ex.size)}
 
 
 # --------------------------------------------------------------------------- images
