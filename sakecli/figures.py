@@ -63,8 +63,9 @@ EMBEDDINGS = {
                   peers=[(p, 8) for p in PEERS], thumbnails=20,
                   caption="Faces: 698 images 64 x 64 of a rendered head (truth: camera pan, tilt)"),
     "fig12": dict(name="lightstage", config="configs/fig12_lightstage.yaml", images="data/lightstage",
-                  peers=[(p, 8) for p in PEERS],
-                  caption="Light stage: 221 RGB images 608 x 456 (truth: light azimuth, elevation)"),
+                  peers=[(p, 8) for p in PEERS], color=("lights.npy", 0),
+                  caption="Light stage: 221 RGB images 608 x 456 (truth: light azimuth, elevation; colour: the "
+                          "light direction's x, which does not wrap)"),
 }
 
 DEFORMS = {
@@ -145,6 +146,18 @@ def exact_pca(X):
     return V[:, keep][:, ::-1] * np.sqrt(w[keep][::-1])
 
 
+def point_colors(spec, U, n):
+    """Colour value per point: a column of a ground-truth file of the image folder, else U[:, 0]."""
+    if "color" in spec:
+        name, column = spec["color"]
+        path = os.path.join(spec["images"], name)
+        if os.path.isfile(path):
+            values = np.load(path, allow_pickle=False)
+            if values.shape[0] == n:
+                return np.asarray(values, float)[:, column]
+    return plot.color_values(U, n)
+
+
 def align(Z, U):
     """Z rotated (or reflected) to best match U, for display only: orientation is arbitrary."""
     from .core.quality import rigid_fit
@@ -215,7 +228,7 @@ class Driver:
         plt = plot.pyplot()
         from matplotlib.gridspec import GridSpec
 
-        c = plot.color_values(U, X.shape[0])
+        c = point_colors(spec, U, X.shape[0])
         count = len(panels) + 1
         ncols = min(count, 4 if count <= 8 else 5)
         nrows = int(np.ceil(count / ncols))
@@ -262,12 +275,12 @@ class Driver:
         plt = plot.pyplot()
         fig = plt.figure(figsize=(9.0, 6.0))
         ax = fig.add_subplot(111)
-        plot.scatter_points(ax, Z, plot.color_values(U, Z.shape[0]), s=10)
+        plot.scatter_points(ax, Z, point_colors(EMBEDDINGS["fig12"], U, Z.shape[0]), s=10)
         picks = plot.spread_picks(Z, 10)
         plot.thumbnails(ax, Z, image_loader("data/lightstage", names, 96), picks, zoom=0.7)
         aff, _ = scores(Z, U)
-        ax.set_title(f"SAKE 2-D embedding of the {Z.shape[0]} light-stage images (colour: light azimuth; "
-                     f"red: the images shown), affine_error {aff:.2e}", fontsize=9)
+        ax.set_title(f"SAKE 2-D embedding of the {Z.shape[0]} light-stage images (colour: the light "
+                     f"direction's x; red: the images shown), affine_error {aff:.2e}", fontsize=9)
         fig.tight_layout()
         plot.save(fig, self.png("fig01", "lightstage_top"))
         self.add_row("fig01", "SAKE (run of Fig. 12)", Z, U, r["seconds"])
