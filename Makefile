@@ -1,6 +1,6 @@
 PYTHON ?= python3
 
-.PHONY: install install-fast demo test test-all bench bench-quality data data-synthetic data-faces data-lightstage bench-images clean
+.PHONY: install install-fast demo test test-all figures figures-smoke bench bench-quality data data-synthetic data-faces data-lightstage bench-images clean
 
 # the package and its test dependencies, then (best effort) the fast sparse Cholesky
 install:
@@ -27,6 +27,14 @@ test:
 # include the slow, marked tests
 test-all:
 	$(PYTHON) -m pytest -q -m "slow or not slow"
+
+# every figure of the paper (Figs. 1 top, 2-15) with the peers beside SAKE -> figures/*.png, figures/summary.md
+figures:
+	$(PYTHON) -m sakecli.figures --out figures
+
+# a few figures on small inputs (also run by tests/test_figures.py)
+figures-smoke:
+	$(PYTHON) -m sakecli.figures --smoke --out figures/smoke
 
 # speed and scale: SAKE per stage and end to end vs scikit-learn (n = 2k, 10k, 50k; SAKE alone 200k, 1M)
 bench:

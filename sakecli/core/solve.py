@@ -192,9 +192,19 @@ def _pair_features(dZ):
     return dZ[..., iu] * dZ[..., ju] * scale
 
 
+#: pairs shorter than this fraction of the median squared length are left out of the relative fit
+SHORT_PAIR_FRACTION = 0.05
+
+
 def _accumulate(AtA, Atb, dZ, len2):
-    """Add the relative least-squares rows (phi(dz) / |dy|^2 . vech(M) = 1) of some pairs."""
-    ok = len2 > 0
+    """Add the relative least-squares rows (phi(dz) / |dy|^2 . vech(M) = 1) of some pairs.
+
+    Pairs much shorter than the median are left out: their relative residual
+    is dominated by whatever the local coordinates miss (e.g. the width of a
+    band embedded in 1-D, where |dy| ~ 0 across the band made the 1-D scale
+    collapse by a factor 5000).
+    """
+    ok = len2 > SHORT_PAIR_FRACTION * np.median(len2)
     A = _pair_features(dZ[ok]) / len2[ok][:, None]
     AtA += A.T @ A
     Atb += A.sum(axis=0)
