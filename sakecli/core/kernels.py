@@ -252,14 +252,52 @@ def _corrected_length(p, q, gram, normal_gram, tangent, pred, path, proj):
 
 @njit(cache=True)
 def _tangent(gram, d, T):
-    """PCA coordinates T (m x d) of a centred neighborhood from its Gram block; returns all eigenvalues."""
+    """PCA coordinates T (m x d) of a centred neighborhood from its Gram block.
+
+    A pivoted Cholesky factor G = L L^T stops at the numerical rank r (at most
+    D: 3 for a surface in R^3), and the top d eigenvectors of the r x r matrix
+    L^T L give T = L V_d.  Same result as an eigendecomposition of the m x m
+    Gram block, at a fraction of the cost when r << m (measured: 33 us for a
+    21 x 21 eigh in numba, the largest single cost of a neighborhood).
+    """
     m = gram.shape[0]
-    w, V = np.linalg.eigh(gram)
-    for c in range(d):
-        scale = np.sqrt(max(w[m - 1 - c], 0.0))
+    L = np.zeros((m, m))
+    diag = np.empty(m)
+    total = 0.0
+    for a in range(m):
+        diag[a] = gram[a, a]
+        total += max(gram[a, a], 0.0)
+    r = 0
+    while r < m:
+        j = 0
+        for a in range(1, m):
+            if diag[a] > diag[j]:
+                j = a
+        if diag[j] <= 1e-14 * total or diag[j] <= 0.0:
+            break
+        inv = 1.0 / np.sqrt(diag[j])
         for a in range(m):
-            T[a, c] = V[a, m - 1 - c] * scale
-    return w
+            acc = gram[a, j]
+            for c in range(r):
+                acc -= L[a, c] * L[j, c]
+            L[a, r] = acc * inv
+        for a in range(m):
+            diag[a] -= L[a, r] * L[a, r]
+        diag[j] = 0.0
+        r += 1
+    for a in range(m):
+        for c in range(d):
+            T[a, c] = 0.0
+    if r == 0:
+        return
+    F = np.ascontiguousarray(L[:, :r])
+    w, V = np.linalg.eigh(F.T @ F)
+    for c in range(min(d, r)):
+        for a in range(m):
+            acc = 0.0
+            for e in range(r):
+                acc += F[a, e] * V[e, r - 1 - c]
+            T[a, c] = acc
 
 
 @njit(cache=True)
@@ -303,18 +341,20 @@ def _normal_part(gram, T, smooth, N):
 
 
 @njit(cache=True)
-def _neighborhood_sqdist(members, gram, d, indptr, indices, correction, smooth, sqdist):
-    """Squared local geodesic distances of one neighborhood (all pairs); returns the pairs without a path."""
+def _neighborhood_sqdist(members, gram, d, indptr, indices, correction, smooth, sqdist, T):
+    """Squared local geodesic distances of one neighborhood (all pairs); returns the pairs without a path.
+
+    T (m x d) receives the PCA tangent coordinates.
+    """
     m = members.size
-    T = np.empty((m, d))
     N = np.empty((m, m))
     adj = np.empty((m, m), np.bool_)
     dist = np.empty((m, m))
     pred = np.empty((m, m), np.int64)
     path = np.empty(m, np.int64)
     proj = np.empty(m)
+    _tangent(gram, d, T)
     if correction:
-        _tangent(gram, d, T)
         _normal_part(gram, T, smooth, N)
     _local_adjacency(members, indptr, indices, adj)
     _floyd_warshall(gram, adj, dist, pred)
@@ -325,10 +365,11 @@ def _neighborhood_sqdist(members, gram, d, indptr, indices, correction, smooth, 
             if dist[p, q] == np.inf:
                 n_disc += 1
                 length2 = max(gram[p, p] + gram[q, q] - 2.0 * gram[p, q], 0.0)
-            elif correction:
+            elif correction and (smooth or pred[p, q] != p):
                 length = _corrected_length(p, q, gram, N, T, pred, path, proj)
                 length2 = length * length
             else:
+                # no correction, or a single graph edge: its straightened length is the chord
                 length2 = dist[p, q] * dist[p, q]
             sqdist[p, q] = length2
             sqdist[q, p] = length2
@@ -365,16 +406,96 @@ def local_squared_distances(members, gram, indptr, indices, d, correction, smoot
     sqdist = np.empty((c, m, m))
     n_disc = np.zeros(c, np.int64)
     for i in prange(c):
-        n_disc[i] = _neighborhood_sqdist(members[i], gram[i], d, indptr, indices, correction, smooth, sqdist[i])
+        T = np.empty((m, d))
+        n_disc[i] = _neighborhood_sqdist(members[i], gram[i], d, indptr, indices, correction, smooth, sqdist[i], T)
     return sqdist, n_disc
 
 
 @njit(cache=True)
-def _local_mds(sqdist, d, Y):
+def _orthonormalize(Z):
+    """Modified Gram-Schmidt on the columns of Z (m x d), in place; False if they are dependent."""
+    m, d = Z.shape
+    for c in range(d):
+        for e in range(c):
+            dot = 0.0
+            for a in range(m):
+                dot += Z[a, c] * Z[a, e]
+            for a in range(m):
+                Z[a, c] -= dot * Z[a, e]
+        norm = 0.0
+        for a in range(m):
+            norm += Z[a, c] * Z[a, c]
+        if norm <= 1e-300:
+            return False
+        inv = 1.0 / np.sqrt(norm)
+        for a in range(m):
+            Z[a, c] *= inv
+    return True
+
+
+@njit(cache=True)
+def _top_eigenpairs(B, d, start, vals, vecs, maxiter=60, tol=1e-13):
+    """Top d eigenpairs of the symmetric B by subspace iteration from ``start`` (m x d).
+
+    Each sweep multiplies by B, orthonormalizes and does a Rayleigh-Ritz step;
+    it stops when ||B v - theta v|| <= tol ||B||_F for every pair.  Returns False
+    (the caller then uses a full eigensolve) when it does not converge, when a
+    Ritz value is negative (a negative eigenvalue of larger magnitude than the
+    wanted ones) or the start is degenerate.
+    """
+    m = B.shape[0]
+    normB = 0.0
+    for a in range(m):
+        for b in range(m):
+            normB += B[a, b] * B[a, b]
+    normB = np.sqrt(normB)
+    if normB == 0.0:
+        return False
+    Qm = start.copy()
+    if not _orthonormalize(Qm):
+        return False
+    for it in range(maxiter):
+        Z = B @ Qm
+        H = Qm.T @ Z
+        theta, S = np.linalg.eigh(0.5 * (H + H.T))
+        # residual of the Ritz pairs (ascending theta -> take them from the top)
+        worst = 0.0
+        for c in range(d):
+            col = d - 1 - c
+            for a in range(m):
+                v = 0.0
+                bv = 0.0
+                for e in range(d):
+                    v += Qm[a, e] * S[e, col]
+                    bv += Z[a, e] * S[e, col]
+                worst = max(worst, abs(bv - theta[col] * v))
+        if worst <= tol * normB * np.sqrt(m):
+            if theta[0] < 0.0:
+                return False
+            for c in range(d):
+                col = d - 1 - c
+                vals[c] = theta[col]
+                for a in range(m):
+                    acc = 0.0
+                    for e in range(d):
+                        acc += Qm[a, e] * S[e, col]
+                    vecs[a, c] = acc
+            return True
+        Qm = Z
+        if not _orthonormalize(Qm):
+            return False
+    return False
+
+
+@njit(cache=True)
+def _local_mds(sqdist, d, Y, start):
     """Classical MDS of one neighborhood into Y (m x d); returns the relative rank-d residual.
 
     residual = sqrt(sum_{j>d} l_j^2 / sum_j l_j^2) over the eigenvalues l of
-    the double-centred Gram matrix (paper Fig. 9, left).
+    the double-centred Gram matrix (paper Fig. 9, left); sum_j l_j^2 is
+    ||B||_F^2, so only the top d eigenpairs are needed.  They come from a
+    subspace iteration started at the PCA coordinates ``start`` (m x d), close
+    to the answer, with a full eigensolve as the fallback.
     """
     m = sqdist.shape[0]
     B = -0.5 * sqdist
@@ -384,20 +505,26 @@ def _local_mds(sqdist, d, Y):
         row[a] = B[a].mean()
         total += row[a]
     total /= m
+    energy = 0.0
     for a in range(m):
         for b in range(m):
             B[a, b] = B[a, b] - row[a] - row[b] + total
-    w, V = np.linalg.eigh(B)
-    energy = 0.0
+            energy += B[a, b] * B[a, b]
+    vals = np.empty(d)
+    vecs = np.empty((m, d))
+    if not _top_eigenpairs(B, d, start, vals, vecs):
+        w, V = np.linalg.eigh(B)
+        for c in range(d):
+            vals[c] = w[m - 1 - c]
+            for a in range(m):
+                vecs[a, c] = V[a, m - 1 - c]
     kept = 0.0
-    for j in range(m):
-        energy += w[j] * w[j]
     for c in range(d):
-        lam = max(w[m - 1 - c], 0.0)
+        lam = max(vals[c], 0.0)
         kept += lam * lam
         scale = np.sqrt(lam)
         for a in range(m):
-            Y[a, c] = V[a, m - 1 - c] * scale
+            Y[a, c] = vecs[a, c] * scale
     return np.sqrt(max(energy - kept, 0.0) / max(energy, 1e-300))
 
 
@@ -453,8 +580,9 @@ def local_geometry_kernel(members, gram, indptr, indices, d, correction, smooth,
     n_disc = np.empty(c, np.int64)
     for i in prange(c):
         S = np.empty((m, m))
-        n_disc[i] = _neighborhood_sqdist(members[i], gram[i], d, indptr, indices, correction, smooth, S)
-        residual[i] = _local_mds(S, d, Y[i])
+        T = np.empty((m, d))
+        n_disc[i] = _neighborhood_sqdist(members[i], gram[i], d, indptr, indices, correction, smooth, S, T)
+        residual[i] = _local_mds(S, d, Y[i], T)
         rank[i] = _edge_basis(Y[i], tol, basis[i])
     return Y, basis, rank, residual, n_disc
 
