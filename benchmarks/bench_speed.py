@@ -36,7 +36,8 @@ def measure_one(method, n):
         start = time.perf_counter()
         t = time.perf_counter()
         k, K, noise = pl.resolve_neighbors(X, 2, 10, 20)
-        g = pl.step_graph(X, k)
+        g = pl.step_graph(X, k, d=2)
+        noise = g["noise"] if noise is None else noise
         stages["graph"] = time.perf_counter() - t
         t = time.perf_counter()
         nb = pl.step_neighborhoods(g["graph"], K)

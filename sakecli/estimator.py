@@ -120,7 +120,9 @@ class SAKE(TransformerMixin, BaseEstimator):
         seed = self._seed()
         try:
             d, k, K = self._resolved(X)
-            g = pipeline.step_graph(X, k)
+            g = pipeline.step_graph(X, k, d=d)
+            if self.noise_level_ is None:
+                self.noise_level_ = g["noise"]
             nb = pipeline.step_neighborhoods(g["graph"], K)
             Xu = X[g["unique_rows"]]
             loc = pipeline.step_local(Xu, nb["index"], g["graph"], d, self.geodesic_correction, self.chunk_size)

@@ -226,9 +226,11 @@ class Run:
             gram = pipeline._local.centred_gram(ds.X[distinct])
         k, K, noise = pipeline.resolve_neighbors(ds.X, self.cfg["dim"], gcfg["k"],
                                                  self.cfg["neighborhoods"]["K"], gcfg["algorithm"], gram=gram)
+        res = pipeline.step_graph(ds.X, k, gcfg["algorithm"], gcfg["components"], gram=gram, d=self.cfg["dim"])
+        graph_noise = res.pop("noise")
+        noise = graph_noise if noise is None else noise
         self.reporter.log(f"  noise level {noise:.1e} ({'noisy' if pipeline.is_noisy(noise) else 'clean'}): "
                           f"k = {k}, K = {K}")
-        res = pipeline.step_graph(ds.X, k, gcfg["algorithm"], gcfg["components"], gram=gram)
         if res["gram"] is None:
             res.pop("gram")
         G = res.pop("graph")

@@ -75,8 +75,11 @@ def resolve_neighbors(X, d, k=None, K=None, algorithm="auto", gram=None):
     Returns
     -------
     k, K : int
-    noise : float, see :func:`noise_level` (also decides how the final scale is fitted)
+    noise : float, see :func:`noise_level` (also decides how the final scale is fitted);
+        None when k and K are both given (then :func:`step_graph` measures it)
     """
+    if k is not None and K is not None:
+        return int(k), int(K), None  # the graph stage measures the noise level on its own kNN
     X = X[_graph.merge_duplicates(X)[0]]
     probe = k if k is not None else max(8, 4 * d)
     n = X.shape[0]
@@ -99,7 +102,7 @@ def is_noisy(noise):
 COMPONENT_POLICIES = ("refuse", "largest", "each")
 
 
-def step_graph(X, k, algorithm="auto", components="refuse", gram=None):
+def step_graph(X, k, algorithm="auto", components="refuse", gram=None, d=2):
     """Merge duplicate points, build the symmetric kNN graph and check its connectivity.
 
     Parameters
@@ -115,12 +118,15 @@ def step_graph(X, k, algorithm="auto", components="refuse", gram=None):
         Centred Gram matrix of the distinct points; with it (or when
         :func:`use_global_gram` applies) the kNN come from the Gram matrix, so
         huge-D data (images) are never copied or upcast.
+    d : int
+        Target dimension, for the noise level measured on the kNN.
 
     Returns
     -------
     dict with unique_rows (m,), inverse (n,; -1 for dropped rows), knn_indices (m, k),
     knn_distances (m, k), graph (m x m CSR), labels (m,) component of each point
-    (0 = the largest), component_sizes, gram (the centred Gram matrix or None).
+    (0 = the largest), component_sizes, gram (the centred Gram matrix or None),
+    noise (:func:`noise_level` on the first max(8, 4d) neighbours).
     """
     unique_rows, inverse = _graph.merge_duplicates(X)
     if gram is None and use_global_gram(unique_rows.size, X.shape[1]):
@@ -129,6 +135,7 @@ def step_graph(X, k, algorithm="auto", components="refuse", gram=None):
         ind, dist = _graph.knn_from_gram(gram, k)
     else:
         ind, dist = _graph.knn(X[unique_rows], k, algorithm)
+    noise = noise_level(X[unique_rows], ind[:, :max(1, min(k, max(8, 4 * d)))], d, gram=gram)
     G = _graph.symmetric_graph(ind, dist)
     count, labels, sizes = _graph.components(G)
     if count > 1 and components == "refuse":
@@ -152,7 +159,8 @@ def step_graph(X, k, algorithm="auto", components="refuse", gram=None):
         labels = np.zeros(keep.size, np.int64)
         gram = None if gram is None else gram[np.ix_(keep, keep)]
     return {"unique_rows": unique_rows, "inverse": inverse, "knn_indices": ind, "knn_distances": dist,
-            "graph": G, "labels": labels.astype(np.int64), "component_sizes": sizes, "gram": gram}
+            "graph": G, "labels": labels.astype(np.int64), "component_sizes": sizes, "gram": gram,
+            "noise": noise}
 
 
 def graph_from_arrays(indptr, indices, data):
