@@ -15,6 +15,14 @@ from sakecli.compare import PEERS, run_peer, run_sake
 from sakecli.core.quality import affine_error, rigid_error
 from sakecli.data import generators as gen
 
+#: why SAKE may not have the lowest affine_error on a dataset (printed under the table when it does not)
+NOTES = {
+    "Fig. 6 two bumps": "the two-bump surface is not developable, so no isometric flattening exists; its ground "
+                        "truth is the grid parameter (x, y), which methods that ignore the curvature (MLLE, "
+                        "HLLE/LTSA: close to a projection on the support plane, as the paper observes) match "
+                        "more closely than the most isometric embedding does",
+}
+
 #: figure, generator, parameters, d, the peers' k (the paper's where the figure gives one)
 DATASETS = [
     ("Fig. 2 flat patch", "flat_patch", {"n": 2000}, 2, 12),
@@ -33,6 +41,7 @@ def main(argv=None):
     parser.add_argument("--quick", action="store_true", help="only the first two datasets")
     args = parser.parse_args(argv)
     rows = []
+    not_lowest = []
     datasets = DATASETS[:2] if args.quick else DATASETS
     for title, name, params, d, k in datasets:
         X, U = getattr(gen, name)(**params)
@@ -43,6 +52,8 @@ def main(argv=None):
             Z, secs = run_peer(peer, X, d, k)
             results.append((f"{peer} (k={k})", Z, secs))
         best = min(affine_error(Z, U) for _, Z, _ in results if Z is not None)
+        if results[0][1] is None or affine_error(results[0][1], U) > best:
+            not_lowest.append(title)
         for method, Z, secs in results:
             if Z is None:
                 rows.append((title, method, "failed", "failed", f"{secs:.2f}", ""))
@@ -55,6 +66,9 @@ def main(argv=None):
              "same run. affine_error / rigid_error against the ground truth (DESIGN.md).", "",
              "| dataset | method | affine_error | rigid_error | seconds | |", "|---|---|---|---|---|---|"]
     lines += [f"| {' | '.join(r)} |" for r in rows]
+    if not_lowest:
+        lines += ["", "SAKE does not have the lowest affine_error on: " + ", ".join(not_lowest) + "."]
+        lines += [f"- {t}: {NOTES.get(t, 'no explanation recorded')}." for t in not_lowest]
     os.makedirs(os.path.dirname(os.path.abspath(args.output)), exist_ok=True)
     with open(args.output, "w") as fh:
         fh.write("\n".join(lines) + "\n")
