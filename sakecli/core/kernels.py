@@ -61,7 +61,6 @@ def _heap_pop(keys, nodes, size):
     return key, node, size
 
 
-@njit(parallel=True, cache=True)
 def bounded_dijkstra(indptr, indices, weights, n_settle, n_blocks):
     """Graph distances from every node to its ``n_settle`` closest nodes.
 
@@ -88,34 +87,65 @@ def bounded_dijkstra(indptr, indices, weights, n_settle, n_blocks):
         Number of nodes actually settled.
     """
     n = indptr.size - 1
-    index = np.full((n, n_settle), -1, np.int64)
-    dist = np.full((n, n_settle), np.inf)
-    count = np.zeros(n, np.int64)
+    return bounded_dijkstra_seeded(indptr, indices, weights, np.arange(n, dtype=np.int64)[:, None],
+                                   np.zeros((n, 1)), n_settle, n_blocks)
+
+
+@njit(parallel=True, cache=True)
+def bounded_dijkstra_seeded(indptr, indices, weights, seed_nodes, seed_dists, n_settle, n_blocks):
+    """Bounded Dijkstra from c sources given as seed nodes with start distances.
+
+    Source i starts with the nodes ``seed_nodes[i]`` (-1 = none) at distances
+    ``seed_dists[i]``; a graph node is its own seed at 0, a new point (not in
+    the graph) is seeded with its edges to graph nodes.  The search stops once
+    ``n_settle`` nodes are settled.  Ties are broken by node index.
+
+    Parameters
+    ----------
+    indptr, indices, weights : arrays, the graph in CSR form (m nodes)
+    seed_nodes : (c, s) int64
+    seed_dists : (c, s) float64
+    n_settle : int
+    n_blocks : int, independent work blocks (each holds O(m) scratch)
+
+    Returns
+    -------
+    index : (c, n_settle) int64 (-1 past count), dist : (c, n_settle), count : (c,) int64
+    """
+    m = indptr.size - 1
+    c, n_seeds = seed_nodes.shape
+    index = np.full((c, n_settle), -1, np.int64)
+    dist = np.full((c, n_settle), np.inf)
+    count = np.zeros(c, np.int64)
     max_deg = 0
-    for a in range(n):
+    for a in range(m):
         max_deg = max(max_deg, indptr[a + 1] - indptr[a])
-    cap = n_settle * max_deg + 1
-    block = (n + n_blocks - 1) // n_blocks
+    cap = n_settle * max_deg + n_seeds + 1
+    block = (c + n_blocks - 1) // n_blocks
     for b in prange(n_blocks):
-        settled = np.full(n, -1, np.int64)  # == source when settled
-        seen = np.full(n, -1, np.int64)  # == source when best[] is valid
-        best = np.empty(n)
+        settled = np.full(m, -1, np.int64)  # == source when settled
+        seen = np.full(m, -1, np.int64)  # == source when best[] is valid
+        best = np.empty(m)
         keys = np.empty(cap)
         nodes = np.empty(cap, np.int64)
-        for s in range(b * block, min(n, (b + 1) * block)):
-            size = _heap_push(keys, nodes, 0, 0.0, s)
-            seen[s] = s
-            best[s] = 0.0
-            m = 0
-            while size > 0 and m < n_settle:
+        for s in range(b * block, min(c, (b + 1) * block)):
+            size = 0
+            for t in range(n_seeds):
+                v = seed_nodes[s, t]
+                if v >= 0 and (seen[v] != s or seed_dists[s, t] < best[v]):
+                    seen[v] = s
+                    best[v] = seed_dists[s, t]
+                    size = _heap_push(keys, nodes, size, seed_dists[s, t], v)
+            k = 0
+            while size > 0 and k < n_settle:
                 key, v, size = _heap_pop(keys, nodes, size)
                 if settled[v] == s:
                     continue
                 settled[v] = s
-                index[s, m] = v
-                dist[s, m] = key
-                m += 1
-                if m == n_settle:
+                index[s, k] = v
+                dist[s, k] = key
+                k += 1
+                if k == n_settle:
                     break
                 for t in range(indptr[v], indptr[v + 1]):
                     u = indices[t]
@@ -126,7 +156,7 @@ def bounded_dijkstra(indptr, indices, weights, n_settle, n_blocks):
                         seen[u] = s
                         best[u] = nd
                         size = _heap_push(keys, nodes, size, nd, u)
-            count[s] = m
+            count[s] = k
     return index, dist, count
 
 

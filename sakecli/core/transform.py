@@ -21,15 +21,14 @@ point, as in the fit where duplicate rows share one coordinate: it gets its
 training coordinate.
 """
 
+import numba
 import numpy as np
 import scipy.sparse as sp
-from numba import njit, prange
 
 from . import pipeline
-from .kernels import _heap_pop, _heap_push
+from .kernels import bounded_dijkstra_seeded
 
 
-@njit(parallel=True, cache=True)
 def seeded_dijkstra(indptr, indices, weights, seed_nodes, seed_dists, n_settle):
     """Bounded Dijkstra from new points that are joined to the graph by seed edges.
 
@@ -50,51 +49,9 @@ def seeded_dijkstra(indptr, indices, weights, seed_nodes, seed_dists, n_settle):
     dist : (c, n_settle) float64, their distances from the new point
     count : (c,) int64
     """
-    m = indptr.size - 1
-    c, s = seed_nodes.shape
-    index = np.full((c, n_settle), -1, np.int64)
-    dist = np.full((c, n_settle), np.inf)
-    count = np.zeros(c, np.int64)
-    max_deg = 0
-    for a in range(m):
-        max_deg = max(max_deg, indptr[a + 1] - indptr[a])
-    cap = n_settle * max_deg + s + 1
-    for i in prange(c):
-        # per-point scratch of size O(n_settle * degree): the touched nodes are tracked in a small table
-        keys = np.empty(cap)
-        nodes = np.empty(cap, np.int64)
-        settled_list = np.empty(n_settle, np.int64)
-        size = 0
-        for t in range(s):
-            if seed_nodes[i, t] >= 0:
-                size = _heap_push(keys, nodes, size, seed_dists[i, t], seed_nodes[i, t])
-        mcount = 0
-        while size > 0 and mcount < n_settle:
-            key, v, size = _heap_pop(keys, nodes, size)
-            done = False
-            for r in range(mcount):
-                if settled_list[r] == v:
-                    done = True
-                    break
-            if done:
-                continue
-            settled_list[mcount] = v
-            index[i, mcount] = v
-            dist[i, mcount] = key
-            mcount += 1
-            if mcount == n_settle:
-                break
-            for t in range(indptr[v], indptr[v + 1]):
-                u = indices[t]
-                known = False
-                for r in range(mcount):
-                    if settled_list[r] == u:
-                        known = True
-                        break
-                if not known:
-                    size = _heap_push(keys, nodes, size, key + weights[t], u)
-        count[i] = mcount
-    return index, dist, count
+    n_blocks = max(1, min(seed_nodes.shape[0], 4 * numba.get_num_threads()))
+    return bounded_dijkstra_seeded(indptr, indices, weights, np.ascontiguousarray(seed_nodes, np.int64),
+                                   np.ascontiguousarray(seed_dists, np.float64), int(n_settle), n_blocks)
 
 
 def augmented_graph(graph, seed_nodes, seed_dists):
