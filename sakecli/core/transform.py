@@ -54,6 +54,22 @@ def seeded_dijkstra(indptr, indices, weights, seed_nodes, seed_dists, n_settle):
                                    np.ascontiguousarray(seed_dists, np.float64), int(n_settle), n_blocks)
 
 
+def new_point_neighborhoods(graph, seed_nodes, seed_dists, K):
+    """The K training points nearest each new point through the graph (:func:`seeded_dijkstra`).
+
+    Returns
+    -------
+    (c, K) int64; raises ValueError when a point reaches fewer than K training points.
+    """
+    index, _, count = seeded_dijkstra(graph.indptr.astype(np.int64), graph.indices.astype(np.int64),
+                                      graph.data.astype(np.float64), seed_nodes.astype(np.int64),
+                                      seed_dists.astype(np.float64), int(K))
+    if np.any(count < K):
+        bad = int(np.flatnonzero(count < K)[0])
+        raise ValueError(f"new point {bad} reaches only {count[bad]} of K = {K} training points through the graph")
+    return index
+
+
 def augmented_graph(graph, seed_nodes, seed_dists):
     """The training graph with c new nodes (m .. m+c-1) joined by their seed edges.
 
@@ -154,12 +170,7 @@ def transform_chunk(X_new, X_train, graph, Z, seed_nodes, seed_dists, K, d, corr
     """
     c = X_new.shape[0]
     m = X_train.shape[0]
-    index, _, count = seeded_dijkstra(graph.indptr.astype(np.int64), graph.indices.astype(np.int64),
-                                      graph.data.astype(np.float64), seed_nodes.astype(np.int64),
-                                      seed_dists.astype(np.float64), int(K))
-    if np.any(count < K):
-        bad = int(np.flatnonzero(count < K)[0])
-        raise ValueError(f"new point {bad} reaches only {count[bad]} of K = {K} training points through the graph")
+    index = new_point_neighborhoods(graph, seed_nodes, seed_dists, K)
     # the small problem the fit's local step runs on: the new points (0..c-1), then the training
     # points of their neighborhoods, with the graph induced on them plus the new points' edges
     nodes = np.unique(index)
@@ -205,12 +216,7 @@ def transform_chunk_precomputed(seed_nodes, seed_dists, graph, Z, K, d, snap=Tru
 
     c = seed_nodes.shape[0]
     m = graph.shape[0]
-    index, _, count = seeded_dijkstra(graph.indptr.astype(np.int64), graph.indices.astype(np.int64),
-                                      graph.data.astype(np.float64), seed_nodes.astype(np.int64),
-                                      seed_dists.astype(np.float64), int(K))
-    if np.any(count < K):
-        bad = int(np.flatnonzero(count < K)[0])
-        raise ValueError(f"new point {bad} reaches only {count[bad]} of K = {K} training points through the graph")
+    index = new_point_neighborhoods(graph, seed_nodes, seed_dists, K)
     members = np.concatenate([np.arange(m, m + c, dtype=np.int64)[:, None], index], axis=1)
     G = augmented_graph(graph, seed_nodes, seed_dists)
     loc = local_geometry_from_graph(members, G, d)
