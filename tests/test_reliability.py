@@ -214,7 +214,7 @@ def _kill_during(tmp_path, cfg_path, marker):
     deadline = time.time() + 120
     while not os.path.exists(marker) and time.time() < deadline and proc.poll() is None:
         time.sleep(0.01)
-    time.sleep(0.2)
+    time.sleep(0.05)  # well inside the next stage, which takes about a second on 30k points
     killed = proc.poll() is None
     proc.send_signal(signal.SIGKILL)
     proc.wait()
