@@ -95,6 +95,7 @@ class Run:
         self.reporter = reporter or Reporter()
         self._fingerprint = None
         self._dataset = None
+        self._duplicates = None
         self._status = {}
         self._cache = {}
 
@@ -109,6 +110,12 @@ class Run:
             self._dataset = load_data(self.cfg["data"])
             self._fingerprint = self._dataset.fingerprint
         return self._dataset
+
+    def duplicates(self):
+        """(unique_rows, inverse) of the data's rows, computed once per run."""
+        if self._duplicates is None:
+            self._duplicates = pipeline._graph.merge_duplicates(self.dataset().X)
+        return self._duplicates
 
     def path(self, stage):
         return artifact_path(self.output, stage)
@@ -182,7 +189,7 @@ class Run:
         d = self.cfg["dim"]
         if d >= D:
             raise DataError(f"dim = {d} must be smaller than the data's dimension D = {D}; lower dim")
-        m = pipeline._graph.merge_duplicates(X)[0].size
+        m = self.duplicates()[0].size
         k, K = self.cfg["graph"]["k"], self.cfg["neighborhoods"]["K"]
         if m < d + 3:
             raise DataError(f"the data has {m} distinct points; embedding in dim = {d} needs at least {d + 3}")
@@ -220,13 +227,16 @@ class Run:
         gcfg = self.cfg["graph"]
         if ds.X.shape[0] >= LARGE:
             self.reporter.log(f"  nearest neighbours of {ds.X.shape[0]} points in R^{ds.X.shape[1]}")
-        distinct = pipeline._graph.merge_duplicates(ds.X)[0]
+        duplicates = self.duplicates()
+        distinct = duplicates[0]
         gram = None  # huge D, few points: one Gram matrix serves the kNN, the noise level and the local stage
         if pipeline.use_global_gram(distinct.size, ds.X.shape[1]):
             gram = pipeline._local.centred_gram(ds.X[distinct])
-        k, K, noise = pipeline.resolve_neighbors(ds.X, self.cfg["dim"], gcfg["k"],
-                                                 self.cfg["neighborhoods"]["K"], gcfg["algorithm"], gram=gram)
-        res = pipeline.step_graph(ds.X, k, gcfg["algorithm"], gcfg["components"], gram=gram, d=self.cfg["dim"])
+        k, K, noise = pipeline.resolve_neighbors(ds.X[distinct], self.cfg["dim"], gcfg["k"],
+                                                 self.cfg["neighborhoods"]["K"], gcfg["algorithm"], gram=gram,
+                                                 distinct=True)
+        res = pipeline.step_graph(ds.X, k, gcfg["algorithm"], gcfg["components"], gram=gram, d=self.cfg["dim"],
+                                  duplicates=duplicates)
         graph_noise = res.pop("noise")
         noise = graph_noise if noise is None else noise
         self.reporter.log(f"  noise level {noise:.1e} ({'noisy' if pipeline.is_noisy(noise) else 'clean'}): "

@@ -67,10 +67,11 @@ def default_neighbors(d, noisy):
     return k, (5 * k if noisy else 2 * k)
 
 
-def resolve_neighbors(X, d, k=None, K=None, algorithm="auto", gram=None):
+def resolve_neighbors(X, d, k=None, K=None, algorithm="auto", gram=None, distinct=False):
     """Resolve unset k / K from the noise level of the (distinct) points X.
 
-    ``gram`` is the centred Gram matrix of the distinct points, when known.
+    ``gram`` is the centred Gram matrix of the distinct points, when known;
+    ``distinct`` says X holds no duplicate rows (no merge needed).
 
     Returns
     -------
@@ -80,7 +81,8 @@ def resolve_neighbors(X, d, k=None, K=None, algorithm="auto", gram=None):
     """
     if k is not None and K is not None:
         return int(k), int(K), None  # the graph stage measures the noise level on its own kNN
-    X = X[_graph.merge_duplicates(X)[0]]
+    if not distinct:
+        X = X[_graph.merge_duplicates(X)[0]]
     probe = k if k is not None else max(8, 4 * d)
     n = X.shape[0]
     probe = min(probe, n - 1)
@@ -102,7 +104,7 @@ def is_noisy(noise):
 COMPONENT_POLICIES = ("refuse", "largest", "each")
 
 
-def step_graph(X, k, algorithm="auto", components="refuse", gram=None, d=2):
+def step_graph(X, k, algorithm="auto", components="refuse", gram=None, d=2, duplicates=None):
     """Merge duplicate points, build the symmetric kNN graph and check its connectivity.
 
     Parameters
@@ -120,6 +122,8 @@ def step_graph(X, k, algorithm="auto", components="refuse", gram=None, d=2):
         huge-D data (images) are never copied or upcast.
     d : int
         Target dimension, for the noise level measured on the kNN.
+    duplicates : (unique_rows, inverse), optional
+        :func:`graph.merge_duplicates` of X when already computed.
 
     Returns
     -------
@@ -128,7 +132,7 @@ def step_graph(X, k, algorithm="auto", components="refuse", gram=None, d=2):
     (0 = the largest), component_sizes, gram (the centred Gram matrix or None),
     noise (:func:`noise_level` on the first max(8, 4d) neighbours).
     """
-    unique_rows, inverse = _graph.merge_duplicates(X)
+    unique_rows, inverse = _graph.merge_duplicates(X) if duplicates is None else duplicates
     if gram is None and use_global_gram(unique_rows.size, X.shape[1]):
         gram = _local.centred_gram(X[unique_rows])
     if gram is not None:
