@@ -42,19 +42,37 @@ def artifact_path(output, stage):
     return os.path.join(output, SCHEMAS[stage][0])
 
 
-def _hash_array(h, name, arr):
+def _dataset_hasher(dtype, shape):
+    """A blake2b of one dataset, fed with its bytes in row order after its dtype and shape."""
+    h = hashlib.blake2b(digest_size=16)
+    h.update(f"{np.dtype(dtype).str}|{tuple(shape)}|".encode())
+    return h
+
+
+def _feed(h, arr):
     arr = np.ascontiguousarray(arr)
-    h.update(f"{name}|{arr.dtype.str}|{arr.shape}|".encode())
-    h.update(memoryview(arr).cast("B") if arr.size else b"")
+    if arr.size:
+        h.update(memoryview(arr).cast("B"))
+
+
+def _combine(digests, attrs):
+    """Artifact checksum from the per-dataset digests (name -> hex) and the user attributes."""
+    h = hashlib.blake2b(digest_size=16)
+    for name in sorted(digests):
+        h.update(f"{name}|{digests[name]}|".encode())
+    h.update(json.dumps(attrs, sort_keys=True, default=str).encode())
+    return h.hexdigest()
 
 
 def checksum(datasets, attrs):
-    """blake2b of the datasets (name, dtype, shape, bytes) and user attributes."""
-    h = hashlib.blake2b(digest_size=16)
-    for name in sorted(datasets):
-        _hash_array(h, name, np.asarray(datasets[name]))
-    h.update(json.dumps(attrs, sort_keys=True, default=str).encode())
-    return h.hexdigest()
+    """blake2b over every dataset's digest (dtype, shape, bytes) and the user attributes."""
+    digests = {}
+    for name, arr in datasets.items():
+        arr = np.asarray(arr)
+        h = _dataset_hasher(arr.dtype, arr.shape)
+        _feed(h, arr)
+        digests[name] = h.hexdigest()
+    return _combine(digests, attrs)
 
 
 def _to_attr(value):
@@ -73,8 +91,123 @@ def _from_attr(value):
     return value
 
 
+class ArtifactWriter:
+    """Write an artifact atomically, whole datasets or row blocks at a time.
+
+    Everything goes to a temporary file in the same folder, renamed into place
+    by :meth:`commit` only once complete; on any error or interruption the
+    temporary file is removed and a previous artifact of the same name is
+    untouched.  Row blocks of a dataset must come in order (their digest is
+    computed as they arrive), so the artifact never has to be in memory whole.
+
+    Use as a context manager::
+
+        with ArtifactWriter(path, "local") as w:
+            w.create("Y", (n, m, d), float)
+            w.append("Y", block)            # rows in order
+            w.put("rank", rank)
+            w.commit(attrs, config_hash, inputs)
+    """
+
+    def __init__(self, path, stage):
+        self.path = path
+        self.stage = stage
+        self.folder = os.path.dirname(os.path.abspath(path))
+        self.tmp = os.path.join(self.folder, f".{os.path.basename(path)}.tmp-{os.getpid()}")
+        self._file = None
+        self._hashers = {}
+        self._rows = {}
+        self.digest = None
+
+    def __enter__(self):
+        try:
+            os.makedirs(self.folder, exist_ok=True)
+            self._file = h5py.File(self.tmp, "w")
+        except OSError as exc:
+            self._fail(exc)
+        return self
+
+    def __exit__(self, kind, exc, tb):
+        if self._file is not None:
+            with contextlib.suppress(Exception):
+                self._file.close()
+        if kind is not None:
+            with contextlib.suppress(OSError):
+                os.remove(self.tmp)
+            if isinstance(exc, OSError) and not isinstance(exc, ArtifactError):
+                self._fail(exc)
+        return False
+
+    def _fail(self, exc):
+        with contextlib.suppress(OSError):
+            os.remove(self.tmp)
+        if exc.errno == errno.ENOSPC or "No space left" in str(exc):
+            raise ArtifactError(f"no space left on the device while writing '{self.path}'; free some space and "
+                                f"run again (the previous artifact, if any, is intact)") from None
+        raise ArtifactError(f"cannot write '{self.path}': {exc.strerror or exc}") from None
+
+    def create(self, name, shape, dtype):
+        """An empty dataset to be filled by :meth:`append` (chunked by rows)."""
+        shape = tuple(int(v) for v in shape)
+        row_bytes = int(np.prod(shape[1:], dtype=np.int64)) * np.dtype(dtype).itemsize
+        rows = max(1, min(shape[0], (1 << 20) // max(row_bytes, 1))) if shape and shape[0] else None
+        self._file.create_dataset(name, shape=shape, dtype=dtype,
+                                  chunks=(rows,) + shape[1:] if rows else None)
+        self._hashers[name] = _dataset_hasher(dtype, shape)
+        self._rows[name] = 0
+
+    def append(self, name, block):
+        """Write the next rows of a dataset made by :meth:`create`."""
+        ds = self._file[name]
+        start = self._rows[name]
+        block = np.asarray(block, dtype=ds.dtype)
+        ds[start:start + block.shape[0]] = block
+        _feed(self._hashers[name], block)
+        self._rows[name] = start + block.shape[0]
+
+    def put(self, name, arr):
+        """Write a whole dataset."""
+        arr = np.asarray(arr)
+        big = arr.nbytes > (1 << 20) and arr.ndim >= 1
+        self._file.create_dataset(name, data=arr, chunks=True if big else None)
+        h = _dataset_hasher(arr.dtype, arr.shape)
+        _feed(h, arr)
+        self._hashers[name] = h
+        self._rows[name] = arr.shape[0] if arr.ndim else 0
+
+    def commit(self, attrs=None, config_hash="", inputs=None):
+        """Write provenance and attributes, then move the file into place. Returns the checksum."""
+        attrs = dict(attrs or {})
+        for name, rows in self._rows.items():
+            expected = self._file[name].shape[0] if self._file[name].ndim else 0
+            if rows != expected:
+                raise ArtifactError(f"dataset '{name}' of '{self.path}' got {rows} of {expected} rows")
+        digest = _combine({name: h.hexdigest() for name, h in self._hashers.items()}, attrs)
+        f = self._file
+        for key, value in attrs.items():
+            f.attrs[key] = _to_attr(value)
+        f.attrs["_magic"] = MAGIC
+        f.attrs["_stage"] = self.stage
+        f.attrs["_version"] = __version__
+        f.attrs["_config_hash"] = config_hash
+        f.attrs["_inputs"] = json.dumps(dict(inputs or {}), sort_keys=True)
+        f.attrs["_user_attrs"] = json.dumps(sorted(attrs))
+        f.attrs["_checksum"] = digest
+        f.close()
+        self._file = None
+        with open(self.tmp, "rb+") as fh:
+            os.fsync(fh.fileno())
+        os.replace(self.tmp, self.path)
+        with contextlib.suppress(OSError):
+            dfd = os.open(self.folder, os.O_RDONLY)
+            os.fsync(dfd)
+            os.close(dfd)
+        self.digest = digest
+        return digest
+
+
 def write_artifact(path, stage, datasets, attrs=None, config_hash="", inputs=None):
-    """Write an artifact atomically.
+    """Write an artifact atomically from whole arrays (see :class:`ArtifactWriter`).
 
     Parameters
     ----------
@@ -89,46 +222,10 @@ def write_artifact(path, stage, datasets, attrs=None, config_hash="", inputs=Non
     -------
     str, the artifact's checksum.
     """
-    attrs = dict(attrs or {})
-    inputs = dict(inputs or {})
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    digest = checksum(datasets, attrs)
-    tmp = os.path.join(folder, f".{os.path.basename(path)}.tmp-{os.getpid()}")
-    try:
-        with h5py.File(tmp, "w") as f:
-            for name, arr in datasets.items():
-                arr = np.asarray(arr)
-                big = arr.nbytes > (1 << 20) and arr.ndim >= 1
-                f.create_dataset(name, data=arr, chunks=True if big else None)
-            for key, value in attrs.items():
-                f.attrs[key] = _to_attr(value)
-            f.attrs["_magic"] = MAGIC
-            f.attrs["_stage"] = stage
-            f.attrs["_version"] = __version__
-            f.attrs["_config_hash"] = config_hash
-            f.attrs["_inputs"] = json.dumps(inputs, sort_keys=True)
-            f.attrs["_user_attrs"] = json.dumps(sorted(attrs))
-            f.attrs["_checksum"] = digest
-        with open(tmp, "rb+") as fh:
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-        with contextlib.suppress(OSError):
-            dfd = os.open(folder, os.O_RDONLY)
-            os.fsync(dfd)
-            os.close(dfd)
-    except OSError as exc:
-        with contextlib.suppress(OSError):
-            os.remove(tmp)
-        if exc.errno == errno.ENOSPC or "No space left" in str(exc):
-            raise ArtifactError(f"no space left on the device while writing '{path}'; free some space and "
-                                f"run again (the previous artifact, if any, is intact)") from None
-        raise ArtifactError(f"cannot write '{path}': {exc.strerror or exc}") from None
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.remove(tmp)
-        raise
-    return digest
+    with ArtifactWriter(path, stage) as writer:
+        for name, arr in datasets.items():
+            writer.put(name, arr)
+        return writer.commit(attrs, config_hash, inputs)
 
 
 class Artifact:

@@ -15,7 +15,8 @@ import time
 import numpy as np
 
 from . import __version__
-from .artifacts import SCHEMAS, Artifact, artifact_path, read_artifact, read_provenance, write_artifact
+from .artifacts import (SCHEMAS, Artifact, ArtifactWriter, artifact_path, read_artifact, read_provenance,
+                        write_artifact)
 from .config import config_hash
 from .core import pipeline
 from .core.quality import affine_error, rigid_error
@@ -34,11 +35,14 @@ INPUTS = {
 }
 
 
+#: stages whose artifact is written chunk by chunk while it is computed
+STREAMED = ("local",)
+
 #: stages print what they start on inputs at least this large (they take seconds or more)
 LARGE = 50000
 
 #: bumped when a stage's computation or schema changes, so older artifacts count as stale
-REVISION = {"graph": 4, "neighborhoods": 1, "local": 3, "assemble": 1, "solve": 3}
+REVISION = {"graph": 5, "neighborhoods": 2, "local": 4, "assemble": 2, "solve": 4}
 
 
 def stage_config(cfg, stage):
@@ -203,16 +207,23 @@ class Run:
     def execute(self, stage):
         """Run one stage from its (fresh) inputs and write its artifact."""
         inputs = self.require_inputs(stage)
-        datasets, attrs = getattr(self, f"_run_{stage}")()
         path = self.path(stage)
-        digest = write_artifact(path, stage, datasets, attrs, self.config_hash(stage), inputs)
-        prov = {"stage": stage, "version": __version__, "config_hash": self.config_hash(stage),
-                "inputs": inputs, "checksum": digest}
-        self._cache[stage] = Artifact(path, stage, datasets, attrs, prov)
+        if stage in STREAMED:
+            # written chunk by chunk as it is computed; read back (verified) when a later stage needs it
+            with ArtifactWriter(path, stage) as writer:
+                attrs = getattr(self, f"_run_{stage}")(writer)
+                writer.commit(attrs, self.config_hash(stage), inputs)
+            self._cache.pop(stage, None)
+        else:
+            datasets, attrs = getattr(self, f"_run_{stage}")()
+            digest = write_artifact(path, stage, datasets, attrs, self.config_hash(stage), inputs)
+            prov = {"stage": stage, "version": __version__, "config_hash": self.config_hash(stage),
+                    "inputs": inputs, "checksum": digest}
+            self._cache[stage] = Artifact(path, stage, datasets, attrs, prov)
         # everything downstream must be re-evaluated
         self._status = {s: v for s, v in self._status.items() if STAGES.index(s) < STAGES.index(stage)}
         self._status[stage] = ("fresh", "just written")
-        return self._cache[stage]
+        return self.load(stage)
 
     def _points(self):
         X = self.dataset().X
@@ -267,20 +278,33 @@ class Run:
         res = pipeline.step_neighborhoods(graph, K)
         return res, {"K": K}
 
-    def _run_local(self):
+    def _run_local(self, writer):
         index = self.load("neighborhoods")["index"]
         lcfg = self.cfg["local"]
+        d = self.cfg["dim"]
+        n, m = index.shape
         g = self.load("graph")
         gram = g.datasets.get("gram")
-        res = pipeline.step_local(self._points() if gram is None else None, index, self._graph(), self.cfg["dim"], lcfg["correction"],
-                                  lcfg["chunk_size"], self.reporter.progress("local"), lcfg["smooth"], gram)
-        n_degenerate = int(np.sum(res["rank"] < self.cfg["dim"]))
-        if n_degenerate:
-            self.reporter.log(f"  {n_degenerate} degenerate neighborhoods (rank < dim): they constrain fewer "
-                              f"directions")
-        n_disc = res.pop("n_disconnected")
-        return res, {"n_degenerate": n_degenerate, "n_pairs_without_local_path": int(n_disc.sum()),
-                     "mean_mds_residual": float(res["mds_residual"].mean())}
+        shapes = {"Y": ((n, m, d), np.float64), "basis": ((n, m - 1, d), np.float64), "rank": ((n,), np.int64),
+                  "mds_residual": ((n,), np.float64)}
+        for name, (shape, dtype) in shapes.items():
+            writer.create(name, shape, dtype)
+        totals = {"n_degenerate": 0, "n_disc": 0, "residual": 0.0}
+
+        def sink(start, stop, res):
+            for name in shapes:
+                writer.append(name, res[name])
+            totals["n_degenerate"] += int(np.sum(res["rank"] < d))
+            totals["n_disc"] += int(res["n_disconnected"].sum())
+            totals["residual"] += float(res["mds_residual"].sum())
+
+        pipeline.step_local(self._points() if gram is None else None, index, self._graph(), d, lcfg["correction"],
+                            lcfg["chunk_size"], self.reporter.progress("local"), lcfg["smooth"], gram, sink=sink)
+        if totals["n_degenerate"]:
+            self.reporter.log(f"  {totals['n_degenerate']} degenerate neighborhoods (rank < dim): they constrain "
+                              f"fewer directions")
+        return {"n_degenerate": totals["n_degenerate"], "n_pairs_without_local_path": totals["n_disc"],
+                "mean_mds_residual": totals["residual"] / max(n, 1)}
 
     def _run_assemble(self):
         index = self.load("neighborhoods")["index"]

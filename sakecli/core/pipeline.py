@@ -185,7 +185,7 @@ def use_global_gram(n, D):
 
 
 def step_local(X, index, graph, d, correction=True, chunk_size=4096, progress=None, smooth=False,
-               global_gram=None):
+               global_gram=None, sink=None):
     """Local MDS coordinates and affine-kernel bases of every neighborhood.
 
     Parameters
@@ -198,6 +198,9 @@ def step_local(X, index, graph, d, correction=True, chunk_size=4096, progress=No
     chunk_size : int, neighborhoods per batch (working set O(chunk K^2))
     global_gram : (m, m) array, optional, the centred Gram matrix of X (see
         :func:`use_global_gram`; computed here when it applies and is not given)
+    sink : callable, optional
+        ``sink(start, stop, chunk)`` receives each chunk's results (rows
+        start:stop) instead of their being gathered; then None is returned.
 
     Returns
     -------
@@ -211,16 +214,21 @@ def step_local(X, index, graph, d, correction=True, chunk_size=4096, progress=No
         global_gram = _local.centred_gram(X)
     if global_gram is not None:
         X = None
-    out = {"Y": np.empty((n, m, d)), "basis": np.empty((n, m - 1, d)), "rank": np.empty(n, np.int64),
-           "mds_residual": np.empty(n), "n_disconnected": np.empty(n, np.int64)}
-    with threadpool_limits(1):  # batched small LAPACK calls: one BLAS thread is faster (DESIGN.md)
+    out = None
+    if sink is None:
+        out = {"Y": np.empty((n, m, d)), "basis": np.empty((n, m - 1, d)), "rank": np.empty(n, np.int64),
+               "mds_residual": np.empty(n), "n_disconnected": np.empty(n, np.int64)}
+
+        def sink(start, stop, res):
+            for key in out:
+                out[key][start:stop] = res[key]
+
+    with threadpool_limits(1):  # small LAPACK calls inside the kernel: one BLAS thread is faster (DESIGN.md)
         for start in range(0, n, chunk_size):
             stop = min(n, start + chunk_size)
             members = index[start:stop]
             gram = _local.gram_blocks(X, members, global_gram)
-            res = _local.local_geometry(gram, members, graph, d, correction, smooth)
-            for key in out:
-                out[key][start:stop] = res[key]
+            sink(start, stop, _local.local_geometry(gram, members, graph, d, correction, smooth))
             if progress is not None:
                 progress(stop, n)
     return out
