@@ -120,7 +120,7 @@ class SAKE(TransformerMixin, BaseEstimator):
         seed = self._seed()
         try:
             d, k, K = self._resolved(X)
-            g = pipeline.step_graph(X, k, d=d)
+            g = pipeline.step_graph(X, k, d=d, measure_noise=self.noise_level_ is None)
             if self.noise_level_ is None:
                 self.noise_level_ = g["noise"]
             nb = pipeline.step_neighborhoods(g["graph"], K)

@@ -247,7 +247,7 @@ class Run:
                                                  self.cfg["neighborhoods"]["K"], gcfg["algorithm"], gram=gram,
                                                  distinct=True)
         res = pipeline.step_graph(ds.X, k, gcfg["algorithm"], gcfg["components"], gram=gram, d=self.cfg["dim"],
-                                  duplicates=duplicates)
+                                  duplicates=duplicates, measure_noise=noise is None)
         graph_noise = res.pop("noise")
         noise = graph_noise if noise is None else noise
         self.reporter.log(f"  noise level {noise:.1e} ({'noisy' if pipeline.is_noisy(noise) else 'clean'}): "

@@ -622,6 +622,26 @@ def local_geometry_kernel(members, gram, indptr, indices, d, correction, smooth,
 # --------------------------------------------------------------------------
 
 
+@njit(cache=True)
+def _row_columns(a, nb_ptr, nb_idx, mem_ptr, mem_nb, seen, out, offset, write):
+    """Distinct columns of row a of Q (the members of every neighborhood holding a), unsorted.
+
+    ``seen`` (n,) marks columns already met in row a; with ``write`` they are
+    stored at out[offset:]. Returns their number.
+    """
+    count = 0
+    for t in range(mem_ptr[a], mem_ptr[a + 1]):
+        i = mem_nb[t]
+        for s in range(nb_ptr[i], nb_ptr[i + 1]):
+            b = nb_idx[s]
+            if seen[b] != a:
+                seen[b] = a
+                if write:
+                    out[offset + count] = b
+                count += 1
+    return count
+
+
 @njit(parallel=True, cache=True)
 def _pattern_counts(nb_ptr, nb_idx, mem_ptr, mem_nb, n_blocks):
     """Number of distinct columns of each row of Q (points sharing a neighborhood with it)."""
@@ -631,15 +651,7 @@ def _pattern_counts(nb_ptr, nb_idx, mem_ptr, mem_nb, n_blocks):
     for blk in prange(n_blocks):
         seen = np.full(n, -1, np.int64)  # == a when column already counted in row a
         for a in range(blk * block, min(n, (blk + 1) * block)):
-            unique = 0
-            for t in range(mem_ptr[a], mem_ptr[a + 1]):
-                i = mem_nb[t]
-                for s in range(nb_ptr[i], nb_ptr[i + 1]):
-                    b = nb_idx[s]
-                    if seen[b] != a:
-                        seen[b] = a
-                        unique += 1
-            counts[a] = unique
+            counts[a] = _row_columns(a, nb_ptr, nb_idx, mem_ptr, mem_nb, seen, counts, 0, False)
     return counts
 
 
@@ -655,15 +667,7 @@ def _fill_rows(nb_ptr, nb_idx, basis, basis_ptr, ones_proj, weight, mem_ptr, mem
         where = np.empty(n, np.int64)  # column -> position in the row being built
         for a in range(blk * block, min(n, (blk + 1) * block)):
             start = indptr[a]
-            ncol = 0
-            for t in range(mem_ptr[a], mem_ptr[a + 1]):
-                i = mem_nb[t]
-                for s in range(nb_ptr[i], nb_ptr[i + 1]):
-                    b = nb_idx[s]
-                    if seen[b] != a:
-                        seen[b] = a
-                        indices[start + ncol] = b
-                        ncol += 1
+            ncol = _row_columns(a, nb_ptr, nb_idx, mem_ptr, mem_nb, seen, indices, start, True)
             cols = indices[start:start + ncol]
             cols.sort()
             for r in range(ncol):

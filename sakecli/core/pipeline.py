@@ -104,7 +104,8 @@ def is_noisy(noise):
 COMPONENT_POLICIES = ("refuse", "largest", "each")
 
 
-def step_graph(X, k, algorithm="auto", components="refuse", gram=None, d=2, duplicates=None):
+def step_graph(X, k, algorithm="auto", components="refuse", gram=None, d=2, duplicates=None,
+               measure_noise=True):
     """Merge duplicate points, build the symmetric kNN graph and check its connectivity.
 
     Parameters
@@ -124,13 +125,15 @@ def step_graph(X, k, algorithm="auto", components="refuse", gram=None, d=2, dupl
         Target dimension, for the noise level measured on the kNN.
     duplicates : (unique_rows, inverse), optional
         :func:`graph.merge_duplicates` of X when already computed.
+    measure_noise : bool
+        Measure the noise level on the kNN (skip when :func:`resolve_neighbors` did).
 
     Returns
     -------
     dict with unique_rows (m,), inverse (n,; -1 for dropped rows), knn_indices (m, k),
     knn_distances (m, k), graph (m x m CSR), labels (m,) component of each point
     (0 = the largest), component_sizes, gram (the centred Gram matrix or None),
-    noise (:func:`noise_level` on the first max(8, 4d) neighbours).
+    noise (:func:`noise_level` on the first max(8, 4d) neighbours, or None).
     """
     unique_rows, inverse = _graph.merge_duplicates(X) if duplicates is None else duplicates
     if gram is None and use_global_gram(unique_rows.size, X.shape[1]):
@@ -139,7 +142,8 @@ def step_graph(X, k, algorithm="auto", components="refuse", gram=None, d=2, dupl
         ind, dist = _graph.knn_from_gram(gram, k)
     else:
         ind, dist = _graph.knn(X[unique_rows], k, algorithm)
-    noise = noise_level(X[unique_rows], ind[:, :max(1, min(k, max(8, 4 * d)))], d, gram=gram)
+    noise = noise_level(X[unique_rows], ind[:, :max(1, min(k, max(8, 4 * d)))], d, gram=gram) \
+        if measure_noise else None
     G = _graph.symmetric_graph(ind, dist)
     count, labels, sizes = _graph.components(G)
     if count > 1 and components == "refuse":

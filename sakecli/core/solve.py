@@ -259,7 +259,7 @@ def fit_metric_edges(Z, knn_indices, knn_distances, chunk=65536):
     Graph edges are the shortest, most reliable lengths of the data (a chord
     differs from the geodesic by a factor 1 + kappa^2 l^2 / 24), so the final
     scale is fitted on them: on the clean Swiss roll (n = 2000) this brought
-    rigid_error from 1.8e-3 to 6.7e-4 at (10,10) (affine_error 5.2e-4) and from
+    rigid_error from 1.8e-3 to 6.9e-4 at (10,10) (affine_error 5.2e-4) and from
     2.2e-3 to 1.1e-3 at (12,12) (affine_error 9.1e-4), where the local-MDS
     lengths, shrunk by curvature, gave more.
 
