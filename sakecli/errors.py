@@ -26,3 +26,11 @@ class ArtifactError(SakeError):
 
 class SolverError(SakeError, RuntimeError):
     """The sparse eigensolver failed even after its fallbacks."""
+
+
+class SakeWarning(UserWarning):
+    """A warning about a result: the embedding may not be what the data supports.
+
+    The estimator raises it with :func:`warnings.warn`; the command line prints
+    it on stderr even with ``--quiet``.
+    """
