@@ -30,7 +30,7 @@ SCHEMAS = {
     "local": ("local.h5", ("Y", "basis", "rank", "mds_residual")),
     "assemble": ("assemble.h5", ("data", "indices", "indptr", "shape")),
     "solve": ("embedding.h5", ("Z", "input_rows", "eigenvalues", "eigenvectors", "mds_residual",
-                               "relative_position_error")),
+                               "relative_position_error", "distortion")),
     # written where the user asks (sake transform -o FILE); the name is only a default
     "transform": ("transform.h5", ("Z", "neighbors", "weights", "mds_residual")),
     "deform": ("deform.h5", ("positions", "handle_indices", "handle_targets", "handle_residual", "eigenvalues")),

@@ -62,7 +62,10 @@ def print_summary(run):
              "eigenvalues    " + " ".join(f"{v:.3e}" for v in art["eigenvalues"]),
              f"diagnostics    mds_residual {art.attrs['mean_mds_residual']:.2e} (mean), relative_position_error "
              f"{art.attrs['mean_relative_position_error']:.2e} (mean), selection ambiguity "
-             f"{art.attrs['selection_ambiguity']:.2f}"]
+             f"{art.attrs['selection_ambiguity']:.2f}",
+             f"self-check     distortion {art.attrs['check_distortion']:.2e} (median), folded "
+             f"{art.attrs['check_folded']:.3f}, foreign neighbours {art.attrs['check_foreign']:.3f}, spectral gap "
+             f"{art.attrs['spectral_gap']:.3g} ({'passed' if not art.attrs['check_failures'] else 'FAILED'})"]
     for key in ("affine_error", "rigid_error"):
         if key in art.attrs:
             lines.append(f"{key:14s} {art.attrs[key]:.3e}")
@@ -88,6 +91,18 @@ def run(config, quiet, overrides, force):
     cfg = load_config(config, overrides)
     _, r = run_all(cfg, force=force, reporter=Reporter(quiet), on_stage=_stage_line)
     print_summary(r)
+    warn_about_result(r.load("solve"))
+
+
+def warn_about_result(art):
+    """The self-check's failures of an embedding.h5 on stderr: never silenced by --quiet."""
+    failures = art.attrs.get("check_failures") or []
+    for failure in failures:
+        click.echo(f"warning: {failure}", err=True)
+    if failures:
+        click.echo("warning: this embedding failed its self-check (embedding.h5 attrs check_*); try other "
+                   "graph.k / neighborhoods.K, check dim (sake dimension), or look at the per-point "
+                   "'distortion' dataset", err=True)
 
 
 def _stage_command(stage, doc):
@@ -97,6 +112,8 @@ def _stage_command(stage, doc):
         cfg = load_config(config, overrides)
         art, seconds = run_stage(cfg, stage, Reporter(quiet))
         click.echo(f"{stage:14s} ran      {seconds:8.2f} s   -> {art.path}")
+        if stage == "solve":
+            warn_about_result(art)
 
     command.__doc__ = doc
     return main.command(name=stage)(command)

@@ -1,5 +1,7 @@
 """scikit-learn estimator over the same numerical steps as the stages, without disk."""
 
+import warnings
+
 import numpy as np
 import scipy.sparse as sp
 from sklearn.base import BaseEstimator, TransformerMixin
@@ -10,7 +12,7 @@ from .core import pipeline
 from .core import precomputed as _precomputed
 from .core import transform as _transform
 from .core.graph import choose_knn_algorithm
-from .errors import DataError
+from .errors import DataError, SakeWarning
 
 try:  # scikit-learn >= 1.6
     from sklearn.utils.validation import validate_data as _validate_data
@@ -60,6 +62,12 @@ class SAKE(TransformerMixin, BaseEstimator):
     eigenvalues_ : (n_components,) array, the lowest non-constant eigenvalues of Q
     mds_residual_ : (n_samples,) array
     relative_position_error_ : (n_samples,) array
+    distortion_ : (n_samples,) array, per-point distortion of the output against the local
+        unfoldings (max |log| of the local map's singular values; 0 = isometric)
+    check_ : dict, the self-check (``distortion``, ``folded``, ``foreign``, ``local_residual``,
+        ``ambiguity``, ``failures``: a list of what failed, empty when it passed); a failure
+        also raises a :class:`sakecli.errors.SakeWarning`
+    spectral_gap_ : float, lambda_{d+1} / lambda_d of the normalized eigenproblem
     n_features_in_ : int
     n_neighbors_, n_geodesic_neighbors_ : int, the resolved k and K
     fit_points_ : (n_distinct, n_features) array, the distinct training points
@@ -129,14 +137,12 @@ class SAKE(TransformerMixin, BaseEstimator):
             Q = pipeline.step_assemble(nb["index"], loc["basis"])
             res = pipeline.step_solve(Q, nb["index"], loc["Y"], loc["basis"], d, self.rescale, int(seed),
                                       float(self.tol), edges=None if pipeline.is_noisy(self.noise_level_)
-                                      else (g["knn_indices"], g["knn_distances"]))
+                                      else (g["knn_indices"], g["knn_distances"]),
+                                      mds_residual=loc["mds_residual"])
         except DataError as exc:
             raise ValueError(str(exc)) from None
         inv = g["inverse"]
-        self.embedding_ = res["Z"][inv]
-        self.eigenvalues_ = res["eigenvalues"]
-        self.mds_residual_ = loc["mds_residual"][inv]
-        self.relative_position_error_ = res["relative_position_error"][inv]
+        self._record(res, loc, inv)
         # what transform needs: the distinct points, their graph and a search structure
         self.n_neighbors_, self.n_geodesic_neighbors_ = k, K
         self.fit_points_ = Xu
@@ -144,6 +150,20 @@ class SAKE(TransformerMixin, BaseEstimator):
         self.unique_rows_ = g["unique_rows"]
         self.nbrs_ = NearestNeighbors(algorithm=choose_knn_algorithm(Xu.shape[1])).fit(Xu)
         return self
+
+    def _record(self, res, loc, inv):
+        """Fitted attributes from a step_solve result; the self-check's failures as a SakeWarning."""
+        self.embedding_ = res["Z"][inv]
+        self.eigenvalues_ = res["eigenvalues"]
+        self.mds_residual_ = loc["mds_residual"][inv]
+        self.relative_position_error_ = res["relative_position_error"][inv]
+        self.distortion_ = res["check"]["per_point_distortion"][inv]
+        self.check_ = {key: value for key, value in res["check"].items() if key != "per_point_distortion"}
+        self.spectral_gap_ = res["spectral_gap"]
+        if self.check_["failures"]:
+            warnings.warn("the embedding failed its self-check: " + "; ".join(self.check_["failures"]) +
+                          ". Try other n_neighbors / n_geodesic_neighbors, or check n_components; "
+                          "the figures are in check_ and distortion_", SakeWarning, stacklevel=3)
 
     def _local_options(self):
         """Keyword arguments of pipeline.step_local beyond (X, index, graph, d, correction, chunk_size),
@@ -177,13 +197,11 @@ class SAKE(TransformerMixin, BaseEstimator):
             Q = pipeline.step_assemble(nb["index"], loc["basis"])
             # the paper's d lowest modes, scaled on the exact edge lengths (core/precomputed.py)
             res = pipeline.step_solve(Q, nb["index"], loc["Y"], loc["basis"], d, self.rescale, self._seed(),
-                                      float(self.tol), modes=d, edges=_precomputed.regular_edges(G))
+                                      float(self.tol), modes=d, edges=_precomputed.regular_edges(G),
+                                      mds_residual=loc["mds_residual"])
         except DataError as exc:
             raise ValueError(str(exc)) from None
-        self.embedding_ = res["Z"]
-        self.eigenvalues_ = res["eigenvalues"]
-        self.mds_residual_ = loc["mds_residual"]
-        self.relative_position_error_ = res["relative_position_error"]
+        self._record(res, loc, np.arange(G.shape[0]))
         self.n_neighbors_ = int(np.diff(G.indptr).min()) if user_k is None else int(user_k)
         self.n_geodesic_neighbors_ = K
         self.fit_points_ = None

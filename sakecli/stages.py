@@ -361,7 +361,7 @@ class Run:
         res = pipeline.step_solve_components(Q, index, loc["Y"], loc["basis"], self.cfg["dim"], labels,
                                              edges=self._edges(), rescale=scfg["rescale"], seed=scfg["seed"],
                                              tol=scfg["tol"], v0=v0, modes=scfg["modes"], method=scfg["method"],
-                                             progress=self._solver_progress())
+                                             progress=self._solver_progress(), mds_residual=loc["mds_residual"])
         inverse = self.load("graph")["inverse"]
         rows = np.flatnonzero(inverse >= 0)  # input rows that get a coordinate (all unless components: largest)
         inverse = inverse[rows]
@@ -369,16 +369,15 @@ class Run:
                     "eigenvectors": res["eigenvectors"], "metric": res["metric"],
                     "metric_spectrum": res["metric_spectrum"],
                     "mds_residual": loc["mds_residual"][inverse],
-                    "relative_position_error": res["relative_position_error"][inverse]}
+                    "relative_position_error": res["relative_position_error"][inverse],
+                    "distortion": res["check"]["per_point_distortion"][inverse]}
         attrs = {"n_solves": res["n_solves"], "factorization": res["factorization"],
                  "metric_residual": res["metric_residual"],
                  "selection_ambiguity": res["ambiguity"], "modes": int(res["eigenvalues"].size),
+                 "spectral_gap": res["spectral_gap"], "selected_modes": res["selected"],
                  "mean_mds_residual": float(loc["mds_residual"].mean()),
-                 "mean_relative_position_error": float(res["relative_position_error"].mean())}
-        if res["ambiguity"] > pipeline.AMBIGUITY_WARNING:
-            self.reporter.log(f"  warning: the embedding subspace is ambiguous (the next direction carries "
-                              f"{100 * res['ambiguity']:.0f}% of the metric of the last kept one); the data may "
-                              f"have more than dim = {self.cfg['dim']} dimensions, or be too noisy for K")
+                 "mean_relative_position_error": float(res["relative_position_error"].mean()),
+                 **pipeline.check_attrs(res["check"])}
         U = self.dataset().U
         if U is not None:
             U = np.asarray(U)[rows]

@@ -21,8 +21,9 @@ def test_clean_roll_every_parameter_pair(n):
     for k, K in GRID:
         aff, rig = _errors(X, U, n_neighbors=k, n_geodesic_neighbors=K)
         assert aff <= 5e-3, (n, k, K, aff)
-        # the output has true lengths: a rigid fit is nearly as good as an affine one
-        assert rig <= 1.5 * aff + 1e-4, (n, k, K, aff, rig)
+        # the output has true lengths: a rigid fit is nearly as good as an affine one (up to the
+        # 2e-4 to 1e-3 length bias of the local unfoldings, see tests/test_axes.py)
+        assert rig <= 1.1 * aff + 6e-4, (n, k, K, aff, rig)
 
 
 @pytest.mark.slow
@@ -58,18 +59,22 @@ def test_bent_box_in_R5_is_recovered():
     X, U = gen.bent_box(3000, seed=0)
     aff, rig = _errors(X, U, n_components=3)
     assert aff <= 1e-3
-    assert rig <= 1.5 * aff
+    assert rig <= 1.1 * aff + 3e-4  # the length bias of the local unfoldings (tests/test_axes.py)
 
 
-def test_more_modes_than_d_plus_2_overfit():
-    # the measurement behind the default: d + 2 modes beat d and d + 6 on a coarse roll
-    from sakecli.core import pipeline as pl
+def test_normalized_eigenproblem_keeps_a_short_axis_among_the_lowest_modes():
+    # height-5 roll (aspect 18:1): with the identity normalization the height sorts above harmonics of
+    # the long axis; with the local variance form both affine functions are the two lowest modes
+    from sakecli.core import assemble, pipeline as pl, solve
 
-    X, U = gen.swiss_roll(2000, seed=0)
+    X, U = gen.swiss_roll(2000, seed=0, height=5)
     g = pl.step_graph(X, 8)
-    nb = pl.step_neighborhoods(g["graph"], 24)
+    nb = pl.step_neighborhoods(g["graph"], 16)
     loc = pl.step_local(X, nb["index"], g["graph"], 2)
     Q = pl.step_assemble(nb["index"], loc["basis"])
-    err = {m: affine_error(pl.step_solve(Q, nb["index"], loc["Y"], loc["basis"], 2, modes=m)["Z"], U)
-           for m in (2, 4, 8)}
-    assert err[4] < err[2] and err[4] < err[8], err
+    N = assemble.local_variance_form(nb["index"])
+    w_n, V_n, _ = solve.lowest_eigenvectors(Q, 3, normalization=N)
+    _, V_i, _ = solve.lowest_eigenvectors(Q, 3)
+    assert affine_error(V_n[:, :2], U) <= 5e-3
+    assert affine_error(V_i[:, :2], U) >= 3e-2
+    assert w_n[2] / w_n[1] >= 20  # the spectral gap after the affine modes

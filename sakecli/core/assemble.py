@@ -54,3 +54,33 @@ def assemble_q(nb_ptr, nb_idx, basis, basis_ptr, n, weight=None):
     Q = sp.csr_matrix((data, indices.astype(itype), indptr.astype(itype)), shape=(n, n))
     Q.has_sorted_indices = True
     return Q
+
+
+def local_variance_form(index):
+    """N = sum_i S_i^T B^T B S_i, the summed squared edge lengths of every neighborhood's star.
+
+    z^T N z = sum_i sum_{j in N(i)} |z_j - z_i|^2: the graph Laplacian of the
+    centre-member pairs (a pair found in both directions counts twice).  As the
+    normalization of Q v = lambda N v it gives every affine function the same
+    quotient, about the squared error floor of the local unfoldings, whatever
+    the length of its axis, while a non-affine mode of wavelength L gets about
+    (l / L)^2 (l the neighborhood size); with N = I the quotient of an affine
+    function along an axis of length L falls like 1 / L^2, so on long, thin
+    manifolds the short axis sorts above the long axis' harmonics (Goldberg et
+    al. 2008, "the price of normalization").  Its sparsity is within Q's.
+
+    Parameters
+    ----------
+    index : (n, K+1) int neighborhoods, centre first
+
+    Returns
+    -------
+    (n, n) scipy.sparse.csr_matrix, symmetric positive semi-definite, N 1 = 0.
+    """
+    n, m = index.shape
+    centres = np.repeat(np.arange(n), m - 1)
+    W = sp.csr_matrix((np.ones(centres.size), (centres, np.asarray(index[:, 1:]).ravel())), shape=(n, n))
+    W = (W + W.T).tocsr()
+    N = (sp.diags(np.asarray(W.sum(axis=1)).ravel()) - W).tocsr()
+    N.sort_indices()
+    return N

@@ -11,8 +11,10 @@ from threadpoolctl import threadpool_limits
 from ..errors import DataError
 from . import assemble as _assemble
 from . import graph as _graph
+from . import isometric as _isometric
 from . import local as _local
 from . import neighborhoods as _neighborhoods
+from . import selfcheck as _selfcheck
 from . import solve as _solve
 
 #: use one global Gram matrix X X^T when D is large and n x n fits in this many bytes
@@ -21,20 +23,59 @@ GLOBAL_GRAM_MAX_BYTES = 1 << 30
 GLOBAL_GRAM_MIN_DIM = 64
 
 
-#: median normal-energy fraction of the kNN patches above which data counts as noisy
-NOISE_THRESHOLD = 2e-3
+#: median residual fraction of the quadratic patch fits above which data count as noisy
+NOISE_THRESHOLD = 3e-4
+
+
+def noise_probe(d):
+    """Neighbours of each patch in :func:`noise_level`: twice the terms of a quadratic in d variables."""
+    return max(12, 2 * (1 + d + d * (d + 1) // 2))
+
+
+def patch_residual_fractions(gram, d):
+    """Fraction of each patch's variance that a quadratic graph over its top-d PCA plane leaves out.
+
+    Parameters
+    ----------
+    gram : (c, m, m) centred Gram blocks of the patches
+    d : int
+
+    Returns
+    -------
+    (c,) array
+
+    The PCA coordinates come from the Gram block's eigenvectors, so the fit
+    never needs the ambient coordinates (huge-D images included).  A smooth
+    clean patch is a quadratic graph over its tangent plane up to third-order
+    terms, so curvature no longer counts as noise.
+    """
+    w, u = np.linalg.eigh(gram)
+    w, u = np.maximum(w[:, ::-1], 0.0), u[:, :, ::-1]
+    coords = u * np.sqrt(w)[:, None, :]
+    T = coords[:, :, :d]
+    iu, ju = np.triu_indices(d)
+    design = np.concatenate([np.ones(T.shape[:2] + (1,)), T, T[:, :, iu] * T[:, :, ju]], axis=2)
+    basis, _ = np.linalg.qr(design)
+    normal = coords[:, :, d:]
+    left = normal - basis @ (np.swapaxes(basis, 1, 2) @ normal)
+    return np.sum(left * left, axis=(1, 2)) / np.maximum(w.sum(axis=1), 1e-300)
 
 
 def noise_level(X, knn_indices, d, chunk=4096, gram=None):
-    """Median fraction of each kNN patch's variance outside its top-d PCA plane.
+    """Median fraction of each kNN patch's variance off a quadratic graph over its PCA plane.
 
-    Clean samples of a smooth manifold give (curvature x patch size)^2, about
-    1e-4 to 1e-3 on the Swiss roll; normal noise of sigma = 0.28 gives 4e-2.
+    Measured with :func:`noise_probe` (12 for d = 2) neighbours: clean samples
+    give at most 1.2e-5 (Swiss rolls of height 5 and 21, the gallery S-curve
+    with n = 200 and 1500, two bumps, the S with a hole, rolled and bent 3-D
+    boxes), noisy ones at least 3.2e-3 (normal noise sigma = 0.1 and 0.28 on
+    the roll, sparse noise, noisy S-curves).  The earlier measure, the variance
+    off the linear PCA plane, counted curvature as noise: it called the small
+    S-curve (6.5e-3) and 3-D boxes (2.2e-3) noisy, above its 2e-3 threshold.
 
     Parameters
     ----------
     X : (n, D) points
-    knn_indices : (n, k) nearest neighbours
+    knn_indices : (n, k) nearest neighbours (the first :func:`noise_probe` are used)
     d : int
 
     Returns
@@ -42,6 +83,7 @@ def noise_level(X, knn_indices, d, chunk=4096, gram=None):
     float
     """
     n = X.shape[0]
+    knn_indices = knn_indices[:, :noise_probe(d)]
     members = np.concatenate([np.arange(n)[:, None], knn_indices], axis=1)
     global_gram = gram
     if global_gram is None and use_global_gram(n, X.shape[1]):
@@ -50,8 +92,7 @@ def noise_level(X, knn_indices, d, chunk=4096, gram=None):
     with threadpool_limits(1):
         for start in range(0, n, chunk):
             G = _local.gram_blocks(X, members[start:start + chunk], global_gram)
-            w = np.linalg.eigvalsh(G)[:, ::-1]
-            fractions[start:start + chunk] = w[:, d:].sum(axis=1) / np.maximum(w.sum(axis=1), 1e-300)
+            fractions[start:start + chunk] = patch_residual_fractions(G, d)
     return float(np.median(fractions))
 
 
@@ -83,9 +124,8 @@ def resolve_neighbors(X, d, k=None, K=None, algorithm="auto", gram=None, distinc
         return int(k), int(K), None  # the graph stage measures the noise level on its own kNN
     if not distinct:
         X = X[_graph.merge_duplicates(X)[0]]
-    probe = k if k is not None else max(8, 4 * d)
     n = X.shape[0]
-    probe = min(probe, n - 1)
+    probe = min(max(noise_probe(d), k or 0), n - 1)
     if gram is None and use_global_gram(n, X.shape[1]):
         gram = _local.centred_gram(X)
     ind = _graph.knn_from_gram(gram, probe)[0] if gram is not None else _graph.knn(X, probe, algorithm)[0]
@@ -133,7 +173,7 @@ def step_graph(X, k, algorithm="auto", components="refuse", gram=None, d=2, dupl
     dict with unique_rows (m,), inverse (n,; -1 for dropped rows), knn_indices (m, k),
     knn_distances (m, k), graph (m x m CSR), labels (m,) component of each point
     (0 = the largest), component_sizes, gram (the centred Gram matrix or None),
-    noise (:func:`noise_level` on the first max(8, 4d) neighbours, or None).
+    noise (:func:`noise_level`, or None).
     """
     unique_rows, inverse = _graph.merge_duplicates(X) if duplicates is None else duplicates
     if gram is None and use_global_gram(unique_rows.size, X.shape[1]):
@@ -142,8 +182,12 @@ def step_graph(X, k, algorithm="auto", components="refuse", gram=None, d=2, dupl
         ind, dist = _graph.knn_from_gram(gram, k)
     else:
         ind, dist = _graph.knn(X[unique_rows], k, algorithm)
-    noise = noise_level(X[unique_rows], ind[:, :max(1, min(k, max(8, 4 * d)))], d, gram=gram) \
-        if measure_noise else None
+    noise = None
+    if measure_noise:
+        probe = min(noise_probe(d), unique_rows.size - 1)
+        probe_ind = ind if ind.shape[1] >= probe else (
+            _graph.knn_from_gram(gram, probe)[0] if gram is not None else _graph.knn(X[unique_rows], probe, algorithm)[0])
+        noise = noise_level(X[unique_rows], probe_ind, d, gram=gram)
     G = _graph.symmetric_graph(ind, dist)
     count, labels, sizes = _graph.components(G)
     if count > 1 and components == "refuse":
@@ -244,10 +288,6 @@ def step_assemble(index, basis):
     return _assemble.assemble_q(*_assemble.regular_layout(index, basis), n)
 
 
-#: selection_ambiguity above which `sake run` warns
-AMBIGUITY_WARNING = 0.25
-
-
 def selection_ambiguity(metric_spectrum, d):
     """mu_{d+1} / mu_d of the selection metric: near 0 when exactly d directions carry length.
 
@@ -264,47 +304,102 @@ def default_modes(d):
     return d + 2
 
 
-def step_solve(Q, index, Y, basis, d, rescale=True, seed=0, tol=0.0, v0=None, modes=None, edges=None,
-               method="auto", progress=None):
-    """Lowest eigenvectors of Q, the choice of the embedding subspace, the metric rescale.
+def spectral_gap(values, d):
+    """lambda_{d+1} / lambda_d of Q v = lambda N v: large when the d lowest modes are the affine ones."""
+    if values.size <= d or values[d - 1] <= 0:
+        return float("inf") if values.size > d else float("nan")
+    return float(values[d] / values[d - 1])
 
-    The paper takes eigenvectors 2..d+1.  On long, thin or coarsely sampled
-    manifolds the errors of the local unfoldings bend those modes (or let a
-    non-affine "harmonic" undercut a true coordinate), so ``modes`` > d lowest
-    eigenvectors are computed and the d-dimensional map of them whose metric
-    best matches the local lengths is kept (:func:`solve.select_embedding`).
-    Measured on the clean Swiss roll, n = 2000, affine_error for d / d+1 / d+2
-    / d+6 modes: (10,10) 1.7e-3 / 1.2e-3 / 5.2e-4 / 1.5e-2; (8,24) 8.0e-3 /
-    6.4e-3 / 1.2e-3 / 1.8e-2; (10,30) 7.0e-3 / 4.5e-3 / 3.1e-3 / 3.3e-2.  Too
-    many modes overfit the local errors, hence the default d + 2.
-    ``edges`` = (knn_indices, knn_distances) sets the final scale on the
-    graph edges (:func:`solve.fit_metric_edges`); give it for clean data only:
-    ``progress(event, value)`` follows the eigensolver (:func:`solve.lowest_eigenvectors`);
-    normal noise lengthens every chord (Gaussian-noise roll: rigid_error
-    1.2e-2 from the local pairs, 4.1e-2 from the edges).
+
+def _finished_candidate(name, modes, index, Y, d, edges, N, solve_N, mds_residual):
+    """One candidate of :func:`step_solve`: its spectral map at true scale, the self-check, the finish."""
+    spectral, M, residual = _solve.select_embedding(modes, index, Y, d, True, edges)
+    Z, info = _isometric.align_to_local(spectral, index, Y, N, solve=solve_N)
+    return {"name": name, "spectral": spectral, "metric": M, "residual": residual, "Z": Z,
+            "energy": info["energy"], "spectral_check": _selfcheck.check_embedding(spectral, index, Y, mds_residual)}
+
+
+def step_solve(Q, index, Y, basis, d, rescale=True, seed=0, tol=0.0, v0=None, modes=None, edges=None,
+               method="auto", progress=None, mds_residual=None):
+    """The embedding from Q: normalized lowest modes, a checked choice among them, the isometric finish.
+
+    1. The ``modes`` (default d + 2) lowest modes of Q v = lambda N v, N the
+       local variance form (:func:`assemble.local_variance_form`).  The paper
+       takes the lowest eigenvectors of Q itself (N = I); there the quotient of
+       an affine function falls with the square of its axis' length, so on
+       long, thin manifolds and on 3-manifolds the short axis sorts above
+       non-affine modes of the long one and is lost (height-5 roll: affine_error
+       0.056 with N = I; the two lowest modes with N: 1.6e-3, spectral gap 106).
+       With N every affine function has about the same quotient whatever its
+       length.
+    2. Two candidate maps of the modes: the first d modes, and the
+       d-dimensional map of all the modes whose metric best matches the local
+       lengths (:func:`solve.select_embedding`).  The second absorbs low-order
+       bending of the modes on small samples (gallery S-curve, n = 200:
+       affine_error 4.2e-3 against 3.2e-2) but can mix harmonics of a long
+       axis into a thin one (height-3 roll: residual of the height axis 0.13
+       against 0.02), a bend that no local check sees.
+    3. Each candidate gets the isometric finish (:func:`isometric.align_to_local`,
+       local-global alignment to the local unfoldings); the one whose finished
+       output fits the local unfoldings better (lower alignment energy) is
+       kept, among those that pass the self-check (:mod:`selfcheck`) of their
+       spectral map.  Measured on 12 cases (rolls of height 3 and 21, S-curves,
+       irregular roll, S with a hole, rolled box) the lower energy went with the
+       lower affine_error in every case where the energies differed.  Then one
+       global metric fit sets the final scale, on the kNN ``edges`` when given
+       (clean data), else on the local pairs.  Without ``rescale``: the chosen
+       map in unit-variance principal coordinates.
+
+    ``progress(event, value)`` follows the eigensolver (:func:`solve.lowest_eigenvectors`).
 
     Returns
     -------
     dict with Z (m, d), eigenvalues (modes,), eigenvectors (m, modes), metric
     (modes, modes), metric_spectrum (modes,), ambiguity (:func:`selection_ambiguity`), metric_residual,
-    relative_position_error (m,), n_solves
+    spectral_gap, selected ('metric' or 'first'), spectral_check and check (:func:`selfcheck.check_embedding`
+    of the chosen spectral map and of the output), relative_position_error (m,), n_solves, factorization
     """
     modes = default_modes(d) if modes is None else int(modes)
     modes = max(d, min(modes, Q.shape[0] - 2))
+    N = _assemble.local_variance_form(index)
     values, vectors, info = _solve.lowest_eigenvectors(Q, modes, seed=seed, tol=tol, v0=v0, method=method,
-                                                       intrinsic_dim=d, progress=progress)
-    # unit-norm eigenvectors have entries ~ 1/sqrt(n): scale before the metric fit
-    V = vectors * np.sqrt(vectors.shape[0])
-    Z, M, residual = _solve.select_embedding(V, index, Y, d, rescale, edges)
+                                                       intrinsic_dim=d, progress=progress, normalization=N)
+    # scale every mode to unit mean square before the metric fit
+    V = vectors / np.sqrt(np.maximum(np.mean(vectors * vectors, axis=0), 1e-300))
+    maps = [("first", V[:, :d])] + ([("metric", V)] if modes > d else [])
+    solve_N = _isometric.factorize_normalization(N, method)
+    candidates = [_finished_candidate(name, W, index, Y, d, edges, N, solve_N, mds_residual) for name, W in maps]
+    passing = [c for c in candidates if not c["spectral_check"]["failures"]] or candidates
+    best = min(passing, key=lambda c: c["energy"])
+    selected, M, residual, spectral_check = best["name"], best["metric"], best["residual"], best["spectral_check"]
     spectrum = np.linalg.eigvalsh(M)[::-1]
+    ambiguity = selection_ambiguity(spectrum, d) if selected == "metric" else 0.0
+    Z = best["Z"]
+    if rescale:
+        M2, _ = _solve.fit_metric_edges(Z, *edges) if edges is not None else _solve.fit_metric(Z, index, Y)
+        Z = _solve.metric_map(Z, M2, d)
+    check = _selfcheck.check_embedding(Z, index, Y, mds_residual, ambiguity)
+    # a failure of the spectral map is a failure of the output, even where the finish hides it locally
+    check["failures"] = list(dict.fromkeys(spectral_check["failures"] + check["failures"]))
+    if not rescale:
+        Z = _solve.principal_axes(best["spectral"])
+        Z = Z / np.sqrt(np.mean(Z * Z, axis=0))
     return {"Z": Z, "eigenvalues": values, "eigenvectors": vectors, "metric": M,
-            "metric_spectrum": spectrum, "ambiguity": selection_ambiguity(spectrum, d),
-            "metric_residual": residual,
+            "metric_spectrum": spectrum, "ambiguity": ambiguity, "metric_residual": residual,
+            "spectral_gap": spectral_gap(values, d), "selected": selected, "alignment_energy": best["energy"],
+            "spectral_check": spectral_check, "check": check,
             "relative_position_error": _solve.relative_position_error(Z, index, basis),
             "n_solves": info["n_solves"], "factorization": info["method"]}
 
 
-def step_solve_components(Q, index, Y, basis, d, labels, edges=None, **kw):
+def check_attrs(check):
+    """The self-check of :func:`step_solve` as flat, storable attributes (``check_failures`` a list)."""
+    return {"check_distortion": check["distortion"], "check_folded": check["folded"],
+            "check_foreign": check["foreign"], "check_local_residual": check["local_residual"],
+            "check_failures": list(check["failures"])}
+
+
+def step_solve_components(Q, index, Y, basis, d, labels, edges=None, mds_residual=None, **kw):
     """:func:`step_solve` on each connected component, placed side by side along the first axis.
 
     Neighborhoods never cross components, so Q is block diagonal; each block
@@ -319,20 +414,23 @@ def step_solve_components(Q, index, Y, basis, d, labels, edges=None, **kw):
     """
     n_comp = int(labels.max()) + 1 if labels.size else 1
     if n_comp == 1:
-        return step_solve(Q, index, Y, basis, d, edges=edges, **kw)
+        return step_solve(Q, index, Y, basis, d, edges=edges, mds_residual=mds_residual, **kw)
     n = Q.shape[0]
     Z = np.empty((n, d))
     rpe = np.empty(n)
-    parts, result, eig = [], None, []
+    distortion = np.empty(n)
+    parts, result, eig, failures = [], None, [], []
     for c in range(n_comp):
         rows = np.flatnonzero(labels == c)
         local = np.full(n, -1, np.int64)
         local[rows] = np.arange(rows.size)
         sub_edges = None if edges is None else (local[edges[0][rows]], edges[1][rows])
         res = step_solve(Q[rows][:, rows].tocsr(), local[index[rows]], Y[rows], basis[rows], d,
-                         edges=sub_edges, **kw)
+                         edges=sub_edges, mds_residual=None if mds_residual is None else mds_residual[rows], **kw)
         parts.append((rows, res["Z"]))
         rpe[rows] = res["relative_position_error"]
+        distortion[rows] = res["check"]["per_point_distortion"]
+        failures += [f"component {c} ({rows.size} points): {f}" for f in res["check"]["failures"]]
         eig.append(res["eigenvalues"])
         if c == 0:
             result = res
@@ -342,5 +440,6 @@ def step_solve_components(Q, index, Y, basis, d, labels, edges=None, **kw):
         Z[rows] = z - z[:, 0].min() + offset
         offset += np.ptp(z[:, 0]) + gap
     result = dict(result)
-    result.update(Z=Z, relative_position_error=rpe, component_eigenvalues=eig)
+    result.update(Z=Z, relative_position_error=rpe, component_eigenvalues=eig,
+                  check=dict(result["check"], per_point_distortion=distortion, failures=failures))
     return result

@@ -8,6 +8,8 @@ from ..errors import SolverError
 
 #: shift sigma = SHIFT * mean(diag Q); -1e-8 needed 21 solves where -1e-6 needed 72
 SHIFT = -1e-8
+#: shift of the normalized problem Q v = lambda N v, relative to mean(diag Q) / mean(diag N)
+SHIFT_NORMALIZED = -1e-8
 
 
 def fix_signs(V):
@@ -74,7 +76,7 @@ def factorize(A, method="auto"):
     return lu.solve, "superlu"
 
 
-def default_shift(Q, intrinsic_dim=2):
+def default_shift(Q, intrinsic_dim=2, normalization=None):
     """Shift sigma < 0 for shift-invert: close enough to 0 to separate the lowest modes.
 
     Shift-invert converges at the rate (lambda_m - sigma) / (lambda_{m+1} - sigma);
@@ -84,23 +86,30 @@ def default_shift(Q, intrinsic_dim=2):
     sigma = -1e-8 mean(diag Q) (5e4 / n)^(4/d) below 5e4 points (DESIGN.md:
     -1e-8 took 21 solves at 50k where -1e-6 took 72; at 200k the fixed -1e-8
     took 37 and at 1M it stalled), never closer to 0 than 1e-13 mean(diag Q).
+
+    With a ``normalization`` N (a second-order form such as the local
+    variance), the lowest eigenvalues of Q v = lambda N v are those of the
+    affine functions, about the squared local error floor, whatever n: the
+    shift is SHIFT_NORMALIZED mean(diag Q) / mean(diag N).
     """
     n = Q.shape[0]
     scale = float(np.mean(Q.diagonal()))
     if scale <= 0:
         return -1e-12
+    if normalization is not None:
+        return SHIFT_NORMALIZED * scale / max(float(np.mean(normalization.diagonal())), 1e-300)
     rel = SHIFT * min(1.0, (5e4 / n) ** (4.0 / max(intrinsic_dim, 1)))
     return min(rel, -1e-13) * scale
 
 
 def lowest_eigenvectors(Q, m, seed=0, tol=0.0, maxiter=None, v0=None, method="auto", intrinsic_dim=None,
-                        progress=None):
-    """The m lowest non-constant eigenpairs of the SPSD matrix Q.
+                        progress=None, normalization=None):
+    """The m lowest non-constant eigenpairs of the SPSD matrix Q (or of Q v = lambda N v).
 
-    Shift-invert Lanczos (ARPACK) on a sparse factorization of Q - sigma I with
-    sigma slightly negative.  The constant vector (Q 1 = 0) is deflated by
-    projecting it out of the operator and of the start vector, so it is never
-    returned.
+    Shift-invert Lanczos (ARPACK) on a sparse factorization of Q - sigma N with
+    sigma slightly negative (N = I, or the given ``normalization``).  The
+    constant vector (Q 1 = 0) is deflated by projecting it out of the operator
+    and of the start vector, so it is never returned.
 
     Parameters
     ----------
@@ -121,50 +130,86 @@ def lowest_eigenvectors(Q, m, seed=0, tol=0.0, maxiter=None, v0=None, method="au
     progress : callable, optional
         ``progress(event, value)``: ('factorized', method) once the factorization
         is done, then ('solves', count) after each factor solve.
+    normalization : (n, n) sparse SPSD matrix, optional
+        N of the generalized problem Q v = lambda N v, whose only null vectors
+        are the constants (e.g. :func:`sakecli.core.assemble.local_variance_form`
+        of a connected graph); the vectors are then N-orthonormal.
 
     Returns
     -------
     values : (m,) ascending eigenvalues
-    vectors : (n, m) orthonormal eigenvectors, sign-fixed (:func:`fix_signs`)
+    vectors : (n, m) orthonormal (N-orthonormal) eigenvectors, sign-fixed (:func:`fix_signs`)
     info : dict with the shift, the number of factor solves and the factorization used
     """
     n = Q.shape[0]
     if m + 1 >= n:
         raise SolverError(f"cannot compute {m} eigenvectors of a {n} x {n} matrix; give more points.")
-    sigma = default_shift(Q, intrinsic_dim or m)
+    sigma = default_shift(Q, intrinsic_dim or m, normalization)
     if v0 is None:
         v0 = np.random.default_rng(seed).standard_normal(n)
     v0 = np.asarray(v0, float) - np.mean(v0)
     ncv = min(n - 1, max(2 * m + 1, 20))
     # attempts: as asked, then a wider Krylov space with more restarts and a larger shift
-    attempts = [(sigma, ncv, maxiter, method), (100 * sigma, min(n - 1, 2 * ncv), 10 * n, "superlu")]
+    # (the restarts are bounded: a hopeless problem, e.g. K too small for the affine kernel, ends in the
+    # dense fallback or a clear error instead of hundreds of thousands of factor solves)
+    attempts = [(sigma, ncv, maxiter or MAX_RESTARTS, method),
+                (100 * sigma, min(n - 1, 2 * ncv), MAX_RESTARTS, "superlu")]
     failure = None
     for shift, width, iters, how in attempts:
         try:
-            values, vectors, info = _shift_invert(Q, m, shift, width, iters, how, v0, tol, progress)
+            values, vectors, info = _shift_invert(Q, m, shift, width, iters, how, v0, tol, progress,
+                                                  normalization)
             info["attempts"] = attempts.index((shift, width, iters, how)) + 1
             order = np.argsort(values)
             return values[order], fix_signs(vectors[:, order]), info
         except (spla.ArpackNoConvergence, spla.ArpackError, RuntimeError) as exc:
             failure = exc
     if n <= DENSE_FALLBACK_MAX:
-        # lift the constant mode above the spectrum, keep the m lowest of the rest
-        dense = Q.toarray()
-        lift = 2.0 * max(np.abs(dense).sum(axis=1).max(), 1.0)
-        w, V = np.linalg.eigh(dense + lift / n)
-        return w[:m], fix_signs(V[:, :m]), {"sigma": 0.0, "n_solves": 0, "method": "dense", "attempts": 3}
+        return _dense_lowest(Q, m, normalization)
     raise SolverError(f"the eigensolver did not converge ({failure}); try a larger neighborhoods.K, "
                       f"solve.tol > 0, or check the data for near-duplicate points") from failure
 
+
+#: ARPACK restarts per attempt (21 factor solves and no restart are typical)
+MAX_RESTARTS = 100
 
 #: below this many points a dense eigensolve is the last resort
 DENSE_FALLBACK_MAX = 4000
 
 
-def _shift_invert(Q, m, sigma, ncv, maxiter, method, v0, tol, progress=None):
-    """ARPACK shift-invert Lanczos on the factorization of Q - sigma I, constant deflated."""
+def _dense_lowest(Q, m, normalization=None):
+    """The m lowest eigenpairs of Q (or Q v = lambda N v) on the complement of the constants, densely."""
+    import scipy.linalg
+
     n = Q.shape[0]
-    solve, used = factorize(Q - sigma * sp.identity(n, format="csr"), method)
+    # orthonormal basis of the vectors with zero sum: the constant is never a candidate
+    P = scipy.linalg.null_space(np.ones((1, n)))
+    A = P.T @ (Q @ P)
+    B = None if normalization is None else P.T @ (normalization @ P)
+    w, W = scipy.linalg.eigh(A, B, subset_by_index=[0, m - 1])
+    return w, fix_signs(P @ W), {"sigma": 0.0, "n_solves": 0, "method": "dense", "attempts": 3}
+
+
+def grounded(A):
+    """A + c e_0 e_0^T, c = mean(diag A): definite when A is SPSD with the constants as its only null vectors.
+
+    For b with zero sum, x = (A + c e_0 e_0^T)^{-1} b solves A x = b exactly:
+    1^T A = 0 forces x_0 = 1^T b / c = 0.  A tiny multiple of I would do the
+    same only approximately, and leaves the factorization so close to
+    singular that CHOLMOD's positive-definiteness test fails at large n.
+    """
+    n = A.shape[0]
+    c = max(float(np.mean(A.diagonal())), 1e-300)
+    return (A + sp.csr_matrix(([c], ([0], [0])), shape=(n, n))).tocsr()
+
+
+def _shift_invert(Q, m, sigma, ncv, maxiter, method, v0, tol, progress=None, normalization=None):
+    """ARPACK shift-invert Lanczos on the factorization of Q - sigma N, constant deflated."""
+    n = Q.shape[0]
+    if normalization is None:
+        solve, used = factorize(Q - sigma * sp.identity(n, format="csr"), method)
+    else:  # Q - sigma N is singular on the constants, which are deflated anyway
+        solve, used = factorize(grounded(Q - sigma * normalization), method)
     if progress is not None:
         progress("factorized", used)
     count = [0]
@@ -179,8 +224,8 @@ def _shift_invert(Q, m, sigma, ncv, maxiter, method, v0, tol, progress=None):
         return deflate(solve(deflate(np.asarray(x, float))))
 
     op = spla.LinearOperator((n, n), matvec=apply_inverse, dtype=float)
-    values, vectors = spla.eigsh(Q, k=m, sigma=sigma, which="LM", OPinv=op, v0=v0, tol=tol, ncv=ncv,
-                                 maxiter=maxiter)
+    values, vectors = spla.eigsh(Q, k=m, M=normalization, sigma=sigma, which="LM", OPinv=op, v0=v0, tol=tol,
+                                 ncv=ncv, maxiter=maxiter)
     return values, vectors, {"sigma": sigma, "n_solves": count[0], "method": used}
 
 
@@ -348,5 +393,5 @@ def relative_position_error(Z, index, basis):
     """
     dZ = Z[index[:, 1:]] - Z[index[:, :1]]
     total = np.sum(dZ * dZ, axis=(1, 2))
-    kept = np.sum(np.einsum("nkd,nke->nde", basis, dZ) ** 2, axis=(1, 2))
+    kept = np.sum(np.matmul(np.swapaxes(basis, 1, 2), dZ) ** 2, axis=(1, 2))
     return np.sqrt(np.maximum(total - kept, 0.0) / np.maximum(total, 1e-300))

@@ -19,6 +19,7 @@ asked for, moves points along the surface normal and leaves U at the clean point
 | ``s_shape_variable_density`` | Fig. 10 | S-shape, density varying 8x, Gaussian normal noise |
 | ``s_curve_2d`` | Fig. 15 | planar S-shaped band in R^2, U = arc length (1-D) |
 | ``bent_box`` | - | flat 3-D box bent isometrically into R^5 |
+| ``rolled_box`` | - | 3-D box with its first factor rolled like a Swiss roll, in R^5 |
 | ``helix`` | - | a curve (1-D) in R^3, U = arc length |
 
 ``spherical_cap_mesh`` (not a generator: it returns a mesh) gives the cap's
@@ -29,7 +30,7 @@ import numpy as np
 
 __all__ = ["swiss_roll", "swiss_roll_irregular", "swiss_roll_sparse_noise", "swiss_roll_gaussian_noise",
            "flat_patch", "s_shape", "s_shape_hole", "s_shape_variable_density", "spherical_cap", "two_bumps",
-           "s_curve_2d", "bent_box", "helix"]
+           "s_curve_2d", "bent_box", "rolled_box", "helix"]
 
 ROLL_T_RANGE = (1.5 * np.pi, 4.5 * np.pi)
 
@@ -475,6 +476,34 @@ def bent_box(n=3000, seed=0, size=(4.0, 3.0, 1.0), bends=(0.75 * np.pi, 0.5 * np
         parts.append(_arc(U[:, j], size[j] / bends[j]) if bends[j] > 0 else np.column_stack([U[:, j], 0 * U[:, j]]))
     Y = np.column_stack(parts + [U[:, 2]] + [np.zeros((n, ambient - 5))])
     return Y @ random_rotation(ambient, seed + 1).T, U
+
+
+def rolled_box(n=2000, seed=0, size=(6.0, 3.0, 1.5), t_range=(1.5 * np.pi, 3.5 * np.pi), bend=0.5 * np.pi,
+               ambient=5):
+    """A flat 3-D box whose first factor is rolled like a Swiss roll, bent isometrically into R^ambient.
+
+    (u1, u2, u3) -> (spiral(u1), arc(u2), u3): u1 runs along the spiral r = c t
+    (t in ``t_range``, c chosen so that its arc length is ``size[0]``), u2 along
+    a circular arc of total angle ``bend``, then a random rotation.  Uniform in
+    volume, isometric, noise-free.
+
+    Returns
+    -------
+    X : (n, ambient)
+    U : (n, 3)
+    """
+    if ambient < 5:
+        raise ValueError(f"ambient must be at least 5, got {ambient}")
+    rng = np.random.default_rng(seed)
+    size = np.asarray(size, float)
+    U = rng.uniform(0.0, 1.0, (n, 3)) * size
+    t_lo, t_hi = (float(t) for t in t_range)
+    s_lo = _spiral_arclength(t_lo)
+    c = size[0] / (_spiral_arclength(t_hi) - s_lo)
+    t = _invert_arclength(U[:, 0] / c + s_lo, t_lo, t_hi)
+    roll = c * np.column_stack([t * np.cos(t), t * np.sin(t)])
+    X = np.column_stack([roll, _arc(U[:, 1], size[1] / bend), U[:, 2], np.zeros((n, ambient - 5))])
+    return X @ random_rotation(ambient, seed + 1).T, U
 
 
 def helix(n=500, seed=0, turns=2.0, radius=1.0, pitch=1.0):

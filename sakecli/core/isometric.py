@@ -1,0 +1,100 @@
+"""Isometric finish: align the embedding to the local unfoldings, point by point.
+
+The spectral solution is right up to a smooth, nearly affine distortion; the
+local unfoldings Y_i (local MDS of the corrected geodesic distances) carry
+the true lengths.  A local-global alignment (as in as-rigid-as-possible
+deformation) minimizes
+
+    E(Z, R) = sum_i sum_{j in N(i)} |z_j - z_i - R_i (y_j - y_i)|^2,  R_i in O(d),
+
+alternating the best rotation of every neighborhood (orthogonal Procrustes,
+one d x d SVD each) with a global least-squares solve whose matrix is the
+local variance form N of :func:`sakecli.core.assemble.local_variance_form`,
+factorized once.  Started from the spectral solution it keeps its global
+layout and gives every neighborhood its unfolded lengths.
+"""
+
+import numpy as np
+import scipy.sparse as sp
+
+from .solve import factorize, grounded
+
+#: alignment sweeps (each: n small SVDs, one factor solve with d right-hand sides)
+ALIGN_ITERATIONS = 10
+#: stop early when a sweep moves Z by less than this, relative to its size
+ALIGN_TOL = 1e-6
+#: neighborhoods per batch of the local step
+ALIGN_CHUNK = 65536
+
+
+def best_rotations(dY, dZ):
+    """R_i in O(d) minimizing |dY_i R_i - dZ_i|_F for a stack of neighborhoods.
+
+    Parameters
+    ----------
+    dY, dZ : (c, K, d) edges (member - centre) of the local coordinates and of the embedding
+
+    Returns
+    -------
+    (c, d, d) orthogonal matrices
+    """
+    U, _, Vt = np.linalg.svd(np.matmul(np.swapaxes(dY, 1, 2), dZ))
+    return U @ Vt
+
+
+def edge_scatter(index):
+    """P (n x nK) with (P t)_j = sum of the edge vectors t that end at j (edges ordered like index[:, 1:])."""
+    n, m = index.shape
+    ends = np.asarray(index[:, 1:]).ravel()
+    return sp.csr_matrix((np.ones(ends.size), (ends, np.arange(ends.size))), shape=(n, ends.size))
+
+
+def factorize_normalization(normalization, method="auto"):
+    """A solve function x = N^+ b for right-hand sides with zero column sums (:func:`solve.grounded`)."""
+    return factorize(grounded(normalization), method)[0]
+
+
+def align_to_local(Z, index, Y, normalization, iterations=ALIGN_ITERATIONS, method="auto", tol=ALIGN_TOL,
+                   solve=None):
+    """Local-global alignment of Z to the local coordinates Y (module docstring).
+
+    Parameters
+    ----------
+    Z : (n, d) starting embedding (the spectral solution at true scale)
+    index : (n, K+1) neighborhoods, centre first
+    Y : (n, K+1, d) local coordinates
+    normalization : (n, n) sparse, the local variance form N of ``index``
+    iterations : int, at most this many sweeps
+    method : sparse factorization (:func:`sakecli.core.solve.factorize`)
+    solve : callable, optional, :func:`factorize_normalization` of ``normalization`` when already made
+
+    Returns
+    -------
+    Z : (n, d) aligned, centred
+    info : dict with sweeps, energy (E / sum |dy|^2 after the last sweep)
+    """
+    n, d = Z.shape
+    if solve is None:
+        solve = factorize_normalization(normalization, method)
+    scatter = edge_scatter(index)
+    total = float(np.sum((Y[:, 1:] - Y[:, :1]) ** 2))
+    Z = np.array(Z, float) - np.mean(Z, axis=0)
+    sweeps, energy = 0, float("nan")
+    for sweeps in range(1, iterations + 1):
+        targets = np.empty((n, index.shape[1] - 1, d))
+        energy = 0.0
+        for start in range(0, n, ALIGN_CHUNK):
+            idx = index[start:start + ALIGN_CHUNK]
+            dY = Y[start:start + ALIGN_CHUNK, 1:] - Y[start:start + ALIGN_CHUNK, :1]
+            dZ = Z[idx[:, 1:]] - Z[idx[:, :1]]
+            targets[start:start + idx.shape[0]] = np.matmul(dY, best_rotations(dY, dZ))
+            energy += float(np.sum((dZ - targets[start:start + idx.shape[0]]) ** 2))
+        # normal equations of E in Z: N Z = sum over edges (i -> j) of t at j minus t at i
+        rhs = scatter @ targets.reshape(-1, d) - targets.sum(axis=1)
+        Znew = np.asarray(solve(rhs)).reshape(n, d)
+        Znew -= Znew.mean(axis=0)
+        step = np.linalg.norm(Znew - Z) / max(np.linalg.norm(Znew), 1e-300)
+        Z = Znew
+        if step < tol:
+            break
+    return Z, {"sweeps": sweeps, "energy": energy / max(total, 1e-300)}

@@ -1,0 +1,133 @@
+"""A self-check of an embedding that needs no ground truth.
+
+Three figures, each with a limit measured on good and failed embeddings:
+
+- local distortion: at every point the least-squares linear map from the
+  local unfolding's edges (Y_i) to the output's edges; its singular values
+  are 1 for an isometric output.  ``distortion`` is the median over points of
+  max |log s| (relative to the median scale, so unscaled outputs are judged
+  alike), ``folded`` the fraction of points whose map is near rank-deficient
+  (s_min / s_max below FOLD_RATIO): a lost axis makes it ~1, a fold a band.
+- foreign neighbours: the fraction of points whose nearest neighbours in the
+  output are not all in their geodesic neighborhood: where sheets overlap or
+  fold onto each other, far-apart points land side by side.
+- the local dimension: the median MDS residual of the local unfoldings; when
+  ``dim`` is below the data's dimension a large share of every neighborhood's
+  variance is left out.
+
+Measured (n = 2000; spectral solution before the isometric finish): good
+embeddings of the rolls, boxes and noisy sets of the quality table have
+distortion 0.002-0.03, folded 0, foreign 0-0.002; the failures (a lost height
+axis, folded 3-boxes, 6 or 10 modes with the identity normalization) 0.2-3.7,
+0.1-1.0 and 0.06-1.0.
+"""
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+#: limits above which an embedding is reported as failed
+DISTORTION_LIMIT = 0.1
+FOLDED_LIMIT = 0.02
+FOREIGN_LIMIT = 0.05
+FOLD_RATIO = 0.5
+#: median local MDS residual above which dim is taken as below the data's dimension
+MDS_RESIDUAL_LIMIT = 0.1
+#: selection ambiguity (see :func:`sakecli.core.pipeline.selection_ambiguity`) above which to warn
+AMBIGUITY_LIMIT = 0.5
+CHUNK = 65536
+
+
+def local_singular_values(Z, index, Y, chunk=CHUNK):
+    """Singular values of each neighborhood's least-squares map dY_i A_i ~ dZ_i.
+
+    Parameters
+    ----------
+    Z : (n, d) embedding
+    index : (n, K+1) neighborhoods, centre first
+    Y : (n, K+1, d) local coordinates
+
+    Returns
+    -------
+    (n, d) singular values, descending (0 where the neighborhood's Y is degenerate)
+    """
+    n, d = Z.shape
+    out = np.zeros((n, min(d, Y.shape[2])))
+    for start in range(0, n, chunk):
+        idx = index[start:start + chunk]
+        dY = Y[start:start + chunk, 1:] - Y[start:start + chunk, :1]
+        dZ = Z[idx[:, 1:]] - Z[idx[:, :1]]
+        YtY = np.matmul(np.swapaxes(dY, 1, 2), dY)
+        YtZ = np.matmul(np.swapaxes(dY, 1, 2), dZ)
+        ok = np.linalg.matrix_rank(YtY) == YtY.shape[1]
+        A = np.zeros_like(YtZ)
+        A[ok] = np.linalg.solve(YtY[ok], YtZ[ok])
+        out[start:start + idx.shape[0]] = np.linalg.svd(A, compute_uv=False)[:, :out.shape[1]]
+    return out
+
+
+def foreign_fraction(Z, index, q=None):
+    """Fraction of points whose q nearest output neighbours are not all members of their neighborhood.
+
+    q defaults to min(10, K // 3): an isometric output keeps each point's
+    closest neighbours among its K geodesic neighbours.
+    """
+    n, m = index.shape
+    q = max(1, min(10, (m - 1) // 3)) if q is None else int(q)
+    q = min(q, n - 1)
+    _, nn = cKDTree(Z).query(Z, q + 1)
+    # membership row by row with one flat search: row i's members live in [i * n, (i + 1) * n)
+    keys = np.sort(np.asarray(index, np.int64) + np.arange(n)[:, None] * n, axis=1).ravel()
+    wanted = np.asarray(nn[:, 1:], np.int64) + np.arange(n)[:, None] * n
+    pos = np.minimum(np.searchsorted(keys, wanted.ravel()), keys.size - 1)
+    inside = (keys[pos] == wanted.ravel()).reshape(n, q)
+    return float(np.mean(~inside.all(axis=1)))
+
+
+def check_embedding(Z, index, Y, mds_residual=None, ambiguity=None):
+    """The self-check figures of an embedding and the list of what failed.
+
+    Parameters
+    ----------
+    Z : (n, d) embedding
+    index : (n, K+1) neighborhoods
+    Y : (n, K+1, d) local coordinates
+    mds_residual : (n,) per-point local MDS residual, optional
+    ambiguity : float, optional, the selection ambiguity
+
+    Returns
+    -------
+    dict with distortion, folded, foreign, local_residual, ambiguity (floats,
+    NaN when not measured), per_point_distortion (n,), failures (list of str)
+    """
+    s = local_singular_values(Z, index, Y)
+    positive = s[:, -1] > 0
+    scale = np.exp(np.median(np.mean(np.log(s[positive]), axis=1))) if positive.any() else 1.0
+    logs = np.log(np.maximum(s / scale, 1e-12))
+    per_point = np.max(np.abs(logs), axis=1)
+    ratio = s[:, -1] / np.maximum(s[:, 0], 1e-300)
+    figures = {
+        "distortion": float(np.median(per_point)),
+        "folded": float(np.mean(ratio < FOLD_RATIO)),
+        "foreign": foreign_fraction(Z, index),
+        "local_residual": float(np.median(mds_residual)) if mds_residual is not None else float("nan"),
+        "ambiguity": float(ambiguity) if ambiguity is not None else float("nan"),
+    }
+    failures = []
+    if figures["distortion"] > DISTORTION_LIMIT:
+        failures.append(f"the output distorts the local unfoldings (median distortion "
+                        f"{figures['distortion']:.3g} > {DISTORTION_LIMIT})")
+    if figures["folded"] > FOLDED_LIMIT:
+        failures.append(f"{100 * figures['folded']:.1f}% of the points have a nearly rank-deficient local map "
+                        f"(an axis is lost or the output folds)")
+    if figures["foreign"] > FOREIGN_LIMIT:
+        failures.append(f"{100 * figures['foreign']:.1f}% of the points have output neighbours from outside "
+                        f"their geodesic neighborhood (the output folds or overlaps itself)")
+    if figures["local_residual"] > MDS_RESIDUAL_LIMIT:
+        failures.append(f"the local unfoldings leave {100 * figures['local_residual']:.0f}% of each "
+                        f"neighborhood's variance out: the data look higher-dimensional than dim")
+    if figures["ambiguity"] > AMBIGUITY_LIMIT:
+        failures.append(f"the embedding subspace is ambiguous (selection ambiguity {figures['ambiguity']:.2f} "
+                        f"> {AMBIGUITY_LIMIT})")
+    figures["per_point_distortion"] = per_point
+    figures["failures"] = failures
+    return figures
