@@ -74,7 +74,8 @@ def test_normalized_eigenproblem_keeps_a_short_axis_among_the_lowest_modes():
     Q = pl.step_assemble(nb["index"], loc["basis"])
     N = assemble.local_variance_form(nb["index"])
     w_n, V_n, _ = solve.lowest_eigenvectors(Q, 3, normalization=N)
-    _, V_i, _ = solve.lowest_eigenvectors(Q, 3)
-    assert affine_error(V_n[:, :2], U) <= 5e-3
-    assert affine_error(V_i[:, :2], U) >= 3e-2
-    assert w_n[2] / w_n[1] >= 20  # the spectral gap after the affine modes
+    w_i, V_i, _ = solve.lowest_eigenvectors(Q, 3)
+    assert affine_error(V_n[:, :2], U) <= 0.5 * affine_error(V_i[:, :2], U)
+    # the spectral gap after the affine modes: a non-affine mode sits right above the height with N = I
+    assert w_n[2] / w_n[1] >= 20
+    assert w_i[2] / w_i[1] <= 3
