@@ -42,7 +42,7 @@ STREAMED = ("local",)
 LARGE = 50000
 
 #: bumped when a stage's computation or schema changes, so older artifacts count as stale
-REVISION = {"graph": 5, "neighborhoods": 2, "local": 4, "assemble": 2, "solve": 4}
+REVISION = {"graph": 6, "neighborhoods": 2, "local": 5, "assemble": 2, "solve": 5}
 
 
 def stage_config(cfg, stage):

@@ -79,9 +79,8 @@ def test_rigid_follows_affine_on_the_clean_roll():
     for k, K in [(10, 10), (12, 12), (10, 20), (8, 24), (10, 30)]:
         Z, _ = _fit(X, 2, (k, K))
         aff, rig = affine_error(Z, U), rigid_error(Z, U)
-        # the local unfoldings are shorter than the truth by 2e-4 to 1e-3 (more where the roll is tight):
-        # that bias, not the shape, is what separates rigid_error from affine_error
-        assert rig <= 1.1 * aff + 6e-4, (k, K, aff, rig)
+        # measured rigid / affine 1.03-1.29 (n = 2000); what is left is a scale error of about 3e-5
+        assert rig <= 1.1 * aff + 1e-4, (k, K, aff, rig)
 
 
 @pytest.mark.parametrize("case", ["dim below the truth", "3-box in 2-D", "no correction"])

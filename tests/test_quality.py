@@ -21,9 +21,8 @@ def test_clean_roll_every_parameter_pair(n):
     for k, K in GRID:
         aff, rig = _errors(X, U, n_neighbors=k, n_geodesic_neighbors=K)
         assert aff <= 5e-3, (n, k, K, aff)
-        # the output has true lengths: a rigid fit is nearly as good as an affine one (up to the
-        # 2e-4 to 1e-3 length bias of the local unfoldings, see tests/test_axes.py)
-        assert rig <= 1.1 * aff + 6e-4, (n, k, K, aff, rig)
+        # the output has true lengths: a rigid fit is nearly as good as an affine one
+        assert rig <= 1.1 * aff + 1e-4, (n, k, K, aff, rig)
 
 
 @pytest.mark.slow
@@ -59,7 +58,7 @@ def test_bent_box_in_R5_is_recovered():
     X, U = gen.bent_box(3000, seed=0)
     aff, rig = _errors(X, U, n_components=3)
     assert aff <= 1e-3
-    assert rig <= 1.1 * aff + 3e-4  # the length bias of the local unfoldings (tests/test_axes.py)
+    assert rig <= 1.5 * aff
 
 
 def test_normalized_eigenproblem_keeps_a_short_axis_among_the_lowest_modes():

@@ -346,9 +346,13 @@ def step_solve(Q, index, Y, basis, d, rescale=True, seed=0, tol=0.0, v0=None, mo
        spectral map.  Measured on 12 cases (rolls of height 3 and 21, S-curves,
        irregular roll, S with a hole, rolled box) the lower energy went with the
        lower affine_error in every case where the energies differed.  Then one
-       global metric fit sets the final scale, on the kNN ``edges`` when given
-       (clean data), else on the local pairs.  Without ``rescale``: the chosen
-       map in unit-variance principal coordinates.
+       global metric fit on the local pairs sets the final scale.  (The kNN
+       ``edges``, chords shorter than the geodesics, only scale the spectral
+       candidates: since the local unfoldings are lengthened from chords to
+       arcs in the local stage, the local pairs give the truer final scale:
+       clean roll (10, 20) rigid_error 3.3e-4 against 1.1e-3 from the edges,
+       affine_error 3.0e-4.)  Without ``rescale``: the chosen map in
+       unit-variance principal coordinates.
 
     ``progress(event, value)`` follows the eigensolver (:func:`solve.lowest_eigenvectors`).
 
@@ -376,8 +380,7 @@ def step_solve(Q, index, Y, basis, d, rescale=True, seed=0, tol=0.0, v0=None, mo
     ambiguity = selection_ambiguity(spectrum, d) if selected == "metric" else 0.0
     Z = best["Z"]
     if rescale:
-        M2, _ = _solve.fit_metric_edges(Z, *edges) if edges is not None else _solve.fit_metric(Z, index, Y)
-        Z = _solve.metric_map(Z, M2, d)
+        Z = _solve.metric_map(Z, _solve.fit_metric(Z, index, Y)[0], d)
     check = _selfcheck.check_embedding(Z, index, Y, mds_residual, ambiguity)
     # a failure of the spectral map is a failure of the output, even where the finish hides it locally
     check["failures"] = list(dict.fromkeys(spectral_check["failures"] + check["failures"]))
