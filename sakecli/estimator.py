@@ -8,6 +8,7 @@ from sklearn.base import BaseEstimator, TransformerMixin
 from sklearn.neighbors import NearestNeighbors
 from sklearn.utils.validation import check_array, check_is_fitted
 
+from .core import embed as _embed
 from .core import pipeline
 from .core import precomputed as _precomputed
 from .core import transform as _transform
@@ -68,6 +69,9 @@ class SAKE(TransformerMixin, BaseEstimator):
         ``ambiguity``, ``failures``: a list of what failed, empty when it passed); a failure
         also raises a :class:`sakecli.errors.SakeWarning`
     spectral_gap_ : float, lambda_{d+1} / lambda_d of the normalized eigenproblem
+    tried_neighbors_ : list of (k, K, failures), every (k, K) pair tried; when neither
+        ``n_neighbors`` nor ``n_geodesic_neighbors`` is given and the self-check fails,
+        the next candidate pair is tried (``sakecli.core.embed.neighbor_candidates``)
     n_features_in_ : int
     n_neighbors_, n_geodesic_neighbors_ : int, the resolved k and K
     fit_points_ : (n_distinct, n_features) array, the distinct training points
@@ -127,20 +131,14 @@ class SAKE(TransformerMixin, BaseEstimator):
                              f"{d}-dimensional embedding needs data of a higher dimension")
         seed = self._seed()
         try:
-            d, k, K = self._resolved(X)
-            g = pipeline.step_graph(X, k, d=d, measure_noise=self.noise_level_ is None)
-            if self.noise_level_ is None:
-                self.noise_level_ = g["noise"]
-            nb = pipeline.step_neighborhoods(g["graph"], K)
-            Xu = X[g["unique_rows"]]
-            loc = pipeline.step_local(Xu, nb["index"], g["graph"], d, self.geodesic_correction, self.chunk_size)
-            Q = pipeline.step_assemble(nb["index"], loc["basis"])
-            res = pipeline.step_solve(Q, nb["index"], loc["Y"], loc["basis"], d, self.rescale, int(seed),
-                                      float(self.tol), edges=None if pipeline.is_noisy(self.noise_level_)
-                                      else (g["knn_indices"], g["knn_distances"]),
-                                      mds_residual=loc["mds_residual"])
+            out = _embed.embed_points(X, d, self.n_neighbors, self.n_geodesic_neighbors,
+                                      correction=self.geodesic_correction, rescale=self.rescale,
+                                      chunk_size=self.chunk_size, seed=int(seed), tol=float(self.tol))
         except DataError as exc:
             raise ValueError(str(exc)) from None
+        g, loc, res, Xu, k, K = out["graph"], out["local"], out["solve"], out["points"], out["k"], out["K"]
+        self.noise_level_ = out["noise"]
+        self.tried_neighbors_ = out["tried"]
         inv = g["inverse"]
         self._record(res, loc, inv)
         # what transform needs: the distinct points, their graph and a search structure

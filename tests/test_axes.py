@@ -135,3 +135,18 @@ def test_cli_is_silent_on_a_good_run(tmp_path):
     assert result.exit_code == 0, result.output
     assert "warning" not in result.stderr
     assert "self-check     distortion" in result.stdout
+
+
+def test_a_failed_default_pair_is_replaced_by_the_next_candidate(monkeypatch):
+    # the rolled 3-box, seed 1, fails its self-check at (15, 30) (affine_error 0.2): made the first candidate,
+    # the estimator must move on to a pair that passes instead of returning the failed embedding
+    from sakecli.core import embed, pipeline
+
+    X, U = gen.rolled_box(2000, seed=1)
+    monkeypatch.setattr(pipeline, "default_neighbors", lambda d, noisy: (15, 30))
+    monkeypatch.setattr(embed, "neighbor_candidates", lambda d, noisy: [(15, 30), (12, 24)])
+    Z, model = _fit(X, 3)  # no SakeWarning: the kept pair passed
+    assert [t[:2] for t in model.tried_neighbors_] == [(15, 30), (12, 24)]
+    assert model.tried_neighbors_[0][2]  # the first pair failed
+    assert (model.n_neighbors_, model.n_geodesic_neighbors_) == (12, 24)
+    assert affine_error(Z, U) <= 1e-2

@@ -1,0 +1,91 @@
+"""The embedding of a point set in memory: every step of the pipeline and its policy decisions.
+
+:func:`embed_points` resolves k and K from the data's noise level, builds the
+graph, neighborhoods, local unfoldings and Q, solves, and — when neither k nor
+K was given — tries the next candidate pair (:func:`neighbor_candidates`)
+whenever the self-check of the result fails, instead of returning a failed
+embedding.  The estimator is a thin front end over it.
+"""
+
+from . import pipeline
+
+#: at most this many (k, K) pairs are tried when the self-check fails
+MAX_CANDIDATES = 3
+
+
+def neighbor_candidates(d, noisy):
+    """(k, K) pairs tried in order when k and K are not given: the defaults, then a wider and a tighter pair.
+
+    The defaults (:func:`pipeline.default_neighbors`) passed the self-check on
+    every dataset measured; the alternatives are for data they do not suit:
+    a larger k and K for sparse or uneven sampling, and K = k (the most local
+    unfoldings) where neighborhoods straddle a fold of the manifold.
+    """
+    k, K = pipeline.default_neighbors(d, noisy)
+    wider = (k + 4, (K // k) * (k + 4))
+    tighter = (k + 2, k + 2)
+    return [(k, K), wider, tighter][:MAX_CANDIDATES]
+
+
+def embed_once(X, d, k, K, noise=None, correction=True, rescale=True, chunk_size=4096, seed=0, tol=0.0,
+               modes=None, method="auto", components="refuse", algorithm="auto"):
+    """graph -> neighborhoods -> local -> assemble -> solve at one (k, K).
+
+    Returns
+    -------
+    dict with graph, neighborhoods, local (the step results), solve (:func:`pipeline.step_solve_components`),
+    points (the distinct points), noise, k, K
+    """
+    g = pipeline.step_graph(X, k, algorithm=algorithm, components=components, d=d, measure_noise=noise is None)
+    noise = g["noise"] if noise is None else noise
+    nb = pipeline.step_neighborhoods(g["graph"], K)
+    Xu = X[g["unique_rows"]]
+    loc = pipeline.step_local(Xu, nb["index"], g["graph"], d, correction, chunk_size, global_gram=g["gram"])
+    Q = pipeline.step_assemble(nb["index"], loc["basis"])
+    edges = None if pipeline.is_noisy(noise) else (g["knn_indices"], g["knn_distances"])
+    res = pipeline.step_solve_components(Q, nb["index"], loc["Y"], loc["basis"], d, g["labels"], edges=edges,
+                                         rescale=rescale, seed=seed, tol=tol, modes=modes, method=method,
+                                         mds_residual=loc["mds_residual"])
+    return {"graph": g, "neighborhoods": nb, "local": loc, "solve": res, "points": Xu, "noise": noise,
+            "k": int(k), "K": int(K)}
+
+
+def embed_points(X, d, k=None, K=None, **options):
+    """The embedding of X (n, D) into R^d, with the (k, K) retry of the module docstring.
+
+    Parameters
+    ----------
+    X : (n, D) array
+    d : int
+    k, K : int, optional; when both are None the candidates of :func:`neighbor_candidates` are tried
+    **options : passed to :func:`embed_once`
+
+    Returns
+    -------
+    the dict of :func:`embed_once` for the kept pair, with ``tried``: a list of (k, K, failures)
+    for every pair tried, in order
+    """
+    auto = k is None and K is None
+    k0, K0, noise = pipeline.resolve_neighbors(X, d, k, K, algorithm=options.get("algorithm", "auto"))
+    pairs = [(k0, K0)]
+    if auto:
+        n_distinct = X.shape[0]
+        pairs += [(a, b) for a, b in neighbor_candidates(d, pipeline.is_noisy(noise))[1:]
+                  if b < n_distinct and (a, b) != (k0, K0)]
+    tried, best = [], None
+    for a, b in pairs:
+        result = embed_once(X, d, a, b, noise=noise, **options)
+        failures = result["solve"]["check"]["failures"]
+        tried.append((a, b, list(failures)))
+        if best is None or _better(result, best):
+            best = result
+        if not failures:
+            break
+    best["tried"] = tried
+    return best
+
+
+def _better(a, b):
+    """Fewer self-check failures, then lower median distortion."""
+    ca, cb = a["solve"]["check"], b["solve"]["check"]
+    return (len(ca["failures"]), ca["distortion"]) < (len(cb["failures"]), cb["distortion"])
