@@ -32,7 +32,10 @@ DATASETS = [
     ("Fig. 7 sparse-noise roll", "swiss_roll_sparse_noise", {"n": 2000}, 2, 15),
     ("Fig. 8 Gaussian-noise roll", "swiss_roll_gaussian_noise", {"n": 2000}, 2, 15),
     ("Fig. 10 variable-density noisy S", "s_shape_variable_density", {"n": 2000}, 2, 12),
-]
+    # beyond the paper: a long, thin manifold and 3-manifolds (a short axis must not be lost)
+    ("Swiss roll of height 5", "swiss_roll", {"n": 2000, "height": 5.0}, 2, 12),
+    ("Bent 3-D box in R^5", "bent_box", {"n": 3000}, 3, 15),
+] + [(f"Rolled 3-D box in R^5, seed {s}", "rolled_box", {"n": 2000, "seed": s}, 3, 15) for s in range(5)]
 
 
 def main(argv=None):
@@ -63,7 +66,7 @@ def main(argv=None):
                          "lowest" if aff == best else ""))
             print(f"{title:34s} {method:28s} affine {aff:.2e}  {secs:6.2f} s", file=sys.stderr, flush=True)
     lines = ["# Quality benchmark", "", "SAKE at its defaults (only `dim` given) against scikit-learn, same data, "
-             "same run. affine_error / rigid_error against the ground truth (DESIGN.md).", "",
+             "same run. affine_error / rigid_error against the ground truth.", "",
              "| dataset | method | affine_error | rigid_error | seconds | |", "|---|---|---|---|---|---|"]
     lines += [f"| {' | '.join(r)} |" for r in rows]
     if not_lowest:

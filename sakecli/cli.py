@@ -100,9 +100,11 @@ def warn_about_result(art):
     for failure in failures:
         click.echo(f"warning: {failure}", err=True)
     if failures:
-        click.echo("warning: this embedding failed its self-check (embedding.h5 attrs check_*); try other "
-                   "graph.k / neighborhoods.K, check dim (sake dimension), or look at the per-point "
-                   "'distortion' dataset", err=True)
+        pairs = art.attrs.get("suggested_neighbors") or []
+        tries = " or ".join(f"--set graph.k={k} --set neighborhoods.K={K}" for k, K in pairs)
+        click.echo("warning: this embedding failed its self-check (embedding.h5 attrs check_*, per-point "
+                   "dataset 'distortion'); check dim with `sake dimension`" +
+                   (f", or rerun with {tries}" if tries else ""), err=True)
 
 
 def _stage_command(stage, doc):

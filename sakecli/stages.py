@@ -347,6 +347,15 @@ class Run:
         g = self.load("graph")
         return None if pipeline.is_noisy(g.attrs["noise_level"]) else (g["knn_indices"], g["knn_distances"])
 
+    def _suggested_neighbors(self):
+        """Other (k, K) pairs to try after a failed self-check (core.embed.neighbor_candidates)."""
+        from .core.embed import neighbor_candidates
+
+        g = self.load("graph")
+        used = (int(g.attrs["k"]), int(g.attrs["K"]))
+        pairs = neighbor_candidates(self.cfg["dim"], pipeline.is_noisy(g.attrs["noise_level"]))
+        return [list(p) for p in pairs if tuple(p) != used]
+
     def _run_solve(self):
         import scipy.sparse as sp
 
@@ -377,7 +386,8 @@ class Run:
                  "spectral_gap": res["spectral_gap"], "selected_modes": res["selected"],
                  "mean_mds_residual": float(loc["mds_residual"].mean()),
                  "mean_relative_position_error": float(res["relative_position_error"].mean()),
-                 **pipeline.check_attrs(res["check"])}
+                 **pipeline.check_attrs(res["check"]),
+                 "suggested_neighbors": self._suggested_neighbors() if res["check"]["failures"] else []}
         U = self.dataset().U
         if U is not None:
             U = np.asarray(U)[rows]

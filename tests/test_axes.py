@@ -118,6 +118,7 @@ def test_self_check_warns_in_the_cli_even_when_quiet(tmp_path):
     result = CliRunner().invoke(main, ["run", str(cfg), "-q"])
     assert result.exit_code == 0, result.output
     assert "warning:" in result.stderr and "self-check" in result.stderr
+    assert "--set graph.k=" in result.stderr
     import h5py
 
     with h5py.File(tmp_path / "run" / "embedding.h5") as f:
