@@ -30,30 +30,13 @@ def measure_one(method, n):
     X, U = swiss_roll(n, seed=0)
     out = {"method": method, "n": n}
     if method == "SAKE":
-        from sakecli.core import pipeline as pl
+        from sakecli.core.embed import embed_points
 
-        stages = {}
         start = time.perf_counter()
-        t = time.perf_counter()
-        k, K, noise = pl.resolve_neighbors(X, 2, 10, 20)
-        g = pl.step_graph(X, k, d=2)
-        noise = g["noise"] if noise is None else noise
-        stages["graph"] = time.perf_counter() - t
-        t = time.perf_counter()
-        nb = pl.step_neighborhoods(g["graph"], K)
-        stages["neighborhoods"] = time.perf_counter() - t
-        t = time.perf_counter()
-        loc = pl.step_local(X[g["unique_rows"]], nb["index"], g["graph"], 2)
-        stages["local"] = time.perf_counter() - t
-        t = time.perf_counter()
-        Q = pl.step_assemble(nb["index"], loc["basis"])
-        stages["assemble"] = time.perf_counter() - t
-        t = time.perf_counter()
-        res = pl.step_solve(Q, nb["index"], loc["Y"], loc["basis"], 2,
-                            edges=None if pl.is_noisy(noise) else (g["knn_indices"], g["knn_distances"]))
-        stages["solve"] = time.perf_counter() - t
+        result = embed_points(X, 2, 10, 20)
         out["seconds"] = time.perf_counter() - start
-        out["stages"] = stages
+        out["stages"] = result["seconds"]
+        res, g = result["solve"], result["graph"]
         out["factorization"] = res["factorization"]
         out["n_solves"] = res["n_solves"]
         Z = res["Z"][g["inverse"]]

@@ -342,11 +342,6 @@ class Run:
         self.reporter.log("  eigensolver started from the previous embedding")
         return old.sum(axis=1)
 
-    def _edges(self):
-        """kNN edges for the final scale, on clean data only (see pipeline.step_solve)."""
-        g = self.load("graph")
-        return None if pipeline.is_noisy(g.attrs["noise_level"]) else (g["knn_indices"], g["knn_distances"])
-
     def _suggested_neighbors(self):
         """Other (k, K) pairs to try after a failed self-check (core.embed.neighbor_candidates)."""
         from .core.embed import neighbor_candidates
@@ -368,7 +363,7 @@ class Run:
         v0 = self._warm_start(Q.shape[0]) if labels.max() == 0 else None
         self.reporter.log(f"  factorizing Q ({Q.shape[0]} x {Q.shape[0]}, {Q.nnz} nonzeros)")
         res = pipeline.step_solve_components(Q, index, loc["Y"], loc["basis"], self.cfg["dim"], labels,
-                                             edges=self._edges(), rescale=scfg["rescale"], seed=scfg["seed"],
+                                             rescale=scfg["rescale"], seed=scfg["seed"],
                                              tol=scfg["tol"], v0=v0, modes=scfg["modes"], method=scfg["method"],
                                              progress=self._solver_progress(), mds_residual=loc["mds_residual"])
         inverse = self.load("graph")["inverse"]

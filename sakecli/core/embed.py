@@ -7,6 +7,8 @@ whenever the self-check of the result fails, instead of returning a failed
 embedding.  The estimator is a thin front end over it.
 """
 
+import time
+
 from . import pipeline
 
 #: at most this many (k, K) pairs are tried when the self-check fails
@@ -34,20 +36,33 @@ def embed_once(X, d, k, K, noise=None, correction=True, rescale=True, chunk_size
     Returns
     -------
     dict with graph, neighborhoods, local (the step results), solve (:func:`pipeline.step_solve_components`),
-    points (the distinct points), noise, k, K
+    points (the distinct points), noise, k, K, seconds (step -> wall seconds)
     """
+    seconds = {}
+    clock = time.perf_counter()
+
+    def lap(step):
+        nonlocal clock
+        now = time.perf_counter()
+        seconds[step] = now - clock
+        clock = now
+
     g = pipeline.step_graph(X, k, algorithm=algorithm, components=components, d=d, measure_noise=noise is None)
     noise = g["noise"] if noise is None else noise
+    lap("graph")
     nb = pipeline.step_neighborhoods(g["graph"], K)
+    lap("neighborhoods")
     Xu = X[g["unique_rows"]]
     loc = pipeline.step_local(Xu, nb["index"], g["graph"], d, correction, chunk_size, global_gram=g["gram"])
+    lap("local")
     Q = pipeline.step_assemble(nb["index"], loc["basis"])
-    edges = None if pipeline.is_noisy(noise) else (g["knn_indices"], g["knn_distances"])
-    res = pipeline.step_solve_components(Q, nb["index"], loc["Y"], loc["basis"], d, g["labels"], edges=edges,
+    lap("assemble")
+    res = pipeline.step_solve_components(Q, nb["index"], loc["Y"], loc["basis"], d, g["labels"],
                                          rescale=rescale, seed=seed, tol=tol, modes=modes, method=method,
                                          mds_residual=loc["mds_residual"])
+    lap("solve")
     return {"graph": g, "neighborhoods": nb, "local": loc, "solve": res, "points": Xu, "noise": noise,
-            "k": int(k), "K": int(K)}
+            "k": int(k), "K": int(K), "seconds": seconds}
 
 
 def embed_points(X, d, k=None, K=None, **options):

@@ -311,10 +311,14 @@ def spectral_gap(values, d):
     return float(values[d] / values[d - 1])
 
 
-def _finished_candidate(name, modes, index, Y, d, edges, N, solve_N, mds_residual):
-    """One candidate of :func:`step_solve`: its spectral map at true scale, the self-check, the finish."""
+#: alignment sweeps given to every candidate before the best one is finished
+PROBE_SWEEPS = 3
+
+
+def _probed_candidate(name, modes, index, Y, d, edges, N, solve_N, mds_residual):
+    """One candidate of :func:`step_solve`: its spectral map at true scale, the self-check, a short finish."""
     spectral, M, residual = _solve.select_embedding(modes, index, Y, d, True, edges)
-    Z, info = _isometric.align_to_local(spectral, index, Y, N, solve=solve_N)
+    Z, info = _isometric.align_to_local(spectral, index, Y, N, iterations=PROBE_SWEEPS, solve=solve_N)
     return {"name": name, "spectral": spectral, "metric": M, "residual": residual, "Z": Z,
             "energy": info["energy"], "spectral_check": _selfcheck.check_embedding(spectral, index, Y, mds_residual)}
 
@@ -339,20 +343,22 @@ def step_solve(Q, index, Y, basis, d, rescale=True, seed=0, tol=0.0, v0=None, mo
        affine_error 4.2e-3 against 3.2e-2) but can mix harmonics of a long
        axis into a thin one (height-3 roll: residual of the height axis 0.13
        against 0.02), a bend that no local check sees.
-    3. Each candidate gets the isometric finish (:func:`isometric.align_to_local`,
-       local-global alignment to the local unfoldings); the one whose finished
-       output fits the local unfoldings better (lower alignment energy) is
-       kept, among those that pass the self-check (:mod:`selfcheck`) of their
-       spectral map.  Measured on 12 cases (rolls of height 3 and 21, S-curves,
-       irregular roll, S with a hole, rolled box) the lower energy went with the
-       lower affine_error in every case where the energies differed.  Then one
-       global metric fit on the local pairs sets the final scale.  (The kNN
-       ``edges``, chords shorter than the geodesics, only scale the spectral
-       candidates: since the local unfoldings are lengthened from chords to
-       arcs in the local stage, the local pairs give the truer final scale:
-       clean roll (10, 20) rigid_error 3.3e-4 against 1.1e-3 from the edges,
-       affine_error 3.0e-4.)  Without ``rescale``: the chosen map in
-       unit-variance principal coordinates.
+    3. Each candidate gets PROBE_SWEEPS sweeps of the isometric finish
+       (:func:`isometric.align_to_local`, local-global alignment to the local
+       unfoldings); the one whose output then fits the local unfoldings better
+       (lower alignment energy) is kept, among those that pass the self-check
+       (:mod:`selfcheck`) of their spectral map, and finished.  Measured on 12
+       cases (rolls of height 3 and 21, S-curves, irregular roll, S with a
+       hole, rolled box) the energy after 3 sweeps picked the candidate with the
+       lower affine_error in 10 (the other two: 9.2e-4 / 1.0e-3, 3.2e-4 /
+       2.7e-4), after 10 sweeps in 9.  Then one global metric fit sets the
+       final scale: on the local pairs, or on ``edges`` = (indices, lengths)
+       when given (exact edge lengths of a precomputed graph, whose local
+       unfoldings have no curvature correction).  For points the local pairs
+       are the truer scale since the local unfoldings measure arcs, while kNN
+       edges are chords (clean roll (10, 20): rigid_error 3.3e-4 from the local
+       pairs, 1.1e-3 from the kNN edges; affine_error 3.0e-4).  Without
+       ``rescale``: the chosen map in unit-variance principal coordinates.
 
     ``progress(event, value)`` follows the eigensolver (:func:`solve.lowest_eigenvectors`).
 
@@ -372,15 +378,17 @@ def step_solve(Q, index, Y, basis, d, rescale=True, seed=0, tol=0.0, v0=None, mo
     V = vectors / np.sqrt(np.maximum(np.mean(vectors * vectors, axis=0), 1e-300))
     maps = [("first", V[:, :d])] + ([("metric", V)] if modes > d else [])
     solve_N = _isometric.factorize_normalization(N, method)
-    candidates = [_finished_candidate(name, W, index, Y, d, edges, N, solve_N, mds_residual) for name, W in maps]
+    candidates = [_probed_candidate(name, W, index, Y, d, edges, N, solve_N, mds_residual) for name, W in maps]
     passing = [c for c in candidates if not c["spectral_check"]["failures"]] or candidates
     best = min(passing, key=lambda c: c["energy"])
     selected, M, residual, spectral_check = best["name"], best["metric"], best["residual"], best["spectral_check"]
     spectrum = np.linalg.eigvalsh(M)[::-1]
     ambiguity = selection_ambiguity(spectrum, d) if selected == "metric" else 0.0
-    Z = best["Z"]
+    Z, finish = _isometric.align_to_local(best["Z"], index, Y, N, solve=solve_N,
+                                          iterations=_isometric.ALIGN_ITERATIONS - PROBE_SWEEPS)
     if rescale:
-        Z = _solve.metric_map(Z, _solve.fit_metric(Z, index, Y)[0], d)
+        M2, _ = _solve.fit_metric_edges(Z, *edges) if edges is not None else _solve.fit_metric(Z, index, Y)
+        Z = _solve.metric_map(Z, M2, d)
     check = _selfcheck.check_embedding(Z, index, Y, mds_residual, ambiguity)
     # a failure of the spectral map is a failure of the output, even where the finish hides it locally
     check["failures"] = list(dict.fromkeys(spectral_check["failures"] + check["failures"]))
@@ -389,7 +397,7 @@ def step_solve(Q, index, Y, basis, d, rescale=True, seed=0, tol=0.0, v0=None, mo
         Z = Z / np.sqrt(np.mean(Z * Z, axis=0))
     return {"Z": Z, "eigenvalues": values, "eigenvectors": vectors, "metric": M,
             "metric_spectrum": spectrum, "ambiguity": ambiguity, "metric_residual": residual,
-            "spectral_gap": spectral_gap(values, d), "selected": selected, "alignment_energy": best["energy"],
+            "spectral_gap": spectral_gap(values, d), "selected": selected, "alignment_energy": finish["energy"],
             "spectral_check": spectral_check, "check": check,
             "relative_position_error": _solve.relative_position_error(Z, index, basis),
             "n_solves": info["n_solves"], "factorization": info["method"]}
