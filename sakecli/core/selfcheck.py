@@ -15,11 +15,16 @@ Three figures, each with a limit measured on good and failed embeddings:
   ``dim`` is below the data's dimension a large share of every neighborhood's
   variance is left out.
 
-Measured (n = 2000; spectral solution before the isometric finish): good
-embeddings of the rolls, boxes and noisy sets of the quality table have
-distortion 0.002-0.03, folded 0, foreign 0-0.002; the failures (a lost height
-axis, folded 3-boxes, 6 or 10 modes with the identity normalization) 0.2-3.7,
-0.1-1.0 and 0.06-1.0.
+Measured (n = 2000): on the spectral maps of good embeddings (the rolls of
+height 3 to 21, rolled and bent 3-D boxes, the noisy sets of the quality
+table) distortion 0.000-0.03, folded 0, foreign 0-0.02; on failures (a lost
+height axis, a folded rolled box, dim one below the truth, 6 or 10 modes of
+the identity-normalized problem, the roll without the geodesic correction)
+distortion 0.07-3.7, folded 0.005-1.0, foreign 0.06-1.0, and the local
+residual 0.39-0.66 where dim is too low (good: at most 0.05).  The isometric
+finish can hide a failure locally (a folded box: distortion 0.21 before,
+0.04 after), so :func:`sakecli.core.pipeline.step_solve` checks the spectral
+map as well as the output.
 """
 
 import numpy as np
