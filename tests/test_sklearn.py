@@ -68,8 +68,10 @@ def _small(**kw):
     return SAKE(n_neighbors=10, n_geodesic_neighbors=20, **kw)
 
 
-def test_pipeline_with_a_classifier(roll):
-    X, U = roll
+def test_pipeline_with_a_classifier():
+    # 800 training points: on 400 (half of the shared 800-point roll) the roll is too sparse for
+    # (10, 20) and the embedding fails its self-check
+    X, U = swiss_roll(1600, seed=0)
     y = (U[:, 0] > np.median(U[:, 0])).astype(int)  # the two halves of the unrolled sheet
     pipe = Pipeline([("sake", _small()), ("clf", KNeighborsClassifier(5))])
     scores = cross_val_score(pipe, X, y, cv=3)
