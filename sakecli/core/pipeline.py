@@ -313,6 +313,8 @@ def spectral_gap(values, d):
 
 #: alignment sweeps given to every candidate before the best one is finished
 PROBE_SWEEPS = 3
+#: spectral gap below which the metric map of all the modes is a candidate beside the first d modes
+METRIC_GAP = 30.0
 
 
 def _probed_candidate(name, modes, index, Y, d, edges, N, solve_N, mds_residual):
@@ -336,22 +338,24 @@ def step_solve(Q, index, Y, basis, d, rescale=True, seed=0, tol=0.0, v0=None, mo
        0.056 with N = I; the two lowest modes with N: 1.6e-3, spectral gap 106).
        With N every affine function has about the same quotient whatever its
        length.
-    2. Two candidate maps of the modes: the first d modes, and the
-       d-dimensional map of all the modes whose metric best matches the local
-       lengths (:func:`solve.select_embedding`).  The second absorbs low-order
-       bending of the modes on small samples (gallery S-curve, n = 200:
-       affine_error 4.2e-3 against 3.2e-2) but can mix harmonics of a long
-       axis into a thin one (height-3 roll: residual of the height axis 0.13
-       against 0.02), a bend that no local check sees.
+    2. Candidate maps of the modes: the first d modes, and, where the spectral
+       gap lambda_{d+1} / lambda_d is below METRIC_GAP (or the first d modes
+       fail the self-check, :mod:`selfcheck`), the d-dimensional map of all the
+       modes whose metric best matches the local lengths
+       (:func:`solve.select_embedding`).  A small gap means non-affine modes
+       sit close to the affine ones and mix into them; the metric map unmixes
+       them (gallery S-curve, n = 200, gap 7: affine_error 4.0e-3 against
+       3.2e-2).  With a large gap the first d modes are already clean and the
+       extra modes can only mix harmonics of a long axis into a thin one, a
+       bend no local check sees (measured gaps 59-380 on rolls of aspect 30:1
+       to 60:1, residual of the height 0.06-0.14 with the metric map against
+       0.01-0.03 without; the metric map also fit the local unfoldings 8%
+       better there, so the fit alone cannot decide).
     3. Each candidate gets PROBE_SWEEPS sweeps of the isometric finish
        (:func:`isometric.align_to_local`, local-global alignment to the local
        unfoldings); the one whose output then fits the local unfoldings better
-       (lower alignment energy) is kept, among those that pass the self-check
-       (:mod:`selfcheck`) of their spectral map, and finished.  Measured on 12
-       cases (rolls of height 3 and 21, S-curves, irregular roll, S with a
-       hole, rolled box) the energy after 3 sweeps picked the candidate with the
-       lower affine_error in 10 (the other two: 9.2e-4 / 1.0e-3, 3.2e-4 /
-       2.7e-4), after 10 sweeps in 9.  Then one global metric fit sets the
+       (lower alignment energy) among those whose spectral map passes the
+       self-check is kept and finished.  Then one global metric fit sets the
        final scale: on the local pairs, or on ``edges`` = (indices, lengths)
        when given (exact edge lengths of a precomputed graph, whose local
        unfoldings have no curvature correction).  For points the local pairs
@@ -376,9 +380,11 @@ def step_solve(Q, index, Y, basis, d, rescale=True, seed=0, tol=0.0, v0=None, mo
                                                        intrinsic_dim=d, progress=progress, normalization=N)
     # scale every mode to unit mean square before the metric fit
     V = vectors / np.sqrt(np.maximum(np.mean(vectors * vectors, axis=0), 1e-300))
-    maps = [("first", V[:, :d])] + ([("metric", V)] if modes > d else [])
+    gap = spectral_gap(values, d)
     solve_N = _isometric.factorize_normalization(N, method)
-    candidates = [_probed_candidate(name, W, index, Y, d, edges, N, solve_N, mds_residual) for name, W in maps]
+    candidates = [_probed_candidate("first", V[:, :d], index, Y, d, edges, N, solve_N, mds_residual)]
+    if modes > d and (gap < METRIC_GAP or candidates[0]["spectral_check"]["failures"]):
+        candidates.append(_probed_candidate("metric", V, index, Y, d, edges, N, solve_N, mds_residual))
     passing = [c for c in candidates if not c["spectral_check"]["failures"]] or candidates
     best = min(passing, key=lambda c: c["energy"])
     selected, M, residual, spectral_check = best["name"], best["metric"], best["residual"], best["spectral_check"]
@@ -397,7 +403,7 @@ def step_solve(Q, index, Y, basis, d, rescale=True, seed=0, tol=0.0, v0=None, mo
         Z = Z / np.sqrt(np.mean(Z * Z, axis=0))
     return {"Z": Z, "eigenvalues": values, "eigenvectors": vectors, "metric": M,
             "metric_spectrum": spectrum, "ambiguity": ambiguity, "metric_residual": residual,
-            "spectral_gap": spectral_gap(values, d), "selected": selected, "alignment_energy": finish["energy"],
+            "spectral_gap": gap, "selected": selected, "alignment_energy": finish["energy"],
             "spectral_check": spectral_check, "check": check,
             "relative_position_error": _solve.relative_position_error(Z, index, basis),
             "n_solves": info["n_solves"], "factorization": info["method"]}
