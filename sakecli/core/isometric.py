@@ -38,8 +38,27 @@ def best_rotations(dY, dZ):
     -------
     (c, d, d) orthogonal matrices
     """
-    U, _, Vt = np.linalg.svd(np.matmul(np.swapaxes(dY, 1, 2), dZ))
+    M = np.matmul(np.swapaxes(dY, 1, 2), dZ)
+    if M.shape[1:] == (2, 2):
+        return _best_rotations_2d(M)
+    U, _, Vt = np.linalg.svd(M)
     return U @ Vt
+
+
+def _best_rotations_2d(M):
+    """argmax over O(2) of trace(R^T M) in closed form (a rotation by atan2, or a reflection), for (c, 2, 2) M."""
+    p, q, r, s = M[:, 0, 0], M[:, 0, 1], M[:, 1, 0], M[:, 1, 1]
+    rot_c, rot_s = p + s, q - r  # R = [[c, s], [-s, c]] / |.| maximizes the trace among rotations
+    ref_c, ref_s = p - s, q + r  # R = [[c, s], [s, -c]] / |.| among reflections
+    rot_n, ref_n = np.hypot(rot_c, rot_s), np.hypot(ref_c, ref_s)
+    use_rot = rot_n >= ref_n
+    c = np.where(use_rot, rot_c / np.maximum(rot_n, 1e-300), ref_c / np.maximum(ref_n, 1e-300))
+    t = np.where(use_rot, rot_s / np.maximum(rot_n, 1e-300), ref_s / np.maximum(ref_n, 1e-300))
+    R = np.empty_like(M)
+    R[:, 0, 0], R[:, 0, 1] = c, t
+    R[:, 1, 0] = np.where(use_rot, -t, t)
+    R[:, 1, 1] = np.where(use_rot, c, -c)
+    return R
 
 
 def edge_scatter(index):

@@ -236,12 +236,62 @@ def _curvature_gram(T, N, C):
             for e in range(c, d):
                 A[a, col] = T[a, c] * T[a, e]
                 col += 1
-    P = np.ascontiguousarray(np.linalg.pinv(A)[1 + d:, :])
-    C[:, :] = P @ N @ P.T
+    # C = [(A^T A)^{-1} A^T N A (A^T A)^{-1}] restricted to the second-order rows and columns, through a
+    # small Cholesky factor of A^T A (no per-neighborhood SVD: this runs once per neighborhood)
+    G = np.zeros((n_cols, n_cols))
+    B = np.zeros((n_cols, n_cols))
+    NA = np.zeros((m, n_cols))
+    for a in range(m):
+        for b in range(m):
+            w = N[a, b]
+            for c in range(n_cols):
+                NA[a, c] += w * A[b, c]
+    for a in range(m):
+        for c in range(n_cols):
+            for e in range(n_cols):
+                G[c, e] += A[a, c] * A[a, e]
+                B[c, e] += A[a, c] * NA[a, e]
+    L = np.zeros((n_cols, n_cols))
+    for a in range(n_cols):
+        for b in range(a + 1):
+            acc = G[a, b]
+            for c in range(b):
+                acc -= L[a, c] * L[b, c]
+            if a == b:
+                if acc <= 1e-12 * max(G[a, a], 1e-300):
+                    return  # degenerate design (e.g. collinear tangent coordinates): no correction
+                L[a, a] = np.sqrt(acc)
+            else:
+                L[a, b] = acc / L[b, b]
+    # X = G^{-1} B G^{-1}: solve L L^T X1 = B, then L L^T X^T = X1^T
+    X = _cholesky_solve(L, _cholesky_solve(L, B).T.copy())
+    off = 1 + d
+    for a in range(q):
+        for b in range(q):
+            C[a, b] = 0.5 * (X[off + a, off + b] + X[off + b, off + a])
 
 
 @njit(cache=True)
-def _arc_factor(direction, length, curv):
+def _cholesky_solve(L, B):
+    """X with L L^T X = B for a lower-triangular L (p x p) and B (p x r)."""
+    p, r = B.shape
+    X = B.copy()
+    for col in range(r):
+        for a in range(p):
+            acc = X[a, col]
+            for c in range(a):
+                acc -= L[a, c] * X[c, col]
+            X[a, col] = acc / L[a, a]
+        for a in range(p - 1, -1, -1):
+            acc = X[a, col]
+            for c in range(a + 1, p):
+                acc -= L[c, a] * X[c, col]
+            X[a, col] = acc / L[a, a]
+    return X
+
+
+@njit(cache=True, inline="always")
+def _arc_factor(direction, length, curv, phi):
     """Arc length / chord of a short surface curve: 1 + kappa^2 l^2 / 24 (kappa from :func:`_curvature_gram`).
 
     The normal curvature vector along the unit tangent direction v is
@@ -255,8 +305,7 @@ def _arc_factor(direction, length, curv):
         norm2 += direction[c] * direction[c]
     if norm2 <= 0.0:
         return 1.0
-    q = d * (d + 1) // 2
-    phi = np.empty(q)
+    q = phi.size  # d (d + 1) / 2, a buffer
     col = 0
     for c in range(d):
         for e in range(c, d):
@@ -270,7 +319,7 @@ def _arc_factor(direction, length, curv):
 
 
 @njit(cache=True)
-def _corrected_length(p, q, gram, normal_gram, tangent, pred, path, proj, curv):
+def _corrected_length(p, q, gram, normal_gram, tangent, pred, path, proj, curv, direction, phi):
     """Geodesic-curvature-corrected length of the shortest path p -> q (§2.3).
 
     With u the unit tangent direction of q - p, the path vertices are taken in
@@ -289,7 +338,6 @@ def _corrected_length(p, q, gram, normal_gram, tangent, pred, path, proj, curv):
     affine_error.
     """
     d = tangent.shape[1]
-    direction = np.empty(d)
     # direction p -> q in the tangent plane
     norm2 = 0.0
     for c in range(d):
@@ -348,7 +396,7 @@ def _corrected_length(p, q, gram, normal_gram, tangent, pred, path, proj, curv):
         segment = np.sqrt(max(normal2 + along * along, 0.0))
         for c in range(d):
             direction[c] = tangent[b, c] - tangent[a, c]
-        total += segment * _arc_factor(direction, segment, curv)
+        total += segment * _arc_factor(direction, segment, curv, phi)
     return total
 
 
@@ -456,6 +504,8 @@ def _neighborhood_sqdist(members, gram, d, indptr, indices, correction, smooth, 
     path = np.empty(m, np.int64)
     proj = np.empty(m)
     curv = np.zeros((d * (d + 1) // 2, d * (d + 1) // 2))
+    direction = np.empty(d)
+    phi = np.empty(d * (d + 1) // 2)
     _tangent(gram, d, T)
     if correction:
         _normal_part(gram, T, smooth, N)
@@ -469,8 +519,14 @@ def _neighborhood_sqdist(members, gram, d, indptr, indices, correction, smooth, 
             if dist[p, q] == np.inf:
                 n_disc += 1
                 length2 = max(gram[p, p] + gram[q, q] - 2.0 * gram[p, q], 0.0)
+            elif correction and pred[p, q] == p and not smooth:
+                # a single graph edge: its chord, lengthened to the arc
+                for c in range(d):
+                    direction[c] = T[q, c] - T[p, c]
+                length = dist[p, q] * _arc_factor(direction, dist[p, q], curv, phi)
+                length2 = length * length
             elif correction:
-                length = _corrected_length(p, q, gram, N, T, pred, path, proj, curv)
+                length = _corrected_length(p, q, gram, N, T, pred, path, proj, curv, direction, phi)
                 length2 = length * length
             else:
                 length2 = dist[p, q] * dist[p, q]

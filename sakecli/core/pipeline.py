@@ -25,6 +25,8 @@ GLOBAL_GRAM_MIN_DIM = 64
 
 #: median residual fraction of the quadratic patch fits above which data count as noisy
 NOISE_THRESHOLD = 3e-4
+#: patches measured for the noise level (evenly strided over the points)
+NOISE_SAMPLE = 20000
 
 
 def noise_probe(d):
@@ -83,14 +85,15 @@ def noise_level(X, knn_indices, d, chunk=4096, gram=None):
     float
     """
     n = X.shape[0]
-    knn_indices = knn_indices[:, :noise_probe(d)]
-    members = np.concatenate([np.arange(n)[:, None], knn_indices], axis=1)
+    # a median: an evenly strided sample of NOISE_SAMPLE patches measures it as well as all of them
+    sample = np.arange(0, n, max(1, n // NOISE_SAMPLE))
+    members = np.concatenate([sample[:, None], knn_indices[sample, :noise_probe(d)]], axis=1)
     global_gram = gram
     if global_gram is None and use_global_gram(n, X.shape[1]):
         global_gram = _local.centred_gram(X)
-    fractions = np.empty(n)
+    fractions = np.empty(sample.size)
     with threadpool_limits(1):
-        for start in range(0, n, chunk):
+        for start in range(0, sample.size, chunk):
             G = _local.gram_blocks(X, members[start:start + chunk], global_gram)
             fractions[start:start + chunk] = patch_residual_fractions(G, d)
     return float(np.median(fractions))
@@ -178,16 +181,14 @@ def step_graph(X, k, algorithm="auto", components="refuse", gram=None, d=2, dupl
     unique_rows, inverse = _graph.merge_duplicates(X) if duplicates is None else duplicates
     if gram is None and use_global_gram(unique_rows.size, X.shape[1]):
         gram = _local.centred_gram(X[unique_rows])
+    # one kNN query serves the graph (k) and, when asked, the noise level (noise_probe(d) neighbours)
+    wanted = min(max(k, noise_probe(d)), unique_rows.size - 1) if measure_noise else k
     if gram is not None:
-        ind, dist = _graph.knn_from_gram(gram, k)
+        ind, dist = _graph.knn_from_gram(gram, wanted)
     else:
-        ind, dist = _graph.knn(X[unique_rows], k, algorithm)
-    noise = None
-    if measure_noise:
-        probe = min(noise_probe(d), unique_rows.size - 1)
-        probe_ind = ind if ind.shape[1] >= probe else (
-            _graph.knn_from_gram(gram, probe)[0] if gram is not None else _graph.knn(X[unique_rows], probe, algorithm)[0])
-        noise = noise_level(X[unique_rows], probe_ind, d, gram=gram)
+        ind, dist = _graph.knn(X[unique_rows], wanted, algorithm)
+    noise = noise_level(X[unique_rows], ind, d, gram=gram) if measure_noise else None
+    ind, dist = np.ascontiguousarray(ind[:, :k]), np.ascontiguousarray(dist[:, :k])
     G = _graph.symmetric_graph(ind, dist)
     count, labels, sizes = _graph.components(G)
     if count > 1 and components == "refuse":
