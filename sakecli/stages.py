@@ -8,9 +8,13 @@ artifacts' checksums) equal the current ones.
 
 import contextlib
 import fcntl
+import functools
+import hashlib
+import importlib.util
 import os
 import sys
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -20,19 +24,68 @@ from .artifacts import (SCHEMAS, Artifact, ArtifactWriter, artifact_path, read_a
 from .config import config_hash
 from .core import pipeline
 from .core.quality import affine_error, rigid_error
+from .core.solve import cholmod_available
 from .data.loaders import data_fingerprint, load_data
 from .errors import ArtifactError, DataError, SakeError
 
-STAGES = ("graph", "neighborhoods", "local", "assemble", "solve")
+@dataclass(frozen=True)
+class Stage:
+    """One stage of the embedding: what it reads, what its result depends on, what it writes.
+
+    Attributes
+    ----------
+    name : str
+    inputs : tuple of str
+        What it reads: ``"data"`` (the input data) or earlier stages.
+    params : tuple of str
+        The config keys (dotted) whose resolved values its result depends on.
+        Every config key is declared by exactly one stage, or in :data:`NEUTRAL`;
+        a later stage that also reads it depends on it through this stage's
+        hash, which is part of its own (see :meth:`Run.config_hash`).
+    code : tuple of str
+        Modules whose source is the stage's code fingerprint.
+    schema : str
+        Name of its artifact schema in :data:`sakecli.artifacts.SCHEMAS`.
+    """
+
+    name: str
+    inputs: tuple
+    params: tuple
+    code: tuple
+    schema: str
+
+
+_DATA_KEYS = ("data.path", "data.dataset", "data.truth", "data.variable", "data.images", "data.generator",
+              "data.params", "data.n", "data.seed", "data.noise")
+
+#: the stages, in order; each reads only "data" and the stages before it
+STAGE_TABLE = (
+    Stage("graph", ("data",), _DATA_KEYS + ("dim", "graph.k", "graph.algorithm", "graph.components"),
+          ("sakecli.core.graph", "sakecli.core.local", "sakecli.core.pipeline", "sakecli.data.loaders",
+           "sakecli.data.generators", "sakecli.stages"), "graph"),
+    Stage("neighborhoods", ("graph",), ("neighborhoods.K",),
+          ("sakecli.core.neighborhoods", "sakecli.core.kernels", "sakecli.core.pipeline", "sakecli.stages"),
+          "neighborhoods"),
+    Stage("local", ("data", "graph", "neighborhoods"), ("local.correction", "local.smooth"),
+          ("sakecli.core.local", "sakecli.core.kernels", "sakecli.core.pipeline", "sakecli.stages"), "local"),
+    Stage("assemble", ("neighborhoods", "local"), (),
+          ("sakecli.core.assemble", "sakecli.core.kernels", "sakecli.core.pipeline", "sakecli.stages"), "assemble"),
+    Stage("solve", ("data", "graph", "neighborhoods", "local", "assemble"),
+          ("solve.rescale", "solve.modes", "solve.tol", "solve.seed", "solve.method", "solve.warm_start"),
+          ("sakecli.core.solve", "sakecli.core.quality", "sakecli.core.pipeline", "sakecli.stages"), "solve"),
+)
+
+#: config keys that change no result bit, with the reason
+NEUTRAL = {
+    "output": "where the artifacts go",
+    "local.chunk_size": "neighborhoods per batch; each neighborhood is computed alone",
+}
+
+STAGES = tuple(s.name for s in STAGE_TABLE)
+STAGE = {s.name: s for s in STAGE_TABLE}
 
 #: what each stage reads ("data" is the input data itself)
-INPUTS = {
-    "graph": ("data",),
-    "neighborhoods": ("graph",),
-    "local": ("data", "graph", "neighborhoods"),
-    "assemble": ("neighborhoods", "local"),
-    "solve": ("data", "graph", "neighborhoods", "local", "assemble"),
-}
+INPUTS = {s.name: s.inputs for s in STAGE_TABLE}
 
 
 #: stages whose artifact is written chunk by chunk while it is computed
@@ -41,23 +94,33 @@ STREAMED = ("local",)
 #: stages print what they start on inputs at least this large (they take seconds or more)
 LARGE = 50000
 
-#: bumped when a stage's computation or schema changes, so older artifacts count as stale
-REVISION = {"graph": 6, "neighborhoods": 2, "local": 5, "assemble": 2, "solve": 5}
+
+def config_value(cfg, key):
+    """The value of a dotted config key, e.g. ``config_value(cfg, "graph.k")``."""
+    node = cfg
+    for part in key.split("."):
+        node = node[part]
+    return node
+
+
+@functools.lru_cache(maxsize=None)
+def module_digest(name):
+    """blake2b of a module's source file, read once per process (without importing it)."""
+    spec = importlib.util.find_spec(name)
+    if spec is None or not spec.origin or not os.path.isfile(spec.origin):
+        raise KeyError(f"no source for module {name}")
+    with open(spec.origin, "rb") as fh:
+        return hashlib.blake2b(fh.read(), digest_size=16).hexdigest()
+
+
+def code_fingerprint(stage):
+    """Hash of the source of the modules a stage runs: editing any of them makes the stage stale."""
+    return config_hash(*[(name, module_digest(name)) for name in STAGE[stage].code])
 
 
 def stage_config(cfg, stage):
-    """The part of the config that a stage's result depends on."""
-    if stage == "graph":
-        return {"data": cfg["data"], "graph": cfg["graph"]}
-    if stage == "neighborhoods":
-        return {"K": cfg["neighborhoods"]["K"]}
-    if stage == "local":
-        return {"dim": cfg["dim"], "correction": cfg["local"]["correction"]}
-    if stage == "assemble":
-        return {}
-    if stage == "solve":
-        return {"dim": cfg["dim"], **{k: v for k, v in cfg["solve"].items() if k != "warm_start"}}
-    raise KeyError(stage)
+    """The raw values of the config keys a stage declares (before resolution)."""
+    return {key: config_value(cfg, key) for key in STAGE[stage].params}
 
 
 class Reporter:
@@ -101,6 +164,7 @@ class Run:
         self._dataset = None
         self._duplicates = None
         self._status = {}
+        self._hashes = {}
         self._cache = {}
 
     # -- inputs ----------------------------------------------------------
@@ -124,8 +188,36 @@ class Run:
     def path(self, stage):
         return artifact_path(self.output, stage)
 
+    def resolved(self, key):
+        """The value of a config key as the stage that declares it uses it (defaults resolved).
+
+        Defaults taken from an input artifact (``neighborhoods.K`` from the
+        graph) need that input fresh.
+        """
+        value = config_value(self.cfg, key)
+        if key == "neighborhoods.K" and value is None:
+            return int(self.load("graph").attrs["default_K"])
+        if key == "solve.modes" and value is None:
+            return pipeline.default_modes(self.cfg["dim"])
+        if key == "solve.method" and value == "auto":
+            return "auto: cholmod" if cholmod_available() else "auto: superlu"
+        return value
+
     def config_hash(self, stage):
-        return config_hash(stage, REVISION[stage], stage_config(self.cfg, stage))
+        """The hash a fresh artifact of ``stage`` carries.
+
+        It covers the stage's resolved parameters, the fingerprint of its code,
+        and for each input the data fingerprint, or the input artifact's
+        checksum and hash; so a change upstream reaches every later stage.
+        All inputs must be fresh.
+        """
+        if stage not in self._hashes:
+            inputs = {name: self.fingerprint() if name == "data" else (self.load(name).checksum,
+                                                                         self.config_hash(name))
+                      for name in INPUTS[stage]}
+            params = {key: self.resolved(key) for key in STAGE[stage].params}
+            self._hashes[stage] = config_hash(stage, params, code_fingerprint(stage), inputs)
+        return self._hashes[stage]
 
     # -- freshness ---------------------------------------------------------
     def status(self, stage):
@@ -148,8 +240,6 @@ class Run:
             return "corrupt", f"{path} was written by stage '{prov['stage']}'"
         if prov["version"] != __version__:
             return "stale", f"written by sakecli {prov['version']}"
-        if prov["config_hash"] != self.config_hash(stage):
-            return "stale", "its config changed"
         for name in INPUTS[stage]:
             if name == "data":
                 current = self.fingerprint()
@@ -160,6 +250,8 @@ class Run:
                 current = self.load(name).checksum
             if prov["inputs"].get(name) != current:
                 return "stale", "the data changed" if name == "data" else f"its input {name} changed"
+        if prov["config_hash"] != self.config_hash(stage):
+            return "stale", "its config or code changed"
         try:
             self.load(stage)
         except ArtifactError as exc:
@@ -222,6 +314,7 @@ class Run:
             self._cache[stage] = Artifact(path, stage, datasets, attrs, prov)
         # everything downstream must be re-evaluated
         self._status = {s: v for s, v in self._status.items() if STAGES.index(s) < STAGES.index(stage)}
+        self._hashes = {s: v for s, v in self._hashes.items() if STAGES.index(s) <= STAGES.index(stage)}
         self._status[stage] = ("fresh", "just written")
         return self.load(stage)
 
@@ -243,13 +336,19 @@ class Run:
         gram = None  # huge D, few points: one Gram matrix serves the kNN, the noise level and the local stage
         if pipeline.use_global_gram(distinct.size, ds.X.shape[1]):
             gram = pipeline._local.centred_gram(ds.X[distinct])
-        k, K, noise = pipeline.resolve_neighbors(ds.X[distinct], self.cfg["dim"], gcfg["k"],
-                                                 self.cfg["neighborhoods"]["K"], gcfg["algorithm"], gram=gram,
-                                                 distinct=True)
-        res = pipeline.step_graph(ds.X, k, gcfg["algorithm"], gcfg["components"], gram=gram, d=self.cfg["dim"],
+        d = self.cfg["dim"]
+        # neighborhoods.K is not read here: the graph records the default K, the neighborhoods stage decides
+        k, default_K, noise = gcfg["k"], None, None
+        if k is None:
+            k, default_K, noise = pipeline.resolve_neighbors(ds.X[distinct], d, None, None, gcfg["algorithm"],
+                                                             gram=gram, distinct=True)
+        res = pipeline.step_graph(ds.X, k, gcfg["algorithm"], gcfg["components"], gram=gram, d=d,
                                   duplicates=duplicates, measure_noise=noise is None)
         graph_noise = res.pop("noise")
         noise = graph_noise if noise is None else noise
+        if default_K is None:
+            default_K = pipeline.default_geodesic_K(k, noise, d, distinct.size)
+        K = self.cfg["neighborhoods"]["K"] or default_K
         self.reporter.log(f"  noise level {noise:.1e} ({'noisy' if pipeline.is_noisy(noise) else 'clean'}): "
                           f"k = {k}, K = {K}")
         if res["gram"] is None:
@@ -267,11 +366,11 @@ class Run:
         res.update(graph_indptr=G.indptr.astype(np.int64), graph_indices=G.indices.astype(np.int64),
                    graph_data=G.data)
         return res, {"n_input": n, "n_points": m, "n_duplicates": n_dup, "n_edges": int(G.nnz // 2),
-                     "component_sizes": [int(c) for c in sizes], "k": k, "K": K, "noise_level": noise,
+                     "component_sizes": [int(c) for c in sizes], "k": k, "default_K": default_K, "noise_level": noise,
                      "ambient_dim": int(ds.X.shape[1])}
 
     def _run_neighborhoods(self):
-        K = self.cfg["neighborhoods"]["K"] or self.load("graph").attrs["K"]
+        K = self.resolved("neighborhoods.K")
         graph = self._graph()
         if graph.shape[0] >= LARGE:
             self.reporter.log(f"  bounded Dijkstra from {graph.shape[0]} points (K = {K})")
@@ -347,7 +446,7 @@ class Run:
         from .core.embed import neighbor_candidates
 
         g = self.load("graph")
-        used = (int(g.attrs["k"]), int(g.attrs["K"]))
+        used = (int(g.attrs["k"]), int(self.load("neighborhoods").attrs["K"]))
         pairs = neighbor_candidates(self.cfg["dim"], pipeline.is_noisy(g.attrs["noise_level"]))
         return [list(p) for p in pairs if tuple(p) != used]
 

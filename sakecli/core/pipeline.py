@@ -108,6 +108,17 @@ def default_neighbors(d, noisy):
     return k, (5 * k if noisy else 2 * k)
 
 
+def default_geodesic_K(k, noise, d, n):
+    """The default neighborhood size K for valence k, noise level ``noise`` and n distinct points.
+
+    2k on clean data, 5k on noisy data (see :func:`default_neighbors`),
+    scaled by k / k_default when k is not the default, at most n - 1 and at
+    least k.
+    """
+    dk, dK = default_neighbors(d, is_noisy(noise))
+    return max(k, min(dK if k == dk else dK * k // dk, n - 1))
+
+
 def resolve_neighbors(X, d, k=None, K=None, algorithm="auto", gram=None, distinct=False):
     """Resolve unset k / K from the noise level of the (distinct) points X.
 
@@ -130,9 +141,8 @@ def resolve_neighbors(X, d, k=None, K=None, algorithm="auto", gram=None, distinc
         gram = _local.centred_gram(X)
     ind = _graph.knn_from_gram(gram, probe)[0] if gram is not None else _graph.knn(X, probe, algorithm)[0]
     noise = noise_level(X, ind, d, gram=gram)
-    dk, dK = default_neighbors(d, noise > NOISE_THRESHOLD)
-    k = int(k) if k is not None else min(dk, n - 2)
-    K = int(K) if K is not None else max(k, min(dK if k == dk else dK * k // dk, n - 1))
+    k = int(k) if k is not None else min(default_neighbors(d, is_noisy(noise))[0], n - 2)
+    K = int(K) if K is not None else default_geodesic_K(k, noise, d, n)
     return k, K, noise
 
 
