@@ -1,16 +1,19 @@
 """Stages on artifacts: freshness, resumption, provenance, determinism, API = CLI."""
 
 import os
+import shutil
 
 import h5py
+import imageio.v3 as iio
 import numpy as np
 import pytest
+import scipy.io
 
-from sakecli import SAKE
-from sakecli.artifacts import read_artifact
-from sakecli.config import load_config
+from sakecli import SAKE, stages
+from sakecli.artifacts import SCHEMAS, read_artifact
+from sakecli.config import SCHEMA, load_config
 from sakecli.data.generators import swiss_roll
-from sakecli.stages import STAGES, run_all
+from sakecli.stages import NEUTRAL, STAGE_TABLE, STAGES, Reporter, run_all
 
 from .conftest import snapshot
 
@@ -159,9 +162,233 @@ def test_duplicates_are_merged_and_mapped_back(write_config, tmp_path):
     assert run.load("graph").attrs["n_duplicates"] == 20
 
 
-def test_all_stage_files_exist(write_config):
+def test_run_folder_holds_one_artifact_per_stage_of_the_table(write_config):
     cfg = load_config(write_config(ROLL))
     run_all(cfg)
-    names = set(os.listdir(cfg["output"]))
-    assert {"graph.h5", "neighborhoods.h5", "local.h5", "assemble.h5", "embedding.h5"} <= names
-    assert len(STAGES) == 5
+    names = set(os.listdir(cfg["output"])) - {".sake.lock"}
+    assert names == {"graph.h5", "neighborhoods.h5", "local.h5", "assemble.h5", "embedding.h5"}
+    assert names == {SCHEMAS[stage.schema][0] for stage in STAGE_TABLE}
+
+
+# -- the stage table: every config key has one place ---------------------------------------------------
+
+
+def config_keys(schema=SCHEMA, prefix=""):
+    """Every leaf key of the config schema, dotted ('graph.k'); 'data.params' is one key."""
+    keys = []
+    for key, spec in schema.items():
+        if isinstance(spec, dict):
+            keys += config_keys(spec, f"{prefix}{key}.")
+        else:
+            keys.append(prefix + key)
+    return keys
+
+
+def test_every_config_key_is_declared_by_exactly_one_stage_or_neutral():
+    declared = [key for stage in STAGE_TABLE for key in stage.params] + list(NEUTRAL)
+    keys = config_keys()
+    assert len(keys) == 25  # the schema as of this test: a new key must be declared below too
+    for key in keys:
+        assert declared.count(key) == 1, f"config key {key} is declared {declared.count(key)} times"
+    assert sorted(declared) == sorted(keys)  # nothing declared that the schema lacks
+
+
+def test_stages_read_only_the_data_and_earlier_stages():
+    for position, stage in enumerate(STAGE_TABLE):
+        for name in stage.inputs:
+            assert name == "data" or STAGES.index(name) < position, (stage.name, name)
+
+
+def _h5_data(path, seed):
+    X, U = swiss_roll(300, seed=seed)
+    with h5py.File(path, "w") as f:
+        f["X"], f["U"] = X, U
+        f["X2"], f["U2"] = swiss_roll(300, seed=seed + 1)[0], 2.0 * U
+
+
+def _mat_data(path):
+    scipy.io.savemat(path, {"X": swiss_roll(300, seed=0)[0], "X2": swiss_roll(300, seed=1)[0]})
+
+
+def _image_folder(folder, seed):
+    """200 8 x 8 images of a shaded plane whose slope (2 parameters) varies."""
+    folder.mkdir()
+    rng = np.random.default_rng(seed)
+    g = np.linspace(0.0, 1.0, 8)
+    x, y = np.meshgrid(g, g)
+    for i, (a, b) in enumerate(rng.uniform(0.2, 1.0, (200, 2))):
+        iio.imwrite(folder / f"im_{i:03d}.png", np.round(255 * (a * x + b * y) / 2).astype(np.uint8))
+
+
+BASE = {"generator": {"data": {"generator": "swiss_roll", "n": 300, "seed": 0}, "dim": 2, "graph": {"k": 10},
+                      "neighborhoods": {"K": 14}},
+        "h5": {"data": {"path": "a.h5", "dataset": "X", "truth": "U"}, "graph": {"k": 10},
+               "neighborhoods": {"K": 14}},
+        "mat": {"data": {"path": "a.mat", "variable": "X"}, "graph": {"k": 10}, "neighborhoods": {"K": 14}},
+        "images": {"data": {"images": "imgs"}, "graph": {"k": 10}, "neighborhoods": {"K": 14}}}
+
+#: result-changing config key -> (base, new value as YAML, the first stage it changes), written out independently
+#: of the stage table so that a key declared in the wrong stage fails
+CHANGES = {
+    "data.path": ("h5", "b.h5", "graph"),
+    "data.dataset": ("h5", "X2", "graph"),
+    "data.truth": ("h5", "U2", "graph"),
+    "data.variable": ("mat", "X2", "graph"),
+    "data.images": ("images", "imgs2", "graph"),
+    "data.generator": ("generator", "s_shape", "graph"),
+    "data.params": ("generator", "{height: 20.0}", "graph"),
+    "data.n": ("generator", "301", "graph"),
+    "data.seed": ("generator", "1", "graph"),
+    "data.noise": ("generator", "0.01", "graph"),
+    "dim": ("generator", "1", "graph"),
+    "graph.k": ("generator", "11", "graph"),
+    "graph.algorithm": ("generator", "brute", "graph"),
+    "graph.components": ("generator", "largest", "graph"),
+    "neighborhoods.K": ("generator", "16", "neighborhoods"),
+    "local.correction": ("generator", "false", "local"),
+    "local.smooth": ("generator", "true", "local"),
+    "solve.rescale": ("generator", "false", "solve"),
+    "solve.modes": ("generator", "3", "solve"),
+    "solve.tol": ("generator", "1.0e-9", "solve"),
+    "solve.seed": ("generator", "1", "solve"),
+    "solve.method": ("generator", "superlu", "solve"),
+    "solve.warm_start": ("generator", "true", "solve"),
+}
+
+
+@pytest.fixture(scope="module")
+def full_runs(tmp_path_factory):
+    """{base: folder} of a full run of each base config, with its data files."""
+    folders = {}
+    for name, raw in BASE.items():
+        folder = tmp_path_factory.mktemp(name)
+        if name == "h5":
+            _h5_data(folder / "a.h5", 0)
+            _h5_data(folder / "b.h5", 5)
+        elif name == "mat":
+            _mat_data(folder / "a.mat")
+        elif name == "images":
+            _image_folder(folder / "imgs", 0)
+            _image_folder(folder / "imgs2", 1)
+        cwd = os.getcwd()
+        os.chdir(folder)
+        try:
+            report, _ = run_all(stage_config_of(raw), reporter=Reporter(quiet=True))
+        finally:
+            os.chdir(cwd)
+        assert set(actions(report).values()) == {"ran"}
+        folders[name] = folder
+    return folders
+
+
+def stage_config_of(raw, *overrides):
+    import yaml
+
+    with open("config.yaml", "w") as fh:
+        yaml.safe_dump({**raw, "output": "run"}, fh)
+    return load_config("config.yaml", overrides)
+
+
+def test_the_changes_cover_every_result_changing_key():
+    assert sorted(CHANGES) == sorted(set(config_keys()) - set(NEUTRAL))
+    for key, (_, _, first) in CHANGES.items():
+        assert key in stages.STAGE[first].params
+
+
+@pytest.mark.parametrize("key", sorted(CHANGES))
+def test_changing_a_key_reruns_its_stage_and_every_later_one_only(key, full_runs, tmp_path, monkeypatch):
+    base, value, first = CHANGES[key]
+    shutil.copytree(full_runs[base], tmp_path / "copy")
+    monkeypatch.chdir(tmp_path / "copy")
+    report, _ = run_all(stage_config_of(BASE[base], f"{key}={value}"), reporter=Reporter(quiet=True))
+    position = STAGES.index(first)
+    assert actions(report) == {s: "ran" if i >= position else "skipped" for i, s in enumerate(STAGES)}
+
+
+def test_neutral_keys_rerun_nothing(full_runs, tmp_path, monkeypatch):
+    shutil.copytree(full_runs["generator"], tmp_path / "copy")
+    monkeypatch.chdir(tmp_path / "copy")
+    report, _ = run_all(stage_config_of(BASE["generator"], "local.chunk_size=7"), reporter=Reporter(quiet=True))
+    assert set(actions(report).values()) == {"skipped"}
+    # a keyed default spelled out is the same resolved value: solve.modes null means dim + 2
+    report, _ = run_all(stage_config_of(BASE["generator"], "solve.modes=4"), reporter=Reporter(quiet=True))
+    assert set(actions(report).values()) == {"skipped"}
+
+
+# -- the three reproductions of issue 13 -----------------------------------------------------------------
+
+DEFAULTS = {"data": {"generator": "swiss_roll", "n": 400, "seed": 0}, "dim": 2}
+
+
+def fresh_run(write_config, tmp_path, raw):
+    """A run of ``raw`` in a new folder."""
+    cfg = load_config(write_config({**raw, "output": str(tmp_path / "fresh")}, name="fresh.yaml"))
+    _, run = run_all(cfg, reporter=Reporter(quiet=True))
+    return run
+
+
+def test_local_smooth_after_a_default_run_reruns_local(write_config, tmp_path):
+    path = write_config(DEFAULTS)
+    _, plain = run_all(load_config(path), reporter=Reporter(quiet=True))
+    Z_plain = plain.load("solve")["Z"]
+    report, run = run_all(load_config(path, ["local.smooth=true"]), reporter=Reporter(quiet=True))
+    assert actions(report) == {"graph": "skipped", "neighborhoods": "skipped", "local": "ran", "assemble": "ran",
+                               "solve": "ran"}
+    fresh = fresh_run(write_config, tmp_path, {**DEFAULTS, "local": {"smooth": True}})
+    assert run.load("solve")["Z"].tobytes() == fresh.load("solve")["Z"].tobytes()
+    assert not np.array_equal(run.load("solve")["Z"], Z_plain)  # smoothing changes the embedding
+
+
+def test_K_null_after_K_30_uses_the_default_K_of_a_fresh_run(write_config, tmp_path):
+    path = write_config({**DEFAULTS, "neighborhoods": {"K": 30}})
+    _, run30 = run_all(load_config(path), reporter=Reporter(quiet=True))
+    assert run30.load("neighborhoods")["index"].shape == (400, 31)
+    report, run = run_all(load_config(path, ["neighborhoods.K=null"]), reporter=Reporter(quiet=True))
+    assert actions(report)["graph"] == "skipped" and actions(report)["neighborhoods"] == "ran"
+    fresh = fresh_run(write_config, tmp_path, DEFAULTS)
+    index = run.load("neighborhoods")["index"]
+    assert index.shape == fresh.load("neighborhoods")["index"].shape
+    assert index.shape[1] - 1 == fresh.load("graph").attrs["default_K"] != 30
+    assert run.load("solve")["Z"].tobytes() == fresh.load("solve")["Z"].tobytes()
+
+
+def test_dim_1_after_a_dim_2_run_reruns_the_graph(write_config, tmp_path):
+    path = write_config(DEFAULTS)
+    run_all(load_config(path), reporter=Reporter(quiet=True))
+    report, run = run_all(load_config(path, ["dim=1"]), reporter=Reporter(quiet=True))
+    assert set(actions(report).values()) == {"ran"}
+    fresh = fresh_run(write_config, tmp_path, {**DEFAULTS, "dim": 1})
+    for key in ("k", "default_K", "noise_level"):
+        assert run.load("graph").attrs[key] == fresh.load("graph").attrs[key]
+    assert run.load("solve")["Z"].shape == (400, 1)
+    assert run.load("solve")["Z"].tobytes() == fresh.load("solve")["Z"].tobytes()
+
+
+# -- the code fingerprint --------------------------------------------------------------------------------
+
+
+def test_changed_code_of_one_stage_makes_it_and_later_stages_stale(write_config, monkeypatch):
+    cfg = load_config(write_config(ROLL))
+    run_all(cfg, reporter=Reporter(quiet=True))
+    real = stages.module_digest
+
+    def edited(name):
+        return "edited" if name == "sakecli.core.assemble" else real(name)
+
+    monkeypatch.setattr(stages, "module_digest", edited)
+    report, _ = run_all(cfg, reporter=Reporter(quiet=True))
+    assert actions(report) == {"graph": "skipped", "neighborhoods": "skipped", "local": "skipped",
+                               "assemble": "ran", "solve": "ran"}
+    _, reasons = zip(*[(s, r) for s, _, _, r in report])
+    assert reasons[3] == "its config or code changed"
+
+
+def test_module_digest_is_the_hash_of_the_module_source():
+    import hashlib
+
+    import sakecli.core.assemble as module
+
+    with open(module.__file__, "rb") as fh:
+        expected = hashlib.blake2b(fh.read(), digest_size=16).hexdigest()
+    assert stages.module_digest("sakecli.core.assemble") == expected
+    assert stages.code_fingerprint("assemble") != stages.code_fingerprint("local")
