@@ -99,8 +99,13 @@ def test_bad_data_is_a_clear_error(sake, write_config, tmp_path):
     np.save(tmp_path / "flat.npy", np.arange(10.0))
     res = sake("run", write_config({**ROLL, "data": {"path": str(tmp_path / "flat.npy")}}))
     assert res.exit_code == 2 and "1-D" in res.output
+    res = sake("run", write_config({**ROLL, "data": {"generator": "swiss_roll", "n": 12}}))
+    assert res.exit_code == 2
+    assert "neighborhoods.K = 12 needs at least K+1 = 13 distinct points; the data has 12" in res.output
     res = sake("run", write_config({**ROLL, "data": {"generator": "swiss_roll", "n": 10}}))
-    assert res.exit_code == 2 and "K+1" in res.output or "points" in res.output
+    assert res.exit_code == 2
+    assert "graph.k = 10 must be smaller than the number of distinct points (10)" in res.output
+    assert not os.path.exists(tmp_path / "run" / "graph.h5")
 
 
 def test_inspect_rejects_foreign_file(sake, tmp_path):

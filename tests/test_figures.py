@@ -47,7 +47,10 @@ def test_smoke_writes_figures_and_summary(smoke):
     assert {("fig02", "SAKE"), ("fig02", "SpectralEmbedding (k=12)"), ("fig04", "SAKE"),
             ("fig15", "SAKE dim=1"), ("fig15", "SAKE dim=2"), ("fig15", "SAKE dim=3")} <= methods
     sake_flat = next(r for r in rows if r[:2] == ("fig02", "SAKE"))
-    assert sake_flat[2] < 1e-8 and sake_flat[4] >= 0  # affine precision on a flat patch
+    assert sake_flat[2] < 1e-8  # affine precision on a flat patch
+    # every row's seconds were measured: more than zero, and within the whole build's time
+    built = float(re.search(r"in ([0-9.]+) s\.", text).group(1))
+    assert all(0 < r[4] <= built + 1 for r in rows), (built, [r for r in rows if not 0 < r[4] <= built + 1])
     m = re.search(r"\| ratio Dijkstra / corrected \| ([0-9.]+) \|", text)
     assert m and float(m.group(1)) > 1.5  # the correction beats Dijkstra on the cap
     assert re.search(r"\| fig13 \| twist \| [0-9.e+-]+ \|", text)

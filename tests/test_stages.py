@@ -353,11 +353,15 @@ def test_K_null_after_K_30_uses_the_default_K_of_a_fresh_run(write_config, tmp_p
 
 
 def test_dim_1_after_a_dim_2_run_reruns_the_graph(write_config, tmp_path):
-    path = write_config(DEFAULTS)
-    run_all(load_config(path), reporter=Reporter(quiet=True))
+    # on a flat patch dim = 2 is clean (k = 8) and dim = 1 noisy (k = 15): dim decides the graph
+    patch = {"data": {"generator": "flat_patch", "n": 400, "seed": 0}, "dim": 2}
+    path = write_config(patch)
+    _, run2 = run_all(load_config(path), reporter=Reporter(quiet=True))
+    k2 = run2.load("graph").attrs["k"]
     report, run = run_all(load_config(path, ["dim=1"]), reporter=Reporter(quiet=True))
     assert set(actions(report).values()) == {"ran"}
-    fresh = fresh_run(write_config, tmp_path, {**DEFAULTS, "dim": 1})
+    fresh = fresh_run(write_config, tmp_path, {**patch, "dim": 1})
+    assert fresh.load("graph").attrs["k"] != k2
     for key in ("k", "default_K", "noise_level"):
         assert run.load("graph").attrs[key] == fresh.load("graph").attrs[key]
     assert run.load("solve")["Z"].shape == (400, 1)

@@ -4,6 +4,7 @@ import h5py
 import numpy as np
 import pytest
 import scipy.sparse as sp
+from sklearn.metrics import pairwise_distances
 from sklearn.neighbors import NearestNeighbors
 
 from sakecli import SAKE
@@ -142,7 +143,10 @@ def test_precomputed_graph_fit_and_transform():
     nn = NearestNeighbors(n_neighbors=10).fit(X[train])
     Z_new = model.transform(nn.kneighbors_graph(X[test], mode="distance"))
     assert training_frame_error(model.embedding_, U[train], Z_new, U[test]) <= 0.15
-    # the same graph through a dense distance matrix of the kNN pairs: the same embedding
+    # a dense matrix of all pairwise distances, cut to the same 10 nearest: the same embedding (up to the
+    # rounding of the distances, measured 5e-13)
+    dense = SAKE(n_neighbors=10, n_geodesic_neighbors=20, metric="precomputed").fit(pairwise_distances(X[train]))
+    np.testing.assert_allclose(dense.embedding_, model.embedding_, rtol=0, atol=1e-9)
     with pytest.raises(ValueError, match="square"):
         SAKE(metric="precomputed").fit(sp.csr_matrix(np.ones((5, 4))))
 
