@@ -858,18 +858,46 @@ def deform(vertices, handle_indices, handle_targets, faces=None, K=None, rings=N
     ``timings`` (seconds per phase), and the eigensolver's iterations and residual.
     """
     X, H, T, F = check_inputs(vertices, handle_indices, handle_targets, faces)
-    n = X.shape[0]
-    timings = {}
+    rest = deform_neighborhoods(X, F, K, rings, poles, seed)
+    spectral = deform_spectral(rest, H, T, w_H, w_c, w_v, seed, tol)
+    final = deform_refine(rest, spectral, F, H, T, refine, w_v)
+    Z = in_input_frame(rest, final["positions"])
+    if not return_info:
+        return Z
+    return Z, deform_info(rest, spectral, final)
+
+
+def _unit_frame(rest, points):
+    """Points in the normalized frame of :func:`deform_neighborhoods` (centre 0, unit bounding-box diagonal)."""
+    return (points - rest["centre"]) / rest["diag"]
+
+
+def in_input_frame(rest, positions):
+    """The samples' rows of normalized positions (samples, then poles), in the input's coordinates."""
+    return positions[:rest["nb_ptr"].size - 1] * rest["diag"] + rest["centre"]
+
+
+def deform_neighborhoods(X, faces=None, K=None, rings=None, poles=0, seed=0):
+    """First step of :func:`deform`: the rest shape's neighborhoods and inside poles (no handles needed).
+
+    Parameters are those of :func:`deform` (X and faces checked by :func:`check_inputs`).
+
+    Returns
+    -------
+    dict with centre (3,), diag (float): the normalization; P (n + m, 3) the normalized rest positions of
+    the samples, then of the m inside poles; nb_ptr, nb_idx: the samples' neighborhoods; pole_ptr,
+    pole_idx: the poles' neighborhoods (ragged, global indices); pole_radii (m,); seconds
+    """
     t0 = time.perf_counter()
+    n = X.shape[0]
     centre, diag = normalize(X)
     Xn = (X - centre) / diag
-    Tn = (T - centre) / diag
     if rings is not None:
-        if F is None:
+        if faces is None:
             raise DataError("neighborhoods by mesh rings need faces; give faces or use K nearest neighbours")
         if int(rings) < 1:
             raise DataError(f"rings must be at least 1, got {rings}")
-        surface = ring_neighborhoods(n, F, int(rings))
+        surface = ring_neighborhoods(n, faces, int(rings))
     else:
         K = DEFAULT_K if K is None else int(K)
         if K < 4:
@@ -878,61 +906,101 @@ def deform(vertices, handle_indices, handle_targets, faces=None, K=None, rings=N
             raise DataError(f"K = {K} nearest neighbours needs more than {K} points; the input has {n}")
         surface = knn_neighborhoods(Xn, K)
     check_connected(n, *surface, f"{K} nearest neighbours" if rings is None else f"{int(rings)} mesh rings")
-    base_surface = surface
-    pole_nb, P = None, Xn
-    pole_radii = np.zeros(0)
+    P, pole_nb, pole_radii = Xn, [], np.zeros(0)
     if poles:
         # a mesh gives outward normals and a winding-number inside test; a point set, oriented PCA normals
-        normals = vertex_normals(Xn, F) if F is not None else point_normals(Xn)
-        pts, pole_radii, contacts = inside_poles(Xn, normals, int(poles), faces=F, seed=seed)
+        normals = vertex_normals(Xn, faces) if faces is not None else point_normals(Xn)
+        pts, pole_radii, contacts = inside_poles(Xn, normals, int(poles), faces=faces, seed=seed)
         if len(pts):
             P = np.vstack([Xn, pts])
             pole_nb = pole_neighborhoods(pts, pole_radii, contacts, n)
-    timings["neighborhoods"] = time.perf_counter() - t0
+    pole_ptr, pole_idx = ragged(pole_nb)
+    return {"centre": centre, "diag": diag, "P": P, "nb_ptr": surface[0], "nb_idx": surface[1],
+            "pole_ptr": pole_ptr, "pole_idx": pole_idx, "pole_radii": pole_radii,
+            "seconds": time.perf_counter() - t0}
+
+
+def _pole_lists(rest):
+    """The poles' neighborhoods of :func:`deform_neighborhoods` as a list of arrays."""
+    ptr, idx = rest["pole_ptr"], rest["pole_idx"]
+    return [idx[ptr[p]:ptr[p + 1]] for p in range(ptr.size - 1)]
+
+
+def deform_spectral(rest, H, T, w_H=5.0, w_c=1.0, w_v=1.0, seed=0, tol=1e-10):
+    """Second step of :func:`deform`: Q of Eq. (2), its factorization, the eigenvectors and the affine fit.
+
+    Returns
+    -------
+    dict with positions (n + m, 3) normalized (samples, then poles), affine (3, 4) the fitted map in the
+    normalized frame, eigenvalues (3,), handle_residual (h,) normalized, timings {build, factor,
+    eigensolve}, factorization, diagnostics (the sizes of :func:`deformation_q`, the solver counts of
+    :func:`lowest_block`)
+    """
+    timings = {}
     t0 = time.perf_counter()
-    Q, qinfo = deformation_q(P, surface, H, Tn, pole_nb, w_H, w_c, w_v)
+    P = rest["P"]
+    Tn = _unit_frame(rest, T)
+    Q, qinfo = deformation_q(P, (rest["nb_ptr"], rest["nb_idx"]), H, Tn, _pole_lists(rest), w_H, w_c, w_v)
     timings["build"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     N = P.shape[0]
-    diag_q = Q.diagonal()
-    sigma = SHIFT * float(np.mean(diag_q))
+    sigma = SHIFT * float(np.mean(Q.diagonal()))
     solve, factor_method = factorize(Q - sigma * sp.identity(N, format="csr"))
     timings["factor"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     values, vectors, sinfo = lowest_block(Q, 3, P, seed=seed, tol=tol, solve=solve)
     Zn, A = affine_fit(vectors, H, Tn)
     timings["eigensolve"] = time.perf_counter() - t0
-    spectral = Zn[:n] * diag + centre
-    residual = np.linalg.norm(Zn[H] - Tn, axis=1)
-    Z = spectral
-    refine_res = None
-    pole_out = Zn[n:]
-    if refine:
-        t0 = time.perf_counter()
-        pairs, wts = refine_pairs(Xn, F, *base_surface)
-        if pole_nb:
-            # the poles' trusses (pole -> skeletal neighbours and contacts) join the rigidity energy
-            tp, tw = truss_pairs(pole_nb, w_v * float(np.mean(wts)))
-            pairs, wts = np.r_[pairs, tp], np.r_[wts, tw]
-        ref = Refiner(P, pairs, wts, H)
-        Zr = Zn.copy()
-        Zr[H] = Tn
-        for _ in range(int(refine)):
-            Zr = ref.step(Zr, Tn)
-        Z = Zr[:n] * diag + centre
-        pole_out = Zr[n:]
-        refine_res = np.linalg.norm(Zr[H] - Tn, axis=1)
-        timings["refine"] = time.perf_counter() - t0
-    if not return_info:
-        return Z
+    return {"positions": Zn, "affine": A, "eigenvalues": values,
+            "handle_residual": np.linalg.norm(Zn[H] - Tn, axis=1), "timings": timings,
+            "factorization": factor_method, "diagnostics": {**qinfo, **sinfo}}
+
+
+def deform_refine(rest, spectral, faces, H, T, refine=0, w_v=1.0):
+    """Last step of :func:`deform`: ``refine`` rigidity iterations from the spectral result (none: a copy).
+
+    Returns
+    -------
+    dict with positions (n + m, 3) normalized, handle_residual (h,) normalized, seconds
+    """
+    if not refine:
+        return {"positions": spectral["positions"], "handle_residual": spectral["handle_residual"],
+                "seconds": 0.0}
+    t0 = time.perf_counter()
+    P = rest["P"]
+    n = rest["nb_ptr"].size - 1
+    Tn = _unit_frame(rest, T)
+    pairs, wts = refine_pairs(P[:n], faces, rest["nb_ptr"], rest["nb_idx"])
+    pole_nb = _pole_lists(rest)
+    if pole_nb:
+        # the poles' trusses (pole -> skeletal neighbours and contacts) join the rigidity energy
+        tp, tw = truss_pairs(pole_nb, w_v * float(np.mean(wts)))
+        pairs, wts = np.r_[pairs, tp], np.r_[wts, tw]
+    ref = Refiner(P, pairs, wts, H)
+    Zr = spectral["positions"].copy()
+    Zr[H] = Tn
+    for _ in range(int(refine)):
+        Zr = ref.step(Zr, Tn)
+    return {"positions": Zr, "handle_residual": np.linalg.norm(Zr[H] - Tn, axis=1),
+            "seconds": time.perf_counter() - t0}
+
+
+def deform_info(rest, spectral, final):
+    """The diagnostics dict of :func:`deform` (``return_info``) from its three steps, in the input's frame."""
+    n = rest["nb_ptr"].size - 1
+    centre, diag = rest["centre"], rest["diag"]
+    refined = final["positions"] is not spectral["positions"]
     # the fitted affine map in the input's coordinates: spectral z = A_in [1, q]
-    A_in = A * diag
+    A_in = spectral["affine"] * diag
     A_in[:, 0] += centre
-    info = {"poles": pole_out * diag + centre, "rest_poles": P[n:] * diag + centre, "pole_radii": pole_radii * diag,
-            "eigenvalues": np.r_[0.0, values], "handle_residual": residual if refine_res is None else refine_res,
-            "spectral_handle_residual": residual, "spectral": spectral, "affine": A_in, "timings": timings,
-            "diag": diag, "factorization": factor_method, **qinfo, **sinfo}
-    return Z, info
+    timings = {"neighborhoods": rest["seconds"], **spectral["timings"]}
+    if refined:
+        timings["refine"] = final["seconds"]
+    return {"poles": final["positions"][n:] * diag + centre, "rest_poles": rest["P"][n:] * diag + centre,
+            "pole_radii": rest["pole_radii"] * diag, "eigenvalues": np.r_[0.0, spectral["eigenvalues"]],
+            "handle_residual": final["handle_residual"], "spectral_handle_residual": spectral["handle_residual"],
+            "spectral": in_input_frame(rest, spectral["positions"]), "affine": A_in, "timings": timings,
+            "diag": diag, "factorization": spectral["factorization"], **spectral["diagnostics"]}
 
 
 # ---------------------------------------------------------------------------
