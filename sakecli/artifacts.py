@@ -33,6 +33,10 @@ SCHEMAS = {
                                "relative_position_error", "distortion")),
     # written where the user asks (sake transform -o FILE); the name is only a default
     "transform": ("transform.h5", ("Z", "neighbors", "weights", "mds_residual")),
+    # the steps of `sake deform` before its result (sakecli.deform_stage)
+    "deform_neighborhoods": ("deform_neighborhoods.h5", ("P", "centre", "nb_ptr", "nb_idx", "pole_ptr", "pole_idx",
+                                                         "pole_radii")),
+    "deform_spectral": ("deform_spectral.h5", ("positions", "affine", "eigenvalues", "handle_residual")),
     "deform": ("deform.h5", ("positions", "handle_indices", "handle_targets", "handle_residual", "eigenvalues")),
 }
 

@@ -185,7 +185,9 @@ def deform(config, quiet, overrides):
     cfg = load_deform_config(config, overrides)
     r = run_deform(cfg, Reporter(quiet))
     a = r["attrs"]
-    lines = [f"deform         ran      {r['seconds']:8.2f} s   -> {r['path']}",
+    for step, action, seconds, reason in r["steps"]:
+        click.echo(f"{step:21s} {action:8s} {seconds:8.2f} s   ({reason})")
+    lines = [f"deform         {r['path']}",
              f"mesh           {r['mesh_path']}",
              f"handle error   {a['max_handle_residual']:.3e} (of the bounding-box diagonal)",
              "timings        " + "  ".join(f"{k} {v:.3f} s" for k, v in a["timings"].items())]

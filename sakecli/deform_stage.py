@@ -24,19 +24,19 @@ a rigid ``motion`` (rotation by ``angle`` degrees about ``axis`` through
 ``center``, then ``translate``); with neither, the group is pinned.
 """
 
-import copy
 import hashlib
 import os
 import time
 
 import numpy as np
 
-from .artifacts import SCHEMAS, write_artifact
+from . import __version__
+from .artifacts import SCHEMAS, read_artifact, read_provenance, write_artifact
 from .config import _check_section, _defaults, _merge, config_hash, read_yaml
 from .core import deform as core
-from .errors import ConfigError
+from .errors import ArtifactError, ConfigError
 from .mesh_io import read_geometry, write_geometry
-from .stages import Reporter, output_lock
+from .stages import Reporter, Stage, code_fingerprint, config_value, output_lock
 
 ARTIFACT = SCHEMAS["deform"][0]
 
@@ -284,37 +284,172 @@ def file_fingerprint(path):
     return h.hexdigest()
 
 
-def _stage_config(cfg):
-    out = copy.deepcopy({k: v for k, v in cfg.items() if k != "handles"})
-    out["handles"] = [{k: (v.tolist() if isinstance(v, np.ndarray) else
-                           [a.tolist() if isinstance(a, np.ndarray) else a for a in v] if isinstance(v, tuple) else
-                           {kk: (vv.tolist() if isinstance(vv, np.ndarray) else vv) for kk, vv in v.items()}
-                           if isinstance(v, dict) else v) for k, v in g.items()} for g in cfg["handles"]]
-    return out
+#: the steps of `sake deform`, each with an artifact in the output folder; a step reruns when its resolved
+#: parameters, its code or an input changed ("input" is the input file)
+DEFORM_STAGES = (
+    Stage("deform_neighborhoods", ("input",), ("neighborhoods.K", "neighborhoods.rings", "poles", "solve.seed"),
+          ("sakecli.core.deform", "sakecli.mesh_io", "sakecli.deform_stage"), "deform_neighborhoods"),
+    Stage("deform_spectral", ("deform_neighborhoods",),
+          ("handles", "weights.handle", "weights.constraint", "weights.volume", "solve.tol"),
+          ("sakecli.core.deform", "sakecli.core.assemble", "sakecli.core.kernels", "sakecli.core.solve",
+           "sakecli.deform_stage"), "deform_spectral"),
+    Stage("deform", ("input", "deform_neighborhoods", "deform_spectral"), ("refine", "mesh_out"),
+          ("sakecli.core.deform", "sakecli.mesh_io", "sakecli.deform_stage"), "deform"),
+)
+
+#: deform config keys that change no result bit, with the reason
+DEFORM_NEUTRAL = {
+    "output": "where the artifacts go",
+    "input": "its content is read through its fingerprint, an input of the steps",
+}
 
 
-def run_deform(cfg, reporter=None):
-    """Run the deformation of a checked config; write deform.h5 and the deformed geometry.
+class DeformRun:
+    """The steps of one deform config, with freshness checks (see :data:`DEFORM_STAGES`)."""
 
-    Returns
-    -------
-    dict with path, mesh_path, datasets, attrs, seconds
-    """
-    reporter = reporter or Reporter()
-    start = time.perf_counter()
-    V, F = read_geometry(cfg["input"])
-    H, T, group = select_handles(V, cfg["handles"])
-    reporter.log(f"  {V.shape[0]} vertices{'' if F is None else f', {F.shape[0]} triangles'}, {H.size} handles "
-                 f"in {len(cfg['handles'])} groups")
-    if cfg["neighborhoods"]["rings"] is not None and F is None:
-        raise ConfigError("neighborhoods.rings needs a mesh; the input is a point set: use neighborhoods.K")
-    w = cfg["weights"]
-    Z, info = core.deform(V, H, T, faces=F, K=cfg["neighborhoods"]["K"], rings=cfg["neighborhoods"]["rings"],
-                          poles=cfg["poles"], w_H=w["handle"], w_c=w["constraint"], w_v=w["volume"],
-                          refine=cfg["refine"], seed=cfg["solve"]["seed"], tol=cfg["solve"]["tol"],
-                          return_info=True)
-    if cfg["poles"] and info["n_poles"] < cfg["poles"]:
-        reporter.log(f"  {info['n_poles']} of the {cfg['poles']} inside poles asked for passed the filters")
+    def __init__(self, cfg, reporter=None):
+        self.cfg = cfg
+        self.reporter = reporter or Reporter()
+        self._geometry = None
+        self._handles = None
+        self._fingerprint = None
+        self._hashes = {}
+        self._results = {}
+
+    def path(self, stage):
+        return os.path.join(self.cfg["output"], SCHEMAS[stage.schema][0])
+
+    def geometry(self):
+        """(V, F) of the input, checked together with the handles (no file is written before)."""
+        if self._geometry is None:
+            V, F = read_geometry(self.cfg["input"])
+            if self.cfg["neighborhoods"]["rings"] is not None and F is None:
+                raise ConfigError("neighborhoods.rings needs a mesh; the input is a point set: use neighborhoods.K")
+            H, T, group = select_handles(V, self.cfg["handles"])
+            V, H, T, F = core.check_inputs(V, H, T, F)
+            self._geometry, self._handles = (V, F), (H, T, group)
+        return self._geometry
+
+    def handles(self):
+        """(indices, targets, group) of the handle vertices."""
+        self.geometry()
+        return self._handles
+
+    def fingerprint(self):
+        if self._fingerprint is None:
+            self._fingerprint = file_fingerprint(self.cfg["input"])
+        return self._fingerprint
+
+    def resolved(self, key):
+        """A deform config key's value as its step uses it (the handles: the selected vertices and targets)."""
+        if key == "handles":
+            H, T, group = self.handles()
+            h = hashlib.blake2b(digest_size=16)
+            for arr in (H, T, group):
+                h.update(np.ascontiguousarray(arr).tobytes())
+            return [h.hexdigest(), [g["name"] for g in self.cfg["handles"]]]
+        if key == "mesh_out":
+            return self.cfg["mesh_out"] or f"deformed{os.path.splitext(self.cfg['input'])[1].lower()}"
+        value = config_value(self.cfg, key)
+        if key == "neighborhoods.K" and value is None and self.cfg["neighborhoods"]["rings"] is None:
+            return core.DEFAULT_K
+        return value
+
+    def config_hash(self, stage):
+        """Hash of a step's resolved parameters, code, and inputs (checksums and hashes); inputs must be done."""
+        if stage.name not in self._hashes:
+            inputs = {name: self.fingerprint() if name == "input" else
+                      (self._results[name].checksum, self.config_hash(DEFORM_STAGE[name])) for name in stage.inputs}
+            params = {key: self.resolved(key) for key in stage.params}
+            self._hashes[stage.name] = config_hash(stage.name, params, code_fingerprint(stage), inputs)
+        return self._hashes[stage.name]
+
+    def status(self, stage):
+        """(fresh artifact or None, reason)."""
+        path = self.path(stage)
+        if not os.path.exists(path):
+            return None, f"{os.path.basename(path)} does not exist"
+        try:
+            prov = read_provenance(path)
+        except ArtifactError as exc:
+            return None, str(exc)
+        if prov["stage"] != stage.schema or prov["version"] != __version__:
+            return None, f"written by sakecli {prov['version']}"
+        if prov["config_hash"] != self.config_hash(stage):
+            return None, "its config, code or inputs changed"
+        try:
+            return read_artifact(path, stage.schema), "up to date"
+        except ArtifactError as exc:
+            return None, str(exc)
+
+    def execute(self, stage):
+        """Run one step from its (done) inputs and write its artifact."""
+        datasets, attrs = getattr(self, f"_run_{stage.name}")()
+        inputs = {name: self.fingerprint() if name == "input" else self._results[name].checksum
+                  for name in stage.inputs}
+        path = self.path(stage)
+        write_artifact(path, stage.schema, datasets, attrs, self.config_hash(stage), inputs)
+        return read_artifact(path, stage.schema)
+
+    def run(self):
+        """Run every step that is missing or stale. Returns [(step, 'ran' | 'skipped', seconds, reason)]."""
+        report = []
+        for stage in DEFORM_STAGES:
+            start = time.perf_counter()
+            art, reason = self.status(stage)
+            action = "skipped"
+            if art is None:
+                art, action = self.execute(stage), "ran"
+            self._results[stage.name] = art
+            report.append((stage.name, action, time.perf_counter() - start, reason))
+        return report
+
+    def rest(self):
+        """The first step's result as :func:`sakecli.core.deform.deform_neighborhoods` returns it."""
+        art = self._results["deform_neighborhoods"]
+        return {**{name: art[name] for name in SCHEMAS["deform_neighborhoods"][1]}, "diag": art.attrs["diag"],
+                "seconds": art.attrs["seconds"]}
+
+    def spectral(self):
+        """The second step's result as :func:`sakecli.core.deform.deform_spectral` returns it."""
+        art = self._results["deform_spectral"]
+        return {**{name: art[name] for name in SCHEMAS["deform_spectral"][1]},
+                **{key: art.attrs[key] for key in ("timings", "factorization", "diagnostics")}}
+
+    def _run_deform_neighborhoods(self):
+        V, F = self.geometry()
+        nb = self.cfg["neighborhoods"]
+        rest = core.deform_neighborhoods(V, F, nb["K"], nb["rings"], self.cfg["poles"], self.cfg["solve"]["seed"])
+        m = rest["pole_ptr"].size - 1
+        if self.cfg["poles"] and m < self.cfg["poles"]:
+            self.reporter.log(f"  {m} of the {self.cfg['poles']} inside poles asked for passed the filters")
+        datasets = {name: rest[name] for name in SCHEMAS["deform_neighborhoods"][1]}
+        return datasets, {"diag": float(rest["diag"]), "seconds": float(rest["seconds"])}
+
+    def _run_deform_spectral(self):
+        H, T, _ = self.handles()
+        w = self.cfg["weights"]
+        res = core.deform_spectral(self.rest(), H, T, w["handle"], w["constraint"], w["volume"],
+                                   self.cfg["solve"]["seed"], self.cfg["solve"]["tol"])
+        datasets = {name: res[name] for name in SCHEMAS["deform_spectral"][1]}
+        diagnostics = {k: (v.item() if isinstance(v, np.generic) else v) for k, v in res["diagnostics"].items()}
+        return datasets, {"timings": res["timings"], "factorization": res["factorization"],
+                          "diagnostics": diagnostics}
+
+    def _run_deform(self):
+        V, F = self.geometry()
+        H, T, group = self.handles()
+        rest, spectral = self.rest(), self.spectral()
+        final = core.deform_refine(rest, spectral, F, H, T, self.cfg["refine"], self.cfg["weights"]["volume"])
+        Z = core.in_input_frame(rest, final["positions"])
+        info = core.deform_info(rest, spectral, final)
+        datasets, attrs = _deform_result(self.cfg, V, F, H, T, group, Z, info)
+        attrs["mesh_file"] = self.resolved("mesh_out")
+        return datasets, attrs
+
+
+def _deform_result(cfg, V, F, H, T, group, Z, info):
+    """Datasets and attributes of deform.h5."""
     res = info["handle_residual"]
     group_res = np.array([res[group == k].max() for k in range(len(cfg["handles"]))])
     datasets = {"positions": Z, "handle_indices": H, "handle_targets": T, "handle_group": group,
@@ -334,18 +469,36 @@ def run_deform(cfg, reporter=None):
         v0 = core.mesh_volume(V, F)
         if abs(v0) > 0:
             attrs["volume_change"] = core.mesh_volume(Z, F) / v0 - 1.0
-    ext = os.path.splitext(cfg["input"])[1].lower()
-    mesh_name = cfg["mesh_out"] or f"deformed{ext}"
+    return datasets, attrs
+
+
+DEFORM_STAGE = {s.name: s for s in DEFORM_STAGES}
+
+
+def run_deform(cfg, reporter=None):
+    """Run the steps of a checked deform config that are missing or stale; write the deformed geometry.
+
+    Returns
+    -------
+    dict with path, mesh_path, datasets, attrs, seconds, steps (list of (step, 'ran' | 'skipped',
+    seconds, reason))
+    """
+    reporter = reporter or Reporter()
+    start = time.perf_counter()
+    run = DeformRun(cfg, reporter)
+    V, F = run.geometry()
+    H = run.handles()[0]
+    reporter.log(f"  {V.shape[0]} vertices{'' if F is None else f', {F.shape[0]} triangles'}, {H.size} handles "
+                 f"in {len(cfg['handles'])} groups")
     out = cfg["output"]
-    path = os.path.join(out, ARTIFACT)
-    mesh_path = os.path.join(out, mesh_name)
-    attrs["mesh_file"] = mesh_name
     with output_lock(out):
-        write_geometry(mesh_path, Z, F)
-        write_artifact(path, "deform", datasets, attrs, config_hash("deform", _stage_config(cfg)),
-                       {"input": file_fingerprint(cfg["input"])})
-    return {"path": path, "mesh_path": mesh_path, "datasets": datasets, "attrs": attrs,
-            "seconds": time.perf_counter() - start}
+        steps = run.run()
+        art = run._results["deform"]
+        mesh_path = os.path.join(out, art.attrs["mesh_file"])
+        if steps[-1][1] == "ran" or not os.path.exists(mesh_path):
+            write_geometry(mesh_path, art["positions"], F)
+    return {"path": run.path(DEFORM_STAGES[-1]), "mesh_path": mesh_path, "datasets": art.datasets,
+            "attrs": art.attrs, "seconds": time.perf_counter() - start, "steps": steps}
 
 
 __all__ = ["SCHEMA", "load_deform_config", "validate_deform", "select_handles", "run_deform"]

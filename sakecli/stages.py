@@ -114,8 +114,12 @@ def module_digest(name):
 
 
 def code_fingerprint(stage):
-    """Hash of the source of the modules a stage runs: editing any of them makes the stage stale."""
-    return config_hash(*[(name, module_digest(name)) for name in STAGE[stage].code])
+    """Hash of the source of the modules a stage runs: editing any of them makes the stage stale.
+
+    ``stage`` is a name in :data:`STAGE_TABLE` or a :class:`Stage`.
+    """
+    modules = stage.code if isinstance(stage, Stage) else STAGE[stage].code
+    return config_hash(*[(name, module_digest(name)) for name in modules])
 
 
 def stage_config(cfg, stage):

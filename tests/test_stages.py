@@ -396,3 +396,67 @@ def test_module_digest_is_the_hash_of_the_module_source():
         expected = hashlib.blake2b(fh.read(), digest_size=16).hexdigest()
     assert stages.module_digest("sakecli.core.assemble") == expected
     assert stages.code_fingerprint("assemble") != stages.code_fingerprint("local")
+
+
+# -- sake deform: its steps are stages too ---------------------------------------------------------------
+
+
+def _bar_deform_config(tmp_path, angle=30.0, refine=0):
+    from sakecli.core.deform import bar_mesh
+    from sakecli.mesh_io import write_geometry
+
+    mesh = tmp_path / "bar.off"
+    if not mesh.exists():
+        write_geometry(str(mesh), *bar_mesh(segments=16))
+    return {"output": str(tmp_path / "deform"), "input": str(mesh), "refine": refine,
+            "handles": [{"name": "bottom", "box": {"min": [None, None, None], "max": [None, None, 0.1]}},
+                        {"name": "top", "box": {"min": [None, None, 3.9], "max": [None, None, None]},
+                         "motion": {"axis": [0, 1, 0], "angle": angle, "center": [0, 0, 4]}}]}
+
+
+def deform_actions(result):
+    return {step: action for step, action, _, _ in result["steps"]}
+
+
+def test_deform_reruns_only_the_steps_whose_inputs_changed(tmp_path):
+    from sakecli.deform_stage import DEFORM_STAGES, run_deform, validate_deform
+
+    quiet = Reporter(quiet=True)
+    first = run_deform(validate_deform(_bar_deform_config(tmp_path)), quiet)
+    assert set(deform_actions(first).values()) == {"ran"}
+    artifacts = snapshot(tmp_path / "deform")
+    assert {"deform_neighborhoods.h5", "deform_spectral.h5", "deform.h5", "deformed.off"} <= set(artifacts)
+    again = run_deform(validate_deform(_bar_deform_config(tmp_path)), quiet)
+    assert set(deform_actions(again).values()) == {"skipped"}
+    assert snapshot(tmp_path / "deform") == artifacts  # nothing rewritten
+    moved = run_deform(validate_deform(_bar_deform_config(tmp_path, angle=60.0)), quiet)
+    assert deform_actions(moved) == {"deform_neighborhoods": "skipped", "deform_spectral": "ran", "deform": "ran"}
+    refined = run_deform(validate_deform(_bar_deform_config(tmp_path, angle=60.0, refine=2)), quiet)
+    assert deform_actions(refined) == {"deform_neighborhoods": "skipped", "deform_spectral": "skipped",
+                                       "deform": "ran"}
+    assert [s.name for s in DEFORM_STAGES] == list(deform_actions(refined))
+    # the kept steps give what a fresh run gives, bit for bit
+    fresh_cfg = {**_bar_deform_config(tmp_path, angle=60.0, refine=2), "output": str(tmp_path / "fresh")}
+    fresh = run_deform(validate_deform(fresh_cfg), quiet)
+    assert refined["datasets"]["positions"].tobytes() == fresh["datasets"]["positions"].tobytes()
+    assert not np.array_equal(refined["datasets"]["positions"], first["datasets"]["positions"])
+
+
+def test_deform_mesh_file_is_rewritten_when_missing(tmp_path):
+    from sakecli.deform_stage import run_deform, validate_deform
+
+    quiet = Reporter(quiet=True)
+    first = run_deform(validate_deform(_bar_deform_config(tmp_path)), quiet)
+    before = open(first["mesh_path"], "rb").read()
+    os.remove(first["mesh_path"])
+    again = run_deform(validate_deform(_bar_deform_config(tmp_path)), quiet)
+    assert set(deform_actions(again).values()) == {"skipped"}
+    assert open(again["mesh_path"], "rb").read() == before
+
+
+def test_every_deform_config_key_is_declared_by_one_step_or_neutral():
+    from sakecli.deform_stage import DEFORM_NEUTRAL, DEFORM_STAGES
+    from sakecli.deform_stage import SCHEMA as DEFORM_SCHEMA
+
+    declared = [key for stage in DEFORM_STAGES for key in stage.params] + list(DEFORM_NEUTRAL)
+    assert sorted(declared) == sorted(config_keys(DEFORM_SCHEMA) + ["handles"])

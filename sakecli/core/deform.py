@@ -961,11 +961,11 @@ def deform_refine(rest, spectral, faces, H, T, refine=0, w_v=1.0):
 
     Returns
     -------
-    dict with positions (n + m, 3) normalized, handle_residual (h,) normalized, seconds
+    dict with positions (n + m, 3) normalized, handle_residual (h,) normalized, refined (bool), seconds
     """
     if not refine:
         return {"positions": spectral["positions"], "handle_residual": spectral["handle_residual"],
-                "seconds": 0.0}
+                "refined": False, "seconds": 0.0}
     t0 = time.perf_counter()
     P = rest["P"]
     n = rest["nb_ptr"].size - 1
@@ -981,7 +981,7 @@ def deform_refine(rest, spectral, faces, H, T, refine=0, w_v=1.0):
     Zr[H] = Tn
     for _ in range(int(refine)):
         Zr = ref.step(Zr, Tn)
-    return {"positions": Zr, "handle_residual": np.linalg.norm(Zr[H] - Tn, axis=1),
+    return {"positions": Zr, "handle_residual": np.linalg.norm(Zr[H] - Tn, axis=1), "refined": True,
             "seconds": time.perf_counter() - t0}
 
 
@@ -989,12 +989,11 @@ def deform_info(rest, spectral, final):
     """The diagnostics dict of :func:`deform` (``return_info``) from its three steps, in the input's frame."""
     n = rest["nb_ptr"].size - 1
     centre, diag = rest["centre"], rest["diag"]
-    refined = final["positions"] is not spectral["positions"]
     # the fitted affine map in the input's coordinates: spectral z = A_in [1, q]
     A_in = spectral["affine"] * diag
     A_in[:, 0] += centre
     timings = {"neighborhoods": rest["seconds"], **spectral["timings"]}
-    if refined:
+    if final["refined"]:
         timings["refine"] = final["seconds"]
     return {"poles": final["positions"][n:] * diag + centre, "rest_poles": rest["P"][n:] * diag + centre,
             "pole_radii": rest["pole_radii"] * diag, "eigenvalues": np.r_[0.0, spectral["eigenvalues"]],
