@@ -450,7 +450,7 @@ class Driver:
         lines = ["# Figures: SAKE and the peers, measured", "",
                  f"{'Smoke run (small inputs). ' if self.smoke else ''}Built by `python -m sakecli.figures` in "
                  f"{total_seconds:.0f} s. affine_error / rigid_error against each figure's ground truth "
-                 f"(DESIGN.md); SAKE seconds are `sake run --force` wall time, a peer's its fit_transform. "
+                 f"(docs/design.md); SAKE seconds are `sake run --force` wall time, a peer's its fit_transform. "
                  f"rigid_error allows no scale: the scikit-learn methods return unit-variance coordinates, so "
                  f"theirs is near 1 whatever their shape. The light stage's truth azimuth wraps at 180 degrees "
                  f"for lights behind the figure, which no 2-D map follows affinely.", "",

@@ -5,7 +5,7 @@ scikit-learn's common checks run on an instance sized for their tiny inputs
 checks listed in EXPECTED_FAILURES fit separated blobs (or iris, whose setosa
 class is separated from the rest): the k-nearest-neighbour graph of such data
 is disconnected, and SAKE refuses a disconnected proximity graph with a clear
-error instead of embedding the pieces into one frame (DESIGN.md: "a
+error instead of embedding the pieces into one frame (docs/design.md: "a
 disconnected graph is reported clearly, never silently embedded").  The
 property each of them checks is tested below on connected data instead.
 """

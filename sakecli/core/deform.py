@@ -204,7 +204,7 @@ def ring_neighborhoods(n, faces, rings):
 def edge_basis(P, nb_ptr, nb_idx, max_rank=3):
     """Row-space bases U_i (K_i x r_i, zero-padded to 3 columns) of the edge matrices of ragged neighborhoods.
 
-    U_i spans the row space of E_i = [p_j - p_i] (paper §2.4, DESIGN.md: L_i^T L_i = B^T (I - U_i U_i^T) B),
+    U_i spans the row space of E_i = [p_j - p_i] (paper §2.4, docs/design.md: L_i^T L_i = B^T (I - U_i U_i^T) B),
     the layout :func:`sakecli.core.assemble.assemble_q` takes.  Directions whose singular value is below
     DEGENERATE_TOL x the largest, or beyond ``max_rank``, are zeroed.  Neighborhoods are grouped by
     size for batched SVDs.

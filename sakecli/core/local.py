@@ -2,7 +2,7 @@
 
 Everything here depends on X only through the Gram block of each centred
 neighborhood P_i, so the cost per neighborhood does not grow with D once the
-block is formed (DESIGN.md).
+block is formed (docs/design.md).
 """
 
 import numpy as np

@@ -281,7 +281,7 @@ def step_local(X, index, graph, d, correction=True, chunk_size=4096, progress=No
             for key in out:
                 out[key][start:stop] = res[key]
 
-    with threadpool_limits(1):  # small LAPACK calls inside the kernel: one BLAS thread is faster (DESIGN.md)
+    with threadpool_limits(1):  # small LAPACK calls inside the kernel: one BLAS thread is faster (docs/design.md)
         for start in range(0, n, chunk_size):
             stop = min(n, start + chunk_size)
             members = index[start:stop]

@@ -1,4 +1,4 @@
-"""Quality measures of an embedding against ground truth (DESIGN.md names)."""
+"""Quality measures of an embedding against ground truth (docs/design.md names)."""
 
 import numpy as np
 

@@ -1,4 +1,4 @@
-"""Lowest eigenvectors of Q (paper §2.6) and the metric rescale (DESIGN.md)."""
+"""Lowest eigenvectors of Q (paper §2.6) and the metric rescale (docs/design.md)."""
 
 import numpy as np
 import scipy.sparse as sp
@@ -31,7 +31,7 @@ def fix_signs(V):
 
 
 def superlu_factor(A):
-    """Sparse LU of an SPD matrix, in SuperLU's symmetric mode (DESIGN.md speed notes)."""
+    """Sparse LU of an SPD matrix, in SuperLU's symmetric mode (docs/design.md, Solve)."""
     return spla.splu(sp.csc_matrix(A), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                      options=dict(SymmetricMode=True))
 
@@ -83,7 +83,7 @@ def default_shift(Q, intrinsic_dim=2, normalization=None):
     a shift much deeper than the wanted eigenvalues makes that ratio ~1.  For a
     d-manifold sampled at spacing h ~ n^(-1/d), Q's low eigenvalues scale like
     h^4 ~ n^(-4/d) (a fourth-order operator), so the shift follows them:
-    sigma = -1e-8 mean(diag Q) (5e4 / n)^(4/d) below 5e4 points (DESIGN.md:
+    sigma = -1e-8 mean(diag Q) (5e4 / n)^(4/d) below 5e4 points (docs/design.md:
     -1e-8 took 21 solves at 50k where -1e-6 took 72; at 200k the fixed -1e-8
     took 37 and at 1M it stalled), never closer to 0 than 1e-13 mean(diag Q).
 
