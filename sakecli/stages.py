@@ -1,9 +1,11 @@
 """One function per stage: read artifacts -> core step -> write one artifact.
 
 Freshness works like make, on content: a stage is fresh when its artifact
-exists, verifies against its checksum, was written by this package version
-from the same stage config, and its recorded inputs (data fingerprint, input
-artifacts' checksums) equal the current ones.
+exists, verifies against its checksum, was written by this package version,
+its recorded inputs (data fingerprint, input artifacts' checksums) equal the
+current ones, and it carries the stage's current hash (:meth:`Run.config_hash`:
+the resolved values of the keys it declares in :data:`STAGE_TABLE`, its code
+fingerprint, its inputs' checksums and hashes).
 """
 
 import contextlib
