@@ -30,6 +30,7 @@ from .core.solve import cholmod_available
 from .data.loaders import data_fingerprint, load_data
 from .errors import ArtifactError, DataError, SakeError
 
+
 @dataclass(frozen=True)
 class Stage:
     """One stage of the embedding: what it reads, what its result depends on, what it writes.
@@ -122,11 +123,6 @@ def code_fingerprint(stage):
     """
     modules = stage.code if isinstance(stage, Stage) else STAGE[stage].code
     return config_hash(*[(name, module_digest(name)) for name in modules])
-
-
-def stage_config(cfg, stage):
-    """The raw values of the config keys a stage declares (before resolution)."""
-    return {key: config_value(cfg, key) for key in STAGE[stage].params}
 
 
 class Reporter:

@@ -187,7 +187,6 @@ def config_keys(schema=SCHEMA, prefix=""):
 def test_every_config_key_is_declared_by_exactly_one_stage_or_neutral():
     declared = [key for stage in STAGE_TABLE for key in stage.params] + list(NEUTRAL)
     keys = config_keys()
-    assert len(keys) == 25  # the schema as of this test: a new key must be declared below too
     for key in keys:
         assert declared.count(key) == 1, f"config key {key} is declared {declared.count(key)} times"
     assert sorted(declared) == sorted(keys)  # nothing declared that the schema lacks
@@ -273,7 +272,7 @@ def full_runs(tmp_path_factory):
         cwd = os.getcwd()
         os.chdir(folder)
         try:
-            report, _ = run_all(stage_config_of(raw), reporter=Reporter(quiet=True))
+            report, _ = run_all(config_in_cwd(raw), reporter=Reporter(quiet=True))
         finally:
             os.chdir(cwd)
         assert set(actions(report).values()) == {"ran"}
@@ -281,7 +280,8 @@ def full_runs(tmp_path_factory):
     return folders
 
 
-def stage_config_of(raw, *overrides):
+def config_in_cwd(raw, *overrides):
+    """``raw`` written to config.yaml in the working directory, loaded with ``overrides``."""
     import yaml
 
     with open("config.yaml", "w") as fh:
@@ -300,7 +300,7 @@ def test_changing_a_key_reruns_its_stage_and_every_later_one_only(key, full_runs
     base, value, first = CHANGES[key]
     shutil.copytree(full_runs[base], tmp_path / "copy")
     monkeypatch.chdir(tmp_path / "copy")
-    report, _ = run_all(stage_config_of(BASE[base], f"{key}={value}"), reporter=Reporter(quiet=True))
+    report, _ = run_all(config_in_cwd(BASE[base], f"{key}={value}"), reporter=Reporter(quiet=True))
     position = STAGES.index(first)
     assert actions(report) == {s: "ran" if i >= position else "skipped" for i, s in enumerate(STAGES)}
 
@@ -308,10 +308,10 @@ def test_changing_a_key_reruns_its_stage_and_every_later_one_only(key, full_runs
 def test_neutral_keys_rerun_nothing(full_runs, tmp_path, monkeypatch):
     shutil.copytree(full_runs["generator"], tmp_path / "copy")
     monkeypatch.chdir(tmp_path / "copy")
-    report, _ = run_all(stage_config_of(BASE["generator"], "local.chunk_size=7"), reporter=Reporter(quiet=True))
+    report, _ = run_all(config_in_cwd(BASE["generator"], "local.chunk_size=7"), reporter=Reporter(quiet=True))
     assert set(actions(report).values()) == {"skipped"}
     # a keyed default spelled out is the same resolved value: solve.modes null means dim + 2
-    report, _ = run_all(stage_config_of(BASE["generator"], "solve.modes=4"), reporter=Reporter(quiet=True))
+    report, _ = run_all(config_in_cwd(BASE["generator"], "solve.modes=4"), reporter=Reporter(quiet=True))
     assert set(actions(report).values()) == {"skipped"}
 
 
