@@ -75,7 +75,8 @@ STAGE_TABLE = (
           ("sakecli.core.assemble", "sakecli.core.kernels", "sakecli.core.pipeline", "sakecli.stages"), "assemble"),
     Stage("solve", ("data", "graph", "neighborhoods", "local", "assemble"),
           ("solve.rescale", "solve.modes", "solve.tol", "solve.seed", "solve.method", "solve.warm_start"),
-          ("sakecli.core.solve", "sakecli.core.quality", "sakecli.core.pipeline", "sakecli.stages"), "solve"),
+          ("sakecli.core.solve", "sakecli.core.assemble", "sakecli.core.isometric", "sakecli.core.selfcheck",
+           "sakecli.core.embed", "sakecli.core.quality", "sakecli.core.pipeline", "sakecli.stages"), "solve"),
 )
 
 #: config keys that change no result bit, with the reason

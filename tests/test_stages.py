@@ -460,3 +460,47 @@ def test_every_deform_config_key_is_declared_by_one_step_or_neutral():
 
     declared = [key for stage in DEFORM_STAGES for key in stage.params] + list(DEFORM_NEUTRAL)
     assert sorted(declared) == sorted(config_keys(DEFORM_SCHEMA) + ["handles"])
+
+
+def sakecli_imports(module, seen=None):
+    """The sakecli modules ``module`` imports, directly or through each other (read from their source)."""
+    import ast
+    import importlib.util
+
+    seen = set() if seen is None else seen
+    with open(_source_of(module)) as fh:
+        tree = ast.parse(fh.read())
+    package = module.rsplit(".", 1)[0]
+    for node in ast.walk(tree):
+        names = []
+        if isinstance(node, ast.ImportFrom):
+            base = importlib.util.resolve_name("." * node.level + (node.module or ""), package) if node.level \
+                else node.module
+            names = [base] + [f"{base}.{a.name}" for a in node.names]
+        elif isinstance(node, ast.Import):
+            names = [a.name for a in node.names]
+        for name in names:
+            if name.startswith("sakecli") and name not in seen and _source_of(name):
+                seen.add(name)
+                sakecli_imports(name, seen)
+    return seen
+
+
+def _source_of(name):
+    """The source file of module ``name``, or None for a package or a name in a module (a function)."""
+    import importlib.util
+
+    try:
+        spec = importlib.util.find_spec(name)
+    except ModuleNotFoundError:
+        return None
+    ok = spec is not None and spec.origin and spec.origin.endswith(".py")
+    return spec.origin if ok and not spec.origin.endswith("__init__.py") else None  # a package: its modules count
+
+
+def test_every_module_the_stages_run_is_in_some_stage_code_fingerprint():
+    declared = {name for stage in STAGE_TABLE for name in stage.code}
+    # bookkeeping that changes no result bit: artifact I/O, config parsing, errors, the package version
+    bookkeeping = {"sakecli.artifacts", "sakecli.config", "sakecli.errors"}
+    missing = sakecli_imports("sakecli.stages") - declared - bookkeeping
+    assert not missing, f"modules run by the stages but in no stage's code: {sorted(missing)}"
