@@ -20,6 +20,20 @@ class DataError(SakeError, ValueError):
     """The input data cannot be embedded as given."""
 
 
+class ParameterError(DataError):
+    """A data error that names parameters: the message is a template with ``{config.key}`` fields.
+
+    ``str(error)`` words it with config keys (the command line);
+    :func:`sakecli.params.word` words it with the estimator's names.
+    """
+
+    def __init__(self, template):
+        from .params import word
+
+        self.template = template
+        super().__init__(word(template, "config"))
+
+
 class ArtifactError(SakeError):
     """An artifact is missing, stale, corrupted or not a sakecli artifact."""
 

@@ -1,19 +1,20 @@
 """scikit-learn estimator over the same numerical steps as the stages, without disk."""
 
+import contextlib
 import warnings
 
 import numpy as np
 import scipy.sparse as sp
-from sklearn.base import BaseEstimator, TransformerMixin
+from sklearn.base import BaseEstimator, ClassNamePrefixFeaturesOutMixin, TransformerMixin, _fit_context
 from sklearn.neighbors import NearestNeighbors
-from sklearn.utils.validation import check_array, check_is_fitted
+from sklearn.utils.validation import check_is_fitted
 
-from .core import embed as _embed
+from . import params as _params
 from .core import pipeline
 from .core import precomputed as _precomputed
 from .core import transform as _transform
 from .core.graph import choose_knn_algorithm
-from .errors import DataError, SakeWarning
+from .errors import DataError, SakeError, SakeWarning
 
 try:  # scikit-learn >= 1.6
     from sklearn.utils.validation import validate_data as _validate_data
@@ -21,28 +22,51 @@ except ImportError:  # pragma: no cover
     def _validate_data(estimator, X, reset=True, **kwargs):
         return estimator._validate_data(X, reset=reset, **kwargs)
 
-METRICS = ("euclidean", "precomputed")
+METRICS = _params.METRICS
+#: sparse input with coordinates is densified up to this many bytes (the local stage needs Gram blocks)
+SPARSE_DENSE_MAX_BYTES = pipeline.GLOBAL_GRAM_MAX_BYTES
+#: median relative edge-length error above which a precomputed-graph embedding is reported as folded
+PRECOMPUTED_STRETCH_WARNING = 0.1
 
 
-class SAKE(TransformerMixin, BaseEstimator):
+@contextlib.contextmanager
+def _estimator_errors():
+    """Core errors re-raised as ValueError / RuntimeError, worded with the estimator's parameter names."""
+    try:
+        yield
+    except SakeError as exc:
+        template = getattr(exc, "template", str(exc))
+        kind = ValueError if isinstance(exc, (DataError, ValueError)) else RuntimeError
+        raise kind(_params.estimator_wording(template)) from None
+
+
+def _warn(template):
+    warnings.warn(_params.estimator_wording(template), SakeWarning, stacklevel=4)
+
+
+class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
     """Spectral Affine-Kernel Embedding (Budninskiy, Liu, Tong, Desbrun).
 
     Parameters
     ----------
     n_components : int, default=2
-        Target dimension d.
+        Target dimension d, at most the number of features (data with d
+        features embeds as itself, up to a rigid motion).
     n_neighbors : int, optional
-        Proximity-graph valence k (default ``max(8, 4 * n_components)``).
+        Proximity-graph valence k.  Default: from the data's noise level,
+        ``max(8, 4 * n_components)`` on clean data, ``max(15, 4 * n_components)``
+        on noisy data (see ``noise_level_``), at most n_distinct - 2.
     n_geodesic_neighbors : int, optional
-        Geodesic neighborhood size K (default ``2 * n_neighbors``).
+        Geodesic neighborhood size K.  Default: ``2 * n_neighbors`` on clean
+        data, ``5 * n_neighbors`` on noisy data, at most n_distinct - 1.
     geodesic_correction : bool, default=True
         Geodesic curvature correction of the local distances (paper §2.3).
     rescale : bool, default=True
         Metric rescale: output coordinates with true lengths.
     chunk_size : int, default=4096
-        Neighborhoods processed per batch.
-    random_state : int, default=0
-        Seed of the eigensolver start vector.
+        Neighborhoods processed per batch (memory bound; no effect on the result).
+    random_state : int or None, default=0
+        Seed of the eigensolver start vector (None: 0; the output is deterministic).
     tol : float, default=0.0
         Eigensolver tolerance (0 = machine precision).
     metric : {'euclidean', 'precomputed'}, default='euclidean'
@@ -50,39 +74,78 @@ class SAKE(TransformerMixin, BaseEstimator):
         (stored entries are the edges, as from
         ``sklearn.neighbors.kneighbors_graph(X, mode='distance')``) or dense
         (a full distance matrix). With ``n_neighbors`` given (always for a
-        dense matrix) only the k shortest edges of each row are kept. The
+        dense matrix) only the k shortest edges of each row are kept; a
+        stored zero off the diagonal merges two points into one. The
         local stage then knows only the graph's edge lengths: each
         neighborhood is unfolded by classical MDS of its shortest-path
         distances inside the neighborhood, without the geodesic curvature
-        correction (which needs coordinates).  ``transform`` then takes an
+        correction (which needs coordinates); a :class:`~sakecli.errors.SakeWarning`
+        says when the result folds the graph.  ``transform`` then takes an
         (n_queries, n_samples) matrix of distances to the training points.
+    smooth : bool, default=False
+        Fit the normal offsets used by the correction with a quadratic (noisy data).
+    modes : int, optional
+        Eigenvectors searched for the embedding subspace (default
+        ``n_components + 2``; ``n_components`` with 'precomputed').
+    components : {'each', 'refuse'}, default='each'
+        A disconnected proximity graph: 'each' embeds every connected
+        component on its own, at its own scale, lays them out side by side
+        along the first axis without overlap (each within a tenth of its extent
+        of the next) and raises a :class:`~sakecli.errors.SakeWarning` with
+        their sizes; 'refuse' raises a ValueError.  A component with fewer
+        points than ``n_geodesic_neighbors`` + 1 gives each of its points the
+        whole component as neighborhood (with a warning).
+    neighbors_algorithm : {'auto', 'kd_tree', 'ball_tree', 'brute'}, default='auto'
+        Nearest-neighbour search (no effect on the result: ties are broken by index).
 
     Attributes
     ----------
-    embedding_ : (n_samples, n_components) array
-    eigenvalues_ : (n_components,) array, the lowest non-constant eigenvalues of Q
-    mds_residual_ : (n_samples,) array
-    relative_position_error_ : (n_samples,) array
-    distortion_ : (n_samples,) array, per-point distortion of the output against the local
-        unfoldings (max |log| of the local map's singular values; 0 = isometric)
-    check_ : dict, the self-check (``distortion``, ``folded``, ``foreign``, ``local_residual``,
-        ``ambiguity``, ``failures``: a list of what failed, empty when it passed); a failure
-        also raises a :class:`sakecli.errors.SakeWarning`
-    spectral_gap_ : float, lambda_{d+1} / lambda_d of the normalized eigenproblem
-    tried_neighbors_ : list of (k, K, failures), every (k, K) pair tried; when neither
-        ``n_neighbors`` nor ``n_geodesic_neighbors`` is given and the self-check fails,
-        the next candidate pair is tried (``sakecli.core.embed.neighbor_candidates``)
+    embedding_ : ndarray of shape (n_samples, n_components)
+    eigenvalues_ : ndarray of shape (n_modes,)
+        The lowest non-constant eigenvalues of Q searched for the embedding
+        (of the largest component): n_modes = ``modes``, by default
+        n_components + 2 with coordinates and n_components with 'precomputed'
+        (fewer when the data have fewer points).
+    noise_level_ : float or None
+        Median fraction of each kNN patch's variance off a quadratic graph
+        over its top n_components PCA plane; above
+        ``sakecli.core.pipeline.NOISE_THRESHOLD`` the data count as noisy,
+        which sets the default k and K.  None with 'precomputed'.
+    selection_ambiguity_ : float
+        mu_{d+1} / mu_d of the selection metric (near 0 when exactly d
+        directions carry length; 0 when the first d modes were kept); a
+        large value fails the self-check.
+    distortion_ : ndarray of shape (n_samples,)
+        Per-point distortion of the output against the local unfoldings
+        (max |log| of the local map's singular values; 0 = isometric).
+    check_ : dict
+        The self-check (``distortion``, ``folded``, ``foreign``,
+        ``local_residual``, ``ambiguity``, ``failures``: a list of what failed,
+        empty when it passed); a failure also raises a
+        :class:`~sakecli.errors.SakeWarning`.
+    spectral_gap_ : float
+        lambda_{d+1} / lambda_d of the normalized eigenproblem (of the largest component).
+    component_sizes_ : ndarray of shape (n_graph_components,)
+        Sizes of the proximity graph's connected components, largest first.
+    mds_residual_ : ndarray of shape (n_samples,)
+    relative_position_error_ : ndarray of shape (n_samples,)
     n_features_in_ : int
+    feature_names_in_ : ndarray of shape (n_features_in_,), when X has string column names
     n_neighbors_, n_geodesic_neighbors_ : int, the resolved k and K
-    fit_points_ : (n_distinct, n_features) array, the distinct training points
-        (None with ``metric='precomputed'``), kept for ``transform``
-    graph_ : (n_distinct, n_distinct) CSR proximity graph of the training points
-    unique_rows_ : (n_distinct,) int array, the training row of each distinct point
-    nbrs_ : NearestNeighbors on ``fit_points_`` (None with ``metric='precomputed'``)
+    fit_points_ : ndarray of shape (n_distinct, n_features) or None
+        The distinct training points (None with 'precomputed'), kept for ``transform``.
+    graph_ : sparse matrix of shape (n_distinct, n_distinct)
+        CSR proximity graph of the distinct training points.
+    unique_rows_ : ndarray of shape (n_distinct,)
+        The training row of each distinct point.
+    nbrs_ : NearestNeighbors on ``fit_points_`` (None with 'precomputed')
     """
 
+    _parameter_constraints = _params.parameter_constraints()
+
     def __init__(self, n_components=2, n_neighbors=None, n_geodesic_neighbors=None, geodesic_correction=True,
-                 rescale=True, chunk_size=4096, random_state=0, tol=0.0, metric="euclidean"):
+                 rescale=True, chunk_size=4096, random_state=0, tol=0.0, metric="euclidean", smooth=False,
+                 modes=None, components="each", neighbors_algorithm="auto"):
         self.n_components = n_components
         self.n_neighbors = n_neighbors
         self.n_geodesic_neighbors = n_geodesic_neighbors
@@ -92,121 +155,168 @@ class SAKE(TransformerMixin, BaseEstimator):
         self.random_state = random_state
         self.tol = tol
         self.metric = metric
+        self.smooth = smooth
+        self.modes = modes
+        self.components = components
+        self.neighbors_algorithm = neighbors_algorithm
 
     def __sklearn_tags__(self):
         tags = super().__sklearn_tags__()
+        tags.input_tags.sparse = True
         if self.metric == "precomputed":
             tags.input_tags.pairwise = True
-            tags.input_tags.sparse = True
+            tags.input_tags.positive_only = True  # distances
         return tags
 
-    def _resolved(self, X=None):
-        d = int(self.n_components)
-        if d < 1:
-            raise ValueError(f"n_components must be a positive integer, got {self.n_components}")
-        k, K = self.n_neighbors, self.n_geodesic_neighbors
-        self.noise_level_ = None
-        if X is not None:  # unset k / K follow the data's noise level, as in the graph stage
-            k, K, self.noise_level_ = pipeline.resolve_neighbors(X, d, k, K)
-        else:
-            k0, K0 = pipeline.default_neighbors(d, noisy=False)
-            k = int(k) if k is not None else k0
-            K = int(K) if K is not None else K0 * k // k0
-        if K <= d:
-            raise ValueError(f"n_geodesic_neighbors must exceed n_components = {d}, got {K}")
-        return d, k, K
+    def _check_cross_params(self):
+        """The checks that tie two parameters together (the single ranges are declarative)."""
+        d = self.n_components
+        if self.n_geodesic_neighbors is not None and self.n_geodesic_neighbors <= d:
+            raise ValueError(f"n_geodesic_neighbors must exceed n_components = {d} (an affine kernel needs "
+                             f"more neighbours than dimensions), got {self.n_geodesic_neighbors}")
+        if self.modes is not None and self.modes < d:
+            raise ValueError(f"modes must be at least n_components = {d}, got {self.modes}")
 
+    @_fit_context(prefer_skip_nested_validation=True)
     def fit(self, X, y=None):
         """Compute the embedding of X (n_samples, n_features), or of a distance graph with
-        ``metric='precomputed'``."""
-        if self.metric not in METRICS:
-            raise ValueError(f"metric must be one of {', '.join(METRICS)}, got {self.metric!r}")
-        if self.metric == "precomputed":
-            return self._fit_precomputed(X)
-        X = check_array(X, dtype=[np.float64, np.float32], ensure_min_samples=2)
-        self.n_features_in_ = X.shape[1]
-        d = self._resolved()[0]
-        if X.shape[1] <= d:
-            raise ValueError(f"n_components = {d} must be smaller than n_features = {X.shape[1]}: a "
-                             f"{d}-dimensional embedding needs data of a higher dimension")
-        seed = self._seed()
-        try:
-            out = _embed.embed_points(X, d, self.n_neighbors, self.n_geodesic_neighbors,
-                                      correction=self.geodesic_correction, rescale=self.rescale,
-                                      chunk_size=self.chunk_size, seed=int(seed), tol=float(self.tol))
-        except DataError as exc:
-            raise ValueError(str(exc)) from None
-        g, loc, res, Xu, k, K = out["graph"], out["local"], out["solve"], out["points"], out["k"], out["K"]
-        self.noise_level_ = out["noise"]
-        self.tried_neighbors_ = out["tried"]
-        inv = g["inverse"]
-        self._record(res, loc, inv)
-        # what transform needs: the distinct points, their graph and a search structure
-        self.n_neighbors_, self.n_geodesic_neighbors_ = k, K
-        self.fit_points_ = Xu
-        self.graph_ = g["graph"]
-        self.unique_rows_ = g["unique_rows"]
-        self.nbrs_ = NearestNeighbors(algorithm=choose_knn_algorithm(Xu.shape[1])).fit(Xu)
+        ``metric='precomputed'``.
+
+        Parameters
+        ----------
+        X : array-like or sparse matrix of shape (n_samples, n_features), or
+            (n_samples, n_samples) distances with ``metric='precomputed'``
+        y : ignored
+
+        Returns
+        -------
+        self
+        """
+        self._check_cross_params()
+        with _estimator_errors():
+            if self.metric == "precomputed":
+                self._fit_precomputed(X)
+            else:
+                self._fit_points(X)
+        self._n_features_out = self.n_components
         return self
 
-    def _record(self, res, loc, inv):
-        """Fitted attributes from a step_solve result; the self-check's failures as a SakeWarning."""
-        self.embedding_ = res["Z"][inv]
+    def _dense_points(self, X):
+        """Sparse coordinates as a dense array (the local stage needs Gram blocks of the points)."""
+        if not sp.issparse(X):
+            return X
+        if X.shape[0] * X.shape[1] * X.dtype.itemsize > SPARSE_DENSE_MAX_BYTES:
+            raise ValueError(f"sparse input of shape {X.shape} is too large to densify for the local fits "
+                             f"({SPARSE_DENSE_MAX_BYTES >> 20} MiB at most); reduce its dimension first, e.g. "
+                             f"with sklearn.decomposition.TruncatedSVD")
+        return X.toarray()
+
+    def _fit_points(self, X):
+        X = _validate_data(self, X, accept_sparse="csr", dtype=[np.float64, np.float32], ensure_min_samples=2)
+        X = self._dense_points(X)
+        d = self.n_components
+        if d > X.shape[1]:
+            raise ValueError(f"n_components = {d} must not exceed n_features = {X.shape[1]}: embed into at "
+                             f"most as many dimensions as the data have")
+        k, K, noise = pipeline.resolve_neighbors(X, d, self.n_neighbors, self.n_geodesic_neighbors,
+                                                 choose_knn_algorithm(X.shape[1], self.neighbors_algorithm))
+        g = pipeline.step_graph(X, k, self.neighbors_algorithm, self.components, d=d,
+                                measure_noise=noise is None)
+        self.noise_level_ = g["noise"] if noise is None else noise
+        self._report_components(k, g["component_sizes"])
+        nb = pipeline.step_neighborhoods(g["graph"], K, pad_small=self.components == "each")
+        self._report_small(nb["index"], g["labels"], K)
+        Xu = X[g["unique_rows"]]
+        loc = pipeline.step_local(Xu, nb["index"], g["graph"], d, self.geodesic_correction, self.chunk_size,
+                                  smooth=self.smooth)
+        Q = pipeline.step_assemble(nb["index"], loc["basis"])
+        edges = None if pipeline.is_noisy(self.noise_level_) else (g["knn_indices"], g["knn_distances"])
+        res = pipeline.step_solve_components(Q, nb["index"], loc["Y"], loc["basis"], d, g["labels"],
+                                             edges=edges, mds_residual=loc["mds_residual"],
+                                             **self._solve_options())
+        self._store(res, loc, g["inverse"], g["graph"], g["unique_rows"], g["component_sizes"])
+        self.n_neighbors_, self.n_geodesic_neighbors_ = k, K
+        self.fit_points_ = Xu
+        self.nbrs_ = NearestNeighbors(algorithm=choose_knn_algorithm(Xu.shape[1], self.neighbors_algorithm)).fit(Xu)
+
+    def _solve_options(self, modes=None):
+        return {"rescale": self.rescale, "seed": self._seed(), "tol": float(self.tol),
+                "modes": self.modes if self.modes is not None else modes}
+
+    def _store(self, res, loc, inverse, graph, unique_rows, sizes):
+        """The fitted attributes common to both metrics; the self-check's failures as a SakeWarning."""
+        self.embedding_ = res["Z"][inverse]
         self.eigenvalues_ = res["eigenvalues"]
-        self.mds_residual_ = loc["mds_residual"][inv]
-        self.relative_position_error_ = res["relative_position_error"][inv]
-        self.distortion_ = res["check"]["per_point_distortion"][inv]
+        self.selection_ambiguity_ = float(res["ambiguity"])
+        self.mds_residual_ = loc["mds_residual"][inverse]
+        self.relative_position_error_ = res["relative_position_error"][inverse]
+        self.distortion_ = res["check"]["per_point_distortion"][inverse]
         self.check_ = {key: value for key, value in res["check"].items() if key != "per_point_distortion"}
         self.spectral_gap_ = res["spectral_gap"]
+        self.graph_ = graph
+        self.unique_rows_ = unique_rows
+        self.component_sizes_ = np.asarray(sizes, np.int64)
         if self.check_["failures"]:
-            warnings.warn("the embedding failed its self-check: " + "; ".join(self.check_["failures"]) +
-                          ". Try other n_neighbors / n_geodesic_neighbors, or check n_components; "
-                          "the figures are in check_ and distortion_", SakeWarning, stacklevel=3)
+            _warn("the embedding failed its self-check: " + "; ".join(self.check_["failures"]) +
+                  ". Try other n_neighbors / n_geodesic_neighbors, or check n_components; "
+                  "the figures are in check_ and distortion_")
+
+    def _report_components(self, k, sizes):
+        if len(sizes) > 1:
+            _warn(pipeline.disconnected_warning(k, sizes))
+
+    def _report_small(self, index, labels, K):
+        small = pipeline.small_components(index, labels, K)
+        if small:
+            _warn(pipeline.small_components_warning(small, K))
 
     def _local_options(self):
         """Keyword arguments of pipeline.step_local beyond (X, index, graph, d, correction, chunk_size),
         shared by fit and transform so new neighborhoods are unfolded like the training ones."""
-        return {}
+        return {"smooth": self.smooth}
 
     def _seed(self):
-        seed = 0 if self.random_state is None else self.random_state
-        if not isinstance(seed, (int, np.integer)):
-            raise ValueError("random_state must be an integer seed (the output is deterministic)")
-        return int(seed)
+        return 0 if self.random_state is None else int(self.random_state)
 
     def _fit_precomputed(self, X):
-        if sp.issparse(X):
-            X = check_array(X, accept_sparse="csr", dtype=[np.float64, np.float32], ensure_min_samples=2)
-            user_k = self.n_neighbors
-        else:
-            X = check_array(X, dtype=[np.float64, np.float32], ensure_min_samples=2)
-            user_k = self._resolved()[1]  # a dense matrix stores every pair: keep the k nearest
+        X = _validate_data(self, X, accept_sparse="csr", dtype=[np.float64, np.float32], ensure_min_samples=2)
+        d = self.n_components
+        k0, K0 = pipeline.default_neighbors(d, noisy=False)
+        user_k = self.n_neighbors
+        if not sp.issparse(X):  # a dense matrix stores every pair: keep the k nearest
+            user_k = k0 if user_k is None else user_k
             X = sp.csr_matrix(np.where(np.eye(*X.shape, dtype=bool), 0.0, X))
-        self.n_features_in_ = X.shape[1]
-        d, k, K = self._resolved()
-        try:
-            G = _precomputed.distance_graph(X, user_k)
-            count, _, sizes = pipeline._graph.components(G)
-            if count > 1:
-                raise DataError(f"the precomputed distance graph is disconnected: "
-                                f"{pipeline._graph.describe_components(sizes)}; store more neighbours")
-            nb = pipeline.step_neighborhoods(G, K)
-            loc = _precomputed.step_local_precomputed(nb["index"], G, d, self.chunk_size)
-            Q = pipeline.step_assemble(nb["index"], loc["basis"])
-            # the paper's d lowest modes, scaled on the exact edge lengths (core/precomputed.py)
-            res = pipeline.step_solve(Q, nb["index"], loc["Y"], loc["basis"], d, self.rescale, self._seed(),
-                                      float(self.tol), modes=d, edges=_precomputed.regular_edges(G),
-                                      mds_residual=loc["mds_residual"])
-        except DataError as exc:
-            raise ValueError(str(exc)) from None
-        self._record(res, loc, np.arange(G.shape[0]))
-        self.n_neighbors_ = int(np.diff(G.indptr).min()) if user_k is None else int(user_k)
+        G, unique_rows, inverse = _precomputed.distance_graph(X, user_k)
+        K = self.n_geodesic_neighbors
+        K = (K0 if user_k is None else K0 * int(user_k) // k0) if K is None else K
+        count, labels, sizes = pipeline.ranked_components(G)
+        k_shown = int(np.diff(G.indptr).min()) if user_k is None else int(user_k)
+        if count > 1 and self.components == "refuse":
+            raise ValueError(f"the precomputed distance graph is disconnected: "
+                             f"{pipeline._graph.describe_components(sizes)}; store more neighbours, or set "
+                             f"components='each' to embed each piece")
+        self._report_components(k_shown, sizes)
+        nb = pipeline.step_neighborhoods(G, K, pad_small=self.components == "each")
+        self._report_small(nb["index"], labels, K)
+        loc = _precomputed.step_local_precomputed(nb["index"], G, d, self.chunk_size)
+        Q = pipeline.step_assemble(nb["index"], loc["basis"])
+        # the paper's d lowest modes, scaled on the exact edge lengths (core/precomputed.py)
+        res = pipeline.step_solve_components(Q, nb["index"], loc["Y"], loc["basis"], d, labels,
+                                             edges=_precomputed.regular_edges(G), mds_residual=loc["mds_residual"],
+                                             **self._solve_options(modes=d))
+        self.noise_level_ = None
+        self._store(res, loc, inverse, G, unique_rows, sizes)
+        self._distinct_of_row = inverse
+        self.edge_stretch_ = _precomputed.edge_stretch(res["Z"], G)
+        if self.edge_stretch_ > PRECOMPUTED_STRETCH_WARNING:
+            _warn(f"the embedding folds the precomputed graph: its edges are {100 * self.edge_stretch_:.0f}% "
+                  f"longer or shorter than the given distances (median); with distances only the local "
+                  f"unfoldings are biased. Fit the coordinates instead when you have them, or compare with "
+                  f"sklearn.manifold.Isomap on the same graph")
+        self.n_neighbors_ = k_shown
         self.n_geodesic_neighbors_ = K
         self.fit_points_ = None
-        self.graph_ = G
-        self.unique_rows_ = np.arange(G.shape[0], dtype=np.int64)
         self.nbrs_ = None
-        return self
 
     def fit_transform(self, X, y=None):
         """Fit and return the embedding (n_samples, n_components)."""
@@ -233,25 +343,31 @@ class SAKE(TransformerMixin, BaseEstimator):
         (n_queries, n_components) array
         """
         check_is_fitted(self, "embedding_")
-        d = int(self.n_components)
-        Z = self.embedding_[self.unique_rows_]
-        if self.metric == "precomputed":
-            X = _validate_data(self, X, reset=False, accept_sparse="csr", dtype=[np.float64, np.float32])
-            if not sp.issparse(X):
-                X = np.asarray(X, np.float64)
-                near = np.argsort(X, axis=1, kind="stable")[:, :self.n_neighbors_]
-                X = sp.csr_matrix((np.take_along_axis(X, near, 1).ravel(),
-                                   (np.repeat(np.arange(X.shape[0]), near.shape[1]), near.ravel())),
-                                  shape=X.shape)
-            seeds, dists = _transform.sparse_row_seeds(X, self.n_neighbors)
-            out = []
-            for start in range(0, seeds.shape[0], self.chunk_size):
-                stop = start + self.chunk_size
-                out.append(_transform.transform_chunk_precomputed(
-                    seeds[start:stop], dists[start:stop], self.graph_, Z, self.n_geodesic_neighbors_, d)["Z"])
-            return np.concatenate(out) if out else np.empty((0, Z.shape[1]))
-        X = _validate_data(self, X, reset=False, dtype=[np.float64, np.float32])
-        res = _transform.transform_points(X, self.fit_points_, self.graph_, Z, self.nbrs_, self.n_neighbors_,
-                                          self.n_geodesic_neighbors_, d, self.geodesic_correction,
-                                          self.chunk_size, local_options=self._local_options())
+        with _estimator_errors():
+            if self.metric == "precomputed":
+                return self._transform_precomputed(X)
+            X = self._dense_points(_validate_data(self, X, reset=False, accept_sparse="csr",
+                                                  dtype=[np.float64, np.float32]))
+            res = _transform.transform_points(X, self.fit_points_, self.graph_, self.embedding_[self.unique_rows_],
+                                              self.nbrs_, self.n_neighbors_, self.n_geodesic_neighbors_,
+                                              self.n_components, self.geodesic_correction, self.chunk_size,
+                                              local_options=self._local_options())
         return res["Z"]
+
+    def _transform_precomputed(self, X):
+        X = _validate_data(self, X, reset=False, accept_sparse="csr", dtype=[np.float64, np.float32])
+        if not sp.issparse(X):
+            X = np.asarray(X, np.float64)
+            near = np.argsort(X, axis=1, kind="stable")[:, :self.n_neighbors_]
+            X = sp.csr_matrix((np.take_along_axis(X, near, 1).ravel(),
+                               (np.repeat(np.arange(X.shape[0]), near.shape[1]), near.ravel())), shape=X.shape)
+        X = _precomputed.merged_queries(X, self._distinct_of_row, self.unique_rows_.size)
+        seeds, dists = _transform.sparse_row_seeds(X, self.n_neighbors)
+        Z = self.embedding_[self.unique_rows_]
+        out = []
+        for start in range(0, seeds.shape[0], self.chunk_size):
+            stop = start + self.chunk_size
+            out.append(_transform.transform_chunk_precomputed(
+                seeds[start:stop], dists[start:stop], self.graph_, Z, self.n_geodesic_neighbors_,
+                self.n_components)["Z"])
+        return np.concatenate(out) if out else np.empty((0, Z.shape[1]))

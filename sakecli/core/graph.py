@@ -5,7 +5,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 from sklearn.neighbors import NearestNeighbors
 
-from ..errors import DataError
+from ..errors import ParameterError
 
 #: above this ambient dimension a kd-tree loses to BLAS brute force
 KDTREE_MAX_DIM = 16
@@ -68,12 +68,24 @@ def merge_duplicates(X):
     return first[order].astype(np.int64), rank[inverse.ravel()].astype(np.int64)
 
 
+def _too_few_points(k, n):
+    return ParameterError(f"{{graph.k}} = {k} needs more than {k} distinct points; the data has {n}. "
+                          f"Lower {{graph.k}} or give more points.")
+
+
 def knn(X, k, algorithm="auto"):
-    """The k nearest neighbours of every point (itself excluded).
+    """The k nearest neighbours of every point (itself excluded), ties broken by index.
+
+    The search returns candidates; their distances are then recomputed in
+    float64 from the coordinate differences and ranked by (distance, index),
+    so the graph depends only on the numbers, not on their dtype, the search
+    algorithm or the rounding of its distances (equal distances are common
+    in binary images).  Rows whose k-th distance ties with the farthest
+    candidate are searched again with more candidates.
 
     Parameters
     ----------
-    X : (n, D) array
+    X : (n, D) array of distinct points
     k : int
     algorithm : {'auto', 'kd_tree', 'ball_tree', 'brute'}
 
@@ -84,19 +96,51 @@ def knn(X, k, algorithm="auto"):
     """
     n = X.shape[0]
     if k >= n:
-        raise DataError(f"graph.k = {k} needs more than {k} distinct points; the data has {n}. "
-                        f"Lower graph.k or give more points.")
-    nn = NearestNeighbors(n_neighbors=k + 1, algorithm=choose_knn_algorithm(X.shape[1], algorithm))
-    nn.fit(X)
-    dist, ind = nn.kneighbors(X)
-    # drop the point itself; with distinct points it is the unique zero distance
-    self_col = ind == np.arange(n)[:, None]
-    has_self = self_col.any(axis=1)
-    keep = ~self_col
-    keep[~has_self, -1] = False  # a tie pushed self out: drop the farthest instead
-    ind = ind[keep].reshape(n, k)
-    dist = dist[keep].reshape(n, k)
-    return ind.astype(np.int64), dist.astype(np.float64)
+        raise _too_few_points(k, n)
+    nn = NearestNeighbors(algorithm=choose_knn_algorithm(X.shape[1], algorithm)).fit(X)
+    indices = np.empty((n, k), np.int64)
+    distances = np.empty((n, k))
+    rows = np.arange(n)
+    width = min(n, k + 1 + max(4, k // 2))
+    while rows.size:
+        cand = nn.kneighbors(X[rows], n_neighbors=width, return_distance=False).astype(np.int64)
+        ind, dist, settled = _rank_candidates(X, rows, cand, k, complete=width == n)
+        indices[rows[settled]], distances[rows[settled]] = ind[settled], dist[settled]
+        rows = rows[~settled]
+        width = min(n, 2 * width)
+    return indices, distances
+
+
+def _rank_candidates(X, rows, cand, k, complete, chunk=1024):
+    """The k nearest of each row's candidates by exact float64 distance, then index.
+
+    Returns
+    -------
+    indices (r, k), distances (r, k), settled (r,) bool: False where a point
+    outside the candidates could tie with the k-th (the candidates end in a
+    tie group)
+    """
+    r, w = cand.shape
+    ind = np.empty((r, k), np.int64)
+    dist = np.empty((r, k))
+    settled = np.empty(r, bool)
+    for a in range(0, r, chunk):
+        c = cand[a:a + chunk]
+        own = rows[a:a + chunk]
+        sq = np.empty(c.shape)
+        for j in range(w):
+            diff = np.asarray(X[c[:, j]], np.float64) - np.asarray(X[own], np.float64)
+            sq[:, j] = np.einsum("ij,ij->i", diff, diff)
+        is_self = c == own[:, None]
+        sq[is_self] = -1.0  # the point itself sorts first and is dropped
+        order = np.lexsort((c, sq), axis=1)
+        c = np.take_along_axis(c, order, axis=1)
+        sq = np.take_along_axis(sq, order, axis=1)
+        ind[a:a + chunk] = c[:, 1:k + 1]
+        dist[a:a + chunk] = np.sqrt(sq[:, 1:k + 1])
+        # the search's rounding can swap points whose distances are within a relative 1e-6
+        settled[a:a + chunk] = is_self.any(axis=1) & (complete | (sq[:, -1] > sq[:, k] * (1 + 1e-6) + 1e-300))
+    return ind, dist, settled
 
 
 def knn_from_gram(gram, k):
@@ -113,8 +157,7 @@ def knn_from_gram(gram, k):
     """
     n = gram.shape[0]
     if k >= n:
-        raise DataError(f"graph.k = {k} needs more than {k} distinct points; the data has {n}. "
-                        f"Lower graph.k or give more points.")
+        raise _too_few_points(k, n)
     diag = np.diag(gram)
     indices = np.empty((n, k), np.int64)
     distances = np.empty((n, k))

@@ -8,7 +8,7 @@ import numpy as np
 import scipy.sparse as sp
 from threadpoolctl import threadpool_limits
 
-from ..errors import DataError
+from ..errors import ParameterError
 from . import assemble as _assemble
 from . import graph as _graph
 from . import isometric as _isometric
@@ -189,16 +189,11 @@ def step_graph(X, k, algorithm="auto", components="refuse", gram=None, d=2, dupl
             _graph.knn_from_gram(gram, probe)[0] if gram is not None else _graph.knn(X[unique_rows], probe, algorithm)[0])
         noise = noise_level(X[unique_rows], probe_ind, d, gram=gram)
     G = _graph.symmetric_graph(ind, dist)
-    count, labels, sizes = _graph.components(G)
+    count, labels, sizes = ranked_components(G)
     if count > 1 and components == "refuse":
-        raise DataError(f"the proximity graph (k = {k}) is disconnected: "
-                        f"{_graph.describe_components(sizes)}. Raise graph.k so that the "
-                        f"pieces connect, or set graph.components to 'largest' or 'each'.")
-    # relabel so that 0 is the largest component (ties: lowest label)
-    order = np.argsort(-np.bincount(labels), kind="stable")
-    rank = np.empty_like(order)
-    rank[order] = np.arange(order.size)
-    labels = rank[labels]
+        raise ParameterError(f"the proximity graph ({{graph.k}} = {k}) is disconnected: "
+                             f"{_graph.describe_components(sizes)}. Raise {{graph.k}} so that the pieces "
+                             f"connect, or set {{graph.components}} to 'each' to embed each piece.")
     if count > 1 and components == "largest":
         keep = np.flatnonzero(labels == 0)
         new_index = np.full(labels.size, -1, np.int64)
@@ -221,10 +216,53 @@ def graph_from_arrays(indptr, indices, data):
     return sp.csr_matrix((data, indices, indptr), shape=(n, n))
 
 
-def step_neighborhoods(graph, K):
-    """Geodesic K-neighborhoods: dict with index (m, K+1) and distance (m, K+1)."""
-    index, distance = _neighborhoods.geodesic_neighborhoods(graph, K)
+def step_neighborhoods(graph, K, pad_small=False):
+    """Geodesic K-neighborhoods: dict with index (m, K+1) and distance (m, K+1).
+
+    ``pad_small``: components of s <= K points get neighbourhoods of s - 1
+    (see :func:`neighborhoods.geodesic_neighborhoods`).
+    """
+    index, distance = _neighborhoods.geodesic_neighborhoods(graph, K, pad_small)
     return {"index": index, "distance": distance}
+
+
+def ranked_components(graph):
+    """Connected components with label 0 the largest (ties: lowest original label).
+
+    Returns
+    -------
+    count, labels (m,) int64, sizes (largest first)
+    """
+    count, labels, sizes = _graph.components(graph)
+    order = np.argsort(-np.bincount(labels), kind="stable")
+    rank = np.empty_like(order)
+    rank[order] = np.arange(order.size)
+    return count, rank[labels].astype(np.int64), sizes
+
+
+def disconnected_warning(k, sizes):
+    """Message template (``{config.key}`` fields, see :func:`sakecli.params.word`) for an 'each' layout."""
+    return (f"the proximity graph ({{graph.k}} = {k}) has {_graph.describe_components(sizes)}: each is "
+            f"embedded on its own, at its own scale, and they are laid out side by side along the first axis "
+            f"(their relative placement carries no meaning). Raise {{graph.k}} to connect them, or set "
+            f"{{graph.components}} to 'refuse' to stop on such data.")
+
+
+def small_components_warning(small, K):
+    """Message template for components too small for K (``small`` from :func:`small_components`)."""
+    shown = ", ".join(f"{size} points (K = {used})" for size, used in small[:5])
+    more = f", ... ({len(small) - 5} more)" if len(small) > 5 else ""
+    return (f"{len(small)} component(s) hold no more than {{neighborhoods.K}} = {K} points: each of their points "
+            f"takes the whole component as its neighbourhood: {shown}{more}")
+
+
+def small_components(index, labels, K):
+    """[(size, K used)] of the components whose neighbourhoods hold fewer than K points."""
+    sizes = _neighborhoods.neighborhood_sizes(index)
+    out = []
+    for c in np.unique(labels[sizes < K]):
+        out.append((int(np.sum(labels == c)), int(sizes[labels == c].max())))
+    return out
 
 
 def use_global_gram(n, D):
@@ -256,8 +294,9 @@ def step_local(X, index, graph, d, correction=True, chunk_size=4096, progress=No
     n_disconnected (m,)
     """
     n, m = index.shape
-    if X is not None and d >= X.shape[1]:
-        raise DataError(f"dim = {d} must be smaller than the data's dimension D = {X.shape[1]}")
+    if X is not None and d > X.shape[1]:
+        raise ParameterError(f"{{dim}} = {d} must not exceed the data's dimension D = {X.shape[1]}; "
+                             f"lower {{dim}}")
     if global_gram is None and use_global_gram(n, X.shape[1]):
         global_gram = _local.centred_gram(X)
     if global_gram is not None:
@@ -417,12 +456,11 @@ def check_attrs(check):
 
 
 def step_solve_components(Q, index, Y, basis, d, labels, edges=None, mds_residual=None, **kw):
-    """:func:`step_solve` on each connected component, placed side by side along the first axis.
+    """:func:`step_solve` on each connected component, laid out side by side along the first axis.
 
     Neighborhoods never cross components, so Q is block diagonal; each block
-    has its own constant null vector and is solved alone.  Component c's
-    embedding is shifted past the previous ones with a gap of a tenth of the
-    widest component.
+    has its own constant null vector and is solved alone, at its own true
+    scale.  See :func:`layout_components` for the placement.
 
     Returns
     -------
@@ -433,7 +471,6 @@ def step_solve_components(Q, index, Y, basis, d, labels, edges=None, mds_residua
     if n_comp == 1:
         return step_solve(Q, index, Y, basis, d, edges=edges, mds_residual=mds_residual, **kw)
     n = Q.shape[0]
-    Z = np.empty((n, d))
     rpe = np.empty(n)
     distortion = np.empty(n)
     parts, result, eig, failures = [], None, [], []
@@ -451,12 +488,43 @@ def step_solve_components(Q, index, Y, basis, d, labels, edges=None, mds_residua
         eig.append(res["eigenvalues"])
         if c == 0:
             result = res
-    gap = 0.1 * max(np.ptp(z[:, 0]) for _, z in parts)
-    offset = 0.0
-    for rows, z in parts:
-        Z[rows] = z - z[:, 0].min() + offset
-        offset += np.ptp(z[:, 0]) + gap
+    Z = np.empty((n, d))
+    for (rows, _), z in zip(parts, layout_components([z for _, z in parts])):
+        Z[rows] = z
     result = dict(result)
     result.update(Z=Z, relative_position_error=rpe, component_eigenvalues=eig,
                   check=dict(result["check"], per_point_distortion=distortion, failures=failures))
     return result
+
+
+#: gap between neighbouring components, as a fraction of the smaller one's largest extent
+COMPONENT_GAP = 0.1
+
+
+def layout_components(parts):
+    """Place separately embedded components side by side, each at its own scale.
+
+    Component c + 1 starts right of component c along the first axis, with a
+    gap of :data:`COMPONENT_GAP` times the smaller one's largest extent, and
+    its leftmost point level with c's rightmost point in the other axes: the
+    two are separated by a slab (no overlap) and their distance is the gap.
+
+    Parameters
+    ----------
+    parts : list of (m_c, d) arrays
+
+    Returns
+    -------
+    list of (m_c, d) arrays, the moved components
+    """
+    out = []
+    for z in parts:
+        z = z - z[np.argmin(z[:, 0])]  # leftmost point at the origin
+        if out:
+            prev = out[-1]
+            right = prev[np.argmax(prev[:, 0])]
+            extent = min(float(np.ptp(prev, axis=0).max()), float(np.ptp(z, axis=0).max()))
+            gap = COMPONENT_GAP * extent if extent > 0 else 1.0
+            z = z + right + np.eye(z.shape[1])[0] * gap
+        out.append(z)
+    return out

@@ -26,48 +26,79 @@ dominate), so it is not used.
 
 import numpy as np
 import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
 from numba import njit, prange
 
-from ..errors import DataError
+from ..errors import DataError, ParameterError
 from .local import center_gram, local_geometry
 
 
 def distance_graph(A, k=None):
-    """Symmetric proximity graph from a square sparse distance matrix.
+    """Symmetric proximity graph of the distinct points of a square sparse distance matrix.
 
     Parameters
     ----------
     A : (n, n) scipy.sparse matrix
         Stored entries are edge lengths; the diagonal is ignored; an
-        off-diagonal stored zero means two coincident points and is refused.
+        off-diagonal stored zero means two coincident points, which are
+        merged into one (as duplicate rows are with coordinates).
     k : int, optional
-        Keep only the k shortest stored edges of every row (every row must
-        then hold at least k); all stored edges when None.
+        Keep only the k shortest stored edges of every distinct point (every
+        one must then hold at least k); all stored edges when None.
 
     Returns
     -------
-    graph : (n, n) CSR, symmetric (i ~ j when either row stores the other),
-        sorted indices, float64 weights.
+    graph : (m, m) CSR, symmetric (i ~ j when either row stores the other),
+        sorted indices, float64 weights, over the m distinct points.
+    unique_rows : (m,) int64, the row of A kept for each distinct point
+    inverse : (n,) int64, the distinct point of each row of A
     """
     if A.shape[0] != A.shape[1]:
         raise DataError(f"a precomputed distance graph must be square (n x n), got shape {A.shape}")
     n = A.shape[0]
     coo = sp.coo_matrix(A, dtype=np.float64)
     off = coo.row != coo.col  # the diagonal carries no edge; explicit zeros elsewhere are kept
-    rows, cols, vals = coo.row[off], coo.col[off], coo.data[off]
+    rows, cols, vals = coo.row[off].astype(np.int64), coo.col[off].astype(np.int64), coo.data[off]
     if np.any(~np.isfinite(vals)) or np.any(vals < 0):
-        raise DataError("a precomputed distance graph must hold finite, non-negative distances")
-    if np.any(vals == 0):
-        i = int(rows[np.flatnonzero(vals == 0)[0]])
-        raise DataError(f"the precomputed distance graph stores a zero distance between distinct points "
-                        f"(row {i}): merge duplicate points before fitting")
-    A = sp.csr_matrix((vals, (rows, cols)), shape=(n, n))
+        raise DataError("Negative values in data passed to a precomputed distance graph: it must hold "
+                        "finite, non-negative distances")
+    unique_rows, inverse = coincident_points(rows, cols, vals == 0, n)
+    A = min_merged(inverse[rows], inverse[cols], vals, (unique_rows.size, unique_rows.size))
     if k is not None:
         A = _keep_shortest(A, int(k))
-    A.data = A.data.astype(np.float64)
     G = A.maximum(A.T).tocsr()
     G.sort_indices()
-    return G
+    return G, unique_rows, inverse
+
+
+def coincident_points(rows, cols, zero, n):
+    """Groups of points joined by stored zero distances.
+
+    Returns
+    -------
+    unique_rows (m,) int64 (first row of each group, in input order), inverse (n,) int64
+    """
+    if not np.any(zero):
+        return np.arange(n, dtype=np.int64), np.arange(n, dtype=np.int64)
+    joined = sp.csr_matrix((np.ones(int(zero.sum())), (rows[zero], cols[zero])), shape=(n, n))
+    _, labels = connected_components(joined, directed=False)
+    _, first, inverse = np.unique(labels, return_index=True, return_inverse=True)
+    order = np.argsort(first, kind="stable")
+    rank = np.empty_like(order)
+    rank[order] = np.arange(order.size)
+    return first[order].astype(np.int64), rank[inverse.ravel()].astype(np.int64)
+
+
+def min_merged(rows, cols, vals, shape, drop_diagonal=True):
+    """CSR matrix of the entries, the shortest one where several fall on one cell (and no diagonal)."""
+    if drop_diagonal:
+        keep = rows != cols
+        rows, cols, vals = rows[keep], cols[keep], vals[keep]
+    order = np.lexsort((vals, cols, rows))
+    rows, cols, vals = rows[order], cols[order], vals[order]
+    first = np.ones(rows.size, bool)
+    first[1:] = (rows[1:] != rows[:-1]) | (cols[1:] != cols[:-1])
+    return sp.csr_matrix((vals[first], (rows[first], cols[first])), shape=shape)
 
 
 def _keep_shortest(A, k):
@@ -75,9 +106,9 @@ def _keep_shortest(A, k):
     counts = np.diff(A.indptr)
     short = np.flatnonzero(counts < k)
     if short.size:
-        raise DataError(f"{short.size} rows of the precomputed distance graph store fewer than n_neighbors = "
-                        f"{k} distances (first: row {short[0]} with {counts[short[0]]}); store more neighbours "
-                        f"or lower n_neighbors")
+        raise ParameterError(f"{short.size} rows of the precomputed distance graph store fewer than "
+                             f"{{graph.k}} = {k} distances (first: row {short[0]} with {counts[short[0]]}); "
+                             f"store more neighbours or lower {{graph.k}}")
     rows, cols, vals = [], [], []
     for i in range(A.shape[0]):
         lo, hi = A.indptr[i], A.indptr[i + 1]
@@ -86,6 +117,24 @@ def _keep_shortest(A, k):
         cols.append(A.indices[lo:hi][order])
         vals.append(A.data[lo:hi][order])
     return sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=A.shape)
+
+
+def merged_queries(D_new, inverse, m):
+    """(c, n) distances to the training rows -> (c, m) distances to their distinct points."""
+    coo = sp.coo_matrix(D_new, dtype=np.float64)
+    return min_merged(coo.row.astype(np.int64), inverse[coo.col], coo.data, (D_new.shape[0], m), False) \
+        if coo.nnz else sp.csr_matrix((D_new.shape[0], m))
+
+
+def edge_stretch(Z, graph):
+    """Median relative error of the embedded edge lengths against the graph's.
+
+    A sheet folded or collapsed onto a curve shortens the edges across the
+    fold, which no rigid map of the graph does.
+    """
+    coo = graph.tocoo()
+    length = np.linalg.norm(Z[coo.row] - Z[coo.col], axis=1)
+    return float(np.median(np.abs(length - coo.data) / coo.data))
 
 
 def regular_edges(graph):

@@ -59,14 +59,21 @@ def new_point_neighborhoods(graph, seed_nodes, seed_dists, K):
 
     Returns
     -------
-    (c, K) int64; raises ValueError when a point reaches fewer than K training points.
+    (c, K) int64.  A point that reaches only s < K training points (a
+    component smaller than K, embedded with its whole self as neighbourhood)
+    has its last K - s entries repeat its nearest one; one that reaches none
+    raises ValueError.
     """
     index, _, count = seeded_dijkstra(graph.indptr.astype(np.int64), graph.indices.astype(np.int64),
                                       graph.data.astype(np.float64), seed_nodes.astype(np.int64),
                                       seed_dists.astype(np.float64), int(K))
-    if np.any(count < K):
-        bad = int(np.flatnonzero(count < K)[0])
-        raise ValueError(f"new point {bad} reaches only {count[bad]} of K = {K} training points through the graph")
+    if np.any(count < 1):
+        bad = int(np.flatnonzero(count < 1)[0])
+        raise ValueError(f"new point {bad} has no edge to a training point")
+    short = np.flatnonzero(count < K)
+    if short.size:
+        filled = np.arange(K)[None, :] < count[short, None]
+        index[short] = np.where(filled, index[short], index[short, :1])
     return index
 
 
