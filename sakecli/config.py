@@ -1,7 +1,9 @@
 """YAML config: schema, validation, defaults, ``--set`` overrides, per-stage hashes.
 
-Relative paths in a config (``output``, ``data.path``, ``data.images``) are taken
-relative to the current working directory, as in ``make``.
+Relative paths in a config file (``output``, ``data.path``, ``data.images``, a
+deform config's ``input``) are taken relative to the folder of the config file,
+as docker-compose and dvc.yaml do, so ``sake run path/to/config.yaml`` works from
+any folder; a path given with ``--set`` is relative to the working directory.
 """
 
 import copy
@@ -13,6 +15,8 @@ import os
 import yaml
 
 from .errors import ConfigError
+from .params import BY_KEY as CONFIG_PARAMS
+from .params import config_range_error
 
 # key -> (allowed types, default, help).  Nested dicts are sections.
 _ANY_NUMBER = (int, float)
@@ -35,8 +39,9 @@ SCHEMA = {
         "k": ((int, type(None)), None, "proximity-graph valence (default from the data's noise level: "
                                        "max(8, 4*dim) clean, max(15, 4*dim) noisy)"),
         "algorithm": ((str,), "auto", "kNN search: auto, kd_tree, ball_tree or brute"),
-        "components": ((str,), "refuse", "a disconnected graph: refuse, largest (embed only the largest "
-                                         "component) or each (embed every component, side by side)"),
+        "components": ((str,), "each", "a disconnected graph: each (embed every component at its own scale, "
+                                       "side by side, with a warning), refuse, or largest (embed only the "
+                                       "largest component)"),
     },
     "neighborhoods": {
         "K": ((int, type(None)), None, "geodesic neighborhood size (default 2*k clean, 5*k noisy)"),
@@ -157,32 +162,24 @@ def validate(raw):
     if len(sources) != 1:
         raise ConfigError("config section 'data' needs exactly one of 'path', 'images' or 'generator'"
                           + (f"; got {', '.join(sources)}" if sources else ""))
+    for key in CONFIG_PARAMS:  # ranges and options from the one parameter table
+        node = cfg
+        for part in key.split("."):
+            node = node[part]
+        problem = config_range_error(key, node)
+        if problem:
+            raise ConfigError(problem)
     dim = cfg["dim"]
-    if dim < 1:
-        raise ConfigError(f"config key 'dim' must be a positive integer, got {dim}")
-    if cfg["graph"]["algorithm"] not in KNN_ALGORITHMS:
-        raise ConfigError(f"config key 'graph.algorithm' must be one of {', '.join(KNN_ALGORITHMS)}, "
-                          f"got '{cfg['graph']['algorithm']}'")
-    if cfg["graph"]["components"] not in ("refuse", "largest", "each"):
-        raise ConfigError(f"config key 'graph.components' must be refuse, largest or each, got "
-                          f"'{cfg['graph']['components']}'")
-    k = cfg["graph"]["k"]
-    if k is not None and k < 1:
-        raise ConfigError(f"config key 'graph.k' must be at least 1, got {k}")
     K = cfg["neighborhoods"]["K"]
     if K is not None and K <= dim:
         raise ConfigError(f"config key 'neighborhoods.K' must exceed dim = {dim} (an affine kernel needs "
                           f"more neighbours than dimensions), got {K}")
-    if cfg["local"]["chunk_size"] < 1:
-        raise ConfigError("config key 'local.chunk_size' must be at least 1")
     modes = cfg["solve"]["modes"]
     if modes is not None and modes < dim:
         raise ConfigError(f"config key 'solve.modes' must be at least dim = {dim}, got {modes}")
     if cfg["solve"]["method"] not in ("auto", "cholmod", "superlu"):
         raise ConfigError(f"config key 'solve.method' must be auto, cholmod or superlu, got "
                           f"'{cfg['solve']['method']}'")
-    if cfg["solve"]["tol"] < 0:
-        raise ConfigError("config key 'solve.tol' must be >= 0")
     return cfg
 
 
@@ -197,7 +194,24 @@ def read_yaml(path, overrides=()):
         raise ConfigError(f"config file '{path}' is not valid YAML: {exc}") from None
     if raw is not None and not isinstance(raw, dict):
         raise ConfigError(f"config file '{path}' must hold a mapping of keys")
-    return apply_overrides(raw or {}, overrides)
+    return apply_overrides(resolve_paths(raw or {}, os.path.dirname(os.path.abspath(path))), overrides)
+
+
+#: config keys that name files or folders
+PATH_KEYS = (("output",), ("input",), ("data", "path"), ("data", "images"))
+
+
+def resolve_paths(raw, base):
+    """The raw config with its relative paths (:data:`PATH_KEYS`) joined to ``base``, the config's folder."""
+    raw = copy.deepcopy(raw)
+    for keys in PATH_KEYS:
+        node = raw
+        for key in keys[:-1]:
+            node = node.get(key) if isinstance(node, dict) else None
+        if isinstance(node, dict) and isinstance(node.get(keys[-1]), str) and node[keys[-1]]:
+            path = os.path.expanduser(node[keys[-1]])
+            node[keys[-1]] = os.path.normpath(os.path.join(base, path))
+    return raw
 
 
 def load_config(path, overrides=()):

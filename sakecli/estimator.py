@@ -25,8 +25,11 @@ except ImportError:  # pragma: no cover
 METRICS = _params.METRICS
 #: sparse input with coordinates is densified up to this many bytes (the local stage needs Gram blocks)
 SPARSE_DENSE_MAX_BYTES = pipeline.GLOBAL_GRAM_MAX_BYTES
-#: median relative edge-length error above which a precomputed-graph embedding is reported as folded
-PRECOMPUTED_STRETCH_WARNING = 0.1
+#: median relative edge-length error above which a precomputed-graph embedding is reported as folded.
+#: Measured on kNN distance graphs (S-curve n = 1500 k = 12, Swiss roll n = 1500 k = 10, flat patch
+#: n = 800 k = 10): Isomap on the same graph 0.090 / 0.109 / 0.073 (affine_error 0.016 / 0.027 / 0.025),
+#: SAKE from the graph 0.26 / 0.31 / 0.14 (affine_error 0.23 / 0.26 / 0.10).
+PRECOMPUTED_STRETCH_WARNING = 0.12
 
 
 @contextlib.contextmanager
@@ -127,6 +130,8 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         lambda_{d+1} / lambda_d of the normalized eigenproblem (of the largest component).
     component_sizes_ : ndarray of shape (n_graph_components,)
         Sizes of the proximity graph's connected components, largest first.
+    component_labels_ : ndarray of shape (n_samples,)
+        The component of each sample (0 = the largest).
     mds_residual_ : ndarray of shape (n_samples,)
     relative_position_error_ : ndarray of shape (n_samples,)
     n_features_in_ : int
@@ -234,7 +239,7 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         res = pipeline.step_solve_components(Q, nb["index"], loc["Y"], loc["basis"], d, g["labels"],
                                              edges=edges, mds_residual=loc["mds_residual"],
                                              **self._solve_options())
-        self._store(res, loc, g["inverse"], g["graph"], g["unique_rows"], g["component_sizes"])
+        self._store(res, loc, g["inverse"], g["graph"], g["unique_rows"], g["component_sizes"], g["labels"])
         self.n_neighbors_, self.n_geodesic_neighbors_ = k, K
         self.fit_points_ = Xu
         self.nbrs_ = NearestNeighbors(algorithm=choose_knn_algorithm(Xu.shape[1], self.neighbors_algorithm)).fit(Xu)
@@ -243,7 +248,7 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         return {"rescale": self.rescale, "seed": self._seed(), "tol": float(self.tol),
                 "modes": self.modes if self.modes is not None else modes}
 
-    def _store(self, res, loc, inverse, graph, unique_rows, sizes):
+    def _store(self, res, loc, inverse, graph, unique_rows, sizes, labels):
         """The fitted attributes common to both metrics; the self-check's failures as a SakeWarning."""
         self.embedding_ = res["Z"][inverse]
         self.eigenvalues_ = res["eigenvalues"]
@@ -256,6 +261,7 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         self.graph_ = graph
         self.unique_rows_ = unique_rows
         self.component_sizes_ = np.asarray(sizes, np.int64)
+        self.component_labels_ = labels[inverse]
         if self.check_["failures"]:
             _warn("the embedding failed its self-check: " + "; ".join(self.check_["failures"]) +
                   ". Try other n_neighbors / n_geodesic_neighbors, or check n_components; "
@@ -305,7 +311,7 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
                                              edges=_precomputed.regular_edges(G), mds_residual=loc["mds_residual"],
                                              **self._solve_options(modes=d))
         self.noise_level_ = None
-        self._store(res, loc, inverse, G, unique_rows, sizes)
+        self._store(res, loc, inverse, G, unique_rows, sizes, labels)
         self._distinct_of_row = inverse
         self.edge_stretch_ = _precomputed.edge_stretch(res["Z"], G)
         if self.edge_stretch_ > PRECOMPUTED_STRETCH_WARNING:

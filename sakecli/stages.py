@@ -22,6 +22,7 @@ from .core import pipeline
 from .core.quality import affine_error, rigid_error
 from .data.loaders import data_fingerprint, load_data
 from .errors import ArtifactError, DataError, SakeError
+from .params import word
 
 STAGES = ("graph", "neighborhoods", "local", "assemble", "solve")
 
@@ -72,6 +73,10 @@ class Reporter:
         if not self.quiet:
             print(message, file=self.stream, flush=True)
 
+    def warn(self, message):
+        """A warning about the result: printed even when quiet."""
+        print(f"  warning: {message}", file=self.stream, flush=True)
+
     def progress(self, label, every=2.0):
         """A ``progress(done, total)`` callable printing at most every ``every`` seconds."""
         start = time.perf_counter()
@@ -88,6 +93,25 @@ class Reporter:
                   file=self.stream, flush=True)
 
         return report
+
+
+def kernels_compiled():
+    """True when numba's on-disk cache holds compiled numerical kernels (sakecli/core/kernels.py)."""
+    import glob
+
+    from .core import kernels
+
+    folders = [os.path.join(os.path.dirname(kernels.__file__), "__pycache__")]
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        folders.append(os.environ["NUMBA_CACHE_DIR"])
+    return any(glob.glob(os.path.join(f, "**", "kernels.*.nbi"), recursive=True) for f in folders)
+
+
+def announce_compilation(reporter):
+    """Say once, on a fresh install, that the first stage times include compiling the kernels."""
+    if not kernels_compiled():
+        reporter.log("  first run: compiling the numerical kernels (numba, about 20 s, cached afterwards); "
+                     "this run's stage times include it")
 
 
 class Run:
@@ -191,8 +215,8 @@ class Run:
         X = self.dataset().X
         n, D = X.shape
         d = self.cfg["dim"]
-        if d >= D:
-            raise DataError(f"dim = {d} must be smaller than the data's dimension D = {D}; lower dim")
+        if d > D:
+            raise DataError(f"dim = {d} must not exceed the data's dimension D = {D}; lower dim")
         m = self.duplicates()[0].size
         k, K = self.cfg["graph"]["k"], self.cfg["neighborhoods"]["K"]
         if m < d + 3:
@@ -260,10 +284,11 @@ class Run:
         n_dup = n - int(np.unique(res["inverse"][res["inverse"] >= 0]).size) - int(np.sum(res["inverse"] < 0))
         if n_dup:
             self.reporter.log(f"  merged {n_dup} duplicate points; every input row keeps a coordinate")
-        if len(sizes) > 1:
-            self.reporter.log(f"  the graph has {pipeline._graph.describe_components(sizes)}: "
-                              + ("embedding only the largest" if gcfg["components"] == "largest"
-                                 else "embedding each one"))
+        if len(sizes) > 1 and gcfg["components"] == "largest":
+            self.reporter.warn(f"the graph has {pipeline._graph.describe_components(sizes)}: embedding only the "
+                               f"largest; the other points get no coordinate")
+        elif len(sizes) > 1:
+            self.reporter.warn(word(pipeline.disconnected_warning(k, sizes), "config"))
         res.update(graph_indptr=G.indptr.astype(np.int64), graph_indices=G.indices.astype(np.int64),
                    graph_data=G.data)
         return res, {"n_input": n, "n_points": m, "n_duplicates": n_dup, "n_edges": int(G.nnz // 2),
@@ -275,7 +300,10 @@ class Run:
         graph = self._graph()
         if graph.shape[0] >= LARGE:
             self.reporter.log(f"  bounded Dijkstra from {graph.shape[0]} points (K = {K})")
-        res = pipeline.step_neighborhoods(graph, K)
+        res = pipeline.step_neighborhoods(graph, K, pad_small=self.cfg["graph"]["components"] == "each")
+        small = pipeline.small_components(res["index"], self.load("graph")["labels"], K)
+        if small:
+            self.reporter.warn(word(pipeline.small_components_warning(small, K), "config"))
         return res, {"K": K}
 
     def _run_local(self, writer):
@@ -397,9 +425,11 @@ class Run:
 @contextlib.contextmanager
 def output_lock(output):
     """Exclusive lock on a run folder: a second `sake` on the same folder refuses."""
+    lock = os.path.join(output, ".sake.lock")
+    new_folder, new_lock = not os.path.isdir(output), not os.path.exists(lock)
     try:
         os.makedirs(output, exist_ok=True)
-        fh = open(os.path.join(output, ".sake.lock"), "a+")
+        fh = open(lock, "a+")
     except OSError as exc:
         raise SakeError(f"cannot use the output folder '{output}': {exc.strerror or exc}") from None
     try:
@@ -413,8 +443,20 @@ def output_lock(output):
                 with contextlib.suppress(OSError):
                     os.remove(os.path.join(output, name))
         yield
+    except BaseException:
+        _remove_created(output, lock if new_lock else None, new_folder)
+        raise
     finally:
         fh.close()
+
+
+def _remove_created(output, lock, folder):
+    """After a failed run: remove the lock file and the output folder that it created, when left empty."""
+    with contextlib.suppress(OSError):
+        if lock is not None:
+            os.remove(lock)
+        if folder and not os.listdir(output):
+            os.rmdir(output)
 
 
 def run_stage(cfg, stage, reporter=None):
@@ -423,6 +465,7 @@ def run_stage(cfg, stage, reporter=None):
     with output_lock(cfg["output"]):
         start = time.perf_counter()
         run.preflight()
+        announce_compilation(run.reporter)
         art = run.execute(stage)
         return art, time.perf_counter() - start
 
@@ -442,6 +485,7 @@ def run_all(cfg, force=False, reporter=None, on_stage=None):
     with output_lock(cfg["output"]):
         if force or any(run.status(stage)[0] != "fresh" for stage in STAGES):
             run.preflight()  # before any line is printed or any file written
+            announce_compilation(reporter)
         for stage in STAGES:
             start = time.perf_counter()
             state, reason = run.status(stage)
