@@ -1,5 +1,5 @@
 # The demo: a clean Swiss roll (n = 2000) embedded in 2D.
-output: runs/demo_swiss_roll
+output: ../runs/demo_swiss_roll
 data:
   generator: swiss_roll
   n: 2000

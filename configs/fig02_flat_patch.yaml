@@ -1,5 +1,5 @@
 # Fig. 2 (affine precision): an irregularly (uniformly at random) sampled flat patch in R^3.
-output: runs/fig02_flat_patch
+output: ../runs/fig02_flat_patch
 data:
   generator: flat_patch
   n: 2000

@@ -1,5 +1,5 @@
 # Fig. 3 (non-simply connected manifold): S-shape with a hole, uniform in area; paper: k = K = 12.
-output: runs/fig03_s_shape_hole
+output: ../runs/fig03_s_shape_hole
 data:
   generator: s_shape_hole
   n: 2000

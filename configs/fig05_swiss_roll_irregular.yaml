@@ -1,5 +1,5 @@
 # Fig. 5 (geodesic curvature correction): coarse, irregularly sampled Swiss roll; paper: k = K = 12.
-output: runs/fig05_swiss_roll_irregular
+output: ../runs/fig05_swiss_roll_irregular
 data:
   generator: swiss_roll_irregular
   n: 1500

@@ -1,6 +1,6 @@
 # Fig. 8 (Gaussian noise): Swiss roll with normal noise of standard deviation 0.28; paper: k = 15, K = 75.
 # Fig. 9 (top) plots this run's per-point mds_residual and relative_position_error (embedding.h5).
-output: runs/fig08_swiss_roll_gaussian_noise
+output: ../runs/fig08_swiss_roll_gaussian_noise
 data:
   generator: swiss_roll_gaussian_noise
   n: 2000

@@ -5,8 +5,8 @@
 #
 #   sake deform configs/fig13_bar_bend.yaml                      # with 20 inside poles + 20 refinement iterations
 #   sake deform configs/fig13_bar_bend.yaml --set poles=0 --set refine=0 --set output=runs/fig13_bar_bend_plain
-output: runs/fig13_bar_bend
-input: data/meshes/bar.off
+output: ../runs/fig13_bar_bend
+input: ../data/meshes/bar.off
 neighborhoods: {K: 12}
 poles: 20
 refine: 20

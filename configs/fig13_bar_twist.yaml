@@ -1,7 +1,7 @@
 # Fig. 13 (inset): the bar (radius 0.5, length 4) twisted by 90 degrees: the bottom (z < 0.2) is
 # pinned, the top (z > 3.8) is rotated by 90 degrees about the bar's axis.
-output: runs/fig13_bar_twist
-input: data/meshes/bar.off
+output: ../runs/fig13_bar_twist
+input: ../data/meshes/bar.off
 neighborhoods: {K: 12}
 handles:
   - name: bottom

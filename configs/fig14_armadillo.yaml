@@ -1,7 +1,7 @@
 # Fig. 14: the armadillo (26k vertices, y up).  The feet are pinned, the left hand is raised by
 # 40 degrees about the z axis through the shoulder, the right hand stays where it is.
-output: runs/fig14_armadillo
-input: data/meshes/armadillo.off
+output: ../runs/fig14_armadillo
+input: ../data/meshes/armadillo.off
 neighborhoods: {K: 12}
 handles:
   - name: feet

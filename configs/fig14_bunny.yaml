@@ -1,7 +1,7 @@
 # Fig. 14: the bunny (10k vertices, y up).  Two handle groups: the base is pinned, the ears are
 # tilted back by 30 degrees about z through the top of the head.
-output: runs/fig14_bunny
-input: data/meshes/bunny10k.obj
+output: ../runs/fig14_bunny
+input: ../data/meshes/bunny10k.obj
 neighborhoods: {K: 12}
 handles:
   - name: base

@@ -4,8 +4,8 @@
 # result as rigid as ARAP (the poles' trusses included).
 #
 #   sake deform configs/fig14_camel.yaml --set poles=0 --set refine=0 --set output=runs/fig14_camel_plain
-output: runs/fig14_camel
-input: data/meshes/camel.off
+output: ../runs/fig14_camel
+input: ../data/meshes/camel.off
 neighborhoods: {K: 20}                 # 12 nearest neighbours leave the tail tip in pieces of its own
 poles: 30
 refine: 30

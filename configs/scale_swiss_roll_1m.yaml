@@ -2,7 +2,7 @@
 #   /usr/bin/time -v sake run configs/scale_swiss_roll_1m.yaml
 # With CHOLMOD (make install-fast) this takes about 8-10 minutes on 2 cores and under 12 GiB;
 # benchmarks/results/speed.md has the measured numbers.
-output: runs/scale_swiss_roll_1m
+output: ../runs/scale_swiss_roll_1m
 data:
   generator: swiss_roll
   n: 1000000
