@@ -162,6 +162,8 @@ def validate(raw):
     if len(sources) != 1:
         raise ConfigError("config section 'data' needs exactly one of 'path', 'images' or 'generator'"
                           + (f"; got {', '.join(sources)}" if sources else ""))
+    if cfg["dim"] < 1:
+        raise ConfigError(f"config key 'dim' must be a positive integer, got {cfg['dim']}")
     for key in CONFIG_PARAMS:  # ranges and options from the one parameter table
         node = cfg
         for part in key.split("."):

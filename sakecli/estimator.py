@@ -43,6 +43,12 @@ def _estimator_errors():
         raise kind(_params.estimator_wording(template)) from None
 
 
+def _check_enough_points(m, d):
+    if m < d + 3:
+        raise ValueError(f"the data has {m} distinct points; an embedding with n_components = {d} needs at "
+                         f"least {d + 3}")
+
+
 def _warn(template):
     warnings.warn(_params.estimator_wording(template), SakeWarning, stacklevel=4)
 
@@ -223,9 +229,12 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         if d > X.shape[1]:
             raise ValueError(f"n_components = {d} must not exceed n_features = {X.shape[1]}: embed into at "
                              f"most as many dimensions as the data have")
-        k, K, noise = pipeline.resolve_neighbors(X, d, self.n_neighbors, self.n_geodesic_neighbors,
-                                                 choose_knn_algorithm(X.shape[1], self.neighbors_algorithm))
-        g = pipeline.step_graph(X, k, self.neighbors_algorithm, self.components, d=d,
+        duplicates = pipeline._graph.merge_duplicates(X)
+        _check_enough_points(duplicates[0].size, d)
+        k, K, noise = pipeline.resolve_neighbors(X[duplicates[0]], d, self.n_neighbors, self.n_geodesic_neighbors,
+                                                 choose_knn_algorithm(X.shape[1], self.neighbors_algorithm),
+                                                 distinct=True)
+        g = pipeline.step_graph(X, k, self.neighbors_algorithm, self.components, d=d, duplicates=duplicates,
                                 measure_noise=noise is None)
         self.noise_level_ = g["noise"] if noise is None else noise
         self._report_components(k, g["component_sizes"])
@@ -293,6 +302,7 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
             user_k = k0 if user_k is None else user_k
             X = sp.csr_matrix(np.where(np.eye(*X.shape, dtype=bool), 0.0, X))
         G, unique_rows, inverse = _precomputed.distance_graph(X, user_k)
+        _check_enough_points(G.shape[0], d)
         K = self.n_geodesic_neighbors
         K = (K0 if user_k is None else K0 * int(user_k) // k0) if K is None else K
         count, labels, sizes = pipeline.ranked_components(G)

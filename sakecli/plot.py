@@ -355,9 +355,7 @@ def plot_artifact(path, out=None, color="truth", rest=None):
         return save(_deform_artifact_figure(art, path, rest), out)
     Z = art["Z"]
     if color == "truth":
-        U = art.datasets.get("truth")
-        c = color_values(U, Z.shape[0])
-        label = "truth[:, 0]" if U is not None else "no ground truth"
+        c, label = truth_or_distortion(art)
     else:
         if color not in art.datasets:
             raise SakeError(f"'{path}' has no '{color}' dataset; colour by one of "
@@ -368,7 +366,52 @@ def plot_artifact(path, out=None, color="truth", rest=None):
     for key in ("affine_error", "rigid_error"):
         if key in art.attrs:
             parts.append(f"{key} {art.attrs[key]:.2e}")
-    return save(embedding_figure(Z, c, parts[0] + "\n" + "  ".join(parts[1:]), label), out)
+    fig = embedding_figure(Z, c, parts[0] + "\n" + "  ".join(parts[1:]), label)
+    images = artifact_images(art)
+    if images is not None and Z.shape[1] == 2:
+        thumbnails(fig.axes[0], Z, images, spread_picks(Z, min(THUMBNAILS, Z.shape[0])), zoom=0.5)
+    return save(fig, out)
+
+
+#: thumbnails drawn by `sake plot` on an embedding of images
+THUMBNAILS = 12
+
+
+def truth_or_distortion(art):
+    """Colour values and label for an embedding: ground truth when stored, else the local distortion.
+
+    Without truth the points are coloured by ``relative_position_error`` (how far
+    each neighbourhood's embedded shape is from its local unfolding), or by
+    ``mds_residual`` for a transform.h5.
+    """
+    U = art.datasets.get("truth")
+    if U is not None:
+        return color_values(U, art["Z"].shape[0]), "truth[:, 0]"
+    for key in ("relative_position_error", "mds_residual"):
+        if key in art.datasets:
+            return np.asarray(art[key], float), f"{key} (no ground truth)"
+    return np.zeros(art["Z"].shape[0]), "no ground truth"
+
+
+def artifact_images(art, size=48):
+    """i -> thumbnail of the i-th embedded image, when the run embedded an image folder still on disk."""
+    folder = art.attrs.get("image_folder")
+    if not folder or "names" not in art.datasets or not os.path.isdir(folder):
+        return None
+    names = [n.decode() if isinstance(n, bytes) else str(n) for n in art["names"]]
+    if not all(os.path.isfile(os.path.join(folder, n)) for n in names):
+        return None
+    return lambda i: _thumbnail(os.path.join(folder, names[i]), size)
+
+
+def _thumbnail(path, size):
+    import imageio.v3 as iio
+
+    img = np.asarray(iio.imread(path), float)
+    if img.max() > 1.0:
+        img = img / 255.0
+    step = max(1, int(np.ceil(max(img.shape[:2]) / size)))
+    return img[::step, ::step]
 
 
 def _deform_artifact_figure(art, path, rest_path):

@@ -419,6 +419,8 @@ class Run:
             attrs["rigid_error"] = rigid_error(datasets["Z"], U)
         if self.dataset().names:
             datasets["names"] = np.asarray(self.dataset().names, dtype="S")[rows]
+        if self.cfg["data"].get("images"):
+            attrs["image_folder"] = self.cfg["data"]["images"]  # for the thumbnails of `sake plot`
         return datasets, attrs
 
 

@@ -171,3 +171,29 @@ def test_knn_ties_are_broken_by_index_whatever_the_search():
             assert np.array_equal(knn(Y, 8, alg)[0], ind)
     ties = dist[:, 1:] == dist[:, :-1]
     assert ties.mean() > 0.5 and np.all(ind[:, 1:][ties] > ind[:, :-1][ties])
+
+
+def test_plot_without_truth_colours_by_distortion_and_shows_thumbnails(sake, tmp_path, monkeypatch):
+    import imageio.v3 as iio
+
+    from sakecli import plot
+    from sakecli.artifacts import read_artifact
+
+    (tmp_path / "png").mkdir()
+    for i, img in enumerate(_binary_images()):
+        iio.imwrite(tmp_path / "png" / f"img{i:04d}.png", img * 255)
+    cfg = {"output": "run", "data": {"images": "png"}, "dim": 2, "graph": {"k": 8}, "neighborhoods": {"K": 16}}
+    assert sake("run", write(str(tmp_path), cfg), "-q").exit_code == 0
+    art = read_artifact(str(tmp_path / "run" / "embedding.h5"), "solve")
+    c, label = plot.truth_or_distortion(art)
+    assert label == "relative_position_error (no ground truth)"
+    assert np.array_equal(c, art["relative_position_error"]) and np.ptp(c) > 0
+    drawn = []
+    monkeypatch.setattr(plot, "save", lambda fig, out: drawn.append(fig) or out)
+    res = sake("plot", str(tmp_path / "run" / "embedding.h5"))
+    assert res.exit_code == 0, res.output
+    from matplotlib.offsetbox import AnnotationBbox
+
+    boxes = [a for a in drawn[0].axes[0].artists if isinstance(a, AnnotationBbox)]
+    assert len(boxes) == plot.THUMBNAILS
+    assert "no ground truth" in drawn[0].axes[1].get_ylabel()

@@ -63,7 +63,7 @@ def test_fewer_points_than_K_plus_one(sake, write_config, tmp_path, done_run):
          "neighborhoods.K = 12", "K+1 = 13")
 
 
-@pytest.mark.parametrize("dim,needle", [(3, "dim = 3 must be smaller than the data's dimension D = 3"),
+@pytest.mark.parametrize("dim,needle", [(4, "dim = 4 must not exceed the data's dimension D = 3"),
                                         (0, "'dim' must be a positive integer")])
 def test_dim_out_of_range(sake, write_config, tmp_path, done_run, dim, needle):
     _bad(sake, write_config, tmp_path, done_run, {**ROLL, "dim": dim, "neighborhoods": {"K": 12}}, needle)
@@ -111,11 +111,12 @@ def test_disconnected_graph_refused_then_embedded(sake, write_config, tmp_path):
     X2, _ = flat_patch(200, seed=2)
     X = np.vstack([X1, X2 + 100.0])
     cfg = {**ROLL, "data": _save(tmp_path, "two.npy", X)}
-    res = sake("run", write_config(cfg))
+    res = sake("run", write_config(cfg), "--set", "graph.components=refuse")
     assert res.exit_code == 2 and "disconnected" in res.output and "2 components of sizes 300, 200" in res.output
     assert not os.path.exists(tmp_path / "run" / "graph.h5")
-    res = sake("run", write_config(cfg), "-q", "--set", "graph.components=each")
+    res = sake("run", write_config(cfg), "-q")  # the default: each component, with a warning
     assert res.exit_code == 0, res.output
+    assert "warning: the proximity graph (graph.k = 10) has 2 components of sizes 300, 200" in res.output
     with h5py.File(tmp_path / "run" / "embedding.h5") as f:
         Z = f["Z"][()]
         assert Z.shape == (500, 2) and np.isfinite(Z).all()
