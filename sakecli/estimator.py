@@ -27,8 +27,10 @@ METRICS = _params.METRICS
 SPARSE_DENSE_MAX_BYTES = pipeline.GLOBAL_GRAM_MAX_BYTES
 #: median relative edge-length error above which a precomputed-graph embedding is reported as folded.
 #: Measured on kNN distance graphs (S-curve n = 1500 k = 12, Swiss roll n = 1500 k = 10, flat patch
-#: n = 800 k = 10): Isomap on the same graph 0.090 / 0.109 / 0.073 (affine_error 0.016 / 0.027 / 0.025),
-#: SAKE from the graph 0.26 / 0.31 / 0.14 (affine_error 0.23 / 0.26 / 0.10).
+#: n = 800 k = 10): SAKE from the graph 0.020 / 0.030 / 0.029 (affine_error 0.013 / 0.018 / 0.020),
+#: Isomap on the same graph 0.090 / 0.109 / 0.073 (affine_error 0.016 / 0.027 / 0.025); the S-curve
+#: collapsed onto a curve by the plain lowest eigenvectors of Q (the solver before the normalized
+#: eigenproblem) 0.26 (affine_error 0.23).
 PRECOMPUTED_STRETCH_WARNING = 0.12
 
 
@@ -140,6 +142,9 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         The component of each sample (0 = the largest).
     mds_residual_ : ndarray of shape (n_samples,)
     relative_position_error_ : ndarray of shape (n_samples,)
+    edge_stretch_ : float, only with 'precomputed'
+        Median relative error of the embedded edge lengths against the given
+        distances; above 0.12 a SakeWarning says the output folds the graph.
     n_features_in_ : int
     feature_names_in_ : ndarray of shape (n_features_in_,), when X has string column names
     n_neighbors_, n_geodesic_neighbors_ : int, the resolved k and K

@@ -215,8 +215,9 @@ def test_fitted_attributes_have_their_documented_shapes():
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         model = SAKE(n_neighbors=10).fit(X)
-    ambiguous = any("ambiguous" in str(w.message) and w.category is SakeWarning for w in caught)
-    assert ambiguous == (model.selection_ambiguity_ > 0.25)
+    failed = any("self-check" in str(w.message) and w.category is SakeWarning for w in caught)
+    assert failed == bool(model.check_["failures"])
+    assert model.distortion_.shape == (400,) and isinstance(model.spectral_gap_, float)
     assert model.eigenvalues_.shape == (4,)  # modes = n_components + 2
     assert SAKE(n_neighbors=10, modes=3).fit(X).eigenvalues_.shape == (3,)
     pre = SAKE(metric="precomputed").fit(kneighbors_graph(X, 10, mode="distance"))
@@ -287,18 +288,29 @@ def test_estimator_messages_never_name_a_config_key():
 
 # --- measured: precomputed graphs, digits ------------------------------------------------------------
 
-def test_precomputed_s_curve_warns_when_less_accurate_than_isomap():
+def test_precomputed_s_curve_at_least_as_accurate_as_isomap_on_the_same_graph():
     X, t = make_s_curve(1500, random_state=0)
     U = np.c_[t, X[:, 1]]
     A = kneighbors_graph(X, 12, mode="distance")
-    iso = Isomap(n_neighbors=11, metric="precomputed").fit_transform(A)
-    with pytest.warns(SakeWarning, match="folds the precomputed graph"):
+    iso = Isomap(n_neighbors=11, metric="precomputed").fit_transform(A)  # Isomap asks for one more than it uses
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
         model = SAKE(metric="precomputed").fit(A)
-    # measured: SAKE from the graph 0.23, Isomap on the same graph 0.016 (coordinates: 1.8e-3)
-    assert affine_error(model.embedding_, U) > affine_error(iso, U)
-    with warnings.catch_warnings():
-        warnings.simplefilter("error", SakeWarning)
-        assert affine_error(SAKE().fit_transform(X), U) < affine_error(iso, U)
+    # measured: SAKE from the graph 0.0132, Isomap on the same graph 0.0163 (SAKE on the coordinates 5.7e-4)
+    assert affine_error(model.embedding_, U) <= affine_error(iso, U)
+    assert model.edge_stretch_ < 0.05
+    assert not any("folds the precomputed graph" in str(w.message) for w in caught)
+
+
+def test_precomputed_fold_is_reported():
+    from sakecli.core.precomputed import edge_stretch
+
+    X, t = make_s_curve(600, random_state=1)
+    A = kneighbors_graph(X, 10, mode="distance")
+    G = SAKE(metric="precomputed").fit(A).graph_
+    folded = np.c_[t, np.zeros_like(t)]  # the sheet collapsed onto its long axis
+    assert edge_stretch(folded, G) > 0.12 > edge_stretch(Isomap(n_neighbors=9, metric="precomputed")
+                                                         .fit_transform(A), G)
 
 
 def component_layout(Z, labels):

@@ -15,9 +15,13 @@ a search over more modes: that search scores candidate maps by the local
 lengths, which graph distances bias.  Measured on a flat patch (n = 2000,
 k = 10, K = 20) affine_error 0.095 with d modes, 0.45 with d + 2; the graph's
 exact edge lengths set the final scale (rigid_error 0.099, 0.71 from the
-local lengths).  The price of knowing distances only: affine_error 0.08 on a
-flat patch and 0.24 on the Swiss roll (n = 1800, k = 10, K = 20), where the
-same points as coordinates give 4e-14 and 1.6e-3.  A stress refinement of each
+local lengths).  Those figures are of the plain lowest eigenvectors of Q;
+with the normalized eigenproblem and the isometric finish of
+:func:`sakecli.core.pipeline.step_solve` the distances-only embedding is more
+accurate than Isomap on the same kNN distance graph (affine_error, SAKE /
+Isomap: S-curve n = 1500, k = 12: 0.013 / 0.016; Swiss roll n = 1500,
+k = 10: 0.018 / 0.027; flat patch n = 800, k = 10: 0.020 / 0.025), where the
+same points as coordinates give 5.7e-4, 9.8e-4 and 1e-13.  A stress refinement of each
 unfolding on its exact edge lengths (SMACOF, 30 iterations) was measured: it
 cut the median local error from 0.105 to 0.027 but left the global error as it
 was (0.095 -> 0.098; the worst 1% of the unfoldings, folded from the start,
