@@ -197,3 +197,11 @@ def test_plot_without_truth_colours_by_distortion_and_shows_thumbnails(sake, tmp
     boxes = [a for a in drawn[0].axes[0].artists if isinstance(a, AnnotationBbox)]
     assert len(boxes) == plot.THUMBNAILS
     assert "no ground truth" in drawn[0].axes[1].get_ylabel()
+
+
+def test_gram_knn_breaks_boundary_ties_by_index():
+    from sakecli.core.graph import knn, knn_from_gram
+
+    X = _binary_images().reshape(-1, 49).astype(np.float64)
+    ind, _ = knn_from_gram(X @ X.T, 8)  # integer Gram matrix: the tied distances are exactly equal
+    assert np.array_equal(ind, knn(X, 8)[0])

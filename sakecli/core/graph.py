@@ -167,6 +167,11 @@ def knn_from_gram(gram, k):
         sq[np.arange(rows.size), rows] = np.inf
         part = np.argpartition(sq, k - 1, axis=1)[:, :k]
         part.sort(axis=1)  # ties broken by index: stable sort of index-ordered candidates
+        # a tie at the k-th distance: argpartition keeps any of the tied points, take the lowest indices
+        kth = np.take_along_axis(sq, part, axis=1).max(axis=1)
+        for r in np.flatnonzero(np.count_nonzero(sq <= kth[:, None], axis=1) > k):
+            tied = np.flatnonzero(sq[r] <= kth[r])
+            part[r] = np.sort(tied[np.argsort(sq[r, tied], kind="stable")[:k]])
         order = np.argsort(np.take_along_axis(sq, part, axis=1), axis=1, kind="stable")
         indices[rows] = np.take_along_axis(part, order, axis=1)
         distances[rows] = np.sqrt(np.take_along_axis(sq, indices[rows], axis=1))
