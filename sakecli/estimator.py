@@ -1,6 +1,7 @@
 """scikit-learn estimator over the same numerical steps as the stages, without disk."""
 
 import contextlib
+import sys
 import warnings
 
 import numpy as np
@@ -52,7 +53,11 @@ def _check_enough_points(m, d):
 
 
 def _warn(template):
-    warnings.warn(_params.estimator_wording(template), SakeWarning, stacklevel=4)
+    """A SakeWarning in the estimator's names, attributed to the caller's line (outside sakecli and sklearn)."""
+    frame, level = sys._getframe(1), 2
+    while frame is not None and frame.f_globals.get("__name__", "").startswith(("sakecli.", "sklearn.")):
+        frame, level = frame.f_back, level + 1
+    warnings.warn(_params.estimator_wording(template), SakeWarning, stacklevel=level)
 
 
 class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
