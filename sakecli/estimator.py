@@ -11,6 +11,7 @@ from sklearn.neighbors import NearestNeighbors
 from sklearn.utils.validation import check_is_fitted
 
 from . import params as _params
+from .core import embed as _embed
 from .core import pipeline
 from .core import precomputed as _precomputed
 from .core import transform as _transform
@@ -141,6 +142,10 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         :class:`~sakecli.errors.SakeWarning`.
     spectral_gap_ : float
         lambda_{d+1} / lambda_d of the normalized eigenproblem (of the largest component).
+    tried_neighbors_ : list of (k, K, failures)
+        Every (k, K) pair tried; when neither ``n_neighbors`` nor
+        ``n_geodesic_neighbors`` is given and the self-check fails, the next
+        candidate pair is tried (``sakecli.core.embed.neighbor_candidates``).
     component_sizes_ : ndarray of shape (n_graph_components,)
         Sizes of the proximity graph's connected components, largest first.
     component_labels_ : ndarray of shape (n_samples,)
@@ -239,25 +244,17 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         if d > X.shape[1]:
             raise ValueError(f"n_components = {d} must not exceed n_features = {X.shape[1]}: embed into at "
                              f"most as many dimensions as the data have")
-        duplicates = pipeline._graph.merge_duplicates(X)
-        _check_enough_points(duplicates[0].size, d)
-        k, K, noise = pipeline.resolve_neighbors(X[duplicates[0]], d, self.n_neighbors, self.n_geodesic_neighbors,
-                                                 choose_knn_algorithm(X.shape[1], self.neighbors_algorithm),
-                                                 distinct=True)
-        g = pipeline.step_graph(X, k, self.neighbors_algorithm, self.components, d=d, duplicates=duplicates,
-                                measure_noise=noise is None)
-        self.noise_level_ = g["noise"] if noise is None else noise
+        _check_enough_points(pipeline._graph.merge_duplicates(X)[0].size, d)
+        out = _embed.embed_points(X, d, self.n_neighbors, self.n_geodesic_neighbors,
+                                  correction=self.geodesic_correction, rescale=self.rescale,
+                                  chunk_size=self.chunk_size, seed=self._seed(), tol=float(self.tol), modes=self.modes,
+                                  components=self.components, algorithm=self.neighbors_algorithm, smooth=self.smooth)
+        g, nb, loc, res, Xu, k, K = (out[key] for key in ("graph", "neighborhoods", "local", "solve", "points",
+                                                          "k", "K"))
+        self.noise_level_ = out["noise"]
+        self.tried_neighbors_ = out["tried"]
         self._report_components(k, g["component_sizes"])
-        nb = pipeline.step_neighborhoods(g["graph"], K, pad_small=self.components == "each")
         self._report_small(nb["index"], g["labels"], K)
-        Xu = X[g["unique_rows"]]
-        loc = pipeline.step_local(Xu, nb["index"], g["graph"], d, self.geodesic_correction, self.chunk_size,
-                                  smooth=self.smooth)
-        Q = pipeline.step_assemble(nb["index"], loc["basis"])
-        edges = None if pipeline.is_noisy(self.noise_level_) else (g["knn_indices"], g["knn_distances"])
-        res = pipeline.step_solve_components(Q, nb["index"], loc["Y"], loc["basis"], d, g["labels"],
-                                             edges=edges, mds_residual=loc["mds_residual"],
-                                             **self._solve_options())
         self._store(res, loc, g["inverse"], g["graph"], g["unique_rows"], g["component_sizes"], g["labels"])
         self.n_neighbors_, self.n_geodesic_neighbors_ = k, K
         self.fit_points_ = Xu

@@ -30,8 +30,12 @@ def neighbor_candidates(d, noisy):
 
 
 def embed_once(X, d, k, K, noise=None, correction=True, rescale=True, chunk_size=4096, seed=0, tol=0.0,
-               modes=None, method="auto", components="refuse", algorithm="auto"):
+               modes=None, method="auto", components="refuse", algorithm="auto", smooth=False):
     """graph -> neighborhoods -> local -> assemble -> solve at one (k, K).
+
+    With ``components='each'`` a component of no more than K points gives
+    each of its points the whole component as neighbourhood
+    (:func:`pipeline.small_components` lists them).
 
     Returns
     -------
@@ -50,10 +54,11 @@ def embed_once(X, d, k, K, noise=None, correction=True, rescale=True, chunk_size
     g = pipeline.step_graph(X, k, algorithm=algorithm, components=components, d=d, measure_noise=noise is None)
     noise = g["noise"] if noise is None else noise
     lap("graph")
-    nb = pipeline.step_neighborhoods(g["graph"], K)
+    nb = pipeline.step_neighborhoods(g["graph"], K, pad_small=components == "each")
     lap("neighborhoods")
     Xu = X[g["unique_rows"]]
-    loc = pipeline.step_local(Xu, nb["index"], g["graph"], d, correction, chunk_size, global_gram=g["gram"])
+    loc = pipeline.step_local(Xu, nb["index"], g["graph"], d, correction, chunk_size, smooth=smooth,
+                              global_gram=g["gram"])
     lap("local")
     Q = pipeline.step_assemble(nb["index"], loc["basis"])
     lap("assemble")
