@@ -66,7 +66,8 @@ def _cli_messages(sake, tmp_path):
     """Outputs of the command line's error and warning paths."""
     X, _ = swiss_roll(300, seed=0)
     np.save(tmp_path / "points.npy", X)
-    np.save(tmp_path / "two.npy", np.r_[X, X + 100.0])
+    patch = X[np.argsort(np.linalg.norm(X - X[0], axis=1))[:40]]  # a small piece far away
+    np.save(tmp_path / "two.npy", np.r_[X, patch + 100.0])
     base = {**ROLL, "output": "run", "data": {"path": "points.npy"}}
     cases = [{"graph": {"k": 400}}, {"neighborhoods": {"K": 400}}, {"neighborhoods": {"K": 2}}, {"dim": 4},
              {"dim": 0}, {"graph": {"k": 0}}, {"local": {"chunk_size": 0}}, {"solve": {"tol": -1.0}},
@@ -79,7 +80,7 @@ def _cli_messages(sake, tmp_path):
         assert res.exit_code == 2, (case, res.output)
         outputs.append(res.output)
     res = sake("run", write(str(tmp_path), {**base, "output": "two", "data": {"path": "two.npy"},
-                                            "graph": {"k": 5}, "neighborhoods": {"K": 320}}, "two.yaml"), "-q")
+                                            "graph": {"k": 5}, "neighborhoods": {"K": 50}}, "two.yaml"), "-q")
     assert res.exit_code == 0, res.output
     outputs.append(res.output)
     return outputs
@@ -89,7 +90,8 @@ def test_cli_messages_never_name_an_estimator_parameter(sake, tmp_path):
     outputs = _cli_messages(sake, tmp_path)
     assert any("graph.k" in o for o in outputs) and any("neighborhoods.K" in o for o in outputs)
     # the two warnings of a disconnected run, even with --quiet
-    assert "2 components of sizes 300, 300" in outputs[-1] and "K = 299" in outputs[-1]
+    assert "3 components of sizes 300, 30, 10" in outputs[-1]
+    assert "30 points (K = 29), 10 points (K = 9)" in outputs[-1]
     assert [o for o in outputs if ESTIMATOR_WORDS.search(o)] == []
 
 
