@@ -16,6 +16,7 @@ import yaml
 
 from .errors import ConfigError
 from .params import BY_KEY as CONFIG_PARAMS
+from .params import KNN_ALGORITHMS as _PARAM_KNN_ALGORITHMS
 from .params import config_range_error
 
 # key -> (allowed types, default, help).  Nested dicts are sections.
@@ -64,7 +65,7 @@ SCHEMA = {
     },
 }
 
-KNN_ALGORITHMS = ("auto", "kd_tree", "ball_tree", "brute")
+KNN_ALGORITHMS = _PARAM_KNN_ALGORITHMS
 
 
 def _suggest(key, options):

@@ -48,6 +48,7 @@ def _estimator_errors():
 
 
 def _check_enough_points(m, d):
+    """Refuse fewer than d + 3 distinct points, the minimum the command line's preflight also asks for."""
     if m < d + 3:
         raise ValueError(f"the data has {m} distinct points; an embedding with n_components = {d} needs at "
                          f"least {d + 3}")
