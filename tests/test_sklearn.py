@@ -332,3 +332,7 @@ def test_digits_two_components_laid_out_side_by_side():
         model = SAKE(n_neighbors=6).fit(X)
     overlap, ratio = component_layout(model.embedding_, model.component_labels_)
     assert not overlap and ratio <= 1.0
+    # new points beside the 27-point piece (whose neighbourhoods hold 26 < K points) land on it
+    small = np.flatnonzero(model.component_labels_ == 1)
+    moved = np.abs(model.transform(X[small] + 0.3) - model.embedding_[small]).max()
+    assert moved < 0.15 * np.ptp(model.embedding_[small], axis=0).max()  # measured 0.07
