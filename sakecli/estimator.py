@@ -327,7 +327,7 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         # the paper's d lowest modes, scaled on the exact edge lengths (core/precomputed.py)
         res = pipeline.step_solve_components(Q, nb["index"], loc["Y"], loc["basis"], d, labels,
                                              edges=_precomputed.regular_edges(G), mds_residual=loc["mds_residual"],
-                                             **self._solve_options(modes=d))
+                                             check_spectral=False, **self._solve_options(modes=d))
         self.noise_level_ = None
         self._store(res, loc, inverse, G, unique_rows, sizes, labels)
         self._distinct_of_row = inverse

@@ -209,6 +209,24 @@ def _floyd_warshall(gram, adj, dist, pred):
 
 
 @njit(cache=True)
+def _quadratic_design(T):
+    """Design matrix [1, t_c, t_c t_e (c <= e)] (m x (1 + d + d(d+1)/2)) of a quadratic in the coordinates T."""
+    m, d = T.shape
+    A = np.empty((m, 1 + d + d * (d + 1) // 2))
+    for a in range(m):
+        A[a, 0] = 1.0
+        col = 1
+        for c in range(d):
+            A[a, col] = T[a, c]
+            col += 1
+        for c in range(d):
+            for e in range(c, d):
+                A[a, col] = T[a, c] * T[a, e]
+                col += 1
+    return A
+
+
+@njit(cache=True)
 def _curvature_gram(T, N, C):
     """Gram matrix C (q x q, q = d(d+1)/2) of the second-order coefficients of the normal offsets.
 
@@ -225,17 +243,7 @@ def _curvature_gram(T, N, C):
     C[:, :] = 0.0
     if m < n_cols + 3:
         return
-    A = np.empty((m, n_cols))
-    for a in range(m):
-        A[a, 0] = 1.0
-        col = 1
-        for c in range(d):
-            A[a, col] = T[a, c]
-            col += 1
-        for c in range(d):
-            for e in range(c, d):
-                A[a, col] = T[a, c] * T[a, e]
-                col += 1
+    A = _quadratic_design(T)
     # C = [(A^T A)^{-1} A^T N A (A^T A)^{-1}] restricted to the second-order rows and columns, through a
     # small Cholesky factor of A^T A (no per-neighborhood SVD: this runs once per neighborhood)
     G = np.zeros((n_cols, n_cols))
@@ -471,17 +479,7 @@ def _normal_part(gram, T, smooth, N):
     n_cols = 1 + d + d * (d + 1) // 2
     if not smooth or m < n_cols + 3:
         return
-    A = np.empty((m, n_cols))
-    for a in range(m):
-        A[a, 0] = 1.0
-        col = 1
-        for c in range(d):
-            A[a, col] = T[a, c]
-            col += 1
-        for c in range(d):
-            for e in range(c, d):
-                A[a, col] = T[a, c] * T[a, e]
-                col += 1
+    A = _quadratic_design(T)
     W, sv, _ = np.linalg.svd(A, full_matrices=False)
     for c in range(n_cols):
         if sv[c] <= 1e-10 * sv[0]:

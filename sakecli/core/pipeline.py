@@ -376,7 +376,7 @@ def _probed_candidate(name, modes, index, Y, d, edges, N, solve_N, mds_residual)
 
 
 def step_solve(Q, index, Y, basis, d, rescale=True, seed=0, tol=0.0, v0=None, modes=None, edges=None,
-               method="auto", progress=None, mds_residual=None):
+               method="auto", progress=None, mds_residual=None, check_spectral=True):
     """The embedding from Q: normalized lowest modes, a checked choice among them, the isometric finish.
 
     1. The ``modes`` (default d + 2) lowest modes of Q v = lambda N v, N the
@@ -414,7 +414,8 @@ def step_solve(Q, index, Y, basis, d, rescale=True, seed=0, tol=0.0, v0=None, mo
        pairs, 1.1e-3 from the kNN edges; affine_error 3.0e-4).  Without
        ``rescale``: the chosen map in unit-variance principal coordinates.
 
-    ``progress(event, value)`` follows the eigensolver (:func:`solve.lowest_eigenvectors`).
+    ``progress(event, value)`` follows the eigensolver (:func:`solve.lowest_eigenvectors`);
+    ``check_spectral`` adds the self-check failures of the chosen spectral map to the output's.
 
     Returns
     -------
@@ -447,7 +448,11 @@ def step_solve(Q, index, Y, basis, d, rescale=True, seed=0, tol=0.0, v0=None, mo
         Z = _solve.metric_map(Z, M2, d)
     check = _selfcheck.check_embedding(Z, index, Y, mds_residual, ambiguity)
     # a failure of the spectral map is a failure of the output, even where the finish hides it locally
-    check["failures"] = list(dict.fromkeys(spectral_check["failures"] + check["failures"]))
+    # (a folded rolled box: distortion 0.21 before the finish, 0.04 after, affine_error 0.11); not for a
+    # precomputed graph, whose uncorrected unfoldings leave the spectral map poor (S-curve: distortion
+    # 1.44, spectral gap 1.2) and the finish repairs it (affine_error 0.013, Isomap 0.016)
+    if check_spectral:
+        check["failures"] = list(dict.fromkeys(spectral_check["failures"] + check["failures"]))
     if not rescale:
         Z = _solve.principal_axes(best["spectral"])
         Z = Z / np.sqrt(np.mean(Z * Z, axis=0))

@@ -455,6 +455,14 @@ def _arc(u, radius):
     return np.column_stack([radius * np.sin(u / radius), radius * (1.0 - np.cos(u / radius))])
 
 
+def _uniform_box(n, seed, size, ambient):
+    """n points uniform in the box [0, size] (the intrinsic coordinates of a 3-D box in R^ambient, ambient >= 5)."""
+    if ambient < 5:
+        raise ValueError(f"ambient must be at least 5, got {ambient}")
+    size = np.asarray(size, float)
+    return np.random.default_rng(seed).uniform(0.0, 1.0, (n, 3)) * size, size
+
+
 def bent_box(n=3000, seed=0, size=(4.0, 3.0, 1.0), bends=(0.75 * np.pi, 0.5 * np.pi), ambient=5):
     """A flat 3-D box bent isometrically into R^ambient (ambient >= 5), uniform in volume.
 
@@ -466,11 +474,7 @@ def bent_box(n=3000, seed=0, size=(4.0, 3.0, 1.0), bends=(0.75 * np.pi, 0.5 * np
     X : (n, ambient)
     U : (n, 3)
     """
-    if ambient < 5:
-        raise ValueError(f"ambient must be at least 5, got {ambient}")
-    rng = np.random.default_rng(seed)
-    size = np.asarray(size, float)
-    U = rng.uniform(0.0, 1.0, (n, 3)) * size
+    U, size = _uniform_box(n, seed, size, ambient)
     parts = []
     for j in range(2):
         parts.append(_arc(U[:, j], size[j] / bends[j]) if bends[j] > 0 else np.column_stack([U[:, j], 0 * U[:, j]]))
@@ -492,11 +496,7 @@ def rolled_box(n=2000, seed=0, size=(6.0, 3.0, 1.5), t_range=(1.5 * np.pi, 3.5 *
     X : (n, ambient)
     U : (n, 3)
     """
-    if ambient < 5:
-        raise ValueError(f"ambient must be at least 5, got {ambient}")
-    rng = np.random.default_rng(seed)
-    size = np.asarray(size, float)
-    U = rng.uniform(0.0, 1.0, (n, 3)) * size
+    U, size = _uniform_box(n, seed, size, ambient)
     t_lo, t_hi = (float(t) for t in t_range)
     s_lo = _spiral_arclength(t_lo)
     c = size[0] / (_spiral_arclength(t_hi) - s_lo)
