@@ -500,7 +500,8 @@ def _source_of(name):
 
 def test_every_module_the_stages_run_is_in_some_stage_code_fingerprint():
     declared = {name for stage in STAGE_TABLE for name in stage.code}
-    # bookkeeping that changes no result bit: artifact I/O, config parsing, errors, the package version
-    bookkeeping = {"sakecli.artifacts", "sakecli.config", "sakecli.errors"}
+    # bookkeeping that changes no result bit: artifact I/O, config parsing (its defaults are resolved into
+    # the config before it is hashed), the parameter table's wording of messages, errors, the package version
+    bookkeeping = {"sakecli.artifacts", "sakecli.config", "sakecli.errors", "sakecli.params"}
     missing = sakecli_imports("sakecli.stages") - declared - bookkeeping
     assert not missing, f"modules run by the stages but in no stage's code: {sorted(missing)}"
