@@ -565,7 +565,7 @@ def _remove_created(output, lock, folder):
 
 def run_stage(cfg, stage, reporter=None):
     """Run one stage (its inputs must be fresh). Returns (artifact, seconds)."""
-    run = Run(cfg, reporter)
+    run = Run(remembered_neighbors(cfg), reporter)
     with output_lock(cfg["output"]):
         start = time.perf_counter()
         run.preflight()
@@ -578,26 +578,105 @@ def run_all(cfg, force=False, reporter=None, on_stage=None):
     """Run every stage that is missing or stale (all with ``force``).
 
     ``on_stage(stage, action, seconds, reason)`` is called after each stage.
+    When neither ``graph.k`` nor ``neighborhoods.K`` is set and the embedding
+    fails its self-check, the next candidate pairs
+    (:func:`sakecli.core.embed.neighbor_candidates`) are run in turn, as the
+    estimator does, and the pair kept is remembered for this config in the
+    run folder (:data:`NEIGHBORS_MEMORY`), so that the next run is served from
+    its artifacts; ``force`` forgets it.
 
     Returns
     -------
     list of (stage, 'ran' | 'skipped', seconds, reason) and the Run.
     """
     reporter = reporter or Reporter()
+    auto = cfg["graph"]["k"] is None and cfg["neighborhoods"]["K"] is None
+    with output_lock(cfg["output"]):
+        run_cfg = cfg if force else remembered_neighbors(cfg, reporter)
+        report, run = _run_stages(run_cfg, force, reporter, on_stage)
+        if not auto or run_cfg is not cfg or not any(r[1] == "ran" for r in report):
+            return report, run
+        tried = [_outcome(run)]
+        for k, K in run.load("solve").attrs.get("suggested_neighbors") or []:
+            if not tried[-1][2]:
+                break
+            reporter.warn(f"self-check failed at (k, K) = {tried[-1][:2]}; trying ({k}, {K})")
+            report, run = _run_stages(_with_neighbors(cfg, k, K), False, reporter, on_stage)
+            tried.append(_outcome(run))
+        best = min(tried, key=lambda t: (len(t[2]), t[3]))
+        if best is not tried[-1]:
+            report, run = _run_stages(_with_neighbors(cfg, *best[:2]), False, reporter, on_stage)
+        if len(tried) > 1:
+            _remember_neighbors(cfg, best[:2])
+    return report, run
+
+
+#: file in the run folder naming the (k, K) pair that a failed self-check led to, for one config
+NEIGHBORS_MEMORY = ".sake-neighbors.json"
+
+
+def _memory_key(cfg):
+    return config_hash({key: value for key, value in cfg.items() if key != "output"})
+
+
+def _with_neighbors(cfg, k, K):
+    """A copy of cfg with graph.k and neighborhoods.K set."""
+    return {**cfg, "graph": {**cfg["graph"], "k": int(k)}, "neighborhoods": {**cfg["neighborhoods"], "K": int(K)}}
+
+
+def _outcome(run):
+    """(k, K, failures, distortion) of the run's embedding."""
+    attrs = run.load("solve").attrs
+    return int(run.load("graph").attrs["k"]), int(run.load("neighborhoods")["index"].shape[1] - 1), \
+        list(attrs.get("check_failures") or []), float(attrs.get("check_distortion", 0.0))
+
+
+def remembered_neighbors(cfg, reporter=None):
+    """cfg with the (k, K) pair a previous run of the same config chose after a failed self-check, if any."""
+    import json
+
+    if cfg["graph"]["k"] is not None or cfg["neighborhoods"]["K"] is not None:
+        return cfg
+    path = os.path.join(cfg["output"], NEIGHBORS_MEMORY)
+    try:
+        with open(path) as fh:
+            memory = json.load(fh)
+        k, K = int(memory["k"]), int(memory["K"])
+        if memory.get("config") != _memory_key(cfg):
+            return cfg
+    except (OSError, ValueError, KeyError, TypeError):
+        return cfg
+    if reporter is not None:
+        reporter.log(f"  (k, K) = ({k}, {K}), kept by an earlier run after the defaults failed the self-check "
+                     f"({NEIGHBORS_MEMORY}; --force chooses again)")
+    return _with_neighbors(cfg, k, K)
+
+
+def _remember_neighbors(cfg, pair):
+    import json
+    import tempfile
+
+    fd, tmp = tempfile.mkstemp(dir=cfg["output"], prefix=".sake-neighbors.", suffix=".tmp-sake")
+    with os.fdopen(fd, "w") as fh:
+        json.dump({"config": _memory_key(cfg), "k": int(pair[0]), "K": int(pair[1])}, fh)
+    os.replace(tmp, os.path.join(cfg["output"], NEIGHBORS_MEMORY))
+
+
+def _run_stages(cfg, force, reporter, on_stage):
+    """The stage loop of :func:`run_all` (the caller holds the output lock)."""
     run = Run(cfg, reporter)
     report = []
-    with output_lock(cfg["output"]):
-        if force or any(run.status(stage)[0] != "fresh" for stage in STAGES):
-            run.preflight()  # before any line is printed or any file written
-            announce_compilation(reporter)
-        for stage in STAGES:
-            start = time.perf_counter()
-            state, reason = run.status(stage)
-            if state == "fresh" and not force:
-                report.append((stage, "skipped", time.perf_counter() - start, reason))
-            else:
-                run.execute(stage)
-                report.append((stage, "ran", time.perf_counter() - start, "forced" if force else reason))
-            if on_stage is not None:
-                on_stage(*report[-1])
+    if force or any(run.status(stage)[0] != "fresh" for stage in STAGES):
+        run.preflight()  # before any line is printed or any file written
+        announce_compilation(reporter)
+    for stage in STAGES:
+        start = time.perf_counter()
+        state, reason = run.status(stage)
+        if state == "fresh" and not force:
+            report.append((stage, "skipped", time.perf_counter() - start, reason))
+        else:
+            run.execute(stage)
+            report.append((stage, "ran", time.perf_counter() - start, "forced" if force else reason))
+        if on_stage is not None:
+            on_stage(*report[-1])
     return report, run

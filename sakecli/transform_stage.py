@@ -17,7 +17,7 @@ from .core.quality import affine_error
 from .core.transform import transform_points
 from .data.loaders import load_data
 from .errors import ArtifactError, DataError
-from .stages import Run
+from .stages import Run, remembered_neighbors
 
 #: graph valence and neighborhood size of the dimension's Q test when the config leaves them unset
 DIMENSION_K = 8
@@ -70,7 +70,7 @@ def transform_file(cfg, data_path, out_path, reporter=None):
 
     from .core.graph import choose_knn_algorithm
 
-    run = Run(cfg, reporter)
+    run = Run(remembered_neighbors(cfg), reporter)
     fit = fitted(run)
     new = _new_data(data_path)
     X_new = new.X

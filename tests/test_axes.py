@@ -151,3 +151,29 @@ def test_a_failed_default_pair_is_replaced_by_the_next_candidate(monkeypatch):
     assert model.tried_neighbors_[0][2]  # the first pair failed
     assert (model.n_neighbors_, model.n_geodesic_neighbors_) == (12, 24)
     assert affine_error(Z, U) <= 1e-2
+
+
+def test_sake_run_tries_the_next_pair_and_remembers_it(tmp_path, monkeypatch):
+    # the rolled 3-box, seed 1, fails at (15, 30): made the default, `sake run` must move on to (12, 24),
+    # keep it, and serve the next run from its artifacts
+    from sakecli.core import embed, pipeline
+
+    monkeypatch.setattr(pipeline, "default_neighbors", lambda d, noisy: (15, 30))
+    monkeypatch.setattr(embed, "neighbor_candidates", lambda d, noisy: [(15, 30), (12, 24)])
+    X, U = gen.rolled_box(2000, seed=1)
+    np.save(tmp_path / "box.npy", X)
+    np.save(tmp_path / "truth.npy", U)
+    cfg = tmp_path / "cfg.yaml"
+    cfg.write_text("output: run\ndata: {path: box.npy}\ndim: 3\n")
+    first = CliRunner().invoke(main, ["run", str(cfg), "-q"])
+    assert first.exit_code == 0, first.output
+    assert "trying (12, 24)" in first.stderr
+    assert "failed its self-check" not in first.stderr  # the kept pair passed
+    from sakecli.artifacts import read_artifact
+
+    art = read_artifact(str(tmp_path / "run" / "embedding.h5"), "solve")
+    assert art.attrs["check_failures"] == []
+    assert affine_error(art["Z"], U) <= 1e-2
+    again = CliRunner().invoke(main, ["run", str(cfg)])
+    assert again.exit_code == 0
+    assert again.stdout.count("skipped") == 5 and "trying" not in again.stderr

@@ -315,9 +315,11 @@ def test_neutral_keys_rerun_nothing(full_runs, tmp_path, monkeypatch):
     assert set(actions(report).values()) == {"skipped"}
 
 
-# -- the three reproductions of issue 13 -----------------------------------------------------------------
+# -- three reproductions: a changed key served from a stale artifact, a result that depended on history ---
 
-DEFAULTS = {"data": {"generator": "swiss_roll", "n": 400, "seed": 0}, "dim": 2}
+# a roll the defaults embed (400 points of the height-21 roll are too sparse: every (k, K) fails the
+# self-check there, and `sake run` would move on to other pairs)
+DEFAULTS = {"data": {"generator": "swiss_roll", "n": 400, "seed": 0, "params": {"height": 5.0}}, "dim": 2}
 
 
 def fresh_run(write_config, tmp_path, raw):
