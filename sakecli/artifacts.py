@@ -11,8 +11,13 @@ a truncated or edited artifact fails its checksum and is never read as good.
 import contextlib
 import errno
 import hashlib
+import io
 import json
 import os
+import re
+import signal
+import stat
+import threading
 
 import h5py
 import numpy as np
@@ -21,6 +26,13 @@ from . import __version__
 from .errors import ArtifactError
 
 MAGIC = "sakecli-artifact-1"
+
+#: part of the name of every temporary file this package writes (``.NAME.sakecli-tmp-PID``)
+TEMP_TAG = ".sakecli-tmp-"
+_TEMP_NAME = re.compile(r"^\..+\.sakecli-tmp-\d+(\.old)?$")
+
+#: how far into a file the marker written when a temporary file is created is looked for
+MARKER_SCAN_BYTES = 1 << 20
 
 #: stage -> file name and the datasets it must hold
 SCHEMAS = {
@@ -44,6 +56,156 @@ SCHEMAS = {
 def artifact_path(output, stage):
     """Path of a stage's artifact inside the run folder."""
     return os.path.join(output, SCHEMAS[stage][0])
+
+
+def temp_path(path, suffix=""):
+    """Name of the temporary file that becomes ``path``: same folder, hidden, tagged with the pid."""
+    folder, base = os.path.split(os.path.abspath(path))
+    return os.path.join(folder, f".{base}{TEMP_TAG}{os.getpid()}{suffix}")
+
+
+def is_regular_file(path):
+    """True for a regular file (not a folder, link, pipe, socket or device)."""
+    try:
+        return stat.S_ISREG(os.lstat(path).st_mode)
+    except OSError:
+        return False
+
+
+def _holds_marker(path):
+    """True when the first bytes of a regular file hold the artifact marker."""
+    try:
+        with open(path, "rb") as fh:
+            return MAGIC.encode() in fh.read(MARKER_SCAN_BYTES)
+    except OSError:
+        return False
+
+
+def is_sakecli_file(path):
+    """True when a regular file was written by sakecli: an artifact, or one of its temporary files.
+
+    A file that HDF5 can open must carry the marker attribute; a damaged one
+    (truncated, say) must hold the marker in its first bytes, where every
+    artifact writer puts it when the file is created.
+    """
+    if not is_regular_file(path):
+        return False
+    try:
+        with h5py.File(path, "r") as f:
+            return MAGIC in (_from_attr(f.attrs.get("_magic")), _from_attr(f.attrs.get("_writer")))
+    except Exception:  # h5py raises several types for files it cannot parse
+        return _holds_marker(path)
+
+
+def is_own_temp(folder, name):
+    """True for a temporary file that sakecli made in ``folder`` (its name pattern and its marker)."""
+    return bool(_TEMP_NAME.match(name)) and is_sakecli_file(os.path.join(folder, name))
+
+
+def remove_own_temps(folder):
+    """Remove the temporary files a killed sakecli run left in ``folder``; nothing else is touched."""
+    for name in os.listdir(folder):
+        if is_own_temp(folder, name):
+            with contextlib.suppress(OSError):
+                os.remove(os.path.join(folder, name))
+
+
+def same_file(a, b):
+    """True when two paths name the same existing file."""
+    try:
+        return os.path.samefile(a, b)
+    except (OSError, ValueError):
+        return False
+
+
+def check_target(path, protected=None):
+    """Refuse to write ``path`` unless it is absent or a regular file that sakecli wrote.
+
+    Parameters
+    ----------
+    path : str
+    protected : dict path -> description, optional
+        Files that must never be replaced (the inputs of the command).
+
+    Raises
+    ------
+    ArtifactError
+    """
+    for other, what in (protected or {}).items():
+        if other and same_file(path, other):
+            raise ArtifactError(f"'{path}' is {what}; sakecli never writes over its inputs: choose another "
+                                f"output")
+    if not os.path.lexists(path):
+        return
+    if not is_regular_file(path):
+        raise ArtifactError(f"'{path}' exists and is not a regular file (a folder, link, pipe or device); "
+                            f"sakecli writes only regular files it owns: choose another output")
+    if not is_sakecli_file(path):
+        raise ArtifactError(f"'{path}' exists and is not a sakecli artifact; sakecli never overwrites a file "
+                            f"it did not write: move it away or choose another output")
+
+
+@contextlib.contextmanager
+def signals_deferred():
+    """Hold SIGINT and SIGTERM while HDF5 works; deliver them once it is done.
+
+    An interrupt raised inside HDF5 (or inside the file callbacks it calls)
+    can be swallowed or leave the library in a broken state, so it waits for
+    the end of the operation and is then delivered as usual.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught = []
+
+    def hold(signum, frame):
+        caught.append(signum)
+
+    old = {sig: signal.signal(sig, hold) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler if handler is not None else signal.SIG_DFL)
+        if caught:
+            signal.raise_signal(caught[0])
+
+
+class _GuardedFile(io.FileIO):
+    """The file under an artifact being written: a failed write is recorded instead of raised into HDF5.
+
+    HDF5 left with a failed write (a full disk) can crash the process when it
+    later flushes or closes the file, so every write reports success to it and
+    :class:`ArtifactWriter` checks :attr:`error` after each operation.
+    """
+
+    def __init__(self, path):
+        super().__init__(path, "w+")
+        self.error = None
+
+    def _write_bytes(self, data):
+        """Write all of ``data`` (OSError on failure)."""
+        view = memoryview(data).cast("B")
+        while view.nbytes:
+            done = super().write(view)
+            view = view[done:]
+
+    def write(self, data):
+        size = memoryview(data).nbytes
+        if self.error is None:
+            try:
+                self._write_bytes(data)
+            except OSError as exc:
+                self.error = exc
+        return size
+
+    def truncate(self, size=None):
+        if self.error is None:
+            try:
+                return super().truncate(size)
+            except OSError as exc:
+                self.error = exc
+        return size
 
 
 def _dataset_hasher(dtype, shape):
@@ -117,30 +279,54 @@ class ArtifactWriter:
         self.path = path
         self.stage = stage
         self.folder = os.path.dirname(os.path.abspath(path))
-        self.tmp = os.path.join(self.folder, f".{os.path.basename(path)}.tmp-{os.getpid()}")
+        self.tmp = temp_path(path)
+        self._handle = None
         self._file = None
         self._hashers = {}
         self._rows = {}
         self.digest = None
 
     def __enter__(self):
+        check_target(self.path)
         try:
             os.makedirs(self.folder, exist_ok=True)
-            self._file = h5py.File(self.tmp, "w")
+            with signals_deferred():
+                self._handle = _GuardedFile(self.tmp)
+                self._file = h5py.File(self._handle, "w")
+                # the marker sits in the first bytes, so even a damaged file is known as sakecli's
+                self._file.attrs["_writer"] = MAGIC
+                self._file.flush()
         except OSError as exc:
             self._fail(exc)
+        self._check_io()
         return self
 
     def __exit__(self, kind, exc, tb):
-        if self._file is not None:
-            with contextlib.suppress(Exception):
-                self._file.close()
+        self._close()
         if kind is not None:
             with contextlib.suppress(OSError):
                 os.remove(self.tmp)
             if isinstance(exc, OSError) and not isinstance(exc, ArtifactError):
                 self._fail(exc)
         return False
+
+    def _close(self):
+        """Close the HDF5 file and the file under it (no error: writes never fail inside HDF5)."""
+        with signals_deferred():
+            if self._file is not None:
+                with contextlib.suppress(Exception):
+                    self._file.close()
+                self._file = None
+            if self._handle is not None:
+                with contextlib.suppress(OSError):
+                    self._handle.close()
+
+    def _check_io(self):
+        """Raise the clean error of a write that failed under HDF5 (the temporary file is removed)."""
+        if self._handle is not None and self._handle.error is not None:
+            error = self._handle.error
+            self._close()
+            self._fail(error)
 
     def _fail(self, exc):
         with contextlib.suppress(OSError):
@@ -155,8 +341,10 @@ class ArtifactWriter:
         shape = tuple(int(v) for v in shape)
         row_bytes = int(np.prod(shape[1:], dtype=np.int64)) * np.dtype(dtype).itemsize
         rows = max(1, min(shape[0], (1 << 20) // max(row_bytes, 1))) if shape and shape[0] else None
-        self._file.create_dataset(name, shape=shape, dtype=dtype,
-                                  chunks=(rows,) + shape[1:] if rows else None)
+        with signals_deferred():
+            self._file.create_dataset(name, shape=shape, dtype=dtype,
+                                      chunks=(rows,) + shape[1:] if rows else None)
+        self._check_io()
         self._hashers[name] = _dataset_hasher(dtype, shape)
         self._rows[name] = 0
 
@@ -165,7 +353,9 @@ class ArtifactWriter:
         ds = self._file[name]
         start = self._rows[name]
         block = np.asarray(block, dtype=ds.dtype)
-        ds[start:start + block.shape[0]] = block
+        with signals_deferred():
+            ds[start:start + block.shape[0]] = block
+        self._check_io()
         _feed(self._hashers[name], block)
         self._rows[name] = start + block.shape[0]
 
@@ -173,7 +363,9 @@ class ArtifactWriter:
         """Write a whole dataset."""
         arr = np.asarray(arr)
         big = arr.nbytes > (1 << 20) and arr.ndim >= 1
-        self._file.create_dataset(name, data=arr, chunks=True if big else None)
+        with signals_deferred():
+            self._file.create_dataset(name, data=arr, chunks=True if big else None)
+        self._check_io()
         h = _dataset_hasher(arr.dtype, arr.shape)
         _feed(h, arr)
         self._hashers[name] = h
@@ -187,25 +379,33 @@ class ArtifactWriter:
             if rows != expected:
                 raise ArtifactError(f"dataset '{name}' of '{self.path}' got {rows} of {expected} rows")
         digest = _combine({name: h.hexdigest() for name, h in self._hashers.items()}, attrs)
-        f = self._file
-        for key, value in attrs.items():
-            f.attrs[key] = _to_attr(value)
-        f.attrs["_magic"] = MAGIC
-        f.attrs["_stage"] = self.stage
-        f.attrs["_version"] = __version__
-        f.attrs["_config_hash"] = config_hash
-        f.attrs["_inputs"] = json.dumps(dict(inputs or {}), sort_keys=True)
-        f.attrs["_user_attrs"] = json.dumps(sorted(attrs))
-        f.attrs["_checksum"] = digest
-        f.close()
-        self._file = None
-        with open(self.tmp, "rb+") as fh:
-            os.fsync(fh.fileno())
-        os.replace(self.tmp, self.path)
-        with contextlib.suppress(OSError):
-            dfd = os.open(self.folder, os.O_RDONLY)
-            os.fsync(dfd)
-            os.close(dfd)
+        with signals_deferred():
+            f = self._file
+            for key, value in attrs.items():
+                f.attrs[key] = _to_attr(value)
+            f.attrs["_magic"] = MAGIC
+            f.attrs["_stage"] = self.stage
+            f.attrs["_version"] = __version__
+            f.attrs["_config_hash"] = config_hash
+            f.attrs["_inputs"] = json.dumps(dict(inputs or {}), sort_keys=True)
+            f.attrs["_user_attrs"] = json.dumps(sorted(attrs))
+            f.attrs["_checksum"] = digest
+            f.close()
+            self._file = None
+            self._check_io()
+            try:
+                self._handle.flush()
+                os.fsync(self._handle.fileno())
+            except OSError as exc:
+                self._close()
+                self._fail(exc)
+            self._handle.close()
+            check_target(self.path)  # nothing foreign appeared at the name while the artifact was written
+            os.replace(self.tmp, self.path)
+            with contextlib.suppress(OSError):
+                dfd = os.open(self.folder, os.O_RDONLY)
+                os.fsync(dfd)
+                os.close(dfd)
         self.digest = digest
         return digest
 
@@ -250,24 +450,38 @@ class Artifact:
         return self.datasets[name]
 
 
+def _json_attr(f, name, kind):
+    """A JSON-valued provenance attribute, checked to be of ``kind`` (dict or list)."""
+    value = json.loads(_from_attr(f.attrs[name]))
+    if not isinstance(value, kind):
+        raise ValueError(f"attribute {name} is not a JSON {kind.__name__}")
+    return value
+
+
 def read_provenance(path):
     """Provenance attributes of an artifact, without reading its data.
 
     Raises ArtifactError when the file is not a readable sakecli artifact.
     """
+    if not is_regular_file(path) and not os.path.isfile(path):
+        raise ArtifactError(f"'{path}' is not a regular file, so not a sakecli artifact")
     try:
         with h5py.File(path, "r") as f:
             if _from_attr(f.attrs.get("_magic")) != MAGIC:
                 raise ArtifactError(f"'{path}' is not a sakecli artifact")
-            return {
+            prov = {
                 "stage": _from_attr(f.attrs["_stage"]),
                 "version": _from_attr(f.attrs["_version"]),
                 "config_hash": _from_attr(f.attrs["_config_hash"]),
-                "inputs": json.loads(_from_attr(f.attrs["_inputs"])),
+                "inputs": _json_attr(f, "_inputs", dict),
                 "checksum": _from_attr(f.attrs["_checksum"]),
+                "user_attrs": _json_attr(f, "_user_attrs", list),
             }
-    except (OSError, KeyError, ValueError) as exc:
+    except (OSError, KeyError, ValueError, TypeError, RuntimeError) as exc:
         raise ArtifactError(f"'{path}' is not a readable sakecli artifact ({exc})") from None
+    if prov["stage"] not in SCHEMAS or not all(isinstance(v, str) for v in prov["user_attrs"]):
+        raise ArtifactError(f"'{path}' is not a readable sakecli artifact (its provenance is malformed)")
+    return prov
 
 
 def read_artifact(path, stage=None, verify=True):
@@ -291,9 +505,8 @@ def read_artifact(path, stage=None, verify=True):
     try:
         with h5py.File(path, "r") as f:
             datasets = {name: f[name][()] for name in f.keys()}
-            names = json.loads(_from_attr(f.attrs["_user_attrs"]))
-            attrs = {name: _from_attr(f.attrs[name]) for name in names}
-    except (OSError, KeyError, ValueError) as exc:
+            attrs = {name: _from_attr(f.attrs[name]) for name in prov["user_attrs"]}
+    except (OSError, KeyError, ValueError, TypeError, AttributeError, RuntimeError) as exc:
         raise ArtifactError(f"'{path}' is damaged and cannot be read ({exc}); rerun its stage") from None
     if verify and checksum(datasets, attrs) != prov["checksum"]:
         raise ArtifactError(f"'{path}' fails its checksum (truncated or modified); rerun its stage")
@@ -310,15 +523,23 @@ def describe(path):
     lines = [f"{path}", f"  stage        {prov['stage']}", f"  version      {prov['version']}",
              f"  config hash  {prov['config_hash']}", f"  checksum     {prov['checksum']}"]
     for name, digest in sorted(prov["inputs"].items()):
-        lines.append(f"  input        {name}: {digest}")
-    with h5py.File(path, "r") as f:
-        lines.append("  datasets")
-        for name in f.keys():
-            ds = f[name]
-            lines.append(f"    {name:28s} {str(ds.shape):20s} {ds.dtype}")
-        names = json.loads(_from_attr(f.attrs["_user_attrs"]))
-        if names:
-            lines.append("  attributes")
-            for name in names:
-                lines.append(f"    {name:28s} {_from_attr(f.attrs[name])}")
+        lines.append(f"  input        {name}: {shorten(digest)}")
+    try:
+        with h5py.File(path, "r") as f:
+            lines.append("  datasets")
+            for name in f.keys():
+                ds = f[name]
+                lines.append(f"    {name:28s} {str(getattr(ds, 'shape', 'group')):20s} {getattr(ds, 'dtype', '')}")
+            if prov["user_attrs"]:
+                lines.append("  attributes")
+                for name in prov["user_attrs"]:
+                    lines.append(f"    {name:28s} {shorten(_from_attr(f.attrs[name]))}")
+    except (OSError, KeyError, ValueError, TypeError, RuntimeError) as exc:
+        raise ArtifactError(f"'{path}' is damaged and cannot be listed ({exc}); rerun its stage") from None
     return "\n".join(lines)
+
+
+def shorten(value, limit=200):
+    """``str(value)``, cut to ``limit`` characters (for messages and listings)."""
+    text = str(value)
+    return text if len(text) <= limit else text[:limit] + f"... ({len(text)} characters)"

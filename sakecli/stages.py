@@ -21,8 +21,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import __version__
-from .artifacts import (SCHEMAS, Artifact, ArtifactWriter, artifact_path, read_artifact, read_provenance,
-                        write_artifact)
+from .artifacts import (SCHEMAS, Artifact, ArtifactWriter, artifact_path, check_target, is_regular_file,
+                        read_artifact, read_provenance, remove_own_temps, same_file, temp_path, write_artifact)
 from .config import config_hash
 from .core import pipeline
 from .core.quality import affine_error, rigid_error
@@ -321,6 +321,32 @@ class Run:
         if K is not None and K + 1 > m:
             raise DataError(f"neighborhoods.K = {K} needs at least K+1 = {K + 1} distinct points; the data has "
                             f"{m}. Lower neighborhoods.K")
+        modes = self.cfg["solve"]["modes"]
+        if modes is not None and modes >= m:
+            raise DataError(f"solve.modes = {modes} must be smaller than the number of distinct points ({m}); "
+                            f"lower it")
+        self.check_targets()
+
+    def input_files(self):
+        """{path: description} of the files this run reads (never to be written over)."""
+        data = self.cfg["data"]
+        files = {}
+        if data.get("path"):
+            files[data["path"]] = "the data file (data.path)"
+        if data.get("images"):
+            files[os.path.join(data["images"], "truth.npy")] = "the images' ground truth"
+        return files
+
+    def check_targets(self):
+        """Refuse before anything is written when an artifact's name holds an input or a foreign file."""
+        inputs = self.input_files()
+        for stage in STAGES:
+            path = self.path(stage)
+            for other, what in inputs.items():
+                if same_file(path, other):
+                    raise DataError(f"{what} '{other}' is the output folder's {SCHEMAS[stage][0]}, which "
+                                    f"the {stage} stage writes; move the data or choose another output folder")
+            check_target(path)
 
     # -- execution -------------------------------------------------------
     def execute(self, stage):
@@ -382,6 +408,7 @@ class Run:
             res.pop("gram")
         G = res.pop("graph")
         sizes = res.pop("component_sizes")
+        check_component_sizes(sizes, K, gcfg["components"])
         n, m = ds.X.shape[0], res["unique_rows"].size
         n_dup = n - int(np.unique(res["inverse"][res["inverse"] >= 0]).size) - int(np.sum(res["inverse"] < 0))
         if n_dup:
@@ -526,6 +553,58 @@ class Run:
         return datasets, attrs
 
 
+def check_component_sizes(sizes, K, components):
+    """Refuse (before graph.h5 is written) components that will be embedded but hold K or fewer points."""
+    embedded = sizes[:1] if components == "largest" else sizes
+    small = [int(c) for c in embedded if c < K + 1]
+    if small:
+        raise DataError(f"{len(small)} of the graph's components to embed hold fewer than K+1 = {K + 1} points "
+                        f"(sizes {', '.join(map(str, small[:5]))}); lower neighborhoods.K, raise graph.k, or set "
+                        f"graph.components: largest")
+
+
+class Rollback:
+    """Keep the artifacts a run replaces (as hard links) until it ends; put them back if it fails.
+
+    A run that ends in a user error (exit 2) leaves the artifacts it had
+    replaced as they were; new artifacts and a finished run are kept.
+    """
+
+    def __init__(self, paths):
+        self.saved = {}
+        for path in paths:
+            if is_regular_file(path):
+                backup = temp_path(path, ".old")
+                with contextlib.suppress(OSError):
+                    if os.path.lexists(backup):
+                        os.remove(backup)
+                    os.link(path, backup)
+                    self.saved[path] = backup
+
+    def restore(self):
+        """Put every replaced artifact back."""
+        for path, backup in self.saved.items():
+            with contextlib.suppress(OSError):
+                if not same_file(path, backup):
+                    os.replace(backup, path)
+        self.discard()
+
+    def discard(self):
+        for backup in self.saved.values():
+            with contextlib.suppress(OSError):
+                os.remove(backup)
+        self.saved = {}
+
+
+def _open_lock(path):
+    """The lock file of a run folder, opened without following links or blocking on a pipe."""
+    fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_NONBLOCK, 0o644)
+    if not is_regular_file(path):
+        os.close(fd)
+        raise OSError(f"'{path}' is not a regular file")
+    return os.fdopen(fd, "a+")
+
+
 @contextlib.contextmanager
 def output_lock(output):
     """Exclusive lock on a run folder: a second `sake` on the same folder refuses."""
@@ -533,19 +612,16 @@ def output_lock(output):
     new_folder, new_lock = not os.path.isdir(output), not os.path.exists(lock)
     try:
         os.makedirs(output, exist_ok=True)
-        fh = open(lock, "a+")
-    except OSError as exc:
-        raise SakeError(f"cannot use the output folder '{output}': {exc.strerror or exc}") from None
+        fh = _open_lock(lock)
+    except (OSError, ValueError) as exc:
+        raise SakeError(f"cannot use the output folder '{output}': {getattr(exc, 'strerror', None) or exc}") from None
     try:
         try:
             fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             raise SakeError(f"another sake process is working in '{output}'; wait for it to finish") from None
         # temporary files left by a killed run (we hold the lock, so nobody is writing them)
-        for name in os.listdir(output):
-            if name.startswith(".") and ".tmp-" in name:
-                with contextlib.suppress(OSError):
-                    os.remove(os.path.join(output, name))
+        remove_own_temps(output)
         yield
     except BaseException:
         _remove_created(output, lock if new_lock else None, new_folder)
@@ -669,14 +745,21 @@ def _run_stages(cfg, force, reporter, on_stage):
     if force or any(run.status(stage)[0] != "fresh" for stage in STAGES):
         run.preflight()  # before any line is printed or any file written
         announce_compilation(reporter)
-    for stage in STAGES:
-        start = time.perf_counter()
-        state, reason = run.status(stage)
-        if state == "fresh" and not force:
-            report.append((stage, "skipped", time.perf_counter() - start, reason))
-        else:
-            run.execute(stage)
-            report.append((stage, "ran", time.perf_counter() - start, "forced" if force else reason))
-        if on_stage is not None:
-            on_stage(*report[-1])
+    rollback = Rollback([run.path(stage) for stage in STAGES])
+    try:
+        for stage in STAGES:
+            start = time.perf_counter()
+            state, reason = run.status(stage)
+            if state == "fresh" and not force:
+                report.append((stage, "skipped", time.perf_counter() - start, reason))
+            else:
+                run.execute(stage)
+                report.append((stage, "ran", time.perf_counter() - start, "forced" if force else reason))
+            if on_stage is not None:
+                on_stage(*report[-1])
+    except SakeError:
+        rollback.restore()
+        raise
+    finally:
+        rollback.discard()
     return report, run
