@@ -10,14 +10,57 @@ import copy
 import difflib
 import hashlib
 import json
+import math
 import os
+import reprlib
 
 import yaml
 
+from .core.neighborhoods import minimum_neighborhood_size
 from .errors import ConfigError
 from .params import BY_KEY as CONFIG_PARAMS
 from .params import KNN_ALGORITHMS as _PARAM_KNN_ALGORITHMS
 from .params import config_range_error
+
+#: a config file larger than this is refused unread
+MAX_CONFIG_BYTES = 1 << 20
+#: a config whose YAML aliases expand to more values than this is refused
+MAX_CONFIG_VALUES = 100_000
+#: largest solve.modes accepted (each mode is one n-vector in the eigensolver)
+MAX_MODES = 200
+#: seeds are 32-bit
+MAX_SEED = 2 ** 32 - 1
+
+_SHORT = reprlib.Repr()
+_SHORT.maxstring = _SHORT.maxother = 60
+_SHORT.maxlist = _SHORT.maxdict = _SHORT.maxtuple = 6
+_SHORT.maxlevel = 3
+
+
+def shown(value):
+    """A short repr of a config value for messages: never longer than about a hundred characters."""
+    return _SHORT.repr(value)
+
+
+def expanded_size(value, limit=MAX_CONFIG_VALUES):
+    """Number of values in a loaded YAML document, counting each alias use again; stops past ``limit``."""
+    count, stack = 0, [value]
+    while stack and count <= limit:
+        node = stack.pop()
+        count += 1
+        if isinstance(node, dict):
+            stack.extend(node.keys())
+            stack.extend(node.values())
+        elif isinstance(node, list):
+            stack.extend(node)
+    return count
+
+
+def check_expansion(raw, where):
+    """Refuse a config whose aliases expand beyond :data:`MAX_CONFIG_VALUES` values."""
+    if expanded_size(raw) > MAX_CONFIG_VALUES:
+        raise ConfigError(f"{where} expands to more than {MAX_CONFIG_VALUES} values (nested YAML aliases?); "
+                          f"write the values out")
 
 # key -> (allowed types, default, help).  Nested dicts are sections.
 _ANY_NUMBER = (int, float)
@@ -81,9 +124,12 @@ def _type_name(types):
 
 def _check_section(values, schema, prefix):
     if not isinstance(values, dict):
-        raise ConfigError(f"'{prefix.rstrip('.') or 'config'}' must be a mapping of keys, got {values!r}")
+        raise ConfigError(f"'{prefix.rstrip('.') or 'config'}' must be a mapping of keys, got {shown(values)}")
     out = {}
     for key, value in values.items():
+        if not isinstance(key, str):
+            raise ConfigError(f"config key {shown(key)} in '{prefix.rstrip('.') or 'config'}' must be a name, "
+                              f"not {type(key).__name__}")
         name = f"{prefix}{key}"
         if key not in schema:
             raise ConfigError(f"unknown config key '{name}'{_suggest(key, schema)}")
@@ -98,7 +144,11 @@ def _check_section(values, schema, prefix):
         if isinstance(value, int) and not isinstance(value, bool) and float in types:
             ok = True
         if not ok:
-            raise ConfigError(f"config key '{name}' must be {_type_name(types)}, got {value!r}")
+            raise ConfigError(f"config key '{name}' must be {_type_name(types)}, got {shown(value)}")
+        if isinstance(value, str) and "\x00" in value:
+            raise ConfigError(f"config key '{name}' holds a NUL character; remove it")
+        if isinstance(value, float) and not math.isfinite(value):
+            raise ConfigError(f"config key '{name}' must be a finite number, got {value}")
         out[key] = value
     return out
 
@@ -127,7 +177,10 @@ def parse_override(text):
     try:
         value = yaml.safe_load(raw) if raw.strip() else None
     except yaml.YAMLError as exc:
-        raise ConfigError(f"--set {key}: cannot parse value '{raw}': {exc}") from None
+        raise ConfigError(f"--set {key}: cannot parse value {shown(raw)}: {shown(str(exc))}") from None
+    except RecursionError:
+        raise ConfigError(f"--set {key}: the value nests too deeply") from None
+    check_expansion(value, f"--set {key}")
     return parts, value
 
 
@@ -174,30 +227,66 @@ def validate(raw):
             raise ConfigError(problem)
     dim = cfg["dim"]
     K = cfg["neighborhoods"]["K"]
-    if K is not None and K <= dim:
-        raise ConfigError(f"config key 'neighborhoods.K' must exceed dim = {dim} (an affine kernel needs "
-                          f"more neighbours than dimensions), got {K}")
+    if K is not None and K < minimum_neighborhood_size(dim):
+        raise ConfigError(f"config key 'neighborhoods.K' must be at least dim + 2 = {minimum_neighborhood_size(dim)}"
+                          f" (each neighborhood needs an affine kernel of at least two directions), got {K}")
     modes = cfg["solve"]["modes"]
-    if modes is not None and modes < dim:
-        raise ConfigError(f"config key 'solve.modes' must be at least dim = {dim}, got {modes}")
+    if modes is not None and not dim <= modes <= max(MAX_MODES, dim + 2):
+        raise ConfigError(f"config key 'solve.modes' must be between dim = {dim} and {max(MAX_MODES, dim + 2)}, "
+                          f"got {modes}")
+    if not 0 <= cfg["solve"]["seed"] <= MAX_SEED:
+        raise ConfigError(f"config key 'solve.seed' must be between 0 and {MAX_SEED}, got {cfg['solve']['seed']}")
+    _check_generator_values(cfg["data"])
     if cfg["solve"]["method"] not in ("auto", "cholmod", "superlu"):
         raise ConfigError(f"config key 'solve.method' must be auto, cholmod or superlu, got "
                           f"'{cfg['solve']['method']}'")
     return cfg
 
 
-def read_yaml(path, overrides=()):
-    """A YAML config file as a raw mapping, with ``--set`` overrides applied (not validated)."""
+def _check_generator_values(data):
+    """data.n at least 1, data.noise and data.seed not negative (the generators' own ranges)."""
+    params = data.get("params") or {}
+    for key, low in (("n", 1), ("seed", 0), ("noise", 0)):
+        for name, value in ((f"data.{key}", data.get(key)), (f"data.params.{key}", params.get(key))):
+            if isinstance(value, float) and not math.isfinite(value):
+                raise ConfigError(f"config key '{name}' must be a finite number, got {value}")
+            if isinstance(value, (int, float)) and value < low:
+                raise ConfigError(f"config key '{name}' must be at least {low}, got {value}")
+
+
+def _read_text(path):
+    """The text of a config file: a regular file of at most MAX_CONFIG_BYTES bytes of UTF-8."""
     if not os.path.isfile(path):
         raise ConfigError(f"config file '{path}' does not exist")
+    if os.path.getsize(path) > MAX_CONFIG_BYTES:
+        raise ConfigError(f"config file '{path}' is larger than {MAX_CONFIG_BYTES >> 20} MiB; a config is a few "
+                          f"lines of YAML")
     try:
-        with open(path) as fh:
-            raw = yaml.safe_load(fh)
+        with open(path, "rb") as fh:
+            data = fh.read(MAX_CONFIG_BYTES + 1)
+    except OSError as exc:
+        raise ConfigError(f"cannot read config file '{path}': {exc.strerror or exc}") from None
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"config file '{path}' is not UTF-8 text (byte {exc.start}); save it as UTF-8") from None
+
+
+def read_yaml(path, overrides=()):
+    """A YAML config file as a raw mapping, with ``--set`` overrides applied (not validated)."""
+    text = _read_text(path)
+    try:
+        raw = yaml.safe_load(text)
     except yaml.YAMLError as exc:
-        raise ConfigError(f"config file '{path}' is not valid YAML: {exc}") from None
+        raise ConfigError(f"config file '{path}' is not valid YAML: {shown(str(exc))}") from None
+    except RecursionError:
+        raise ConfigError(f"config file '{path}' nests too deeply") from None
+    check_expansion(raw, f"config file '{path}'")
     if raw is not None and not isinstance(raw, dict):
         raise ConfigError(f"config file '{path}' must hold a mapping of keys")
-    return apply_overrides(resolve_paths(raw or {}, os.path.dirname(os.path.abspath(path))), overrides)
+    raw = apply_overrides(resolve_paths(raw or {}, os.path.dirname(os.path.abspath(path))), overrides)
+    check_expansion(raw, f"config file '{path}' with its --set overrides")
+    return raw
 
 
 #: config keys that name files or folders

@@ -7,6 +7,26 @@ from ..errors import ParameterError
 from .kernels import bounded_dijkstra
 
 
+def minimum_neighborhood_size(d):
+    """Smallest K (neighbours of a point, itself not counted) the local stage can use in dimension ``d``.
+
+    A neighborhood of K + 1 points has an affine kernel of K - d directions;
+    with a single direction (K = d + 1) the quadratic form pins the points
+    down too weakly (affine_error 0.99 on the Swiss roll with K = 3, d = 2),
+    so at least two are needed: K >= d + 2.
+    """
+    return int(d) + 2
+
+
+def check_neighborhood_size(K, d):
+    """Raise ParameterError when K is too small for dimension ``d`` (see :func:`minimum_neighborhood_size`)."""
+    need = minimum_neighborhood_size(d)
+    if K < need:
+        raise ParameterError(f"{{neighborhoods.K}} = {K} is too small for {{dim}} = {d}: each neighborhood needs "
+                             f"at least {{dim}} + 2 = {need} neighbours (an affine kernel of at least two "
+                             f"directions). Raise {{neighborhoods.K}}")
+
+
 def geodesic_neighborhoods(graph, K, pad_small=False):
     """The K graph-nearest neighbours of every node.
 

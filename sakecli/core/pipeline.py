@@ -305,6 +305,7 @@ def step_local(X, index, graph, d, correction=True, chunk_size=4096, progress=No
     n_disconnected (m,)
     """
     n, m = index.shape
+    _neighborhoods.check_neighborhood_size(m - 1, d)
     if X is not None and d > X.shape[1]:
         raise ParameterError(f"{{dim}} = {d} must not exceed the data's dimension D = {X.shape[1]}; "
                              f"lower {{dim}}")
