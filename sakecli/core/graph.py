@@ -33,8 +33,15 @@ def _row_digests(X):
     return out
 
 
+def without_negative_zeros(X):
+    """X with every -0.0 replaced by 0.0 (a copy only when X holds one), so equal rows have equal bytes."""
+    if X.dtype.kind == "f" and np.signbit(X[X == 0]).any():
+        return X + X.dtype.type(0.0)  # -0.0 + 0.0 is +0.0
+    return X
+
+
 def merge_duplicates(X):
-    """Collapse exactly repeated rows.
+    """Collapse exactly repeated rows (rows equal as numbers: -0.0 equals 0.0).
 
     Parameters
     ----------
@@ -47,6 +54,7 @@ def merge_duplicates(X):
     inverse : (n,) int64
         For each input row, the index of its distinct point (0..m-1).
     """
+    X = without_negative_zeros(X)
     if X.shape[1] >= HASH_DUPLICATES_MIN_DIM:
         # wide rows (images): group by digest, then confirm equality inside each group
         keys = _row_digests(X)

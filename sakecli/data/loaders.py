@@ -46,23 +46,53 @@ def _hash_file(h, path):
             h.update(block)
 
 
-def check_points(X, what="the data"):
-    """Validate a point matrix: 2-D, numeric, finite, at least 2 rows.
+def check_real(A, what):
+    """Refuse arrays that are not real numbers (complex, strings, objects)."""
+    if np.iscomplexobj(A):
+        raise DataError(f"{what} is complex (dtype {A.dtype}); give real coordinates, e.g. the real and "
+                        f"imaginary parts as separate columns")
+    if A.dtype == object or not np.issubdtype(A.dtype, np.number):
+        raise DataError(f"{what} must be numeric, got dtype {A.dtype}")
+
+
+def coordinate_range(dtype):
+    """(smallest, largest) spread of coordinates whose squared distances neither underflow nor overflow."""
+    info = np.finfo(dtype)
+    return float(np.sqrt(info.tiny)) * 1e4, float(np.sqrt(info.max)) * 1e-4
+
+
+def check_dynamic_range(X, what):
+    """Refuse coordinates too large or too spread-less for squared distances in X's precision."""
+    low, high = coordinate_range(X.dtype)
+    if not X.size:
+        return
+    largest = float(np.max(np.abs(X)))
+    if largest > high:
+        raise DataError(f"{what} has coordinates up to {largest:.3g}; squared distances overflow above about "
+                        f"{high:.1g} in {X.dtype}: rescale the data (e.g. divide by {largest:.1g})")
+    spread = float(np.max(X.max(axis=0) - X.min(axis=0)))
+    if 0 < spread < low:
+        raise DataError(f"{what} spans only {spread:.3g} in every coordinate; squared distances underflow below "
+                        f"about {low:.1g} in {X.dtype}: rescale the data (e.g. multiply by {1 / spread:.1g})")
+
+
+def check_points(X, what="the data", min_points=2):
+    """Validate a point matrix: 2-D, real, finite, in range, at least ``min_points`` rows.
 
     Returns
     -------
     (n, D) float array (float32 kept, anything else as float64)
     """
     X = np.asarray(X)
-    if X.dtype == object or not np.issubdtype(X.dtype, np.number):
-        raise DataError(f"{what} must be numeric, got dtype {X.dtype}")
+    check_real(X, what)
     if X.ndim == 1:
         raise DataError(f"{what} is 1-D (shape {X.shape}); give an (n points x D coordinates) array, "
                         f"e.g. X.reshape(-1, 1) for scalars")
     if X.ndim != 2:
         raise DataError(f"{what} must be an (n points x D coordinates) array, got shape {X.shape}")
-    if X.shape[0] < 2 or X.shape[1] < 1:
-        raise DataError(f"{what} is empty or too small (shape {X.shape}); it needs at least 2 points")
+    if X.shape[0] < min_points or X.shape[1] < 1:
+        raise DataError(f"{what} is empty or too small (shape {X.shape}); it needs at least {min_points} "
+                        f"point{'s' if min_points > 1 else ''}")
     if X.dtype != np.float32:
         X = X.astype(np.float64)
     bad = ~np.isfinite(X).all(axis=1)
@@ -71,7 +101,24 @@ def check_points(X, what="the data"):
         shown = ", ".join(str(r) for r in rows[:5]) + (", ..." if rows.size > 5 else "")
         raise DataError(f"{what} has {rows.size} rows with NaN or inf values (rows {shown}); "
                         f"remove or repair them")
+    check_dynamic_range(X, what)
     return X
+
+
+def load_npy(path, what):
+    """An array from a .npy file (no pickles); a clear error for empty, truncated or foreign files."""
+    if not is_regular(path):
+        raise DataError(f"{what} '{path}' is not a regular file")
+    try:
+        return np.load(path, allow_pickle=False)
+    except (ValueError, OSError, EOFError) as exc:
+        reason = "it is empty" if os.path.getsize(path) == 0 else str(exc)
+        raise DataError(f"cannot read .npy file '{path}' ({what}): {reason}") from None
+
+
+def is_regular(path):
+    """True for a regular file or a link to one (not a folder, pipe, socket or device)."""
+    return os.path.isfile(path)
 
 
 def _load_generator(cfg, fingerprint_only=False):
@@ -100,25 +147,71 @@ def _load_generator(cfg, fingerprint_only=False):
     return Dataset(check_points(X, f"generator '{name}'"), U, [], digest, f"generator {name} {params}")
 
 
+def _h5_dataset(f, path, name, what):
+    """The array of one dataset stored in the file itself (no external link, virtual or external storage).
+
+    Data kept in another file would escape the data fingerprint (a changed
+    source would go unnoticed), so such datasets are refused.
+    """
+    import h5py
+
+    try:
+        link = f.get(name, getlink=True)
+        if link is None:
+            return None
+        if isinstance(link, h5py.ExternalLink):
+            raise DataError(f"{what} '{name}' in '{path}' is an external link to '{link.filename}'; sakecli reads "
+                            f"only data stored in the file itself: copy the data into '{path}'")
+        obj = f[name]
+    except (KeyError, RuntimeError, OSError, ValueError) as exc:
+        raise DataError(f"{what} '{name}' in '{path}' cannot be opened ({exc}); check its links") from None
+    if not isinstance(obj, h5py.Dataset):
+        raise DataError(f"{what} '{name}' in '{path}' is a {type(obj).__name__.lower()}, not a dataset; set "
+                        f"data.dataset to the dataset holding the points")
+    if obj.file.filename != f.filename:
+        raise DataError(f"{what} '{name}' in '{path}' lies in another file ('{obj.file.filename}'); sakecli reads "
+                        f"only data stored in the file itself")
+    if obj.is_virtual or obj.external:
+        raise DataError(f"{what} '{name}' in '{path}' is a {'virtual' if obj.is_virtual else 'externally stored'} "
+                        f"dataset whose values live in other files; store the values in '{path}'")
+    try:
+        return obj[()]
+    except (OSError, RuntimeError, ValueError, TypeError) as exc:
+        raise DataError(f"cannot read {what} '{name}' in '{path}': {exc}") from None
+
+
 def _load_h5(path, cfg):
     import h5py
 
     name = cfg.get("dataset") or "X"
     try:
         with h5py.File(path, "r") as f:
-            if name not in f:
-                raise DataError(f"'{path}' has no dataset '{name}' (it has {', '.join(f.keys()) or 'none'}); "
-                                f"set data.dataset")
-            X = f[name][()]
+            X = _h5_dataset(f, path, name, "dataset")
+            if X is None:
+                raise DataError(f"'{path}' has no dataset '{name}' (it has {', '.join(list(f.keys())[:20]) or 'none'})"
+                                f"; set data.dataset")
             truth = cfg.get("truth") or ("U" if "U" in f else None)
-            if truth is not None and truth not in f:
+            U = _h5_dataset(f, path, truth, "truth dataset") if truth else None
+            if truth is not None and U is None:
                 raise DataError(f"'{path}' has no truth dataset '{truth}'")
-            U = f[truth][()] if truth else None
-            names = [n.decode() if isinstance(n, bytes) else str(n) for n in f["names"][()]] \
-                if "names" in f else []
+            raw_names = _h5_dataset(f, path, "names", "dataset") if "names" in f else None
     except OSError as exc:
         raise DataError(f"cannot read HDF5 file '{path}': {exc}") from None
+    names = _point_names(raw_names, path)
     return X, U, names
+
+
+def _point_names(raw, path):
+    """The 'names' dataset of an HDF5 file as a list of str (one per point; checked against X later)."""
+    if raw is None:
+        return []
+    raw = np.asarray(raw)
+    if raw.ndim != 1:
+        raise DataError(f"'names' in '{path}' must be a 1-D list of strings, got shape {raw.shape}")
+    try:
+        return [n.decode() if isinstance(n, bytes) else str(n) for n in raw]
+    except UnicodeDecodeError:
+        raise DataError(f"'names' in '{path}' are not UTF-8 text") from None
 
 
 def _load_mat(path, cfg):
@@ -143,23 +236,21 @@ def _load_mat(path, cfg):
     if truth is not None:
         if truth not in mat:
             raise DataError(f"'{path}' has no truth variable '{truth}'")
-        U = np.asarray(mat[truth], float)
-        if U.shape[0] != X.shape[0] and U.shape[1] == X.shape[0]:
+        U = np.asarray(mat[truth])
+        check_real(U, f"ground truth '{truth}' in '{path}'")
+        U = U.astype(float)
+        if U.ndim == 2 and U.shape[0] != X.shape[0] and U.shape[1] == X.shape[0]:
             U = U.T
     return X, U, []
 
 
-def _load_file(cfg):
+def _load_file(cfg, min_points=2):
     path = cfg["path"]
-    if not os.path.isfile(path):
-        raise DataError(f"data file '{path}' does not exist (data.path)")
+    _check_data_file(path)
     ext = os.path.splitext(path)[1].lower()
     U, names = None, []
     if ext == ".npy":
-        try:
-            X = np.load(path, allow_pickle=False)
-        except (ValueError, OSError) as exc:
-            raise DataError(f"cannot read .npy file '{path}': {exc}") from None
+        X = load_npy(path, "data file")
     elif ext in (".csv", ".txt"):
         try:
             with warnings.catch_warnings():
@@ -175,21 +266,43 @@ def _load_file(cfg):
         X, U, names = _load_mat(path, cfg)
     else:
         raise DataError(f"data file '{path}' has an unknown extension '{ext}'; use .npy, .csv, .h5/.hdf5 or .mat")
-    X = check_points(X, f"data file '{path}'")
+    X = check_points(X, f"data file '{path}'", min_points)
     if U is not None:
-        U = np.asarray(U, float)
-        if U.ndim == 1:
-            U = U[:, None]
-        if U.shape[0] != X.shape[0]:
-            raise DataError(f"ground truth in '{path}' has {U.shape[0]} rows for {X.shape[0]} points")
+        U = check_truth(U, X.shape[0], f"ground truth in '{path}'")
+    if names and len(names) != X.shape[0]:
+        raise DataError(f"'names' in '{path}' has {len(names)} entries for {X.shape[0]} points; give one name "
+                        f"per point or remove it")
     return Dataset(X, U, names, data_fingerprint(cfg), f"file {path}")
+
+
+def check_truth(U, n, what):
+    """Ground truth as an (n, d') float array: real, finite, one row per point."""
+    U = np.asarray(U)
+    check_real(U, what)
+    U = U.astype(float)
+    if U.ndim == 1:
+        U = U[:, None]
+    if U.ndim != 2 or U.shape[0] != n:
+        raise DataError(f"{what} has shape {U.shape} for {n} points; it needs one row per point")
+    if not np.isfinite(U).all():
+        raise DataError(f"{what} holds NaN or inf values")
+    return U
+
+
+def _check_data_file(path):
+    """A data file must exist and be a regular file (a pipe or device would block or never end)."""
+    if not os.path.exists(path):
+        raise DataError(f"data file '{path}' does not exist (data.path)")
+    if not is_regular(path):
+        raise DataError(f"data file '{path}' is not a regular file (data.path)")
 
 
 def list_images(folder):
     """Image files of a folder, sorted by name."""
     if not os.path.isdir(folder):
         raise DataError(f"image folder '{folder}' does not exist (data.images)")
-    files = sorted(p for p in glob.glob(os.path.join(folder, "*")) if p.lower().endswith(IMAGE_EXTENSIONS))
+    files = sorted(p for p in glob.glob(os.path.join(folder, "*"))
+                   if p.lower().endswith(IMAGE_EXTENSIONS) and is_regular(p))
     if not files:
         raise DataError(f"image folder '{folder}' holds no PNG/JPEG/TIFF images")
     return files
@@ -224,22 +337,16 @@ def load_images(folder):
     return X, [os.path.basename(p) for p in files]
 
 
-def _load_images(cfg):
+def _load_images(cfg, min_points=2):
     folder = cfg["images"]
     X, names = load_images(folder)
     truth = os.path.join(folder, "truth.npy")
     U = None
-    if os.path.isfile(truth):
-        try:
-            U = np.asarray(np.load(truth, allow_pickle=False), float)
-        except (ValueError, OSError) as exc:
-            raise DataError(f"cannot read the ground truth '{truth}': {exc}") from None
-        if U.ndim == 1:
-            U = U[:, None]
-        if U.ndim != 2 or U.shape[0] != X.shape[0]:
-            raise DataError(f"ground truth '{truth}' has shape {U.shape} for {X.shape[0]} images; it needs one "
-                            f"row per image, in the sorted order of the file names")
-    return Dataset(check_points(X, f"images in '{folder}'"), U, names, data_fingerprint(cfg), f"images {folder}")
+    if os.path.lexists(truth):
+        U = check_truth(load_npy(truth, "the ground truth"), X.shape[0],
+                        f"ground truth '{truth}' (one row per image, in the sorted order of the file names)")
+    return Dataset(check_points(X, f"images in '{folder}'", min_points), U, names, data_fingerprint(cfg),
+                   f"images {folder}")
 
 
 def data_fingerprint(cfg):
@@ -250,21 +357,20 @@ def data_fingerprint(cfg):
     if cfg.get("images"):
         files = list_images(cfg["images"])
         truth = os.path.join(cfg["images"], "truth.npy")
-        for path in files + ([truth] if os.path.isfile(truth) else []):
+        for path in files + ([truth] if is_regular(truth) else []):
             h.update(os.path.basename(path).encode())
             _hash_file(h, path)
         return h.hexdigest()
-    if not os.path.isfile(cfg["path"]):
-        raise DataError(f"data file '{cfg['path']}' does not exist (data.path)")
+    _check_data_file(cfg["path"])
     h.update(json.dumps({k: cfg.get(k) for k in ("dataset", "variable", "truth")}, sort_keys=True).encode())
     _hash_file(h, cfg["path"])
     return h.hexdigest()
 
 
-def load_data(cfg):
-    """Load the dataset described by a validated ``data`` config section."""
+def load_data(cfg, min_points=2):
+    """Load the dataset described by a validated ``data`` config section (at least ``min_points`` points)."""
     if cfg.get("generator"):
         return _load_generator(cfg)
     if cfg.get("images"):
-        return _load_images(cfg)
-    return _load_file(cfg)
+        return _load_images(cfg, min_points)
+    return _load_file(cfg, min_points)
