@@ -155,7 +155,7 @@ def transform(config, quiet, overrides, data_path, out_path):
     from .transform_stage import transform_file
 
     cfg = load_config(config, overrides)
-    path, datasets, attrs = transform_file(cfg, data_path, out_path, Reporter(quiet))
+    path, datasets, attrs = transform_file(cfg, data_path, out_path, Reporter(quiet), config_path=config)
     Z = datasets["Z"]
     click.echo(f"transform      {path}  Z {Z.shape[0]} x {Z.shape[1]}  ({attrs['n_snapped']} equal to training "
                f"points)")

@@ -10,24 +10,54 @@ import os
 
 import numpy as np
 
-from .artifacts import write_artifact
+from .artifacts import check_target, read_provenance, write_artifact
 from .core import pipeline
 from .core.dimension import estimate_dimension
 from .core.quality import affine_error
 from .core.transform import transform_points
 from .data.loaders import load_data
 from .errors import ArtifactError, DataError
-from .stages import Run, remembered_neighbors
+from .stages import STAGES, Run, remembered_neighbors
 
 #: graph valence and neighborhood size of the dimension's Q test when the config leaves them unset
 DIMENSION_K = 8
 
 
 def _new_data(path):
-    """Dataset of new points: a file (.npy, .csv, .h5 with X and optional U, .mat) or a folder of images."""
+    """Dataset of new points (one or more): a file (.npy, .csv, .h5 with X and optional U, .mat) or a folder
+    of images."""
     if os.path.isdir(path):
-        return load_data({"images": path})
-    return load_data({"path": path, "dataset": None, "truth": None, "variable": None})
+        return load_data({"images": path}, min_points=1)
+    return load_data({"path": path, "dataset": None, "truth": None, "variable": None}, min_points=1)
+
+
+def check_transform_output(run, out_path, data_path, config_path=None):
+    """Refuse an output that is an input, an artifact of the run, the config, or anything but a transform.h5.
+
+    Raises
+    ------
+    ArtifactError, before anything is computed or written
+    """
+    protected = {data_path: "the new points (--data)"}
+    if config_path:
+        protected[config_path] = "the config file"
+    protected.update({path: "the training data of the run" for path in run.input_files()})
+    protected.update({run.path(stage): f"the run's {os.path.basename(run.path(stage))}" for stage in STAGES})
+    if os.path.isdir(data_path):
+        protected.update({os.path.join(data_path, name): "one of the new images (--data)"
+                          for name in os.listdir(data_path)})
+    check_target(out_path, protected)
+    if os.path.lexists(out_path) and _stage_of(out_path) not in ("transform", None):
+        raise ArtifactError(f"'{out_path}' is a sakecli artifact of another stage, not a transform output; "
+                            f"choose another -o")
+
+
+def _stage_of(path):
+    """The stage that wrote an artifact, or None when it is too damaged to say."""
+    try:
+        return read_provenance(path)["stage"]
+    except ArtifactError:
+        return None
 
 
 def fitted(run):
@@ -59,8 +89,11 @@ def local_options(cfg):
     return {"smooth": cfg["local"]["smooth"]} if "smooth" in cfg["local"] else {}
 
 
-def transform_file(cfg, data_path, out_path, reporter=None):
+def transform_file(cfg, data_path, out_path, reporter=None, config_path=None):
     """Embed the points of ``data_path`` into the fitted run of ``cfg`` and write ``out_path``.
+
+    ``out_path`` must not be an input (the new points, the training data,
+    ``config_path``), an artifact of the run, or a file sakecli did not write.
 
     Returns
     -------
@@ -71,6 +104,7 @@ def transform_file(cfg, data_path, out_path, reporter=None):
     from .core.graph import choose_knn_algorithm
 
     run = Run(remembered_neighbors(cfg), reporter)
+    check_transform_output(run, out_path, data_path, config_path)
     fit = fitted(run)
     new = _new_data(data_path)
     X_new = new.X

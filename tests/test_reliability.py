@@ -74,7 +74,7 @@ def test_k_and_K_out_of_range(sake, write_config, tmp_path, done_run):
     data = _save(tmp_path, "small.npy", X)
     _bad(sake, write_config, tmp_path, done_run, {**ROLL, "data": data, "graph": {"k": 45}}, "graph.k = 45")
     _bad(sake, write_config, tmp_path, done_run, {**ROLL, "graph": {"k": 0}}, "'graph.k' must be at least 1")
-    _bad(sake, write_config, tmp_path, done_run, {**ROLL, "neighborhoods": {"K": 2}}, "'neighborhoods.K' must exceed")
+    _bad(sake, write_config, tmp_path, done_run, {**ROLL, "neighborhoods": {"K": 2}}, "'neighborhoods.K' must be at least dim + 2")
 
 
 def test_empty_and_wrongly_shaped_files(sake, write_config, tmp_path, done_run):
@@ -177,14 +177,15 @@ def test_eigensolver_retries_then_falls_back(monkeypatch):
         solve_mod.lowest_eigenvectors(__import__("scipy.sparse").sparse.identity(400, format="csr"), 2)
 
 
-def test_foreign_hdf5_at_an_artifact_path_is_rebuilt(sake, write_config, tmp_path, done_run):
+def test_foreign_hdf5_at_an_artifact_path_is_refused_untouched(sake, write_config, tmp_path, done_run):
     path = tmp_path / "run" / "local.h5"
     with h5py.File(path, "w") as f:
         f["Y"] = np.zeros(3)
+    foreign = path.read_bytes()
     res = sake("run", write_config(ROLL))
-    assert res.exit_code == 0
-    assert "local          ran" in res.output and "not a sakecli artifact" in res.output
-    assert snapshot(str(tmp_path / "run")) == done_run  # rebuilt bit for bit
+    assert res.exit_code == 2 and "is not a sakecli artifact" in res.output, res.output
+    assert path.read_bytes() == foreign
+    assert snapshot(str(tmp_path / "run")) == {**done_run, "local.h5": foreign}  # nothing else written
 
 
 def test_second_run_on_a_locked_folder_refuses(sake, write_config, tmp_path, done_run):
