@@ -31,8 +31,8 @@ import time
 import numpy as np
 
 from . import __version__
-from .artifacts import SCHEMAS, read_artifact, read_provenance, write_artifact
-from .config import _check_section, _defaults, _merge, config_hash, read_yaml
+from .artifacts import SCHEMAS, check_target, read_artifact, read_provenance, same_file, write_artifact
+from .config import _check_section, _defaults, _merge, config_hash, read_yaml, shown
 from .core import deform as core
 from .errors import ArtifactError, ConfigError
 from .mesh_io import read_geometry, write_geometry
@@ -61,6 +61,10 @@ SCHEMA = {
         "tol": (_NUMBER, 1e-10, "eigensolver residual tolerance"),
     },
 }
+#: longest handle group name (it is echoed in messages and stored in deform.h5)
+MAX_NAME_LENGTH = 100
+#: largest coordinate accepted in a box, sphere, motion or target (squared distances must not overflow)
+MAX_COORDINATE = 1e150
 GROUP_KEYS = ("name", "indices", "indices_file", "box", "sphere", "targets", "targets_file", "motion")
 MOTION_KEYS = {"axis": [0.0, 0.0, 1.0], "angle": 0.0, "center": [0.0, 0.0, 0.0], "translate": [0.0, 0.0, 0.0]}
 
@@ -72,8 +76,34 @@ def _vector(value, where, length=3):
     except (TypeError, ValueError):
         arr = None
     if arr is None or arr.shape != (length,):
-        raise ConfigError(f"config key '{where}' must be a list of {length} numbers, got {value!r}")
+        raise ConfigError(f"config key '{where}' must be a list of {length} numbers, got {shown(value)}")
+    if np.any(np.isnan(arr)) or np.any(np.isfinite(arr) & (np.abs(arr) > MAX_COORDINATE)):
+        raise ConfigError(f"config key '{where}' must hold numbers of magnitude at most {MAX_COORDINATE:.0e}, "
+                          f"got {shown(value)}")
     return arr
+
+
+def _group_name(group, k):
+    """A handle group's name: a short string (default ``group<k>``)."""
+    name = group.get("name", f"group{k}")
+    if isinstance(name, bool) or not isinstance(name, (str, int)):
+        raise ConfigError(f"handles[{k}].name must be a string, got {shown(name)}")
+    name = str(name)
+    if not name or len(name) > MAX_NAME_LENGTH or "\x00" in name:
+        raise ConfigError(f"handles[{k}].name must be 1 to {MAX_NAME_LENGTH} characters without NUL, got "
+                          f"{shown(name)}")
+    return name
+
+
+def _mesh_out_name(name):
+    """``mesh_out`` must be a plain file name: the deformed geometry is written inside ``output``."""
+    if name is None:
+        return None
+    if not name or name in (".", "..") or os.path.basename(name) != name or "\x00" in name \
+            or (os.altsep and os.altsep in name):
+        raise ConfigError(f"config key 'mesh_out' must be a file name inside output (no folder, no '..'), got "
+                          f"{shown(name)}")
+    return name
 
 
 def _check_group(group, k):
@@ -81,13 +111,15 @@ def _check_group(group, k):
     if not isinstance(group, dict):
         raise ConfigError(f"'{where}' must be a mapping (name, box/sphere/indices, motion/targets), got {group!r}")
     for key in group:
+        if not isinstance(key, str):
+            raise ConfigError(f"key {shown(key)} of '{where}' must be a name")
         if key not in GROUP_KEYS:
             import difflib
 
             close = difflib.get_close_matches(key, GROUP_KEYS, n=1)
             hint = f" (did you mean '{close[0]}'?)" if close else ""
             raise ConfigError(f"unknown key '{where}.{key}'{hint}; a handle group takes {', '.join(GROUP_KEYS)}")
-    g = {"name": str(group.get("name", f"group{k}"))}
+    g = {"name": _group_name(group, k)}
     where = f"handles[{k}] ('{g['name']}')"
     if not any(key in group for key in ("indices", "indices_file", "box", "sphere")):
         raise ConfigError(f"{where} selects nothing: give indices, indices_file, box or sphere")
@@ -113,8 +145,9 @@ def _check_group(group, k):
         if not isinstance(sph, dict) or set(sph) != {"center", "radius"}:
             raise ConfigError(f"{where}.sphere must be {{center: [x, y, z], radius: r}}")
         r = sph["radius"]
-        if not isinstance(r, _NUMBER) or isinstance(r, bool) or r <= 0:
-            raise ConfigError(f"{where}.sphere.radius must be a positive number, got {r!r}")
+        if not isinstance(r, _NUMBER) or isinstance(r, bool) or not 0 < r <= MAX_COORDINATE:
+            raise ConfigError(f"{where}.sphere.radius must be a positive number up to {MAX_COORDINATE:.0e}, got "
+                              f"{shown(r)}")
         g["sphere"] = (_vector(sph["center"], f"{where}.sphere.center"), float(r))
     given = [key for key in ("targets", "targets_file", "motion") if key in group]
     if len(given) > 1:
@@ -126,6 +159,7 @@ def _check_group(group, k):
             T = np.zeros((0, 0))
         if T.ndim != 2 or T.shape[1] != 3:
             raise ConfigError(f"{where}.targets must be a list of [x, y, z] points")
+        _check_targets(T, f"{where}.targets")
         g["targets"] = T
     if "targets_file" in group:
         g["targets_file"] = str(group["targets_file"])
@@ -135,13 +169,14 @@ def _check_group(group, k):
     if "motion" in group:
         mot = group["motion"]
         if not isinstance(mot, dict) or set(mot) - set(MOTION_KEYS):
-            raise ConfigError(f"{where}.motion takes {', '.join(MOTION_KEYS)}, got {mot!r}")
+            raise ConfigError(f"{where}.motion takes {', '.join(MOTION_KEYS)}, got {shown(mot)}")
         out = {}
         for key, default in MOTION_KEYS.items():
             value = mot.get(key, default)
             if key == "angle":
-                if not isinstance(value, _NUMBER) or isinstance(value, bool):
-                    raise ConfigError(f"{where}.motion.angle must be a number of degrees, got {value!r}")
+                if not isinstance(value, _NUMBER) or isinstance(value, bool) or not np.isfinite(value):
+                    raise ConfigError(f"{where}.motion.angle must be a finite number of degrees, got "
+                                      f"{shown(value)}")
                 out[key] = float(value)
             else:
                 out[key] = _vector(value, f"{where}.motion.{key}")
@@ -151,6 +186,15 @@ def _check_group(group, k):
             raise ConfigError(f"{where}.motion.axis must be a non-zero vector")
         g["motion"] = out
     return g
+
+
+def _check_targets(T, where):
+    """Targets must be finite and within :data:`MAX_COORDINATE`."""
+    if not np.isfinite(T).all():
+        raise ConfigError(f"{where}: targets contain NaN or infinite values")
+    if T.size and np.abs(T).max() > MAX_COORDINATE:
+        raise ConfigError(f"{where}: targets reach {np.abs(T).max():.3g}; coordinates must be at most "
+                          f"{MAX_COORDINATE:.0e}")
 
 
 def validate_deform(raw):
@@ -170,6 +214,7 @@ def validate_deform(raw):
     for key in ("output", "input"):
         if not cfg[key]:
             raise ConfigError(f"config key '{key}' is required: {SCHEMA[key][2]}")
+    cfg["mesh_out"] = _mesh_out_name(cfg["mesh_out"])
     if not isinstance(groups, list) or not groups:
         raise ConfigError("config key 'handles' is required: a list of handle groups, each with a selection "
                           "(box, sphere, indices) and optionally a motion or targets")
@@ -205,7 +250,7 @@ def _read_array(path, what, where):
         raise ConfigError(f"{where}: {what} file '{path}' does not exist")
     try:
         return np.load(path, allow_pickle=False) if path.endswith(".npy") else np.loadtxt(path, ndmin=1)
-    except (OSError, ValueError) as exc:
+    except (OSError, ValueError, EOFError) as exc:
         raise ConfigError(f"{where}: cannot read {what} file '{path}': {exc}") from None
 
 
@@ -227,6 +272,8 @@ def select_handles(V, groups):
         if "indices" in g or "indices_file" in g:
             idx = g["indices"] if "indices" in g else _read_array(g["indices_file"], "indices", where)
             idx = np.asarray(idx)
+            if np.iscomplexobj(idx) or not np.issubdtype(idx.dtype, np.number) or not np.isfinite(idx).all():
+                raise ConfigError(f"{where}: indices must be integers")
             if idx.size and not np.all(np.equal(np.mod(idx, 1), 0)):
                 raise ConfigError(f"{where}: indices must be integers")
             idx = idx.astype(np.int64).ravel()
@@ -258,15 +305,17 @@ def select_handles(V, groups):
         owner[idx] = k
         if "targets" in g or "targets_file" in g:
             T = g["targets"] if "targets" in g else _read_array(g["targets_file"], "targets", where)
+            if np.iscomplexobj(T) or not np.issubdtype(np.asarray(T).dtype, np.number):
+                raise ConfigError(f"{where}: targets must be real numbers")
             T = np.asarray(T, np.float64).reshape(-1, 3) if np.asarray(T).size % 3 == 0 else np.asarray(T)
             if T.shape != (idx.size, 3):
                 raise ConfigError(f"{where}: {idx.size} vertices selected but {len(T)} targets given; give one "
                                   f"[x, y, z] target per vertex")
-            if not np.isfinite(T).all():
-                raise ConfigError(f"{where}: targets contain NaN or infinite values")
+            _check_targets(T, where)
         elif "motion" in g:
             m = g["motion"]
             T = core.rigid_motion(V[idx], m["axis"], m["angle"], m["center"], m["translate"])
+            _check_targets(T, f"{where} (after its motion)")
         else:
             T = V[idx].copy()
         all_idx.append(idx)
@@ -302,6 +351,48 @@ DEFORM_NEUTRAL = {
     "output": "where the artifacts go",
     "input": "its content is read through its fingerprint, an input of the steps",
 }
+
+
+def _recorded_mesh_file(path):
+    """The ``mesh_file`` a deform.h5 records (None when there is no readable deform artifact)."""
+    import h5py
+
+    try:
+        if read_provenance(path)["stage"] != "deform":
+            return None
+        with h5py.File(path, "r") as f:
+            value = f.attrs.get("mesh_file")
+    except (ArtifactError, OSError, KeyError):
+        return None
+    return value.decode() if isinstance(value, bytes) else value
+
+
+def check_deform_outputs(cfg, paths, mesh_path):
+    """Refuse, before anything is computed, outputs that are inputs or files sakecli did not write.
+
+    ``paths`` are the artifacts of the deform steps, the last one deform.h5; an
+    existing deformed mesh may be replaced only when that deform.h5 records it
+    as its own.
+    """
+    protected = {cfg["input"]: "the input geometry (input)"}
+    for g in cfg["handles"]:
+        for key in ("indices_file", "targets_file"):
+            if key in g:
+                protected[g[key]] = f"a handle file ({key})"
+    for path in paths:
+        check_target(path, protected)
+    path = paths[-1]
+    for other, what in protected.items():
+        if same_file(mesh_path, other):
+            raise ArtifactError(f"'{mesh_path}' is {what}; sakecli never writes over its inputs: choose another "
+                                f"mesh_out or output")
+    if os.path.lexists(mesh_path):
+        if not os.path.isfile(mesh_path) or os.path.islink(mesh_path):
+            raise ArtifactError(f"'{mesh_path}' exists and is not a regular file; choose another mesh_out")
+        if _recorded_mesh_file(path) != os.path.basename(mesh_path):
+            raise ArtifactError(f"'{mesh_path}' exists and was not written by `sake deform` into this folder; "
+                                f"sakecli never overwrites a file it did not write: move it away or choose "
+                                f"another mesh_out")
 
 
 class DeformRun:
@@ -486,12 +577,15 @@ def run_deform(cfg, reporter=None):
     reporter = reporter or Reporter()
     start = time.perf_counter()
     run = DeformRun(cfg, reporter)
+    out = cfg["output"]
+    mesh_path = os.path.join(out, run.resolved("mesh_out"))
+    check_deform_outputs(cfg, [run.path(stage) for stage in DEFORM_STAGES], mesh_path)
     V, F = run.geometry()
     H = run.handles()[0]
     reporter.log(f"  {V.shape[0]} vertices{'' if F is None else f', {F.shape[0]} triangles'}, {H.size} handles "
                  f"in {len(cfg['handles'])} groups")
-    out = cfg["output"]
     with output_lock(out):
+        check_deform_outputs(cfg, [run.path(stage) for stage in DEFORM_STAGES], mesh_path)
         steps = run.run()
         art = run._results["deform"]
         mesh_path = os.path.join(out, art.attrs["mesh_file"])

@@ -77,7 +77,7 @@ def read_geometry(path):
     if ext == ".npy":
         try:
             V = np.load(path, allow_pickle=False)
-        except (OSError, ValueError) as exc:
+        except (OSError, ValueError, EOFError) as exc:
             raise DataError(f"cannot read '{path}' as a NumPy array: {exc}") from None
         V = np.asarray(V)
         if V.ndim != 2 or V.shape[1] != 3 or not np.issubdtype(V.dtype, np.number):
@@ -87,6 +87,8 @@ def read_geometry(path):
         V, F = _read_mesh(path, ext)
     else:
         raise DataError(f"'{path}': unsupported input format '{ext}'; use .obj, .off, .ply or .npy")
+    if np.iscomplexobj(V):
+        raise DataError(f"'{path}' holds complex coordinates; give real (n, 3) points")
     V = np.ascontiguousarray(V, dtype=np.float64)
     bad = ~np.isfinite(V).all(axis=1)
     if np.any(bad):
