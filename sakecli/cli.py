@@ -38,6 +38,11 @@ def handle_errors(fn):
             sys.exit(130)
         except MemoryError:
             _fail("out of memory; lower local.chunk_size or use fewer points")
+        except OSError as exc:
+            if exc.errno is None:
+                raise
+            where = f" '{exc.filename}'" if exc.filename else ""
+            _fail(f"cannot access{where}: {exc.strerror or exc}")
 
     return wrapper
 
@@ -165,7 +170,8 @@ def transform(config, quiet, overrides, data_path, out_path):
 
 @main.command()
 @config_options
-@click.option("--max-dim", type=int, default=None, help="Largest dimension considered (default min(D, 6)).")
+@click.option("--max-dim", type=click.IntRange(min=1), default=None,
+              help="Largest dimension considered (default min(D, 6)).")
 @handle_errors
 def dimension(config, quiet, overrides, max_dim):
     """Estimate the intrinsic dimension of CONFIG's data, with the evidence."""

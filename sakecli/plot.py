@@ -40,6 +40,37 @@ def save(fig, path):
     return path
 
 
+def check_png_output(out, inputs=()):
+    """Refuse a PNG output that is not a .png name, is an input, or is not a regular file."""
+    from .artifacts import is_regular_file, same_file
+
+    if os.path.splitext(out)[1].lower() != ".png":
+        raise SakeError(f"-o '{out}': `sake plot` writes PNG images; give a file name ending in .png")
+    for other in inputs:
+        if other and same_file(out, other):
+            raise SakeError(f"-o '{out}' is an input of the plot ('{other}'); choose another file name")
+    if os.path.lexists(out) and not is_regular_file(out):
+        raise SakeError(f"-o '{out}' exists and is not a regular file; choose another file name")
+
+
+def write_png(fig, out):
+    """Write a figure to ``out`` through a temporary file (a clear error when the folder is not writable)."""
+    from .artifacts import temp_path
+
+    tmp = temp_path(out)
+    try:
+        os.makedirs(os.path.dirname(os.path.abspath(out)) or ".", exist_ok=True)
+        fig.savefig(tmp, dpi=DPI, metadata={"Software": None}, format="png")
+        os.replace(tmp, out)
+    except OSError as exc:
+        raise SakeError(f"cannot write '{out}': {exc.strerror or exc}; choose a writable place with -o") from None
+    finally:
+        pyplot().close(fig)
+        if os.path.lexists(tmp):
+            os.remove(tmp)
+    return out
+
+
 def color_values(U, n):
     """One colour value per point from ground truth U: its first coordinate (zeros without truth).
 
@@ -349,10 +380,11 @@ def plot_artifact(path, out=None, color="truth", rest=None):
     """
     if color not in COLORS:
         raise SakeError(f"unknown colour '{color}'; choose one of {', '.join(COLORS)}")
-    art = _read_any(path)
     out = out or os.path.splitext(path)[0] + ".png"
+    check_png_output(out, (path, rest))
+    art = _read_any(path)
     if art.stage == "deform":
-        return save(_deform_artifact_figure(art, path, rest), out)
+        return write_png(_deform_artifact_figure(art, path, rest), out)
     Z = art["Z"]
     if color == "truth":
         c, label = truth_or_distortion(art)
@@ -370,7 +402,7 @@ def plot_artifact(path, out=None, color="truth", rest=None):
     images = artifact_images(art)
     if images is not None and Z.shape[1] == 2:
         thumbnails(fig.axes[0], Z, images, spread_picks(Z, min(THUMBNAILS, Z.shape[0])), zoom=0.5)
-    return save(fig, out)
+    return write_png(fig, out)
 
 
 #: thumbnails drawn by `sake plot` on an embedding of images
