@@ -296,9 +296,15 @@ class ArtifactWriter:
                 # the marker sits in the first bytes, so even a damaged file is known as sakecli's
                 self._file.attrs["_writer"] = MAGIC
                 self._file.flush()
+            self._check_io()
         except OSError as exc:
+            self._close()
             self._fail(exc)
-        self._check_io()
+        except BaseException:  # an interrupt: __exit__ is not called when __enter__ raises
+            self._close()
+            with contextlib.suppress(OSError):
+                os.remove(self.tmp)
+            raise
         return self
 
     def __exit__(self, kind, exc, tb):

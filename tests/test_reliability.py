@@ -277,3 +277,514 @@ def test_property_cli_and_api_never_traceback(tmp_path_factory, n, D, dim, k, K,
         assert str(exc)
     else:
         assert Z.shape == (n, dim) and np.isfinite(Z).all()
+
+
+# -- issue 15: data loss ---------------------------------------------------------------------------------------------
+
+FILE_ROLL = {"dim": 2, "graph": {"k": 10}, "neighborhoods": {"K": 12}}
+
+
+@pytest.fixture
+def file_run(sake, write_config, tmp_path):
+    """A finished run on a .npy data file: (config path, data path, new-points path)."""
+    X, _ = swiss_roll(500, seed=0)
+    np.save(tmp_path / "data.npy", X)
+    np.save(tmp_path / "new.npy", swiss_roll(20, seed=1)[0])
+    cfg = write_config({**FILE_ROLL, "data": {"path": str(tmp_path / "data.npy")}})
+    assert sake("run", cfg, "-q").exit_code == 0
+    return cfg, str(tmp_path / "data.npy"), str(tmp_path / "new.npy")
+
+
+def _bytes(path):
+    return open(path, "rb").read()
+
+
+def _refused(res, *needles):
+    """A clear refusal: exit 2, an 'Error:' line (ours or click's usage error), no traceback, the needles."""
+    assert res.exit_code == 2, res.output
+    assert "Error:" in res.output and "Traceback" not in res.output, res.output
+    for needle in needles:
+        assert needle in res.output, res.output
+    return res
+
+
+@pytest.mark.parametrize("target", ["graph.h5", "embedding.h5", "data", "new", "config", "foreign", "fifo",
+                                    "folder"])
+def test_transform_output_never_replaces_an_input_or_foreign_file(sake, file_run, tmp_path, target):
+    cfg, data, new = file_run
+    run = str(tmp_path / "run")
+    paths = {"graph.h5": os.path.join(run, "graph.h5"), "embedding.h5": os.path.join(run, "embedding.h5"),
+             "data": data, "new": new, "config": cfg, "foreign": str(tmp_path / "notes.h5"),
+             "fifo": str(tmp_path / "pipe.h5"), "folder": str(tmp_path / "folder.h5")}
+    out = paths[target]
+    if target == "foreign":
+        (tmp_path / "notes.h5").write_text("my notes")
+    elif target == "fifo":
+        os.mkfifo(out)
+    elif target == "folder":
+        os.mkdir(out)
+    before = None if target in ("fifo", "folder") else _bytes(out)
+    run_before = snapshot(run)
+    _refused(sake("transform", cfg, "--data", new, "-o", out))
+    if before is not None:
+        assert _bytes(out) == before
+    assert snapshot(run) == run_before
+
+
+def test_transform_output_may_replace_its_own_earlier_result(sake, file_run, tmp_path):
+    cfg, _, new = file_run
+    out = str(tmp_path / "t.h5")
+    assert sake("transform", cfg, "--data", new, "-o", out).exit_code == 0
+    res = sake("transform", cfg, "--data", new, "-o", out)
+    assert res.exit_code == 0, res.output
+
+
+def test_only_temporary_files_sakecli_made_are_removed(sake, write_config, tmp_path):
+    from sakecli.artifacts import MAGIC, temp_path
+
+    user = tmp_path / "userdir"
+    user.mkdir()
+    notes = [user / ".notes.tmp-2024", user / ".graph.h5.sakecli-tmp-999"]  # a user's file, even with our pattern
+    for path in notes:
+        path.write_text("notes")
+    leftover = temp_path(str(user / "local.h5")).replace(str(os.getpid()), "4242")  # left by a killed run
+    with h5py.File(leftover, "w") as f:
+        f.attrs["_writer"] = MAGIC
+    res = sake("graph", write_config({**ROLL, "output": str(user)}))
+    assert res.exit_code == 0, res.output
+    assert [p.read_text() for p in notes] == ["notes", "notes"]
+    assert not os.path.exists(leftover)
+
+
+def test_data_under_an_artifact_name_is_refused_untouched(sake, write_config, tmp_path):
+    dd = tmp_path / "dd"
+    dd.mkdir()
+    with h5py.File(dd / "graph.h5", "w") as f:
+        f["X"] = swiss_roll(300, seed=0)[0]
+    before = _bytes(dd / "graph.h5")
+    res = sake("run", write_config({**ROLL, "data": {"path": str(dd / "graph.h5")}, "output": str(dd)}))
+    assert res.exit_code == 2 and "is the output folder's graph.h5" in res.output, res.output
+    assert _bytes(dd / "graph.h5") == before
+    assert sorted(os.listdir(dd)) == [".sake.lock", "graph.h5"]
+
+
+def test_foreign_file_at_a_later_artifact_name_is_refused_before_anything_is_written(sake, write_config, tmp_path,
+                                                                                   done_run):
+    (tmp_path / "run" / "embedding.h5").write_text("my embedding")
+    expected = {**done_run, "embedding.h5": b"my embedding"}
+    res = sake("run", write_config({**ROLL, "neighborhoods": {"K": 14}}))
+    assert res.exit_code == 2 and "embedding.h5' exists and is not a sakecli artifact" in res.output, res.output
+    assert snapshot(str(tmp_path / "run")) == expected
+
+
+def _two_pieces(tmp_path):
+    X = np.vstack([flat_patch(300, seed=1)[0], flat_patch(8, seed=2)[0] * 0.05 + 100.0])
+    return _save(tmp_path, "two.npy", X)
+
+
+def test_component_too_small_for_K_is_refused_before_graph_is_replaced(sake, write_config, tmp_path):
+    cfg = {**ROLL, "data": _two_pieces(tmp_path), "graph": {"k": 6, "components": "largest"}}
+    assert sake("run", write_config(cfg), "-q").exit_code == 0
+    before = snapshot(str(tmp_path / "run"))
+    res = sake("run", write_config(cfg), "--set", "graph.components=each")
+    assert res.exit_code == 2 and "fewer than K+1 = 13 points (sizes 8)" in res.output, res.output
+    assert snapshot(str(tmp_path / "run")) == before
+
+
+def test_error_in_a_later_stage_puts_the_replaced_artifacts_back(sake, write_config, tmp_path, done_run,
+                                                                 monkeypatch):
+    from sakecli.core import pipeline
+    from sakecli.errors import SolverError
+
+    def fail(*a, **k):
+        raise SolverError("the eigensolver failed")
+
+    monkeypatch.setattr(pipeline, "step_solve_components", fail)
+    res = sake("run", write_config(ROLL), "--force")
+    assert res.exit_code == 2 and "the eigensolver failed" in res.output
+    assert snapshot(str(tmp_path / "run")) == done_run
+    assert not [n for n in os.listdir(tmp_path / "run") if ".sakecli-tmp-" in n]
+
+
+# -- issue 15: silent wrong answers ----------------------------------------------------------------------------------
+
+
+def _h5_case(tmp_path, case):
+    """An HDF5 data file with one defect (or a link the fingerprint would miss)."""
+    X, U = swiss_roll(300, seed=0)
+    src = tmp_path / "source.h5"
+    with h5py.File(src, "w") as f:
+        f["X"] = X
+    path = tmp_path / f"{case}.h5"
+    with h5py.File(path, "w") as f:
+        if case == "external_link":
+            f["X"] = h5py.ExternalLink(str(src), "X")
+        elif case == "external_link_missing":
+            f["X"] = h5py.ExternalLink(str(tmp_path / "gone.h5"), "X")
+        elif case == "virtual":
+            layout = h5py.VirtualLayout(shape=X.shape, dtype=X.dtype)
+            layout[:] = h5py.VirtualSource(str(src), "X", shape=X.shape)
+            f.create_virtual_dataset("X", layout)
+        elif case == "virtual_missing":
+            layout = h5py.VirtualLayout(shape=X.shape, dtype=X.dtype)
+            layout[:] = h5py.VirtualSource(str(tmp_path / "gone.h5"), "X", shape=X.shape)
+            f.create_virtual_dataset("X", layout)
+        elif case == "group":
+            f.create_group("X")
+        elif case == "soft_loop":
+            f["X"] = h5py.SoftLink("/Y")
+            f["Y"] = h5py.SoftLink("/X")
+        elif case == "truth_bytes":
+            f["X"] = X
+            f["U"] = np.array([b"a"] * X.shape[0])
+        elif case == "names_short":
+            f["X"] = X
+            f["names"] = np.array([b"p"] * 10)
+        elif case == "complex":
+            f["X"] = X + 1j
+    return {"path": str(path)}
+
+
+H5_CASES = {"external_link": "external link", "external_link_missing": "external link", "virtual": "virtual",
+            "virtual_missing": "virtual", "group": "is a group", "soft_loop": "cannot be opened",
+            "truth_bytes": "must be numeric", "names_short": "'names'", "complex": "complex"}
+
+
+@pytest.mark.parametrize("case", sorted(H5_CASES))
+def test_hdf5_inputs_that_escape_the_fingerprint_or_are_malformed_are_refused(sake, write_config, tmp_path,
+                                                                             done_run, case):
+    _bad(sake, write_config, tmp_path, done_run, {**ROLL, "data": _h5_case(tmp_path, case)}, H5_CASES[case])
+
+
+def test_K_too_small_for_the_affine_kernel_is_refused_by_config_and_core(sake, write_config, tmp_path, done_run):
+    from sakecli.core.neighborhoods import minimum_neighborhood_size
+
+    assert [minimum_neighborhood_size(d) for d in (1, 2, 3)] == [3, 4, 5]
+    _bad(sake, write_config, tmp_path, done_run, {**ROLL, "neighborhoods": {"K": 3}},
+         "'neighborhoods.K' must be at least dim + 2 = 4")
+    X, _ = swiss_roll(200, seed=0)
+    with pytest.raises(ValueError, match="at least dim \\+ 2 = 4"):
+        SAKE(n_neighbors=3, n_geodesic_neighbors=3).fit(X)
+
+
+def test_rows_equal_but_for_the_sign_of_zero_are_one_point():
+    from sakecli.core.graph import merge_duplicates
+
+    for D in (3, 70):  # sorted rows and hashed (wide) rows
+        X = np.zeros((4, D))
+        X[:, 1] = [1.0, 1.0, 2.0, 1.0]
+        X[1, 0] = -0.0
+        X[3, 2] = -0.0
+        first, inverse = merge_duplicates(X)
+        assert first.tolist() == [0, 2] and inverse.tolist() == [0, 0, 1, 0]
+
+
+def test_complex_data_is_refused(sake, write_config, tmp_path, done_run):
+    X = swiss_roll(300, seed=0)[0] + 0.5j
+    _bad(sake, write_config, tmp_path, done_run, {**ROLL, "data": _save(tmp_path, "c.npy", X)}, "complex")
+
+
+def test_new_points_out_of_range_are_refused(sake, file_run, tmp_path):
+    cfg, _, new = file_run
+    np.save(tmp_path / "huge.npy", np.load(new) * 1e300)
+    _refused(sake("transform", cfg, "--data", tmp_path / "huge.npy", "-o", tmp_path / "t.h5"), "rescale")
+    assert not os.path.exists(tmp_path / "t.h5")
+
+
+def test_plot_writes_exactly_the_file_it_reports(sake, done_run, tmp_path):
+    art = tmp_path / "run" / "embedding.h5"
+    _refused(sake("plot", art, "-o", tmp_path / "out" / "p13"), "ending in .png")
+    assert not os.path.exists(tmp_path / "out" / "p13.png") and not os.path.exists(tmp_path / "out" / "p13")
+    res = sake("plot", art, "-o", tmp_path / "out" / "p13.png")
+    assert res.exit_code == 0 and str(tmp_path / "out" / "p13.png") in res.output
+    assert _bytes(tmp_path / "out" / "p13.png")[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+# -- issue 15: hangs and resource exhaustion -------------------------------------------------------------------------
+
+
+def _cli(*args, timeout=60):
+    """Run `sake` in a subprocess with a time limit: (exit code, stdout + stderr)."""
+    proc = subprocess.run([sys.executable, "-m", "sakecli.cli", *map(str, args)], capture_output=True, text=True,
+                          timeout=timeout)
+    return proc.returncode, proc.stdout + proc.stderr
+
+
+def _alias_bomb(levels=9, width=9):
+    """A YAML flow list whose aliases expand to width**levels values (a few hundred bytes)."""
+    names = "abcdefghijklmnop"
+    parts = ["&a [" + ",".join(["1"] * width) + "]"]
+    for i in range(1, levels):
+        parts.append(f"&{names[i]} [" + ",".join([f"*{names[i - 1]}"] * width) + "]")
+    return "[" + ",".join(parts) + "]"
+
+
+@pytest.mark.parametrize("where", ["dim", "set", "deform_name"])
+def test_yaml_alias_expansion_is_refused_quickly_with_a_short_message(sake, write_config, tmp_path, where):
+    bomb = _alias_bomb()
+    if where == "deform_name":
+        path = tmp_path / "d.yaml"
+        path.write_text(f"output: {tmp_path / 'd'}\ninput: x.off\nhandles:\n  - name: {bomb}\n    indices: [1]\n")
+        args = ("deform", path)
+    elif where == "set":
+        args = ("run", write_config(ROLL), "--set", f"dim={bomb}")
+    else:
+        path = tmp_path / "bomb.yaml"
+        path.write_text(f"output: {tmp_path / 'run'}\ndata: {{generator: swiss_roll}}\ndim: {bomb}\n")
+        args = ("run", path)
+    assert len(bomb) < 300
+    start = time.perf_counter()
+    res = _refused(sake(*args), "expands to more than")
+    assert time.perf_counter() - start < 5.0
+    assert len(res.output) < 500, len(res.output)
+
+
+def test_long_values_are_cut_in_messages(sake, write_config, tmp_path):
+    res = _refused(sake("run", write_config({**ROLL, "dim": "x" * 100000})))
+    assert len(res.output) < 300, len(res.output)
+    res = _refused(sake("run", write_config({**ROLL, "dim": list(range(50000))})))
+    assert len(res.output) < 300, len(res.output)
+
+
+def test_special_files_in_an_image_folder_are_not_read(write_config, tmp_path):
+    import imageio.v3 as iio
+
+    folder = tmp_path / "imgs"
+    folder.mkdir()
+    rng = np.random.default_rng(0)
+    for i in range(40):
+        iio.imwrite(folder / f"a{i:02d}.png", (rng.random((6, 6)) * 255).astype(np.uint8))
+    os.mkfifo(folder / "zz.png")  # a reader that opens it blocks forever
+    os.mkfifo(folder / "truth.npy")
+    cfg = write_config({"data": {"images": str(folder)}, "dim": 2, "graph": {"k": 8}, "neighborhoods": {"K": 12}})
+    code, out = _cli("graph", cfg, "-q", timeout=60)
+    assert code in (0, 2) and "Traceback" not in out, out
+    assert code == 2 and "truth.npy' is not a regular file" in out, out
+    os.remove(folder / "truth.npy")
+    code, out = _cli("graph", cfg, "-q", timeout=60)
+    assert code == 0, out
+    with h5py.File(tmp_path / "run" / "graph.h5") as f:
+        assert f.attrs["n_input"] == 40  # the FIFO is no image
+
+
+# -- issue 15: crashes -----------------------------------------------------------------------------------------------
+
+
+def _deform_config(tmp_path, **extra):
+    """A small deform config on a bar point set (.npy) with two handle groups."""
+    from sakecli.core.deform import bar_mesh
+
+    V, _ = bar_mesh(segments=16)
+    np.save(tmp_path / "bar.npy", V)
+    cfg = {"output": str(tmp_path / "d"), "input": str(tmp_path / "bar.npy"), "neighborhoods": {"K": 12},
+           "handles": [{"name": "bottom", "box": {"min": [-1, -1, -1], "max": [1, 1, 0.1]}},
+                       {"name": "top", "box": {"min": [-1, -1, 3.9], "max": [1, 1, 5]},
+                        "motion": {"axis": [0, 0, 1], "angle": 30, "center": [0, 0, 4],
+                                   "translate": [0.1, 0, 0]}}]}
+    cfg.update(extra)
+    return cfg
+
+
+def test_sigint_during_an_artifact_write_is_never_swallowed(sake, write_config, tmp_path, done_run, monkeypatch):
+    import sakecli.artifacts as art
+
+    real = art._GuardedFile._write_bytes
+    calls = []
+
+    def interrupted(self, data):
+        calls.append(1)
+        if len(calls) == 3:
+            os.kill(os.getpid(), signal.SIGINT)  # arrives while HDF5 is inside a write
+        return real(self, data)
+
+    monkeypatch.setattr(art._GuardedFile, "_write_bytes", interrupted)
+    res = sake("run", write_config(ROLL), "--force")
+    assert res.exit_code == 130 and "Interrupted" in res.output, res.output
+    monkeypatch.undo()
+    assert snapshot(str(tmp_path / "run")) == done_run  # nothing half-written, no temp file
+    assert not [n for n in os.listdir(tmp_path / "run") if ".sakecli-tmp-" in n]
+
+
+@pytest.mark.parametrize("where", ["data", "truth", "transform", "deform_input", "indices_file"])
+def test_zero_byte_npy_is_a_clear_error(sake, write_config, tmp_path, file_run, where):
+    empty = tmp_path / "empty.npy"
+    empty.write_bytes(b"")
+    cfg, _, _ = file_run
+    if where == "data":
+        res = sake("run", write_config({**FILE_ROLL, "data": {"path": str(empty)}}, "e.yaml"))
+    elif where == "truth":
+        import imageio.v3 as iio
+
+        folder = tmp_path / "imgs"
+        folder.mkdir()
+        for i in range(3):
+            iio.imwrite(folder / f"a{i}.png", np.full((4, 4), i * 50, np.uint8))
+        (folder / "truth.npy").write_bytes(b"")
+        res = sake("run", write_config({**FILE_ROLL, "data": {"images": str(folder)}}, "e.yaml"))
+    elif where == "transform":
+        res = sake("transform", cfg, "--data", empty, "-o", tmp_path / "t.h5")
+    elif where == "deform_input":
+        res = sake("deform", write_config(_deform_config(tmp_path, input=str(empty)), "d.yaml"))
+    else:
+        d = _deform_config(tmp_path)
+        d["handles"][0] = {"name": "bottom", "indices_file": str(empty)}
+        res = sake("deform", write_config(d, "d.yaml"))
+    _refused(res, "empty")
+
+
+@pytest.mark.parametrize("scale,needle", [(1e80, "overflow"), (1e160, "overflow"), (1e-80, "underflow"),
+                                         (1e-310, "underflow")])
+def test_coordinates_outside_the_dynamic_range_are_refused(sake, write_config, tmp_path, done_run, scale, needle):
+    X = swiss_roll(300, seed=0)[0] * scale
+    _bad(sake, write_config, tmp_path, done_run, {**ROLL, "data": _save(tmp_path, "s.npy", X)}, needle, "rescale")
+
+
+def test_coordinates_inside_the_dynamic_range_are_embedded_alike():
+    from sakecli.core.quality import affine_error
+
+    X = swiss_roll(300, seed=0)[0]
+    Z = SAKE(n_neighbors=10, n_geodesic_neighbors=12).fit_transform(X)
+    for scale in (1e70, 1e-70):
+        Zs = SAKE(n_neighbors=10, n_geodesic_neighbors=12).fit_transform(X * scale)
+        assert affine_error(Zs, Z) < 1e-10
+
+
+CONFIG_TEXTS = {
+    "non_utf8": (b"output: run\ndim: \xff\xfe\n", "not UTF-8"),
+    "integer_key": (b"output: run\n1: 2\ndata: {generator: swiss_roll}\n", "must be a name"),
+    "nul_in_output": (b"output: \"ru\\0n\"\ndata: {generator: swiss_roll}\n", "NUL"),
+    "deep_nesting": (b"dim: " + b"[" * 5000 + b"]" * 5000 + b"\n", "Error:"),
+    "recursive_alias": (b"output: run\ndim: &a [*a]\n", "expands to more than"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(CONFIG_TEXTS))
+def test_malformed_config_files_are_clear_errors(sake, tmp_path, case):
+    text, needle = CONFIG_TEXTS[case]
+    (tmp_path / "c.yaml").write_bytes(text)
+    _refused(sake("run", tmp_path / "c.yaml"), needle)
+
+
+BAD_VALUES = {
+    "solve.seed=-1": "'solve.seed' must be between 0 and",
+    "solve.modes=1000000": "'solve.modes' must be between",
+    "data.noise=-1": "'data.noise' must be at least 0",
+    "data.noise=.nan": "'data.noise' must be a finite number",
+    "data.params={noise: -1}": "'data.params.noise' must be at least 0",
+    "solve.tol=.inf": "'solve.tol' must be a finite number",
+    "data.n=0": "'data.n' must be at least 1",
+}
+
+
+@pytest.mark.parametrize("override", sorted(BAD_VALUES))
+def test_out_of_range_config_values_are_refused_before_any_stage(sake, write_config, tmp_path, done_run, override):
+    res = _refused(sake("run", write_config(ROLL), "--set", override), BAD_VALUES[override])
+    assert snapshot(str(tmp_path / "run")) == done_run
+    return res
+
+
+def test_modes_beyond_the_points_are_refused_before_any_stage(sake, write_config, tmp_path, done_run):
+    X = swiss_roll(60, seed=0)[0]
+    _bad(sake, write_config, tmp_path, done_run, {**ROLL, "data": _save(tmp_path, "s.npy", X),
+                                                  "solve": {"modes": 100}}, "solve.modes = 100 must be smaller")
+
+
+def test_identical_points_are_a_clear_error(sake, write_config, tmp_path, done_run):
+    _bad(sake, write_config, tmp_path, done_run, {**ROLL, "data": _save(tmp_path, "same.npy", np.ones((50, 3)))},
+         "the data has 1 distinct points")
+
+
+def test_dimension_max_dim_must_be_positive(sake, write_config):
+    _refused(sake("dimension", write_config(ROLL), "--max-dim", "0"), "--max-dim")
+
+
+DEFORM_VALUES = {
+    "weights.handle=.nan": "'weights.handle' must be a finite number",
+    "weights.handle=0": "weights.handle must be positive",
+    "weights.volume=-1": "weights.volume must be positive",
+    "poles=-3": "poles and refine must be >= 0",
+    "mesh_out=/tmp/elsewhere.npy": "'mesh_out' must be a file name inside output",
+    "mesh_out=../up.npy": "'mesh_out' must be a file name inside output",
+}
+
+
+@pytest.mark.parametrize("override", sorted(DEFORM_VALUES))
+def test_deform_values_and_paths_are_validated(sake, write_config, tmp_path, override):
+    res = sake("deform", write_config(_deform_config(tmp_path), "d.yaml"), "--set", override)
+    _refused(res, DEFORM_VALUES[override])
+    assert not os.path.exists(tmp_path / "up.npy") and not os.path.exists(tmp_path / "d")
+
+
+def test_deform_translation_beyond_the_range_is_refused(sake, write_config, tmp_path):
+    d = _deform_config(tmp_path)
+    d["handles"][1]["motion"]["translate"] = [1e300, 0, 0]
+    _refused(sake("deform", write_config(d, "d.yaml")), "magnitude at most")
+
+
+def test_deform_never_overwrites_its_input_or_a_foreign_mesh(sake, write_config, tmp_path):
+    d = _deform_config(tmp_path, output=str(tmp_path), mesh_out="bar.npy")  # the input itself
+    before = _bytes(tmp_path / "bar.npy")
+    _refused(sake("deform", write_config(d, "d.yaml")), "the input geometry")
+    assert _bytes(tmp_path / "bar.npy") == before
+    (tmp_path / "mine.npy").write_bytes(b"user data")
+    d = _deform_config(tmp_path, output=str(tmp_path), mesh_out="mine.npy")
+    _refused(sake("deform", write_config(d, "d.yaml")), "was not written by `sake deform`")
+    assert _bytes(tmp_path / "mine.npy") == b"user data"
+    d = _deform_config(tmp_path)  # its own earlier result is replaced
+    assert sake("deform", write_config(d, "d.yaml"), "-q").exit_code == 0
+    assert sake("deform", write_config(d, "d.yaml"), "-q").exit_code == 0
+
+
+def test_complex_deform_input_is_refused(sake, write_config, tmp_path):
+    from sakecli.core.deform import bar_mesh
+
+    np.save(tmp_path / "c.npy", bar_mesh(segments=16)[0] + 1j)
+    _refused(sake("deform", write_config(_deform_config(tmp_path, input=str(tmp_path / "c.npy")), "d.yaml")),
+             "complex")
+
+
+@pytest.mark.parametrize("out,needle", [("x.jpg", "ending in .png"), ("x.xyz", "ending in .png"),
+                                        ("file.txt/x.png", "cannot write")])
+def test_plot_output_paths(sake, done_run, tmp_path, out, needle):
+    (tmp_path / "file.txt").write_text("text")
+    _refused(sake("plot", tmp_path / "run" / "embedding.h5", "-o", tmp_path / out), needle)
+    assert (tmp_path / "file.txt").read_text() == "text"
+
+
+def test_plot_into_an_unwritable_folder_is_a_clear_error(sake, done_run, tmp_path, monkeypatch):
+    from matplotlib.figure import Figure
+
+    def read_only(self, *a, **k):
+        raise PermissionError(errno.EROFS, "Read-only file system", a[0] if a else None)
+
+    monkeypatch.setattr(Figure, "savefig", read_only)
+    _refused(sake("plot", tmp_path / "run" / "embedding.h5"), "Read-only file system", "choose a writable place")
+    assert snapshot(str(tmp_path / "run")) == done_run
+
+
+@pytest.mark.parametrize("case", ["no_user_attrs", "inputs_list", "user_attrs_number", "stage_unknown"])
+def test_inspect_of_crafted_hdf5_is_a_clear_error(sake, tmp_path, done_run, case):
+    path = tmp_path / "crafted.h5"
+    import shutil
+
+    shutil.copy(tmp_path / "run" / "graph.h5", path)
+    with h5py.File(path, "r+") as f:
+        if case == "no_user_attrs":
+            del f.attrs["_user_attrs"]
+        elif case == "inputs_list":
+            f.attrs["_inputs"] = "[1,2]"
+        elif case == "user_attrs_number":
+            f.attrs["_user_attrs"] = "3"
+        else:
+            f.attrs["_stage"] = "nonsense"
+    _refused(sake("inspect", path), "not a readable sakecli artifact")
+
+
+def test_transform_places_a_single_new_point(sake, file_run, tmp_path):
+    cfg, data, _ = file_run
+    np.save(tmp_path / "one.npy", np.load(data)[:1] + 0.01)
+    res = sake("transform", cfg, "--data", tmp_path / "one.npy", "-o", tmp_path / "one.h5")
+    assert res.exit_code == 0, res.output
+    with h5py.File(tmp_path / "one.h5") as f:
+        Z = f["Z"][()]
+    assert Z.shape == (1, 2) and np.isfinite(Z).all()
