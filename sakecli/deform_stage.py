@@ -34,6 +34,7 @@ from . import __version__
 from .artifacts import SCHEMAS, check_target, read_artifact, read_provenance, same_file, write_artifact
 from .config import _check_section, _defaults, _merge, config_hash, read_yaml, shown
 from .core import deform as core
+from .data.loaders import COORDINATE_HIGH
 from .errors import ArtifactError, ConfigError
 from .mesh_io import read_geometry, write_geometry
 from .stages import Reporter, Stage, code_fingerprint, config_value, output_lock
@@ -63,8 +64,8 @@ SCHEMA = {
 }
 #: longest handle group name (it is echoed in messages and stored in deform.h5)
 MAX_NAME_LENGTH = 100
-#: largest coordinate accepted in a box, sphere, motion or target (squared distances must not overflow)
-MAX_COORDINATE = 1e150
+#: largest coordinate accepted in a box, sphere, motion or target (the bound of the embedding's inputs)
+MAX_COORDINATE = COORDINATE_HIGH
 GROUP_KEYS = ("name", "indices", "indices_file", "box", "sphere", "targets", "targets_file", "motion")
 MOTION_KEYS = {"axis": [0.0, 0.0, 1.0], "angle": 0.0, "center": [0.0, 0.0, 0.0], "translate": [0.0, 0.0, 0.0]}
 

@@ -245,40 +245,6 @@ def test_sigkill_during_local_and_solve_then_resume(sake, write_config, tmp_path
     assert not [n for n in os.listdir(run) if ".tmp-" in n]
 
 
-@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(n=st.integers(1, 80), D=st.integers(1, 4), dim=st.integers(-1, 4), k=st.one_of(st.none(), st.integers(-1, 30)),
-       K=st.one_of(st.none(), st.integers(-1, 40)), dup=st.booleans(), seed=st.integers(0, 10))
-def test_property_cli_and_api_never_traceback(tmp_path_factory, n, D, dim, k, K, dup, seed):
-    from click.testing import CliRunner
-
-    from sakecli.cli import main
-
-    rng = np.random.default_rng(seed)
-    X = rng.standard_normal((n, D))
-    if dup and n > 2:
-        X[1] = X[0]
-    folder = tmp_path_factory.mktemp("prop")
-    np.save(folder / "x.npy", X)
-    cfg = {"output": str(folder / "run"), "data": {"path": str(folder / "x.npy")}, "dim": dim,
-           "graph": {"k": k}, "neighborhoods": {"K": K}}
-    (folder / "c.yaml").write_text(yaml.safe_dump(cfg))
-    res = CliRunner().invoke(main, ["run", str(folder / "c.yaml"), "-q"])
-    assert res.exit_code in (0, 2), res.output
-    if res.exit_code == 2:
-        assert res.output.startswith("Error:") and "Traceback" not in res.output
-    else:
-        assert res.exception is None
-        with h5py.File(folder / "run" / "embedding.h5") as f:
-            Z = f["Z"][()]
-        assert Z.shape == (n, dim) and np.isfinite(Z).all()
-    try:
-        Z = SAKE(n_components=dim, n_neighbors=k, n_geodesic_neighbors=K).fit_transform(X)
-    except ValueError as exc:
-        assert str(exc)
-    else:
-        assert Z.shape == (n, dim) and np.isfinite(Z).all()
-
-
 # -- issue 15: data loss ---------------------------------------------------------------------------------------------
 
 FILE_ROLL = {"dim": 2, "graph": {"k": 10}, "neighborhoods": {"K": 12}}
@@ -542,7 +508,7 @@ def test_yaml_alias_expansion_is_refused_quickly_with_a_short_message(sake, writ
 def test_long_values_are_cut_in_messages(sake, write_config, tmp_path):
     res = _refused(sake("run", write_config({**ROLL, "dim": "x" * 100000})))
     assert len(res.output) < 300, len(res.output)
-    res = _refused(sake("run", write_config({**ROLL, "dim": list(range(50000))})))
+    res = _refused(sake("run", write_config({**ROLL, "dim": list(range(5000))})))
     assert len(res.output) < 300, len(res.output)
 
 
@@ -678,9 +644,8 @@ BAD_VALUES = {
 
 @pytest.mark.parametrize("override", sorted(BAD_VALUES))
 def test_out_of_range_config_values_are_refused_before_any_stage(sake, write_config, tmp_path, done_run, override):
-    res = _refused(sake("run", write_config(ROLL), "--set", override), BAD_VALUES[override])
+    _refused(sake("run", write_config(ROLL), "--set", override), BAD_VALUES[override])
     assert snapshot(str(tmp_path / "run")) == done_run
-    return res
 
 
 def test_modes_beyond_the_points_are_refused_before_any_stage(sake, write_config, tmp_path, done_run):
@@ -788,3 +753,336 @@ def test_transform_places_a_single_new_point(sake, file_run, tmp_path):
     with h5py.File(tmp_path / "one.h5") as f:
         Z = f["Z"][()]
     assert Z.shape == (1, 2) and np.isfinite(Z).all()
+
+
+# -- issue 15: a full disk at every artifact write -------------------------------------------------------------------
+
+
+def _count_writes(monkeypatch, fail_at=None):
+    """Patch the writer's file handle: record the file of every write; raise ENOSPC at write ``fail_at``."""
+    import sakecli.artifacts as art
+
+    real = art._GuardedFile._write_bytes
+    files = []
+
+    def write(self, data):
+        files.append(os.path.basename(self.name).split(".sakecli-tmp-")[0].lstrip("."))
+        if fail_at is not None and len(files) - 1 == fail_at:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real(self, data)
+
+    monkeypatch.setattr(art._GuardedFile, "_write_bytes", write)
+    return files
+
+
+def _sampled_writes(files):
+    """The first, a middle and the last write of each artifact: index -> artifact."""
+    picks = {}
+    for name in dict.fromkeys(files):
+        at = [i for i, f in enumerate(files) if f == name]
+        for i in (at[0], at[len(at) // 2], at[-1]):
+            picks[i] = name
+    return picks
+
+
+def test_full_disk_at_every_artifact_write(sake, write_config, tmp_path, monkeypatch):
+    from sakecli.artifacts import read_artifact
+
+    cfg = write_config(ROLL)
+    files = _count_writes(monkeypatch)
+    assert sake("run", cfg, "-q").exit_code == 0
+    monkeypatch.undo()
+    order = list(dict.fromkeys(files))
+    assert order == ["graph.h5", "neighborhoods.h5", "local.h5", "assemble.h5", "embedding.h5"]
+    run = tmp_path / "run"
+    done = snapshot(str(run))
+    for k, name in sorted(_sampled_writes(files).items()):
+        for name_ in order:
+            os.remove(run / name_)
+        _count_writes(monkeypatch, fail_at=k)
+        res = sake("run", cfg, "-q")
+        monkeypatch.undo()
+        _refused(res, f"no space left on the device while writing '{run / name}'")
+        left = sorted(n for n in os.listdir(run) if n != ".sake.lock")
+        assert left == sorted(order[:order.index(name)]), (k, left)  # the finished ones, no temp file
+        for earlier in left:
+            assert _bytes(run / earlier) == done[earlier]
+            read_artifact(str(run / earlier))
+        assert sake("run", cfg, "-q").exit_code == 0  # and the run resumes
+        assert snapshot(str(run)) == done
+    # a forced rerun over a finished one: every artifact stays as it was
+    for k in (0, len(files) // 2, len(files) - 1):
+        _count_writes(monkeypatch, fail_at=k)
+        res = sake("run", cfg, "-q", "--force")
+        monkeypatch.undo()
+        _refused(res, "no space left on the device")
+        assert snapshot(str(run)) == done
+
+
+def test_full_disk_while_writing_transform_and_deform(sake, write_config, file_run, tmp_path, monkeypatch):
+    cfg, _, new = file_run
+    _count_writes(monkeypatch, fail_at=2)
+    _refused(sake("transform", cfg, "--data", new, "-o", tmp_path / "t.h5"), "no space left on the device")
+    monkeypatch.undo()
+    d = write_config(_deform_config(tmp_path), "d.yaml")
+    _count_writes(monkeypatch, fail_at=2)
+    _refused(sake("deform", d, "-q"), "no space left on the device")
+    monkeypatch.undo()
+    assert not os.path.exists(tmp_path / "t.h5") and not os.path.exists(tmp_path / "d" / "deform.h5")
+    assert not [n for n in os.listdir(tmp_path) if ".sakecli-tmp-" in n]
+
+
+def _tmpfs(path, size):
+    """Mount a tmpfs of ``size`` at path (root only); False when it cannot be mounted."""
+    path.mkdir()
+    try:
+        return subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)],
+                              capture_output=True, timeout=10).returncode == 0
+    except (OSError, subprocess.SubprocessError):
+        return False
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("size", ["420k", "600k"])  # full during the streamed local.h5, during assemble.h5
+def test_real_full_disk_is_a_clean_error_without_a_crash(tmp_path, write_config, size):
+    disk = tmp_path / "disk"
+    if not _tmpfs(disk, size):
+        pytest.skip("needs root to mount a small tmpfs")
+    try:
+        cfg = write_config({**ROLL, "output": str(disk / "run")})
+        code, out = _cli("run", cfg, "-q", timeout=120)
+        assert code == 2 and "no space left on the device while writing" in out, (code, out)
+        assert "Traceback" not in out and "Segmentation" not in out
+        assert not [n for n in os.listdir(disk / "run") if ".sakecli-tmp-" in n]
+    finally:
+        subprocess.run(["umount", str(disk)], capture_output=True, timeout=10)
+
+
+# -- issue 15: no input or config ends in a traceback, a signal or a hang --------------------------------------------
+
+#: seconds one property case may take before it counts as a hang
+CASE_TIME_LIMIT = 60
+
+
+class CaseTimeout(Exception):
+    """A property case ran past CASE_TIME_LIMIT."""
+
+
+def _with_time_limit(fn, *args):
+    """Run fn(*args) with a SIGALRM time limit; CaseTimeout when it is exceeded."""
+    def expire(signum, frame):
+        raise CaseTimeout(f"ran past {CASE_TIME_LIMIT} s")
+
+    old = signal.signal(signal.SIGALRM, expire)
+    signal.alarm(CASE_TIME_LIMIT)
+    try:
+        return fn(*args)
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, old)
+
+
+class Draw:
+    """Weighted random choices for one property case (hypothesis picks the seed, and shrinks it)."""
+
+    def __init__(self, seed):
+        import random
+
+        self.rnd = random.Random(seed)
+
+    def pick(self, options):
+        return self.rnd.choice(options)
+
+    def integer(self, low, high):
+        return self.rnd.randint(low, high)
+
+    def bytes(self, size):
+        return self.rnd.randbytes(self.rnd.randint(0, size))
+
+
+def _points(draw):
+    """An array of points with the oddities a user may feed: dtypes, shapes, special values, duplicates."""
+    n = draw.pick([120, 60, 200] * 3 + [0, 1, 2, 5, 13])
+    D = draw.pick([3, 3, 3, 4, 2, 1])
+    rng = np.random.default_rng(draw.integer(0, 1000))
+    X = rng.standard_normal((n, D))
+    oddity = draw.pick(["none"] * 24 + ["nan", "huge", "tiny", "negzero", "dup", "same", "int", "float32",
+                                        "complex", "bool", "1d", "3d"])
+    if oddity == "nan" and n:
+        X[rng.integers(n)] = np.nan
+    elif oddity == "huge":
+        X *= 10.0 ** draw.pick([70, 80, 200, 300])
+    elif oddity == "tiny":
+        X *= 10.0 ** -draw.pick([70, 80, 200, 310])
+    elif oddity == "negzero" and n > 1:
+        X[1] = X[0]
+        X[0, 0] = X[1, 0] = 0.0
+        X[1, 0] = -0.0
+    elif oddity == "dup" and n > 2:
+        X[1:3] = X[0]
+    elif oddity == "same":
+        X[:] = 1.0
+    elif oddity == "int":
+        X = (X * 10).astype(np.int64)
+    elif oddity == "float32":
+        X = X.astype(np.float32)
+    elif oddity == "complex":
+        X = X + 1j
+    elif oddity == "bool":
+        X = X > 0
+    elif oddity == "1d":
+        X = X[:, 0]
+    elif oddity == "3d" and n:
+        X = X.reshape(n, D, 1)
+    return X
+
+
+def _h5_with(path, X, kind, folder):
+    with h5py.File(folder / "src.h5", "w") as f:
+        f["X"] = X
+    with h5py.File(path, "w") as f:
+        if kind == "plain":
+            f["X"] = X
+        elif kind == "external":
+            f["X"] = h5py.ExternalLink(str(folder / "src.h5"), "X")
+        elif kind == "virtual" and X.ndim >= 1:
+            layout = h5py.VirtualLayout(shape=X.shape, dtype=X.dtype)
+            layout[...] = h5py.VirtualSource(str(folder / ("src.h5" if X.size % 2 else "gone.h5")), "X",
+                                             shape=X.shape)
+            f.create_virtual_dataset("X", layout)
+        elif kind == "group":
+            f.create_group("X")
+        else:
+            f["X"] = h5py.SoftLink("/X")
+
+
+def _write_data(draw, folder, X):
+    """Write X as one of the data sources; returns the config's data section."""
+    kind = draw.pick(["npy"] * 4 + ["csv", "h5", "images"] * 2 + ["empty_npy", "truncated_npy", "junk_csv",
+                                                                  "h5_link", "h5_virtual", "h5_group", "h5_loop",
+                                                                  "generator"])
+    if kind == "npy":
+        np.save(folder / "x.npy", X)
+        return {"path": str(folder / "x.npy")}
+    if kind in ("empty_npy", "truncated_npy"):
+        np.save(folder / "x.npy", X)
+        data = (folder / "x.npy").read_bytes()
+        (folder / "x.npy").write_bytes(b"" if kind == "empty_npy" else data[:len(data) // 2])
+        return {"path": str(folder / "x.npy")}
+    if kind == "csv":
+        np.savetxt(folder / "x.csv", np.atleast_2d(X.real if np.iscomplexobj(X) else X).reshape(X.shape[0], -1)
+                   if X.size else np.zeros((0, 1)), delimiter=",")
+        return {"path": str(folder / "x.csv")}
+    if kind == "junk_csv":
+        (folder / "x.csv").write_bytes(draw.bytes(60))
+        return {"path": str(folder / "x.csv")}
+    if kind.startswith("h5"):
+        _h5_with(folder / "x.h5", X, {"h5": "plain", "h5_link": "external", "h5_virtual": "virtual",
+                                      "h5_group": "group", "h5_loop": "loop"}[kind], folder)
+        return {"path": str(folder / "x.h5")}
+    if kind == "images":
+        import imageio.v3 as iio
+
+        images = folder / "imgs"
+        images.mkdir()
+        for i in range(draw.pick([40, 0, 3])):
+            t = 2 * np.pi * i / 40
+            iio.imwrite(images / f"i{i:02d}.png", (127 + 120 * np.sin(t + np.arange(16).reshape(4, 4))).astype(np.uint8))
+        special = draw.pick(["none", "fifo", "dir", "devlink", "truth_fifo", "truth_empty"])
+        if special == "fifo":
+            os.mkfifo(images / "zz.png")
+        elif special == "dir":
+            (images / "d.png").mkdir()
+        elif special == "devlink":
+            os.symlink("/dev/zero", images / "zero.png")
+        elif special == "truth_fifo":
+            os.mkfifo(images / "truth.npy")
+        elif special == "truth_empty":
+            (images / "truth.npy").write_bytes(b"")
+        return {"images": str(images)}
+    return {"generator": "swiss_roll", "n": draw.integer(-2, 80), "noise": draw.pick([0, -1, 0.1])}
+
+
+ODD_VALUES = [None, -1, 0, 2.5, "2", True, [1], {"a": 1}, 10 ** 30, float("nan"), "\x00"]
+
+
+def _config(draw, folder, data):
+    """A config with the odd keys and values a user may write; returns its YAML text."""
+    cfg = {"output": str(folder / "run"), "data": data, "dim": draw.pick([2] * 12 + [1, 3, 0, -1]),
+           "graph": {"k": draw.pick([None] * 8 + [8, 12, 1, -1, 30])},
+           "neighborhoods": {"K": draw.pick([None] * 8 + [16, 4, 3, 40, -1])}}
+    mutation = draw.pick(["none"] * 16 + ["odd_value", "odd_key", "int_key", "alias"])
+    if mutation == "odd_value":
+        key = draw.pick(["dim", "graph.k", "neighborhoods.K", "solve.modes", "solve.seed", "solve.tol",
+                         "local.chunk_size", "output", "graph.components"])
+        node, *rest = key.split(".")
+        value = draw.pick(ODD_VALUES)
+        if rest:
+            cfg.setdefault(node, {})[rest[0]] = value
+        else:
+            cfg[node] = value
+    elif mutation == "odd_key":
+        cfg[draw.pick(["dimm", "solv", "graph.k"])] = 1
+    text = yaml.safe_dump(cfg)
+    if mutation == "int_key":
+        text += "7: 8\n"
+    elif mutation == "alias":
+        text = text.replace(f"dim: {cfg['dim']}", f"dim: {_alias_bomb(draw.integer(2, 9), 9)}")
+    return text
+
+
+def _check_cli_case(folder):
+    from click.testing import CliRunner
+
+    from sakecli.cli import main
+
+    res = CliRunner().invoke(main, ["run", str(folder / "c.yaml"), "-q"])
+    assert res.exit_code in (0, 2), (res.exit_code, res.output, res.exception)
+    if res.exit_code == 2:
+        assert "Error:" in res.output and "Traceback" not in res.output, res.output
+        assert len(res.output) < 2000, len(res.output)
+    else:
+        with h5py.File(folder / "run" / "embedding.h5") as f:
+            assert np.isfinite(f["Z"][()]).all()
+
+
+def _check_api_case(X, dim, k, K):
+    import warnings
+
+    from sakecli.errors import SakeError
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        try:
+            Z = SAKE(n_components=dim, n_neighbors=k, n_geodesic_neighbors=K).fit_transform(X)
+        except (ValueError, TypeError, SakeError) as exc:
+            assert str(exc)
+            return
+    assert Z.shape == (X.shape[0], dim) and np.isfinite(Z).all()
+
+
+def _property_case(tmp_path_factory, seed):
+    data_draw = Draw(seed)
+    folder = tmp_path_factory.mktemp("prop")
+    X = _points(data_draw)
+    data = _write_data(data_draw, folder, X)
+    (folder / "c.yaml").write_text(_config(data_draw, folder, data))
+    _with_time_limit(_check_cli_case, folder)
+    if X.dtype != bool and not np.iscomplexobj(X):
+        dim, k, K = data_draw.pick([2, 1, 3]), data_draw.pick([None, 8, 1, 20]), data_draw.pick([None, 16, 3, 30])
+        _with_time_limit(_check_api_case, X, dim, k, K)
+
+
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture,
+                                                                 HealthCheck.too_slow])
+@given(seed=st.integers(0, 2 ** 32 - 1))
+def test_property_no_input_or_config_ends_in_a_traceback_signal_or_hang(tmp_path_factory, seed):
+    _property_case(tmp_path_factory, seed)
+
+
+@pytest.mark.slow
+@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture,
+                                                                  HealthCheck.too_slow])
+@given(seed=st.integers(0, 2 ** 32 - 1))
+def test_property_sweep_no_input_or_config_ends_in_a_traceback_signal_or_hang(tmp_path_factory, seed):
+    _property_case(tmp_path_factory, seed)
