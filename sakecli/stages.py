@@ -408,6 +408,7 @@ class Run:
             res.pop("gram")
         G = res.pop("graph")
         sizes = res.pop("component_sizes")
+        pipeline._neighborhoods.check_neighborhood_size(K, self.cfg["dim"])
         check_component_sizes(sizes, K, gcfg["components"])
         n, m = ds.X.shape[0], res["unique_rows"].size
         n_dup = n - int(np.unique(res["inverse"][res["inverse"] >= 0]).size) - int(np.sum(res["inverse"] < 0))

@@ -291,7 +291,7 @@ def test_transform_output_never_replaces_an_input_or_foreign_file(sake, file_run
         os.mkdir(out)
     before = None if target in ("fifo", "folder") else _bytes(out)
     run_before = snapshot(run)
-    _refused(sake("transform", cfg, "--data", new, "-o", out))
+    _refused(_with_time_limit(sake, "transform", cfg, "--data", new, "-o", out))  # opening a FIFO would block
     if before is not None:
         assert _bytes(out) == before
     assert snapshot(run) == run_before
@@ -366,7 +366,7 @@ def test_error_in_a_later_stage_puts_the_replaced_artifacts_back(sake, write_con
         raise SolverError("the eigensolver failed")
 
     monkeypatch.setattr(pipeline, "step_solve_components", fail)
-    res = sake("run", write_config(ROLL), "--force")
+    res = sake("run", write_config({**ROLL, "neighborhoods": {"K": 14}}))  # three stages rewritten, then solve fails
     assert res.exit_code == 2 and "the eigensolver failed" in res.output
     assert snapshot(str(tmp_path / "run")) == done_run
     assert not [n for n in os.listdir(tmp_path / "run") if ".sakecli-tmp-" in n]
@@ -486,7 +486,7 @@ def _alias_bomb(levels=9, width=9):
 
 
 @pytest.mark.parametrize("where", ["dim", "set", "deform_name"])
-def test_yaml_alias_expansion_is_refused_quickly_with_a_short_message(sake, write_config, tmp_path, where):
+def test_yaml_alias_expansion_is_refused_quickly_with_a_short_message(write_config, tmp_path, where):
     bomb = _alias_bomb()
     if where == "deform_name":
         path = tmp_path / "d.yaml"
@@ -500,9 +500,10 @@ def test_yaml_alias_expansion_is_refused_quickly_with_a_short_message(sake, writ
         args = ("run", path)
     assert len(bomb) < 300
     start = time.perf_counter()
-    res = _refused(sake(*args), "expands to more than")
-    assert time.perf_counter() - start < 5.0
-    assert len(res.output) < 500, len(res.output)
+    code, out = _cli(*args, timeout=30)  # a subprocess: an expansion in memory would not stop at an alarm
+    assert code == 2 and "expands to more than" in out and "Traceback" not in out, out[:500]
+    assert time.perf_counter() - start < 15.0
+    assert len(out) < 500, len(out)
 
 
 def test_long_values_are_cut_in_messages(sake, write_config, tmp_path):
