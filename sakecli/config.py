@@ -42,6 +42,11 @@ def shown(value):
     return _SHORT.repr(value)
 
 
+def cut(text, limit=300):
+    """``text`` cut to ``limit`` characters (for parser messages that quote the input)."""
+    return text if len(text) <= limit else text[:limit] + " ..."
+
+
 def expanded_size(value, limit=MAX_CONFIG_VALUES):
     """Number of values in a loaded YAML document, counting each alias use again; stops past ``limit``."""
     count, stack = 0, [value]
@@ -177,7 +182,7 @@ def parse_override(text):
     try:
         value = yaml.safe_load(raw) if raw.strip() else None
     except yaml.YAMLError as exc:
-        raise ConfigError(f"--set {key}: cannot parse value {shown(raw)}: {shown(str(exc))}") from None
+        raise ConfigError(f"--set {key}: cannot parse value {shown(raw)}: {cut(str(exc))}") from None
     except RecursionError:
         raise ConfigError(f"--set {key}: the value nests too deeply") from None
     check_expansion(value, f"--set {key}")
@@ -256,8 +261,10 @@ def _check_generator_values(data):
 
 def _read_text(path):
     """The text of a config file: a regular file of at most MAX_CONFIG_BYTES bytes of UTF-8."""
-    if not os.path.isfile(path):
+    if not os.path.exists(path):
         raise ConfigError(f"config file '{path}' does not exist")
+    if not os.path.isfile(path):
+        raise ConfigError(f"config file '{path}' is not a regular file")
     if os.path.getsize(path) > MAX_CONFIG_BYTES:
         raise ConfigError(f"config file '{path}' is larger than {MAX_CONFIG_BYTES >> 20} MiB; a config is a few "
                           f"lines of YAML")
@@ -278,7 +285,7 @@ def read_yaml(path, overrides=()):
     try:
         raw = yaml.safe_load(text)
     except yaml.YAMLError as exc:
-        raise ConfigError(f"config file '{path}' is not valid YAML: {shown(str(exc))}") from None
+        raise ConfigError(f"config file '{path}' is not valid YAML: {cut(str(exc))}") from None
     except RecursionError:
         raise ConfigError(f"config file '{path}' nests too deeply") from None
     check_expansion(raw, f"config file '{path}'")
