@@ -1032,19 +1032,28 @@ def _config(draw, folder, data):
     return text
 
 
-def _check_cli_case(folder):
+def _invoke_clean(*args):
+    """Invoke the CLI in-process: exit 0, or 2 with a short 'Error:' message and no traceback."""
     from click.testing import CliRunner
 
     from sakecli.cli import main
 
-    res = CliRunner().invoke(main, ["run", str(folder / "c.yaml"), "-q"])
-    assert res.exit_code in (0, 2), (res.exit_code, res.output, res.exception)
+    res = CliRunner().invoke(main, [str(a) for a in args])
+    assert res.exit_code in (0, 2), (args, res.exit_code, res.output, res.exception)
     if res.exit_code == 2:
         assert "Error:" in res.output and "Traceback" not in res.output, res.output
         assert len(res.output) < 2000, len(res.output)
-    else:
+    return res
+
+
+def _check_cli_case(folder, draw):
+    if _invoke_clean("run", folder / "c.yaml", "-q").exit_code == 0:
         with h5py.File(folder / "run" / "embedding.h5") as f:
             assert np.isfinite(f["Z"][()]).all()
+        new = draw.pick(sorted(str(p) for p in folder.iterdir() if not p.name.startswith(".")))
+        _invoke_clean("transform", folder / "c.yaml", "--data", new, "-o", folder / draw.pick(["t.h5", "c.yaml"]))
+        _invoke_clean("plot", folder / "run" / "embedding.h5", "-o", folder / draw.pick(["p.png", "p", "c.yaml"]))
+    _invoke_clean("inspect", draw.pick(sorted(str(p) for p in folder.rglob("*") if not p.is_dir()) or ["none"]))
 
 
 def _check_api_case(X, dim, k, K):
@@ -1068,7 +1077,7 @@ def _property_case(tmp_path_factory, seed):
     X = _points(data_draw)
     data = _write_data(data_draw, folder, X)
     (folder / "c.yaml").write_text(_config(data_draw, folder, data))
-    _with_time_limit(_check_cli_case, folder)
+    _with_time_limit(_check_cli_case, folder, data_draw)
     if X.dtype != bool and not np.iscomplexobj(X):
         dim, k, K = data_draw.pick([2, 1, 3]), data_draw.pick([None, 8, 1, 20]), data_draw.pick([None, 16, 3, 30])
         _with_time_limit(_check_api_case, X, dim, k, K)
