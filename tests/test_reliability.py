@@ -606,6 +606,12 @@ def test_coordinates_outside_the_dynamic_range_are_refused(sake, write_config, t
     _bad(sake, write_config, tmp_path, done_run, {**ROLL, "data": _save(tmp_path, "s.npy", X)}, needle, "rescale")
 
 
+@pytest.mark.parametrize("scale", [1e80, 1e-80])
+def test_api_refuses_coordinates_outside_the_dynamic_range(scale):
+    with pytest.raises(ValueError, match="rescale the data"):
+        SAKE(n_neighbors=10, n_geodesic_neighbors=12).fit(swiss_roll(300, seed=0)[0] * scale)
+
+
 def test_coordinates_inside_the_dynamic_range_are_embedded_alike():
     from sakecli.core.quality import affine_error
 

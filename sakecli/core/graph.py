@@ -18,6 +18,31 @@ def choose_knn_algorithm(n_features, algorithm="auto"):
     return "kd_tree" if n_features <= KDTREE_MAX_DIM else "brute"
 
 
+#: float64 bounds used for every input: the pipeline works in float64 and squares squared distances
+COORDINATE_LOW = float(np.finfo(np.float64).tiny) ** 0.25 * 1e4
+COORDINATE_HIGH = float(np.finfo(np.float64).max) ** 0.25 * 1e-4
+
+
+def check_dynamic_range(X, what="the data"):
+    """Refuse coordinates whose distances, squared twice, would overflow or underflow in float64.
+
+    Measured on the Swiss roll: coordinates scaled by 1e75 or 1e-75 embed as
+    well as unscaled ones; by 1e80 the result is silently wrong, by 1e-80 the
+    solver fails.  The bounds are about 1e73 (largest coordinate) and 1e-73
+    (largest spread of a coordinate).
+    """
+    if not X.size:
+        return
+    largest = float(max(X.max(), -X.min()))
+    if largest > COORDINATE_HIGH:
+        raise DataError(f"{what} has coordinates up to {largest:.3g}; above about {COORDINATE_HIGH:.0e} the "
+                        f"computation would overflow: rescale the data (e.g. divide by {largest:.0e})")
+    spread = float(np.max(X.max(axis=0) - X.min(axis=0)))
+    if 0 < spread < COORDINATE_LOW:
+        raise DataError(f"{what} spans only {spread:.3g} in every coordinate; below about {COORDINATE_LOW:.0e} the "
+                        f"computation would underflow: rescale the data (e.g. multiply by {1 / spread:.0e})")
+
+
 #: above this dimension duplicate rows are found by hashing rows instead of sorting them
 HASH_DUPLICATES_MIN_DIM = 64
 

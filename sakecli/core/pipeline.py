@@ -188,6 +188,7 @@ def step_graph(X, k, algorithm="auto", components="refuse", gram=None, d=2, dupl
     (0 = the largest), component_sizes, gram (the centred Gram matrix or None),
     noise (:func:`noise_level`, or None).
     """
+    _graph.check_dynamic_range(X)
     unique_rows, inverse = _graph.merge_duplicates(X) if duplicates is None else duplicates
     if gram is None and use_global_gram(unique_rows.size, X.shape[1]):
         gram = _local.centred_gram(X[unique_rows])

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .. import __version__
+from ..core.graph import COORDINATE_HIGH, COORDINATE_LOW, check_dynamic_range  # noqa: F401 (re-exported)
 from ..errors import DataError
 from . import generators
 
@@ -53,31 +54,6 @@ def check_real(A, what):
                         f"imaginary parts as separate columns")
     if A.dtype == object or not np.issubdtype(A.dtype, np.number):
         raise DataError(f"{what} must be numeric, got dtype {A.dtype}")
-
-
-#: float64 bounds used for every input: the pipeline works in float64 and squares squared distances
-COORDINATE_LOW = float(np.finfo(np.float64).tiny) ** 0.25 * 1e4
-COORDINATE_HIGH = float(np.finfo(np.float64).max) ** 0.25 * 1e-4
-
-
-def check_dynamic_range(X, what):
-    """Refuse coordinates whose distances, squared twice, would overflow or underflow in float64.
-
-    Measured on the Swiss roll: coordinates scaled by 1e75 or 1e-75 embed as
-    well as unscaled ones; by 1e80 the result is silently wrong, by 1e-80 the
-    solver fails.  The bounds are about 1e73 (largest coordinate) and 1e-73
-    (largest spread of a coordinate).
-    """
-    if not X.size:
-        return
-    largest = float(np.max(np.abs(X)))
-    if largest > COORDINATE_HIGH:
-        raise DataError(f"{what} has coordinates up to {largest:.3g}; above about {COORDINATE_HIGH:.0e} the "
-                        f"computation would overflow: rescale the data (e.g. divide by {largest:.0e})")
-    spread = float(np.max(X.max(axis=0) - X.min(axis=0)))
-    if 0 < spread < COORDINATE_LOW:
-        raise DataError(f"{what} spans only {spread:.3g} in every coordinate; below about {COORDINATE_LOW:.0e} the "
-                        f"computation would underflow: rescale the data (e.g. multiply by {1 / spread:.0e})")
 
 
 def check_points(X, what="the data", min_points=2):
