@@ -1053,6 +1053,15 @@ def _invoke_clean(*args):
 
 
 def _check_cli_case(folder, draw):
+    cwd = os.getcwd()
+    os.chdir(folder)  # an odd relative output (say "2") lands in the case's folder
+    try:
+        _run_transform_plot_inspect(folder, draw)
+    finally:
+        os.chdir(cwd)
+
+
+def _run_transform_plot_inspect(folder, draw):
     if _invoke_clean("run", folder / "c.yaml", "-q").exit_code == 0:
         with h5py.File(folder / "run" / "embedding.h5") as f:
             assert np.isfinite(f["Z"][()]).all()
