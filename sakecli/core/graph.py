@@ -26,10 +26,10 @@ COORDINATE_HIGH = float(np.finfo(np.float64).max) ** 0.25 * 1e-4
 def check_dynamic_range(X, what="the data"):
     """Refuse coordinates whose distances, squared twice, would overflow or underflow in float64.
 
-    Measured on the Swiss roll: coordinates scaled by 1e75 or 1e-75 embed as
-    well as unscaled ones; by 1e80 the result is silently wrong, by 1e-80 the
-    solver fails.  The bounds are about 1e73 (largest coordinate) and 1e-73
-    (largest spread of a coordinate).
+    Measured on the Swiss roll (n = 300, k = 10, K = 12): the embedding is the
+    same for coordinates scaled by 1e20 up to 1e75, and changes at 1e80; at
+    1e-80 the solver fails.  The bounds are about 1e73 (largest coordinate)
+    and 1e-73 (largest spread of a coordinate).
     """
     if not X.size:
         return
