@@ -314,8 +314,7 @@ class Run:
             raise DataError(f"dim = {d} must not exceed the data's dimension D = {D}; lower dim")
         m = self.duplicates()[0].size
         k, K = self.cfg["graph"]["k"], self.cfg["neighborhoods"]["K"]
-        if m < d + 3:
-            raise DataError(f"the data has {m} distinct points; embedding in dim = {d} needs at least {d + 3}")
+        pipeline._graph.check_distinct_points(m, d)
         if k is not None and k >= m:
             raise DataError(f"graph.k = {k} must be smaller than the number of distinct points ({m}); lower it")
         if K is not None and K + 1 > m:

@@ -665,6 +665,16 @@ def test_identical_points_are_a_clear_error(sake, write_config, tmp_path, done_r
          "the data has 1 distinct points")
 
 
+@pytest.mark.parametrize("n_distinct", [1, 2])
+def test_api_names_too_few_distinct_points(n_distinct):
+    X = np.ones((50, 3))
+    X[:n_distinct - 1] = 0.0
+    for k, K in ((None, None), (3, 4)):
+        with pytest.raises(ValueError, match=f"the data has {n_distinct} distinct points; embedding in dim = 2 "
+                                             f"needs at least 5"):
+            SAKE(n_neighbors=k, n_geodesic_neighbors=K).fit(X)
+
+
 def test_dimension_max_dim_must_be_positive(sake, write_config):
     _refused(sake("dimension", write_config(ROLL), "--max-dim", "0"), "--max-dim")
 

@@ -43,6 +43,12 @@ def check_dynamic_range(X, what="the data"):
                         f"computation would underflow: rescale the data (e.g. multiply by {1 / spread:.0e})")
 
 
+def check_distinct_points(m, d):
+    """Raise DataError when ``m`` distinct points are too few to embed in dimension ``d`` (at least d + 3)."""
+    if m < d + 3:
+        raise DataError(f"the data has {m} distinct points; embedding in dim = {d} needs at least {d + 3}")
+
+
 #: above this dimension duplicate rows are found by hashing rows instead of sorting them
 HASH_DUPLICATES_MIN_DIM = 64
 

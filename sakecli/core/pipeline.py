@@ -139,6 +139,7 @@ def resolve_neighbors(X, d, k=None, K=None, algorithm="auto", gram=None, distinc
     if not distinct:
         X = X[_graph.merge_duplicates(X)[0]]
     n = X.shape[0]
+    _graph.check_distinct_points(n, d)
     probe = min(max(noise_probe(d), k or 0), n - 1)
     if gram is None and use_global_gram(n, X.shape[1]):
         gram = _local.centred_gram(X)
@@ -190,6 +191,7 @@ def step_graph(X, k, algorithm="auto", components="refuse", gram=None, d=2, dupl
     """
     _graph.check_dynamic_range(X)
     unique_rows, inverse = _graph.merge_duplicates(X) if duplicates is None else duplicates
+    _graph.check_distinct_points(unique_rows.size, d)
     if gram is None and use_global_gram(unique_rows.size, X.shape[1]):
         gram = _local.centred_gram(X[unique_rows])
     # one kNN query serves the graph (k) and, when asked, the noise level (noise_probe(d) neighbours)
