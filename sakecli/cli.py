@@ -1,6 +1,7 @@
 """The ``sake`` command: a thin click shell over the stage layer."""
 
 import functools
+import os
 import signal
 import sys
 
@@ -18,9 +19,48 @@ def _fail(message):
     sys.exit(2)
 
 
-def _terminate(signum, frame):
-    # SIGTERM unwinds like Ctrl-C, so a half-written temporary file is removed
+#: code an interrupt must not unwind: callbacks that native code makes into Python (numba's cache
+#: loader, llvmlite's object cache, h5py); a KeyboardInterrupt raised there crashes the process
+NATIVE_CALLBACK_PATHS = tuple(os.sep + name + os.sep for name in ("numba", "llvmlite", "h5py"))
+#: code run by the garbage collector, where an exception is printed and dropped ("Exception ignored")
+GC_CALLBACK_FILES = ("weakref.py", "_weakrefset.py")
+#: how soon an interrupt that arrived inside such a callback is tried again
+INTERRUPT_RETRY_SECONDS = 0.05
+
+
+def _in_native_callback(frame):
+    """True when the Python stack holds a frame of a native library's callback or of a finalizer."""
+    while frame is not None:
+        path, name = frame.f_code.co_filename, frame.f_code.co_name
+        if any(part in path for part in NATIVE_CALLBACK_PATHS) or name == "__del__" \
+                or os.path.basename(path) in GC_CALLBACK_FILES:
+            return True
+        frame = frame.f_back
+    return False
+
+
+#: set while an interrupt waits to be retried (the SIGALRM timer is then ours)
+_retry_pending = []
+
+
+def _interrupt(signum, frame):
+    """SIGINT and SIGTERM unwind like Ctrl-C (a half-written temporary file is removed), but only from
+    sakecli's own code: inside a native library's callback the interrupt is retried a moment later."""
+    if _in_native_callback(frame):
+        if not _retry_pending:
+            _retry_pending.append(signal.signal(signal.SIGALRM, _interrupt))
+        signal.setitimer(signal.ITIMER_REAL, INTERRUPT_RETRY_SECONDS)
+        return
+    _stop_retry()
     raise KeyboardInterrupt
+
+
+def _stop_retry():
+    """Cancel a pending retry and give SIGALRM back."""
+    if _retry_pending:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        old = _retry_pending.pop()
+        signal.signal(signal.SIGALRM, old if old is not None else signal.SIG_DFL)
 
 
 def handle_errors(fn):
@@ -28,7 +68,7 @@ def handle_errors(fn):
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
-        signal.signal(signal.SIGTERM, _terminate)
+        old = {sig: signal.signal(sig, _interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
         try:
             return fn(*args, **kwargs)
         except SakeError as exc:
@@ -43,6 +83,10 @@ def handle_errors(fn):
                 raise
             where = f" '{exc.filename}'" if exc.filename else ""
             _fail(f"cannot access{where}: {exc.strerror or exc}")
+        finally:
+            _stop_retry()
+            for sig, handler in old.items():
+                signal.signal(sig, handler if handler is not None else signal.SIG_DFL)
 
     return wrapper
 

@@ -572,6 +572,52 @@ def test_sigint_during_an_artifact_write_is_never_swallowed(sake, write_config, 
     assert not [n for n in os.listdir(tmp_path / "run") if ".sakecli-tmp-" in n]
 
 
+def test_an_interrupt_inside_a_native_callback_waits_for_sakecli_code(monkeypatch):
+    import types
+
+    from sakecli import cli
+
+    def frame(path, back=None):
+        return types.SimpleNamespace(f_code=types.SimpleNamespace(co_filename=path, co_name="f"), f_back=back)
+
+    monkeypatch.setattr(cli, "INTERRUPT_RETRY_SECONDS", 30.0)
+    ours = frame(os.path.join(os.sep, "x", "sakecli", "core", "local.py"))
+    assert cli._interrupt(signal.SIGINT, frame(os.path.join(os.sep, "x", "numba", "core", "serialize.py"), ours)) \
+        is None  # inside numba's cache loader: not raised there
+    assert cli._retry_pending and signal.getitimer(signal.ITIMER_REAL)[0] > 0
+    assert cli._interrupt(signal.SIGALRM, frame(os.path.join(os.sep, "lib", "weakref.py"), ours)) is None
+    with pytest.raises(KeyboardInterrupt):
+        cli._interrupt(signal.SIGALRM, ours)  # the retry, back in sakecli's code
+    assert not cli._retry_pending and signal.getitimer(signal.ITIMER_REAL)[0] == 0
+
+
+@pytest.mark.slow
+def test_sigint_at_random_moments_always_exits_130(tmp_path, write_config):
+    import random
+
+    cfg = write_config({"data": {"generator": "swiss_roll", "n": 20000, "seed": 0}, "dim": 2, "graph": {"k": 10},
+                        "neighborhoods": {"K": 30}})
+    rnd = random.Random(0)
+    for trial in range(16):
+        run = tmp_path / "run"
+        proc = subprocess.Popen([sys.executable, "-m", "sakecli.cli", "run", cfg, "-q", "--force"],
+                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        marker = run / ("graph.h5" if trial % 2 else "neighborhoods.h5")
+        deadline = time.time() + 120
+        while not (marker.exists() and marker.stat().st_mtime > deadline - 120) and proc.poll() is None \
+                and time.time() < deadline:
+            time.sleep(0.005)
+        time.sleep(rnd.uniform(0.0, 0.6))
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=120)
+        assert proc.returncode in (0, 130), (trial, proc.returncode, out[-500:])
+        assert "Exception ignored" not in out and "Traceback" not in out, out[-500:]
+        if proc.returncode == 0:
+            continue
+        assert "Interrupted" in out
+        assert not [n for n in os.listdir(run) if ".sakecli-tmp-" in n] or proc.returncode == 130
+
+
 @pytest.mark.parametrize("where", ["data", "truth", "transform", "deform_input", "indices_file"])
 def test_zero_byte_npy_is_a_clear_error(sake, write_config, tmp_path, file_run, where):
     empty = tmp_path / "empty.npy"
