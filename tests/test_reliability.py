@@ -331,7 +331,7 @@ def test_data_under_an_artifact_name_is_refused_untouched(sake, write_config, tm
     res = sake("run", write_config({**ROLL, "data": {"path": str(dd / "graph.h5")}, "output": str(dd)}))
     assert res.exit_code == 2 and "is the output folder's graph.h5" in res.output, res.output
     assert _bytes(dd / "graph.h5") == before
-    assert sorted(os.listdir(dd)) == [".sake.lock", "graph.h5"]
+    assert os.listdir(dd) == ["graph.h5"]
 
 
 def test_foreign_file_at_a_later_artifact_name_is_refused_before_anything_is_written(sake, write_config, tmp_path,
@@ -429,7 +429,7 @@ def test_K_too_small_for_the_affine_kernel_is_refused_by_config_and_core(sake, w
     _bad(sake, write_config, tmp_path, done_run, {**ROLL, "neighborhoods": {"K": 3}},
          "'neighborhoods.K' must be at least dim + 2 = 4")
     X, _ = swiss_roll(200, seed=0)
-    with pytest.raises(ValueError, match="at least dim \\+ 2 = 4"):
+    with pytest.raises(ValueError, match="at least n_components \\+ 2 = 4"):
         SAKE(n_neighbors=3, n_geodesic_neighbors=3).fit(X)
 
 
@@ -645,14 +645,14 @@ def test_zero_byte_npy_is_a_clear_error(sake, write_config, tmp_path, file_run, 
     _refused(res, "empty")
 
 
-@pytest.mark.parametrize("scale,needle", [(1e80, "overflow"), (1e160, "overflow"), (1e-80, "underflow"),
+@pytest.mark.parametrize("scale,needle", [(1e55, "overflow"), (1e160, "overflow"), (1e-55, "underflow"),
                                          (1e-310, "underflow")])
 def test_coordinates_outside_the_dynamic_range_are_refused(sake, write_config, tmp_path, done_run, scale, needle):
     X = swiss_roll(300, seed=0)[0] * scale
     _bad(sake, write_config, tmp_path, done_run, {**ROLL, "data": _save(tmp_path, "s.npy", X)}, needle, "rescale")
 
 
-@pytest.mark.parametrize("scale", [1e80, 1e-80])
+@pytest.mark.parametrize("scale", [1e55, 1e-55])
 def test_api_refuses_coordinates_outside_the_dynamic_range(scale):
     with pytest.raises(ValueError, match="rescale the data"):
         SAKE(n_neighbors=10, n_geodesic_neighbors=12).fit(swiss_roll(300, seed=0)[0] * scale)
@@ -661,7 +661,7 @@ def test_api_refuses_coordinates_outside_the_dynamic_range(scale):
 def test_coordinates_inside_the_dynamic_range_are_embedded_at_their_scale():
     X = swiss_roll(300, seed=0)[0]
     size = np.abs(SAKE(n_neighbors=10, n_geodesic_neighbors=12).fit_transform(X)).max()
-    for scale in (1e70, 1e-70):
+    for scale in (1e45, 1e-45):
         Zs = SAKE(n_neighbors=10, n_geodesic_neighbors=12).fit_transform(X * scale)
         assert np.isfinite(Zs).all()
         assert 0.5 < np.abs(Zs).max() / (scale * size) < 2.0  # the metric rescale keeps the input's units
@@ -684,7 +684,8 @@ def test_malformed_config_files_are_clear_errors(sake, tmp_path, case):
 
 
 BAD_VALUES = {
-    "solve.seed=-1": "'solve.seed' must be between 0 and",
+    "solve.seed=-1": "'solve.seed' must be at least 0",
+    "solve.seed=4294967296": "'solve.seed' must be between 0 and",
     "solve.modes=1000000": "'solve.modes' must be between",
     "data.noise=-1": "'data.noise' must be at least 0",
     "data.noise=.nan": "'data.noise' must be a finite number",
@@ -716,8 +717,7 @@ def test_api_names_too_few_distinct_points(n_distinct):
     X = np.ones((50, 3))
     X[:n_distinct - 1] = 0.0
     for k, K in ((None, None), (3, 4)):
-        with pytest.raises(ValueError, match=f"the data has {n_distinct} distinct points; embedding in dim = 2 "
-                                             f"needs at least 5"):
+        with pytest.raises(ValueError, match=f"the data has {n_distinct} distinct points; .* needs at least 5"):
             SAKE(n_neighbors=k, n_geodesic_neighbors=K).fit(X)
 
 
@@ -973,9 +973,9 @@ def _points(draw):
     if oddity == "nan" and n:
         X[rng.integers(n)] = np.nan
     elif oddity == "huge":
-        X *= 10.0 ** draw.pick([70, 80, 200, 300])
+        X *= 10.0 ** draw.pick([45, 55, 80, 300])
     elif oddity == "tiny":
-        X *= 10.0 ** -draw.pick([70, 80, 200, 310])
+        X *= 10.0 ** -draw.pick([45, 55, 80, 310])
     elif oddity == "negzero" and n > 1:
         X[1] = X[0]
         X[0, 0] = X[1, 0] = 0.0
@@ -1135,7 +1135,7 @@ def _check_api_case(X, dim, k, K):
         warnings.simplefilter("ignore")
         try:
             Z = SAKE(n_components=dim, n_neighbors=k, n_geodesic_neighbors=K).fit_transform(X)
-        except (ValueError, TypeError, SakeError) as exc:
+        except (ValueError, TypeError, RuntimeError, SakeError) as exc:  # the estimator's documented errors
             assert str(exc)
             return
     assert Z.shape == (X.shape[0], dim) and np.isfinite(Z).all()

@@ -5,7 +5,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 from sklearn.neighbors import NearestNeighbors
 
-from ..errors import ParameterError
+from ..errors import DataError, ParameterError
 
 #: above this ambient dimension a kd-tree loses to BLAS brute force
 KDTREE_MAX_DIM = 16
@@ -18,18 +18,18 @@ def choose_knn_algorithm(n_features, algorithm="auto"):
     return "kd_tree" if n_features <= KDTREE_MAX_DIM else "brute"
 
 
-#: float64 bounds used for every input: the pipeline works in float64 and squares squared distances
-COORDINATE_LOW = float(np.finfo(np.float64).tiny) ** 0.25 * 1e4
-COORDINATE_HIGH = float(np.finfo(np.float64).max) ** 0.25 * 1e-4
+#: float64 bounds used for every input: the local stage raises distances to the sixth power
+COORDINATE_LOW = float(np.finfo(np.float64).tiny) ** (1 / 6) * 1e2
+COORDINATE_HIGH = float(np.finfo(np.float64).max) ** (1 / 6) * 1e-2
 
 
 def check_dynamic_range(X, what="the data"):
-    """Refuse coordinates whose distances, squared twice, would overflow or underflow in float64.
+    """Refuse coordinates whose distances, raised to the sixth power, would overflow or underflow in float64.
 
     Measured on the Swiss roll (n = 300, k = 10, K = 12): the embedding is the
-    same for coordinates scaled by 1e20 up to 1e75, and changes at 1e80; at
-    1e-80 the solver fails.  The bounds are about 1e73 (largest coordinate)
-    and 1e-73 (largest spread of a coordinate).
+    same for coordinates scaled by 1e-50 up to 1e50; at 1e55 the local stage
+    fails, at 1e-55 the embedding changes.  The bounds are about 2e49 (largest
+    coordinate) and 5e-50 (largest spread of a coordinate).
     """
     if not X.size:
         return
@@ -44,9 +44,9 @@ def check_dynamic_range(X, what="the data"):
 
 
 def check_distinct_points(m, d):
-    """Raise DataError when ``m`` distinct points are too few to embed in dimension ``d`` (at least d + 3)."""
+    """Raise ParameterError when ``m`` distinct points are too few to embed in dimension ``d`` (at least d + 3)."""
     if m < d + 3:
-        raise DataError(f"the data has {m} distinct points; embedding in dim = {d} needs at least {d + 3}")
+        raise ParameterError(f"the data has {m} distinct points; embedding in {{dim}} = {d} needs at least {d + 3}")
 
 
 #: above this dimension duplicate rows are found by hashing rows instead of sorting them
