@@ -33,10 +33,24 @@ def pyplot():
 
 
 def save(fig, path):
-    """Write a figure as PNG without time-stamped metadata and close it."""
-    os.makedirs(os.path.dirname(os.path.abspath(path)) or ".", exist_ok=True)
-    fig.savefig(path, dpi=DPI, metadata={"Software": None})
-    pyplot().close(fig)
+    """Write a figure without time-stamped metadata, through a temporary file, and close it.
+
+    The format follows the extension (PNG without one); a folder that cannot be
+    written is a clear error.
+    """
+    from .artifacts import temp_path
+
+    tmp = temp_path(path)
+    try:
+        os.makedirs(os.path.dirname(os.path.abspath(path)) or ".", exist_ok=True)
+        fig.savefig(tmp, dpi=DPI, metadata={"Software": None}, format=os.path.splitext(path)[1][1:].lower() or "png")
+        os.replace(tmp, path)
+    except OSError as exc:
+        raise SakeError(f"cannot write '{path}': {exc.strerror or exc}; choose a writable place with -o") from None
+    finally:
+        pyplot().close(fig)
+        if os.path.lexists(tmp):
+            os.remove(tmp)
     return path
 
 
@@ -51,24 +65,6 @@ def check_png_output(out, inputs=()):
             raise SakeError(f"-o '{out}' is an input of the plot ('{other}'); choose another file name")
     if os.path.lexists(out) and not is_regular_file(out):
         raise SakeError(f"-o '{out}' exists and is not a regular file; choose another file name")
-
-
-def write_png(fig, out):
-    """Write a figure to ``out`` through a temporary file (a clear error when the folder is not writable)."""
-    from .artifacts import temp_path
-
-    tmp = temp_path(out)
-    try:
-        os.makedirs(os.path.dirname(os.path.abspath(out)) or ".", exist_ok=True)
-        fig.savefig(tmp, dpi=DPI, metadata={"Software": None}, format="png")
-        os.replace(tmp, out)
-    except OSError as exc:
-        raise SakeError(f"cannot write '{out}': {exc.strerror or exc}; choose a writable place with -o") from None
-    finally:
-        pyplot().close(fig)
-        if os.path.lexists(tmp):
-            os.remove(tmp)
-    return out
 
 
 def color_values(U, n):
@@ -384,7 +380,7 @@ def plot_artifact(path, out=None, color="truth", rest=None):
     check_png_output(out, (path, rest))
     art = _read_any(path)
     if art.stage == "deform":
-        return write_png(_deform_artifact_figure(art, path, rest), out)
+        return save(_deform_artifact_figure(art, path, rest), out)
     Z = art["Z"]
     if color == "truth":
         c, label = truth_or_distortion(art)
@@ -402,7 +398,7 @@ def plot_artifact(path, out=None, color="truth", rest=None):
     images = artifact_images(art)
     if images is not None and Z.shape[1] == 2:
         thumbnails(fig.axes[0], Z, images, spread_picks(Z, min(THUMBNAILS, Z.shape[0])), zoom=0.5)
-    return write_png(fig, out)
+    return save(fig, out)
 
 
 #: thumbnails drawn by `sake plot` on an embedding of images

@@ -408,7 +408,6 @@ class Run:
         G = res.pop("graph")
         sizes = res.pop("component_sizes")
         pipeline._neighborhoods.check_neighborhood_size(K, self.cfg["dim"])
-        check_component_sizes(sizes, K, gcfg["components"])
         n, m = ds.X.shape[0], res["unique_rows"].size
         n_dup = n - int(np.unique(res["inverse"][res["inverse"] >= 0]).size) - int(np.sum(res["inverse"] < 0))
         if n_dup:
@@ -551,16 +550,6 @@ class Run:
         if self.cfg["data"].get("images"):
             attrs["image_folder"] = self.cfg["data"]["images"]  # for the thumbnails of `sake plot`
         return datasets, attrs
-
-
-def check_component_sizes(sizes, K, components):
-    """Refuse (before graph.h5 is written) components that will be embedded but hold K or fewer points."""
-    embedded = sizes[:1] if components == "largest" else sizes
-    small = [int(c) for c in embedded if c < K + 1]
-    if small:
-        raise DataError(f"{len(small)} of the graph's components to embed hold fewer than K+1 = {K + 1} points "
-                        f"(sizes {', '.join(map(str, small[:5]))}); lower neighborhoods.K, raise graph.k, or set "
-                        f"graph.components: largest")
 
 
 class Rollback:

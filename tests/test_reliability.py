@@ -348,13 +348,13 @@ def _two_pieces(tmp_path):
     return _save(tmp_path, "two.npy", X)
 
 
-def test_component_too_small_for_K_is_refused_before_graph_is_replaced(sake, write_config, tmp_path):
+def test_switching_to_each_with_a_component_smaller_than_K_embeds_it(sake, write_config, tmp_path):
     cfg = {**ROLL, "data": _two_pieces(tmp_path), "graph": {"k": 6, "components": "largest"}}
     assert sake("run", write_config(cfg), "-q").exit_code == 0
-    before = snapshot(str(tmp_path / "run"))
-    res = sake("run", write_config(cfg), "--set", "graph.components=each")
-    assert res.exit_code == 2 and "fewer than K+1 = 13 points (sizes 8)" in res.output, res.output
-    assert snapshot(str(tmp_path / "run")) == before
+    res = sake("run", write_config(cfg), "-q", "--set", "graph.components=each")
+    assert res.exit_code == 0, res.output  # the small component's points take it whole as their neighborhood
+    with h5py.File(tmp_path / "run" / "embedding.h5") as f:
+        assert f["Z"].shape == (308, 2) and np.isfinite(f["Z"][()]).all()
 
 
 def test_error_in_a_later_stage_puts_the_replaced_artifacts_back(sake, write_config, tmp_path, done_run,
