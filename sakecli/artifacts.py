@@ -72,7 +72,7 @@ def is_regular_file(path):
         return False
 
 
-def _holds_marker(path):
+def holds_marker(path):
     """True when the first bytes of a regular file hold the artifact marker."""
     try:
         with open(path, "rb") as fh:
@@ -94,7 +94,7 @@ def is_sakecli_file(path):
         with h5py.File(path, "r") as f:
             return MAGIC in (_from_attr(f.attrs.get("_magic")), _from_attr(f.attrs.get("_writer")))
     except Exception:  # h5py raises several types for files it cannot parse
-        return _holds_marker(path)
+        return holds_marker(path)
 
 
 def is_own_temp(folder, name):

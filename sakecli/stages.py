@@ -718,13 +718,18 @@ def remembered_neighbors(cfg, reporter=None):
 
 
 def _remember_neighbors(cfg, pair):
+    """Write NEIGHBORS_MEMORY atomically (marked as sakecli's; a foreign file of that name is left alone)."""
     import json
-    import tempfile
 
-    fd, tmp = tempfile.mkstemp(dir=cfg["output"], prefix=".sake-neighbors.", suffix=".tmp-sake")
-    with os.fdopen(fd, "w") as fh:
-        json.dump({"config": _memory_key(cfg), "k": int(pair[0]), "K": int(pair[1])}, fh)
-    os.replace(tmp, os.path.join(cfg["output"], NEIGHBORS_MEMORY))
+    from .artifacts import MAGIC, holds_marker, temp_path
+
+    path = os.path.join(cfg["output"], NEIGHBORS_MEMORY)
+    if os.path.lexists(path) and not holds_marker(path):
+        return
+    tmp = temp_path(path)
+    with open(tmp, "w") as fh:
+        json.dump({"_magic": MAGIC, "config": _memory_key(cfg), "k": int(pair[0]), "K": int(pair[1])}, fh)
+    os.replace(tmp, path)
 
 
 def _run_stages(cfg, force, reporter, on_stage):
