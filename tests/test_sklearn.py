@@ -230,7 +230,8 @@ def test_fitted_attributes_have_their_documented_shapes():
 
 INVALID = [("n_components", 1.5), ("n_components", "2"), ("n_components", True), ("n_components", None),
            ("n_components", 2.5), ("n_components", 0), ("tol", -1.0), ("n_neighbors", "5"), ("n_neighbors", 0),
-           ("chunk_size", 0), ("components", "largest"), ("metric", "cosine"), ("modes", 0),
+           ("chunk_size", 0), ("chunk_size", -1), ("n_neighbors", 2.7), ("components", "largest"),
+           ("metric", "cosine"), ("modes", 0),
            ("geodesic_correction", "yes"), ("random_state", -1), ("neighbors_algorithm", "fast")]
 
 
