@@ -13,7 +13,6 @@ import numpy as np
 from .errors import DataError
 
 MESH_EXTENSIONS = (".obj", ".off", ".ply")
-POINT_EXTENSIONS = (".npy",)
 
 
 def _first_polygon(path, ext):

@@ -155,9 +155,6 @@ def is_noisy(noise):
     return noise is not None and noise > NOISE_THRESHOLD
 
 
-COMPONENT_POLICIES = ("refuse", "largest", "each")
-
-
 def step_graph(X, k, algorithm="auto", components="refuse", gram=None, d=2, duplicates=None,
                measure_noise=True):
     """Merge duplicate points, build the symmetric kNN graph and check its connectivity.
