@@ -26,7 +26,7 @@ GLOBAL_GRAM_MIN_DIM = 64
 #: median residual fraction of the quadratic patch fits above which data count as noisy
 NOISE_THRESHOLD = 3e-4
 #: patches measured for the noise level (evenly strided over the points)
-NOISE_SAMPLE = 20000
+NOISE_SAMPLE = 5000
 
 
 def noise_probe(d):
@@ -86,6 +86,7 @@ def noise_level(X, knn_indices, d, chunk=4096, gram=None):
     """
     n = X.shape[0]
     # a median: an evenly strided sample of NOISE_SAMPLE patches measures it as well as all of them
+    # (clean and noisy sets are three orders of magnitude apart)
     sample = np.arange(0, n, max(1, n // NOISE_SAMPLE))
     members = np.concatenate([sample[:, None], knn_indices[sample, :noise_probe(d)]], axis=1)
     global_gram = gram

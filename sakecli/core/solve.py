@@ -366,6 +366,8 @@ def select_embedding(V, index, Y, d, rescale=True, edges=None):
     Z : (n, d), M : (m, m) the selection metric, residual : float its RMS relative misfit
     """
     M, residual = fit_metric(V, index, Y)
+    if rescale and edges is None and V.shape[1] == d:
+        return metric_map(V, M, d), M, residual  # the refit below would find M again, rotated
     _, vecs = np.linalg.eigh(M)
     W = principal_axes(V @ vecs[:, ::-1][:, :d])
     if not rescale:
