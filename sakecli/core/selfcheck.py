@@ -41,6 +41,23 @@ MDS_RESIDUAL_LIMIT = 0.1
 AMBIGUITY_LIMIT = 0.5
 CHUNK = 65536
 
+#: (figure, limit, message(value, limit)): one row per way an embedding can fail
+CHECKS = (
+    ("distortion", DISTORTION_LIMIT,
+     lambda v, lim: f"the output distorts the local unfoldings (median distortion {v:.3g} > {lim})"),
+    ("folded", FOLDED_LIMIT,
+     lambda v, lim: f"{100 * v:.1f}% of the points have a nearly rank-deficient local map "
+                    f"(an axis is lost or the output folds)"),
+    ("foreign", FOREIGN_LIMIT,
+     lambda v, lim: f"{100 * v:.1f}% of the points have output neighbours from outside their geodesic "
+                    f"neighborhood (the output folds or overlaps itself)"),
+    ("local_residual", MDS_RESIDUAL_LIMIT,
+     lambda v, lim: f"the local unfoldings leave {100 * v:.0f}% of each neighborhood's variance out: the data "
+                    f"look higher-dimensional than dim"),
+    ("ambiguity", AMBIGUITY_LIMIT,
+     lambda v, lim: f"the embedding subspace is ambiguous (selection ambiguity {v:.2f} > {lim})"),
+)
+
 
 def local_singular_values(Z, index, Y, chunk=CHUNK):
     """Singular values of each neighborhood's least-squares map dY_i A_i ~ dZ_i.
@@ -117,22 +134,7 @@ def check_embedding(Z, index, Y, mds_residual=None, ambiguity=None):
         "local_residual": float(np.median(mds_residual)) if mds_residual is not None else float("nan"),
         "ambiguity": float(ambiguity) if ambiguity is not None else float("nan"),
     }
-    failures = []
-    if figures["distortion"] > DISTORTION_LIMIT:
-        failures.append(f"the output distorts the local unfoldings (median distortion "
-                        f"{figures['distortion']:.3g} > {DISTORTION_LIMIT})")
-    if figures["folded"] > FOLDED_LIMIT:
-        failures.append(f"{100 * figures['folded']:.1f}% of the points have a nearly rank-deficient local map "
-                        f"(an axis is lost or the output folds)")
-    if figures["foreign"] > FOREIGN_LIMIT:
-        failures.append(f"{100 * figures['foreign']:.1f}% of the points have output neighbours from outside "
-                        f"their geodesic neighborhood (the output folds or overlaps itself)")
-    if figures["local_residual"] > MDS_RESIDUAL_LIMIT:
-        failures.append(f"the local unfoldings leave {100 * figures['local_residual']:.0f}% of each "
-                        f"neighborhood's variance out: the data look higher-dimensional than dim")
-    if figures["ambiguity"] > AMBIGUITY_LIMIT:
-        failures.append(f"the embedding subspace is ambiguous (selection ambiguity {figures['ambiguity']:.2f} "
-                        f"> {AMBIGUITY_LIMIT})")
+    failures = [message(figures[name], limit) for name, limit, message in CHECKS if figures[name] > limit]
     figures["per_point_distortion"] = per_point
     figures["failures"] = failures
     return figures
