@@ -7,7 +7,7 @@ install:
 	$(PYTHON) -m pip install -e ".[test]"
 	-@$(MAKE) --no-print-directory install-fast
 	@echo "compiling the numerical kernels (numba, once; cached for every later run)"
-	$(PYTHON) -c "from sakecli import SAKE; from sakecli.data.generators import swiss_roll; SAKE().fit(swiss_roll(300, seed=0)[0])"
+	$(PYTHON) -c "from sakecli import SAKE; from sakecli.data.generators import swiss_roll; SAKE().fit(swiss_roll(400, seed=0, height=5.0)[0])"
 
 # CHOLMOD through scikit-sparse: needs SuiteSparse's headers (Debian: libsuitesparse-dev, as root).
 # Without it sakecli uses scipy's SuperLU: same results, slower factorizations on large n.
