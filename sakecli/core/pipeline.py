@@ -454,7 +454,8 @@ def step_solve(Q, index, Y, basis, d, rescale=True, seed=0, tol=0.0, v0=None, mo
     # precomputed graph, whose uncorrected unfoldings leave the spectral map poor (S-curve: distortion
     # 1.44, spectral gap 1.2) and the finish repairs it (affine_error 0.013, Isomap 0.016)
     if check_spectral:
-        check["failures"] = list(dict.fromkeys(spectral_check["failures"] + check["failures"]))
+        check["failures"] = check["failures"] + [f"before the isometric finish, {f}"
+                                                 for f in spectral_check["failures"]]
     if not rescale:
         Z = _solve.principal_axes(best["spectral"])
         Z = Z / np.sqrt(np.mean(Z * Z, axis=0))
