@@ -198,9 +198,16 @@ def grounded(A):
     same only approximately, and leaves the factorization so close to
     singular that CHOLMOD's positive-definiteness test fails at large n.
     """
-    n = A.shape[0]
+    A = sp.csc_matrix(A, copy=True)  # the factorizations take CSC; A is symmetric, so this is A itself
+    A.sum_duplicates()
     c = max(float(np.mean(A.diagonal())), 1e-300)
-    return (A + sp.csr_matrix(([c], ([0], [0])), shape=(n, n))).tocsr()
+    start, stop = A.indptr[0], A.indptr[1]
+    at = start + np.flatnonzero(A.indices[start:stop] == 0)
+    if at.size:
+        A.data[at[0]] += c
+    else:  # no stored (0, 0) entry
+        A = (A + sp.csc_matrix(([c], ([0], [0])), shape=A.shape)).tocsc()
+    return A
 
 
 def _shift_invert(Q, m, sigma, ncv, maxiter, method, v0, tol, progress=None, normalization=None):
