@@ -140,16 +140,18 @@ def run(config, quiet, overrides, force):
     cfg = load_config(config, overrides)
     _, r = run_all(cfg, force=force, reporter=Reporter(quiet), on_stage=_stage_line)
     print_summary(r)
-    warn_about_result(r.load("solve"))
+    # with k and K left to the defaults, sake run has tried the other pairs itself
+    auto = cfg["graph"]["k"] is None and cfg["neighborhoods"]["K"] is None
+    warn_about_result(r.load("solve"), suggest=not auto)
 
 
-def warn_about_result(art):
+def warn_about_result(art, suggest=True):
     """The self-check's failures of an embedding.h5 on stderr: never silenced by --quiet."""
     failures = art.attrs.get("check_failures") or []
     for failure in failures:
         click.echo(f"warning: {failure}", err=True)
     if failures:
-        pairs = art.attrs.get("suggested_neighbors") or []
+        pairs = (art.attrs.get("suggested_neighbors") or []) if suggest else []
         tries = " or ".join(f"--set graph.k={k} --set neighborhoods.K={K}" for k, K in pairs)
         click.echo("warning: this embedding failed its self-check (embedding.h5 attrs check_*, per-point "
                    "dataset 'distortion'); check dim with `sake dimension`" +

@@ -504,8 +504,9 @@ class Run:
 
         g = self.load("graph")
         used = (int(g.attrs["k"]), int(self.load("neighborhoods").attrs["K"]))
+        n = int(g.attrs["n_points"])
         pairs = neighbor_candidates(self.cfg["dim"], pipeline.is_noisy(g.attrs["noise_level"]))
-        return [list(p) for p in pairs if tuple(p) != used]
+        return [list(p) for p in pairs if tuple(p) != used and p[1] < n]
 
     def _run_solve(self):
         import scipy.sparse as sp
@@ -666,7 +667,11 @@ def run_all(cfg, force=False, reporter=None, on_stage=None):
             if not tried[-1][2]:
                 break
             reporter.warn(f"self-check failed at (k, K) = {tried[-1][:2]}; trying ({k}, {K})")
-            report, run = _run_stages(_with_neighbors(cfg, k, K), False, reporter, on_stage)
+            try:
+                report, run = _run_stages(_with_neighbors(cfg, k, K), False, reporter, on_stage)
+            except SakeError as exc:  # e.g. K beyond the points; the previous attempt's artifacts are back
+                reporter.warn(f"({k}, {K}) cannot be tried: {exc}")
+                continue
             tried.append(_outcome(run))
         best = min(tried, key=lambda t: (len(t[2]), t[3]))
         if best is not tried[-1]:

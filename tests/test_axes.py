@@ -118,7 +118,7 @@ def test_self_check_warns_in_the_cli_even_when_quiet(tmp_path):
     result = CliRunner().invoke(main, ["run", str(cfg), "-q"])
     assert result.exit_code == 0, result.output
     assert "warning:" in result.stderr and "self-check" in result.stderr
-    assert "--set graph.k=" in result.stderr
+    assert "trying (" in result.stderr  # k and K left to the defaults: the other pairs were tried
     import h5py
 
     with h5py.File(tmp_path / "run" / "embedding.h5") as f:
@@ -126,6 +126,10 @@ def test_self_check_warns_in_the_cli_even_when_quiet(tmp_path):
     # rerun: every stage skipped, the warning still printed
     again = CliRunner().invoke(main, ["run", str(cfg), "-q"])
     assert "self-check" in again.stderr
+    # with k and K given, nothing is tried but the pairs to try are named
+    explicit = CliRunner().invoke(main, ["run", str(cfg), "-q", "--set", "graph.k=8", "--set", "neighborhoods.K=16"])
+    assert "self-check" in explicit.stderr and "trying (" not in explicit.stderr
+    assert "--set graph.k=" in explicit.stderr
 
 
 def test_cli_is_silent_on_a_good_run(tmp_path):
