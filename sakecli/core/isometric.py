@@ -10,8 +10,9 @@ deformation) minimizes
 alternating the best rotation of every neighborhood (orthogonal Procrustes,
 one d x d SVD each) with a global least-squares solve whose matrix is the
 local variance form N of :func:`sakecli.core.assemble.local_variance_form`,
-factorized once.  Started from the spectral solution it keeps its global
-layout and gives every neighborhood its unfolded lengths.
+factorized once, the sweeps accelerated by Anderson mixing
+(:class:`AndersonMixer`).  Started from the spectral solution it keeps its
+global layout and gives every neighborhood its unfolded lengths.
 """
 
 import numpy as np
@@ -19,12 +20,16 @@ import scipy.sparse as sp
 
 from .solve import factorize, grounded
 
-#: alignment sweeps (each: n small SVDs, one factor solve with d right-hand sides)
-ALIGN_ITERATIONS = 10
+#: alignment sweeps (each: n small SVDs, one factor solve with d right-hand sides), Anderson-mixed;
+#: measured on the clean roll (n = 2000) against 10 plain sweeps, affine_error at (10,10) / (12,12) /
+#: (10,20) / (8,16): 1.6e-4 / 1.5e-4 / 7.6e-4 / 4.7e-4 against 1.6e-4 / 2.2e-4 / 8.8e-4 / 6.3e-4
+ALIGN_ITERATIONS = 6
 #: stop early when a sweep moves Z by less than this, relative to its size
 ALIGN_TOL = 1e-6
 #: neighborhoods per batch of the local step
 ALIGN_CHUNK = 65536
+#: past steps mixed by Anderson acceleration (:class:`AndersonMixer`)
+ANDERSON_MEMORY = 3
 
 
 def best_rotations(dY, dZ):
@@ -98,22 +103,63 @@ def align_to_local(Z, index, Y, normalization, iterations=ALIGN_ITERATIONS, meth
     scatter = edge_scatter(index)
     total = float(np.sum((Y[:, 1:] - Y[:, :1]) ** 2))
     Z = np.array(Z, float) - np.mean(Z, axis=0)
+    mixer = AndersonMixer(ANDERSON_MEMORY)
     sweeps, energy = 0, float("nan")
     for sweeps in range(1, iterations + 1):
-        targets = np.empty((n, index.shape[1] - 1, d))
-        energy = 0.0
-        for start in range(0, n, ALIGN_CHUNK):
-            idx = index[start:start + ALIGN_CHUNK]
-            dY = Y[start:start + ALIGN_CHUNK, 1:] - Y[start:start + ALIGN_CHUNK, :1]
-            dZ = Z[idx[:, 1:]] - Z[idx[:, :1]]
-            targets[start:start + idx.shape[0]] = np.matmul(dY, best_rotations(dY, dZ))
-            energy += float(np.sum((dZ - targets[start:start + idx.shape[0]]) ** 2))
-        # normal equations of E in Z: N Z = sum over edges (i -> j) of t at j minus t at i
-        rhs = scatter @ targets.reshape(-1, d) - targets.sum(axis=1)
-        Znew = np.asarray(solve(rhs)).reshape(n, d)
-        Znew -= Znew.mean(axis=0)
+        swept, energy = _sweep(Z, index, Y, scatter, solve)
+        Znew = mixer.next(Z, swept)
         step = np.linalg.norm(Znew - Z) / max(np.linalg.norm(Znew), 1e-300)
         Z = Znew
         if step < tol:
             break
     return Z, {"sweeps": sweeps, "energy": energy / max(total, 1e-300)}
+
+
+def _sweep(Z, index, Y, scatter, solve):
+    """One local-global sweep from Z: best rotations, then the global solve. Returns (Z', E(Z))."""
+    n, d = Z.shape
+    targets = np.empty((n, index.shape[1] - 1, d))
+    energy = 0.0
+    for start in range(0, n, ALIGN_CHUNK):
+        idx = index[start:start + ALIGN_CHUNK]
+        dY = Y[start:start + ALIGN_CHUNK, 1:] - Y[start:start + ALIGN_CHUNK, :1]
+        dZ = Z[idx[:, 1:]] - Z[idx[:, :1]]
+        targets[start:start + idx.shape[0]] = np.matmul(dY, best_rotations(dY, dZ))
+        energy += float(np.sum((dZ - targets[start:start + idx.shape[0]]) ** 2))
+    # normal equations of E in Z: N Z = sum over edges (i -> j) of t at j minus t at i
+    rhs = scatter @ targets.reshape(-1, d) - targets.sum(axis=1)
+    swept = np.asarray(solve(rhs)).reshape(n, d)
+    return swept - swept.mean(axis=0), energy
+
+
+class AndersonMixer:
+    """Anderson acceleration of a fixed-point iteration x <- g(x) (type II, ``memory`` past steps).
+
+    The local-global sweeps converge slowly along soft, nearly isometric modes
+    (a 5% lower affine_error per sweep after the energy has settled, on the
+    clean roll); mixing the last few steps by least squares reaches in 5
+    sweeps what 10 plain sweeps reach (roll n = 2000, (8, 16): 5.4e-4 against
+    6.3e-4; n = 50,000: 2.3e-5 either way), and 10 mixed sweeps go further
+    (2.6e-4; 1.7e-5).  A step whose residual grows restarts the history.
+    """
+
+    def __init__(self, memory):
+        self.memory = memory
+        self.points, self.residuals = [], []
+
+    def next(self, x, gx):
+        """The next iterate from x and g(x) (arrays of one shape)."""
+        f = (gx - x).ravel()
+        if self.residuals and np.linalg.norm(f) > 2.0 * np.linalg.norm(self.residuals[-1]):
+            self.points, self.residuals = [], []  # diverging: plain step, fresh history
+        self.points.append(gx.ravel())
+        self.residuals.append(f)
+        if len(self.residuals) > self.memory + 1:
+            self.points.pop(0)
+            self.residuals.pop(0)
+        if len(self.residuals) < 2:
+            return gx
+        dF = np.diff(np.array(self.residuals), axis=0).T
+        dG = np.diff(np.array(self.points), axis=0).T
+        gamma = np.linalg.lstsq(dF, f, rcond=None)[0]
+        return (gx.ravel() - dG @ gamma).reshape(gx.shape)
