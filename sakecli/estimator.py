@@ -330,6 +330,7 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
                                              check_spectral=False, **self._solve_options(modes=d))
         self.noise_level_ = None
         self._store(res, loc, inverse, G, unique_rows, sizes, labels)
+        self.tried_neighbors_ = [(k_shown, K, list(res["check"]["failures"]))]  # one pair: the graph's own
         self._distinct_of_row = inverse
         self.edge_stretch_ = _precomputed.edge_stretch(res["Z"], G)
         if self.edge_stretch_ > PRECOMPUTED_STRETCH_WARNING:

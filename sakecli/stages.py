@@ -697,7 +697,7 @@ def _with_neighbors(cfg, k, K):
 def _outcome(run):
     """(k, K, failures, distortion) of the run's embedding."""
     attrs = run.load("solve").attrs
-    return int(run.load("graph").attrs["k"]), int(run.load("neighborhoods")["index"].shape[1] - 1), \
+    return int(run.load("graph").attrs["k"]), int(run.load("neighborhoods").attrs["K"]), \
         list(attrs.get("check_failures") or []), float(attrs.get("check_distortion", 0.0))
 
 
