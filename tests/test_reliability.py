@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 import time
+import warnings
 
 import h5py
 import numpy as np
@@ -151,6 +152,7 @@ def test_degenerate_neighborhoods_give_no_nan(sake, write_config, tmp_path):
 
 def test_eigensolver_retries_then_falls_back(monkeypatch):
     X, U = swiss_roll(400, seed=0)
+    monkeypatch.setattr(solve_mod, "DENSE_MAX", 0)  # Lanczos even for 400 points
     real = solve_mod.spla.eigsh
     calls = []
 
@@ -172,6 +174,14 @@ def test_eigensolver_retries_then_falls_back(monkeypatch):
     from sakecli.core.quality import affine_error
 
     assert affine_error(Z2, Z) < 1e-6  # the same embedding as the Lanczos one
+
+    def spurious(*a, **k):  # converged, says ARPACK, but not eigenpairs: a failed attempt
+        values, vectors = real(*a, **k)
+        return values - 0.2 * values.max(), vectors
+
+    monkeypatch.setattr(solve_mod.spla, "eigsh", spurious)
+    Z3 = SAKE(n_neighbors=10, n_geodesic_neighbors=12).fit_transform(X)
+    assert affine_error(Z3, Z) < 1e-6
     monkeypatch.setattr(solve_mod, "DENSE_FALLBACK_MAX", 10)
     with pytest.raises(solve_mod.SolverError, match="did not converge"):
         solve_mod.lowest_eigenvectors(__import__("scipy.sparse").sparse.identity(400, format="csr"), 2)
@@ -1166,3 +1176,30 @@ def test_property_no_input_or_config_ends_in_a_traceback_signal_or_hang(tmp_path
 @given(seed=st.integers(0, 2 ** 32 - 1))
 def test_property_sweep_no_input_or_config_ends_in_a_traceback_signal_or_hang(tmp_path_factory, seed):
     _property_case(tmp_path_factory, seed)
+
+
+def test_small_problems_repeat_bit_for_bit_and_dense_matches_lanczos(monkeypatch):
+    # two 15-point blobs: ARPACK's own random restarts (seeded once per process) made repeated identical
+    # fits differ by 3e-9 and sometimes return spurious eigenpairs; small problems are solved densely
+    from sklearn.datasets import make_blobs
+
+    X, _ = make_blobs(n_samples=30, centers=[[0, 0, 0], [1, 1, 1]], random_state=0, n_features=2,
+                      cluster_std=0.1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        runs = [SAKE().fit_transform(X) for _ in range(4)]
+    assert all(np.array_equal(Z, runs[0]) for Z in runs[1:])
+    # above DENSE_MAX Lanczos: the same lowest pairs as the dense solve, N-orthonormal, zero-sum
+    from sakecli.core import assemble, embed, pipeline
+
+    X, _ = swiss_roll(1200, seed=1)
+    r = embed.embed_once(X, 2, 10, 20)
+    Q = pipeline.step_assemble(r["neighborhoods"]["index"], r["local"]["basis"])
+    N = assemble.local_variance_form(r["neighborhoods"]["index"])
+    w, V, info = solve_mod.lowest_eigenvectors(Q, 4, normalization=N)
+    assert info["method"] != "dense"
+    wd, Vd, infod = solve_mod._dense_lowest(Q, 4, N)
+    assert infod["method"] == "dense"
+    assert np.allclose(w, wd, rtol=1e-8, atol=1e-12 * w.max())
+    assert np.abs(V - Vd).max() <= 1e-7 * np.abs(V).max()
+    assert np.abs(Vd.T @ (N @ Vd) - np.eye(4)).max() < 1e-10 and np.abs(Vd.sum(axis=0)).max() < 1e-10

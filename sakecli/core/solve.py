@@ -144,6 +144,8 @@ def lowest_eigenvectors(Q, m, seed=0, tol=0.0, maxiter=None, v0=None, method="au
     n = Q.shape[0]
     if m + 1 >= n:
         raise SolverError(f"cannot compute {m} eigenvectors of a {n} x {n} matrix; give more points.")
+    if n <= DENSE_MAX:
+        return _dense_lowest(Q, m, normalization)
     sigma = default_shift(Q, intrinsic_dim or m, normalization)
     if v0 is None:
         v0 = np.random.default_rng(seed).standard_normal(n)
@@ -159,10 +161,12 @@ def lowest_eigenvectors(Q, m, seed=0, tol=0.0, maxiter=None, v0=None, method="au
         try:
             values, vectors, info = _shift_invert(Q, m, shift, width, iters, how, v0, tol, progress,
                                                   normalization)
-            info["attempts"] = attempts.index((shift, width, iters, how)) + 1
             order = np.argsort(values)
-            return values[order], fix_signs(vectors[:, order]), info
-        except (spla.ArpackNoConvergence, spla.ArpackError, RuntimeError) as exc:
+            values, vectors = values[order], vectors[:, order]
+            _require_eigenpairs(Q, normalization, values, vectors)
+            info["attempts"] = attempts.index((shift, width, iters, how)) + 1
+            return values, fix_signs(vectors), info
+        except (spla.ArpackNoConvergence, spla.ArpackError, RuntimeError, SolverError) as exc:
             failure = exc
     if n <= DENSE_FALLBACK_MAX:
         return _dense_lowest(Q, m, normalization)
@@ -173,8 +177,55 @@ def lowest_eigenvectors(Q, m, seed=0, tol=0.0, maxiter=None, v0=None, method="au
 #: ARPACK restarts per attempt (21 factor solves and no restart are typical)
 MAX_RESTARTS = 100
 
+#: up to this many points the eigenproblem is solved densely, never by Lanczos: when the Krylov space
+#: nears the whole space (a 15-point component with ncv = 14), ARPACK restarts from a random vector of
+#: its own whose seed carries over between calls, so two identical calls could differ (and its second
+#: attempt returned negative eigenvalues of the SPSD Q); dense LAPACK is exact, deterministic and
+#: takes under a second here
+DENSE_MAX = 1000
+
 #: below this many points a dense eigensolve is the last resort
 DENSE_FALLBACK_MAX = 4000
+
+#: accepted Lanczos eigenpairs: ||Q v - lambda N v|| <= EIGEN_RESIDUAL (||Q|| + |lambda| ||N||) ||v||,
+#: and lambda >= -EIGEN_RESIDUAL ||Q|| / ||N|| (Q and N are SPSD)
+EIGEN_RESIDUAL = 1e-6
+
+
+def _require_eigenpairs(Q, N, values, vectors):
+    """Raise SolverError unless (values, vectors) are eigenpairs of Q v = lambda N v (N = I when None).
+
+    Lanczos can return spurious pairs without reporting an error (seen:
+    eigenvalues of -0.2 for an SPSD Q, vectors of norm 5e6); this test makes
+    such an answer a failed attempt instead of an embedding.
+    """
+    norm_q = float(abs(Q).sum(axis=1).max())
+    norm_n = 1.0 if N is None else float(abs(N).sum(axis=1).max())
+    NV = vectors if N is None else N @ vectors
+    residual = np.linalg.norm(Q @ vectors - NV * values, axis=0)
+    allowed = EIGEN_RESIDUAL * (norm_q + np.abs(values) * norm_n) * np.linalg.norm(vectors, axis=0)
+    if not np.all(np.isfinite(values)) or np.any(residual > allowed) or \
+            values.min() < -EIGEN_RESIDUAL * norm_q / norm_n:
+        raise SolverError(f"the Lanczos eigenpairs failed their residual test (largest residual "
+                          f"{float(np.max(residual / np.maximum(allowed, 1e-300))):.2g} x allowed, lowest "
+                          f"eigenvalue {float(values.min()):.3g})")
+
+
+def _zero_sum_reflector(n):
+    """The Householder reflector H (n, n) with H 1 = -sqrt(n) e_0, as u: H = I - 2 u u^T / u^T u.
+
+    H's columns 1..n-1 are an orthonormal basis of the vectors with zero sum.
+    """
+    u = np.ones(n)
+    u[0] += np.sqrt(n)
+    return u
+
+
+def _reflect_both_sides(A, u):
+    """H A H for the reflector of u (A dense symmetric (n, n)), in O(n^2)."""
+    c = 2.0 / (u @ u)
+    Au = A @ u
+    return A - c * (np.outer(u, Au) + np.outer(Au, u)) + (c * c * (u @ Au)) * np.outer(u, u)
 
 
 def _dense_lowest(Q, m, normalization=None):
@@ -182,12 +233,15 @@ def _dense_lowest(Q, m, normalization=None):
     import scipy.linalg
 
     n = Q.shape[0]
-    # orthonormal basis of the vectors with zero sum: the constant is never a candidate
-    P = scipy.linalg.null_space(np.ones((1, n)))
-    A = P.T @ (Q @ P)
-    B = None if normalization is None else P.T @ (normalization @ P)
+    # in the basis H[:, 1:] of the vectors with zero sum the constant is never a candidate
+    u = _zero_sum_reflector(n)
+    dense = (lambda M: M.toarray()) if sp.issparse(Q) else np.asarray
+    A = _reflect_both_sides(dense(Q).astype(float), u)[1:, 1:]
+    B = None if normalization is None else _reflect_both_sides(dense(normalization).astype(float), u)[1:, 1:]
     w, W = scipy.linalg.eigh(A, B, subset_by_index=[0, m - 1])
-    return w, fix_signs(P @ W), {"sigma": 0.0, "n_solves": 0, "method": "dense", "attempts": 3}
+    V = np.vstack([np.zeros((1, m)), W])
+    V -= np.outer(u, (2.0 / (u @ u)) * (u @ V))
+    return w, fix_signs(V), {"sigma": 0.0, "n_solves": 0, "method": "dense", "attempts": 0}
 
 
 def grounded(A):
