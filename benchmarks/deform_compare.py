@@ -17,6 +17,8 @@ import time
 import numpy as np
 
 from sakecli.core import deform as core
+from sakecli.core.deform_metrics import edge_length_change, mesh_volume, section_roundness
+from sakecli.core.mesh import mesh_edges
 from sakecli.deform_stage import load_deform_config, select_handles
 from sakecli.mesh_io import read_geometry
 
@@ -29,11 +31,11 @@ CASES = (
 
 
 def measures(V, F, Z, H, T, diag, ring):
-    edges = core.mesh_edges(F)
+    edges = mesh_edges(F)
     out = {"handle": float(np.linalg.norm(Z[H] - T, axis=1).max() / diag),
-           "edge": core.edge_length_change(V, Z, edges),
-           "volume": core.mesh_volume(Z, F) / core.mesh_volume(V, F) - 1.0}
-    out["round"] = core.section_roundness(Z[ring]) if ring is not None else None
+           "edge": edge_length_change(V, Z, edges),
+           "volume": mesh_volume(Z, F) / mesh_volume(V, F) - 1.0}
+    out["round"] = section_roundness(Z[ring]) if ring is not None else None
     return out
 
 

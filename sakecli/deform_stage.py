@@ -34,6 +34,8 @@ from . import __version__
 from .artifacts import SCHEMAS, check_target, read_artifact, read_provenance, same_file, write_artifact
 from .config import _check_section, _defaults, _merge, config_hash, read_yaml, shown
 from .core import deform as core
+from .core.deform_metrics import edge_length_change, mesh_volume
+from .core.mesh import mesh_edges
 from .data.loaders import COORDINATE_HIGH
 from .errors import ArtifactError, ConfigError
 from .mesh_io import read_geometry, write_geometry
@@ -338,13 +340,17 @@ def file_fingerprint(path):
 #: parameters, its code or an input changed ("input" is the input file)
 DEFORM_STAGES = (
     Stage("deform_neighborhoods", ("input",), ("neighborhoods.K", "neighborhoods.rings", "poles", "solve.seed"),
-          ("sakecli.core.deform", "sakecli.mesh_io", "sakecli.deform_stage"), "deform_neighborhoods"),
+          ("sakecli.core.deform", "sakecli.core.surface_neighborhoods", "sakecli.core.poles", "sakecli.core.mesh",
+           "sakecli.core.graph", "sakecli.mesh_io", "sakecli.deform_stage"), "deform_neighborhoods"),
     Stage("deform_spectral", ("deform_neighborhoods",),
           ("handles", "weights.handle", "weights.constraint", "weights.volume", "solve.tol"),
-          ("sakecli.core.deform", "sakecli.core.assemble", "sakecli.core.kernels", "sakecli.core.solve",
-           "sakecli.deform_stage"), "deform_spectral"),
+          ("sakecli.core.deform", "sakecli.core.multilaplacian", "sakecli.core.deform_solve",
+           "sakecli.core.surface_neighborhoods", "sakecli.core.assemble", "sakecli.core.assemble_kernels",
+           "sakecli.core.local", "sakecli.core.local_kernels", "sakecli.core.solve", "sakecli.deform_stage"),
+          "deform_spectral"),
     Stage("deform", ("input", "deform_neighborhoods", "deform_spectral"), ("refine", "mesh_out"),
-          ("sakecli.core.deform", "sakecli.mesh_io", "sakecli.deform_stage"), "deform"),
+          ("sakecli.core.deform", "sakecli.core.refine", "sakecli.core.mesh", "sakecli.core.deform_metrics",
+           "sakecli.mesh_io", "sakecli.deform_stage"), "deform"),
 )
 
 #: deform config keys that change no result bit, with the reason
@@ -556,11 +562,11 @@ def _deform_result(cfg, V, F, H, T, group, Z, info):
              "n_poles": int(info["n_poles"]), "eigensolver_iterations": int(info["iterations"]),
              "timings": {k: float(v) for k, v in info["timings"].items()}}
     if F is not None:
-        edges = core.mesh_edges(F)
-        attrs["edge_length_rms"] = core.edge_length_change(V, Z, edges)
-        v0 = core.mesh_volume(V, F)
+        edges = mesh_edges(F)
+        attrs["edge_length_rms"] = edge_length_change(V, Z, edges)
+        v0 = mesh_volume(V, F)
         if abs(v0) > 0:
-            attrs["volume_change"] = core.mesh_volume(Z, F) / v0 - 1.0
+            attrs["volume_change"] = mesh_volume(Z, F) / v0 - 1.0
     return datasets, attrs
 
 

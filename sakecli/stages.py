@@ -68,12 +68,13 @@ STAGE_TABLE = (
           ("sakecli.core.graph", "sakecli.core.local", "sakecli.core.pipeline", "sakecli.data.loaders",
            "sakecli.data.generators", "sakecli.stages"), "graph"),
     Stage("neighborhoods", ("graph",), ("neighborhoods.K",),
-          ("sakecli.core.neighborhoods", "sakecli.core.kernels", "sakecli.core.pipeline", "sakecli.stages"),
+          ("sakecli.core.neighborhoods", "sakecli.core.dijkstra", "sakecli.core.pipeline", "sakecli.stages"),
           "neighborhoods"),
     Stage("local", ("data", "graph", "neighborhoods"), ("local.correction", "local.smooth"),
-          ("sakecli.core.local", "sakecli.core.kernels", "sakecli.core.pipeline", "sakecli.stages"), "local"),
+          ("sakecli.core.local", "sakecli.core.local_kernels", "sakecli.core.pipeline", "sakecli.stages"), "local"),
     Stage("assemble", ("neighborhoods", "local"), (),
-          ("sakecli.core.assemble", "sakecli.core.kernels", "sakecli.core.pipeline", "sakecli.stages"), "assemble"),
+          ("sakecli.core.assemble", "sakecli.core.assemble_kernels", "sakecli.core.pipeline", "sakecli.stages"),
+          "assemble"),
     Stage("solve", ("data", "graph", "neighborhoods", "local", "assemble"),
           ("solve.rescale", "solve.modes", "solve.tol", "solve.seed", "solve.method", "solve.warm_start"),
           ("sakecli.core.solve", "sakecli.core.assemble", "sakecli.core.isometric", "sakecli.core.selfcheck",
@@ -161,16 +162,21 @@ class Reporter:
         return report
 
 
+#: the modules of compiled kernels every embedding runs (sakecli/core/)
+KERNEL_MODULES = ("dijkstra", "local_kernels", "assemble_kernels")
+
+
 def kernels_compiled():
-    """True when numba's on-disk cache holds compiled numerical kernels (sakecli/core/kernels.py)."""
+    """True when numba's on-disk cache holds the compiled kernels of every module in :data:`KERNEL_MODULES`."""
     import glob
 
-    from .core import kernels
+    from . import core
 
-    folders = [os.path.join(os.path.dirname(kernels.__file__), "__pycache__")]
+    folders = [os.path.join(os.path.dirname(core.__file__), "__pycache__")]
     if os.environ.get("NUMBA_CACHE_DIR"):
         folders.append(os.environ["NUMBA_CACHE_DIR"])
-    return any(glob.glob(os.path.join(f, "**", "kernels.*.nbi"), recursive=True) for f in folders)
+    return all(any(glob.glob(os.path.join(f, "**", f"{name}.*.nbi"), recursive=True) for f in folders)
+               for name in KERNEL_MODULES)
 
 
 def announce_compilation(reporter):

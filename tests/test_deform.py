@@ -9,6 +9,11 @@ import pytest
 import sakecli
 from sakecli.artifacts import read_artifact
 from sakecli.core import deform as core
+from sakecli.core.deform_metrics import edge_length_change, mesh_volume, section_roundness
+from sakecli.core.mesh import bar_mesh, mesh_edges, point_normals, vertex_normals
+from sakecli.core.poles import inside_poles, winding_numbers
+from sakecli.core.refine import best_rotations
+from sakecli.core.surface_neighborhoods import MAX_ALL_HANDLES, handle_neighborhoods
 from sakecli.errors import DataError
 from sakecli.mesh_io import read_geometry, write_geometry
 
@@ -20,7 +25,7 @@ ARC_END = np.array([ARC_RADIUS * (1 - np.cos(2 * np.pi / 3)), 0.0, ARC_RADIUS * 
 
 @pytest.fixture(scope="module")
 def small_bar():
-    return core.bar_mesh(segments=16)
+    return bar_mesh(segments=16)
 
 
 @pytest.fixture(scope="module")
@@ -128,8 +133,8 @@ def test_arc_bend_with_poles_keeps_volume_and_section(bar):
     assert info["n_poles"] == 20
     # the poles sit on the axis segment of the bar's medial axis
     assert np.all(np.linalg.norm(info["rest_poles"][:, :2], axis=1) < 0.05)
-    assert abs(core.mesh_volume(Z, F) / core.mesh_volume(V, F) - 1) <= 0.05
-    assert core.section_roundness(Z[mid_ring(V)]) >= 0.9
+    assert abs(mesh_volume(Z, F) / mesh_volume(V, F) - 1) <= 0.05
+    assert section_roundness(Z[mid_ring(V)]) >= 0.9
     assert np.linalg.norm(Z[H] - T, axis=1).max() / diag(V) <= 1e-3
 
 
@@ -140,22 +145,22 @@ def test_point_set_poles(bar):
     Z, info = core.deform(V, H, T, poles=20, refine=20, return_info=True)
     assert info["n_poles"] == 20
     assert np.all(np.linalg.norm(info["rest_poles"][:, :2], axis=1) < 0.05)
-    assert abs(core.mesh_volume(Z, F) / core.mesh_volume(V, F) - 1) <= 0.05
-    assert core.section_roundness(Z[mid_ring(V)]) >= 0.9
+    assert abs(mesh_volume(Z, F) / mesh_volume(V, F) - 1) <= 0.05
+    assert section_roundness(Z[mid_ring(V)]) >= 0.9
 
 
 def test_point_normals_are_outward():
     V, F = read_geometry(os.path.join(MESHES, "bunny10k.obj"))
-    agree = np.einsum("nk,nk->n", core.point_normals(V), core.vertex_normals(V, F))
+    agree = np.einsum("nk,nk->n", point_normals(V), vertex_normals(V, F))
     assert np.mean(agree > 0.5) > 0.99
 
 
 def test_poles_on_another_shape():
     V, F = read_geometry(os.path.join(MESHES, "bunny10k.obj"))
     Xn = (V - V.mean(axis=0)) / diag(V)
-    P, R, contacts = core.inside_poles(Xn, core.vertex_normals(Xn, F), 15, faces=F)
+    P, R, contacts = inside_poles(Xn, vertex_normals(Xn, F), 15, faces=F)
     assert len(P) == 15
-    assert np.all(core.winding_numbers(P, Xn, F) > 0.5)
+    assert np.all(winding_numbers(P, Xn, F) > 0.5)
     # each pole's contacts lie on its medial ball
     for p, r, c in zip(P, R, contacts):
         dist = np.linalg.norm(Xn[c] - p, axis=1)
@@ -165,10 +170,10 @@ def test_poles_on_another_shape():
 def test_refine_makes_edges_more_rigid(bar):
     V, F = bar
     H, T = arc_bend(V)
-    E = core.mesh_edges(F)
+    E = mesh_edges(F)
     spectral = core.deform(V, H, T, faces=F)
     refined = core.deform(V, H, T, faces=F, refine=20)
-    assert core.edge_length_change(V, refined, E) < 0.8 * core.edge_length_change(V, spectral, E)
+    assert edge_length_change(V, refined, E) < 0.8 * edge_length_change(V, spectral, E)
     assert np.abs(refined[H] - T).max() <= 1e-9
 
 
@@ -177,7 +182,7 @@ def test_refine_against_libigl_arap(bar):
     igl = pytest.importorskip("igl")
     V, F = bar
     H, T = arc_bend(V)
-    E = core.mesh_edges(F)
+    E = mesh_edges(F)
     t0 = time.perf_counter()
     data = igl.ARAPData()
     data.max_iter = 200
@@ -188,7 +193,7 @@ def test_refine_against_libigl_arap(bar):
     t0 = time.perf_counter()
     Z = core.deform(V, H, T, faces=F, refine=50)
     t_sake = time.perf_counter() - t0
-    assert core.edge_length_change(V, Z, E) <= 1.1 * core.edge_length_change(V, U, E)
+    assert edge_length_change(V, Z, E) <= 1.1 * edge_length_change(V, U, E)
     assert t_sake < t_arap
 
 
@@ -197,7 +202,7 @@ def test_best_rotations_match_svd():
     S = rng.standard_normal((200, 3, 3))
     S[0] = 0.0
     S[1] = np.diag([1.0, 1.0, 0.0])
-    R = core.best_rotations(S)
+    R = best_rotations(S)
     assert np.allclose(np.swapaxes(R, 1, 2) @ R, np.eye(3), atol=1e-9)
     assert np.allclose(np.linalg.det(R), 1.0)
     U, _, Vt = np.linalg.svd(S[2:])
@@ -212,8 +217,8 @@ def test_clustered_handles_stay_tied(bar):
     # many handles in two rigid clusters: the far anchors must tie the clusters together
     V, F = bar
     H, T = twist(V)
-    assert H.size > core.MAX_ALL_HANDLES
-    nbs = core.handle_neighborhoods(V[H])
+    assert H.size > MAX_ALL_HANDLES
+    nbs = handle_neighborhoods(V[H])
     bottom = V[H][:, 2] < 2
     assert all(np.any(bottom[nb[1:]] != bottom[nb[0]]) for nb in nbs)
 

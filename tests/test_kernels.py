@@ -93,7 +93,7 @@ def test_correction_is_exact_on_flat_patch_for_every_pair(k, K):
     nb = pipeline.step_neighborhoods(gr["graph"], K)
     members = nb["index"]
     gram = lo.gram_blocks(X, members)
-    from sakecli.core.kernels import local_squared_distances
+    from sakecli.core.local_kernels import local_squared_distances
 
     G = gr["graph"]
     args = (members, gram, G.indptr.astype(np.int64), G.indices.astype(np.int64), 2)
@@ -118,11 +118,11 @@ def test_merge_duplicates_maps_every_row():
 
 def test_degenerate_neighborhood_basis_has_no_nan():
     # all neighbours on a line: rank 1 < d = 2
-    from sakecli.core.kernels import _edge_basis
+    from sakecli.core.local_kernels import _edge_basis
 
     Y = np.zeros((6, 2))
     Y[:, 0] = np.arange(6)
     basis = np.empty((5, 2))
-    assert _edge_basis(Y, 1e-8, basis) == 1
+    assert _edge_basis(Y, 1e-8, basis, 2) == 1
     assert np.isfinite(basis).all()
     assert abs(np.linalg.norm(basis[:, 0]) - 1) < 1e-12 and np.all(basis[:, 1] == 0)

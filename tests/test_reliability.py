@@ -549,7 +549,7 @@ def test_special_files_in_an_image_folder_are_not_read(write_config, tmp_path):
 
 def _deform_config(tmp_path, **extra):
     """A small deform config on a bar point set (.npy) with two handle groups."""
-    from sakecli.core.deform import bar_mesh
+    from sakecli.core.mesh import bar_mesh
 
     V, _ = bar_mesh(segments=16)
     np.save(tmp_path / "bar.npy", V)
@@ -773,7 +773,7 @@ def test_deform_never_overwrites_its_input_or_a_foreign_mesh(sake, write_config,
 
 
 def test_complex_deform_input_is_refused(sake, write_config, tmp_path):
-    from sakecli.core.deform import bar_mesh
+    from sakecli.core.mesh import bar_mesh
 
     np.save(tmp_path / "c.npy", bar_mesh(segments=16)[0] + 1j)
     _refused(sake("deform", write_config(_deform_config(tmp_path, input=str(tmp_path / "c.npy")), "d.yaml")),

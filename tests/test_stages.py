@@ -404,7 +404,7 @@ def test_module_digest_is_the_hash_of_the_module_source():
 
 
 def _bar_deform_config(tmp_path, angle=30.0, refine=0):
-    from sakecli.core.deform import bar_mesh
+    from sakecli.core.mesh import bar_mesh
     from sakecli.mesh_io import write_geometry
 
     mesh = tmp_path / "bar.off"

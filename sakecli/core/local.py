@@ -7,7 +7,7 @@ block is formed (docs/design.md).
 
 import numpy as np
 
-from .kernels import local_geometry_kernel
+from .local_kernels import local_geometry_kernel
 
 #: relative singular value below which an edge direction is taken as missing
 DEGENERATE_TOL = 1e-8
@@ -85,7 +85,7 @@ def local_geometry(gram, members, graph, d, correction=True, smooth=False, tol=D
 
     For each neighborhood P_i: PCA tangent plane, shortest paths inside the
     induced subgraph with the geodesic curvature correction (§2.3; exact on
-    flat data, see kernels._corrected_length), classical MDS into R^d, and an
+    flat data, see local_kernels._corrected_length), classical MDS into R^d, and an
     orthonormal basis V_d of the row space of the edge matrix E_i (§2.4), so
     that L_i^T L_i = B^T (I_K - V_d V_d^T) B with B = [1, -I_K]: the paper's
     sum over the K - d kernel vectors w^p, without computing them.

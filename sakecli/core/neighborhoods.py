@@ -4,7 +4,7 @@ import numba
 import numpy as np
 
 from ..errors import ParameterError
-from .kernels import bounded_dijkstra
+from .dijkstra import bounded_dijkstra
 
 
 def minimum_neighborhood_size(d):

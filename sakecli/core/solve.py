@@ -79,6 +79,9 @@ def factorize(A, method="auto"):
 def default_shift(Q, intrinsic_dim=2, normalization=None):
     """Shift sigma < 0 for shift-invert: close enough to 0 to separate the lowest modes.
 
+    With ``intrinsic_dim=None`` the shift is SHIFT mean(diag Q), not scaled
+    with n (the deformation's Q, whose low modes are the affine maps at any n).
+
     Shift-invert converges at the rate (lambda_m - sigma) / (lambda_{m+1} - sigma);
     a shift much deeper than the wanted eigenvalues makes that ratio ~1.  For a
     d-manifold sampled at spacing h ~ n^(-1/d), Q's low eigenvalues scale like
@@ -98,8 +101,15 @@ def default_shift(Q, intrinsic_dim=2, normalization=None):
         return -1e-12
     if normalization is not None:
         return SHIFT_NORMALIZED * scale / max(float(np.mean(normalization.diagonal())), 1e-300)
+    if intrinsic_dim is None:
+        return SHIFT * scale
     rel = SHIFT * min(1.0, (5e4 / n) ** (4.0 / max(intrinsic_dim, 1)))
     return min(rel, -1e-13) * scale
+
+
+def factorize_shifted(Q, sigma, method="auto"):
+    """:func:`factorize` of Q - sigma I: (solve, method used)."""
+    return factorize(Q - sigma * sp.identity(Q.shape[0], format="csr"), method)
 
 
 def lowest_eigenvectors(Q, m, seed=0, tol=0.0, maxiter=None, v0=None, method="auto", intrinsic_dim=None,
@@ -268,7 +278,7 @@ def _shift_invert(Q, m, sigma, ncv, maxiter, method, v0, tol, progress=None, nor
     """ARPACK shift-invert Lanczos on the factorization of Q - sigma N, constant deflated."""
     n = Q.shape[0]
     if normalization is None:
-        solve, used = factorize(Q - sigma * sp.identity(n, format="csr"), method)
+        solve, used = factorize_shifted(Q, sigma, method)
     else:  # Q - sigma N is singular on the constants, which are deflated anyway
         solve, used = factorize(grounded(Q - sigma * normalization), method)
     if progress is not None:

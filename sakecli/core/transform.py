@@ -26,7 +26,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from . import pipeline
-from .kernels import bounded_dijkstra_seeded
+from .dijkstra import bounded_dijkstra_seeded
 
 
 def seeded_dijkstra(indptr, indices, weights, seed_nodes, seed_dists, n_settle):

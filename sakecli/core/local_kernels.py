@@ -1,169 +1,13 @@
-"""Compiled (numba) kernels for the per-point and per-neighborhood loops.
+"""Compiled (numba) local geometry of a neighborhood (paper §2.3-2.4): shortest paths inside P_i with the
+geodesic curvature correction, local MDS and the affine-kernel (edge) basis.
 
-Each kernel is a pure function over arrays.  They are parallel over points or
-neighborhoods (``prange``) and write disjoint outputs, so results do not depend
-on the number of threads.  Ties are broken by node index, so every kernel is
-deterministic.
+Each kernel is a pure function over arrays, parallel over neighborhoods (``prange``)
+writing disjoint outputs, so results do not depend on the number of threads.
+Ties are broken by node index, so every kernel is deterministic.
 """
 
-import numba
 import numpy as np
 from numba import njit, prange
-
-# --------------------------------------------------------------------------
-# binary heap on (key, node) pairs, smallest key first, ties by smaller node
-# --------------------------------------------------------------------------
-
-
-@njit(cache=True, inline="always")
-def _less(k1, v1, k2, v2):
-    return k1 < k2 or (k1 == k2 and v1 < v2)
-
-
-@njit(cache=True)
-def _heap_push(keys, nodes, size, key, node):
-    i = size
-    keys[i] = key
-    nodes[i] = node
-    while i > 0:
-        parent = (i - 1) >> 1
-        if _less(keys[i], nodes[i], keys[parent], nodes[parent]):
-            keys[i], keys[parent] = keys[parent], keys[i]
-            nodes[i], nodes[parent] = nodes[parent], nodes[i]
-            i = parent
-        else:
-            break
-    return size + 1
-
-
-@njit(cache=True)
-def _heap_pop(keys, nodes, size):
-    key = keys[0]
-    node = nodes[0]
-    size -= 1
-    keys[0] = keys[size]
-    nodes[0] = nodes[size]
-    i = 0
-    while True:
-        left = 2 * i + 1
-        if left >= size:
-            break
-        child = left
-        right = left + 1
-        if right < size and _less(keys[right], nodes[right], keys[left], nodes[left]):
-            child = right
-        if _less(keys[child], nodes[child], keys[i], nodes[i]):
-            keys[i], keys[child] = keys[child], keys[i]
-            nodes[i], nodes[child] = nodes[child], nodes[i]
-            i = child
-        else:
-            break
-    return key, node, size
-
-
-def bounded_dijkstra(indptr, indices, weights, n_settle, n_blocks):
-    """Graph distances from every node to its ``n_settle`` closest nodes.
-
-    Dijkstra from each source stops as soon as ``n_settle`` nodes are settled,
-    so the cost per source is O(n_settle * degree * log), never O(n).
-
-    Parameters
-    ----------
-    indptr, indices, weights : arrays
-        The symmetric graph in CSR form (n nodes).
-    n_settle : int
-        K + 1: the source itself and its K geodesic neighbours.
-    n_blocks : int
-        Number of independent work blocks (each holds O(n) scratch).
-
-    Returns
-    -------
-    index : (n, n_settle) int64
-        Settled nodes in order of distance; column 0 is the source.  Entries
-        past ``count[i]`` are -1 (component smaller than n_settle).
-    dist : (n, n_settle) float64
-        Their graph distances from the source.
-    count : (n,) int64
-        Number of nodes actually settled.
-    """
-    n = indptr.size - 1
-    return bounded_dijkstra_seeded(indptr, indices, weights, np.arange(n, dtype=np.int64)[:, None],
-                                   np.zeros((n, 1)), n_settle, n_blocks)
-
-
-@njit(parallel=True, cache=True)
-def bounded_dijkstra_seeded(indptr, indices, weights, seed_nodes, seed_dists, n_settle, n_blocks):
-    """Bounded Dijkstra from c sources given as seed nodes with start distances.
-
-    Source i starts with the nodes ``seed_nodes[i]`` (-1 = none) at distances
-    ``seed_dists[i]``; a graph node is its own seed at 0, a new point (not in
-    the graph) is seeded with its edges to graph nodes.  The search stops once
-    ``n_settle`` nodes are settled.  Ties are broken by node index.
-
-    Parameters
-    ----------
-    indptr, indices, weights : arrays, the graph in CSR form (m nodes)
-    seed_nodes : (c, s) int64
-    seed_dists : (c, s) float64
-    n_settle : int
-    n_blocks : int, independent work blocks (each holds O(m) scratch)
-
-    Returns
-    -------
-    index : (c, n_settle) int64 (-1 past count), dist : (c, n_settle), count : (c,) int64
-    """
-    m = indptr.size - 1
-    c, n_seeds = seed_nodes.shape
-    index = np.full((c, n_settle), -1, np.int64)
-    dist = np.full((c, n_settle), np.inf)
-    count = np.zeros(c, np.int64)
-    max_deg = 0
-    for a in range(m):
-        max_deg = max(max_deg, indptr[a + 1] - indptr[a])
-    cap = n_settle * max_deg + n_seeds + 1
-    block = (c + n_blocks - 1) // n_blocks
-    for b in prange(n_blocks):
-        settled = np.full(m, -1, np.int64)  # == source when settled
-        seen = np.full(m, -1, np.int64)  # == source when best[] is valid
-        best = np.empty(m)
-        keys = np.empty(cap)
-        nodes = np.empty(cap, np.int64)
-        for s in range(b * block, min(c, (b + 1) * block)):
-            size = 0
-            for t in range(n_seeds):
-                v = seed_nodes[s, t]
-                if v >= 0 and (seen[v] != s or seed_dists[s, t] < best[v]):
-                    seen[v] = s
-                    best[v] = seed_dists[s, t]
-                    size = _heap_push(keys, nodes, size, seed_dists[s, t], v)
-            k = 0
-            while size > 0 and k < n_settle:
-                key, v, size = _heap_pop(keys, nodes, size)
-                if settled[v] == s:
-                    continue
-                settled[v] = s
-                index[s, k] = v
-                dist[s, k] = key
-                k += 1
-                if k == n_settle:
-                    break
-                for t in range(indptr[v], indptr[v + 1]):
-                    u = indices[t]
-                    if settled[u] == s:
-                        continue
-                    nd = key + weights[t]
-                    if seen[u] != s or nd < best[u]:
-                        seen[u] = s
-                        best[u] = nd
-                        size = _heap_push(keys, nodes, size, nd, u)
-            count[s] = k
-    return index, dist, count
-
-
-# --------------------------------------------------------------------------
-# local geometry: shortest paths inside P_i and the geodesic correction (§2.3)
-# --------------------------------------------------------------------------
-
 
 @njit(cache=True)
 def _local_adjacency(members, indptr, indices, adj):
@@ -686,12 +530,13 @@ def _local_mds(sqdist, d, Y, start):
 
 
 @njit(cache=True)
-def _edge_basis(Y, tol, U):
+def _edge_basis(Y, tol, U, max_rank):
     """Orthonormal basis U (K x d) of the row space of E = [y_j - y_0] (paper §2.4); returns its rank.
 
     With E^T = V S W^T, U = E^T W S^-1; directions whose singular value is
-    below tol * the largest are left at zero (a neighborhood of rank < d then
-    constrains fewer directions instead of inventing one).
+    below tol * the largest, and all but the ``max_rank`` largest, are left
+    at zero (a neighborhood of rank < d then constrains fewer directions
+    instead of inventing one).
     """
     m, d = Y.shape
     K = m - 1
@@ -706,7 +551,7 @@ def _edge_basis(Y, tol, U):
         col = d - 1 - c
         for j in range(K):
             U[j, c] = 0.0
-        if w[col] <= tol * tol * top:
+        if c >= max_rank or w[col] <= tol * tol * top:
             continue
         rank += 1
         inv = 1.0 / np.sqrt(w[col])
@@ -740,131 +585,32 @@ def local_geometry_kernel(members, gram, indptr, indices, d, correction, smooth,
         T = np.empty((m, d))
         n_disc[i] = _neighborhood_sqdist(members[i], gram[i], d, indptr, indices, correction, smooth, S, T)
         residual[i] = _local_mds(S, d, Y[i], T)
-        rank[i] = _edge_basis(Y[i], tol, basis[i])
+        rank[i] = _edge_basis(Y[i], tol, basis[i], d)
     return Y, basis, rank, residual, n_disc
 
 
-# --------------------------------------------------------------------------
-# assembly of Q = sum_i w_i S_i^T (L_i^T L_i) S_i, row by row, no triplets
-# --------------------------------------------------------------------------
+@njit(parallel=True, cache=True)
+def ragged_edge_bases(P, nb_ptr, nb_idx, max_rank, tol, basis, basis_ptr, rank):
+    """:func:`_edge_basis` of ragged neighborhoods of points P (n, D), written into ``basis`` and ``rank``.
 
-
-@njit(cache=True)
-def _row_columns(a, nb_ptr, nb_idx, mem_ptr, mem_nb, seen, out, offset, write):
-    """Distinct columns of row a of Q (the members of every neighborhood holding a), unsorted.
-
-    ``seen`` (n,) marks columns already met in row a; with ``write`` they are
-    stored at out[offset:]. Returns their number.
+    Neighborhood i is ``nb_idx[nb_ptr[i]:nb_ptr[i + 1]]`` (centre first); its
+    basis (size - 1, D) goes to rows ``basis_ptr[i]:`` of ``basis``, and at
+    most ``max_rank[i]`` directions are kept.  A neighborhood of one point
+    has rank 0 and no rows.
     """
-    count = 0
-    for t in range(mem_ptr[a], mem_ptr[a + 1]):
-        i = mem_nb[t]
-        for s in range(nb_ptr[i], nb_ptr[i + 1]):
-            b = nb_idx[s]
-            if seen[b] != a:
-                seen[b] = a
-                if write:
-                    out[offset + count] = b
-                count += 1
-    return count
-
-
-@njit(parallel=True, cache=True)
-def _pattern_counts(nb_ptr, nb_idx, mem_ptr, mem_nb, n_blocks):
-    """Number of distinct columns of each row of Q (points sharing a neighborhood with it)."""
-    n = mem_ptr.size - 1
-    counts = np.zeros(n, np.int64)
-    block = (n + n_blocks - 1) // n_blocks
-    for blk in prange(n_blocks):
-        seen = np.full(n, -1, np.int64)  # == a when column already counted in row a
-        for a in range(blk * block, min(n, (blk + 1) * block)):
-            counts[a] = _row_columns(a, nb_ptr, nb_idx, mem_ptr, mem_nb, seen, counts, 0, False)
-    return counts
-
-
-@njit(parallel=True, cache=True)
-def _fill_rows(nb_ptr, nb_idx, basis, basis_ptr, ones_proj, weight, mem_ptr, mem_nb, mem_pos, indptr, indices,
-               data, n_blocks):
-    """Columns (sorted) and values of every row of Q; each row is written by one thread."""
-    n = mem_ptr.size - 1
-    d = basis.shape[1]
-    block = (n + n_blocks - 1) // n_blocks
-    for blk in prange(n_blocks):
-        seen = np.full(n, -1, np.int64)
-        where = np.empty(n, np.int64)  # column -> position in the row being built
-        for a in range(blk * block, min(n, (blk + 1) * block)):
-            start = indptr[a]
-            ncol = _row_columns(a, nb_ptr, nb_idx, mem_ptr, mem_nb, seen, indices, start, True)
-            cols = indices[start:start + ncol]
-            cols.sort()
-            for r in range(ncol):
-                where[cols[r]] = start + r
-                data[start + r] = 0.0
-            # add row p of w_i * B^T (I - U U^T) B for each neighborhood i holding a
-            for t in range(mem_ptr[a], mem_ptr[a + 1]):
-                i = mem_nb[t]
-                p = mem_pos[t]
-                size = nb_ptr[i + 1] - nb_ptr[i]
-                kk = size - 1
-                u0 = basis_ptr[i]
-                wt = weight[i]
-                for q in range(size):
-                    if p == 0 and q == 0:
-                        val = kk
-                        for c in range(d):
-                            val -= ones_proj[i, c] * ones_proj[i, c]
-                    elif p == 0 or q == 0:
-                        j = q - 1 if p == 0 else p - 1
-                        val = 1.0
-                        for c in range(d):
-                            val -= basis[u0 + j, c] * ones_proj[i, c]
-                        val = -val
-                    else:
-                        j = p - 1
-                        l = q - 1
-                        val = 1.0 if j == l else 0.0
-                        for c in range(d):
-                            val -= basis[u0 + j, c] * basis[u0 + l, c]
-                    data[where[nb_idx[nb_ptr[i] + q]]] += wt * val
-
-
-@njit(parallel=True, cache=True)
-def _ones_projection(nb_ptr, basis, basis_ptr):
-    """U_i^T 1 for every neighborhood (N x d)."""
-    N = nb_ptr.size - 1
-    d = basis.shape[1]
-    out = np.zeros((N, d))
-    for i in prange(N):
-        for j in range(nb_ptr[i + 1] - nb_ptr[i] - 1):
-            for c in range(d):
-                out[i, c] += basis[basis_ptr[i] + j, c]
-    return out
-
-
-def assemble_rows(nb_ptr, nb_idx, basis, basis_ptr, weight, n):
-    """CSR arrays of Q = sum_i w_i S_i^T B^T (I - U_i U_i^T) B S_i.
-
-    Neighborhood i has members ``nb_idx[nb_ptr[i]:nb_ptr[i+1]]`` (its centre
-    first) and an orthonormal basis ``basis[basis_ptr[i]:basis_ptr[i]+K_i]``
-    (K_i x d) of the row space of its edge matrix E_i.  Each row of Q is built
-    by one thread from the neighborhoods that contain it, so no triplet list
-    is ever held.
-    """
-    mem_idx = nb_idx
-    owner = np.repeat(np.arange(nb_ptr.size - 1, dtype=np.int64), np.diff(nb_ptr))
-    local_pos = np.arange(nb_idx.size, dtype=np.int64) - nb_ptr[owner]
-    order = np.argsort(mem_idx, kind="stable")
-    mem_nb = owner[order]
-    mem_pos = local_pos[order]
-    mem_ptr = np.zeros(n + 1, np.int64)
-    np.cumsum(np.bincount(mem_idx, minlength=n), out=mem_ptr[1:])
-    del owner, local_pos, order
-    n_blocks = max(1, min(n, 4 * numba.get_num_threads()))
-    counts = _pattern_counts(nb_ptr, nb_idx, mem_ptr, mem_nb, n_blocks)
-    indptr = np.zeros(n + 1, np.int64)
-    np.cumsum(counts, out=indptr[1:])
-    indices = np.empty(indptr[-1], np.int64)
-    data = np.empty(indptr[-1])
-    _fill_rows(nb_ptr, nb_idx, basis, basis_ptr, _ones_projection(nb_ptr, basis, basis_ptr), weight, mem_ptr,
-               mem_nb, mem_pos, indptr, indices, data, n_blocks)
-    return indptr, indices, data
+    c = nb_ptr.size - 1
+    D = P.shape[1]
+    for i in prange(c):
+        lo, m = nb_ptr[i], nb_ptr[i + 1] - nb_ptr[i]
+        rank[i] = 0
+        if m < 2:
+            continue
+        Y = np.empty((m, D))
+        for a in range(m):
+            for e in range(D):
+                Y[a, e] = P[nb_idx[lo + a], e]
+        U = np.empty((m - 1, D))
+        rank[i] = _edge_basis(Y, tol, U, max_rank[i])
+        for j in range(m - 1):
+            for e in range(D):
+                basis[basis_ptr[i] + j, e] = U[j, e]

@@ -1,0 +1,88 @@
+"""The quadratic form Q of a deformation (paper Eq. 2): multi-Laplacians of the samples, handles and poles."""
+
+import numpy as np
+
+from .assemble import assemble_q
+from .local import DEGENERATE_TOL
+from .local_kernels import ragged_edge_bases
+from .surface_neighborhoods import handle_neighborhoods, ragged
+
+
+def edge_basis(P, nb_ptr, nb_idx, max_rank=3):
+    """Row-space bases U_i (K_i x r_i, zero-padded to 3 columns) of the edge matrices of ragged neighborhoods.
+
+    U_i spans the row space of E_i = [p_j - p_i] (paper §2.4, docs/design.md: L_i^T L_i = B^T (I - U_i U_i^T) B),
+    the layout :func:`sakecli.core.assemble.assemble_q` takes.  Directions whose singular value is below
+    DEGENERATE_TOL x the largest, or beyond ``max_rank``, are zeroed: the basis of the embedding's local
+    step (:func:`sakecli.core.local_kernels.ragged_edge_bases`).
+
+    Parameters
+    ----------
+    P : (n, 3) points
+    nb_ptr : (c + 1,), nb_idx : (nnz,) int64 ragged neighborhoods, centre first
+    max_rank : int or (c,) ints
+
+    Returns
+    -------
+    basis : (nnz - c, 3), basis_ptr : (c,), rank : (c,)
+    """
+    c = nb_ptr.size - 1
+    basis = np.zeros((nb_idx.size - c, 3))
+    basis_ptr = (nb_ptr[:-1] - np.arange(c)).astype(np.int64)
+    rank = np.zeros(c, np.int64)
+    max_rank = np.ascontiguousarray(np.broadcast_to(np.asarray(max_rank, np.int64), (c,)))
+    ragged_edge_bases(np.ascontiguousarray(P, np.float64), np.asarray(nb_ptr, np.int64), np.asarray(nb_idx, np.int64),
+                      max_rank, DEGENERATE_TOL, basis, basis_ptr, rank)
+    return basis, basis_ptr, rank
+
+
+def deformation_q(P, surface, handles, targets, poles=None, w_H=5.0, w_c=1.0, w_v=1.0):
+    """Q of Eq. (2), assembled by :func:`sakecli.core.assemble.assemble_q`.
+
+    Parameters
+    ----------
+    P : (n + m, 3) rest positions of the samples, then of the m inside poles
+    surface : (nb_ptr, nb_idx) neighborhoods of the n samples (centre first, in sample order)
+    handles : (h,) int64 handle indices (samples)
+    targets : (h, 3) their target positions
+    poles : list of m pole neighborhoods (global indices), optional
+    w_H, w_c, w_v : weights of Eq. (2)
+
+    Returns
+    -------
+    Q : (n + m, n + m) CSR, info : dict (sizes, ranks)
+    """
+    nb_ptr, nb_idx = surface
+    n = nb_ptr.size - 1
+    h = handles.size
+    w = np.ones(n)
+    w[handles] = w_H
+    s_basis, s_bptr, s_rank = edge_basis(P, nb_ptr, nb_idx)
+    parts = [(nb_ptr, nb_idx, s_basis, s_bptr, w)]
+    # handle multi-Laplacians H_h from the target positions of the other handles
+    h_ptr, h_local = ragged(handle_neighborhoods(P[handles]))
+    # with few handles E_h has a (nearly) trivial kernel: keep fewer directions (§4.3)
+    h_rank = np.minimum(3, np.maximum(np.diff(h_ptr) - 2, 0))
+    h_basis, h_bptr, _ = edge_basis(targets, h_ptr, h_local, h_rank)
+    parts.append((h_ptr, handles[h_local], h_basis, h_bptr, np.full(h, float(w_c))))
+    m = 0
+    if poles:
+        p_ptr, p_idx = ragged(poles)
+        p_basis, p_bptr, _ = edge_basis(P, p_ptr, p_idx)
+        parts.append((p_ptr, p_idx, p_basis, p_bptr, np.full(len(poles), float(w_v))))
+        m = len(poles)
+    ptrs, idxs, bases, bptrs, weights = [np.zeros(1, np.int64)], [], [], [], []
+    off, boff = 0, 0
+    for ptr, idx, basis, bptr, wt in parts:
+        ptrs.append(ptr[1:] + off)
+        idxs.append(idx)
+        bases.append(basis)
+        bptrs.append(bptr + boff)
+        weights.append(wt)
+        off += idx.size
+        boff += basis.shape[0]
+    Q = assemble_q(np.concatenate(ptrs), np.concatenate(idxs), np.concatenate(bases), np.concatenate(bptrs),
+                   P.shape[0], np.concatenate(weights))
+    info = {"n_handles": h, "handle_neighborhood_size": int(np.diff(h_ptr).max()), "n_poles": m,
+            "n_degenerate": int(np.sum(s_rank < 3)), "nnz": int(Q.nnz)}
+    return Q, info

@@ -1,0 +1,156 @@
+"""Local/global as-rigid-as-possible refinement of a deformation (beyond the paper)."""
+
+import numpy as np
+import scipy.sparse as sp
+from numba import njit
+
+from .mesh import cotangent_weights, mesh_edges
+from .solve import factorize
+
+
+@njit(cache=True)
+def _polar_rotations(S, iterations, tol, out, ok):
+    for c in range(S.shape[0]):
+        # X = S^T, entries a..i row by row
+        a, b, cc = S[c, 0, 0], S[c, 1, 0], S[c, 2, 0]
+        d, e, f = S[c, 0, 1], S[c, 1, 1], S[c, 2, 1]
+        g, h, i = S[c, 0, 2], S[c, 1, 2], S[c, 2, 2]
+        good = True
+        for _ in range(iterations):
+            # cofactors: X^-T = C / det
+            c00, c01, c02 = e * i - f * h, f * g - d * i, d * h - e * g
+            c10, c11, c12 = h * cc - i * b, i * a - g * cc, g * b - h * a
+            c20, c21, c22 = b * f - cc * e, cc * d - a * f, a * e - b * d
+            det = a * c00 + b * c01 + cc * c02
+            if not det > 0.0:
+                good = False
+                break
+            z = det ** (-1.0 / 3.0)
+            w = 1.0 / (z * det)
+            a, b, cc = 0.5 * (z * a + w * c00), 0.5 * (z * b + w * c01), 0.5 * (z * cc + w * c02)
+            d, e, f = 0.5 * (z * d + w * c10), 0.5 * (z * e + w * c11), 0.5 * (z * f + w * c12)
+            g, h, i = 0.5 * (z * g + w * c20), 0.5 * (z * h + w * c21), 0.5 * (z * i + w * c22)
+        err = max(abs(a * a + d * d + g * g - 1.0), abs(b * b + e * e + h * h - 1.0), abs(cc * cc + f * f + i * i - 1.0),
+                  abs(a * b + d * e + g * h), abs(a * cc + d * f + g * i), abs(b * cc + e * f + h * i))
+        ok[c] = good and err <= tol
+        out[c, 0, 0], out[c, 0, 1], out[c, 0, 2] = a, b, cc
+        out[c, 1, 0], out[c, 1, 1], out[c, 1, 2] = d, e, f
+        out[c, 2, 0], out[c, 2, 1], out[c, 2, 2] = g, h, i
+
+
+def best_rotations(S, iterations=10, tol=1e-9):
+    """argmax_R tr(R S), R a rotation, for a stack S (c, 3, 3): R = V U^T with S = U Sigma V^T.
+
+    R is the orthogonal polar factor of S^T, found by Higham's scaled Newton
+    iteration X <- (z X + X^-T / z) / 2 with z = det(X)^(-1/3) (a numba loop,
+    faster than batched SVDs); matrices where it has not converged, or with
+    det S <= 0 (a flat neighborhood, or a reflection), fall back to the SVD
+    with the sign fix.
+    """
+    S = np.ascontiguousarray(S, dtype=np.float64)
+    X = np.empty_like(S)
+    ok = np.zeros(len(S), np.bool_)
+    _polar_rotations(S, iterations, tol, X, ok)
+    redo = ~ok
+    if np.any(redo):
+        U, _, Vt = np.linalg.svd(S[redo])
+        R = np.swapaxes(Vt, 1, 2) @ np.swapaxes(U, 1, 2)
+        flip = np.linalg.det(R) < 0
+        U[flip, :, 2] *= -1
+        R[flip] = np.swapaxes(Vt[flip], 1, 2) @ np.swapaxes(U[flip], 1, 2)
+        X[redo] = R
+    return X
+
+
+@njit(cache=True)
+def _covariances(i, j, w, d, Z, S):
+    S[:] = 0.0
+    for e in range(i.size):
+        a, b = i[e], j[e]
+        for p in range(3):
+            wd = w[e] * d[e, p]
+            for q in range(3):
+                S[a, p, q] += wd * (Z[b, q] - Z[a, q])
+
+
+@njit(cache=True)
+def _rotated_rhs(i, j, w, d, R, rhs):
+    rhs[:] = 0.0
+    for e in range(i.size):
+        a, b = i[e], j[e]
+        for p in range(3):
+            r = w[e] * (R[a, p, 0] * d[e, 0] + R[a, p, 1] * d[e, 1] + R[a, p, 2] * d[e, 2])
+            rhs[a, p] -= r
+            rhs[b, p] += r
+
+
+class Refiner:
+    """Local/global as-rigid-as-possible iterations with one kept factorization.
+
+    Energy sum_(i,j) w_ij |(z_j - z_i) - R_i (x_j - x_i)|^2 over directed
+    pairs (every mesh edge both ways with cotangent weights, or each point's
+    K nearest neighbours with unit weights), the handles held at their
+    targets.  The local step fits each R_i (Procrustes, :func:`best_rotations`);
+    the global step solves the fixed Laplacian system of the free points with
+    a factorization made once.
+
+    Parameters
+    ----------
+    X : (n, 3) rest positions
+    pairs : (e, 2) directed pairs (i, j), weights : (e,)
+    handles : (h,) fixed indices
+    """
+
+    def __init__(self, X, pairs, weights, handles):
+        n = X.shape[0]
+        self.n = n
+        self.i = np.ascontiguousarray(pairs[:, 0], np.int64)
+        self.j = np.ascontiguousarray(pairs[:, 1], np.int64)
+        self.w = np.ascontiguousarray(weights, np.float64)
+        self.d = np.ascontiguousarray(X[self.j] - X[self.i])
+        e = len(pairs)
+        D = sp.csr_matrix((np.r_[-np.ones(e), np.ones(e)], (np.r_[np.arange(e), np.arange(e)], np.r_[self.i, self.j])),
+                          shape=(e, n))
+        L = (D.T @ sp.diags(self.w) @ D).tocsr()
+        free = np.ones(n, bool)
+        free[handles] = False
+        self.free, self.fixed = np.flatnonzero(free), np.asarray(handles)
+        self.L_fc = L[self.free][:, self.fixed]
+        self.solve, _ = factorize(L[self.free][:, self.free])
+        self._S = np.empty((n, 3, 3))
+        self._rhs = np.empty((n, 3))
+
+    def rotations(self, Z):
+        """Best rotations (n, 3, 3) of every point's pairs (the local step)."""
+        _covariances(self.i, self.j, self.w, self.d, np.ascontiguousarray(Z, np.float64), self._S)
+        return best_rotations(self._S)
+
+    def step(self, Z, fixed_targets):
+        """One local + global iteration; returns the new Z."""
+        R = self.rotations(Z)
+        _rotated_rhs(self.i, self.j, self.w, self.d, R, self._rhs)
+        out = np.empty_like(Z)
+        out[self.fixed] = fixed_targets
+        out[self.free] = self.solve(np.asfortranarray(self._rhs[self.free] - self.L_fc @ fixed_targets))
+        return out
+
+
+def refine_pairs(X, faces, nb_ptr, nb_idx):
+    """Directed pairs and weights of the refinement energy (mesh edges if faces, else neighborhoods)."""
+    if faces is not None:
+        E = mesh_edges(faces)
+        w = cotangent_weights(X, faces, E)
+        return np.r_[E, E[:, ::-1]], np.r_[w, w]
+    sizes = np.diff(nb_ptr)
+    centre = np.repeat(nb_idx[nb_ptr[:-1]], sizes - 1)
+    mask = np.ones(nb_idx.size, bool)
+    mask[nb_ptr[:-1]] = False
+    return np.column_stack([centre, nb_idx[mask]]), np.ones(int(mask.sum()))
+
+
+def truss_pairs(pole_nb, weight):
+    """Directed pairs (both ways) pole -> members of its neighborhood, each with ``weight``."""
+    centre = np.concatenate([np.full(len(nb) - 1, nb[0]) for nb in pole_nb])
+    other = np.concatenate([nb[1:] for nb in pole_nb])
+    pairs = np.r_[np.column_stack([centre, other]), np.column_stack([other, centre])]
+    return pairs, np.full(len(pairs), weight)
