@@ -28,6 +28,7 @@ import numpy as np
 from . import plot
 from .compare import PEERS, run_peer
 from .config import load_config
+from .core.mesh import mesh_edges
 from .core.quality import affine_error, rigid_error
 from .data.loaders import load_data
 from .errors import SakeError
@@ -307,7 +308,7 @@ class Driver:
             plot.render_geometry(ax, V, F, elev=elev, azim=-90, title=f"cap mesh ({V.shape[0]} vertices), {title}")
             from mpl_toolkits.mplot3d.art3d import Line3DCollection
 
-            E = mesh_edge_array(F)
+            E = mesh_edges(F)
             ax.add_collection3d(Line3DCollection(V[E], colors="k", linewidths=0.2))
         ax = fig.add_subplot(1, 3, 3)
         h = res["bins"]
@@ -497,17 +498,11 @@ class Driver:
 
 
 # --------------------------------------------------------------------------- Fig. 4 numbers
-def mesh_edge_array(F):
-    """Unique undirected edges (e, 2) of a triangle mesh."""
-    E = np.vstack([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
-    return np.unique(np.sort(E, axis=1), axis=0)
-
-
 def edge_graph(V, F):
     """Sparse symmetric CSR graph of the mesh edges weighted by their lengths."""
     import scipy.sparse as sp
 
-    E = mesh_edge_array(F)
+    E = mesh_edges(F)
     w = np.linalg.norm(V[E[:, 0]] - V[E[:, 1]], axis=1)
     n = V.shape[0]
     G = sp.coo_matrix((np.r_[w, w], (np.r_[E[:, 0], E[:, 1]], np.r_[E[:, 1], E[:, 0]])), shape=(n, n)).tocsr()
@@ -546,7 +541,7 @@ def cap_distance_errors(V, F, exact, local_K=(12, 24, 48)):
     """
     from scipy.sparse.csgraph import shortest_path
 
-    from .core.kernels import local_squared_distances
+    from .core.local_kernels import local_squared_distances
     from .core.local import gram_blocks
 
     G = edge_graph(V, F)

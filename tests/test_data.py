@@ -12,6 +12,7 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
 
+from sakecli.core.mesh import mesh_edges
 from sakecli.data import generators, render
 from sakecli.data.loaders import generator_registry, load_data
 
@@ -127,7 +128,7 @@ def test_spherical_cap_mesh_exact_geodesics():
     assert e.max() / e.min() < 2.5
     normals = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
     assert np.all(np.sum(normals * V[F].mean(axis=1), axis=1) > 0)
-    edges = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    edges = mesh_edges(F)
     A = csr_matrix((np.linalg.norm(V[edges[:, 0]] - V[edges[:, 1]], axis=1), (edges[:, 0], edges[:, 1])),
                    shape=(len(V), len(V)))
     D = dijkstra(A, directed=False)

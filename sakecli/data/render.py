@@ -18,7 +18,10 @@ import os
 
 import numpy as np
 
-__all__ = ["load_off", "vertex_normals", "pose_rotation", "rasterize", "render_mesh", "head_mesh",
+from ..core.mesh import vertex_normals
+from ..mesh_io import read_geometry
+
+__all__ = ["pose_rotation", "rasterize", "render_mesh", "head_mesh",
            "faces_images", "knight_scene", "raycast_ellipsoids", "shade", "cap_directions", "light_angles",
            "lightstage_images"]
 
@@ -26,32 +29,6 @@ MESH_DIR = os.path.join(os.path.dirname(__file__), "meshes")
 
 
 # --------------------------------------------------------------------------- meshes
-def load_off(path):
-    """Read an OFF mesh; polygons are fanned into triangles.
-
-    Returns
-    -------
-    vertices : (nv, 3) float64
-    faces : (nf, 3) int64
-    """
-    with open(path) as fh:
-        tokens = [line.split("#", 1)[0].split() for line in fh]
-    tokens = [t for t in tokens if t]
-    head = tokens[0]
-    if head[0].upper() != "OFF":
-        raise ValueError(f"'{path}' is not an OFF file (first line {' '.join(head)!r})")
-    counts = head[1:] if len(head) > 1 else tokens.pop(1)
-    nv, nf = int(counts[0]), int(counts[1])
-    body = tokens[1:]
-    V = np.array([[float(v) for v in row[:3]] for row in body[:nv]])
-    tris = []
-    for row in body[nv:nv + nf]:
-        k = int(row[0])
-        idx = [int(v) for v in row[1:1 + k]]
-        tris.extend([idx[0], idx[i], idx[i + 1]] for i in range(1, k - 1))
-    return V, np.asarray(tris, np.int64)
-
-
 def head_mesh():
     """The shipped head mesh (CGAL example data, CC0), centred, facing +z, up = +y, unit bounding radius.
 
@@ -59,21 +36,11 @@ def head_mesh():
     -------
     vertices : (nv, 3), faces : (nf, 3)
     """
-    V, F = load_off(os.path.join(MESH_DIR, "head.off"))
+    V, F = read_geometry(os.path.join(MESH_DIR, "head.off"))
     V = V - 0.5 * (V.min(axis=0) + V.max(axis=0))
     # the scan looks down -x with +y up: turn it (about +y) to look at the camera (+z)
     V = V[:, [2, 1, 0]] * np.array([1.0, 1.0, -1.0])
     return V / np.linalg.norm(V, axis=1).max(), F
-
-
-def vertex_normals(V, F):
-    """Area-weighted unit vertex normals, (nv, 3)."""
-    fn = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
-    N = np.zeros_like(V)
-    for c in range(3):
-        np.add.at(N, F[:, c], fn)
-    norm = np.linalg.norm(N, axis=1, keepdims=True)
-    return N / np.where(norm > 0, norm, 1.0)
 
 
 def pose_rotation(pan, tilt):
