@@ -27,6 +27,8 @@ rounding otherwise.
 
 import numpy as np
 
+from .local import gram_blocks
+
 #: neighbour ranks averaged by the MLE (Levina & Bickel's suggested range)
 MLE_RANGE = (10, 20)
 #: a candidate d passes the Q test when the median relative position error is below this
@@ -150,16 +152,6 @@ def vote(mle, pca, q):
     return m
 
 
-def _neighbourhood_grams(X, members, chunk=2048):
-    """Centred Gram blocks of X[members] rows, (c, m, m), computed in chunks."""
-    out = np.empty(members.shape + (members.shape[1],))
-    for start in range(0, members.shape[0], chunk):
-        P = X[members[start:start + chunk]].astype(np.float64)
-        P -= P.mean(axis=1, keepdims=True)
-        out[start:start + chunk] = P @ np.swapaxes(P, 1, 2)
-    return out
-
-
 def q_evidence(X, graph, index, candidates, correction=True):
     """Embed in each candidate dimension and measure how affine the result is in every neighbourhood.
 
@@ -228,7 +220,7 @@ def estimate_dimension(X, k=8, K=16, max_dim=None, k_range=MLE_RANGE, n_pca=None
     ind, dist = _graph.knn(Xu, kmax)
     mle, per_k, local = mle_dimension(dist, (min(k_range[0], kmax), min(k_range[1], kmax)))
     members = np.concatenate([np.arange(n)[:, None], ind[:, :n_pca]], axis=1)
-    spectrum = local_pca_spectrum(_neighbourhood_grams(Xu, members))
+    spectrum = local_pca_spectrum(gram_blocks(Xu, members, chunk=2048))
     pca, pca_cumulative = pca_dimension(spectrum, max_dim)
     candidates = np.arange(1, min(max_dim, D - 1, K - 1) + 1) if use_q else np.arange(0)
     q, q_errors, q_values = None, np.zeros(0), []

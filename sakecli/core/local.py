@@ -56,7 +56,7 @@ def centred_gram(X, block_bytes=8 << 20):
     return gram
 
 
-def gram_blocks(X, members, global_gram=None):
+def gram_blocks(X, members, global_gram=None, chunk=None):
     """Gram blocks of the centred neighborhoods.
 
     Parameters
@@ -67,11 +67,20 @@ def gram_blocks(X, members, global_gram=None):
         Neighborhood members.
     global_gram : (n, n) array, optional
         X X^T of the (globally centred) points, the cheap route for huge D.
+    chunk : int, optional
+        Form the blocks this many neighborhoods at a time (the working copy
+        of the points is then (chunk, m, D), not (c, m, D)); each block is
+        computed alone, so the result does not depend on it.
 
     Returns
     -------
     (c, m, m) float64
     """
+    if chunk is not None and members.shape[0] > chunk:
+        out = np.empty(members.shape + (members.shape[1],))
+        for start in range(0, members.shape[0], chunk):
+            out[start:start + chunk] = gram_blocks(X, members[start:start + chunk], global_gram)
+        return out
     if global_gram is not None:
         G = global_gram[members[:, :, None], members[:, None, :]].astype(np.float64)
         return center_gram(G)
@@ -114,3 +123,43 @@ def local_geometry(gram, members, graph, d, correction=True, smooth=False, tol=D
         graph.indptr.astype(np.int64), graph.indices.astype(np.int64), int(d), bool(correction), bool(smooth),
         float(tol))
     return {"Y": Y, "basis": basis, "rank": rank, "mds_residual": residual, "n_disconnected": n_disc}
+
+
+def empty_local(n, m, d):
+    """Arrays for the local results of n neighborhoods of m points in R^d (see :func:`local_geometry`)."""
+    return {"Y": np.empty((n, m, d)), "basis": np.empty((n, m - 1, d)), "rank": np.empty(n, np.int64),
+            "mds_residual": np.empty(n), "n_disconnected": np.empty(n, np.int64)}
+
+
+def local_in_chunks(index, d, unfold, chunk_size=4096, progress=None, sink=None):
+    """Run ``unfold(members) -> dict`` (:func:`local_geometry`'s) over chunks of the rows of ``index``.
+
+    Parameters
+    ----------
+    index : (n, m) int64 neighborhoods
+    d : int
+    unfold : callable, (c, m) members -> the dict of :func:`local_geometry` for them
+    chunk_size : int, neighborhoods per call (working set O(chunk_size m^2))
+    progress : callable ``progress(done, total)``, optional
+    sink : callable ``sink(start, stop, chunk)``, optional: receives each chunk's
+        results (rows start:stop) instead of their being gathered; then None is returned
+
+    Returns
+    -------
+    the gathered dict (arrays of :func:`empty_local`), or None with ``sink``
+    """
+    n, m = index.shape
+    out = None
+    if sink is None:
+        out = empty_local(n, m, d)
+
+        def sink(start, stop, res):
+            for key in out:
+                out[key][start:stop] = res[key]
+
+    for start in range(0, n, chunk_size):
+        stop = min(n, start + chunk_size)
+        sink(start, stop, unfold(index[start:stop]))
+        if progress is not None:
+            progress(stop, n)
+    return out

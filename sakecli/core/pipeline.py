@@ -314,24 +314,13 @@ def step_local(X, index, graph, d, correction=True, chunk_size=4096, progress=No
         global_gram = _local.centred_gram(X)
     if global_gram is not None:
         X = None
-    out = None
-    if sink is None:
-        out = {"Y": np.empty((n, m, d)), "basis": np.empty((n, m - 1, d)), "rank": np.empty(n, np.int64),
-               "mds_residual": np.empty(n), "n_disconnected": np.empty(n, np.int64)}
 
-        def sink(start, stop, res):
-            for key in out:
-                out[key][start:stop] = res[key]
+    def unfold(members):
+        return _local.local_geometry(_local.gram_blocks(X, members, global_gram), members, graph, d, correction,
+                                     smooth)
 
     with threadpool_limits(1):  # small LAPACK calls inside the kernel: one BLAS thread is faster (docs/design.md)
-        for start in range(0, n, chunk_size):
-            stop = min(n, start + chunk_size)
-            members = index[start:stop]
-            gram = _local.gram_blocks(X, members, global_gram)
-            sink(start, stop, _local.local_geometry(gram, members, graph, d, correction, smooth))
-            if progress is not None:
-                progress(stop, n)
-    return out
+        return _local.local_in_chunks(index, d, unfold, chunk_size, progress, sink)
 
 
 def step_assemble(index, basis):

@@ -34,7 +34,7 @@ from scipy.sparse.csgraph import connected_components
 from numba import njit, prange
 
 from ..errors import DataError, ParameterError
-from .local import center_gram, local_geometry
+from .local import center_gram, local_geometry, local_in_chunks
 
 
 def distance_graph(A, k=None):
@@ -105,6 +105,35 @@ def min_merged(rows, cols, vals, shape, drop_diagonal=True):
     return sp.csr_matrix((vals[first], (rows[first], cols[first])), shape=shape)
 
 
+def shortest_per_row(A, k=None, min_width=1):
+    """The k smallest stored entries of each row of a CSR matrix, as padded arrays.
+
+    Ties keep the order of the row's stored entries.
+
+    Parameters
+    ----------
+    A : (c, m) scipy.sparse.csr_matrix
+    k : int, optional; every stored entry when None
+    min_width : int, the fewest columns returned
+
+    Returns
+    -------
+    columns : (c, s) int64, -1 past a row's count; values : (c, s) float64, inf past it; sorted by value,
+    with s = min(k, most entries of a row), at least ``min_width``
+    """
+    counts = np.diff(A.indptr)
+    s = int(counts.max()) if counts.size else 0
+    s = max(min(s, int(k)) if k is not None else s, min_width)
+    columns = np.full((A.shape[0], s), -1, np.int64)
+    values = np.full((A.shape[0], s), np.inf)
+    for i in range(A.shape[0]):
+        lo, hi = A.indptr[i], A.indptr[i + 1]
+        order = np.argsort(A.data[lo:hi], kind="stable")[:s]
+        columns[i, :order.size] = A.indices[lo:hi][order]
+        values[i, :order.size] = A.data[lo:hi][order]
+    return columns, values
+
+
 def _keep_shortest(A, k):
     """Keep the k smallest stored entries of each row of a CSR matrix."""
     counts = np.diff(A.indptr)
@@ -113,14 +142,9 @@ def _keep_shortest(A, k):
         raise ParameterError(f"{short.size} rows of the precomputed distance graph store fewer than "
                              f"{{graph.k}} = {k} distances (first: row {short[0]} with {counts[short[0]]}); "
                              f"store more neighbours or lower {{graph.k}}")
-    rows, cols, vals = [], [], []
-    for i in range(A.shape[0]):
-        lo, hi = A.indptr[i], A.indptr[i + 1]
-        order = np.argsort(A.data[lo:hi], kind="stable")[:k]
-        rows.append(np.full(order.size, i))
-        cols.append(A.indices[lo:hi][order])
-        vals.append(A.data[lo:hi][order])
-    return sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=A.shape)
+    cols, vals = shortest_per_row(A, k)
+    rows = np.repeat(np.arange(A.shape[0]), cols.shape[1])
+    return sp.csr_matrix((vals.ravel(), (rows, cols.ravel())), shape=A.shape)
 
 
 def merged_queries(D_new, inverse, m):
@@ -149,16 +173,7 @@ def regular_edges(graph):
     indices : (n, kmin) int64, distances : (n, kmin) float64, with kmin the
     smallest degree of the graph
     """
-    deg = np.diff(graph.indptr)
-    kmin = int(deg.min())
-    ind = np.empty((graph.shape[0], kmin), np.int64)
-    dist = np.empty((graph.shape[0], kmin))
-    for i in range(graph.shape[0]):
-        lo, hi = graph.indptr[i], graph.indptr[i + 1]
-        order = np.argsort(graph.data[lo:hi], kind="stable")[:kmin]
-        ind[i] = graph.indices[lo:hi][order]
-        dist[i] = graph.data[lo:hi][order]
-    return ind, dist
+    return shortest_per_row(graph, int(np.diff(graph.indptr).min()), min_width=0)
 
 
 @njit(parallel=True, cache=True)
@@ -222,13 +237,5 @@ def local_geometry_from_graph(members, graph, d):
 
 
 def step_local_precomputed(index, graph, d, chunk_size=4096):
-    """:func:`local_geometry_from_graph` over all neighborhoods, in chunks."""
-    n, m = index.shape
-    out = {"Y": np.empty((n, m, d)), "basis": np.empty((n, m - 1, d)), "rank": np.empty(n, np.int64),
-           "mds_residual": np.empty(n), "n_disconnected": np.empty(n, np.int64)}
-    for start in range(0, n, chunk_size):
-        stop = min(n, start + chunk_size)
-        res = local_geometry_from_graph(index[start:stop], graph, d)
-        for key in out:
-            out[key][start:stop] = res[key]
-    return out
+    """:func:`local_geometry_from_graph` over all neighborhoods, in chunks (:func:`local.local_in_chunks`)."""
+    return local_in_chunks(index, d, lambda members: local_geometry_from_graph(members, graph, d), chunk_size)

@@ -27,6 +27,7 @@ import scipy.sparse as sp
 
 from . import pipeline
 from .dijkstra import bounded_dijkstra_seeded
+from .precomputed import shortest_per_row
 
 
 def seeded_dijkstra(indptr, indices, weights, seed_nodes, seed_dists, n_settle):
@@ -244,19 +245,7 @@ def sparse_row_seeds(D_new, k=None):
     """
     D_new = sp.csr_matrix(D_new, dtype=np.float64)
     D_new.sort_indices()
-    counts = np.diff(D_new.indptr)
-    s = int(counts.max()) if counts.size else 0
-    if k is not None:
-        s = min(s, int(k))
-    s = max(s, 1)
-    nodes = np.full((D_new.shape[0], s), -1, np.int64)
-    dists = np.full((D_new.shape[0], s), np.inf)
-    for i in range(D_new.shape[0]):
-        lo, hi = D_new.indptr[i], D_new.indptr[i + 1]
-        order = np.argsort(D_new.data[lo:hi], kind="stable")[:s]
-        nodes[i, :order.size] = D_new.indices[lo:hi][order]
-        dists[i, :order.size] = D_new.data[lo:hi][order]
-    return nodes, dists
+    return shortest_per_row(D_new, k)
 
 
 def transform_points(X_new, X_train, graph, Z, nbrs, k, K, d, correction=True, chunk_size=4096, snap=True,
