@@ -10,7 +10,6 @@ a truncated or edited artifact fails its checksum and is never read as good.
 
 import contextlib
 import errno
-import hashlib
 import io
 import json
 import os
@@ -23,6 +22,7 @@ import h5py
 import numpy as np
 
 from . import __version__
+from .digest import hasher
 from .errors import ArtifactError
 
 MAGIC = "sakecli-artifact-1"
@@ -210,7 +210,7 @@ class _GuardedFile(io.FileIO):
 
 def _dataset_hasher(dtype, shape):
     """A blake2b of one dataset, fed with its bytes in row order after its dtype and shape."""
-    h = hashlib.blake2b(digest_size=16)
+    h = hasher()
     h.update(f"{np.dtype(dtype).str}|{tuple(shape)}|".encode())
     return h
 
@@ -223,7 +223,7 @@ def _feed(h, arr):
 
 def _combine(digests, attrs):
     """Artifact checksum from the per-dataset digests (name -> hex) and the user attributes."""
-    h = hashlib.blake2b(digest_size=16)
+    h = hasher()
     for name in sorted(digests):
         h.update(f"{name}|{digests[name]}|".encode())
     h.update(json.dumps(attrs, sort_keys=True, default=str).encode())

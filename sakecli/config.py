@@ -8,8 +8,6 @@ any folder; a path given with ``--set`` is relative to the working directory.
 
 import copy
 import difflib
-import hashlib
-import json
 import math
 import os
 import reprlib
@@ -17,6 +15,7 @@ import reprlib
 import yaml
 
 from .core.neighborhoods import minimum_neighborhood_size
+from .digest import json_digest
 from .errors import ConfigError
 from .params import BY_KEY as CONFIG_PARAMS
 from .params import KNN_ALGORITHMS as _PARAM_KNN_ALGORITHMS
@@ -320,5 +319,4 @@ def load_config(path, overrides=()):
 
 def config_hash(*parts):
     """Stable hash of JSON-able config parts."""
-    text = json.dumps(parts, sort_keys=True, default=str)
-    return hashlib.blake2b(text.encode(), digest_size=16).hexdigest()
+    return json_digest(*parts)

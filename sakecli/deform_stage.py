@@ -24,7 +24,6 @@ a rigid ``motion`` (rotation by ``angle`` degrees about ``axis`` through
 ``center``, then ``translate``); with neither, the group is pinned.
 """
 
-import hashlib
 import os
 import time
 
@@ -37,6 +36,7 @@ from .core import deform as core
 from .core.deform_metrics import edge_length_change, mesh_volume
 from .core.mesh import mesh_edges
 from .data.loaders import COORDINATE_HIGH
+from .digest import file_digest, hasher
 from .errors import ArtifactError, ConfigError
 from .mesh_io import read_geometry, write_geometry
 from .stages import Reporter, Stage, code_fingerprint, config_value, output_lock
@@ -327,15 +327,6 @@ def select_handles(V, groups):
     return np.concatenate(all_idx), np.vstack(all_tgt), np.concatenate(all_grp)
 
 
-def file_fingerprint(path):
-    """blake2b of a file's bytes."""
-    h = hashlib.blake2b(digest_size=16)
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 #: the steps of `sake deform`, each with an artifact in the output folder; a step reruns when its resolved
 #: parameters, its code or an input changed ("input" is the input file)
 DEFORM_STAGES = (
@@ -435,14 +426,14 @@ class DeformRun:
 
     def fingerprint(self):
         if self._fingerprint is None:
-            self._fingerprint = file_fingerprint(self.cfg["input"])
+            self._fingerprint = file_digest(self.cfg["input"])
         return self._fingerprint
 
     def resolved(self, key):
         """A deform config key's value as its step uses it (the handles: the selected vertices and targets)."""
         if key == "handles":
             H, T, group = self.handles()
-            h = hashlib.blake2b(digest_size=16)
+            h = hasher()
             for arr in (H, T, group):
                 h.update(np.ascontiguousarray(arr).tobytes())
             return [h.hexdigest(), [g["name"] for g in self.cfg["handles"]]]

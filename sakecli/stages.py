@@ -11,7 +11,6 @@ fingerprint, its inputs' checksums and hashes).
 import contextlib
 import fcntl
 import functools
-import hashlib
 import importlib.util
 import os
 import sys
@@ -28,6 +27,7 @@ from .core import pipeline
 from .core.quality import affine_error, rigid_error
 from .core.solve import cholmod_available
 from .data.loaders import data_fingerprint, load_data
+from .digest import file_digest
 from .errors import ArtifactError, DataError, SakeError
 from .params import word
 
@@ -115,8 +115,7 @@ def module_digest(name):
     spec = importlib.util.find_spec(name)
     if spec is None or not spec.origin or not os.path.isfile(spec.origin):
         raise KeyError(f"no source for module {name}")
-    with open(spec.origin, "rb") as fh:
-        return hashlib.blake2b(fh.read(), digest_size=16).hexdigest()
+    return file_digest(spec.origin)
 
 
 def code_fingerprint(stage):

@@ -503,7 +503,21 @@ def _source_of(name):
 def test_every_module_the_stages_run_is_in_some_stage_code_fingerprint():
     declared = {name for stage in STAGE_TABLE for name in stage.code}
     # bookkeeping that changes no result bit: artifact I/O, config parsing (its defaults are resolved into
-    # the config before it is hashed), the parameter table's wording of messages, errors, the package version
-    bookkeeping = {"sakecli.artifacts", "sakecli.config", "sakecli.errors", "sakecli.params"}
+    # the config before it is hashed), the parameter table's wording of messages, errors, the package version,
+    # content digests
+    bookkeeping = {"sakecli.artifacts", "sakecli.config", "sakecli.digest", "sakecli.errors", "sakecli.params"}
     missing = sakecli_imports("sakecli.stages") - declared - bookkeeping
     assert not missing, f"modules run by the stages but in no stage's code: {sorted(missing)}"
+
+
+def test_every_module_the_deform_steps_run_is_in_some_step_code_fingerprint():
+    from sakecli.deform_stage import DEFORM_STAGES
+
+    declared = {name for stage in DEFORM_STAGES for name in stage.code}
+    # the geometry the steps compute with: every core module and mesh I/O that deform_stage reaches without
+    # going through the embedding's stages (whose runner it shares)
+    reached = sakecli_imports("sakecli.deform_stage") - sakecli_imports("sakecli.stages") - {"sakecli.stages"}
+    computing = {name for name in reached if name.startswith("sakecli.core.") or name == "sakecli.mesh_io"}
+    assert {"sakecli.core.multilaplacian", "sakecli.core.refine", "sakecli.core.poles"} <= computing
+    missing = computing - declared
+    assert not missing, f"modules run by sake deform but in no step's code: {sorted(missing)}"

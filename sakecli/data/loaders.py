@@ -6,7 +6,6 @@ Supported: ``.npy``, ``.csv``/``.txt``, ``.h5``/``.hdf5`` (``dataset``, optional
 """
 
 import glob
-import hashlib
 import inspect
 import json
 import os
@@ -17,6 +16,7 @@ import numpy as np
 
 from .. import __version__
 from ..core.graph import COORDINATE_HIGH, COORDINATE_LOW, check_dynamic_range  # noqa: F401 (re-exported)
+from ..digest import feed_file, hasher, text_digest
 from ..errors import DataError
 from . import generators
 
@@ -39,12 +39,6 @@ class Dataset:
     names: list = field(default_factory=list)
     fingerprint: str = ""
     description: str = ""
-
-
-def _hash_file(h, path):
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 22), b""):
-            h.update(block)
 
 
 def check_real(A, what):
@@ -117,7 +111,7 @@ def _load_generator(cfg, fingerprint_only=False):
         raise DataError(f"generator '{name}' has no parameter {unknown[0]!r}; it takes "
                         f"{', '.join(accepted)}")
     text = json.dumps({"generator": name, "params": params, "version": __version__}, sort_keys=True, default=str)
-    digest = hashlib.blake2b(text.encode(), digest_size=16).hexdigest()
+    digest = text_digest(text)
     if fingerprint_only:
         return digest
     try:
@@ -331,7 +325,7 @@ def _load_images(cfg, min_points=2):
 
 def data_fingerprint(cfg):
     """Checksum of the data source (file bytes, image files, or generator parameters) without decoding it."""
-    h = hashlib.blake2b(digest_size=16)
+    h = hasher()
     if cfg.get("generator"):
         return _load_generator(cfg, fingerprint_only=True)
     if cfg.get("images"):
@@ -339,11 +333,11 @@ def data_fingerprint(cfg):
         truth = os.path.join(cfg["images"], "truth.npy")
         for path in files + ([truth] if is_regular(truth) else []):
             h.update(os.path.basename(path).encode())
-            _hash_file(h, path)
+            feed_file(h, path)
         return h.hexdigest()
     _check_data_file(cfg["path"])
     h.update(json.dumps({k: cfg.get(k) for k in ("dataset", "variable", "truth")}, sort_keys=True).encode())
-    _hash_file(h, cfg["path"])
+    feed_file(h, cfg["path"])
     return h.hexdigest()
 
 
