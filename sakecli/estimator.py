@@ -293,11 +293,6 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         if small:
             _warn(pipeline.small_components_warning(small, K))
 
-    def _local_options(self):
-        """Keyword arguments of pipeline.step_local beyond (X, index, graph, d, correction, chunk_size),
-        shared by fit and transform so new neighborhoods are unfolded like the training ones."""
-        return {"smooth": self.smooth}
-
     def _seed(self):
         return 0 if self.random_state is None else int(self.random_state)
 
@@ -376,7 +371,7 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
             res = _transform.transform_points(X, self.fit_points_, self.graph_, self.embedding_[self.unique_rows_],
                                               self.nbrs_, self.n_neighbors_, self.n_geodesic_neighbors_,
                                               self.n_components, self.geodesic_correction, self.chunk_size,
-                                              local_options=self._local_options())
+                                              local_options={"smooth": self.smooth})
         return res["Z"]
 
     def _transform_precomputed(self, X):

@@ -84,11 +84,6 @@ def fitted(run):
             "checksums": {s: run.load(s).checksum for s in ("graph", "neighborhoods", "solve")}}
 
 
-def local_options(cfg):
-    """The config's local-stage options beyond correction and chunk size (as the local stage passes them)."""
-    return {"smooth": cfg["local"]["smooth"]} if "smooth" in cfg["local"] else {}
-
-
 def transform_file(cfg, data_path, out_path, reporter=None, config_path=None):
     """Embed the points of ``data_path`` into the fitted run of ``cfg`` and write ``out_path``.
 
@@ -115,7 +110,7 @@ def transform_file(cfg, data_path, out_path, reporter=None, config_path=None):
     try:
         res = transform_points(X_new, fit["X"], fit["graph"], fit["Z"], nbrs, fit["k"], fit["K"], cfg["dim"],
                                cfg["local"]["correction"], cfg["local"]["chunk_size"],
-                               local_options=local_options(cfg))
+                               local_options={"smooth": cfg["local"]["smooth"]})
     except ValueError as exc:
         raise DataError(str(exc)) from None
     datasets = {"Z": res["Z"], "neighbors": res["neighbors"], "weights": res["weights"],
