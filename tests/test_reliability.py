@@ -3,6 +3,7 @@
 import errno
 import fcntl
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -1136,6 +1137,25 @@ def _run_transform_plot_inspect(folder, draw):
     _invoke_clean("inspect", draw.pick(sorted(str(p) for p in folder.rglob("*") if not p.is_dir()) or ["none"]))
 
 
+#: what an estimator error may name: a parameter, or the property of X that is wrong
+API_ERROR_SUBJECT = re.compile(r"n_components|n_neighbors|n_geodesic_neighbors|sample|feature|distinct points|"
+                               r"NaN|infinity|2D|array with dim|dtype|complex|rescale the data", re.IGNORECASE)
+#: the CLI's vocabulary, which the estimator must never speak (it accepts no config keys)
+CONFIG_WORDS = re.compile(r"\b(graph|neighborhoods|local|solve)\.[a-z_]+|\bdim = ")
+
+
+def _api_case_is_valid(X, dim, k, K):
+    """True when X and the parameters are plainly fine, so that fitting them must succeed."""
+    if X.ndim != 2 or X.dtype.kind not in "fi" or X.shape[0] < 60 or dim > X.shape[1]:
+        return False
+    n = X.shape[0]
+    magnitude = float(np.abs(X).max())
+    if not np.isfinite(X).all() or not 1e-30 < magnitude < 1e30 or np.unique(X, axis=0).shape[0] < n:
+        return False
+    # K well above its minimum dim + 2: with fewer the neighborhoods of a sparse sample may not overlap
+    return k != 1 and (K is None or K >= 2 * (dim + 2)) and max(k or 0, K or 0) < n // 2
+
+
 def _check_api_case(X, dim, k, K):
     import warnings
 
@@ -1146,7 +1166,11 @@ def _check_api_case(X, dim, k, K):
         try:
             Z = SAKE(n_components=dim, n_neighbors=k, n_geodesic_neighbors=K).fit_transform(X)
         except (ValueError, TypeError, RuntimeError, SakeError) as exc:  # the estimator's documented errors
-            assert str(exc)
+            message = str(exc)
+            assert not _api_case_is_valid(X, dim, k, K), f"a plainly valid fit failed: {message}"
+            assert isinstance(exc, (ValueError, TypeError)), f"{type(exc).__name__}: {message}"
+            assert API_ERROR_SUBJECT.search(message), f"the error names neither a parameter nor the data: {message}"
+            assert not CONFIG_WORDS.search(message), f"the estimator words its error in config keys: {message}"
             return
     assert Z.shape == (X.shape[0], dim) and np.isfinite(Z).all()
 

@@ -24,7 +24,7 @@ from sklearn.preprocessing import StandardScaler
 
 from sakecli import SAKE
 from sakecli.core.quality import affine_error, rigid_error
-from sakecli.data.generators import flat_patch, swiss_roll
+from sakecli.data.generators import flat_patch, random_rotation, swiss_roll
 from sakecli.errors import SakeWarning
 from sakecli.params import BY_KEY, PARAMS
 
@@ -110,9 +110,14 @@ def test_precomputed_matches_isomap_style_input():
     assert np.allclose(dense.embedding_, sparse.embedding_, atol=1e-8)
     assert affine_error(sparse.embedding_, U) <= 0.15
     # new points: their distances to the training points, as a sparse row each
-    new, Unew = flat_patch(40, seed=4)
+    # new points: on the training patch's plane (flat_patch(seed=3) rotates by random_rotation(3, 4))
+    Unew = np.random.default_rng(4).uniform(0.0, 1.0, (40, 2))
+    new = Unew @ random_rotation(3, 4)[:, :2].T
+    assert np.allclose(X, U @ random_rotation(3, 4)[:, :2].T)
     Znew = sparse.transform(NearestNeighbors(n_neighbors=10).fit(X).kneighbors_graph(new, mode="distance"))
     assert Znew.shape == (40, 2)
+    # placed in the training frame: one affine map takes the truth of old and new points to their coordinates
+    assert affine_error(np.vstack([sparse.embedding_, Znew]), np.vstack([U, Unew])) <= 0.15
     Zd = dense.transform(cdist(new, X))
     assert np.allclose(Zd, Znew, atol=1e-8)
 
@@ -337,3 +342,17 @@ def test_digits_two_components_laid_out_side_by_side():
     small = np.flatnonzero(model.component_labels_ == 1)
     moved = np.abs(model.transform(X[small] + 0.3) - model.embedding_[small]).max()
     assert moved < 0.15 * np.ptp(model.embedding_[small], axis=0).max()  # measured 0.07
+
+
+def test_fits_the_core_cannot_make_are_refused_naming_the_parameter():
+    rng = np.random.default_rng(0)
+    X = rng.standard_normal((120, 3))
+    # one neighbour splits the graph into pieces of two or three points, too few to embed each
+    with pytest.raises(ValueError, match="splits the data into .* Raise n_neighbors"):
+        SAKE(n_neighbors=1).fit(X)
+    # the default k and K are measured on distances, which would overflow
+    with pytest.raises(ValueError, match="rescale the data"):
+        SAKE().fit(X * 1e300)
+    # neighborhoods of 4 points along a line that do not overlap: the embedding is not determined
+    with pytest.raises(ValueError, match="do not overlap enough .* raise n_geodesic_neighbors"):
+        SAKE(n_components=1, n_neighbors=20, n_geodesic_neighbors=3).fit(X[:, :1])

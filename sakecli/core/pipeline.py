@@ -137,6 +137,7 @@ def resolve_neighbors(X, d, k=None, K=None, algorithm="auto", gram=None, distinc
     """
     if k is not None and K is not None:
         return int(k), int(K), None  # the graph stage measures the noise level on its own kNN
+    _graph.check_dynamic_range(X)  # before any distance: out of range, they overflow or underflow
     if not distinct:
         X = X[_graph.merge_duplicates(X)[0]]
     n = X.shape[0]
@@ -168,7 +169,8 @@ def step_graph(X, k, algorithm="auto", components="refuse", gram=None, d=2, dupl
     components : {'refuse', 'largest', 'each'}
         A disconnected graph is an error ('refuse'), is cut down to its largest
         component ('largest': the other points get no coordinate), or is kept
-        so that each component is embedded on its own ('each').
+        so that each component is embedded on its own ('each'; an error when
+        a component has fewer than d + 2 points, too few for its own embedding).
     gram : (m, m) array, optional
         Centred Gram matrix of the distinct points; with it (or when
         :func:`use_global_gram` applies) the kNN come from the Gram matrix, so
@@ -206,6 +208,11 @@ def step_graph(X, k, algorithm="auto", components="refuse", gram=None, d=2, dupl
         raise ParameterError(f"the proximity graph ({{graph.k}} = {k}) is disconnected: "
                              f"{_graph.describe_components(sizes)}. Raise {{graph.k}} so that the pieces "
                              f"connect, or set {{graph.components}} to 'each' to embed each piece.")
+    if count > 1 and components == "each" and sizes[-1] < d + 2:
+        raise ParameterError(f"the proximity graph ({{graph.k}} = {k}) splits the data into "
+                             f"{_graph.describe_components(sizes)}; a component of {sizes[-1]} points is too few "
+                             f"to embed on its own in {{dim}} = {d} dimensions (each needs at least {d + 2}). "
+                             f"Raise {{graph.k}} so that the pieces connect.")
     if count > 1 and components == "largest":
         keep = np.flatnonzero(labels == 0)
         new_index = np.full(labels.size, -1, np.int64)

@@ -4,7 +4,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from ..errors import SolverError
+from ..errors import ParameterError, SolverError
 
 #: shift sigma = SHIFT * mean(diag Q); -1e-8 needed 21 solves where -1e-6 needed 72
 SHIFT = -1e-8
@@ -248,7 +248,15 @@ def _dense_lowest(Q, m, normalization=None):
     dense = (lambda M: M.toarray()) if sp.issparse(Q) else np.asarray
     A = _reflect_both_sides(dense(Q).astype(float), u)[1:, 1:]
     B = None if normalization is None else _reflect_both_sides(dense(normalization).astype(float), u)[1:, 1:]
-    w, W = scipy.linalg.eigh(A, B, subset_by_index=[0, m - 1])
+    try:
+        w, W = scipy.linalg.eigh(A, B, subset_by_index=[0, m - 1])
+    except np.linalg.LinAlgError as exc:
+        if B is not None and "positive definite" in str(exc):
+            # N vanishes on more than the constants: pieces of the points that no neighborhood ties together
+            raise ParameterError("the neighborhoods ({neighborhoods.K}) do not overlap enough to tie every point "
+                                 "to the others, so the embedding is not determined; raise {neighborhoods.K}") \
+                from None
+        raise SolverError(f"the dense eigensolver failed: {exc}") from None
     V = np.vstack([np.zeros((1, m)), W])
     V -= np.outer(u, (2.0 / (u @ u)) * (u @ V))
     return w, fix_signs(V), {"sigma": 0.0, "n_solves": 0, "method": "dense", "attempts": 0}
