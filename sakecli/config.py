@@ -18,7 +18,6 @@ from .core.neighborhoods import minimum_neighborhood_size
 from .digest import json_digest
 from .errors import ConfigError
 from .params import BY_KEY as CONFIG_PARAMS
-from .params import KNN_ALGORITHMS as _PARAM_KNN_ALGORITHMS
 from .params import config_range_error
 
 #: a config file larger than this is refused unread
@@ -66,9 +65,32 @@ def check_expansion(raw, where):
         raise ConfigError(f"{where} expands to more than {MAX_CONFIG_VALUES} values (nested YAML aliases?); "
                           f"write the values out")
 
-# key -> (allowed types, default, help).  Nested dicts are sections.
 _ANY_NUMBER = (int, float)
-SCHEMA = {
+#: the config type of each kind of parameter row (sakecli/params.py)
+_KIND_TYPES = {"int": (int,), "real": _ANY_NUMBER, "bool": (bool,), "str": (str,)}
+
+
+def param_entry(param):
+    """The schema entry (allowed types, default, help) of a parameter row."""
+    return _KIND_TYPES[param.kind] + ((type(None),) if param.optional else ()), param.default, param.doc
+
+
+def _with_params(schema, params):
+    """``schema`` with the entry of every row of ``params`` that has a config key, at that key."""
+    for param in params:
+        node = schema
+        *sections, name = param.key.split(".")
+        for section in sections:
+            node = node.setdefault(section, {})
+        if name in node:
+            raise ValueError(f"config key '{param.key}' is declared both in the config schema and as a parameter row")
+        node[name] = param_entry(param)
+    return schema
+
+
+# key -> (allowed types, default, help).  Nested dicts are sections.  The keys that change an embedding
+# come from the parameter table (sakecli/params.py); only the data source and the output are declared here.
+SCHEMA = _with_params({
     "output": ((str,), None, "folder for this run's artifacts (required)"),
     "data": {
         "path": ((str,), None, ".npy, .csv, .h5/.hdf5 (with dataset), .mat (with variable) file"),
@@ -82,37 +104,13 @@ SCHEMA = {
         "seed": ((int,), None, "generator: random seed"),
         "noise": (_ANY_NUMBER, None, "generator: noise level"),
     },
-    "dim": ((int,), 2, "target dimension d"),
-    "graph": {
-        "k": ((int, type(None)), None, "proximity-graph valence (default from the data's noise level: "
-                                       "max(8, 4*dim) clean, max(15, 4*dim) noisy)"),
-        "algorithm": ((str,), "auto", "kNN search: auto, kd_tree, ball_tree or brute"),
-        "components": ((str,), "each", "a disconnected graph: each (embed every component at its own scale, "
-                                       "side by side, with a warning), refuse, or largest (embed only the "
-                                       "largest component)"),
-    },
-    "neighborhoods": {
-        "K": ((int, type(None)), None, "geodesic neighborhood size (default 2*k clean, 5*k noisy)"),
-    },
-    "local": {
-        "correction": ((bool,), True, "geodesic curvature correction (paper §2.3)"),
-        "chunk_size": ((int,), 4096, "neighborhoods processed per batch (memory bound)"),
-        "smooth": ((bool,), False, "fit the normal offsets used by the correction with a quadratic (noise)"),
-    },
+    "graph": {},
+    "neighborhoods": {},
+    "local": {},
     "assemble": {},
-    "solve": {
-        "rescale": ((bool,), True, "metric rescale to true lengths"),
-        "modes": ((int, type(None)), None, "eigenvectors searched for the embedding (default dim + 2)"),
-        "tol": (_ANY_NUMBER, 0.0, "eigensolver relative tolerance (0 = machine precision)"),
-        "seed": ((int,), 0, "seed of the eigensolver start vector"),
-        "method": ((str,), "auto", "factorization of Q: auto (CHOLMOD when scikit-sparse imports, else "
-                                   "SuperLU), cholmod or superlu"),
-        "warm_start": ((bool,), False, "start the eigensolver from the previous embedding.h5 (faster after a "
-                                       "solve-only change, but not bit-identical to a fresh run)"),
-    },
-}
+    "solve": {},
+}, CONFIG_PARAMS.values())
 
-KNN_ALGORITHMS = _PARAM_KNN_ALGORITHMS
 
 
 def _suggest(key, options):
@@ -126,7 +124,12 @@ def _type_name(types):
     return " or ".join(names.get(t, t.__name__) for t in types)
 
 
-def _check_section(values, schema, prefix):
+def check_section(values, schema, prefix):
+    """The checked values of one config section (types, NUL bytes, finite numbers); unknown keys refused.
+
+    ``schema`` maps keys to (allowed types, default, help) or to nested sections;
+    ``prefix`` is the section's dotted name with a trailing dot ('' at the top).
+    """
     if not isinstance(values, dict):
         raise ConfigError(f"'{prefix.rstrip('.') or 'config'}' must be a mapping of keys, got {shown(values)}")
     out = {}
@@ -139,7 +142,7 @@ def _check_section(values, schema, prefix):
             raise ConfigError(f"unknown config key '{name}'{_suggest(key, schema)}")
         spec = schema[key]
         if isinstance(spec, dict):
-            out[key] = _check_section(value if value is not None else {}, spec, name + ".")
+            out[key] = check_section(value if value is not None else {}, spec, name + ".")
             continue
         types = spec[0]
         ok = isinstance(value, types) and not (isinstance(value, bool) and bool not in types)
@@ -157,14 +160,16 @@ def _check_section(values, schema, prefix):
     return out
 
 
-def _defaults(schema):
-    return {k: (_defaults(v) if isinstance(v, dict) else copy.deepcopy(v[1])) for k, v in schema.items()}
+def schema_defaults(schema):
+    """The default value of every key of a schema, nested as its sections."""
+    return {k: (schema_defaults(v) if isinstance(v, dict) else copy.deepcopy(v[1])) for k, v in schema.items()}
 
 
-def _merge(base, extra):
+def merge(base, extra):
+    """Merge the nested mapping ``extra`` into ``base`` (in place; ``extra`` wins) and return ``base``."""
     for key, value in extra.items():
         if isinstance(value, dict) and isinstance(base.get(key), dict):
-            _merge(base[key], value)
+            merge(base[key], value)
         else:
             base[key] = value
     return base
@@ -212,8 +217,8 @@ def validate(raw):
     """
     if raw is None:
         raw = {}
-    checked = _check_section(raw, SCHEMA, "")
-    cfg = _merge(_defaults(SCHEMA), checked)
+    checked = check_section(raw, SCHEMA, "")
+    cfg = merge(schema_defaults(SCHEMA), checked)
     if not cfg["output"]:
         raise ConfigError("config key 'output' is required: the folder for this run's artifacts")
     sources = [s for s in ("path", "images", "generator") if cfg["data"].get(s)]
@@ -241,9 +246,6 @@ def validate(raw):
     if not 0 <= cfg["solve"]["seed"] <= MAX_SEED:
         raise ConfigError(f"config key 'solve.seed' must be between 0 and {MAX_SEED}, got {cfg['solve']['seed']}")
     _check_generator_values(cfg["data"])
-    if cfg["solve"]["method"] not in ("auto", "cholmod", "superlu"):
-        raise ConfigError(f"config key 'solve.method' must be auto, cholmod or superlu, got "
-                          f"'{cfg['solve']['method']}'")
     return cfg
 
 

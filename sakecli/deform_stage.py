@@ -31,7 +31,7 @@ import numpy as np
 
 from . import __version__
 from .artifacts import SCHEMAS, check_target, read_artifact, read_provenance, same_file, write_artifact
-from .config import _check_section, _defaults, _merge, config_hash, read_yaml, shown
+from .config import check_section, config_hash, merge, read_yaml, schema_defaults, shown
 from .core import deform as core
 from .core.deform_metrics import edge_length_change, mesh_volume
 from .core.mesh import mesh_edges
@@ -213,7 +213,7 @@ def validate_deform(raw):
         raise ConfigError("a deform config must be a mapping of keys")
     raw = dict(raw)
     groups = raw.pop("handles", None)
-    cfg = _merge(_defaults(SCHEMA), _check_section(raw, SCHEMA, ""))
+    cfg = merge(schema_defaults(SCHEMA), check_section(raw, SCHEMA, ""))
     for key in ("output", "input"):
         if not cfg[key]:
             raise ConfigError(f"config key '{key}' is required: {SCHEMA[key][2]}")

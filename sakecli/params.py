@@ -1,12 +1,14 @@
 """The parameters that change an embedding, in both front ends' names.
 
 One row per parameter: its config key (``graph.k``), its name in the
-scikit-learn estimator (``n_neighbors``), its constraint and its default.
-The estimator's ``_parameter_constraints`` are generated from these rows, the
-config validation checks the same ranges and options, and an error raised by
-the numerical core names a parameter by its config key inside braces
+scikit-learn estimator (``n_neighbors``), its constraint, its default and
+what it does.  The estimator's ``_parameter_constraints`` and the config
+schema's entries for these keys (type, default, help; see
+:data:`sakecli.config.SCHEMA`) are generated from these rows, the config
+validation checks the same ranges and options, and an error raised by the
+numerical core names a parameter by its config key inside braces
 (:class:`sakecli.errors.ParameterError`) so that each front end can word it
-in its own names.
+in its own names.  A new option is one row here plus the code that uses it.
 """
 
 import re
@@ -14,6 +16,8 @@ from dataclasses import dataclass
 from numbers import Integral, Real
 
 from sklearn.utils._param_validation import Interval, StrOptions
+
+from .core.solve import FACTORIZATIONS
 
 
 class StrictInterval(Interval):
@@ -44,6 +48,10 @@ class Param:
         None is allowed (chosen from the data).
     estimator_options : tuple of str, optional
         Options the estimator accepts when they differ from ``options``.
+    estimator_optional : bool
+        None is allowed by the estimator only (``random_state=None``).
+    doc : str
+        What it does, as the config schema's help says it.
     """
 
     key: object
@@ -54,6 +62,8 @@ class Param:
     options: tuple = ()
     optional: bool = False
     estimator_options: tuple = ()
+    estimator_optional: bool = False
+    doc: str = ""
 
 
 KNN_ALGORITHMS = ("auto", "kd_tree", "ball_tree", "brute")
@@ -62,19 +72,34 @@ COMPONENT_POLICIES = ("each", "refuse", "largest")
 METRICS = ("euclidean", "precomputed")
 
 PARAMS = (
-    Param("dim", "n_components", "int", 2, low=1),
-    Param("graph.k", "n_neighbors", "int", None, low=1, optional=True),
-    Param("graph.algorithm", "neighbors_algorithm", "str", "auto", options=KNN_ALGORITHMS),
+    Param("dim", "n_components", "int", 2, low=1, doc="target dimension d"),
+    Param("graph.k", "n_neighbors", "int", None, low=1, optional=True,
+          doc="proximity-graph valence (default from the data's noise level: max(8, 4*dim) clean, "
+              "max(15, 4*dim) noisy)"),
+    Param("graph.algorithm", "neighbors_algorithm", "str", "auto", options=KNN_ALGORITHMS,
+          doc="kNN search: auto, kd_tree, ball_tree or brute"),
     Param("graph.components", "components", "str", "each", options=COMPONENT_POLICIES,
-          estimator_options=("each", "refuse")),
-    Param("neighborhoods.K", "n_geodesic_neighbors", "int", None, low=2, optional=True),
-    Param("local.correction", "geodesic_correction", "bool", True),
-    Param("local.smooth", "smooth", "bool", False),
-    Param("local.chunk_size", "chunk_size", "int", 4096, low=1),
-    Param("solve.rescale", "rescale", "bool", True),
-    Param("solve.modes", "modes", "int", None, low=1, optional=True),
-    Param("solve.tol", "tol", "real", 0.0, low=0.0),
-    Param("solve.seed", "random_state", "int", 0, low=0, optional=True),
+          estimator_options=("each", "refuse"),
+          doc="a disconnected graph: each (embed every component at its own scale, side by side, with a "
+              "warning), refuse, or largest (embed only the largest component)"),
+    Param("neighborhoods.K", "n_geodesic_neighbors", "int", None, low=2, optional=True,
+          doc="geodesic neighborhood size (default 2*k clean, 5*k noisy)"),
+    Param("local.correction", "geodesic_correction", "bool", True, doc="geodesic curvature correction (paper §2.3)"),
+    Param("local.smooth", "smooth", "bool", False,
+          doc="fit the normal offsets used by the correction with a quadratic (noise)"),
+    Param("local.chunk_size", "chunk_size", "int", 4096, low=1,
+          doc="neighborhoods processed per batch (memory bound)"),
+    Param("solve.rescale", "rescale", "bool", True, doc="metric rescale to true lengths"),
+    Param("solve.modes", "modes", "int", None, low=1, optional=True,
+          doc="eigenvectors searched for the embedding (default dim + 2)"),
+    Param("solve.tol", "tol", "real", 0.0, low=0.0, doc="eigensolver relative tolerance (0 = machine precision)"),
+    Param("solve.seed", "random_state", "int", 0, low=0, estimator_optional=True,
+          doc="seed of the eigensolver start vector"),
+    Param("solve.method", None, "str", "auto", options=FACTORIZATIONS,
+          doc="factorization of Q: auto (CHOLMOD when scikit-sparse imports, else SuperLU), cholmod or superlu"),
+    Param("solve.warm_start", None, "bool", False,
+          doc="start the eigensolver from the previous embedding.h5 (faster after a solve-only change, but not "
+              "bit-identical to a fresh run)"),
     Param(None, "metric", "str", "euclidean", options=METRICS),
 )
 
@@ -92,7 +117,7 @@ def sklearn_constraint(param):
         out = ["boolean"]
     else:
         out = [StrOptions(set(param.estimator_options or param.options))]
-    return out + ([None] if param.optional else [])
+    return out + ([None] if param.optional or param.estimator_optional else [])
 
 
 def parameter_constraints():
@@ -136,12 +161,13 @@ def word(template, frontend):
         param = BY_KEY.get(match.group(1))
         if param is None:
             return match.group(0)
-        return param.key if frontend == "config" else param.name
+        return param.key if frontend == "config" or param.name is None else param.name
 
     return _PLACEHOLDER.sub(name, template)
 
 
-_CONFIG_KEY = re.compile(r"(?<![\w.])(" + "|".join(re.escape(k) for k in sorted(BY_KEY, key=len, reverse=True))
+_CONFIG_KEY = re.compile(r"(?<![\w.])(" + "|".join(re.escape(k) for k in sorted(BY_KEY, key=len, reverse=True)
+                                                     if BY_KEY[k].name is not None)
                          + r")(?![\w])")
 
 

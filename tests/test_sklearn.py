@@ -247,9 +247,15 @@ def test_invalid_parameter_raises_naming_it(name, value):
         SAKE(**{name: value}).fit(X)
 
 
+#: parameter rows of the config only, with the reason the estimator has no such parameter
+CONFIG_ONLY = {"solve.method": "the factorization is chosen per machine (auto) in memory",
+               "solve.warm_start": "it starts from the embedding.h5 of an earlier run"}
+
+
 def test_every_config_parameter_has_an_estimator_name():
     assert set(SAKE().get_params()) == {p.name for p in PARAMS if p.name is not None}
-    assert {p.key for p in PARAMS if p.name is not None and p.key} == set(BY_KEY)
+    assert {p.key for p in PARAMS if p.name is not None and p.key} == set(BY_KEY) - set(CONFIG_ONLY)
+    assert all(BY_KEY[key].name is None for key in CONFIG_ONLY)
     for p in PARAMS:
         if p.name is not None:
             assert SAKE().get_params()[p.name] == p.default

@@ -192,6 +192,26 @@ def test_every_config_key_is_declared_by_exactly_one_stage_or_neutral():
     assert sorted(declared) == sorted(keys)  # nothing declared that the schema lacks
 
 
+def test_every_embedding_option_is_one_parameter_row():
+    # besides the data source and the output, the config keys are the parameter table's, and each key's
+    # schema entry (types, default, help) is generated from its row: a new option is one row
+    from sakecli.config import _with_params, param_entry
+    from sakecli.params import PARAMS, Param
+
+    rows = {p.key: p for p in PARAMS if p.key is not None}
+    options = [key for key in config_keys() if key != "output" and not key.startswith("data.")]
+    assert sorted(options) == sorted(rows)
+    for key, param in rows.items():
+        node = SCHEMA
+        for part in key.split("."):
+            node = node[part]
+        assert node == param_entry(param), key
+    row = Param("local.example", None, "int", 3, low=1, doc="an example")
+    assert _with_params({"local": {}}, [row]) == {"local": {"example": ((int,), 3, "an example")}}
+    with pytest.raises(ValueError, match="declared both"):
+        _with_params({"local": {"example": ((int,), 3, "")}}, [row])
+
+
 def test_stages_read_only_the_data_and_earlier_stages():
     for position, stage in enumerate(STAGE_TABLE):
         for name in stage.inputs:
