@@ -17,6 +17,7 @@ import re
 import signal
 import stat
 import threading
+from dataclasses import dataclass
 
 import h5py
 import numpy as np
@@ -34,28 +35,245 @@ _TEMP_NAME = re.compile(r"^\..+\.sakecli-tmp-\d+(\.old)?$")
 #: how far into a file the marker written when a temporary file is created is looked for
 MARKER_SCAN_BYTES = 1 << 20
 
-#: stage -> file name and the datasets it must hold
+@dataclass(frozen=True)
+class Field:
+    """One dataset of an artifact.
+
+    Attributes
+    ----------
+    name : str
+    kind : {'float', 'int', 'bytes'}
+        float64, a signed integer type, or fixed-length bytes.
+    shape : tuple of str
+        One entry per axis: a size symbol shared by the artifact's datasets
+        (``"n"``), a symbol plus or minus a number (``"K+1"``), a number
+        (``"3"``), or ``"*"`` for any size.
+    doc : str
+    optional : bool
+        Written only in some runs (ground truth, refinement, ...).
+    """
+
+    name: str
+    kind: str
+    shape: tuple
+    doc: str
+    optional: bool = False
+
+
+@dataclass(frozen=True)
+class Attr:
+    """One user attribute of an artifact (any JSON-able value)."""
+
+    name: str
+    doc: str
+    optional: bool = False
+
+
+@dataclass(frozen=True)
+class Schema:
+    """The layout of one artifact: its file name, datasets and attributes."""
+
+    file: str
+    datasets: tuple
+    attrs: tuple
+
+    @property
+    def required(self):
+        """Names of the datasets every artifact of this schema holds."""
+        return tuple(f.name for f in self.datasets if not f.optional)
+
+    def field(self, name):
+        """The :class:`Field` called ``name``."""
+        for f in self.datasets:
+            if f.name == name:
+                return f
+        raise KeyError(name)
+
+    def layout(self, name, **sizes):
+        """(shape, dtype) of a dataset for the given size symbols, e.g. ``layout("Y", n=10, m=13, d=2)``."""
+        f = self.field(name)
+        return tuple(_axis_size(axis, sizes) for axis in f.shape), _KIND_DTYPE[f.kind]
+
+
+_KIND_DTYPE = {"float": np.float64, "int": np.int64, "bytes": np.bytes_}
+_KIND_LETTERS = {"float": "f", "int": "iu", "bytes": "S"}
+_AXIS = re.compile(r"^([A-Za-z_]\w*)([+-]\d+)?$")
+
+
+def _axis_size(axis, sizes):
+    """The size an axis entry of :class:`Field` names, given the symbols' sizes (None for '*' or unknown)."""
+    if axis == "*":
+        return None
+    if axis.isdigit():
+        return int(axis)
+    symbol, offset = _AXIS.match(axis).groups()
+    if symbol not in sizes:
+        return None
+    return sizes[symbol] + int(offset or 0)
+
+
+def check_layout(stage, shapes, dtypes, attrs):
+    """Raise ArtifactError unless datasets (name -> shape, dtype) and attribute names fit ``SCHEMAS[stage]``.
+
+    Every required dataset is there, nothing undeclared is, each dtype is of
+    its field's kind and each shape has its field's axes, with every size
+    symbol standing for one size across the artifact.
+    """
+    schema = SCHEMAS[stage]
+    declared = {f.name for f in schema.datasets}
+    problems = [f"dataset '{name}' is not in the schema" for name in shapes if name not in declared]
+    problems += [f"dataset '{name}' is missing" for name in schema.required if name not in shapes]
+    names = {a.name for a in schema.attrs}
+    problems += [f"attribute '{name}' is not in the schema" for name in attrs if name not in names]
+    problems += [f"attribute '{a.name}' is missing" for a in schema.attrs if not a.optional and a.name not in attrs]
+    sizes = {}
+    for f in schema.datasets:
+        if f.name not in shapes:
+            continue
+        shape, kind = tuple(shapes[f.name]), np.dtype(dtypes[f.name]).kind
+        if kind not in _KIND_LETTERS[f.kind]:
+            problems.append(f"dataset '{f.name}' has dtype {np.dtype(dtypes[f.name])}, not {f.kind}")
+        if len(shape) != len(f.shape):
+            problems.append(f"dataset '{f.name}' has shape {shape}, not ({', '.join(f.shape)})")
+            continue
+        for axis, size in zip(f.shape, shape):
+            if axis == "*" or axis.isdigit():
+                if axis.isdigit() and int(axis) != size:
+                    problems.append(f"dataset '{f.name}' has shape {shape}, not ({', '.join(f.shape)})")
+                continue
+            symbol, offset = _AXIS.match(axis).groups()
+            value = size - int(offset or 0)
+            if sizes.setdefault(symbol, (value, f.name))[0] != value:
+                problems.append(f"dataset '{f.name}' has {axis} = {size} where '{sizes[symbol][1]}' has "
+                                f"{symbol} = {sizes[symbol][0]}")
+    if problems:
+        raise ArtifactError(f"the {stage} artifact does not fit its schema: {'; '.join(problems)}")
+
+
+_N = ("n",)
+#: stage -> the layout of its artifact (the README's table of artifacts is checked against these)
 SCHEMAS = {
-    "graph": ("graph.h5", ("unique_rows", "inverse", "labels", "knn_indices", "knn_distances",
-                           "graph_indptr", "graph_indices", "graph_data")),
-    "neighborhoods": ("neighborhoods.h5", ("index", "distance")),
-    "local": ("local.h5", ("Y", "basis", "rank", "mds_residual")),
-    "assemble": ("assemble.h5", ("data", "indices", "indptr", "shape")),
-    "solve": ("embedding.h5", ("Z", "input_rows", "eigenvalues", "eigenvectors", "mds_residual",
-                               "relative_position_error", "distortion")),
+    "graph": Schema("graph.h5", (
+        Field("unique_rows", "int", ("m",), "the input row kept for each distinct point"),
+        Field("inverse", "int", _N, "the distinct point of each input row (-1: dropped, graph.components: largest)"),
+        Field("labels", "int", ("m",), "component of each distinct point (0 = the largest)"),
+        Field("knn_indices", "int", ("m", "k"), "k nearest neighbours"),
+        Field("knn_distances", "float", ("m", "k"), "their distances"),
+        Field("graph_indptr", "int", ("m+1",), "symmetric proximity graph, CSR"),
+        Field("graph_indices", "int", ("e",), "symmetric proximity graph, CSR"),
+        Field("graph_data", "float", ("e",), "symmetric proximity graph, CSR: edge lengths"),
+        Field("gram", "float", ("m", "m"), "centred Gram matrix of the distinct points (huge D only)", optional=True),
+    ), (
+        Attr("n_input", "input rows"), Attr("n_points", "distinct points"), Attr("n_duplicates", "merged rows"),
+        Attr("n_edges", "graph edges"), Attr("component_sizes", "sizes of the graph's components, largest first"),
+        Attr("k", "the valence used"), Attr("default_K", "the K a null neighborhoods.K means"),
+        Attr("noise_level", "median residual fraction of the quadratic patch fits"),
+        Attr("ambient_dim", "D"),
+    )),
+    "neighborhoods": Schema("neighborhoods.h5", (
+        Field("index", "int", ("n", "m"), "geodesic neighborhoods, column 0 the point (m = K + 1)"),
+        Field("distance", "float", ("n", "m"), "their graph distances"),
+    ), (Attr("K", "the neighborhood size used"),)),
+    "local": Schema("local.h5", (
+        Field("Y", "float", ("n", "m", "d"), "local MDS coordinates"),
+        Field("basis", "float", ("n", "m-1", "d"), "affine-kernel basis"),
+        Field("rank", "int", _N, "rank of each edge matrix"),
+        Field("mds_residual", "float", _N, "residual of each local MDS"),
+    ), (
+        Attr("n_degenerate", "neighborhoods of rank < dim"),
+        Attr("n_pairs_without_local_path", "pairs with no path inside their neighborhood"),
+        Attr("mean_mds_residual", "mean of mds_residual"),
+    )),
+    "assemble": Schema("assemble.h5", (
+        Field("data", "float", ("nnz",), "Q, CSR"), Field("indices", "int", ("nnz",), "Q, CSR"),
+        Field("indptr", "int", ("n+1",), "Q, CSR"), Field("shape", "int", ("2",), "Q's shape"),
+    ), (Attr("nnz", "stored entries of Q"),)),
+    "solve": Schema("embedding.h5", (
+        Field("Z", "float", ("r", "d"), "the embedding, one row per input row that gets a coordinate"),
+        Field("input_rows", "int", ("r",), "those input rows (all unless graph.components: largest)"),
+        Field("eigenvalues", "float", ("modes",), "the lowest eigenvalues of Q v = lambda N v"),
+        Field("eigenvectors", "float", ("m", "modes"), "their eigenvectors, one row per distinct point"),
+        Field("metric", "float", ("*", "*"), "the selection metric of the chosen modes"),
+        Field("metric_spectrum", "float", ("*",), "its eigenvalues"),
+        Field("mds_residual", "float", ("r",), "local MDS residual of each row's point"),
+        Field("relative_position_error", "float", ("r",), "affine error of each neighborhood in Z"),
+        Field("distortion", "float", ("r",), "self-check: distortion of each point's local map"),
+        Field("truth", "float", ("r", "*"), "the ground truth, when the data have one", optional=True),
+        Field("names", "bytes", ("r",), "point names (images: file names)", optional=True),
+    ), (
+        Attr("n_solves", "factor solves of the eigensolver"), Attr("factorization", "the factorization used"),
+        Attr("metric_residual", "residual of the metric fit"), Attr("selection_ambiguity", "mu_{d+1} / mu_d"),
+        Attr("modes", "eigenvectors searched"), Attr("spectral_gap", "lambda_{d+1} / lambda_d"),
+        Attr("selected_modes", "'first' or 'metric'"), Attr("mean_mds_residual", "mean local MDS residual"),
+        Attr("mean_relative_position_error", "mean of relative_position_error"),
+        Attr("check_distortion", "self-check: median distortion"), Attr("check_folded", "self-check: folded fraction"),
+        Attr("check_foreign", "self-check: fraction with foreign neighbours"),
+        Attr("check_local_residual", "self-check: local residual"),
+        Attr("check_failures", "self-check failures (empty: passed)"),
+        Attr("suggested_neighbors", "(k, K) pairs to try after a failed self-check"),
+        Attr("affine_error", "against the ground truth", optional=True),
+        Attr("rigid_error", "against the ground truth", optional=True),
+        Attr("image_folder", "the images' folder, for the thumbnails of sake plot", optional=True),
+    )),
     # written where the user asks (sake transform -o FILE); the name is only a default
-    "transform": ("transform.h5", ("Z", "neighbors", "weights", "mds_residual")),
-    # the steps of `sake deform` before its result (sakecli.deform_stage)
-    "deform_neighborhoods": ("deform_neighborhoods.h5", ("P", "centre", "nb_ptr", "nb_idx", "pole_ptr", "pole_idx",
-                                                         "pole_radii")),
-    "deform_spectral": ("deform_spectral.h5", ("positions", "affine", "eigenvalues", "handle_residual")),
-    "deform": ("deform.h5", ("positions", "handle_indices", "handle_targets", "handle_residual", "eigenvalues")),
+    "transform": Schema("transform.h5", (
+        Field("Z", "float", ("n", "d"), "coordinates of the new points"),
+        Field("neighbors", "int", ("n", "*"), "their neighborhoods among the training points"),
+        Field("weights", "float", ("n", "*"), "the weights of the affine placement"),
+        Field("mds_residual", "float", _N, "local MDS residual of each new neighborhood"),
+        Field("snapped", "int", _N, "1 where a new point equals a training point"),
+        Field("truth", "float", ("n", "*"), "the new points' ground truth, when given", optional=True),
+    ), (
+        Attr("n_points", "new points"), Attr("n_snapped", "new points equal to a training point"),
+        Attr("k", "the fit's k"), Attr("K", "the fit's K"), Attr("run", "the fitted run's folder"),
+        Attr("data", "the new points' file"),
+        Attr("affine_error_training_frame", "error in the affine frame fitted on the training points", optional=True),
+        Attr("affine_error", "against the new points' ground truth", optional=True),
+    )),
+    # the steps of `sake deform` (sakecli.deform_stage)
+    "deform_neighborhoods": Schema("deform_neighborhoods.h5", (
+        Field("P", "float", ("p", "3"), "normalized rest positions: the samples, then the inside poles"),
+        Field("centre", "float", ("3",), "the normalization's centre"),
+        Field("nb_ptr", "int", ("n+1",), "the samples' neighborhoods, ragged"),
+        Field("nb_idx", "int", ("*",), "the samples' neighborhoods, ragged"),
+        Field("pole_ptr", "int", ("poles+1",), "the poles' neighborhoods, ragged (global indices)"),
+        Field("pole_idx", "int", ("*",), "the poles' neighborhoods, ragged (global indices)"),
+        Field("pole_radii", "float", ("poles",), "the poles' medial radii (normalized)"),
+    ), (Attr("diag", "the normalization's bounding-box diagonal"), Attr("seconds", "time of the step"))),
+    "deform_spectral": Schema("deform_spectral.h5", (
+        Field("positions", "float", ("p", "3"), "spectral positions, normalized (samples, then poles)"),
+        Field("affine", "float", ("3", "4"), "the fitted affine map, normalized frame"),
+        Field("eigenvalues", "float", ("3",), "the eigenvalues of q2, q3, q4"),
+        Field("handle_residual", "float", ("h",), "distance of each handle to its target, normalized"),
+    ), (Attr("timings", "seconds per phase"), Attr("factorization", "the factorization used"),
+        Attr("diagnostics", "sizes of Q and the eigensolver's counts"))),
+    "deform": Schema("deform.h5", (
+        Field("positions", "float", ("n", "3"), "the deformed positions"),
+        Field("handle_indices", "int", ("h",), "the handle vertices"),
+        Field("handle_targets", "float", ("h", "3"), "their targets"),
+        Field("handle_group", "int", ("h",), "the handle group of each"),
+        Field("handle_residual", "float", ("h",), "distance to the target (of the bounding-box diagonal)"),
+        Field("group_residual", "float", ("g",), "the largest of each group"),
+        Field("eigenvalues", "float", ("4",), "the lowest eigenvalues of Q, the constant's first"),
+        Field("poles", "float", ("poles", "3"), "deformed inside poles"),
+        Field("rest_poles", "float", ("poles", "3"), "their rest positions"),
+        Field("spectral_positions", "float", ("n", "3"), "before the refinement", optional=True),
+        Field("spectral_handle_residual", "float", ("h",), "before the refinement", optional=True),
+    ), (
+        Attr("n_vertices", "vertices"), Attr("n_faces", "faces (0: a point set)"), Attr("n_handles", "handles"),
+        Attr("groups", "handle group names"), Attr("max_handle_residual", "of handle_residual"),
+        Attr("bbox_diagonal", "the input's bounding-box diagonal"), Attr("n_poles", "inside poles"),
+        Attr("eigensolver_iterations", "block iterations"), Attr("timings", "seconds per phase"),
+        Attr("mesh_file", "the deformed geometry's file name inside output"),
+        Attr("edge_length_rms", "RMS relative edge-length change (meshes)", optional=True),
+        Attr("volume_change", "relative volume change (closed meshes)", optional=True),
+    )),
 }
 
 
 def artifact_path(output, stage):
     """Path of a stage's artifact inside the run folder."""
-    return os.path.join(output, SCHEMAS[stage][0])
+    return os.path.join(output, SCHEMAS[stage].file)
 
 
 def temp_path(path, suffix=""):
@@ -384,6 +602,8 @@ class ArtifactWriter:
             expected = self._file[name].shape[0] if self._file[name].ndim else 0
             if rows != expected:
                 raise ArtifactError(f"dataset '{name}' of '{self.path}' got {rows} of {expected} rows")
+        check_layout(self.stage, {name: self._file[name].shape for name in self._rows},
+                     {name: self._file[name].dtype for name in self._rows}, attrs)
         digest = _combine({name: h.hexdigest() for name, h in self._hashers.items()}, attrs)
         with signals_deferred():
             f = self._file
@@ -517,7 +737,7 @@ def read_artifact(path, stage=None, verify=True):
     if verify and checksum(datasets, attrs) != prov["checksum"]:
         raise ArtifactError(f"'{path}' fails its checksum (truncated or modified); rerun its stage")
     if stage is not None:
-        missing = [d for d in SCHEMAS[stage][1] if d not in datasets]
+        missing = [d for d in SCHEMAS[stage].required if d not in datasets]
         if missing:
             raise ArtifactError(f"'{path}' lacks datasets {missing}; rerun its stage")
     return Artifact(path, prov["stage"], datasets, attrs, prov)

@@ -41,7 +41,7 @@ from .errors import ArtifactError, ConfigError
 from .mesh_io import read_geometry, write_geometry
 from .stages import Reporter, Stage, code_fingerprint, config_value, output_lock
 
-ARTIFACT = SCHEMAS["deform"][0]
+ARTIFACT = SCHEMAS["deform"].file
 
 _NUMBER = (int, float)
 SCHEMA = {
@@ -406,7 +406,7 @@ class DeformRun:
         self._results = {}
 
     def path(self, stage):
-        return os.path.join(self.cfg["output"], SCHEMAS[stage.schema][0])
+        return os.path.join(self.cfg["output"], SCHEMAS[stage.schema].file)
 
     def geometry(self):
         """(V, F) of the input, checked together with the handles (no file is written before)."""
@@ -496,13 +496,13 @@ class DeformRun:
     def rest(self):
         """The first step's result as :func:`sakecli.core.deform.deform_neighborhoods` returns it."""
         art = self._results["deform_neighborhoods"]
-        return {**{name: art[name] for name in SCHEMAS["deform_neighborhoods"][1]}, "diag": art.attrs["diag"],
+        return {**{name: art[name] for name in SCHEMAS["deform_neighborhoods"].required}, "diag": art.attrs["diag"],
                 "seconds": art.attrs["seconds"]}
 
     def spectral(self):
         """The second step's result as :func:`sakecli.core.deform.deform_spectral` returns it."""
         art = self._results["deform_spectral"]
-        return {**{name: art[name] for name in SCHEMAS["deform_spectral"][1]},
+        return {**{name: art[name] for name in SCHEMAS["deform_spectral"].required},
                 **{key: art.attrs[key] for key in ("timings", "factorization", "diagnostics")}}
 
     def _run_deform_neighborhoods(self):
@@ -512,7 +512,7 @@ class DeformRun:
         m = rest["pole_ptr"].size - 1
         if self.cfg["poles"] and m < self.cfg["poles"]:
             self.reporter.log(f"  {m} of the {self.cfg['poles']} inside poles asked for passed the filters")
-        datasets = {name: rest[name] for name in SCHEMAS["deform_neighborhoods"][1]}
+        datasets = {name: rest[name] for name in SCHEMAS["deform_neighborhoods"].required}
         return datasets, {"diag": float(rest["diag"]), "seconds": float(rest["seconds"])}
 
     def _run_deform_spectral(self):
@@ -520,7 +520,7 @@ class DeformRun:
         w = self.cfg["weights"]
         res = core.deform_spectral(self.rest(), H, T, w["handle"], w["constraint"], w["volume"],
                                    self.cfg["solve"]["seed"], self.cfg["solve"]["tol"])
-        datasets = {name: res[name] for name in SCHEMAS["deform_spectral"][1]}
+        datasets = {name: res[name] for name in SCHEMAS["deform_spectral"].required}
         diagnostics = {k: (v.item() if isinstance(v, np.generic) else v) for k, v in res["diagnostics"].items()}
         return datasets, {"timings": res["timings"], "factorization": res["factorization"],
                           "diagnostics": diagnostics}

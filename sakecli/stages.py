@@ -305,7 +305,7 @@ class Run:
                 continue
             state, reason = self.status(name)
             if state != "fresh":
-                raise ArtifactError(f"stage '{stage}' needs a fresh {SCHEMAS[name][0]}, which is {state} "
+                raise ArtifactError(f"stage '{stage}' needs a fresh {SCHEMAS[name].file}, which is {state} "
                                     f"({reason}); run `sake {name} CONFIG` first, or `sake run CONFIG`")
             inputs[name] = self.load(name).checksum
         return inputs
@@ -348,7 +348,7 @@ class Run:
             path = self.path(stage)
             for other, what in inputs.items():
                 if same_file(path, other):
-                    raise DataError(f"{what} '{other}' is the output folder's {SCHEMAS[stage][0]}, which "
+                    raise DataError(f"{what} '{other}' is the output folder's {SCHEMAS[stage].file}, which "
                                     f"the {stage} stage writes; move the data or choose another output folder")
             check_target(path)
 
@@ -446,8 +446,7 @@ class Run:
         n, m = index.shape
         g = self.load("graph")
         gram = g.datasets.get("gram")
-        shapes = {"Y": ((n, m, d), np.float64), "basis": ((n, m - 1, d), np.float64), "rank": ((n,), np.int64),
-                  "mds_residual": ((n,), np.float64)}
+        shapes = {name: SCHEMAS["local"].layout(name, n=n, m=m, d=d) for name in SCHEMAS["local"].required}
         for name, (shape, dtype) in shapes.items():
             writer.create(name, shape, dtype)
         totals = {"n_degenerate": 0, "n_disc": 0, "residual": 0.0}

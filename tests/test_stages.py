@@ -1,6 +1,7 @@
 """Stages on artifacts: freshness, resumption, provenance, determinism, API = CLI."""
 
 import os
+import re
 import shutil
 
 import h5py
@@ -13,7 +14,7 @@ from sakecli import SAKE, stages
 from sakecli.artifacts import SCHEMAS, read_artifact
 from sakecli.config import SCHEMA, load_config
 from sakecli.data.generators import swiss_roll
-from sakecli.stages import NEUTRAL, STAGE_TABLE, STAGES, Reporter, run_all
+from sakecli.stages import NEUTRAL, STAGE, STAGE_TABLE, STAGES, Reporter, run_all
 
 from .conftest import snapshot
 
@@ -167,7 +168,78 @@ def test_run_folder_holds_one_artifact_per_stage_of_the_table(write_config):
     run_all(cfg)
     names = set(os.listdir(cfg["output"])) - {".sake.lock"}
     assert names == {"graph.h5", "neighborhoods.h5", "local.h5", "assemble.h5", "embedding.h5"}
-    assert names == {SCHEMAS[stage.schema][0] for stage in STAGE_TABLE}
+    assert names == {SCHEMAS[stage.schema].file for stage in STAGE_TABLE}
+
+
+# -- artifact schemas: declared once, enforced by the writer, documented from the declaration ---------------
+
+
+def _write(tmp_path, stage, datasets, attrs):
+    from sakecli.artifacts import write_artifact
+
+    return write_artifact(str(tmp_path / f"{stage}.h5"), stage, datasets, attrs)
+
+
+def test_the_writer_refuses_an_artifact_that_does_not_fit_its_schema(tmp_path):
+    from sakecli.errors import ArtifactError
+
+    n, m, d = 5, 4, 2
+    good = {name: np.zeros(shape, dtype) for name, (shape, dtype) in
+            ((name, SCHEMAS["local"].layout(name, n=n, m=m, d=d)) for name in SCHEMAS["local"].required)}
+    attrs = {"n_degenerate": 0, "n_pairs_without_local_path": 0, "mean_mds_residual": 0.0}
+    _write(tmp_path, "local", good, attrs)
+    bad_cases = [({**good, "extra": np.zeros(n)}, attrs, "dataset 'extra' is not in the schema"),
+                 ({k: v for k, v in good.items() if k != "rank"}, attrs, "dataset 'rank' is missing"),
+                 ({**good, "rank": np.zeros(n)}, attrs, "dataset 'rank' has dtype float64, not int"),
+                 ({**good, "basis": np.zeros((n, m, d))}, attrs, "'basis' has m-1 = 4 where 'Y' has m = 4"),
+                 ({**good, "mds_residual": np.zeros((n, 1))}, attrs, "'mds_residual' has shape (5, 1), not (n)"),
+                 (good, {**attrs, "note": 1}, "attribute 'note' is not in the schema"),
+                 (good, {"n_degenerate": 0, "mean_mds_residual": 0.0}, "attribute 'n_pairs_without_local_path' is "
+                                                                        "missing")]
+    for datasets, bad_attrs, message in bad_cases:
+        with pytest.raises(ArtifactError, match=re.escape(message)):
+            _write(tmp_path / "bad", "local", datasets, bad_attrs)
+        assert not os.path.exists(tmp_path / "bad" / "local.h5")
+
+
+def _readme_artifact_rows():
+    """{stage: (file, backticked names of the 'holds' cell)} of the README's table of stages and artifacts."""
+    text = open(os.path.join(os.path.dirname(__file__), "..", "README.md"), encoding="utf-8").read()
+    section = text.split("## Stages and artifacts", 1)[1].split("\n## ", 1)[0]
+    rows = {}
+    for line in section.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) == 4 and cells[0].startswith("`"):
+            rows[cells[0].strip("`")] = (cells[2].strip("`"), set(re.findall(r"`([^`]+)`", cells[3])))
+    return rows
+
+
+def test_readme_artifact_table_matches_the_declared_schemas():
+    rows = _readme_artifact_rows()
+    assert set(rows) == set(STAGES)
+    for stage, (file, names) in rows.items():
+        schema = SCHEMAS[STAGE[stage].schema]
+        assert file == schema.file, stage
+        datasets = {f.name for f in schema.datasets}
+        attrs = {a.name for a in schema.attrs}
+        assert datasets <= names, (stage, sorted(datasets - names))  # every dataset is documented
+        for name in names - datasets:  # and every other name is an attribute (a config key, or a family a_*)
+            assert name in attrs or name in config_keys() or \
+                (name.endswith("*") and any(a.startswith(name[:-1]) for a in attrs)), (stage, name)
+
+
+def test_the_attributes_the_front_ends_read_are_declared():
+    import sakecli.cli
+    import sakecli.plot
+
+    declared = {a.name for schema in SCHEMAS.values() for a in schema.attrs}
+    for module in (sakecli.cli, sakecli.plot):
+        text = open(module.__file__, encoding="utf-8").read()
+        read = set(re.findall(r"attrs(?:\.get\(|\[)[\"']([A-Za-z_]\w*)[\"']", text))
+        for names in re.findall(r"for key in \(([^)]*)\):\s*\n\s*if key in art\.attrs", text):
+            read |= set(re.findall(r"[\"'](\w+)[\"']", names))
+        assert read, module.__name__
+        assert read <= declared, (module.__name__, sorted(read - declared))
 
 
 # -- the stage table: every config key has one place ---------------------------------------------------
