@@ -589,25 +589,15 @@ def ensure_images(folder):
     subprocess.run([sys.executable, script[folder], "--out", folder], check=True)
 
 
-def _read_image(path, size):
-    import imageio.v3 as iio
-
-    img = np.asarray(iio.imread(path), float)
-    if img.max() > 1.0:
-        img = img / 255.0
-    step = max(1, int(np.ceil(max(img.shape[:2]) / size)))
-    return img[::step, ::step]
-
-
 def image_loader(folder, names, size):
     """i -> thumbnail (about ``size`` pixels on its longer side) of image names[i] of a folder."""
-    return lambda i: _read_image(os.path.join(folder, names[i]), size)
+    return lambda i: plot.thumbnail(os.path.join(folder, names[i]), size)
 
 
 def image_grid(ax, folder, names, count):
     """A square grid of the first ``count`` images of a folder in one axes."""
     side = int(np.ceil(np.sqrt(count)))
-    tiles = [_read_image(os.path.join(folder, names[i]), 64) for i in range(min(count, len(names)))]
+    tiles = [plot.thumbnail(os.path.join(folder, names[i]), 64) for i in range(min(count, len(names)))]
     h, w = tiles[0].shape[:2]
     shape = (side * h, side * w) + tiles[0].shape[2:]
     canvas = np.ones(shape)

@@ -429,10 +429,11 @@ def artifact_images(art, size=48):
     names = [n.decode() if isinstance(n, bytes) else str(n) for n in art["names"]]
     if not all(os.path.isfile(os.path.join(folder, n)) for n in names):
         return None
-    return lambda i: _thumbnail(os.path.join(folder, names[i]), size)
+    return lambda i: thumbnail(os.path.join(folder, names[i]), size)
 
 
-def _thumbnail(path, size):
+def thumbnail(path, size):
+    """An image file as floats in [0, 1], subsampled to about ``size`` pixels on its longer side."""
     import imageio.v3 as iio
 
     img = np.asarray(iio.imread(path), float)
