@@ -126,3 +126,44 @@ def test_degenerate_neighborhood_basis_has_no_nan():
     assert _edge_basis(Y, 1e-8, basis, 2) == 1
     assert np.isfinite(basis).all()
     assert abs(np.linalg.norm(basis[:, 0]) - 1) < 1e-12 and np.all(basis[:, 1] == 0)
+
+
+def test_ragged_edge_bases_span_the_edge_rows_with_the_rank_cap():
+    # the deformation's bases come from the local step's kernel: an SVD oracle on ragged neighborhoods of
+    # sizes 2..9, one flat (rank 2 in 3-D) and rank caps below the true rank
+    from sakecli.core.multilaplacian import edge_basis
+
+    rng = np.random.default_rng(3)
+    P = rng.standard_normal((60, 3))
+    P[50:] *= np.array([1.0, 1.0, 0.0])  # a flat patch: no third direction
+    lists = [np.r_[i, rng.choice(np.delete(np.arange(60), i), s - 1, replace=False)]
+             for i, s in zip(range(40), rng.integers(2, 10, 40))] + [np.arange(50, 58)]
+    ptr = np.r_[0, np.cumsum([len(a) for a in lists])].astype(np.int64)
+    idx = np.concatenate(lists).astype(np.int64)
+    cap = rng.integers(1, 4, len(lists))
+    basis, bptr, rank = edge_basis(P, ptr, idx, cap)
+    for i, members in enumerate(lists):
+        E = P[members[1:]] - P[members[0]]
+        U, sv, _ = np.linalg.svd(E, full_matrices=False)
+        r = min(int(np.sum(sv > 1e-8 * sv[0])), cap[i])
+        assert rank[i] == r, i
+        Ui = basis[bptr[i]:bptr[i] + len(members) - 1]
+        np.testing.assert_allclose(Ui @ Ui.T, U[:, :r] @ U[:, :r].T, atol=1e-10)
+    assert rank[-1] == min(2, cap[-1])
+
+
+def test_shortest_per_row_matches_a_dense_sort():
+    import scipy.sparse as sp
+
+    from sakecli.core.precomputed import shortest_per_row
+
+    rng = np.random.default_rng(0)
+    A = sp.random(30, 40, density=0.2, random_state=1, format="csr")
+    A.data = rng.permutation(np.repeat(rng.uniform(1, 2, A.nnz // 2 + 1), 2)[:A.nnz])  # ties
+    cols, vals = shortest_per_row(A, 4)
+    dense = np.where(A.toarray() > 0, A.toarray(), np.inf)
+    for r in range(30):
+        count = min(4, A.indptr[r + 1] - A.indptr[r])
+        order = np.argsort(dense[r], kind="stable")[:count]  # ties: lower column first, as stored (sorted)
+        assert list(cols[r, :count]) == list(order) and np.all(cols[r, count:] == -1)
+        assert np.array_equal(vals[r, :count], dense[r, order]) and np.all(np.isinf(vals[r, count:]))

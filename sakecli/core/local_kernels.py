@@ -534,9 +534,11 @@ def _edge_basis(Y, tol, U, max_rank):
     """Orthonormal basis U (K x d) of the row space of E = [y_j - y_0] (paper §2.4); returns its rank.
 
     With E^T = V S W^T, U = E^T W S^-1; directions whose singular value is
-    below tol * the largest, and all but the ``max_rank`` largest, are left
-    at zero (a neighborhood of rank < d then constrains fewer directions
-    instead of inventing one).
+    below tol * the largest, all but the ``max_rank`` largest, and all beyond
+    the K rows of E are left at zero (a neighborhood of rank < d then
+    constrains fewer directions instead of inventing one; the eigenvalues of
+    E^T E past the rank of E are rounding, which the cap K keeps out when E
+    has fewer rows than columns).
     """
     m, d = Y.shape
     K = m - 1
@@ -551,7 +553,7 @@ def _edge_basis(Y, tol, U, max_rank):
         col = d - 1 - c
         for j in range(K):
             U[j, c] = 0.0
-        if c >= max_rank or w[col] <= tol * tol * top:
+        if c >= max_rank or c >= K or w[col] <= tol * tol * top:
             continue
         rank += 1
         inv = 1.0 / np.sqrt(w[col])
