@@ -253,9 +253,8 @@ def _dense_lowest(Q, m, normalization=None):
     except np.linalg.LinAlgError as exc:
         if B is not None and "positive definite" in str(exc):
             # N vanishes on more than the constants: pieces of the points that no neighborhood ties together
-            raise ParameterError("the neighborhoods ({neighborhoods.K}) do not overlap enough to tie every point "
-                                 "to the others, so the embedding is not determined; raise {neighborhoods.K}") \
-                from None
+            raise ParameterError("the geodesic neighborhoods do not overlap enough to tie every point to the "
+                                 "others, so the embedding is not determined; raise {neighborhoods.K}") from None
         raise SolverError(f"the dense eigensolver failed: {exc}") from None
     V = np.vstack([np.zeros((1, m)), W])
     V -= np.outer(u, (2.0 / (u @ u)) * (u @ V))
