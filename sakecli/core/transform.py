@@ -106,6 +106,35 @@ def augmented_graph(graph, seed_nodes, seed_dists):
     return G
 
 
+def chunk_graph(graph, nodes, seed_nodes, seed_dists):
+    """:func:`augmented_graph` restricted to the c new nodes, then the training ``nodes``, without building it.
+
+    Parameters
+    ----------
+    graph : (m, m) CSR
+    nodes : (p,) sorted int64 training nodes
+    seed_nodes, seed_dists : (c, s) as :func:`augmented_graph`
+
+    Returns
+    -------
+    (c+p, c+p) CSR with sorted indices: rows and columns 0..c-1 the new points, c..c+p-1 ``nodes``; the
+    same matrix as ``augmented_graph(graph, seed_nodes, seed_dists)[ids][:, ids]`` with
+    ``ids = [m, ..., m+c-1, *nodes]``, at a cost in the size of the chunk instead of m
+    """
+    c, p = seed_nodes.shape[0], nodes.size
+    sub = graph[nodes][:, nodes].tocoo()
+    pos = np.minimum(np.searchsorted(nodes, seed_nodes), p - 1)
+    ok = (seed_nodes >= 0) & (nodes[pos] == seed_nodes)  # seed edges to nodes outside the chunk's are cut
+    rows = np.broadcast_to(np.arange(c)[:, None], seed_nodes.shape)[ok]
+    cols, vals = c + pos[ok], seed_dists[ok].astype(np.float64)
+    all_rows = np.concatenate([rows, cols, c + sub.row])
+    all_cols = np.concatenate([cols, rows, c + sub.col])
+    all_vals = np.concatenate([vals, vals, sub.data.astype(np.float64)])
+    G = sp.csr_matrix((all_vals, (all_rows, all_cols)), shape=(c + p, c + p))
+    G.sort_indices()
+    return G
+
+
 def affine_placement(Y, Z_neighbors):
     """Place each centre by the least-squares affine map from its neighbours' local to global coordinates.
 
@@ -181,9 +210,7 @@ def transform_chunk(X_new, X_train, graph, Z, seed_nodes, seed_dists, K, d, corr
     # the small problem the fit's local step runs on: the new points (0..c-1), then the training
     # points of their neighborhoods, with the graph induced on them plus the new points' edges
     nodes = np.unique(index)
-    ids = np.concatenate([np.arange(m, m + c), nodes])
-    G = augmented_graph(graph, seed_nodes, seed_dists)[ids][:, ids].tocsr()
-    G.sort_indices()
+    G = chunk_graph(graph, nodes, seed_nodes, seed_dists)
     members = np.concatenate([np.arange(c)[:, None], c + np.searchsorted(nodes, index)], axis=1)
     X_sub = np.concatenate([np.asarray(X_new, X_train.dtype), X_train[nodes]])
     loc = pipeline.step_local(X_sub, members.astype(np.int64), G, d, correction, **(local_options or {}))
@@ -259,9 +286,33 @@ def sparse_row_seeds(D_new, k=None):
     return nodes, dists
 
 
+def bounded_chunk_size(chunk_size, K, D):
+    """Points per chunk of :func:`transform_points`: at most ``chunk_size``, and the chunk's coordinate
+    blocks (c (K+1) D numbers) at most 2^26 numbers for huge D."""
+    return max(1, min(int(chunk_size), (1 << 26) // max(1, (K + 1) * D)))
+
+
+def place_chunk(X_new, X_train, graph, Z, nbrs, k, K, d, correction=True, snap=True, local_options=None):
+    """Out-of-sample coordinates of one chunk of new points: its kNN seeds, then :func:`transform_chunk`.
+
+    Parameters
+    ----------
+    X_new : (c, D)
+    X_train, graph, Z, nbrs, k, K, d, correction, snap, local_options : see :func:`transform_points`
+
+    Returns
+    -------
+    dict as :func:`transform_chunk`, plus seed_nodes (c, k) and seed_dists (c, k)
+    """
+    seeds, dists = knn_seeds(nbrs, X_train, X_new, k)
+    out = transform_chunk(X_new, X_train, graph, Z, seeds, dists, K, d, correction, snap, local_options)
+    out["seed_nodes"], out["seed_dists"] = seeds, dists
+    return out
+
+
 def transform_points(X_new, X_train, graph, Z, nbrs, k, K, d, correction=True, chunk_size=4096, snap=True,
                      local_options=None):
-    """Out-of-sample coordinates of any number of new points, in chunks.
+    """Out-of-sample coordinates of any number of new points, in chunks (:func:`place_chunk`).
 
     Parameters
     ----------
@@ -278,12 +329,10 @@ def transform_points(X_new, X_train, graph, Z, nbrs, k, K, d, correction=True, c
     -------
     dict as :func:`transform_chunk` for all points
     """
-    # the chunk's coordinate blocks hold c (K+1) D numbers: bound them for huge D
-    chunk_size = max(1, min(chunk_size, (1 << 26) // max(1, (K + 1) * X_train.shape[1])))
+    chunk_size = bounded_chunk_size(chunk_size, K, X_train.shape[1])
     parts = []
     for start in range(0, X_new.shape[0], chunk_size):
-        chunk = X_new[start:start + chunk_size]
-        seeds, dists = knn_seeds(nbrs, X_train, chunk, k)
-        parts.append(transform_chunk(chunk, X_train, graph, Z, seeds, dists, K, d, correction, snap,
-                                     local_options))
+        out = place_chunk(X_new[start:start + chunk_size], X_train, graph, Z, nbrs, k, K, d, correction, snap,
+                          local_options)
+        parts.append({key: value for key, value in out.items() if key not in ("seed_nodes", "seed_dists")})
     return {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
