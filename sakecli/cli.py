@@ -134,9 +134,14 @@ def main():
 @main.command()
 @config_options
 @click.option("--force", is_flag=True, help="Rerun every stage, fresh or not.")
+@click.option("--scheduler", metavar="ADDRESS", default=None,
+              help="Run the landmark placement on the Dask cluster at ADDRESS (e.g. tcp://host:8786); "
+                   "the same as --set engine.kind=dask --set engine.scheduler=ADDRESS.")
 @handle_errors
-def run(config, quiet, overrides, force):
+def run(config, quiet, overrides, force, scheduler):
     """Run every missing or stale stage of CONFIG; skip fresh ones."""
+    if scheduler:
+        overrides = tuple(overrides) + ("engine.kind=dask", f"engine.scheduler={scheduler}")
     cfg = load_config(config, overrides)
     _, r = run_all(cfg, force=force, reporter=Reporter(quiet), on_stage=_stage_line)
     print_summary(r)

@@ -101,6 +101,12 @@ SCHEMA = {
         "smooth": ((bool,), False, "fit the normal offsets used by the correction with a quadratic (noise)"),
     },
     "assemble": {},
+    "engine": {
+        "kind": ((str,), "local", "where the landmark placement runs: local (this process) or dask"),
+        "workers": ((int,), 2, "dask: worker processes of the loopback LocalCluster it starts"),
+        "scheduler": ((str, type(None)), None, "dask: address of a running scheduler (tcp://host:8786) "
+                                               "instead of a LocalCluster"),
+    },
     "solve": {
         "rescale": ((bool,), True, "metric rescale to true lengths"),
         "modes": ((int, type(None)), None, "eigenvectors searched for the embedding (default dim + 2)"),
@@ -108,6 +114,9 @@ SCHEMA = {
         "seed": ((int,), 0, "seed of the eigensolver start vector"),
         "method": ((str,), "auto", "factorization of Q: auto (CHOLMOD when scikit-sparse imports, else "
                                    "SuperLU), cholmod or superlu"),
+        "landmarks": ((str, int), "auto", "none (the full solve), a number of landmarks N (solve on N well-spread "
+                                          "points, place every other point from them), or auto (landmarks "
+                                          "above a measured size, sakecli/core/landmarks.py)"),
         "warm_start": ((bool,), False, "start the eigensolver from the previous embedding.h5 (faster after a "
                                        "solve-only change, but not bit-identical to a fresh run)"),
     },
@@ -242,6 +251,11 @@ def validate(raw):
     if not 0 <= cfg["solve"]["seed"] <= MAX_SEED:
         raise ConfigError(f"config key 'solve.seed' must be between 0 and {MAX_SEED}, got {cfg['solve']['seed']}")
     _check_generator_values(cfg["data"])
+    engine = cfg["engine"]
+    if engine["kind"] not in ("local", "dask"):
+        raise ConfigError(f"config key 'engine.kind' must be local or dask, got '{engine['kind']}'")
+    if engine["workers"] < 1:
+        raise ConfigError(f"config key 'engine.workers' must be at least 1, got {engine['workers']}")
     if cfg["solve"]["method"] not in ("auto", "cholmod", "superlu"):
         raise ConfigError(f"config key 'solve.method' must be auto, cholmod or superlu, got "
                           f"'{cfg['solve']['method']}'")

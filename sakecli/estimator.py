@@ -12,6 +12,7 @@ from sklearn.utils.validation import check_is_fitted
 
 from . import params as _params
 from .core import embed as _embed
+from .core import landmarks as _landmarks
 from .core import pipeline
 from .core import precomputed as _precomputed
 from .core import transform as _transform
@@ -115,6 +116,17 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         whole component as neighborhood (with a warning).
     neighbors_algorithm : {'auto', 'kd_tree', 'ball_tree', 'brute'}, default='auto'
         Nearest-neighbour search (no effect on the result: ties are broken by index).
+    landmarks : 'auto', 'none' or int, default='auto'
+        Landmark mode (:mod:`sakecli.core.landmarks`): an integer N embeds N
+        well-spread samples with the full solve, then places every sample from
+        them as ``transform`` places new points; 'none' is the full solve on
+        all samples; 'auto' uses ``sakecli.core.landmarks.AUTO_LANDMARKS``
+        landmarks from ``AUTO_MIN_POINTS`` samples on (measured there), the
+        full solve below.  In landmark mode the self-check (``check_``,
+        ``eigenvalues_``, ``spectral_gap_``, the warnings) is that of the
+        landmark solve; ``distortion_`` and ``relative_position_error_`` are
+        NaN for the samples that are not landmarks, and ``mds_residual_`` is
+        that of each sample's placement.  Not with 'precomputed'.
 
     Attributes
     ----------
@@ -166,13 +178,15 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
     unique_rows_ : ndarray of shape (n_distinct,)
         The training row of each distinct point.
     nbrs_ : NearestNeighbors on ``fit_points_`` (None with 'precomputed')
+    landmark_rows_ : ndarray of shape (n_landmarks,) or None
+        The training rows embedded by the landmark solve (None for the full solve).
     """
 
     _parameter_constraints = _params.parameter_constraints()
 
     def __init__(self, n_components=2, n_neighbors=None, n_geodesic_neighbors=None, geodesic_correction=True,
                  rescale=True, chunk_size=4096, random_state=0, tol=0.0, metric="euclidean", smooth=False,
-                 modes=None, components="each", neighbors_algorithm="auto"):
+                 modes=None, components="each", neighbors_algorithm="auto", landmarks="auto"):
         self.n_components = n_components
         self.n_neighbors = n_neighbors
         self.n_geodesic_neighbors = n_geodesic_neighbors
@@ -186,6 +200,7 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         self.modes = modes
         self.components = components
         self.neighbors_algorithm = neighbors_algorithm
+        self.landmarks = landmarks
 
     def __sklearn_tags__(self):
         tags = super().__sklearn_tags__()
@@ -220,6 +235,9 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         self
         """
         self._check_cross_params()
+        if self.metric == "precomputed" and self.landmarks not in ("auto", "none"):
+            raise ValueError(f"landmarks = {self.landmarks} needs point coordinates; with metric='precomputed' "
+                             f"set landmarks='none'")
         with _estimator_errors():
             if self.metric == "precomputed":
                 self._fit_precomputed(X)
@@ -246,10 +264,11 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
             raise ValueError(f"n_components = {d} must not exceed n_features = {X.shape[1]}: embed into at "
                              f"most as many dimensions as the data have")
         _check_enough_points(pipeline._graph.merge_duplicates(X)[0].size, d)
-        out = _embed.embed_points(X, d, self.n_neighbors, self.n_geodesic_neighbors,
-                                  correction=self.geodesic_correction, rescale=self.rescale,
-                                  chunk_size=self.chunk_size, seed=self._seed(), tol=float(self.tol), modes=self.modes,
-                                  components=self.components, algorithm=self.neighbors_algorithm, smooth=self.smooth)
+        count = _landmarks.resolve_landmarks(self.landmarks, X.shape[0])
+        if count is not None:
+            return self._fit_landmarks(X, count)
+        self.landmark_rows_ = None
+        out = _embed.embed_points(X, d, self.n_neighbors, self.n_geodesic_neighbors, **self._embed_options())
         g, nb, loc, res, Xu, k, K = (out[key] for key in ("graph", "neighborhoods", "local", "solve", "points",
                                                           "k", "K"))
         self.noise_level_ = out["noise"]
@@ -260,6 +279,42 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         self.n_neighbors_, self.n_geodesic_neighbors_ = k, K
         self.fit_points_ = Xu
         self.nbrs_ = NearestNeighbors(algorithm=choose_knn_algorithm(Xu.shape[1], self.neighbors_algorithm)).fit(Xu)
+
+    def _embed_options(self):
+        """Keyword arguments of :func:`sakecli.core.embed.embed_points` beyond (X, d, k, K)."""
+        return {"correction": self.geodesic_correction, "rescale": self.rescale, "chunk_size": self.chunk_size,
+                "seed": self._seed(), "tol": float(self.tol), "modes": self.modes, "components": self.components,
+                "algorithm": self.neighbors_algorithm, "smooth": self.smooth}
+
+    def _fit_landmarks(self, X, count):
+        """Landmark mode: embed ``count`` landmarks, place every sample from them (core/landmarks.py)."""
+        d = self.n_components
+        out = _landmarks.embed_with_landmarks(X, d, count, self.n_neighbors, self.n_geodesic_neighbors,
+                                              **self._embed_options())
+        lm = out["landmark"]
+        g, nb, loc, res, k, K = (lm[key] for key in ("graph", "neighborhoods", "local", "solve", "k", "K"))
+        rows = out["landmark_rows"]
+        self.noise_level_ = lm["noise"]
+        self.tried_neighbors_ = lm["tried"]
+        self._report_components(k, g["component_sizes"])
+        self._report_small(nb["index"], g["labels"], K)
+        self._store(res, loc, g["inverse"], g["graph"], rows[g["unique_rows"]], g["component_sizes"], g["labels"])
+        n = X.shape[0]
+        landmark_only = {}
+        for name in ("relative_position_error_", "distortion_"):
+            full = np.full(n, np.nan)
+            full[rows] = getattr(self, name)
+            landmark_only[name] = full
+        self.relative_position_error_, self.distortion_ = landmark_only["relative_position_error_"], \
+            landmark_only["distortion_"]
+        self.embedding_ = out["Z"]
+        self.mds_residual_ = out["mds_residual"]
+        self.component_labels_ = g["labels"][out["nearest"]]
+        self.landmark_rows_ = rows
+        self.n_neighbors_, self.n_geodesic_neighbors_ = k, K
+        self.fit_points_ = lm["points"]
+        self.nbrs_ = NearestNeighbors(algorithm=choose_knn_algorithm(lm["points"].shape[1],
+                                                                     self.neighbors_algorithm)).fit(lm["points"])
 
     def _solve_options(self, modes=None):
         return {"rescale": self.rescale, "seed": self._seed(), "tol": float(self.tol),
@@ -342,6 +397,7 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         self.n_geodesic_neighbors_ = K
         self.fit_points_ = None
         self.nbrs_ = None
+        self.landmark_rows_ = None
 
     def fit_transform(self, X, y=None):
         """Fit and return the embedding (n_samples, n_components)."""

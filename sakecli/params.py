@@ -39,7 +39,7 @@ class Param:
     low : number, optional
         Smallest allowed value (inclusive) for 'int' and 'real'.
     options : tuple of str, optional
-        Allowed values for 'str'.
+        Allowed values for 'str'; for 'int', words accepted beside the integers.
     optional : bool
         None is allowed (chosen from the data).
     estimator_options : tuple of str, optional
@@ -75,6 +75,7 @@ PARAMS = (
     Param("solve.modes", "modes", "int", None, low=1, optional=True),
     Param("solve.tol", "tol", "real", 0.0, low=0.0),
     Param("solve.seed", "random_state", "int", 0, low=0, optional=True),
+    Param("solve.landmarks", "landmarks", "int", "auto", low=1, options=("auto", "none")),
     Param(None, "metric", "str", "euclidean", options=METRICS),
 )
 
@@ -86,6 +87,7 @@ def sklearn_constraint(param):
     """The scikit-learn constraint list of one row."""
     if param.kind == "int":
         out = [StrictInterval(Integral, param.low, None, closed="left")]
+        out += [StrOptions(set(param.options))] if param.options else []
     elif param.kind == "real":
         out = [StrictInterval(Real, param.low, None, closed="left")]
     elif param.kind == "bool":
@@ -114,7 +116,11 @@ def config_range_error(key, value):
     param = BY_KEY.get(key)
     if param is None or value is None:
         return None
-    if param.options and value not in param.options:
+    if param.kind == "int" and isinstance(value, str):
+        if value in param.options:
+            return None
+        return f"config key '{key}' must be an integer or one of {', '.join(param.options)}, got '{value}'"
+    if param.kind != "int" and param.options and value not in param.options:
         return f"config key '{key}' must be one of {', '.join(param.options)}, got '{value}'"
     if param.low is not None and value < param.low:
         return f"config key '{key}' must be at least {param.low}, got {value}"

@@ -24,6 +24,7 @@ from . import __version__
 from .artifacts import (SCHEMAS, Artifact, ArtifactWriter, artifact_path, check_target, is_regular_file,
                         read_artifact, read_provenance, remove_own_temps, same_file, temp_path, write_artifact)
 from .config import config_hash
+from .core import landmarks as _landmarks
 from .core import pipeline
 from .core.quality import affine_error, rigid_error
 from .core.solve import cholmod_available
@@ -64,9 +65,11 @@ _DATA_KEYS = ("data.path", "data.dataset", "data.truth", "data.variable", "data.
 
 #: the stages, in order; each reads only "data" and the stages before it
 STAGE_TABLE = (
-    Stage("graph", ("data",), _DATA_KEYS + ("dim", "graph.k", "graph.algorithm", "graph.components"),
-          ("sakecli.core.graph", "sakecli.core.local", "sakecli.core.pipeline", "sakecli.data.loaders",
-           "sakecli.data.generators", "sakecli.stages"), "graph"),
+    # the graph of the landmarks when solve.landmarks selects a subset (sakecli/core/landmarks.py)
+    Stage("graph", ("data",), _DATA_KEYS + ("dim", "graph.k", "graph.algorithm", "graph.components",
+                                            "solve.landmarks"),
+          ("sakecli.core.graph", "sakecli.core.local", "sakecli.core.pipeline", "sakecli.core.landmarks",
+           "sakecli.data.loaders", "sakecli.data.generators", "sakecli.stages"), "graph"),
     Stage("neighborhoods", ("graph",), ("neighborhoods.K",),
           ("sakecli.core.neighborhoods", "sakecli.core.kernels", "sakecli.core.pipeline", "sakecli.stages"),
           "neighborhoods"),
@@ -77,13 +80,17 @@ STAGE_TABLE = (
     Stage("solve", ("data", "graph", "neighborhoods", "local", "assemble"),
           ("solve.rescale", "solve.modes", "solve.tol", "solve.seed", "solve.method", "solve.warm_start"),
           ("sakecli.core.solve", "sakecli.core.assemble", "sakecli.core.isometric", "sakecli.core.selfcheck",
-           "sakecli.core.embed", "sakecli.core.quality", "sakecli.core.pipeline", "sakecli.stages"), "solve"),
+           "sakecli.core.embed", "sakecli.core.quality", "sakecli.core.pipeline", "sakecli.core.landmarks",
+           "sakecli.core.transform", "sakecli.core.precomputed", "sakecli.engine", "sakecli.stages"), "solve"),
 )
 
 #: config keys that change no result bit, with the reason
 NEUTRAL = {
     "output": "where the artifacts go",
-    "local.chunk_size": "neighborhoods per batch; each neighborhood is computed alone",
+    "local.chunk_size": "neighborhoods (and placed points) per batch; each is computed alone",
+    "engine.kind": "where the placement chunks run; the same chunks and arithmetic everywhere",
+    "engine.workers": "how many processes run the chunks",
+    "engine.scheduler": "which cluster runs the chunks",
 }
 
 STAGES = tuple(s.name for s in STAGE_TABLE)
@@ -190,6 +197,7 @@ class Run:
         self._fingerprint = None
         self._dataset = None
         self._duplicates = None
+        self._landmarks = None
         self._status = {}
         self._hashes = {}
         self._cache = {}
@@ -206,10 +214,24 @@ class Run:
             self._fingerprint = self._dataset.fingerprint
         return self._dataset
 
+    def landmark_rows(self):
+        """The rows the landmark solve embeds (:mod:`sakecli.core.landmarks`), or None for the full solve."""
+        if self._landmarks is None:
+            X = self.dataset().X
+            count = _landmarks.resolve_landmarks(self.cfg["solve"]["landmarks"], X.shape[0])
+            rows = None if count is None else _landmarks.select_landmarks(X, count, _landmarks.SELECTION_SEED)
+            self._landmarks = (rows,)
+        return self._landmarks[0]
+
+    def graph_points(self):
+        """The points the graph stage embeds: the data, or its landmarks."""
+        rows = self.landmark_rows()
+        return self.dataset().X if rows is None else self.dataset().X[rows]
+
     def duplicates(self):
-        """(unique_rows, inverse) of the data's rows, computed once per run."""
+        """(unique_rows, inverse) of the rows of :meth:`graph_points`, computed once per run."""
         if self._duplicates is None:
-            self._duplicates = pipeline._graph.merge_duplicates(self.dataset().X)
+            self._duplicates = pipeline._graph.merge_duplicates(self.graph_points())
         return self._duplicates
 
     def path(self, stage):
@@ -312,6 +334,10 @@ class Run:
         d = self.cfg["dim"]
         if d > D:
             raise DataError(f"dim = {d} must not exceed the data's dimension D = {D}; lower dim")
+        if self.landmark_rows() is not None and self.cfg["graph"]["components"] == "largest":
+            raise DataError("solve.landmarks places every point, and graph.components: largest leaves some "
+                            "without a coordinate; set graph.components to each or refuse, or solve.landmarks "
+                            "to none")
         m = self.duplicates()[0].size
         k, K = self.cfg["graph"]["k"], self.cfg["neighborhoods"]["K"]
         pipeline._graph.check_distinct_points(m, d)
@@ -320,6 +346,10 @@ class Run:
         if K is not None and K + 1 > m:
             raise DataError(f"neighborhoods.K = {K} needs at least K+1 = {K + 1} distinct points; the data has "
                             f"{m}. Lower neighborhoods.K")
+        if self.landmark_rows() is not None and self.cfg["engine"]["scheduler"]:
+            from .engine import make_engine
+
+            make_engine("dask", scheduler=self.cfg["engine"]["scheduler"]).close()  # reachable, or exit 2 now
         modes = self.cfg["solve"]["modes"]
         if modes is not None and modes >= m:
             raise DataError(f"solve.modes = {modes} must be smaller than the number of distinct points ({m}); "
@@ -381,20 +411,25 @@ class Run:
     def _run_graph(self):
         ds = self.dataset()
         gcfg = self.cfg["graph"]
-        if ds.X.shape[0] >= LARGE:
-            self.reporter.log(f"  nearest neighbours of {ds.X.shape[0]} points in R^{ds.X.shape[1]}")
+        landmarks = self.landmark_rows()
+        X = self.graph_points()
+        if landmarks is not None:
+            self.reporter.log(f"  landmark mode: {landmarks.size} of {ds.X.shape[0]} points embedded, the others "
+                              f"placed from them (solve.landmarks)")
+        if X.shape[0] >= LARGE:
+            self.reporter.log(f"  nearest neighbours of {X.shape[0]} points in R^{X.shape[1]}")
         duplicates = self.duplicates()
         distinct = duplicates[0]
         gram = None  # huge D, few points: one Gram matrix serves the kNN, the noise level and the local stage
         if pipeline.use_global_gram(distinct.size, ds.X.shape[1]):
-            gram = pipeline._local.centred_gram(ds.X[distinct])
+            gram = pipeline._local.centred_gram(X[distinct])
         d = self.cfg["dim"]
         # neighborhoods.K is not read here: the graph records the default K, the neighborhoods stage decides
         k, default_K, noise = gcfg["k"], None, None
         if k is None:
-            k, default_K, noise = pipeline.resolve_neighbors(ds.X[distinct], d, None, None, gcfg["algorithm"],
+            k, default_K, noise = pipeline.resolve_neighbors(X[distinct], d, None, None, gcfg["algorithm"],
                                                              gram=gram, distinct=True)
-        res = pipeline.step_graph(ds.X, k, gcfg["algorithm"], gcfg["components"], gram=gram, d=d,
+        res = pipeline.step_graph(X, k, gcfg["algorithm"], gcfg["components"], gram=gram, d=d,
                                   duplicates=duplicates, measure_noise=noise is None)
         graph_noise = res.pop("noise")
         noise = graph_noise if noise is None else noise
@@ -408,7 +443,7 @@ class Run:
         G = res.pop("graph")
         sizes = res.pop("component_sizes")
         pipeline._neighborhoods.check_neighborhood_size(K, self.cfg["dim"])
-        n, m = ds.X.shape[0], res["unique_rows"].size
+        n, m = X.shape[0], res["unique_rows"].size
         n_dup = n - int(np.unique(res["inverse"][res["inverse"] >= 0]).size) - int(np.sum(res["inverse"] < 0))
         if n_dup:
             self.reporter.log(f"  merged {n_dup} duplicate points; every input row keeps a coordinate")
@@ -419,7 +454,12 @@ class Run:
             self.reporter.warn(word(pipeline.disconnected_warning(k, sizes), "config"))
         res.update(graph_indptr=G.indptr.astype(np.int64), graph_indices=G.indices.astype(np.int64),
                    graph_data=G.data)
-        return res, {"n_input": n, "n_points": m, "n_duplicates": n_dup, "n_edges": int(G.nnz // 2),
+        extra = {}
+        if landmarks is not None:  # rows of the data from here on; inverse stays over the landmarks
+            res["unique_rows"] = landmarks[res["unique_rows"]]
+            res["landmark_rows"] = landmarks
+            extra = {"landmarks": int(landmarks.size), "n_data": int(ds.X.shape[0])}
+        return res, {**extra, "n_input": n, "n_points": m, "n_duplicates": n_dup, "n_edges": int(G.nnz // 2),
                      "component_sizes": [int(c) for c in sizes], "k": k, "default_K": default_K, "noise_level": noise,
                      "ambient_dim": int(ds.X.shape[1])}
 
@@ -508,6 +548,40 @@ class Run:
         pairs = neighbor_candidates(self.cfg["dim"], pipeline.is_noisy(g.attrs["noise_level"]))
         return [list(p) for p in pairs if tuple(p) != used and p[1] < n]
 
+    def _place_from_landmarks(self, Z_landmarks, datasets):
+        """Landmark mode: every input row placed from the landmark embedding (core/landmarks.py).
+
+        ``datasets`` (over the landmarks) become datasets over every row: Z and
+        mds_residual from the placement, relative_position_error and distortion
+        of the landmark solve at the landmarks' rows (NaN elsewhere), and
+        landmark_rows.  Returns (the rows, i.e. all, and the attributes).
+        """
+        from .engine import make_engine
+
+        g = self.load("graph")
+        X = self.dataset().X
+        n, d = X.shape[0], self.cfg["dim"]
+        landmark_rows = g["landmark_rows"]
+        fit = _landmarks.LandmarkFit(self._points(), self._graph(), Z_landmarks, int(g.attrs["k"]),
+                                     int(self.load("neighborhoods").attrs["K"]), d, self.cfg["local"]["correction"],
+                                     {"smooth": self.cfg["local"]["smooth"]}, self.cfg["graph"]["algorithm"])
+        ecfg = self.cfg["engine"]
+        where = "this process" if ecfg["kind"] == "local" and not ecfg["scheduler"] else \
+            (f"the Dask scheduler {ecfg['scheduler']}" if ecfg["scheduler"] else
+             f"a local Dask cluster of {ecfg['workers']} workers")
+        self.reporter.log(f"  placing {n} points from {landmark_rows.size} landmarks ({where})")
+        with make_engine(ecfg["kind"], ecfg["workers"], ecfg["scheduler"]) as engine:
+            placed = _landmarks.place_points(X, fit, self.cfg["local"]["chunk_size"], engine,
+                                             self.reporter.progress("placement"))
+        on_landmarks = {}
+        for name in ("relative_position_error", "distortion"):
+            full = np.full(n, np.nan)
+            full[landmark_rows] = datasets[name]
+            on_landmarks[name] = full
+        datasets.update(Z=placed["Z"], input_rows=np.arange(n), mds_residual=placed["mds_residual"],
+                        landmark_rows=landmark_rows, **on_landmarks)
+        return np.arange(n), {"landmarks": int(landmark_rows.size), "n_snapped": int(placed["snapped"].sum())}
+
     def _run_solve(self):
         import scipy.sparse as sp
 
@@ -523,7 +597,8 @@ class Run:
                                              rescale=scfg["rescale"], seed=scfg["seed"],
                                              tol=scfg["tol"], v0=v0, modes=scfg["modes"], method=scfg["method"],
                                              progress=self._solver_progress(), mds_residual=loc["mds_residual"])
-        inverse = self.load("graph")["inverse"]
+        g = self.load("graph")
+        inverse = g["inverse"]
         rows = np.flatnonzero(inverse >= 0)  # input rows that get a coordinate (all unless components: largest)
         inverse = inverse[rows]
         datasets = {"Z": res["Z"][inverse], "input_rows": rows, "eigenvalues": res["eigenvalues"],
@@ -532,7 +607,10 @@ class Run:
                     "mds_residual": loc["mds_residual"][inverse],
                     "relative_position_error": res["relative_position_error"][inverse],
                     "distortion": res["check"]["per_point_distortion"][inverse]}
-        attrs = {"n_solves": res["n_solves"], "factorization": res["factorization"],
+        landmark = {}
+        if "landmark_rows" in g.datasets:
+            rows, landmark = self._place_from_landmarks(res["Z"], datasets)
+        attrs = {**landmark, "n_solves": res["n_solves"], "factorization": res["factorization"],
                  "metric_residual": res["metric_residual"],
                  "selection_ambiguity": res["ambiguity"], "modes": int(res["eigenvalues"].size),
                  "spectral_gap": res["spectral_gap"], "selected_modes": res["selected"],

@@ -252,6 +252,7 @@ CHANGES = {
     "solve.seed": ("generator", "1", "solve"),
     "solve.method": ("generator", "superlu", "solve"),
     "solve.warm_start": ("generator", "true", "solve"),
+    "solve.landmarks": ("generator", "150", "graph"),
 }
 
 

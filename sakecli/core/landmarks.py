@@ -1,0 +1,319 @@
+"""Landmark mode: the full embedding of a well-spread subset, every other point placed from it.
+
+The spectral solve needs one sparse factorization whose cost grows faster than
+the number of points (docs/design.md).  Its answer is, however, determined by a
+subset that samples the manifold densely enough for a good proximity graph:
+
+1. :func:`select_landmarks` picks ``count`` well-spread points (one per cell of
+   a voxel grid sized to give about ``count`` occupied cells, topped up or
+   thinned at random to exactly ``count``);
+2. the landmarks are embedded by :func:`sakecli.core.embed.embed_points`, with
+   all its policy (noise level, (k, K) retries, the self-check);
+3. every point, landmark or not, is placed by the out-of-sample extension of
+   :mod:`sakecli.core.transform` (kNN seeds among the landmarks, geodesic
+   K-neighbourhood through the landmark graph, local unfolding, affine
+   placement), chunk by chunk (:func:`place_points`).  A landmark is at
+   distance 0 from itself and keeps its solved coordinate.
+
+Each chunk's placement depends only on the chunk and the landmark fit, so the
+chunks can run anywhere (:mod:`sakecli.engine`) and give the same bits.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+from sklearn.neighbors import NearestNeighbors
+
+from ..errors import ParameterError
+from . import transform as _transform
+from .graph import choose_knn_algorithm
+
+#: ``landmarks: auto`` embeds this many landmarks ...
+AUTO_LANDMARKS = 100_000
+#: ... when the data have at least this many points (below it, the full solve).  Measured with
+#: benchmarks/bench_scale.py (clean Swiss roll, 2 cores, CHOLMOD): see benchmarks/results/scale.md.
+AUTO_MIN_POINTS = 400_000
+#: fewest landmarks accepted: the landmark solve needs a proximity graph of its own
+MIN_LANDMARKS = 100
+#: landmark selection methods (:func:`select_landmarks`)
+SELECTIONS = ("voxel", "random")
+#: seed of the selection in both front ends (fixed: the landmarks depend on the data and the count only)
+SELECTION_SEED = 0
+#: the selection used by the front ends (measured against 'random' in benchmarks/bench_scale.py)
+DEFAULT_SELECTION = "voxel"
+
+
+def resolve_landmarks(setting, n):
+    """The number of landmarks for a setting of ``solve.landmarks`` on n points (None: the full solve).
+
+    Parameters
+    ----------
+    setting : 'auto', 'none' or int
+    n : int, number of input points
+
+    Returns
+    -------
+    int or None
+
+    Raises
+    ------
+    ParameterError when an integer count is below :data:`MIN_LANDMARKS` or not below n.
+    """
+    if setting is None or setting == "none":
+        return None
+    if setting == "auto":
+        return AUTO_LANDMARKS if n >= AUTO_MIN_POINTS else None
+    count = int(setting)
+    if count < MIN_LANDMARKS:
+        raise ParameterError(f"{{solve.landmarks}} = {count} is too few: the landmark solve needs at least "
+                             f"{MIN_LANDMARKS} landmarks for a proximity graph of its own; raise it, or set "
+                             f"'none' for the full solve")
+    if count >= n:
+        raise ParameterError(f"{{solve.landmarks}} = {count} must be smaller than the number of points ({n}); "
+                             f"lower it, or set 'none' for the full solve")
+    return count
+
+
+def random_landmarks(n, count, seed=0):
+    """``count`` distinct rows of n drawn uniformly (sorted).
+
+    Returns
+    -------
+    (count,) int64
+    """
+    rng = np.random.default_rng(seed)
+    return np.sort(rng.choice(n, size=count, replace=False)).astype(np.int64)
+
+
+def voxel_representatives(X, size):
+    """One row per occupied cell of the grid of cell side ``size``: the row nearest the cell's centre.
+
+    Parameters
+    ----------
+    X : (n, D) points
+    size : float, cell side
+
+    Returns
+    -------
+    (cells,) int64 rows, sorted
+    """
+    X = np.asarray(X, np.float64)
+    scaled = (X - np.min(X, axis=0)) / size
+    cells = np.floor(scaled).astype(np.int64)
+    off_centre = np.sum((scaled - cells - 0.5) ** 2, axis=1)
+    extent = cells.max(axis=0) + 1
+    if np.sum(np.log2(extent.astype(np.float64))) < 62:  # one integer key per cell
+        key = np.zeros(X.shape[0], np.int64)
+        for j in range(X.shape[1]):
+            key = key * extent[j] + cells[:, j]
+    else:
+        key = np.unique(cells, axis=0, return_inverse=True)[1].ravel()
+    order = np.lexsort((off_centre, key))  # by cell, nearest the centre first
+    first = order[np.flatnonzero(np.r_[True, key[order][1:] != key[order][:-1]])]
+    return np.sort(first).astype(np.int64)
+
+
+#: coordinates the voxel grid is laid in (beyond them rows are chosen at random)
+VOXEL_MAX_DIM = 8
+
+
+def voxel_landmarks(X, count, seed=0, sample=200_000):
+    """``count`` well-spread rows: one per voxel of a grid sized to give about ``count`` occupied cells.
+
+    The cell side is fitted on an evenly strided sample (occupied cells ~
+    side^-d for a d-manifold, so a few bisection steps reach the count), the
+    grid is then laid over all points; the representatives are thinned or
+    topped up at random to exactly ``count``.  Data with more than
+    :data:`VOXEL_MAX_DIM` coordinates get :func:`random_landmarks`.
+
+    Parameters
+    ----------
+    X : (n, D) points
+    count : int, 0 < count < n
+    seed : int
+
+    Returns
+    -------
+    (count,) int64 rows, sorted
+    """
+    n, D = X.shape
+    if D > VOXEL_MAX_DIM:
+        return random_landmarks(n, count, seed)
+    rng = np.random.default_rng(seed)
+    stride = max(1, n // sample)
+    probe = np.asarray(X[::stride], np.float64)
+    target = count / stride  # occupied cells wanted in the sample
+    extent = float(np.max(np.ptp(probe, axis=0))) or 1.0
+    lo, hi = extent * 1e-6, extent
+    for _ in range(40):  # bisection on log(side): occupied cells fall as the side grows
+        mid = np.sqrt(lo * hi)
+        if voxel_representatives(probe, mid).size > target:
+            lo = mid
+        else:
+            hi = mid
+        if hi / lo < 1.02:
+            break
+    rows = voxel_representatives(X, np.sqrt(lo * hi))
+    if rows.size > count:
+        rows = rng.choice(rows, size=count, replace=False)
+    elif rows.size < count:
+        rest = np.setdiff1d(np.arange(n), rows, assume_unique=True)
+        rows = np.concatenate([rows, rng.choice(rest, size=count - rows.size, replace=False)])
+    return np.sort(rows).astype(np.int64)
+
+
+def select_landmarks(X, count, seed=0, method=DEFAULT_SELECTION):
+    """``count`` landmark rows of X by ``method`` (:data:`SELECTIONS`).
+
+    Returns
+    -------
+    (count,) int64 rows, sorted
+    """
+    if method == "random":
+        return random_landmarks(X.shape[0], count, seed)
+    if method == "voxel":
+        return voxel_landmarks(X, count, seed)
+    raise ValueError(f"landmark selection must be one of {', '.join(SELECTIONS)}, got {method!r}")
+
+
+@dataclass
+class LandmarkFit:
+    """What the placement of a chunk needs from the landmark embedding.
+
+    Attributes
+    ----------
+    points : (m, D) the distinct landmark points
+    graph : (m, m) CSR their proximity graph
+    Z : (m, d') their embedding
+    k, K, d : int, the graph valence, neighbourhood size and intrinsic dimension of the fit
+    correction : bool, geodesic curvature correction of the fit's local step
+    local_options : dict, further keyword arguments of the fit's local step
+    """
+
+    points: np.ndarray
+    graph: object
+    Z: np.ndarray
+    k: int
+    K: int
+    d: int
+    correction: bool = True
+    local_options: dict = None
+    algorithm: str = "auto"
+    _nbrs: object = None
+
+    def neighbors(self):
+        """The NearestNeighbors index of the landmark points (built once per process)."""
+        if self._nbrs is None:
+            algorithm = choose_knn_algorithm(self.points.shape[1], self.algorithm)
+            self._nbrs = NearestNeighbors(algorithm=algorithm).fit(self.points)
+        return self._nbrs
+
+    def __getstate__(self):
+        state = dict(self.__dict__)
+        state["_nbrs"] = None  # rebuilt where the fit is used (cheaper than sending the tree)
+        return state
+
+
+def place_chunk(X_chunk, fit):
+    """Coordinates of one chunk of points from the landmark fit (:func:`sakecli.core.transform.place_chunk`).
+
+    Parameters
+    ----------
+    X_chunk : (c, D)
+    fit : :class:`LandmarkFit`
+
+    Returns
+    -------
+    dict with Z (c, d'), mds_residual (c,), nearest (c,) int64 (the nearest landmark, by index into
+    ``fit.points``), snapped (c,) bool (the point is a landmark)
+    """
+    out = _transform.place_chunk(np.asarray(X_chunk), fit.points, fit.graph, fit.Z, fit.neighbors(), fit.k,
+                                 fit.K, fit.d, fit.correction, True, fit.local_options)
+    return {"Z": out["Z"], "mds_residual": out["mds_residual"], "nearest": out["seed_nodes"][:, 0],
+            "snapped": out["snapped"]}
+
+
+def chunk_bounds(n, chunk_size):
+    """[(start, stop)] covering range(n) in chunks of ``chunk_size`` rows."""
+    return [(start, min(n, start + chunk_size)) for start in range(0, n, chunk_size)]
+
+
+def placement_chunk_size(chunk_size, fit):
+    """Rows per placement chunk (:func:`sakecli.core.transform.bounded_chunk_size`)."""
+    return _transform.bounded_chunk_size(chunk_size, fit.K, fit.points.shape[1])
+
+
+def place_points(X, fit, chunk_size=4096, engine=None, progress=None, out=None):
+    """Coordinates of every row of X from the landmark fit, chunk by chunk.
+
+    Parameters
+    ----------
+    X : (n, D) array or memory map (read one chunk at a time)
+    fit : :class:`LandmarkFit`
+    chunk_size : int, rows per chunk (the working set is O(chunk K^2))
+    engine : :class:`sakecli.engine.LocalEngine` or ``DaskEngine``, where the chunks run (default in-process)
+    progress : callable ``progress(done, total)``, optional
+    out : dict of preallocated arrays Z (n, d'), mds_residual (n,), nearest (n,), snapped (n,), optional
+        (e.g. memory maps: nothing of size n is then held here)
+
+    Returns
+    -------
+    dict of arrays as :func:`place_chunk` for all n rows (``out`` when given)
+    """
+    from ..engine import LocalEngine
+
+    n = X.shape[0]
+    if out is None:
+        out = {"Z": np.empty((n, fit.Z.shape[1])), "mds_residual": np.empty(n), "nearest": np.empty(n, np.int64),
+               "snapped": np.empty(n, bool)}
+    bounds = chunk_bounds(n, placement_chunk_size(chunk_size, fit))
+
+    def sink(i, res):
+        start, stop = bounds[i]
+        for key in out:
+            out[key][start:stop] = res[key]
+
+    engine = engine or LocalEngine()
+    engine.map_chunks(place_chunk, X, bounds, fit, sink, progress)
+    return out
+
+
+def landmark_fit(embedding, d, correction=True, local_options=None, algorithm="auto"):
+    """The :class:`LandmarkFit` of an :func:`sakecli.core.embed.embed_points` result on the landmarks."""
+    g = embedding["graph"]
+    return LandmarkFit(embedding["points"], g["graph"], embedding["solve"]["Z"], embedding["k"], embedding["K"], d,
+                       correction, local_options, algorithm)
+
+
+def embed_with_landmarks(X, d, count, k=None, K=None, selection=DEFAULT_SELECTION, chunk_size=4096,
+                         engine=None, progress=None, **options):
+    """The embedding of every row of X from ``count`` landmarks (see the module docstring).
+
+    Parameters
+    ----------
+    X : (n, D) array or memory map
+    d : int
+    count : int, number of landmarks (:func:`resolve_landmarks`)
+    k, K : int, optional, the landmark graph's valence and neighbourhood size (default from the landmarks'
+        noise level, with the retries of :func:`sakecli.core.embed.embed_points`)
+    selection : one of :data:`SELECTIONS`
+    chunk_size : int, rows per placement chunk and neighbourhoods per local batch
+    engine, progress : see :func:`place_points`
+    **options : passed to :func:`sakecli.core.embed.embed_points`
+
+    Returns
+    -------
+    dict with Z (n, d), mds_residual (n,), nearest (n,) nearest landmark (index into the distinct landmarks),
+    snapped (n,), landmark_rows (count,) the rows of X chosen, and ``landmark``: the embed_points result of
+    the landmarks (its ``solve['check']`` is the self-check of the landmark solve)
+    """
+    from .embed import embed_points
+
+    rows = select_landmarks(X, count, SELECTION_SEED, selection)
+    result = embed_points(np.asarray(X[rows]), d, k, K, chunk_size=chunk_size, **options)
+    fit = landmark_fit(result, d, options.get("correction", True), {"smooth": options.get("smooth", False)},
+                       options.get("algorithm", "auto"))
+    placed = place_points(X, fit, chunk_size, engine, progress)
+    placed["landmark_rows"] = rows
+    placed["landmark"] = result
+    return placed

@@ -1,0 +1,147 @@
+"""Where the per-chunk work runs: in this process, or as tasks on a Dask cluster (``dask.distributed``).
+
+An engine maps a function over row chunks of an array: ``fn(X[start:stop],
+shared)`` for each chunk, each result handed to ``sink(i, result)`` in
+whatever order the chunks finish.  The chunks and the arithmetic are the same
+whichever engine runs them, so the results are the same bits (the function
+must depend on its chunk and ``shared`` only, as
+:func:`sakecli.core.landmarks.place_chunk` does).
+
+Config keys (result-neutral): ``engine.kind`` ('local' or 'dask'),
+``engine.workers`` (processes of the loopback ``LocalCluster`` that
+``kind: dask`` starts) and ``engine.scheduler`` (address of a running
+scheduler, e.g. ``tcp://host:8786``, used instead of starting one).
+"""
+
+import contextlib
+
+import numpy as np
+
+from .errors import SakeError
+
+ENGINE_KINDS = ("local", "dask")
+#: seconds to wait for a scheduler before the run is refused
+CONNECT_TIMEOUT = 10
+#: chunks in flight per worker (bounds the memory the client holds for submitted chunks)
+IN_FLIGHT_PER_WORKER = 2
+
+
+class LocalEngine:
+    """The chunks in this process, in order."""
+
+    def map_chunks(self, fn, X, bounds, shared, sink, progress=None):
+        """sink(i, fn(X[start:stop], shared)) for each (start, stop) of ``bounds``."""
+        total = bounds[-1][1] if bounds else 0
+        for i, (start, stop) in enumerate(bounds):
+            sink(i, fn(np.asarray(X[start:stop]), shared))
+            if progress is not None:
+                progress(stop, total)
+
+    def close(self):
+        pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def _run_chunk(fn, chunk, shared):
+    """A chunk on a worker, with one numba thread (the worker is one of several processes on the machine)."""
+    import numba
+
+    numba.set_num_threads(1)
+    return fn(chunk, shared)
+
+
+class DaskEngine:
+    """The chunks as tasks on a Dask cluster: a loopback ``LocalCluster`` of ``workers`` processes, or the
+    running scheduler at ``scheduler``.
+
+    A worker that dies mid-run has its tasks run again on the others (Dask's
+    retries); when a task cannot be finished a :class:`~sakecli.errors.SakeError`
+    says so.
+    """
+
+    def __init__(self, workers=2, scheduler=None):
+        try:
+            from distributed import Client, LocalCluster
+        except ImportError:  # pragma: no cover
+            raise SakeError("engine.kind 'dask' needs dask.distributed: pip install 'dask[distributed]'") from None
+        self.cluster = None
+        try:
+            if scheduler:
+                self.client = Client(scheduler, timeout=CONNECT_TIMEOUT)
+            else:
+                self.cluster = LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=True,
+                                            host="127.0.0.1", dashboard_address=None)
+                self.client = Client(self.cluster)
+        except (OSError, TimeoutError) as exc:
+            self.close()
+            where = f"the Dask scheduler at '{scheduler}'" if scheduler else "a local Dask cluster"
+            raise SakeError(f"cannot reach {where} ({exc}); check the address and that the scheduler is "
+                            f"running, or set engine.kind: local") from None
+
+    def workers(self):
+        """Number of workers the scheduler knows now."""
+        return max(1, len(self.client.scheduler_info()["workers"]))
+
+    def map_chunks(self, fn, X, bounds, shared, sink, progress=None):
+        """sink(i, fn(X[start:stop], shared)) for each chunk, run as tasks (at most a few per worker queued)."""
+        from distributed import as_completed
+
+        total = bounds[-1][1] if bounds else 0
+        shared_future = self.client.scatter(shared, broadcast=True, hash=False)
+        window = IN_FLIGHT_PER_WORKER * self.workers()
+        pending = iter(enumerate(bounds))
+        futures = {}
+
+        def submit():
+            for i, (start, stop) in pending:
+                future = self.client.submit(_run_chunk, fn, np.asarray(X[start:stop]), shared_future,
+                                            key=f"sake-chunk-{id(futures)}-{i}", pure=False)
+                futures[future] = i
+                return future
+            return None
+
+        queue = as_completed([f for f in (submit() for _ in range(window)) if f is not None])
+        done = 0
+        for future in queue:
+            i = futures.pop(future)
+            try:
+                result = future.result()
+            except Exception as exc:
+                self._cancel(futures)
+                raise SakeError(f"the Dask task of rows {bounds[i][0]}:{bounds[i][1]} failed ({type(exc).__name__}: "
+                                f"{exc}); finished artifacts are kept, rerun to continue") from None
+            sink(i, result)
+            done += bounds[i][1] - bounds[i][0]
+            if progress is not None:
+                progress(done, total)
+            nxt = submit()
+            if nxt is not None:
+                queue.add(nxt)
+
+    def _cancel(self, futures):
+        with contextlib.suppress(Exception):
+            self.client.cancel(list(futures))
+
+    def close(self):
+        for thing in (getattr(self, "client", None), self.cluster):
+            if thing is not None:
+                with contextlib.suppress(Exception):
+                    thing.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def make_engine(kind="local", workers=2, scheduler=None):
+    """The engine of an ``engine`` config section (a scheduler address implies 'dask')."""
+    if kind == "dask" or scheduler:
+        return DaskEngine(workers, scheduler)
+    return LocalEngine()
