@@ -55,6 +55,30 @@ def _run_chunk(fn, chunk, shared):
     return fn(chunk, shared)
 
 
+@contextlib.contextmanager
+def _main_script_hidden():
+    """Start worker processes without re-running the main script.
+
+    Workers are spawned processes, and a spawned process first runs the
+    parent's main script by its path; a launcher without an
+    ``if __name__ == "__main__"`` guard (some installers write ``sake`` so)
+    would start the whole command again in every worker.  The tasks only need
+    sakecli's modules, which the workers import by name.
+    """
+    import sys
+
+    main = sys.modules.get("__main__")
+    path = getattr(main, "__file__", None)
+    hide = path is not None and getattr(main, "__spec__", None) is None
+    if hide:
+        del main.__file__
+    try:
+        yield
+    finally:
+        if hide:
+            main.__file__ = path
+
+
 class DaskEngine:
     """The chunks as tasks on a Dask cluster: a loopback ``LocalCluster`` of ``workers`` processes, or the
     running scheduler at ``scheduler``.
@@ -74,8 +98,9 @@ class DaskEngine:
             if scheduler:
                 self.client = Client(scheduler, timeout=CONNECT_TIMEOUT)
             else:
-                self.cluster = LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=True,
-                                            host="127.0.0.1", dashboard_address=None)
+                with _main_script_hidden():
+                    self.cluster = LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=True,
+                                                host="127.0.0.1", dashboard_address=":0")
                 self.client = Client(self.cluster)
         except (OSError, TimeoutError) as exc:
             self.close()

@@ -1,0 +1,94 @@
+"""The engines: a loopback Dask cluster gives the in-process bits, survives a killed worker, fails clearly."""
+
+import os
+import signal
+
+import h5py
+import numpy as np
+import pytest
+
+from sakecli import engine as _engine
+from sakecli.core import landmarks as L
+from sakecli.core.embed import embed_points
+from sakecli.data.generators import swiss_roll
+from sakecli.errors import SakeError
+
+from .conftest import snapshot
+
+pytest.importorskip("distributed")
+
+
+@pytest.fixture(scope="module")
+def problem():
+    X, _ = swiss_roll(4000, seed=0)
+    rows = L.select_landmarks(X, 800)
+    fit = L.landmark_fit(embed_points(X[rows], 2, 8, 16), 2)
+    return X, fit, L.place_points(X, fit, chunk_size=250)
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    with _engine.DaskEngine(workers=2) as engine:
+        yield engine
+
+
+def _same(a, b):
+    return all(np.array_equal(a[key], b[key]) for key in a)
+
+
+def test_two_worker_processes_give_the_bits_of_the_local_engine(problem, cluster):
+    X, fit, local = problem
+    assert cluster.workers() == 2
+    assert _same(local, L.place_points(X, fit, chunk_size=250, engine=cluster))
+
+
+def _failing_chunk(chunk, fit):
+    raise FloatingPointError("a broken chunk")
+
+
+def test_a_failing_task_is_a_clear_error(problem, cluster):
+    X, fit, _ = problem
+    with pytest.raises(SakeError, match=r"the Dask task of rows (0:250|250:500) failed \(FloatingPointError: a broken chunk"):
+        cluster.map_chunks(_failing_chunk, X, [(0, 250), (250, 500)], fit, lambda i, r: None)
+
+
+def test_a_worker_killed_mid_run_leaves_the_result_unchanged(problem, cluster):
+    X, fit, local = problem
+    pids = cluster.client.run(os.getpid)
+    killed = []
+
+    def progress(done, total):
+        if not killed and done >= 500:  # a few chunks finished, most still to run
+            victim = sorted(pids.values())[0]
+            os.kill(victim, signal.SIGKILL)
+            killed.append(victim)
+
+    out = L.place_points(X, fit, chunk_size=250, engine=cluster, progress=progress)
+    assert killed and _same(local, out)
+
+
+ROLL = {"data": {"generator": "swiss_roll", "n": 3000, "seed": 0}, "dim": 2, "solve": {"landmarks": 600}}
+
+
+def test_sake_run_on_a_local_cluster_writes_the_in_process_embedding(sake, write_config, tmp_path):
+    assert sake("run", write_config(ROLL), "-q").exit_code == 0
+    with h5py.File(tmp_path / "run" / "embedding.h5") as f:
+        local = f["Z"][:]
+    res = sake("run", write_config({**ROLL, "engine": {"kind": "dask", "workers": 2}}), "--force")
+    assert res.exit_code == 0, res.output
+    assert "a local Dask cluster of 2 workers" in res.output
+    with h5py.File(tmp_path / "run" / "embedding.h5") as f:
+        assert np.array_equal(f["Z"][:], local)
+    # the engine keys are result-neutral: served from the artifacts
+    assert sake("run", write_config(ROLL)).output.count("skipped") == 5
+
+
+def test_an_unreachable_scheduler_is_refused_before_anything_is_written(sake, write_config, tmp_path, monkeypatch):
+    monkeypatch.setattr(_engine, "CONNECT_TIMEOUT", 1)
+    path = write_config(ROLL)
+    assert sake("run", path, "-q").exit_code == 0
+    before = snapshot(str(tmp_path / "run"))
+    res = sake("run", path, "--force", "--scheduler", "tcp://127.0.0.1:9")
+    assert res.exit_code == 2
+    assert "cannot reach the Dask scheduler at 'tcp://127.0.0.1:9'" in res.output and "engine.kind" in res.output
+    assert snapshot(str(tmp_path / "run")) == before
