@@ -1,6 +1,6 @@
 PYTHON ?= python3
 
-.PHONY: install install-fast demo test test-all figures figures-smoke bench bench-quality data data-synthetic data-faces data-lightstage bench-images clean
+.PHONY: install install-fast demo test test-all figures figures-smoke bench bench-scale bench-quality data data-synthetic data-faces data-lightstage bench-images clean
 
 # the package and its test dependencies, then (best effort) the fast sparse Cholesky
 install:
@@ -41,6 +41,10 @@ figures-smoke:
 # speed and scale: SAKE per stage and end to end vs scikit-learn (n = 2k, 10k, 50k; SAKE alone 200k, 1M)
 bench:
 	$(PYTHON) benchmarks/bench_speed.py -o benchmarks/results/speed.md
+
+# scale: sake run in landmark mode and with the full solve, 50k to 10M points (tens of minutes; not in CI)
+bench-scale:
+	$(PYTHON) benchmarks/bench_scale.py -o benchmarks/results/scale.md
 
 # quality: SAKE vs scikit-learn's manifold learners on every synthetic dataset of the paper
 bench-quality:

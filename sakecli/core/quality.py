@@ -35,3 +35,45 @@ def rigid_error(Z, U):
     R, t = rigid_fit(Z, U)
     Uc = np.asarray(U, float) - np.mean(U, axis=0)
     return float(np.linalg.norm(np.asarray(Z, float) @ R + t - U) / np.linalg.norm(Uc))
+
+
+def affine_error_chunked(read, n, chunk=1 << 20):
+    """:func:`affine_error` of arrays too large to hold, read in chunks (three passes, no size-n array).
+
+    Pass 1 finds the means, pass 2 the centred cross products Zc^T Zc and
+    Zc^T Uc (hence A), pass 3 sums ||Zc A - Uc||^2 and ||Uc||^2 directly, so
+    no cancellation of large sums enters the (small) residual.
+
+    Parameters
+    ----------
+    read : callable, ``read(start, stop)`` -> (Z rows (stop - start, d), U rows (stop - start, d'))
+    n : int, number of rows
+    chunk : int, rows per read
+
+    Returns
+    -------
+    float
+    """
+    bounds = [(start, min(n, start + chunk)) for start in range(0, n, chunk)]
+    parts = [read(*b) for b in bounds[:1]]
+    d, e = parts[0][0].shape[1], parts[0][1].shape[1]
+    zsum, usum = np.zeros(d), np.zeros(e)
+    for b in bounds:
+        Z, U = read(*b)
+        zsum += np.asarray(Z, float).sum(axis=0)
+        usum += np.asarray(U, float).sum(axis=0)
+    zm, um = zsum / n, usum / n
+    zz, zu = np.zeros((d, d)), np.zeros((d, e))
+    for b in bounds:
+        Z, U = read(*b)
+        Zc, Uc = np.asarray(Z, float) - zm, np.asarray(U, float) - um
+        zz += Zc.T @ Zc
+        zu += Zc.T @ Uc
+    A = np.linalg.lstsq(zz, zu, rcond=None)[0]
+    residual = total = 0.0
+    for b in bounds:
+        Z, U = read(*b)
+        Zc, Uc = np.asarray(Z, float) - zm, np.asarray(U, float) - um
+        residual += float(np.sum((Zc @ A - Uc) ** 2))
+        total += float(np.sum(Uc * Uc))
+    return float(np.sqrt(residual / total))
