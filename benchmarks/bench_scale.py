@@ -7,7 +7,7 @@ against the ground truth of every point.  The 10M roll is generated in chunks
 into an HDF5 file (X, U) and its affine_error computed in chunks
 (:func:`sakecli.core.quality.affine_error_chunked`).  Not run in CI.
 
-    python benchmarks/bench_scale.py [-o benchmarks/results/scale.md] [--rows 50k 200k 1m 10m] [--full-1m]
+    python benchmarks/bench_scale.py [-o benchmarks/results/scale.md] [--rows 50k 200k selection 500k 1m 1m-full 10m]
 """
 
 import argparse
@@ -28,7 +28,9 @@ ROWS = {
     "50k": [(50_000, "auto"), (50_000, "LTSA")],
     "200k": [(200_000, "none"), (200_000, 20_000), (200_000, 50_000), (200_000, 100_000)],
     "selection": [],  # filled by selection_rows
-    "1m": [(1_000_000, "auto"), (1_000_000, 50_000)],
+    "500k": [(500_000, "none"), (500_000, 50_000)],
+    "1m": [(1_000_000, "auto"), (1_000_000, 100_000)],
+    "1m-full": [(1_000_000, "none")],  # about 5-7 minutes and up to 12 GiB
     "10m": [(10_000_000, "auto")],
 }
 #: landmark selections compared at 200k (same counts, same run)
@@ -99,11 +101,12 @@ def sake_row(n, landmarks, timeout):
             return row
         row["stages"] = {m.group(1): float(m.group(2)) for m in
                          re.finditer(r"^(graph|neighborhoods|local|assemble|solve)\s+ran\s+([\d.]+) s", out, re.M)}
+        check = re.search(r"^self-check .*\((passed|FAILED)\)$", out, re.M)
+        row["self_check"] = check.group(1) if check else None
         placed = re.findall(r"placement: \d+/\d+ \(100%, ([\d.]+) s\)", err)
         row["placement_seconds"] = float(placed[-1]) if placed else None
         with h5py.File(os.path.join(cfg["output"], "embedding.h5"), "r") as f:
             row["landmarks"] = int(f.attrs.get("landmarks", n))
-            row["self_check"] = "passed" if not list(f.attrs.get("check_failures", [])) else "FAILED"
             if n >= 5_000_000:
                 with h5py.File(cfg["data"]["path"], "r") as d:
                     row["affine_error"] = affine_error_chunked(lambda a, b: (f["Z"][a:b], d["U"][a:b]), n)
@@ -156,22 +159,25 @@ def run_isolated(args, timeout):
 
 def fmt(r):
     if "error" in r:
-        return f"| {r['method']} | {r['n']} | – | – | – | – | – | {r['error']} |"
+        return f"| {r['method']} | {r['n']} | – | – | – | – | – | – | {r['error']} |"
     stages = " / ".join(f"{v:.1f}" for v in r.get("stages", {}).values()) or "–"
     err = "failed" if r.get("affine_error") is None else f"{r['affine_error']:.2e}"
     rss = "–" if r.get("peak_rss_gib") is None else f"{r['peak_rss_gib']:.2f}"
     placed = "–" if r.get("placement_seconds") is None else f"{r['placement_seconds']:.1f}"
     per_point = f"{1e6 * r['seconds'] / r['n']:.1f}"
-    return f"| {r['method']} | {r['n']} | {r['seconds']:.1f} | {per_point} | {rss} | {err} | {placed} | {stages} |"
+    check = r.get("self_check") or "–"
+    return (f"| {r['method']} | {r['n']} | {r['seconds']:.1f} | {per_point} | {rss} | {err} | {check} | {placed} "
+            f"| {stages} |")
 
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--one", nargs="+", help=argparse.SUPPRESS)
     parser.add_argument("-o", "--output", default="benchmarks/results/scale.md")
-    parser.add_argument("--rows", nargs="*", default=["50k", "200k", "selection", "1m", "10m"], choices=list(ROWS))
-    parser.add_argument("--full-1m", action="store_true", help="also the full solve of 1M points (~7 min, ~10 GiB)")
+    parser.add_argument("--rows", nargs="*", default=list(ROWS), choices=list(ROWS))
     parser.add_argument("--timeout", type=int, default=1800)
+    parser.add_argument("--render", nargs="+", metavar="JSON",
+                        help="write the table of rows saved by earlier runs (their .json files) instead of running")
     args = parser.parse_args(argv)
     if args.one:
         kind, n = args.one[0], int(args.one[1])
@@ -190,10 +196,11 @@ def main(argv=None):
             jobs += [("select", 200_000, count, method) for count in SELECTION_COUNTS for method in ("random", "voxel")]
         for n, what in ROWS[name]:
             jobs.append(("peer", n, what) if what == "LTSA" else ("sake", n, what))
-        if name == "1m" and args.full_1m:
-            jobs.append(("sake", 1_000_000, "none"))
     rows = []
-    for job in jobs:
+    for path in args.render or []:
+        with open(path) as fh:
+            rows += json.load(fh)
+    for job in jobs if not args.render else []:
         print("running", *job, file=sys.stderr, flush=True)
         rows.append(run_isolated(job, args.timeout))
         print("  ", fmt(rows[-1]), file=sys.stderr, flush=True)
@@ -203,8 +210,9 @@ def main(argv=None):
               f"to end (data generation included, except the chunked HDF5 file of 10M points); peak RSS is the "
               f"largest process's. Stages: graph / neighborhoods / local / assemble / solve (landmark mode: the "
               f"solve stage includes the placement of every point).", "",
-              "| method | n | seconds | µs per point | peak RSS (GiB) | affine_error | placement (s) | stages (s) |",
-              "|---|---|---|---|---|---|---|---|"]
+              "| method | n | seconds | µs per point | peak RSS (GiB) | affine_error | self-check | placement (s) "
+              "| stages (s) |",
+              "|---|---|---|---|---|---|---|---|---|"]
     text = "\n".join(header + [fmt(r) for r in rows]) + "\n"
     os.makedirs(os.path.dirname(os.path.abspath(args.output)), exist_ok=True)
     with open(args.output, "w") as fh:

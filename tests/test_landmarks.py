@@ -119,8 +119,15 @@ def test_sake_run_landmarks_writes_every_point(sake, write_config, tmp_path):
         assert np.isnan(f["distortion"][:]).sum() == 3200
     with h5py.File(tmp_path / "run" / "graph.h5") as f:
         assert f.attrs["n_points"] == 800 and f["unique_rows"][:].max() < 4000
-    # the same config again is served from the artifacts; another count reruns from the graph
+    # the same config again is served from the artifacts; `sake transform` places new points from the landmarks
     assert sake("run", write_config(ROLL_CFG)).output.count("skipped") == 5
+    Xn, _ = swiss_roll(300, seed=5)
+    np.save(tmp_path / "new.npy", Xn)
+    res = sake("transform", write_config(ROLL_CFG), "--data", tmp_path / "new.npy", "-o", tmp_path / "new.h5")
+    assert res.exit_code == 0, res.output
+    with h5py.File(tmp_path / "new.h5") as f:
+        assert f["Z"].shape == (300, 2) and np.isfinite(f["Z"][:]).all()
+    # another count reruns every stage
     res = sake("run", write_config(ROLL_CFG), "--set", "solve.landmarks=none", "-q")
     assert res.exit_code == 0 and res.output.count("ran") == 5
     with h5py.File(tmp_path / "run" / "embedding.h5") as f:

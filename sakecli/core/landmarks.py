@@ -17,6 +17,12 @@ subset that samples the manifold densely enough for a good proximity graph:
 
 Each chunk's placement depends only on the chunk and the landmark fit, so the
 chunks can run anywhere (:mod:`sakecli.engine`) and give the same bits.
+
+What is checked: the self-check of :mod:`sakecli.core.selfcheck` (distortion,
+folds, foreign neighbours, the spectral map before the isometric finish) and
+the (k, K) retries run on the landmark solve, and its failures are reported as
+for a full solve; a placed point carries the residual of its own local
+unfolding (``mds_residual``), not a check of its own.
 """
 
 from dataclasses import dataclass
@@ -29,17 +35,22 @@ from . import transform as _transform
 from .graph import choose_knn_algorithm
 
 #: ``landmarks: auto`` embeds this many landmarks ...
-AUTO_LANDMARKS = 100_000
+AUTO_LANDMARKS = 50_000
 #: ... when the data have at least this many points (below it, the full solve).  Measured with
-#: benchmarks/bench_scale.py (clean Swiss roll, 2 cores, CHOLMOD): see benchmarks/results/scale.md.
-AUTO_MIN_POINTS = 400_000
+#: benchmarks/bench_scale.py (benchmarks/results/scale.md; clean Swiss roll, default k and K, 2 cores,
+#: CHOLMOD, `sake run` end to end): at 200k points the full solve took 47.9 s (affine_error 3.6e-6),
+#: 100k landmarks 44.0 s (4.0e-6), 50k landmarks 26.5 s (2.1e-5).  The error of the landmark mode is that
+#: of its landmark solve, so it matches the full solve's only while n <= 2 x the landmarks; past it the
+#: full solve grows like n^1.2-1.5 in time and memory and the landmark mode like n.
+AUTO_MIN_POINTS = 200_000
 #: fewest landmarks accepted: the landmark solve needs a proximity graph of its own
 MIN_LANDMARKS = 100
 #: landmark selection methods (:func:`select_landmarks`)
 SELECTIONS = ("voxel", "random")
 #: seed of the selection in both front ends (fixed: the landmarks depend on the data and the count only)
 SELECTION_SEED = 0
-#: the selection used by the front ends (measured against 'random' in benchmarks/bench_scale.py)
+#: the selection used by the front ends; measured against 'random' at 200k points (benchmarks/bench_scale.py):
+#: affine_error 4.2e-5 against 4.6e-5 with 20k landmarks, 2.1e-5 against 3.7e-5 with 50k
 DEFAULT_SELECTION = "voxel"
 
 
