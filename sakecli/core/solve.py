@@ -37,6 +37,12 @@ def superlu_factor(A):
 
 
 FACTORIZATIONS = ("auto", "cholmod", "superlu")
+#: CHOLMOD's fill-reducing ordering.  Measured on Q of the 200k clean roll (default k and K: 10.3 M
+#: nonzeros), one factorization each: CHOLMOD's default (AMD, then METIS when the fill is large) 18.3 s,
+#: AMD 17.3 s (factor 65.4 M nonzeros), METIS 16.8 s (54.9 M, the default's choice), NESDIS 16.6 s
+#: (54.8 M), 'best' (all three) 36.4 s; repeated, alternating: METIS 12.7 / 13.0 s, default 13.2 / 14.4 s.
+#: METIS gives the default's factor without trying AMD first.
+CHOLMOD_ORDERING = "metis"
 
 
 def cholmod_available():
@@ -64,10 +70,15 @@ def factorize(A, method="auto"):
         raise SolverError("solve.method = cholmod needs scikit-sparse (pip install scikit-sparse, over the "
                           "system's SuiteSparse headers, e.g. Debian's libsuitesparse-dev); or use superlu")
     if method in ("auto", "cholmod") and cholmod_available():
-        from sksparse.cholmod import CholmodNotPositiveDefiniteError, cholesky
+        from sksparse.cholmod import CholmodError, CholmodNotPositiveDefiniteError, cholesky
 
         try:
-            factor = cholesky(sp.csc_matrix(A), mode="supernodal")
+            try:
+                factor = cholesky(sp.csc_matrix(A), mode="supernodal", ordering_method=CHOLMOD_ORDERING)
+            except CholmodNotPositiveDefiniteError:
+                raise
+            except CholmodError:  # a CHOLMOD built without METIS: its default ordering
+                factor = cholesky(sp.csc_matrix(A), mode="supernodal")
             return factor, "cholmod"
         except CholmodNotPositiveDefiniteError:
             if method == "cholmod":
