@@ -96,10 +96,10 @@ def test_estimator_refuses_too_few_landmarks_in_its_own_names(roll):
 def test_estimator_warns_when_the_landmark_solve_fails_its_self_check():
     # a plane embedded into one dimension: the landmark solve cannot pass the check
     rng = np.random.default_rng(0)
-    X = np.column_stack([rng.uniform(0, 1, 3000), rng.uniform(0, 1, 3000), np.zeros(3000)])
+    X = np.column_stack([rng.uniform(0, 1, 1500), rng.uniform(0, 1, 1500), np.zeros(1500)])
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        model = SAKE(n_components=1, landmarks=500).fit(X)
+        model = SAKE(n_components=1, landmarks=300).fit(X)
     assert model.check_["failures"]
     assert any("self-check" in str(w.message) for w in caught)
 
@@ -134,17 +134,19 @@ def test_sake_run_landmarks_writes_every_point(sake, write_config, tmp_path):
         assert "landmark_rows" not in f and f["Z"].shape == (4000, 2)
 
 
-@pytest.mark.parametrize("value, message", [("3", "solve.landmarks = 3 is too few"),
-                                            ("-2", "solve.landmarks' must be at least 1"),
-                                            ("many", "solve.landmarks' must be an integer or one of auto, none"),
-                                            ("4000", "must be smaller than the number of points (4000)")])
-def test_sake_run_refuses_bad_landmark_counts_touching_nothing(value, message, sake, write_config, tmp_path):
+BAD_COUNTS = [("3", "solve.landmarks = 3 is too few"), ("-2", "solve.landmarks' must be at least 1"),
+              ("many", "solve.landmarks' must be an integer or one of auto, none"),
+              ("4000", "must be smaller than the number of points (4000)")]
+
+
+def test_sake_run_refuses_bad_landmark_counts_touching_nothing(sake, write_config, tmp_path):
     path = write_config(ROLL_CFG)
     assert sake("run", path, "-q", "--set", "solve.landmarks=1000").exit_code == 0
     before = snapshot(str(tmp_path / "run"))
-    res = sake("run", path, "--set", f"solve.landmarks={value}")
-    assert res.exit_code == 2 and message in res.output, res.output
-    assert snapshot(str(tmp_path / "run")) == before
+    for value, message in BAD_COUNTS:
+        res = sake("run", path, "--set", f"solve.landmarks={value}")
+        assert res.exit_code == 2 and message in res.output, (value, res.output)
+        assert snapshot(str(tmp_path / "run")) == before
 
 
 def test_sake_run_refuses_landmarks_with_the_largest_component_only(sake, write_config, tmp_path):

@@ -49,8 +49,12 @@ MIN_LANDMARKS = 100
 SELECTIONS = ("voxel", "random")
 #: seed of the selection in both front ends (fixed: the landmarks depend on the data and the count only)
 SELECTION_SEED = 0
-#: the selection used by the front ends; measured against 'random' at 200k points (benchmarks/bench_scale.py):
-#: affine_error 4.2e-5 against 4.6e-5 with 20k landmarks, 2.1e-5 against 3.7e-5 with 50k
+#: the selection used by the front ends.  Measured against 'random' (benchmarks/bench_scale.py, one sample
+#: each): at 200k points affine_error 4.2e-5 against 4.6e-5 with 20k landmarks, 2.1e-5 against 3.7e-5 with
+#: 50k; at 1M points with 100k landmarks 5.2e-5 against 3.4e-5.  Full solves of three 100k samples varied
+#: from 1.5e-5 to 2.5e-5, so the error differences are within the sample-to-sample spread; the voxel
+#: landmarks are kept for their spacing (their closest pair 3x farther apart than random ones: 1M points,
+#: 100k landmarks, 6.0e-4 against 1.9e-4)
 DEFAULT_SELECTION = "voxel"
 
 

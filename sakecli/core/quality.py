@@ -55,8 +55,8 @@ def affine_error_chunked(read, n, chunk=1 << 20):
     float
     """
     bounds = [(start, min(n, start + chunk)) for start in range(0, n, chunk)]
-    parts = [read(*b) for b in bounds[:1]]
-    d, e = parts[0][0].shape[1], parts[0][1].shape[1]
+    Z0, U0 = read(*bounds[0])
+    d, e = Z0.shape[1], U0.shape[1]
     zsum, usum = np.zeros(d), np.zeros(e)
     for b in bounds:
         Z, U = read(*b)
