@@ -48,7 +48,8 @@ def _failing_chunk(chunk, fit):
 
 def test_a_failing_task_is_a_clear_error(problem, cluster):
     X, fit, _ = problem
-    with pytest.raises(SakeError, match=r"the Dask task of rows (0:250|250:500) failed \(FloatingPointError: a broken chunk"):
+    message = r"the Dask task of rows (0:250|250:500) failed \(FloatingPointError: a broken chunk"
+    with pytest.raises(SakeError, match=message):
         cluster.map_chunks(_failing_chunk, X, [(0, 250), (250, 500)], fit, lambda i, r: None)
 
 
