@@ -163,12 +163,15 @@ SCHEMAS = {
         Field("graph_indices", "int", ("e",), "symmetric proximity graph, CSR"),
         Field("graph_data", "float", ("e",), "symmetric proximity graph, CSR: edge lengths"),
         Field("gram", "float", ("m", "m"), "centred Gram matrix of the distinct points (huge D only)", optional=True),
+        Field("landmark_rows", "int", ("l",), "landmark mode: the input rows the graph is built on", optional=True),
     ), (
         Attr("n_input", "input rows"), Attr("n_points", "distinct points"), Attr("n_duplicates", "merged rows"),
         Attr("n_edges", "graph edges"), Attr("component_sizes", "sizes of the graph's components, largest first"),
         Attr("k", "the valence used"), Attr("default_K", "the K a null neighborhoods.K means"),
         Attr("noise_level", "median residual fraction of the quadratic patch fits"),
         Attr("ambient_dim", "D"),
+        Attr("landmarks", "landmark mode: number of landmarks", optional=True),
+        Attr("n_data", "landmark mode: input rows, landmarks or not", optional=True),
     )),
     "neighborhoods": Schema("neighborhoods.h5", (
         Field("index", "int", ("n", "m"), "geodesic neighborhoods, column 0 the point (m = K + 1)"),
@@ -200,6 +203,8 @@ SCHEMAS = {
         Field("distortion", "float", ("r",), "self-check: distortion of each point's local map"),
         Field("truth", "float", ("r", "*"), "the ground truth, when the data have one", optional=True),
         Field("names", "bytes", ("r",), "point names (images: file names)", optional=True),
+        Field("landmark_rows", "int", ("l",), "landmark mode: the input rows solved for (the others placed)",
+              optional=True),
     ), (
         Attr("n_solves", "factor solves of the eigensolver"), Attr("factorization", "the factorization used"),
         Attr("metric_residual", "residual of the metric fit"), Attr("selection_ambiguity", "mu_{d+1} / mu_d"),
@@ -214,6 +219,8 @@ SCHEMAS = {
         Attr("affine_error", "against the ground truth", optional=True),
         Attr("rigid_error", "against the ground truth", optional=True),
         Attr("image_folder", "the images' folder, for the thumbnails of sake plot", optional=True),
+        Attr("landmarks", "landmark mode: number of landmarks", optional=True),
+        Attr("n_snapped", "landmark mode: rows placed at a landmark they equal", optional=True),
     )),
     # written where the user asks (sake transform -o FILE); the name is only a default
     "transform": Schema("transform.h5", (

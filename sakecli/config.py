@@ -72,7 +72,8 @@ _KIND_TYPES = {"int": (int,), "real": _ANY_NUMBER, "bool": (bool,), "str": (str,
 
 def param_entry(param):
     """The schema entry (allowed types, default, help) of a parameter row."""
-    return _KIND_TYPES[param.kind] + ((type(None),) if param.optional else ()), param.default, param.doc
+    words = (str,) if param.kind == "int" and param.options else ()  # an integer or one of some words
+    return _KIND_TYPES[param.kind] + words + ((type(None),) if param.optional else ()), param.default, param.doc
 
 
 def _with_params(schema, params):
@@ -109,6 +110,7 @@ SCHEMA = _with_params({
     "local": {},
     "assemble": {},
     "solve": {},
+    "engine": {},
 }, CONFIG_PARAMS.values())
 
 

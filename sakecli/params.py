@@ -43,7 +43,7 @@ class Param:
     low : number, optional
         Smallest allowed value (inclusive) for 'int' and 'real'.
     options : tuple of str, optional
-        Allowed values for 'str'.
+        Allowed values for 'str'; for 'int', words accepted beside the integers.
     optional : bool
         None is allowed (chosen from the data).
     estimator_options : tuple of str, optional
@@ -70,6 +70,8 @@ KNN_ALGORITHMS = ("auto", "kd_tree", "ball_tree", "brute")
 #: 'largest' leaves the smaller components without a coordinate: not a transformer's output
 COMPONENT_POLICIES = ("each", "refuse", "largest")
 METRICS = ("euclidean", "precomputed")
+#: where the per-chunk placement of landmark mode runs (sakecli/engine.py)
+ENGINES = ("local", "dask")
 
 PARAMS = (
     Param("dim", "n_components", "int", 2, low=1, doc="target dimension d"),
@@ -100,6 +102,14 @@ PARAMS = (
     Param("solve.warm_start", None, "bool", False,
           doc="start the eigensolver from the previous embedding.h5 (faster after a solve-only change, but not "
               "bit-identical to a fresh run)"),
+    Param("solve.landmarks", "landmarks", "int", "auto", low=1, options=("auto", "none"),
+          doc="landmark mode: auto (landmarks on large inputs, core/landmarks.py), none (the full solve), or a "
+              "count N of landmarks embedded by the full solve, every other point placed from them"),
+    Param("engine.kind", None, "str", "local", options=ENGINES,
+          doc="where the landmark placement runs: local (this process) or dask"),
+    Param("engine.workers", None, "int", 2, low=1, doc="dask: worker processes of the loopback LocalCluster it starts"),
+    Param("engine.scheduler", None, "str", None, optional=True,
+          doc="dask: address of a running scheduler (tcp://host:8786) instead of a LocalCluster"),
     Param(None, "metric", "str", "euclidean", options=METRICS),
 )
 
@@ -111,6 +121,7 @@ def sklearn_constraint(param):
     """The scikit-learn constraint list of one row."""
     if param.kind == "int":
         out = [StrictInterval(Integral, param.low, None, closed="left")]
+        out += [StrOptions(set(param.options))] if param.options else []
     elif param.kind == "real":
         out = [StrictInterval(Real, param.low, None, closed="left")]
     elif param.kind == "bool":
@@ -139,7 +150,11 @@ def config_range_error(key, value):
     param = BY_KEY.get(key)
     if param is None or value is None:
         return None
-    if param.options and value not in param.options:
+    if param.kind == "int" and isinstance(value, str):
+        if value in param.options:
+            return None
+        return f"config key '{key}' must be an integer or one of {', '.join(param.options)}, got '{value}'"
+    if param.kind != "int" and param.options and value not in param.options:
         return f"config key '{key}' must be one of {', '.join(param.options)}, got '{value}'"
     if param.low is not None and value < param.low:
         return f"config key '{key}' must be at least {param.low}, got {value}"
