@@ -353,36 +353,18 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
 
     def _fit_precomputed(self, X):
         X = _validate_data(self, X, accept_sparse="csr", dtype=[np.float64, np.float32], ensure_min_samples=2)
-        d = self.n_components
-        k0, K0 = pipeline.default_neighbors(d, noisy=False)
-        user_k = self.n_neighbors
-        if not sp.issparse(X):  # a dense matrix stores every pair: keep the k nearest
-            user_k = k0 if user_k is None else user_k
-            X = sp.csr_matrix(np.where(np.eye(*X.shape, dtype=bool), 0.0, X))
-        G, unique_rows, inverse = _precomputed.distance_graph(X, user_k)
-        _check_enough_points(G.shape[0], d)
-        K = self.n_geodesic_neighbors
-        K = (K0 if user_k is None else K0 * int(user_k) // k0) if K is None else K
-        count, labels, sizes = pipeline.ranked_components(G)
-        k_shown = int(np.diff(G.indptr).min()) if user_k is None else int(user_k)
-        if count > 1 and self.components == "refuse":
-            raise ValueError(f"the precomputed distance graph is disconnected: "
-                             f"{pipeline._graph.describe_components(sizes)}; store more neighbours, or set "
-                             f"components='each' to embed each piece")
+        out = _embed.embed_precomputed(X, self.n_components, self.n_neighbors, self.n_geodesic_neighbors,
+                                       self.components, self.chunk_size, **self._solve_options())
+        G, labels, sizes, res, loc = out["graph"], out["labels"], out["component_sizes"], out["solve"], out["local"]
+        k_shown, K = out["k"], out["K"]
         self._report_components(k_shown, sizes)
-        nb = pipeline.step_neighborhoods(G, K, pad_small=self.components == "each")
-        self._report_small(nb["index"], labels, K)
-        loc = _precomputed.step_local_precomputed(nb["index"], G, d, self.chunk_size)
-        Q = pipeline.step_assemble(nb["index"], loc["basis"])
-        # the paper's d lowest modes, scaled on the exact edge lengths (core/precomputed.py)
-        res = pipeline.step_solve_components(Q, nb["index"], loc["Y"], loc["basis"], d, labels,
-                                             edges=_precomputed.regular_edges(G), mds_residual=loc["mds_residual"],
-                                             check_spectral=False, **self._solve_options(modes=d))
+        self._report_small(out["neighborhoods"]["index"], labels, K)
+        inverse, unique_rows = out["inverse"], out["unique_rows"]
         self.noise_level_ = None
         self._store(res, loc, inverse, G, unique_rows, sizes, labels)
         self.tried_neighbors_ = [(k_shown, K, list(res["check"]["failures"]))]  # one pair: the graph's own
         self._distinct_of_row = inverse
-        self.edge_stretch_ = _precomputed.edge_stretch(res["Z"], G)
+        self.edge_stretch_ = out["edge_stretch"]
         if self.edge_stretch_ > PRECOMPUTED_STRETCH_WARNING:
             _warn(f"the embedding folds the precomputed graph: its edges are {100 * self.edge_stretch_:.0f}% "
                   f"longer or shorter than the given distances (median); with distances only the local "

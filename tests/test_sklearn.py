@@ -249,7 +249,10 @@ def test_invalid_parameter_raises_naming_it(name, value):
 
 #: parameter rows of the config only, with the reason the estimator has no such parameter
 CONFIG_ONLY = {"solve.method": "the factorization is chosen per machine (auto) in memory",
-               "solve.warm_start": "it starts from the embedding.h5 of an earlier run"}
+               "solve.warm_start": "it starts from the embedding.h5 of an earlier run",
+               "engine.kind": "the estimator places the points in its own process",
+               "engine.workers": "the estimator places the points in its own process",
+               "engine.scheduler": "the estimator places the points in its own process"}
 
 
 def test_every_config_parameter_has_an_estimator_name():

@@ -9,7 +9,12 @@ embedding.  The estimator is a thin front end over it.
 
 import time
 
+import numpy as np
+import scipy.sparse as sp
+
+from ..errors import ParameterError
 from . import pipeline
+from . import precomputed as _precomputed
 
 #: at most this many (k, K) pairs are tried when the self-check fails
 MAX_CANDIDATES = 3
@@ -109,3 +114,55 @@ def _better(a, b):
     """Fewer self-check failures, then lower median distortion."""
     ca, cb = a["solve"]["check"], b["solve"]["check"]
     return (len(ca["failures"]), ca["distortion"]) < (len(cb["failures"]), cb["distortion"])
+
+
+def embed_precomputed(D, d, k=None, K=None, components="each", chunk_size=4096, rescale=True, seed=0, tol=0.0,
+                      modes=None, method="auto"):
+    """The embedding of a distance graph (``metric='precomputed'``) into R^d.
+
+    The local unfoldings come from the graph's own distances
+    (:mod:`sakecli.core.precomputed`), the solve takes the paper's d lowest
+    modes, and the final scale is fitted on the exact edge lengths.
+
+    Parameters
+    ----------
+    D : (n, n) sparse matrix of distances (stored entries are edges) or dense array (every pair; the k
+        nearest of each row are kept)
+    d : int
+    k : int, optional; neighbours kept per row (default: all stored ones; a dense D keeps the default k)
+    K : int, optional; geodesic neighbourhood size (default scaled with k as for points)
+    components : {'each', 'refuse'}; a disconnected graph is embedded piece by piece, or refused
+    modes : int, optional; modes searched (default d: the paper's d lowest)
+    chunk_size, rescale, seed, tol, method : as for :func:`embed_once`
+
+    Returns
+    -------
+    dict with graph (the symmetric distance graph of the distinct rows), unique_rows, inverse, labels,
+    component_sizes, neighborhoods, local, solve (:func:`pipeline.step_solve_components`), k (the valence
+    shown to the user), K, edge_stretch (:func:`precomputed.edge_stretch` of the output)
+    """
+    k0, K0 = pipeline.default_neighbors(d, noisy=False)
+    if not sp.issparse(D):  # a dense matrix stores every pair: keep the k nearest
+        k = k0 if k is None else k
+        D = sp.csr_matrix(np.where(np.eye(*D.shape, dtype=bool), 0.0, D))
+    G, unique_rows, inverse = _precomputed.distance_graph(D, k)
+    pipeline._graph.check_distinct_points(G.shape[0], d)
+    K = (K0 if k is None else K0 * int(k) // k0) if K is None else K
+    count, labels, sizes = pipeline.ranked_components(G)
+    k_shown = int(np.diff(G.indptr).min()) if k is None else int(k)
+    if count > 1 and components == "refuse":
+        raise ParameterError(f"the precomputed distance graph is disconnected: "
+                             f"{pipeline._graph.describe_components(sizes)}; store more neighbours, or set "
+                             f"{{graph.components}} = 'each' to embed each piece")
+    nb = pipeline.step_neighborhoods(G, K, pad_small=components == "each")
+    loc = _precomputed.step_local_precomputed(nb["index"], G, d, chunk_size)
+    Q = pipeline.step_assemble(nb["index"], loc["basis"])
+    # the paper's d lowest modes, scaled on the exact edge lengths (core/precomputed.py)
+    res = pipeline.step_solve_components(Q, nb["index"], loc["Y"], loc["basis"], d, labels,
+                                         edges=_precomputed.regular_edges(G), mds_residual=loc["mds_residual"],
+                                         check_spectral=False, rescale=rescale, seed=seed, tol=tol,
+                                         modes=d if modes is None else modes,
+                                         method=method)
+    return {"graph": G, "unique_rows": unique_rows, "inverse": inverse, "labels": labels, "component_sizes": sizes,
+            "neighborhoods": nb, "local": loc, "solve": res, "k": k_shown, "K": int(K),
+            "edge_stretch": _precomputed.edge_stretch(res["Z"], G)}
