@@ -153,7 +153,10 @@ def check_section(values, schema, prefix):
         if isinstance(value, int) and not isinstance(value, bool) and float in types:
             ok = True
         if not ok:
-            raise ConfigError(f"config key '{name}' must be {_type_name(types)}, got {shown(value)}")
+            row = CONFIG_PARAMS.get(name)
+            wanted = f"an integer or one of {', '.join(row.options)}" if row is not None and row.kind == "int" and \
+                row.options else _type_name(types)
+            raise ConfigError(f"config key '{name}' must be {wanted}, got {shown(value)}")
         if isinstance(value, str) and "\x00" in value:
             raise ConfigError(f"config key '{name}' holds a NUL character; remove it")
         if isinstance(value, float) and not math.isfinite(value):

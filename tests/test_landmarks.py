@@ -153,3 +153,11 @@ def test_sake_run_refuses_landmarks_with_the_largest_component_only(sake, write_
     res = sake("run", write_config({**ROLL_CFG, "graph": {"components": "largest"}}))
     assert res.exit_code == 2 and "graph.components: largest" in res.output
     assert not os.path.exists(tmp_path / "run" / "graph.h5")
+
+
+@pytest.mark.parametrize("value", ["true", "null", "2.5"])
+def test_a_landmark_setting_of_the_wrong_type_names_what_is_allowed(sake, write_config, tmp_path, value):
+    res = sake("run", write_config(ROLL_CFG), "--set", f"solve.landmarks={value}")
+    assert res.exit_code == 2
+    assert "solve.landmarks' must be an integer or one of auto, none" in res.output, res.output
+    assert not os.path.exists(tmp_path / "run" / "graph.h5")
