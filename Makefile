@@ -1,6 +1,6 @@
 PYTHON ?= python3
 
-.PHONY: install install-fast demo test test-all figures figures-smoke bench bench-scale bench-quality data data-synthetic data-faces data-lightstage bench-images clean
+.PHONY: install install-fast demo test test-all figures figures-smoke bench bench-scale bench-landmark-quality bench-quality data data-synthetic data-faces data-lightstage bench-images clean
 
 # the package and its test dependencies, then (best effort) the fast sparse Cholesky
 install:
@@ -45,6 +45,10 @@ bench:
 # scale: sake run in landmark mode and with the full solve, 50k to 10M points (tens of minutes; not in CI)
 bench-scale:
 	$(PYTHON) benchmarks/bench_scale.py -o benchmarks/results/scale.md
+
+# landmark mode (20,000 landmarks) against the full solve on the quality table's datasets at 50,000 points
+bench-landmark-quality:
+	$(PYTHON) benchmarks/bench_landmark_quality.py -o benchmarks/results/landmark_quality.md
 
 # quality: SAKE vs scikit-learn's manifold learners on every synthetic dataset of the paper
 bench-quality:
