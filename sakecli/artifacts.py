@@ -168,7 +168,7 @@ SCHEMAS = {
         Attr("n_input", "input rows"), Attr("n_points", "distinct points"), Attr("n_duplicates", "merged rows"),
         Attr("n_edges", "graph edges"), Attr("component_sizes", "sizes of the graph's components, largest first"),
         Attr("k", "the valence used"), Attr("default_K", "the K a null neighborhoods.K means"),
-        Attr("noise_level", "median residual fraction of the quadratic patch fits"),
+        Attr("noise_level", "90th percentile of the residual fractions of the quadratic patch fits"),
         Attr("ambient_dim", "D"),
         Attr("landmarks", "landmark mode: number of landmarks", optional=True),
         Attr("n_data", "landmark mode: input rows, landmarks or not", optional=True),

@@ -137,7 +137,7 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         n_components + 2 with coordinates and n_components with 'precomputed'
         (fewer when the data have fewer points).
     noise_level_ : float or None
-        Median fraction of each kNN patch's variance off a quadratic graph
+        90th percentile of the fraction of each kNN patch's variance off a quadratic graph
         over its top n_components PCA plane; above
         ``sakecli.core.pipeline.NOISE_THRESHOLD`` the data count as noisy,
         which sets the default k and K.  None with 'precomputed'.

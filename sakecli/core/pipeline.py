@@ -23,8 +23,10 @@ GLOBAL_GRAM_MAX_BYTES = 1 << 30
 GLOBAL_GRAM_MIN_DIM = 64
 
 
-#: median residual fraction of the quadratic patch fits above which data count as noisy
+#: noise level (:func:`noise_level`) above which data count as noisy
 NOISE_THRESHOLD = 3e-4
+#: percentile of the patch residuals that is the noise level (:func:`noise_level`)
+NOISE_PERCENTILE = 90
 #: patches measured for the noise level (evenly strided over the points)
 NOISE_SAMPLE = 5000
 
@@ -64,15 +66,21 @@ def patch_residual_fractions(gram, d):
 
 
 def noise_level(X, knn_indices, d, chunk=4096, gram=None):
-    """Median fraction of each kNN patch's variance off a quadratic graph over its PCA plane.
+    """90th percentile of the fraction of each kNN patch's variance off a quadratic graph over its PCA plane.
 
     Measured with :func:`noise_probe` (12 for d = 2) neighbours: clean samples
-    give at most 1.2e-5 (Swiss rolls of height 5 and 21, the gallery S-curve
-    with n = 200 and 1500, two bumps, the S with a hole, rolled and bent 3-D
-    boxes), noisy ones at least 3.2e-3 (normal noise sigma = 0.1 and 0.28 on
-    the roll, sparse noise, noisy S-curves).  The earlier measure, the variance
-    off the linear PCA plane, counted curvature as noise: it called the small
-    S-curve (6.5e-3) and 3-D boxes (2.2e-3) noisy, above its 2e-3 threshold.
+    give at most 3.3e-5 (Swiss rolls of height 3 to 21, n = 400 to 50,000, the
+    gallery S-curve with n = 200 and 1500, two bumps, the S with a hole, flat
+    patches and strips, rolled and bent 3-D boxes), noisy ones at least
+    6.9e-3 (normal noise sigma = 0.1 and 0.28 on the roll, sparse noise,
+    noisy S-curves).  The earlier measure, the variance off the linear PCA
+    plane, counted curvature as noise: it called the small S-curve (6.5e-3)
+    and 3-D boxes (2.2e-3) noisy, above its 2e-3 threshold.  A percentile,
+    not the median: with sparse noise (10% of the points moved by 1.0) at
+    50,000 points the clean points' patches no longer reach the moved ones,
+    the median patch was clean (3.8e-11) and the clean defaults then failed
+    (affine_error 0.93, self-check failed for every (k, K) tried); its 90th
+    percentile is 4.3e-2, and the noisy defaults embed it.
 
     Parameters
     ----------
@@ -85,8 +93,8 @@ def noise_level(X, knn_indices, d, chunk=4096, gram=None):
     float
     """
     n = X.shape[0]
-    # a median: an evenly strided sample of NOISE_SAMPLE patches measures it as well as all of them
-    # (clean and noisy sets are three orders of magnitude apart)
+    # an evenly strided sample of NOISE_SAMPLE patches measures the percentile as well as all of them
+    # (clean and noisy sets are two orders of magnitude apart)
     sample = np.arange(0, n, max(1, n // NOISE_SAMPLE))
     members = np.concatenate([sample[:, None], knn_indices[sample, :noise_probe(d)]], axis=1)
     global_gram = gram
@@ -97,7 +105,7 @@ def noise_level(X, knn_indices, d, chunk=4096, gram=None):
         for start in range(0, sample.size, chunk):
             G = _local.gram_blocks(X, members[start:start + chunk], global_gram)
             fractions[start:start + chunk] = patch_residual_fractions(G, d)
-    return float(np.median(fractions))
+    return float(np.percentile(fractions, NOISE_PERCENTILE))
 
 
 def default_neighbors(d, noisy):
