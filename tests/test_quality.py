@@ -78,3 +78,15 @@ def test_normalized_eigenproblem_keeps_a_short_axis_among_the_lowest_modes():
     # the spectral gap after the affine modes: a non-affine mode sits right above the height with N = I
     assert w_n[2] / w_n[1] >= 20
     assert w_i[2] / w_i[1] <= 3
+
+
+def test_sparse_noise_on_a_dense_roll_counts_as_noise():
+    # 10% of 50,000 points moved off the roll: the clean points' patches no longer reach them, so the
+    # median patch is clean (3.8e-11) although the data are not; the noise level is a high percentile
+    from sakecli.core import pipeline
+
+    X, _ = gen.swiss_roll_sparse_noise(n=50000)
+    k, K, noise = pipeline.resolve_neighbors(X, 2)
+    assert noise > 10 * pipeline.NOISE_THRESHOLD and (k, K) == pipeline.default_neighbors(2, noisy=True)
+    for clean in (gen.swiss_roll(50000, seed=0)[0], gen.swiss_roll(2000, seed=3, height=3.0)[0]):
+        assert pipeline.resolve_neighbors(clean, 2)[2] < pipeline.NOISE_THRESHOLD / 5
