@@ -316,9 +316,9 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         self.nbrs_ = NearestNeighbors(algorithm=choose_knn_algorithm(lm["points"].shape[1],
                                                                      self.neighbors_algorithm)).fit(lm["points"])
 
-    def _solve_options(self, modes=None):
-        return {"rescale": self.rescale, "seed": self._seed(), "tol": float(self.tol),
-                "modes": self.modes if self.modes is not None else modes}
+    def _solve_options(self):
+        """Keyword arguments of :func:`sakecli.core.embed.embed_precomputed`'s solve."""
+        return {"rescale": self.rescale, "seed": self._seed(), "tol": float(self.tol), "modes": self.modes}
 
     def _store(self, res, loc, inverse, graph, unique_rows, sizes, labels):
         """The fitted attributes common to both metrics; the self-check's failures as a SakeWarning."""
