@@ -409,7 +409,7 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
             res = _transform.transform_points(X, self.fit_points_, self.graph_, self.embedding_[self.unique_rows_],
                                               self.nbrs_, self.n_neighbors_, self.n_geodesic_neighbors_,
                                               self.n_components, self.geodesic_correction, self.chunk_size,
-                                              local_options={"smooth": self.smooth})
+                                              smooth=self.smooth)
         return res["Z"]
 
     def _transform_precomputed(self, X):

@@ -566,9 +566,11 @@ class Run:
         X = self.dataset().X
         n, d = X.shape[0], self.cfg["dim"]
         landmark_rows = g["landmark_rows"]
-        fit = _landmarks.LandmarkFit(self._points(), self._graph(), Z_landmarks, int(g.attrs["k"]),
-                                     int(self.load("neighborhoods").attrs["K"]), d, self.cfg["local"]["correction"],
-                                     {"smooth": self.cfg["local"]["smooth"]}, self.cfg["graph"]["algorithm"])
+        k, K = int(g.attrs["k"]), int(self.load("neighborhoods").attrs["K"])
+        K_place = _landmarks.placement_neighbors(k, K, pipeline.is_noisy(g.attrs["noise_level"]))
+        fit = _landmarks.LandmarkFit(self._points(), self._graph(), Z_landmarks, k, K_place, d,
+                                     self.cfg["local"]["correction"], self.cfg["local"]["smooth"],
+                                     self.cfg["graph"]["algorithm"])
         ecfg = self.cfg["engine"]
         where = "this process" if ecfg["kind"] == "local" and not ecfg["scheduler"] else \
             (f"the Dask scheduler {ecfg['scheduler']}" if ecfg["scheduler"] else

@@ -110,7 +110,7 @@ def transform_file(cfg, data_path, out_path, reporter=None, config_path=None):
     try:
         res = transform_points(X_new, fit["X"], fit["graph"], fit["Z"], nbrs, fit["k"], fit["K"], cfg["dim"],
                                cfg["local"]["correction"], cfg["local"]["chunk_size"],
-                               local_options={"smooth": cfg["local"]["smooth"]})
+                               smooth=cfg["local"]["smooth"])
     except ValueError as exc:
         raise DataError(str(exc)) from None
     datasets = {"Z": res["Z"], "neighbors": res["neighbors"], "weights": res["weights"],

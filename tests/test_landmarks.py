@@ -161,3 +161,12 @@ def test_a_landmark_setting_of_the_wrong_type_names_what_is_allowed(sake, write_
     assert res.exit_code == 2
     assert "solve.landmarks' must be an integer or one of auto, none" in res.output, res.output
     assert not os.path.exists(tmp_path / "run" / "graph.h5")
+
+
+def test_placement_neighbourhoods_are_k_on_clean_data_and_at_most_2k_on_noise():
+    assert L.placement_neighbors(8, 16, False) == 8
+    assert L.placement_neighbors(19, 95, True) == 38
+    assert L.placement_neighbors(10, 12, True) == 12
+    X, _ = swiss_roll(3000, seed=2)
+    fit = L.landmark_fit(embed_points(X[:1500], 2, 8, 16), 2)
+    assert (fit.k, fit.K) == (8, 8)

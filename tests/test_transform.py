@@ -9,7 +9,8 @@ from sklearn.neighbors import NearestNeighbors
 
 from sakecli import SAKE
 from sakecli.core.quality import affine_error
-from sakecli.core.transform import affine_placement, augmented_graph, seeded_dijkstra, transform_points
+from sakecli.core.transform import (affine_placement, augmented_graph, knn_seeds, new_point_neighborhoods,
+                                    seeded_dijkstra, transform_chunk, transform_points)
 from sakecli.data.generators import flat_patch, swiss_roll
 
 
@@ -129,6 +130,32 @@ def test_affine_placement_is_the_minimum_norm_affine_combination():
     A, b = rng.standard_normal((2, 3)), rng.standard_normal(3)
     Z, _ = affine_placement(Y, Y[:, 1:] @ A + b)
     assert np.allclose(Z, Y[:, 0] @ A + b)
+
+
+@pytest.mark.parametrize("smooth", [False, True])
+def test_fused_placement_matches_the_composed_steps(roll_split, smooth):
+    # oracle: the new points joined to the training graph (augmented_graph), each neighbourhood unfolded by
+    # the fit's own local step, then the least-squares affine placement -- three separately tested pieces
+    from sakecli.core.local import gram_blocks, local_geometry
+
+    X, _, train, test, model = roll_split
+    Xt, G = model.fit_points_, model.graph_
+    Zu = model.embedding_[model.unique_rows_]
+    k, K = model.n_neighbors_, model.n_geodesic_neighbors_
+    seeds, dists = knn_seeds(model.nbrs_, Xt, X[test], k)
+    out = transform_chunk(X[test], Xt, G, Zu, seeds, dists, K, 2, smooth=smooth)
+    index = new_point_neighborhoods(G, seeds, dists, K)
+    m, c = Xt.shape[0], len(test)
+    members = np.concatenate([np.arange(m, m + c)[:, None], index], axis=1)
+    X_aug = np.concatenate([Xt, X[test]])
+    loc = local_geometry(gram_blocks(X_aug, members), members, augmented_graph(G, seeds, dists), 2, True, smooth)
+    Z_ref, w_ref = affine_placement(loc["Y"], Zu[index])
+    assert np.array_equal(out["neighbors"], index)
+    assert np.array_equal(out["n_disconnected"], loc["n_disconnected"])
+    assert np.allclose(out["mds_residual"], loc["mds_residual"], rtol=1e-9, atol=1e-14)
+    assert np.allclose(out["weights"], w_ref, rtol=1e-7, atol=1e-9)
+    scale = np.ptp(Zu, axis=0).max()
+    assert np.max(np.abs(out["Z"] - Z_ref)) <= 1e-9 * scale
 
 
 def test_precomputed_graph_fit_and_transform():

@@ -191,6 +191,22 @@ def select_landmarks(X, count, seed=0, method=DEFAULT_SELECTION):
     raise ValueError(f"landmark selection must be one of {', '.join(SELECTIONS)}, got {method!r}")
 
 
+def placement_neighbors(k, K, noisy):
+    """Size of a placed point's geodesic neighbourhood: k on clean data, min(K, 2k) on noisy data.
+
+    Smaller than the fit's K, measured with 50,000 voxel landmarks of 200,000
+    points (affine_error of all points / placement seconds, 2 cores): clean
+    Swiss roll (k, K) = (8, 16): K = 16 5.88e-6 / 7.6 s, K = 8 5.87e-6 / 4.0 s;
+    S with a hole (8, 16): 2.39e-6 / 8.4 s, 2.33e-6 / 4.4 s; rolled 3-box
+    (12, 24): 9.31e-5 / 21.5 s, 9.09e-5 / 10.3 s.  On noise the neighbourhood
+    averages it, so it stays larger: roll with Gaussian noise 0.1, (19, 95):
+    K = 95 1.09e-3 / 199 s, 38 1.11e-3 / 44 s, 19 1.16e-3 / 14 s, 8 1.63e-3.
+    The error of landmark mode is that of the landmark solve; the placement's
+    neighbourhood only has to fit the affine map from a local unfolding to it.
+    """
+    return int(min(K, 2 * k)) if noisy else int(min(K, k))
+
+
 @dataclass
 class LandmarkFit:
     """What the placement of a chunk needs from the landmark embedding.
@@ -200,9 +216,10 @@ class LandmarkFit:
     points : (m, D) the distinct landmark points
     graph : (m, m) CSR their proximity graph
     Z : (m, d') their embedding
-    k, K, d : int, the graph valence, neighbourhood size and intrinsic dimension of the fit
-    correction : bool, geodesic curvature correction of the fit's local step
-    local_options : dict, further keyword arguments of the fit's local step
+    k, K, d : int, the graph valence, the placed points' neighbourhood size (:func:`placement_neighbors`) and
+        the intrinsic dimension of the fit
+    correction, smooth : bool, geodesic curvature correction and local smoothing of the fit's local step
+    algorithm : str, the nearest-neighbour search of the fit
     """
 
     points: np.ndarray
@@ -212,7 +229,7 @@ class LandmarkFit:
     K: int
     d: int
     correction: bool = True
-    local_options: dict = None
+    smooth: bool = False
     algorithm: str = "auto"
     _nbrs: object = None
 
@@ -243,7 +260,7 @@ def place_chunk(X_chunk, fit):
     ``fit.points``), snapped (c,) bool (the point is a landmark)
     """
     out = _transform.place_chunk(np.asarray(X_chunk), fit.points, fit.graph, fit.Z, fit.neighbors(), fit.k,
-                                 fit.K, fit.d, fit.correction, True, fit.local_options)
+                                 fit.K, fit.d, fit.correction, True, fit.smooth)
     return {"Z": out["Z"], "mds_residual": out["mds_residual"], "nearest": out["seed_nodes"][:, 0],
             "snapped": out["snapped"]}
 
@@ -293,11 +310,13 @@ def place_points(X, fit, chunk_size=4096, engine=None, progress=None, out=None):
     return out
 
 
-def landmark_fit(embedding, d, correction=True, local_options=None, algorithm="auto"):
+def landmark_fit(embedding, d, correction=True, smooth=False, algorithm="auto"):
     """The :class:`LandmarkFit` of an :func:`sakecli.core.embed.embed_points` result on the landmarks."""
-    g = embedding["graph"]
-    return LandmarkFit(embedding["points"], g["graph"], embedding["solve"]["Z"], embedding["k"], embedding["K"], d,
-                       correction, local_options, algorithm)
+    from .pipeline import is_noisy
+
+    k, K = embedding["k"], embedding["K"]
+    return LandmarkFit(embedding["points"], embedding["graph"]["graph"], embedding["solve"]["Z"], k,
+                       placement_neighbors(k, K, is_noisy(embedding["noise"])), d, correction, smooth, algorithm)
 
 
 def embed_with_landmarks(X, d, count, k=None, K=None, selection=DEFAULT_SELECTION, chunk_size=4096,
@@ -326,7 +345,7 @@ def embed_with_landmarks(X, d, count, k=None, K=None, selection=DEFAULT_SELECTIO
 
     rows = select_landmarks(X, count, SELECTION_SEED, selection)
     result = embed_points(np.asarray(X[rows]), d, k, K, chunk_size=chunk_size, **options)
-    fit = landmark_fit(result, d, options.get("correction", True), {"smooth": options.get("smooth", False)},
+    fit = landmark_fit(result, d, options.get("correction", True), options.get("smooth", False),
                        options.get("algorithm", "auto"))
     placed = place_points(X, fit, chunk_size, engine, progress)
     placed["landmark_rows"] = rows

@@ -84,7 +84,21 @@ def gram_blocks(X, members, global_gram=None, chunk=None):
     if global_gram is not None:
         G = global_gram[members[:, :, None], members[:, None, :]].astype(np.float64)
         return center_gram(G)
-    P = X[members].astype(np.float64)
+    return point_set_grams(X[members])
+
+
+def point_set_grams(P):
+    """Gram blocks of a stack of centred point sets.
+
+    Parameters
+    ----------
+    P : (c, m, D) array, the points of each set
+
+    Returns
+    -------
+    (c, m, m) float64: (P_i - mean) (P_i - mean)^T
+    """
+    P = np.array(P, dtype=np.float64)
     P -= P.mean(axis=1, keepdims=True)
     return P @ np.swapaxes(P, 1, 2)
 

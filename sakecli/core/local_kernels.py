@@ -10,19 +10,42 @@ import numpy as np
 from numba import njit, prange
 
 @njit(cache=True)
-def _local_adjacency(members, indptr, indices, adj):
-    """adj[a, b] = True when members[a] and members[b] are graph neighbours."""
+def _local_adjacency(members, indptr, indices, adj, start=0):
+    """adj[a, b] = True when members[a] and members[b] are graph neighbours (a, b >= start).
+
+    Rows and columns below ``start`` are left to the caller (a new point's own
+    edges, :func:`_seeded_adjacency`); ``members[:start]`` are not looked up.
+    """
     m = members.size
-    order = np.argsort(members)
+    order = np.argsort(members[start:]) + start
     sorted_members = members[order]
-    for a in range(m):
-        for b in range(m):
+    n_sorted = sorted_members.size
+    for a in range(start, m):
+        for b in range(start, m):
             adj[a, b] = False
         for t in range(indptr[members[a]], indptr[members[a] + 1]):
             v = indices[t]
             j = np.searchsorted(sorted_members, v)
-            if j < m and sorted_members[j] == v:
+            if j < n_sorted and sorted_members[j] == v:
                 adj[a, order[j]] = True
+
+
+@njit(cache=True)
+def _seeded_adjacency(neighbors, seeds, indptr, indices, adj):
+    """Adjacency of {x} ∪ neighbors (x first): x is joined to its ``seeds`` (-1 = none), the rest by the graph."""
+    m = neighbors.size + 1
+    members = np.empty(m, np.int64)
+    members[0] = -1
+    members[1:] = neighbors
+    _local_adjacency(members, indptr, indices, adj, 1)
+    adj[0, 0] = False
+    for a in range(1, m):
+        joined = False
+        for s in range(seeds.size):
+            if seeds[s] == neighbors[a - 1]:
+                joined = True
+        adj[0, a] = joined
+        adj[a, 0] = joined
 
 
 @njit(cache=True)
@@ -333,14 +356,14 @@ def _normal_part(gram, T, smooth, N):
 
 
 @njit(cache=True)
-def _neighborhood_sqdist(members, gram, d, indptr, indices, correction, smooth, sqdist, T):
+def _neighborhood_sqdist(gram, adj, d, correction, smooth, sqdist, T):
     """Squared local geodesic distances of one neighborhood (all pairs); returns the pairs without a path.
 
-    T (m x d) receives the PCA tangent coordinates.
+    ``adj`` (m x m bool) says which members are joined by graph edges; T (m x d)
+    receives the PCA tangent coordinates.
     """
-    m = members.size
+    m = gram.shape[0]
     N = np.empty((m, m))
-    adj = np.empty((m, m), np.bool_)
     dist = np.empty((m, m))
     pred = np.empty((m, m), np.int64)
     path = np.empty(m, np.int64)
@@ -352,7 +375,6 @@ def _neighborhood_sqdist(members, gram, d, indptr, indices, correction, smooth, 
     if correction:
         _normal_part(gram, T, smooth, N)
         _curvature_gram(T, N, curv)
-    _local_adjacency(members, indptr, indices, adj)
     _floyd_warshall(gram, adj, dist, pred)
     n_disc = 0
     for p in range(m):
@@ -408,7 +430,9 @@ def local_squared_distances(members, gram, indptr, indices, d, correction, smoot
     n_disc = np.zeros(c, np.int64)
     for i in prange(c):
         T = np.empty((m, d))
-        n_disc[i] = _neighborhood_sqdist(members[i], gram[i], d, indptr, indices, correction, smooth, sqdist[i], T)
+        adj = np.empty((m, m), np.bool_)
+        _local_adjacency(members[i], indptr, indices, adj)
+        n_disc[i] = _neighborhood_sqdist(gram[i], adj, d, correction, smooth, sqdist[i], T)
     return sqdist, n_disc
 
 
@@ -585,10 +609,99 @@ def local_geometry_kernel(members, gram, indptr, indices, d, correction, smooth,
     for i in prange(c):
         S = np.empty((m, m))
         T = np.empty((m, d))
-        n_disc[i] = _neighborhood_sqdist(members[i], gram[i], d, indptr, indices, correction, smooth, S, T)
+        adj = np.empty((m, m), np.bool_)
+        _local_adjacency(members[i], indptr, indices, adj)
+        n_disc[i] = _neighborhood_sqdist(gram[i], adj, d, correction, smooth, S, T)
         residual[i] = _local_mds(S, d, Y[i], T)
         rank[i] = _edge_basis(Y[i], tol, basis[i], d)
     return Y, basis, rank, residual, n_disc
+
+
+@njit(cache=True)
+def _affine_weights(Y, weights, rcond=1e-10):
+    """Minimum-norm affine weights w (sum w = 1, sum_j w_j y_j = y_0) of the centre y_0 = Y[0] over Y[1:].
+
+    With A the centred Y[1:] (K x d) and a0 the centred y_0, w = 1/K +
+    A (A^T A)^+ a0, the pseudo-inverse dropping eigenvalues of A^T A below
+    rcond^2 times the largest (singular values below rcond times the largest,
+    as numpy.linalg.pinv).
+    """
+    m, d = Y.shape
+    K = m - 1
+    centre = np.zeros(d)
+    for j in range(1, m):
+        for c in range(d):
+            centre[c] += Y[j, c]
+    for c in range(d):
+        centre[c] /= K
+    A = np.empty((K, d))
+    for j in range(K):
+        for c in range(d):
+            A[j, c] = Y[j + 1, c] - centre[c]
+    a0 = Y[0] - centre
+    lam, V = np.linalg.eigh(A.T @ A)
+    top = max(lam[d - 1], 0.0)
+    coef = np.zeros(d)  # (A^T A)^+ a0
+    for e in range(d):
+        if lam[e] <= rcond * rcond * top or lam[e] <= 0.0:
+            continue
+        proj = 0.0
+        for c in range(d):
+            proj += V[c, e] * a0[c]
+        for c in range(d):
+            coef[c] += V[c, e] * proj / lam[e]
+    for j in range(K):
+        acc = 1.0 / K
+        for c in range(d):
+            acc += A[j, c] * coef[c]
+        weights[j] = acc
+
+
+@njit(parallel=True, cache=True)
+def placement_kernel(gram, neighbors, seeds, indptr, indices, Z, d, correction, smooth):
+    """Out-of-sample placement of a chunk of new points (:mod:`sakecli.core.transform`), one pass each.
+
+    Point i's neighbourhood is {x_i} ∪ neighbors[i] (x_i first), x_i joined to
+    the graph by its ``seeds[i]``; it is unfolded exactly as a training
+    neighbourhood (tangent plane, corrected local distances, MDS) and x_i is
+    placed by its affine weights over the neighbours' local coordinates applied
+    to their fitted coordinates Z.
+
+    Parameters
+    ----------
+    gram : (c, K+1, K+1) centred Gram blocks of the neighbourhoods (new point first)
+    neighbors : (c, K) int64 training indices
+    seeds : (c, s) int64 training indices joined to each new point (-1 = none)
+    indptr, indices : the training graph (CSR)
+    Z : (m, d') fitted coordinates of the training points
+    d : int, dimension of the local unfolding
+
+    Returns
+    -------
+    Znew : (c, d'), weights : (c, K), mds_residual : (c,), n_disconnected : (c,)
+    """
+    c, K = neighbors.shape
+    m = K + 1
+    out_dim = Z.shape[1]
+    Znew = np.empty((c, out_dim))
+    weights = np.empty((c, K))
+    residual = np.empty(c)
+    n_disc = np.empty(c, np.int64)
+    for i in prange(c):
+        S = np.empty((m, m))
+        T = np.empty((m, d))
+        Y = np.empty((m, d))
+        adj = np.empty((m, m), np.bool_)
+        _seeded_adjacency(neighbors[i], seeds[i], indptr, indices, adj)
+        n_disc[i] = _neighborhood_sqdist(gram[i], adj, d, correction, smooth, S, T)
+        residual[i] = _local_mds(S, d, Y, T)
+        _affine_weights(Y, weights[i])
+        for e in range(out_dim):
+            acc = 0.0
+            for j in range(K):
+                acc += weights[i, j] * Z[neighbors[i, j], e]
+            Znew[i, e] = acc
+    return Znew, weights, residual, n_disc
 
 
 @njit(parallel=True, cache=True)

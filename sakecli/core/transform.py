@@ -25,8 +25,11 @@ import numba
 import numpy as np
 import scipy.sparse as sp
 
-from . import pipeline
+from threadpoolctl import threadpool_limits
+
 from .dijkstra import bounded_dijkstra_seeded
+from .local import point_set_grams
+from .local_kernels import placement_kernel
 from .precomputed import shortest_per_row
 
 
@@ -107,35 +110,6 @@ def augmented_graph(graph, seed_nodes, seed_dists):
     return G
 
 
-def chunk_graph(graph, nodes, seed_nodes, seed_dists):
-    """:func:`augmented_graph` restricted to the c new nodes, then the training ``nodes``, without building it.
-
-    Parameters
-    ----------
-    graph : (m, m) CSR
-    nodes : (p,) sorted int64 training nodes
-    seed_nodes, seed_dists : (c, s) as :func:`augmented_graph`
-
-    Returns
-    -------
-    (c+p, c+p) CSR with sorted indices: rows and columns 0..c-1 the new points, c..c+p-1 ``nodes``; the
-    same matrix as ``augmented_graph(graph, seed_nodes, seed_dists)[ids][:, ids]`` with
-    ``ids = [m, ..., m+c-1, *nodes]``, at a cost in the size of the chunk instead of m
-    """
-    c, p = seed_nodes.shape[0], nodes.size
-    sub = graph[nodes][:, nodes].tocoo()
-    pos = np.minimum(np.searchsorted(nodes, seed_nodes), p - 1)
-    ok = (seed_nodes >= 0) & (nodes[pos] == seed_nodes)  # seed edges to nodes outside the chunk's are cut
-    rows = np.broadcast_to(np.arange(c)[:, None], seed_nodes.shape)[ok]
-    cols, vals = c + pos[ok], seed_dists[ok].astype(np.float64)
-    all_rows = np.concatenate([rows, cols, c + sub.row])
-    all_cols = np.concatenate([cols, rows, c + sub.col])
-    all_vals = np.concatenate([vals, vals, sub.data.astype(np.float64)])
-    G = sp.csr_matrix((all_vals, (all_rows, all_cols)), shape=(c + p, c + p))
-    G.sort_indices()
-    return G
-
-
 def affine_placement(Y, Z_neighbors):
     """Place each centre by the least-squares affine map from its neighbours' local to global coordinates.
 
@@ -182,7 +156,7 @@ def knn_seeds(nbrs, X_train, X_new, k):
 
 
 def transform_chunk(X_new, X_train, graph, Z, seed_nodes, seed_dists, K, d, correction=True, snap=True,
-                    local_options=None):
+                    smooth=False):
     """Out-of-sample coordinates of a chunk of new points (see the module docstring).
 
     Parameters
@@ -196,36 +170,32 @@ def transform_chunk(X_new, X_train, graph, Z, seed_nodes, seed_dists, K, d, corr
     d : int, intrinsic dimension of the local unfolding
     correction : bool, geodesic curvature correction (§2.3)
     snap : bool, a point at distance 0 from a training point takes that point's coordinate
-    local_options : dict, further keyword arguments of the fit's local step
-        (:func:`sakecli.core.pipeline.step_local`), so the new neighborhoods are
-        unfolded exactly like the training ones
+    smooth : bool, the fit's local smoothing (:func:`sakecli.core.pipeline.step_local`), so the new
+        neighborhoods are unfolded exactly like the training ones
 
     Returns
     -------
     dict with Z (c, d'), neighbors (c, K) int64 training indices, weights (c, K),
     mds_residual (c,), n_disconnected (c,), snapped (c,) bool
     """
-    c = X_new.shape[0]
-    m = X_train.shape[0]
     index = new_point_neighborhoods(graph, seed_nodes, seed_dists, K)
-    # the small problem the fit's local step runs on: the new points (0..c-1), then the training
-    # points of their neighborhoods, with the graph induced on them plus the new points' edges
-    nodes = np.unique(index)
-    G = chunk_graph(graph, nodes, seed_nodes, seed_dists)
-    members = np.concatenate([np.arange(c)[:, None], c + np.searchsorted(nodes, index)], axis=1)
-    X_sub = np.concatenate([np.asarray(X_new, X_train.dtype), X_train[nodes]])
-    loc = pipeline.step_local(X_sub, members.astype(np.int64), G, d, correction, **(local_options or {}))
-    return _place(loc["Y"], Z, index, loc["mds_residual"], loc["n_disconnected"], seed_nodes, seed_dists, snap)
+    P = np.concatenate([np.asarray(X_new)[:, None, :], X_train[index]], axis=1)
+    with threadpool_limits(1):  # small LAPACK calls inside the kernel (as pipeline.step_local)
+        Znew, weights, residual, n_disc = placement_kernel(
+            point_set_grams(P), index, np.ascontiguousarray(seed_nodes, np.int64), graph.indptr.astype(np.int64),
+            graph.indices.astype(np.int64), np.ascontiguousarray(Z, np.float64), int(d), bool(correction),
+            bool(smooth))
+    return _snapped({"Z": Znew, "neighbors": index, "weights": weights, "mds_residual": residual,
+                     "n_disconnected": n_disc}, Z, seed_nodes, seed_dists, snap)
 
 
-def _place(Y, Z, index, residual, n_disc, seed_nodes, seed_dists, snap):
-    Znew, weights = affine_placement(Y, Z[index])
-    snapped = np.zeros(Y.shape[0], bool)
+def _snapped(out, Z, seed_nodes, seed_dists, snap):
+    """``out`` with a ``snapped`` flag; with ``snap``, points at distance 0 from a training point take its Z."""
+    out["snapped"] = np.zeros(out["Z"].shape[0], bool)
     if snap:
-        snapped = (seed_dists[:, 0] == 0) & (seed_nodes[:, 0] >= 0)
-        Znew[snapped] = Z[seed_nodes[snapped, 0]]
-    return {"Z": Znew, "neighbors": index, "weights": weights, "mds_residual": residual,
-            "n_disconnected": n_disc, "snapped": snapped}
+        out["snapped"] = (seed_dists[:, 0] == 0) & (seed_nodes[:, 0] >= 0)
+        out["Z"][out["snapped"]] = Z[seed_nodes[out["snapped"], 0]]
+    return out
 
 
 def transform_chunk_precomputed(seed_nodes, seed_dists, graph, Z, K, d, snap=True):
@@ -255,7 +225,9 @@ def transform_chunk_precomputed(seed_nodes, seed_dists, graph, Z, K, d, snap=Tru
     members = np.concatenate([np.arange(m, m + c, dtype=np.int64)[:, None], index], axis=1)
     G = augmented_graph(graph, seed_nodes, seed_dists)
     loc = local_geometry_from_graph(members, G, d)
-    return _place(loc["Y"], Z, index, loc["mds_residual"], loc["n_disconnected"], seed_nodes, seed_dists, snap)
+    Znew, weights = affine_placement(loc["Y"], Z[index])
+    return _snapped({"Z": Znew, "neighbors": index, "weights": weights, "mds_residual": loc["mds_residual"],
+                     "n_disconnected": loc["n_disconnected"]}, Z, seed_nodes, seed_dists, snap)
 
 
 def sparse_row_seeds(D_new, k=None):
@@ -281,26 +253,26 @@ def bounded_chunk_size(chunk_size, K, D):
     return max(1, min(int(chunk_size), (1 << 26) // max(1, (K + 1) * D)))
 
 
-def place_chunk(X_new, X_train, graph, Z, nbrs, k, K, d, correction=True, snap=True, local_options=None):
+def place_chunk(X_new, X_train, graph, Z, nbrs, k, K, d, correction=True, snap=True, smooth=False):
     """Out-of-sample coordinates of one chunk of new points: its kNN seeds, then :func:`transform_chunk`.
 
     Parameters
     ----------
     X_new : (c, D)
-    X_train, graph, Z, nbrs, k, K, d, correction, snap, local_options : see :func:`transform_points`
+    X_train, graph, Z, nbrs, k, K, d, correction, snap, smooth : see :func:`transform_points`
 
     Returns
     -------
     dict as :func:`transform_chunk`, plus seed_nodes (c, k) and seed_dists (c, k)
     """
     seeds, dists = knn_seeds(nbrs, X_train, X_new, k)
-    out = transform_chunk(X_new, X_train, graph, Z, seeds, dists, K, d, correction, snap, local_options)
+    out = transform_chunk(X_new, X_train, graph, Z, seeds, dists, K, d, correction, snap, smooth)
     out["seed_nodes"], out["seed_dists"] = seeds, dists
     return out
 
 
 def transform_points(X_new, X_train, graph, Z, nbrs, k, K, d, correction=True, chunk_size=4096, snap=True,
-                     local_options=None):
+                     smooth=False):
     """Out-of-sample coordinates of any number of new points, in chunks (:func:`place_chunk`).
 
     Parameters
@@ -312,7 +284,7 @@ def transform_points(X_new, X_train, graph, Z, nbrs, k, K, d, correction=True, c
     nbrs : sklearn NearestNeighbors fitted on X_train
     k, K, d : int
     correction, snap : bool
-    local_options : dict, see :func:`transform_chunk`
+    smooth : bool, see :func:`transform_chunk`
 
     Returns
     -------
@@ -322,6 +294,6 @@ def transform_points(X_new, X_train, graph, Z, nbrs, k, K, d, correction=True, c
     parts = []
     for start in range(0, X_new.shape[0], chunk_size):
         out = place_chunk(X_new[start:start + chunk_size], X_train, graph, Z, nbrs, k, K, d, correction, snap,
-                          local_options)
+                          smooth)
         parts.append({key: value for key, value in out.items() if key not in ("seed_nodes", "seed_dists")})
     return {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
