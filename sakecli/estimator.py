@@ -120,9 +120,11 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         Landmark mode (:mod:`sakecli.core.landmarks`): an integer N embeds N
         well-spread samples with the full solve, then places every sample from
         them as ``transform`` places new points; 'none' is the full solve on
-        all samples; 'auto' uses ``sakecli.core.landmarks.AUTO_LANDMARKS``
-        landmarks from ``AUTO_MIN_POINTS`` samples on (measured there), the
-        full solve below.  In landmark mode the self-check (``check_``,
+        all samples; 'auto' is landmark mode from 50,000 samples on
+        (a fifth of them as landmarks, 10,000 to 50,000; for
+        ``n_components`` >= 3 from 200,000 samples, 50,000 landmarks) and the
+        full solve below (``sakecli.core.landmarks.auto_landmarks``, measured
+        there).  In landmark mode the self-check (``check_``,
         ``eigenvalues_``, ``spectral_gap_``, the warnings) is that of the
         landmark solve; ``distortion_`` and ``relative_position_error_`` are
         NaN for the samples that are not landmarks, and ``mds_residual_`` is
@@ -264,7 +266,7 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
             raise ValueError(f"n_components = {d} must not exceed n_features = {X.shape[1]}: embed into at "
                              f"most as many dimensions as the data have")
         _check_enough_points(pipeline._graph.merge_duplicates(X)[0].size, d)
-        count = _landmarks.resolve_landmarks(self.landmarks, X.shape[0])
+        count = _landmarks.resolve_landmarks(self.landmarks, X.shape[0], d)
         if count is not None:
             return self._fit_landmarks(X, count)
         self.landmark_rows_ = None

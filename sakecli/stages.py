@@ -223,7 +223,7 @@ class Run:
         """The rows the landmark solve embeds (:mod:`sakecli.core.landmarks`), or None for the full solve."""
         if self._landmarks is None:
             X = self.dataset().X
-            count = _landmarks.resolve_landmarks(self.cfg["solve"]["landmarks"], X.shape[0])
+            count = _landmarks.resolve_landmarks(self.cfg["solve"]["landmarks"], X.shape[0], self.cfg["dim"])
             rows = None if count is None else _landmarks.select_landmarks(X, count, _landmarks.SELECTION_SEED)
             self._landmarks = (rows,)
         return self._landmarks[0]

@@ -20,7 +20,11 @@ from .conftest import snapshot
 def test_resolve_landmarks_counts_and_refusals():
     assert L.resolve_landmarks("none", 10 ** 7) is None
     assert L.resolve_landmarks("auto", L.AUTO_MIN_POINTS - 1) is None
-    assert L.resolve_landmarks("auto", L.AUTO_MIN_POINTS) == L.AUTO_LANDMARKS
+    assert L.resolve_landmarks("auto", 50_000) == 10_000
+    assert L.resolve_landmarks("auto", 120_000) == 24_000
+    assert L.resolve_landmarks("auto", 10 ** 6) == L.AUTO_LANDMARKS
+    assert L.resolve_landmarks("auto", 100_000, d=3) is None
+    assert L.resolve_landmarks("auto", L.AUTO_MIN_POINTS_3D, d=3) == L.AUTO_LANDMARKS
     assert L.resolve_landmarks(500, 1000) == 500
     with pytest.raises(ParameterError, match=r"solve.landmarks = 3 is too few.*at least 100"):
         L.resolve_landmarks(3, 1000)

@@ -34,15 +34,25 @@ from ..errors import ParameterError
 from . import transform as _transform
 from .graph import choose_knn_algorithm
 
-#: ``landmarks: auto`` embeds this many landmarks ...
+#: ``landmarks: auto`` on a manifold of dimension d <= 2: landmark mode from this many points ...
+AUTO_MIN_POINTS = 50_000
+#: ... with n / AUTO_FRACTION landmarks, at least AUTO_MIN_LANDMARKS and at most AUTO_LANDMARKS.
+#: Measured (benchmarks/bench_scale.py, benchmarks/bench_landmark_quality.py; clean Swiss roll, default k
+#: and K, 2 cores, `sake run` end to end): at 50,000 points the full solve took 9.9 s (affine_error
+#: 3.5e-5), 10,000 landmarks 4.1 s (4.8e-5), 20,000 landmarks 5.8 s (1.4e-5); scikit-learn's LTSA 45-51 s
+#: (5.9e-4).  With 10,000 landmarks the S with a hole, the irregular roll, two bumps, the flat patch and
+#: the roll of height 5 had 0.09-0.98 times the full solve's error.  The landmark solve's error moves
+#: with the sample at this level (roll of height 5, voxel landmarks: 8,000 9.8e-5, 10,000 1.6e-5,
+#: 12,500 4.6e-5, 20,000 8.1e-6; full solve 2.2e-5).  At 1,000,000 points 50,000 landmarks took 29 s
+#: (2.4e-5) where the full solve takes minutes and ~7 GiB.
+AUTO_FRACTION = 5
+AUTO_MIN_LANDMARKS = 10_000
 AUTO_LANDMARKS = 50_000
-#: ... when the data have at least this many points (below it, the full solve).  Measured with
-#: benchmarks/bench_scale.py (benchmarks/results/scale.md; clean Swiss roll, default k and K, 2 cores,
-#: CHOLMOD, `sake run` end to end): at 200k points the full solve took 47.9 s (affine_error 3.6e-6),
-#: 100k landmarks 44.0 s (4.0e-6), 50k landmarks 26.5 s (2.1e-5).  The error of the landmark mode is that
-#: of its landmark solve, so it matches the full solve's only while n <= 2 x the landmarks; past it the
-#: full solve grows like n^1.2-1.5 in time and memory and the landmark mode like n.
-AUTO_MIN_POINTS = 200_000
+#: ``landmarks: auto`` on 3-manifolds and up: landmark mode (AUTO_LANDMARKS) only from this many points.
+#: Measured at 50,000 points (benchmarks/results/landmark_quality.md): 20,000 landmarks of the rolled and
+#: bent 3-D boxes gave 1.5-2.6 times the full solve's error (a 3-manifold needs more landmarks for the
+#: same spacing), so the full solve is kept there.
+AUTO_MIN_POINTS_3D = 200_000
 #: fewest landmarks accepted: the landmark solve needs a proximity graph of its own
 MIN_LANDMARKS = 100
 #: landmark selection methods (:func:`select_landmarks`)
@@ -58,13 +68,14 @@ SELECTION_SEED = 0
 DEFAULT_SELECTION = "voxel"
 
 
-def resolve_landmarks(setting, n):
+def resolve_landmarks(setting, n, d=2):
     """The number of landmarks for a setting of ``solve.landmarks`` on n points (None: the full solve).
 
     Parameters
     ----------
     setting : 'auto', 'none' or int
     n : int, number of input points
+    d : int, intrinsic dimension (``auto`` depends on it, see :data:`AUTO_MIN_POINTS`)
 
     Returns
     -------
@@ -77,7 +88,7 @@ def resolve_landmarks(setting, n):
     if setting is None or setting == "none":
         return None
     if setting == "auto":
-        return AUTO_LANDMARKS if n >= AUTO_MIN_POINTS else None
+        return auto_landmarks(n, d)
     count = int(setting)
     if count < MIN_LANDMARKS:
         raise ParameterError(f"{{solve.landmarks}} = {count} is too few: the landmark solve needs at least "
@@ -87,6 +98,15 @@ def resolve_landmarks(setting, n):
         raise ParameterError(f"{{solve.landmarks}} = {count} must be smaller than the number of points ({n}); "
                              f"lower it, or set 'none' for the full solve")
     return count
+
+
+def auto_landmarks(n, d):
+    """Landmarks of ``landmarks: auto`` for n points of a d-manifold, or None (the full solve)."""
+    if d >= 3:
+        return AUTO_LANDMARKS if n >= AUTO_MIN_POINTS_3D else None
+    if n < AUTO_MIN_POINTS:
+        return None
+    return int(min(AUTO_LANDMARKS, max(AUTO_MIN_LANDMARKS, n // AUTO_FRACTION)))
 
 
 def random_landmarks(n, count, seed=0):
