@@ -164,8 +164,27 @@ class DaskEngine:
         self.close()
 
 
+def in_order(sink):
+    """A ``sink(i, result)`` that hands results on in chunk order (buffering those that finish early)."""
+    waiting = {}
+    state = {"next": 0}
+
+    def ordered(i, result):
+        waiting[i] = result
+        while state["next"] in waiting:
+            sink(state["next"], waiting.pop(state["next"]))
+            state["next"] += 1
+
+    return ordered
+
+
+def is_distributed(kind="local", scheduler=None):
+    """True when an ``engine`` config section runs its chunks on Dask (a scheduler address implies it)."""
+    return kind == "dask" or bool(scheduler)
+
+
 def make_engine(kind="local", workers=2, scheduler=None):
     """The engine of an ``engine`` config section (a scheduler address implies 'dask')."""
-    if kind == "dask" or scheduler:
+    if is_distributed(kind, scheduler):
         return DaskEngine(workers, scheduler)
     return LocalEngine()

@@ -25,10 +25,12 @@ from .artifacts import (SCHEMAS, Artifact, ArtifactWriter, artifact_path, check_
 from .config import config_hash
 from .core import landmarks as _landmarks
 from .core import pipeline
+from .core.local import LocalProblem, unfold_chunk
 from .core.quality import affine_error, rigid_error
 from .core.solve import cholmod_available
 from .data.loaders import data_fingerprint, load_data
 from .digest import file_digest
+from .engine import in_order, is_distributed, make_engine
 from .errors import ArtifactError, DataError, SakeError
 from .params import word
 
@@ -351,9 +353,7 @@ class Run:
         if K is not None and K + 1 > m:
             raise DataError(f"neighborhoods.K = {K} needs at least K+1 = {K + 1} distinct points; the data has "
                             f"{m}. Lower neighborhoods.K")
-        if self.landmark_rows() is not None and self.cfg["engine"]["scheduler"]:
-            from .engine import make_engine
-
+        if self.cfg["engine"]["scheduler"]:
             make_engine("dask", scheduler=self.cfg["engine"]["scheduler"]).close()  # reachable, or exit 2 now
         modes = self.cfg["solve"]["modes"]
         if modes is not None and modes >= m:
@@ -498,8 +498,20 @@ class Run:
             totals["n_disc"] += int(res["n_disconnected"].sum())
             totals["residual"] += float(res["mds_residual"].sum())
 
-        pipeline.step_local(self._points() if gram is None else None, index, self._graph(), d, lcfg["correction"],
-                            lcfg["chunk_size"], self.reporter.progress("local"), lcfg["smooth"], gram, sink=sink)
+        ecfg = self.cfg["engine"]
+        if gram is None and is_distributed(ecfg["kind"], ecfg["scheduler"]):
+            # the neighbourhoods as chunked tasks (a precomputed Gram matrix stays here: it is n x n)
+            problem = LocalProblem(self._points(), self._graph(), d, lcfg["correction"], lcfg["smooth"])
+            pipeline._neighborhoods.check_neighborhood_size(m - 1, d)
+            self.reporter.log(f"  unfolding {n} neighborhoods on {self._engine_where()}")
+            bounds = _landmarks.chunk_bounds(n, lcfg["chunk_size"])
+            with make_engine(ecfg["kind"], ecfg["workers"], ecfg["scheduler"]) as engine:
+                engine.map_chunks(unfold_chunk, index, bounds, problem,
+                                  in_order(lambda i, res: sink(*bounds[i], res)), self.reporter.progress("local"))
+        else:
+            pipeline.step_local(self._points() if gram is None else None, index, self._graph(), d,
+                                lcfg["correction"], lcfg["chunk_size"], self.reporter.progress("local"),
+                                lcfg["smooth"], gram, sink=sink)
         if totals["n_degenerate"]:
             self.reporter.log(f"  {totals['n_degenerate']} degenerate neighborhoods (rank < dim): they constrain "
                               f"fewer directions")
@@ -552,6 +564,15 @@ class Run:
         pairs = neighbor_candidates(self.cfg["dim"], pipeline.is_noisy(g.attrs["noise_level"]))
         return [list(p) for p in pairs if tuple(p) != used and p[1] < n]
 
+    def _engine_where(self):
+        """Where the engine section runs chunks, in words."""
+        ecfg = self.cfg["engine"]
+        if not is_distributed(ecfg["kind"], ecfg["scheduler"]):
+            return "this process"
+        if ecfg["scheduler"]:
+            return f"the Dask scheduler {ecfg['scheduler']}"
+        return f"a local Dask cluster of {ecfg['workers']} workers"
+
     def _place_from_landmarks(self, Z_landmarks, datasets):
         """Landmark mode: every input row placed from the landmark embedding (core/landmarks.py).
 
@@ -560,8 +581,6 @@ class Run:
         of the landmark solve at the landmarks' rows (NaN elsewhere), and
         landmark_rows.  Returns (the rows, i.e. all, and the attributes).
         """
-        from .engine import make_engine
-
         g = self.load("graph")
         X = self.dataset().X
         n, d = X.shape[0], self.cfg["dim"]
@@ -572,10 +591,7 @@ class Run:
                                      self.cfg["local"]["correction"], self.cfg["local"]["smooth"],
                                      self.cfg["graph"]["algorithm"])
         ecfg = self.cfg["engine"]
-        where = "this process" if ecfg["kind"] == "local" and not ecfg["scheduler"] else \
-            (f"the Dask scheduler {ecfg['scheduler']}" if ecfg["scheduler"] else
-             f"a local Dask cluster of {ecfg['workers']} workers")
-        self.reporter.log(f"  placing {n} points from {landmark_rows.size} landmarks ({where})")
+        self.reporter.log(f"  placing {n} points from {landmark_rows.size} landmarks ({self._engine_where()})")
         with make_engine(ecfg["kind"], ecfg["workers"], ecfg["scheduler"]) as engine:
             placed = _landmarks.place_points(X, fit, self.cfg["local"]["chunk_size"], engine,
                                              self.reporter.progress("placement"))

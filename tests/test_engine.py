@@ -75,12 +75,18 @@ def test_sake_run_on_a_local_cluster_writes_the_in_process_embedding(sake, write
     assert sake("run", write_config(ROLL), "-q").exit_code == 0
     with h5py.File(tmp_path / "run" / "embedding.h5") as f:
         local = f["Z"][:]
-    res = sake("run", write_config({**ROLL, "engine": {"kind": "dask", "workers": 2}}), "--force")
+    with h5py.File(tmp_path / "run" / "local.h5") as f:
+        local_Y = f["Y"][:]
+    res = sake("run", write_config({**ROLL, "engine": {"kind": "dask", "workers": 2}, "local": {"chunk_size": 100}}),
+               "--force")
     assert res.exit_code == 0, res.output
-    assert "a local Dask cluster of 2 workers" in res.output
+    assert "unfolding 600 neighborhoods on a local Dask cluster of 2 workers" in res.output
+    assert "placing 3000 points from 600 landmarks (a local Dask cluster of 2 workers)" in res.output
+    with h5py.File(tmp_path / "run" / "local.h5") as f:  # the local stage's chunks ran as tasks too
+        assert np.array_equal(f["Y"][:], local_Y)
     with h5py.File(tmp_path / "run" / "embedding.h5") as f:
         assert np.array_equal(f["Z"][:], local)
-    # the engine keys are result-neutral: served from the artifacts
+    # the engine keys (and local.chunk_size) are result-neutral: served from the artifacts
     assert sake("run", write_config(ROLL)).output.count("skipped") == 5
 
 
@@ -93,3 +99,23 @@ def test_an_unreachable_scheduler_is_refused_before_anything_is_written(sake, wr
     assert res.exit_code == 2
     assert "cannot reach the Dask scheduler at 'tcp://127.0.0.1:9'" in res.output and "engine.kind" in res.output
     assert snapshot(str(tmp_path / "run")) == before
+
+
+def test_chunks_finishing_out_of_order_reach_the_sink_in_order():
+    seen = []
+    sink = _engine.in_order(lambda i, r: seen.append((i, r)))
+    for i in (2, 0, 3, 1, 4):
+        sink(i, 10 * i)
+    assert seen == [(0, 0), (1, 10), (2, 20), (3, 30), (4, 40)]
+
+
+def test_the_full_solve_s_local_stage_runs_on_the_cluster_with_the_same_bits(sake, write_config, tmp_path):
+    full = {**ROLL, "solve": {"landmarks": "none"}, "data": {"generator": "swiss_roll", "n": 800, "seed": 1}}
+    assert sake("run", write_config(full), "-q").exit_code == 0
+    with h5py.File(tmp_path / "run" / "local.h5") as f:
+        before = {key: f[key][:] for key in f}
+    res = sake("run", write_config({**full, "engine": {"kind": "dask", "workers": 2}, "local": {"chunk_size": 64}}),
+               "--force")
+    assert res.exit_code == 0 and "unfolding 800 neighborhoods on a local Dask cluster" in res.output, res.output
+    with h5py.File(tmp_path / "run" / "local.h5") as f:
+        assert set(f) == set(before) and all(np.array_equal(f[key][:], before[key]) for key in f)

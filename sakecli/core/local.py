@@ -5,6 +5,8 @@ neighborhood P_i, so the cost per neighborhood does not grow with D once the
 block is formed (docs/design.md).
 """
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from .local_kernels import local_geometry_kernel
@@ -177,3 +179,33 @@ def local_in_chunks(index, d, unfold, chunk_size=4096, progress=None, sink=None)
         if progress is not None:
             progress(stop, n)
     return out
+
+
+@dataclass
+class LocalProblem:
+    """What :func:`unfold_chunk` needs besides a chunk of neighbourhoods (shared by every chunk).
+
+    Attributes
+    ----------
+    points : (m, D) the distinct points
+    graph : (m, m) CSR proximity graph
+    d : int
+    correction, smooth : bool, see :func:`local_geometry`
+    """
+
+    points: np.ndarray
+    graph: object
+    d: int
+    correction: bool = True
+    smooth: bool = False
+
+
+def unfold_chunk(members, problem):
+    """:func:`local_geometry` of a chunk of neighbourhoods (c, m) of a :class:`LocalProblem`: a pure
+    function of its arguments, so it can run anywhere (:mod:`sakecli.engine`) and give the same bits."""
+    from threadpoolctl import threadpool_limits
+
+    members = np.asarray(members, np.int64)
+    with threadpool_limits(1):  # as pipeline.step_local
+        return local_geometry(gram_blocks(problem.points, members), members, problem.graph, problem.d,
+                              problem.correction, problem.smooth)
