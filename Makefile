@@ -46,7 +46,7 @@ bench:
 bench-scale:
 	$(PYTHON) benchmarks/bench_scale.py -o benchmarks/results/scale.md
 
-# landmark mode (20,000 landmarks) against the full solve on the quality table's datasets at 50,000 points
+# landmark mode (the count landmarks=auto picks) against the full solve on the quality table's datasets at 50,000 points
 bench-landmark-quality:
 	$(PYTHON) benchmarks/bench_landmark_quality.py -o benchmarks/results/landmark_quality.md
 

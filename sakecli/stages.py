@@ -430,12 +430,12 @@ class Run:
             gram = pipeline._local.centred_gram(X[distinct])
         d = self.cfg["dim"]
         # neighborhoods.K is not read here: the graph records the default K, the neighborhoods stage decides
-        k, default_K, noise = gcfg["k"], None, None
+        k, default_K, noise, knn = gcfg["k"], None, None, None
         if k is None:
-            k, default_K, noise = pipeline.resolve_neighbors(X[distinct], d, None, None, gcfg["algorithm"],
-                                                             gram=gram, distinct=True)
+            k, default_K, noise, knn = pipeline.resolve_neighbors(X[distinct], d, None, None, gcfg["algorithm"],
+                                                                  gram=gram, distinct=True, return_knn=True)
         res = pipeline.step_graph(X, k, gcfg["algorithm"], gcfg["components"], gram=gram, d=d,
-                                  duplicates=duplicates, measure_noise=noise is None)
+                                  duplicates=duplicates, measure_noise=noise is None, knn=knn)
         graph_noise = res.pop("noise")
         noise = graph_noise if noise is None else noise
         if default_K is None:

@@ -35,7 +35,7 @@ def neighbor_candidates(d, noisy):
 
 
 def embed_once(X, d, k, K, noise=None, correction=True, rescale=True, chunk_size=4096, seed=0, tol=0.0,
-               modes=None, method="auto", components="refuse", algorithm="auto", smooth=False):
+               modes=None, method="auto", components="refuse", algorithm="auto", smooth=False, knn=None):
     """graph -> neighborhoods -> local -> assemble -> solve at one (k, K).
 
     With ``components='each'`` a component of no more than K points gives
@@ -56,7 +56,8 @@ def embed_once(X, d, k, K, noise=None, correction=True, rescale=True, chunk_size
         seconds[step] = now - clock
         clock = now
 
-    g = pipeline.step_graph(X, k, algorithm=algorithm, components=components, d=d, measure_noise=noise is None)
+    g = pipeline.step_graph(X, k, algorithm=algorithm, components=components, d=d, measure_noise=noise is None,
+                            knn=knn)
     noise = g["noise"] if noise is None else noise
     lap("graph")
     nb = pipeline.step_neighborhoods(g["graph"], K, pad_small=components == "each")
@@ -91,7 +92,8 @@ def embed_points(X, d, k=None, K=None, **options):
     for every pair tried, in order
     """
     auto = k is None and K is None
-    k0, K0, noise = pipeline.resolve_neighbors(X, d, k, K, algorithm=options.get("algorithm", "auto"))
+    k0, K0, noise, knn = pipeline.resolve_neighbors(X, d, k, K, algorithm=options.get("algorithm", "auto"),
+                                                    return_knn=True)
     pairs = [(k0, K0)]
     if auto:
         n_distinct = X.shape[0]
@@ -99,7 +101,7 @@ def embed_points(X, d, k=None, K=None, **options):
                   if b < n_distinct and (a, b) != (k0, K0)]
     tried, best = [], None
     for a, b in pairs:
-        result = embed_once(X, d, a, b, noise=noise, **options)
+        result = embed_once(X, d, a, b, noise=noise, knn=knn, **options)
         failures = result["solve"]["check"]["failures"]
         tried.append((a, b, list(failures)))
         if best is None or _better(result, best):

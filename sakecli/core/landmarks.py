@@ -10,9 +10,10 @@ subset that samples the manifold densely enough for a good proximity graph:
 2. the landmarks are embedded by :func:`sakecli.core.embed.embed_points`, with
    all its policy (noise level, (k, K) retries, the self-check);
 3. every point, landmark or not, is placed by the out-of-sample extension of
-   :mod:`sakecli.core.transform` (kNN seeds among the landmarks, geodesic
-   K-neighbourhood through the landmark graph, local unfolding, affine
-   placement), chunk by chunk (:func:`place_points`).  A landmark is at
+   :mod:`sakecli.core.transform` (kNN seeds among the landmarks, a geodesic
+   neighbourhood through the landmark graph of :func:`placement_neighbors`
+   members, local unfolding, affine placement: one compiled pass per point),
+   chunk by chunk (:func:`place_points`).  A landmark is at
    distance 0 from itself and keeps its solved coordinate.
 
 Each chunk's placement depends only on the chunk and the landmark fit, so the

@@ -131,7 +131,7 @@ def default_geodesic_K(k, noise, d, n):
     return max(k, min(dK if k == dk else dK * k // dk, n - 1))
 
 
-def resolve_neighbors(X, d, k=None, K=None, algorithm="auto", gram=None, distinct=False):
+def resolve_neighbors(X, d, k=None, K=None, algorithm="auto", gram=None, distinct=False, return_knn=False):
     """Resolve unset k / K from the noise level of the (distinct) points X.
 
     ``gram`` is the centred Gram matrix of the distinct points, when known;
@@ -142,22 +142,25 @@ def resolve_neighbors(X, d, k=None, K=None, algorithm="auto", gram=None, distinc
     k, K : int
     noise : float, see :func:`noise_level` (also decides how the final scale is fitted);
         None when k and K are both given (then :func:`step_graph` measures it)
+    knn : (indices, distances) of the distinct points, with enough neighbours for the noise level
+        and for either default k (pass it to :func:`step_graph`: one kNN query for both); only with
+        ``return_knn``, None when k and K are both given
     """
-    if k is not None and K is not None:
-        return int(k), int(K), None  # the graph stage measures the noise level on its own kNN
+    if k is not None and K is not None:  # the graph stage measures the noise level on its own kNN
+        return (int(k), int(K), None, None) if return_knn else (int(k), int(K), None)
     _graph.check_dynamic_range(X)  # before any distance: out of range, they overflow or underflow
     if not distinct:
         X = X[_graph.merge_duplicates(X)[0]]
     n = X.shape[0]
     _graph.check_distinct_points(n, d)
-    probe = min(max(noise_probe(d), k or 0), n - 1)
+    probe = min(max(noise_probe(d), k or default_neighbors(d, True)[0]), n - 1)
     if gram is None and use_global_gram(n, X.shape[1]):
         gram = _local.centred_gram(X)
-    ind = _graph.knn_from_gram(gram, probe)[0] if gram is not None else _graph.knn(X, probe, algorithm)[0]
-    noise = noise_level(X, ind, d, gram=gram)
+    knn = _graph.knn_from_gram(gram, probe) if gram is not None else _graph.knn(X, probe, algorithm)
+    noise = noise_level(X, knn[0], d, gram=gram)
     k = int(k) if k is not None else min(default_neighbors(d, is_noisy(noise))[0], n - 2)
     K = int(K) if K is not None else default_geodesic_K(k, noise, d, n)
-    return k, K, noise
+    return (k, K, noise, knn) if return_knn else (k, K, noise)
 
 
 def is_noisy(noise):
@@ -166,7 +169,7 @@ def is_noisy(noise):
 
 
 def step_graph(X, k, algorithm="auto", components="refuse", gram=None, d=2, duplicates=None,
-               measure_noise=True):
+               measure_noise=True, knn=None):
     """Merge duplicate points, build the symmetric kNN graph and check its connectivity.
 
     Parameters
@@ -189,6 +192,9 @@ def step_graph(X, k, algorithm="auto", components="refuse", gram=None, d=2, dupl
         :func:`graph.merge_duplicates` of X when already computed.
     measure_noise : bool
         Measure the noise level on the kNN (skip when :func:`resolve_neighbors` did).
+    knn : (indices, distances), optional
+        The kNN of the distinct points from :func:`resolve_neighbors`; used when it has at least the
+        neighbours needed here (its first k are the k nearest: both rank by distance, then index).
 
     Returns
     -------
@@ -204,7 +210,9 @@ def step_graph(X, k, algorithm="auto", components="refuse", gram=None, d=2, dupl
         gram = _local.centred_gram(X[unique_rows])
     # one kNN query serves the graph (k) and, when asked, the noise level (noise_probe(d) neighbours)
     wanted = min(max(k, noise_probe(d)), unique_rows.size - 1) if measure_noise else k
-    if gram is not None:
+    if knn is not None and knn[0].shape == (unique_rows.size, knn[0].shape[1]) and knn[0].shape[1] >= wanted:
+        ind, dist = knn
+    elif gram is not None:
         ind, dist = _graph.knn_from_gram(gram, wanted)
     else:
         ind, dist = _graph.knn(X[unique_rows], wanted, algorithm)
