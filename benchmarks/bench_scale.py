@@ -32,6 +32,7 @@ ROWS = {
     "1m": [(1_000_000, "auto"), (1_000_000, 100_000)],
     "1m-full": [(1_000_000, "none")],  # about 5-7 minutes and up to 12 GiB
     "10m": [(10_000_000, "auto")],
+    "1m-dask": [(1_000_000, "auto-dask")],  # engine.kind: dask, a loopback LocalCluster of 2 workers
 }
 #: landmark selections compared at 200k (same counts, same run)
 SELECTION_COUNTS = (20_000, 50_000)
@@ -55,10 +56,14 @@ def generate_roll_h5(path, n, seed=0, chunk=GENERATE_CHUNK):
 
 
 def roll_config(folder, n, landmarks):
-    """A `sake run` config for the clean roll of n points (a chunked HDF5 file from 5M points on)."""
+    """A `sake run` config for the clean roll of n points (a chunked HDF5 file from 5M points on); a
+    landmarks setting ending in '-dask' runs on a loopback LocalCluster of 2 workers."""
     import yaml
 
-    cfg = {"output": os.path.join(folder, "run"), "dim": 2, "solve": {"landmarks": landmarks}}
+    engine = {"kind": "local"}
+    if str(landmarks).endswith("-dask"):
+        landmarks, engine = str(landmarks)[:-len("-dask")], {"kind": "dask", "workers": 2}
+    cfg = {"output": os.path.join(folder, "run"), "dim": 2, "solve": {"landmarks": landmarks}, "engine": engine}
     if n >= 5_000_000:
         path = os.path.join(folder, "roll.h5")
         start = time.perf_counter()

@@ -138,7 +138,8 @@ class DaskEngine:
             except Exception as exc:
                 self._cancel(futures)
                 raise SakeError(f"the Dask task of rows {bounds[i][0]}:{bounds[i][1]} failed ({type(exc).__name__}: "
-                                f"{exc}); finished artifacts are kept; rerun to place the points again") from None
+                                f"{exc}); finished artifacts are kept; rerun the command to compute that stage "
+                                f"again") from None
             sink(i, result)
             done += bounds[i][1] - bounds[i][0]
             if progress is not None:

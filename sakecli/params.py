@@ -70,7 +70,7 @@ KNN_ALGORITHMS = ("auto", "kd_tree", "ball_tree", "brute")
 #: 'largest' leaves the smaller components without a coordinate: not a transformer's output
 COMPONENT_POLICIES = ("each", "refuse", "largest")
 METRICS = ("euclidean", "precomputed")
-#: where the per-chunk placement of landmark mode runs (sakecli/engine.py)
+#: where the chunked work (the local stage, the landmark placement) runs (sakecli/engine.py)
 ENGINES = ("local", "dask")
 
 PARAMS = (
@@ -106,7 +106,7 @@ PARAMS = (
           doc="landmark mode: auto (landmarks on large inputs, core/landmarks.py), none (the full solve), or a "
               "count N of landmarks embedded by the full solve, every other point placed from them"),
     Param("engine.kind", None, "str", "local", options=ENGINES,
-          doc="where the landmark placement runs: local (this process) or dask"),
+          doc="where the local stage and the landmark placement run: local (this process) or dask"),
     Param("engine.workers", None, "int", 2, low=1, doc="dask: worker processes of the loopback LocalCluster it starts"),
     Param("engine.scheduler", None, "str", None, optional=True,
           doc="dask: address of a running scheduler (tcp://host:8786) instead of a LocalCluster"),

@@ -91,7 +91,7 @@ STAGE_TABLE = (
 NEUTRAL = {
     "output": "where the artifacts go",
     "local.chunk_size": "neighborhoods (and placed points) per batch; each is computed alone",
-    "engine.kind": "where the placement chunks run; the same chunks and arithmetic everywhere",
+    "engine.kind": "where the local and placement chunks run; the same chunks and arithmetic everywhere",
     "engine.workers": "how many processes run the chunks",
     "engine.scheduler": "which cluster runs the chunks",
 }

@@ -51,7 +51,7 @@ AUTO_MIN_LANDMARKS = 10_000
 AUTO_LANDMARKS = 50_000
 #: ``landmarks: auto`` on 3-manifolds and up: landmark mode (AUTO_LANDMARKS) only from this many points.
 #: Measured at 50,000 points (benchmarks/results/landmark_quality.md): 20,000 landmarks of the rolled and
-#: bent 3-D boxes gave 1.5-2.6 times the full solve's error (a 3-manifold needs more landmarks for the
+#: bent 3-D boxes gave 1.44-2.21 times the full solve's error (a 3-manifold needs more landmarks for the
 #: same spacing), so the full solve is kept there.
 AUTO_MIN_POINTS_3D = 200_000
 #: fewest landmarks accepted: the landmark solve needs a proximity graph of its own
