@@ -40,11 +40,11 @@ AUTO_MIN_POINTS = 50_000
 #: ... with n / AUTO_FRACTION landmarks, at least AUTO_MIN_LANDMARKS and at most AUTO_LANDMARKS.
 #: Measured (benchmarks/bench_scale.py, benchmarks/bench_landmark_quality.py; clean Swiss roll, default k
 #: and K, 2 cores, `sake run` end to end): at 50,000 points the full solve took 9.9 s (affine_error
-#: 3.5e-5), 10,000 landmarks 4.1 s (4.8e-5), 20,000 landmarks 5.8 s (1.4e-5); scikit-learn's LTSA 45-51 s
+#: 3.5e-5), 10,000 landmarks 3.9-4.6 s (4.8e-5), 20,000 landmarks 5.8 s (1.4e-5); scikit-learn's LTSA 45-51 s
 #: (5.9e-4).  With 10,000 landmarks the S with a hole, the irregular roll, two bumps, the flat patch and
 #: the roll of height 5 had 0.09-0.98 times the full solve's error.  The landmark solve's error moves
 #: with the sample at this level (roll of height 5, voxel landmarks: 8,000 9.8e-5, 10,000 1.6e-5,
-#: 12,500 4.6e-5, 20,000 8.1e-6; full solve 2.2e-5).  At 1,000,000 points 50,000 landmarks took 29 s
+#: 12,500 4.6e-5, 20,000 8.1e-6; full solve 2.2e-5).  At 1,000,000 points 50,000 landmarks took 28-34 s
 #: (2.4e-5) where the full solve takes minutes and ~7 GiB.
 AUTO_FRACTION = 5
 AUTO_MIN_LANDMARKS = 10_000
