@@ -1,13 +1,15 @@
 PYTHON ?= python3
+# this Makefile's folder: every target runs there, so `make -C path` and `make -f path/Makefile` work from anywhere
+ROOT := $(patsubst %/,%,$(dir $(abspath $(lastword $(MAKEFILE_LIST)))))
 
 .PHONY: install install-fast demo test test-all figures figures-smoke bench bench-scale bench-landmark-quality bench-quality data data-synthetic data-faces data-lightstage bench-images clean
 
 # the package and its test dependencies, then (best effort) the fast sparse Cholesky
 install:
-	$(PYTHON) -m pip install -e ".[test]"
-	-@$(MAKE) --no-print-directory install-fast
+	cd "$(ROOT)" && $(PYTHON) -m pip install -e ".[test]"
+	-@$(MAKE) --no-print-directory -C "$(ROOT)" install-fast
 	@echo "compiling the numerical kernels (numba, once; cached for every later run)"
-	$(PYTHON) -c "from sakecli import SAKE; from sakecli.data.generators import swiss_roll; SAKE().fit(swiss_roll(400, seed=0, height=5.0)[0])"
+	cd "$(ROOT)" && $(PYTHON) -c "from sakecli import SAKE; from sakecli.data.generators import swiss_roll; SAKE().fit(swiss_roll(400, seed=0, height=5.0)[0])"
 
 # CHOLMOD through scikit-sparse: needs SuiteSparse's headers (Debian: libsuitesparse-dev, as root).
 # Without it sakecli uses scipy's SuperLU: same results, slower factorizations on large n.
@@ -21,52 +23,52 @@ install-fast:
 
 # install, then embed the built-in Swiss roll with the shipped demo config
 demo: install
-	sake run configs/demo_swiss_roll.yaml
+	cd "$(ROOT)" && sake run configs/demo_swiss_roll.yaml
 
 test:
-	$(PYTHON) -m pytest -q
+	cd "$(ROOT)" && $(PYTHON) -m pytest -q
 
 # include the slow, marked tests
 test-all:
-	$(PYTHON) -m pytest -q -m "slow or not slow"
+	cd "$(ROOT)" && $(PYTHON) -m pytest -q -m "slow or not slow"
 
 # every figure of the paper (Figs. 1 top, 2-15) with the peers beside SAKE -> figures/*.png, figures/summary.md
 figures:
-	$(PYTHON) -m sakecli.figures --out figures
+	cd "$(ROOT)" && $(PYTHON) -m paper.figures --out figures
 
 # a few figures on small inputs (also run by tests/test_figures.py)
 figures-smoke:
-	$(PYTHON) -m sakecli.figures --smoke --out figures/smoke
+	cd "$(ROOT)" && $(PYTHON) -m paper.figures --smoke --out figures/smoke
 
 # speed and scale: SAKE per stage and end to end vs scikit-learn (n = 2k, 10k, 50k; SAKE alone 200k, 1M)
 bench:
-	$(PYTHON) benchmarks/bench_speed.py -o benchmarks/results/speed.md
+	cd "$(ROOT)" && $(PYTHON) benchmarks/bench_speed.py -o benchmarks/results/speed.md
 
 # scale: sake run in landmark mode and with the full solve, 50k to 10M points (tens of minutes; not in CI)
 bench-scale:
-	$(PYTHON) benchmarks/bench_scale.py -o benchmarks/results/scale.md
+	cd "$(ROOT)" && $(PYTHON) benchmarks/bench_scale.py -o benchmarks/results/scale.md
 
 # landmark mode (the count landmarks=auto picks) against the full solve on the quality table's datasets at 50,000 points
 bench-landmark-quality:
-	$(PYTHON) benchmarks/bench_landmark_quality.py -o benchmarks/results/landmark_quality.md
+	cd "$(ROOT)" && $(PYTHON) benchmarks/bench_landmark_quality.py -o benchmarks/results/landmark_quality.md
 
 # quality: SAKE vs scikit-learn's manifold learners on every synthetic dataset of the paper
 bench-quality:
-	$(PYTHON) benchmarks/bench_quality.py -o benchmarks/results/quality.md
+	cd "$(ROOT)" && $(PYTHON) benchmarks/bench_quality.py -o benchmarks/results/quality.md
 
 # generated inputs: synthetic HDF5 files and the rendered image stand-ins (faces, light stage)
 data: data-synthetic data-faces data-lightstage
 data-synthetic:
-	$(PYTHON) data_scripts/make_synthetic.py
+	cd "$(ROOT)" && $(PYTHON) data_scripts/make_synthetic.py
 data-faces:
-	$(PYTHON) data_scripts/make_faces.py
+	cd "$(ROOT)" && $(PYTHON) data_scripts/make_faces.py
 data-lightstage:
-	$(PYTHON) data_scripts/make_lightstage.py
+	cd "$(ROOT)" && $(PYTHON) data_scripts/make_lightstage.py
 
 # SAKE vs scikit-learn on the image stand-ins
 bench-images: data-faces data-lightstage
-	$(PYTHON) benchmarks/faces_compare.py --images data/faces --k 6 --K 36
-	$(PYTHON) benchmarks/faces_compare.py --images data/lightstage --k 8 --K 16 --sklearn-k 6 8 10 12
+	cd "$(ROOT)" && $(PYTHON) benchmarks/faces_compare.py --images data/faces --k 6 --K 36
+	cd "$(ROOT)" && $(PYTHON) benchmarks/faces_compare.py --images data/lightstage --k 8 --K 16 --sklearn-k 6 8 10 12
 
 clean:
-	rm -rf runs
+	cd "$(ROOT)" && rm -rf runs

@@ -10,8 +10,9 @@ import argparse
 import os
 import sys
 
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # the repository: paper.compare
 
-from sakecli.compare import PEERS, run_peer, run_sake
+from paper.compare import PEERS, run_peer, run_sake
 from sakecli.core.quality import affine_error, rigid_error
 from sakecli.data import generators as gen
 

@@ -23,6 +23,8 @@ import time
 
 import numpy as np
 
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # the repository: paper.compare
+
 #: rows of the benchmark: name -> (n, solve.landmarks or a peer's name)
 ROWS = {
     "50k": [(50_000, "auto"), (50_000, "LTSA")],
@@ -124,7 +126,7 @@ def sake_row(n, landmarks, timeout):
 
 def peer_row(n, method):
     """scikit-learn's method on the same roll, in this process."""
-    from sakecli.compare import run_peer
+    from paper.compare import run_peer
     from sakecli.core.quality import affine_error
     from sakecli.data.generators import swiss_roll
 

@@ -17,6 +17,8 @@ import time
 
 import numpy as np
 
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # the repository: paper.compare
+
 PEER_K = 15
 #: scikit-learn methods and the largest n each is run at (Isomap is O(n^2) memory)
 PEER_LIMITS = {"LTSA": 50000, "MLLE": 50000, "Isomap": 10000}
@@ -41,7 +43,7 @@ def measure_one(method, n):
         out["n_solves"] = res["n_solves"]
         Z = res["Z"][g["inverse"]]
     else:
-        from sakecli.compare import run_peer
+        from paper.compare import run_peer
 
         Z, out["seconds"] = run_peer(method, X, 2, PEER_K)
     out["affine_error"] = None if Z is None else affine_error(Z, U)

@@ -1,6 +1,6 @@
 """Rebuild the paper's figures: every config in configs/ through `sake run` / `sake deform`, the peers beside SAKE.
 
-    python -m sakecli.figures [--out figures] [--runs runs/figures] [--only fig02,fig04] [--smoke]
+    python -m paper.figures [--out figures] [--runs runs/figures] [--only fig02,fig04] [--smoke]
 
 Writes ``figures/figNN_<name>.png`` (Figs. 1 top, 2-15) and ``figures/summary.md``:
 affine_error, rigid_error and seconds per method per figure, Fig. 4's
@@ -25,13 +25,22 @@ import time
 
 import numpy as np
 
-from . import plot
+from sakecli import plot
+from sakecli.config import load_config
+from sakecli.core.mesh import mesh_edges
+from sakecli.core.quality import affine_error, rigid_error
+from sakecli.data.loaders import load_data
+from sakecli.errors import SakeError
+
 from .compare import PEERS, run_peer
-from .config import load_config
-from .core.mesh import mesh_edges
-from .core.quality import affine_error, rigid_error
-from .data.loaders import load_data
-from .errors import SakeError
+
+#: the repository this driver belongs to: configs, data and data scripts are found here from any working folder
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def repo(relative):
+    """A path inside the repository (``configs/...``, ``data/...``), whatever the working folder."""
+    return os.path.join(REPO, relative)
 
 #: the order figures are built in (Figs. 9 and 1 reuse the runs of Figs. 7, 8 and 12)
 ORDER = ("fig02", "fig03", "fig04", "fig05", "fig06", "fig07", "fig08", "fig09", "fig10", "fig11", "fig12",
@@ -39,31 +48,31 @@ ORDER = ("fig02", "fig03", "fig04", "fig05", "fig06", "fig07", "fig08", "fig09",
 
 #: embedding figures: config, panels of peers (name, k) as the paper shows them, extra SAKE variants
 EMBEDDINGS = {
-    "fig02": dict(name="flat_patch", config="configs/fig02_flat_patch.yaml",
+    "fig02": dict(name="flat_patch", config=repo("configs/fig02_flat_patch.yaml"),
                   peers=[("SpectralEmbedding", 12)],
                   caption="Affine precision: a uniformly sampled flat patch in R^3"),
-    "fig03": dict(name="s_shape_hole", config="configs/fig03_s_shape_hole.yaml",
+    "fig03": dict(name="s_shape_hole", config=repo("configs/fig03_s_shape_hole.yaml"),
                   peers=[("Isomap", 12), ("SpectralEmbedding", 12), ("HLLE", 12)],
                   caption="Non-simply connected manifold: S-shape with a hole"),
-    "fig05": dict(name="swiss_roll_irregular", config="configs/fig05_swiss_roll_irregular.yaml",
+    "fig05": dict(name="swiss_roll_irregular", config=repo("configs/fig05_swiss_roll_irregular.yaml"),
                   variants=[("SAKE, no correction", ["local.correction=false"])],
                   caption="Geodesic curvature correction on a coarse, irregular Swiss roll"),
-    "fig06": dict(name="two_bumps", config="configs/fig06_two_bumps.yaml",
+    "fig06": dict(name="two_bumps", config=repo("configs/fig06_two_bumps.yaml"),
                   peers=[("LLE", 24), ("HLLE", 24), ("LTSA", 24), ("MLLE", 24)],
                   caption="Two bumps on a regular grid"),
-    "fig07": dict(name="swiss_roll_sparse_noise", config="configs/fig07_swiss_roll_sparse_noise.yaml",
+    "fig07": dict(name="swiss_roll_sparse_noise", config=repo("configs/fig07_swiss_roll_sparse_noise.yaml"),
                   peers=[("LLE", 15), ("HLLE", 15), ("LTSA", 15), ("MLLE", 15)],
                   caption="Swiss roll with sparse normal noise"),
-    "fig08": dict(name="swiss_roll_gaussian_noise", config="configs/fig08_swiss_roll_gaussian_noise.yaml",
+    "fig08": dict(name="swiss_roll_gaussian_noise", config=repo("configs/fig08_swiss_roll_gaussian_noise.yaml"),
                   peers=[("LLE", 15), ("HLLE", 15), ("LTSA", 15), ("MLLE", 15)],
                   caption="Swiss roll with Gaussian normal noise (sigma 0.28)"),
-    "fig10": dict(name="s_shape_variable_density", config="configs/fig10_s_shape_variable_density.yaml",
+    "fig10": dict(name="s_shape_variable_density", config=repo("configs/fig10_s_shape_variable_density.yaml"),
                   peers=[(p, k) for k in (10, 20) for p in PEERS],
                   caption="S-shape with 8x density variation and Gaussian noise"),
-    "fig11": dict(name="faces", config="configs/fig11_faces.yaml", images="data/faces",
+    "fig11": dict(name="faces", config=repo("configs/fig11_faces.yaml"), images=repo("data/faces"),
                   peers=[(p, 8) for p in PEERS], thumbnails=20,
                   caption="Faces: 698 images 64 x 64 of a rendered head (truth: camera pan, tilt)"),
-    "fig12": dict(name="lightstage", config="configs/fig12_lightstage.yaml", images="data/lightstage",
+    "fig12": dict(name="lightstage", config=repo("configs/fig12_lightstage.yaml"), images=repo("data/lightstage"),
                   peers=[(p, 8) for p in PEERS], color=("lights.npy", 0),
                   caption="Light stage: 221 RGB images 608 x 456 (truth: light azimuth, elevation; colour: the "
                           "light direction's x, which does not wrap)"),
@@ -72,13 +81,13 @@ EMBEDDINGS = {
 DEFORMS = {
     "fig13": dict(name="bending_bars", caption="Bending bars: 120-degree bend (with and without inside poles) "
                                                "and a 90-degree twist",
-                  runs=[("bend, 20 poles, 20 refinements", "configs/fig13_bar_bend.yaml", []),
-                        ("bend, no poles", "configs/fig13_bar_bend.yaml", ["poles=0", "refine=0"]),
-                        ("twist", "configs/fig13_bar_twist.yaml", [])], up="z", stripes=True),
+                  runs=[("bend, 20 poles, 20 refinements", repo("configs/fig13_bar_bend.yaml"), []),
+                        ("bend, no poles", repo("configs/fig13_bar_bend.yaml"), ["poles=0", "refine=0"]),
+                        ("twist", repo("configs/fig13_bar_twist.yaml"), [])], up="z", stripes=True),
     "fig14": dict(name="zoo", caption="Zoo: bunny, armadillo, camel",
-                  runs=[("bunny", "configs/fig14_bunny.yaml", []),
-                        ("armadillo", "configs/fig14_armadillo.yaml", []),
-                        ("camel", "configs/fig14_camel.yaml", [])], up="y"),
+                  runs=[("bunny", repo("configs/fig14_bunny.yaml"), []),
+                        ("armadillo", repo("configs/fig14_armadillo.yaml"), []),
+                        ("camel", repo("configs/fig14_camel.yaml"), [])], up="y"),
 }
 
 #: smaller inputs for --smoke (per figure: --set overrides of the SAKE run)
@@ -93,7 +102,7 @@ SMOKE_FIGURES = ("fig02", "fig04", "fig13", "fig15")
 # --------------------------------------------------------------------------- running the CLI
 def sake(*args):
     """Run one `sake` command in this process; returns its stdout. A failing command raises SakeError."""
-    from .cli import main
+    from sakecli.cli import main
 
     buf = io.StringIO()
     try:
@@ -114,7 +123,7 @@ def sets(overrides):
 
 def run_embedding(config, output, overrides=()):
     """`sake run --force` on a config into ``output``; returns (embedding artifact, cfg, seconds)."""
-    from .artifacts import read_artifact
+    from sakecli.artifacts import read_artifact
 
     overrides = [f"output={output}", *overrides]
     start = time.perf_counter()
@@ -161,7 +170,7 @@ def point_colors(spec, U, n):
 
 def align(Z, U):
     """Z rotated (or reflected) to best match U, for display only: orientation is arbitrary."""
-    from .core.quality import rigid_fit
+    from sakecli.core.quality import rigid_fit
 
     if U is None or Z.shape[1] != U.shape[1]:
         return Z
@@ -278,7 +287,7 @@ class Driver:
         ax = fig.add_subplot(111)
         plot.scatter_points(ax, Z, point_colors(EMBEDDINGS["fig12"], U, Z.shape[0]), s=10)
         picks = plot.spread_picks(Z, 10)
-        plot.thumbnails(ax, Z, image_loader("data/lightstage", names, 96), picks, zoom=0.7)
+        plot.thumbnails(ax, Z, image_loader(EMBEDDINGS["fig12"]["images"], names, 96), picks, zoom=0.7)
         aff, _ = scores(Z, U)
         ax.set_title(f"SAKE 2-D embedding of the {Z.shape[0]} light-stage images (colour: the light "
                      f"direction's x; red: the images shown), affine_error {aff:.2e}", fontsize=9)
@@ -288,11 +297,11 @@ class Driver:
 
     def fig04(self):
         """Fig. 4: Dijkstra vs corrected pairwise distances on the spherical-cap mesh."""
-        from .data.generators import spherical_cap_mesh
+        from sakecli.data.generators import spherical_cap_mesh
 
         n_rings = 6 if self.smoke else 12
         # the SAKE run of the config, for the summary (the cap is not developable: U keeps distances to the centre)
-        art, cfg, secs = run_embedding("configs/fig04_spherical_cap.yaml", os.path.join(self.runs, "fig04"),
+        art, cfg, secs = run_embedding(repo("configs/fig04_spherical_cap.yaml"), os.path.join(self.runs, "fig04"),
                                        self.overrides("fig04"))
         self.add_row("fig04", "SAKE", art["Z"], art.datasets.get("truth"), secs)
         params = cfg["data"]["params"]
@@ -362,7 +371,7 @@ class Driver:
         import h5py
         import yaml
 
-        base = "configs/fig15_s_curve_2d.yaml"
+        base = repo("configs/fig15_s_curve_2d.yaml")
         cfg = load_config(base, [f"output={self.runs}/fig15_data", *self.overrides("fig15")])
         ds = load_data(cfg["data"])
         X2, U = np.asarray(ds.X, float), np.asarray(ds.U, float)
@@ -374,7 +383,7 @@ class Driver:
             f["U"] = U
         with open(base) as fh:
             raw = yaml.safe_load(fh)
-        raw["data"] = {"path": data_path}
+        raw["data"] = {"path": os.path.basename(data_path)}  # beside the config: relative to its folder
         config = os.path.join(self.runs, "fig15_s_curve_r4.yaml")
         with open(config, "w") as fh:
             yaml.safe_dump(raw, fh)
@@ -403,9 +412,9 @@ class Driver:
 
     def deform(self, fig_id):
         """Figs. 13, 14: deformations through `sake deform`, before/after with the handles marked."""
-        from .artifacts import read_artifact
-        from .deform_stage import load_deform_config
-        from .mesh_io import read_geometry
+        from sakecli.artifacts import read_artifact
+        from sakecli.deform_stage import load_deform_config
+        from sakecli.mesh_io import read_geometry
 
         spec = DEFORMS[fig_id]
         runs = spec["runs"][2:] if self.smoke else spec["runs"]
@@ -449,7 +458,7 @@ class Driver:
 
     def summary(self, total_seconds):
         lines = ["# Figures: SAKE and the peers, measured", "",
-                 f"{'Smoke run (small inputs). ' if self.smoke else ''}Built by `python -m sakecli.figures` in "
+                 f"{'Smoke run (small inputs). ' if self.smoke else ''}Built by `python -m paper.figures` in "
                  f"{total_seconds:.0f} s. affine_error / rigid_error against each figure's ground truth "
                  f"(docs/design.md); SAKE seconds are `sake run --force` wall time, a peer's its fit_transform. "
                  f"rigid_error allows no scale: the scikit-learn methods return unit-variance coordinates, so "
@@ -541,8 +550,8 @@ def cap_distance_errors(V, F, exact, local_K=(12, 24, 48)):
     """
     from scipy.sparse.csgraph import shortest_path
 
-    from .core.local_kernels import local_squared_distances
-    from .core.local import gram_blocks
+    from sakecli.core.local_kernels import local_squared_distances
+    from sakecli.core.local import gram_blocks
 
     G = edge_graph(V, F)
     n = V.shape[0]
@@ -583,7 +592,8 @@ def ensure_images(folder):
     """Render an image stand-in with its data script when the folder is missing."""
     if os.path.isfile(os.path.join(folder, "truth.npy")):
         return
-    script = {"data/faces": "data_scripts/make_faces.py", "data/lightstage": "data_scripts/make_lightstage.py"}
+    script = {repo("data/faces"): repo("data_scripts/make_faces.py"),
+              repo("data/lightstage"): repo("data_scripts/make_lightstage.py")}
     if folder not in script:
         raise SakeError(f"image folder '{folder}' is missing")
     subprocess.run([sys.executable, script[folder], "--out", folder], check=True)

@@ -47,7 +47,7 @@ def run_peer(name, X, d, k, seed=0):
 
 def run_sake(X, d, k=None, K=None, **kw):
     """Embed X with SAKE; returns (Z, seconds)."""
-    from .estimator import SAKE
+    from sakecli.estimator import SAKE
 
     start = time.perf_counter()
     Z = SAKE(n_components=d, n_neighbors=k, n_geodesic_neighbors=K, **kw).fit_transform(X)
