@@ -164,11 +164,15 @@ SCHEMAS = {
         Field("graph_data", "float", ("e",), "symmetric proximity graph, CSR: edge lengths"),
         Field("gram", "float", ("m", "m"), "centred Gram matrix of the distinct points (huge D only)", optional=True),
         Field("landmark_rows", "int", ("l",), "landmark mode: the input rows the graph is built on", optional=True),
+        Field("denoised", "float", ("m", "D"), "noisy data: the distinct points projected onto their manifold "
+              "(graph.denoise), on which every later stage measures lengths", optional=True),
     ), (
         Attr("n_input", "input rows"), Attr("n_points", "distinct points"), Attr("n_duplicates", "merged rows"),
         Attr("n_edges", "graph edges"), Attr("component_sizes", "sizes of the graph's components, largest first"),
         Attr("k", "the valence used"), Attr("default_K", "the K a null neighborhoods.K means"),
         Attr("noise_level", "90th percentile of the residual fractions of the quadratic patch fits"),
+        Attr("denoise_patch", "points per patch of the projection (0: not projected)", optional=True),
+        Attr("noise_sigma", "the noise sigma measured for the projection (NaN: not projected)", optional=True),
         Attr("ambient_dim", "D"),
         Attr("landmarks", "landmark mode: number of landmarks", optional=True),
         Attr("n_data", "landmark mode: input rows, landmarks or not", optional=True),

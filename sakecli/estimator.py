@@ -73,8 +73,9 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         features embeds as itself, up to a rigid motion).
     n_neighbors : int, optional
         Proximity-graph valence k.  Default: from the data's noise level,
-        ``max(8, 4 * n_components)`` on clean data, ``max(15, 4 * n_components)``
-        on noisy data (see ``noise_level_``), at most n_distinct - 2.
+        ``max(8, 4 * n_components)`` on clean data and on noisy data projected
+        onto their manifold (``denoise``), ``max(15, 4 * n_components)`` on
+        noisy data embedded as given (see ``noise_level_``), at most n_distinct - 2.
     n_geodesic_neighbors : int, optional
         Geodesic neighborhood size K.  Default: ``2 * n_neighbors`` on clean
         data, ``5 * n_neighbors`` on noisy data, at most n_distinct - 1.
@@ -129,6 +130,15 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         landmark solve; ``distortion_`` and ``relative_position_error_`` are
         NaN for the samples that are not landmarks, and ``mds_residual_`` is
         that of each sample's placement.  Not with 'precomputed'.
+    denoise : {'auto', 'none'}, default='auto'
+        With 'auto', noisy samples (``noise_level_``) are projected onto their
+        manifold by a moving-least-squares fit before any length is measured
+        (:mod:`sakecli.core.denoise`; patch sized by the measured noise, the
+        density and the curvature), and the projection is embedded with the
+        clean defaults of k and K; the samples themselves are not changed.
+        Not for the huge-D path of one global Gram matrix (image collections)
+        or 'precomputed'.  'none' embeds noisy samples as given, with the
+        noisy defaults.
 
     Attributes
     ----------
@@ -143,6 +153,11 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         over its top n_components PCA plane; above
         ``sakecli.core.pipeline.NOISE_THRESHOLD`` the data count as noisy,
         which sets the default k and K.  None with 'precomputed'.
+    noise_sigma_ : float
+        The normal noise sigma measured for the projection (``denoise``),
+        NaN when the samples were not projected.
+    denoise_patch_ : int
+        Samples per patch of the projection, 0 when they were not projected.
     selection_ambiguity_ : float
         mu_{d+1} / mu_d of the selection metric (near 0 when exactly d
         directions carry length; 0 when the first d modes were kept); a
@@ -188,7 +203,7 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
 
     def __init__(self, n_components=2, n_neighbors=None, n_geodesic_neighbors=None, geodesic_correction=True,
                  rescale=True, chunk_size=4096, random_state=0, tol=0.0, metric="euclidean", smooth=False,
-                 modes=None, components="each", neighbors_algorithm="auto", landmarks="auto"):
+                 modes=None, components="each", neighbors_algorithm="auto", landmarks="auto", denoise="auto"):
         self.n_components = n_components
         self.n_neighbors = n_neighbors
         self.n_geodesic_neighbors = n_geodesic_neighbors
@@ -199,6 +214,7 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         self.tol = tol
         self.metric = metric
         self.smooth = smooth
+        self.denoise = denoise
         self.modes = modes
         self.components = components
         self.neighbors_algorithm = neighbors_algorithm
@@ -274,6 +290,7 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         g, nb, loc, res, Xu, k, K = (out[key] for key in ("graph", "neighborhoods", "local", "solve", "points",
                                                           "k", "K"))
         self.noise_level_ = out["noise"]
+        self.noise_sigma_, self.denoise_patch_ = out["graph"]["noise_sigma"], out["graph"]["denoise_patch"]
         self.tried_neighbors_ = out["tried"]
         self._report_components(k, g["component_sizes"])
         self._report_small(nb["index"], g["labels"], K)
@@ -286,7 +303,7 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         """Keyword arguments of :func:`sakecli.core.embed.embed_points` beyond (X, d, k, K)."""
         return {"correction": self.geodesic_correction, "rescale": self.rescale, "chunk_size": self.chunk_size,
                 "seed": self._seed(), "tol": float(self.tol), "modes": self.modes, "components": self.components,
-                "algorithm": self.neighbors_algorithm, "smooth": self.smooth}
+                "algorithm": self.neighbors_algorithm, "smooth": self.smooth, "denoise": self.denoise}
 
     def _fit_landmarks(self, X, count):
         """Landmark mode: embed ``count`` landmarks, place every sample from them (core/landmarks.py)."""
@@ -297,6 +314,7 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         g, nb, loc, res, k, K = (lm[key] for key in ("graph", "neighborhoods", "local", "solve", "k", "K"))
         rows = out["landmark_rows"]
         self.noise_level_ = lm["noise"]
+        self.noise_sigma_, self.denoise_patch_ = g["noise_sigma"], g["denoise_patch"]
         self.tried_neighbors_ = lm["tried"]
         self._report_components(k, g["component_sizes"])
         self._report_small(nb["index"], g["labels"], K)
@@ -363,6 +381,7 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         self._report_small(out["neighborhoods"]["index"], labels, K)
         inverse, unique_rows = out["inverse"], out["unique_rows"]
         self.noise_level_ = None
+        self.noise_sigma_, self.denoise_patch_ = float("nan"), 0
         self._store(res, loc, inverse, G, unique_rows, sizes, labels)
         self.tried_neighbors_ = [(k_shown, K, list(res["check"]["failures"]))]  # one pair: the graph's own
         self._distinct_of_row = inverse

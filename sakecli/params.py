@@ -84,6 +84,9 @@ PARAMS = (
           estimator_options=("each", "refuse"),
           doc="a disconnected graph: each (embed every component at its own scale, side by side, with a "
               "warning), refuse, or largest (embed only the largest component)"),
+    Param("graph.denoise", "denoise", "str", "auto", options=("auto", "none"),
+          doc="noisy points: auto (projected onto their manifold by moving least squares before lengths are "
+              "measured, then embedded with the clean defaults; core/denoise.py) or none"),
     Param("neighborhoods.K", "n_geodesic_neighbors", "int", None, low=2, optional=True,
           doc="geodesic neighborhood size (default 2*k clean, 5*k noisy)"),
     Param("local.correction", "geodesic_correction", "bool", True, doc="geodesic curvature correction (paper §2.3)"),

@@ -69,8 +69,9 @@ _DATA_KEYS = ("data.path", "data.dataset", "data.truth", "data.variable", "data.
 STAGE_TABLE = (
     # the graph of the landmarks when solve.landmarks selects a subset (sakecli/core/landmarks.py)
     Stage("graph", ("data",), _DATA_KEYS + ("dim", "graph.k", "graph.algorithm", "graph.components",
-                                            "solve.landmarks"),
-          ("sakecli.core.graph", "sakecli.core.local", "sakecli.core.pipeline", "sakecli.core.landmarks",
+                                            "graph.denoise", "solve.landmarks"),
+          ("sakecli.core.graph", "sakecli.core.denoise", "sakecli.core.local", "sakecli.core.pipeline",
+           "sakecli.core.landmarks",
            "sakecli.data.loaders", "sakecli.data.generators", "sakecli.stages"), "graph"),
     Stage("neighborhoods", ("graph",), ("neighborhoods.K",),
           ("sakecli.core.neighborhoods", "sakecli.core.dijkstra", "sakecli.core.pipeline", "sakecli.stages"),
@@ -407,8 +408,14 @@ class Run:
         return self.load(stage)
 
     def _points(self):
-        X = self.dataset().X
-        return X[self.load("graph")["unique_rows"]]
+        """The distinct points the embedding measures lengths on: projected when the graph stage denoised them."""
+        g = self.load("graph")
+        return g["denoised"] if "denoised" in g.datasets else self.dataset().X[g["unique_rows"]]
+
+    @staticmethod
+    def _noisy_policy(g):
+        """:func:`pipeline.embeds_as_noisy` of a graph artifact."""
+        return pipeline.embeds_as_noisy(g.attrs["noise_level"], "denoised" in g.datasets)
 
     def _graph(self):
         g = self.load("graph")
@@ -434,16 +441,23 @@ class Run:
         k, default_K, noise, knn = gcfg["k"], None, None, None
         if k is None:
             k, default_K, noise, knn = pipeline.resolve_neighbors(X[distinct], d, None, None, gcfg["algorithm"],
-                                                                  gram=gram, distinct=True, return_knn=True)
+                                                                  gram=gram, distinct=True, return_knn=True,
+                                                                  denoise=gcfg["denoise"])
         res = pipeline.step_graph(X, k, gcfg["algorithm"], gcfg["components"], gram=gram, d=d,
-                                  duplicates=duplicates, measure_noise=noise is None, knn=knn)
-        graph_noise = res.pop("noise")
-        noise = graph_noise if noise is None else noise
+                                  duplicates=duplicates, measure_noise=noise is None, knn=knn, noise=noise,
+                                  denoise=gcfg["denoise"])
+        noise = res.pop("noise")
+        points, patch, sigma = res.pop("points"), res.pop("denoise_patch"), res.pop("noise_sigma")
         if default_K is None:
-            default_K = pipeline.default_geodesic_K(k, noise, d, distinct.size)
+            default_K = pipeline.default_geodesic_K(k, pipeline.embeds_as_noisy(noise, points is not None), d,
+                                                    distinct.size)
         K = self.cfg["neighborhoods"]["K"] or default_K
-        self.reporter.log(f"  noise level {noise:.1e} ({'noisy' if pipeline.is_noisy(noise) else 'clean'}): "
-                          f"k = {k}, K = {K}")
+        projected = (f", projected onto the manifold (patches of {patch} points, noise sigma {sigma:.2g})"
+                     if points is not None else "")
+        self.reporter.log(f"  noise level {noise:.1e} ({'noisy' if pipeline.is_noisy(noise) else 'clean'}"
+                          f"{projected}): k = {k}, K = {K}")
+        if points is not None:
+            res["denoised"] = points
         if res["gram"] is None:
             res.pop("gram")
         G = res.pop("graph")
@@ -467,6 +481,7 @@ class Run:
             extra = {"landmarks": int(landmarks.size), "n_data": int(ds.X.shape[0])}
         return res, {**extra, "n_input": n, "n_points": m, "n_duplicates": n_dup, "n_edges": int(G.nnz // 2),
                      "component_sizes": [int(c) for c in sizes], "k": k, "default_K": default_K, "noise_level": noise,
+                     "denoise_patch": int(patch), "noise_sigma": float(sigma),
                      "ambient_dim": int(ds.X.shape[1])}
 
     def _run_neighborhoods(self):
@@ -562,7 +577,7 @@ class Run:
         g = self.load("graph")
         used = (int(g.attrs["k"]), int(self.load("neighborhoods").attrs["K"]))
         n = int(g.attrs["n_points"])
-        pairs = neighbor_candidates(self.cfg["dim"], pipeline.is_noisy(g.attrs["noise_level"]))
+        pairs = neighbor_candidates(self.cfg["dim"], self._noisy_policy(g))
         return [list(p) for p in pairs if tuple(p) != used and p[1] < n]
 
     def _engine_where(self):
@@ -587,7 +602,7 @@ class Run:
         n, d = X.shape[0], self.cfg["dim"]
         landmark_rows = g["landmark_rows"]
         k, K = int(g.attrs["k"]), int(self.load("neighborhoods").attrs["K"])
-        K_place = _landmarks.placement_neighbors(k, K, pipeline.is_noisy(g.attrs["noise_level"]))
+        K_place = _landmarks.placement_neighbors(k, K, self._noisy_policy(g))
         fit = _landmarks.LandmarkFit(self._points(), self._graph(), Z_landmarks, k, K_place, d,
                                      self.cfg["local"]["correction"], self.cfg["local"]["smooth"],
                                      self.cfg["graph"]["algorithm"])

@@ -77,7 +77,8 @@ def fitted(run):
     emb = run.load("solve")
     rows = g["unique_rows"]
     ds = run.dataset()
-    return {"X": ds.X[rows], "graph": pipeline.graph_from_arrays(g["graph_indptr"], g["graph_indices"],
+    X = g["denoised"] if "denoised" in g.datasets else ds.X[rows]  # the points the fit measured lengths on
+    return {"X": X, "graph": pipeline.graph_from_arrays(g["graph_indptr"], g["graph_indices"],
                                                                  g["graph_data"]),
             "Z": emb["Z"][rows], "k": int(g["knn_indices"].shape[1]), "K": int(nb["index"].shape[1] - 1),
             "truth": None if ds.U is None else np.asarray(ds.U, float)[rows],

@@ -79,8 +79,11 @@ def _cli_messages(sake, tmp_path):
         res = sake("run", write(str(tmp_path), {**base, **case}, f"bad{i}.yaml"))
         assert res.exit_code == 2, (case, res.output)
         outputs.append(res.output)
+    # (the far piece spans two layers of the sparse roll, so the data count as noisy: not projected here,
+    # so that the components stay those of the points as given)
     res = sake("run", write(str(tmp_path), {**base, "output": "two", "data": {"path": "two.npy"},
-                                            "graph": {"k": 5}, "neighborhoods": {"K": 50}}, "two.yaml"), "-q")
+                                            "graph": {"k": 5, "denoise": "none"}, "neighborhoods": {"K": 50}},
+                            "two.yaml"), "-q")
     assert res.exit_code == 0, res.output
     outputs.append(res.output)
     return outputs

@@ -86,7 +86,9 @@ def test_sparse_noise_on_a_dense_roll_counts_as_noise():
     from sakecli.core import pipeline
 
     X, _ = gen.swiss_roll_sparse_noise(n=50000)
-    k, K, noise = pipeline.resolve_neighbors(X, 2)
+    k, K, noise = pipeline.resolve_neighbors(X, 2, denoise="none")
     assert noise > 10 * pipeline.NOISE_THRESHOLD and (k, K) == pipeline.default_neighbors(2, noisy=True)
+    # projected onto the roll first (graph.denoise: auto), the points take the clean defaults
+    assert pipeline.resolve_neighbors(X, 2)[:2] == pipeline.default_neighbors(2, noisy=False)
     for clean in (gen.swiss_roll(50000, seed=0)[0], gen.swiss_roll(2000, seed=3, height=3.0)[0]):
         assert pipeline.resolve_neighbors(clean, 2)[2] < pipeline.NOISE_THRESHOLD / 5

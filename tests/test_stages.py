@@ -335,6 +335,7 @@ CHANGES = {
     "graph.k": ("generator", "11", "graph"),
     "graph.algorithm": ("generator", "brute", "graph"),
     "graph.components": ("generator", "largest", "graph"),
+    "graph.denoise": ("generator", "none", "graph"),
     "neighborhoods.K": ("generator", "16", "neighborhoods"),
     "local.correction": ("generator", "false", "local"),
     "local.smooth": ("generator", "true", "local"),

@@ -35,8 +35,13 @@ def neighbor_candidates(d, noisy):
 
 
 def embed_once(X, d, k, K, noise=None, correction=True, rescale=True, chunk_size=4096, seed=0, tol=0.0,
-               modes=None, method="auto", components="refuse", algorithm="auto", smooth=False, knn=None):
+               modes=None, method="auto", components="refuse", algorithm="auto", smooth=False, knn=None,
+               denoise="auto"):
     """graph -> neighborhoods -> local -> assemble -> solve at one (k, K).
+
+    With ``denoise='auto'`` noisy points are projected onto their manifold
+    by the graph step and every later step measures lengths on the
+    projection (:func:`pipeline.denoises`).
 
     With ``components='each'`` a component of no more than K points gives
     each of its points the whole component as neighbourhood
@@ -45,7 +50,7 @@ def embed_once(X, d, k, K, noise=None, correction=True, rescale=True, chunk_size
     Returns
     -------
     dict with graph, neighborhoods, local (the step results), solve (:func:`pipeline.step_solve_components`),
-    points (the distinct points), noise, k, K, seconds (step -> wall seconds)
+    points (the distinct points, projected when denoised), noise, k, K, seconds (step -> wall seconds)
     """
     seconds = {}
     clock = time.perf_counter()
@@ -57,12 +62,12 @@ def embed_once(X, d, k, K, noise=None, correction=True, rescale=True, chunk_size
         clock = now
 
     g = pipeline.step_graph(X, k, algorithm=algorithm, components=components, d=d, measure_noise=noise is None,
-                            knn=knn)
-    noise = g["noise"] if noise is None else noise
+                            knn=knn, noise=noise, denoise=denoise)
+    noise = g["noise"]
     lap("graph")
     nb = pipeline.step_neighborhoods(g["graph"], K, pad_small=components == "each")
     lap("neighborhoods")
-    Xu = X[g["unique_rows"]]
+    Xu = X[g["unique_rows"]] if g["points"] is None else g["points"]
     loc = pipeline.step_local(Xu, nb["index"], g["graph"], d, correction, chunk_size, smooth=smooth,
                               global_gram=g["gram"])
     lap("local")
@@ -92,13 +97,14 @@ def embed_points(X, d, k=None, K=None, **options):
     for every pair tried, in order
     """
     auto = k is None and K is None
+    denoise = options.get("denoise", "auto")
     k0, K0, noise, knn = pipeline.resolve_neighbors(X, d, k, K, algorithm=options.get("algorithm", "auto"),
-                                                    return_knn=True)
+                                                    return_knn=True, denoise=denoise)
     pairs = [(k0, K0)]
     if auto:
         n_distinct = X.shape[0]
-        pairs += [(a, b) for a, b in neighbor_candidates(d, pipeline.is_noisy(noise))[1:]
-                  if b < n_distinct and (a, b) != (k0, K0)]
+        noisy = pipeline.embeds_as_noisy(noise, pipeline.denoises(noise, denoise, n_distinct, X.shape[1]))
+        pairs += [(a, b) for a, b in neighbor_candidates(d, noisy)[1:] if b < n_distinct and (a, b) != (k0, K0)]
     tried, best = [], None
     for a, b in pairs:
         result = embed_once(X, d, a, b, noise=noise, knn=knn, **options)

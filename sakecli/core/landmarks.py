@@ -333,11 +333,12 @@ def place_points(X, fit, chunk_size=4096, engine=None, progress=None, out=None):
 
 def landmark_fit(embedding, d, correction=True, smooth=False, algorithm="auto"):
     """The :class:`LandmarkFit` of an :func:`sakecli.core.embed.embed_points` result on the landmarks."""
-    from .pipeline import is_noisy
+    from .pipeline import embeds_as_noisy
 
     k, K = embedding["k"], embedding["K"]
+    noisy = embeds_as_noisy(embedding["noise"], embedding["graph"]["points"] is not None)
     return LandmarkFit(embedding["points"], embedding["graph"]["graph"], embedding["solve"]["Z"], k,
-                       placement_neighbors(k, K, is_noisy(embedding["noise"])), d, correction, smooth, algorithm)
+                       placement_neighbors(k, K, noisy), d, correction, smooth, algorithm)
 
 
 def embed_with_landmarks(X, d, count, k=None, K=None, selection=DEFAULT_SELECTION, chunk_size=4096,

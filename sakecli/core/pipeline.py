@@ -10,6 +10,7 @@ from threadpoolctl import threadpool_limits
 
 from ..errors import ParameterError
 from . import assemble as _assemble
+from . import denoise as _denoise
 from . import graph as _graph
 from . import isometric as _isometric
 from . import local as _local
@@ -120,22 +121,25 @@ def default_neighbors(d, noisy):
     return k, (5 * k if noisy else 2 * k)
 
 
-def default_geodesic_K(k, noise, d, n):
-    """The default neighborhood size K for valence k, noise level ``noise`` and n distinct points.
+def default_geodesic_K(k, noisy, d, n):
+    """The default neighborhood size K for valence k and n distinct points.
 
-    2k on clean data, 5k on noisy data (see :func:`default_neighbors`),
-    scaled by k / k_default when k is not the default, at most n - 1 and at
-    least k.
+    2k on clean data, 5k on noisy data (``noisy``: :func:`embeds_as_noisy`;
+    see :func:`default_neighbors`), scaled by k / k_default when k is not
+    the default, at most n - 1 and at least k.
     """
-    dk, dK = default_neighbors(d, is_noisy(noise))
+    dk, dK = default_neighbors(d, noisy)
     return max(k, min(dK if k == dk else dK * k // dk, n - 1))
 
 
-def resolve_neighbors(X, d, k=None, K=None, algorithm="auto", gram=None, distinct=False, return_knn=False):
+def resolve_neighbors(X, d, k=None, K=None, algorithm="auto", gram=None, distinct=False, return_knn=False,
+                      denoise="auto"):
     """Resolve unset k / K from the noise level of the (distinct) points X.
 
     ``gram`` is the centred Gram matrix of the distinct points, when known;
-    ``distinct`` says X holds no duplicate rows (no merge needed).
+    ``distinct`` says X holds no duplicate rows (no merge needed); with
+    ``denoise`` 'auto', noisy points are projected onto their manifold by
+    :func:`step_graph` (:func:`denoises`) and get the clean defaults.
 
     Returns
     -------
@@ -158,8 +162,9 @@ def resolve_neighbors(X, d, k=None, K=None, algorithm="auto", gram=None, distinc
         gram = _local.centred_gram(X)
     knn = _graph.knn_from_gram(gram, probe) if gram is not None else _graph.knn(X, probe, algorithm)
     noise = noise_level(X, knn[0], d, gram=gram)
-    k = int(k) if k is not None else min(default_neighbors(d, is_noisy(noise))[0], n - 2)
-    K = int(K) if K is not None else default_geodesic_K(k, noise, d, n)
+    noisy = embeds_as_noisy(noise, denoises(noise, denoise, n, X.shape[1]))
+    k = int(k) if k is not None else min(default_neighbors(d, noisy)[0], n - 2)
+    K = int(K) if K is not None else default_geodesic_K(k, noisy, d, n)
     return (k, K, noise, knn) if return_knn else (k, K, noise)
 
 
@@ -168,8 +173,32 @@ def is_noisy(noise):
     return noise is not None and noise > NOISE_THRESHOLD
 
 
+#: how noisy points are treated: auto (projected onto their manifold, :mod:`denoise`) or none
+DENOISE_MODES = ("auto", "none")
+
+
+def denoises(noise, denoise, n, D):
+    """True when :func:`step_graph` projects the points (:func:`sakecli.core.denoise.denoise`).
+
+    Noisy points given by coordinates, with ``denoise`` 'auto'.  Not on the
+    huge-D path of one global Gram matrix (image collections), whose points
+    are never formed as coordinates.
+    """
+    return denoise == "auto" and is_noisy(noise) and not use_global_gram(n, D)
+
+
+def embeds_as_noisy(noise, denoised):
+    """True when the noisy policy applies: noisy points that were not projected.
+
+    The noisy policy is the wide neighbourhoods of :func:`default_neighbors`,
+    their retry candidates and the landmark placement's; projected points
+    take the clean ones.
+    """
+    return is_noisy(noise) and not denoised
+
+
 def step_graph(X, k, algorithm="auto", components="refuse", gram=None, d=2, duplicates=None,
-               measure_noise=True, knn=None):
+               measure_noise=True, knn=None, noise=None, denoise="auto"):
     """Merge duplicate points, build the symmetric kNN graph and check its connectivity.
 
     Parameters
@@ -192,6 +221,11 @@ def step_graph(X, k, algorithm="auto", components="refuse", gram=None, d=2, dupl
         :func:`graph.merge_duplicates` of X when already computed.
     measure_noise : bool
         Measure the noise level on the kNN (skip when :func:`resolve_neighbors` did).
+    noise : float, optional
+        The noise level when it is not measured here.
+    denoise : {'auto', 'none'}
+        With 'auto', noisy points (:func:`denoises`) are projected onto their
+        manifold before the graph is built on them (:mod:`sakecli.core.denoise`).
     knn : (indices, distances), optional
         The kNN of the distinct points from :func:`resolve_neighbors`; used when it has at least the
         neighbours needed here (its first k are the k nearest: both rank by distance, then index).
@@ -201,7 +235,9 @@ def step_graph(X, k, algorithm="auto", components="refuse", gram=None, d=2, dupl
     dict with unique_rows (m,), inverse (n,; -1 for dropped rows), knn_indices (m, k),
     knn_distances (m, k), graph (m x m CSR), labels (m,) component of each point
     (0 = the largest), component_sizes, gram (the centred Gram matrix or None),
-    noise (:func:`noise_level`, or None).
+    noise (:func:`noise_level`, or the ``noise`` given), points (m, D) the projected distinct points
+    (None when not projected), denoise_patch (points per projection patch, 0 when not projected),
+    noise_sigma (the measured noise sigma, NaN when not projected).
     """
     _graph.check_dynamic_range(X)
     unique_rows, inverse = _graph.merge_duplicates(X) if duplicates is None else duplicates
@@ -216,7 +252,12 @@ def step_graph(X, k, algorithm="auto", components="refuse", gram=None, d=2, dupl
         ind, dist = _graph.knn_from_gram(gram, wanted)
     else:
         ind, dist = _graph.knn(X[unique_rows], wanted, algorithm)
-    noise = noise_level(X[unique_rows], ind, d, gram=gram) if measure_noise else None
+    noise = noise_level(X[unique_rows], ind, d, gram=gram) if measure_noise else noise
+    points, patch, sigma = None, 0, float("nan")
+    if denoises(noise, denoise, unique_rows.size, X.shape[1]):
+        # the graph of the projected points (their own kNN): lengths are measured on them from here on
+        points, patch, sigma = _denoise.denoise(X[unique_rows], ind, dist, d, algorithm)
+        ind, dist = _graph.knn(points, k, algorithm)
     ind, dist = np.ascontiguousarray(ind[:, :k]), np.ascontiguousarray(dist[:, :k])
     G = _graph.symmetric_graph(ind, dist)
     count, labels, sizes = ranked_components(G)
@@ -240,9 +281,10 @@ def step_graph(X, k, algorithm="auto", components="refuse", gram=None, d=2, dupl
         inverse = new_index[inverse]
         labels = np.zeros(keep.size, np.int64)
         gram = None if gram is None else gram[np.ix_(keep, keep)]
+        points = None if points is None else points[keep]
     return {"unique_rows": unique_rows, "inverse": inverse, "knn_indices": ind, "knn_distances": dist,
             "graph": G, "labels": labels.astype(np.int64), "component_sizes": sizes, "gram": gram,
-            "noise": noise}
+            "noise": noise, "points": points, "denoise_patch": int(patch), "noise_sigma": float(sigma)}
 
 
 def graph_from_arrays(indptr, indices, data):

@@ -1,0 +1,101 @@
+"""The MLS projection of noisy points (core/denoise.py) and its place in the chain."""
+
+import h5py
+import numpy as np
+import pytest
+
+from sakecli import SAKE
+from sakecli.core import denoise as dn
+from sakecli.core import pipeline
+from sakecli.core.graph import knn
+from sakecli.data import generators as gen
+
+
+def _patches(X, m):
+    ind, _ = knn(X, m - 1)
+    return np.concatenate([np.arange(X.shape[0])[:, None], ind], axis=1)
+
+
+def test_projection_weights_are_the_hat_matrix_row_of_the_quadratic_fit(rng):
+    P = rng.normal(size=(30, 25, 3)) * [3.0, 2.0, 0.3]
+    w = dn.projection_weights(P, 2)
+    # oracle: least squares of each patch's normal coordinates on the quadratic design, by lstsq
+    T, N = dn._tangent_frames(P, 2)
+    for c in range(P.shape[0]):
+        F = dn._design(T[c:c + 1])[0]
+        coef, *_ = np.linalg.lstsq(F, N[c], rcond=None)
+        fitted_normal = F[0] @ coef
+        mean = P[c].mean(axis=0)
+        assert np.allclose(w[c] @ (P[c] - mean) @ np.eye(3), w[c] @ P[c] - mean)
+        # the projection keeps the tangent coordinates and replaces the normal one by the fit's value
+        projected = w[c] @ T[c], w[c] @ N[c]
+        assert np.allclose(projected[0], T[c, 0]) and np.allclose(projected[1], fitted_normal)
+    assert np.allclose(w.sum(axis=1), 1.0)
+
+
+def test_clean_points_stay_where_they_are(rng):
+    uv = rng.uniform(-1, 1, (400, 2))
+    R = gen.random_rotation(3, seed=4)
+    plane = np.c_[uv, np.zeros(400)] @ R
+    assert np.abs(dn.mls_project(plane, _patches(plane, 30), 2) - plane).max() < 1e-12
+    # a curved surface: the height over each patch's tilted PCA plane is quadratic up to higher-order terms
+    bowl = np.c_[uv, 0.3 * uv[:, 0] ** 2 - 0.2 * uv[:, 0] * uv[:, 1] + 0.1 * uv[:, 1] ** 2]
+    assert np.abs(dn.mls_project(bowl, _patches(bowl, 30), 2) - bowl).max() < 1e-3
+
+
+def test_noise_sigma_is_recovered_on_a_noisy_plane(rng):
+    for sigma in (0.01, 0.05):
+        uv = rng.uniform(0, 10, (3000, 2))
+        X = np.c_[uv, sigma * rng.normal(size=3000)]
+        members = _patches(X, 60)[::10]
+        assert abs(dn.noise_sigma(X, members, 2) / sigma - 1) < 0.1
+
+
+def test_the_projection_puts_a_noisy_roll_back_near_the_roll():
+    X, _ = gen.swiss_roll_gaussian_noise(3000, seed=1, noise=0.28)
+    clean, _ = gen.swiss_roll_gaussian_noise(3000, seed=1, noise=0.0)
+    ind, dist = knn(X, 15)
+    Y, m, sigma = dn.denoise(X, ind, dist, 2)
+    assert abs(sigma / 0.28 - 1) < 0.15
+    assert dn.min_patch(2) <= m <= dn.MAX_PATCH
+    before, after = np.linalg.norm(X - clean, axis=1), np.linalg.norm(Y - clean, axis=1)
+    assert np.sqrt(np.mean(after ** 2)) < 0.5 * np.sqrt(np.mean(before ** 2))
+    assert not np.shares_memory(X, Y)
+
+
+def test_noisy_points_get_the_clean_defaults_after_the_projection_and_the_noisy_ones_without():
+    X, U = gen.swiss_roll_gaussian_noise(1500, seed=0, noise=0.28)
+    model = SAKE().fit(X)
+    assert pipeline.is_noisy(model.noise_level_)
+    assert (model.n_neighbors_, model.n_geodesic_neighbors_) == pipeline.default_neighbors(2, noisy=False)
+    assert model.denoise_patch_ >= dn.min_patch(2) and abs(model.noise_sigma_ / 0.28 - 1) < 0.15
+    raw = SAKE(denoise="none").fit(X)
+    assert (raw.n_neighbors_, raw.n_geodesic_neighbors_) == pipeline.default_neighbors(2, noisy=True)
+    assert raw.denoise_patch_ == 0 and np.isnan(raw.noise_sigma_)
+    clean = SAKE().fit(gen.swiss_roll(800, seed=0)[0])
+    assert clean.denoise_patch_ == 0  # clean data are never projected
+
+
+@pytest.mark.parametrize("where", ["cli", "estimator"])
+def test_the_projection_is_a_stage_result_and_the_data_stay_untouched(where, sake, write_config, tmp_path):
+    X, _ = gen.swiss_roll_gaussian_noise(1200, seed=2, noise=0.28)
+    np.save(tmp_path / "points.npy", X)
+    before = (tmp_path / "points.npy").read_bytes()
+    cfg = write_config({"data": {"path": str(tmp_path / "points.npy")}, "dim": 2})
+    res = sake("run", cfg)
+    assert res.exit_code == 0, res.output
+    assert "projected onto the manifold" in res.output
+    assert (tmp_path / "points.npy").read_bytes() == before
+    with h5py.File(tmp_path / "run" / "graph.h5") as f:
+        denoised = f["denoised"][()]
+        assert f.attrs["denoise_patch"] >= dn.min_patch(2) and denoised.shape == (1200, 3)
+        rows = f["unique_rows"][()]
+    assert 0 < np.abs(denoised - X[rows]).max() < 2.0
+    with h5py.File(tmp_path / "run" / "embedding.h5") as f:
+        Z = f["Z"][()]
+    if where == "estimator":  # the two front ends: the same projection, the same bits
+        assert np.array_equal(SAKE().fit_transform(X), Z)
+    else:
+        assert sake("run", cfg, "--set", "graph.denoise=none").exit_code == 0
+        with h5py.File(tmp_path / "run" / "graph.h5") as f:
+            assert "denoised" not in f and f.attrs["denoise_patch"] == 0
