@@ -2,7 +2,7 @@ PYTHON ?= python3
 # this Makefile's folder: every target runs there, so `make -C path` and `make -f path/Makefile` work from anywhere
 ROOT := $(patsubst %/,%,$(dir $(abspath $(lastword $(MAKEFILE_LIST)))))
 
-.PHONY: install install-fast demo test test-all figures figures-smoke bench bench-scale bench-landmark-quality bench-quality data data-synthetic data-faces data-lightstage bench-images clean
+.PHONY: install install-fast demo test test-all figures figures-smoke bench bench-scale bench-landmark-quality bench-quality bench-noise data data-synthetic data-faces data-lightstage bench-images clean
 
 # the package and its test dependencies, then (best effort) the fast sparse Cholesky
 install:
@@ -55,6 +55,11 @@ bench-landmark-quality:
 # quality: SAKE vs scikit-learn's manifold learners on every synthetic dataset of the paper
 bench-quality:
 	cd "$(ROOT)" && $(PYTHON) benchmarks/bench_quality.py -o benchmarks/results/quality.md
+
+# noise: SAKE at its defaults on noisy rolls (Gaussian sigma 0.1-0.5, sparse) against Isomap and the clean roll's
+# time, n = 2000 to 200,000 (long; not in CI)
+bench-noise:
+	cd "$(ROOT)" && $(PYTHON) benchmarks/bench_noise.py -o benchmarks/results/noise.md
 
 # generated inputs: synthetic HDF5 files and the rendered image stand-ins (faces, light stage)
 data: data-synthetic data-faces data-lightstage
