@@ -136,8 +136,8 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         (:mod:`sakecli.core.denoise`; patch sized by the measured noise, the
         density and the curvature), and the projection is embedded with the
         clean defaults of k and K; the samples themselves are not changed.
-        Not for the huge-D path of one global Gram matrix (image collections)
-        or 'precomputed'.  'none' embeds noisy samples as given, with the
+        Not for the huge-D path of one global Gram matrix (image collections),
+        ``n_components`` >= 3 or 'precomputed' (``sakecli.core.pipeline.denoises``).  'none' embeds noisy samples as given, with the
         noisy defaults.
 
     Attributes

@@ -103,7 +103,7 @@ def embed_points(X, d, k=None, K=None, **options):
     pairs = [(k0, K0)]
     if auto:
         n_distinct = X.shape[0]
-        noisy = pipeline.embeds_as_noisy(noise, pipeline.denoises(noise, denoise, n_distinct, X.shape[1]))
+        noisy = pipeline.embeds_as_noisy(noise, pipeline.denoises(noise, denoise, n_distinct, X.shape[1], d))
         pairs += [(a, b) for a, b in neighbor_candidates(d, noisy)[1:] if b < n_distinct and (a, b) != (k0, K0)]
     tried, best = [], None
     for a, b in pairs:

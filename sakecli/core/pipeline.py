@@ -162,7 +162,7 @@ def resolve_neighbors(X, d, k=None, K=None, algorithm="auto", gram=None, distinc
         gram = _local.centred_gram(X)
     knn = _graph.knn_from_gram(gram, probe) if gram is not None else _graph.knn(X, probe, algorithm)
     noise = noise_level(X, knn[0], d, gram=gram)
-    noisy = embeds_as_noisy(noise, denoises(noise, denoise, n, X.shape[1]))
+    noisy = embeds_as_noisy(noise, denoises(noise, denoise, n, X.shape[1], d))
     k = int(k) if k is not None else min(default_neighbors(d, noisy)[0], n - 2)
     K = int(K) if K is not None else default_geodesic_K(k, noisy, d, n)
     return (k, K, noise, knn) if return_knn else (k, K, noise)
@@ -177,14 +177,24 @@ def is_noisy(noise):
 DENOISE_MODES = ("auto", "none")
 
 
-def denoises(noise, denoise, n, D):
+#: the largest intrinsic dimension whose noisy points are projected (:func:`denoises`)
+DENOISE_MAX_DIM = 2
+
+
+def denoises(noise, denoise, n, D, d):
     """True when :func:`step_graph` projects the points (:func:`sakecli.core.denoise.denoise`).
 
-    Noisy points given by coordinates, with ``denoise`` 'auto'.  Not on the
-    huge-D path of one global Gram matrix (image collections), whose points
-    are never formed as coordinates.
+    Noisy points given by coordinates, with ``denoise`` 'auto', on a manifold
+    of dimension d <= :data:`DENOISE_MAX_DIM`.  Not on the huge-D path of one
+    global Gram matrix (image collections), whose points are never formed as
+    coordinates.  Not for d = 3: on a rolled 3-box in R^5 (n = 3000) with
+    isotropic noise 0.05 the projection removed the normal noise as it should
+    (RMS distance to the clean points 0.111 -> 0.091, the tangential part
+    0.087 left) and yet the projected points embedded with affine_error 0.87
+    at every (k, K) tried, where the points as given gave 0.044.
     """
-    return denoise == "auto" and is_noisy(noise) and not use_global_gram(n, D)
+    return (denoise == "auto" and is_noisy(noise) and d <= DENOISE_MAX_DIM
+            and not use_global_gram(n, D))
 
 
 def embeds_as_noisy(noise, denoised):
@@ -254,7 +264,7 @@ def step_graph(X, k, algorithm="auto", components="refuse", gram=None, d=2, dupl
         ind, dist = _graph.knn(X[unique_rows], wanted, algorithm)
     noise = noise_level(X[unique_rows], ind, d, gram=gram) if measure_noise else noise
     points, patch, sigma = None, 0, float("nan")
-    if denoises(noise, denoise, unique_rows.size, X.shape[1]):
+    if denoises(noise, denoise, unique_rows.size, X.shape[1], d):
         # the graph of the projected points (their own kNN): lengths are measured on them from here on
         points, patch, sigma = _denoise.denoise(X[unique_rows], ind, dist, d, algorithm)
         ind, dist = _graph.knn(points, k, algorithm)
