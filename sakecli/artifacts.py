@@ -173,6 +173,8 @@ SCHEMAS = {
         Attr("noise_level", "90th percentile of the residual fractions of the quadratic patch fits"),
         Attr("denoise_patch", "points per patch of the projection (0: not projected)", optional=True),
         Attr("noise_sigma", "the noise sigma measured for the projection (NaN: not projected)", optional=True),
+        Attr("placement_patch", "points per patch new points are projected onto before placement (0: none)",
+             optional=True),
         Attr("ambient_dim", "D"),
         Attr("landmarks", "landmark mode: number of landmarks", optional=True),
         Attr("n_data", "landmark mode: input rows, landmarks or not", optional=True),

@@ -158,6 +158,10 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         NaN when the samples were not projected.
     denoise_patch_ : int
         Samples per patch of the projection, 0 when they were not projected.
+    placement_patch_ : int
+        Fitted samples per patch that ``transform`` (and the landmark
+        placement) projects new points onto first, 0 when it does not
+        (``sakecli.core.denoise.placement_patch``).
     selection_ambiguity_ : float
         mu_{d+1} / mu_d of the selection metric (near 0 when exactly d
         directions carry length; 0 when the first d modes were kept); a
@@ -291,6 +295,7 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
                                                           "k", "K"))
         self.noise_level_ = out["noise"]
         self.noise_sigma_, self.denoise_patch_ = out["graph"]["noise_sigma"], out["graph"]["denoise_patch"]
+        self.placement_patch_ = out["graph"]["placement_patch"]
         self.tried_neighbors_ = out["tried"]
         self._report_components(k, g["component_sizes"])
         self._report_small(nb["index"], g["labels"], K)
@@ -315,6 +320,7 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         rows = out["landmark_rows"]
         self.noise_level_ = lm["noise"]
         self.noise_sigma_, self.denoise_patch_ = g["noise_sigma"], g["denoise_patch"]
+        self.placement_patch_ = g["placement_patch"]
         self.tried_neighbors_ = lm["tried"]
         self._report_components(k, g["component_sizes"])
         self._report_small(nb["index"], g["labels"], K)
@@ -381,7 +387,7 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         self._report_small(out["neighborhoods"]["index"], labels, K)
         inverse, unique_rows = out["inverse"], out["unique_rows"]
         self.noise_level_ = None
-        self.noise_sigma_, self.denoise_patch_ = float("nan"), 0
+        self.noise_sigma_, self.denoise_patch_, self.placement_patch_ = float("nan"), 0, 0
         self._store(res, loc, inverse, G, unique_rows, sizes, labels)
         self.tried_neighbors_ = [(k_shown, K, list(res["check"]["failures"]))]  # one pair: the graph's own
         self._distinct_of_row = inverse
@@ -430,7 +436,7 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
             res = _transform.transform_points(X, self.fit_points_, self.graph_, self.embedding_[self.unique_rows_],
                                               self.nbrs_, self.n_neighbors_, self.n_geodesic_neighbors_,
                                               self.n_components, self.geodesic_correction, self.chunk_size,
-                                              smooth=self.smooth)
+                                              smooth=self.smooth, patch=self.placement_patch_)
         return res["Z"]
 
     def _transform_precomputed(self, X):

@@ -448,6 +448,7 @@ class Run:
                                   denoise=gcfg["denoise"])
         noise = res.pop("noise")
         points, patch, sigma = res.pop("points"), res.pop("denoise_patch"), res.pop("noise_sigma")
+        placement = res.pop("placement_patch")
         if default_K is None:
             default_K = pipeline.default_geodesic_K(k, pipeline.embeds_as_noisy(noise, points is not None), d,
                                                     distinct.size)
@@ -481,7 +482,7 @@ class Run:
             extra = {"landmarks": int(landmarks.size), "n_data": int(ds.X.shape[0])}
         return res, {**extra, "n_input": n, "n_points": m, "n_duplicates": n_dup, "n_edges": int(G.nnz // 2),
                      "component_sizes": [int(c) for c in sizes], "k": k, "default_K": default_K, "noise_level": noise,
-                     "denoise_patch": int(patch), "noise_sigma": float(sigma),
+                     "denoise_patch": int(patch), "noise_sigma": float(sigma), "placement_patch": int(placement),
                      "ambient_dim": int(ds.X.shape[1])}
 
     def _run_neighborhoods(self):
@@ -605,12 +606,13 @@ class Run:
         K_place = _landmarks.placement_neighbors(k, K, self._noisy_policy(g))
         fit = _landmarks.LandmarkFit(self._points(), self._graph(), Z_landmarks, k, K_place, d,
                                      self.cfg["local"]["correction"], self.cfg["local"]["smooth"],
-                                     self.cfg["graph"]["algorithm"])
+                                     self.cfg["graph"]["algorithm"], int(g.attrs.get("placement_patch", 0)))
         ecfg = self.cfg["engine"]
         self.reporter.log(f"  placing {n} points from {landmark_rows.size} landmarks ({self._engine_where()})")
         with make_engine(ecfg["kind"], ecfg["workers"], ecfg["scheduler"]) as engine:
             placed = _landmarks.place_points(X, fit, self.cfg["local"]["chunk_size"], engine,
                                              self.reporter.progress("placement"))
+        _landmarks.keep_landmark_coordinates(placed, landmark_rows, Z_landmarks, g["inverse"])
         on_landmarks = {}
         for name in ("relative_position_error", "distortion"):
             full = np.full(n, np.nan)

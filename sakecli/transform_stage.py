@@ -65,8 +65,9 @@ def fitted(run):
 
     Returns
     -------
-    dict with X (m, D) distinct training points, graph (CSR), Z (m, d) their
-    coordinates, k, K, truth (m, d') or None, checksums {stage: checksum}
+    dict with X (m, D) distinct training points (projected when the graph stage denoised them), graph
+    (CSR), Z (m, d) their coordinates, k, K, truth (m, d') or None, patch (points per patch new points are
+    projected onto, 0: none), checksums {stage: checksum}
     """
     state, reason = run.status("solve")
     if state != "fresh":
@@ -82,6 +83,7 @@ def fitted(run):
                                                                  g["graph_data"]),
             "Z": emb["Z"][rows], "k": int(g["knn_indices"].shape[1]), "K": int(nb["index"].shape[1] - 1),
             "truth": None if ds.U is None else np.asarray(ds.U, float)[rows],
+            "patch": int(g.attrs.get("placement_patch", 0)),
             "checksums": {s: run.load(s).checksum for s in ("graph", "neighborhoods", "solve")}}
 
 
@@ -111,7 +113,7 @@ def transform_file(cfg, data_path, out_path, reporter=None, config_path=None):
     try:
         res = transform_points(X_new, fit["X"], fit["graph"], fit["Z"], nbrs, fit["k"], fit["K"], cfg["dim"],
                                cfg["local"]["correction"], cfg["local"]["chunk_size"],
-                               smooth=cfg["local"]["smooth"])
+                               smooth=cfg["local"]["smooth"], patch=fit["patch"])
     except ValueError as exc:
         raise DataError(str(exc)) from None
     datasets = {"Z": res["Z"], "neighbors": res["neighbors"], "weights": res["weights"],

@@ -99,3 +99,29 @@ def test_the_projection_is_a_stage_result_and_the_data_stay_untouched(where, sak
         assert sake("run", cfg, "--set", "graph.denoise=none").exit_code == 0
         with h5py.File(tmp_path / "run" / "graph.h5") as f:
             assert "denoised" not in f and f.attrs["denoise_patch"] == 0
+
+
+def test_a_new_point_is_projected_as_a_point_of_the_patch_would_be(rng):
+    X = rng.normal(size=(500, 3)) * [1.0, 1.0, 0.1]
+    members = _patches(X, 30)
+    assert np.allclose(dn.project_onto(X[members], X, 2), dn.mls_project(X, members, 2), atol=1e-12)
+
+
+def test_landmark_mode_on_noisy_data_places_projected_points_and_keeps_the_landmarks_coordinates(
+        sake, write_config, tmp_path):
+    X, U = gen.swiss_roll_gaussian_noise(3000, seed=4, noise=0.28)
+    np.save(tmp_path / "points.npy", X)
+    cfg = write_config({"data": {"path": str(tmp_path / "points.npy")}, "dim": 2, "solve": {"landmarks": 1000}})
+    assert sake("run", cfg, "-q").exit_code == 0
+    with h5py.File(tmp_path / "run" / "embedding.h5") as f:
+        Z, rows = f["Z"][()], f["landmark_rows"][()]
+    with h5py.File(tmp_path / "run" / "graph.h5") as f:
+        assert f.attrs["denoise_patch"] > 0
+    model = SAKE(landmarks=1000)
+    assert np.array_equal(model.fit_transform(X), Z)  # both front ends: the same bits
+    # the landmark rows keep the landmark solve's coordinates; the placed ones are as accurate
+    assert np.array_equal(Z[rows], model.embedding_[rows])
+    from sakecli.core.quality import affine_error
+
+    placed = np.setdiff1d(np.arange(3000), rows)
+    assert affine_error(Z[placed], U[placed]) < 2 * affine_error(Z[rows], U[rows]) + 1e-3

@@ -250,6 +250,63 @@ def mls_project(X, members, d, chunk=4096):
     return out
 
 
+#: new points are projected (:func:`placement_patch`) when sigma is at least this times the spacing
+NEW_POINT_SIGMA_PER_SPACING = 0.5
+
+
+def placement_patch(m, sigma, nearest_distances):
+    """Points per patch for projecting new points onto a projected fit, or 0 (placed as given).
+
+    A point placed from projected points (landmark placement, ``transform``)
+    is projected onto the fit of its m nearest fitted points when the noise
+    is large against the fitted points' spacing (sigma >= 0.5 x the median
+    nearest-neighbour distance); where the spacing is larger the fit's bias
+    over the wider patch costs more than the noise.  Measured on the roll
+    with sigma = 0.28 (placed points' affine_error without / with, the ratio):
+    3000 points from 1000 landmarks 6.5e-3 / 1.6e-2 (0.38), 5000 from 1000
+    4.3e-3 / 4.7e-3 (0.42), 10,000 from 2000 2.2e-3 / 1.8e-3 (0.63), 20,000
+    from 5000 4.1e-3 / 1.6e-3 (1.06), 50,000 from 10,000 5.3e-3 / 1.4e-3.
+
+    Parameters
+    ----------
+    m : int, points per patch of the fit's projection (0: not projected)
+    sigma : float, the measured noise sigma
+    nearest_distances : (n,) each fitted point's distance to its nearest other one
+    """
+    if not m or sigma < NEW_POINT_SIGMA_PER_SPACING * float(np.median(nearest_distances)):
+        return 0
+    return int(m)
+
+
+def project_onto(P, x, d):
+    """The MLS projection of new points onto the quadratic fits of patches of fitted points.
+
+    Parameters
+    ----------
+    P : (c, m, D) patch of each new point (projected points of the fit, e.g. its m nearest)
+    x : (c, D) new points
+    d : int
+
+    Returns
+    -------
+    (c, D) float64: each point moved along its patch's normal space onto the fitted height field,
+    its tangent coordinates kept (as :func:`mls_project` moves a point of the patch itself)
+    """
+    P = np.asarray(P, np.float64)
+    mean = P.mean(axis=1, keepdims=True)
+    C = P - mean
+    if P.shape[2] <= COVARIANCE_MAX_DIM:
+        frame = np.linalg.eigh(np.einsum("cmi,cmj->cij", C, C))[1][:, :, ::-1]
+    else:
+        frame = np.swapaxes(np.linalg.svd(C, full_matrices=False)[2], 1, 2)
+    coords = C @ frame
+    F = _design(coords[:, :, :d])
+    coef = np.linalg.solve(np.swapaxes(F, 1, 2) @ F, np.swapaxes(F, 1, 2) @ coords[:, :, d:])
+    t = (np.asarray(x, np.float64)[:, None, :] - mean) @ frame[:, :, :d]  # (c, 1, d) tangent coordinates
+    normal = _design(t) @ coef  # (c, 1, r) the fitted heights there
+    return (mean + np.concatenate([t, normal], axis=2) @ np.swapaxes(frame, 1, 2))[:, 0, :]
+
+
 def denoise(X, knn_indices, knn_distances, d, algorithm="auto", max_patch=MAX_PATCH):
     """Project noisy distinct points onto their manifold, :data:`PASSES` times, patches from :func:`patch_size`.
 

@@ -241,6 +241,8 @@ class LandmarkFit:
         the intrinsic dimension of the fit
     correction, smooth : bool, geodesic curvature correction and local smoothing of the fit's local step
     algorithm : str, the nearest-neighbour search of the fit
+    patch : int, where the landmarks were projected (:mod:`sakecli.core.denoise`), the points per patch
+        every placed point is projected onto first (:func:`sakecli.core.denoise.placement_patch`); 0: as given
     """
 
     points: np.ndarray
@@ -252,6 +254,7 @@ class LandmarkFit:
     correction: bool = True
     smooth: bool = False
     algorithm: str = "auto"
+    patch: int = 0
     _nbrs: object = None
 
     def neighbors(self):
@@ -281,7 +284,7 @@ def place_chunk(X_chunk, fit):
     ``fit.points``), snapped (c,) bool (the point is a landmark)
     """
     out = _transform.place_chunk(np.asarray(X_chunk), fit.points, fit.graph, fit.Z, fit.neighbors(), fit.k,
-                                 fit.K, fit.d, fit.correction, True, fit.smooth)
+                                 fit.K, fit.d, fit.correction, True, fit.smooth, fit.patch)
     return {"Z": out["Z"], "mds_residual": out["mds_residual"], "nearest": out["seed_nodes"][:, 0],
             "snapped": out["snapped"]}
 
@@ -338,7 +341,8 @@ def landmark_fit(embedding, d, correction=True, smooth=False, algorithm="auto"):
     k, K = embedding["k"], embedding["K"]
     noisy = embeds_as_noisy(embedding["noise"], embedding["graph"]["points"] is not None)
     return LandmarkFit(embedding["points"], embedding["graph"]["graph"], embedding["solve"]["Z"], k,
-                       placement_neighbors(k, K, noisy), d, correction, smooth, algorithm)
+                       placement_neighbors(k, K, noisy), d, correction, smooth, algorithm,
+                       embedding["graph"]["placement_patch"])
 
 
 def embed_with_landmarks(X, d, count, k=None, K=None, selection=DEFAULT_SELECTION, chunk_size=4096,
@@ -370,6 +374,26 @@ def embed_with_landmarks(X, d, count, k=None, K=None, selection=DEFAULT_SELECTIO
     fit = landmark_fit(result, d, options.get("correction", True), options.get("smooth", False),
                        options.get("algorithm", "auto"))
     placed = place_points(X, fit, chunk_size, engine, progress)
+    keep_landmark_coordinates(placed, rows, result["solve"]["Z"], result["graph"]["inverse"])
     placed["landmark_rows"] = rows
     placed["landmark"] = result
     return placed
+
+
+def keep_landmark_coordinates(placed, rows, Z_landmarks, inverse):
+    """The landmark rows keep the landmark solve's coordinates (in place).
+
+    A landmark row placed from the landmarks is snapped to its own point
+    already when the fit holds the rows as given; where the landmarks were
+    projected (:mod:`sakecli.core.denoise`) it is not equal to any fitted
+    point, so its coordinate is set here.
+
+    Parameters
+    ----------
+    placed : dict of :func:`place_points` over every row (Z, snapped are changed)
+    rows : (l,) the landmark rows
+    Z_landmarks : (m, d') the embedding of the distinct landmarks
+    inverse : (l,) the distinct landmark of each landmark row
+    """
+    placed["Z"][rows] = Z_landmarks[inverse]
+    placed["snapped"][rows] = True

@@ -247,7 +247,8 @@ def step_graph(X, k, algorithm="auto", components="refuse", gram=None, d=2, dupl
     (0 = the largest), component_sizes, gram (the centred Gram matrix or None),
     noise (:func:`noise_level`, or the ``noise`` given), points (m, D) the projected distinct points
     (None when not projected), denoise_patch (points per projection patch, 0 when not projected),
-    noise_sigma (the measured noise sigma, NaN when not projected).
+    noise_sigma (the measured noise sigma, NaN when not projected), placement_patch (points per patch
+    that new points placed from these are projected onto, :func:`denoise.placement_patch`; 0: none).
     """
     _graph.check_dynamic_range(X)
     unique_rows, inverse = _graph.merge_duplicates(X) if duplicates is None else duplicates
@@ -268,6 +269,7 @@ def step_graph(X, k, algorithm="auto", components="refuse", gram=None, d=2, dupl
         # the graph of the projected points (their own kNN): lengths are measured on them from here on
         points, patch, sigma = _denoise.denoise(X[unique_rows], ind, dist, d, algorithm)
         ind, dist = _graph.knn(points, k, algorithm)
+    placement = _denoise.placement_patch(patch, sigma, dist[:, 0])
     ind, dist = np.ascontiguousarray(ind[:, :k]), np.ascontiguousarray(dist[:, :k])
     G = _graph.symmetric_graph(ind, dist)
     count, labels, sizes = ranked_components(G)
@@ -294,7 +296,8 @@ def step_graph(X, k, algorithm="auto", components="refuse", gram=None, d=2, dupl
         points = None if points is None else points[keep]
     return {"unique_rows": unique_rows, "inverse": inverse, "knn_indices": ind, "knn_distances": dist,
             "graph": G, "labels": labels.astype(np.int64), "component_sizes": sizes, "gram": gram,
-            "noise": noise, "points": points, "denoise_patch": int(patch), "noise_sigma": float(sigma)}
+            "noise": noise, "points": points, "denoise_patch": int(patch), "noise_sigma": float(sigma),
+            "placement_patch": placement}
 
 
 def graph_from_arrays(indptr, indices, data):

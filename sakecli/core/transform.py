@@ -27,6 +27,7 @@ import scipy.sparse as sp
 
 from threadpoolctl import threadpool_limits
 
+from . import denoise as _denoise
 from .dijkstra import bounded_dijkstra_seeded
 from .local import point_set_grams
 from .local_kernels import placement_kernel
@@ -253,18 +254,35 @@ def bounded_chunk_size(chunk_size, K, D):
     return max(1, min(int(chunk_size), (1 << 26) // max(1, (K + 1) * D)))
 
 
-def place_chunk(X_new, X_train, graph, Z, nbrs, k, K, d, correction=True, snap=True, smooth=False):
+def projected_onto_fit(X_new, X_train, nbrs, patch, d):
+    """New points moved onto the fit's surface: the MLS fit of their ``patch`` nearest training points.
+
+    For a fit whose training points were projected (:mod:`sakecli.core.denoise`):
+    a new point of the same noisy distribution is put on the same surface
+    before it is placed.
+
+    Returns
+    -------
+    (c, D) float64
+    """
+    ind = nbrs.kneighbors(X_new, n_neighbors=min(patch, X_train.shape[0]), return_distance=False)
+    return _denoise.project_onto(X_train[ind], X_new, d)
+
+
+def place_chunk(X_new, X_train, graph, Z, nbrs, k, K, d, correction=True, snap=True, smooth=False, patch=0):
     """Out-of-sample coordinates of one chunk of new points: its kNN seeds, then :func:`transform_chunk`.
 
     Parameters
     ----------
     X_new : (c, D)
-    X_train, graph, Z, nbrs, k, K, d, correction, snap, smooth : see :func:`transform_points`
+    X_train, graph, Z, nbrs, k, K, d, correction, snap, smooth, patch : see :func:`transform_points`
 
     Returns
     -------
     dict as :func:`transform_chunk`, plus seed_nodes (c, k) and seed_dists (c, k)
     """
+    if patch:
+        X_new = projected_onto_fit(X_new, X_train, nbrs, patch, d)
     seeds, dists = knn_seeds(nbrs, X_train, X_new, k)
     out = transform_chunk(X_new, X_train, graph, Z, seeds, dists, K, d, correction, snap, smooth)
     out["seed_nodes"], out["seed_dists"] = seeds, dists
@@ -272,7 +290,7 @@ def place_chunk(X_new, X_train, graph, Z, nbrs, k, K, d, correction=True, snap=T
 
 
 def transform_points(X_new, X_train, graph, Z, nbrs, k, K, d, correction=True, chunk_size=4096, snap=True,
-                     smooth=False):
+                     smooth=False, patch=0):
     """Out-of-sample coordinates of any number of new points, in chunks (:func:`place_chunk`).
 
     Parameters
@@ -285,6 +303,11 @@ def transform_points(X_new, X_train, graph, Z, nbrs, k, K, d, correction=True, c
     k, K, d : int
     correction, snap : bool
     smooth : bool, see :func:`transform_chunk`
+    patch : int
+        With the points per patch of a fit whose training points were projected
+        (:mod:`sakecli.core.denoise`), every new point is first projected onto
+        the fit of its ``patch`` nearest training points
+        (:func:`projected_onto_fit`); 0: placed as given.
 
     Returns
     -------
@@ -294,6 +317,6 @@ def transform_points(X_new, X_train, graph, Z, nbrs, k, K, d, correction=True, c
     parts = []
     for start in range(0, X_new.shape[0], chunk_size):
         out = place_chunk(X_new[start:start + chunk_size], X_train, graph, Z, nbrs, k, K, d, correction, snap,
-                          smooth)
+                          smooth, patch)
         parts.append({key: value for key, value in out.items() if key not in ("seed_nodes", "seed_dists")})
     return {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
