@@ -8,10 +8,11 @@ import sys
 import click
 
 from . import __version__
-from .artifacts import describe
 from .config import load_config
 from .errors import SakeError
-from .stages import STAGES, Reporter, run_all, run_stage
+
+# the stage layer (h5py, scipy, numba, ...) is imported by the commands that run stages, so that
+# `sake --help`, `sake inspect` and a refused config start at once (tests/test_startup.py)
 
 
 def _fail(message):
@@ -143,6 +144,8 @@ def run(config, quiet, overrides, force, scheduler):
     if scheduler:
         overrides = tuple(overrides) + ("engine.kind=dask", f"engine.scheduler={scheduler}")
     cfg = load_config(config, overrides)
+    from .stages import Reporter, run_all
+
     _, r = run_all(cfg, force=force, reporter=Reporter(quiet), on_stage=_stage_line)
     print_summary(r)
     # with k and K left to the defaults, sake run has tried the other pairs itself
@@ -168,6 +171,8 @@ def _stage_command(stage, doc):
     @handle_errors
     def command(config, quiet, overrides):
         cfg = load_config(config, overrides)
+        from .stages import Reporter, run_stage
+
         art, seconds = run_stage(cfg, stage, Reporter(quiet))
         click.echo(f"{stage:14s} ran      {seconds:8.2f} s   -> {art.path}")
         if stage == "solve":
@@ -177,12 +182,15 @@ def _stage_command(stage, doc):
     return main.command(name=stage)(command)
 
 
-for _stage, _doc in zip(STAGES, (
-        "Build the symmetric kNN proximity graph (graph.h5).",
-        "Geodesic K-neighborhoods by bounded Dijkstra (neighborhoods.h5).",
-        "Corrected local distances, local MDS and affine-kernel bases (local.h5).",
-        "Assemble the sparse quadratic form Q (assemble.h5).",
-        "Lowest eigenvectors of Q and the metric rescale (embedding.h5).")):
+#: one command per stage of sakecli.stages.STAGES, in its order (tests/test_startup.py compares them)
+STAGE_HELP = {
+    "graph": "Build the symmetric kNN proximity graph (graph.h5).",
+    "neighborhoods": "Geodesic K-neighborhoods by bounded Dijkstra (neighborhoods.h5).",
+    "local": "Corrected local distances, local MDS and affine-kernel bases (local.h5).",
+    "assemble": "Assemble the sparse quadratic form Q (assemble.h5).",
+    "solve": "Lowest eigenvectors of Q and the metric rescale (embedding.h5).",
+}
+for _stage, _doc in STAGE_HELP.items():
     _stage_command(_stage, _doc)
 
 
@@ -191,7 +199,7 @@ for _stage, _doc in zip(STAGES, (
 @handle_errors
 def inspect(file):
     """Print an artifact's datasets, shapes and provenance."""
-    import os
+    from .artifacts import describe
 
     if not os.path.exists(file):
         raise SakeError(f"'{file}' does not exist")
@@ -208,6 +216,7 @@ def inspect(file):
 @handle_errors
 def transform(config, quiet, overrides, data_path, out_path):
     """Place new points into the fitted embedding of CONFIG without refitting."""
+    from .stages import Reporter
     from .transform_stage import transform_file
 
     cfg = load_config(config, overrides)
@@ -238,6 +247,7 @@ def dimension(config, quiet, overrides, max_dim):
 def deform(config, quiet, overrides):
     """Deform a mesh or point set from moved handles (deform.h5 + the deformed mesh)."""
     from .deform_stage import load_deform_config, run_deform
+    from .stages import Reporter
 
     cfg = load_deform_config(config, overrides)
     r = run_deform(cfg, Reporter(quiet))

@@ -14,11 +14,10 @@ import reprlib
 
 import yaml
 
-from .core.neighborhoods import minimum_neighborhood_size
 from .digest import json_digest
 from .errors import ConfigError
 from .params import BY_KEY as CONFIG_PARAMS
-from .params import config_range_error
+from .params import config_range_error, minimum_neighborhood_size
 
 #: a config file larger than this is refused unread
 MAX_CONFIG_BYTES = 1 << 20

@@ -15,16 +15,22 @@ import re
 from dataclasses import dataclass
 from numbers import Integral, Real
 
-from sklearn.utils._param_validation import Interval, StrOptions
-
-from .core.solve import FACTORIZATIONS
+from functools import cache
 
 
-class StrictInterval(Interval):
-    """:class:`sklearn.utils._param_validation.Interval` that refuses booleans (``True`` is not 1)."""
+@cache
+def strict_interval():
+    """:class:`sklearn.utils._param_validation.Interval` that refuses booleans (``True`` is not 1).
 
-    def is_satisfied_by(self, val):
-        return not isinstance(val, bool) and super().is_satisfied_by(val)
+    Made on first use: scikit-learn is imported only by the estimator, not by the command line.
+    """
+    from sklearn.utils._param_validation import Interval
+
+    class StrictInterval(Interval):
+        def is_satisfied_by(self, val):
+            return not isinstance(val, bool) and super().is_satisfied_by(val)
+
+    return StrictInterval
 
 
 @dataclass(frozen=True)
@@ -72,6 +78,8 @@ COMPONENT_POLICIES = ("each", "refuse", "largest")
 METRICS = ("euclidean", "precomputed")
 #: where the chunked work (the local stage, the landmark placement) runs (sakecli/engine.py)
 ENGINES = ("local", "dask")
+#: factorizations of the solve stage (sakecli.core.solve.factorize)
+FACTORIZATIONS = ("auto", "cholmod", "superlu")
 
 PARAMS = (
     Param("dim", "n_components", "int", 2, low=1, doc="target dimension d"),
@@ -113,12 +121,26 @@ PARAMS = (
     Param(None, "metric", "str", "euclidean", options=METRICS),
 )
 
+def minimum_neighborhood_size(d):
+    """Smallest K (neighbours of a point, itself not counted) the local stage can use in dimension ``d``.
+
+    A neighborhood of K + 1 points has an affine kernel of K - d directions;
+    with a single direction (K = d + 1) the quadratic form pins the points
+    down too weakly (affine_error 0.99 on the Swiss roll with K = 3, d = 2),
+    so at least two are needed: K >= d + 2.
+    """
+    return int(d) + 2
+
+
 BY_KEY = {p.key: p for p in PARAMS if p.key is not None}
 BY_NAME = {p.name: p for p in PARAMS if p.name is not None}
 
 
 def sklearn_constraint(param):
     """The scikit-learn constraint list of one row."""
+    from sklearn.utils._param_validation import StrOptions
+
+    StrictInterval = strict_interval()
     if param.kind == "int":
         out = [StrictInterval(Integral, param.low, None, closed="left")]
         out += [StrOptions(set(param.options))] if param.options else []

@@ -4,18 +4,8 @@ import numba
 import numpy as np
 
 from ..errors import ParameterError
+from ..params import minimum_neighborhood_size
 from .dijkstra import bounded_dijkstra
-
-
-def minimum_neighborhood_size(d):
-    """Smallest K (neighbours of a point, itself not counted) the local stage can use in dimension ``d``.
-
-    A neighborhood of K + 1 points has an affine kernel of K - d directions;
-    with a single direction (K = d + 1) the quadratic form pins the points
-    down too weakly (affine_error 0.99 on the Swiss roll with K = 3, d = 2),
-    so at least two are needed: K >= d + 2.
-    """
-    return int(d) + 2
 
 
 def check_neighborhood_size(K, d):

@@ -5,6 +5,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from ..errors import ParameterError, SolverError
+from ..params import FACTORIZATIONS
 
 #: shift sigma = SHIFT * mean(diag Q); -1e-8 needed 21 solves where -1e-6 needed 72
 SHIFT = -1e-8
@@ -36,7 +37,6 @@ def superlu_factor(A):
                      options=dict(SymmetricMode=True))
 
 
-FACTORIZATIONS = ("auto", "cholmod", "superlu")
 #: CHOLMOD's fill-reducing ordering.  Measured on Q of the 200k clean roll (default k and K: 10.3 M
 #: nonzeros), one factorization each: CHOLMOD's default (AMD, then METIS when the fill is large) 18.3 s,
 #: AMD 17.3 s (factor 65.4 M nonzeros), METIS 16.8 s (54.9 M, the default's choice), NESDIS 16.6 s
