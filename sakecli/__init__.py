@@ -17,7 +17,11 @@ def __getattr__(name):
         from .core.deform import deform
 
         return deform
+    if name == "view":
+        from .view_page import view
+
+        return view
     raise AttributeError(name)
 
 
-__all__ = ["SAKE", "deform", "__version__"]
+__all__ = ["SAKE", "deform", "view", "__version__"]

@@ -280,5 +280,20 @@ def plot(artifact, out_path, color, rest_path):
     click.echo(f"plot           {plot_artifact(artifact, out_path, color, rest_path)}")
 
 
+@main.command()
+@click.argument("run", metavar="RUN_FOLDER_OR_ARTIFACT", type=click.Path())
+@click.option("-o", "--output", "out_path", type=click.Path(dir_okay=False), default=None,
+              help="HTML page to write (default: view.html in the run folder).")
+@click.option("--color", default=None, metavar="KEY",
+              help="Colour by truth, truth[j], distortion, mds_residual, relative_position_error, component, "
+                   "or a .npy/.csv/.txt file of one value per point (the page offers the others too).")
+@handle_errors
+def view(run, out_path, color):
+    """One self-contained interactive HTML page of an embedding (2-D/3-D) or a deformation."""
+    from .view_page import write_view
+
+    click.echo(f"view           {write_view(run, out_path, color)}")
+
+
 if __name__ == "__main__":  # pragma: no cover
     main()
