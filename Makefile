@@ -1,6 +1,6 @@
 PYTHON ?= python3
 
-.PHONY: install install-fast demo test test-all figures figures-smoke bench bench-scale bench-landmark-quality bench-quality data data-synthetic data-faces data-lightstage bench-images clean
+.PHONY: install install-fast demo test test-all figures figures-smoke bench bench-scale bench-landmark-quality bench-quality data data-synthetic data-faces data-lightstage bench-images bench-view bench-startup clean
 
 # the package and its test dependencies, then (best effort) the fast sparse Cholesky
 install:
@@ -67,6 +67,14 @@ data-lightstage:
 bench-images: data-faces data-lightstage
 	$(PYTHON) benchmarks/faces_compare.py --images data/faces --k 6 --K 36
 	$(PYTHON) benchmarks/faces_compare.py --images data/lightstage --k 8 --K 16 --sklearn-k 6 8 10 12
+
+# sake view: page size and readiness in headless Chromium at 100,000 and 1,000,000 points, and the faces view
+bench-view:
+	$(PYTHON) benchmarks/bench_view.py -o benchmarks/results/view.md
+
+# start-up of the command line as a ratio to `python -c "import numpy"`
+bench-startup:
+	$(PYTHON) benchmarks/bench_startup.py -o benchmarks/results/startup.md
 
 clean:
 	rm -rf runs

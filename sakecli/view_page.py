@@ -25,9 +25,11 @@ import plotly.graph_objects as go
 
 from .errors import ArtifactError, SakeError
 
-#: points a page draws; above, a uniform random subset of this many is drawn and the page says so
-#: (benchmarks/results/view.md: readiness and size at 100,000 and 1,000,000 points)
-MAX_POINTS = 250_000
+#: points a page draws in 2-D and in 3-D; above, a uniform random subset of this many is drawn and the
+#: page says so.  Measured (benchmarks/results/view.md, headless Chromium, software WebGL): 2-D pages
+#: of 250,000 points get ready in about 7 s and 21 MB, 1,000,000 drawn in 34 s and 110 MB; 3-D
+#: (scatter3d) takes 3-4 times as long as 2-D for the same points
+MAX_POINTS = {2: 250_000, 3: 100_000}
 #: total size of the thumbnails' text in a page (bytes): thumbnails shrink, then thin out, to fit
 THUMBNAIL_BUDGET = 8 * 2 ** 20
 #: thumbnails' longer side (pixels) before they shrink to the budget, and the smallest they shrink to
@@ -94,11 +96,22 @@ def _column(values, n, what):
     return values
 
 
-def shown_rows(n, max_points):
-    """The rows a page draws: all, or a uniform random subset (seed 0, sorted) of ``max_points``."""
-    if n <= max_points:
-        return np.arange(n)
-    return np.sort(np.random.default_rng(0).choice(n, max_points, replace=False))
+def shown_rows(P, max_points):
+    """The rows a page draws, in Morton (Z-curve) order: all, or a uniform random subset (seed 0).
+
+    Neighbouring points get nearby numbers, so the neighbourhoods' indices compress about twice
+    as well (100,000 points, K = 16: 2.1 MB gzipped against 4.7 MB in random order).
+    """
+    n = P.shape[0]
+    rows = np.arange(n) if n <= max_points else np.sort(np.random.default_rng(0).choice(n, max_points, replace=False))
+    Q = P[rows]
+    span = max(float(np.ptp(Q, axis=0).max()), 1e-300)
+    q = np.minimum((Q - Q.min(axis=0)) / span * 1024, 1023).astype(np.uint64)
+    code = np.zeros(rows.size, np.uint64)
+    for bit in range(10):
+        for j in range(Q.shape[1]):
+            code |= ((q[:, j] >> np.uint64(bit)) & np.uint64(1)) << np.uint64(bit * Q.shape[1] + j)
+    return rows[np.argsort(code, kind="stable")]
 
 
 def _neighbour_rows(neighbors, rows, n):
@@ -112,7 +125,7 @@ def _neighbour_rows(neighbors, rows, n):
 
 
 def view(Z, images=None, color=None, names=None, distortion=None, neighbors=None, colors=None, checks=None,
-         title=None, notes=(), max_points=MAX_POINTS, thumbnail_budget=THUMBNAIL_BUDGET):
+         title=None, notes=(), max_points=None, thumbnail_budget=THUMBNAIL_BUDGET):
     """An interactive view of an embedding (2-D or 3-D; WebGL).
 
     Parameters
@@ -130,7 +143,8 @@ def view(Z, images=None, color=None, names=None, distortion=None, neighbors=None
     checks : dict, optional, self-check figures (``SAKE.check_``; failures listed)
     title : str, optional
     notes : sequence of str, lines shown above the figure
-    max_points : int, points drawn (above: a random subset, said on the page)
+    max_points : int, optional, points drawn (above: a random subset, said on the page; default
+        :data:`MAX_POINTS` of the dimension)
     thumbnail_budget : int, bytes of thumbnails in the page at most
 
     Returns
@@ -168,13 +182,13 @@ def view(Z, images=None, color=None, names=None, distortion=None, neighbors=None
         raise ValueError(f"names has {len(names)} entries; the embedding has {n} points")
     if images is not None and len(images) != n:
         raise ValueError(f"images has {len(images)} entries; the embedding has {n} points")
-    max_points = int(max_points)
-    rows = shown_rows(n, max_points)
+    max_points = int(max_points or MAX_POINTS[P.shape[1]])
+    rows = shown_rows(P, max_points)
     if rows.size < n:
         notes.append(f"{rows.size:,} of {n:,} points drawn (a uniform random subset: a page holds at most "
                      f"{max_points:,}); hover, colours and neighbourhoods are those of the drawn points")
     data = {"n": n, "dim": P.shape[1], "shown": int(rows.size), "color": color, "notes": notes,
-            "rows": _b64(rows, "<i4") if rows.size < n else None,
+            "rows": _b64(rows, "<i4"),
             "colors": {k: _b64(np.nan_to_num(v[rows], nan=np.nan), "<f4") for k, v in colors.items()},
             "names": [str(names[i]) for i in rows] if names is not None else None,
             "checks": _checks_table(checks)}
@@ -399,7 +413,7 @@ def _artifact_of(path):
     return path, stage
 
 
-def view_path(path, color=None, max_points=MAX_POINTS):
+def view_path(path, color=None, max_points=None):
     """The view of a run folder or artifact (embedding.h5 or deform.h5).
 
     Parameters
@@ -407,7 +421,7 @@ def view_path(path, color=None, max_points=MAX_POINTS):
     path : str
     color : str, optional: truth, truth[j], distortion, mds_residual, relative_position_error,
         component, or a .npy/.csv/.txt file of one value per point
-    max_points : int
+    max_points : int, optional (default :data:`MAX_POINTS`)
 
     Returns
     -------
@@ -625,8 +639,10 @@ PAGE_BODY = """<div id="sake-notes"></div>
 PAGE_JS = r"""
 (function () {
   "use strict";
+  const marks = window.sakeMarks = {script: performance.now()};  // ms from navigation, for benchmarks
   const D = JSON.parse(document.getElementById("sake-data").textContent);
   const fig = JSON.parse(document.getElementById("sake-figure").textContent);
+  marks.parsed = performance.now();
   const gd = document.getElementById("sake-plot");
   const TYPES = {f4: Float32Array, f8: Float64Array, i1: Int8Array, u1: Uint8Array, i2: Int16Array,
                  u2: Uint16Array, i4: Int32Array, u4: Uint32Array};
@@ -714,7 +730,7 @@ PAGE_JS = r"""
   function onClick(ev) {
     if (D.deform || !ev.points || !ev.points.length) return;
     const s = drawnRow(ev.points[0]);
-    if (s >= 0) select(s);
+    if (s >= 0) window.sake.select(s);
   }
   function colorSelector() {
     const sel = document.getElementById("sake-color");
@@ -746,13 +762,18 @@ PAGE_JS = r"""
     return [fl.xaxis._offset + fl.xaxis.l2p(main.x[s]), fl.yaxis._offset + fl.yaxis.l2p(main.y[s])];
   }
   const config = {responsive: true, displaylogo: false, scrollZoom: true};
-  Plotly.newPlot(gd, fig.data, fig.layout, config).then(async () => {
-    if (D.neighbors) neighbors = await gunzip(D.neighbors, Int32Array);
+  marks.decoded = performance.now();
+  Plotly.newPlot(gd, fig.data, fig.layout, config).then(() => {
+    marks.plotted = performance.now();
     gd.on("plotly_hover", onHover);
     gd.on("plotly_click", onClick);
     colorSelector();
     checkPanel();
-    window.sake = {data: D, select: select, pixelOf: pixelOf, gd: gd};
+    // the neighbourhoods are decoded once the figure is up; a click before that waits for them
+    const loaded = D.neighbors ? gunzip(D.neighbors, Int32Array).then(a => { neighbors = a; marks.neighbors = performance.now(); })
+                               : Promise.resolve();
+    window.sake = {data: D, gd: gd, pixelOf: pixelOf, loaded: loaded,
+                   select: s => loaded.then(() => select(s))};
     requestAnimationFrame(() => requestAnimationFrame(() => {
       window.sakeReady = performance.now();
       document.body.dataset.ready = "1";
@@ -762,7 +783,7 @@ PAGE_JS = r"""
 """
 
 
-def write_view(path, out=None, color=None, max_points=MAX_POINTS):
+def write_view(path, out=None, color=None, max_points=None):
     """`sake view`: write the page of a run folder or artifact; returns the page's path.
 
     Everything is read and checked before the page is written; the page replaces only a page

@@ -73,12 +73,23 @@ def page_data(path):
                       .group(1).replace("<\\/", "</"))
 
 
+def drawn_rows(data):
+    """The input row of each drawn point (the page draws them in a spatial order)."""
+    import base64
+
+    return np.frombuffer(base64.b64decode(data["rows"]), "<i4")
+
+
 def neighbours_of(data):
+    """The page's neighbourhoods in the artifact's row numbering, one row per point."""
     import base64
     import gzip
 
-    nb = np.frombuffer(gzip.decompress(base64.b64decode(data["neighbors"])), "<i4")
-    return nb.reshape(-1, data["K"] + 1)
+    nb = np.frombuffer(gzip.decompress(base64.b64decode(data["neighbors"])), "<i4").reshape(-1, data["K"] + 1)
+    rows = drawn_rows(data)
+    out = np.full((data["n"], nb.shape[1]), -1)
+    out[rows] = np.where(nb >= 0, rows[np.maximum(nb, 0)], -1)
+    return out
 
 
 @pytest.mark.parametrize("kind", ["full", "landmarks", "images", "box", "deform"])
@@ -123,7 +134,8 @@ def test_neighbourhoods_on_the_page_are_those_of_neighborhoods_h5(runs):
 def test_image_run_page_holds_a_thumbnail_and_name_per_image(runs):
     runs["sake"]("view", runs["images"])
     data = page_data(runs["images"] / "view.html")
-    assert data["names"] == sorted(os.listdir(runs["images"].parent / "faces"))
+    files = sorted(os.listdir(runs["images"].parent / "faces"))
+    assert data["names"] == [files[i] for i in drawn_rows(data)]
     assert len(data["thumbnails"]) == 120 and all(t.startswith("data:image/jpeg;base64,") for t in data["thumbnails"])
 
 
@@ -252,10 +264,11 @@ def test_image_run_page_in_a_browser_hover_shows_thumbnail_and_name_click_highli
         if driver.find_element("id", "sake-hover-text").get_attribute("data-row") == str(row):
             break
     text = driver.find_element("id", "sake-hover-text").text
-    assert data["names"][row] in text and f"index {row}" in text
+    assert data["names"][row] in text and f"index {drawn_rows(data)[row]}" in text
     thumb = driver.find_element("id", "sake-thumb")
     assert thumb.is_displayed() and thumb.get_attribute("src") == data["thumbnails"][row]
     move_to(driver, plot, *pixels[row], click=True)
+    driver.execute_async_script("window.sake.loaded.then(arguments[arguments.length - 1])")
     time.sleep(0.3)
     sel = driver.find_element("id", "sake-selection")
     assert sel.get_attribute("data-row") == str(row)
@@ -287,7 +300,7 @@ def test_3d_run_page_in_a_browser_rotates(runs, driver):
     assert np.mean(np.any(before != after, axis=2)) > 0.01
     # a highlighted neighbourhood in 3-D: K + 1 points
     K = page_data(runs["box"] / "view.html")["K"]
-    driver.execute_script("window.sake.select(0)")
+    driver.execute_async_script("window.sake.select(0).then(arguments[arguments.length - 1])")
     assert driver.execute_script("return window.sake.gd.data[2].x.length") == K + 1
     assert browser.console_errors(driver) == []
 
