@@ -1,6 +1,7 @@
 """Size and readiness of `sake view` pages at 100,000 and 1,000,000 points, and of the faces view.
 
     python benchmarks/bench_view.py [-o benchmarks/results/view.md] [--loads 3] [--no-faces]
+    python benchmarks/bench_view.py --screenshot docs/view_faces.png   # only the README's screenshot
 
 Each page is opened from file:// in headless Chromium with networking off (tests/browser.py);
 "ready" is the page's own ``window.sakeReady``: milliseconds from navigation to the second
@@ -55,12 +56,28 @@ def faces_page(tmp):
                    env=env, stdout=subprocess.DEVNULL)
     cli = [sys.executable, "-m", "sakecli.cli"]
     subprocess.run(cli + ["run", os.path.join(ROOT, "configs", "fig11_faces.yaml"), "-q", "--set",
-                          f"output={tmp}/run", "--set", f"data.images={faces}"], check=True, env=env,
+                          f"output={tmp}/fig11_faces", "--set", f"data.images={faces}"], check=True, env=env,
                    stdout=subprocess.DEVNULL)
-    page = os.path.join(tmp, "run", "view.html")
-    subprocess.run(cli + ["view", os.path.join(tmp, "run"), "-o", page], check=True, env=env,
+    page = os.path.join(tmp, "fig11_faces", "view.html")
+    subprocess.run(cli + ["view", os.path.join(tmp, "fig11_faces"), "-o", page], check=True, env=env,
                    stdout=subprocess.DEVNULL)
     return page
+
+
+def take_screenshot(page, out):
+    """The faces page with a point hovered (its thumbnail in the panel) and its neighbourhood clicked."""
+    import imageio.v3 as iio
+
+    driver = browser.start(1280, 720)
+    try:
+        browser.open_page(driver, page, timeout=300)
+        n = driver.execute_script("return window.sake.data.shown")
+        pixels = browser.drawn_pixels(driver, n)
+        row = int(np.argmin(np.linalg.norm(pixels - np.median(pixels, axis=0), axis=1)))  # a central point
+        browser.hover_and_click(driver, row, pixels[row])
+        iio.imwrite(out, browser.screenshot(driver))
+    finally:
+        driver.quit()
 
 
 def readiness(path, loads):
@@ -81,12 +98,18 @@ def main(argv=None):
     ap.add_argument("-o", "--output", default=os.path.join(ROOT, "benchmarks", "results", "view.md"))
     ap.add_argument("--loads", type=int, default=3)
     ap.add_argument("--no-faces", action="store_true")
+    ap.add_argument("--screenshot", metavar="PNG", help="only write a screenshot of the faces view")
     args = ap.parse_args(argv)
     if browser.missing():
         sys.exit(f"bench_view needs a browser: {browser.missing()}")
+    if args.screenshot:
+        with tempfile.TemporaryDirectory() as tmp:
+            take_screenshot(faces_page(tmp), args.screenshot)
+        return
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        cases = [("2-D, 100,000 points", 100_000, 2, None), ("3-D, 100,000 points", 100_000, 3, None),
+        cases = [("2-D, 1,000 points (plotly.js alone)", 1_000, 2, None), ("2-D, 100,000 points", 100_000, 2, None),
+                 ("3-D, 100,000 points", 100_000, 3, None),
                  ("2-D, 1,000,000 points", 1_000_000, 2, None), ("3-D, 1,000,000 points", 1_000_000, 3, None),
                  ("2-D, 1,000,000 points, all drawn", 1_000_000, 2, 1_000_000)]
         for name, n, dim, cap in cases:

@@ -13,9 +13,8 @@ in its own names.  A new option is one row here plus the code that uses it.
 
 import re
 from dataclasses import dataclass
-from numbers import Integral, Real
-
 from functools import cache
+from numbers import Integral, Real
 
 
 @cache

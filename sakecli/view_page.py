@@ -43,6 +43,10 @@ COLORSCALE = "Viridis"
 ARTIFACT_COLORS = ("truth", "distortion", "mds_residual", "relative_position_error", "component")
 #: first bytes of every page: the marker that lets `sake view` replace a page it wrote, and only that
 PAGE_HEAD = "<!DOCTYPE html>\n<!-- sakecli-artifact-1: a page written by sake view -->\n"
+#: rings of the marked (folded or distorted) points and of a clicked neighbourhood (WebGL draws an open
+#: symbol in its marker colour)
+FLAG_COLOR = "#d62728"
+HIGHLIGHT_COLOR = "#000000"
 HANDLE_COLORS = ("#d62728", "#1f77b4", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b")
 
 
@@ -189,7 +193,7 @@ def view(Z, images=None, color=None, names=None, distortion=None, neighbors=None
                      f"{max_points:,}); hover, colours and neighbourhoods are those of the drawn points")
     data = {"n": n, "dim": P.shape[1], "shown": int(rows.size), "color": color, "notes": notes,
             "rows": _b64(rows, "<i4"),
-            "colors": {k: _b64(np.nan_to_num(v[rows], nan=np.nan), "<f4") for k, v in colors.items()},
+            "colors": {k: _b64(v[rows], "<f4") for k, v in colors.items()},
             "names": [str(names[i]) for i in rows] if names is not None else None,
             "checks": _checks_table(checks)}
     marked = np.flatnonzero(distortion[rows] >= FLAG_DISTORTION) if distortion is not None else np.zeros(0, int)
@@ -204,7 +208,8 @@ def view(Z, images=None, color=None, names=None, distortion=None, neighbors=None
     fig = ViewFigure(page_data=data)
     _embedding_traces(fig, P[rows], colors[color][rows], color, marked, distortion is not None)
     fig.update_layout(title=dict(text=html.escape(title or "SAKE embedding"), x=0.01), template="plotly_white",
-                      margin=dict(l=10, r=10, t=40, b=10), legend=dict(orientation="h", y=-0.02),
+                      margin=dict(l=10, r=10, t=40, b=10), legend=dict(orientation="h", x=0.35, y=1.0,
+                                                                       yanchor="bottom"),
                       uirevision="sake", hovermode="closest", dragmode="orbit" if P.shape[1] == 3 else "pan")
     if P.shape[1] == 2:
         fig.update_yaxes(scaleanchor="x", scaleratio=1)
@@ -226,12 +231,11 @@ def _embedding_traces(fig, P, c, label, marked, has_distortion):
                                    colorbar=dict(title=dict(text=html.escape(label)), thickness=14)),
                        hovertemplate=coords + "<extra></extra>"))
     fig.add_trace(kind(mode="markers", name=f"folded or distorted ({marked.size:,})", **xyz(P[marked]),
-                       marker=dict(size=size + 5, color="rgba(0,0,0,0)",
-                                   line=dict(color="#d62728", width=1.5), symbol="circle-open"),
-                       visible=True if has_distortion else "legendonly", hovertemplate=coords + "<extra>flagged</extra>"))
+                       marker=dict(size=size + 5, color=FLAG_COLOR, symbol="circle-open"),
+                       visible=True if has_distortion else "legendonly",
+                       hovertemplate=coords + "<extra>flagged</extra>"))
     fig.add_trace(kind(mode="markers", name="neighbourhood (click a point)", **xyz(P[:0]),
-                       marker=dict(size=size + 6, color="rgba(255,255,255,0)", symbol="circle-open",
-                                   line=dict(color="#000000", width=2.5)),
+                       marker=dict(size=size + 7, color=HIGHLIGHT_COLOR, symbol="circle-open"),
                        hovertemplate=coords + "<extra>neighbour</extra>"))
 
 

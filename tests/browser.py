@@ -81,3 +81,46 @@ def screenshot(driver, element=None):
 
     png = element.screenshot_as_png if element is not None else driver.get_screenshot_as_png()
     return iio.imread(io.BytesIO(png))[:, :, :3]
+
+
+def move_to(driver, element, px, py, click=False):
+    """Move the mouse to pixel (px, py) of an element (from its top left corner), and click there."""
+    from selenium.webdriver.common.action_chains import ActionChains
+
+    w, h = driver.execute_script("const r = arguments[0].getBoundingClientRect(); return [r.width, r.height]",
+                                 element)
+    chain = ActionChains(driver).move_to_element_with_offset(element, int(px - w / 2), int(py - h / 2))
+    (chain.click() if click else chain).perform()
+
+
+def drawn_pixels(driver, count):
+    """(count, 2) pixel positions of a 2-D page's drawn points inside its plot element."""
+    import numpy as np
+
+    return np.array(driver.execute_script(
+        f"return Array.from({{length: {int(count)}}}, (_, i) => window.sake.pixelOf(i))"))
+
+
+def isolated_row(pixels):
+    """The drawn row farthest (in pixels) from every other point."""
+    import numpy as np
+    from scipy.spatial import cKDTree
+
+    d, _ = cKDTree(pixels).query(pixels, 2)
+    return int(np.argmax(d[:, 1]))
+
+
+def hover_and_click(driver, row, pixel, click=True, tries=20):
+    """Hover a drawn row of a 2-D page until its panel shows it, then click it; returns the panel's text."""
+    plot = driver.find_element("id", "sake-plot")
+    for _ in range(tries):  # plotly answers the mouse on its next frame
+        move_to(driver, plot, *pixel)
+        time.sleep(0.2)
+        if driver.find_element("id", "sake-hover-text").get_attribute("data-row") == str(row):
+            break
+    text = driver.find_element("id", "sake-hover-text").text
+    if click:
+        move_to(driver, plot, *pixel, click=True)
+        driver.execute_async_script("window.sake.loaded.then(arguments[arguments.length - 1])")
+        time.sleep(0.3)
+    return text

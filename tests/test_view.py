@@ -152,7 +152,7 @@ def test_thumbnails_shrink_then_thin_out_to_stay_within_the_budget():
     assert f"at {THUMBNAIL_MIN_SIDE} px" in thumbnails(images, 2000)[1]
 
 
-def test_colour_by_a_user_file_and_refusals(runs, tmp_path):
+def test_view_colours_by_a_user_file_and_refuses_bad_colours_and_outputs_untouched(runs, tmp_path):
     sake = runs["sake"]
     n = read_artifact(str(runs["full"] / "embedding.h5"))["Z"].shape[0]
     np.save(tmp_path / "mine.npy", np.arange(n, dtype=float))
@@ -199,6 +199,15 @@ def test_view_from_python_takes_the_estimators_fitted_attributes(tmp_path):
     assert fig3.data[0].type == "scatter3d"
     with pytest.raises(ValueError, match="50 values"):
         sakecli.view(np.zeros((40, 2)), color=np.arange(50.0))
+    # points at or above the flag distortion are marked (by their drawn rows)
+    import base64
+
+    from sakecli.view_page import FLAG_DISTORTION
+
+    distortion = np.where(np.arange(50) % 10 == 0, FLAG_DISTORTION, FLAG_DISTORTION / 2)
+    data = sakecli.view(np.random.default_rng(1).normal(size=(50, 2)), distortion=distortion)._page_data
+    marked = np.frombuffer(base64.b64decode(data["marked"]), "<i4")
+    assert sorted(drawn_rows(data)[marked]) == [0, 10, 20, 30, 40]
     big = sakecli.view(np.random.default_rng(0).normal(size=(3000, 2)), max_points=1000)
     assert big._page_data["shown"] == 1000 and "1,000 of 3,000 points drawn" in " ".join(big._page_data["notes"])
 
@@ -225,27 +234,8 @@ def non_blank(img):
     return len(np.unique(flat, axis=0)), float(np.mean(np.any(flat < 245, axis=1)))
 
 
-def move_to(driver, element, px, py, click=False):
-    from selenium.webdriver.common.action_chains import ActionChains
-
-    w, h = driver.execute_script("const r = arguments[0].getBoundingClientRect(); return [r.width, r.height]",
-                                 element)
-    chain = ActionChains(driver).move_to_element_with_offset(element, int(px - w / 2), int(py - h / 2))
-    (chain.click() if click else chain).perform()
-
-
-def isolated_row(pixels):
-    """The drawn row farthest (in pixels) from every other point."""
-    from scipy.spatial import cKDTree
-
-    d, _ = cKDTree(pixels).query(pixels, 2)
-    return int(np.argmax(d[:, 1]))
-
-
 @needs_browser
 def test_image_run_page_in_a_browser_hover_shows_thumbnail_and_name_click_highlights_K_plus_1(runs, driver):
-    import time
-
     runs["sake"]("view", runs["images"])
     page = runs["images"] / "view.html"
     data = page_data(page)
@@ -255,21 +245,12 @@ def test_image_run_page_in_a_browser_hover_shows_thumbnail_and_name_click_highli
     plot = driver.find_element("id", "sake-plot")
     colours, inked = non_blank(browser.screenshot(driver, plot))
     assert colours > 50 and inked > 0.01
-    pixels = np.array(driver.execute_script(
-        f"return Array.from({{length: {data['shown']}}}, (_, i) => window.sake.pixelOf(i))"))
-    row = isolated_row(pixels)
-    for _ in range(20):  # plotly answers the mouse on its next frame
-        move_to(driver, plot, *pixels[row])
-        time.sleep(0.2)
-        if driver.find_element("id", "sake-hover-text").get_attribute("data-row") == str(row):
-            break
-    text = driver.find_element("id", "sake-hover-text").text
+    pixels = browser.drawn_pixels(driver, data["shown"])
+    row = browser.isolated_row(pixels)
+    text = browser.hover_and_click(driver, row, pixels[row])
     assert data["names"][row] in text and f"index {drawn_rows(data)[row]}" in text
     thumb = driver.find_element("id", "sake-thumb")
     assert thumb.is_displayed() and thumb.get_attribute("src") == data["thumbnails"][row]
-    move_to(driver, plot, *pixels[row], click=True)
-    driver.execute_async_script("window.sake.loaded.then(arguments[arguments.length - 1])")
-    time.sleep(0.3)
     sel = driver.find_element("id", "sake-selection")
     assert sel.get_attribute("data-row") == str(row)
     assert sel.get_attribute("data-count") == str(data["K"] + 1)
