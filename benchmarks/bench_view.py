@@ -135,7 +135,7 @@ def main(argv=None):
         cap = CAPS.get(name)
         lines.append(f"| {name} | {shown:,} | {size / 1e6:.1f} | {cap / 1e6:.0f} | " if cap else
                      f"| {name} | {shown:,} | {size / 1e6:.1f} | | ")
-        lines[-1] += f"{seconds:.1f} | {med:.0f} | {lo:.0f}-{hi:.0f} | {len(errors)} |"
+        lines[-1] += f"{'' if seconds != seconds else f'{seconds:.1f}'} | {med:.0f} | {lo:.0f}-{hi:.0f} | {len(errors)} |"
     text = "\n".join(lines) + "\n"
     os.makedirs(os.path.dirname(os.path.abspath(args.output)), exist_ok=True)
     with open(args.output, "w") as fh:
