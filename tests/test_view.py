@@ -274,9 +274,13 @@ def test_3d_run_page_in_a_browser_rotates(runs, driver):
     eye0 = driver.execute_script(eye)
     ActionChains(driver).move_to_element(plot).click_and_hold().move_by_offset(120, 10) \
         .move_by_offset(60, 0).release().perform()
-    time.sleep(0.5)
-    eye1 = driver.execute_script(eye)
+    for _ in range(50):  # a loaded machine may take a while to draw the rotated frame
+        time.sleep(0.2)
+        eye1 = driver.execute_script(eye)
+        if np.linalg.norm(np.subtract(eye1, eye0)) > 0.1:
+            break
     assert np.linalg.norm(np.subtract(eye1, eye0)) > 0.1
+    time.sleep(0.5)
     after = browser.screenshot(driver, plot)
     assert np.mean(np.any(before != after, axis=2)) > 0.01
     # a highlighted neighbourhood in 3-D: K + 1 points
