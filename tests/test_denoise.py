@@ -90,7 +90,8 @@ def test_the_projection_is_a_stage_result_and_the_data_stay_untouched(where, sak
         denoised = f["denoised"][()]
         assert f.attrs["denoise_patch"] >= dn.min_patch(2) and denoised.shape == (1200, 3)
         rows = f["unique_rows"][()]
-    assert 0 < np.abs(denoised - X[rows]).max() < 2.0
+    moved = np.linalg.norm(denoised - X[rows], axis=1)
+    assert 0 < np.median(moved) < 0.28  # about the noise, along the normals
     with h5py.File(tmp_path / "run" / "embedding.h5") as f:
         Z = f["Z"][()]
     if where == "estimator":  # the two front ends: the same projection, the same bits
@@ -125,3 +126,12 @@ def test_landmark_mode_on_noisy_data_places_projected_points_and_keeps_the_landm
 
     placed = np.setdiff1d(np.arange(3000), rows)
     assert affine_error(Z[placed], U[placed]) < 2 * affine_error(Z[rows], U[rows]) + 1e-3
+
+
+def test_the_reweighted_fit_is_not_pulled_by_outliers(rng):
+    uv = rng.uniform(-1, 1, (40, 2))
+    P = np.c_[uv, 0.01 * rng.normal(size=40)]
+    P[5:9, 2] += 1.0  # four outliers in the patch
+    plain = dn.projection_weights(P[None], 2)[0] @ P
+    robust = dn.projection_weights(P[None], 2, scale=0.01)[0] @ P
+    assert abs(robust[2]) < 0.03 < abs(plain[2])

@@ -1,12 +1,19 @@
 """Noisy samples put back onto their manifold before lengths are measured: a moving-least-squares projection.
 
 Each point is replaced by the value at its own tangent coordinates of the
-quadratic height field fitted, by least squares over its top-d PCA plane, to
-its m nearest points (the MLS projection of Levin 2003 and the point-set
-surfaces of Alexa et al. 2003, with a quadratic fit and uniform weights),
-:data:`PASSES` times.  The fit is linear in the patch's points, so the
-projection of point i is a weighted sum of its patch, ``sum_j w_ij x_j``
-(:func:`projection_weights`).  The input points are never changed: the
+quadratic height field fitted over its top-d PCA plane to its m nearest
+points (the MLS projection of Levin 2003 and the point-set surfaces of Alexa
+et al. 2003, with a quadratic fit), :data:`PASSES` times, the patches found
+again after each.  The fit is reweighted :data:`ROBUST_ITERATIONS` times
+with Cauchy weights of scale :data:`ROBUST_SCALE` sigma, so that outliers
+barely pull it; the projection of point i is then a weighted sum of its
+patch, ``sum_j h_ij x_j`` (:func:`projection_weights`).  Measured on the
+roll (n = 2000, seed 0; affine_error at (8, 16), least squares / reweighted
+with scale 2.5 sigma, 2 reweightings / 1.5 sigma, 3 / 1.0 sigma, 4): sparse
+noise (10% of the points moved by U(-1, 1)) 3.0e-3 / 1.7e-3 / 1.1e-3 /
+9.6e-4, 20% 2.1e-3 / - / 9.8e-4 / 1.3e-3, Gaussian sigma = 0.28 1.7e-3 /
+1.5e-3 / 1.6e-3 / 1.7e-3; the points as given, at the noisy defaults: sparse
+1.1e-3, Gaussian 2.6e-3.  The input points are never changed: the
 projection is a new array.
 
 The patch is sized by geometry, not by a multiple of k (:func:`patch_size`).
@@ -21,7 +28,7 @@ percentile over patches of at least :data:`CURVATURE_PATCH` points
 (:func:`high_curvature`; smaller ones read noise as curvature).
 
 Measured on the Swiss roll with Gaussian normal noise, embedded at the clean
-defaults (8, 16) after one projection (affine_error; Isomap, k = 15, on the
+defaults (8, 16) after one least-squares projection (affine_error; Isomap, k = 15, on the
 raw points: 1.5e-2 to 2.6e-2 at n = 2000, 1.0e-2 at 20,000), with fixed m:
 
 - n = 2000, sigma = 0.28: m = 20 1.9e-3, 40 1.8e-3, 60 3.4e-3 (the noisy defaults (15, 75)
@@ -54,6 +61,9 @@ MAX_PATCH = 400
 PASSES = 2
 #: patches sampled for the noise sigma and the curvature
 SAMPLE = 2000
+#: the Cauchy weights' scale in noise sigmas, and the reweightings of each projection's fit
+ROBUST_SCALE = 1.5
+ROBUST_ITERATIONS = 3
 
 
 def quadratic_terms(d):
@@ -70,9 +80,22 @@ def min_patch(d):
 COVARIANCE_MAX_DIM = 32
 
 
-def _tangent_frames(P, d):
-    """Centred patches in their PCA frames: tangent (c, m, d) and normal (c, m, r) coordinates."""
-    C = P - P.mean(axis=1, keepdims=True)
+def _tangent_frames(P, d, weights=None):
+    """Centred patches in their PCA frames: tangent (c, m, d) and normal (c, m, r) coordinates.
+
+    With ``weights`` (c, m) the centre and the principal directions are the weighted ones.
+    """
+    if weights is None:
+        C = P - P.mean(axis=1, keepdims=True)
+    else:
+        w = weights / weights.sum(axis=1, keepdims=True)
+        C = P - np.einsum("cm,cmD->cD", w, P)[:, None, :]
+        if P.shape[2] > COVARIANCE_MAX_DIM:
+            coords = C @ np.swapaxes(np.linalg.svd(C * np.sqrt(w)[:, :, None], full_matrices=False)[2], 1, 2)
+            return coords[:, :, :d], coords[:, :, d:]
+        _, vectors = np.linalg.eigh(np.einsum("cm,cmi,cmj->cij", w, C, C))
+        coords = C @ vectors[:, :, ::-1]
+        return coords[:, :, :d], coords[:, :, d:]
     if P.shape[2] <= COVARIANCE_MAX_DIM:
         _, vectors = np.linalg.eigh(np.einsum("cmi,cmj->cij", C, C))
         frame = vectors[:, :, ::-1]  # principal directions first
@@ -101,23 +124,37 @@ def _design_basis(T):
     return np.linalg.qr(_design(T))
 
 
-def projection_weights(P, d):
+def projection_weights(P, d, scale=None, iterations=ROBUST_ITERATIONS):
     """Weights of the MLS projection of each patch's first point.
 
     Parameters
     ----------
     P : (c, m, D) patches, row 0 of each the point projected
     d : int
+    scale : float, optional
+        The noise sigma: with it the fit is reweighted ``iterations`` times, each point by
+        1 / (1 + (r / (ROBUST_SCALE sigma))^2) for its normal residual r (Cauchy weights), so that
+        outliers (sparse noise) barely pull the fit; without it, plain least squares.
 
     Returns
     -------
-    (c, m) array w, each row summing to 1: the projection of patch i is ``w[i] @ P[i]``
-    (``w = F (F^T F)^-1 f_0`` for the design F, the row of the hat matrix of the point)
+    (c, m) array h, each row summing to 1: the projection of patch i is ``h[i] @ P[i]``
+    (``h = W F (F^T W F)^-1 f_0`` for the design F and the weights W: the fit keeps the point's tangent
+    coordinates, reproduced exactly by the design's linear terms, and replaces its normal ones)
     """
-    T, _ = _tangent_frames(P, d)
+    w = np.ones(P.shape[:2])
+    T, N = _tangent_frames(P, d)
     F = _design(T)
-    coef = np.linalg.solve(np.swapaxes(F, 1, 2) @ F, F[:, 0, :, None])
-    return (F @ coef)[:, :, 0]
+    for _ in range(iterations if scale else 0):
+        FW = F * w[:, :, None]
+        coef = np.linalg.solve(np.swapaxes(FW, 1, 2) @ F, np.swapaxes(FW, 1, 2) @ N)
+        residual = np.sqrt(np.sum((N - F @ coef) ** 2, axis=2))
+        w = 1.0 / (1.0 + (residual / (ROBUST_SCALE * scale)) ** 2)
+        T, N = _tangent_frames(P, d, w)  # the plane too, from the weighted points: outliers tilt it
+        F = _design(T)
+    FW = F * w[:, :, None]
+    coef = np.linalg.solve(np.swapaxes(FW, 1, 2) @ F, F[:, 0, :, None])
+    return (FW @ coef)[:, :, 0]
 
 
 def patch_fit(P, d):
@@ -227,7 +264,7 @@ def patch_size(X, knn_indices, knn_distances, d, max_patch=MAX_PATCH, algorithm=
     return size_for(radius), sigma
 
 
-def mls_project(X, members, d, chunk=4096):
+def mls_project(X, members, d, scale=None, chunk=4096):
     """The MLS projection of every point onto the quadratic fit of its patch.
 
     Parameters
@@ -235,6 +272,7 @@ def mls_project(X, members, d, chunk=4096):
     X : (n, D) points
     members : (n, m) patch of every point, column 0 the point itself
     d : int
+    scale : float, optional, the noise sigma: a reweighted fit (:func:`projection_weights`)
     chunk : int, patches per batch
 
     Returns
@@ -245,7 +283,7 @@ def mls_project(X, members, d, chunk=4096):
     with threadpool_limits(1):
         for start in range(0, X.shape[0], chunk):
             P = np.asarray(X[members[start:start + chunk]], np.float64)
-            w = projection_weights(P, d)
+            w = projection_weights(P, d, scale)
             out[start:start + chunk] = np.einsum("cm,cmD->cD", w, P)
     return out
 
@@ -327,7 +365,7 @@ def denoise(X, knn_indices, knn_distances, d, algorithm="auto", max_patch=MAX_PA
     points = np.asarray(X, np.float64)
     for _ in range(PASSES):  # the patches again after each projection (with the first patches for both,
         # sigma = 0.5 at n = 20,000 gave 1.05e-2 and a failed self-check instead of 5.9e-3)
-        points = mls_project(points, patches(points, m, algorithm), d)
+        points = mls_project(points, patches(points, m, algorithm), d, sigma)
     return points, m, sigma
 
 
