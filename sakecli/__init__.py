@@ -1,7 +1,9 @@
 """sakecli: Spectral Affine-Kernel Embeddings (SAKE) as a command-line pipeline and a library.
 
+>>> import sakecli
 >>> from sakecli import SAKE
 >>> Z = SAKE(n_components=2).fit_transform(X)  # doctest: +SKIP
+>>> moved = sakecli.deform(V, handles, targets, faces=F)  # doctest: +SKIP
 """
 
 __version__ = "0.1.0"
@@ -13,11 +15,11 @@ def __getattr__(name):
         from .estimator import SAKE
 
         return SAKE
-    if name == "deform":
-        from .core.deform import deform
+    if name in ("deform", "Deformer"):
+        from .core import deform
 
-        return deform
+        return getattr(deform, name)
     raise AttributeError(name)
 
 
-__all__ = ["SAKE", "deform", "__version__"]
+__all__ = ["SAKE", "deform", "Deformer", "__version__"]

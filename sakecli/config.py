@@ -14,6 +14,7 @@ import reprlib
 
 import yaml
 
+from .core.deform_options import MAX_SEED  # noqa: F401 (seeds are 32-bit, in both configs)
 from .core.neighborhoods import minimum_neighborhood_size
 from .digest import json_digest
 from .errors import ConfigError
@@ -26,8 +27,6 @@ MAX_CONFIG_BYTES = 1 << 20
 MAX_CONFIG_VALUES = 100_000
 #: largest solve.modes accepted (each mode is one n-vector in the eigensolver)
 MAX_MODES = 200
-#: seeds are 32-bit
-MAX_SEED = 2 ** 32 - 1
 
 _SHORT = reprlib.Repr()
 _SHORT.maxstring = _SHORT.maxother = 60

@@ -34,6 +34,7 @@ from .artifacts import SCHEMAS, check_target, read_artifact, read_provenance, sa
 from .config import check_section, config_hash, merge, read_yaml, schema_defaults, shown
 from .core import deform as core
 from .core.deform_metrics import edge_length_change, mesh_volume
+from .core.deform_options import OPTIONS, option_error
 from .core.mesh import mesh_edges
 from .data.loaders import COORDINATE_HIGH
 from .digest import file_digest, hasher
@@ -44,26 +45,34 @@ from .stages import Reporter, Stage, code_fingerprint, config_value, output_lock
 ARTIFACT = SCHEMAS["deform"].file
 
 _NUMBER = (int, float)
-SCHEMA = {
+
+
+def _option_entry(option):
+    """The config schema entry (allowed types, default, help) of a deformation option row."""
+    types = (int,) if option.kind == "int" else _NUMBER
+    return types + ((type(None),) if option.optional else ()), option.default, option.doc
+
+
+def _with_options(schema):
+    """``schema`` with the entry of every deformation option (:mod:`sakecli.core.deform_options`) at its key."""
+    for option in OPTIONS:
+        node = schema
+        *sections, name = option.key.split(".")
+        for section in sections:
+            node = node.setdefault(section, {})
+        node[name] = _option_entry(option)
+    return schema
+
+
+#: the deform config's keys: the options of the numerical core come from its table of options
+SCHEMA = _with_options({
     "output": ((str,), None, "folder for deform.h5 and the deformed mesh (required)"),
     "input": ((str,), None, "mesh (.obj, .off, .ply) or point set (.npy, .ply) to deform (required)"),
     "mesh_out": ((str,), None, "file name of the deformed geometry inside output (default deformed.<ext>)"),
-    "neighborhoods": {
-        "K": ((int, type(None)), None, "nearest neighbours of each point (default 12)"),
-        "rings": ((int, type(None)), None, "use the vertices within this many mesh rings instead of K nearest"),
-    },
-    "weights": {
-        "handle": (_NUMBER, 5.0, "w_H: weight of the handles' own neighborhoods (Eq. 2)"),
-        "constraint": (_NUMBER, 1.0, "w_c: weight of the handle-to-handle constraints H_h"),
-        "volume": (_NUMBER, 1.0, "w_v: weight of the inside poles' neighborhoods"),
-    },
-    "poles": ((int,), 0, "number of inside poles added for volume rigidity (closed shapes; 0 = none)"),
-    "refine": ((int,), 0, "local/global rigidity iterations after the spectral solve (0 = none)"),
-    "solve": {
-        "seed": ((int,), 0, "seed of the eigensolver's random start vector"),
-        "tol": (_NUMBER, 1e-10, "eigensolver residual tolerance"),
-    },
-}
+    "neighborhoods": {},
+    "weights": {},
+    "solve": {},
+})
 #: longest handle group name (it is echoed in messages and stored in deform.h5)
 MAX_NAME_LENGTH = 100
 #: largest coordinate accepted in a box, sphere, motion or target (the bound of the embedding's inputs)
@@ -229,17 +238,10 @@ def validate_deform(raw):
     nb = cfg["neighborhoods"]
     if nb["K"] is not None and nb["rings"] is not None:
         raise ConfigError("give either neighborhoods.K or neighborhoods.rings, not both")
-    if nb["K"] is not None and nb["K"] < 4:
-        raise ConfigError(f"neighborhoods.K must be at least 4 (an affine kernel in 3D), got {nb['K']}")
-    if nb["rings"] is not None and nb["rings"] < 1:
-        raise ConfigError(f"neighborhoods.rings must be at least 1, got {nb['rings']}")
-    for key in ("handle", "constraint", "volume"):
-        if cfg["weights"][key] <= 0:
-            raise ConfigError(f"weights.{key} must be positive, got {cfg['weights'][key]}")
-    if cfg["poles"] < 0 or cfg["refine"] < 0:
-        raise ConfigError("poles and refine must be >= 0")
-    if cfg["solve"]["tol"] <= 0:
-        raise ConfigError("solve.tol must be positive")
+    for option in OPTIONS:
+        why = option_error(option, config_value(cfg, option.key), f"config key '{option.key}'")
+        if why:
+            raise ConfigError(why)
     return cfg
 
 
@@ -339,7 +341,7 @@ DEFORM_STAGES = (
            "sakecli.core.surface_neighborhoods", "sakecli.core.assemble", "sakecli.core.assemble_kernels",
            "sakecli.core.local", "sakecli.core.local_kernels", "sakecli.core.solve", "sakecli.deform_stage"),
           "deform_spectral"),
-    Stage("deform", ("input", "deform_neighborhoods", "deform_spectral"), ("refine", "mesh_out"),
+    Stage("deform", ("input", "deform_neighborhoods", "deform_spectral"), ("refine", "weights.bending", "mesh_out"),
           ("sakecli.core.deform", "sakecli.core.refine", "sakecli.core.mesh", "sakecli.core.deform_metrics",
            "sakecli.mesh_io", "sakecli.deform_stage"), "deform"),
 )
@@ -529,7 +531,8 @@ class DeformRun:
         V, F = self.geometry()
         H, T, group = self.handles()
         rest, spectral = self.rest(), self.spectral()
-        final = core.deform_refine(rest, spectral, F, H, T, self.cfg["refine"], self.cfg["weights"]["volume"])
+        w = self.cfg["weights"]
+        final = core.deform_refine(rest, spectral, F, H, T, self.cfg["refine"], w["volume"], w["bending"])
         Z = core.in_input_frame(rest, final["positions"])
         info = core.deform_info(rest, spectral, final)
         datasets, attrs = _deform_result(self.cfg, V, F, H, T, group, Z, info)

@@ -34,6 +34,10 @@ class ParameterError(DataError):
         super().__init__(word(template, "config"))
 
 
+class ParameterTypeError(SakeError, TypeError):
+    """An API argument of the wrong type (a string where a number is wanted)."""
+
+
 class ArtifactError(SakeError):
     """An artifact is missing, stale, corrupted or not a sakecli artifact."""
 

@@ -738,9 +738,9 @@ def test_dimension_max_dim_must_be_positive(sake, write_config):
 
 DEFORM_VALUES = {
     "weights.handle=.nan": "'weights.handle' must be a finite number",
-    "weights.handle=0": "weights.handle must be positive",
-    "weights.volume=-1": "weights.volume must be positive",
-    "poles=-3": "poles and refine must be >= 0",
+    "weights.handle=0": "'weights.handle' must be greater than 0, got 0",
+    "weights.volume=-1": "'weights.volume' must be greater than 0, got -1",
+    "poles=-3": "'poles' must be at least 0, got -3",
     "mesh_out=/tmp/elsewhere.npy": "'mesh_out' must be a file name inside output",
     "mesh_out=../up.npy": "'mesh_out' must be a file name inside output",
 }

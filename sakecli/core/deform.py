@@ -30,7 +30,9 @@ from .deform_solve import affine_fit, lowest_block
 from .mesh import point_normals, vertex_normals
 from .multilaplacian import deformation_q
 from .poles import inside_poles, pole_neighborhoods
-from .refine import Refiner, refine_pairs, truss_pairs
+from .deform_options import check_options
+from .deform_options import OPTIONS as _OPTIONS
+from .refine import ANDERSON_DEPTH, Refiner, refine_pairs, truss_pairs
 from .solve import default_shift, factorize_shifted
 from .surface_neighborhoods import check_connected, knn_neighborhoods, ragged, ring_neighborhoods
 
@@ -39,6 +41,8 @@ DEFAULT_K = 12
 #: fewest handle points: with 4 or fewer the 3 x 4 affine fit interpolates any eigenvectors exactly and
 #: the multi-Laplacians H_h have (almost) trivial kernels (§4.3), so the result is not controlled
 MIN_HANDLES = 5
+#: every deformation option and its default (the rows of :mod:`.deform_options`)
+DEFAULT_OPTIONS = {o.name: o.default for o in _OPTIONS}
 
 
 # ---------------------------------------------------------------------------
@@ -79,12 +83,12 @@ def rigid_motion(X, axis=(0, 0, 1), angle=0.0, center=(0, 0, 0), translate=(0, 0
 # ---------------------------------------------------------------------------
 
 
-def check_inputs(vertices, handle_indices, handle_targets, faces=None):
-    """Validate the inputs of :func:`deform`; raise DataError with a fix otherwise.
+def check_geometry(vertices, handle_indices, faces=None):
+    """Validate the rest geometry and the handle vertices; raise DataError with a fix otherwise.
 
     Returns
     -------
-    X (n, 3) float64, handles (h,) int64, targets (h, 3) float64, faces (f, 3) int64 or None
+    X (n, 3) float64, handles (h,) int64, faces (f, 3) int64 or None
     """
     X = np.asarray(vertices, dtype=np.float64)
     if X.ndim != 2 or X.shape[1] != 3:
@@ -104,11 +108,6 @@ def check_inputs(vertices, handle_indices, handle_targets, faces=None):
                         f"(indices 0..{n - 1})")
     if np.unique(H).size != H.size:
         raise DataError("a vertex is listed twice among the handles; give each handle vertex once")
-    T = np.asarray(handle_targets, dtype=np.float64)
-    if T.shape != (H.size, 3):
-        raise DataError(f"handle targets must be ({H.size}, 3), one 3D target per handle, got {T.shape}")
-    if not np.isfinite(T).all():
-        raise DataError("handle targets contain NaN or infinite coordinates")
     if H.size < MIN_HANDLES:
         raise DataError(f"{H.size} handle vertices are too few: the 3 x 4 affine map of §4.2 would fit them exactly "
                         f"whatever the rest does; give at least {MIN_HANDLES} handle vertices, not all in one plane "
@@ -133,12 +132,39 @@ def check_inputs(vertices, handle_indices, handle_targets, faces=None):
             raise DataError(f"face {f} uses vertex index {int(F[wrong][0])}, out of range for {n} vertices")
     if n < 8:
         raise DataError(f"{n} points are too few to deform; give at least 8")
-    return X, H, T, F
+    return X, H, F
+
+
+def check_targets(handle_targets, h):
+    """Validate the (h, 3) handle targets; raise DataError otherwise. Returns them as float64."""
+    T = np.asarray(handle_targets, dtype=np.float64)
+    if T.shape != (h, 3):
+        raise DataError(f"handle targets must be ({h}, 3), one 3D target per handle, got {T.shape}")
+    if not np.isfinite(T).all():
+        raise DataError("handle targets contain NaN or infinite coordinates")
+    return T
+
+
+def check_inputs(vertices, handle_indices, handle_targets, faces=None):
+    """Validate the inputs of :func:`deform` (:func:`check_geometry`, :func:`check_targets`).
+
+    Returns
+    -------
+    X (n, 3) float64, handles (h,) int64, targets (h, 3) float64, faces (f, 3) int64 or None
+    """
+    H = np.asarray(handle_indices)
+    if H.ndim == 1:
+        check_targets(handle_targets, H.size)
+    X, H, F = check_geometry(vertices, H, faces)
+    return X, H, check_targets(handle_targets, H.size), F
 
 
 def deform(vertices, handle_indices, handle_targets, faces=None, K=None, rings=None, poles=0, w_H=5.0, w_c=1.0,
-           w_v=1.0, refine=0, seed=0, tol=1e-10, return_info=False):
+           w_v=1.0, w_b=0.0, refine=0, seed=0, tol=1e-10, return_info=False):
     """Deform a mesh or point set so that the handles reach their targets (paper §4).
+
+    One pose of a :class:`Deformer` (its spectral start): for a sequence of poses
+    make a :class:`Deformer` and call its ``update``.
 
     Parameters
     ----------
@@ -146,15 +172,18 @@ def deform(vertices, handle_indices, handle_targets, faces=None, K=None, rings=N
     handle_indices : (h,) int, the handle vertices (h >= 5, not coplanar)
     handle_targets : (h, 3) their target positions
     faces : (f, 3) int, optional triangle mesh (used by ``rings``, ``poles`` and ``refine``)
-    K : int, nearest neighbours of each point (default 12); ignored with ``rings``
-    rings : int, optional, use the vertices within this many mesh rings instead
-    poles : int, number of inside poles to add for volume rigidity (0 = none); a point set must sample a
+    K : int >= 4, nearest neighbours of each point (default 12); ignored with ``rings``
+    rings : int >= 1, optional, use the vertices within this many mesh rings instead
+    poles : int >= 0, number of inside poles to add for volume rigidity (0 = none); a point set must sample a
         closed surface (its normals are estimated and oriented)
-    w_H, w_c, w_v : weights of Eq. (2)
-    refine : int, local/global rigidity iterations after the spectral solve (0 = none)
-    seed : int, seed of the eigensolver's random start vectors
-    tol : float, eigensolver residual tolerance
+    w_H, w_c, w_v : positive weights of Eq. (2)
+    w_b : float >= 0, bending stiffness of the refinement (:class:`sakecli.core.refine.Refiner`)
+    refine : int >= 0, local/global rigidity iterations after the spectral solve (0 = none)
+    seed : int >= 0, seed of the eigensolver's random start vectors
+    tol : positive float, eigensolver residual tolerance
     return_info : bool, also return a dict of diagnostics
+
+    The options are checked by the rows of :mod:`sakecli.core.deform_options` (the deform config's rules).
 
     Returns
     -------
@@ -166,14 +195,135 @@ def deform(vertices, handle_indices, handle_targets, faces=None, K=None, rings=N
     (n, 3) the result before refinement, ``affine`` (3, 4) the fitted map A (spectral z = A [1, q]),
     ``timings`` (seconds per phase), and the eigensolver's iterations and residual.
     """
+    options = check_options(K=K, rings=rings, poles=poles, w_H=w_H, w_c=w_c, w_v=w_v, w_b=w_b, refine=refine,
+                            seed=seed, tol=tol)
     X, H, T, F = check_inputs(vertices, handle_indices, handle_targets, faces)
-    rest = deform_neighborhoods(X, F, K, rings, poles, seed)
-    spectral = deform_spectral(rest, H, T, w_H, w_c, w_v, seed, tol)
-    final = deform_refine(rest, spectral, F, H, T, refine, w_v)
-    Z = in_input_frame(rest, final["positions"])
-    if not return_info:
-        return Z
-    return Z, deform_info(rest, spectral, final)
+    deformer = Deformer(X, H, F, **options)
+    Z = deformer.update(T, start="spectral")
+    return (Z, deformer.info) if return_info else Z
+
+
+#: a frame whose handles move farther than this (of the bounding-box diagonal) from the previous pose starts
+#: from the spectral solution; a nearer one from the previous pose (start="auto" of :meth:`Deformer.update`)
+WARM_JUMP = 0.1
+
+
+class Deformer:
+    """A reusable deformation: the setup once, then one cheap ``update(targets)`` per pose.
+
+    The setup does what does not depend on the targets: the input checks, the
+    neighborhoods and inside poles (:func:`deform_neighborhoods`) and, on the
+    first refinement, the refinement's pairs, weights and factorization
+    (:class:`sakecli.core.refine.Refiner`).  ``update`` starts either from the
+    spectral solution of the new targets (Q of Eq. 2 with their handle term,
+    its factorization, the eigenvectors and the affine fit, then ``refine``
+    plain iterations: what :func:`deform` returns), or from the previous pose
+    with the handles moved to the new targets, followed by ``refine``
+    Anderson-accelerated local/global iterations (no Q at all: the handle
+    term is what changes with the targets).  A warm-started pose depends on
+    the poses before it, as warm-started ARAP does.
+
+    Parameters
+    ----------
+    vertices : (n, 3), handle_indices : (h,), faces : (f, 3) optional
+    **options : the options of :func:`deform` (K, rings, poles, w_H, w_c, w_v, w_b, refine, seed, tol)
+
+    Attributes
+    ----------
+    pose : (n + m, 3) the current pose in the normalized frame (samples, then poles); the rest shape
+        before the first update; may be set to resume a sequence
+    frames : int, updates so far
+    info : dict, the diagnostics of the last update (those of :func:`deform`'s ``return_info``; a
+        warm-started pose has no spectral entries and ``start`` = 'previous')
+    """
+
+    def __init__(self, vertices, handle_indices, faces=None, **options):
+        opts = check_options(**{**DEFAULT_OPTIONS, **_known(options)})
+        X, H, F = check_geometry(vertices, handle_indices, faces)
+        rest = deform_neighborhoods(X, F, opts["K"], opts["rings"], opts["poles"], opts["seed"])
+        self._setup(rest, H, F, opts)
+
+    @classmethod
+    def from_rest(cls, rest, handle_indices, faces=None, **options):
+        """A Deformer over the result of :func:`deform_neighborhoods` (the inputs already checked)."""
+        self = cls.__new__(cls)
+        self._setup(rest, np.asarray(handle_indices, np.int64), faces,
+                    check_options(**{**DEFAULT_OPTIONS, **_known(options)}))
+        return self
+
+    def _setup(self, rest, H, F, opts):
+        self.rest, self.handles, self.faces, self.options = rest, H, F, opts
+        self.pose = rest["P"].copy()
+        self.frames = 0
+        self.info = None
+        self._refiner = None
+
+    @property
+    def refiner(self):
+        """The refinement's :class:`~sakecli.core.refine.Refiner`, made on first use."""
+        if self._refiner is None:
+            t0 = time.perf_counter()
+            self._refiner = make_refiner(self.rest, self.faces, self.handles, self.options["w_v"],
+                                         self.options["w_b"])
+            self.setup_seconds = time.perf_counter() - t0
+        return self._refiner
+
+    def start_for(self, targets):
+        """'spectral' or 'previous': where ``update(targets, start='auto')`` starts."""
+        if not self.options["refine"]:
+            return "spectral"
+        jump = np.linalg.norm(_unit_frame(self.rest, targets) - self.pose[self.handles], axis=1).max()
+        return "previous" if jump <= WARM_JUMP else "spectral"
+
+    def update(self, targets, start="auto"):
+        """The next pose: the handles at ``targets`` (h, 3), in the input's coordinates.
+
+        Parameters
+        ----------
+        targets : (h, 3)
+        start : {'auto', 'spectral', 'previous'}
+            'spectral': the spectral solution of these targets, then ``refine`` iterations (:func:`deform`);
+            'previous': the previous pose, then ``refine`` accelerated iterations (needs refine > 0);
+            'auto': 'previous' when refining and no handle moves farther than :data:`WARM_JUMP` of the
+            diagonal, else 'spectral'.
+
+        Returns
+        -------
+        Z : (n, 3)
+        """
+        T = check_targets(targets, self.handles.size)
+        if start not in ("auto", "spectral", "previous"):
+            raise DataError(f"start must be auto, spectral or previous, got {start!r}")
+        if start == "auto":
+            start = self.start_for(T)
+        o, rest = self.options, self.rest
+        if start == "previous":
+            if not o["refine"]:
+                raise DataError("start='previous' needs refine > 0: without refinement every pose is the spectral "
+                                "solution")
+            t0 = time.perf_counter()
+            Tn = _unit_frame(rest, T)
+            positions = self.refiner.run(self.pose, Tn, o["refine"], anderson=ANDERSON_DEPTH)
+            final = {"positions": positions, "handle_residual": np.linalg.norm(positions[self.handles] - Tn, axis=1),
+                     "refined": True, "seconds": time.perf_counter() - t0}
+            self.info = warm_info(rest, final)
+        else:
+            spectral = deform_spectral(rest, self.handles, T, o["w_H"], o["w_c"], o["w_v"], o["seed"], o["tol"])
+            final = deform_refine(rest, spectral, self.faces, self.handles, T, o["refine"], o["w_v"], o["w_b"],
+                                  refiner=self.refiner if o["refine"] else None)
+            self.info = {**deform_info(rest, spectral, final), "start": "spectral"}
+        self.pose = final["positions"]
+        self.frames += 1
+        return in_input_frame(rest, self.pose)
+
+
+def _known(options):
+    """Refuse keywords that are not deformation options (TypeError, as Python does)."""
+    unknown = sorted(set(options) - set(DEFAULT_OPTIONS))
+    if unknown:
+        raise TypeError(f"unknown deformation option {unknown[0]!r}; the options are "
+                        f"{', '.join(DEFAULT_OPTIONS)}")
+    return options
 
 
 def _unit_frame(rest, points):
@@ -263,8 +413,23 @@ def deform_spectral(rest, H, T, w_H=5.0, w_c=1.0, w_v=1.0, seed=0, tol=1e-10):
             "factorization": factor_method, "diagnostics": {**qinfo, **sinfo}}
 
 
-def deform_refine(rest, spectral, faces, H, T, refine=0, w_v=1.0):
+def make_refiner(rest, faces, H, w_v=1.0, w_b=0.0):
+    """The :class:`~sakecli.core.refine.Refiner` of a rest shape: its pairs (mesh edges or neighborhoods) and
+    the poles' trusses (pole -> skeletal neighbours and contacts, weighted ``w_v`` x the mean pair weight)."""
+    P = rest["P"]
+    n = rest["nb_ptr"].size - 1
+    pairs, wts = refine_pairs(P[:n], faces, rest["nb_ptr"], rest["nb_idx"])
+    pole_nb = _pole_lists(rest)
+    if pole_nb:
+        tp, tw = truss_pairs(pole_nb, w_v * float(np.mean(wts)))
+        pairs, wts = np.r_[pairs, tp], np.r_[wts, tw]
+    return Refiner(P, pairs, wts, H, bending=w_b)
+
+
+def deform_refine(rest, spectral, faces, H, T, refine=0, w_v=1.0, w_b=0.0, refiner=None):
     """Last step of :func:`deform`: ``refine`` rigidity iterations from the spectral result (none: a copy).
+
+    ``refiner`` is the :func:`make_refiner` of these arguments when the caller keeps one.
 
     Returns
     -------
@@ -274,20 +439,9 @@ def deform_refine(rest, spectral, faces, H, T, refine=0, w_v=1.0):
         return {"positions": spectral["positions"], "handle_residual": spectral["handle_residual"],
                 "refined": False, "seconds": 0.0}
     t0 = time.perf_counter()
-    P = rest["P"]
-    n = rest["nb_ptr"].size - 1
     Tn = _unit_frame(rest, T)
-    pairs, wts = refine_pairs(P[:n], faces, rest["nb_ptr"], rest["nb_idx"])
-    pole_nb = _pole_lists(rest)
-    if pole_nb:
-        # the poles' trusses (pole -> skeletal neighbours and contacts) join the rigidity energy
-        tp, tw = truss_pairs(pole_nb, w_v * float(np.mean(wts)))
-        pairs, wts = np.r_[pairs, tp], np.r_[wts, tw]
-    ref = Refiner(P, pairs, wts, H)
-    Zr = spectral["positions"].copy()
-    Zr[H] = Tn
-    for _ in range(int(refine)):
-        Zr = ref.step(Zr, Tn)
+    ref = refiner if refiner is not None else make_refiner(rest, faces, H, w_v, w_b)
+    Zr = ref.run(spectral["positions"], Tn, int(refine))
     return {"positions": Zr, "handle_residual": np.linalg.norm(Zr[H] - Tn, axis=1), "refined": True,
             "seconds": time.perf_counter() - t0}
 
@@ -307,3 +461,13 @@ def deform_info(rest, spectral, final):
             "handle_residual": final["handle_residual"], "spectral_handle_residual": spectral["handle_residual"],
             "spectral": in_input_frame(rest, spectral["positions"]), "affine": A_in, "timings": timings,
             "diag": diag, "factorization": spectral["factorization"], **spectral["diagnostics"]}
+
+
+def warm_info(rest, final):
+    """The diagnostics of a pose warm-started from the previous one (no spectral solve), in the input's frame."""
+    n = rest["nb_ptr"].size - 1
+    centre, diag = rest["centre"], rest["diag"]
+    return {"poles": final["positions"][n:] * diag + centre, "rest_poles": rest["P"][n:] * diag + centre,
+            "pole_radii": rest["pole_radii"] * diag, "handle_residual": final["handle_residual"],
+            "timings": {"refine": final["seconds"]}, "diag": diag, "n_poles": int(rest["pole_ptr"].size - 1),
+            "start": "previous"}

@@ -74,6 +74,16 @@ def _covariances(i, j, w, d, Z, S):
 
 
 @njit(cache=True)
+def _add_neighbour_rotations(i, j, w, R, scale, S):
+    # S_i += scale sum_j w_ij R_j^T: the bending term's pull of R_i towards its neighbours' rotations
+    for e in range(i.size):
+        a, b = i[e], j[e]
+        for p in range(3):
+            for q in range(3):
+                S[a, p, q] += scale * w[e] * R[b, q, p]
+
+
+@njit(cache=True)
 def _rotated_rhs(i, j, w, d, R, rhs):
     rhs[:] = 0.0
     for e in range(i.size):
@@ -84,30 +94,43 @@ def _rotated_rhs(i, j, w, d, R, rhs):
             rhs[b, p] += r
 
 
+#: Anderson acceleration keeps this many previous iterates (Peng et al. 2018 use 5 for local/global solvers)
+ANDERSON_DEPTH = 5
+
+
 class Refiner:
     """Local/global as-rigid-as-possible iterations with one kept factorization.
 
     Energy sum_(i,j) w_ij |(z_j - z_i) - R_i (x_j - x_i)|^2 over directed
     pairs (every mesh edge both ways with cotangent weights, or each point's
     K nearest neighbours with unit weights), the handles held at their
-    targets.  The local step fits each R_i (Procrustes, :func:`best_rotations`);
-    the global step solves the fixed Laplacian system of the free points with
-    a factorization made once.
+    targets, plus, with ``bending`` > 0, the smooth-rotation term
+    bending * l^2 sum_(i,j) w_ij |R_i - R_j|_F^2 (l^2 the mean squared pair
+    length, so that ``bending`` has no unit; Levi & Gotsman's SR-ARAP).  The
+    surface energy alone has no bending stiffness: a bent tube lowers it by
+    flattening its section (the outer side stretches less), further at every
+    iteration; the rotation term makes that flattening cost what bending the
+    wall costs.  The local step fits each R_i (Procrustes,
+    :func:`best_rotations`; with the bending term against the neighbours'
+    rotations of the previous step); the global step solves the fixed
+    Laplacian system of the free points with a factorization made once.
 
     Parameters
     ----------
     X : (n, 3) rest positions
     pairs : (e, 2) directed pairs (i, j), weights : (e,)
     handles : (h,) fixed indices
+    bending : float >= 0, weight of the smooth-rotation term
     """
 
-    def __init__(self, X, pairs, weights, handles):
+    def __init__(self, X, pairs, weights, handles, bending=0.0):
         n = X.shape[0]
         self.n = n
         self.i = np.ascontiguousarray(pairs[:, 0], np.int64)
         self.j = np.ascontiguousarray(pairs[:, 1], np.int64)
         self.w = np.ascontiguousarray(weights, np.float64)
         self.d = np.ascontiguousarray(X[self.j] - X[self.i])
+        self.bending = float(bending) * float(np.sum(self.w * np.sum(self.d ** 2, axis=1)) / np.sum(self.w))
         e = len(pairs)
         D = sp.csr_matrix((np.r_[-np.ones(e), np.ones(e)], (np.r_[np.arange(e), np.arange(e)], np.r_[self.i, self.j])),
                           shape=(e, n))
@@ -119,11 +142,15 @@ class Refiner:
         self.solve, _ = factorize(L[self.free][:, self.free])
         self._S = np.empty((n, 3, 3))
         self._rhs = np.empty((n, 3))
+        self._R = None
 
     def rotations(self, Z):
         """Best rotations (n, 3, 3) of every point's pairs (the local step)."""
         _covariances(self.i, self.j, self.w, self.d, np.ascontiguousarray(Z, np.float64), self._S)
-        return best_rotations(self._S)
+        if self.bending and self._R is not None:
+            _add_neighbour_rotations(self.i, self.j, self.w, self._R, 2.0 * self.bending, self._S)
+        self._R = best_rotations(self._S)
+        return self._R
 
     def step(self, Z, fixed_targets):
         """One local + global iteration; returns the new Z."""
@@ -133,6 +160,57 @@ class Refiner:
         out[self.fixed] = fixed_targets
         out[self.free] = self.solve(np.asfortranarray(self._rhs[self.free] - self.L_fc @ fixed_targets))
         return out
+
+    def run(self, Z, fixed_targets, iterations, anderson=0):
+        """``iterations`` local/global steps from Z (handles set to their targets first).
+
+        With ``anderson`` = m > 0 the steps are Anderson-accelerated: each new
+        iterate is the combination of the last m + 1 step results whose
+        residuals (result - iterate) combine to the smallest one; when the
+        residual grows the history restarts from a plain step.  The first
+        local step fits the rotations without the bending term (the result
+        depends on Z alone, not on earlier calls).
+
+        Returns
+        -------
+        (n, 3) positions after the last step
+        """
+        Z = np.array(Z, dtype=np.float64)
+        Z[self.fixed] = fixed_targets
+        self._R = None
+        if not anderson:
+            for _ in range(int(iterations)):
+                Z = self.step(Z, fixed_targets)
+            return Z
+        free = self.free
+        x = Z[free].ravel()
+        history_f, history_g = [], []
+        last = np.inf
+        for it in range(int(iterations)):
+            Z[free] = x.reshape(-1, 3)
+            g = self.step(Z, fixed_targets)[free].ravel()
+            if it == int(iterations) - 1:
+                x = g
+                break
+            f = g - x
+            norm = float(f @ f)
+            if norm > last:
+                history_f, history_g = [], []
+            last = norm
+            history_f.append(f)
+            history_g.append(g)
+            if len(history_f) > anderson + 1:
+                history_f.pop(0)
+                history_g.pop(0)
+            if len(history_f) > 1:
+                dF = np.diff(np.array(history_f), axis=0).T
+                dG = np.diff(np.array(history_g), axis=0).T
+                gamma = np.linalg.lstsq(dF, f, rcond=None)[0]
+                x = g - dG @ gamma
+            else:
+                x = g
+        Z[free] = x.reshape(-1, 3)
+        return Z
 
 
 def refine_pairs(X, faces, nb_ptr, nb_idx):
