@@ -9,9 +9,17 @@ change and, on the bar, the mid-section roundness (min / max radius of the ring 
 Times are the best of ``--repeat`` runs, each from the rest mesh: SAKE includes neighborhoods,
 assembly, factorization, eigensolve (and refinement); ARAP includes its precomputation and starts
 from the rest pose, as libigl's examples do.
+
+The second table follows the bar's mid-section roundness over the refinement iterations, without
+poles, for the surface energy (``w_b = 0``) and with the bending term.  The third plays a
+``--frames``-frame motion (each moved group's motion scaled by k / frames, k = 1 .. frames) on the
+bunny and the bar bend: a ``sakecli.Deformer`` (setup once, then ``update`` per frame, warm-started
+from the previous frame) against libigl's ARAP warm-started from the previous frame (precomputation
+once), in the same run.
 """
 
 import argparse
+import copy
 import time
 
 import numpy as np
@@ -22,9 +30,18 @@ from sakecli.core.mesh import mesh_edges
 from sakecli.deform_stage import load_deform_config, select_handles
 from sakecli.mesh_io import read_geometry
 
+FRAME_CASES = (
+    ("bunny", "configs/fig14_bunny.yaml", {"poles": 0, "refine": 12}),
+    ("bar bend", "configs/fig13_bar_bend.yaml", {"poles": 0, "refine": 12, "weights.bending": 5}),
+    ("bar bend + 20 poles", "configs/fig13_bar_bend.yaml", {"poles": 20, "refine": 12}),
+)
+
 CASES = (
     ("bar bend", "configs/fig13_bar_bend.yaml", {"poles": 0, "refine": 0}),
     ("bar bend + 20 poles", "configs/fig13_bar_bend.yaml", {"poles": 20, "refine": 0}),
+    ("bar bend + bending 5", "configs/fig13_bar_bend.yaml", {"poles": 0, "refine": 0, "weights.bending": 5}),
+    ("bar bend + 20 poles + bending 5", "configs/fig13_bar_bend.yaml", {"poles": 20, "refine": 0,
+                                                                        "weights.bending": 5}),
     ("bar twist", "configs/fig13_bar_twist.yaml", {"poles": 0, "refine": 0}),
     ("bunny", "configs/fig14_bunny.yaml", {"poles": 0, "refine": 0}),
 )
@@ -55,34 +72,36 @@ def mid_ring(V, name):
     return np.flatnonzero((np.abs(V[:, 2] - zc) < 1e-9) & (np.linalg.norm(V[:, :2], axis=1) > 0.49))
 
 
-def main():
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--refine", type=int, nargs="*", default=[20, 40])
-    ap.add_argument("--arap", type=int, nargs="*", default=[10, 50, 200])
-    ap.add_argument("--out", default=None)
-    args = ap.parse_args()
-    try:
-        import igl
-    except ImportError:
-        igl = None
+def _load(path, over):
+    cfg = load_deform_config(path, [f"{k}={v}" for k, v in over.items()])
+    V, F = read_geometry(cfg["input"])
+    return cfg, V, F
+
+
+def _options(cfg, **extra):
+    w = cfg["weights"]
+    return {"K": cfg["neighborhoods"]["K"], "poles": cfg["poles"], "refine": cfg["refine"], "w_H": w["handle"],
+            "w_c": w["constraint"], "w_v": w["volume"], "w_b": w["bending"], **extra}
+
+
+def single_pose_rows(args, igl):
     rows = ["| case | method | time (s) | handle error | edge-length RMS | volume change | mid-section roundness |",
             "|---|---|---|---|---|---|---|"]
     for name, path, over in CASES:
-        cfg = load_deform_config(path, [f"{k}={v}" for k, v in over.items()])
-        V, F = read_geometry(cfg["input"])
+        cfg, V, F = _load(path, over)
         H, T, _ = select_handles(V, cfg["handles"])
         diag = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
         ring = mid_ring(V, name)
-        K = cfg["neighborhoods"]["K"]
         runs = [("SAKE spectral", 0)] + [(f"SAKE + refine {r}", r) for r in args.refine]
-        core.deform(V, H, T, faces=F, K=K, poles=cfg["poles"])  # warm-up (numba, imports)
+        core.deform(V, H, T, faces=F, **_options(cfg))  # warm-up (numba, imports)
         for label, refine in runs:
-            t, Z = best_time(lambda: core.deform(V, H, T, faces=F, K=K, poles=cfg["poles"], refine=refine),
-                             args.repeat)
+            t, Z = best_time(lambda: core.deform(V, H, T, faces=F, **_options(cfg, refine=refine)), args.repeat)
             rows.append(_row(name, label, t, measures(V, F, Z, H, T, diag, ring)))
             print(rows[-1], flush=True)
-        if igl is None or cfg["poles"]:
+        if name == "bar bend":
+            rows.append(_row(name, "exact arc bend, round section (reference)", float("nan"),
+                             measures(V, F, arc_bend(V), H, T, diag, ring)))
+        if igl is None or cfg["poles"] or cfg["weights"]["bending"]:
             continue
         for iters in args.arap:
             def arap():
@@ -94,9 +113,129 @@ def main():
             t, Z = best_time(arap, args.repeat)
             rows.append(_row(name, f"libigl ARAP {iters} it", t, measures(V, F, Z, H, T, diag, ring)))
             print(rows[-1], flush=True)
+    return rows
+
+
+def arc_bend(V, length=4.0, angle=120.0):
+    """The bar bent along a circular arc of its length turning ``angle`` degrees about y, sections kept."""
+    R = length / np.deg2rad(angle)
+    t = V[:, 2] / R
+    c, s = np.cos(t), np.sin(t)
+    # the section point (x, y) rides the arc's normal frame: x along the rotated x axis
+    return np.column_stack([R * (1 - c) + V[:, 0] * c, V[:, 1], R * s - V[:, 0] * s])
+
+
+def roundness_rows(iterations):
+    """Mid-section roundness of the bar bend (no poles) over the refinement iterations, per bending weight."""
+    cfg, V, F = _load("configs/fig13_bar_bend.yaml", {"poles": 0})
+    H, T, _ = select_handles(V, cfg["handles"])
+    ring, E = mid_ring(V, "bar"), mesh_edges(F)
+    rows = ["| bending w_b | " + " | ".join(f"refine {r}" for r in iterations) + " |",
+            "|---|" + "---|" * len(iterations)]
+    for w_b in (0.0, 1.0, 5.0):
+        cells = []
+        for r in iterations:
+            Z = core.deform(V, H, T, faces=F, **_options(cfg, refine=r, w_b=w_b))
+            cells.append(f"{section_roundness(Z[ring]):.3f} / {edge_length_change(V, Z, E):.4f} / "
+                         f"{100 * (mesh_volume(Z, F) / mesh_volume(V, F) - 1):+.1f}%")
+        rows.append(f"| {w_b:g} | " + " | ".join(cells) + " |")
+        print(rows[-1], flush=True)
+    return rows
+
+
+def frame_targets(V, cfg, frames):
+    """Handle targets of each frame k = 1 .. frames: every motion's angle and translation scaled by k / frames."""
+    out = []
+    for k in range(1, frames + 1):
+        groups = copy.deepcopy(cfg["handles"])
+        for g in groups:
+            if "motion" in g:
+                g["motion"]["angle"] *= k / frames
+                g["motion"]["translate"] = g["motion"]["translate"] * (k / frames)
+        out.append(select_handles(V, groups)[1])
+    return out
+
+
+def frame_rows(frames, igl):
+    rows = ["| case | method | setup (s) | per-frame time mean / max (s) | largest handle error | "
+            "edge-length RMS, last frame | frames with RMS > ARAP-50's (largest ratio) | volume change, last | "
+            "roundness, last |", "|---|---|---|---|---|---|---|---|---|"]
+    for name, path, over in FRAME_CASES:
+        cfg, V, F = _load(path, over)
+        H, _, _ = select_handles(V, cfg["handles"])
+        diag = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
+        ring = mid_ring(V, name)
+        targets = frame_targets(V, cfg, frames)
+        runs = {}
+        core.Deformer(V, H, faces=F, **_options(cfg)).update(targets[0])  # warm-up (numba, imports)
+        t0 = time.perf_counter()
+        deformer = core.Deformer(V, H, faces=F, **_options(cfg))
+        deformer.refiner  # noqa: B018 (the refinement's factorization belongs to the setup)
+        setup = time.perf_counter() - t0
+        runs["SAKE Deformer"] = (setup, *_play(lambda T: deformer.update(T), targets))
+        if igl is not None and not cfg["poles"]:
+            for iters in (10, 50):
+                t0 = time.perf_counter()
+                data = igl.ARAPData()
+                data.max_iter = iters
+                igl.arap_precomputation(V, F.astype(np.int64), 3, H.astype(np.int32), data)
+                setup = time.perf_counter() - t0
+                state = {"U": V.copy()}
+
+                def step(T, data=data, state=state):
+                    state["U"] = igl.arap_solve(T, data, state["U"])
+                    return state["U"]
+
+                runs[f"libigl ARAP {iters} it, warm"] = (setup, *_play(step, targets))
+        reference = runs.get("libigl ARAP 50 it, warm")
+        for method, (setup, times, poses) in runs.items():
+            m = [measures(V, F, Z, H, T, diag, ring) for Z, T in zip(poses, targets)]
+            rms = np.array([x["edge"] for x in m])
+            worse = "–"
+            if reference is not None:
+                ref = np.array([measures(V, F, Z, H, T, diag, None)["edge"] for Z, T in zip(reference[2], targets)])
+                worse = f"{int(np.sum(rms > ref))} ({np.max(rms / ref):.3f})"
+            rnd = f"{m[-1]['round']:.3f}" if m[-1]["round"] is not None else "–"
+            rows.append(f"| {name} | {method} | {setup:.3f} | {np.mean(times):.3f} / {np.max(times):.3f} | "
+                        f"{max(x['handle'] for x in m):.1e} | {rms[-1]:.4f} | {worse} | "
+                        f"{100 * m[-1]['volume']:+.1f}% | {rnd} |")
+            print(rows[-1], flush=True)
+    return rows
+
+
+def _play(step, targets):
+    times, poses = [], []
+    for T in targets:
+        t0 = time.perf_counter()
+        poses.append(np.array(step(T)))
+        times.append(time.perf_counter() - t0)
+    return times, poses
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--refine", type=int, nargs="*", default=[20, 40])
+    ap.add_argument("--arap", type=int, nargs="*", default=[10, 50, 200])
+    ap.add_argument("--iterations", type=int, nargs="*", default=[0, 10, 20, 50, 100, 200])
+    ap.add_argument("--frames", type=int, default=30)
+    ap.add_argument("--only", choices=["single", "roundness", "frames"], default=None)
+    ap.add_argument("--out", default=None)
+    args = ap.parse_args()
+    try:
+        import igl
+    except ImportError:
+        igl = None
+    parts = []
+    if args.only in (None, "single"):
+        parts.append(single_pose_rows(args, igl))
+    if args.only in (None, "roundness"):
+        parts.append(roundness_rows(args.iterations))
+    if args.only in (None, "frames"):
+        parts.append(frame_rows(args.frames, igl))
     if igl is None:
-        rows.append("\nlibigl is not installed (`pip install libigl`): ARAP rows skipped.")
-    text = "\n".join(rows)
+        parts.append(["libigl is not installed (`pip install libigl`): ARAP rows skipped."])
+    text = "\n\n".join("\n".join(rows) for rows in parts)
     print("\n" + text)
     if args.out:
         with open(args.out, "w") as fh:
@@ -105,7 +244,7 @@ def main():
 
 def _row(case, method, t, m):
     rnd = f"{m['round']:.3f}" if m["round"] is not None else "–"
-    return (f"| {case} | {method} | {t:.3f} | {m['handle']:.1e} | {m['edge']:.4f} | {100 * m['volume']:+.1f}% "
+    return (f"| {case} | {method} | {'–' if np.isnan(t) else f'{t:.3f}'} | {m['handle']:.1e} | {m['edge']:.4f} | {100 * m['volume']:+.1f}% "
             f"| {rnd} |")
 
 

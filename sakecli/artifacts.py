@@ -266,6 +266,16 @@ SCHEMAS = {
         Field("rest_poles", "float", ("poles", "3"), "their rest positions"),
         Field("spectral_positions", "float", ("n", "3"), "before the refinement", optional=True),
         Field("spectral_handle_residual", "float", ("h",), "before the refinement", optional=True),
+        Field("frame_positions", "float", ("frames", "n", "3"), "the deformed positions of every frame",
+              optional=True),
+        Field("frame_state", "float", ("frames", "p", "3"), "every frame's pose, normalized (samples, then poles): "
+              "where the next frame starts", optional=True),
+        Field("frame_targets", "float", ("frames", "h", "3"), "the handle targets of every frame", optional=True),
+        Field("frame_residual", "float", ("frames",), "the largest handle error of each frame (of the diagonal)",
+              optional=True),
+        Field("frame_seconds", "float", ("frames",), "time of each frame's update", optional=True),
+        Field("frame_start", "int", ("frames",), "1 where a frame started from the spectral solution, 0 from the "
+              "previous frame", optional=True),
     ), (
         Attr("n_vertices", "vertices"), Attr("n_faces", "faces (0: a point set)"), Attr("n_handles", "handles"),
         Attr("groups", "handle group names"), Attr("max_handle_residual", "of handle_residual"),
@@ -274,6 +284,12 @@ SCHEMAS = {
         Attr("mesh_file", "the deformed geometry's file name inside output"),
         Attr("edge_length_rms", "RMS relative edge-length change (meshes)", optional=True),
         Attr("volume_change", "relative volume change (closed meshes)", optional=True),
+        Attr("n_frames", "frames of the sequence", optional=True),
+        Attr("frame_hashes", "what each frame depends on (reruns reuse the frames whose hash is unchanged)",
+             optional=True),
+        Attr("frame_files", "the frames' mesh files, relative to output", optional=True),
+        Attr("frames_ran", "frames computed by the run that wrote this file (the others were reused)", optional=True),
+        Attr("frame_edge_length_rms", "RMS relative edge-length change of each frame (meshes)", optional=True),
     )),
 }
 

@@ -251,6 +251,10 @@ def deform(config, quiet, overrides):
     for key in ("edge_length_rms", "volume_change"):
         if key in a:
             lines.append(f"{key:14s} {a[key]:+.4f}")
+    if "n_frames" in a:
+        lines.append(f"frames         {a['n_frames']} in {os.path.join(cfg['output'], 'frames')} "
+                     f"({r['frames_ran']} computed, {a['n_frames'] - r['frames_ran']} reused; largest handle error "
+                     f"{max(r['datasets']['frame_residual']):.3e})")
     click.echo("\n".join(lines))
 
 

@@ -30,7 +30,7 @@ import time
 import numpy as np
 
 from . import __version__
-from .artifacts import SCHEMAS, check_target, read_artifact, read_provenance, same_file, write_artifact
+from .artifacts import SCHEMAS, _from_attr, check_target, read_artifact, read_provenance, same_file, write_artifact
 from .config import check_section, config_hash, merge, read_yaml, schema_defaults, shown
 from .core import deform as core
 from .core.deform_metrics import edge_length_change, mesh_volume
@@ -77,6 +77,8 @@ SCHEMA = _with_options({
 MAX_NAME_LENGTH = 100
 #: largest coordinate accepted in a box, sphere, motion or target (the bound of the embedding's inputs)
 MAX_COORDINATE = COORDINATE_HIGH
+#: the frames' meshes go into this folder inside output
+FRAME_FOLDER = "frames"
 GROUP_KEYS = ("name", "indices", "indices_file", "box", "sphere", "targets", "targets_file", "motion")
 MOTION_KEYS = {"axis": [0.0, 0.0, 1.0], "angle": 0.0, "center": [0.0, 0.0, 0.0], "translate": [0.0, 0.0, 0.0]}
 
@@ -161,6 +163,12 @@ def _check_group(group, k):
             raise ConfigError(f"{where}.sphere.radius must be a positive number up to {MAX_COORDINATE:.0e}, got "
                               f"{shown(r)}")
         g["sphere"] = (_vector(sph["center"], f"{where}.sphere.center"), float(r))
+    _check_placement(group, where, g)
+    return g
+
+
+def _check_placement(group, where, g):
+    """Check a group's (or a keyframe's) placement: targets, targets_file or motion (at most one); fill ``g``."""
     given = [key for key in ("targets", "targets_file", "motion") if key in group]
     if len(given) > 1:
         raise ConfigError(f"{where} gives {' and '.join(given)}; give one way of placing the group")
@@ -175,9 +183,6 @@ def _check_group(group, k):
         g["targets"] = T
     if "targets_file" in group:
         g["targets_file"] = str(group["targets_file"])
-    if ("targets" in g or "targets_file" in g) and ("box" in g or "sphere" in g):
-        raise ConfigError(f"{where}: explicit targets need an index selection (their order); use a motion "
-                          f"for a box or sphere")
     if "motion" in group:
         mot = group["motion"]
         if not isinstance(mot, dict) or set(mot) - set(MOTION_KEYS):
@@ -197,7 +202,56 @@ def _check_group(group, k):
         if np.linalg.norm(out["axis"]) == 0:
             raise ConfigError(f"{where}.motion.axis must be a non-zero vector")
         g["motion"] = out
+    if (("targets" in g or "targets_file" in g) and ("box" in g or "sphere" in g)):
+        raise ConfigError(f"{where}: explicit targets need an index selection (their order); use a motion "
+                          f"for a box or sphere")
     return g
+
+
+FRAME_KEYS = ("count", "keyframes")
+#: most frames (and keyframes) of a sequence: each frame is one mesh file and one pose in deform.h5
+MAX_FRAMES = 10_000
+_SELECTION = ("indices", "indices_file", "box", "sphere")
+
+
+def _check_frames(raw, groups):
+    """The checked ``frames`` section: {count: int or None, keyframes: [{group name: placement}]} (or None)."""
+    if raw is None:
+        return None
+    if not isinstance(raw, dict):
+        raise ConfigError(f"config key 'frames' must be a mapping (count, keyframes), got {shown(raw)}")
+    for key in raw:
+        if key not in FRAME_KEYS:
+            raise ConfigError(f"unknown config key 'frames.{key}'; frames takes {', '.join(FRAME_KEYS)}")
+    count = raw.get("count")
+    if count is not None and (isinstance(count, bool) or not isinstance(count, int) or not 1 <= count <= MAX_FRAMES):
+        raise ConfigError(f"config key 'frames.count' must be an integer from 1 to {MAX_FRAMES}, got {shown(count)}")
+    keyframes = raw.get("keyframes")
+    if not isinstance(keyframes, list) or not keyframes or len(keyframes) > MAX_FRAMES:
+        raise ConfigError(f"config key 'frames.keyframes' must be a list of 1 to {MAX_FRAMES} keyframes, each a "
+                          f"mapping of handle group names to a motion, targets or targets_file; got {shown(keyframes)}")
+    by_name = {g["name"]: g for g in groups}
+    out = []
+    for k, kf in enumerate(keyframes):
+        where = f"frames.keyframes[{k}]"
+        if not isinstance(kf, dict) or not kf:
+            raise ConfigError(f"'{where}' must map handle group names to a placement (motion, targets or "
+                              f"targets_file), got {shown(kf)}")
+        checked = {}
+        for name, placement in kf.items():
+            if str(name) not in by_name:
+                raise ConfigError(f"'{where}' names handle group {shown(name)}; the groups are "
+                                  f"{', '.join(by_name)}")
+            name = str(name)
+            if not isinstance(placement, dict) or not placement or set(placement) - {"targets", "targets_file",
+                                                                                     "motion"}:
+                raise ConfigError(f"'{where}.{name}' must give one of motion, targets or targets_file, got "
+                                  f"{shown(placement)}")
+            base = {key: by_name[name][key] for key in _SELECTION if key in by_name[name]}
+            g = _check_placement(placement, f"{where}.{name}", dict(base))
+            checked[name] = {key: g[key] for key in ("targets", "targets_file", "motion") if key in g}
+        out.append(checked)
+    return {"count": count, "keyframes": out}
 
 
 def _check_targets(T, where):
@@ -222,6 +276,7 @@ def validate_deform(raw):
         raise ConfigError("a deform config must be a mapping of keys")
     raw = dict(raw)
     groups = raw.pop("handles", None)
+    frames = raw.pop("frames", None)
     cfg = merge(schema_defaults(SCHEMA), check_section(raw, SCHEMA, ""))
     for key in ("output", "input"):
         if not cfg[key]:
@@ -235,6 +290,7 @@ def validate_deform(raw):
     dup = {n for n in names if names.count(n) > 1}
     if dup:
         raise ConfigError(f"handle group names must be distinct; repeated: {', '.join(sorted(dup))}")
+    cfg["frames"] = _check_frames(frames, cfg["handles"])
     nb = cfg["neighborhoods"]
     if nb["K"] is not None and nb["rings"] is not None:
         raise ConfigError("give either neighborhoods.K or neighborhoods.rings, not both")
@@ -308,25 +364,96 @@ def select_handles(V, groups):
             raise ConfigError(f"{where} and handle group '{other}' both hold vertex {int(idx[clash][0])}; "
                               f"make the selections disjoint")
         owner[idx] = k
-        if "targets" in g or "targets_file" in g:
-            T = g["targets"] if "targets" in g else _read_array(g["targets_file"], "targets", where)
-            if np.iscomplexobj(T) or not np.issubdtype(np.asarray(T).dtype, np.number):
-                raise ConfigError(f"{where}: targets must be real numbers")
-            T = np.asarray(T, np.float64).reshape(-1, 3) if np.asarray(T).size % 3 == 0 else np.asarray(T)
-            if T.shape != (idx.size, 3):
-                raise ConfigError(f"{where}: {idx.size} vertices selected but {len(T)} targets given; give one "
-                                  f"[x, y, z] target per vertex")
-            _check_targets(T, where)
-        elif "motion" in g:
-            m = g["motion"]
-            T = core.rigid_motion(V[idx], m["axis"], m["angle"], m["center"], m["translate"])
-            _check_targets(T, f"{where} (after its motion)")
-        else:
-            T = V[idx].copy()
+        T = _group_targets(V, idx, g, where)
         all_idx.append(idx)
         all_tgt.append(T)
         all_grp.append(np.full(idx.size, k))
     return np.concatenate(all_idx), np.vstack(all_tgt), np.concatenate(all_grp)
+
+
+def _group_targets(V, idx, g, where):
+    """Targets (c, 3) of the selected vertices ``idx`` by a placement ``g`` (targets, targets_file, motion; none:
+    pinned)."""
+    if "targets" in g or "targets_file" in g:
+        T = g["targets"] if "targets" in g else _read_array(g["targets_file"], "targets", where)
+        if np.iscomplexobj(T) or not np.issubdtype(np.asarray(T).dtype, np.number):
+            raise ConfigError(f"{where}: targets must be real numbers")
+        T = np.asarray(T, np.float64).reshape(-1, 3) if np.asarray(T).size % 3 == 0 else np.asarray(T)
+        if T.shape != (idx.size, 3):
+            raise ConfigError(f"{where}: {idx.size} vertices selected but {len(T)} targets given; give one "
+                              f"[x, y, z] target per vertex")
+        _check_targets(T, where)
+    elif "motion" in g:
+        m = g["motion"]
+        T = core.rigid_motion(V[idx], m["axis"], m["angle"], m["center"], m["translate"])
+        _check_targets(T, f"{where} (after its motion)")
+    else:
+        T = V[idx].copy()
+    return T
+
+
+def _placement(V, idx, g, where):
+    """('motion', motion) or ('targets', (c, 3)) of a placement; ('rest',) when it pins the group."""
+    if "motion" in g:
+        return ("motion", g["motion"])
+    if "targets" in g or "targets_file" in g:
+        return ("targets", _group_targets(V, idx, g, where))
+    return ("rest",)
+
+
+def _interpolate(V, idx, a, b, s, where):
+    """Targets of the selected vertices at fraction ``s`` from placement ``a`` to ``b``.
+
+    Two motions (or a motion and the rest) interpolate their angle, translation, axis and centre, so that
+    a rotation stays a rotation; otherwise the target positions are interpolated linearly.
+    """
+    X = V[idx]
+    if s == 1.0:
+        a = b
+    if {a[0], b[0]} <= {"motion", "rest"} and "motion" in (a[0], b[0]):
+        ma = a[1] if a[0] == "motion" else None
+        mb = b[1] if b[0] == "motion" else None
+        ref = mb if mb is not None else ma
+        ma = ma or {**ref, "angle": 0.0, "translate": np.zeros(3)}
+        mb = mb or {**ref, "angle": 0.0, "translate": np.zeros(3)}
+        axis = (1 - s) * ma["axis"] / np.linalg.norm(ma["axis"]) + s * mb["axis"] / np.linalg.norm(mb["axis"])
+        if np.linalg.norm(axis) < 1e-12:
+            axis = mb["axis"]
+        T = core.rigid_motion(X, axis, (1 - s) * ma["angle"] + s * mb["angle"],
+                              (1 - s) * ma["center"] + s * mb["center"],
+                              (1 - s) * ma["translate"] + s * mb["translate"])
+    else:
+        Ta = X if a[0] == "rest" else (core.rigid_motion(X, **a[1]) if a[0] == "motion" else a[1])
+        Tb = X if b[0] == "rest" else (core.rigid_motion(X, **b[1]) if b[0] == "motion" else b[1])
+        T = (1 - s) * Ta + s * Tb
+    _check_targets(T, where)
+    return T
+
+
+def frame_targets(V, cfg, H, group):
+    """Handle targets of every frame of ``cfg['frames']``, (frames, h, 3), in the order of ``H``.
+
+    Without ``count`` each keyframe is one frame; with ``count`` the frames are spread evenly from the
+    rest pose (keyframe 0) through the keyframes, frame f at keyframe position f x keyframes / count.
+    A group a keyframe does not name keeps its placement of ``handles``.
+    """
+    fr = cfg["frames"]
+    groups = cfg["handles"]
+    idx = [H[group == k] for k in range(len(groups))]
+    poses = [[("rest",)] * len(groups)]  # keyframe 0: the rest pose
+    for j, kf in enumerate(fr["keyframes"]):
+        poses.append([_placement(V, idx[k], kf.get(g["name"], g), f"frames.keyframes[{j}].{g['name']}")
+                      for k, g in enumerate(groups)])
+    K = len(fr["keyframes"])
+    times = np.arange(1, K + 1, dtype=float) if fr["count"] is None else np.arange(1, fr["count"] + 1) * K / fr["count"]
+    out = np.empty((times.size, H.size, 3))
+    for f, t in enumerate(times):
+        j = min(max(int(np.ceil(t - 1e-12)), 1), K)
+        s = float(t - (j - 1))
+        for k, g in enumerate(groups):
+            out[f, group == k] = _interpolate(V, idx[k], poses[j - 1][k], poses[j][k], min(max(s, 0.0), 1.0),
+                                              f"frame {f + 1}, handle group '{g['name']}'")
+    return out
 
 
 #: the steps of `sake deform`, each with an artifact in the output folder; a step reruns when its resolved
@@ -341,7 +468,7 @@ DEFORM_STAGES = (
            "sakecli.core.surface_neighborhoods", "sakecli.core.assemble", "sakecli.core.assemble_kernels",
            "sakecli.core.local", "sakecli.core.local_kernels", "sakecli.core.solve", "sakecli.deform_stage"),
           "deform_spectral"),
-    Stage("deform", ("input", "deform_neighborhoods", "deform_spectral"), ("refine", "weights.bending", "mesh_out"),
+    Stage("deform", ("input", "deform_neighborhoods", "deform_spectral"), ("refine", "weights.bending", "mesh_out", "frames"),
           ("sakecli.core.deform", "sakecli.core.refine", "sakecli.core.mesh", "sakecli.core.deform_metrics",
            "sakecli.mesh_io", "sakecli.deform_stage"), "deform"),
 )
@@ -367,7 +494,22 @@ def _recorded_mesh_file(path):
     return value.decode() if isinstance(value, bytes) else value
 
 
-def check_deform_outputs(cfg, paths, mesh_path):
+def _recorded_frame_files(path):
+    """The ``frame_files`` a deform.h5 records (empty when there is no readable deform artifact)."""
+    import h5py
+
+    try:
+        if read_provenance(path)["stage"] != "deform":
+            return []
+        with h5py.File(path, "r") as f:
+            value = f.attrs.get("frame_files")
+    except (ArtifactError, OSError, KeyError):
+        return []
+    value = _from_attr(value) if value is not None else []
+    return [str(v) for v in value] if isinstance(value, list) else []
+
+
+def check_deform_outputs(cfg, paths, mesh_path, frame_paths=()):
     """Refuse, before anything is computed, outputs that are inputs or files sakecli did not write.
 
     ``paths`` are the artifacts of the deform steps, the last one deform.h5; an
@@ -393,6 +535,16 @@ def check_deform_outputs(cfg, paths, mesh_path):
             raise ArtifactError(f"'{mesh_path}' exists and was not written by `sake deform` into this folder; "
                                 f"sakecli never overwrites a file it did not write: move it away or choose "
                                 f"another mesh_out")
+    if frame_paths:
+        folder = os.path.dirname(frame_paths[0])
+        if os.path.lexists(folder) and (not os.path.isdir(folder) or os.path.islink(folder)):
+            raise ArtifactError(f"'{folder}' exists and is not a folder; move it away (the frames' meshes go there)")
+        recorded = set(_recorded_frame_files(path))
+        for frame in frame_paths:
+            if os.path.lexists(frame) and (os.path.relpath(frame, os.path.dirname(path)) not in recorded
+                                           or not os.path.isfile(frame) or os.path.islink(frame)):
+                raise ArtifactError(f"'{frame}' exists and was not written by `sake deform` into this folder; "
+                                    f"sakecli never overwrites a file it did not write: move it away")
 
 
 class DeformRun:
@@ -406,6 +558,8 @@ class DeformRun:
         self._fingerprint = None
         self._hashes = {}
         self._results = {}
+        self._frame_targets = None
+        self.frames_ran = None
 
     def path(self, stage):
         return os.path.join(self.cfg["output"], SCHEMAS[stage.schema].file)
@@ -426,6 +580,20 @@ class DeformRun:
         self.geometry()
         return self._handles
 
+    def frame_targets(self):
+        """(frames, h, 3) handle targets of the frame sequence (``frames`` in the config), computed once."""
+        if self._frame_targets is None:
+            V, _ = self.geometry()
+            H, _, group = self.handles()
+            self._frame_targets = frame_targets(V, self.cfg, H, group)
+        return self._frame_targets
+
+    def frame_files(self):
+        """The frames' mesh file names, relative to output: frames/<mesh_out stem>_0001.<ext>, ..."""
+        stem, ext = os.path.splitext(self.resolved("mesh_out"))
+        count = len(self.frame_targets())
+        return [os.path.join(FRAME_FOLDER, f"{stem}_{f + 1:0{max(4, len(str(count)))}d}{ext}") for f in range(count)]
+
     def fingerprint(self):
         if self._fingerprint is None:
             self._fingerprint = file_digest(self.cfg["input"])
@@ -441,6 +609,10 @@ class DeformRun:
             return [h.hexdigest(), [g["name"] for g in self.cfg["handles"]]]
         if key == "mesh_out":
             return self.cfg["mesh_out"] or f"deformed{os.path.splitext(self.cfg['input'])[1].lower()}"
+        if key == "frames":
+            if self.cfg["frames"] is None:
+                return None
+            return [_digest(self.frame_targets()), self.frame_files()]
         value = config_value(self.cfg, key)
         if key == "neighborhoods.K" and value is None and self.cfg["neighborhoods"]["rings"] is None:
             return core.DEFAULT_K
@@ -537,7 +709,87 @@ class DeformRun:
         info = core.deform_info(rest, spectral, final)
         datasets, attrs = _deform_result(self.cfg, V, F, H, T, group, Z, info)
         attrs["mesh_file"] = self.resolved("mesh_out")
+        if self.cfg["frames"] is not None:
+            frames, frame_attrs = self._run_frames(V, F, H, rest)
+            datasets.update(frames)
+            attrs.update(frame_attrs)
         return datasets, attrs
+
+    def _frame_chain(self):
+        """The hash of each frame: what its pose depends on (the rest shape, the options, its targets and the
+        frame before it, from which it starts)."""
+        options = {o.key: config_value(self.cfg, o.key) for o in OPTIONS}
+        h = config_hash("deform_frames", options, code_fingerprint(DEFORM_STAGE["deform"]),
+                        {"deform_neighborhoods": self._results["deform_neighborhoods"].checksum},
+                        self.resolved("handles"))
+        chain = []
+        for T in self.frame_targets():
+            h = config_hash(h, _digest(T))
+            chain.append(h)
+        return chain
+
+    def _previous_frames(self):
+        """(hashes, datasets) of the frames of the deform.h5 in output, or ([], {}) when there is none."""
+        try:
+            old = read_artifact(self.path(DEFORM_STAGE["deform"]), "deform")
+        except ArtifactError:
+            return [], {}
+        if "frame_state" not in old.datasets:
+            return [], {}
+        return list(old.attrs.get("frame_hashes", [])), old.datasets
+
+    def _run_frames(self, V, F, H, rest):
+        """Every frame's pose, reusing the leading frames of the previous deform.h5 whose hashes still match."""
+        targets, chain = self.frame_targets(), self._frame_chain()
+        old_hashes, old = self._previous_frames()
+        reuse = 0
+        while reuse < min(len(chain), len(old_hashes)) and chain[reuse] == old_hashes[reuse]:
+            reuse += 1
+        n = V.shape[0]
+        state = np.empty((len(chain),) + rest["P"].shape)
+        seconds = np.zeros(len(chain))
+        start = [""] * len(chain)
+        if reuse:
+            state[:reuse] = old["frame_state"][:reuse]
+            seconds[:reuse] = old["frame_seconds"][:reuse]
+            start[:reuse] = list(self._previous_starts(old, reuse))
+        if reuse < len(chain):
+            deformer = core.Deformer.from_rest(rest, H, F, **self.options())
+            if reuse:
+                deformer.pose = state[reuse - 1].copy()
+            for f in range(reuse, len(chain)):
+                t0 = time.perf_counter()
+                deformer.update(targets[f])
+                state[f], seconds[f], start[f] = deformer.pose, time.perf_counter() - t0, deformer.info["start"]
+        self.frames_ran = len(chain) - reuse
+        if self.frames_ran:
+            self.reporter.log(f"  frames: {self.frames_ran} computed, {reuse} reused")
+        positions = state[:, :n] * rest["diag"] + rest["centre"]
+        residual = np.linalg.norm(positions[:, H] - targets, axis=2).max(axis=1) / rest["diag"]
+        datasets = {"frame_positions": positions, "frame_state": state, "frame_targets": targets,
+                    "frame_residual": residual, "frame_seconds": seconds,
+                    "frame_start": np.array([s == "spectral" for s in start], np.int64)}
+        attrs = {"n_frames": len(chain), "frame_hashes": chain, "frame_files": self.frame_files(),
+                 "frames_ran": self.frames_ran}
+        if F is not None:
+            edges = mesh_edges(F)
+            attrs["frame_edge_length_rms"] = [edge_length_change(V, Z, edges) for Z in positions]
+        return datasets, attrs
+
+    @staticmethod
+    def _previous_starts(old, count):
+        return ["spectral" if s else "previous" for s in old["frame_start"][:count]]
+
+    def options(self):
+        """The deformation options of the config, by their API names."""
+        return {o.name: config_value(self.cfg, o.key) for o in OPTIONS}
+
+
+def _digest(arr):
+    """Hex digest of an array's bytes (for the hashes of the frames and their targets)."""
+    h = hasher()
+    h.update(np.ascontiguousarray(arr).tobytes())
+    return h.hexdigest()
 
 
 def _deform_result(cfg, V, F, H, T, group, Z, info):
@@ -567,6 +819,17 @@ def _deform_result(cfg, V, F, H, T, group, Z, info):
 DEFORM_STAGE = {s.name: s for s in DEFORM_STAGES}
 
 
+def _write_frames(out, art, F, ran):
+    """Write the frames' meshes: the last ``ran`` frames (computed now) and any missing one."""
+    files = list(art.attrs["frame_files"])
+    os.makedirs(os.path.join(out, FRAME_FOLDER), exist_ok=True)
+    first = len(files) - ran
+    for f, name in enumerate(files):
+        path = os.path.join(out, name)
+        if f >= first or not os.path.exists(path):
+            write_geometry(path, art["frame_positions"][f], F)
+
+
 def run_deform(cfg, reporter=None):
     """Run the steps of a checked deform config that are missing or stale; write the deformed geometry.
 
@@ -580,20 +843,24 @@ def run_deform(cfg, reporter=None):
     run = DeformRun(cfg, reporter)
     out = cfg["output"]
     mesh_path = os.path.join(out, run.resolved("mesh_out"))
-    check_deform_outputs(cfg, [run.path(stage) for stage in DEFORM_STAGES], mesh_path)
+    frame_paths = [os.path.join(out, name) for name in run.frame_files()] if cfg["frames"] is not None else []
+    check_deform_outputs(cfg, [run.path(stage) for stage in DEFORM_STAGES], mesh_path, frame_paths)
     V, F = run.geometry()
     H = run.handles()[0]
     reporter.log(f"  {V.shape[0]} vertices{'' if F is None else f', {F.shape[0]} triangles'}, {H.size} handles "
                  f"in {len(cfg['handles'])} groups")
     with output_lock(out):
-        check_deform_outputs(cfg, [run.path(stage) for stage in DEFORM_STAGES], mesh_path)
+        check_deform_outputs(cfg, [run.path(stage) for stage in DEFORM_STAGES], mesh_path, frame_paths)
         steps = run.run()
         art = run._results["deform"]
         mesh_path = os.path.join(out, art.attrs["mesh_file"])
         if steps[-1][1] == "ran" or not os.path.exists(mesh_path):
             write_geometry(mesh_path, art["positions"], F)
+        if "frame_positions" in art.datasets:
+            _write_frames(out, art, F, run.frames_ran if steps[-1][1] == "ran" else 0)
     return {"path": run.path(DEFORM_STAGES[-1]), "mesh_path": mesh_path, "datasets": art.datasets,
-            "attrs": art.attrs, "seconds": time.perf_counter() - start, "steps": steps}
+            "attrs": art.attrs, "seconds": time.perf_counter() - start, "steps": steps,
+            "frames_ran": run.frames_ran if steps[-1][1] == "ran" else 0}
 
 
 __all__ = ["SCHEMA", "load_deform_config", "validate_deform", "select_handles", "run_deform"]

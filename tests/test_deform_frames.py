@@ -82,3 +82,156 @@ def test_option_rows_feed_the_config_schema():
         entry = (SCHEMA[section] if section else SCHEMA)[name]
         assert entry[1] == option.default and entry[2] == option.doc
     assert set(core.DEFAULT_OPTIONS) == {o.name for o in OPTIONS}
+
+
+# -- the Deformer ----------------------------------------------------------------------------------
+
+
+def test_deform_is_one_spectral_update_of_a_deformer(small_bar):
+    V, F = small_bar
+    bottom, top = ends(V)
+    H, T = np.r_[bottom, top], bend(V, bottom, top, 40)
+    Z, info = sakecli.deform(V, H, T, faces=F, refine=5, return_info=True)
+    d = sakecli.Deformer(V, H, faces=F, refine=5)
+    assert np.array_equal(d.update(T, start="spectral"), Z)
+    assert d.info["start"] == "spectral" and np.array_equal(d.info["spectral"], info["spectral"])
+
+
+def test_deformer_frames_follow_the_targets_warm(small_bar):
+    V, F = small_bar
+    bottom, top = ends(V)
+    H = np.r_[bottom, top]
+    d = sakecli.Deformer(V, H, faces=F, refine=8)
+    E = mesh_edges(F)
+    diag = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
+    for k in range(1, 6):
+        T = bend(V, bottom, top, 8 * k)
+        Z = d.update(T)
+        assert d.info["start"] == "previous"  # small steps: warm-started, no spectral solve
+        assert np.linalg.norm(Z[H] - T, axis=1).max() <= 1e-9 * diag
+    # as rigid as the single-pose chain with many more iterations
+    ref = sakecli.deform(V, H, T, faces=F, refine=40)
+    assert edge_length_change(V, Z, E) <= 1.05 * edge_length_change(V, ref, E)
+    assert d.frames == 5
+
+
+def test_deformer_jump_starts_spectral_and_refuses_bad_targets(small_bar):
+    V, F = small_bar
+    bottom, top = ends(V)
+    H = np.r_[bottom, top]
+    d = sakecli.Deformer(V, H, faces=F, refine=3)
+    d.update(bend(V, bottom, top, 90))
+    assert d.info["start"] == "spectral"
+    with pytest.raises(ValueError, match="handle targets must be"):
+        d.update(V[:3])
+    with pytest.raises(ValueError, match="NaN"):
+        d.update(np.full((H.size, 3), np.nan))
+    with pytest.raises(ValueError, match="needs refine > 0"):
+        sakecli.Deformer(V, H, faces=F).update(V[H], start="previous")
+    with pytest.raises(TypeError, match="unknown deformation option 'refin'"):
+        sakecli.Deformer(V, H, faces=F, refin=3)
+
+
+def test_bending_term_keeps_the_bent_bar_round():
+    # the shipped arc bend without poles: the surface energy alone flattens the tube further at every
+    # iteration (0.70 -> 0.40 -> 0.11); with the bending term the section gets rounder instead
+    from sakecli.deform_stage import select_handles
+
+    cfg = load_deform_config(os.path.join(ROOT, "configs", "fig13_bar_bend.yaml"))
+    V, F = read_geometry(cfg["input"])
+    H, T, _ = select_handles(V, cfg["handles"])
+    zc = V[np.argmin(np.abs(V[:, 2] - 2.0)), 2]
+    ring = np.flatnonzero((np.abs(V[:, 2] - zc) < 1e-9) & (np.linalg.norm(V[:, :2], axis=1) > 0.49))
+    flat = [section_roundness(sakecli.deform(V, H, T, faces=F, refine=r)[ring]) for r in (0, 10, 30)]
+    bent = [section_roundness(sakecli.deform(V, H, T, faces=F, refine=r, w_b=5.0)[ring]) for r in (0, 10, 30)]
+    assert flat[2] < flat[1] < flat[0]
+    assert bent[0] <= bent[1] <= bent[2]
+
+
+# -- frames through `sake deform` ------------------------------------------------------------------
+
+
+def frames_config(tmp_path, small_bar, angles=(10, 20, 30, 40, 50)):
+    V, F = small_bar
+    from sakecli.mesh_io import write_geometry
+
+    write_geometry(str(tmp_path / "bar.off"), V, F)
+    return {"input": "bar.off", "refine": 4,
+            "handles": [{"name": "bottom", "box": {"min": [-1, -1, -1], "max": [1, 1, 0.2]}},
+                        {"name": "top", "box": {"min": [-1, -1, 3.8], "max": [1, 1, 5]}}],
+            "frames": {"keyframes": [{"top": {"motion": {"axis": [0, 1, 0], "angle": a, "center": [0, 0, 4]}}}
+                                     for a in angles]}}
+
+
+def test_cli_frames_rerun_and_change(sake, write_config, tmp_path, small_bar):
+    from sakecli.artifacts import read_artifact
+
+    cfg = frames_config(tmp_path, small_bar)
+    res = sake("deform", write_config(cfg), "-q")
+    assert res.exit_code == 0, res.output
+    files = [tmp_path / "run" / "frames" / f"deformed_{f:04d}.off" for f in range(1, 6)]
+    assert all(p.exists() for p in files)
+    art = read_artifact(str(tmp_path / "run" / "deform.h5"), "deform")
+    assert art.attrs["n_frames"] == 5 and art.attrs["frames_ran"] == 5
+    assert art["frame_positions"].shape == (5, len(small_bar[0]), 3)
+    assert art["frame_residual"].max() <= 1e-9
+    for f, p in enumerate(files):
+        assert np.abs(read_geometry(str(p))[0] - art["frame_positions"][f]).max() < 1e-6
+    stamps = [p.stat().st_mtime_ns for p in files]
+    # a rerun skips everything and writes nothing
+    res = sake("deform", write_config(cfg))
+    assert res.exit_code == 0 and "ran" not in res.output.replace("frames", "")
+    assert [p.stat().st_mtime_ns for p in files] == stamps
+    # a changed keyframe 4: frames 1-3 are reused, 4 and 5 (which starts from 4) are computed again
+    cfg["frames"]["keyframes"][3]["top"]["motion"]["angle"] = 45
+    res = sake("deform", write_config(cfg))
+    assert res.exit_code == 0, res.output
+    assert "2 computed, 3 reused" in res.output
+    assert "deform_neighborhoods  skipped" in res.output and "deform_spectral       skipped" in res.output
+    assert [p.stat().st_mtime_ns for p in files[:3]] == stamps[:3]
+    new = read_artifact(str(tmp_path / "run" / "deform.h5"), "deform")
+    assert np.array_equal(new["frame_positions"][:3], art["frame_positions"][:3])
+    assert not np.array_equal(new["frame_positions"][3], art["frame_positions"][3])
+
+
+def test_cli_frames_interpolated_count(sake, write_config, tmp_path, small_bar):
+    from sakecli.artifacts import read_artifact
+
+    cfg = frames_config(tmp_path, small_bar, angles=(60,))
+    cfg["frames"]["count"] = 3
+    assert sake("deform", write_config(cfg), "-q").exit_code == 0
+    art = read_artifact(str(tmp_path / "run" / "deform.h5"), "deform")
+    V = small_bar[0]
+    top = np.flatnonzero(V[:, 2] >= 3.8)
+    H = art["handle_indices"]
+    for f, angle in enumerate((20, 40, 60)):
+        expect = core.rigid_motion(V[top], (0, 1, 0), angle, (0, 0, 4))
+        got = art["frame_targets"][f][np.isin(H, top)]
+        assert np.allclose(got, expect, atol=1e-12)
+
+
+@pytest.mark.parametrize("frames, message", [
+    ({"keyframes": []}, "'frames.keyframes' must be a list of 1 to"),
+    ({"keyframes": [{"nose": {"motion": {"angle": 3}}}]}, "names handle group 'nose'"),
+    ({"keyframes": [{"top": {"motion": {"angle": 3}, "targets_file": "t.npy"}}]}, "give one way of placing"),
+    ({"keyframes": [{"top": {"targets": [[0, 0, 0]]}}]}, "explicit targets need an index selection"),
+    ({"count": 0, "keyframes": [{"top": {"motion": {"angle": 3}}}]}, "'frames.count' must be an integer"),
+    ({"cuont": 3, "keyframes": [{"top": {"motion": {"angle": 3}}}]}, "unknown config key 'frames.cuont'"),
+    ({"keyframes": [{"top": {"motion": {"angle": ".nan"}}}]}, "motion.angle must be a finite number"),
+])
+def test_cli_bad_frames_exit_2(sake, write_config, tmp_path, small_bar, frames, message):
+    cfg = frames_config(tmp_path, small_bar)
+    cfg["frames"] = frames
+    res = sake("deform", write_config(cfg))
+    assert res.exit_code == 2
+    assert "Error:" in res.output and message in res.output and "Traceback" not in res.output
+    assert not os.path.exists(tmp_path / "run")
+
+
+def test_cli_frames_never_overwrite_a_foreign_file(sake, write_config, tmp_path, small_bar):
+    cfg = frames_config(tmp_path, small_bar)
+    (tmp_path / "run" / "frames").mkdir(parents=True)
+    (tmp_path / "run" / "frames" / "deformed_0002.off").write_text("mine")
+    res = sake("deform", write_config(cfg))
+    assert res.exit_code == 2 and "was not written by `sake deform`" in res.output
+    assert (tmp_path / "run" / "frames" / "deformed_0002.off").read_text() == "mine"

@@ -3,6 +3,7 @@
 import numpy as np
 import scipy.sparse as sp
 from numba import njit
+from threadpoolctl import threadpool_limits
 
 from .mesh import cotangent_weights, mesh_edges
 from .solve import factorize
@@ -27,9 +28,22 @@ def _polar_rotations(S, iterations, tol, out, ok):
                 break
             z = det ** (-1.0 / 3.0)
             w = 1.0 / (z * det)
+            a0, e0, i0, b0, f0 = a, e, i, b, f
             a, b, cc = 0.5 * (z * a + w * c00), 0.5 * (z * b + w * c01), 0.5 * (z * cc + w * c02)
             d, e, f = 0.5 * (z * d + w * c10), 0.5 * (z * e + w * c11), 0.5 * (z * f + w * c12)
             g, h, i = 0.5 * (z * g + w * c20), 0.5 * (z * h + w * c21), 0.5 * (z * i + w * c22)
+            # quadratic convergence: once a step moves the entries by < 1e-6 the next moves them by ~1e-12
+            if max(abs(a - a0), abs(e - e0), abs(i - i0), abs(b - b0), abs(f - f0)) < 1e-6:
+                # one more step reaches machine precision
+                c00, c01, c02 = e * i - f * h, f * g - d * i, d * h - e * g
+                c10, c11, c12 = h * cc - i * b, i * a - g * cc, g * b - h * a
+                c20, c21, c22 = b * f - cc * e, cc * d - a * f, a * e - b * d
+                det = a * c00 + b * c01 + cc * c02
+                w = 1.0 / det
+                a, b, cc = 0.5 * (a + w * c00), 0.5 * (b + w * c01), 0.5 * (cc + w * c02)
+                d, e, f = 0.5 * (d + w * c10), 0.5 * (e + w * c11), 0.5 * (f + w * c12)
+                g, h, i = 0.5 * (g + w * c20), 0.5 * (h + w * c21), 0.5 * (i + w * c22)
+                break
         err = max(abs(a * a + d * d + g * g - 1.0), abs(b * b + e * e + h * h - 1.0), abs(cc * cc + f * f + i * i - 1.0),
                   abs(a * b + d * e + g * h), abs(a * cc + d * f + g * i), abs(b * cc + e * f + h * i))
         ok[c] = good and err <= tol
@@ -175,21 +189,24 @@ class Refiner:
         -------
         (n, 3) positions after the last step
         """
-        Z = np.array(Z, dtype=np.float64)
+        with threadpool_limits(1):  # 3-column solves and vector sums: one BLAS thread is faster, never oversubscribed
+            return self._run(np.array(Z, dtype=np.float64), fixed_targets, int(iterations), int(anderson))
+
+    def _run(self, Z, fixed_targets, iterations, anderson):
         Z[self.fixed] = fixed_targets
         self._R = None
         if not anderson:
-            for _ in range(int(iterations)):
+            for _ in range(iterations):
                 Z = self.step(Z, fixed_targets)
             return Z
         free = self.free
         x = Z[free].ravel()
         history_f, history_g = [], []
         last = np.inf
-        for it in range(int(iterations)):
+        for it in range(iterations):
             Z[free] = x.reshape(-1, 3)
             g = self.step(Z, fixed_targets)[free].ravel()
-            if it == int(iterations) - 1:
+            if it == iterations - 1:
                 x = g
                 break
             f = g - x
