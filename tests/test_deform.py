@@ -376,6 +376,7 @@ def test_mesh_io_roundtrip(tmp_path, small_bar):
 def test_shipped_configs_validate():
     from sakecli.deform_stage import load_deform_config
 
-    for name in ("fig13_bar_bend", "fig13_bar_twist", "fig14_bunny", "fig14_armadillo", "fig14_camel"):
+    for name in ("fig13_bar_bend", "fig13_bar_twist", "fig14_bunny", "fig14_armadillo", "fig14_camel",
+                 "fig13_bar_bend_frames"):
         cfg = load_deform_config(os.path.join(ROOT, "configs", f"{name}.yaml"))
         assert cfg["handles"]
