@@ -192,6 +192,11 @@ def test_cli_frames_rerun_and_change(sake, write_config, tmp_path, small_bar):
     new = read_artifact(str(tmp_path / "run" / "deform.h5"), "deform")
     assert np.array_equal(new["frame_positions"][:3], art["frame_positions"][:3])
     assert not np.array_equal(new["frame_positions"][3], art["frame_positions"][3])
+    # back to the first keyframe 4: frames 4 and 5, resumed from the stored frame 3, are the first run's
+    cfg["frames"]["keyframes"][3]["top"]["motion"]["angle"] = 40
+    assert "2 computed, 3 reused" in sake("deform", write_config(cfg)).output
+    again = read_artifact(str(tmp_path / "run" / "deform.h5"), "deform")
+    assert np.array_equal(again["frame_positions"], art["frame_positions"])
 
 
 def test_cli_frames_interpolated_count(sake, write_config, tmp_path, small_bar):

@@ -354,13 +354,9 @@ def deform_neighborhoods(X, faces=None, K=None, rings=None, poles=0, seed=0):
     if rings is not None:
         if faces is None:
             raise DataError("neighborhoods by mesh rings need faces; give faces or use K nearest neighbours")
-        if int(rings) < 1:
-            raise DataError(f"rings must be at least 1, got {rings}")
         surface = ring_neighborhoods(n, faces, int(rings))
     else:
-        K = DEFAULT_K if K is None else int(K)
-        if K < 4:
-            raise DataError(f"K = {K} nearest neighbours cannot hold an affine kernel in 3D; use K >= 4")
+        K = DEFAULT_K if K is None else int(K)  # K >= 4 and rings >= 1: checked with the options
         if K >= n:
             raise DataError(f"K = {K} nearest neighbours needs more than {K} points; the input has {n}")
         surface = knn_neighborhoods(Xn, K)
