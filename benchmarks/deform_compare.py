@@ -15,7 +15,8 @@ poles, for the surface energy (``w_b = 0``) and with the bending term.  The thir
 ``--frames``-frame motion (each moved group's motion scaled by k / frames, k = 1 .. frames) on the
 bunny and the bar bend: a ``sakecli.Deformer`` (setup once, then ``update`` per frame, warm-started
 from the previous frame) against libigl's ARAP warm-started from the previous frame (precomputation
-once), in the same run.
+once), in the same run; each sequence is played ``--repeat`` times from a fresh setup and every
+frame's time is the best of those plays.
 """
 
 import argparse
@@ -156,7 +157,7 @@ def frame_targets(V, cfg, frames):
     return out
 
 
-def frame_rows(frames, igl):
+def frame_rows(frames, igl, repeat):
     rows = ["| case | method | setup (s) | per-frame time mean / max (s) | largest handle error | "
             "edge-length RMS, last frame | frames with RMS > ARAP-50's (largest ratio) | volume change, last | "
             "roundness, last |", "|---|---|---|---|---|---|---|---|---|"]
@@ -168,25 +169,28 @@ def frame_rows(frames, igl):
         targets = frame_targets(V, cfg, frames)
         runs = {}
         core.Deformer(V, H, faces=F, **_options(cfg)).update(targets[0])  # warm-up (numba, imports)
-        t0 = time.perf_counter()
-        deformer = core.Deformer(V, H, faces=F, **_options(cfg))
-        deformer.refiner  # noqa: B018 (the refinement's factorization belongs to the setup)
-        setup = time.perf_counter() - t0
-        runs["SAKE Deformer"] = (setup, *_play(lambda T: deformer.update(T), targets))
+
+        def sake_setup():
+            deformer = core.Deformer(V, H, faces=F, **_options(cfg))
+            deformer.refiner  # noqa: B018 (the refinement's factorization belongs to the setup)
+            return deformer.update
+
+        runs["SAKE Deformer"] = _best_play(sake_setup, targets, repeat)
         if igl is not None and not cfg["poles"]:
             for iters in (10, 50):
-                t0 = time.perf_counter()
-                data = igl.ARAPData()
-                data.max_iter = iters
-                igl.arap_precomputation(V, F.astype(np.int64), 3, H.astype(np.int32), data)
-                setup = time.perf_counter() - t0
-                state = {"U": V.copy()}
+                def arap_setup(iters=iters):
+                    data = igl.ARAPData()
+                    data.max_iter = iters
+                    igl.arap_precomputation(V, F.astype(np.int64), 3, H.astype(np.int32), data)
+                    state = {"U": V.copy()}
 
-                def step(T, data=data, state=state):
-                    state["U"] = igl.arap_solve(T, data, state["U"])
-                    return state["U"]
+                    def step(T):
+                        state["U"] = igl.arap_solve(T, data, state["U"])
+                        return state["U"]
 
-                runs[f"libigl ARAP {iters} it, warm"] = (setup, *_play(step, targets))
+                    return step
+
+                runs[f"libigl ARAP {iters} it, warm"] = _best_play(arap_setup, targets, repeat)
         reference = runs.get("libigl ARAP 50 it, warm")
         for method, (setup, times, poses) in runs.items():
             m = [measures(V, F, Z, H, T, diag, ring) for Z, T in zip(poses, targets)]
@@ -203,13 +207,20 @@ def frame_rows(frames, igl):
     return rows
 
 
-def _play(step, targets):
-    times, poses = [], []
-    for T in targets:
+def _best_play(setup, targets, repeat):
+    """(setup seconds, per-frame seconds, poses): the whole sequence played ``repeat`` times from a fresh setup,
+    each time the best of the repeats (the poses are the same every time)."""
+    best_setup, best = np.inf, np.full(len(targets), np.inf)
+    for _ in range(repeat):
         t0 = time.perf_counter()
-        poses.append(np.array(step(T)))
-        times.append(time.perf_counter() - t0)
-    return times, poses
+        step = setup()
+        best_setup = min(best_setup, time.perf_counter() - t0)
+        poses = []
+        for f, T in enumerate(targets):
+            t0 = time.perf_counter()
+            poses.append(np.array(step(T)))
+            best[f] = min(best[f], time.perf_counter() - t0)
+    return best_setup, best, poses
 
 
 def main():
@@ -232,7 +243,7 @@ def main():
     if args.only in (None, "roundness"):
         parts.append(roundness_rows(args.iterations))
     if args.only in (None, "frames"):
-        parts.append(frame_rows(args.frames, igl))
+        parts.append(frame_rows(args.frames, igl, args.repeat))
     if igl is None:
         parts.append(["libigl is not installed (`pip install libigl`): ARAP rows skipped."])
     text = "\n\n".join("\n".join(rows) for rows in parts)

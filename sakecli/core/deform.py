@@ -217,7 +217,9 @@ class Deformer:
     (:class:`sakecli.core.refine.Refiner`).  ``update`` starts either from the
     spectral solution of the new targets (Q of Eq. 2 with their handle term,
     its factorization, the eigenvectors and the affine fit, then ``refine``
-    plain iterations: what :func:`deform` returns), or from the previous pose
+    plain iterations: what :func:`deform` returns; the rest part of Q, the
+    handles' neighborhoods and the factorization's symbolic analysis are kept
+    from the first spectral update for the next ones), or from the previous pose
     with the handles moved to the new targets, followed by ``refine``
     Anderson-accelerated local/global iterations (no Q at all: the handle
     term is what changes with the targets).  A warm-started pose depends on
@@ -257,6 +259,7 @@ class Deformer:
         self.frames = 0
         self.info = None
         self._refiner = None
+        self._spectral_cache = {}
 
     @property
     def refiner(self):
@@ -308,7 +311,8 @@ class Deformer:
                      "refined": True, "seconds": time.perf_counter() - t0}
             self.info = warm_info(rest, final)
         else:
-            spectral = deform_spectral(rest, self.handles, T, o["w_H"], o["w_c"], o["w_v"], o["seed"], o["tol"])
+            spectral = deform_spectral(rest, self.handles, T, o["w_H"], o["w_c"], o["w_v"], o["seed"], o["tol"],
+                                       cache=self._spectral_cache)
             final = deform_refine(rest, spectral, self.faces, self.handles, T, o["refine"], o["w_v"], o["w_b"],
                                   refiner=self.refiner if o["refine"] else None)
             self.info = {**deform_info(rest, spectral, final), "start": "spectral"}
@@ -381,8 +385,12 @@ def _pole_lists(rest):
     return [idx[ptr[p]:ptr[p + 1]] for p in range(ptr.size - 1)]
 
 
-def deform_spectral(rest, H, T, w_H=5.0, w_c=1.0, w_v=1.0, seed=0, tol=1e-10):
+def deform_spectral(rest, H, T, w_H=5.0, w_c=1.0, w_v=1.0, seed=0, tol=1e-10, cache=None):
     """Second step of :func:`deform`: Q of Eq. (2), its factorization, the eigenvectors and the affine fit.
+
+    ``cache`` (a dict kept by a caller across targets, the other arguments unchanged) keeps what does not
+    depend on the targets: the rest part of Q, the handles' neighborhoods and the symbolic analysis of the
+    factorization (Q's sparsity pattern is the same for every targets).
 
     Returns
     -------
@@ -395,10 +403,12 @@ def deform_spectral(rest, H, T, w_H=5.0, w_c=1.0, w_v=1.0, seed=0, tol=1e-10):
     t0 = time.perf_counter()
     P = rest["P"]
     Tn = _unit_frame(rest, T)
-    Q, qinfo = deformation_q(P, (rest["nb_ptr"], rest["nb_idx"]), H, Tn, _pole_lists(rest), w_H, w_c, w_v)
+    cache = {} if cache is None else cache
+    Q, qinfo = deformation_q(P, (rest["nb_ptr"], rest["nb_idx"]), H, Tn, _pole_lists(rest), w_H, w_c, w_v, cache)
     timings["build"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    solve, factor_method = factorize_shifted(Q, default_shift(Q, intrinsic_dim=None))
+    solve, factor_method = factorize_shifted(Q, default_shift(Q, intrinsic_dim=None),
+                                             symbolic=cache.setdefault("symbolic", {}))
     timings["factor"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     values, vectors, sinfo = lowest_block(Q, 3, P, seed=seed, tol=tol, solve=solve)

@@ -36,8 +36,8 @@ def edge_basis(P, nb_ptr, nb_idx, max_rank=3):
     return basis, basis_ptr, rank
 
 
-def deformation_q(P, surface, handles, targets, poles=None, w_H=5.0, w_c=1.0, w_v=1.0):
-    """Q of Eq. (2), assembled by :func:`sakecli.core.assemble.assemble_q`.
+def deformation_q(P, surface, handles, targets, poles=None, w_H=5.0, w_c=1.0, w_v=1.0, cache=None):
+    """Q of Eq. (2): :func:`rest_q` (what does not depend on the targets) plus :func:`handle_q`.
 
     Parameters
     ----------
@@ -47,30 +47,57 @@ def deformation_q(P, surface, handles, targets, poles=None, w_H=5.0, w_c=1.0, w_
     targets : (h, 3) their target positions
     poles : list of m pole neighborhoods (global indices), optional
     w_H, w_c, w_v : weights of Eq. (2)
+    cache : dict, optional, kept by a caller across targets (the same other arguments): holds the
+        :func:`rest_q` and the handles' neighborhoods, made on the first call
 
     Returns
     -------
     Q : (n + m, n + m) CSR, info : dict (sizes, ranks)
     """
+    cache = {} if cache is None else cache
+    if "rest_q" not in cache:
+        cache["rest_q"] = rest_q(P, surface, handles, poles, w_H, w_v)
+        cache["handle_neighborhoods"] = ragged(handle_neighborhoods(P[handles]))
+    Q0, info = cache["rest_q"]
+    Qh, h_info = handle_q(P, handles, targets, w_c, cache["handle_neighborhoods"])
+    Q = (Q0 + Qh).tocsr()
+    Q.sort_indices()
+    return Q, {"n_handles": handles.size, **h_info, **info, "nnz": int(Q.nnz)}
+
+
+def rest_q(P, surface, handles, poles=None, w_H=5.0, w_v=1.0):
+    """The part of Q made from the rest shape: the samples' multi-Laplacians (w_H on the handles') and the
+    poles' (w_v).  Returns Q0 (n + m, n + m) CSR and a dict (n_poles, n_degenerate)."""
     nb_ptr, nb_idx = surface
     n = nb_ptr.size - 1
-    h = handles.size
     w = np.ones(n)
     w[handles] = w_H
     s_basis, s_bptr, s_rank = edge_basis(P, nb_ptr, nb_idx)
     parts = [(nb_ptr, nb_idx, s_basis, s_bptr, w)]
-    # handle multi-Laplacians H_h from the target positions of the other handles
-    h_ptr, h_local = ragged(handle_neighborhoods(P[handles]))
-    # with few handles E_h has a (nearly) trivial kernel: keep fewer directions (§4.3)
-    h_rank = np.minimum(3, np.maximum(np.diff(h_ptr) - 2, 0))
-    h_basis, h_bptr, _ = edge_basis(targets, h_ptr, h_local, h_rank)
-    parts.append((h_ptr, handles[h_local], h_basis, h_bptr, np.full(h, float(w_c))))
-    m = 0
     if poles:
         p_ptr, p_idx = ragged(poles)
         p_basis, p_bptr, _ = edge_basis(P, p_ptr, p_idx)
         parts.append((p_ptr, p_idx, p_basis, p_bptr, np.full(len(poles), float(w_v))))
-        m = len(poles)
+    return _assemble(parts, P.shape[0]), {"n_poles": len(poles) if poles else 0,
+                                          "n_degenerate": int(np.sum(s_rank < 3))}
+
+
+def handle_q(P, handles, targets, w_c=1.0, neighborhoods=None):
+    """The handles' part of Q: one multi-Laplacian H_h per handle, its neighbourhood (the other handles, from
+    the rest positions: the same for every targets; ``neighborhoods``, ragged local indices, when kept)
+    with edges from the *target* positions (weight w_c).
+
+    Returns Qh (n + m, n + m) CSR and a dict (handle_neighborhood_size)."""
+    h_ptr, h_local = neighborhoods if neighborhoods is not None else ragged(handle_neighborhoods(P[handles]))
+    # with few handles E_h has a (nearly) trivial kernel: keep fewer directions (§4.3)
+    h_rank = np.minimum(3, np.maximum(np.diff(h_ptr) - 2, 0))
+    h_basis, h_bptr, _ = edge_basis(targets, h_ptr, h_local, h_rank)
+    Qh = _assemble([(h_ptr, handles[h_local], h_basis, h_bptr, np.full(handles.size, float(w_c)))], P.shape[0])
+    return Qh, {"handle_neighborhood_size": int(np.diff(h_ptr).max())}
+
+
+def _assemble(parts, N):
+    """:func:`sakecli.core.assemble.assemble_q` of several ragged neighborhood sets together."""
     ptrs, idxs, bases, bptrs, weights = [np.zeros(1, np.int64)], [], [], [], []
     off, boff = 0, 0
     for ptr, idx, basis, bptr, wt in parts:
@@ -81,8 +108,5 @@ def deformation_q(P, surface, handles, targets, poles=None, w_H=5.0, w_c=1.0, w_
         weights.append(wt)
         off += idx.size
         boff += basis.shape[0]
-    Q = assemble_q(np.concatenate(ptrs), np.concatenate(idxs), np.concatenate(bases), np.concatenate(bptrs),
-                   P.shape[0], np.concatenate(weights))
-    info = {"n_handles": h, "handle_neighborhood_size": int(np.diff(h_ptr).max()), "n_poles": m,
-            "n_degenerate": int(np.sum(s_rank < 3)), "nnz": int(Q.nnz)}
-    return Q, info
+    return assemble_q(np.concatenate(ptrs), np.concatenate(idxs), np.concatenate(bases), np.concatenate(bptrs), N,
+                      np.concatenate(weights))

@@ -54,11 +54,14 @@ def cholmod_available():
     return True
 
 
-def factorize(A, method="auto"):
+def factorize(A, method="auto", symbolic=None):
     """A solve function x -> A^{-1} x for a sparse SPD matrix.
 
     ``auto`` takes CHOLMOD (supernodal Cholesky, scikit-sparse) when it imports,
-    else SuperLU in symmetric mode; both are exact direct solvers.
+    else SuperLU in symmetric mode; both are exact direct solvers.  ``symbolic``,
+    a dict the caller keeps, holds CHOLMOD's symbolic analysis (the fill-reducing
+    ordering, the supernodes) of the last matrix; a matrix with the same sparsity
+    pattern reuses it and pays only the numeric factorization.
 
     Returns
     -------
@@ -73,6 +76,8 @@ def factorize(A, method="auto"):
         from sksparse.cholmod import CholmodError, CholmodNotPositiveDefiniteError, cholesky
 
         try:
+            if symbolic is not None:
+                return _reanalyzed(sp.csc_matrix(A), symbolic).cholesky(sp.csc_matrix(A)), "cholmod"
             try:
                 factor = cholesky(sp.csc_matrix(A), mode="supernodal", ordering_method=CHOLMOD_ORDERING)
             except CholmodNotPositiveDefiniteError:
@@ -85,6 +90,21 @@ def factorize(A, method="auto"):
                 raise SolverError("CHOLMOD found Q - sigma I not positive definite") from None
     lu = superlu_factor(A)
     return lu.solve, "superlu"
+
+
+def _reanalyzed(A, symbolic):
+    """CHOLMOD's symbolic analysis of csc A: the one in ``symbolic`` when A has its pattern, else a new one."""
+    from sksparse.cholmod import CholmodError, analyze
+
+    pattern = symbolic.get("pattern")
+    if pattern is None or pattern[0].shape != A.indptr.shape or pattern[1].shape != A.indices.shape \
+            or not np.array_equal(pattern[0], A.indptr) or not np.array_equal(pattern[1], A.indices):
+        try:
+            analysis = analyze(A, mode="supernodal", ordering_method=CHOLMOD_ORDERING)
+        except CholmodError:  # a CHOLMOD built without METIS: its default ordering
+            analysis = analyze(A, mode="supernodal")
+        symbolic.update(pattern=(A.indptr.copy(), A.indices.copy()), analysis=analysis)
+    return symbolic["analysis"]
 
 
 def default_shift(Q, intrinsic_dim=2, normalization=None):
@@ -118,9 +138,9 @@ def default_shift(Q, intrinsic_dim=2, normalization=None):
     return min(rel, -1e-13) * scale
 
 
-def factorize_shifted(Q, sigma, method="auto"):
+def factorize_shifted(Q, sigma, method="auto", symbolic=None):
     """:func:`factorize` of Q - sigma I: (solve, method used)."""
-    return factorize(Q - sigma * sp.identity(Q.shape[0], format="csr"), method)
+    return factorize(Q - sigma * sp.identity(Q.shape[0], format="csr"), method, symbolic)
 
 
 def lowest_eigenvectors(Q, m, seed=0, tol=0.0, maxiter=None, v0=None, method="auto", intrinsic_dim=None,
