@@ -719,7 +719,8 @@ class DeformRun:
         """The hash of each frame: what its pose depends on (the rest shape, the options, its targets and the
         frame before it, from which it starts)."""
         options = {o.key: config_value(self.cfg, o.key) for o in OPTIONS}
-        h = config_hash("deform_frames", options, code_fingerprint(DEFORM_STAGE["deform"]),
+        code = [code_fingerprint(DEFORM_STAGE[name]) for name in ("deform_spectral", "deform")]  # both starts
+        h = config_hash("deform_frames", options, code,
                         {"deform_neighborhoods": self._results["deform_neighborhoods"].checksum},
                         self.resolved("handles"))
         chain = []
