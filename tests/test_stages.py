@@ -554,7 +554,7 @@ def test_every_deform_config_key_is_declared_by_one_step_or_neutral():
     from sakecli.deform_stage import SCHEMA as DEFORM_SCHEMA
 
     declared = [key for stage in DEFORM_STAGES for key in stage.params] + list(DEFORM_NEUTRAL)
-    assert sorted(declared) == sorted(config_keys(DEFORM_SCHEMA) + ["handles"])
+    assert sorted(declared) == sorted(config_keys(DEFORM_SCHEMA) + ["handles", "frames"])
 
 
 def sakecli_imports(module, seen=None):
