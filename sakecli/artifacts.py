@@ -288,6 +288,8 @@ SCHEMAS = {
         Attr("frame_hashes", "what each frame depends on (reruns reuse the frames whose hash is unchanged)",
              optional=True),
         Attr("frame_files", "the frames' mesh files, relative to output", optional=True),
+        Attr("frames_written", "every frame mesh `sake deform` wrote into output, also of earlier, longer "
+             "sequences (it may replace them)", optional=True),
         Attr("frames_ran", "frames computed by the run that wrote this file (the others were reused)", optional=True),
         Attr("frame_edge_length_rms", "RMS relative edge-length change of each frame (meshes)", optional=True),
     )),

@@ -495,14 +495,15 @@ def _recorded_mesh_file(path):
 
 
 def _recorded_frame_files(path):
-    """The ``frame_files`` a deform.h5 records (empty when there is no readable deform artifact)."""
+    """The ``frames_written`` a deform.h5 records: every frame mesh `sake deform` wrote into its folder (empty
+    when there is no readable deform artifact)."""
     import h5py
 
     try:
         if read_provenance(path)["stage"] != "deform":
             return []
         with h5py.File(path, "r") as f:
-            value = f.attrs.get("frame_files")
+            value = f.attrs.get("frames_written")
     except (ArtifactError, OSError, KeyError):
         return []
     value = _from_attr(value) if value is not None else []
@@ -746,14 +747,13 @@ class DeformRun:
         reuse = 0
         while reuse < min(len(chain), len(old_hashes)) and chain[reuse] == old_hashes[reuse]:
             reuse += 1
-        n = V.shape[0]
         state = np.empty((len(chain),) + rest["P"].shape)
         seconds = np.zeros(len(chain))
         start = [""] * len(chain)
         if reuse:
             state[:reuse] = old["frame_state"][:reuse]
             seconds[:reuse] = old["frame_seconds"][:reuse]
-            start[:reuse] = list(self._previous_starts(old, reuse))
+            start[:reuse] = ["spectral" if s else "previous" for s in old["frame_start"][:reuse]]
         if reuse < len(chain):
             deformer = core.Deformer.from_rest(rest, H, F, **self.options())
             if reuse:
@@ -765,21 +765,18 @@ class DeformRun:
         self.frames_ran = len(chain) - reuse
         if self.frames_ran:
             self.reporter.log(f"  frames: {self.frames_ran} computed, {reuse} reused")
-        positions = state[:, :n] * rest["diag"] + rest["centre"]
+        positions = np.stack([core.in_input_frame(rest, pose) for pose in state])
         residual = np.linalg.norm(positions[:, H] - targets, axis=2).max(axis=1) / rest["diag"]
         datasets = {"frame_positions": positions, "frame_state": state, "frame_targets": targets,
                     "frame_residual": residual, "frame_seconds": seconds,
                     "frame_start": np.array([s == "spectral" for s in start], np.int64)}
+        written = set(_recorded_frame_files(self.path(DEFORM_STAGE["deform"]))) | set(self.frame_files())
         attrs = {"n_frames": len(chain), "frame_hashes": chain, "frame_files": self.frame_files(),
-                 "frames_ran": self.frames_ran}
+                 "frames_written": sorted(written), "frames_ran": self.frames_ran}
         if F is not None:
             edges = mesh_edges(F)
             attrs["frame_edge_length_rms"] = [edge_length_change(V, Z, edges) for Z in positions]
         return datasets, attrs
-
-    @staticmethod
-    def _previous_starts(old, count):
-        return ["spectral" if s else "previous" for s in old["frame_start"][:count]]
 
     def options(self):
         """The deformation options of the config, by their API names."""

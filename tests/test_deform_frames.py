@@ -233,6 +233,19 @@ def test_cli_bad_frames_exit_2(sake, write_config, tmp_path, small_bar, frames, 
     assert not os.path.exists(tmp_path / "run")
 
 
+def test_cli_fewer_then_more_frames(sake, write_config, tmp_path, small_bar):
+    # frames of a longer earlier sequence stay (sakecli removes no result) and may be replaced later
+    cfg = frames_config(tmp_path, small_bar, angles=(10, 20, 30))
+    assert sake("deform", write_config(cfg), "-q").exit_code == 0
+    cfg["frames"]["keyframes"] = cfg["frames"]["keyframes"][:1]
+    assert sake("deform", write_config(cfg), "-q").exit_code == 0
+    assert (tmp_path / "run" / "frames" / "deformed_0003.off").exists()
+    cfg["frames"]["keyframes"] = frames_config(tmp_path, small_bar, angles=(10, 20, 35))["frames"]["keyframes"]
+    res = sake("deform", write_config(cfg))
+    assert res.exit_code == 0, res.output
+    assert "2 computed, 1 reused" in res.output
+
+
 def test_cli_frames_never_overwrite_a_foreign_file(sake, write_config, tmp_path, small_bar):
     cfg = frames_config(tmp_path, small_bar)
     (tmp_path / "run" / "frames").mkdir(parents=True)
