@@ -14,8 +14,8 @@ import reprlib
 
 import yaml
 
-from .core.deform_options import MAX_SEED  # noqa: F401 (seeds are 32-bit, in both configs)
 from .core.neighborhoods import minimum_neighborhood_size
+from .core.solve import MAX_SEED
 from .digest import json_digest
 from .errors import ConfigError
 from .params import BY_KEY as CONFIG_PARAMS

@@ -460,7 +460,8 @@ def frame_targets(V, cfg, H, group):
 #: parameters, its code or an input changed ("input" is the input file)
 DEFORM_STAGES = (
     Stage("deform_neighborhoods", ("input",), ("neighborhoods.K", "neighborhoods.rings", "poles", "solve.seed"),
-          ("sakecli.core.deform", "sakecli.core.surface_neighborhoods", "sakecli.core.poles", "sakecli.core.mesh",
+          ("sakecli.core.deform", "sakecli.core.deform_options", "sakecli.core.surface_neighborhoods",
+           "sakecli.core.poles", "sakecli.core.mesh",
            "sakecli.core.graph", "sakecli.mesh_io", "sakecli.deform_stage"), "deform_neighborhoods"),
     Stage("deform_spectral", ("deform_neighborhoods",),
           ("handles", "weights.handle", "weights.constraint", "weights.volume", "solve.tol"),

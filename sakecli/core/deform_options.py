@@ -12,9 +12,7 @@ from dataclasses import dataclass
 from numbers import Integral, Real
 
 from ..errors import DataError, ParameterTypeError
-
-#: seeds are 32-bit (numpy's generators take any non-negative integer, the config the same range)
-MAX_SEED = 2 ** 32 - 1
+from .solve import MAX_SEED
 
 
 @dataclass(frozen=True)

@@ -37,6 +37,8 @@ def superlu_factor(A):
 
 
 FACTORIZATIONS = ("auto", "cholmod", "superlu")
+#: seeds of the eigensolvers' start vectors are 32-bit (both configs' solve.seed)
+MAX_SEED = 2 ** 32 - 1
 #: CHOLMOD's fill-reducing ordering.  Measured on Q of the 200k clean roll (default k and K: 10.3 M
 #: nonzeros), one factorization each: CHOLMOD's default (AMD, then METIS when the fill is large) 18.3 s,
 #: AMD 17.3 s (factor 65.4 M nonzeros), METIS 16.8 s (54.9 M, the default's choice), NESDIS 16.6 s
