@@ -217,9 +217,9 @@ class Deformer:
     (:class:`sakecli.core.refine.Refiner`).  ``update`` starts either from the
     spectral solution of the new targets (Q of Eq. 2 with their handle term,
     its factorization, the eigenvectors and the affine fit, then ``refine``
-    plain iterations: what :func:`deform` returns; the rest part of Q, the
-    handles' neighborhoods and the factorization's symbolic analysis are kept
-    from the first spectral update for the next ones), or from the previous pose
+    plain iterations: what :func:`deform` returns; from the second spectral
+    update on, the rest part of Q, the handles' neighborhoods and the
+    factorization's symbolic analysis are kept), or from the previous pose
     with the handles moved to the new targets, followed by ``refine``
     Anderson-accelerated local/global iterations (no Q at all: the handle
     term is what changes with the targets).  A warm-started pose depends on
@@ -260,6 +260,7 @@ class Deformer:
         self.info = None
         self._refiner = None
         self._spectral_cache = {}
+        self._spectral_updates = 0
 
     @property
     def refiner(self):
@@ -311,8 +312,11 @@ class Deformer:
                      "refined": True, "seconds": time.perf_counter() - t0}
             self.info = warm_info(rest, final)
         else:
+            # the first spectral pose in one pass (what deform returns); the next ones keep their rest part
+            cache = self._spectral_cache if self._spectral_updates else None
             spectral = deform_spectral(rest, self.handles, T, o["w_H"], o["w_c"], o["w_v"], o["seed"], o["tol"],
-                                       cache=self._spectral_cache)
+                                       cache=cache)
+            self._spectral_updates += 1
             final = deform_refine(rest, spectral, self.faces, self.handles, T, o["refine"], o["w_v"], o["w_b"],
                                   refiner=self.refiner if o["refine"] else None)
             self.info = {**deform_info(rest, spectral, final), "start": "spectral"}
@@ -403,12 +407,11 @@ def deform_spectral(rest, H, T, w_H=5.0, w_c=1.0, w_v=1.0, seed=0, tol=1e-10, ca
     t0 = time.perf_counter()
     P = rest["P"]
     Tn = _unit_frame(rest, T)
-    cache = {} if cache is None else cache
     Q, qinfo = deformation_q(P, (rest["nb_ptr"], rest["nb_idx"]), H, Tn, _pole_lists(rest), w_H, w_c, w_v, cache)
     timings["build"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     solve, factor_method = factorize_shifted(Q, default_shift(Q, intrinsic_dim=None),
-                                             symbolic=cache.setdefault("symbolic", {}))
+                                             symbolic=None if cache is None else cache.setdefault("symbolic", {}))
     timings["factor"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     values, vectors, sinfo = lowest_block(Q, 3, P, seed=seed, tol=tol, solve=solve)

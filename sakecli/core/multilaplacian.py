@@ -37,7 +37,7 @@ def edge_basis(P, nb_ptr, nb_idx, max_rank=3):
 
 
 def deformation_q(P, surface, handles, targets, poles=None, w_H=5.0, w_c=1.0, w_v=1.0, cache=None):
-    """Q of Eq. (2): :func:`rest_q` (what does not depend on the targets) plus :func:`handle_q`.
+    """Q of Eq. (2): the rest shape's multi-Laplacians (:func:`rest_parts`) and the handles' (:func:`handle_parts`).
 
     Parameters
     ----------
@@ -47,27 +47,35 @@ def deformation_q(P, surface, handles, targets, poles=None, w_H=5.0, w_c=1.0, w_
     targets : (h, 3) their target positions
     poles : list of m pole neighborhoods (global indices), optional
     w_H, w_c, w_v : weights of Eq. (2)
-    cache : dict, optional, kept by a caller across targets (the same other arguments): holds the
-        :func:`rest_q` and the handles' neighborhoods, made on the first call
+    cache : dict, optional, kept by a caller across targets (the same other arguments): it holds the
+        rest part of Q assembled alone and the handles' neighborhoods, made on the first call, and Q is
+        that part plus the handles' (without a cache all parts are assembled at once: one pass, faster for
+        a single Q)
 
     Returns
     -------
     Q : (n + m, n + m) CSR, info : dict (sizes, ranks)
     """
-    cache = {} if cache is None else cache
-    if "rest_q" not in cache:
-        cache["rest_q"] = rest_q(P, surface, handles, poles, w_H, w_v)
-        cache["handle_neighborhoods"] = ragged(handle_neighborhoods(P[handles]))
-    Q0, info = cache["rest_q"]
-    Qh, h_info = handle_q(P, handles, targets, w_c, cache["handle_neighborhoods"])
-    Q = (Q0 + Qh).tocsr()
-    Q.sort_indices()
+    N = P.shape[0]
+    if cache is None:
+        parts, info = rest_parts(P, surface, handles, poles, w_H, w_v)
+        h_parts, h_info = handle_parts(P, handles, targets, w_c)
+        Q = _assemble(parts[:1] + h_parts + parts[1:], N)  # samples, handles, poles
+    else:
+        if "rest_q" not in cache:
+            parts, info = rest_parts(P, surface, handles, poles, w_H, w_v)
+            cache["rest_q"] = (_assemble(parts, N), info)
+            cache["handle_neighborhoods"] = ragged(handle_neighborhoods(P[handles]))
+        Q0, info = cache["rest_q"]
+        h_parts, h_info = handle_parts(P, handles, targets, w_c, cache["handle_neighborhoods"])
+        Q = (Q0 + _assemble(h_parts, N)).tocsr()
+        Q.sort_indices()
     return Q, {"n_handles": handles.size, **h_info, **info, "nnz": int(Q.nnz)}
 
 
-def rest_q(P, surface, handles, poles=None, w_H=5.0, w_v=1.0):
-    """The part of Q made from the rest shape: the samples' multi-Laplacians (w_H on the handles') and the
-    poles' (w_v).  Returns Q0 (n + m, n + m) CSR and a dict (n_poles, n_degenerate)."""
+def rest_parts(P, surface, handles, poles=None, w_H=5.0, w_v=1.0):
+    """The neighborhood sets of Q made from the rest shape: the samples' multi-Laplacians (w_H on the
+    handles') and the poles' (w_v), in the layout of :func:`_assemble`; and a dict (n_poles, n_degenerate)."""
     nb_ptr, nb_idx = surface
     n = nb_ptr.size - 1
     w = np.ones(n)
@@ -78,22 +86,21 @@ def rest_q(P, surface, handles, poles=None, w_H=5.0, w_v=1.0):
         p_ptr, p_idx = ragged(poles)
         p_basis, p_bptr, _ = edge_basis(P, p_ptr, p_idx)
         parts.append((p_ptr, p_idx, p_basis, p_bptr, np.full(len(poles), float(w_v))))
-    return _assemble(parts, P.shape[0]), {"n_poles": len(poles) if poles else 0,
-                                          "n_degenerate": int(np.sum(s_rank < 3))}
+    return parts, {"n_poles": len(poles) if poles else 0, "n_degenerate": int(np.sum(s_rank < 3))}
 
 
-def handle_q(P, handles, targets, w_c=1.0, neighborhoods=None):
-    """The handles' part of Q: one multi-Laplacian H_h per handle, its neighbourhood (the other handles, from
-    the rest positions: the same for every targets; ``neighborhoods``, ragged local indices, when kept)
-    with edges from the *target* positions (weight w_c).
+def handle_parts(P, handles, targets, w_c=1.0, neighborhoods=None):
+    """The handles' neighborhood set of Q: one multi-Laplacian H_h per handle over its neighbourhood (the
+    other handles, chosen from the rest positions: the same for every targets; ``neighborhoods``, ragged
+    local indices, when kept) with edges from the *target* positions (weight w_c).
 
-    Returns Qh (n + m, n + m) CSR and a dict (handle_neighborhood_size)."""
+    Returns [part] in the layout of :func:`_assemble` and a dict (handle_neighborhood_size)."""
     h_ptr, h_local = neighborhoods if neighborhoods is not None else ragged(handle_neighborhoods(P[handles]))
     # with few handles E_h has a (nearly) trivial kernel: keep fewer directions (§4.3)
     h_rank = np.minimum(3, np.maximum(np.diff(h_ptr) - 2, 0))
     h_basis, h_bptr, _ = edge_basis(targets, h_ptr, h_local, h_rank)
-    Qh = _assemble([(h_ptr, handles[h_local], h_basis, h_bptr, np.full(handles.size, float(w_c)))], P.shape[0])
-    return Qh, {"handle_neighborhood_size": int(np.diff(h_ptr).max())}
+    part = (h_ptr, handles[h_local], h_basis, h_bptr, np.full(handles.size, float(w_c)))
+    return [part], {"handle_neighborhood_size": int(np.diff(h_ptr).max())}
 
 
 def _assemble(parts, N):
