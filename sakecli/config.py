@@ -17,7 +17,7 @@ import yaml
 from .digest import json_digest
 from .errors import ConfigError
 from .params import BY_KEY as CONFIG_PARAMS
-from .params import config_range_error, minimum_neighborhood_size
+from .params import MAX_SEED, config_range_error, minimum_neighborhood_size
 
 #: a config file larger than this is refused unread
 MAX_CONFIG_BYTES = 1 << 20
@@ -25,8 +25,6 @@ MAX_CONFIG_BYTES = 1 << 20
 MAX_CONFIG_VALUES = 100_000
 #: largest solve.modes accepted (each mode is one n-vector in the eigensolver)
 MAX_MODES = 200
-#: seeds are 32-bit
-MAX_SEED = 2 ** 32 - 1
 
 _SHORT = reprlib.Repr()
 _SHORT.maxstring = _SHORT.maxother = 60

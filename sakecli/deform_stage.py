@@ -30,10 +30,11 @@ import time
 import numpy as np
 
 from . import __version__
-from .artifacts import SCHEMAS, check_target, read_artifact, read_provenance, same_file, write_artifact
+from .artifacts import SCHEMAS, _from_attr, check_target, read_artifact, read_provenance, same_file, write_artifact
 from .config import check_section, config_hash, merge, read_yaml, schema_defaults, shown
 from .core import deform as core
 from .core.deform_metrics import edge_length_change, mesh_volume
+from .core.deform_options import OPTIONS, option_error
 from .core.mesh import mesh_edges
 from .data.loaders import COORDINATE_HIGH
 from .digest import file_digest, hasher
@@ -44,30 +45,40 @@ from .stages import Reporter, Stage, code_fingerprint, config_value, output_lock
 ARTIFACT = SCHEMAS["deform"].file
 
 _NUMBER = (int, float)
-SCHEMA = {
+
+
+def _option_entry(option):
+    """The config schema entry (allowed types, default, help) of a deformation option row."""
+    types = (int,) if option.kind == "int" else _NUMBER
+    return types + ((type(None),) if option.optional else ()), option.default, option.doc
+
+
+def _with_options(schema):
+    """``schema`` with the entry of every deformation option (:mod:`sakecli.core.deform_options`) at its key."""
+    for option in OPTIONS:
+        node = schema
+        *sections, name = option.key.split(".")
+        for section in sections:
+            node = node.setdefault(section, {})
+        node[name] = _option_entry(option)
+    return schema
+
+
+#: the deform config's keys: the options of the numerical core come from its table of options
+SCHEMA = _with_options({
     "output": ((str,), None, "folder for deform.h5 and the deformed mesh (required)"),
     "input": ((str,), None, "mesh (.obj, .off, .ply) or point set (.npy, .ply) to deform (required)"),
     "mesh_out": ((str,), None, "file name of the deformed geometry inside output (default deformed.<ext>)"),
-    "neighborhoods": {
-        "K": ((int, type(None)), None, "nearest neighbours of each point (default 12)"),
-        "rings": ((int, type(None)), None, "use the vertices within this many mesh rings instead of K nearest"),
-    },
-    "weights": {
-        "handle": (_NUMBER, 5.0, "w_H: weight of the handles' own neighborhoods (Eq. 2)"),
-        "constraint": (_NUMBER, 1.0, "w_c: weight of the handle-to-handle constraints H_h"),
-        "volume": (_NUMBER, 1.0, "w_v: weight of the inside poles' neighborhoods"),
-    },
-    "poles": ((int,), 0, "number of inside poles added for volume rigidity (closed shapes; 0 = none)"),
-    "refine": ((int,), 0, "local/global rigidity iterations after the spectral solve (0 = none)"),
-    "solve": {
-        "seed": ((int,), 0, "seed of the eigensolver's random start vector"),
-        "tol": (_NUMBER, 1e-10, "eigensolver residual tolerance"),
-    },
-}
+    "neighborhoods": {},
+    "weights": {},
+    "solve": {},
+})
 #: longest handle group name (it is echoed in messages and stored in deform.h5)
 MAX_NAME_LENGTH = 100
 #: largest coordinate accepted in a box, sphere, motion or target (the bound of the embedding's inputs)
 MAX_COORDINATE = COORDINATE_HIGH
+#: the frames' meshes go into this folder inside output
+FRAME_FOLDER = "frames"
 GROUP_KEYS = ("name", "indices", "indices_file", "box", "sphere", "targets", "targets_file", "motion")
 MOTION_KEYS = {"axis": [0.0, 0.0, 1.0], "angle": 0.0, "center": [0.0, 0.0, 0.0], "translate": [0.0, 0.0, 0.0]}
 
@@ -152,6 +163,12 @@ def _check_group(group, k):
             raise ConfigError(f"{where}.sphere.radius must be a positive number up to {MAX_COORDINATE:.0e}, got "
                               f"{shown(r)}")
         g["sphere"] = (_vector(sph["center"], f"{where}.sphere.center"), float(r))
+    _check_placement(group, where, g)
+    return g
+
+
+def _check_placement(group, where, g):
+    """Check a group's (or a keyframe's) placement: targets, targets_file or motion (at most one); fill ``g``."""
     given = [key for key in ("targets", "targets_file", "motion") if key in group]
     if len(given) > 1:
         raise ConfigError(f"{where} gives {' and '.join(given)}; give one way of placing the group")
@@ -166,9 +183,6 @@ def _check_group(group, k):
         g["targets"] = T
     if "targets_file" in group:
         g["targets_file"] = str(group["targets_file"])
-    if ("targets" in g or "targets_file" in g) and ("box" in g or "sphere" in g):
-        raise ConfigError(f"{where}: explicit targets need an index selection (their order); use a motion "
-                          f"for a box or sphere")
     if "motion" in group:
         mot = group["motion"]
         if not isinstance(mot, dict) or set(mot) - set(MOTION_KEYS):
@@ -188,7 +202,56 @@ def _check_group(group, k):
         if np.linalg.norm(out["axis"]) == 0:
             raise ConfigError(f"{where}.motion.axis must be a non-zero vector")
         g["motion"] = out
+    if (("targets" in g or "targets_file" in g) and ("box" in g or "sphere" in g)):
+        raise ConfigError(f"{where}: explicit targets need an index selection (their order); use a motion "
+                          f"for a box or sphere")
     return g
+
+
+FRAME_KEYS = ("count", "keyframes")
+#: most frames (and keyframes) of a sequence: each frame is one mesh file and one pose in deform.h5
+MAX_FRAMES = 10_000
+_SELECTION = ("indices", "indices_file", "box", "sphere")
+
+
+def _check_frames(raw, groups):
+    """The checked ``frames`` section: {count: int or None, keyframes: [{group name: placement}]} (or None)."""
+    if raw is None:
+        return None
+    if not isinstance(raw, dict):
+        raise ConfigError(f"config key 'frames' must be a mapping (count, keyframes), got {shown(raw)}")
+    for key in raw:
+        if key not in FRAME_KEYS:
+            raise ConfigError(f"unknown config key 'frames.{key}'; frames takes {', '.join(FRAME_KEYS)}")
+    count = raw.get("count")
+    if count is not None and (isinstance(count, bool) or not isinstance(count, int) or not 1 <= count <= MAX_FRAMES):
+        raise ConfigError(f"config key 'frames.count' must be an integer from 1 to {MAX_FRAMES}, got {shown(count)}")
+    keyframes = raw.get("keyframes")
+    if not isinstance(keyframes, list) or not keyframes or len(keyframes) > MAX_FRAMES:
+        raise ConfigError(f"config key 'frames.keyframes' must be a list of 1 to {MAX_FRAMES} keyframes, each a "
+                          f"mapping of handle group names to a motion, targets or targets_file; got {shown(keyframes)}")
+    by_name = {g["name"]: g for g in groups}
+    out = []
+    for k, kf in enumerate(keyframes):
+        where = f"frames.keyframes[{k}]"
+        if not isinstance(kf, dict) or not kf:
+            raise ConfigError(f"'{where}' must map handle group names to a placement (motion, targets or "
+                              f"targets_file), got {shown(kf)}")
+        checked = {}
+        for name, placement in kf.items():
+            if str(name) not in by_name:
+                raise ConfigError(f"'{where}' names handle group {shown(name)}; the groups are "
+                                  f"{', '.join(by_name)}")
+            name = str(name)
+            if not isinstance(placement, dict) or not placement or set(placement) - {"targets", "targets_file",
+                                                                                     "motion"}:
+                raise ConfigError(f"'{where}.{name}' must give one of motion, targets or targets_file, got "
+                                  f"{shown(placement)}")
+            base = {key: by_name[name][key] for key in _SELECTION if key in by_name[name]}
+            g = _check_placement(placement, f"{where}.{name}", dict(base))
+            checked[name] = {key: g[key] for key in ("targets", "targets_file", "motion") if key in g}
+        out.append(checked)
+    return {"count": count, "keyframes": out}
 
 
 def _check_targets(T, where):
@@ -213,6 +276,7 @@ def validate_deform(raw):
         raise ConfigError("a deform config must be a mapping of keys")
     raw = dict(raw)
     groups = raw.pop("handles", None)
+    frames = raw.pop("frames", None)
     cfg = merge(schema_defaults(SCHEMA), check_section(raw, SCHEMA, ""))
     for key in ("output", "input"):
         if not cfg[key]:
@@ -226,20 +290,14 @@ def validate_deform(raw):
     dup = {n for n in names if names.count(n) > 1}
     if dup:
         raise ConfigError(f"handle group names must be distinct; repeated: {', '.join(sorted(dup))}")
+    cfg["frames"] = _check_frames(frames, cfg["handles"])
     nb = cfg["neighborhoods"]
     if nb["K"] is not None and nb["rings"] is not None:
         raise ConfigError("give either neighborhoods.K or neighborhoods.rings, not both")
-    if nb["K"] is not None and nb["K"] < 4:
-        raise ConfigError(f"neighborhoods.K must be at least 4 (an affine kernel in 3D), got {nb['K']}")
-    if nb["rings"] is not None and nb["rings"] < 1:
-        raise ConfigError(f"neighborhoods.rings must be at least 1, got {nb['rings']}")
-    for key in ("handle", "constraint", "volume"):
-        if cfg["weights"][key] <= 0:
-            raise ConfigError(f"weights.{key} must be positive, got {cfg['weights'][key]}")
-    if cfg["poles"] < 0 or cfg["refine"] < 0:
-        raise ConfigError("poles and refine must be >= 0")
-    if cfg["solve"]["tol"] <= 0:
-        raise ConfigError("solve.tol must be positive")
+    for option in OPTIONS:
+        why = option_error(option, config_value(cfg, option.key), f"config key '{option.key}'")
+        if why:
+            raise ConfigError(why)
     return cfg
 
 
@@ -306,32 +364,104 @@ def select_handles(V, groups):
             raise ConfigError(f"{where} and handle group '{other}' both hold vertex {int(idx[clash][0])}; "
                               f"make the selections disjoint")
         owner[idx] = k
-        if "targets" in g or "targets_file" in g:
-            T = g["targets"] if "targets" in g else _read_array(g["targets_file"], "targets", where)
-            if np.iscomplexobj(T) or not np.issubdtype(np.asarray(T).dtype, np.number):
-                raise ConfigError(f"{where}: targets must be real numbers")
-            T = np.asarray(T, np.float64).reshape(-1, 3) if np.asarray(T).size % 3 == 0 else np.asarray(T)
-            if T.shape != (idx.size, 3):
-                raise ConfigError(f"{where}: {idx.size} vertices selected but {len(T)} targets given; give one "
-                                  f"[x, y, z] target per vertex")
-            _check_targets(T, where)
-        elif "motion" in g:
-            m = g["motion"]
-            T = core.rigid_motion(V[idx], m["axis"], m["angle"], m["center"], m["translate"])
-            _check_targets(T, f"{where} (after its motion)")
-        else:
-            T = V[idx].copy()
+        T = _group_targets(V, idx, g, where)
         all_idx.append(idx)
         all_tgt.append(T)
         all_grp.append(np.full(idx.size, k))
     return np.concatenate(all_idx), np.vstack(all_tgt), np.concatenate(all_grp)
 
 
+def _group_targets(V, idx, g, where):
+    """Targets (c, 3) of the selected vertices ``idx`` by a placement ``g`` (targets, targets_file, motion; none:
+    pinned)."""
+    if "targets" in g or "targets_file" in g:
+        T = g["targets"] if "targets" in g else _read_array(g["targets_file"], "targets", where)
+        if np.iscomplexobj(T) or not np.issubdtype(np.asarray(T).dtype, np.number):
+            raise ConfigError(f"{where}: targets must be real numbers")
+        T = np.asarray(T, np.float64).reshape(-1, 3) if np.asarray(T).size % 3 == 0 else np.asarray(T)
+        if T.shape != (idx.size, 3):
+            raise ConfigError(f"{where}: {idx.size} vertices selected but {len(T)} targets given; give one "
+                              f"[x, y, z] target per vertex")
+        _check_targets(T, where)
+    elif "motion" in g:
+        m = g["motion"]
+        T = core.rigid_motion(V[idx], m["axis"], m["angle"], m["center"], m["translate"])
+        _check_targets(T, f"{where} (after its motion)")
+    else:
+        T = V[idx].copy()
+    return T
+
+
+def _placement(V, idx, g, where):
+    """('motion', motion) or ('targets', (c, 3)) of a placement; ('rest',) when it pins the group."""
+    if "motion" in g:
+        return ("motion", g["motion"])
+    if "targets" in g or "targets_file" in g:
+        return ("targets", _group_targets(V, idx, g, where))
+    return ("rest",)
+
+
+def _interpolate(V, idx, a, b, s, where):
+    """Targets of the selected vertices at fraction ``s`` from placement ``a`` to ``b``.
+
+    Two motions (or a motion and the rest) interpolate their angle, translation, axis and centre, so that
+    a rotation stays a rotation; otherwise the target positions are interpolated linearly.
+    """
+    X = V[idx]
+    if s == 1.0:
+        a = b
+    if {a[0], b[0]} <= {"motion", "rest"} and "motion" in (a[0], b[0]):
+        ma = a[1] if a[0] == "motion" else None
+        mb = b[1] if b[0] == "motion" else None
+        ref = mb if mb is not None else ma
+        ma = ma or {**ref, "angle": 0.0, "translate": np.zeros(3)}
+        mb = mb or {**ref, "angle": 0.0, "translate": np.zeros(3)}
+        axis = (1 - s) * ma["axis"] / np.linalg.norm(ma["axis"]) + s * mb["axis"] / np.linalg.norm(mb["axis"])
+        if np.linalg.norm(axis) < 1e-12:
+            axis = mb["axis"]
+        T = core.rigid_motion(X, axis, (1 - s) * ma["angle"] + s * mb["angle"],
+                              (1 - s) * ma["center"] + s * mb["center"],
+                              (1 - s) * ma["translate"] + s * mb["translate"])
+    else:
+        Ta = X if a[0] == "rest" else (core.rigid_motion(X, **a[1]) if a[0] == "motion" else a[1])
+        Tb = X if b[0] == "rest" else (core.rigid_motion(X, **b[1]) if b[0] == "motion" else b[1])
+        T = (1 - s) * Ta + s * Tb
+    _check_targets(T, where)
+    return T
+
+
+def frame_targets(V, cfg, H, group):
+    """Handle targets of every frame of ``cfg['frames']``, (frames, h, 3), in the order of ``H``.
+
+    Without ``count`` each keyframe is one frame; with ``count`` the frames are spread evenly from the
+    rest pose (keyframe 0) through the keyframes, frame f at keyframe position f x keyframes / count.
+    A group a keyframe does not name keeps its placement of ``handles``.
+    """
+    fr = cfg["frames"]
+    groups = cfg["handles"]
+    idx = [H[group == k] for k in range(len(groups))]
+    poses = [[("rest",)] * len(groups)]  # keyframe 0: the rest pose
+    for j, kf in enumerate(fr["keyframes"]):
+        poses.append([_placement(V, idx[k], kf.get(g["name"], g), f"frames.keyframes[{j}].{g['name']}")
+                      for k, g in enumerate(groups)])
+    K = len(fr["keyframes"])
+    times = np.arange(1, K + 1, dtype=float) if fr["count"] is None else np.arange(1, fr["count"] + 1) * K / fr["count"]
+    out = np.empty((times.size, H.size, 3))
+    for f, t in enumerate(times):
+        j = min(max(int(np.ceil(t - 1e-12)), 1), K)
+        s = float(t - (j - 1))
+        for k, g in enumerate(groups):
+            out[f, group == k] = _interpolate(V, idx[k], poses[j - 1][k], poses[j][k], min(max(s, 0.0), 1.0),
+                                              f"frame {f + 1}, handle group '{g['name']}'")
+    return out
+
+
 #: the steps of `sake deform`, each with an artifact in the output folder; a step reruns when its resolved
 #: parameters, its code or an input changed ("input" is the input file)
 DEFORM_STAGES = (
     Stage("deform_neighborhoods", ("input",), ("neighborhoods.K", "neighborhoods.rings", "poles", "solve.seed"),
-          ("sakecli.core.deform", "sakecli.core.surface_neighborhoods", "sakecli.core.poles", "sakecli.core.mesh",
+          ("sakecli.core.deform", "sakecli.core.deform_options", "sakecli.core.surface_neighborhoods",
+           "sakecli.core.poles", "sakecli.core.mesh",
            "sakecli.core.graph", "sakecli.mesh_io", "sakecli.deform_stage"), "deform_neighborhoods"),
     Stage("deform_spectral", ("deform_neighborhoods",),
           ("handles", "weights.handle", "weights.constraint", "weights.volume", "solve.tol"),
@@ -339,7 +469,7 @@ DEFORM_STAGES = (
            "sakecli.core.surface_neighborhoods", "sakecli.core.assemble", "sakecli.core.assemble_kernels",
            "sakecli.core.local", "sakecli.core.local_kernels", "sakecli.core.solve", "sakecli.deform_stage"),
           "deform_spectral"),
-    Stage("deform", ("input", "deform_neighborhoods", "deform_spectral"), ("refine", "mesh_out"),
+    Stage("deform", ("input", "deform_neighborhoods", "deform_spectral"), ("refine", "weights.bending", "mesh_out", "frames"),
           ("sakecli.core.deform", "sakecli.core.refine", "sakecli.core.mesh", "sakecli.core.deform_metrics",
            "sakecli.mesh_io", "sakecli.deform_stage"), "deform"),
 )
@@ -365,7 +495,23 @@ def _recorded_mesh_file(path):
     return value.decode() if isinstance(value, bytes) else value
 
 
-def check_deform_outputs(cfg, paths, mesh_path):
+def _recorded_frame_files(path):
+    """The ``frames_written`` a deform.h5 records: every frame mesh `sake deform` wrote into its folder (empty
+    when there is no readable deform artifact)."""
+    import h5py
+
+    try:
+        if read_provenance(path)["stage"] != "deform":
+            return []
+        with h5py.File(path, "r") as f:
+            value = f.attrs.get("frames_written")
+    except (ArtifactError, OSError, KeyError):
+        return []
+    value = _from_attr(value) if value is not None else []
+    return [str(v) for v in value] if isinstance(value, list) else []
+
+
+def check_deform_outputs(cfg, paths, mesh_path, frame_paths=()):
     """Refuse, before anything is computed, outputs that are inputs or files sakecli did not write.
 
     ``paths`` are the artifacts of the deform steps, the last one deform.h5; an
@@ -391,6 +537,16 @@ def check_deform_outputs(cfg, paths, mesh_path):
             raise ArtifactError(f"'{mesh_path}' exists and was not written by `sake deform` into this folder; "
                                 f"sakecli never overwrites a file it did not write: move it away or choose "
                                 f"another mesh_out")
+    if frame_paths:
+        folder = os.path.dirname(frame_paths[0])
+        if os.path.lexists(folder) and (not os.path.isdir(folder) or os.path.islink(folder)):
+            raise ArtifactError(f"'{folder}' exists and is not a folder; move it away (the frames' meshes go there)")
+        recorded = set(_recorded_frame_files(path))
+        for frame in frame_paths:
+            if os.path.lexists(frame) and (os.path.relpath(frame, os.path.dirname(path)) not in recorded
+                                           or not os.path.isfile(frame) or os.path.islink(frame)):
+                raise ArtifactError(f"'{frame}' exists and was not written by `sake deform` into this folder; "
+                                    f"sakecli never overwrites a file it did not write: move it away")
 
 
 class DeformRun:
@@ -404,6 +560,8 @@ class DeformRun:
         self._fingerprint = None
         self._hashes = {}
         self._results = {}
+        self._frame_targets = None
+        self.frames_ran = None
 
     def path(self, stage):
         return os.path.join(self.cfg["output"], SCHEMAS[stage.schema].file)
@@ -424,6 +582,20 @@ class DeformRun:
         self.geometry()
         return self._handles
 
+    def frame_targets(self):
+        """(frames, h, 3) handle targets of the frame sequence (``frames`` in the config), computed once."""
+        if self._frame_targets is None:
+            V, _ = self.geometry()
+            H, _, group = self.handles()
+            self._frame_targets = frame_targets(V, self.cfg, H, group)
+        return self._frame_targets
+
+    def frame_files(self):
+        """The frames' mesh file names, relative to output: frames/<mesh_out stem>_0001.<ext>, ..."""
+        stem, ext = os.path.splitext(self.resolved("mesh_out"))
+        count = len(self.frame_targets())
+        return [os.path.join(FRAME_FOLDER, f"{stem}_{f + 1:0{max(4, len(str(count)))}d}{ext}") for f in range(count)]
+
     def fingerprint(self):
         if self._fingerprint is None:
             self._fingerprint = file_digest(self.cfg["input"])
@@ -439,6 +611,10 @@ class DeformRun:
             return [h.hexdigest(), [g["name"] for g in self.cfg["handles"]]]
         if key == "mesh_out":
             return self.cfg["mesh_out"] or f"deformed{os.path.splitext(self.cfg['input'])[1].lower()}"
+        if key == "frames":
+            if self.cfg["frames"] is None:
+                return None
+            return [_digest(self.frame_targets()), self.frame_files()]
         value = config_value(self.cfg, key)
         if key == "neighborhoods.K" and value is None and self.cfg["neighborhoods"]["rings"] is None:
             return core.DEFAULT_K
@@ -529,12 +705,90 @@ class DeformRun:
         V, F = self.geometry()
         H, T, group = self.handles()
         rest, spectral = self.rest(), self.spectral()
-        final = core.deform_refine(rest, spectral, F, H, T, self.cfg["refine"], self.cfg["weights"]["volume"])
+        w = self.cfg["weights"]
+        final = core.deform_refine(rest, spectral, F, H, T, self.cfg["refine"], w["volume"], w["bending"])
         Z = core.in_input_frame(rest, final["positions"])
         info = core.deform_info(rest, spectral, final)
         datasets, attrs = _deform_result(self.cfg, V, F, H, T, group, Z, info)
         attrs["mesh_file"] = self.resolved("mesh_out")
+        if self.cfg["frames"] is not None:
+            frames, frame_attrs = self._run_frames(V, F, H, rest)
+            datasets.update(frames)
+            attrs.update(frame_attrs)
         return datasets, attrs
+
+    def _frame_chain(self):
+        """The hash of each frame: what its pose depends on (the rest shape, the options, its targets and the
+        frame before it, from which it starts)."""
+        options = {o.key: config_value(self.cfg, o.key) for o in OPTIONS}
+        code = [code_fingerprint(DEFORM_STAGE[name]) for name in ("deform_spectral", "deform")]  # both starts
+        h = config_hash("deform_frames", options, code,
+                        {"deform_neighborhoods": self._results["deform_neighborhoods"].checksum},
+                        self.resolved("handles"))
+        chain = []
+        for T in self.frame_targets():
+            h = config_hash(h, _digest(T))
+            chain.append(h)
+        return chain
+
+    def _previous_frames(self):
+        """(hashes, datasets) of the frames of the deform.h5 in output, or ([], {}) when there is none."""
+        try:
+            old = read_artifact(self.path(DEFORM_STAGE["deform"]), "deform")
+        except ArtifactError:
+            return [], {}
+        if "frame_state" not in old.datasets:
+            return [], {}
+        return list(old.attrs.get("frame_hashes", [])), old.datasets
+
+    def _run_frames(self, V, F, H, rest):
+        """Every frame's pose, reusing the leading frames of the previous deform.h5 whose hashes still match."""
+        targets, chain = self.frame_targets(), self._frame_chain()
+        old_hashes, old = self._previous_frames()
+        reuse = 0
+        while reuse < min(len(chain), len(old_hashes)) and chain[reuse] == old_hashes[reuse]:
+            reuse += 1
+        state = np.empty((len(chain),) + rest["P"].shape)
+        seconds = np.zeros(len(chain))
+        start = [""] * len(chain)
+        if reuse:
+            state[:reuse] = old["frame_state"][:reuse]
+            seconds[:reuse] = old["frame_seconds"][:reuse]
+            start[:reuse] = ["spectral" if s else "previous" for s in old["frame_start"][:reuse]]
+        if reuse < len(chain):
+            deformer = core.Deformer.from_rest(rest, H, F, **self.options())
+            if reuse:
+                deformer.pose = state[reuse - 1].copy()
+            for f in range(reuse, len(chain)):
+                t0 = time.perf_counter()
+                deformer.update(targets[f])
+                state[f], seconds[f], start[f] = deformer.pose, time.perf_counter() - t0, deformer.info["start"]
+        self.frames_ran = len(chain) - reuse
+        if self.frames_ran:
+            self.reporter.log(f"  frames: {self.frames_ran} computed, {reuse} reused")
+        positions = np.stack([core.in_input_frame(rest, pose) for pose in state])
+        residual = np.linalg.norm(positions[:, H] - targets, axis=2).max(axis=1) / rest["diag"]
+        datasets = {"frame_positions": positions, "frame_state": state, "frame_targets": targets,
+                    "frame_residual": residual, "frame_seconds": seconds,
+                    "frame_start": np.array([s == "spectral" for s in start], np.int64)}
+        written = set(_recorded_frame_files(self.path(DEFORM_STAGE["deform"]))) | set(self.frame_files())
+        attrs = {"n_frames": len(chain), "frame_hashes": chain, "frame_files": self.frame_files(),
+                 "frames_written": sorted(written), "frames_ran": self.frames_ran}
+        if F is not None:
+            edges = mesh_edges(F)
+            attrs["frame_edge_length_rms"] = [edge_length_change(V, Z, edges) for Z in positions]
+        return datasets, attrs
+
+    def options(self):
+        """The deformation options of the config, by their API names."""
+        return {o.name: config_value(self.cfg, o.key) for o in OPTIONS}
+
+
+def _digest(arr):
+    """Hex digest of an array's bytes (for the hashes of the frames and their targets)."""
+    h = hasher()
+    h.update(np.ascontiguousarray(arr).tobytes())
+    return h.hexdigest()
 
 
 def _deform_result(cfg, V, F, H, T, group, Z, info):
@@ -564,6 +818,17 @@ def _deform_result(cfg, V, F, H, T, group, Z, info):
 DEFORM_STAGE = {s.name: s for s in DEFORM_STAGES}
 
 
+def _write_frames(out, art, F, ran):
+    """Write the frames' meshes: the last ``ran`` frames (computed now) and any missing one."""
+    files = list(art.attrs["frame_files"])
+    os.makedirs(os.path.join(out, FRAME_FOLDER), exist_ok=True)
+    first = len(files) - ran
+    for f, name in enumerate(files):
+        path = os.path.join(out, name)
+        if f >= first or not os.path.exists(path):
+            write_geometry(path, art["frame_positions"][f], F)
+
+
 def run_deform(cfg, reporter=None):
     """Run the steps of a checked deform config that are missing or stale; write the deformed geometry.
 
@@ -577,20 +842,24 @@ def run_deform(cfg, reporter=None):
     run = DeformRun(cfg, reporter)
     out = cfg["output"]
     mesh_path = os.path.join(out, run.resolved("mesh_out"))
-    check_deform_outputs(cfg, [run.path(stage) for stage in DEFORM_STAGES], mesh_path)
+    frame_paths = [os.path.join(out, name) for name in run.frame_files()] if cfg["frames"] is not None else []
+    check_deform_outputs(cfg, [run.path(stage) for stage in DEFORM_STAGES], mesh_path, frame_paths)
     V, F = run.geometry()
     H = run.handles()[0]
     reporter.log(f"  {V.shape[0]} vertices{'' if F is None else f', {F.shape[0]} triangles'}, {H.size} handles "
                  f"in {len(cfg['handles'])} groups")
     with output_lock(out):
-        check_deform_outputs(cfg, [run.path(stage) for stage in DEFORM_STAGES], mesh_path)
+        check_deform_outputs(cfg, [run.path(stage) for stage in DEFORM_STAGES], mesh_path, frame_paths)
         steps = run.run()
         art = run._results["deform"]
         mesh_path = os.path.join(out, art.attrs["mesh_file"])
         if steps[-1][1] == "ran" or not os.path.exists(mesh_path):
             write_geometry(mesh_path, art["positions"], F)
+        if "frame_positions" in art.datasets:
+            _write_frames(out, art, F, run.frames_ran if steps[-1][1] == "ran" else 0)
     return {"path": run.path(DEFORM_STAGES[-1]), "mesh_path": mesh_path, "datasets": art.datasets,
-            "attrs": art.attrs, "seconds": time.perf_counter() - start, "steps": steps}
+            "attrs": art.attrs, "seconds": time.perf_counter() - start, "steps": steps,
+            "frames_ran": run.frames_ran if steps[-1][1] == "ran" else 0}
 
 
 __all__ = ["SCHEMA", "load_deform_config", "validate_deform", "select_handles", "run_deform"]

@@ -79,6 +79,8 @@ METRICS = ("euclidean", "precomputed")
 ENGINES = ("local", "dask")
 #: factorizations of the solve stage (sakecli.core.solve.factorize)
 FACTORIZATIONS = ("auto", "cholmod", "superlu")
+#: seeds of the eigensolvers' start vectors are 32-bit (solve.seed of both configs)
+MAX_SEED = 2 ** 32 - 1
 
 PARAMS = (
     Param("dim", "n_components", "int", 2, low=1, doc="target dimension d"),
