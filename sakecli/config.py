@@ -14,20 +14,15 @@ import reprlib
 
 import yaml
 
-from .core.neighborhoods import minimum_neighborhood_size
 from .digest import json_digest
-from .errors import ConfigError
+from .errors import ConfigError, ParameterError
 from .params import BY_KEY as CONFIG_PARAMS
-from .params import config_range_error
+from .params import check_settings, config_range_error
 
 #: a config file larger than this is refused unread
 MAX_CONFIG_BYTES = 1 << 20
 #: a config whose YAML aliases expand to more values than this is refused
 MAX_CONFIG_VALUES = 100_000
-#: largest solve.modes accepted (each mode is one n-vector in the eigensolver)
-MAX_MODES = 200
-#: seeds are 32-bit
-MAX_SEED = 2 ** 32 - 1
 
 _SHORT = reprlib.Repr()
 _SHORT.maxstring = _SHORT.maxother = 60
@@ -232,26 +227,27 @@ def validate(raw):
                           + (f"; got {', '.join(sources)}" if sources else ""))
     if cfg["dim"] < 1:
         raise ConfigError(f"config key 'dim' must be a positive integer, got {cfg['dim']}")
-    for key in CONFIG_PARAMS:  # ranges and options from the one parameter table
+    for key, value in config_values(cfg).items():  # ranges and options from the one parameter table
+        problem = config_range_error(key, value)
+        if problem:
+            raise ConfigError(problem)
+    try:  # the rules between parameters, shared with the estimator (sakecli/params.py)
+        check_settings(config_values(cfg))
+    except ParameterError as exc:
+        raise ConfigError(f"config key {exc}") from None
+    _check_generator_values(cfg["data"])
+    return cfg
+
+
+def config_values(cfg):
+    """{config key: value} of every parameter row (sakecli/params.py) in a validated config."""
+    out = {}
+    for key in CONFIG_PARAMS:
         node = cfg
         for part in key.split("."):
             node = node[part]
-        problem = config_range_error(key, node)
-        if problem:
-            raise ConfigError(problem)
-    dim = cfg["dim"]
-    K = cfg["neighborhoods"]["K"]
-    if K is not None and K < minimum_neighborhood_size(dim):
-        raise ConfigError(f"config key 'neighborhoods.K' must be at least dim + 2 = {minimum_neighborhood_size(dim)}"
-                          f" (each neighborhood needs an affine kernel of at least two directions), got {K}")
-    modes = cfg["solve"]["modes"]
-    if modes is not None and not dim <= modes <= max(MAX_MODES, dim + 2):
-        raise ConfigError(f"config key 'solve.modes' must be between dim = {dim} and {max(MAX_MODES, dim + 2)}, "
-                          f"got {modes}")
-    if not 0 <= cfg["solve"]["seed"] <= MAX_SEED:
-        raise ConfigError(f"config key 'solve.seed' must be between 0 and {MAX_SEED}, got {cfg['solve']['seed']}")
-    _check_generator_values(cfg["data"])
-    return cfg
+        out[key] = node
+    return out
 
 
 def _check_generator_values(data):

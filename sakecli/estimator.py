@@ -48,13 +48,6 @@ def _estimator_errors():
         raise kind(_params.estimator_wording(template)) from None
 
 
-def _check_enough_points(m, d):
-    """Refuse fewer than d + 3 distinct points, the minimum the command line's preflight also asks for."""
-    if m < d + 3:
-        raise ValueError(f"the data has {m} distinct points; an embedding with n_components = {d} needs at "
-                         f"least {d + 3}")
-
-
 def _warn(template):
     """A SakeWarning in the estimator's names, attributed to the caller's line (outside sakecli and sklearn)."""
     frame, level = sys._getframe(1), 2
@@ -77,7 +70,8 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         on noisy data (see ``noise_level_``), at most n_distinct - 2.
     n_geodesic_neighbors : int, optional
         Geodesic neighborhood size K.  Default: ``2 * n_neighbors`` on clean
-        data, ``5 * n_neighbors`` on noisy data, at most n_distinct - 1.
+        data, ``5 * n_neighbors`` on noisy data, at most n_distinct - 1;
+        at least ``n_components + 2``.
     geodesic_correction : bool, default=True
         Geodesic curvature correction of the local distances (paper §2.3).
     rescale : bool, default=True
@@ -85,7 +79,7 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
     chunk_size : int, default=4096
         Neighborhoods processed per batch (memory bound; no effect on the result).
     random_state : int or None, default=0
-        Seed of the eigensolver start vector (None: 0; the output is deterministic).
+        Seed of the eigensolver start vector, 0 to 2**32 - 1 (None: 0; the output is deterministic).
     tol : float, default=0.0
         Eigensolver tolerance (0 = machine precision).
     metric : {'euclidean', 'precomputed'}, default='euclidean'
@@ -105,7 +99,8 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         Fit the normal offsets used by the correction with a quadratic (noisy data).
     modes : int, optional
         Eigenvectors searched for the embedding subspace (default
-        ``n_components + 2``; ``n_components`` with 'precomputed').
+        ``n_components + 2``; ``n_components`` with 'precomputed'), from
+        ``n_components`` to 200 and fewer than the distinct samples.
     components : {'each', 'refuse'}, default='each'
         A disconnected proximity graph: 'each' embeds every connected
         component on its own, at its own scale, lays them out side by side
@@ -212,14 +207,9 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
             tags.input_tags.positive_only = True  # distances
         return tags
 
-    def _check_cross_params(self):
-        """The checks that tie two parameters together (the single ranges are declarative)."""
-        d = self.n_components
-        if self.n_geodesic_neighbors is not None and self.n_geodesic_neighbors <= d:
-            raise ValueError(f"n_geodesic_neighbors must exceed n_components = {d} (an affine kernel needs "
-                             f"more neighbours than dimensions), got {self.n_geodesic_neighbors}")
-        if self.modes is not None and self.modes < d:
-            raise ValueError(f"modes must be at least n_components = {d}, got {self.modes}")
+    def _settings(self):
+        """{config key: value} of the parameters (for :func:`sakecli.params.check_settings`)."""
+        return {p.key: getattr(self, p.name) for p in _params.PARAMS if p.key is not None and p.name is not None}
 
     @_fit_context(prefer_skip_nested_validation=True)
     def fit(self, X, y=None):
@@ -236,7 +226,8 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         -------
         self
         """
-        self._check_cross_params()
+        with _estimator_errors():  # the rules between parameters, shared with the config (sakecli/params.py)
+            _params.check_settings(self._settings())
         if self.metric == "precomputed" and self.landmarks not in ("auto", "none"):
             raise ValueError(f"landmarks = {self.landmarks} needs point coordinates; with metric='precomputed' "
                              f"set landmarks='none'")
@@ -262,10 +253,7 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         X = _validate_data(self, X, accept_sparse="csr", dtype=[np.float64, np.float32], ensure_min_samples=2)
         X = self._dense_points(X)
         d = self.n_components
-        if d > X.shape[1]:
-            raise ValueError(f"n_components = {d} must not exceed n_features = {X.shape[1]}: embed into at "
-                             f"most as many dimensions as the data have")
-        _check_enough_points(pipeline._graph.merge_duplicates(X)[0].size, d)
+        _params.check_settings(self._settings(), n=pipeline._graph.merge_duplicates(X)[0].size, D=X.shape[1])
         count = _landmarks.resolve_landmarks(self.landmarks, X.shape[0], d)
         if count is not None:
             return self._fit_landmarks(X, count)

@@ -17,7 +17,10 @@ from numbers import Integral, Real
 
 from sklearn.utils._param_validation import Interval, StrOptions
 
+from .core.graph import check_distinct_points
+from .core.neighborhoods import check_neighborhood_size
 from .core.solve import FACTORIZATIONS
+from .errors import ParameterError
 
 
 class StrictInterval(Interval):
@@ -42,6 +45,8 @@ class Param:
         Default value in both front ends.
     low : number, optional
         Smallest allowed value (inclusive) for 'int' and 'real'.
+    high : number, optional
+        Largest allowed value (inclusive) for 'int' and 'real'.
     options : tuple of str, optional
         Allowed values for 'str'; for 'int', words accepted beside the integers.
     optional : bool
@@ -59,6 +64,7 @@ class Param:
     kind: str
     default: object
     low: object = None
+    high: object = None
     options: tuple = ()
     optional: bool = False
     estimator_options: tuple = ()
@@ -72,6 +78,10 @@ COMPONENT_POLICIES = ("each", "refuse", "largest")
 METRICS = ("euclidean", "precomputed")
 #: where the chunked work (the local stage, the landmark placement) runs (sakecli/engine.py)
 ENGINES = ("local", "dask")
+#: largest solve.modes / modes (each mode is one n-vector in the eigensolver; modes = 10**9 asked for 115 GiB)
+MAX_MODES = 200
+#: seeds are 32-bit
+MAX_SEED = 2 ** 32 - 1
 
 PARAMS = (
     Param("dim", "n_components", "int", 2, low=1, doc="target dimension d"),
@@ -92,10 +102,11 @@ PARAMS = (
     Param("local.chunk_size", "chunk_size", "int", 4096, low=1,
           doc="neighborhoods processed per batch (memory bound)"),
     Param("solve.rescale", "rescale", "bool", True, doc="metric rescale to true lengths"),
-    Param("solve.modes", "modes", "int", None, low=1, optional=True,
-          doc="eigenvectors searched for the embedding (default dim + 2)"),
+    Param("solve.modes", "modes", "int", None, low=1, high=MAX_MODES, optional=True,
+          doc="eigenvectors searched for the embedding (default dim + 2; from dim to 200, fewer than the distinct "
+              "points)"),
     Param("solve.tol", "tol", "real", 0.0, low=0.0, doc="eigensolver relative tolerance (0 = machine precision)"),
-    Param("solve.seed", "random_state", "int", 0, low=0, estimator_optional=True,
+    Param("solve.seed", "random_state", "int", 0, low=0, high=MAX_SEED, estimator_optional=True,
           doc="seed of the eigensolver start vector"),
     Param("solve.method", None, "str", "auto", options=FACTORIZATIONS,
           doc="factorization of Q: auto (CHOLMOD when scikit-sparse imports, else SuperLU), cholmod or superlu"),
@@ -119,11 +130,12 @@ BY_NAME = {p.name: p for p in PARAMS if p.name is not None}
 
 def sklearn_constraint(param):
     """The scikit-learn constraint list of one row."""
+    closed = "left" if param.high is None else "both"
     if param.kind == "int":
-        out = [StrictInterval(Integral, param.low, None, closed="left")]
+        out = [StrictInterval(Integral, param.low, param.high, closed=closed)]
         out += [StrOptions(set(param.options))] if param.options else []
     elif param.kind == "real":
-        out = [StrictInterval(Real, param.low, None, closed="left")]
+        out = [StrictInterval(Real, param.low, param.high, closed=closed)]
     elif param.kind == "bool":
         out = ["boolean"]
     else:
@@ -158,10 +170,62 @@ def config_range_error(key, value):
         return f"config key '{key}' must be one of {', '.join(param.options)}, got '{value}'"
     if param.low is not None and value < param.low:
         return f"config key '{key}' must be at least {param.low}, got {value}"
+    if param.high is not None and value > param.high:
+        return f"config key '{key}' must be between {param.low} and {param.high}, got {value}"
     return None
 
 
+def check_settings(values, n=None, D=None):
+    """The rules that tie parameters to each other and to the data, for both front ends.
+
+    The single ranges are in the rows (:data:`PARAMS`); these are the rest:
+    K >= dim + 2 (:func:`sakecli.core.neighborhoods.minimum_neighborhood_size`)
+    and modes >= dim always; with the data's size, dim <= D, enough distinct
+    points (:func:`sakecli.core.graph.check_distinct_points`), k and modes
+    below the number of distinct points and K + 1 at most that number.  The
+    config loader calls it without the data, the command line's preflight and
+    the estimator's ``fit`` with it, before any stage runs.
+
+    Parameters
+    ----------
+    values : dict
+        {config key: value} of the parameters set (a missing key or None: chosen from the data).
+    n : int, optional
+        Number of distinct points of the data.
+    D : int, optional
+        Number of coordinates of the data.
+
+    Raises
+    ------
+    ParameterError, whose template names parameters by config key (see :func:`word`)
+    """
+    d = values.get("dim", BY_KEY["dim"].default)
+    k, K, modes = (values.get(key) for key in ("graph.k", "neighborhoods.K", "solve.modes"))
+    if K is not None:
+        check_neighborhood_size(K, d)
+    if modes is not None and modes < d:
+        raise ParameterError(f"'{{solve.modes}}' must be at least {{dim}} = {d} (the embedding takes {d} of the "
+                             f"modes), got {modes}")
+    if D is not None and d > D:
+        raise ParameterError(f"{{dim}} = {d} must not exceed {{data.D}} = {D}: embed into at most as many "
+                             f"dimensions as the data have; lower {{dim}}")
+    if n is None:
+        return
+    check_distinct_points(n, d)
+    if k is not None and k >= n:
+        raise ParameterError(f"{{graph.k}} = {k} must be smaller than the number of distinct points ({n}); "
+                             f"lower it")
+    if K is not None and K + 1 > n:
+        raise ParameterError(f"{{neighborhoods.K}} = {K} needs at least K+1 = {K + 1} distinct points; the data "
+                             f"has {n}. Lower {{neighborhoods.K}}")
+    if modes is not None and modes >= n:
+        raise ParameterError(f"{{solve.modes}} = {modes} must be smaller than the number of distinct points "
+                             f"({n}); lower it")
+
+
 _PLACEHOLDER = re.compile(r"\{([A-Za-z_][\w.]*)\}")
+#: words for properties of the data in each front end's terms (placeholders beside the config keys)
+DATA_WORDS = {"data.D": {"config": "the data's dimension D", "estimator": "n_features"}}
 
 
 def word(template, frontend):
@@ -173,6 +237,8 @@ def word(template, frontend):
     frontend : {'config', 'estimator'}
     """
     def name(match):
+        if match.group(1) in DATA_WORDS:
+            return DATA_WORDS[match.group(1)][frontend]
         param = BY_KEY.get(match.group(1))
         if param is None:
             return match.group(0)

@@ -22,7 +22,7 @@ import numpy as np
 from . import __version__
 from .artifacts import (SCHEMAS, Artifact, ArtifactWriter, artifact_path, check_target, is_regular_file,
                         read_artifact, read_provenance, remove_own_temps, same_file, temp_path, write_artifact)
-from .config import config_hash
+from .config import config_hash, config_values
 from .core import landmarks as _landmarks
 from .core import pipeline
 from .core.local import LocalProblem, unfold_chunk
@@ -32,7 +32,7 @@ from .data.loaders import data_fingerprint, load_data
 from .digest import file_digest
 from .engine import in_order, is_distributed, make_engine
 from .errors import ArtifactError, DataError, SakeError
-from .params import word
+from .params import check_settings, word
 
 
 @dataclass(frozen=True)
@@ -338,28 +338,14 @@ class Run:
     def preflight(self):
         """Check the data against the config before anything is written (clear errors, exit 2)."""
         X = self.dataset().X
-        n, D = X.shape
-        d = self.cfg["dim"]
-        if d > D:
-            raise DataError(f"dim = {d} must not exceed the data's dimension D = {D}; lower dim")
         if self.landmark_rows() is not None and self.cfg["graph"]["components"] == "largest":
             raise DataError("solve.landmarks places every point, and graph.components: largest leaves some "
                             "without a coordinate; set graph.components to each or refuse, or solve.landmarks "
                             "to none")
-        m = self.duplicates()[0].size
-        k, K = self.cfg["graph"]["k"], self.cfg["neighborhoods"]["K"]
-        pipeline._graph.check_distinct_points(m, d)
-        if k is not None and k >= m:
-            raise DataError(f"graph.k = {k} must be smaller than the number of distinct points ({m}); lower it")
-        if K is not None and K + 1 > m:
-            raise DataError(f"neighborhoods.K = {K} needs at least K+1 = {K + 1} distinct points; the data has "
-                            f"{m}. Lower neighborhoods.K")
+        # the rules between the parameters and the data, shared with the estimator (sakecli/params.py)
+        check_settings(config_values(self.cfg), n=self.duplicates()[0].size, D=X.shape[1])
         if self.cfg["engine"]["scheduler"]:
             make_engine("dask", scheduler=self.cfg["engine"]["scheduler"]).close()  # reachable, or exit 2 now
-        modes = self.cfg["solve"]["modes"]
-        if modes is not None and modes >= m:
-            raise DataError(f"solve.modes = {modes} must be smaller than the number of distinct points ({m}); "
-                            f"lower it")
         self.check_targets()
 
     def input_files(self):

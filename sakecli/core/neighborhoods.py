@@ -22,9 +22,8 @@ def check_neighborhood_size(K, d):
     """Raise ParameterError when K is too small for dimension ``d`` (see :func:`minimum_neighborhood_size`)."""
     need = minimum_neighborhood_size(d)
     if K < need:
-        raise ParameterError(f"{{neighborhoods.K}} = {K} is too small for {{dim}} = {d}: each neighborhood needs "
-                             f"at least {{dim}} + 2 = {need} neighbours (an affine kernel of at least two "
-                             f"directions). Raise {{neighborhoods.K}}")
+        raise ParameterError(f"'{{neighborhoods.K}}' must be at least {{dim}} + 2 = {need} (each neighborhood "
+                             f"needs an affine kernel of at least two directions), got {K}")
 
 
 def geodesic_neighborhoods(graph, K, pad_small=False):

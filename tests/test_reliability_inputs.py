@@ -1,0 +1,119 @@
+"""Reliability of inputs and outputs: what `sake plot` may replace, where a run may write, which settings
+both front ends refuse, transform of training rows after a landmark fit, stage hashes of resolved
+settings, and the exit code of a late interrupt."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+import warnings
+
+import h5py
+import numpy as np
+import pytest
+
+from sakecli import SAKE
+from sakecli.core import pipeline
+from sakecli.data.generators import swiss_roll
+from sakecli.errors import SakeWarning
+
+from .conftest import snapshot
+
+ROLL = {"data": {"generator": "swiss_roll", "n": 500, "seed": 0}, "dim": 2, "graph": {"k": 10},
+        "neighborhoods": {"K": 12}}
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def _refused(res, *needles):
+    assert res.exit_code == 2, res.output
+    assert res.output.startswith("Error:") and "Traceback" not in res.output, res.output
+    for needle in needles:
+        assert needle in res.output, res.output
+
+
+def _foreign_png(path):
+    """A PNG that sakecli did not write (matplotlib's own, as any user's)."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    fig = plt.figure(figsize=(1, 1))
+    fig.savefig(path)
+    plt.close(fig)
+    with open(path, "rb") as fh:
+        return fh.read()
+
+
+def _images(folder, n=120, side=12, seed=0):
+    """A folder of n grey images of a bright square moving over a dark field (a 2-D family)."""
+    import imageio.v3 as iio
+
+    rng = np.random.default_rng(seed)
+    os.makedirs(folder, exist_ok=True)
+    yy, xx = np.mgrid[:side, :side]
+    for i in range(n):
+        cy, cx = rng.uniform(3, side - 3, 2)
+        img = np.exp(-((yy - cy) ** 2 + (xx - cx) ** 2) / 4.0)
+        iio.imwrite(os.path.join(folder, f"img{i:03d}.png"), (255 * img).astype(np.uint8))
+
+
+@pytest.fixture
+def roll_run(sake, write_config, tmp_path):
+    """A finished run of ROLL in tmp_path/run; returns the config path."""
+    path = write_config(ROLL)
+    assert sake("run", path, "-q").exit_code == 0
+    return path
+
+
+# -- one set of bounds for both front ends -----------------------------------------------------------------------------
+
+#: (config overrides, estimator parameters, points, what the command line says, what the estimator says)
+BOTH_REFUSE = [
+    (["solve.modes=1000000000"], {"modes": 10 ** 9}, 300, "must be between 1 and 200", "range [1, 200]"),
+    (["solve.modes=500"], {"modes": 500}, 300, "must be between 1 and 200", "range [1, 200]"),
+    (["solve.modes=150"], {"modes": 150}, 150, "solve.modes = 150 must be smaller than the number of distinct "
+     "points (150)", "modes = 150 must be smaller than the number of distinct points (150)"),
+    (["solve.modes=1"], {"modes": 1}, 300, "'solve.modes' must be at least dim = 2", "'modes' must be at least "
+     "n_components = 2"),
+    (["solve.seed=1099511627776"], {"random_state": 2 ** 40}, 300, "'solve.seed' must be between 0 and 4294967295",
+     "'random_state' parameter of SAKE must be an int in the range [0, 4294967295]"),
+    (["neighborhoods.K=3"], {"n_geodesic_neighbors": 3}, 300, "'neighborhoods.K' must be at least dim + 2 = 4",
+     "'n_geodesic_neighbors' must be at least n_components + 2 = 4"),
+    (["dim=4"], {"n_components": 4}, 300, "dim = 4 must not exceed the data's dimension D = 3",
+     "n_components = 4 must not exceed n_features = 3"),
+    (["graph.k=300"], {"n_neighbors": 300}, 300, "graph.k = 300 must be smaller than the number of distinct points",
+     "n_neighbors = 300 must be smaller than the number of distinct points"),
+]
+
+
+@pytest.fixture
+def no_stage_runs(monkeypatch):
+    """Make any step of the pipeline fail the test: a refusal must come before any work."""
+    def forbidden(*args, **kwargs):
+        raise AssertionError("a pipeline step ran before the settings were refused")
+
+    for name in ("resolve_neighbors", "step_graph", "step_neighborhoods", "step_local"):
+        monkeypatch.setattr(pipeline, name, forbidden)
+
+
+@pytest.mark.parametrize("overrides, params, n, cli_says, api_says", BOTH_REFUSE)
+def test_both_front_ends_refuse_the_same_settings_before_any_stage(sake, write_config, tmp_path, no_stage_runs,
+                                                                    overrides, params, n, cli_says, api_says):
+    cfg = write_config({**ROLL, "data": {"generator": "swiss_roll", "n": n, "seed": 0}})
+    res = sake("run", cfg, *[a for o in overrides for a in ("--set", o)])
+    _refused(res, cli_says)
+    assert not os.path.exists(tmp_path / "run")
+    X = swiss_roll(n, seed=0)[0]
+    with pytest.raises(ValueError) as info:
+        SAKE(**{"n_neighbors": 10, "n_geodesic_neighbors": 12, **params}).fit(X)
+    assert api_says in str(info.value)
+
+
+def test_the_bounds_live_in_the_parameter_table():
+    from sakecli.params import BY_KEY, MAX_MODES, MAX_SEED, parameter_constraints
+
+    assert BY_KEY["solve.modes"].high == MAX_MODES and BY_KEY["solve.seed"].high == MAX_SEED
+    interval = parameter_constraints()["random_state"][0]
+    assert interval.is_satisfied_by(MAX_SEED) and not interval.is_satisfied_by(MAX_SEED + 1)
