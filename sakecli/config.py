@@ -14,6 +14,7 @@ import reprlib
 
 import yaml
 
+from .data.loaders import generator_params
 from .digest import json_digest
 from .errors import ConfigError, ParameterError
 from .params import BY_KEY as CONFIG_PARAMS
@@ -236,6 +237,8 @@ def validate(raw):
     except ParameterError as exc:
         raise ConfigError(f"config key {exc}") from None
     _check_generator_values(cfg["data"])
+    if cfg["data"].get("generator"):
+        generator_params(cfg["data"])  # names, types and finite values of its parameters
     return cfg
 
 

@@ -67,6 +67,36 @@ def roll_run(sake, write_config, tmp_path):
     return path
 
 
+# -- generator parameters ------------------------------------------------------------------------------------------
+
+GENERATOR_VALUES = {
+    "data.params={height: .nan}": "'data.params.height' must be a finite number, got nan",
+    "data.params={height: .inf}": "'data.params.height' must be a finite number",
+    "data.params={height: tall}": "'data.params.height' must be a number",
+    "data.params={t_range: [1, .nan]}": "'data.params.t_range' [1] must be a finite number",
+    "data.params={t_range: [1, 2, 3]}": "'data.params.t_range' must be a list of 2 values",
+    "data.params={noise_kind: 3}": "'data.params.noise_kind' must be a string",
+    "data.params={n: 10}": "set 'data.n' instead",
+    "data.params={seed: 5}": "set 'data.seed' instead",
+}
+
+
+@pytest.mark.parametrize("override", sorted(GENERATOR_VALUES))
+def test_generator_parameters_are_checked_by_type_and_finiteness(sake, write_config, tmp_path, override):
+    _refused(sake("run", write_config(ROLL), "--set", override), GENERATOR_VALUES[override])
+    assert not os.path.exists(tmp_path / "run")
+
+
+def test_every_generator_accepts_its_own_defaults():
+    import inspect
+
+    from sakecli.data.loaders import SECTION_PARAMS, generator_params, generator_registry
+
+    for name, fn in generator_registry().items():
+        params = {k: v.default for k, v in inspect.signature(fn).parameters.items() if k not in SECTION_PARAMS}
+        assert generator_params({"generator": name, "params": params}) == params
+
+
 # -- one set of bounds for both front ends -----------------------------------------------------------------------------
 
 #: (config overrides, estimator parameters, points, what the command line says, what the estimator says)

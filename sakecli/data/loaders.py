@@ -95,28 +95,91 @@ def is_regular(path):
     return os.path.isfile(path)
 
 
-def _load_generator(cfg, fingerprint_only=False):
-    name = cfg["generator"]
+#: generator parameters that the data section holds as keys of its own (``data.n``, not ``data.params.n``)
+SECTION_PARAMS = ("n", "seed", "noise")
+
+
+def _value_problem(value, default):
+    """Why ``value`` cannot stand for a generator parameter whose default is ``default`` (None: it can).
+
+    Numbers must be finite and of the default's kind (an integer where the
+    default is one), strings and booleans stay what they are, and a sequence
+    holds the kind of values its default holds (as many numbers, or any
+    number of sequences such as the centres of ``two_bumps``).
+    """
+    number = isinstance(value, (int, float)) and not isinstance(value, bool)
+    if isinstance(default, bool):
+        return None if isinstance(value, bool) else f"must be true or false, got {value!r}"
+    if isinstance(default, int):
+        return None if number and isinstance(value, int) else f"must be an integer, got {value!r}"
+    if isinstance(default, float):
+        if not number:
+            return f"must be a number, got {value!r}"
+        return None if np.isfinite(value) else f"must be a finite number, got {value}"
+    if isinstance(default, str):
+        return None if isinstance(value, str) else f"must be a string, got {value!r}"
+    if isinstance(default, (tuple, list)):
+        if not isinstance(value, (tuple, list)):
+            return f"must be a list like {list(default)}, got {value!r}"
+        flat = all(isinstance(v, (int, float)) for v in default)
+        if flat and len(value) != len(default) or not value:
+            return f"must be a list of {len(default)} values like {list(default)}, got {value!r}"
+        for i, item in enumerate(value):
+            problem = _value_problem(item, default[i] if flat else default[0])
+            if problem:
+                return f"[{i}] {problem}"
+    return None
+
+
+def generator_params(data):
+    """The checked keyword arguments of a data section's generator (``data.generator``).
+
+    ``data.n``, ``data.seed`` and ``data.noise`` are passed as ``n``, ``seed``
+    and ``noise``; ``data.params`` holds the others (``n`` and ``seed`` there
+    would be overridden, so they are refused, as is a noise set twice).  Every
+    value is checked against the type of the generator's default
+    (:func:`_value_problem`).
+
+    Raises
+    ------
+    DataError naming the config key
+    """
+    name = data["generator"]
     registry = generator_registry()
     if name not in registry:
         raise DataError(f"unknown data.generator '{name}'; choose one of {', '.join(sorted(registry))}")
-    fn = registry[name]
-    params = dict(cfg.get("params") or {})
-    for key in ("n", "seed", "noise"):
-        if cfg.get(key) is not None:
-            params[key] = cfg[key]
-    accepted = inspect.signature(fn).parameters
+    params = dict(data.get("params") or {})
+    for key in SECTION_PARAMS:
+        if key in params and (key != "noise" or data.get(key) is not None):
+            raise DataError(f"config key 'data.params.{key}' is not where the generator's {key} goes: set "
+                            f"'data.{key}' instead (and remove it from data.params)")
+    where = {key: f"data.params.{key}" for key in params}
+    for key in SECTION_PARAMS:
+        if data.get(key) is not None:
+            params[key], where[key] = data[key], f"data.{key}"
+    accepted = inspect.signature(registry[name]).parameters
     unknown = [p for p in params if p not in accepted]
     if unknown:
         raise DataError(f"generator '{name}' has no parameter {unknown[0]!r}; it takes "
                         f"{', '.join(accepted)}")
+    for key, value in params.items():
+        problem = _value_problem(value, accepted[key].default)
+        if problem:
+            raise DataError(f"config key '{where[key]}' {problem}")
+    return params
+
+
+def _load_generator(cfg, fingerprint_only=False):
+    name = cfg["generator"]
+    fn = generator_registry().get(name)
+    params = generator_params(cfg)
     text = json.dumps({"generator": name, "params": params, "version": __version__}, sort_keys=True, default=str)
     digest = text_digest(text)
     if fingerprint_only:
         return digest
     try:
         X, U = fn(**params)
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, OverflowError) as exc:
         raise DataError(f"generator '{name}' rejected its parameters {params}: {exc}") from None
     return Dataset(check_points(X, f"generator '{name}'"), U, [], digest, f"generator {name} {params}")
 
