@@ -239,7 +239,23 @@ def validate(raw):
     _check_generator_values(cfg["data"])
     if cfg["data"].get("generator"):
         generator_params(cfg["data"])  # names, types and finite values of its parameters
+    if cfg["data"].get("images"):
+        check_output_apart(cfg["output"], cfg["data"]["images"])
     return cfg
+
+
+def check_output_apart(output, images):
+    """Refuse an output folder that is the image folder, or one inside the other.
+
+    The image folder's files are the data: an artifact or a figure written
+    there (``sake plot``'s default ``embedding.png``) would be read as an
+    image by the next run, and a run folder inside it would be listed with them.
+    """
+    a, b = os.path.realpath(output), os.path.realpath(images)
+    if os.path.commonpath([a, b]) in (a, b):
+        how = "is" if a == b else "is inside" if os.path.commonpath([a, b]) == b else "holds"
+        raise ConfigError(f"config key 'output' ('{output}') {how} the image folder data.images ('{images}'); "
+                          f"the run's files would mix with the images: choose an output folder apart from it")
 
 
 def config_values(cfg):

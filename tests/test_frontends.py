@@ -118,9 +118,9 @@ def test_same_images_as_npy_and_png_give_bit_identical_z(sake, tmp_path):
     np.save(tmp_path / "x.npy", images.reshape(len(images), -1).astype(np.float64))  # float64 0/1
     cfg = {"dim": 2, "graph": {"k": 8}, "neighborhoods": {"K": 16}}
     a = sake("run", write(str(tmp_path), {**cfg, "output": "npy", "data": {"path": "x.npy"}}, "a.yaml"), "-q")
-    b = sake("run", write(str(tmp_path), {**cfg, "output": "png", "data": {"images": "png"}}, "b.yaml"), "-q")
+    b = sake("run", write(str(tmp_path), {**cfg, "output": "png_run", "data": {"images": "png"}}, "b.yaml"), "-q")
     assert a.exit_code == 0 and b.exit_code == 0, a.output + b.output
-    with h5py.File(tmp_path / "npy" / "embedding.h5") as fa, h5py.File(tmp_path / "png" / "embedding.h5") as fb:
+    with h5py.File(tmp_path / "npy" / "embedding.h5") as fa, h5py.File(tmp_path / "png_run" / "embedding.h5") as fb:
         assert np.array_equal(fa["Z"][:], fb["Z"][:])
     X = images.reshape(len(images), -1)
     Z64 = SAKE(n_neighbors=8, n_geodesic_neighbors=16).fit_transform(X.astype(np.float64))

@@ -67,6 +67,17 @@ def roll_run(sake, write_config, tmp_path):
     return path
 
 
+# -- the output folder is not the image folder ----------------------------------------------------------------------
+
+@pytest.mark.parametrize("output", ["imgs", "imgs/run", "."])
+def test_output_folder_and_image_folder_apart(sake, tmp_path, output):
+    _images(str(tmp_path / "imgs"), n=20)
+    (tmp_path / "c.yaml").write_text(f"output: {output}\ndata: {{images: imgs}}\ndim: 2\n")
+    before = sorted(os.listdir(tmp_path)), snapshot(str(tmp_path / "imgs"))
+    _refused(sake("run", tmp_path / "c.yaml"), "the image folder data.images", "apart from it")
+    assert (sorted(os.listdir(tmp_path)), snapshot(str(tmp_path / "imgs"))) == before
+
+
 # -- generator parameters ------------------------------------------------------------------------------------------
 
 GENERATOR_VALUES = {
