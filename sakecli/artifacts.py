@@ -35,6 +35,10 @@ _TEMP_NAME = re.compile(r"^\..+\.sakecli-tmp-\d+(\.old)?$")
 #: how far into a file the marker written when a temporary file is created is looked for
 MARKER_SCAN_BYTES = 1 << 20
 
+#: the PNG text chunk (keyword, text) that marks a figure written by ``sake plot``
+PNG_MARKER = ("sakecli", "sakecli-figure-1")
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
 @dataclass(frozen=True)
 class Field:
     """One dataset of an artifact.
@@ -306,6 +310,33 @@ def holds_marker(path):
         return False
 
 
+def is_sakecli_png(path):
+    """True when a regular file is a PNG whose text chunks hold :data:`PNG_MARKER` (``sake plot`` wrote it).
+
+    The chunks before the image data are read (matplotlib writes its text
+    chunks there), at most :data:`MARKER_SCAN_BYTES` bytes.
+    """
+    if not is_regular_file(path):
+        return False
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(MARKER_SCAN_BYTES)
+    except OSError:
+        return False
+    if not head.startswith(_PNG_SIGNATURE):
+        return False
+    wanted = PNG_MARKER[0].encode() + b"\x00" + PNG_MARKER[1].encode()
+    at = len(_PNG_SIGNATURE)
+    while at + 8 <= len(head):
+        size, kind = int.from_bytes(head[at:at + 4], "big"), head[at + 4:at + 8]
+        if kind == b"tEXt" and head[at + 8:at + 8 + size] == wanted:
+            return True
+        if kind in (b"IDAT", b"IEND"):
+            return False
+        at += 12 + size
+    return False
+
+
 def is_sakecli_file(path):
     """True when a regular file was written by sakecli: an artifact, or one of its temporary files.
 
@@ -315,6 +346,8 @@ def is_sakecli_file(path):
     """
     if not is_regular_file(path):
         return False
+    if is_sakecli_png(path):
+        return True
     try:
         with h5py.File(path, "r") as f:
             return MAGIC in (_from_attr(f.attrs.get("_magic")), _from_attr(f.attrs.get("_writer")))
@@ -343,31 +376,39 @@ def same_file(a, b):
         return False
 
 
-def check_target(path, protected=None):
-    """Refuse to write ``path`` unless it is absent or a regular file that sakecli wrote.
+def check_target(path, protected=None, owned=is_sakecli_file, foreign="is not a sakecli artifact"):
+    """Refuse to write ``path`` unless it is absent or a regular file that ``owned`` says sakecli wrote.
 
     Parameters
     ----------
     path : str
     protected : dict path -> description, optional
-        Files that must never be replaced (the inputs of the command).
+        Files that must never be replaced (the inputs of the command); a folder
+        (of images) is never written into.
+    owned : callable path -> bool
+        Which existing files may be replaced (default: :func:`is_sakecli_file`; ``sake plot`` passes
+        :func:`is_sakecli_png`, so it replaces only its own figures).
+    foreign : str
+        What a file that ``owned`` refuses is, in the message.
 
     Raises
     ------
     ArtifactError
     """
     for other, what in (protected or {}).items():
-        if other and same_file(path, other):
-            raise ArtifactError(f"'{path}' is {what}; sakecli never writes over its inputs: choose another "
+        inside = bool(other) and os.path.isdir(other) and same_file(os.path.dirname(os.path.abspath(path)), other)
+        if other and (same_file(path, other) or inside):
+            where = what if not inside else f"in {what}"
+            raise ArtifactError(f"'{path}' is {where}; sakecli never writes over its inputs: choose another "
                                 f"output")
     if not os.path.lexists(path):
         return
     if not is_regular_file(path):
         raise ArtifactError(f"'{path}' exists and is not a regular file (a folder, link, pipe or device); "
                             f"sakecli writes only regular files it owns: choose another output")
-    if not is_sakecli_file(path):
-        raise ArtifactError(f"'{path}' exists and is not a sakecli artifact; sakecli never overwrites a file "
-                            f"it did not write: move it away or choose another output")
+    if not owned(path):
+        raise ArtifactError(f"'{path}' exists and {foreign}; sakecli never overwrites a file it did not write: "
+                            f"move it away or choose another output")
 
 
 @contextlib.contextmanager

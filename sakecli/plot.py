@@ -35,15 +35,18 @@ def pyplot():
 def save(fig, path):
     """Write a figure without time-stamped metadata, through a temporary file, and close it.
 
-    The format follows the extension (PNG without one); a folder that cannot be
-    written is a clear error.
+    The format follows the extension (PNG without one); a PNG carries the text
+    chunk :data:`sakecli.artifacts.PNG_MARKER`, by which ``sake plot`` knows
+    the files it may replace.  A folder that cannot be written is a clear error.
     """
-    from .artifacts import temp_path
+    from .artifacts import PNG_MARKER, temp_path
 
     tmp = temp_path(path)
+    kind = os.path.splitext(path)[1][1:].lower() or "png"
+    metadata = {"Software": None, **(dict([PNG_MARKER]) if kind == "png" else {})}
     try:
         os.makedirs(os.path.dirname(os.path.abspath(path)) or ".", exist_ok=True)
-        fig.savefig(tmp, dpi=DPI, metadata={"Software": None}, format=os.path.splitext(path)[1][1:].lower() or "png")
+        fig.savefig(tmp, dpi=DPI, metadata=metadata, format=kind)
         os.replace(tmp, path)
     except OSError as exc:
         raise SakeError(f"cannot write '{path}': {exc.strerror or exc}; choose a writable place with -o") from None
@@ -54,17 +57,40 @@ def save(fig, path):
     return path
 
 
-def check_png_output(out, inputs=()):
-    """Refuse a PNG output that is not a .png name, is an input, or is not a regular file."""
-    from .artifacts import is_regular_file, same_file
+def check_png_output(out, protected=None):
+    """Refuse a PNG output that is not a .png name, is an input, or is a file ``sake plot`` did not write.
+
+    Parameters
+    ----------
+    out : str
+    protected : dict path -> description, optional
+        The inputs of the plot and of the run it draws (a folder: every file in it).
+
+    Raises
+    ------
+    SakeError (through :func:`sakecli.artifacts.check_target`, the file-safety rule of every writer)
+    """
+    from .artifacts import check_target, is_sakecli_png
 
     if os.path.splitext(out)[1].lower() != ".png":
         raise SakeError(f"-o '{out}': `sake plot` writes PNG images; give a file name ending in .png")
-    for other in inputs:
-        if other and same_file(out, other):
-            raise SakeError(f"-o '{out}' is an input of the plot ('{other}'); choose another file name")
-    if os.path.lexists(out) and not is_regular_file(out):
-        raise SakeError(f"-o '{out}' exists and is not a regular file; choose another file name")
+    check_target(out, protected, owned=is_sakecli_png, foreign="is not a figure that `sake plot` wrote")
+
+
+def plot_inputs(path, art, rest=None):
+    """{path: description} of the files a plot of ``art`` must never write over.
+
+    The artifact, the ``--rest`` geometry, and what the run read: the image
+    folder of an embedding of images, the new points of a transform.h5.
+    """
+    protected = {path: "the artifact drawn", rest: "the --rest input"}
+    folder = art.attrs.get("image_folder")
+    if folder:
+        protected[folder] = "the run's image folder"
+    data = art.attrs.get("data") if art.stage == "transform" else None
+    if data:
+        protected[data] = "the transform's new points"
+    return {p: what for p, what in protected.items() if p}
 
 
 def color_values(U, n):
@@ -377,8 +403,8 @@ def plot_artifact(path, out=None, color="truth", rest=None):
     if color not in COLORS:
         raise SakeError(f"unknown colour '{color}'; choose one of {', '.join(COLORS)}")
     out = out or os.path.splitext(path)[0] + ".png"
-    check_png_output(out, (path, rest))
     art = _read_any(path)
+    check_png_output(out, plot_inputs(path, art, rest))
     if art.stage == "deform":
         return save(_deform_artifact_figure(art, path, rest), out)
     Z = art["Z"]

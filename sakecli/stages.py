@@ -355,6 +355,7 @@ class Run:
         if data.get("path"):
             files[data["path"]] = "the data file (data.path)"
         if data.get("images"):
+            files[data["images"]] = "the image folder (data.images)"
             files[os.path.join(data["images"], "truth.npy")] = "the images' ground truth"
         return files
 

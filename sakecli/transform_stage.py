@@ -38,14 +38,12 @@ def check_transform_output(run, out_path, data_path, config_path=None):
     ------
     ArtifactError, before anything is computed or written
     """
-    protected = {data_path: "the new points (--data)"}
+    protected = {data_path: "the new points (--data)" if not os.path.isdir(data_path) else
+                 "the folder of the new images (--data)"}
     if config_path:
         protected[config_path] = "the config file"
     protected.update({path: "the training data of the run" for path in run.input_files()})
     protected.update({run.path(stage): f"the run's {os.path.basename(run.path(stage))}" for stage in STAGES})
-    if os.path.isdir(data_path):
-        protected.update({os.path.join(data_path, name): "one of the new images (--data)"
-                          for name in os.listdir(data_path)})
     check_target(out_path, protected)
     if os.path.lexists(out_path) and _stage_of(out_path) not in ("transform", None):
         raise ArtifactError(f"'{out_path}' is a sakecli artifact of another stage, not a transform output; "

@@ -67,6 +67,51 @@ def roll_run(sake, write_config, tmp_path):
     return path
 
 
+# -- sake plot replaces only its own figures -------------------------------------------------------------------------
+
+def test_plot_never_overwrites_a_foreign_png(sake, roll_run, tmp_path):
+    art = tmp_path / "run" / "embedding.h5"
+    mine = tmp_path / "mine.png"
+    before = _foreign_png(mine)
+    _refused(sake("plot", art, "-o", mine), "is not a figure that `sake plot` wrote")
+    assert mine.read_bytes() == before
+    # the default output too: a foreign embedding.png next to the artifact stays
+    default = tmp_path / "run" / "embedding.png"
+    default.write_bytes(before)
+    _refused(sake("plot", art), "embedding.png' exists")
+    assert default.read_bytes() == before
+    # its own figures it replaces (a rerun of the same plot)
+    os.remove(default)
+    assert sake("plot", art).exit_code == 0
+    assert sake("plot", art).exit_code == 0 and default.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert sake("plot", art, "-o", tmp_path / "new.png").exit_code == 0
+    assert sake("plot", art, "-o", tmp_path / "new.png", "--color", "mds_residual").exit_code == 0
+
+
+def test_plot_never_overwrites_an_input_image_of_the_run(sake, write_config, tmp_path):
+    from PIL import Image, PngImagePlugin
+
+    from sakecli.artifacts import PNG_MARKER, is_sakecli_png
+
+    _images(str(tmp_path / "imgs"))
+    # one image of the set carries the mark of sake plot's figures: it is still the run's input
+    last = str(tmp_path / "imgs" / "img119.png")
+    info = PngImagePlugin.PngInfo()
+    info.add_text(*PNG_MARKER)
+    Image.open(last).save(last, pnginfo=info)
+    assert is_sakecli_png(last)
+    cfg = write_config({"data": {"images": str(tmp_path / "imgs")}, "dim": 2, "graph": {"k": 8},
+                        "neighborhoods": {"K": 16}})
+    res = sake("run", cfg, "-q")
+    assert res.exit_code == 0, res.output
+    images = snapshot(str(tmp_path / "imgs"))
+    art = tmp_path / "run" / "embedding.h5"
+    for target in ("img000.png", "img119.png", "new.png"):
+        _refused(sake("plot", art, "-o", tmp_path / "imgs" / target), "the run's image folder")
+    assert snapshot(str(tmp_path / "imgs")) == images
+    assert sake("run", cfg, "-q").exit_code == 0  # the next run still reads the same images
+
+
 # -- the output folder is not the image folder ----------------------------------------------------------------------
 
 @pytest.mark.parametrize("output", ["imgs", "imgs/run", "."])
