@@ -301,6 +301,7 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         self.mds_residual_ = out["mds_residual"]
         self.component_labels_ = g["labels"][out["nearest"]]
         self.landmark_rows_ = rows
+        self._known_rows = X  # transform gives a training row its fitted coordinate (core/transform.py)
         self.n_neighbors_, self.n_geodesic_neighbors_ = k, K
         self.fit_points_ = lm["points"]
         self.nbrs_ = NearestNeighbors(algorithm=choose_knn_algorithm(lm["points"].shape[1],
@@ -399,8 +400,12 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
             res = _transform.transform_points(X, self.fit_points_, self.graph_, self.embedding_[self.unique_rows_],
                                               self.nbrs_, self.n_neighbors_, self.n_geodesic_neighbors_,
                                               self.n_components, self.geodesic_correction, self.chunk_size,
-                                              smooth=self.smooth)
+                                              smooth=self.smooth, known=self._known())
         return res["Z"]
+
+    def _known(self):
+        """After a landmark fit, (training rows, their coordinates) for ``transform``; None otherwise."""
+        return None if self.landmark_rows_ is None else (self._known_rows, self.embedding_)
 
     def _transform_precomputed(self, X):
         X = _validate_data(self, X, reset=False, accept_sparse="csr", dtype=[np.float64, np.float32])

@@ -64,7 +64,8 @@ def fitted(run):
     Returns
     -------
     dict with X (m, D) distinct training points, graph (CSR), Z (m, d) their
-    coordinates, k, K, truth (m, d') or None, checksums {stage: checksum}
+    coordinates, k, K, truth (m, d') or None, checksums {stage: checksum}, and
+    known: after a landmark run (X rows, Z rows) of every embedded input row, None otherwise
     """
     state, reason = run.status("solve")
     if state != "fresh":
@@ -79,6 +80,7 @@ def fitted(run):
                                                                  g["graph_data"]),
             "Z": emb["Z"][rows], "k": int(g["knn_indices"].shape[1]), "K": int(nb["index"].shape[1] - 1),
             "truth": None if ds.U is None else np.asarray(ds.U, float)[rows],
+            "known": (ds.X[emb["input_rows"]], emb["Z"]) if "landmark_rows" in emb.datasets else None,
             "checksums": {s: run.load(s).checksum for s in ("graph", "neighborhoods", "solve")}}
 
 
@@ -108,7 +110,7 @@ def transform_file(cfg, data_path, out_path, reporter=None, config_path=None):
     try:
         res = transform_points(X_new, fit["X"], fit["graph"], fit["Z"], nbrs, fit["k"], fit["K"], cfg["dim"],
                                cfg["local"]["correction"], cfg["local"]["chunk_size"],
-                               smooth=cfg["local"]["smooth"])
+                               smooth=cfg["local"]["smooth"], known=fit["known"])
     except ValueError as exc:
         raise DataError(str(exc)) from None
     datasets = {"Z": res["Z"], "neighbors": res["neighbors"], "weights": res["weights"],

@@ -203,3 +203,29 @@ def test_the_bounds_live_in_the_parameter_table():
     assert BY_KEY["solve.modes"].high == MAX_MODES and BY_KEY["solve.seed"].high == MAX_SEED
     interval = parameter_constraints()["random_state"][0]
     assert interval.is_satisfied_by(MAX_SEED) and not interval.is_satisfied_by(MAX_SEED + 1)
+
+
+# -- transform of training rows after a landmark fit ---------------------------------------------------------------
+
+LANDMARK_ROLL = {"data": {"generator": "swiss_roll", "n": 600, "seed": 0, "params": {"height": 10.0}}, "dim": 2,
+                 "solve": {"landmarks": 200}}
+
+
+def test_landmark_transform_of_training_rows_gives_their_z(sake, write_config, tmp_path):
+    cfg = write_config(LANDMARK_ROLL)
+    assert sake("run", cfg, "-q").exit_code == 0
+    X = swiss_roll(600, seed=0, height=10.0)[0]
+    rows = np.arange(0, 600, 12)  # 50 rows, landmarks and placed ones
+    np.save(tmp_path / "rows.npy", X[rows])
+    res = sake("transform", cfg, "--data", tmp_path / "rows.npy", "-o", tmp_path / "t.h5")
+    assert res.exit_code == 0, res.output
+    assert "(50 equal to training points)" in res.output
+    with h5py.File(tmp_path / "run" / "embedding.h5") as f, h5py.File(tmp_path / "t.h5") as t:
+        landmarks = set(f["landmark_rows"][:].tolist())
+        assert 0 < len(landmarks & set(rows.tolist())) < 50
+        assert np.array_equal(t["Z"][:], f["Z"][:][rows]) and t["snapped"][:].all()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", SakeWarning)  # the self-check of a small landmark solve
+        model = SAKE(landmarks=200).fit(X)
+    assert np.array_equal(model.transform(X[rows]), model.embedding_[rows])
+    assert not np.array_equal(model.transform(X[rows] + 1e-3), model.embedding_[rows])  # new points are placed

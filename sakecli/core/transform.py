@@ -18,7 +18,10 @@ fixed):
 
 A new point that coincides with a training point (distance exactly 0) is that
 point, as in the fit where duplicate rows share one coordinate: it gets its
-training coordinate.
+training coordinate.  After a landmark fit the training points of the graph
+are the landmarks only; the other training rows are passed as ``known`` rows
+(:func:`transform_points`), so that a new point equal to any of them gets its
+fitted coordinate too.
 """
 
 import numba
@@ -271,8 +274,29 @@ def place_chunk(X_new, X_train, graph, Z, nbrs, k, K, d, correction=True, snap=T
     return out
 
 
+def equal_rows(X_new, X_rows):
+    """For each new point, the first row of ``X_rows`` equal to it as numbers (-0.0 equals 0.0), or -1.
+
+    Parameters
+    ----------
+    X_new : (c, D)
+    X_rows : (n, D)
+
+    Returns
+    -------
+    (c,) int64
+    """
+    from .graph import merge_duplicates
+
+    n = X_rows.shape[0]
+    first, inverse = merge_duplicates(np.concatenate([np.asarray(X_rows, np.float64),
+                                                      np.asarray(X_new, np.float64)]))
+    row = first[inverse[n:]]  # the first row of each new point's group: a training row when there is one
+    return np.where(row < n, row, -1).astype(np.int64)
+
+
 def transform_points(X_new, X_train, graph, Z, nbrs, k, K, d, correction=True, chunk_size=4096, snap=True,
-                     smooth=False):
+                     smooth=False, known=None):
     """Out-of-sample coordinates of any number of new points, in chunks (:func:`place_chunk`).
 
     Parameters
@@ -285,6 +309,11 @@ def transform_points(X_new, X_train, graph, Z, nbrs, k, K, d, correction=True, c
     k, K, d : int
     correction, snap : bool
     smooth : bool, see :func:`transform_chunk`
+    known : ((n, D) array, (n, d') array), optional
+        Training rows beyond ``X_train`` and their fitted coordinates (a
+        landmark fit's placed rows): with ``snap``, a new point equal to one of
+        them gets its coordinate and counts as snapped (one sort of the n + c
+        rows, :func:`equal_rows`).
 
     Returns
     -------
@@ -296,4 +325,10 @@ def transform_points(X_new, X_train, graph, Z, nbrs, k, K, d, correction=True, c
         out = place_chunk(X_new[start:start + chunk_size], X_train, graph, Z, nbrs, k, K, d, correction, snap,
                           smooth)
         parts.append({key: value for key, value in out.items() if key not in ("seed_nodes", "seed_dists")})
-    return {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
+    res = {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
+    if snap and known is not None:
+        rows = equal_rows(X_new, known[0])
+        hit = rows >= 0
+        res["Z"][hit] = np.asarray(known[1])[rows[hit]]
+        res["snapped"] |= hit
+    return res
