@@ -222,11 +222,16 @@ class Run:
             self._fingerprint = self._dataset.fingerprint
         return self._dataset
 
+    def landmark_count(self):
+        """The number of landmarks ``solve.landmarks`` resolves to on this data, or None for the full solve."""
+        return _landmarks.resolve_landmarks(self.cfg["solve"]["landmarks"], self.dataset().X.shape[0],
+                                            self.cfg["dim"])
+
     def landmark_rows(self):
         """The rows the landmark solve embeds (:mod:`sakecli.core.landmarks`), or None for the full solve."""
         if self._landmarks is None:
             X = self.dataset().X
-            count = _landmarks.resolve_landmarks(self.cfg["solve"]["landmarks"], X.shape[0], self.cfg["dim"])
+            count = self.landmark_count()
             rows = None if count is None else _landmarks.select_landmarks(X, count, _landmarks.SELECTION_SEED)
             self._landmarks = (rows,)
         return self._landmarks[0]
@@ -254,6 +259,9 @@ class Run:
         value = config_value(self.cfg, key)
         if key == "neighborhoods.K" and value is None:
             return int(self.load("graph").attrs["default_K"])
+        if key == "solve.landmarks" and value == "auto":  # the count, or none, that auto means on this data
+            count = self.landmark_count()
+            return "none" if count is None else count
         if key == "solve.modes" and value is None:
             return pipeline.default_modes(self.cfg["dim"])
         if key == "solve.method" and value == "auto":

@@ -229,3 +229,21 @@ def test_landmark_transform_of_training_rows_gives_their_z(sake, write_config, t
         model = SAKE(landmarks=200).fit(X)
     assert np.array_equal(model.transform(X[rows]), model.embedding_[rows])
     assert not np.array_equal(model.transform(X[rows] + 1e-3), model.embedding_[rows])  # new points are placed
+
+
+# -- the stage hash covers what solve.landmarks resolves to --------------------------------------------------------
+
+def _actions(output):
+    return {line.split()[0]: line.split()[1] for line in output.splitlines()
+            if line.split() and line.split()[0] in ("graph", "neighborhoods", "local", "assemble", "solve")}
+
+
+def test_landmarks_auto_then_none_skips_every_stage_where_auto_is_the_full_solve(sake, write_config):
+    cfg = write_config({**ROLL, "data": {"generator": "swiss_roll", "n": 600, "seed": 0}})
+    assert sake("run", cfg, "-q", "--set", "solve.landmarks=auto").exit_code == 0
+    res = sake("run", cfg, "-q", "--set", "solve.landmarks=none")
+    assert res.exit_code == 0 and set(_actions(res.output).values()) == {"skipped"}, res.output
+    res = sake("run", cfg, "-q", "--set", "solve.landmarks=200")
+    assert res.exit_code == 0 and set(_actions(res.output).values()) == {"ran"}, res.output
+    res = sake("run", cfg, "-q", "--set", "solve.landmarks=auto")
+    assert res.exit_code == 0 and set(_actions(res.output).values()) == {"ran"}, res.output
