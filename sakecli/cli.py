@@ -1,5 +1,6 @@
 """The ``sake`` command: a thin click shell over the stage layer."""
 
+import atexit
 import functools
 import os
 import signal
@@ -63,6 +64,12 @@ def _stop_retry():
         signal.signal(signal.SIGALRM, old if old is not None else signal.SIG_DFL)
 
 
+#: the one line of an interrupted `sake` (exit code 130)
+INTERRUPTED = "Interrupted: finished artifacts are kept; `sake run` continues from them."
+#: the signals that interrupt `sake`
+INTERRUPTS = (signal.SIGINT, signal.SIGTERM)
+
+
 def handle_errors(fn):
     """Turn user errors into 'Error: ...' on stderr and exit code 2."""
 
@@ -74,7 +81,7 @@ def handle_errors(fn):
         except SakeError as exc:
             _fail(str(exc))
         except KeyboardInterrupt:
-            click.echo("Interrupted: finished artifacts are kept; `sake run` continues from them.", err=True)
+            click.echo(INTERRUPTED, err=True)
             sys.exit(130)
         except MemoryError:
             _fail("out of memory; lower local.chunk_size or use fewer points")
@@ -270,5 +277,62 @@ def plot(artifact, out_path, color, rest_path):
     click.echo(f"plot           {plot_artifact(artifact, out_path, color, rest_path)}")
 
 
+def _flush():
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed or broken pipe: nothing more can be said
+            pass
+
+
+def console_main(args=None):
+    """The `sake` command: :func:`main`, then an exit whose code no late interrupt can change.
+
+    An interrupt (SIGINT, SIGTERM) at any moment before the process ends gives
+    exit code 130 and the one line :data:`INTERRUPTED`.  Inside a command
+    :func:`handle_errors` handles it; once the command has returned both
+    signals are blocked, the output is flushed and the exit handlers run, a
+    signal that arrived meanwhile turns the exit code into 130, and the
+    process ends by ``os._exit``: the interpreter's own teardown (about a
+    second of finalizers), where an interrupt gave exit code 0 or death by
+    the signal, is not run.
+    """
+    state = {"finishing": False, "caught": False}
+
+    def interrupt(signum, frame):
+        state["caught"] = True
+        if not state["finishing"]:
+            raise KeyboardInterrupt
+
+    for sig in INTERRUPTS:
+        signal.signal(sig, interrupt)
+    said = False
+    try:
+        try:
+            code = main.main(args, standalone_mode=False)
+        finally:
+            state["finishing"] = True
+    except SystemExit as exc:
+        code = exc.code
+        said = code == 130  # handle_errors printed the line
+    except click.ClickException as exc:
+        exc.show()
+        code = exc.exit_code
+    except (KeyboardInterrupt, click.Abort):
+        state["finishing"] = state["caught"] = True
+        code = 0
+    signal.pthread_sigmask(signal.SIG_BLOCK, INTERRUPTS)  # from here an interrupt waits to be counted
+    state["finishing"] = True
+    code = code if isinstance(code, int) else (0 if code is None else 1)
+    _flush()
+    atexit._run_exitfuncs()
+    if state["caught"] or set(INTERRUPTS) & signal.sigpending():
+        if not said:
+            click.echo(INTERRUPTED, err=True)
+        code = 130
+    _flush()
+    os._exit(code)
+
+
 if __name__ == "__main__":  # pragma: no cover
-    main()
+    console_main()

@@ -247,3 +247,35 @@ def test_landmarks_auto_then_none_skips_every_stage_where_auto_is_the_full_solve
     assert res.exit_code == 0 and set(_actions(res.output).values()) == {"ran"}, res.output
     res = sake("run", cfg, "-q", "--set", "solve.landmarks=auto")
     assert res.exit_code == 0 and set(_actions(res.output).values()) == {"ran"}, res.output
+
+
+# -- a late interrupt ------------------------------------------------------------------------------------------
+
+LATE_EXIT = """
+import atexit, sys, time
+atexit.register(time.sleep, 3)  # stands for the interpreter's teardown after everything is written
+from sakecli.cli import console_main
+console_main(sys.argv[1:])
+"""
+
+
+def test_an_interrupt_after_the_summary_exits_130_with_one_line(write_config, tmp_path):
+    cfg = write_config(ROLL)
+    env = dict(os.environ, PYTHONUNBUFFERED="1", PYTHONPATH=REPO + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    proc = subprocess.Popen([sys.executable, "-c", LATE_EXIT, "run", cfg, "-q"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, env=env, text=True, cwd=str(tmp_path))
+    try:
+        lines = []
+        for line in proc.stdout:
+            lines.append(line)
+            if line.startswith("self-check"):  # the summary is out: every artifact is written
+                break
+        assert lines and lines[-1].startswith("self-check"), "".join(lines)
+        time.sleep(1.0)  # not a measurement: lets the command return, so the signal lands while it exits
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=120)  # a hang guard only
+    finally:
+        proc.kill()
+    assert proc.returncode == 130, (proc.returncode, err)
+    assert err.strip().splitlines()[-1].startswith("Interrupted:") and "Traceback" not in err, err
+    assert os.path.isfile(tmp_path / "run" / "embedding.h5")
