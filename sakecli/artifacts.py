@@ -474,6 +474,12 @@ class _GuardedFile(io.FileIO):
         return size
 
 
+#: (file, function) of the code HDF5 calls back into while it writes (also from a finalizer, at any
+#: moment): a signal handler must not raise there (sakecli.cli retries the interrupt a moment later)
+HDF5_CALLBACKS = frozenset((f.__code__.co_filename, f.__code__.co_name)
+                           for f in (_GuardedFile._write_bytes, _GuardedFile.write, _GuardedFile.truncate))
+
+
 def _dataset_hasher(dtype, shape):
     """A blake2b of one dataset, fed with its bytes in row order after its dtype and shape."""
     h = hasher()

@@ -9,7 +9,7 @@ import sys
 import click
 
 from . import __version__
-from .artifacts import describe
+from .artifacts import HDF5_CALLBACKS, describe
 from .config import load_config
 from .errors import SakeError
 from .stages import STAGES, Reporter, run_all, run_stage
@@ -34,12 +34,15 @@ def _in_native_callback(frame):
     while frame is not None:
         path, name = frame.f_code.co_filename, frame.f_code.co_name
         if any(part in path for part in NATIVE_CALLBACK_PATHS) or name == "__del__" \
-                or os.path.basename(path) in GC_CALLBACK_FILES:
+                or os.path.basename(path) in GC_CALLBACK_FILES or (path, name) in HDF5_CALLBACKS:
             return True
         frame = frame.f_back
     return False
 
 
+#: the exit of the console command (:func:`console_main`): has the command returned, has an interrupt
+#: arrived
+_console = {"finished": False, "caught": False}
 #: set while an interrupt waits to be retried (the SIGALRM timer is then ours)
 _retry_pending = []
 
@@ -47,6 +50,7 @@ _retry_pending = []
 def _interrupt(signum, frame):
     """SIGINT and SIGTERM unwind like Ctrl-C (a half-written temporary file is removed), but only from
     sakecli's own code: inside a native library's callback the interrupt is retried a moment later."""
+    _console["caught"] = True  # counted even when the command ends before the retry
     if _in_native_callback(frame):
         if not _retry_pending:
             _retry_pending.append(signal.signal(signal.SIGALRM, _interrupt))
@@ -70,6 +74,15 @@ INTERRUPTED = "Interrupted: finished artifacts are kept; `sake run` continues fr
 INTERRUPTS = (signal.SIGINT, signal.SIGTERM)
 
 
+def _console_interrupt(signum, frame):
+    """SIGINT / SIGTERM outside a command: an interrupt as :func:`_interrupt` until the command has
+    returned; after that only counted (the exit code becomes 130), so nothing is raised into the code
+    that runs while the process winds down."""
+    _console["caught"] = True
+    if not _console["finished"]:
+        _interrupt(signum, frame)
+
+
 def handle_errors(fn):
     """Turn user errors into 'Error: ...' on stderr and exit code 2."""
 
@@ -91,6 +104,7 @@ def handle_errors(fn):
             where = f" '{exc.filename}'" if exc.filename else ""
             _fail(f"cannot access{where}: {exc.strerror or exc}")
         finally:
+            _console["finished"] = True
             _stop_retry()
             for sig, handler in old.items():
                 signal.signal(sig, handler if handler is not None else signal.SIG_DFL)
@@ -290,28 +304,22 @@ def console_main(args=None):
 
     An interrupt (SIGINT, SIGTERM) at any moment before the process ends gives
     exit code 130 and the one line :data:`INTERRUPTED`.  Inside a command
-    :func:`handle_errors` handles it; once the command has returned both
-    signals are blocked, the output is flushed and the exit handlers run, a
-    signal that arrived meanwhile turns the exit code into 130, and the
-    process ends by ``os._exit``: the interpreter's own teardown (about a
-    second of finalizers), where an interrupt gave exit code 0 or death by
-    the signal, is not run.
+    :func:`handle_errors` handles it; once the command has returned an
+    interrupt is only counted (:func:`_console_interrupt`), both signals are
+    then blocked, the output is flushed and the exit handlers run, a signal
+    that arrived meanwhile turns the exit code into 130, and the process ends
+    by ``os._exit``: the interpreter's own teardown (about a second of
+    finalizers), where an interrupt gave exit code 0 or death by the signal,
+    is not run.
     """
-    state = {"finishing": False, "caught": False}
-
-    def interrupt(signum, frame):
-        state["caught"] = True
-        if not state["finishing"]:
-            raise KeyboardInterrupt
-
     for sig in INTERRUPTS:
-        signal.signal(sig, interrupt)
+        signal.signal(sig, _console_interrupt)
     said = False
     try:
         try:
             code = main.main(args, standalone_mode=False)
         finally:
-            state["finishing"] = True
+            _console["finished"] = True
     except SystemExit as exc:
         code = exc.code
         said = code == 130  # handle_errors printed the line
@@ -319,14 +327,15 @@ def console_main(args=None):
         exc.show()
         code = exc.exit_code
     except (KeyboardInterrupt, click.Abort):
-        state["finishing"] = state["caught"] = True
-        code = 0
+        _console["finished"] = _console["caught"] = True
+        code = 130
     signal.pthread_sigmask(signal.SIG_BLOCK, INTERRUPTS)  # from here an interrupt waits to be counted
-    state["finishing"] = True
+    _console["finished"] = True
+    _stop_retry()
     code = code if isinstance(code, int) else (0 if code is None else 1)
     _flush()
     atexit._run_exitfuncs()
-    if state["caught"] or set(INTERRUPTS) & signal.sigpending():
+    if _console["caught"] or set(INTERRUPTS) & signal.sigpending():
         if not said:
             click.echo(INTERRUPTED, err=True)
         code = 130

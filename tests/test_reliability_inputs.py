@@ -279,3 +279,29 @@ def test_an_interrupt_after_the_summary_exits_130_with_one_line(write_config, tm
     assert proc.returncode == 130, (proc.returncode, err)
     assert err.strip().splitlines()[-1].startswith("Interrupted:") and "Traceback" not in err, err
     assert os.path.isfile(tmp_path / "run" / "embedding.h5")
+
+
+def test_an_interrupt_inside_hdf5s_write_callback_is_retried(monkeypatch):
+    """HDF5 writes through artifacts._GuardedFile also from finalizers, where a raised interrupt is
+    swallowed ('Exception ignored') and the run went on: the interrupt waits for sakecli's code."""
+    import types
+
+    from sakecli import artifacts, cli
+
+    def frame(code, back=None):
+        return types.SimpleNamespace(f_code=types.SimpleNamespace(co_filename=code.co_filename,
+                                                                  co_name=code.co_name), f_back=back)
+
+    monkeypatch.setattr(cli, "INTERRUPT_RETRY_SECONDS", 30.0)
+    ours = frame(cli.print_summary.__code__)
+    write = frame(artifacts._GuardedFile.write.__code__, ours)
+    try:
+        try:
+            assert cli._interrupt(signal.SIGINT, write) is None and cli._retry_pending
+        except KeyboardInterrupt:
+            pytest.fail("the interrupt was raised inside HDF5's write callback")
+        with pytest.raises(KeyboardInterrupt):
+            cli._interrupt(signal.SIGALRM, ours)
+    finally:
+        cli._stop_retry()
+    assert not cli._retry_pending
