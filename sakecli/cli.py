@@ -1,5 +1,6 @@
 """The ``sake`` command: a thin click shell over the stage layer."""
 
+import atexit
 import functools
 import os
 import signal
@@ -31,15 +32,21 @@ INTERRUPT_RETRY_SECONDS = 0.05
 
 def _in_native_callback(frame):
     """True when the Python stack holds a frame of a native library's callback or of a finalizer."""
+    # HDF5 calls back into sakecli.artifacts only once that module writes (it is loaded with the stage layer)
+    artifacts = sys.modules.get(__package__ + ".artifacts")
+    HDF5_CALLBACKS = artifacts.HDF5_CALLBACKS if artifacts is not None else frozenset()
     while frame is not None:
         path, name = frame.f_code.co_filename, frame.f_code.co_name
         if any(part in path for part in NATIVE_CALLBACK_PATHS) or name == "__del__" \
-                or os.path.basename(path) in GC_CALLBACK_FILES:
+                or os.path.basename(path) in GC_CALLBACK_FILES or (path, name) in HDF5_CALLBACKS:
             return True
         frame = frame.f_back
     return False
 
 
+#: the exit of the console command (:func:`console_main`): has the command returned, has an interrupt
+#: arrived
+_console = {"finished": False, "caught": False}
 #: set while an interrupt waits to be retried (the SIGALRM timer is then ours)
 _retry_pending = []
 
@@ -47,6 +54,7 @@ _retry_pending = []
 def _interrupt(signum, frame):
     """SIGINT and SIGTERM unwind like Ctrl-C (a half-written temporary file is removed), but only from
     sakecli's own code: inside a native library's callback the interrupt is retried a moment later."""
+    _console["caught"] = True  # counted even when the command ends before the retry
     if _in_native_callback(frame):
         if not _retry_pending:
             _retry_pending.append(signal.signal(signal.SIGALRM, _interrupt))
@@ -64,6 +72,21 @@ def _stop_retry():
         signal.signal(signal.SIGALRM, old if old is not None else signal.SIG_DFL)
 
 
+#: the one line of an interrupted `sake` (exit code 130)
+INTERRUPTED = "Interrupted: finished artifacts are kept; `sake run` continues from them."
+#: the signals that interrupt `sake`
+INTERRUPTS = (signal.SIGINT, signal.SIGTERM)
+
+
+def _console_interrupt(signum, frame):
+    """SIGINT / SIGTERM outside a command: an interrupt as :func:`_interrupt` until the command has
+    returned; after that only counted (the exit code becomes 130), so nothing is raised into the code
+    that runs while the process winds down."""
+    _console["caught"] = True
+    if not _console["finished"]:
+        _interrupt(signum, frame)
+
+
 def handle_errors(fn):
     """Turn user errors into 'Error: ...' on stderr and exit code 2."""
 
@@ -75,7 +98,7 @@ def handle_errors(fn):
         except SakeError as exc:
             _fail(str(exc))
         except KeyboardInterrupt:
-            click.echo("Interrupted: finished artifacts are kept; `sake run` continues from them.", err=True)
+            click.echo(INTERRUPTED, err=True)
             sys.exit(130)
         except MemoryError:
             _fail("out of memory; lower local.chunk_size or use fewer points")
@@ -85,6 +108,7 @@ def handle_errors(fn):
             where = f" '{exc.filename}'" if exc.filename else ""
             _fail(f"cannot access{where}: {exc.strerror or exc}")
         finally:
+            _console["finished"] = True
             _stop_retry()
             for sig, handler in old.items():
                 signal.signal(sig, handler if handler is not None else signal.SIG_DFL)
@@ -299,5 +323,57 @@ def view(run, out_path, color):
     click.echo(f"view           {write_view(run, out_path, color)}")
 
 
+def _flush():
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed or broken pipe: nothing more can be said
+            pass
+
+
+def console_main(args=None):
+    """The `sake` command: :func:`main`, then an exit whose code no late interrupt can change.
+
+    An interrupt (SIGINT, SIGTERM) at any moment before the process ends gives
+    exit code 130 and the one line :data:`INTERRUPTED`.  Inside a command
+    :func:`handle_errors` handles it; once the command has returned an
+    interrupt is only counted (:func:`_console_interrupt`), both signals are
+    then blocked, the output is flushed and the exit handlers run, a signal
+    that arrived meanwhile turns the exit code into 130, and the process ends
+    by ``os._exit``: the interpreter's own teardown (about a second of
+    finalizers), where an interrupt gave exit code 0 or death by the signal,
+    is not run.
+    """
+    for sig in INTERRUPTS:
+        signal.signal(sig, _console_interrupt)
+    said = False
+    try:
+        try:
+            code = main.main(args, standalone_mode=False)
+        finally:
+            _console["finished"] = True
+    except SystemExit as exc:
+        code = exc.code
+        said = code == 130  # handle_errors printed the line
+    except click.ClickException as exc:
+        exc.show()
+        code = exc.exit_code
+    except (KeyboardInterrupt, click.Abort):
+        _console["finished"] = _console["caught"] = True
+        code = 130
+    signal.pthread_sigmask(signal.SIG_BLOCK, INTERRUPTS)  # from here an interrupt waits to be counted
+    _console["finished"] = True
+    _stop_retry()
+    code = code if isinstance(code, int) else (0 if code is None else 1)
+    _flush()
+    atexit._run_exitfuncs()
+    if _console["caught"] or set(INTERRUPTS) & signal.sigpending():
+        if not said:
+            click.echo(INTERRUPTED, err=True)
+        code = 130
+    _flush()
+    os._exit(code)
+
+
 if __name__ == "__main__":  # pragma: no cover
-    main()
+    console_main()

@@ -48,13 +48,6 @@ def _estimator_errors():
         raise kind(_params.estimator_wording(template)) from None
 
 
-def _check_enough_points(m, d):
-    """Refuse fewer than d + 3 distinct points, the minimum the command line's preflight also asks for."""
-    if m < d + 3:
-        raise ValueError(f"the data has {m} distinct points; an embedding with n_components = {d} needs at "
-                         f"least {d + 3}")
-
-
 def _warn(template):
     """A SakeWarning in the estimator's names, attributed to the caller's line (outside sakecli and sklearn)."""
     frame, level = sys._getframe(1), 2
@@ -78,7 +71,8 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         noisy data embedded as given (see ``noise_level_``), at most n_distinct - 2.
     n_geodesic_neighbors : int, optional
         Geodesic neighborhood size K.  Default: ``2 * n_neighbors`` on clean
-        data, ``5 * n_neighbors`` on noisy data, at most n_distinct - 1.
+        data, ``5 * n_neighbors`` on noisy data, at most n_distinct - 1;
+        at least ``n_components + 2``.
     geodesic_correction : bool, default=True
         Geodesic curvature correction of the local distances (paper §2.3).
     rescale : bool, default=True
@@ -86,7 +80,7 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
     chunk_size : int, default=4096
         Neighborhoods processed per batch (memory bound; no effect on the result).
     random_state : int or None, default=0
-        Seed of the eigensolver start vector (None: 0; the output is deterministic).
+        Seed of the eigensolver start vector, 0 to 2**32 - 1 (None: 0; the output is deterministic).
     tol : float, default=0.0
         Eigensolver tolerance (0 = machine precision).
     metric : {'euclidean', 'precomputed'}, default='euclidean'
@@ -106,7 +100,8 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         Fit the normal offsets used by the correction with a quadratic (noisy data).
     modes : int, optional
         Eigenvectors searched for the embedding subspace (default
-        ``n_components + 2``; ``n_components`` with 'precomputed').
+        ``n_components + 2``; ``n_components`` with 'precomputed'), from
+        ``n_components`` to 200 and fewer than the distinct samples.
     components : {'each', 'refuse'}, default='each'
         A disconnected proximity graph: 'each' embeds every connected
         component on its own, at its own scale, lays them out side by side
@@ -232,14 +227,9 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
             tags.input_tags.positive_only = True  # distances
         return tags
 
-    def _check_cross_params(self):
-        """The checks that tie two parameters together (the single ranges are declarative)."""
-        d = self.n_components
-        if self.n_geodesic_neighbors is not None and self.n_geodesic_neighbors <= d:
-            raise ValueError(f"n_geodesic_neighbors must exceed n_components = {d} (an affine kernel needs "
-                             f"more neighbours than dimensions), got {self.n_geodesic_neighbors}")
-        if self.modes is not None and self.modes < d:
-            raise ValueError(f"modes must be at least n_components = {d}, got {self.modes}")
+    def _settings(self):
+        """{config key: value} of the parameters (for :func:`sakecli.params.check_settings`)."""
+        return {p.key: getattr(self, p.name) for p in _params.PARAMS if p.key is not None and p.name is not None}
 
     @_fit_context(prefer_skip_nested_validation=True)
     def fit(self, X, y=None):
@@ -256,7 +246,8 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         -------
         self
         """
-        self._check_cross_params()
+        with _estimator_errors():  # the rules between parameters, shared with the config (sakecli/params.py)
+            _params.check_settings(self._settings())
         if self.metric == "precomputed" and self.landmarks not in ("auto", "none"):
             raise ValueError(f"landmarks = {self.landmarks} needs point coordinates; with metric='precomputed' "
                              f"set landmarks='none'")
@@ -282,10 +273,7 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         X = _validate_data(self, X, accept_sparse="csr", dtype=[np.float64, np.float32], ensure_min_samples=2)
         X = self._dense_points(X)
         d = self.n_components
-        if d > X.shape[1]:
-            raise ValueError(f"n_components = {d} must not exceed n_features = {X.shape[1]}: embed into at "
-                             f"most as many dimensions as the data have")
-        _check_enough_points(pipeline._graph.merge_duplicates(X)[0].size, d)
+        _params.check_settings(self._settings(), n=pipeline._graph.merge_duplicates(X)[0].size, D=X.shape[1])
         count = _landmarks.resolve_landmarks(self.landmarks, X.shape[0], d)
         if count is not None:
             return self._fit_landmarks(X, count)
@@ -303,6 +291,8 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         self.n_neighbors_, self.n_geodesic_neighbors_ = k, K
         self.fit_points_ = Xu
         self.nbrs_ = NearestNeighbors(algorithm=choose_knn_algorithm(Xu.shape[1], self.neighbors_algorithm)).fit(Xu)
+        # projected points are not the training rows: transform gives a training row its coordinate by equality
+        self._known_rows = X if g["points"] is not None else None
 
     def _embed_options(self):
         """Keyword arguments of :func:`sakecli.core.embed.embed_points` beyond (X, d, k, K)."""
@@ -337,6 +327,7 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         self.mds_residual_ = out["mds_residual"]
         self.component_labels_ = g["labels"][out["nearest"]]
         self.landmark_rows_ = rows
+        self._known_rows = X  # transform gives a training row its fitted coordinate (core/transform.py)
         self.n_neighbors_, self.n_geodesic_neighbors_ = k, K
         self.fit_points_ = lm["points"]
         self.nbrs_ = NearestNeighbors(algorithm=choose_knn_algorithm(lm["points"].shape[1],
@@ -402,6 +393,7 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         self.fit_points_ = None
         self.nbrs_ = None
         self.landmark_rows_ = None
+        self._known_rows = None
 
     def fit_transform(self, X, y=None):
         """Fit and return the embedding (n_samples, n_components)."""
@@ -436,8 +428,14 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
             res = _transform.transform_points(X, self.fit_points_, self.graph_, self.embedding_[self.unique_rows_],
                                               self.nbrs_, self.n_neighbors_, self.n_geodesic_neighbors_,
                                               self.n_components, self.geodesic_correction, self.chunk_size,
-                                              smooth=self.smooth, patch=self.placement_patch_)
+                                              smooth=self.smooth, patch=self.placement_patch_,
+                                              known=self._known())
         return res["Z"]
+
+    def _known(self):
+        """(training rows, their coordinates) for ``transform`` where the fit's points are not the rows
+        themselves (a landmark fit, projected points); None otherwise."""
+        return None if self._known_rows is None else (self._known_rows, self.embedding_)
 
     def _transform_precomputed(self, X):
         X = _validate_data(self, X, reset=False, accept_sparse="csr", dtype=[np.float64, np.float32])

@@ -22,7 +22,7 @@ import numpy as np
 from . import __version__
 from .artifacts import (SCHEMAS, Artifact, ArtifactWriter, artifact_path, check_target, is_regular_file,
                         read_artifact, read_provenance, remove_own_temps, same_file, temp_path, write_artifact)
-from .config import config_hash
+from .config import config_hash, config_values
 from .core import landmarks as _landmarks
 from .core import pipeline
 from .core.local import LocalProblem, unfold_chunk
@@ -32,7 +32,7 @@ from .data.loaders import data_fingerprint, load_data
 from .digest import file_digest
 from .engine import in_order, is_distributed, make_engine
 from .errors import ArtifactError, DataError, SakeError
-from .params import word
+from .params import check_settings, word
 
 
 @dataclass(frozen=True)
@@ -223,11 +223,16 @@ class Run:
             self._fingerprint = self._dataset.fingerprint
         return self._dataset
 
+    def landmark_count(self):
+        """The number of landmarks ``solve.landmarks`` resolves to on this data, or None for the full solve."""
+        return _landmarks.resolve_landmarks(self.cfg["solve"]["landmarks"], self.dataset().X.shape[0],
+                                            self.cfg["dim"])
+
     def landmark_rows(self):
         """The rows the landmark solve embeds (:mod:`sakecli.core.landmarks`), or None for the full solve."""
         if self._landmarks is None:
             X = self.dataset().X
-            count = _landmarks.resolve_landmarks(self.cfg["solve"]["landmarks"], X.shape[0], self.cfg["dim"])
+            count = self.landmark_count()
             rows = None if count is None else _landmarks.select_landmarks(X, count, _landmarks.SELECTION_SEED)
             self._landmarks = (rows,)
         return self._landmarks[0]
@@ -255,6 +260,9 @@ class Run:
         value = config_value(self.cfg, key)
         if key == "neighborhoods.K" and value is None:
             return int(self.load("graph").attrs["default_K"])
+        if key == "solve.landmarks" and value == "auto":  # the count, or none, that auto means on this data
+            count = self.landmark_count()
+            return "none" if count is None else count
         if key == "solve.modes" and value is None:
             return pipeline.default_modes(self.cfg["dim"])
         if key == "solve.method" and value == "auto":
@@ -339,28 +347,14 @@ class Run:
     def preflight(self):
         """Check the data against the config before anything is written (clear errors, exit 2)."""
         X = self.dataset().X
-        n, D = X.shape
-        d = self.cfg["dim"]
-        if d > D:
-            raise DataError(f"dim = {d} must not exceed the data's dimension D = {D}; lower dim")
         if self.landmark_rows() is not None and self.cfg["graph"]["components"] == "largest":
             raise DataError("solve.landmarks places every point, and graph.components: largest leaves some "
                             "without a coordinate; set graph.components to each or refuse, or solve.landmarks "
                             "to none")
-        m = self.duplicates()[0].size
-        k, K = self.cfg["graph"]["k"], self.cfg["neighborhoods"]["K"]
-        pipeline._graph.check_distinct_points(m, d)
-        if k is not None and k >= m:
-            raise DataError(f"graph.k = {k} must be smaller than the number of distinct points ({m}); lower it")
-        if K is not None and K + 1 > m:
-            raise DataError(f"neighborhoods.K = {K} needs at least K+1 = {K + 1} distinct points; the data has "
-                            f"{m}. Lower neighborhoods.K")
+        # the rules between the parameters and the data, shared with the estimator (sakecli/params.py)
+        check_settings(config_values(self.cfg), n=self.duplicates()[0].size, D=X.shape[1])
         if self.cfg["engine"]["scheduler"]:
             make_engine("dask", scheduler=self.cfg["engine"]["scheduler"]).close()  # reachable, or exit 2 now
-        modes = self.cfg["solve"]["modes"]
-        if modes is not None and modes >= m:
-            raise DataError(f"solve.modes = {modes} must be smaller than the number of distinct points ({m}); "
-                            f"lower it")
         self.check_targets()
 
     def input_files(self):
@@ -370,6 +364,7 @@ class Run:
         if data.get("path"):
             files[data["path"]] = "the data file (data.path)"
         if data.get("images"):
+            files[data["images"]] = "the image folder (data.images)"
             files[os.path.join(data["images"], "truth.npy")] = "the images' ground truth"
         return files
 

@@ -38,14 +38,12 @@ def check_transform_output(run, out_path, data_path, config_path=None):
     ------
     ArtifactError, before anything is computed or written
     """
-    protected = {data_path: "the new points (--data)"}
+    protected = {data_path: "the new points (--data)" if not os.path.isdir(data_path) else
+                 "the folder of the new images (--data)"}
     if config_path:
         protected[config_path] = "the config file"
     protected.update({path: "the training data of the run" for path in run.input_files()})
     protected.update({run.path(stage): f"the run's {os.path.basename(run.path(stage))}" for stage in STAGES})
-    if os.path.isdir(data_path):
-        protected.update({os.path.join(data_path, name): "one of the new images (--data)"
-                          for name in os.listdir(data_path)})
     check_target(out_path, protected)
     if os.path.lexists(out_path) and _stage_of(out_path) not in ("transform", None):
         raise ArtifactError(f"'{out_path}' is a sakecli artifact of another stage, not a transform output; "
@@ -67,7 +65,8 @@ def fitted(run):
     -------
     dict with X (m, D) distinct training points (projected when the graph stage denoised them), graph
     (CSR), Z (m, d) their coordinates, k, K, truth (m, d') or None, patch (points per patch new points are
-    projected onto, 0: none), checksums {stage: checksum}
+    projected onto, 0: none), checksums {stage: checksum}, and known: (X rows, Z rows) of every embedded
+    input row after a landmark run or where the points were projected, None otherwise
     """
     state, reason = run.status("solve")
     if state != "fresh":
@@ -84,6 +83,8 @@ def fitted(run):
             "Z": emb["Z"][rows], "k": int(g["knn_indices"].shape[1]), "K": int(nb["index"].shape[1] - 1),
             "truth": None if ds.U is None else np.asarray(ds.U, float)[rows],
             "patch": int(g.attrs.get("placement_patch", 0)),
+            "known": ((ds.X[emb["input_rows"]], emb["Z"])
+                      if "landmark_rows" in emb.datasets or "denoised" in g.datasets else None),
             "checksums": {s: run.load(s).checksum for s in ("graph", "neighborhoods", "solve")}}
 
 
@@ -113,7 +114,7 @@ def transform_file(cfg, data_path, out_path, reporter=None, config_path=None):
     try:
         res = transform_points(X_new, fit["X"], fit["graph"], fit["Z"], nbrs, fit["k"], fit["K"], cfg["dim"],
                                cfg["local"]["correction"], cfg["local"]["chunk_size"],
-                               smooth=cfg["local"]["smooth"], patch=fit["patch"])
+                               smooth=cfg["local"]["smooth"], patch=fit["patch"], known=fit["known"])
     except ValueError as exc:
         raise DataError(str(exc)) from None
     datasets = {"Z": res["Z"], "neighbors": res["neighbors"], "weights": res["weights"],
