@@ -145,6 +145,14 @@ def minimum_neighborhood_size(d):
     return int(d) + 2
 
 
+def check_neighborhood_size(K, d):
+    """Raise ParameterError when K is too small for dimension ``d`` (see :func:`minimum_neighborhood_size`)."""
+    need = minimum_neighborhood_size(d)
+    if K < need:
+        raise ParameterError(f"'{{neighborhoods.K}}' must be at least {{dim}} + 2 = {need} (each neighborhood "
+                             f"needs an affine kernel of at least two directions), got {K}")
+
+
 BY_KEY = {p.key: p for p in PARAMS if p.key is not None}
 BY_NAME = {p.name: p for p in PARAMS if p.name is not None}
 
@@ -223,9 +231,6 @@ def check_settings(values, n=None, D=None):
     ------
     ParameterError, whose template names parameters by config key (see :func:`word`)
     """
-    from .core.graph import check_distinct_points  # numpy: imported only when a check needs it
-    from .core.neighborhoods import check_neighborhood_size
-
     d = values.get("dim", BY_KEY["dim"].default)
     k, K, modes = (values.get(key) for key in ("graph.k", "neighborhoods.K", "solve.modes"))
     if K is not None:
@@ -238,6 +243,8 @@ def check_settings(values, n=None, D=None):
                              f"dimensions as the data have; lower {{dim}}")
     if n is None:
         return
+    from .core.graph import check_distinct_points  # with the data only: the numerical stack is loaded then
+
     check_distinct_points(n, d)
     if k is not None and k >= n:
         raise ParameterError(f"{{graph.k}} = {k} must be smaller than the number of distinct points ({n}); "

@@ -361,8 +361,8 @@ def denoise(X, knn_indices, knn_distances, d, algorithm="auto", max_patch=MAX_PA
     m : int, points per patch
     sigma : float, the measured noise sigma
     """
-    m, sigma = patch_size(X, knn_indices, knn_distances, d, max_patch, algorithm)
-    points = np.asarray(X, np.float64)
+    points = np.asarray(X, np.float64)  # the same numbers give the same bits, whatever dtype they came in
+    m, sigma = patch_size(points, knn_indices, knn_distances, d, max_patch, algorithm)
     for _ in range(PASSES):  # the patches again after each projection (with the first patches for both,
         # sigma = 0.5 at n = 20,000 gave 1.05e-2 and a failed self-check instead of 5.9e-3)
         points = mls_project(points, patches(points, m, algorithm), d, sigma)

@@ -4,16 +4,8 @@ import numba
 import numpy as np
 
 from ..errors import ParameterError
-from ..params import minimum_neighborhood_size
+from ..params import check_neighborhood_size  # noqa: F401 (the rule lives in the parameter table)
 from .dijkstra import bounded_dijkstra
-
-
-def check_neighborhood_size(K, d):
-    """Raise ParameterError when K is too small for dimension ``d`` (see :func:`minimum_neighborhood_size`)."""
-    need = minimum_neighborhood_size(d)
-    if K < need:
-        raise ParameterError(f"'{{neighborhoods.K}}' must be at least {{dim}} + 2 = {need} (each neighborhood "
-                             f"needs an affine kernel of at least two directions), got {K}")
 
 
 def geodesic_neighborhoods(graph, K, pad_small=False):
