@@ -135,3 +135,18 @@ def test_the_reweighted_fit_is_not_pulled_by_outliers(rng):
     plain = dn.projection_weights(P[None], 2)[0] @ P
     robust = dn.projection_weights(P[None], 2, scale=0.01)[0] @ P
     assert abs(robust[2]) < 0.03 < abs(plain[2])
+
+
+def test_transform_of_training_rows_of_a_projected_fit_gives_their_coordinates(sake, write_config, tmp_path):
+    X, _ = gen.swiss_roll_gaussian_noise(1000, seed=5, noise=0.28)
+    model = SAKE().fit(X)
+    assert model.denoise_patch_ > 0
+    assert np.array_equal(model.transform(X[:40]), model.embedding_[:40])
+    np.save(tmp_path / "points.npy", X)
+    np.save(tmp_path / "rows.npy", X[:40])
+    cfg = write_config({"data": {"path": str(tmp_path / "points.npy")}, "dim": 2})
+    assert sake("run", cfg, "-q").exit_code == 0
+    res = sake("transform", cfg, "--data", tmp_path / "rows.npy", "-o", tmp_path / "t.h5")
+    assert res.exit_code == 0, res.output
+    with h5py.File(tmp_path / "t.h5") as f, h5py.File(tmp_path / "run" / "embedding.h5") as e:
+        assert np.array_equal(f["Z"][()], e["Z"][:40])
