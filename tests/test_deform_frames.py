@@ -253,3 +253,29 @@ def test_cli_frames_never_overwrite_a_foreign_file(sake, write_config, tmp_path,
     res = sake("deform", write_config(cfg))
     assert res.exit_code == 2 and "was not written by `sake deform`" in res.output
     assert (tmp_path / "run" / "frames" / "deformed_0002.off").read_text() == "mine"
+
+
+# -- any weights: a pose or a clear refusal, never a crash --------------------------------------------------
+
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+ODD_NUMBERS = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-5, 50),
+                        st.sampled_from([0, 0.0, -0.0, 1e-300, 1e300, True, None, "1", [1]]))
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(w_H=ODD_NUMBERS, w_c=ODD_NUMBERS, w_v=ODD_NUMBERS, w_b=ODD_NUMBERS, poles=ODD_NUMBERS, K=ODD_NUMBERS)
+def test_property_deform_api_deforms_or_refuses_clearly(small_bar, w_H, w_c, w_v, w_b, poles, K):
+    V, F = small_bar
+    bottom, top = ends(V)
+    H = np.r_[bottom, top]
+    T = bend(V, bottom, top, 30)
+    kwargs = {name: value for name, value in dict(w_H=w_H, w_c=w_c, w_v=w_v, w_b=w_b, poles=poles, K=K).items()
+              if value is not None}
+    try:
+        P = sakecli.deform(V, H, T, faces=F, **kwargs)
+    except (ValueError, TypeError) as exc:  # the documented refusals: they name the option
+        assert any(name in str(exc) for name in kwargs), str(exc)
+        return
+    assert P.shape == V.shape and np.isfinite(P).all()

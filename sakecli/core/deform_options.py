@@ -49,18 +49,22 @@ class Option:
     doc: str = ""
 
 
+#: largest weight of Eq. (2) or of the bending term: 1e300 overflowed the quadratic form (w_c: "array must
+#: not contain infs or NaNs" from the eigensolver); up to 1e12 every weight gave a finite pose (bar bend)
+MAX_WEIGHT = 1e12
+
 OPTIONS = (
     Option("K", "neighborhoods.K", "int", None, low=4, optional=True,
            doc="nearest neighbours of each point (default 12)"),
     Option("rings", "neighborhoods.rings", "int", None, low=1, optional=True,
            doc="use the vertices within this many mesh rings instead of K nearest"),
-    Option("w_H", "weights.handle", "real", 5.0, low=0.0, open_low=True,
+    Option("w_H", "weights.handle", "real", 5.0, low=0.0, open_low=True, high=MAX_WEIGHT,
            doc="w_H: weight of the handles' own neighborhoods (Eq. 2)"),
-    Option("w_c", "weights.constraint", "real", 1.0, low=0.0, open_low=True,
+    Option("w_c", "weights.constraint", "real", 1.0, low=0.0, open_low=True, high=MAX_WEIGHT,
            doc="w_c: weight of the handle-to-handle constraints H_h"),
-    Option("w_v", "weights.volume", "real", 1.0, low=0.0, open_low=True,
+    Option("w_v", "weights.volume", "real", 1.0, low=0.0, open_low=True, high=MAX_WEIGHT,
            doc="w_v: weight of the inside poles' neighborhoods"),
-    Option("w_b", "weights.bending", "real", 0.0, low=0.0,
+    Option("w_b", "weights.bending", "real", 0.0, low=0.0, high=MAX_WEIGHT,
            doc="w_b: bending stiffness of the refinement (smooth rotations; 0 = surface ARAP; about 10 keeps a "
                "bent tube round without poles)"),
     Option("poles", "poles", "int", 0, low=0, doc="number of inside poles added for volume rigidity "
