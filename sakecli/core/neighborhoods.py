@@ -4,7 +4,7 @@ import numba
 import numpy as np
 
 from ..errors import ParameterError
-from ..params import check_neighborhood_size  # noqa: F401 (the rule lives in the parameter table)
+from ..params import check_neighborhood_size, minimum_neighborhood_size  # noqa: F401 (the rule: the table)
 from .dijkstra import bounded_dijkstra
 
 
