@@ -732,9 +732,9 @@ def _remove_created(output, lock, folder):
 
 def run_stage(cfg, stage, reporter=None):
     """Run one stage (its inputs must be fresh). Returns (artifact, seconds)."""
-    run = Run(remembered_neighbors(cfg), reporter)
     with output_lock(cfg["output"]):
         start = time.perf_counter()
+        run = recall(cfg, reporter)
         run.preflight()
         announce_compilation(run.reporter)
         art = run.execute(stage)
@@ -749,8 +749,9 @@ def run_all(cfg, force=False, reporter=None, on_stage=None):
     fails its self-check, the next candidate pairs
     (:func:`sakecli.core.embed.neighbor_candidates`) are run in turn, as the
     estimator does, and the pair kept is remembered for this config in the
-    run folder (:data:`NEIGHBORS_MEMORY`), so that the next run is served from
-    its artifacts; ``force`` forgets it.
+    run folder (:data:`NEIGHBORS_MEMORY`, with the data's fingerprint and the
+    embedding's checksum), so that the next run is served from its artifacts
+    (:func:`recall`); ``force`` forgets it.
 
     Returns
     -------
@@ -759,9 +760,9 @@ def run_all(cfg, force=False, reporter=None, on_stage=None):
     reporter = reporter or Reporter()
     auto = cfg["graph"]["k"] is None and cfg["neighborhoods"]["K"] is None
     with output_lock(cfg["output"]):
-        run_cfg = cfg if force else remembered_neighbors(cfg, reporter)
-        report, run = _run_stages(run_cfg, force, reporter, on_stage)
-        if not auto or run_cfg is not cfg or not any(r[1] == "ran" for r in report):
+        run = Run(cfg, reporter) if force else recall(cfg, reporter)
+        report, run = _run_stages(run.cfg, force, reporter, on_stage, run)
+        if not auto or run.cfg is not cfg or not any(r[1] == "ran" for r in report):
             return report, run
         tried = [_outcome(run)]
         for k, K in run.load("solve").attrs.get("suggested_neighbors") or []:
@@ -777,13 +778,14 @@ def run_all(cfg, force=False, reporter=None, on_stage=None):
         best = min(tried, key=lambda t: (len(t[2]), t[3]))
         if best is not tried[-1]:
             report, run = _run_stages(_with_neighbors(cfg, *best[:2]), False, reporter, on_stage)
-        if len(tried) > 1:
-            _remember_neighbors(cfg, best[:2])
+        _remember_neighbors(cfg, run, best[:2] if len(tried) > 1 else None)
     return report, run
 
 
-#: file in the run folder naming the (k, K) pair that a failed self-check led to, for one config
+#: file in the run folder naming the (k, K) pair that a failed self-check led to, for one config and data
 NEIGHBORS_MEMORY = ".sake-neighbors.json"
+#: the most bytes of NEIGHBORS_MEMORY that are read (sakecli writes about 300); a longer file is not sakecli's
+NEIGHBORS_MEMORY_BYTES = 4096
 
 
 def _memory_key(cfg):
@@ -802,45 +804,127 @@ def _outcome(run):
         list(attrs.get("check_failures") or []), float(attrs.get("check_distortion", 0.0))
 
 
-def remembered_neighbors(cfg, reporter=None):
-    """cfg with the (k, K) pair a previous run of the same config chose after a failed self-check, if any."""
-    import json
+def _read_small_file(path, limit):
+    """The bytes of a regular file of at most ``limit`` bytes, or None.
 
-    if cfg["graph"]["k"] is not None or cfg["neighborhoods"]["K"] is not None:
-        return cfg
-    path = os.path.join(cfg["output"], NEIGHBORS_MEMORY)
+    Never opens a pipe, device, socket or folder (``O_NONBLOCK``, checked
+    with ``fstat`` on the open descriptor), never follows a link, and reads
+    at most ``limit + 1`` bytes whatever the file's size.
+    """
+    import stat
+
     try:
-        with open(path) as fh:
-            memory = json.load(fh)
-        k, K = int(memory["k"]), int(memory["K"])
-        if memory.get("config") != _memory_key(cfg):
-            return cfg
-    except (OSError, ValueError, KeyError, TypeError):
-        return cfg
-    if reporter is not None:
-        reporter.log(f"  (k, K) = ({k}, {K}), kept by an earlier run after the defaults failed the self-check "
-                     f"({NEIGHBORS_MEMORY}; --force chooses again)")
-    return _with_neighbors(cfg, k, K)
+        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK)
+    except OSError:
+        return None
+    try:
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode) or info.st_size > limit:
+            return None
+        data = os.read(fd, limit + 1)
+        return data if len(data) <= limit else None
+    except OSError:
+        return None
+    finally:
+        os.close(fd)
 
 
-def _remember_neighbors(cfg, pair):
-    """Write NEIGHBORS_MEMORY atomically (marked as sakecli's; a foreign file of that name is left alone)."""
+def _memory_digest(memory):
+    """Digest over every field of a NEIGHBORS_MEMORY record but the digest itself."""
+    from .digest import json_digest
+
+    return json_digest("sakecli-neighbors", {key: value for key, value in memory.items() if key != "digest"})
+
+
+def _read_memory(path):
+    """The record in NEIGHBORS_MEMORY when it is intact (sakecli's marker and a matching digest), else None."""
     import json
 
-    from .artifacts import MAGIC, holds_marker, temp_path
+    from .artifacts import MAGIC
+
+    raw = _read_small_file(path, NEIGHBORS_MEMORY_BYTES)
+    try:
+        memory = json.loads(raw.decode()) if raw is not None else None
+    except (ValueError, UnicodeDecodeError):
+        return None
+    if not isinstance(memory, dict) or memory.get("_magic") != MAGIC or memory.get("digest") != _memory_digest(memory):
+        return None
+    pair = (memory.get("k"), memory.get("K"))
+    if not all(type(v) is int and 1 <= v < 2 ** 31 for v in pair):  # noqa: E721 (bool is not a count)
+        return None
+    return memory
+
+
+def recall(cfg, reporter=None):
+    """A :class:`Run` of cfg, with the (k, K) pair an earlier run chose after a failed self-check when there is one.
+
+    The remembered pair is used only when it is provably what sakecli chose
+    for this config and this data: the record in :data:`NEIGHBORS_MEMORY` is
+    intact (its digest), names this config and the data's current
+    fingerprint, and the embedding it names is in the folder and fresh for
+    that pair.  Anything else (a changed data file, an edited, foreign,
+    oversized or special file, a pair out of range) is ignored: the run
+    searches again, as a first run does.
+    """
+    run = Run(cfg, reporter)
+    if cfg["graph"]["k"] is not None or cfg["neighborhoods"]["K"] is not None:
+        return run
+    memory = _read_memory(os.path.join(cfg["output"], NEIGHBORS_MEMORY))
+    if memory is None or memory.get("config") != _memory_key(cfg):
+        return run
+    try:
+        if memory.get("data") != run.fingerprint():
+            return run
+        chosen = Run(_with_neighbors(cfg, memory["k"], memory["K"]), reporter)
+        chosen._fingerprint = run.fingerprint()
+        if chosen.status("solve")[0] != "fresh" or chosen.load("solve").checksum != memory.get("embedding"):
+            return run
+    except (SakeError, OSError, KeyError, ValueError, TypeError):
+        return run
+    chosen.reporter.log(f"  (k, K) = ({memory['k']}, {memory['K']}), kept by an earlier run after the defaults "
+                        f"failed the self-check ({NEIGHBORS_MEMORY}; --force chooses again)")
+    return chosen
+
+
+def _owned_memory(path):
+    """True when NEIGHBORS_MEMORY may be written over: absent, or a regular file carrying sakecli's marker."""
+    from .artifacts import MAGIC
+
+    if not os.path.lexists(path):
+        return True
+    raw = _read_small_file(path, NEIGHBORS_MEMORY_BYTES)
+    return raw is not None and MAGIC.encode() in raw
+
+
+def _remember_neighbors(cfg, run, pair):
+    """Record the pair chosen for cfg and its data in NEIGHBORS_MEMORY atomically (``pair`` None: forget it).
+
+    ``run`` holds the chosen embedding, whose checksum the record names.  A
+    file of that name that sakecli did not write is left alone.
+    """
+    import json
+
+    from .artifacts import MAGIC
 
     path = os.path.join(cfg["output"], NEIGHBORS_MEMORY)
-    if os.path.lexists(path) and not holds_marker(path):
+    if not _owned_memory(path):
         return
+    if pair is None:
+        with contextlib.suppress(FileNotFoundError):
+            os.remove(path)
+        return
+    memory = {"_magic": MAGIC, "config": _memory_key(cfg), "data": run.fingerprint(), "k": int(pair[0]),
+              "K": int(pair[1]), "embedding": run.load("solve").checksum}
+    memory["digest"] = _memory_digest(memory)
     tmp = temp_path(path)
     with open(tmp, "w") as fh:
-        json.dump({"_magic": MAGIC, "config": _memory_key(cfg), "k": int(pair[0]), "K": int(pair[1])}, fh)
+        json.dump(memory, fh)
     os.replace(tmp, path)
 
 
-def _run_stages(cfg, force, reporter, on_stage):
-    """The stage loop of :func:`run_all` (the caller holds the output lock)."""
-    run = Run(cfg, reporter)
+def _run_stages(cfg, force, reporter, on_stage, run=None):
+    """The stage loop of :func:`run_all` (the caller holds the output lock); ``run``: a Run of cfg to continue."""
+    run = Run(cfg, reporter) if run is None else run
     report = []
     if force or any(run.status(stage)[0] != "fresh" for stage in STAGES):
         run.preflight()  # before any line is printed or any file written

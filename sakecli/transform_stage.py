@@ -17,7 +17,7 @@ from .core.quality import affine_error
 from .core.transform import transform_points
 from .data.loaders import load_data
 from .errors import ArtifactError, DataError
-from .stages import STAGES, Run, remembered_neighbors
+from .stages import STAGES, recall
 
 #: graph valence and neighborhood size of the dimension's Q test when the config leaves them unset
 DIMENSION_K = 8
@@ -98,7 +98,7 @@ def transform_file(cfg, data_path, out_path, reporter=None, config_path=None):
 
     from .core.graph import choose_knn_algorithm
 
-    run = Run(remembered_neighbors(cfg), reporter)
+    run = recall(cfg, reporter)
     check_transform_output(run, out_path, data_path, config_path)
     fit = fitted(run)
     new = _new_data(data_path)

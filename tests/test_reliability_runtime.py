@@ -1,0 +1,178 @@
+"""Reliability at run time: remembered state that cannot lie, an engine that cannot hang, interrupts honoured."""
+
+import json
+import os
+import subprocess
+import sys
+
+import h5py
+import numpy as np
+import pytest
+import yaml
+from click.testing import CliRunner
+
+from sakecli.cli import main
+from sakecli.data.generators import swiss_roll
+from sakecli.stages import NEIGHBORS_MEMORY
+
+from .conftest import snapshot
+
+# -- the (k, K) pair remembered after a failed self-check ------------------------------------------------------------
+
+#: a Swiss roll seen as 4 x 4 16-bit images and embedded in one dimension: every default pair fails the
+#: self-check, so `sake run` searches the candidates and remembers the pair it keeps
+IMAGES_N = 200
+
+
+def _write_images(folder, n=IMAGES_N, seed=0):
+    import imageio.v3 as iio
+
+    X, _ = swiss_roll(n, seed=seed)
+    Y = X @ np.random.default_rng(1).normal(size=(3, 16))
+    Y = (Y - Y.min()) / (Y.max() - Y.min())
+    os.makedirs(folder, exist_ok=True)
+    for i, y in enumerate(Y):
+        iio.imwrite(os.path.join(folder, f"{i:05d}.png"), np.round(y.reshape(4, 4) * 65535).astype(np.uint16))
+
+
+def _invoke(*args):
+    return CliRunner().invoke(main, [str(a) for a in args], catch_exceptions=False)
+
+
+def _Z(folder):
+    with h5py.File(os.path.join(folder, "embedding.h5")) as f:
+        return f["Z"][()]
+
+
+@pytest.fixture(scope="module")
+def searched_folder(tmp_path_factory):
+    """A folder with images, config.yaml (output ``run``) and a finished run that searched and remembered its
+    pair, and the Z of a fresh run of the same config in another folder."""
+    root = tmp_path_factory.mktemp("searched")
+    _write_images(root / "img")
+    (root / "config.yaml").write_text("output: run\ndata: {images: img}\ndim: 1\n")
+    (root / "fresh.yaml").write_text("output: fresh\ndata: {images: img}\ndim: 1\n")
+    res = _invoke("run", root / "fresh.yaml", "-q", "--force")
+    assert res.exit_code == 0 and "trying (" in res.stderr, res.output  # the defaults failed: it searched
+    assert _invoke("run", root / "config.yaml", "-q").exit_code == 0
+    again = _invoke("run", root / "config.yaml")
+    assert again.stdout.count("skipped") == 5 and "kept by an earlier run" in again.stderr  # served from it
+    assert _Z(root / "run").tobytes() == _Z(root / "fresh").tobytes()
+    return root, _Z(root / "fresh")
+
+
+@pytest.fixture
+def searched(searched_folder):
+    """:func:`searched_folder` as it was after its run (images and run folder put back; paths are part of the
+    config, so it cannot be copied elsewhere): (its root, the memory's path, the memory's record, the fresh Z)."""
+    import shutil
+
+    root = searched_folder[0]
+    for name in ("run", "img"):
+        if not (root / f"{name}.saved").exists():
+            shutil.copytree(root / name, root / f"{name}.saved", symlinks=True)
+        shutil.rmtree(root / name)
+        shutil.copytree(root / f"{name}.saved", root / name, symlinks=True)
+    path = root / "run" / NEIGHBORS_MEMORY
+    return root, path, json.loads(path.read_text()), searched_folder[1]
+
+
+def _searched_again(root, res, fresh):
+    """The run ignored the memory, searched as a first run does, and gave the fresh run's Z."""
+    assert res.exit_code == 0, res.output  # never an error about a key the user never set
+    assert "kept by an earlier run" not in res.output and "trying (" in res.output and "Traceback" not in res.output
+    assert _Z(root / "run").tobytes() == fresh.tobytes()
+
+
+def test_a_changed_image_makes_the_remembered_pair_be_chosen_again(searched):
+    import imageio.v3 as iio
+
+    from sakecli.data.loaders import data_fingerprint
+
+    root, path, memory, _ = searched
+    # one PNG replaced in place by another image: the same config, new data
+    iio.imwrite(root / "img" / "00003.png", iio.imread(root / "img" / "00150.png"))
+    res = _invoke("run", root / "config.yaml")
+    assert _invoke("run", root / "fresh.yaml", "-q", "--force").exit_code == 0
+    _searched_again(root, res, _Z(root / "fresh"))
+    assert json.loads(path.read_text())["data"] == data_fingerprint({"images": str(root / "img")})
+
+
+EDITS = {
+    "another pair": {"k": 10, "K": 30},
+    "pair beyond the points": {"k": 10 ** 6, "K": 10 ** 6},
+    "K below the kernel's minimum": {"K": 1},
+    "not a number": {"K": "many"},
+    "a bool": {"k": True},
+    "no pair": {"k": None},
+    "another embedding": {"embedding": "0" * 32},
+}
+SLOW_EDITS = ()
+
+
+@pytest.mark.parametrize("edit", [pytest.param(e, marks=pytest.mark.slow) if e in SLOW_EDITS else e for e in EDITS])
+def test_an_edited_remembered_pair_is_ignored_then_rewritten(searched, edit):
+    root, path, memory, fresh = searched
+    path.write_text(json.dumps({**memory, **EDITS[edit]}))  # under the right config key
+    _searched_again(root, _invoke("run", root / "config.yaml"), fresh)
+    assert json.loads(path.read_text()) == memory  # rewritten as sakecli chose it
+
+
+def test_a_remembered_pair_whose_embedding_was_replaced_is_chosen_again(searched):
+    # the record is intact but the folder's embedding is no longer the one it names
+    root, path, memory, fresh = searched
+    explicit = _invoke("run", root / "config.yaml", "-q", "--set", "graph.k=10", "--set", "neighborhoods.K=30")
+    assert explicit.exit_code == 0
+    _searched_again(root, _invoke("run", root / "config.yaml"), fresh)
+
+
+def _cli(*args, timeout=180):
+    """`sake` in a subprocess, with a hang guard far above its run time: (exit code, stdout + stderr)."""
+    proc = subprocess.run([sys.executable, "-m", "sakecli.cli", *map(str, args)], capture_output=True, text=True,
+                          timeout=timeout)
+    return proc.returncode, proc.stdout + proc.stderr
+
+
+def _fifo(path):
+    os.mkfifo(path)
+
+
+def _folder(path):
+    os.mkdir(path)
+
+
+def _link_to_fifo(path):
+    os.mkfifo(str(path) + ".fifo")
+    os.symlink(os.path.basename(path) + ".fifo", path)
+
+
+def _padded(path, memory):
+    # a valid record, edited, behind 8 MiB of blanks (JSON allows them): longer than sakecli ever writes
+    with open(path, "w") as fh:
+        fh.write(" " * (8 << 20) + json.dumps({**memory, "k": 10, "K": 30}))
+
+
+def _sparse(path, memory):
+    with open(path, "wb") as fh:
+        fh.truncate(1 << 40)  # a terabyte of holes: must not be read
+
+
+SPECIAL = {"fifo": _fifo, "folder": _folder, "link to a fifo": _link_to_fifo, "padded": _padded,
+           "sparse terabyte": _sparse}
+
+
+SLOW_SPECIAL = ("folder", "link to a fifo", "sparse terabyte")
+
+
+@pytest.mark.parametrize("kind", [pytest.param(k, marks=pytest.mark.slow) if k in SLOW_SPECIAL else k
+                                  for k in SPECIAL])
+def test_a_special_or_huge_file_at_the_memory_s_name_is_never_read(searched, kind):
+    root, path, memory, fresh = searched
+    os.remove(path)
+    make = SPECIAL[kind]
+    make(path, memory) if make in (_padded, _sparse) else make(path)
+    before = os.lstat(path)
+    code, out = _cli("run", root / "config.yaml")  # a blocking open would hang past the guard
+    _searched_again(root, type("Result", (), {"exit_code": code, "output": out}), fresh)
+    after = os.lstat(path)  # not sakecli's: left as it was
+    assert (after.st_mode, after.st_size, after.st_ino) == (before.st_mode, before.st_size, before.st_ino)
