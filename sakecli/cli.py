@@ -140,8 +140,8 @@ def main():
 @handle_errors
 def run(config, quiet, overrides, force, scheduler):
     """Run every missing or stale stage of CONFIG; skip fresh ones."""
-    if scheduler:
-        overrides = tuple(overrides) + ("engine.kind=dask", f"engine.scheduler={scheduler}")
+    if scheduler is not None:  # an empty address is refused by the config check, not taken for none
+        overrides = tuple(overrides) + ("engine.kind=dask", f"engine.scheduler='{scheduler}'")
     cfg = load_config(config, overrides)
     _, r = run_all(cfg, force=force, reporter=Reporter(quiet), on_stage=_stage_line)
     print_summary(r)

@@ -16,6 +16,7 @@ import yaml
 
 from .core.neighborhoods import minimum_neighborhood_size
 from .digest import json_digest
+from .engine import is_distributed, scheduler_error, workers_error
 from .errors import ConfigError
 from .params import BY_KEY as CONFIG_PARAMS
 from .params import config_range_error
@@ -251,7 +252,17 @@ def validate(raw):
     if not 0 <= cfg["solve"]["seed"] <= MAX_SEED:
         raise ConfigError(f"config key 'solve.seed' must be between 0 and {MAX_SEED}, got {cfg['solve']['seed']}")
     _check_generator_values(cfg["data"])
+    _check_engine(cfg["engine"])
     return cfg
+
+
+def _check_engine(ecfg):
+    """engine.scheduler an address; engine.workers no more than the cores when a local cluster is started."""
+    problem = scheduler_error(ecfg["scheduler"])
+    if not problem and is_distributed(ecfg["kind"], ecfg["scheduler"]) and ecfg["scheduler"] is None:
+        problem = workers_error(ecfg["workers"])
+    if problem:
+        raise ConfigError(problem)
 
 
 def _check_generator_values(data):

@@ -14,13 +14,18 @@ scheduler, e.g. ``tcp://host:8786``, used instead of starting one).
 """
 
 import contextlib
+import os
+import re
 
 import numpy as np
 
 from .errors import SakeError
 
-#: seconds to wait for a scheduler before the run is refused
+#: seconds to wait for a scheduler (the connection and its first answer) before the run is refused
 CONNECT_TIMEOUT = 10
+#: address schemes a scheduler may be reached by (``host:port`` alone means tcp)
+SCHEMES = ("tcp", "tls")
+_HOST = re.compile(r"^(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9]([A-Za-z0-9.-]*[A-Za-z0-9])?)$")
 #: chunks in flight per worker (bounds the memory the client holds for submitted chunks)
 IN_FLIGHT_PER_WORKER = 2
 
@@ -44,6 +49,80 @@ class LocalEngine:
 
     def __exit__(self, *exc):
         self.close()
+
+
+#: engine.workers' default; a machine with fewer cores may still start that many
+DEFAULT_WORKERS = 2
+
+
+def max_workers():
+    """The most worker processes a local cluster may start: the CPU cores this process may use (at least
+    :data:`DEFAULT_WORKERS`)."""
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # pragma: no cover (not Linux)
+        cores = os.cpu_count() or 1
+    return max(DEFAULT_WORKERS, cores)
+
+
+def workers_error(workers):
+    """Why ``engine.workers`` cannot be started here (more processes than cores), or None."""
+    limit = max_workers()
+    if workers > limit:
+        return (f"config key 'engine.workers' = {workers} is more than the {limit} worker processes this machine "
+                f"can run (one per CPU core); each is a process of a few hundred MB: set at most {limit}")
+    return None
+
+
+def scheduler_error(address):
+    """Why ``engine.scheduler`` is not a scheduler address (``tcp://host:port``, ``tls://...``, ``host:port``), or
+    None when it is one (or None: no scheduler)."""
+    if address is None:
+        return None
+    wanted = "give tcp://HOST:PORT (e.g. tcp://127.0.0.1:8786), or leave it out to start a local cluster"
+    scheme, sep, rest = address.strip().rpartition("://")
+    if not sep:
+        scheme = "tcp"
+    if scheme not in SCHEMES:
+        return f"config key 'engine.scheduler' (--scheduler) has the scheme '{scheme[:20]}', not one of {', '.join(SCHEMES)}; {wanted}"
+    host, colon, port = rest.rpartition(":")
+    if not colon or not _HOST.match(host) or not port.isdigit() or not 1 <= int(port) <= 65535:
+        shown = address if len(address) <= 60 else address[:57] + "..."
+        return f"config key 'engine.scheduler' (--scheduler) = '{shown}' is not an address of the form HOST:PORT (port 1-65535); {wanted}"
+    return None
+
+
+def _identify(address, timeout):
+    """The scheduler's ``identity`` answer, asked on a connection of its own with every step bounded by
+    ``timeout`` seconds (distributed's own connect does not bound the handshake)."""
+    import asyncio
+    import concurrent.futures
+
+    from distributed.core import rpc
+
+    async def ask():
+        async with rpc(address, timeout=timeout) as scheduler:
+            return await asyncio.wait_for(scheduler.identity(), timeout)
+
+    with concurrent.futures.ThreadPoolExecutor(1) as pool:  # its own event loop, whatever the caller runs
+        return pool.submit(lambda: asyncio.run(asyncio.wait_for(ask(), timeout))).result(timeout + 5)
+
+
+def check_scheduler(address, timeout=None):
+    """Raise a :class:`SakeError` unless a Dask scheduler answers at ``address`` within ``timeout`` seconds."""
+    import concurrent.futures
+
+    timeout = CONNECT_TIMEOUT if timeout is None else timeout
+    fix = "check the address and that the scheduler is running, or set engine.kind: local"
+    try:
+        answer = _identify(address, timeout)
+    except (OSError, concurrent.futures.TimeoutError) as exc:  # TimeoutError is an OSError
+        reason = str(exc) or f"no answer in {timeout} s"
+        raise SakeError(f"cannot reach the Dask scheduler at '{address}' ({reason}); {fix}") from None
+    except (Exception, MemoryError) as exc:  # bytes that are not Dask's protocol (any decoding error)
+        raise SakeError(f"'{address}' did not answer as a Dask scheduler ({type(exc).__name__}); {fix}") from None
+    if not isinstance(answer, dict) or answer.get("type") != "Scheduler":
+        raise SakeError(f"'{address}' answered, but not as a Dask scheduler; {fix}")
 
 
 def _run_chunk(fn, chunk, shared):
@@ -93,6 +172,11 @@ class DaskEngine:
         except ImportError:  # pragma: no cover
             raise SakeError("engine.kind 'dask' needs dask.distributed: pip install 'dask[distributed]'") from None
         self.cluster = None
+        problem = scheduler_error(scheduler) if scheduler else workers_error(int(workers))
+        if problem:
+            raise SakeError(problem)
+        if scheduler:
+            check_scheduler(scheduler)  # bounded: reachable and speaking Dask, or a clear error
         try:
             if scheduler:
                 self.client = Client(scheduler, timeout=CONNECT_TIMEOUT)
@@ -101,11 +185,14 @@ class DaskEngine:
                     self.cluster = LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=True,
                                                 host="127.0.0.1", dashboard_address=":0")
                 self.client = Client(self.cluster)
-        except (OSError, TimeoutError) as exc:
+        except (Exception, MemoryError) as exc:  # a worker that died at start: "Nanny failed to start", ...
             self.close()
-            where = f"the Dask scheduler at '{scheduler}'" if scheduler else "a local Dask cluster"
-            raise SakeError(f"cannot reach {where} ({exc}); check the address and that the scheduler is "
-                            f"running, or set engine.kind: local") from None
+            reason = f"{type(exc).__name__}: {str(exc)[:200]}"
+            if scheduler:
+                raise SakeError(f"cannot reach the Dask scheduler at '{scheduler}' ({reason}); check the address and "
+                                f"that the scheduler is running, or set engine.kind: local") from None
+            raise SakeError(f"cannot start a local Dask cluster of {int(workers)} workers ({reason}); lower "
+                            f"engine.workers, or set engine.kind: local") from None
 
     def workers(self):
         """Number of workers the scheduler knows now."""

@@ -107,9 +107,11 @@ PARAMS = (
               "count N of landmarks embedded by the full solve, every other point placed from them"),
     Param("engine.kind", None, "str", "local", options=ENGINES,
           doc="where the local stage and the landmark placement run: local (this process) or dask"),
-    Param("engine.workers", None, "int", 2, low=1, doc="dask: worker processes of the loopback LocalCluster it starts"),
+    Param("engine.workers", None, "int", 2, low=1,
+          doc="dask: worker processes of the loopback LocalCluster it starts (at most one per CPU core)"),
     Param("engine.scheduler", None, "str", None, optional=True,
-          doc="dask: address of a running scheduler (tcp://host:8786) instead of a LocalCluster"),
+          doc="dask: address of a running scheduler (tcp://host:8786, tls://host:port or host:port) instead of a "
+              "LocalCluster"),
     Param(None, "metric", "str", "euclidean", options=METRICS),
 )
 

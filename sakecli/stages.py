@@ -30,7 +30,7 @@ from .core.quality import affine_error, rigid_error
 from .core.solve import cholmod_available
 from .data.loaders import data_fingerprint, load_data
 from .digest import file_digest
-from .engine import in_order, is_distributed, make_engine
+from .engine import check_scheduler, in_order, is_distributed, make_engine
 from .errors import ArtifactError, DataError, SakeError
 from .params import word
 
@@ -355,7 +355,7 @@ class Run:
             raise DataError(f"neighborhoods.K = {K} needs at least K+1 = {K + 1} distinct points; the data has "
                             f"{m}. Lower neighborhoods.K")
         if self.cfg["engine"]["scheduler"]:
-            make_engine("dask", scheduler=self.cfg["engine"]["scheduler"]).close()  # reachable, or exit 2 now
+            check_scheduler(self.cfg["engine"]["scheduler"])  # a Dask scheduler answers, or exit 2 now
         modes = self.cfg["solve"]["modes"]
         if modes is not None and modes >= m:
             raise DataError(f"solve.modes = {modes} must be smaller than the number of distinct points ({m}); "

@@ -1,5 +1,6 @@
 """Reliability at run time: remembered state that cannot lie, an engine that cannot hang, interrupts honoured."""
 
+import contextlib
 import json
 import os
 import subprocess
@@ -176,3 +177,142 @@ def test_a_special_or_huge_file_at_the_memory_s_name_is_never_read(searched, kin
     _searched_again(root, type("Result", (), {"exit_code": code, "output": out}), fresh)
     after = os.lstat(path)  # not sakecli's: left as it was
     assert (after.st_mode, after.st_size, after.st_ino) == (before.st_mode, before.st_size, before.st_ino)
+
+
+# -- the Dask engine: bounded waits, checked addresses, a bounded cluster --------------------------------------------
+
+ROLL = {"data": {"generator": "swiss_roll", "n": 400, "seed": 0}, "dim": 2, "graph": {"k": 10},
+        "neighborhoods": {"K": 12}}
+
+
+class _Server:
+    """A loopback TCP server (127.0.0.1, a free port) that accepts connections and never speaks, or answers
+    each with ``reply`` (bytes that are not Dask's protocol); it stops when closed or after ``lifetime`` s."""
+
+    def __init__(self, reply=None, lifetime=120.0):
+        import socket
+        import threading
+        import time
+
+        self.sock = socket.socket()
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.listen(16)
+        self.sock.settimeout(0.2)
+        self.address = f"tcp://127.0.0.1:{self.sock.getsockname()[1]}"
+        self.reply, self.conns, self.stop = reply, [], time.monotonic() + lifetime
+        self.thread = threading.Thread(target=self._serve, daemon=True)
+        self.thread.start()
+
+    def _serve(self):
+        import socket
+        import time
+
+        while time.monotonic() < self.stop:
+            try:
+                conn, _ = self.sock.accept()
+            except (socket.timeout, OSError):
+                continue
+            self.conns.append(conn)
+            if self.reply is not None:
+                with contextlib.suppress(OSError):
+                    conn.sendall(self.reply)
+        for conn in self.conns:
+            conn.close()
+        self.sock.close()
+
+    def close(self):
+        self.stop = 0
+        self.thread.join(5)
+
+
+@pytest.fixture
+def server():
+    made = []
+
+    def make(reply=None):
+        made.append(_Server(reply))
+        return made[-1]
+
+    yield make
+    for s in made:
+        s.close()
+
+
+#: `sake` with the connect timeout at 2 s (the hang guard of the test is far above it)
+SHORT_TIMEOUT_CLI = ("import sakecli.engine as e; e.CONNECT_TIMEOUT = 2; from sakecli.cli import main; "
+                     "main(prog_name='sake')")
+
+
+def test_a_scheduler_that_accepts_but_never_speaks_is_refused_after_the_timeout(server, write_config, tmp_path):
+    mute = server()
+    proc = subprocess.run([sys.executable, "-c", SHORT_TIMEOUT_CLI, "run", write_config(ROLL), "--scheduler",
+                           mute.address], capture_output=True, text=True, timeout=120)
+    assert mute.conns, "the run never connected"
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.startswith(f"Error: cannot reach the Dask scheduler at '{mute.address}' (no answer in 2 s)")
+    assert "Traceback" not in proc.stderr and not (tmp_path / "run").exists()  # nothing written
+
+
+@pytest.mark.parametrize("reply", [b"HTTP/1.1 200 OK\r\nContent-Length: 5\r\n\r\nhello" * 40, bytes(range(256)) * 8,
+                                   b"\xff" * 64], ids=["http", "all bytes", "ones"])
+def test_a_server_that_is_not_a_dask_scheduler_is_named_so(server, sake, write_config, tmp_path, monkeypatch, reply):
+    from sakecli import engine
+
+    monkeypatch.setattr(engine, "CONNECT_TIMEOUT", 2)
+    other = server(reply)
+    res = sake("run", write_config(ROLL), "--scheduler", other.address)
+    assert res.exit_code == 2, res.output
+    assert res.output.startswith("Error:") and "Traceback" not in res.output and "out of memory" not in res.output
+    assert f"'{other.address}' did not answer as a Dask scheduler" in res.output \
+        or f"cannot reach the Dask scheduler at '{other.address}'" in res.output  # it hung up before a reply
+    assert not (tmp_path / "run").exists()
+
+
+BAD_ADDRESSES = ["garbage", "tcp://", "http://127.0.0.1:1", "", "inproc://x", "127.0.0.1:0", "tcp://127.0.0.1:65536",
+                 "tcp://127.0.0.1:80x", "tcp://:8786", "tcp://a b:8786"]
+
+
+@pytest.mark.parametrize("address", BAD_ADDRESSES)
+def test_a_malformed_scheduler_address_is_refused_at_config_load(sake, write_config, tmp_path, address):
+    for args in (("--scheduler", address), ("--set", f"engine.scheduler='{address}'")):
+        res = sake("run", write_config(ROLL), *args)
+        assert res.exit_code == 2, res.output
+        assert res.output.startswith("Error: config key 'engine.scheduler'") and "tcp://HOST:PORT" in res.output
+        assert "Traceback" not in res.output and not (tmp_path / "run").exists()
+    path = write_config({**ROLL, "engine": {"scheduler": address}}, "in_file.yaml")
+    res = sake("run", path)
+    assert res.exit_code == 2 and "Error: config key 'engine.scheduler'" in res.output, res.output
+
+
+def test_more_workers_than_cores_are_refused_naming_the_limit(sake, write_config, tmp_path):
+    from sakecli.config import validate
+    from sakecli.engine import max_workers
+
+    limit = max_workers()
+    res = sake("run", write_config({**ROLL, "engine": {"kind": "dask", "workers": 1000}}))
+    assert res.exit_code == 2, res.output
+    assert res.output.startswith("Error: config key 'engine.workers' = 1000") and f"at most {limit}" in res.output
+    assert not (tmp_path / "run").exists()  # refused before anything started or was written
+    ok = validate({**ROLL, "output": "x", "engine": {"kind": "dask", "workers": limit}})
+    assert ok["engine"]["workers"] == limit
+    # with a scheduler the cluster's own workers run the chunks: engine.workers is not used
+    assert validate({**ROLL, "output": "x", "engine": {"workers": 1000, "scheduler": "tcp://127.0.0.1:8786"}})
+
+
+def test_a_worker_that_dies_while_the_local_cluster_starts_is_a_clear_error(sake, write_config, tmp_path,
+                                                                             monkeypatch):
+    from distributed import nanny
+
+    async def dies(self):
+        raise RuntimeError("the worker process exited")
+
+    full = {**ROLL, "solve": {"landmarks": "none"}, "engine": {"kind": "dask", "workers": 2}}
+    monkeypatch.setattr(nanny.Nanny, "start_unsafe", dies)
+    res = sake("run", write_config(full))
+    assert res.exit_code == 2, res.output
+    assert "Error: cannot start a local Dask cluster of 2 workers (RuntimeError" in res.output
+    assert "engine.kind: local" in res.output and "Traceback" not in res.output
+    assert not (tmp_path / "run" / "local.h5").exists()
+    monkeypatch.undo()
+    res = sake("run", write_config({**full, "engine": {"kind": "local"}}))  # resumes from the stages before
+    assert res.exit_code == 0 and "graph          skipped" in res.output, res.output
