@@ -63,18 +63,34 @@ def _stop_retry():
         signal.signal(signal.SIGALRM, old if old is not None else signal.SIG_DFL)
 
 
+def _exit_now_if_native_calls_run(code):
+    """End the process at once when an interrupted compiled call still runs (see core/native.py): a normal
+    exit would wait for it.  Everything sakecli opened is closed by now and its temporary files are gone."""
+    from .core.native import abandoned_calls
+
+    if abandoned_calls():
+        _stop_retry()
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+
+
 def handle_errors(fn):
     """Turn user errors into 'Error: ...' on stderr and exit code 2."""
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):
+        from .core.native import end_on_signal_in_gil_calls
+
         old = {sig: signal.signal(sig, _interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
+        end_on_signal_in_gil_calls(True)
         try:
             return fn(*args, **kwargs)
         except SakeError as exc:
             _fail(str(exc))
         except KeyboardInterrupt:
             click.echo("Interrupted: finished artifacts are kept; `sake run` continues from them.", err=True)
+            _exit_now_if_native_calls_run(130)
             sys.exit(130)
         except MemoryError:
             _fail("out of memory; lower local.chunk_size or use fewer points")
@@ -84,6 +100,7 @@ def handle_errors(fn):
             where = f" '{exc.filename}'" if exc.filename else ""
             _fail(f"cannot access{where}: {exc.strerror or exc}")
         finally:
+            end_on_signal_in_gil_calls(False)
             _stop_retry()
             for sig, handler in old.items():
                 signal.signal(sig, handler if handler is not None else signal.SIG_DFL)

@@ -25,7 +25,7 @@ from .artifacts import (SCHEMAS, Artifact, ArtifactWriter, artifact_path, check_
 from .config import config_hash
 from .core import landmarks as _landmarks
 from .core import pipeline
-from .core.local import LocalProblem, unfold_chunk
+from .core.local import LocalProblem, local_cpu_seconds, neighborhoods_per_call, unfold_chunk
 from .core.quality import affine_error, rigid_error
 from .core.solve import cholmod_available
 from .data.loaders import data_fingerprint, load_data
@@ -109,6 +109,9 @@ STREAMED = ("local",)
 
 #: stages print what they start on inputs at least this large (they take seconds or more)
 LARGE = 50000
+
+#: the local stage says what it costs when its estimate (core.local.local_cpu_seconds) is above this
+LONG_LOCAL_SECONDS = 600
 
 
 def config_value(cfg, key):
@@ -499,13 +502,18 @@ class Run:
             totals["n_disc"] += int(res["n_disconnected"].sum())
             totals["residual"] += float(res["mds_residual"].sum())
 
+        cpu = local_cpu_seconds(n, m)
+        if cpu > LONG_LOCAL_SECONDS:
+            self.reporter.log(f"  note: the local stage is O(n K^3): about {cpu / 60:.0f} CPU-minutes for {n} "
+                              f"neighbourhoods of K + 1 = {m} points; a smaller neighborhoods.K costs far less "
+                              f"(the default here is {int(g.attrs['default_K'])})")
         ecfg = self.cfg["engine"]
         if gram is None and is_distributed(ecfg["kind"], ecfg["scheduler"]):
             # the neighbourhoods as chunked tasks (a precomputed Gram matrix stays here: it is n x n)
             problem = LocalProblem(self._points(), self._graph(), d, lcfg["correction"], lcfg["smooth"])
             pipeline._neighborhoods.check_neighborhood_size(m - 1, d)
             self.reporter.log(f"  unfolding {n} neighborhoods on {self._engine_where()}")
-            bounds = _landmarks.chunk_bounds(n, lcfg["chunk_size"])
+            bounds = _landmarks.chunk_bounds(n, neighborhoods_per_call(lcfg["chunk_size"], m))
             with make_engine(ecfg["kind"], ecfg["workers"], ecfg["scheduler"]) as engine:
                 engine.map_chunks(unfold_chunk, index, bounds, problem,
                                   in_order(lambda i, res: sink(*bounds[i], res)), self.reporter.progress("local"))

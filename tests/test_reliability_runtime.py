@@ -3,6 +3,7 @@
 import contextlib
 import json
 import os
+import signal
 import subprocess
 import sys
 
@@ -316,3 +317,127 @@ def test_a_worker_that_dies_while_the_local_cluster_starts_is_a_clear_error(sake
     monkeypatch.undo()
     res = sake("run", write_config({**full, "engine": {"kind": "local"}}))  # resumes from the stages before
     assert res.exit_code == 0 and "graph          skipped" in res.output, res.output
+
+
+# -- interrupts inside long compiled calls -----------------------------------------------------------------------------
+
+#: a local stage far beyond any run's patience: n = 3000 neighbourhoods of K + 1 = 3000 points.  One compiled call
+#: holds one neighbourhood per thread (core.local.neighborhoods_per_call), 2.7e10 units of O(K^3) work each: at the
+#: fastest rate measured (5e-9 s per unit on each of 2 threads) a call lasts over 130 s, the stage ~9 CPU-days
+HUGE_K = {"data": {"generator": "swiss_roll", "n": 3000, "seed": 0}, "dim": 2, "graph": {"k": 10},
+          "neighborhoods": {"K": 2999}}
+#: the hang guard after a signal: far below one call's work, so a process that waits for the call fails
+AFTER_SIGNAL_GUARD = 60
+
+
+def _start(cfg_path):
+    return subprocess.Popen([sys.executable, "-m", "sakecli.cli", "run", cfg_path], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+
+
+def _signal_inside_the_local_stage(proc, sig, guard=300):
+    """Read stderr until the local stage says it starts, send ``sig``: (exit code, stdout, stderr)."""
+    import threading
+
+    timer = threading.Timer(guard, proc.kill)  # a hang guard on reaching the stage
+    timer.start()
+    seen = []
+    try:
+        for line in proc.stderr:
+            seen.append(line)
+            if "note: the local stage is O(n K^3)" in line:
+                break
+        assert proc.poll() is None, "".join(seen)
+        proc.send_signal(sig)
+        out, err = proc.communicate(timeout=AFTER_SIGNAL_GUARD)
+    finally:
+        timer.cancel()
+    return proc.returncode, out, "".join(seen) + err
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_an_interrupt_inside_a_long_compiled_call_ends_the_run_at_once(write_config, tmp_path, sig):
+    path = write_config(HUGE_K)
+    run = tmp_path / "run"
+    code, out, err = _signal_inside_the_local_stage(_start(path), sig)
+    assert code == 130, err[-2000:]  # SIGTERM as SIGINT: the artifacts' convention (Interrupted, 130)
+    assert "Interrupted: finished artifacts are kept" in err and "Traceback" not in err
+    assert "about 13500 CPU-minutes for 3000 neighbourhoods of K + 1 = 3000 points" in err  # the cost, named
+    assert sorted(set(os.listdir(run)) - {".sake.lock"}) == ["graph.h5", "neighborhoods.h5"]  # nothing partial
+    before = snapshot(str(run))
+    # a rerun resumes from the finished stages, and is interrupted as promptly
+    code, out, err = _signal_inside_the_local_stage(_start(path), sig)
+    assert code == 130 and "graph          skipped" in out and "neighborhoods  skipped" in out, err[-2000:]
+    assert snapshot(str(run)) == before
+
+
+def test_a_call_that_releases_the_gil_is_not_waited_for(monkeypatch):
+    import threading
+    import time
+
+    from sakecli.core import native
+
+    def handler(signum, frame):
+        raise KeyboardInterrupt
+
+    started = threading.Event()
+
+    def long_native_call():  # time.sleep releases the GIL as the nogil kernels do
+        started.set()
+        time.sleep(600)
+
+    old = signal.signal(signal.SIGINT, handler)
+    try:
+        threading.Thread(target=lambda: (started.wait(60), os.kill(os.getpid(), signal.SIGINT)), daemon=True).start()
+        with pytest.raises(KeyboardInterrupt):
+            native.call_interruptibly(long_native_call)
+        assert native.abandoned_calls() == 1  # unwound while the call still runs: not waited for
+    finally:
+        signal.signal(signal.SIGINT, old)
+        native._running.clear()
+    assert native.call_interruptibly(lambda a, b=0: a + b, 2, b=3) == 5
+    with pytest.raises(ZeroDivisionError):
+        native.call_interruptibly(lambda: 1 / 0)
+
+
+#: a CHOLMOD factorization (scikit-sparse holds the GIL) of a 3-D grid Laplacian: seconds of fill-in
+CHOLMOD_SCRIPT = """
+import scipy.sparse as sp, signal, sys
+from sakecli.core import native
+from sakecli.core.solve import factorize
+s = 44
+L = sp.diags([-1.0, 2.0, -1.0], [-1, 0, 1], shape=(s, s))
+I = sp.identity(s)
+A = (sp.kron(sp.kron(L, I), I) + sp.kron(sp.kron(I, L), I) + sp.kron(sp.kron(I, I), L)
+     + 0.01 * sp.identity(s ** 3)).tocsc()
+factorize(sp.identity(10, format="csc") * 2.0, "cholmod")  # imported and warm: the next call is the long one
+signal.signal(signal.SIGINT, lambda *a: sys.exit(99))  # a signal that Python handled (outside the call)
+signal.signal(signal.SIGTERM, lambda *a: sys.exit(99))
+native.end_on_signal_in_gil_calls(True)
+import sksparse.cholmod
+real = sksparse.cholmod.cholesky
+
+
+def announced(*args, **kwargs):  # says so as the call starts: a signal now finds it running
+    print("factorizing", flush=True)
+    return real(*args, **kwargs)
+
+
+sksparse.cholmod.cholesky = announced
+for _ in range(20):
+    factorize(A, "cholmod")
+print("finished", flush=True)
+"""
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_a_signal_inside_a_factorization_that_holds_the_gil_ends_the_process(sig):
+    from sakecli.core.solve import cholmod_available
+
+    if not cholmod_available():
+        pytest.skip("scikit-sparse is not installed (SuperLU releases the GIL: the nogil path)")
+    proc = subprocess.Popen([sys.executable, "-c", CHOLMOD_SCRIPT], stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "factorizing"
+    proc.send_signal(sig)
+    out, _ = proc.communicate(timeout=120)  # 20 factorizations of ~10 s each if the signal waited
+    assert proc.returncode == -sig and "finished" not in out  # the shell reports 128 + the signal: 130 / 143

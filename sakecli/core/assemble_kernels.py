@@ -9,6 +9,8 @@ import numba
 import numpy as np
 from numba import njit, prange
 
+from .native import kernel
+
 @njit(cache=True)
 def _row_columns(a, nb_ptr, nb_idx, mem_ptr, mem_nb, seen, out, offset, write):
     """Distinct columns of row a of Q (the members of every neighborhood holding a), unsorted.
@@ -29,7 +31,7 @@ def _row_columns(a, nb_ptr, nb_idx, mem_ptr, mem_nb, seen, out, offset, write):
     return count
 
 
-@njit(parallel=True, cache=True)
+@kernel(parallel=True)
 def _pattern_counts(nb_ptr, nb_idx, mem_ptr, mem_nb, n_blocks):
     """Number of distinct columns of each row of Q (points sharing a neighborhood with it)."""
     n = mem_ptr.size - 1
@@ -42,7 +44,7 @@ def _pattern_counts(nb_ptr, nb_idx, mem_ptr, mem_nb, n_blocks):
     return counts
 
 
-@njit(parallel=True, cache=True)
+@kernel(parallel=True)
 def _fill_rows(nb_ptr, nb_idx, basis, basis_ptr, ones_proj, weight, mem_ptr, mem_nb, mem_pos, indptr, indices,
                data, n_blocks):
     """Columns (sorted) and values of every row of Q; each row is written by one thread."""
@@ -88,7 +90,7 @@ def _fill_rows(nb_ptr, nb_idx, basis, basis_ptr, ones_proj, weight, mem_ptr, mem
                     data[where[nb_idx[nb_ptr[i] + q]]] += wt * val
 
 
-@njit(parallel=True, cache=True)
+@kernel(parallel=True)
 def _ones_projection(nb_ptr, basis, basis_ptr):
     """U_i^T 1 for every neighborhood (N x d)."""
     N = nb_ptr.size - 1

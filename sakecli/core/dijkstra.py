@@ -8,6 +8,8 @@ Ties are broken by node index, so every kernel is deterministic.
 import numpy as np
 from numba import njit, prange
 
+from .native import kernel
+
 # --------------------------------------------------------------------------
 # binary heap on (key, node) pairs, smallest key first, ties by smaller node
 # --------------------------------------------------------------------------
@@ -89,7 +91,7 @@ def bounded_dijkstra(indptr, indices, weights, n_settle, n_blocks):
                                    np.zeros((n, 1)), n_settle, n_blocks)
 
 
-@njit(parallel=True, cache=True)
+@kernel(parallel=True)
 def bounded_dijkstra_seeded(indptr, indices, weights, seed_nodes, seed_dists, n_settle, n_blocks):
     """Bounded Dijkstra from c sources given as seed nodes with start distances.
 

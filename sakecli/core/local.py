@@ -14,6 +14,27 @@ from .local_kernels import local_geometry_kernel
 #: relative singular value below which an edge direction is taken as missing
 DEGENERATE_TOL = 1e-8
 
+#: work per compiled call and thread, in units of m^3 for a neighbourhood of m = K + 1 points (its
+#: Floyd-Warshall and its eigensolve are cubic): calls of about a second at most, so the caller regains
+#: control between them (progress, memory: the call's Gram blocks are m^2 doubles per neighbourhood)
+CALL_WORK_PER_THREAD = 1 << 27
+#: CPU seconds per unit, measured on 2 cores (n = 800, K = 199 and 799: 0.5e-8 to 1.6e-8 per unit)
+SECONDS_PER_UNIT = 1e-8
+
+
+def neighborhoods_per_call(chunk_size, m):
+    """Neighbourhoods of m points per compiled call: at most ``chunk_size`` and about
+    :data:`CALL_WORK_PER_THREAD` units per thread, at least one per thread."""
+    import numba
+
+    threads = numba.get_num_threads()
+    return int(max(1, min(chunk_size, max(threads, threads * CALL_WORK_PER_THREAD // m ** 3))))
+
+
+def local_cpu_seconds(n, m):
+    """Estimated CPU seconds of the local stage: n neighbourhoods of m points, O(n m^3)."""
+    return n * float(m) ** 3 * SECONDS_PER_UNIT
+
 
 def center_gram(gram):
     """Double-centre a stack of Gram (or -1/2 squared distance) blocks.
@@ -155,7 +176,8 @@ def local_in_chunks(index, d, unfold, chunk_size=4096, progress=None, sink=None)
     index : (n, m) int64 neighborhoods
     d : int
     unfold : callable, (c, m) members -> the dict of :func:`local_geometry` for them
-    chunk_size : int, neighborhoods per call (working set O(chunk_size m^2))
+    chunk_size : int, neighborhoods per call at most (working set O(chunk_size m^2); fewer at large m,
+        :func:`neighborhoods_per_call`)
     progress : callable ``progress(done, total)``, optional
     sink : callable ``sink(start, stop, chunk)``, optional: receives each chunk's
         results (rows start:stop) instead of their being gathered; then None is returned
@@ -173,8 +195,9 @@ def local_in_chunks(index, d, unfold, chunk_size=4096, progress=None, sink=None)
             for key in out:
                 out[key][start:stop] = res[key]
 
-    for start in range(0, n, chunk_size):
-        stop = min(n, start + chunk_size)
+    step = neighborhoods_per_call(chunk_size, m)
+    for start in range(0, n, step):
+        stop = min(n, start + step)
         sink(start, stop, unfold(index[start:stop]))
         if progress is not None:
             progress(stop, n)

@@ -9,6 +9,8 @@ Ties are broken by node index, so every kernel is deterministic.
 import numpy as np
 from numba import njit, prange
 
+from .native import kernel
+
 @njit(cache=True)
 def _local_adjacency(members, indptr, indices, adj, start=0):
     """adj[a, b] = True when members[a] and members[b] are graph neighbours (a, b >= start).
@@ -399,7 +401,7 @@ def _neighborhood_sqdist(gram, adj, d, correction, smooth, sqdist, T):
     return n_disc
 
 
-@njit(parallel=True, cache=True)
+@kernel(parallel=True)
 def local_squared_distances(members, gram, indptr, indices, d, correction, smooth):
     """Squared geodesic distances between all pairs of every neighborhood (paper §2.3).
 
@@ -589,7 +591,7 @@ def _edge_basis(Y, tol, U, max_rank):
     return rank
 
 
-@njit(parallel=True, cache=True)
+@kernel(parallel=True)
 def local_geometry_kernel(members, gram, indptr, indices, d, correction, smooth, tol):
     """Local MDS coordinates and affine-kernel bases of a chunk of neighborhoods.
 
@@ -657,7 +659,7 @@ def _affine_weights(Y, weights, rcond=1e-10):
         weights[j] = acc
 
 
-@njit(parallel=True, cache=True)
+@kernel(parallel=True)
 def placement_kernel(gram, neighbors, seeds, indptr, indices, Z, d, correction, smooth):
     """Out-of-sample placement of a chunk of new points (:mod:`sakecli.core.transform`), one pass each.
 
@@ -704,7 +706,7 @@ def placement_kernel(gram, neighbors, seeds, indptr, indices, Z, d, correction, 
     return Znew, weights, residual, n_disc
 
 
-@njit(parallel=True, cache=True)
+@kernel(parallel=True)
 def ragged_edge_bases(P, nb_ptr, nb_idx, max_rank, tol, basis, basis_ptr, rank):
     """:func:`_edge_basis` of ragged neighborhoods of points P (n, D), written into ``basis`` and ``rank``.
 

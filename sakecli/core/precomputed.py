@@ -31,10 +31,11 @@ dominate), so it is not used.
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
-from numba import njit, prange
+from numba import prange
 
 from ..errors import DataError, ParameterError
 from .local import center_gram, local_geometry, local_in_chunks
+from .native import kernel
 
 
 def distance_graph(A, k=None):
@@ -176,7 +177,7 @@ def regular_edges(graph):
     return shortest_per_row(graph, int(np.diff(graph.indptr).min()), min_width=0)
 
 
-@njit(parallel=True, cache=True)
+@kernel(parallel=True)
 def _induced_squared_lengths(members, indptr, indices, data):
     """S[i, a, b] = w^2 of the graph edge members[i, a] ~ members[i, b], 0 where none."""
     c, m = members.shape

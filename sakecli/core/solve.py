@@ -5,6 +5,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from ..errors import ParameterError, SolverError
+from .native import call_interruptibly
 
 #: shift sigma = SHIFT * mean(diag Q); -1e-8 needed 21 solves where -1e-6 needed 72
 SHIFT = -1e-8
@@ -32,8 +33,8 @@ def fix_signs(V):
 
 def superlu_factor(A):
     """Sparse LU of an SPD matrix, in SuperLU's symmetric mode (docs/design.md, Solve)."""
-    return spla.splu(sp.csc_matrix(A), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                     options=dict(SymmetricMode=True))
+    return call_interruptibly(spla.splu, sp.csc_matrix(A), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                              options=dict(SymmetricMode=True))
 
 
 FACTORIZATIONS = ("auto", "cholmod", "superlu")
@@ -74,11 +75,12 @@ def factorize(A, method="auto"):
 
         try:
             try:
-                factor = cholesky(sp.csc_matrix(A), mode="supernodal", ordering_method=CHOLMOD_ORDERING)
+                factor = call_interruptibly(cholesky, sp.csc_matrix(A), mode="supernodal",
+                                            ordering_method=CHOLMOD_ORDERING, holds_gil=True)
             except CholmodNotPositiveDefiniteError:
                 raise
             except CholmodError:  # a CHOLMOD built without METIS: its default ordering
-                factor = cholesky(sp.csc_matrix(A), mode="supernodal")
+                factor = call_interruptibly(cholesky, sp.csc_matrix(A), mode="supernodal", holds_gil=True)
             return factor, "cholmod"
         except CholmodNotPositiveDefiniteError:
             if method == "cholmod":
