@@ -26,6 +26,8 @@ POLL_SECONDS = 0.1
 
 #: one token per call not finished yet
 _running = set()
+#: held by the worker thread while its call runs
+_one_at_a_time = threading.Lock()
 
 
 def abandoned_calls():
@@ -85,7 +87,8 @@ def call_interruptibly(fn, *args, holds_gil=False, **kwargs):
 
     def run():
         try:
-            outcome.append((True, fn(*args, **kwargs)))
+            with _one_at_a_time:  # after an abandoned call: a second parallel launch beside it would abort numba
+                outcome.append((True, fn(*args, **kwargs)))
         except BaseException as exc:  # handed to the caller as it is
             outcome.append((False, exc))
         finally:
