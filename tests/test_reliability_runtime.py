@@ -10,7 +10,6 @@ import sys
 import h5py
 import numpy as np
 import pytest
-import yaml
 from click.testing import CliRunner
 
 from sakecli.cli import main
@@ -163,7 +162,7 @@ SPECIAL = {"fifo": _fifo, "folder": _folder, "link to a fifo": _link_to_fifo, "p
            "sparse terabyte": _sparse}
 
 
-SLOW_SPECIAL = ("folder", "link to a fifo", "sparse terabyte")
+SLOW_SPECIAL = ("folder", "link to a fifo", "padded", "sparse terabyte")
 
 
 @pytest.mark.parametrize("kind", [pytest.param(k, marks=pytest.mark.slow) if k in SLOW_SPECIAL else k
@@ -355,7 +354,8 @@ def _signal_inside_the_local_stage(proc, sig, guard=300):
     return proc.returncode, out, "".join(seen) + err
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+@pytest.mark.parametrize("sig", [signal.SIGINT, pytest.param(signal.SIGTERM, marks=pytest.mark.slow)],
+                         ids=["SIGINT", "SIGTERM"])
 def test_an_interrupt_inside_a_long_compiled_call_ends_the_run_at_once(write_config, tmp_path, sig):
     path = write_config(HUGE_K)
     run = tmp_path / "run"
