@@ -80,15 +80,16 @@ def scheduler_error(address):
     if address is None:
         return None
     wanted = "give tcp://HOST:PORT (e.g. tcp://127.0.0.1:8786), or leave it out to start a local cluster"
-    scheme, sep, rest = address.strip().rpartition("://")
+    scheme, sep, rest = address.rpartition("://")
     if not sep:
         scheme = "tcp"
+    key = "config key 'engine.scheduler' (--scheduler)"
     if scheme not in SCHEMES:
-        return f"config key 'engine.scheduler' (--scheduler) has the scheme '{scheme[:20]}', not one of {', '.join(SCHEMES)}; {wanted}"
+        return f"{key} has the scheme '{scheme[:20]}', not one of {', '.join(SCHEMES)}; {wanted}"
     host, colon, port = rest.rpartition(":")
     if not colon or not _HOST.match(host) or not port.isdigit() or not 1 <= int(port) <= 65535:
         shown = address if len(address) <= 60 else address[:57] + "..."
-        return f"config key 'engine.scheduler' (--scheduler) = '{shown}' is not an address of the form HOST:PORT (port 1-65535); {wanted}"
+        return f"{key} = '{shown}' is not an address of the form HOST:PORT (port 1-65535); {wanted}"
     return None
 
 
@@ -104,8 +105,11 @@ def _identify(address, timeout):
         async with rpc(address, timeout=timeout) as scheduler:
             return await asyncio.wait_for(scheduler.identity(), timeout)
 
-    with concurrent.futures.ThreadPoolExecutor(1) as pool:  # its own event loop, whatever the caller runs
+    pool = concurrent.futures.ThreadPoolExecutor(1)  # its own event loop, whatever the caller runs
+    try:
         return pool.submit(lambda: asyncio.run(asyncio.wait_for(ask(), timeout))).result(timeout + 5)
+    finally:
+        pool.shutdown(wait=False)  # an interrupt does not wait for the bounded request
 
 
 def check_scheduler(address, timeout=None):
