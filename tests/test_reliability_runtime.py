@@ -411,8 +411,8 @@ I = sp.identity(s)
 A = (sp.kron(sp.kron(L, I), I) + sp.kron(sp.kron(I, L), I) + sp.kron(sp.kron(I, I), L)
      + 0.01 * sp.identity(s ** 3)).tocsc()
 factorize(sp.identity(10, format="csc") * 2.0, "cholmod")  # imported and warm: the next call is the long one
-signal.signal(signal.SIGINT, lambda *a: sys.exit(99))  # a signal that Python handled (outside the call)
-signal.signal(signal.SIGTERM, lambda *a: sys.exit(99))
+signal.signal(signal.SIGINT, signal.SIG_IGN)  # outside the calls a signal changes nothing
+signal.signal(signal.SIGTERM, signal.SIG_IGN)
 native.end_on_signal_in_gil_calls(True)
 import sksparse.cholmod
 real = sksparse.cholmod.cholesky
@@ -437,7 +437,13 @@ def test_a_signal_inside_a_factorization_that_holds_the_gil_ends_the_process(sig
     if not cholmod_available():
         pytest.skip("scikit-sparse is not installed (SuperLU releases the GIL: the nogil path)")
     proc = subprocess.Popen([sys.executable, "-c", CHOLMOD_SCRIPT], stdout=subprocess.PIPE, text=True)
+    import time
+
     assert proc.stdout.readline().strip() == "factorizing"
-    proc.send_signal(sig)
-    out, _ = proc.communicate(timeout=120)  # 20 factorizations of ~10 s each if the signal waited
+    guard = time.monotonic() + 120  # 20 factorizations of seconds each if the signals waited
+    while proc.poll() is None and time.monotonic() < guard:
+        proc.send_signal(sig)  # again while the process lives: one that lands between two calls is ignored
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            proc.wait(0.5)
+    out, _ = proc.communicate(timeout=10)
     assert proc.returncode == -sig and "finished" not in out  # the shell reports 128 + the signal: 130 / 143
