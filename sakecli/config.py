@@ -15,6 +15,7 @@ import reprlib
 import yaml
 
 from .digest import json_digest
+from .engine import is_distributed, scheduler_error, workers_error
 from .errors import ConfigError, ParameterError
 from .params import BY_KEY as CONFIG_PARAMS
 from .params import check_settings, config_range_error
@@ -236,6 +237,7 @@ def validate(raw):
     except ParameterError as exc:
         raise ConfigError(f"config key {exc}") from None
     _check_generator_values(cfg["data"])
+    _check_engine(cfg["engine"])
     if cfg["data"].get("generator"):
         from .data.loaders import generator_params  # the generators' signatures: numpy, imported here only
 
@@ -268,6 +270,15 @@ def config_values(cfg):
             node = node[part]
         out[key] = node
     return out
+
+
+def _check_engine(ecfg):
+    """engine.scheduler an address; engine.workers no more than the cores when a local cluster is started."""
+    problem = scheduler_error(ecfg["scheduler"])
+    if not problem and is_distributed(ecfg["kind"], ecfg["scheduler"]) and ecfg["scheduler"] is None:
+        problem = workers_error(ecfg["workers"])
+    if problem:
+        raise ConfigError(problem)
 
 
 def _check_generator_values(data):
