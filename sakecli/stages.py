@@ -87,7 +87,8 @@ STAGE_TABLE = (
           ("solve.rescale", "solve.modes", "solve.tol", "solve.seed", "solve.method", "solve.warm_start"),
           ("sakecli.core.solve", "sakecli.core.assemble", "sakecli.core.isometric", "sakecli.core.selfcheck",
            "sakecli.core.embed", "sakecli.core.quality", "sakecli.core.pipeline", "sakecli.core.landmarks",
-           "sakecli.core.transform", "sakecli.core.precomputed", "sakecli.engine", "sakecli.stages"), "solve"),
+           "sakecli.core.transform", "sakecli.core.denoise", "sakecli.core.precomputed", "sakecli.engine",
+           "sakecli.stages"), "solve"),
 )
 
 #: config keys that change no result bit, with the reason

@@ -1081,6 +1081,15 @@ def _write_data(draw, folder, X):
 
 
 ODD_VALUES = [None, -1, 0, 2.5, "2", True, [1], {"a": 1}, 10 ** 30, float("nan"), "\x00"]
+#: values a user may write for one key: words, sizes and addresses near the accepted ones
+ODD_KEY_VALUES = {
+    "solve.landmarks": ["auto", "none", "all", 5, 10 ** 9, 1.5],
+    "graph.denoise": ["auto", "none", "yes", False],
+    "engine.kind": ["dask", "local", "spark"],
+    "engine.workers": [1, 1000, 2 ** 40],
+    "engine.scheduler": ["", "garbage", "tcp://", "http://127.0.0.1:1", "tcp://127.0.0.1:1", "tcp://[::1]:99999",
+                         "tcp://127.0.0.1:abc", "inproc://x"],
+}
 
 
 def _config(draw, folder, data):
@@ -1088,12 +1097,13 @@ def _config(draw, folder, data):
     cfg = {"output": str(folder / "run"), "data": data, "dim": draw.pick([2] * 12 + [1, 3, 0, -1]),
            "graph": {"k": draw.pick([None] * 8 + [8, 12, 1, -1, 30])},
            "neighborhoods": {"K": draw.pick([None] * 8 + [16, 4, 3, 40, -1])}}
-    mutation = draw.pick(["none"] * 16 + ["odd_value", "odd_key", "int_key", "alias"])
+    mutation = draw.pick(["none"] * 16 + ["odd_value"] * 2 + ["odd_key", "int_key", "alias"])
     if mutation == "odd_value":
         key = draw.pick(["dim", "graph.k", "neighborhoods.K", "solve.modes", "solve.seed", "solve.tol",
-                         "local.chunk_size", "output", "graph.components"])
+                         "local.chunk_size", "output", "graph.components", "graph.denoise", "solve.landmarks",
+                         "engine.kind", "engine.workers", "engine.scheduler"])
         node, *rest = key.split(".")
-        value = draw.pick(ODD_VALUES)
+        value = draw.pick(ODD_VALUES + ODD_KEY_VALUES.get(key, []))
         if rest:
             cfg.setdefault(node, {})[rest[0]] = value
         else:
@@ -1131,13 +1141,40 @@ def _check_cli_case(folder, draw):
         os.chdir(cwd)
 
 
+def _plant_remembered_state(folder, draw):
+    """What a user (or a crash) may leave at the name of the remembered (k, K) pair of a run folder."""
+    kind = draw.pick(["none"] * 6 + ["junk", "fifo", "dir", "pair", "huge"])
+    if kind == "none":
+        return
+    (folder / "run").mkdir(exist_ok=True)
+    path = folder / "run" / ".sake-neighbors.json"
+    if kind == "junk":
+        path.write_bytes(b"\x00{not json")
+    elif kind == "fifo":
+        os.mkfifo(path)
+    elif kind == "dir":
+        path.mkdir()
+    elif kind == "pair":  # a hand-written pair, out of range or not
+        path.write_text('{"pair": [%d, %d]}' % (draw.pick([1, 8, 10 ** 6]), draw.pick([2, 16, 10 ** 6])))
+    else:
+        path.write_bytes(b" " * (1 << 20))
+
+
 def _run_transform_plot_inspect(folder, draw):
+    _plant_remembered_state(folder, draw)
     if _invoke_clean("run", folder / "c.yaml", "-q").exit_code == 0:
         with h5py.File(folder / "run" / "embedding.h5") as f:
             assert np.isfinite(f["Z"][()]).all()
         new = draw.pick(sorted(str(p) for p in folder.iterdir() if not p.name.startswith(".")))
         _invoke_clean("transform", folder / "c.yaml", "--data", new, "-o", folder / draw.pick(["t.h5", "c.yaml"]))
-        _invoke_clean("plot", folder / "run" / "embedding.h5", "-o", folder / draw.pick(["p.png", "p", "c.yaml"]))
+        # sake plot -o onto a new name or any file the user has (the data, an image, the config): a file
+        # that sake plot did not write keeps its bytes
+        files = [p for p in folder.rglob("*") if p.is_file() and ".sake" not in p.name and "run" not in p.parts]
+        target = draw.pick([folder / "p.png", folder / "p"] + sorted(files))
+        before = target.read_bytes() if target.is_file() else None
+        _invoke_clean("plot", folder / "run" / "embedding.h5", "-o", target)
+        if before is not None:
+            assert target.read_bytes() == before, f"sake plot -o replaced the user's {target.name}"
     _invoke_clean("inspect", draw.pick(sorted(str(p) for p in folder.rglob("*") if not p.is_dir()) or ["none"]))
 
 
