@@ -522,7 +522,7 @@ def step_solve(Q, index, Y, basis, d, rescale=True, seed=0, tol=0.0, v0=None, mo
     # 1.44, spectral gap 1.2) and the finish repairs it (affine_error 0.013, Isomap 0.016)
     if check_spectral:
         check["failures"] = check["failures"] + [f"before the isometric finish, {f}"
-                                                 for f in spectral_check["failures"]]
+                                                 for f in spectral_failures_reported(spectral_check)]
     if not rescale:
         Z = _solve.principal_axes(best["spectral"])
         Z = Z / np.sqrt(np.mean(Z * Z, axis=0))
@@ -532,6 +532,29 @@ def step_solve(Q, index, Y, basis, d, rescale=True, seed=0, tol=0.0, v0=None, mo
             "spectral_check": spectral_check, "check": check,
             "relative_position_error": _solve.relative_position_error(Z, index, basis),
             "n_solves": info["n_solves"], "factorization": info["method"]}
+
+
+#: the spectral map's median distortion above which it counts as a failure of the output (the output's own
+#: limit is selfcheck.DISTORTION_LIMIT, 0.1)
+SPECTRAL_DISTORTION_LIMIT = 0.2
+
+
+def spectral_failures_reported(spectral_check):
+    """The spectral map's self-check failures that count against the output (:func:`step_solve`).
+
+    The spectral map is a diagnostic: what the user gets is the finished
+    output.  Its folds and overlaps count, and its distortion above
+    :data:`SPECTRAL_DISTORTION_LIMIT`, not the output's 0.1: on noisy rolls
+    the spectral map of a good answer is more distorted than the finished
+    output (n = 20,000, sigma = 0.5, projected: spectral distortion 0.144 /
+    0.127 / 0.159 at the three pairs tried, output affine_error 6.0e-3 against
+    Isomap's 2.0e-2), where a folded rolled box had 0.21 before the finish
+    and 0.04 after (affine_error 0.11).
+    """
+    failures = list(spectral_check["failures"])
+    if spectral_check["distortion"] <= SPECTRAL_DISTORTION_LIMIT:
+        failures = [f for f in failures if not f.startswith("the output distorts")]
+    return failures
 
 
 def check_attrs(check):
