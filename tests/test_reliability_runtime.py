@@ -380,11 +380,11 @@ def test_a_call_that_releases_the_gil_is_not_waited_for(monkeypatch):
     def handler(signum, frame):
         raise KeyboardInterrupt
 
-    started = threading.Event()
+    started, release = threading.Event(), threading.Event()
 
-    def long_native_call():  # time.sleep releases the GIL as the nogil kernels do
+    def long_native_call():  # waiting releases the GIL as the nogil kernels do
         started.set()
-        time.sleep(600)
+        release.wait(600)
 
     old = signal.signal(signal.SIGINT, handler)
     try:
@@ -394,7 +394,11 @@ def test_a_call_that_releases_the_gil_is_not_waited_for(monkeypatch):
         assert native.abandoned_calls() == 1  # unwound while the call still runs: not waited for
     finally:
         signal.signal(signal.SIGINT, old)
-        native._running.clear()
+        release.set()  # the abandoned call ends; a later call would wait for it (one native call at a time)
+    deadline = time.monotonic() + 60
+    while native.abandoned_calls() and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert native.abandoned_calls() == 0
     assert native.call_interruptibly(lambda a, b=0: a + b, 2, b=3) == 5
     with pytest.raises(ZeroDivisionError):
         native.call_interruptibly(lambda: 1 / 0)
