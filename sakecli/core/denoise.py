@@ -80,28 +80,28 @@ def min_patch(d):
 COVARIANCE_MAX_DIM = 32
 
 
-def _tangent_frames(P, d, weights=None):
-    """Centred patches in their PCA frames: tangent (c, m, d) and normal (c, m, r) coordinates.
+def _pca_frames(P, weights=None):
+    """Centre (c, 1, D) and principal directions (c, D, r), largest first, of each patch (c, m, D).
 
-    With ``weights`` (c, m) the centre and the principal directions are the weighted ones.
+    With ``weights`` (c, m) the weighted centre and directions.  Below
+    :data:`COVARIANCE_MAX_DIM` from the D x D covariance, above from an SVD
+    of the patch.
     """
-    if weights is None:
-        C = P - P.mean(axis=1, keepdims=True)
-    else:
-        w = weights / weights.sum(axis=1, keepdims=True)
-        C = P - np.einsum("cm,cmD->cD", w, P)[:, None, :]
-        if P.shape[2] > COVARIANCE_MAX_DIM:
-            coords = C @ np.swapaxes(np.linalg.svd(C * np.sqrt(w)[:, :, None], full_matrices=False)[2], 1, 2)
-            return coords[:, :, :d], coords[:, :, d:]
-        _, vectors = np.linalg.eigh(np.einsum("cm,cmi,cmj->cij", w, C, C))
-        coords = C @ vectors[:, :, ::-1]
-        return coords[:, :, :d], coords[:, :, d:]
+    w = np.full(P.shape[:2], 1.0 / P.shape[1]) if weights is None else weights / weights.sum(axis=1, keepdims=True)
+    mean = np.einsum("cm,cmD->cD", w, P)[:, None, :] if weights is not None else P.mean(axis=1, keepdims=True)
+    C = P - mean
     if P.shape[2] <= COVARIANCE_MAX_DIM:
-        _, vectors = np.linalg.eigh(np.einsum("cmi,cmj->cij", C, C))
-        frame = vectors[:, :, ::-1]  # principal directions first
-    else:
-        frame = np.swapaxes(np.linalg.svd(C, full_matrices=False)[2], 1, 2)
-    coords = C @ frame
+        covariance = np.einsum("cmi,cmj->cij", C, C) if weights is None else np.einsum("cm,cmi,cmj->cij", w, C, C)
+        return mean, np.linalg.eigh(covariance)[1][:, :, ::-1]
+    scaled = C if weights is None else C * np.sqrt(w)[:, :, None]
+    return mean, np.swapaxes(np.linalg.svd(scaled, full_matrices=False)[2], 1, 2)
+
+
+def _tangent_frames(P, d, weights=None):
+    """Centred patches in their PCA frames (:func:`_pca_frames`): tangent (c, m, d) and normal (c, m, r)
+    coordinates."""
+    mean, frame = _pca_frames(P, weights)
+    coords = (P - mean) @ frame
     return coords[:, :, :d], coords[:, :, d:]
 
 
@@ -331,13 +331,8 @@ def project_onto(P, x, d):
     its tangent coordinates kept (as :func:`mls_project` moves a point of the patch itself)
     """
     P = np.asarray(P, np.float64)
-    mean = P.mean(axis=1, keepdims=True)
-    C = P - mean
-    if P.shape[2] <= COVARIANCE_MAX_DIM:
-        frame = np.linalg.eigh(np.einsum("cmi,cmj->cij", C, C))[1][:, :, ::-1]
-    else:
-        frame = np.swapaxes(np.linalg.svd(C, full_matrices=False)[2], 1, 2)
-    coords = C @ frame
+    mean, frame = _pca_frames(P)
+    coords = (P - mean) @ frame
     F = _design(coords[:, :, :d])
     coef = np.linalg.solve(np.swapaxes(F, 1, 2) @ F, np.swapaxes(F, 1, 2) @ coords[:, :, d:])
     t = (np.asarray(x, np.float64)[:, None, :] - mean) @ frame[:, :, :d]  # (c, 1, d) tangent coordinates
