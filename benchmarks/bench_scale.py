@@ -138,17 +138,20 @@ def peer_row(n, method):
 
 
 def selection_row(n, count, method):
-    """Landmark selection compared in memory: embed_with_landmarks with one selection."""
-    from sakecli.core.landmarks import embed_with_landmarks
+    """Landmark selection compared in memory: the landmark chain (core/embed.py) with one selection."""
+    from sakecli.core import landmarks
+    from sakecli.core.embed import embed_points
     from sakecli.core.quality import affine_error
     from sakecli.data.generators import swiss_roll
+    from sakecli.params import EmbedOptions
 
     X, U = swiss_roll(n, seed=0)
     start = time.perf_counter()
-    out = embed_with_landmarks(X, 2, count, selection=method)
+    landmarks.DEFAULT_SELECTION = method  # this process only: the front ends always take the default
+    out = embed_points(X, EmbedOptions.from_values({"solve.landmarks": count}))
     return {"method": f"selection {method}, {count} landmarks", "n": n, "seconds": time.perf_counter() - start,
             "peak_rss_gib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 20,
-            "affine_error": affine_error(out["Z"], U), "landmarks": count}
+            "affine_error": affine_error(out.solve["Z"], U), "landmarks": count}
 
 
 def run_isolated(args, timeout):

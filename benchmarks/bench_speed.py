@@ -32,16 +32,18 @@ def measure_one(method, n):
     X, U = swiss_roll(n, seed=0)
     out = {"method": method, "n": n}
     if method == "SAKE":
-        from sakecli.core.embed import embed_points
+        from sakecli.core.embed import MemoryStore, embed_points
+        from sakecli.params import EmbedOptions
 
         start = time.perf_counter()
-        result = embed_points(X, 2, 10, 20)
+        store = MemoryStore()
+        result = embed_points(X, EmbedOptions.from_values({"graph.k": 10, "neighborhoods.K": 20,
+                                                           "solve.landmarks": "none"}), store=store)
         out["seconds"] = time.perf_counter() - start
-        out["stages"] = result["seconds"]
-        res, g = result["solve"], result["graph"]
-        out["factorization"] = res["factorization"]
-        out["n_solves"] = res["n_solves"]
-        Z = res["Z"][g["inverse"]]
+        out["stages"] = store.seconds
+        out["factorization"] = result.solve.attrs["factorization"]
+        out["n_solves"] = result.solve.attrs["n_solves"]
+        Z = result.solve["Z"]
     else:
         from paper.compare import run_peer
 

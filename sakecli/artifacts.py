@@ -215,6 +215,8 @@ SCHEMAS = {
         Field("names", "bytes", ("r",), "point names (images: file names)", optional=True),
         Field("landmark_rows", "int", ("l",), "landmark mode: the input rows solved for (the others placed)",
               optional=True),
+        Field("nearest_landmark", "int", ("r",), "landmark mode: each row's nearest distinct landmark (the graph's "
+              "points)", optional=True),
     ), (
         Attr("n_solves", "factor solves of the eigensolver"), Attr("factorization", "the factorization used"),
         Attr("metric_residual", "residual of the metric fit"), Attr("selection_ambiguity", "mu_{d+1} / mu_d"),

@@ -12,11 +12,10 @@ from sklearn.utils.validation import check_is_fitted
 
 from . import params as _params
 from .core import embed as _embed
-from .core import landmarks as _landmarks
 from .core import pipeline
 from .core import precomputed as _precomputed
 from .core import transform as _transform
-from .core.graph import choose_knn_algorithm
+from .core.graph import choose_knn_algorithm, merge_duplicates
 from .errors import DataError, SakeError, SakeWarning
 
 try:  # scikit-learn >= 1.6
@@ -272,85 +271,59 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
     def _fit_points(self, X):
         X = _validate_data(self, X, accept_sparse="csr", dtype=[np.float64, np.float32], ensure_min_samples=2)
         X = self._dense_points(X)
-        d = self.n_components
-        _params.check_settings(self._settings(), n=pipeline._graph.merge_duplicates(X)[0].size, D=X.shape[1])
-        count = _landmarks.resolve_landmarks(self.landmarks, X.shape[0], d)
-        if count is not None:
-            return self._fit_landmarks(X, count)
-        self.landmark_rows_ = None
-        out = _embed.embed_points(X, d, self.n_neighbors, self.n_geodesic_neighbors, **self._embed_options())
-        g, nb, loc, res, Xu, k, K = (out[key] for key in ("graph", "neighborhoods", "local", "solve", "points",
-                                                          "k", "K"))
-        self.noise_level_ = out["noise"]
-        self.noise_sigma_, self.denoise_patch_ = out["graph"]["noise_sigma"], out["graph"]["denoise_patch"]
-        self.placement_patch_ = out["graph"]["placement_patch"]
-        self.tried_neighbors_ = out["tried"]
-        self._report_components(k, g["component_sizes"])
-        self._report_small(nb["index"], g["labels"], K)
-        self._store(res, loc, g["inverse"], g["graph"], g["unique_rows"], g["component_sizes"], g["labels"])
-        self.n_neighbors_, self.n_geodesic_neighbors_ = k, K
-        self.fit_points_ = Xu
-        self.nbrs_ = NearestNeighbors(algorithm=choose_knn_algorithm(Xu.shape[1], self.neighbors_algorithm)).fit(Xu)
-        # projected points are not the training rows: transform gives a training row its coordinate by equality
-        self._known_rows = X if g["points"] is not None else None
+        _params.check_settings(self._settings(), n=merge_duplicates(X)[0].size, D=X.shape[1])
+        emb = _embed.embed_points(X, self._options())  # the chain and its policy (core/embed.py)
+        g, nb, sol = emb.graph, emb.neighborhoods, emb.solve
+        self.noise_level_ = float(g.attrs["noise_level"])
+        self.noise_sigma_, self.denoise_patch_ = float(g.attrs["noise_sigma"]), int(g.attrs["denoise_patch"])
+        self.placement_patch_ = int(g.attrs["placement_patch"])
+        self.tried_neighbors_ = emb.tried
+        self._report_components(emb.k, g.attrs["component_sizes"])
+        self._report_small(nb["index"], g["labels"], emb.K)
+        attrs = sol.attrs
+        check = {"distortion": attrs["check_distortion"], "folded": attrs["check_folded"],
+                 "foreign": attrs["check_foreign"], "local_residual": attrs["check_local_residual"],
+                 "ambiguity": float(attrs["selection_ambiguity"]), "failures": list(attrs["check_failures"])}
+        # landmark mode: a placed row is in the component of its nearest landmark
+        labels = g["labels"][sol["nearest_landmark"] if emb.landmark_rows is not None else g["inverse"]]
+        self._store(sol["Z"], sol["eigenvalues"], check, attrs["spectral_gap"], sol["mds_residual"],
+                    sol["relative_position_error"], sol["distortion"], emb.proximity_graph(), g["unique_rows"],
+                    g.attrs["component_sizes"], labels)
+        self.landmark_rows_ = emb.landmark_rows
+        self.n_neighbors_, self.n_geodesic_neighbors_ = emb.k, emb.K
+        self.fit_points_ = emb.points(X)
+        self.nbrs_ = NearestNeighbors(algorithm=choose_knn_algorithm(X.shape[1], self.neighbors_algorithm)).fit(
+            self.fit_points_)
+        # landmark fits and projected points are not the training rows: transform gives a training row its
+        # fitted coordinate by equality (core/transform.py)
+        self._known_rows = X if emb.landmark_rows is not None or "denoised" in g.datasets else None
 
-    def _embed_options(self):
-        """Keyword arguments of :func:`sakecli.core.embed.embed_points` beyond (X, d, k, K)."""
-        return {"correction": self.geodesic_correction, "rescale": self.rescale, "chunk_size": self.chunk_size,
-                "seed": self._seed(), "tol": float(self.tol), "modes": self.modes, "components": self.components,
-                "algorithm": self.neighbors_algorithm, "smooth": self.smooth, "denoise": self.denoise}
-
-    def _fit_landmarks(self, X, count):
-        """Landmark mode: embed ``count`` landmarks, place every sample from them (core/landmarks.py)."""
-        d = self.n_components
-        out = _landmarks.embed_with_landmarks(X, d, count, self.n_neighbors, self.n_geodesic_neighbors,
-                                              **self._embed_options())
-        lm = out["landmark"]
-        g, nb, loc, res, k, K = (lm[key] for key in ("graph", "neighborhoods", "local", "solve", "k", "K"))
-        rows = out["landmark_rows"]
-        self.noise_level_ = lm["noise"]
-        self.noise_sigma_, self.denoise_patch_ = g["noise_sigma"], g["denoise_patch"]
-        self.placement_patch_ = g["placement_patch"]
-        self.tried_neighbors_ = lm["tried"]
-        self._report_components(k, g["component_sizes"])
-        self._report_small(nb["index"], g["labels"], K)
-        self._store(res, loc, g["inverse"], g["graph"], rows[g["unique_rows"]], g["component_sizes"], g["labels"])
-        n = X.shape[0]
-        landmark_only = {}
-        for name in ("relative_position_error_", "distortion_"):
-            full = np.full(n, np.nan)
-            full[rows] = getattr(self, name)
-            landmark_only[name] = full
-        self.relative_position_error_, self.distortion_ = landmark_only["relative_position_error_"], \
-            landmark_only["distortion_"]
-        self.embedding_ = out["Z"]
-        self.mds_residual_ = out["mds_residual"]
-        self.component_labels_ = g["labels"][out["nearest"]]
-        self.landmark_rows_ = rows
-        self._known_rows = X  # transform gives a training row its fitted coordinate (core/transform.py)
-        self.n_neighbors_, self.n_geodesic_neighbors_ = k, K
-        self.fit_points_ = lm["points"]
-        self.nbrs_ = NearestNeighbors(algorithm=choose_knn_algorithm(lm["points"].shape[1],
-                                                                     self.neighbors_algorithm)).fit(lm["points"])
+    def _options(self):
+        """The :class:`sakecli.params.EmbedOptions` of the parameters."""
+        values = {key: value for key, value in self._settings().items() if key in _params.OPTION_KEYS}
+        values.update({"solve.seed": self._seed(), "solve.tol": float(self.tol)})
+        return _params.EmbedOptions.from_values(values)
 
     def _solve_options(self):
         """Keyword arguments of :func:`sakecli.core.embed.embed_precomputed`'s solve."""
         return {"rescale": self.rescale, "seed": self._seed(), "tol": float(self.tol), "modes": self.modes}
 
-    def _store(self, res, loc, inverse, graph, unique_rows, sizes, labels):
-        """The fitted attributes common to both metrics; the self-check's failures as a SakeWarning."""
-        self.embedding_ = res["Z"][inverse]
-        self.eigenvalues_ = res["eigenvalues"]
-        self.selection_ambiguity_ = float(res["ambiguity"])
-        self.mds_residual_ = loc["mds_residual"][inverse]
-        self.relative_position_error_ = res["relative_position_error"][inverse]
-        self.distortion_ = res["check"]["per_point_distortion"][inverse]
-        self.check_ = {key: value for key, value in res["check"].items() if key != "per_point_distortion"}
-        self.spectral_gap_ = res["spectral_gap"]
+    def _store(self, Z, eigenvalues, check, spectral_gap, mds_residual, relative_position_error, distortion, graph,
+               unique_rows, sizes, labels):
+        """The fitted attributes common to both metrics (one row per sample); the self-check's failures as a
+        SakeWarning."""
+        self.embedding_ = Z
+        self.eigenvalues_ = eigenvalues
+        self.selection_ambiguity_ = float(check["ambiguity"])
+        self.mds_residual_ = mds_residual
+        self.relative_position_error_ = relative_position_error
+        self.distortion_ = distortion
+        self.check_ = check
+        self.spectral_gap_ = spectral_gap
         self.graph_ = graph
         self.unique_rows_ = unique_rows
         self.component_sizes_ = np.asarray(sizes, np.int64)
-        self.component_labels_ = labels[inverse]
+        self.component_labels_ = labels
         if self.check_["failures"]:
             _warn("the embedding failed its self-check: " + "; ".join(self.check_["failures"]) +
                   ". Try other n_neighbors / n_geodesic_neighbors, or check n_components; "
@@ -379,7 +352,10 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         inverse, unique_rows = out["inverse"], out["unique_rows"]
         self.noise_level_ = None
         self.noise_sigma_, self.denoise_patch_, self.placement_patch_ = float("nan"), 0, 0
-        self._store(res, loc, inverse, G, unique_rows, sizes, labels)
+        check = {key: value for key, value in res["check"].items() if key != "per_point_distortion"}
+        self._store(res["Z"][inverse], res["eigenvalues"], check, res["spectral_gap"], loc["mds_residual"][inverse],
+                    res["relative_position_error"][inverse], res["check"]["per_point_distortion"][inverse], G,
+                    unique_rows, sizes, labels[inverse])
         self.tried_neighbors_ = [(k_shown, K, list(res["check"]["failures"]))]  # one pair: the graph's own
         self._distinct_of_row = inverse
         self.edge_stretch_ = out["edge_stretch"]

@@ -292,3 +292,45 @@ def estimator_wording(message):
     """A core message in the estimator's names: ``{key}`` placeholders and bare config keys renamed."""
     message = word(message, "estimator")
     return _CONFIG_KEY.sub(lambda m: BY_KEY[m.group(1)].name, message)
+
+
+#: the keys of the embedding's options: every row with a config key outside the engine section (where the
+#: chunks run changes no result bit)
+OPTION_KEYS = tuple(p.key for p in PARAMS if p.key is not None and not p.key.startswith("engine."))
+
+
+def option_field(key):
+    """The :class:`EmbedOptions` field of a config key: ``graph.k`` -> ``graph_k``."""
+    return key.replace(".", "_")
+
+
+class _Options:
+    """Methods of :class:`EmbedOptions`."""
+
+    @classmethod
+    def from_values(cls, values):
+        """The options of {config key: value}; a key not given takes its row's default, an unknown key is an error."""
+        unknown = set(values) - set(OPTION_KEYS)
+        if unknown:
+            raise KeyError(f"not embedding options: {sorted(unknown)}")
+        return cls(**{option_field(key): value for key, value in values.items()})
+
+    def values(self):
+        """{config key: value} of every option."""
+        return {key: getattr(self, option_field(key)) for key in OPTION_KEYS}
+
+
+def _options_class():
+    """The frozen dataclass of the embedding's options, one field per row of :data:`OPTION_KEYS`."""
+    from dataclasses import field, make_dataclass
+
+    fields = [(option_field(key), object, field(default=BY_KEY[key].default)) for key in OPTION_KEYS]
+    cls = make_dataclass("EmbedOptions", fields, bases=(_Options,), frozen=True)
+    cls.__module__ = __name__
+    cls.__doc__ = ("The options of an embedding (:func:`sakecli.core.embed.embed_points`), generated from "
+                   ":data:`PARAMS`: one field per config key outside the engine section, ``graph.k`` as "
+                   "``graph_k``; built by the estimator and by the config loader alike.")
+    return cls
+
+
+EmbedOptions = _options_class()

@@ -24,15 +24,12 @@ from .artifacts import (SCHEMAS, Artifact, ArtifactWriter, artifact_path, check_
                         read_artifact, read_provenance, remove_own_temps, same_file, temp_path, write_artifact)
 from .config import config_hash, config_values
 from .core import landmarks as _landmarks
-from .core import pipeline
-from .core.local import LocalProblem, local_cpu_seconds, neighborhoods_per_call, unfold_chunk
-from .core.quality import affine_error, rigid_error
-from .core.solve import cholmod_available
+from .core.graph import merge_duplicates
 from .data.loaders import data_fingerprint, load_data
 from .digest import file_digest
-from .engine import check_scheduler, in_order, is_distributed, make_engine
+from .engine import check_scheduler, is_distributed, make_engine
 from .errors import ArtifactError, DataError, SakeError
-from .params import check_settings, word
+from .params import OPTION_KEYS, EmbedOptions, check_settings, word
 
 
 @dataclass(frozen=True)
@@ -72,23 +69,23 @@ STAGE_TABLE = (
                                             "graph.denoise", "solve.landmarks"),
           ("sakecli.core.graph", "sakecli.core.denoise", "sakecli.core.local", "sakecli.core.pipeline",
            "sakecli.core.landmarks",
-           "sakecli.data.loaders", "sakecli.data.generators", "sakecli.stages"), "graph"),
+           "sakecli.data.loaders", "sakecli.data.generators", "sakecli.core.embed"), "graph"),
     Stage("neighborhoods", ("graph",), ("neighborhoods.K",),
           ("sakecli.core.neighborhoods", "sakecli.core.dijkstra", "sakecli.core.native", "sakecli.core.pipeline",
-           "sakecli.stages"),
+           "sakecli.core.embed"),
           "neighborhoods"),
     Stage("local", ("data", "graph", "neighborhoods"), ("local.correction", "local.smooth"),
           ("sakecli.core.local", "sakecli.core.local_kernels", "sakecli.core.native", "sakecli.core.pipeline",
-           "sakecli.engine", "sakecli.stages"), "local"),
+           "sakecli.engine", "sakecli.core.embed"), "local"),
     Stage("assemble", ("neighborhoods", "local"), (),
-          ("sakecli.core.assemble", "sakecli.core.assemble_kernels", "sakecli.core.pipeline", "sakecli.stages"),
+          ("sakecli.core.assemble", "sakecli.core.assemble_kernels", "sakecli.core.pipeline", "sakecli.core.embed"),
           "assemble"),
     Stage("solve", ("data", "graph", "neighborhoods", "local", "assemble"),
           ("solve.rescale", "solve.modes", "solve.tol", "solve.seed", "solve.method", "solve.warm_start"),
           ("sakecli.core.solve", "sakecli.core.assemble", "sakecli.core.isometric", "sakecli.core.selfcheck",
            "sakecli.core.embed", "sakecli.core.quality", "sakecli.core.pipeline", "sakecli.core.landmarks",
-           "sakecli.core.transform", "sakecli.core.denoise", "sakecli.core.precomputed", "sakecli.engine",
-           "sakecli.stages"), "solve"),
+           "sakecli.core.transform", "sakecli.core.denoise", "sakecli.core.precomputed", "sakecli.engine"),
+          "solve"),
 )
 
 #: config keys that change no result bit, with the reason
@@ -105,16 +102,6 @@ STAGE = {s.name: s for s in STAGE_TABLE}
 
 #: what each stage reads ("data" is the input data itself)
 INPUTS = {s.name: s.inputs for s in STAGE_TABLE}
-
-
-#: stages whose artifact is written chunk by chunk while it is computed
-STREAMED = ("local",)
-
-#: stages print what they start on inputs at least this large (they take seconds or more)
-LARGE = 50000
-
-#: the local stage says what it costs when its estimate (core.local.local_cpu_seconds) is above this
-LONG_LOCAL_SECONDS = 600
 
 
 def config_value(cfg, key):
@@ -156,8 +143,8 @@ class Reporter:
             print(message, file=self.stream, flush=True)
 
     def warn(self, message):
-        """A warning about the result: printed even when quiet."""
-        print(f"  warning: {message}", file=self.stream, flush=True)
+        """A warning about the result: printed even when quiet (``{config.key}`` placeholders as config keys)."""
+        print(f"  warning: {word(message, 'config')}", file=self.stream, flush=True)
 
     def progress(self, label, every=2.0):
         """A ``progress(done, total)`` callable printing at most every ``every`` seconds."""
@@ -173,6 +160,21 @@ class Reporter:
             self._last = now
             print(f"  {label}: {done}/{total} ({100.0 * done / max(total, 1):.0f}%, {now - start:.1f} s)",
                   file=self.stream, flush=True)
+
+        return report
+
+    def solver_progress(self, every=2.0):
+        """Eigensolver events -> stderr lines (the factorization used, then solve counts every few seconds)."""
+        last = [time.perf_counter()]
+
+        def report(event, value):
+            now = time.perf_counter()
+            if event == "factorized":
+                self.log(f"  factorized with {value}; Lanczos iterations")
+                last[0] = now
+            elif now - last[0] >= every:
+                self.log(f"  eigensolve: {value} factor solves")
+                last[0] = now
 
         return report
 
@@ -201,20 +203,79 @@ def announce_compilation(reporter):
                      "this run's stage times include it")
 
 
-class Run:
-    """The stages of one config, with freshness checks and a per-run cache of verified artifacts."""
+class Stale(SakeError):
+    """A step that is not fresh, met by a store that may not compute (:meth:`ArtifactStore.status`)."""
+
+    def __init__(self, stage, state, reason):
+        super().__init__(f"{stage} is {state} ({reason})")
+        self.stage, self.state, self.reason = stage, state, reason
+
+
+class LazyEngine:
+    """The config's engine (:func:`sakecli.engine.make_engine`), started on first use and closed by :meth:`close`.
+
+    A run whose chunked steps are all fresh never starts a Dask cluster.
+    """
+
+    def __init__(self, ecfg):
+        self.ecfg = ecfg
+        self.distributed = is_distributed(ecfg["kind"], ecfg["scheduler"])
+        self._engine = None
+
+    @property
+    def where(self):
+        """Where the chunks run, in words."""
+        if not self.distributed:
+            return "this process"
+        if self.ecfg["scheduler"]:
+            return f"the Dask scheduler {self.ecfg['scheduler']}"
+        return f"a local Dask cluster of {self.ecfg['workers']} workers"
+
+    def map_chunks(self, *args, **kwargs):
+        if self._engine is None:
+            ecfg = self.ecfg
+            self._engine = make_engine(ecfg["kind"], ecfg["workers"], ecfg["scheduler"])
+        return self._engine.map_chunks(*args, **kwargs)
+
+    def close(self):
+        if self._engine is not None:
+            self._engine.close()
+            self._engine = None
+
+
+class ArtifactStore:
+    """The store of the command line: each step of :func:`sakecli.core.embed.embed_points` checkpointed to an artifact.
+
+    A step is skipped when its artifact is fresh (the module docstring), and
+    computed and written otherwise.  The chain itself, and every decision in
+    it, is :mod:`sakecli.core.embed`'s; this class only reads, checks and
+    writes artifacts.
+
+    Attributes
+    ----------
+    cfg : the validated config
+    reporter : :class:`Reporter`
+    force : set of stage names computed even when fresh
+    target : str or None; set, only that stage is computed and the stages before it must be fresh
+    computed : bool, whether this store computed a step (rather than finding it fresh)
+    report : {stage: (stage, 'ran' | 'skipped', seconds, reason)} of the latest time each step was met
+    """
 
     def __init__(self, cfg, reporter=None):
         self.cfg = cfg
         self.output = cfg["output"]
         self.reporter = reporter or Reporter()
+        self.force = set()
+        self.target = None  # `sake <stage>`: the one stage computed; the stages before it must be fresh
+        self.computed = False
+        self.report = {}
+        self.on_stage = None
+        self._check_only = False
         self._fingerprint = None
         self._dataset = None
-        self._duplicates = None
-        self._landmarks = None
-        self._status = {}
-        self._hashes = {}
-        self._cache = {}
+        self._results = {}  # stage -> the artifact the chain got last
+        self._hashes = {}  # stage -> the hash of that artifact
+        self._verified = {}  # (path, checksum) -> Artifact read and verified in this process
 
     # -- inputs ----------------------------------------------------------
     def fingerprint(self):
@@ -228,78 +289,89 @@ class Run:
             self._fingerprint = self._dataset.fingerprint
         return self._dataset
 
-    def landmark_count(self):
-        """The number of landmarks ``solve.landmarks`` resolves to on this data, or None for the full solve."""
-        return _landmarks.resolve_landmarks(self.cfg["solve"]["landmarks"], self.dataset().X.shape[0],
-                                            self.cfg["dim"])
-
-    def landmark_rows(self):
-        """The rows the landmark solve embeds (:mod:`sakecli.core.landmarks`), or None for the full solve."""
-        if self._landmarks is None:
-            X = self.dataset().X
-            count = self.landmark_count()
-            rows = None if count is None else _landmarks.select_landmarks(X, count, _landmarks.SELECTION_SEED)
-            self._landmarks = (rows,)
-        return self._landmarks[0]
-
-    def graph_points(self):
-        """The points the graph stage embeds: the data, or its landmarks."""
-        rows = self.landmark_rows()
-        return self.dataset().X if rows is None else self.dataset().X[rows]
-
-    def duplicates(self):
-        """(unique_rows, inverse) of the rows of :meth:`graph_points`, computed once per run."""
-        if self._duplicates is None:
-            self._duplicates = pipeline._graph.merge_duplicates(self.graph_points())
-        return self._duplicates
+    def options(self):
+        """The :class:`sakecli.params.EmbedOptions` of the config."""
+        values = config_values(self.cfg)
+        return EmbedOptions.from_values({key: values[key] for key in OPTION_KEYS})
 
     def path(self, stage):
         return artifact_path(self.output, stage)
 
-    def resolved(self, key):
-        """The value of a config key as the stage that declares it uses it (defaults resolved).
+    # -- the chain -------------------------------------------------------
+    def embed(self, stop_after=None, retry=True, engine=None):
+        """:func:`sakecli.core.embed.embed_points` of the config's data through this store."""
+        from .core.embed import embed_points
 
-        Defaults taken from an input artifact (``neighborhoods.K`` from the
-        graph) need that input fresh.
-        """
-        value = config_value(self.cfg, key)
-        if key == "neighborhoods.K" and value is None:
-            return int(self.load("graph").attrs["default_K"])
-        if key == "solve.landmarks" and value == "auto":  # the count, or none, that auto means on this data
-            count = self.landmark_count()
-            return "none" if count is None else count
-        if key == "solve.modes" and value is None:
-            return pipeline.default_modes(self.cfg["dim"])
-        if key == "solve.method" and value == "auto":
-            return "auto: cholmod" if cholmod_available() else "auto: superlu"
-        return value
+        ds = self.dataset()
+        images = self.cfg["data"].get("images")
+        return embed_points(ds.X, self.options(), store=self, engine=engine, report=self.reporter, truth=ds.U,
+                            names=ds.names or None, solve_attrs={"image_folder": images} if images else None,
+                            stop_after=stop_after, retry=retry)
+
+    def status(self, stage):
+        """(state, reason) of ``stage`` with state in 'fresh', 'missing', 'stale', 'corrupt'; nothing is computed."""
+        self._check_only = True
+        try:
+            self.embed(stop_after=stage, retry=False)
+        except Stale as exc:
+            return exc.state, exc.reason
+        finally:
+            self._check_only = False
+        return "fresh", "up to date"
+
+    def load(self, stage):
+        """The verified artifact of a stage: the one the chain got last, else the file as it is."""
+        if stage in self._results:
+            return self._results[stage]
+        return read_artifact(self.path(stage), stage)
 
     def config_hash(self, stage):
-        """The hash a fresh artifact of ``stage`` carries.
-
-        It covers the stage's resolved parameters, the fingerprint of its code,
-        and for each input the data fingerprint, or the input artifact's
-        checksum and hash; so a change upstream reaches every later stage.
-        All inputs must be fresh.
-        """
-        if stage not in self._hashes:
-            inputs = {name: self.fingerprint() if name == "data" else (self.load(name).checksum,
-                                                                         self.config_hash(name))
-                      for name in INPUTS[stage]}
-            params = {key: self.resolved(key) for key in STAGE[stage].params}
-            self._hashes[stage] = config_hash(stage, params, code_fingerprint(stage), inputs)
+        """The hash of ``stage``'s artifact as the chain met it last (after :meth:`status` or a run)."""
         return self._hashes[stage]
 
-    # -- freshness ---------------------------------------------------------
-    def status(self, stage):
-        """(state, reason) with state in 'fresh', 'missing', 'stale', 'corrupt'."""
-        if stage in self._status:
-            return self._status[stage]
-        result = self._compute_status(stage)
-        self._status[stage] = result
-        return result
+    def step(self, name, params, inputs, compute, streamed=False):
+        """The artifact of step ``name``: fresh from disk, or computed and written (see the class docstring)."""
+        start = time.perf_counter()
+        h, current = self.step_hash(name, params, inputs)
+        state, reason = self._state(name, h, current)
+        if state == "fresh" and name not in self.force:
+            art, action = self._read(self.path(name), name), "skipped"
+        elif self._check_only:
+            raise Stale(name, state, reason)
+        elif self.target is not None and STAGES.index(name) < STAGES.index(self.target):
+            raise ArtifactError(f"stage '{self.target}' needs a fresh {SCHEMAS[name].file}, which is {state} "
+                                f"({reason}); run `sake {name} CONFIG` first, or `sake run CONFIG`")
+        else:
+            art, action = self._write(name, h, current, compute, streamed), "ran"
+            reason = "forced" if name in self.force else reason
+            self.computed = True
+        self._results[name], self._hashes[name] = art, h
+        self.report[name] = (name, action, time.perf_counter() - start, reason)
+        if self.on_stage is not None and not self._check_only:
+            self.on_stage(*self.report[name])
+        return art
 
-    def _compute_status(self, stage):
+    def step_hash(self, name, params, inputs):
+        """(the hash a fresh artifact of ``name`` carries, {input: its data fingerprint or checksum}).
+
+        It covers the resolved values of the config keys the stage declares in
+        :data:`STAGE_TABLE` (``params`` as the chain resolved them; a declared
+        key the chain does not resolve, such as the data section's, as the
+        config gives it), the fingerprint of the stage's code, and for each
+        input the data fingerprint, or the input artifact's checksum and hash;
+        so a change upstream reaches every later stage.
+        """
+        declared = STAGE[name].params
+        undeclared = set(params) - set(declared)
+        if undeclared:
+            raise KeyError(f"stage {name} does not declare {sorted(undeclared)} in STAGE_TABLE")
+        values = {key: params[key] if key in params else config_value(self.cfg, key) for key in declared}
+        current = {i: self.fingerprint() if i == "data" else inputs[i].checksum for i in INPUTS[name]}
+        ids = {i: current[i] if i == "data" else (current[i], self._hashes[i]) for i in INPUTS[name]}
+        return config_hash(name, values, code_fingerprint(name), ids), current
+
+    def _state(self, stage, h, current):
+        """(state, reason) of the artifact of ``stage`` against the hash and inputs it must carry."""
         path = self.path(stage)
         if not os.path.exists(path):
             return "missing", f"{os.path.basename(path)} does not exist"
@@ -312,52 +384,65 @@ class Run:
         if prov["version"] != __version__:
             return "stale", f"written by sakecli {prov['version']}"
         for name in INPUTS[stage]:
-            if name == "data":
-                current = self.fingerprint()
-            else:
-                state, _ = self.status(name)
-                if state != "fresh":
-                    return "stale", f"its input {name} is {state}"
-                current = self.load(name).checksum
-            if prov["inputs"].get(name) != current:
+            if prov["inputs"].get(name) != current[name]:
                 return "stale", "the data changed" if name == "data" else f"its input {name} changed"
-        if prov["config_hash"] != self.config_hash(stage):
+        if prov["config_hash"] != h:
             return "stale", "its config or code changed"
         try:
-            self.load(stage)
+            self._read(path, stage)
         except ArtifactError as exc:
             return "corrupt", str(exc)
         return "fresh", "up to date"
 
-    def load(self, stage):
-        """The verified artifact of a stage (cached for this run)."""
-        if stage not in self._cache:
-            self._cache[stage] = read_artifact(self.path(stage), stage)
-        return self._cache[stage]
+    def _read(self, path, stage):
+        """The verified artifact at ``path`` (read and verified once per process while it is unchanged)."""
+        checksum = read_provenance(path)["checksum"]
+        key = (os.path.abspath(path), checksum)
+        if key not in self._verified:
+            self._verified[key] = read_artifact(path, stage)
+        return self._verified[key]
 
-    def require_inputs(self, stage):
-        """Checksums of a stage's inputs; raise a clear error when one is not fresh."""
-        inputs = {}
-        for name in INPUTS[stage]:
-            if name == "data":
-                inputs[name] = self.fingerprint()
-                continue
-            state, reason = self.status(name)
-            if state != "fresh":
-                raise ArtifactError(f"stage '{stage}' needs a fresh {SCHEMAS[name].file}, which is {state} "
-                                    f"({reason}); run `sake {name} CONFIG` first, or `sake run CONFIG`")
-            inputs[name] = self.load(name).checksum
-        return inputs
+    def _write(self, stage, h, inputs, compute, streamed):
+        """Compute a step and write its artifact; the artifact as written."""
+        path = self.path(stage)
+        if streamed:
+            # written chunk by chunk as it is computed, then read back (verified) for the later steps
+            with ArtifactWriter(path, stage) as writer:
+                attrs = compute(writer)
+                writer.commit(attrs, h, inputs)
+            art = read_artifact(path, stage)
+        else:
+            datasets, attrs = compute()
+            digest = write_artifact(path, stage, datasets, attrs, h, inputs)
+            prov = {"stage": stage, "version": __version__, "config_hash": h, "inputs": inputs, "checksum": digest}
+            art = Artifact(path, stage, datasets, attrs, prov)
+        self._verified[(os.path.abspath(path), art.checksum)] = art
+        return art
 
+    def warm_start(self, n):
+        """Start vector from the previous embedding.h5 (None when there is none of n points)."""
+        if not os.path.exists(self.path("solve")):
+            return None
+        try:
+            old = read_artifact(self.path("solve"), "solve")["eigenvectors"]
+        except ArtifactError:
+            return None
+        return old.sum(axis=1) if old.shape[0] == n else None
+
+    # -- before anything is written ------------------------------------------
     def preflight(self):
         """Check the data against the config before anything is written (clear errors, exit 2)."""
         X = self.dataset().X
-        if self.landmark_rows() is not None and self.cfg["graph"]["components"] == "largest":
+        d = self.cfg["dim"]
+        count = _landmarks.resolve_landmarks(self.cfg["solve"]["landmarks"], X.shape[0], d)
+        if count is not None and self.cfg["graph"]["components"] == "largest":
             raise DataError("solve.landmarks places every point, and graph.components: largest leaves some "
                             "without a coordinate; set graph.components to each or refuse, or solve.landmarks "
                             "to none")
+        rows = None if count is None else _landmarks.select_landmarks(X, count, _landmarks.SELECTION_SEED)
+        distinct = merge_duplicates(X if rows is None else X[rows])[0].size
         # the rules between the parameters and the data, shared with the estimator (sakecli/params.py)
-        check_settings(config_values(self.cfg), n=self.duplicates()[0].size, D=X.shape[1])
+        check_settings(config_values(self.cfg), n=distinct, D=X.shape[1])
         if self.cfg["engine"]["scheduler"]:
             check_scheduler(self.cfg["engine"]["scheduler"])  # a Dask scheduler answers, or exit 2 now
         self.check_targets()
@@ -383,297 +468,6 @@ class Run:
                     raise DataError(f"{what} '{other}' is the output folder's {SCHEMAS[stage].file}, which "
                                     f"the {stage} stage writes; move the data or choose another output folder")
             check_target(path)
-
-    # -- execution -------------------------------------------------------
-    def execute(self, stage):
-        """Run one stage from its (fresh) inputs and write its artifact."""
-        inputs = self.require_inputs(stage)
-        path = self.path(stage)
-        if stage in STREAMED:
-            # written chunk by chunk as it is computed; read back (verified) when a later stage needs it
-            with ArtifactWriter(path, stage) as writer:
-                attrs = getattr(self, f"_run_{stage}")(writer)
-                writer.commit(attrs, self.config_hash(stage), inputs)
-            self._cache.pop(stage, None)
-        else:
-            datasets, attrs = getattr(self, f"_run_{stage}")()
-            digest = write_artifact(path, stage, datasets, attrs, self.config_hash(stage), inputs)
-            prov = {"stage": stage, "version": __version__, "config_hash": self.config_hash(stage),
-                    "inputs": inputs, "checksum": digest}
-            self._cache[stage] = Artifact(path, stage, datasets, attrs, prov)
-        # everything downstream must be re-evaluated
-        self._status = {s: v for s, v in self._status.items() if STAGES.index(s) < STAGES.index(stage)}
-        self._hashes = {s: v for s, v in self._hashes.items() if STAGES.index(s) <= STAGES.index(stage)}
-        self._status[stage] = ("fresh", "just written")
-        return self.load(stage)
-
-    def _points(self):
-        """The distinct points the embedding measures lengths on: projected when the graph stage denoised them."""
-        g = self.load("graph")
-        return g["denoised"] if "denoised" in g.datasets else self.dataset().X[g["unique_rows"]]
-
-    @staticmethod
-    def _noisy_policy(g):
-        """:func:`pipeline.embeds_as_noisy` of a graph artifact."""
-        return pipeline.embeds_as_noisy(g.attrs["noise_level"], "denoised" in g.datasets)
-
-    def _graph(self):
-        g = self.load("graph")
-        return pipeline.graph_from_arrays(g["graph_indptr"], g["graph_indices"], g["graph_data"])
-
-    def _run_graph(self):
-        ds = self.dataset()
-        gcfg = self.cfg["graph"]
-        landmarks = self.landmark_rows()
-        X = self.graph_points()
-        if landmarks is not None:
-            self.reporter.log(f"  landmark mode: {landmarks.size} of {ds.X.shape[0]} points embedded, the others "
-                              f"placed from them (solve.landmarks)")
-        if X.shape[0] >= LARGE:
-            self.reporter.log(f"  nearest neighbours of {X.shape[0]} points in R^{X.shape[1]}")
-        duplicates = self.duplicates()
-        distinct = duplicates[0]
-        gram = None  # huge D, few points: one Gram matrix serves the kNN, the noise level and the local stage
-        if pipeline.use_global_gram(distinct.size, ds.X.shape[1]):
-            gram = pipeline._local.centred_gram(X[distinct])
-        d = self.cfg["dim"]
-        # neighborhoods.K is not read here: the graph records the default K, the neighborhoods stage decides
-        k, default_K, noise, knn = gcfg["k"], None, None, None
-        if k is None:
-            k, default_K, noise, knn = pipeline.resolve_neighbors(X[distinct], d, None, None, gcfg["algorithm"],
-                                                                  gram=gram, distinct=True, return_knn=True,
-                                                                  denoise=gcfg["denoise"])
-        res = pipeline.step_graph(X, k, gcfg["algorithm"], gcfg["components"], gram=gram, d=d,
-                                  duplicates=duplicates, measure_noise=noise is None, knn=knn, noise=noise,
-                                  denoise=gcfg["denoise"])
-        noise = res.pop("noise")
-        points, patch, sigma = res.pop("points"), res.pop("denoise_patch"), res.pop("noise_sigma")
-        placement = res.pop("placement_patch")
-        if default_K is None:
-            default_K = pipeline.default_geodesic_K(k, pipeline.embeds_as_noisy(noise, points is not None), d,
-                                                    distinct.size)
-        K = self.cfg["neighborhoods"]["K"] or default_K
-        projected = (f", projected onto the manifold (patches of {patch} points, noise sigma {sigma:.2g})"
-                     if points is not None else "")
-        self.reporter.log(f"  noise level {noise:.1e} ({'noisy' if pipeline.is_noisy(noise) else 'clean'}"
-                          f"{projected}): k = {k}, K = {K}")
-        if points is not None:
-            res["denoised"] = points
-        if res["gram"] is None:
-            res.pop("gram")
-        G = res.pop("graph")
-        sizes = res.pop("component_sizes")
-        pipeline._neighborhoods.check_neighborhood_size(K, self.cfg["dim"])
-        n, m = X.shape[0], res["unique_rows"].size
-        n_dup = n - int(np.unique(res["inverse"][res["inverse"] >= 0]).size) - int(np.sum(res["inverse"] < 0))
-        if n_dup:
-            self.reporter.log(f"  merged {n_dup} duplicate points; every input row keeps a coordinate")
-        if len(sizes) > 1 and gcfg["components"] == "largest":
-            self.reporter.warn(f"the graph has {pipeline._graph.describe_components(sizes)}: embedding only the "
-                               f"largest; the other points get no coordinate")
-        elif len(sizes) > 1:
-            self.reporter.warn(word(pipeline.disconnected_warning(k, sizes), "config"))
-        res.update(graph_indptr=G.indptr.astype(np.int64), graph_indices=G.indices.astype(np.int64),
-                   graph_data=G.data)
-        extra = {}
-        if landmarks is not None:  # rows of the data from here on; inverse stays over the landmarks
-            res["unique_rows"] = landmarks[res["unique_rows"]]
-            res["landmark_rows"] = landmarks
-            extra = {"landmarks": int(landmarks.size), "n_data": int(ds.X.shape[0])}
-        return res, {**extra, "n_input": n, "n_points": m, "n_duplicates": n_dup, "n_edges": int(G.nnz // 2),
-                     "component_sizes": [int(c) for c in sizes], "k": k, "default_K": default_K, "noise_level": noise,
-                     "denoise_patch": int(patch), "noise_sigma": float(sigma), "placement_patch": int(placement),
-                     "ambient_dim": int(ds.X.shape[1])}
-
-    def _run_neighborhoods(self):
-        K = self.resolved("neighborhoods.K")
-        graph = self._graph()
-        if graph.shape[0] >= LARGE:
-            self.reporter.log(f"  bounded Dijkstra from {graph.shape[0]} points (K = {K})")
-        res = pipeline.step_neighborhoods(graph, K, pad_small=self.cfg["graph"]["components"] == "each")
-        small = pipeline.small_components(res["index"], self.load("graph")["labels"], K)
-        if small:
-            self.reporter.warn(word(pipeline.small_components_warning(small, K), "config"))
-        return res, {"K": K}
-
-    def _run_local(self, writer):
-        index = self.load("neighborhoods")["index"]
-        lcfg = self.cfg["local"]
-        d = self.cfg["dim"]
-        n, m = index.shape
-        g = self.load("graph")
-        gram = g.datasets.get("gram")
-        shapes = {name: SCHEMAS["local"].layout(name, n=n, m=m, d=d) for name in SCHEMAS["local"].required}
-        for name, (shape, dtype) in shapes.items():
-            writer.create(name, shape, dtype)
-        totals = {"n_degenerate": 0, "n_disc": 0, "residual": 0.0}
-
-        def sink(start, stop, res):
-            for name in shapes:
-                writer.append(name, res[name])
-            totals["n_degenerate"] += int(np.sum(res["rank"] < d))
-            totals["n_disc"] += int(res["n_disconnected"].sum())
-            totals["residual"] += float(res["mds_residual"].sum())
-
-        cpu = local_cpu_seconds(n, m)
-        if cpu > LONG_LOCAL_SECONDS:
-            self.reporter.log(f"  note: the local stage is O(n K^3): about {cpu / 60:.0f} CPU-minutes for {n} "
-                              f"neighbourhoods of K + 1 = {m} points; a smaller neighborhoods.K costs far less "
-                              f"(the default here is {int(g.attrs['default_K'])})")
-        ecfg = self.cfg["engine"]
-        if gram is None and is_distributed(ecfg["kind"], ecfg["scheduler"]):
-            # the neighbourhoods as chunked tasks (a precomputed Gram matrix stays here: it is n x n)
-            problem = LocalProblem(self._points(), self._graph(), d, lcfg["correction"], lcfg["smooth"])
-            pipeline._neighborhoods.check_neighborhood_size(m - 1, d)
-            self.reporter.log(f"  unfolding {n} neighborhoods on {self._engine_where()}")
-            bounds = _landmarks.chunk_bounds(n, neighborhoods_per_call(lcfg["chunk_size"], m))
-            with make_engine(ecfg["kind"], ecfg["workers"], ecfg["scheduler"]) as engine:
-                engine.map_chunks(unfold_chunk, index, bounds, problem,
-                                  in_order(lambda i, res: sink(*bounds[i], res)), self.reporter.progress("local"))
-        else:
-            pipeline.step_local(self._points() if gram is None else None, index, self._graph(), d,
-                                lcfg["correction"], lcfg["chunk_size"], self.reporter.progress("local"),
-                                lcfg["smooth"], gram, sink=sink)
-        if totals["n_degenerate"]:
-            self.reporter.log(f"  {totals['n_degenerate']} degenerate neighborhoods (rank < dim): they constrain "
-                              f"fewer directions")
-        return {"n_degenerate": totals["n_degenerate"], "n_pairs_without_local_path": totals["n_disc"],
-                "mean_mds_residual": totals["residual"] / max(n, 1)}
-
-    def _run_assemble(self):
-        index = self.load("neighborhoods")["index"]
-        if index.shape[0] >= LARGE:
-            self.reporter.log(f"  assembling Q from {index.shape[0]} neighborhoods of {index.shape[1]} points")
-        Q = pipeline.step_assemble(index, self.load("local")["basis"])
-        return {"data": Q.data, "indices": Q.indices.astype(np.int64), "indptr": Q.indptr.astype(np.int64),
-                "shape": np.asarray(Q.shape, np.int64)}, {"nnz": int(Q.nnz)}
-
-    def _solver_progress(self, every=2.0):
-        """Eigensolver events -> stderr lines (the factorization used, then solve counts every few seconds)."""
-        last = [time.perf_counter()]
-
-        def report(event, value):
-            now = time.perf_counter()
-            if event == "factorized":
-                self.reporter.log(f"  factorized with {value}; Lanczos iterations")
-                last[0] = now
-            elif now - last[0] >= every:
-                self.reporter.log(f"  eigensolve: {value} factor solves")
-                last[0] = now
-
-        return report
-
-    def _warm_start(self, n):
-        """Start vector from the previous embedding.h5 when solve.warm_start is on (None otherwise)."""
-        if not self.cfg["solve"]["warm_start"] or not os.path.exists(self.path("solve")):
-            return None
-        try:
-            old = read_artifact(self.path("solve"), "solve")["eigenvectors"]
-        except ArtifactError:
-            return None
-        if old.shape[0] != n:
-            return None
-        self.reporter.log("  eigensolver started from the previous embedding")
-        return old.sum(axis=1)
-
-    def _suggested_neighbors(self):
-        """Other (k, K) pairs to try after a failed self-check (core.embed.neighbor_candidates)."""
-        from .core.embed import neighbor_candidates
-
-        g = self.load("graph")
-        used = (int(g.attrs["k"]), int(self.load("neighborhoods").attrs["K"]))
-        n = int(g.attrs["n_points"])
-        pairs = neighbor_candidates(self.cfg["dim"], self._noisy_policy(g))
-        return [list(p) for p in pairs if tuple(p) != used and p[1] < n]
-
-    def _engine_where(self):
-        """Where the engine section runs chunks, in words."""
-        ecfg = self.cfg["engine"]
-        if not is_distributed(ecfg["kind"], ecfg["scheduler"]):
-            return "this process"
-        if ecfg["scheduler"]:
-            return f"the Dask scheduler {ecfg['scheduler']}"
-        return f"a local Dask cluster of {ecfg['workers']} workers"
-
-    def _place_from_landmarks(self, Z_landmarks, datasets):
-        """Landmark mode: every input row placed from the landmark embedding (core/landmarks.py).
-
-        ``datasets`` (over the landmarks) become datasets over every row: Z and
-        mds_residual from the placement, relative_position_error and distortion
-        of the landmark solve at the landmarks' rows (NaN elsewhere), and
-        landmark_rows.  Returns (the rows, i.e. all, and the attributes).
-        """
-        g = self.load("graph")
-        X = self.dataset().X
-        n, d = X.shape[0], self.cfg["dim"]
-        landmark_rows = g["landmark_rows"]
-        k, K = int(g.attrs["k"]), int(self.load("neighborhoods").attrs["K"])
-        K_place = _landmarks.placement_neighbors(k, K, self._noisy_policy(g))
-        fit = _landmarks.LandmarkFit(self._points(), self._graph(), Z_landmarks, k, K_place, d,
-                                     self.cfg["local"]["correction"], self.cfg["local"]["smooth"],
-                                     self.cfg["graph"]["algorithm"], int(g.attrs.get("placement_patch", 0)))
-        ecfg = self.cfg["engine"]
-        self.reporter.log(f"  placing {n} points from {landmark_rows.size} landmarks ({self._engine_where()})")
-        with make_engine(ecfg["kind"], ecfg["workers"], ecfg["scheduler"]) as engine:
-            placed = _landmarks.place_points(X, fit, self.cfg["local"]["chunk_size"], engine,
-                                             self.reporter.progress("placement"))
-        _landmarks.keep_landmark_coordinates(placed, landmark_rows, Z_landmarks, g["inverse"])
-        on_landmarks = {}
-        for name in ("relative_position_error", "distortion"):
-            full = np.full(n, np.nan)
-            full[landmark_rows] = datasets[name]
-            on_landmarks[name] = full
-        datasets.update(Z=placed["Z"], input_rows=np.arange(n), mds_residual=placed["mds_residual"],
-                        landmark_rows=landmark_rows, **on_landmarks)
-        return np.arange(n), {"landmarks": int(landmark_rows.size), "n_snapped": int(placed["snapped"].sum())}
-
-    def _run_solve(self):
-        import scipy.sparse as sp
-
-        a = self.load("assemble")
-        Q = sp.csr_matrix((a["data"], a["indices"], a["indptr"]), shape=tuple(a["shape"]))
-        loc = self.load("local")
-        index = self.load("neighborhoods")["index"]
-        scfg = self.cfg["solve"]
-        labels = self.load("graph")["labels"]
-        v0 = self._warm_start(Q.shape[0]) if labels.max() == 0 else None
-        self.reporter.log(f"  factorizing Q ({Q.shape[0]} x {Q.shape[0]}, {Q.nnz} nonzeros)")
-        res = pipeline.step_solve_components(Q, index, loc["Y"], loc["basis"], self.cfg["dim"], labels,
-                                             rescale=scfg["rescale"], seed=scfg["seed"],
-                                             tol=scfg["tol"], v0=v0, modes=scfg["modes"], method=scfg["method"],
-                                             progress=self._solver_progress(), mds_residual=loc["mds_residual"])
-        g = self.load("graph")
-        inverse = g["inverse"]
-        rows = np.flatnonzero(inverse >= 0)  # input rows that get a coordinate (all unless components: largest)
-        inverse = inverse[rows]
-        datasets = {"Z": res["Z"][inverse], "input_rows": rows, "eigenvalues": res["eigenvalues"],
-                    "eigenvectors": res["eigenvectors"], "metric": res["metric"],
-                    "metric_spectrum": res["metric_spectrum"],
-                    "mds_residual": loc["mds_residual"][inverse],
-                    "relative_position_error": res["relative_position_error"][inverse],
-                    "distortion": res["check"]["per_point_distortion"][inverse]}
-        landmark = {}
-        if "landmark_rows" in g.datasets:
-            rows, landmark = self._place_from_landmarks(res["Z"], datasets)
-        attrs = {**landmark, "n_solves": res["n_solves"], "factorization": res["factorization"],
-                 "metric_residual": res["metric_residual"],
-                 "selection_ambiguity": res["ambiguity"], "modes": int(res["eigenvalues"].size),
-                 "spectral_gap": res["spectral_gap"], "selected_modes": res["selected"],
-                 "mean_mds_residual": float(loc["mds_residual"].mean()),
-                 "mean_relative_position_error": float(res["relative_position_error"].mean()),
-                 **pipeline.check_attrs(res["check"]),
-                 "suggested_neighbors": self._suggested_neighbors() if res["check"]["failures"] else []}
-        U = self.dataset().U
-        if U is not None:
-            U = np.asarray(U)[rows]
-            datasets["truth"] = U
-            attrs["affine_error"] = affine_error(datasets["Z"], U)
-            attrs["rigid_error"] = rigid_error(datasets["Z"], U)
-        if self.dataset().names:
-            datasets["names"] = np.asarray(self.dataset().names, dtype="S")[rows]
-        if self.cfg["data"].get("images"):
-            attrs["image_folder"] = self.cfg["data"]["images"]  # for the thumbnails of `sake plot`
-        return datasets, attrs
 
 
 class Rollback:
@@ -753,14 +547,16 @@ def _remove_created(output, lock, folder):
 
 
 def run_stage(cfg, stage, reporter=None):
-    """Run one stage (its inputs must be fresh). Returns (artifact, seconds)."""
+    """Run one stage: the chain up to ``stage``, whose earlier stages must be fresh (else the error names them).
+
+    No (k, K) retry (that is `sake run`'s).  Returns (artifact, seconds).
+    """
     with output_lock(cfg["output"]):
         start = time.perf_counter()
-        run = recall(cfg, reporter)
-        run.preflight()
-        announce_compilation(run.reporter)
-        art = run.execute(stage)
-        return art, time.perf_counter() - start
+        store = recall(cfg, reporter)
+        store.force, store.target = {stage}, stage
+        _execute(store, stop_after=stage, retry=False)
+        return store.load(stage), time.perf_counter() - start
 
 
 def run_all(cfg, force=False, reporter=None, on_stage=None):
@@ -768,40 +564,49 @@ def run_all(cfg, force=False, reporter=None, on_stage=None):
 
     ``on_stage(stage, action, seconds, reason)`` is called after each stage.
     When neither ``graph.k`` nor ``neighborhoods.K`` is set and the embedding
-    fails its self-check, the next candidate pairs
-    (:func:`sakecli.core.embed.neighbor_candidates`) are run in turn, as the
-    estimator does, and the pair kept is remembered for this config in the
-    run folder (:data:`NEIGHBORS_MEMORY`, with the data's fingerprint and the
+    fails its self-check, the chain tries the next candidate pairs
+    (:func:`sakecli.core.embed.neighbor_candidates`) as the estimator's does,
+    and the pair kept is remembered for this config in the run folder
+    (:data:`NEIGHBORS_MEMORY`, with the data's fingerprint and the
     embedding's checksum), so that the next run is served from its artifacts
     (:func:`recall`); ``force`` forgets it.
 
     Returns
     -------
-    list of (stage, 'ran' | 'skipped', seconds, reason) and the Run.
+    list of (stage, 'ran' | 'skipped', seconds, reason), the latest of each stage, and the
+    :class:`ArtifactStore`.
     """
-    reporter = reporter or Reporter()
     auto = cfg["graph"]["k"] is None and cfg["neighborhoods"]["K"] is None
     with output_lock(cfg["output"]):
-        run = Run(cfg, reporter) if force else recall(cfg, reporter)
-        report, run = _run_stages(run.cfg, force, reporter, on_stage, run)
-        if not auto or run.cfg is not cfg or not any(r[1] == "ran" for r in report):
-            return report, run
-        tried = [_outcome(run)]
-        for k, K in run.load("solve").attrs.get("suggested_neighbors") or []:
-            if not tried[-1][2]:
-                break
-            reporter.warn(f"self-check failed at (k, K) = {tried[-1][:2]}; trying ({k}, {K})")
-            try:
-                report, run = _run_stages(_with_neighbors(cfg, k, K), False, reporter, on_stage)
-            except SakeError as exc:  # e.g. K beyond the points; the previous attempt's artifacts are back
-                reporter.warn(f"({k}, {K}) cannot be tried: {exc}")
-                continue
-            tried.append(_outcome(run))
-        best = min(tried, key=lambda t: (len(t[2]), t[3]))
-        if best is not tried[-1]:
-            report, run = _run_stages(_with_neighbors(cfg, *best[:2]), False, reporter, on_stage)
-        _remember_neighbors(cfg, run, best[:2] if len(tried) > 1 else None)
-    return report, run
+        store = ArtifactStore(cfg, reporter) if force else recall(cfg, reporter)
+        store.force = set(STAGES) if force else set()
+        store.on_stage = on_stage
+        emb = _execute(store)
+        if auto and store.cfg is cfg and store.computed:
+            first = emb.tried[0][:2]
+            _remember_neighbors(cfg, store, (emb.k, emb.K) if (emb.k, emb.K) != tuple(first) else None)
+    return [store.report[stage] for stage in STAGES if stage in store.report], store
+
+
+def _execute(store, stop_after=None, retry=True):
+    """The chain through ``store`` (the caller holds the output lock), with the preflight and the rollback.
+
+    The preflight runs before any line is printed or any file written, unless
+    every stage is fresh; on an error every artifact the run replaced is put back.
+    """
+    if store.force or store.status(stop_after or STAGES[-1])[0] != "fresh":
+        store.preflight()
+        announce_compilation(store.reporter)
+    rollback = Rollback([store.path(stage) for stage in STAGES])
+    engine = LazyEngine(store.cfg["engine"])
+    try:
+        return store.embed(stop_after=stop_after, retry=retry, engine=engine)
+    except SakeError:
+        rollback.restore()
+        raise
+    finally:
+        engine.close()
+        rollback.discard()
 
 
 #: file in the run folder naming the (k, K) pair that a failed self-check led to, for one config and data
@@ -817,13 +622,6 @@ def _memory_key(cfg):
 def _with_neighbors(cfg, k, K):
     """A copy of cfg with graph.k and neighborhoods.K set."""
     return {**cfg, "graph": {**cfg["graph"], "k": int(k)}, "neighborhoods": {**cfg["neighborhoods"], "K": int(K)}}
-
-
-def _outcome(run):
-    """(k, K, failures, distortion) of the run's embedding."""
-    attrs = run.load("solve").attrs
-    return int(run.load("graph").attrs["k"]), int(run.load("neighborhoods").attrs["K"]), \
-        list(attrs.get("check_failures") or []), float(attrs.get("check_distortion", 0.0))
 
 
 def _read_small_file(path, limit):
@@ -878,7 +676,7 @@ def _read_memory(path):
 
 
 def recall(cfg, reporter=None):
-    """A :class:`Run` of cfg, with the (k, K) pair an earlier run chose after a failed self-check when there is one.
+    """An :class:`ArtifactStore` of cfg, with the (k, K) pair an earlier run chose after a failed self-check when there is one.
 
     The remembered pair is used only when it is provably what sakecli chose
     for this config and this data: the record in :data:`NEIGHBORS_MEMORY` is
@@ -888,7 +686,7 @@ def recall(cfg, reporter=None):
     oversized or special file, a pair out of range) is ignored: the run
     searches again, as a first run does.
     """
-    run = Run(cfg, reporter)
+    run = ArtifactStore(cfg, reporter)
     if cfg["graph"]["k"] is not None or cfg["neighborhoods"]["K"] is not None:
         return run
     memory = _read_memory(os.path.join(cfg["output"], NEIGHBORS_MEMORY))
@@ -897,7 +695,7 @@ def recall(cfg, reporter=None):
     try:
         if memory.get("data") != run.fingerprint():
             return run
-        chosen = Run(_with_neighbors(cfg, memory["k"], memory["K"]), reporter)
+        chosen = ArtifactStore(_with_neighbors(cfg, memory["k"], memory["K"]), reporter)
         chosen._fingerprint = run.fingerprint()
         if chosen.status("solve")[0] != "fresh" or chosen.load("solve").checksum != memory.get("embedding"):
             return run
@@ -942,30 +740,3 @@ def _remember_neighbors(cfg, run, pair):
     with open(tmp, "w") as fh:
         json.dump(memory, fh)
     os.replace(tmp, path)
-
-
-def _run_stages(cfg, force, reporter, on_stage, run=None):
-    """The stage loop of :func:`run_all` (the caller holds the output lock); ``run``: a Run of cfg to continue."""
-    run = Run(cfg, reporter) if run is None else run
-    report = []
-    if force or any(run.status(stage)[0] != "fresh" for stage in STAGES):
-        run.preflight()  # before any line is printed or any file written
-        announce_compilation(reporter)
-    rollback = Rollback([run.path(stage) for stage in STAGES])
-    try:
-        for stage in STAGES:
-            start = time.perf_counter()
-            state, reason = run.status(stage)
-            if state == "fresh" and not force:
-                report.append((stage, "skipped", time.perf_counter() - start, reason))
-            else:
-                run.execute(stage)
-                report.append((stage, "ran", time.perf_counter() - start, "forced" if force else reason))
-            if on_stage is not None:
-                on_stage(*report[-1])
-    except SakeError:
-        rollback.restore()
-        raise
-    finally:
-        rollback.discard()
-    return report, run

@@ -48,3 +48,13 @@ def snapshot(folder):
 @pytest.fixture
 def rng():
     return np.random.default_rng(0)
+
+
+def landmark_fit_of(X, k, K):
+    """The LandmarkFit of the full embedding of the rows X (landmarks) at (k, K), as the chain builds it."""
+    from sakecli.core.embed import embed_points, landmark_fit
+    from sakecli.params import EmbedOptions
+
+    opts = EmbedOptions.from_values({"graph.k": k, "neighborhoods.K": K, "solve.landmarks": "none"})
+    emb = embed_points(X, opts)
+    return landmark_fit(emb, X, emb.solve["Z"][emb.graph["unique_rows"]], opts)

@@ -9,11 +9,10 @@ import pytest
 
 from sakecli import engine as _engine
 from sakecli.core import landmarks as L
-from sakecli.core.embed import embed_points
 from sakecli.data.generators import swiss_roll
 from sakecli.errors import SakeError
 
-from .conftest import snapshot
+from .conftest import landmark_fit_of, snapshot
 
 pytest.importorskip("distributed")
 
@@ -22,7 +21,7 @@ pytest.importorskip("distributed")
 def problem():
     X, _ = swiss_roll(4000, seed=0)
     rows = L.select_landmarks(X, 800)
-    fit = L.landmark_fit(embed_points(X[rows], 2, 8, 16), 2)
+    fit = landmark_fit_of(X[rows], 8, 16)
     return X, fit, L.place_points(X, fit, chunk_size=250)
 
 

@@ -9,12 +9,11 @@ import pytest
 
 from sakecli import SAKE
 from sakecli.core import landmarks as L
-from sakecli.core.embed import embed_points
 from sakecli.core.quality import affine_error
 from sakecli.data.generators import swiss_roll
 from sakecli.errors import ParameterError
 
-from .conftest import snapshot
+from .conftest import landmark_fit_of, snapshot
 
 
 def test_resolve_landmarks_counts_and_refusals():
@@ -55,7 +54,7 @@ def test_voxel_landmarks_cover_the_points_more_evenly_than_random():
 def test_placement_does_not_depend_on_the_chunking():
     X, _ = swiss_roll(3000, seed=0)
     rows = L.select_landmarks(X, 600)
-    fit = L.landmark_fit(embed_points(X[rows], 2, 8, 16), 2)
+    fit = landmark_fit_of(X[rows], 8, 16)
     a = L.place_points(X, fit, chunk_size=4096)
     b = L.place_points(X, fit, chunk_size=257)
     for key in a:
@@ -172,5 +171,5 @@ def test_placement_neighbourhoods_are_k_on_clean_data_and_at_most_2k_on_noise():
     assert L.placement_neighbors(19, 95, True) == 38
     assert L.placement_neighbors(10, 12, True) == 12
     X, _ = swiss_roll(3000, seed=2)
-    fit = L.landmark_fit(embed_points(X[:1500], 2, 8, 16), 2)
+    fit = landmark_fit_of(X[:1500], 8, 16)
     assert (fit.k, fit.K) == (8, 8)

@@ -1256,11 +1256,13 @@ def test_small_problems_repeat_bit_for_bit_and_dense_matches_lanczos(monkeypatch
     assert all(np.array_equal(Z, runs[0]) for Z in runs[1:])
     # above DENSE_MAX Lanczos: the same lowest pairs as the dense solve, N-orthonormal, zero-sum
     from sakecli.core import assemble, embed, pipeline
+    from sakecli.params import EmbedOptions
 
     X, _ = swiss_roll(1200, seed=1)
-    r = embed.embed_once(X, 2, 10, 20)
-    Q = pipeline.step_assemble(r["neighborhoods"]["index"], r["local"]["basis"])
-    N = assemble.local_variance_form(r["neighborhoods"]["index"])
+    r = embed.embed_points(X, EmbedOptions.from_values({"graph.k": 10, "neighborhoods.K": 20}),
+                           stop_after="local")
+    Q = pipeline.step_assemble(r.neighborhoods["index"], r.local["basis"])
+    N = assemble.local_variance_form(r.neighborhoods["index"])
     w, V, info = solve_mod.lowest_eigenvectors(Q, 4, normalization=N)
     assert info["method"] != "dense"
     wd, Vd, infod = solve_mod._dense_lowest(Q, 4, N)

@@ -1,23 +1,53 @@
-"""The embedding of a point set in memory: every step of the pipeline and its policy decisions.
+"""The embedding: the whole chain of steps and all its policy, for every front end.
 
-:func:`embed_points` resolves k and K from the data's noise level, builds the
-graph, neighborhoods, local unfoldings and Q, solves, and — when neither k nor
-K was given — tries the next candidate pair (:func:`neighbor_candidates`)
-whenever the self-check of the result fails, instead of returning a failed
-embedding.  The estimator is a thin front end over it.
+:func:`embed_points` is the only place the chain is written out: it picks the
+landmarks (:mod:`sakecli.core.landmarks`) when ``solve.landmarks`` asks for
+them, builds the graph (resolving k and K from the data's noise level and
+projecting noisy points, :mod:`sakecli.core.denoise`), the neighborhoods, the
+local unfoldings and Q, solves, places every row from the landmarks, and —
+when neither k nor K was given — tries the next candidate pair
+(:func:`neighbor_candidates`) whenever the self-check of the result fails,
+keeping the best attempt.
+
+Every step runs as ``store.step(name, params, inputs, compute)``: ``params``
+are the resolved values of the options the step's result depends on,
+``inputs`` the names of the earlier results it reads (``"data"`` is the data),
+and ``compute()`` returns its ``(datasets, attrs)`` — exactly the fields of
+its artifact schema (:data:`sakecli.artifacts.SCHEMAS`), or, for a streamed
+step, writes them through the writer it is given.  The store decides whether
+to compute: the estimator's :class:`MemoryStore` always does (and keeps the
+results of one call, so the best attempt is not recomputed); the command
+line's store (:class:`sakecli.stages.ArtifactStore`) checkpoints each step to
+an HDF5 artifact and skips a step whose artifact is fresh.  Both get the same
+results from the same code, so their embeddings are bit-identical.
 """
 
 import time
+from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sp
 
-from ..errors import ParameterError
+from ..errors import ParameterError, SakeError
+from . import graph as _graph
+from . import landmarks as _landmarks
 from . import pipeline
 from . import precomputed as _precomputed
+from .local import LocalProblem, centred_gram, local_cpu_seconds, neighborhoods_per_call, unfold_chunk
+from .neighborhoods import check_neighborhood_size
+from .quality import affine_error, rigid_error
 
 #: at most this many (k, K) pairs are tried when the self-check fails
 MAX_CANDIDATES = 3
+
+#: the steps, in order (each reads only the data and the steps before it)
+STEPS = ("graph", "neighborhoods", "local", "assemble", "solve")
+
+#: steps print what they start on inputs at least this large (they take seconds or more)
+LARGE = 50000
+
+#: the local step says what it costs when its estimate (core.local.local_cpu_seconds) is above this
+LONG_LOCAL_SECONDS = 600
 
 
 def neighbor_candidates(d, noisy):
@@ -34,94 +64,501 @@ def neighbor_candidates(d, noisy):
     return [(k, K), wider, tighter][:MAX_CANDIDATES]
 
 
-def embed_once(X, d, k, K, noise=None, correction=True, rescale=True, chunk_size=4096, seed=0, tol=0.0,
-               modes=None, method="auto", components="refuse", algorithm="auto", smooth=False, knn=None,
-               denoise="auto"):
-    """graph -> neighborhoods -> local -> assemble -> solve at one (k, K).
+# -- results and stores ------------------------------------------------------------------------------------
 
-    With ``denoise='auto'`` noisy points are projected onto their manifold
-    by the graph step and every later step measures lengths on the
-    projection (:func:`pipeline.denoises`).
+@dataclass
+class StepResult:
+    """The result of one step: ``datasets`` and ``attrs`` named as its artifact schema's fields.
 
-    With ``components='each'`` a component of no more than K points gives
-    each of its points the whole component as neighbourhood
-    (:func:`pipeline.small_components` lists them).
-
-    Returns
-    -------
-    dict with graph, neighborhoods, local (the step results), solve (:func:`pipeline.step_solve_components`),
-    points (the distinct points, projected when denoised), noise, k, K, seconds (step -> wall seconds)
+    A fresh artifact read back by the command line's store
+    (:class:`sakecli.artifacts.Artifact`) has the same two members, so every
+    step reads its inputs the same way whichever store ran them.
     """
-    seconds = {}
-    clock = time.perf_counter()
 
-    def lap(step):
-        nonlocal clock
-        now = time.perf_counter()
-        seconds[step] = now - clock
-        clock = now
+    datasets: dict
+    attrs: dict
 
-    g = pipeline.step_graph(X, k, algorithm=algorithm, components=components, d=d, measure_noise=noise is None,
-                            knn=knn, noise=noise, denoise=denoise)
-    noise = g["noise"]
-    lap("graph")
-    nb = pipeline.step_neighborhoods(g["graph"], K, pad_small=components == "each")
-    lap("neighborhoods")
-    Xu = X[g["unique_rows"]] if g["points"] is None else g["points"]
-    loc = pipeline.step_local(Xu, nb["index"], g["graph"], d, correction, chunk_size, smooth=smooth,
-                              global_gram=g["gram"])
-    lap("local")
-    Q = pipeline.step_assemble(nb["index"], loc["basis"])
-    lap("assemble")
-    res = pipeline.step_solve_components(Q, nb["index"], loc["Y"], loc["basis"], d, g["labels"],
-                                         rescale=rescale, seed=seed, tol=tol, modes=modes, method=method,
-                                         mds_residual=loc["mds_residual"])
-    lap("solve")
-    return {"graph": g, "neighborhoods": nb, "local": loc, "solve": res, "points": Xu, "noise": noise,
-            "k": int(k), "K": int(K), "seconds": seconds}
+    def __getitem__(self, name):
+        return self.datasets[name]
 
 
-def embed_points(X, d, k=None, K=None, **options):
-    """The embedding of X (n, D) into R^d, with the (k, K) retry of the module docstring.
+class MemoryWriter:
+    """The writer a streamed step is given by :class:`MemoryStore`: rows gathered into arrays."""
+
+    def __init__(self):
+        self.datasets = {}
+        self._rows = {}
+
+    def create(self, name, shape, dtype):
+        self.datasets[name] = np.empty(tuple(int(v) for v in shape), dtype)
+        self._rows[name] = 0
+
+    def append(self, name, block):
+        start = self._rows[name]
+        block = np.asarray(block)
+        self.datasets[name][start:start + block.shape[0]] = block
+        self._rows[name] = start + block.shape[0]
+
+
+class Silent:
+    """The reporter of a front end that prints nothing (the estimator words its warnings itself)."""
+
+    def log(self, message):
+        pass
+
+    def warn(self, message):
+        pass
+
+    def progress(self, label):
+        return None
+
+    def solver_progress(self):
+        return None
+
+
+class MemoryStore:
+    """The store of an in-memory embedding: every step is computed, nothing is written.
+
+    Results are kept for the one call they belong to, keyed by step, params and
+    inputs, so that going back to an earlier attempt of the (k, K) retry costs
+    nothing.
+    """
+
+    def __init__(self):
+        self._results = {}
+        self.seconds = {}  # step -> wall seconds of its latest computation
+
+    #: steps of this call that were computed rather than found (all of them, here)
+    computed = True
+
+    def step(self, name, params, inputs, compute, streamed=False):
+        """The result of step ``name``: computed once per (params, inputs).
+
+        Parameters
+        ----------
+        name : str, one of :data:`STEPS`
+        params : dict, {config key: resolved value} the result depends on
+        inputs : dict, {input name: its StepResult, or None for the data}
+        compute : callable; ``compute()`` -> (datasets, attrs), or for a streamed step ``compute(writer)`` -> attrs
+        streamed : bool, the step writes its datasets row block by row block through a writer
+        """
+        key = (name, repr(sorted(params.items())), tuple(id(v) for v in inputs.values()))
+        if key not in self._results:
+            start = time.perf_counter()
+            if streamed:
+                writer = MemoryWriter()
+                attrs = compute(writer)
+                self._results[key] = StepResult(writer.datasets, attrs)
+            else:
+                self._results[key] = StepResult(*compute())
+            self.seconds[name] = time.perf_counter() - start
+        return self._results[key]
+
+    def warm_start(self, n):
+        """No previous embedding to start the eigensolver from."""
+        return None
+
+
+@dataclass
+class Embedding:
+    """What :func:`embed_points` returns: the step results of the attempt kept, and what was tried.
+
+    Attributes
+    ----------
+    graph, neighborhoods, local, assemble, solve : StepResult (or the store's artifacts); the steps after
+        ``stop_after`` are None
+    k, K : int, the pair used
+    tried : list of (k, K, failures), every pair tried, in order
+    landmark_rows : (l,) int64 rows of X the landmark solve embedded, or None (the full solve)
+    """
+
+    graph: object = None
+    neighborhoods: object = None
+    local: object = None
+    assemble: object = None
+    solve: object = None
+    k: int = 0
+    K: int = 0
+    tried: list = field(default_factory=list)
+    landmark_rows: object = None
+
+    def points(self, X):
+        """(m, D) the distinct points lengths were measured on: projected when the graph step denoised them."""
+        g = self.graph
+        return g["denoised"] if "denoised" in g.datasets else np.asarray(X[g["unique_rows"]])
+
+    def proximity_graph(self):
+        """The CSR proximity graph of the distinct points."""
+        g = self.graph
+        return pipeline.graph_from_arrays(g["graph_indptr"], g["graph_indices"], g["graph_data"])
+
+    def noisy(self):
+        """The noisy policy of the graph step's points (:func:`pipeline.embeds_as_noisy`)."""
+        return pipeline.embeds_as_noisy(self.graph.attrs["noise_level"], "denoised" in self.graph.datasets)
+
+
+# -- the chain ---------------------------------------------------------------------------------------------
+
+def embed_points(X, opts, *, store=None, engine=None, report=None, truth=None, names=None, solve_attrs=None,
+                 stop_after=None, retry=True):
+    """The embedding of X (n, D) into R^opts.dim, with the (k, K) retry of the module docstring.
 
     Parameters
     ----------
-    X : (n, D) array
-    d : int
-    k, K : int, optional; when both are None the candidates of :func:`neighbor_candidates` are tried
-    **options : passed to :func:`embed_once`
+    X : (n, D) array or memory map
+    opts : :class:`sakecli.params.EmbedOptions` (any object with its attributes)
+    store : the store the steps run in (default: a :class:`MemoryStore`)
+    engine : where the chunked work runs (:mod:`sakecli.engine`); default this process
+    report : reporter with log, warn (message templates naming options by ``{config.key}``), progress and
+        solver_progress (default :class:`Silent`)
+    truth : (n, d') array, optional; the solve step records affine_error and rigid_error against it
+    names : (n,) array of names, optional; recorded per row by the solve step
+    solve_attrs : dict, optional; more attributes of the solve step's result
+    stop_after : str, optional; the last step to run (default: all of :data:`STEPS`)
+    retry : bool, try the other candidate pairs when k and K are not given and the self-check fails
 
     Returns
     -------
-    the dict of :func:`embed_once` for the kept pair, with ``tried``: a list of (k, K, failures)
-    for every pair tried, in order
+    :class:`Embedding`
     """
-    auto = k is None and K is None
-    denoise = options.get("denoise", "auto")
-    k0, K0, noise, knn = pipeline.resolve_neighbors(X, d, k, K, algorithm=options.get("algorithm", "auto"),
-                                                    return_knn=True, denoise=denoise)
-    pairs = [(k0, K0)]
-    if auto:
-        n_distinct = X.shape[0]
-        noisy = pipeline.embeds_as_noisy(noise, pipeline.denoises(noise, denoise, n_distinct, X.shape[1], d))
-        pairs += [(a, b) for a, b in neighbor_candidates(d, noisy)[1:] if b < n_distinct and (a, b) != (k0, K0)]
-    tried, best = [], None
-    for a, b in pairs:
-        result = embed_once(X, d, a, b, noise=noise, knn=knn, **options)
-        failures = result["solve"]["check"]["failures"]
-        tried.append((a, b, list(failures)))
-        if best is None or _better(result, best):
-            best = result
-        if not failures:
+    store = MemoryStore() if store is None else store
+    report = Silent() if report is None else report
+    d = opts.dim
+    count = _landmarks.resolve_landmarks(opts.solve_landmarks, X.shape[0], d)
+    rows = None if count is None else _landmarks.select_landmarks(X, count, _landmarks.SELECTION_SEED,
+                                                                  _landmarks.DEFAULT_SELECTION)
+    if rows is not None:
+        report.log(f"  landmark mode: {rows.size} of {X.shape[0]} points embedded, the others placed from them "
+                   f"(solve.landmarks)")
+    points = X if rows is None else np.asarray(X[rows])
+    duplicates = _graph.merge_duplicates(points)
+    context = _Chain(X, points, rows, duplicates, opts, store, engine, report, truth, names, solve_attrs or {})
+    pair = (opts.graph_k, opts.neighborhoods_K)
+    result = context.attempt(pair, stop_after)
+    if result.solve is None or not retry or pair != (None, None) or not store.computed:
+        return result  # (nothing computed: every step was fresh, the answer an earlier call kept)
+    return _retried(context, result)
+
+
+def _retried(context, first):
+    """The (k, K) retry: the suggested pairs in turn while the self-check fails; the best attempt is kept."""
+    attempts = [first]
+    current = first  # the attempt whose results the store holds last
+    for k, K in first.solve.attrs.get("suggested_neighbors") or []:
+        if not attempts[-1].tried[-1][2]:
             break
-    best["tried"] = tried
+        context.report.warn(f"self-check failed at (k, K) = {tuple(attempts[-1].tried[-1][:2])}; "
+                            f"trying ({k}, {K})")
+        try:
+            attempts.append(context.attempt((int(k), int(K))))
+            current = attempts[-1]
+        except SakeError as exc:  # e.g. K beyond the points
+            context.report.warn(f"({k}, {K}) cannot be tried: {exc}")
+            current = None
+    best = min(attempts, key=_score)
+    if best is not current:
+        best = context.attempt((best.k, best.K) if best is not first else (None, None))
+    best.tried = [a.tried[-1] for a in attempts]
     return best
 
 
-def _better(a, b):
+def _score(attempt):
     """Fewer self-check failures, then lower median distortion."""
-    ca, cb = a["solve"]["check"], b["solve"]["check"]
-    return (len(ca["failures"]), ca["distortion"]) < (len(cb["failures"]), cb["distortion"])
+    attrs = attempt.solve.attrs
+    return len(attrs["check_failures"]), float(attrs["check_distortion"])
+
+
+@dataclass
+class _Chain:
+    """One call of :func:`embed_points`: what every attempt shares."""
+
+    X: object
+    points: np.ndarray
+    rows: object
+    duplicates: tuple
+    opts: object
+    store: object
+    engine: object
+    report: object
+    truth: object
+    names: object
+    solve_attrs: dict
+
+    def attempt(self, pair, stop_after=None):
+        """The steps at one (k, K) setting (None: from the data), up to ``stop_after``."""
+        opts, store = self.opts, self.store
+        k_set, K_set = pair
+        out = Embedding(landmark_rows=self.rows)
+        landmarks = "none" if self.rows is None else int(self.rows.size)
+        out.graph = store.step("graph", {"dim": opts.dim, "graph.k": k_set, "graph.algorithm": opts.graph_algorithm,
+                                         "graph.components": opts.graph_components,
+                                         "graph.denoise": opts.graph_denoise, "solve.landmarks": landmarks},
+                               {"data": None}, lambda: self.graph_step(k_set, K_set))
+        out.k = int(out.graph.attrs["k"])
+        out.K = int(K_set or out.graph.attrs["default_K"])
+        for name, params, compute, streamed in self._later_steps(out):
+            if stop_after is not None and STEPS.index(name) > STEPS.index(stop_after):
+                break
+            inputs = {s: (None if s == "data" else getattr(out, s)) for s in _INPUTS[name]}
+            setattr(out, name, store.step(name, params, inputs, compute, streamed))
+        if out.solve is not None:
+            out.tried = [(out.k, out.K, list(out.solve.attrs["check_failures"]))]
+        return out
+
+    def _later_steps(self, out):
+        """(name, params, compute, streamed) of the steps after the graph."""
+        opts = self.opts
+        modes = pipeline.default_modes(opts.dim) if opts.solve_modes is None else opts.solve_modes
+        method = opts.solve_method
+        if method == "auto":
+            from .solve import cholmod_available
+
+            method = "auto: cholmod" if cholmod_available() else "auto: superlu"
+        return (
+            ("neighborhoods", {"neighborhoods.K": out.K}, lambda: self.neighborhoods_step(out), False),
+            ("local", {"local.correction": opts.local_correction, "local.smooth": opts.local_smooth},
+             lambda writer: self.local_step(out, writer), True),
+            ("assemble", {}, lambda: assemble_step(out.neighborhoods["index"], out.local["basis"], self.report),
+             False),
+            ("solve", {"solve.rescale": opts.solve_rescale, "solve.modes": modes, "solve.tol": opts.solve_tol,
+                       "solve.seed": opts.solve_seed, "solve.method": method,
+                       "solve.warm_start": opts.solve_warm_start},
+             lambda: self.solve_step(out), False),
+        )
+
+    # -- the steps -----------------------------------------------------------------------------------------
+    def graph_step(self, k, K):
+        """The proximity graph of the distinct points (landmarks), resolving k and the default K from the data.
+
+        Returns (datasets, attrs) of the graph schema.
+        """
+        opts, report = self.opts, self.report
+        X, d = self.points, opts.dim
+        if X.shape[0] >= LARGE:
+            report.log(f"  nearest neighbours of {X.shape[0]} points in R^{X.shape[1]}")
+        distinct = self.duplicates[0]
+        gram = None  # huge D, few points: one Gram matrix serves the kNN, the noise level and the local step
+        if pipeline.use_global_gram(distinct.size, X.shape[1]):
+            gram = centred_gram(X[distinct])
+        # the graph records the default K; the neighborhoods step takes K from the setting or from it
+        default_K, noise, knn = None, None, None
+        if k is None:
+            k, default_K, noise, knn = pipeline.resolve_neighbors(X[distinct], d, None, None, opts.graph_algorithm,
+                                                                  gram=gram, distinct=True, return_knn=True,
+                                                                  denoise=opts.graph_denoise)
+        res = pipeline.step_graph(X, k, opts.graph_algorithm, opts.graph_components, gram=gram, d=d,
+                                  duplicates=self.duplicates, measure_noise=noise is None, knn=knn, noise=noise,
+                                  denoise=opts.graph_denoise)
+        noise = res.pop("noise")
+        projected, patch, sigma = res.pop("points"), res.pop("denoise_patch"), res.pop("noise_sigma")
+        placement = res.pop("placement_patch")
+        if default_K is None:
+            default_K = pipeline.default_geodesic_K(k, pipeline.embeds_as_noisy(noise, projected is not None), d,
+                                                    distinct.size)
+        shown_K = K or default_K
+        how = (f", projected onto the manifold (patches of {patch} points, noise sigma {sigma:.2g})"
+               if projected is not None else "")
+        report.log(f"  noise level {noise:.1e} ({'noisy' if pipeline.is_noisy(noise) else 'clean'}{how}): "
+                   f"k = {k}, K = {shown_K}")
+        if projected is not None:
+            res["denoised"] = projected
+        if res["gram"] is None:
+            res.pop("gram")
+        G = res.pop("graph")
+        sizes = res.pop("component_sizes")
+        check_neighborhood_size(shown_K, d)
+        n, m = X.shape[0], res["unique_rows"].size
+        inverse = res["inverse"]
+        n_dup = n - int(np.unique(inverse[inverse >= 0]).size) - int(np.sum(inverse < 0))
+        if n_dup:
+            report.log(f"  merged {n_dup} duplicate points; every input row keeps a coordinate")
+        if len(sizes) > 1 and opts.graph_components == "largest":
+            report.warn(f"the graph has {_graph.describe_components(sizes)}: embedding only the largest; the other "
+                        f"points get no coordinate")
+        elif len(sizes) > 1:
+            report.warn(pipeline.disconnected_warning(k, sizes))
+        res.update(graph_indptr=G.indptr.astype(np.int64), graph_indices=G.indices.astype(np.int64),
+                   graph_data=G.data)
+        extra = {}
+        if self.rows is not None:  # rows of the data from here on; inverse stays over the landmarks
+            res["unique_rows"] = self.rows[res["unique_rows"]]
+            res["landmark_rows"] = self.rows
+            extra = {"landmarks": int(self.rows.size), "n_data": int(self.X.shape[0])}
+        return res, {**extra, "n_input": n, "n_points": m, "n_duplicates": n_dup, "n_edges": int(G.nnz // 2),
+                     "component_sizes": [int(c) for c in sizes], "k": int(k), "default_K": int(default_K),
+                     "noise_level": noise, "denoise_patch": int(patch), "noise_sigma": float(sigma),
+                     "placement_patch": int(placement), "ambient_dim": int(X.shape[1])}
+
+    def neighborhoods_step(self, out):
+        """Geodesic K-neighborhoods of the graph's points; (datasets, attrs) of the neighborhoods schema."""
+        graph = out.proximity_graph()
+        if graph.shape[0] >= LARGE:
+            self.report.log(f"  bounded Dijkstra from {graph.shape[0]} points (K = {out.K})")
+        res = pipeline.step_neighborhoods(graph, out.K, pad_small=self.opts.graph_components == "each")
+        small = pipeline.small_components(res["index"], out.graph["labels"], out.K)
+        if small:
+            self.report.warn(pipeline.small_components_warning(small, out.K))
+        return res, {"K": out.K}
+
+    def local_step(self, out, writer):
+        """Local unfoldings of every neighborhood, written through ``writer`` chunk by chunk; returns the attrs."""
+        from ..artifacts import SCHEMAS  # the layout of the local schema's datasets
+
+        opts, report = self.opts, self.report
+        index = out.neighborhoods["index"]
+        d = opts.dim
+        n, m = index.shape
+        gram = out.graph.datasets.get("gram")
+        shapes = {name: SCHEMAS["local"].layout(name, n=n, m=m, d=d) for name in SCHEMAS["local"].required}
+        for name, (shape, dtype) in shapes.items():
+            writer.create(name, shape, dtype)
+        totals = {"n_degenerate": 0, "n_disc": 0, "residual": 0.0}
+
+        def sink(start, stop, res):
+            for name in shapes:
+                writer.append(name, res[name])
+            totals["n_degenerate"] += int(np.sum(res["rank"] < d))
+            totals["n_disc"] += int(res["n_disconnected"].sum())
+            totals["residual"] += float(res["mds_residual"].sum())
+
+        cpu = local_cpu_seconds(n, m)
+        if cpu > LONG_LOCAL_SECONDS:
+            report.log(f"  note: the local stage is O(n K^3): about {cpu / 60:.0f} CPU-minutes for {n} "
+                       f"neighbourhoods of K + 1 = {m} points; a smaller neighborhoods.K costs far less "
+                       f"(the default here is {int(out.graph.attrs['default_K'])})")
+        points = out.points(self.X) if gram is None else None
+        if gram is None and getattr(self.engine, "distributed", False):
+            # the neighbourhoods as chunked tasks (a precomputed Gram matrix stays here: it is n x n)
+            problem = LocalProblem(points, out.proximity_graph(), d, opts.local_correction, opts.local_smooth)
+            check_neighborhood_size(m - 1, d)
+            report.log(f"  unfolding {n} neighborhoods on {self.engine.where}")
+            bounds = _landmarks.chunk_bounds(n, neighborhoods_per_call(opts.local_chunk_size, m))
+            from ..engine import in_order
+
+            self.engine.map_chunks(unfold_chunk, index, bounds, problem,
+                                   in_order(lambda i, res: sink(*bounds[i], res)), report.progress("local"))
+        else:
+            pipeline.step_local(points, index, out.proximity_graph(), d, opts.local_correction,
+                                opts.local_chunk_size, report.progress("local"), opts.local_smooth, gram, sink=sink)
+        if totals["n_degenerate"]:
+            report.log(f"  {totals['n_degenerate']} degenerate neighborhoods (rank < dim): they constrain fewer "
+                       f"directions")
+        return {"n_degenerate": totals["n_degenerate"], "n_pairs_without_local_path": totals["n_disc"],
+                "mean_mds_residual": totals["residual"] / max(n, 1)}
+
+    def solve_step(self, out):
+        """The embedding from Q (and, in landmark mode, every row placed); (datasets, attrs) of the solve schema."""
+        opts, report = self.opts, self.report
+        a = out.assemble
+        Q = sp.csr_matrix((a["data"], a["indices"], a["indptr"]), shape=tuple(a["shape"]))
+        loc = out.local
+        index = out.neighborhoods["index"]
+        labels = out.graph["labels"]
+        v0 = None
+        if opts.solve_warm_start and labels.max() == 0:
+            v0 = self.store.warm_start(Q.shape[0])
+            if v0 is not None:
+                report.log("  eigensolver started from the previous embedding")
+        report.log(f"  factorizing Q ({Q.shape[0]} x {Q.shape[0]}, {Q.nnz} nonzeros)")
+        res = pipeline.step_solve_components(Q, index, loc["Y"], loc["basis"], opts.dim, labels,
+                                             rescale=opts.solve_rescale, seed=opts.solve_seed, tol=opts.solve_tol,
+                                             v0=v0, modes=opts.solve_modes, method=opts.solve_method,
+                                             progress=report.solver_progress(), mds_residual=loc["mds_residual"])
+        inverse = out.graph["inverse"]
+        rows = np.flatnonzero(inverse >= 0)  # input rows that get a coordinate (all unless components: largest)
+        inverse = inverse[rows]
+        datasets = {"Z": res["Z"][inverse], "input_rows": rows, "eigenvalues": res["eigenvalues"],
+                    "eigenvectors": res["eigenvectors"], "metric": res["metric"],
+                    "metric_spectrum": res["metric_spectrum"],
+                    "mds_residual": loc["mds_residual"][inverse],
+                    "relative_position_error": res["relative_position_error"][inverse],
+                    "distortion": res["check"]["per_point_distortion"][inverse]}
+        landmark = {}
+        if self.rows is not None:
+            rows, landmark = self.place_from_landmarks(out, res["Z"], datasets)
+        failures = res["check"]["failures"]
+        attrs = {**landmark, "n_solves": res["n_solves"], "factorization": res["factorization"],
+                 "metric_residual": res["metric_residual"],
+                 "selection_ambiguity": res["ambiguity"], "modes": int(res["eigenvalues"].size),
+                 "spectral_gap": res["spectral_gap"], "selected_modes": res["selected"],
+                 "mean_mds_residual": float(loc["mds_residual"].mean()),
+                 "mean_relative_position_error": float(res["relative_position_error"].mean()),
+                 **pipeline.check_attrs(res["check"]),
+                 "suggested_neighbors": self.suggested_neighbors(out) if failures else []}
+        if self.truth is not None:
+            U = np.asarray(self.truth)[rows]
+            datasets["truth"] = U
+            attrs["affine_error"] = affine_error(datasets["Z"], U)
+            attrs["rigid_error"] = rigid_error(datasets["Z"], U)
+        if self.names is not None:
+            datasets["names"] = np.asarray(self.names, dtype="S")[rows]
+        attrs.update(self.solve_attrs)
+        return datasets, attrs
+
+    def suggested_neighbors(self, out):
+        """Other (k, K) pairs to try after a failed self-check (:func:`neighbor_candidates`)."""
+        n = int(out.graph.attrs["n_points"])
+        pairs = neighbor_candidates(self.opts.dim, out.noisy())
+        return [list(p) for p in pairs if tuple(p) != (out.k, out.K) and p[1] < n]
+
+    def place_from_landmarks(self, out, Z_landmarks, datasets):
+        """Landmark mode: every input row placed from the landmark embedding (core/landmarks.py).
+
+        ``datasets`` (over the landmarks) become datasets over every row: Z and
+        mds_residual from the placement, relative_position_error and distortion
+        of the landmark solve at the landmarks' rows (NaN elsewhere), and
+        landmark_rows.  Returns (the rows, i.e. all, and the attributes).
+        """
+        opts, X = self.opts, self.X
+        n = X.shape[0]
+        fit = landmark_fit(out, X, Z_landmarks, opts)
+        where = getattr(self.engine, "where", "this process")
+        self.report.log(f"  placing {n} points from {self.rows.size} landmarks ({where})")
+        placed = _landmarks.place_points(X, fit, opts.local_chunk_size, self.engine, self.report.progress("placement"))
+        _landmarks.keep_landmark_coordinates(placed, self.rows, Z_landmarks, out.graph["inverse"])
+        on_landmarks = {}
+        for name in ("relative_position_error", "distortion"):
+            full = np.full(n, np.nan)
+            full[self.rows] = datasets[name]
+            on_landmarks[name] = full
+        datasets.update(Z=placed["Z"], input_rows=np.arange(n), mds_residual=placed["mds_residual"],
+                        landmark_rows=self.rows, nearest_landmark=placed["nearest"], **on_landmarks)
+        return np.arange(n), {"landmarks": int(self.rows.size), "n_snapped": int(placed["snapped"].sum())}
+
+
+def landmark_fit(emb, X, Z, opts):
+    """The :class:`sakecli.core.landmarks.LandmarkFit` of an embedding of landmarks.
+
+    Parameters
+    ----------
+    emb : :class:`Embedding` whose graph step ran on rows of X
+    X : (n, D) the data
+    Z : (m, d') the embedding of the graph's distinct points
+    opts : the options of the embedding
+    """
+    return _landmarks.LandmarkFit(emb.points(X), emb.proximity_graph(), Z, emb.k,
+                                  _landmarks.placement_neighbors(emb.k, emb.K, emb.noisy()), opts.dim,
+                                  opts.local_correction, opts.local_smooth, opts.graph_algorithm,
+                                  int(emb.graph.attrs.get("placement_patch", 0)))
+
+
+#: what each step reads ("data" is the input data itself)
+_INPUTS = {"graph": ("data",), "neighborhoods": ("graph",), "local": ("data", "graph", "neighborhoods"),
+           "assemble": ("neighborhoods", "local"), "solve": ("data", "graph", "neighborhoods", "local", "assemble")}
+
+
+def step_inputs(name):
+    """The inputs of step ``name``: ``"data"`` and the earlier steps it reads."""
+    return _INPUTS[name]
+
+
+def assemble_step(index, basis, report):
+    """The sparse quadratic form Q of the neighborhoods; (datasets, attrs) of the assemble schema."""
+    if index.shape[0] >= LARGE:
+        report.log(f"  assembling Q from {index.shape[0]} neighborhoods of {index.shape[1]} points")
+    Q = pipeline.step_assemble(index, basis)
+    return {"data": Q.data, "indices": Q.indices.astype(np.int64), "indptr": Q.indptr.astype(np.int64),
+            "shape": np.asarray(Q.shape, np.int64)}, {"nnz": int(Q.nnz)}
 
 
 def embed_precomputed(D, d, k=None, K=None, components="each", chunk_size=4096, rescale=True, seed=0, tol=0.0,
@@ -141,7 +578,7 @@ def embed_precomputed(D, d, k=None, K=None, components="each", chunk_size=4096, 
     K : int, optional; geodesic neighbourhood size (default scaled with k as for points)
     components : {'each', 'refuse'}; a disconnected graph is embedded piece by piece, or refused
     modes : int, optional; modes searched (default d: the paper's d lowest)
-    chunk_size, rescale, seed, tol, method : as for :func:`embed_once`
+    chunk_size, rescale, seed, tol, method : as for :func:`embed_points`
 
     Returns
     -------
@@ -154,13 +591,13 @@ def embed_precomputed(D, d, k=None, K=None, components="each", chunk_size=4096, 
         k = k0 if k is None else k
         D = sp.csr_matrix(np.where(np.eye(*D.shape, dtype=bool), 0.0, D))
     G, unique_rows, inverse = _precomputed.distance_graph(D, k)
-    pipeline._graph.check_distinct_points(G.shape[0], d)
+    _graph.check_distinct_points(G.shape[0], d)
     K = (K0 if k is None else K0 * int(k) // k0) if K is None else K
     count, labels, sizes = pipeline.ranked_components(G)
     k_shown = int(np.diff(G.indptr).min()) if k is None else int(k)
     if count > 1 and components == "refuse":
         raise ParameterError(f"the precomputed distance graph is disconnected: "
-                             f"{pipeline._graph.describe_components(sizes)}; store more neighbours, or set "
+                             f"{_graph.describe_components(sizes)}; store more neighbours, or set "
                              f"{{graph.components}} = 'each' to embed each piece")
     nb = pipeline.step_neighborhoods(G, K, pad_small=components == "each")
     loc = _precomputed.step_local_precomputed(nb["index"], G, d, chunk_size)

@@ -7,8 +7,9 @@ subset that samples the manifold densely enough for a good proximity graph:
 1. :func:`select_landmarks` picks ``count`` well-spread points (one per cell of
    a voxel grid sized to give about ``count`` occupied cells, topped up or
    thinned at random to exactly ``count``);
-2. the landmarks are embedded by :func:`sakecli.core.embed.embed_points`, with
-   all its policy (noise level, (k, K) retries, the self-check);
+2. the landmarks are embedded by the chain of :func:`sakecli.core.embed.embed_points`,
+   with all its policy (noise level, (k, K) retries, the self-check), which
+   orchestrates these steps;
 3. every point, landmark or not, is placed by the out-of-sample extension of
    :mod:`sakecli.core.transform` (kNN seeds among the landmarks, a geodesic
    neighbourhood through the landmark graph of :func:`placement_neighbors`
@@ -332,52 +333,6 @@ def place_points(X, fit, chunk_size=4096, engine=None, progress=None, out=None):
     engine = engine or LocalEngine()
     engine.map_chunks(place_chunk, X, bounds, fit, sink, progress)
     return out
-
-
-def landmark_fit(embedding, d, correction=True, smooth=False, algorithm="auto"):
-    """The :class:`LandmarkFit` of an :func:`sakecli.core.embed.embed_points` result on the landmarks."""
-    from .pipeline import embeds_as_noisy
-
-    k, K = embedding["k"], embedding["K"]
-    noisy = embeds_as_noisy(embedding["noise"], embedding["graph"]["points"] is not None)
-    return LandmarkFit(embedding["points"], embedding["graph"]["graph"], embedding["solve"]["Z"], k,
-                       placement_neighbors(k, K, noisy), d, correction, smooth, algorithm,
-                       embedding["graph"]["placement_patch"])
-
-
-def embed_with_landmarks(X, d, count, k=None, K=None, selection=DEFAULT_SELECTION, chunk_size=4096,
-                         engine=None, progress=None, **options):
-    """The embedding of every row of X from ``count`` landmarks (see the module docstring).
-
-    Parameters
-    ----------
-    X : (n, D) array or memory map
-    d : int
-    count : int, number of landmarks (:func:`resolve_landmarks`)
-    k, K : int, optional, the landmark graph's valence and neighbourhood size (default from the landmarks'
-        noise level, with the retries of :func:`sakecli.core.embed.embed_points`)
-    selection : one of :data:`SELECTIONS`
-    chunk_size : int, rows per placement chunk and neighbourhoods per local batch
-    engine, progress : see :func:`place_points`
-    **options : passed to :func:`sakecli.core.embed.embed_points`
-
-    Returns
-    -------
-    dict with Z (n, d), mds_residual (n,), nearest (n,) nearest landmark (index into the distinct landmarks),
-    snapped (n,), landmark_rows (count,) the rows of X chosen, and ``landmark``: the embed_points result of
-    the landmarks (its ``solve['check']`` is the self-check of the landmark solve)
-    """
-    from .embed import embed_points
-
-    rows = select_landmarks(X, count, SELECTION_SEED, selection)
-    result = embed_points(np.asarray(X[rows]), d, k, K, chunk_size=chunk_size, **options)
-    fit = landmark_fit(result, d, options.get("correction", True), options.get("smooth", False),
-                       options.get("algorithm", "auto"))
-    placed = place_points(X, fit, chunk_size, engine, progress)
-    keep_landmark_coordinates(placed, rows, result["solve"]["Z"], result["graph"]["inverse"])
-    placed["landmark_rows"] = rows
-    placed["landmark"] = result
-    return placed
 
 
 def keep_landmark_coordinates(placed, rows, Z_landmarks, inverse):
