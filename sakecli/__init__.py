@@ -6,7 +6,7 @@
 >>> moved = sakecli.deform(V, handles, targets, faces=F)  # doctest: +SKIP
 """
 
-__version__ = "0.1.0"
+from ._version import __version__
 
 
 def __getattr__(name):

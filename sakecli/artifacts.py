@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import h5py
 import numpy as np
 
-from . import __version__
+from ._version import __version__
 from .digest import hasher
 from .errors import ArtifactError
 

@@ -29,7 +29,7 @@ import time
 
 import numpy as np
 
-from . import __version__
+from ._version import __version__
 from .artifacts import SCHEMAS, _from_attr, check_target, read_artifact, read_provenance, same_file, write_artifact
 from .config import check_section, config_hash, merge, read_yaml, schema_defaults, shown
 from .core import deform as core

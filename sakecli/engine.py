@@ -19,6 +19,7 @@ import re
 
 import numpy as np
 
+from .core.chunks import LocalEngine, in_order  # noqa: F401 (the in-process engine)
 from .errors import SakeError
 
 #: seconds to wait for a scheduler (the connection and its first answer) before the run is refused
@@ -28,27 +29,6 @@ SCHEMES = ("tcp", "tls")
 _HOST = re.compile(r"^(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9]([A-Za-z0-9.-]*[A-Za-z0-9])?)$")
 #: chunks in flight per worker (bounds the memory the client holds for submitted chunks)
 IN_FLIGHT_PER_WORKER = 2
-
-
-class LocalEngine:
-    """The chunks in this process, in order."""
-
-    def map_chunks(self, fn, X, bounds, shared, sink, progress=None):
-        """sink(i, fn(X[start:stop], shared)) for each (start, stop) of ``bounds``."""
-        total = bounds[-1][1] if bounds else 0
-        for i, (start, stop) in enumerate(bounds):
-            sink(i, fn(np.asarray(X[start:stop]), shared))
-            if progress is not None:
-                progress(stop, total)
-
-    def close(self):
-        pass
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
 
 
 #: engine.workers' default; a machine with fewer cores may still start that many
@@ -254,20 +234,6 @@ class DaskEngine:
 
     def __exit__(self, *exc):
         self.close()
-
-
-def in_order(sink):
-    """A ``sink(i, result)`` that hands results on in chunk order (buffering those that finish early)."""
-    waiting = {}
-    state = {"next": 0}
-
-    def ordered(i, result):
-        waiting[i] = result
-        while state["next"] in waiting:
-            sink(state["next"], waiting.pop(state["next"]))
-            state["next"] += 1
-
-    return ordered
 
 
 def is_distributed(kind="local", scheduler=None):

@@ -17,7 +17,10 @@ from functools import cache
 from numbers import Integral, Real
 
 
+from .core.limits import (FACTORIZATIONS, MAX_SEED, check_neighborhood_size,  # noqa: F401 (the table's limits)
+                          minimum_neighborhood_size)
 from .errors import ParameterError
+from .core.errors import CONFIG_WORDS
 
 
 @cache
@@ -83,12 +86,8 @@ COMPONENT_POLICIES = ("each", "refuse", "largest")
 METRICS = ("euclidean", "precomputed")
 #: where the chunked work (the local stage, the landmark placement) runs (sakecli/engine.py)
 ENGINES = ("local", "dask")
-#: factorizations of the solve stage (sakecli.core.solve.factorize)
-FACTORIZATIONS = ("auto", "cholmod", "superlu")
 #: largest solve.modes / modes (each mode is one n-vector in the eigensolver; modes = 10**9 asked for 115 GiB)
 MAX_MODES = 200
-#: seeds of the eigensolvers' start vectors are 32-bit (solve.seed of both configs)
-MAX_SEED = 2 ** 32 - 1
 
 PARAMS = (
     Param("dim", "n_components", "int", 2, low=1, doc="target dimension d"),
@@ -135,25 +134,6 @@ PARAMS = (
               "LocalCluster"),
     Param(None, "metric", "str", "euclidean", options=METRICS),
 )
-
-def minimum_neighborhood_size(d):
-    """Smallest K (neighbours of a point, itself not counted) the local stage can use in dimension ``d``.
-
-    A neighborhood of K + 1 points has an affine kernel of K - d directions;
-    with a single direction (K = d + 1) the quadratic form pins the points
-    down too weakly (affine_error 0.99 on the Swiss roll with K = 3, d = 2),
-    so at least two are needed: K >= d + 2.
-    """
-    return int(d) + 2
-
-
-def check_neighborhood_size(K, d):
-    """Raise ParameterError when K is too small for dimension ``d`` (see :func:`minimum_neighborhood_size`)."""
-    need = minimum_neighborhood_size(d)
-    if K < need:
-        raise ParameterError(f"'{{neighborhoods.K}}' must be at least {{dim}} + 2 = {need} (each neighborhood "
-                             f"needs an affine kernel of at least two directions), got {K}")
-
 
 BY_KEY = {p.key: p for p in PARAMS if p.key is not None}
 BY_NAME = {p.name: p for p in PARAMS if p.name is not None}
@@ -261,7 +241,7 @@ def check_settings(values, n=None, D=None):
 
 _PLACEHOLDER = re.compile(r"\{([A-Za-z_][\w.]*)\}")
 #: words for properties of the data in each front end's terms (placeholders beside the config keys)
-DATA_WORDS = {"data.D": {"config": "the data's dimension D", "estimator": "n_features"}}
+DATA_WORDS = {"data.D": {"config": CONFIG_WORDS["data.D"], "estimator": "n_features"}}
 
 
 def word(template, frontend):

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import __version__
+from ._version import __version__
 from .artifacts import (SCHEMAS, Artifact, ArtifactWriter, artifact_path, check_target, is_regular_file,
                         read_artifact, read_provenance, remove_own_temps, same_file, temp_path, write_artifact)
 from .config import config_hash, config_values

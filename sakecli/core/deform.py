@@ -25,7 +25,7 @@ import time
 
 import numpy as np
 
-from ..errors import DataError
+from .errors import DataError
 from .deform_solve import affine_fit, lowest_block
 from .mesh import point_normals, vertex_normals
 from .multilaplacian import deformation_q

@@ -11,8 +11,8 @@ import math
 from dataclasses import dataclass
 from numbers import Integral, Real
 
-from ..errors import DataError, ParameterTypeError
-from ..params import MAX_SEED
+from .errors import DataError, ParameterTypeError
+from .limits import MAX_SEED
 
 
 @dataclass(frozen=True)

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from ..errors import SolverError
+from .errors import SolverError
 from .solve import default_shift, factorize_shifted
 
 

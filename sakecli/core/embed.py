@@ -28,11 +28,12 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
-from ..errors import ParameterError, SakeError
+from .errors import ParameterError, SakeError
 from . import graph as _graph
 from . import landmarks as _landmarks
 from . import pipeline
 from . import precomputed as _precomputed
+from .chunks import in_order
 from .local import LocalProblem, centred_gram, local_cpu_seconds, neighborhoods_per_call, unfold_chunk
 from .neighborhoods import check_neighborhood_size
 from .quality import affine_error, rigid_error
@@ -402,14 +403,12 @@ class _Chain:
 
     def local_step(self, out, writer):
         """Local unfoldings of every neighborhood, written through ``writer`` chunk by chunk; returns the attrs."""
-        from ..artifacts import SCHEMAS  # the layout of the local schema's datasets
-
         opts, report = self.opts, self.report
         index = out.neighborhoods["index"]
         d = opts.dim
         n, m = index.shape
         gram = out.graph.datasets.get("gram")
-        shapes = {name: SCHEMAS["local"].layout(name, n=n, m=m, d=d) for name in SCHEMAS["local"].required}
+        shapes = local_layout(n, m, d)
         for name, (shape, dtype) in shapes.items():
             writer.create(name, shape, dtype)
         totals = {"n_degenerate": 0, "n_disc": 0, "residual": 0.0}
@@ -433,8 +432,6 @@ class _Chain:
             check_neighborhood_size(m - 1, d)
             report.log(f"  unfolding {n} neighborhoods on {self.engine.where}")
             bounds = _landmarks.chunk_bounds(n, neighborhoods_per_call(opts.local_chunk_size, m))
-            from ..engine import in_order
-
             self.engine.map_chunks(unfold_chunk, index, bounds, problem,
                                    in_order(lambda i, res: sink(*bounds[i], res)), report.progress("local"))
         else:
@@ -540,6 +537,12 @@ def landmark_fit(emb, X, Z, opts):
                                   _landmarks.placement_neighbors(emb.k, emb.K, emb.noisy()), opts.dim,
                                   opts.local_correction, opts.local_smooth, opts.graph_algorithm,
                                   int(emb.graph.attrs.get("placement_patch", 0)))
+
+
+def local_layout(n, m, d):
+    """{dataset: (shape, dtype)} of the local step's result for n neighborhoods of m = K + 1 points in R^d."""
+    return {"Y": ((n, m, d), np.float64), "basis": ((n, m - 1, d), np.float64), "rank": ((n,), np.int64),
+            "mds_residual": ((n,), np.float64)}
 
 
 #: what each step reads ("data" is the input data itself)

@@ -5,7 +5,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 from sklearn.neighbors import NearestNeighbors
 
-from ..errors import DataError, ParameterError
+from .errors import DataError, ParameterError
 
 #: above this ambient dimension a kd-tree loses to BLAS brute force
 KDTREE_MAX_DIM = 16

@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 from sklearn.neighbors import NearestNeighbors
 
-from ..errors import ParameterError
+from .errors import ParameterError
 from . import transform as _transform
 from .graph import choose_knn_algorithm
 
@@ -317,7 +317,7 @@ def place_points(X, fit, chunk_size=4096, engine=None, progress=None, out=None):
     -------
     dict of arrays as :func:`place_chunk` for all n rows (``out`` when given)
     """
-    from ..engine import LocalEngine
+    from .chunks import LocalEngine
 
     n = X.shape[0]
     if out is None:

@@ -3,8 +3,8 @@
 import numba
 import numpy as np
 
-from ..errors import ParameterError
-from ..params import check_neighborhood_size, minimum_neighborhood_size  # noqa: F401 (the rule: the table)
+from .errors import ParameterError
+from .limits import check_neighborhood_size, minimum_neighborhood_size  # noqa: F401 (the rule: here)
 from .dijkstra import bounded_dijkstra
 
 

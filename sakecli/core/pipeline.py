@@ -8,7 +8,7 @@ import numpy as np
 import scipy.sparse as sp
 from threadpoolctl import threadpool_limits
 
-from ..errors import ParameterError
+from .errors import ParameterError
 from . import assemble as _assemble
 from . import denoise as _denoise
 from . import graph as _graph

@@ -33,7 +33,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 from numba import prange
 
-from ..errors import DataError, ParameterError
+from .errors import DataError, ParameterError
 from .local import center_gram, local_geometry, local_in_chunks
 from .native import kernel
 

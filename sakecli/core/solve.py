@@ -4,8 +4,8 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from ..errors import ParameterError, SolverError
-from ..params import FACTORIZATIONS, MAX_SEED  # noqa: F401 (MAX_SEED: the seeds of the start vectors)
+from .errors import ParameterError, SolverError
+from .limits import FACTORIZATIONS, MAX_SEED  # noqa: F401 (MAX_SEED: the seeds of the start vectors)
 from .native import call_interruptibly
 
 #: shift sigma = SHIFT * mean(diag Q); -1e-8 needed 21 solves where -1e-6 needed 72

@@ -8,7 +8,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
-from ..errors import DataError
+from .errors import DataError
 from .graph import components, describe_components
 from .mesh import mesh_edges
 

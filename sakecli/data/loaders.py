@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .. import __version__
+from .._version import __version__
 from ..core.graph import COORDINATE_HIGH, COORDINATE_LOW, check_dynamic_range  # noqa: F401 (re-exported)
 from ..digest import feed_file, hasher, text_digest
 from ..errors import DataError

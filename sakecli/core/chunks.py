@@ -1,0 +1,43 @@
+"""Row chunks in this process: the engine the numerical core runs chunked work on unless given another.
+
+:mod:`sakecli.engine` adds the Dask engine with the same ``map_chunks``
+interface; the chunks and the arithmetic are the same whichever engine runs
+them.
+"""
+
+import numpy as np
+
+
+class LocalEngine:
+    """The chunks in this process, in order."""
+
+    def map_chunks(self, fn, X, bounds, shared, sink, progress=None):
+        """sink(i, fn(X[start:stop], shared)) for each (start, stop) of ``bounds``."""
+        total = bounds[-1][1] if bounds else 0
+        for i, (start, stop) in enumerate(bounds):
+            sink(i, fn(np.asarray(X[start:stop]), shared))
+            if progress is not None:
+                progress(stop, total)
+
+    def close(self):
+        pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def in_order(sink):
+    """A ``sink(i, result)`` that hands results on in chunk order (buffering those that finish early)."""
+    waiting = {}
+    state = {"next": 0}
+
+    def ordered(i, result):
+        waiting[i] = result
+        while state["next"] in waiting:
+            sink(state["next"], waiting.pop(state["next"]))
+            state["next"] += 1
+
+    return ordered
