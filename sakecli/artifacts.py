@@ -17,6 +17,7 @@ import re
 import signal
 import stat
 import threading
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import h5py
@@ -392,6 +393,29 @@ def remove_own_temps(folder):
         if is_own_temp(folder, name):
             with contextlib.suppress(OSError):
                 os.remove(os.path.join(folder, name))
+
+
+def read_small_file(path, limit):
+    """The bytes of a regular file of at most ``limit`` bytes, or None.
+
+    Never opens a pipe, device, socket or folder (``O_NONBLOCK``, checked
+    with ``fstat`` on the open descriptor), never follows a link, and reads
+    at most ``limit + 1`` bytes whatever the file's size.
+    """
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK)
+    except OSError:
+        return None
+    try:
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode) or info.st_size > limit:
+            return None
+        data = os.read(fd, limit + 1)
+        return data if len(data) <= limit else None
+    except OSError:
+        return None
+    finally:
+        os.close(fd)
 
 
 def same_file(a, b):
@@ -821,6 +845,55 @@ def read_artifact(path, stage=None, verify=True):
         if missing:
             raise ArtifactError(f"'{path}' lacks datasets {missing}; rerun its stage")
     return Artifact(path, prov["stage"], datasets, attrs, prov)
+
+
+class LazyDatasets(Mapping):
+    """The datasets of an artifact file, each read when first asked for (:func:`read_artifact_lazily`)."""
+
+    def __init__(self, path, names):
+        self.path = path
+        self._names = tuple(names)
+        self._loaded = {}
+
+    def __getitem__(self, name):
+        if name not in self._names:
+            raise KeyError(name)
+        if name not in self._loaded:
+            try:
+                with h5py.File(self.path, "r") as f:
+                    self._loaded[name] = f[name][()]
+            except (OSError, KeyError, ValueError, TypeError, AttributeError, RuntimeError) as exc:
+                raise ArtifactError(f"'{self.path}' is damaged and cannot be read ({exc}); rerun its stage") from None
+        return self._loaded[name]
+
+    def __iter__(self):
+        return iter(self._names)
+
+    def __len__(self):
+        return len(self._names)
+
+
+def read_artifact_lazily(path, stage):
+    """An artifact already verified as it is now (:mod:`sakecli.run_cache`): provenance and attributes read,
+    datasets read when first used, the checksum not recomputed.
+
+    Returns
+    -------
+    Artifact whose ``datasets`` is a :class:`LazyDatasets`
+    """
+    prov = read_provenance(path)
+    if prov["stage"] != stage:
+        raise ArtifactError(f"'{path}' was written by stage '{prov['stage']}', not '{stage}'")
+    try:
+        with h5py.File(path, "r") as f:
+            names = list(f.keys())
+            attrs = {name: _from_attr(f.attrs[name]) for name in prov["user_attrs"]}
+    except (OSError, KeyError, ValueError, TypeError, AttributeError, RuntimeError) as exc:
+        raise ArtifactError(f"'{path}' is damaged and cannot be read ({exc}); rerun its stage") from None
+    missing = [d for d in SCHEMAS[stage].required if d not in names]
+    if missing:
+        raise ArtifactError(f"'{path}' lacks datasets {missing}; rerun its stage")
+    return Artifact(path, stage, LazyDatasets(path, names), attrs, prov)
 
 
 def describe(path):

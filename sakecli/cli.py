@@ -176,18 +176,20 @@ def main():
 @main.command()
 @config_options
 @click.option("--force", is_flag=True, help="Rerun every stage, fresh or not.")
+@click.option("--verify", is_flag=True,
+              help="Rehash every artifact before trusting it, even one unchanged since it was last verified.")
 @click.option("--scheduler", metavar="ADDRESS", default=None,
               help="Run the landmark placement on the Dask cluster at ADDRESS (e.g. tcp://host:8786); "
                    "the same as --set engine.kind=dask --set engine.scheduler=ADDRESS.")
 @handle_errors
-def run(config, quiet, overrides, force, scheduler):
+def run(config, quiet, overrides, force, verify, scheduler):
     """Run every missing or stale stage of CONFIG; skip fresh ones."""
     if scheduler is not None:  # an empty address is refused by the config check, not taken for none
         overrides = tuple(overrides) + ("engine.kind=dask", f"engine.scheduler='{scheduler}'")
     cfg = load_config(config, overrides)
     from .stages import Reporter, run_all
 
-    _, r = run_all(cfg, force=force, reporter=Reporter(quiet), on_stage=_stage_line)
+    _, r = run_all(cfg, force=force, reporter=Reporter(quiet), on_stage=_stage_line, verify=verify)
     print_summary(r)
     # with k and K left to the defaults, sake run has tried the other pairs itself
     auto = cfg["graph"]["k"] is None and cfg["neighborhoods"]["K"] is None

@@ -21,7 +21,8 @@ import numpy as np
 
 from ._version import __version__
 from .artifacts import (SCHEMAS, Artifact, ArtifactWriter, artifact_path, check_target, is_regular_file,
-                        read_artifact, read_provenance, remove_own_temps, same_file, temp_path, write_artifact)
+                        read_artifact, read_artifact_lazily, read_provenance, read_small_file, remove_own_temps,
+                        same_file, temp_path, write_artifact)
 from .config import config_hash, config_values
 from .core import landmarks as _landmarks
 from .core.graph import merge_duplicates
@@ -30,6 +31,8 @@ from .digest import file_digest
 from .engine import check_scheduler, is_distributed, make_engine
 from .errors import ArtifactError, DataError, SakeError
 from .params import OPTION_KEYS, EmbedOptions, check_settings, word
+from .run_cache import FOLDER as RUN_CACHE_FOLDER
+from .run_cache import RunCache
 
 
 @dataclass(frozen=True)
@@ -71,12 +74,13 @@ STAGE_TABLE = (
            "sakecli.core.landmarks",
            "sakecli.data.loaders", "sakecli.data.generators", "sakecli.core.embed"), "graph"),
     Stage("neighborhoods", ("graph",), ("neighborhoods.K",),
-          ("sakecli.core.neighborhoods", "sakecli.core.dijkstra", "sakecli.core.native", "sakecli.core.pipeline",
+          ("sakecli.core.neighborhoods", "sakecli.core.dijkstra", "sakecli.core.native", "sakecli.core.limits",
+           "sakecli.core.pipeline",
            "sakecli.core.embed"),
           "neighborhoods"),
     Stage("local", ("data", "graph", "neighborhoods"), ("local.correction", "local.smooth"),
           ("sakecli.core.local", "sakecli.core.local_kernels", "sakecli.core.native", "sakecli.core.pipeline",
-           "sakecli.engine", "sakecli.core.embed"), "local"),
+           "sakecli.engine", "sakecli.core.chunks", "sakecli.core.embed"), "local"),
     Stage("assemble", ("neighborhoods", "local"), (),
           ("sakecli.core.assemble", "sakecli.core.assemble_kernels", "sakecli.core.pipeline", "sakecli.core.embed"),
           "assemble"),
@@ -84,8 +88,8 @@ STAGE_TABLE = (
           ("solve.rescale", "solve.modes", "solve.tol", "solve.seed", "solve.method", "solve.warm_start"),
           ("sakecli.core.solve", "sakecli.core.assemble", "sakecli.core.isometric", "sakecli.core.selfcheck",
            "sakecli.core.embed", "sakecli.core.quality", "sakecli.core.pipeline", "sakecli.core.landmarks",
-           "sakecli.core.transform", "sakecli.core.denoise", "sakecli.core.precomputed", "sakecli.engine"),
-          "solve"),
+           "sakecli.core.transform", "sakecli.core.denoise", "sakecli.core.precomputed", "sakecli.engine",
+           "sakecli.core.chunks"), "solve"),
 )
 
 #: config keys that change no result bit, with the reason
@@ -258,7 +262,8 @@ class ArtifactStore:
     force : set of stage names computed even when fresh
     target : str or None; set, only that stage is computed and the stages before it must be fresh
     computed : bool, whether this store computed a step (rather than finding it fresh)
-    report : {stage: (stage, 'ran' | 'skipped', seconds, reason)} of the latest time each step was met
+    verify : bool, rehash every artifact read, even one unchanged since it was last verified
+    report : {stage: (stage, 'ran' | 'restored' | 'skipped', seconds, reason)} of the latest time each step was met
     """
 
     def __init__(self, cfg, reporter=None):
@@ -276,6 +281,8 @@ class ArtifactStore:
         self._results = {}  # stage -> the artifact the chain got last
         self._hashes = {}  # stage -> the hash of that artifact
         self._verified = {}  # (path, checksum) -> Artifact read and verified in this process
+        self.cache = RunCache(self.output)
+        self.verify = False  # `sake run --verify`: rehash every artifact, changed or not
 
     # -- inputs ----------------------------------------------------------
     def fingerprint(self):
@@ -341,6 +348,9 @@ class ArtifactStore:
         elif self.target is not None and STAGES.index(name) < STAGES.index(self.target):
             raise ArtifactError(f"stage '{self.target}' needs a fresh {SCHEMAS[name].file}, which is {state} "
                                 f"({reason}); run `sake {name} CONFIG` first, or `sake run CONFIG`")
+        elif name not in self.force and self._restored(name, h, current):
+            art, action = self._read(self.path(name), name), "restored"
+            reason = f"{reason}; an earlier run's artifact for these settings ({RUN_CACHE_FOLDER})"
         else:
             art, action = self._write(name, h, current, compute, streamed), "ran"
             reason = "forced" if name in self.force else reason
@@ -394,12 +404,27 @@ class ArtifactStore:
             return "corrupt", str(exc)
         return "fresh", "up to date"
 
+    def _restored(self, stage, h, current):
+        """True when the run cache held the artifact of (stage, hash) and it is in place, fresh, now."""
+        if not self.cache.restore(stage, h, self.path(stage)):
+            return False
+        return self._state(stage, h, current)[0] == "fresh"
+
     def _read(self, path, stage):
-        """The verified artifact at ``path`` (read and verified once per process while it is unchanged)."""
+        """The verified artifact at ``path``.
+
+        Verified once per process; and not again while the file is unchanged
+        since an earlier verification (:mod:`sakecli.run_cache`) unless
+        :attr:`verify` is set; its datasets are then read when first used.
+        """
         checksum = read_provenance(path)["checksum"]
         key = (os.path.abspath(path), checksum)
         if key not in self._verified:
-            self._verified[key] = read_artifact(path, stage)
+            if not self.verify and self.cache.verified(path) == checksum:
+                self._verified[key] = read_artifact_lazily(path, stage)
+            else:
+                self._verified[key] = read_artifact(path, stage)
+                self.cache.record_verified(path, checksum)
         return self._verified[key]
 
     def _write(self, stage, h, inputs, compute, streamed):
@@ -417,6 +442,8 @@ class ArtifactStore:
             prov = {"stage": stage, "version": __version__, "config_hash": h, "inputs": inputs, "checksum": digest}
             art = Artifact(path, stage, datasets, attrs, prov)
         self._verified[(os.path.abspath(path), art.checksum)] = art
+        self.cache.keep(stage, h, path)
+        self.cache.record_verified(path, art.checksum)
         return art
 
     def warm_start(self, n):
@@ -559,8 +586,12 @@ def run_stage(cfg, stage, reporter=None):
         return store.load(stage), time.perf_counter() - start
 
 
-def run_all(cfg, force=False, reporter=None, on_stage=None):
+def run_all(cfg, force=False, reporter=None, on_stage=None, verify=False):
     """Run every stage that is missing or stale (all with ``force``).
+
+    A stage whose artifact for these settings an earlier run left in the run
+    cache is restored from it instead (:mod:`sakecli.run_cache`); ``verify``
+    rehashes every artifact read, changed since its last verification or not.
 
     ``on_stage(stage, action, seconds, reason)`` is called after each stage.
     When neither ``graph.k`` nor ``neighborhoods.K`` is set and the embedding
@@ -573,14 +604,14 @@ def run_all(cfg, force=False, reporter=None, on_stage=None):
 
     Returns
     -------
-    list of (stage, 'ran' | 'skipped', seconds, reason), the latest of each stage, and the
+    list of (stage, 'ran' | 'restored' | 'skipped', seconds, reason), the latest of each stage, and the
     :class:`ArtifactStore`.
     """
     auto = cfg["graph"]["k"] is None and cfg["neighborhoods"]["K"] is None
     with output_lock(cfg["output"]):
         store = ArtifactStore(cfg, reporter) if force else recall(cfg, reporter)
         store.force = set(STAGES) if force else set()
-        store.on_stage = on_stage
+        store.on_stage, store.verify = on_stage, verify
         emb = _execute(store)
         if auto and store.cfg is cfg and store.computed:
             first = emb.tried[0][:2]
@@ -624,31 +655,6 @@ def _with_neighbors(cfg, k, K):
     return {**cfg, "graph": {**cfg["graph"], "k": int(k)}, "neighborhoods": {**cfg["neighborhoods"], "K": int(K)}}
 
 
-def _read_small_file(path, limit):
-    """The bytes of a regular file of at most ``limit`` bytes, or None.
-
-    Never opens a pipe, device, socket or folder (``O_NONBLOCK``, checked
-    with ``fstat`` on the open descriptor), never follows a link, and reads
-    at most ``limit + 1`` bytes whatever the file's size.
-    """
-    import stat
-
-    try:
-        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK)
-    except OSError:
-        return None
-    try:
-        info = os.fstat(fd)
-        if not stat.S_ISREG(info.st_mode) or info.st_size > limit:
-            return None
-        data = os.read(fd, limit + 1)
-        return data if len(data) <= limit else None
-    except OSError:
-        return None
-    finally:
-        os.close(fd)
-
-
 def _memory_digest(memory):
     """Digest over every field of a NEIGHBORS_MEMORY record but the digest itself."""
     from .digest import json_digest
@@ -662,7 +668,7 @@ def _read_memory(path):
 
     from .artifacts import MAGIC
 
-    raw = _read_small_file(path, NEIGHBORS_MEMORY_BYTES)
+    raw = read_small_file(path, NEIGHBORS_MEMORY_BYTES)
     try:
         memory = json.loads(raw.decode()) if raw is not None else None
     except (ValueError, UnicodeDecodeError):
@@ -712,7 +718,7 @@ def _owned_memory(path):
 
     if not os.path.lexists(path):
         return True
-    raw = _read_small_file(path, NEIGHBORS_MEMORY_BYTES)
+    raw = read_small_file(path, NEIGHBORS_MEMORY_BYTES)
     return raw is not None and MAGIC.encode() in raw
 
 

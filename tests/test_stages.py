@@ -166,7 +166,7 @@ def test_duplicates_are_merged_and_mapped_back(write_config, tmp_path):
 def test_run_folder_holds_one_artifact_per_stage_of_the_table(write_config):
     cfg = load_config(write_config(ROLL))
     run_all(cfg)
-    names = set(os.listdir(cfg["output"])) - {".sake.lock"}
+    names = set(os.listdir(cfg["output"])) - {".sake.lock", ".sake-cache"}  # the run cache: sakecli/run_cache.py
     assert names == {"graph.h5", "neighborhoods.h5", "local.h5", "assemble.h5", "embedding.h5"}
     assert names == {SCHEMAS[stage.schema].file for stage in STAGE_TABLE}
 
@@ -599,7 +599,8 @@ def test_every_module_the_stages_run_is_in_some_stage_code_fingerprint():
     # bookkeeping that changes no result bit: artifact I/O, config parsing (its defaults are resolved into
     # the config before it is hashed), the parameter table's wording of messages, errors, the package version,
     # content digests
-    bookkeeping = {"sakecli.artifacts", "sakecli.config", "sakecli.digest", "sakecli.errors", "sakecli.params"}
+    bookkeeping = {"sakecli.artifacts", "sakecli.config", "sakecli.digest", "sakecli.errors", "sakecli.core.errors",
+                   "sakecli.params", "sakecli._version", "sakecli.run_cache"}
     missing = sakecli_imports("sakecli.stages") - declared - bookkeeping
     assert not missing, f"modules run by the stages but in no stage's code: {sorted(missing)}"
 
