@@ -762,14 +762,39 @@ def write_artifact(path, stage, datasets, attrs=None, config_hash="", inputs=Non
         return writer.commit(attrs, config_hash, inputs)
 
 
+class DeclaredAttrs(dict):
+    """The attributes of an artifact; asking for one its schema does not declare is an error, not a None."""
+
+    def __init__(self, values, schema):
+        super().__init__(values)
+        self._declared = None if schema is None else {a.name for a in schema.attrs}
+
+    def _check(self, name):
+        if self._declared is not None and name not in self._declared:
+            raise KeyError(f"this artifact's schema declares no attribute '{name}' (sakecli.artifacts.SCHEMAS)")
+
+    def __getitem__(self, name):
+        self._check(name)
+        return super().__getitem__(name)
+
+    def get(self, name, default=None):
+        self._check(name)
+        return super().get(name, default)
+
+
 class Artifact:
-    """A verified artifact: ``datasets`` (dict of arrays), ``attrs`` and provenance."""
+    """A verified artifact: ``datasets`` (dict of arrays), ``attrs`` and provenance.
+
+    Reading a dataset or an attribute its schema (:data:`SCHEMAS`) does not
+    declare raises KeyError: a reader cannot depend on something no writer
+    promises.
+    """
 
     def __init__(self, path, stage, datasets, attrs, provenance):
         self.path = path
         self.stage = stage
         self.datasets = datasets
-        self.attrs = attrs
+        self.attrs = DeclaredAttrs(attrs, SCHEMAS.get(stage))
         self.provenance = provenance
 
     @property
@@ -777,6 +802,9 @@ class Artifact:
         return self.provenance["checksum"]
 
     def __getitem__(self, name):
+        schema = SCHEMAS.get(self.stage)
+        if schema is not None and name not in {f.name for f in schema.datasets}:
+            raise KeyError(f"{self.stage} artifacts declare no dataset '{name}' (sakecli.artifacts.SCHEMAS)")
         return self.datasets[name]
 
 

@@ -261,7 +261,7 @@ class ArtifactStore:
     reporter : :class:`Reporter`
     force : set of stage names computed even when fresh
     target : str or None; set, only that stage is computed and the stages before it must be fresh
-    computed : bool, whether this store computed a step (rather than finding it fresh)
+    computed : bool, whether this store computed or restored a step (rather than finding it fresh)
     verify : bool, rehash every artifact read, even one unchanged since it was last verified
     report : {stage: (stage, 'ran' | 'restored' | 'skipped', seconds, reason)} of the latest time each step was met
     """
@@ -351,6 +351,7 @@ class ArtifactStore:
         elif name not in self.force and self._restored(name, h, current):
             art, action = self._read(self.path(name), name), "restored"
             reason = f"{reason}; an earlier run's artifact for these settings ({RUN_CACHE_FOLDER})"
+            self.computed = True  # what the folder held changed: not simply the answer an earlier run kept
         else:
             art, action = self._write(name, h, current, compute, streamed), "ran"
             reason = "forced" if name in self.force else reason

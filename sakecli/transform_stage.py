@@ -80,7 +80,7 @@ def fitted(run):
     X = g["denoised"] if "denoised" in g.datasets else ds.X[rows]  # the points the fit measured lengths on
     return {"X": X, "graph": pipeline.graph_from_arrays(g["graph_indptr"], g["graph_indices"],
                                                                  g["graph_data"]),
-            "Z": emb["Z"][rows], "k": int(g["knn_indices"].shape[1]), "K": int(nb["index"].shape[1] - 1),
+            "Z": emb["Z"][rows], "k": int(g.attrs["k"]), "K": int(nb.attrs["K"]),
             "truth": None if ds.U is None else np.asarray(ds.U, float)[rows],
             "patch": int(g.attrs.get("placement_patch", 0)),
             "known": ((ds.X[emb["input_rows"]], emb["Z"])

@@ -3,6 +3,7 @@
 import errno
 import fcntl
 import os
+import shutil
 import re
 import signal
 import subprocess
@@ -876,11 +877,12 @@ def test_full_disk_at_every_artifact_write(sake, write_config, tmp_path, monkeyp
     for k, name in sorted(_sampled_writes(files).items()):
         for name_ in order:
             os.remove(run / name_)
+        shutil.rmtree(run / ".sake-cache")  # else the stages are restored from the run cache, nothing written
         _count_writes(monkeypatch, fail_at=k)
         res = sake("run", cfg, "-q")
         monkeypatch.undo()
         _refused(res, f"no space left on the device while writing '{run / name}'")
-        left = sorted(n for n in os.listdir(run) if n != ".sake.lock")
+        left = sorted(n for n in os.listdir(run) if n not in (".sake.lock", ".sake-cache"))
         assert left == sorted(order[:order.index(name)]), (k, left)  # the finished ones, no temp file
         for earlier in left:
             assert _bytes(run / earlier) == done[earlier]
@@ -1226,6 +1228,12 @@ def _property_case(tmp_path_factory, seed):
     if X.dtype != bool and not np.iscomplexobj(X):
         dim, k, K = data_draw.pick([2, 1, 3]), data_draw.pick([None, 8, 1, 20]), data_draw.pick([None, 16, 3, 30])
         _with_time_limit(_check_api_case, X, dim, k, K)
+
+
+def test_neighborhoods_that_do_not_tie_the_points_are_refused_clearly(tmp_path_factory):
+    # found by the property test: 60 points, n_components=1, n_neighbors=8, n_geodesic_neighbors=3 ended in
+    # SuperLU's "RuntimeError: Factor is exactly singular" (the local variance form of the isometric finish)
+    _property_case(tmp_path_factory, 17445)
 
 
 @settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture,

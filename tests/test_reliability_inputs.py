@@ -245,8 +245,8 @@ def test_landmarks_auto_then_none_skips_every_stage_where_auto_is_the_full_solve
     assert res.exit_code == 0 and set(_actions(res.output).values()) == {"skipped"}, res.output
     res = sake("run", cfg, "-q", "--set", "solve.landmarks=200")
     assert res.exit_code == 0 and set(_actions(res.output).values()) == {"ran"}, res.output
-    res = sake("run", cfg, "-q", "--set", "solve.landmarks=auto")
-    assert res.exit_code == 0 and set(_actions(res.output).values()) == {"ran"}, res.output
+    res = sake("run", cfg, "-q", "--set", "solve.landmarks=auto")  # back to the full solve: from the run cache
+    assert res.exit_code == 0 and set(_actions(res.output).values()) == {"restored"}, res.output
 
 
 # -- a late interrupt ------------------------------------------------------------------------------------------

@@ -363,7 +363,9 @@ def test_an_interrupt_inside_a_long_compiled_call_ends_the_run_at_once(write_con
     assert code == 130, err[-2000:]  # SIGTERM as SIGINT: the artifacts' convention (Interrupted, 130)
     assert "Interrupted: finished artifacts are kept" in err and "Traceback" not in err
     assert "about 13500 CPU-minutes for 3000 neighbourhoods of K + 1 = 3000 points" in err  # the cost, named
-    assert sorted(set(os.listdir(run)) - {".sake.lock"}) == ["graph.h5", "neighborhoods.h5"]  # nothing partial
+    assert sorted(set(os.listdir(run)) - {".sake.lock", ".sake-cache"}) == ["graph.h5", "neighborhoods.h5"]
+    cached = sorted(n.split("-")[0] for n in os.listdir(run / ".sake-cache") if n.endswith(".h5"))
+    assert cached == ["graph", "neighborhoods"]  # nothing partial, in the cache neither
     before = snapshot(str(run))
     # a rerun resumes from the finished stages, and is interrupted as promptly
     code, out, err = _signal_inside_the_local_stage(_start(path), sig)

@@ -129,7 +129,8 @@ class MemoryStore:
         self._results = {}
         self.seconds = {}  # step -> wall seconds of its latest computation
 
-    #: steps of this call that were computed rather than found (all of them, here)
+    #: whether a step of this call was computed or restored rather than found as an earlier call left it
+    #: (always, here); with none, the (k, K) retry is not run again: the result is the one an earlier call kept
     computed = True
 
     def step(self, name, params, inputs, compute, streamed=False):

@@ -18,7 +18,8 @@ global layout and gives every neighborhood its unfolded lengths.
 import numpy as np
 import scipy.sparse as sp
 
-from .solve import factorize, grounded
+from .errors import SolverError
+from .solve import factorize, grounded, untied_neighborhoods
 
 #: alignment sweeps (each: n small SVDs, one factor solve with d right-hand sides), Anderson-mixed;
 #: measured on the clean roll (n = 2000) against 10 plain sweeps, affine_error at (10,10) / (12,12) /
@@ -74,8 +75,17 @@ def edge_scatter(index):
 
 
 def factorize_normalization(normalization, method="auto"):
-    """A solve function x = N^+ b for right-hand sides with zero column sums (:func:`solve.grounded`)."""
-    return factorize(grounded(normalization), method)[0]
+    """A solve function x = N^+ b for right-hand sides with zero column sums (:func:`solve.grounded`).
+
+    A singular grounded N (the dense eigensolver may still pass it, numerically just positive) means
+    neighborhoods that do not tie the points together: the error that says so.
+    """
+    try:
+        return factorize(grounded(normalization), method)[0]
+    except RuntimeError as exc:  # SuperLU: "exactly singular"; CHOLMOD: not positive definite (a SolverError)
+        if isinstance(exc, SolverError) or "singular" in str(exc):
+            raise untied_neighborhoods() from None
+        raise
 
 
 def align_to_local(Z, index, Y, normalization, iterations=ALIGN_ITERATIONS, method="auto", tol=ALIGN_TOL,

@@ -94,6 +94,16 @@ def factorize(A, method="auto", symbolic=None):
     return lu.solve, "superlu"
 
 
+def untied_neighborhoods():
+    """The error when the neighborhoods split the points into pieces no neighborhood ties together.
+
+    The local variance form N then vanishes on more than the constants (its
+    grounded form is singular), and the embedding is not determined.
+    """
+    return ParameterError("the geodesic neighborhoods do not overlap enough to tie every point to the others, "
+                          "so the embedding is not determined; raise {neighborhoods.K}")
+
+
 def _reanalyzed(A, symbolic):
     """CHOLMOD's symbolic analysis of csc A: the one in ``symbolic`` when A has its pattern, else a new one."""
     from sksparse.cholmod import CholmodError, analyze
@@ -286,8 +296,7 @@ def _dense_lowest(Q, m, normalization=None):
     except np.linalg.LinAlgError as exc:
         if B is not None and "positive definite" in str(exc):
             # N vanishes on more than the constants: pieces of the points that no neighborhood ties together
-            raise ParameterError("the geodesic neighborhoods do not overlap enough to tie every point to the "
-                                 "others, so the embedding is not determined; raise {neighborhoods.K}") from None
+            raise untied_neighborhoods() from None
         raise SolverError(f"the dense eigensolver failed: {exc}") from None
     V = np.vstack([np.zeros((1, m)), W])
     V -= np.outer(u, (2.0 / (u @ u)) * (u @ V))
