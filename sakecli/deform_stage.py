@@ -29,8 +29,7 @@ import time
 
 import numpy as np
 
-from ._version import __version__
-from .artifacts import SCHEMAS, _from_attr, check_target, read_artifact, read_provenance, same_file, write_artifact
+from .artifacts import SCHEMAS, _from_attr, check_target, read_artifact, read_provenance, same_file
 from .config import check_section, config_hash, merge, read_yaml, schema_defaults, shown
 from .core import deform as core
 from .core.deform_metrics import edge_length_change, mesh_volume
@@ -40,7 +39,7 @@ from .data.loaders import COORDINATE_HIGH
 from .digest import file_digest, hasher
 from .errors import ArtifactError, ConfigError
 from .mesh_io import read_geometry, write_geometry
-from .stages import Reporter, Stage, code_fingerprint, config_value, output_lock
+from .stages import CheckpointStore, Reporter, Stage, code_fingerprint, config_value, output_lock
 
 ARTIFACT = SCHEMAS["deform"].file
 
@@ -549,22 +548,24 @@ def check_deform_outputs(cfg, paths, mesh_path, frame_paths=()):
                                     f"sakecli never overwrites a file it did not write: move it away")
 
 
-class DeformRun:
-    """The steps of one deform config, with freshness checks (see :data:`DEFORM_STAGES`)."""
+class DeformRun(CheckpointStore):
+    """The steps of one deform config (:data:`DEFORM_STAGES`), checkpointed by the embedding's runner.
+
+    Not in the run cache: the deform step writes mesh files beside its
+    artifact, which a restored artifact would not bring back.
+    """
 
     def __init__(self, cfg, reporter=None):
-        self.cfg = cfg
-        self.reporter = reporter or Reporter()
+        super().__init__(cfg, DEFORM_STAGE, reporter)
+        self.use_cache = False
         self._geometry = None
         self._handles = None
-        self._fingerprint = None
-        self._hashes = {}
-        self._results = {}
         self._frame_targets = None
         self.frames_ran = None
 
     def path(self, stage):
-        return os.path.join(self.cfg["output"], SCHEMAS[stage.schema].file)
+        """The artifact path of a step (given by name or as its :class:`Stage`)."""
+        return super().path(stage.name if isinstance(stage, Stage) else stage)
 
     def geometry(self):
         """(V, F) of the input, checked together with the handles (no file is written before)."""
@@ -620,54 +621,13 @@ class DeformRun:
             return core.DEFAULT_K
         return value
 
-    def config_hash(self, stage):
-        """Hash of a step's resolved parameters, code, and inputs (checksums and hashes); inputs must be done."""
-        if stage.name not in self._hashes:
-            inputs = {name: self.fingerprint() if name == "input" else
-                      (self._results[name].checksum, self.config_hash(DEFORM_STAGE[name])) for name in stage.inputs}
-            params = {key: self.resolved(key) for key in stage.params}
-            self._hashes[stage.name] = config_hash(stage.name, params, code_fingerprint(stage), inputs)
-        return self._hashes[stage.name]
-
-    def status(self, stage):
-        """(fresh artifact or None, reason)."""
-        path = self.path(stage)
-        if not os.path.exists(path):
-            return None, f"{os.path.basename(path)} does not exist"
-        try:
-            prov = read_provenance(path)
-        except ArtifactError as exc:
-            return None, str(exc)
-        if prov["stage"] != stage.schema or prov["version"] != __version__:
-            return None, f"written by sakecli {prov['version']}"
-        if prov["config_hash"] != self.config_hash(stage):
-            return None, "its config, code or inputs changed"
-        try:
-            return read_artifact(path, stage.schema), "up to date"
-        except ArtifactError as exc:
-            return None, str(exc)
-
-    def execute(self, stage):
-        """Run one step from its (done) inputs and write its artifact."""
-        datasets, attrs = getattr(self, f"_run_{stage.name}")()
-        inputs = {name: self.fingerprint() if name == "input" else self._results[name].checksum
-                  for name in stage.inputs}
-        path = self.path(stage)
-        write_artifact(path, stage.schema, datasets, attrs, self.config_hash(stage), inputs)
-        return read_artifact(path, stage.schema)
-
     def run(self):
         """Run every step that is missing or stale. Returns [(step, 'ran' | 'skipped', seconds, reason)]."""
-        report = []
         for stage in DEFORM_STAGES:
-            start = time.perf_counter()
-            art, reason = self.status(stage)
-            action = "skipped"
-            if art is None:
-                art, action = self.execute(stage), "ran"
-            self._results[stage.name] = art
-            report.append((stage.name, action, time.perf_counter() - start, reason))
-        return report
+            params = {key: self.resolved(key) for key in stage.params}
+            inputs = {name: self._results.get(name) for name in stage.inputs}
+            self.step(stage.name, params, inputs, getattr(self, f"_run_{stage.name}"))
+        return [self.report[stage.name] for stage in DEFORM_STAGES]
 
     def rest(self):
         """The first step's result as :func:`sakecli.core.deform.deform_neighborhoods` returns it."""

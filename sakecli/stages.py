@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ._version import __version__
-from .artifacts import (SCHEMAS, Artifact, ArtifactWriter, artifact_path, check_target, is_regular_file,
+from .artifacts import (SCHEMAS, Artifact, ArtifactWriter, check_target, is_regular_file,
                         read_artifact, read_artifact_lazily, read_provenance, read_small_file, remove_own_temps,
                         same_file, temp_path, write_artifact)
 from .config import config_hash, config_values
@@ -247,27 +247,32 @@ class LazyEngine:
             self._engine = None
 
 
-class ArtifactStore:
-    """The store of the command line: each step of :func:`sakecli.core.embed.embed_points` checkpointed to an artifact.
+class CheckpointStore:
+    """Checkpoints of a declared list of steps in one output folder (the DVC model: a step is params + deps + outs).
 
-    A step is skipped when its artifact is fresh (the module docstring), and
-    computed and written otherwise.  The chain itself, and every decision in
-    it, is :mod:`sakecli.core.embed`'s; this class only reads, checks and
-    writes artifacts.
+    ``step(name, params, inputs, compute)`` returns the step's artifact:
+    read when it is fresh (the module docstring), restored from the run cache
+    when an earlier run wrote it for these settings (:mod:`sakecli.run_cache`),
+    else computed and written.  It decides nothing else: the embedding's
+    chain is :mod:`sakecli.core.embed`'s (:class:`ArtifactStore`), the
+    deformation's :class:`sakecli.deform_stage.DeformRun`'s.
 
     Attributes
     ----------
     cfg : the validated config
     reporter : :class:`Reporter`
+    table : {name: :class:`Stage`}, the steps; an input that is not a step is the data (its :meth:`fingerprint`)
     force : set of stage names computed even when fresh
     target : str or None; set, only that stage is computed and the stages before it must be fresh
     computed : bool, whether this store computed or restored a step (rather than finding it fresh)
     verify : bool, rehash every artifact read, even one unchanged since it was last verified
+    use_cache : bool, restore from and add to the run cache
     report : {stage: (stage, 'ran' | 'restored' | 'skipped', seconds, reason)} of the latest time each step was met
     """
 
-    def __init__(self, cfg, reporter=None):
+    def __init__(self, cfg, table, reporter=None):
         self.cfg = cfg
+        self.table = table
         self.output = cfg["output"]
         self.reporter = reporter or Reporter()
         self.force = set()
@@ -277,60 +282,25 @@ class ArtifactStore:
         self.on_stage = None
         self._check_only = False
         self._fingerprint = None
-        self._dataset = None
         self._results = {}  # stage -> the artifact the chain got last
         self._hashes = {}  # stage -> the hash of that artifact
         self._verified = {}  # (path, checksum) -> Artifact read and verified in this process
         self.cache = RunCache(self.output)
+        self.use_cache = True
         self.verify = False  # `sake run --verify`: rehash every artifact, changed or not
 
-    # -- inputs ----------------------------------------------------------
     def fingerprint(self):
-        if self._fingerprint is None:
-            self._fingerprint = data_fingerprint(self.cfg["data"])
-        return self._fingerprint
-
-    def dataset(self):
-        if self._dataset is None:
-            self._dataset = load_data(self.cfg["data"])
-            self._fingerprint = self._dataset.fingerprint
-        return self._dataset
-
-    def options(self):
-        """The :class:`sakecli.params.EmbedOptions` of the config."""
-        values = config_values(self.cfg)
-        return EmbedOptions.from_values({key: values[key] for key in OPTION_KEYS})
+        """The content fingerprint of the data the first step reads."""
+        raise NotImplementedError
 
     def path(self, stage):
-        return artifact_path(self.output, stage)
-
-    # -- the chain -------------------------------------------------------
-    def embed(self, stop_after=None, retry=True, engine=None):
-        """:func:`sakecli.core.embed.embed_points` of the config's data through this store."""
-        from .core.embed import embed_points
-
-        ds = self.dataset()
-        images = self.cfg["data"].get("images")
-        return embed_points(ds.X, self.options(), store=self, engine=engine, report=self.reporter, truth=ds.U,
-                            names=ds.names or None, solve_attrs={"image_folder": images} if images else None,
-                            stop_after=stop_after, retry=retry)
-
-    def status(self, stage):
-        """(state, reason) of ``stage`` with state in 'fresh', 'missing', 'stale', 'corrupt'; nothing is computed."""
-        self._check_only = True
-        try:
-            self.embed(stop_after=stage, retry=False)
-        except Stale as exc:
-            return exc.state, exc.reason
-        finally:
-            self._check_only = False
-        return "fresh", "up to date"
+        return os.path.join(self.output, SCHEMAS[self.table[stage].schema].file)
 
     def load(self, stage):
         """The verified artifact of a stage: the one the chain got last, else the file as it is."""
         if stage in self._results:
             return self._results[stage]
-        return read_artifact(self.path(stage), stage)
+        return read_artifact(self.path(stage), self.table[stage].schema)
 
     def config_hash(self, stage):
         """The hash of ``stage``'s artifact as the chain met it last (after :meth:`status` or a run)."""
@@ -342,14 +312,14 @@ class ArtifactStore:
         h, current = self.step_hash(name, params, inputs)
         state, reason = self._state(name, h, current)
         if state == "fresh" and name not in self.force:
-            art, action = self._read(self.path(name), name), "skipped"
+            art, action = self._read(self.path(name), self.table[name].schema), "skipped"
         elif self._check_only:
             raise Stale(name, state, reason)
-        elif self.target is not None and STAGES.index(name) < STAGES.index(self.target):
-            raise ArtifactError(f"stage '{self.target}' needs a fresh {SCHEMAS[name].file}, which is {state} "
+        elif self.target is not None and self._before(name, self.target):
+            raise ArtifactError(f"stage '{self.target}' needs a fresh {SCHEMAS[self.table[name].schema].file}, which is {state} "
                                 f"({reason}); run `sake {name} CONFIG` first, or `sake run CONFIG`")
-        elif name not in self.force and self._restored(name, h, current):
-            art, action = self._read(self.path(name), name), "restored"
+        elif self.use_cache and name not in self.force and self._restored(name, h, current):
+            art, action = self._read(self.path(name), self.table[name].schema), "restored"
             reason = f"{reason}; an earlier run's artifact for these settings ({RUN_CACHE_FOLDER})"
             self.computed = True  # what the folder held changed: not simply the answer an earlier run kept
         else:
@@ -372,14 +342,15 @@ class ArtifactStore:
         input the data fingerprint, or the input artifact's checksum and hash;
         so a change upstream reaches every later stage.
         """
-        declared = STAGE[name].params
+        declared = self.table[name].params
         undeclared = set(params) - set(declared)
         if undeclared:
             raise KeyError(f"stage {name} does not declare {sorted(undeclared)} in STAGE_TABLE")
         values = {key: params[key] if key in params else config_value(self.cfg, key) for key in declared}
-        current = {i: self.fingerprint() if i == "data" else inputs[i].checksum for i in INPUTS[name]}
-        ids = {i: current[i] if i == "data" else (current[i], self._hashes[i]) for i in INPUTS[name]}
-        return config_hash(name, values, code_fingerprint(name), ids), current
+        names = self.table[name].inputs
+        current = {i: inputs[i].checksum if i in self.table else self.fingerprint() for i in names}
+        ids = {i: (current[i], self._hashes[i]) if i in self.table else current[i] for i in names}
+        return config_hash(name, values, code_fingerprint(self.table[name]), ids), current
 
     def _state(self, stage, h, current):
         """(state, reason) of the artifact of ``stage`` against the hash and inputs it must carry."""
@@ -390,20 +361,25 @@ class ArtifactStore:
             prov = read_provenance(path)
         except ArtifactError as exc:
             return "corrupt", str(exc)
-        if prov["stage"] != stage:
+        if prov["stage"] != self.table[stage].schema:
             return "corrupt", f"{path} was written by stage '{prov['stage']}'"
         if prov["version"] != __version__:
             return "stale", f"written by sakecli {prov['version']}"
-        for name in INPUTS[stage]:
+        for name in self.table[stage].inputs:
             if prov["inputs"].get(name) != current[name]:
-                return "stale", "the data changed" if name == "data" else f"its input {name} changed"
+                return "stale", f"its input {name} changed" if name in self.table else "the data changed"
         if prov["config_hash"] != h:
             return "stale", "its config or code changed"
         try:
-            self._read(path, stage)
+            self._read(path, self.table[stage].schema)
         except ArtifactError as exc:
             return "corrupt", str(exc)
         return "fresh", "up to date"
+
+    def _before(self, a, b):
+        """True when step ``a`` comes before step ``b`` in the table."""
+        names = list(self.table)
+        return names.index(a) < names.index(b)
 
     def _restored(self, stage, h, current):
         """True when the run cache held the artifact of (stage, hash) and it is in place, fresh, now."""
@@ -433,19 +409,72 @@ class ArtifactStore:
         path = self.path(stage)
         if streamed:
             # written chunk by chunk as it is computed, then read back (verified) for the later steps
-            with ArtifactWriter(path, stage) as writer:
+            with ArtifactWriter(path, self.table[stage].schema) as writer:
                 attrs = compute(writer)
                 writer.commit(attrs, h, inputs)
-            art = read_artifact(path, stage)
+            art = read_artifact(path, self.table[stage].schema)
         else:
             datasets, attrs = compute()
-            digest = write_artifact(path, stage, datasets, attrs, h, inputs)
+            digest = write_artifact(path, self.table[stage].schema, datasets, attrs, h, inputs)
             prov = {"stage": stage, "version": __version__, "config_hash": h, "inputs": inputs, "checksum": digest}
             art = Artifact(path, stage, datasets, attrs, prov)
         self._verified[(os.path.abspath(path), art.checksum)] = art
-        self.cache.keep(stage, h, path)
+        if self.use_cache:
+            self.cache.keep(stage, h, path)
         self.cache.record_verified(path, art.checksum)
         return art
+
+
+class ArtifactStore(CheckpointStore):
+    """The store of the command line: each step of :func:`sakecli.core.embed.embed_points` checkpointed to an artifact.
+
+    The chain itself, and every decision in it, is :mod:`sakecli.core.embed`'s;
+    this class only reads, checks and writes artifacts (:class:`CheckpointStore`),
+    loads the data and checks it before anything is written.
+    """
+
+    def __init__(self, cfg, reporter=None):
+        super().__init__(cfg, STAGE, reporter)
+        self._dataset = None
+
+    # -- inputs ----------------------------------------------------------
+    def fingerprint(self):
+        if self._fingerprint is None:
+            self._fingerprint = data_fingerprint(self.cfg["data"])
+        return self._fingerprint
+
+    def dataset(self):
+        if self._dataset is None:
+            self._dataset = load_data(self.cfg["data"])
+            self._fingerprint = self._dataset.fingerprint
+        return self._dataset
+
+    def options(self):
+        """The :class:`sakecli.params.EmbedOptions` of the config."""
+        values = config_values(self.cfg)
+        return EmbedOptions.from_values({key: values[key] for key in OPTION_KEYS})
+
+    # -- the chain -------------------------------------------------------
+    def embed(self, stop_after=None, retry=True, engine=None):
+        """:func:`sakecli.core.embed.embed_points` of the config's data through this store."""
+        from .core.embed import embed_points
+
+        ds = self.dataset()
+        images = self.cfg["data"].get("images")
+        return embed_points(ds.X, self.options(), store=self, engine=engine, report=self.reporter, truth=ds.U,
+                            names=ds.names or None, solve_attrs={"image_folder": images} if images else None,
+                            stop_after=stop_after, retry=retry)
+
+    def status(self, stage):
+        """(state, reason) of ``stage`` with state in 'fresh', 'missing', 'stale', 'corrupt'; nothing is computed."""
+        self._check_only = True
+        try:
+            self.embed(stop_after=stage, retry=False)
+        except Stale as exc:
+            return exc.state, exc.reason
+        finally:
+            self._check_only = False
+        return "fresh", "up to date"
 
     def warm_start(self, n):
         """Start vector from the previous embedding.h5 (None when there is none of n points)."""
