@@ -84,7 +84,7 @@ def plot_inputs(path, art, rest=None):
     folder of an embedding of images, the new points of a transform.h5.
     """
     protected = {path: "the artifact drawn", rest: "the --rest input"}
-    folder = art.attrs.get("image_folder")
+    folder = art.attrs.get("image_folder") if art.stage == "solve" else None  # embeddings of images only
     if folder:
         protected[folder] = "the run's image folder"
     data = art.attrs.get("data") if art.stage == "transform" else None
@@ -449,7 +449,7 @@ def truth_or_distortion(art):
 
 def artifact_images(art, size=48):
     """i -> thumbnail of the i-th embedded image, when the run embedded an image folder still on disk."""
-    folder = art.attrs.get("image_folder")
+    folder = art.attrs.get("image_folder") if art.stage == "solve" else None
     if not folder or "names" not in art.datasets or not os.path.isdir(folder):
         return None
     names = [n.decode() if isinstance(n, bytes) else str(n) for n in art["names"]]
