@@ -24,7 +24,6 @@ from .artifacts import (SCHEMAS, Artifact, ArtifactWriter, check_target, is_regu
                         read_artifact, read_artifact_lazily, read_provenance, read_small_file, remove_own_temps,
                         same_file, temp_path, write_artifact)
 from .config import config_hash, config_values
-from .core import landmarks as _landmarks
 from .core.graph import merge_duplicates
 from .data.loaders import data_fingerprint, load_data
 from .digest import file_digest
@@ -489,14 +488,14 @@ class ArtifactStore(CheckpointStore):
     # -- before anything is written ------------------------------------------
     def preflight(self):
         """Check the data against the config before anything is written (clear errors, exit 2)."""
+        from .core.embed import landmark_rows
+
         X = self.dataset().X
-        d = self.cfg["dim"]
-        count = _landmarks.resolve_landmarks(self.cfg["solve"]["landmarks"], X.shape[0], d)
-        if count is not None and self.cfg["graph"]["components"] == "largest":
+        rows = landmark_rows(X, self.options())
+        if rows is not None and self.cfg["graph"]["components"] == "largest":
             raise DataError("solve.landmarks places every point, and graph.components: largest leaves some "
                             "without a coordinate; set graph.components to each or refuse, or solve.landmarks "
                             "to none")
-        rows = None if count is None else _landmarks.select_landmarks(X, count, _landmarks.SELECTION_SEED)
         distinct = merge_duplicates(X if rows is None else X[rows])[0].size
         # the rules between the parameters and the data, shared with the estimator (sakecli/params.py)
         check_settings(config_values(self.cfg), n=distinct, D=X.shape[1])

@@ -226,9 +226,7 @@ def embed_points(X, opts, *, store=None, engine=None, report=None, truth=None, n
     store = MemoryStore() if store is None else store
     report = Silent() if report is None else report
     d = opts.dim
-    count = _landmarks.resolve_landmarks(opts.solve_landmarks, X.shape[0], d)
-    rows = None if count is None else _landmarks.select_landmarks(X, count, _landmarks.SELECTION_SEED,
-                                                                  _landmarks.DEFAULT_SELECTION)
+    rows = landmark_rows(X, opts)
     if rows is not None:
         report.log(f"  landmark mode: {rows.size} of {X.shape[0]} points embedded, the others placed from them "
                    f"(solve.landmarks)")
@@ -240,6 +238,33 @@ def embed_points(X, opts, *, store=None, engine=None, report=None, truth=None, n
     if result.solve is None or not retry or pair != (None, None) or not store.computed:
         return result  # (nothing computed: every step was fresh, the answer an earlier call kept)
     return _retried(context, result)
+
+
+_LAST_SELECTION = []  # [(weak reference to X, its shape, count, rows)]: the last selection, reused
+
+
+def landmark_rows(X, opts):
+    """The rows of X the landmark solve embeds (:mod:`sakecli.core.landmarks`), or None for the full solve.
+
+    The selection is a pure function of X and the count; the last one is kept
+    (by a weak reference to X), so a front end that checks its settings, or
+    its artifacts' freshness, before it embeds selects once.
+    """
+    import weakref
+
+    count = _landmarks.resolve_landmarks(opts.solve_landmarks, X.shape[0], opts.dim)
+    if count is None:
+        return None
+    for ref, shape, last_count, rows in _LAST_SELECTION:
+        if ref() is X and shape == X.shape and last_count == count:
+            return rows
+    rows = _landmarks.select_landmarks(X, count, _landmarks.SELECTION_SEED, _landmarks.DEFAULT_SELECTION)
+    rows.setflags(write=False)
+    try:
+        _LAST_SELECTION[:] = [(weakref.ref(X), X.shape, count, rows)]
+    except TypeError:  # an object without weak references: not kept
+        _LAST_SELECTION.clear()
+    return rows
 
 
 def _retried(context, first):

@@ -3,7 +3,6 @@
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
-from sklearn.neighbors import NearestNeighbors
 
 from .errors import DataError, ParameterError
 
@@ -137,6 +136,8 @@ def knn(X, k, algorithm="auto"):
     if k >= n:
         raise _too_few_points(k, n)
     # the queries in threads (tree searches release the GIL): 7.1 s -> 4.3 s for 1M points in R^3, 2 cores
+    from sklearn.neighbors import NearestNeighbors  # here: a rerun whose stages are fresh never loads it
+
     nn = NearestNeighbors(algorithm=choose_knn_algorithm(X.shape[1], algorithm), n_jobs=-1).fit(X)
     indices = np.empty((n, k), np.int64)
     distances = np.empty((n, k))

@@ -30,7 +30,6 @@ unfolding (``mds_residual``), not a check of its own.
 from dataclasses import dataclass
 
 import numpy as np
-from sklearn.neighbors import NearestNeighbors
 
 from .errors import ParameterError
 from . import transform as _transform
@@ -262,6 +261,8 @@ class LandmarkFit:
         """The NearestNeighbors index of the landmark points (built once per process)."""
         if self._nbrs is None:
             algorithm = choose_knn_algorithm(self.points.shape[1], self.algorithm)
+            from sklearn.neighbors import NearestNeighbors  # here: a rerun whose stages are fresh never loads it
+
             self._nbrs = NearestNeighbors(algorithm=algorithm).fit(self.points)
         return self._nbrs
 
