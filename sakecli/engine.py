@@ -2,7 +2,10 @@
 
 An engine maps a function over row chunks of an array: ``fn(X[start:stop],
 shared)`` for each chunk, each result handed to ``sink(i, result)`` in
-whatever order the chunks finish.  The chunks and the arithmetic are the same
+whatever order the chunks finish.  Given a ``source`` (a picklable row
+source such as :class:`sakecli.data.sources.RowSource`, which pickles as the
+file's path and format), a Dask task reads its own rows from the file; the
+client then sends no rows at all, and ``shared`` is sent to each worker once.  The chunks and the arithmetic are the same
 whichever engine runs them, so the results are the same bits (the function
 must depend on its chunk and ``shared`` only, as
 :func:`sakecli.core.landmarks.place_chunk` does).
@@ -30,14 +33,20 @@ _HOST = re.compile(r"^(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9]([A-Za-z0-9.-]*[A-Za-z0-9])
 IN_FLIGHT_PER_WORKER = 2
 
 
+def _call(fn, chunk, shared, start, stop, rows):
+    """fn(chunk, shared), or fn(chunk, shared, start, stop) where ``rows`` asks for the chunk's bounds."""
+    return fn(chunk, shared, start, stop) if rows else fn(chunk, shared)
+
+
 class LocalEngine:
     """The chunks in this process, in order."""
 
-    def map_chunks(self, fn, X, bounds, shared, sink, progress=None):
-        """sink(i, fn(X[start:stop], shared)) for each (start, stop) of ``bounds``."""
+    def map_chunks(self, fn, X, bounds, shared, sink, progress=None, source=None, rows=False):
+        """sink(i, fn(X[start:stop], shared)) for each (start, stop) of ``bounds`` (``source`` is not needed
+        here: X is read in this process; ``rows``: fn also takes start and stop)."""
         total = bounds[-1][1] if bounds else 0
         for i, (start, stop) in enumerate(bounds):
-            sink(i, fn(np.asarray(X[start:stop]), shared))
+            sink(i, _call(fn, np.asarray(X[start:stop]), shared, start, stop, rows))
             if progress is not None:
                 progress(stop, total)
 
@@ -129,12 +138,17 @@ def check_scheduler(address, timeout=None):
         raise SakeError(f"'{address}' answered, but not as a Dask scheduler; {fix}")
 
 
-def _run_chunk(fn, chunk, shared):
+def _run_chunk(fn, chunk, shared, start, stop, rows):
     """A chunk on a worker, with one numba thread (the worker is one of several processes on the machine)."""
     import numba
 
     numba.set_num_threads(1)
-    return fn(chunk, shared)
+    return _call(fn, chunk, shared, start, stop, rows)
+
+
+def _run_source_chunk(fn, source, shared, start, stop, rows):
+    """A chunk on a worker that reads its rows start:stop from ``source`` itself (opened once per process)."""
+    return _run_chunk(fn, np.asarray(source[start:stop]), shared, start, stop, rows)
 
 
 @contextlib.contextmanager
@@ -202,10 +216,20 @@ class DaskEngine:
         """Number of workers the scheduler knows now."""
         return max(1, len(self.client.scheduler_info()["workers"]))
 
-    def map_chunks(self, fn, X, bounds, shared, sink, progress=None):
-        """sink(i, fn(X[start:stop], shared)) for each chunk, run as tasks (at most a few per worker queued)."""
+    def map_chunks(self, fn, X, bounds, shared, sink, progress=None, source=None, rows=False):
+        """sink(i, fn(X[start:stop], shared)) for each chunk, run as tasks (at most a few per worker queued).
+
+        ``shared`` is scattered to the workers once.  With a ``source`` (or an X that is a
+        :class:`~sakecli.data.sources.RowSource`) each task gets only its bounds and the source, which
+        pickles as a file's path and format, and reads its rows itself; otherwise the client sends each
+        chunk's rows.  ``rows``: fn also takes start and stop.
+        """
         from distributed import as_completed
 
+        from .data.sources import is_source
+
+        if source is None and is_source(X):
+            source = X
         total = bounds[-1][1] if bounds else 0
         shared_future = self.client.scatter(shared, broadcast=True, hash=False)
         window = IN_FLIGHT_PER_WORKER * self.workers()
@@ -214,8 +238,13 @@ class DaskEngine:
 
         def submit():
             for i, (start, stop) in pending:
-                future = self.client.submit(_run_chunk, fn, np.asarray(X[start:stop]), shared_future,
-                                            key=f"sake-chunk-{id(futures)}-{i}", pure=False)
+                key = f"sake-{getattr(fn, '__name__', 'chunk')}-{id(futures)}-{i}"  # e.g. sake-place_chunk-...
+                if source is not None:
+                    future = self.client.submit(_run_source_chunk, fn, source, shared_future, start, stop, rows,
+                                                key=key, pure=False)
+                else:
+                    future = self.client.submit(_run_chunk, fn, np.asarray(X[start:stop]), shared_future, start,
+                                                stop, rows, key=key, pure=False)
                 futures[future] = i
                 return future
             return None

@@ -29,6 +29,7 @@ from .core.local import LocalProblem, local_cpu_seconds, neighborhoods_per_call,
 from .core.quality import affine_error, rigid_error
 from .core.solve import cholmod_available
 from .data.loaders import data_fingerprint, load_data
+from .data.sources import is_source
 from .digest import file_digest
 from .engine import check_scheduler, in_order, is_distributed, make_engine
 from .errors import ArtifactError, DataError, SakeError
@@ -224,7 +225,11 @@ class Run:
 
     def dataset(self):
         if self._dataset is None:
-            self._dataset = load_data(self.cfg["data"])
+            ds = load_data(self.cfg["data"], lazy=None)  # a large point file stays in it (sakecli/data/sources.py)
+            if is_source(ds.X) and _landmarks.resolve_landmarks(self.cfg["solve"]["landmarks"], ds.X.shape[0],
+                                                               self.cfg["dim"]) is None:
+                ds.X = np.asarray(ds.X)  # the full solve holds every point
+            self._dataset = ds
             self._fingerprint = self._dataset.fingerprint
         return self._dataset
 
@@ -616,7 +621,7 @@ class Run:
         self.reporter.log(f"  placing {n} points from {landmark_rows.size} landmarks ({self._engine_where()})")
         with make_engine(ecfg["kind"], ecfg["workers"], ecfg["scheduler"]) as engine:
             placed = _landmarks.place_points(X, fit, self.cfg["local"]["chunk_size"], engine,
-                                             self.reporter.progress("placement"))
+                                             self.reporter.progress("placement"), source=self.dataset().source)
         _landmarks.keep_landmark_coordinates(placed, landmark_rows, Z_landmarks, g["inverse"])
         on_landmarks = {}
         for name in ("relative_position_error", "distortion"):

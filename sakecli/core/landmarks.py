@@ -151,6 +151,70 @@ def voxel_representatives(X, size):
 
 #: coordinates the voxel grid is laid in (beyond them rows are chosen at random)
 VOXEL_MAX_DIM = 8
+#: rows per block when a pass over the points is made in blocks (an array without ``block_rows()``)
+BLOCK_ROWS = 1 << 18
+
+
+def row_blocks(X, rows=None):
+    """(start, X[start:stop] as float64) for consecutive blocks of X's rows.
+
+    ``rows`` defaults to ``X.block_rows()`` where X has it (a
+    :class:`sakecli.data.sources.RowSource`), else :data:`BLOCK_ROWS`.
+    """
+    n = X.shape[0]
+    rows = rows or (X.block_rows() if hasattr(X, "block_rows") else BLOCK_ROWS)
+    for start in range(0, n, rows):
+        yield start, np.asarray(X[start:min(n, start + rows)], np.float64)
+
+
+def column_min(X):
+    """(D,) the smallest value of each column, in one pass over blocks (``X.column_min`` where X has it)."""
+    known = getattr(X, "column_min", None)
+    if known is not None:
+        return np.asarray(known, np.float64)
+    low = np.full(X.shape[1], np.inf)
+    for _, block in row_blocks(X):
+        low = np.minimum(low, block.min(axis=0))
+    return low
+
+
+def _best_per_cell(cells, off_centre, rows):
+    """Of rows grouped by cell (cells: (c, D) int64), the one nearest its cell's centre (the lowest row on ties).
+
+    Returns
+    -------
+    (cells, off_centre, rows) of the chosen rows, one per distinct cell
+    """
+    order = np.lexsort((rows, off_centre) + tuple(cells[:, j] for j in range(cells.shape[1] - 1, -1, -1)))
+    cells = cells[order]
+    first = np.r_[True, np.any(cells[1:] != cells[:-1], axis=1)]
+    return cells[first], off_centre[order][first], rows[order][first]
+
+
+def voxel_representatives_blocks(X, size, low=None, rows=None):
+    """:func:`voxel_representatives` in one pass over blocks of rows: the same rows, memory of one block
+    and one entry per occupied cell.
+
+    Parameters
+    ----------
+    X : (n, D) array, memory map or row source (anything with ``shape`` and row slices)
+    size : float, cell side
+    low : (D,) the grid's origin, the columns' minima (default :func:`column_min`, one more pass)
+    rows : int, rows per block (default :func:`row_blocks`)
+
+    Returns
+    -------
+    (cells,) int64 rows, sorted
+    """
+    low = column_min(X) if low is None else np.asarray(low, np.float64)
+    best = (np.empty((0, X.shape[1]), np.int64), np.empty(0), np.empty(0, np.int64))
+    for start, block in row_blocks(X, rows):
+        scaled = (block - low) / size
+        cells = np.floor(scaled).astype(np.int64)
+        off_centre = np.sum((scaled - cells - 0.5) ** 2, axis=1)
+        chosen = _best_per_cell(cells, off_centre, np.arange(start, start + block.shape[0], dtype=np.int64))
+        best = _best_per_cell(*(np.concatenate([a, b]) for a, b in zip(best, chosen)))
+    return np.sort(best[2]).astype(np.int64)
 
 
 def voxel_landmarks(X, count, seed=0, sample=200_000):
@@ -158,13 +222,15 @@ def voxel_landmarks(X, count, seed=0, sample=200_000):
 
     The cell side is fitted on an evenly strided sample (occupied cells ~
     side^-d for a d-manifold, so a few bisection steps reach the count), the
-    grid is then laid over all points; the representatives are thinned or
-    topped up at random to exactly ``count``.  Data with more than
-    :data:`VOXEL_MAX_DIM` coordinates get :func:`random_landmarks`.
+    grid is then laid over all points in one pass over blocks of rows
+    (:func:`voxel_representatives_blocks`: X may be a memory map or a row
+    source); the representatives are thinned or topped up at random to
+    exactly ``count``.  Data with more than :data:`VOXEL_MAX_DIM` coordinates
+    get :func:`random_landmarks`.
 
     Parameters
     ----------
-    X : (n, D) points
+    X : (n, D) points (array, memory map or row source)
     count : int, 0 < count < n
     seed : int
 
@@ -189,7 +255,7 @@ def voxel_landmarks(X, count, seed=0, sample=200_000):
             hi = mid
         if hi / lo < 1.02:
             break
-    rows = voxel_representatives(X, np.sqrt(lo * hi))
+    rows = voxel_representatives_blocks(X, np.sqrt(lo * hi))
     if rows.size > count:
         rows = rng.choice(rows, size=count, replace=False)
     elif rows.size < count:
@@ -299,39 +365,91 @@ def placement_chunk_size(chunk_size, fit):
     return _transform.bounded_chunk_size(chunk_size, fit.K, fit.points.shape[1])
 
 
-def place_points(X, fit, chunk_size=4096, engine=None, progress=None, out=None):
+#: what :func:`place_chunk` returns for each row: name -> (dtype, columns: None for one value, 'd' for Z's)
+PLACED = {"Z": (np.float64, "d"), "mds_residual": (np.float64, None), "nearest": (np.int64, None),
+          "snapped": (np.bool_, None)}
+
+
+def placed_arrays(n, fit):
+    """Empty {name: array} of :data:`PLACED` for n rows."""
+    return {key: np.empty((n, fit.Z.shape[1]) if cols else n, dtype) for key, (dtype, cols) in PLACED.items()}
+
+
+def place_points(X, fit, chunk_size=4096, engine=None, progress=None, out=None, sink=None, source=None,
+                 store=None):
     """Coordinates of every row of X from the landmark fit, chunk by chunk.
 
     Parameters
     ----------
-    X : (n, D) array or memory map (read one chunk at a time)
+    X : (n, D) array, memory map or row source (read one chunk at a time)
     fit : :class:`LandmarkFit`
     chunk_size : int, rows per chunk (the working set is O(chunk K^2))
     engine : :class:`sakecli.engine.LocalEngine` or ``DaskEngine``, where the chunks run (default in-process)
     progress : callable ``progress(done, total)``, optional
     out : dict of preallocated arrays Z (n, d'), mds_residual (n,), nearest (n,), snapped (n,), optional
         (e.g. memory maps: nothing of size n is then held here)
+    sink : callable ``sink(start, stop, result)``, optional: each chunk's result (a dict as :func:`place_chunk`)
+        handed on in row order instead of being gathered (e.g. appended to an HDF5 file); nothing of size n
+        is held here
+    source : picklable row source (:class:`sakecli.data.sources.RowSource`) of the same rows as X, optional:
+        a Dask engine's tasks read their rows from it (the client sends none; default X where X is one)
+    store : str, optional, a Zarr store (folder) that receives the rows where they are computed: every
+        task writes its rows of :data:`PLACED` there itself (:func:`create_store`) and returns only counts
 
     Returns
     -------
-    dict of arrays as :func:`place_chunk` for all n rows (``out`` when given)
+    dict of arrays as :func:`place_chunk` for all n rows (``out`` when given); with ``sink``: None; with
+    ``store``: {"store": the path, "n_snapped": int}
     """
-    from ..engine import LocalEngine
+    from ..engine import LocalEngine, in_order
 
     n = X.shape[0]
-    if out is None:
-        out = {"Z": np.empty((n, fit.Z.shape[1])), "mds_residual": np.empty(n), "nearest": np.empty(n, np.int64),
-               "snapped": np.empty(n, bool)}
     bounds = chunk_bounds(n, placement_chunk_size(chunk_size, fit))
-
-    def sink(i, res):
-        start, stop = bounds[i]
-        for key in out:
-            out[key][start:stop] = res[key]
-
     engine = engine or LocalEngine()
-    engine.map_chunks(place_chunk, X, bounds, fit, sink, progress)
-    return out
+    if store is not None:
+        create_store(store, n, fit, bounds[0][1] - bounds[0][0] if bounds else 1)
+        counts = []
+        engine.map_chunks(place_chunk_into, X, bounds, (fit, store), lambda i, res: counts.append(res), progress,
+                          source=source, rows=True)
+        return {"store": store, "n_snapped": int(sum(counts))}
+    if sink is None:
+        out = placed_arrays(n, fit) if out is None else out
+
+        def gather(start, stop, res):
+            for key in out:
+                out[key][start:stop] = res[key]
+    ordered = in_order(lambda i, res: (sink or gather)(*bounds[i], res))
+    engine.map_chunks(place_chunk, X, bounds, fit, ordered, progress, source=source)
+    return None if sink is not None else out
+
+
+def create_store(path, n, fit, chunk_rows):
+    """A Zarr store at ``path`` with the arrays of :data:`PLACED` for n rows, chunked by ``chunk_rows`` rows
+    (one placement chunk per storage chunk, so tasks write apart)."""
+    import zarr
+
+    group = zarr.open_group(store=path, mode="w")
+    for key, (dtype, cols) in PLACED.items():
+        shape = (n, fit.Z.shape[1]) if cols else (n,)
+        group.create_array(key, shape=shape, dtype=dtype, chunks=(chunk_rows,) + shape[1:])
+    return group
+
+
+def place_chunk_into(X_chunk, shared, start, stop):
+    """:func:`place_chunk` of rows start:stop, written into the Zarr store of ``shared = (fit, store)``.
+
+    Returns
+    -------
+    int, the chunk's snapped points
+    """
+    import zarr
+
+    fit, store = shared
+    res = place_chunk(X_chunk, fit)
+    group = zarr.open_group(store=store, mode="r+")
+    for key in PLACED:
+        group[key][start:stop] = res[key]
+    return int(res["snapped"].sum())
 
 
 def landmark_fit(embedding, d, correction=True, smooth=False, algorithm="auto"):

@@ -1,8 +1,14 @@
 """Load the points named by a config's ``data`` section.
 
 Supported: ``.npy``, ``.csv``/``.txt``, ``.h5``/``.hdf5`` (``dataset``, optional
-``truth``), ``.mat`` (``variable``; the Isomap faces layout ``images`` D x n with
+``truth``), ``.zarr`` (a Zarr array, or a group with the array ``dataset``),
+``.mat`` (``variable``; the Isomap faces layout ``images`` D x n with
 ``poses``), a folder of images (``images``), or a built-in ``generator``.
+
+A 2-D ``.npy``, HDF5 or Zarr matrix of at least :data:`LAZY_MIN_BYTES` (as
+float64) stays in its file: ``Dataset.X`` is then a
+:class:`sakecli.data.sources.RowSource`, checked block by block, whose rows
+are read when asked.
 """
 
 import glob
@@ -19,6 +25,7 @@ from ..core.graph import COORDINATE_HIGH, COORDINATE_LOW, check_dynamic_range  #
 from ..digest import feed_file, hasher, text_digest
 from ..errors import DataError
 from . import generators
+from .sources import RowSource, open_zarr
 
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".tif", ".tiff")
 
@@ -39,6 +46,15 @@ class Dataset:
     names: list = field(default_factory=list)
     fingerprint: str = ""
     description: str = ""
+    #: the file's rows as a :class:`~sakecli.data.sources.RowSource` (X itself when lazy), or None; what Dask
+    #: workers read their chunks from
+    source: object = None
+
+
+#: point matrices from this many bytes (as float64) on stay in their file (``load_data(lazy=None)``)
+LAZY_MIN_BYTES = 1 << 24
+#: extensions whose points can be read block by block (a Zarr store is a folder)
+ROW_FORMATS = {".npy": "npy", ".h5": "hdf5", ".hdf5": "hdf5", ".zarr": "zarr"}
 
 
 def check_real(A, what):
@@ -59,24 +75,61 @@ def check_points(X, what="the data", min_points=2):
     """
     X = np.asarray(X)
     check_real(X, what)
-    if X.ndim == 1:
-        raise DataError(f"{what} is 1-D (shape {X.shape}); give an (n points x D coordinates) array, "
-                        f"e.g. X.reshape(-1, 1) for scalars")
-    if X.ndim != 2:
-        raise DataError(f"{what} must be an (n points x D coordinates) array, got shape {X.shape}")
-    if X.shape[0] < min_points or X.shape[1] < 1:
-        raise DataError(f"{what} is empty or too small (shape {X.shape}); it needs at least {min_points} "
-                        f"point{'s' if min_points > 1 else ''}")
+    _check_shape(X.shape, what, min_points)
     if X.dtype != np.float32:
         X = X.astype(np.float64)
-    bad = ~np.isfinite(X).all(axis=1)
-    if bad.any():
-        rows = np.flatnonzero(bad)
-        shown = ", ".join(str(r) for r in rows[:5]) + (", ..." if rows.size > 5 else "")
-        raise DataError(f"{what} has {rows.size} rows with NaN or inf values (rows {shown}); "
-                        f"remove or repair them")
+    _refuse_bad_rows(np.flatnonzero(~np.isfinite(X).all(axis=1)), what)
     check_dynamic_range(X, what)
     return X
+
+
+def _check_shape(shape, what, min_points):
+    """The shape rules of :func:`check_points` (2-D, at least ``min_points`` rows and one column)."""
+    if len(shape) == 1:
+        raise DataError(f"{what} is 1-D (shape {shape}); give an (n points x D coordinates) array, "
+                        f"e.g. X.reshape(-1, 1) for scalars")
+    if len(shape) != 2:
+        raise DataError(f"{what} must be an (n points x D coordinates) array, got shape {shape}")
+    if shape[0] < min_points or shape[1] < 1:
+        raise DataError(f"{what} is empty or too small (shape {shape}); it needs at least {min_points} "
+                        f"point{'s' if min_points > 1 else ''}")
+
+
+def _refuse_bad_rows(rows, what, count=None):
+    """Raise for rows with NaN or inf values (``rows``: the first of them, ``count``: how many in all)."""
+    count = len(rows) if count is None else count
+    if count:
+        shown = ", ".join(str(r) for r in rows[:5]) + (", ..." if count > 5 else "")
+        raise DataError(f"{what} has {count} rows with NaN or inf values (rows {shown}); "
+                        f"remove or repair them")
+
+
+def check_source(source, what="the data", min_points=2):
+    """:func:`check_points` of a :class:`~sakecli.data.sources.RowSource`, one block at a time.
+
+    The same rules and messages; memory is one block (:meth:`RowSource.block_rows`).  Sets
+    ``source.column_min`` and ``source.column_max`` (D,) on the way.
+
+    Returns
+    -------
+    the source
+    """
+    check_real(np.empty(0, source.stored_dtype), what)
+    _check_shape(source.shape, what, min_points)
+    bad, count = [], 0
+    low = np.full(source.shape[1], np.inf)
+    high = np.full(source.shape[1], -np.inf)
+    for start, _, block in source.blocks():
+        rows = np.flatnonzero(~np.isfinite(block).all(axis=1))
+        count += rows.size
+        if len(bad) < 5:
+            bad.extend((start + rows[:5 - len(bad)]).tolist())
+        if not count:
+            low, high = np.minimum(low, block.min(axis=0)), np.maximum(high, block.max(axis=0))
+    _refuse_bad_rows(bad, what, count)
+    check_dynamic_range(np.vstack([low, high]), what)  # the same figures as on the whole matrix
+    source.column_min, source.column_max = low, high
+    return source
 
 
 def load_npy(path, what):
@@ -185,7 +238,18 @@ def _load_generator(cfg, fingerprint_only=False):
 
 
 def _h5_dataset(f, path, name, what):
-    """The array of one dataset stored in the file itself (no external link, virtual or external storage).
+    """The array of one dataset stored in the file itself (:func:`_h5_object`), or None when it is absent."""
+    obj = _h5_object(f, path, name, what)
+    if obj is None:
+        return None
+    try:
+        return obj[()]
+    except (OSError, RuntimeError, ValueError, TypeError) as exc:
+        raise DataError(f"cannot read {what} '{name}' in '{path}': {exc}") from None
+
+
+def _h5_object(f, path, name, what):
+    """One h5py dataset stored in the file itself (no external link, virtual or external storage), or None.
 
     Data kept in another file would escape the data fingerprint (a changed
     source would go unnoticed), so such datasets are refused.
@@ -211,22 +275,24 @@ def _h5_dataset(f, path, name, what):
     if obj.is_virtual or obj.external:
         raise DataError(f"{what} '{name}' in '{path}' is a {'virtual' if obj.is_virtual else 'externally stored'} "
                         f"dataset whose values live in other files; store the values in '{path}'")
-    try:
-        return obj[()]
-    except (OSError, RuntimeError, ValueError, TypeError) as exc:
-        raise DataError(f"cannot read {what} '{name}' in '{path}': {exc}") from None
+    return obj
 
 
-def _load_h5(path, cfg):
+def _load_h5(path, cfg, lazy=False):
+    """(X, U, names) of an HDF5 file; X a RowSource where :func:`_stays_lazy` says so."""
     import h5py
 
     name = cfg.get("dataset") or "X"
     try:
         with h5py.File(path, "r") as f:
-            X = _h5_dataset(f, path, name, "dataset")
-            if X is None:
+            obj = _h5_object(f, path, name, "dataset")
+            if obj is None:
                 raise DataError(f"'{path}' has no dataset '{name}' (it has {', '.join(list(f.keys())[:20]) or 'none'})"
                                 f"; set data.dataset")
+            if _stays_lazy(obj.shape, lazy):
+                X = RowSource("hdf5", path, name)
+            else:
+                X = _h5_dataset(f, path, name, "dataset")
             truth = cfg.get("truth") or ("U" if "U" in f else None)
             U = _h5_dataset(f, path, truth, "truth dataset") if truth else None
             if truth is not None and U is None:
@@ -281,13 +347,52 @@ def _load_mat(path, cfg):
     return X, U, []
 
 
-def _load_file(cfg, min_points=2):
+def _stays_lazy(shape, lazy):
+    """Whether a stored matrix of ``shape`` stays in its file: ``lazy`` True/False, or None: from
+    :data:`LAZY_MIN_BYTES` on (2-D only; anything else is read whole and refused by :func:`check_points`)."""
+    if len(shape) != 2 or lazy is False:
+        return False
+    return lazy is True or int(shape[0]) * int(shape[1]) * 8 >= LAZY_MIN_BYTES
+
+
+def _npy_header(path):
+    """The memory-mapped array of a .npy file (nothing read yet), or None when it cannot be mapped."""
+    try:
+        return np.load(path, mmap_mode="r", allow_pickle=False)
+    except (ValueError, OSError, EOFError):
+        return None  # load_npy gives the error
+
+
+def _load_zarr(path, cfg, lazy):
+    """(X, None, []) of a Zarr store; X a RowSource where :func:`_stays_lazy` says so."""
+    try:
+        array = open_zarr(path, cfg.get("dataset"))
+    except DataError:
+        raise
+    except Exception as exc:  # zarr raises several types for foreign folders
+        raise DataError(f"cannot read Zarr store '{path}': {type(exc).__name__}: {exc}") from None
+    if _stays_lazy(array.shape, lazy):
+        return RowSource("zarr", path, cfg.get("dataset")), None, []
+    try:
+        return np.asarray(array[...]), None, []
+    except Exception as exc:
+        raise DataError(f"cannot read Zarr store '{path}': {type(exc).__name__}: {exc}") from None
+
+
+def _load_file(cfg, min_points=2, lazy=False):
     path = cfg["path"]
     _check_data_file(path)
-    ext = os.path.splitext(path)[1].lower()
+    ext = os.path.splitext(path.rstrip("/" + os.sep))[1].lower()
     U, names = None, []
     if ext == ".npy":
-        X = load_npy(path, "data file")
+        mapped = _npy_header(path)
+        if mapped is not None and _stays_lazy(mapped.shape, lazy):
+            X = RowSource("npy", path)
+        else:
+            X = load_npy(path, "data file")
+        del mapped
+    elif ext == ".zarr":
+        X, U, names = _load_zarr(path, cfg, lazy)
     elif ext in (".csv", ".txt"):
         try:
             with warnings.catch_warnings():
@@ -298,18 +403,33 @@ def _load_file(cfg, min_points=2):
         if X.size == 0:
             raise DataError(f"data file '{path}' is empty")
     elif ext in (".h5", ".hdf5"):
-        X, U, names = _load_h5(path, cfg)
+        X, U, names = _load_h5(path, cfg, lazy)
     elif ext == ".mat":
         X, U, names = _load_mat(path, cfg)
     else:
-        raise DataError(f"data file '{path}' has an unknown extension '{ext}'; use .npy, .csv, .h5/.hdf5 or .mat")
-    X = check_points(X, f"data file '{path}'", min_points)
+        raise DataError(f"data file '{path}' has an unknown extension '{ext}'; use .npy, .csv, .h5/.hdf5, .zarr "
+                        f"or .mat")
+    what = f"data file '{path}'"
+    X = check_source(X, what, min_points) if isinstance(X, RowSource) else check_points(X, what, min_points)
     if U is not None:
         U = check_truth(U, X.shape[0], f"ground truth in '{path}'")
     if names and len(names) != X.shape[0]:
         raise DataError(f"'names' in '{path}' has {len(names)} entries for {X.shape[0]} points; give one name "
                         f"per point or remove it")
-    return Dataset(X, U, names, data_fingerprint(cfg), f"file {path}")
+    source = X if isinstance(X, RowSource) else _row_source(path, ext, cfg, X)
+    return Dataset(X, U, names, data_fingerprint(cfg), f"file {path}", source)
+
+
+def _row_source(path, ext, cfg, X):
+    """The RowSource of a file loaded whole (for workers that read their own rows), or None (other formats)."""
+    kind = ROW_FORMATS.get(ext)
+    if kind is None:
+        return None
+    try:
+        source = RowSource(kind, path, cfg.get("dataset") if kind != "npy" else None)
+    except (DataError, OSError, ValueError, KeyError):
+        return None
+    return source if source.shape == X.shape and source.dtype == X.dtype else None
 
 
 def check_truth(U, n, what):
@@ -327,11 +447,30 @@ def check_truth(U, n, what):
 
 
 def _check_data_file(path):
-    """A data file must exist and be a regular file (a pipe or device would block or never end)."""
+    """A data file must exist and be a regular file (a pipe or device would block or never end); a Zarr
+    store (``.zarr``) is a folder."""
     if not os.path.exists(path):
         raise DataError(f"data file '{path}' does not exist (data.path)")
+    if is_zarr_store(path):
+        return
     if not is_regular(path):
         raise DataError(f"data file '{path}' is not a regular file (data.path)")
+
+
+def is_zarr_store(path):
+    """True for a folder named ``*.zarr`` (a Zarr store on disk)."""
+    return os.path.isdir(path) and path.rstrip("/" + os.sep).lower().endswith(".zarr")
+
+
+def feed_folder(h, folder):
+    """Update the hasher ``h`` with every file under ``folder``: relative names and bytes, in sorted order."""
+    for root, dirs, files in os.walk(folder):
+        dirs.sort()
+        for name in sorted(files):
+            path = os.path.join(root, name)
+            h.update(os.path.relpath(path, folder).encode() + b"\0")
+            feed_file(h, path)
+    return h
 
 
 def list_images(folder):
@@ -400,14 +539,25 @@ def data_fingerprint(cfg):
         return h.hexdigest()
     _check_data_file(cfg["path"])
     h.update(json.dumps({k: cfg.get(k) for k in ("dataset", "variable", "truth")}, sort_keys=True).encode())
-    feed_file(h, cfg["path"])
+    if is_zarr_store(cfg["path"]):
+        feed_folder(h, cfg["path"])
+    else:
+        feed_file(h, cfg["path"])  # block by block (digest.FILE_BLOCK): bounded memory, every byte counted
     return h.hexdigest()
 
 
-def load_data(cfg, min_points=2):
-    """Load the dataset described by a validated ``data`` config section (at least ``min_points`` points)."""
+def load_data(cfg, min_points=2, lazy=False):
+    """Load the dataset described by a validated ``data`` config section (at least ``min_points`` points).
+
+    Parameters
+    ----------
+    cfg : dict, the ``data`` section
+    min_points : int
+    lazy : bool or None, whether a 2-D .npy, HDF5 or Zarr matrix stays in its file (``X`` a
+        :class:`~sakecli.data.sources.RowSource`); None: from :data:`LAZY_MIN_BYTES` on
+    """
     if cfg.get("generator"):
         return _load_generator(cfg)
     if cfg.get("images"):
         return _load_images(cfg, min_points)
-    return _load_file(cfg, min_points)
+    return _load_file(cfg, min_points, lazy)

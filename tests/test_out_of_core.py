@@ -1,0 +1,162 @@
+"""Points that stay in their file: .npy (memory-mapped), HDF5 and Zarr row sources, checked and read block by
+block; the landmark selection and the placement over them give the in-memory bits."""
+
+import os
+import pickle
+import tracemalloc
+
+import h5py
+import numpy as np
+import pytest
+
+from sakecli.core import landmarks as L
+from sakecli.core.embed import embed_points
+from sakecli.data import loaders, sources
+from sakecli.data.generators import swiss_roll
+from sakecli.errors import DataError
+
+zarr = pytest.importorskip("zarr")
+
+
+@pytest.fixture(scope="module")
+def roll():
+    return swiss_roll(6000, seed=0)[0]
+
+
+def _write(folder, X, kind):
+    """X stored in ``folder`` as ``kind``; returns the data section naming it."""
+    if kind == "npy":
+        np.save(folder / "X.npy", X)
+        return {"path": str(folder / "X.npy")}
+    if kind == "npy-fortran":
+        np.save(folder / "F.npy", np.asfortranarray(X))
+        return {"path": str(folder / "F.npy")}
+    if kind == "hdf5":
+        with h5py.File(folder / "X.h5", "w") as f:
+            f.create_dataset("points", data=X, chunks=(500, X.shape[1]))
+        return {"path": str(folder / "X.h5"), "dataset": "points"}
+    z = zarr.create_array(str(folder / "X.zarr"), shape=X.shape, dtype=X.dtype, chunks=(700, X.shape[1]))
+    z[:] = X
+    return {"path": str(folder / "X.zarr")}
+
+
+KINDS = ["npy", "npy-fortran", "hdf5", "zarr"]
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("dtype", [np.float64, np.float32, np.int32])
+def test_a_row_source_reads_the_numbers_the_whole_load_reads(tmp_path, roll, kind, dtype):
+    X = (roll * 100).astype(dtype)
+    cfg = _write(tmp_path, X, kind)
+    whole = loaders.load_data(dict(cfg), lazy=False)
+    lazy = loaders.load_data(dict(cfg), lazy=True)
+    assert isinstance(lazy.X, sources.RowSource) and isinstance(whole.X, np.ndarray)
+    assert lazy.X.shape == whole.X.shape and lazy.X.dtype == whole.X.dtype
+    assert lazy.fingerprint == whole.fingerprint
+    rows = np.array([5999, 3, 3, 1200, 0, 4321])
+    for key in (slice(10, 20), slice(None, None, 7), slice(5990, 7000), rows, rows[::-1].tolist(), 17):
+        assert np.array_equal(lazy.X[key], whole.X[key])
+    assert np.array_equal(np.asarray(lazy.X), whole.X)
+    # a worker gets a descriptor of the file, not the rows
+    assert len(pickle.dumps(lazy.X)) < 1000 and np.array_equal(pickle.loads(pickle.dumps(lazy.X))[:50], whole.X[:50])
+    # a file loaded whole still names its rows' source, for workers that read their own
+    assert whole.source is not None and np.array_equal(whole.source[100:200], whole.X[100:200])
+
+
+def test_large_files_stay_in_the_file_small_ones_are_read(tmp_path, roll, monkeypatch):
+    cfg = _write(tmp_path, roll, "npy")
+    assert isinstance(loaders.load_data(dict(cfg), lazy=None).X, np.ndarray)  # 144 kB
+    monkeypatch.setattr(loaders, "LAZY_MIN_BYTES", roll.nbytes)
+    assert isinstance(loaders.load_data(dict(cfg), lazy=None).X, sources.RowSource)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_checks_in_blocks_refuse_with_the_whole_load_s_words(tmp_path, roll, kind, monkeypatch):
+    monkeypatch.setattr(sources, "BLOCK_BYTES", 8 * 3 * 256)  # 256 rows a block: the bad rows span blocks
+    bad = roll.copy()
+    bad[[7, 300, 301, 2000, 2001, 2002, 5999]] = np.nan
+    huge = roll * 1e60
+    for X, message in ((bad, r"has 7 rows with NaN or inf values \(rows 7, 300, 301, 2000, 2001, \.\.\.\)"),
+                       (huge, "coordinates up to"), (roll * 1e-60, "spans only")):
+        folder = tmp_path / str(abs(hash(message)))
+        folder.mkdir()
+        cfg = _write(folder, X, kind)
+        for lazy in (False, True):
+            with pytest.raises(DataError, match=message):
+                loaders.load_data(dict(cfg), lazy=lazy)
+    z = (roll[:, :2] + 1j).astype(np.complex128)
+    np.save(tmp_path / "c.npy", z)
+    with pytest.raises(DataError, match="is complex"):
+        loaders.load_data({"path": str(tmp_path / "c.npy")}, lazy=True)
+    np.save(tmp_path / "one.npy", roll[:1])
+    with pytest.raises(DataError, match="empty or too small"):
+        loaders.load_data({"path": str(tmp_path / "one.npy")}, lazy=True)
+
+
+def test_the_check_and_the_fingerprint_hold_one_block_and_catch_one_edited_value(tmp_path, monkeypatch):
+    X = np.random.default_rng(0).normal(size=(400_000, 8))  # 25.6 MB
+    np.save(tmp_path / "X.npy", X)
+    cfg = {"path": str(tmp_path / "X.npy")}
+    monkeypatch.setattr(sources, "BLOCK_BYTES", 1 << 20)
+    del X
+    tracemalloc.start()
+    try:
+        ds = loaders.load_data(dict(cfg), lazy=True)
+        before = loaders.data_fingerprint(dict(cfg))
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert ds.fingerprint == before
+    assert peak < 12 << 20, peak  # 1 MiB blocks and 4 MiB hash reads, not the 25.6 MB file
+    edit = np.load(tmp_path / "X.npy", mmap_mode="r+")
+    edit[123_456, 5] = np.nextafter(edit[123_456, 5], np.inf)  # one value, one ulp, in place
+    edit.flush()
+    del edit
+    assert loaders.data_fingerprint(dict(cfg)) != before
+
+
+def test_a_file_changed_under_a_row_source_is_refused(tmp_path, roll):
+    cfg = _write(tmp_path, roll, "npy")
+    source = loaders.load_data(dict(cfg), lazy=True).X
+    np.save(tmp_path / "X.npy", roll[::-1])
+    os.utime(tmp_path / "X.npy", ns=(1, 1))
+    with pytest.raises(DataError, match="changed while sakecli was reading it"):
+        source[0:10]
+
+
+def test_block_voxel_representatives_are_the_in_memory_ones(roll):
+    ties = np.random.default_rng(1).integers(0, 5, size=(3000, 3)).astype(float)  # many equal distances
+    for X in (roll, ties):
+        for size in (0.3, 1.0, 2.5):
+            want = L.voxel_representatives(X, size)
+            for rows in (None, 13, 1000):
+                assert np.array_equal(L.voxel_representatives_blocks(X, size, rows=rows), want)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_landmarks_selected_from_a_file_are_the_in_memory_ones(tmp_path, roll, kind, monkeypatch):
+    monkeypatch.setattr(sources, "BLOCK_BYTES", 8 * 3 * 1000)
+    source = loaders.load_data(_write(tmp_path, roll, kind), lazy=True).X
+    for count in (300, 1500):
+        assert np.array_equal(L.select_landmarks(source, count), L.select_landmarks(roll, count))
+
+
+@pytest.fixture(scope="module")
+def fit(roll):
+    rows = L.select_landmarks(roll, 800)
+    return L.landmark_fit(embed_points(roll[rows], 2, 8, 16), 2)
+
+
+def test_placement_into_a_sink_or_a_zarr_store_gives_the_gathered_rows(tmp_path, roll, fit):
+    want = L.place_points(roll, fit, chunk_size=500)
+    got = []
+    assert L.place_points(roll, fit, chunk_size=500, sink=lambda a, b, res: got.append((a, b, res))) is None
+    assert [a for a, _, _ in got] == list(range(0, 6000, 500)) and got[-1][1] == 6000
+    for key in want:
+        assert np.array_equal(np.concatenate([res[key] for _, _, res in got]), want[key])
+    source = loaders.load_data(_write(tmp_path, roll, "npy"), lazy=True).X
+    res = L.place_points(source, fit, chunk_size=500, store=str(tmp_path / "Z.zarr"))
+    assert res["n_snapped"] == int(want["snapped"].sum())
+    group = zarr.open_group(str(tmp_path / "Z.zarr"), mode="r")
+    for key in want:
+        assert np.array_equal(group[key][:], want[key])
