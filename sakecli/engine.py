@@ -19,6 +19,7 @@ scheduler, e.g. ``tcp://host:8786``, used instead of starting one).
 import contextlib
 import os
 import re
+from concurrent.futures import CancelledError
 
 import numpy as np
 
@@ -31,6 +32,8 @@ SCHEMES = ("tcp", "tls")
 _HOST = re.compile(r"^(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9]([A-Za-z0-9.-]*[A-Za-z0-9])?)$")
 #: chunks in flight per worker (bounds the memory the client holds for submitted chunks)
 IN_FLIGHT_PER_WORKER = 2
+#: times a chunk whose result was lost with its worker is submitted again (a task that fails is not)
+LOST_RESUBMITS = 3
 
 
 def _call(fn, chunk, shared, start, stop, rows):
@@ -146,6 +149,11 @@ def _run_chunk(fn, chunk, shared, start, stop, rows):
     return _call(fn, chunk, shared, start, stop, rows)
 
 
+def _shared(value):
+    """The object every chunk of a map shares (a task, so that Dask can run it again where it was lost)."""
+    return value
+
+
 def _run_source_chunk(fn, source, shared, start, stop, rows):
     """A chunk on a worker that reads its rows start:stop from ``source`` itself (opened once per process)."""
     return _run_chunk(fn, np.asarray(source[start:stop]), shared, start, stop, rows)
@@ -219,7 +227,7 @@ class DaskEngine:
     def map_chunks(self, fn, X, bounds, shared, sink, progress=None, source=None, rows=False):
         """sink(i, fn(X[start:stop], shared)) for each chunk, run as tasks (at most a few per worker queued).
 
-        ``shared`` is scattered to the workers once.  With a ``source`` (or an X that is a
+        ``shared`` is sent once, as a task whose result the workers fetch from each other.  With a ``source`` (or an X that is a
         :class:`~sakecli.data.sources.RowSource`) each task gets only its bounds and the source, which
         pickles as a file's path and format, and reads its rows itself; otherwise the client sends each
         chunk's rows.  ``rows``: fn also takes start and stop.
@@ -231,42 +239,59 @@ class DaskEngine:
         if source is None and is_source(X):
             source = X
         total = bounds[-1][1] if bounds else 0
-        shared_future = self.client.scatter(shared, broadcast=True, hash=False)
+        # sent once, as a task of its own: a worker that fetched it keeps it for every chunk, and where it was
+        # lost with its workers the scheduler runs it again (scattered data would be gone for good)
+        shared_future = self.client.submit(_shared, shared, key=f"sake-shared-{id(shared)}-{os.getpid()}",
+                                           pure=False)
         window = IN_FLIGHT_PER_WORKER * self.workers()
-        pending = iter(enumerate(bounds))
-        futures = {}
+        pending = iter(range(len(bounds)))
+        futures, tries = {}, {}
 
-        def submit():
-            for i, (start, stop) in pending:
-                key = f"sake-{getattr(fn, '__name__', 'chunk')}-{id(futures)}-{i}"  # e.g. sake-place_chunk-...
-                if source is not None:
-                    future = self.client.submit(_run_source_chunk, fn, source, shared_future, start, stop, rows,
-                                                key=key, pure=False)
-                else:
-                    future = self.client.submit(_run_chunk, fn, np.asarray(X[start:stop]), shared_future, start,
-                                                stop, rows, key=key, pure=False)
-                futures[future] = i
-                return future
-            return None
+        def submit(i):
+            start, stop = bounds[i]
+            tries[i] = tries.get(i, 0) + 1
+            key = f"sake-{getattr(fn, '__name__', 'chunk')}-{id(futures)}-{i}-{tries[i]}"  # sake-place_chunk-...
+            if source is not None:
+                future = self.client.submit(_run_source_chunk, fn, source, shared_future, start, stop, rows,
+                                            key=key, pure=False)
+            else:
+                future = self.client.submit(_run_chunk, fn, np.asarray(X[start:stop]), shared_future, start,
+                                            stop, rows, key=key, pure=False)
+            futures[future] = i
+            return future
 
-        queue = as_completed([f for f in (submit() for _ in range(window)) if f is not None])
+        def submit_next():
+            i = next(pending, None)
+            return None if i is None else submit(i)
+
+        queue = as_completed([f for f in (submit_next() for _ in range(window)) if f is not None])
         done = 0
         for future in queue:
             i = futures.pop(future)
             try:
                 result = future.result()
+            except CancelledError:
+                # the result was lost with the worker that held it, after Dask's own retries gave up on it
+                # (seen with a worker killed between a task's end and the gather): the chunk runs again
+                if tries[i] > LOST_RESUBMITS:
+                    self._fail(futures, bounds[i], "its result was lost with its worker "
+                               f"{LOST_RESUBMITS + 1} times")
+                queue.add(submit(i))
+                continue
             except Exception as exc:
-                self._cancel(futures)
-                raise SakeError(f"the Dask task of rows {bounds[i][0]}:{bounds[i][1]} failed ({type(exc).__name__}: "
-                                f"{exc}); finished artifacts are kept; rerun the command to compute that stage "
-                                f"again") from None
+                self._fail(futures, bounds[i], f"{type(exc).__name__}: {exc}")
             sink(i, result)
             done += bounds[i][1] - bounds[i][0]
             if progress is not None:
                 progress(done, total)
-            nxt = submit()
+            nxt = submit_next()
             if nxt is not None:
                 queue.add(nxt)
+
+    def _fail(self, futures, bounds, reason):
+        self._cancel(futures)
+        raise SakeError(f"the Dask task of rows {bounds[0]}:{bounds[1]} failed ({reason}); finished artifacts are "
+                        f"kept; rerun the command to compute that stage again") from None
 
     def _cancel(self, futures):
         with contextlib.suppress(Exception):

@@ -35,7 +35,7 @@ def _write(folder, X, kind):
         with h5py.File(folder / "X.h5", "w") as f:
             f.create_dataset("points", data=X, chunks=(500, X.shape[1]))
         return {"path": str(folder / "X.h5"), "dataset": "points"}
-    z = zarr.create_array(str(folder / "X.zarr"), shape=X.shape, dtype=X.dtype, chunks=(700, X.shape[1]))
+    z = zarr.open_array(str(folder / "X.zarr"), mode="w", shape=X.shape, dtype=X.dtype, chunks=(700, X.shape[1]))
     z[:] = X
     return {"path": str(folder / "X.zarr")}
 
@@ -160,3 +160,69 @@ def test_placement_into_a_sink_or_a_zarr_store_gives_the_gathered_rows(tmp_path,
     group = zarr.open_group(str(tmp_path / "Z.zarr"), mode="r")
     for key in want:
         assert np.array_equal(group[key][:], want[key])
+
+
+class _NoRows:
+    """An (n, D) stand-in whose rows must not be read here (the workers read them from the source)."""
+
+    def __init__(self, shape):
+        self.shape = shape
+
+    def __getitem__(self, key):
+        raise AssertionError("the client read rows of X")
+
+
+def test_dask_tasks_read_their_rows_from_the_file_and_give_the_in_process_bits(tmp_path, roll, fit):
+    from sakecli.engine import DaskEngine
+
+    want = L.place_points(roll, fit, chunk_size=500)
+    source = loaders.load_data(_write(tmp_path, roll, "hdf5"), lazy=True).X
+    with DaskEngine(workers=2) as engine:
+        got = L.place_points(_NoRows(roll.shape), fit, chunk_size=500, engine=engine, source=source)
+        stored = L.place_points(source, fit, chunk_size=500, engine=engine, store=str(tmp_path / "Z.zarr"))
+    for key in want:
+        assert np.array_equal(got[key], want[key]), key
+    group = zarr.open_group(str(tmp_path / "Z.zarr"), mode="r")
+    assert stored["n_snapped"] == 800 and all(np.array_equal(group[key][:], want[key]) for key in want)
+
+
+ROLL = {"dim": 2, "solve": {"landmarks": 600}, "local": {"chunk_size": 300}}
+
+
+@pytest.mark.parametrize("kind", ["npy", "hdf5", "zarr"])
+def test_sake_run_on_a_file_left_in_place_writes_the_in_memory_embedding(sake, write_config, tmp_path, roll,
+                                                                         kind, monkeypatch):
+    data = _write(tmp_path, roll, kind)
+    config = write_config({**ROLL, "data": data})
+    assert sake("run", config, "-q").exit_code == 0
+    with h5py.File(tmp_path / "run" / "embedding.h5") as f:
+        want = {key: f[key][:] for key in ("Z", "landmark_rows", "mds_residual")}
+    monkeypatch.setattr(loaders, "LAZY_MIN_BYTES", 0)  # every file stays in place
+    loaded = []
+    real = loaders.check_source
+    monkeypatch.setattr(loaders, "check_source", lambda *a, **k: loaded.append(a[0]) or real(*a, **k))
+    res = sake("run", config, "--force")
+    assert res.exit_code == 0, res.output
+    assert loaded and isinstance(loaded[0], sources.RowSource)
+    with h5py.File(tmp_path / "run" / "embedding.h5") as f:
+        for key, value in want.items():
+            assert np.array_equal(f[key][:], value), key
+    # an edit of one value in the file is seen: every stage runs again
+    if kind == "npy":
+        edit = np.load(data["path"], mmap_mode="r+")
+        edit[5, 0] += 1e-9
+        edit.flush()
+        del edit
+        assert sake("run", config).output.count("skipped") == 0
+
+
+def test_the_full_solve_of_a_file_left_in_place_reads_it_whole(sake, write_config, tmp_path, monkeypatch):
+    X = swiss_roll(700, seed=2)[0]
+    config = write_config({"dim": 2, "data": _write(tmp_path, X, "npy"), "solve": {"landmarks": "none"}})
+    assert sake("run", config, "-q").exit_code == 0
+    with h5py.File(tmp_path / "run" / "embedding.h5") as f:
+        want = f["Z"][:]
+    monkeypatch.setattr(loaders, "LAZY_MIN_BYTES", 0)
+    assert sake("run", config, "-q", "--force").exit_code == 0
+    with h5py.File(tmp_path / "run" / "embedding.h5") as f:
+        assert np.array_equal(f["Z"][:], want)

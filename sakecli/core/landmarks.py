@@ -431,7 +431,8 @@ def create_store(path, n, fit, chunk_rows):
     group = zarr.open_group(store=path, mode="w")
     for key, (dtype, cols) in PLACED.items():
         shape = (n, fit.Z.shape[1]) if cols else (n,)
-        group.create_array(key, shape=shape, dtype=dtype, chunks=(chunk_rows,) + shape[1:])
+        create = getattr(group, "create_array", None) or group.create_dataset  # zarr 3, zarr 2
+        create(key, shape=shape, dtype=dtype, chunks=(chunk_rows,) + shape[1:])
     return group
 
 
