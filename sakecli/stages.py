@@ -73,7 +73,7 @@ STAGE_TABLE = (
                                             "graph.denoise", "solve.landmarks"),
           ("sakecli.core.graph", "sakecli.core.denoise", "sakecli.core.local", "sakecli.core.pipeline",
            "sakecli.core.landmarks",
-           "sakecli.data.loaders", "sakecli.data.generators", "sakecli.stages"), "graph"),
+           "sakecli.data.loaders", "sakecli.data.sources", "sakecli.data.generators", "sakecli.stages"), "graph"),
     Stage("neighborhoods", ("graph",), ("neighborhoods.K",),
           ("sakecli.core.neighborhoods", "sakecli.core.dijkstra", "sakecli.core.native", "sakecli.core.pipeline",
            "sakecli.stages"),
