@@ -2,7 +2,7 @@ PYTHON ?= python3
 # this Makefile's folder: every target runs there, so `make -C path` and `make -f path/Makefile` work from anywhere
 ROOT := $(patsubst %/,%,$(dir $(abspath $(lastword $(MAKEFILE_LIST)))))
 
-.PHONY: install install-fast demo test test-all figures figures-smoke bench bench-scale bench-landmark-quality bench-quality bench-noise data data-synthetic data-faces data-lightstage bench-images bench-view bench-startup clean
+.PHONY: install install-fast demo test test-all figures figures-smoke bench bench-scale bench-ooc bench-landmark-quality bench-quality bench-noise data data-synthetic data-faces data-lightstage bench-images bench-view bench-startup clean
 
 # the package and its test dependencies, then (best effort) the fast sparse Cholesky
 install:
@@ -47,6 +47,10 @@ bench:
 # scale: sake run in landmark mode and with the full solve, 50k to 10M points (tens of minutes; not in CI)
 bench-scale:
 	cd "$(ROOT)" && $(PYTHON) benchmarks/bench_scale.py -o benchmarks/results/scale.md
+
+# out of core: peak RSS and placement rate of sake run (landmarks: auto) on 1e6 and 1e7 points in a .npy (not in CI)
+bench-ooc:
+	cd "$(ROOT)" && $(PYTHON) benchmarks/bench_ooc.py --n 1000000 10000000 -o benchmarks/results/out_of_core.md
 
 # landmark mode (the count landmarks=auto picks) against the full solve on the quality table's datasets at 50,000 points
 bench-landmark-quality:

@@ -1,0 +1,145 @@
+"""Out-of-core benchmark: peak RSS and placement rate of `sake run` in landmark mode on a Swiss roll .npy.
+
+Each row is one `sake run` of ``solve.landmarks: auto`` in its own process
+(``/usr/bin/time -v``: wall seconds and the peak resident set), on a clean
+Swiss roll of n points written to a .npy file (no ground truth), with the
+package of ``--tree`` (a checkout of sakecli; default this repository), so the
+same rows can be measured before and after a change.  The placement rate is n
+over the placement's seconds, from the last progress line on stderr.  Each tree
+first runs a small config, so that no row includes compiling the kernels.
+
+    python benchmarks/bench_ooc.py --n 1000000 10000000 [--tree /path/to/other/checkout] [--label before]
+        [--engine local|dask] [-o benchmarks/results/out_of_core.md]
+"""
+
+import argparse
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+
+import numpy as np
+import yaml
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+GENERATE_CHUNK = 1_000_000
+
+
+def write_roll(path, n, seed=0):
+    """A clean Swiss roll of n points written to ``path`` (.npy) a chunk at a time (each chunk its own seed)."""
+    sys.path.insert(0, ROOT)
+    from sakecli.data.generators import swiss_roll
+
+    out = np.lib.format.open_memmap(path, mode="w+", dtype=np.float64, shape=(n, 3))
+    for i, start in enumerate(range(0, n, GENERATE_CHUNK)):
+        stop = min(n, start + GENERATE_CHUNK)
+        out[start:stop] = swiss_roll(stop - start, seed=seed * 100_003 + i)[0]
+    out.flush()
+    del out
+
+
+def sake_run(folder, tree, engine):
+    """(wall s, peak RSS GiB, placement s, stderr) of `sake run config.yaml` in ``folder`` with ``tree``'s package."""
+    cfg = {"output": "run", "data": {"path": "roll.npy"}, "dim": 2, "solve": {"landmarks": "auto"}}
+    if engine == "dask":
+        cfg["engine"] = {"kind": "dask", "workers": 2}
+    with open(os.path.join(folder, "config.yaml"), "w") as fh:
+        yaml.safe_dump(cfg, fh)
+    shutil.rmtree(os.path.join(folder, "run"), ignore_errors=True)
+    env = dict(os.environ, PYTHONPATH=tree)
+    res = subprocess.run(["/usr/bin/time", "-v", sys.executable, "-m", "sakecli.cli", "run", "config.yaml"],
+                         cwd=folder, env=env, capture_output=True, text=True)
+    if res.returncode:
+        raise RuntimeError(res.stdout + res.stderr)
+    rss = int(re.search(r"Maximum resident set size \(kbytes\): (\d+)", res.stderr).group(1)) / 2 ** 20
+    clock = re.search(r"Elapsed \(wall clock\) time \(h:mm:ss or m:ss\): ([\d:.]+)", res.stderr).group(1)
+    wall = sum(float(p) * 60 ** i for i, p in enumerate(reversed(clock.split(":"))))
+    placed = re.findall(r"placement: (\d+)/(\d+) \(100%, ([\d.]+) s\)", res.stderr)
+    return wall, rss, float(placed[-1][2]) if placed else float("nan"), res.stdout + res.stderr
+
+
+API_SCRIPT = """
+import resource, sys, time
+import h5py, numpy as np
+from sakecli.core import landmarks as L
+from sakecli.core.embed import embed_points
+from sakecli.data.loaders import load_data
+
+ds = load_data({"path": "roll.npy"}, lazy=True)
+X = ds.X
+count = L.resolve_landmarks("auto", X.shape[0], 2)
+rows = L.select_landmarks(X, count)
+res = embed_points(np.asarray(X[rows]), 2)
+fit = L.landmark_fit(res, 2)
+with h5py.File("Z.h5", "w") as f:
+    Z = f.create_dataset("Z", (X.shape[0], fit.Z.shape[1]), np.float64)
+    start = time.perf_counter()
+
+    def sink(a, b, chunk):
+        Z[a:b] = chunk["Z"]
+
+    L.place_points(X, fit, sink=sink)
+    place = time.perf_counter() - start
+print("RESULT", resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 20, place)
+"""
+
+
+def api_run(folder, tree):
+    """(wall s, peak RSS GiB, placement s) of the streaming API: a lazy X, the selection, the landmark
+    embedding, the placement into an HDF5 dataset through a sink (nothing of size n held)."""
+    env = dict(os.environ, PYTHONPATH=tree)
+    res = subprocess.run(["/usr/bin/time", "-v", sys.executable, "-c", API_SCRIPT], cwd=folder, env=env,
+                         capture_output=True, text=True)
+    if res.returncode:
+        raise RuntimeError(res.stdout + res.stderr)
+    rss, place = map(float, res.stdout.split("RESULT")[-1].split()[:2])
+    clock = re.search(r"Elapsed \(wall clock\) time \(h:mm:ss or m:ss\): ([\d:.]+)", res.stderr).group(1)
+    wall = sum(float(p) * 60 ** i for i, p in enumerate(reversed(clock.split(":"))))
+    return wall, rss, place, ""
+
+
+def warm(tree):
+    """One small run with ``tree``'s package (compiles its kernels once)."""
+    with tempfile.TemporaryDirectory() as folder:
+        write_roll(os.path.join(folder, "roll.npy"), 60_000)
+        sake_run(folder, tree, "local")
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--n", type=int, nargs="+", default=[1_000_000])
+    parser.add_argument("--tree", default=ROOT)
+    parser.add_argument("--label", default="this tree")
+    parser.add_argument("--engine", default="local", choices=("local", "dask", "api"),
+                        help="api: the streaming API (place_points into an HDF5 sink) instead of `sake run`")
+    parser.add_argument("-o", "--output", default=None, help="append the rows to this Markdown file")
+    parser.add_argument("--workdir", default=None, help="folder for the data (default a temporary one)")
+    args = parser.parse_args()
+    warm(args.tree)
+    rows = []
+    for n in args.n:
+        folder = tempfile.mkdtemp(dir=args.workdir)
+        try:
+            write_roll(os.path.join(folder, "roll.npy"), n)
+            run = api_run if args.engine == "api" else sake_run
+            wall, rss, place, log = run(folder, args.tree, *(() if args.engine == "api" else (args.engine,)))
+        finally:
+            shutil.rmtree(folder, ignore_errors=True)
+        rate = n / place if place == place else float("nan")
+        row = (f"| {args.label} | {n:,} | {args.engine} | {wall:.1f} | {rss:.2f} | {place:.1f} | {rate:,.0f} |")
+        print(row, flush=True)
+        print("\n".join(line for line in log.splitlines() if " ran " in line or "placing" in line), flush=True)
+        rows.append(row)
+    if args.output:
+        new = not os.path.exists(args.output)
+        with open(args.output, "a") as fh:
+            if new:
+                fh.write("| tree | n | engine | wall s | peak RSS GiB | placement s | placed points/s |\n"
+                         "|---|---|---|---|---|---|---|\n")
+            fh.write("\n".join(rows) + "\n")
+
+
+if __name__ == "__main__":
+    main()
