@@ -90,8 +90,9 @@ def _with_params(schema, params):
 SCHEMA = _with_params({
     "output": ((str,), None, "folder for this run's artifacts (required)"),
     "data": {
-        "path": ((str,), None, ".npy, .csv, .h5/.hdf5 (with dataset), .mat (with variable) file"),
-        "dataset": ((str,), None, "HDF5 dataset holding X (default 'X')"),
+        "path": ((str,), None, ".npy, .csv, .h5/.hdf5 (with dataset), .zarr (a Zarr store), .mat (with variable) "
+                               "file"),
+        "dataset": ((str,), None, "HDF5 dataset, or array of a Zarr group, holding X (default 'X')"),
         "truth": ((str,), None, "HDF5/.mat variable holding the ground truth U (default 'U' when present)"),
         "variable": ((str,), None, ".mat variable holding X (default 'X', or 'images' as D x n)"),
         "images": ((str,), None, "folder of PNG/JPEG/TIFF images, each image a point"),

@@ -5,8 +5,8 @@ shared)`` for each chunk, each result handed to ``sink(i, result)`` in
 whatever order the chunks finish.  Given a ``source`` (a picklable row
 source such as :class:`sakecli.data.sources.RowSource`, which pickles as the
 file's path and format), a Dask task reads its own rows from the file; the
-client then sends no rows at all, and ``shared`` is sent to each worker once.  The chunks and the arithmetic are the same
-whichever engine runs them, so the results are the same bits (the function
+client then sends no rows at all, and ``shared`` is sent once per map.  The
+chunks and the arithmetic are the same whichever engine runs them, so the results are the same bits (the function
 must depend on its chunk and ``shared`` only, as
 :func:`sakecli.core.landmarks.place_chunk` does).
 
@@ -227,10 +227,10 @@ class DaskEngine:
     def map_chunks(self, fn, X, bounds, shared, sink, progress=None, source=None, rows=False):
         """sink(i, fn(X[start:stop], shared)) for each chunk, run as tasks (at most a few per worker queued).
 
-        ``shared`` is sent once, as a task whose result the workers fetch from each other.  With a ``source`` (or an X that is a
-        :class:`~sakecli.data.sources.RowSource`) each task gets only its bounds and the source, which
-        pickles as a file's path and format, and reads its rows itself; otherwise the client sends each
-        chunk's rows.  ``rows``: fn also takes start and stop.
+        ``shared`` is sent once, as a task whose result the workers fetch from each other.  With a
+        ``source`` (or an X that is a :class:`~sakecli.data.sources.RowSource`) each task gets only its
+        bounds and the source, which pickles as a file's path and format, and reads its rows itself;
+        otherwise the client sends each chunk's rows.  ``rows``: fn also takes start and stop.
         """
         from distributed import as_completed
 
