@@ -226,3 +226,16 @@ def test_the_full_solve_of_a_file_left_in_place_reads_it_whole(sake, write_confi
     assert sake("run", config, "-q", "--force").exit_code == 0
     with h5py.File(tmp_path / "run" / "embedding.h5") as f:
         assert np.array_equal(f["Z"][:], want)
+
+
+def test_landmarks_topped_up_at_random_are_the_rows_of_a_draw_from_the_others():
+    X = np.repeat(swiss_roll(60, seed=3)[0], 50, axis=0)  # 60 distinct points: fewer cells than landmarks
+    rows = L.select_landmarks(X, 400)
+    assert rows.size == 400 and np.unique(rows).size == 400
+    cells = np.sort(L.voxel_representatives(X, 1e-9))  # a cell per distinct point, then 340 drawn from the rest
+    assert np.isin(cells, rows).all()
+    for seed in range(3):
+        taken = np.sort(np.random.default_rng(seed + 10).choice(10_000, 600, replace=False))
+        rest = np.setdiff1d(np.arange(10_000), taken)
+        ranks = np.random.default_rng(seed).choice(rest.size, 900, replace=False)
+        assert np.array_equal(L.other_rows(taken, ranks), rest[ranks])

@@ -259,9 +259,18 @@ def voxel_landmarks(X, count, seed=0, sample=200_000):
     if rows.size > count:
         rows = rng.choice(rows, size=count, replace=False)
     elif rows.size < count:
-        rest = np.setdiff1d(np.arange(n), rows, assume_unique=True)
-        rows = np.concatenate([rows, rng.choice(rest, size=count - rows.size, replace=False)])
+        rows = np.concatenate([rows, other_rows(rows, rng.choice(n - rows.size, size=count - rows.size,
+                                                                 replace=False))])
     return np.sort(rows).astype(np.int64)
+
+
+def other_rows(rows, ranks):
+    """The ``ranks``-th rows (0-based) of those not in the sorted distinct ``rows``, without listing them.
+
+    ``rng.choice(n - rows.size, ...)`` mapped so is ``rng.choice`` of the rows not in ``rows`` (the draw
+    depends only on the count), in memory of the draw, not of n.
+    """
+    return ranks + np.searchsorted(rows - np.arange(rows.size), ranks, side="right")
 
 
 def select_landmarks(X, count, seed=0, method=DEFAULT_SELECTION):
