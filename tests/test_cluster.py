@@ -71,6 +71,13 @@ class Cluster:
 
     def __init__(self, folder, preload=None):
         self.procs = []
+        try:
+            self._start_all(folder, preload)
+        except BaseException:
+            self.close()  # nothing outlives a failed start
+            raise
+
+    def _start_all(self, folder, preload):
         info = folder / "scheduler.json"
         cmd = [sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1", "--port", "0",
                "--dashboard-address", ":0", "--scheduler-file", str(info)]
