@@ -25,7 +25,9 @@ from .artifacts import (SCHEMAS, Artifact, ArtifactWriter, check_target, is_regu
                         same_file, temp_path, write_artifact)
 from .config import config_hash, config_values
 from .core.graph import merge_duplicates
+from .core.landmarks import resolve_landmarks
 from .data.loaders import data_fingerprint, load_data
+from .data.sources import is_source
 from .digest import file_digest
 from .engine import check_scheduler, is_distributed, make_engine
 from .errors import ArtifactError, DataError, SakeError
@@ -71,7 +73,7 @@ STAGE_TABLE = (
                                             "graph.denoise", "solve.landmarks"),
           ("sakecli.core.graph", "sakecli.core.denoise", "sakecli.core.local", "sakecli.core.pipeline",
            "sakecli.core.landmarks",
-           "sakecli.data.loaders", "sakecli.data.generators", "sakecli.core.embed"), "graph"),
+           "sakecli.data.loaders", "sakecli.data.sources", "sakecli.data.generators", "sakecli.core.embed"), "graph"),
     Stage("neighborhoods", ("graph",), ("neighborhoods.K",),
           ("sakecli.core.neighborhoods", "sakecli.core.dijkstra", "sakecli.core.native", "sakecli.core.limits",
            "sakecli.core.pipeline",
@@ -444,7 +446,11 @@ class ArtifactStore(CheckpointStore):
 
     def dataset(self):
         if self._dataset is None:
-            self._dataset = load_data(self.cfg["data"])
+            ds = load_data(self.cfg["data"], lazy=None)  # a large point file stays in it (sakecli/data/sources.py)
+            if is_source(ds.X) and resolve_landmarks(self.cfg["solve"]["landmarks"], ds.X.shape[0],
+                                                     self.cfg["dim"]) is None:
+                ds.X = np.asarray(ds.X)  # the full solve holds every point
+            self._dataset = ds
             self._fingerprint = self._dataset.fingerprint
         return self._dataset
 

@@ -8,14 +8,20 @@ them.
 import numpy as np
 
 
+def call_chunk(fn, chunk, shared, start, stop, rows):
+    """fn(chunk, shared), or fn(chunk, shared, start, stop) where ``rows`` asks for the chunk's bounds."""
+    return fn(chunk, shared, start, stop) if rows else fn(chunk, shared)
+
+
 class LocalEngine:
     """The chunks in this process, in order."""
 
-    def map_chunks(self, fn, X, bounds, shared, sink, progress=None):
-        """sink(i, fn(X[start:stop], shared)) for each (start, stop) of ``bounds``."""
+    def map_chunks(self, fn, X, bounds, shared, sink, progress=None, source=None, rows=False):
+        """sink(i, fn(X[start:stop], shared)) for each (start, stop) of ``bounds`` (``source`` is not needed
+        here: X is read in this process; ``rows``: fn also takes start and stop)."""
         total = bounds[-1][1] if bounds else 0
         for i, (start, stop) in enumerate(bounds):
-            sink(i, fn(np.asarray(X[start:stop]), shared))
+            sink(i, call_chunk(fn, np.asarray(X[start:stop]), shared, start, stop, rows))
             if progress is not None:
                 progress(stop, total)
 
