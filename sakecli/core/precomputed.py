@@ -15,25 +15,68 @@ a search over more modes: that search scores candidate maps by the local
 lengths, which graph distances bias.  Measured on a flat patch (n = 2000,
 k = 10, K = 20) affine_error 0.095 with d modes, 0.45 with d + 2; the graph's
 exact edge lengths set the final scale (rigid_error 0.099, 0.71 from the
-local lengths).  Those figures are of the plain lowest eigenvectors of Q;
-with the normalized eigenproblem and the isometric finish of
-:func:`sakecli.core.pipeline.step_solve` the distances-only embedding is more
-accurate than Isomap on the same kNN distance graph (affine_error, SAKE /
-Isomap: S-curve n = 1500, k = 12: 0.013 / 0.016; Swiss roll n = 1500,
-k = 10: 0.018 / 0.027; flat patch n = 800, k = 10: 0.020 / 0.025), where the
-same points as coordinates give 5.7e-4, 9.8e-4 and 1e-13.  A stress refinement of each
-unfolding on its exact edge lengths (SMACOF, 30 iterations) was measured: it
-cut the median local error from 0.105 to 0.027 but left the global error as it
-was (0.095 -> 0.098; the worst 1% of the unfoldings, folded from the start,
-dominate), so it is not used.
+local lengths).
+
+Those unfoldings, unlike those of points, do not fit together well enough for
+the spectral solve: on sparse graphs the lowest modes of Q have no gap (kNN
+graphs of the S-curve, n = 1500, k = 10: eigenvalues 0.0113, 0.0113, 0.0125,
+0.0132), and the isometric finish, started from them, stays in a fold on some
+samples (affine_error 0.23-0.28 at k = 10 on two of three seeds).  So a
+second start is finished as well (:func:`prefer_geodesic_start`): landmark
+MDS of the graph's shortest paths (:func:`geodesic_start`, the long-range
+distances Isomap uses, from 128 landmarks), aligned to the same local
+unfoldings; the one that then misfits them less is kept.  The long-range
+start sets the global layout, the alignment the local lengths, so the result
+is more accurate than Isomap on the same graph on every connected kNN graph
+measured but those of small rolls (n = 400-600) whose edges short-cut between
+the sheets, where both fail (affine_error 0.41-0.90, 1.2-1.4 times Isomap's)
+and the self-check reports it.
+
+affine_error over seeds 0-2, kNN distance graph of k neighbours, n = 1500
+(benchmarks/bench_quality.py, precomputed section; "before": the spectral
+start alone):
+
+==  =============================  =============================
+k   S-curve: SAKE / Isomap         Swiss roll: SAKE / Isomap
+    (before)                       (before)
+==  =============================  =============================
+10  0.0066-0.0116 / 0.021-0.025    0.0067-0.0123 / 0.021-0.027
+    (0.045-0.28)                   (0.017-0.23)
+13  0.0047-0.0064 / 0.016-0.018    0.0046-0.0079 / 0.017-0.020
+    (0.069-0.17)                   (0.012-0.10)
+20  0.0022-0.0043 / 0.009-0.012    0.0020-0.0037 / 0.009-0.013
+    (0.0057-0.021)                 (0.0060-0.018)
+30  0.0009-0.0018 / 0.0068-0.0073  0.0020-0.0078 / 0.30-0.50
+    (0.0019-0.0037)                (0.0020-0.0078)
+==  =============================  =============================
+
+At k = 30 the roll's graph short-cuts between its sheets: Isomap fails on it
+and so does the geodesic start, whose misfit then keeps the spectral one.  On
+shapes not used in tuning, at k = 10-30, SAKE's error over Isomap's: a flat
+patch 0.34-0.67, a helix band 0.18-0.89, an S-curve with noise sigma = 0.05
+0.54-0.75; on sparser connected graphs (S-curve, roll, flat patch, k = 4-8,
+n = 1500-3000) 0.31-0.85.  The second start costs 128 Dijkstra runs and one
+more finish: at n = 1500 the fit takes 0.4-1.2 s, as long as Isomap's.
+
+Where the unfoldings misfit the result by more than :data:`MISFIT_LIMIT`
+the graph is reported too sparse to tell (:func:`too_sparse_failure`).
+
+A stress refinement of each unfolding on its exact edge lengths (SMACOF, 30
+iterations) was measured: it cut the median local error from 0.105 to 0.027
+but left the global error as it was (0.095 -> 0.098; the worst 1% of the
+unfoldings, folded from the start, dominate), so it is not used.
 """
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse.csgraph import connected_components
+from scipy.sparse.csgraph import connected_components, dijkstra
 from numba import prange
 
 from ..errors import DataError, ParameterError
+from . import assemble as _assemble
+from . import isometric as _isometric
+from . import selfcheck as _selfcheck
+from . import solve as _solve
 from .local import center_gram, local_geometry, local_in_chunks
 from .native import kernel
 
@@ -240,3 +283,128 @@ def local_geometry_from_graph(members, graph, d):
 def step_local_precomputed(index, graph, d, chunk_size=4096):
     """:func:`local_geometry_from_graph` over all neighborhoods, in chunks (:func:`local.local_in_chunks`)."""
     return local_in_chunks(index, d, lambda members: local_geometry_from_graph(members, graph, d), chunk_size)
+
+
+#: landmarks of the geodesic start (:func:`geodesic_start`): graph distances from each are computed
+GEODESIC_LANDMARKS = 128
+
+
+def maxmin_landmarks(graph, count, seed=0):
+    """``count`` spread nodes of a connected graph by farthest-point sampling on its shortest paths.
+
+    Parameters
+    ----------
+    graph : (n, n) CSR with edge lengths, connected
+    count : int
+    seed : int, picks the first node
+
+    Returns
+    -------
+    rows : (L,) int64, L = min(count, n); distances : (L, n) float64, shortest-path lengths from each
+    """
+    n = graph.shape[0]
+    count = min(int(count), n)
+    rows = np.empty(count, np.int64)
+    distances = np.empty((count, n))
+    rows[0] = np.random.default_rng(seed).integers(n)
+    nearest = np.full(n, np.inf)
+    for j in range(count):
+        distances[j] = dijkstra(graph, directed=False, indices=int(rows[j]))
+        nearest = np.minimum(nearest, distances[j])
+        if j + 1 < count:
+            rows[j + 1] = int(np.argmax(nearest))
+    return rows, distances
+
+
+def landmark_mds(rows, distances, d):
+    """Landmark MDS (de Silva and Tenenbaum 2004): classical MDS of the landmarks, every node triangulated.
+
+    Parameters
+    ----------
+    rows : (L,) landmark nodes; distances : (L, n) shortest-path lengths from them; d : int
+
+    Returns
+    -------
+    (n, d) float64, centred
+    """
+    S = distances[:, rows] ** 2
+    S = 0.5 * (S + S.T)
+    B = -0.5 * center_gram(S[None])[0]
+    w, V = np.linalg.eigh(B)
+    w, V = w[::-1][:d], V[:, ::-1][:, :d]
+    w = np.maximum(w, 1e-300)
+    # x = -1/2 L^# (delta_x - mean delta), with L^# the pseudo-inverse of the landmark coordinates
+    Z = -0.5 * ((distances ** 2 - S.mean(axis=1, keepdims=True)).T @ (V / np.sqrt(w)))
+    return Z - Z.mean(axis=0)
+
+
+def geodesic_start(graph, d, count=GEODESIC_LANDMARKS, seed=0):
+    """A start for the isometric finish from the graph's long-range distances (:func:`landmark_mds`)."""
+    return landmark_mds(*maxmin_landmarks(graph, count, seed), d)
+
+
+def finish_geodesic_start(graph, index, Y, basis, d, mds_residual=None, rescale=True, method="auto", seed=0):
+    """The isometric finish started from :func:`geodesic_start`, scaled on the exact edge lengths.
+
+    Returns
+    -------
+    dict with Z (n, d), alignment_energy (as :func:`sakecli.core.pipeline.step_solve` reports it),
+    check (:func:`selfcheck.check_embedding`), relative_position_error (n,)
+    """
+    N = _assemble.local_variance_form(index)
+    Z, info = _isometric.align_to_local(geodesic_start(graph, d, seed=seed), index, Y, N, method=method)
+    if rescale:
+        Z = _solve.metric_map(Z, _solve.fit_metric_edges(Z, *regular_edges(graph))[0], d)
+    else:
+        Z = _solve.principal_axes(Z)
+        Z = Z / np.sqrt(np.mean(Z * Z, axis=0))
+    return {"Z": Z, "alignment_energy": info["energy"], "check": _selfcheck.check_embedding(Z, index, Y, mds_residual),
+            "relative_position_error": _solve.relative_position_error(Z, index, basis)}
+
+
+def prefer_geodesic_start(res, graph, index, Y, basis, d, mds_residual=None, rescale=True, method="auto", seed=0):
+    """The result of :func:`finish_geodesic_start` in place of the spectral one ``res`` where it fits better.
+
+    Better is a lower alignment energy (misfit to the local unfoldings).  The
+    spectral one is kept where the geodesic start is the worse one (e.g. a
+    graph whose long paths short-cut between the sheets of a roll) and for a
+    disconnected graph.
+
+    Returns
+    -------
+    the dict ``res`` of :func:`sakecli.core.pipeline.step_solve_components`, updated, ``selected``
+    'geodesic' where the geodesic start was kept
+    """
+    if connected_components(graph, directed=False)[0] != 1:
+        return res
+    alt = finish_geodesic_start(graph, index, Y, basis, d, mds_residual, rescale, method, seed)
+    if not alt["alignment_energy"] < res["alignment_energy"]:
+        return res
+    return dict(res, selected="geodesic", **alt)
+
+
+#: alignment misfit (:func:`sakecli.core.isometric.align_to_local`'s energy) above which the graph is
+#: reported too sparse to tell (:func:`too_sparse_failure`)
+MISFIT_LIMIT = 0.05
+
+
+def too_sparse_failure(res):
+    """The self-check failure of an embedding whose local unfoldings do not fit together ([] if they do).
+
+    ``res`` : the dict of :func:`sakecli.core.pipeline.step_solve_components` (its ``alignment_energy``).
+    Measured on kNN graphs (module docstring): 1500 points of the S-curve, Swiss roll, flat patch,
+    helix band and noisy S-curve at 10-30 neighbours misfit by at most 0.030 and were embedded more
+    accurately than by Isomap (but for the roll at 30, whose graph short-cuts between the sheets and
+    which Isomap fails); at 7-8 neighbours by 0.030-0.048 and at 4-6 by 0.045-0.09, still more
+    accurately than by Isomap (its errors 0.03-0.11 there).  Failed embeddings: graphs broken into
+    pieces (3-6 neighbours, affine_error 0.48-0.90) misfit by 0.12-0.19; rolls of 400 points, whose
+    graphs short-cut between the sheets (Isomap fails too), by 0.05-0.10, and one of 600 points at 13
+    neighbours by 0.025, which the self-check reports as folded.
+    """
+    misfit = float(res["alignment_energy"])
+    if not misfit > MISFIT_LIMIT:
+        return []
+    return [f"the precomputed distance graph is too sparse to tell the manifold's shape: the local unfoldings "
+            f"misfit the embedding by {100 * misfit:.0f}% (limit {100 * MISFIT_LIMIT:.0f}%), so it may be less "
+            f"accurate than Isomap on the same graph; store more neighbours per point (with 10 or more "
+            f"the embedding measured more accurate than Isomap's)"]

@@ -1,0 +1,80 @@
+"""metric='precomputed' against Isomap on the same distance graph, and the too-sparse report.
+
+Measured figures are in the docstring of sakecli/core/precomputed.py and in
+benchmarks/bench_quality.py (precomputed section).
+"""
+
+import warnings
+
+import numpy as np
+import pytest
+from scipy.spatial.distance import cdist
+import scipy.sparse as sp
+from sklearn.datasets import make_s_curve
+from sklearn.manifold import Isomap
+from sklearn.neighbors import kneighbors_graph
+
+from sakecli import SAKE
+from sakecli.core.precomputed import landmark_mds, maxmin_landmarks
+from sakecli.core.quality import affine_error
+from sakecli.data.generators import flat_patch, swiss_roll
+from sakecli.errors import SakeWarning
+
+
+def s_curve(n, seed):
+    X, t = make_s_curve(n, random_state=seed)
+    return X, np.c_[t, X[:, 1]]
+
+
+def fit_recording(A):
+    """SAKE(metric='precomputed') on A and the messages of the SakeWarnings it raised."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        model = SAKE(metric="precomputed").fit(A)
+    return model, [str(w.message) for w in caught if issubclass(w.category, SakeWarning)]
+
+
+def isomap_error(A, g, U):
+    return affine_error(Isomap(n_neighbors=g - 1, metric="precomputed").fit_transform(A), U)  # it asks for g
+
+
+@pytest.mark.parametrize("make, seed", [(s_curve, 0), (swiss_roll, 1)])
+def test_sparse_graph_embedded_more_accurately_than_by_isomap(make, seed):
+    # measured: S-curve 0.0097 against Isomap's 0.0285 (0.108 before the geodesic start); roll 0.0154 / 0.0380
+    # (0.159 before)
+    X, U = make(800, seed=seed) if make is swiss_roll else make(800, seed)
+    A = kneighbors_graph(X, 10, mode="distance")
+    model, messages = fit_recording(A)
+    assert affine_error(model.embedding_, U) <= 0.6 * isomap_error(A, 10, U)
+    assert not any("too sparse" in m for m in messages)
+    assert model.check_["failures"] == []
+
+
+def test_short_cut_graph_keeps_the_spectral_start():
+    # the roll's kNN graph of 30 short-cuts between the sheets: Isomap and the geodesic start fold (measured
+    # Isomap 0.47), the spectral start does not (0.0048), and its misfit is the lower
+    X, U = swiss_roll(1500, seed=0)
+    A = kneighbors_graph(X, 30, mode="distance")
+    model, messages = fit_recording(A)
+    assert affine_error(model.embedding_, U) < 0.05 < isomap_error(A, 30, U)
+    assert not any("too sparse" in m for m in messages)
+
+
+def test_too_sparse_graph_is_reported():
+    # 5 neighbours: the local unfoldings misfit the result by 7.7% (measured), above precomputed.MISFIT_LIMIT
+    X, U = s_curve(500, 0)
+    model, messages = fit_recording(kneighbors_graph(X, 5, mode="distance"))
+    sparse = [m for m in messages if "too sparse to tell" in m]
+    assert len(sparse) == 1 and "store more neighbours" in sparse[0]
+    assert any("too sparse" in f for f in model.check_["failures"])
+    assert model.embedding_.shape == (500, 2)
+
+
+def test_landmark_mds_recovers_a_flat_point_set():
+    X, U = flat_patch(300, seed=2)
+    A = sp.csr_matrix(cdist(X, X))  # every pair stored: shortest paths are the distances
+    rows, distances = maxmin_landmarks(A, 20)
+    assert len(set(rows.tolist())) == 20
+    np.testing.assert_allclose(distances, cdist(X[rows], X), atol=1e-12)
+    assert affine_error(landmark_mds(rows, distances, 2), U) < 1e-10
+
