@@ -355,10 +355,11 @@ def finish_geodesic_start(graph, index, Y, basis, d, mds_residual=None, rescale=
     Z, info = _isometric.align_to_local(geodesic_start(graph, d, seed=seed), index, Y, N, method=method)
     if rescale:
         Z = _solve.metric_map(Z, _solve.fit_metric_edges(Z, *regular_edges(graph))[0], d)
-    else:
+    check = _selfcheck.check_embedding(Z, index, Y, mds_residual)
+    if not rescale:  # as step_solve: checked at the local scale, returned in unit-variance principal axes
         Z = _solve.principal_axes(Z)
         Z = Z / np.sqrt(np.mean(Z * Z, axis=0))
-    return {"Z": Z, "alignment_energy": info["energy"], "check": _selfcheck.check_embedding(Z, index, Y, mds_residual),
+    return {"Z": Z, "alignment_energy": info["energy"], "check": check,
             "relative_position_error": _solve.relative_position_error(Z, index, basis)}
 
 
@@ -408,3 +409,4 @@ def too_sparse_failure(res):
             f"misfit the embedding by {100 * misfit:.0f}% (limit {100 * MISFIT_LIMIT:.0f}%), so it may be less "
             f"accurate than Isomap on the same graph; store more neighbours per point (with 10 or more "
             f"the embedding measured more accurate than Isomap's)"]
+
