@@ -87,6 +87,9 @@ def precomputed_rows(shapes, valences=PRECOMPUTED_VALENCES, seeds=PRECOMPUTED_SE
 
     from sakecli import SAKE
 
+    with warnings.catch_warnings():  # compile the kernels first, so the first row times only its own fit
+        warnings.simplefilter("ignore")
+        SAKE(metric="precomputed").fit(kneighbors_graph(_s_curve(300, 0)[0], 10, mode="distance"))
     rows = []
     for title, make in shapes.items():
         for g in valences:

@@ -40,7 +40,7 @@ def isomap_error(A, g, U):
 
 @pytest.mark.parametrize("make, seed", [(s_curve, 0), (swiss_roll, 1)])
 def test_sparse_graph_embedded_more_accurately_than_by_isomap(make, seed):
-    # measured: S-curve 0.0097 against Isomap's 0.0285 (0.108 before the geodesic start); roll 0.0154 / 0.0380
+    # measured: S-curve 0.0097 against Isomap's 0.0285 (0.108 before the geodesic start); roll 0.0163 / 0.0380
     # (0.159 before)
     X, U = make(800, seed=seed) if make is swiss_roll else make(800, seed)
     A = kneighbors_graph(X, 10, mode="distance")
@@ -61,7 +61,7 @@ def test_short_cut_graph_keeps_the_spectral_start():
 
 
 def test_too_sparse_graph_is_reported():
-    # 5 neighbours: the local unfoldings misfit the result by 7.7% (measured), above precomputed.MISFIT_LIMIT
+    # 5 neighbours: the local unfoldings misfit the result by 7.6% (measured), above precomputed.MISFIT_LIMIT
     X, U = s_curve(500, 0)
     model, messages = fit_recording(kneighbors_graph(X, 5, mode="distance"))
     sparse = [m for m in messages if "too sparse to tell" in m]

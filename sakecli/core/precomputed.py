@@ -24,7 +24,7 @@ graphs of the S-curve, n = 1500, k = 10: eigenvalues 0.0113, 0.0113, 0.0125,
 samples (affine_error 0.23-0.28 at k = 10 on two of three seeds).  So a
 second start is finished as well (:func:`prefer_geodesic_start`): landmark
 MDS of the graph's shortest paths (:func:`geodesic_start`, the long-range
-distances Isomap uses, from 128 landmarks), aligned to the same local
+distances Isomap uses, from 32 landmarks), aligned to the same local
 unfoldings; the one that then misfits them less is kept.  The long-range
 start sets the global layout, the alignment the local lengths, so the result
 is more accurate than Isomap on the same graph on every connected kNN graph
@@ -40,23 +40,24 @@ start alone):
 k   S-curve: SAKE / Isomap         Swiss roll: SAKE / Isomap
     (before)                       (before)
 ==  =============================  =============================
-10  0.0066-0.0116 / 0.021-0.025    0.0067-0.0123 / 0.021-0.027
+10  0.0061-0.0111 / 0.021-0.025    0.0068-0.0125 / 0.021-0.027
     (0.045-0.28)                   (0.017-0.23)
-13  0.0047-0.0064 / 0.016-0.018    0.0046-0.0079 / 0.017-0.020
+13  0.0046-0.0063 / 0.016-0.018    0.0046-0.0078 / 0.017-0.020
     (0.069-0.17)                   (0.012-0.10)
-20  0.0022-0.0043 / 0.009-0.012    0.0020-0.0037 / 0.009-0.013
+20  0.0020-0.0050 / 0.009-0.012    0.0019-0.0035 / 0.009-0.013
     (0.0057-0.021)                 (0.0060-0.018)
-30  0.0009-0.0018 / 0.0068-0.0073  0.0020-0.0078 / 0.30-0.50
+30  0.0011-0.0020 / 0.0068-0.0073  0.0020-0.0078 / 0.30-0.50
     (0.0019-0.0037)                (0.0020-0.0078)
 ==  =============================  =============================
 
 At k = 30 the roll's graph short-cuts between its sheets: Isomap fails on it
 and so does the geodesic start, whose misfit then keeps the spectral one.  On
 shapes not used in tuning, at k = 10-30, SAKE's error over Isomap's: a flat
-patch 0.34-0.67, a helix band 0.18-0.89, an S-curve with noise sigma = 0.05
-0.54-0.75; on sparser connected graphs (S-curve, roll, flat patch, k = 4-8,
-n = 1500-3000) 0.31-0.85.  The second start costs 128 Dijkstra runs and one
-more finish: at n = 1500 the fit takes 0.4-1.2 s, as long as Isomap's.
+patch 0.34-0.67, a helix band 0.14-0.81, an S-curve with noise sigma = 0.05
+0.52-0.77; on sparser connected graphs (S-curve, roll, flat patch, k = 4-8,
+n = 1500-3000) 0.32-0.89.  The second start costs 32 Dijkstra runs and one
+more finish: at n = 1500 a fit takes 0.3-0.6 s (0.2-0.3 s before), Isomap
+0.5-1.2 s.
 
 Where the unfoldings misfit the result by more than :data:`MISFIT_LIMIT`
 the graph is reported too sparse to tell (:func:`too_sparse_failure`).
@@ -285,8 +286,11 @@ def step_local_precomputed(index, graph, d, chunk_size=4096):
     return local_in_chunks(index, d, lambda members: local_geometry_from_graph(members, graph, d), chunk_size)
 
 
-#: landmarks of the geodesic start (:func:`geodesic_start`): graph distances from each are computed
-GEODESIC_LANDMARKS = 128
+#: landmarks of the geodesic start (:func:`geodesic_start`), one Dijkstra run each.  The finish sets the
+#: accuracy, not the count: affine_error over the S-curve and Swiss roll (n = 1500, k = 10, 13, 20, seeds
+#: 0-2), median / worst, 16: 0.0058 / 0.0123, 32: 0.0057 / 0.0125, 128: 0.0056 / 0.0123, 512: 0.0055 /
+#: 0.0124; those 18 fits took 5.9, 7.8, 13.2 and 33.1 s.  32 landmarks take 2.5 s at n = 100,000.
+GEODESIC_LANDMARKS = 32
 
 
 def maxmin_landmarks(graph, count, seed=0):
