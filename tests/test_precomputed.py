@@ -50,6 +50,18 @@ def test_sparse_graph_embedded_more_accurately_than_by_isomap(make, seed):
     assert model.check_["failures"] == []
 
 
+def test_each_piece_of_a_disconnected_graph_gets_the_geodesic_start():
+    # two S-curves apart: measured 0.0097 and 0.0116 against Isomap's 0.0285 and 0.0383 on each piece alone
+    (X1, U1), (X2, U2) = s_curve(800, 0), s_curve(600, 10)
+    A = kneighbors_graph(np.r_[X1, X2 + 20.0], 10, mode="distance")
+    model, messages = fit_recording(A)
+    assert list(model.component_sizes_) == [800, 600] and any("2 components" in m for m in messages)
+    for rows, X, U in [(slice(0, 800), X1, U1), (slice(800, None), X2, U2)]:
+        alone = isomap_error(kneighbors_graph(X, 10, mode="distance"), 10, U)
+        assert affine_error(model.embedding_[rows], U) <= 0.6 * alone
+    assert model.check_["failures"] == []
+
+
 def test_short_cut_graph_keeps_the_spectral_start():
     # the roll's kNN graph of 30 short-cuts between the sheets: Isomap and the geodesic start fold (measured
     # Isomap 0.47), the spectral start does not (0.0048), and its misfit is the lower

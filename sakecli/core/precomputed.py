@@ -25,7 +25,10 @@ samples (affine_error 0.23-0.28 at k = 10 on two of three seeds).  So a
 second start is finished as well (:func:`prefer_geodesic_start`): landmark
 MDS of the graph's shortest paths (:func:`geodesic_start`, the long-range
 distances Isomap uses, from 32 landmarks), aligned to the same local
-unfoldings; the one that then misfits them less is kept.  The long-range
+unfoldings; the one that then misfits them less is kept, for each connected
+component on its own (two S-curves apart, 800 and 600 points, k = 10:
+0.0097 and 0.0116, Isomap on each piece alone 0.0285 and 0.0383; the
+spectral start alone 0.108 on the first).  The long-range
 start sets the global layout, the alignment the local lengths, so the result
 is more accurate than Isomap on the same graph on every connected kNN graph
 measured but those of small rolls (n = 400-600) whose edges short-cut between
@@ -76,6 +79,7 @@ from numba import prange
 from ..errors import DataError, ParameterError
 from . import assemble as _assemble
 from . import isometric as _isometric
+from . import pipeline as _pipeline
 from . import selfcheck as _selfcheck
 from . import solve as _solve
 from .local import center_gram, local_geometry, local_in_chunks
@@ -367,25 +371,56 @@ def finish_geodesic_start(graph, index, Y, basis, d, mds_residual=None, rescale=
             "relative_position_error": _solve.relative_position_error(Z, index, basis)}
 
 
-def prefer_geodesic_start(res, graph, index, Y, basis, d, mds_residual=None, rescale=True, method="auto", seed=0):
+def prefer_geodesic_start(res, graph, labels, index, Y, basis, d, mds_residual=None, rescale=True, method="auto",
+                          seed=0):
     """The result of :func:`finish_geodesic_start` in place of the spectral one ``res`` where it fits better.
 
     Better is a lower alignment energy (misfit to the local unfoldings).  The
     spectral one is kept where the geodesic start is the worse one (e.g. a
-    graph whose long paths short-cut between the sheets of a roll) and for a
-    disconnected graph.
+    graph whose long paths short-cut between the sheets of a roll).  Each
+    connected component (``labels``, 0 the largest) is decided on its own;
+    there the spectral output is finished once more to give it an energy of
+    its own, and a component of no more than K + 1 points keeps it.
 
     Returns
     -------
-    the dict ``res`` of :func:`sakecli.core.pipeline.step_solve_components`, updated, ``selected``
-    'geodesic' where the geodesic start was kept
+    the dict ``res`` of :func:`sakecli.core.pipeline.step_solve_components`, updated; ``selected`` is
+    'geodesic' where the geodesic start was kept for component 0
     """
-    if connected_components(graph, directed=False)[0] != 1:
-        return res
-    alt = finish_geodesic_start(graph, index, Y, basis, d, mds_residual, rescale, method, seed)
-    if not alt["alignment_energy"] < res["alignment_energy"]:
-        return res
-    return dict(res, selected="geodesic", **alt)
+    if labels.size == 0 or labels.max() == 0:
+        alt = finish_geodesic_start(graph, index, Y, basis, d, mds_residual, rescale, method, seed)
+        return dict(res, selected="geodesic", **alt) if alt["alignment_energy"] < res["alignment_energy"] else res
+    out = dict(res)
+    rpe = np.array(res["relative_position_error"], float)
+    distortion = np.array(res["check"]["per_point_distortion"], float)
+    parts, failures, check0 = [], [], res["check"]
+    for c in range(int(labels.max()) + 1):
+        rows = np.flatnonzero(labels == c)
+        part = res["Z"][rows]
+        kept = [f for f in res["check"]["failures"] if f.startswith(f"component {c} (")]
+        if rows.size > index.shape[1]:
+            local = np.full(labels.size, -1, np.int64)
+            local[rows] = np.arange(rows.size)
+            sub_index, sub_Y = local[index[rows]], Y[rows]
+            alt = finish_geodesic_start(graph[rows][:, rows].tocsr(), sub_index, sub_Y, basis[rows], d,
+                                        None if mds_residual is None else mds_residual[rows], rescale, method, seed)
+            spectral = _isometric.align_to_local(part, sub_index, sub_Y, _assemble.local_variance_form(sub_index),
+                                                 method=method)[1]["energy"]
+            if alt["alignment_energy"] < spectral:
+                part, rpe[rows] = alt["Z"], alt["relative_position_error"]
+                distortion[rows] = alt["check"]["per_point_distortion"]
+                kept = [f"component {c} ({rows.size} points): {f}" for f in alt["check"]["failures"]]
+                if c == 0:
+                    out.update(selected="geodesic", alignment_energy=alt["alignment_energy"])
+                    check0 = alt["check"]
+        parts.append((rows, part))
+        failures += kept
+    Z = np.empty_like(res["Z"])
+    for (rows, _), placed in zip(parts, _pipeline.layout_components([part for _, part in parts])):
+        Z[rows] = placed
+    out.update(Z=Z, relative_position_error=rpe,
+               check=dict(check0, per_point_distortion=distortion, failures=failures))
+    return out
 
 
 #: alignment misfit (:func:`sakecli.core.isometric.align_to_local`'s energy) above which the graph is
@@ -401,10 +436,10 @@ def too_sparse_failure(res):
     helix band and noisy S-curve at 10-30 neighbours misfit by at most 0.030 and were embedded more
     accurately than by Isomap (but for the roll at 30, whose graph short-cuts between the sheets and
     which Isomap fails); at 7-8 neighbours by 0.030-0.048 and at 4-6 by 0.045-0.09, still more
-    accurately than by Isomap (its errors 0.03-0.11 there).  Failed embeddings: graphs broken into
-    pieces (3-6 neighbours, affine_error 0.48-0.90) misfit by 0.12-0.19; rolls of 400 points, whose
-    graphs short-cut between the sheets (Isomap fails too), by 0.05-0.10, and one of 600 points at 13
-    neighbours by 0.025, which the self-check reports as folded.
+    accurately than by Isomap (its errors 0.03-0.11 there).  Graphs broken into pieces at 3-6
+    neighbours (which Isomap refuses) misfit by 0.059-0.113.  Failed embeddings: rolls of 400 points,
+    whose graphs short-cut between the sheets (Isomap fails too), misfit by 0.05-0.10, and one of 600
+    points at 13 neighbours by 0.025, which the self-check reports as folded.
     """
     misfit = float(res["alignment_energy"])
     if not misfit > MISFIT_LIMIT:
