@@ -68,7 +68,16 @@ the graph is reported too sparse to tell (:func:`too_sparse_failure`).
 A stress refinement of each unfolding on its exact edge lengths (SMACOF, 30
 iterations) was measured: it cut the median local error from 0.105 to 0.027
 but left the global error as it was (0.095 -> 0.098; the worst 1% of the
-unfoldings, folded from the start, dominate), so it is not used.
+unfoldings, folded from the start, dominate), so it is not used.  A stress
+polish of the output on the exact edge lengths (SMACOF over the graph's
+edges, unit weights, 30 iterations) was measured after the geodesic start:
+it cut affine_error 1.3-10 times on the S-curve and Swiss roll at k = 10-20
+(S-curve k = 10: 0.0061 -> 0.0010) and 5-8 times on a flat patch, but
+folded the roll at k = 30, whose short-cut edges it honours (0.0048 -> 0.30);
+the misfit to the local unfoldings rises where it helps and falls there, and
+the output's edge stretch before it (0.067-0.075 where it helped at k = 6,
+0.091-0.19 on the short-cut roll) separates the two by too thin a margin to
+gate it, so it is not used either.
 """
 
 import numpy as np
