@@ -15,8 +15,8 @@ from sklearn.manifold import Isomap
 from sklearn.neighbors import kneighbors_graph
 
 from sakecli import SAKE
-from sakecli.core.precomputed import landmark_mds, maxmin_landmarks
-from sakecli.core.quality import affine_error
+from sakecli.core.precomputed import landmark_mds, maxmin_landmarks, stress_polish
+from sakecli.core.quality import affine_error, rigid_error
 from sakecli.data.generators import flat_patch, swiss_roll
 from sakecli.errors import SakeWarning
 
@@ -38,14 +38,14 @@ def isomap_error(A, g, U):
     return affine_error(Isomap(n_neighbors=g - 1, metric="precomputed").fit_transform(A), U)  # it asks for g
 
 
-@pytest.mark.parametrize("make, seed", [(s_curve, 0), (swiss_roll, 1)])
-def test_sparse_graph_embedded_more_accurately_than_by_isomap(make, seed):
-    # measured: S-curve 0.0097 against Isomap's 0.0285 (0.108 before the geodesic start); roll 0.0163 / 0.0380
-    # (0.159 before)
+@pytest.mark.parametrize("make, seed, bound", [(s_curve, 0, 0.2), (swiss_roll, 1, 0.6)])
+def test_sparse_graph_embedded_more_accurately_than_by_isomap(make, seed, bound):
+    # measured: S-curve 0.0020 against Isomap's 0.0285 (0.108 with the spectral start alone, 0.0097 without
+    # the stress polish); roll 0.0129 / 0.0380 (0.159, 0.0163)
     X, U = make(800, seed=seed) if make is swiss_roll else make(800, seed)
     A = kneighbors_graph(X, 10, mode="distance")
     model, messages = fit_recording(A)
-    assert affine_error(model.embedding_, U) <= 0.6 * isomap_error(A, 10, U)
+    assert affine_error(model.embedding_, U) <= bound * isomap_error(A, 10, U)
     assert not any("too sparse" in m for m in messages)
     assert model.check_["failures"] == []
 
@@ -70,6 +70,16 @@ def test_short_cut_graph_keeps_the_spectral_start():
     model, messages = fit_recording(A)
     assert affine_error(model.embedding_, U) < 0.05 < isomap_error(A, 30, U)
     assert not any("too sparse" in m for m in messages)
+    assert stress_polish(model.embedding_, model.graph_) is None  # 23% of its edges short-cut: no polish
+
+
+def test_stress_polish_restores_the_exact_edge_lengths():
+    X, U = flat_patch(400, seed=3)
+    A = kneighbors_graph(X, 10, mode="distance")
+    G = (A.maximum(A.T)).tocsr()
+    start = U + 0.003 * np.random.default_rng(0).standard_normal(U.shape)  # about a tenth of an edge
+    polished = stress_polish(start, G)
+    assert rigid_error(polished, U) < 0.1 * rigid_error(start, U)
 
 
 def test_too_sparse_graph_is_reported():

@@ -173,6 +173,8 @@ def embed_precomputed(D, d, k=None, K=None, components="each", chunk_size=4096, 
                                          method=method)
     res = _precomputed.prefer_geodesic_start(res, G, labels, nb["index"], loc["Y"], loc["basis"], d,
                                              loc["mds_residual"], rescale, method, seed)
+    res = _precomputed.polish_on_edges(res, G, labels, nb["index"], loc["Y"], loc["basis"], loc["mds_residual"],
+                                       rescale, method)
     res["check"]["failures"] = res["check"]["failures"] + _precomputed.too_sparse_failure(res)
     return {"graph": G, "unique_rows": unique_rows, "inverse": inverse, "labels": labels, "component_sizes": sizes,
             "neighborhoods": nb, "local": loc, "solve": res, "k": k_shown, "K": int(K),

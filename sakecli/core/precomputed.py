@@ -32,35 +32,43 @@ spectral start alone 0.108 on the first).  The long-range
 start sets the global layout, the alignment the local lengths, so the result
 is more accurate than Isomap on the same graph on every connected kNN graph
 measured but those of small rolls (n = 400-600) whose edges short-cut between
-the sheets, where both fail (affine_error 0.41-0.90, 1.2-1.4 times Isomap's)
+the sheets, where both fail (affine_error 0.43-0.90, 1.16-1.40 times Isomap's)
 and the self-check reports it.
 
-affine_error over seeds 0-2, kNN distance graph of k neighbours, n = 1500
-(benchmarks/bench_quality.py, precomputed section; "before": the spectral
-start alone):
+Last, on a graph of one component at true scale, a stress polish on the
+exact edge lengths (:func:`stress_polish`, SMACOF over the graph's edges)
+gives every edge its given length; it is skipped where more than 1% of the edges are stretched by over 50%, edges that
+short-cut between the sheets of the manifold and would fold it (the roll at
+k = 30: 23-27% of its edges on two of three seeds; polished anyway, 0.0048 ->
+0.30).  affine_error over seeds 0-2, kNN distance graph of k neighbours,
+n = 1500 (benchmarks/bench_quality.py, precomputed section; "before": the
+spectral start alone, no polish):
 
 ==  =============================  =============================
 k   S-curve: SAKE / Isomap         Swiss roll: SAKE / Isomap
     (before)                       (before)
 ==  =============================  =============================
-10  0.0061-0.0111 / 0.021-0.025    0.0068-0.0125 / 0.021-0.027
+10  0.0010-0.0071 / 0.021-0.025    0.0014-0.0067 / 0.021-0.027
     (0.045-0.28)                   (0.017-0.23)
-13  0.0046-0.0063 / 0.016-0.018    0.0046-0.0078 / 0.017-0.020
+13  0.0014-0.0043 / 0.016-0.018    0.0021-0.0039 / 0.017-0.020
     (0.069-0.17)                   (0.012-0.10)
-20  0.0020-0.0050 / 0.009-0.012    0.0019-0.0035 / 0.009-0.013
+20  0.0002-0.0038 / 0.009-0.012    0.0011-0.0013 / 0.009-0.013
     (0.0057-0.021)                 (0.0060-0.018)
-30  0.0011-0.0020 / 0.0068-0.0073  0.0020-0.0078 / 0.30-0.50
+30  0.0002-0.0012 / 0.0068-0.0073  0.0014-0.0078 / 0.30-0.50
     (0.0019-0.0037)                (0.0020-0.0078)
 ==  =============================  =============================
 
-At k = 30 the roll's graph short-cuts between its sheets: Isomap fails on it
-and so does the geodesic start, whose misfit then keeps the spectral one.  On
-shapes not used in tuning, at k = 10-30, SAKE's error over Isomap's: a flat
-patch 0.34-0.67, a helix band 0.14-0.81, an S-curve with noise sigma = 0.05
-0.52-0.77; on sparser connected graphs (S-curve, roll, flat patch, k = 4-8,
-n = 1500-3000) 0.32-0.89.  The second start costs 32 Dijkstra runs and one
-more finish: at n = 1500 a fit takes 0.3-0.6 s (0.2-0.3 s before), Isomap
-0.5-1.2 s.
+Without the polish the geodesic start alone gave 0.0061-0.0111, 0.0046-0.0063,
+0.0020-0.0050, 0.0011-0.0020 (S-curve) and 0.0068-0.0125, 0.0046-0.0078,
+0.0019-0.0035, 0.0020-0.0078 (roll).  At k = 30 the roll's graph short-cuts
+between its sheets: Isomap fails on it and so does the geodesic start, whose
+misfit then keeps the spectral one.  On shapes not used in tuning, at
+k = 10-30, SAKE's error over Isomap's: a flat patch 0.01-0.10, a helix band
+0.12-0.71, an S-curve with noise sigma = 0.05 0.52-0.77 (not polished: 1-3% of
+its edges stretched); on sparser connected graphs (S-curve, roll, flat patch,
+k = 4-8, n = 1500-3000) 0.08-0.89.  The second start costs 32 Dijkstra runs
+and one more finish, the polish 30 solves with one factorization: at
+n = 1500 a fit takes 0.3-0.55 s (0.2-0.3 s before), Isomap 0.4-1.1 s.
 
 Where the unfoldings misfit the result by more than :data:`MISFIT_LIMIT`
 the graph is reported too sparse to tell (:func:`too_sparse_failure`).
@@ -68,16 +76,7 @@ the graph is reported too sparse to tell (:func:`too_sparse_failure`).
 A stress refinement of each unfolding on its exact edge lengths (SMACOF, 30
 iterations) was measured: it cut the median local error from 0.105 to 0.027
 but left the global error as it was (0.095 -> 0.098; the worst 1% of the
-unfoldings, folded from the start, dominate), so it is not used.  A stress
-polish of the output on the exact edge lengths (SMACOF over the graph's
-edges, unit weights, 30 iterations) was measured after the geodesic start:
-it cut affine_error 1.3-10 times on the S-curve and Swiss roll at k = 10-20
-(S-curve k = 10: 0.0061 -> 0.0010) and 5-8 times on a flat patch, but
-folded the roll at k = 30, whose short-cut edges it honours (0.0048 -> 0.30);
-the misfit to the local unfoldings rises where it helps and falls there, and
-the output's edge stretch before it (0.067-0.075 where it helped at k = 6,
-0.091-0.19 on the short-cut roll) separates the two by too thin a margin to
-gate it, so it is not used either.
+unfoldings, folded from the start, dominate), so it is not used.
 """
 
 import numpy as np
@@ -430,6 +429,72 @@ def prefer_geodesic_start(res, graph, labels, index, Y, basis, d, mds_residual=N
     out.update(Z=Z, relative_position_error=rpe,
                check=dict(check0, per_point_distortion=distortion, failures=failures))
     return out
+
+
+#: the stress polish (:func:`polish_on_edges`) leaves out an edge whose embedded length is off the given
+#: one by more than this fraction ...
+POLISH_OUTLIER = 0.5
+#: ... and is skipped where more than this fraction of the edges are left out (a graph that short-cuts)
+POLISH_MAX_OUTLIERS = 0.01
+#: SMACOF iterations of the polish
+POLISH_ITERATIONS = 30
+
+
+def stress_polish(Z, graph, method="auto", iterations=POLISH_ITERATIONS):
+    """SMACOF of Z on the graph's exact edge lengths (unit weights), or None where it is not to be trusted.
+
+    Minimizes sum over edges (|z_i - z_j| - w_ij)^2 by Guttman transforms
+    Z <- L^+ B(Z) Z, L the Laplacian of the edges (factorized once).  Edges
+    the input Z stretches by more than :data:`POLISH_OUTLIER` are left out;
+    where more than :data:`POLISH_MAX_OUTLIERS` of them are, or the rest do
+    not hold the graph together, None: such edges short-cut between the
+    sheets of the manifold, and honouring them folds it.
+
+    Parameters
+    ----------
+    Z : (n, d) embedding at the graph's scale; graph : (n, n) symmetric CSR of edge lengths
+
+    Returns
+    -------
+    (n, d) float64, centred, or None
+    """
+    coo = sp.triu(graph, 1).tocoo()
+    I, J, w = coo.row.astype(np.int64), coo.col.astype(np.int64), coo.data
+    stretch = np.abs(np.linalg.norm(Z[I] - Z[J], axis=1) / w - 1.0)
+    keep = stretch <= POLISH_OUTLIER
+    if I.size == 0 or np.mean(~keep) > POLISH_MAX_OUTLIERS:
+        return None
+    I, J, w = I[keep], J[keep], w[keep]
+    n = Z.shape[0]
+    A = sp.csr_matrix((np.ones(I.size), (I, J)), shape=(n, n))
+    A = (A + A.T).tocsr()
+    if connected_components(A, directed=False)[0] != 1:
+        return None
+    solve = _solve.factorize(_solve.grounded(sp.diags(np.asarray(A.sum(axis=1)).ravel()) - A), method)[0]
+    Z = np.array(Z, float)
+    for _ in range(iterations):
+        ratio = w / np.maximum(np.linalg.norm(Z[I] - Z[J], axis=1), 1e-300)
+        B = sp.csr_matrix((-ratio, (I, J)), shape=(n, n))
+        B = B + B.T
+        B = B - sp.diags(np.asarray(B.sum(axis=1)).ravel())
+        Z = np.asarray(solve(B @ Z)).reshape(n, -1)
+        Z -= Z.mean(axis=0)
+    return Z
+
+
+def polish_on_edges(res, graph, labels, index, Y, basis, mds_residual=None, rescale=True, method="auto"):
+    """``res`` with its Z replaced by :func:`stress_polish` where that is trusted (one component, true scale).
+
+    Returns
+    -------
+    the dict ``res`` of :func:`sakecli.core.pipeline.step_solve_components`, its Z, check and
+    relative_position_error updated where polished; ``polished`` True or False
+    """
+    Z = stress_polish(res["Z"], graph, method) if rescale and (labels.size == 0 or labels.max() == 0) else None
+    if Z is None:
+        return dict(res, polished=False)
+    return dict(res, Z=Z, polished=True, check=_selfcheck.check_embedding(Z, index, Y, mds_residual),
+                relative_position_error=_solve.relative_position_error(Z, index, basis))
 
 
 #: alignment misfit (:func:`sakecli.core.isometric.align_to_local`'s energy) above which the graph is
