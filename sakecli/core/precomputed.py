@@ -15,25 +15,81 @@ a search over more modes: that search scores candidate maps by the local
 lengths, which graph distances bias.  Measured on a flat patch (n = 2000,
 k = 10, K = 20) affine_error 0.095 with d modes, 0.45 with d + 2; the graph's
 exact edge lengths set the final scale (rigid_error 0.099, 0.71 from the
-local lengths).  Those figures are of the plain lowest eigenvectors of Q;
-with the normalized eigenproblem and the isometric finish of
-:func:`sakecli.core.pipeline.step_solve` the distances-only embedding is more
-accurate than Isomap on the same kNN distance graph (affine_error, SAKE /
-Isomap: S-curve n = 1500, k = 12: 0.013 / 0.016; Swiss roll n = 1500,
-k = 10: 0.018 / 0.027; flat patch n = 800, k = 10: 0.020 / 0.025), where the
-same points as coordinates give 5.7e-4, 9.8e-4 and 1e-13.  A stress refinement of each
-unfolding on its exact edge lengths (SMACOF, 30 iterations) was measured: it
-cut the median local error from 0.105 to 0.027 but left the global error as it
-was (0.095 -> 0.098; the worst 1% of the unfoldings, folded from the start,
-dominate), so it is not used.
+local lengths).
+
+Those unfoldings, unlike those of points, do not fit together well enough for
+the spectral solve: on sparse graphs the lowest modes of Q have no gap (kNN
+graphs of the S-curve, n = 1500, k = 10: eigenvalues 0.0113, 0.0113, 0.0125,
+0.0132), and the isometric finish, started from them, stays in a fold on some
+samples (affine_error 0.23-0.28 at k = 10 on two of three seeds).  So a
+second start is finished as well (:func:`prefer_geodesic_start`): landmark
+MDS of the graph's shortest paths (:func:`geodesic_start`, the long-range
+distances Isomap uses, from 32 landmarks), aligned to the same local
+unfoldings; the one that then misfits them less is kept, for each connected
+component on its own (two S-curves apart, 800 and 600 points, k = 10:
+0.0097 and 0.0116, Isomap on each piece alone 0.0285 and 0.0383; the
+spectral start alone 0.108 on the first).  The long-range
+start sets the global layout, the alignment the local lengths, so the result
+is more accurate than Isomap on the same graph on every connected kNN graph
+measured but those of small rolls (n = 400-600) whose edges short-cut between
+the sheets, where both fail (affine_error 0.43-0.90, 1.16-1.40 times Isomap's)
+and the self-check reports it.
+
+Last, on a graph of one component at true scale, a stress polish on the
+exact edge lengths (:func:`stress_polish`, SMACOF over the graph's edges)
+gives every edge its given length; it is skipped where more than 1% of the edges are stretched by over 50%, edges that
+short-cut between the sheets of the manifold and would fold it (the roll at
+k = 30: 23-27% of its edges on two of three seeds; polished anyway, 0.0048 ->
+0.30).  affine_error over seeds 0-2, kNN distance graph of k neighbours,
+n = 1500 (benchmarks/bench_quality.py, precomputed section; "before": the
+spectral start alone, no polish):
+
+==  =============================  =============================
+k   S-curve: SAKE / Isomap         Swiss roll: SAKE / Isomap
+    (before)                       (before)
+==  =============================  =============================
+10  0.0010-0.0071 / 0.021-0.025    0.0014-0.0067 / 0.021-0.027
+    (0.045-0.28)                   (0.017-0.23)
+13  0.0014-0.0043 / 0.016-0.018    0.0021-0.0039 / 0.017-0.020
+    (0.069-0.17)                   (0.012-0.10)
+20  0.0002-0.0038 / 0.009-0.012    0.0011-0.0013 / 0.009-0.013
+    (0.0057-0.021)                 (0.0060-0.018)
+30  0.0002-0.0012 / 0.0068-0.0073  0.0014-0.0078 / 0.30-0.50
+    (0.0019-0.0037)                (0.0020-0.0078)
+==  =============================  =============================
+
+Without the polish the geodesic start alone gave 0.0061-0.0111, 0.0046-0.0063,
+0.0020-0.0050, 0.0011-0.0020 (S-curve) and 0.0068-0.0125, 0.0046-0.0078,
+0.0019-0.0035, 0.0020-0.0078 (roll).  At k = 30 the roll's graph short-cuts
+between its sheets: Isomap fails on it and so does the geodesic start, whose
+misfit then keeps the spectral one.  On shapes not used in tuning, at
+k = 10-30, SAKE's error over Isomap's: a flat patch 0.01-0.10, a helix band
+0.12-0.71, an S-curve with noise sigma = 0.05 0.52-0.77 (not polished: 1-3% of
+its edges stretched); on sparser connected graphs (S-curve, roll, flat patch,
+k = 4-8, n = 1500-3000) 0.08-0.89.  The second start costs 32 Dijkstra runs
+and one more finish, the polish 30 solves with one factorization: at
+n = 1500 a fit takes 0.3-0.55 s (0.2-0.3 s before), Isomap 0.4-1.1 s.
+
+Where the unfoldings misfit the result by more than :data:`MISFIT_LIMIT`
+the graph is reported too sparse to tell (:func:`too_sparse_failure`).
+
+A stress refinement of each unfolding on its exact edge lengths (SMACOF, 30
+iterations) was measured: it cut the median local error from 0.105 to 0.027
+but left the global error as it was (0.095 -> 0.098; the worst 1% of the
+unfoldings, folded from the start, dominate), so it is not used.
 """
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse.csgraph import connected_components
+from scipy.sparse.csgraph import connected_components, dijkstra
 from numba import prange
 
 from .errors import DataError, ParameterError
+from . import assemble as _assemble
+from . import isometric as _isometric
+from . import pipeline as _pipeline
+from . import selfcheck as _selfcheck
+from . import solve as _solve
 from .local import center_gram, local_geometry, local_in_chunks
 from .native import kernel
 
@@ -240,3 +296,230 @@ def local_geometry_from_graph(members, graph, d):
 def step_local_precomputed(index, graph, d, chunk_size=4096):
     """:func:`local_geometry_from_graph` over all neighborhoods, in chunks (:func:`local.local_in_chunks`)."""
     return local_in_chunks(index, d, lambda members: local_geometry_from_graph(members, graph, d), chunk_size)
+
+
+#: landmarks of the geodesic start (:func:`geodesic_start`), one Dijkstra run each.  The finish sets the
+#: accuracy, not the count: affine_error over the S-curve and Swiss roll (n = 1500, k = 10, 13, 20, seeds
+#: 0-2), median / worst, 16: 0.0058 / 0.0123, 32: 0.0057 / 0.0125, 128: 0.0056 / 0.0123, 512: 0.0055 /
+#: 0.0124; those 18 fits took 5.9, 7.8, 13.2 and 33.1 s.  32 landmarks take 2.5 s at n = 100,000.
+GEODESIC_LANDMARKS = 32
+
+
+def maxmin_landmarks(graph, count, seed=0):
+    """``count`` spread nodes of a connected graph by farthest-point sampling on its shortest paths.
+
+    Parameters
+    ----------
+    graph : (n, n) CSR with edge lengths, connected
+    count : int
+    seed : int, picks the first node
+
+    Returns
+    -------
+    rows : (L,) int64, L = min(count, n); distances : (L, n) float64, shortest-path lengths from each
+    """
+    n = graph.shape[0]
+    count = min(int(count), n)
+    rows = np.empty(count, np.int64)
+    distances = np.empty((count, n))
+    rows[0] = np.random.default_rng(seed).integers(n)
+    nearest = np.full(n, np.inf)
+    for j in range(count):
+        distances[j] = dijkstra(graph, directed=False, indices=int(rows[j]))
+        nearest = np.minimum(nearest, distances[j])
+        if j + 1 < count:
+            rows[j + 1] = int(np.argmax(nearest))
+    return rows, distances
+
+
+def landmark_mds(rows, distances, d):
+    """Landmark MDS (de Silva and Tenenbaum 2004): classical MDS of the landmarks, every node triangulated.
+
+    Parameters
+    ----------
+    rows : (L,) landmark nodes; distances : (L, n) shortest-path lengths from them; d : int
+
+    Returns
+    -------
+    (n, d) float64, centred
+    """
+    S = distances[:, rows] ** 2
+    S = 0.5 * (S + S.T)
+    B = -0.5 * center_gram(S[None])[0]
+    w, V = np.linalg.eigh(B)
+    w, V = w[::-1][:d], V[:, ::-1][:, :d]
+    w = np.maximum(w, 1e-300)
+    # x = -1/2 L^# (delta_x - mean delta), with L^# the pseudo-inverse of the landmark coordinates
+    Z = -0.5 * ((distances ** 2 - S.mean(axis=1, keepdims=True)).T @ (V / np.sqrt(w)))
+    return Z - Z.mean(axis=0)
+
+
+def geodesic_start(graph, d, count=GEODESIC_LANDMARKS, seed=0):
+    """A start for the isometric finish from the graph's long-range distances (:func:`landmark_mds`)."""
+    return landmark_mds(*maxmin_landmarks(graph, count, seed), d)
+
+
+def finish_geodesic_start(graph, index, Y, basis, d, mds_residual=None, rescale=True, method="auto", seed=0):
+    """The isometric finish started from :func:`geodesic_start`, scaled on the exact edge lengths.
+
+    Returns
+    -------
+    dict with Z (n, d), alignment_energy (as :func:`sakecli.core.pipeline.step_solve` reports it),
+    check (:func:`selfcheck.check_embedding`), relative_position_error (n,)
+    """
+    N = _assemble.local_variance_form(index)
+    Z, info = _isometric.align_to_local(geodesic_start(graph, d, seed=seed), index, Y, N, method=method)
+    if rescale:
+        Z = _solve.metric_map(Z, _solve.fit_metric_edges(Z, *regular_edges(graph))[0], d)
+    check = _selfcheck.check_embedding(Z, index, Y, mds_residual)
+    if not rescale:  # as step_solve: checked at the local scale, returned in unit-variance principal axes
+        Z = _solve.principal_axes(Z)
+        Z = Z / np.sqrt(np.mean(Z * Z, axis=0))
+    return {"Z": Z, "alignment_energy": info["energy"], "check": check,
+            "relative_position_error": _solve.relative_position_error(Z, index, basis)}
+
+
+def prefer_geodesic_start(res, graph, labels, index, Y, basis, d, mds_residual=None, rescale=True, method="auto",
+                          seed=0):
+    """The result of :func:`finish_geodesic_start` in place of the spectral one ``res`` where it fits better.
+
+    Better is a lower alignment energy (misfit to the local unfoldings).  The
+    spectral one is kept where the geodesic start is the worse one (e.g. a
+    graph whose long paths short-cut between the sheets of a roll).  Each
+    connected component (``labels``, 0 the largest) is decided on its own;
+    there the spectral output is finished once more to give it an energy of
+    its own, and a component of no more than K + 1 points keeps it.
+
+    Returns
+    -------
+    the dict ``res`` of :func:`sakecli.core.pipeline.step_solve_components`, updated; ``selected`` is
+    'geodesic' where the geodesic start was kept for component 0
+    """
+    if labels.size == 0 or labels.max() == 0:
+        alt = finish_geodesic_start(graph, index, Y, basis, d, mds_residual, rescale, method, seed)
+        return dict(res, selected="geodesic", **alt) if alt["alignment_energy"] < res["alignment_energy"] else res
+    out = dict(res)
+    rpe = np.array(res["relative_position_error"], float)
+    distortion = np.array(res["check"]["per_point_distortion"], float)
+    parts, failures, check0 = [], [], res["check"]
+    for c in range(int(labels.max()) + 1):
+        rows = np.flatnonzero(labels == c)
+        part = res["Z"][rows]
+        kept = [f for f in res["check"]["failures"] if f.startswith(f"component {c} (")]
+        if rows.size > index.shape[1]:
+            local = np.full(labels.size, -1, np.int64)
+            local[rows] = np.arange(rows.size)
+            sub_index, sub_Y = local[index[rows]], Y[rows]
+            alt = finish_geodesic_start(graph[rows][:, rows].tocsr(), sub_index, sub_Y, basis[rows], d,
+                                        None if mds_residual is None else mds_residual[rows], rescale, method, seed)
+            spectral = _isometric.align_to_local(part, sub_index, sub_Y, _assemble.local_variance_form(sub_index),
+                                                 method=method)[1]["energy"]
+            if alt["alignment_energy"] < spectral:
+                part, rpe[rows] = alt["Z"], alt["relative_position_error"]
+                distortion[rows] = alt["check"]["per_point_distortion"]
+                kept = [f"component {c} ({rows.size} points): {f}" for f in alt["check"]["failures"]]
+                if c == 0:
+                    out.update(selected="geodesic", alignment_energy=alt["alignment_energy"])
+                    check0 = alt["check"]
+        parts.append((rows, part))
+        failures += kept
+    Z = np.empty_like(res["Z"])
+    for (rows, _), placed in zip(parts, _pipeline.layout_components([part for _, part in parts])):
+        Z[rows] = placed
+    out.update(Z=Z, relative_position_error=rpe,
+               check=dict(check0, per_point_distortion=distortion, failures=failures))
+    return out
+
+
+#: the stress polish (:func:`polish_on_edges`) leaves out an edge whose embedded length is off the given
+#: one by more than this fraction ...
+POLISH_OUTLIER = 0.5
+#: ... and is skipped where more than this fraction of the edges are left out (a graph that short-cuts)
+POLISH_MAX_OUTLIERS = 0.01
+#: SMACOF iterations of the polish
+POLISH_ITERATIONS = 30
+
+
+def stress_polish(Z, graph, method="auto", iterations=POLISH_ITERATIONS):
+    """SMACOF of Z on the graph's exact edge lengths (unit weights), or None where it is not to be trusted.
+
+    Minimizes sum over edges (|z_i - z_j| - w_ij)^2 by Guttman transforms
+    Z <- L^+ B(Z) Z, L the Laplacian of the edges (factorized once).  Edges
+    the input Z stretches by more than :data:`POLISH_OUTLIER` are left out;
+    where more than :data:`POLISH_MAX_OUTLIERS` of them are, or the rest do
+    not hold the graph together, None: such edges short-cut between the
+    sheets of the manifold, and honouring them folds it.
+
+    Parameters
+    ----------
+    Z : (n, d) embedding at the graph's scale; graph : (n, n) symmetric CSR of edge lengths
+
+    Returns
+    -------
+    (n, d) float64, centred, or None
+    """
+    coo = sp.triu(graph, 1).tocoo()
+    I, J, w = coo.row.astype(np.int64), coo.col.astype(np.int64), coo.data
+    stretch = np.abs(np.linalg.norm(Z[I] - Z[J], axis=1) / w - 1.0)
+    keep = stretch <= POLISH_OUTLIER
+    if I.size == 0 or np.mean(~keep) > POLISH_MAX_OUTLIERS:
+        return None
+    I, J, w = I[keep], J[keep], w[keep]
+    n = Z.shape[0]
+    A = sp.csr_matrix((np.ones(I.size), (I, J)), shape=(n, n))
+    A = (A + A.T).tocsr()
+    if connected_components(A, directed=False)[0] != 1:
+        return None
+    solve = _solve.factorize(_solve.grounded(sp.diags(np.asarray(A.sum(axis=1)).ravel()) - A), method)[0]
+    Z = np.array(Z, float)
+    for _ in range(iterations):
+        ratio = w / np.maximum(np.linalg.norm(Z[I] - Z[J], axis=1), 1e-300)
+        B = sp.csr_matrix((-ratio, (I, J)), shape=(n, n))
+        B = B + B.T
+        B = B - sp.diags(np.asarray(B.sum(axis=1)).ravel())
+        Z = np.asarray(solve(B @ Z)).reshape(n, -1)
+        Z -= Z.mean(axis=0)
+    return Z
+
+
+def polish_on_edges(res, graph, labels, index, Y, basis, mds_residual=None, rescale=True, method="auto"):
+    """``res`` with its Z replaced by :func:`stress_polish` where that is trusted (one component, true scale).
+
+    Returns
+    -------
+    the dict ``res`` of :func:`sakecli.core.pipeline.step_solve_components`, its Z, check and
+    relative_position_error updated where polished; ``polished`` True or False
+    """
+    Z = stress_polish(res["Z"], graph, method) if rescale and (labels.size == 0 or labels.max() == 0) else None
+    if Z is None:
+        return dict(res, polished=False)
+    return dict(res, Z=Z, polished=True, check=_selfcheck.check_embedding(Z, index, Y, mds_residual),
+                relative_position_error=_solve.relative_position_error(Z, index, basis))
+
+
+#: alignment misfit (:func:`sakecli.core.isometric.align_to_local`'s energy) above which the graph is
+#: reported too sparse to tell (:func:`too_sparse_failure`)
+MISFIT_LIMIT = 0.05
+
+
+def too_sparse_failure(res):
+    """The self-check failure of an embedding whose local unfoldings do not fit together ([] if they do).
+
+    ``res`` : the dict of :func:`sakecli.core.pipeline.step_solve_components` (its ``alignment_energy``).
+    Measured on kNN graphs (module docstring): 1500 points of the S-curve, Swiss roll, flat patch,
+    helix band and noisy S-curve at 10-30 neighbours misfit by at most 0.030 and were embedded more
+    accurately than by Isomap (but for the roll at 30, whose graph short-cuts between the sheets and
+    which Isomap fails); at 7-8 neighbours by 0.030-0.048 and at 4-6 by 0.045-0.09, still more
+    accurately than by Isomap (its errors 0.03-0.11 there).  Graphs broken into pieces at 3-6
+    neighbours (which Isomap refuses) misfit by 0.059-0.113.  Failed embeddings: rolls of 400 points,
+    whose graphs short-cut between the sheets (Isomap fails too), misfit by 0.05-0.10, and one of 600
+    points at 13 neighbours by 0.025, which the self-check reports as folded.
+    """
+    misfit = float(res["alignment_energy"])
+    if not misfit > MISFIT_LIMIT:
+        return []
+    return [f"the precomputed distance graph is too sparse to tell the manifold's shape: the local unfoldings "
+            f"misfit the embedding by {100 * misfit:.0f}% (limit {100 * MISFIT_LIMIT:.0f}%), so it may be less "
+            f"accurate than Isomap on the same graph; store more neighbours per point (with 10 or more "
+            f"the embedding measured more accurate than Isomap's)"]
+
