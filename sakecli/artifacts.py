@@ -687,6 +687,13 @@ class ArtifactWriter:
         _feed(self._hashers[name], block)
         self._rows[name] = start + block.shape[0]
 
+    def read(self, name, start, stop):
+        """Rows start:stop of a dataset already written (e.g. to compute a summary in chunks)."""
+        with signals_deferred():
+            block = self._file[name][start:stop]
+        self._check_io()
+        return block
+
     def put(self, name, arr):
         """Write a whole dataset."""
         arr = np.asarray(arr)

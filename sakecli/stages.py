@@ -163,8 +163,11 @@ class Reporter:
             if now - start < every and done >= total:
                 return  # quick loops print nothing
             self._last = now
-            print(f"  {label}: {done}/{total} ({100.0 * done / max(total, 1):.0f}%, {now - start:.1f} s)",
-                  file=self.stream, flush=True)
+            elapsed = now - start
+            rate = done / elapsed if elapsed > 0 else 0.0
+            left = (total - done) / rate if rate > 0 else float("nan")
+            print(f"  {label}: {done}/{total} ({100.0 * done / max(total, 1):.0f}%, {elapsed:.1f} s, "
+                  f"{rate:,.0f}/s, about {left:.0f} s left)", file=self.stream, flush=True)
 
         return report
 

@@ -36,7 +36,7 @@ from . import precomputed as _precomputed
 from .chunks import in_order
 from .local import LocalProblem, centred_gram, local_cpu_seconds, neighborhoods_per_call, unfold_chunk
 from .neighborhoods import check_neighborhood_size
-from .quality import affine_error, rigid_error
+from .quality import affine_error, affine_error_chunked, rigid_error, rigid_error_chunked
 
 #: at most this many (k, K) pairs are tried when the self-check fails
 MAX_CANDIDATES = 3
@@ -99,6 +99,13 @@ class MemoryWriter:
         block = np.asarray(block)
         self.datasets[name][start:start + block.shape[0]] = block
         self._rows[name] = start + block.shape[0]
+
+    def put(self, name, array):
+        self.datasets[name] = np.asarray(array)
+
+    def read(self, name, start, stop):
+        """Rows start:stop of a dataset already appended."""
+        return self.datasets[name][start:stop]
 
 
 class Silent:
@@ -350,7 +357,8 @@ class _Chain:
             ("solve", {"solve.rescale": opts.solve_rescale, "solve.modes": modes, "solve.tol": opts.solve_tol,
                        "solve.seed": opts.solve_seed, "solve.method": method,
                        "solve.warm_start": opts.solve_warm_start},
-             lambda: self.solve_step(out), False),
+             (lambda writer: self.solve_step(out, writer)) if self.rows is not None else (lambda: self.solve_step(out)),
+             self.rows is not None),  # landmark mode: every row written as it is placed
         )
 
     # -- the steps -----------------------------------------------------------------------------------------
@@ -469,8 +477,14 @@ class _Chain:
         return {"n_degenerate": totals["n_degenerate"], "n_pairs_without_local_path": totals["n_disc"],
                 "mean_mds_residual": totals["residual"] / max(n, 1)}
 
-    def solve_step(self, out):
-        """The embedding from Q (and, in landmark mode, every row placed); (datasets, attrs) of the solve schema."""
+    def solve_step(self, out, writer=None):
+        """The embedding from Q; (datasets, attrs) of the solve schema.
+
+        In landmark mode (``writer`` given) every row is placed from the
+        landmark embedding and its rows are written through ``writer`` chunk
+        by chunk as they are placed (:meth:`place_from_landmarks`); the attrs
+        are returned.
+        """
         opts, report = self.opts, self.report
         a = out.assemble
         Q = sp.csr_matrix((a["data"], a["indices"], a["indptr"]), shape=tuple(a["shape"]))
@@ -487,27 +501,27 @@ class _Chain:
                                              rescale=opts.solve_rescale, seed=opts.solve_seed, tol=opts.solve_tol,
                                              v0=v0, modes=opts.solve_modes, method=opts.solve_method,
                                              progress=report.solver_progress(), mds_residual=loc["mds_residual"])
-        inverse = out.graph["inverse"]
-        rows = np.flatnonzero(inverse >= 0)  # input rows that get a coordinate (all unless components: largest)
-        inverse = inverse[rows]
-        datasets = {"Z": res["Z"][inverse], "input_rows": rows, "eigenvalues": res["eigenvalues"],
-                    "eigenvectors": res["eigenvectors"], "metric": res["metric"],
-                    "metric_spectrum": res["metric_spectrum"],
-                    "mds_residual": loc["mds_residual"][inverse],
-                    "relative_position_error": res["relative_position_error"][inverse],
-                    "distortion": res["check"]["per_point_distortion"][inverse]}
-        landmark = {}
-        if self.rows is not None:
-            rows, landmark = self.place_from_landmarks(out, res["Z"], datasets)
         failures = res["check"]["failures"]
-        attrs = {**landmark, "n_solves": res["n_solves"], "factorization": res["factorization"],
+        attrs = {"n_solves": res["n_solves"], "factorization": res["factorization"],
                  "metric_residual": res["metric_residual"],
                  "selection_ambiguity": res["ambiguity"], "modes": int(res["eigenvalues"].size),
                  "spectral_gap": res["spectral_gap"], "selected_modes": res["selected"],
                  "mean_mds_residual": float(loc["mds_residual"].mean()),
                  "mean_relative_position_error": float(res["relative_position_error"].mean()),
                  **pipeline.check_attrs(res["check"]),
-                 "suggested_neighbors": self.suggested_neighbors(out) if failures else []}
+                 "suggested_neighbors": self.suggested_neighbors(out) if failures else [], **self.solve_attrs}
+        spectral = {name: res[name] for name in ("eigenvalues", "eigenvectors", "metric", "metric_spectrum")}
+        if writer is not None:
+            for name, value in spectral.items():
+                writer.put(name, value)
+            return {**attrs, **self.place_from_landmarks(out, res, writer)}
+        inverse = out.graph["inverse"]
+        rows = np.flatnonzero(inverse >= 0)  # input rows that get a coordinate (all unless components: largest)
+        inverse = inverse[rows]
+        datasets = {"Z": res["Z"][inverse], "input_rows": rows, **spectral,
+                    "mds_residual": loc["mds_residual"][inverse],
+                    "relative_position_error": res["relative_position_error"][inverse],
+                    "distortion": res["check"]["per_point_distortion"][inverse]}
         if self.truth is not None:
             U = np.asarray(self.truth)[rows]
             datasets["truth"] = U
@@ -515,7 +529,6 @@ class _Chain:
             attrs["rigid_error"] = rigid_error(datasets["Z"], U)
         if self.names is not None:
             datasets["names"] = np.asarray(self.names, dtype="S")[rows]
-        attrs.update(self.solve_attrs)
         return datasets, attrs
 
     def suggested_neighbors(self, out):
@@ -524,29 +537,67 @@ class _Chain:
         pairs = neighbor_candidates(self.opts.dim, out.noisy())
         return [list(p) for p in pairs if tuple(p) != (out.k, out.K) and p[1] < n]
 
-    def place_from_landmarks(self, out, Z_landmarks, datasets):
-        """Landmark mode: every input row placed from the landmark embedding (core/landmarks.py).
+    def place_from_landmarks(self, out, res, writer):
+        """Landmark mode: every input row placed from the landmark solve ``res``, written chunk by chunk.
 
-        ``datasets`` (over the landmarks) become datasets over every row: Z and
-        mds_residual from the placement, relative_position_error and distortion
-        of the landmark solve at the landmarks' rows (NaN elsewhere), and
-        landmark_rows.  Returns (the rows, i.e. all, and the attributes).
+        Z and mds_residual come from the placement (a landmark row keeps its
+        solved coordinate), relative_position_error and distortion are the
+        landmark solve's at the landmarks' rows and NaN elsewhere; with ground
+        truth its rows and the errors (in chunks, :mod:`sakecli.core.quality`),
+        with names theirs.  Nothing of size n is held: each chunk is written as
+        it is placed.  Returns the attributes.
         """
-        opts, X = self.opts, self.X
-        n = X.shape[0]
+        opts, X, rows = self.opts, self.X, self.rows
+        n, Z_landmarks = X.shape[0], res["Z"]
+        inverse = out.graph["inverse"]  # the distinct landmark of each landmark row
+        on_landmarks = {"relative_position_error": res["relative_position_error"][inverse],
+                        "distortion": res["check"]["per_point_distortion"][inverse]}
+        layout = {"Z": ((n, Z_landmarks.shape[1]), np.float64), "input_rows": ((n,), np.int64),
+                  "mds_residual": ((n,), np.float64), "nearest_landmark": ((n,), np.int64),
+                  **{name: ((n,), np.float64) for name in on_landmarks}}
+        truth = None if self.truth is None else self.truth
+        if truth is not None:
+            layout["truth"] = ((n,) + tuple(np.shape(truth)[1:]), np.float64)
+        names = None if self.names is None else np.asarray(self.names, dtype="S")
+        if names is not None:
+            layout["names"] = ((n,), names.dtype)
+        for name, (shape, dtype) in layout.items():
+            writer.create(name, shape, dtype)
+        writer.put("landmark_rows", rows)
+        snapped = [0]
+
+        def sink(start, stop, placed):
+            lo, hi = np.searchsorted(rows, [start, stop])
+            here = rows[lo:hi] - start  # the landmark rows of this chunk keep their solved coordinates
+            Z = placed["Z"]
+            Z[here] = Z_landmarks[inverse[lo:hi]]
+            snapped[0] += int(placed["snapped"].sum()) + int(np.sum(~placed["snapped"][here]))
+            chunk = {"Z": Z, "input_rows": np.arange(start, stop), "mds_residual": placed["mds_residual"],
+                     "nearest_landmark": placed["nearest"]}
+            for name, values in on_landmarks.items():
+                full = np.full(stop - start, np.nan)
+                full[here] = values[lo:hi]
+                chunk[name] = full
+            if truth is not None:
+                chunk["truth"] = np.asarray(truth[start:stop], np.float64)
+            if names is not None:
+                chunk["names"] = names[start:stop]
+            for name in layout:
+                writer.append(name, chunk[name])
+
         fit = landmark_fit(out, X, Z_landmarks, opts)
         where = getattr(self.engine, "where", "this process")
-        self.report.log(f"  placing {n} points from {self.rows.size} landmarks ({where})")
-        placed = _landmarks.place_points(X, fit, opts.local_chunk_size, self.engine, self.report.progress("placement"))
-        _landmarks.keep_landmark_coordinates(placed, self.rows, Z_landmarks, out.graph["inverse"])
-        on_landmarks = {}
-        for name in ("relative_position_error", "distortion"):
-            full = np.full(n, np.nan)
-            full[self.rows] = datasets[name]
-            on_landmarks[name] = full
-        datasets.update(Z=placed["Z"], input_rows=np.arange(n), mds_residual=placed["mds_residual"],
-                        landmark_rows=self.rows, nearest_landmark=placed["nearest"], **on_landmarks)
-        return np.arange(n), {"landmarks": int(self.rows.size), "n_snapped": int(placed["snapped"].sum())}
+        self.report.log(f"  placing {n} points from {rows.size} landmarks ({where})")
+        _landmarks.place_points(X, fit, opts.local_chunk_size, self.engine, self.report.progress("placement"),
+                                sink=sink)
+        attrs = {"landmarks": int(rows.size), "n_snapped": snapped[0]}
+        if truth is not None:  # from the rows as written, in chunks
+            def read(start, stop):
+                return writer.read("Z", start, stop), np.asarray(truth[start:stop], np.float64)
+
+            attrs["affine_error"] = affine_error_chunked(read, n)
+            attrs["rigid_error"] = rigid_error_chunked(read, n)
+        return attrs
 
 
 def landmark_fit(emb, X, Z, opts):

@@ -77,3 +77,43 @@ def affine_error_chunked(read, n, chunk=1 << 20):
         residual += float(np.sum((Zc @ A - Uc) ** 2))
         total += float(np.sum(Uc * Uc))
     return float(np.sqrt(residual / total))
+
+
+def rigid_error_chunked(read, n, chunk=1 << 20):
+    """:func:`rigid_error` of arrays too large to hold, read in chunks (three passes, no size-n array).
+
+    Pass 1 finds the means, pass 2 the centred cross product (Z - zm)^T (U - um), whose SVD gives the
+    rotation (:func:`rigid_fit`), pass 3 sums the residual and ||U - um||^2.
+
+    Parameters
+    ----------
+    read : callable, ``read(start, stop)`` -> (Z rows (stop - start, d), U rows (stop - start, d'))
+    n : int, number of rows
+    chunk : int, rows per read
+
+    Returns
+    -------
+    float
+    """
+    bounds = [(start, min(n, start + chunk)) for start in range(0, n, chunk)]
+    Z0, U0 = read(*bounds[0])
+    zsum, usum = np.zeros(Z0.shape[1]), np.zeros(U0.shape[1])
+    for b in bounds:
+        Z, U = read(*b)
+        zsum += np.asarray(Z, float).sum(axis=0)
+        usum += np.asarray(U, float).sum(axis=0)
+    zm, um = zsum / n, usum / n
+    M = np.zeros((Z0.shape[1], U0.shape[1]))
+    for b in bounds:
+        Z, U = read(*b)
+        M += (np.asarray(Z, float) - zm).T @ (np.asarray(U, float) - um)
+    W, _, Vt = np.linalg.svd(M, full_matrices=False)
+    R = W @ Vt
+    t = um - zm @ R
+    residual = total = 0.0
+    for b in bounds:
+        Z, U = read(*b)
+        U = np.asarray(U, float)
+        residual += float(np.sum((np.asarray(Z, float) @ R + t - U) ** 2))
+        total += float(np.sum((U - um) ** 2))
+    return float(np.sqrt(residual / total))
