@@ -56,7 +56,7 @@ def sake_run(folder, tree, engine):
     rss = int(re.search(r"Maximum resident set size \(kbytes\): (\d+)", res.stderr).group(1)) / 2 ** 20
     clock = re.search(r"Elapsed \(wall clock\) time \(h:mm:ss or m:ss\): ([\d:.]+)", res.stderr).group(1)
     wall = sum(float(p) * 60 ** i for i, p in enumerate(reversed(clock.split(":"))))
-    placed = re.findall(r"placement: (\d+)/(\d+) \(100%, ([\d.]+) s\)", res.stderr)
+    placed = re.findall(r"placement: (\d+)/(\d+) \(100%, ([\d.]+) s", res.stderr)
     return wall, rss, float(placed[-1][2]) if placed else float("nan"), res.stdout + res.stderr
 
 
@@ -64,15 +64,18 @@ API_SCRIPT = """
 import resource, sys, time
 import h5py, numpy as np
 from sakecli.core import landmarks as L
-from sakecli.core.embed import embed_points
+from sakecli.core.embed import embed_points, landmark_fit
 from sakecli.data.loaders import load_data
+from sakecli.params import EmbedOptions
 
 ds = load_data({"path": "roll.npy"}, lazy=True)
 X = ds.X
 count = L.resolve_landmarks("auto", X.shape[0], 2)
 rows = L.select_landmarks(X, count)
-res = embed_points(np.asarray(X[rows]), 2)
-fit = L.landmark_fit(res, 2)
+Xl = np.asarray(X[rows])
+opts = EmbedOptions.from_values({"solve.landmarks": "none"})
+res = embed_points(Xl, opts)
+fit = landmark_fit(res, Xl, res.solve["Z"][res.graph["unique_rows"]], opts)
 with h5py.File("Z.h5", "w") as f:
     Z = f.create_dataset("Z", (X.shape[0], fit.Z.shape[1]), np.float64)
     start = time.perf_counter()

@@ -808,6 +808,12 @@ class Artifact:
     def checksum(self):
         return self.provenance["checksum"]
 
+    def shape(self, name):
+        """The shape of a dataset, without reading it when it is not read yet."""
+        if isinstance(self.datasets, LazyDatasets):
+            return self.datasets.shape(name)
+        return np.shape(self[name])
+
     def __getitem__(self, name):
         schema = SCHEMAS.get(self.stage)
         if schema is not None and name not in {f.name for f in schema.datasets}:
@@ -900,6 +906,18 @@ class LazyDatasets(Mapping):
             except (OSError, KeyError, ValueError, TypeError, AttributeError, RuntimeError) as exc:
                 raise ArtifactError(f"'{self.path}' is damaged and cannot be read ({exc}); rerun its stage") from None
         return self._loaded[name]
+
+    def shape(self, name):
+        """The shape of a dataset, read from the file's metadata when the dataset is not loaded."""
+        if name in self._loaded:
+            return self._loaded[name].shape
+        if name not in self._names:
+            raise KeyError(name)
+        try:
+            with h5py.File(self.path, "r") as f:
+                return tuple(f[name].shape)
+        except (OSError, KeyError, ValueError, TypeError, AttributeError, RuntimeError) as exc:
+            raise ArtifactError(f"'{self.path}' is damaged and cannot be read ({exc}); rerun its stage") from None
 
     def __iter__(self):
         return iter(self._names)

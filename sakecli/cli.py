@@ -148,8 +148,8 @@ def _stage_line(stage, action, seconds, reason):
 def print_summary(run):
     """Final lines of `sake run`: the embedding and its errors against ground truth."""
     art = run.load("solve")
-    Z = art["Z"]
-    lines = [f"embedding      {run.path('solve')}  Z {Z.shape[0]} x {Z.shape[1]}",
+    rows, cols = art.shape("Z")  # not read: a landmark run's Z may be large
+    lines = [f"embedding      {run.path('solve')}  Z {rows} x {cols}",
              "eigenvalues    " + " ".join(f"{v:.3e}" for v in art["eigenvalues"]),
              f"diagnostics    mds_residual {art.attrs['mean_mds_residual']:.2e} (mean), relative_position_error "
              f"{art.attrs['mean_relative_position_error']:.2e} (mean), selection ambiguity "

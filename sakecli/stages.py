@@ -412,16 +412,17 @@ class CheckpointStore:
         """Compute a step and write its artifact; the artifact as written."""
         path = self.path(stage)
         if streamed:
-            # written chunk by chunk as it is computed, then read back (verified) for the later steps
+            # written chunk by chunk as it is computed (its checksum over the blocks as they were written);
+            # its datasets are read back when a later step asks for them, so none is held here whole
             with ArtifactWriter(path, self.table[stage].schema) as writer:
                 attrs = compute(writer)
                 writer.commit(attrs, h, inputs)
-            art = read_artifact(path, self.table[stage].schema)
+            art = read_artifact_lazily(path, self.table[stage].schema)
         else:
             datasets, attrs = compute()
             digest = write_artifact(path, self.table[stage].schema, datasets, attrs, h, inputs)
             prov = {"stage": stage, "version": __version__, "config_hash": h, "inputs": inputs, "checksum": digest}
-            art = Artifact(path, stage, datasets, attrs, prov)
+            art = Artifact(path, self.table[stage].schema, datasets, attrs, prov)
         self._verified[(os.path.abspath(path), art.checksum)] = art
         if self.use_cache:
             self.cache.keep(stage, h, path)
