@@ -54,15 +54,9 @@ def affine_error_chunked(read, n, chunk=1 << 20):
     -------
     float
     """
-    bounds = [(start, min(n, start + chunk)) for start in range(0, n, chunk)]
-    Z0, U0 = read(*bounds[0])
-    d, e = Z0.shape[1], U0.shape[1]
-    zsum, usum = np.zeros(d), np.zeros(e)
-    for b in bounds:
-        Z, U = read(*b)
-        zsum += np.asarray(Z, float).sum(axis=0)
-        usum += np.asarray(U, float).sum(axis=0)
-    zm, um = zsum / n, usum / n
+    bounds = _bounds(n, chunk)
+    zm, um = _chunked_means(read, bounds, n)
+    d, e = zm.size, um.size
     zz, zu = np.zeros((d, d)), np.zeros((d, e))
     for b in bounds:
         Z, U = read(*b)
@@ -83,27 +77,12 @@ def rigid_error_chunked(read, n, chunk=1 << 20):
     """:func:`rigid_error` of arrays too large to hold, read in chunks (three passes, no size-n array).
 
     Pass 1 finds the means, pass 2 the centred cross product (Z - zm)^T (U - um), whose SVD gives the
-    rotation (:func:`rigid_fit`), pass 3 sums the residual and ||U - um||^2.
-
-    Parameters
-    ----------
-    read : callable, ``read(start, stop)`` -> (Z rows (stop - start, d), U rows (stop - start, d'))
-    n : int, number of rows
-    chunk : int, rows per read
-
-    Returns
-    -------
-    float
+    rotation (:func:`rigid_fit`), pass 3 sums the residual and ||U - um||^2.  Parameters and result as
+    :func:`affine_error_chunked`.
     """
-    bounds = [(start, min(n, start + chunk)) for start in range(0, n, chunk)]
-    Z0, U0 = read(*bounds[0])
-    zsum, usum = np.zeros(Z0.shape[1]), np.zeros(U0.shape[1])
-    for b in bounds:
-        Z, U = read(*b)
-        zsum += np.asarray(Z, float).sum(axis=0)
-        usum += np.asarray(U, float).sum(axis=0)
-    zm, um = zsum / n, usum / n
-    M = np.zeros((Z0.shape[1], U0.shape[1]))
+    bounds = _bounds(n, chunk)
+    zm, um = _chunked_means(read, bounds, n)
+    M = np.zeros((zm.size, um.size))
     for b in bounds:
         Z, U = read(*b)
         M += (np.asarray(Z, float) - zm).T @ (np.asarray(U, float) - um)
@@ -117,3 +96,18 @@ def rigid_error_chunked(read, n, chunk=1 << 20):
         residual += float(np.sum((np.asarray(Z, float) @ R + t - U) ** 2))
         total += float(np.sum((U - um) ** 2))
     return float(np.sqrt(residual / total))
+
+
+def _bounds(n, chunk):
+    """[(start, stop)] of the reads of the chunked errors."""
+    return [(start, min(n, start + chunk)) for start in range(0, n, chunk)]
+
+
+def _chunked_means(read, bounds, n):
+    """(mean of Z (d,), mean of U (d',)) over the rows that ``read`` gives chunk by chunk (one pass)."""
+    zsum = usum = 0.0
+    for b in bounds:
+        Z, U = read(*b)
+        zsum = zsum + np.asarray(Z, float).sum(axis=0)
+        usum = usum + np.asarray(U, float).sum(axis=0)
+    return np.atleast_1d(zsum / n), np.atleast_1d(usum / n)
