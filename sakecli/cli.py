@@ -11,6 +11,7 @@ import click
 from ._version import __version__
 from .config import load_config
 from .errors import SakeError
+from .stage_table import STAGE_TABLE
 
 # the stage layer (h5py, scipy, numba, ...) is imported by the commands that run stages, so that
 # `sake --help`, `sake inspect` and a refused config start at once (tests/test_startup.py)
@@ -209,7 +210,13 @@ def warn_about_result(art, suggest=True):
                    (f", or rerun with {tries}" if tries else ""), err=True)
 
 
-def _stage_command(stage, doc):
+def add_stage_commands(group, table):
+    """One command ``sake <name>`` per stage of ``table`` (:data:`sakecli.stage_table.STAGE_TABLE`), in order."""
+    for stage in table:
+        _stage_command(group, stage.name, stage.help)
+
+
+def _stage_command(group, stage, doc):
     @config_options
     @handle_errors
     def command(config, quiet, overrides):
@@ -222,19 +229,10 @@ def _stage_command(stage, doc):
             warn_about_result(art)
 
     command.__doc__ = doc
-    return main.command(name=stage)(command)
+    return group.command(name=stage)(command)
 
 
-#: one command per stage of sakecli.stages.STAGES, in its order (tests/test_startup.py compares them)
-STAGE_HELP = {
-    "graph": "Build the symmetric kNN proximity graph (graph.h5).",
-    "neighborhoods": "Geodesic K-neighborhoods by bounded Dijkstra (neighborhoods.h5).",
-    "local": "Corrected local distances, local MDS and affine-kernel bases (local.h5).",
-    "assemble": "Assemble the sparse quadratic form Q (assemble.h5).",
-    "solve": "Lowest eigenvectors of Q and the metric rescale (embedding.h5).",
-}
-for _stage, _doc in STAGE_HELP.items():
-    _stage_command(_stage, _doc)
+add_stage_commands(main, STAGE_TABLE)
 
 
 @main.command()

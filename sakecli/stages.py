@@ -15,7 +15,6 @@ import importlib.util
 import os
 import sys
 import time
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -34,73 +33,8 @@ from .errors import ArtifactError, DataError, SakeError
 from .params import OPTION_KEYS, EmbedOptions, check_settings, word
 from .run_cache import FOLDER as RUN_CACHE_FOLDER
 from .run_cache import RunCache
+from .stage_table import _DATA_KEYS, NEUTRAL, STAGE_TABLE, Stage  # noqa: F401 (the table, declared apart)
 
-
-@dataclass(frozen=True)
-class Stage:
-    """One stage of the embedding: what it reads, what its result depends on, what it writes.
-
-    Attributes
-    ----------
-    name : str
-    inputs : tuple of str
-        What it reads: ``"data"`` (the input data) or earlier stages.
-    params : tuple of str
-        The config keys (dotted) whose resolved values its result depends on.
-        Every config key is declared by exactly one stage, or in :data:`NEUTRAL`;
-        a later stage that also reads it depends on it through this stage's
-        hash, which is part of its own (see :meth:`Run.config_hash`).
-    code : tuple of str
-        Modules whose source is the stage's code fingerprint.
-    schema : str
-        Name of its artifact schema in :data:`sakecli.artifacts.SCHEMAS`.
-    """
-
-    name: str
-    inputs: tuple
-    params: tuple
-    code: tuple
-    schema: str
-
-
-_DATA_KEYS = ("data.path", "data.dataset", "data.truth", "data.variable", "data.images", "data.generator",
-              "data.params", "data.n", "data.seed", "data.noise")
-
-#: the stages, in order; each reads only "data" and the stages before it
-STAGE_TABLE = (
-    # the graph of the landmarks when solve.landmarks selects a subset (sakecli/core/landmarks.py)
-    Stage("graph", ("data",), _DATA_KEYS + ("dim", "graph.k", "graph.algorithm", "graph.components",
-                                            "graph.denoise", "solve.landmarks"),
-          ("sakecli.core.graph", "sakecli.core.denoise", "sakecli.core.local", "sakecli.core.pipeline",
-           "sakecli.core.landmarks",
-           "sakecli.data.loaders", "sakecli.data.sources", "sakecli.data.generators", "sakecli.core.embed"), "graph"),
-    Stage("neighborhoods", ("graph",), ("neighborhoods.K",),
-          ("sakecli.core.neighborhoods", "sakecli.core.dijkstra", "sakecli.core.native", "sakecli.core.limits",
-           "sakecli.core.pipeline",
-           "sakecli.core.embed"),
-          "neighborhoods"),
-    Stage("local", ("data", "graph", "neighborhoods"), ("local.correction", "local.smooth"),
-          ("sakecli.core.local", "sakecli.core.local_kernels", "sakecli.core.native", "sakecli.core.pipeline",
-           "sakecli.engine", "sakecli.core.chunks", "sakecli.core.embed"), "local"),
-    Stage("assemble", ("neighborhoods", "local"), (),
-          ("sakecli.core.assemble", "sakecli.core.assemble_kernels", "sakecli.core.pipeline", "sakecli.core.embed"),
-          "assemble"),
-    Stage("solve", ("data", "graph", "neighborhoods", "local", "assemble"),
-          ("solve.rescale", "solve.modes", "solve.tol", "solve.seed", "solve.method", "solve.warm_start"),
-          ("sakecli.core.solve", "sakecli.core.assemble", "sakecli.core.isometric", "sakecli.core.selfcheck",
-           "sakecli.core.embed", "sakecli.core.quality", "sakecli.core.pipeline", "sakecli.core.landmarks",
-           "sakecli.core.transform", "sakecli.core.denoise", "sakecli.core.precomputed", "sakecli.engine",
-           "sakecli.core.chunks"), "solve"),
-)
-
-#: config keys that change no result bit, with the reason
-NEUTRAL = {
-    "output": "where the artifacts go",
-    "local.chunk_size": "neighborhoods (and placed points) per batch; each is computed alone",
-    "engine.kind": "where the local and placement chunks run; the same chunks and arithmetic everywhere",
-    "engine.workers": "how many processes run the chunks",
-    "engine.scheduler": "which cluster runs the chunks",
-}
 
 STAGES = tuple(s.name for s in STAGE_TABLE)
 STAGE = {s.name: s for s in STAGE_TABLE}

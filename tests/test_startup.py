@@ -69,8 +69,14 @@ def test_help_and_inspect_import_no_numerical_library(tmp_path):
 
 
 def test_every_stage_has_its_command_in_order():
-    from sakecli.cli import STAGE_HELP, main
-    from sakecli.stages import STAGES
+    import click
 
-    assert tuple(STAGE_HELP) == STAGES
-    assert all(stage in main.commands for stage in STAGES)
+    from sakecli.cli import add_stage_commands, main
+    from sakecli.stage_table import STAGE_TABLE, Stage
+
+    assert all(main.commands[s.name].help == s.help and s.help for s in STAGE_TABLE)
+    # a new row of the table gets its command by itself
+    group = click.Group()
+    add_stage_commands(group, STAGE_TABLE + (Stage("smooth", ("solve",), (), (), "solve", "Smooth Z."),))
+    assert list(group.commands) == [s.name for s in STAGE_TABLE] + ["smooth"]
+    assert group.commands["smooth"].help == "Smooth Z."
