@@ -177,3 +177,41 @@ def test_the_chain_is_written_out_only_in_core_embed():
                     if steps.search(line) and not line.lstrip().startswith("def "):
                         found.append(f"{rel}:{i}: {line.strip()}")
     assert not found, found
+
+
+def test_a_new_option_is_one_row_plus_the_code_that_uses_it(monkeypatch, tmp_path):
+    """A dummy row reaches the config schema, the estimator's constraint, EmbedOptions and the step hash."""
+    import copy
+
+    from sakecli import config, params
+    from sakecli.stages import STAGE
+
+    row = params.Param("local.dummy", "dummy", "real", 0.5, low=0.0, doc="a dummy option")
+    monkeypatch.setattr(params, "PARAMS", params.PARAMS + (row,))
+    monkeypatch.setitem(params.BY_KEY, row.key, row)
+    monkeypatch.setattr(params, "OPTION_KEYS", params.OPTION_KEYS + (row.key,))
+    schema = config._with_params(copy.deepcopy({k: v for k, v in config.SCHEMA.items()}), [row])
+    assert schema["local"]["dummy"] == ((int, float), 0.5, "a dummy option")
+    assert config.param_entry(row)[1] == 0.5
+    assert params.sklearn_constraint(row)[0].is_satisfied_by(0.7)
+    assert not params.sklearn_constraint(row)[0].is_satisfied_by(-1.0)
+    options = params._options_class()
+    assert options().local_dummy == 0.5 and options.from_values({"local.dummy": 2.0}).local_dummy == 2.0
+    # declared by its stage, the value the chain hands over is part of that stage's hash
+    local = STAGE["local"]
+    table = {**STAGE, "local": stages.Stage(local.name, local.inputs, local.params + (row.key,), local.code,
+                                            local.schema, local.help)}
+
+    class Data:
+        checksum = "data"
+
+    store = stages.CheckpointStore({"output": str(tmp_path)}, table)
+    store.fingerprint = lambda: "data"
+    store._hashes.update(graph="g", neighborhoods="n")
+    inputs = {"data": None, "graph": Data(), "neighborhoods": Data()}
+    base = {"local.correction": True, "local.smooth": False}
+    one = store.step_hash("local", {**base, row.key: 0.5}, inputs)[0]
+    two = store.step_hash("local", {**base, row.key: 2.0}, inputs)[0]
+    assert one != two
+    with pytest.raises(KeyError):  # an option no stage declares cannot be handed to a step
+        stages.CheckpointStore({"output": str(tmp_path)}, STAGE).step_hash("local", {**base, row.key: 0.5}, inputs)
