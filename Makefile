@@ -2,7 +2,7 @@ PYTHON ?= python3
 # this Makefile's folder: every target runs there, so `make -C path` and `make -f path/Makefile` work from anywhere
 ROOT := $(patsubst %/,%,$(dir $(abspath $(lastword $(MAKEFILE_LIST)))))
 
-.PHONY: install install-fast demo test test-all figures figures-smoke bench bench-scale bench-ooc bench-landmark-quality bench-quality bench-noise data data-synthetic data-faces data-lightstage bench-images bench-view bench-startup bench-rerun clean
+.PHONY: install install-fast demo test test-all figures figures-smoke bench bench-scale bench-ooc bench-landmark-quality bench-quality bench-noise data data-synthetic data-faces data-lightstage bench-images bench-view bench-startup bench-rerun bench-landmark-seeds clean
 
 # the package and its test dependencies, then (best effort) the fast sparse Cholesky
 install:
@@ -86,6 +86,10 @@ bench-view:
 # start-up of the command line as a ratio to `python -c "import numpy"`
 bench-startup:
 	cd "$(ROOT)" && $(PYTHON) benchmarks/bench_startup.py -o benchmarks/results/startup.md
+
+# landmark accuracy at 1,000,000 points: two samplers, five seeds each
+bench-landmark-seeds:
+	cd "$(ROOT)" && $(PYTHON) benchmarks/bench_landmark_seeds.py 1000000 5
 
 # a rerun of a finished 200,000-point run (every stage fresh) against `sake --help`
 bench-rerun:
