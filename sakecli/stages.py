@@ -375,6 +375,7 @@ class ArtifactStore(CheckpointStore):
     def __init__(self, cfg, reporter=None):
         super().__init__(cfg, STAGE, reporter)
         self._dataset = None
+        self.landmark_memo = {}  # count -> the landmark rows of this config's data (selected once per store)
 
     # -- inputs ----------------------------------------------------------
     def fingerprint(self):
@@ -435,7 +436,7 @@ class ArtifactStore(CheckpointStore):
         from .core.embed import landmark_rows
 
         X = self.dataset().X
-        rows = landmark_rows(X, self.options())
+        rows = landmark_rows(X, self.options(), self.landmark_memo)
         if rows is not None and self.cfg["graph"]["components"] == "largest":
             raise DataError("solve.landmarks places every point, and graph.components: largest leaves some "
                             "without a coordinate; set graph.components to each or refuse, or solve.landmarks "

@@ -233,7 +233,7 @@ def embed_points(X, opts, *, store=None, engine=None, report=None, truth=None, n
     store = MemoryStore() if store is None else store
     report = Silent() if report is None else report
     d = opts.dim
-    rows = landmark_rows(X, opts)
+    rows = landmark_rows(X, opts, getattr(store, "landmark_memo", None))
     if rows is not None:
         report.log(f"  landmark mode: {rows.size} of {X.shape[0]} points embedded, the others placed from them "
                    f"(solve.landmarks)")
@@ -247,30 +247,20 @@ def embed_points(X, opts, *, store=None, engine=None, report=None, truth=None, n
     return _retried(context, result)
 
 
-_LAST_SELECTION = []  # [(weak reference to X, its shape, count, rows)]: the last selection, reused
-
-
-def landmark_rows(X, opts):
+def landmark_rows(X, opts, memo=None):
     """The rows of X the landmark solve embeds (:mod:`sakecli.core.landmarks`), or None for the full solve.
 
-    The selection is a pure function of X and the count; the last one is kept
-    (by a weak reference to X), so a front end that checks its settings, or
-    its artifacts' freshness, before it embeds selects once.
+    ``memo`` (a dict, optional) keeps the selection for the count: a front end that checks its settings,
+    or its artifacts' freshness, before it embeds the same X passes the same dict and selects once.
     """
-    import weakref
-
     count = _landmarks.resolve_landmarks(opts.solve_landmarks, X.shape[0], opts.dim)
     if count is None:
         return None
-    for ref, shape, last_count, rows in _LAST_SELECTION:
-        if ref() is X and shape == X.shape and last_count == count:
-            return rows
+    if memo is not None and count in memo:
+        return memo[count]
     rows = _landmarks.select_landmarks(X, count, _landmarks.SELECTION_SEED, _landmarks.DEFAULT_SELECTION)
-    rows.setflags(write=False)
-    try:
-        _LAST_SELECTION[:] = [(weakref.ref(X), X.shape, count, rows)]
-    except TypeError:  # an object without weak references: not kept
-        _LAST_SELECTION.clear()
+    if memo is not None:
+        memo[count] = rows
     return rows
 
 
