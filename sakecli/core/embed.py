@@ -22,6 +22,7 @@ an HDF5 artifact and skips a step whose artifact is fresh.  Both get the same
 results from the same code, so their embeddings are bit-identical.
 """
 
+import functools
 import time
 from dataclasses import dataclass, field
 
@@ -232,14 +233,11 @@ def embed_points(X, opts, *, store=None, engine=None, report=None, truth=None, n
     """
     store = MemoryStore() if store is None else store
     report = Silent() if report is None else report
-    d = opts.dim
-    rows = landmark_rows(X, opts, getattr(store, "landmark_memo", None))
-    if rows is not None:
-        report.log(f"  landmark mode: {rows.size} of {X.shape[0]} points embedded, the others placed from them "
+    count = _landmarks.resolve_landmarks(opts.solve_landmarks, X.shape[0], opts.dim)
+    if count is not None:
+        report.log(f"  landmark mode: {count} of {X.shape[0]} points embedded, the others placed from them "
                    f"(solve.landmarks)")
-    points = X if rows is None else np.asarray(X[rows])
-    duplicates = _graph.merge_duplicates(points)
-    context = _Chain(X, points, rows, duplicates, opts, store, engine, report, truth, names, solve_attrs or {})
+    context = _Chain(X, count, opts, store, engine, report, truth, names, solve_attrs or {})
     pair = (opts.graph_k, opts.neighborhoods_K)
     result = context.attempt(pair, stop_after)
     if result.solve is None or not retry or pair != (None, None) or not store.computed:
@@ -294,12 +292,15 @@ def _score(attempt):
 
 @dataclass
 class _Chain:
-    """One call of :func:`embed_points`: what every attempt shares."""
+    """One call of :func:`embed_points`: what every attempt shares.
+
+    The landmark rows, the points the graph is built on and their duplicates
+    are computed when a step is computed, not before: a rerun whose steps
+    are all fresh selects nothing (the graph artifact holds the rows).
+    """
 
     X: object
-    points: np.ndarray
-    rows: object
-    duplicates: tuple
+    count: object  # landmarks (None: the full solve)
     opts: object
     store: object
     engine: object
@@ -308,16 +309,32 @@ class _Chain:
     names: object
     solve_attrs: dict
 
+    @functools.cached_property
+    def rows(self):
+        """The landmark rows of X, or None for the full solve."""
+        return landmark_rows(self.X, self.opts, getattr(self.store, "landmark_memo", None))
+
+    @functools.cached_property
+    def points(self):
+        """The points the graph step embeds: X, or its landmark rows."""
+        return self.X if self.rows is None else np.asarray(self.X[self.rows])
+
+    @functools.cached_property
+    def duplicates(self):
+        """(unique_rows, inverse) of :attr:`points` (:func:`sakecli.core.graph.merge_duplicates`)."""
+        return _graph.merge_duplicates(self.points)
+
     def attempt(self, pair, stop_after=None):
         """The steps at one (k, K) setting (None: from the data), up to ``stop_after``."""
         opts, store = self.opts, self.store
         k_set, K_set = pair
-        out = Embedding(landmark_rows=self.rows)
-        landmarks = "none" if self.rows is None else int(self.rows.size)
+        out = Embedding()
+        landmarks = "none" if self.count is None else int(self.count)
         out.graph = store.step("graph", {"dim": opts.dim, "graph.k": k_set, "graph.algorithm": opts.graph_algorithm,
                                          "graph.components": opts.graph_components,
                                          "graph.denoise": opts.graph_denoise, "solve.landmarks": landmarks},
                                {"data": None}, lambda: self.graph_step(k_set, K_set))
+        out.landmark_rows = out.graph["landmark_rows"] if self.count is not None else None
         out.k = int(out.graph.attrs["k"])
         out.K = int(K_set or out.graph.attrs["default_K"])
         for name, params, compute, streamed in self._later_steps(out):
@@ -347,8 +364,8 @@ class _Chain:
             ("solve", {"solve.rescale": opts.solve_rescale, "solve.modes": modes, "solve.tol": opts.solve_tol,
                        "solve.seed": opts.solve_seed, "solve.method": method,
                        "solve.warm_start": opts.solve_warm_start},
-             (lambda writer: self.solve_step(out, writer)) if self.rows is not None else (lambda: self.solve_step(out)),
-             self.rows is not None),  # landmark mode: every row written as it is placed
+             (lambda writer: self.solve_step(out, writer)) if self.count is not None else (lambda: self.solve_step(out)),
+             self.count is not None),  # landmark mode: every row written as it is placed
         )
 
     # -- the steps -----------------------------------------------------------------------------------------
@@ -537,7 +554,7 @@ class _Chain:
         with names theirs.  Nothing of size n is held: each chunk is written as
         it is placed.  Returns the attributes.
         """
-        opts, X, rows = self.opts, self.X, self.rows
+        opts, X, rows = self.opts, self.X, out.landmark_rows
         n, Z_landmarks = X.shape[0], res["Z"]
         inverse = out.graph["inverse"]  # the distinct landmark of each landmark row
         on_landmarks = {"relative_position_error": res["relative_position_error"][inverse],
