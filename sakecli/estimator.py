@@ -183,6 +183,9 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
     edge_stretch_ : float, only with 'precomputed'
         Median relative error of the embedded edge lengths against the given
         distances; above 0.12 a SakeWarning says the output folds the graph.
+        Where even the best start leaves the local unfoldings misfit, the
+        self-check reports the graph too sparse to tell (a SakeWarning that
+        asks for more stored neighbours; ``core/precomputed.py``).
     n_features_in_ : int
     feature_names_in_ : ndarray of shape (n_features_in_,), when X has string column names
     n_neighbors_, n_geodesic_neighbors_ : int, the resolved k and K
