@@ -27,7 +27,7 @@ import json
 import os
 import stat
 
-from .artifacts import read_provenance, read_small_file, temp_path
+from .artifacts import is_regular_file, read_provenance, read_small_file, temp_path
 from .errors import SakeError
 
 #: the cache folder inside a run folder
@@ -85,7 +85,7 @@ class RunCache:
         The caller verifies the restored artifact before using it.
         """
         entry = self.entry(stage, config_hash)
-        if not self._usable() or not _regular(entry):
+        if not self._usable() or not is_regular_file(entry):
             return False
         try:
             if read_provenance(entry)["config_hash"] != config_hash:
@@ -108,7 +108,7 @@ class RunCache:
             if name.startswith("."):  # a temporary link of a killed run (we hold the folder's lock)
                 with contextlib.suppress(OSError):
                     os.remove(path)
-            elif name.startswith(f"{stage}-") and name.endswith(".h5") and _regular(path):
+            elif name.startswith(f"{stage}-") and name.endswith(".h5") and is_regular_file(path):
                 entries.append((os.lstat(path).st_mtime_ns, path))
         entries.sort(reverse=True)
         for _, path in [e for e in entries if e[1] != keep][KEEP - 1:]:
@@ -132,7 +132,7 @@ class RunCache:
             return
         records[os.path.basename(path)] = [*signature, checksum]
         target = os.path.join(self.folder, VERIFIED)
-        if os.path.lexists(target) and not _regular(target):
+        if os.path.lexists(target) and not is_regular_file(target):
             return
         tmp = temp_path(target)
         with contextlib.suppress(OSError):
@@ -144,13 +144,6 @@ class RunCache:
         if self._verified is None:
             self._verified = _read_records(os.path.join(self.folder, VERIFIED)) if self._usable() else {}
         return self._verified
-
-
-def _regular(path):
-    try:
-        return stat.S_ISREG(os.lstat(path).st_mode)
-    except OSError:
-        return False
 
 
 def _signature(path):

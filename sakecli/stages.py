@@ -39,9 +39,6 @@ from .stage_table import _DATA_KEYS, NEUTRAL, STAGE_TABLE, Stage  # noqa: F401 (
 STAGES = tuple(s.name for s in STAGE_TABLE)
 STAGE = {s.name: s for s in STAGE_TABLE}
 
-#: what each stage reads ("data" is the input data itself)
-INPUTS = {s.name: s.inputs for s in STAGE_TABLE}
-
 
 def config_value(cfg, key):
     """The value of a dotted config key, e.g. ``config_value(cfg, "graph.k")``."""
