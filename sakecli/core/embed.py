@@ -308,6 +308,9 @@ class _Chain:
     truth: object
     names: object
     solve_attrs: dict
+    #: (points, patch, sigma) of the graph step's projection, once made: the projection does not depend on
+    #: k, so the (k, K) retry's other pairs reuse it
+    projected: tuple = None
 
     @functools.cached_property
     def rows(self):
@@ -390,9 +393,11 @@ class _Chain:
                                                                   denoise=opts.graph_denoise)
         res = pipeline.step_graph(X, k, opts.graph_algorithm, opts.graph_components, gram=gram, d=d,
                                   duplicates=self.duplicates, measure_noise=noise is None, knn=knn, noise=noise,
-                                  denoise=opts.graph_denoise)
+                                  denoise=opts.graph_denoise, projected=self.projected)
         noise = res.pop("noise")
         projected, patch, sigma = res.pop("points"), res.pop("denoise_patch"), res.pop("noise_sigma")
+        if projected is not None:
+            self.projected = (projected, patch, sigma)
         placement = res.pop("placement_patch")
         if default_K is None:
             default_K = pipeline.default_geodesic_K(k, pipeline.embeds_as_noisy(noise, projected is not None), d,

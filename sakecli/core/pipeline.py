@@ -208,7 +208,7 @@ def embeds_as_noisy(noise, denoised):
 
 
 def step_graph(X, k, algorithm="auto", components="refuse", gram=None, d=2, duplicates=None,
-               measure_noise=True, knn=None, noise=None, denoise="auto"):
+               measure_noise=True, knn=None, noise=None, denoise="auto", projected=None):
     """Merge duplicate points, build the symmetric kNN graph and check its connectivity.
 
     Parameters
@@ -239,6 +239,9 @@ def step_graph(X, k, algorithm="auto", components="refuse", gram=None, d=2, dupl
     knn : (indices, distances), optional
         The kNN of the distinct points from :func:`resolve_neighbors`; used when it has at least the
         neighbours needed here (its first k are the k nearest: both rank by distance, then index).
+    projected : (points, patch, sigma), optional
+        What an earlier call on the same X made of the projection (it does not depend on k): reused
+        when these points are projected, instead of projecting them again.
 
     Returns
     -------
@@ -267,7 +270,7 @@ def step_graph(X, k, algorithm="auto", components="refuse", gram=None, d=2, dupl
     points, patch, sigma = None, 0, float("nan")
     if denoises(noise, denoise, unique_rows.size, X.shape[1], d):
         # the graph of the projected points (their own kNN): lengths are measured on them from here on
-        points, patch, sigma = _denoise.denoise(X[unique_rows], ind, dist, d, algorithm)
+        points, patch, sigma = projected or _denoise.denoise(X[unique_rows], ind, dist, d, algorithm)
         ind, dist = _graph.knn(points, k, algorithm)
     placement = _denoise.placement_patch(patch, sigma, dist[:, 0])
     ind, dist = np.ascontiguousarray(ind[:, :k]), np.ascontiguousarray(dist[:, :k])
