@@ -46,7 +46,8 @@ STAGE_TABLE = (
     # the graph of the landmarks when solve.landmarks selects a subset (sakecli/core/landmarks.py)
     Stage("graph", ("data",), _DATA_KEYS + ("dim", "graph.k", "graph.algorithm", "graph.components",
                                             "graph.denoise", "solve.landmarks"),
-          ("sakecli.core.graph", "sakecli.core.denoise", "sakecli.core.local", "sakecli.core.pipeline",
+          ("sakecli.core.graph", "sakecli.core.denoise", "sakecli.core.denoise_kernels", "sakecli.core.local",
+           "sakecli.core.pipeline",
            "sakecli.core.landmarks", "sakecli.data.loaders", "sakecli.data.sources", "sakecli.data.generators",
            "sakecli.core.embed"),
           "graph", "Build the symmetric kNN proximity graph (graph.h5)."),
@@ -65,8 +66,8 @@ STAGE_TABLE = (
           ("solve.rescale", "solve.modes", "solve.tol", "solve.seed", "solve.method", "solve.warm_start"),
           ("sakecli.core.solve", "sakecli.core.assemble", "sakecli.core.isometric", "sakecli.core.selfcheck",
            "sakecli.core.embed", "sakecli.core.quality", "sakecli.core.pipeline", "sakecli.core.landmarks",
-           "sakecli.core.transform", "sakecli.core.denoise", "sakecli.core.precomputed", "sakecli.engine",
-           "sakecli.core.chunks"),
+           "sakecli.core.transform", "sakecli.core.denoise", "sakecli.core.denoise_kernels",
+           "sakecli.core.precomputed", "sakecli.engine", "sakecli.core.chunks"),
           "solve", "Lowest eigenvectors of Q and the metric rescale (embedding.h5)."),
 )
 

@@ -37,7 +37,7 @@ def test_clean_points_stay_where_they_are(rng):
     uv = rng.uniform(-1, 1, (400, 2))
     R = gen.random_rotation(3, seed=4)
     plane = np.c_[uv, np.zeros(400)] @ R
-    assert np.abs(dn.mls_project(plane, _patches(plane, 30), 2) - plane).max() < 1e-12
+    assert np.abs(dn.mls_project(plane, _patches(plane, 30), 2) - plane).max() < 1e-10
     # a curved surface: the height over each patch's tilted PCA plane is quadratic up to higher-order terms
     bowl = np.c_[uv, 0.3 * uv[:, 0] ** 2 - 0.2 * uv[:, 0] * uv[:, 1] + 0.1 * uv[:, 1] ** 2]
     assert np.abs(dn.mls_project(bowl, _patches(bowl, 30), 2) - bowl).max() < 1e-3
@@ -105,7 +105,7 @@ def test_the_projection_is_a_stage_result_and_the_data_stay_untouched(where, sak
 def test_a_new_point_is_projected_as_a_point_of_the_patch_would_be(rng):
     X = rng.normal(size=(500, 3)) * [1.0, 1.0, 0.1]
     members = _patches(X, 30)
-    assert np.allclose(dn.project_onto(X[members], X, 2), dn.mls_project(X, members, 2), atol=1e-12)
+    assert np.allclose(dn.project_onto(X[members], X, 2), dn.mls_project(X, members, 2, debias=False), atol=1e-12)
 
 
 def test_landmark_mode_on_noisy_data_places_projected_points_and_keeps_the_landmarks_coordinates(
@@ -150,3 +150,91 @@ def test_transform_of_training_rows_of_a_projected_fit_gives_their_coordinates(s
     assert res.exit_code == 0, res.output
     with h5py.File(tmp_path / "t.h5") as f, h5py.File(tmp_path / "run" / "embedding.h5") as e:
         assert np.array_equal(f["Z"][()], e["Z"][:40])
+
+
+@pytest.mark.parametrize("scale", [None, 0.3])
+def test_the_compiled_projection_is_the_batched_one(rng, scale):
+    # the kernel (one patch at a time) against its numpy oracle, plain and reweighted, in R^3 and R^5
+    for D in (3, 5, 40):
+        uv = rng.uniform(-2, 2, (600, 2))
+        X = np.c_[uv, 0.2 * uv[:, 0] ** 2, 0.3 * rng.normal(size=(600, D - 3))] if D > 3 else \
+            np.c_[uv, 0.2 * uv[:, 0] ** 2 + 0.3 * rng.normal(size=600)]
+        members = _patches(X, 40)
+        assert np.abs(dn.mls_project(X, members, 2, scale, debias=False)
+                      - dn.mls_project_batched(X, members, 2, scale)).max() < 1e-10
+
+
+def test_the_compiled_patch_fits_are_the_batched_ones(rng):
+    uv = rng.uniform(-2, 2, (500, 2))
+    X = np.c_[uv, 0.4 * uv[:, 0] * uv[:, 1] + 0.05 * rng.normal(size=500)]
+    members = _patches(X, 30)[::5]
+    rss, quadratic, spread = dn.patch_fits(X, members, 2)
+    rss_np, quadratic_np = dn.patch_fit(X[members], 2)
+    assert np.allclose(rss, rss_np, rtol=1e-9) and np.allclose(quadratic, quadratic_np, atol=1e-10)
+    assert quadratic.shape == (members.shape[0], 3, 1) and np.all(rss > 0)
+
+
+def test_patches_among_candidates_are_the_exact_patches_when_nothing_moved(rng):
+    X = rng.normal(size=(800, 3))
+    candidates = dn.patches(X, 50)
+    among = dn.patches_among(X, candidates, 40)
+    exact = dn.patches(X, 40)
+    assert (among[:, 0] == np.arange(800)).all()
+    assert all(set(a) == set(e) for a, e in zip(among, exact))
+    # moved by a little: still the exact patches of the moved points, found among the old candidates
+    Y = X + 1e-3 * rng.normal(size=X.shape)
+    assert np.mean([set(a) == set(e) for a, e in zip(dn.patches_among(Y, candidates, 40), dn.patches(Y, 40))]) > 0.95
+
+
+def test_the_retry_reuses_the_projection_instead_of_projecting_again(monkeypatch):
+    # the projection does not depend on k: the (k, K) retry's other pairs take the first attempt's
+    from sakecli.core import embed
+    from sakecli.params import EmbedOptions
+
+    X, _ = gen.swiss_roll_gaussian_noise(1500, seed=3, noise=0.28)
+    calls = []
+    original = dn.denoise
+    monkeypatch.setattr(dn, "denoise", lambda *a, **k: calls.append(1) or original(*a, **k))
+    chain = embed._Chain(X, None, EmbedOptions(), embed.MemoryStore(), None, embed.Silent(), None, None, {})
+    first = chain.attempt((None, None), stop_after="graph")
+    other = chain.attempt((12, None), stop_after="graph")
+    assert len(calls) == 1 and other.k == 12
+    assert np.array_equal(first.graph["denoised"], other.graph["denoised"])
+
+
+def test_the_debiased_projection_of_a_noisy_cylinder_shrinks_it_less(rng):
+    # normal noise on a curved surface pulls the fit towards the axis (the inner samples are denser, and
+    # the patch's rim keeps the samples nearer its plane): the debiased projection removes part of it
+    n, R, H, sigma = 20000, 5.0, 120.0, 0.5
+    theta, h = rng.uniform(0, 2 * np.pi, n), rng.uniform(0, H, n)
+    radius = R + sigma * rng.normal(size=n)
+    X = np.c_[radius * np.cos(theta), h, radius * np.sin(theta)]
+    members = dn.patches(X, 100)
+    inner = (h > 5) & (h < H - 5)  # away from the cylinder's rims
+    plain, debiased = (np.mean(np.hypot(P[inner, 0], P[inner, 2]) - R) / (sigma ** 2 / R) for P in
+                       (dn.mls_project(X, members, 2, sigma, debias=False), dn.mls_project(X, members, 2, sigma)))
+    assert plain < -1.0 and 0.85 * plain < debiased  # measured: -1.76 and -1.36
+
+
+def test_the_patch_grows_with_the_root_of_the_density_and_shrinks_with_the_curvature():
+    assert dn.patch_radius(4.0, 0.2, 2) == pytest.approx(dn.RADIUS_CONSTANT * np.sqrt(0.5 / 0.2))
+    assert dn.patch_radius(16.0, 0.2, 2) == pytest.approx(dn.patch_radius(4.0, 0.2, 2) / np.sqrt(2))
+    assert dn.patch_radius(4.0, 0.8, 2) == pytest.approx(dn.patch_radius(4.0, 0.2, 2) / 2)
+    # the roll: about 35 points at n = 2000 and 100 at 20,000, whatever the noise
+    for n, expected in ((2000, 35), (20000, 100)):
+        for sigma in (0.1, 0.5):
+            X, _ = gen.swiss_roll_gaussian_noise(n, seed=0, noise=sigma)
+            ind, dist = knn(X, 15)
+            m, measured = dn.patch_size(X, ind, dist, 2)
+            assert abs(m / expected - 1) < 0.25 and abs(measured / sigma - 1) < 0.15
+
+
+def test_a_degenerate_patch_is_projected_without_an_error(rng):
+    # points on a line: the quadratic design of a 2-d fit has dependent columns (as quantised images do)
+    t = np.sort(rng.uniform(0, 10, 300))
+    X = np.c_[t, 2 * t, np.zeros(300)]
+    members = dn.patches(X, 30)
+    for P in (dn.mls_project(X, members, 2, 0.1), dn.mls_project(X, members, 2)):
+        assert np.isfinite(P).all() and np.abs(P - X).max() < 1e-6
+    rss, quadratic, spread = dn.patch_fits(X, members, 2)
+    assert np.isfinite(rss).all() and np.isfinite(quadratic).all() and np.isfinite(spread).all()

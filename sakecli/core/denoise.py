@@ -16,49 +16,64 @@ noise (10% of the points moved by U(-1, 1)) 3.0e-3 / 1.7e-3 / 1.1e-3 /
 1.1e-3, Gaussian 2.6e-3.  The input points are never changed: the
 projection is a new array.
 
-The patch is sized by geometry, not by a multiple of k (:func:`patch_size`).
-The fit's variance at the centre falls as sigma^2 / (rho r^d) (rho the
-sampling density, r the patch radius) and its bias, the quartic terms a
-quadratic misses, grows as (kappa^3 r^4)^2, so the error is smallest at
-``r = A (sigma^2 / rho)^(1 / (8 + d)) kappa^(-6 / (8 + d))``: the radius depends
-little on the noise and the density, much on the curvature kappa.  sigma is
-measured on patches of 8 sigma (:func:`noise_sigma`; narrower patches fit
-the noise and measure too little), kappa as the :data:`CURVATURE_PERCENTILE`
-percentile over patches of at least :data:`CURVATURE_PATCH` points
-(:func:`high_curvature`; smaller ones read noise as curvature).
+The patch is sized by geometry, not by a multiple of k (:func:`patch_size`,
+:func:`patch_radius`): its radius is ``r = A sqrt(h / kappa)``, the geometric
+mean of the sample spacing h = rho^(-1/d) (rho the sampling density) and the
+radius of curvature 1 / kappa, with kappa the :data:`CURVATURE_PERCENTILE`
+percentile of the curvature over patches of at least :data:`CURVATURE_PATCH`
+points (:func:`high_curvature`, less the part the noise adds).  sigma is
+measured on patches of 8 sigma (:func:`noise_sigma`; narrower patches fit the
+noise and measure too little) and sets the reweighting; it does not enter the
+radius.  A is fitted on the Swiss roll with normal noise, embedded at (8, 16)
+after two projections (affine_error / rigid_error over affine_error), m the
+points per patch:
 
-Measured on the Swiss roll with Gaussian normal noise, embedded at the clean
-defaults (8, 16) after one least-squares projection (affine_error; Isomap, k = 15, on the
-raw points: 1.5e-2 to 2.6e-2 at n = 2000, 1.0e-2 at 20,000), with fixed m:
+- n = 2000: m = 15 2.0e-3 to 9.3e-3 / 1.3 to 3.6 (the residual noise inflates
+  the lengths), m = 24 1.3e-3 to 5.1e-3 / 1.0 to 1.7, m = 35 1.1e-3 to 5.5e-3
+  / 1.0 to 1.2, m = 50 3.1e-3 to 5.9e-3 / 1.0 and one failure (0.82);
+- n = 20,000: m = 60 1.1e-3 to 5.0e-3 / 1.0 to 1.6, m = 90 5.2e-4 to 3.2e-3 /
+  1.0 to 1.1, m = 120 2.2e-4 to 2.4e-3 / 1.1 to 1.2, m = 160 2.1e-3 / 1.6 at
+  sigma = 0.5 (the larger patch's fit is pulled towards the centre of
+  curvature, which shortens the lengths around the roll), the earlier rule's
+  m = 216 to 313 (a radius growing as (sigma^2 / rho)^(1/10)) 3.3e-4 to
+  3.7e-3 / 1.0 to 1.6;
 
-- n = 2000, sigma = 0.28: m = 20 1.9e-3, 40 1.8e-3, 60 3.4e-3 (the noisy defaults (15, 75)
-  on the raw points: 6.9e-3); sigma = 0.5: m = 40 4.2e-3, 60 1.0e-2, 96 2.5e-2 (larger patches
-  lose to the curvature: radius 4.4 against the roll's inner radius 4.7);
-- n = 20,000, sigma = 0.28: m = 40 1.7e-2, 100 1.1e-3, 200 7.5e-4, 372 2.9e-3 (the noisy
-  defaults: 4.3e-3 in 288 s); sigma = 0.5: m = 100 2.7e-2, 150 3.8e-3, 200 3.8e-3, 280 8.4e-3,
-  and with two projections at m = 200 2.1e-3 for every (k, K) from (8, 16) to (12, 24).
+the best m grew as sqrt(rho) (35 at 2000, 90 to 120 at 20,000) and did not
+move with sigma from 0.1 to 0.5: hence the square root of the spacing, and
+A = 1.41 (m = 2 pi sqrt(rho) / kappa for d = 2).  The curvature is measured
+on patches of 60 points: on 100 points of the 2000-point roll (radius 5.6,
+more than the roll's inner radius 4.7) it read 0.35 to 0.42 for the true 0.21.
 
-A fixed radius per sigma did not hold over n (r = 13 sigma: best at 2000, m = 372 and a failed
-self-check at 20,000); nor did the leave-one-out error of the centre's fit (flat over m at
-20,000, and lowest for patches that fit the noise); the rule above with A = 1.83 (fitted at
-n = 2000, sigma = 0.28, m = 30) chose m = 30 to 240 on these rolls and stayed below Isomap.
+With normal noise of sigma on a curved surface, the samples displaced towards
+the centre of curvature lie on a shorter parallel of the surface, hence closer
+together, and pull the fit there: measured on the roll (n = 20,000, sigma =
+0.5, m = 120) the projected points were 0.8 to 1.9 sigma^2 / R closer to the
+roll's axis than the clean ones, which shortens the lengths around the roll.
+Each projection subtracts the first-order part of that bias
+(:func:`sakecli.core.denoise_kernels.project_patch_point`), which removes a
+quarter of it on a cylinder; rigid_error over affine_error without / with it,
+at the patches above, seeds 0-2: n = 20,000, sigma 0.28 1.04-1.32 / 1.01-1.13,
+sigma 0.5 1.32-1.45 / 1.06-1.14; n = 2000, sigma 0.28 1.01-1.04 / 1.03-1.16,
+sigma 0.5 1.07-1.10 / 1.03-1.37 (affine_error within 10% either way).
 """
 
 import numpy as np
 from threadpoolctl import threadpool_limits
 
 #: the constant A of the patch radius (module docstring)
-RADIUS_CONSTANT = 1.83
+RADIUS_CONSTANT = 1.41
 #: sigma is measured on patches of this radius over sigma
 SIGMA_PATCH_RADIUS = 8.0
 #: percentile of the patches' curvature that sizes the patch
 CURVATURE_PERCENTILE = 90
 #: fewest points of a patch the curvature is measured on
-CURVATURE_PATCH = 100
+CURVATURE_PATCH = 60
 #: largest patch (points): bounds the cost per point
 MAX_PATCH = 400
 #: projections applied one after the other
 PASSES = 2
+#: the candidates searched once for every pass's patches, over the points per patch (:func:`patches_among`)
+CANDIDATES = 1.25
 #: patches sampled for the noise sigma and the curvature
 SAMPLE = 2000
 #: the Cauchy weights' scale in noise sigmas, and the reweightings of each projection's fit
@@ -157,6 +172,14 @@ def projection_weights(P, d, scale=None, iterations=ROBUST_ITERATIONS):
     return (FW @ coef)[:, :, 0]
 
 
+def patch_fits(X, members, d):
+    """:func:`patch_fit` of the patches ``X[members]`` (s, m), compiled
+    (:func:`sakecli.core.denoise_kernels.quadratic_patch_fits`; :func:`patch_fit` is its oracle)."""
+    from .denoise_kernels import quadratic_patch_fits
+
+    return quadratic_patch_fits(np.ascontiguousarray(X, np.float64), np.ascontiguousarray(members, np.int64), int(d))
+
+
 def patch_fit(P, d):
     """The quadratic fit of each patch: residual sum of squares and second-order coefficients.
 
@@ -196,20 +219,25 @@ def noise_sigma(X, members, d):
     float: sqrt(median(rss / (m - p))), the normal noise per point (all normal directions together)
     """
     m, p = members.shape[1], quadratic_terms(d)
-    with threadpool_limits(1):
-        rss, _ = patch_fit(X[members], d)
+    rss = patch_fits(X, members, d)[0]
     return float(np.sqrt(np.median(rss / max(m - p, 1))))
 
 
 def high_curvature(X, members, d):
     """The :data:`CURVATURE_PERCENTILE` percentile over patches of the norm of the fitted second fundamental form.
 
-    The norm is twice that of the quadratic terms' coefficients (a cylinder of radius R gives 1 / R).
-    A high percentile, not the median, so that the most curved parts bound the patch.
+    The norm is twice that of the quadratic terms' coefficients (a cylinder of radius R gives 1 / R), its
+    square less the part the noise adds to it (the coefficients' expected squared error, from the fit's
+    residuals).  A high percentile, not the median, so that the most curved parts bound the patch.  On
+    the Swiss roll (most curved radius 4.7, kappa 0.21) with normal noise sigma 0.1 to 0.5: 0.18 to 0.21
+    at n = 2000 and 20,000 (patches of 60 to 326 points); on patches that are thick against their width
+    it still reads high (n = 200,000 all projected, patches of 161 to 400 points: 0.33 to 0.74, from 0.42
+    to 0.77 without the noise's part), which the front ends do not meet: there the landmark solve
+    projects its 40,000 landmarks (0.18 to 0.21 at that density).
     """
-    with threadpool_limits(1):
-        _, quadratic = patch_fit(X[members], d)
-    return float(np.percentile(2.0 * np.sqrt(np.sum(quadratic * quadratic, axis=(1, 2))), CURVATURE_PERCENTILE))
+    _, quadratic, spread = patch_fits(X, members, d)
+    squared = 4.0 * np.maximum(np.sum(quadratic * quadratic, axis=(1, 2)) - spread, 0.0)
+    return float(np.sqrt(np.percentile(squared, CURVATURE_PERCENTILE)))
 
 
 def unit_ball_volume(d):
@@ -236,10 +264,6 @@ def patch_size(X, knn_indices, knn_distances, d, max_patch=MAX_PATCH, algorithm=
     m : int, points per patch (the point and its m - 1 nearest)
     sigma : float, the noise sigma
     """
-    from sklearn.neighbors import NearestNeighbors
-
-    from .graph import choose_knn_algorithm
-
     n, q = X.shape[0], knn_indices.shape[1]
     rows = _sampled(n)
     # sampling density from the distance to the q-th neighbour: q + 1 points in a ball of that radius
@@ -250,22 +274,36 @@ def patch_size(X, knn_indices, knn_distances, d, max_patch=MAX_PATCH, algorithm=
     def size_for(radius):
         return int(np.clip(round(density * unit_ball_volume(d) * radius ** d), low, cap))
 
-    tree = NearestNeighbors(algorithm=choose_knn_algorithm(X.shape[1], algorithm)).fit(X)
+    search = nearest_searcher(X, algorithm)
 
     def sampled_patches(m):  # the sampled points' patches of m points, the point itself first
-        return tree.kneighbors(X[rows], n_neighbors=m, return_distance=False)
+        return search(X[rows], m)
 
     sigma = noise_sigma(X, np.concatenate([rows[:, None], knn_indices[rows]], axis=1), d)
     for _ in range(3):
         sigma = noise_sigma(X, sampled_patches(size_for(SIGMA_PATCH_RADIUS * sigma)), d)
     curvature = high_curvature(X, sampled_patches(max(size_for(SIGMA_PATCH_RADIUS * sigma), min(CURVATURE_PATCH, cap))), d)
-    exponent = 1.0 / (8 + d)
-    radius = RADIUS_CONSTANT * (sigma ** 2 / density) ** exponent * max(curvature, 1e-300) ** (-6 * exponent)
-    return size_for(radius), sigma
+    return size_for(patch_radius(density, curvature, d)), sigma
 
 
-def mls_project(X, members, d, scale=None, chunk=4096):
+def patch_radius(density, curvature, d):
+    """The radius of the projection's patches: the geometric mean of the sample spacing and the radius of
+    curvature, times :data:`RADIUS_CONSTANT` (module docstring).
+
+    Parameters
+    ----------
+    density : float, points per unit d-volume
+    curvature : float, :func:`high_curvature`
+    d : int
+    """
+    return RADIUS_CONSTANT * np.sqrt(density ** (-1.0 / d) / max(curvature, 1e-300))
+
+
+def mls_project(X, members, d, scale=None, debias=True):
     """The MLS projection of every point onto the quadratic fit of its patch.
+
+    Compiled, one patch at a time (:func:`sakecli.core.denoise_kernels.mls_project_points`; the numpy
+    form :func:`mls_project_batched` is its oracle).
 
     Parameters
     ----------
@@ -273,12 +311,21 @@ def mls_project(X, members, d, scale=None, chunk=4096):
     members : (n, m) patch of every point, column 0 the point itself
     d : int
     scale : float, optional, the noise sigma: a reweighted fit (:func:`projection_weights`)
-    chunk : int, patches per batch
+    debias : bool, remove the curvature bias of normal noise
+        (:func:`sakecli.core.denoise_kernels.project_patch_point`)
 
     Returns
     -------
     (n, D) float64 projected points
     """
+    from .denoise_kernels import mls_project_points
+
+    return mls_project_points(np.ascontiguousarray(X, np.float64), np.ascontiguousarray(members, np.int64), int(d),
+                              float(scale or 0.0), ROBUST_ITERATIONS, ROBUST_SCALE, bool(debias))
+
+
+def mls_project_batched(X, members, d, scale=None, chunk=4096):
+    """:func:`mls_project` in numpy, ``chunk`` patches at a time (:func:`projection_weights`)."""
     out = np.empty(X.shape, np.float64)
     with threadpool_limits(1):
         for start in range(0, X.shape[0], chunk):
@@ -358,10 +405,46 @@ def denoise(X, knn_indices, knn_distances, d, algorithm="auto", max_patch=MAX_PA
     """
     points = np.asarray(X, np.float64)  # the same numbers give the same bits, whatever dtype they came in
     m, sigma = patch_size(points, knn_indices, knn_distances, d, max_patch, algorithm)
-    for _ in range(PASSES):  # the patches again after each projection (with the first patches for both,
+    candidates = patches(points, min(points.shape[0], int(np.ceil(CANDIDATES * m))), algorithm)
+    for step in range(PASSES):  # the patches again after each projection (with the first patches for both,
         # sigma = 0.5 at n = 20,000 gave 1.05e-2 and a failed self-check instead of 5.9e-3)
-        points = mls_project(points, patches(points, m, algorithm), d, sigma)
+        members = patches_among(points, candidates, m) if step else candidates[:, :m]
+        points = mls_project(points, members, d, sigma)
     return points, m, sigma
+
+
+def patches_among(X, candidates, m):
+    """(n, m) the m nearest points of every point among its candidates (n, c), itself first.
+
+    The patches of the projected points from those of the points as given: a projection moves a point
+    by about the noise sigma, far less than a patch's radius, so the m nearest after it are among the
+    :data:`CANDIDATES` x m nearest before it (n = 20,000, sigma = 0.5, m = 332: 99.9% of the members
+    the same as an exact search's, for one kNN search fewer).
+    """
+    from .denoise_kernels import nearest_candidates
+
+    return nearest_candidates(np.ascontiguousarray(X, np.float64), np.ascontiguousarray(candidates, np.int64), int(m))
+
+
+def nearest_searcher(X, algorithm="auto"):
+    """``search(Q, m)`` -> (q, m) int64, the m nearest points of X (n, D) to each query row, nearest first.
+
+    A k-d tree of scipy's where :func:`sakecli.core.graph.choose_knn_algorithm` picks one (its queries
+    run in threads: 1.2 s against scikit-learn's 1.7 s for 20,000 points' 415 nearest in R^3), else
+    scikit-learn's search of that algorithm.
+    """
+    from .graph import choose_knn_algorithm
+
+    chosen = choose_knn_algorithm(X.shape[1], algorithm)
+    if chosen == "kd_tree":
+        from scipy.spatial import cKDTree
+
+        tree = cKDTree(X)
+        return lambda Q, m: tree.query(Q, k=m, workers=-1)[1].astype(np.int64, copy=False)
+    from sklearn.neighbors import NearestNeighbors
+
+    tree = NearestNeighbors(algorithm=chosen, n_jobs=-1).fit(X)
+    return lambda Q, m: tree.kneighbors(Q, n_neighbors=m, return_distance=False)
 
 
 def patches(X, m, algorithm="auto"):
@@ -369,12 +452,7 @@ def patches(X, m, algorithm="auto"):
 
     The set matters to the fit, not the order of equal distances, so the tree's own order is kept.
     """
-    from sklearn.neighbors import NearestNeighbors
-
-    from .graph import choose_knn_algorithm
-
-    tree = NearestNeighbors(algorithm=choose_knn_algorithm(X.shape[1], algorithm), n_jobs=-1).fit(X)
-    members = tree.kneighbors(X, n_neighbors=m, return_distance=False)
+    members = nearest_searcher(X, algorithm)(X, m)
     # the point itself in column 0 (a tie at distance 0 cannot occur between distinct points)
     self_first = members[:, 0] == np.arange(X.shape[0])
     if not self_first.all():
