@@ -11,6 +11,7 @@ clean roll's (sparse rows: affine_error at most 5e-3).
 
     python benchmarks/bench_noise.py [-o benchmarks/results/noise.md] [--n 2000 20000] [--seeds 0 1 2]
                                      [--sigmas 0.1 0.28 0.5] [--sparse 0.1 0.2] [--no-isomap]
+                                     [--isomap-max-n 20000]
 """
 
 import argparse
@@ -50,7 +51,7 @@ def noisy_row(kind, level, n, seed, clean_seconds, isomap):
     Z, secs, warned, model = fit_sake(X)
     aff, rig = affine_error(Z, U), rigid_error(Z, U)
     iso = None
-    if isomap and n <= ISOMAP_MAX_N:
+    if isomap:
         Zi, _ = run_peer("Isomap", X, 2, 15)
         iso = None if Zi is None else affine_error(Zi, U)
     ratio = secs / clean_seconds
@@ -72,23 +73,28 @@ def main(argv=None):
     ap.add_argument("--sparse", type=float, nargs="*", default=[0.1, 0.2])
     ap.add_argument("--sparse-n", type=int, nargs="*", default=[2000, 50000])
     ap.add_argument("--no-isomap", action="store_true")
+    ap.add_argument("--isomap-max-n", type=int, default=ISOMAP_MAX_N,
+                    help="largest n Isomap is run at (its geodesic matrix is n x n)")
     args = ap.parse_args(argv)
     rows = []
     clean = {}
-    for n in sorted(set(args.n) | set(args.sparse_n)):
-        _, clean[n], _, _ = fit_sake(gen.swiss_roll(n, seed=0)[0])
-        print(f"clean roll n={n}: {clean[n]:.2f} s", file=sys.stderr, flush=True)
+    fit_sake(gen.swiss_roll(500, seed=0)[0])  # compiled kernels loaded before anything is timed
+    fit_sake(gen.swiss_roll_gaussian_noise(500, seed=0)[0])
     cases = [("gaussian", s, n) for n in args.n for s in args.sigmas]
     cases += [("sparse", f, n) for n in args.sparse_n for f in args.sparse]
-    for kind, level, n in cases:
+    for kind, level, n in sorted(cases, key=lambda c: c[2]):
+        if n not in clean:  # the clean roll of this n, timed just before its noisy rows
+            _, clean[n], _, _ = fit_sake(gen.swiss_roll(n, seed=0)[0])
+            print(f"clean roll n={n}: {clean[n]:.2f} s", file=sys.stderr, flush=True)
         for seed in args.seeds:
-            row = noisy_row(kind, level, n, seed, clean[n], not args.no_isomap)
+            row = noisy_row(kind, level, n, seed, clean[n], not args.no_isomap and n <= args.isomap_max_n)
             rows.append(row)
             print(" ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()),
                   file=sys.stderr, flush=True)
     lines = ["# Noise benchmark", "",
              "SAKE at its defaults (`SAKE(n_components=2)`) on noisy Swiss rolls, one fit per row in one process "
-             "(`benchmarks/bench_noise.py`). Isomap: k = 15 on the same points (n <= 20,000). Time ratio: against "
+             f"(`benchmarks/bench_noise.py`). Isomap: k = 15 on the same points (n <= {args.isomap_max_n:,}). "
+             "Time ratio: against "
              "SAKE on the clean roll of the same n in the same run "
              + ", ".join(f"({n}: {clean[n]:.2f} s)" for n in sorted(clean)) + ". Passes: affine_error below "
              "Isomap's, rigid_error <= 1.5 x affine_error, no SakeWarning, time ratio <= 3 (sparse rows: "

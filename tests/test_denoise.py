@@ -238,3 +238,17 @@ def test_a_degenerate_patch_is_projected_without_an_error(rng):
         assert np.isfinite(P).all() and np.abs(P - X).max() < 1e-6
     rss, quadratic, spread = dn.patch_fits(X, members, 2)
     assert np.isfinite(rss).all() and np.isfinite(quadratic).all() and np.isfinite(spread).all()
+
+
+def test_noisy_data_get_random_landmarks_and_clean_data_voxel_ones():
+    from sakecli.core import embed, landmarks
+    from sakecli.params import EmbedOptions
+
+    opts = EmbedOptions()
+    count = landmarks.resolve_landmarks("auto", 60000, 2)
+    clean, _ = gen.swiss_roll(60000, seed=1)
+    noisy, _ = gen.swiss_roll_gaussian_noise(60000, seed=1, noise=0.3)
+    assert embed.landmark_selection(clean, 2) == "voxel" and embed.landmark_selection(noisy, 2) == "random"
+    assert np.array_equal(embed.landmark_rows(noisy, opts), landmarks.random_landmarks(60000, count, 0))
+    assert np.array_equal(embed.landmark_rows(clean, opts), landmarks.voxel_landmarks(clean, count, 0))
+    assert pipeline.sampled_noise_level(noisy, 2) > pipeline.NOISE_THRESHOLD > pipeline.sampled_noise_level(clean, 2)

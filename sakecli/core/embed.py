@@ -256,10 +256,25 @@ def landmark_rows(X, opts, memo=None):
         return None
     if memo is not None and count in memo:
         return memo[count]
-    rows = _landmarks.select_landmarks(X, count, _landmarks.SELECTION_SEED, _landmarks.DEFAULT_SELECTION)
+    rows = _landmarks.select_landmarks(X, count, _landmarks.SELECTION_SEED, landmark_selection(X, opts.dim))
     if memo is not None:
         memo[count] = rows
     return rows
+
+
+def landmark_selection(X, d):
+    """How the landmarks of X are selected: :data:`sakecli.core.landmarks.DEFAULT_SELECTION`, or at random
+    when a random sample of X is noisy (:func:`sakecli.core.pipeline.sampled_noise_level`).
+
+    One point per voxel keeps, on a sheet thickened by noise, one point per cell across the thickness
+    too: the landmarks fill the noisy slab evenly instead of crowding at the surface (the Swiss roll,
+    200,000 points, sigma = 0.5: noise sigma measured on the voxel landmarks 0.67, and the self-check
+    failed on seeds 0-2 with affine_error 2.0e-2, 7.3e-2, 0.37); a random subset keeps the noise as it is.
+    """
+    method = _landmarks.DEFAULT_SELECTION
+    if method == "voxel" and pipeline.is_noisy(pipeline.sampled_noise_level(X, d)):
+        return "random"
+    return method
 
 
 def _retried(context, first):
