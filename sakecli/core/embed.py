@@ -264,7 +264,7 @@ def landmark_rows(X, opts, memo=None):
 
 def landmark_selection(X, d):
     """How the landmarks of X are selected: :data:`sakecli.core.landmarks.DEFAULT_SELECTION`, or at random
-    when a random sample of X is noisy (:func:`sakecli.core.pipeline.sampled_noise_level`).
+    when a sample of X is noisy (:func:`sakecli.core.pipeline.sampled_noise_level`).
 
     One point per voxel keeps, on a sheet thickened by noise, one point per cell across the thickness
     too: the landmarks fill the noisy slab evenly instead of crowding at the surface (the Swiss roll,

@@ -172,17 +172,15 @@ def resolve_neighbors(X, d, k=None, K=None, algorithm="auto", gram=None, distinc
 NOISE_SAMPLE = 20_000
 
 
-def sampled_noise_level(X, d, sample=NOISE_SAMPLE, seed=0):
-    """:func:`noise_level` of a random sample of ``sample`` rows of X (all of them when fewer), or None
+def sampled_noise_level(X, d, sample=NOISE_SAMPLE):
+    """:func:`noise_level` of about ``sample`` evenly strided rows of X (all of them when fewer), or None
     when the sample has too few distinct points to measure it.
 
-    X may be a memory map or a row source: only the sample's rows are read.  The level is a fraction of
-    each patch's variance, so the sample's wider patches read it about as the whole data would (it was
-    calibrated from n = 400 to 50,000).
+    X may be a memory map or a row source: only the sample's rows are read, in order.  The level is a
+    fraction of each patch's variance, so the sample's wider patches read it about as the whole data
+    would (it was calibrated from n = 400 to 50,000).
     """
-    n = X.shape[0]
-    rows = np.sort(np.random.default_rng(seed).choice(n, size=sample, replace=False)) if n > sample else slice(None)
-    P = np.asarray(X[rows], np.float64)
+    P = np.asarray(X[::max(1, X.shape[0] // sample)], np.float64)
     try:
         return resolve_neighbors(P, d)[2]
     except ParameterError:
