@@ -2,7 +2,7 @@ PYTHON ?= python3
 # this Makefile's folder: every target runs there, so `make -C path` and `make -f path/Makefile` work from anywhere
 ROOT := $(patsubst %/,%,$(dir $(abspath $(lastword $(MAKEFILE_LIST)))))
 
-.PHONY: install install-fast demo test test-all figures figures-smoke bench bench-scale bench-ooc bench-landmark-quality bench-quality bench-noise data data-synthetic data-faces data-lightstage bench-images bench-view bench-startup bench-rerun bench-landmark-seeds clean
+.PHONY: install install-fast demo test test-all figures figures-smoke bench bench-scale bench-ooc bench-landmark-quality bench-quality bench-noise bench-noise-shapes data data-synthetic data-faces data-lightstage bench-images bench-view bench-startup bench-rerun bench-landmark-seeds clean
 
 # the package and its test dependencies, then (best effort) the fast sparse Cholesky
 install:
@@ -61,9 +61,13 @@ bench-quality:
 	cd "$(ROOT)" && $(PYTHON) benchmarks/bench_quality.py -o benchmarks/results/quality.md
 
 # noise: SAKE at its defaults on noisy rolls (Gaussian sigma 0.1-0.5, sparse) against Isomap and the clean roll's
-# time, n = 2000 to 200,000 (long; not in CI)
+# time, n = 2000 to 200,000 (Isomap at 2000 only: at 20,000 it takes 5 minutes a run; long; not in CI)
 bench-noise:
-	cd "$(ROOT)" && $(PYTHON) benchmarks/bench_noise.py -o benchmarks/results/noise.md
+	cd "$(ROOT)" && $(PYTHON) benchmarks/bench_noise.py --isomap-max-n 2000 -o benchmarks/results/noise.md
+
+# noisy shapes bench-noise does not tune on (isotropic, heavy-tailed, a 3-manifold) against Isomap
+bench-noise-shapes:
+	cd "$(ROOT)" && $(PYTHON) benchmarks/bench_noise_shapes.py -o benchmarks/results/noise_shapes.md
 
 # generated inputs: synthetic HDF5 files and the rendered image stand-ins (faces, light stage)
 data: data-synthetic data-faces data-lightstage
