@@ -127,8 +127,8 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
     denoise : {'auto', 'none'}, default='auto'
         With 'auto', noisy samples (``noise_level_``) are projected onto their
         manifold by a moving-least-squares fit before any length is measured
-        (:mod:`sakecli.core.denoise`; patch sized by the measured noise, the
-        density and the curvature), and the projection is embedded with the
+        (:mod:`sakecli.core.denoise`; patch radius from the sample spacing and
+        the measured curvature), and the projection is embedded with the
         clean defaults of k and K; the samples themselves are not changed.
         Not for the huge-D path of one global Gram matrix (image collections),
         ``n_components`` >= 3 or 'precomputed' (``sakecli.core.pipeline.denoises``).  'none' embeds noisy samples as given, with the
