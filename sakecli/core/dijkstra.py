@@ -91,6 +91,57 @@ def bounded_dijkstra(indptr, indices, weights, n_settle, n_blocks):
                                    np.zeros((n, 1)), n_settle, n_blocks)
 
 
+@njit(cache=True)
+def search_capacity(indptr, n_settle, n_seeds):
+    """Heap entries one bounded search (:func:`seeded_search`) can hold at once: n_settle * max degree + seeds."""
+    max_deg = 0
+    for a in range(indptr.size - 1):
+        max_deg = max(max_deg, indptr[a + 1] - indptr[a])
+    return n_settle * max_deg + n_seeds + 1
+
+
+@njit(cache=True)
+def seeded_search(s, seed_nodes, seed_dists, indptr, indices, weights, n_settle, settled, seen, best, keys, nodes,
+                  index, dist):
+    """One bounded Dijkstra from a source given by its seed nodes and start distances (s: its stamp).
+
+    ``settled``, ``seen`` (m,) int64 and ``best`` (m,) are scratch shared by the
+    sources of one work block: an entry is valid for this source when its stamp
+    equals s (each source of a block has its own s, so nothing is cleared).
+    ``keys``, ``nodes`` hold the heap (:func:`search_capacity` entries).  The
+    settled nodes and their distances go to ``index``, ``dist`` (n_settle,), in
+    order; returns how many were settled.
+    """
+    size = 0
+    for t in range(seed_nodes.size):
+        v = seed_nodes[t]
+        if v >= 0 and (seen[v] != s or seed_dists[t] < best[v]):
+            seen[v] = s
+            best[v] = seed_dists[t]
+            size = _heap_push(keys, nodes, size, seed_dists[t], v)
+    k = 0
+    while size > 0 and k < n_settle:
+        key, v, size = _heap_pop(keys, nodes, size)
+        if settled[v] == s:
+            continue
+        settled[v] = s
+        index[k] = v
+        dist[k] = key
+        k += 1
+        if k == n_settle:
+            break
+        for t in range(indptr[v], indptr[v + 1]):
+            u = indices[t]
+            if settled[u] == s:
+                continue
+            nd = key + weights[t]
+            if seen[u] != s or nd < best[u]:
+                seen[u] = s
+                best[u] = nd
+                size = _heap_push(keys, nodes, size, nd, u)
+    return k
+
+
 @kernel(parallel=True)
 def bounded_dijkstra_seeded(indptr, indices, weights, seed_nodes, seed_dists, n_settle, n_blocks):
     """Bounded Dijkstra from c sources given as seed nodes with start distances.
@@ -117,10 +168,7 @@ def bounded_dijkstra_seeded(indptr, indices, weights, seed_nodes, seed_dists, n_
     index = np.full((c, n_settle), -1, np.int64)
     dist = np.full((c, n_settle), np.inf)
     count = np.zeros(c, np.int64)
-    max_deg = 0
-    for a in range(m):
-        max_deg = max(max_deg, indptr[a + 1] - indptr[a])
-    cap = n_settle * max_deg + n_seeds + 1
+    cap = search_capacity(indptr, n_settle, n_seeds)
     block = (c + n_blocks - 1) // n_blocks
     for b in prange(n_blocks):
         settled = np.full(m, -1, np.int64)  # == source when settled
@@ -129,32 +177,6 @@ def bounded_dijkstra_seeded(indptr, indices, weights, seed_nodes, seed_dists, n_
         keys = np.empty(cap)
         nodes = np.empty(cap, np.int64)
         for s in range(b * block, min(c, (b + 1) * block)):
-            size = 0
-            for t in range(n_seeds):
-                v = seed_nodes[s, t]
-                if v >= 0 and (seen[v] != s or seed_dists[s, t] < best[v]):
-                    seen[v] = s
-                    best[v] = seed_dists[s, t]
-                    size = _heap_push(keys, nodes, size, seed_dists[s, t], v)
-            k = 0
-            while size > 0 and k < n_settle:
-                key, v, size = _heap_pop(keys, nodes, size)
-                if settled[v] == s:
-                    continue
-                settled[v] = s
-                index[s, k] = v
-                dist[s, k] = key
-                k += 1
-                if k == n_settle:
-                    break
-                for t in range(indptr[v], indptr[v + 1]):
-                    u = indices[t]
-                    if settled[u] == s:
-                        continue
-                    nd = key + weights[t]
-                    if seen[u] != s or nd < best[u]:
-                        seen[u] = s
-                        best[u] = nd
-                        size = _heap_push(keys, nodes, size, nd, u)
-            count[s] = k
+            count[s] = seeded_search(s, seed_nodes[s], seed_dists[s], indptr, indices, weights, n_settle, settled,
+                                     seen, best, keys, nodes, index[s], dist[s])
     return index, dist, count

@@ -82,6 +82,14 @@ def _quadratic_design(T):
     """Design matrix [1, t_c, t_c t_e (c <= e)] (m x (1 + d + d(d+1)/2)) of a quadratic in the coordinates T."""
     m, d = T.shape
     A = np.empty((m, 1 + d + d * (d + 1) // 2))
+    _quadratic_design_into(T, A)
+    return A
+
+
+@njit(cache=True)
+def _quadratic_design_into(T, A):
+    """:func:`_quadratic_design` into A."""
+    m, d = T.shape
     for a in range(m):
         A[a, 0] = 1.0
         col = 1
@@ -92,7 +100,6 @@ def _quadratic_design(T):
             for e in range(c, d):
                 A[a, col] = T[a, c] * T[a, e]
                 col += 1
-    return A
 
 
 @njit(cache=True)
@@ -107,17 +114,40 @@ def _curvature_gram(T, N, C):
     when the neighborhood has too few members for the fit.
     """
     m, d = T.shape
+    _curvature_gram_into(T, N, C, np.empty(curvature_scratch(m, d)))
+
+
+@njit(cache=True)
+def curvature_scratch(m, d):
+    """Numbers of scratch :func:`_curvature_gram_into` needs for m points in d dimensions."""
+    p = 1 + d + d * (d + 1) // 2
+    return 2 * m * p + 5 * p * p
+
+
+@njit(cache=True)
+def _curvature_gram_into(T, N, C, work):
+    """:func:`_curvature_gram` in caller-provided scratch ``work`` (:func:`curvature_scratch` numbers)."""
+    m, d = T.shape
     q = d * (d + 1) // 2
     n_cols = 1 + d + q
     C[:, :] = 0.0
     if m < n_cols + 3:
         return
-    A = _quadratic_design(T)
+    mp, pp = m * n_cols, n_cols * n_cols
+    A = work[:mp].reshape((m, n_cols))
+    NA = work[mp:2 * mp].reshape((m, n_cols))
+    G = work[2 * mp:2 * mp + pp].reshape((n_cols, n_cols))
+    B = work[2 * mp + pp:2 * mp + 2 * pp].reshape((n_cols, n_cols))
+    L = work[2 * mp + 2 * pp:2 * mp + 3 * pp].reshape((n_cols, n_cols))
+    X1 = work[2 * mp + 3 * pp:2 * mp + 4 * pp].reshape((n_cols, n_cols))
+    X2 = work[2 * mp + 4 * pp:2 * mp + 5 * pp].reshape((n_cols, n_cols))
+    _quadratic_design_into(T, A)
     # C = [(A^T A)^{-1} A^T N A (A^T A)^{-1}] restricted to the second-order rows and columns, through a
     # small Cholesky factor of A^T A (no per-neighborhood SVD: this runs once per neighborhood)
-    G = np.zeros((n_cols, n_cols))
-    B = np.zeros((n_cols, n_cols))
-    NA = np.zeros((m, n_cols))
+    G[:, :] = 0.0
+    B[:, :] = 0.0
+    NA[:, :] = 0.0
+    L[:, :] = 0.0
     for a in range(m):
         for b in range(m):
             w = N[a, b]
@@ -128,7 +158,6 @@ def _curvature_gram(T, N, C):
             for e in range(n_cols):
                 G[c, e] += A[a, c] * A[a, e]
                 B[c, e] += A[a, c] * NA[a, e]
-    L = np.zeros((n_cols, n_cols))
     for a in range(n_cols):
         for b in range(a + 1):
             acc = G[a, b]
@@ -141,18 +170,20 @@ def _curvature_gram(T, N, C):
             else:
                 L[a, b] = acc / L[b, b]
     # X = G^{-1} B G^{-1}: solve L L^T X1 = B, then L L^T X^T = X1^T
-    X = _cholesky_solve(L, _cholesky_solve(L, B).T.copy())
+    X1[:, :] = B
+    _cholesky_solve_into(L, X1)
+    X2[:, :] = X1.T
+    _cholesky_solve_into(L, X2)
     off = 1 + d
     for a in range(q):
         for b in range(q):
-            C[a, b] = 0.5 * (X[off + a, off + b] + X[off + b, off + a])
+            C[a, b] = 0.5 * (X2[off + a, off + b] + X2[off + b, off + a])
 
 
 @njit(cache=True)
-def _cholesky_solve(L, B):
-    """X with L L^T X = B for a lower-triangular L (p x p) and B (p x r)."""
-    p, r = B.shape
-    X = B.copy()
+def _cholesky_solve_into(L, X):
+    """X <- the solution X' of L L^T X' = X for a lower-triangular L (p x p) and X (p x r), in place."""
+    p, r = X.shape
     for col in range(r):
         for a in range(p):
             acc = X[a, col]
@@ -164,7 +195,6 @@ def _cholesky_solve(L, B):
             for c in range(a + 1, p):
                 acc -= L[c, a] * X[c, col]
             X[a, col] = acc / L[a, a]
-    return X
 
 
 @njit(cache=True, inline="always")
@@ -365,18 +395,23 @@ def _neighborhood_sqdist(gram, adj, d, correction, smooth, sqdist, T):
     receives the PCA tangent coordinates.
     """
     m = gram.shape[0]
-    N = np.empty((m, m))
-    dist = np.empty((m, m))
-    pred = np.empty((m, m), np.int64)
-    path = np.empty(m, np.int64)
-    proj = np.empty(m)
-    curv = np.zeros((d * (d + 1) // 2, d * (d + 1) // 2))
-    direction = np.empty(d)
-    phi = np.empty(d * (d + 1) // 2)
+    q = d * (d + 1) // 2
     _tangent(gram, d, T)
+    return _sqdist_from_tangent(gram, adj, T, correction, smooth, sqdist, np.empty((m, m)), np.empty((m, m)),
+                                np.empty((m, m), np.int64), np.empty(m, np.int64), np.empty(m), np.zeros((q, q)),
+                                np.empty(d), np.empty(q), np.empty(curvature_scratch(m, d)))
+
+
+@njit(cache=True)
+def _sqdist_from_tangent(gram, adj, T, correction, smooth, sqdist, N, dist, pred, path, proj, curv, direction, phi,
+                         work):
+    """:func:`_neighborhood_sqdist` from the tangent coordinates T (m x d), in caller-provided scratch:
+    N, dist (m, m), pred (m, m) int64, path (m,) int64, proj (m,), curv (q, q), direction (d,), phi (q,),
+    q = d (d + 1) / 2, and ``work`` (:func:`curvature_scratch` numbers)."""
+    m, d = T.shape
     if correction:
         _normal_part(gram, T, smooth, N)
-        _curvature_gram(T, N, curv)
+        _curvature_gram_into(T, N, curv, work)
     _floyd_warshall(gram, adj, dist, pred)
     n_disc = 0
     for p in range(m):
