@@ -331,6 +331,7 @@ class LandmarkFit:
     algorithm: str = "auto"
     patch: int = 0
     _nbrs: object = None
+    _arrays: object = None
 
     def neighbors(self):
         """The NearestNeighbors index of the landmark points (built once per process)."""
@@ -341,9 +342,17 @@ class LandmarkFit:
             self._nbrs = NearestNeighbors(algorithm=algorithm).fit(self.points)
         return self._nbrs
 
+    def graph_arrays(self):
+        """The graph as the compiled placement takes it (:func:`sakecli.core.transform.graph_arrays`, once per
+        process)."""
+        if self._arrays is None:
+            self._arrays = _transform.graph_arrays(self.graph)
+        return self._arrays
+
     def __getstate__(self):
         state = dict(self.__dict__)
         state["_nbrs"] = None  # rebuilt where the fit is used (cheaper than sending the tree)
+        state["_arrays"] = None
         return state
 
 
@@ -361,7 +370,7 @@ def place_chunk(X_chunk, fit):
     ``fit.points``), snapped (c,) bool (the point is a landmark)
     """
     out = _transform.place_chunk(np.asarray(X_chunk), fit.points, fit.graph, fit.Z, fit.neighbors(), fit.k,
-                                 fit.K, fit.d, fit.correction, True, fit.smooth, fit.patch)
+                                 fit.K, fit.d, fit.correction, True, fit.smooth, fit.patch, fit.graph_arrays())
     return {"Z": out["Z"], "mds_residual": out["mds_residual"], "nearest": out["seed_nodes"][:, 0],
             "snapped": out["snapped"]}
 

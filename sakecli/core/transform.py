@@ -24,6 +24,8 @@ are the landmarks only; the other training rows are passed as ``known`` rows
 fitted coordinate too.
 """
 
+import threading
+
 import numba
 import numpy as np
 import scipy.sparse as sp
@@ -272,24 +274,125 @@ def projected_onto_fit(X_new, X_train, nbrs, patch, d):
     return _denoise.project_onto(X_train[ind], X_new, d)
 
 
-def place_chunk(X_new, X_train, graph, Z, nbrs, k, K, d, correction=True, snap=True, smooth=False, patch=0):
-    """Out-of-sample coordinates of one chunk of new points: its kNN seeds, then :func:`transform_chunk`.
+def place_chunk(X_new, X_train, graph, Z, nbrs, k, K, d, correction=True, snap=True, smooth=False, patch=0,
+                arrays=None):
+    """Out-of-sample coordinates of one chunk of new points: its kNN seeds, then the steps of
+    :func:`transform_chunk` in one compiled pass per point (:func:`sakecli.core.placement_kernels.place_kernel`;
+    the same steps as :func:`knn_seeds` then :func:`transform_chunk`, equal to rounding).
 
     Parameters
     ----------
     X_new : (c, D)
     X_train, graph, Z, nbrs, k, K, d, correction, snap, smooth, patch : see :func:`transform_points`
+    arrays : :func:`graph_arrays` of graph, optional (computed here when None)
 
     Returns
     -------
     dict as :func:`transform_chunk`, plus seed_nodes (c, k) and seed_dists (c, k)
     """
+    from .placement_kernels import place_kernel
+
     if patch:
         X_new = projected_onto_fit(X_new, X_train, nbrs, patch, d)
-    seeds, dists = knn_seeds(nbrs, X_train, X_new, k)
-    out = transform_chunk(X_new, X_train, graph, Z, seeds, dists, K, d, correction, snap, smooth)
+    order = spatial_order(X_new)  # nearby points one after the other: they share training points in cache
+    X_new = np.ascontiguousarray(np.asarray(X_new, np.float64)[order])
+    candidates = knn_candidates(nbrs, X_new, k)
+    indptr, indices, lengths = graph_arrays(graph) if arrays is None else arrays
+    marks, best, base = search_scratch(indptr.size - 1, X_new.shape[0])
+    with one_blas_thread():  # the rare full eigensolve inside the kernel (as pipeline.step_local)
+        found = place_kernel(X_new, candidates, np.ascontiguousarray(X_train, np.float64), indptr, indices, lengths,
+                             np.ascontiguousarray(Z, np.float64), int(K), int(d), bool(correction), bool(smooth),
+                             marks, best, base)
+    seeds, dists, index, Znew, weights, residual, n_disc, count = (unsorted(a, order) for a in found)
+    if np.any(count < 1):
+        raise ValueError(f"new point {int(np.flatnonzero(count < 1)[0])} has no edge to a training point")
+    out = _snapped({"Z": Znew, "neighbors": index, "weights": weights, "mds_residual": residual,
+                    "n_disconnected": n_disc}, Z, seeds, dists, snap)
     out["seed_nodes"], out["seed_dists"] = seeds, dists
     return out
+
+
+def spatial_order(X, bits=60):
+    """(c,) int64, an order of the rows of X along a Z-order (Morton) curve of their coordinates.
+
+    Each of the first min(D, 16) coordinates is quantised over the rows' range to ``bits // D'`` bits, the
+    bits interleaved into one key; ties keep the row order.
+    """
+    X = np.asarray(X, np.float64)
+    c = X.shape[0]
+    if c < 2 or X.shape[1] == 0:
+        return np.arange(c)
+    X = X[:, :16]
+    per = max(1, bits // X.shape[1])
+    low, span = X.min(axis=0), np.ptp(X, axis=0)
+    q = np.floor((X - low) / np.where(span > 0, span, 1.0) * ((1 << per) - 1)).astype(np.int64)
+    key = np.zeros(c, np.int64)
+    for b in range(per - 1, -1, -1):
+        for j in range(X.shape[1]):
+            key = (key << 1) | ((q[:, j] >> b) & 1)
+    return np.argsort(key, kind="stable")
+
+
+def unsorted(values, order):
+    """The rows of ``values`` (computed for rows ``order``) back in the original order."""
+    out = np.empty_like(values)
+    out[order] = values
+    return out
+
+
+def graph_arrays(graph):
+    """(indptr int64, indices int64, data float64) of a CSR graph, as the compiled kernels take them."""
+    return (np.ascontiguousarray(graph.indptr, np.int64), np.ascontiguousarray(graph.indices, np.int64),
+            np.ascontiguousarray(graph.data, np.float64))
+
+
+#: work blocks per numba thread of :func:`sakecli.core.placement_kernels.place_kernel`
+BLOCKS_PER_THREAD = 4
+_scratch = threading.local()
+#: made once per process: the BLAS thread limiter and the kNN query threads
+_blas = {}
+
+
+def search_scratch(m, c):
+    """(marks, best, base): the scratch of :func:`sakecli.core.placement_kernels.place_kernel` for a graph of
+    m nodes and a chunk of c points, kept per thread (a Dask worker's tasks run side by side) and reused by
+    its next chunks: base is above every stamp used before, so nothing is cleared."""
+    blocks = max(1, min(c, BLOCKS_PER_THREAD * numba.get_num_threads()))
+    held = getattr(_scratch, "held", None)
+    if held is None or held[0].shape[0] != blocks or held[0].shape[2] != m:
+        held = (np.full((blocks, 4, m), -1, np.int64), np.empty((blocks, m)), [0])
+        _scratch.held = held
+    base = held[2][0]
+    held[2][0] += c
+    return held[0], held[1], base
+
+
+def one_blas_thread():
+    """A context that limits BLAS/LAPACK to one thread (threadpoolctl's controller, made once per process)."""
+    if "controller" not in _blas:
+        from threadpoolctl import ThreadpoolController
+
+        _blas["controller"] = ThreadpoolController()
+    return _blas["controller"].limit(limits=1)
+
+
+def knn_candidates(nbrs, X_new, k):
+    """(c, k) int64 indices of the k nearest training points of each new point (``nbrs.kneighbors``),
+    the rows split over the numba threads (the tree search releases the GIL; the threads are kept)."""
+    threads = min(numba.get_num_threads(), max(1, X_new.shape[0] // 1024))
+    parts = np.array_split(X_new, threads)
+    found = [query_pool().submit(nbrs.kneighbors, part, k, False) for part in parts[1:]]
+    first = nbrs.kneighbors(parts[0], n_neighbors=k, return_distance=False)
+    return np.concatenate([first] + [f.result() for f in found]).astype(np.int64)
+
+
+def query_pool():
+    """The threads of :func:`knn_candidates` (one fewer than numba's, made once per process)."""
+    if "pool" not in _blas:
+        from concurrent.futures import ThreadPoolExecutor
+
+        _blas["pool"] = ThreadPoolExecutor(max(1, numba.get_num_threads() - 1), thread_name_prefix="sakecli-knn")
+    return _blas["pool"]
 
 
 def equal_rows(X_new, X_rows):
