@@ -595,7 +595,8 @@ class _Chain:
         fit = landmark_fit(out, X, Z_landmarks, opts)
         where = getattr(self.engine, "where", "this process")
         self.report.log(f"  placing {n} points from {rows.size} landmarks ({where})")
-        _landmarks.place_points(X, fit, opts.local_chunk_size, self.engine, self.report.progress("placement"),
+        rows_per_chunk = _landmarks.placement_rows(opts.local_chunk_size)
+        _landmarks.place_points(X, fit, rows_per_chunk, self.engine, self.report.progress("placement"),
                                 sink=sink)
         attrs = {"landmarks": int(rows.size), "n_snapped": snapped[0]}
         if truth is not None:  # from the rows as written, in chunks

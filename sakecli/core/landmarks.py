@@ -380,6 +380,19 @@ def chunk_bounds(n, chunk_size):
     return [(start, min(n, start + chunk_size)) for start in range(0, n, chunk_size)]
 
 
+#: placement rows per neighbourhood of ``local.chunk_size`` (:func:`placement_rows`): a placed row holds
+#: O(k + K) numbers in the compiled pass (:mod:`sakecli.core.placement_kernels`), not a local step's
+#: (K+1)^2 Gram block, and every chunk costs a kNN call, a kernel launch and its threads' wait.  Measured
+#: (1,000,000 points, 50,000 landmarks, 2 cores shared, load 2-3): 4,096 rows per chunk 20 us of CPU per
+#: point, 65,536 rows 14 us.
+PLACEMENT_ROWS_PER_NEIGHBORHOOD = 16
+
+
+def placement_rows(chunk_size):
+    """Rows per placement chunk for a ``local.chunk_size`` of ``chunk_size`` neighbourhoods."""
+    return int(chunk_size) * PLACEMENT_ROWS_PER_NEIGHBORHOOD
+
+
 def placement_chunk_size(chunk_size, fit):
     """Rows per placement chunk (:func:`sakecli.core.transform.bounded_chunk_size`)."""
     return _transform.bounded_chunk_size(chunk_size, fit.K, fit.points.shape[1])
@@ -395,7 +408,7 @@ def placed_arrays(n, fit):
     return {key: np.empty((n, fit.Z.shape[1]) if cols else n, dtype) for key, (dtype, cols) in PLACED.items()}
 
 
-def place_points(X, fit, chunk_size=4096, engine=None, progress=None, out=None, sink=None, source=None,
+def place_points(X, fit, chunk_size=65536, engine=None, progress=None, out=None, sink=None, source=None,
                  store=None):
     """Coordinates of every row of X from the landmark fit, chunk by chunk.
 
@@ -403,7 +416,8 @@ def place_points(X, fit, chunk_size=4096, engine=None, progress=None, out=None, 
     ----------
     X : (n, D) array, memory map or row source (read one chunk at a time)
     fit : :class:`LandmarkFit`
-    chunk_size : int, rows per chunk (the working set is O(chunk K^2))
+    chunk_size : int, rows per chunk (the working set is O(chunk (k + K)); the front ends take
+        :func:`placement_rows` of ``local.chunk_size``)
     engine : :class:`sakecli.engine.LocalEngine` or ``DaskEngine``, where the chunks run (default in-process)
     progress : callable ``progress(done, total)``, optional
     out : dict of preallocated arrays Z (n, d'), mds_residual (n,), nearest (n,), snapped (n,), optional

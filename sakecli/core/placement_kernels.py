@@ -382,8 +382,8 @@ def place_kernel(X_new, candidates, points, indptr, indices, lengths, Z, K, d, c
     Z : (m, d') fitted coordinates
     K, d : int, neighbourhood size and dimension of the local unfolding
     correction, smooth : bool, as :func:`sakecli.core.local_kernels.placement_kernel`
-    marks : (b, 4, m) int64 and best : (b, m), the scratch of b work blocks, kept between calls: a mark is valid for point i where it equals base + i,
-        so nothing is cleared (entries below base are old)
+    marks : (b, 4, m) int64 and best : (b, m), the scratch of b work blocks, kept between calls: a mark is
+        valid for point i where it equals base + i, so nothing is cleared (entries below base are old)
     base : int, the first point's stamp, above every stamp of earlier calls with this scratch
 
     Returns
