@@ -143,21 +143,27 @@ def _curvature_gram_into(T, N, C, work):
     X2 = work[2 * mp + 4 * pp:2 * mp + 5 * pp].reshape((n_cols, n_cols))
     _quadratic_design_into(T, A)
     # C = [(A^T A)^{-1} A^T N A (A^T A)^{-1}] restricted to the second-order rows and columns, through a
-    # small Cholesky factor of A^T A (no per-neighborhood SVD: this runs once per neighborhood)
-    G[:, :] = 0.0
-    B[:, :] = 0.0
-    NA[:, :] = 0.0
+    # small Cholesky factor of A^T A (no per-neighborhood SVD: this runs once per neighborhood).  Each sum
+    # runs over the points in order from 0 in a scalar (G is symmetric: its upper half is mirrored)
     L[:, :] = 0.0
     for a in range(m):
-        for b in range(m):
-            w = N[a, b]
-            for c in range(n_cols):
-                NA[a, c] += w * A[b, c]
-    for a in range(m):
         for c in range(n_cols):
-            for e in range(n_cols):
-                G[c, e] += A[a, c] * A[a, e]
-                B[c, e] += A[a, c] * NA[a, e]
+            acc = 0.0
+            for b in range(m):
+                acc += N[a, b] * A[b, c]
+            NA[a, c] = acc
+    for c in range(n_cols):
+        for e in range(n_cols):
+            if e >= c:
+                acc = 0.0
+                for a in range(m):
+                    acc += A[a, c] * A[a, e]
+                G[c, e] = acc
+                G[e, c] = acc
+            acc = 0.0
+            for a in range(m):
+                acc += A[a, c] * NA[a, e]
+            B[c, e] = acc
     for a in range(n_cols):
         for b in range(a + 1):
             acc = G[a, b]
@@ -170,9 +176,13 @@ def _curvature_gram_into(T, N, C, work):
             else:
                 L[a, b] = acc / L[b, b]
     # X = G^{-1} B G^{-1}: solve L L^T X1 = B, then L L^T X^T = X1^T
-    X1[:, :] = B
+    for a in range(n_cols):
+        for b in range(n_cols):
+            X1[a, b] = B[a, b]
     _cholesky_solve_into(L, X1)
-    X2[:, :] = X1.T
+    for a in range(n_cols):
+        for b in range(n_cols):
+            X2[a, b] = X1[b, a]
     _cholesky_solve_into(L, X2)
     off = 1 + d
     for a in range(q):
