@@ -180,21 +180,22 @@ def _curvature_gram_into(T, N, C, work):
         for b in range(n_cols):
             X1[a, b] = B[a, b]
     _cholesky_solve_into(L, X1)
-    for a in range(n_cols):
-        for b in range(n_cols):
-            X2[a, b] = X1[b, a]
-    _cholesky_solve_into(L, X2)
     off = 1 + d
+    for a in range(n_cols):
+        for b in range(off, n_cols):
+            X2[a, b] = X1[b, a]
+    _cholesky_solve_into(L, X2, off)  # only the second-order columns are read
     for a in range(q):
         for b in range(q):
             C[a, b] = 0.5 * (X2[off + a, off + b] + X2[off + b, off + a])
 
 
 @njit(cache=True)
-def _cholesky_solve_into(L, X):
-    """X <- the solution X' of L L^T X' = X for a lower-triangular L (p x p) and X (p x r), in place."""
+def _cholesky_solve_into(L, X, first=0):
+    """X <- the solution X' of L L^T X' = X for a lower-triangular L (p x p) and X (p x r), in place
+    (columns from ``first`` on; the others are left as they are)."""
     p, r = X.shape
-    for col in range(r):
+    for col in range(first, r):
         for a in range(p):
             acc = X[a, col]
             for c in range(a):

@@ -364,7 +364,7 @@ def neighborhood_gram(x, points, neighbors, P, gram):
 # short (~30 ms for 4096 rows), so an interrupt waits at most that long, and a thread started per call (with
 # its own OpenMP team) cost ~6 ms per chunk, measured
 @njit(parallel=True, nogil=True, cache=True)
-def place_kernel(X_new, candidates, points, indptr, indices, lengths, Z, K, d, correction, smooth, marks, best, base):
+def place_kernel(X_new, order, candidates, points, indptr, indices, lengths, Z, K, d, correction, smooth, marks, best, base):
     """Placement of a chunk of new points from their kNN candidates among the training points.
 
     Per point: :func:`exact_seeds`, the bounded search of K training nodes
@@ -376,7 +376,8 @@ def place_kernel(X_new, candidates, points, indptr, indices, lengths, Z, K, d, c
     Parameters
     ----------
     X_new : (c, D) new points
-    candidates : (c, k) int64, their k nearest training points (any order)
+    order : (c,) int64, the order the rows are taken in (:func:`sakecli.core.transform.spatial_order`)
+    candidates : (c, k) int64, the k nearest training points of row order[i] (any order)
     points : (m, D) training points
     indptr, indices, lengths : the training graph (CSR; int64, int64, float64)
     Z : (m, d') fitted coordinates
@@ -388,7 +389,7 @@ def place_kernel(X_new, candidates, points, indptr, indices, lengths, Z, K, d, c
 
     Returns
     -------
-    seeds (c, k) int64, seed_dists (c, k), neighbors (c, K) int64, Znew (c, d'), weights (c, K),
+    in the rows of X_new: seeds (c, k) int64, seed_dists (c, k), neighbors (c, K) int64, Znew (c, d'), weights (c, K),
     mds_residual (c,), n_disconnected (c,) int64, count (c,) int64 (training nodes reached, at most K;
     a point with count 0 has NaN coordinates)
     """
@@ -452,29 +453,30 @@ def place_kernel(X_new, candidates, points, indptr, indices, lengths, Z, K, d, c
         centre = np.empty(d)
         coef = np.empty(d)
         for i in range(blk * block, min(c, (blk + 1) * block)):
-            exact_seeds(X_new[i], candidates[i], points, seeds[i], seed_dists[i])
-            got = seeded_search(base + i, seeds[i], seed_dists[i], indptr, indices, lengths, K, settled, seen,
-                                best[blk], keys, nodes, neighbors[i], found)
-            count[i] = got
+            r = order[i]  # the row of X_new, written in place
+            exact_seeds(X_new[r], candidates[i], points, seeds[r], seed_dists[r])
+            got = seeded_search(base + i, seeds[r], seed_dists[r], indptr, indices, lengths, K, settled, seen,
+                                best[blk], keys, nodes, neighbors[r], found)
+            count[r] = got
             if got < 1:
                 for e in range(out_dim):
-                    Znew[i, e] = np.nan
-                neighbors[i, :] = -1
-                weights[i, :] = np.nan
-                residual[i] = np.nan
+                    Znew[r, e] = np.nan
+                neighbors[r, :] = -1
+                weights[r, :] = np.nan
+                residual[r] = np.nan
                 continue
             for j in range(got, K):
-                neighbors[i, j] = neighbors[i, 0]
-            neighborhood_gram(X_new[i], points, neighbors[i], P, gram)
-            seeded_adjacency(base + i, neighbors[i], seeds[i], indptr, indices, adj, stamp, pos)
+                neighbors[r, j] = neighbors[r, 0]
+            neighborhood_gram(X_new[r], points, neighbors[r], P, gram)
+            seeded_adjacency(base + i, neighbors[r], seeds[r], indptr, indices, adj, stamp, pos)
             tangent_coordinates(gram, d, T, L, diag, Hr, wr, Vr, Sr)
-            n_disc[i] = _sqdist_from_tangent(gram, adj, T, correction, smooth, sq, N, dist, pred, path, proj,
+            n_disc[r] = _sqdist_from_tangent(gram, adj, T, correction, smooth, sq, N, dist, pred, path, proj,
                                              curv, direction, phi, work)
-            residual[i] = local_mds(sq, d, Y, T, B, vals, vecs, Q, Zb, H, w, V, S)
-            affine_weights(Y, weights[i], A, H, w, V, S, centre, coef)
+            residual[r] = local_mds(sq, d, Y, T, B, vals, vecs, Q, Zb, H, w, V, S)
+            affine_weights(Y, weights[r], A, H, w, V, S, centre, coef)
             for e in range(out_dim):
                 acc = 0.0
                 for j in range(K):
-                    acc += weights[i, j] * Z[neighbors[i, j], e]
-                Znew[i, e] = acc
+                    acc += weights[r, j] * Z[neighbors[r, j], e]
+                Znew[r, e] = acc
     return seeds, seed_dists, neighbors, Znew, weights, residual, n_disc, count

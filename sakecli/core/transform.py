@@ -294,16 +294,15 @@ def place_chunk(X_new, X_train, graph, Z, nbrs, k, K, d, correction=True, snap=T
 
     if patch:
         X_new = projected_onto_fit(X_new, X_train, nbrs, patch, d)
+    X_new = np.ascontiguousarray(X_new, np.float64)
     order = spatial_order(X_new)  # nearby points one after the other: they share training points in cache
-    X_new = np.ascontiguousarray(np.asarray(X_new, np.float64)[order])
-    candidates = knn_candidates(nbrs, X_new, k)
+    candidates = knn_candidates(nbrs, X_new[order], k)
     indptr, indices, lengths = graph_arrays(graph) if arrays is None else arrays
     marks, best, base = search_scratch(indptr.size - 1, X_new.shape[0])
     with one_blas_thread():  # the rare full eigensolve inside the kernel (as pipeline.step_local)
-        found = place_kernel(X_new, candidates, np.ascontiguousarray(X_train, np.float64), indptr, indices, lengths,
-                             np.ascontiguousarray(Z, np.float64), int(K), int(d), bool(correction), bool(smooth),
-                             marks, best, base)
-    seeds, dists, index, Znew, weights, residual, n_disc, count = (unsorted(a, order) for a in found)
+        seeds, dists, index, Znew, weights, residual, n_disc, count = place_kernel(
+            X_new, order, candidates, np.ascontiguousarray(X_train, np.float64), indptr, indices, lengths,
+            np.ascontiguousarray(Z, np.float64), int(K), int(d), bool(correction), bool(smooth), marks, best, base)
     if np.any(count < 1):
         raise ValueError(f"new point {int(np.flatnonzero(count < 1)[0])} has no edge to a training point")
     out = _snapped({"Z": Znew, "neighbors": index, "weights": weights, "mds_residual": residual,
@@ -312,18 +311,19 @@ def place_chunk(X_new, X_train, graph, Z, nbrs, k, K, d, correction=True, snap=T
     return out
 
 
-def spatial_order(X, bits=60):
+def spatial_order(X, bits=60, most=10):
     """(c,) int64, an order of the rows of X along a Z-order (Morton) curve of their coordinates.
 
-    Each of the first min(D, 16) coordinates is quantised over the rows' range to ``bits // D'`` bits, the
-    bits interleaved into one key; ties keep the row order.
+    Each of the first min(D, 16) coordinates is quantised over the rows' range to min(``most``,
+    ``bits // D'``) bits (1,024 cells a side: finer than a chunk's spacing), the bits interleaved into one
+    key; ties keep the row order.
     """
     X = np.asarray(X, np.float64)
     c = X.shape[0]
     if c < 2 or X.shape[1] == 0:
         return np.arange(c)
     X = X[:, :16]
-    per = max(1, bits // X.shape[1])
+    per = max(1, min(most, bits // X.shape[1]))
     low, span = X.min(axis=0), np.ptp(X, axis=0)
     q = np.floor((X - low) / np.where(span > 0, span, 1.0) * ((1 << per) - 1)).astype(np.int64)
     key = np.zeros(c, np.int64)
@@ -331,13 +331,6 @@ def spatial_order(X, bits=60):
         for j in range(X.shape[1]):
             key = (key << 1) | ((q[:, j] >> b) & 1)
     return np.argsort(key, kind="stable")
-
-
-def unsorted(values, order):
-    """The rows of ``values`` (computed for rows ``order``) back in the original order."""
-    out = np.empty_like(values)
-    out[order] = values
-    return out
 
 
 def graph_arrays(graph):
