@@ -65,8 +65,8 @@ STAGE_TABLE = (
           ("solve.rescale", "solve.modes", "solve.tol", "solve.seed", "solve.method", "solve.warm_start"),
           ("sakecli.core.solve", "sakecli.core.assemble", "sakecli.core.isometric", "sakecli.core.selfcheck",
            "sakecli.core.embed", "sakecli.core.quality", "sakecli.core.pipeline", "sakecli.core.landmarks",
-           "sakecli.core.transform", "sakecli.core.denoise", "sakecli.core.precomputed", "sakecli.engine",
-           "sakecli.core.chunks"),
+           "sakecli.core.transform", "sakecli.core.placement_kernels", "sakecli.core.denoise",
+           "sakecli.core.precomputed", "sakecli.engine", "sakecli.core.chunks"),
           "solve", "Lowest eigenvectors of Q and the metric rescale (embedding.h5)."),
 )
 
