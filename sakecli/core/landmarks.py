@@ -331,6 +331,7 @@ class LandmarkFit:
     algorithm: str = "auto"
     patch: int = 0
     _nbrs: object = None
+    _arrays: object = None
 
     def neighbors(self):
         """The NearestNeighbors index of the landmark points (built once per process)."""
@@ -341,9 +342,17 @@ class LandmarkFit:
             self._nbrs = NearestNeighbors(algorithm=algorithm).fit(self.points)
         return self._nbrs
 
+    def graph_arrays(self):
+        """The graph as the compiled placement takes it (:func:`sakecli.core.transform.graph_arrays`, once per
+        process)."""
+        if self._arrays is None:
+            self._arrays = _transform.graph_arrays(self.graph)
+        return self._arrays
+
     def __getstate__(self):
         state = dict(self.__dict__)
         state["_nbrs"] = None  # rebuilt where the fit is used (cheaper than sending the tree)
+        state["_arrays"] = None
         return state
 
 
@@ -361,7 +370,7 @@ def place_chunk(X_chunk, fit):
     ``fit.points``), snapped (c,) bool (the point is a landmark)
     """
     out = _transform.place_chunk(np.asarray(X_chunk), fit.points, fit.graph, fit.Z, fit.neighbors(), fit.k,
-                                 fit.K, fit.d, fit.correction, True, fit.smooth, fit.patch)
+                                 fit.K, fit.d, fit.correction, True, fit.smooth, fit.patch, fit.graph_arrays())
     return {"Z": out["Z"], "mds_residual": out["mds_residual"], "nearest": out["seed_nodes"][:, 0],
             "snapped": out["snapped"]}
 
@@ -369,6 +378,19 @@ def place_chunk(X_chunk, fit):
 def chunk_bounds(n, chunk_size):
     """[(start, stop)] covering range(n) in chunks of ``chunk_size`` rows."""
     return [(start, min(n, start + chunk_size)) for start in range(0, n, chunk_size)]
+
+
+#: placement rows per neighbourhood of ``local.chunk_size`` (:func:`placement_rows`): a placed row holds
+#: O(k + K) numbers in the compiled pass (:mod:`sakecli.core.placement_kernels`), not a local step's
+#: (K+1)^2 Gram block, and every chunk costs a kNN call, a kernel launch and its threads' wait.  Measured
+#: (1,000,000 points, 50,000 landmarks, 2 cores shared, load 2-3): 4,096 rows per chunk 20 us of CPU per
+#: point, 65,536 rows 14 us.
+PLACEMENT_ROWS_PER_NEIGHBORHOOD = 16
+
+
+def placement_rows(chunk_size):
+    """Rows per placement chunk for a ``local.chunk_size`` of ``chunk_size`` neighbourhoods."""
+    return int(chunk_size) * PLACEMENT_ROWS_PER_NEIGHBORHOOD
 
 
 def placement_chunk_size(chunk_size, fit):
@@ -386,7 +408,7 @@ def placed_arrays(n, fit):
     return {key: np.empty((n, fit.Z.shape[1]) if cols else n, dtype) for key, (dtype, cols) in PLACED.items()}
 
 
-def place_points(X, fit, chunk_size=4096, engine=None, progress=None, out=None, sink=None, source=None,
+def place_points(X, fit, chunk_size=65536, engine=None, progress=None, out=None, sink=None, source=None,
                  store=None):
     """Coordinates of every row of X from the landmark fit, chunk by chunk.
 
@@ -394,7 +416,8 @@ def place_points(X, fit, chunk_size=4096, engine=None, progress=None, out=None, 
     ----------
     X : (n, D) array, memory map or row source (read one chunk at a time)
     fit : :class:`LandmarkFit`
-    chunk_size : int, rows per chunk (the working set is O(chunk K^2))
+    chunk_size : int, rows per chunk (the working set is O(chunk (k + K)); the front ends take
+        :func:`placement_rows` of ``local.chunk_size``)
     engine : :class:`sakecli.engine.LocalEngine` or ``DaskEngine``, where the chunks run (default in-process)
     progress : callable ``progress(done, total)``, optional
     out : dict of preallocated arrays Z (n, d'), mds_residual (n,), nearest (n,), snapped (n,), optional
