@@ -10,6 +10,7 @@ import numpy as np
 from numba import njit, prange
 
 from .denoise import COVARIANCE_MAX_DIM
+from .local_kernels import _cholesky_solve_into
 from .native import kernel
 
 
@@ -122,18 +123,22 @@ def _spd_solve(A, B):
         for e in range(c + 1, p):
             L[c, e] = 0.0
     X = B.copy()
-    for k in range(X.shape[1]):
-        for c in range(p):
-            v = X[c, k]
-            for f in range(c):
-                v -= L[c, f] * X[f, k]
-            X[c, k] = v / L[c, c]
-        for c in range(p - 1, -1, -1):
-            v = X[c, k]
-            for f in range(c + 1, p):
-                v -= L[f, c] * X[f, k]
-            X[c, k] = v / L[c, c]
+    _cholesky_solve_into(L, X)
     return X
+
+
+@njit(cache=True)
+def _weighted_cross(F, w, N):
+    """F^T W N (p, r) for the diagonal weights w (m,)."""
+    m, p = F.shape
+    r = N.shape[1]
+    B = np.zeros((p, r))
+    for a in range(m):
+        for c in range(p):
+            fc = w[a] * F[a, c]
+            for e in range(r):
+                B[c, e] += fc * N[a, e]
+    return B
 
 
 @njit(cache=True)
@@ -141,14 +146,7 @@ def _robust_weights(F, N, w, cutoff):
     """Cauchy weights 1 / (1 + (r / cutoff)^2) of the normal residuals r of the weighted quadratic fit."""
     m, p = F.shape
     r = N.shape[1]
-    A = _weighted_normal_matrix(F, w)
-    B = np.zeros((p, r))
-    for a in range(m):
-        for c in range(p):
-            fc = w[a] * F[a, c]
-            for e in range(r):
-                B[c, e] += fc * N[a, e]
-    coef = _spd_solve(A, B)
+    coef = _spd_solve(_weighted_normal_matrix(F, w), _weighted_cross(F, w, N))
     out = np.empty(m)
     for a in range(m):
         s = 0.0
@@ -216,13 +214,7 @@ def project_patch_point(P, d, scale, iterations, robust_scale, debias):
         for c in range(D):
             out[c] += h * P[a, c]
     if debias and r > 0:
-        B = np.zeros((p, r))
-        for a in range(m):
-            for c in range(p):
-                fc = w[a] * F[a, c]
-                for e in range(r):
-                    B[c, e] += fc * N[a, e]
-        height = _spd_solve(A, B)
+        height = _spd_solve(A, _weighted_cross(F, w, N))
         residual = np.empty((m, r))
         total = 0.0
         for a in range(m):
@@ -295,13 +287,8 @@ def quadratic_patch_fits(X, members, d):
         N = np.empty((m, r))
         mean, frame = _frame(P, w, False)
         _tangent_design(P, mean, frame, d, F, N)
-        B = np.zeros((p, r))
-        for a in range(m):
-            for c in range(p):
-                for e in range(r):
-                    B[c, e] += F[a, c] * N[a, e]
         A = _weighted_normal_matrix(F, w)
-        coef = _spd_solve(A, B)
+        coef = _spd_solve(A, _weighted_cross(F, w, N))
         inverse = _spd_solve(A, np.eye(p))
         total = 0.0
         for a in range(m):

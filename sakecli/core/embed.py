@@ -272,7 +272,8 @@ def landmark_selection(X, d):
     failed on seeds 0-2 with affine_error 2.0e-2, 7.3e-2, 0.37); a random subset keeps the noise as it is.
     """
     method = _landmarks.DEFAULT_SELECTION
-    if method == "voxel" and pipeline.is_noisy(pipeline.sampled_noise_level(X, d)):
+    if method == "voxel" and X.shape[1] <= _landmarks.VOXEL_MAX_DIM and \
+            pipeline.is_noisy(pipeline.sampled_noise_level(X, d)):  # (above, the voxels select at random)
         return "random"
     return method
 

@@ -168,7 +168,7 @@ def resolve_neighbors(X, d, k=None, K=None, algorithm="auto", gram=None, distinc
     return (k, K, noise, knn) if return_knn else (k, K, noise)
 
 
-#: rows of the random sample :func:`sampled_noise_level` measures
+#: rows of the strided sample :func:`sampled_noise_level` measures
 NOISE_SAMPLE = 20_000
 
 
