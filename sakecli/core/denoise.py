@@ -60,6 +60,8 @@ sigma 0.5 1.07-1.10 / 1.03-1.37 (affine_error within 10% either way).
 import numpy as np
 from threadpoolctl import threadpool_limits
 
+from .denoise_kernels import COVARIANCE_MAX_DIM
+
 #: the constant A of the patch radius (module docstring)
 RADIUS_CONSTANT = 1.41
 #: sigma is measured on patches of this radius over sigma
@@ -91,8 +93,6 @@ def min_patch(d):
     return 4 * quadratic_terms(d)
 
 
-#: above this ambient dimension the PCA frames come from an SVD of the patch, below from its covariance
-COVARIANCE_MAX_DIM = 32
 
 
 def _pca_frames(P, weights=None):

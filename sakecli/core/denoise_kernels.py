@@ -9,9 +9,11 @@ Each point writes only its own output row, so results do not depend on the numbe
 import numpy as np
 from numba import njit, prange
 
-from .denoise import COVARIANCE_MAX_DIM
 from .local_kernels import _cholesky_solve_into
 from .native import kernel
+
+#: above this ambient dimension a patch's PCA frame comes from an SVD of the patch, below from its covariance
+COVARIANCE_MAX_DIM = 32
 
 
 @njit(cache=True)
