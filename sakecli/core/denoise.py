@@ -60,6 +60,7 @@ sigma 0.5 1.07-1.10 / 1.03-1.37 (affine_error within 10% either way).
 import numpy as np
 from threadpoolctl import threadpool_limits
 
+from . import denoise_kernels as _kernels
 from .denoise_kernels import COVARIANCE_MAX_DIM
 
 #: the constant A of the patch radius (module docstring)
@@ -175,9 +176,8 @@ def projection_weights(P, d, scale=None, iterations=ROBUST_ITERATIONS):
 def patch_fits(X, members, d):
     """:func:`patch_fit` of the patches ``X[members]`` (s, m), compiled
     (:func:`sakecli.core.denoise_kernels.quadratic_patch_fits`; :func:`patch_fit` is its oracle)."""
-    from .denoise_kernels import quadratic_patch_fits
-
-    return quadratic_patch_fits(np.ascontiguousarray(X, np.float64), np.ascontiguousarray(members, np.int64), int(d))
+    return _kernels.quadratic_patch_fits(np.ascontiguousarray(X, np.float64), np.ascontiguousarray(members, np.int64),
+                                         int(d))
 
 
 def patch_fit(P, d):
@@ -282,7 +282,8 @@ def patch_size(X, knn_indices, knn_distances, d, max_patch=MAX_PATCH, algorithm=
     sigma = noise_sigma(X, np.concatenate([rows[:, None], knn_indices[rows]], axis=1), d)
     for _ in range(3):
         sigma = noise_sigma(X, sampled_patches(size_for(SIGMA_PATCH_RADIUS * sigma)), d)
-    curvature = high_curvature(X, sampled_patches(max(size_for(SIGMA_PATCH_RADIUS * sigma), min(CURVATURE_PATCH, cap))), d)
+    curvature_patch = max(size_for(SIGMA_PATCH_RADIUS * sigma), min(CURVATURE_PATCH, cap))
+    curvature = high_curvature(X, sampled_patches(curvature_patch), d)
     return size_for(patch_radius(density, curvature, d)), sigma
 
 
@@ -318,10 +319,8 @@ def mls_project(X, members, d, scale=None, debias=True):
     -------
     (n, D) float64 projected points
     """
-    from .denoise_kernels import mls_project_points
-
-    return mls_project_points(np.ascontiguousarray(X, np.float64), np.ascontiguousarray(members, np.int64), int(d),
-                              float(scale or 0.0), ROBUST_ITERATIONS, ROBUST_SCALE, bool(debias))
+    return _kernels.mls_project_points(np.ascontiguousarray(X, np.float64), np.ascontiguousarray(members, np.int64),
+                                       int(d), float(scale or 0.0), ROBUST_ITERATIONS, ROBUST_SCALE, bool(debias))
 
 
 def mls_project_batched(X, members, d, scale=None, chunk=4096):
@@ -421,9 +420,8 @@ def patches_among(X, candidates, m):
     :data:`CANDIDATES` x m nearest before it (n = 20,000, sigma = 0.5, m = 332: 99.9% of the members
     the same as an exact search's, for one kNN search fewer).
     """
-    from .denoise_kernels import nearest_candidates
-
-    return nearest_candidates(np.ascontiguousarray(X, np.float64), np.ascontiguousarray(candidates, np.int64), int(m))
+    return _kernels.nearest_candidates(np.ascontiguousarray(X, np.float64),
+                                       np.ascontiguousarray(candidates, np.int64), int(m))
 
 
 def nearest_searcher(X, algorithm="auto"):
