@@ -2,7 +2,7 @@ PYTHON ?= python3
 # this Makefile's folder: every target runs there, so `make -C path` and `make -f path/Makefile` work from anywhere
 ROOT := $(patsubst %/,%,$(dir $(abspath $(lastword $(MAKEFILE_LIST)))))
 
-.PHONY: install install-fast demo test test-all figures figures-smoke bench bench-scale bench-ooc bench-landmark-quality bench-quality bench-noise bench-noise-shapes data data-synthetic data-faces data-lightstage bench-images bench-view bench-startup bench-rerun bench-landmark-seeds clean
+.PHONY: install install-fast demo test test-all figures figures-smoke bench bench-scale bench-huge bench-ooc bench-landmark-quality bench-quality bench-noise bench-noise-shapes data data-synthetic data-faces data-lightstage bench-images bench-view bench-startup bench-rerun bench-landmark-seeds clean
 
 # the package and its test dependencies, then (best effort) the fast sparse Cholesky
 install:
@@ -47,6 +47,10 @@ bench:
 # scale: sake run in landmark mode and with the full solve, 50k to 10M points (tens of minutes; not in CI)
 bench-scale:
 	cd "$(ROOT)" && $(PYTHON) benchmarks/bench_scale.py -o benchmarks/results/scale.md
+
+# 100,000,000 points through sake run (4 GB of HDF5 in a temporary folder, about 20 minutes; not in CI)
+bench-huge:
+	cd "$(ROOT)" && $(PYTHON) benchmarks/bench_scale.py --rows 100m --timeout 2400 -o benchmarks/results/scale_huge.md
 
 # out of core: peak RSS and placement rate of sake run (landmarks: auto) on 1e6 and 1e7 points in a .npy (not in CI)
 bench-ooc:

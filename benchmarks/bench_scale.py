@@ -7,7 +7,8 @@ against the ground truth of every point.  The 10M roll is generated in chunks
 into an HDF5 file (X, U) and its affine_error computed in chunks
 (:func:`sakecli.core.quality.affine_error_chunked`).  Not run in CI.
 
-    python benchmarks/bench_scale.py [-o benchmarks/results/scale.md] [--rows 50k 200k selection 500k 1m 1m-full 10m]
+    python benchmarks/bench_scale.py [-o benchmarks/results/scale.md] [--rows 50k 200k selection 500k 1m 1m-full 10m
+                                     100m]
 """
 
 import argparse
@@ -34,8 +35,11 @@ ROWS = {
     "1m": [(1_000_000, "auto"), (1_000_000, 100_000)],
     "1m-full": [(1_000_000, "none")],  # about 5-7 minutes and up to 12 GiB
     "10m": [(10_000_000, "auto")],
+    "100m": [(100_000_000, "auto")],  # 4 GB of HDF5 (X, U) in a temporary folder; about 20 minutes
     "1m-dask": [(1_000_000, "auto-dask")],  # engine.kind: dask, a loopback LocalCluster of 2 workers
 }
+#: rows left out of the default run (``make bench-huge`` runs them)
+HUGE_ROWS = ("100m",)
 #: landmark selections compared at 200k (same counts, same run)
 SELECTION_COUNTS = (20_000, 50_000)
 PEER_K = 15
@@ -184,7 +188,7 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--one", nargs="+", help=argparse.SUPPRESS)
     parser.add_argument("-o", "--output", default="benchmarks/results/scale.md")
-    parser.add_argument("--rows", nargs="*", default=list(ROWS), choices=list(ROWS))
+    parser.add_argument("--rows", nargs="*", default=[r for r in ROWS if r not in HUGE_ROWS], choices=list(ROWS))
     parser.add_argument("--timeout", type=int, default=1800)
     parser.add_argument("--render", nargs="+", metavar="JSON",
                         help="write the table of rows saved by earlier runs (their .json files) instead of running")
