@@ -42,7 +42,7 @@ def sklearn_roll(n, seed):
     from sklearn.datasets import make_swiss_roll
 
     X, t = make_swiss_roll(n, noise=0.3, random_state=seed)
-    return X, np.column_stack([gen._spiral_arclength(t), _clean_height(n, seed, 21.0)]), 3
+    return X, np.column_stack([gen._spiral_arclength(t), _clean_height(n, seed, 21.0)])
 
 
 def sklearn_s_curve(n, seed):
@@ -50,7 +50,7 @@ def sklearn_s_curve(n, seed):
     from sklearn.datasets import make_s_curve
 
     X, t = make_s_curve(n, noise=0.1, random_state=seed)
-    return X, np.column_stack([t, _clean_height(n, seed, 2.0)]), 3
+    return X, np.column_stack([t, _clean_height(n, seed, 2.0)])
 
 
 def heavy_tailed_roll(n, seed):
@@ -59,13 +59,13 @@ def heavy_tailed_roll(n, seed):
     s_lo = gen._spiral_arclength(gen.ROLL_T_RANGE[0])
     _, normal, _ = gen._roll_points(U[:, 0] + s_lo, U[:, 1], gen.ROLL_T_RANGE)
     amount = 0.15 * np.random.default_rng(seed + 100).standard_t(3, n)
-    return clean + amount[:, None] * normal, U, 3
+    return clean + amount[:, None] * normal, U
 
 
 def noisy_rolled_box(n, seed):
     """A rolled 3-box in R^5 (``gen.rolled_box``) with isotropic noise 0.03."""
     X, U = gen.rolled_box(n, seed=seed)
-    return X + 0.03 * np.random.default_rng(seed + 100).normal(size=X.shape), U, 3
+    return X + 0.03 * np.random.default_rng(seed + 100).normal(size=X.shape), U
 
 
 def noisy_cylinder(n, seed):
@@ -73,7 +73,7 @@ def noisy_cylinder(n, seed):
     rng = np.random.default_rng(seed)
     theta, h = rng.uniform(0, 4.0, n), rng.uniform(0, 10.0, n)
     r = 3.0 + 0.2 * rng.normal(size=n)
-    return np.column_stack([r * np.cos(theta), h, r * np.sin(theta)]), np.column_stack([3.0 * theta, h]), 3
+    return np.column_stack([r * np.cos(theta), h, r * np.sin(theta)]), np.column_stack([3.0 * theta, h])
 
 
 SHAPES = {"scikit-learn roll, isotropic 0.3": sklearn_roll,
@@ -106,7 +106,7 @@ def main(argv=None):
              " self-check failures |", "|---|---|---|---|---|---|---|---|---|"]
     for name, make in SHAPES.items():
         for seed in args.seeds:
-            X, U, _ = make(args.n, seed)
+            X, U = make(args.n, seed)
             d = U.shape[1]
             Z, secs, warned, model = fit_sake(X, d)
             aff, rig = affine_error(Z, U), rigid_error(Z, U)
