@@ -48,9 +48,10 @@ bench:
 bench-scale:
 	cd "$(ROOT)" && $(PYTHON) benchmarks/bench_scale.py -o benchmarks/results/scale.md
 
-# 100,000,000 points through sake run (4 GB of HDF5 in a temporary folder, about 20 minutes; not in CI)
+# 100,000,000 points through sake run, from HDF5 then from Zarr (4 GB each in a temporary folder, about 20 minutes
+# each; not in CI)
 bench-huge:
-	cd "$(ROOT)" && $(PYTHON) benchmarks/bench_scale.py --rows 100m --timeout 2400 -o benchmarks/results/scale_huge.md
+	cd "$(ROOT)" && $(PYTHON) benchmarks/bench_scale.py --rows 100m 100m-zarr --timeout 2400 -o benchmarks/results/scale_huge.md
 
 # out of core: peak RSS and placement rate of sake run (landmarks: auto) on 1e6 and 1e7 points in a .npy (not in CI)
 bench-ooc:

@@ -4,11 +4,12 @@ Each row is one `sake run` (or one scikit-learn fit) in its own process on the
 clean Swiss roll; wall seconds end to end, peak RSS (``/usr/bin/time -v``, the
 largest process), per-stage seconds, the placement's seconds, and affine_error
 against the ground truth of every point.  The 10M roll is generated in chunks
-into an HDF5 file (X, U) and its affine_error computed in chunks
+into an HDF5 file (X, U), the 100M one into HDF5 or into a Zarr group
+(``100m-zarr``), and its affine_error computed in chunks
 (:func:`sakecli.core.quality.affine_error_chunked`).  Not run in CI.
 
     python benchmarks/bench_scale.py [-o benchmarks/results/scale.md] [--rows 50k 200k selection 500k 1m 1m-full 10m
-                                     100m]
+                                     100m 100m-zarr]
 """
 
 import argparse
@@ -36,10 +37,11 @@ ROWS = {
     "1m-full": [(1_000_000, "none")],  # about 5-7 minutes and up to 12 GiB
     "10m": [(10_000_000, "auto")],
     "100m": [(100_000_000, "auto")],  # 4 GB of HDF5 (X, U) in a temporary folder; about 20 minutes
+    "100m-zarr": [(100_000_000, "auto-zarr")],  # the same points in a Zarr group (X, U)
     "1m-dask": [(1_000_000, "auto-dask")],  # engine.kind: dask, a loopback LocalCluster of 2 workers
 }
 #: rows left out of the default run (``make bench-huge`` runs them)
-HUGE_ROWS = ("100m",)
+HUGE_ROWS = ("100m", "100m-zarr")
 #: landmark selections compared at 200k (same counts, same run)
 SELECTION_COUNTS = (20_000, 50_000)
 PEER_K = 15
@@ -61,19 +63,36 @@ def generate_roll_h5(path, n, seed=0, chunk=GENERATE_CHUNK):
             X[start:stop], U[start:stop] = swiss_roll(stop - start, seed=seed * 100_003 + i)
 
 
+def generate_roll_zarr(path, n, seed=0, chunk=GENERATE_CHUNK):
+    """The points of :func:`generate_roll_h5` written chunk by chunk into a Zarr group (arrays X, U)."""
+    import zarr
+
+    from sakecli.data.generators import swiss_roll
+
+    group = zarr.open_group(path, mode="w")
+    X = group.create_array("X", shape=(n, 3), dtype=np.float64, chunks=(chunk, 3))
+    U = group.create_array("U", shape=(n, 2), dtype=np.float64, chunks=(chunk, 2))
+    for i, start in enumerate(range(0, n, chunk)):
+        stop = min(n, start + chunk)
+        X[start:stop], U[start:stop] = swiss_roll(stop - start, seed=seed * 100_003 + i)
+
+
 def roll_config(folder, n, landmarks):
     """A `sake run` config for the clean roll of n points (a chunked HDF5 file from 5M points on); a
-    landmarks setting ending in '-dask' runs on a loopback LocalCluster of 2 workers."""
+    landmarks setting ending in '-dask' runs on a loopback LocalCluster of 2 workers, one ending in '-zarr'
+    reads a Zarr group instead of the HDF5 file."""
     import yaml
 
-    engine = {"kind": "local"}
+    engine, kind = {"kind": "local"}, "hdf5"
     if str(landmarks).endswith("-dask"):
         landmarks, engine = str(landmarks)[:-len("-dask")], {"kind": "dask", "workers": 2}
+    if str(landmarks).endswith("-zarr"):
+        landmarks, kind = str(landmarks)[:-len("-zarr")], "zarr"
     cfg = {"output": os.path.join(folder, "run"), "dim": 2, "solve": {"landmarks": landmarks}, "engine": engine}
     if n >= 5_000_000:
-        path = os.path.join(folder, "roll.h5")
+        path = os.path.join(folder, "roll.h5" if kind == "hdf5" else "roll.zarr")
         start = time.perf_counter()
-        generate_roll_h5(path, n)
+        (generate_roll_h5 if kind == "hdf5" else generate_roll_zarr)(path, n)
         print(f"  generated {n} points in chunks in {time.perf_counter() - start:.1f} s", file=sys.stderr)
         cfg["data"] = {"path": path, "dataset": "X", "truth": "U"}
     else:
@@ -101,6 +120,7 @@ def sake_row(n, landmarks, timeout):
     import h5py
 
     from sakecli.core.quality import affine_error_chunked
+    from sakecli.data.sources import RowSource
 
     folder = tempfile.mkdtemp(prefix="sake-scale-")
     try:
@@ -114,13 +134,14 @@ def sake_row(n, landmarks, timeout):
                          re.finditer(r"^(graph|neighborhoods|local|assemble|solve)\s+ran\s+([\d.]+) s", out, re.M)}
         check = re.search(r"^self-check .*\((passed|FAILED)\)$", out, re.M)
         row["self_check"] = check.group(1) if check else None
-        placed = re.findall(r"placement: \d+/\d+ \(100%, ([\d.]+) s\)", err)
+        placed = re.findall(r"placement: \d+/\d+ \(100%, ([\d.]+) s[,)]", err)
         row["placement_seconds"] = float(placed[-1]) if placed else None
         with h5py.File(os.path.join(cfg["output"], "embedding.h5"), "r") as f:
             row["landmarks"] = int(f.attrs.get("landmarks", n))
-            if n >= 5_000_000:
-                with h5py.File(cfg["data"]["path"], "r") as d:
-                    row["affine_error"] = affine_error_chunked(lambda a, b: (f["Z"][a:b], d["U"][a:b]), n)
+            if n >= 5_000_000:  # against every point's truth, read from the data file in chunks
+                truth = RowSource("zarr" if cfg["data"]["path"].endswith(".zarr") else "hdf5", cfg["data"]["path"],
+                                  "U")
+                row["affine_error"] = affine_error_chunked(lambda a, b: (f["Z"][a:b], truth[a:b]), n)
             else:
                 row["affine_error"] = float(f.attrs["affine_error"])
         return row

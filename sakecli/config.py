@@ -93,7 +93,7 @@ SCHEMA = _with_params({
         "path": ((str,), None, ".npy, .csv, .h5/.hdf5 (with dataset), .zarr (a Zarr store), .mat (with variable) "
                                "file"),
         "dataset": ((str,), None, "HDF5 dataset, or array of a Zarr group, holding X (default 'X')"),
-        "truth": ((str,), None, "HDF5/.mat variable holding the ground truth U (default 'U' when present)"),
+        "truth": ((str,), None, "HDF5/Zarr/.mat variable holding the ground truth U (default 'U' when present)"),
         "variable": ((str,), None, ".mat variable holding X (default 'X', or 'images' as D x n)"),
         "images": ((str,), None, "folder of PNG/JPEG/TIFF images, each image a point"),
         "generator": ((str,), None, "built-in synthetic dataset with ground truth (see sakecli.data.generators)"),

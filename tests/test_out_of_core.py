@@ -240,3 +240,50 @@ def test_landmarks_topped_up_at_random_are_the_rows_of_a_draw_from_the_others():
         rest = np.setdiff1d(np.arange(10_000), taken)
         ranks = np.random.default_rng(seed).choice(rest.size, 900, replace=False)
         assert np.array_equal(L.other_rows(taken, ranks), rest[ranks])
+
+
+def _write_with_truth(folder, X, U, kind):
+    """X and its truth U in one HDF5 file or Zarr group; returns the data section naming X."""
+    if kind == "hdf5":
+        with h5py.File(folder / "XU.h5", "w") as f:
+            f.create_dataset("X", data=X, chunks=(500, X.shape[1]))
+            f.create_dataset("U", data=U, chunks=(500, U.shape[1]))
+        return {"path": str(folder / "XU.h5")}
+    group = zarr.open_group(str(folder / "XU.zarr"), mode="w")
+    group.create_array("X", shape=X.shape, dtype=X.dtype, chunks=(700, X.shape[1]))[:] = X
+    group.create_array("U", shape=U.shape, dtype=U.dtype, chunks=(700, U.shape[1]))[:] = U
+    return {"path": str(folder / "XU.zarr")}
+
+
+@pytest.mark.parametrize("kind", ["hdf5", "zarr"])
+def test_a_truth_beside_a_file_left_in_place_stays_in_the_file_and_gives_the_same_errors(
+        sake, write_config, tmp_path, kind, monkeypatch):
+    X, U = swiss_roll(6000, seed=0)
+    data = _write_with_truth(tmp_path, X, U, kind)
+    whole = loaders.load_data(dict(data), lazy=False)
+    lazy = loaders.load_data(dict(data), lazy=True)
+    assert isinstance(whole.U, np.ndarray) and isinstance(lazy.U, sources.RowSource)
+    assert np.array_equal(np.asarray(lazy.U), whole.U) and np.array_equal(whole.U, U)
+    config = write_config({**ROLL, "data": data})
+    assert sake("run", config, "-q").exit_code == 0
+    with h5py.File(tmp_path / "run" / "embedding.h5") as f:
+        want = dict(f["/"].attrs) if "affine_error" in f.attrs else dict(f["Z"].attrs)
+        want_truth = f["truth"][:]
+    monkeypatch.setattr(loaders, "LAZY_MIN_BYTES", 0)  # X (and so its truth) stay in the file
+    assert sake("run", config, "-q", "--force").exit_code == 0
+    with h5py.File(tmp_path / "run" / "embedding.h5") as f:
+        got = dict(f["/"].attrs) if "affine_error" in f.attrs else dict(f["Z"].attrs)
+        assert np.array_equal(f["truth"][:], want_truth)
+    assert got["affine_error"] == want["affine_error"] and got["rigid_error"] == want["rigid_error"]
+
+
+@pytest.mark.parametrize("kind", ["hdf5", "zarr"])
+def test_a_truth_left_in_its_file_is_checked_block_by_block(tmp_path, kind, monkeypatch):
+    X, U = swiss_roll(3000, seed=1)
+    U[2500, 1] = np.nan
+    data = _write_with_truth(tmp_path, X, U, kind)
+    monkeypatch.setattr(sources, "BLOCK_BYTES", 8 * 2 * 400)  # several blocks
+    with pytest.raises(DataError, match="holds NaN or inf values"):
+        loaders.load_data(dict(data), lazy=True)
+    with pytest.raises(DataError, match="has no truth"):
+        loaders.load_data({**data, "truth": "V"}, lazy=True)

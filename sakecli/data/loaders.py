@@ -294,9 +294,13 @@ def _load_h5(path, cfg, lazy=False):
             else:
                 X = _h5_dataset(f, path, name, "dataset")
             truth = cfg.get("truth") or ("U" if "U" in f else None)
-            U = _h5_dataset(f, path, truth, "truth dataset") if truth else None
-            if truth is not None and U is None:
+            stored = _h5_object(f, path, truth, "truth dataset") if truth else None
+            if truth is not None and stored is None:
                 raise DataError(f"'{path}' has no truth dataset '{truth}'")
+            if stored is not None and isinstance(X, RowSource) and _stays_lazy(stored.shape, True):
+                U = RowSource("hdf5", path, truth)  # read alongside Z's chunks (check_truth_source)
+            else:
+                U = _h5_dataset(f, path, truth, "truth dataset") if truth else None
             raw_names = _h5_dataset(f, path, "names", "dataset") if "names" in f else None
     except OSError as exc:
         raise DataError(f"cannot read HDF5 file '{path}': {exc}") from None
@@ -364,19 +368,43 @@ def _npy_header(path):
 
 
 def _load_zarr(path, cfg, lazy):
-    """(X, None, []) of a Zarr store; X a RowSource where :func:`_stays_lazy` says so."""
+    """(X, U, []) of a Zarr store; X (and a 2-D truth beside it) a RowSource where :func:`_stays_lazy` says so.
+
+    The truth is the group's array ``truth`` (default ``U`` when the group has one).
+    """
     try:
         array = open_zarr(path, cfg.get("dataset"))
+        truth = cfg.get("truth") or ("U" if _zarr_has_array(path, "U") else None)
+        if truth is not None and not _zarr_has_array(path, truth):
+            raise DataError(f"Zarr store '{path}' has no truth array '{truth}'; set data.truth to one of its "
+                            f"arrays, or leave it out")
+        stored = open_zarr(path, truth) if truth else None
     except DataError:
         raise
     except Exception as exc:  # zarr raises several types for foreign folders
         raise DataError(f"cannot read Zarr store '{path}': {type(exc).__name__}: {exc}") from None
-    if _stays_lazy(array.shape, lazy):
-        return RowSource("zarr", path, cfg.get("dataset")), None, []
+    lazy_x = _stays_lazy(array.shape, lazy)
     try:
-        return np.asarray(array[...]), None, []
+        X = RowSource("zarr", path, cfg.get("dataset")) if lazy_x else np.asarray(array[...])
+        if stored is None:
+            U = None
+        elif lazy_x and _stays_lazy(stored.shape, True):
+            U = RowSource("zarr", path, truth)
+        else:
+            U = np.asarray(stored[...])
+    except DataError:
+        raise
     except Exception as exc:
         raise DataError(f"cannot read Zarr store '{path}': {type(exc).__name__}: {exc}") from None
+    return X, U, []
+
+
+def _zarr_has_array(path, name):
+    """True when the Zarr store at ``path`` is a group holding the array ``name``."""
+    import zarr
+
+    node = zarr.open(store=path, mode="r")
+    return isinstance(node, zarr.Group) and name in node.array_keys()
 
 
 def _load_file(cfg, min_points=2, lazy=False):
@@ -412,7 +440,8 @@ def _load_file(cfg, min_points=2, lazy=False):
     what = f"data file '{path}'"
     X = check_source(X, what, min_points) if isinstance(X, RowSource) else check_points(X, what, min_points)
     if U is not None:
-        U = check_truth(U, X.shape[0], f"ground truth in '{path}'")
+        checked = check_truth_source if isinstance(U, RowSource) else check_truth
+        U = checked(U, X.shape[0], f"ground truth in '{path}'")
     if names and len(names) != X.shape[0]:
         raise DataError(f"'names' in '{path}' has {len(names)} entries for {X.shape[0]} points; give one name "
                         f"per point or remove it")
@@ -443,6 +472,18 @@ def check_truth(U, n, what):
         raise DataError(f"{what} has shape {U.shape} for {n} points; it needs one row per point")
     if not np.isfinite(U).all():
         raise DataError(f"{what} holds NaN or inf values")
+    return U
+
+
+def check_truth_source(U, n, what):
+    """:func:`check_truth` of a :class:`~sakecli.data.sources.RowSource`, one block at a time (the same
+    rules and messages); returns the source."""
+    check_real(np.empty(0, U.stored_dtype), what)
+    if U.shape[0] != n:
+        raise DataError(f"{what} has shape {U.shape} for {n} points; it needs one row per point")
+    for _, _, block in U.blocks():
+        if not np.isfinite(block).all():
+            raise DataError(f"{what} holds NaN or inf values")
     return U
 
 
