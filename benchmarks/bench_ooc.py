@@ -9,16 +9,24 @@ over the placement's seconds, from the last progress line on stderr.  Each tree
 first runs a small config, so that no row includes compiling the kernels.
 
     python benchmarks/bench_ooc.py --n 1000000 10000000 [--tree /path/to/other/checkout] [--label before]
-        [--engine local|dask] [-o benchmarks/results/out_of_core.md]
+        [--engine local|dask|cluster|api] [-o benchmarks/results/out_of_core.md]
+
+``--engine cluster`` starts a `dask scheduler` and two single-threaded `dask worker` processes on
+127.0.0.1 (as a user's cluster, started on their own) and runs `sake run --scheduler ADDRESS`: the peak
+RSS is the client's alone (``/usr/bin/time -v`` of `sake run`), the workers' peaks (``VmHWM``) are
+printed beside it.
 """
 
 import argparse
+import json
 import os
 import re
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
+import time
 
 import numpy as np
 import yaml
@@ -40,8 +48,9 @@ def write_roll(path, n, seed=0):
     del out
 
 
-def sake_run(folder, tree, engine):
-    """(wall s, peak RSS GiB, placement s, stderr) of `sake run config.yaml` in ``folder`` with ``tree``'s package."""
+def sake_run(folder, tree, engine, scheduler=None):
+    """(wall s, peak RSS GiB, placement s, stderr) of `sake run config.yaml` in ``folder`` with ``tree``'s package
+    (on the cluster at ``scheduler`` when given)."""
     cfg = {"output": "run", "data": {"path": "roll.npy"}, "dim": 2, "solve": {"landmarks": "auto"}}
     if engine == "dask":
         cfg["engine"] = {"kind": "dask", "workers": 2}
@@ -49,7 +58,8 @@ def sake_run(folder, tree, engine):
         yaml.safe_dump(cfg, fh)
     shutil.rmtree(os.path.join(folder, "run"), ignore_errors=True)
     env = dict(os.environ, PYTHONPATH=tree)
-    res = subprocess.run(["/usr/bin/time", "-v", sys.executable, "-m", "sakecli.cli", "run", "config.yaml"],
+    extra = ["--scheduler", scheduler] if scheduler else []
+    res = subprocess.run(["/usr/bin/time", "-v", sys.executable, "-m", "sakecli.cli", "run", "config.yaml", *extra],
                          cwd=folder, env=env, capture_output=True, text=True)
     if res.returncode:
         raise RuntimeError(res.stdout + res.stderr)
@@ -103,6 +113,51 @@ def api_run(folder, tree):
     return wall, rss, place, ""
 
 
+def cluster_run(folder, tree):
+    """:func:`sake_run` on a scheduler and two workers started here as processes of their own; the workers'
+    peak RSS (GiB, VmHWM) is appended to the log."""
+    env = dict(os.environ, PYTHONPATH=tree)
+    procs, info = [], os.path.join(folder, "scheduler.json")
+    try:
+        procs.append(subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1",
+                                       "--port", "0", "--dashboard-address", ":0", "--scheduler-file", info],
+                                      env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        address = _wait(lambda: os.path.exists(info) and json.load(open(info)).get("address"))
+        for i in range(2):
+            procs.append(subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", address, "--nthreads",
+                                           "1", "--no-nanny", "--host", "127.0.0.1", "--dashboard-address", ":0",
+                                           "--local-directory", os.path.join(folder, f"worker{i}")],
+                                          env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        wall, rss, place, log = sake_run(folder, tree, "dask", scheduler=address)
+        peaks = [_peak_rss_gib(p.pid) for p in procs[1:]]
+        return wall, rss, place, log + "\nworkers' peak RSS (GiB): " + ", ".join(f"{p:.2f}" for p in peaks)
+    finally:
+        for proc in procs[::-1]:
+            proc.send_signal(signal.SIGTERM)
+        for proc in procs[::-1]:
+            try:
+                proc.wait(30)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+
+
+def _wait(check, limit=120):
+    end = time.monotonic() + limit
+    while time.monotonic() < end:
+        value = check()
+        if value:
+            return value
+        time.sleep(0.2)
+    raise RuntimeError("the scheduler did not start")
+
+
+def _peak_rss_gib(pid):
+    """A live process's peak resident set (VmHWM) in GiB."""
+    with open(f"/proc/{pid}/status") as fh:
+        kib = int(re.search(r"VmHWM:\s+(\d+) kB", fh.read()).group(1))
+    return kib / 2 ** 20
+
+
 def warm(tree):
     """One small run with ``tree``'s package (compiles its kernels once)."""
     with tempfile.TemporaryDirectory() as folder:
@@ -115,8 +170,10 @@ def main():
     parser.add_argument("--n", type=int, nargs="+", default=[1_000_000])
     parser.add_argument("--tree", default=ROOT)
     parser.add_argument("--label", default="this tree")
-    parser.add_argument("--engine", default="local", choices=("local", "dask", "api"),
-                        help="api: the streaming API (place_points into an HDF5 sink) instead of `sake run`")
+    parser.add_argument("--engine", default="local", choices=("local", "dask", "cluster", "api"),
+                        help="dask: a LocalCluster started by sake run; cluster: a scheduler and two workers "
+                             "started on their own (the client's RSS measured alone); api: the streaming API "
+                             "(place_points into an HDF5 sink) instead of `sake run`")
     parser.add_argument("-o", "--output", default=None, help="append the rows to this Markdown file")
     parser.add_argument("--workdir", default=None, help="folder for the data (default a temporary one)")
     args = parser.parse_args()
@@ -126,14 +183,19 @@ def main():
         folder = tempfile.mkdtemp(dir=args.workdir)
         try:
             write_roll(os.path.join(folder, "roll.npy"), n)
-            run = api_run if args.engine == "api" else sake_run
-            wall, rss, place, log = run(folder, args.tree, *(() if args.engine == "api" else (args.engine,)))
+            if args.engine == "api":
+                wall, rss, place, log = api_run(folder, args.tree)
+            elif args.engine == "cluster":
+                wall, rss, place, log = cluster_run(folder, args.tree)
+            else:
+                wall, rss, place, log = sake_run(folder, args.tree, args.engine)
         finally:
             shutil.rmtree(folder, ignore_errors=True)
         rate = n / place if place == place else float("nan")
         row = (f"| {args.label} | {n:,} | {args.engine} | {wall:.1f} | {rss:.2f} | {place:.1f} | {rate:,.0f} |")
         print(row, flush=True)
-        print("\n".join(line for line in log.splitlines() if " ran " in line or "placing" in line), flush=True)
+        print("\n".join(line for line in log.splitlines() if " ran " in line or "placing" in line
+                        or "workers' peak" in line), flush=True)
         rows.append(row)
     if args.output:
         new = not os.path.exists(args.output)

@@ -60,3 +60,30 @@ def test_foreign_fraction_sees_an_overlap():
     folded = U.copy()
     folded[:, 0] = np.abs(folded[:, 0] - 0.5)  # fold the square onto itself
     assert selfcheck.foreign_fraction(folded, index) > 0.3
+
+
+def test_the_finish_runs_until_a_plain_sweep_stops_moving_and_reaches_the_converged_answer():
+    # a 4:1 strip, local unfoldings with small errors in frames of their own, a start bent along the soft
+    # mode (a smooth, nearly affine distortion): what the spectral map hands the finish
+    from scipy.spatial import cKDTree
+
+    rng = np.random.default_rng(5)
+    U = rng.uniform(0, 1, (4000, 2)) * [8, 2]
+    _, index = cKDTree(U).query(U, 11)
+    Y = U[index] - U[index[:, :1]] + 0.01 * rng.standard_normal((4000, 11, 2))
+    Y[:, 0] = 0
+    angles = rng.uniform(0, 2 * np.pi, 4000)
+    c, s = np.cos(angles), np.sin(angles)
+    Y = np.matmul(Y, np.stack([np.stack([c, -s], 1), np.stack([s, c], 1)], 1))
+    start = np.column_stack([1.02 * U[:, 0], U[:, 1] + 0.002 * (U[:, 0] - 4) ** 2])
+    N = assemble.local_variance_form(index)
+    converged, _ = isometric.align_to_local(start, index, Y, N, iterations=400, tol=0.0)
+
+    def off(Z):
+        return np.linalg.norm(Z - converged) / np.linalg.norm(converged)
+
+    Z, info = isometric.align_to_local(start, index, Y, N)
+    assert info["residual"] < isometric.ALIGN_TOL and info["sweeps"] < isometric.ALIGN_ITERATIONS
+    assert off(Z) < 3e-5
+    # the former cap of six sweeps stopped far from it (measured 2.0e-3)
+    assert off(isometric.align_to_local(start, index, Y, N, iterations=6)[0]) > 1e-3

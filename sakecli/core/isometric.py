@@ -21,12 +21,18 @@ import scipy.sparse as sp
 from .errors import SolverError
 from .solve import factorize, grounded, untied_neighborhoods
 
-#: alignment sweeps (each: n small SVDs, one factor solve with d right-hand sides), Anderson-mixed;
-#: measured on the clean roll (n = 2000) against 10 plain sweeps, affine_error at (10,10) / (12,12) /
-#: (10,20) / (8,16): 1.6e-4 / 1.5e-4 / 7.6e-4 / 4.7e-4 against 1.6e-4 / 2.2e-4 / 8.8e-4 / 6.3e-4
-ALIGN_ITERATIONS = 6
-#: stop early when a sweep moves Z by less than this, relative to its size
-ALIGN_TOL = 1e-6
+#: alignment sweeps at most (each: n small SVDs, one factor solve with d right-hand sides), Anderson-mixed
+#: (:class:`AndersonMixer`).  The sweeps converge slowly along the soft, nearly affine modes, more slowly
+#: the more points: measured on clean rolls, affine_error after 6 sweeps / at convergence (ALIGN_TOL), with
+#: the sweeps it took: n = 2000 4.7e-4 / 2.5e-4 (20), 20,000 1.4e-4 / 2.4e-5 (20), 50,000 landmarks of a 1M
+#: roll 7.7e-5 / 9.4e-6 (21) and 9.5e-5 / 9.4e-6 (21, after a plateau of 8 sweeps at 8.4e-5).  The
+#: earlier cap of 6 sweeps (measured at n = 2000 only) stopped every solve from 20,000 points on far
+#: from its answer.
+ALIGN_ITERATIONS = 40
+#: stop when a plain sweep moves Z by less than this, relative to its size: the fixed-point residual
+#: |g(Z) - Z| / |g(Z)|, not the mixed step, which can stall on a plateau while the residual does not
+#: (the plateau above: mixed steps 2.5e-7 - 4.4e-7, residual 1.7e-6, then 8.4e-5 -> 1.4e-5 in 4 sweeps)
+ALIGN_TOL = 2e-7
 #: neighborhoods per batch of the local step
 ALIGN_CHUNK = 65536
 #: past steps mixed by Anderson acceleration (:class:`AndersonMixer`)
@@ -99,13 +105,15 @@ def align_to_local(Z, index, Y, normalization, iterations=ALIGN_ITERATIONS, meth
     Y : (n, K+1, d) local coordinates
     normalization : (n, n) sparse, the local variance form N of ``index``
     iterations : int, at most this many sweeps
+    tol : float, stop when a plain sweep moves Z by less than this, relative (:data:`ALIGN_TOL`)
     method : sparse factorization (:func:`sakecli.core.solve.factorize`)
     solve : callable, optional, :func:`factorize_normalization` of ``normalization`` when already made
 
     Returns
     -------
     Z : (n, d) aligned, centred
-    info : dict with sweeps, energy (E / sum |dy|^2 after the last sweep)
+    info : dict with sweeps, energy (E / sum |dy|^2 after the last sweep), residual (the last sweep's
+        relative move)
     """
     n, d = Z.shape
     if solve is None:
@@ -114,15 +122,14 @@ def align_to_local(Z, index, Y, normalization, iterations=ALIGN_ITERATIONS, meth
     total = float(np.sum((Y[:, 1:] - Y[:, :1]) ** 2))
     Z = np.array(Z, float) - np.mean(Z, axis=0)
     mixer = AndersonMixer(ANDERSON_MEMORY)
-    sweeps, energy = 0, float("nan")
+    sweeps, energy, residual = 0, float("nan"), float("nan")
     for sweeps in range(1, iterations + 1):
         swept, energy = _sweep(Z, index, Y, scatter, solve)
-        Znew = mixer.next(Z, swept)
-        step = np.linalg.norm(Znew - Z) / max(np.linalg.norm(Znew), 1e-300)
-        Z = Znew
-        if step < tol:
+        residual = np.linalg.norm(swept - Z) / max(np.linalg.norm(swept), 1e-300)
+        Z = mixer.next(Z, swept)
+        if residual < tol:
             break
-    return Z, {"sweeps": sweeps, "energy": energy / max(total, 1e-300)}
+    return Z, {"sweeps": sweeps, "energy": energy / max(total, 1e-300), "residual": float(residual)}
 
 
 def _sweep(Z, index, Y, scatter, solve):
