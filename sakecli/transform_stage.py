@@ -98,9 +98,7 @@ def transform_file(cfg, data_path, out_path, reporter=None, config_path=None):
     -------
     (path, datasets, attrs)
     """
-    from sklearn.neighbors import NearestNeighbors
-
-    from .core.graph import choose_knn_algorithm
+    from .core.graph import NearestIndex
 
     run = recall(cfg, reporter)
     check_transform_output(run, out_path, data_path, config_path)
@@ -110,7 +108,7 @@ def transform_file(cfg, data_path, out_path, reporter=None, config_path=None):
     if X_new.shape[1] != fit["X"].shape[1]:
         raise DataError(f"'{data_path}' has {X_new.shape[1]} coordinates per point but the run was fitted on "
                         f"{fit['X'].shape[1]}")
-    nbrs = NearestNeighbors(algorithm=choose_knn_algorithm(fit["X"].shape[1])).fit(fit["X"])
+    nbrs = NearestIndex(fit["X"], threads=1)  # the placement splits the queries over its threads
     try:
         res = transform_points(X_new, fit["X"], fit["graph"], fit["Z"], nbrs, fit["k"], fit["K"], cfg["dim"],
                                cfg["local"]["correction"], cfg["local"]["chunk_size"],

@@ -62,6 +62,7 @@ from threadpoolctl import threadpool_limits
 
 from . import denoise_kernels as _kernels
 from .denoise_kernels import COVARIANCE_MAX_DIM
+from .graph import NearestIndex
 
 #: the constant A of the patch radius (module docstring)
 RADIUS_CONSTANT = 1.41
@@ -274,7 +275,7 @@ def patch_size(X, knn_indices, knn_distances, d, max_patch=MAX_PATCH, algorithm=
     def size_for(radius):
         return int(np.clip(round(density * unit_ball_volume(d) * radius ** d), low, cap))
 
-    search = nearest_searcher(X, algorithm)
+    search = NearestIndex(X, algorithm)
 
     def sampled_patches(m):  # the sampled points' patches of m points, the point itself first
         return search(X[rows], m)
@@ -424,33 +425,12 @@ def patches_among(X, candidates, m):
                                        np.ascontiguousarray(candidates, np.int64), int(m))
 
 
-def nearest_searcher(X, algorithm="auto"):
-    """``search(Q, m)`` -> (q, m) int64, the m nearest points of X (n, D) to each query row, nearest first.
-
-    A k-d tree of scipy's where :func:`sakecli.core.graph.choose_knn_algorithm` picks one (its queries
-    run in threads: 1.2 s against scikit-learn's 1.7 s for 20,000 points' 415 nearest in R^3), else
-    scikit-learn's search of that algorithm.
-    """
-    from .graph import choose_knn_algorithm
-
-    chosen = choose_knn_algorithm(X.shape[1], algorithm)
-    if chosen == "kd_tree":
-        from scipy.spatial import cKDTree
-
-        tree = cKDTree(X)
-        return lambda Q, m: tree.query(Q, k=m, workers=-1)[1].astype(np.int64, copy=False)
-    from sklearn.neighbors import NearestNeighbors
-
-    tree = NearestNeighbors(algorithm=chosen, n_jobs=-1).fit(X)
-    return lambda Q, m: tree.kneighbors(Q, n_neighbors=m, return_distance=False)
-
-
 def patches(X, m, algorithm="auto"):
     """(n, m) the m nearest points of every point, itself first (distinct points: at distance 0).
 
     The set matters to the fit, not the order of equal distances, so the tree's own order is kept.
     """
-    members = nearest_searcher(X, algorithm)(X, m)
+    members = NearestIndex(X, algorithm)(X, m)
     # the point itself in column 0 (a tie at distance 0 cannot occur between distinct points)
     self_first = members[:, 0] == np.arange(X.shape[0])
     if not self_first.all():

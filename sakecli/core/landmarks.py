@@ -33,7 +33,7 @@ import numpy as np
 
 from .errors import ParameterError
 from . import transform as _transform
-from .graph import choose_knn_algorithm
+from .graph import NearestIndex
 
 #: ``landmarks: auto`` on a manifold of dimension d <= 2: landmark mode from this many points ...
 AUTO_MIN_POINTS = 50_000
@@ -334,12 +334,10 @@ class LandmarkFit:
     _arrays: object = None
 
     def neighbors(self):
-        """The NearestNeighbors index of the landmark points (built once per process)."""
+        """The nearest-neighbour index of the landmark points (built once per process; one thread a query,
+        the placement splits a chunk's queries over its threads)."""
         if self._nbrs is None:
-            algorithm = choose_knn_algorithm(self.points.shape[1], self.algorithm)
-            from sklearn.neighbors import NearestNeighbors  # here: a rerun whose stages are fresh never loads it
-
-            self._nbrs = NearestNeighbors(algorithm=algorithm).fit(self.points)
+            self._nbrs = NearestIndex(self.points, self.algorithm, threads=1)
         return self._nbrs
 
     def graph_arrays(self):

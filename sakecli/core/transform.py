@@ -144,7 +144,8 @@ def knn_seeds(nbrs, X_train, X_new, k):
 
     Parameters
     ----------
-    nbrs : fitted sklearn.neighbors.NearestNeighbors on the training points
+    nbrs : a fitted index of the training points with scikit-learn's ``kneighbors``
+        (:class:`sakecli.core.graph.NearestIndex`, or sklearn.neighbors.NearestNeighbors)
     X_train : (m, D) the training points
     X_new : (c, D)
     k : int
@@ -419,7 +420,7 @@ def transform_points(X_new, X_train, graph, Z, nbrs, k, K, d, correction=True, c
     X_train : (m, D) distinct training points
     graph : (m, m) CSR
     Z : (m, d') fitted embedding of the distinct training points
-    nbrs : sklearn NearestNeighbors fitted on X_train
+    nbrs : an index of X_train with ``kneighbors`` (see :func:`knn_seeds`)
     k, K, d : int
     correction, snap : bool
     smooth : bool, see :func:`transform_chunk`
