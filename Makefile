@@ -11,14 +11,18 @@ install:
 	@echo "compiling the numerical kernels (numba, once; cached for every later run)"
 	cd "$(ROOT)" && $(PYTHON) -c "from sakecli import SAKE; from sakecli.data.generators import swiss_roll; SAKE().fit(swiss_roll(400, seed=0, height=5.0)[0])"
 
-# CHOLMOD through scikit-sparse: needs SuiteSparse's headers (Debian: libsuitesparse-dev, as root).
-# Without it sakecli uses scipy's SuperLU: same results, slower factorizations on large n.
+# CHOLMOD through scikit-sparse: needs SuiteSparse's headers (Debian: libsuitesparse-dev, as root), and runs on
+# the system's BLAS: Debian's default is the reference BLAS (one thread, unoptimized), so OpenBLAS comes with it
+# (libopenblas0-pthread; measured on 2 cores, 1M points: the factorization 151 s -> 45 s, `sake run` 351 s -> 214 s).
+# Without CHOLMOD sakecli uses scipy's SuperLU: same results, slower factorizations on large n.
 install-fast:
-	@if $(PYTHON) -c "import sksparse.cholmod" 2>/dev/null; then echo "fast path: CHOLMOD already available"; \
-	elif command -v apt-get >/dev/null && [ "$$(id -u)" = 0 ]; then \
-	  (apt-get update -qq && apt-get install -y -qq libsuitesparse-dev >/dev/null && \
-	   $(PYTHON) -m pip install -q "scikit-sparse==0.4.16" && echo "fast path: CHOLMOD installed") || \
-	  echo "fast path unavailable: using SuperLU"; \
+	@if command -v apt-get >/dev/null && [ "$$(id -u)" = 0 ]; then \
+	  (dpkg -s libsuitesparse-dev libopenblas0-pthread >/dev/null 2>&1 || \
+	   (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libsuitesparse-dev \
+	    libopenblas0-pthread >/dev/null)) && \
+	  ($(PYTHON) -c "import sksparse.cholmod" 2>/dev/null || $(PYTHON) -m pip install -q "scikit-sparse==0.4.16") && \
+	  echo "fast path: CHOLMOD on OpenBLAS" || echo "fast path unavailable: using SuperLU"; \
+	elif $(PYTHON) -c "import sksparse.cholmod" 2>/dev/null; then echo "fast path: CHOLMOD already available"; \
 	else echo "fast path unavailable (needs apt-get as root for libsuitesparse-dev): using SuperLU"; fi
 
 # install, then embed the built-in Swiss roll with the shipped demo config

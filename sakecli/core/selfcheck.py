@@ -96,7 +96,7 @@ def foreign_fraction(Z, index, q=None):
     n, m = index.shape
     q = max(1, min(10, (m - 1) // 3)) if q is None else int(q)
     q = min(q, n - 1)
-    _, nn = cKDTree(Z).query(Z, q + 1)
+    _, nn = cKDTree(Z).query(Z, q + 1, workers=-1)
     # membership row by row with one flat search: row i's members live in [i * n, (i + 1) * n)
     keys = np.sort(np.asarray(index, np.int64) + np.arange(n)[:, None] * n, axis=1).ravel()
     wanted = np.asarray(nn[:, 1:], np.int64) + np.arange(n)[:, None] * n

@@ -42,7 +42,11 @@ def superlu_factor(A):
 #: nonzeros), one factorization each: CHOLMOD's default (AMD, then METIS when the fill is large) 18.3 s,
 #: AMD 17.3 s (factor 65.4 M nonzeros), METIS 16.8 s (54.9 M, the default's choice), NESDIS 16.6 s
 #: (54.8 M), 'best' (all three) 36.4 s; repeated, alternating: METIS 12.7 / 13.0 s, default 13.2 / 14.4 s.
-#: METIS gives the default's factor without trying AMD first.
+#: METIS gives the default's factor without trying AMD first.  On OpenBLAS (``make install-fast``) instead of
+#: Debian's reference BLAS the numeric part is 5x faster and the ordering weighs more: Q - sigma N of the 1M
+#: roll (51.5 M nonzeros), analysis + factorization, METIS 26.2 + 19.2 s (347.8 M nonzeros in the factor),
+#: AMD 6.6 + 25.2 s (447.2 M).  METIS is kept: 29% less factor memory, and 29% fewer flops in each of the
+#: eigensolver's ~20 solves, for 14 s more analysis (on the reference BLAS it is the faster of the two).
 CHOLMOD_ORDERING = "metis"
 
 
