@@ -166,6 +166,10 @@ class DaskEngine:
     says so.
     """
 
+    #: the placement's tasks write their rows into a store of the run (:func:`sakecli.core.landmarks.place_points`
+    #: with ``store``) and return only a summary, instead of sending the rows back through the scheduler
+    writes_rows = True
+
     def __init__(self, workers=2, scheduler=None):
         try:
             from distributed import Client, LocalCluster

@@ -170,6 +170,11 @@ class LazyEngine:
             return f"the Dask scheduler {self.ecfg['scheduler']}"
         return f"a local Dask cluster of {self.ecfg['workers']} workers"
 
+    @property
+    def writes_rows(self):
+        """Whether the placement's tasks write their rows themselves (:attr:`sakecli.engine.DaskEngine.writes_rows`)."""
+        return self.distributed
+
     def map_chunks(self, *args, **kwargs):
         if self._engine is None:
             ecfg = self.ecfg

@@ -23,6 +23,8 @@ results from the same code, so their embeddings are bit-identical.
 """
 
 import functools
+import os
+import shutil
 import time
 from dataclasses import dataclass, field
 
@@ -50,6 +52,10 @@ LARGE = 50000
 
 #: the local step says what it costs when its estimate (core.local.local_cpu_seconds) is above this
 LONG_LOCAL_SECONDS = 600
+
+#: the Zarr folder, in the run's output folder, that a distributed engine's workers write the placed rows into
+#: (read back chunk by chunk into embedding.h5, then removed)
+PLACED_ROWS_STORE = ".placed-rows.zarr"
 
 
 def neighbor_candidates(d, noisy):
@@ -559,6 +565,15 @@ class _Chain:
             datasets["names"] = np.asarray(self.names, dtype="S")[rows]
         return datasets, attrs
 
+    def rows_store(self):
+        """Where a distributed engine's workers write the placed rows themselves (a Zarr folder in the run's
+        output folder, read back chunk by chunk and removed after), or None: the rows come back with the
+        tasks (in process, or a store without a folder)."""
+        output = getattr(self.store, "output", None)
+        if not getattr(self.engine, "writes_rows", False) or output is None:
+            return None
+        return os.path.join(os.path.abspath(output), PLACED_ROWS_STORE)
+
     def suggested_neighbors(self, out):
         """Other (k, K) pairs to try after a failed self-check (:func:`neighbor_candidates`)."""
         n = int(out.graph.attrs["n_points"])
@@ -617,8 +632,13 @@ class _Chain:
         where = getattr(self.engine, "where", "this process")
         self.report.log(f"  placing {n} points from {rows.size} landmarks ({where})")
         rows_per_chunk = _landmarks.placement_rows(opts.local_chunk_size)
-        _landmarks.place_points(X, fit, rows_per_chunk, self.engine, self.report.progress("placement"),
-                                sink=sink)
+        rows_store = self.rows_store()
+        try:
+            _landmarks.place_points(X, fit, rows_per_chunk, self.engine, self.report.progress("placement"),
+                                    sink=sink, store=rows_store)
+        finally:
+            if rows_store is not None:
+                shutil.rmtree(rows_store, ignore_errors=True)
         attrs = {"landmarks": int(rows.size), "n_snapped": snapped[0]}
         if truth is not None:  # from the rows as written, in chunks
             def read(start, stop):

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import ParameterError
+from .errors import ParameterError, SakeError
 from . import transform as _transform
 from .graph import NearestIndex
 
@@ -426,12 +426,15 @@ def place_points(X, fit, chunk_size=65536, engine=None, progress=None, out=None,
     source : picklable row source (:class:`sakecli.data.sources.RowSource`) of the same rows as X, optional:
         a Dask engine's tasks read their rows from it (the client sends none; default X where X is one)
     store : str, optional, a Zarr store (folder) that receives the rows where they are computed: every
-        task writes its rows of :data:`PLACED` there itself (:func:`create_store`) and returns only counts
+        task writes its rows of :data:`PLACED` there itself (:func:`create_store`) and returns only a
+        summary; with ``sink`` too, each chunk is then read back from the store, checked against the digest
+        its task returned (:func:`stored_chunks`) and handed on
 
     Returns
     -------
     dict of arrays as :func:`place_chunk` for all n rows (``out`` when given); with ``sink``: None; with
-    ``store``: {"store": the path, "n_snapped": int}
+    ``store`` alone: {"store": the path, "n_snapped": int, "bounds": [(start, stop)], "digests": [str]} (a
+    digest per chunk, :func:`placed_digest`)
     """
     from .chunks import LocalEngine, in_order
 
@@ -440,10 +443,16 @@ def place_points(X, fit, chunk_size=65536, engine=None, progress=None, out=None,
     engine = engine or LocalEngine()
     if store is not None:
         create_store(store, n, fit, bounds[0][1] - bounds[0][0] if bounds else 1)
-        counts = []
-        engine.map_chunks(place_chunk_into, X, bounds, (fit, store), lambda i, res: counts.append(res), progress,
+        summaries = {}
+        engine.map_chunks(place_chunk_into, X, bounds, (fit, store), summaries.__setitem__, progress,
                           source=source, rows=True)
-        return {"store": store, "n_snapped": int(sum(counts))}
+        written = {"store": store, "n_snapped": int(sum(c for c, _ in summaries.values())), "bounds": bounds,
+                   "digests": [summaries[i][1] for i in range(len(bounds))]}
+        if sink is None:
+            return written
+        for start, stop, placed in stored_chunks(written):
+            sink(start, stop, placed)
+        return None
     if sink is None:
         out = placed_arrays(n, fit) if out is None else out
 
@@ -473,7 +482,7 @@ def place_chunk_into(X_chunk, shared, start, stop):
 
     Returns
     -------
-    int, the chunk's snapped points
+    (int, str): the chunk's snapped points and :func:`placed_digest` of its rows
     """
     import zarr
 
@@ -482,7 +491,38 @@ def place_chunk_into(X_chunk, shared, start, stop):
     group = zarr.open_group(store=store, mode="r+")
     for key in PLACED:
         group[key][start:stop] = res[key]
-    return int(res["snapped"].sum())
+    return int(res["snapped"].sum()), placed_digest(res)
+
+
+def placed_digest(placed):
+    """Digest of a chunk's arrays of :data:`PLACED` (their bytes, in that order)."""
+    from ..digest import hasher
+
+    h = hasher()
+    for key in PLACED:
+        h.update(np.ascontiguousarray(placed[key]).tobytes())
+    return h.hexdigest()
+
+
+def stored_chunks(written):
+    """(start, stop, {name: rows}) of each chunk of a store the tasks wrote (:func:`place_points` with
+    ``store``), read back in row order, one chunk at a time, each checked against its task's digest.
+
+    Raises
+    ------
+    SakeError when a chunk read back is not the one its task wrote: the workers wrote into a folder the
+    client does not see (each host its own disk).
+    """
+    import zarr
+
+    group = zarr.open_group(store=written["store"], mode="r")
+    for (start, stop), digest in zip(written["bounds"], written["digests"]):
+        placed = {key: group[key][start:stop] for key in PLACED}
+        if placed_digest(placed) != digest:
+            raise SakeError(f"the rows {start}:{stop} the Dask workers wrote into '{written['store']}' are not the "
+                            f"ones read back here: the workers write into the output folder, so it must be on "
+                            f"storage every worker sees at the same path (as data.path), or set engine.kind: local")
+        yield start, stop, placed
 
 
 def keep_landmark_coordinates(placed, rows, Z_landmarks, inverse):
