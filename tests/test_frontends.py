@@ -178,6 +178,22 @@ def test_knn_ties_are_broken_by_index_whatever_the_search():
     assert ties.mean() > 0.5 and np.all(ind[:, 1:][ties] > ind[:, :-1][ties])
 
 
+def test_the_nearest_index_finds_the_exact_nearest_of_every_search_as_the_oracle_does():
+    from sakecli.core.graph import NearestIndex
+
+    rng = np.random.default_rng(7)
+    X, Q = rng.standard_normal((400, 3)), rng.standard_normal((50, 3))
+    d2 = ((Q[:, None, :] - X[None, :, :]) ** 2).sum(axis=2)
+    want = np.sort(np.sqrt(d2), axis=1)[:, :6]
+    for alg in ("auto", "kd_tree", "ball_tree", "brute"):
+        index = NearestIndex(X, alg)
+        dist, ind = index.kneighbors(Q, 6)
+        assert ind.dtype == np.int64 and ind.shape == (50, 6)
+        assert np.allclose(dist, want) and np.allclose(np.sqrt(np.take_along_axis(d2, ind, 1)), want)
+        assert np.array_equal(index(Q, 6), ind) and index(Q[:1], 1).shape == (1, 1)
+    assert NearestIndex(X).algorithm == "kd_tree" and NearestIndex(rng.standard_normal((40, 30))).algorithm == "brute"
+
+
 def test_plot_without_truth_colours_by_distortion_and_shows_thumbnails(sake, tmp_path, monkeypatch):
     import imageio.v3 as iio
 

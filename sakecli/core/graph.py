@@ -51,8 +51,10 @@ class NearestIndex:
         if self.algorithm == "kd_tree":
             dist, ind = self._tree.query(Q, k=n_neighbors, workers=self.threads)
             dist, ind = dist.reshape(len(Q), n_neighbors), ind.reshape(len(Q), n_neighbors)
-        else:
+        elif return_distance:
             dist, ind = self._tree.kneighbors(Q, n_neighbors=n_neighbors)
+        else:
+            dist, ind = None, self._tree.kneighbors(Q, n_neighbors=n_neighbors, return_distance=False)
         ind = ind.astype(np.int64, copy=False)
         return (dist, ind) if return_distance else ind
 

@@ -495,10 +495,10 @@ def place_chunk_into(X_chunk, shared, start, stop):
 
 
 def placed_digest(placed):
-    """Digest of a chunk's arrays of :data:`PLACED` (their bytes, in that order)."""
-    from ..digest import hasher
+    """Digest of a chunk's arrays of :data:`PLACED` (16-byte blake2b of their bytes, in that order)."""
+    import hashlib
 
-    h = hasher()
+    h = hashlib.blake2b(digest_size=16)
     for key in PLACED:
         h.update(np.ascontiguousarray(placed[key]).tobytes())
     return h.hexdigest()
