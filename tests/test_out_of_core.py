@@ -287,3 +287,58 @@ def test_a_truth_left_in_its_file_is_checked_block_by_block(tmp_path, kind, monk
         loaders.load_data(dict(data), lazy=True)
     with pytest.raises(DataError, match="has no truth"):
         loaders.load_data({**data, "truth": "V"}, lazy=True)
+
+
+def _image_folder(folder, n=300, size=12, seed=0):
+    """n PNG images of a bright disc moving on a dark field (a 2-D family), named in a shuffled order."""
+    import imageio.v3 as iio
+
+    rng = np.random.default_rng(seed)
+    folder.mkdir()
+    yy, xx = np.mgrid[:size, :size]
+    for i, (cx, cy) in enumerate(rng.uniform(3, size - 3, (n, 2))):
+        img = np.clip(255 * np.exp(-((xx - cx) ** 2 + (yy - cy) ** 2) / 4.0), 0, 255).astype(np.uint8)
+        iio.imwrite(folder / f"img{(i * 7919) % n:04d}.png", img)
+    return {"images": str(folder)}
+
+
+def test_an_image_folder_left_in_place_decodes_the_rows_the_whole_load_reads(tmp_path):
+    data = _image_folder(tmp_path / "imgs")
+    whole = loaders.load_data(dict(data), lazy=False)
+    lazy = loaders.load_data(dict(data), lazy=True)
+    assert isinstance(lazy.X, sources.RowSource) and isinstance(whole.X, np.ndarray)
+    assert lazy.X.shape == whole.X.shape == (300, 144) and lazy.X.dtype == whole.X.dtype == np.float32
+    assert lazy.names == whole.names and lazy.fingerprint == whole.fingerprint
+    rows = np.array([299, 3, 3, 120, 0, 17])
+    for key in (slice(10, 20), slice(None, None, 7), rows, rows[::-1].tolist(), 17):
+        assert np.array_equal(lazy.X[key], whole.X[key])
+    assert np.array_equal(np.asarray(lazy.X), whole.X)
+    assert len(pickle.dumps(lazy.X)) < 1000 and np.array_equal(pickle.loads(pickle.dumps(lazy.X))[5:9], whole.X[5:9])
+    # an image of another size is refused as the whole load refuses it
+    import imageio.v3 as iio
+
+    iio.imwrite(tmp_path / "imgs" / "zz.png", np.zeros((5, 5), np.uint8))
+    for lazy_mode in (False, True):
+        with pytest.raises(DataError, match="differ in size or channels"):
+            loaders.load_data(dict(data), lazy=lazy_mode)
+
+
+@pytest.mark.parametrize("landmarks", [150, "none"])
+def test_sake_run_on_an_image_folder_left_in_place_writes_the_in_memory_embedding(sake, write_config, tmp_path,
+                                                                                   monkeypatch, landmarks):
+    config = write_config({"dim": 2, "data": _image_folder(tmp_path / "imgs", n=400),
+                           "solve": {"landmarks": landmarks}})
+    assert sake("run", config, "-q").exit_code == 0
+    keys = ("Z", "names") + (("landmark_rows",) if landmarks != "none" else ())
+    with h5py.File(tmp_path / "run" / "embedding.h5") as f:
+        want = {key: f[key][:] for key in keys}
+    monkeypatch.setattr(loaders, "LAZY_MIN_BYTES", 0)  # the folder stays a row source
+    loaded = []
+    real = loaders.check_source
+    monkeypatch.setattr(loaders, "check_source", lambda *a, **k: loaded.append(a[0]) or real(*a, **k))
+    res = sake("run", config, "--force")
+    assert res.exit_code == 0, res.output
+    assert loaded and loaded[0].kind == "images"
+    with h5py.File(tmp_path / "run" / "embedding.h5") as f:
+        for key, value in want.items():
+            assert np.array_equal(f[key][:], value), key

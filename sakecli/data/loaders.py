@@ -11,7 +11,6 @@ float64) stays in its file: ``Dataset.X`` is then a
 are read when asked.
 """
 
-import glob
 import inspect
 import json
 import os
@@ -25,9 +24,9 @@ from ..core.graph import COORDINATE_HIGH, COORDINATE_LOW, check_dynamic_range  #
 from ..digest import feed_file, hasher, text_digest
 from ..errors import DataError
 from . import generators
+from .images import ImageFolder, list_images
 from .sources import RowSource, open_zarr
 
-IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".tif", ".tiff")
 
 
 def generator_registry():
@@ -514,56 +513,36 @@ def feed_folder(h, folder):
     return h
 
 
-def list_images(folder):
-    """Image files of a folder, sorted by name."""
-    if not os.path.isdir(folder):
-        raise DataError(f"image folder '{folder}' does not exist (data.images)")
-    files = sorted(p for p in glob.glob(os.path.join(folder, "*"))
-                   if p.lower().endswith(IMAGE_EXTENSIONS) and is_regular(p))
-    if not files:
-        raise DataError(f"image folder '{folder}' holds no PNG/JPEG/TIFF images")
-    return files
-
-
 def load_images(folder):
-    """Every image of a folder as one row of X (float32 in [0, 1]).
+    """Every image of a folder as one row of X (float32 in [0, 1]; :mod:`sakecli.data.images`).
 
     Returns
     -------
     X : (n, H*W*C) float32
     names : list of file names
     """
-    import imageio.v3 as iio
-
-    files = list_images(folder)
-    first = None
-    X = None
-    for r, path in enumerate(files):
-        try:
-            img = np.asarray(iio.imread(path))
-        except Exception as exc:  # imageio raises many types
-            raise DataError(f"cannot read image '{path}': {exc}") from None
-        if first is None:
-            first = img.shape
-            X = np.empty((len(files), img.size), np.float32)
-        elif img.shape != first:
-            raise DataError(f"images in '{folder}' differ in size or channels: '{os.path.basename(files[0])}' is {first}, "
-                            f"'{os.path.basename(path)}' is {img.shape}; resize them to one size")
-        scale = 1.0 / np.iinfo(img.dtype).max if np.issubdtype(img.dtype, np.integer) else 1.0
-        X[r] = img.reshape(-1).astype(np.float32) * np.float32(scale)
-    return X, [os.path.basename(p) for p in files]
+    images = ImageFolder(folder)
+    return images[:], [os.path.basename(p) for p in images.files]
 
 
-def _load_images(cfg, min_points=2):
+def _load_images(cfg, min_points=2, lazy=False):
+    """The Dataset of an image folder; X a RowSource of the images (decoded when rows are read) where
+    :func:`_stays_lazy` says so."""
     folder = cfg["images"]
-    X, names = load_images(folder)
+    images = ImageFolder(folder)
+    names = [os.path.basename(p) for p in images.files]
+    what = f"images in '{folder}'"
+    if _stays_lazy(images.shape, lazy):
+        X = check_source(RowSource("images", folder), what, min_points)
+    else:
+        X = check_points(images[:], what, min_points)
     truth = os.path.join(folder, "truth.npy")
     U = None
     if os.path.lexists(truth):
         U = check_truth(load_npy(truth, "the ground truth"), X.shape[0],
                         f"ground truth '{truth}' (one row per image, in the sorted order of the file names)")
-    return Dataset(check_points(X, f"images in '{folder}'", min_points), U, names, data_fingerprint(cfg),
-                   f"images {folder}")
+    source = X if isinstance(X, RowSource) else None
+    return Dataset(X, U, names, data_fingerprint(cfg), f"images {folder}", source)
 
 
 def data_fingerprint(cfg):
@@ -600,5 +579,5 @@ def load_data(cfg, min_points=2, lazy=False):
     if cfg.get("generator"):
         return _load_generator(cfg)
     if cfg.get("images"):
-        return _load_images(cfg, min_points)
+        return _load_images(cfg, min_points, lazy)
     return _load_file(cfg, min_points, lazy)

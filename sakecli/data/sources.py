@@ -1,4 +1,5 @@
-"""Point files read block by block of rows: ``.npy`` (memory-mapped), HDF5 datasets, Zarr arrays.
+"""Point files read block by block of rows: ``.npy`` (memory-mapped), HDF5 datasets, Zarr arrays, and
+folders of images (each image decoded when its row is read, :mod:`sakecli.data.images`).
 
 A :class:`RowSource` stands for the (n, D) point matrix of a file without
 holding it: it answers ``shape`` and ``dtype``, row slices ``X[a:b]``, row
@@ -23,7 +24,7 @@ import numpy as np
 from ..errors import DataError
 
 #: formats a RowSource reads
-FORMATS = ("npy", "hdf5", "zarr")
+FORMATS = ("npy", "hdf5", "zarr", "images")
 #: bytes of float64 rows read at a time (checks, selection passes, ``X[rows]``)
 BLOCK_BYTES = 1 << 24
 
@@ -63,7 +64,7 @@ class RowSource:
     Parameters
     ----------
     kind : one of :data:`FORMATS`
-    path : str, the file (a folder for Zarr)
+    path : str, the file (a folder for Zarr and images)
     name : str or None, the HDF5 dataset or the Zarr array in a group
     stamp : (size, mtime_ns) the file must still have (default: as it is now)
 
@@ -167,6 +168,8 @@ class RowSource:
             lo, hi = int(wanted[0]), int(wanted[-1]) + 1
             if self.kind == "npy":  # the memory map touches the wanted rows' pages only
                 out[order[part]] = self._array()[wanted]
+            elif self.kind == "images":  # the wanted images only, not the ones between them
+                out[order[part]] = self._array().rows(wanted)
             else:
                 out[order[part]] = self.read(lo, hi)[wanted - lo]
         return out
@@ -191,6 +194,10 @@ class RowSource:
 
                 self._file = h5py.File(self.path, "r")
                 self._handle = self._file[self.name or "X"]
+            elif self.kind == "images":
+                from .images import ImageFolder
+
+                self._handle = ImageFolder(self.path)
             else:
                 self._handle = open_zarr(self.path, self.name)
         return self._handle
