@@ -21,7 +21,9 @@ install-fast:
 	   (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libsuitesparse-dev \
 	    libopenblas0-pthread >/dev/null)) && \
 	  ($(PYTHON) -c "import sksparse.cholmod" 2>/dev/null || $(PYTHON) -m pip install -q "scikit-sparse==0.4.16") && \
-	  echo "fast path: CHOLMOD on OpenBLAS" || echo "fast path unavailable: using SuperLU"; \
+	  echo "fast path: CHOLMOD on OpenBLAS" || \
+	  ($(PYTHON) -c "import sksparse.cholmod" 2>/dev/null && echo "fast path: CHOLMOD (OpenBLAS not installed)" || \
+	   echo "fast path unavailable: using SuperLU"); \
 	elif $(PYTHON) -c "import sksparse.cholmod" 2>/dev/null; then echo "fast path: CHOLMOD already available"; \
 	else echo "fast path unavailable (needs apt-get as root for libsuitesparse-dev): using SuperLU"; fi
 
