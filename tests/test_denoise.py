@@ -8,6 +8,7 @@ from sakecli import SAKE
 from sakecli.core import denoise as dn
 from sakecli.core import pipeline
 from sakecli.core.graph import knn
+from sakecli.core.quality import affine_error
 from sakecli.data import generators as gen
 
 
@@ -252,3 +253,21 @@ def test_noisy_data_get_random_landmarks_and_clean_data_voxel_ones():
     assert np.array_equal(embed.landmark_rows(noisy, opts), landmarks.random_landmarks(60000, count, 0))
     assert np.array_equal(embed.landmark_rows(clean, opts), landmarks.voxel_landmarks(clean, count, 0))
     assert pipeline.sampled_noise_level(noisy, 2) > pipeline.NOISE_THRESHOLD > pipeline.sampled_noise_level(clean, 2)
+
+
+def test_the_noise_share_splits_curvature_from_noise_by_how_the_residual_grows():
+    assert pipeline.noise_share(0.5, 2) == 1.0 and pipeline.noise_share(0.55, 2) > 0.95  # noise: the fraction halves
+    assert pipeline.noise_share(5.5, 2) == 0.0  # third-order terms: it grows as r^4
+    assert 0.0 < pipeline.noise_share(1.5, 3) < 1.0
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_strongly_curved_clean_sheet_is_not_taken_for_noisy(seed):
+    X, U = gen.wavy_sheet(2000, seed=seed)
+    raw = pipeline._patch_residual_percentile(X, np.arange(2000), knn(X, 12)[0], 2, None, 4096)
+    assert raw > pipeline.NOISE_THRESHOLD  # the raw residual alone calls it noisy
+    model = SAKE().fit(X)
+    assert model.noise_level_ < pipeline.NOISE_THRESHOLD and model.denoise_patch_ == 0
+    assert affine_error(model.embedding_, U) < 2e-3  # projected as noisy: 2.4e-3 - 2.7e-3
+    noisy = SAKE().fit(gen.wavy_sheet(2000, seed=seed, amplitude=1.5, frequency=2.0, noise=0.01)[0])
+    assert noisy.noise_level_ > 10 * pipeline.NOISE_THRESHOLD and noisy.denoise_patch_ > 0

@@ -28,8 +28,9 @@ GLOBAL_GRAM_MIN_DIM = 64
 NOISE_THRESHOLD = 3e-4
 #: percentile of the patch residuals that is the noise level (:func:`noise_level`)
 NOISE_PERCENTILE = 90
-#: patches measured for the noise level (evenly strided over the points)
-NOISE_SAMPLE = 5000
+#: patches measured for the noise level (evenly strided over the points), and rows of the strided sample
+#: :func:`sampled_noise_level` measures it on
+NOISE_SAMPLE = 20_000
 
 
 def noise_probe(d):
@@ -67,27 +68,36 @@ def patch_residual_fractions(gram, d):
 
 
 def noise_level(X, knn_indices, d, chunk=4096, gram=None):
-    """90th percentile of the fraction of each kNN patch's variance off a quadratic graph over its PCA plane.
+    """The noise level of X: the part of the quadratic patch fits' residual that noise leaves, not curvature.
 
-    Measured with :func:`noise_probe` (12 for d = 2) neighbours: clean samples
-    give at most 3.3e-5 (Swiss rolls of height 3 to 21, n = 400 to 50,000, the
-    gallery S-curve with n = 200 and 1500, two bumps, the S with a hole, flat
-    patches and strips, rolled and bent 3-D boxes), noisy ones at least
-    6.9e-3 (normal noise sigma = 0.1 and 0.28 on the roll, sparse noise,
-    noisy S-curves).  The earlier measure, the variance off the linear PCA
-    plane, counted curvature as noise: it called the small S-curve (6.5e-3)
-    and 3-D boxes (2.2e-3) noisy, above its 2e-3 threshold.  A percentile,
-    not the median: with sparse noise (10% of the points moved by 1.0) at
-    50,000 points the clean points' patches no longer reach the moved ones,
-    the median patch was clean (3.8e-11) and the clean defaults then failed
-    (affine_error 0.93, self-check failed for every (k, K) tried); its 90th
-    percentile is 4.3e-2, and the noisy defaults embed it.
+    The raw level is the 90th percentile of the fraction of each kNN patch's
+    variance off a quadratic graph over its PCA plane, with
+    :func:`noise_probe` (12 for d = 2) neighbours: clean samples give at most
+    3.3e-5 (Swiss rolls of height 3 to 21, n = 400 to 50,000, the gallery
+    S-curve with n = 200 and 1500, two bumps, the S with a hole, flat patches
+    and strips, rolled and bent 3-D boxes), noisy ones at least 6.9e-3 (normal
+    noise sigma = 0.1 and 0.28 on the roll, sparse noise, noisy S-curves).  A
+    percentile, not the median: with sparse noise (10% of the points moved by
+    1.0) at 50,000 points the clean points' patches no longer reach the moved
+    ones, the median patch was clean (3.8e-11) and the clean defaults then
+    failed (affine_error 0.93); its 90th percentile is 4.3e-2.
+
+    A strongly curved clean sheet also leaves a residual above
+    :data:`NOISE_THRESHOLD` (the third-order terms; a developable wavy sheet:
+    5.8e-4 to 1.0e-3, which then was projected as noisy and embedded 2x worse
+    than as given).  Above the threshold the level is therefore split by how
+    it grows with the patch (:func:`noise_share`): measured again with twice
+    the neighbours, curvature's residual grows (the raw level x 5.0 - 15 on
+    every clean set above), noise's does not (x 0.53 - 1.21 on the noisy rolls
+    at n = 2000 and 20,000, the sparse, heavy-tailed and variable-density
+    ones, noisy cylinders and 3-boxes), and the level is the noise's share.
 
     Parameters
     ----------
     X : (n, D) points
     knn_indices : (n, k) nearest neighbours (the first :func:`noise_probe` are used)
     d : int
+    gram : (n, n) centred Gram matrix of X, optional (huge D)
 
     Returns
     -------
@@ -97,16 +107,55 @@ def noise_level(X, knn_indices, d, chunk=4096, gram=None):
     # an evenly strided sample of NOISE_SAMPLE patches measures the percentile as well as all of them
     # (clean and noisy sets are two orders of magnitude apart)
     sample = np.arange(0, n, max(1, n // NOISE_SAMPLE))
-    members = np.concatenate([sample[:, None], knn_indices[sample, :noise_probe(d)]], axis=1)
+    m = noise_probe(d)
     global_gram = gram
     if global_gram is None and use_global_gram(n, X.shape[1]):
         global_gram = _local.centred_gram(X)
+    level = _patch_residual_percentile(X, sample, knn_indices[sample, :m], d, global_gram, chunk)
+    if level <= NOISE_THRESHOLD or 2 * m >= n:
+        return level
+    wider = _patch_residual_percentile(X, sample, _sample_neighbours(X, sample, 2 * m, global_gram), d,
+                                       global_gram, chunk)
+    return level * noise_share(wider / max(level, 1e-300), d)
+
+
+def _patch_residual_percentile(X, sample, neighbours, d, gram, chunk):
+    """:data:`NOISE_PERCENTILE` of :func:`patch_residual_fractions` over the patches sample + neighbours."""
+    members = np.concatenate([sample[:, None], neighbours], axis=1)
     fractions = np.empty(sample.size)
     with threadpool_limits(1):
         for start in range(0, sample.size, chunk):
-            G = _local.gram_blocks(X, members[start:start + chunk], global_gram)
+            G = _local.gram_blocks(X, members[start:start + chunk], gram)
             fractions[start:start + chunk] = patch_residual_fractions(G, d)
     return float(np.percentile(fractions, NOISE_PERCENTILE))
+
+
+def _sample_neighbours(X, sample, m, gram=None):
+    """(s, m) the m nearest other points of each sampled row of X (distinct points), nearest first."""
+    if gram is None:
+        return _graph.NearestIndex(X)(X[sample], m + 1)[:, 1:]
+    diag = np.diag(gram)
+    sq = diag[sample, None] + diag[None, :] - 2.0 * gram[sample]
+    sq[np.arange(sample.size), sample] = np.inf
+    part = np.argpartition(sq, m - 1, axis=1)[:, :m]
+    return np.take_along_axis(part, np.argsort(np.take_along_axis(sq, part, axis=1), axis=1, kind="stable"), 1)
+
+
+def noise_share(growth, d):
+    """The share of a patch residual that is noise, from its ``growth`` when the patch doubles.
+
+    A quadratic fit leaves of a clean smooth patch its third-order terms, a
+    residual per point that grows as r^6 (r the patch radius, r^d ~ points);
+    noise leaves one that does not grow.  The raw level is a fraction of the
+    patch's variance (~ r^2), so the residual per point grows by ``growth`` x
+    2^(2/d) when the points double, and with a the growth of pure curvature,
+    2^(6/d), the noise's share of it is (a - g) / (a - 1), clipped to [0, 1].
+    Measured at d = 2 (a = 8): clean sheets 10 - 30 (share 0), noisy ones 1.1
+    - 2.4 (share 0.8 - 1).
+    """
+    curvature = 2.0 ** (6.0 / d)
+    g = growth * 2.0 ** (2.0 / d)
+    return float(np.clip((curvature - g) / (curvature - 1.0), 0.0, 1.0))
 
 
 def default_neighbors(d, noisy):
@@ -166,10 +215,6 @@ def resolve_neighbors(X, d, k=None, K=None, algorithm="auto", gram=None, distinc
     k = int(k) if k is not None else min(default_neighbors(d, noisy)[0], n - 2)
     K = int(K) if K is not None else default_geodesic_K(k, noisy, d, n)
     return (k, K, noise, knn) if return_knn else (k, K, noise)
-
-
-#: rows of the strided sample :func:`sampled_noise_level` measures
-NOISE_SAMPLE = 20_000
 
 
 def sampled_noise_level(X, d, sample=NOISE_SAMPLE):

@@ -176,6 +176,30 @@ def swiss_roll_gaussian_noise(n=2000, seed=0, noise=0.28, t_range=ROLL_T_RANGE, 
 
 
 # --------------------------------------------------------------------------- flat patch
+def wavy_sheet(n=2000, seed=0, length=10.0, width=3.0, amplitude=3.5, frequency=5.0, noise=0.0):
+    """A developable wavy sheet in R^3: a planar curve of curvature ``amplitude * sin(frequency * s)`` x a segment.
+
+    The curve is parameterised by arc length s in [0, ``length``], so (s, t) are exact intrinsic
+    coordinates; points are uniform in the (s, t) rectangle, with optional isotropic normal noise.
+
+    Returns
+    -------
+    X : (n, 3)
+    U : (n, 2)
+    """
+    rng = np.random.default_rng(seed)
+    s = np.linspace(0.0, length, 8001)
+    angle = np.concatenate([[0.0], np.cumsum(np.diff(-amplitude / frequency * np.cos(frequency * s)))])
+    step = np.diff(s)
+    x = np.concatenate([[0.0], np.cumsum(step * (np.cos(angle[1:]) + np.cos(angle[:-1])) / 2)])
+    z = np.concatenate([[0.0], np.cumsum(step * (np.sin(angle[1:]) + np.sin(angle[:-1])) / 2)])
+    u, t = rng.uniform(0.0, length, n), rng.uniform(0.0, width, n)
+    X = np.column_stack([np.interp(u, s, x), t, np.interp(u, s, z)])
+    if noise:
+        X = X + noise * rng.standard_normal(X.shape)
+    return X, np.column_stack([u, t])
+
+
 def random_rotation(D, seed=0):
     """A (D, D) orthogonal matrix drawn uniformly (QR of a Gaussian matrix)."""
     Qm, R = np.linalg.qr(np.random.default_rng(seed).standard_normal((D, D)))
