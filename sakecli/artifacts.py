@@ -169,8 +169,12 @@ SCHEMAS = {
         Field("graph_data", "float", ("e",), "symmetric proximity graph, CSR: edge lengths"),
         Field("gram", "float", ("m", "m"), "centred Gram matrix of the distinct points (huge D only)", optional=True),
         Field("landmark_rows", "int", ("l",), "landmark mode: the input rows the graph is built on", optional=True),
-        Field("denoised", "float", ("m", "D"), "noisy data: the distinct points projected onto their manifold "
-              "(graph.denoise), on which every later stage measures lengths", optional=True),
+        Field("denoised", "float", ("m", "p"), "noisy data: the distinct points projected onto their manifold "
+              "(graph.denoise), on which every later stage measures lengths; in principal coordinates "
+              "(p of them) where those were taken", optional=True),
+        Field("principal_mean", "float", ("D",), "noisy huge-D data: the mean of the distinct points", optional=True),
+        Field("principal_basis", "float", ("D", "p"), "noisy huge-D data: the principal directions above the "
+              "noise; a point's principal coordinates are (x - principal_mean) @ principal_basis", optional=True),
     ), (
         Attr("n_input", "input rows"), Attr("n_points", "distinct points"), Attr("n_duplicates", "merged rows"),
         Attr("n_edges", "graph edges"), Attr("component_sizes", "sizes of the graph's components, largest first"),

@@ -295,6 +295,8 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         self.landmark_rows_ = emb.landmark_rows
         self.n_neighbors_, self.n_geodesic_neighbors_ = emb.k, emb.K
         self.fit_points_ = emb.points(X)
+        self._principal = ((g["principal_mean"], g["principal_basis"]) if "principal_basis" in g.datasets
+                           else None)
         self.nbrs_ = NearestNeighbors(algorithm=choose_knn_algorithm(X.shape[1], self.neighbors_algorithm)).fit(
             self.fit_points_)
         # landmark fits and projected points are not the training rows: transform gives a training row its
@@ -372,7 +374,7 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         self.fit_points_ = None
         self.nbrs_ = None
         self.landmark_rows_ = None
-        self._known_rows = None
+        self._known_rows, self._principal = None, None
 
     def fit_transform(self, X, y=None):
         """Fit and return the embedding (n_samples, n_components)."""
@@ -408,7 +410,7 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
                                               self.nbrs_, self.n_neighbors_, self.n_geodesic_neighbors_,
                                               self.n_components, self.geodesic_correction, self.chunk_size,
                                               smooth=self.smooth, patch=self.placement_patch_,
-                                              known=self._known())
+                                              known=self._known(), principal=self._principal)
         return res["Z"]
 
     def _known(self):

@@ -83,6 +83,8 @@ def fitted(run):
             "Z": emb["Z"][rows], "k": int(g.attrs["k"]), "K": int(nb.attrs["K"]),
             "truth": None if ds.U is None else np.asarray(ds.U, float)[rows],
             "patch": int(g.attrs.get("placement_patch", 0)),
+            "principal": ((g["principal_mean"], g["principal_basis"]) if "principal_basis" in g.datasets
+                          else None),
             "known": ((ds.X[emb["input_rows"]], emb["Z"])
                       if "landmark_rows" in emb.datasets or "denoised" in g.datasets else None),
             "checksums": {s: run.load(s).checksum for s in ("graph", "neighborhoods", "solve")}}
@@ -105,14 +107,16 @@ def transform_file(cfg, data_path, out_path, reporter=None, config_path=None):
     fit = fitted(run)
     new = _new_data(data_path)
     X_new = new.X
-    if X_new.shape[1] != fit["X"].shape[1]:
+    width = fit["X"].shape[1] if fit["principal"] is None else fit["principal"][0].size
+    if X_new.shape[1] != width:
         raise DataError(f"'{data_path}' has {X_new.shape[1]} coordinates per point but the run was fitted on "
-                        f"{fit['X'].shape[1]}")
+                        f"{width}")
     nbrs = NearestIndex(fit["X"], threads=1)  # the placement splits the queries over its threads
     try:
         res = transform_points(X_new, fit["X"], fit["graph"], fit["Z"], nbrs, fit["k"], fit["K"], cfg["dim"],
                                cfg["local"]["correction"], cfg["local"]["chunk_size"],
-                               smooth=cfg["local"]["smooth"], patch=fit["patch"], known=fit["known"])
+                               smooth=cfg["local"]["smooth"], patch=fit["patch"], known=fit["known"],
+                               principal=fit["principal"])
     except ValueError as exc:
         raise DataError(str(exc)) from None
     datasets = {"Z": res["Z"], "neighbors": res["neighbors"], "weights": res["weights"],

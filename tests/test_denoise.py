@@ -1,5 +1,7 @@
 """The MLS projection of noisy points (core/denoise.py) and its place in the chain."""
 
+import warnings
+
 import h5py
 import numpy as np
 import pytest
@@ -271,3 +273,18 @@ def test_a_strongly_curved_clean_sheet_is_not_taken_for_noisy(seed):
     assert affine_error(model.embedding_, U) < 2e-3  # projected as noisy: 2.4e-3 - 2.7e-3
     noisy = SAKE().fit(gen.wavy_sheet(2000, seed=seed, amplitude=1.5, frequency=2.0, noise=0.01)[0])
     assert noisy.noise_level_ > 10 * pipeline.NOISE_THRESHOLD and noisy.denoise_patch_ > 0
+
+
+def test_noisy_images_are_embedded_in_their_principal_coordinates_in_one_attempt():
+    X, U = gen.texture_crops(800, seed=0, size=12)
+    noisy, _ = gen.texture_crops(800, seed=0, size=12, noise=0.1)
+    clean_fit = SAKE().fit(X)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no self-check warning on the noisy collection
+        model = SAKE().fit(noisy)
+    assert pipeline.use_global_gram(800, noisy.shape[1]) and model.fit_points_.shape[1] < 30
+    assert len(model.tried_neighbors_) == 1
+    assert affine_error(model.embedding_, U) < 1.3 * affine_error(clean_fit.embedding_, U)
+    new, _ = gen.texture_crops(50, seed=5, size=12, noise=0.1)  # placed by their own principal coordinates
+    assert model.transform(new).shape == (50, 2)
+    assert np.array_equal(model.transform(noisy[:5]), model.embedding_[:5])

@@ -32,6 +32,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .errors import ParameterError, SakeError
+from . import denoise as _denoise
 from . import graph as _graph
 from . import landmarks as _landmarks
 from . import pipeline
@@ -409,10 +410,24 @@ class _Chain:
             gram = centred_gram(X[distinct])
         # the graph records the default K; the neighborhoods step takes K from the setting or from it
         default_K, noise, knn = None, None, None
-        if k is None:
+        resolve = k is None
+        if resolve:
             k, default_K, noise, knn = pipeline.resolve_neighbors(X[distinct], d, None, None, opts.graph_algorithm,
                                                                   gram=gram, distinct=True, return_knn=True,
                                                                   denoise=opts.graph_denoise)
+        principal = None
+        if gram is not None and opts.graph_denoise == "auto" and self.rows is None:
+            if noise is None:
+                noise = pipeline.resolve_neighbors(X[distinct], d, None, None, gram=gram, distinct=True)[2]
+            if pipeline.is_noisy(noise):  # noisy huge-D points: their principal coordinates from here on
+                principal = _denoise.principal_subspace(X[distinct], gram, d)
+                X, gram, default_K, noise, knn = (np.asarray(X) - principal[0]) @ principal[1], None, None, None, None
+                report.log(f"  noisy points in R^{principal[1].shape[0]}: {principal[1].shape[1]} principal "
+                           f"coordinates above the noise")
+                if resolve:
+                    k, default_K, noise, knn = pipeline.resolve_neighbors(
+                        X[distinct], d, None, None, opts.graph_algorithm, distinct=True, return_knn=True,
+                        denoise=opts.graph_denoise)
         res = pipeline.step_graph(X, k, opts.graph_algorithm, opts.graph_components, gram=gram, d=d,
                                   duplicates=self.duplicates, measure_noise=noise is None, knn=knn, noise=noise,
                                   denoise=opts.graph_denoise, projected=self.projected)
@@ -420,6 +435,9 @@ class _Chain:
         projected, patch, sigma = res.pop("points"), res.pop("denoise_patch"), res.pop("noise_sigma")
         if projected is not None:
             self.projected = (projected, patch, sigma)
+        if principal is not None:
+            res["principal_mean"], res["principal_basis"] = principal
+            projected = X[res["unique_rows"]] if projected is None else projected
         placement = res.pop("placement_patch")
         if default_K is None:
             default_K = pipeline.default_geodesic_K(k, pipeline.embeds_as_noisy(noise, projected is not None), d,

@@ -411,7 +411,7 @@ def equal_rows(X_new, X_rows):
 
 
 def transform_points(X_new, X_train, graph, Z, nbrs, k, K, d, correction=True, chunk_size=4096, snap=True,
-                     smooth=False, patch=0, known=None):
+                     smooth=False, patch=0, known=None, principal=None):
     """Out-of-sample coordinates of any number of new points, in chunks (:func:`place_chunk`).
 
     Parameters
@@ -435,6 +435,9 @@ def transform_points(X_new, X_train, graph, Z, nbrs, k, K, d, correction=True, c
         points were projected): with ``snap``, a new point equal to one of them
         gets its coordinate and counts as snapped (one sort of the n + c rows,
         :func:`equal_rows`).
+    principal : ((D,) array, (D, p) array), optional
+        The mean and principal basis of a fit whose training points are principal coordinates
+        (:func:`sakecli.core.denoise.principal_subspace`): every new point is placed by its own.
 
     Returns
     -------
@@ -443,8 +446,10 @@ def transform_points(X_new, X_train, graph, Z, nbrs, k, K, d, correction=True, c
     chunk_size = bounded_chunk_size(chunk_size, K, X_train.shape[1])
     parts = []
     for start in range(0, X_new.shape[0], chunk_size):
-        out = place_chunk(X_new[start:start + chunk_size], X_train, graph, Z, nbrs, k, K, d, correction, snap,
-                          smooth, patch)
+        rows = X_new[start:start + chunk_size]
+        if principal is not None:
+            rows = (np.asarray(rows, np.float64) - principal[0]) @ principal[1]
+        out = place_chunk(rows, X_train, graph, Z, nbrs, k, K, d, correction, snap, smooth, patch)
         parts.append({key: value for key, value in out.items() if key not in ("seed_nodes", "seed_dists")})
     res = {key: np.concatenate([p[key] for p in parts]) for key in parts[0]}
     if snap and known is not None:

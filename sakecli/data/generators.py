@@ -200,6 +200,34 @@ def wavy_sheet(n=2000, seed=0, length=10.0, width=3.0, amplitude=3.5, frequency=
     return X, np.column_stack([u, t])
 
 
+def texture_crops(n=2000, seed=0, size=16, shift=8.0, noise=0.0, waves=12):
+    """Crops of a smooth random texture (a sum of plane waves) at random 2-D sub-pixel shifts: an image manifold.
+
+    Each image is the ``size`` x ``size`` window of the texture at a shift uniform in [0, ``shift``]^2, sampled
+    exactly (the texture is analytic, no interpolation), plus optional pixel noise of that standard deviation.
+    The texture is a sum of plane waves, so the collection is flat: the shifts are its intrinsic coordinates up
+    to an affine map.
+
+    Returns
+    -------
+    X : (n, size * size)
+    U : (n, 2) the shifts
+    """
+    rng = np.random.default_rng(seed)
+    freq = rng.normal(0.0, 0.35, (waves, 2))
+    phase = rng.uniform(0.0, 2 * np.pi, waves)
+    amp = rng.uniform(0.5, 1.0, waves)
+    U = rng.uniform(0.0, shift, (n, 2))
+    rows, cols = np.mgrid[0:size, 0:size].reshape(2, -1).astype(float)
+    X = np.zeros((n, size * size))
+    for f, p, a in zip(freq, phase, amp):
+        X += a * np.cos((rows[None] + U[:, :1]) * f[0] + (cols[None] + U[:, 1:]) * f[1] + p)
+    X /= np.sqrt(waves)
+    if noise:
+        X = X + noise * rng.standard_normal(X.shape)
+    return X, U
+
+
 def random_rotation(D, seed=0):
     """A (D, D) orthogonal matrix drawn uniformly (QR of a Gaussian matrix)."""
     Qm, R = np.linalg.qr(np.random.default_rng(seed).standard_normal((D, D)))
