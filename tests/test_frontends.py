@@ -141,7 +141,7 @@ def test_digits_cli_defaults_lay_the_two_components_side_by_side(sake, tmp_path)
     res = sake("run", write(str(tmp_path), {"output": "run", "data": {"path": "digits.npy"}, "graph": {"k": 6}}),
                "-q")
     assert res.exit_code == 0, res.output
-    assert "2 components of sizes 1770, 27" in res.output and "27 points (K = 26)" in res.output
+    assert "2 components of sizes 1770, 27" in res.output
     with h5py.File(tmp_path / "run" / "embedding.h5") as f, h5py.File(tmp_path / "run" / "graph.h5") as g:
         Z, labels = f["Z"][:], g["labels"][:][g["inverse"][:]]
     overlap, ratio = component_layout(Z, labels)

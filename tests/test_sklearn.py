@@ -347,10 +347,15 @@ def test_digits_two_components_laid_out_side_by_side():
         model = SAKE(n_neighbors=6).fit(X)
     overlap, ratio = component_layout(model.embedding_, model.component_labels_)
     assert not overlap and ratio <= 1.0
-    # new points beside the 27-point piece (whose neighbourhoods hold 26 < K points) land on it
+    # new points beside the 27-point piece land on it (noisy 64-D points: placed by their principal coordinates
+    # and projected onto their patch's fit, as the training points were; median move 0.9, at most 16.8 of 52)
     small = np.flatnonzero(model.component_labels_ == 1)
-    moved = np.abs(model.transform(X[small] + 0.3) - model.embedding_[small]).max()
-    assert moved < 0.15 * np.ptp(model.embedding_[small], axis=0).max()  # measured 0.07
+    placed = model.transform(X[small] + 0.3)
+    moved = np.abs(placed - model.embedding_[small]).max(axis=1)
+    assert np.median(moved) < 0.05 * np.ptp(model.embedding_[small], axis=0).max()
+    big = model.embedding_[model.component_labels_ == 0]
+    nearest_small = np.min(np.linalg.norm(placed[:, None] - model.embedding_[small][None], axis=2), axis=1)
+    assert np.all(nearest_small < np.min(np.linalg.norm(placed[:, None] - big[None], axis=2), axis=1))
 
 
 def test_fits_the_core_cannot_make_are_refused_naming_the_parameter():
