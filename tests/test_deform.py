@@ -246,6 +246,58 @@ def test_api_errors(small_bar):
         core.deform(V, H, V[H], faces=np.array([[0, 1, len(V)]]))
 
 
+# the deform config's words for each bad value (sakecli/deform_stage.py): the API says the same
+BAD_VALUES = [("targets", lambda T: T * 1e300, "coordinates must be at most"),
+              ("targets", lambda T: T + 1j, "must be real numbers, got complex"),
+              ("targets", lambda T: T.astype(object), "must be real numbers, got dtype object"),
+              ("targets", lambda T: np.where(T > 0, np.inf, T), "NaN or infinite"),
+              ("vertices", lambda V: V * 1e300, "coordinates must be at most"),
+              ("vertices", lambda V: V + 0j, "must be real numbers, got complex"),
+              ("vertices", lambda V: V.astype(str), "must be real numbers, got dtype <U")]
+
+
+@pytest.mark.parametrize("what, spoil, message", BAD_VALUES, ids=[f"{w}-{m[:24]}" for w, _, m in BAD_VALUES])
+def test_api_refuses_overflowing_complex_and_object_values(small_bar, what, spoil, message):
+    """Overflowing targets ended in a numba SystemError, huge vertices in scipy's "array must not contain
+    infs or NaNs", complex targets lost their imaginary part silently: each is a DataError naming the input."""
+    V, F = small_bar
+    H = np.r_[ends(V)]
+    T = V[H].copy()
+    V_in, T_in = (V, spoil(T)) if what == "targets" else (spoil(V), T)
+    label = "handle targets" if what == "targets" else "vertices"
+    with pytest.raises(DataError, match=f"{label} (must be|reach|contain)") as err:
+        core.deform(V_in, H, T_in, faces=F, refine=2)
+    assert message in str(err.value)
+    if what == "targets":
+        deformer = core.Deformer(V, H, faces=F, refine=2)
+        deformer.update(T)
+        with pytest.raises(DataError, match=message.replace("(", r"\(")):
+            deformer.update(T_in)
+        assert deformer.frames == 1  # the refused update changed nothing
+    else:
+        with pytest.raises(DataError, match=message):
+            core.Deformer(V_in, H, faces=F)
+
+
+@pytest.mark.parametrize("offset", [0.0, 0.01], ids=["coincident", "near"])
+def test_unused_vertices_of_a_mesh_follow_their_neighbours(small_bar, offset):
+    """50 vertices that no face uses, at one point beside vertex 40: the refinement ("Factor is exactly
+    singular": they had no mesh edge) ties them to their nearest neighbours, so they move with vertex 40."""
+    V, F = small_bar
+    bottom, top = ends(V)
+    H = np.r_[bottom, top]
+    T = np.vstack([V[bottom], V[top] + [0.3, 0.0, 0.0]])
+    V2 = np.vstack([V, np.tile(V[40] + [offset, 0.0, 0.0], (50, 1))])
+    Z = core.deform(V2, H, T, faces=F, refine=5)
+    assert np.isfinite(Z).all()
+    moved = np.linalg.norm(Z[len(V):] - Z[40], axis=1)
+    assert moved.max() <= offset + 0.01  # the stray points kept their place beside vertex 40
+    assert np.linalg.norm(Z[40] - V[40]) > 0.02  # which moved with the bar
+    deformer = core.Deformer(V2, H, faces=F, refine=5)
+    deformer.update(T)
+    assert np.isfinite(deformer.update(T + [0.01, 0.0, 0.0])).all()
+
+
 def test_disconnected_neighborhoods_refused(small_bar):
     V, F = small_bar
     far = V + [10, 0, 0]

@@ -26,6 +26,7 @@ import time
 import numpy as np
 
 from .errors import DataError
+from .graph import COORDINATE_HIGH
 from .deform_solve import affine_fit, lowest_block
 from .mesh import point_normals, vertex_normals
 from .multilaplacian import deformation_q
@@ -43,6 +44,9 @@ DEFAULT_K = 12
 MIN_HANDLES = 5
 #: every deformation option and its default (the rows of :mod:`.deform_options`)
 DEFAULT_OPTIONS = {o.name: o.default for o in _OPTIONS}
+#: largest coordinate of a vertex or a target (the deform config's bound, that of the embedding's inputs): the
+#: products of the neighborhoods' fits overflow float64 beyond it (1e300 ended in a numba SystemError)
+MAX_COORDINATE = COORDINATE_HIGH
 
 
 # ---------------------------------------------------------------------------
@@ -83,6 +87,27 @@ def rigid_motion(X, axis=(0, 0, 1), angle=0.0, center=(0, 0, 0), translate=(0, 0
 # ---------------------------------------------------------------------------
 
 
+def real_coordinates(values, what):
+    """``values`` as a float64 array; DataError for complex, object or other non-numeric values (the deform
+    config's wording), which ``np.asarray(..., float64)`` would convert silently (dropping an imaginary part)
+    or with NumPy's own message."""
+    A = np.asarray(values)
+    if np.iscomplexobj(A):
+        raise DataError(f"{what} must be real numbers, got complex values (dtype {A.dtype}); give the real "
+                        f"coordinates")
+    if A.dtype == object or not np.issubdtype(A.dtype, np.number):
+        raise DataError(f"{what} must be real numbers, got dtype {A.dtype}; give a float array")
+    return A.astype(np.float64, copy=False)
+
+
+def check_magnitude(A, what):
+    """DataError when coordinates exceed :data:`MAX_COORDINATE` (the deform config's wording)."""
+    largest = float(np.abs(A).max()) if A.size else 0.0
+    if largest > MAX_COORDINATE:
+        raise DataError(f"{what} reach {largest:.3g}; coordinates must be at most {MAX_COORDINATE:.0e} "
+                        f"(rescale them, e.g. divide by {largest:.0e})")
+
+
 def check_geometry(vertices, handle_indices, faces=None):
     """Validate the rest geometry and the handle vertices; raise DataError with a fix otherwise.
 
@@ -90,7 +115,7 @@ def check_geometry(vertices, handle_indices, faces=None):
     -------
     X (n, 3) float64, handles (h,) int64, faces (f, 3) int64 or None
     """
-    X = np.asarray(vertices, dtype=np.float64)
+    X = real_coordinates(vertices, "vertices")
     if X.ndim != 2 or X.shape[1] != 3:
         raise DataError(f"vertices must be an (n, 3) array of 3D points, got shape {X.shape}")
     n = X.shape[0]
@@ -98,6 +123,7 @@ def check_geometry(vertices, handle_indices, faces=None):
     if np.any(bad):
         raise DataError(f"{int(bad.sum())} vertices have NaN or infinite coordinates (first: vertex "
                         f"{int(np.flatnonzero(bad)[0])}); repair or remove them")
+    check_magnitude(X, "vertices")
     H = np.asarray(handle_indices)
     if H.ndim != 1 or (H.size and not np.issubdtype(H.dtype, np.integer)):
         raise DataError("handle indices must be a 1-D array of integer vertex indices")
@@ -137,11 +163,12 @@ def check_geometry(vertices, handle_indices, faces=None):
 
 def check_targets(handle_targets, h):
     """Validate the (h, 3) handle targets; raise DataError otherwise. Returns them as float64."""
-    T = np.asarray(handle_targets, dtype=np.float64)
+    T = real_coordinates(handle_targets, "handle targets")
     if T.shape != (h, 3):
         raise DataError(f"handle targets must be ({h}, 3), one 3D target per handle, got {T.shape}")
     if not np.isfinite(T).all():
-        raise DataError("handle targets contain NaN or infinite coordinates")
+        raise DataError("handle targets contain NaN or infinite values")
+    check_magnitude(T, "handle targets")
     return T
 
 

@@ -230,17 +230,41 @@ class Refiner:
         return Z
 
 
-def refine_pairs(X, faces, nb_ptr, nb_idx):
-    """Directed pairs and weights of the refinement energy (mesh edges if faces, else neighborhoods)."""
-    if faces is not None:
-        E = mesh_edges(faces)
-        w = cotangent_weights(X, faces, E)
-        return np.r_[E, E[:, ::-1]], np.r_[w, w]
+def neighborhood_pairs(nb_ptr, nb_idx):
+    """(e, 2) directed pairs centre -> member of every neighborhood (ragged, centre first)."""
     sizes = np.diff(nb_ptr)
     centre = np.repeat(nb_idx[nb_ptr[:-1]], sizes - 1)
     mask = np.ones(nb_idx.size, bool)
     mask[nb_ptr[:-1]] = False
-    return np.column_stack([centre, nb_idx[mask]]), np.ones(int(mask.sum()))
+    return np.column_stack([centre, nb_idx[mask]])
+
+
+def refine_pairs(X, faces, nb_ptr, nb_idx):
+    """Directed pairs and weights of the refinement energy (mesh edges if faces, else neighborhoods).
+
+    On a mesh, vertices that no face uses (stray or duplicated points of a file) have no edge, so the
+    global step's system would be singular for them; they are tied to the others by the neighborhood
+    pairs that touch them (both ways), each weighted like a mean mesh edge.
+
+    Returns
+    -------
+    pairs : (e, 2) int64, weights : (e,)
+    """
+    if faces is None:
+        pairs = neighborhood_pairs(nb_ptr, nb_idx)
+        return pairs, np.ones(len(pairs))
+    E = mesh_edges(faces)
+    w = cotangent_weights(X, faces, E)
+    pairs, wts = np.r_[E, E[:, ::-1]], np.r_[w, w]
+    unused = np.ones(X.shape[0], bool)
+    unused[np.asarray(faces).ravel()] = False
+    if np.any(unused):
+        nb = neighborhood_pairs(nb_ptr, nb_idx)
+        tie = nb[unused[nb[:, 0]] | unused[nb[:, 1]]]
+        tie = np.unique(np.r_[tie, tie[:, ::-1]], axis=0)
+        scale = float(np.mean(np.abs(w))) if w.size else 1.0
+        pairs, wts = np.r_[pairs, tie], np.r_[wts, np.full(len(tie), scale)]
+    return pairs, wts
 
 
 def truss_pairs(pole_nb, weight):
