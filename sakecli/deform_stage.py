@@ -7,7 +7,7 @@ and the solver options::
     input: data/meshes/bar.off
     neighborhoods: {K: 12}            # or {rings: 2} on a mesh
     poles: 10                          # inside poles (0 = none)
-    refine: 0                          # local/global rigidity iterations after the spectral solve
+    refine: 0                          # rigidity iterations after the spectral solve (default 0; per frame 10)
     handles:
       - name: bottom                   # no motion: pinned
         box: {min: [-1, -1, -1], max: [1, 1, 0.2]}
@@ -469,8 +469,8 @@ DEFORM_STAGES = (
            "sakecli.core.local", "sakecli.core.local_kernels", "sakecli.core.solve", "sakecli.deform_stage"),
           "deform_spectral"),
     Stage("deform", ("input", "deform_neighborhoods", "deform_spectral"), ("refine", "weights.bending", "mesh_out", "frames"),
-          ("sakecli.core.deform", "sakecli.core.refine", "sakecli.core.mesh", "sakecli.core.deform_metrics",
-           "sakecli.mesh_io", "sakecli.deform_stage"), "deform"),
+          ("sakecli.core.deform", "sakecli.core.deform_options", "sakecli.core.refine", "sakecli.core.mesh",
+           "sakecli.core.deform_metrics", "sakecli.mesh_io", "sakecli.deform_stage"), "deform"),
 )
 
 #: deform config keys that change no result bit, with the reason
@@ -666,7 +666,9 @@ class DeformRun(CheckpointStore):
         H, T, group = self.handles()
         rest, spectral = self.rest(), self.spectral()
         w = self.cfg["weights"]
-        final = core.deform_refine(rest, spectral, F, H, T, self.cfg["refine"], w["volume"], w["bending"])
+        refine = self.cfg["refine"]
+        final = core.deform_refine(rest, spectral, F, H, T, core.SINGLE_POSE_REFINE if refine is None else refine,
+                                   w["volume"], w["bending"])
         Z = core.in_input_frame(rest, final["positions"])
         info = core.deform_info(rest, spectral, final)
         datasets, attrs = _deform_result(self.cfg, V, F, H, T, group, Z, info)

@@ -115,6 +115,26 @@ def test_deformer_frames_follow_the_targets_warm(small_bar):
     assert d.frames == 5
 
 
+def test_deformer_defaults_are_the_animation_mode(small_bar):
+    """refine left out: a Deformer refines every frame (ANIMATION_REFINE iterations) from the previous pose, as
+    rigid as warm-started ARAP; sakecli.deform (one pose) keeps the spectral solution."""
+    from sakecli.core.deform_options import ANIMATION_REFINE
+
+    V, F = small_bar
+    bottom, top = ends(V)
+    H = np.r_[bottom, top]
+    d = sakecli.Deformer(V, H, faces=F)
+    assert d.options["refine"] == ANIMATION_REFINE > 0
+    E = mesh_edges(F)
+    for k in range(1, 5):
+        Z = d.update(bend(V, bottom, top, 8 * k))
+        assert d.info["start"] == "previous"
+    T = bend(V, bottom, top, 32)
+    spectral = sakecli.deform(V, H, T, faces=F)
+    assert np.array_equal(spectral, sakecli.deform(V, H, T, faces=F, refine=0))
+    assert edge_length_change(V, Z, E) < 0.8 * edge_length_change(V, spectral, E)
+
+
 def test_deformer_jump_starts_spectral_and_refuses_bad_targets(small_bar):
     V, F = small_bar
     bottom, top = ends(V)
@@ -127,7 +147,7 @@ def test_deformer_jump_starts_spectral_and_refuses_bad_targets(small_bar):
     with pytest.raises(ValueError, match="NaN"):
         d.update(np.full((H.size, 3), np.nan))
     with pytest.raises(ValueError, match="needs refine > 0"):
-        sakecli.Deformer(V, H, faces=F).update(V[H], start="previous")
+        sakecli.Deformer(V, H, faces=F, refine=0).update(V[H], start="previous")
     with pytest.raises(TypeError, match="unknown deformation option 'refin'"):
         sakecli.Deformer(V, H, faces=F, refin=3)
 

@@ -31,7 +31,7 @@ from .deform_solve import affine_fit, lowest_block
 from .mesh import point_normals, vertex_normals
 from .multilaplacian import deformation_q
 from .poles import inside_poles, pole_neighborhoods
-from .deform_options import check_options
+from .deform_options import ANIMATION_REFINE, SINGLE_POSE_REFINE, check_options
 from .deform_options import OPTIONS as _OPTIONS
 from .refine import ANDERSON_DEPTH, Refiner, refine_pairs, truss_pairs
 from .solve import default_shift, factorize_shifted
@@ -205,7 +205,9 @@ def deform(vertices, handle_indices, handle_targets, faces=None, K=None, rings=N
         closed surface (its normals are estimated and oriented)
     w_H, w_c, w_v : positive weights of Eq. (2)
     w_b : float >= 0, bending stiffness of the refinement (:class:`sakecli.core.refine.Refiner`)
-    refine : int >= 0, local/global rigidity iterations after the spectral solve (0 = none)
+    refine : int >= 0, local/global rigidity iterations after the spectral solve (default, and None: 0, the
+        paper's spectral result; refinement is beyond the paper: 10 iterations bring the bunny's edge-length
+        RMS from 0.046 to 0.021, ARAP-10's, at about a third more time, benchmarks/deform_compare.md)
     seed : int >= 0, seed of the eigensolver's random start vectors
     tol : positive float, eigensolver residual tolerance
     return_info : bool, also return a dict of diagnostics
@@ -222,6 +224,7 @@ def deform(vertices, handle_indices, handle_targets, faces=None, K=None, rings=N
     (n, 3) the result before refinement, ``affine`` (3, 4) the fitted map A (spectral z = A [1, q]),
     ``timings`` (seconds per phase), and the eigensolver's iterations and residual.
     """
+    refine = SINGLE_POSE_REFINE if refine is None else refine
     options = check_options(K=K, rings=rings, poles=poles, w_H=w_H, w_c=w_c, w_v=w_v, w_b=w_b, refine=refine,
                             seed=seed, tol=tol)
     X, H, T, F = check_inputs(vertices, handle_indices, handle_targets, faces)
@@ -252,10 +255,19 @@ class Deformer:
     term is what changes with the targets).  A warm-started pose depends on
     the poses before it, as warm-started ARAP does.
 
+    The defaults are the animation mode: ``refine`` defaults to
+    :data:`~sakecli.core.deform_options.ANIMATION_REFINE` iterations per
+    update, so ``update`` starts from the previous pose unless a handle
+    jumps (:data:`WARM_JUMP`).  :func:`deform` (one pose, nothing before
+    it) defaults to no refinement instead: its result is the paper's
+    spectral solution, and a pose from scratch needs many more iterations
+    than a small step from the previous pose does.
+
     Parameters
     ----------
     vertices : (n, 3), handle_indices : (h,), faces : (f, 3) optional
-    **options : the options of :func:`deform` (K, rings, poles, w_H, w_c, w_v, w_b, refine, seed, tol)
+    **options : the options of :func:`deform` (K, rings, poles, w_H, w_c, w_v, w_b, refine, seed, tol);
+        ``refine`` (None or left out: ANIMATION_REFINE) counts the iterations of every update
 
     Attributes
     ----------
@@ -267,7 +279,7 @@ class Deformer:
     """
 
     def __init__(self, vertices, handle_indices, faces=None, **options):
-        opts = check_options(**{**DEFAULT_OPTIONS, **_known(options)})
+        opts = _animation_options(options)
         X, H, F = check_geometry(vertices, handle_indices, faces)
         rest = deform_neighborhoods(X, F, opts["K"], opts["rings"], opts["poles"], opts["seed"])
         self._setup(rest, H, F, opts)
@@ -276,8 +288,7 @@ class Deformer:
     def from_rest(cls, rest, handle_indices, faces=None, **options):
         """A Deformer over the result of :func:`deform_neighborhoods` (the inputs already checked)."""
         self = cls.__new__(cls)
-        self._setup(rest, np.asarray(handle_indices, np.int64), faces,
-                    check_options(**{**DEFAULT_OPTIONS, **_known(options)}))
+        self._setup(rest, np.asarray(handle_indices, np.int64), faces, _animation_options(options))
         return self
 
     def _setup(self, rest, H, F, opts):
@@ -350,6 +361,14 @@ class Deformer:
         self.pose = final["positions"]
         self.frames += 1
         return in_input_frame(rest, self.pose)
+
+
+def _animation_options(options):
+    """The checked options of a :class:`Deformer`: the defaults, ``refine`` :data:`ANIMATION_REFINE` unless given."""
+    opts = check_options(**{**DEFAULT_OPTIONS, **_known(options)})
+    if opts["refine"] is None:
+        opts["refine"] = ANIMATION_REFINE
+    return opts
 
 
 def _known(options):

@@ -53,6 +53,15 @@ class Option:
 #: not contain infs or NaNs" from the eigensolver); up to 1e12 every weight gave a finite pose (bar bend)
 MAX_WEIGHT = 1e12
 
+#: refinement iterations per frame of a sequence (a :class:`sakecli.Deformer`'s ``update``, a config's ``frames``)
+#: when ``refine`` is not given: Anderson-accelerated from the previous frame, chosen by the motion suite
+#: (benchmarks/bench_deform_motions.py) as the largest budget whose median frame is no slower than warm libigl
+#: ARAP-10 on every motion and shape of the suite
+ANIMATION_REFINE = 10
+#: refinement iterations of one pose (:func:`sakecli.deform`, a config without ``frames``) when ``refine`` is not
+#: given: none, the spectral solution of the paper
+SINGLE_POSE_REFINE = 0
+
 OPTIONS = (
     Option("K", "neighborhoods.K", "int", None, low=4, optional=True,
            doc="nearest neighbours of each point (default 12)"),
@@ -69,8 +78,10 @@ OPTIONS = (
                "bent tube round without poles)"),
     Option("poles", "poles", "int", 0, low=0, doc="number of inside poles added for volume rigidity "
                                                   "(closed shapes; 0 = none)"),
-    Option("refine", "refine", "int", 0, low=0,
-           doc="local/global rigidity iterations after the spectral solve, and per frame of a sequence (0 = none)"),
+    Option("refine", "refine", "int", None, low=0, optional=True,
+           doc="local/global rigidity iterations: after the spectral solve of one pose (default 0: the paper's "
+               "spectral result), and per frame of a sequence, warm-started from the previous frame (default "
+               "ANIMATION_REFINE of sakecli.core.deform_options)"),
     Option("seed", "solve.seed", "int", 0, low=0, high=MAX_SEED, doc="seed of the eigensolver's random start vector"),
     Option("tol", "solve.tol", "real", 1e-10, low=0.0, open_low=True, doc="eigensolver residual tolerance"),
 )

@@ -201,7 +201,8 @@ class Refiner:
             return Z
         free = self.free
         x = Z[free].ravel()
-        history_f, history_g = [], []
+        dF, dG = [], []  # differences of the last (at most anderson) consecutive residuals and step results
+        f_prev = g_prev = None
         last = np.inf
         for it in range(iterations):
             Z[free] = x.reshape(-1, 3)
@@ -212,18 +213,17 @@ class Refiner:
             f = g - x
             norm = float(f @ f)
             if norm > last:
-                history_f, history_g = [], []
+                dF, dG, f_prev = [], [], None
             last = norm
-            history_f.append(f)
-            history_g.append(g)
-            if len(history_f) > anderson + 1:
-                history_f.pop(0)
-                history_g.pop(0)
-            if len(history_f) > 1:
-                dF = np.diff(np.array(history_f), axis=0).T
-                dG = np.diff(np.array(history_g), axis=0).T
-                gamma = np.linalg.lstsq(dF, f, rcond=None)[0]
-                x = g - dG @ gamma
+            if f_prev is not None:
+                dF.append(f - f_prev)
+                dG.append(g - g_prev)
+                if len(dF) > anderson:
+                    dF.pop(0)
+                    dG.pop(0)
+            f_prev, g_prev = f, g
+            if dF:
+                x = g - anderson_mix(np.array(dF), np.array(dG), f)
             else:
                 x = g
         Z[free] = x.reshape(-1, 3)
@@ -237,6 +237,17 @@ def neighborhood_pairs(nb_ptr, nb_idx):
     mask = np.ones(nb_idx.size, bool)
     mask[nb_ptr[:-1]] = False
     return np.column_stack([centre, nb_idx[mask]])
+
+
+def anderson_mix(dF, dG, f):
+    """dG^T gamma with gamma = argmin |f - dF^T gamma| (dF, dG: (m, N) rows of differences; f: (N,)).
+
+    Solved by its m x m normal equations (m <= 5): the least-squares solve of the N x m system cost as
+    much as a quarter of a refinement step on a 10,000-vertex mesh.
+    """
+    gram = dF @ dF.T
+    gamma = np.linalg.lstsq(gram, dF @ f, rcond=1e-12)[0]
+    return gamma @ dG
 
 
 def refine_pairs(X, faces, nb_ptr, nb_idx):
