@@ -211,6 +211,16 @@ def test_best_rotations_match_svd():
     U[flip, :, 2] *= -1
     ref[flip] = np.swapaxes(Vt[flip], 1, 2) @ np.swapaxes(U[flip], 1, 2)
     assert np.allclose(R[2:], ref, atol=1e-8)
+    # flat neighbourhoods (rank 2 and nearly so) and reflections: the Jacobi fallback's tr(R S) is the largest
+    flat = rng.standard_normal((100, 3, 2)) @ rng.standard_normal((100, 2, 3))
+    flat[50:] += 1e-7 * rng.standard_normal((50, 3, 3))
+    flat[::3] *= -1.0
+    R = best_rotations(flat)
+    assert np.allclose(np.linalg.det(R), 1.0) and np.allclose(np.swapaxes(R, 1, 2) @ R, np.eye(3), atol=1e-9)
+    U, sv, Vt = np.linalg.svd(flat)
+    d = np.sign(np.linalg.det(np.swapaxes(Vt, 1, 2) @ np.swapaxes(U, 1, 2)))
+    best = sv[:, 0] + sv[:, 1] + d * sv[:, 2]
+    assert np.allclose(np.einsum("cij,cji->c", R, flat), best, atol=1e-8)
 
 
 def test_clustered_handles_stay_tied(bar):

@@ -52,27 +52,114 @@ def _polar_rotations(S, iterations, tol, out, ok):
         out[c, 2, 0], out[c, 2, 1], out[c, 2, 2] = g, h, i
 
 
+@njit(cache=True)
+def _orthonormal_to(u, v, out):
+    """out = the unit vector of v minus its part along the unit vector u (any unit vector orthogonal to u
+    when that vanishes)."""
+    d = u[0] * v[0] + u[1] * v[1] + u[2] * v[2]
+    for k in range(3):
+        out[k] = v[k] - d * u[k]
+    n = np.sqrt(out[0] ** 2 + out[1] ** 2 + out[2] ** 2)
+    if n <= 1e-150:
+        k = 0 if abs(u[0]) <= min(abs(u[1]), abs(u[2])) else (1 if abs(u[1]) <= abs(u[2]) else 2)
+        for m in range(3):
+            out[m] = (1.0 if m == k else 0.0) - u[k] * u[m]
+        n = np.sqrt(out[0] ** 2 + out[1] ** 2 + out[2] ** 2)
+    for k in range(3):
+        out[k] /= n
+
+
+@njit(cache=True)
+def _cross(a, b, out):
+    out[0] = a[1] * b[2] - a[2] * b[1]
+    out[1] = a[2] * b[0] - a[0] * b[2]
+    out[2] = a[0] * b[1] - a[1] * b[0]
+
+
+@njit(cache=True)
+def _jacobi_rotations(S, redo, out):
+    # argmax_R tr(R S) = V U^T for S = U Sigma V^T, with U and V proper rotations and the sign of the smallest
+    # singular value left in Sigma (then tr(R S) = s1 + s2 +- s3 is the largest over all rotations): V from the
+    # cyclic Jacobi eigenvectors of S^T S, u_k = S v_k / |S v_k| made orthonormal, u3 = u1 x u2, v3 = v1 x v2
+    B = np.empty((3, 3))
+    V = np.empty((3, 3))
+    v1, v2, v3, u1, u2, u3, w = (np.empty(3), np.empty(3), np.empty(3), np.empty(3), np.empty(3), np.empty(3),
+                                 np.empty(3))
+    for c in redo:
+        A = S[c]
+        for i in range(3):
+            for j in range(3):
+                B[i, j] = A[0, i] * A[0, j] + A[1, i] * A[1, j] + A[2, i] * A[2, j]
+                V[i, j] = 1.0 if i == j else 0.0
+        for _ in range(30):
+            off = B[0, 1] ** 2 + B[0, 2] ** 2 + B[1, 2] ** 2
+            if off <= 1e-30 * (B[0, 0] ** 2 + B[1, 1] ** 2 + B[2, 2] ** 2):
+                break
+            for p, q in ((0, 1), (0, 2), (1, 2)):
+                if B[p, q] == 0.0:
+                    continue
+                theta = (B[q, q] - B[p, p]) / (2.0 * B[p, q])
+                t = (1.0 if theta >= 0 else -1.0) / (abs(theta) + np.sqrt(theta * theta + 1.0))
+                cs = 1.0 / np.sqrt(t * t + 1.0)
+                sn = t * cs
+                for k in range(3):  # B <- B J, V <- V J (columns p, q)
+                    bp, bq = B[k, p], B[k, q]
+                    B[k, p], B[k, q] = cs * bp - sn * bq, sn * bp + cs * bq
+                    vp, vq = V[k, p], V[k, q]
+                    V[k, p], V[k, q] = cs * vp - sn * vq, sn * vp + cs * vq
+                for k in range(3):  # B <- J^T B (rows p, q)
+                    bp, bq = B[p, k], B[q, k]
+                    B[p, k], B[q, k] = cs * bp - sn * bq, sn * bp + cs * bq
+        # the two largest eigenvalues' columns
+        a, b = 0, 1
+        if B[1, 1] > B[0, 0]:
+            a, b = 1, 0
+        if B[2, 2] > B[a, a]:
+            a, b = 2, a
+        elif B[2, 2] > B[b, b]:
+            b = 2
+        for k in range(3):
+            v1[k], v2[k] = V[k, a], V[k, b]
+        for k in range(3):
+            u1[k] = A[k, 0] * v1[0] + A[k, 1] * v1[1] + A[k, 2] * v1[2]
+            w[k] = A[k, 0] * v2[0] + A[k, 1] * v2[1] + A[k, 2] * v2[2]
+        n1 = np.sqrt(u1[0] ** 2 + u1[1] ** 2 + u1[2] ** 2)
+        if n1 <= 1e-150:  # S = 0: every rotation is as good
+            for i in range(3):
+                for j in range(3):
+                    out[c, i, j] = 1.0 if i == j else 0.0
+            continue
+        for k in range(3):
+            u1[k] /= n1
+        _orthonormal_to(u1, w, u2)
+        _cross(u1, u2, u3)
+        for k in range(3):
+            w[k] = v2[k]
+        _orthonormal_to(v1, w, v2)
+        _cross(v1, v2, v3)
+        for i in range(3):
+            for j in range(3):
+                out[c, i, j] = v1[i] * u1[j] + v2[i] * u2[j] + v3[i] * u3[j]
+
+
 def best_rotations(S, iterations=10, tol=1e-9):
     """argmax_R tr(R S), R a rotation, for a stack S (c, 3, 3): R = V U^T with S = U Sigma V^T.
 
     R is the orthogonal polar factor of S^T, found by Higham's scaled Newton
     iteration X <- (z X + X^-T / z) / 2 with z = det(X)^(-1/3) (a numba loop,
     faster than batched SVDs); matrices where it has not converged, or with
-    det S <= 0 (a flat neighborhood, or a reflection), fall back to the SVD
-    with the sign fix.
+    det S <= 0 (a flat neighborhood, or a reflection), are solved by Jacobi
+    eigenvectors of S^T S with the sign fix (also a numba loop: NumPy's batched
+    SVD of the 10% of a tube's vertices that need it took as long as the
+    Newton iteration of all of them).
     """
     S = np.ascontiguousarray(S, dtype=np.float64)
     X = np.empty_like(S)
     ok = np.zeros(len(S), np.bool_)
     _polar_rotations(S, iterations, tol, X, ok)
-    redo = ~ok
-    if np.any(redo):
-        U, _, Vt = np.linalg.svd(S[redo])
-        R = np.swapaxes(Vt, 1, 2) @ np.swapaxes(U, 1, 2)
-        flip = np.linalg.det(R) < 0
-        U[flip, :, 2] *= -1
-        R[flip] = np.swapaxes(Vt[flip], 1, 2) @ np.swapaxes(U[flip], 1, 2)
-        X[redo] = R
+    redo = np.flatnonzero(~ok)
+    if redo.size:
+        _jacobi_rotations(S, redo, X)
     return X
 
 
