@@ -7,12 +7,13 @@ libigl's ARAP with 10, 50 and 200 iterations, each warm-started from its own pre
 the machine's load falls on all of them alike.  Per frame: time, edge-length RMS (of the mesh's edges
 against the rest mesh), volume change, largest handle error (over the bounding-box diagonal).
 
-    python benchmarks/bench_deform_motions.py [--seed 0] [--frames 8] [--out FILE] [--shapes ...]
+    python benchmarks/bench_deform_motions.py [--seed 0] [--frames 6] [--out FILE] [--shapes ...]
         [--motions ...] [--option refine=20 ...]
 
 Shapes: the bunny (10,002 vertices, data/meshes/bunny10k.obj), the bar as a tube (3,314 vertices,
-data/meshes/bar.off), a thin plate (the bar flattened to 8% of its width: 2,0xx vertices, generated),
-the camel (9,770 vertices, data/meshes/camel.off: an animal with four legs, a neck and a head).
+data/meshes/bar.off), a thin plate (a capped cylinder flattened to 8% of its width: 2,282 vertices, generated),
+the camel (9,770 vertices, data/meshes/camel.off: an animal with four legs, a neck and a head; with
+``K=20`` as in configs/fig14_camel.yaml, since 12 nearest neighbours split its tail tip off).
 Motions, each over ``--frames`` frames (s = k / frames), with the bottom 8% of the shape's long axis
 pinned and its top 8% moved unless said otherwise:
 
@@ -54,6 +55,9 @@ MESHES = os.path.join(ROOT, "data", "meshes")
 SHAPES = ("bunny", "tube", "plate", "camel")
 MOTIONS = ("shear", "twist", "bend", "stretch", "wander", "jump", "groups")
 ARAP_ITERATIONS = (10, 50, 200)
+#: Deformer options a shape needs beyond the defaults: 12 nearest neighbours leave the camel's tail tip in
+#: pieces of its own (the neighbourhood check refuses it), so the camel takes configs/fig14_camel.yaml's K
+SHAPE_OPTIONS = {"camel": {"K": 20}}
 
 
 def load_shape(name):
@@ -276,7 +280,7 @@ def parse_options(pairs):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seed", type=int, default=0, help="seed of the wandering path and the handle groups")
-    ap.add_argument("--frames", type=int, default=8)
+    ap.add_argument("--frames", type=int, default=6)
     ap.add_argument("--shapes", nargs="*", default=list(SHAPES), choices=SHAPES)
     ap.add_argument("--motions", nargs="*", default=list(MOTIONS) + ["point set"],
                     choices=list(MOTIONS) + ["point set"])
@@ -300,7 +304,8 @@ def main():
             if name == "point set" and shape != "bunny":
                 continue
             H, targets = motion(V, "shear" if name == "point set" else name, args.frames, args.seed)
-            methods = play(V, F, H, targets, igl, options, point_set=name == "point set", arap=args.arap)
+            methods = play(V, F, H, targets, igl, {**SHAPE_OPTIONS.get(shape, {}), **options},
+                           point_set=name == "point set", arap=args.arap)
             rows.append(sequence_row(shape, name, V, F, H, targets, methods))
             print(table(rows)[-1], flush=True)
     total = time.perf_counter() - t_all
