@@ -390,6 +390,48 @@ def deform_view(rest, deformed, faces=None, handle_indices=(), handle_group=None
     return fig
 
 
+def deform_frames_view(rest, frames, faces=None, handle_indices=(), handle_group=None, groups=(), title=None,
+                       fps=10):
+    """The rest shape beside a frame sequence, with a timeline slider and a play button over every frame.
+
+    The right panel is :func:`deform_view`'s deformed shape at frame 1; the page moves its mesh (or points)
+    and its handle markers to the frame the slider or the play button picks.  The frames travel in the page
+    as one gzipped block of 16-bit coordinates over the frames' bounding box (at most 1/131,070 of its side
+    off: far below a pixel), decoded once in the browser.
+
+    Parameters
+    ----------
+    rest : (n, 3), frames : (f, n, 3)
+    faces, handle_indices, handle_group, groups, title : as for :func:`deform_view`
+    fps : frames per second of the play button
+
+    Returns
+    -------
+    ViewFigure
+    """
+    frames = np.asarray(frames, float)
+    rest = np.asarray(rest, float)
+    if frames.ndim != 3 or frames.shape[1:] != rest.shape or not len(frames):
+        raise ValueError(f"frames must be (f, n, 3) with the rest shape's n, got {frames.shape} for {rest.shape}")
+    if not np.isfinite(frames).all():
+        raise ValueError("frames hold NaN or infinite coordinates")
+    fig = deform_view(rest, frames[0], faces, handle_indices, handle_group, groups, title)
+    hi = np.asarray(handle_indices, np.int64)
+    hg = np.zeros(hi.size, np.int64) if handle_group is None else np.asarray(handle_group, np.int64)
+    kinds = np.unique(hg)
+    lo, top = frames.min(axis=(0, 1)), frames.max(axis=(0, 1))
+    scale = np.where(top > lo, (top - lo) / 65535.0, 1.0)
+    q = np.rint((frames - lo) / scale).astype("<u2")
+    per_panel = 1 + kinds.size  # deform_view's traces of one panel: the shape, then one per handle group
+    fig._page_data["frames"] = {
+        "count": int(len(frames)), "n": int(rest.shape[0]), "fps": float(fps),
+        "lo": [float(v) for v in lo], "scale": [float(v) for v in scale], "positions": _gz64(q, "<u2"),
+        "shape_trace": per_panel,
+        "handle_traces": [[per_panel + 1 + k, _b64(hi[hg == g], "<i4")] for k, g in enumerate(kinds)]}
+    fig.layout.annotations[1].text = f"frame 1 of {len(frames)}"
+    return fig
+
+
 #: both shapes seen from the same distant corner, so that tall shapes fit their panel
 DEFORM_CAMERA = dict(eye=dict(x=2.4, y=2.4, z=1.5))
 
@@ -585,6 +627,13 @@ def _deform_of_artifact(art, folder):
     if art.attrs.get("n_faces") and mesh_file and os.path.isfile(os.path.join(folder, mesh_file)):
         _, faces = read_geometry(os.path.join(folder, mesh_file))
     groups = list(art.attrs.get("groups") or [])
+    if "frame_positions" in art.datasets:
+        frames = np.asarray(art["frame_positions"], float)
+        residual = np.asarray(art["frame_residual"], float) if "frame_residual" in art.datasets else np.nan
+        title = (f"{os.path.basename(folder)}: {V.shape[0]:,} {'vertices' if faces is not None else 'points'}, "
+                 f"{len(frames)} frames, max handle residual {np.max(residual):.1e}")
+        return deform_frames_view(rest, frames, faces, art["handle_indices"], art.datasets.get("handle_group"),
+                                  groups, title)
     title = (f"{os.path.basename(folder)}: {V.shape[0]:,} {'vertices' if faces is not None else 'points'}, "
              f"max handle residual {art.attrs.get('max_handle_residual', float('nan')):.1e}")
     return deform_view(rest, V, faces, art["handle_indices"], art.datasets.get("handle_group"), groups, title)
@@ -629,10 +678,14 @@ body{font:13px/1.35 system-ui,sans-serif;margin:0;color:#222}
 #sake-side{width:270px;padding:8px;border-left:1px solid #ddd;overflow:auto}
 #sake-side h3{font-size:13px;margin:10px 0 4px}
 #sake-thumb{max-width:128px;image-rendering:pixelated;display:none;border:1px solid #ccc}
+#sake-timeline{display:none;padding:4px 10px;align-items:center;gap:8px}
+#sake-timeline input{flex:1;max-width:640px} #sake-play{min-width:56px}
 table{border-collapse:collapse} td{padding:1px 6px 1px 0} .bad{color:#c00;font-weight:600}
 """
 
 PAGE_BODY = """<div id="sake-notes"></div>
+<div id="sake-timeline"><button id="sake-play" type="button">play</button>
+<input id="sake-frame" type="range" min="1" max="1" step="1" value="1"> <span id="sake-frame-label"></span></div>
 <div id="sake-main"><div id="sake-plot"></div><div id="sake-side">
 <label id="sake-color-label">colour <select id="sake-color"></select></label>
 <h3>point</h3><div id="sake-hover"><img id="sake-thumb" alt=""><div id="sake-hover-text">hover a point</div></div>
@@ -765,6 +818,47 @@ PAGE_JS = r"""
     const fl = gd._fullLayout;
     return [fl.xaxis._offset + fl.xaxis.l2p(main.x[s]), fl.yaxis._offset + fl.yaxis.l2p(main.y[s])];
   }
+  // a frames run: the slider and the play button move the deformed panel's shape and handles
+  let frameData = null, playing = null;
+  function showFrame(k) {
+    const F = D.frames, n = F.n;
+    k = Math.max(1, Math.min(F.count, Math.round(k)));
+    const base = (k - 1) * n * 3, xyz = [new Float32Array(n), new Float32Array(n), new Float32Array(n)];
+    for (let i = 0; i < n; i++)
+      for (let a = 0; a < 3; a++) xyz[a][i] = F.lo[a] + F.scale[a] * frameData[base + 3 * i + a];
+    const traces = [F.shape_trace], upd = {x: [xyz[0]], y: [xyz[1]], z: [xyz[2]]};
+    for (const [trace, rows] of handleRows) {
+      traces.push(trace);
+      for (let a = 0; a < 3; a++) upd["xyz"[a]].push(Float32Array.from(rows, r => xyz[a][r]));
+    }
+    const label = "frame " + k + " of " + F.count;
+    document.getElementById("sake-frame").value = String(k);
+    document.getElementById("sake-frame-label").textContent = label;
+    window.sake.frame = k;
+    return Plotly.restyle(gd, upd, traces).then(() => Plotly.relayout(gd, {"annotations[1].text": label}));
+  }
+  let handleRows = [];
+  function timeline(q) {
+    frameData = q;
+    marks.frames = performance.now();
+    handleRows = D.frames.handle_traces.map(([trace, rows]) => [trace, typed(rows, Int32Array)]);
+    const bar = document.getElementById("sake-timeline"), slider = document.getElementById("sake-frame");
+    const button = document.getElementById("sake-play");
+    bar.style.display = "flex";
+    slider.max = String(D.frames.count);
+    document.getElementById("sake-frame-label").textContent = "frame 1 of " + D.frames.count;
+    slider.addEventListener("input", () => { stop(); showFrame(Number(slider.value)); });
+    function stop() { if (playing) { clearTimeout(playing); playing = null; button.textContent = "play"; } }
+    function tick() {
+      const next = window.sake.frame >= D.frames.count ? 1 : window.sake.frame + 1;
+      showFrame(next).then(() => { if (playing) playing = setTimeout(tick, 1000 / D.frames.fps); });
+    }
+    button.addEventListener("click", () => {
+      if (playing) { stop(); return; }
+      button.textContent = "pause";
+      playing = setTimeout(tick, 0);
+    });
+  }
   const config = {responsive: true, displaylogo: false, scrollZoom: true};
   marks.decoded = performance.now();
   Plotly.newPlot(gd, fig.data, fig.layout, config).then(() => {
@@ -775,9 +869,11 @@ PAGE_JS = r"""
     checkPanel();
     // the neighbourhoods are decoded once the figure is up; a click before that waits for them
     const loaded = D.neighbors ? gunzip(D.neighbors, Int32Array).then(a => { neighbors = a; marks.neighbors = performance.now(); })
-                               : Promise.resolve();
-    window.sake = {data: D, gd: gd, pixelOf: pixelOf, loaded: loaded,
-                   select: s => loaded.then(() => select(s))};
+                   : D.frames ? gunzip(D.frames.positions, Uint16Array).then(timeline)
+                   : Promise.resolve();
+    window.sake = {data: D, gd: gd, pixelOf: pixelOf, loaded: loaded, frame: 1,
+                   select: s => loaded.then(() => select(s)),
+                   showFrame: k => loaded.then(() => showFrame(k))};
     requestAnimationFrame(() => requestAnimationFrame(() => {
       window.sakeReady = performance.now();
       document.body.dataset.ready = "1";

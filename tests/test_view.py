@@ -297,3 +297,87 @@ def test_deform_page_in_a_browser_draws_both_shapes(runs, driver):
     assert browser.console_errors(driver) == []
     assert driver.execute_script("return window.sake.gd._fullLayout.scene2 !== undefined")
     assert non_blank(browser.screenshot(driver, driver.find_element("id", "sake-plot")))[0] > 50
+
+
+# -- a frames run: the timeline -----------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def frames_run(runs):
+    """A 6-frame bend of the small bar through `sake deform` (frames: a keyframe per 10 degrees)."""
+    folder = runs["deform"].parent
+    cfg = {"input": str(folder / "bar.off"), "neighborhoods": {"K": 12},
+           "handles": [{"name": "bottom", "box": {"min": [-1, -1, -1], "max": [1, 1, 0.2]}},
+                       {"name": "top", "box": {"min": [-1, -1, 3.8], "max": [1, 1, 5]}}],
+           "frames": {"keyframes": [{"top": {"motion": {"axis": [0, 1, 0], "angle": 10 * k, "center": [0, 0, 4]}}}
+                                    for k in range(1, 7)]}}
+    out = run(runs["sake"], folder, "frames", cfg)
+    runs["sake"]("view", out)
+    return out
+
+
+def frames_of(data):
+    """The page's frames (f, n, 3), decoded as the page decodes them."""
+    import base64
+    import gzip
+
+    F = data["frames"]
+    q = np.frombuffer(gzip.decompress(base64.b64decode(F["positions"])), "<u2").reshape(F["count"], F["n"], 3)
+    return np.asarray(F["lo"]) + np.asarray(F["scale"]) * q
+
+
+def test_frames_page_holds_every_frame_of_deform_h5(frames_run):
+    data = page_data(frames_run / "view.html")
+    art = read_artifact(str(frames_run / "deform.h5"))
+    frames = art["frame_positions"]
+    assert data["deform"] and data["frames"]["count"] == len(frames) == 6
+    extent = float(np.ptp(frames.reshape(-1, 3), axis=0).max())
+    assert np.abs(frames_of(data) - frames).max() <= extent / 65535  # 16-bit coordinates: far below a pixel
+    handles = art["handle_indices"]
+    rows = np.concatenate([np.frombuffer(__import__("base64").b64decode(r), "<i4")
+                           for _, r in data["frames"]["handle_traces"]])
+    assert np.array_equal(np.sort(rows), np.sort(handles))
+
+
+@needs_browser
+def test_frames_page_in_a_browser_slider_and_play_move_the_mesh(frames_run, driver):
+    import time
+
+    data = page_data(frames_run / "view.html")
+    frames = read_artifact(str(frames_run / "deform.h5"))["frame_positions"]
+    browser.open_page(driver, frames_run / "view.html")
+    driver.execute_async_script("window.sake.loaded.then(arguments[arguments.length - 1])")
+    assert browser.console_errors(driver) == []
+    assert browser.remote_requests(driver) == []
+    timeline = driver.find_element("id", "sake-timeline")
+    assert timeline.is_displayed()
+    slider, play = driver.find_element("id", "sake-frame"), driver.find_element("id", "sake-play")
+    assert slider.get_attribute("max") == str(len(frames))
+    plot = driver.find_element("id", "sake-plot")
+    trace = data["frames"]["shape_trace"]
+    drawn = f"const t = window.sake.gd.data[{trace}]; return [Array.from(t.x), Array.from(t.y), Array.from(t.z)]"
+    first = np.array(driver.execute_script(drawn)).T
+    assert np.abs(first - frames[0]).max() < 1e-3
+    before = browser.screenshot(driver, plot)
+    # the slider to the last frame, as a user drags it: an input event
+    driver.execute_script("const s = arguments[0]; s.value = s.max; s.dispatchEvent(new Event('input'))", slider)
+    for _ in range(50):
+        time.sleep(0.1)
+        if driver.execute_script("return window.sake.frame") == len(frames):
+            break
+    last = np.array(driver.execute_script(drawn)).T
+    assert np.abs(last - frames[-1]).max() < 1e-3 and np.abs(last - first).max() > 0.1
+    time.sleep(0.5)
+    assert np.mean(np.any(browser.screenshot(driver, plot) != before, axis=2)) > 0.005
+    assert driver.find_element("id", "sake-frame-label").text == f"frame {len(frames)} of {len(frames)}"
+    # play: the frames advance (from the last one back to the first, then on)
+    play.click()
+    seen = set()
+    for _ in range(80):
+        time.sleep(0.1)
+        seen.add(driver.execute_script("return window.sake.frame"))
+        if len(seen) >= 3:
+            break
+    play.click()
+    assert len(seen) >= 3 and play.text == "play"
+    assert browser.console_errors(driver) == []
