@@ -2,7 +2,7 @@ PYTHON ?= python3
 # this Makefile's folder: every target runs there, so `make -C path` and `make -f path/Makefile` work from anywhere
 ROOT := $(patsubst %/,%,$(dir $(abspath $(lastword $(MAKEFILE_LIST)))))
 
-.PHONY: install install-fast demo test test-all figures figures-smoke bench bench-scale bench-huge bench-ooc bench-landmark-quality bench-quality bench-noise bench-noise-shapes data data-synthetic data-faces data-lightstage bench-images bench-view bench-startup bench-rerun bench-landmark-seeds clean
+.PHONY: install install-fast demo test test-all figures figures-smoke bench bench-scale bench-huge bench-ooc bench-landmark-quality bench-quality bench-noise bench-noise-shapes data data-synthetic data-faces data-lightstage bench-images bench-view bench-deform-motions bench-frames-page bench-startup bench-rerun bench-landmark-seeds clean
 
 # the package and its test dependencies, then (best effort) the fast sparse Cholesky
 install:
@@ -97,6 +97,17 @@ bench-images: data-faces data-lightstage
 # sake view: page size and readiness in headless Chromium at 100,000 and 1,000,000 points, and the faces view
 bench-view:
 	cd "$(ROOT)" && $(PYTHON) benchmarks/bench_view.py -o benchmarks/results/view.md
+
+# the motion suite: a default Deformer against warm libigl ARAP-10/50/200 (pip install libigl), then the
+# random motions again with another seed
+bench-deform-motions:
+	cd "$(ROOT)" && $(PYTHON) benchmarks/bench_deform_motions.py --seed 0 --out benchmarks/results/deform_motions.md
+	cd "$(ROOT)" && $(PYTHON) benchmarks/bench_deform_motions.py --seed 1 --motions wander groups \
+		--out benchmarks/results/deform_motions_seed1.md
+
+# the size of the `sake view` page of 100 frames of the bunny
+bench-frames-page:
+	cd "$(ROOT)" && $(PYTHON) benchmarks/bench_frames_page.py --out benchmarks/results/frames_page.md
 
 # start-up of the command line as a ratio to `python -c "import numpy"`
 bench-startup:
