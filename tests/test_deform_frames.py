@@ -299,3 +299,26 @@ def test_property_deform_api_deforms_or_refuses_clearly(small_bar, w_H, w_c, w_v
         assert any(name in str(exc) for name in kwargs), str(exc)
         return
     assert P.shape == V.shape and np.isfinite(P).all()
+
+
+def test_sequence_with_poles_keeps_volume_at_every_frame():
+    """A bar bent along its arc to 90 degrees in 15 frames by a default Deformer with 20 inside poles: the
+    enclosed volume stays within 1% of the rest volume at every frame (measured -0.67% at worst; without
+    poles the surface refinement loses 6.5% by the last frame)."""
+    from sakecli.core.deform_metrics import mesh_volume
+
+    V, F = bar_mesh(segments=24)
+    bottom, top = ends(V)
+    H = np.r_[bottom, top]
+    v0 = mesh_volume(V, F)
+    d = sakecli.Deformer(V, H, faces=F, poles=20)
+    volumes = []
+    for k in range(1, 16):
+        a = np.deg2rad(6.0 * k)
+        r = 4.0 / a  # the arc of the bar's length turning a: the top's centre at its end, facing along it
+        end = np.array([r * (1 - np.cos(a)), 0.0, r * np.sin(a)])
+        T = np.vstack([V[bottom], core.rigid_motion(V[top], (0, 1, 0), np.rad2deg(a), (0, 0, 4), end - [0, 0, 4])])
+        volumes.append(mesh_volume(d.update(T), F) / v0 - 1.0)
+        assert d.info["start"] == "previous"
+    assert np.max(np.abs(volumes)) <= 0.01, np.round(volumes, 4)
+    assert np.min(volumes) < -0.002  # the measure is not idle: the bend does change the volume a little
