@@ -3,7 +3,7 @@
 import numpy as np
 import scipy.sparse as sp
 from numba import njit
-from threadpoolctl import threadpool_limits
+from threadpoolctl import ThreadpoolController
 
 from .mesh import cotangent_weights, mesh_edges
 from .solve import factorize
@@ -199,6 +199,19 @@ def _rotated_rhs(i, j, w, d, R, rhs):
 ANDERSON_DEPTH = 5
 
 
+_CONTROLLER = []
+
+
+def _one_blas_thread():
+    """A context limiting BLAS and OpenMP to one thread, from one kept ThreadpoolController: threadpool_limits
+    scans the loaded libraries (reading /proc/self/maps) at every call, up to a sixth of a small mesh's
+    frame; the controller, made at the first refinement (after the factorization loaded its libraries),
+    scans once."""
+    if not _CONTROLLER:
+        _CONTROLLER.append(ThreadpoolController())
+    return _CONTROLLER[0].limit(limits=1)
+
+
 class Refiner:
     """Local/global as-rigid-as-possible iterations with one kept factorization.
 
@@ -276,7 +289,7 @@ class Refiner:
         -------
         (n, 3) positions after the last step
         """
-        with threadpool_limits(1):  # 3-column solves and vector sums: one BLAS thread is faster, never oversubscribed
+        with _one_blas_thread():  # 3-column solves and vector sums: one BLAS thread is faster, never oversubscribed
             return self._run(np.array(Z, dtype=np.float64), fixed_targets, int(iterations), int(anderson))
 
     def _run(self, Z, fixed_targets, iterations, anderson):
