@@ -269,6 +269,44 @@ def table(rows):
     return lines
 
 
+def single_pose_rows(igl, repeat=3):
+    """One pose from scratch on the bunny (configs/fig14_bunny.yaml's handles: base pinned, ears tilted 30
+    degrees): ``sakecli.deform`` at its defaults against libigl's precomputation plus ARAP-10 from the rest
+    pose, each the best of ``repeat`` after a warm-up, in one run."""
+    from sakecli.deform_stage import load_deform_config, select_handles
+
+    cfg = load_deform_config(os.path.join(ROOT, "configs", "fig14_bunny.yaml"), [])
+    V, F = read_geometry(cfg["input"])
+    H, T, _ = select_handles(V, cfg["handles"])
+    E = mesh_edges(F)
+    diag = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
+    v0 = mesh_volume(V, F)
+    runs = [("sakecli.deform, defaults (spectral)", lambda: core.deform(V, H, T, faces=F)),
+            ("sakecli.deform, refine=10", lambda: core.deform(V, H, T, faces=F, refine=10))]
+    if igl is not None:
+        for iters in (10, 50):
+            def arap(iters=iters):
+                data = igl.ARAPData()
+                data.max_iter = iters
+                igl.arap_precomputation(V, F.astype(np.int64), 3, H.astype(np.int32), data)
+                return igl.arap_solve(T, data, V.copy())
+
+            runs.append((f"libigl precomputation + ARAP-{iters}", arap))
+    lines = ["| one pose from scratch (bunny, fig14) | best time (s) | edge-length RMS | volume change | "
+             "handle error |", "|---|---|---|---|---|"]
+    for label, fn in runs:
+        fn()  # warm-up
+        best = np.inf
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            Z = fn()
+            best = min(best, time.perf_counter() - t0)
+        m = measures(V, F, E, np.asarray(Z), H, T, diag, v0)
+        lines.append(f"| {label} | {best:.3f} | {m['rms']:.4f} | {100 * m['volume']:+.1f}% | {m['handle']:.1e} |")
+        print(lines[-1], flush=True)
+    return lines
+
+
 def parse_options(pairs):
     out = {}
     for pair in pairs:
@@ -287,11 +325,20 @@ def main():
     ap.add_argument("--option", nargs="*", default=[], help="Deformer options other than the defaults, key=value")
     ap.add_argument("--arap", type=int, nargs="*", default=list(ARAP_ITERATIONS))
     ap.add_argument("--out", default=None, help="markdown file for the table (a .json beside it holds every frame)")
+    ap.add_argument("--single", action="store_true", help="only the one-pose table (sakecli.deform against libigl "
+                                                          "precomputation + ARAP-10 on the bunny)")
     args = ap.parse_args()
     try:
         import igl
     except ImportError:
         igl = None
+    if args.single:
+        text = "\n".join(single_pose_rows(igl))
+        print("\n" + text)
+        if args.out:
+            with open(args.out, "w") as fh:
+                fh.write(text + "\n")
+        return
     options = parse_options(args.option)
     V0, F0 = load_shape("tube")
     H0 = np.concatenate(end_groups(V0))
