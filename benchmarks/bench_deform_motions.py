@@ -307,6 +307,17 @@ def single_pose_rows(igl, repeat=3):
     return lines
 
 
+def _libigl_version(igl):
+    if igl is None:
+        return "absent"
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("libigl")
+    except PackageNotFoundError:
+        return "(version unknown)"
+
+
 def parse_options(pairs):
     out = {}
     for pair in pairs:
@@ -359,7 +370,7 @@ def main():
     load = os.getloadavg() if hasattr(os, "getloadavg") else None
     text = "\n".join(table(rows))
     header = (f"seed {args.seed}, {args.frames} frames per motion, Deformer options: "
-              f"{options or 'the defaults'}; libigl {getattr(igl, '__version__', 'absent')}; "
+              f"{options or 'the defaults'}; libigl {_libigl_version(igl)}; "
               f"{platform.machine()}, {os.cpu_count()} cores, load average {load[0]:.1f} at the end; "
               f"{total:.0f} s in all")
     print("\n" + header + "\n\n" + text)
