@@ -26,11 +26,12 @@ import time
 import numpy as np
 
 from .errors import DataError
+from .graph import COORDINATE_HIGH
 from .deform_solve import affine_fit, lowest_block
 from .mesh import point_normals, vertex_normals
 from .multilaplacian import deformation_q
 from .poles import inside_poles, pole_neighborhoods
-from .deform_options import check_options
+from .deform_options import ANIMATION_REFINE, SINGLE_POSE_REFINE, check_options
 from .deform_options import OPTIONS as _OPTIONS
 from .refine import ANDERSON_DEPTH, Refiner, refine_pairs, truss_pairs
 from .solve import default_shift, factorize_shifted
@@ -43,6 +44,9 @@ DEFAULT_K = 12
 MIN_HANDLES = 5
 #: every deformation option and its default (the rows of :mod:`.deform_options`)
 DEFAULT_OPTIONS = {o.name: o.default for o in _OPTIONS}
+#: largest coordinate of a vertex or a target (the deform config's bound, that of the embedding's inputs): the
+#: products of the neighborhoods' fits overflow float64 beyond it (1e300 ended in a numba SystemError)
+MAX_COORDINATE = COORDINATE_HIGH
 
 
 # ---------------------------------------------------------------------------
@@ -83,6 +87,27 @@ def rigid_motion(X, axis=(0, 0, 1), angle=0.0, center=(0, 0, 0), translate=(0, 0
 # ---------------------------------------------------------------------------
 
 
+def real_coordinates(values, what):
+    """``values`` as a float64 array; DataError for complex, object or other non-numeric values (the deform
+    config's wording), which ``np.asarray(..., float64)`` would convert silently (dropping an imaginary part)
+    or with NumPy's own message."""
+    A = np.asarray(values)
+    if np.iscomplexobj(A):
+        raise DataError(f"{what} must be real numbers, got complex values (dtype {A.dtype}); give the real "
+                        f"coordinates")
+    if A.dtype == object or not np.issubdtype(A.dtype, np.number):
+        raise DataError(f"{what} must be real numbers, got dtype {A.dtype}; give a float array")
+    return A.astype(np.float64, copy=False)
+
+
+def check_magnitude(A, what):
+    """DataError when coordinates exceed :data:`MAX_COORDINATE` (the deform config's wording)."""
+    largest = float(np.abs(A).max()) if A.size else 0.0
+    if largest > MAX_COORDINATE:
+        raise DataError(f"{what} reach {largest:.3g}; coordinates must be at most {MAX_COORDINATE:.0e} "
+                        f"(rescale them, e.g. divide by {largest:.0e})")
+
+
 def check_geometry(vertices, handle_indices, faces=None):
     """Validate the rest geometry and the handle vertices; raise DataError with a fix otherwise.
 
@@ -90,7 +115,7 @@ def check_geometry(vertices, handle_indices, faces=None):
     -------
     X (n, 3) float64, handles (h,) int64, faces (f, 3) int64 or None
     """
-    X = np.asarray(vertices, dtype=np.float64)
+    X = real_coordinates(vertices, "vertices")
     if X.ndim != 2 or X.shape[1] != 3:
         raise DataError(f"vertices must be an (n, 3) array of 3D points, got shape {X.shape}")
     n = X.shape[0]
@@ -98,6 +123,7 @@ def check_geometry(vertices, handle_indices, faces=None):
     if np.any(bad):
         raise DataError(f"{int(bad.sum())} vertices have NaN or infinite coordinates (first: vertex "
                         f"{int(np.flatnonzero(bad)[0])}); repair or remove them")
+    check_magnitude(X, "vertices")
     H = np.asarray(handle_indices)
     if H.ndim != 1 or (H.size and not np.issubdtype(H.dtype, np.integer)):
         raise DataError("handle indices must be a 1-D array of integer vertex indices")
@@ -137,11 +163,12 @@ def check_geometry(vertices, handle_indices, faces=None):
 
 def check_targets(handle_targets, h):
     """Validate the (h, 3) handle targets; raise DataError otherwise. Returns them as float64."""
-    T = np.asarray(handle_targets, dtype=np.float64)
+    T = real_coordinates(handle_targets, "handle targets")
     if T.shape != (h, 3):
         raise DataError(f"handle targets must be ({h}, 3), one 3D target per handle, got {T.shape}")
     if not np.isfinite(T).all():
-        raise DataError("handle targets contain NaN or infinite coordinates")
+        raise DataError("handle targets contain NaN or infinite values")
+    check_magnitude(T, "handle targets")
     return T
 
 
@@ -178,7 +205,9 @@ def deform(vertices, handle_indices, handle_targets, faces=None, K=None, rings=N
         closed surface (its normals are estimated and oriented)
     w_H, w_c, w_v : positive weights of Eq. (2)
     w_b : float >= 0, bending stiffness of the refinement (:class:`sakecli.core.refine.Refiner`)
-    refine : int >= 0, local/global rigidity iterations after the spectral solve (0 = none)
+    refine : int >= 0, local/global rigidity iterations after the spectral solve (default, and None: 0, the
+        paper's spectral result; refinement is beyond the paper: 10 iterations bring the bunny's edge-length
+        RMS from 0.046 to 0.021, ARAP-10's, at about a third more time, benchmarks/deform_compare.md)
     seed : int >= 0, seed of the eigensolver's random start vectors
     tol : positive float, eigensolver residual tolerance
     return_info : bool, also return a dict of diagnostics
@@ -195,6 +224,7 @@ def deform(vertices, handle_indices, handle_targets, faces=None, K=None, rings=N
     (n, 3) the result before refinement, ``affine`` (3, 4) the fitted map A (spectral z = A [1, q]),
     ``timings`` (seconds per phase), and the eigensolver's iterations and residual.
     """
+    refine = SINGLE_POSE_REFINE if refine is None else refine
     options = check_options(K=K, rings=rings, poles=poles, w_H=w_H, w_c=w_c, w_v=w_v, w_b=w_b, refine=refine,
                             seed=seed, tol=tol)
     X, H, T, F = check_inputs(vertices, handle_indices, handle_targets, faces)
@@ -225,10 +255,19 @@ class Deformer:
     term is what changes with the targets).  A warm-started pose depends on
     the poses before it, as warm-started ARAP does.
 
+    The defaults are the animation mode: ``refine`` defaults to
+    :data:`~sakecli.core.deform_options.ANIMATION_REFINE` iterations per
+    update, so ``update`` starts from the previous pose unless a handle
+    jumps (:data:`WARM_JUMP`).  :func:`deform` (one pose, nothing before
+    it) defaults to no refinement instead: its result is the paper's
+    spectral solution, and a pose from scratch needs many more iterations
+    than a small step from the previous pose does.
+
     Parameters
     ----------
     vertices : (n, 3), handle_indices : (h,), faces : (f, 3) optional
-    **options : the options of :func:`deform` (K, rings, poles, w_H, w_c, w_v, w_b, refine, seed, tol)
+    **options : the options of :func:`deform` (K, rings, poles, w_H, w_c, w_v, w_b, refine, seed, tol);
+        ``refine`` (None or left out: ANIMATION_REFINE) counts the iterations of every update
 
     Attributes
     ----------
@@ -240,7 +279,7 @@ class Deformer:
     """
 
     def __init__(self, vertices, handle_indices, faces=None, **options):
-        opts = check_options(**{**DEFAULT_OPTIONS, **_known(options)})
+        opts = _animation_options(options)
         X, H, F = check_geometry(vertices, handle_indices, faces)
         rest = deform_neighborhoods(X, F, opts["K"], opts["rings"], opts["poles"], opts["seed"])
         self._setup(rest, H, F, opts)
@@ -249,8 +288,7 @@ class Deformer:
     def from_rest(cls, rest, handle_indices, faces=None, **options):
         """A Deformer over the result of :func:`deform_neighborhoods` (the inputs already checked)."""
         self = cls.__new__(cls)
-        self._setup(rest, np.asarray(handle_indices, np.int64), faces,
-                    check_options(**{**DEFAULT_OPTIONS, **_known(options)}))
+        self._setup(rest, np.asarray(handle_indices, np.int64), faces, _animation_options(options))
         return self
 
     def _setup(self, rest, H, F, opts):
@@ -323,6 +361,14 @@ class Deformer:
         self.pose = final["positions"]
         self.frames += 1
         return in_input_frame(rest, self.pose)
+
+
+def _animation_options(options):
+    """The checked options of a :class:`Deformer`: the defaults, ``refine`` :data:`ANIMATION_REFINE` unless given."""
+    opts = check_options(**{**DEFAULT_OPTIONS, **_known(options)})
+    if opts["refine"] is None:
+        opts["refine"] = ANIMATION_REFINE
+    return opts
 
 
 def _known(options):

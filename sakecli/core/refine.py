@@ -3,7 +3,7 @@
 import numpy as np
 import scipy.sparse as sp
 from numba import njit
-from threadpoolctl import threadpool_limits
+from threadpoolctl import ThreadpoolController
 
 from .mesh import cotangent_weights, mesh_edges
 from .solve import factorize
@@ -52,27 +52,114 @@ def _polar_rotations(S, iterations, tol, out, ok):
         out[c, 2, 0], out[c, 2, 1], out[c, 2, 2] = g, h, i
 
 
+@njit(cache=True)
+def _orthonormal_to(u, v, out):
+    """out = the unit vector of v minus its part along the unit vector u (any unit vector orthogonal to u
+    when that vanishes)."""
+    d = u[0] * v[0] + u[1] * v[1] + u[2] * v[2]
+    for k in range(3):
+        out[k] = v[k] - d * u[k]
+    n = np.sqrt(out[0] ** 2 + out[1] ** 2 + out[2] ** 2)
+    if n <= 1e-150:
+        k = 0 if abs(u[0]) <= min(abs(u[1]), abs(u[2])) else (1 if abs(u[1]) <= abs(u[2]) else 2)
+        for m in range(3):
+            out[m] = (1.0 if m == k else 0.0) - u[k] * u[m]
+        n = np.sqrt(out[0] ** 2 + out[1] ** 2 + out[2] ** 2)
+    for k in range(3):
+        out[k] /= n
+
+
+@njit(cache=True)
+def _cross(a, b, out):
+    out[0] = a[1] * b[2] - a[2] * b[1]
+    out[1] = a[2] * b[0] - a[0] * b[2]
+    out[2] = a[0] * b[1] - a[1] * b[0]
+
+
+@njit(cache=True)
+def _jacobi_rotations(S, redo, out):
+    # argmax_R tr(R S) = V U^T for S = U Sigma V^T, with U and V proper rotations and the sign of the smallest
+    # singular value left in Sigma (then tr(R S) = s1 + s2 +- s3 is the largest over all rotations): V from the
+    # cyclic Jacobi eigenvectors of S^T S, u_k = S v_k / |S v_k| made orthonormal, u3 = u1 x u2, v3 = v1 x v2
+    B = np.empty((3, 3))
+    V = np.empty((3, 3))
+    v1, v2, v3, u1, u2, u3, w = (np.empty(3), np.empty(3), np.empty(3), np.empty(3), np.empty(3), np.empty(3),
+                                 np.empty(3))
+    for c in redo:
+        A = S[c]
+        for i in range(3):
+            for j in range(3):
+                B[i, j] = A[0, i] * A[0, j] + A[1, i] * A[1, j] + A[2, i] * A[2, j]
+                V[i, j] = 1.0 if i == j else 0.0
+        for _ in range(30):
+            off = B[0, 1] ** 2 + B[0, 2] ** 2 + B[1, 2] ** 2
+            if off <= 1e-30 * (B[0, 0] ** 2 + B[1, 1] ** 2 + B[2, 2] ** 2):
+                break
+            for p, q in ((0, 1), (0, 2), (1, 2)):
+                if B[p, q] == 0.0:
+                    continue
+                theta = (B[q, q] - B[p, p]) / (2.0 * B[p, q])
+                t = (1.0 if theta >= 0 else -1.0) / (abs(theta) + np.sqrt(theta * theta + 1.0))
+                cs = 1.0 / np.sqrt(t * t + 1.0)
+                sn = t * cs
+                for k in range(3):  # B <- B J, V <- V J (columns p, q)
+                    bp, bq = B[k, p], B[k, q]
+                    B[k, p], B[k, q] = cs * bp - sn * bq, sn * bp + cs * bq
+                    vp, vq = V[k, p], V[k, q]
+                    V[k, p], V[k, q] = cs * vp - sn * vq, sn * vp + cs * vq
+                for k in range(3):  # B <- J^T B (rows p, q)
+                    bp, bq = B[p, k], B[q, k]
+                    B[p, k], B[q, k] = cs * bp - sn * bq, sn * bp + cs * bq
+        # the two largest eigenvalues' columns
+        a, b = 0, 1
+        if B[1, 1] > B[0, 0]:
+            a, b = 1, 0
+        if B[2, 2] > B[a, a]:
+            a, b = 2, a
+        elif B[2, 2] > B[b, b]:
+            b = 2
+        for k in range(3):
+            v1[k], v2[k] = V[k, a], V[k, b]
+        for k in range(3):
+            u1[k] = A[k, 0] * v1[0] + A[k, 1] * v1[1] + A[k, 2] * v1[2]
+            w[k] = A[k, 0] * v2[0] + A[k, 1] * v2[1] + A[k, 2] * v2[2]
+        n1 = np.sqrt(u1[0] ** 2 + u1[1] ** 2 + u1[2] ** 2)
+        if n1 <= 1e-150:  # S = 0: every rotation is as good
+            for i in range(3):
+                for j in range(3):
+                    out[c, i, j] = 1.0 if i == j else 0.0
+            continue
+        for k in range(3):
+            u1[k] /= n1
+        _orthonormal_to(u1, w, u2)
+        _cross(u1, u2, u3)
+        for k in range(3):
+            w[k] = v2[k]
+        _orthonormal_to(v1, w, v2)
+        _cross(v1, v2, v3)
+        for i in range(3):
+            for j in range(3):
+                out[c, i, j] = v1[i] * u1[j] + v2[i] * u2[j] + v3[i] * u3[j]
+
+
 def best_rotations(S, iterations=10, tol=1e-9):
     """argmax_R tr(R S), R a rotation, for a stack S (c, 3, 3): R = V U^T with S = U Sigma V^T.
 
     R is the orthogonal polar factor of S^T, found by Higham's scaled Newton
     iteration X <- (z X + X^-T / z) / 2 with z = det(X)^(-1/3) (a numba loop,
     faster than batched SVDs); matrices where it has not converged, or with
-    det S <= 0 (a flat neighborhood, or a reflection), fall back to the SVD
-    with the sign fix.
+    det S <= 0 (a flat neighborhood, or a reflection), are solved by Jacobi
+    eigenvectors of S^T S with the sign fix (also a numba loop: NumPy's batched
+    SVD of the 10% of a tube's vertices that need it took as long as the
+    Newton iteration of all of them).
     """
     S = np.ascontiguousarray(S, dtype=np.float64)
     X = np.empty_like(S)
     ok = np.zeros(len(S), np.bool_)
     _polar_rotations(S, iterations, tol, X, ok)
-    redo = ~ok
-    if np.any(redo):
-        U, _, Vt = np.linalg.svd(S[redo])
-        R = np.swapaxes(Vt, 1, 2) @ np.swapaxes(U, 1, 2)
-        flip = np.linalg.det(R) < 0
-        U[flip, :, 2] *= -1
-        R[flip] = np.swapaxes(Vt[flip], 1, 2) @ np.swapaxes(U[flip], 1, 2)
-        X[redo] = R
+    redo = np.flatnonzero(~ok)
+    if redo.size:
+        _jacobi_rotations(S, redo, X)
     return X
 
 
@@ -110,6 +197,19 @@ def _rotated_rhs(i, j, w, d, R, rhs):
 
 #: Anderson acceleration keeps this many previous iterates (Peng et al. 2018 use 5 for local/global solvers)
 ANDERSON_DEPTH = 5
+
+
+_CONTROLLER = []
+
+
+def _one_blas_thread():
+    """A context limiting BLAS and OpenMP to one thread, from one kept ThreadpoolController: threadpool_limits
+    scans the loaded libraries (reading /proc/self/maps) at every call, up to a sixth of a small mesh's
+    frame; the controller, made at the first refinement (after the factorization loaded its libraries),
+    scans once."""
+    if not _CONTROLLER:
+        _CONTROLLER.append(ThreadpoolController())
+    return _CONTROLLER[0].limit(limits=1)
 
 
 class Refiner:
@@ -189,7 +289,7 @@ class Refiner:
         -------
         (n, 3) positions after the last step
         """
-        with threadpool_limits(1):  # 3-column solves and vector sums: one BLAS thread is faster, never oversubscribed
+        with _one_blas_thread():  # 3-column solves and vector sums: one BLAS thread is faster, never oversubscribed
             return self._run(np.array(Z, dtype=np.float64), fixed_targets, int(iterations), int(anderson))
 
     def _run(self, Z, fixed_targets, iterations, anderson):
@@ -201,7 +301,8 @@ class Refiner:
             return Z
         free = self.free
         x = Z[free].ravel()
-        history_f, history_g = [], []
+        dF, dG = [], []  # differences of the last (at most anderson) consecutive residuals and step results
+        f_prev = g_prev = None
         last = np.inf
         for it in range(iterations):
             Z[free] = x.reshape(-1, 3)
@@ -212,35 +313,69 @@ class Refiner:
             f = g - x
             norm = float(f @ f)
             if norm > last:
-                history_f, history_g = [], []
+                dF, dG, f_prev = [], [], None
             last = norm
-            history_f.append(f)
-            history_g.append(g)
-            if len(history_f) > anderson + 1:
-                history_f.pop(0)
-                history_g.pop(0)
-            if len(history_f) > 1:
-                dF = np.diff(np.array(history_f), axis=0).T
-                dG = np.diff(np.array(history_g), axis=0).T
-                gamma = np.linalg.lstsq(dF, f, rcond=None)[0]
-                x = g - dG @ gamma
+            if f_prev is not None:
+                dF.append(f - f_prev)
+                dG.append(g - g_prev)
+                if len(dF) > anderson:
+                    dF.pop(0)
+                    dG.pop(0)
+            f_prev, g_prev = f, g
+            if dF:
+                x = g - anderson_mix(np.array(dF), np.array(dG), f)
             else:
                 x = g
         Z[free] = x.reshape(-1, 3)
         return Z
 
 
-def refine_pairs(X, faces, nb_ptr, nb_idx):
-    """Directed pairs and weights of the refinement energy (mesh edges if faces, else neighborhoods)."""
-    if faces is not None:
-        E = mesh_edges(faces)
-        w = cotangent_weights(X, faces, E)
-        return np.r_[E, E[:, ::-1]], np.r_[w, w]
+def neighborhood_pairs(nb_ptr, nb_idx):
+    """(e, 2) directed pairs centre -> member of every neighborhood (ragged, centre first)."""
     sizes = np.diff(nb_ptr)
     centre = np.repeat(nb_idx[nb_ptr[:-1]], sizes - 1)
     mask = np.ones(nb_idx.size, bool)
     mask[nb_ptr[:-1]] = False
-    return np.column_stack([centre, nb_idx[mask]]), np.ones(int(mask.sum()))
+    return np.column_stack([centre, nb_idx[mask]])
+
+
+def anderson_mix(dF, dG, f):
+    """dG^T gamma with gamma = argmin |f - dF^T gamma| (dF, dG: (m, N) rows of differences; f: (N,)).
+
+    Solved by its m x m normal equations (m <= 5): the least-squares solve of the N x m system cost as
+    much as a quarter of a refinement step on a 10,000-vertex mesh.
+    """
+    gram = dF @ dF.T
+    gamma = np.linalg.lstsq(gram, dF @ f, rcond=1e-12)[0]
+    return gamma @ dG
+
+
+def refine_pairs(X, faces, nb_ptr, nb_idx):
+    """Directed pairs and weights of the refinement energy (mesh edges if faces, else neighborhoods).
+
+    On a mesh, vertices that no face uses (stray or duplicated points of a file) have no edge, so the
+    global step's system would be singular for them; they are tied to the others by the neighborhood
+    pairs that touch them (both ways), each weighted like a mean mesh edge.
+
+    Returns
+    -------
+    pairs : (e, 2) int64, weights : (e,)
+    """
+    if faces is None:
+        pairs = neighborhood_pairs(nb_ptr, nb_idx)
+        return pairs, np.ones(len(pairs))
+    E = mesh_edges(faces)
+    w = cotangent_weights(X, faces, E)
+    pairs, wts = np.r_[E, E[:, ::-1]], np.r_[w, w]
+    unused = np.ones(X.shape[0], bool)
+    unused[np.asarray(faces).ravel()] = False
+    if np.any(unused):
+        nb = neighborhood_pairs(nb_ptr, nb_idx)
+        tie = nb[unused[nb[:, 0]] | unused[nb[:, 1]]]
+        tie = np.unique(np.r_[tie, tie[:, ::-1]], axis=0)
+        scale = float(np.mean(np.abs(w))) if w.size else 1.0
+        pairs, wts = np.r_[pairs, tie], np.r_[wts, np.full(len(tie), scale)]
+    return pairs, wts
 
 
 def truss_pairs(pole_nb, weight):
