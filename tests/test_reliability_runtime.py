@@ -453,3 +453,32 @@ def test_a_signal_inside_a_factorization_that_holds_the_gil_ends_the_process(sig
             proc.wait(0.5)
     out, _ = proc.communicate(timeout=10)
     assert proc.returncode == -sig and "finished" not in out  # the shell reports 128 + the signal: 130 / 143
+
+
+#: CHOLMOD's METIS ordering alone (the analysis of a 3-D grid Laplacian, about a second): METIS traps
+#: SIGTERM with a handler of its own while it runs
+METIS_SCRIPT = CHOLMOD_SCRIPT.split("import sksparse.cholmod")[0] + """
+from sksparse.cholmod import analyze
+native.call_interruptibly(analyze, sp.identity(10, format="csc") * 2.0, holds_gil=True)  # the waiter compiled
+for _ in range(20):
+    print("ordering", flush=True)
+    native.call_interruptibly(analyze, A, mode="supernodal", ordering_method="metis", holds_gil=True)
+print("finished", flush=True)
+"""
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_one_signal_during_cholmods_metis_ordering_ends_the_process(sig):
+    """One signal in the ordering (METIS installs its own SIGTERM handler there) is never swallowed."""
+    import time
+
+    from sakecli.core.solve import cholmod_available
+
+    if not cholmod_available():
+        pytest.skip("scikit-sparse is not installed")
+    proc = subprocess.Popen([sys.executable, "-c", METIS_SCRIPT], stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "ordering"
+    time.sleep(0.3)  # inside METIS (the ordering takes about a second)
+    proc.send_signal(sig)
+    out, _ = proc.communicate(timeout=120)
+    assert proc.returncode == -sig and "finished" not in out, (proc.returncode, out.count("ordering"))

@@ -18,9 +18,13 @@ import contextlib
 import functools
 import signal
 import threading
+import time
 
 #: seconds between the main thread's checks while a native call runs (signals interrupt the wait at once)
 POLL_SECONDS = 0.1
+
+#: how often a call that holds the GIL looks whether the main thread waits for the interrupts yet
+WAIT_POLL_SECONDS = 0.0005
 
 #: one token per call not finished yet
 _running = set()
@@ -61,24 +65,119 @@ def _default_signal_actions():
             signal.signal(sig, handler)
 
 
+#: the interrupts a call that holds the GIL must not lose
+INTERRUPTS = (signal.SIGINT, signal.SIGTERM)
+#: the signal by which such a call's thread says it has returned (sent to the main thread only, blocked there)
+_RETURNED = signal.SIGRTMAX - 1
+_waiter = {}
+
+
+def _native_waiter():
+    """(wait, sigset): ``wait(address of sigset, _RETURNED, waiting)``, compiled without the GIL, sets
+    ``waiting[0]`` and waits for a signal of the set; :data:`_RETURNED` returns 0, SIGINT or SIGTERM ends the
+    process by its default action at once."""
+    if not _waiter:
+        import ctypes
+
+        from numba import njit, types
+
+        sigtimedwait = types.ExternalFunction("sigtimedwait", types.intc(types.intp, types.intp, types.intp))
+        disposition = types.ExternalFunction("signal", types.intp(types.intc, types.intp))
+        sigmask = types.ExternalFunction("pthread_sigmask", types.intc(types.intc, types.intp, types.intp))
+        raise_ = types.ExternalFunction("raise", types.intc(types.intc))
+
+        @njit(nogil=True, cache=True)
+        def wait(sigset, returned, waiting):
+            waiting[0] = 1
+            while True:
+                sig = sigtimedwait(sigset, 0, 0)  # -1: another signal's handler ran (EINTR); wait again
+                if sig == returned:
+                    return 0
+                if sig > 0:  # an interrupt: its default action, whatever handler native code installed
+                    disposition(sig, 0)  # SIG_DFL
+                    sigmask(1, sigset, 0)  # SIG_UNBLOCK
+                    raise_(sig)
+                    return sig
+
+        libc = ctypes.CDLL(None)
+        sigset = ctypes.create_string_buffer(256)  # a sigset_t is 128 bytes on Linux
+        libc.sigemptyset(sigset)
+        for sig in (*INTERRUPTS, _RETURNED):
+            libc.sigaddset(sigset, int(sig))
+        _waiter.update(wait=wait, sigset=sigset, address=ctypes.addressof(sigset))
+    return _waiter["wait"], _waiter["address"]
+
+
+def _call_holding_gil(fn, args, kwargs):
+    """``fn(*args, **kwargs)`` for a call that holds the GIL, without losing an interrupt that comes meanwhile.
+
+    Native code may install its own handler for a while: METIS (CHOLMOD's ordering) catches SIGTERM and
+    SIGABRT with a ``longjmp`` out of the ordering, so a SIGTERM then was swallowed and the factorization went
+    on with another ordering.  So the interrupts are blocked in the main thread and in the call's thread,
+    and the main thread waits for them with ``sigtimedwait``, which takes a signal whatever its handler:
+    with :func:`end_on_signal_in_gil_calls` on, in compiled code that needs no GIL, so the process ends by
+    the signal's default action at once; else in Python, and the signal is delivered to its handler once the
+    call has returned.
+    """
+    import numpy as np
+
+    outcome = []
+    main = threading.get_ident()
+    hard = _hard["on"]
+    waiting = np.zeros(1, np.int64)  # set once the main thread waits: from then on it takes every interrupt
+    wait, sigset = _native_waiter() if hard else (None, None)
+    watched = {*INTERRUPTS, _RETURNED}
+    caught = []
+
+    def run():
+        try:
+            while not waiting[0]:  # an interrupt before the main thread waits could go to a thread of a
+                time.sleep(WAIT_POLL_SECONDS)  # native library, and into a handler installed there meanwhile
+            outcome.append((True, fn(*args, **kwargs)))
+        except BaseException as exc:  # handed to the caller as it is
+            outcome.append((False, exc))
+        finally:
+            signal.pthread_kill(main, _RETURNED)
+
+    with _default_signal_actions() if hard else contextlib.nullcontext():
+        old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, watched)
+        try:
+            worker = threading.Thread(target=run, name=f"sakecli-{getattr(fn, '__name__', 'call')}", daemon=True)
+            worker.start()  # inherits the blocked interrupts: native handlers never run in it
+            if hard:
+                wait(sigset, int(_RETURNED), waiting)
+            else:
+                waiting[0] = 1
+                while (sig := signal.sigwait(watched)) != _RETURNED:
+                    caught.append(sig)
+            worker.join()
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
+    if caught:
+        signal.raise_signal(caught[0])
+    ok, value = outcome[0]
+    if ok:
+        return value
+    raise value
+
+
 def call_interruptibly(fn, *args, holds_gil=False, **kwargs):
     """``fn(*args, **kwargs)``, run in a worker thread when called from the main thread.
 
     Returns what ``fn`` returns and raises what it raises; a signal handler
     that raises (KeyboardInterrupt) raises here, without waiting for ``fn``.
     ``holds_gil``: ``fn`` does not release the GIL (scikit-sparse's CHOLMOD
-    factorization), so it runs in this thread, under the default signal
-    actions when :func:`end_on_signal_in_gil_calls` is on.
+    factorization), so no handler can run while it runs: the interrupts are
+    taken by :func:`_call_holding_gil` (the process ends at once when
+    :func:`end_on_signal_in_gil_calls` is on, else the handler runs once the
+    call has returned).
     The wait is on an event, not ``Thread.join``: a join interrupted by a
     signal marks a running thread as stopped.
     """
     if threading.current_thread() is not threading.main_thread():
         return fn(*args, **kwargs)
     if holds_gil:  # the main thread could not run a handler while it runs
-        if not _hard["on"]:
-            return fn(*args, **kwargs)
-        with _default_signal_actions():
-            return fn(*args, **kwargs)
+        return _call_holding_gil(fn, args, kwargs)
     outcome = []
     done = threading.Event()
     token = object()

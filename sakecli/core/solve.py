@@ -82,7 +82,8 @@ def factorize(A, method="auto", symbolic=None):
 
         try:
             if symbolic is not None:
-                return _reanalyzed(sp.csc_matrix(A), symbolic).cholesky(sp.csc_matrix(A)), "cholmod"
+                A = sp.csc_matrix(A)
+                return call_interruptibly(_reanalyzed(A, symbolic).cholesky, A, holds_gil=True), "cholmod"
             try:
                 factor = call_interruptibly(cholesky, sp.csc_matrix(A), mode="supernodal",
                                             ordering_method=CHOLMOD_ORDERING, holds_gil=True)
@@ -116,9 +117,10 @@ def _reanalyzed(A, symbolic):
     if pattern is None or pattern[0].shape != A.indptr.shape or pattern[1].shape != A.indices.shape \
             or not np.array_equal(pattern[0], A.indptr) or not np.array_equal(pattern[1], A.indices):
         try:
-            analysis = analyze(A, mode="supernodal", ordering_method=CHOLMOD_ORDERING)
+            analysis = call_interruptibly(analyze, A, mode="supernodal", ordering_method=CHOLMOD_ORDERING,
+                                          holds_gil=True)
         except CholmodError:  # a CHOLMOD built without METIS: its default ordering
-            analysis = analyze(A, mode="supernodal")
+            analysis = call_interruptibly(analyze, A, mode="supernodal", holds_gil=True)
         symbolic.update(pattern=(A.indptr.copy(), A.indices.copy()), analysis=analysis)
     return symbolic["analysis"]
 
