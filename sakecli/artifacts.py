@@ -14,8 +14,10 @@ import io
 import json
 import os
 import re
+import secrets
 import signal
 import stat
+import tempfile
 import threading
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -29,11 +31,19 @@ from .errors import ArtifactError
 
 MAGIC = "sakecli-artifact-1"
 
-#: part of the name of every temporary file this package writes (``.NAME.sakecli-tmp-PID``)
+#: part of the name of every temporary file this package writes (``.NAME.sakecli-tmp-RANDOM[.SUFFIX]``)
 TEMP_TAG = ".sakecli-tmp-"
-_TEMP_NAME = re.compile(r"^\..+\.sakecli-tmp-\d+(\.old)?$")
+_TEMP_NAME = re.compile(r"^\..+\.sakecli-tmp-[A-Za-z0-9_]+(\.[A-Za-z0-9]+)?$")
 
-#: how far into a file the marker written when a temporary file is created is looked for
+#: the first bytes of every artifact (HDF5's user block, which HDF5 itself never writes): the marker by
+#: which even a damaged artifact is known as sakecli's
+HEAD_MARKER = (MAGIC + "\n").encode()
+#: the user block's size (HDF5 puts its superblock after it)
+USER_BLOCK = 512
+#: the first line of every page `sake view` writes (:mod:`sakecli.view_page`): the marker of a page it may replace
+PAGE_HEAD = "<!DOCTYPE html>\n<!-- sakecli-artifact-1: a page written by sake view -->\n"
+
+#: how far into a file its marker at the head is looked for (the PNG chunks before the image data)
 MARKER_SCAN_BYTES = 1 << 20
 
 #: the PNG text chunk (keyword, text) that marks a figure written by ``sake plot``
@@ -314,10 +324,48 @@ def artifact_path(output, stage):
     return os.path.join(output, SCHEMAS[stage].file)
 
 
-def temp_path(path, suffix=""):
-    """Name of the temporary file that becomes ``path``: same folder, hidden, tagged with the pid."""
+def _file_mode():
+    """The mode a new file gets under the process's umask (tempfile's own files are 0600)."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
+def open_temp(path, suffix=""):
+    """A new temporary file that becomes ``path``: (descriptor open for writing, its name).
+
+    Same folder, hidden, named ``.NAME.sakecli-tmp-RANDOM[SUFFIX]`` with an
+    unpredictable part, and created exclusively (``O_CREAT | O_EXCL |
+    O_NOFOLLOW``, Python's :func:`tempfile.mkstemp`): a file or a link already
+    at that name is never opened, followed or replaced.
+    """
     folder, base = os.path.split(os.path.abspath(path))
-    return os.path.join(folder, f".{base}{TEMP_TAG}{os.getpid()}{suffix}")
+    fd, tmp = tempfile.mkstemp(suffix=suffix, prefix=f".{base}{TEMP_TAG}", dir=folder)
+    try:
+        os.fchmod(fd, _file_mode())
+    except OSError:
+        os.close(fd)
+        os.remove(tmp)
+        raise
+    return fd, tmp
+
+
+def link_temp(source, path, suffix=""):
+    """Hard-link the regular file ``source`` under a new temporary name for ``path``; returns that name.
+
+    The name is unpredictable (as :func:`open_temp`'s) and ``link`` never
+    follows or replaces what is at it (EEXIST: another name is tried);
+    ``source`` itself is linked, not a file a link there points to.
+    """
+    folder, base = os.path.split(os.path.abspath(path))
+    for _ in range(100):
+        tmp = os.path.join(folder, f".{base}{TEMP_TAG}{secrets.token_hex(6)}{suffix}")
+        try:
+            os.link(source, tmp, follow_symlinks=False)
+            return tmp
+        except FileExistsError:
+            continue
+    raise FileExistsError(errno.EEXIST, "no free temporary name", tmp)
 
 
 def is_regular_file(path):
@@ -328,30 +376,31 @@ def is_regular_file(path):
         return False
 
 
-def holds_marker(path):
-    """True when the first bytes of a regular file hold the artifact marker."""
+def read_head(path, size=MARKER_SCAN_BYTES):
+    """The first ``size`` bytes of a regular file (never through a link, a pipe or a device), or None."""
     try:
-        with open(path, "rb") as fh:
-            return MAGIC.encode() in fh.read(MARKER_SCAN_BYTES)
+        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK)
     except OSError:
-        return False
-
-
-def is_sakecli_png(path):
-    """True when a regular file is a PNG whose text chunks hold :data:`PNG_MARKER` (``sake plot`` wrote it).
-
-    The chunks before the image data are read (matplotlib writes its text
-    chunks there), at most :data:`MARKER_SCAN_BYTES` bytes.
-    """
-    if not is_regular_file(path):
-        return False
+        return None
     try:
-        with open(path, "rb") as fh:
-            head = fh.read(MARKER_SCAN_BYTES)
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            return None
+        chunks, left = [], size
+        while left > 0:
+            chunk = os.read(fd, left)
+            if not chunk:
+                break
+            chunks.append(chunk)
+            left -= len(chunk)
+        return b"".join(chunks)
     except OSError:
-        return False
-    if not head.startswith(_PNG_SIGNATURE):
-        return False
+        return None
+    finally:
+        os.close(fd)
+
+
+def _png_marked(head):
+    """True when the PNG bytes ``head`` carry :data:`PNG_MARKER` in a text chunk before the image data."""
     wanted = PNG_MARKER[0].encode() + b"\x00" + PNG_MARKER[1].encode()
     at = len(_PNG_SIGNATURE)
     while at + 8 <= len(head):
@@ -364,22 +413,38 @@ def is_sakecli_png(path):
     return False
 
 
-def is_sakecli_file(path):
-    """True when a regular file was written by sakecli: an artifact, or one of its temporary files.
+def is_sakecli_png(path):
+    """True when a regular file is a PNG whose text chunks hold :data:`PNG_MARKER` (``sake plot`` wrote it).
 
-    A file that HDF5 can open must carry the marker attribute; a damaged one
-    (truncated, say) must hold the marker in its first bytes, where every
-    artifact writer puts it when the file is created.
+    The chunks before the image data are read (matplotlib writes its text
+    chunks there), at most :data:`MARKER_SCAN_BYTES` bytes.
     """
-    if not is_regular_file(path):
+    head = read_head(path)
+    return head is not None and head.startswith(_PNG_SIGNATURE) and _png_marked(head)
+
+
+def is_sakecli_file(path):
+    """True when a regular file was written by sakecli, by its marker at the marker's fixed place.
+
+    The first bytes of an artifact (:data:`HEAD_MARKER`, its HDF5 user block,
+    there from the moment the file is created, so even a damaged one is
+    known), the marker attribute of an artifact HDF5 can open (also one
+    written before the user block), the first line of a page
+    (:data:`PAGE_HEAD`), the text chunk of a figure (:data:`PNG_MARKER`).
+    The marker text anywhere else in a file counts for nothing.
+    """
+    head = read_head(path)
+    if head is None:
         return False
-    if is_sakecli_png(path):
+    if head.startswith(HEAD_MARKER) or head.startswith(PAGE_HEAD.encode()):
         return True
+    if head.startswith(_PNG_SIGNATURE):
+        return _png_marked(head)
     try:
         with h5py.File(path, "r") as f:
             return MAGIC in (_from_attr(f.attrs.get("_magic")), _from_attr(f.attrs.get("_writer")))
     except Exception:  # h5py raises several types for files it cannot parse
-        return holds_marker(path)
+        return False
 
 
 def is_own_temp(folder, name):
@@ -495,8 +560,8 @@ class _GuardedFile(io.FileIO):
     :class:`ArtifactWriter` checks :attr:`error` after each operation.
     """
 
-    def __init__(self, path):
-        super().__init__(path, "w+")
+    def __init__(self, fd):
+        super().__init__(fd, "w+")
         self.error = None
 
     def _write_bytes(self, data):
@@ -601,7 +666,7 @@ class ArtifactWriter:
         self.path = path
         self.stage = stage
         self.folder = os.path.dirname(os.path.abspath(path))
-        self.tmp = temp_path(path)
+        self.tmp = None
         self._handle = None
         self._file = None
         self._hashers = {}
@@ -613,27 +678,27 @@ class ArtifactWriter:
         try:
             os.makedirs(self.folder, exist_ok=True)
             with signals_deferred():
-                self._handle = _GuardedFile(self.tmp)
-                self._file = h5py.File(self._handle, "w")
-                # the marker sits in the first bytes, so even a damaged file is known as sakecli's
+                fd, self.tmp = open_temp(self.path)
+                self._handle = _GuardedFile(fd)
+                self._file = h5py.File(self._handle, "w", userblock_size=USER_BLOCK)
                 self._file.attrs["_writer"] = MAGIC
                 self._file.flush()
+                # the marker in the first bytes (the user block), so even a damaged file is known as sakecli's
+                os.pwrite(fd, HEAD_MARKER, 0)
             self._check_io()
         except OSError as exc:
             self._close()
             self._fail(exc)
         except BaseException:  # an interrupt: __exit__ is not called when __enter__ raises
             self._close()
-            with contextlib.suppress(OSError):
-                os.remove(self.tmp)
+            self._remove_temp()
             raise
         return self
 
     def __exit__(self, kind, exc, tb):
         self._close()
         if kind is not None:
-            with contextlib.suppress(OSError):
-                os.remove(self.tmp)
+            self._remove_temp()
             if isinstance(exc, OSError) and not isinstance(exc, ArtifactError):
                 self._fail(exc)
         return False
@@ -656,9 +721,13 @@ class ArtifactWriter:
             self._close()
             self._fail(error)
 
+    def _remove_temp(self):
+        if self.tmp is not None:
+            with contextlib.suppress(OSError):
+                os.remove(self.tmp)
+
     def _fail(self, exc):
-        with contextlib.suppress(OSError):
-            os.remove(self.tmp)
+        self._remove_temp()
         if exc.errno == errno.ENOSPC or "No space left" in str(exc):
             raise ArtifactError(f"no space left on the device while writing '{self.path}'; free some space and "
                                 f"run again (the previous artifact, if any, is intact)") from None

@@ -150,10 +150,14 @@ def write_geometry(path, V, F=None):
     ext = os.path.splitext(path)[1].lower()
     folder = os.path.dirname(os.path.abspath(path))
     os.makedirs(folder, exist_ok=True)
-    tmp = os.path.join(folder, f".{os.path.basename(path)}.tmp-{os.getpid()}{ext}")
+    from .artifacts import open_temp
+
+    tmp = None
     try:
         if ext == ".npy":
-            np.save(tmp, np.asarray(V, np.float64))
+            fd, tmp = open_temp(path, ext)
+            with open(fd, "wb") as fh:
+                np.save(fh, np.asarray(V, np.float64))
         elif ext in MESH_EXTENSIONS:
             if F is None:
                 if ext != ".ply":
@@ -162,7 +166,8 @@ def write_geometry(path, V, F=None):
             else:
                 geom = trimesh.Trimesh(np.asarray(V, np.float64), np.asarray(F, np.int64), process=False)
             data = geom.export(file_type=ext[1:])
-            with open(tmp, "wb") as fh:
+            fd, tmp = open_temp(path, ext)
+            with open(fd, "wb") as fh:
                 fh.write(data.encode() if isinstance(data, str) else data)
         else:
             raise DataError(f"unsupported output format '{ext}'; use .obj, .off, .ply or .npy")
@@ -170,5 +175,5 @@ def write_geometry(path, V, F=None):
     except OSError as exc:
         raise DataError(f"cannot write '{path}': {exc.strerror or exc}") from None
     finally:
-        if os.path.exists(tmp):
+        if tmp is not None and os.path.lexists(tmp):
             os.remove(tmp)

@@ -39,20 +39,22 @@ def save(fig, path):
     chunk :data:`sakecli.artifacts.PNG_MARKER`, by which ``sake plot`` knows
     the files it may replace.  A folder that cannot be written is a clear error.
     """
-    from .artifacts import PNG_MARKER, temp_path
+    from .artifacts import PNG_MARKER, open_temp
 
-    tmp = temp_path(path)
+    tmp = None
     kind = os.path.splitext(path)[1][1:].lower() or "png"
     metadata = {"Software": None, **(dict([PNG_MARKER]) if kind == "png" else {})}
     try:
         os.makedirs(os.path.dirname(os.path.abspath(path)) or ".", exist_ok=True)
-        fig.savefig(tmp, dpi=DPI, metadata=metadata, format=kind)
+        fd, tmp = open_temp(path)
+        with open(fd, "wb") as fh:
+            fig.savefig(fh, dpi=DPI, metadata=metadata, format=kind)
         os.replace(tmp, path)
     except OSError as exc:
         raise SakeError(f"cannot write '{path}': {exc.strerror or exc}; choose a writable place with -o") from None
     finally:
         pyplot().close(fig)
-        if os.path.lexists(tmp):
+        if tmp is not None and os.path.lexists(tmp):
             os.remove(tmp)
     return path
 

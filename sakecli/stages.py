@@ -21,7 +21,7 @@ import numpy as np
 from ._version import __version__
 from .artifacts import (SCHEMAS, Artifact, ArtifactWriter, check_target, is_regular_file,
                         read_artifact, read_artifact_lazily, read_provenance, read_small_file, remove_own_temps,
-                        same_file, temp_path, write_artifact)
+                        same_file, link_temp, open_temp, write_artifact)
 from .config import config_hash, config_values
 from .core.graph import merge_duplicates
 from .core.landmarks import resolve_landmarks
@@ -484,12 +484,8 @@ class Rollback:
         self.saved = {}
         for path in paths:
             if is_regular_file(path):
-                backup = temp_path(path, ".old")
                 with contextlib.suppress(OSError):
-                    if os.path.lexists(backup):
-                        os.remove(backup)
-                    os.link(path, backup)
-                    self.saved[path] = backup
+                    self.saved[path] = link_temp(path, path, ".old")
 
     def restore(self):
         """Put every replaced artifact back."""
@@ -689,13 +685,20 @@ def recall(cfg, reporter=None):
 
 
 def _owned_memory(path):
-    """True when NEIGHBORS_MEMORY may be written over: absent, or a regular file carrying sakecli's marker."""
+    """True when NEIGHBORS_MEMORY may be written over: absent, or a regular file of sakecli's JSON record
+    (its ``_magic`` field; a damaged record of sakecli's, no longer JSON, is left alone as a foreign file is)."""
+    import json
+
     from .artifacts import MAGIC
 
     if not os.path.lexists(path):
         return True
     raw = read_small_file(path, NEIGHBORS_MEMORY_BYTES)
-    return raw is not None and MAGIC.encode() in raw
+    try:
+        memory = json.loads(raw.decode()) if raw is not None else None
+    except (ValueError, UnicodeDecodeError):
+        return False
+    return isinstance(memory, dict) and memory.get("_magic") == MAGIC  # the marker field, not a substring
 
 
 def _remember_neighbors(cfg, run, pair):
@@ -718,7 +721,14 @@ def _remember_neighbors(cfg, run, pair):
     memory = {"_magic": MAGIC, "config": _memory_key(cfg), "data": run.fingerprint(), "k": int(pair[0]),
               "K": int(pair[1]), "embedding": run.load("solve").checksum}
     memory["digest"] = _memory_digest(memory)
-    tmp = temp_path(path)
-    with open(tmp, "w") as fh:
-        json.dump(memory, fh)
-    os.replace(tmp, path)
+    fd, tmp = open_temp(path)
+    try:
+        with open(fd, "w") as fh:
+            json.dump(memory, fh)
+        if not _owned_memory(path):  # nothing foreign appeared at the name meanwhile
+            return
+        os.replace(tmp, path)
+    finally:
+        with contextlib.suppress(OSError):
+            if os.path.lexists(tmp):
+                os.remove(tmp)

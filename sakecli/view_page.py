@@ -42,7 +42,7 @@ COLORSCALE = "Viridis"
 #: the colour keys of an embedding.h5 (besides truth[j] and a file of values)
 ARTIFACT_COLORS = ("truth", "distortion", "mds_residual", "relative_position_error", "component")
 #: first bytes of every page: the marker that lets `sake view` replace a page it wrote, and only that
-PAGE_HEAD = "<!DOCTYPE html>\n<!-- sakecli-artifact-1: a page written by sake view -->\n"
+from .artifacts import PAGE_HEAD  # noqa: E402 (the page's first line; sakecli.artifacts knows it as the marker)
 #: rings of the marked (folded or distorted) points and of a clicked neighbourhood (WebGL draws an open
 #: symbol in its marker colour)
 FLAG_COLOR = "#d62728"
@@ -63,19 +63,21 @@ class ViewFigure(go.Figure):
 
     def save(self, path):
         """Write the page to ``path`` (through a temporary file); returns the path."""
-        from .artifacts import temp_path
+        from .artifacts import check_target, open_temp
 
-        tmp = temp_path(path)
+        tmp = None
         try:
             os.makedirs(os.path.dirname(os.path.abspath(path)) or ".", exist_ok=True)
-            with open(tmp, "w", encoding="utf-8") as fh:
+            fd, tmp = open_temp(path)
+            with open(fd, "w", encoding="utf-8") as fh:
                 fh.write(self.page())
+            check_target(path)  # nothing foreign appeared at the name meanwhile
             os.replace(tmp, path)
         except OSError as exc:
             raise SakeError(f"cannot write '{path}': {exc.strerror or exc}; choose a writable place with -o") \
                 from None
         finally:
-            if os.path.lexists(tmp):
+            if tmp is not None and os.path.lexists(tmp):
                 os.remove(tmp)
         return path
 

@@ -319,14 +319,14 @@ def test_transform_output_may_replace_its_own_earlier_result(sake, file_run, tmp
 
 
 def test_only_temporary_files_sakecli_made_are_removed(sake, write_config, tmp_path):
-    from sakecli.artifacts import MAGIC, temp_path
+    from sakecli.artifacts import MAGIC, TEMP_TAG
 
     user = tmp_path / "userdir"
     user.mkdir()
     notes = [user / ".notes.tmp-2024", user / ".graph.h5.sakecli-tmp-999"]  # a user's file, even with our pattern
     for path in notes:
         path.write_text("notes")
-    leftover = temp_path(str(user / "local.h5")).replace(str(os.getpid()), "4242")  # left by a killed run
+    leftover = str(user / f".local.h5{TEMP_TAG}k3x9q2ab")  # left by a killed run
     with h5py.File(leftover, "w") as f:
         f.attrs["_writer"] = MAGIC
     res = sake("graph", write_config({**ROLL, "output": str(user)}))
