@@ -560,8 +560,9 @@ class _GuardedFile(io.FileIO):
     :class:`ArtifactWriter` checks :attr:`error` after each operation.
     """
 
-    def __init__(self, fd):
+    def __init__(self, fd, name):
         super().__init__(fd, "w+")
+        self.name = name
         self.error = None
 
     def _write_bytes(self, data):
@@ -679,7 +680,7 @@ class ArtifactWriter:
             os.makedirs(self.folder, exist_ok=True)
             with signals_deferred():
                 fd, self.tmp = open_temp(self.path)
-                self._handle = _GuardedFile(fd)
+                self._handle = _GuardedFile(fd, self.tmp)
                 self._file = h5py.File(self._handle, "w", userblock_size=USER_BLOCK)
                 self._file.attrs["_writer"] = MAGIC
                 self._file.flush()
@@ -699,7 +700,9 @@ class ArtifactWriter:
         self._close()
         if kind is not None:
             self._remove_temp()
-            if isinstance(exc, OSError) and not isinstance(exc, ArtifactError):
+            # an error of this file's writing; one about another file (an input that vanished) is its own
+            if isinstance(exc, OSError) and not isinstance(exc, ArtifactError) \
+                    and getattr(exc, "filename", None) in (None, self.tmp, self.path):
                 self._fail(exc)
         return False
 

@@ -17,6 +17,20 @@ from .stage_table import STAGE_TABLE
 # `sake --help`, `sake inspect` and a refused config start at once (tests/test_startup.py)
 
 
+def _echo(text):
+    """A line on stdout that never fails the command: once the reader has gone (``sake run CONFIG | head -1``)
+    stdout is pointed at the null device and the command goes on to its end."""
+    try:
+        click.echo(text)
+    except BrokenPipeError:
+        try:
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+            os.close(devnull)
+        except (OSError, ValueError, AttributeError):  # no file descriptor (a test runner's stream)
+            pass
+
+
 def _fail(message):
     click.echo(f"Error: {message}", err=True)
     sys.exit(2)
@@ -143,7 +157,7 @@ def config_options(fn):
 
 
 def _stage_line(stage, action, seconds, reason):
-    click.echo(f"{stage:14s} {action:8s} {seconds:8.2f} s   ({reason})")
+    _echo(f"{stage:14s} {action:8s} {seconds:8.2f} s   ({reason})")
 
 
 def print_summary(run):
@@ -161,7 +175,7 @@ def print_summary(run):
     for key in ("affine_error", "rigid_error"):
         if key in art.attrs:
             lines.append(f"{key:14s} {art.attrs[key]:.3e}")
-    click.echo("\n".join(lines))
+    _echo("\n".join(lines))
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -224,7 +238,7 @@ def _stage_command(group, stage, doc):
         from .stages import Reporter, run_stage
 
         art, seconds = run_stage(cfg, stage, Reporter(quiet))
-        click.echo(f"{stage:14s} ran      {seconds:8.2f} s   -> {art.path}")
+        _echo(f"{stage:14s} ran      {seconds:8.2f} s   -> {art.path}")
         if stage == "solve":
             warn_about_result(art)
 
@@ -244,7 +258,7 @@ def inspect(file):
 
     if not os.path.exists(file):
         raise SakeError(f"'{file}' does not exist")
-    click.echo(describe(file))
+    _echo(describe(file))
 
 
 @main.command()
@@ -263,10 +277,10 @@ def transform(config, quiet, overrides, data_path, out_path):
     cfg = load_config(config, overrides)
     path, datasets, attrs = transform_file(cfg, data_path, out_path, Reporter(quiet), config_path=config)
     Z = datasets["Z"]
-    click.echo(f"transform      {path}  Z {Z.shape[0]} x {Z.shape[1]}  ({attrs['n_snapped']} equal to training "
+    _echo(f"transform      {path}  Z {Z.shape[0]} x {Z.shape[1]}  ({attrs['n_snapped']} equal to training "
                f"points)")
     if "affine_error_training_frame" in attrs:
-        click.echo(f"affine_error   {attrs['affine_error_training_frame']:.3e}  (in the training points' frame)")
+        _echo(f"affine_error   {attrs['affine_error_training_frame']:.3e}  (in the training points' frame)")
 
 
 @main.command()
@@ -279,7 +293,7 @@ def dimension(config, quiet, overrides, max_dim):
     from .transform_stage import describe_dimension, dimension_of
 
     cfg = load_config(config, overrides)
-    click.echo("\n".join(describe_dimension(dimension_of(cfg, max_dim))))
+    _echo("\n".join(describe_dimension(dimension_of(cfg, max_dim))))
 
 
 @main.command()
@@ -294,7 +308,7 @@ def deform(config, quiet, overrides):
     r = run_deform(cfg, Reporter(quiet))
     a = r["attrs"]
     for step, action, seconds, reason in r["steps"]:
-        click.echo(f"{step:21s} {action:8s} {seconds:8.2f} s   ({reason})")
+        _echo(f"{step:21s} {action:8s} {seconds:8.2f} s   ({reason})")
     lines = [f"deform         {r['path']}",
              f"mesh           {r['mesh_path']}",
              f"handle error   {a['max_handle_residual']:.3e} (of the bounding-box diagonal)",
@@ -306,7 +320,7 @@ def deform(config, quiet, overrides):
         lines.append(f"frames         {a['n_frames']} in {os.path.join(cfg['output'], 'frames')} "
                      f"({r['frames_ran']} computed, {a['n_frames'] - r['frames_ran']} reused; largest handle error "
                      f"{max(r['datasets']['frame_residual']):.3e})")
-    click.echo("\n".join(lines))
+    _echo("\n".join(lines))
 
 
 @main.command()
@@ -322,7 +336,7 @@ def plot(artifact, out_path, color, rest_path):
     """Draw an embedding.h5 / transform.h5 (coloured) or a deform.h5 (before/after) into a PNG."""
     from .plot import plot_artifact
 
-    click.echo(f"plot           {plot_artifact(artifact, out_path, color, rest_path)}")
+    _echo(f"plot           {plot_artifact(artifact, out_path, color, rest_path)}")
 
 
 @main.command()
@@ -337,7 +351,7 @@ def view(run, out_path, color):
     """One self-contained interactive HTML page of an embedding (2-D/3-D) or a deformation."""
     from .view_page import write_view
 
-    click.echo(f"view           {write_view(run, out_path, color)}")
+    _echo(f"view           {write_view(run, out_path, color)}")
 
 
 def _flush():

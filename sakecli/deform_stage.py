@@ -78,6 +78,22 @@ MAX_NAME_LENGTH = 100
 MAX_COORDINATE = COORDINATE_HIGH
 #: the frames' meshes go into this folder inside output
 FRAME_FOLDER = "frames"
+#: a sequence whose frames would make deform.h5 larger than this many bytes gets a note on stderr
+FRAMES_NOTE_BYTES = 1 << 30
+
+
+def frames_size_note(frames, vertices, handles):
+    """The note on the size of a long sequence's deform.h5, or None below :data:`FRAMES_NOTE_BYTES`.
+
+    Each frame stores its positions and its pose (samples and poles, at least the vertices) of 3 float64 each,
+    and its handle targets: about ``frames * (2 * vertices + handles) * 24`` bytes.
+    """
+    size = frames * (2 * vertices + handles) * 24
+    if size <= FRAMES_NOTE_BYTES:
+        return None
+    return (f"  note: {frames} frames of {vertices} vertices make deform.h5 about {size / 1e9:.1f} GB (every "
+            f"frame's positions and pose), beside {frames} mesh files in {FRAME_FOLDER}/; fewer frames "
+            f"(frames.count) make both smaller")
 GROUP_KEYS = ("name", "indices", "indices_file", "box", "sphere", "targets", "targets_file", "motion")
 MOTION_KEYS = {"axis": [0.0, 0.0, 1.0], "angle": 0.0, "center": [0.0, 0.0, 0.0], "translate": [0.0, 0.0, 0.0]}
 
@@ -808,6 +824,9 @@ def run_deform(cfg, reporter=None):
     H = run.handles()[0]
     reporter.log(f"  {V.shape[0]} vertices{'' if F is None else f', {F.shape[0]} triangles'}, {H.size} handles "
                  f"in {len(cfg['handles'])} groups")
+    note = frames_size_note(len(frame_paths), V.shape[0], H.size) if frame_paths else None
+    if note:
+        reporter.log(note)
     with output_lock(out):
         check_deform_outputs(cfg, [run.path(stage) for stage in DEFORM_STAGES], mesh_path, frame_paths)
         steps = run.run()

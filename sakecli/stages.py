@@ -66,8 +66,23 @@ def code_fingerprint(stage):
     return config_hash(*[(name, module_digest(name)) for name in modules])
 
 
+def say(text, stream=None):
+    """Write a line to ``stream`` (stdout), never failing the run: once the reader has gone (``sake run CONFIG
+    | head -1``, a closed pipe) the stream is pointed at the null device and the run goes on."""
+    stream = stream if stream is not None else sys.stdout
+    try:
+        print(text, file=stream, flush=True)
+    except BrokenPipeError:
+        with contextlib.suppress(OSError, ValueError, AttributeError):
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, stream.fileno())
+            os.close(devnull)
+    except ValueError:  # a closed stream object
+        pass
+
+
 class Reporter:
-    """Messages and progress on stderr, silent when quiet."""
+    """Messages and progress on stderr, silent when quiet (a closed stderr ends no run: :func:`say`)."""
 
     def __init__(self, quiet=False, stream=None):
         self.quiet = quiet
@@ -76,11 +91,11 @@ class Reporter:
 
     def log(self, message):
         if not self.quiet:
-            print(message, file=self.stream, flush=True)
+            say(message, self.stream)
 
     def warn(self, message):
         """A warning about the result: printed even when quiet (``{config.key}`` placeholders as config keys)."""
-        print(f"  warning: {word(message, 'config')}", file=self.stream, flush=True)
+        say(f"  warning: {word(message, 'config')}", self.stream)
 
     def progress(self, label, every=2.0):
         """A ``progress(done, total)`` callable printing at most every ``every`` seconds."""
@@ -97,8 +112,8 @@ class Reporter:
             elapsed = now - start
             rate = done / elapsed if elapsed > 0 else 0.0
             left = (total - done) / rate if rate > 0 else float("nan")
-            print(f"  {label}: {done}/{total} ({100.0 * done / max(total, 1):.0f}%, {elapsed:.1f} s, "
-                  f"{rate:,.0f}/s, about {left:.0f} s left)", file=self.stream, flush=True)
+            say(f"  {label}: {done}/{total} ({100.0 * done / max(total, 1):.0f}%, {elapsed:.1f} s, "
+                f"{rate:,.0f}/s, about {left:.0f} s left)", self.stream)
 
         return report
 
@@ -295,6 +310,10 @@ class CheckpointStore:
     def _state(self, stage, h, current):
         """(state, reason) of the artifact of ``stage`` against the hash and inputs it must carry."""
         path = self.path(stage)
+        if os.path.lexists(path) and not is_regular_file(path):
+            raise ArtifactError(f"'{path}' is a link or another special file, not an artifact; sakecli reads and "
+                                f"writes only regular files in its run folder: remove it (its stage then runs "
+                                f"again)")
         if not os.path.exists(path):
             return "missing", f"{os.path.basename(path)} does not exist"
         try:
@@ -438,6 +457,7 @@ class ArtifactStore(CheckpointStore):
         from .core.embed import landmark_rows
 
         X = self.dataset().X
+        self.check_truth_width()
         rows = landmark_rows(X, self.options(), self.landmark_memo)
         if rows is not None and self.cfg["graph"]["components"] == "largest":
             raise DataError("solve.landmarks places every point, and graph.components: largest leaves some "
@@ -449,6 +469,17 @@ class ArtifactStore(CheckpointStore):
         if self.cfg["engine"]["scheduler"]:
             check_scheduler(self.cfg["engine"]["scheduler"])  # a Dask scheduler answers, or exit 2 now
         self.check_targets()
+
+    def check_truth_width(self):
+        """Refuse a ground truth the config names (``data.truth``) whose columns are not ``dim``: its
+        affine_error would compare the embedding with coordinates of another dimension."""
+        U, named, dim = self.dataset().U, self.cfg["data"].get("truth"), self.cfg["dim"]
+        if U is None or not named or U.shape[1] == dim:
+            return
+        raise DataError(f"the ground truth '{named}' (data.truth) of '{self.cfg['data'].get('path')}' has "
+                        f"{U.shape[1]} columns, but dim = {dim}: the errors against it would compare coordinates "
+                        f"of different dimensions; name the dataset of the {dim}-D coordinates in data.truth, set "
+                        f"dim to {U.shape[1]}, or remove data.truth")
 
     def input_files(self):
         """{path: description} of the files this run reads (never to be written over)."""
@@ -581,7 +612,7 @@ def run_all(cfg, force=False, reporter=None, on_stage=None, verify=False):
     """
     auto = cfg["graph"]["k"] is None and cfg["neighborhoods"]["K"] is None
     with output_lock(cfg["output"]):
-        store = ArtifactStore(cfg, reporter) if force else recall(cfg, reporter)
+        store = ArtifactStore(cfg, reporter) if force else recall(cfg, reporter, verify)
         store.force = set(STAGES) if force else set()
         store.on_stage, store.verify = on_stage, verify
         emb = _execute(store)
@@ -653,14 +684,14 @@ def _read_memory(path):
     return memory
 
 
-def recall(cfg, reporter=None):
+def recall(cfg, reporter=None, verify=False):
     """An :class:`ArtifactStore` of cfg, with the (k, K) pair an earlier run chose after a failed self-check when there is one.
 
     The remembered pair is used only when it is provably what sakecli chose
     for this config and this data: the record in :data:`NEIGHBORS_MEMORY` is
     intact (its digest), names this config and the data's current
     fingerprint, and the embedding it names is in the folder and fresh for
-    that pair.  Anything else (a changed data file, an edited, foreign,
+    that pair (rehashed with ``verify``, as `sake run --verify` does).  Anything else (a changed data file, an edited, foreign,
     oversized or special file, a pair out of range) is ignored: the run
     searches again, as a first run does.
     """
@@ -675,6 +706,7 @@ def recall(cfg, reporter=None):
             return run
         chosen = ArtifactStore(_with_neighbors(cfg, memory["k"], memory["K"]), reporter)
         chosen._fingerprint = run.fingerprint()
+        chosen.verify = verify  # `sake run --verify` rehashes the remembered pair's artifacts too
         if chosen.status("solve")[0] != "fresh" or chosen.load("solve").checksum != memory.get("embedding"):
             return run
     except (SakeError, OSError, KeyError, ValueError, TypeError):

@@ -366,6 +366,24 @@ def _npy_header(path):
         return None  # load_npy gives the error
 
 
+def check_zarr_chunks(array, path, what):
+    """Refuse a Zarr array some of whose chunks (or shards) are missing from its storage.
+
+    Zarr reads a missing chunk as the array's fill value without a word, so
+    a store with a hole (a lost or unsynced chunk file) would be read as rows
+    of zeros.  The stored chunk keys are counted against the chunk grid.
+    """
+    grid = getattr(array, "shards", None) or array.chunks
+    expected = int(np.prod([-(-size // step) for size, step in zip(array.shape, grid)])) if array.size else 0
+    stored = int(array.nchunks_initialized)
+    if stored < expected:
+        raise DataError(f"{what} of Zarr store '{path}' has {expected - stored} of its {expected} chunks missing "
+                        f"from the storage; Zarr would read their rows as the fill value "
+                        f"({getattr(array, 'fill_value', 0)}), which are not the data: copy the store again from "
+                        f"its source (or, if those rows really hold the fill value, write it with "
+                        f"zarr.config.set({{'array.write_empty_chunks': True}}))")
+
+
 def _load_zarr(path, cfg, lazy):
     """(X, U, []) of a Zarr store; X (and a 2-D truth beside it) a RowSource where :func:`_stays_lazy` says so.
 
@@ -378,6 +396,9 @@ def _load_zarr(path, cfg, lazy):
             raise DataError(f"Zarr store '{path}' has no truth array '{truth}'; set data.truth to one of its "
                             f"arrays, or leave it out")
         stored = open_zarr(path, truth) if truth else None
+        check_zarr_chunks(array, path, f"the array '{cfg.get('dataset') or 'X'}'")
+        if stored is not None:
+            check_zarr_chunks(stored, path, f"the truth array '{truth}'")
     except DataError:
         raise
     except Exception as exc:  # zarr raises several types for foreign folders

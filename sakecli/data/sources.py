@@ -17,6 +17,7 @@ pages it touched leave the process with it, so reading the whole file in
 blocks keeps the resident memory at one block.
 """
 
+import errno
 import os
 
 import numpy as np
@@ -40,6 +41,14 @@ def file_stamp(path):
         return size, newest
     st = os.stat(path)
     return st.st_size, st.st_mtime_ns
+
+
+def vanished(path, exc):
+    """The error of a data file that can no longer be opened while a run reads it (deleted, moved, unmounted)."""
+    gone = isinstance(exc, FileNotFoundError) or getattr(exc, "errno", None) == errno.ENOENT
+    what = "is gone (deleted or moved)" if gone else f"can no longer be read ({exc.strerror or exc})"
+    return DataError(f"the data file '{path}' {what} while sakecli was reading it; put it back and rerun the "
+                     f"command (finished artifacts are kept)")
 
 
 def open_zarr(path, name=None, mode="r"):
@@ -186,7 +195,10 @@ class RowSource:
         """The file's array object (a fresh memory map for .npy; an open dataset or Zarr array otherwise)."""
         if self.kind == "npy":
             self._check_stamp()
-            return np.load(self.path, mmap_mode="r", allow_pickle=False)
+            try:
+                return np.load(self.path, mmap_mode="r", allow_pickle=False)
+            except OSError as exc:
+                raise vanished(self.path, exc) from None
         if self._handle is None:
             self._check_stamp()
             if self.kind == "hdf5":
@@ -205,7 +217,11 @@ class RowSource:
     def _check_stamp(self):
         if self.kind == "zarr" and self._handle is not None:
             return
-        if file_stamp(self.path) != self.stamp:
+        try:
+            stamp = file_stamp(self.path)
+        except OSError as exc:
+            raise vanished(self.path, exc) from None
+        if stamp != self.stamp:
             raise DataError(f"the data file '{self.path}' changed while sakecli was reading it (its size or "
                             f"modification time differs from the run's start); rerun the command")
 

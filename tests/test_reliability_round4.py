@@ -1,0 +1,275 @@
+"""Reliability, round four (issue 31): no write through a planted link, no silent hole in the data, nothing of
+the user's counted as sakecli's, a closed stdout or a vanished input named, every signal honoured.
+
+The signals (M1) are in tests/test_reliability_runtime.py beside the earlier ones.
+"""
+
+import errno
+import os
+import subprocess
+import sys
+
+import h5py
+import numpy as np
+import pytest
+
+from sakecli import artifacts as art
+from sakecli.data.generators import swiss_roll
+
+from .conftest import snapshot
+
+ROLL = {"data": {"generator": "swiss_roll", "n": 400, "seed": 0}, "dim": 2, "graph": {"k": 10},
+        "neighborhoods": {"K": 14}}
+ARTIFACTS = ("graph.h5", "neighborhoods.h5", "local.h5", "assemble.h5", "embedding.h5")
+
+
+def _bytes(path):
+    with open(path, "rb") as fh:
+        return fh.read()
+
+
+@pytest.fixture
+def victim(tmp_path):
+    """A user's file that a link planted by someone else points at."""
+    path = tmp_path / "precious.txt"
+    path.write_text("the user's own file\n")
+    return path
+
+
+def _refused(res, *needles):
+    assert res.exit_code == 2, res.output
+    assert res.output.startswith("Error:") and "Traceback" not in res.output, res.output
+    for needle in needles:
+        assert needle in res.output, res.output
+
+
+# -- M2: temporaries created exclusively, never through a link ---------------------------------------------------
+
+
+def test_temporary_names_are_unpredictable_and_created_exclusively(tmp_path, victim, monkeypatch):
+    import tempfile
+
+    target = str(tmp_path / "graph.h5")
+    planted = tmp_path / f".graph.h5{art.TEMP_TAG}planted1"
+    planted.symlink_to(victim)
+    names = iter(["planted1", "fresh001"])
+    monkeypatch.setattr(tempfile, "_get_candidate_names", lambda: names)  # the next name is the planted one
+    fd, tmp = art.open_temp(target)
+    os.write(fd, b"x")
+    os.close(fd)
+    assert os.path.basename(tmp) == f".graph.h5{art.TEMP_TAG}fresh001" and os.path.islink(planted)
+    assert victim.read_text() == "the user's own file\n"
+    monkeypatch.undo()
+    a, b = art.open_temp(target), art.open_temp(target)
+    for fd, _ in (a, b):
+        os.close(fd)
+    assert a[1] != b[1] and str(os.getpid()) not in os.path.basename(a[1])
+
+
+def test_links_at_the_old_predictable_temporary_names_are_never_written_through(sake, write_config, tmp_path,
+                                                                                 victim):
+    run = tmp_path / "run"
+    run.mkdir()
+    names = [*ARTIFACTS, "view.html"]
+    for name in names:  # where 6f49797 wrote its temporaries: .NAME.sakecli-tmp-PID
+        (run / f".{name}.sakecli-tmp-{os.getpid()}").symlink_to(victim)
+    cfg = write_config(ROLL)
+    assert sake("run", cfg, "-q").exit_code == 0
+    assert sake("view", str(run)).exit_code == 0
+    assert victim.read_text() == "the user's own file\n"
+    for name in names:
+        assert art.is_regular_file(run / name) and not os.path.islink(run / name)
+
+
+def test_an_artifact_that_is_a_link_is_refused_even_when_fresh(sake, write_config, tmp_path):
+    cfg = write_config(ROLL)
+    assert sake("run", cfg, "-q").exit_code == 0
+    run = tmp_path / "run"
+    os.replace(run / "local.h5", tmp_path / "elsewhere.h5")
+    (run / "local.h5").symlink_to(tmp_path / "elsewhere.h5")
+    before = _bytes(tmp_path / "elsewhere.h5")
+    res = sake("run", cfg, "-q")
+    _refused(res, "local.h5", "link")
+    assert _bytes(tmp_path / "elsewhere.h5") == before and os.path.islink(run / "local.h5")
+
+
+# -- M4: the cache prunes only what it wrote -----------------------------------------------------------------------
+
+
+def test_cache_pruning_removes_only_the_caches_own_files(sake, write_config, tmp_path):
+    cfg = write_config(ROLL)
+    cache = tmp_path / "run" / ".sake-cache"
+    cache.mkdir(parents=True)
+    foreign = {".notes": b"mine", "graph-mine.h5": b"not an entry", ".graph.h5.sakecli-tmp-abc": b"mine too"}
+    for name, data in foreign.items():
+        (cache / name).write_bytes(data)
+    with h5py.File(cache / "graph-0123456789abcdef0123456789abcdef.h5", "w") as f:  # an HDF5 file of the user's
+        f["X"] = np.zeros(3)
+    foreign["graph-0123456789abcdef0123456789abcdef.h5"] = _bytes(cache / "graph-0123456789abcdef0123456789abcdef.h5")
+    for k in (8, 9, 10, 11, 12):  # more (k, K) pairs than the cache keeps per stage: pruning runs
+        assert sake("run", cfg, "-q", "--set", f"graph.k={k}").exit_code == 0
+    for name, data in foreign.items():
+        assert _bytes(cache / name) == data, name
+    assert len([n for n in os.listdir(cache) if n.startswith("graph-") and n not in foreign]) == 3
+
+
+# -- M5: ownership by the marker at its fixed place ----------------------------------------------------------------
+
+
+def test_a_user_file_that_mentions_the_marker_is_never_replaced(sake, write_config, tmp_path):
+    cfg = write_config(ROLL)
+    assert sake("run", cfg, "-q").exit_code == 0
+    notes = tmp_path / "notes.html"
+    notes.write_text(f"<p>my notes on sakecli: every file starts with {art.MAGIC}</p>\n")
+    before = _bytes(notes)
+    _refused(sake("view", str(tmp_path / "run"), "-o", str(notes)), "never overwrites a file it did not write")
+    data = tmp_path / "new.npy"
+    np.save(data, swiss_roll(50, seed=3)[0])
+    report = tmp_path / "report.h5"
+    report.write_bytes(b"my report " + art.MAGIC.encode() + b" " * 2000)
+    _refused(sake("transform", cfg, "--data", str(data), "-o", str(report)), "never overwrites")
+    assert _bytes(notes) == before and _bytes(report).startswith(b"my report")
+    # sakecli's own page and result are still replaced
+    page = tmp_path / "page.html"
+    assert sake("view", str(tmp_path / "run"), "-o", str(page)).exit_code == 0
+    assert sake("view", str(tmp_path / "run"), "-o", str(page)).exit_code == 0
+    out = tmp_path / "t.h5"
+    assert sake("transform", cfg, "--data", str(data), "-o", str(out)).exit_code == 0
+    assert _bytes(out).startswith(art.HEAD_MARKER)
+    with open(out, "r+b") as fh:  # damaged: HDF5 cannot open it, the marker at the head still says whose it is
+        fh.truncate(1000)
+    assert art.is_sakecli_file(str(out))
+    assert sake("transform", cfg, "--data", str(data), "-o", str(out)).exit_code == 0
+
+
+# -- M7: ctime in the cheap status, --verify reaches the remembered pair ---------------------------------------
+
+
+def test_an_edit_in_place_that_keeps_size_and_mtime_is_verified(write_config, tmp_path):
+    from sakecli.config import load_config
+    from sakecli.stages import Reporter, run_all
+
+    cfg = load_config(write_config(ROLL))
+    run_all(cfg, reporter=Reporter(quiet=True))
+    path = tmp_path / "run" / "neighborhoods.h5"
+    with h5py.File(path, "r") as f:
+        offset = f["distance"].id.get_offset()
+    info = os.stat(path)
+    with open(path, "r+b") as fh:  # one float of the data changed, the size kept
+        fh.seek(offset + 8 * 3)
+        value = fh.read(8)
+        fh.seek(offset + 8 * 3)
+        fh.write(bytes(b ^ 0x40 for b in value))
+    os.utime(path, ns=(info.st_atime_ns, info.st_mtime_ns))  # and the mtime set back
+    assert os.stat(path).st_size == info.st_size and os.stat(path).st_mtime_ns == info.st_mtime_ns
+    report, _ = run_all(cfg, reporter=Reporter(quiet=True))
+    assert {s: a for s, a, _, _ in report}["neighborhoods"] in ("ran", "restored")
+
+
+# -- M3: a Zarr store with a hole -------------------------------------------------------------------------------
+
+
+def test_a_zarr_store_with_a_missing_chunk_is_refused_before_any_stage(sake, write_config, tmp_path):
+    import zarr
+
+    X, U = swiss_roll(2000, seed=0)
+    store = tmp_path / "roll.zarr"
+    group = zarr.open_group(str(store), mode="w")
+    group.create_array("X", shape=X.shape, chunks=(200, 3), dtype="f8")[:] = X
+    group.create_array("U", shape=U.shape, chunks=(200, 2), dtype="f8")[:] = U
+    os.remove(store / "X" / "c" / "3" / "0")  # rows 600:800 lost
+    res = sake("run", write_config({**ROLL, "data": {"path": str(store)}}), "-q")
+    _refused(res, "1 of its 10 chunks missing", "roll.zarr")
+    assert not os.path.exists(tmp_path / "run" / "graph.h5")
+
+
+# -- M12: a vanished input ---------------------------------------------------------------------------------------
+
+
+def test_a_data_file_that_vanishes_during_a_run_is_named_as_such(tmp_path):
+    from sakecli.data.sources import RowSource
+    from sakecli.errors import DataError
+
+    path = tmp_path / "X.npy"
+    np.save(path, swiss_roll(100, seed=0)[0])
+    source = RowSource("npy", str(path))
+    os.remove(path)
+    with pytest.raises(DataError, match="X.npy' is gone"):
+        source.read(0, 10)
+    # and an artifact being written when an input vanishes does not take the blame
+    with pytest.raises(FileNotFoundError):
+        with art.ArtifactWriter(str(tmp_path / "out" / "graph.h5"), "graph"):
+            raise FileNotFoundError(errno.ENOENT, "No such file or directory", str(path))
+
+
+# -- M13: a closed stdout ----------------------------------------------------------------------------------------
+
+
+def test_a_closed_stdout_never_aborts_a_run(write_config, tmp_path):
+    cfg = write_config(ROLL)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [os.getcwd(), os.environ.get("PYTHONPATH")]))}
+    proc = subprocess.Popen([sys.executable, "-m", "sakecli.cli", "run", cfg], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, env=env)
+    proc.stdout.readline()  # `| head -1`
+    proc.stdout.close()
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=300) == 0, err
+    assert "Error" not in err and "Broken pipe" not in err
+    assert art.is_regular_file(tmp_path / "run" / "embedding.h5")
+
+
+# -- M15: a truth of another width -----------------------------------------------------------------------------
+
+
+def test_a_named_truth_of_another_width_than_dim_is_refused(sake, write_config, tmp_path):
+    X, U = swiss_roll(400, seed=0)
+    path = tmp_path / "roll.h5"
+    with h5py.File(path, "w") as f:
+        f["X"], f["U"], f["U3"] = X, U, X  # U3: three columns
+    res = sake("run", write_config({**ROLL, "data": {"path": str(path), "truth": "U3"}}), "-q")
+    _refused(res, "'U3' (data.truth)", "3 columns, but dim = 2")
+    assert snapshot(str(tmp_path / "run")) == {}
+    assert sake("run", write_config({**ROLL, "data": {"path": str(path), "truth": "U"}}), "-q").exit_code == 0
+
+
+# -- untried cases (issue 31, item 3) ----------------------------------------------------------------------------
+
+
+def test_a_long_frame_sequence_gets_one_size_note():
+    from sakecli.deform_stage import frames_size_note
+
+    note = frames_size_note(10_000, 3314, 40)  # the issue's bar: about 1.6 GB
+    assert "10000 frames of 3314 vertices" in note and "1.6 GB" in note and "frames.count" in note
+    assert frames_size_note(100, 3314, 40) is None  # the shipped sequences: no note
+
+
+@pytest.mark.parametrize("failure", ["ENOSPC", "EROFS"], ids=["full disk", "read-only cache folder"])
+def test_a_cache_that_cannot_be_written_leaves_the_run_and_the_cache_consistent(sake, write_config, tmp_path,
+                                                                                 monkeypatch, failure):
+    """A full disk while the run cache links its entries, or a read-only cache folder (simulated: the tests
+    may run as root, whom permissions do not stop), costs the cache only: the run ends as it would."""
+    from sakecli import run_cache
+
+    cfg = write_config(ROLL)
+    code = getattr(errno, failure)
+    real_link, real_open = os.link, run_cache.open_temp
+
+    def link(src, dst, *a, **k):
+        if f"{os.sep}.sake-cache{os.sep}" in str(dst):
+            raise OSError(code, os.strerror(code), str(dst))
+        return real_link(src, dst, *a, **k)
+
+    def open_temp(path, *a, **k):
+        raise OSError(code, os.strerror(code), str(path))
+
+    monkeypatch.setattr(os, "link", link)
+    monkeypatch.setattr(run_cache, "open_temp", open_temp)
+    res = sake("run", cfg, "-q")
+    assert res.exit_code == 0, res.output
+    cache = tmp_path / "run" / ".sake-cache"
+    assert not [n for n in os.listdir(cache) if art.TEMP_TAG in n or n.endswith(".h5")]  # nothing half-made
+    monkeypatch.undo()
+    report = sake("run", cfg)
+    assert report.exit_code == 0 and report.output.count("skipped") == 5, report.output
+    assert sake("run", cfg, "-q", "--set", "graph.k=11").exit_code == 0  # and the cache works again
+    assert len([n for n in os.listdir(cache) if n.endswith(".h5")]) == 5
