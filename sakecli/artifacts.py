@@ -14,7 +14,6 @@ import io
 import json
 import os
 import re
-import secrets
 import signal
 import stat
 import tempfile
@@ -353,19 +352,20 @@ def open_temp(path, suffix=""):
 def link_temp(source, path, suffix=""):
     """Hard-link the regular file ``source`` under a new temporary name for ``path``; returns that name.
 
-    The name is unpredictable (as :func:`open_temp`'s) and ``link`` never
-    follows or replaces what is at it (EEXIST: another name is tried);
-    ``source`` itself is linked, not a file a link there points to.
+    The name is unpredictable (tempfile's own random names, as :func:`open_temp`'s) and ``link`` never
+    follows or replaces what is at it (EEXIST: another name is tried); ``source`` itself is linked, not a
+    file a link there points to.
     """
     folder, base = os.path.split(os.path.abspath(path))
-    for _ in range(100):
-        tmp = os.path.join(folder, f".{base}{TEMP_TAG}{secrets.token_hex(6)}{suffix}")
+    names = tempfile._get_candidate_names()  # the generator mkstemp draws from
+    for _ in range(tempfile.TMP_MAX):
+        tmp = os.path.join(folder, f".{base}{TEMP_TAG}{next(names)}{suffix}")
         try:
             os.link(source, tmp, follow_symlinks=False)
             return tmp
         except FileExistsError:
             continue
-    raise FileExistsError(errno.EEXIST, "no free temporary name", tmp)
+    raise FileExistsError(errno.EEXIST, "no free temporary name", path)
 
 
 def is_regular_file(path):

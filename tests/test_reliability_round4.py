@@ -273,3 +273,136 @@ def test_a_cache_that_cannot_be_written_leaves_the_run_and_the_cache_consistent(
     assert report.exit_code == 0 and report.output.count("skipped") == 5, report.output
     assert sake("run", cfg, "-q", "--set", "graph.k=11").exit_code == 0  # and the cache works again
     assert len([n for n in os.listdir(cache) if n.endswith(".h5")]) == 5
+
+
+# -- the planted-link sweep (issue 31, item 2) ---------------------------------------------------------------------
+#
+# Every file sakecli writes, with a link to a user's file or a foreign file planted at its final name or at the
+# temporary name it is written through first: never followed, never replaced.  At a final name the command is
+# refused (exit 2) where the file is the command's output, and the file is left alone (the command ends as it
+# would, exit 0) where it is the run cache's; at a temporary name the command ends as it would, through another
+# temporary name.  The neighbour memory (.sake-neighbors.json) has its own sweep of special files in
+# tests/test_reliability_runtime.py (test_a_special_or_huge_file_at_the_memory_s_name_is_never_read).
+
+#: written path -> (the command that writes it, the exit code with a file planted at its final name)
+WRITTEN = {**{f"run/{name}": ("run", 2) for name in ARTIFACTS},
+           "run/.sake-cache/ENTRY": ("run", 0), "run/.sake-cache/verified.json": ("run", 0),
+           "run/view.html": ("view", 2), "embedding.png": ("plot", 2), "t.h5": ("transform", 2),
+           "deform/deform.h5": ("deform", 2), "deform/deformed.off": ("deform", 2),
+           "deform/frames/deformed_0002.off": ("deform", 2)}
+FAST_SWEEP = {("run/embedding.h5", "link", "temporary"), ("run/view.html", "link", "final"),
+              ("run/.sake-cache/verified.json", "link", "final"),
+              ("deform/frames/deformed_0002.off", "link", "temporary")}
+SWEEP = [pytest.param(path, planted, where, id=f"{path}-{planted}-{where}",
+                      marks=() if (path, planted, where) in FAST_SWEEP else pytest.mark.slow)
+         for path in WRITTEN for planted in ("link", "foreign") for where in ("final", "temporary")]
+
+
+@pytest.fixture(scope="module")
+def sweep_root(tmp_path_factory):
+    """A finished run, its page, figure and transform, and a finished deform with frames, in one folder whose
+    configs name their paths relative to it (so a copy of it is a working copy)."""
+    import yaml
+    from click.testing import CliRunner
+
+    from sakecli.cli import main
+    from sakecli.core.mesh import bar_mesh
+    from sakecli.mesh_io import write_geometry
+
+    root = tmp_path_factory.mktemp("sweep")
+    (root / "run.yaml").write_text(yaml.safe_dump({**ROLL, "output": "run"}))
+    np.save(root / "new.npy", swiss_roll(40, seed=5)[0])
+    V, F = bar_mesh(segments=8)
+    write_geometry(str(root / "bar.off"), V, F)
+    top = {"motion": {"axis": [0, 1, 0], "angle": 10, "center": [0, 0, 4]}}
+    (root / "deform.yaml").write_text(yaml.safe_dump({
+        "input": "bar.off", "output": "deform", "refine": 2,
+        "handles": [{"name": "bottom", "box": {"min": [-1, -1, -1], "max": [1, 1, 0.2]}},
+                    {"name": "top", "box": {"min": [-1, -1, 3.8], "max": [1, 1, 5]}}],
+        "frames": {"keyframes": [{"top": top}, {"top": {**top, "motion": {**top["motion"], "angle": 20}}}]}}))
+    old = os.getcwd()
+    os.chdir(root)
+    try:
+        for args in _commands():
+            res = CliRunner().invoke(main, list(args), catch_exceptions=False)
+            assert res.exit_code == 0, (args, res.output)
+    finally:
+        os.chdir(old)
+    return root
+
+
+def _commands(which=None):
+    table = {"run": ("run", "run.yaml", "-q"), "view": ("view", "run"), "plot": ("plot", "run/embedding.h5"),
+             "transform": ("transform", "run.yaml", "--data", "new.npy", "-o", "t.h5"),
+             "deform": ("deform", "deform.yaml", "-q")}
+    return [table[which]] if which else list(table.values())
+
+
+def _planted_name(folder, path):
+    """The final name a sweep case plants at (a cache entry: the embedding's)."""
+    if not path.endswith("ENTRY"):
+        return folder / path
+    cache = folder / "run" / ".sake-cache"
+    return cache / next(n for n in os.listdir(cache) if n.startswith("solve-"))
+
+
+@pytest.mark.parametrize("path, planted, where", SWEEP)
+def test_planted_link_sweep(sweep_root, tmp_path, monkeypatch, path, planted, where):
+    import shutil
+    import tempfile
+
+    from click.testing import CliRunner
+
+    from sakecli.cli import main
+
+    folder = tmp_path / "copy"
+    shutil.copytree(sweep_root, folder, symlinks=True)
+    victim = tmp_path / "victim.txt"
+    victim.write_text("the user's own file\n")
+    foreign = f"a user's notes that mention {art.MAGIC}\n"
+    command, refused = WRITTEN[path]
+    final = _planted_name(folder, path)
+    if command == "run":  # the file is written again: the embedding is computed or restored
+        (folder / "run" / "embedding.h5").unlink()
+        if path.endswith(".h5") and "sake-cache" not in path:
+            final.unlink(missing_ok=True)
+            shutil.rmtree(folder / "run" / ".sake-cache")  # computed, not restored
+    elif command == "deform" and where == "temporary":  # the last step runs again and writes every file
+        for name in ("deform.h5", "deformed.off"):
+            os.remove(folder / "deform" / name)
+        for name in os.listdir(folder / "deform" / "frames"):
+            os.remove(folder / "deform" / "frames" / name)
+    if where == "final":
+        final.unlink(missing_ok=True)
+        target = final
+    else:  # written through the temporary name its first try draws
+        suffix = final.suffix if final.suffix in (".off", ".obj", ".ply", ".npy") else ""
+        target = final.parent / f".{final.name}{art.TEMP_TAG}planted0{suffix}"
+        real = tempfile._get_candidate_names
+
+        def names():  # every temporary name's first draw is the planted one, then tempfile's own
+            yield "planted0"
+            yield from real()
+
+        monkeypatch.setattr(tempfile, "_get_candidate_names", names)
+    if planted == "link":
+        target.symlink_to(victim)
+    else:
+        target.write_text(foreign)
+    old = os.getcwd()
+    os.chdir(folder)
+    try:
+        res = CliRunner().invoke(main, list(_commands(command)[0]), catch_exceptions=False)
+    finally:
+        os.chdir(old)
+    expected = refused if where == "final" else 0
+    assert res.exit_code == expected, res.output
+    if expected:
+        assert res.output.startswith("Error:") and "Traceback" not in res.output, res.output
+    assert victim.read_text() == "the user's own file\n"
+    if planted == "link":
+        assert os.path.islink(target)
+    else:
+        assert target.read_text() == foreign
+    if where == "temporary":
+        assert art.is_regular_file(final) and not os.path.islink(final)  # written, through another name
