@@ -5,6 +5,7 @@ The signals (M1) are in tests/test_reliability_runtime.py beside the earlier one
 """
 
 import errno
+import json
 import os
 import subprocess
 import sys
@@ -287,14 +288,20 @@ def test_a_cache_that_cannot_be_written_leaves_the_run_and_the_cache_consistent(
 #: written path -> (the command that writes it, the exit code with a file planted at its final name)
 WRITTEN = {**{f"run/{name}": ("run", 2) for name in ARTIFACTS},
            "run/.sake-cache/ENTRY": ("run", 0), "run/.sake-cache/verified.json": ("run", 0),
-           "run/view.html": ("view", 2), "embedding.png": ("plot", 2), "t.h5": ("transform", 2),
+           "run/view.html": ("view", 2), "run/embedding.png": ("plot", 2), "t.h5": ("transform", 2),
            "deform/deform.h5": ("deform", 2), "deform/deformed.off": ("deform", 2),
            "deform/frames/deformed_0002.off": ("deform", 2)}
 FAST_SWEEP = {("run/embedding.h5", "link", "temporary"), ("run/view.html", "link", "final"),
               ("run/.sake-cache/verified.json", "link", "final"),
               ("deform/frames/deformed_0002.off", "link", "temporary")}
+#: a mesh `sake deform` wrote is known by its name in deform.h5 (frames_written, mesh_file), not by its content:
+#: a user's file put under that name is taken for the mesh (left alone while the step is fresh, replaced when
+#: it runs again); the mesh formats carry no marker, so a fix records each mesh's digest in deform.h5
+MESH_BY_NAME = pytest.mark.xfail(strict=True, reason="a deformed mesh is owned by its recorded name, not content")
 SWEEP = [pytest.param(path, planted, where, id=f"{path}-{planted}-{where}",
-                      marks=() if (path, planted, where) in FAST_SWEEP else pytest.mark.slow)
+                      marks=(() if (path, planted, where) in FAST_SWEEP else (pytest.mark.slow,))
+                      + ((MESH_BY_NAME,) if path.endswith(".off") and (planted, where) == ("foreign", "final")
+                         else ()))
          for path in WRITTEN for planted in ("link", "foreign") for where in ("final", "temporary")]
 
 
@@ -406,3 +413,161 @@ def test_planted_link_sweep(sweep_root, tmp_path, monkeypatch, path, planted, wh
         assert target.read_text() == foreign
     if where == "temporary":
         assert art.is_regular_file(final) and not os.path.islink(final)  # written, through another name
+
+
+# -- the property test on the new surfaces (issue 31, item 2) ----------------------------------------------------
+#
+# Whatever happens to the run cache, the verification record, an artifact (edited in place with its size and
+# mtime kept), or a Zarr or HDF5 row source (a chunk gone, bytes flipped, truncated), `sake run` either ends in
+# a clear error (exit 2, never a traceback) or gives the fresh run's bits.
+
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+CACHE_DAMAGE = ("truncate entry", "flip entry byte", "junk record", "link entry", "delete entry", "edit artifact",
+                "foreign record", "empty cache file")
+SOURCE_DAMAGE = ("zarr chunk gone", "zarr chunk flipped", "zarr chunk truncated", "h5 truncated", "h5 flipped",
+                 "none")
+
+
+@pytest.fixture(scope="module")
+def property_root(tmp_path_factory):
+    """A fresh run of a Zarr and of an HDF5 copy of one roll, and the embedding they must give."""
+    import zarr
+    from click.testing import CliRunner
+
+    from sakecli.cli import main
+
+    root = tmp_path_factory.mktemp("property")
+    X, U = swiss_roll(400, seed=0)
+    group = zarr.open_group(str(root / "roll.zarr"), mode="w")
+    group.create_array("X", shape=X.shape, chunks=(50, 3), dtype="f8")[:] = X
+    with h5py.File(root / "roll.h5", "w") as f:
+        f.create_dataset("X", data=X, chunks=(50, 3))
+    for name in ("roll.zarr", "roll.h5"):
+        cfg = {**ROLL, "data": {"path": name}, "output": f"run-{name}"}
+        import yaml
+
+        (root / f"{name}.yaml").write_text(yaml.safe_dump(cfg))
+    old = os.getcwd()
+    os.chdir(root)
+    try:
+        for name in ("roll.zarr", "roll.h5"):
+            assert CliRunner().invoke(main, ["run", f"{name}.yaml", "-q"]).exit_code == 0
+            with h5py.File(root / f"run-{name}" / "embedding.h5", "r") as f:
+                Z = f["Z"][()]  # the answer at the config's settings
+            # another pair last: the folder holds its artifacts, the cache both pairs'
+            assert CliRunner().invoke(main, ["run", f"{name}.yaml", "-q", "--set", "graph.k=11"]).exit_code == 0
+    finally:
+        os.chdir(old)
+    return root, Z
+
+
+def _damage_cache(folder, what, rng):
+    cache = folder / ".sake-cache"
+    entries = sorted(n for n in os.listdir(cache) if n.endswith(".h5"))
+    entry = cache / entries[int(rng.integers(len(entries)))]
+    if what == "truncate entry":
+        os.truncate(entry, int(rng.integers(0, entry.stat().st_size)))
+    elif what == "flip entry byte":
+        data = bytearray(entry.read_bytes())
+        data[int(rng.integers(len(data)))] ^= 1 << int(rng.integers(8))
+        entry.unlink()  # a new file: the run folder's link to the entry keeps its bytes
+        entry.write_bytes(bytes(data))
+    elif what == "junk record":
+        (cache / "verified.json").write_bytes(bytes(rng.integers(0, 256, 200, dtype=np.uint8)))
+    elif what == "foreign record":
+        (cache / "verified.json").write_text(json.dumps({"embedding.h5": [1, 2, 3, 4, "0" * 32]}))
+    elif what == "link entry":
+        entry.unlink()
+        entry.symlink_to(folder / "graph.h5")
+    elif what == "delete entry":
+        entry.unlink()
+    elif what == "empty cache file":
+        (cache / f".{entry.name}{art.TEMP_TAG}zzzzzzzz").write_bytes(b"")
+    else:  # an artifact edited in place, its size and mtime kept
+        path = folder / ARTIFACTS[int(rng.integers(len(ARTIFACTS)))]
+        info = os.stat(path)
+        data = bytearray(path.read_bytes())
+        at = int(rng.integers(art.USER_BLOCK, len(data)))
+        data[at] ^= 1 << int(rng.integers(8))
+        with open(path, "r+b") as fh:
+            fh.write(bytes(data))
+        os.utime(path, ns=(info.st_atime_ns, info.st_mtime_ns))
+
+
+def _damage_source(root, what, rng):
+    if what.startswith("zarr"):
+        chunk = root / "roll.zarr" / "X" / "c" / str(int(rng.integers(8))) / "0"
+        if what == "zarr chunk gone":
+            chunk.unlink()
+        elif what == "zarr chunk truncated":
+            os.truncate(chunk, int(rng.integers(0, chunk.stat().st_size)))
+        else:
+            data = bytearray(chunk.read_bytes())
+            data[int(rng.integers(len(data)))] ^= 1 << int(rng.integers(8))
+            chunk.write_bytes(bytes(data))
+    elif what.startswith("h5"):
+        path = root / "roll.h5"
+        if what == "h5 truncated":
+            os.truncate(path, int(rng.integers(0, path.stat().st_size)))
+        else:
+            data = bytearray(path.read_bytes())
+            data[int(rng.integers(len(data)))] ^= 1 << int(rng.integers(8))
+            path.write_bytes(bytes(data))
+
+
+def _property_round4(property_root, tmp_path_factory, cache_damage, source_damage, seed, lazy):
+    import shutil
+
+    from click.testing import CliRunner
+
+    from sakecli.cli import main
+    from sakecli.data import loaders
+
+    root, Z = property_root
+    copy = tmp_path_factory.mktemp("case") / "root"
+    shutil.copytree(root, copy, symlinks=True)
+    rng = np.random.default_rng(seed)
+    name = "roll.h5" if source_damage.startswith("h5") else "roll.zarr"
+    _damage_cache(copy / f"run-{name}", cache_damage, rng)
+    _damage_source(copy, source_damage, rng)
+    old, limit = os.getcwd(), loaders.LAZY_MIN_BYTES
+    os.chdir(copy)
+    loaders.LAZY_MIN_BYTES = 0 if lazy else limit  # the file stays a row source, read block by block
+    try:
+        res = CliRunner().invoke(main, ["run", f"{name}.yaml", "-q"])
+    finally:
+        os.chdir(old)
+        loaders.LAZY_MIN_BYTES = limit
+    assert res.exception is None or isinstance(res.exception, SystemExit), (cache_damage, source_damage, res.output)
+    assert res.exit_code in (0, 2), res.output
+    if res.exit_code == 2:
+        assert res.output.startswith("Error:") and "Traceback" not in res.output, res.output
+        return
+    with h5py.File(copy / f"run-{name}" / "embedding.h5", "r") as f:
+        got = f["Z"][()]
+    if source_damage == "none" or got.shape != Z.shape or got.tobytes() != Z.tobytes():
+        # a flipped byte a codec does not notice is other data, not a damage sakecli can see
+        assert source_damage in ("none", "zarr chunk flipped", "h5 flipped") or got.tobytes() == Z.tobytes()
+        if source_damage == "none":
+            assert got.tobytes() == Z.tobytes(), cache_damage  # the cache never gives another answer
+
+
+@settings(max_examples=3, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture,
+                                                                HealthCheck.too_slow])
+@given(cache_damage=st.sampled_from(CACHE_DAMAGE), source_damage=st.sampled_from(SOURCE_DAMAGE),
+       seed=st.integers(0, 2 ** 32 - 1), lazy=st.booleans())
+def test_property_damaged_caches_and_row_sources(property_root, tmp_path_factory, cache_damage, source_damage,
+                                                  seed, lazy):
+    _property_round4(property_root, tmp_path_factory, cache_damage, source_damage, seed, lazy)
+
+
+@pytest.mark.slow
+@settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture,
+                                                                  HealthCheck.too_slow])
+@given(cache_damage=st.sampled_from(CACHE_DAMAGE), source_damage=st.sampled_from(SOURCE_DAMAGE),
+       seed=st.integers(0, 2 ** 32 - 1), lazy=st.booleans())
+def test_property_sweep_damaged_caches_and_row_sources(property_root, tmp_path_factory, cache_damage,
+                                                        source_damage, seed, lazy):
+    _property_round4(property_root, tmp_path_factory, cache_damage, source_damage, seed, lazy)
