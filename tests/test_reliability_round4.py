@@ -571,3 +571,55 @@ def test_property_damaged_caches_and_row_sources(property_root, tmp_path_factory
 def test_property_sweep_damaged_caches_and_row_sources(property_root, tmp_path_factory, cache_damage,
                                                         source_damage, seed, lazy):
     _property_round4(property_root, tmp_path_factory, cache_damage, source_damage, seed, lazy)
+
+
+# -- M6, M14: the workers' row folder ------------------------------------------------------------------------------
+
+
+def _row_store(path, n=300, chunk=100):
+    """A row store as the Dask tasks write it: (the written record :func:`stored_chunks` reads back)."""
+    from types import SimpleNamespace
+
+    from sakecli.core import landmarks as L
+
+    rng = np.random.default_rng(0)
+    L.create_store(str(path), n, SimpleNamespace(Z=np.zeros((1, 2))), chunk)
+    import zarr
+
+    group = zarr.open_group(str(path), mode="r+")
+    bounds, digests = [], []
+    for start in range(0, n, chunk):
+        placed = {"Z": rng.normal(size=(chunk, 2)), "mds_residual": rng.random(chunk),
+                  "nearest": rng.integers(0, 9, chunk), "snapped": np.zeros(chunk, bool)}
+        for key in L.PLACED:
+            group[key][start:start + chunk] = placed[key]
+        bounds.append((start, start + chunk))
+        digests.append(L.placed_digest(placed))
+    return {"store": str(path), "bounds": bounds, "digests": digests}
+
+
+def test_a_damaged_row_store_chunk_ends_in_the_digest_refusal(tmp_path):
+    from sakecli.core import landmarks as L
+    from sakecli.errors import SakeError
+
+    written = _row_store(tmp_path / ".placed-rows.zarr")
+    assert len(list(L.stored_chunks(written))) == 3
+    chunk = tmp_path / ".placed-rows.zarr" / "Z" / "c" / "1" / "0"
+    data = bytearray(chunk.read_bytes())
+    data[len(data) // 2] ^= 0xFF  # one flipped byte: Zstd refuses the frame
+    chunk.write_bytes(bytes(data))
+    with pytest.raises(SakeError, match="rows 100:200 the Dask workers wrote"):
+        list(L.stored_chunks(written))
+
+
+def test_a_stale_row_store_of_a_killed_client_is_removed_on_rerun(sake, write_config, tmp_path):
+    cfg = write_config(ROLL)
+    assert sake("run", cfg, "-q").exit_code == 0
+    run = tmp_path / "run"
+    _row_store(run / ".placed-rows.zarr")  # left by a client killed in the placement (SIGKILL)
+    (tmp_path / "mine.zarr").mkdir()
+    (tmp_path / "mine.zarr" / "zarr.json").write_text('{"attributes": {}}')
+    res = sake("run", cfg, "-q")  # every stage fresh: no placement runs, the folder goes all the same
+    assert res.exit_code == 0, res.output
+    assert not os.path.exists(run / ".placed-rows.zarr")
+    assert (tmp_path / "mine.zarr" / "zarr.json").exists()

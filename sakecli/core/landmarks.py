@@ -464,12 +464,17 @@ def place_points(X, fit, chunk_size=65536, engine=None, progress=None, out=None,
     return None if sink is not None else out
 
 
+#: the attribute (name, value) of the root group of every store :func:`create_store` makes
+ROW_STORE_MARKER = ("sakecli", "sakecli-placed-rows-1")
+
+
 def create_store(path, n, fit, chunk_rows):
     """A Zarr store at ``path`` with the arrays of :data:`PLACED` for n rows, chunked by ``chunk_rows`` rows
     (one placement chunk per storage chunk, so tasks write apart)."""
     import zarr
 
     group = zarr.open_group(store=path, mode="w")
+    group.attrs[ROW_STORE_MARKER[0]] = ROW_STORE_MARKER[1]  # by which a later run knows a stale one as its own
     for key, (dtype, cols) in PLACED.items():
         shape = (n, fit.Z.shape[1]) if cols else (n,)
         create = getattr(group, "create_array", None) or group.create_dataset  # zarr 3, zarr 2
@@ -517,8 +522,11 @@ def stored_chunks(written):
 
     group = zarr.open_group(store=written["store"], mode="r")
     for (start, stop), digest in zip(written["bounds"], written["digests"]):
-        placed = {key: group[key][start:stop] for key in PLACED}
-        if placed_digest(placed) != digest:
+        try:
+            placed = {key: group[key][start:stop] for key in PLACED}
+        except Exception:  # a damaged chunk: its codec's error (Zstd, ...), any type; the same refusal
+            placed = None
+        if placed is None or placed_digest(placed) != digest:
             raise SakeError(f"the rows {start}:{stop} the Dask workers wrote into '{written['store']}' are not the "
                             f"ones read back here: the workers write into the output folder, so it must be on "
                             f"storage every worker sees at the same path (as data.path), or set engine.kind: local")
