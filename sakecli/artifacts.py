@@ -436,7 +436,7 @@ def is_sakecli_file(path):
     head = read_head(path)
     if head is None:
         return False
-    if head.startswith(HEAD_MARKER) or head.startswith(PAGE_HEAD.encode()):
+    if head.startswith((HEAD_MARKER, PAGE_HEAD.encode())):
         return True
     if head.startswith(_PNG_SIGNATURE):
         return _png_marked(head)

@@ -197,7 +197,7 @@ def _valid_records(records):
     """The well-formed records of a parsed verification file (a signature of ints, a checksum)."""
     return {name: r for name, r in records.items()
             if isinstance(r, list) and len(r) == _SIGNATURE_FIELDS + 1
-            and all(type(v) is int for v in r[:_SIGNATURE_FIELDS])  # noqa: E721
+            and all(type(v) is int for v in r[:_SIGNATURE_FIELDS])  # exactly int: a bool is not a count
             and isinstance(r[_SIGNATURE_FIELDS], str)}
 
 
@@ -219,7 +219,7 @@ def _is_own_record(path):
         return False
     if records.get("_magic") == MAGIC:
         return True
-    return bool(records) and all(isinstance(r, list) and len(r) == 4 and all(type(v) is int for v in r[:3])  # noqa
+    return bool(records) and all(isinstance(r, list) and len(r) == 4 and all(type(v) is int for v in r[:3])
                                  and isinstance(r[3], str) for r in records.values())
 
 
