@@ -13,6 +13,8 @@ import sys
 import h5py
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from sakecli import artifacts as art
 from sakecli.data.generators import swiss_roll
@@ -198,9 +200,8 @@ def test_a_data_file_that_vanishes_during_a_run_is_named_as_such(tmp_path):
     with pytest.raises(DataError, match="X.npy' is gone"):
         source.read(0, 10)
     # and an artifact being written when an input vanishes does not take the blame
-    with pytest.raises(FileNotFoundError):
-        with art.ArtifactWriter(str(tmp_path / "out" / "graph.h5"), "graph"):
-            raise FileNotFoundError(errno.ENOENT, "No such file or directory", str(path))
+    with pytest.raises(FileNotFoundError), art.ArtifactWriter(str(tmp_path / "out" / "graph.h5"), "graph"):
+        raise FileNotFoundError(errno.ENOENT, "No such file or directory", str(path))
 
 
 # -- M13: a closed stdout ----------------------------------------------------------------------------------------
@@ -253,7 +254,7 @@ def test_a_cache_that_cannot_be_written_leaves_the_run_and_the_cache_consistent(
 
     cfg = write_config(ROLL)
     code = getattr(errno, failure)
-    real_link, real_open = os.link, run_cache.open_temp
+    real_link = os.link
 
     def link(src, dst, *a, **k):
         if f"{os.sep}.sake-cache{os.sep}" in str(dst):
@@ -421,9 +422,6 @@ def test_planted_link_sweep(sweep_root, tmp_path, monkeypatch, path, planted, wh
 # mtime kept), or a Zarr or HDF5 row source (a chunk gone, bytes flipped, truncated), `sake run` either ends in
 # a clear error (exit 2, never a traceback) or gives the fresh run's bits.
 
-from hypothesis import HealthCheck, given, settings  # noqa: E402
-from hypothesis import strategies as st  # noqa: E402
-
 CACHE_DAMAGE = ("truncate entry", "flip entry byte", "junk record", "link entry", "delete entry", "edit artifact",
                 "foreign record", "empty cache file")
 SOURCE_DAMAGE = ("zarr chunk gone", "zarr chunk flipped", "zarr chunk truncated", "h5 truncated", "h5 flipped",
@@ -439,7 +437,7 @@ def property_root(tmp_path_factory):
     from sakecli.cli import main
 
     root = tmp_path_factory.mktemp("property")
-    X, U = swiss_roll(400, seed=0)
+    X = swiss_roll(400, seed=0)[0]
     group = zarr.open_group(str(root / "roll.zarr"), mode="w")
     group.create_array("X", shape=X.shape, chunks=(50, 3), dtype="f8")[:] = X
     with h5py.File(root / "roll.h5", "w") as f:
@@ -606,7 +604,7 @@ def test_a_damaged_row_store_chunk_ends_in_the_digest_refusal(tmp_path):
     assert len(list(L.stored_chunks(written))) == 3
     chunk = tmp_path / ".placed-rows.zarr" / "Z" / "c" / "1" / "0"
     data = bytearray(chunk.read_bytes())
-    data[len(data) // 2] ^= 0xFF  # one flipped byte: Zstd refuses the frame
+    data[0] ^= 0xFF  # one flipped byte, in the frame's magic number: Zstd refuses to decode it
     chunk.write_bytes(bytes(data))
     with pytest.raises(SakeError, match="rows 100:200 the Dask workers wrote"):
         list(L.stored_chunks(written))
