@@ -621,3 +621,51 @@ def test_a_stale_row_store_of_a_killed_client_is_removed_on_rerun(sake, write_co
     assert res.exit_code == 0, res.output
     assert not os.path.exists(run / ".placed-rows.zarr")
     assert (tmp_path / "mine.zarr" / "zarr.json").exists()
+
+
+# -- M8: an interrupt during the placement ------------------------------------------------------------------------
+
+
+def test_an_interrupt_during_a_placement_chunk_is_not_waited_for(monkeypatch):
+    import signal
+    import threading
+    import time
+
+    from sakecli.core import landmarks, native, placement_kernels
+
+    from .conftest import landmark_fit_of
+
+    X, _ = swiss_roll(1500, seed=0)
+    fit = landmark_fit_of(X, 10, 14)
+    X_new = swiss_roll(40_000, seed=1)[0]  # a chunk of about a second
+    started, real = threading.Event(), placement_kernels.place_kernel
+
+    def announced(*args):  # runs where the kernel runs: a signal after this finds the kernel running
+        started.set()
+        return real(*args)
+
+    monkeypatch.setattr(placement_kernels, "place_kernel", announced)
+
+    def handler(signum, frame):
+        raise KeyboardInterrupt
+
+    old = signal.signal(signal.SIGINT, handler)
+    try:
+        threading.Thread(target=lambda: (started.wait(120), time.sleep(0.05), os.kill(os.getpid(), signal.SIGINT)),
+                         daemon=True).start()
+        with pytest.raises(KeyboardInterrupt):
+            landmarks.place_chunk(X_new, fit)
+        assert native.abandoned_calls() == 1  # unwound while the chunk's kernel still runs
+    finally:
+        signal.signal(signal.SIGINT, old)
+    deadline = time.monotonic() + 300
+    while native.abandoned_calls() and time.monotonic() < deadline:  # the next compiled call waits for it
+        time.sleep(0.05)
+    # and a chunk placed as before gives the same bits as one placed in the caller's thread
+    monkeypatch.undo()
+    part = X_new[:2000]
+    via_thread = landmarks.place_chunk(part, fit)
+    monkeypatch.setattr(native, "call_interruptibly", lambda fn, *a, **k: fn(*a, **k))
+    direct = landmarks.place_chunk(part, fit)
+    for key in via_thread:
+        assert np.asarray(via_thread[key]).tobytes() == np.asarray(direct[key]).tobytes(), key

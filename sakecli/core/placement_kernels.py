@@ -360,9 +360,9 @@ def neighborhood_gram(x, points, neighbors, P, gram):
             gram[b, a] = acc
 
 
-# compiled as the kernels of :mod:`sakecli.core.native` but called in the caller's thread: one chunk's call is
-# short (~30 ms for 4096 rows), so an interrupt waits at most that long, and a thread started per call (with
-# its own OpenMP team) cost ~6 ms per chunk, measured
+# compiled as the kernels of :mod:`sakecli.core.native`, called through call_interruptibly by
+# sakecli.core.transform.place_chunk: a chunk of the default 65,536 rows takes about a second, which an
+# interrupt must not wait for; the thread started per call (with its own OpenMP team) costs ~6 ms a chunk
 @njit(parallel=True, nogil=True, cache=True)
 def place_kernel(X_new, order, candidates, points, indptr, indices, lengths, Z, K, d, correction, smooth, marks, best, base):
     """Placement of a chunk of new points from their kNN candidates among the training points.

@@ -291,6 +291,7 @@ def place_chunk(X_new, X_train, graph, Z, nbrs, k, K, d, correction=True, snap=T
     -------
     dict as :func:`transform_chunk`, plus seed_nodes (c, k) and seed_dists (c, k)
     """
+    from .native import call_interruptibly
     from .placement_kernels import place_kernel
 
     if patch:
@@ -301,9 +302,12 @@ def place_chunk(X_new, X_train, graph, Z, nbrs, k, K, d, correction=True, snap=T
     indptr, indices, lengths = graph_arrays(graph) if arrays is None else arrays
     marks, best, base = search_scratch(indptr.size - 1, X_new.shape[0])
     with one_blas_thread():  # the rare full eigensolve inside the kernel (as pipeline.step_local)
-        seeds, dists, index, Znew, weights, residual, n_disc, count = place_kernel(
-            X_new, order, candidates, np.ascontiguousarray(X_train, np.float64), indptr, indices, lengths,
-            np.ascontiguousarray(Z, np.float64), int(K), int(d), bool(correction), bool(smooth), marks, best, base)
+        # in a thread of its own (:func:`sakecli.core.native.call_interruptibly`): a placement chunk of the default
+        # 65,536 rows takes about a second (more under load, and its first call loads the compiled kernel), which
+        # an interrupt no longer waits for; the thread costs ~6 ms a chunk
+        seeds, dists, index, Znew, weights, residual, n_disc, count = call_interruptibly(
+            place_kernel, X_new, order, candidates, np.ascontiguousarray(X_train, np.float64), indptr, indices,
+            lengths, np.ascontiguousarray(Z, np.float64), int(K), int(d), bool(correction), bool(smooth), marks, best, base)
     if np.any(count < 1):
         raise ValueError(f"new point {int(np.flatnonzero(count < 1)[0])} has no edge to a training point")
     out = _snapped({"Z": Znew, "neighbors": index, "weights": weights, "mds_residual": residual,
