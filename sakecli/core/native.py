@@ -125,7 +125,12 @@ def _call_holding_gil(fn, args, kwargs):
     main = threading.get_ident()
     hard = _hard["on"]
     waiting = np.zeros(1, np.int64)  # set once the main thread waits: from then on it takes every interrupt
-    wait, sigset = _native_waiter() if hard else (None, None)
+    wait, sigset = None, None
+    if hard:
+        try:
+            wait, sigset = _native_waiter()
+        except Exception:  # noqa: BLE001 (no compiled waiter here: the signal waits for the call's end instead)
+            hard = False
     watched = {*INTERRUPTS, _RETURNED}
     caught = []
 
