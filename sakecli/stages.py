@@ -21,7 +21,7 @@ import numpy as np
 from ._version import __version__
 from .artifacts import (SCHEMAS, Artifact, ArtifactWriter, check_target, is_regular_file,
                         read_artifact, read_artifact_lazily, read_provenance, read_small_file, remove_own_temps,
-                        same_file, temp_path, write_artifact)
+                        same_file, link_temp, open_temp, write_artifact)
 from .config import config_hash, config_values
 from .core.graph import merge_duplicates
 from .core.landmarks import resolve_landmarks
@@ -66,8 +66,23 @@ def code_fingerprint(stage):
     return config_hash(*[(name, module_digest(name)) for name in modules])
 
 
+def say(text, stream=None):
+    """Write a line to ``stream`` (stdout), never failing the run: once the reader has gone (``sake run CONFIG
+    | head -1``, a closed pipe) the stream is pointed at the null device and the run goes on."""
+    stream = stream if stream is not None else sys.stdout
+    try:
+        print(text, file=stream, flush=True)
+    except BrokenPipeError:
+        with contextlib.suppress(OSError, ValueError, AttributeError):
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, stream.fileno())
+            os.close(devnull)
+    except ValueError:  # a closed stream object
+        pass
+
+
 class Reporter:
-    """Messages and progress on stderr, silent when quiet."""
+    """Messages and progress on stderr, silent when quiet (a closed stderr ends no run: :func:`say`)."""
 
     def __init__(self, quiet=False, stream=None):
         self.quiet = quiet
@@ -76,11 +91,11 @@ class Reporter:
 
     def log(self, message):
         if not self.quiet:
-            print(message, file=self.stream, flush=True)
+            say(message, self.stream)
 
     def warn(self, message):
         """A warning about the result: printed even when quiet (``{config.key}`` placeholders as config keys)."""
-        print(f"  warning: {word(message, 'config')}", file=self.stream, flush=True)
+        say(f"  warning: {word(message, 'config')}", self.stream)
 
     def progress(self, label, every=2.0):
         """A ``progress(done, total)`` callable printing at most every ``every`` seconds."""
@@ -97,8 +112,8 @@ class Reporter:
             elapsed = now - start
             rate = done / elapsed if elapsed > 0 else 0.0
             left = (total - done) / rate if rate > 0 else float("nan")
-            print(f"  {label}: {done}/{total} ({100.0 * done / max(total, 1):.0f}%, {elapsed:.1f} s, "
-                  f"{rate:,.0f}/s, about {left:.0f} s left)", file=self.stream, flush=True)
+            say(f"  {label}: {done}/{total} ({100.0 * done / max(total, 1):.0f}%, {elapsed:.1f} s, "
+                f"{rate:,.0f}/s, about {left:.0f} s left)", self.stream)
 
         return report
 
@@ -295,6 +310,10 @@ class CheckpointStore:
     def _state(self, stage, h, current):
         """(state, reason) of the artifact of ``stage`` against the hash and inputs it must carry."""
         path = self.path(stage)
+        if os.path.lexists(path) and not is_regular_file(path):
+            raise ArtifactError(f"'{path}' is a link or another special file, not an artifact; sakecli reads and "
+                                f"writes only regular files in its run folder: remove it (its stage then runs "
+                                f"again)")
         if not os.path.exists(path):
             return "missing", f"{os.path.basename(path)} does not exist"
         try:
@@ -438,6 +457,7 @@ class ArtifactStore(CheckpointStore):
         from .core.embed import landmark_rows
 
         X = self.dataset().X
+        self.check_truth_width()
         rows = landmark_rows(X, self.options(), self.landmark_memo)
         if rows is not None and self.cfg["graph"]["components"] == "largest":
             raise DataError("solve.landmarks places every point, and graph.components: largest leaves some "
@@ -449,6 +469,17 @@ class ArtifactStore(CheckpointStore):
         if self.cfg["engine"]["scheduler"]:
             check_scheduler(self.cfg["engine"]["scheduler"])  # a Dask scheduler answers, or exit 2 now
         self.check_targets()
+
+    def check_truth_width(self):
+        """Refuse a ground truth the config names (``data.truth``) whose columns are not ``dim``: its
+        affine_error would compare the embedding with coordinates of another dimension."""
+        U, named, dim = self.dataset().U, self.cfg["data"].get("truth"), self.cfg["dim"]
+        if U is None or not named or U.shape[1] == dim:
+            return
+        raise DataError(f"the ground truth '{named}' (data.truth) of '{self.cfg['data'].get('path')}' has "
+                        f"{U.shape[1]} columns, but dim = {dim}: the errors against it would compare coordinates "
+                        f"of different dimensions; name the dataset of the {dim}-D coordinates in data.truth, set "
+                        f"dim to {U.shape[1]}, or remove data.truth")
 
     def input_files(self):
         """{path: description} of the files this run reads (never to be written over)."""
@@ -484,12 +515,8 @@ class Rollback:
         self.saved = {}
         for path in paths:
             if is_regular_file(path):
-                backup = temp_path(path, ".old")
                 with contextlib.suppress(OSError):
-                    if os.path.lexists(backup):
-                        os.remove(backup)
-                    os.link(path, backup)
-                    self.saved[path] = backup
+                    self.saved[path] = link_temp(path, path, ".old")
 
     def restore(self):
         """Put every replaced artifact back."""
@@ -532,12 +559,36 @@ def output_lock(output):
             raise SakeError(f"another sake process is working in '{output}'; wait for it to finish") from None
         # temporary files left by a killed run (we hold the lock, so nobody is writing them)
         remove_own_temps(output)
+        remove_stale_row_store(output)
         yield
     except BaseException:
         _remove_created(output, lock if new_lock else None, new_folder)
         raise
     finally:
         fh.close()
+
+
+def remove_stale_row_store(output):
+    """Remove the workers' row folder a killed run left in ``output`` (:data:`sakecli.core.embed.PLACED_ROWS_STORE`):
+    a real folder (not a link) whose Zarr group carries :data:`sakecli.core.landmarks.ROW_STORE_MARKER`."""
+    import json
+    import shutil
+
+    from .core.embed import PLACED_ROWS_STORE
+    from .core.landmarks import ROW_STORE_MARKER
+
+    path = os.path.join(output, PLACED_ROWS_STORE)
+    if os.path.islink(path) or not os.path.isdir(path):
+        return
+    raw = read_small_file(os.path.join(path, "zarr.json"), 1 << 16) or read_small_file(
+        os.path.join(path, ".zattrs"), 1 << 16)
+    try:
+        meta = json.loads(raw.decode()) if raw is not None else {}
+    except (ValueError, UnicodeDecodeError):
+        return
+    attrs = meta.get("attributes", meta) if isinstance(meta, dict) else {}
+    if isinstance(attrs, dict) and attrs.get(ROW_STORE_MARKER[0]) == ROW_STORE_MARKER[1]:
+        shutil.rmtree(path, ignore_errors=True)
 
 
 def _remove_created(output, lock, folder):
@@ -585,7 +636,7 @@ def run_all(cfg, force=False, reporter=None, on_stage=None, verify=False):
     """
     auto = cfg["graph"]["k"] is None and cfg["neighborhoods"]["K"] is None
     with output_lock(cfg["output"]):
-        store = ArtifactStore(cfg, reporter) if force else recall(cfg, reporter)
+        store = ArtifactStore(cfg, reporter) if force else recall(cfg, reporter, verify)
         store.force = set(STAGES) if force else set()
         store.on_stage, store.verify = on_stage, verify
         emb = _execute(store)
@@ -657,14 +708,14 @@ def _read_memory(path):
     return memory
 
 
-def recall(cfg, reporter=None):
+def recall(cfg, reporter=None, verify=False):
     """An :class:`ArtifactStore` of cfg, with the (k, K) pair an earlier run chose after a failed self-check when there is one.
 
     The remembered pair is used only when it is provably what sakecli chose
     for this config and this data: the record in :data:`NEIGHBORS_MEMORY` is
     intact (its digest), names this config and the data's current
     fingerprint, and the embedding it names is in the folder and fresh for
-    that pair.  Anything else (a changed data file, an edited, foreign,
+    that pair (rehashed with ``verify``, as `sake run --verify` does).  Anything else (a changed data file, an edited, foreign,
     oversized or special file, a pair out of range) is ignored: the run
     searches again, as a first run does.
     """
@@ -679,6 +730,7 @@ def recall(cfg, reporter=None):
             return run
         chosen = ArtifactStore(_with_neighbors(cfg, memory["k"], memory["K"]), reporter)
         chosen._fingerprint = run.fingerprint()
+        chosen.verify = verify  # `sake run --verify` rehashes the remembered pair's artifacts too
         if chosen.status("solve")[0] != "fresh" or chosen.load("solve").checksum != memory.get("embedding"):
             return run
     except (SakeError, OSError, KeyError, ValueError, TypeError):
@@ -689,13 +741,20 @@ def recall(cfg, reporter=None):
 
 
 def _owned_memory(path):
-    """True when NEIGHBORS_MEMORY may be written over: absent, or a regular file carrying sakecli's marker."""
+    """True when NEIGHBORS_MEMORY may be written over: absent, or a regular file of sakecli's JSON record
+    (its ``_magic`` field; a damaged record of sakecli's, no longer JSON, is left alone as a foreign file is)."""
+    import json
+
     from .artifacts import MAGIC
 
     if not os.path.lexists(path):
         return True
     raw = read_small_file(path, NEIGHBORS_MEMORY_BYTES)
-    return raw is not None and MAGIC.encode() in raw
+    try:
+        memory = json.loads(raw.decode()) if raw is not None else None
+    except (ValueError, UnicodeDecodeError):
+        return False
+    return isinstance(memory, dict) and memory.get("_magic") == MAGIC  # the marker field, not a substring
 
 
 def _remember_neighbors(cfg, run, pair):
@@ -718,7 +777,14 @@ def _remember_neighbors(cfg, run, pair):
     memory = {"_magic": MAGIC, "config": _memory_key(cfg), "data": run.fingerprint(), "k": int(pair[0]),
               "K": int(pair[1]), "embedding": run.load("solve").checksum}
     memory["digest"] = _memory_digest(memory)
-    tmp = temp_path(path)
-    with open(tmp, "w") as fh:
-        json.dump(memory, fh)
-    os.replace(tmp, path)
+    fd, tmp = open_temp(path)
+    try:
+        with open(fd, "w") as fh:
+            json.dump(memory, fh)
+        if not _owned_memory(path):  # nothing foreign appeared at the name meanwhile
+            return
+        os.replace(tmp, path)
+    finally:
+        with contextlib.suppress(OSError):
+            if os.path.lexists(tmp):
+                os.remove(tmp)
