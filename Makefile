@@ -2,7 +2,7 @@ PYTHON ?= python3
 # this Makefile's folder: every target runs there, so `make -C path` and `make -f path/Makefile` work from anywhere
 ROOT := $(patsubst %/,%,$(dir $(abspath $(lastword $(MAKEFILE_LIST)))))
 
-.PHONY: install install-fast demo test test-all figures figures-smoke bench bench-scale bench-huge bench-ooc bench-landmark-quality bench-quality bench-noise bench-noise-shapes data data-synthetic data-faces data-lightstage bench-images bench-view bench-startup bench-rerun bench-landmark-seeds clean
+.PHONY: install install-fast demo test test-all figures figures-smoke bench bench-scale bench-huge bench-ooc bench-landmark-quality bench-quality bench-noise bench-noise-shapes data data-synthetic data-faces data-lightstage bench-images bench-view bench-startup bench-rerun bench-landmark-seeds docs clean
 
 # the package and its test dependencies, then (best effort) the fast sparse Cholesky
 install:
@@ -109,6 +109,11 @@ bench-landmark-seeds:
 # a rerun of a finished 200,000-point run (every stage fresh) against `sake --help`
 bench-rerun:
 	cd "$(ROOT)" && $(PYTHON) benchmarks/bench_rerun.py 200000 3
+
+# the documentation site, offline, warnings as errors, the gallery's examples executed -> docs/_build/html
+# (needs the docs tools: pip install -e ".[docs]")
+docs:
+	cd "$(ROOT)" && $(PYTHON) -m sphinx -b html -W --keep-going docs docs/_build/html
 
 clean:
 	cd "$(ROOT)" && rm -rf runs
