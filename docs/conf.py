@@ -18,8 +18,6 @@ version = release = sakecli.__version__
 
 extensions = [
     "sphinx.ext.autodoc",
-    "sphinx.ext.mathjax",
-    "sphinx.ext.viewcode",
     "numpydoc",
     "sphinx_click",
     "sphinx_gallery.gen_gallery",
@@ -31,7 +29,8 @@ root_doc = "index"
 exclude_patterns = ["_build", "auto_examples/*.ipynb", "auto_examples/*.py", "auto_examples/*.zip",
                     "auto_examples/*.md5", "auto_examples/*.codeobj.json", "sg_execution_times.rst"]
 myst_heading_anchors = 3
-myst_enable_extensions = ["colon_fence", "dollarmath"]
+# no math extension: MathJax would be fetched from the network, and the site is read offline
+myst_enable_extensions = ["colon_fence"]
 
 # the reference is built from the docstrings as they are: no class member tables numpydoc would
 # have to resolve, no links to other projects' inventories (the build is offline)
@@ -45,6 +44,8 @@ autodoc_default_options = {"members": False}
 html_theme = "pydata_sphinx_theme"
 html_title = f"sakecli {release}"
 html_static_path = []
+# a fresh browser has no stored light/dark choice: without a default the theme logs a console error
+html_context = {"default_mode": "auto"}
 html_theme_options = {
     "navigation_with_keys": False,
     "show_toc_level": 2,
