@@ -2,7 +2,7 @@
 An image collection: a rendered head
 ====================================
 
-Each image is a point in R^D with one coordinate per pixel. Here 400 renderings (32 x 32 pixels,
+Each image is a point in R^D with one coordinate per pixel. Here 300 renderings (32 x 32 pixels,
 D = 1024) of one head mesh seen from random camera pans and tilts under one fixed light: the small
 numpy renderer of :mod:`sakecli.data.render` that makes the stand-in for
 the paper's faces data set. SAKE embeds the images in 2-D from pixel differences alone; the axes it
@@ -15,8 +15,8 @@ import numpy as np
 from sakecli import SAKE
 from sakecli.data.render import faces_images
 
-images, params = faces_images(n=400, size=32, seed=0, light_range=(0.0, 0.0))
-X = images.reshape(len(images), -1)  # (400, 1024)
+images, params = faces_images(n=300, size=32, seed=0, light_range=(0.0, 0.0))
+X = images.reshape(len(images), -1)  # (300, 1024)
 
 model = SAKE(n_components=2)
 Z = model.fit_transform(X)

@@ -16,7 +16,7 @@ from sakecli import SAKE
 from sakecli.core.quality import affine_error
 from sakecli.data.generators import swiss_roll
 
-X, U = swiss_roll(1500, seed=0)
+X, U = swiss_roll(1000, seed=0)
 
 # %%
 # Fit the three methods: SAKE chooses its neighbourhood sizes from the data.
@@ -24,8 +24,7 @@ X, U = swiss_roll(1500, seed=0)
 results = {
     "SAKE": SAKE(n_components=2).fit_transform(X),
     "Isomap (k = 10)": Isomap(n_neighbors=10, n_components=2).fit_transform(X),
-    "LTSA (k = 12)": LocallyLinearEmbedding(n_neighbors=12, n_components=2, method="ltsa",
-                                            eigen_solver="dense").fit_transform(X),
+    "LTSA (k = 12)": LocallyLinearEmbedding(n_neighbors=12, n_components=2, method="ltsa").fit_transform(X),
 }
 
 # %%
@@ -34,7 +33,7 @@ results = {
 fig = plt.figure(figsize=(12, 3.2))
 ax = fig.add_subplot(1, 4, 1, projection="3d")
 ax.scatter(*X.T, c=U[:, 0], s=3, cmap="viridis")
-ax.set_title("input (n = 1500)")
+ax.set_title(f"input (n = {len(X)})")
 ax.set_axis_off()
 for j, (name, Z) in enumerate(results.items()):
     ax = fig.add_subplot(1, 4, j + 2)
