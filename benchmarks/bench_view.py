@@ -1,7 +1,7 @@
 """Size and readiness of `sake view` pages at 100,000 and 1,000,000 points, and of the faces view.
 
     python benchmarks/bench_view.py [-o benchmarks/results/view.md] [--loads 3] [--no-faces]
-    python benchmarks/bench_view.py --screenshot docs/view_faces.png   # only the README's screenshot
+    python benchmarks/bench_view.py --screenshot docs/view_faces.png   # only the screenshot of docs/guide/view.md
 
 Each page is opened from file:// in headless Chromium with networking off (tests/browser.py);
 "ready" is the page's own ``window.sakeReady``: milliseconds from navigation to the second

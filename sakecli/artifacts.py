@@ -156,7 +156,7 @@ def check_layout(stage, shapes, dtypes, attrs):
 
 
 _N = ("n",)
-#: stage -> the layout of its artifact (the README's table of artifacts is checked against these)
+#: stage -> the layout of its artifact (the table of artifacts in docs/guide/stages.md is checked against these)
 SCHEMAS = {
     "graph": Schema("graph.h5", (
         Field("unique_rows", "int", ("m",), "the input row kept for each distinct point"),

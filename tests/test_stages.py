@@ -202,10 +202,10 @@ def test_the_writer_refuses_an_artifact_that_does_not_fit_its_schema(tmp_path):
         assert not os.path.exists(tmp_path / "bad" / "local.h5")
 
 
-def _readme_artifact_rows():
-    """{stage: (file, backticked names of the 'holds' cell)} of the README's table of stages and artifacts."""
-    text = open(os.path.join(os.path.dirname(__file__), "..", "README.md"), encoding="utf-8").read()
-    section = text.split("## Stages and artifacts", 1)[1].split("\n## ", 1)[0]
+def _documented_artifact_rows():
+    """{stage: (file, backticked names of the 'holds' cell)} of the user guide's table of stages and artifacts."""
+    text = open(os.path.join(os.path.dirname(__file__), "..", "docs", "guide", "stages.md"), encoding="utf-8").read()
+    section = text.split("## What each stage writes", 1)[1].split("\n## ", 1)[0]
     rows = {}
     for line in section.splitlines():
         cells = [c.strip() for c in line.strip().strip("|").split("|")]
@@ -214,8 +214,8 @@ def _readme_artifact_rows():
     return rows
 
 
-def test_readme_artifact_table_matches_the_declared_schemas():
-    rows = _readme_artifact_rows()
+def test_documented_artifact_table_matches_the_declared_schemas():
+    rows = _documented_artifact_rows()
     assert set(rows) == set(STAGES)
     for stage, (file, names) in rows.items():
         schema = SCHEMAS[STAGE[stage].schema]
