@@ -113,6 +113,8 @@ bench-rerun:
 # the documentation site, offline, warnings as errors, the gallery's examples executed -> docs/_build/html
 # (needs the docs tools: pip install -e ".[docs]")
 docs:
+	@cd "$(ROOT)" && $(PYTHON) -c "import sphinx, pydata_sphinx_theme, numpydoc, sphinx_click, sphinx_gallery, myst_parser, matplotlib" 2>/dev/null || \
+	  { echo 'make docs needs the docs tools: pip install -e ".[docs]"' >&2; exit 2; }
 	cd "$(ROOT)" && $(PYTHON) -m sphinx -b html -W --keep-going docs docs/_build/html
 
 clean:
