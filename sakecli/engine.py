@@ -171,10 +171,9 @@ class DaskEngine:
     writes_rows = True
 
     def __init__(self, workers=2, scheduler=None):
-        try:
-            from distributed import Client, LocalCluster
-        except ImportError:  # pragma: no cover
-            raise SakeError("engine.kind 'dask' needs dask.distributed: pip install 'dask[distributed]'") from None
+        require_dask()
+        from distributed import Client, LocalCluster
+
         self.cluster = None
         problem = scheduler_error(scheduler) if scheduler else workers_error(int(workers))
         if problem:
@@ -286,6 +285,15 @@ class DaskEngine:
 
     def __exit__(self, *exc):
         self.close()
+
+
+def require_dask():
+    """Import the libraries of ``engine.kind: dask`` (distributed, and zarr: the placement's workers write their
+    rows into a Zarr store), or raise :class:`~sakecli.extras.MissingExtraError` naming the ``[dask]`` extra."""
+    from .extras import require
+
+    for module in ("distributed", "zarr"):
+        require(module, "dask", "engine.kind 'dask'")
 
 
 def is_distributed(kind="local", scheduler=None):

@@ -98,8 +98,15 @@ def read_geometry(path):
     return V, F
 
 
+def _trimesh():
+    """trimesh, or :class:`~sakecli.extras.MissingExtraError` naming the ``[mesh]`` extra."""
+    from .extras import require
+
+    return require("trimesh", "mesh", "a mesh file (OBJ, OFF, PLY)")
+
+
 def _read_mesh(path, ext):
-    import trimesh
+    trimesh = _trimesh()
 
     if ext in (".obj", ".off"):
         poly = _first_polygon(path, ext)
@@ -145,8 +152,6 @@ def write_geometry(path, V, F=None):
     V : (n, 3)
     F : (f, 3) int, optional
     """
-    import trimesh
-
     ext = os.path.splitext(path)[1].lower()
     folder = os.path.dirname(os.path.abspath(path))
     os.makedirs(folder, exist_ok=True)
@@ -155,6 +160,7 @@ def write_geometry(path, V, F=None):
         if ext == ".npy":
             np.save(tmp, np.asarray(V, np.float64))
         elif ext in MESH_EXTENSIONS:
+            trimesh = _trimesh()
             if F is None:
                 if ext != ".ply":
                     raise DataError(f"a point set can be written as .ply or .npy, not '{ext}'")

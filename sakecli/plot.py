@@ -11,6 +11,7 @@ import os
 import numpy as np
 
 from .errors import ArtifactError, SakeError
+from .extras import require
 
 #: sequential colour map for ground-truth coordinates and diagnostics
 CMAP = "viridis"
@@ -24,8 +25,7 @@ COLORS = ("truth", "mds_residual", "relative_position_error")
 
 def pyplot():
     """matplotlib.pyplot on the Agg backend (no display needed)."""
-    import matplotlib
-
+    matplotlib = require("matplotlib", "plot", "sake plot")
     matplotlib.use("Agg", force=True)
     import matplotlib.pyplot as plt
 

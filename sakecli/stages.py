@@ -28,7 +28,7 @@ from .core.landmarks import resolve_landmarks
 from .data.loaders import data_fingerprint, load_data
 from .data.sources import is_source
 from .digest import file_digest
-from .engine import check_scheduler, is_distributed, make_engine
+from .engine import check_scheduler, is_distributed, make_engine, require_dask
 from .errors import ArtifactError, DataError, SakeError
 from .params import OPTION_KEYS, EmbedOptions, check_settings, word
 from .run_cache import FOLDER as RUN_CACHE_FOLDER
@@ -437,6 +437,8 @@ class ArtifactStore(CheckpointStore):
         """Check the data against the config before anything is written (clear errors, exit 2)."""
         from .core.embed import landmark_rows
 
+        if is_distributed(self.cfg["engine"]["kind"], self.cfg["engine"]["scheduler"]):
+            require_dask()  # before the data are read: a missing extra is said first
         X = self.dataset().X
         rows = landmark_rows(X, self.options(), self.landmark_memo)
         if rows is not None and self.cfg["graph"]["components"] == "largest":

@@ -21,9 +21,11 @@ import math
 import os
 
 import numpy as np
-import plotly.graph_objects as go
 
 from .errors import ArtifactError, SakeError
+from .extras import require
+
+go = require("plotly.graph_objects", "view", "sake view")
 
 #: points a page draws in 2-D and in 3-D; above, a uniform random subset of this many is drawn and the
 #: page says so.  Measured (benchmarks/results/view.md, headless Chromium, software WebGL): 2-D pages

@@ -22,7 +22,7 @@ import numpy as np
 from .._version import __version__
 from ..core.graph import COORDINATE_HIGH, COORDINATE_LOW, check_dynamic_range  # noqa: F401 (re-exported)
 from ..digest import feed_file, hasher, text_digest
-from ..errors import DataError
+from ..errors import DataError, SakeError
 from . import generators
 from .images import ImageFolder, list_images
 from .sources import RowSource, open_zarr
@@ -378,7 +378,7 @@ def _load_zarr(path, cfg, lazy):
             raise DataError(f"Zarr store '{path}' has no truth array '{truth}'; set data.truth to one of its "
                             f"arrays, or leave it out")
         stored = open_zarr(path, truth) if truth else None
-    except DataError:
+    except SakeError:  # DataError, or the [dask] extra missing
         raise
     except Exception as exc:  # zarr raises several types for foreign folders
         raise DataError(f"cannot read Zarr store '{path}': {type(exc).__name__}: {exc}") from None
@@ -400,7 +400,9 @@ def _load_zarr(path, cfg, lazy):
 
 def _zarr_has_array(path, name):
     """True when the Zarr store at ``path`` is a group holding the array ``name``."""
-    import zarr
+    from ..extras import require
+
+    zarr = require("zarr", "dask", "Zarr data (.zarr)")
 
     node = zarr.open(store=path, mode="r")
     return isinstance(node, zarr.Group) and name in node.array_keys()

@@ -44,7 +44,9 @@ def file_stamp(path):
 
 def open_zarr(path, name=None, mode="r"):
     """The Zarr array at ``path`` (a store holding one array, or a group with the array ``name``)."""
-    import zarr
+    from ..extras import require
+
+    zarr = require("zarr", "dask", "Zarr data (.zarr)")
 
     node = zarr.open(store=path, mode=mode)
     if isinstance(node, zarr.Group):
