@@ -42,9 +42,9 @@ def main(argv=None):
             "sake run BAD.yaml (refused)": [sys.executable, "-c", SCRIPT, "run", "bad.yaml"],
             "sake inspect (an artifact)": None,
         }
-        from sakecli.artifacts import write_artifact
-
         import numpy as np
+
+        from sakecli.artifacts import write_artifact
 
         write_artifact(os.path.join(tmp, "neighborhoods.h5"), "neighborhoods",
                        {"index": np.zeros((3, 2), np.int64), "distance": np.zeros((3, 2))}, {"K": 1})

@@ -254,7 +254,7 @@ class Driver:
             plot.scatter_points(ax, X[:, :3], c, f"input in R^{D}")
             if D >= 3:
                 ax.view_init(elev=20, azim=-70)
-        for k, (label, Z, secs) in enumerate(panels):
+        for k, (label, Z, _secs) in enumerate(panels):
             d = 0 if Z is None else min(Z.shape[1], 3)
             ax = plot.add_axes(fig, grid, k + 1, d)
             if Z is None:
@@ -550,8 +550,8 @@ def cap_distance_errors(V, F, exact, local_K=(12, 24, 48)):
     """
     from scipy.sparse.csgraph import shortest_path
 
-    from sakecli.core.local_kernels import local_squared_distances
     from sakecli.core.local import gram_blocks
+    from sakecli.core.local_kernels import local_squared_distances
 
     G = edge_graph(V, F)
     n = V.shape[0]

@@ -17,6 +17,9 @@ def __getattr__(name):
         return SAKE
     if name in ("deform", "Deformer"):
         from .core import deform
+        from .kernel_cache import announce_first_compile
+
+        announce_first_compile()
 
         return getattr(deform, name)
     if name == "view":

@@ -164,7 +164,42 @@ def print_summary(run):
     click.echo("\n".join(lines))
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+#: the sections of `sake --help`, in order, each with its commands in order (every command is in one)
+HELP_SECTIONS = (
+    ("Pipeline (run, or one stage at a time in this order)", ("run",) + tuple(stage.name for stage in STAGE_TABLE)),
+    ("Tools", ("transform", "dimension", "deform")),
+    ("Look at results", ("inspect", "plot", "view")),
+    ("Setup", ("init", "info", "compile")),
+)
+
+
+class SectionedGroup(click.Group):
+    """A click group whose help lists its commands by task (:data:`HELP_SECTIONS`), not alphabetically."""
+
+    sections = HELP_SECTIONS
+
+    def list_commands(self, ctx):
+        ordered = [name for _, names in self.sections for name in names if name in self.commands]
+        return ordered + sorted(set(self.commands) - set(ordered))
+
+    def format_commands(self, ctx, formatter):
+        listed = set()
+        width = max(len(name) for name in self.commands)  # one column for every section
+        limit = formatter.width - 6 - width
+        for title, names in self.sections + (("Other", tuple(sorted(self.commands))),):
+            rows = []
+            for name in names:
+                command = self.commands.get(name)
+                if command is None or command.hidden or name in listed:
+                    continue
+                listed.add(name)
+                rows.append((name.ljust(width), command.get_short_help_str(limit)))
+            if rows:
+                with formatter.section(title):
+                    formatter.write_dl(rows)
+
+
+@click.group(cls=SectionedGroup, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="sake")
 def main():
     """SAKE: spectral affine-kernel embeddings.
@@ -338,6 +373,40 @@ def view(run, out_path, color):
     from .view_page import write_view
 
     click.echo(f"view           {write_view(run, out_path, color)}")
+
+
+@main.command()
+@click.argument("folder", type=click.Path(file_okay=False))
+@handle_errors
+def init(folder):
+    """Write a commented example config (and the small files it reads) into FOLDER."""
+    from .init_demo import demo_files, write_demo
+
+    described = demo_files()
+    for path in write_demo(folder):
+        click.echo(f"wrote          {path}  ({described[os.path.basename(path)]})")
+    config = os.path.join(folder, "config.yaml")
+    click.echo(f"next           sake run {config}")
+
+
+@main.command()
+@handle_errors
+def info():
+    """Versions, the sparse solver, the BLAS and its threads, numba's threads and kernel cache."""
+    from .show_versions import describe_install
+
+    click.echo(describe_install())
+
+
+@main.command(name="compile")
+@click.option("--quiet", "-q", is_flag=True, help="Only the final line.")
+@handle_errors
+def compile_command(quiet):
+    """Compile every numerical kernel once for this install (numba's cache; NUMBA_CACHE_DIR honoured)."""
+    from .kernel_cache import compile_all
+
+    total = compile_all(report=None if quiet else lambda line: click.echo(line))
+    click.echo(f"compiled       every kernel in {total:.1f} s (cached for every later process)")
 
 
 def _flush():

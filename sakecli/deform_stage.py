@@ -798,6 +798,10 @@ def run_deform(cfg, reporter=None):
     seconds, reason))
     """
     reporter = reporter or Reporter()
+    if not reporter.quiet:
+        from .kernel_cache import announce_first_compile
+
+        announce_first_compile(reporter.stream)
     start = time.perf_counter()
     run = DeformRun(cfg, reporter)
     out = cfg["output"]

@@ -1,4 +1,12 @@
 """Exceptions raised by sakecli: :mod:`sakecli.core.errors`, where the numerical core raises them."""
 
-from .core.errors import (ArtifactError, ConfigError, DataError, ParameterError, ParameterTypeError,  # noqa: F401
-                          SakeError, SakeWarning, SolverError)
+from .core.errors import (  # noqa: F401
+                          ArtifactError,
+                          ConfigError,
+                          DataError,
+                          ParameterError,
+                          ParameterTypeError,
+                          SakeError,
+                          SakeWarning,
+                          SolverError,
+)

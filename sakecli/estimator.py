@@ -17,6 +17,7 @@ from .core import precomputed as _precomputed
 from .core import transform as _transform
 from .core.graph import choose_knn_algorithm, merge_duplicates
 from .errors import DataError, SakeError, SakeWarning
+from .kernel_cache import announce_first_compile
 
 try:  # scikit-learn >= 1.6
     from sklearn.utils.validation import validate_data as _validate_data
@@ -253,6 +254,7 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         if self.metric == "precomputed" and self.landmarks not in ("auto", "none"):
             raise ValueError(f"landmarks = {self.landmarks} needs point coordinates; with metric='precomputed' "
                              f"set landmarks='none'")
+        announce_first_compile()  # one line on stderr if this process compiles a kernel (a cold numba cache)
         with _estimator_errors():
             if self.metric == "precomputed":
                 self._fit_precomputed(X)

@@ -18,7 +18,7 @@ MESH_EXTENSIONS = (".obj", ".off", ".ply")
 def _first_polygon(path, ext):
     """(line number, corner count) of the first non-triangle face of an ASCII OBJ/OFF file, or None."""
     try:
-        with open(path, "r", errors="replace") as fh:
+        with open(path, errors="replace") as fh:
             if ext == ".obj":
                 for number, line in enumerate(fh, 1):
                     if line.startswith("f ") or line.startswith("f\t"):

@@ -16,11 +16,9 @@ from dataclasses import dataclass
 from functools import cache
 from numbers import Integral, Real
 
-
-from .core.limits import (FACTORIZATIONS, MAX_SEED, check_neighborhood_size,  # noqa: F401 (the table's limits)
-                          minimum_neighborhood_size)
-from .errors import ParameterError
 from .core.errors import CONFIG_WORDS
+from .core.limits import FACTORIZATIONS, MAX_SEED, check_neighborhood_size, minimum_neighborhood_size  # noqa: F401 (the table's limits)
+from .errors import ParameterError
 
 
 @cache

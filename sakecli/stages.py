@@ -19,9 +19,21 @@ import time
 import numpy as np
 
 from ._version import __version__
-from .artifacts import (SCHEMAS, Artifact, ArtifactWriter, check_target, is_regular_file,
-                        read_artifact, read_artifact_lazily, read_provenance, read_small_file, remove_own_temps,
-                        same_file, temp_path, write_artifact)
+from .artifacts import (
+    SCHEMAS,
+    Artifact,
+    ArtifactWriter,
+    check_target,
+    is_regular_file,
+    read_artifact,
+    read_artifact_lazily,
+    read_provenance,
+    read_small_file,
+    remove_own_temps,
+    same_file,
+    temp_path,
+    write_artifact,
+)
 from .config import config_hash, config_values
 from .core.graph import merge_duplicates
 from .core.landmarks import resolve_landmarks
@@ -35,7 +47,6 @@ from .run_cache import FOLDER as RUN_CACHE_FOLDER
 from .run_cache import RunCache
 from .stage_table import _DATA_KEYS, NEUTRAL, STAGE_TABLE, Stage  # noqa: F401 (the table, declared apart)
 
-
 STAGES = tuple(s.name for s in STAGE_TABLE)
 STAGE = {s.name: s for s in STAGE_TABLE}
 
@@ -48,7 +59,7 @@ def config_value(cfg, key):
     return node
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def module_digest(name):
     """blake2b of a module's source file, read once per process (without importing it)."""
     spec = importlib.util.find_spec(name)
@@ -118,28 +129,13 @@ class Reporter:
         return report
 
 
-#: the modules of compiled kernels every embedding runs (sakecli/core/)
-KERNEL_MODULES = ("dijkstra", "local_kernels", "assemble_kernels")
-
-
-def kernels_compiled():
-    """True when numba's on-disk cache holds the compiled kernels of every module in :data:`KERNEL_MODULES`."""
-    import glob
-
-    from . import core
-
-    folders = [os.path.join(os.path.dirname(core.__file__), "__pycache__")]
-    if os.environ.get("NUMBA_CACHE_DIR"):
-        folders.append(os.environ["NUMBA_CACHE_DIR"])
-    return all(any(glob.glob(os.path.join(f, "**", f"{name}.*.nbi"), recursive=True) for f in folders)
-               for name in KERNEL_MODULES)
-
-
 def announce_compilation(reporter):
-    """Say once, on a fresh install, that the first stage times include compiling the kernels."""
-    if not kernels_compiled():
-        reporter.log("  first run: compiling the numerical kernels (numba, about 20 s, cached afterwards); "
-                     "this run's stage times include it")
+    """Say once, when this process compiles a kernel numba's cache lacks (a fresh install), that the stage
+    times include compiling (:func:`sakecli.kernel_cache.announce_first_compile`)."""
+    if not reporter.quiet:
+        from .kernel_cache import announce_first_compile
+
+        announce_first_compile(reporter.stream)
 
 
 class Stale(SakeError):

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from sakecli import engine as _engine
-from sakecli.core import embed, landmarks as L
+from sakecli.core import embed
+from sakecli.core import landmarks as L
 from sakecli.data.generators import swiss_roll
 from sakecli.errors import SakeError
 

@@ -148,15 +148,44 @@ def test_digits_cli_defaults_lay_the_two_components_side_by_side(sake, tmp_path)
     assert not overlap and ratio <= 1.0
 
 
-def test_first_run_announces_the_kernel_compilation(sake, tmp_path, monkeypatch):
-    from sakecli import stages
+def test_a_process_that_compiles_a_kernel_says_so_once():
+    import subprocess
+    import sys
+    import textwrap
+
+    script = textwrap.dedent("""
+        from numba import njit
+        from sakecli.kernel_cache import announce_first_compile
+
+        announce_first_compile()
+
+        def foreign(x):
+            return x - 1
+
+        njit(foreign)(1)  # not sakecli's: no line
+        print("after foreign", flush=True)
+        for name in ("first", "second"):
+            def kernel(x):
+                return x + 1
+            kernel.__module__ = "sakecli.core.probe"  # as a kernel of the package (numba's cache lacks it)
+            njit(kernel)(1)
+    """)
+    res = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr
+    assert res.stderr.count("compiling the numerical kernels") == 1
+    assert "sake compile" in res.stderr
+
+
+def test_a_run_on_a_warm_kernel_cache_says_nothing_of_compiling(sake, tmp_path):
+    import subprocess
+    import sys
 
     path = write(str(tmp_path), {**ROLL, "output": "run", "data": {"generator": "swiss_roll", "n": 300}})
-    monkeypatch.setattr(stages, "kernels_compiled", lambda: False)
-    res = sake("run", path)
-    assert res.exit_code == 0 and res.output.count("compiling the numerical kernels") == 1
-    monkeypatch.setattr(stages, "kernels_compiled", lambda: True)
-    assert "compiling" not in sake("run", path, "--force").output
+    assert sake("run", path).exit_code == 0  # compiles what the cache lacks, if anything
+    res = subprocess.run([sys.executable, "-m", "sakecli", "run", path, "--force"], capture_output=True, text=True,
+                         timeout=300)  # a new process: every kernel loaded from numba's cache
+    assert res.returncode == 0, res.stderr
+    assert "ran" in res.stdout and "compiling" not in res.stderr
 
 
 def test_knn_ties_are_broken_by_index_whatever_the_search():

@@ -1,7 +1,6 @@
 """The isometric finish and the self-check's building blocks against exact oracles."""
 
 import numpy as np
-import scipy.sparse as sp
 
 from sakecli.core import assemble, isometric, selfcheck, solve
 

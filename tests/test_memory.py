@@ -4,7 +4,6 @@ import subprocess
 import sys
 import textwrap
 
-
 from sakecli.core import pipeline
 from sakecli.data.generators import swiss_roll
 

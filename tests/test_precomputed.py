@@ -8,8 +8,8 @@ import warnings
 
 import numpy as np
 import pytest
-from scipy.spatial.distance import cdist
 import scipy.sparse as sp
+from scipy.spatial.distance import cdist
 from sklearn.datasets import make_s_curve
 from sklearn.manifold import Isomap
 from sklearn.neighbors import kneighbors_graph

@@ -64,7 +64,8 @@ def test_bent_box_in_R5_is_recovered():
 def test_normalized_eigenproblem_keeps_a_short_axis_among_the_lowest_modes():
     # height-5 roll (aspect 18:1): with the identity normalization the height sorts above harmonics of
     # the long axis; with the local variance form both affine functions are the two lowest modes
-    from sakecli.core import assemble, pipeline as pl, solve
+    from sakecli.core import assemble, solve
+    from sakecli.core import pipeline as pl
 
     X, U = gen.swiss_roll(2000, seed=0, height=5)
     g = pl.step_graph(X, 8)

@@ -3,8 +3,8 @@
 import errno
 import fcntl
 import os
-import shutil
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -1157,7 +1157,7 @@ def _plant_remembered_state(folder, draw):
     elif kind == "dir":
         path.mkdir()
     elif kind == "pair":  # a hand-written pair, out of range or not
-        path.write_text('{"pair": [%d, %d]}' % (draw.pick([1, 8, 10 ** 6]), draw.pick([2, 16, 10 ** 6])))
+        path.write_text(f'{{"pair": [{draw.pick([1, 8, 10 ** 6])}, {draw.pick([2, 16, 10 ** 6])}]}}')
     else:
         path.write_bytes(b" " * (1 << 20))
 

@@ -204,13 +204,12 @@ class _Server:
         self.thread.start()
 
     def _serve(self):
-        import socket
         import time
 
         while time.monotonic() < self.stop:
             try:
                 conn, _ = self.sock.accept()
-            except (socket.timeout, OSError):
+            except (TimeoutError, OSError):
                 continue
             self.conns.append(conn)
             if self.reply is not None:

@@ -9,8 +9,15 @@ from sklearn.neighbors import NearestNeighbors
 
 from sakecli import SAKE
 from sakecli.core.quality import affine_error
-from sakecli.core.transform import (affine_placement, augmented_graph, knn_seeds, new_point_neighborhoods,
-                                    seeded_dijkstra, transform_chunk, transform_points)
+from sakecli.core.transform import (
+    affine_placement,
+    augmented_graph,
+    knn_seeds,
+    new_point_neighborhoods,
+    seeded_dijkstra,
+    transform_chunk,
+    transform_points,
+)
 from sakecli.data.generators import flat_patch, swiss_roll
 
 

@@ -11,6 +11,7 @@ from numba import njit, prange
 
 from .native import kernel
 
+
 @njit(cache=True)
 def _row_columns(a, nb_ptr, nb_idx, mem_ptr, mem_nb, seen, out, offset, write):
     """Distinct columns of row a of Q (the members of every neighborhood holding a), unsorted.

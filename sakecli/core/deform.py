@@ -25,13 +25,13 @@ import time
 
 import numpy as np
 
-from .errors import DataError
+from .deform_options import OPTIONS as _OPTIONS
+from .deform_options import check_options
 from .deform_solve import affine_fit, lowest_block
+from .errors import DataError
 from .mesh import point_normals, vertex_normals
 from .multilaplacian import deformation_q
 from .poles import inside_poles, pole_neighborhoods
-from .deform_options import check_options
-from .deform_options import OPTIONS as _OPTIONS
 from .refine import ANDERSON_DEPTH, Refiner, refine_pairs, truss_pairs
 from .solve import default_shift, factorize_shifted
 from .surface_neighborhoods import check_connected, knn_neighborhoods, ragged, ring_neighborhoods

@@ -42,7 +42,7 @@ def lowest_block(Q, m, start, seed=0, tol=1e-10, maxiter=100, solve=None, extra=
     b = V.shape[1]
     solves = 0
     res = np.inf
-    for it in range(1, maxiter + 1):
+    for it in range(1, maxiter + 1):  # noqa: B007 (the count is returned)
         W = solve(np.asfortranarray(V))
         solves += b
         W -= W.mean(axis=0)

@@ -31,12 +31,12 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
-from .errors import ParameterError, SakeError
 from . import graph as _graph
 from . import landmarks as _landmarks
 from . import pipeline
 from . import precomputed as _precomputed
 from .chunks import in_order
+from .errors import ParameterError, SakeError
 from .local import LocalProblem, centred_gram, local_cpu_seconds, neighborhoods_per_call, unfold_chunk
 from .neighborhoods import check_neighborhood_size
 from .quality import affine_error, affine_error_chunked, rigid_error, rigid_error_chunked

@@ -123,7 +123,7 @@ def align_to_local(Z, index, Y, normalization, iterations=ALIGN_ITERATIONS, meth
     Z = np.array(Z, float) - np.mean(Z, axis=0)
     mixer = AndersonMixer(ANDERSON_MEMORY)
     sweeps, energy, residual = 0, float("nan"), float("nan")
-    for sweeps in range(1, iterations + 1):
+    for sweeps in range(1, iterations + 1):  # noqa: B007 (the count is returned)
         swept, energy = _sweep(Z, index, Y, scatter, solve)
         residual = np.linalg.norm(swept - Z) / max(np.linalg.norm(swept), 1e-300)
         Z = mixer.next(Z, swept)

@@ -31,8 +31,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import ParameterError, SakeError
 from . import transform as _transform
+from .errors import ParameterError, SakeError
 from .graph import NearestIndex
 
 #: ``landmarks: auto`` on a manifold of dimension d <= 2: landmark mode from this many points ...

@@ -11,6 +11,7 @@ from numba import njit, prange
 
 from .native import kernel
 
+
 @njit(cache=True)
 def _local_adjacency(members, indptr, indices, adj, start=0):
     """adj[a, b] = True when members[a] and members[b] are graph neighbours (a, b >= start).
@@ -527,7 +528,7 @@ def _top_eigenpairs(B, d, start, vals, vecs, maxiter=60, tol=1e-13):
     Qm = start.copy()
     if not _orthonormalize(Qm):
         return False
-    for it in range(maxiter):
+    for _ in range(maxiter):
         Z = B @ Qm
         H = Qm.T @ Z
         theta, S = np.linalg.eigh(0.5 * (H + H.T))

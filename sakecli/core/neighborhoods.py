@@ -3,9 +3,9 @@
 import numba
 import numpy as np
 
+from .dijkstra import bounded_dijkstra
 from .errors import ParameterError
 from .limits import check_neighborhood_size, minimum_neighborhood_size  # noqa: F401 (the rule: here)
-from .dijkstra import bounded_dijkstra
 
 
 def geodesic_neighborhoods(graph, K, pad_small=False):

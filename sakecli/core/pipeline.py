@@ -8,7 +8,6 @@ import numpy as np
 import scipy.sparse as sp
 from threadpoolctl import threadpool_limits
 
-from .errors import ParameterError
 from . import assemble as _assemble
 from . import denoise as _denoise
 from . import graph as _graph
@@ -17,6 +16,7 @@ from . import local as _local
 from . import neighborhoods as _neighborhoods
 from . import selfcheck as _selfcheck
 from . import solve as _solve
+from .errors import ParameterError
 
 #: use one global Gram matrix X X^T when D is large and n x n fits in this many bytes
 GLOBAL_GRAM_MAX_BYTES = 1 << 30

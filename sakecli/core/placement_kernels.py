@@ -395,7 +395,6 @@ def place_kernel(X_new, order, candidates, points, indptr, indices, lengths, Z, 
     """
     c, D = X_new.shape
     k = candidates.shape[1]
-    n_train = indptr.size - 1
     out_dim = Z.shape[1]
     m = K + 1
     q = d * (d + 1) // 2

@@ -81,15 +81,15 @@ unfoldings, folded from the start, dominate), so it is not used.
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse.csgraph import connected_components, dijkstra
 from numba import prange
+from scipy.sparse.csgraph import connected_components, dijkstra
 
-from .errors import DataError, ParameterError
 from . import assemble as _assemble
 from . import isometric as _isometric
 from . import pipeline as _pipeline
 from . import selfcheck as _selfcheck
 from . import solve as _solve
+from .errors import DataError, ParameterError
 from .local import center_gram, local_geometry, local_in_chunks
 from .native import kernel
 

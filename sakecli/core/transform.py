@@ -29,7 +29,6 @@ import threading
 import numba
 import numpy as np
 import scipy.sparse as sp
-
 from threadpoolctl import threadpool_limits
 
 from . import denoise as _denoise

@@ -28,7 +28,6 @@ from .images import ImageFolder, list_images
 from .sources import RowSource, open_zarr
 
 
-
 def generator_registry():
     """name -> generator function (every public function returning (X, U))."""
     return {name: fn for name, fn in vars(generators).items()

@@ -1,0 +1,219 @@
+"""The compiled (numba) kernels: compiled ahead by ``sake compile``, announced when a process compiles them.
+
+numba compiles a kernel the first time it is called with a new signature and,
+with ``cache=True`` (every kernel of :mod:`sakecli.core`), stores the machine
+code on disk: next to the sources (``__pycache__``) or under ``NUMBA_CACHE_DIR``
+when that is set.  :func:`compile_all` calls every kernel a front end can reach
+through small fits, placements and deformations, so that the first real fit of
+an install loads them instead of compiling them.  A process that compiles a
+kernel anyway says so once on stderr (:func:`announce_first_compile`; numba's
+own ``numba:compile`` event, which fires only when the cache has no code for a
+call, so the check costs nothing).
+"""
+
+import glob
+import importlib
+import os
+import sys
+import threading
+import time
+
+#: the modules of :mod:`sakecli.core` that hold compiled kernels
+KERNEL_MODULES = ("dijkstra", "local_kernels", "assemble_kernels", "denoise_kernels", "placement_kernels",
+                  "precomputed", "refine")
+
+#: kernels no front end calls: the reference implementations the tests check the compiled placement against
+#: (:func:`sakecli.core.transform.transform_chunk`, tests/test_placement_kernels.py)
+REFERENCE_KERNELS = ("local_kernels._seeded_adjacency", "local_kernels._affine_weights",
+                     "local_kernels._curvature_gram", "local_kernels.local_squared_distances",
+                     "local_kernels.placement_kernel")
+
+#: the one line a process prints when it compiles a kernel (see :func:`announce_first_compile`)
+COLD_CACHE_LINE = ("sakecli: compiling the numerical kernels (numba; once per install, {seconds} in all, "
+                   "cached on disk afterwards); `sake compile` compiles them ahead of the first fit")
+#: the one-time compile time of :func:`compile_all` as measured (benchmarks/results/first_fit.md)
+COMPILE_SECONDS = "about 2 minutes"
+
+_announce = {"installed": False, "said": False}
+_announce_lock = threading.Lock()
+
+
+def _is_sakecli_kernel(data):
+    dispatcher = (data or {}).get("dispatcher")
+    module = getattr(getattr(dispatcher, "py_func", None), "__module__", "") or ""
+    return module.startswith("sakecli.")
+
+
+def announce_first_compile(stream=None):
+    """From now on, print :data:`COLD_CACHE_LINE` once on ``stream`` (stderr) when this process compiles a
+    sakecli kernel that numba's cache did not hold.  Idempotent; costs nothing while the cache is warm."""
+    with _announce_lock:
+        if _announce["installed"]:
+            return
+        _announce["installed"] = True
+    from numba.core import event
+
+    class Listener(event.Listener):
+        def on_start(self, ev):
+            if _announce["said"] or not _is_sakecli_kernel(ev.data):
+                return
+            _announce["said"] = True
+            print(COLD_CACHE_LINE.format(seconds=COMPILE_SECONDS), file=stream or sys.stderr, flush=True)
+
+        def on_end(self, ev):
+            pass
+
+    event.register("numba:compile", Listener())
+
+
+def kernel_dispatchers(reference=False):
+    """{'module.name': numba dispatcher} of every compiled kernel of :data:`KERNEL_MODULES` (imports them) that a
+    front end calls (``reference``: also :data:`REFERENCE_KERNELS`)."""
+    from numba.core.registry import CPUDispatcher
+
+    found = {}
+    for name in KERNEL_MODULES:
+        module = importlib.import_module(f"sakecli.core.{name}")
+        for attr, value in vars(module).items():
+            dispatcher = getattr(value, "compiled", value)  # a sakecli.core.native.kernel wraps its dispatcher
+            if isinstance(dispatcher, CPUDispatcher) and dispatcher.py_func.__module__ == module.__name__:
+                if dispatcher.targetoptions.get("inline") == "always":
+                    continue  # compiled into its callers only
+                if f"{name}.{attr}" in REFERENCE_KERNELS and not reference:
+                    continue
+                found[f"{name}.{attr}"] = dispatcher
+    return found
+
+
+def cache_folder():
+    """The folder where numba caches sakecli's kernels (it honours ``NUMBA_CACHE_DIR``)."""
+    dispatcher = next(iter(kernel_dispatchers().values()))
+    return dispatcher._cache._cache_path
+
+
+def cached_kernels():
+    """(cached, total): how many of :func:`kernel_dispatchers` have compiled code in numba's cache (an index
+    file; read from the folder listing, nothing is loaded)."""
+    dispatchers = kernel_dispatchers()
+    cached = 0
+    for dispatcher in dispatchers.values():
+        cache = dispatcher._cache
+        index = os.path.join(cache._cache_path, cache._cache_file._index_name)
+        cached += os.path.exists(index)
+    return cached, len(dispatchers)
+
+
+def compiled_in_this_process():
+    """{'module.name': number of signatures compiled (not loaded from the cache) by this process}."""
+    out = {}
+    for name, dispatcher in kernel_dispatchers(reference=True).items():
+        misses = sum(dispatcher.stats.cache_misses.values())
+        if misses:
+            out[name] = misses
+    return out
+
+
+def _embedding_workloads():
+    """(label, callable) of the work that reaches every kernel of the embedding's front ends."""
+    import numpy as np
+
+    from .data.generators import swiss_roll
+    from .estimator import SAKE
+
+    X, _ = swiss_roll(1000, seed=0, height=5.0)
+    state = {}
+
+    def clean():
+        state["model"] = SAKE().fit(X)
+
+    def options():
+        SAKE(smooth=True).fit(X[:400])
+        SAKE(geodesic_correction=False).fit(X[:400])
+
+    def noisy():
+        SAKE().fit(swiss_roll(1000, seed=0, height=5.0, noise=0.3)[0])
+
+    def landmarks():
+        SAKE(landmarks=300).fit(swiss_roll(1500, seed=1, height=5.0)[0])
+
+    def transform():
+        state["model"].transform(X[:200] + 0.01)
+
+    def precomputed():
+        from sklearn.neighbors import kneighbors_graph
+
+        SAKE(metric="precomputed").fit(kneighbors_graph(X[:600], 12, mode="distance"))
+
+    def dimension():
+        from .core.dimension import estimate_dimension
+
+        estimate_dimension(np.ascontiguousarray(X[:600]))
+
+    return [("embedding: graph, neighborhoods, local, assemble, isometric finish", clean),
+            ("embedding options: smooth, no geodesic correction", options),
+            ("denoise (noisy data)", noisy),
+            ("landmark placement", landmarks),
+            ("transform (new points)", transform),
+            ("precomputed distances", precomputed),
+            ("intrinsic dimension", dimension)]
+
+
+def _deform_workloads():
+    """(label, callable) of the work that reaches every kernel of the deformation."""
+    import numpy as np
+
+    from .core.deform import deform
+    from .core.mesh import bar_mesh
+
+    V, F = bar_mesh(segments=12)
+    bottom = np.flatnonzero(V[:, 2] < 0.2)
+    top = np.flatnonzero(V[:, 2] > V[:, 2].max() - 0.2)
+    H = np.concatenate([bottom, top])
+    T = np.concatenate([V[bottom], V[top] + [0.3, 0.0, 0.0]])
+
+    def mesh():
+        deform(V, H, T, faces=F, poles=8, refine=2)
+
+    def points():
+        deform(V, H, T, poles=8, refine=2)
+
+    def bending():
+        deform(V, H, T, faces=F, refine=2, w_b=1.0)
+
+    return [("deform a mesh: poles, refine", mesh), ("deform a point set: poles, refine", points),
+            ("deform with bending stiffness", bending)]
+
+
+def compile_all(report=None):
+    """Compile (or load from numba's cache) every kernel a front end can reach; returns the seconds taken.
+
+    ``report(line)`` gets one line per group of work: its seconds and the kernels it compiled.
+    """
+    report = report or (lambda line: None)
+    _announce["said"] = True  # this is the compilation the line would announce
+    report(f"numba cache    {cache_folder()}")
+    start = time.perf_counter()
+    seen = {}
+    import warnings
+
+    for label, work in _embedding_workloads() + _deform_workloads():
+        t0 = time.perf_counter()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # the small inputs' result warnings are not the point here
+            work()
+        compiled = compiled_in_this_process()
+        new = {k: n - seen.get(k, 0) for k, n in compiled.items() if n > seen.get(k, 0)}
+        seen = compiled
+        count = sum(new.values())
+        names = f" ({', '.join(sorted(new))})" if new else " (all loaded from the cache)"
+        report(f"compiled       {label}: {count} kernel signature{'s' if count != 1 else ''} in "
+               f"{time.perf_counter() - t0:.1f} s{names}")
+    cached, total = cached_kernels()
+    report(f"cached         {cached} of {total} kernels")
+    return time.perf_counter() - start
+
+
+def stale_cache_files():
+    """Cache files of sakecli's kernels in :func:`cache_folder` (for a clean recompilation)."""
+    folder = cache_folder()
+    return sorted(glob.glob(os.path.join(folder, "*.nbi")) + glob.glob(os.path.join(folder, "*.nbc")))
