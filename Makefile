@@ -2,14 +2,14 @@ PYTHON ?= python3
 # this Makefile's folder: every target runs there, so `make -C path` and `make -f path/Makefile` work from anywhere
 ROOT := $(patsubst %/,%,$(dir $(abspath $(lastword $(MAKEFILE_LIST)))))
 
-.PHONY: install install-fast demo test test-all figures figures-smoke bench bench-scale bench-huge bench-ooc bench-landmark-quality bench-quality bench-noise bench-noise-shapes data data-synthetic data-faces data-lightstage bench-images bench-view bench-startup bench-rerun bench-landmark-seeds clean
+.PHONY: install install-fast demo test test-all figures figures-smoke bench bench-scale bench-huge bench-ooc bench-landmark-quality bench-quality bench-noise bench-noise-shapes data data-synthetic data-faces data-lightstage bench-images bench-view bench-startup bench-rerun bench-landmark-seeds bench-first-fit lint clean
 
-# the package and its test dependencies, then (best effort) the fast sparse Cholesky
+# the package with every extra and the contributors' tools (tests, lint, docs), then (best effort) the fast
+# sparse Cholesky, then every numba kernel compiled once (cached for every later process)
 install:
-	cd "$(ROOT)" && $(PYTHON) -m pip install -e ".[test]"
+	cd "$(ROOT)" && $(PYTHON) -m pip install -e ".[all,test,docs]"
 	-@$(MAKE) --no-print-directory -C "$(ROOT)" install-fast
-	@echo "compiling the numerical kernels (numba, once; cached for every later run)"
-	cd "$(ROOT)" && $(PYTHON) -c "from sakecli import SAKE; from sakecli.data.generators import swiss_roll; SAKE().fit(swiss_roll(400, seed=0, height=5.0)[0])"
+	cd "$(ROOT)" && $(PYTHON) -m sakecli compile
 
 # CHOLMOD through scikit-sparse: needs SuiteSparse's headers (Debian: libsuitesparse-dev, as root), and runs on
 # the system's BLAS: Debian's default is the reference BLAS (one thread, unoptimized), so OpenBLAS comes with it
@@ -109,6 +109,14 @@ bench-landmark-seeds:
 # a rerun of a finished 200,000-point run (every stage fresh) against `sake --help`
 bench-rerun:
 	cd "$(ROOT)" && $(PYTHON) benchmarks/bench_rerun.py 200000 3
+
+# the first SAKE().fit after `sake compile` on an empty numba cache, against the same fit in the next process
+bench-first-fit:
+	cd "$(ROOT)" && $(PYTHON) benchmarks/bench_first_fit.py -o benchmarks/results/first_fit.md
+
+# ruff's lint and format check (as .ci/run)
+lint:
+	cd "$(ROOT)" && $(PYTHON) -m ruff check . && $(PYTHON) -m ruff format --check .
 
 clean:
 	cd "$(ROOT)" && rm -rf runs
