@@ -92,14 +92,14 @@ def cache_folder():
 
 
 def cached_kernels():
-    """(cached, total): how many of :func:`kernel_dispatchers` have compiled code in numba's cache (an index
-    file; read from the folder listing, nothing is loaded)."""
+    """(cached, total): how many of :func:`kernel_dispatchers` have compiled code in numba's cache that this
+    numba and these sources can load (each kernel's index file is read; no machine code is loaded)."""
     dispatchers = kernel_dispatchers()
     cached = 0
     for dispatcher in dispatchers.values():
-        cache = dispatcher._cache
-        index = os.path.join(cache._cache_path, cache._cache_file._index_name)
-        cached += os.path.exists(index)
+        index_file = dispatcher._cache._cache_file
+        # numba's own check: an index written by another numba version or for other sources reads as empty
+        cached += bool(os.path.exists(index_file._index_path) and index_file._load_index())
     return cached, len(dispatchers)
 
 
@@ -184,6 +184,48 @@ def _deform_workloads():
             ("deform with bending stiffness", bending)]
 
 
+class _CompileTimes:
+    """Seconds numba spends compiling each sakecli kernel, outermost compilations only (a kernel's callees
+    compile inside it and count towards it), from the ``numba:compile`` events."""
+
+    def __init__(self):
+        from numba.core import event
+
+        self.seconds, self._open = {}, threading.local()
+        times = self
+
+        class Listener(event.Listener):
+            def on_start(self, ev):
+                stack = times._stack()
+                stack.append(time.perf_counter())
+
+            def on_end(self, ev):
+                stack = times._stack()
+                started = stack.pop()
+                if not stack and _is_sakecli_kernel(ev.data):
+                    py_func = ev.data["dispatcher"].py_func
+                    name = f"{py_func.__module__.rsplit('.', 1)[-1]}.{py_func.__name__}"
+                    times.seconds[name] = times.seconds.get(name, 0.0) + time.perf_counter() - started
+
+        self.listener = Listener()
+        event.register("numba:compile", self.listener)
+
+    def _stack(self):
+        if not hasattr(self._open, "stack"):
+            self._open.stack = []
+        return self._open.stack
+
+    def close(self):
+        from numba.core import event
+
+        event.unregister("numba:compile", self.listener)
+
+    def slowest(self, count=5):
+        """'name s, ...' of the ``count`` kernels that took longest to compile."""
+        top = sorted(self.seconds.items(), key=lambda kv: -kv[1])[:count]
+        return ", ".join(f"{name} {seconds:.1f} s" for name, seconds in top)
+
+
 def compile_all(report=None):
     """Compile (or load from numba's cache) every kernel a front end can reach; returns the seconds taken.
 
@@ -196,11 +238,16 @@ def compile_all(report=None):
     seen = {}
     import warnings
 
+    times = _CompileTimes()
     for label, work in _embedding_workloads() + _deform_workloads():
         t0 = time.perf_counter()
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # the small inputs' result warnings are not the point here
-            work()
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # the small inputs' result warnings are not the point here
+                work()
+        except BaseException:
+            times.close()
+            raise
         compiled = compiled_in_this_process()
         new = {k: n - seen.get(k, 0) for k, n in compiled.items() if n > seen.get(k, 0)}
         seen = compiled
@@ -208,6 +255,9 @@ def compile_all(report=None):
         names = f" ({', '.join(sorted(new))})" if new else " (all loaded from the cache)"
         report(f"compiled       {label}: {count} kernel signature{'s' if count != 1 else ''} in "
                f"{time.perf_counter() - t0:.1f} s{names}")
+    times.close()
+    if times.seconds:
+        report(f"slowest        {times.slowest()} (of {sum(times.seconds.values()):.1f} s compiling)")
     cached, total = cached_kernels()
     report(f"cached         {cached} of {total} kernels")
     return time.perf_counter() - start

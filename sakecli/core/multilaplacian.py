@@ -30,7 +30,8 @@ def edge_basis(P, nb_ptr, nb_idx, max_rank=3):
     basis = np.zeros((nb_idx.size - c, 3))
     basis_ptr = (nb_ptr[:-1] - np.arange(c)).astype(np.int64)
     rank = np.zeros(c, np.int64)
-    max_rank = np.ascontiguousarray(np.broadcast_to(np.asarray(max_rank, np.int64), (c,)))
+    # a writable copy whether max_rank is a number or an array: one compiled signature, not a read-only twin
+    max_rank = np.array(np.broadcast_to(np.asarray(max_rank, np.int64), (c,)))
     ragged_edge_bases(np.ascontiguousarray(P, np.float64), np.asarray(nb_ptr, np.int64), np.asarray(nb_idx, np.int64),
                       max_rank, DEGENERATE_TOL, basis, basis_ptr, rank)
     return basis, basis_ptr, rank
