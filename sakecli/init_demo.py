@@ -17,9 +17,9 @@ DEMO_POINTS = {"n": 2000, "seed": 0}
 
 def demo_files():
     """{file name: description} of what :func:`write_demo` writes, in order."""
-    return {"config.yaml": "an embedding config (sake run)",
-            "roll.h5": f"{DEMO_POINTS['n']} points of a Swiss roll (X) and their truth (U)",
-            "deform.yaml": "a deformation config (sake deform)",
+    return {"config.yaml": "an embedding config, for sake run",
+            "roll.h5": f"{DEMO_POINTS['n']} points of a Swiss roll, X, with their truth U",
+            "deform.yaml": "a deformation config, for sake deform",
             "bar.off": "the bar mesh it bends"}
 
 
