@@ -42,28 +42,27 @@ def sake_blocked(*args, cwd=None):
 
 
 def test_core_features_run_without_the_extras(tmp_path):
+    cfg = tmp_path / "roll.yaml"
+    cfg.write_text(yaml.safe_dump({"output": "run", "dim": 2,
+                                   "data": {"generator": "swiss_roll", "n": 300, "seed": 0,
+                                            "params": {"height": 5.0}}}))
     result = run_blocked("""
         import numpy as np
         from sakecli import SAKE
+        from sakecli.cli import main
         from sakecli.data.generators import swiss_roll
 
-        X, U = swiss_roll(400, seed=0, height=5.0)
+        X, U = swiss_roll(300, seed=0, height=5.0)
         model = SAKE(n_components=2)
         Z = model.fit_transform(X)
-        assert Z.shape == (400, 2) and np.isfinite(Z).all()
+        assert Z.shape == (300, 2) and np.isfinite(Z).all()
         assert model.transform(X[:5] + 1e-3).shape == (5, 2)
+        main.main(["run", sys.argv[1], "-q"], standalone_mode=False)  # sake run, in this process
         loaded = sorted(m for m in sys.modules if m.split(".")[0] in RefuseExtras.blocked)
         print("loaded", loaded)
-    """)
+    """, cfg, cwd=tmp_path)
     assert result.returncode == 0, result.stderr
     assert "loaded []" in result.stdout
-
-    cfg = tmp_path / "roll.yaml"
-    cfg.write_text(yaml.safe_dump({"output": "run", "dim": 2,
-                                   "data": {"generator": "swiss_roll", "n": 400, "seed": 0,
-                                            "params": {"height": 5.0}}}))
-    result = sake_blocked("run", cfg, "-q")
-    assert result.returncode == 0, result.stderr
     assert (tmp_path / "run" / "embedding.h5").is_file()
     assert "affine_error" in result.stdout
 
