@@ -31,8 +31,9 @@ REFERENCE_KERNELS = ("local_kernels._seeded_adjacency", "local_kernels._affine_w
 #: the one line a process prints when it compiles a kernel (see :func:`announce_first_compile`)
 COLD_CACHE_LINE = ("sakecli: compiling the numerical kernels (numba; once per install, {seconds} in all, "
                    "cached on disk afterwards); `sake compile` compiles them ahead of the first fit")
-#: the one-time compile time of :func:`compile_all` as measured (benchmarks/results/first_fit.md)
-COMPILE_SECONDS = "about 2 minutes"
+#: the one-time compile of every kernel (:func:`compile_all` on an empty cache: 156 s user + 8 s system CPU,
+#: measured with /usr/bin/time on a 2-core machine; benchmarks/results/first_fit.md)
+COMPILE_SECONDS = "up to about 160 s of CPU time"
 
 _announce = {"installed": False, "said": False}
 _announce_lock = threading.Lock()
