@@ -145,3 +145,19 @@ def test_release_files_are_there():
     with open(os.path.join(ROOT, "CHANGELOG.md")) as fh:
         changelog = fh.read()
     assert "## [Unreleased]" in changelog and "## [0.1.0]" in changelog
+
+
+@pytest.mark.slow
+def test_the_wheel_carries_the_package_data(tmp_path):
+    import zipfile
+
+    res = subprocess.run([sys.executable, "-m", "build", "--wheel", "--outdir", str(tmp_path), ROOT],
+                         capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr[-2000:]
+    (wheel,) = tmp_path.glob("sakecli-*.whl")
+    names = set(zipfile.ZipFile(wheel).namelist())
+    for name in ("sakecli/templates/config.yaml", "sakecli/templates/deform.yaml", "sakecli/data/meshes/bar.off",
+                 "sakecli/__main__.py"):
+        assert name in names
+    assert any(n.endswith("licenses/LICENSE") for n in names)
+    assert not any(n.endswith((".nbi", ".nbc")) for n in names)  # no compiled kernels of this machine
