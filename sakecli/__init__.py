@@ -16,8 +16,8 @@ def __getattr__(name):
 
         return SAKE
     if name in ("deform", "Deformer"):
+        from .compile_notice import announce_first_compile
         from .core import deform
-        from .kernel_cache import announce_first_compile
 
         announce_first_compile()
 

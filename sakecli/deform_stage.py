@@ -799,7 +799,7 @@ def run_deform(cfg, reporter=None):
     """
     reporter = reporter or Reporter()
     if not reporter.quiet:
-        from .kernel_cache import announce_first_compile
+        from .compile_notice import announce_first_compile
 
         announce_first_compile(reporter.stream)
     start = time.perf_counter()

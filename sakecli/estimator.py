@@ -11,13 +11,13 @@ from sklearn.neighbors import NearestNeighbors
 from sklearn.utils.validation import check_is_fitted
 
 from . import params as _params
+from .compile_notice import announce_first_compile
 from .core import embed as _embed
 from .core import pipeline
 from .core import precomputed as _precomputed
 from .core import transform as _transform
 from .core.graph import choose_knn_algorithm, merge_duplicates
 from .errors import DataError, SakeError, SakeWarning
-from .kernel_cache import announce_first_compile
 
 try:  # scikit-learn >= 1.6
     from sklearn.utils.validation import validate_data as _validate_data

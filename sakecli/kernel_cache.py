@@ -14,9 +14,10 @@ call, so the check costs nothing).
 import glob
 import importlib
 import os
-import sys
 import threading
 import time
+
+from .compile_notice import _announce, _is_sakecli_kernel, announce_first_compile  # noqa: F401 (re-exported)
 
 #: the modules of :mod:`sakecli.core` that hold compiled kernels
 KERNEL_MODULES = ("dijkstra", "local_kernels", "assemble_kernels", "denoise_kernels", "placement_kernels",
@@ -27,45 +28,6 @@ KERNEL_MODULES = ("dijkstra", "local_kernels", "assemble_kernels", "denoise_kern
 REFERENCE_KERNELS = ("local_kernels._seeded_adjacency", "local_kernels._affine_weights",
                      "local_kernels._curvature_gram", "local_kernels.local_squared_distances",
                      "local_kernels.placement_kernel")
-
-#: the one line a process prints when it compiles a kernel (see :func:`announce_first_compile`)
-COLD_CACHE_LINE = ("sakecli: compiling the numerical kernels (numba; once per install, {seconds} in all, "
-                   "cached on disk afterwards); `sake compile` compiles them ahead of the first fit")
-#: the one-time compile of every kernel (:func:`compile_all` on an empty cache: 156 s user + 8 s system CPU,
-#: measured with /usr/bin/time on a 2-core machine; benchmarks/results/first_fit.md)
-COMPILE_SECONDS = "up to about 160 s of CPU time"
-
-_announce = {"installed": False, "said": False}
-_announce_lock = threading.Lock()
-
-
-def _is_sakecli_kernel(data):
-    dispatcher = (data or {}).get("dispatcher")
-    module = getattr(getattr(dispatcher, "py_func", None), "__module__", "") or ""
-    return module.startswith("sakecli.")
-
-
-def announce_first_compile(stream=None):
-    """From now on, print :data:`COLD_CACHE_LINE` once on ``stream`` (stderr) when this process compiles a
-    sakecli kernel that numba's cache did not hold.  Idempotent; costs nothing while the cache is warm."""
-    with _announce_lock:
-        if _announce["installed"]:
-            return
-        _announce["installed"] = True
-    from numba.core import event
-
-    class Listener(event.Listener):
-        def on_start(self, ev):
-            if _announce["said"] or not _is_sakecli_kernel(ev.data):
-                return
-            _announce["said"] = True
-            print(COLD_CACHE_LINE.format(seconds=COMPILE_SECONDS), file=stream or sys.stderr, flush=True)
-
-        def on_end(self, ev):
-            pass
-
-    event.register("numba:compile", Listener())
-
 
 def kernel_dispatchers(reference=False):
     """{'module.name': numba dispatcher} of every compiled kernel of :data:`KERNEL_MODULES` (imports them) that a

@@ -133,7 +133,7 @@ def announce_compilation(reporter):
     """Say once, when this process compiles a kernel numba's cache lacks (a fresh install), that the stage
     times include compiling (:func:`sakecli.kernel_cache.announce_first_compile`)."""
     if not reporter.quiet:
-        from .kernel_cache import announce_first_compile
+        from .compile_notice import announce_first_compile
 
         announce_first_compile(reporter.stream)
 

@@ -600,7 +600,8 @@ def test_every_module_the_stages_run_is_in_some_stage_code_fingerprint():
     # the config before it is hashed), the parameter table's wording of messages, errors, the package version,
     # content digests
     bookkeeping = {"sakecli.artifacts", "sakecli.config", "sakecli.digest", "sakecli.errors", "sakecli.core.errors",
-                   "sakecli.params", "sakecli._version", "sakecli.run_cache", "sakecli.stage_table"}
+                   "sakecli.params", "sakecli._version", "sakecli.run_cache", "sakecli.stage_table",
+                   "sakecli.compile_notice", "sakecli.extras"}  # a line on stderr; the missing-extra message
     missing = sakecli_imports("sakecli.stages") - declared - bookkeeping
     assert not missing, f"modules run by the stages but in no stage's code: {sorted(missing)}"
 
