@@ -16,7 +16,10 @@ def __getattr__(name):
 
         return SAKE
     if name in ("deform", "Deformer"):
+        from .compile_notice import announce_first_compile
         from .core import deform
+
+        announce_first_compile()
 
         return getattr(deform, name)
     if name == "view":

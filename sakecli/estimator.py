@@ -11,6 +11,7 @@ from sklearn.neighbors import NearestNeighbors
 from sklearn.utils.validation import check_is_fitted
 
 from . import params as _params
+from .compile_notice import announce_first_compile
 from .core import embed as _embed
 from .core import pipeline
 from .core import precomputed as _precomputed
@@ -253,6 +254,7 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         if self.metric == "precomputed" and self.landmarks not in ("auto", "none"):
             raise ValueError(f"landmarks = {self.landmarks} needs point coordinates; with metric='precomputed' "
                              f"set landmarks='none'")
+        announce_first_compile()  # one line on stderr if this process compiles a kernel (a cold numba cache)
         with _estimator_errors():
             if self.metric == "precomputed":
                 self._fit_precomputed(X)

@@ -28,13 +28,12 @@ from .core.landmarks import resolve_landmarks
 from .data.loaders import data_fingerprint, load_data
 from .data.sources import is_source
 from .digest import file_digest
-from .engine import check_scheduler, is_distributed, make_engine
+from .engine import check_scheduler, is_distributed, make_engine, require_dask
 from .errors import ArtifactError, DataError, SakeError
 from .params import OPTION_KEYS, EmbedOptions, check_settings, word
 from .run_cache import FOLDER as RUN_CACHE_FOLDER
 from .run_cache import RunCache
 from .stage_table import _DATA_KEYS, NEUTRAL, STAGE_TABLE, Stage  # noqa: F401 (the table, declared apart)
-
 
 STAGES = tuple(s.name for s in STAGE_TABLE)
 STAGE = {s.name: s for s in STAGE_TABLE}
@@ -48,7 +47,7 @@ def config_value(cfg, key):
     return node
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def module_digest(name):
     """blake2b of a module's source file, read once per process (without importing it)."""
     spec = importlib.util.find_spec(name)
@@ -133,28 +132,13 @@ class Reporter:
         return report
 
 
-#: the modules of compiled kernels every embedding runs (sakecli/core/)
-KERNEL_MODULES = ("dijkstra", "local_kernels", "assemble_kernels")
-
-
-def kernels_compiled():
-    """True when numba's on-disk cache holds the compiled kernels of every module in :data:`KERNEL_MODULES`."""
-    import glob
-
-    from . import core
-
-    folders = [os.path.join(os.path.dirname(core.__file__), "__pycache__")]
-    if os.environ.get("NUMBA_CACHE_DIR"):
-        folders.append(os.environ["NUMBA_CACHE_DIR"])
-    return all(any(glob.glob(os.path.join(f, "**", f"{name}.*.nbi"), recursive=True) for f in folders)
-               for name in KERNEL_MODULES)
-
-
 def announce_compilation(reporter):
-    """Say once, on a fresh install, that the first stage times include compiling the kernels."""
-    if not kernels_compiled():
-        reporter.log("  first run: compiling the numerical kernels (numba, about 20 s, cached afterwards); "
-                     "this run's stage times include it")
+    """Say once, when this process compiles a kernel numba's cache lacks (a fresh install), that the stage
+    times include compiling (:func:`sakecli.kernel_cache.announce_first_compile`)."""
+    if not reporter.quiet:
+        from .compile_notice import announce_first_compile
+
+        announce_first_compile(reporter.stream)
 
 
 class Stale(SakeError):
@@ -456,6 +440,8 @@ class ArtifactStore(CheckpointStore):
         """Check the data against the config before anything is written (clear errors, exit 2)."""
         from .core.embed import landmark_rows
 
+        if is_distributed(self.cfg["engine"]["kind"], self.cfg["engine"]["scheduler"]):
+            require_dask()  # before the data are read: a missing extra is said first
         X = self.dataset().X
         self.check_truth_width()
         rows = landmark_rows(X, self.options(), self.landmark_memo)

@@ -25,9 +25,9 @@ import time
 
 import numpy as np
 
-from .errors import DataError
 from .graph import COORDINATE_HIGH
 from .deform_solve import affine_fit, lowest_block
+from .errors import DataError
 from .mesh import point_normals, vertex_normals
 from .multilaplacian import deformation_q
 from .poles import inside_poles, pole_neighborhoods
