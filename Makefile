@@ -2,7 +2,7 @@ PYTHON ?= python3
 # this Makefile's folder: every target runs there, so `make -C path` and `make -f path/Makefile` work from anywhere
 ROOT := $(patsubst %/,%,$(dir $(abspath $(lastword $(MAKEFILE_LIST)))))
 
-.PHONY: install install-fast demo test test-all figures figures-smoke bench bench-scale bench-huge bench-ooc bench-landmark-quality bench-quality bench-noise bench-noise-shapes data data-synthetic data-faces data-lightstage bench-images bench-view bench-startup bench-rerun bench-landmark-seeds clean
+.PHONY: install install-fast demo test test-all figures figures-smoke bench bench-scale bench-huge bench-ooc bench-landmark-quality bench-quality bench-noise bench-noise-shapes bench-random bench-golden data data-synthetic data-faces data-lightstage bench-images bench-view bench-startup bench-rerun bench-landmark-seeds clean
 
 # the package and its test dependencies, then (best effort) the fast sparse Cholesky
 install:
@@ -79,6 +79,17 @@ bench-noise:
 # noisy shapes bench-noise does not tune on (isotropic, heavy-tailed, a 3-manifold) against Isomap
 bench-noise-shapes:
 	cd "$(ROOT)" && $(PYTHON) benchmarks/bench_noise_shapes.py -o benchmarks/results/noise_shapes.md
+
+# held out: SAKE at its defaults against Isomap and LTSA on 200 random manifolds (sheets, flat tori, 3-boxes; random
+# density, noise, clutter) drawn from SEED (default: the time, printed); about an hour on 2 cores; not in CI
+SEED ?=
+bench-random:
+	cd "$(ROOT)" && $(PYTHON) benchmarks/bench_random.py $(if $(SEED),--seed $(SEED)) --count 200 --jobs 2 -o benchmarks/results/random.md
+
+# SAKE's affine_error on the quality and noise tables' cases against benchmarks/results/quality_golden.json: exit 1
+# listing every case more than 20% worse
+bench-golden:
+	cd "$(ROOT)" && $(PYTHON) benchmarks/check_golden.py
 
 # generated inputs: synthetic HDF5 files and the rendered image stand-ins (faces, light stage)
 data: data-synthetic data-faces data-lightstage

@@ -31,7 +31,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)  # random_manifolds
 sys.path.insert(1, os.path.dirname(HERE))  # the repository: paper.compare
 
-from random_manifolds import FAMILIES, draw_case  # noqa: E402
+from random_manifolds import FAMILIES, draw_case
 
 ISOMAP_K = (10, 15)
 LTSA_K = (12, 15)
@@ -85,7 +85,7 @@ def run_case(seed):
             Z = SAKE(n_components=d).fit_transform(X)
             row["sake"] = affine_error(Z[inlier], U[inlier]) if np.all(np.isfinite(Z[inlier])) else np.inf
             row["sake_failure"] = ""
-        except Exception as exc:  # reported in the row, as the peers' failures are
+        except Exception as exc:  # noqa: BLE001 (reported in the row, as the peers' failures are)
             row["sake"], row["sake_failure"] = np.inf, f"{type(exc).__name__}: {exc}"[:200]
         row["sake_s"] = time.perf_counter() - start
     said = [str(w.message) for w in caught if issubclass(w.category, SakeWarning)]
@@ -124,14 +124,14 @@ def summary_lines(rows):
     wins = sum(r["win"] for r in rows)
     ratios = np.array([r["ratio"] for r in rows])
     worst = rows[int(np.argmax(ratios))]
-    lines = [f"- SAKE lowest on **{wins} / {len(rows)}** cases ({100.0 * wins / len(rows):.1f} %); "
-             f"SAKE / best peer: median {np.median(ratios):.2f}, worst **{worst['ratio']:.2f}** "
-             f"(seed {worst['seed']}, {worst['family']}); cases worse than 1.5 x the best peer: "
-             f"{int(np.sum(ratios > 1.5))}.",
-             f"- SAKE warned on {sum(r['sake_warnings'] > 0 for r in rows)} cases "
-             f"({sum(r['sake_warnings'] > 0 and r['win'] for r in rows)} of them won); failed on "
-             f"{sum(bool(r['sake_failure']) for r in rows)}; LTSA failed (both k) on "
-             f"{sum(not np.isfinite(r['ltsa']) for r in rows)}.",
+    lines = [(f"- SAKE lowest on **{wins} / {len(rows)}** cases ({100.0 * wins / len(rows):.1f} %); "
+              f"SAKE / best peer: median {np.median(ratios):.2f}, worst **{worst['ratio']:.2f}** "
+              f"(seed {worst['seed']}, {worst['family']}); cases worse than 1.5 x the best peer: "
+              f"{int(np.sum(ratios > 1.5))}."),
+             (f"- SAKE warned on {sum(r['sake_warnings'] > 0 for r in rows)} cases "
+              f"({sum(r['sake_warnings'] > 0 and r['win'] for r in rows)} of them won); failed on "
+              f"{sum(bool(r['sake_failure']) for r in rows)}; LTSA failed (both k) on "
+              f"{sum(not np.isfinite(r['ltsa']) for r in rows)}."),
              "", "| subset | cases | SAKE lowest | median SAKE / best peer | worst |", "|---|---|---|---|---|"]
     groups = [(f, [r for r in rows if r["family"] == f]) for f in FAMILIES]
     groups += [("no clutter", [r for r in rows if r["clutter"] == 0]),
@@ -155,8 +155,8 @@ def summary_lines(rows):
 
 
 def table_lines(rows):
-    lines = ["| seed | family | n | D | d | shape | density | noise | clutter | SAKE | s | warnings | "
-             "Isomap (k) | s | LTSA (k) | s | SAKE / best | |",
+    lines = [("| seed | family | n | D | d | shape | density | noise | clutter | SAKE | s | warnings | "
+              "Isomap (k) | s | LTSA (k) | s | SAKE / best | |"),
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['seed']} | {r['family']} | {r['n']} | {r['D']} | {r['d']} | {r['shape']} | "
@@ -211,32 +211,39 @@ def main(argv=None):
     output = args.output or (None if args.case else "benchmarks/results/random.md")
     threads = 1 if args.jobs > 1 else None
     start = time.perf_counter()
+    rows = []
+
+    def header():
+        wall = time.perf_counter() - start
+        done = "" if len(rows) == len(seeds) else f" (of {len(seeds)} asked for: the run was stopped)"
+        return ["# Random manifolds: SAKE at its defaults against Isomap and LTSA", "",
+                "`benchmarks/bench_random.py` (generator `benchmarks/random_manifolds.py`), "
+                + (f"run seed {seed}, " if seed is not None else "replayed cases, ")
+                + f"{len(rows)} cases{done}, {args.jobs} process(es){' of one thread each' if threads else ''}, "
+                f"{wall / 60:.1f} min. Each method on the same points; affine_error on the inliers (clutter "
+                f"rows embedded, not scored); Isomap k = {ISOMAP_K[0]}, {ISOMAP_K[1]} and LTSA k = {LTSA_K[0]}, "
+                f"{LTSA_K[1]}, the better k of each kept (its seconds shown); 'win': SAKE below both peers. "
+                f"Rerun: `python benchmarks/bench_random.py --seed {seed} --count {len(rows)}"
+                f"{' --families ' + ' '.join(args.families) if len(args.families) < len(FAMILIES) else ''}`; "
+                "one case: `python benchmarks/bench_random.py --case SEED`."]
+
+    def done(row):
+        _print_row(row)
+        rows.append(row)
+        if output and len(rows) % 10 == 0 and len(rows) < len(seeds):  # a stopped run keeps what it measured
+            write(rows, output, header())
+
     if args.jobs > 1:
         with multiprocessing.get_context("spawn").Pool(args.jobs, _warm_up, (threads,)) as pool:
-            rows = []
             for row in pool.imap(run_case, seeds):
-                _print_row(row)
-                rows.append(row)
+                done(row)
     else:
         _warm_up(threads)
-        rows = []
         for s in seeds:
-            rows.append(run_case(s))
-            _print_row(rows[-1])
-    wall = time.perf_counter() - start
-    header = ["# Random manifolds: SAKE at its defaults against Isomap and LTSA", "",
-              f"`benchmarks/bench_random.py` (generator `benchmarks/random_manifolds.py`), "
-              + (f"run seed {seed}, " if seed is not None else "replayed cases, ")
-              + f"{len(rows)} cases, {args.jobs} process(es){' of one thread each' if threads else ''}, "
-              f"{wall / 60:.1f} min. Each method on the same points; affine_error on the inliers (clutter "
-              f"rows embedded, not scored); Isomap k = {ISOMAP_K[0]}, {ISOMAP_K[1]} and LTSA k = {LTSA_K[0]}, "
-              f"{LTSA_K[1]}, the better k of each kept (its seconds shown); 'win': SAKE below both peers. "
-              f"Rerun: `python benchmarks/bench_random.py --seed {seed} --count {len(rows)}"
-              f"{' --families ' + ' '.join(args.families) if len(args.families) < len(FAMILIES) else ''}`; "
-              "one case: `python benchmarks/bench_random.py --case SEED`."]
+            done(run_case(s))
     print("\n".join(summary_lines(rows)), file=sys.stderr)
     if output:
-        write(rows, output, header)
+        write(rows, output, header())
     return rows
 
 

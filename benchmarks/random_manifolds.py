@@ -264,7 +264,7 @@ def draw_case(seed, n=None, clean=False):
     rng = np.random.default_rng(seed)
     n = int(rng.integers(1500, 2501)) if n is None else int(n)
     clutter = 0.0 if clean else float(rng.choice(CLUTTER_FRACTIONS))
-    n_in = int(round(n / (1.0 + clutter)))
+    n_in = round(n / (1.0 + clutter))
     size, embed, reach, text = _shape(rng, family, n_in)
     d = size.size
     accept, density = _density(rng, size)
