@@ -83,13 +83,18 @@ class Curve:
     def __call__(self, s):
         return np.column_stack([np.interp(s, self.s, self.points[:, 0]), np.interp(s, self.s, self.points[:, 1])])
 
-    def reach(self, samples=1500):
-        """min(smallest radius of curvature, half the narrowest gap between far-apart parts) (float)."""
+    def reach(self, at_least=0.0, samples=1500):
+        """min(smallest radius of curvature, half the narrowest gap between far-apart parts) (float).
+
+        Where the radius of curvature alone is below ``at_least``, it is returned without the gap.
+        """
         tangent = np.diff(self.points, axis=0)
         angle = np.unwrap(np.arctan2(tangent[:, 1], tangent[:, 0]))
         ds = np.diff(self.s)
         curvature = np.abs(np.diff(angle)) / (0.5 * (ds[1:] + ds[:-1]))
         radius = 1.0 / max(curvature.max(), 1e-300)
+        if radius < at_least:
+            return float(radius)
         s = np.linspace(0.0, self.length, samples)
         P = self(s)
         chord = np.linalg.norm(P[:, None] - P[None], axis=2)
@@ -124,7 +129,7 @@ def arc_curve(rng, length):
     return Curve(np.vstack([[0.0, 0.0], np.cumsum(steps, axis=0)]), length)
 
 
-# --------------------------------------------------------------------------- shapes: (size, map, reach, text)
+# ---------------------------------------------------- shapes: (size, map, reach(at_least) as in Curve.reach, text)
 def _spacing(size, n):
     """Typical neighbour spacing of n points in the box ``size``: (volume / n)^(1/d)."""
     return float(np.prod(size) / n) ** (1.0 / len(size))
@@ -140,7 +145,7 @@ def _sheet(rng, n, rolled):
         return np.column_stack([curve(U[:, 0]), U[:, 1]])
 
     text = f"{'rolled' if rolled else 'bent'} sheet {size[0]:.3g} x {size[1]:.3g}"
-    return size, embed, curve.reach(), text
+    return size, embed, curve.reach, text
 
 
 def _torus(rng, n):
@@ -154,7 +159,7 @@ def _torus(rng, n):
 
     gap = min(R[j] * np.sin(np.pi - extent[j] / 2) if extent[j] > np.pi else np.inf for j in range(2))
     text = f"flat torus patch {size[0]:.3g} x {size[1]:.3g} (R {R[0]:.2f}, {R[1]:.2f})"
-    return size, embed, float(min(R.min(), gap)), text
+    return size, embed, lambda at_least=0.0: float(min(R.min(), gap)), text
 
 
 def _box(rng, n, rolled):
@@ -167,7 +172,7 @@ def _box(rng, n, rolled):
         return np.column_stack([first(U[:, 0]), second(U[:, 1]), U[:, 2]])
 
     text = f"{'rolled' if rolled else 'bent'} 3-box {size[0]:.3g} x {size[1]:.3g} x {size[2]:.3g}"
-    return size, embed, min(first.reach(), second.reach()), text
+    return size, embed, lambda at_least=0.0: min(first.reach(at_least), second.reach(at_least)), text
 
 
 def _shape(rng, family, n):
@@ -179,8 +184,10 @@ def _shape(rng, family, n):
             size, embed, reach, text = _torus(rng, n)
         else:
             size, embed, reach, text = _box(rng, n, family == "box_rolled")
-        if reach >= MIN_REACH_SPACINGS[size.size] * _spacing(size, n):
-            return size, embed, reach, text
+        least = MIN_REACH_SPACINGS[size.size] * _spacing(size, n)
+        value = reach(least)
+        if value >= least:
+            return size, embed, value, text
     raise RuntimeError(f"no {family} shape with a large enough reach in 200 draws")
 
 
