@@ -126,7 +126,8 @@ def summary_lines(rows):
     worst = rows[int(np.argmax(ratios))]
     lines = [(f"- SAKE lowest on **{wins} / {len(rows)}** cases ({100.0 * wins / len(rows):.1f} %); "
               f"SAKE / best peer: median {np.median(ratios):.2f}, worst **{worst['ratio']:.2f}** "
-              f"(seed {worst['seed']}, {worst['family']}); cases worse than 1.5 x the best peer: "
+              f"(seed {worst['seed']}, {worst['family']}); losses within 5 % of the best peer: "
+              f"{int(np.sum((ratios >= 1.0) & (ratios <= 1.05)))}; cases worse than 1.5 x the best peer: "
               f"{int(np.sum(ratios > 1.5))}."),
              (f"- SAKE warned on {sum(r['sake_warnings'] > 0 for r in rows)} cases "
               f"({sum(r['sake_warnings'] > 0 and r['win'] for r in rows)} of them won); failed on "
@@ -190,6 +191,19 @@ def write(rows, path, header):
     print(f"wrote {path}, {stem}.csv, {stem}.json", file=sys.stderr)
 
 
+def rewrite(path, output):
+    """The markdown of a run's .json (its header kept from the markdown beside it, when there is one)."""
+    with open(path) as fh:
+        rows = [{k: (np.inf if v is None else v) for k, v in r.items()} for r in json.load(fh)]
+    old = os.path.splitext(path)[0] + ".md"
+    header = ["# Random manifolds: SAKE at its defaults against Isomap and LTSA", ""]
+    if os.path.exists(old):
+        with open(old) as fh:
+            header = fh.read().split("\n## Summary")[0].rstrip("\n").split("\n")
+    write(rows, output, header)
+    return rows
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seed", type=int, default=None, help="the run's seed (default: the time)")
@@ -197,9 +211,13 @@ def main(argv=None):
     ap.add_argument("--families", nargs="+", default=list(FAMILIES), choices=FAMILIES)
     ap.add_argument("--jobs", type=int, default=1, help="processes (each one thread)")
     ap.add_argument("--case", type=int, nargs="+", default=None, help="replay these case seeds only")
+    ap.add_argument("--from-json", metavar="PATH", default=None,
+                    help="rewrite the markdown of a finished or stopped run from its .json (nothing is run)")
     ap.add_argument("-o", "--output", default=None,
                     help="markdown output (default benchmarks/results/random.md; none with --case)")
     args = ap.parse_args(argv)
+    if args.from_json:
+        return rewrite(args.from_json, args.output or os.path.splitext(args.from_json)[0] + ".md")
     if args.case:
         seeds, seed = args.case, None
     else:

@@ -90,16 +90,18 @@ def measure(d, precomputed, make):
 
 
 def code_version():
-    """{'path', 'commit'} of the sakecli on the path."""
+    """{'path', 'commit', 'sakecli_last_changed_in'} of the sakecli on the path."""
     root = os.path.dirname(os.path.dirname(os.path.abspath(sakecli.__file__)))
     try:
         commit = subprocess.run(["git", "-C", root, "rev-parse", "--short", "HEAD"], capture_output=True,
                                 text=True, check=True).stdout.strip()
         dirty = subprocess.run(["git", "-C", root, "status", "--porcelain", "--untracked-files=no", "sakecli"],
                                capture_output=True, text=True, check=True).stdout.strip()
+        changed = subprocess.run(["git", "-C", root, "log", "-1", "--format=%h", "--", "sakecli"], capture_output=True,
+                                 text=True, check=True).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
-        commit, dirty = "unknown", ""
-    return {"path": root, "commit": commit + ("+changes" if dirty else "")}
+        commit, dirty, changed = "unknown", "", "unknown"
+    return {"path": root, "commit": commit + ("+changes" if dirty else ""), "sakecli_last_changed_in": changed}
 
 
 def main(argv=None):
