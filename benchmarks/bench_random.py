@@ -138,7 +138,10 @@ def summary_lines(rows):
     groups += [("no clutter", [r for r in rows if r["clutter"] == 0]),
                ("clutter", [r for r in rows if r["clutter"] > 0]),
                ("no noise", [r for r in rows if r["noise"] == "none"]),
-               ("noise", [r for r in rows if r["noise"] != "none"])]
+               ("noise", [r for r in rows if r["noise"] != "none"]),
+               ("Student-t noise", [r for r in rows if r["noise"].startswith("student")]),
+               ("no clutter, no Student-t", [r for r in rows if r["clutter"] == 0
+                                             and not r["noise"].startswith("student")])]
     for name, group in groups:
         if group:
             rs = np.array([r["ratio"] for r in group])
