@@ -158,8 +158,9 @@ def motion(V, name, frames, seed):
             moved = (V[top] - top_centre) @ rot.T + top_centre + offset
         elif name == "jump":
             half = frames // 2
-            moved = V[top] + (0.25 * 0.15 * length * min(k, half) / half * unit(thin) if k <= half
-                              else 0.30 * diag * unit(thin))
+            moved = V[top] + (
+                0.25 * 0.15 * length * min(k, half) / half * unit(thin) if k <= half else 0.30 * diag * unit(thin)
+            )
         else:
             raise ValueError(name)
         out.append(np.vstack([V[bottom], moved]))
@@ -167,8 +168,11 @@ def motion(V, name, frames, seed):
 
 
 def measures(V, F, E, Z, H, T, diag, v0):
-    return {"rms": edge_length_change(V, Z, E), "volume": mesh_volume(Z, F) / v0 - 1.0,
-            "handle": float(np.linalg.norm(Z[H] - T, axis=1).max() / diag)}
+    return {
+        "rms": edge_length_change(V, Z, E),
+        "volume": mesh_volume(Z, F) / v0 - 1.0,
+        "handle": float(np.linalg.norm(Z[H] - T, axis=1).max() / diag),
+    }
 
 
 def play(V, F, H, targets, igl, options, point_set=False, arap=ARAP_ITERATIONS):
@@ -221,15 +225,25 @@ def sequence_row(shape, motion_name, V, F, H, targets, methods):
     stats = {}
     for name, m in methods.items():
         per = [measures(V, F, E, Z, H, T, diag, v0) for Z, T in zip(m["poses"], targets)]
-        stats[name] = {"median_s": float(np.median(m["seconds"])), "setup_s": m["setup"],
-                       "seconds": [float(x) for x in m["seconds"]],
-                       "rms": [p["rms"] for p in per], "volume": [p["volume"] for p in per],
-                       "handle": [p["handle"] for p in per]}
+        stats[name] = {
+            "median_s": float(np.median(m["seconds"])),
+            "setup_s": m["setup"],
+            "seconds": [float(x) for x in m["seconds"]],
+            "rms": [p["rms"] for p in per],
+            "volume": [p["volume"] for p in per],
+            "handle": [p["handle"] for p in per],
+        }
         if shape == "tube":
             stats[name]["roundness_last"] = tube_roundness(V, m["poses"][-1])
     stats["SAKE"]["starts"] = methods["SAKE"]["starts"]
-    return {"shape": shape, "motion": motion_name, "n": int(len(V)), "h": int(len(H)), "frames": len(targets),
-            "stats": stats}
+    return {
+        "shape": shape,
+        "motion": motion_name,
+        "n": int(len(V)),
+        "h": int(len(H)),
+        "frames": len(targets),
+        "stats": stats,
+    }
 
 
 def verdict(row):
@@ -244,10 +258,12 @@ def verdict(row):
 
 
 def table(rows):
-    lines = ["| shape | motion | n | frames (spectral starts) | SAKE median ms | ARAP-10 / 50 / 200 median ms | "
-             "time SAKE / ARAP-10 | worst-frame RMS: SAKE / ARAP-10 / 50 / 200 | RMS SAKE / ARAP-50 (worst frame) | "
-             "max abs volume change SAKE / ARAP-50 | max handle error SAKE | tube roundness, last: SAKE / ARAP-50 |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "| shape | motion | n | frames (spectral starts) | SAKE median ms | ARAP-10 / 50 / 200 median ms | "
+        "time SAKE / ARAP-10 | worst-frame RMS: SAKE / ARAP-10 / 50 / 200 | RMS SAKE / ARAP-50 (worst frame) | "
+        "max abs volume change SAKE / ARAP-50 | max handle error SAKE | tube roundness, last: SAKE / ARAP-50 |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for row in rows:
         s, v = row["stats"], verdict(row)
         sake = s["SAKE"]
@@ -263,9 +279,11 @@ def table(rows):
         rnd = "–"
         if sake.get("roundness_last") is not None:
             rnd = f"{sake['roundness_last']:.2f}" + (f" / {arap[1]['roundness_last']:.2f}" if arap[1] else "")
-        lines.append(f"| {row['shape']} | {row['motion']} | {row['n']} | {row['frames']} ({spectral}) | "
-                     f"{1000 * sake['median_s']:.0f} | {times} | {tr} | {worst} | {rr} | {vol} | "
-                     f"{max(sake['handle']):.1e} | {rnd} |")
+        lines.append(
+            f"| {row['shape']} | {row['motion']} | {row['n']} | {row['frames']} ({spectral}) | "
+            f"{1000 * sake['median_s']:.0f} | {times} | {tr} | {worst} | {rr} | {vol} | "
+            f"{max(sake['handle']):.1e} | {rnd} |"
+        )
     return lines
 
 
@@ -281,10 +299,13 @@ def single_pose_rows(igl, repeat=3):
     E = mesh_edges(F)
     diag = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
     v0 = mesh_volume(V, F)
-    runs = [("sakecli.deform, defaults (spectral)", lambda: core.deform(V, H, T, faces=F)),
-            ("sakecli.deform, refine=10", lambda: core.deform(V, H, T, faces=F, refine=10))]
+    runs = [
+        ("sakecli.deform, defaults (spectral)", lambda: core.deform(V, H, T, faces=F)),
+        ("sakecli.deform, refine=10", lambda: core.deform(V, H, T, faces=F, refine=10)),
+    ]
     if igl is not None:
         for iters in (10, 50):
+
             def arap(iters=iters):
                 data = igl.ARAPData()
                 data.max_iter = iters
@@ -292,8 +313,10 @@ def single_pose_rows(igl, repeat=3):
                 return igl.arap_solve(T, data, V.copy())
 
             runs.append((f"libigl precomputation + ARAP-{iters}", arap))
-    lines = ["| one pose from scratch (bunny, fig14) | best time (s) | edge-length RMS | volume change | "
-             "handle error |", "|---|---|---|---|---|"]
+    lines = [
+        "| one pose from scratch (bunny, fig14) | best time (s) | edge-length RMS | volume change | handle error |",
+        "|---|---|---|---|---|",
+    ]
     for label, fn in runs:
         fn()  # warm-up
         best = np.inf
@@ -331,13 +354,17 @@ def main():
     ap.add_argument("--seed", type=int, default=0, help="seed of the wandering path and the handle groups")
     ap.add_argument("--frames", type=int, default=6)
     ap.add_argument("--shapes", nargs="*", default=list(SHAPES), choices=SHAPES)
-    ap.add_argument("--motions", nargs="*", default=list(MOTIONS) + ["point set"],
-                    choices=list(MOTIONS) + ["point set"])
+    ap.add_argument(
+        "--motions", nargs="*", default=list(MOTIONS) + ["point set"], choices=list(MOTIONS) + ["point set"]
+    )
     ap.add_argument("--option", nargs="*", default=[], help="Deformer options other than the defaults, key=value")
     ap.add_argument("--arap", type=int, nargs="*", default=list(ARAP_ITERATIONS))
     ap.add_argument("--out", default=None, help="markdown file for the table (a .json beside it holds every frame)")
-    ap.add_argument("--single", action="store_true", help="only the one-pose table (sakecli.deform against libigl "
-                                                          "precomputation + ARAP-10 on the bunny)")
+    ap.add_argument(
+        "--single",
+        action="store_true",
+        help="only the one-pose table (sakecli.deform against libigl precomputation + ARAP-10 on the bunny)",
+    )
     args = ap.parse_args()
     try:
         import igl
@@ -362,17 +389,27 @@ def main():
             if name == "point set" and shape != "bunny":
                 continue
             H, targets = motion(V, "shear" if name == "point set" else name, args.frames, args.seed)
-            methods = play(V, F, H, targets, igl, {**SHAPE_OPTIONS.get(shape, {}), **options},
-                           point_set=name == "point set", arap=args.arap)
+            methods = play(
+                V,
+                F,
+                H,
+                targets,
+                igl,
+                {**SHAPE_OPTIONS.get(shape, {}), **options},
+                point_set=name == "point set",
+                arap=args.arap,
+            )
             rows.append(sequence_row(shape, name, V, F, H, targets, methods))
             print(table(rows)[-1], flush=True)
     total = time.perf_counter() - t_all
     load = os.getloadavg() if hasattr(os, "getloadavg") else None
     text = "\n".join(table(rows))
-    header = (f"seed {args.seed}, {args.frames} frames per motion, Deformer options: "
-              f"{options or 'the defaults'}; libigl {_libigl_version(igl)}; "
-              f"{platform.machine()}, {os.cpu_count()} cores, load average {load[0]:.1f} at the end; "
-              f"{total:.0f} s in all")
+    header = (
+        f"seed {args.seed}, {args.frames} frames per motion, Deformer options: "
+        f"{options or 'the defaults'}; libigl {_libigl_version(igl)}; "
+        f"{platform.machine()}, {os.cpu_count()} cores, load average {load[0]:.1f} at the end; "
+        f"{total:.0f} s in all"
+    )
     print("\n" + header + "\n\n" + text)
     if args.out:
         with open(args.out, "w") as fh:

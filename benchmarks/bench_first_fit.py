@@ -94,24 +94,33 @@ def main():
     finally:
         shutil.rmtree(folder, ignore_errors=True)
 
-    out = [f"# First fit after `sake compile` ({time.strftime('%Y-%m-%d')})", "",
-           f"`python benchmarks/bench_first_fit.py{' --cold' if args.cold else ''}` on {platform.node()} "
-           f"({os.cpu_count()} CPU cores, Python {platform.python_version()}); every figure is one process's "
-           f"`SAKE().fit` at the defaults (data generation and imports not counted), the numba cache an empty "
-           f"temporary NUMBA_CACHE_DIR filled by `sake compile` first.", "",
-           f"`sake compile` on the empty cache: **{compile_s:.1f} s** wall, {compile_cpu:.1f} s CPU (user + system; "
-           f"the load average was {os.getloadavg()[0]:.1f} at the end on {os.cpu_count()} cores).", "",
-           "| case | first fit after compile | next processes | first / next (mean) | kernels compiled in the "
-           "first fit | first fit, empty cache, no compile |", "|---|---|---|---|---|---|"]
+    out = [
+        f"# First fit after `sake compile` ({time.strftime('%Y-%m-%d')})",
+        "",
+        f"`python benchmarks/bench_first_fit.py{' --cold' if args.cold else ''}` on {platform.node()} "
+        f"({os.cpu_count()} CPU cores, Python {platform.python_version()}); every figure is one process's "
+        f"`SAKE().fit` at the defaults (data generation and imports not counted), the numba cache an empty "
+        f"temporary NUMBA_CACHE_DIR filled by `sake compile` first.",
+        "",
+        f"`sake compile` on the empty cache: **{compile_s:.1f} s** wall, {compile_cpu:.1f} s CPU (user + system; "
+        f"the load average was {os.getloadavg()[0]:.1f} at the end on {os.cpu_count()} cores).",
+        "",
+        "| case | first fit after compile | next processes | first / next (mean) | kernels compiled in the "
+        "first fit | first fit, empty cache, no compile |",
+        "|---|---|---|---|---|---|",
+    ]
     for case, r in rows.items():
         nexts = [x["fit_s"] for x in r["next"]]
         mean = sum(nexts) / len(nexts)
         compiled = sum(r["first"]["compiled"].values())
-        cold = (f"{r['cold']['fit_s']:.1f} s ({r['cold']['cpu_s']:.0f} s CPU in the process)" if "cold" in r
-                else "not run")
-        out.append(f"| {CASES[case][1]} | {r['first']['fit_s']:.2f} s | "
-                   f"{', '.join(f'{x:.2f} s' for x in nexts)} | {r['first']['fit_s'] / mean:.2f} | {compiled} | "
-                   f"{cold} |")
+        cold = (
+            f"{r['cold']['fit_s']:.1f} s ({r['cold']['cpu_s']:.0f} s CPU in the process)" if "cold" in r else "not run"
+        )
+        out.append(
+            f"| {CASES[case][1]} | {r['first']['fit_s']:.2f} s | "
+            f"{', '.join(f'{x:.2f} s' for x in nexts)} | {r['first']['fit_s'] / mean:.2f} | {compiled} | "
+            f"{cold} |"
+        )
     out += ["", "`sake compile`'s report:", ""] + lines
     text = "\n".join(out) + "\n"
     print(text)

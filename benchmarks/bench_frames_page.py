@@ -14,10 +14,10 @@ import tempfile
 import time
 
 import numpy as np
+from bench_deform_motions import end_groups, load_shape, motion
 
 from sakecli.core import deform as core
 from sakecli.view_page import deform_frames_view
-from bench_deform_motions import end_groups, load_shape, motion
 
 
 def main():
@@ -38,11 +38,13 @@ def main():
         path = fig.save(os.path.join(tmp, "view.html"))
         size = os.path.getsize(path)
     block = len(fig._page_data["frames"]["positions"])
-    text = (f"| frames | vertices | page size | frames' block (base64 of gzipped 16-bit coordinates) | per frame |\n"
-            f"|---|---|---|---|---|\n"
-            f"| {args.frames} | {len(V):,} | {size / 2**20:.1f} MiB | {block / 2**20:.1f} MiB | "
-            f"{block / args.frames / 1024:.0f} KiB |\n\n"
-            f"(the {args.frames} frames solved by a default Deformer in {solve:.1f} s on a loaded 2-core machine)")
+    text = (
+        f"| frames | vertices | page size | frames' block (base64 of gzipped 16-bit coordinates) | per frame |\n"
+        f"|---|---|---|---|---|\n"
+        f"| {args.frames} | {len(V):,} | {size / 2**20:.1f} MiB | {block / 2**20:.1f} MiB | "
+        f"{block / args.frames / 1024:.0f} KiB |\n\n"
+        f"(the {args.frames} frames solved by a default Deformer in {solve:.1f} s on a loaded 2-core machine)"
+    )
     print(text)
     if args.out:
         with open(args.out, "w") as fh:

@@ -49,8 +49,11 @@ def main(n=1_000_000, seeds=5):
                 model = SAKE().fit(X)
             seconds = time.perf_counter() - start
             rows = model.landmark_rows_
-            print(f"| {name} | {seed} | {n:,} | {affine_error(model.embedding_, U):.2e} | {seconds:.1f} | "
-                  f"{0 if rows is None else rows.size:,} |", flush=True)
+            print(
+                f"| {name} | {seed} | {n:,} | {affine_error(model.embedding_, U):.2e} | {seconds:.1f} | "
+                f"{0 if rows is None else rows.size:,} |",
+                flush=True,
+            )
 
 
 if __name__ == "__main__":

@@ -59,9 +59,20 @@ def noisy_row(kind, level, n, seed, clean_seconds, isomap):
         ok = (iso is None or aff < iso) and rig <= 1.5 * aff and not warned and ratio <= 3.0
     else:
         ok = aff <= 5e-3 and (not warned or bool(model.check_["failures"]))
-    return {"data": f"{kind} {level:g}", "n": n, "seed": seed, "affine": aff, "rigid": rig, "isomap": iso,
-            "seconds": secs, "ratio": ratio, "warned": len(warned), "k": model.n_neighbors_,
-            "K": model.n_geodesic_neighbors_, "ok": ok}
+    return {
+        "data": f"{kind} {level:g}",
+        "n": n,
+        "seed": seed,
+        "affine": aff,
+        "rigid": rig,
+        "isomap": iso,
+        "seconds": secs,
+        "ratio": ratio,
+        "warned": len(warned),
+        "k": model.n_neighbors_,
+        "K": model.n_geodesic_neighbors_,
+        "ok": ok,
+    }
 
 
 def main(argv=None):
@@ -73,8 +84,12 @@ def main(argv=None):
     ap.add_argument("--sparse", type=float, nargs="*", default=[0.1, 0.2])
     ap.add_argument("--sparse-n", type=int, nargs="*", default=[2000, 50000])
     ap.add_argument("--no-isomap", action="store_true")
-    ap.add_argument("--isomap-max-n", type=int, default=ISOMAP_MAX_N,
-                    help="largest n Isomap is run at (its geodesic matrix is n x n)")
+    ap.add_argument(
+        "--isomap-max-n",
+        type=int,
+        default=ISOMAP_MAX_N,
+        help="largest n Isomap is run at (its geodesic matrix is n x n)",
+    )
     args = ap.parse_args(argv)
     rows = []
     clean = {}
@@ -89,23 +104,34 @@ def main(argv=None):
         for seed in args.seeds:
             row = noisy_row(kind, level, n, seed, clean[n], not args.no_isomap and n <= args.isomap_max_n)
             rows.append(row)
-            print(" ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()),
-                  file=sys.stderr, flush=True)
-    lines = ["# Noise benchmark", "",
-             "SAKE at its defaults (`SAKE(n_components=2)`) on noisy Swiss rolls, one fit per row in one process "
-             f"(`benchmarks/bench_noise.py`). Isomap: k = 15 on the same points (n <= {args.isomap_max_n:,}). "
-             "Time ratio: against "
-             "SAKE on the clean roll of the same n in the same run "
-             + ", ".join(f"({n}: {clean[n]:.2f} s)" for n in sorted(clean)) + ". Passes: affine_error below "
-             "Isomap's, rigid_error <= 1.5 x affine_error, no SakeWarning, time ratio <= 3 (sparse rows: "
-             "affine_error <= 5e-3, a warning only with a failed self-check).", "",
-             "| noise | n | seed | k, K | affine_error | rigid_error | rigid / affine | Isomap | seconds | "
-             "x clean | warnings | passes |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+            print(
+                " ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()),
+                file=sys.stderr,
+                flush=True,
+            )
+    lines = [
+        "# Noise benchmark",
+        "",
+        "SAKE at its defaults (`SAKE(n_components=2)`) on noisy Swiss rolls, one fit per row in one process "
+        f"(`benchmarks/bench_noise.py`). Isomap: k = 15 on the same points (n <= {args.isomap_max_n:,}). "
+        "Time ratio: against "
+        "SAKE on the clean roll of the same n in the same run "
+        + ", ".join(f"({n}: {clean[n]:.2f} s)" for n in sorted(clean))
+        + ". Passes: affine_error below "
+        "Isomap's, rigid_error <= 1.5 x affine_error, no SakeWarning, time ratio <= 3 (sparse rows: "
+        "affine_error <= 5e-3, a warning only with a failed self-check).",
+        "",
+        "| noise | n | seed | k, K | affine_error | rigid_error | rigid / affine | Isomap | seconds | "
+        "x clean | warnings | passes |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in rows:
         iso = "" if r["isomap"] is None else f"{r['isomap']:.2e}"
-        lines.append(f"| {r['data']} | {r['n']} | {r['seed']} | {r['k']}, {r['K']} | {r['affine']:.2e} | "
-                     f"{r['rigid']:.2e} | {r['rigid'] / r['affine']:.2f} | {iso} | {r['seconds']:.2f} | "
-                     f"{r['ratio']:.2f} | {r['warned']} | {'yes' if r['ok'] else 'no'} |")
+        lines.append(
+            f"| {r['data']} | {r['n']} | {r['seed']} | {r['k']}, {r['K']} | {r['affine']:.2e} | "
+            f"{r['rigid']:.2e} | {r['rigid'] / r['affine']:.2f} | {iso} | {r['seconds']:.2f} | "
+            f"{r['ratio']:.2f} | {r['warned']} | {'yes' if r['ok'] else 'no'} |"
+        )
     os.makedirs(os.path.dirname(os.path.abspath(args.output)), exist_ok=True)
     with open(args.output, "w") as fh:
         fh.write("\n".join(lines) + "\n")

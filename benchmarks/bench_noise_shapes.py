@@ -76,11 +76,13 @@ def noisy_cylinder(n, seed):
     return np.column_stack([r * np.cos(theta), h, r * np.sin(theta)]), np.column_stack([3.0 * theta, h])
 
 
-SHAPES = {"scikit-learn roll, isotropic 0.3": sklearn_roll,
-          "scikit-learn S-curve, isotropic 0.1": sklearn_s_curve,
-          "roll, Student t3 normal noise 0.15": heavy_tailed_roll,
-          "rolled 3-box in R^5, isotropic 0.03": noisy_rolled_box,
-          "cylinder R = 3, normal 0.2": noisy_cylinder}
+SHAPES = {
+    "scikit-learn roll, isotropic 0.3": sklearn_roll,
+    "scikit-learn S-curve, isotropic 0.1": sklearn_s_curve,
+    "roll, Student t3 normal noise 0.15": heavy_tailed_roll,
+    "rolled 3-box in R^5, isotropic 0.03": noisy_rolled_box,
+    "cylinder R = 3, normal 0.2": noisy_cylinder,
+}
 
 
 def fit_sake(X, d):
@@ -99,11 +101,16 @@ def main(argv=None):
     ap.add_argument("--n", type=int, default=3000)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     args = ap.parse_args(argv)
-    lines = ["# Noisy shapes the noise benchmark does not tune on", "",
-             f"SAKE at its defaults against Isomap (k = 15) on the same points, n = {args.n} "
-             "(`benchmarks/bench_noise_shapes.py`; the shapes are described there).", "",
-             "| data | seed | dim | SAKE affine_error | rigid / affine | Isomap affine_error | SAKE s | warnings |"
-             " self-check failures |", "|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "# Noisy shapes the noise benchmark does not tune on",
+        "",
+        f"SAKE at its defaults against Isomap (k = 15) on the same points, n = {args.n} "
+        "(`benchmarks/bench_noise_shapes.py`; the shapes are described there).",
+        "",
+        "| data | seed | dim | SAKE affine_error | rigid / affine | Isomap affine_error | SAKE s | warnings |"
+        " self-check failures |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     for name, make in SHAPES.items():
         for seed in args.seeds:
             X, U = make(args.n, seed)
@@ -112,8 +119,10 @@ def main(argv=None):
             aff, rig = affine_error(Z, U), rigid_error(Z, U)
             Zi, _ = run_peer("Isomap", X, d, 15)
             iso = float("nan") if Zi is None else affine_error(Zi, U)
-            row = (f"| {name} | {seed} | {d} | {aff:.2e} | {rig / aff:.2f} | {iso:.2e} | {secs:.2f} | {warned} | "
-                   f"{len(model.check_['failures'])} |")
+            row = (
+                f"| {name} | {seed} | {d} | {aff:.2e} | {rig / aff:.2f} | {iso:.2e} | {secs:.2f} | {warned} | "
+                f"{len(model.check_['failures'])} |"
+            )
             print(row, file=sys.stderr, flush=True)
             lines.append(row)
     os.makedirs(os.path.dirname(os.path.abspath(args.output)), exist_ok=True)

@@ -59,13 +59,18 @@ def sake_run(folder, tree, engine, scheduler=None):
     shutil.rmtree(os.path.join(folder, "run"), ignore_errors=True)
     env = dict(os.environ, PYTHONPATH=tree)
     extra = ["--scheduler", scheduler] if scheduler else []
-    res = subprocess.run(["/usr/bin/time", "-v", sys.executable, "-m", "sakecli.cli", "run", "config.yaml", *extra],
-                         cwd=folder, env=env, capture_output=True, text=True)
+    res = subprocess.run(
+        ["/usr/bin/time", "-v", sys.executable, "-m", "sakecli.cli", "run", "config.yaml", *extra],
+        cwd=folder,
+        env=env,
+        capture_output=True,
+        text=True,
+    )
     if res.returncode:
         raise RuntimeError(res.stdout + res.stderr)
-    rss = int(re.search(r"Maximum resident set size \(kbytes\): (\d+)", res.stderr).group(1)) / 2 ** 20
+    rss = int(re.search(r"Maximum resident set size \(kbytes\): (\d+)", res.stderr).group(1)) / 2**20
     clock = re.search(r"Elapsed \(wall clock\) time \(h:mm:ss or m:ss\): ([\d:.]+)", res.stderr).group(1)
-    wall = sum(float(p) * 60 ** i for i, p in enumerate(reversed(clock.split(":"))))
+    wall = sum(float(p) * 60**i for i, p in enumerate(reversed(clock.split(":"))))
     placed = re.findall(r"placement: (\d+)/(\d+) \(100%, ([\d.]+) s", res.stderr)
     return wall, rss, float(placed[-1][2]) if placed else float("nan"), res.stdout + res.stderr
 
@@ -103,13 +108,14 @@ def api_run(folder, tree):
     """(wall s, peak RSS GiB, placement s) of the streaming API: a lazy X, the selection, the landmark
     embedding, the placement into an HDF5 dataset through a sink (nothing of size n held)."""
     env = dict(os.environ, PYTHONPATH=tree)
-    res = subprocess.run(["/usr/bin/time", "-v", sys.executable, "-c", API_SCRIPT], cwd=folder, env=env,
-                         capture_output=True, text=True)
+    res = subprocess.run(
+        ["/usr/bin/time", "-v", sys.executable, "-c", API_SCRIPT], cwd=folder, env=env, capture_output=True, text=True
+    )
     if res.returncode:
         raise RuntimeError(res.stdout + res.stderr)
     rss, place = map(float, res.stdout.split("RESULT")[-1].split()[:2])
     clock = re.search(r"Elapsed \(wall clock\) time \(h:mm:ss or m:ss\): ([\d:.]+)", res.stderr).group(1)
-    wall = sum(float(p) * 60 ** i for i, p in enumerate(reversed(clock.split(":"))))
+    wall = sum(float(p) * 60**i for i, p in enumerate(reversed(clock.split(":"))))
     return wall, rss, place, ""
 
 
@@ -119,15 +125,50 @@ def cluster_run(folder, tree):
     env = dict(os.environ, PYTHONPATH=tree)
     procs, info = [], os.path.join(folder, "scheduler.json")
     try:
-        procs.append(subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1",
-                                       "--port", "0", "--dashboard-address", ":0", "--scheduler-file", info],
-                                      env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+        procs.append(
+            subprocess.Popen(
+                [
+                    sys.executable,
+                    "-m",
+                    "distributed.cli.dask_scheduler",
+                    "--host",
+                    "127.0.0.1",
+                    "--port",
+                    "0",
+                    "--dashboard-address",
+                    ":0",
+                    "--scheduler-file",
+                    info,
+                ],
+                env=env,
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+            )
+        )
         address = _wait(lambda: os.path.exists(info) and json.load(open(info)).get("address"))
         for i in range(2):
-            procs.append(subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", address, "--nthreads",
-                                           "1", "--no-nanny", "--host", "127.0.0.1", "--dashboard-address", ":0",
-                                           "--local-directory", os.path.join(folder, f"worker{i}")],
-                                          env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+            procs.append(
+                subprocess.Popen(
+                    [
+                        sys.executable,
+                        "-m",
+                        "distributed.cli.dask_worker",
+                        address,
+                        "--nthreads",
+                        "1",
+                        "--no-nanny",
+                        "--host",
+                        "127.0.0.1",
+                        "--dashboard-address",
+                        ":0",
+                        "--local-directory",
+                        os.path.join(folder, f"worker{i}"),
+                    ],
+                    env=env,
+                    stdout=subprocess.DEVNULL,
+                    stderr=subprocess.DEVNULL,
+                )
+            )
         wall, rss, place, log = sake_run(folder, tree, "dask", scheduler=address)
         peaks = [_peak_rss_gib(p.pid) for p in procs[1:]]
         return wall, rss, place, log + "\nworkers' peak RSS (GiB): " + ", ".join(f"{p:.2f}" for p in peaks)
@@ -155,7 +196,7 @@ def _peak_rss_gib(pid):
     """A live process's peak resident set (VmHWM) in GiB."""
     with open(f"/proc/{pid}/status") as fh:
         kib = int(re.search(r"VmHWM:\s+(\d+) kB", fh.read()).group(1))
-    return kib / 2 ** 20
+    return kib / 2**20
 
 
 def warm(tree):
@@ -170,10 +211,14 @@ def main():
     parser.add_argument("--n", type=int, nargs="+", default=[1_000_000])
     parser.add_argument("--tree", default=ROOT)
     parser.add_argument("--label", default="this tree")
-    parser.add_argument("--engine", default="local", choices=("local", "dask", "cluster", "api"),
-                        help="dask: a LocalCluster started by sake run; cluster: a scheduler and two workers "
-                             "started on their own (the client's RSS measured alone); api: the streaming API "
-                             "(place_points into an HDF5 sink) instead of `sake run`")
+    parser.add_argument(
+        "--engine",
+        default="local",
+        choices=("local", "dask", "cluster", "api"),
+        help="dask: a LocalCluster started by sake run; cluster: a scheduler and two workers "
+        "started on their own (the client's RSS measured alone); api: the streaming API "
+        "(place_points into an HDF5 sink) instead of `sake run`",
+    )
     parser.add_argument("-o", "--output", default=None, help="append the rows to this Markdown file")
     parser.add_argument("--workdir", default=None, help="folder for the data (default a temporary one)")
     args = parser.parse_args()
@@ -192,17 +237,23 @@ def main():
         finally:
             shutil.rmtree(folder, ignore_errors=True)
         rate = n / place if place == place else float("nan")
-        row = (f"| {args.label} | {n:,} | {args.engine} | {wall:.1f} | {rss:.2f} | {place:.1f} | {rate:,.0f} |")
+        row = f"| {args.label} | {n:,} | {args.engine} | {wall:.1f} | {rss:.2f} | {place:.1f} | {rate:,.0f} |"
         print(row, flush=True)
-        print("\n".join(line for line in log.splitlines() if " ran " in line or "placing" in line
-                        or "workers' peak" in line), flush=True)
+        print(
+            "\n".join(
+                line for line in log.splitlines() if " ran " in line or "placing" in line or "workers' peak" in line
+            ),
+            flush=True,
+        )
         rows.append(row)
     if args.output:
         new = not os.path.exists(args.output)
         with open(args.output, "a") as fh:
             if new:
-                fh.write("| tree | n | engine | wall s | peak RSS GiB | placement s | placed points/s |\n"
-                         "|---|---|---|---|---|---|---|\n")
+                fh.write(
+                    "| tree | n | engine | wall s | peak RSS GiB | placement s | placed points/s |\n"
+                    "|---|---|---|---|---|---|---|\n"
+                )
             fh.write("\n".join(rows) + "\n")
 
 

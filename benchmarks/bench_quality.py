@@ -27,9 +27,9 @@ from sakecli.errors import SakeWarning
 #: why SAKE may not have the lowest affine_error on a dataset (printed under the table when it does not)
 NOTES = {
     "Fig. 6 two bumps": "the two-bump surface is not developable, so no isometric flattening exists; its ground "
-                        "truth is the grid parameter (x, y), which methods that ignore the curvature (MLLE, "
-                        "HLLE/LTSA: close to a projection on the support plane, as the paper observes) match "
-                        "more closely than the most isometric embedding does",
+    "truth is the grid parameter (x, y), which methods that ignore the curvature (MLLE, "
+    "HLLE/LTSA: close to a projection on the support plane, as the paper observes) match "
+    "more closely than the most isometric embedding does",
 }
 
 #: figure, generator, parameters, d, the peers' k (the paper's where the figure gives one)
@@ -107,32 +107,54 @@ def precomputed_rows(shapes, valences=PRECOMPUTED_VALENCES, seeds=PRECOMPUTED_SE
                 except RuntimeError:  # a disconnected graph
                     iso = float("nan")
                 iso_s = time.perf_counter() - clock
-                said = sorted({"too sparse" if "too sparse" in str(w.message) else
-                               "folds" if "folds the precomputed graph" in str(w.message) else
-                               "self-check" if "self-check" in str(w.message) else "other"
-                               for w in caught if issubclass(w.category, SakeWarning)})
+                said = sorted(
+                    {
+                        "too sparse"
+                        if "too sparse" in str(w.message)
+                        else "folds"
+                        if "folds the precomputed graph" in str(w.message)
+                        else "self-check"
+                        if "self-check" in str(w.message)
+                        else "other"
+                        for w in caught
+                        if issubclass(w.category, SakeWarning)
+                    }
+                )
                 rows.append((title, g, seed, affine_error(Z, U), iso, sake_s, iso_s, ", ".join(said)))
-                print(f"precomputed {title:20s} g={g:2d} seed {seed}: SAKE {rows[-1][3]:.2e}  Isomap {iso:.2e}  "
-                      f"{sake_s:.2f} s / {iso_s:.2f} s  {rows[-1][7]}", file=sys.stderr, flush=True)
+                print(
+                    f"precomputed {title:20s} g={g:2d} seed {seed}: SAKE {rows[-1][3]:.2e}  Isomap {iso:.2e}  "
+                    f"{sake_s:.2f} s / {iso_s:.2f} s  {rows[-1][7]}",
+                    file=sys.stderr,
+                    flush=True,
+                )
     return rows
 
 
 def precomputed_lines(rows, untuned):
     """Markdown of :func:`precomputed_rows`."""
-    lines = ["## Precomputed distance graph", "",
-             f"`SAKE(metric='precomputed')` at its defaults against `Isomap(n_neighbors=g-1, metric='precomputed')` "
-             f"on the same `kneighbors_graph(X, g, mode='distance')`, n = {PRECOMPUTED_N}. Warnings: the "
-             "SakeWarnings SAKE raised (self-check, folds the graph, too sparse to tell).", "",
-             "| shape | g | seed | SAKE affine_error | Isomap affine_error | SAKE / Isomap | SAKE s | Isomap s | "
-             "warnings |", "|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "## Precomputed distance graph",
+        "",
+        f"`SAKE(metric='precomputed')` at its defaults against `Isomap(n_neighbors=g-1, metric='precomputed')` "
+        f"on the same `kneighbors_graph(X, g, mode='distance')`, n = {PRECOMPUTED_N}. Warnings: the "
+        "SakeWarnings SAKE raised (self-check, folds the graph, too sparse to tell).",
+        "",
+        "| shape | g | seed | SAKE affine_error | Isomap affine_error | SAKE / Isomap | SAKE s | Isomap s | warnings |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     for title, g, seed, sake, iso, sake_s, iso_s, said in rows:
         shown = title + (" (not tuned on)" if title in untuned else "")
-        lines.append(f"| {shown} | {g} | {seed} | {sake:.2e} | {iso:.2e} | {sake / iso:.2f} | {sake_s:.2f} | "
-                     f"{iso_s:.2f} | {said} |")
+        lines.append(
+            f"| {shown} | {g} | {seed} | {sake:.2e} | {iso:.2e} | {sake / iso:.2f} | {sake_s:.2f} | "
+            f"{iso_s:.2f} | {said} |"
+        )
     ratios = [r[3] / r[4] for r in rows if np.isfinite(r[4])]
     times = sum(r[5] for r in rows) / max(sum(r[6] for r in rows), 1e-300)
-    lines += ["", f"SAKE / Isomap affine_error: at most {max(ratios):.2f}, median {np.median(ratios):.2f}; "
-              f"total time SAKE / Isomap {times:.2f}."]
+    lines += [
+        "",
+        f"SAKE / Isomap affine_error: at most {max(ratios):.2f}, median {np.median(ratios):.2f}; "
+        f"total time SAKE / Isomap {times:.2f}.",
+    ]
     return lines
 
 
@@ -161,14 +183,26 @@ def main(argv=None):
                 rows.append((title, method, "failed", "failed", f"{secs:.2f}", ""))
                 continue
             aff = affine_error(Z, U)
-            rows.append((title, method, f"{aff:.2e}", f"{rigid_error(Z, U):.2e}", f"{secs:.2f}",
-                         "lowest" if aff == best else ""))
+            rows.append(
+                (
+                    title,
+                    method,
+                    f"{aff:.2e}",
+                    f"{rigid_error(Z, U):.2e}",
+                    f"{secs:.2f}",
+                    "lowest" if aff == best else "",
+                )
+            )
             print(f"{title:34s} {method:28s} affine {aff:.2e}  {secs:6.2f} s", file=sys.stderr, flush=True)
     lines = ["# Quality benchmark", ""]
     if datasets:
-        lines += ["SAKE at its defaults (only `dim` given) against scikit-learn, same data, "
-                  "same run. affine_error / rigid_error against the ground truth.", "",
-                  "| dataset | method | affine_error | rigid_error | seconds | |", "|---|---|---|---|---|---|"]
+        lines += [
+            "SAKE at its defaults (only `dim` given) against scikit-learn, same data, "
+            "same run. affine_error / rigid_error against the ground truth.",
+            "",
+            "| dataset | method | affine_error | rigid_error | seconds | |",
+            "|---|---|---|---|---|---|",
+        ]
         lines += [f"| {' | '.join(r)} |" for r in rows]
     if not_lowest:
         lines += ["", "SAKE does not have the lowest affine_error on: " + ", ".join(not_lowest) + "."]

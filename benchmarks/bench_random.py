@@ -31,7 +31,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)  # random_manifolds
 sys.path.insert(1, os.path.dirname(HERE))  # the repository: paper.compare
 
-from random_manifolds import FAMILIES, draw_case
+from random_manifolds import FAMILIES, draw_case  # noqa: E402 (after the path insert above)
 
 ISOMAP_K = (10, 15)
 LTSA_K = (12, 15)
@@ -76,8 +76,7 @@ def run_case(seed):
 
     case = draw_case(seed)
     X, U, inlier, d = case.X, case.U, case.inlier, case.U.shape[1]
-    row = {"seed": seed, **{k: case.info[k] for k in ("family", "n", "D", "d", "shape", "density", "noise",
-                                                       "clutter")}}
+    row = {"seed": seed, **{k: case.info[k] for k in ("family", "n", "D", "d", "shape", "density", "noise", "clutter")}}
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         start = time.perf_counter()
@@ -94,8 +93,11 @@ def run_case(seed):
     row["isomap"], row["isomap_k"], row["isomap_s"] = _best_peer("Isomap", ISOMAP_K, X, d, U, inlier)
     row["ltsa"], row["ltsa_k"], row["ltsa_s"] = _best_peer("LTSA", LTSA_K, X, d, U, inlier)
     row["best_peer"] = min(row["isomap"], row["ltsa"])
-    row["ratio"] = row["sake"] / row["best_peer"] if np.isfinite(row["best_peer"]) else (
-        1.0 if not np.isfinite(row["sake"]) else 0.0)
+    row["ratio"] = (
+        row["sake"] / row["best_peer"]
+        if np.isfinite(row["best_peer"])
+        else (1.0 if not np.isfinite(row["sake"]) else 0.0)
+    )
     row["win"] = bool(row["sake"] < row["best_peer"])
     return row
 
@@ -105,7 +107,7 @@ def case_seeds(seed, count, families):
     rng = np.random.default_rng(seed)
     seeds = []
     while len(seeds) < count:
-        s = int(rng.integers(0, 2 ** 31 - 1))
+        s = int(rng.integers(0, 2**31 - 1))
         if FAMILIES[s % len(FAMILIES)] in families:
             seeds.append(s)
     return seeds
@@ -124,73 +126,102 @@ def summary_lines(rows):
     wins = sum(r["win"] for r in rows)
     ratios = np.array([r["ratio"] for r in rows])
     worst = rows[int(np.argmax(ratios))]
-    lines = [(f"- SAKE lowest on **{wins} / {len(rows)}** cases ({100.0 * wins / len(rows):.1f} %); "
-              f"SAKE / best peer: median {np.median(ratios):.2f}, worst **{worst['ratio']:.2f}** "
-              f"(seed {worst['seed']}, {worst['family']}); losses within 5 % of the best peer: "
-              f"{int(np.sum((ratios >= 1.0) & (ratios <= 1.05)))}; cases worse than 1.5 x the best peer: "
-              f"{int(np.sum(ratios > 1.5))}."),
-             (f"- SAKE warned on {sum(r['sake_warnings'] > 0 for r in rows)} cases "
-              f"({sum(r['sake_warnings'] > 0 and r['win'] for r in rows)} of them won); failed on "
-              f"{sum(bool(r['sake_failure']) for r in rows)}; LTSA failed (both k) on "
-              f"{sum(not np.isfinite(r['ltsa']) for r in rows)}."),
-             "", "| subset | cases | SAKE lowest | median SAKE / best peer | worst |", "|---|---|---|---|---|"]
+    lines = [
+        (
+            f"- SAKE lowest on **{wins} / {len(rows)}** cases ({100.0 * wins / len(rows):.1f} %); "
+            f"SAKE / best peer: median {np.median(ratios):.2f}, worst **{worst['ratio']:.2f}** "
+            f"(seed {worst['seed']}, {worst['family']}); losses within 5 % of the best peer: "
+            f"{int(np.sum((ratios >= 1.0) & (ratios <= 1.05)))}; cases worse than 1.5 x the best peer: "
+            f"{int(np.sum(ratios > 1.5))}."
+        ),
+        (
+            f"- SAKE warned on {sum(r['sake_warnings'] > 0 for r in rows)} cases "
+            f"({sum(r['sake_warnings'] > 0 and r['win'] for r in rows)} of them won); failed on "
+            f"{sum(bool(r['sake_failure']) for r in rows)}; LTSA failed (both k) on "
+            f"{sum(not np.isfinite(r['ltsa']) for r in rows)}."
+        ),
+        "",
+        "| subset | cases | SAKE lowest | median SAKE / best peer | worst |",
+        "|---|---|---|---|---|",
+    ]
     groups = [(f, [r for r in rows if r["family"] == f]) for f in FAMILIES]
-    groups += [("no clutter", [r for r in rows if r["clutter"] == 0]),
-               ("clutter", [r for r in rows if r["clutter"] > 0]),
-               ("no noise", [r for r in rows if r["noise"] == "none"]),
-               ("noise", [r for r in rows if r["noise"] != "none"]),
-               ("Student-t noise", [r for r in rows if r["noise"].startswith("student")]),
-               ("no clutter, no Student-t", [r for r in rows if r["clutter"] == 0
-                                             and not r["noise"].startswith("student")])]
+    groups += [
+        ("no clutter", [r for r in rows if r["clutter"] == 0]),
+        ("clutter", [r for r in rows if r["clutter"] > 0]),
+        ("no noise", [r for r in rows if r["noise"] == "none"]),
+        ("noise", [r for r in rows if r["noise"] != "none"]),
+        ("Student-t noise", [r for r in rows if r["noise"].startswith("student")]),
+        ("no clutter, no Student-t", [r for r in rows if r["clutter"] == 0 and not r["noise"].startswith("student")]),
+    ]
     for name, group in groups:
         if group:
             rs = np.array([r["ratio"] for r in group])
-            lines.append(f"| {name} | {len(group)} | {sum(r['win'] for r in group)} | {np.median(rs):.2f} | "
-                         f"{rs.max():.2f} |")
+            lines.append(
+                f"| {name} | {len(group)} | {sum(r['win'] for r in group)} | {np.median(rs):.2f} | {rs.max():.2f} |"
+            )
     losses = sorted((r for r in rows if not r["win"]), key=lambda r: -r["ratio"])
     lines += ["", f"### Losses ({len(losses)})", ""]
     if losses:
-        lines += ["| seed | family | shape | noise | clutter | SAKE | Isomap | LTSA | ratio | warnings | replay |",
-                  "|---|---|---|---|---|---|---|---|---|---|---|"]
-        lines += [f"| {r['seed']} | {r['family']} | {r['shape']} | {r['noise']} | {r['clutter']:g} | "
-                  f"{_fmt(r['sake'])} | {_fmt(r['isomap'])} | {_fmt(r['ltsa'])} | {r['ratio']:.2f} | "
-                  f"{r['sake_warnings']} | `{replay(r['seed'])}` |" for r in losses]
+        lines += [
+            "| seed | family | shape | noise | clutter | SAKE | Isomap | LTSA | ratio | warnings | replay |",
+            "|---|---|---|---|---|---|---|---|---|---|---|",
+        ]
+        lines += [
+            f"| {r['seed']} | {r['family']} | {r['shape']} | {r['noise']} | {r['clutter']:g} | "
+            f"{_fmt(r['sake'])} | {_fmt(r['isomap'])} | {_fmt(r['ltsa'])} | {r['ratio']:.2f} | "
+            f"{r['sake_warnings']} | `{replay(r['seed'])}` |"
+            for r in losses
+        ]
     return lines
 
 
 def table_lines(rows):
-    lines = [("| seed | family | n | D | d | shape | density | noise | clutter | SAKE | s | warnings | "
-              "Isomap (k) | s | LTSA (k) | s | SAKE / best | |"),
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        (
+            "| seed | family | n | D | d | shape | density | noise | clutter | SAKE | s | warnings | "
+            "Isomap (k) | s | LTSA (k) | s | SAKE / best | |"
+        ),
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in rows:
-        lines.append(f"| {r['seed']} | {r['family']} | {r['n']} | {r['D']} | {r['d']} | {r['shape']} | "
-                     f"{r['density']} | {r['noise']} | {r['clutter']:g} | {_fmt(r['sake'])} | {r['sake_s']:.2f} | "
-                     f"{r['sake_warnings']} | {_fmt(r['isomap'])} ({r['isomap_k']}) | {r['isomap_s']:.2f} | "
-                     f"{_fmt(r['ltsa'])} ({r['ltsa_k']}) | {r['ltsa_s']:.2f} | {r['ratio']:.2f} | "
-                     f"{'win' if r['win'] else 'LOSS'} |")
+        lines.append(
+            f"| {r['seed']} | {r['family']} | {r['n']} | {r['D']} | {r['d']} | {r['shape']} | "
+            f"{r['density']} | {r['noise']} | {r['clutter']:g} | {_fmt(r['sake'])} | {r['sake_s']:.2f} | "
+            f"{r['sake_warnings']} | {_fmt(r['isomap'])} ({r['isomap_k']}) | {r['isomap_s']:.2f} | "
+            f"{_fmt(r['ltsa'])} ({r['ltsa_k']}) | {r['ltsa_s']:.2f} | {r['ratio']:.2f} | "
+            f"{'win' if r['win'] else 'LOSS'} |"
+        )
     return lines
 
 
 def _print_row(r):
-    print(f"seed {r['seed']:>10} {r['family']:12s} n={r['n']} D={r['D']} {r['noise']:28s} clutter {r['clutter']:<4g} "
-          f"SAKE {_fmt(r['sake'])} ({r['sake_s']:.1f} s, {r['sake_warnings']} warnings)  Isomap {_fmt(r['isomap'])}"
-          f"  LTSA {_fmt(r['ltsa'])}  ratio {r['ratio']:.2f} {'win' if r['win'] else 'LOSS'}", file=sys.stderr,
-          flush=True)
+    print(
+        f"seed {r['seed']:>10} {r['family']:12s} n={r['n']} D={r['D']} {r['noise']:28s} clutter {r['clutter']:<4g} "
+        f"SAKE {_fmt(r['sake'])} ({r['sake_s']:.1f} s, {r['sake_warnings']} warnings)  Isomap {_fmt(r['isomap'])}"
+        f"  LTSA {_fmt(r['ltsa'])}  ratio {r['ratio']:.2f} {'win' if r['win'] else 'LOSS'}",
+        file=sys.stderr,
+        flush=True,
+    )
 
 
 def write(rows, path, header):
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     with open(path, "w") as fh:
-        fh.write("\n".join(header + ["", "## Summary", ""] + summary_lines(rows) + ["", "## Cases", ""]
-                           + table_lines(rows)) + "\n")
+        fh.write(
+            "\n".join(header + ["", "## Summary", ""] + summary_lines(rows) + ["", "## Cases", ""] + table_lines(rows))
+            + "\n"
+        )
     stem = os.path.splitext(path)[0]
     with open(stem + ".csv", "w", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
         writer.writeheader()
         writer.writerows(rows)
     with open(stem + ".json", "w") as fh:
-        json.dump([{k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in r.items()}
-                   for r in rows], fh, indent=1)
+        json.dump(
+            [{k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in r.items()} for r in rows],
+            fh,
+            indent=1,
+        )
     print(f"wrote {path}, {stem}.csv, {stem}.json", file=sys.stderr)
 
 
@@ -214,10 +245,15 @@ def main(argv=None):
     ap.add_argument("--families", nargs="+", default=list(FAMILIES), choices=FAMILIES)
     ap.add_argument("--jobs", type=int, default=1, help="processes (each one thread)")
     ap.add_argument("--case", type=int, nargs="+", default=None, help="replay these case seeds only")
-    ap.add_argument("--from-json", metavar="PATH", default=None,
-                    help="rewrite the markdown of a finished or stopped run from its .json (nothing is run)")
-    ap.add_argument("-o", "--output", default=None,
-                    help="markdown output (default benchmarks/results/random.md; none with --case)")
+    ap.add_argument(
+        "--from-json",
+        metavar="PATH",
+        default=None,
+        help="rewrite the markdown of a finished or stopped run from its .json (nothing is run)",
+    )
+    ap.add_argument(
+        "-o", "--output", default=None, help="markdown output (default benchmarks/results/random.md; none with --case)"
+    )
     args = ap.parse_args(argv)
     if args.from_json:
         return rewrite(args.from_json, args.output or os.path.splitext(args.from_json)[0] + ".md")
@@ -225,9 +261,12 @@ def main(argv=None):
         seeds, seed = args.case, None
     else:
         seed = int(time.time()) if args.seed is None else args.seed
-        print(f"run seed {seed} (replay: python benchmarks/bench_random.py --seed {seed} --count {args.count}"
-              f"{' --families ' + ' '.join(args.families) if len(args.families) < len(FAMILIES) else ''})",
-              file=sys.stderr, flush=True)
+        print(
+            f"run seed {seed} (replay: python benchmarks/bench_random.py --seed {seed} --count {args.count}"
+            f"{' --families ' + ' '.join(args.families) if len(args.families) < len(FAMILIES) else ''})",
+            file=sys.stderr,
+            flush=True,
+        )
         seeds = case_seeds(seed, args.count, args.families)
     output = args.output or (None if args.case else "benchmarks/results/random.md")
     threads = 1 if args.jobs > 1 else None
@@ -237,16 +276,19 @@ def main(argv=None):
     def header():
         wall = time.perf_counter() - start
         done = "" if len(rows) == len(seeds) else f" (of {len(seeds)} asked for: the run was stopped)"
-        return ["# Random manifolds: SAKE at its defaults against Isomap and LTSA", "",
-                "`benchmarks/bench_random.py` (generator `benchmarks/random_manifolds.py`), "
-                + (f"run seed {seed}, " if seed is not None else "replayed cases, ")
-                + f"{len(rows)} cases{done}, {args.jobs} process(es){' of one thread each' if threads else ''}, "
-                f"{wall / 60:.1f} min. Each method on the same points; affine_error on the inliers (clutter "
-                f"rows embedded, not scored); Isomap k = {ISOMAP_K[0]}, {ISOMAP_K[1]} and LTSA k = {LTSA_K[0]}, "
-                f"{LTSA_K[1]}, the better k of each kept (its seconds shown); 'win': SAKE below both peers. "
-                f"Rerun: `python benchmarks/bench_random.py --seed {seed} --count {len(rows)}"
-                f"{' --families ' + ' '.join(args.families) if len(args.families) < len(FAMILIES) else ''}`; "
-                "one case: `python benchmarks/bench_random.py --case SEED`."]
+        return [
+            "# Random manifolds: SAKE at its defaults against Isomap and LTSA",
+            "",
+            "`benchmarks/bench_random.py` (generator `benchmarks/random_manifolds.py`), "
+            + (f"run seed {seed}, " if seed is not None else "replayed cases, ")
+            + f"{len(rows)} cases{done}, {args.jobs} process(es){' of one thread each' if threads else ''}, "
+            f"{wall / 60:.1f} min. Each method on the same points; affine_error on the inliers (clutter "
+            f"rows embedded, not scored); Isomap k = {ISOMAP_K[0]}, {ISOMAP_K[1]} and LTSA k = {LTSA_K[0]}, "
+            f"{LTSA_K[1]}, the better k of each kept (its seconds shown); 'win': SAKE below both peers. "
+            f"Rerun: `python benchmarks/bench_random.py --seed {seed} --count {len(rows)}"
+            f"{' --families ' + ' '.join(args.families) if len(args.families) < len(FAMILIES) else ''}`; "
+            "one case: `python benchmarks/bench_random.py --case SEED`.",
+        ]
 
     def done(row):
         _print_row(row)

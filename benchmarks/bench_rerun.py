@@ -39,9 +39,11 @@ def main(n=200_000, repeat=3):
             verify = f"{seconds(sake + ['run', 'c.yaml', '-q', '--verify'], folder):.2f} s"
         except subprocess.CalledProcessError:  # a version without --verify
             verify = "n/a"
-    print(f"n = {n}: first run {first:.1f} s; rerun (all fresh) median {statistics.median(rerun):.2f} s "
-          f"({', '.join(f'{s:.2f}' for s in rerun)}); sake --help median {statistics.median(help_):.2f} s; "
-          f"difference {statistics.median(rerun) - statistics.median(help_):.2f} s; rerun --verify {verify}")
+    print(
+        f"n = {n}: first run {first:.1f} s; rerun (all fresh) median {statistics.median(rerun):.2f} s "
+        f"({', '.join(f'{s:.2f}' for s in rerun)}); sake --help median {statistics.median(help_):.2f} s; "
+        f"difference {statistics.median(rerun) - statistics.median(help_):.2f} s; rerun --verify {verify}"
+    )
 
 
 if __name__ == "__main__":

@@ -85,9 +85,9 @@ def roll_config(folder, n, landmarks):
 
     engine, kind = {"kind": "local"}, "hdf5"
     if str(landmarks).endswith("-dask"):
-        landmarks, engine = str(landmarks)[:-len("-dask")], {"kind": "dask", "workers": 2}
+        landmarks, engine = str(landmarks)[: -len("-dask")], {"kind": "dask", "workers": 2}
     if str(landmarks).endswith("-zarr"):
-        landmarks, kind = str(landmarks)[:-len("-zarr")], "zarr"
+        landmarks, kind = str(landmarks)[: -len("-zarr")], "zarr"
     cfg = {"output": os.path.join(folder, "run"), "dim": 2, "solve": {"landmarks": landmarks}, "engine": engine}
     if n >= 5_000_000:
         path = os.path.join(folder, "roll.h5" if kind == "hdf5" else "roll.zarr")
@@ -111,7 +111,7 @@ def time_command(cmd, timeout):
     proc = subprocess.run(full, capture_output=True, text=True, timeout=timeout)
     wall = time.perf_counter() - start
     match = re.search(r"Maximum resident set size \(kbytes\): (\d+)", proc.stderr)
-    rss = int(match.group(1)) / 2 ** 20 if match else None
+    rss = int(match.group(1)) / 2**20 if match else None
     return wall, rss, proc.stdout, proc.stderr, proc.returncode
 
 
@@ -130,8 +130,10 @@ def sake_row(n, landmarks, timeout):
         if code != 0:
             row["error"] = (err.strip().splitlines() or ["failed"])[-1][:100]
             return row
-        row["stages"] = {m.group(1): float(m.group(2)) for m in
-                         re.finditer(r"^(graph|neighborhoods|local|assemble|solve)\s+ran\s+([\d.]+) s", out, re.M)}
+        row["stages"] = {
+            m.group(1): float(m.group(2))
+            for m in re.finditer(r"^(graph|neighborhoods|local|assemble|solve)\s+ran\s+([\d.]+) s", out, re.M)
+        }
         check = re.search(r"^self-check .*\((passed|FAILED)\)$", out, re.M)
         row["self_check"] = check.group(1) if check else None
         placed = re.findall(r"placement: \d+/\d+ \(100%, ([\d.]+) s[,)]", err)
@@ -139,8 +141,7 @@ def sake_row(n, landmarks, timeout):
         with h5py.File(os.path.join(cfg["output"], "embedding.h5"), "r") as f:
             row["landmarks"] = int(f.attrs.get("landmarks", n))
             if n >= 5_000_000:  # against every point's truth, read from the data file in chunks
-                truth = RowSource("zarr" if cfg["data"]["path"].endswith(".zarr") else "hdf5", cfg["data"]["path"],
-                                  "U")
+                truth = RowSource("zarr" if cfg["data"]["path"].endswith(".zarr") else "hdf5", cfg["data"]["path"], "U")
                 row["affine_error"] = affine_error_chunked(lambda a, b: (f["Z"][a:b], truth[a:b]), n)
             else:
                 row["affine_error"] = float(f.attrs["affine_error"])
@@ -157,9 +158,13 @@ def peer_row(n, method):
 
     X, U = swiss_roll(n, seed=0)
     Z, seconds = run_peer(method, X, 2, PEER_K)
-    return {"method": f"scikit-learn {method} (k={PEER_K})", "n": n, "seconds": seconds,
-            "peak_rss_gib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 20,
-            "affine_error": None if Z is None else affine_error(Z, U)}
+    return {
+        "method": f"scikit-learn {method} (k={PEER_K})",
+        "n": n,
+        "seconds": seconds,
+        "peak_rss_gib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
+        "affine_error": None if Z is None else affine_error(Z, U),
+    }
 
 
 def selection_row(n, count, method):
@@ -174,9 +179,14 @@ def selection_row(n, count, method):
     start = time.perf_counter()
     landmarks.DEFAULT_SELECTION = method  # this process only: the front ends always take the default
     out = embed_points(X, EmbedOptions.from_values({"solve.landmarks": count}))
-    return {"method": f"selection {method}, {count} landmarks", "n": n, "seconds": time.perf_counter() - start,
-            "peak_rss_gib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2 ** 20,
-            "affine_error": affine_error(out.solve["Z"], U), "landmarks": count}
+    return {
+        "method": f"selection {method}, {count} landmarks",
+        "n": n,
+        "seconds": time.perf_counter() - start,
+        "peak_rss_gib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
+        "affine_error": affine_error(out.solve["Z"], U),
+        "landmarks": count,
+    }
 
 
 def run_isolated(args, timeout):
@@ -187,8 +197,11 @@ def run_isolated(args, timeout):
     except subprocess.TimeoutExpired:
         return {"method": " ".join(map(str, args)), "n": args[1], "error": f"over {timeout} s"}
     if proc.returncode != 0:
-        return {"method": " ".join(map(str, args)), "n": args[1],
-                "error": (proc.stderr.strip().splitlines() or ["failed"])[-1][:100]}
+        return {
+            "method": " ".join(map(str, args)),
+            "n": args[1],
+            "error": (proc.stderr.strip().splitlines() or ["failed"])[-1][:100],
+        }
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
@@ -201,8 +214,10 @@ def fmt(r):
     placed = "–" if r.get("placement_seconds") is None else f"{r['placement_seconds']:.1f}"
     per_point = f"{1e6 * r['seconds'] / r['n']:.1f}"
     check = r.get("self_check") or "–"
-    return (f"| {r['method']} | {r['n']} | {r['seconds']:.1f} | {per_point} | {rss} | {err} | {check} | {placed} "
-            f"| {stages} |")
+    return (
+        f"| {r['method']} | {r['n']} | {r['seconds']:.1f} | {per_point} | {rss} | {err} | {check} | {placed} "
+        f"| {stages} |"
+    )
 
 
 def main(argv=None):
@@ -211,8 +226,12 @@ def main(argv=None):
     parser.add_argument("-o", "--output", default="benchmarks/results/scale.md")
     parser.add_argument("--rows", nargs="*", default=[r for r in ROWS if r not in HUGE_ROWS], choices=list(ROWS))
     parser.add_argument("--timeout", type=int, default=1800)
-    parser.add_argument("--render", nargs="+", metavar="JSON",
-                        help="write the table of rows saved by earlier runs (their .json files) instead of running")
+    parser.add_argument(
+        "--render",
+        nargs="+",
+        metavar="JSON",
+        help="write the table of rows saved by earlier runs (their .json files) instead of running",
+    )
     args = parser.parse_args(argv)
     if args.one:
         kind, n = args.one[0], int(args.one[1])
@@ -239,15 +258,19 @@ def main(argv=None):
         print("running", *job, file=sys.stderr, flush=True)
         rows.append(run_isolated(job, args.timeout))
         print("  ", fmt(rows[-1]), file=sys.stderr, flush=True)
-    header = ["# Scale: `sake run` in landmark mode and with the full solve", "",
-              f"Generated by `make bench-scale` (benchmarks/bench_scale.py) on {os.cpu_count()} cores; clean Swiss "
-              f"roll (height 21), dim 2, default k and K; each row its own process. Seconds are wall seconds end "
-              f"to end (data generation included, except the chunked HDF5 file of 10M points); peak RSS is the "
-              f"largest process's. Stages: graph / neighborhoods / local / assemble / solve (landmark mode: the "
-              f"solve stage includes the placement of every point).", "",
-              "| method | n | seconds | µs per point | peak RSS (GiB) | affine_error | self-check | placement (s) "
-              "| stages (s) |",
-              "|---|---|---|---|---|---|---|---|---|"]
+    header = [
+        "# Scale: `sake run` in landmark mode and with the full solve",
+        "",
+        f"Generated by `make bench-scale` (benchmarks/bench_scale.py) on {os.cpu_count()} cores; clean Swiss "
+        f"roll (height 21), dim 2, default k and K; each row its own process. Seconds are wall seconds end "
+        f"to end (data generation included, except the chunked HDF5 file of 10M points); peak RSS is the "
+        f"largest process's. Stages: graph / neighborhoods / local / assemble / solve (landmark mode: the "
+        f"solve stage includes the placement of every point).",
+        "",
+        "| method | n | seconds | µs per point | peak RSS (GiB) | affine_error | self-check | placement (s) "
+        "| stages (s) |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     text = "\n".join(header + [fmt(r) for r in rows]) + "\n"
     os.makedirs(os.path.dirname(os.path.abspath(args.output)), exist_ok=True)
     with open(args.output, "w") as fh:

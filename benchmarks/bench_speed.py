@@ -37,8 +37,9 @@ def measure_one(method, n):
 
         start = time.perf_counter()
         store = MemoryStore()
-        result = embed_points(X, EmbedOptions.from_values({"graph.k": 10, "neighborhoods.K": 20,
-                                                           "solve.landmarks": "none"}), store=store)
+        result = embed_points(
+            X, EmbedOptions.from_values({"graph.k": 10, "neighborhoods.K": 20, "solve.landmarks": "none"}), store=store
+        )
         out["seconds"] = time.perf_counter() - start
         out["stages"] = store.seconds
         out["factorization"] = result.solve.attrs["factorization"]
@@ -93,11 +94,16 @@ def main(argv=None):
         rows.append(run_isolated("SAKE", n, args.timeout))
         print(fmt(rows[-1]), file=sys.stderr, flush=True)
     sake = {r["n"]: r["seconds"] for r in rows if r["method"] == "SAKE" and "error" not in r}
-    lines = ["# Speed benchmark", "",
-             f"Clean Swiss roll, d = 2. SAKE with (k, K) = (10, 20); scikit-learn with k = {PEER_K} (ARPACK). "
-             "Each row is its own process.", "",
-             "| method | n | seconds | peak RSS (GiB) | affine_error | SAKE stages (graph / neighborhoods / "
-             "local / assemble / solve) |", "|---|---|---|---|---|---|"]
+    lines = [
+        "# Speed benchmark",
+        "",
+        f"Clean Swiss roll, d = 2. SAKE with (k, K) = (10, 20); scikit-learn with k = {PEER_K} (ARPACK). "
+        "Each row is its own process.",
+        "",
+        "| method | n | seconds | peak RSS (GiB) | affine_error | SAKE stages (graph / neighborhoods / "
+        "local / assemble / solve) |",
+        "|---|---|---|---|---|---|",
+    ]
     lines += [fmt(r) for r in rows]
     for r in rows:
         if r["method"] == "LTSA" and "error" not in r and r["n"] in sake:

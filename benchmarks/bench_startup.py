@@ -46,8 +46,12 @@ def main(argv=None):
 
         from sakecli.artifacts import write_artifact
 
-        write_artifact(os.path.join(tmp, "neighborhoods.h5"), "neighborhoods",
-                       {"index": np.zeros((3, 2), np.int64), "distance": np.zeros((3, 2))}, {"K": 1})
+        write_artifact(
+            os.path.join(tmp, "neighborhoods.h5"),
+            "neighborhoods",
+            {"index": np.zeros((3, 2), np.int64), "distance": np.zeros((3, 2))},
+            {"K": 1},
+        )
         cases["sake inspect (an artifact)"] = [sys.executable, "-c", SCRIPT, "inspect", "neighborhoods.h5"]
         times = {name: [] for name in cases}
         for cmd in cases.values():  # warm the file cache once
@@ -56,15 +60,22 @@ def main(argv=None):
             for name, cmd in cases.items():
                 times[name].append(timed(cmd, tmp))
     base = statistics.median(times["python -c 'import numpy'"])
-    lines = ["# Start-up of the command line", "",
-             f"`python benchmarks/bench_startup.py`: median of {args.repeats} runs each, interleaved, each in a fresh "
-             f"interpreter ({sys.version.split()[0]}); ratio to `python -c 'import numpy'` in the same run.", "",
-             "| command | median (ms) | min (ms) | ratio to import numpy | target |", "|---|---|---|---|---|"]
+    lines = [
+        "# Start-up of the command line",
+        "",
+        f"`python benchmarks/bench_startup.py`: median of {args.repeats} runs each, interleaved, each in a fresh "
+        f"interpreter ({sys.version.split()[0]}); ratio to `python -c 'import numpy'` in the same run.",
+        "",
+        "| command | median (ms) | min (ms) | ratio to import numpy | target |",
+        "|---|---|---|---|---|",
+    ]
     for name, ts in times.items():
         med = statistics.median(ts)
         target = TARGETS.get(name)
-        lines.append(f"| `{name}` | {1000 * med:.0f} | {1000 * min(ts):.0f} | {med / base:.2f} | "
-                     f"{f'<= {target}' if target else ''} |")
+        lines.append(
+            f"| `{name}` | {1000 * med:.0f} | {1000 * min(ts):.0f} | {med / base:.2f} | "
+            f"{f'<= {target}' if target else ''} |"
+        )
     text = "\n".join(lines) + "\n"
     os.makedirs(os.path.dirname(os.path.abspath(args.output)), exist_ok=True)
     with open(args.output, "w") as fh:

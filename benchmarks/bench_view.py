@@ -41,9 +41,14 @@ def synthetic_page(n, dim, path, max_points=None):
     Z = rng.uniform(0, 1, (n, dim)) * np.array([10.0, 3.0, 1.0][:dim])
     _, nb = cKDTree(Z).query(Z, K + 1, workers=-1)
     t = time.perf_counter()
-    fig = view(Z, distortion=np.abs(rng.normal(0, 0.03, n)), neighbors=nb,
-               colors={f"truth[{j}]": Z[:, j] for j in range(dim)}, title=f"{n:,} points in {dim}-D",
-               max_points=max_points)
+    fig = view(
+        Z,
+        distortion=np.abs(rng.normal(0, 0.03, n)),
+        neighbors=nb,
+        colors={f"truth[{j}]": Z[:, j] for j in range(dim)},
+        title=f"{n:,} points in {dim}-D",
+        max_points=max_points,
+    )
     fig.save(path)
     return time.perf_counter() - t, fig._page_data["shown"]
 
@@ -52,15 +57,32 @@ def faces_page(tmp):
     """Render the faces stand-in, embed it with the shipped config, write its view; returns the page."""
     env = dict(os.environ, PYTHONPATH=ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""))
     faces = os.path.join(tmp, "faces")
-    subprocess.run([sys.executable, os.path.join(ROOT, "data_scripts", "make_faces.py"), "--out", faces], check=True,
-                   env=env, stdout=subprocess.DEVNULL)
+    subprocess.run(
+        [sys.executable, os.path.join(ROOT, "data_scripts", "make_faces.py"), "--out", faces],
+        check=True,
+        env=env,
+        stdout=subprocess.DEVNULL,
+    )
     cli = [sys.executable, "-m", "sakecli.cli"]
-    subprocess.run(cli + ["run", os.path.join(ROOT, "configs", "fig11_faces.yaml"), "-q", "--set",
-                          f"output={tmp}/fig11_faces", "--set", f"data.images={faces}"], check=True, env=env,
-                   stdout=subprocess.DEVNULL)
+    subprocess.run(
+        cli
+        + [
+            "run",
+            os.path.join(ROOT, "configs", "fig11_faces.yaml"),
+            "-q",
+            "--set",
+            f"output={tmp}/fig11_faces",
+            "--set",
+            f"data.images={faces}",
+        ],
+        check=True,
+        env=env,
+        stdout=subprocess.DEVNULL,
+    )
     page = os.path.join(tmp, "fig11_faces", "view.html")
-    subprocess.run(cli + ["view", os.path.join(tmp, "fig11_faces"), "-o", page], check=True, env=env,
-                   stdout=subprocess.DEVNULL)
+    subprocess.run(
+        cli + ["view", os.path.join(tmp, "fig11_faces"), "-o", page], check=True, env=env, stdout=subprocess.DEVNULL
+    )
     return page
 
 
@@ -108,10 +130,14 @@ def main(argv=None):
         return
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        cases = [("2-D, 1,000 points (plotly.js alone)", 1_000, 2, None), ("2-D, 100,000 points", 100_000, 2, None),
-                 ("3-D, 100,000 points", 100_000, 3, None),
-                 ("2-D, 1,000,000 points", 1_000_000, 2, None), ("3-D, 1,000,000 points", 1_000_000, 3, None),
-                 ("2-D, 1,000,000 points, all drawn", 1_000_000, 2, 1_000_000)]
+        cases = [
+            ("2-D, 1,000 points (plotly.js alone)", 1_000, 2, None),
+            ("2-D, 100,000 points", 100_000, 2, None),
+            ("3-D, 100,000 points", 100_000, 3, None),
+            ("2-D, 1,000,000 points", 1_000_000, 2, None),
+            ("3-D, 1,000,000 points", 1_000_000, 3, None),
+            ("2-D, 1,000,000 points, all drawn", 1_000_000, 2, 1_000_000),
+        ]
         for name, n, dim, cap in cases:
             path = os.path.join(tmp, "page.html")
             seconds, shown = synthetic_page(n, dim, path, cap)
@@ -124,18 +150,28 @@ def main(argv=None):
             rows.append(("faces (698 images)", 698, os.path.getsize(path), float("nan"), med, lo, hi, errors))
             print(rows[-1][:7], flush=True)
     load = os.getloadavg()
-    lines = ["# `sake view`: page size and readiness", "",
-             f"`make bench-view` (`benchmarks/bench_view.py`, {args.loads} loads each in a fresh headless Chromium, "
-             f"software WebGL, networking off); ready = the page's `window.sakeReady` (ms from navigation to the "
-             f"second frame after the figure is drawn; the neighbourhoods are decoded after that). {os.cpu_count()} "
-             f"cores, load average at the end {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f} (1 / 5 / 15 min).", "",
-             "| page | points drawn | HTML (MB) | cap (MB) | write (s) | ready median (ms) | min-max (ms) | "
-             "console errors |", "|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "# `sake view`: page size and readiness",
+        "",
+        f"`make bench-view` (`benchmarks/bench_view.py`, {args.loads} loads each in a fresh headless Chromium, "
+        f"software WebGL, networking off); ready = the page's `window.sakeReady` (ms from navigation to the "
+        f"second frame after the figure is drawn; the neighbourhoods are decoded after that). {os.cpu_count()} "
+        f"cores, load average at the end {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f} (1 / 5 / 15 min).",
+        "",
+        "| page | points drawn | HTML (MB) | cap (MB) | write (s) | ready median (ms) | min-max (ms) | "
+        "console errors |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for name, shown, size, seconds, med, lo, hi, errors in rows:
         cap = CAPS.get(name)
-        lines.append(f"| {name} | {shown:,} | {size / 1e6:.1f} | {cap / 1e6:.0f} | " if cap else
-                     f"| {name} | {shown:,} | {size / 1e6:.1f} | | ")
-        lines[-1] += f"{'' if seconds != seconds else f'{seconds:.1f}'} | {med:.0f} | {lo:.0f}-{hi:.0f} | {len(errors)} |"
+        lines.append(
+            f"| {name} | {shown:,} | {size / 1e6:.1f} | {cap / 1e6:.0f} | "
+            if cap
+            else f"| {name} | {shown:,} | {size / 1e6:.1f} | | "
+        )
+        lines[-1] += (
+            f"{'' if seconds != seconds else f'{seconds:.1f}'} | {med:.0f} | {lo:.0f}-{hi:.0f} | {len(errors)} |"
+        )
     text = "\n".join(lines) + "\n"
     os.makedirs(os.path.dirname(os.path.abspath(args.output)), exist_ok=True)
     with open(args.output, "w") as fh:

@@ -39,7 +39,7 @@ import warnings
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
 
-import bench_quality
+import bench_quality  # noqa: E402 (after the path insert above)
 
 GOLDEN = os.path.join(HERE, "results", "quality_golden.json")
 TOLERANCE = 1.2
@@ -52,29 +52,55 @@ def cases():
     """[(key, group, d, precomputed, make)]: ``make()`` -> (X or a distance graph, U)."""
     from sklearn.neighbors import kneighbors_graph
 
-    out = [(title, "quality", d, False, lambda name=name, params=params: getattr(gen, name)(**params))
-           for title, name, params, d, _ in bench_quality.DATASETS]
+    out = [
+        (title, "quality", d, False, lambda name=name, params=params: getattr(gen, name)(**params))
+        for title, name, params, d, _ in bench_quality.DATASETS
+    ]
     shapes = dict(bench_quality.PRECOMPUTED_SHAPES, **bench_quality.PRECOMPUTED_UNTUNED)
     for shape, make in shapes.items():
         for g in bench_quality.PRECOMPUTED_VALENCES:
             for seed in bench_quality.PRECOMPUTED_SEEDS:
+
                 def graph(make=make, g=g, seed=seed):
                     X, U = make(bench_quality.PRECOMPUTED_N, seed)
                     return kneighbors_graph(X, g, mode="distance"), U
+
                 out.append((f"precomputed {shape}, g={g}, seed {seed}", "precomputed", 2, True, graph))
     for sigma in (0.1, 0.28, 0.5):
         for seed in range(3):
-            out.append((f"noise gaussian {sigma:g}, n=2000, seed {seed}", "noise", 2, False,
-                        lambda sigma=sigma, seed=seed: gen.swiss_roll_gaussian_noise(2000, seed=seed, noise=sigma)))
+            out.append(
+                (
+                    f"noise gaussian {sigma:g}, n=2000, seed {seed}",
+                    "noise",
+                    2,
+                    False,
+                    lambda sigma=sigma, seed=seed: gen.swiss_roll_gaussian_noise(2000, seed=seed, noise=sigma),
+                )
+            )
     for fraction in (0.1, 0.2):
         for seed in range(3):
-            out.append((f"noise sparse {fraction:g}, n=2000, seed {seed}", "noise", 2, False,
-                        lambda fraction=fraction, seed=seed: gen.swiss_roll_sparse_noise(
-                            2000, seed=seed, noise=1.0, noise_fraction=fraction)))
+            out.append(
+                (
+                    f"noise sparse {fraction:g}, n=2000, seed {seed}",
+                    "noise",
+                    2,
+                    False,
+                    lambda fraction=fraction, seed=seed: gen.swiss_roll_sparse_noise(
+                        2000, seed=seed, noise=1.0, noise_fraction=fraction
+                    ),
+                )
+            )
     for name in ("bent_box", "rolled_box"):
         for seed in range(4):
-            out.append((f"{name.replace('_', ' ')} in R^5, n=4000, seed {seed}", "3-box", 3, False,
-                        lambda name=name, seed=seed: getattr(gen, name)(4000, seed=seed)))
+            out.append(
+                (
+                    f"{name.replace('_', ' ')} in R^5, n=4000, seed {seed}",
+                    "3-box",
+                    3,
+                    False,
+                    lambda name=name, seed=seed: getattr(gen, name)(4000, seed=seed),
+                )
+            )
     return out
 
 
@@ -93,12 +119,18 @@ def code_version():
     """{'path', 'commit', 'sakecli_last_changed_in'} of the sakecli on the path."""
     root = os.path.dirname(os.path.dirname(os.path.abspath(sakecli.__file__)))
     try:
-        commit = subprocess.run(["git", "-C", root, "rev-parse", "--short", "HEAD"], capture_output=True,
-                                text=True, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "-C", root, "status", "--porcelain", "--untracked-files=no", "sakecli"],
-                               capture_output=True, text=True, check=True).stdout.strip()
-        changed = subprocess.run(["git", "-C", root, "log", "-1", "--format=%h", "--", "sakecli"], capture_output=True,
-                                 text=True, check=True).stdout.strip()
+        commit = subprocess.run(
+            ["git", "-C", root, "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "-C", root, "status", "--porcelain", "--untracked-files=no", "sakecli"],
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+        changed = subprocess.run(
+            ["git", "-C", root, "log", "-1", "--format=%h", "--", "sakecli"], capture_output=True, text=True, check=True
+        ).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
         commit, dirty, changed = "unknown", "", "unknown"
     return {"path": root, "commit": commit + ("+changes" if dirty else ""), "sakecli_last_changed_in": changed}
@@ -130,16 +162,24 @@ def main(argv=None):
         if args.only and args.only not in key:
             continue
         error, seconds, warned = measure(d, precomputed, make)
-        measured[key] = {"group": group, "d": d, "affine_error": error, "seconds": round(seconds, 2),
-                         "warnings": warned}
+        measured[key] = {
+            "group": group,
+            "d": d,
+            "affine_error": error,
+            "seconds": round(seconds, 2),
+            "warnings": warned,
+        }
         stored = golden["cases"].get(key, {}).get("affine_error")
         ratio = error / stored if stored else float("nan")
         flagged = bool(stored) and error > args.tolerance * max(stored, FLOOR)
         if flagged:
             worse.append((key, error, stored, ratio))
-        print(f"{key:52s} affine_error {error:.3e}  golden {stored if stored else float('nan'):.3e}  "
-              f"ratio {ratio:5.2f}  {seconds:6.2f} s  {warned} warnings{'  WORSE' if flagged else ''}",
-              file=sys.stderr, flush=True)
+        print(
+            f"{key:52s} affine_error {error:.3e}  golden {stored if stored else float('nan'):.3e}  "
+            f"ratio {ratio:5.2f}  {seconds:6.2f} s  {warned} warnings{'  WORSE' if flagged else ''}",
+            file=sys.stderr,
+            flush=True,
+        )
     if args.write or args.write_reference:
         stamp = {**version, "date": datetime.date.today().isoformat()}
         if args.write:
@@ -157,13 +197,17 @@ def main(argv=None):
         print(f"wrote {args.golden}", file=sys.stderr)
         return 0
     if worse:
-        print(f"\n{len(worse)} case(s) more than {100 * (args.tolerance - 1):.0f} % worse than the golden:",
-              file=sys.stderr)
+        print(
+            f"\n{len(worse)} case(s) more than {100 * (args.tolerance - 1):.0f} % worse than the golden:",
+            file=sys.stderr,
+        )
         for key, error, stored, ratio in worse:
             print(f"  {key}: {error:.3e} against {stored:.3e} ({ratio:.2f} x)", file=sys.stderr)
         return 1
-    print(f"\nno case more than {100 * (args.tolerance - 1):.0f} % worse than the golden ({len(measured)} cases)",
-          file=sys.stderr)
+    print(
+        f"\nno case more than {100 * (args.tolerance - 1):.0f} % worse than the golden ({len(measured)} cases)",
+        file=sys.stderr,
+    )
     return 0
 
 

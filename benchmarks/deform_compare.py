@@ -41,8 +41,11 @@ CASES = (
     ("bar bend", "configs/fig13_bar_bend.yaml", {"poles": 0, "refine": 0}),
     ("bar bend + 20 poles", "configs/fig13_bar_bend.yaml", {"poles": 20, "refine": 0}),
     ("bar bend + bending 5", "configs/fig13_bar_bend.yaml", {"poles": 0, "refine": 0, "weights.bending": 5}),
-    ("bar bend + 20 poles + bending 5", "configs/fig13_bar_bend.yaml", {"poles": 20, "refine": 0,
-                                                                        "weights.bending": 5}),
+    (
+        "bar bend + 20 poles + bending 5",
+        "configs/fig13_bar_bend.yaml",
+        {"poles": 20, "refine": 0, "weights.bending": 5},
+    ),
     ("bar twist", "configs/fig13_bar_twist.yaml", {"poles": 0, "refine": 0}),
     ("bunny", "configs/fig14_bunny.yaml", {"poles": 0, "refine": 0}),
 )
@@ -50,9 +53,11 @@ CASES = (
 
 def measures(V, F, Z, H, T, diag, ring):
     edges = mesh_edges(F)
-    out = {"handle": float(np.linalg.norm(Z[H] - T, axis=1).max() / diag),
-           "edge": edge_length_change(V, Z, edges),
-           "volume": mesh_volume(Z, F) / mesh_volume(V, F) - 1.0}
+    out = {
+        "handle": float(np.linalg.norm(Z[H] - T, axis=1).max() / diag),
+        "edge": edge_length_change(V, Z, edges),
+        "volume": mesh_volume(Z, F) / mesh_volume(V, F) - 1.0,
+    }
     out["round"] = section_roundness(Z[ring]) if ring is not None else None
     return out
 
@@ -81,13 +86,23 @@ def _load(path, over):
 
 def _options(cfg, **extra):
     w = cfg["weights"]
-    return {"K": cfg["neighborhoods"]["K"], "poles": cfg["poles"], "refine": cfg["refine"], "w_H": w["handle"],
-            "w_c": w["constraint"], "w_v": w["volume"], "w_b": w["bending"], **extra}
+    return {
+        "K": cfg["neighborhoods"]["K"],
+        "poles": cfg["poles"],
+        "refine": cfg["refine"],
+        "w_H": w["handle"],
+        "w_c": w["constraint"],
+        "w_v": w["volume"],
+        "w_b": w["bending"],
+        **extra,
+    }
 
 
 def single_pose_rows(args, igl):
-    rows = ["| case | method | time (s) | handle error | edge-length RMS | volume change | mid-section roundness |",
-            "|---|---|---|---|---|---|---|"]
+    rows = [
+        "| case | method | time (s) | handle error | edge-length RMS | volume change | mid-section roundness |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for name, path, over in CASES:
         cfg, V, F = _load(path, over)
         H, T, _ = select_handles(V, cfg["handles"])
@@ -100,11 +115,18 @@ def single_pose_rows(args, igl):
             rows.append(_row(name, label, t, measures(V, F, Z, H, T, diag, ring)))
             print(rows[-1], flush=True)
         if name == "bar bend":
-            rows.append(_row(name, "exact arc bend, round section (reference)", float("nan"),
-                             measures(V, F, arc_bend(V), H, T, diag, ring)))
+            rows.append(
+                _row(
+                    name,
+                    "exact arc bend, round section (reference)",
+                    float("nan"),
+                    measures(V, F, arc_bend(V), H, T, diag, ring),
+                )
+            )
         if igl is None or cfg["poles"] or cfg["weights"]["bending"]:
             continue
         for iters in args.arap:
+
             def arap():
                 data = igl.ARAPData()
                 data.max_iter = iters
@@ -131,14 +153,18 @@ def roundness_rows(iterations):
     cfg, V, F = _load("configs/fig13_bar_bend.yaml", {"poles": 0})
     H, T, _ = select_handles(V, cfg["handles"])
     ring, E = mid_ring(V, "bar"), mesh_edges(F)
-    rows = ["| bending w_b | " + " | ".join(f"refine {r}" for r in iterations) + " |",
-            "|---|" + "---|" * len(iterations)]
+    rows = [
+        "| bending w_b | " + " | ".join(f"refine {r}" for r in iterations) + " |",
+        "|---|" + "---|" * len(iterations),
+    ]
     for w_b in (0.0, 1.0, 5.0):
         cells = []
         for r in iterations:
             Z = core.deform(V, H, T, faces=F, **_options(cfg, refine=r, w_b=w_b))
-            cells.append(f"{section_roundness(Z[ring]):.3f} / {edge_length_change(V, Z, E):.4f} / "
-                         f"{100 * (mesh_volume(Z, F) / mesh_volume(V, F) - 1):+.1f}%")
+            cells.append(
+                f"{section_roundness(Z[ring]):.3f} / {edge_length_change(V, Z, E):.4f} / "
+                f"{100 * (mesh_volume(Z, F) / mesh_volume(V, F) - 1):+.1f}%"
+            )
         rows.append(f"| {w_b:g} | " + " | ".join(cells) + " |")
         print(rows[-1], flush=True)
     return rows
@@ -158,9 +184,12 @@ def frame_targets(V, cfg, frames):
 
 
 def frame_rows(frames, igl, repeat):
-    rows = ["| case | method | setup (s) | per-frame time mean / max (s) | largest handle error | "
-            "edge-length RMS, last frame | frames with RMS > ARAP-50's (largest ratio) | volume change, last | "
-            "roundness, last |", "|---|---|---|---|---|---|---|---|---|"]
+    rows = [
+        "| case | method | setup (s) | per-frame time mean / max (s) | largest handle error | "
+        "edge-length RMS, last frame | frames with RMS > ARAP-50's (largest ratio) | volume change, last | "
+        "roundness, last |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     for name, path, over in FRAME_CASES:
         cfg, V, F = _load(path, over)
         H, _, _ = select_handles(V, cfg["handles"])
@@ -178,6 +207,7 @@ def frame_rows(frames, igl, repeat):
         runs["SAKE Deformer"] = _best_play(sake_setup, targets, repeat)
         if igl is not None and not cfg["poles"]:
             for iters in (10, 50):
+
                 def arap_setup(iters=iters):
                     data = igl.ARAPData()
                     data.max_iter = iters
@@ -200,9 +230,11 @@ def frame_rows(frames, igl, repeat):
                 ref = np.array([measures(V, F, Z, H, T, diag, None)["edge"] for Z, T in zip(reference[2], targets)])
                 worse = f"{int(np.sum(rms > ref))} ({np.max(rms / ref):.3f})"
             rnd = f"{m[-1]['round']:.3f}" if m[-1]["round"] is not None else "–"
-            rows.append(f"| {name} | {method} | {setup:.3f} | {np.mean(times):.3f} / {np.max(times):.3f} | "
-                        f"{max(x['handle'] for x in m):.1e} | {rms[-1]:.4f} | {worse} | "
-                        f"{100 * m[-1]['volume']:+.1f}% | {rnd} |")
+            rows.append(
+                f"| {name} | {method} | {setup:.3f} | {np.mean(times):.3f} / {np.max(times):.3f} | "
+                f"{max(x['handle'] for x in m):.1e} | {rms[-1]:.4f} | {worse} | "
+                f"{100 * m[-1]['volume']:+.1f}% | {rnd} |"
+            )
             print(rows[-1], flush=True)
     return rows
 
@@ -255,8 +287,10 @@ def main():
 
 def _row(case, method, t, m):
     rnd = f"{m['round']:.3f}" if m["round"] is not None else "–"
-    return (f"| {case} | {method} | {'–' if np.isnan(t) else f'{t:.3f}'} | {m['handle']:.1e} | {m['edge']:.4f} | {100 * m['volume']:+.1f}% "
-            f"| {rnd} |")
+    return (
+        f"| {case} | {method} | {'–' if np.isnan(t) else f'{t:.3f}'} | {m['handle']:.1e} | {m['edge']:.4f} | {100 * m['volume']:+.1f}% "
+        f"| {rnd} |"
+    )
 
 
 if __name__ == "__main__":

@@ -34,7 +34,7 @@ def isometric_coordinates(X):
     G = np.zeros((n, n))
     step = max(1, (1 << 20) // n)
     for a in range(0, X.shape[1], step):
-        block = np.array(X[:, a:a + step].T, dtype=np.float64, order="C")
+        block = np.array(X[:, a : a + step].T, dtype=np.float64, order="C")
         block -= block.mean(axis=1, keepdims=True)
         G += block.T @ block
     w, V = np.linalg.eigh(G)
@@ -93,8 +93,7 @@ def run(folder, k, K, sklearn_ks):
             rows.append((name, params, np.nan, np.nan, time.perf_counter() - t))
             print(f"  {name} {params}: failed ({type(exc).__name__}: {str(exc)[:80]})")
 
-    score("SAKE", f"k={k}, K={K}",
-          lambda: SAKE(n_components=2, n_neighbors=k, n_geodesic_neighbors=K).fit_transform(X))
+    score("SAKE", f"k={k}, K={K}", lambda: SAKE(n_components=2, n_neighbors=k, n_geodesic_neighbors=K).fit_transform(X))
     Y = isometric_coordinates(X)
     for kk in sklearn_ks:
         for name, est in sklearn_methods(kk).items():
@@ -103,17 +102,23 @@ def run(folder, k, K, sklearn_ks):
 
 
 def table(shape, rows):
-    lines = [f"n = {shape[0]} images, D = {shape[1]}", "",
-             "| method | parameters | affine_error | Spearman(pairwise distances) | seconds |",
-             "|---|---|---|---|---|"]
+    lines = [
+        f"n = {shape[0]} images, D = {shape[1]}",
+        "",
+        "| method | parameters | affine_error | Spearman(pairwise distances) | seconds |",
+        "|---|---|---|---|---|",
+    ]
     for name, params, err, rho, sec in rows:
         lines.append(f"| {name} | {params} | {err:.4f} | {rho:.4f} | {sec:.1f} |")
     sake = rows[0][2]
     others = [r for r in rows[1:] if np.isfinite(r[2])]
     best = min(others, key=lambda r: r[2]) if others else None
     if best is not None:
-        lines += ["", f"SAKE affine_error {sake:.4f}; best scikit-learn: {best[0]} ({best[1]}) {best[2]:.4f}; "
-                      f"SAKE lowest: {'yes' if sake < best[2] else 'no'}"]
+        lines += [
+            "",
+            f"SAKE affine_error {sake:.4f}; best scikit-learn: {best[0]} ({best[1]}) {best[2]:.4f}; "
+            f"SAKE lowest: {'yes' if sake < best[2] else 'no'}",
+        ]
     return "\n".join(lines)
 
 
@@ -122,8 +127,13 @@ def main(argv=None):
     ap.add_argument("--images", default=os.path.join("data", "faces"))
     ap.add_argument("--k", type=int, default=6)
     ap.add_argument("--K", type=int, default=36)
-    ap.add_argument("--sklearn-k", type=int, nargs="+", default=[6, 10, 12],
-                    help="n_neighbors values tried for every scikit-learn method")
+    ap.add_argument(
+        "--sklearn-k",
+        type=int,
+        nargs="+",
+        default=[6, 10, 12],
+        help="n_neighbors values tried for every scikit-learn method",
+    )
     ap.add_argument("--out", help="also write the markdown table to this file")
     args = ap.parse_args(argv)
     shape, rows = run(args.images, args.k, args.K, args.sklearn_k)

@@ -207,7 +207,7 @@ def _density(rng, size):
 
     def bumps(U):
         r2 = ((U[:, None, :] - centres[None]) ** 2).sum(axis=2)
-        return (1.0 + (heights * np.exp(-0.5 * r2 / widths ** 2)).sum(axis=1)) / (1.0 + heights.sum())
+        return (1.0 + (heights * np.exp(-0.5 * r2 / widths**2)).sum(axis=1)) / (1.0 + heights.sum())
 
     return bumps, f"{count} bumps"
 
@@ -294,7 +294,19 @@ def draw_case(seed, n=None, clean=False):
     U_all = np.vstack([U, np.full((m, d), np.nan)])
     inlier = np.r_[np.ones(n_in, bool), np.zeros(m, bool)]
     order = rng.permutation(n)
-    info = {"family": family, "n": n, "D": D, "d": d, "shape": text, "density": density, "noise": noise,
-            "noise_kind": kind, "noise_scale": scale if kind != "none" else 0.0, "spacing": spacing,
-            "reach": reach, "clutter": clutter, "n_clutter": m}
+    info = {
+        "family": family,
+        "n": n,
+        "D": D,
+        "d": d,
+        "shape": text,
+        "density": density,
+        "noise": noise,
+        "noise_kind": kind,
+        "noise_scale": scale if kind != "none" else 0.0,
+        "spacing": spacing,
+        "reach": reach,
+        "clutter": clutter,
+        "n_clutter": m,
+    }
     return Case(seed, X[order], U_all[order], inlier[order], info)

@@ -37,9 +37,14 @@ def run(name, model, X, U, train, test):
     t1 = time.perf_counter()
     Z_new = model.transform(X[test])
     t2 = time.perf_counter()
-    return {"method": name, "train": frame_error(Z_train, U[train], Z_train, U[train]),
-            "heldout": frame_error(Z_train, U[train], Z_new, U[test]), "fit_s": t1 - t0, "transform_s": t2 - t1,
-            "model": model}
+    return {
+        "method": name,
+        "train": frame_error(Z_train, U[train], Z_train, U[train]),
+        "heldout": frame_error(Z_train, U[train], Z_new, U[test]),
+        "fit_s": t1 - t0,
+        "transform_s": t2 - t1,
+        "model": model,
+    }
 
 
 def main():
@@ -60,10 +65,26 @@ def main():
         rows.append(run(f"SAKE k={k} K={K}", SAKE(n_neighbors=k, n_geodesic_neighbors=K), X, U, train, test))
     rows.append(run("SAKE defaults", SAKE(), X, U, train, test))
     for k in (10, 12, 15):
-        rows.append(run(f"sklearn LTSA k={k}", LocallyLinearEmbedding(n_neighbors=k, n_components=2, method="ltsa",
-                                                                     eigen_solver="dense"), X, U, train, test))
-    rows.append(run("sklearn LLE k=12", LocallyLinearEmbedding(n_neighbors=12, n_components=2,
-                                                               eigen_solver="dense"), X, U, train, test))
+        rows.append(
+            run(
+                f"sklearn LTSA k={k}",
+                LocallyLinearEmbedding(n_neighbors=k, n_components=2, method="ltsa", eigen_solver="dense"),
+                X,
+                U,
+                train,
+                test,
+            )
+        )
+    rows.append(
+        run(
+            "sklearn LLE k=12",
+            LocallyLinearEmbedding(n_neighbors=12, n_components=2, eigen_solver="dense"),
+            X,
+            U,
+            train,
+            test,
+        )
+    )
     rows.append(run("sklearn Isomap k=10", Isomap(n_neighbors=10, n_components=2), X, U, train, test))
     print(f"{'method':22s} {'train err':>10s} {'held-out err':>13s} {'fit s':>7s} {'transform s':>12s}")
     for r in rows:
@@ -74,11 +95,22 @@ def main():
     Zu = model.embedding_[model.unique_rows_]
     diameter = np.linalg.norm(np.ptp(Zu, axis=0))
     exact = np.max(np.linalg.norm(model.transform(X[train]) - model.embedding_, axis=1)) / diameter
-    res = transform_points(model.fit_points_, model.fit_points_, model.graph_, Zu, model.nbrs_,
-                           model.n_neighbors_, model.n_geodesic_neighbors_, 2, snap=False)
+    res = transform_points(
+        model.fit_points_,
+        model.fit_points_,
+        model.graph_,
+        Zu,
+        model.nbrs_,
+        model.n_neighbors_,
+        model.n_geodesic_neighbors_,
+        2,
+        snap=False,
+    )
     placed = np.linalg.norm(res["Z"] - Zu, axis=1) / diameter
-    print(f"\nSAKE k=10 K=20, transform(X_train) vs embedding_, / diameter: max {exact:.1e} (exact-match rule); "
-          f"placed as new points: median {np.median(placed):.1e}, max {placed.max():.1e}")
+    print(
+        f"\nSAKE k=10 K=20, transform(X_train) vs embedding_, / diameter: max {exact:.1e} (exact-match rule); "
+        f"placed as new points: median {np.median(placed):.1e}, max {placed.max():.1e}"
+    )
 
 
 if __name__ == "__main__":

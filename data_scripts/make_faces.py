@@ -20,8 +20,17 @@ import numpy as np
 
 from sakecli.data.render import faces_images
 
-DEFAULTS = {"n": 698, "seed": 0, "size": 64, "pan_range": [-45.0, 45.0], "tilt_range": [-30.0, 30.0],
-            "light_range": [-5.0, 5.0], "light_elevation": 20.0, "zoom": 0.92, "head_centre": [0.0, 0.0, 0.0]}
+DEFAULTS = {
+    "n": 698,
+    "seed": 0,
+    "size": 64,
+    "pan_range": [-45.0, 45.0],
+    "tilt_range": [-30.0, 30.0],
+    "light_range": [-5.0, 5.0],
+    "light_elevation": 20.0,
+    "zoom": 0.92,
+    "head_centre": [0.0, 0.0, 0.0],
+}
 
 
 def main(argv=None):
@@ -30,8 +39,14 @@ def main(argv=None):
     ap.add_argument("--n", type=int, default=DEFAULTS["n"])
     ap.add_argument("--seed", type=int, default=DEFAULTS["seed"])
     ap.add_argument("--size", type=int, default=DEFAULTS["size"])
-    ap.add_argument("--light-range", type=float, nargs=2, default=DEFAULTS["light_range"],
-                    metavar=("LO", "HI"), help="light azimuth range in degrees")
+    ap.add_argument(
+        "--light-range",
+        type=float,
+        nargs=2,
+        default=DEFAULTS["light_range"],
+        metavar=("LO", "HI"),
+        help="light azimuth range in degrees",
+    )
     args = ap.parse_args(argv)
     params = dict(DEFAULTS, n=args.n, seed=args.seed, size=args.size, light_range=list(args.light_range))
     images, poses = faces_images(**{k: tuple(v) if isinstance(v, list) else v for k, v in params.items()})

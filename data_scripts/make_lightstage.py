@@ -43,8 +43,18 @@ def main(argv=None):
     np.save(os.path.join(args.out, "truth.npy"), light_angles(lights))
     np.save(os.path.join(args.out, "lights.npy"), lights)
     with open(os.path.join(args.out, "params.json"), "w") as fh:
-        json.dump({"n": args.n, "width": args.width, "height": args.height, "theta_max_deg": args.theta_max,
-                   "seed": args.seed, "truth_columns": ["light_azimuth_deg", "light_elevation_deg"]}, fh, indent=1)
+        json.dump(
+            {
+                "n": args.n,
+                "width": args.width,
+                "height": args.height,
+                "theta_max_deg": args.theta_max,
+                "seed": args.seed,
+                "truth_columns": ["light_azimuth_deg", "light_elevation_deg"],
+            },
+            fh,
+            indent=1,
+        )
     print(f"{args.out}: {args.n} images {args.width} x {args.height} RGB, truth (azimuth, elevation) in truth.npy")
 
 

@@ -26,8 +26,15 @@ extensions = [
 
 source_suffix = {".rst": "restructuredtext", ".md": "markdown"}
 root_doc = "index"
-exclude_patterns = ["_build", "auto_examples/*.ipynb", "auto_examples/*.py", "auto_examples/*.zip",
-                    "auto_examples/*.md5", "auto_examples/*.codeobj.json", "sg_execution_times.rst"]
+exclude_patterns = [
+    "_build",
+    "auto_examples/*.ipynb",
+    "auto_examples/*.py",
+    "auto_examples/*.zip",
+    "auto_examples/*.md5",
+    "auto_examples/*.codeobj.json",
+    "sg_execution_times.rst",
+]
 myst_heading_anchors = 3
 # no math extension: MathJax would be fetched from the network, and the site is read offline
 myst_enable_extensions = ["colon_fence"]
@@ -92,8 +99,9 @@ def _cells(line):
 
 def _escape_bars(line):
     parts = _LITERAL.split(line)
-    return "".join(p if p.startswith("``") else _TRAILING_UNDERSCORE.sub(r"\1\\_", p.replace("|", r"\|"))
-                   for p in parts)
+    return "".join(
+        p if p.startswith("``") else _TRAILING_UNDERSCORE.sub(r"\1\\_", p.replace("|", r"\|")) for p in parts
+    )
 
 
 def _pipe_table(rows, indent):
@@ -108,8 +116,9 @@ def _docstring_for_rst(app, what, name, obj, options, lines):
     out, i = [], 0
     while i < len(lines):
         line = lines[i]
-        is_table = (line.lstrip().startswith("|") and i + 1 < len(lines)
-                    and re.fullmatch(r"\s*\|[\s:|-]+\|\s*", lines[i + 1]))
+        is_table = (
+            line.lstrip().startswith("|") and i + 1 < len(lines) and re.fullmatch(r"\s*\|[\s:|-]+\|\s*", lines[i + 1])
+        )
         if is_table:
             indent = line[: len(line) - len(line.lstrip())]
             rows = [_cells(line)]

@@ -25,8 +25,10 @@ Z_isomap = Isomap(n_neighbors=15, n_components=2).fit_transform(X)
 # What the estimator measured: the noise level (above 3e-4 the data count as noisy), the estimated
 # noise sigma, the patch size of the projection, and the (k, K) it used.
 
-print(f"noise level {model.noise_level_:.2e}, sigma {model.noise_sigma_:.3f}, "
-      f"patch {model.denoise_patch_} points, k = {model.n_neighbors_}, K = {model.n_geodesic_neighbors_}")
+print(
+    f"noise level {model.noise_level_:.2e}, sigma {model.noise_sigma_:.3f}, "
+    f"patch {model.denoise_patch_} points, k = {model.n_neighbors_}, K = {model.n_geodesic_neighbors_}"
+)
 
 # %%
 fig, axes = plt.subplots(1, 2, figsize=(8, 3.2))

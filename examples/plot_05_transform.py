@@ -31,8 +31,10 @@ Z_new = model.transform(X_new)
 A, *_ = np.linalg.lstsq(np.column_stack([U, np.ones(len(U))]), Z, rcond=None)
 expected = np.column_stack([U_new, np.ones(len(U_new))]) @ A
 gap = np.linalg.norm(Z_new - expected, axis=1) / np.sqrt(np.mean(np.sum((Z - Z.mean(0)) ** 2, axis=1)))
-print(f"fit affine_error {affine_error(Z, U):.1e}; new points: median gap {np.median(gap):.1e}, "
-      f"largest {gap.max():.1e} (relative to the embedding's size)")
+print(
+    f"fit affine_error {affine_error(Z, U):.1e}; new points: median gap {np.median(gap):.1e}, "
+    f"largest {gap.max():.1e} (relative to the embedding's size)"
+)
 print("a training row comes back as its fitted coordinate:", np.array_equal(model.transform(X[:5]), Z[:5]))
 
 # %%

@@ -27,18 +27,18 @@ targets = np.concatenate([V[bottom], moved_top])
 z_mid = V[np.argmin(np.abs(V[:, 2] - 2.0)), 2]
 ring = np.flatnonzero((np.abs(V[:, 2] - z_mid) < 1e-9) & (np.linalg.norm(V[:, :2], axis=1) > 0.49))
 
-poses = {poles: sakecli.deform(V, handles, targets, faces=F, K=12, poles=poles, refine=20)
-         for poles in (0, 20)}
+poses = {poles: sakecli.deform(V, handles, targets, faces=F, K=12, poles=poles, refine=20) for poles in (0, 20)}
 for poles, Z in poses.items():
-    print(f"poles = {poles:2d}: section roundness {section_roundness(Z[ring]):.2f}, "
-          f"edge-length change {edge_length_change(V, Z, mesh_edges(F)):.3f}")
+    print(
+        f"poles = {poles:2d}: section roundness {section_roundness(Z[ring]):.2f}, "
+        f"edge-length change {edge_length_change(V, Z, mesh_edges(F)):.3f}"
+    )
 
 # %%
 fig = plt.figure(figsize=(11, 4))
 for j, (title, P) in enumerate([("rest", V), ("no poles", poses[0]), ("20 inside poles", poses[20])]):
     ax = fig.add_subplot(1, 3, j + 1, projection="3d")
-    ax.plot_trisurf(P[:, 0], P[:, 1], P[:, 2], triangles=F, color="lightsteelblue", edgecolor="0.4",
-                    linewidth=0.1)
+    ax.plot_trisurf(P[:, 0], P[:, 1], P[:, 2], triangles=F, color="lightsteelblue", edgecolor="0.4", linewidth=0.1)
     ax.scatter(*P[handles].T, s=2, c="crimson")
     ax.set_title(title)
     ax.set_box_aspect(np.ptp(P, axis=0))

@@ -34,8 +34,9 @@ for angle in angles:
     t = np.radians(angle)
     curvature = t / 4.0
     shift = [(1 - np.cos(t)) / curvature, 0, np.sin(t) / curvature - 4]
-    targets = np.concatenate([V[bottom], rigid_motion(V[top], axis=[0, 1, 0], angle=angle, center=[0, 0, 4],
-                                                      translate=shift)])
+    targets = np.concatenate(
+        [V[bottom], rigid_motion(V[top], axis=[0, 1, 0], angle=angle, center=[0, 0, 4], translate=shift)]
+    )
     frames.append(deformer.update(targets))
 print(f"{len(frames)} frames of {len(V)} vertices each")
 
@@ -49,8 +50,7 @@ ax.plot(V[side, 0], V[side, 2], ".", ms=2, c="0.7")
 colors = plt.cm.viridis(np.linspace(0, 1, len(frames)))
 for angle, P, c in zip(angles, frames, colors):
     ax.plot(P[side, 0], P[side, 2], ".", ms=2, color=c)
-    ax.annotate(f"{angle:.0f}°", P[top].mean(0)[[0, 2]], fontsize=8, color=c,
-                xytext=(4, 4), textcoords="offset points")
+    ax.annotate(f"{angle:.0f}°", P[top].mean(0)[[0, 2]], fontsize=8, color=c, xytext=(4, 4), textcoords="offset points")
 ax.set_aspect("equal")
 ax.set_xlabel("x")
 ax.set_ylabel("z")

@@ -32,9 +32,13 @@ def run_peer(name, X, d, k, seed=0):
         method = {"LLE": "standard", "MLLE": "modified", "HLLE": "hessian", "LTSA": "ltsa"}[name]
         if method == "hessian":
             k = max(k, d * (d + 3) // 2 + 1)
-        model = manifold.LocallyLinearEmbedding(n_neighbors=k, n_components=d, method=method,
-                                                eigen_solver="dense" if X.shape[0] <= 1000 else "arpack",
-                                                random_state=seed)
+        model = manifold.LocallyLinearEmbedding(
+            n_neighbors=k,
+            n_components=d,
+            method=method,
+            eigen_solver="dense" if X.shape[0] <= 1000 else "arpack",
+            random_state=seed,
+        )
     start = time.perf_counter()
     try:
         Z = model.fit_transform(X)

@@ -42,52 +42,111 @@ def repo(relative):
     """A path inside the repository (``configs/...``, ``data/...``), whatever the working folder."""
     return os.path.join(REPO, relative)
 
+
 #: the order figures are built in (Figs. 9 and 1 reuse the runs of Figs. 7, 8 and 12)
-ORDER = ("fig02", "fig03", "fig04", "fig05", "fig06", "fig07", "fig08", "fig09", "fig10", "fig11", "fig12",
-         "fig01", "fig13", "fig14", "fig15")
+ORDER = (
+    "fig02",
+    "fig03",
+    "fig04",
+    "fig05",
+    "fig06",
+    "fig07",
+    "fig08",
+    "fig09",
+    "fig10",
+    "fig11",
+    "fig12",
+    "fig01",
+    "fig13",
+    "fig14",
+    "fig15",
+)
 
 #: embedding figures: config, panels of peers (name, k) as the paper shows them, extra SAKE variants
 EMBEDDINGS = {
-    "fig02": dict(name="flat_patch", config=repo("configs/fig02_flat_patch.yaml"),
-                  peers=[("SpectralEmbedding", 12)],
-                  caption="Affine precision: a uniformly sampled flat patch in R^3"),
-    "fig03": dict(name="s_shape_hole", config=repo("configs/fig03_s_shape_hole.yaml"),
-                  peers=[("Isomap", 12), ("SpectralEmbedding", 12), ("HLLE", 12)],
-                  caption="Non-simply connected manifold: S-shape with a hole"),
-    "fig05": dict(name="swiss_roll_irregular", config=repo("configs/fig05_swiss_roll_irregular.yaml"),
-                  variants=[("SAKE, no correction", ["local.correction=false"])],
-                  caption="Geodesic curvature correction on a coarse, irregular Swiss roll"),
-    "fig06": dict(name="two_bumps", config=repo("configs/fig06_two_bumps.yaml"),
-                  peers=[("LLE", 24), ("HLLE", 24), ("LTSA", 24), ("MLLE", 24)],
-                  caption="Two bumps on a regular grid"),
-    "fig07": dict(name="swiss_roll_sparse_noise", config=repo("configs/fig07_swiss_roll_sparse_noise.yaml"),
-                  peers=[("LLE", 15), ("HLLE", 15), ("LTSA", 15), ("MLLE", 15)],
-                  caption="Swiss roll with sparse normal noise"),
-    "fig08": dict(name="swiss_roll_gaussian_noise", config=repo("configs/fig08_swiss_roll_gaussian_noise.yaml"),
-                  peers=[("LLE", 15), ("HLLE", 15), ("LTSA", 15), ("MLLE", 15)],
-                  caption="Swiss roll with Gaussian normal noise (sigma 0.28)"),
-    "fig10": dict(name="s_shape_variable_density", config=repo("configs/fig10_s_shape_variable_density.yaml"),
-                  peers=[(p, k) for k in (10, 20) for p in PEERS],
-                  caption="S-shape with 8x density variation and Gaussian noise"),
-    "fig11": dict(name="faces", config=repo("configs/fig11_faces.yaml"), images=repo("data/faces"),
-                  peers=[(p, 8) for p in PEERS], thumbnails=20,
-                  caption="Faces: 698 images 64 x 64 of a rendered head (truth: camera pan, tilt)"),
-    "fig12": dict(name="lightstage", config=repo("configs/fig12_lightstage.yaml"), images=repo("data/lightstage"),
-                  peers=[(p, 8) for p in PEERS], color=("lights.npy", 0),
-                  caption="Light stage: 221 RGB images 608 x 456 (truth: light azimuth, elevation; colour: the "
-                          "light direction's x, which does not wrap)"),
+    "fig02": dict(
+        name="flat_patch",
+        config=repo("configs/fig02_flat_patch.yaml"),
+        peers=[("SpectralEmbedding", 12)],
+        caption="Affine precision: a uniformly sampled flat patch in R^3",
+    ),
+    "fig03": dict(
+        name="s_shape_hole",
+        config=repo("configs/fig03_s_shape_hole.yaml"),
+        peers=[("Isomap", 12), ("SpectralEmbedding", 12), ("HLLE", 12)],
+        caption="Non-simply connected manifold: S-shape with a hole",
+    ),
+    "fig05": dict(
+        name="swiss_roll_irregular",
+        config=repo("configs/fig05_swiss_roll_irregular.yaml"),
+        variants=[("SAKE, no correction", ["local.correction=false"])],
+        caption="Geodesic curvature correction on a coarse, irregular Swiss roll",
+    ),
+    "fig06": dict(
+        name="two_bumps",
+        config=repo("configs/fig06_two_bumps.yaml"),
+        peers=[("LLE", 24), ("HLLE", 24), ("LTSA", 24), ("MLLE", 24)],
+        caption="Two bumps on a regular grid",
+    ),
+    "fig07": dict(
+        name="swiss_roll_sparse_noise",
+        config=repo("configs/fig07_swiss_roll_sparse_noise.yaml"),
+        peers=[("LLE", 15), ("HLLE", 15), ("LTSA", 15), ("MLLE", 15)],
+        caption="Swiss roll with sparse normal noise",
+    ),
+    "fig08": dict(
+        name="swiss_roll_gaussian_noise",
+        config=repo("configs/fig08_swiss_roll_gaussian_noise.yaml"),
+        peers=[("LLE", 15), ("HLLE", 15), ("LTSA", 15), ("MLLE", 15)],
+        caption="Swiss roll with Gaussian normal noise (sigma 0.28)",
+    ),
+    "fig10": dict(
+        name="s_shape_variable_density",
+        config=repo("configs/fig10_s_shape_variable_density.yaml"),
+        peers=[(p, k) for k in (10, 20) for p in PEERS],
+        caption="S-shape with 8x density variation and Gaussian noise",
+    ),
+    "fig11": dict(
+        name="faces",
+        config=repo("configs/fig11_faces.yaml"),
+        images=repo("data/faces"),
+        peers=[(p, 8) for p in PEERS],
+        thumbnails=20,
+        caption="Faces: 698 images 64 x 64 of a rendered head (truth: camera pan, tilt)",
+    ),
+    "fig12": dict(
+        name="lightstage",
+        config=repo("configs/fig12_lightstage.yaml"),
+        images=repo("data/lightstage"),
+        peers=[(p, 8) for p in PEERS],
+        color=("lights.npy", 0),
+        caption="Light stage: 221 RGB images 608 x 456 (truth: light azimuth, elevation; colour: the "
+        "light direction's x, which does not wrap)",
+    ),
 }
 
 DEFORMS = {
-    "fig13": dict(name="bending_bars", caption="Bending bars: 120-degree bend (with and without inside poles) "
-                                               "and a 90-degree twist",
-                  runs=[("bend, 20 poles, 20 refinements", repo("configs/fig13_bar_bend.yaml"), []),
-                        ("bend, no poles", repo("configs/fig13_bar_bend.yaml"), ["poles=0", "refine=0"]),
-                        ("twist", repo("configs/fig13_bar_twist.yaml"), [])], up="z", stripes=True),
-    "fig14": dict(name="zoo", caption="Zoo: bunny, armadillo, camel",
-                  runs=[("bunny", repo("configs/fig14_bunny.yaml"), []),
-                        ("armadillo", repo("configs/fig14_armadillo.yaml"), []),
-                        ("camel", repo("configs/fig14_camel.yaml"), [])], up="y"),
+    "fig13": dict(
+        name="bending_bars",
+        caption="Bending bars: 120-degree bend (with and without inside poles) and a 90-degree twist",
+        runs=[
+            ("bend, 20 poles, 20 refinements", repo("configs/fig13_bar_bend.yaml"), []),
+            ("bend, no poles", repo("configs/fig13_bar_bend.yaml"), ["poles=0", "refine=0"]),
+            ("twist", repo("configs/fig13_bar_twist.yaml"), []),
+        ],
+        up="z",
+        stripes=True,
+    ),
+    "fig14": dict(
+        name="zoo",
+        caption="Zoo: bunny, armadillo, camel",
+        runs=[
+            ("bunny", repo("configs/fig14_bunny.yaml"), []),
+            ("armadillo", repo("configs/fig14_armadillo.yaml"), []),
+            ("camel", repo("configs/fig14_camel.yaml"), []),
+        ],
+        up="y",
+    ),
 }
 
 #: smaller inputs for --smoke (per figure: --set overrides of the SAKE run)
@@ -149,7 +208,7 @@ def exact_pca(X):
     mean = X.mean(axis=0, dtype=np.float64)
     step = max(1, (1 << 24) // max(n, 1))
     for a in range(0, D, step):
-        block = np.asarray(X[:, a:a + step], np.float64) - mean[a:a + step]
+        block = np.asarray(X[:, a : a + step], np.float64) - mean[a : a + step]
         G += block @ block.T
     w, V = np.linalg.eigh(G)
     keep = w > w.max() * 1e-12
@@ -190,9 +249,9 @@ class Driver:
         self.out = out
         self.runs = runs
         self.smoke = smoke
-        self.rows = []        # (figure, method, affine, rigid, seconds)
-        self.notes = {}       # figure -> list of markdown lines
-        self.results = {}     # figure -> dict of what later figures reuse
+        self.rows = []  # (figure, method, affine, rigid, seconds)
+        self.notes = {}  # figure -> list of markdown lines
+        self.results = {}  # figure -> dict of what later figures reuse
         self.log = log or (lambda msg: print(msg, file=sys.stderr, flush=True))
 
     def png(self, fig_id, name):
@@ -218,8 +277,9 @@ class Driver:
         panels = [("SAKE", Z, secs)]
         self.add_row(fig_id, "SAKE", Z, U, secs)
         for label, extra in spec.get("variants", []):
-            a2, _, s2 = run_embedding(spec["config"], os.path.join(self.runs, f"{fig_id}_variant"),
-                                      self.overrides(fig_id) + extra)
+            a2, _, s2 = run_embedding(
+                spec["config"], os.path.join(self.runs, f"{fig_id}_variant"), self.overrides(fig_id) + extra
+            )
             panels.append((label, a2["Z"], s2))
             self.add_row(fig_id, label, a2["Z"], U, s2)
         ds = load_data(cfg["data"])
@@ -289,8 +349,11 @@ class Driver:
         picks = plot.spread_picks(Z, 10)
         plot.thumbnails(ax, Z, image_loader(EMBEDDINGS["fig12"]["images"], names, 96), picks, zoom=0.7)
         aff, _ = scores(Z, U)
-        ax.set_title(f"SAKE 2-D embedding of the {Z.shape[0]} light-stage images (colour: the light "
-                     f"direction's x; red: the images shown), affine_error {aff:.2e}", fontsize=9)
+        ax.set_title(
+            f"SAKE 2-D embedding of the {Z.shape[0]} light-stage images (colour: the light "
+            f"direction's x; red: the images shown), affine_error {aff:.2e}",
+            fontsize=9,
+        )
         fig.tight_layout()
         plot.save(fig, self.png("fig01", "lightstage_top"))
         self.add_row("fig01", "SAKE (run of Fig. 12)", Z, U, r["seconds"])
@@ -301,8 +364,9 @@ class Driver:
 
         n_rings = 6 if self.smoke else 12
         # the SAKE run of the config, for the summary (the cap is not developable: U keeps distances to the centre)
-        art, cfg, secs = run_embedding(repo("configs/fig04_spherical_cap.yaml"), os.path.join(self.runs, "fig04"),
-                                       self.overrides("fig04"))
+        art, cfg, secs = run_embedding(
+            repo("configs/fig04_spherical_cap.yaml"), os.path.join(self.runs, "fig04"), self.overrides("fig04")
+        )
         self.add_row("fig04", "SAKE", art["Z"], art.datasets.get("truth"), secs)
         params = cfg["data"]["params"]
         V, F, geodesic = spherical_cap_mesh(params.get("n_rings", n_rings), radius=params.get("radius", 1.0))
@@ -322,19 +386,22 @@ class Driver:
         ax = fig.add_subplot(1, 3, 3)
         h = res["bins"]
         ax.bar(h["edges"] - 0.2, 100 * h["dijkstra"], width=0.4, label=f"Dijkstra ({100 * res['dijkstra']:.2f}%)")
-        ax.bar(h["edges"] + 0.2, 100 * h["corrected"], width=0.4,
-               label=f"corrected ({100 * res['corrected']:.2f}%)")
+        ax.bar(h["edges"] + 0.2, 100 * h["corrected"], width=0.4, label=f"corrected ({100 * res['corrected']:.2f}%)")
         ax.set_xlabel("edges in the shortest path")
         ax.set_ylabel("relative L2 error of the distances (%)")
         ax.legend(fontsize=7)
-        ax.set_title(f"total: Dijkstra / corrected = {res['ratio']:.2f}; ||(D - G) / G||: "
-                     f"{res['dijkstra_pairs']:.1f} -> {res['corrected_pairs']:.1f}", fontsize=8)
-        fig.suptitle("Geodesic distance correction on a spherical cap (half-angle 60 deg), whole cap as one "
-                     "neighborhood", fontsize=9)
+        ax.set_title(
+            f"total: Dijkstra / corrected = {res['ratio']:.2f}; ||(D - G) / G||: "
+            f"{res['dijkstra_pairs']:.1f} -> {res['corrected_pairs']:.1f}",
+            fontsize=8,
+        )
+        fig.suptitle(
+            "Geodesic distance correction on a spherical cap (half-angle 60 deg), whole cap as one neighborhood",
+            fontsize=9,
+        )
         fig.tight_layout()
         plot.save(fig, self.png("fig04", "spherical_cap"))
-        self.log(f"  fig04 Dijkstra {res['dijkstra']:.4f}  corrected {res['corrected']:.4f}  "
-                 f"ratio {res['ratio']:.2f}")
+        self.log(f"  fig04 Dijkstra {res['dijkstra']:.4f}  corrected {res['corrected']:.4f}  ratio {res['ratio']:.2f}")
 
     def fig09(self):
         """Fig. 9: per-point MDS residual and relative position error of the noisy rolls (runs of Figs. 8, 7)."""
@@ -356,12 +423,14 @@ class Driver:
                 ax.set_yticks([])
                 sm = plt.cm.ScalarMappable(cmap="magma", norm=plt.Normalize(float(v.min()), float(v.max())))
                 fig.colorbar(sm, ax=ax, shrink=0.8)
-                ax.set_title(f"{EMBEDDINGS[fig_id]['caption'].split(' with ')[1]}: {key}\nmean {v.mean():.2e}",
-                             fontsize=8)
+                ax.set_title(
+                    f"{EMBEDDINGS[fig_id]['caption'].split(' with ')[1]}: {key}\nmean {v.mean():.2e}", fontsize=8
+                )
             self.add_row("fig09", f"SAKE (run of Fig. {int(fig_id[3:])})", Z, r["U"], r["seconds"])
             self.notes.setdefault("fig09", []).append(
                 f"- Fig. {int(fig_id[3:])} run: mean mds_residual {art.attrs['mean_mds_residual']:.3e}, mean "
-                f"relative_position_error {art.attrs['mean_relative_position_error']:.3e}")
+                f"relative_position_error {art.attrs['mean_relative_position_error']:.3e}"
+            )
         fig.suptitle("Embedding errors: Gaussian noise (top), sparse noise (bottom)", fontsize=9)
         fig.tight_layout()
         plot.save(fig, self.png("fig09", "embedding_errors"))
@@ -402,8 +471,12 @@ class Driver:
                 self.notes.setdefault("fig15", []).append(
                     f"- dim = {dim}: against the input points themselves, affine_error {ref[0]:.3e}"
                     + (f", rigid_error {ref[1]:.3e}" if dim == 2 else "")
-                    + (f"; spread of the extra coordinate / first coordinate {np.std(Z[:, 2]) / np.std(Z[:, 0]):.2e}"
-                       if dim == 3 else ""))
+                    + (
+                        f"; spread of the extra coordinate / first coordinate {np.std(Z[:, 2]) / np.std(Z[:, 0]):.2e}"
+                        if dim == 3
+                        else ""
+                    )
+                )
             ax = fig.add_subplot(1, 4, k + 2, projection="3d" if dim == 3 else None)
             plot.scatter_points(ax, Z, c, f"SAKE, dim = {dim}\naffine_error {aff:.2e} (vs arc length)")
         fig.suptitle("Choice of dimensionality: a planar S-shaped band", fontsize=9)
@@ -437,11 +510,26 @@ class Driver:
             stripes = plot.stripe_colors(plot.view_transform(V, spec["up"]), F) if spec.get("stripes") else None
             for j, (P, title) in enumerate(((V, f"{label}: before"), (Z, "after"))):
                 ax = fig.add_subplot(1, 2 * len(runs), 2 * k + j + 1, projection="3d")
-                plot.render_geometry(ax, plot.view_transform(P, spec["up"]), F, H, colors, title=title,
-                                     limits=both, elev=10, azim=-70 if spec["up"] == "y" else -60,
-                                     face_colors=stripes)
-            row = (fig_id, label, a["max_handle_residual"], a.get("edge_length_rms", float("nan")),
-                   a.get("volume_change", float("nan")), secs)
+                plot.render_geometry(
+                    ax,
+                    plot.view_transform(P, spec["up"]),
+                    F,
+                    H,
+                    colors,
+                    title=title,
+                    limits=both,
+                    elev=10,
+                    azim=-70 if spec["up"] == "y" else -60,
+                    face_colors=stripes,
+                )
+            row = (
+                fig_id,
+                label,
+                a["max_handle_residual"],
+                a.get("edge_length_rms", float("nan")),
+                a.get("volume_change", float("nan")),
+                secs,
+            )
             self.notes.setdefault("deform", []).append(row)
             self.log(f"  {fig_id} {label:30s} handle residual {a['max_handle_residual']:.2e}  {secs:7.2f} s")
         fig.suptitle(spec["caption"] + " (red: moved handles, blue: pinned)", fontsize=9)
@@ -457,47 +545,69 @@ class Driver:
         return getattr(self, fig_id)()
 
     def summary(self, total_seconds):
-        lines = ["# Figures: SAKE and the peers, measured", "",
-                 f"{'Smoke run (small inputs). ' if self.smoke else ''}Built by `python -m paper.figures` in "
-                 f"{total_seconds:.0f} s. affine_error / rigid_error against each figure's ground truth "
-                 f"(docs/design.md); SAKE seconds are `sake run --force` wall time, a peer's its fit_transform. "
-                 f"rigid_error allows no scale: the scikit-learn methods return unit-variance coordinates, so "
-                 f"theirs is near 1 whatever their shape. The light stage's truth azimuth wraps at 180 degrees "
-                 f"for lights behind the figure, which no 2-D map follows affinely.", "",
-                 "| figure | method | affine_error | rigid_error | seconds |", "|---|---|---|---|---|"]
+        lines = [
+            "# Figures: SAKE and the peers, measured",
+            "",
+            f"{'Smoke run (small inputs). ' if self.smoke else ''}Built by `python -m paper.figures` in "
+            f"{total_seconds:.0f} s. affine_error / rigid_error against each figure's ground truth "
+            f"(docs/design.md); SAKE seconds are `sake run --force` wall time, a peer's its fit_transform. "
+            f"rigid_error allows no scale: the scikit-learn methods return unit-variance coordinates, so "
+            f"theirs is near 1 whatever their shape. The light stage's truth azimuth wraps at 180 degrees "
+            f"for lights behind the figure, which no 2-D map follows affinely.",
+            "",
+            "| figure | method | affine_error | rigid_error | seconds |",
+            "|---|---|---|---|---|",
+        ]
         for fig_id, method, aff, rig, secs, failed in self.rows:
             a, r = ("failed", "failed") if failed else (f"{aff:.3e}", f"{rig:.3e}")
             lines.append(f"| {fig_id} | {method} | {a} | {r} | {secs:.2f} |")
         res = self.results.get("fig04")
         if res:
-            lines += ["", "## Fig. 4: geodesic distance correction on the spherical cap", "",
-                      f"Cap mesh: {res['n_vertices']} vertices, {res['n_pairs']} vertex pairs; graph = the mesh "
-                      f"edges; the whole cap is one neighborhood (PCA tangent plane of all vertices). Total "
-                      f"relative L2 error of all pairwise distances against the exact geodesics:", "",
-                      "| distances | relative L2 error |", "|---|---|",
-                      f"| Dijkstra | {res['dijkstra']:.4e} |", f"| corrected | {res['corrected']:.4e} |",
-                      f"| ratio Dijkstra / corrected | {res['ratio']:.2f} |", "",
-                      f"As the 2-norm of the per-pair relative errors ||(D - G) / G|| (not divided by the number "
-                      f"of pairs): Dijkstra {res['dijkstra_pairs']:.2f}, corrected {res['corrected_pairs']:.2f}, "
-                      f"ratio {res['dijkstra_pairs'] / res['corrected_pairs']:.2f}.", "",
-                      "Binned by the number of edges in the shortest path:", "",
-                      "| edges | pairs | Dijkstra | corrected | ratio |", "|---|---|---|---|---|"]
+            lines += [
+                "",
+                "## Fig. 4: geodesic distance correction on the spherical cap",
+                "",
+                f"Cap mesh: {res['n_vertices']} vertices, {res['n_pairs']} vertex pairs; graph = the mesh "
+                f"edges; the whole cap is one neighborhood (PCA tangent plane of all vertices). Total "
+                f"relative L2 error of all pairwise distances against the exact geodesics:",
+                "",
+                "| distances | relative L2 error |",
+                "|---|---|",
+                f"| Dijkstra | {res['dijkstra']:.4e} |",
+                f"| corrected | {res['corrected']:.4e} |",
+                f"| ratio Dijkstra / corrected | {res['ratio']:.2f} |",
+                "",
+                f"As the 2-norm of the per-pair relative errors ||(D - G) / G|| (not divided by the number "
+                f"of pairs): Dijkstra {res['dijkstra_pairs']:.2f}, corrected {res['corrected_pairs']:.2f}, "
+                f"ratio {res['dijkstra_pairs'] / res['corrected_pairs']:.2f}.",
+                "",
+                "Binned by the number of edges in the shortest path:",
+                "",
+                "| edges | pairs | Dijkstra | corrected | ratio |",
+                "|---|---|---|---|---|",
+            ]
             b = res["bins"]
             for e, cnt, dj, co in zip(b["edges"], b["pairs"], b["dijkstra"], b["corrected"]):
                 lines.append(f"| {e} | {cnt} | {dj:.4e} | {co:.4e} | {dj / max(co, 1e-300):.2f} |")
             for K, r in sorted(res.get("local", {}).items()):
                 lines.append("")
-                lines.append(f"SAKE's own neighborhoods (K = {K} geodesic nearest vertices of every vertex, all "
-                             f"pairs inside each): Dijkstra {r[0]:.4e}, corrected {r[1]:.4e}, ratio "
-                             f"{r[0] / r[1]:.2f}.")
+                lines.append(
+                    f"SAKE's own neighborhoods (K = {K} geodesic nearest vertices of every vertex, all "
+                    f"pairs inside each): Dijkstra {r[0]:.4e}, corrected {r[1]:.4e}, ratio "
+                    f"{r[0] / r[1]:.2f}."
+                )
         if "fig09" in self.notes:
             lines += ["", "## Fig. 9: SAKE's diagnostics on the noisy rolls", "", *self.notes["fig09"]]
         if "fig15" in self.notes:
             lines += ["", "## Fig. 15: the planar S reduced to 1, 2 and 3 dimensions", "", *self.notes["fig15"]]
         if "deform" in self.notes:
-            lines += ["", "## Figs. 13, 14: deformations (`sake deform`)", "",
-                      "| figure | model | max handle residual | edge_length_rms | volume_change | seconds |",
-                      "|---|---|---|---|---|---|"]
+            lines += [
+                "",
+                "## Figs. 13, 14: deformations (`sake deform`)",
+                "",
+                "| figure | model | max handle residual | edge_length_rms | volume_change | seconds |",
+                "|---|---|---|---|---|---|",
+            ]
             for fig_id, label, res_h, rms, vol, secs in self.notes["deform"]:
                 lines.append(f"| {fig_id} | {label} | {res_h:.2e} | {rms:.4f} | {vol:+.4f} | {secs:.2f} |")
         path = os.path.join(self.out, "summary.md")
@@ -568,14 +678,17 @@ def cap_distance_errors(V, F, exact, local_K=(12, 24, 48)):
         return float(np.linalg.norm(a - b) / np.linalg.norm(b))
 
     edges = np.unique(hp)
-    bins = {"edges": edges, "pairs": np.array([np.sum(hp == e) for e in edges]),
-            "dijkstra": np.array([rel(dj[hp == e], ex[hp == e]) for e in edges]),
-            "corrected": np.array([rel(co[hp == e], ex[hp == e]) for e in edges])}
+    bins = {
+        "edges": edges,
+        "pairs": np.array([np.sum(hp == e) for e in edges]),
+        "dijkstra": np.array([rel(dj[hp == e], ex[hp == e]) for e in edges]),
+        "corrected": np.array([rel(co[hp == e], ex[hp == e]) for e in edges]),
+    }
     local = {}
     for K in local_K:
         if K + 1 > n:
             continue
-        mem = np.argsort(D, axis=1, kind="stable")[:, :K + 1].astype(np.int64)
+        mem = np.argsort(D, axis=1, kind="stable")[:, : K + 1].astype(np.int64)
         sqK, _ = local_squared_distances(mem, gram_blocks(V, mem), indptr, indices, 2, True, False)
         a, b = np.triu_indices(K + 1, 1)
         ii, jj = mem[:, a].ravel(), mem[:, b].ravel()
@@ -583,8 +696,17 @@ def cap_distance_errors(V, F, exact, local_K=(12, 24, 48)):
     d_tot, c_tot = rel(dj, ex), rel(co, ex)
     # the same totals as the 2-norm of the per-pair relative errors (not divided by the number of pairs)
     d_pairs, c_pairs = (float(np.linalg.norm((a - ex) / ex)) for a in (dj, co))
-    return {"dijkstra": d_tot, "corrected": c_tot, "ratio": d_tot / c_tot, "bins": bins, "local": local,
-            "dijkstra_pairs": d_pairs, "corrected_pairs": c_pairs, "n_vertices": n, "n_pairs": int(ex.size)}
+    return {
+        "dijkstra": d_tot,
+        "corrected": c_tot,
+        "ratio": d_tot / c_tot,
+        "bins": bins,
+        "local": local,
+        "dijkstra_pairs": d_pairs,
+        "corrected_pairs": c_pairs,
+        "n_vertices": n,
+        "n_pairs": int(ex.size),
+    }
 
 
 # --------------------------------------------------------------------------- images
@@ -592,8 +714,10 @@ def ensure_images(folder):
     """Render an image stand-in with its data script when the folder is missing."""
     if os.path.isfile(os.path.join(folder, "truth.npy")):
         return
-    script = {repo("data/faces"): repo("data_scripts/make_faces.py"),
-              repo("data/lightstage"): repo("data_scripts/make_lightstage.py")}
+    script = {
+        repo("data/faces"): repo("data_scripts/make_faces.py"),
+        repo("data/lightstage"): repo("data_scripts/make_lightstage.py"),
+    }
     if folder not in script:
         raise SakeError(f"image folder '{folder}' is missing")
     subprocess.run([sys.executable, script[folder], "--out", folder], check=True)
@@ -613,7 +737,7 @@ def image_grid(ax, folder, names, count):
     canvas = np.ones(shape)
     for t, tile in enumerate(tiles):
         r, c = divmod(t, side)
-        canvas[r * h:r * h + tile.shape[0], c * w:c * w + tile.shape[1]] = tile
+        canvas[r * h : r * h + tile.shape[0], c * w : c * w + tile.shape[1]] = tile
     ax.imshow(canvas, cmap="gray" if canvas.ndim == 2 else None, vmin=0, vmax=1)
     ax.set_xticks([])
     ax.set_yticks([])
@@ -623,8 +747,11 @@ def image_grid(ax, folder, names, count):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="figures", help="folder for the PNGs and summary.md (default figures)")
-    ap.add_argument("--runs", default=None, help="folder for the runs' artifacts (default runs/figures, "
-                                                 "runs/figures-smoke with --smoke)")
+    ap.add_argument(
+        "--runs",
+        default=None,
+        help="folder for the runs' artifacts (default runs/figures, runs/figures-smoke with --smoke)",
+    )
     ap.add_argument("--only", default=None, help="comma-separated figures, e.g. fig02,fig04")
     ap.add_argument("--smoke", action="store_true", help="a few figures on small inputs (under a minute)")
     args = ap.parse_args(argv)

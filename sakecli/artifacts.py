@@ -49,6 +49,7 @@ MARKER_SCAN_BYTES = 1 << 20
 PNG_MARKER = ("sakecli", "sakecli-figure-1")
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
+
 @dataclass(frozen=True)
 class Field:
     """One dataset of an artifact.
@@ -158,8 +159,10 @@ def check_layout(stage, shapes, dtypes, attrs):
             symbol, offset = _AXIS.match(axis).groups()
             value = size - int(offset or 0)
             if sizes.setdefault(symbol, (value, f.name))[0] != value:
-                problems.append(f"dataset '{f.name}' has {axis} = {size} where '{sizes[symbol][1]}' has "
-                                f"{symbol} = {sizes[symbol][0]}")
+                problems.append(
+                    f"dataset '{f.name}' has {axis} = {size} where '{sizes[symbol][1]}' has "
+                    f"{symbol} = {sizes[symbol][0]}"
+                )
     if problems:
         raise ArtifactError(f"the {stage} artifact does not fit its schema: {'; '.join(problems)}")
 
@@ -167,158 +170,274 @@ def check_layout(stage, shapes, dtypes, attrs):
 _N = ("n",)
 #: stage -> the layout of its artifact (the table of artifacts in docs/guide/stages.md is checked against these)
 SCHEMAS = {
-    "graph": Schema("graph.h5", (
-        Field("unique_rows", "int", ("m",), "the input row kept for each distinct point"),
-        Field("inverse", "int", _N, "the distinct point of each input row (-1: dropped, graph.components: largest)"),
-        Field("labels", "int", ("m",), "component of each distinct point (0 = the largest)"),
-        Field("knn_indices", "int", ("m", "k"), "k nearest neighbours"),
-        Field("knn_distances", "float", ("m", "k"), "their distances"),
-        Field("graph_indptr", "int", ("m+1",), "symmetric proximity graph, CSR"),
-        Field("graph_indices", "int", ("e",), "symmetric proximity graph, CSR"),
-        Field("graph_data", "float", ("e",), "symmetric proximity graph, CSR: edge lengths"),
-        Field("gram", "float", ("m", "m"), "centred Gram matrix of the distinct points (huge D only)", optional=True),
-        Field("landmark_rows", "int", ("l",), "landmark mode: the input rows the graph is built on", optional=True),
-        Field("denoised", "float", ("m", "p"), "noisy data: the distinct points projected onto their manifold "
-              "(graph.denoise), on which every later stage measures lengths; in principal coordinates "
-              "(p of them) where those were taken", optional=True),
-        Field("principal_mean", "float", ("D",), "noisy huge-D data: the mean of the distinct points", optional=True),
-        Field("principal_basis", "float", ("D", "p"), "noisy huge-D data: the principal directions above the "
-              "noise; a point's principal coordinates are (x - principal_mean) @ principal_basis", optional=True),
-    ), (
-        Attr("n_input", "input rows"), Attr("n_points", "distinct points"), Attr("n_duplicates", "merged rows"),
-        Attr("n_edges", "graph edges"), Attr("component_sizes", "sizes of the graph's components, largest first"),
-        Attr("k", "the valence used"), Attr("default_K", "the K a null neighborhoods.K means"),
-        Attr("noise_level", "90th percentile of the residual fractions of the quadratic patch fits"),
-        Attr("denoise_patch", "points per patch of the projection (0: not projected)", optional=True),
-        Attr("noise_sigma", "the noise sigma measured for the projection (NaN: not projected)", optional=True),
-        Attr("placement_patch", "points per patch new points are projected onto before placement (0: none)",
-             optional=True),
-        Attr("ambient_dim", "D"),
-        Attr("landmarks", "landmark mode: number of landmarks", optional=True),
-        Attr("n_data", "landmark mode: input rows, landmarks or not", optional=True),
-    )),
-    "neighborhoods": Schema("neighborhoods.h5", (
-        Field("index", "int", ("n", "m"), "geodesic neighborhoods, column 0 the point (m = K + 1)"),
-        Field("distance", "float", ("n", "m"), "their graph distances"),
-    ), (Attr("K", "the neighborhood size used"),)),
-    "local": Schema("local.h5", (
-        Field("Y", "float", ("n", "m", "d"), "local MDS coordinates"),
-        Field("basis", "float", ("n", "m-1", "d"), "affine-kernel basis"),
-        Field("rank", "int", _N, "rank of each edge matrix"),
-        Field("mds_residual", "float", _N, "residual of each local MDS"),
-    ), (
-        Attr("n_degenerate", "neighborhoods of rank < dim"),
-        Attr("n_pairs_without_local_path", "pairs with no path inside their neighborhood"),
-        Attr("mean_mds_residual", "mean of mds_residual"),
-    )),
-    "assemble": Schema("assemble.h5", (
-        Field("data", "float", ("nnz",), "Q, CSR"), Field("indices", "int", ("nnz",), "Q, CSR"),
-        Field("indptr", "int", ("n+1",), "Q, CSR"), Field("shape", "int", ("2",), "Q's shape"),
-    ), (Attr("nnz", "stored entries of Q"),)),
-    "solve": Schema("embedding.h5", (
-        Field("Z", "float", ("r", "d"), "the embedding, one row per input row that gets a coordinate"),
-        Field("input_rows", "int", ("r",), "those input rows (all unless graph.components: largest)"),
-        Field("eigenvalues", "float", ("modes",), "the lowest eigenvalues of Q v = lambda N v"),
-        Field("eigenvectors", "float", ("m", "modes"), "their eigenvectors, one row per distinct point"),
-        Field("metric", "float", ("*", "*"), "the selection metric of the chosen modes"),
-        Field("metric_spectrum", "float", ("*",), "its eigenvalues"),
-        Field("mds_residual", "float", ("r",), "local MDS residual of each row's point"),
-        Field("relative_position_error", "float", ("r",), "affine error of each neighborhood in Z"),
-        Field("distortion", "float", ("r",), "self-check: distortion of each point's local map"),
-        Field("truth", "float", ("r", "*"), "the ground truth, when the data have one", optional=True),
-        Field("names", "bytes", ("r",), "point names (images: file names)", optional=True),
-        Field("landmark_rows", "int", ("l",), "landmark mode: the input rows solved for (the others placed)",
-              optional=True),
-        Field("nearest_landmark", "int", ("r",), "landmark mode: each row's nearest distinct landmark (the graph's "
-              "points)", optional=True),
-    ), (
-        Attr("n_solves", "factor solves of the eigensolver"), Attr("factorization", "the factorization used"),
-        Attr("metric_residual", "residual of the metric fit"), Attr("selection_ambiguity", "mu_{d+1} / mu_d"),
-        Attr("modes", "eigenvectors searched"), Attr("spectral_gap", "lambda_{d+1} / lambda_d"),
-        Attr("selected_modes", "'first' or 'metric'"), Attr("mean_mds_residual", "mean local MDS residual"),
-        Attr("mean_relative_position_error", "mean of relative_position_error"),
-        Attr("check_distortion", "self-check: median distortion"), Attr("check_folded", "self-check: folded fraction"),
-        Attr("check_foreign", "self-check: fraction with foreign neighbours"),
-        Attr("check_local_residual", "self-check: local residual"),
-        Attr("check_failures", "self-check failures (empty: passed)"),
-        Attr("suggested_neighbors", "(k, K) pairs to try after a failed self-check"),
-        Attr("affine_error", "against the ground truth", optional=True),
-        Attr("rigid_error", "against the ground truth", optional=True),
-        Attr("image_folder", "the images' folder, for the thumbnails of sake plot", optional=True),
-        Attr("landmarks", "landmark mode: number of landmarks", optional=True),
-        Attr("n_snapped", "landmark mode: rows placed at a landmark they equal", optional=True),
-    )),
+    "graph": Schema(
+        "graph.h5",
+        (
+            Field("unique_rows", "int", ("m",), "the input row kept for each distinct point"),
+            Field(
+                "inverse", "int", _N, "the distinct point of each input row (-1: dropped, graph.components: largest)"
+            ),
+            Field("labels", "int", ("m",), "component of each distinct point (0 = the largest)"),
+            Field("knn_indices", "int", ("m", "k"), "k nearest neighbours"),
+            Field("knn_distances", "float", ("m", "k"), "their distances"),
+            Field("graph_indptr", "int", ("m+1",), "symmetric proximity graph, CSR"),
+            Field("graph_indices", "int", ("e",), "symmetric proximity graph, CSR"),
+            Field("graph_data", "float", ("e",), "symmetric proximity graph, CSR: edge lengths"),
+            Field(
+                "gram", "float", ("m", "m"), "centred Gram matrix of the distinct points (huge D only)", optional=True
+            ),
+            Field("landmark_rows", "int", ("l",), "landmark mode: the input rows the graph is built on", optional=True),
+            Field(
+                "denoised",
+                "float",
+                ("m", "p"),
+                "noisy data: the distinct points projected onto their manifold "
+                "(graph.denoise), on which every later stage measures lengths; in principal coordinates "
+                "(p of them) where those were taken",
+                optional=True,
+            ),
+            Field(
+                "principal_mean", "float", ("D",), "noisy huge-D data: the mean of the distinct points", optional=True
+            ),
+            Field(
+                "principal_basis",
+                "float",
+                ("D", "p"),
+                "noisy huge-D data: the principal directions above the "
+                "noise; a point's principal coordinates are (x - principal_mean) @ principal_basis",
+                optional=True,
+            ),
+        ),
+        (
+            Attr("n_input", "input rows"),
+            Attr("n_points", "distinct points"),
+            Attr("n_duplicates", "merged rows"),
+            Attr("n_edges", "graph edges"),
+            Attr("component_sizes", "sizes of the graph's components, largest first"),
+            Attr("k", "the valence used"),
+            Attr("default_K", "the K a null neighborhoods.K means"),
+            Attr("noise_level", "90th percentile of the residual fractions of the quadratic patch fits"),
+            Attr("denoise_patch", "points per patch of the projection (0: not projected)", optional=True),
+            Attr("noise_sigma", "the noise sigma measured for the projection (NaN: not projected)", optional=True),
+            Attr(
+                "placement_patch",
+                "points per patch new points are projected onto before placement (0: none)",
+                optional=True,
+            ),
+            Attr("ambient_dim", "D"),
+            Attr("landmarks", "landmark mode: number of landmarks", optional=True),
+            Attr("n_data", "landmark mode: input rows, landmarks or not", optional=True),
+        ),
+    ),
+    "neighborhoods": Schema(
+        "neighborhoods.h5",
+        (
+            Field("index", "int", ("n", "m"), "geodesic neighborhoods, column 0 the point (m = K + 1)"),
+            Field("distance", "float", ("n", "m"), "their graph distances"),
+        ),
+        (Attr("K", "the neighborhood size used"),),
+    ),
+    "local": Schema(
+        "local.h5",
+        (
+            Field("Y", "float", ("n", "m", "d"), "local MDS coordinates"),
+            Field("basis", "float", ("n", "m-1", "d"), "affine-kernel basis"),
+            Field("rank", "int", _N, "rank of each edge matrix"),
+            Field("mds_residual", "float", _N, "residual of each local MDS"),
+        ),
+        (
+            Attr("n_degenerate", "neighborhoods of rank < dim"),
+            Attr("n_pairs_without_local_path", "pairs with no path inside their neighborhood"),
+            Attr("mean_mds_residual", "mean of mds_residual"),
+        ),
+    ),
+    "assemble": Schema(
+        "assemble.h5",
+        (
+            Field("data", "float", ("nnz",), "Q, CSR"),
+            Field("indices", "int", ("nnz",), "Q, CSR"),
+            Field("indptr", "int", ("n+1",), "Q, CSR"),
+            Field("shape", "int", ("2",), "Q's shape"),
+        ),
+        (Attr("nnz", "stored entries of Q"),),
+    ),
+    "solve": Schema(
+        "embedding.h5",
+        (
+            Field("Z", "float", ("r", "d"), "the embedding, one row per input row that gets a coordinate"),
+            Field("input_rows", "int", ("r",), "those input rows (all unless graph.components: largest)"),
+            Field("eigenvalues", "float", ("modes",), "the lowest eigenvalues of Q v = lambda N v"),
+            Field("eigenvectors", "float", ("m", "modes"), "their eigenvectors, one row per distinct point"),
+            Field("metric", "float", ("*", "*"), "the selection metric of the chosen modes"),
+            Field("metric_spectrum", "float", ("*",), "its eigenvalues"),
+            Field("mds_residual", "float", ("r",), "local MDS residual of each row's point"),
+            Field("relative_position_error", "float", ("r",), "affine error of each neighborhood in Z"),
+            Field("distortion", "float", ("r",), "self-check: distortion of each point's local map"),
+            Field("truth", "float", ("r", "*"), "the ground truth, when the data have one", optional=True),
+            Field("names", "bytes", ("r",), "point names (images: file names)", optional=True),
+            Field(
+                "landmark_rows",
+                "int",
+                ("l",),
+                "landmark mode: the input rows solved for (the others placed)",
+                optional=True,
+            ),
+            Field(
+                "nearest_landmark",
+                "int",
+                ("r",),
+                "landmark mode: each row's nearest distinct landmark (the graph's points)",
+                optional=True,
+            ),
+        ),
+        (
+            Attr("n_solves", "factor solves of the eigensolver"),
+            Attr("factorization", "the factorization used"),
+            Attr("metric_residual", "residual of the metric fit"),
+            Attr("selection_ambiguity", "mu_{d+1} / mu_d"),
+            Attr("modes", "eigenvectors searched"),
+            Attr("spectral_gap", "lambda_{d+1} / lambda_d"),
+            Attr("selected_modes", "'first' or 'metric'"),
+            Attr("mean_mds_residual", "mean local MDS residual"),
+            Attr("mean_relative_position_error", "mean of relative_position_error"),
+            Attr("check_distortion", "self-check: median distortion"),
+            Attr("check_folded", "self-check: folded fraction"),
+            Attr("check_foreign", "self-check: fraction with foreign neighbours"),
+            Attr("check_local_residual", "self-check: local residual"),
+            Attr("check_failures", "self-check failures (empty: passed)"),
+            Attr("suggested_neighbors", "(k, K) pairs to try after a failed self-check"),
+            Attr("affine_error", "against the ground truth", optional=True),
+            Attr("rigid_error", "against the ground truth", optional=True),
+            Attr("image_folder", "the images' folder, for the thumbnails of sake plot", optional=True),
+            Attr("landmarks", "landmark mode: number of landmarks", optional=True),
+            Attr("n_snapped", "landmark mode: rows placed at a landmark they equal", optional=True),
+        ),
+    ),
     # written where the user asks (sake transform -o FILE); the name is only a default
-    "transform": Schema("transform.h5", (
-        Field("Z", "float", ("n", "d"), "coordinates of the new points"),
-        Field("neighbors", "int", ("n", "*"), "their neighborhoods among the training points"),
-        Field("weights", "float", ("n", "*"), "the weights of the affine placement"),
-        Field("mds_residual", "float", _N, "local MDS residual of each new neighborhood"),
-        Field("snapped", "int", _N, "1 where a new point equals a training point"),
-        Field("truth", "float", ("n", "*"), "the new points' ground truth, when given", optional=True),
-    ), (
-        Attr("n_points", "new points"), Attr("n_snapped", "new points equal to a training point"),
-        Attr("k", "the fit's k"), Attr("K", "the fit's K"), Attr("run", "the fitted run's folder"),
-        Attr("data", "the new points' file"),
-        Attr("affine_error_training_frame", "error in the affine frame fitted on the training points", optional=True),
-        Attr("affine_error", "against the new points' ground truth", optional=True),
-    )),
+    "transform": Schema(
+        "transform.h5",
+        (
+            Field("Z", "float", ("n", "d"), "coordinates of the new points"),
+            Field("neighbors", "int", ("n", "*"), "their neighborhoods among the training points"),
+            Field("weights", "float", ("n", "*"), "the weights of the affine placement"),
+            Field("mds_residual", "float", _N, "local MDS residual of each new neighborhood"),
+            Field("snapped", "int", _N, "1 where a new point equals a training point"),
+            Field("truth", "float", ("n", "*"), "the new points' ground truth, when given", optional=True),
+        ),
+        (
+            Attr("n_points", "new points"),
+            Attr("n_snapped", "new points equal to a training point"),
+            Attr("k", "the fit's k"),
+            Attr("K", "the fit's K"),
+            Attr("run", "the fitted run's folder"),
+            Attr("data", "the new points' file"),
+            Attr(
+                "affine_error_training_frame", "error in the affine frame fitted on the training points", optional=True
+            ),
+            Attr("affine_error", "against the new points' ground truth", optional=True),
+        ),
+    ),
     # the steps of `sake deform` (sakecli.deform_stage)
-    "deform_neighborhoods": Schema("deform_neighborhoods.h5", (
-        Field("P", "float", ("p", "3"), "normalized rest positions: the samples, then the inside poles"),
-        Field("centre", "float", ("3",), "the normalization's centre"),
-        Field("nb_ptr", "int", ("n+1",), "the samples' neighborhoods, ragged"),
-        Field("nb_idx", "int", ("*",), "the samples' neighborhoods, ragged"),
-        Field("pole_ptr", "int", ("poles+1",), "the poles' neighborhoods, ragged (global indices)"),
-        Field("pole_idx", "int", ("*",), "the poles' neighborhoods, ragged (global indices)"),
-        Field("pole_radii", "float", ("poles",), "the poles' medial radii (normalized)"),
-    ), (Attr("diag", "the normalization's bounding-box diagonal"), Attr("seconds", "time of the step"))),
-    "deform_spectral": Schema("deform_spectral.h5", (
-        Field("positions", "float", ("p", "3"), "spectral positions, normalized (samples, then poles)"),
-        Field("affine", "float", ("3", "4"), "the fitted affine map, normalized frame"),
-        Field("eigenvalues", "float", ("3",), "the eigenvalues of q2, q3, q4"),
-        Field("handle_residual", "float", ("h",), "distance of each handle to its target, normalized"),
-    ), (Attr("timings", "seconds per phase"), Attr("factorization", "the factorization used"),
-        Attr("diagnostics", "sizes of Q and the eigensolver's counts"))),
-    "deform": Schema("deform.h5", (
-        Field("positions", "float", ("n", "3"), "the deformed positions"),
-        Field("handle_indices", "int", ("h",), "the handle vertices"),
-        Field("handle_targets", "float", ("h", "3"), "their targets"),
-        Field("handle_group", "int", ("h",), "the handle group of each"),
-        Field("handle_residual", "float", ("h",), "distance to the target (of the bounding-box diagonal)"),
-        Field("group_residual", "float", ("g",), "the largest of each group"),
-        Field("eigenvalues", "float", ("4",), "the lowest eigenvalues of Q, the constant's first"),
-        Field("poles", "float", ("poles", "3"), "deformed inside poles"),
-        Field("rest_poles", "float", ("poles", "3"), "their rest positions"),
-        Field("spectral_positions", "float", ("n", "3"), "before the refinement", optional=True),
-        Field("spectral_handle_residual", "float", ("h",), "before the refinement", optional=True),
-        Field("frame_positions", "float", ("frames", "n", "3"), "the deformed positions of every frame",
-              optional=True),
-        Field("frame_state", "float", ("frames", "p", "3"), "every frame's pose, normalized (samples, then poles): "
-              "where the next frame starts", optional=True),
-        Field("frame_targets", "float", ("frames", "h", "3"), "the handle targets of every frame", optional=True),
-        Field("frame_residual", "float", ("frames",), "the largest handle error of each frame (of the diagonal)",
-              optional=True),
-        Field("frame_seconds", "float", ("frames",), "time of each frame's update", optional=True),
-        Field("frame_start", "int", ("frames",), "1 where a frame started from the spectral solution, 0 from the "
-              "previous frame", optional=True),
-    ), (
-        Attr("n_vertices", "vertices"), Attr("n_faces", "faces (0: a point set)"), Attr("n_handles", "handles"),
-        Attr("groups", "handle group names"), Attr("max_handle_residual", "of handle_residual"),
-        Attr("bbox_diagonal", "the input's bounding-box diagonal"), Attr("n_poles", "inside poles"),
-        Attr("eigensolver_iterations", "block iterations"), Attr("timings", "seconds per phase"),
-        Attr("mesh_file", "the deformed geometry's file name inside output"),
-        Attr("edge_length_rms", "RMS relative edge-length change (meshes)", optional=True),
-        Attr("volume_change", "relative volume change (closed meshes)", optional=True),
-        Attr("n_frames", "frames of the sequence", optional=True),
-        Attr("frame_hashes", "what each frame depends on (reruns reuse the frames whose hash is unchanged)",
-             optional=True),
-        Attr("frame_files", "the frames' mesh files, relative to output", optional=True),
-        Attr("frames_written", "every frame mesh `sake deform` wrote into output, also of earlier, longer "
-             "sequences (it may replace them)", optional=True),
-        Attr("frames_ran", "frames computed by the run that wrote this file (the others were reused)", optional=True),
-        Attr("frame_edge_length_rms", "RMS relative edge-length change of each frame (meshes)", optional=True),
-    )),
+    "deform_neighborhoods": Schema(
+        "deform_neighborhoods.h5",
+        (
+            Field("P", "float", ("p", "3"), "normalized rest positions: the samples, then the inside poles"),
+            Field("centre", "float", ("3",), "the normalization's centre"),
+            Field("nb_ptr", "int", ("n+1",), "the samples' neighborhoods, ragged"),
+            Field("nb_idx", "int", ("*",), "the samples' neighborhoods, ragged"),
+            Field("pole_ptr", "int", ("poles+1",), "the poles' neighborhoods, ragged (global indices)"),
+            Field("pole_idx", "int", ("*",), "the poles' neighborhoods, ragged (global indices)"),
+            Field("pole_radii", "float", ("poles",), "the poles' medial radii (normalized)"),
+        ),
+        (Attr("diag", "the normalization's bounding-box diagonal"), Attr("seconds", "time of the step")),
+    ),
+    "deform_spectral": Schema(
+        "deform_spectral.h5",
+        (
+            Field("positions", "float", ("p", "3"), "spectral positions, normalized (samples, then poles)"),
+            Field("affine", "float", ("3", "4"), "the fitted affine map, normalized frame"),
+            Field("eigenvalues", "float", ("3",), "the eigenvalues of q2, q3, q4"),
+            Field("handle_residual", "float", ("h",), "distance of each handle to its target, normalized"),
+        ),
+        (
+            Attr("timings", "seconds per phase"),
+            Attr("factorization", "the factorization used"),
+            Attr("diagnostics", "sizes of Q and the eigensolver's counts"),
+        ),
+    ),
+    "deform": Schema(
+        "deform.h5",
+        (
+            Field("positions", "float", ("n", "3"), "the deformed positions"),
+            Field("handle_indices", "int", ("h",), "the handle vertices"),
+            Field("handle_targets", "float", ("h", "3"), "their targets"),
+            Field("handle_group", "int", ("h",), "the handle group of each"),
+            Field("handle_residual", "float", ("h",), "distance to the target (of the bounding-box diagonal)"),
+            Field("group_residual", "float", ("g",), "the largest of each group"),
+            Field("eigenvalues", "float", ("4",), "the lowest eigenvalues of Q, the constant's first"),
+            Field("poles", "float", ("poles", "3"), "deformed inside poles"),
+            Field("rest_poles", "float", ("poles", "3"), "their rest positions"),
+            Field("spectral_positions", "float", ("n", "3"), "before the refinement", optional=True),
+            Field("spectral_handle_residual", "float", ("h",), "before the refinement", optional=True),
+            Field(
+                "frame_positions", "float", ("frames", "n", "3"), "the deformed positions of every frame", optional=True
+            ),
+            Field(
+                "frame_state",
+                "float",
+                ("frames", "p", "3"),
+                "every frame's pose, normalized (samples, then poles): where the next frame starts",
+                optional=True,
+            ),
+            Field("frame_targets", "float", ("frames", "h", "3"), "the handle targets of every frame", optional=True),
+            Field(
+                "frame_residual",
+                "float",
+                ("frames",),
+                "the largest handle error of each frame (of the diagonal)",
+                optional=True,
+            ),
+            Field("frame_seconds", "float", ("frames",), "time of each frame's update", optional=True),
+            Field(
+                "frame_start",
+                "int",
+                ("frames",),
+                "1 where a frame started from the spectral solution, 0 from the previous frame",
+                optional=True,
+            ),
+        ),
+        (
+            Attr("n_vertices", "vertices"),
+            Attr("n_faces", "faces (0: a point set)"),
+            Attr("n_handles", "handles"),
+            Attr("groups", "handle group names"),
+            Attr("max_handle_residual", "of handle_residual"),
+            Attr("bbox_diagonal", "the input's bounding-box diagonal"),
+            Attr("n_poles", "inside poles"),
+            Attr("eigensolver_iterations", "block iterations"),
+            Attr("timings", "seconds per phase"),
+            Attr("mesh_file", "the deformed geometry's file name inside output"),
+            Attr("edge_length_rms", "RMS relative edge-length change (meshes)", optional=True),
+            Attr("volume_change", "relative volume change (closed meshes)", optional=True),
+            Attr("n_frames", "frames of the sequence", optional=True),
+            Attr(
+                "frame_hashes",
+                "what each frame depends on (reruns reuse the frames whose hash is unchanged)",
+                optional=True,
+            ),
+            Attr("frame_files", "the frames' mesh files, relative to output", optional=True),
+            Attr(
+                "frames_written",
+                "every frame mesh `sake deform` wrote into output, also of earlier, longer "
+                "sequences (it may replace them)",
+                optional=True,
+            ),
+            Attr(
+                "frames_ran", "frames computed by the run that wrote this file (the others were reused)", optional=True
+            ),
+            Attr("frame_edge_length_rms", "RMS relative edge-length change of each frame (meshes)", optional=True),
+        ),
+    ),
 }
 
 
@@ -408,8 +527,8 @@ def _png_marked(head):
     wanted = PNG_MARKER[0].encode() + b"\x00" + PNG_MARKER[1].encode()
     at = len(_PNG_SIGNATURE)
     while at + 8 <= len(head):
-        size, kind = int.from_bytes(head[at:at + 4], "big"), head[at + 4:at + 8]
-        if kind == b"tEXt" and head[at + 8:at + 8 + size] == wanted:
+        size, kind = int.from_bytes(head[at : at + 4], "big"), head[at + 4 : at + 8]
+        if kind == b"tEXt" and head[at + 8 : at + 8 + size] == wanted:
             return True
         if kind in (b"IDAT", b"IEND"):
             return False
@@ -518,16 +637,19 @@ def check_target(path, protected=None, owned=is_sakecli_file, foreign="is not a 
         inside = bool(other) and os.path.isdir(other) and same_file(os.path.dirname(os.path.abspath(path)), other)
         if other and (same_file(path, other) or inside):
             where = what if not inside else f"in {what}"
-            raise ArtifactError(f"'{path}' is {where}; sakecli never writes over its inputs: choose another "
-                                f"output")
+            raise ArtifactError(f"'{path}' is {where}; sakecli never writes over its inputs: choose another output")
     if not os.path.lexists(path):
         return
     if not is_regular_file(path):
-        raise ArtifactError(f"'{path}' exists and is not a regular file (a folder, link, pipe or device); "
-                            f"sakecli writes only regular files it owns: choose another output")
+        raise ArtifactError(
+            f"'{path}' exists and is not a regular file (a folder, link, pipe or device); "
+            f"sakecli writes only regular files it owns: choose another output"
+        )
     if not owned(path):
-        raise ArtifactError(f"'{path}' exists and {foreign}; sakecli never overwrites a file it did not write: "
-                            f"move it away or choose another output")
+        raise ArtifactError(
+            f"'{path}' exists and {foreign}; sakecli never overwrites a file it did not write: "
+            f"move it away or choose another output"
+        )
 
 
 @contextlib.contextmanager
@@ -596,8 +718,10 @@ class _GuardedFile(io.FileIO):
 
 #: (file, function) of the code HDF5 calls back into while it writes (also from a finalizer, at any
 #: moment): a signal handler must not raise there (sakecli.cli retries the interrupt a moment later)
-HDF5_CALLBACKS = frozenset((f.__code__.co_filename, f.__code__.co_name)
-                           for f in (_GuardedFile._write_bytes, _GuardedFile.write, _GuardedFile.truncate))
+HDF5_CALLBACKS = frozenset(
+    (f.__code__.co_filename, f.__code__.co_name)
+    for f in (_GuardedFile._write_bytes, _GuardedFile.write, _GuardedFile.truncate)
+)
 
 
 def _dataset_hasher(dtype, shape):
@@ -705,8 +829,11 @@ class ArtifactWriter:
         if kind is not None:
             self._remove_temp()
             # an error of this file's writing; one about another file (an input that vanished) is its own
-            if isinstance(exc, OSError) and not isinstance(exc, ArtifactError) \
-                    and getattr(exc, "filename", None) in (None, self.tmp, self.path):
+            if (
+                isinstance(exc, OSError)
+                and not isinstance(exc, ArtifactError)
+                and getattr(exc, "filename", None) in (None, self.tmp, self.path)
+            ):
                 self._fail(exc)
         return False
 
@@ -736,8 +863,10 @@ class ArtifactWriter:
     def _fail(self, exc):
         self._remove_temp()
         if exc.errno == errno.ENOSPC or "No space left" in str(exc):
-            raise ArtifactError(f"no space left on the device while writing '{self.path}'; free some space and "
-                                f"run again (the previous artifact, if any, is intact)") from None
+            raise ArtifactError(
+                f"no space left on the device while writing '{self.path}'; free some space and "
+                f"run again (the previous artifact, if any, is intact)"
+            ) from None
         raise ArtifactError(f"cannot write '{self.path}': {exc.strerror or exc}") from None
 
     def create(self, name, shape, dtype):
@@ -746,8 +875,7 @@ class ArtifactWriter:
         row_bytes = int(np.prod(shape[1:], dtype=np.int64)) * np.dtype(dtype).itemsize
         rows = max(1, min(shape[0], (1 << 20) // max(row_bytes, 1))) if shape and shape[0] else None
         with signals_deferred():
-            self._file.create_dataset(name, shape=shape, dtype=dtype,
-                                      chunks=(rows,) + shape[1:] if rows else None)
+            self._file.create_dataset(name, shape=shape, dtype=dtype, chunks=(rows,) + shape[1:] if rows else None)
         self._check_io()
         self._hashers[name] = _dataset_hasher(dtype, shape)
         self._rows[name] = 0
@@ -758,7 +886,7 @@ class ArtifactWriter:
         start = self._rows[name]
         block = np.asarray(block, dtype=ds.dtype)
         with signals_deferred():
-            ds[start:start + block.shape[0]] = block
+            ds[start : start + block.shape[0]] = block
         self._check_io()
         _feed(self._hashers[name], block)
         self._rows[name] = start + block.shape[0]
@@ -789,8 +917,12 @@ class ArtifactWriter:
             expected = self._file[name].shape[0] if self._file[name].ndim else 0
             if rows != expected:
                 raise ArtifactError(f"dataset '{name}' of '{self.path}' got {rows} of {expected} rows")
-        check_layout(self.stage, {name: self._file[name].shape for name in self._rows},
-                     {name: self._file[name].dtype for name in self._rows}, attrs)
+        check_layout(
+            self.stage,
+            {name: self._file[name].shape for name in self._rows},
+            {name: self._file[name].dtype for name in self._rows},
+            attrs,
+        )
         digest = _combine({name: h.hexdigest() for name, h in self._hashers.items()}, attrs)
         with signals_deferred():
             f = self._file
@@ -1028,8 +1160,13 @@ def read_artifact_lazily(path, stage):
 def describe(path):
     """Text listing of an artifact's datasets, shapes, attributes and provenance."""
     prov = read_provenance(path)
-    lines = [f"{path}", f"  stage        {prov['stage']}", f"  version      {prov['version']}",
-             f"  config hash  {prov['config_hash']}", f"  checksum     {prov['checksum']}"]
+    lines = [
+        f"{path}",
+        f"  stage        {prov['stage']}",
+        f"  version      {prov['version']}",
+        f"  config hash  {prov['config_hash']}",
+        f"  checksum     {prov['checksum']}",
+    ]
     for name, digest in sorted(prov["inputs"].items()):
         lines.append(f"  input        {name}: {shorten(digest)}")
     try:

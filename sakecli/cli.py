@@ -52,8 +52,12 @@ def _in_native_callback(frame):
     HDF5_CALLBACKS = artifacts.HDF5_CALLBACKS if artifacts is not None else frozenset()
     while frame is not None:
         path, name = frame.f_code.co_filename, frame.f_code.co_name
-        if any(part in path for part in NATIVE_CALLBACK_PATHS) or name == "__del__" \
-                or os.path.basename(path) in GC_CALLBACK_FILES or (path, name) in HDF5_CALLBACKS:
+        if (
+            any(part in path for part in NATIVE_CALLBACK_PATHS)
+            or name == "__del__"
+            or os.path.basename(path) in GC_CALLBACK_FILES
+            or (path, name) in HDF5_CALLBACKS
+        ):
             return True
         frame = frame.f_back
     return False
@@ -149,8 +153,13 @@ def handle_errors(fn):
 
 
 def config_options(fn):
-    fn = click.option("--set", "overrides", multiple=True, metavar="KEY=VALUE",
-                      help="Override a config key, e.g. --set neighborhoods.K=30 (repeatable).")(fn)
+    fn = click.option(
+        "--set",
+        "overrides",
+        multiple=True,
+        metavar="KEY=VALUE",
+        help="Override a config key, e.g. --set neighborhoods.K=30 (repeatable).",
+    )(fn)
     fn = click.option("--quiet", "-q", is_flag=True, help="No progress messages on stderr.")(fn)
     fn = click.argument("config", type=click.Path(dir_okay=False))(fn)
     return fn
@@ -164,14 +173,16 @@ def print_summary(run):
     """Final lines of `sake run`: the embedding and its errors against ground truth."""
     art = run.load("solve")
     rows, cols = art.shape("Z")  # not read: a landmark run's Z may be large
-    lines = [f"embedding      {run.path('solve')}  Z {rows} x {cols}",
-             "eigenvalues    " + " ".join(f"{v:.3e}" for v in art["eigenvalues"]),
-             f"diagnostics    mds_residual {art.attrs['mean_mds_residual']:.2e} (mean), relative_position_error "
-             f"{art.attrs['mean_relative_position_error']:.2e} (mean), selection ambiguity "
-             f"{art.attrs['selection_ambiguity']:.2f}",
-             f"self-check     distortion {art.attrs['check_distortion']:.2e} (median), folded "
-             f"{art.attrs['check_folded']:.3f}, foreign neighbours {art.attrs['check_foreign']:.3f}, spectral gap "
-             f"{art.attrs['spectral_gap']:.3g} ({'passed' if not art.attrs['check_failures'] else 'FAILED'})"]
+    lines = [
+        f"embedding      {run.path('solve')}  Z {rows} x {cols}",
+        "eigenvalues    " + " ".join(f"{v:.3e}" for v in art["eigenvalues"]),
+        f"diagnostics    mds_residual {art.attrs['mean_mds_residual']:.2e} (mean), relative_position_error "
+        f"{art.attrs['mean_relative_position_error']:.2e} (mean), selection ambiguity "
+        f"{art.attrs['selection_ambiguity']:.2f}",
+        f"self-check     distortion {art.attrs['check_distortion']:.2e} (median), folded "
+        f"{art.attrs['check_folded']:.3f}, foreign neighbours {art.attrs['check_foreign']:.3f}, spectral gap "
+        f"{art.attrs['spectral_gap']:.3g} ({'passed' if not art.attrs['check_failures'] else 'FAILED'})",
+    ]
     for key in ("affine_error", "rigid_error"):
         if key in art.attrs:
             lines.append(f"{key:14s} {art.attrs[key]:.3e}")
@@ -226,11 +237,18 @@ def main():
 @main.command()
 @config_options
 @click.option("--force", is_flag=True, help="Rerun every stage, fresh or not.")
-@click.option("--verify", is_flag=True,
-              help="Rehash every artifact before trusting it, even one unchanged since it was last verified.")
-@click.option("--scheduler", metavar="ADDRESS", default=None,
-              help="Run the landmark placement on the Dask cluster at ADDRESS (e.g. tcp://host:8786); "
-                   "the same as --set engine.kind=dask --set engine.scheduler=ADDRESS.")
+@click.option(
+    "--verify",
+    is_flag=True,
+    help="Rehash every artifact before trusting it, even one unchanged since it was last verified.",
+)
+@click.option(
+    "--scheduler",
+    metavar="ADDRESS",
+    default=None,
+    help="Run the landmark placement on the Dask cluster at ADDRESS (e.g. tcp://host:8786); "
+    "the same as --set engine.kind=dask --set engine.scheduler=ADDRESS.",
+)
 @handle_errors
 def run(config, quiet, overrides, force, verify, scheduler):
     """Run every missing or stale stage of CONFIG; skip fresh ones."""
@@ -254,9 +272,11 @@ def warn_about_result(art, suggest=True):
     if failures:
         pairs = (art.attrs.get("suggested_neighbors") or []) if suggest else []
         tries = " or ".join(f"--set graph.k={k} --set neighborhoods.K={K}" for k, K in pairs)
-        click.echo("warning: this embedding failed its self-check (embedding.h5 attrs check_*, per-point "
-                   "dataset 'distortion'); check dim with `sake dimension`" +
-                   (f", or rerun with {tries}" if tries else ""), err=True)
+        click.echo(
+            "warning: this embedding failed its self-check (embedding.h5 attrs check_*, per-point "
+            "dataset 'distortion'); check dim with `sake dimension`" + (f", or rerun with {tries}" if tries else ""),
+            err=True,
+        )
 
 
 def add_stage_commands(group, table):
@@ -298,11 +318,22 @@ def inspect(file):
 
 @main.command()
 @config_options
-@click.option("--data", "data_path", required=True, type=click.Path(),
-              help="New points (.npy, .csv, .h5 with X and optional truth U, .mat, or a folder of images) "
-                   "with the training data's D.")
-@click.option("-o", "--output", "out_path", required=True, type=click.Path(dir_okay=False),
-              help="HDF5 file to write (Z, neighbors, weights, mds_residual, snapped).")
+@click.option(
+    "--data",
+    "data_path",
+    required=True,
+    type=click.Path(),
+    help="New points (.npy, .csv, .h5 with X and optional truth U, .mat, or a folder of images) "
+    "with the training data's D.",
+)
+@click.option(
+    "-o",
+    "--output",
+    "out_path",
+    required=True,
+    type=click.Path(dir_okay=False),
+    help="HDF5 file to write (Z, neighbors, weights, mds_residual, snapped).",
+)
 @handle_errors
 def transform(config, quiet, overrides, data_path, out_path):
     """Place new points into the fitted embedding of CONFIG without refitting."""
@@ -312,16 +343,16 @@ def transform(config, quiet, overrides, data_path, out_path):
     cfg = load_config(config, overrides)
     path, datasets, attrs = transform_file(cfg, data_path, out_path, Reporter(quiet), config_path=config)
     Z = datasets["Z"]
-    _echo(f"transform      {path}  Z {Z.shape[0]} x {Z.shape[1]}  ({attrs['n_snapped']} equal to training "
-               f"points)")
+    _echo(f"transform      {path}  Z {Z.shape[0]} x {Z.shape[1]}  ({attrs['n_snapped']} equal to training points)")
     if "affine_error_training_frame" in attrs:
         _echo(f"affine_error   {attrs['affine_error_training_frame']:.3e}  (in the training points' frame)")
 
 
 @main.command()
 @config_options
-@click.option("--max-dim", type=click.IntRange(min=1), default=None,
-              help="Largest dimension considered (default min(D, 6)).")
+@click.option(
+    "--max-dim", type=click.IntRange(min=1), default=None, help="Largest dimension considered (default min(D, 6))."
+)
 @handle_errors
 def dimension(config, quiet, overrides, max_dim):
     """Estimate the intrinsic dimension of CONFIG's data, with the evidence."""
@@ -344,28 +375,48 @@ def deform(config, quiet, overrides):
     a = r["attrs"]
     for step, action, seconds, reason in r["steps"]:
         _echo(f"{step:21s} {action:8s} {seconds:8.2f} s   ({reason})")
-    lines = [f"deform         {r['path']}",
-             f"mesh           {r['mesh_path']}",
-             f"handle error   {a['max_handle_residual']:.3e} (of the bounding-box diagonal)",
-             "timings        " + "  ".join(f"{k} {v:.3f} s" for k, v in a["timings"].items())]
+    lines = [
+        f"deform         {r['path']}",
+        f"mesh           {r['mesh_path']}",
+        f"handle error   {a['max_handle_residual']:.3e} (of the bounding-box diagonal)",
+        "timings        " + "  ".join(f"{k} {v:.3f} s" for k, v in a["timings"].items()),
+    ]
     for key in ("edge_length_rms", "volume_change"):
         if key in a:
             lines.append(f"{key:14s} {a[key]:+.4f}")
     if "n_frames" in a:
-        lines.append(f"frames         {a['n_frames']} in {os.path.join(cfg['output'], 'frames')} "
-                     f"({r['frames_ran']} computed, {a['n_frames'] - r['frames_ran']} reused; largest handle error "
-                     f"{max(r['datasets']['frame_residual']):.3e})")
+        lines.append(
+            f"frames         {a['n_frames']} in {os.path.join(cfg['output'], 'frames')} "
+            f"({r['frames_ran']} computed, {a['n_frames'] - r['frames_ran']} reused; largest handle error "
+            f"{max(r['datasets']['frame_residual']):.3e})"
+        )
     _echo("\n".join(lines))
 
 
 @main.command()
 @click.argument("artifact", type=click.Path(dir_okay=False))
-@click.option("-o", "--output", "out_path", type=click.Path(dir_okay=False), default=None,
-              help="PNG to write (default: the artifact's path with .png).")
-@click.option("--color", type=click.Choice(["truth", "mds_residual", "relative_position_error"]), default="truth",
-              show_default=True, help="Colour an embedding by its ground truth or a per-point diagnostic.")
-@click.option("--rest", "rest_path", type=click.Path(dir_okay=False), default=None,
-              help="deform.h5 only: the input mesh or point set, drawn as 'before'.")
+@click.option(
+    "-o",
+    "--output",
+    "out_path",
+    type=click.Path(dir_okay=False),
+    default=None,
+    help="PNG to write (default: the artifact's path with .png).",
+)
+@click.option(
+    "--color",
+    type=click.Choice(["truth", "mds_residual", "relative_position_error"]),
+    default="truth",
+    show_default=True,
+    help="Colour an embedding by its ground truth or a per-point diagnostic.",
+)
+@click.option(
+    "--rest",
+    "rest_path",
+    type=click.Path(dir_okay=False),
+    default=None,
+    help="deform.h5 only: the input mesh or point set, drawn as 'before'.",
+)
 @handle_errors
 def plot(artifact, out_path, color, rest_path):
     """Draw an embedding.h5 / transform.h5 (coloured) or a deform.h5 (before/after) into a PNG."""
@@ -376,11 +427,21 @@ def plot(artifact, out_path, color, rest_path):
 
 @main.command()
 @click.argument("run", metavar="RUN_FOLDER_OR_ARTIFACT", type=click.Path())
-@click.option("-o", "--output", "out_path", type=click.Path(dir_okay=False), default=None,
-              help="HTML page to write (default: view.html in the run folder).")
-@click.option("--color", default=None, metavar="KEY",
-              help="Colour by truth, truth[j], distortion, mds_residual, relative_position_error, component, "
-                   "or a .npy/.csv/.txt file of one value per point (the page offers the others too).")
+@click.option(
+    "-o",
+    "--output",
+    "out_path",
+    type=click.Path(dir_okay=False),
+    default=None,
+    help="HTML page to write (default: view.html in the run folder).",
+)
+@click.option(
+    "--color",
+    default=None,
+    metavar="KEY",
+    help="Colour by truth, truth[j], distortion, mds_residual, relative_position_error, component, "
+    "or a .npy/.csv/.txt file of one value per point (the page offers the others too).",
+)
 @handle_errors
 def view(run, out_path, color):
     """One self-contained interactive HTML page of an embedding (2-D/3-D) or a deformation."""

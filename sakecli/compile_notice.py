@@ -8,8 +8,10 @@ import sys
 import threading
 
 #: the one line a process prints when it compiles a kernel (see :func:`announce_first_compile`)
-COLD_CACHE_LINE = ("sakecli: compiling the numerical kernels (numba; once per install, {seconds} in all, "
-                   "cached on disk afterwards); `sake compile` compiles them ahead of the first fit")
+COLD_CACHE_LINE = (
+    "sakecli: compiling the numerical kernels (numba; once per install, {seconds} in all, "
+    "cached on disk afterwards); `sake compile` compiles them ahead of the first fit"
+)
 #: the one-time compile of every kernel (:func:`compile_all` on an empty cache: 156 s user + 8 s system CPU,
 #: measured with /usr/bin/time on a 2-core machine; benchmarks/results/first_fit.md)
 COMPILE_SECONDS = "up to about 160 s of CPU time"
@@ -44,5 +46,3 @@ def announce_first_compile(stream=None):
             pass
 
     event.register("numba:compile", Listener())
-
-

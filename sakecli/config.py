@@ -58,8 +58,10 @@ def expanded_size(value, limit=MAX_CONFIG_VALUES):
 def check_expansion(raw, where):
     """Refuse a config whose aliases expand beyond :data:`MAX_CONFIG_VALUES` values."""
     if expanded_size(raw) > MAX_CONFIG_VALUES:
-        raise ConfigError(f"{where} expands to more than {MAX_CONFIG_VALUES} values (nested YAML aliases?); "
-                          f"write the values out")
+        raise ConfigError(
+            f"{where} expands to more than {MAX_CONFIG_VALUES} values (nested YAML aliases?); write the values out"
+        )
+
 
 _ANY_NUMBER = (int, float)
 #: the config type of each kind of parameter row (sakecli/params.py)
@@ -87,29 +89,34 @@ def _with_params(schema, params):
 
 # key -> (allowed types, default, help).  Nested dicts are sections.  The keys that change an embedding
 # come from the parameter table (sakecli/params.py); only the data source and the output are declared here.
-SCHEMA = _with_params({
-    "output": ((str,), None, "folder for this run's artifacts (required)"),
-    "data": {
-        "path": ((str,), None, ".npy, .csv, .h5/.hdf5 (with dataset), .zarr (a Zarr store), .mat (with variable) "
-                               "file"),
-        "dataset": ((str,), None, "HDF5 dataset, or array of a Zarr group, holding X (default 'X')"),
-        "truth": ((str,), None, "HDF5/Zarr/.mat variable holding the ground truth U (default 'U' when present)"),
-        "variable": ((str,), None, ".mat variable holding X (default 'X', or 'images' as D x n)"),
-        "images": ((str,), None, "folder of PNG/JPEG/TIFF images, each image a point"),
-        "generator": ((str,), None, "built-in synthetic dataset with ground truth (see sakecli.data.generators)"),
-        "params": ((dict,), {}, "generator parameters (n, seed, noise, ...)"),
-        "n": ((int,), None, "generator: number of points"),
-        "seed": ((int,), None, "generator: random seed"),
-        "noise": (_ANY_NUMBER, None, "generator: noise level"),
+SCHEMA = _with_params(
+    {
+        "output": ((str,), None, "folder for this run's artifacts (required)"),
+        "data": {
+            "path": (
+                (str,),
+                None,
+                ".npy, .csv, .h5/.hdf5 (with dataset), .zarr (a Zarr store), .mat (with variable) file",
+            ),
+            "dataset": ((str,), None, "HDF5 dataset, or array of a Zarr group, holding X (default 'X')"),
+            "truth": ((str,), None, "HDF5/Zarr/.mat variable holding the ground truth U (default 'U' when present)"),
+            "variable": ((str,), None, ".mat variable holding X (default 'X', or 'images' as D x n)"),
+            "images": ((str,), None, "folder of PNG/JPEG/TIFF images, each image a point"),
+            "generator": ((str,), None, "built-in synthetic dataset with ground truth (see sakecli.data.generators)"),
+            "params": ((dict,), {}, "generator parameters (n, seed, noise, ...)"),
+            "n": ((int,), None, "generator: number of points"),
+            "seed": ((int,), None, "generator: random seed"),
+            "noise": (_ANY_NUMBER, None, "generator: noise level"),
+        },
+        "graph": {},
+        "neighborhoods": {},
+        "local": {},
+        "assemble": {},
+        "solve": {},
+        "engine": {},
     },
-    "graph": {},
-    "neighborhoods": {},
-    "local": {},
-    "assemble": {},
-    "solve": {},
-    "engine": {},
-}, CONFIG_PARAMS.values())
-
+    CONFIG_PARAMS.values(),
+)
 
 
 def _suggest(key, options):
@@ -118,8 +125,14 @@ def _suggest(key, options):
 
 
 def _type_name(types):
-    names = {int: "an integer", float: "a number", str: "a string", bool: "true/false", dict: "a mapping",
-             type(None): "null"}
+    names = {
+        int: "an integer",
+        float: "a number",
+        str: "a string",
+        bool: "true/false",
+        dict: "a mapping",
+        type(None): "null",
+    }
     return " or ".join(names.get(t, t.__name__) for t in types)
 
 
@@ -134,8 +147,10 @@ def check_section(values, schema, prefix):
     out = {}
     for key, value in values.items():
         if not isinstance(key, str):
-            raise ConfigError(f"config key {shown(key)} in '{prefix.rstrip('.') or 'config'}' must be a name, "
-                              f"not {type(key).__name__}")
+            raise ConfigError(
+                f"config key {shown(key)} in '{prefix.rstrip('.') or 'config'}' must be a name, "
+                f"not {type(key).__name__}"
+            )
         name = f"{prefix}{key}"
         if key not in schema:
             raise ConfigError(f"unknown config key '{name}'{_suggest(key, schema)}")
@@ -151,8 +166,11 @@ def check_section(values, schema, prefix):
             ok = True
         if not ok:
             row = CONFIG_PARAMS.get(name)
-            wanted = f"an integer or one of {', '.join(row.options)}" if row is not None and row.kind == "int" and \
-                row.options else _type_name(types)
+            wanted = (
+                f"an integer or one of {', '.join(row.options)}"
+                if row is not None and row.kind == "int" and row.options
+                else _type_name(types)
+            )
             raise ConfigError(f"config key '{name}' must be {wanted}, got {shown(value)}")
         if isinstance(value, str) and "\x00" in value:
             raise ConfigError(f"config key '{name}' holds a NUL character; remove it")
@@ -225,8 +243,10 @@ def validate(raw):
         raise ConfigError("config key 'output' is required: the folder for this run's artifacts")
     sources = [s for s in ("path", "images", "generator") if cfg["data"].get(s)]
     if len(sources) != 1:
-        raise ConfigError("config section 'data' needs exactly one of 'path', 'images' or 'generator'"
-                          + (f"; got {', '.join(sources)}" if sources else ""))
+        raise ConfigError(
+            "config section 'data' needs exactly one of 'path', 'images' or 'generator'"
+            + (f"; got {', '.join(sources)}" if sources else "")
+        )
     if cfg["dim"] < 1:
         raise ConfigError(f"config key 'dim' must be a positive integer, got {cfg['dim']}")
     for key, value in config_values(cfg).items():  # ranges and options from the one parameter table
@@ -258,8 +278,10 @@ def check_output_apart(output, images):
     a, b = os.path.realpath(output), os.path.realpath(images)
     if os.path.commonpath([a, b]) in (a, b):
         how = "is" if a == b else "is inside" if os.path.commonpath([a, b]) == b else "holds"
-        raise ConfigError(f"config key 'output' ('{output}') {how} the image folder data.images ('{images}'); "
-                          f"the run's files would mix with the images: choose an output folder apart from it")
+        raise ConfigError(
+            f"config key 'output' ('{output}') {how} the image folder data.images ('{images}'); "
+            f"the run's files would mix with the images: choose an output folder apart from it"
+        )
 
 
 def config_values(cfg):
@@ -300,8 +322,9 @@ def _read_text(path):
     if not os.path.isfile(path):
         raise ConfigError(f"config file '{path}' is not a regular file")
     if os.path.getsize(path) > MAX_CONFIG_BYTES:
-        raise ConfigError(f"config file '{path}' is larger than {MAX_CONFIG_BYTES >> 20} MiB; a config is a few "
-                          f"lines of YAML")
+        raise ConfigError(
+            f"config file '{path}' is larger than {MAX_CONFIG_BYTES >> 20} MiB; a config is a few lines of YAML"
+        )
     try:
         with open(path, "rb") as fh:
             data = fh.read(MAX_CONFIG_BYTES + 1)

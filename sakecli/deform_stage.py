@@ -64,14 +64,16 @@ def _with_options(schema):
 
 
 #: the deform config's keys: the options of the numerical core come from its table of options
-SCHEMA = _with_options({
-    "output": ((str,), None, "folder for deform.h5 and the deformed mesh (required)"),
-    "input": ((str,), None, "mesh (.obj, .off, .ply) or point set (.npy, .ply) to deform (required)"),
-    "mesh_out": ((str,), None, "file name of the deformed geometry inside output (default deformed.<ext>)"),
-    "neighborhoods": {},
-    "weights": {},
-    "solve": {},
-})
+SCHEMA = _with_options(
+    {
+        "output": ((str,), None, "folder for deform.h5 and the deformed mesh (required)"),
+        "input": ((str,), None, "mesh (.obj, .off, .ply) or point set (.npy, .ply) to deform (required)"),
+        "mesh_out": ((str,), None, "file name of the deformed geometry inside output (default deformed.<ext>)"),
+        "neighborhoods": {},
+        "weights": {},
+        "solve": {},
+    }
+)
 #: longest handle group name (it is echoed in messages and stored in deform.h5)
 MAX_NAME_LENGTH = 100
 #: largest coordinate accepted in a box, sphere, motion or target (the bound of the embedding's inputs)
@@ -91,24 +93,30 @@ def frames_size_note(frames, vertices, handles):
     size = frames * (2 * vertices + handles) * 24
     if size <= FRAMES_NOTE_BYTES:
         return None
-    return (f"  note: {frames} frames of {vertices} vertices make deform.h5 about {size / 1e9:.1f} GB (every "
-            f"frame's positions and pose), beside {frames} mesh files in {FRAME_FOLDER}/; fewer frames "
-            f"(frames.count) make both smaller")
+    return (
+        f"  note: {frames} frames of {vertices} vertices make deform.h5 about {size / 1e9:.1f} GB (every "
+        f"frame's positions and pose), beside {frames} mesh files in {FRAME_FOLDER}/; fewer frames "
+        f"(frames.count) make both smaller"
+    )
+
+
 GROUP_KEYS = ("name", "indices", "indices_file", "box", "sphere", "targets", "targets_file", "motion")
 MOTION_KEYS = {"axis": [0.0, 0.0, 1.0], "angle": 0.0, "center": [0.0, 0.0, 0.0], "translate": [0.0, 0.0, 0.0]}
 
 
 def _vector(value, where, length=3):
     try:
-        arr = np.asarray([np.inf if v is None else v for v in value] if isinstance(value, list) else value,
-                         dtype=np.float64)
+        arr = np.asarray(
+            [np.inf if v is None else v for v in value] if isinstance(value, list) else value, dtype=np.float64
+        )
     except (TypeError, ValueError):
         arr = None
     if arr is None or arr.shape != (length,):
         raise ConfigError(f"config key '{where}' must be a list of {length} numbers, got {shown(value)}")
     if np.any(np.isnan(arr)) or np.any(np.isfinite(arr) & (np.abs(arr) > MAX_COORDINATE)):
-        raise ConfigError(f"config key '{where}' must hold numbers of magnitude at most {MAX_COORDINATE:.0e}, "
-                          f"got {shown(value)}")
+        raise ConfigError(
+            f"config key '{where}' must hold numbers of magnitude at most {MAX_COORDINATE:.0e}, got {shown(value)}"
+        )
     return arr
 
 
@@ -119,8 +127,7 @@ def _group_name(group, k):
         raise ConfigError(f"handles[{k}].name must be a string, got {shown(name)}")
     name = str(name)
     if not name or len(name) > MAX_NAME_LENGTH or "\x00" in name:
-        raise ConfigError(f"handles[{k}].name must be 1 to {MAX_NAME_LENGTH} characters without NUL, got "
-                          f"{shown(name)}")
+        raise ConfigError(f"handles[{k}].name must be 1 to {MAX_NAME_LENGTH} characters without NUL, got {shown(name)}")
     return name
 
 
@@ -128,10 +135,16 @@ def _mesh_out_name(name):
     """``mesh_out`` must be a plain file name: the deformed geometry is written inside ``output``."""
     if name is None:
         return None
-    if not name or name in (".", "..") or os.path.basename(name) != name or "\x00" in name \
-            or (os.altsep and os.altsep in name):
-        raise ConfigError(f"config key 'mesh_out' must be a file name inside output (no folder, no '..'), got "
-                          f"{shown(name)}")
+    if (
+        not name
+        or name in (".", "..")
+        or os.path.basename(name) != name
+        or "\x00" in name
+        or (os.altsep and os.altsep in name)
+    ):
+        raise ConfigError(
+            f"config key 'mesh_out' must be a file name inside output (no folder, no '..'), got {shown(name)}"
+        )
     return name
 
 
@@ -175,8 +188,9 @@ def _check_group(group, k):
             raise ConfigError(f"{where}.sphere must be {{center: [x, y, z], radius: r}}")
         r = sph["radius"]
         if not isinstance(r, _NUMBER) or isinstance(r, bool) or not 0 < r <= MAX_COORDINATE:
-            raise ConfigError(f"{where}.sphere.radius must be a positive number up to {MAX_COORDINATE:.0e}, got "
-                              f"{shown(r)}")
+            raise ConfigError(
+                f"{where}.sphere.radius must be a positive number up to {MAX_COORDINATE:.0e}, got {shown(r)}"
+            )
         g["sphere"] = (_vector(sph["center"], f"{where}.sphere.center"), float(r))
     _check_placement(group, where, g)
     return g
@@ -207,8 +221,7 @@ def _check_placement(group, where, g):
             value = mot.get(key, default)
             if key == "angle":
                 if not isinstance(value, _NUMBER) or isinstance(value, bool) or not np.isfinite(value):
-                    raise ConfigError(f"{where}.motion.angle must be a finite number of degrees, got "
-                                      f"{shown(value)}")
+                    raise ConfigError(f"{where}.motion.angle must be a finite number of degrees, got {shown(value)}")
                 out[key] = float(value)
             else:
                 out[key] = _vector(value, f"{where}.motion.{key}")
@@ -217,9 +230,10 @@ def _check_placement(group, where, g):
         if np.linalg.norm(out["axis"]) == 0:
             raise ConfigError(f"{where}.motion.axis must be a non-zero vector")
         g["motion"] = out
-    if (("targets" in g or "targets_file" in g) and ("box" in g or "sphere" in g)):
-        raise ConfigError(f"{where}: explicit targets need an index selection (their order); use a motion "
-                          f"for a box or sphere")
+    if ("targets" in g or "targets_file" in g) and ("box" in g or "sphere" in g):
+        raise ConfigError(
+            f"{where}: explicit targets need an index selection (their order); use a motion for a box or sphere"
+        )
     return g
 
 
@@ -243,25 +257,32 @@ def _check_frames(raw, groups):
         raise ConfigError(f"config key 'frames.count' must be an integer from 1 to {MAX_FRAMES}, got {shown(count)}")
     keyframes = raw.get("keyframes")
     if not isinstance(keyframes, list) or not keyframes or len(keyframes) > MAX_FRAMES:
-        raise ConfigError(f"config key 'frames.keyframes' must be a list of 1 to {MAX_FRAMES} keyframes, each a "
-                          f"mapping of handle group names to a motion, targets or targets_file; got {shown(keyframes)}")
+        raise ConfigError(
+            f"config key 'frames.keyframes' must be a list of 1 to {MAX_FRAMES} keyframes, each a "
+            f"mapping of handle group names to a motion, targets or targets_file; got {shown(keyframes)}"
+        )
     by_name = {g["name"]: g for g in groups}
     out = []
     for k, kf in enumerate(keyframes):
         where = f"frames.keyframes[{k}]"
         if not isinstance(kf, dict) or not kf:
-            raise ConfigError(f"'{where}' must map handle group names to a placement (motion, targets or "
-                              f"targets_file), got {shown(kf)}")
+            raise ConfigError(
+                f"'{where}' must map handle group names to a placement (motion, targets or "
+                f"targets_file), got {shown(kf)}"
+            )
         checked = {}
         for name, placement in kf.items():
             if str(name) not in by_name:
-                raise ConfigError(f"'{where}' names handle group {shown(name)}; the groups are "
-                                  f"{', '.join(by_name)}")
+                raise ConfigError(f"'{where}' names handle group {shown(name)}; the groups are {', '.join(by_name)}")
             name = str(name)
-            if not isinstance(placement, dict) or not placement or set(placement) - {"targets", "targets_file",
-                                                                                     "motion"}:
-                raise ConfigError(f"'{where}.{name}' must give one of motion, targets or targets_file, got "
-                                  f"{shown(placement)}")
+            if (
+                not isinstance(placement, dict)
+                or not placement
+                or set(placement) - {"targets", "targets_file", "motion"}
+            ):
+                raise ConfigError(
+                    f"'{where}.{name}' must give one of motion, targets or targets_file, got {shown(placement)}"
+                )
             base = {key: by_name[name][key] for key in _SELECTION if key in by_name[name]}
             g = _check_placement(placement, f"{where}.{name}", dict(base))
             checked[name] = {key: g[key] for key in ("targets", "targets_file", "motion") if key in g}
@@ -274,8 +295,9 @@ def _check_targets(T, where):
     if not np.isfinite(T).all():
         raise ConfigError(f"{where}: targets contain NaN or infinite values")
     if T.size and np.abs(T).max() > MAX_COORDINATE:
-        raise ConfigError(f"{where}: targets reach {np.abs(T).max():.3g}; coordinates must be at most "
-                          f"{MAX_COORDINATE:.0e}")
+        raise ConfigError(
+            f"{where}: targets reach {np.abs(T).max():.3g}; coordinates must be at most {MAX_COORDINATE:.0e}"
+        )
 
 
 def validate_deform(raw):
@@ -298,8 +320,10 @@ def validate_deform(raw):
             raise ConfigError(f"config key '{key}' is required: {SCHEMA[key][2]}")
     cfg["mesh_out"] = _mesh_out_name(cfg["mesh_out"])
     if not isinstance(groups, list) or not groups:
-        raise ConfigError("config key 'handles' is required: a list of handle groups, each with a selection "
-                          "(box, sphere, indices) and optionally a motion or targets")
+        raise ConfigError(
+            "config key 'handles' is required: a list of handle groups, each with a selection "
+            "(box, sphere, indices) and optionally a motion or targets"
+        )
     cfg["handles"] = [_check_group(g, k) for k, g in enumerate(groups)]
     names = [g["name"] for g in cfg["handles"]]
     dup = {n for n in names if names.count(n) > 1}
@@ -355,8 +379,10 @@ def select_handles(V, groups):
             idx = idx.astype(np.int64).ravel()
             bad = (idx < 0) | (idx >= n)
             if np.any(bad):
-                raise ConfigError(f"{where}: vertex index {int(idx[bad][0])} is out of range; the input has {n} "
-                                  f"vertices (indices 0..{n - 1})")
+                raise ConfigError(
+                    f"{where}: vertex index {int(idx[bad][0])} is out of range; the input has {n} "
+                    f"vertices (indices 0..{n - 1})"
+                )
             if np.unique(idx).size != idx.size:
                 raise ConfigError(f"{where}: a vertex index is listed twice")
             explicit = idx
@@ -371,13 +397,17 @@ def select_handles(V, groups):
             mask &= np.linalg.norm(V - c, axis=1) <= r
         idx = explicit[mask[explicit]] if explicit is not None else np.flatnonzero(mask)
         if idx.size == 0:
-            raise ConfigError(f"{where} selects no vertex; the input's bounding box is "
-                              f"[{', '.join(f'{v:.4g}' for v in lo)}] to [{', '.join(f'{v:.4g}' for v in hi)}]")
+            raise ConfigError(
+                f"{where} selects no vertex; the input's bounding box is "
+                f"[{', '.join(f'{v:.4g}' for v in lo)}] to [{', '.join(f'{v:.4g}' for v in hi)}]"
+            )
         clash = owner[idx] >= 0
         if np.any(clash):
             other = groups[int(owner[idx][clash][0])]["name"]
-            raise ConfigError(f"{where} and handle group '{other}' both hold vertex {int(idx[clash][0])}; "
-                              f"make the selections disjoint")
+            raise ConfigError(
+                f"{where} and handle group '{other}' both hold vertex {int(idx[clash][0])}; "
+                f"make the selections disjoint"
+            )
         owner[idx] = k
         T = _group_targets(V, idx, g, where)
         all_idx.append(idx)
@@ -395,8 +425,10 @@ def _group_targets(V, idx, g, where):
             raise ConfigError(f"{where}: targets must be real numbers")
         T = np.asarray(T, np.float64).reshape(-1, 3) if np.asarray(T).size % 3 == 0 else np.asarray(T)
         if T.shape != (idx.size, 3):
-            raise ConfigError(f"{where}: {idx.size} vertices selected but {len(T)} targets given; give one "
-                              f"[x, y, z] target per vertex")
+            raise ConfigError(
+                f"{where}: {idx.size} vertices selected but {len(T)} targets given; give one "
+                f"[x, y, z] target per vertex"
+            )
         _check_targets(T, where)
     elif "motion" in g:
         m = g["motion"]
@@ -434,9 +466,13 @@ def _interpolate(V, idx, a, b, s, where):
         axis = (1 - s) * ma["axis"] / np.linalg.norm(ma["axis"]) + s * mb["axis"] / np.linalg.norm(mb["axis"])
         if np.linalg.norm(axis) < 1e-12:
             axis = mb["axis"]
-        T = core.rigid_motion(X, axis, (1 - s) * ma["angle"] + s * mb["angle"],
-                              (1 - s) * ma["center"] + s * mb["center"],
-                              (1 - s) * ma["translate"] + s * mb["translate"])
+        T = core.rigid_motion(
+            X,
+            axis,
+            (1 - s) * ma["angle"] + s * mb["angle"],
+            (1 - s) * ma["center"] + s * mb["center"],
+            (1 - s) * ma["translate"] + s * mb["translate"],
+        )
     else:
         Ta = X if a[0] == "rest" else (core.rigid_motion(X, **a[1]) if a[0] == "motion" else a[1])
         Tb = X if b[0] == "rest" else (core.rigid_motion(X, **b[1]) if b[0] == "motion" else b[1])
@@ -457,8 +493,12 @@ def frame_targets(V, cfg, H, group):
     idx = [H[group == k] for k in range(len(groups))]
     poses = [[("rest",)] * len(groups)]  # keyframe 0: the rest pose
     for j, kf in enumerate(fr["keyframes"]):
-        poses.append([_placement(V, idx[k], kf.get(g["name"], g), f"frames.keyframes[{j}].{g['name']}")
-                      for k, g in enumerate(groups)])
+        poses.append(
+            [
+                _placement(V, idx[k], kf.get(g["name"], g), f"frames.keyframes[{j}].{g['name']}")
+                for k, g in enumerate(groups)
+            ]
+        )
     K = len(fr["keyframes"])
     times = np.arange(1, K + 1, dtype=float) if fr["count"] is None else np.arange(1, fr["count"] + 1) * K / fr["count"]
     out = np.empty((times.size, H.size, 3))
@@ -466,27 +506,69 @@ def frame_targets(V, cfg, H, group):
         j = min(max(int(np.ceil(t - 1e-12)), 1), K)
         s = float(t - (j - 1))
         for k, g in enumerate(groups):
-            out[f, group == k] = _interpolate(V, idx[k], poses[j - 1][k], poses[j][k], min(max(s, 0.0), 1.0),
-                                              f"frame {f + 1}, handle group '{g['name']}'")
+            out[f, group == k] = _interpolate(
+                V,
+                idx[k],
+                poses[j - 1][k],
+                poses[j][k],
+                min(max(s, 0.0), 1.0),
+                f"frame {f + 1}, handle group '{g['name']}'",
+            )
     return out
 
 
 #: the steps of `sake deform`, each with an artifact in the output folder; a step reruns when its resolved
 #: parameters, its code or an input changed ("input" is the input file)
 DEFORM_STAGES = (
-    Stage("deform_neighborhoods", ("input",), ("neighborhoods.K", "neighborhoods.rings", "poles", "solve.seed"),
-          ("sakecli.core.deform", "sakecli.core.deform_options", "sakecli.core.surface_neighborhoods",
-           "sakecli.core.poles", "sakecli.core.mesh",
-           "sakecli.core.graph", "sakecli.mesh_io", "sakecli.deform_stage"), "deform_neighborhoods"),
-    Stage("deform_spectral", ("deform_neighborhoods",),
-          ("handles", "weights.handle", "weights.constraint", "weights.volume", "solve.tol"),
-          ("sakecli.core.deform", "sakecli.core.multilaplacian", "sakecli.core.deform_solve",
-           "sakecli.core.surface_neighborhoods", "sakecli.core.assemble", "sakecli.core.assemble_kernels",
-           "sakecli.core.local", "sakecli.core.local_kernels", "sakecli.core.solve", "sakecli.deform_stage"),
-          "deform_spectral"),
-    Stage("deform", ("input", "deform_neighborhoods", "deform_spectral"), ("refine", "weights.bending", "mesh_out", "frames"),
-          ("sakecli.core.deform", "sakecli.core.deform_options", "sakecli.core.refine", "sakecli.core.mesh",
-           "sakecli.core.deform_metrics", "sakecli.mesh_io", "sakecli.deform_stage"), "deform"),
+    Stage(
+        "deform_neighborhoods",
+        ("input",),
+        ("neighborhoods.K", "neighborhoods.rings", "poles", "solve.seed"),
+        (
+            "sakecli.core.deform",
+            "sakecli.core.deform_options",
+            "sakecli.core.surface_neighborhoods",
+            "sakecli.core.poles",
+            "sakecli.core.mesh",
+            "sakecli.core.graph",
+            "sakecli.mesh_io",
+            "sakecli.deform_stage",
+        ),
+        "deform_neighborhoods",
+    ),
+    Stage(
+        "deform_spectral",
+        ("deform_neighborhoods",),
+        ("handles", "weights.handle", "weights.constraint", "weights.volume", "solve.tol"),
+        (
+            "sakecli.core.deform",
+            "sakecli.core.multilaplacian",
+            "sakecli.core.deform_solve",
+            "sakecli.core.surface_neighborhoods",
+            "sakecli.core.assemble",
+            "sakecli.core.assemble_kernels",
+            "sakecli.core.local",
+            "sakecli.core.local_kernels",
+            "sakecli.core.solve",
+            "sakecli.deform_stage",
+        ),
+        "deform_spectral",
+    ),
+    Stage(
+        "deform",
+        ("input", "deform_neighborhoods", "deform_spectral"),
+        ("refine", "weights.bending", "mesh_out", "frames"),
+        (
+            "sakecli.core.deform",
+            "sakecli.core.deform_options",
+            "sakecli.core.refine",
+            "sakecli.core.mesh",
+            "sakecli.core.deform_metrics",
+            "sakecli.mesh_io",
+            "sakecli.deform_stage",
+        ),
+        "deform",
+    ),
 )
 
 #: deform config keys that change no result bit, with the reason
@@ -543,25 +625,33 @@ def check_deform_outputs(cfg, paths, mesh_path, frame_paths=()):
     path = paths[-1]
     for other, what in protected.items():
         if same_file(mesh_path, other):
-            raise ArtifactError(f"'{mesh_path}' is {what}; sakecli never writes over its inputs: choose another "
-                                f"mesh_out or output")
+            raise ArtifactError(
+                f"'{mesh_path}' is {what}; sakecli never writes over its inputs: choose another mesh_out or output"
+            )
     if os.path.lexists(mesh_path):
         if not os.path.isfile(mesh_path) or os.path.islink(mesh_path):
             raise ArtifactError(f"'{mesh_path}' exists and is not a regular file; choose another mesh_out")
         if _recorded_mesh_file(path) != os.path.basename(mesh_path):
-            raise ArtifactError(f"'{mesh_path}' exists and was not written by `sake deform` into this folder; "
-                                f"sakecli never overwrites a file it did not write: move it away or choose "
-                                f"another mesh_out")
+            raise ArtifactError(
+                f"'{mesh_path}' exists and was not written by `sake deform` into this folder; "
+                f"sakecli never overwrites a file it did not write: move it away or choose "
+                f"another mesh_out"
+            )
     if frame_paths:
         folder = os.path.dirname(frame_paths[0])
         if os.path.lexists(folder) and (not os.path.isdir(folder) or os.path.islink(folder)):
             raise ArtifactError(f"'{folder}' exists and is not a folder; move it away (the frames' meshes go there)")
         recorded = set(_recorded_frame_files(path))
         for frame in frame_paths:
-            if os.path.lexists(frame) and (os.path.relpath(frame, os.path.dirname(path)) not in recorded
-                                           or not os.path.isfile(frame) or os.path.islink(frame)):
-                raise ArtifactError(f"'{frame}' exists and was not written by `sake deform` into this folder; "
-                                    f"sakecli never overwrites a file it did not write: move it away")
+            if os.path.lexists(frame) and (
+                os.path.relpath(frame, os.path.dirname(path)) not in recorded
+                or not os.path.isfile(frame)
+                or os.path.islink(frame)
+            ):
+                raise ArtifactError(
+                    f"'{frame}' exists and was not written by `sake deform` into this folder; "
+                    f"sakecli never overwrites a file it did not write: move it away"
+                )
 
 
 class DeformRun(CheckpointStore):
@@ -648,14 +738,19 @@ class DeformRun(CheckpointStore):
     def rest(self):
         """The first step's result as :func:`sakecli.core.deform.deform_neighborhoods` returns it."""
         art = self._results["deform_neighborhoods"]
-        return {**{name: art[name] for name in SCHEMAS["deform_neighborhoods"].required}, "diag": art.attrs["diag"],
-                "seconds": art.attrs["seconds"]}
+        return {
+            **{name: art[name] for name in SCHEMAS["deform_neighborhoods"].required},
+            "diag": art.attrs["diag"],
+            "seconds": art.attrs["seconds"],
+        }
 
     def spectral(self):
         """The second step's result as :func:`sakecli.core.deform.deform_spectral` returns it."""
         art = self._results["deform_spectral"]
-        return {**{name: art[name] for name in SCHEMAS["deform_spectral"].required},
-                **{key: art.attrs[key] for key in ("timings", "factorization", "diagnostics")}}
+        return {
+            **{name: art[name] for name in SCHEMAS["deform_spectral"].required},
+            **{key: art.attrs[key] for key in ("timings", "factorization", "diagnostics")},
+        }
 
     def _run_deform_neighborhoods(self):
         V, F = self.geometry()
@@ -670,12 +765,19 @@ class DeformRun(CheckpointStore):
     def _run_deform_spectral(self):
         H, T, _ = self.handles()
         w = self.cfg["weights"]
-        res = core.deform_spectral(self.rest(), H, T, w["handle"], w["constraint"], w["volume"],
-                                   self.cfg["solve"]["seed"], self.cfg["solve"]["tol"])
+        res = core.deform_spectral(
+            self.rest(),
+            H,
+            T,
+            w["handle"],
+            w["constraint"],
+            w["volume"],
+            self.cfg["solve"]["seed"],
+            self.cfg["solve"]["tol"],
+        )
         datasets = {name: res[name] for name in SCHEMAS["deform_spectral"].required}
         diagnostics = {k: (v.item() if isinstance(v, np.generic) else v) for k, v in res["diagnostics"].items()}
-        return datasets, {"timings": res["timings"], "factorization": res["factorization"],
-                          "diagnostics": diagnostics}
+        return datasets, {"timings": res["timings"], "factorization": res["factorization"], "diagnostics": diagnostics}
 
     def _run_deform(self):
         V, F = self.geometry()
@@ -683,8 +785,9 @@ class DeformRun(CheckpointStore):
         rest, spectral = self.rest(), self.spectral()
         w = self.cfg["weights"]
         refine = self.cfg["refine"]
-        final = core.deform_refine(rest, spectral, F, H, T, core.SINGLE_POSE_REFINE if refine is None else refine,
-                                   w["volume"], w["bending"])
+        final = core.deform_refine(
+            rest, spectral, F, H, T, core.SINGLE_POSE_REFINE if refine is None else refine, w["volume"], w["bending"]
+        )
         Z = core.in_input_frame(rest, final["positions"])
         info = core.deform_info(rest, spectral, final)
         datasets, attrs = _deform_result(self.cfg, V, F, H, T, group, Z, info)
@@ -700,9 +803,13 @@ class DeformRun(CheckpointStore):
         frame before it, from which it starts)."""
         options = {o.key: config_value(self.cfg, o.key) for o in OPTIONS}
         code = [code_fingerprint(DEFORM_STAGE[name]) for name in ("deform_spectral", "deform")]  # both starts
-        h = config_hash("deform_frames", options, code,
-                        {"deform_neighborhoods": self._results["deform_neighborhoods"].checksum},
-                        self.resolved("handles"))
+        h = config_hash(
+            "deform_frames",
+            options,
+            code,
+            {"deform_neighborhoods": self._results["deform_neighborhoods"].checksum},
+            self.resolved("handles"),
+        )
         chain = []
         for T in self.frame_targets():
             h = config_hash(h, _digest(T))
@@ -746,12 +853,22 @@ class DeformRun(CheckpointStore):
             self.reporter.log(f"  frames: {self.frames_ran} computed, {reuse} reused")
         positions = np.stack([core.in_input_frame(rest, pose) for pose in state])
         residual = np.linalg.norm(positions[:, H] - targets, axis=2).max(axis=1) / rest["diag"]
-        datasets = {"frame_positions": positions, "frame_state": state, "frame_targets": targets,
-                    "frame_residual": residual, "frame_seconds": seconds,
-                    "frame_start": np.array([s == "spectral" for s in start], np.int64)}
+        datasets = {
+            "frame_positions": positions,
+            "frame_state": state,
+            "frame_targets": targets,
+            "frame_residual": residual,
+            "frame_seconds": seconds,
+            "frame_start": np.array([s == "spectral" for s in start], np.int64),
+        }
         written = set(_recorded_frame_files(self.path(DEFORM_STAGE["deform"]))) | set(self.frame_files())
-        attrs = {"n_frames": len(chain), "frame_hashes": chain, "frame_files": self.frame_files(),
-                 "frames_written": sorted(written), "frames_ran": self.frames_ran}
+        attrs = {
+            "n_frames": len(chain),
+            "frame_hashes": chain,
+            "frame_files": self.frame_files(),
+            "frames_written": sorted(written),
+            "frames_ran": self.frames_ran,
+        }
         if F is not None:
             edges = mesh_edges(F)
             attrs["frame_edge_length_rms"] = [edge_length_change(V, Z, edges) for Z in positions]
@@ -773,17 +890,31 @@ def _deform_result(cfg, V, F, H, T, group, Z, info):
     """Datasets and attributes of deform.h5."""
     res = info["handle_residual"]
     group_res = np.array([res[group == k].max() for k in range(len(cfg["handles"]))])
-    datasets = {"positions": Z, "handle_indices": H, "handle_targets": T, "handle_group": group,
-                "handle_residual": res, "group_residual": group_res,
-                "eigenvalues": info["eigenvalues"], "poles": info["poles"], "rest_poles": info["rest_poles"]}
+    datasets = {
+        "positions": Z,
+        "handle_indices": H,
+        "handle_targets": T,
+        "handle_group": group,
+        "handle_residual": res,
+        "group_residual": group_res,
+        "eigenvalues": info["eigenvalues"],
+        "poles": info["poles"],
+        "rest_poles": info["rest_poles"],
+    }
     if cfg["refine"]:
         datasets["spectral_positions"] = info["spectral"]
         datasets["spectral_handle_residual"] = info["spectral_handle_residual"]
-    attrs = {"n_vertices": int(V.shape[0]), "n_faces": 0 if F is None else int(F.shape[0]),
-             "n_handles": int(H.size), "groups": [g["name"] for g in cfg["handles"]],
-             "max_handle_residual": float(res.max()), "bbox_diagonal": float(info["diag"]),
-             "n_poles": int(info["n_poles"]), "eigensolver_iterations": int(info["iterations"]),
-             "timings": {k: float(v) for k, v in info["timings"].items()}}
+    attrs = {
+        "n_vertices": int(V.shape[0]),
+        "n_faces": 0 if F is None else int(F.shape[0]),
+        "n_handles": int(H.size),
+        "groups": [g["name"] for g in cfg["handles"]],
+        "max_handle_residual": float(res.max()),
+        "bbox_diagonal": float(info["diag"]),
+        "n_poles": int(info["n_poles"]),
+        "eigensolver_iterations": int(info["iterations"]),
+        "timings": {k: float(v) for k, v in info["timings"].items()},
+    }
     if F is not None:
         edges = mesh_edges(F)
         attrs["edge_length_rms"] = edge_length_change(V, Z, edges)
@@ -828,8 +959,10 @@ def run_deform(cfg, reporter=None):
     check_deform_outputs(cfg, [run.path(stage) for stage in DEFORM_STAGES], mesh_path, frame_paths)
     V, F = run.geometry()
     H = run.handles()[0]
-    reporter.log(f"  {V.shape[0]} vertices{'' if F is None else f', {F.shape[0]} triangles'}, {H.size} handles "
-                 f"in {len(cfg['handles'])} groups")
+    reporter.log(
+        f"  {V.shape[0]} vertices{'' if F is None else f', {F.shape[0]} triangles'}, {H.size} handles "
+        f"in {len(cfg['handles'])} groups"
+    )
     note = frames_size_note(len(frame_paths), V.shape[0], H.size) if frame_paths else None
     if note:
         reporter.log(note)
@@ -842,9 +975,15 @@ def run_deform(cfg, reporter=None):
             write_geometry(mesh_path, art["positions"], F)
         if "frame_positions" in art.datasets:
             _write_frames(out, art, F, run.frames_ran if steps[-1][1] == "ran" else 0)
-    return {"path": run.path(DEFORM_STAGES[-1]), "mesh_path": mesh_path, "datasets": art.datasets,
-            "attrs": art.attrs, "seconds": time.perf_counter() - start, "steps": steps,
-            "frames_ran": run.frames_ran if steps[-1][1] == "ran" else 0}
+    return {
+        "path": run.path(DEFORM_STAGES[-1]),
+        "mesh_path": mesh_path,
+        "datasets": art.datasets,
+        "attrs": art.attrs,
+        "seconds": time.perf_counter() - start,
+        "steps": steps,
+        "frames_ran": run.frames_ran if steps[-1][1] == "ran" else 0,
+    }
 
 
 __all__ = ["SCHEMA", "load_deform_config", "validate_deform", "select_handles", "run_deform"]

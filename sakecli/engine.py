@@ -55,8 +55,10 @@ def workers_error(workers):
     """Why ``engine.workers`` cannot be started here (more processes than cores), or None."""
     limit = max_workers()
     if workers > limit:
-        return (f"config key 'engine.workers' = {workers} is more than the {limit} worker processes this machine "
-                f"can run (one per CPU core); each is a process of a few hundred MB: set at most {limit}")
+        return (
+            f"config key 'engine.workers' = {workers} is more than the {limit} worker processes this machine "
+            f"can run (one per CPU core); each is a process of a few hundred MB: set at most {limit}"
+        )
     return None
 
 
@@ -185,17 +187,26 @@ class DaskEngine:
                 self.client = Client(scheduler, timeout=CONNECT_TIMEOUT)
             else:
                 with _main_script_hidden():
-                    self.cluster = LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=True,
-                                                host="127.0.0.1", dashboard_address=":0")
+                    self.cluster = LocalCluster(
+                        n_workers=int(workers),
+                        threads_per_worker=1,
+                        processes=True,
+                        host="127.0.0.1",
+                        dashboard_address=":0",
+                    )
                 self.client = Client(self.cluster)
         except (Exception, MemoryError) as exc:  # a worker that died at start: "Nanny failed to start", ...
             self.close()
             reason = f"{type(exc).__name__}: {str(exc)[:200]}"
             if scheduler:
-                raise SakeError(f"cannot reach the Dask scheduler at '{scheduler}' ({reason}); check the address and "
-                                f"that the scheduler is running, or set engine.kind: local") from None
-            raise SakeError(f"cannot start a local Dask cluster of {int(workers)} workers ({reason}); lower "
-                            f"engine.workers, or set engine.kind: local") from None
+                raise SakeError(
+                    f"cannot reach the Dask scheduler at '{scheduler}' ({reason}); check the address and "
+                    f"that the scheduler is running, or set engine.kind: local"
+                ) from None
+            raise SakeError(
+                f"cannot start a local Dask cluster of {int(workers)} workers ({reason}); lower "
+                f"engine.workers, or set engine.kind: local"
+            ) from None
 
     def workers(self):
         """Number of workers the scheduler knows now."""
@@ -218,8 +229,7 @@ class DaskEngine:
         total = bounds[-1][1] if bounds else 0
         # sent once, as a task of its own: a worker that fetched it keeps it for every chunk, and where it was
         # lost with its workers the scheduler runs it again (scattered data would be gone for good)
-        shared_future = self.client.submit(_shared, shared, key=f"sake-shared-{id(shared)}-{os.getpid()}",
-                                           pure=False)
+        shared_future = self.client.submit(_shared, shared, key=f"sake-shared-{id(shared)}-{os.getpid()}", pure=False)
         window = IN_FLIGHT_PER_WORKER * self.workers()
         pending = iter(range(len(bounds)))
         futures, tries = {}, {}
@@ -229,11 +239,13 @@ class DaskEngine:
             tries[i] = tries.get(i, 0) + 1
             key = f"sake-{getattr(fn, '__name__', 'chunk')}-{id(futures)}-{i}-{tries[i]}"  # sake-place_chunk-...
             if source is not None:
-                future = self.client.submit(_run_source_chunk, fn, source, shared_future, start, stop, rows,
-                                            key=key, pure=False)
+                future = self.client.submit(
+                    _run_source_chunk, fn, source, shared_future, start, stop, rows, key=key, pure=False
+                )
             else:
-                future = self.client.submit(_run_chunk, fn, np.asarray(X[start:stop]), shared_future, start,
-                                            stop, rows, key=key, pure=False)
+                future = self.client.submit(
+                    _run_chunk, fn, np.asarray(X[start:stop]), shared_future, start, stop, rows, key=key, pure=False
+                )
             futures[future] = i
             return future
 
@@ -251,8 +263,7 @@ class DaskEngine:
                 # the result was lost with the worker that held it, after Dask's own retries gave up on it
                 # (seen with a worker killed between a task's end and the gather): the chunk runs again
                 if tries[i] > LOST_RESUBMITS:
-                    self._fail(futures, bounds[i], "its result was lost with its worker "
-                               f"{LOST_RESUBMITS + 1} times")
+                    self._fail(futures, bounds[i], f"its result was lost with its worker {LOST_RESUBMITS + 1} times")
                 queue.add(submit(i))
                 continue
             except Exception as exc:
@@ -267,8 +278,10 @@ class DaskEngine:
 
     def _fail(self, futures, bounds, reason):
         self._cancel(futures)
-        raise SakeError(f"the Dask task of rows {bounds[0]}:{bounds[1]} failed ({reason}); finished artifacts are "
-                        f"kept; rerun the command to compute that stage again") from None
+        raise SakeError(
+            f"the Dask task of rows {bounds[0]}:{bounds[1]} failed ({reason}); finished artifacts are "
+            f"kept; rerun the command to compute that stage again"
+        ) from None
 
     def _cancel(self, futures):
         with contextlib.suppress(Exception):

@@ -22,8 +22,10 @@ from .errors import DataError, SakeError, SakeWarning
 try:  # scikit-learn >= 1.6
     from sklearn.utils.validation import validate_data as _validate_data
 except ImportError:  # pragma: no cover
+
     def _validate_data(estimator, X, reset=True, **kwargs):
         return estimator._validate_data(X, reset=reset, **kwargs)
+
 
 METRICS = _params.METRICS
 #: sparse input with coordinates is densified up to this many bytes (the local stage needs Gram blocks)
@@ -203,9 +205,24 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
 
     _parameter_constraints = _params.parameter_constraints()
 
-    def __init__(self, n_components=2, n_neighbors=None, n_geodesic_neighbors=None, geodesic_correction=True,
-                 rescale=True, chunk_size=4096, random_state=0, tol=0.0, metric="euclidean", smooth=False,
-                 modes=None, components="each", neighbors_algorithm="auto", landmarks="auto", denoise="auto"):
+    def __init__(
+        self,
+        n_components=2,
+        n_neighbors=None,
+        n_geodesic_neighbors=None,
+        geodesic_correction=True,
+        rescale=True,
+        chunk_size=4096,
+        random_state=0,
+        tol=0.0,
+        metric="euclidean",
+        smooth=False,
+        modes=None,
+        components="each",
+        neighbors_algorithm="auto",
+        landmarks="auto",
+        denoise="auto",
+    ):
         self.n_components = n_components
         self.n_neighbors = n_neighbors
         self.n_geodesic_neighbors = n_geodesic_neighbors
@@ -252,8 +269,9 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         with _estimator_errors():  # the rules between parameters, shared with the config (sakecli/params.py)
             _params.check_settings(self._settings())
         if self.metric == "precomputed" and self.landmarks not in ("auto", "none"):
-            raise ValueError(f"landmarks = {self.landmarks} needs point coordinates; with metric='precomputed' "
-                             f"set landmarks='none'")
+            raise ValueError(
+                f"landmarks = {self.landmarks} needs point coordinates; with metric='precomputed' set landmarks='none'"
+            )
         announce_first_compile()  # one line on stderr if this process compiles a kernel (a cold numba cache)
         with _estimator_errors():
             if self.metric == "precomputed":
@@ -268,9 +286,11 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         if not sp.issparse(X):
             return X
         if X.shape[0] * X.shape[1] * X.dtype.itemsize > SPARSE_DENSE_MAX_BYTES:
-            raise ValueError(f"sparse input of shape {X.shape} is too large to densify for the local fits "
-                             f"({SPARSE_DENSE_MAX_BYTES >> 20} MiB at most); reduce its dimension first, e.g. "
-                             f"with sklearn.decomposition.TruncatedSVD")
+            raise ValueError(
+                f"sparse input of shape {X.shape} is too large to densify for the local fits "
+                f"({SPARSE_DENSE_MAX_BYTES >> 20} MiB at most); reduce its dimension first, e.g. "
+                f"with sklearn.decomposition.TruncatedSVD"
+            )
         return X.toarray()
 
     def _fit_points(self, X):
@@ -286,21 +306,36 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         self._report_components(emb.k, g.attrs["component_sizes"])
         self._report_small(nb["index"], g["labels"], emb.K)
         attrs = sol.attrs
-        check = {"distortion": attrs["check_distortion"], "folded": attrs["check_folded"],
-                 "foreign": attrs["check_foreign"], "local_residual": attrs["check_local_residual"],
-                 "ambiguity": float(attrs["selection_ambiguity"]), "failures": list(attrs["check_failures"])}
+        check = {
+            "distortion": attrs["check_distortion"],
+            "folded": attrs["check_folded"],
+            "foreign": attrs["check_foreign"],
+            "local_residual": attrs["check_local_residual"],
+            "ambiguity": float(attrs["selection_ambiguity"]),
+            "failures": list(attrs["check_failures"]),
+        }
         # landmark mode: a placed row is in the component of its nearest landmark
         labels = g["labels"][sol["nearest_landmark"] if emb.landmark_rows is not None else g["inverse"]]
-        self._store(sol["Z"], sol["eigenvalues"], check, attrs["spectral_gap"], sol["mds_residual"],
-                    sol["relative_position_error"], sol["distortion"], emb.proximity_graph(), g["unique_rows"],
-                    g.attrs["component_sizes"], labels)
+        self._store(
+            sol["Z"],
+            sol["eigenvalues"],
+            check,
+            attrs["spectral_gap"],
+            sol["mds_residual"],
+            sol["relative_position_error"],
+            sol["distortion"],
+            emb.proximity_graph(),
+            g["unique_rows"],
+            g.attrs["component_sizes"],
+            labels,
+        )
         self.landmark_rows_ = emb.landmark_rows
         self.n_neighbors_, self.n_geodesic_neighbors_ = emb.k, emb.K
         self.fit_points_ = emb.points(X)
-        self._principal = ((g["principal_mean"], g["principal_basis"]) if "principal_basis" in g.datasets
-                           else None)
+        self._principal = (g["principal_mean"], g["principal_basis"]) if "principal_basis" in g.datasets else None
         self.nbrs_ = NearestNeighbors(algorithm=choose_knn_algorithm(X.shape[1], self.neighbors_algorithm)).fit(
-            self.fit_points_)
+            self.fit_points_
+        )
         # landmark fits and projected points are not the training rows: transform gives a training row its
         # fitted coordinate by equality (core/transform.py)
         self._known_rows = X if emb.landmark_rows is not None or "denoised" in g.datasets else None
@@ -315,8 +350,20 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         """Keyword arguments of :func:`sakecli.core.embed.embed_precomputed`'s solve."""
         return {"rescale": self.rescale, "seed": self._seed(), "tol": float(self.tol), "modes": self.modes}
 
-    def _store(self, Z, eigenvalues, check, spectral_gap, mds_residual, relative_position_error, distortion, graph,
-               unique_rows, sizes, labels):
+    def _store(
+        self,
+        Z,
+        eigenvalues,
+        check,
+        spectral_gap,
+        mds_residual,
+        relative_position_error,
+        distortion,
+        graph,
+        unique_rows,
+        sizes,
+        labels,
+    ):
         """The fitted attributes common to both metrics (one row per sample); the self-check's failures as a
         SakeWarning."""
         self.embedding_ = Z
@@ -332,9 +379,12 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         self.component_sizes_ = np.asarray(sizes, np.int64)
         self.component_labels_ = labels
         if self.check_["failures"]:
-            _warn("the embedding failed its self-check: " + "; ".join(self.check_["failures"]) +
-                  ". Try other n_neighbors / n_geodesic_neighbors, or check n_components; "
-                  "the figures are in check_ and distortion_")
+            _warn(
+                "the embedding failed its self-check: "
+                + "; ".join(self.check_["failures"])
+                + ". Try other n_neighbors / n_geodesic_neighbors, or check n_components; "
+                "the figures are in check_ and distortion_"
+            )
 
     def _report_components(self, k, sizes):
         if len(sizes) > 1:
@@ -350,8 +400,15 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
 
     def _fit_precomputed(self, X):
         X = _validate_data(self, X, accept_sparse="csr", dtype=[np.float64, np.float32], ensure_min_samples=2)
-        out = _embed.embed_precomputed(X, self.n_components, self.n_neighbors, self.n_geodesic_neighbors,
-                                       self.components, self.chunk_size, **self._solve_options())
+        out = _embed.embed_precomputed(
+            X,
+            self.n_components,
+            self.n_neighbors,
+            self.n_geodesic_neighbors,
+            self.components,
+            self.chunk_size,
+            **self._solve_options(),
+        )
         G, labels, sizes, res, loc = out["graph"], out["labels"], out["component_sizes"], out["solve"], out["local"]
         k_shown, K = out["k"], out["K"]
         self._report_components(k_shown, sizes)
@@ -360,17 +417,29 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         self.noise_level_ = None
         self.noise_sigma_, self.denoise_patch_, self.placement_patch_ = float("nan"), 0, 0
         check = {key: value for key, value in res["check"].items() if key != "per_point_distortion"}
-        self._store(res["Z"][inverse], res["eigenvalues"], check, res["spectral_gap"], loc["mds_residual"][inverse],
-                    res["relative_position_error"][inverse], res["check"]["per_point_distortion"][inverse], G,
-                    unique_rows, sizes, labels[inverse])
+        self._store(
+            res["Z"][inverse],
+            res["eigenvalues"],
+            check,
+            res["spectral_gap"],
+            loc["mds_residual"][inverse],
+            res["relative_position_error"][inverse],
+            res["check"]["per_point_distortion"][inverse],
+            G,
+            unique_rows,
+            sizes,
+            labels[inverse],
+        )
         self.tried_neighbors_ = [(k_shown, K, list(res["check"]["failures"]))]  # one pair: the graph's own
         self._distinct_of_row = inverse
         self.edge_stretch_ = out["edge_stretch"]
         if self.edge_stretch_ > PRECOMPUTED_STRETCH_WARNING:
-            _warn(f"the embedding folds the precomputed graph: its edges are {100 * self.edge_stretch_:.0f}% "
-                  f"longer or shorter than the given distances (median); with distances only the local "
-                  f"unfoldings are biased. Fit the coordinates instead when you have them, or compare with "
-                  f"sklearn.manifold.Isomap on the same graph")
+            _warn(
+                f"the embedding folds the precomputed graph: its edges are {100 * self.edge_stretch_:.0f}% "
+                f"longer or shorter than the given distances (median); with distances only the local "
+                f"unfoldings are biased. Fit the coordinates instead when you have them, or compare with "
+                f"sklearn.manifold.Isomap on the same graph"
+            )
         self.n_neighbors_ = k_shown
         self.n_geodesic_neighbors_ = K
         self.fit_points_ = None
@@ -406,13 +475,25 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         with _estimator_errors():
             if self.metric == "precomputed":
                 return self._transform_precomputed(X)
-            X = self._dense_points(_validate_data(self, X, reset=False, accept_sparse="csr",
-                                                  dtype=[np.float64, np.float32]))
-            res = _transform.transform_points(X, self.fit_points_, self.graph_, self.embedding_[self.unique_rows_],
-                                              self.nbrs_, self.n_neighbors_, self.n_geodesic_neighbors_,
-                                              self.n_components, self.geodesic_correction, self.chunk_size,
-                                              smooth=self.smooth, patch=self.placement_patch_,
-                                              known=self._known(), principal=self._principal)
+            X = self._dense_points(
+                _validate_data(self, X, reset=False, accept_sparse="csr", dtype=[np.float64, np.float32])
+            )
+            res = _transform.transform_points(
+                X,
+                self.fit_points_,
+                self.graph_,
+                self.embedding_[self.unique_rows_],
+                self.nbrs_,
+                self.n_neighbors_,
+                self.n_geodesic_neighbors_,
+                self.n_components,
+                self.geodesic_correction,
+                self.chunk_size,
+                smooth=self.smooth,
+                patch=self.placement_patch_,
+                known=self._known(),
+                principal=self._principal,
+            )
         return res["Z"]
 
     def _known(self):
@@ -424,16 +505,23 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         X = _validate_data(self, X, reset=False, accept_sparse="csr", dtype=[np.float64, np.float32])
         if not sp.issparse(X):
             X = np.asarray(X, np.float64)
-            near = np.argsort(X, axis=1, kind="stable")[:, :self.n_neighbors_]
-            X = sp.csr_matrix((np.take_along_axis(X, near, 1).ravel(),
-                               (np.repeat(np.arange(X.shape[0]), near.shape[1]), near.ravel())), shape=X.shape)
+            near = np.argsort(X, axis=1, kind="stable")[:, : self.n_neighbors_]
+            X = sp.csr_matrix(
+                (
+                    np.take_along_axis(X, near, 1).ravel(),
+                    (np.repeat(np.arange(X.shape[0]), near.shape[1]), near.ravel()),
+                ),
+                shape=X.shape,
+            )
         X = _precomputed.merged_queries(X, self._distinct_of_row, self.unique_rows_.size)
         seeds, dists = _transform.sparse_row_seeds(X, self.n_neighbors)
         Z = self.embedding_[self.unique_rows_]
         out = []
         for start in range(0, seeds.shape[0], self.chunk_size):
             stop = start + self.chunk_size
-            out.append(_transform.transform_chunk_precomputed(
-                seeds[start:stop], dists[start:stop], self.graph_, Z, self.n_geodesic_neighbors_,
-                self.n_components)["Z"])
+            out.append(
+                _transform.transform_chunk_precomputed(
+                    seeds[start:stop], dists[start:stop], self.graph_, Z, self.n_geodesic_neighbors_, self.n_components
+                )["Z"]
+            )
         return np.concatenate(out) if out else np.empty((0, Z.shape[1]))

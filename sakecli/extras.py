@@ -64,5 +64,6 @@ def require(module, extra, feature):
         return importlib.import_module(module)
     except ImportError as exc:
         missing = getattr(exc, "name", None) or module.split(".")[0]
-        raise MissingExtraError(f"{feature} needs {missing.split('.')[0]}, which is not installed: "
-                                f"{install_line(extra)}") from exc
+        raise MissingExtraError(
+            f"{feature} needs {missing.split('.')[0]}, which is not installed: {install_line(extra)}"
+        ) from exc

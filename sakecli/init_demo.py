@@ -17,10 +17,12 @@ DEMO_POINTS = {"n": 2000, "seed": 0}
 
 def demo_files():
     """{file name: description} of what :func:`write_demo` writes, in order."""
-    return {"config.yaml": "an embedding config, for sake run",
-            "roll.h5": f"{DEMO_POINTS['n']} points of a Swiss roll, X, with their truth U",
-            "deform.yaml": "a deformation config, for sake deform",
-            "bar.off": "the bar mesh it bends"}
+    return {
+        "config.yaml": "an embedding config, for sake run",
+        "roll.h5": f"{DEMO_POINTS['n']} points of a Swiss roll, X, with their truth U",
+        "deform.yaml": "a deformation config, for sake deform",
+        "bar.off": "the bar mesh it bends",
+    }
 
 
 def _template(name):
@@ -58,8 +60,10 @@ def write_demo(folder):
     targets = [os.path.join(folder, name) for name in demo_files()]
     taken = [path for path in targets if os.path.lexists(path)]
     if taken:
-        raise SakeError(f"{', '.join(repr(p) for p in taken)} already exist{'s' if len(taken) == 1 else ''}; "
-                        f"sake init writes only new files: give a new folder, or move them away")
+        raise SakeError(
+            f"{', '.join(repr(p) for p in taken)} already exist{'s' if len(taken) == 1 else ''}; "
+            f"sake init writes only new files: give a new folder, or move them away"
+        )
     os.makedirs(folder, exist_ok=True)
     written = []
     try:

@@ -20,14 +20,26 @@ import time
 from .compile_notice import _announce, _is_sakecli_kernel, announce_first_compile  # noqa: F401 (re-exported)
 
 #: the modules of :mod:`sakecli.core` that hold compiled kernels
-KERNEL_MODULES = ("dijkstra", "local_kernels", "assemble_kernels", "denoise_kernels", "placement_kernels",
-                  "precomputed", "refine")
+KERNEL_MODULES = (
+    "dijkstra",
+    "local_kernels",
+    "assemble_kernels",
+    "denoise_kernels",
+    "placement_kernels",
+    "precomputed",
+    "refine",
+)
 
 #: kernels no front end calls: the reference implementations the tests check the compiled placement against
 #: (:func:`sakecli.core.transform.transform_chunk`, tests/test_placement_kernels.py)
-REFERENCE_KERNELS = ("local_kernels._seeded_adjacency", "local_kernels._affine_weights",
-                     "local_kernels._curvature_gram", "local_kernels.local_squared_distances",
-                     "local_kernels.placement_kernel")
+REFERENCE_KERNELS = (
+    "local_kernels._seeded_adjacency",
+    "local_kernels._affine_weights",
+    "local_kernels._curvature_gram",
+    "local_kernels.local_squared_distances",
+    "local_kernels.placement_kernel",
+)
+
 
 def kernel_dispatchers(reference=False):
     """{'module.name': numba dispatcher} of every compiled kernel of :data:`KERNEL_MODULES` (imports them) that a
@@ -112,13 +124,15 @@ def _embedding_workloads():
 
         estimate_dimension(np.ascontiguousarray(X[:600]))
 
-    return [("embedding: graph, neighborhoods, local, assemble, isometric finish", clean),
-            ("embedding options: smooth, no geodesic correction", options),
-            ("denoise (noisy data)", noisy),
-            ("landmark placement", landmarks),
-            ("transform (new points)", transform),
-            ("precomputed distances", precomputed),
-            ("intrinsic dimension", dimension)]
+    return [
+        ("embedding: graph, neighborhoods, local, assemble, isometric finish", clean),
+        ("embedding options: smooth, no geodesic correction", options),
+        ("denoise (noisy data)", noisy),
+        ("landmark placement", landmarks),
+        ("transform (new points)", transform),
+        ("precomputed distances", precomputed),
+        ("intrinsic dimension", dimension),
+    ]
 
 
 def _deform_workloads():
@@ -143,8 +157,11 @@ def _deform_workloads():
     def bending():
         deform(V, H, T, faces=F, refine=2, w_b=1.0)
 
-    return [("deform a mesh: poles, refine", mesh), ("deform a point set: poles, refine", points),
-            ("deform with bending stiffness", bending)]
+    return [
+        ("deform a mesh: poles, refine", mesh),
+        ("deform a point set: poles, refine", points),
+        ("deform with bending stiffness", bending),
+    ]
 
 
 class _CompileTimes:
@@ -216,8 +233,10 @@ def compile_all(report=None):
         seen = compiled
         count = sum(new.values())
         names = f" ({', '.join(sorted(new))})" if new else " (all loaded from the cache)"
-        report(f"compiled       {label}: {count} kernel signature{'s' if count != 1 else ''} in "
-               f"{time.perf_counter() - t0:.1f} s{names}")
+        report(
+            f"compiled       {label}: {count} kernel signature{'s' if count != 1 else ''} in "
+            f"{time.perf_counter() - t0:.1f} s{names}"
+        )
     times.close()
     if times.seconds:
         report(f"slowest        {times.slowest()} (of {sum(times.seconds.values()):.1f} s compiling)")

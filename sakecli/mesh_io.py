@@ -91,8 +91,10 @@ def read_geometry(path):
     V = np.ascontiguousarray(V, dtype=np.float64)
     bad = ~np.isfinite(V).all(axis=1)
     if np.any(bad):
-        raise DataError(f"'{path}': {int(bad.sum())} vertices have NaN or infinite coordinates (first: vertex "
-                        f"{int(np.flatnonzero(bad)[0])}); repair or remove them")
+        raise DataError(
+            f"'{path}': {int(bad.sum())} vertices have NaN or infinite coordinates (first: vertex "
+            f"{int(np.flatnonzero(bad)[0])}); repair or remove them"
+        )
     if V.shape[0] == 0:
         raise DataError(f"'{path}' holds no vertices")
     return V, F
@@ -111,8 +113,10 @@ def _read_mesh(path, ext):
     if ext in (".obj", ".off"):
         poly = _first_polygon(path, ext)
         if poly is not None:
-            raise DataError(f"'{path}' line {poly[0]}: a face with {poly[1]} corners; deformation needs a "
-                            f"triangle mesh: triangulate the polygons first (e.g. in MeshLab or Blender)")
+            raise DataError(
+                f"'{path}' line {poly[0]}: a face with {poly[1]} corners; deformation needs a "
+                f"triangle mesh: triangulate the polygons first (e.g. in MeshLab or Blender)"
+            )
     try:
         geom = trimesh.load(path, process=False, maintain_order=True, skip_materials=True)
     except (ValueError, IndexError, KeyError, OSError) as exc:
@@ -133,13 +137,14 @@ def _read_mesh(path, ext):
     if ext == ".ply":
         declared = _ply_face_count(path)
         if declared is not None and declared and declared != len(F):
-            raise DataError(f"'{path}' declares {declared} faces but holds {len(F)} triangles once split: it has "
-                            f"faces with more than 3 corners; triangulate the polygons first")
+            raise DataError(
+                f"'{path}' declares {declared} faces but holds {len(F)} triangles once split: it has "
+                f"faces with more than 3 corners; triangulate the polygons first"
+            )
     wrong = (F < 0) | (F >= len(V))
     if np.any(wrong):
         f = int(np.flatnonzero(wrong.any(axis=1))[0])
-        raise DataError(f"'{path}': face {f} uses vertex index {int(F[wrong][0])}, out of range for "
-                        f"{len(V)} vertices")
+        raise DataError(f"'{path}': face {f} uses vertex index {int(F[wrong][0])}, out of range for {len(V)} vertices")
     return V, F
 
 

@@ -89,47 +89,134 @@ MAX_MODES = 200
 
 PARAMS = (
     Param("dim", "n_components", "int", 2, low=1, doc="target dimension d"),
-    Param("graph.k", "n_neighbors", "int", None, low=1, optional=True,
-          doc="proximity-graph valence (default from the data's noise level: max(8, 4*dim) clean, "
-              "max(15, 4*dim) noisy)"),
-    Param("graph.algorithm", "neighbors_algorithm", "str", "auto", options=KNN_ALGORITHMS,
-          doc="kNN search: auto, kd_tree, ball_tree or brute"),
-    Param("graph.components", "components", "str", "each", options=COMPONENT_POLICIES,
-          estimator_options=("each", "refuse"),
-          doc="a disconnected graph: each (embed every component at its own scale, side by side, with a "
-              "warning), refuse, or largest (embed only the largest component)"),
-    Param("graph.denoise", "denoise", "str", "auto", options=("auto", "none"),
-          doc="noisy points: auto (projected onto their manifold by moving least squares before lengths are "
-              "measured, then embedded with the clean defaults; core/denoise.py) or none"),
-    Param("neighborhoods.K", "n_geodesic_neighbors", "int", None, low=2, optional=True,
-          doc="geodesic neighborhood size (default 2*k clean, 5*k noisy)"),
+    Param(
+        "graph.k",
+        "n_neighbors",
+        "int",
+        None,
+        low=1,
+        optional=True,
+        doc="proximity-graph valence (default from the data's noise level: max(8, 4*dim) clean, max(15, 4*dim) noisy)",
+    ),
+    Param(
+        "graph.algorithm",
+        "neighbors_algorithm",
+        "str",
+        "auto",
+        options=KNN_ALGORITHMS,
+        doc="kNN search: auto, kd_tree, ball_tree or brute",
+    ),
+    Param(
+        "graph.components",
+        "components",
+        "str",
+        "each",
+        options=COMPONENT_POLICIES,
+        estimator_options=("each", "refuse"),
+        doc="a disconnected graph: each (embed every component at its own scale, side by side, with a "
+        "warning), refuse, or largest (embed only the largest component)",
+    ),
+    Param(
+        "graph.denoise",
+        "denoise",
+        "str",
+        "auto",
+        options=("auto", "none"),
+        doc="noisy points: auto (projected onto their manifold by moving least squares before lengths are "
+        "measured, then embedded with the clean defaults; core/denoise.py) or none",
+    ),
+    Param(
+        "neighborhoods.K",
+        "n_geodesic_neighbors",
+        "int",
+        None,
+        low=2,
+        optional=True,
+        doc="geodesic neighborhood size (default 2*k clean, 5*k noisy)",
+    ),
     Param("local.correction", "geodesic_correction", "bool", True, doc="geodesic curvature correction (paper §2.3)"),
-    Param("local.smooth", "smooth", "bool", False,
-          doc="fit the normal offsets used by the correction with a quadratic (noise)"),
-    Param("local.chunk_size", "chunk_size", "int", 4096, low=1,
-          doc="neighborhoods processed per batch (memory bound)"),
+    Param(
+        "local.smooth",
+        "smooth",
+        "bool",
+        False,
+        doc="fit the normal offsets used by the correction with a quadratic (noise)",
+    ),
+    Param("local.chunk_size", "chunk_size", "int", 4096, low=1, doc="neighborhoods processed per batch (memory bound)"),
     Param("solve.rescale", "rescale", "bool", True, doc="metric rescale to true lengths"),
-    Param("solve.modes", "modes", "int", None, low=1, high=MAX_MODES, optional=True,
-          doc="eigenvectors searched for the embedding (default dim + 2; from dim to 200, fewer than the distinct "
-              "points)"),
+    Param(
+        "solve.modes",
+        "modes",
+        "int",
+        None,
+        low=1,
+        high=MAX_MODES,
+        optional=True,
+        doc="eigenvectors searched for the embedding (default dim + 2; from dim to 200, fewer than the distinct "
+        "points)",
+    ),
     Param("solve.tol", "tol", "real", 0.0, low=0.0, doc="eigensolver relative tolerance (0 = machine precision)"),
-    Param("solve.seed", "random_state", "int", 0, low=0, high=MAX_SEED, estimator_optional=True,
-          doc="seed of the eigensolver start vector"),
-    Param("solve.method", None, "str", "auto", options=FACTORIZATIONS,
-          doc="factorization of Q: auto (CHOLMOD when scikit-sparse imports, else SuperLU), cholmod or superlu"),
-    Param("solve.warm_start", None, "bool", False,
-          doc="start the eigensolver from the previous embedding.h5 (faster after a solve-only change, but not "
-              "bit-identical to a fresh run)"),
-    Param("solve.landmarks", "landmarks", "int", "auto", low=1, options=("auto", "none"),
-          doc="landmark mode: auto (landmarks on large inputs, core/landmarks.py), none (the full solve), or a "
-              "count N of landmarks embedded by the full solve, every other point placed from them"),
-    Param("engine.kind", None, "str", "local", options=ENGINES,
-          doc="where the local stage and the landmark placement run: local (this process) or dask"),
-    Param("engine.workers", None, "int", 2, low=1,
-          doc="dask: worker processes of the loopback LocalCluster it starts (at most one per CPU core)"),
-    Param("engine.scheduler", None, "str", None, optional=True,
-          doc="dask: address of a running scheduler (tcp://host:8786, tls://host:port or host:port) instead of a "
-              "LocalCluster"),
+    Param(
+        "solve.seed",
+        "random_state",
+        "int",
+        0,
+        low=0,
+        high=MAX_SEED,
+        estimator_optional=True,
+        doc="seed of the eigensolver start vector",
+    ),
+    Param(
+        "solve.method",
+        None,
+        "str",
+        "auto",
+        options=FACTORIZATIONS,
+        doc="factorization of Q: auto (CHOLMOD when scikit-sparse imports, else SuperLU), cholmod or superlu",
+    ),
+    Param(
+        "solve.warm_start",
+        None,
+        "bool",
+        False,
+        doc="start the eigensolver from the previous embedding.h5 (faster after a solve-only change, but not "
+        "bit-identical to a fresh run)",
+    ),
+    Param(
+        "solve.landmarks",
+        "landmarks",
+        "int",
+        "auto",
+        low=1,
+        options=("auto", "none"),
+        doc="landmark mode: auto (landmarks on large inputs, core/landmarks.py), none (the full solve), or a "
+        "count N of landmarks embedded by the full solve, every other point placed from them",
+    ),
+    Param(
+        "engine.kind",
+        None,
+        "str",
+        "local",
+        options=ENGINES,
+        doc="where the local stage and the landmark placement run: local (this process) or dask",
+    ),
+    Param(
+        "engine.workers",
+        None,
+        "int",
+        2,
+        low=1,
+        doc="dask: worker processes of the loopback LocalCluster it starts (at most one per CPU core)",
+    ),
+    Param(
+        "engine.scheduler",
+        None,
+        "str",
+        None,
+        optional=True,
+        doc="dask: address of a running scheduler (tcp://host:8786, tls://host:port or host:port) instead of a "
+        "LocalCluster",
+    ),
     Param(None, "metric", "str", "euclidean", options=METRICS),
 )
 
@@ -216,25 +303,30 @@ def check_settings(values, n=None, D=None):
     if K is not None:
         check_neighborhood_size(K, d)
     if modes is not None and modes < d:
-        raise ParameterError(f"'{{solve.modes}}' must be at least {{dim}} = {d} (the embedding takes {d} of the "
-                             f"modes), got {modes}")
+        raise ParameterError(
+            f"'{{solve.modes}}' must be at least {{dim}} = {d} (the embedding takes {d} of the modes), got {modes}"
+        )
     if D is not None and d > D:
-        raise ParameterError(f"{{dim}} = {d} must not exceed {{data.D}} = {D}: embed into at most as many "
-                             f"dimensions as the data have; lower {{dim}}")
+        raise ParameterError(
+            f"{{dim}} = {d} must not exceed {{data.D}} = {D}: embed into at most as many "
+            f"dimensions as the data have; lower {{dim}}"
+        )
     if n is None:
         return
     from .core.graph import check_distinct_points  # with the data only: the numerical stack is loaded then
 
     check_distinct_points(n, d)
     if k is not None and k >= n:
-        raise ParameterError(f"{{graph.k}} = {k} must be smaller than the number of distinct points ({n}); "
-                             f"lower it")
+        raise ParameterError(f"{{graph.k}} = {k} must be smaller than the number of distinct points ({n}); lower it")
     if K is not None and K + 1 > n:
-        raise ParameterError(f"{{neighborhoods.K}} = {K} needs at least K+1 = {K + 1} distinct points; the data "
-                             f"has {n}. Lower {{neighborhoods.K}}")
+        raise ParameterError(
+            f"{{neighborhoods.K}} = {K} needs at least K+1 = {K + 1} distinct points; the data "
+            f"has {n}. Lower {{neighborhoods.K}}"
+        )
     if modes is not None and modes >= n:
-        raise ParameterError(f"{{solve.modes}} = {modes} must be smaller than the number of distinct points "
-                             f"({n}); lower it")
+        raise ParameterError(
+            f"{{solve.modes}} = {modes} must be smaller than the number of distinct points ({n}); lower it"
+        )
 
 
 _PLACEHOLDER = re.compile(r"\{([A-Za-z_][\w.]*)\}")
@@ -250,6 +342,7 @@ def word(template, frontend):
     template : str
     frontend : {'config', 'estimator'}
     """
+
     def name(match):
         if match.group(1) in DATA_WORDS:
             return DATA_WORDS[match.group(1)][frontend]
@@ -261,9 +354,11 @@ def word(template, frontend):
     return _PLACEHOLDER.sub(name, template)
 
 
-_CONFIG_KEY = re.compile(r"(?<![\w.])(" + "|".join(re.escape(k) for k in sorted(BY_KEY, key=len, reverse=True)
-                                                     if BY_KEY[k].name is not None)
-                         + r")(?![\w])")
+_CONFIG_KEY = re.compile(
+    r"(?<![\w.])("
+    + "|".join(re.escape(k) for k in sorted(BY_KEY, key=len, reverse=True) if BY_KEY[k].name is not None)
+    + r")(?![\w])"
+)
 
 
 def estimator_wording(message):
@@ -305,9 +400,11 @@ def _options_class():
     fields = [(option_field(key), object, field(default=BY_KEY[key].default)) for key in OPTION_KEYS]
     cls = make_dataclass("EmbedOptions", fields, bases=(_Options,), frozen=True)
     cls.__module__ = __name__
-    cls.__doc__ = ("The options of an embedding (:func:`sakecli.core.embed.embed_points`), generated from "
-                   ":data:`PARAMS`: one field per config key outside the engine section, ``graph.k`` as "
-                   "``graph_k``; built by the estimator and by the config loader alike.")
+    cls.__doc__ = (
+        "The options of an embedding (:func:`sakecli.core.embed.embed_points`), generated from "
+        ":data:`PARAMS`: one field per config key outside the engine section, ``graph.k`` as "
+        "``graph_k``; built by the estimator and by the config loader alike."
+    )
     return cls
 
 

@@ -187,8 +187,15 @@ def thumbnails(ax, Z, images, picks, zoom=0.35, color=MOVED_COLOR):
         # push the thumbnail outwards from the centre so it does not hide the cloud
         out = Z[i] - centre
         out = out / max(np.linalg.norm(out), 1e-12) * 0.12 * span
-        ab = AnnotationBbox(box, tuple(Z[i]), xybox=tuple(Z[i] + out), xycoords="data", pad=0.1,
-                            arrowprops=dict(arrowstyle="-", color=color, lw=0.5), frameon=True)
+        ab = AnnotationBbox(
+            box,
+            tuple(Z[i]),
+            xybox=tuple(Z[i] + out),
+            xycoords="data",
+            pad=0.1,
+            arrowprops=dict(arrowstyle="-", color=color, lw=0.5),
+            frameon=True,
+        )
         ax.add_artist(ab)
     lo, hi = Z.min(axis=0) - 0.3 * span, Z.max(axis=0) + 0.3 * span
     ax.set_aspect("equal", adjustable="box")
@@ -258,8 +265,21 @@ def view_transform(V, up="z"):
     return np.asarray(V, float)[:, order]
 
 
-def render_geometry(ax, V, F=None, handles=None, handle_colors=None, base_color=(0.80, 0.82, 0.88),
-                    title=None, limits=None, elev=15, azim=-60, point_size=1.0, max_faces=None, face_colors=None):
+def render_geometry(
+    ax,
+    V,
+    F=None,
+    handles=None,
+    handle_colors=None,
+    base_color=(0.80, 0.82, 0.88),
+    title=None,
+    limits=None,
+    elev=15,
+    azim=-60,
+    point_size=1.0,
+    max_faces=None,
+    face_colors=None,
+):
     """Draw a shaded triangle mesh (or a point set when F is None) with handle vertices marked.
 
     Parameters
@@ -291,8 +311,16 @@ def render_geometry(ax, V, F=None, handles=None, handle_colors=None, base_color=
         ax.scatter(V[:, 0], V[:, 1], V[:, 2], s=point_size, c=[base_color], depthshade=False, linewidths=0)
     if handles is not None and len(handles):
         H = V[np.asarray(handles)]
-        ax.scatter(H[:, 0], H[:, 1], H[:, 2], s=3, c=handle_colors if handle_colors is not None else MOVED_COLOR,
-                   depthshade=False, linewidths=0, zorder=5)
+        ax.scatter(
+            H[:, 0],
+            H[:, 1],
+            H[:, 2],
+            s=3,
+            c=handle_colors if handle_colors is not None else MOVED_COLOR,
+            depthshade=False,
+            linewidths=0,
+            zorder=5,
+        )
     _limits(ax, V if limits is None else np.asarray(limits, float))
     ax.set_box_aspect((1, 1, 1))
     ax.view_init(elev=elev, azim=azim)
@@ -315,8 +343,20 @@ def moved_groups(rest, handle_indices, handle_targets, handle_group, tol=1e-9):
     return sorted({int(g) for g, s in zip(handle_group, shift) if s > tol * scale})
 
 
-def deform_figure(rest, deformed, faces, handle_indices, handle_group, handle_targets, titles=("before", "after"),
-                  up="z", suptitle=None, elev=15, azim=-60, max_faces=None):
+def deform_figure(
+    rest,
+    deformed,
+    faces,
+    handle_indices,
+    handle_group,
+    handle_targets,
+    titles=("before", "after"),
+    up="z",
+    suptitle=None,
+    elev=15,
+    azim=-60,
+    max_faces=None,
+):
     """Before/after panels of a deformation with the handles marked.
 
     Parameters
@@ -335,14 +375,27 @@ def deform_figure(rest, deformed, faces, handle_indices, handle_group, handle_ta
     panels = [(rest, titles[0])] if rest is not None else []
     panels.append((deformed, titles[1]))
     fig = plt.figure(figsize=(3.2 * len(panels), 3.6))
-    moved = moved_groups(rest, handle_indices, handle_targets, handle_group) if rest is not None else \
-        sorted(set(np.asarray(handle_group).tolist()))
+    moved = (
+        moved_groups(rest, handle_indices, handle_targets, handle_group)
+        if rest is not None
+        else sorted(set(np.asarray(handle_group).tolist()))
+    )
     colors = handle_colors(handle_group, moved)
     allp = np.vstack([view_transform(P, up) for P, _ in panels])
     for k, (P, title) in enumerate(panels):
         ax = fig.add_subplot(1, len(panels), k + 1, projection="3d")
-        render_geometry(ax, view_transform(P, up), faces, handle_indices, colors, title=title, limits=allp,
-                        elev=elev, azim=azim, max_faces=max_faces)
+        render_geometry(
+            ax,
+            view_transform(P, up),
+            faces,
+            handle_indices,
+            colors,
+            title=title,
+            limits=allp,
+            elev=elev,
+            azim=azim,
+            max_faces=max_faces,
+        )
     if suptitle:
         fig.suptitle(suptitle, fontsize=9)
     fig.tight_layout()
@@ -383,8 +436,9 @@ def _read_any(path):
         raise SakeError(f"'{path}' does not exist")
     stage = read_provenance(path)["stage"]
     if stage not in ("solve", "transform", "deform"):
-        raise ArtifactError(f"'{path}' is a '{stage}' artifact; `sake plot` draws embedding.h5 (solve), "
-                            f"transform.h5 or deform.h5")
+        raise ArtifactError(
+            f"'{path}' is a '{stage}' artifact; `sake plot` draws embedding.h5 (solve), transform.h5 or deform.h5"
+        )
     return read_artifact(path, stage)
 
 
@@ -414,8 +468,10 @@ def plot_artifact(path, out=None, color="truth", rest=None):
         c, label = truth_or_distortion(art)
     else:
         if color not in art.datasets:
-            raise SakeError(f"'{path}' has no '{color}' dataset; colour by one of "
-                            f"{', '.join(k for k in COLORS if k in art.datasets or k == 'truth')}")
+            raise SakeError(
+                f"'{path}' has no '{color}' dataset; colour by one of "
+                f"{', '.join(k for k in COLORS if k in art.datasets or k == 'truth')}"
+            )
         c = np.asarray(art[color], float)
         label = color
     parts = [os.path.basename(os.path.dirname(os.path.abspath(path))) + "/" + os.path.basename(path)]
@@ -484,10 +540,13 @@ def _deform_artifact_figure(art, path, rest_path):
     if rest_path is not None:
         rest, rest_faces = read_geometry(rest_path)
         if rest.shape != Z.shape:
-            raise SakeError(f"'{rest_path}' has {rest.shape[0]} points; the deformation has {Z.shape[0]}: give "
-                            f"the input the deformation was computed from")
+            raise SakeError(
+                f"'{rest_path}' has {rest.shape[0]} points; the deformation has {Z.shape[0]}: give "
+                f"the input the deformation was computed from"
+            )
         faces = rest_faces if rest_faces is not None else faces
     group = art.datasets.get("handle_group", np.zeros(art["handle_indices"].size, np.int64))
     title = f"{os.path.basename(folder)}: max handle residual {art.attrs.get('max_handle_residual', float('nan')):.1e}"
-    return deform_figure(rest, Z, faces, art["handle_indices"], group, art["handle_targets"], suptitle=title,
-                         max_faces=60000)
+    return deform_figure(
+        rest, Z, faces, art["handle_indices"], group, art["handle_targets"], suptitle=title, max_faces=60000
+    )

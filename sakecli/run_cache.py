@@ -32,8 +32,16 @@ import os
 import re
 import stat
 
-from .artifacts import (MAGIC, TEMP_TAG, is_own_temp, is_regular_file, link_temp, open_temp, read_provenance,
-                        read_small_file)
+from .artifacts import (
+    MAGIC,
+    TEMP_TAG,
+    is_own_temp,
+    is_regular_file,
+    link_temp,
+    open_temp,
+    read_provenance,
+    read_small_file,
+)
 from .errors import SakeError
 
 #: the cache folder inside a run folder
@@ -122,8 +130,11 @@ class RunCache:
             prov = read_provenance(path)
         except SakeError:
             return False
-        return prov["stage"] == match.group(1) and prov["config_hash"][:40] == match.group(2) \
+        return (
+            prov["stage"] == match.group(1)
+            and prov["config_hash"][:40] == match.group(2)
             and (config_hash is None or prov["config_hash"] == config_hash)
+        )
 
     def _prune(self, stage, keep):
         """Remove the stage's entries beyond the KEEP most recently used, and temporaries left by a killed run."""
@@ -136,7 +147,7 @@ class RunCache:
             elif name.startswith(f"{stage}-") and path != keep and self._is_entry(path):
                 entries.append((os.lstat(path).st_mtime_ns, path))
         entries.sort(reverse=True)
-        for _, path in entries[KEEP - 1:]:
+        for _, path in entries[KEEP - 1 :]:
             with contextlib.suppress(OSError):
                 os.remove(path)
 
@@ -195,10 +206,14 @@ def _signature(path):
 
 def _valid_records(records):
     """The well-formed records of a parsed verification file (a signature of ints, a checksum)."""
-    return {name: r for name, r in records.items()
-            if isinstance(r, list) and len(r) == _SIGNATURE_FIELDS + 1
-            and all(type(v) is int for v in r[:_SIGNATURE_FIELDS])  # exactly int: a bool is not a count
-            and isinstance(r[_SIGNATURE_FIELDS], str)}
+    return {
+        name: r
+        for name, r in records.items()
+        if isinstance(r, list)
+        and len(r) == _SIGNATURE_FIELDS + 1
+        and all(type(v) is int for v in r[:_SIGNATURE_FIELDS])  # exactly int: a bool is not a count
+        and isinstance(r[_SIGNATURE_FIELDS], str)
+    }
 
 
 def _parse(path):
@@ -219,14 +234,17 @@ def _is_own_record(path):
         return False
     if records.get("_magic") == MAGIC:
         return True
-    return bool(records) and all(isinstance(r, list) and len(r) == 4 and all(type(v) is int for v in r[:3])
-                                 and isinstance(r[3], str) for r in records.values())
+    return bool(records) and all(
+        isinstance(r, list) and len(r) == 4 and all(type(v) is int for v in r[:3]) and isinstance(r[3], str)
+        for r in records.values()
+    )
 
 
 def _is_own_record_temp(folder, name):
     """True for a temporary verification file of a killed run (its name and its ``_magic`` field)."""
-    return name.startswith(f".{VERIFIED}{TEMP_TAG}") and (_parse(os.path.join(folder, name)) or {}).get(
-        "_magic") == MAGIC
+    return (
+        name.startswith(f".{VERIFIED}{TEMP_TAG}") and (_parse(os.path.join(folder, name)) or {}).get("_magic") == MAGIC
+    )
 
 
 def _read_records(path):

@@ -14,8 +14,19 @@ from ._version import __version__
 from .extras import EXTRAS, install_line
 
 #: the core's distributions, in the order pyproject.toml lists them
-CORE = ("numpy", "scipy", "scikit-learn", "numba", "llvmlite", "click", "h5py", "PyYAML", "imageio", "pillow",
-        "threadpoolctl")
+CORE = (
+    "numpy",
+    "scipy",
+    "scikit-learn",
+    "numba",
+    "llvmlite",
+    "click",
+    "h5py",
+    "PyYAML",
+    "imageio",
+    "pillow",
+    "threadpoolctl",
+)
 
 
 def _version(distribution):
@@ -50,8 +61,10 @@ def blas_libraries():
     import scipy.sparse.linalg  # noqa: F401
     from threadpoolctl import threadpool_info
 
-    return [(i.get("user_api"), i.get("internal_api"), i.get("version"), i.get("num_threads"), i.get("filepath"))
-            for i in threadpool_info()]
+    return [
+        (i.get("user_api"), i.get("internal_api"), i.get("version"), i.get("num_threads"), i.get("filepath"))
+        for i in threadpool_info()
+    ]
 
 
 def numba_state():
@@ -65,18 +78,24 @@ def numba_state():
         layer = numba.threading_layer()
     except ValueError:  # no parallel kernel has run in this process yet
         layer = f"not chosen yet (NUMBA_THREADING_LAYER={numba.config.THREADING_LAYER})"
-    return {"threads": f"{numba.get_num_threads()} (NUMBA_NUM_THREADS={numba.config.NUMBA_NUM_THREADS})",
-            "threading layer": layer,
-            "cache": cache_folder(),
-            "kernels": f"{cached} of {total} compiled and cached" +
-                       ("" if cached == total else "; `sake compile` compiles the rest (once per install)")}
+    return {
+        "threads": f"{numba.get_num_threads()} (NUMBA_NUM_THREADS={numba.config.NUMBA_NUM_THREADS})",
+        "threading layer": layer,
+        "cache": cache_folder(),
+        "kernels": f"{cached} of {total} compiled and cached"
+        + ("" if cached == total else "; `sake compile` compiles the rest (once per install)"),
+    }
 
 
 def describe_install():
     """The text of ``sake info``."""
-    lines = [f"sakecli        {__version__}",
-             f"python         {sys.version.split()[0]} ({platform.python_implementation()}, {sys.executable})",
-             f"platform       {platform.platform()}", "", "libraries"]
+    lines = [
+        f"sakecli        {__version__}",
+        f"python         {sys.version.split()[0]} ({platform.python_implementation()}, {sys.executable})",
+        f"platform       {platform.platform()}",
+        "",
+        "libraries",
+    ]
     for name, version, extra in library_versions():
         where = f"  [{extra}]" if extra else ""
         if version is None:

@@ -19,9 +19,22 @@ import time
 import numpy as np
 
 from ._version import __version__
-from .artifacts import (SCHEMAS, Artifact, ArtifactWriter, check_target, is_regular_file,
-                        read_artifact, read_artifact_lazily, read_provenance, read_small_file, remove_own_temps,
-                        same_file, link_temp, open_temp, write_artifact)
+from .artifacts import (
+    SCHEMAS,
+    Artifact,
+    ArtifactWriter,
+    check_target,
+    is_regular_file,
+    link_temp,
+    open_temp,
+    read_artifact,
+    read_artifact_lazily,
+    read_provenance,
+    read_small_file,
+    remove_own_temps,
+    same_file,
+    write_artifact,
+)
 from .config import config_hash, config_values
 from .core.graph import merge_duplicates
 from .core.landmarks import resolve_landmarks
@@ -111,8 +124,11 @@ class Reporter:
             elapsed = now - start
             rate = done / elapsed if elapsed > 0 else 0.0
             left = (total - done) / rate if rate > 0 else float("nan")
-            say(f"  {label}: {done}/{total} ({100.0 * done / max(total, 1):.0f}%, {elapsed:.1f} s, "
-                f"{rate:,.0f}/s, about {left:.0f} s left)", self.stream)
+            say(
+                f"  {label}: {done}/{total} ({100.0 * done / max(total, 1):.0f}%, {elapsed:.1f} s, "
+                f"{rate:,.0f}/s, about {left:.0f} s left)",
+                self.stream,
+            )
 
         return report
 
@@ -255,8 +271,10 @@ class CheckpointStore:
         elif self._check_only:
             raise Stale(name, state, reason)
         elif self.target is not None and self._before(name, self.target):
-            raise ArtifactError(f"stage '{self.target}' needs a fresh {SCHEMAS[self.table[name].schema].file}, which is {state} "
-                                f"({reason}); run `sake {name} CONFIG` first, or `sake run CONFIG`")
+            raise ArtifactError(
+                f"stage '{self.target}' needs a fresh {SCHEMAS[self.table[name].schema].file}, which is {state} "
+                f"({reason}); run `sake {name} CONFIG` first, or `sake run CONFIG`"
+            )
         elif self.use_cache and name not in self.force and self._restored(name, h, current):
             art, action = self._read(self.path(name), self.table[name].schema), "restored"
             reason = f"{reason}; an earlier run's artifact for these settings ({RUN_CACHE_FOLDER})"
@@ -295,9 +313,11 @@ class CheckpointStore:
         """(state, reason) of the artifact of ``stage`` against the hash and inputs it must carry."""
         path = self.path(stage)
         if os.path.lexists(path) and not is_regular_file(path):
-            raise ArtifactError(f"'{path}' is a link or another special file, not an artifact; sakecli reads and "
-                                f"writes only regular files in its run folder: remove it (its stage then runs "
-                                f"again)")
+            raise ArtifactError(
+                f"'{path}' is a link or another special file, not an artifact; sakecli reads and "
+                f"writes only regular files in its run folder: remove it (its stage then runs "
+                f"again)"
+            )
         if not os.path.exists(path):
             return "missing", f"{os.path.basename(path)} does not exist"
         try:
@@ -391,8 +411,10 @@ class ArtifactStore(CheckpointStore):
     def dataset(self):
         if self._dataset is None:
             ds = load_data(self.cfg["data"], lazy=None)  # a large point file stays in it (sakecli/data/sources.py)
-            if is_source(ds.X) and resolve_landmarks(self.cfg["solve"]["landmarks"], ds.X.shape[0],
-                                                     self.cfg["dim"]) is None:
+            if (
+                is_source(ds.X)
+                and resolve_landmarks(self.cfg["solve"]["landmarks"], ds.X.shape[0], self.cfg["dim"]) is None
+            ):
                 ds.X = np.asarray(ds.X)  # the full solve holds every point
             self._dataset = ds
             self._fingerprint = self._dataset.fingerprint
@@ -410,9 +432,18 @@ class ArtifactStore(CheckpointStore):
 
         ds = self.dataset()
         images = self.cfg["data"].get("images")
-        return embed_points(ds.X, self.options(), store=self, engine=engine, report=self.reporter, truth=ds.U,
-                            names=ds.names or None, solve_attrs={"image_folder": images} if images else None,
-                            stop_after=stop_after, retry=retry)
+        return embed_points(
+            ds.X,
+            self.options(),
+            store=self,
+            engine=engine,
+            report=self.reporter,
+            truth=ds.U,
+            names=ds.names or None,
+            solve_attrs={"image_folder": images} if images else None,
+            stop_after=stop_after,
+            retry=retry,
+        )
 
     def status(self, stage):
         """(state, reason) of ``stage`` with state in 'fresh', 'missing', 'stale', 'corrupt'; nothing is computed."""
@@ -446,9 +477,11 @@ class ArtifactStore(CheckpointStore):
         self.check_truth_width()
         rows = landmark_rows(X, self.options(), self.landmark_memo)
         if rows is not None and self.cfg["graph"]["components"] == "largest":
-            raise DataError("solve.landmarks places every point, and graph.components: largest leaves some "
-                            "without a coordinate; set graph.components to each or refuse, or solve.landmarks "
-                            "to none")
+            raise DataError(
+                "solve.landmarks places every point, and graph.components: largest leaves some "
+                "without a coordinate; set graph.components to each or refuse, or solve.landmarks "
+                "to none"
+            )
         distinct = merge_duplicates(X if rows is None else X[rows])[0].size
         # the rules between the parameters and the data, shared with the estimator (sakecli/params.py)
         check_settings(config_values(self.cfg), n=distinct, D=X.shape[1])
@@ -462,10 +495,12 @@ class ArtifactStore(CheckpointStore):
         U, named, dim = self.dataset().U, self.cfg["data"].get("truth"), self.cfg["dim"]
         if U is None or not named or U.shape[1] == dim:
             return
-        raise DataError(f"the ground truth '{named}' (data.truth) of '{self.cfg['data'].get('path')}' has "
-                        f"{U.shape[1]} columns, but dim = {dim}: the errors against it would compare coordinates "
-                        f"of different dimensions; name the dataset of the {dim}-D coordinates in data.truth, set "
-                        f"dim to {U.shape[1]}, or remove data.truth")
+        raise DataError(
+            f"the ground truth '{named}' (data.truth) of '{self.cfg['data'].get('path')}' has "
+            f"{U.shape[1]} columns, but dim = {dim}: the errors against it would compare coordinates "
+            f"of different dimensions; name the dataset of the {dim}-D coordinates in data.truth, set "
+            f"dim to {U.shape[1]}, or remove data.truth"
+        )
 
     def input_files(self):
         """{path: description} of the files this run reads (never to be written over)."""
@@ -485,8 +520,10 @@ class ArtifactStore(CheckpointStore):
             path = self.path(stage)
             for other, what in inputs.items():
                 if same_file(path, other):
-                    raise DataError(f"{what} '{other}' is the output folder's {SCHEMAS[stage].file}, which "
-                                    f"the {stage} stage writes; move the data or choose another output folder")
+                    raise DataError(
+                        f"{what} '{other}' is the output folder's {SCHEMAS[stage].file}, which "
+                        f"the {stage} stage writes; move the data or choose another output folder"
+                    )
             check_target(path)
 
 
@@ -567,7 +604,8 @@ def remove_stale_row_store(output):
     if os.path.islink(path) or not os.path.isdir(path):
         return
     raw = read_small_file(os.path.join(path, "zarr.json"), 1 << 16) or read_small_file(
-        os.path.join(path, ".zattrs"), 1 << 16)
+        os.path.join(path, ".zattrs"), 1 << 16
+    )
     try:
         meta = json.loads(raw.decode()) if raw is not None else {}
     except (ValueError, UnicodeDecodeError):
@@ -689,7 +727,7 @@ def _read_memory(path):
     if not isinstance(memory, dict) or memory.get("_magic") != MAGIC or memory.get("digest") != _memory_digest(memory):
         return None
     pair = (memory.get("k"), memory.get("K"))
-    if not all(type(v) is int and 1 <= v < 2 ** 31 for v in pair):  # noqa: E721 (bool is not a count)
+    if not all(type(v) is int and 1 <= v < 2**31 for v in pair):  # noqa: E721 (bool is not a count)
         return None
     return memory
 
@@ -721,8 +759,10 @@ def recall(cfg, reporter=None, verify=False):
             return run
     except (SakeError, OSError, KeyError, ValueError, TypeError):
         return run
-    chosen.reporter.log(f"  (k, K) = ({memory['k']}, {memory['K']}), kept by an earlier run after the defaults "
-                        f"failed the self-check ({NEIGHBORS_MEMORY}; --force chooses again)")
+    chosen.reporter.log(
+        f"  (k, K) = ({memory['k']}, {memory['K']}), kept by an earlier run after the defaults "
+        f"failed the self-check ({NEIGHBORS_MEMORY}; --force chooses again)"
+    )
     return chosen
 
 
@@ -760,8 +800,14 @@ def _remember_neighbors(cfg, run, pair):
         with contextlib.suppress(FileNotFoundError):
             os.remove(path)
         return
-    memory = {"_magic": MAGIC, "config": _memory_key(cfg), "data": run.fingerprint(), "k": int(pair[0]),
-              "K": int(pair[1]), "embedding": run.load("solve").checksum}
+    memory = {
+        "_magic": MAGIC,
+        "config": _memory_key(cfg),
+        "data": run.fingerprint(),
+        "k": int(pair[0]),
+        "K": int(pair[1]),
+        "embedding": run.load("solve").checksum,
+    }
     memory["digest"] = _memory_digest(memory)
     fd, tmp = open_temp(path)
     try:

@@ -38,16 +38,20 @@ def check_transform_output(run, out_path, data_path, config_path=None):
     ------
     ArtifactError, before anything is computed or written
     """
-    protected = {data_path: "the new points (--data)" if not os.path.isdir(data_path) else
-                 "the folder of the new images (--data)"}
+    protected = {
+        data_path: "the new points (--data)"
+        if not os.path.isdir(data_path)
+        else "the folder of the new images (--data)"
+    }
     if config_path:
         protected[config_path] = "the config file"
     protected.update({path: "the training data of the run" for path in run.input_files()})
     protected.update({run.path(stage): f"the run's {os.path.basename(run.path(stage))}" for stage in STAGES})
     check_target(out_path, protected)
     if os.path.lexists(out_path) and _stage_of(out_path) not in ("transform", None):
-        raise ArtifactError(f"'{out_path}' is a sakecli artifact of another stage, not a transform output; "
-                            f"choose another -o")
+        raise ArtifactError(
+            f"'{out_path}' is a sakecli artifact of another stage, not a transform output; choose another -o"
+        )
 
 
 def _stage_of(path):
@@ -70,24 +74,29 @@ def fitted(run):
     """
     state, reason = run.status("solve")
     if state != "fresh":
-        raise ArtifactError(f"the fitted embedding of this config is {state} ({reason}); run "
-                            f"`sake run CONFIG` before `sake transform`")
+        raise ArtifactError(
+            f"the fitted embedding of this config is {state} ({reason}); run `sake run CONFIG` before `sake transform`"
+        )
     g = run.load("graph")
     nb = run.load("neighborhoods")
     emb = run.load("solve")
     rows = g["unique_rows"]
     ds = run.dataset()
     X = g["denoised"] if "denoised" in g.datasets else ds.X[rows]  # the points the fit measured lengths on
-    return {"X": X, "graph": pipeline.graph_from_arrays(g["graph_indptr"], g["graph_indices"],
-                                                                 g["graph_data"]),
-            "Z": emb["Z"][rows], "k": int(g.attrs["k"]), "K": int(nb.attrs["K"]),
-            "truth": None if ds.U is None else np.asarray(ds.U, float)[rows],
-            "patch": int(g.attrs.get("placement_patch", 0)),
-            "principal": ((g["principal_mean"], g["principal_basis"]) if "principal_basis" in g.datasets
-                          else None),
-            "known": ((ds.X[emb["input_rows"]], emb["Z"])
-                      if "landmark_rows" in emb.datasets or "denoised" in g.datasets else None),
-            "checksums": {s: run.load(s).checksum for s in ("graph", "neighborhoods", "solve")}}
+    return {
+        "X": X,
+        "graph": pipeline.graph_from_arrays(g["graph_indptr"], g["graph_indices"], g["graph_data"]),
+        "Z": emb["Z"][rows],
+        "k": int(g.attrs["k"]),
+        "K": int(nb.attrs["K"]),
+        "truth": None if ds.U is None else np.asarray(ds.U, float)[rows],
+        "patch": int(g.attrs.get("placement_patch", 0)),
+        "principal": ((g["principal_mean"], g["principal_basis"]) if "principal_basis" in g.datasets else None),
+        "known": (
+            (ds.X[emb["input_rows"]], emb["Z"]) if "landmark_rows" in emb.datasets or "denoised" in g.datasets else None
+        ),
+        "checksums": {s: run.load(s).checksum for s in ("graph", "neighborhoods", "solve")},
+    }
 
 
 def transform_file(cfg, data_path, out_path, reporter=None, config_path=None):
@@ -109,20 +118,42 @@ def transform_file(cfg, data_path, out_path, reporter=None, config_path=None):
     X_new = new.X
     width = fit["X"].shape[1] if fit["principal"] is None else fit["principal"][0].size
     if X_new.shape[1] != width:
-        raise DataError(f"'{data_path}' has {X_new.shape[1]} coordinates per point but the run was fitted on "
-                        f"{width}")
+        raise DataError(f"'{data_path}' has {X_new.shape[1]} coordinates per point but the run was fitted on {width}")
     nbrs = NearestIndex(fit["X"], threads=1)  # the placement splits the queries over its threads
     try:
-        res = transform_points(X_new, fit["X"], fit["graph"], fit["Z"], nbrs, fit["k"], fit["K"], cfg["dim"],
-                               cfg["local"]["correction"], cfg["local"]["chunk_size"],
-                               smooth=cfg["local"]["smooth"], patch=fit["patch"], known=fit["known"],
-                               principal=fit["principal"])
+        res = transform_points(
+            X_new,
+            fit["X"],
+            fit["graph"],
+            fit["Z"],
+            nbrs,
+            fit["k"],
+            fit["K"],
+            cfg["dim"],
+            cfg["local"]["correction"],
+            cfg["local"]["chunk_size"],
+            smooth=cfg["local"]["smooth"],
+            patch=fit["patch"],
+            known=fit["known"],
+            principal=fit["principal"],
+        )
     except ValueError as exc:
         raise DataError(str(exc)) from None
-    datasets = {"Z": res["Z"], "neighbors": res["neighbors"], "weights": res["weights"],
-                "mds_residual": res["mds_residual"], "snapped": res["snapped"].astype(np.int8)}
-    attrs = {"n_points": int(X_new.shape[0]), "n_snapped": int(res["snapped"].sum()), "k": fit["k"],
-             "K": fit["K"], "run": os.path.abspath(cfg["output"]), "data": os.path.abspath(data_path)}
+    datasets = {
+        "Z": res["Z"],
+        "neighbors": res["neighbors"],
+        "weights": res["weights"],
+        "mds_residual": res["mds_residual"],
+        "snapped": res["snapped"].astype(np.int8),
+    }
+    attrs = {
+        "n_points": int(X_new.shape[0]),
+        "n_snapped": int(res["snapped"].sum()),
+        "k": fit["k"],
+        "K": fit["K"],
+        "run": os.path.abspath(cfg["output"]),
+        "data": os.path.abspath(data_path),
+    }
     if new.U is not None and fit["truth"] is not None and new.U.shape[1] == fit["truth"].shape[1]:
         # the affine frame fitted on the training points, applied to the new ones
         A = np.column_stack([fit["Z"], np.ones(fit["Z"].shape[0])])
@@ -151,13 +182,19 @@ def dimension_of(cfg, max_dim=None):
 def describe_dimension(res):
     """Text lines: the estimate and the evidence for it."""
     per_k = res["mle_per_k"]
-    lines = [f"mle            {res['mle']:.2f}  (Levina-Bickel, {per_k.min():.2f} to {per_k.max():.2f} over "
-             f"{per_k.size} neighbour counts)",
-             f"local pca      {res['pca']}  (cumulative variance "
-             + " ".join(f"{v:.3f}" for v in res["pca_cumulative"]) + ")"]
+    lines = [
+        f"mle            {res['mle']:.2f}  (Levina-Bickel, {per_k.min():.2f} to {per_k.max():.2f} over "
+        f"{per_k.size} neighbour counts)",
+        f"local pca      {res['pca']}  (cumulative variance "
+        + " ".join(f"{v:.3f}" for v in res["pca_cumulative"])
+        + ")",
+    ]
     if res["q"] is not None:
-        lines.append(f"q test         {res['q']}  (median relative position error per d: "
-                     + "  ".join(f"d={d}: {e:.2e}" for d, e in zip(res["q_candidates"], res["q_errors"])) + ")")
+        lines.append(
+            f"q test         {res['q']}  (median relative position error per d: "
+            + "  ".join(f"d={d}: {e:.2e}" for d, e in zip(res["q_candidates"], res["q_errors"]))
+            + ")"
+        )
         for d, w in zip(res["q_candidates"], res["q_eigenvalues"]):
             lines.append(f"  eigenvalues of Q_{d} / mean diag   " + " ".join(f"{v:.2e}" for v in w))
     else:

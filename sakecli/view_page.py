@@ -33,7 +33,7 @@ go = require("plotly.graph_objects", "view", "sake view")
 #: (scatter3d) takes 3-4 times as long as 2-D for the same points
 MAX_POINTS = {2: 250_000, 3: 100_000}
 #: total size of the thumbnails' text in a page (bytes): thumbnails shrink, then thin out, to fit
-THUMBNAIL_BUDGET = 8 * 2 ** 20
+THUMBNAIL_BUDGET = 8 * 2**20
 #: thumbnails' longer side (pixels) before they shrink to the budget, and the smallest they shrink to
 THUMBNAIL_SIDE = 64
 THUMBNAIL_MIN_SIDE = 16
@@ -45,6 +45,7 @@ COLORSCALE = "Viridis"
 ARTIFACT_COLORS = ("truth", "distortion", "mds_residual", "relative_position_error", "component")
 #: first bytes of every page: the marker that lets `sake view` replace a page it wrote, and only that
 from .artifacts import PAGE_HEAD  # noqa: E402 (the page's first line; sakecli.artifacts knows it as the marker)
+
 #: rings of the marked (folded or distorted) points and of a clicked neighbourhood (WebGL draws an open
 #: symbol in its marker colour)
 FLAG_COLOR = "#d62728"
@@ -76,8 +77,7 @@ class ViewFigure(go.Figure):
             check_target(path)  # nothing foreign appeared at the name meanwhile
             os.replace(tmp, path)
         except OSError as exc:
-            raise SakeError(f"cannot write '{path}': {exc.strerror or exc}; choose a writable place with -o") \
-                from None
+            raise SakeError(f"cannot write '{path}': {exc.strerror or exc}; choose a writable place with -o") from None
         finally:
             if tmp is not None and os.path.lexists(tmp):
                 os.remove(tmp)
@@ -93,8 +93,7 @@ def _b64(arr, dtype):
 
 
 def _gz64(arr, dtype):
-    return base64.b64encode(gzip.compress(np.ascontiguousarray(arr, dtype=dtype).tobytes(), 6, mtime=0)) \
-        .decode("ascii")
+    return base64.b64encode(gzip.compress(np.ascontiguousarray(arr, dtype=dtype).tobytes(), 6, mtime=0)).decode("ascii")
 
 
 def _column(values, n, what):
@@ -132,8 +131,20 @@ def _neighbour_rows(neighbors, rows, n):
     return pos[np.where((nb >= 0) & (nb < n), nb, -1)[rows]]
 
 
-def view(Z, images=None, color=None, names=None, distortion=None, neighbors=None, colors=None, checks=None,
-         title=None, notes=(), max_points=None, thumbnail_budget=THUMBNAIL_BUDGET):
+def view(
+    Z,
+    images=None,
+    color=None,
+    names=None,
+    distortion=None,
+    neighbors=None,
+    colors=None,
+    checks=None,
+    title=None,
+    notes=(),
+    max_points=None,
+    thumbnail_budget=THUMBNAIL_BUDGET,
+):
     """An interactive view of an embedding (2-D or 3-D; WebGL).
 
     Parameters
@@ -160,9 +171,18 @@ def view(Z, images=None, color=None, names=None, distortion=None, neighbors=None
     ViewFigure
     """
     if hasattr(Z, "embedding_"):
-        return _view_of_estimator(Z, images=images, color=color, names=names, neighbors=neighbors, colors=colors,
-                                  title=title, notes=notes, max_points=max_points,
-                                  thumbnail_budget=thumbnail_budget)
+        return _view_of_estimator(
+            Z,
+            images=images,
+            color=color,
+            names=names,
+            neighbors=neighbors,
+            colors=colors,
+            title=title,
+            notes=notes,
+            max_points=max_points,
+            thumbnail_budget=thumbnail_budget,
+        )
     Z = np.asarray(Z, dtype=float)
     if Z.ndim != 2 or Z.shape[0] < 1 or not 1 <= Z.shape[1]:
         raise ValueError(f"Z must be an (n, d) array of coordinates, got shape {Z.shape}")
@@ -193,13 +213,21 @@ def view(Z, images=None, color=None, names=None, distortion=None, neighbors=None
     max_points = int(max_points or MAX_POINTS[P.shape[1]])
     rows = shown_rows(P, max_points)
     if rows.size < n:
-        notes.append(f"{rows.size:,} of {n:,} points drawn (a uniform random subset: a page holds at most "
-                     f"{max_points:,}); hover, colours and neighbourhoods are those of the drawn points")
-    data = {"n": n, "dim": P.shape[1], "shown": int(rows.size), "color": color, "notes": notes,
-            "rows": _b64(rows, "<i4"),
-            "colors": {k: _b64(v[rows], "<f4") for k, v in colors.items()},
-            "names": [str(names[i]) for i in rows] if names is not None else None,
-            "checks": _checks_table(checks)}
+        notes.append(
+            f"{rows.size:,} of {n:,} points drawn (a uniform random subset: a page holds at most "
+            f"{max_points:,}); hover, colours and neighbourhoods are those of the drawn points"
+        )
+    data = {
+        "n": n,
+        "dim": P.shape[1],
+        "shown": int(rows.size),
+        "color": color,
+        "notes": notes,
+        "rows": _b64(rows, "<i4"),
+        "colors": {k: _b64(v[rows], "<f4") for k, v in colors.items()},
+        "names": [str(names[i]) for i in rows] if names is not None else None,
+        "checks": _checks_table(checks),
+    }
     marked = np.flatnonzero(distortion[rows] >= FLAG_DISTORTION) if distortion is not None else np.zeros(0, int)
     data["marked"] = _b64(marked, "<i4")
     if neighbors is not None:
@@ -211,10 +239,15 @@ def view(Z, images=None, color=None, names=None, distortion=None, neighbors=None
         notes.append(note)
     fig = ViewFigure(page_data=data)
     _embedding_traces(fig, P[rows], colors[color][rows], color, marked, distortion is not None)
-    fig.update_layout(title=dict(text=html.escape(title or "SAKE embedding"), x=0.01), template="plotly_white",
-                      margin=dict(l=10, r=10, t=40, b=10), legend=dict(orientation="h", x=0.35, y=1.0,
-                                                                       yanchor="bottom"),
-                      uirevision="sake", hovermode="closest", dragmode="orbit" if P.shape[1] == 3 else "pan")
+    fig.update_layout(
+        title=dict(text=html.escape(title or "SAKE embedding"), x=0.01),
+        template="plotly_white",
+        margin=dict(l=10, r=10, t=40, b=10),
+        legend=dict(orientation="h", x=0.35, y=1.0, yanchor="bottom"),
+        uirevision="sake",
+        hovermode="closest",
+        dragmode="orbit" if P.shape[1] == 3 else "pan",
+    )
     if P.shape[1] == 2:
         fig.update_yaxes(scaleanchor="x", scaleratio=1)
     else:
@@ -226,21 +259,47 @@ def _embedding_traces(fig, P, c, label, marked, has_distortion):
     """Trace 0 the points (coloured), 1 the marked points, 2 the highlighted neighbourhood."""
     three = P.shape[1] == 3
     kind = go.Scatter3d if three else go.Scattergl
-    xyz = lambda Q: dict(x=Q[:, 0].astype("f4"), y=Q[:, 1].astype("f4"),  # noqa: E731
-                         **({"z": Q[:, 2].astype("f4")} if three else {}))
+    xyz = lambda Q: dict(
+        x=Q[:, 0].astype("f4"),
+        y=Q[:, 1].astype("f4"),  # noqa: E731
+        **({"z": Q[:, 2].astype("f4")} if three else {}),
+    )
     coords = "x %{x:.4g}<br>y %{y:.4g}" + ("<br>z %{z:.4g}" if three else "")
     size = 3 if three else 4
-    fig.add_trace(kind(mode="markers", name=f"points ({P.shape[0]:,})", **xyz(P),
-                       marker=dict(size=size, color=c.astype("f4"), colorscale=COLORSCALE, showscale=True,
-                                   colorbar=dict(title=dict(text=html.escape(label)), thickness=14)),
-                       hovertemplate=coords + "<extra></extra>"))
-    fig.add_trace(kind(mode="markers", name=f"folded or distorted ({marked.size:,})", **xyz(P[marked]),
-                       marker=dict(size=size + 5, color=FLAG_COLOR, symbol="circle-open"),
-                       visible=True if has_distortion else "legendonly",
-                       hovertemplate=coords + "<extra>flagged</extra>"))
-    fig.add_trace(kind(mode="markers", name="neighbourhood (click a point)", **xyz(P[:0]),
-                       marker=dict(size=size + 7, color=HIGHLIGHT_COLOR, symbol="circle-open"),
-                       hovertemplate=coords + "<extra>neighbour</extra>"))
+    fig.add_trace(
+        kind(
+            mode="markers",
+            name=f"points ({P.shape[0]:,})",
+            **xyz(P),
+            marker=dict(
+                size=size,
+                color=c.astype("f4"),
+                colorscale=COLORSCALE,
+                showscale=True,
+                colorbar=dict(title=dict(text=html.escape(label)), thickness=14),
+            ),
+            hovertemplate=coords + "<extra></extra>",
+        )
+    )
+    fig.add_trace(
+        kind(
+            mode="markers",
+            name=f"folded or distorted ({marked.size:,})",
+            **xyz(P[marked]),
+            marker=dict(size=size + 5, color=FLAG_COLOR, symbol="circle-open"),
+            visible=True if has_distortion else "legendonly",
+            hovertemplate=coords + "<extra>flagged</extra>",
+        )
+    )
+    fig.add_trace(
+        kind(
+            mode="markers",
+            name="neighbourhood (click a point)",
+            **xyz(P[:0]),
+            marker=dict(size=size + 7, color=HIGHLIGHT_COLOR, symbol="circle-open"),
+            hovertemplate=coords + "<extra>neighbour</extra>",
+        )
+    )
 
 
 def _checks_table(checks):
@@ -255,8 +314,11 @@ def _checks_table(checks):
         if value is None or not np.isfinite(float(value)):
             continue
         rows.append([name, float(value), float(limit), bool(float(value) > limit)])
-    extra = [[k, float(v)] for k, v in checks.items()
-             if k in ("spectral_gap", "affine_error", "rigid_error") and v is not None]
+    extra = [
+        [k, float(v)]
+        for k, v in checks.items()
+        if k in ("spectral_gap", "affine_error", "rigid_error") and v is not None
+    ]
     return {"rows": rows, "extra": extra, "failures": [str(f) for f in checks.get("failures") or []]}
 
 
@@ -267,9 +329,13 @@ def _view_of_estimator(model, **kwargs):
         values = getattr(model, key + "_", None)
         if values is not None:
             colors.setdefault(key, values)
-    return view(model.embedding_, distortion=getattr(model, "distortion_", None), colors=colors,
-                checks={**getattr(model, "check_", {}), "spectral_gap": getattr(model, "spectral_gap_", None)},
-                **kwargs)
+    return view(
+        model.embedding_,
+        distortion=getattr(model, "distortion_", None),
+        colors=colors,
+        checks={**getattr(model, "check_", {}), "spectral_gap": getattr(model, "spectral_gap_", None)},
+        **kwargs,
+    )
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -334,8 +400,10 @@ def thumbnails(images, budget=THUMBNAIL_BUDGET, side=THUMBNAIL_SIDE):
         step += 1
     uris = kept
     kept = sum(u is not None for u in uris)
-    return uris, (f"thumbnails: {kept:,} of {len(uris):,} images at {side} px at most, {total / 2 ** 20:.2f} MB "
-                  f"of the page (cap {budget / 2 ** 20:.0f} MB)")
+    return uris, (
+        f"thumbnails: {kept:,} of {len(uris):,} images at {side} px at most, {total / 2**20:.2f} MB "
+        f"of the page (cap {budget / 2**20:.0f} MB)"
+    )
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -363,39 +431,80 @@ def deform_view(rest, deformed, faces=None, handle_indices=(), handle_group=None
         raise ValueError(f"rest and deformed must both be (n, 3), got {rest.shape} and {deformed.shape}")
     hi = np.asarray(handle_indices, np.int64)
     hg = np.zeros(hi.size, np.int64) if handle_group is None else np.asarray(handle_group, np.int64)
-    fig = make_subplots(rows=1, cols=2, specs=[[{"type": "scene"}, {"type": "scene"}]],
-                        subplot_titles=("rest", "deformed"), horizontal_spacing=0.02)
-    fig = ViewFigure(fig, page_data={"n": int(rest.shape[0]), "dim": 3, "deform": True, "notes": [],
-                                     "checks": None})
+    fig = make_subplots(
+        rows=1,
+        cols=2,
+        specs=[[{"type": "scene"}, {"type": "scene"}]],
+        subplot_titles=("rest", "deformed"),
+        horizontal_spacing=0.02,
+    )
+    fig = ViewFigure(fig, page_data={"n": int(rest.shape[0]), "dim": 3, "deform": True, "notes": [], "checks": None})
     for col, V in ((1, rest), (2, deformed)):
         if faces is not None and len(faces):
             F = np.asarray(faces, np.int64)
-            fig.add_trace(go.Mesh3d(x=V[:, 0], y=V[:, 1], z=V[:, 2], i=F[:, 0], j=F[:, 1], k=F[:, 2],
-                                    color="#c9cfdf", name="surface", showlegend=col == 1, hoverinfo="skip",
-                                    lighting=dict(ambient=0.55, diffuse=0.7, specular=0.1),
-                                    lightposition=dict(x=1000, y=2000, z=3000)), row=1, col=col)
+            fig.add_trace(
+                go.Mesh3d(
+                    x=V[:, 0],
+                    y=V[:, 1],
+                    z=V[:, 2],
+                    i=F[:, 0],
+                    j=F[:, 1],
+                    k=F[:, 2],
+                    color="#c9cfdf",
+                    name="surface",
+                    showlegend=col == 1,
+                    hoverinfo="skip",
+                    lighting=dict(ambient=0.55, diffuse=0.7, specular=0.1),
+                    lightposition=dict(x=1000, y=2000, z=3000),
+                ),
+                row=1,
+                col=col,
+            )
         else:
-            fig.add_trace(go.Scatter3d(x=V[:, 0], y=V[:, 1], z=V[:, 2], mode="markers", name="points",
-                                       marker=dict(size=2, color="#7f8ca8"), showlegend=col == 1,
-                                       hovertemplate="x %{x:.4g}<br>y %{y:.4g}<br>z %{z:.4g}<extra></extra>"),
-                          row=1, col=col)
+            fig.add_trace(
+                go.Scatter3d(
+                    x=V[:, 0],
+                    y=V[:, 1],
+                    z=V[:, 2],
+                    mode="markers",
+                    name="points",
+                    marker=dict(size=2, color="#7f8ca8"),
+                    showlegend=col == 1,
+                    hovertemplate="x %{x:.4g}<br>y %{y:.4g}<br>z %{z:.4g}<extra></extra>",
+                ),
+                row=1,
+                col=col,
+            )
         for g in np.unique(hg):
             sel = hi[hg == g]
             name = str(groups[g]) if g < len(groups) else f"group {g}"
-            fig.add_trace(go.Scatter3d(x=V[sel, 0], y=V[sel, 1], z=V[sel, 2], mode="markers",
-                                       name=f"handle '{name}' ({sel.size})", legendgroup=f"h{g}",
-                                       showlegend=col == 1,
-                                       marker=dict(size=3, color=HANDLE_COLORS[g % len(HANDLE_COLORS)]),
-                                       hovertemplate=f"handle {html.escape(name)}<extra></extra>"), row=1, col=col)
-    fig.update_layout(title=dict(text=html.escape(title or "SAKE deformation"), x=0.01), template="plotly_white",
-                      margin=dict(l=0, r=0, t=60, b=0), legend=dict(orientation="h", y=-0.02),
-                      scene=dict(aspectmode="data", camera=DEFORM_CAMERA),
-                      scene2=dict(aspectmode="data", camera=DEFORM_CAMERA))
+            fig.add_trace(
+                go.Scatter3d(
+                    x=V[sel, 0],
+                    y=V[sel, 1],
+                    z=V[sel, 2],
+                    mode="markers",
+                    name=f"handle '{name}' ({sel.size})",
+                    legendgroup=f"h{g}",
+                    showlegend=col == 1,
+                    marker=dict(size=3, color=HANDLE_COLORS[g % len(HANDLE_COLORS)]),
+                    hovertemplate=f"handle {html.escape(name)}<extra></extra>",
+                ),
+                row=1,
+                col=col,
+            )
+    fig.update_layout(
+        title=dict(text=html.escape(title or "SAKE deformation"), x=0.01),
+        template="plotly_white",
+        margin=dict(l=0, r=0, t=60, b=0),
+        legend=dict(orientation="h", y=-0.02),
+        scene=dict(aspectmode="data", camera=DEFORM_CAMERA),
+        scene2=dict(aspectmode="data", camera=DEFORM_CAMERA),
+    )
     return fig
 
 
-def deform_frames_view(rest, frames, faces=None, handle_indices=(), handle_group=None, groups=(), title=None,
-                       fps=10):
+def deform_frames_view(rest, frames, faces=None, handle_indices=(), handle_group=None, groups=(), title=None, fps=10):
     """The rest shape beside a frame sequence, with a timeline slider and a play button over every frame.
 
     The right panel is :func:`deform_view`'s deformed shape at frame 1; the page moves its mesh (or points)
@@ -428,10 +537,15 @@ def deform_frames_view(rest, frames, faces=None, handle_indices=(), handle_group
     q = np.rint((frames - lo) / scale).astype("<u2")
     per_panel = 1 + kinds.size  # deform_view's traces of one panel: the shape, then one per handle group
     fig._page_data["frames"] = {
-        "count": int(len(frames)), "n": int(rest.shape[0]), "fps": float(fps),
-        "lo": [float(v) for v in lo], "scale": [float(v) for v in scale], "positions": _gz64(q, "<u2"),
+        "count": int(len(frames)),
+        "n": int(rest.shape[0]),
+        "fps": float(fps),
+        "lo": [float(v) for v in lo],
+        "scale": [float(v) for v in scale],
+        "positions": _gz64(q, "<u2"),
         "shape_trace": per_panel,
-        "handle_traces": [[per_panel + 1 + k, _b64(hi[hg == g], "<i4")] for k, g in enumerate(kinds)]}
+        "handle_traces": [[per_panel + 1 + k, _b64(hi[hg == g], "<i4")] for k, g in enumerate(kinds)],
+    }
     fig.layout.annotations[1].text = f"frame 1 of {len(frames)}"
     return fig
 
@@ -452,14 +566,17 @@ def _artifact_of(path):
         for name, stage in (("embedding.h5", "solve"), ("deform.h5", "deform")):
             if os.path.isfile(os.path.join(path, name)):
                 return os.path.join(path, name), stage
-        raise SakeError(f"'{path}' holds neither embedding.h5 nor deform.h5: give a run folder after `sake run` "
-                        f"or `sake deform`, or one of those files")
+        raise SakeError(
+            f"'{path}' holds neither embedding.h5 nor deform.h5: give a run folder after `sake run` "
+            f"or `sake deform`, or one of those files"
+        )
     if not os.path.exists(path):
         raise SakeError(f"'{path}' does not exist")
     stage = read_provenance(path)["stage"]
     if stage not in ("solve", "deform"):
-        raise ArtifactError(f"'{path}' is a '{stage}' artifact; `sake view` shows embedding.h5 or deform.h5 "
-                            f"(or their run folder)")
+        raise ArtifactError(
+            f"'{path}' is a '{stage}' artifact; `sake view` shows embedding.h5 or deform.h5 (or their run folder)"
+        )
     return path, stage
 
 
@@ -492,20 +609,35 @@ def view_path(path, color=None, max_points=None):
     if user is not None:
         colors = {key: user, **colors}
     neighbors, note = _run_neighbourhoods(art, folder)
-    names = [s.decode("utf-8", "replace") if isinstance(s, bytes) else str(s) for s in art["names"]] \
-        if "names" in art.datasets else None
+    names = (
+        [s.decode("utf-8", "replace") if isinstance(s, bytes) else str(s) for s in art["names"]]
+        if "names" in art.datasets
+        else None
+    )
     images = _run_images(art, names)
-    checks = {k[len("check_"):]: v for k, v in art.attrs.items() if k.startswith("check_")}
+    checks = {k[len("check_") :]: v for k, v in art.attrs.items() if k.startswith("check_")}
     checks.update({k: art.attrs[k] for k in ("spectral_gap", "affine_error", "rigid_error") if k in art.attrs})
     checks["ambiguity"] = art.attrs.get("selection_ambiguity")
     run = os.path.basename(folder)
-    title = f"{run}: {n:,} points in {art['Z'].shape[1]}-D" + \
-        (f", {art.attrs['landmarks']:,} landmarks" if "landmarks" in art.attrs else "")
+    title = f"{run}: {n:,} points in {art['Z'].shape[1]}-D" + (
+        f", {art.attrs['landmarks']:,} landmarks" if "landmarks" in art.attrs else ""
+    )
     notes = [note] if note else []
     if images is None and names is not None and art.attrs.get("image_folder"):
         notes.append(f"no thumbnails: the image folder '{art.attrs['image_folder']}' is gone or changed")
-    fig = view(art["Z"], images=images, color=key, names=names, distortion=art["distortion"],
-               neighbors=neighbors, colors=colors, checks=checks, title=title, notes=notes, max_points=max_points)
+    fig = view(
+        art["Z"],
+        images=images,
+        color=key,
+        names=names,
+        distortion=art["distortion"],
+        neighbors=neighbors,
+        colors=colors,
+        checks=checks,
+        title=title,
+        notes=notes,
+        max_points=max_points,
+    )
     return fig, [art_path]
 
 
@@ -536,8 +668,10 @@ def _resolve_color(color, colors, n):
     ext = os.path.splitext(color)[1].lower()
     if ext in (".npy", ".csv", ".txt") or os.path.isfile(color):
         return os.path.basename(color), _read_values(color, n)
-    raise SakeError(f"--color '{color}': no such colour; choose one of {', '.join(colors)} or a .npy/.csv/.txt "
-                    f"file with one value per point")
+    raise SakeError(
+        f"--color '{color}': no such colour; choose one of {', '.join(colors)} or a .npy/.csv/.txt "
+        f"file with one value per point"
+    )
 
 
 def _read_values(path, n):
@@ -545,8 +679,11 @@ def _read_values(path, n):
     if not os.path.isfile(path):
         raise SakeError(f"--color file '{path}' does not exist")
     try:
-        v = np.load(path, allow_pickle=False) if path.lower().endswith(".npy") else \
-            np.loadtxt(path, delimiter="," if path.lower().endswith(".csv") else None, ndmin=1)
+        v = (
+            np.load(path, allow_pickle=False)
+            if path.lower().endswith(".npy")
+            else np.loadtxt(path, delimiter="," if path.lower().endswith(".csv") else None, ndmin=1)
+        )
         v = np.asarray(v, dtype=float)
     except (OSError, ValueError, EOFError) as exc:
         raise SakeError(f"--color file '{path}' cannot be read as numbers: {exc}") from None
@@ -591,7 +728,9 @@ def _run_neighbourhoods(art, folder):
     z_row = np.full(n_input, -1, np.int64)
     z_row[input_rows] = np.arange(input_rows.size)
     base = np.asarray(g["landmark_rows"], np.int64) if "landmark_rows" in g.datasets else None
-    members = z_row[np.asarray(g["unique_rows"], np.int64)[index]]  # (m, K + 1): Z rows of each distinct point's neighbourhood
+    members = z_row[
+        np.asarray(g["unique_rows"], np.int64)[index]
+    ]  # (m, K + 1): Z rows of each distinct point's neighbourhood
     of_input = np.full(n_input, -1, np.int64)  # the distinct point of each input row
     if base is None:
         of_input = np.asarray(g["inverse"], np.int64)
@@ -602,8 +741,10 @@ def _run_neighbourhoods(art, folder):
     out[:, 0] = np.arange(input_rows.size)  # a placed point has only itself
     note = None
     if base is not None:
-        note = (f"landmark run: clicking one of the {base.size:,} landmarks highlights its neighbourhood; the "
-                f"other points were placed from the landmarks and have none")
+        note = (
+            f"landmark run: clicking one of the {base.size:,} landmarks highlights its neighbourhood; the "
+            f"other points were placed from the landmarks and have none"
+        )
     return out, note
 
 
@@ -625,7 +766,7 @@ def _deform_of_artifact(art, folder):
     if not os.path.isfile(path):
         raise SakeError(f"'{path}' is missing: `sake view` takes the rest shape from it; rerun `sake deform`")
     nb = read_artifact(path, "deform_neighborhoods")
-    rest = np.asarray(nb["P"], float)[:V.shape[0]] * float(nb.attrs["diag"]) + np.asarray(nb["centre"], float)
+    rest = np.asarray(nb["P"], float)[: V.shape[0]] * float(nb.attrs["diag"]) + np.asarray(nb["centre"], float)
     faces = None
     mesh_file = art.attrs.get("mesh_file")
     if art.attrs.get("n_faces") and mesh_file and os.path.isfile(os.path.join(folder, mesh_file)):
@@ -634,12 +775,17 @@ def _deform_of_artifact(art, folder):
     if "frame_positions" in art.datasets:
         frames = np.asarray(art["frame_positions"], float)
         residual = np.asarray(art["frame_residual"], float) if "frame_residual" in art.datasets else np.nan
-        title = (f"{os.path.basename(folder)}: {V.shape[0]:,} {'vertices' if faces is not None else 'points'}, "
-                 f"{len(frames)} frames, max handle residual {np.max(residual):.1e}")
-        return deform_frames_view(rest, frames, faces, art["handle_indices"], art.datasets.get("handle_group"),
-                                  groups, title)
-    title = (f"{os.path.basename(folder)}: {V.shape[0]:,} {'vertices' if faces is not None else 'points'}, "
-             f"max handle residual {art.attrs.get('max_handle_residual', float('nan')):.1e}")
+        title = (
+            f"{os.path.basename(folder)}: {V.shape[0]:,} {'vertices' if faces is not None else 'points'}, "
+            f"{len(frames)} frames, max handle residual {np.max(residual):.1e}"
+        )
+        return deform_frames_view(
+            rest, frames, faces, art["handle_indices"], art.datasets.get("handle_group"), groups, title
+        )
+    title = (
+        f"{os.path.basename(folder)}: {V.shape[0]:,} {'vertices' if faces is not None else 'points'}, "
+        f"max handle residual {art.attrs.get('max_handle_residual', float('nan')):.1e}"
+    )
     return deform_view(rest, V, faces, art["handle_indices"], art.datasets.get("handle_group"), groups, title)
 
 
@@ -666,12 +812,14 @@ def page_html(fig, data):
     from plotly.offline import get_plotlyjs
 
     title = html.escape(str(fig.layout.title.text or "SAKE view"))
-    return (PAGE_HEAD + f'<html lang="en"><head><meta charset="utf-8"><title>{title}</title>'
-            f"<style>{PAGE_CSS}</style></head><body>\n{PAGE_BODY}\n"
-            f"<script>{get_plotlyjs()}</script>\n"
-            f'<script id="sake-figure" type="application/json">{fig.to_json()}</script>\n'
-            f'<script id="sake-data" type="application/json">{_script_json(data)}</script>\n'
-            f"<script>{PAGE_JS}</script>\n</body></html>\n")
+    return (
+        PAGE_HEAD + f'<html lang="en"><head><meta charset="utf-8"><title>{title}</title>'
+        f"<style>{PAGE_CSS}</style></head><body>\n{PAGE_BODY}\n"
+        f"<script>{get_plotlyjs()}</script>\n"
+        f'<script id="sake-figure" type="application/json">{fig.to_json()}</script>\n'
+        f'<script id="sake-data" type="application/json">{_script_json(data)}</script>\n'
+        f"<script>{PAGE_JS}</script>\n</body></html>\n"
+    )
 
 
 PAGE_CSS = """

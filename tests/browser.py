@@ -33,17 +33,29 @@ def start(width=1280, height=800):
 
     opts = webdriver.ChromeOptions()
     opts.binary_location = shutil.which(next(b for b in CHROMIUM if shutil.which(b)))
-    for arg in ("--headless=new", "--no-sandbox", "--disable-dev-shm-usage", f"--window-size={width},{height}",
-                "--proxy-server=http://127.0.0.1:9", "--proxy-bypass-list=<-loopback>",
-                "--host-resolver-rules=MAP * ~NOTFOUND", "--enable-unsafe-swiftshader", "--use-angle=swiftshader",
-                "--allow-file-access-from-files", "--disable-background-networking", "--no-first-run"):
+    for arg in (
+        "--headless=new",
+        "--no-sandbox",
+        "--disable-dev-shm-usage",
+        f"--window-size={width},{height}",
+        "--proxy-server=http://127.0.0.1:9",
+        "--proxy-bypass-list=<-loopback>",
+        "--host-resolver-rules=MAP * ~NOTFOUND",
+        "--enable-unsafe-swiftshader",
+        "--use-angle=swiftshader",
+        "--allow-file-access-from-files",
+        "--disable-background-networking",
+        "--no-first-run",
+    ):
         opts.add_argument(arg)
     opts.set_capability("goog:loggingPrefs", {"browser": "ALL"})
     service = Service(executable_path=shutil.which(CHROMEDRIVER[0]))
     driver = webdriver.Chrome(service=service, options=opts)
     driver.execute_cdp_cmd("Network.enable", {})
-    driver.execute_cdp_cmd("Network.emulateNetworkConditions",
-                           {"offline": True, "latency": 0, "downloadThroughput": 0, "uploadThroughput": 0})
+    driver.execute_cdp_cmd(
+        "Network.emulateNetworkConditions",
+        {"offline": True, "latency": 0, "downloadThroughput": 0, "uploadThroughput": 0},
+    )
     return driver
 
 
@@ -70,7 +82,8 @@ def remote_requests(driver):
     """Resources the page asked for beyond file:// and data: URLs."""
     return driver.execute_script(
         "return performance.getEntriesByType('resource').map(e => e.name)"
-        ".filter(u => !u.startsWith('file:') && !u.startsWith('data:') && !u.startsWith('blob:'))")
+        ".filter(u => !u.startsWith('file:') && !u.startsWith('data:') && !u.startsWith('blob:'))"
+    )
 
 
 def screenshot(driver, element=None):
@@ -87,8 +100,7 @@ def move_to(driver, element, px, py, click=False):
     """Move the mouse to pixel (px, py) of an element (from its top left corner), and click there."""
     from selenium.webdriver.common.action_chains import ActionChains
 
-    w, h = driver.execute_script("const r = arguments[0].getBoundingClientRect(); return [r.width, r.height]",
-                                 element)
+    w, h = driver.execute_script("const r = arguments[0].getBoundingClientRect(); return [r.width, r.height]", element)
     chain = ActionChains(driver).move_to_element_with_offset(element, int(px - w / 2), int(py - h / 2))
     (chain.click() if click else chain).perform()
 
@@ -97,8 +109,9 @@ def drawn_pixels(driver, count):
     """(count, 2) pixel positions of a 2-D page's drawn points inside its plot element."""
     import numpy as np
 
-    return np.array(driver.execute_script(
-        f"return Array.from({{length: {int(count)}}}, (_, i) => window.sake.pixelOf(i))"))
+    return np.array(
+        driver.execute_script(f"return Array.from({{length: {int(count)}}}, (_, i) => window.sake.pixelOf(i))")
+    )
 
 
 def isolated_row(pixels):

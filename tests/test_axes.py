@@ -100,11 +100,19 @@ def test_self_check_fires_in_the_estimator(case):
     assert model.distortion_.shape == (X.shape[0],)
 
 
-@pytest.mark.parametrize("name,params,d", [
-    ("flat_patch", {"n": 2000}, 2), ("s_shape_hole", {"n": 2000}, 2), ("swiss_roll_irregular", {}, 2),
-    ("two_bumps", {}, 2), ("swiss_roll_sparse_noise", {"n": 2000}, 2),
-    ("swiss_roll_gaussian_noise", {"n": 2000}, 2), ("s_shape_variable_density", {"n": 2000}, 2),
-    ("bent_box", {"n": 3000}, 3)])
+@pytest.mark.parametrize(
+    "name,params,d",
+    [
+        ("flat_patch", {"n": 2000}, 2),
+        ("s_shape_hole", {"n": 2000}, 2),
+        ("swiss_roll_irregular", {}, 2),
+        ("two_bumps", {}, 2),
+        ("swiss_roll_sparse_noise", {"n": 2000}, 2),
+        ("swiss_roll_gaussian_noise", {"n": 2000}, 2),
+        ("s_shape_variable_density", {"n": 2000}, 2),
+        ("bent_box", {"n": 3000}, 3),
+    ],
+)
 def test_self_check_is_silent_on_the_quality_table(name, params, d):
     X, U = getattr(gen, name)(**params)
     Z, model = _fit(X, d)  # SakeWarning is an error here
@@ -134,8 +142,10 @@ def test_self_check_warns_in_the_cli_even_when_quiet(tmp_path):
 
 def test_cli_is_silent_on_a_good_run(tmp_path):
     cfg = tmp_path / "cfg.yaml"
-    cfg.write_text(f"output: {tmp_path / 'run'}\ndata: {{generator: swiss_roll, n: 1500, seed: 0, "
-                   f"params: {{height: 5}}}}\ndim: 2\n")
+    cfg.write_text(
+        f"output: {tmp_path / 'run'}\ndata: {{generator: swiss_roll, n: 1500, seed: 0, "
+        f"params: {{height: 5}}}}\ndim: 2\n"
+    )
     result = CliRunner().invoke(main, ["run", str(cfg)])
     assert result.exit_code == 0, result.output
     assert "warning" not in result.stderr

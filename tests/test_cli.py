@@ -8,8 +8,12 @@ from sakecli.data.generators import swiss_roll
 
 from .conftest import snapshot
 
-ROLL = {"data": {"generator": "swiss_roll", "n": 600, "seed": 0}, "dim": 2, "graph": {"k": 10},
-        "neighborhoods": {"K": 12}}
+ROLL = {
+    "data": {"generator": "swiss_roll", "n": 600, "seed": 0},
+    "dim": 2,
+    "graph": {"k": 10},
+    "neighborhoods": {"K": 12},
+}
 
 
 def test_run_prints_stages_and_errors(sake, write_config):
@@ -77,15 +81,25 @@ def test_file_inputs(sake, write_config, tmp_path):
     with h5py.File(tmp_path / "p.h5", "w") as f:
         f["points"] = X
         f["U"] = U
-    res = sake("run", write_config({**ROLL, "output": str(tmp_path / "h5"),
-                                    "data": {"path": str(tmp_path / "p.h5"), "dataset": "points"}}), "-q")
+    res = sake(
+        "run",
+        write_config(
+            {**ROLL, "output": str(tmp_path / "h5"), "data": {"path": str(tmp_path / "p.h5"), "dataset": "points"}}
+        ),
+        "-q",
+    )
     assert res.exit_code == 0, res.output
     assert "affine_error" in res.output
     import scipy.io
 
     scipy.io.savemat(tmp_path / "p.mat", {"pts": X})
-    res = sake("run", write_config({**ROLL, "output": str(tmp_path / "mat"),
-                                    "data": {"path": str(tmp_path / "p.mat"), "variable": "pts"}}), "-q")
+    res = sake(
+        "run",
+        write_config(
+            {**ROLL, "output": str(tmp_path / "mat"), "data": {"path": str(tmp_path / "p.mat"), "variable": "pts"}}
+        ),
+        "-q",
+    )
     assert res.exit_code == 0, res.output
 
 

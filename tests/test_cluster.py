@@ -23,7 +23,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 GUARD = 240
 
 #: a scheduler preload that SIGKILLs the worker holding the first placed chunk's result, once
-KILLER = '''
+KILLER = """
 import os, signal
 from distributed.diagnostics.plugin import SchedulerPlugin
 
@@ -47,7 +47,7 @@ class KillAfterFirstPlacedChunk(SchedulerPlugin):
 
 def dask_setup(scheduler):
     scheduler.add_plugin(KillAfterFirstPlacedChunk(scheduler))
-'''
+"""
 
 
 def _env():
@@ -79,17 +79,44 @@ class Cluster:
 
     def _start_all(self, folder, preload):
         info = folder / "scheduler.json"
-        cmd = [sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1", "--port", "0",
-               "--dashboard-address", ":0", "--scheduler-file", str(info)]
+        cmd = [
+            sys.executable,
+            "-m",
+            "distributed.cli.dask_scheduler",
+            "--host",
+            "127.0.0.1",
+            "--port",
+            "0",
+            "--dashboard-address",
+            ":0",
+            "--scheduler-file",
+            str(info),
+        ]
         if preload:
             cmd += ["--preload", str(preload)]
         self._start(cmd, folder / "scheduler.log")
-        self.address = _wait_for("scheduler file", lambda: info.exists() and json.loads(info.read_text() or "{}")
-                                 .get("address"))
+        self.address = _wait_for(
+            "scheduler file", lambda: info.exists() and json.loads(info.read_text() or "{}").get("address")
+        )
         for i in range(2):
-            self._start([sys.executable, "-m", "distributed.cli.dask_worker", self.address, "--nthreads", "1",
-                         "--no-nanny", "--host", "127.0.0.1", "--dashboard-address", ":0",
-                         "--local-directory", str(folder / f"worker{i}")], folder / f"worker{i}.log")
+            self._start(
+                [
+                    sys.executable,
+                    "-m",
+                    "distributed.cli.dask_worker",
+                    self.address,
+                    "--nthreads",
+                    "1",
+                    "--no-nanny",
+                    "--host",
+                    "127.0.0.1",
+                    "--dashboard-address",
+                    ":0",
+                    "--local-directory",
+                    str(folder / f"worker{i}"),
+                ],
+                folder / f"worker{i}.log",
+            )
         from distributed import Client
 
         with Client(self.address, timeout=GUARD) as client:
@@ -116,8 +143,13 @@ class Cluster:
 def roll_config(tmp_path):
     """A landmark config whose data is a .npy in tmp_path, and the Z of its in-process run."""
     np.save(tmp_path / "roll.npy", swiss_roll(12_000, seed=0)[0])
-    cfg = {"output": "run", "data": {"path": "roll.npy"}, "dim": 2, "solve": {"landmarks": 600},
-           "local": {"chunk_size": 200}}
+    cfg = {
+        "output": "run",
+        "data": {"path": "roll.npy"},
+        "dim": 2,
+        "solve": {"landmarks": 600},
+        "local": {"chunk_size": 200},
+    }
     (tmp_path / "config.yaml").write_text(yaml.safe_dump(cfg))
     _sake(tmp_path, "run", "config.yaml", "-q")
     with h5py.File(tmp_path / "run" / "embedding.h5") as f:
@@ -126,8 +158,14 @@ def roll_config(tmp_path):
 
 def _sake(folder, *args):
     """`sake ...` as a process of its own in ``folder`` (a relative config, as users call it)."""
-    res = subprocess.run([sys.executable, "-m", "sakecli.cli", *args], cwd=folder, env=_env(), capture_output=True,
-                         text=True, timeout=GUARD)
+    res = subprocess.run(
+        [sys.executable, "-m", "sakecli.cli", *args],
+        cwd=folder,
+        env=_env(),
+        capture_output=True,
+        text=True,
+        timeout=GUARD,
+    )
     assert res.returncode == 0, res.stdout + res.stderr
     return res.stdout + res.stderr
 

@@ -82,7 +82,7 @@ def test_uniform_in_area_and_hole():
     first = U2[:, 0] < 1.5 * np.pi
     # on the first bend the centre of curvature lies at +normal: its inner side is w > 0
     inner = (w[first] > 0).mean()
-    expected = (0.3 - 0.3 ** 2 / 2) / 0.6  # integral of (1 - w) over w in (0, 0.3), over the band's area
+    expected = (0.3 - 0.3**2 / 2) / 0.6  # integral of (1 - w) over w in (0, 0.3), over the band's area
     assert abs(inner - expected) < 0.02
 
 
@@ -129,8 +129,9 @@ def test_spherical_cap_mesh_exact_geodesics():
     normals = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
     assert np.all(np.sum(normals * V[F].mean(axis=1), axis=1) > 0)
     edges = mesh_edges(F)
-    A = csr_matrix((np.linalg.norm(V[edges[:, 0]] - V[edges[:, 1]], axis=1), (edges[:, 0], edges[:, 1])),
-                   shape=(len(V), len(V)))
+    A = csr_matrix(
+        (np.linalg.norm(V[edges[:, 0]] - V[edges[:, 1]], axis=1), (edges[:, 0], edges[:, 1])), shape=(len(V), len(V))
+    )
     D = dijkstra(A, directed=False)
     far = G > 1.0
     assert np.mean(D[far] / G[far]) > 1.03 and np.linalg.norm(D - G) / np.linalg.norm(G) > 0.03
@@ -233,8 +234,9 @@ def test_data_script_writes_h5_with_params(tmp_path):
     import importlib.util
 
     here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    spec = importlib.util.spec_from_file_location("make_synthetic",
-                                                  os.path.join(here, "data_scripts", "make_synthetic.py"))
+    spec = importlib.util.spec_from_file_location(
+        "make_synthetic", os.path.join(here, "data_scripts", "make_synthetic.py")
+    )
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     mod.main(["--out", str(tmp_path), "--only", "fig03_s_shape_hole", "fig04_spherical_cap"])

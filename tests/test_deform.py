@@ -41,7 +41,7 @@ def arc_bend(V):
     bottom, top = ends(V)
     H = np.r_[bottom, top]
     T = V[H].copy()
-    T[bottom.size:] = core.rigid_motion(V[top], (0, 1, 0), 120, (0, 0, 4), ARC_END - [0, 0, 4])
+    T[bottom.size :] = core.rigid_motion(V[top], (0, 1, 0), 120, (0, 0, 4), ARC_END - [0, 0, 4])
     return H, T
 
 
@@ -49,7 +49,7 @@ def twist(V):
     bottom, top = ends(V)
     H = np.r_[bottom, top]
     T = V[H].copy()
-    T[bottom.size:] = core.rigid_motion(V[top], (0, 0, 1), 90, (0, 0, 4))
+    T[bottom.size :] = core.rigid_motion(V[top], (0, 0, 1), 90, (0, 0, 4))
     return H, T
 
 
@@ -257,13 +257,15 @@ def test_api_errors(small_bar):
 
 
 # the deform config's words for each bad value (sakecli/deform_stage.py): the API says the same
-BAD_VALUES = [("targets", lambda T: T * 1e300, "coordinates must be at most"),
-              ("targets", lambda T: T + 1j, "must be real numbers, got complex"),
-              ("targets", lambda T: T.astype(object), "must be real numbers, got dtype object"),
-              ("targets", lambda T: np.where(T > 0, np.inf, T), "NaN or infinite"),
-              ("vertices", lambda V: V * 1e300, "coordinates must be at most"),
-              ("vertices", lambda V: V + 0j, "must be real numbers, got complex"),
-              ("vertices", lambda V: V.astype(str), "must be real numbers, got dtype <U")]
+BAD_VALUES = [
+    ("targets", lambda T: T * 1e300, "coordinates must be at most"),
+    ("targets", lambda T: T + 1j, "must be real numbers, got complex"),
+    ("targets", lambda T: T.astype(object), "must be real numbers, got dtype object"),
+    ("targets", lambda T: np.where(T > 0, np.inf, T), "NaN or infinite"),
+    ("vertices", lambda V: V * 1e300, "coordinates must be at most"),
+    ("vertices", lambda V: V + 0j, "must be real numbers, got complex"),
+    ("vertices", lambda V: V.astype(str), "must be real numbers, got dtype <U"),
+]
 
 
 @pytest.mark.parametrize("what, spoil, message", BAD_VALUES, ids=[f"{w}-{m[:24]}" for w, _, m in BAD_VALUES])
@@ -300,7 +302,7 @@ def test_unused_vertices_of_a_mesh_follow_their_neighbours(small_bar, offset):
     V2 = np.vstack([V, np.tile(V[40] + [offset, 0.0, 0.0], (50, 1))])
     Z = core.deform(V2, H, T, faces=F, refine=5)
     assert np.isfinite(Z).all()
-    moved = np.linalg.norm(Z[len(V):] - Z[40], axis=1)
+    moved = np.linalg.norm(Z[len(V) :] - Z[40], axis=1)
     assert moved.max() <= offset + 0.01  # the stray points kept their place beside vertex 40
     assert np.linalg.norm(Z[40] - V[40]) > 0.02  # which moved with the bar
     deformer = core.Deformer(V2, H, faces=F, refine=5)
@@ -321,10 +323,18 @@ def test_disconnected_neighborhoods_refused(small_bar):
 
 
 def bar_config(path, **extra):
-    cfg = {"input": str(path), "neighborhoods": {"K": 12},
-           "handles": [{"name": "bottom", "box": {"min": [-1, -1, -1], "max": [1, 1, 0.1]}},
-                       {"name": "top", "box": {"min": [-1, -1, 3.9], "max": [1, 1, 5]},
-                        "motion": {"axis": [0, 0, 1], "angle": 30, "center": [0, 0, 4], "translate": [0.1, 0, 0]}}]}
+    cfg = {
+        "input": str(path),
+        "neighborhoods": {"K": 12},
+        "handles": [
+            {"name": "bottom", "box": {"min": [-1, -1, -1], "max": [1, 1, 0.1]}},
+            {
+                "name": "top",
+                "box": {"min": [-1, -1, 3.9], "max": [1, 1, 5]},
+                "motion": {"axis": [0, 0, 1], "angle": 30, "center": [0, 0, 4], "translate": [0.1, 0, 0]},
+            },
+        ],
+    }
     cfg.update(extra)
     return cfg
 
@@ -366,10 +376,20 @@ def test_cli_point_set_and_indices(sake, write_config, tmp_path, small_bar):
     np.save(tmp_path / "top.npy", top)
     targets = V[top] + [0.0, 0.2, 0.0]
     np.save(tmp_path / "top_targets.npy", targets)
-    cfg = write_config({"input": str(tmp_path / "points.npy"), "mesh_out": "out.npy",
-                        "handles": [{"name": "bottom", "indices": bottom.tolist()},
-                                    {"name": "top", "indices_file": str(tmp_path / "top.npy"),
-                                     "targets_file": str(tmp_path / "top_targets.npy")}]})
+    cfg = write_config(
+        {
+            "input": str(tmp_path / "points.npy"),
+            "mesh_out": "out.npy",
+            "handles": [
+                {"name": "bottom", "indices": bottom.tolist()},
+                {
+                    "name": "top",
+                    "indices_file": str(tmp_path / "top.npy"),
+                    "targets_file": str(tmp_path / "top_targets.npy"),
+                },
+            ],
+        }
+    )
     result = sake("deform", cfg, "-q")
     assert result.exit_code == 0, result.output
     Z = np.load(tmp_path / "run" / "out.npy")
@@ -382,16 +402,19 @@ def _quad_off(path, V, F):
     path.write_text("\n".join(lines) + "\n")
 
 
-@pytest.mark.parametrize("case, message", [
-    ("quad", "4 corners"),
-    ("face_range", "out of range"),
-    ("nan", "NaN"),
-    ("empty_region", "selects no vertex"),
-    ("handle_range", "out of range"),
-    ("overlap", "both hold vertex"),
-    ("unknown_key", "unknown config key"),
-    ("missing_input", "does not exist"),
-])
+@pytest.mark.parametrize(
+    "case, message",
+    [
+        ("quad", "4 corners"),
+        ("face_range", "out of range"),
+        ("nan", "NaN"),
+        ("empty_region", "selects no vertex"),
+        ("handle_range", "out of range"),
+        ("overlap", "both hold vertex"),
+        ("unknown_key", "unknown config key"),
+        ("missing_input", "does not exist"),
+    ],
+)
 def test_cli_bad_input_exit_2(sake, write_config, tmp_path, small_bar, bar_file, case, message):
     V, F = small_bar
     cfg = bar_config(bar_file)
@@ -438,7 +461,13 @@ def test_mesh_io_roundtrip(tmp_path, small_bar):
 def test_shipped_configs_validate():
     from sakecli.deform_stage import load_deform_config
 
-    for name in ("fig13_bar_bend", "fig13_bar_twist", "fig14_bunny", "fig14_armadillo", "fig14_camel",
-                 "fig13_bar_bend_frames"):
+    for name in (
+        "fig13_bar_bend",
+        "fig13_bar_twist",
+        "fig14_bunny",
+        "fig14_armadillo",
+        "fig14_camel",
+        "fig13_bar_bend_frames",
+    ):
         cfg = load_deform_config(os.path.join(ROOT, "configs", f"{name}.yaml"))
         assert cfg["handles"]

@@ -34,12 +34,20 @@ def bend(V, bottom, top, angle):
 # -- the options: one table, the same rules in the API and the config ---------------------------------
 
 
-BAD_API = [("w_c", math.nan, ValueError, "finite"), ("w_H", -1, ValueError, "greater than 0"),
-           ("w_H", 0, ValueError, "greater than 0"), ("poles", -3, ValueError, "at least 0"),
-           ("w_v", math.inf, ValueError, "finite"), ("seed", -1, ValueError, "at least 0"),
-           ("tol", 0.0, ValueError, "greater than 0"), ("K", 3, ValueError, "at least 4"),
-           ("refine", 2.5, TypeError, "integer"), ("w_H", "5", TypeError, "number"),
-           ("poles", True, TypeError, "integer"), ("w_b", -0.5, ValueError, "at least 0")]
+BAD_API = [
+    ("w_c", math.nan, ValueError, "finite"),
+    ("w_H", -1, ValueError, "greater than 0"),
+    ("w_H", 0, ValueError, "greater than 0"),
+    ("poles", -3, ValueError, "at least 0"),
+    ("w_v", math.inf, ValueError, "finite"),
+    ("seed", -1, ValueError, "at least 0"),
+    ("tol", 0.0, ValueError, "greater than 0"),
+    ("K", 3, ValueError, "at least 4"),
+    ("refine", 2.5, TypeError, "integer"),
+    ("w_H", "5", TypeError, "number"),
+    ("poles", True, TypeError, "integer"),
+    ("w_b", -0.5, ValueError, "at least 0"),
+]
 
 
 @pytest.mark.parametrize("name, value, error, message", BAD_API, ids=[f"{n}={v!r}" for n, v, _, _ in BAD_API])
@@ -68,8 +76,11 @@ def test_config_refuses_the_same_values(sake, write_config, tmp_path, small_bar,
 
 def test_negative_seed_is_refused_before_anything_is_written(sake, write_config, tmp_path, small_bar):
     np.save(tmp_path / "bar.npy", small_bar[0])
-    cfg = {"input": "bar.npy", "solve": {"seed": -1},
-           "handles": [{"name": "bottom", "box": {"min": [-1, -1, -1], "max": [1, 1, 0.2]}}]}
+    cfg = {
+        "input": "bar.npy",
+        "solve": {"seed": -1},
+        "handles": [{"name": "bottom", "box": {"min": [-1, -1, -1], "max": [1, 1, 0.2]}}],
+    }
     res = sake("deform", write_config(cfg))
     assert res.exit_code == 2
     assert "'solve.seed' must be at least 0, got -1" in res.output and "Traceback" not in res.output
@@ -176,11 +187,17 @@ def frames_config(tmp_path, small_bar, angles=(10, 20, 30, 40, 50)):
     from sakecli.mesh_io import write_geometry
 
     write_geometry(str(tmp_path / "bar.off"), V, F)
-    return {"input": "bar.off", "refine": 4,
-            "handles": [{"name": "bottom", "box": {"min": [-1, -1, -1], "max": [1, 1, 0.2]}},
-                        {"name": "top", "box": {"min": [-1, -1, 3.8], "max": [1, 1, 5]}}],
-            "frames": {"keyframes": [{"top": {"motion": {"axis": [0, 1, 0], "angle": a, "center": [0, 0, 4]}}}
-                                     for a in angles]}}
+    return {
+        "input": "bar.off",
+        "refine": 4,
+        "handles": [
+            {"name": "bottom", "box": {"min": [-1, -1, -1], "max": [1, 1, 0.2]}},
+            {"name": "top", "box": {"min": [-1, -1, 3.8], "max": [1, 1, 5]}},
+        ],
+        "frames": {
+            "keyframes": [{"top": {"motion": {"axis": [0, 1, 0], "angle": a, "center": [0, 0, 4]}}} for a in angles]
+        },
+    }
 
 
 def test_cli_frames_rerun_and_change(sake, write_config, tmp_path, small_bar):
@@ -235,15 +252,18 @@ def test_cli_frames_interpolated_count(sake, write_config, tmp_path, small_bar):
         assert np.allclose(got, expect, atol=1e-12)
 
 
-@pytest.mark.parametrize("frames, message", [
-    ({"keyframes": []}, "'frames.keyframes' must be a list of 1 to"),
-    ({"keyframes": [{"nose": {"motion": {"angle": 3}}}]}, "names handle group 'nose'"),
-    ({"keyframes": [{"top": {"motion": {"angle": 3}, "targets_file": "t.npy"}}]}, "give one way of placing"),
-    ({"keyframes": [{"top": {"targets": [[0, 0, 0]]}}]}, "explicit targets need an index selection"),
-    ({"count": 0, "keyframes": [{"top": {"motion": {"angle": 3}}}]}, "'frames.count' must be an integer"),
-    ({"cuont": 3, "keyframes": [{"top": {"motion": {"angle": 3}}}]}, "unknown config key 'frames.cuont'"),
-    ({"keyframes": [{"top": {"motion": {"angle": ".nan"}}}]}, "motion.angle must be a finite number"),
-])
+@pytest.mark.parametrize(
+    "frames, message",
+    [
+        ({"keyframes": []}, "'frames.keyframes' must be a list of 1 to"),
+        ({"keyframes": [{"nose": {"motion": {"angle": 3}}}]}, "names handle group 'nose'"),
+        ({"keyframes": [{"top": {"motion": {"angle": 3}, "targets_file": "t.npy"}}]}, "give one way of placing"),
+        ({"keyframes": [{"top": {"targets": [[0, 0, 0]]}}]}, "explicit targets need an index selection"),
+        ({"count": 0, "keyframes": [{"top": {"motion": {"angle": 3}}}]}, "'frames.count' must be an integer"),
+        ({"cuont": 3, "keyframes": [{"top": {"motion": {"angle": 3}}}]}, "unknown config key 'frames.cuont'"),
+        ({"keyframes": [{"top": {"motion": {"angle": ".nan"}}}]}, "motion.angle must be a finite number"),
+    ],
+)
 def test_cli_bad_frames_exit_2(sake, write_config, tmp_path, small_bar, frames, message):
     cfg = frames_config(tmp_path, small_bar)
     cfg["frames"] = frames
@@ -280,8 +300,11 @@ def test_cli_frames_never_overwrite_a_foreign_file(sake, write_config, tmp_path,
 from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
-ODD_NUMBERS = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-5, 50),
-                        st.sampled_from([0, 0.0, -0.0, 1e-300, 1e300, True, None, "1", [1]]))
+ODD_NUMBERS = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.integers(-5, 50),
+    st.sampled_from([0, 0.0, -0.0, 1e-300, 1e300, True, None, "1", [1]]),
+)
 
 
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
@@ -291,8 +314,11 @@ def test_property_deform_api_deforms_or_refuses_clearly(small_bar, w_H, w_c, w_v
     bottom, top = ends(V)
     H = np.r_[bottom, top]
     T = bend(V, bottom, top, 30)
-    kwargs = {name: value for name, value in dict(w_H=w_H, w_c=w_c, w_v=w_v, w_b=w_b, poles=poles, K=K).items()
-              if value is not None}
+    kwargs = {
+        name: value
+        for name, value in dict(w_H=w_H, w_c=w_c, w_v=w_v, w_b=w_b, poles=poles, K=K).items()
+        if value is not None
+    }
     try:
         P = sakecli.deform(V, H, T, faces=F, **kwargs)
     except (ValueError, TypeError) as exc:  # the documented refusals: they name the option

@@ -25,7 +25,7 @@ def test_projection_weights_are_the_hat_matrix_row_of_the_quadratic_fit(rng):
     # oracle: least squares of each patch's normal coordinates on the quadratic design, by lstsq
     T, N = dn._tangent_frames(P, 2)
     for c in range(P.shape[0]):
-        F = dn._design(T[c:c + 1])[0]
+        F = dn._design(T[c : c + 1])[0]
         coef, *_ = np.linalg.lstsq(F, N[c], rcond=None)
         fitted_normal = F[0] @ coef
         mean = P[c].mean(axis=0)
@@ -62,7 +62,7 @@ def test_the_projection_puts_a_noisy_roll_back_near_the_roll():
     assert abs(sigma / 0.28 - 1) < 0.15
     assert dn.min_patch(2) <= m <= dn.MAX_PATCH
     before, after = np.linalg.norm(X - clean, axis=1), np.linalg.norm(Y - clean, axis=1)
-    assert np.sqrt(np.mean(after ** 2)) < 0.5 * np.sqrt(np.mean(before ** 2))
+    assert np.sqrt(np.mean(after**2)) < 0.5 * np.sqrt(np.mean(before**2))
     assert not np.shares_memory(X, Y)
 
 
@@ -112,7 +112,8 @@ def test_a_new_point_is_projected_as_a_point_of_the_patch_would_be(rng):
 
 
 def test_landmark_mode_on_noisy_data_places_projected_points_and_keeps_the_landmarks_coordinates(
-        sake, write_config, tmp_path):
+    sake, write_config, tmp_path
+):
     X, U = gen.swiss_roll_gaussian_noise(3000, seed=4, noise=0.28)
     np.save(tmp_path / "points.npy", X)
     cfg = write_config({"data": {"path": str(tmp_path / "points.npy")}, "dim": 2, "solve": {"landmarks": 1000}})
@@ -160,11 +161,18 @@ def test_the_compiled_projection_is_the_batched_one(rng, scale):
     # the kernel (one patch at a time) against its numpy oracle, plain and reweighted, in R^3 and R^5
     for D in (3, 5, 40):
         uv = rng.uniform(-2, 2, (600, 2))
-        X = np.c_[uv, 0.2 * uv[:, 0] ** 2, 0.3 * rng.normal(size=(600, D - 3))] if D > 3 else \
-            np.c_[uv, 0.2 * uv[:, 0] ** 2 + 0.3 * rng.normal(size=600)]
+        X = (
+            np.c_[uv, 0.2 * uv[:, 0] ** 2, 0.3 * rng.normal(size=(600, D - 3))]
+            if D > 3
+            else np.c_[uv, 0.2 * uv[:, 0] ** 2 + 0.3 * rng.normal(size=600)]
+        )
         members = _patches(X, 40)
-        assert np.abs(dn.mls_project(X, members, 2, scale, debias=False)
-                      - dn.mls_project_batched(X, members, 2, scale)).max() < 1e-10
+        assert (
+            np.abs(
+                dn.mls_project(X, members, 2, scale, debias=False) - dn.mls_project_batched(X, members, 2, scale)
+            ).max()
+            < 1e-10
+        )
 
 
 def test_the_compiled_patch_fits_are_the_batched_ones(rng):
@@ -214,8 +222,10 @@ def test_the_debiased_projection_of_a_noisy_cylinder_shrinks_it_less(rng):
     X = np.c_[radius * np.cos(theta), h, radius * np.sin(theta)]
     members = dn.patches(X, 100)
     inner = (h > 5) & (h < H - 5)  # away from the cylinder's rims
-    plain, debiased = (np.mean(np.hypot(P[inner, 0], P[inner, 2]) - R) / (sigma ** 2 / R) for P in
-                       (dn.mls_project(X, members, 2, sigma, debias=False), dn.mls_project(X, members, 2, sigma)))
+    plain, debiased = (
+        np.mean(np.hypot(P[inner, 0], P[inner, 2]) - R) / (sigma**2 / R)
+        for P in (dn.mls_project(X, members, 2, sigma, debias=False), dn.mls_project(X, members, 2, sigma))
+    )
     assert plain < -1.0 and 0.85 * plain < debiased  # measured: -1.76 and -1.36
 
 

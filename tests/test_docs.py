@@ -23,8 +23,15 @@ from . import browser
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 #: the modules `make docs` needs (the `[docs]` extra)
-DOCS_TOOLS = ("sphinx", "pydata_sphinx_theme", "numpydoc", "sphinx_click", "sphinx_gallery", "myst_parser",
-              "matplotlib")
+DOCS_TOOLS = (
+    "sphinx",
+    "pydata_sphinx_theme",
+    "numpydoc",
+    "sphinx_click",
+    "sphinx_gallery",
+    "myst_parser",
+    "matplotlib",
+)
 #: what the build reads: the pages, the gallery's scripts, the benchmark results the pages include
 SOURCES = ("docs", "examples", "benchmarks/results")
 #: URL schemes that leave the site (not checked: the site is read offline, and they are not internal)
@@ -44,13 +51,34 @@ def site(tmp_path_factory):
         pytest.skip(reason)
     tree = tmp_path_factory.mktemp("site")
     for part in SOURCES:
-        shutil.copytree(ROOT / part, tree / part,
-                        ignore=shutil.ignore_patterns("_build", "auto_examples", "sg_execution_times.rst",
-                                                      "__pycache__"))
+        shutil.copytree(
+            ROOT / part,
+            tree / part,
+            ignore=shutil.ignore_patterns("_build", "auto_examples", "sg_execution_times.rst", "__pycache__"),
+        )
     out = tree / "html"
-    proc = subprocess.run([sys.executable, "-m", "sphinx", "-b", "html", "-q", "-W", "--keep-going",
-                           "-D", "plot_gallery=0", "-d", str(tree / "doctrees"), str(tree / "docs"), str(out)],
-                          capture_output=True, text=True, timeout=600, cwd=tree)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "sphinx",
+            "-b",
+            "html",
+            "-q",
+            "-W",
+            "--keep-going",
+            "-D",
+            "plot_gallery=0",
+            "-d",
+            str(tree / "doctrees"),
+            str(tree / "docs"),
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        cwd=tree,
+    )
     assert proc.returncode == 0, f"the site does not build cleanly:\n{proc.stdout[-4000:]}\n{proc.stderr[-4000:]}"
     return out, proc.stderr
 
@@ -87,11 +115,27 @@ def test_the_site_builds_without_warnings_and_has_every_part(site):
     out, stderr = site
     assert "WARNING" not in stderr and "ERROR" not in stderr, stderr[-4000:]
     pages = {p.relative_to(out).as_posix() for p in _pages(out)}
-    expected = {"index.html", "getting-started.html", "when-to-use.html", "api.html", "cli.html", "citation.html",
-                "guarantees.html", "design.html", "architecture.html", "benchmarks/index.html",
-                "guide/index.html", "guide/configs.html", "guide/stages.html", "guide/selfcheck.html",
-                "guide/scale.html", "guide/noise.html", "guide/deform.html", "guide/view.html",
-                "auto_examples/index.html"}
+    expected = {
+        "index.html",
+        "getting-started.html",
+        "when-to-use.html",
+        "api.html",
+        "cli.html",
+        "citation.html",
+        "guarantees.html",
+        "design.html",
+        "architecture.html",
+        "benchmarks/index.html",
+        "guide/index.html",
+        "guide/configs.html",
+        "guide/stages.html",
+        "guide/selfcheck.html",
+        "guide/scale.html",
+        "guide/noise.html",
+        "guide/deform.html",
+        "guide/view.html",
+        "auto_examples/index.html",
+    }
     assert expected <= pages, sorted(expected - pages)
     examples = sorted(p.stem for p in (ROOT / "examples").glob("plot_*.py"))
     assert len(examples) >= 8

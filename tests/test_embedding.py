@@ -36,8 +36,7 @@ def test_without_rescale_output_is_only_affine_correct():
 def test_correction_matters_on_the_roll():
     X, U = swiss_roll(2000, seed=0)
     with_c = affine_error(SAKE(n_neighbors=12, n_geodesic_neighbors=12).fit_transform(X), U)
-    without = affine_error(SAKE(n_neighbors=12, n_geodesic_neighbors=12, geodesic_correction=False)
-                           .fit_transform(X), U)
+    without = affine_error(SAKE(n_neighbors=12, n_geodesic_neighbors=12, geodesic_correction=False).fit_transform(X), U)
     assert with_c < without
 
 

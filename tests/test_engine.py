@@ -80,8 +80,9 @@ def test_sake_run_on_a_local_cluster_writes_the_in_process_embedding(sake, write
     written = []
     real = L.stored_chunks
     monkeypatch.setattr(L, "stored_chunks", lambda w: written.append(w) or real(w))
-    res = sake("run", write_config({**ROLL, "engine": {"kind": "dask", "workers": 2}, "local": {"chunk_size": 100}}),
-               "--force")
+    res = sake(
+        "run", write_config({**ROLL, "engine": {"kind": "dask", "workers": 2}, "local": {"chunk_size": 100}}), "--force"
+    )
     assert res.exit_code == 0, res.output
     # the workers wrote the placed rows into the run folder themselves; read back, then removed
     assert written and written[0]["store"] == str(tmp_path / "run" / embed.PLACED_ROWS_STORE)
@@ -120,8 +121,9 @@ def test_the_full_solve_s_local_stage_runs_on_the_cluster_with_the_same_bits(sak
     assert sake("run", write_config(full), "-q").exit_code == 0
     with h5py.File(tmp_path / "run" / "local.h5") as f:
         before = {key: f[key][:] for key in f}
-    res = sake("run", write_config({**full, "engine": {"kind": "dask", "workers": 2}, "local": {"chunk_size": 64}}),
-               "--force")
+    res = sake(
+        "run", write_config({**full, "engine": {"kind": "dask", "workers": 2}, "local": {"chunk_size": 64}}), "--force"
+    )
     assert res.exit_code == 0 and "unfolding 800 neighborhoods on a local Dask cluster" in res.output, res.output
     with h5py.File(tmp_path / "run" / "local.h5") as f:
         assert set(f) == set(before) and all(np.array_equal(f[key][:], before[key]) for key in f)

@@ -31,22 +31,36 @@ BLOCKER = textwrap.dedent(f"""
 def run_blocked(script, *args, cwd=None):
     """Run ``script`` (Python source) in a fresh interpreter with the extras refused."""
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in sys.path if p))
-    return subprocess.run([sys.executable, "-c", BLOCKER + textwrap.dedent(script), *map(str, args)],
-                          capture_output=True, text=True, env=env, cwd=cwd, timeout=300)
+    return subprocess.run(
+        [sys.executable, "-c", BLOCKER + textwrap.dedent(script), *map(str, args)],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=cwd,
+        timeout=300,
+    )
 
 
 def sake_blocked(*args, cwd=None):
     """``sake ARGS`` with the extras refused."""
-    return run_blocked("from sakecli.cli import console_main\nsys.argv = ['sake'] + sys.argv[1:]\nconsole_main()\n",
-                       *args, cwd=cwd)
+    return run_blocked(
+        "from sakecli.cli import console_main\nsys.argv = ['sake'] + sys.argv[1:]\nconsole_main()\n", *args, cwd=cwd
+    )
 
 
 def test_core_features_run_without_the_extras(tmp_path):
     cfg = tmp_path / "roll.yaml"
-    cfg.write_text(yaml.safe_dump({"output": "run", "dim": 2,
-                                   "data": {"generator": "swiss_roll", "n": 300, "seed": 0,
-                                            "params": {"height": 5.0}}}))
-    result = run_blocked("""
+    cfg.write_text(
+        yaml.safe_dump(
+            {
+                "output": "run",
+                "dim": 2,
+                "data": {"generator": "swiss_roll", "n": 300, "seed": 0, "params": {"height": 5.0}},
+            }
+        )
+    )
+    result = run_blocked(
+        """
         import numpy as np
         from sakecli import SAKE
         from sakecli.cli import main
@@ -60,7 +74,10 @@ def test_core_features_run_without_the_extras(tmp_path):
         main.main(["run", sys.argv[1], "-q"], standalone_mode=False)  # sake run, in this process
         loaded = sorted(m for m in sys.modules if m.split(".")[0] in RefuseExtras.blocked)
         print("loaded", loaded)
-    """, cfg, cwd=tmp_path)
+    """,
+        cfg,
+        cwd=tmp_path,
+    )
     assert result.returncode == 0, result.stderr
     assert "loaded []" in result.stdout
     assert (tmp_path / "run" / "embedding.h5").is_file()
@@ -77,10 +94,19 @@ def test_deform_of_a_point_set_runs_without_trimesh(tmp_path):
     bottom = np.flatnonzero(V[:, 2] < 0.2).tolist()
     top = np.flatnonzero(V[:, 2] > V[:, 2].max() - 0.2).tolist()
     cfg = tmp_path / "deform.yaml"
-    cfg.write_text(yaml.safe_dump({"output": "run", "input": "points.npy", "mesh_out": "out.npy",
-                                   "handles": [{"name": "bottom", "indices": bottom},
-                                               {"name": "top", "indices": top,
-                                                "motion": {"translate": [0.0, 0.2, 0.0]}}]}))
+    cfg.write_text(
+        yaml.safe_dump(
+            {
+                "output": "run",
+                "input": "points.npy",
+                "mesh_out": "out.npy",
+                "handles": [
+                    {"name": "bottom", "indices": bottom},
+                    {"name": "top", "indices": top, "motion": {"translate": [0.0, 0.2, 0.0]}},
+                ],
+            }
+        )
+    )
     result = sake_blocked("deform", cfg, "-q")
     assert result.returncode == 0, result.stderr
     assert (tmp_path / "run" / "out.npy").is_file()
@@ -95,19 +121,28 @@ def fitted_run(tmp_path_factory):
 
     folder = tmp_path_factory.mktemp("extras")
     cfg = folder / "roll.yaml"
-    cfg.write_text(yaml.safe_dump({"output": "run", "dim": 2,
-                                   "data": {"generator": "swiss_roll", "n": 300, "seed": 0,
-                                            "params": {"height": 5.0}}}))
+    cfg.write_text(
+        yaml.safe_dump(
+            {
+                "output": "run",
+                "dim": 2,
+                "data": {"generator": "swiss_roll", "n": 300, "seed": 0, "params": {"height": 5.0}},
+            }
+        )
+    )
     result = CliRunner().invoke(main, ["run", str(cfg), "-q"], catch_exceptions=False)
     assert result.exit_code == 0, result.output
     return folder
 
 
-@pytest.mark.parametrize("args, extra", [
-    (("view", "run"), "view"),
-    (("plot", "run/embedding.h5"), "plot"),
-    (("run", "roll.yaml", "--set", "engine.kind=dask", "--force"), "dask"),
-])
+@pytest.mark.parametrize(
+    "args, extra",
+    [
+        (("view", "run"), "view"),
+        (("plot", "run/embedding.h5"), "plot"),
+        (("run", "roll.yaml", "--set", "engine.kind=dask", "--force"), "dask"),
+    ],
+)
 def test_a_missing_extra_is_named_with_exit_code_2(fitted_run, args, extra):
     before = {name: os.path.getmtime(fitted_run / "run" / name) for name in os.listdir(fitted_run / "run")}
     result = sake_blocked(*args, cwd=fitted_run)
@@ -125,8 +160,15 @@ def test_a_mesh_file_needs_the_mesh_extra(tmp_path):
 
     write_geometry(str(tmp_path / "bar.off"), *bar_mesh(segments=8))
     cfg = tmp_path / "deform.yaml"
-    cfg.write_text(yaml.safe_dump({"output": "run", "input": "bar.off",
-                                   "handles": [{"name": "bottom", "box": {"min": [-1, -1, -1], "max": [1, 1, 0.2]}}]}))
+    cfg.write_text(
+        yaml.safe_dump(
+            {
+                "output": "run",
+                "input": "bar.off",
+                "handles": [{"name": "bottom", "box": {"min": [-1, -1, -1], "max": [1, 1, 0.2]}}],
+            }
+        )
+    )
     result = sake_blocked("deform", cfg, "-q")
     assert result.returncode == 2, result.stderr
     assert 'pip install "sakecli[mesh]"' in result.stderr

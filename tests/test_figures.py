@@ -27,8 +27,9 @@ def smoke(tmp_path_factory):
     shutil.copy(os.path.join(REPO, "Makefile"), clone)
     elsewhere = tmp / "elsewhere"
     elsewhere.mkdir()
-    proc = subprocess.run(["make", "-C", str(clone), "figures-smoke"], cwd=elsewhere, capture_output=True,
-                          text=True, timeout=900)
+    proc = subprocess.run(
+        ["make", "-C", str(clone), "figures-smoke"], cwd=elsewhere, capture_output=True, text=True, timeout=900
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert not any(elsewhere.iterdir())  # everything went into the clone, as `make -C` promises
     return clone
@@ -37,8 +38,14 @@ def smoke(tmp_path_factory):
 def test_the_driver_resolves_the_repository_from_any_folder(tmp_path):
     """Configs and data come from the repository; relative --out and the default --runs from the working folder."""
     env = {**os.environ, "PYTHONPATH": REPO + os.pathsep + os.environ.get("PYTHONPATH", "")}
-    proc = subprocess.run([sys.executable, "-m", "paper.figures", "--smoke", "--only", "fig02", "--out", "out"],
-                          cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    proc = subprocess.run(
+        [sys.executable, "-m", "paper.figures", "--smoke", "--only", "fig02", "--out", "out"],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert (tmp_path / "out" / "fig02_flat_patch.png").is_file()
     assert (tmp_path / "runs" / "figures-smoke" / "fig02" / "embedding.h5").is_file()
@@ -65,8 +72,14 @@ def test_smoke_writes_figures_and_summary(smoke):
     text = (out / "summary.md").read_text()
     rows = parse_summary(out / "summary.md")
     methods = {(f, m) for f, m, *_ in rows}
-    assert {("fig02", "SAKE"), ("fig02", "SpectralEmbedding (k=12)"), ("fig04", "SAKE"),
-            ("fig15", "SAKE dim=1"), ("fig15", "SAKE dim=2"), ("fig15", "SAKE dim=3")} <= methods
+    assert {
+        ("fig02", "SAKE"),
+        ("fig02", "SpectralEmbedding (k=12)"),
+        ("fig04", "SAKE"),
+        ("fig15", "SAKE dim=1"),
+        ("fig15", "SAKE dim=2"),
+        ("fig15", "SAKE dim=3"),
+    } <= methods
     sake_flat = next(r for r in rows if r[:2] == ("fig02", "SAKE"))
     assert sake_flat[2] < 1e-8  # affine precision on a flat patch
     # every row's seconds were measured: more than zero, and within the whole build's time

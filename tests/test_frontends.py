@@ -49,8 +49,12 @@ def test_failed_run_leaves_the_output_folder_as_it_was(sake, tmp_path):
     X, _ = swiss_roll(300, seed=0)
     np.save(tmp_path / "points.npy", X)
     fresh = tmp_path / "fresh"
-    res = sake("run", write(str(tmp_path), {**ROLL, "output": "fresh", "graph": {"k": 400},
-                                            "data": {"path": "points.npy"}}, "bad.yaml"))
+    res = sake(
+        "run",
+        write(
+            str(tmp_path), {**ROLL, "output": "fresh", "graph": {"k": 400}, "data": {"path": "points.npy"}}, "bad.yaml"
+        ),
+    )
     assert res.exit_code == 2 and "graph.k = 400" in res.output
     assert not os.path.exists(fresh)  # no folder, no lock file
     good = write(str(tmp_path), {**ROLL, "output": "run", "data": {"path": "points.npy"}}, "good.yaml")
@@ -69,11 +73,21 @@ def _cli_messages(sake, tmp_path):
     patch = X[np.argsort(np.linalg.norm(X - X[0], axis=1))[:40]]  # a small piece far away
     np.save(tmp_path / "two.npy", np.r_[X, patch + 100.0])
     base = {**ROLL, "output": "run", "data": {"path": "points.npy"}}
-    cases = [{"graph": {"k": 400}}, {"neighborhoods": {"K": 400}}, {"neighborhoods": {"K": 2}}, {"dim": 4},
-             {"dim": 0}, {"graph": {"k": 0}}, {"local": {"chunk_size": 0}}, {"solve": {"tol": -1.0}},
-             {"solve": {"modes": 1}}, {"graph": {"components": "some"}}, {"graph": {"algorithm": "fast"}},
-             {"data": {"path": "two.npy"}, "graph": {"k": 5, "components": "refuse"}},
-             {"data": {"path": "missing.npy"}}]
+    cases = [
+        {"graph": {"k": 400}},
+        {"neighborhoods": {"K": 400}},
+        {"neighborhoods": {"K": 2}},
+        {"dim": 4},
+        {"dim": 0},
+        {"graph": {"k": 0}},
+        {"local": {"chunk_size": 0}},
+        {"solve": {"tol": -1.0}},
+        {"solve": {"modes": 1}},
+        {"graph": {"components": "some"}},
+        {"graph": {"algorithm": "fast"}},
+        {"data": {"path": "two.npy"}, "graph": {"k": 5, "components": "refuse"}},
+        {"data": {"path": "missing.npy"}},
+    ]
     outputs = []
     for i, case in enumerate(cases):
         res = sake("run", write(str(tmp_path), {**base, **case}, f"bad{i}.yaml"))
@@ -81,9 +95,21 @@ def _cli_messages(sake, tmp_path):
         outputs.append(res.output)
     # (the far piece spans two layers of the sparse roll, so the data count as noisy: not projected here,
     # so that the components stay those of the points as given)
-    res = sake("run", write(str(tmp_path), {**base, "output": "two", "data": {"path": "two.npy"},
-                                            "graph": {"k": 5, "denoise": "none"}, "neighborhoods": {"K": 50}},
-                            "two.yaml"), "-q")
+    res = sake(
+        "run",
+        write(
+            str(tmp_path),
+            {
+                **base,
+                "output": "two",
+                "data": {"path": "two.npy"},
+                "graph": {"k": 5, "denoise": "none"},
+                "neighborhoods": {"K": 50},
+            },
+            "two.yaml",
+        ),
+        "-q",
+    )
     assert res.exit_code == 0, res.output
     outputs.append(res.output)
     return outputs
@@ -105,7 +131,7 @@ def _binary_images(n=240, side=7, seed=0):
     for _ in range(n):
         img = np.zeros((side, side), np.uint8)
         r, c = rng.integers(0, side - 2, size=2)
-        img[r:r + 3, c:c + 3] = 1
+        img[r : r + 3, c : c + 3] = 1
         img.flat[rng.integers(side * side)] ^= 1
         out.append(img)
     return np.unique(np.array(out).reshape(n, -1), axis=0).reshape(-1, side, side)
@@ -138,8 +164,7 @@ def test_digits_cli_defaults_lay_the_two_components_side_by_side(sake, tmp_path)
     from .test_sklearn import component_layout
 
     np.save(tmp_path / "digits.npy", load_digits().data)
-    res = sake("run", write(str(tmp_path), {"output": "run", "data": {"path": "digits.npy"}, "graph": {"k": 6}}),
-               "-q")
+    res = sake("run", write(str(tmp_path), {"output": "run", "data": {"path": "digits.npy"}, "graph": {"k": 6}}), "-q")
     assert res.exit_code == 0, res.output
     assert "2 components of sizes 1770, 27" in res.output
     with h5py.File(tmp_path / "run" / "embedding.h5") as f, h5py.File(tmp_path / "run" / "graph.h5") as g:
@@ -182,8 +207,9 @@ def test_a_run_on_a_warm_kernel_cache_says_nothing_of_compiling(sake, tmp_path):
 
     path = write(str(tmp_path), {**ROLL, "output": "run", "data": {"generator": "swiss_roll", "n": 300}})
     assert sake("run", path).exit_code == 0  # compiles what the cache lacks, if anything
-    res = subprocess.run([sys.executable, "-m", "sakecli", "run", path, "--force"], capture_output=True, text=True,
-                         timeout=300)  # a new process: every kernel loaded from numba's cache
+    res = subprocess.run(
+        [sys.executable, "-m", "sakecli", "run", path, "--force"], capture_output=True, text=True, timeout=300
+    )  # a new process: every kernel loaded from numba's cache
     assert res.returncode == 0, res.stderr
     assert "ran" in res.stdout and "compiling" not in res.stderr
 

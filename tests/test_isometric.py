@@ -41,8 +41,7 @@ def test_alignment_recovers_an_isometry_of_a_flat_patch():
     rot = np.stack([np.stack([np.cos(angles), -np.sin(angles)], 1), np.stack([np.sin(angles), np.cos(angles)], 1)], 1)
     Y = np.matmul(Y, rot)
     start = U @ np.array([[1.3, 0.2], [0.1, 0.7]])  # an affine distortion of the truth
-    Z, info = isometric.align_to_local(start, index, Y, assemble.local_variance_form(index), iterations=200,
-                                       tol=0.0)
+    Z, info = isometric.align_to_local(start, index, Y, assemble.local_variance_form(index), iterations=200, tol=0.0)
     from sakecli.core.quality import rigid_error
 
     assert rigid_error(Z, U) < 1e-3

@@ -32,7 +32,7 @@ def test_bounded_dijkstra_matches_full_dijkstra():
     nb = pipeline.step_neighborhoods(gr["graph"], K)
     full = dijkstra(gr["graph"], directed=False)
     assert np.all(nb["index"][:, 0] == np.arange(400))
-    expected = np.sort(full, axis=1)[:, :K + 1]
+    expected = np.sort(full, axis=1)[:, : K + 1]
     np.testing.assert_allclose(nb["distance"], expected, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(np.take_along_axis(full, nb["index"], 1), nb["distance"], atol=1e-12)
 
@@ -136,8 +136,10 @@ def test_ragged_edge_bases_span_the_edge_rows_with_the_rank_cap():
     rng = np.random.default_rng(3)
     P = rng.standard_normal((60, 3))
     P[50:] *= np.array([1.0, 1.0, 0.0])  # a flat patch: no third direction
-    lists = [np.r_[i, rng.choice(np.delete(np.arange(60), i), s - 1, replace=False)]
-             for i, s in zip(range(40), rng.integers(2, 10, 40))] + [np.arange(50, 58)]
+    lists = [
+        np.r_[i, rng.choice(np.delete(np.arange(60), i), s - 1, replace=False)]
+        for i, s in zip(range(40), rng.integers(2, 10, 40))
+    ] + [np.arange(50, 58)]
     ptr = np.r_[0, np.cumsum([len(a) for a in lists])].astype(np.int64)
     idx = np.concatenate(lists).astype(np.int64)
     cap = rng.integers(1, 4, len(lists))
@@ -147,7 +149,7 @@ def test_ragged_edge_bases_span_the_edge_rows_with_the_rank_cap():
         U, sv, _ = np.linalg.svd(E, full_matrices=False)
         r = min(int(np.sum(sv > 1e-8 * sv[0])), cap[i])
         assert rank[i] == r, i
-        Ui = basis[bptr[i]:bptr[i] + len(members) - 1]
+        Ui = basis[bptr[i] : bptr[i] + len(members) - 1]
         np.testing.assert_allclose(Ui @ Ui.T, U[:, :r] @ U[:, :r].T, atol=1e-10)
     assert rank[-1] == min(2, cap[-1])
 
@@ -159,7 +161,7 @@ def test_shortest_per_row_matches_a_dense_sort():
 
     rng = np.random.default_rng(0)
     A = sp.random(30, 40, density=0.2, random_state=1, format="csr")
-    A.data = rng.permutation(np.repeat(rng.uniform(1, 2, A.nnz // 2 + 1), 2)[:A.nnz])  # ties
+    A.data = rng.permutation(np.repeat(rng.uniform(1, 2, A.nnz // 2 + 1), 2)[: A.nnz])  # ties
     cols, vals = shortest_per_row(A, 4)
     dense = np.where(A.toarray() > 0, A.toarray(), np.inf)
     for r in range(30):

@@ -17,11 +17,11 @@ from .conftest import landmark_fit_of, snapshot
 
 
 def test_resolve_landmarks_counts_and_refusals():
-    assert L.resolve_landmarks("none", 10 ** 7) is None
+    assert L.resolve_landmarks("none", 10**7) is None
     assert L.resolve_landmarks("auto", L.AUTO_MIN_POINTS - 1) is None
     assert L.resolve_landmarks("auto", 50_000) == 10_000
     assert L.resolve_landmarks("auto", 120_000) == 24_000
-    assert L.resolve_landmarks("auto", 10 ** 6) == L.AUTO_LANDMARKS
+    assert L.resolve_landmarks("auto", 10**6) == L.AUTO_LANDMARKS
     assert L.resolve_landmarks("auto", 100_000, d=3) is None
     assert L.resolve_landmarks("auto", L.AUTO_MIN_POINTS_3D, d=3) == L.AUTO_LANDMARKS
     assert L.resolve_landmarks(500, 1000) == 500
@@ -81,8 +81,9 @@ def test_estimator_landmarks_fit_every_sample_and_transform_new_points(roll):
     assert np.isfinite(model.distortion_[model.landmark_rows_]).all()
     assert not model.check_["failures"]
     # training points given to transform get their fitted coordinates; new points land as well as the fit
-    np.testing.assert_array_equal(model.transform(X[model.landmark_rows_[:50]]),
-                                  model.embedding_[model.landmark_rows_[:50]])
+    np.testing.assert_array_equal(
+        model.transform(X[model.landmark_rows_[:50]]), model.embedding_[model.landmark_rows_[:50]]
+    )
     Xn, Un = swiss_roll(500, seed=1)
     assert affine_error(model.transform(Xn), Un) < 2 * affine_error(model.embedding_, U)
 
@@ -137,9 +138,12 @@ def test_sake_run_landmarks_writes_every_point(sake, write_config, tmp_path):
         assert "landmark_rows" not in f and f["Z"].shape == (4000, 2)
 
 
-BAD_COUNTS = [("3", "solve.landmarks = 3 is too few"), ("-2", "solve.landmarks' must be at least 1"),
-              ("many", "solve.landmarks' must be an integer or one of auto, none"),
-              ("4000", "must be smaller than the number of points (4000)")]
+BAD_COUNTS = [
+    ("3", "solve.landmarks = 3 is too few"),
+    ("-2", "solve.landmarks' must be at least 1"),
+    ("many", "solve.landmarks' must be an integer or one of auto, none"),
+    ("4000", "must be smaller than the number of points (4000)"),
+]
 
 
 def test_sake_run_refuses_bad_landmark_counts_touching_nothing(sake, write_config, tmp_path):

@@ -36,20 +36,34 @@ def _two_rolls(n):
 CASES = [
     ("defaults", lambda: gen.swiss_roll(700, seed=0), {}, {}, None),
     ("graph.k alone", lambda: gen.swiss_roll(700, seed=0), {"n_neighbors": 12}, {"graph": {"k": 12}}, None),
-    ("neighborhoods.K alone", lambda: gen.swiss_roll(700, seed=0), {"n_geodesic_neighbors": 30},
-     {"neighborhoods": {"K": 30}}, None),
+    (
+        "neighborhoods.K alone",
+        lambda: gen.swiss_roll(700, seed=0),
+        {"n_geodesic_neighbors": 30},
+        {"neighborhoods": {"K": 30}},
+        None,
+    ),
     ("landmarks", lambda: gen.swiss_roll(1500, seed=1), {"landmarks": 400}, {"solve": {"landmarks": 400}}, None),
-    ("landmarks through a retry", lambda: gen.rolled_box(2000, seed=1), {"n_components": 3, "landmarks": 1200},
-     {"dim": 3, "solve": {"landmarks": 1200}}, [(15, 30), (12, 24)]),
-    ("a retry that goes back to the first pair", lambda: gen.rolled_box(2000, seed=1), {"n_components": 3},
-     {"dim": 3}, [(15, 30), (40, 40)]),
+    (
+        "landmarks through a retry",
+        lambda: gen.rolled_box(2000, seed=1),
+        {"n_components": 3, "landmarks": 1200},
+        {"dim": 3, "solve": {"landmarks": 1200}},
+        [(15, 30), (12, 24)],
+    ),
+    (
+        "a retry that goes back to the first pair",
+        lambda: gen.rolled_box(2000, seed=1),
+        {"n_components": 3},
+        {"dim": 3},
+        [(15, 30), (40, 40)],
+    ),
     ("components: each", lambda: _two_rolls(400), {"components": "each"}, {"graph": {"components": "each"}}, None),
 ]
 
 
 @pytest.mark.parametrize("name, data, params, settings, candidates", CASES, ids=[c[0] for c in CASES])
-def test_the_estimator_and_sake_run_give_the_same_bits(name, data, params, settings, candidates, tmp_path,
-                                                       monkeypatch):
+def test_the_estimator_and_sake_run_give_the_same_bits(name, data, params, settings, candidates, tmp_path, monkeypatch):
     if candidates is not None:  # the first pair fails its self-check on this data (tests/test_axes.py)
         monkeypatch.setattr(pipeline, "default_neighbors", lambda d, noisy: candidates[0])
         monkeypatch.setattr(embed, "neighbor_candidates", lambda d, noisy: list(candidates))
@@ -78,8 +92,9 @@ def test_the_estimator_and_sake_run_give_the_same_bits(name, data, params, setti
 def test_the_local_layout_is_the_local_schema():
     n, m, d = 7, 5, 2
     schema = {name: SCHEMAS["local"].layout(name, n=n, m=m, d=d) for name in SCHEMAS["local"].required}
-    assert {k: (s, np.dtype(t)) for k, (s, t) in embed.local_layout(n, m, d).items()} == \
-        {k: (s, np.dtype(t)) for k, (s, t) in schema.items()}
+    assert {k: (s, np.dtype(t)) for k, (s, t) in embed.local_layout(n, m, d).items()} == {
+        k: (s, np.dtype(t)) for k, (s, t) in schema.items()
+    }
 
 
 def test_each_step_resolves_what_its_stage_declares():
@@ -129,7 +144,7 @@ def _imports():
         for node in ast.walk(ast.parse(open(path).read())):
             targets = []
             if isinstance(node, ast.ImportFrom):
-                base = package.split(".")[:len(package.split(".")) - node.level + 1] if node.level else []
+                base = package.split(".")[: len(package.split(".")) - node.level + 1] if node.level else []
                 target = ".".join(base + ([node.module] if node.module else []))
                 targets = [f"{target}.{a.name}" if f"{target}.{a.name}" in modules else target for a in node.names]
             elif isinstance(node, ast.Import):
@@ -145,8 +160,11 @@ def _imports():
 
 def test_the_core_imports_nothing_above_it_and_no_module_imports_itself_back():
     graph = _imports()
-    up = {m: sorted(d for d in deps if not d.startswith("sakecli.core"))
-          for m, deps in graph.items() if m.startswith("sakecli.core")}
+    up = {
+        m: sorted(d for d in deps if not d.startswith("sakecli.core"))
+        for m, deps in graph.items()
+        if m.startswith("sakecli.core")
+    }
     assert not {m: d for m, d in up.items() if d}, up
     # circles (the package's lazy front doors, `sakecli.SAKE` and the like, are not imports of a module)
     graph["sakecli"] = set()
@@ -199,8 +217,12 @@ def test_a_new_option_is_one_row_plus_the_code_that_uses_it(monkeypatch, tmp_pat
     assert options().local_dummy == 0.5 and options.from_values({"local.dummy": 2.0}).local_dummy == 2.0
     # declared by its stage, the value the chain hands over is part of that stage's hash
     local = STAGE["local"]
-    table = {**STAGE, "local": stages.Stage(local.name, local.inputs, local.params + (row.key,), local.code,
-                                            local.schema, local.help)}
+    table = {
+        **STAGE,
+        "local": stages.Stage(
+            local.name, local.inputs, local.params + (row.key,), local.code, local.schema, local.help
+        ),
+    }
 
     class Data:
         checksum = "data"

@@ -77,8 +77,11 @@ def test_checks_in_blocks_refuse_with_the_whole_load_s_words(tmp_path, roll, kin
     bad = roll.copy()
     bad[[7, 300, 301, 2000, 2001, 2002, 5999]] = np.nan
     huge = roll * 1e60
-    for X, message in ((bad, r"has 7 rows with NaN or inf values \(rows 7, 300, 301, 2000, 2001, \.\.\.\)"),
-                       (huge, "coordinates up to"), (roll * 1e-60, "spans only")):
+    for X, message in (
+        (bad, r"has 7 rows with NaN or inf values \(rows 7, 300, 301, 2000, 2001, \.\.\.\)"),
+        (huge, "coordinates up to"),
+        (roll * 1e-60, "spans only"),
+    ):
         folder = tmp_path / str(abs(hash(message)))
         folder.mkdir()
         cfg = _write(folder, X, kind)
@@ -191,8 +194,9 @@ ROLL = {"dim": 2, "solve": {"landmarks": 600}, "local": {"chunk_size": 300}}
 
 
 @pytest.mark.parametrize("kind", ["npy", "hdf5", "zarr"])
-def test_sake_run_on_a_file_left_in_place_writes_the_in_memory_embedding(sake, write_config, tmp_path, roll,
-                                                                         kind, monkeypatch):
+def test_sake_run_on_a_file_left_in_place_writes_the_in_memory_embedding(
+    sake, write_config, tmp_path, roll, kind, monkeypatch
+):
     data = _write(tmp_path, roll, kind)
     config = write_config({**ROLL, "data": data})
     assert sake("run", config, "-q").exit_code == 0
@@ -257,7 +261,8 @@ def _write_with_truth(folder, X, U, kind):
 
 @pytest.mark.parametrize("kind", ["hdf5", "zarr"])
 def test_a_truth_beside_a_file_left_in_place_stays_in_the_file_and_gives_the_same_errors(
-        sake, write_config, tmp_path, kind, monkeypatch):
+    sake, write_config, tmp_path, kind, monkeypatch
+):
     X, U = swiss_roll(6000, seed=0)
     data = _write_with_truth(tmp_path, X, U, kind)
     whole = loaders.load_data(dict(data), lazy=False)
@@ -324,10 +329,12 @@ def test_an_image_folder_left_in_place_decodes_the_rows_the_whole_load_reads(tmp
 
 
 @pytest.mark.parametrize("landmarks", [150, "none"])
-def test_sake_run_on_an_image_folder_left_in_place_writes_the_in_memory_embedding(sake, write_config, tmp_path,
-                                                                                   monkeypatch, landmarks):
-    config = write_config({"dim": 2, "data": _image_folder(tmp_path / "imgs", n=400),
-                           "solve": {"landmarks": landmarks}})
+def test_sake_run_on_an_image_folder_left_in_place_writes_the_in_memory_embedding(
+    sake, write_config, tmp_path, monkeypatch, landmarks
+):
+    config = write_config(
+        {"dim": 2, "data": _image_folder(tmp_path / "imgs", n=400), "solve": {"landmarks": landmarks}}
+    )
     assert sake("run", config, "-q").exit_code == 0
     keys = ("Z", "names") + (("landmark_rows",) if landmarks != "none" else ())
     with h5py.File(tmp_path / "run" / "embedding.h5") as f:

@@ -71,8 +71,9 @@ def test_info_names_the_solver_the_blas_and_the_kernels(sake):
 
 
 def test_cached_kernels_follow_numba_cache_dir(tmp_path):
-    script = ("from sakecli.kernel_cache import cache_folder, cached_kernels\n"
-              "print(cache_folder()); print(*cached_kernels())")
+    script = (
+        "from sakecli.kernel_cache import cache_folder, cached_kernels\nprint(cache_folder()); print(*cached_kernels())"
+    )
     env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path))
     res = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env, timeout=120)
     assert res.returncode == 0, res.stderr
@@ -151,13 +152,21 @@ def test_release_files_are_there():
 def test_the_wheel_carries_the_package_data(tmp_path):
     import zipfile
 
-    res = subprocess.run([sys.executable, "-m", "build", "--wheel", "--outdir", str(tmp_path), ROOT],
-                         capture_output=True, text=True, timeout=600)
+    res = subprocess.run(
+        [sys.executable, "-m", "build", "--wheel", "--outdir", str(tmp_path), ROOT],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert res.returncode == 0, res.stderr[-2000:]
     (wheel,) = tmp_path.glob("sakecli-*.whl")
     names = set(zipfile.ZipFile(wheel).namelist())
-    for name in ("sakecli/templates/config.yaml", "sakecli/templates/deform.yaml", "sakecli/data/meshes/bar.off",
-                 "sakecli/__main__.py"):
+    for name in (
+        "sakecli/templates/config.yaml",
+        "sakecli/templates/deform.yaml",
+        "sakecli/data/meshes/bar.off",
+        "sakecli/__main__.py",
+    ):
         assert name in names
     assert any(n.endswith("licenses/LICENSE") for n in names)
     assert not any(n.endswith((".nbi", ".nbc")) for n in names)  # no compiled kernels of this machine

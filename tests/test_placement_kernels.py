@@ -76,7 +76,7 @@ def test_compiled_placement_is_the_same_bits_in_any_order_and_call(fitted):
     once = T.place_chunk(X_new, X_train, graph, Z, nbrs, k, 16, 2)
     perm = np.random.default_rng(0).permutation(X_new.shape[0])
     again = T.place_chunk(X_new[perm], X_train, graph, Z, nbrs, k, 16, 2)
-    parts = [T.place_chunk(X_new[a:a + 37], X_train, graph, Z, nbrs, k, 16, 2) for a in range(0, len(X_new), 37)]
+    parts = [T.place_chunk(X_new[a : a + 37], X_train, graph, Z, nbrs, k, 16, 2) for a in range(0, len(X_new), 37)]
     for key in once:
         assert np.array_equal(again[key], once[key][perm]), key
         assert np.array_equal(np.concatenate([p[key] for p in parts]), once[key]), key
@@ -147,8 +147,17 @@ def test_tangent_mds_and_affine_weights_match_the_fit_helpers(fitted):
     for i in range(X_new.shape[0]):
         T_ref, T_new = np.empty((m, d)), np.empty((m, d))
         LK._tangent(gram[i], d, T_ref)
-        PK.tangent_coordinates(gram[i], d, T_new, np.empty((m, m)), np.empty(m), np.empty((3, 3)), np.empty(3),
-                               np.empty((3, 3)), np.empty((3, 3)))
+        PK.tangent_coordinates(
+            gram[i],
+            d,
+            T_new,
+            np.empty((m, m)),
+            np.empty(m),
+            np.empty((3, 3)),
+            np.empty(3),
+            np.empty((3, 3)),
+            np.empty((3, 3)),
+        )
         scale = np.abs(gram[i]).max()
         assert np.allclose(T_new @ T_new.T, T_ref @ T_ref.T, rtol=0, atol=1e-12 * scale)
         adj = np.empty((m, m), bool)
@@ -157,14 +166,36 @@ def test_tangent_mds_and_affine_weights_match_the_fit_helpers(fitted):
         LK._neighborhood_sqdist(gram[i], adj, d, True, False, S, T_ref)
         Y_ref, Y_new = np.empty((m, d)), np.empty((m, d))
         r_ref = LK._local_mds(S.copy(), d, Y_ref, T_ref)
-        r_new = PK.local_mds(S, d, Y_new, T_ref, np.empty((m, m)), np.empty(d), np.empty((m, d)), np.empty((m, d)),
-                             np.empty((m, d)), np.empty((d, d)), np.empty(d), np.empty((d, d)), np.empty((d, d)))
+        r_new = PK.local_mds(
+            S,
+            d,
+            Y_new,
+            T_ref,
+            np.empty((m, m)),
+            np.empty(d),
+            np.empty((m, d)),
+            np.empty((m, d)),
+            np.empty((m, d)),
+            np.empty((d, d)),
+            np.empty(d),
+            np.empty((d, d)),
+            np.empty((d, d)),
+        )
         assert np.allclose(Y_new @ Y_new.T, Y_ref @ Y_ref.T, rtol=0, atol=1e-11 * np.abs(S).max())
-        assert abs(r_new ** 2 - r_ref ** 2) <= 1e-13
+        assert abs(r_new**2 - r_ref**2) <= 1e-13
         w_ref, w_new = np.empty(m - 1), np.empty(m - 1)
         LK._affine_weights(Y_ref, w_ref)
-        PK.affine_weights(Y_ref, w_new, np.empty((m - 1, d)), np.empty((d, d)), np.empty(d), np.empty((d, d)),
-                          np.empty((d, d)), np.empty(d), np.empty(d))
+        PK.affine_weights(
+            Y_ref,
+            w_new,
+            np.empty((m - 1, d)),
+            np.empty((d, d)),
+            np.empty(d),
+            np.empty((d, d)),
+            np.empty((d, d)),
+            np.empty(d),
+            np.empty(d),
+        )
         assert np.allclose(w_new, w_ref, rtol=1e-10, atol=1e-12)
 
 

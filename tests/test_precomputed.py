@@ -101,7 +101,6 @@ def test_landmark_mds_recovers_a_flat_point_set():
     assert affine_error(landmark_mds(rows, distances, 2), U) < 1e-10
 
 
-
 def test_unscaled_output_is_checked_at_the_local_scale():
     # rescale=False returns unit-variance principal axes; the self-check is of the finished map before that
     X, U = s_curve(800, 0)
@@ -110,5 +109,5 @@ def test_unscaled_output_is_checked_at_the_local_scale():
         warnings.simplefilter("always")
         model = SAKE(metric="precomputed", rescale=False).fit(A)
     assert not any("self-check" in str(w.message) for w in caught)
-    np.testing.assert_allclose(np.mean(model.embedding_ ** 2, axis=0), 1.0)
+    np.testing.assert_allclose(np.mean(model.embedding_**2, axis=0), 1.0)
     assert affine_error(model.embedding_, U) <= 0.6 * isomap_error(A, 10, U)

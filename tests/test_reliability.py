@@ -25,8 +25,12 @@ from sakecli.data.generators import flat_patch, swiss_roll
 
 from .conftest import snapshot
 
-ROLL = {"data": {"generator": "swiss_roll", "n": 500, "seed": 0}, "dim": 2, "graph": {"k": 10},
-        "neighborhoods": {"K": 12}}
+ROLL = {
+    "data": {"generator": "swiss_roll", "n": 500, "seed": 0},
+    "dim": 2,
+    "graph": {"k": 10},
+    "neighborhoods": {"K": 12},
+}
 
 
 @pytest.fixture
@@ -57,18 +61,33 @@ def test_nan_rows_are_named(sake, write_config, tmp_path, done_run):
     X, _ = swiss_roll(300, seed=0)
     X[[3, 7, 11]] = np.nan
     X[20, 1] = np.inf
-    _bad(sake, write_config, tmp_path, done_run, {**ROLL, "data": _save(tmp_path, "nan.npy", X)},
-         "4 rows with NaN or inf", "rows 3, 7, 11, 20")
+    _bad(
+        sake,
+        write_config,
+        tmp_path,
+        done_run,
+        {**ROLL, "data": _save(tmp_path, "nan.npy", X)},
+        "4 rows with NaN or inf",
+        "rows 3, 7, 11, 20",
+    )
 
 
 def test_fewer_points_than_K_plus_one(sake, write_config, tmp_path, done_run):
     X, _ = swiss_roll(12, seed=0)
-    _bad(sake, write_config, tmp_path, done_run, {**ROLL, "data": _save(tmp_path, "few.npy", X)},
-         "neighborhoods.K = 12", "K+1 = 13")
+    _bad(
+        sake,
+        write_config,
+        tmp_path,
+        done_run,
+        {**ROLL, "data": _save(tmp_path, "few.npy", X)},
+        "neighborhoods.K = 12",
+        "K+1 = 13",
+    )
 
 
-@pytest.mark.parametrize("dim,needle", [(4, "dim = 4 must not exceed the data's dimension D = 3"),
-                                        (0, "'dim' must be a positive integer")])
+@pytest.mark.parametrize(
+    "dim,needle", [(4, "dim = 4 must not exceed the data's dimension D = 3"), (0, "'dim' must be a positive integer")]
+)
 def test_dim_out_of_range(sake, write_config, tmp_path, done_run, dim, needle):
     _bad(sake, write_config, tmp_path, done_run, {**ROLL, "dim": dim, "neighborhoods": {"K": 12}}, needle)
 
@@ -78,24 +97,56 @@ def test_k_and_K_out_of_range(sake, write_config, tmp_path, done_run):
     data = _save(tmp_path, "small.npy", X)
     _bad(sake, write_config, tmp_path, done_run, {**ROLL, "data": data, "graph": {"k": 45}}, "graph.k = 45")
     _bad(sake, write_config, tmp_path, done_run, {**ROLL, "graph": {"k": 0}}, "'graph.k' must be at least 1")
-    _bad(sake, write_config, tmp_path, done_run, {**ROLL, "neighborhoods": {"K": 2}}, "'neighborhoods.K' must be at least dim + 2")
+    _bad(
+        sake,
+        write_config,
+        tmp_path,
+        done_run,
+        {**ROLL, "neighborhoods": {"K": 2}},
+        "'neighborhoods.K' must be at least dim + 2",
+    )
 
 
 def test_empty_and_wrongly_shaped_files(sake, write_config, tmp_path, done_run):
     (tmp_path / "empty.csv").write_text("")
     _bad(sake, write_config, tmp_path, done_run, {**ROLL, "data": {"path": str(tmp_path / "empty.csv")}}, "empty")
-    _bad(sake, write_config, tmp_path, done_run, {**ROLL, "data": _save(tmp_path, "cube.npy", np.zeros((4, 4, 4)))},
-         "shape (4, 4, 4)")
-    _bad(sake, write_config, tmp_path, done_run, {**ROLL, "data": _save(tmp_path, "none.npy", np.zeros((0, 3)))},
-         "empty or too small")
+    _bad(
+        sake,
+        write_config,
+        tmp_path,
+        done_run,
+        {**ROLL, "data": _save(tmp_path, "cube.npy", np.zeros((4, 4, 4)))},
+        "shape (4, 4, 4)",
+    )
+    _bad(
+        sake,
+        write_config,
+        tmp_path,
+        done_run,
+        {**ROLL, "data": _save(tmp_path, "none.npy", np.zeros((0, 3)))},
+        "empty or too small",
+    )
     (tmp_path / "junk.npy").write_bytes(b"not a numpy file")
-    _bad(sake, write_config, tmp_path, done_run, {**ROLL, "data": {"path": str(tmp_path / "junk.npy")}},
-         "cannot read .npy file")
+    _bad(
+        sake,
+        write_config,
+        tmp_path,
+        done_run,
+        {**ROLL, "data": {"path": str(tmp_path / "junk.npy")}},
+        "cannot read .npy file",
+    )
 
 
 def test_unknown_key_suggests_the_closest(sake, write_config, tmp_path, done_run):
-    _bad(sake, write_config, tmp_path, done_run, {**ROLL, "neighborhoods": {"KK": 12}},
-         "unknown config key 'neighborhoods.KK'", "did you mean 'K'?")
+    _bad(
+        sake,
+        write_config,
+        tmp_path,
+        done_run,
+        {**ROLL, "neighborhoods": {"KK": 12}},
+        "unknown config key 'neighborhoods.KK'",
+        "did you mean 'K'?",
+    )
     _bad(sake, write_config, tmp_path, done_run, {**ROLL, "solv": {}}, "did you mean 'solve'?")
 
 
@@ -143,8 +194,10 @@ def test_degenerate_neighborhoods_give_no_nan(sake, write_config, tmp_path):
     tail = np.column_stack([1.0 + np.linspace(0.02, 0.6, 30), np.full(30, 0.5), np.zeros(30)])
     frame = np.linalg.qr(rng.standard_normal((3, 3)))[0]
     X = np.vstack([patch, tail]) @ frame.T
-    res = sake("run", write_config({**ROLL, "data": _save(tmp_path, "tail.npy", X), "graph": {"k": 8},
-                                    "neighborhoods": {"K": 12}}))
+    res = sake(
+        "run",
+        write_config({**ROLL, "data": _save(tmp_path, "tail.npy", X), "graph": {"k": 8}, "neighborhoods": {"K": 12}}),
+    )
     assert res.exit_code == 0, res.output
     assert "degenerate neighborhoods" in res.output
     with h5py.File(tmp_path / "run" / "embedding.h5") as f:
@@ -224,8 +277,11 @@ def test_full_disk_keeps_the_old_artifact(sake, write_config, tmp_path, done_run
 
 def _kill_during(tmp_path, cfg_path, marker):
     """Start `sake run`, SIGKILL it once ``marker`` exists (the stage after it is running)."""
-    proc = subprocess.Popen([sys.executable, "-m", "sakecli.cli", "run", cfg_path, "-q"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "sakecli.cli", "run", cfg_path, "-q"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     deadline = time.time() + 120
     while not os.path.exists(marker) and time.time() < deadline and proc.poll() is None:
         time.sleep(0.01)
@@ -237,8 +293,12 @@ def _kill_during(tmp_path, cfg_path, marker):
 
 
 def test_sigkill_during_local_and_solve_then_resume(sake, write_config, tmp_path):
-    cfg = {"data": {"generator": "swiss_roll", "n": 30000, "seed": 0}, "dim": 2, "graph": {"k": 10},
-           "neighborhoods": {"K": 30}}
+    cfg = {
+        "data": {"generator": "swiss_roll", "n": 30000, "seed": 0},
+        "dim": 2,
+        "graph": {"k": 10},
+        "neighborhoods": {"K": 30},
+    }
     clean = write_config({**cfg, "output": str(tmp_path / "clean")}, "clean.yaml")
     assert sake("run", clean, "-q").exit_code == 0
     with h5py.File(tmp_path / "clean" / "embedding.h5") as f:
@@ -287,14 +347,20 @@ def _refused(res, *needles):
     return res
 
 
-@pytest.mark.parametrize("target", ["graph.h5", "embedding.h5", "data", "new", "config", "foreign", "fifo",
-                                    "folder"])
+@pytest.mark.parametrize("target", ["graph.h5", "embedding.h5", "data", "new", "config", "foreign", "fifo", "folder"])
 def test_transform_output_never_replaces_an_input_or_foreign_file(sake, file_run, tmp_path, target):
     cfg, data, new = file_run
     run = str(tmp_path / "run")
-    paths = {"graph.h5": os.path.join(run, "graph.h5"), "embedding.h5": os.path.join(run, "embedding.h5"),
-             "data": data, "new": new, "config": cfg, "foreign": str(tmp_path / "notes.h5"),
-             "fifo": str(tmp_path / "pipe.h5"), "folder": str(tmp_path / "folder.h5")}
+    paths = {
+        "graph.h5": os.path.join(run, "graph.h5"),
+        "embedding.h5": os.path.join(run, "embedding.h5"),
+        "data": data,
+        "new": new,
+        "config": cfg,
+        "foreign": str(tmp_path / "notes.h5"),
+        "fifo": str(tmp_path / "pipe.h5"),
+        "folder": str(tmp_path / "folder.h5"),
+    }
     out = paths[target]
     if target == "foreign":
         (tmp_path / "notes.h5").write_text("my notes")
@@ -347,8 +413,9 @@ def test_data_under_an_artifact_name_is_refused_untouched(sake, write_config, tm
     assert os.listdir(dd) == ["graph.h5"]
 
 
-def test_foreign_file_at_a_later_artifact_name_is_refused_before_anything_is_written(sake, write_config, tmp_path,
-                                                                                   done_run):
+def test_foreign_file_at_a_later_artifact_name_is_refused_before_anything_is_written(
+    sake, write_config, tmp_path, done_run
+):
     (tmp_path / "run" / "embedding.h5").write_text("my embedding")
     expected = {**done_run, "embedding.h5": b"my embedding"}
     res = sake("run", write_config({**ROLL, "neighborhoods": {"K": 14}}))
@@ -370,8 +437,7 @@ def test_switching_to_each_with_a_component_smaller_than_K_embeds_it(sake, write
         assert f["Z"].shape == (308, 2) and np.isfinite(f["Z"][()]).all()
 
 
-def test_error_in_a_later_stage_puts_the_replaced_artifacts_back(sake, write_config, tmp_path, done_run,
-                                                                 monkeypatch):
+def test_error_in_a_later_stage_puts_the_replaced_artifacts_back(sake, write_config, tmp_path, done_run, monkeypatch):
     from sakecli.core import pipeline
     from sakecli.errors import SolverError
 
@@ -424,14 +490,23 @@ def _h5_case(tmp_path, case):
     return {"path": str(path)}
 
 
-H5_CASES = {"external_link": "external link", "external_link_missing": "external link", "virtual": "virtual",
-            "virtual_missing": "virtual", "group": "is a group", "soft_loop": "cannot be opened",
-            "truth_bytes": "must be numeric", "names_short": "'names'", "complex": "complex"}
+H5_CASES = {
+    "external_link": "external link",
+    "external_link_missing": "external link",
+    "virtual": "virtual",
+    "virtual_missing": "virtual",
+    "group": "is a group",
+    "soft_loop": "cannot be opened",
+    "truth_bytes": "must be numeric",
+    "names_short": "'names'",
+    "complex": "complex",
+}
 
 
 @pytest.mark.parametrize("case", sorted(H5_CASES))
-def test_hdf5_inputs_that_escape_the_fingerprint_or_are_malformed_are_refused(sake, write_config, tmp_path,
-                                                                             done_run, case):
+def test_hdf5_inputs_that_escape_the_fingerprint_or_are_malformed_are_refused(
+    sake, write_config, tmp_path, done_run, case
+):
     _bad(sake, write_config, tmp_path, done_run, {**ROLL, "data": _h5_case(tmp_path, case)}, H5_CASES[case])
 
 
@@ -439,8 +514,14 @@ def test_K_too_small_for_the_affine_kernel_is_refused_by_config_and_core(sake, w
     from sakecli.core.neighborhoods import minimum_neighborhood_size
 
     assert [minimum_neighborhood_size(d) for d in (1, 2, 3)] == [3, 4, 5]
-    _bad(sake, write_config, tmp_path, done_run, {**ROLL, "neighborhoods": {"K": 3}},
-         "'neighborhoods.K' must be at least dim + 2 = 4")
+    _bad(
+        sake,
+        write_config,
+        tmp_path,
+        done_run,
+        {**ROLL, "neighborhoods": {"K": 3}},
+        "'neighborhoods.K' must be at least dim + 2 = 4",
+    )
     X, _ = swiss_roll(200, seed=0)
     with pytest.raises(ValueError, match="at least n_components \\+ 2 = 4"):
         SAKE(n_neighbors=3, n_geodesic_neighbors=3).fit(X)
@@ -484,8 +565,9 @@ def test_plot_writes_exactly_the_file_it_reports(sake, done_run, tmp_path):
 
 def _cli(*args, timeout=300):
     """Run `sake` in a subprocess with a time limit: (exit code, stdout + stderr)."""
-    proc = subprocess.run([sys.executable, "-m", "sakecli.cli", *map(str, args)], capture_output=True, text=True,
-                          timeout=timeout)
+    proc = subprocess.run(
+        [sys.executable, "-m", "sakecli.cli", *map(str, args)], capture_output=True, text=True, timeout=timeout
+    )
     return proc.returncode, proc.stdout + proc.stderr
 
 
@@ -559,11 +641,19 @@ def _deform_config(tmp_path, **extra):
 
     V, _ = bar_mesh(segments=16)
     np.save(tmp_path / "bar.npy", V)
-    cfg = {"output": str(tmp_path / "d"), "input": str(tmp_path / "bar.npy"), "neighborhoods": {"K": 12},
-           "handles": [{"name": "bottom", "box": {"min": [-1, -1, -1], "max": [1, 1, 0.1]}},
-                       {"name": "top", "box": {"min": [-1, -1, 3.9], "max": [1, 1, 5]},
-                        "motion": {"axis": [0, 0, 1], "angle": 30, "center": [0, 0, 4],
-                                   "translate": [0.1, 0, 0]}}]}
+    cfg = {
+        "output": str(tmp_path / "d"),
+        "input": str(tmp_path / "bar.npy"),
+        "neighborhoods": {"K": 12},
+        "handles": [
+            {"name": "bottom", "box": {"min": [-1, -1, -1], "max": [1, 1, 0.1]}},
+            {
+                "name": "top",
+                "box": {"min": [-1, -1, 3.9], "max": [1, 1, 5]},
+                "motion": {"axis": [0, 0, 1], "angle": 30, "center": [0, 0, 4], "translate": [0.1, 0, 0]},
+            },
+        ],
+    }
     cfg.update(extra)
     return cfg
 
@@ -598,8 +688,9 @@ def test_an_interrupt_inside_a_native_callback_waits_for_sakecli_code(monkeypatc
 
     monkeypatch.setattr(cli, "INTERRUPT_RETRY_SECONDS", 30.0)
     ours = frame(os.path.join(os.sep, "x", "sakecli", "core", "local.py"))
-    assert cli._interrupt(signal.SIGINT, frame(os.path.join(os.sep, "x", "numba", "core", "serialize.py"), ours)) \
-        is None  # inside numba's cache loader: not raised there
+    assert (
+        cli._interrupt(signal.SIGINT, frame(os.path.join(os.sep, "x", "numba", "core", "serialize.py"), ours)) is None
+    )  # inside numba's cache loader: not raised there
     assert cli._retry_pending and signal.getitimer(signal.ITIMER_REAL)[0] > 0
     assert cli._interrupt(signal.SIGALRM, frame(os.path.join(os.sep, "lib", "weakref.py"), ours)) is None
     with pytest.raises(KeyboardInterrupt):
@@ -611,17 +702,30 @@ def test_an_interrupt_inside_a_native_callback_waits_for_sakecli_code(monkeypatc
 def test_sigint_at_random_moments_always_exits_130(tmp_path, write_config):
     import random
 
-    cfg = write_config({"data": {"generator": "swiss_roll", "n": 20000, "seed": 0}, "dim": 2, "graph": {"k": 10},
-                        "neighborhoods": {"K": 30}})
+    cfg = write_config(
+        {
+            "data": {"generator": "swiss_roll", "n": 20000, "seed": 0},
+            "dim": 2,
+            "graph": {"k": 10},
+            "neighborhoods": {"K": 30},
+        }
+    )
     rnd = random.Random(0)
     for trial in range(16):
         run = tmp_path / "run"
-        proc = subprocess.Popen([sys.executable, "-m", "sakecli.cli", "run", cfg, "-q", "--force"],
-                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "sakecli.cli", "run", cfg, "-q", "--force"],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
         marker = run / ("graph.h5" if trial % 2 else "neighborhoods.h5")
         deadline = time.time() + 120
-        while not (marker.exists() and marker.stat().st_mtime > deadline - 120) and proc.poll() is None \
-                and time.time() < deadline:
+        while (
+            not (marker.exists() and marker.stat().st_mtime > deadline - 120)
+            and proc.poll() is None
+            and time.time() < deadline
+        ):
             time.sleep(0.005)
         time.sleep(rnd.uniform(0.0, 0.6))
         proc.send_signal(signal.SIGINT)
@@ -661,8 +765,9 @@ def test_zero_byte_npy_is_a_clear_error(sake, write_config, tmp_path, file_run, 
     _refused(res, "empty")
 
 
-@pytest.mark.parametrize("scale,needle", [(1e55, "overflow"), (1e160, "overflow"), (1e-55, "underflow"),
-                                         (1e-310, "underflow")])
+@pytest.mark.parametrize(
+    "scale,needle", [(1e55, "overflow"), (1e160, "overflow"), (1e-55, "underflow"), (1e-310, "underflow")]
+)
 def test_coordinates_outside_the_dynamic_range_are_refused(sake, write_config, tmp_path, done_run, scale, needle):
     X = swiss_roll(300, seed=0)[0] * scale
     _bad(sake, write_config, tmp_path, done_run, {**ROLL, "data": _save(tmp_path, "s.npy", X)}, needle, "rescale")
@@ -686,7 +791,7 @@ def test_coordinates_inside_the_dynamic_range_are_embedded_at_their_scale():
 CONFIG_TEXTS = {
     "non_utf8": (b"output: run\ndim: \xff\xfe\n", "not UTF-8"),
     "integer_key": (b"output: run\n1: 2\ndata: {generator: swiss_roll}\n", "must be a name"),
-    "nul_in_output": (b"output: \"ru\\0n\"\ndata: {generator: swiss_roll}\n", "NUL"),
+    "nul_in_output": (b'output: "ru\\0n"\ndata: {generator: swiss_roll}\n', "NUL"),
     "deep_nesting": (b"dim: " + b"[" * 5000 + b"]" * 5000 + b"\n", "Error:"),
     "recursive_alias": (b"output: run\ndim: &a [*a]\n", "expands to more than"),
 }
@@ -719,19 +824,31 @@ def test_out_of_range_config_values_are_refused_before_any_stage(sake, write_con
 
 def test_modes_beyond_the_points_are_refused_before_any_stage(sake, write_config, tmp_path, done_run):
     X = swiss_roll(60, seed=0)[0]
-    _bad(sake, write_config, tmp_path, done_run, {**ROLL, "data": _save(tmp_path, "s.npy", X),
-                                                  "solve": {"modes": 100}}, "solve.modes = 100 must be smaller")
+    _bad(
+        sake,
+        write_config,
+        tmp_path,
+        done_run,
+        {**ROLL, "data": _save(tmp_path, "s.npy", X), "solve": {"modes": 100}},
+        "solve.modes = 100 must be smaller",
+    )
 
 
 def test_identical_points_are_a_clear_error(sake, write_config, tmp_path, done_run):
-    _bad(sake, write_config, tmp_path, done_run, {**ROLL, "data": _save(tmp_path, "same.npy", np.ones((50, 3)))},
-         "the data has 1 distinct points")
+    _bad(
+        sake,
+        write_config,
+        tmp_path,
+        done_run,
+        {**ROLL, "data": _save(tmp_path, "same.npy", np.ones((50, 3)))},
+        "the data has 1 distinct points",
+    )
 
 
 @pytest.mark.parametrize("n_distinct", [1, 2])
 def test_api_names_too_few_distinct_points(n_distinct):
     X = np.ones((50, 3))
-    X[:n_distinct - 1] = 0.0
+    X[: n_distinct - 1] = 0.0
     for k, K in ((None, None), (3, 4)):
         with pytest.raises(ValueError, match=f"the data has {n_distinct} distinct points; .* needs at least 5"):
             SAKE(n_neighbors=k, n_geodesic_neighbors=K).fit(X)
@@ -782,12 +899,12 @@ def test_complex_deform_input_is_refused(sake, write_config, tmp_path):
     from sakecli.core.mesh import bar_mesh
 
     np.save(tmp_path / "c.npy", bar_mesh(segments=16)[0] + 1j)
-    _refused(sake("deform", write_config(_deform_config(tmp_path, input=str(tmp_path / "c.npy")), "d.yaml")),
-             "complex")
+    _refused(sake("deform", write_config(_deform_config(tmp_path, input=str(tmp_path / "c.npy")), "d.yaml")), "complex")
 
 
-@pytest.mark.parametrize("out,needle", [("x.jpg", "ending in .png"), ("x.xyz", "ending in .png"),
-                                        ("file.txt/x.png", "cannot write")])
+@pytest.mark.parametrize(
+    "out,needle", [("x.jpg", "ending in .png"), ("x.xyz", "ending in .png"), ("file.txt/x.png", "cannot write")]
+)
 def test_plot_output_paths(sake, done_run, tmp_path, out, needle):
     (tmp_path / "file.txt").write_text("text")
     _refused(sake("plot", tmp_path / "run" / "embedding.h5", "-o", tmp_path / out), needle)
@@ -883,7 +1000,7 @@ def test_full_disk_at_every_artifact_write(sake, write_config, tmp_path, monkeyp
         monkeypatch.undo()
         _refused(res, f"no space left on the device while writing '{run / name}'")
         left = sorted(n for n in os.listdir(run) if n not in (".sake.lock", ".sake-cache"))
-        assert left == sorted(order[:order.index(name)]), (k, left)  # the finished ones, no temp file
+        assert left == sorted(order[: order.index(name)]), (k, left)  # the finished ones, no temp file
         for earlier in left:
             assert _bytes(run / earlier) == done[earlier]
             read_artifact(str(run / earlier))
@@ -915,8 +1032,12 @@ def _tmpfs(path, size):
     """Mount a tmpfs of ``size`` at path (root only); False when it cannot be mounted."""
     path.mkdir()
     try:
-        return subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)],
-                              capture_output=True, timeout=10).returncode == 0
+        return (
+            subprocess.run(
+                ["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)], capture_output=True, timeout=10
+            ).returncode
+            == 0
+        )
     except (OSError, subprocess.SubprocessError):
         return False
 
@@ -949,6 +1070,7 @@ class CaseTimeout(Exception):
 
 def _with_time_limit(fn, *args):
     """Run fn(*args) with a SIGALRM time limit; CaseTimeout when it is exceeded."""
+
     def expire(signum, frame):
         raise CaseTimeout(f"ran past {CASE_TIME_LIMIT} s")
 
@@ -985,8 +1107,10 @@ def _points(draw):
     D = draw.pick([3, 3, 3, 4, 2, 1])
     rng = np.random.default_rng(draw.integer(0, 1000))
     X = rng.standard_normal((n, D))
-    oddity = draw.pick(["none"] * 24 + ["nan", "huge", "tiny", "negzero", "dup", "same", "int", "float32",
-                                        "complex", "bool", "1d", "3d"])
+    oddity = draw.pick(
+        ["none"] * 24
+        + ["nan", "huge", "tiny", "negzero", "dup", "same", "int", "float32", "complex", "bool", "1d", "3d"]
+    )
     if oddity == "nan" and n:
         X[rng.integers(n)] = np.nan
     elif oddity == "huge":
@@ -1026,8 +1150,7 @@ def _h5_with(path, X, kind, folder):
             f["X"] = h5py.ExternalLink(str(folder / "src.h5"), "X")
         elif kind == "virtual" and X.ndim >= 1:
             layout = h5py.VirtualLayout(shape=X.shape, dtype=X.dtype)
-            layout[...] = h5py.VirtualSource(str(folder / ("src.h5" if X.size % 2 else "gone.h5")), "X",
-                                             shape=X.shape)
+            layout[...] = h5py.VirtualSource(str(folder / ("src.h5" if X.size % 2 else "gone.h5")), "X", shape=X.shape)
             f.create_virtual_dataset("X", layout)
         elif kind == "group":
             f.create_group("X")
@@ -1037,27 +1160,38 @@ def _h5_with(path, X, kind, folder):
 
 def _write_data(draw, folder, X):
     """Write X as one of the data sources; returns the config's data section."""
-    kind = draw.pick(["npy"] * 4 + ["csv", "h5", "images"] * 2 + ["empty_npy", "truncated_npy", "junk_csv",
-                                                                  "h5_link", "h5_virtual", "h5_group", "h5_loop",
-                                                                  "generator"])
+    kind = draw.pick(
+        ["npy"] * 4
+        + ["csv", "h5", "images"] * 2
+        + ["empty_npy", "truncated_npy", "junk_csv", "h5_link", "h5_virtual", "h5_group", "h5_loop", "generator"]
+    )
     if kind == "npy":
         np.save(folder / "x.npy", X)
         return {"path": str(folder / "x.npy")}
     if kind in ("empty_npy", "truncated_npy"):
         np.save(folder / "x.npy", X)
         data = (folder / "x.npy").read_bytes()
-        (folder / "x.npy").write_bytes(b"" if kind == "empty_npy" else data[:len(data) // 2])
+        (folder / "x.npy").write_bytes(b"" if kind == "empty_npy" else data[: len(data) // 2])
         return {"path": str(folder / "x.npy")}
     if kind == "csv":
-        np.savetxt(folder / "x.csv", np.atleast_2d(X.real if np.iscomplexobj(X) else X).reshape(X.shape[0], -1)
-                   if X.size else np.zeros((0, 1)), delimiter=",")
+        np.savetxt(
+            folder / "x.csv",
+            np.atleast_2d(X.real if np.iscomplexobj(X) else X).reshape(X.shape[0], -1) if X.size else np.zeros((0, 1)),
+            delimiter=",",
+        )
         return {"path": str(folder / "x.csv")}
     if kind == "junk_csv":
         (folder / "x.csv").write_bytes(draw.bytes(60))
         return {"path": str(folder / "x.csv")}
     if kind.startswith("h5"):
-        _h5_with(folder / "x.h5", X, {"h5": "plain", "h5_link": "external", "h5_virtual": "virtual",
-                                      "h5_group": "group", "h5_loop": "loop"}[kind], folder)
+        _h5_with(
+            folder / "x.h5",
+            X,
+            {"h5": "plain", "h5_link": "external", "h5_virtual": "virtual", "h5_group": "group", "h5_loop": "loop"}[
+                kind
+            ],
+            folder,
+        )
         return {"path": str(folder / "x.h5")}
     if kind == "images":
         import imageio.v3 as iio
@@ -1066,7 +1200,9 @@ def _write_data(draw, folder, X):
         images.mkdir()
         for i in range(draw.pick([40, 0, 3])):
             t = 2 * np.pi * i / 40
-            iio.imwrite(images / f"i{i:02d}.png", (127 + 120 * np.sin(t + np.arange(16).reshape(4, 4))).astype(np.uint8))
+            iio.imwrite(
+                images / f"i{i:02d}.png", (127 + 120 * np.sin(t + np.arange(16).reshape(4, 4))).astype(np.uint8)
+            )
         special = draw.pick(["none", "fifo", "dir", "devlink", "truth_fifo", "truth_empty"])
         if special == "fifo":
             os.mkfifo(images / "zz.png")
@@ -1082,28 +1218,55 @@ def _write_data(draw, folder, X):
     return {"generator": "swiss_roll", "n": draw.integer(-2, 80), "noise": draw.pick([0, -1, 0.1])}
 
 
-ODD_VALUES = [None, -1, 0, 2.5, "2", True, [1], {"a": 1}, 10 ** 30, float("nan"), "\x00"]
+ODD_VALUES = [None, -1, 0, 2.5, "2", True, [1], {"a": 1}, 10**30, float("nan"), "\x00"]
 #: values a user may write for one key: words, sizes and addresses near the accepted ones
 ODD_KEY_VALUES = {
-    "solve.landmarks": ["auto", "none", "all", 5, 10 ** 9, 1.5],
+    "solve.landmarks": ["auto", "none", "all", 5, 10**9, 1.5],
     "graph.denoise": ["auto", "none", "yes", False],
     "engine.kind": ["dask", "local", "spark"],
-    "engine.workers": [1, 1000, 2 ** 40],
-    "engine.scheduler": ["", "garbage", "tcp://", "http://127.0.0.1:1", "tcp://127.0.0.1:1", "tcp://[::1]:99999",
-                         "tcp://127.0.0.1:abc", "inproc://x"],
+    "engine.workers": [1, 1000, 2**40],
+    "engine.scheduler": [
+        "",
+        "garbage",
+        "tcp://",
+        "http://127.0.0.1:1",
+        "tcp://127.0.0.1:1",
+        "tcp://[::1]:99999",
+        "tcp://127.0.0.1:abc",
+        "inproc://x",
+    ],
 }
 
 
 def _config(draw, folder, data):
     """A config with the odd keys and values a user may write; returns its YAML text."""
-    cfg = {"output": str(folder / "run"), "data": data, "dim": draw.pick([2] * 12 + [1, 3, 0, -1]),
-           "graph": {"k": draw.pick([None] * 8 + [8, 12, 1, -1, 30])},
-           "neighborhoods": {"K": draw.pick([None] * 8 + [16, 4, 3, 40, -1])}}
+    cfg = {
+        "output": str(folder / "run"),
+        "data": data,
+        "dim": draw.pick([2] * 12 + [1, 3, 0, -1]),
+        "graph": {"k": draw.pick([None] * 8 + [8, 12, 1, -1, 30])},
+        "neighborhoods": {"K": draw.pick([None] * 8 + [16, 4, 3, 40, -1])},
+    }
     mutation = draw.pick(["none"] * 16 + ["odd_value"] * 2 + ["odd_key", "int_key", "alias"])
     if mutation == "odd_value":
-        key = draw.pick(["dim", "graph.k", "neighborhoods.K", "solve.modes", "solve.seed", "solve.tol",
-                         "local.chunk_size", "output", "graph.components", "graph.denoise", "solve.landmarks",
-                         "engine.kind", "engine.workers", "engine.scheduler"])
+        key = draw.pick(
+            [
+                "dim",
+                "graph.k",
+                "neighborhoods.K",
+                "solve.modes",
+                "solve.seed",
+                "solve.tol",
+                "local.chunk_size",
+                "output",
+                "graph.components",
+                "graph.denoise",
+                "solve.landmarks",
+                "engine.kind",
+                "engine.workers",
+                "engine.scheduler",
+            ]
+        )
         node, *rest = key.split(".")
         value = draw.pick(ODD_VALUES + ODD_KEY_VALUES.get(key, []))
         if rest:
@@ -1157,7 +1320,7 @@ def _plant_remembered_state(folder, draw):
     elif kind == "dir":
         path.mkdir()
     elif kind == "pair":  # a hand-written pair, out of range or not
-        path.write_text(f'{{"pair": [{draw.pick([1, 8, 10 ** 6])}, {draw.pick([2, 16, 10 ** 6])}]}}')
+        path.write_text(f'{{"pair": [{draw.pick([1, 8, 10**6])}, {draw.pick([2, 16, 10**6])}]}}')
     else:
         path.write_bytes(b" " * (1 << 20))
 
@@ -1181,8 +1344,11 @@ def _run_transform_plot_inspect(folder, draw):
 
 
 #: what an estimator error may name: a parameter, or the property of X that is wrong
-API_ERROR_SUBJECT = re.compile(r"n_components|n_neighbors|n_geodesic_neighbors|sample|feature|distinct points|"
-                               r"NaN|infinity|2D|array with dim|dtype|complex|rescale the data", re.IGNORECASE)
+API_ERROR_SUBJECT = re.compile(
+    r"n_components|n_neighbors|n_geodesic_neighbors|sample|feature|distinct points|"
+    r"NaN|infinity|2D|array with dim|dtype|complex|rescale the data",
+    re.IGNORECASE,
+)
 #: the CLI's vocabulary, which the estimator must never speak (it accepts no config keys)
 CONFIG_WORDS = re.compile(r"\b(graph|neighborhoods|local|solve)\.[a-z_]+|\bdim = ")
 
@@ -1236,17 +1402,19 @@ def test_neighborhoods_that_do_not_tie_the_points_are_refused_clearly(tmp_path_f
     _property_case(tmp_path_factory, 17445)
 
 
-@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture,
-                                                                 HealthCheck.too_slow])
-@given(seed=st.integers(0, 2 ** 32 - 1))
+@settings(
+    max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow]
+)
+@given(seed=st.integers(0, 2**32 - 1))
 def test_property_no_input_or_config_ends_in_a_traceback_signal_or_hang(tmp_path_factory, seed):
     _property_case(tmp_path_factory, seed)
 
 
 @pytest.mark.slow
-@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture,
-                                                                  HealthCheck.too_slow])
-@given(seed=st.integers(0, 2 ** 32 - 1))
+@settings(
+    max_examples=400, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow]
+)
+@given(seed=st.integers(0, 2**32 - 1))
 def test_property_sweep_no_input_or_config_ends_in_a_traceback_signal_or_hang(tmp_path_factory, seed):
     _property_case(tmp_path_factory, seed)
 
@@ -1256,8 +1424,7 @@ def test_small_problems_repeat_bit_for_bit_and_dense_matches_lanczos(monkeypatch
     # fits differ by 3e-9 and sometimes return spurious eigenpairs; small problems are solved densely
     from sklearn.datasets import make_blobs
 
-    X, _ = make_blobs(n_samples=30, centers=[[0, 0, 0], [1, 1, 1]], random_state=0, n_features=2,
-                      cluster_std=0.1)
+    X, _ = make_blobs(n_samples=30, centers=[[0, 0, 0], [1, 1, 1]], random_state=0, n_features=2, cluster_std=0.1)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         runs = [SAKE().fit_transform(X) for _ in range(4)]
@@ -1267,8 +1434,7 @@ def test_small_problems_repeat_bit_for_bit_and_dense_matches_lanczos(monkeypatch
     from sakecli.params import EmbedOptions
 
     X, _ = swiss_roll(1200, seed=1)
-    r = embed.embed_points(X, EmbedOptions.from_values({"graph.k": 10, "neighborhoods.K": 20}),
-                           stop_after="local")
+    r = embed.embed_points(X, EmbedOptions.from_values({"graph.k": 10, "neighborhoods.K": 20}), stop_after="local")
     Q = pipeline.step_assemble(r.neighborhoods["index"], r.local["basis"])
     N = assemble.local_variance_form(r.neighborhoods["index"])
     w, V, info = solve_mod.lowest_eigenvectors(Q, 4, normalization=N)

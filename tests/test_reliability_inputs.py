@@ -20,8 +20,12 @@ from sakecli.errors import SakeWarning
 
 from .conftest import snapshot
 
-ROLL = {"data": {"generator": "swiss_roll", "n": 500, "seed": 0}, "dim": 2, "graph": {"k": 10},
-        "neighborhoods": {"K": 12}}
+ROLL = {
+    "data": {"generator": "swiss_roll", "n": 500, "seed": 0},
+    "dim": 2,
+    "graph": {"k": 10},
+    "neighborhoods": {"K": 12},
+}
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
@@ -69,6 +73,7 @@ def roll_run(sake, write_config, tmp_path):
 
 # -- sake plot replaces only its own figures -------------------------------------------------------------------------
 
+
 def test_plot_never_overwrites_a_foreign_png(sake, roll_run, tmp_path):
     art = tmp_path / "run" / "embedding.h5"
     mine = tmp_path / "mine.png"
@@ -100,8 +105,9 @@ def test_plot_never_overwrites_an_input_image_of_the_run(sake, write_config, tmp
     info.add_text(*PNG_MARKER)
     Image.open(last).save(last, pnginfo=info)
     assert is_sakecli_png(last)
-    cfg = write_config({"data": {"images": str(tmp_path / "imgs")}, "dim": 2, "graph": {"k": 8},
-                        "neighborhoods": {"K": 16}})
+    cfg = write_config(
+        {"data": {"images": str(tmp_path / "imgs")}, "dim": 2, "graph": {"k": 8}, "neighborhoods": {"K": 16}}
+    )
     res = sake("run", cfg, "-q")
     assert res.exit_code == 0, res.output
     images = snapshot(str(tmp_path / "imgs"))
@@ -113,6 +119,7 @@ def test_plot_never_overwrites_an_input_image_of_the_run(sake, write_config, tmp
 
 
 # -- the output folder is not the image folder ----------------------------------------------------------------------
+
 
 @pytest.mark.parametrize("output", ["imgs", "imgs/run", "."])
 def test_output_folder_and_image_folder_apart(sake, tmp_path, output):
@@ -157,26 +164,57 @@ def test_every_generator_accepts_its_own_defaults():
 
 #: (config overrides, estimator parameters, points, what the command line says, what the estimator says)
 BOTH_REFUSE = [
-    (["solve.modes=1000000000"], {"modes": 10 ** 9}, 300, "must be between 1 and 200", "range [1, 200]"),
+    (["solve.modes=1000000000"], {"modes": 10**9}, 300, "must be between 1 and 200", "range [1, 200]"),
     (["solve.modes=500"], {"modes": 500}, 300, "must be between 1 and 200", "range [1, 200]"),
-    (["solve.modes=150"], {"modes": 150}, 150, "solve.modes = 150 must be smaller than the number of distinct "
-     "points (150)", "modes = 150 must be smaller than the number of distinct points (150)"),
-    (["solve.modes=1"], {"modes": 1}, 300, "'solve.modes' must be at least dim = 2", "'modes' must be at least "
-     "n_components = 2"),
-    (["solve.seed=1099511627776"], {"random_state": 2 ** 40}, 300, "'solve.seed' must be between 0 and 4294967295",
-     "'random_state' parameter of SAKE must be an int in the range [0, 4294967295]"),
-    (["neighborhoods.K=3"], {"n_geodesic_neighbors": 3}, 300, "'neighborhoods.K' must be at least dim + 2 = 4",
-     "'n_geodesic_neighbors' must be at least n_components + 2 = 4"),
-    (["dim=4"], {"n_components": 4}, 300, "dim = 4 must not exceed the data's dimension D = 3",
-     "n_components = 4 must not exceed n_features = 3"),
-    (["graph.k=300"], {"n_neighbors": 300}, 300, "graph.k = 300 must be smaller than the number of distinct points",
-     "n_neighbors = 300 must be smaller than the number of distinct points"),
+    (
+        ["solve.modes=150"],
+        {"modes": 150},
+        150,
+        "solve.modes = 150 must be smaller than the number of distinct points (150)",
+        "modes = 150 must be smaller than the number of distinct points (150)",
+    ),
+    (
+        ["solve.modes=1"],
+        {"modes": 1},
+        300,
+        "'solve.modes' must be at least dim = 2",
+        "'modes' must be at least n_components = 2",
+    ),
+    (
+        ["solve.seed=1099511627776"],
+        {"random_state": 2**40},
+        300,
+        "'solve.seed' must be between 0 and 4294967295",
+        "'random_state' parameter of SAKE must be an int in the range [0, 4294967295]",
+    ),
+    (
+        ["neighborhoods.K=3"],
+        {"n_geodesic_neighbors": 3},
+        300,
+        "'neighborhoods.K' must be at least dim + 2 = 4",
+        "'n_geodesic_neighbors' must be at least n_components + 2 = 4",
+    ),
+    (
+        ["dim=4"],
+        {"n_components": 4},
+        300,
+        "dim = 4 must not exceed the data's dimension D = 3",
+        "n_components = 4 must not exceed n_features = 3",
+    ),
+    (
+        ["graph.k=300"],
+        {"n_neighbors": 300},
+        300,
+        "graph.k = 300 must be smaller than the number of distinct points",
+        "n_neighbors = 300 must be smaller than the number of distinct points",
+    ),
 ]
 
 
 @pytest.fixture
 def no_stage_runs(monkeypatch):
     """Make any step of the pipeline fail the test: a refusal must come before any work."""
+
     def forbidden(*args, **kwargs):
         raise AssertionError("a pipeline step ran before the settings were refused")
 
@@ -185,8 +223,9 @@ def no_stage_runs(monkeypatch):
 
 
 @pytest.mark.parametrize("overrides, params, n, cli_says, api_says", BOTH_REFUSE)
-def test_both_front_ends_refuse_the_same_settings_before_any_stage(sake, write_config, tmp_path, no_stage_runs,
-                                                                    overrides, params, n, cli_says, api_says):
+def test_both_front_ends_refuse_the_same_settings_before_any_stage(
+    sake, write_config, tmp_path, no_stage_runs, overrides, params, n, cli_says, api_says
+):
     cfg = write_config({**ROLL, "data": {"generator": "swiss_roll", "n": n, "seed": 0}})
     res = sake("run", cfg, *[a for o in overrides for a in ("--set", o)])
     _refused(res, cli_says)
@@ -207,8 +246,11 @@ def test_the_bounds_live_in_the_parameter_table():
 
 # -- transform of training rows after a landmark fit ---------------------------------------------------------------
 
-LANDMARK_ROLL = {"data": {"generator": "swiss_roll", "n": 600, "seed": 0, "params": {"height": 10.0}}, "dim": 2,
-                 "solve": {"landmarks": 200}}
+LANDMARK_ROLL = {
+    "data": {"generator": "swiss_roll", "n": 600, "seed": 0, "params": {"height": 10.0}},
+    "dim": 2,
+    "solve": {"landmarks": 200},
+}
 
 
 def test_landmark_transform_of_training_rows_gives_their_z(sake, write_config, tmp_path):
@@ -233,9 +275,13 @@ def test_landmark_transform_of_training_rows_gives_their_z(sake, write_config, t
 
 # -- the stage hash covers what solve.landmarks resolves to --------------------------------------------------------
 
+
 def _actions(output):
-    return {line.split()[0]: line.split()[1] for line in output.splitlines()
-            if line.split() and line.split()[0] in ("graph", "neighborhoods", "local", "assemble", "solve")}
+    return {
+        line.split()[0]: line.split()[1]
+        for line in output.splitlines()
+        if line.split() and line.split()[0] in ("graph", "neighborhoods", "local", "assemble", "solve")
+    }
 
 
 def test_landmarks_auto_then_none_skips_every_stage_where_auto_is_the_full_solve(sake, write_config):
@@ -262,8 +308,14 @@ console_main(sys.argv[1:])
 def test_an_interrupt_after_the_summary_exits_130_with_one_line(write_config, tmp_path):
     cfg = write_config(ROLL)
     env = dict(os.environ, PYTHONUNBUFFERED="1", PYTHONPATH=REPO + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    proc = subprocess.Popen([sys.executable, "-c", LATE_EXIT, "run", cfg, "-q"], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, env=env, text=True, cwd=str(tmp_path))
+    proc = subprocess.Popen(
+        [sys.executable, "-c", LATE_EXIT, "run", cfg, "-q"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        env=env,
+        text=True,
+        cwd=str(tmp_path),
+    )
     try:
         lines = []
         for line in proc.stdout:
@@ -289,8 +341,9 @@ def test_an_interrupt_inside_hdf5s_write_callback_is_retried(monkeypatch):
     from sakecli import artifacts, cli
 
     def frame(code, back=None):
-        return types.SimpleNamespace(f_code=types.SimpleNamespace(co_filename=code.co_filename,
-                                                                  co_name=code.co_name), f_back=back)
+        return types.SimpleNamespace(
+            f_code=types.SimpleNamespace(co_filename=code.co_filename, co_name=code.co_name), f_back=back
+        )
 
     monkeypatch.setattr(cli, "INTERRUPT_RETRY_SECONDS", 30.0)
     ours = frame(cli.print_summary.__code__)

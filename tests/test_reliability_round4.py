@@ -21,8 +21,12 @@ from sakecli.data.generators import swiss_roll
 
 from .conftest import snapshot
 
-ROLL = {"data": {"generator": "swiss_roll", "n": 400, "seed": 0}, "dim": 2, "graph": {"k": 10},
-        "neighborhoods": {"K": 14}}
+ROLL = {
+    "data": {"generator": "swiss_roll", "n": 400, "seed": 0},
+    "dim": 2,
+    "graph": {"k": 10},
+    "neighborhoods": {"K": 14},
+}
 ARTIFACTS = ("graph.h5", "neighborhoods.h5", "local.h5", "assemble.h5", "embedding.h5")
 
 
@@ -69,8 +73,7 @@ def test_temporary_names_are_unpredictable_and_created_exclusively(tmp_path, vic
     assert a[1] != b[1] and str(os.getpid()) not in os.path.basename(a[1])
 
 
-def test_links_at_the_old_predictable_temporary_names_are_never_written_through(sake, write_config, tmp_path,
-                                                                                 victim):
+def test_links_at_the_old_predictable_temporary_names_are_never_written_through(sake, write_config, tmp_path, victim):
     run = tmp_path / "run"
     run.mkdir()
     names = [*ARTIFACTS, "view.html"]
@@ -210,8 +213,9 @@ def test_a_data_file_that_vanishes_during_a_run_is_named_as_such(tmp_path):
 def test_a_closed_stdout_never_aborts_a_run(write_config, tmp_path):
     cfg = write_config(ROLL)
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [os.getcwd(), os.environ.get("PYTHONPATH")]))}
-    proc = subprocess.Popen([sys.executable, "-m", "sakecli.cli", "run", cfg], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, env=env)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "sakecli.cli", "run", cfg], stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env
+    )
     proc.stdout.readline()  # `| head -1`
     proc.stdout.close()
     err = proc.stderr.read().decode()
@@ -246,8 +250,9 @@ def test_a_long_frame_sequence_gets_one_size_note():
 
 
 @pytest.mark.parametrize("failure", ["ENOSPC", "EROFS"], ids=["full disk", "read-only cache folder"])
-def test_a_cache_that_cannot_be_written_leaves_the_run_and_the_cache_consistent(sake, write_config, tmp_path,
-                                                                                 monkeypatch, failure):
+def test_a_cache_that_cannot_be_written_leaves_the_run_and_the_cache_consistent(
+    sake, write_config, tmp_path, monkeypatch, failure
+):
     """A full disk while the run cache links its entries, or a read-only cache folder (simulated: the tests
     may run as root, whom permissions do not stop), costs the cache only: the run ends as it would."""
     from sakecli import run_cache
@@ -287,23 +292,40 @@ def test_a_cache_that_cannot_be_written_leaves_the_run_and_the_cache_consistent(
 # tests/test_reliability_runtime.py (test_a_special_or_huge_file_at_the_memory_s_name_is_never_read).
 
 #: written path -> (the command that writes it, the exit code with a file planted at its final name)
-WRITTEN = {**{f"run/{name}": ("run", 2) for name in ARTIFACTS},
-           "run/.sake-cache/ENTRY": ("run", 0), "run/.sake-cache/verified.json": ("run", 0),
-           "run/view.html": ("view", 2), "run/embedding.png": ("plot", 2), "t.h5": ("transform", 2),
-           "deform/deform.h5": ("deform", 2), "deform/deformed.off": ("deform", 2),
-           "deform/frames/deformed_0002.off": ("deform", 2)}
-FAST_SWEEP = {("run/embedding.h5", "link", "temporary"), ("run/view.html", "link", "final"),
-              ("run/.sake-cache/verified.json", "link", "final"),
-              ("deform/frames/deformed_0002.off", "link", "temporary")}
+WRITTEN = {
+    **{f"run/{name}": ("run", 2) for name in ARTIFACTS},
+    "run/.sake-cache/ENTRY": ("run", 0),
+    "run/.sake-cache/verified.json": ("run", 0),
+    "run/view.html": ("view", 2),
+    "run/embedding.png": ("plot", 2),
+    "t.h5": ("transform", 2),
+    "deform/deform.h5": ("deform", 2),
+    "deform/deformed.off": ("deform", 2),
+    "deform/frames/deformed_0002.off": ("deform", 2),
+}
+FAST_SWEEP = {
+    ("run/embedding.h5", "link", "temporary"),
+    ("run/view.html", "link", "final"),
+    ("run/.sake-cache/verified.json", "link", "final"),
+    ("deform/frames/deformed_0002.off", "link", "temporary"),
+}
 #: a mesh `sake deform` wrote is known by its name in deform.h5 (frames_written, mesh_file), not by its content:
 #: a user's file put under that name is taken for the mesh (left alone while the step is fresh, replaced when
 #: it runs again); the mesh formats carry no marker, so a fix records each mesh's digest in deform.h5
 MESH_BY_NAME = pytest.mark.xfail(strict=True, reason="a deformed mesh is owned by its recorded name, not content")
-SWEEP = [pytest.param(path, planted, where, id=f"{path}-{planted}-{where}",
-                      marks=(() if (path, planted, where) in FAST_SWEEP else (pytest.mark.slow,))
-                      + ((MESH_BY_NAME,) if path.endswith(".off") and (planted, where) == ("foreign", "final")
-                         else ()))
-         for path in WRITTEN for planted in ("link", "foreign") for where in ("final", "temporary")]
+SWEEP = [
+    pytest.param(
+        path,
+        planted,
+        where,
+        id=f"{path}-{planted}-{where}",
+        marks=(() if (path, planted, where) in FAST_SWEEP else (pytest.mark.slow,))
+        + ((MESH_BY_NAME,) if path.endswith(".off") and (planted, where) == ("foreign", "final") else ()),
+    )
+    for path in WRITTEN
+    for planted in ("link", "foreign")
+    for where in ("final", "temporary")
+]
 
 
 @pytest.fixture(scope="module")
@@ -323,11 +345,20 @@ def sweep_root(tmp_path_factory):
     V, F = bar_mesh(segments=8)
     write_geometry(str(root / "bar.off"), V, F)
     top = {"motion": {"axis": [0, 1, 0], "angle": 10, "center": [0, 0, 4]}}
-    (root / "deform.yaml").write_text(yaml.safe_dump({
-        "input": "bar.off", "output": "deform", "refine": 2,
-        "handles": [{"name": "bottom", "box": {"min": [-1, -1, -1], "max": [1, 1, 0.2]}},
-                    {"name": "top", "box": {"min": [-1, -1, 3.8], "max": [1, 1, 5]}}],
-        "frames": {"keyframes": [{"top": top}, {"top": {**top, "motion": {**top["motion"], "angle": 20}}}]}}))
+    (root / "deform.yaml").write_text(
+        yaml.safe_dump(
+            {
+                "input": "bar.off",
+                "output": "deform",
+                "refine": 2,
+                "handles": [
+                    {"name": "bottom", "box": {"min": [-1, -1, -1], "max": [1, 1, 0.2]}},
+                    {"name": "top", "box": {"min": [-1, -1, 3.8], "max": [1, 1, 5]}},
+                ],
+                "frames": {"keyframes": [{"top": top}, {"top": {**top, "motion": {**top["motion"], "angle": 20}}}]},
+            }
+        )
+    )
     old = os.getcwd()
     os.chdir(root)
     try:
@@ -340,9 +371,13 @@ def sweep_root(tmp_path_factory):
 
 
 def _commands(which=None):
-    table = {"run": ("run", "run.yaml", "-q"), "view": ("view", "run"), "plot": ("plot", "run/embedding.h5"),
-             "transform": ("transform", "run.yaml", "--data", "new.npy", "-o", "t.h5"),
-             "deform": ("deform", "deform.yaml", "-q")}
+    table = {
+        "run": ("run", "run.yaml", "-q"),
+        "view": ("view", "run"),
+        "plot": ("plot", "run/embedding.h5"),
+        "transform": ("transform", "run.yaml", "--data", "new.npy", "-o", "t.h5"),
+        "deform": ("deform", "deform.yaml", "-q"),
+    }
     return [table[which]] if which else list(table.values())
 
 
@@ -422,10 +457,17 @@ def test_planted_link_sweep(sweep_root, tmp_path, monkeypatch, path, planted, wh
 # mtime kept), or a Zarr or HDF5 row source (a chunk gone, bytes flipped, truncated), `sake run` either ends in
 # a clear error (exit 2, never a traceback) or gives the fresh run's bits.
 
-CACHE_DAMAGE = ("truncate entry", "flip entry byte", "junk record", "link entry", "delete entry", "edit artifact",
-                "foreign record", "empty cache file")
-SOURCE_DAMAGE = ("zarr chunk gone", "zarr chunk flipped", "zarr chunk truncated", "h5 truncated", "h5 flipped",
-                 "none")
+CACHE_DAMAGE = (
+    "truncate entry",
+    "flip entry byte",
+    "junk record",
+    "link entry",
+    "delete entry",
+    "edit artifact",
+    "foreign record",
+    "empty cache file",
+)
+SOURCE_DAMAGE = ("zarr chunk gone", "zarr chunk flipped", "zarr chunk truncated", "h5 truncated", "h5 flipped", "none")
 
 
 @pytest.fixture(scope="module")
@@ -552,22 +594,34 @@ def _property_round4(property_root, tmp_path_factory, cache_damage, source_damag
             assert got.tobytes() == Z.tobytes(), cache_damage  # the cache never gives another answer
 
 
-@settings(max_examples=3, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture,
-                                                                HealthCheck.too_slow])
-@given(cache_damage=st.sampled_from(CACHE_DAMAGE), source_damage=st.sampled_from(SOURCE_DAMAGE),
-       seed=st.integers(0, 2 ** 32 - 1), lazy=st.booleans())
-def test_property_damaged_caches_and_row_sources(property_root, tmp_path_factory, cache_damage, source_damage,
-                                                  seed, lazy):
+@settings(
+    max_examples=3, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow]
+)
+@given(
+    cache_damage=st.sampled_from(CACHE_DAMAGE),
+    source_damage=st.sampled_from(SOURCE_DAMAGE),
+    seed=st.integers(0, 2**32 - 1),
+    lazy=st.booleans(),
+)
+def test_property_damaged_caches_and_row_sources(
+    property_root, tmp_path_factory, cache_damage, source_damage, seed, lazy
+):
     _property_round4(property_root, tmp_path_factory, cache_damage, source_damage, seed, lazy)
 
 
 @pytest.mark.slow
-@settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture,
-                                                                  HealthCheck.too_slow])
-@given(cache_damage=st.sampled_from(CACHE_DAMAGE), source_damage=st.sampled_from(SOURCE_DAMAGE),
-       seed=st.integers(0, 2 ** 32 - 1), lazy=st.booleans())
-def test_property_sweep_damaged_caches_and_row_sources(property_root, tmp_path_factory, cache_damage,
-                                                        source_damage, seed, lazy):
+@settings(
+    max_examples=120, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow]
+)
+@given(
+    cache_damage=st.sampled_from(CACHE_DAMAGE),
+    source_damage=st.sampled_from(SOURCE_DAMAGE),
+    seed=st.integers(0, 2**32 - 1),
+    lazy=st.booleans(),
+)
+def test_property_sweep_damaged_caches_and_row_sources(
+    property_root, tmp_path_factory, cache_damage, source_damage, seed, lazy
+):
     _property_round4(property_root, tmp_path_factory, cache_damage, source_damage, seed, lazy)
 
 
@@ -587,10 +641,14 @@ def _row_store(path, n=300, chunk=100):
     group = zarr.open_group(str(path), mode="r+")
     bounds, digests = [], []
     for start in range(0, n, chunk):
-        placed = {"Z": rng.normal(size=(chunk, 2)), "mds_residual": rng.random(chunk),
-                  "nearest": rng.integers(0, 9, chunk), "snapped": np.zeros(chunk, bool)}
+        placed = {
+            "Z": rng.normal(size=(chunk, 2)),
+            "mds_residual": rng.random(chunk),
+            "nearest": rng.integers(0, 9, chunk),
+            "snapped": np.zeros(chunk, bool),
+        }
         for key in L.PLACED:
-            group[key][start:start + chunk] = placed[key]
+            group[key][start : start + chunk] = placed[key]
         bounds.append((start, start + chunk))
         digests.append(L.placed_digest(placed))
     return {"store": str(path), "bounds": bounds, "digests": digests}
@@ -651,8 +709,9 @@ def test_an_interrupt_during_a_placement_chunk_is_not_waited_for(monkeypatch):
 
     old = signal.signal(signal.SIGINT, handler)
     try:
-        threading.Thread(target=lambda: (started.wait(120), time.sleep(0.05), os.kill(os.getpid(), signal.SIGINT)),
-                         daemon=True).start()
+        threading.Thread(
+            target=lambda: (started.wait(120), time.sleep(0.05), os.kill(os.getpid(), signal.SIGINT)), daemon=True
+        ).start()
         with pytest.raises(KeyboardInterrupt):
             landmarks.place_chunk(X_new, fit)
         assert native.abandoned_calls() == 1  # unwound while the chunk's kernel still runs

@@ -101,7 +101,7 @@ def test_a_changed_image_makes_the_remembered_pair_be_chosen_again(searched):
 
 EDITS = {
     "another pair": {"k": 10, "K": 30},
-    "pair beyond the points": {"k": 10 ** 6, "K": 10 ** 6},
+    "pair beyond the points": {"k": 10**6, "K": 10**6},
     "K below the kernel's minimum": {"K": 1},
     "not a number": {"K": "many"},
     "a bool": {"k": True},
@@ -129,8 +129,9 @@ def test_a_remembered_pair_whose_embedding_was_replaced_is_chosen_again(searched
 
 def _cli(*args, timeout=180):
     """`sake` in a subprocess, with a hang guard far above its run time: (exit code, stdout + stderr)."""
-    proc = subprocess.run([sys.executable, "-m", "sakecli.cli", *map(str, args)], capture_output=True, text=True,
-                          timeout=timeout)
+    proc = subprocess.run(
+        [sys.executable, "-m", "sakecli.cli", *map(str, args)], capture_output=True, text=True, timeout=timeout
+    )
     return proc.returncode, proc.stdout + proc.stderr
 
 
@@ -158,15 +159,19 @@ def _sparse(path, memory):
         fh.truncate(1 << 40)  # a terabyte of holes: must not be read
 
 
-SPECIAL = {"fifo": _fifo, "folder": _folder, "link to a fifo": _link_to_fifo, "padded": _padded,
-           "sparse terabyte": _sparse}
+SPECIAL = {
+    "fifo": _fifo,
+    "folder": _folder,
+    "link to a fifo": _link_to_fifo,
+    "padded": _padded,
+    "sparse terabyte": _sparse,
+}
 
 
 SLOW_SPECIAL = ("folder", "link to a fifo", "padded", "sparse terabyte")
 
 
-@pytest.mark.parametrize("kind", [pytest.param(k, marks=pytest.mark.slow) if k in SLOW_SPECIAL else k
-                                  for k in SPECIAL])
+@pytest.mark.parametrize("kind", [pytest.param(k, marks=pytest.mark.slow) if k in SLOW_SPECIAL else k for k in SPECIAL])
 def test_a_special_or_huge_file_at_the_memory_s_name_is_never_read(searched, kind):
     root, path, memory, fresh = searched
     os.remove(path)
@@ -181,8 +186,12 @@ def test_a_special_or_huge_file_at_the_memory_s_name_is_never_read(searched, kin
 
 # -- the Dask engine: bounded waits, checked addresses, a bounded cluster --------------------------------------------
 
-ROLL = {"data": {"generator": "swiss_roll", "n": 400, "seed": 0}, "dim": 2, "graph": {"k": 10},
-        "neighborhoods": {"K": 12}}
+ROLL = {
+    "data": {"generator": "swiss_roll", "n": 400, "seed": 0},
+    "dim": 2,
+    "graph": {"k": 10},
+    "neighborhoods": {"K": 12},
+}
 
 
 class _Server:
@@ -238,22 +247,30 @@ def server():
 
 
 #: `sake` with the connect timeout at 2 s (the hang guard of the test is far above it)
-SHORT_TIMEOUT_CLI = ("import sakecli.engine as e; e.CONNECT_TIMEOUT = 2; from sakecli.cli import main; "
-                     "main(prog_name='sake')")
+SHORT_TIMEOUT_CLI = (
+    "import sakecli.engine as e; e.CONNECT_TIMEOUT = 2; from sakecli.cli import main; main(prog_name='sake')"
+)
 
 
 def test_a_scheduler_that_accepts_but_never_speaks_is_refused_after_the_timeout(server, write_config, tmp_path):
     mute = server()
-    proc = subprocess.run([sys.executable, "-c", SHORT_TIMEOUT_CLI, "run", write_config(ROLL), "--scheduler",
-                           mute.address], capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [sys.executable, "-c", SHORT_TIMEOUT_CLI, "run", write_config(ROLL), "--scheduler", mute.address],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert mute.conns, "the run never connected"
     assert proc.returncode == 2, proc.stderr
     assert proc.stderr.startswith(f"Error: cannot reach the Dask scheduler at '{mute.address}' (no answer in 2 s)")
     assert "Traceback" not in proc.stderr and not (tmp_path / "run").exists()  # nothing written
 
 
-@pytest.mark.parametrize("reply", [b"HTTP/1.1 200 OK\r\nContent-Length: 5\r\n\r\nhello" * 40, bytes(range(256)) * 8,
-                                   b"\xff" * 64], ids=["http", "all bytes", "ones"])
+@pytest.mark.parametrize(
+    "reply",
+    [b"HTTP/1.1 200 OK\r\nContent-Length: 5\r\n\r\nhello" * 40, bytes(range(256)) * 8, b"\xff" * 64],
+    ids=["http", "all bytes", "ones"],
+)
 def test_a_server_that_is_not_a_dask_scheduler_is_named_so(server, sake, write_config, tmp_path, monkeypatch, reply):
     from sakecli import engine
 
@@ -262,13 +279,25 @@ def test_a_server_that_is_not_a_dask_scheduler_is_named_so(server, sake, write_c
     res = sake("run", write_config(ROLL), "--scheduler", other.address)
     assert res.exit_code == 2, res.output
     assert res.output.startswith("Error:") and "Traceback" not in res.output and "out of memory" not in res.output
-    assert f"'{other.address}' did not answer as a Dask scheduler" in res.output \
-        or f"cannot reach the Dask scheduler at '{other.address}'" in res.output  # it hung up before a reply
+    assert (
+        f"'{other.address}' did not answer as a Dask scheduler" in res.output
+        or f"cannot reach the Dask scheduler at '{other.address}'" in res.output
+    )  # it hung up before a reply
     assert not (tmp_path / "run").exists()
 
 
-BAD_ADDRESSES = ["garbage", "tcp://", "http://127.0.0.1:1", "", "inproc://x", "127.0.0.1:0", "tcp://127.0.0.1:65536",
-                 "tcp://127.0.0.1:80x", "tcp://:8786", "tcp://a b:8786"]
+BAD_ADDRESSES = [
+    "garbage",
+    "tcp://",
+    "http://127.0.0.1:1",
+    "",
+    "inproc://x",
+    "127.0.0.1:0",
+    "tcp://127.0.0.1:65536",
+    "tcp://127.0.0.1:80x",
+    "tcp://:8786",
+    "tcp://a b:8786",
+]
 
 
 @pytest.mark.parametrize("address", BAD_ADDRESSES)
@@ -298,8 +327,7 @@ def test_more_workers_than_cores_are_refused_naming_the_limit(sake, write_config
     assert validate({**ROLL, "output": "x", "engine": {"workers": 1000, "scheduler": "tcp://127.0.0.1:8786"}})
 
 
-def test_a_worker_that_dies_while_the_local_cluster_starts_is_a_clear_error(sake, write_config, tmp_path,
-                                                                             monkeypatch):
+def test_a_worker_that_dies_while_the_local_cluster_starts_is_a_clear_error(sake, write_config, tmp_path, monkeypatch):
     from distributed import nanny
 
     async def dies(self):
@@ -322,15 +350,23 @@ def test_a_worker_that_dies_while_the_local_cluster_starts_is_a_clear_error(sake
 #: a local stage far beyond any run's patience: n = 3000 neighbourhoods of K + 1 = 3000 points.  One compiled call
 #: holds one neighbourhood per thread (core.local.neighborhoods_per_call), 2.7e10 units of O(K^3) work each: at the
 #: fastest rate measured (5e-9 s per unit on each of 2 threads) a call lasts over 130 s, the stage ~9 CPU-days
-HUGE_K = {"data": {"generator": "swiss_roll", "n": 3000, "seed": 0}, "dim": 2, "graph": {"k": 10},
-          "neighborhoods": {"K": 2999}}
+HUGE_K = {
+    "data": {"generator": "swiss_roll", "n": 3000, "seed": 0},
+    "dim": 2,
+    "graph": {"k": 10},
+    "neighborhoods": {"K": 2999},
+}
 #: the hang guard after a signal: far below one call's work, so a process that waits for the call fails
 AFTER_SIGNAL_GUARD = 60
 
 
 def _start(cfg_path):
-    return subprocess.Popen([sys.executable, "-m", "sakecli.cli", "run", cfg_path], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen(
+        [sys.executable, "-m", "sakecli.cli", "run", cfg_path],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
 
 
 def _signal_inside_the_local_stage(proc, sig, guard=300):
@@ -353,8 +389,9 @@ def _signal_inside_the_local_stage(proc, sig, guard=300):
     return proc.returncode, out, "".join(seen) + err
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, pytest.param(signal.SIGTERM, marks=pytest.mark.slow)],
-                         ids=["SIGINT", "SIGTERM"])
+@pytest.mark.parametrize(
+    "sig", [signal.SIGINT, pytest.param(signal.SIGTERM, marks=pytest.mark.slow)], ids=["SIGINT", "SIGTERM"]
+)
 def test_an_interrupt_inside_a_long_compiled_call_ends_the_run_at_once(write_config, tmp_path, sig):
     path = write_config(HUGE_K)
     run = tmp_path / "run"
@@ -456,7 +493,9 @@ def test_a_signal_inside_a_factorization_that_holds_the_gil_ends_the_process(sig
 
 #: CHOLMOD's METIS ordering alone (the analysis of a 3-D grid Laplacian, about a second): METIS traps
 #: SIGTERM with a handler of its own while it runs
-METIS_SCRIPT = CHOLMOD_SCRIPT.split("import sksparse.cholmod")[0] + """
+METIS_SCRIPT = (
+    CHOLMOD_SCRIPT.split("import sksparse.cholmod")[0]
+    + """
 from sksparse.cholmod import analyze
 native.call_interruptibly(analyze, sp.identity(10, format="csc") * 2.0, holds_gil=True)  # the waiter compiled
 for _ in range(20):
@@ -464,6 +503,7 @@ for _ in range(20):
     native.call_interruptibly(analyze, A, mode="supernodal", ordering_method="metis", holds_gil=True)
 print("finished", flush=True)
 """
+)
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])

@@ -10,8 +10,12 @@ from sakecli import artifacts, run_cache, stages
 from sakecli.config import load_config
 from sakecli.stages import Reporter, run_all
 
-ROLL = {"data": {"generator": "swiss_roll", "n": 600, "seed": 0}, "dim": 2, "graph": {"k": 10},
-        "neighborhoods": {"K": 14}}
+ROLL = {
+    "data": {"generator": "swiss_roll", "n": 600, "seed": 0},
+    "dim": 2,
+    "graph": {"k": 10},
+    "neighborhoods": {"K": 14},
+}
 
 
 def actions(report):
@@ -29,8 +33,13 @@ def test_toggling_a_key_back_recomputes_nothing(write_config):
     report, _ = _run(path, "local.smooth=false")
     assert actions(report)["local"] == "ran"
     report, again = _run(path, "local.smooth=true")
-    assert actions(report) == {"graph": "skipped", "neighborhoods": "skipped", "local": "restored",
-                               "assemble": "restored", "solve": "restored"}
+    assert actions(report) == {
+        "graph": "skipped",
+        "neighborhoods": "skipped",
+        "local": "restored",
+        "assemble": "restored",
+        "solve": "restored",
+    }
     assert again.load("solve")["Z"].tobytes() == Z.tobytes()
     report, _ = _run(path, "local.smooth=true", force=True)  # --force computes, cache or not
     assert set(actions(report).values()) == {"ran"}
@@ -112,8 +121,13 @@ def test_editing_the_solve_code_reruns_only_the_solve(write_config, monkeypatch)
     real = stages.module_digest
     monkeypatch.setattr(stages, "module_digest", lambda name: "edited" if name == "sakecli.core.solve" else real(name))
     report, _ = _run(path)
-    assert actions(report) == {"graph": "skipped", "neighborhoods": "skipped", "local": "skipped",
-                               "assemble": "skipped", "solve": "ran"}
+    assert actions(report) == {
+        "graph": "skipped",
+        "neighborhoods": "skipped",
+        "local": "skipped",
+        "assemble": "skipped",
+        "solve": "ran",
+    }
 
 
 def test_lazy_datasets_are_the_artifact(write_config):

@@ -145,6 +145,7 @@ def test_precomputed_merges_zeros_and_embeds_pieces():
 
 # --- scikit-learn's method-agnostic manifold tests (sklearn/manifold/tests), ported to SAKE ------------
 
+
 def test_manifold_transform_of_noisy_points_stays_close():
     # test_isomap.py::test_transform: re-embedding a noisy copy moves the points by about the noise
     X, _ = make_s_curve(600, random_state=0)
@@ -233,11 +234,26 @@ def test_fitted_attributes_have_their_documented_shapes():
 
 # --- parameters --------------------------------------------------------------------------------------
 
-INVALID = [("n_components", 1.5), ("n_components", "2"), ("n_components", True), ("n_components", None),
-           ("n_components", 2.5), ("n_components", 0), ("tol", -1.0), ("n_neighbors", "5"), ("n_neighbors", 0),
-           ("chunk_size", 0), ("chunk_size", -1), ("n_neighbors", 2.7), ("components", "largest"),
-           ("metric", "cosine"), ("modes", 0),
-           ("geodesic_correction", "yes"), ("random_state", -1), ("neighbors_algorithm", "fast")]
+INVALID = [
+    ("n_components", 1.5),
+    ("n_components", "2"),
+    ("n_components", True),
+    ("n_components", None),
+    ("n_components", 2.5),
+    ("n_components", 0),
+    ("tol", -1.0),
+    ("n_neighbors", "5"),
+    ("n_neighbors", 0),
+    ("chunk_size", 0),
+    ("chunk_size", -1),
+    ("n_neighbors", 2.7),
+    ("components", "largest"),
+    ("metric", "cosine"),
+    ("modes", 0),
+    ("geodesic_correction", "yes"),
+    ("random_state", -1),
+    ("neighbors_algorithm", "fast"),
+]
 
 
 @pytest.mark.parametrize("name, value", INVALID)
@@ -248,11 +264,13 @@ def test_invalid_parameter_raises_naming_it(name, value):
 
 
 #: parameter rows of the config only, with the reason the estimator has no such parameter
-CONFIG_ONLY = {"solve.method": "the factorization is chosen per machine (auto) in memory",
-               "solve.warm_start": "it starts from the embedding.h5 of an earlier run",
-               "engine.kind": "the estimator places the points in its own process",
-               "engine.workers": "the estimator places the points in its own process",
-               "engine.scheduler": "the estimator places the points in its own process"}
+CONFIG_ONLY = {
+    "solve.method": "the factorization is chosen per machine (auto) in memory",
+    "solve.warm_start": "it starts from the embedding.h5 of an earlier run",
+    "engine.kind": "the estimator places the points in its own process",
+    "engine.workers": "the estimator places the points in its own process",
+    "engine.scheduler": "the estimator places the points in its own process",
+}
 
 
 def test_every_config_parameter_has_an_estimator_name():
@@ -270,8 +288,14 @@ CONFIG_WORDS = re.compile(r"(?<![\w.])(" + "|".join(re.escape(k) for k in BY_KEY
 def _estimator_messages():
     """Every error and warning message of the estimator's error paths."""
     X, _ = swiss_roll(60, seed=0)
-    cases = [dict(n_neighbors=80), dict(n_geodesic_neighbors=2), dict(n_geodesic_neighbors=1),
-             dict(modes=1), dict(n_components=4), dict(components="refuse", n_neighbors=3)]
+    cases = [
+        dict(n_neighbors=80),
+        dict(n_geodesic_neighbors=2),
+        dict(n_geodesic_neighbors=1),
+        dict(modes=1),
+        dict(n_components=4),
+        dict(components="refuse", n_neighbors=3),
+    ]
     messages = []
     blobs = np.r_[X, X + 100.0]
     for params in cases:
@@ -303,6 +327,7 @@ def test_estimator_messages_never_name_a_config_key():
 
 # --- measured: precomputed graphs, digits ------------------------------------------------------------
 
+
 def test_precomputed_s_curve_at_least_as_accurate_as_isomap_on_the_same_graph():
     X, t = make_s_curve(1500, random_state=0)
     U = np.c_[t, X[:, 1]]
@@ -324,8 +349,9 @@ def test_precomputed_fold_is_reported():
     A = kneighbors_graph(X, 10, mode="distance")
     G = SAKE(metric="precomputed").fit(A).graph_
     folded = np.c_[t, np.zeros_like(t)]  # the sheet collapsed onto its long axis
-    assert edge_stretch(folded, G) > 0.12 > edge_stretch(Isomap(n_neighbors=9, metric="precomputed")
-                                                         .fit_transform(A), G)
+    assert (
+        edge_stretch(folded, G) > 0.12 > edge_stretch(Isomap(n_neighbors=9, metric="precomputed").fit_transform(A), G)
+    )
 
 
 def component_layout(Z, labels):
@@ -334,10 +360,14 @@ def component_layout(Z, labels):
 
     parts = [Z[labels == c] for c in np.unique(labels)]
     boxes = [(p.min(axis=0), p.max(axis=0)) for p in parts]
-    overlap = any(np.all(boxes[a][0] <= boxes[b][1]) and np.all(boxes[b][0] <= boxes[a][1])
-                  for a in range(len(parts)) for b in range(a + 1, len(parts)))
-    ratio = max(min(cdist(p, q).min() for j, q in enumerate(parts) if j != i) / pdist(p).max()
-                for i, p in enumerate(parts))
+    overlap = any(
+        np.all(boxes[a][0] <= boxes[b][1]) and np.all(boxes[b][0] <= boxes[a][1])
+        for a in range(len(parts))
+        for b in range(a + 1, len(parts))
+    )
+    ratio = max(
+        min(cdist(p, q).min() for j, q in enumerate(parts) if j != i) / pdist(p).max() for i, p in enumerate(parts)
+    )
     return overlap, ratio
 
 

@@ -18,8 +18,12 @@ from sakecli.stages import NEUTRAL, STAGE, STAGE_TABLE, STAGES, Reporter, run_al
 
 from .conftest import snapshot
 
-ROLL = {"data": {"generator": "swiss_roll", "n": 800, "seed": 0}, "dim": 2, "graph": {"k": 10},
-        "neighborhoods": {"K": 14}}
+ROLL = {
+    "data": {"generator": "swiss_roll", "n": 800, "seed": 0},
+    "dim": 2,
+    "graph": {"k": 10},
+    "neighborhoods": {"K": 14},
+}
 
 
 def actions(report):
@@ -40,8 +44,13 @@ def test_changing_K_reruns_from_neighborhoods(write_config):
     path = write_config(ROLL)
     run_all(load_config(path))
     report, _ = run_all(load_config(path, ["neighborhoods.K=16"]))
-    assert actions(report) == {"graph": "skipped", "neighborhoods": "ran", "local": "ran", "assemble": "ran",
-                               "solve": "ran"}
+    assert actions(report) == {
+        "graph": "skipped",
+        "neighborhoods": "ran",
+        "local": "ran",
+        "assemble": "ran",
+        "solve": "ran",
+    }
     report, _ = run_all(load_config(path, ["neighborhoods.K=16", "solve.rescale=false"]))
     assert actions(report)["solve"] == "ran" and actions(report)["assemble"] == "skipped"
 
@@ -119,8 +128,13 @@ def test_truncated_artifact_is_not_taken_as_fresh(write_config):
     with open(path, "r+b") as fh:
         fh.truncate(size // 2)
     report, _ = run_all(cfg)
-    assert actions(report) == {"graph": "skipped", "neighborhoods": "skipped", "local": "ran",
-                               "assemble": "skipped", "solve": "skipped"}
+    assert actions(report) == {
+        "graph": "skipped",
+        "neighborhoods": "skipped",
+        "local": "ran",
+        "assemble": "skipped",
+        "solve": "skipped",
+    }
 
 
 def test_modified_dataset_fails_checksum(write_config):
@@ -184,18 +198,23 @@ def test_the_writer_refuses_an_artifact_that_does_not_fit_its_schema(tmp_path):
     from sakecli.errors import ArtifactError
 
     n, m, d = 5, 4, 2
-    good = {name: np.zeros(shape, dtype) for name, (shape, dtype) in
-            ((name, SCHEMAS["local"].layout(name, n=n, m=m, d=d)) for name in SCHEMAS["local"].required)}
+    good = {
+        name: np.zeros(shape, dtype)
+        for name, (shape, dtype) in (
+            (name, SCHEMAS["local"].layout(name, n=n, m=m, d=d)) for name in SCHEMAS["local"].required
+        )
+    }
     attrs = {"n_degenerate": 0, "n_pairs_without_local_path": 0, "mean_mds_residual": 0.0}
     _write(tmp_path, "local", good, attrs)
-    bad_cases = [({**good, "extra": np.zeros(n)}, attrs, "dataset 'extra' is not in the schema"),
-                 ({k: v for k, v in good.items() if k != "rank"}, attrs, "dataset 'rank' is missing"),
-                 ({**good, "rank": np.zeros(n)}, attrs, "dataset 'rank' has dtype float64, not int"),
-                 ({**good, "basis": np.zeros((n, m, d))}, attrs, "'basis' has m-1 = 4 where 'Y' has m = 4"),
-                 ({**good, "mds_residual": np.zeros((n, 1))}, attrs, "'mds_residual' has shape (5, 1), not (n)"),
-                 (good, {**attrs, "note": 1}, "attribute 'note' is not in the schema"),
-                 (good, {"n_degenerate": 0, "mean_mds_residual": 0.0}, "attribute 'n_pairs_without_local_path' is "
-                                                                        "missing")]
+    bad_cases = [
+        ({**good, "extra": np.zeros(n)}, attrs, "dataset 'extra' is not in the schema"),
+        ({k: v for k, v in good.items() if k != "rank"}, attrs, "dataset 'rank' is missing"),
+        ({**good, "rank": np.zeros(n)}, attrs, "dataset 'rank' has dtype float64, not int"),
+        ({**good, "basis": np.zeros((n, m, d))}, attrs, "'basis' has m-1 = 4 where 'Y' has m = 4"),
+        ({**good, "mds_residual": np.zeros((n, 1))}, attrs, "'mds_residual' has shape (5, 1), not (n)"),
+        (good, {**attrs, "note": 1}, "attribute 'note' is not in the schema"),
+        (good, {"n_degenerate": 0, "mean_mds_residual": 0.0}, "attribute 'n_pairs_without_local_path' is missing"),
+    ]
     for datasets, bad_attrs, message in bad_cases:
         with pytest.raises(ArtifactError, match=re.escape(message)):
             _write(tmp_path / "bad", "local", datasets, bad_attrs)
@@ -224,8 +243,11 @@ def test_documented_artifact_table_matches_the_declared_schemas():
         attrs = {a.name for a in schema.attrs}
         assert datasets <= names, (stage, sorted(datasets - names))  # every dataset is documented
         for name in names - datasets:  # and every other name is an attribute (a config key, or a family a_*)
-            assert name in attrs or name in config_keys() or \
-                (name.endswith("*") and any(a.startswith(name[:-1]) for a in attrs)), (stage, name)
+            assert (
+                name in attrs
+                or name in config_keys()
+                or (name.endswith("*") and any(a.startswith(name[:-1]) for a in attrs))
+            ), (stage, name)
 
 
 def test_the_attributes_the_front_ends_read_are_declared():
@@ -311,12 +333,17 @@ def _image_folder(folder, seed):
         iio.imwrite(folder / f"im_{i:03d}.png", np.round(255 * (a * x + b * y) / 2).astype(np.uint8))
 
 
-BASE = {"generator": {"data": {"generator": "swiss_roll", "n": 300, "seed": 0}, "dim": 2, "graph": {"k": 10},
-                      "neighborhoods": {"K": 14}},
-        "h5": {"data": {"path": "a.h5", "dataset": "X", "truth": "U"}, "graph": {"k": 10},
-               "neighborhoods": {"K": 14}},
-        "mat": {"data": {"path": "a.mat", "variable": "X"}, "graph": {"k": 10}, "neighborhoods": {"K": 14}},
-        "images": {"data": {"images": "imgs"}, "graph": {"k": 10}, "neighborhoods": {"K": 14}}}
+BASE = {
+    "generator": {
+        "data": {"generator": "swiss_roll", "n": 300, "seed": 0},
+        "dim": 2,
+        "graph": {"k": 10},
+        "neighborhoods": {"K": 14},
+    },
+    "h5": {"data": {"path": "a.h5", "dataset": "X", "truth": "U"}, "graph": {"k": 10}, "neighborhoods": {"K": 14}},
+    "mat": {"data": {"path": "a.mat", "variable": "X"}, "graph": {"k": 10}, "neighborhoods": {"K": 14}},
+    "images": {"data": {"images": "imgs"}, "graph": {"k": 10}, "neighborhoods": {"K": 14}},
+}
 
 #: result-changing config key -> (base, new value as YAML, the first stage it changes), written out independently
 #: of the stage table so that a key declared in the wrong stage fails
@@ -428,8 +455,13 @@ def test_local_smooth_after_a_default_run_reruns_local(write_config, tmp_path):
     _, plain = run_all(load_config(path), reporter=Reporter(quiet=True))
     Z_plain = plain.load("solve")["Z"]
     report, run = run_all(load_config(path, ["local.smooth=true"]), reporter=Reporter(quiet=True))
-    assert actions(report) == {"graph": "skipped", "neighborhoods": "skipped", "local": "ran", "assemble": "ran",
-                               "solve": "ran"}
+    assert actions(report) == {
+        "graph": "skipped",
+        "neighborhoods": "skipped",
+        "local": "ran",
+        "assemble": "ran",
+        "solve": "ran",
+    }
     fresh = fresh_run(write_config, tmp_path, {**DEFAULTS, "local": {"smooth": True}})
     assert run.load("solve")["Z"].tobytes() == fresh.load("solve")["Z"].tobytes()
     assert not np.array_equal(run.load("solve")["Z"], Z_plain)  # smoothing changes the embedding
@@ -477,8 +509,13 @@ def test_changed_code_of_one_stage_makes_it_and_later_stages_stale(write_config,
 
     monkeypatch.setattr(stages, "module_digest", edited)
     report, _ = run_all(cfg, reporter=Reporter(quiet=True))
-    assert actions(report) == {"graph": "skipped", "neighborhoods": "skipped", "local": "skipped",
-                               "assemble": "ran", "solve": "ran"}
+    assert actions(report) == {
+        "graph": "skipped",
+        "neighborhoods": "skipped",
+        "local": "skipped",
+        "assemble": "ran",
+        "solve": "ran",
+    }
     _, reasons = zip(*[(s, r) for s, _, _, r in report])
     assert reasons[3] == "its config or code changed"
 
@@ -504,10 +541,19 @@ def _bar_deform_config(tmp_path, angle=30.0, refine=0):
     mesh = tmp_path / "bar.off"
     if not mesh.exists():
         write_geometry(str(mesh), *bar_mesh(segments=16))
-    return {"output": str(tmp_path / "deform"), "input": str(mesh), "refine": refine,
-            "handles": [{"name": "bottom", "box": {"min": [None, None, None], "max": [None, None, 0.1]}},
-                        {"name": "top", "box": {"min": [None, None, 3.9], "max": [None, None, None]},
-                         "motion": {"axis": [0, 1, 0], "angle": angle, "center": [0, 0, 4]}}]}
+    return {
+        "output": str(tmp_path / "deform"),
+        "input": str(mesh),
+        "refine": refine,
+        "handles": [
+            {"name": "bottom", "box": {"min": [None, None, None], "max": [None, None, 0.1]}},
+            {
+                "name": "top",
+                "box": {"min": [None, None, 3.9], "max": [None, None, None]},
+                "motion": {"axis": [0, 1, 0], "angle": angle, "center": [0, 0, 4]},
+            },
+        ],
+    }
 
 
 def deform_actions(result):
@@ -528,8 +574,7 @@ def test_deform_reruns_only_the_steps_whose_inputs_changed(tmp_path):
     moved = run_deform(validate_deform(_bar_deform_config(tmp_path, angle=60.0)), quiet)
     assert deform_actions(moved) == {"deform_neighborhoods": "skipped", "deform_spectral": "ran", "deform": "ran"}
     refined = run_deform(validate_deform(_bar_deform_config(tmp_path, angle=60.0, refine=2)), quiet)
-    assert deform_actions(refined) == {"deform_neighborhoods": "skipped", "deform_spectral": "skipped",
-                                       "deform": "ran"}
+    assert deform_actions(refined) == {"deform_neighborhoods": "skipped", "deform_spectral": "skipped", "deform": "ran"}
     assert [s.name for s in DEFORM_STAGES] == list(deform_actions(refined))
     # the kept steps give what a fresh run gives, bit for bit
     fresh_cfg = {**_bar_deform_config(tmp_path, angle=60.0, refine=2), "output": str(tmp_path / "fresh")}
@@ -570,8 +615,11 @@ def sakecli_imports(module, seen=None):
     for node in ast.walk(tree):
         names = []
         if isinstance(node, ast.ImportFrom):
-            base = importlib.util.resolve_name("." * node.level + (node.module or ""), package) if node.level \
+            base = (
+                importlib.util.resolve_name("." * node.level + (node.module or ""), package)
+                if node.level
                 else node.module
+            )
             names = [base] + [f"{base}.{a.name}" for a in node.names]
         elif isinstance(node, ast.Import):
             names = [a.name for a in node.names]
@@ -599,9 +647,19 @@ def test_every_module_the_stages_run_is_in_some_stage_code_fingerprint():
     # bookkeeping that changes no result bit: artifact I/O, config parsing (its defaults are resolved into
     # the config before it is hashed), the parameter table's wording of messages, errors, the package version,
     # content digests
-    bookkeeping = {"sakecli.artifacts", "sakecli.config", "sakecli.digest", "sakecli.errors", "sakecli.core.errors",
-                   "sakecli.params", "sakecli._version", "sakecli.run_cache", "sakecli.stage_table",
-                   "sakecli.compile_notice", "sakecli.extras"}  # a line on stderr; the missing-extra message
+    bookkeeping = {
+        "sakecli.artifacts",
+        "sakecli.config",
+        "sakecli.digest",
+        "sakecli.errors",
+        "sakecli.core.errors",
+        "sakecli.params",
+        "sakecli._version",
+        "sakecli.run_cache",
+        "sakecli.stage_table",
+        "sakecli.compile_notice",
+        "sakecli.extras",
+    }  # a line on stderr; the missing-extra message
     missing = sakecli_imports("sakecli.stages") - declared - bookkeeping
     assert not missing, f"modules run by the stages but in no stage's code: {sorted(missing)}"
 

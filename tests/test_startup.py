@@ -28,8 +28,13 @@ print(json.dumps({{"code": code, "loaded": [m for m in {heavy!r} if m in sys.mod
 
 def probe(args, cwd):
     """Run ``sake ARGS`` in a fresh interpreter; return (exit code, heavy modules imported, stderr)."""
-    out = subprocess.run([sys.executable, "-c", PROBE.format(args=list(args), heavy=HEAVY)], cwd=cwd,
-                         capture_output=True, text=True, timeout=120)
+    out = subprocess.run(
+        [sys.executable, "-c", PROBE.format(args=list(args), heavy=HEAVY)],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     result = json.loads(out.stdout.strip().splitlines()[-1])
     return result["code"], result["loaded"], out.stderr
 
@@ -41,12 +46,15 @@ def test_import_of_the_cli_leaves_the_numerical_stack_out():
     assert out.stdout.strip() == "[]"
 
 
-@pytest.mark.parametrize("body, message", [
-    ("output: out\ndata: {generator: swiss_roll, n: 100}\ngraph: {kk: 3}\n", "unknown config key 'graph.kk'"),
-    ("output: out\ndata: {generator: swiss_roll, n: 100}\nneighborhoods: {K: 2}\n", "at least dim + 2"),
-    ("output: out\ndata: {generator: swiss_roll, n: 100}\nsolve: {method: lu}\n", "solve.method"),
-    ("output: out\ndata: {generator: swiss_roll, n: 100}\ndim: two\n", "dim"),
-])
+@pytest.mark.parametrize(
+    "body, message",
+    [
+        ("output: out\ndata: {generator: swiss_roll, n: 100}\ngraph: {kk: 3}\n", "unknown config key 'graph.kk'"),
+        ("output: out\ndata: {generator: swiss_roll, n: 100}\nneighborhoods: {K: 2}\n", "at least dim + 2"),
+        ("output: out\ndata: {generator: swiss_roll, n: 100}\nsolve: {method: lu}\n", "solve.method"),
+        ("output: out\ndata: {generator: swiss_roll, n: 100}\ndim: two\n", "dim"),
+    ],
+)
 def test_a_refused_config_imports_no_numerical_library(tmp_path, body, message):
     (tmp_path / "bad.yaml").write_text(body)
     code, loaded, err = probe(["run", "bad.yaml"], tmp_path)
@@ -62,8 +70,12 @@ def test_help_and_inspect_import_no_numerical_library(tmp_path):
     assert (code, loaded) == (0, [])
     import numpy as np
 
-    write_artifact(str(tmp_path / "neighborhoods.h5"), "neighborhoods",
-                   {"index": np.zeros((3, 2), np.int64), "distance": np.zeros((3, 2))}, {"K": 1})
+    write_artifact(
+        str(tmp_path / "neighborhoods.h5"),
+        "neighborhoods",
+        {"index": np.zeros((3, 2), np.int64), "distance": np.zeros((3, 2))},
+        {"K": 1},
+    )
     code, loaded, err = probe(["inspect", "neighborhoods.h5"], tmp_path)
     assert (code, loaded) == (0, []), err
 

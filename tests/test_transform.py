@@ -56,8 +56,17 @@ def test_training_points_placed_as_new_points_land_on_their_embedding(roll_split
     # and placed like any new point: the placement itself is accurate
     X, _, train, _, model = roll_split
     Zu = model.embedding_[model.unique_rows_]
-    res = transform_points(model.fit_points_, model.fit_points_, model.graph_, Zu, model.nbrs_,
-                           model.n_neighbors_, model.n_geodesic_neighbors_, 2, snap=False)
+    res = transform_points(
+        model.fit_points_,
+        model.fit_points_,
+        model.graph_,
+        Zu,
+        model.nbrs_,
+        model.n_neighbors_,
+        model.n_geodesic_neighbors_,
+        2,
+        snap=False,
+    )
     diameter = np.linalg.norm(np.ptp(Zu, axis=0))
     err = np.linalg.norm(res["Z"] - Zu, axis=1) / diameter
     assert not res["snapped"].any()
@@ -115,12 +124,13 @@ def test_seeded_dijkstra_matches_dijkstra_on_the_augmented_graph():
     new = rng.uniform(size=(5, 2))
     nn = NearestNeighbors(n_neighbors=6).fit(X)
     dist, ind = nn.kneighbors(new)
-    index, d, count = seeded_dijkstra(G.indptr.astype(np.int64), G.indices.astype(np.int64), G.data,
-                                      ind.astype(np.int64), dist, 12)
+    index, d, count = seeded_dijkstra(
+        G.indptr.astype(np.int64), G.indices.astype(np.int64), G.data, ind.astype(np.int64), dist, 12
+    )
     assert np.all(count == 12)
     # reference: Dijkstra from each new node on the graph with only that node's edges added
     for i in range(5):
-        A = augmented_graph(G, ind[i:i + 1].astype(np.int64), dist[i:i + 1])
+        A = augmented_graph(G, ind[i : i + 1].astype(np.int64), dist[i : i + 1])
         ref = dijkstra(A, indices=300)[:300]
         assert np.allclose(d[i], np.sort(ref)[:12])
         assert np.allclose(ref[index[i]], d[i])

@@ -54,10 +54,15 @@ def runs(tmp_path_factory):
     roll = {"generator": "swiss_roll", "n": 600, "seed": 0, "params": {"height": 5.0}}
     return {
         "full": run(sake, folder, "full", {"data": roll, "dim": 2}),
-        "landmarks": run(sake, folder, "landmarks", {"data": {**roll, "n": 900}, "dim": 2,
-                                                     "solve": {"landmarks": 300}}),
-        "images": run(sake, folder, "images", {"data": {"images": "faces"}, "dim": 2, "graph": {"k": 6},
-                                               "neighborhoods": {"K": 18}}),
+        "landmarks": run(
+            sake, folder, "landmarks", {"data": {**roll, "n": 900}, "dim": 2, "solve": {"landmarks": 300}}
+        ),
+        "images": run(
+            sake,
+            folder,
+            "images",
+            {"data": {"images": "faces"}, "dim": 2, "graph": {"k": 6}, "neighborhoods": {"K": 18}},
+        ),
         "box": run(sake, folder, "box", {"data": {"generator": "bent_box", "n": 700, "seed": 0}, "dim": 3}),
         "deform": run(sake, folder, "deform", bar_config(folder / "bar.off")),
         "sake": sake,
@@ -69,8 +74,11 @@ def page_data(path):
     import json
 
     text = open(path, encoding="utf-8").read()
-    return json.loads(re.search(r'<script id="sake-data" type="application/json">(.*?)</script>', text, re.S)
-                      .group(1).replace("<\\/", "</"))
+    return json.loads(
+        re.search(r'<script id="sake-data" type="application/json">(.*?)</script>', text, re.S)
+        .group(1)
+        .replace("<\\/", "</")
+    )
 
 
 def drawn_rows(data):
@@ -108,8 +116,9 @@ def test_sake_view_writes_one_self_contained_page_of_every_kind_of_run(runs, kin
     art = read_artifact(str(runs[kind] / "embedding.h5"))
     assert data["n"] == data["shown"] == art["Z"].shape[0]
     assert data["dim"] == art["Z"].shape[1]
-    assert {"truth[0]", "distortion", "mds_residual", "relative_position_error"} <= set(data["colors"]) \
-        or kind == "images"
+    assert {"truth[0]", "distortion", "mds_residual", "relative_position_error"} <= set(
+        data["colors"]
+    ) or kind == "images"
     assert data["checks"]["rows"] and data["color"] in data["colors"]
 
 
@@ -167,11 +176,13 @@ def test_view_colours_by_a_user_file_and_refuses_bad_colours_and_outputs_untouch
     np.save(tmp_path / "short.npy", np.arange(3.0))
     mine = tmp_path / "notes.html"
     mine.write_text("my notes")
-    for args, message in ((("--color", "nope"), "no such colour"),
-                          (("--color", tmp_path / "short.npy"), "one value per point"),
-                          (("-o", tmp_path / "v.png"), "ending in .html"),
-                          (("-o", mine), "never overwrites a file it did not write"),
-                          (("-o", runs["full"] / "embedding.h5"), "ending in .html")):
+    for args, message in (
+        (("--color", "nope"), "no such colour"),
+        (("--color", tmp_path / "short.npy"), "one value per point"),
+        (("-o", tmp_path / "v.png"), "ending in .html"),
+        (("-o", mine), "never overwrites a file it did not write"),
+        (("-o", runs["full"] / "embedding.h5"), "ending in .html"),
+    ):
         result = sake("view", runs["full"], *(["-o", tmp_path / "x.html"] if args[0] != "-o" else []), *args)
         assert result.exit_code == 2 and message in result.output, result.output
         assert not (tmp_path / "x.html").exists() and not (tmp_path / "v.png").exists()
@@ -214,8 +225,7 @@ def test_view_from_python_takes_the_estimators_fitted_attributes(tmp_path):
 
 # -- in a browser ------------------------------------------------------------------------------------
 
-needs_browser = pytest.mark.skipif(browser.missing() is not None,
-                                   reason=f"browser tests skipped: {browser.missing()}")
+needs_browser = pytest.mark.skipif(browser.missing() is not None, reason=f"browser tests skipped: {browser.missing()}")
 
 
 @pytest.fixture(scope="module")
@@ -272,8 +282,9 @@ def test_3d_run_page_in_a_browser_rotates(runs, driver):
     assert non_blank(before)[0] > 50
     eye = "const c = window.sake.gd._fullLayout.scene._scene.getCamera(); return [c.eye.x, c.eye.y, c.eye.z]"
     eye0 = driver.execute_script(eye)
-    ActionChains(driver).move_to_element(plot).click_and_hold().move_by_offset(120, 10) \
-        .move_by_offset(60, 0).release().perform()
+    ActionChains(driver).move_to_element(plot).click_and_hold().move_by_offset(120, 10).move_by_offset(
+        60, 0
+    ).release().perform()
     for _ in range(50):  # a loaded machine may take a while to draw the rotated frame
         time.sleep(0.2)
         eye1 = driver.execute_script(eye)
@@ -306,11 +317,19 @@ def test_deform_page_in_a_browser_draws_both_shapes(runs, driver):
 def frames_run(runs):
     """A 6-frame bend of the small bar through `sake deform` (frames: a keyframe per 10 degrees)."""
     folder = runs["deform"].parent
-    cfg = {"input": str(folder / "bar.off"), "neighborhoods": {"K": 12},
-           "handles": [{"name": "bottom", "box": {"min": [-1, -1, -1], "max": [1, 1, 0.2]}},
-                       {"name": "top", "box": {"min": [-1, -1, 3.8], "max": [1, 1, 5]}}],
-           "frames": {"keyframes": [{"top": {"motion": {"axis": [0, 1, 0], "angle": 10 * k, "center": [0, 0, 4]}}}
-                                    for k in range(1, 7)]}}
+    cfg = {
+        "input": str(folder / "bar.off"),
+        "neighborhoods": {"K": 12},
+        "handles": [
+            {"name": "bottom", "box": {"min": [-1, -1, -1], "max": [1, 1, 0.2]}},
+            {"name": "top", "box": {"min": [-1, -1, 3.8], "max": [1, 1, 5]}},
+        ],
+        "frames": {
+            "keyframes": [
+                {"top": {"motion": {"axis": [0, 1, 0], "angle": 10 * k, "center": [0, 0, 4]}}} for k in range(1, 7)
+            ]
+        },
+    }
     out = run(runs["sake"], folder, "frames", cfg)
     runs["sake"]("view", out)
     return out
@@ -334,8 +353,9 @@ def test_frames_page_holds_every_frame_of_deform_h5(frames_run):
     extent = float(np.ptp(frames.reshape(-1, 3), axis=0).max())
     assert np.abs(frames_of(data) - frames).max() <= extent / 65535  # 16-bit coordinates: far below a pixel
     handles = art["handle_indices"]
-    rows = np.concatenate([np.frombuffer(__import__("base64").b64decode(r), "<i4")
-                           for _, r in data["frames"]["handle_traces"]])
+    rows = np.concatenate(
+        [np.frombuffer(__import__("base64").b64decode(r), "<i4") for _, r in data["frames"]["handle_traces"]]
+    )
     assert np.array_equal(np.sort(rows), np.sort(handles))
 
 

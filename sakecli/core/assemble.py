@@ -21,8 +21,12 @@ def regular_layout(index, basis):
     n, m = index.shape
     nb_ptr = np.arange(0, n * m + 1, m, dtype=np.int64)
     basis_ptr = np.arange(0, n * (m - 1) + 1, m - 1, dtype=np.int64)[:n]
-    return nb_ptr, np.ascontiguousarray(index.ravel(), dtype=np.int64), \
-        np.ascontiguousarray(basis.reshape(-1, basis.shape[2]), dtype=np.float64), basis_ptr
+    return (
+        nb_ptr,
+        np.ascontiguousarray(index.ravel(), dtype=np.int64),
+        np.ascontiguousarray(basis.reshape(-1, basis.shape[2]), dtype=np.float64),
+        basis_ptr,
+    )
 
 
 def assemble_q(nb_ptr, nb_idx, basis, basis_ptr, n, weight=None):

@@ -46,8 +46,9 @@ def _pattern_counts(nb_ptr, nb_idx, mem_ptr, mem_nb, n_blocks):
 
 
 @kernel(parallel=True)
-def _fill_rows(nb_ptr, nb_idx, basis, basis_ptr, ones_proj, weight, mem_ptr, mem_nb, mem_pos, indptr, indices,
-               data, n_blocks):
+def _fill_rows(
+    nb_ptr, nb_idx, basis, basis_ptr, ones_proj, weight, mem_ptr, mem_nb, mem_pos, indptr, indices, data, n_blocks
+):
     """Columns (sorted) and values of every row of Q; each row is written by one thread."""
     n = mem_ptr.size - 1
     d = basis.shape[1]
@@ -58,7 +59,7 @@ def _fill_rows(nb_ptr, nb_idx, basis, basis_ptr, ones_proj, weight, mem_ptr, mem
         for a in range(blk * block, min(n, (blk + 1) * block)):
             start = indptr[a]
             ncol = _row_columns(a, nb_ptr, nb_idx, mem_ptr, mem_nb, seen, indices, start, True)
-            cols = indices[start:start + ncol]
+            cols = indices[start : start + ncol]
             cols.sort()
             for r in range(ncol):
                 where[cols[r]] = start + r
@@ -128,6 +129,19 @@ def assemble_rows(nb_ptr, nb_idx, basis, basis_ptr, weight, n):
     np.cumsum(counts, out=indptr[1:])
     indices = np.empty(indptr[-1], np.int64)
     data = np.empty(indptr[-1])
-    _fill_rows(nb_ptr, nb_idx, basis, basis_ptr, _ones_projection(nb_ptr, basis, basis_ptr), weight, mem_ptr,
-               mem_nb, mem_pos, indptr, indices, data, n_blocks)
+    _fill_rows(
+        nb_ptr,
+        nb_idx,
+        basis,
+        basis_ptr,
+        _ones_projection(nb_ptr, basis, basis_ptr),
+        weight,
+        mem_ptr,
+        mem_nb,
+        mem_pos,
+        indptr,
+        indices,
+        data,
+        n_blocks,
+    )
     return indptr, indices, data

@@ -25,14 +25,14 @@ import time
 
 import numpy as np
 
-from .graph import COORDINATE_HIGH
+from .deform_options import ANIMATION_REFINE, SINGLE_POSE_REFINE, check_options
+from .deform_options import OPTIONS as _OPTIONS
 from .deform_solve import affine_fit, lowest_block
 from .errors import DataError
+from .graph import COORDINATE_HIGH
 from .mesh import point_normals, vertex_normals
 from .multilaplacian import deformation_q
 from .poles import inside_poles, pole_neighborhoods
-from .deform_options import ANIMATION_REFINE, SINGLE_POSE_REFINE, check_options
-from .deform_options import OPTIONS as _OPTIONS
 from .refine import ANDERSON_DEPTH, Refiner, refine_pairs, truss_pairs
 from .solve import default_shift, factorize_shifted
 from .surface_neighborhoods import check_connected, knn_neighborhoods, ragged, ring_neighborhoods
@@ -93,8 +93,7 @@ def real_coordinates(values, what):
     or with NumPy's own message."""
     A = np.asarray(values)
     if np.iscomplexobj(A):
-        raise DataError(f"{what} must be real numbers, got complex values (dtype {A.dtype}); give the real "
-                        f"coordinates")
+        raise DataError(f"{what} must be real numbers, got complex values (dtype {A.dtype}); give the real coordinates")
     if A.dtype == object or not np.issubdtype(A.dtype, np.number):
         raise DataError(f"{what} must be real numbers, got dtype {A.dtype}; give a float array")
     return A.astype(np.float64, copy=False)
@@ -104,8 +103,10 @@ def check_magnitude(A, what):
     """DataError when coordinates exceed :data:`MAX_COORDINATE` (the deform config's wording)."""
     largest = float(np.abs(A).max()) if A.size else 0.0
     if largest > MAX_COORDINATE:
-        raise DataError(f"{what} reach {largest:.3g}; coordinates must be at most {MAX_COORDINATE:.0e} "
-                        f"(rescale them, e.g. divide by {largest:.0e})")
+        raise DataError(
+            f"{what} reach {largest:.3g}; coordinates must be at most {MAX_COORDINATE:.0e} "
+            f"(rescale them, e.g. divide by {largest:.0e})"
+        )
 
 
 def check_geometry(vertices, handle_indices, faces=None):
@@ -121,8 +122,10 @@ def check_geometry(vertices, handle_indices, faces=None):
     n = X.shape[0]
     bad = ~np.isfinite(X).all(axis=1)
     if np.any(bad):
-        raise DataError(f"{int(bad.sum())} vertices have NaN or infinite coordinates (first: vertex "
-                        f"{int(np.flatnonzero(bad)[0])}); repair or remove them")
+        raise DataError(
+            f"{int(bad.sum())} vertices have NaN or infinite coordinates (first: vertex "
+            f"{int(np.flatnonzero(bad)[0])}); repair or remove them"
+        )
     check_magnitude(X, "vertices")
     H = np.asarray(handle_indices)
     if H.ndim != 1 or (H.size and not np.issubdtype(H.dtype, np.integer)):
@@ -130,25 +133,31 @@ def check_geometry(vertices, handle_indices, faces=None):
     H = H.astype(np.int64)
     out = (H < 0) | (H >= n)
     if np.any(out):
-        raise DataError(f"handle index {int(H[out][0])} is out of range: the input has {n} vertices "
-                        f"(indices 0..{n - 1})")
+        raise DataError(
+            f"handle index {int(H[out][0])} is out of range: the input has {n} vertices (indices 0..{n - 1})"
+        )
     if np.unique(H).size != H.size:
         raise DataError("a vertex is listed twice among the handles; give each handle vertex once")
     if H.size < MIN_HANDLES:
-        raise DataError(f"{H.size} handle vertices are too few: the 3 x 4 affine map of §4.2 would fit them exactly "
-                        f"whatever the rest does; give at least {MIN_HANDLES} handle vertices, not all in one plane "
-                        f"(a handle is usually a region: a box or a sphere)")
+        raise DataError(
+            f"{H.size} handle vertices are too few: the 3 x 4 affine map of §4.2 would fit them exactly "
+            f"whatever the rest does; give at least {MIN_HANDLES} handle vertices, not all in one plane "
+            f"(a handle is usually a region: a box or a sphere)"
+        )
     rest = X[H] - X[H].mean(axis=0)
     s = np.linalg.svd(rest, compute_uv=False)
     if s[-1] <= 1e-9 * max(s[0], 1e-300):
-        raise DataError("the handle vertices all lie in one plane (or on a line), so the deformation across "
-                        "it is undetermined; add a handle vertex off that plane")
+        raise DataError(
+            "the handle vertices all lie in one plane (or on a line), so the deformation across "
+            "it is undetermined; add a handle vertex off that plane"
+        )
     F = None
     if faces is not None:
         F = np.asarray(faces)
         if F.ndim != 2 or F.shape[1] != 3:
-            raise DataError(f"faces must be an (f, 3) array of triangles, got shape {F.shape}; "
-                            f"triangulate polygons first")
+            raise DataError(
+                f"faces must be an (f, 3) array of triangles, got shape {F.shape}; triangulate polygons first"
+            )
         if F.size and not np.issubdtype(F.dtype, np.integer):
             raise DataError("faces must hold integer vertex indices")
         F = F.astype(np.int64)
@@ -186,8 +195,23 @@ def check_inputs(vertices, handle_indices, handle_targets, faces=None):
     return X, H, check_targets(handle_targets, H.size), F
 
 
-def deform(vertices, handle_indices, handle_targets, faces=None, K=None, rings=None, poles=0, w_H=5.0, w_c=1.0,
-           w_v=1.0, w_b=0.0, refine=0, seed=0, tol=1e-10, return_info=False):
+def deform(
+    vertices,
+    handle_indices,
+    handle_targets,
+    faces=None,
+    K=None,
+    rings=None,
+    poles=0,
+    w_H=5.0,
+    w_c=1.0,
+    w_v=1.0,
+    w_b=0.0,
+    refine=0,
+    seed=0,
+    tol=1e-10,
+    return_info=False,
+):
     """Deform a mesh or point set so that the handles reach their targets (paper §4).
 
     One pose of a :class:`Deformer` (its spectral start): for a sequence of poses
@@ -225,8 +249,9 @@ def deform(vertices, handle_indices, handle_targets, faces=None, K=None, rings=N
     ``timings`` (seconds per phase), and the eigensolver's iterations and residual.
     """
     refine = SINGLE_POSE_REFINE if refine is None else refine
-    options = check_options(K=K, rings=rings, poles=poles, w_H=w_H, w_c=w_c, w_v=w_v, w_b=w_b, refine=refine,
-                            seed=seed, tol=tol)
+    options = check_options(
+        K=K, rings=rings, poles=poles, w_H=w_H, w_c=w_c, w_v=w_v, w_b=w_b, refine=refine, seed=seed, tol=tol
+    )
     X, H, T, F = check_inputs(vertices, handle_indices, handle_targets, faces)
     deformer = Deformer(X, H, F, **options)
     Z = deformer.update(T, start="spectral")
@@ -305,8 +330,7 @@ class Deformer:
         """The refinement's :class:`~sakecli.core.refine.Refiner`, made on first use."""
         if self._refiner is None:
             t0 = time.perf_counter()
-            self._refiner = make_refiner(self.rest, self.faces, self.handles, self.options["w_v"],
-                                         self.options["w_b"])
+            self._refiner = make_refiner(self.rest, self.faces, self.handles, self.options["w_v"], self.options["w_b"])
             self.setup_seconds = time.perf_counter() - t0
         return self._refiner
 
@@ -341,22 +365,37 @@ class Deformer:
         o, rest = self.options, self.rest
         if start == "previous":
             if not o["refine"]:
-                raise DataError("start='previous' needs refine > 0: without refinement every pose is the spectral "
-                                "solution")
+                raise DataError(
+                    "start='previous' needs refine > 0: without refinement every pose is the spectral solution"
+                )
             t0 = time.perf_counter()
             Tn = _unit_frame(rest, T)
             positions = self.refiner.run(self.pose, Tn, o["refine"], anderson=ANDERSON_DEPTH)
-            final = {"positions": positions, "handle_residual": np.linalg.norm(positions[self.handles] - Tn, axis=1),
-                     "refined": True, "seconds": time.perf_counter() - t0}
+            final = {
+                "positions": positions,
+                "handle_residual": np.linalg.norm(positions[self.handles] - Tn, axis=1),
+                "refined": True,
+                "seconds": time.perf_counter() - t0,
+            }
             self.info = warm_info(rest, final)
         else:
             # the first spectral pose in one pass (what deform returns); the next ones keep their rest part
             cache = self._spectral_cache if self._spectral_updates else None
-            spectral = deform_spectral(rest, self.handles, T, o["w_H"], o["w_c"], o["w_v"], o["seed"], o["tol"],
-                                       cache=cache)
+            spectral = deform_spectral(
+                rest, self.handles, T, o["w_H"], o["w_c"], o["w_v"], o["seed"], o["tol"], cache=cache
+            )
             self._spectral_updates += 1
-            final = deform_refine(rest, spectral, self.faces, self.handles, T, o["refine"], o["w_v"], o["w_b"],
-                                  refiner=self.refiner if o["refine"] else None)
+            final = deform_refine(
+                rest,
+                spectral,
+                self.faces,
+                self.handles,
+                T,
+                o["refine"],
+                o["w_v"],
+                o["w_b"],
+                refiner=self.refiner if o["refine"] else None,
+            )
             self.info = {**deform_info(rest, spectral, final), "start": "spectral"}
         self.pose = final["positions"]
         self.frames += 1
@@ -375,8 +414,7 @@ def _known(options):
     """Refuse keywords that are not deformation options (TypeError, as Python does)."""
     unknown = sorted(set(options) - set(DEFAULT_OPTIONS))
     if unknown:
-        raise TypeError(f"unknown deformation option {unknown[0]!r}; the options are "
-                        f"{', '.join(DEFAULT_OPTIONS)}")
+        raise TypeError(f"unknown deformation option {unknown[0]!r}; the options are {', '.join(DEFAULT_OPTIONS)}")
     return options
 
 
@@ -387,7 +425,7 @@ def _unit_frame(rest, points):
 
 def in_input_frame(rest, positions):
     """The samples' rows of normalized positions (samples, then poles), in the input's coordinates."""
-    return positions[:rest["nb_ptr"].size - 1] * rest["diag"] + rest["centre"]
+    return positions[: rest["nb_ptr"].size - 1] * rest["diag"] + rest["centre"]
 
 
 def deform_neighborhoods(X, faces=None, K=None, rings=None, poles=0, seed=0):
@@ -424,15 +462,23 @@ def deform_neighborhoods(X, faces=None, K=None, rings=None, poles=0, seed=0):
             P = np.vstack([Xn, pts])
             pole_nb = pole_neighborhoods(pts, pole_radii, contacts, n)
     pole_ptr, pole_idx = ragged(pole_nb)
-    return {"centre": centre, "diag": diag, "P": P, "nb_ptr": surface[0], "nb_idx": surface[1],
-            "pole_ptr": pole_ptr, "pole_idx": pole_idx, "pole_radii": pole_radii,
-            "seconds": time.perf_counter() - t0}
+    return {
+        "centre": centre,
+        "diag": diag,
+        "P": P,
+        "nb_ptr": surface[0],
+        "nb_idx": surface[1],
+        "pole_ptr": pole_ptr,
+        "pole_idx": pole_idx,
+        "pole_radii": pole_radii,
+        "seconds": time.perf_counter() - t0,
+    }
 
 
 def _pole_lists(rest):
     """The poles' neighborhoods of :func:`deform_neighborhoods` as a list of arrays."""
     ptr, idx = rest["pole_ptr"], rest["pole_idx"]
-    return [idx[ptr[p]:ptr[p + 1]] for p in range(ptr.size - 1)]
+    return [idx[ptr[p] : ptr[p + 1]] for p in range(ptr.size - 1)]
 
 
 def deform_spectral(rest, H, T, w_H=5.0, w_c=1.0, w_v=1.0, seed=0, tol=1e-10, cache=None):
@@ -456,16 +502,23 @@ def deform_spectral(rest, H, T, w_H=5.0, w_c=1.0, w_v=1.0, seed=0, tol=1e-10, ca
     Q, qinfo = deformation_q(P, (rest["nb_ptr"], rest["nb_idx"]), H, Tn, _pole_lists(rest), w_H, w_c, w_v, cache)
     timings["build"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    solve, factor_method = factorize_shifted(Q, default_shift(Q, intrinsic_dim=None),
-                                             symbolic=None if cache is None else cache.setdefault("symbolic", {}))
+    solve, factor_method = factorize_shifted(
+        Q, default_shift(Q, intrinsic_dim=None), symbolic=None if cache is None else cache.setdefault("symbolic", {})
+    )
     timings["factor"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     values, vectors, sinfo = lowest_block(Q, 3, P, seed=seed, tol=tol, solve=solve)
     Zn, A = affine_fit(vectors, H, Tn)
     timings["eigensolve"] = time.perf_counter() - t0
-    return {"positions": Zn, "affine": A, "eigenvalues": values,
-            "handle_residual": np.linalg.norm(Zn[H] - Tn, axis=1), "timings": timings,
-            "factorization": factor_method, "diagnostics": {**qinfo, **sinfo}}
+    return {
+        "positions": Zn,
+        "affine": A,
+        "eigenvalues": values,
+        "handle_residual": np.linalg.norm(Zn[H] - Tn, axis=1),
+        "timings": timings,
+        "factorization": factor_method,
+        "diagnostics": {**qinfo, **sinfo},
+    }
 
 
 def make_refiner(rest, faces, H, w_v=1.0, w_b=0.0):
@@ -491,14 +544,22 @@ def deform_refine(rest, spectral, faces, H, T, refine=0, w_v=1.0, w_b=0.0, refin
     dict with positions (n + m, 3) normalized, handle_residual (h,) normalized, refined (bool), seconds
     """
     if not refine:
-        return {"positions": spectral["positions"], "handle_residual": spectral["handle_residual"],
-                "refined": False, "seconds": 0.0}
+        return {
+            "positions": spectral["positions"],
+            "handle_residual": spectral["handle_residual"],
+            "refined": False,
+            "seconds": 0.0,
+        }
     t0 = time.perf_counter()
     Tn = _unit_frame(rest, T)
     ref = refiner if refiner is not None else make_refiner(rest, faces, H, w_v, w_b)
     Zr = ref.run(spectral["positions"], Tn, int(refine))
-    return {"positions": Zr, "handle_residual": np.linalg.norm(Zr[H] - Tn, axis=1), "refined": True,
-            "seconds": time.perf_counter() - t0}
+    return {
+        "positions": Zr,
+        "handle_residual": np.linalg.norm(Zr[H] - Tn, axis=1),
+        "refined": True,
+        "seconds": time.perf_counter() - t0,
+    }
 
 
 def deform_info(rest, spectral, final):
@@ -511,18 +572,33 @@ def deform_info(rest, spectral, final):
     timings = {"neighborhoods": rest["seconds"], **spectral["timings"]}
     if final["refined"]:
         timings["refine"] = final["seconds"]
-    return {"poles": final["positions"][n:] * diag + centre, "rest_poles": rest["P"][n:] * diag + centre,
-            "pole_radii": rest["pole_radii"] * diag, "eigenvalues": np.r_[0.0, spectral["eigenvalues"]],
-            "handle_residual": final["handle_residual"], "spectral_handle_residual": spectral["handle_residual"],
-            "spectral": in_input_frame(rest, spectral["positions"]), "affine": A_in, "timings": timings,
-            "diag": diag, "factorization": spectral["factorization"], **spectral["diagnostics"]}
+    return {
+        "poles": final["positions"][n:] * diag + centre,
+        "rest_poles": rest["P"][n:] * diag + centre,
+        "pole_radii": rest["pole_radii"] * diag,
+        "eigenvalues": np.r_[0.0, spectral["eigenvalues"]],
+        "handle_residual": final["handle_residual"],
+        "spectral_handle_residual": spectral["handle_residual"],
+        "spectral": in_input_frame(rest, spectral["positions"]),
+        "affine": A_in,
+        "timings": timings,
+        "diag": diag,
+        "factorization": spectral["factorization"],
+        **spectral["diagnostics"],
+    }
 
 
 def warm_info(rest, final):
     """The diagnostics of a pose warm-started from the previous one (no spectral solve), in the input's frame."""
     n = rest["nb_ptr"].size - 1
     centre, diag = rest["centre"], rest["diag"]
-    return {"poles": final["positions"][n:] * diag + centre, "rest_poles": rest["P"][n:] * diag + centre,
-            "pole_radii": rest["pole_radii"] * diag, "handle_residual": final["handle_residual"],
-            "timings": {"refine": final["seconds"]}, "diag": diag, "n_poles": int(rest["pole_ptr"].size - 1),
-            "start": "previous"}
+    return {
+        "poles": final["positions"][n:] * diag + centre,
+        "rest_poles": rest["P"][n:] * diag + centre,
+        "pole_radii": rest["pole_radii"] * diag,
+        "handle_residual": final["handle_residual"],
+        "timings": {"refine": final["seconds"]},
+        "diag": diag,
+        "n_poles": int(rest["pole_ptr"].size - 1),
+        "start": "previous",
+    }

@@ -63,25 +63,77 @@ ANIMATION_REFINE = 10
 SINGLE_POSE_REFINE = 0
 
 OPTIONS = (
-    Option("K", "neighborhoods.K", "int", None, low=4, optional=True,
-           doc="nearest neighbours of each point (default 12)"),
-    Option("rings", "neighborhoods.rings", "int", None, low=1, optional=True,
-           doc="use the vertices within this many mesh rings instead of K nearest"),
-    Option("w_H", "weights.handle", "real", 5.0, low=0.0, open_low=True, high=MAX_WEIGHT,
-           doc="w_H: weight of the handles' own neighborhoods (Eq. 2)"),
-    Option("w_c", "weights.constraint", "real", 1.0, low=0.0, open_low=True, high=MAX_WEIGHT,
-           doc="w_c: weight of the handle-to-handle constraints H_h"),
-    Option("w_v", "weights.volume", "real", 1.0, low=0.0, open_low=True, high=MAX_WEIGHT,
-           doc="w_v: weight of the inside poles' neighborhoods"),
-    Option("w_b", "weights.bending", "real", 0.0, low=0.0, high=MAX_WEIGHT,
-           doc="w_b: bending stiffness of the refinement (smooth rotations; 0 = surface ARAP; about 10 keeps a "
-               "bent tube round without poles)"),
-    Option("poles", "poles", "int", 0, low=0, doc="number of inside poles added for volume rigidity "
-                                                  "(closed shapes; 0 = none)"),
-    Option("refine", "refine", "int", None, low=0, optional=True,
-           doc="local/global rigidity iterations: after the spectral solve of one pose (default 0: the paper's "
-               "spectral result), and per frame of a sequence, warm-started from the previous frame (default "
-               "ANIMATION_REFINE of sakecli.core.deform_options)"),
+    Option(
+        "K", "neighborhoods.K", "int", None, low=4, optional=True, doc="nearest neighbours of each point (default 12)"
+    ),
+    Option(
+        "rings",
+        "neighborhoods.rings",
+        "int",
+        None,
+        low=1,
+        optional=True,
+        doc="use the vertices within this many mesh rings instead of K nearest",
+    ),
+    Option(
+        "w_H",
+        "weights.handle",
+        "real",
+        5.0,
+        low=0.0,
+        open_low=True,
+        high=MAX_WEIGHT,
+        doc="w_H: weight of the handles' own neighborhoods (Eq. 2)",
+    ),
+    Option(
+        "w_c",
+        "weights.constraint",
+        "real",
+        1.0,
+        low=0.0,
+        open_low=True,
+        high=MAX_WEIGHT,
+        doc="w_c: weight of the handle-to-handle constraints H_h",
+    ),
+    Option(
+        "w_v",
+        "weights.volume",
+        "real",
+        1.0,
+        low=0.0,
+        open_low=True,
+        high=MAX_WEIGHT,
+        doc="w_v: weight of the inside poles' neighborhoods",
+    ),
+    Option(
+        "w_b",
+        "weights.bending",
+        "real",
+        0.0,
+        low=0.0,
+        high=MAX_WEIGHT,
+        doc="w_b: bending stiffness of the refinement (smooth rotations; 0 = surface ARAP; about 10 keeps a "
+        "bent tube round without poles)",
+    ),
+    Option(
+        "poles",
+        "poles",
+        "int",
+        0,
+        low=0,
+        doc="number of inside poles added for volume rigidity (closed shapes; 0 = none)",
+    ),
+    Option(
+        "refine",
+        "refine",
+        "int",
+        None,
+        low=0,
+        optional=True,
+        doc="local/global rigidity iterations: after the spectral solve of one pose (default 0: the paper's "
+        "spectral result), and per frame of a sequence, warm-started from the previous frame (default "
+        "ANIMATION_REFINE of sakecli.core.deform_options)",
+    ),
     Option("seed", "solve.seed", "int", 0, low=0, high=MAX_SEED, doc="seed of the eigensolver's random start vector"),
     Option("tol", "solve.tol", "real", 1e-10, low=0.0, open_low=True, doc="eigensolver residual tolerance"),
 )
@@ -125,8 +177,9 @@ def check_options(**values):
         if value is not None:
             if isinstance(value, bool) or not isinstance(value, Integral if option.kind == "int" else Real):
                 wanted = "an integer" if option.kind == "int" else "a number"
-                raise ParameterTypeError(f"{name} must be {wanted}{' or None' if option.optional else ''}, "
-                                         f"got {value!r}")
+                raise ParameterTypeError(
+                    f"{name} must be {wanted}{' or None' if option.optional else ''}, got {value!r}"
+                )
             value = int(value) if option.kind == "int" else float(value)
         why = option_error(option, value, name)
         if why:

@@ -60,8 +60,10 @@ def lowest_block(Q, m, start, seed=0, tol=1e-10, maxiter=100, solve=None, extra=
         if res <= tol:
             break
     else:
-        raise SolverError(f"the deformation eigensolver did not converge in {maxiter} iterations "
-                          f"(residual {res:.1e}); check the handles, or raise solve.tol")
+        raise SolverError(
+            f"the deformation eigensolver did not converge in {maxiter} iterations "
+            f"(residual {res:.1e}); check the handles, or raise solve.tol"
+        )
     return values[:m], V[:, :m], {"sigma": sigma, "iterations": it, "n_solves": solves, "residual": res}
 
 

@@ -95,8 +95,6 @@ def min_patch(d):
     return 4 * quadratic_terms(d)
 
 
-
-
 def _pca_frames(P, weights=None):
     """Centre (c, 1, D) and principal directions (c, D, r), largest first, of each patch (c, m, D).
 
@@ -127,7 +125,7 @@ def _design(T):
     c, m, d = T.shape
     F = np.empty((c, m, quadratic_terms(d)))
     F[:, :, 0] = 1.0
-    F[:, :, 1:1 + d] = T
+    F[:, :, 1 : 1 + d] = T
     column = 1 + d
     for i in range(d):
         for j in range(i, d):
@@ -177,8 +175,9 @@ def projection_weights(P, d, scale=None, iterations=ROBUST_ITERATIONS):
 def patch_fits(X, members, d):
     """:func:`patch_fit` of the patches ``X[members]`` (s, m), compiled
     (:func:`sakecli.core.denoise_kernels.quadratic_patch_fits`; :func:`patch_fit` is its oracle)."""
-    return _kernels.quadratic_patch_fits(np.ascontiguousarray(X, np.float64), np.ascontiguousarray(members, np.int64),
-                                         int(d))
+    return _kernels.quadratic_patch_fits(
+        np.ascontiguousarray(X, np.float64), np.ascontiguousarray(members, np.int64), int(d)
+    )
 
 
 def patch_fit(P, d):
@@ -199,7 +198,7 @@ def patch_fit(P, d):
     inner = np.einsum("cmp,cmr->cpr", basis, N)
     left = N - basis @ inner
     coef = np.linalg.solve(R, inner)
-    return np.sum(left * left, axis=(1, 2)), coef[:, 1 + d:, :]
+    return np.sum(left * left, axis=(1, 2)), coef[:, 1 + d :, :]
 
 
 def _sampled(n):
@@ -273,7 +272,7 @@ def patch_size(X, knn_indices, knn_distances, d, max_patch=MAX_PATCH, algorithm=
     low = min(min_patch(d), cap)
 
     def size_for(radius):
-        return int(np.clip(round(density * unit_ball_volume(d) * radius ** d), low, cap))
+        return int(np.clip(round(density * unit_ball_volume(d) * radius**d), low, cap))
 
     search = NearestIndex(X, algorithm)
 
@@ -320,8 +319,15 @@ def mls_project(X, members, d, scale=None, debias=True):
     -------
     (n, D) float64 projected points
     """
-    return _kernels.mls_project_points(np.ascontiguousarray(X, np.float64), np.ascontiguousarray(members, np.int64),
-                                       int(d), float(scale or 0.0), ROBUST_ITERATIONS, ROBUST_SCALE, bool(debias))
+    return _kernels.mls_project_points(
+        np.ascontiguousarray(X, np.float64),
+        np.ascontiguousarray(members, np.int64),
+        int(d),
+        float(scale or 0.0),
+        ROBUST_ITERATIONS,
+        ROBUST_SCALE,
+        bool(debias),
+    )
 
 
 def mls_project_batched(X, members, d, scale=None, chunk=4096):
@@ -329,9 +335,9 @@ def mls_project_batched(X, members, d, scale=None, chunk=4096):
     out = np.empty(X.shape, np.float64)
     with threadpool_limits(1):
         for start in range(0, X.shape[0], chunk):
-            P = np.asarray(X[members[start:start + chunk]], np.float64)
+            P = np.asarray(X[members[start : start + chunk]], np.float64)
             w = projection_weights(P, d, scale)
-            out[start:start + chunk] = np.einsum("cm,cmD->cD", w, P)
+            out[start : start + chunk] = np.einsum("cm,cmD->cD", w, P)
     return out
 
 
@@ -421,8 +427,9 @@ def patches_among(X, candidates, m):
     :data:`CANDIDATES` x m nearest before it (n = 20,000, sigma = 0.5, m = 332: 99.9% of the members
     the same as an exact search's, for one kNN search fewer).
     """
-    return _kernels.nearest_candidates(np.ascontiguousarray(X, np.float64),
-                                       np.ascontiguousarray(candidates, np.int64), int(m))
+    return _kernels.nearest_candidates(
+        np.ascontiguousarray(X, np.float64), np.ascontiguousarray(candidates, np.int64), int(m)
+    )
 
 
 def patches(X, m, algorithm="auto"):
@@ -439,7 +446,7 @@ def patches(X, m, algorithm="auto"):
             row = members[i]
             where = np.flatnonzero(row == i)
             j = where[0] if where.size else m - 1
-            row[1:j + 1], row[0] = row[0:j].copy(), i
+            row[1 : j + 1], row[0] = row[0:j].copy(), i
     return members
 
 
@@ -474,9 +481,9 @@ def principal_subspace(X, gram, d):
     # the eigenproblem of the smaller side: the D x D scatter, or the m x m Gram matrix
     values, vectors = np.linalg.eigh(centred.T @ centred if D <= m else gram)
     values, vectors = np.maximum(values[::-1], 0.0), vectors[:, ::-1]
-    singular = np.sqrt(values[:min(m, D)])
+    singular = np.sqrt(values[: min(m, D)])
     beta = min(m, D) / max(m, D)
-    omega = 0.56 * beta ** 3 - 0.95 * beta ** 2 + 1.82 * beta + 1.43
+    omega = 0.56 * beta**3 - 0.95 * beta**2 + 1.82 * beta + 1.43
     r = max(int(np.count_nonzero(singular > omega * np.median(singular))), d + 1)
     basis = vectors[:, :r] if D <= m else centred.T @ (vectors[:, :r] / np.maximum(singular[:r], 1e-300))
     return mean, basis

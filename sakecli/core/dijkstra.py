@@ -87,8 +87,9 @@ def bounded_dijkstra(indptr, indices, weights, n_settle, n_blocks):
         Number of nodes actually settled.
     """
     n = indptr.size - 1
-    return bounded_dijkstra_seeded(indptr, indices, weights, np.arange(n, dtype=np.int64)[:, None],
-                                   np.zeros((n, 1)), n_settle, n_blocks)
+    return bounded_dijkstra_seeded(
+        indptr, indices, weights, np.arange(n, dtype=np.int64)[:, None], np.zeros((n, 1)), n_settle, n_blocks
+    )
 
 
 @njit(cache=True)
@@ -101,8 +102,9 @@ def search_capacity(indptr, n_settle, n_seeds):
 
 
 @njit(cache=True)
-def seeded_search(s, seed_nodes, seed_dists, indptr, indices, weights, n_settle, settled, seen, best, keys, nodes,
-                  index, dist):
+def seeded_search(
+    s, seed_nodes, seed_dists, indptr, indices, weights, n_settle, settled, seen, best, keys, nodes, index, dist
+):
     """One bounded Dijkstra from a source given by its seed nodes and start distances (s: its stamp).
 
     ``settled``, ``seen`` (m,) int64 and ``best`` (m,) are scratch shared by the
@@ -177,6 +179,20 @@ def bounded_dijkstra_seeded(indptr, indices, weights, seed_nodes, seed_dists, n_
         keys = np.empty(cap)
         nodes = np.empty(cap, np.int64)
         for s in range(b * block, min(c, (b + 1) * block)):
-            count[s] = seeded_search(s, seed_nodes[s], seed_dists[s], indptr, indices, weights, n_settle, settled,
-                                     seen, best, keys, nodes, index[s], dist[s])
+            count[s] = seeded_search(
+                s,
+                seed_nodes[s],
+                seed_dists[s],
+                indptr,
+                indices,
+                weights,
+                n_settle,
+                settled,
+                seen,
+                best,
+                keys,
+                nodes,
+                index[s],
+                dist[s],
+            )
     return index, dist, count

@@ -65,7 +65,7 @@ def mle_dimension(distances, k_range=MLE_RANGE):
     inv_local = np.zeros(T.shape[0])
     for k in range(k1, k2 + 1):
         # (1/(k-1)) sum_{j<k} log(T_k / T_j): the inverse of the local estimate
-        inv = logs[:, k - 1] - logs[:, :k - 1].mean(axis=1)
+        inv = logs[:, k - 1] - logs[:, : k - 1].mean(axis=1)
         inv_local += inv
         per_k.append(1.0 / np.mean(inv))  # MacKay-Ghahramani: average the inverses, then invert
     per_k = np.asarray(per_k)
@@ -104,7 +104,7 @@ def pca_dimension(spectrum, max_dim, fraction=PCA_FRACTION):
     d : int
     cumulative : (max_dim,) the cumulative fractions for d = 1..max_dim
     """
-    cumulative = np.cumsum(np.asarray(spectrum, float))[:int(max_dim)]
+    cumulative = np.cumsum(np.asarray(spectrum, float))[: int(max_dim)]
     hit = np.flatnonzero(cumulative >= fraction)
     return (int(hit[0]) + 1 if hit.size else int(max_dim)), cumulative
 
@@ -183,8 +183,7 @@ def q_evidence(X, graph, index, candidates, correction=True):
     return np.asarray(errors), values
 
 
-def estimate_dimension(X, k=8, K=16, max_dim=None, k_range=MLE_RANGE, n_pca=None, correction=True,
-                       use_q=True):
+def estimate_dimension(X, k=8, K=16, max_dim=None, k_range=MLE_RANGE, n_pca=None, correction=True, use_q=True):
     """Estimate the intrinsic dimension of a point set, with the evidence.
 
     Parameters
@@ -238,6 +237,17 @@ def estimate_dimension(X, k=8, K=16, max_dim=None, k_range=MLE_RANGE, n_pca=None
                 q = max_dim
         if q is None:
             candidates = np.arange(0)
-    return {"estimate": vote(mle, pca, q), "mle": mle, "mle_per_k": per_k, "mle_local": local,
-            "pca": pca, "pca_spectrum": spectrum, "pca_cumulative": pca_cumulative, "q": q,
-            "q_candidates": candidates, "q_errors": q_errors, "q_note": q_note, "q_eigenvalues": q_values}
+    return {
+        "estimate": vote(mle, pca, q),
+        "mle": mle,
+        "mle_per_k": per_k,
+        "mle_local": local,
+        "pca": pca,
+        "pca_spectrum": spectrum,
+        "pca_cumulative": pca_cumulative,
+        "q": q,
+        "q_candidates": candidates,
+        "q_errors": q_errors,
+        "q_note": q_note,
+        "q_eigenvalues": q_values,
+    }

@@ -75,6 +75,7 @@ def neighbor_candidates(d, noisy):
 
 # -- results and stores ------------------------------------------------------------------------------------
 
+
 @dataclass
 class StepResult:
     """The result of one step: ``datasets`` and ``attrs`` named as its artifact schema's fields.
@@ -105,7 +106,7 @@ class MemoryWriter:
     def append(self, name, block):
         start = self._rows[name]
         block = np.asarray(block)
-        self.datasets[name][start:start + block.shape[0]] = block
+        self.datasets[name][start : start + block.shape[0]] = block
         self._rows[name] = start + block.shape[0]
 
     def put(self, name, array):
@@ -216,8 +217,20 @@ class Embedding:
 
 # -- the chain ---------------------------------------------------------------------------------------------
 
-def embed_points(X, opts, *, store=None, engine=None, report=None, truth=None, names=None, solve_attrs=None,
-                 stop_after=None, retry=True):
+
+def embed_points(
+    X,
+    opts,
+    *,
+    store=None,
+    engine=None,
+    report=None,
+    truth=None,
+    names=None,
+    solve_attrs=None,
+    stop_after=None,
+    retry=True,
+):
     """The embedding of X (n, D) into R^opts.dim, with the (k, K) retry of the module docstring.
 
     Parameters
@@ -242,8 +255,9 @@ def embed_points(X, opts, *, store=None, engine=None, report=None, truth=None, n
     report = Silent() if report is None else report
     count = _landmarks.resolve_landmarks(opts.solve_landmarks, X.shape[0], opts.dim)
     if count is not None:
-        report.log(f"  landmark mode: {count} of {X.shape[0]} points embedded, the others placed from them "
-                   f"(solve.landmarks)")
+        report.log(
+            f"  landmark mode: {count} of {X.shape[0]} points embedded, the others placed from them (solve.landmarks)"
+        )
     context = _Chain(X, count, opts, store, engine, report, truth, names, solve_attrs or {})
     pair = (opts.graph_k, opts.neighborhoods_K)
     result = context.attempt(pair, stop_after)
@@ -279,8 +293,11 @@ def landmark_selection(X, d):
     failed on seeds 0-2 with affine_error 2.0e-2, 7.3e-2, 0.37); a random subset keeps the noise as it is.
     """
     method = _landmarks.DEFAULT_SELECTION
-    if method == "voxel" and X.shape[1] <= _landmarks.VOXEL_MAX_DIM and \
-            pipeline.is_noisy(pipeline.sampled_noise_level(X, d)):  # (above, the voxels select at random)
+    if (
+        method == "voxel"
+        and X.shape[1] <= _landmarks.VOXEL_MAX_DIM
+        and pipeline.is_noisy(pipeline.sampled_noise_level(X, d))
+    ):  # (above, the voxels select at random)
         return "random"
     return method
 
@@ -292,8 +309,7 @@ def _retried(context, first):
     for k, K in first.solve.attrs.get("suggested_neighbors") or []:
         if not attempts[-1].tried[-1][2]:
             break
-        context.report.warn(f"self-check failed at (k, K) = {tuple(attempts[-1].tried[-1][:2])}; "
-                            f"trying ({k}, {K})")
+        context.report.warn(f"self-check failed at (k, K) = {tuple(attempts[-1].tried[-1][:2])}; trying ({k}, {K})")
         try:
             attempts.append(context.attempt((int(k), int(K))))
             current = attempts[-1]
@@ -356,10 +372,19 @@ class _Chain:
         k_set, K_set = pair
         out = Embedding()
         landmarks = "none" if self.count is None else int(self.count)
-        out.graph = store.step("graph", {"dim": opts.dim, "graph.k": k_set, "graph.algorithm": opts.graph_algorithm,
-                                         "graph.components": opts.graph_components,
-                                         "graph.denoise": opts.graph_denoise, "solve.landmarks": landmarks},
-                               {"data": None}, lambda: self.graph_step(k_set, K_set))
+        out.graph = store.step(
+            "graph",
+            {
+                "dim": opts.dim,
+                "graph.k": k_set,
+                "graph.algorithm": opts.graph_algorithm,
+                "graph.components": opts.graph_components,
+                "graph.denoise": opts.graph_denoise,
+                "solve.landmarks": landmarks,
+            },
+            {"data": None},
+            lambda: self.graph_step(k_set, K_set),
+        )
         out.landmark_rows = out.graph["landmark_rows"] if self.count is not None else None
         out.k = int(out.graph.attrs["k"])
         out.K = int(K_set or out.graph.attrs["default_K"])
@@ -383,15 +408,28 @@ class _Chain:
             method = "auto: cholmod" if cholmod_available() else "auto: superlu"
         return (
             ("neighborhoods", {"neighborhoods.K": out.K}, lambda: self.neighborhoods_step(out), False),
-            ("local", {"local.correction": opts.local_correction, "local.smooth": opts.local_smooth},
-             lambda writer: self.local_step(out, writer), True),
-            ("assemble", {}, lambda: assemble_step(out.neighborhoods["index"], out.local["basis"], self.report),
-             False),
-            ("solve", {"solve.rescale": opts.solve_rescale, "solve.modes": modes, "solve.tol": opts.solve_tol,
-                       "solve.seed": opts.solve_seed, "solve.method": method,
-                       "solve.warm_start": opts.solve_warm_start},
-             (lambda writer: self.solve_step(out, writer)) if self.count is not None else (lambda: self.solve_step(out)),
-             self.count is not None),  # landmark mode: every row written as it is placed
+            (
+                "local",
+                {"local.correction": opts.local_correction, "local.smooth": opts.local_smooth},
+                lambda writer: self.local_step(out, writer),
+                True,
+            ),
+            ("assemble", {}, lambda: assemble_step(out.neighborhoods["index"], out.local["basis"], self.report), False),
+            (
+                "solve",
+                {
+                    "solve.rescale": opts.solve_rescale,
+                    "solve.modes": modes,
+                    "solve.tol": opts.solve_tol,
+                    "solve.seed": opts.solve_seed,
+                    "solve.method": method,
+                    "solve.warm_start": opts.solve_warm_start,
+                },
+                (lambda writer: self.solve_step(out, writer))
+                if self.count is not None
+                else (lambda: self.solve_step(out)),
+                self.count is not None,
+            ),  # landmark mode: every row written as it is placed
         )
 
     # -- the steps -----------------------------------------------------------------------------------------
@@ -412,9 +450,17 @@ class _Chain:
         default_K, noise, knn = None, None, None
         resolve = k is None
         if resolve:
-            k, default_K, noise, knn = pipeline.resolve_neighbors(X[distinct], d, None, None, opts.graph_algorithm,
-                                                                  gram=gram, distinct=True, return_knn=True,
-                                                                  denoise=opts.graph_denoise)
+            k, default_K, noise, knn = pipeline.resolve_neighbors(
+                X[distinct],
+                d,
+                None,
+                None,
+                opts.graph_algorithm,
+                gram=gram,
+                distinct=True,
+                return_knn=True,
+                denoise=opts.graph_denoise,
+            )
         principal = None
         if gram is not None and opts.graph_denoise == "auto" and self.rows is None:
             if noise is None:
@@ -422,15 +468,35 @@ class _Chain:
             if pipeline.is_noisy(noise):  # noisy huge-D points: their principal coordinates from here on
                 principal = _denoise.principal_subspace(X[distinct], gram, d)
                 X, gram, default_K, noise, knn = (np.asarray(X) - principal[0]) @ principal[1], None, None, None, None
-                report.log(f"  noisy points in R^{principal[1].shape[0]}: {principal[1].shape[1]} principal "
-                           f"coordinates above the noise")
+                report.log(
+                    f"  noisy points in R^{principal[1].shape[0]}: {principal[1].shape[1]} principal "
+                    f"coordinates above the noise"
+                )
                 if resolve:
                     k, default_K, noise, knn = pipeline.resolve_neighbors(
-                        X[distinct], d, None, None, opts.graph_algorithm, distinct=True, return_knn=True,
-                        denoise=opts.graph_denoise)
-        res = pipeline.step_graph(X, k, opts.graph_algorithm, opts.graph_components, gram=gram, d=d,
-                                  duplicates=self.duplicates, measure_noise=noise is None, knn=knn, noise=noise,
-                                  denoise=opts.graph_denoise, projected=self.projected)
+                        X[distinct],
+                        d,
+                        None,
+                        None,
+                        opts.graph_algorithm,
+                        distinct=True,
+                        return_knn=True,
+                        denoise=opts.graph_denoise,
+                    )
+        res = pipeline.step_graph(
+            X,
+            k,
+            opts.graph_algorithm,
+            opts.graph_components,
+            gram=gram,
+            d=d,
+            duplicates=self.duplicates,
+            measure_noise=noise is None,
+            knn=knn,
+            noise=noise,
+            denoise=opts.graph_denoise,
+            projected=self.projected,
+        )
         noise = res.pop("noise")
         projected, patch, sigma = res.pop("points"), res.pop("denoise_patch"), res.pop("noise_sigma")
         if projected is not None:
@@ -440,13 +506,19 @@ class _Chain:
             projected = X[res["unique_rows"]] if projected is None else projected
         placement = res.pop("placement_patch")
         if default_K is None:
-            default_K = pipeline.default_geodesic_K(k, pipeline.embeds_as_noisy(noise, projected is not None), d,
-                                                    distinct.size)
+            default_K = pipeline.default_geodesic_K(
+                k, pipeline.embeds_as_noisy(noise, projected is not None), d, distinct.size
+            )
         shown_K = K or default_K
-        how = (f", projected onto the manifold (patches of {patch} points, noise sigma {sigma:.2g})"
-               if projected is not None else "")
-        report.log(f"  noise level {noise:.1e} ({'noisy' if pipeline.is_noisy(noise) else 'clean'}{how}): "
-                   f"k = {k}, K = {shown_K}")
+        how = (
+            f", projected onto the manifold (patches of {patch} points, noise sigma {sigma:.2g})"
+            if projected is not None
+            else ""
+        )
+        report.log(
+            f"  noise level {noise:.1e} ({'noisy' if pipeline.is_noisy(noise) else 'clean'}{how}): "
+            f"k = {k}, K = {shown_K}"
+        )
         if projected is not None:
             res["denoised"] = projected
         if res["gram"] is None:
@@ -460,21 +532,33 @@ class _Chain:
         if n_dup:
             report.log(f"  merged {n_dup} duplicate points; every input row keeps a coordinate")
         if len(sizes) > 1 and opts.graph_components == "largest":
-            report.warn(f"the graph has {_graph.describe_components(sizes)}: embedding only the largest; the other "
-                        f"points get no coordinate")
+            report.warn(
+                f"the graph has {_graph.describe_components(sizes)}: embedding only the largest; the other "
+                f"points get no coordinate"
+            )
         elif len(sizes) > 1:
             report.warn(pipeline.disconnected_warning(k, sizes))
-        res.update(graph_indptr=G.indptr.astype(np.int64), graph_indices=G.indices.astype(np.int64),
-                   graph_data=G.data)
+        res.update(graph_indptr=G.indptr.astype(np.int64), graph_indices=G.indices.astype(np.int64), graph_data=G.data)
         extra = {}
         if self.rows is not None:  # rows of the data from here on; inverse stays over the landmarks
             res["unique_rows"] = self.rows[res["unique_rows"]]
             res["landmark_rows"] = self.rows
             extra = {"landmarks": int(self.rows.size), "n_data": int(self.X.shape[0])}
-        return res, {**extra, "n_input": n, "n_points": m, "n_duplicates": n_dup, "n_edges": int(G.nnz // 2),
-                     "component_sizes": [int(c) for c in sizes], "k": int(k), "default_K": int(default_K),
-                     "noise_level": noise, "denoise_patch": int(patch), "noise_sigma": float(sigma),
-                     "placement_patch": int(placement), "ambient_dim": int(X.shape[1])}
+        return res, {
+            **extra,
+            "n_input": n,
+            "n_points": m,
+            "n_duplicates": n_dup,
+            "n_edges": int(G.nnz // 2),
+            "component_sizes": [int(c) for c in sizes],
+            "k": int(k),
+            "default_K": int(default_K),
+            "noise_level": noise,
+            "denoise_patch": int(patch),
+            "noise_sigma": float(sigma),
+            "placement_patch": int(placement),
+            "ambient_dim": int(X.shape[1]),
+        }
 
     def neighborhoods_step(self, out):
         """Geodesic K-neighborhoods of the graph's points; (datasets, attrs) of the neighborhoods schema."""
@@ -508,9 +592,11 @@ class _Chain:
 
         cpu = local_cpu_seconds(n, m)
         if cpu > LONG_LOCAL_SECONDS:
-            report.log(f"  note: the local stage is O(n K^3): about {cpu / 60:.0f} CPU-minutes for {n} "
-                       f"neighbourhoods of K + 1 = {m} points; a smaller neighborhoods.K costs far less "
-                       f"(the default here is {int(out.graph.attrs['default_K'])})")
+            report.log(
+                f"  note: the local stage is O(n K^3): about {cpu / 60:.0f} CPU-minutes for {n} "
+                f"neighbourhoods of K + 1 = {m} points; a smaller neighborhoods.K costs far less "
+                f"(the default here is {int(out.graph.attrs['default_K'])})"
+            )
         points = out.points(self.X) if gram is None else None
         if gram is None and getattr(self.engine, "distributed", False):
             # the neighbourhoods as chunked tasks (a precomputed Gram matrix stays here: it is n x n)
@@ -518,16 +604,36 @@ class _Chain:
             check_neighborhood_size(m - 1, d)
             report.log(f"  unfolding {n} neighborhoods on {self.engine.where}")
             bounds = _landmarks.chunk_bounds(n, neighborhoods_per_call(opts.local_chunk_size, m))
-            self.engine.map_chunks(unfold_chunk, index, bounds, problem,
-                                   in_order(lambda i, res: sink(*bounds[i], res)), report.progress("local"))
+            self.engine.map_chunks(
+                unfold_chunk,
+                index,
+                bounds,
+                problem,
+                in_order(lambda i, res: sink(*bounds[i], res)),
+                report.progress("local"),
+            )
         else:
-            pipeline.step_local(points, index, out.proximity_graph(), d, opts.local_correction,
-                                opts.local_chunk_size, report.progress("local"), opts.local_smooth, gram, sink=sink)
+            pipeline.step_local(
+                points,
+                index,
+                out.proximity_graph(),
+                d,
+                opts.local_correction,
+                opts.local_chunk_size,
+                report.progress("local"),
+                opts.local_smooth,
+                gram,
+                sink=sink,
+            )
         if totals["n_degenerate"]:
-            report.log(f"  {totals['n_degenerate']} degenerate neighborhoods (rank < dim): they constrain fewer "
-                       f"directions")
-        return {"n_degenerate": totals["n_degenerate"], "n_pairs_without_local_path": totals["n_disc"],
-                "mean_mds_residual": totals["residual"] / max(n, 1)}
+            report.log(
+                f"  {totals['n_degenerate']} degenerate neighborhoods (rank < dim): they constrain fewer directions"
+            )
+        return {
+            "n_degenerate": totals["n_degenerate"],
+            "n_pairs_without_local_path": totals["n_disc"],
+            "mean_mds_residual": totals["residual"] / max(n, 1),
+        }
 
     def solve_step(self, out, writer=None):
         """The embedding from Q; (datasets, attrs) of the solve schema.
@@ -549,19 +655,37 @@ class _Chain:
             if v0 is not None:
                 report.log("  eigensolver started from the previous embedding")
         report.log(f"  factorizing Q ({Q.shape[0]} x {Q.shape[0]}, {Q.nnz} nonzeros)")
-        res = pipeline.step_solve_components(Q, index, loc["Y"], loc["basis"], opts.dim, labels,
-                                             rescale=opts.solve_rescale, seed=opts.solve_seed, tol=opts.solve_tol,
-                                             v0=v0, modes=opts.solve_modes, method=opts.solve_method,
-                                             progress=report.solver_progress(), mds_residual=loc["mds_residual"])
+        res = pipeline.step_solve_components(
+            Q,
+            index,
+            loc["Y"],
+            loc["basis"],
+            opts.dim,
+            labels,
+            rescale=opts.solve_rescale,
+            seed=opts.solve_seed,
+            tol=opts.solve_tol,
+            v0=v0,
+            modes=opts.solve_modes,
+            method=opts.solve_method,
+            progress=report.solver_progress(),
+            mds_residual=loc["mds_residual"],
+        )
         failures = res["check"]["failures"]
-        attrs = {"n_solves": res["n_solves"], "factorization": res["factorization"],
-                 "metric_residual": res["metric_residual"],
-                 "selection_ambiguity": res["ambiguity"], "modes": int(res["eigenvalues"].size),
-                 "spectral_gap": res["spectral_gap"], "selected_modes": res["selected"],
-                 "mean_mds_residual": float(loc["mds_residual"].mean()),
-                 "mean_relative_position_error": float(res["relative_position_error"].mean()),
-                 **pipeline.check_attrs(res["check"]),
-                 "suggested_neighbors": self.suggested_neighbors(out) if failures else [], **self.solve_attrs}
+        attrs = {
+            "n_solves": res["n_solves"],
+            "factorization": res["factorization"],
+            "metric_residual": res["metric_residual"],
+            "selection_ambiguity": res["ambiguity"],
+            "modes": int(res["eigenvalues"].size),
+            "spectral_gap": res["spectral_gap"],
+            "selected_modes": res["selected"],
+            "mean_mds_residual": float(loc["mds_residual"].mean()),
+            "mean_relative_position_error": float(res["relative_position_error"].mean()),
+            **pipeline.check_attrs(res["check"]),
+            "suggested_neighbors": self.suggested_neighbors(out) if failures else [],
+            **self.solve_attrs,
+        }
         spectral = {name: res[name] for name in ("eigenvalues", "eigenvectors", "metric", "metric_spectrum")}
         if writer is not None:
             for name, value in spectral.items():
@@ -570,10 +694,14 @@ class _Chain:
         inverse = out.graph["inverse"]
         rows = np.flatnonzero(inverse >= 0)  # input rows that get a coordinate (all unless components: largest)
         inverse = inverse[rows]
-        datasets = {"Z": res["Z"][inverse], "input_rows": rows, **spectral,
-                    "mds_residual": loc["mds_residual"][inverse],
-                    "relative_position_error": res["relative_position_error"][inverse],
-                    "distortion": res["check"]["per_point_distortion"][inverse]}
+        datasets = {
+            "Z": res["Z"][inverse],
+            "input_rows": rows,
+            **spectral,
+            "mds_residual": loc["mds_residual"][inverse],
+            "relative_position_error": res["relative_position_error"][inverse],
+            "distortion": res["check"]["per_point_distortion"][inverse],
+        }
         if self.truth is not None:
             U = np.asarray(self.truth)[rows]
             datasets["truth"] = U
@@ -611,11 +739,17 @@ class _Chain:
         opts, X, rows = self.opts, self.X, out.landmark_rows
         n, Z_landmarks = X.shape[0], res["Z"]
         inverse = out.graph["inverse"]  # the distinct landmark of each landmark row
-        on_landmarks = {"relative_position_error": res["relative_position_error"][inverse],
-                        "distortion": res["check"]["per_point_distortion"][inverse]}
-        layout = {"Z": ((n, Z_landmarks.shape[1]), np.float64), "input_rows": ((n,), np.int64),
-                  "mds_residual": ((n,), np.float64), "nearest_landmark": ((n,), np.int64),
-                  **{name: ((n,), np.float64) for name in on_landmarks}}
+        on_landmarks = {
+            "relative_position_error": res["relative_position_error"][inverse],
+            "distortion": res["check"]["per_point_distortion"][inverse],
+        }
+        layout = {
+            "Z": ((n, Z_landmarks.shape[1]), np.float64),
+            "input_rows": ((n,), np.int64),
+            "mds_residual": ((n,), np.float64),
+            "nearest_landmark": ((n,), np.int64),
+            **{name: ((n,), np.float64) for name in on_landmarks},
+        }
         truth = None if self.truth is None else self.truth
         if truth is not None:
             layout["truth"] = ((n,) + tuple(np.shape(truth)[1:]), np.float64)
@@ -633,8 +767,12 @@ class _Chain:
             Z = placed["Z"]
             Z[here] = Z_landmarks[inverse[lo:hi]]
             snapped[0] += int(placed["snapped"].sum()) + int(np.sum(~placed["snapped"][here]))
-            chunk = {"Z": Z, "input_rows": np.arange(start, stop), "mds_residual": placed["mds_residual"],
-                     "nearest_landmark": placed["nearest"]}
+            chunk = {
+                "Z": Z,
+                "input_rows": np.arange(start, stop),
+                "mds_residual": placed["mds_residual"],
+                "nearest_landmark": placed["nearest"],
+            }
             for name, values in on_landmarks.items():
                 full = np.full(stop - start, np.nan)
                 full[here] = values[lo:hi]
@@ -652,13 +790,15 @@ class _Chain:
         rows_per_chunk = _landmarks.placement_rows(opts.local_chunk_size)
         rows_store = self.rows_store()
         try:
-            _landmarks.place_points(X, fit, rows_per_chunk, self.engine, self.report.progress("placement"),
-                                    sink=sink, store=rows_store)
+            _landmarks.place_points(
+                X, fit, rows_per_chunk, self.engine, self.report.progress("placement"), sink=sink, store=rows_store
+            )
         finally:
             if rows_store is not None:
                 shutil.rmtree(rows_store, ignore_errors=True)
         attrs = {"landmarks": int(rows.size), "n_snapped": snapped[0]}
         if truth is not None:  # from the rows as written, in chunks
+
             def read(start, stop):
                 return writer.read("Z", start, stop), np.asarray(truth[start:stop], np.float64)
 
@@ -677,21 +817,38 @@ def landmark_fit(emb, X, Z, opts):
     Z : (m, d') the embedding of the graph's distinct points
     opts : the options of the embedding
     """
-    return _landmarks.LandmarkFit(emb.points(X), emb.proximity_graph(), Z, emb.k,
-                                  _landmarks.placement_neighbors(emb.k, emb.K, emb.noisy()), opts.dim,
-                                  opts.local_correction, opts.local_smooth, opts.graph_algorithm,
-                                  int(emb.graph.attrs.get("placement_patch", 0)))
+    return _landmarks.LandmarkFit(
+        emb.points(X),
+        emb.proximity_graph(),
+        Z,
+        emb.k,
+        _landmarks.placement_neighbors(emb.k, emb.K, emb.noisy()),
+        opts.dim,
+        opts.local_correction,
+        opts.local_smooth,
+        opts.graph_algorithm,
+        int(emb.graph.attrs.get("placement_patch", 0)),
+    )
 
 
 def local_layout(n, m, d):
     """{dataset: (shape, dtype)} of the local step's result for n neighborhoods of m = K + 1 points in R^d."""
-    return {"Y": ((n, m, d), np.float64), "basis": ((n, m - 1, d), np.float64), "rank": ((n,), np.int64),
-            "mds_residual": ((n,), np.float64)}
+    return {
+        "Y": ((n, m, d), np.float64),
+        "basis": ((n, m - 1, d), np.float64),
+        "rank": ((n,), np.int64),
+        "mds_residual": ((n,), np.float64),
+    }
 
 
 #: what each step reads ("data" is the input data itself)
-_INPUTS = {"graph": ("data",), "neighborhoods": ("graph",), "local": ("data", "graph", "neighborhoods"),
-           "assemble": ("neighborhoods", "local"), "solve": ("data", "graph", "neighborhoods", "local", "assemble")}
+_INPUTS = {
+    "graph": ("data",),
+    "neighborhoods": ("graph",),
+    "local": ("data", "graph", "neighborhoods"),
+    "assemble": ("neighborhoods", "local"),
+    "solve": ("data", "graph", "neighborhoods", "local", "assemble"),
+}
 
 
 def step_inputs(name):
@@ -704,12 +861,17 @@ def assemble_step(index, basis, report):
     if index.shape[0] >= LARGE:
         report.log(f"  assembling Q from {index.shape[0]} neighborhoods of {index.shape[1]} points")
     Q = pipeline.step_assemble(index, basis)
-    return {"data": Q.data, "indices": Q.indices.astype(np.int64), "indptr": Q.indptr.astype(np.int64),
-            "shape": np.asarray(Q.shape, np.int64)}, {"nnz": int(Q.nnz)}
+    return {
+        "data": Q.data,
+        "indices": Q.indices.astype(np.int64),
+        "indptr": Q.indptr.astype(np.int64),
+        "shape": np.asarray(Q.shape, np.int64),
+    }, {"nnz": int(Q.nnz)}
 
 
-def embed_precomputed(D, d, k=None, K=None, components="each", chunk_size=4096, rescale=True, seed=0, tol=0.0,
-                      modes=None, method="auto"):
+def embed_precomputed(
+    D, d, k=None, K=None, components="each", chunk_size=4096, rescale=True, seed=0, tol=0.0, modes=None, method="auto"
+):
     """The embedding of a distance graph (``metric='precomputed'``) into R^d.
 
     The local unfoldings come from the graph's own distances
@@ -743,23 +905,48 @@ def embed_precomputed(D, d, k=None, K=None, components="each", chunk_size=4096, 
     count, labels, sizes = pipeline.ranked_components(G)
     k_shown = int(np.diff(G.indptr).min()) if k is None else int(k)
     if count > 1 and components == "refuse":
-        raise ParameterError(f"the precomputed distance graph is disconnected: "
-                             f"{_graph.describe_components(sizes)}; store more neighbours, or set "
-                             f"{{graph.components}} = 'each' to embed each piece")
+        raise ParameterError(
+            f"the precomputed distance graph is disconnected: "
+            f"{_graph.describe_components(sizes)}; store more neighbours, or set "
+            f"{{graph.components}} = 'each' to embed each piece"
+        )
     nb = pipeline.step_neighborhoods(G, K, pad_small=components == "each")
     loc = _precomputed.step_local_precomputed(nb["index"], G, d, chunk_size)
     Q = pipeline.step_assemble(nb["index"], loc["basis"])
     # the paper's d lowest modes, scaled on the exact edge lengths (core/precomputed.py)
-    res = pipeline.step_solve_components(Q, nb["index"], loc["Y"], loc["basis"], d, labels,
-                                         edges=_precomputed.regular_edges(G), mds_residual=loc["mds_residual"],
-                                         check_spectral=False, rescale=rescale, seed=seed, tol=tol,
-                                         modes=d if modes is None else modes,
-                                         method=method)
-    res = _precomputed.prefer_geodesic_start(res, G, labels, nb["index"], loc["Y"], loc["basis"], d,
-                                             loc["mds_residual"], rescale, method, seed)
-    res = _precomputed.polish_on_edges(res, G, labels, nb["index"], loc["Y"], loc["basis"], loc["mds_residual"],
-                                       rescale, method)
+    res = pipeline.step_solve_components(
+        Q,
+        nb["index"],
+        loc["Y"],
+        loc["basis"],
+        d,
+        labels,
+        edges=_precomputed.regular_edges(G),
+        mds_residual=loc["mds_residual"],
+        check_spectral=False,
+        rescale=rescale,
+        seed=seed,
+        tol=tol,
+        modes=d if modes is None else modes,
+        method=method,
+    )
+    res = _precomputed.prefer_geodesic_start(
+        res, G, labels, nb["index"], loc["Y"], loc["basis"], d, loc["mds_residual"], rescale, method, seed
+    )
+    res = _precomputed.polish_on_edges(
+        res, G, labels, nb["index"], loc["Y"], loc["basis"], loc["mds_residual"], rescale, method
+    )
     res["check"]["failures"] = res["check"]["failures"] + _precomputed.too_sparse_failure(res)
-    return {"graph": G, "unique_rows": unique_rows, "inverse": inverse, "labels": labels, "component_sizes": sizes,
-            "neighborhoods": nb, "local": loc, "solve": res, "k": k_shown, "K": int(K),
-            "edge_stretch": _precomputed.edge_stretch(res["Z"], G)}
+    return {
+        "graph": G,
+        "unique_rows": unique_rows,
+        "inverse": inverse,
+        "labels": labels,
+        "component_sizes": sizes,
+        "neighborhoods": nb,
+        "local": loc,
+        "solve": res,
+        "k": k_shown,
+        "K": int(K),
+        "edge_stretch": _precomputed.edge_stretch(res["Z"], G),
+    }

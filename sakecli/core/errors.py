@@ -5,7 +5,6 @@ artifact) is a :class:`SakeError`; the command-line shell turns it into a clear
 message on stderr and exit code 2.  Anything else is a bug.
 """
 
-
 import re
 
 _PLACEHOLDER = re.compile(r"\{([A-Za-z_][\w.]*)\}")

@@ -79,12 +79,16 @@ def check_dynamic_range(X, what="the data"):
         return
     largest = float(max(X.max(), -X.min()))
     if largest > COORDINATE_HIGH:
-        raise DataError(f"{what} has coordinates up to {largest:.3g}; above about {COORDINATE_HIGH:.0e} the "
-                        f"computation would overflow: rescale the data (e.g. divide by {largest:.0e})")
+        raise DataError(
+            f"{what} has coordinates up to {largest:.3g}; above about {COORDINATE_HIGH:.0e} the "
+            f"computation would overflow: rescale the data (e.g. divide by {largest:.0e})"
+        )
     spread = float(np.max(X.max(axis=0) - X.min(axis=0)))
     if 0 < spread < COORDINATE_LOW:
-        raise DataError(f"{what} spans only {spread:.3g} in every coordinate; below about {COORDINATE_LOW:.0e} the "
-                        f"computation would underflow: rescale the data (e.g. multiply by {1 / spread:.0e})")
+        raise DataError(
+            f"{what} spans only {spread:.3g} in every coordinate; below about {COORDINATE_LOW:.0e} the "
+            f"computation would underflow: rescale the data (e.g. multiply by {1 / spread:.0e})"
+        )
 
 
 def check_distinct_points(m, d):
@@ -103,8 +107,7 @@ def _row_digests(X):
 
     out = np.empty((X.shape[0], 16), np.uint8)
     for r in range(X.shape[0]):
-        out[r] = np.frombuffer(hashlib.blake2b(np.ascontiguousarray(X[r]).tobytes(), digest_size=16).digest(),
-                               np.uint8)
+        out[r] = np.frombuffer(hashlib.blake2b(np.ascontiguousarray(X[r]).tobytes(), digest_size=16).digest(), np.uint8)
     return out
 
 
@@ -152,8 +155,10 @@ def merge_duplicates(X):
 
 
 def _too_few_points(k, n):
-    return ParameterError(f"{{graph.k}} = {k} needs more than {k} distinct points; the data has {n}. "
-                          f"Lower {{graph.k}} or give more points.")
+    return ParameterError(
+        f"{{graph.k}} = {k} needs more than {k} distinct points; the data has {n}. "
+        f"Lower {{graph.k}} or give more points."
+    )
 
 
 def knn(X, k, algorithm="auto"):
@@ -208,8 +213,8 @@ def _rank_candidates(X, rows, cand, k, complete, chunk=1024):
     dist = np.empty((r, k))
     settled = np.empty(r, bool)
     for a in range(0, r, chunk):
-        c = cand[a:a + chunk]
-        own = rows[a:a + chunk]
+        c = cand[a : a + chunk]
+        own = rows[a : a + chunk]
         sq = np.empty(c.shape)
         for j in range(w):
             diff = np.asarray(X[c[:, j]], np.float64) - np.asarray(X[own], np.float64)
@@ -219,10 +224,10 @@ def _rank_candidates(X, rows, cand, k, complete, chunk=1024):
         order = np.lexsort((c, sq), axis=1)
         c = np.take_along_axis(c, order, axis=1)
         sq = np.take_along_axis(sq, order, axis=1)
-        ind[a:a + chunk] = c[:, 1:k + 1]
-        dist[a:a + chunk] = np.sqrt(sq[:, 1:k + 1])
+        ind[a : a + chunk] = c[:, 1 : k + 1]
+        dist[a : a + chunk] = np.sqrt(sq[:, 1 : k + 1])
         # the search's rounding can swap points whose distances are within a relative 1e-6
-        settled[a:a + chunk] = is_self.any(axis=1) & (complete | (sq[:, -1] > sq[:, k] * (1 + 1e-6) + 1e-300))
+        settled[a : a + chunk] = is_self.any(axis=1) & (complete | (sq[:, -1] > sq[:, k] * (1 + 1e-6) + 1e-300))
     return ind, dist, settled
 
 

@@ -94,8 +94,7 @@ def factorize_normalization(normalization, method="auto"):
         raise
 
 
-def align_to_local(Z, index, Y, normalization, iterations=ALIGN_ITERATIONS, method="auto", tol=ALIGN_TOL,
-                   solve=None):
+def align_to_local(Z, index, Y, normalization, iterations=ALIGN_ITERATIONS, method="auto", tol=ALIGN_TOL, solve=None):
     """Local-global alignment of Z to the local coordinates Y (module docstring).
 
     Parameters
@@ -138,11 +137,11 @@ def _sweep(Z, index, Y, scatter, solve):
     targets = np.empty((n, index.shape[1] - 1, d))
     energy = 0.0
     for start in range(0, n, ALIGN_CHUNK):
-        idx = index[start:start + ALIGN_CHUNK]
-        dY = Y[start:start + ALIGN_CHUNK, 1:] - Y[start:start + ALIGN_CHUNK, :1]
+        idx = index[start : start + ALIGN_CHUNK]
+        dY = Y[start : start + ALIGN_CHUNK, 1:] - Y[start : start + ALIGN_CHUNK, :1]
         dZ = Z[idx[:, 1:]] - Z[idx[:, :1]]
-        targets[start:start + idx.shape[0]] = np.matmul(dY, best_rotations(dY, dZ))
-        energy += float(np.sum((dZ - targets[start:start + idx.shape[0]]) ** 2))
+        targets[start : start + idx.shape[0]] = np.matmul(dY, best_rotations(dY, dZ))
+        energy += float(np.sum((dZ - targets[start : start + idx.shape[0]]) ** 2))
     # normal equations of E in Z: N Z = sum over edges (i -> j) of t at j minus t at i
     rhs = scatter @ targets.reshape(-1, d) - targets.sum(axis=1)
     swept = np.asarray(solve(rhs)).reshape(n, d)

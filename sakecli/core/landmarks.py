@@ -92,12 +92,16 @@ def resolve_landmarks(setting, n, d=2):
         return auto_landmarks(n, d)
     count = int(setting)
     if count < MIN_LANDMARKS:
-        raise ParameterError(f"{{solve.landmarks}} = {count} is too few: the landmark solve needs at least "
-                             f"{MIN_LANDMARKS} landmarks for a proximity graph of its own; raise it, or set "
-                             f"'none' for the full solve")
+        raise ParameterError(
+            f"{{solve.landmarks}} = {count} is too few: the landmark solve needs at least "
+            f"{MIN_LANDMARKS} landmarks for a proximity graph of its own; raise it, or set "
+            f"'none' for the full solve"
+        )
     if count >= n:
-        raise ParameterError(f"{{solve.landmarks}} = {count} must be smaller than the number of points ({n}); "
-                             f"lower it, or set 'none' for the full solve")
+        raise ParameterError(
+            f"{{solve.landmarks}} = {count} must be smaller than the number of points ({n}); "
+            f"lower it, or set 'none' for the full solve"
+        )
     return count
 
 
@@ -164,7 +168,7 @@ def row_blocks(X, rows=None):
     n = X.shape[0]
     rows = rows or (X.block_rows() if hasattr(X, "block_rows") else BLOCK_ROWS)
     for start in range(0, n, rows):
-        yield start, np.asarray(X[start:min(n, start + rows)], np.float64)
+        yield start, np.asarray(X[start : min(n, start + rows)], np.float64)
 
 
 def column_min(X):
@@ -259,8 +263,9 @@ def voxel_landmarks(X, count, seed=0, sample=200_000):
     if rows.size > count:
         rows = rng.choice(rows, size=count, replace=False)
     elif rows.size < count:
-        rows = np.concatenate([rows, other_rows(rows, rng.choice(n - rows.size, size=count - rows.size,
-                                                                 replace=False))])
+        rows = np.concatenate(
+            [rows, other_rows(rows, rng.choice(n - rows.size, size=count - rows.size, replace=False))]
+        )
     return np.sort(rows).astype(np.int64)
 
 
@@ -367,10 +372,27 @@ def place_chunk(X_chunk, fit):
     dict with Z (c, d'), mds_residual (c,), nearest (c,) int64 (the nearest landmark, by index into
     ``fit.points``), snapped (c,) bool (the point is a landmark)
     """
-    out = _transform.place_chunk(np.asarray(X_chunk), fit.points, fit.graph, fit.Z, fit.neighbors(), fit.k,
-                                 fit.K, fit.d, fit.correction, True, fit.smooth, fit.patch, fit.graph_arrays())
-    return {"Z": out["Z"], "mds_residual": out["mds_residual"], "nearest": out["seed_nodes"][:, 0],
-            "snapped": out["snapped"]}
+    out = _transform.place_chunk(
+        np.asarray(X_chunk),
+        fit.points,
+        fit.graph,
+        fit.Z,
+        fit.neighbors(),
+        fit.k,
+        fit.K,
+        fit.d,
+        fit.correction,
+        True,
+        fit.smooth,
+        fit.patch,
+        fit.graph_arrays(),
+    )
+    return {
+        "Z": out["Z"],
+        "mds_residual": out["mds_residual"],
+        "nearest": out["seed_nodes"][:, 0],
+        "snapped": out["snapped"],
+    }
 
 
 def chunk_bounds(n, chunk_size):
@@ -397,8 +419,12 @@ def placement_chunk_size(chunk_size, fit):
 
 
 #: what :func:`place_chunk` returns for each row: name -> (dtype, columns: None for one value, 'd' for Z's)
-PLACED = {"Z": (np.float64, "d"), "mds_residual": (np.float64, None), "nearest": (np.int64, None),
-          "snapped": (np.bool_, None)}
+PLACED = {
+    "Z": (np.float64, "d"),
+    "mds_residual": (np.float64, None),
+    "nearest": (np.int64, None),
+    "snapped": (np.bool_, None),
+}
 
 
 def placed_arrays(n, fit):
@@ -406,8 +432,7 @@ def placed_arrays(n, fit):
     return {key: np.empty((n, fit.Z.shape[1]) if cols else n, dtype) for key, (dtype, cols) in PLACED.items()}
 
 
-def place_points(X, fit, chunk_size=65536, engine=None, progress=None, out=None, sink=None, source=None,
-                 store=None):
+def place_points(X, fit, chunk_size=65536, engine=None, progress=None, out=None, sink=None, source=None, store=None):
     """Coordinates of every row of X from the landmark fit, chunk by chunk.
 
     Parameters
@@ -444,10 +469,15 @@ def place_points(X, fit, chunk_size=65536, engine=None, progress=None, out=None,
     if store is not None:
         create_store(store, n, fit, bounds[0][1] - bounds[0][0] if bounds else 1)
         summaries = {}
-        engine.map_chunks(place_chunk_into, X, bounds, (fit, store), summaries.__setitem__, progress,
-                          source=source, rows=True)
-        written = {"store": store, "n_snapped": int(sum(c for c, _ in summaries.values())), "bounds": bounds,
-                   "digests": [summaries[i][1] for i in range(len(bounds))]}
+        engine.map_chunks(
+            place_chunk_into, X, bounds, (fit, store), summaries.__setitem__, progress, source=source, rows=True
+        )
+        written = {
+            "store": store,
+            "n_snapped": int(sum(c for c, _ in summaries.values())),
+            "bounds": bounds,
+            "digests": [summaries[i][1] for i in range(len(bounds))],
+        }
         if sink is None:
             return written
         for start, stop, placed in stored_chunks(written):
@@ -459,6 +489,7 @@ def place_points(X, fit, chunk_size=65536, engine=None, progress=None, out=None,
         def gather(start, stop, res):
             for key in out:
                 out[key][start:stop] = res[key]
+
     ordered = in_order(lambda i, res: (sink or gather)(*bounds[i], res))
     engine.map_chunks(place_chunk, X, bounds, fit, ordered, progress, source=source)
     return None if sink is not None else out
@@ -527,9 +558,11 @@ def stored_chunks(written):
         except Exception:  # a damaged chunk: its codec's error (Zstd, ...), any type; the same refusal
             placed = None
         if placed is None or placed_digest(placed) != digest:
-            raise SakeError(f"the rows {start}:{stop} the Dask workers wrote into '{written['store']}' are not the "
-                            f"ones read back here: the workers write into the output folder, so it must be on "
-                            f"storage every worker sees at the same path (as data.path), or set engine.kind: local")
+            raise SakeError(
+                f"the rows {start}:{stop} the Dask workers wrote into '{written['store']}' are not the "
+                f"ones read back here: the workers write into the output folder, so it must be on "
+                f"storage every worker sees at the same path (as data.path), or set engine.kind: local"
+            )
         yield start, stop, placed
 
 

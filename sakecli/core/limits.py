@@ -8,7 +8,7 @@ from .errors import ParameterError
 #: factorizations of the solve stage (sakecli.core.solve.factorize)
 FACTORIZATIONS = ("auto", "cholmod", "superlu")
 #: seeds of the eigensolvers' start vectors are 32-bit (solve.seed of both configs)
-MAX_SEED = 2 ** 32 - 1
+MAX_SEED = 2**32 - 1
 
 
 def minimum_neighborhood_size(d):
@@ -26,5 +26,7 @@ def check_neighborhood_size(K, d):
     """Raise ParameterError when K is too small for dimension ``d`` (see :func:`minimum_neighborhood_size`)."""
     need = minimum_neighborhood_size(d)
     if K < need:
-        raise ParameterError(f"'{{neighborhoods.K}}' must be at least {{dim}} + 2 = {need} (each neighborhood "
-                             f"needs an affine kernel of at least two directions), got {K}")
+        raise ParameterError(
+            f"'{{neighborhoods.K}}' must be at least {{dim}} + 2 = {need} (each neighborhood "
+            f"needs an affine kernel of at least two directions), got {K}"
+        )

@@ -28,7 +28,7 @@ def neighborhoods_per_call(chunk_size, m):
     import numba
 
     threads = numba.get_num_threads()
-    return int(max(1, min(chunk_size, max(threads, threads * CALL_WORK_PER_THREAD // m ** 3))))
+    return int(max(1, min(chunk_size, max(threads, threads * CALL_WORK_PER_THREAD // m**3))))
 
 
 def local_cpu_seconds(n, m):
@@ -73,7 +73,7 @@ def centred_gram(X, block_bytes=8 << 20):
     gram = np.zeros((n, n))
     step = max(1, (block_bytes // 8) // max(n, 1))
     for a in range(0, X.shape[1], step):
-        block = np.array(X[:, a:a + step].T, dtype=np.float64, order="C")
+        block = np.array(X[:, a : a + step].T, dtype=np.float64, order="C")
         block -= block.mean(axis=1, keepdims=True)
         gram += block.T @ block
     return gram
@@ -102,7 +102,7 @@ def gram_blocks(X, members, global_gram=None, chunk=None):
     if chunk is not None and members.shape[0] > chunk:
         out = np.empty(members.shape + (members.shape[1],))
         for start in range(0, members.shape[0], chunk):
-            out[start:start + chunk] = gram_blocks(X, members[start:start + chunk], global_gram)
+            out[start : start + chunk] = gram_blocks(X, members[start : start + chunk], global_gram)
         return out
     if global_gram is not None:
         G = global_gram[members[:, :, None], members[:, None, :]].astype(np.float64)
@@ -156,16 +156,27 @@ def local_geometry(gram, members, graph, d, correction=True, smooth=False, tol=D
         n_disconnected : (c,) pairs with no path inside P_i
     """
     Y, basis, rank, residual, n_disc = local_geometry_kernel(
-        np.ascontiguousarray(members, np.int64), np.ascontiguousarray(gram, np.float64),
-        graph.indptr.astype(np.int64), graph.indices.astype(np.int64), int(d), bool(correction), bool(smooth),
-        float(tol))
+        np.ascontiguousarray(members, np.int64),
+        np.ascontiguousarray(gram, np.float64),
+        graph.indptr.astype(np.int64),
+        graph.indices.astype(np.int64),
+        int(d),
+        bool(correction),
+        bool(smooth),
+        float(tol),
+    )
     return {"Y": Y, "basis": basis, "rank": rank, "mds_residual": residual, "n_disconnected": n_disc}
 
 
 def empty_local(n, m, d):
     """Arrays for the local results of n neighborhoods of m points in R^d (see :func:`local_geometry`)."""
-    return {"Y": np.empty((n, m, d)), "basis": np.empty((n, m - 1, d)), "rank": np.empty(n, np.int64),
-            "mds_residual": np.empty(n), "n_disconnected": np.empty(n, np.int64)}
+    return {
+        "Y": np.empty((n, m, d)),
+        "basis": np.empty((n, m - 1, d)),
+        "rank": np.empty(n, np.int64),
+        "mds_residual": np.empty(n),
+        "n_disconnected": np.empty(n, np.int64),
+    }
 
 
 def local_in_chunks(index, d, unfold, chunk_size=4096, progress=None, sink=None):
@@ -230,5 +241,6 @@ def unfold_chunk(members, problem):
 
     members = np.asarray(members, np.int64)
     with threadpool_limits(1):  # as pipeline.step_local
-        return local_geometry(gram_blocks(problem.points, members), members, problem.graph, problem.d,
-                              problem.correction, problem.smooth)
+        return local_geometry(
+            gram_blocks(problem.points, members), members, problem.graph, problem.d, problem.correction, problem.smooth
+        )

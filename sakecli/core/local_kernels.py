@@ -136,12 +136,12 @@ def _curvature_gram_into(T, N, C, work):
         return
     mp, pp = m * n_cols, n_cols * n_cols
     A = work[:mp].reshape((m, n_cols))
-    NA = work[mp:2 * mp].reshape((m, n_cols))
-    G = work[2 * mp:2 * mp + pp].reshape((n_cols, n_cols))
-    B = work[2 * mp + pp:2 * mp + 2 * pp].reshape((n_cols, n_cols))
-    L = work[2 * mp + 2 * pp:2 * mp + 3 * pp].reshape((n_cols, n_cols))
-    X1 = work[2 * mp + 3 * pp:2 * mp + 4 * pp].reshape((n_cols, n_cols))
-    X2 = work[2 * mp + 4 * pp:2 * mp + 5 * pp].reshape((n_cols, n_cols))
+    NA = work[mp : 2 * mp].reshape((m, n_cols))
+    G = work[2 * mp : 2 * mp + pp].reshape((n_cols, n_cols))
+    B = work[2 * mp + pp : 2 * mp + 2 * pp].reshape((n_cols, n_cols))
+    L = work[2 * mp + 2 * pp : 2 * mp + 3 * pp].reshape((n_cols, n_cols))
+    X1 = work[2 * mp + 3 * pp : 2 * mp + 4 * pp].reshape((n_cols, n_cols))
+    X2 = work[2 * mp + 4 * pp : 2 * mp + 5 * pp].reshape((n_cols, n_cols))
     _quadratic_design_into(T, A)
     # C = [(A^T A)^{-1} A^T N A (A^T A)^{-1}] restricted to the second-order rows and columns, through a
     # small Cholesky factor of A^T A (no per-neighborhood SVD: this runs once per neighborhood).  Each sum
@@ -409,14 +409,29 @@ def _neighborhood_sqdist(gram, adj, d, correction, smooth, sqdist, T):
     m = gram.shape[0]
     q = d * (d + 1) // 2
     _tangent(gram, d, T)
-    return _sqdist_from_tangent(gram, adj, T, correction, smooth, sqdist, np.empty((m, m)), np.empty((m, m)),
-                                np.empty((m, m), np.int64), np.empty(m, np.int64), np.empty(m), np.zeros((q, q)),
-                                np.empty(d), np.empty(q), np.empty(curvature_scratch(m, d)))
+    return _sqdist_from_tangent(
+        gram,
+        adj,
+        T,
+        correction,
+        smooth,
+        sqdist,
+        np.empty((m, m)),
+        np.empty((m, m)),
+        np.empty((m, m), np.int64),
+        np.empty(m, np.int64),
+        np.empty(m),
+        np.zeros((q, q)),
+        np.empty(d),
+        np.empty(q),
+        np.empty(curvature_scratch(m, d)),
+    )
 
 
 @njit(cache=True)
-def _sqdist_from_tangent(gram, adj, T, correction, smooth, sqdist, N, dist, pred, path, proj, curv, direction, phi,
-                         work):
+def _sqdist_from_tangent(
+    gram, adj, T, correction, smooth, sqdist, N, dist, pred, path, proj, curv, direction, phi, work
+):
     """:func:`_neighborhood_sqdist` from the tangent coordinates T (m x d), in caller-provided scratch:
     N, dist (m, m), pred (m, m) int64, path (m,) int64, proj (m,), curv (q, q), direction (d,), phi (q,),
     q = d (d + 1) / 2, and ``work`` (:func:`curvature_scratch` numbers)."""

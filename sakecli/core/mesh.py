@@ -86,8 +86,9 @@ def bar_mesh(radius=0.5, length=4.0, segments=48):
     rings = int(round(length / h))
     theta = 2 * np.pi * np.arange(segments) / segments
     z = np.linspace(0.0, length, rings + 1)
-    side = np.column_stack([np.tile(radius * np.cos(theta), rings + 1), np.tile(radius * np.sin(theta), rings + 1),
-                            np.repeat(z, segments)])
+    side = np.column_stack(
+        [np.tile(radius * np.cos(theta), rings + 1), np.tile(radius * np.sin(theta), rings + 1), np.repeat(z, segments)]
+    )
     faces = []
     s = segments
     for r in range(rings):

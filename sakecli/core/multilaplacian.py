@@ -32,8 +32,16 @@ def edge_basis(P, nb_ptr, nb_idx, max_rank=3):
     rank = np.zeros(c, np.int64)
     # a writable copy whether max_rank is a number or an array: one compiled signature, not a read-only twin
     max_rank = np.array(np.broadcast_to(np.asarray(max_rank, np.int64), (c,)))
-    ragged_edge_bases(np.ascontiguousarray(P, np.float64), np.asarray(nb_ptr, np.int64), np.asarray(nb_idx, np.int64),
-                      max_rank, DEGENERATE_TOL, basis, basis_ptr, rank)
+    ragged_edge_bases(
+        np.ascontiguousarray(P, np.float64),
+        np.asarray(nb_ptr, np.int64),
+        np.asarray(nb_idx, np.int64),
+        max_rank,
+        DEGENERATE_TOL,
+        basis,
+        basis_ptr,
+        rank,
+    )
     return basis, basis_ptr, rank
 
 
@@ -116,5 +124,11 @@ def _assemble(parts, N):
         weights.append(wt)
         off += idx.size
         boff += basis.shape[0]
-    return assemble_q(np.concatenate(ptrs), np.concatenate(idxs), np.concatenate(bases), np.concatenate(bptrs), N,
-                      np.concatenate(weights))
+    return assemble_q(
+        np.concatenate(ptrs),
+        np.concatenate(idxs),
+        np.concatenate(bases),
+        np.concatenate(bptrs),
+        N,
+        np.concatenate(weights),
+    )

@@ -32,18 +32,22 @@ def geodesic_neighborhoods(graph, K, pad_small=False):
     """
     n = graph.shape[0]
     if K + 1 > n and not pad_small:
-        raise ParameterError(f"{{neighborhoods.K}} = {K} needs at least {K + 1} distinct points; the data has "
-                             f"{n}. Lower {{neighborhoods.K}}.")
+        raise ParameterError(
+            f"{{neighborhoods.K}} = {K} needs at least {K + 1} distinct points; the data has "
+            f"{n}. Lower {{neighborhoods.K}}."
+        )
     n_blocks = max(1, min(n, 4 * numba.get_num_threads()))
     index, distance, count = bounded_dijkstra(
-        graph.indptr.astype(np.int64), graph.indices.astype(np.int64),
-        graph.data.astype(np.float64), K + 1, n_blocks)
+        graph.indptr.astype(np.int64), graph.indices.astype(np.int64), graph.data.astype(np.float64), K + 1, n_blocks
+    )
     short = np.flatnonzero(count < K + 1)
     if short.size and not pad_small:
-        raise ParameterError(f"{short.size} points reach fewer than K+1 = {K + 1} points through the graph "
-                             f"(first: {short[:5].tolist()}); their component is too small to embed. "
-                             f"Raise {{graph.k}}, lower {{neighborhoods.K}}, or set {{graph.components}} to "
-                             f"'each'.")
+        raise ParameterError(
+            f"{short.size} points reach fewer than K+1 = {K + 1} points through the graph "
+            f"(first: {short[:5].tolist()}); their component is too small to embed. "
+            f"Raise {{graph.k}}, lower {{neighborhoods.K}}, or set {{graph.components}} to "
+            f"'each'."
+        )
     if short.size:
         filled = np.arange(K + 1)[None, :] < count[short, None]
         index[short] = np.where(filled, index[short], short[:, None])

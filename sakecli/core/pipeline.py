@@ -114,8 +114,9 @@ def noise_level(X, knn_indices, d, chunk=4096, gram=None):
     level = _patch_residual_percentile(X, sample, knn_indices[sample, :m], d, global_gram, chunk)
     if level <= NOISE_THRESHOLD or 2 * m >= n:
         return level
-    wider = _patch_residual_percentile(X, sample, _sample_neighbours(X, sample, 2 * m, global_gram), d,
-                                       global_gram, chunk)
+    wider = _patch_residual_percentile(
+        X, sample, _sample_neighbours(X, sample, 2 * m, global_gram), d, global_gram, chunk
+    )
     return level * noise_share(wider / max(level, 1e-300), d)
 
 
@@ -125,8 +126,8 @@ def _patch_residual_percentile(X, sample, neighbours, d, gram, chunk):
     fractions = np.empty(sample.size)
     with threadpool_limits(1):
         for start in range(0, sample.size, chunk):
-            G = _local.gram_blocks(X, members[start:start + chunk], gram)
-            fractions[start:start + chunk] = patch_residual_fractions(G, d)
+            G = _local.gram_blocks(X, members[start : start + chunk], gram)
+            fractions[start : start + chunk] = patch_residual_fractions(G, d)
     return float(np.percentile(fractions, NOISE_PERCENTILE))
 
 
@@ -181,8 +182,9 @@ def default_geodesic_K(k, noisy, d, n):
     return max(k, min(dK if k == dk else dK * k // dk, n - 1))
 
 
-def resolve_neighbors(X, d, k=None, K=None, algorithm="auto", gram=None, distinct=False, return_knn=False,
-                      denoise="auto"):
+def resolve_neighbors(
+    X, d, k=None, K=None, algorithm="auto", gram=None, distinct=False, return_knn=False, denoise="auto"
+):
     """Resolve unset k / K from the noise level of the (distinct) points X.
 
     ``gram`` is the centred Gram matrix of the distinct points, when known;
@@ -225,7 +227,7 @@ def sampled_noise_level(X, d, sample=NOISE_SAMPLE):
     fraction of each patch's variance, so the sample's wider patches read it about as the whole data
     would (it was calibrated from n = 400 to 50,000).
     """
-    P = np.asarray(X[::max(1, X.shape[0] // sample)], np.float64)
+    P = np.asarray(X[:: max(1, X.shape[0] // sample)], np.float64)
     try:
         return resolve_neighbors(P, d)[2]
     except ParameterError:
@@ -257,8 +259,7 @@ def denoises(noise, denoise, n, D, d):
     0.087 left) and yet the projected points embedded with affine_error 0.87
     at every (k, K) tried, where the points as given gave 0.044.
     """
-    return (denoise == "auto" and is_noisy(noise) and d <= DENOISE_MAX_DIM
-            and not use_global_gram(n, D))
+    return denoise == "auto" and is_noisy(noise) and d <= DENOISE_MAX_DIM and not use_global_gram(n, D)
 
 
 def embeds_as_noisy(noise, denoised):
@@ -271,8 +272,20 @@ def embeds_as_noisy(noise, denoised):
     return is_noisy(noise) and not denoised
 
 
-def step_graph(X, k, algorithm="auto", components="refuse", gram=None, d=2, duplicates=None,
-               measure_noise=True, knn=None, noise=None, denoise="auto", projected=None):
+def step_graph(
+    X,
+    k,
+    algorithm="auto",
+    components="refuse",
+    gram=None,
+    d=2,
+    duplicates=None,
+    measure_noise=True,
+    knn=None,
+    noise=None,
+    denoise="auto",
+    projected=None,
+):
     """Merge duplicate points, build the symmetric kNN graph and check its connectivity.
 
     Parameters
@@ -341,14 +354,18 @@ def step_graph(X, k, algorithm="auto", components="refuse", gram=None, d=2, dupl
     G = _graph.symmetric_graph(ind, dist)
     count, labels, sizes = ranked_components(G)
     if count > 1 and components == "refuse":
-        raise ParameterError(f"the proximity graph ({{graph.k}} = {k}) is disconnected: "
-                             f"{_graph.describe_components(sizes)}. Raise {{graph.k}} so that the pieces "
-                             f"connect, or set {{graph.components}} to 'each' to embed each piece.")
+        raise ParameterError(
+            f"the proximity graph ({{graph.k}} = {k}) is disconnected: "
+            f"{_graph.describe_components(sizes)}. Raise {{graph.k}} so that the pieces "
+            f"connect, or set {{graph.components}} to 'each' to embed each piece."
+        )
     if count > 1 and components == "each" and sizes[-1] < d + 2:
-        raise ParameterError(f"the proximity graph ({{graph.k}} = {k}) splits the data into "
-                             f"{_graph.describe_components(sizes)}; a component of {sizes[-1]} points is too few "
-                             f"to embed on its own in {{dim}} = {d} dimensions (each needs at least {d + 2}). "
-                             f"Raise {{graph.k}} so that the pieces connect.")
+        raise ParameterError(
+            f"the proximity graph ({{graph.k}} = {k}) splits the data into "
+            f"{_graph.describe_components(sizes)}; a component of {sizes[-1]} points is too few "
+            f"to embed on its own in {{dim}} = {d} dimensions (each needs at least {d + 2}). "
+            f"Raise {{graph.k}} so that the pieces connect."
+        )
     if count > 1 and components == "largest":
         keep = np.flatnonzero(labels == 0)
         new_index = np.full(labels.size, -1, np.int64)
@@ -361,10 +378,21 @@ def step_graph(X, k, algorithm="auto", components="refuse", gram=None, d=2, dupl
         labels = np.zeros(keep.size, np.int64)
         gram = None if gram is None else gram[np.ix_(keep, keep)]
         points = None if points is None else points[keep]
-    return {"unique_rows": unique_rows, "inverse": inverse, "knn_indices": ind, "knn_distances": dist,
-            "graph": G, "labels": labels.astype(np.int64), "component_sizes": sizes, "gram": gram,
-            "noise": noise, "points": points, "denoise_patch": int(patch), "noise_sigma": float(sigma),
-            "placement_patch": placement}
+    return {
+        "unique_rows": unique_rows,
+        "inverse": inverse,
+        "knn_indices": ind,
+        "knn_distances": dist,
+        "graph": G,
+        "labels": labels.astype(np.int64),
+        "component_sizes": sizes,
+        "gram": gram,
+        "noise": noise,
+        "points": points,
+        "denoise_patch": int(patch),
+        "noise_sigma": float(sigma),
+        "placement_patch": placement,
+    }
 
 
 def graph_from_arrays(indptr, indices, data):
@@ -399,18 +427,22 @@ def ranked_components(graph):
 
 def disconnected_warning(k, sizes):
     """Message template (``{config.key}`` fields, see :func:`sakecli.params.word`) for an 'each' layout."""
-    return (f"the proximity graph ({{graph.k}} = {k}) has {_graph.describe_components(sizes)}: each is "
-            f"embedded on its own, at its own scale, and they are laid out side by side along the first axis "
-            f"(their relative placement carries no meaning). Raise {{graph.k}} to connect them, or set "
-            f"{{graph.components}} to 'refuse' to stop on such data.")
+    return (
+        f"the proximity graph ({{graph.k}} = {k}) has {_graph.describe_components(sizes)}: each is "
+        f"embedded on its own, at its own scale, and they are laid out side by side along the first axis "
+        f"(their relative placement carries no meaning). Raise {{graph.k}} to connect them, or set "
+        f"{{graph.components}} to 'refuse' to stop on such data."
+    )
 
 
 def small_components_warning(small, K):
     """Message template for components too small for K (``small`` from :func:`small_components`)."""
     shown = ", ".join(f"{size} points (K = {used})" for size, used in small[:5])
     more = f", ... ({len(small) - 5} more)" if len(small) > 5 else ""
-    return (f"{len(small)} component(s) hold no more than {{neighborhoods.K}} = {K} points: each of their points "
-            f"takes the whole component as its neighbourhood: {shown}{more}")
+    return (
+        f"{len(small)} component(s) hold no more than {{neighborhoods.K}} = {K} points: each of their points "
+        f"takes the whole component as its neighbourhood: {shown}{more}"
+    )
 
 
 def small_components(index, labels, K):
@@ -427,8 +459,9 @@ def use_global_gram(n, D):
     return D >= GLOBAL_GRAM_MIN_DIM and n * n * 8 <= GLOBAL_GRAM_MAX_BYTES
 
 
-def step_local(X, index, graph, d, correction=True, chunk_size=4096, progress=None, smooth=False,
-               global_gram=None, sink=None):
+def step_local(
+    X, index, graph, d, correction=True, chunk_size=4096, progress=None, smooth=False, global_gram=None, sink=None
+):
     """Local MDS coordinates and affine-kernel bases of every neighborhood.
 
     Parameters
@@ -453,16 +486,14 @@ def step_local(X, index, graph, d, correction=True, chunk_size=4096, progress=No
     n, m = index.shape
     _neighborhoods.check_neighborhood_size(m - 1, d)
     if X is not None and d > X.shape[1]:
-        raise ParameterError(f"{{dim}} = {d} must not exceed the data's dimension D = {X.shape[1]}; "
-                             f"lower {{dim}}")
+        raise ParameterError(f"{{dim}} = {d} must not exceed the data's dimension D = {X.shape[1]}; lower {{dim}}")
     if global_gram is None and use_global_gram(n, X.shape[1]):
         global_gram = _local.centred_gram(X)
     if global_gram is not None:
         X = None
 
     def unfold(members):
-        return _local.local_geometry(_local.gram_blocks(X, members, global_gram), members, graph, d, correction,
-                                     smooth)
+        return _local.local_geometry(_local.gram_blocks(X, members, global_gram), members, graph, d, correction, smooth)
 
     with threadpool_limits(1):  # small LAPACK calls inside the kernel: one BLAS thread is faster (docs/design.md)
         return _local.local_in_chunks(index, d, unfold, chunk_size, progress, sink)
@@ -507,12 +538,34 @@ def _probed_candidate(name, modes, index, Y, d, edges, N, solve_N, mds_residual)
     """One candidate of :func:`step_solve`: its spectral map at true scale, the self-check, a short finish."""
     spectral, M, residual = _solve.select_embedding(modes, index, Y, d, True, edges)
     Z, info = _isometric.align_to_local(spectral, index, Y, N, iterations=PROBE_SWEEPS, solve=solve_N)
-    return {"name": name, "spectral": spectral, "metric": M, "residual": residual, "Z": Z,
-            "energy": info["energy"], "spectral_check": _selfcheck.check_embedding(spectral, index, Y, mds_residual)}
+    return {
+        "name": name,
+        "spectral": spectral,
+        "metric": M,
+        "residual": residual,
+        "Z": Z,
+        "energy": info["energy"],
+        "spectral_check": _selfcheck.check_embedding(spectral, index, Y, mds_residual),
+    }
 
 
-def step_solve(Q, index, Y, basis, d, rescale=True, seed=0, tol=0.0, v0=None, modes=None, edges=None,
-               method="auto", progress=None, mds_residual=None, check_spectral=True):
+def step_solve(
+    Q,
+    index,
+    Y,
+    basis,
+    d,
+    rescale=True,
+    seed=0,
+    tol=0.0,
+    v0=None,
+    modes=None,
+    edges=None,
+    method="auto",
+    progress=None,
+    mds_residual=None,
+    check_spectral=True,
+):
     """The embedding from Q: normalized lowest modes, a checked choice among them, the isometric finish.
 
     1. The ``modes`` (default d + 2) lowest modes of Q v = lambda N v, N the
@@ -563,8 +616,9 @@ def step_solve(Q, index, Y, basis, d, rescale=True, seed=0, tol=0.0, v0=None, mo
     modes = default_modes(d) if modes is None else int(modes)
     modes = max(d, min(modes, Q.shape[0] - 2))
     N = _assemble.local_variance_form(index)
-    values, vectors, info = _solve.lowest_eigenvectors(Q, modes, seed=seed, tol=tol, v0=v0, method=method,
-                                                       intrinsic_dim=d, progress=progress, normalization=N)
+    values, vectors, info = _solve.lowest_eigenvectors(
+        Q, modes, seed=seed, tol=tol, v0=v0, method=method, intrinsic_dim=d, progress=progress, normalization=N
+    )
     # scale every mode to unit mean square before the metric fit
     V = vectors / np.sqrt(np.maximum(np.mean(vectors * vectors, axis=0), 1e-300))
     gap = spectral_gap(values, d)
@@ -577,8 +631,9 @@ def step_solve(Q, index, Y, basis, d, rescale=True, seed=0, tol=0.0, v0=None, mo
     selected, M, residual, spectral_check = best["name"], best["metric"], best["residual"], best["spectral_check"]
     spectrum = np.linalg.eigvalsh(M)[::-1]
     ambiguity = selection_ambiguity(spectrum, d) if selected == "metric" else 0.0
-    Z, finish = _isometric.align_to_local(best["Z"], index, Y, N, solve=solve_N,
-                                          iterations=_isometric.ALIGN_ITERATIONS - PROBE_SWEEPS)
+    Z, finish = _isometric.align_to_local(
+        best["Z"], index, Y, N, solve=solve_N, iterations=_isometric.ALIGN_ITERATIONS - PROBE_SWEEPS
+    )
     if rescale:
         M2, _ = _solve.fit_metric_edges(Z, *edges) if edges is not None else _solve.fit_metric(Z, index, Y)
         Z = _solve.metric_map(Z, M2, d)
@@ -588,17 +643,29 @@ def step_solve(Q, index, Y, basis, d, rescale=True, seed=0, tol=0.0, v0=None, mo
     # precomputed graph, whose uncorrected unfoldings leave the spectral map poor (S-curve: distortion
     # 1.44, spectral gap 1.2) and the finish repairs it (affine_error 0.013, Isomap 0.016)
     if check_spectral:
-        check["failures"] = check["failures"] + [f"before the isometric finish, {f}"
-                                                 for f in spectral_failures_reported(spectral_check)]
+        check["failures"] = check["failures"] + [
+            f"before the isometric finish, {f}" for f in spectral_failures_reported(spectral_check)
+        ]
     if not rescale:
         Z = _solve.principal_axes(best["spectral"])
         Z = Z / np.sqrt(np.mean(Z * Z, axis=0))
-    return {"Z": Z, "eigenvalues": values, "eigenvectors": vectors, "metric": M,
-            "metric_spectrum": spectrum, "ambiguity": ambiguity, "metric_residual": residual,
-            "spectral_gap": gap, "selected": selected, "alignment_energy": finish["energy"],
-            "spectral_check": spectral_check, "check": check,
-            "relative_position_error": _solve.relative_position_error(Z, index, basis),
-            "n_solves": info["n_solves"], "factorization": info["method"]}
+    return {
+        "Z": Z,
+        "eigenvalues": values,
+        "eigenvectors": vectors,
+        "metric": M,
+        "metric_spectrum": spectrum,
+        "ambiguity": ambiguity,
+        "metric_residual": residual,
+        "spectral_gap": gap,
+        "selected": selected,
+        "alignment_energy": finish["energy"],
+        "spectral_check": spectral_check,
+        "check": check,
+        "relative_position_error": _solve.relative_position_error(Z, index, basis),
+        "n_solves": info["n_solves"],
+        "factorization": info["method"],
+    }
 
 
 #: the spectral map's median distortion above which it counts as a failure of the output (the output's own
@@ -626,9 +693,13 @@ def spectral_failures_reported(spectral_check):
 
 def check_attrs(check):
     """The self-check of :func:`step_solve` as flat, storable attributes (``check_failures`` a list)."""
-    return {"check_distortion": check["distortion"], "check_folded": check["folded"],
-            "check_foreign": check["foreign"], "check_local_residual": check["local_residual"],
-            "check_failures": list(check["failures"])}
+    return {
+        "check_distortion": check["distortion"],
+        "check_folded": check["folded"],
+        "check_foreign": check["foreign"],
+        "check_local_residual": check["local_residual"],
+        "check_failures": list(check["failures"]),
+    }
 
 
 def step_solve_components(Q, index, Y, basis, d, labels, edges=None, mds_residual=None, **kw):
@@ -655,8 +726,16 @@ def step_solve_components(Q, index, Y, basis, d, labels, edges=None, mds_residua
         local = np.full(n, -1, np.int64)
         local[rows] = np.arange(rows.size)
         sub_edges = None if edges is None else (local[edges[0][rows]], edges[1][rows])
-        res = step_solve(Q[rows][:, rows].tocsr(), local[index[rows]], Y[rows], basis[rows], d,
-                         edges=sub_edges, mds_residual=None if mds_residual is None else mds_residual[rows], **kw)
+        res = step_solve(
+            Q[rows][:, rows].tocsr(),
+            local[index[rows]],
+            Y[rows],
+            basis[rows],
+            d,
+            edges=sub_edges,
+            mds_residual=None if mds_residual is None else mds_residual[rows],
+            **kw,
+        )
         parts.append((rows, res["Z"]))
         rpe[rows] = res["relative_position_error"]
         distortion[rows] = res["check"]["per_point_distortion"]
@@ -668,8 +747,12 @@ def step_solve_components(Q, index, Y, basis, d, labels, edges=None, mds_residua
     for (rows, _), z in zip(parts, layout_components([z for _, z in parts])):
         Z[rows] = z
     result = dict(result)
-    result.update(Z=Z, relative_position_error=rpe, component_eigenvalues=eig,
-                  check=dict(result["check"], per_point_distortion=distortion, failures=failures))
+    result.update(
+        Z=Z,
+        relative_position_error=rpe,
+        component_eigenvalues=eig,
+        check=dict(result["check"], per_point_distortion=distortion, failures=failures),
+    )
     return result
 
 

@@ -364,7 +364,9 @@ def neighborhood_gram(x, points, neighbors, P, gram):
 # sakecli.core.transform.place_chunk: a chunk of the default 65,536 rows takes about a second, which an
 # interrupt must not wait for; the thread started per call (with its own OpenMP team) costs ~6 ms a chunk
 @njit(parallel=True, nogil=True, cache=True)
-def place_kernel(X_new, order, candidates, points, indptr, indices, lengths, Z, K, d, correction, smooth, marks, best, base):
+def place_kernel(
+    X_new, order, candidates, points, indptr, indices, lengths, Z, K, d, correction, smooth, marks, best, base
+):
     """Placement of a chunk of new points from their kNN candidates among the training points.
 
     Per point: :func:`exact_seeds`, the bounded search of K training nodes
@@ -454,8 +456,22 @@ def place_kernel(X_new, order, candidates, points, indptr, indices, lengths, Z, 
         for i in range(blk * block, min(c, (blk + 1) * block)):
             r = order[i]  # the row of X_new, written in place
             exact_seeds(X_new[r], candidates[i], points, seeds[r], seed_dists[r])
-            got = seeded_search(base + i, seeds[r], seed_dists[r], indptr, indices, lengths, K, settled, seen,
-                                best[blk], keys, nodes, neighbors[r], found)
+            got = seeded_search(
+                base + i,
+                seeds[r],
+                seed_dists[r],
+                indptr,
+                indices,
+                lengths,
+                K,
+                settled,
+                seen,
+                best[blk],
+                keys,
+                nodes,
+                neighbors[r],
+                found,
+            )
             count[r] = got
             if got < 1:
                 for e in range(out_dim):
@@ -469,8 +485,9 @@ def place_kernel(X_new, order, candidates, points, indptr, indices, lengths, Z, 
             neighborhood_gram(X_new[r], points, neighbors[r], P, gram)
             seeded_adjacency(base + i, neighbors[r], seeds[r], indptr, indices, adj, stamp, pos)
             tangent_coordinates(gram, d, T, L, diag, Hr, wr, Vr, Sr)
-            n_disc[r] = _sqdist_from_tangent(gram, adj, T, correction, smooth, sq, N, dist, pred, path, proj,
-                                             curv, direction, phi, work)
+            n_disc[r] = _sqdist_from_tangent(
+                gram, adj, T, correction, smooth, sq, N, dist, pred, path, proj, curv, direction, phi, work
+            )
             residual[r] = local_mds(sq, d, Y, T, B, vals, vecs, Q, Zb, H, w, V, S)
             affine_weights(Y, weights[r], A, H, w, V, S, centre, coef)
             for e in range(out_dim):

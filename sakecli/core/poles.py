@@ -16,13 +16,17 @@ def winding_numbers(points, X, faces, budget=1 << 22):
     A, B, C = X[faces[:, 0]], X[faces[:, 1]], X[faces[:, 2]]
     step = max(1, budget // max(len(faces), 1))
     for s in range(0, points.shape[0], step):
-        p = points[s:s + step][:, None, :]
+        p = points[s : s + step][:, None, :]
         a, b, c = A[None] - p, B[None] - p, C[None] - p
         la, lb, lc = (np.linalg.norm(v, axis=2) for v in (a, b, c))
         num = np.einsum("pfk,pfk->pf", a, np.cross(b, c))
-        den = (la * lb * lc + np.einsum("pfk,pfk->pf", a, b) * lc + np.einsum("pfk,pfk->pf", a, c) * lb
-               + np.einsum("pfk,pfk->pf", b, c) * la)
-        out[s:s + step] = np.sum(2 * np.arctan2(num, den), axis=1) / (4 * np.pi)
+        den = (
+            la * lb * lc
+            + np.einsum("pfk,pfk->pf", a, b) * lc
+            + np.einsum("pfk,pfk->pf", a, c) * lb
+            + np.einsum("pfk,pfk->pf", b, c) * la
+        )
+        out[s : s + step] = np.sum(2 * np.arctan2(num, den), axis=1) / (4 * np.pi)
     return out
 
 
@@ -39,8 +43,18 @@ def circumcenters(P, tets):
     return a + c, np.linalg.norm(c, axis=1)
 
 
-def inside_poles(X, normals, count, faces=None, seed=0, min_angle=100.0, min_radius=2.0, contact_tol=0.1,
-                 max_contacts=40, dominance=1.5):
+def inside_poles(
+    X,
+    normals,
+    count,
+    faces=None,
+    seed=0,
+    min_angle=100.0,
+    min_radius=2.0,
+    contact_tol=0.1,
+    max_contacts=40,
+    dominance=1.5,
+):
     """A spread subset of the inside Voronoi poles of the samples, with their medial-ball contacts.
 
     The inside pole of a sample is the farthest vertex of its Voronoi cell on

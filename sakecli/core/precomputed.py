@@ -121,8 +121,10 @@ def distance_graph(A, k=None):
     off = coo.row != coo.col  # the diagonal carries no edge; explicit zeros elsewhere are kept
     rows, cols, vals = coo.row[off].astype(np.int64), coo.col[off].astype(np.int64), coo.data[off]
     if np.any(~np.isfinite(vals)) or np.any(vals < 0):
-        raise DataError("Negative values in data passed to a precomputed distance graph: it must hold "
-                        "finite, non-negative distances")
+        raise DataError(
+            "Negative values in data passed to a precomputed distance graph: it must hold "
+            "finite, non-negative distances"
+        )
     unique_rows, inverse = coincident_points(rows, cols, vals == 0, n)
     A = min_merged(inverse[rows], inverse[cols], vals, (unique_rows.size, unique_rows.size))
     if k is not None:
@@ -186,8 +188,8 @@ def shortest_per_row(A, k=None, min_width=1):
     for i in range(A.shape[0]):
         lo, hi = A.indptr[i], A.indptr[i + 1]
         order = np.argsort(A.data[lo:hi], kind="stable")[:s]
-        columns[i, :order.size] = A.indices[lo:hi][order]
-        values[i, :order.size] = A.data[lo:hi][order]
+        columns[i, : order.size] = A.indices[lo:hi][order]
+        values[i, : order.size] = A.data[lo:hi][order]
     return columns, values
 
 
@@ -196,9 +198,11 @@ def _keep_shortest(A, k):
     counts = np.diff(A.indptr)
     short = np.flatnonzero(counts < k)
     if short.size:
-        raise ParameterError(f"{short.size} rows of the precomputed distance graph store fewer than "
-                             f"{{graph.k}} = {k} distances (first: row {short[0]} with {counts[short[0]]}); "
-                             f"store more neighbours or lower {{graph.k}}")
+        raise ParameterError(
+            f"{short.size} rows of the precomputed distance graph store fewer than "
+            f"{{graph.k}} = {k} distances (first: row {short[0]} with {counts[short[0]]}); "
+            f"store more neighbours or lower {{graph.k}}"
+        )
     cols, vals = shortest_per_row(A, k)
     rows = np.repeat(np.arange(A.shape[0]), cols.shape[1])
     return sp.csr_matrix((vals.ravel(), (rows, cols.ravel())), shape=A.shape)
@@ -207,8 +211,11 @@ def _keep_shortest(A, k):
 def merged_queries(D_new, inverse, m):
     """(c, n) distances to the training rows -> (c, m) distances to their distinct points."""
     coo = sp.coo_matrix(D_new, dtype=np.float64)
-    return min_merged(coo.row.astype(np.int64), inverse[coo.col], coo.data, (D_new.shape[0], m), False) \
-        if coo.nnz else sp.csr_matrix((D_new.shape[0], m))
+    return (
+        min_merged(coo.row.astype(np.int64), inverse[coo.col], coo.data, (D_new.shape[0], m), False)
+        if coo.nnz
+        else sp.csr_matrix((D_new.shape[0], m))
+    )
 
 
 def edge_stretch(Z, graph):
@@ -270,8 +277,9 @@ def edge_gram_blocks(members, graph):
     -------
     (c, m, m) float64
     """
-    S = _induced_squared_lengths(members, graph.indptr.astype(np.int64), graph.indices.astype(np.int64),
-                                 graph.data.astype(np.float64))
+    S = _induced_squared_lengths(
+        members, graph.indptr.astype(np.int64), graph.indices.astype(np.int64), graph.data.astype(np.float64)
+    )
     S = 0.5 * (S + np.swapaxes(S, 1, 2))
     return -0.5 * center_gram(S)
 
@@ -350,7 +358,7 @@ def landmark_mds(rows, distances, d):
     w, V = w[::-1][:d], V[:, ::-1][:, :d]
     w = np.maximum(w, 1e-300)
     # x = -1/2 L^# (delta_x - mean delta), with L^# the pseudo-inverse of the landmark coordinates
-    Z = -0.5 * ((distances ** 2 - S.mean(axis=1, keepdims=True)).T @ (V / np.sqrt(w)))
+    Z = -0.5 * ((distances**2 - S.mean(axis=1, keepdims=True)).T @ (V / np.sqrt(w)))
     return Z - Z.mean(axis=0)
 
 
@@ -375,12 +383,17 @@ def finish_geodesic_start(graph, index, Y, basis, d, mds_residual=None, rescale=
     if not rescale:  # as step_solve: checked at the local scale, returned in unit-variance principal axes
         Z = _solve.principal_axes(Z)
         Z = Z / np.sqrt(np.mean(Z * Z, axis=0))
-    return {"Z": Z, "alignment_energy": info["energy"], "check": check,
-            "relative_position_error": _solve.relative_position_error(Z, index, basis)}
+    return {
+        "Z": Z,
+        "alignment_energy": info["energy"],
+        "check": check,
+        "relative_position_error": _solve.relative_position_error(Z, index, basis),
+    }
 
 
-def prefer_geodesic_start(res, graph, labels, index, Y, basis, d, mds_residual=None, rescale=True, method="auto",
-                          seed=0):
+def prefer_geodesic_start(
+    res, graph, labels, index, Y, basis, d, mds_residual=None, rescale=True, method="auto", seed=0
+):
     """The result of :func:`finish_geodesic_start` in place of the spectral one ``res`` where it fits better.
 
     Better is a lower alignment energy (misfit to the local unfoldings).  The
@@ -410,10 +423,20 @@ def prefer_geodesic_start(res, graph, labels, index, Y, basis, d, mds_residual=N
             local = np.full(labels.size, -1, np.int64)
             local[rows] = np.arange(rows.size)
             sub_index, sub_Y = local[index[rows]], Y[rows]
-            alt = finish_geodesic_start(graph[rows][:, rows].tocsr(), sub_index, sub_Y, basis[rows], d,
-                                        None if mds_residual is None else mds_residual[rows], rescale, method, seed)
-            spectral = _isometric.align_to_local(part, sub_index, sub_Y, _assemble.local_variance_form(sub_index),
-                                                 method=method)[1]["energy"]
+            alt = finish_geodesic_start(
+                graph[rows][:, rows].tocsr(),
+                sub_index,
+                sub_Y,
+                basis[rows],
+                d,
+                None if mds_residual is None else mds_residual[rows],
+                rescale,
+                method,
+                seed,
+            )
+            spectral = _isometric.align_to_local(
+                part, sub_index, sub_Y, _assemble.local_variance_form(sub_index), method=method
+            )[1]["energy"]
             if alt["alignment_energy"] < spectral:
                 part, rpe[rows] = alt["Z"], alt["relative_position_error"]
                 distortion[rows] = alt["check"]["per_point_distortion"]
@@ -426,8 +449,7 @@ def prefer_geodesic_start(res, graph, labels, index, Y, basis, d, mds_residual=N
     Z = np.empty_like(res["Z"])
     for (rows, _), placed in zip(parts, _pipeline.layout_components([part for _, part in parts])):
         Z[rows] = placed
-    out.update(Z=Z, relative_position_error=rpe,
-               check=dict(check0, per_point_distortion=distortion, failures=failures))
+    out.update(Z=Z, relative_position_error=rpe, check=dict(check0, per_point_distortion=distortion, failures=failures))
     return out
 
 
@@ -493,8 +515,13 @@ def polish_on_edges(res, graph, labels, index, Y, basis, mds_residual=None, resc
     Z = stress_polish(res["Z"], graph, method) if rescale and (labels.size == 0 or labels.max() == 0) else None
     if Z is None:
         return dict(res, polished=False)
-    return dict(res, Z=Z, polished=True, check=_selfcheck.check_embedding(Z, index, Y, mds_residual),
-                relative_position_error=_solve.relative_position_error(Z, index, basis))
+    return dict(
+        res,
+        Z=Z,
+        polished=True,
+        check=_selfcheck.check_embedding(Z, index, Y, mds_residual),
+        relative_position_error=_solve.relative_position_error(Z, index, basis),
+    )
 
 
 #: alignment misfit (:func:`sakecli.core.isometric.align_to_local`'s energy) above which the graph is
@@ -518,8 +545,9 @@ def too_sparse_failure(res):
     misfit = float(res["alignment_energy"])
     if not misfit > MISFIT_LIMIT:
         return []
-    return [f"the precomputed distance graph is too sparse to tell the manifold's shape: the local unfoldings "
-            f"misfit the embedding by {100 * misfit:.0f}% (limit {100 * MISFIT_LIMIT:.0f}%), so it may be less "
-            f"accurate than Isomap on the same graph; store more neighbours per point (with 10 or more "
-            f"the embedding measured more accurate than Isomap's)"]
-
+    return [
+        f"the precomputed distance graph is too sparse to tell the manifold's shape: the local unfoldings "
+        f"misfit the embedding by {100 * misfit:.0f}% (limit {100 * MISFIT_LIMIT:.0f}%), so it may be less "
+        f"accurate than Isomap on the same graph; store more neighbours per point (with 10 or more "
+        f"the embedding measured more accurate than Isomap's)"
+    ]

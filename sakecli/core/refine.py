@@ -44,8 +44,14 @@ def _polar_rotations(S, iterations, tol, out, ok):
                 d, e, f = 0.5 * (d + w * c10), 0.5 * (e + w * c11), 0.5 * (f + w * c12)
                 g, h, i = 0.5 * (g + w * c20), 0.5 * (h + w * c21), 0.5 * (i + w * c22)
                 break
-        err = max(abs(a * a + d * d + g * g - 1.0), abs(b * b + e * e + h * h - 1.0), abs(cc * cc + f * f + i * i - 1.0),
-                  abs(a * b + d * e + g * h), abs(a * cc + d * f + g * i), abs(b * cc + e * f + h * i))
+        err = max(
+            abs(a * a + d * d + g * g - 1.0),
+            abs(b * b + e * e + h * h - 1.0),
+            abs(cc * cc + f * f + i * i - 1.0),
+            abs(a * b + d * e + g * h),
+            abs(a * cc + d * f + g * i),
+            abs(b * cc + e * f + h * i),
+        )
         ok[c] = good and err <= tol
         out[c, 0, 0], out[c, 0, 1], out[c, 0, 2] = a, b, cc
         out[c, 1, 0], out[c, 1, 1], out[c, 1, 2] = d, e, f
@@ -83,8 +89,15 @@ def _jacobi_rotations(S, redo, out):
     # cyclic Jacobi eigenvectors of S^T S, u_k = S v_k / |S v_k| made orthonormal, u3 = u1 x u2, v3 = v1 x v2
     B = np.empty((3, 3))
     V = np.empty((3, 3))
-    v1, v2, v3, u1, u2, u3, w = (np.empty(3), np.empty(3), np.empty(3), np.empty(3), np.empty(3), np.empty(3),
-                                 np.empty(3))
+    v1, v2, v3, u1, u2, u3, w = (
+        np.empty(3),
+        np.empty(3),
+        np.empty(3),
+        np.empty(3),
+        np.empty(3),
+        np.empty(3),
+        np.empty(3),
+    )
     for c in redo:
         A = S[c]
         for i in range(3):
@@ -244,10 +257,11 @@ class Refiner:
         self.j = np.ascontiguousarray(pairs[:, 1], np.int64)
         self.w = np.ascontiguousarray(weights, np.float64)
         self.d = np.ascontiguousarray(X[self.j] - X[self.i])
-        self.bending = float(bending) * float(np.sum(self.w * np.sum(self.d ** 2, axis=1)) / np.sum(self.w))
+        self.bending = float(bending) * float(np.sum(self.w * np.sum(self.d**2, axis=1)) / np.sum(self.w))
         e = len(pairs)
-        D = sp.csr_matrix((np.r_[-np.ones(e), np.ones(e)], (np.r_[np.arange(e), np.arange(e)], np.r_[self.i, self.j])),
-                          shape=(e, n))
+        D = sp.csr_matrix(
+            (np.r_[-np.ones(e), np.ones(e)], (np.r_[np.arange(e), np.arange(e)], np.r_[self.i, self.j])), shape=(e, n)
+        )
         L = (D.T @ sp.diags(self.w) @ D).tocsr()
         free = np.ones(n, bool)
         free[handles] = False

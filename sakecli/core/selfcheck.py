@@ -43,19 +43,39 @@ CHUNK = 65536
 
 #: (figure, limit, message(value, limit)): one row per way an embedding can fail
 CHECKS = (
-    ("distortion", DISTORTION_LIMIT,
-     lambda v, lim: f"the output distorts the local unfoldings (median distortion {v:.3g} > {lim})"),
-    ("folded", FOLDED_LIMIT,
-     lambda v, lim: f"{100 * v:.1f}% of the points have a nearly rank-deficient local map "
-                    f"(an axis is lost or the output folds)"),
-    ("foreign", FOREIGN_LIMIT,
-     lambda v, lim: f"{100 * v:.1f}% of the points have output neighbours from outside their geodesic "
-                    f"neighborhood (the output folds or overlaps itself)"),
-    ("local_residual", MDS_RESIDUAL_LIMIT,
-     lambda v, lim: f"the local unfoldings leave {100 * v:.0f}% of each neighborhood's variance out: the data "
-                    f"look higher-dimensional than dim"),
-    ("ambiguity", AMBIGUITY_LIMIT,
-     lambda v, lim: f"the embedding subspace is ambiguous (selection ambiguity {v:.2f} > {lim})"),
+    (
+        "distortion",
+        DISTORTION_LIMIT,
+        lambda v, lim: f"the output distorts the local unfoldings (median distortion {v:.3g} > {lim})",
+    ),
+    (
+        "folded",
+        FOLDED_LIMIT,
+        lambda v, lim: (
+            f"{100 * v:.1f}% of the points have a nearly rank-deficient local map (an axis is lost or the output folds)"
+        ),
+    ),
+    (
+        "foreign",
+        FOREIGN_LIMIT,
+        lambda v, lim: (
+            f"{100 * v:.1f}% of the points have output neighbours from outside their geodesic "
+            f"neighborhood (the output folds or overlaps itself)"
+        ),
+    ),
+    (
+        "local_residual",
+        MDS_RESIDUAL_LIMIT,
+        lambda v, lim: (
+            f"the local unfoldings leave {100 * v:.0f}% of each neighborhood's variance out: the data "
+            f"look higher-dimensional than dim"
+        ),
+    ),
+    (
+        "ambiguity",
+        AMBIGUITY_LIMIT,
+        lambda v, lim: f"the embedding subspace is ambiguous (selection ambiguity {v:.2f} > {lim})",
+    ),
 )
 
 
@@ -75,15 +95,15 @@ def local_singular_values(Z, index, Y, chunk=CHUNK):
     n, d = Z.shape
     out = np.zeros((n, min(d, Y.shape[2])))
     for start in range(0, n, chunk):
-        idx = index[start:start + chunk]
-        dY = Y[start:start + chunk, 1:] - Y[start:start + chunk, :1]
+        idx = index[start : start + chunk]
+        dY = Y[start : start + chunk, 1:] - Y[start : start + chunk, :1]
         dZ = Z[idx[:, 1:]] - Z[idx[:, :1]]
         YtY = np.matmul(np.swapaxes(dY, 1, 2), dY)
         YtZ = np.matmul(np.swapaxes(dY, 1, 2), dZ)
         ok = np.linalg.matrix_rank(YtY) == YtY.shape[1]
         A = np.zeros_like(YtZ)
         A[ok] = np.linalg.solve(YtY[ok], YtZ[ok])
-        out[start:start + idx.shape[0]] = np.linalg.svd(A, compute_uv=False)[:, :out.shape[1]]
+        out[start : start + idx.shape[0]] = np.linalg.svd(A, compute_uv=False)[:, : out.shape[1]]
     return out
 
 

@@ -34,8 +34,9 @@ def fix_signs(V):
 
 def superlu_factor(A):
     """Sparse LU of an SPD matrix, in SuperLU's symmetric mode (docs/design.md, Solve)."""
-    return call_interruptibly(spla.splu, sp.csc_matrix(A), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                              options=dict(SymmetricMode=True))
+    return call_interruptibly(
+        spla.splu, sp.csc_matrix(A), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True)
+    )
 
 
 #: CHOLMOD's fill-reducing ordering.  Measured on Q of the 200k clean roll (default k and K: 10.3 M
@@ -75,8 +76,10 @@ def factorize(A, method="auto", symbolic=None):
     if method not in FACTORIZATIONS:
         raise SolverError(f"solve.method must be one of {', '.join(FACTORIZATIONS)}, got '{method}'")
     if method == "cholmod" and not cholmod_available():
-        raise SolverError("solve.method = cholmod needs scikit-sparse (pip install scikit-sparse, over the "
-                          "system's SuiteSparse headers, e.g. Debian's libsuitesparse-dev); or use superlu")
+        raise SolverError(
+            "solve.method = cholmod needs scikit-sparse (pip install scikit-sparse, over the "
+            "system's SuiteSparse headers, e.g. Debian's libsuitesparse-dev); or use superlu"
+        )
     if method in ("auto", "cholmod") and cholmod_available():
         from sksparse.cholmod import CholmodError, CholmodNotPositiveDefiniteError, cholesky
 
@@ -85,8 +88,9 @@ def factorize(A, method="auto", symbolic=None):
                 A = sp.csc_matrix(A)
                 return call_interruptibly(_reanalyzed(A, symbolic).cholesky, A, holds_gil=True), "cholmod"
             try:
-                factor = call_interruptibly(cholesky, sp.csc_matrix(A), mode="supernodal",
-                                            ordering_method=CHOLMOD_ORDERING, holds_gil=True)
+                factor = call_interruptibly(
+                    cholesky, sp.csc_matrix(A), mode="supernodal", ordering_method=CHOLMOD_ORDERING, holds_gil=True
+                )
             except CholmodNotPositiveDefiniteError:
                 raise
             except CholmodError:  # a CHOLMOD built without METIS: its default ordering
@@ -105,8 +109,10 @@ def untied_neighborhoods():
     The local variance form N then vanishes on more than the constants (its
     grounded form is singular), and the embedding is not determined.
     """
-    return ParameterError("the geodesic neighborhoods do not overlap enough to tie every point to the others, "
-                          "so the embedding is not determined; raise {neighborhoods.K}")
+    return ParameterError(
+        "the geodesic neighborhoods do not overlap enough to tie every point to the others, "
+        "so the embedding is not determined; raise {neighborhoods.K}"
+    )
 
 
 def _reanalyzed(A, symbolic):
@@ -114,11 +120,17 @@ def _reanalyzed(A, symbolic):
     from sksparse.cholmod import CholmodError, analyze
 
     pattern = symbolic.get("pattern")
-    if pattern is None or pattern[0].shape != A.indptr.shape or pattern[1].shape != A.indices.shape \
-            or not np.array_equal(pattern[0], A.indptr) or not np.array_equal(pattern[1], A.indices):
+    if (
+        pattern is None
+        or pattern[0].shape != A.indptr.shape
+        or pattern[1].shape != A.indices.shape
+        or not np.array_equal(pattern[0], A.indptr)
+        or not np.array_equal(pattern[1], A.indices)
+    ):
         try:
-            analysis = call_interruptibly(analyze, A, mode="supernodal", ordering_method=CHOLMOD_ORDERING,
-                                          holds_gil=True)
+            analysis = call_interruptibly(
+                analyze, A, mode="supernodal", ordering_method=CHOLMOD_ORDERING, holds_gil=True
+            )
         except CholmodError:  # a CHOLMOD built without METIS: its default ordering
             analysis = call_interruptibly(analyze, A, mode="supernodal", holds_gil=True)
         symbolic.update(pattern=(A.indptr.copy(), A.indices.copy()), analysis=analysis)
@@ -161,8 +173,9 @@ def factorize_shifted(Q, sigma, method="auto", symbolic=None):
     return factorize(Q - sigma * sp.identity(Q.shape[0], format="csr"), method, symbolic)
 
 
-def lowest_eigenvectors(Q, m, seed=0, tol=0.0, maxiter=None, v0=None, method="auto", intrinsic_dim=None,
-                        progress=None, normalization=None):
+def lowest_eigenvectors(
+    Q, m, seed=0, tol=0.0, maxiter=None, v0=None, method="auto", intrinsic_dim=None, progress=None, normalization=None
+):
     """The m lowest non-constant eigenpairs of the SPSD matrix Q (or of Q v = lambda N v).
 
     Shift-invert Lanczos (ARPACK) on a sparse factorization of Q - sigma N with
@@ -213,13 +226,14 @@ def lowest_eigenvectors(Q, m, seed=0, tol=0.0, maxiter=None, v0=None, method="au
     # attempts: as asked, then a wider Krylov space with more restarts and a larger shift
     # (the restarts are bounded: a hopeless problem, e.g. K too small for the affine kernel, ends in the
     # dense fallback or a clear error instead of hundreds of thousands of factor solves)
-    attempts = [(sigma, ncv, maxiter or MAX_RESTARTS, method),
-                (100 * sigma, min(n - 1, 2 * ncv), MAX_RESTARTS, "superlu")]
+    attempts = [
+        (sigma, ncv, maxiter or MAX_RESTARTS, method),
+        (100 * sigma, min(n - 1, 2 * ncv), MAX_RESTARTS, "superlu"),
+    ]
     failure = None
     for shift, width, iters, how in attempts:
         try:
-            values, vectors, info = _shift_invert(Q, m, shift, width, iters, how, v0, tol, progress,
-                                                  normalization)
+            values, vectors, info = _shift_invert(Q, m, shift, width, iters, how, v0, tol, progress, normalization)
             order = np.argsort(values)
             values, vectors = values[order], vectors[:, order]
             _require_eigenpairs(Q, normalization, values, vectors)
@@ -229,8 +243,10 @@ def lowest_eigenvectors(Q, m, seed=0, tol=0.0, maxiter=None, v0=None, method="au
             failure = exc
     if n <= DENSE_FALLBACK_MAX:
         return _dense_lowest(Q, m, normalization)
-    raise SolverError(f"the eigensolver did not converge ({failure}); try a larger neighborhoods.K, "
-                      f"solve.tol > 0, or check the data for near-duplicate points") from failure
+    raise SolverError(
+        f"the eigensolver did not converge ({failure}); try a larger neighborhoods.K, "
+        f"solve.tol > 0, or check the data for near-duplicate points"
+    ) from failure
 
 
 #: ARPACK restarts per attempt (21 factor solves and no restart are typical)
@@ -263,11 +279,16 @@ def _require_eigenpairs(Q, N, values, vectors):
     NV = vectors if N is None else N @ vectors
     residual = np.linalg.norm(Q @ vectors - NV * values, axis=0)
     allowed = EIGEN_RESIDUAL * (norm_q + np.abs(values) * norm_n) * np.linalg.norm(vectors, axis=0)
-    if not np.all(np.isfinite(values)) or np.any(residual > allowed) or \
-            values.min() < -EIGEN_RESIDUAL * norm_q / norm_n:
-        raise SolverError(f"the Lanczos eigenpairs failed their residual test (largest residual "
-                          f"{float(np.max(residual / np.maximum(allowed, 1e-300))):.2g} x allowed, lowest "
-                          f"eigenvalue {float(values.min()):.3g})")
+    if (
+        not np.all(np.isfinite(values))
+        or np.any(residual > allowed)
+        or values.min() < -EIGEN_RESIDUAL * norm_q / norm_n
+    ):
+        raise SolverError(
+            f"the Lanczos eigenpairs failed their residual test (largest residual "
+            f"{float(np.max(residual / np.maximum(allowed, 1e-300))):.2g} x allowed, lowest "
+            f"eigenvalue {float(values.min()):.3g})"
+        )
 
 
 def _zero_sum_reflector(n):
@@ -350,8 +371,9 @@ def _shift_invert(Q, m, sigma, ncv, maxiter, method, v0, tol, progress=None, nor
         return deflate(solve(deflate(np.asarray(x, float))))
 
     op = spla.LinearOperator((n, n), matvec=apply_inverse, dtype=float)
-    values, vectors = spla.eigsh(Q, k=m, M=normalization, sigma=sigma, which="LM", OPinv=op, v0=v0, tol=tol,
-                                 ncv=ncv, maxiter=maxiter)
+    values, vectors = spla.eigsh(
+        Q, k=m, M=normalization, sigma=sigma, which="LM", OPinv=op, v0=v0, tol=tol, ncv=ncv, maxiter=maxiter
+    )
     return values, vectors, {"sigma": sigma, "n_solves": count[0], "method": used}
 
 
@@ -418,8 +440,8 @@ def fit_metric(Z, index, Y, chunk=65536):
     p = m * (m + 1) // 2
     AtA, Atb, count = np.zeros((p, p)), np.zeros(p), 0
     for start in range(0, n, chunk):
-        idx = index[start:start + chunk]
-        dy2 = np.sum((Y[start:start + chunk, 1:] - Y[start:start + chunk, :1]) ** 2, axis=-1)
+        idx = index[start : start + chunk]
+        dy2 = np.sum((Y[start : start + chunk, 1:] - Y[start : start + chunk, :1]) ** 2, axis=-1)
         count += _accumulate(AtA, Atb, Z[idx[:, 1:]] - Z[idx[:, :1]], dy2)
     return _solve_psd(AtA, Atb, count, m)
 
@@ -447,9 +469,9 @@ def fit_metric_edges(Z, knn_indices, knn_distances, chunk=65536):
     p = m * (m + 1) // 2
     AtA, Atb, count = np.zeros((p, p)), np.zeros(p), 0
     for start in range(0, n, chunk):
-        idx = knn_indices[start:start + chunk]
+        idx = knn_indices[start : start + chunk]
         rows = np.arange(start, start + idx.shape[0])[:, None]
-        count += _accumulate(AtA, Atb, Z[idx] - Z[rows], knn_distances[start:start + chunk] ** 2)
+        count += _accumulate(AtA, Atb, Z[idx] - Z[rows], knn_distances[start : start + chunk] ** 2)
     return _solve_psd(AtA, Atb, count, m)
 
 

@@ -102,9 +102,11 @@ def check_connected(n, nb_ptr, nb_idx, how):
     A = sp.csr_matrix((np.ones(nb_idx.size), (rows, nb_idx)), shape=(n, n))
     count, _, sizes = components(A + A.T)
     if count > 1:
-        raise DataError(f"the neighborhoods ({how}) split the input into pieces, {describe_components(sizes)}, "
-                        f"which would move independently; raise neighborhoods.K, or use neighborhoods.rings on a "
-                        f"mesh")
+        raise DataError(
+            f"the neighborhoods ({how}) split the input into pieces, {describe_components(sizes)}, "
+            f"which would move independently; raise neighborhoods.K, or use neighborhoods.rings on a "
+            f"mesh"
+        )
 
 
 def handle_neighborhoods(rest, max_all=None, near=None, far=None, anchors=None, seed=0):
@@ -137,7 +139,7 @@ def handle_neighborhoods(rest, max_all=None, near=None, far=None, anchors=None, 
     start = int(np.argmax(np.linalg.norm(rest - rest.mean(axis=0), axis=1)))
     pool = farthest_point_sample(rest, min(anchors, h), start=start)
     rng = np.random.default_rng(seed)
-    draw = np.argsort(rng.random((h, pool.size)), axis=1)[:, :min(far, pool.size)]
+    draw = np.argsort(rng.random((h, pool.size)), axis=1)[:, : min(far, pool.size)]
     _, ind = cKDTree(rest).query(rest, k=min(near + 1, h))
     rows = np.concatenate([ind.reshape(h, -1), pool[draw]], axis=1)
     # centre first, then the other members once each

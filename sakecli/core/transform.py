@@ -59,8 +59,15 @@ def seeded_dijkstra(indptr, indices, weights, seed_nodes, seed_dists, n_settle):
     count : (c,) int64
     """
     n_blocks = max(1, min(seed_nodes.shape[0], 4 * numba.get_num_threads()))
-    return bounded_dijkstra_seeded(indptr, indices, weights, np.ascontiguousarray(seed_nodes, np.int64),
-                                   np.ascontiguousarray(seed_dists, np.float64), int(n_settle), n_blocks)
+    return bounded_dijkstra_seeded(
+        indptr,
+        indices,
+        weights,
+        np.ascontiguousarray(seed_nodes, np.int64),
+        np.ascontiguousarray(seed_dists, np.float64),
+        int(n_settle),
+        n_blocks,
+    )
 
 
 def new_point_neighborhoods(graph, seed_nodes, seed_dists, K):
@@ -73,9 +80,14 @@ def new_point_neighborhoods(graph, seed_nodes, seed_dists, K):
     has its last K - s entries repeat its nearest one; one that reaches none
     raises ValueError.
     """
-    index, _, count = seeded_dijkstra(graph.indptr.astype(np.int64), graph.indices.astype(np.int64),
-                                      graph.data.astype(np.float64), seed_nodes.astype(np.int64),
-                                      seed_dists.astype(np.float64), int(K))
+    index, _, count = seeded_dijkstra(
+        graph.indptr.astype(np.int64),
+        graph.indices.astype(np.int64),
+        graph.data.astype(np.float64),
+        seed_nodes.astype(np.int64),
+        seed_dists.astype(np.float64),
+        int(K),
+    )
     if np.any(count < 1):
         bad = int(np.flatnonzero(count < 1)[0])
         raise ValueError(f"new point {bad} has no edge to a training point")
@@ -161,8 +173,7 @@ def knn_seeds(nbrs, X_train, X_new, k):
     return np.take_along_axis(ind, order, 1).astype(np.int64), np.take_along_axis(dist, order, 1)
 
 
-def transform_chunk(X_new, X_train, graph, Z, seed_nodes, seed_dists, K, d, correction=True, snap=True,
-                    smooth=False):
+def transform_chunk(X_new, X_train, graph, Z, seed_nodes, seed_dists, K, d, correction=True, snap=True, smooth=False):
     """Out-of-sample coordinates of a chunk of new points (see the module docstring).
 
     Parameters
@@ -188,11 +199,23 @@ def transform_chunk(X_new, X_train, graph, Z, seed_nodes, seed_dists, K, d, corr
     P = np.concatenate([np.asarray(X_new)[:, None, :], X_train[index]], axis=1)
     with threadpool_limits(1):  # small LAPACK calls inside the kernel (as pipeline.step_local)
         Znew, weights, residual, n_disc = placement_kernel(
-            point_set_grams(P), index, np.ascontiguousarray(seed_nodes, np.int64), graph.indptr.astype(np.int64),
-            graph.indices.astype(np.int64), np.ascontiguousarray(Z, np.float64), int(d), bool(correction),
-            bool(smooth))
-    return _snapped({"Z": Znew, "neighbors": index, "weights": weights, "mds_residual": residual,
-                     "n_disconnected": n_disc}, Z, seed_nodes, seed_dists, snap)
+            point_set_grams(P),
+            index,
+            np.ascontiguousarray(seed_nodes, np.int64),
+            graph.indptr.astype(np.int64),
+            graph.indices.astype(np.int64),
+            np.ascontiguousarray(Z, np.float64),
+            int(d),
+            bool(correction),
+            bool(smooth),
+        )
+    return _snapped(
+        {"Z": Znew, "neighbors": index, "weights": weights, "mds_residual": residual, "n_disconnected": n_disc},
+        Z,
+        seed_nodes,
+        seed_dists,
+        snap,
+    )
 
 
 def _snapped(out, Z, seed_nodes, seed_dists, snap):
@@ -232,8 +255,19 @@ def transform_chunk_precomputed(seed_nodes, seed_dists, graph, Z, K, d, snap=Tru
     G = augmented_graph(graph, seed_nodes, seed_dists)
     loc = local_geometry_from_graph(members, G, d)
     Znew, weights = affine_placement(loc["Y"], Z[index])
-    return _snapped({"Z": Znew, "neighbors": index, "weights": weights, "mds_residual": loc["mds_residual"],
-                     "n_disconnected": loc["n_disconnected"]}, Z, seed_nodes, seed_dists, snap)
+    return _snapped(
+        {
+            "Z": Znew,
+            "neighbors": index,
+            "weights": weights,
+            "mds_residual": loc["mds_residual"],
+            "n_disconnected": loc["n_disconnected"],
+        },
+        Z,
+        seed_nodes,
+        seed_dists,
+        snap,
+    )
 
 
 def sparse_row_seeds(D_new, k=None):
@@ -274,8 +308,9 @@ def projected_onto_fit(X_new, X_train, nbrs, patch, d):
     return _denoise.project_onto(X_train[ind], X_new, d)
 
 
-def place_chunk(X_new, X_train, graph, Z, nbrs, k, K, d, correction=True, snap=True, smooth=False, patch=0,
-                arrays=None):
+def place_chunk(
+    X_new, X_train, graph, Z, nbrs, k, K, d, correction=True, snap=True, smooth=False, patch=0, arrays=None
+):
     """Out-of-sample coordinates of one chunk of new points: its kNN seeds, then the steps of
     :func:`transform_chunk` in one compiled pass per point (:func:`sakecli.core.placement_kernels.place_kernel`;
     the same steps as :func:`knn_seeds` then :func:`transform_chunk`, equal to rounding).
@@ -305,12 +340,32 @@ def place_chunk(X_new, X_train, graph, Z, nbrs, k, K, d, correction=True, snap=T
         # 65,536 rows takes about a second (more under load, and its first call loads the compiled kernel), which
         # an interrupt no longer waits for; the thread costs ~6 ms a chunk
         seeds, dists, index, Znew, weights, residual, n_disc, count = call_interruptibly(
-            place_kernel, X_new, order, candidates, np.ascontiguousarray(X_train, np.float64), indptr, indices,
-            lengths, np.ascontiguousarray(Z, np.float64), int(K), int(d), bool(correction), bool(smooth), marks, best, base)
+            place_kernel,
+            X_new,
+            order,
+            candidates,
+            np.ascontiguousarray(X_train, np.float64),
+            indptr,
+            indices,
+            lengths,
+            np.ascontiguousarray(Z, np.float64),
+            int(K),
+            int(d),
+            bool(correction),
+            bool(smooth),
+            marks,
+            best,
+            base,
+        )
     if np.any(count < 1):
         raise ValueError(f"new point {int(np.flatnonzero(count < 1)[0])} has no edge to a training point")
-    out = _snapped({"Z": Znew, "neighbors": index, "weights": weights, "mds_residual": residual,
-                    "n_disconnected": n_disc}, Z, seeds, dists, snap)
+    out = _snapped(
+        {"Z": Znew, "neighbors": index, "weights": weights, "mds_residual": residual, "n_disconnected": n_disc},
+        Z,
+        seeds,
+        dists,
+        snap,
+    )
     out["seed_nodes"], out["seed_dists"] = seeds, dists
     return out
 
@@ -339,8 +394,11 @@ def spatial_order(X, bits=60, most=10):
 
 def graph_arrays(graph):
     """(indptr int64, indices int64, data float64) of a CSR graph, as the compiled kernels take them."""
-    return (np.ascontiguousarray(graph.indptr, np.int64), np.ascontiguousarray(graph.indices, np.int64),
-            np.ascontiguousarray(graph.data, np.float64))
+    return (
+        np.ascontiguousarray(graph.indptr, np.int64),
+        np.ascontiguousarray(graph.indices, np.int64),
+        np.ascontiguousarray(graph.data, np.float64),
+    )
 
 
 #: work blocks per numba thread of :func:`sakecli.core.placement_kernels.place_kernel`
@@ -407,14 +465,28 @@ def equal_rows(X_new, X_rows):
     from .graph import merge_duplicates
 
     n = X_rows.shape[0]
-    first, inverse = merge_duplicates(np.concatenate([np.asarray(X_rows, np.float64),
-                                                      np.asarray(X_new, np.float64)]))
+    first, inverse = merge_duplicates(np.concatenate([np.asarray(X_rows, np.float64), np.asarray(X_new, np.float64)]))
     row = first[inverse[n:]]  # the first row of each new point's group: a training row when there is one
     return np.where(row < n, row, -1).astype(np.int64)
 
 
-def transform_points(X_new, X_train, graph, Z, nbrs, k, K, d, correction=True, chunk_size=4096, snap=True,
-                     smooth=False, patch=0, known=None, principal=None):
+def transform_points(
+    X_new,
+    X_train,
+    graph,
+    Z,
+    nbrs,
+    k,
+    K,
+    d,
+    correction=True,
+    chunk_size=4096,
+    snap=True,
+    smooth=False,
+    patch=0,
+    known=None,
+    principal=None,
+):
     """Out-of-sample coordinates of any number of new points, in chunks (:func:`place_chunk`).
 
     Parameters
@@ -449,7 +521,7 @@ def transform_points(X_new, X_train, graph, Z, nbrs, k, K, d, correction=True, c
     chunk_size = bounded_chunk_size(chunk_size, K, X_train.shape[1])
     parts = []
     for start in range(0, X_new.shape[0], chunk_size):
-        rows = X_new[start:start + chunk_size]
+        rows = X_new[start : start + chunk_size]
         if principal is not None:
             rows = (np.asarray(rows, np.float64) - principal[0]) @ principal[1]
         out = place_chunk(rows, X_train, graph, Z, nbrs, k, K, d, correction, snap, smooth, patch)

@@ -28,9 +28,22 @@ vertices, triangles and its exact geodesic distances.
 
 import numpy as np
 
-__all__ = ["swiss_roll", "swiss_roll_irregular", "swiss_roll_sparse_noise", "swiss_roll_gaussian_noise",
-           "flat_patch", "s_shape", "s_shape_hole", "s_shape_variable_density", "spherical_cap", "two_bumps",
-           "s_curve_2d", "bent_box", "rolled_box", "helix"]
+__all__ = [
+    "swiss_roll",
+    "swiss_roll_irregular",
+    "swiss_roll_sparse_noise",
+    "swiss_roll_gaussian_noise",
+    "flat_patch",
+    "s_shape",
+    "s_shape_hole",
+    "s_shape_variable_density",
+    "spherical_cap",
+    "two_bumps",
+    "s_curve_2d",
+    "bent_box",
+    "rolled_box",
+    "helix",
+]
 
 ROLL_T_RANGE = (1.5 * np.pi, 4.5 * np.pi)
 
@@ -78,8 +91,7 @@ def _roll_length(t_range):
     return float(hi - lo)
 
 
-def swiss_roll(n=2000, seed=0, t_range=ROLL_T_RANGE, height=21.0, noise=0.0,
-               noise_kind="gaussian", noise_fraction=0.1):
+def swiss_roll(n=2000, seed=0, t_range=ROLL_T_RANGE, height=21.0, noise=0.0, noise_kind="gaussian", noise_fraction=0.1):
     """Swiss roll x = t cos t, z = t sin t, y in [0, height], uniform in area.
 
     Parameters
@@ -145,7 +157,7 @@ def swiss_roll_irregular(n=1500, seed=0, irregularity=2.0, n_blobs=8, t_range=RO
 
     def density(u):
         d2 = ((u[:, None, :] - centres[None]) ** 2).sum(axis=2)
-        f = np.minimum(1.0, np.exp(-0.5 * d2 / widths ** 2).sum(axis=1))
+        f = np.minimum(1.0, np.exp(-0.5 * d2 / widths**2).sum(axis=1))
         return np.exp(irregularity * (f - 1.0))
 
     U = _rejection_sample(rng, n, lambda r, m: r.uniform(0.0, 1.0, (m, 2)) * scale, density)
@@ -301,7 +313,7 @@ def s_shape(n=2000, seed=0, height=4.0, hole_radius=0.0, noise=0.0):
     centre = scale / 2.0
 
     def outside_hole(u):
-        return (((u - centre) ** 2).sum(axis=1) > hole_radius ** 2).astype(float)
+        return (((u - centre) ** 2).sum(axis=1) > hole_radius**2).astype(float)
 
     U = _rejection_sample(rng, n, lambda r, m: r.uniform(0.0, 1.0, (m, 2)) * scale, outside_hole)
     offset = rng.normal(0.0, noise, n) if noise > 0 else None
@@ -495,7 +507,7 @@ def two_bumps(n_side=40, seed=0, amplitude=0.4, width=0.25, centres=((-0.5, -0.5
     U = np.column_stack([x.ravel(), y.ravel()])
     z = np.zeros(U.shape[0])
     for c in np.asarray(centres, float):
-        z += amplitude * np.exp(-0.5 * ((U - c) ** 2).sum(axis=1) / width ** 2)
+        z += amplitude * np.exp(-0.5 * ((U - c) ** 2).sum(axis=1) / width**2)
     if noise > 0:
         z = z + np.random.default_rng(seed).normal(0.0, noise, z.size)
     return np.column_stack([U, z]), U
@@ -534,8 +546,7 @@ def bent_box(n=3000, seed=0, size=(4.0, 3.0, 1.0), bends=(0.75 * np.pi, 0.5 * np
     return Y @ random_rotation(ambient, seed + 1).T, U
 
 
-def rolled_box(n=2000, seed=0, size=(6.0, 3.0, 1.5), t_range=(1.5 * np.pi, 3.5 * np.pi), bend=0.5 * np.pi,
-               ambient=5):
+def rolled_box(n=2000, seed=0, size=(6.0, 3.0, 1.5), t_range=(1.5 * np.pi, 3.5 * np.pi), bend=0.5 * np.pi, ambient=5):
     """A flat 3-D box whose first factor is rolled like a Swiss roll, bent isometrically into R^ambient.
 
     (u1, u2, u3) -> (spiral(u1), arc(u2), u3): u1 runs along the spiral r = c t
@@ -570,4 +581,4 @@ def helix(n=500, seed=0, turns=2.0, radius=1.0, pitch=1.0):
     t = np.sort(rng.uniform(0.0, 2.0 * np.pi * turns, n))
     c = pitch / (2.0 * np.pi)
     X = np.column_stack([radius * np.cos(t), radius * np.sin(t), c * t])
-    return X, (np.sqrt(radius ** 2 + c ** 2) * t)[:, None]
+    return X, (np.sqrt(radius**2 + c**2) * t)[:, None]

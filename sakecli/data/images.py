@@ -18,8 +18,9 @@ def list_images(folder):
     """Image files (regular files, or links to them) of a folder, sorted by name."""
     if not os.path.isdir(folder):
         raise DataError(f"image folder '{folder}' does not exist (data.images)")
-    files = sorted(p for p in glob.glob(os.path.join(folder, "*"))
-                   if p.lower().endswith(IMAGE_EXTENSIONS) and os.path.isfile(p))
+    files = sorted(
+        p for p in glob.glob(os.path.join(folder, "*")) if p.lower().endswith(IMAGE_EXTENSIONS) and os.path.isfile(p)
+    )
     if not files:
         raise DataError(f"image folder '{folder}' holds no PNG/JPEG/TIFF images")
     return files
@@ -38,8 +39,10 @@ def read_image(path):
 def image_row(img, path, first, folder, first_name):
     """One decoded image as a float32 row in [0, 1]; a DataError when its shape is not ``first``'s."""
     if img.shape != first:
-        raise DataError(f"images in '{folder}' differ in size or channels: '{first_name}' is {first}, "
-                        f"'{os.path.basename(path)}' is {img.shape}; resize them to one size")
+        raise DataError(
+            f"images in '{folder}' differ in size or channels: '{first_name}' is {first}, "
+            f"'{os.path.basename(path)}' is {img.shape}; resize them to one size"
+        )
     scale = 1.0 / np.iinfo(img.dtype).max if np.issubdtype(img.dtype, np.integer) else 1.0
     return img.reshape(-1).astype(np.float32) * np.float32(scale)
 

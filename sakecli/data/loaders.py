@@ -30,9 +30,14 @@ from .sources import RowSource, open_zarr
 
 def generator_registry():
     """name -> generator function (every public function returning (X, U))."""
-    return {name: fn for name, fn in vars(generators).items()
-            if inspect.isfunction(fn) and not name.startswith("_") and fn.__module__ == generators.__name__
-            and name in generators.__all__}
+    return {
+        name: fn
+        for name, fn in vars(generators).items()
+        if inspect.isfunction(fn)
+        and not name.startswith("_")
+        and fn.__module__ == generators.__name__
+        and name in generators.__all__
+    }
 
 
 @dataclass
@@ -58,8 +63,10 @@ ROW_FORMATS = {".npy": "npy", ".h5": "hdf5", ".hdf5": "hdf5", ".zarr": "zarr"}
 def check_real(A, what):
     """Refuse arrays that are not real numbers (complex, strings, objects)."""
     if np.iscomplexobj(A):
-        raise DataError(f"{what} is complex (dtype {A.dtype}); give real coordinates, e.g. the real and "
-                        f"imaginary parts as separate columns")
+        raise DataError(
+            f"{what} is complex (dtype {A.dtype}); give real coordinates, e.g. the real and "
+            f"imaginary parts as separate columns"
+        )
     if A.dtype == object or not np.issubdtype(A.dtype, np.number):
         raise DataError(f"{what} must be numeric, got dtype {A.dtype}")
 
@@ -84,13 +91,17 @@ def check_points(X, what="the data", min_points=2):
 def _check_shape(shape, what, min_points):
     """The shape rules of :func:`check_points` (2-D, at least ``min_points`` rows and one column)."""
     if len(shape) == 1:
-        raise DataError(f"{what} is 1-D (shape {shape}); give an (n points x D coordinates) array, "
-                        f"e.g. X.reshape(-1, 1) for scalars")
+        raise DataError(
+            f"{what} is 1-D (shape {shape}); give an (n points x D coordinates) array, "
+            f"e.g. X.reshape(-1, 1) for scalars"
+        )
     if len(shape) != 2:
         raise DataError(f"{what} must be an (n points x D coordinates) array, got shape {shape}")
     if shape[0] < min_points or shape[1] < 1:
-        raise DataError(f"{what} is empty or too small (shape {shape}); it needs at least {min_points} "
-                        f"point{'s' if min_points > 1 else ''}")
+        raise DataError(
+            f"{what} is empty or too small (shape {shape}); it needs at least {min_points} "
+            f"point{'s' if min_points > 1 else ''}"
+        )
 
 
 def _refuse_bad_rows(rows, what, count=None):
@@ -98,8 +109,7 @@ def _refuse_bad_rows(rows, what, count=None):
     count = len(rows) if count is None else count
     if count:
         shown = ", ".join(str(r) for r in rows[:5]) + (", ..." if count > 5 else "")
-        raise DataError(f"{what} has {count} rows with NaN or inf values (rows {shown}); "
-                        f"remove or repair them")
+        raise DataError(f"{what} has {count} rows with NaN or inf values (rows {shown}); remove or repair them")
 
 
 def check_source(source, what="the data", min_points=2):
@@ -121,7 +131,7 @@ def check_source(source, what="the data", min_points=2):
         rows = np.flatnonzero(~np.isfinite(block).all(axis=1))
         count += rows.size
         if len(bad) < 5:
-            bad.extend((start + rows[:5 - len(bad)]).tolist())
+            bad.extend((start + rows[: 5 - len(bad)]).tolist())
         if not count:
             low, high = np.minimum(low, block.min(axis=0)), np.maximum(high, block.max(axis=0))
     _refuse_bad_rows(bad, what, count)
@@ -202,8 +212,10 @@ def generator_params(data):
     params = dict(data.get("params") or {})
     for key in SECTION_PARAMS:
         if key in params and (key != "noise" or data.get(key) is not None):
-            raise DataError(f"config key 'data.params.{key}' is not where the generator's {key} goes: set "
-                            f"'data.{key}' instead (and remove it from data.params)")
+            raise DataError(
+                f"config key 'data.params.{key}' is not where the generator's {key} goes: set "
+                f"'data.{key}' instead (and remove it from data.params)"
+            )
     where = {key: f"data.params.{key}" for key in params}
     for key in SECTION_PARAMS:
         if data.get(key) is not None:
@@ -211,8 +223,7 @@ def generator_params(data):
     accepted = inspect.signature(registry[name]).parameters
     unknown = [p for p in params if p not in accepted]
     if unknown:
-        raise DataError(f"generator '{name}' has no parameter {unknown[0]!r}; it takes "
-                        f"{', '.join(accepted)}")
+        raise DataError(f"generator '{name}' has no parameter {unknown[0]!r}; it takes {', '.join(accepted)}")
     for key, value in params.items():
         problem = _value_problem(value, accepted[key].default)
         if problem:
@@ -259,20 +270,28 @@ def _h5_object(f, path, name, what):
         if link is None:
             return None
         if isinstance(link, h5py.ExternalLink):
-            raise DataError(f"{what} '{name}' in '{path}' is an external link to '{link.filename}'; sakecli reads "
-                            f"only data stored in the file itself: copy the data into '{path}'")
+            raise DataError(
+                f"{what} '{name}' in '{path}' is an external link to '{link.filename}'; sakecli reads "
+                f"only data stored in the file itself: copy the data into '{path}'"
+            )
         obj = f[name]
     except (KeyError, RuntimeError, OSError, ValueError) as exc:
         raise DataError(f"{what} '{name}' in '{path}' cannot be opened ({exc}); check its links") from None
     if not isinstance(obj, h5py.Dataset):
-        raise DataError(f"{what} '{name}' in '{path}' is a {type(obj).__name__.lower()}, not a dataset; set "
-                        f"data.dataset to the dataset holding the points")
+        raise DataError(
+            f"{what} '{name}' in '{path}' is a {type(obj).__name__.lower()}, not a dataset; set "
+            f"data.dataset to the dataset holding the points"
+        )
     if obj.file.filename != f.filename:
-        raise DataError(f"{what} '{name}' in '{path}' lies in another file ('{obj.file.filename}'); sakecli reads "
-                        f"only data stored in the file itself")
+        raise DataError(
+            f"{what} '{name}' in '{path}' lies in another file ('{obj.file.filename}'); sakecli reads "
+            f"only data stored in the file itself"
+        )
     if obj.is_virtual or obj.external:
-        raise DataError(f"{what} '{name}' in '{path}' is a {'virtual' if obj.is_virtual else 'externally stored'} "
-                        f"dataset whose values live in other files; store the values in '{path}'")
+        raise DataError(
+            f"{what} '{name}' in '{path}' is a {'virtual' if obj.is_virtual else 'externally stored'} "
+            f"dataset whose values live in other files; store the values in '{path}'"
+        )
     return obj
 
 
@@ -285,8 +304,10 @@ def _load_h5(path, cfg, lazy=False):
         with h5py.File(path, "r") as f:
             obj = _h5_object(f, path, name, "dataset")
             if obj is None:
-                raise DataError(f"'{path}' has no dataset '{name}' (it has {', '.join(list(f.keys())[:20]) or 'none'})"
-                                f"; set data.dataset")
+                raise DataError(
+                    f"'{path}' has no dataset '{name}' (it has {', '.join(list(f.keys())[:20]) or 'none'})"
+                    f"; set data.dataset"
+                )
             if _stays_lazy(obj.shape, lazy):
                 X = RowSource("hdf5", path, name)
             else:
@@ -331,8 +352,10 @@ def _load_mat(path, cfg):
         var = "X" if "X" in mat else "images" if "images" in mat else None
     if var is None or var not in mat:
         found = ", ".join(k for k in mat if not k.startswith("__")) or "none"
-        raise DataError(f"'{path}' has no variable '{var or 'X'}' (it has {found}); set data.variable "
-                        f"(the faces layout needs 'images' as D x n)")
+        raise DataError(
+            f"'{path}' has no variable '{var or 'X'}' (it has {found}); set data.variable "
+            f"(the faces layout needs 'images' as D x n)"
+        )
     X = np.asarray(mat[var])
     if var == "images":
         X = X.T  # the faces layout stores one image per column
@@ -376,11 +399,13 @@ def check_zarr_chunks(array, path, what):
     expected = int(np.prod([-(-size // step) for size, step in zip(array.shape, grid)])) if array.size else 0
     stored = int(array.nchunks_initialized)
     if stored < expected:
-        raise DataError(f"{what} of Zarr store '{path}' has {expected - stored} of its {expected} chunks missing "
-                        f"from the storage; Zarr would read their rows as the fill value "
-                        f"({getattr(array, 'fill_value', 0)}), which are not the data: copy the store again from "
-                        f"its source (or, if those rows really hold the fill value, write it with "
-                        f"zarr.config.set({{'array.write_empty_chunks': True}}))")
+        raise DataError(
+            f"{what} of Zarr store '{path}' has {expected - stored} of its {expected} chunks missing "
+            f"from the storage; Zarr would read their rows as the fill value "
+            f"({getattr(array, 'fill_value', 0)}), which are not the data: copy the store again from "
+            f"its source (or, if those rows really hold the fill value, write it with "
+            f"zarr.config.set({{'array.write_empty_chunks': True}}))"
+        )
 
 
 def _load_zarr(path, cfg, lazy):
@@ -392,8 +417,10 @@ def _load_zarr(path, cfg, lazy):
         array = open_zarr(path, cfg.get("dataset"))
         truth = cfg.get("truth") or ("U" if _zarr_has_array(path, "U") else None)
         if truth is not None and not _zarr_has_array(path, truth):
-            raise DataError(f"Zarr store '{path}' has no truth array '{truth}'; set data.truth to one of its "
-                            f"arrays, or leave it out")
+            raise DataError(
+                f"Zarr store '{path}' has no truth array '{truth}'; set data.truth to one of its "
+                f"arrays, or leave it out"
+            )
         stored = open_zarr(path, truth) if truth else None
         check_zarr_chunks(array, path, f"the array '{cfg.get('dataset') or 'X'}'")
         if stored is not None:
@@ -456,16 +483,19 @@ def _load_file(cfg, min_points=2, lazy=False):
     elif ext == ".mat":
         X, U, names = _load_mat(path, cfg)
     else:
-        raise DataError(f"data file '{path}' has an unknown extension '{ext}'; use .npy, .csv, .h5/.hdf5, .zarr "
-                        f"or .mat")
+        raise DataError(
+            f"data file '{path}' has an unknown extension '{ext}'; use .npy, .csv, .h5/.hdf5, .zarr or .mat"
+        )
     what = f"data file '{path}'"
     X = check_source(X, what, min_points) if isinstance(X, RowSource) else check_points(X, what, min_points)
     if U is not None:
         checked = check_truth_source if isinstance(U, RowSource) else check_truth
         U = checked(U, X.shape[0], f"ground truth in '{path}'")
     if names and len(names) != X.shape[0]:
-        raise DataError(f"'names' in '{path}' has {len(names)} entries for {X.shape[0]} points; give one name "
-                        f"per point or remove it")
+        raise DataError(
+            f"'names' in '{path}' has {len(names)} entries for {X.shape[0]} points; give one name "
+            f"per point or remove it"
+        )
     source = X if isinstance(X, RowSource) else _row_source(path, ext, cfg, X)
     return Dataset(X, U, names, data_fingerprint(cfg), f"file {path}", source)
 
@@ -561,8 +591,11 @@ def _load_images(cfg, min_points=2, lazy=False):
     truth = os.path.join(folder, "truth.npy")
     U = None
     if os.path.lexists(truth):
-        U = check_truth(load_npy(truth, "the ground truth"), X.shape[0],
-                        f"ground truth '{truth}' (one row per image, in the sorted order of the file names)")
+        U = check_truth(
+            load_npy(truth, "the ground truth"),
+            X.shape[0],
+            f"ground truth '{truth}' (one row per image, in the sorted order of the file names)",
+        )
     source = X if isinstance(X, RowSource) else None
     return Dataset(X, U, names, data_fingerprint(cfg), f"images {folder}", source)
 

@@ -21,9 +21,19 @@ import numpy as np
 from ..core.mesh import vertex_normals
 from ..mesh_io import read_geometry
 
-__all__ = ["pose_rotation", "rasterize", "render_mesh", "head_mesh",
-           "faces_images", "knight_scene", "raycast_ellipsoids", "shade", "cap_directions", "light_angles",
-           "lightstage_images"]
+__all__ = [
+    "pose_rotation",
+    "rasterize",
+    "render_mesh",
+    "head_mesh",
+    "faces_images",
+    "knight_scene",
+    "raycast_ellipsoids",
+    "shade",
+    "cap_directions",
+    "light_angles",
+    "lightstage_images",
+]
 
 MESH_DIR = os.path.join(os.path.dirname(__file__), "meshes")
 
@@ -148,8 +158,17 @@ def render_mesh(V, F, N, rotation, light, size=64, scale=0.92, ambient=0.15, alb
     return img.reshape(size, s, size, s).mean(axis=(1, 3))
 
 
-def faces_images(n=698, seed=0, size=64, pan_range=(-45.0, 45.0), tilt_range=(-30.0, 30.0),
-                 light_range=(-5.0, 5.0), light_elevation=20.0, zoom=0.92, head_centre=(0.0, 0.0, 0.0)):
+def faces_images(
+    n=698,
+    seed=0,
+    size=64,
+    pan_range=(-45.0, 45.0),
+    tilt_range=(-30.0, 30.0),
+    light_range=(-5.0, 5.0),
+    light_elevation=20.0,
+    zoom=0.92,
+    head_centre=(0.0, 0.0, 0.0),
+):
     """The faces stand-in: the head from n random (pan, tilt, light) combinations.
 
     Parameters
@@ -168,8 +187,7 @@ def faces_images(n=698, seed=0, size=64, pan_range=(-45.0, 45.0), tilt_range=(-3
     params : (n, 3) (pan, tilt, light azimuth) in degrees
     """
     rng = np.random.default_rng(seed)
-    params = np.column_stack([rng.uniform(*pan_range, n), rng.uniform(*tilt_range, n),
-                              rng.uniform(*light_range, n)])
+    params = np.column_stack([rng.uniform(*pan_range, n), rng.uniform(*tilt_range, n), rng.uniform(*light_range, n)])
     V, F = head_mesh()
     N = vertex_normals(V, F)
     V = V - np.asarray(head_centre, float)
@@ -190,6 +208,7 @@ def knight_scene():
     list of dicts with centre (3,), radii (3,), rotation (3, 3), colour (3,),
     specular (float), shininess (float), stripes (float, albedo modulation frequency)
     """
+
     def rot(ax, deg):
         a = np.radians(deg)
         c, s = np.cos(a), np.sin(a)
@@ -201,20 +220,20 @@ def knight_scene():
     steel, dark, cloth, gold = ((0.62, 0.64, 0.70), (0.30, 0.31, 0.35), (0.55, 0.08, 0.10), (0.80, 0.62, 0.20))
     parts = [
         # centre, radii, rotation, colour, specular, shininess, stripes
-        ((0.00, 0.42, 0.00), (0.17, 0.16, 0.16), np.eye(3), steel, 0.9, 60.0, 0.0),    # helmet
-        ((0.00, 0.40, 0.14), (0.11, 0.025, 0.04), np.eye(3), dark, 0.1, 8.0, 0.0),     # visor slit
+        ((0.00, 0.42, 0.00), (0.17, 0.16, 0.16), np.eye(3), steel, 0.9, 60.0, 0.0),  # helmet
+        ((0.00, 0.40, 0.14), (0.11, 0.025, 0.04), np.eye(3), dark, 0.1, 8.0, 0.0),  # visor slit
         ((0.00, 0.60, -0.02), (0.03, 0.08, 0.10), rot("x", -15), cloth, 0.05, 4.0, 0.0),  # plume
-        ((0.00, 0.05, 0.00), (0.27, 0.30, 0.17), np.eye(3), cloth, 0.05, 4.0, 30.0),   # tabard / torso
-        ((0.00, 0.05, 0.12), (0.09, 0.20, 0.06), np.eye(3), gold, 0.6, 30.0, 0.0),     # cross on the tabard
-        ((-0.31, 0.22, 0.00), (0.13, 0.11, 0.12), np.eye(3), steel, 0.9, 60.0, 0.0),   # pauldrons
+        ((0.00, 0.05, 0.00), (0.27, 0.30, 0.17), np.eye(3), cloth, 0.05, 4.0, 30.0),  # tabard / torso
+        ((0.00, 0.05, 0.12), (0.09, 0.20, 0.06), np.eye(3), gold, 0.6, 30.0, 0.0),  # cross on the tabard
+        ((-0.31, 0.22, 0.00), (0.13, 0.11, 0.12), np.eye(3), steel, 0.9, 60.0, 0.0),  # pauldrons
         ((0.31, 0.22, 0.00), (0.13, 0.11, 0.12), np.eye(3), steel, 0.9, 60.0, 0.0),
-        ((-0.40, -0.05, 0.10), (0.07, 0.22, 0.07), rot("z", -20), steel, 0.8, 40.0, 0.0),   # arms
+        ((-0.40, -0.05, 0.10), (0.07, 0.22, 0.07), rot("z", -20), steel, 0.8, 40.0, 0.0),  # arms
         ((0.40, -0.02, 0.12), (0.07, 0.22, 0.07), rot("z", 25), steel, 0.8, 40.0, 0.0),
-        ((0.00, -0.30, 0.00), (0.26, 0.10, 0.18), np.eye(3), dark, 0.5, 20.0, 0.0),    # belt / hips
+        ((0.00, -0.30, 0.00), (0.26, 0.10, 0.18), np.eye(3), dark, 0.5, 20.0, 0.0),  # belt / hips
         ((-0.16, -0.48, 0.22), (0.09, 0.08, 0.26), np.eye(3), steel, 0.8, 40.0, 0.0),  # thigh (kneeling)
         ((-0.18, -0.68, 0.42), (0.08, 0.22, 0.08), np.eye(3), steel, 0.8, 40.0, 0.0),  # shin
         ((0.18, -0.62, -0.05), (0.08, 0.26, 0.08), rot("x", 20), steel, 0.8, 40.0, 0.0),  # other leg
-        ((0.18, -0.88, 0.02), (0.09, 0.05, 0.16), np.eye(3), dark, 0.4, 20.0, 0.0),    # foot
+        ((0.18, -0.88, 0.02), (0.09, 0.05, 0.16), np.eye(3), dark, 0.4, 20.0, 0.0),  # foot
         ((-0.72, -0.10, 0.20), (0.24, 0.34, 0.04), rot("y", 30), gold, 0.5, 25.0, 0.0),  # shield
         ((-0.72, -0.10, 0.21), (0.13, 0.23, 0.045), rot("y", 30), cloth, 0.2, 10.0, 0.0),  # shield boss
         ((0.66, -0.05, 0.18), (0.022, 0.62, 0.012), rot("z", -12), steel, 1.0, 120.0, 0.0),  # sword blade
@@ -223,8 +242,10 @@ def knight_scene():
         ((0.82, 0.69, 0.18), (0.035, 0.035, 0.035), np.eye(3), gold, 0.8, 60.0, 0.0),  # pommel
     ]
     keys = ("centre", "radii", "rotation", "colour", "specular", "shininess", "stripes")
-    return [dict(zip(keys, (np.asarray(c, float), np.asarray(r, float), R, np.asarray(col, float), s, p, st)))
-            for c, r, R, col, s, p, st in parts]
+    return [
+        dict(zip(keys, (np.asarray(c, float), np.asarray(r, float), R, np.asarray(col, float), s, p, st)))
+        for c, r, R, col, s, p, st in parts
+    ]
 
 
 def raycast_ellipsoids(scene, width, height, extent=1.0):
@@ -316,7 +337,7 @@ def cap_directions(n=221, theta_max_deg=110.0):
     i = np.arange(n) + 0.5
     cos_t = 1.0 - (1.0 - np.cos(np.radians(theta_max_deg))) * i / n
     phi = i * np.pi * (3.0 - np.sqrt(5.0))
-    s = np.sqrt(1.0 - cos_t ** 2)
+    s = np.sqrt(1.0 - cos_t**2)
     return np.column_stack([s * np.cos(phi), s * np.sin(phi), cos_t])
 
 

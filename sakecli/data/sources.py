@@ -47,8 +47,10 @@ def vanished(path, exc):
     """The error of a data file that can no longer be opened while a run reads it (deleted, moved, unmounted)."""
     gone = isinstance(exc, FileNotFoundError) or getattr(exc, "errno", None) == errno.ENOENT
     what = "is gone (deleted or moved)" if gone else f"can no longer be read ({exc.strerror or exc})"
-    return DataError(f"the data file '{path}' {what} while sakecli was reading it; put it back and rerun the "
-                     f"command (finished artifacts are kept)")
+    return DataError(
+        f"the data file '{path}' {what} while sakecli was reading it; put it back and rerun the "
+        f"command (finished artifacts are kept)"
+    )
 
 
 def open_zarr(path, name=None, mode="r"):
@@ -224,8 +226,10 @@ class RowSource:
         except OSError as exc:
             raise vanished(self.path, exc) from None
         if stamp != self.stamp:
-            raise DataError(f"the data file '{self.path}' changed while sakecli was reading it (its size or "
-                            f"modification time differs from the run's start); rerun the command")
+            raise DataError(
+                f"the data file '{self.path}' changed while sakecli was reading it (its size or "
+                f"modification time differs from the run's start); rerun the command"
+            )
 
     def close(self):
         """Close the open file (reopened on the next read)."""
