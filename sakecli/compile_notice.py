@@ -21,9 +21,11 @@ _announce_lock = threading.Lock()
 
 
 def _is_sakecli_kernel(data):
-    dispatcher = (data or {}).get("dispatcher")
-    module = getattr(getattr(dispatcher, "py_func", None), "__module__", "") or ""
-    return module.startswith("sakecli.")
+    """True for a cached sakecli kernel; not for a function made inside another (the CLI's signal waiter in
+    :mod:`sakecli.core.native` closes over its foreign functions, so numba compiles it in every process)."""
+    func = getattr((data or {}).get("dispatcher"), "py_func", None)
+    module = getattr(func, "__module__", "") or ""
+    return module.startswith("sakecli.") and "<locals>" not in (getattr(func, "__qualname__", "") or "")
 
 
 def announce_first_compile(stream=None):

@@ -393,7 +393,7 @@ def test_frames_page_in_a_browser_slider_and_play_move_the_mesh(frames_run, driv
     # play: the frames advance (from the last one back to the first, then on)
     play.click()
     seen = set()
-    for _ in range(80):
+    for _ in range(300):  # a loaded machine draws few frames a second: up to 30 s for three
         time.sleep(0.1)
         seen.add(driver.execute_script("return window.sake.frame"))
         if len(seen) >= 3:

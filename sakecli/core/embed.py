@@ -448,10 +448,11 @@ class _Chain:
             gram = centred_gram(X[distinct])
         # the graph records the default K; the neighborhoods step takes K from the setting or from it
         default_K, noise, knn = None, None, None
-        resolve = k is None
-        if resolve:
-            k, default_K, noise, knn = pipeline.resolve_neighbors(
-                X[distinct],
+
+        def resolved(points, gram):
+            """(k, default K, noise level, kNN) of the distinct rows of ``points``, from the data."""
+            return pipeline.resolve_neighbors(
+                points[distinct],
                 d,
                 None,
                 None,
@@ -461,10 +462,14 @@ class _Chain:
                 return_knn=True,
                 denoise=opts.graph_denoise,
             )
+
+        resolve = k is None
+        if resolve:
+            k, default_K, noise, knn = resolved(X, gram)
         principal = None
         if gram is not None and opts.graph_denoise == "auto" and self.rows is None:
             if noise is None:
-                noise = pipeline.resolve_neighbors(X[distinct], d, None, None, gram=gram, distinct=True)[2]
+                noise = resolved(X, gram)[2]
             if pipeline.is_noisy(noise):  # noisy huge-D points: their principal coordinates from here on
                 principal = _denoise.principal_subspace(X[distinct], gram, d)
                 X, gram, default_K, noise, knn = (np.asarray(X) - principal[0]) @ principal[1], None, None, None, None
@@ -473,16 +478,7 @@ class _Chain:
                     f"coordinates above the noise"
                 )
                 if resolve:
-                    k, default_K, noise, knn = pipeline.resolve_neighbors(
-                        X[distinct],
-                        d,
-                        None,
-                        None,
-                        opts.graph_algorithm,
-                        distinct=True,
-                        return_knn=True,
-                        denoise=opts.graph_denoise,
-                    )
+                    k, default_K, noise, knn = resolved(X, None)
         res = pipeline.step_graph(
             X,
             k,
