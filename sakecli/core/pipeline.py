@@ -136,10 +136,15 @@ def _sample_neighbours(X, sample, m, gram=None):
     if gram is None:
         return _graph.NearestIndex(X)(X[sample], m + 1)[:, 1:]
     diag = np.diag(gram)
-    sq = diag[sample, None] + diag[None, :] - 2.0 * gram[sample]
-    sq[np.arange(sample.size), sample] = np.inf
-    part = np.argpartition(sq, m - 1, axis=1)[:, :m]
-    return np.take_along_axis(part, np.argsort(np.take_along_axis(sq, part, axis=1), axis=1, kind="stable"), 1)
+    out = np.empty((sample.size, m), np.int64)
+    for start in range(0, sample.size, 1024):  # 1024 rows of squared distances at a time
+        rows = sample[start : start + 1024]
+        sq = diag[rows, None] + diag[None, :] - 2.0 * gram[rows]
+        sq[np.arange(rows.size), rows] = np.inf
+        part = np.argpartition(sq, m - 1, axis=1)[:, :m]
+        order = np.argsort(np.take_along_axis(sq, part, axis=1), axis=1, kind="stable")
+        out[start : start + rows.size] = np.take_along_axis(part, order, axis=1)
+    return out
 
 
 def noise_share(growth, d):
