@@ -15,7 +15,7 @@ import h5py
 import numpy as np
 import pytest
 import yaml
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from sakecli import SAKE
@@ -1406,6 +1406,7 @@ def test_neighborhoods_that_do_not_tie_the_points_are_refused_clearly(tmp_path_f
     max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow]
 )
 @given(seed=st.integers(0, 2**32 - 1))
+@example(seed=3720)  # noisy points of scale 1e-45: the projection's patch count overflowed to inf
 def test_property_no_input_or_config_ends_in_a_traceback_signal_or_hang(tmp_path_factory, seed):
     _property_case(tmp_path_factory, seed)
 

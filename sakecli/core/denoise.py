@@ -272,7 +272,9 @@ def patch_size(X, knn_indices, knn_distances, d, max_patch=MAX_PATCH, algorithm=
     low = min(min_patch(d), cap)
 
     def size_for(radius):
-        return int(np.clip(round(density * unit_ball_volume(d) * radius**d), low, cap))
+        with np.errstate(over="ignore", invalid="ignore"):  # a degenerate patch's radius: the largest patch
+            count = np.nan_to_num(density * unit_ball_volume(d) * radius**d, nan=cap, posinf=cap)
+        return int(round(float(np.clip(count, low, cap))))
 
     search = NearestIndex(X, algorithm)
 
