@@ -216,7 +216,7 @@ SCHEMAS = {
             Attr("component_sizes", "sizes of the graph's components, largest first"),
             Attr("k", "the valence used"),
             Attr("default_K", "the K a null neighborhoods.K means"),
-            Attr("noise_level", "90th percentile of the residual fractions of the quadratic patch fits"),
+            Attr("noise_level", "noise share of the 90th percentile of the quadratic patch fits' residual fractions"),
             Attr("denoise_patch", "points per patch of the projection (0: not projected)", optional=True),
             Attr("noise_sigma", "the noise sigma measured for the projection (NaN: not projected)", optional=True),
             Attr(
