@@ -45,10 +45,10 @@ import time
 
 import numpy as np
 
-from sakecli.core import deform as core
-from sakecli.core.deform_metrics import edge_length_change, mesh_volume, section_roundness
-from sakecli.core.mesh import bar_mesh, mesh_edges
-from sakecli.mesh_io import read_geometry
+from sakecli.core.deform import deformer as core
+from sakecli.core.deform.mesh import bar_mesh, mesh_edges
+from sakecli.core.deform.metrics import edge_length_change, mesh_volume, section_roundness
+from sakecli.io.mesh import read_geometry
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 MESHES = os.path.join(ROOT, "data", "meshes")
@@ -291,7 +291,7 @@ def single_pose_rows(igl, repeat=3):
     """One pose from scratch on the bunny (configs/fig14_bunny.yaml's handles: base pinned, ears tilted 30
     degrees): ``sakecli.deform`` at its defaults against libigl's precomputation plus ARAP-10 from the rest
     pose, each the best of ``repeat`` after a warm-up, in one run."""
-    from sakecli.deform_stage import load_deform_config, select_handles
+    from sakecli.run.deform import load_deform_config, select_handles
 
     cfg = load_deform_config(os.path.join(ROOT, "configs", "fig14_bunny.yaml"), [])
     V, F = read_geometry(cfg["input"])

@@ -35,7 +35,7 @@ import json, time
 t0 = time.perf_counter()
 from sakecli import SAKE
 from sakecli.data.generators import swiss_roll, swiss_roll_gaussian_noise
-from sakecli.kernel_cache import compiled_in_this_process
+from sakecli.cli.compile_kernels import compiled_in_this_process
 X = {call}[0]
 t1 = time.perf_counter()
 SAKE().fit(X)

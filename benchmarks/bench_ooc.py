@@ -60,7 +60,7 @@ def sake_run(folder, tree, engine, scheduler=None):
     env = dict(os.environ, PYTHONPATH=tree)
     extra = ["--scheduler", scheduler] if scheduler else []
     res = subprocess.run(
-        ["/usr/bin/time", "-v", sys.executable, "-m", "sakecli.cli", "run", "config.yaml", *extra],
+        ["/usr/bin/time", "-v", sys.executable, "-m", "sakecli.cli.main", "run", "config.yaml", *extra],
         cwd=folder,
         env=env,
         capture_output=True,
@@ -80,7 +80,7 @@ import resource, sys, time
 import h5py, numpy as np
 from sakecli.core import landmarks as L
 from sakecli.core.embed import embed_points, landmark_fit
-from sakecli.data.loaders import load_data
+from sakecli.io.loaders import load_data
 from sakecli.params import EmbedOptions
 
 ds = load_data({"path": "roll.npy"}, lazy=True)

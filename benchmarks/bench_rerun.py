@@ -31,7 +31,7 @@ def main(n=200_000, repeat=3):
         np.save(os.path.join(folder, "X.npy"), X)
         with open(os.path.join(folder, "c.yaml"), "w") as fh:
             fh.write("data: {path: X.npy}\noutput: run\n")
-        sake = [sys.executable, "-m", "sakecli.cli"]
+        sake = [sys.executable, "-m", "sakecli.cli.main"]
         first = seconds(sake + ["run", "c.yaml", "-q"], folder)
         rerun = [seconds(sake + ["run", "c.yaml", "-q"], folder) for _ in range(repeat)]
         help_ = [seconds(sake + ["--help"], folder) for _ in range(repeat)]

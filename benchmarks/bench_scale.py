@@ -120,12 +120,12 @@ def sake_row(n, landmarks, timeout):
     import h5py
 
     from sakecli.core.quality import affine_error_chunked
-    from sakecli.data.sources import RowSource
+    from sakecli.io.sources import RowSource
 
     folder = tempfile.mkdtemp(prefix="sake-scale-")
     try:
         config, cfg = roll_config(folder, n, landmarks)
-        wall, rss, out, err, code = time_command([sys.executable, "-m", "sakecli.cli", "run", config], timeout)
+        wall, rss, out, err, code = time_command([sys.executable, "-m", "sakecli.cli.main", "run", config], timeout)
         row = {"method": f"SAKE landmarks={landmarks}", "n": n, "seconds": wall, "peak_rss_gib": rss}
         if code != 0:
             row["error"] = (err.strip().splitlines() or ["failed"])[-1][:100]

@@ -4,7 +4,7 @@
 
 Each command runs in a fresh interpreter, the cases interleaved, ``--repeats`` times; the table
 gives the median wall time of each and its ratio to the median of ``import numpy``.  The cases run
-the console script's own code (``from sakecli.cli import main; main()``).
+the console script's own code (``from sakecli.cli.main import main; main()``).
 """
 
 import argparse
@@ -15,7 +15,7 @@ import sys
 import tempfile
 import time
 
-SCRIPT = "import sys; from sakecli.cli import main; sys.argv = ['sake'] + sys.argv[1:]; main()"
+SCRIPT = "import sys; from sakecli.cli.main import main; sys.argv = ['sake'] + sys.argv[1:]; main()"
 BAD_CONFIG = "output: out\ndata: {generator: swiss_roll, n: 100}\ngraph: {kk: 3}\n"
 #: the targets (ratio to import numpy)
 TARGETS = {"sake --help": 1.5, "sake run BAD.yaml (refused)": 2.0}
@@ -44,7 +44,7 @@ def main(argv=None):
         }
         import numpy as np
 
-        from sakecli.artifacts import write_artifact
+        from sakecli.io.hdf5 import write_artifact
 
         write_artifact(
             os.path.join(tmp, "neighborhoods.h5"),

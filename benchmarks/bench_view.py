@@ -35,7 +35,7 @@ def synthetic_page(n, dim, path, max_points=None):
     """Write the page of a flat n-point sample; returns (seconds to write, drawn points)."""
     from scipy.spatial import cKDTree
 
-    from sakecli.view_page import view
+    from sakecli.cli.view import view
 
     rng = np.random.default_rng(0)
     Z = rng.uniform(0, 1, (n, dim)) * np.array([10.0, 3.0, 1.0][:dim])
@@ -63,7 +63,7 @@ def faces_page(tmp):
         env=env,
         stdout=subprocess.DEVNULL,
     )
-    cli = [sys.executable, "-m", "sakecli.cli"]
+    cli = [sys.executable, "-m", "sakecli.cli.main"]
     subprocess.run(
         cli
         + [

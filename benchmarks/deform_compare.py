@@ -25,11 +25,11 @@ import time
 
 import numpy as np
 
-from sakecli.core import deform as core
-from sakecli.core.deform_metrics import edge_length_change, mesh_volume, section_roundness
-from sakecli.core.mesh import mesh_edges
-from sakecli.deform_stage import load_deform_config, select_handles
-from sakecli.mesh_io import read_geometry
+from sakecli.core.deform import deformer as core
+from sakecli.core.deform.mesh import mesh_edges
+from sakecli.core.deform.metrics import edge_length_change, mesh_volume, section_roundness
+from sakecli.io.mesh import read_geometry
+from sakecli.run.deform import load_deform_config, select_handles
 
 FRAME_CASES = (
     ("bunny", "configs/fig14_bunny.yaml", {"poles": 0, "refine": 12}),

@@ -25,7 +25,7 @@ import numpy as np
 from scipy.stats import spearmanr
 
 from sakecli.core.quality import affine_error
-from sakecli.data.loaders import load_data
+from sakecli.io.loaders import load_data
 
 
 def isometric_coordinates(X):

@@ -18,7 +18,7 @@ import os
 import imageio.v3 as iio
 import numpy as np
 
-from sakecli.data.render import faces_images
+from paper.render import faces_images
 
 DEFAULTS = {
     "n": 698,

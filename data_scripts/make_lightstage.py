@@ -20,7 +20,7 @@ import os
 import imageio.v3 as iio
 import numpy as np
 
-from sakecli.data.render import light_angles, lightstage_images
+from paper.render import light_angles, lightstage_images
 
 
 def main(argv=None):

@@ -4,7 +4,7 @@ An image collection: a rendered head
 
 Each image is a point in R^D with one coordinate per pixel. Here 300 renderings (32 x 32 pixels,
 D = 1024) of one head mesh seen from random camera pans and tilts under one fixed light: the small
-numpy renderer of :mod:`sakecli.data.render` that makes the stand-in for
+numpy renderer of :mod:`paper.render` that makes the stand-in for
 the paper's faces data set. SAKE embeds the images in 2-D from pixel differences alone; the axes it
 finds follow the pan and the tilt of the camera.
 """
@@ -12,8 +12,8 @@ finds follow the pan and the tilt of the camera.
 import matplotlib.pyplot as plt
 import numpy as np
 
+from paper.render import faces_images
 from sakecli import SAKE
-from sakecli.data.render import faces_images
 
 images, params = faces_images(n=300, size=32, seed=0, light_range=(0.0, 0.0))
 X = images.reshape(len(images), -1)  # (300, 1024)

@@ -13,9 +13,9 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 import sakecli
-from sakecli.core.deform import rigid_motion
-from sakecli.core.deform_metrics import edge_length_change, section_roundness
-from sakecli.core.mesh import bar_mesh, mesh_edges
+from sakecli.core.deform.deformer import rigid_motion
+from sakecli.core.deform.mesh import bar_mesh, mesh_edges
+from sakecli.core.deform.metrics import edge_length_change, section_roundness
 
 V, F = bar_mesh(radius=0.5, length=4.0, segments=24)
 bottom = np.flatnonzero(V[:, 2] <= 0.2)

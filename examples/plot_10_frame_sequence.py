@@ -13,8 +13,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 import sakecli
-from sakecli.core.deform import rigid_motion
-from sakecli.core.mesh import bar_mesh
+from sakecli.core.deform.deformer import rigid_motion
+from sakecli.core.deform.mesh import bar_mesh
 
 V, F = bar_mesh(radius=0.5, length=4.0, segments=24)
 bottom = np.flatnonzero(V[:, 2] <= 0.2)

@@ -25,12 +25,12 @@ import time
 
 import numpy as np
 
-from sakecli import plot
-from sakecli.config import load_config
-from sakecli.core.mesh import mesh_edges
+from sakecli.cli import plot
+from sakecli.core.deform.mesh import mesh_edges
 from sakecli.core.quality import affine_error, rigid_error
-from sakecli.data.loaders import load_data
 from sakecli.errors import SakeError
+from sakecli.io.loaders import load_data
+from sakecli.run.config import load_config
 
 from .compare import PEERS, run_peer
 
@@ -161,7 +161,7 @@ SMOKE_FIGURES = ("fig02", "fig04", "fig13", "fig15")
 # --------------------------------------------------------------------------- running the CLI
 def sake(*args):
     """Run one `sake` command in this process; returns its stdout. A failing command raises SakeError."""
-    from sakecli.cli import main
+    from sakecli.cli.main import main
 
     buf = io.StringIO()
     try:
@@ -182,7 +182,7 @@ def sets(overrides):
 
 def run_embedding(config, output, overrides=()):
     """`sake run --force` on a config into ``output``; returns (embedding artifact, cfg, seconds)."""
-    from sakecli.artifacts import read_artifact
+    from sakecli.io.hdf5 import read_artifact
 
     overrides = [f"output={output}", *overrides]
     start = time.perf_counter()
@@ -485,9 +485,9 @@ class Driver:
 
     def deform(self, fig_id):
         """Figs. 13, 14: deformations through `sake deform`, before/after with the handles marked."""
-        from sakecli.artifacts import read_artifact
-        from sakecli.deform_stage import load_deform_config
-        from sakecli.mesh_io import read_geometry
+        from sakecli.io.hdf5 import read_artifact
+        from sakecli.io.mesh import read_geometry
+        from sakecli.run.deform import load_deform_config
 
         spec = DEFORMS[fig_id]
         runs = spec["runs"][2:] if self.smoke else spec["runs"]
@@ -660,8 +660,8 @@ def cap_distance_errors(V, F, exact, local_K=(12, 24, 48)):
     """
     from scipy.sparse.csgraph import shortest_path
 
+    from sakecli.core.kernels.local import local_squared_distances
     from sakecli.core.local import gram_blocks
-    from sakecli.core.local_kernels import local_squared_distances
 
     G = edge_graph(V, F)
     n = V.shape[0]

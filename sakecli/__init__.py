@@ -16,14 +16,14 @@ def __getattr__(name):
 
         return SAKE
     if name in ("deform", "Deformer"):
-        from .compile_notice import announce_first_compile
-        from .core import deform
+        from .core.deform import deformer as deform
+        from .core.kernels.jit import announce_first_compile
 
         announce_first_compile()
 
         return getattr(deform, name)
     if name == "view":
-        from .view_page import view
+        from .cli.view import view
 
         return view
     raise AttributeError(name)

@@ -1,6 +1,6 @@
 """``python -m sakecli``: the ``sake`` command."""
 
-from .cli import console_main
+from .cli.main import console_main
 
 if __name__ == "__main__":  # pragma: no cover
     console_main()

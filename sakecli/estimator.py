@@ -11,12 +11,12 @@ from sklearn.neighbors import NearestNeighbors
 from sklearn.utils.validation import check_is_fitted
 
 from . import params as _params
-from .compile_notice import announce_first_compile
 from .core import embed as _embed
 from .core import pipeline
 from .core import precomputed as _precomputed
 from .core import transform as _transform
 from .core.graph import choose_knn_algorithm, merge_duplicates
+from .core.kernels.jit import announce_first_compile
 from .errors import DataError, SakeError, SakeWarning
 
 try:  # scikit-learn >= 1.6

@@ -4,7 +4,7 @@ One row per parameter: its config key (``graph.k``), its name in the
 scikit-learn estimator (``n_neighbors``), its constraint, its default and
 what it does.  The estimator's ``_parameter_constraints`` and the config
 schema's entries for these keys (type, default, help; see
-:data:`sakecli.config.SCHEMA`) are generated from these rows, the config
+:data:`sakecli.run.config.SCHEMA`) are generated from these rows, the config
 validation checks the same ranges and options, and an error raised by the
 numerical core names a parameter by its config key inside braces
 (:class:`sakecli.errors.ParameterError`) so that each front end can word it
@@ -82,7 +82,7 @@ KNN_ALGORITHMS = ("auto", "kd_tree", "ball_tree", "brute")
 #: 'largest' leaves the smaller components without a coordinate: not a transformer's output
 COMPONENT_POLICIES = ("each", "refuse", "largest")
 METRICS = ("euclidean", "precomputed")
-#: where the chunked work (the local stage, the landmark placement) runs (sakecli/engine.py)
+#: where the chunked work (the local stage, the landmark placement) runs (sakecli/run/engine.py)
 ENGINES = ("local", "dask")
 #: largest solve.modes / modes (each mode is one n-vector in the eigensolver; modes = 10**9 asked for 115 GiB)
 MAX_MODES = 200

@@ -5,7 +5,7 @@ import pytest
 import yaml
 from click.testing import CliRunner
 
-from sakecli.cli import main
+from sakecli.cli.main import main
 
 
 @pytest.fixture

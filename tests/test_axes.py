@@ -9,7 +9,7 @@ from sklearn.datasets import make_s_curve
 from sklearn.manifold import Isomap
 
 from sakecli import SAKE
-from sakecli.cli import main
+from sakecli.cli.main import main
 from sakecli.core.quality import affine_error, rigid_error
 from sakecli.data import generators as gen
 from sakecli.errors import SakeWarning
@@ -183,7 +183,7 @@ def test_sake_run_tries_the_next_pair_and_remembers_it(tmp_path, monkeypatch):
     assert first.exit_code == 0, first.output
     assert "trying (12, 24)" in first.stderr
     assert "failed its self-check" not in first.stderr  # the kept pair passed
-    from sakecli.artifacts import read_artifact
+    from sakecli.io.hdf5 import read_artifact
 
     art = read_artifact(str(tmp_path / "run" / "embedding.h5"), "solve")
     assert art.attrs["check_failures"] == []

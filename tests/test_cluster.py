@@ -159,7 +159,7 @@ def roll_config(tmp_path):
 def _sake(folder, *args):
     """`sake ...` as a process of its own in ``folder`` (a relative config, as users call it)."""
     res = subprocess.run(
-        [sys.executable, "-m", "sakecli.cli", *args],
+        [sys.executable, "-m", "sakecli.cli.main", *args],
         cwd=folder,
         env=_env(),
         capture_output=True,

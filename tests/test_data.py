@@ -12,9 +12,10 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
 
-from sakecli.core.mesh import mesh_edges
-from sakecli.data import generators, render
-from sakecli.data.loaders import generator_registry, load_data
+from paper import render
+from sakecli.core.deform.mesh import mesh_edges
+from sakecli.data import generators
+from sakecli.io.loaders import generator_registry, load_data
 
 # generators whose U -> X is an isometry on clean data (noise switched off where there is any)
 ISOMETRIC = {

@@ -7,15 +7,15 @@ import numpy as np
 import pytest
 
 import sakecli
-from sakecli.artifacts import read_artifact
-from sakecli.core import deform as core
-from sakecli.core.deform_metrics import edge_length_change, mesh_volume, section_roundness
-from sakecli.core.mesh import bar_mesh, mesh_edges, point_normals, vertex_normals
-from sakecli.core.poles import inside_poles, winding_numbers
-from sakecli.core.refine import best_rotations
-from sakecli.core.surface_neighborhoods import MAX_ALL_HANDLES, handle_neighborhoods
+from sakecli.core.deform import deformer as core
+from sakecli.core.deform.mesh import bar_mesh, mesh_edges, point_normals, vertex_normals
+from sakecli.core.deform.metrics import edge_length_change, mesh_volume, section_roundness
+from sakecli.core.deform.neighborhoods import MAX_ALL_HANDLES, handle_neighborhoods
+from sakecli.core.deform.poles import inside_poles, winding_numbers
+from sakecli.core.deform.refine import best_rotations
 from sakecli.errors import DataError
-from sakecli.mesh_io import read_geometry, write_geometry
+from sakecli.io.hdf5 import read_artifact
+from sakecli.io.mesh import read_geometry, write_geometry
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 MESHES = os.path.join(ROOT, "data", "meshes")
@@ -256,7 +256,7 @@ def test_api_errors(small_bar):
         core.deform(V, H, V[H], faces=np.array([[0, 1, len(V)]]))
 
 
-# the deform config's words for each bad value (sakecli/deform_stage.py): the API says the same
+# the deform config's words for each bad value (sakecli/run/deform.py): the API says the same
 BAD_VALUES = [
     ("targets", lambda T: T * 1e300, "coordinates must be at most"),
     ("targets", lambda T: T + 1j, "must be real numbers, got complex"),
@@ -459,7 +459,7 @@ def test_mesh_io_roundtrip(tmp_path, small_bar):
 
 
 def test_shipped_configs_validate():
-    from sakecli.deform_stage import load_deform_config
+    from sakecli.run.deform import load_deform_config
 
     for name in (
         "fig13_bar_bend",

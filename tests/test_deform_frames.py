@@ -7,12 +7,12 @@ import numpy as np
 import pytest
 
 import sakecli
-from sakecli.core import deform as core
-from sakecli.core.deform_metrics import edge_length_change, section_roundness
-from sakecli.core.deform_options import OPTIONS
-from sakecli.core.mesh import bar_mesh, mesh_edges
-from sakecli.deform_stage import SCHEMA, load_deform_config
-from sakecli.mesh_io import read_geometry
+from sakecli.core.deform import deformer as core
+from sakecli.core.deform.mesh import bar_mesh, mesh_edges
+from sakecli.core.deform.metrics import edge_length_change, section_roundness
+from sakecli.core.deform.options import OPTIONS
+from sakecli.io.mesh import read_geometry
+from sakecli.run.deform import SCHEMA, load_deform_config
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -129,7 +129,7 @@ def test_deformer_frames_follow_the_targets_warm(small_bar):
 def test_deformer_defaults_are_the_animation_mode(small_bar):
     """refine left out: a Deformer refines every frame (ANIMATION_REFINE iterations) from the previous pose, as
     rigid as warm-started ARAP; sakecli.deform (one pose) keeps the spectral solution."""
-    from sakecli.core.deform_options import ANIMATION_REFINE
+    from sakecli.core.deform.options import ANIMATION_REFINE
 
     V, F = small_bar
     bottom, top = ends(V)
@@ -166,7 +166,7 @@ def test_deformer_jump_starts_spectral_and_refuses_bad_targets(small_bar):
 def test_bending_term_keeps_the_bent_bar_round():
     # the shipped arc bend without poles: the surface energy alone flattens the tube further at every
     # iteration (0.70 -> 0.40 -> 0.11); with the bending term the section gets rounder instead
-    from sakecli.deform_stage import select_handles
+    from sakecli.run.deform import select_handles
 
     cfg = load_deform_config(os.path.join(ROOT, "configs", "fig13_bar_bend.yaml"))
     V, F = read_geometry(cfg["input"])
@@ -184,7 +184,7 @@ def test_bending_term_keeps_the_bent_bar_round():
 
 def frames_config(tmp_path, small_bar, angles=(10, 20, 30, 40, 50)):
     V, F = small_bar
-    from sakecli.mesh_io import write_geometry
+    from sakecli.io.mesh import write_geometry
 
     write_geometry(str(tmp_path / "bar.off"), V, F)
     return {
@@ -201,7 +201,7 @@ def frames_config(tmp_path, small_bar, angles=(10, 20, 30, 40, 50)):
 
 
 def test_cli_frames_rerun_and_change(sake, write_config, tmp_path, small_bar):
-    from sakecli.artifacts import read_artifact
+    from sakecli.io.hdf5 import read_artifact
 
     cfg = frames_config(tmp_path, small_bar)
     res = sake("deform", write_config(cfg), "-q")
@@ -237,7 +237,7 @@ def test_cli_frames_rerun_and_change(sake, write_config, tmp_path, small_bar):
 
 
 def test_cli_frames_interpolated_count(sake, write_config, tmp_path, small_bar):
-    from sakecli.artifacts import read_artifact
+    from sakecli.io.hdf5 import read_artifact
 
     cfg = frames_config(tmp_path, small_bar, angles=(60,))
     cfg["frames"]["count"] = 3
@@ -331,7 +331,7 @@ def test_sequence_with_poles_keeps_volume_at_every_frame():
     """A bar bent along its arc to 90 degrees in 15 frames by a default Deformer with 20 inside poles: the
     enclosed volume stays within 1% of the rest volume at every frame (measured -0.67% at worst; without
     poles the surface refinement loses 6.5% by the last frame)."""
-    from sakecli.core.deform_metrics import mesh_volume
+    from sakecli.core.deform.metrics import mesh_volume
 
     V, F = bar_mesh(segments=24)
     bottom, top = ends(V)

@@ -7,11 +7,11 @@ import h5py
 import numpy as np
 import pytest
 
-from sakecli import engine as _engine
 from sakecli.core import embed
 from sakecli.core import landmarks as L
 from sakecli.data.generators import swiss_roll
 from sakecli.errors import SakeError
+from sakecli.run import engine as _engine
 
 from .conftest import landmark_fit_of, snapshot
 

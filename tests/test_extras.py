@@ -44,7 +44,9 @@ def run_blocked(script, *args, cwd=None):
 def sake_blocked(*args, cwd=None):
     """``sake ARGS`` with the extras refused."""
     return run_blocked(
-        "from sakecli.cli import console_main\nsys.argv = ['sake'] + sys.argv[1:]\nconsole_main()\n", *args, cwd=cwd
+        "from sakecli.cli.main import console_main\nsys.argv = ['sake'] + sys.argv[1:]\nconsole_main()\n",
+        *args,
+        cwd=cwd,
     )
 
 
@@ -63,7 +65,7 @@ def test_core_features_run_without_the_extras(tmp_path):
         """
         import numpy as np
         from sakecli import SAKE
-        from sakecli.cli import main
+        from sakecli.cli.main import main
         from sakecli.data.generators import swiss_roll
 
         X, U = swiss_roll(300, seed=0, height=5.0)
@@ -87,7 +89,7 @@ def test_core_features_run_without_the_extras(tmp_path):
 def test_deform_of_a_point_set_runs_without_trimesh(tmp_path):
     import numpy as np
 
-    from sakecli.core.mesh import bar_mesh
+    from sakecli.core.deform.mesh import bar_mesh
 
     V, _ = bar_mesh(segments=8)
     np.save(tmp_path / "points.npy", V)
@@ -117,7 +119,7 @@ def fitted_run(tmp_path_factory):
     """A small finished run (made with every library present)."""
     from click.testing import CliRunner
 
-    from sakecli.cli import main
+    from sakecli.cli.main import main
 
     folder = tmp_path_factory.mktemp("extras")
     cfg = folder / "roll.yaml"
@@ -155,8 +157,8 @@ def test_a_missing_extra_is_named_with_exit_code_2(fitted_run, args, extra):
 
 
 def test_a_mesh_file_needs_the_mesh_extra(tmp_path):
-    from sakecli.core.mesh import bar_mesh
-    from sakecli.mesh_io import write_geometry
+    from sakecli.core.deform.mesh import bar_mesh
+    from sakecli.io.mesh import write_geometry
 
     write_geometry(str(tmp_path / "bar.off"), *bar_mesh(segments=8))
     cfg = tmp_path / "deform.yaml"

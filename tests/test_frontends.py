@@ -180,7 +180,7 @@ def test_a_process_that_compiles_a_kernel_says_so_once():
 
     script = textwrap.dedent("""
         from numba import njit
-        from sakecli.kernel_cache import announce_first_compile
+        from sakecli.cli.compile_kernels import announce_first_compile
 
         announce_first_compile()
 
@@ -252,8 +252,8 @@ def test_the_nearest_index_finds_the_exact_nearest_of_every_search_as_the_oracle
 def test_plot_without_truth_colours_by_distortion_and_shows_thumbnails(sake, tmp_path, monkeypatch):
     import imageio.v3 as iio
 
-    from sakecli import plot
-    from sakecli.artifacts import read_artifact
+    from sakecli.cli import plot
+    from sakecli.io.hdf5 import read_artifact
 
     (tmp_path / "png").mkdir()
     for i, img in enumerate(_binary_images()):

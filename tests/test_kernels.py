@@ -93,7 +93,7 @@ def test_correction_is_exact_on_flat_patch_for_every_pair(k, K):
     nb = pipeline.step_neighborhoods(gr["graph"], K)
     members = nb["index"]
     gram = lo.gram_blocks(X, members)
-    from sakecli.core.local_kernels import local_squared_distances
+    from sakecli.core.kernels.local import local_squared_distances
 
     G = gr["graph"]
     args = (members, gram, G.indptr.astype(np.int64), G.indices.astype(np.int64), 2)
@@ -118,7 +118,7 @@ def test_merge_duplicates_maps_every_row():
 
 def test_degenerate_neighborhood_basis_has_no_nan():
     # all neighbours on a line: rank 1 < d = 2
-    from sakecli.core.local_kernels import _edge_basis
+    from sakecli.core.kernels.local import _edge_basis
 
     Y = np.zeros((6, 2))
     Y[:, 0] = np.arange(6)
@@ -131,7 +131,7 @@ def test_degenerate_neighborhood_basis_has_no_nan():
 def test_ragged_edge_bases_span_the_edge_rows_with_the_rank_cap():
     # the deformation's bases come from the local step's kernel: an SVD oracle on ragged neighborhoods of
     # sizes 2..9, one flat (rank 2 in 3-D) and rank caps below the true rank
-    from sakecli.core.multilaplacian import edge_basis
+    from sakecli.core.deform.multilaplacian import edge_basis
 
     rng = np.random.default_rng(3)
     P = rng.standard_normal((60, 3))

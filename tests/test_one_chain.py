@@ -17,12 +17,13 @@ import pytest
 from click.testing import CliRunner
 
 import sakecli
-from sakecli import SAKE, stages
-from sakecli.artifacts import SCHEMAS
-from sakecli.cli import main
+from sakecli import SAKE
+from sakecli.cli.main import main
 from sakecli.core import embed, pipeline
 from sakecli.data import generators as gen
+from sakecli.io.hdf5 import SCHEMAS
 from sakecli.params import BY_KEY, OPTION_KEYS, EmbedOptions
+from sakecli.run import runner as stages
 
 PACKAGE = os.path.dirname(sakecli.__file__)
 
@@ -74,7 +75,7 @@ def test_the_estimator_and_sake_run_give_the_same_bits(name, data, params, setti
     (tmp_path / "c.yaml").write_text(yaml.safe_dump({"output": "run", "data": {"path": "X.npy"}, **settings}))
     res = CliRunner().invoke(main, ["run", str(tmp_path / "c.yaml"), "-q"])
     assert res.exit_code == 0, res.output
-    from sakecli.artifacts import read_artifact
+    from sakecli.io.hdf5 import read_artifact
 
     art = read_artifact(str(tmp_path / "run" / "embedding.h5"), "solve")
     with warnings.catch_warnings():
@@ -201,8 +202,9 @@ def test_a_new_option_is_one_row_plus_the_code_that_uses_it(monkeypatch, tmp_pat
     """A dummy row reaches the config schema, the estimator's constraint, EmbedOptions and the step hash."""
     import copy
 
-    from sakecli import config, params
-    from sakecli.stages import STAGE
+    from sakecli import params
+    from sakecli.run import config
+    from sakecli.run.runner import STAGE
 
     row = params.Param("local.dummy", "dummy", "real", 0.5, low=0.0, doc="a dummy option")
     monkeypatch.setattr(params, "PARAMS", params.PARAMS + (row,))

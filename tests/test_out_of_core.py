@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from sakecli.core import landmarks as L
-from sakecli.data import loaders, sources
 from sakecli.data.generators import swiss_roll
 from sakecli.errors import DataError
+from sakecli.io import loaders, sources
 
 from .conftest import landmark_fit_of
 
@@ -177,7 +177,7 @@ class _NoRows:
 
 
 def test_dask_tasks_read_their_rows_from_the_file_and_give_the_in_process_bits(tmp_path, roll, fit):
-    from sakecli.engine import DaskEngine
+    from sakecli.run.engine import DaskEngine
 
     want = L.place_points(roll, fit, chunk_size=500)
     source = loaders.load_data(_write(tmp_path, roll, "hdf5"), lazy=True).X

@@ -9,7 +9,7 @@ import h5py
 import pytest
 import yaml
 
-from sakecli.cli import HELP_SECTIONS, main
+from sakecli.cli.main import HELP_SECTIONS, main
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -26,8 +26,8 @@ def test_init_writes_a_commented_config_that_runs(sake, tmp_path):
     with h5py.File(folder / "roll.h5") as f:
         assert f["X"].shape == (2000, 3) and f["U"].shape == (2000, 2)
     assert f"sake run {folder / 'config.yaml'}" in res.output
-    from sakecli.config import load_config
-    from sakecli.deform_stage import load_deform_config
+    from sakecli.run.config import load_config
+    from sakecli.run.deform import load_deform_config
 
     assert load_config(str(folder / "config.yaml"), ())["output"] == str(folder / "run")
     assert load_deform_config(str(folder / "deform.yaml"), ())["input"] == str(folder / "bar.off")
@@ -71,9 +71,7 @@ def test_info_names_the_solver_the_blas_and_the_kernels(sake):
 
 
 def test_cached_kernels_follow_numba_cache_dir(tmp_path):
-    script = (
-        "from sakecli.kernel_cache import cache_folder, cached_kernels\nprint(cache_folder()); print(*cached_kernels())"
-    )
+    script = "from sakecli.cli.compile_kernels import cache_folder, cached_kernels\nprint(cache_folder()); print(*cached_kernels())"
     env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path))
     res = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env, timeout=120)
     assert res.returncode == 0, res.stderr
@@ -84,7 +82,7 @@ def test_cached_kernels_follow_numba_cache_dir(tmp_path):
 
 
 def test_compile_reports_each_group_and_the_cache(monkeypatch):
-    from sakecli import kernel_cache
+    from sakecli.cli import compile_kernels as kernel_cache
     from sakecli.data.generators import swiss_roll
     from sakecli.estimator import SAKE
 
@@ -105,7 +103,7 @@ def test_compile_command_reaches_every_kernel(sake):
     assert res.exit_code == 0, res.output
     for label in ("embedding", "denoise", "landmark placement", "transform", "precomputed", "deform"):
         assert f"compiled       {label}" in res.output
-    from sakecli.kernel_cache import cached_kernels
+    from sakecli.cli.compile_kernels import cached_kernels
 
     cached, total = cached_kernels()
     assert cached == total, f"{total - cached} kernels the workloads do not reach"
@@ -162,8 +160,8 @@ def test_the_wheel_carries_the_package_data(tmp_path):
     (wheel,) = tmp_path.glob("sakecli-*.whl")
     names = set(zipfile.ZipFile(wheel).namelist())
     for name in (
-        "sakecli/templates/config.yaml",
-        "sakecli/templates/deform.yaml",
+        "sakecli/cli/templates/config.yaml",
+        "sakecli/cli/templates/deform.yaml",
         "sakecli/data/meshes/bar.off",
         "sakecli/__main__.py",
     ):

@@ -5,9 +5,9 @@ import pytest
 import scipy.sparse as sp
 
 from sakecli import SAKE
-from sakecli.core import local_kernels as LK
-from sakecli.core import placement_kernels as PK
 from sakecli.core import transform as T
+from sakecli.core.kernels import local as LK
+from sakecli.core.kernels import placement as PK
 from sakecli.core.local import point_set_grams
 from sakecli.data.generators import swiss_roll
 

@@ -19,9 +19,9 @@ from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from sakecli import SAKE
-from sakecli.config import MAX_CONFIG_VALUES, expanded_size
 from sakecli.core import solve as solve_mod
 from sakecli.data.generators import flat_patch, swiss_roll
+from sakecli.run.config import MAX_CONFIG_VALUES, expanded_size
 
 from .conftest import snapshot
 
@@ -263,7 +263,7 @@ def test_second_run_on_a_locked_folder_refuses(sake, write_config, tmp_path, don
 
 
 def test_full_disk_keeps_the_old_artifact(sake, write_config, tmp_path, done_run, monkeypatch):
-    import sakecli.artifacts as art
+    import sakecli.io.hdf5 as art
 
     def no_space(*a, **k):
         raise OSError(errno.ENOSPC, "No space left on device")
@@ -278,7 +278,7 @@ def test_full_disk_keeps_the_old_artifact(sake, write_config, tmp_path, done_run
 def _kill_during(tmp_path, cfg_path, marker):
     """Start `sake run`, SIGKILL it once ``marker`` exists (the stage after it is running)."""
     proc = subprocess.Popen(
-        [sys.executable, "-m", "sakecli.cli", "run", cfg_path, "-q"],
+        [sys.executable, "-m", "sakecli.cli.main", "run", cfg_path, "-q"],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
     )
@@ -385,7 +385,7 @@ def test_transform_output_may_replace_its_own_earlier_result(sake, file_run, tmp
 
 
 def test_only_temporary_files_sakecli_made_are_removed(sake, write_config, tmp_path):
-    from sakecli.artifacts import MAGIC, TEMP_TAG
+    from sakecli.io.hdf5 import MAGIC, TEMP_TAG
 
     user = tmp_path / "userdir"
     user.mkdir()
@@ -566,7 +566,7 @@ def test_plot_writes_exactly_the_file_it_reports(sake, done_run, tmp_path):
 def _cli(*args, timeout=300):
     """Run `sake` in a subprocess with a time limit: (exit code, stdout + stderr)."""
     proc = subprocess.run(
-        [sys.executable, "-m", "sakecli.cli", *map(str, args)], capture_output=True, text=True, timeout=timeout
+        [sys.executable, "-m", "sakecli.cli.main", *map(str, args)], capture_output=True, text=True, timeout=timeout
     )
     return proc.returncode, proc.stdout + proc.stderr
 
@@ -637,7 +637,7 @@ def test_special_files_in_an_image_folder_are_not_read(write_config, tmp_path):
 
 def _deform_config(tmp_path, **extra):
     """A small deform config on a bar point set (.npy) with two handle groups."""
-    from sakecli.core.mesh import bar_mesh
+    from sakecli.core.deform.mesh import bar_mesh
 
     V, _ = bar_mesh(segments=16)
     np.save(tmp_path / "bar.npy", V)
@@ -659,7 +659,7 @@ def _deform_config(tmp_path, **extra):
 
 
 def test_sigint_during_an_artifact_write_is_never_swallowed(sake, write_config, tmp_path, done_run, monkeypatch):
-    import sakecli.artifacts as art
+    import sakecli.io.hdf5 as art
 
     real = art._GuardedFile._write_bytes
     calls = []
@@ -681,7 +681,7 @@ def test_sigint_during_an_artifact_write_is_never_swallowed(sake, write_config, 
 def test_an_interrupt_inside_a_native_callback_waits_for_sakecli_code(monkeypatch):
     import types
 
-    from sakecli import cli
+    from sakecli.cli.main import main as cli
 
     def frame(path, back=None):
         return types.SimpleNamespace(f_code=types.SimpleNamespace(co_filename=path, co_name="f"), f_back=back)
@@ -714,7 +714,7 @@ def test_sigint_at_random_moments_always_exits_130(tmp_path, write_config):
     for trial in range(16):
         run = tmp_path / "run"
         proc = subprocess.Popen(
-            [sys.executable, "-m", "sakecli.cli", "run", cfg, "-q", "--force"],
+            [sys.executable, "-m", "sakecli.cli.main", "run", cfg, "-q", "--force"],
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,
             text=True,
@@ -896,7 +896,7 @@ def test_deform_never_overwrites_its_input_or_a_foreign_mesh(sake, write_config,
 
 
 def test_complex_deform_input_is_refused(sake, write_config, tmp_path):
-    from sakecli.core.mesh import bar_mesh
+    from sakecli.core.deform.mesh import bar_mesh
 
     np.save(tmp_path / "c.npy", bar_mesh(segments=16)[0] + 1j)
     _refused(sake("deform", write_config(_deform_config(tmp_path, input=str(tmp_path / "c.npy")), "d.yaml")), "complex")
@@ -955,7 +955,7 @@ def test_transform_places_a_single_new_point(sake, file_run, tmp_path):
 
 def _count_writes(monkeypatch, fail_at=None):
     """Patch the writer's file handle: record the file of every write; raise ENOSPC at write ``fail_at``."""
-    import sakecli.artifacts as art
+    import sakecli.io.hdf5 as art
 
     real = art._GuardedFile._write_bytes
     files = []
@@ -981,7 +981,7 @@ def _sampled_writes(files):
 
 
 def test_full_disk_at_every_artifact_write(sake, write_config, tmp_path, monkeypatch):
-    from sakecli.artifacts import read_artifact
+    from sakecli.io.hdf5 import read_artifact
 
     cfg = write_config(ROLL)
     files = _count_writes(monkeypatch)
@@ -1287,7 +1287,7 @@ def _invoke_clean(*args):
     """Invoke the CLI in-process: exit 0, or 2 with a short 'Error:' message and no traceback."""
     from click.testing import CliRunner
 
-    from sakecli.cli import main
+    from sakecli.cli.main import main
 
     res = CliRunner().invoke(main, [str(a) for a in args])
     assert res.exit_code in (0, 2), (args, res.exit_code, res.output, res.exception)

@@ -96,7 +96,7 @@ def test_plot_never_overwrites_a_foreign_png(sake, roll_run, tmp_path):
 def test_plot_never_overwrites_an_input_image_of_the_run(sake, write_config, tmp_path):
     from PIL import Image, PngImagePlugin
 
-    from sakecli.artifacts import PNG_MARKER, is_sakecli_png
+    from sakecli.io.hdf5 import PNG_MARKER, is_sakecli_png
 
     _images(str(tmp_path / "imgs"))
     # one image of the set carries the mark of sake plot's figures: it is still the run's input
@@ -153,7 +153,7 @@ def test_generator_parameters_are_checked_by_type_and_finiteness(sake, write_con
 def test_every_generator_accepts_its_own_defaults():
     import inspect
 
-    from sakecli.data.loaders import SECTION_PARAMS, generator_params, generator_registry
+    from sakecli.io.loaders import SECTION_PARAMS, generator_params, generator_registry
 
     for name, fn in generator_registry().items():
         params = {k: v.default for k, v in inspect.signature(fn).parameters.items() if k not in SECTION_PARAMS}
@@ -300,7 +300,7 @@ def test_landmarks_auto_then_none_skips_every_stage_where_auto_is_the_full_solve
 LATE_EXIT = """
 import atexit, sys, time
 atexit.register(time.sleep, 3)  # stands for the interpreter's teardown after everything is written
-from sakecli.cli import console_main
+from sakecli.cli.main import console_main
 console_main(sys.argv[1:])
 """
 
@@ -338,7 +338,8 @@ def test_an_interrupt_inside_hdf5s_write_callback_is_retried(monkeypatch):
     swallowed ('Exception ignored') and the run went on: the interrupt waits for sakecli's code."""
     import types
 
-    from sakecli import artifacts, cli
+    from sakecli.cli.main import main as cli
+    from sakecli.io import hdf5 as artifacts
 
     def frame(code, back=None):
         return types.SimpleNamespace(

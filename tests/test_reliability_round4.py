@@ -16,8 +16,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from sakecli import artifacts as art
 from sakecli.data.generators import swiss_roll
+from sakecli.io import hdf5 as art
 
 from .conftest import snapshot
 
@@ -152,8 +152,8 @@ def test_a_user_file_that_mentions_the_marker_is_never_replaced(sake, write_conf
 
 
 def test_an_edit_in_place_that_keeps_size_and_mtime_is_verified(write_config, tmp_path):
-    from sakecli.config import load_config
-    from sakecli.stages import Reporter, run_all
+    from sakecli.run.config import load_config
+    from sakecli.run.runner import Reporter, run_all
 
     cfg = load_config(write_config(ROLL))
     run_all(cfg, reporter=Reporter(quiet=True))
@@ -193,8 +193,8 @@ def test_a_zarr_store_with_a_missing_chunk_is_refused_before_any_stage(sake, wri
 
 
 def test_a_data_file_that_vanishes_during_a_run_is_named_as_such(tmp_path):
-    from sakecli.data.sources import RowSource
     from sakecli.errors import DataError
+    from sakecli.io.sources import RowSource
 
     path = tmp_path / "X.npy"
     np.save(path, swiss_roll(100, seed=0)[0])
@@ -214,7 +214,7 @@ def test_a_closed_stdout_never_aborts_a_run(write_config, tmp_path):
     cfg = write_config(ROLL)
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [os.getcwd(), os.environ.get("PYTHONPATH")]))}
     proc = subprocess.Popen(
-        [sys.executable, "-m", "sakecli.cli", "run", cfg], stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env
+        [sys.executable, "-m", "sakecli.cli.main", "run", cfg], stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env
     )
     proc.stdout.readline()  # `| head -1`
     proc.stdout.close()
@@ -242,7 +242,7 @@ def test_a_named_truth_of_another_width_than_dim_is_refused(sake, write_config, 
 
 
 def test_a_long_frame_sequence_gets_one_size_note():
-    from sakecli.deform_stage import frames_size_note
+    from sakecli.run.deform import frames_size_note
 
     note = frames_size_note(10_000, 3314, 40)  # the issue's bar: about 1.6 GB
     assert "10000 frames of 3314 vertices" in note and "1.6 GB" in note and "frames.count" in note
@@ -255,7 +255,7 @@ def test_a_cache_that_cannot_be_written_leaves_the_run_and_the_cache_consistent(
 ):
     """A full disk while the run cache links its entries, or a read-only cache folder (simulated: the tests
     may run as root, whom permissions do not stop), costs the cache only: the run ends as it would."""
-    from sakecli import run_cache
+    from sakecli.run import cache as run_cache
 
     cfg = write_config(ROLL)
     code = getattr(errno, failure)
@@ -335,9 +335,9 @@ def sweep_root(tmp_path_factory):
     import yaml
     from click.testing import CliRunner
 
-    from sakecli.cli import main
-    from sakecli.core.mesh import bar_mesh
-    from sakecli.mesh_io import write_geometry
+    from sakecli.cli.main import main
+    from sakecli.core.deform.mesh import bar_mesh
+    from sakecli.io.mesh import write_geometry
 
     root = tmp_path_factory.mktemp("sweep")
     (root / "run.yaml").write_text(yaml.safe_dump({**ROLL, "output": "run"}))
@@ -396,7 +396,7 @@ def test_planted_link_sweep(sweep_root, tmp_path, monkeypatch, path, planted, wh
 
     from click.testing import CliRunner
 
-    from sakecli.cli import main
+    from sakecli.cli.main import main
 
     folder = tmp_path / "copy"
     shutil.copytree(sweep_root, folder, symlinks=True)
@@ -476,7 +476,7 @@ def property_root(tmp_path_factory):
     import zarr
     from click.testing import CliRunner
 
-    from sakecli.cli import main
+    from sakecli.cli.main import main
 
     root = tmp_path_factory.mktemp("property")
     X = swiss_roll(400, seed=0)[0]
@@ -562,8 +562,8 @@ def _property_round4(property_root, tmp_path_factory, cache_damage, source_damag
 
     from click.testing import CliRunner
 
-    from sakecli.cli import main
-    from sakecli.data import loaders
+    from sakecli.cli.main import main
+    from sakecli.io import loaders
 
     root, Z = property_root
     copy = tmp_path_factory.mktemp("case") / "root"
@@ -689,7 +689,8 @@ def test_an_interrupt_during_a_placement_chunk_is_not_waited_for(monkeypatch):
     import threading
     import time
 
-    from sakecli.core import landmarks, native, placement_kernels
+    from sakecli.core import landmarks, native
+    from sakecli.core.kernels import placement as placement_kernels
 
     from .conftest import landmark_fit_of
 

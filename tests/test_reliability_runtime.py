@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from sakecli.cli import main
+from sakecli.cli.main import main
 from sakecli.data.generators import swiss_roll
-from sakecli.stages import NEIGHBORS_MEMORY
+from sakecli.run.runner import NEIGHBORS_MEMORY
 
 from .conftest import snapshot
 
@@ -88,7 +88,7 @@ def _searched_again(root, res, fresh):
 def test_a_changed_image_makes_the_remembered_pair_be_chosen_again(searched):
     import imageio.v3 as iio
 
-    from sakecli.data.loaders import data_fingerprint
+    from sakecli.io.loaders import data_fingerprint
 
     root, path, memory, _ = searched
     # one PNG replaced in place by another image: the same config, new data
@@ -130,7 +130,7 @@ def test_a_remembered_pair_whose_embedding_was_replaced_is_chosen_again(searched
 def _cli(*args, timeout=180):
     """`sake` in a subprocess, with a hang guard far above its run time: (exit code, stdout + stderr)."""
     proc = subprocess.run(
-        [sys.executable, "-m", "sakecli.cli", *map(str, args)], capture_output=True, text=True, timeout=timeout
+        [sys.executable, "-m", "sakecli.cli.main", *map(str, args)], capture_output=True, text=True, timeout=timeout
     )
     return proc.returncode, proc.stdout + proc.stderr
 
@@ -248,7 +248,7 @@ def server():
 
 #: `sake` with the connect timeout at 2 s (the hang guard of the test is far above it)
 SHORT_TIMEOUT_CLI = (
-    "import sakecli.engine as e; e.CONNECT_TIMEOUT = 2; from sakecli.cli import main; main(prog_name='sake')"
+    "import sakecli.run.engine as e; e.CONNECT_TIMEOUT = 2; from sakecli.cli.main import main; main(prog_name='sake')"
 )
 
 
@@ -272,7 +272,7 @@ def test_a_scheduler_that_accepts_but_never_speaks_is_refused_after_the_timeout(
     ids=["http", "all bytes", "ones"],
 )
 def test_a_server_that_is_not_a_dask_scheduler_is_named_so(server, sake, write_config, tmp_path, monkeypatch, reply):
-    from sakecli import engine
+    from sakecli.run import engine
 
     monkeypatch.setattr(engine, "CONNECT_TIMEOUT", 2)
     other = server(reply)
@@ -313,8 +313,8 @@ def test_a_malformed_scheduler_address_is_refused_at_config_load(sake, write_con
 
 
 def test_more_workers_than_cores_are_refused_naming_the_limit(sake, write_config, tmp_path):
-    from sakecli.config import validate
-    from sakecli.engine import max_workers
+    from sakecli.run.config import validate
+    from sakecli.run.engine import max_workers
 
     limit = max_workers()
     res = sake("run", write_config({**ROLL, "engine": {"kind": "dask", "workers": 1000}}))
@@ -362,7 +362,7 @@ AFTER_SIGNAL_GUARD = 60
 
 def _start(cfg_path):
     return subprocess.Popen(
-        [sys.executable, "-m", "sakecli.cli", "run", cfg_path],
+        [sys.executable, "-m", "sakecli.cli.main", "run", cfg_path],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,

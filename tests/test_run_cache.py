@@ -6,9 +6,11 @@ import os
 import h5py
 import numpy as np
 
-from sakecli import artifacts, run_cache, stages
-from sakecli.config import load_config
-from sakecli.stages import Reporter, run_all
+from sakecli.io import hdf5 as artifacts
+from sakecli.run import cache as run_cache
+from sakecli.run import runner as stages
+from sakecli.run.config import load_config
+from sakecli.run.runner import Reporter, run_all
 
 ROLL = {
     "data": {"generator": "swiss_roll", "n": 600, "seed": 0},

@@ -10,11 +10,12 @@ import numpy as np
 import pytest
 import scipy.io
 
-from sakecli import SAKE, stages
-from sakecli.artifacts import SCHEMAS, read_artifact
-from sakecli.config import SCHEMA, load_config
+from sakecli import SAKE
 from sakecli.data.generators import swiss_roll
-from sakecli.stages import NEUTRAL, STAGE, STAGE_TABLE, STAGES, Reporter, run_all
+from sakecli.io.hdf5 import SCHEMAS, read_artifact
+from sakecli.run import runner as stages
+from sakecli.run.config import SCHEMA, load_config
+from sakecli.run.runner import NEUTRAL, STAGE, STAGE_TABLE, STAGES, Reporter, run_all
 
 from .conftest import snapshot
 
@@ -85,7 +86,7 @@ def test_interrupted_write_leaves_no_fresh_artifact(write_config, monkeypatch):
     before = snapshot(cfg["output"])
     cfg2 = load_config(write_config({**ROLL, "neighborhoods": {"K": 18}}))
 
-    import sakecli.artifacts as art
+    import sakecli.io.hdf5 as art
 
     real = art.h5py.File
 
@@ -180,7 +181,7 @@ def test_duplicates_are_merged_and_mapped_back(write_config, tmp_path):
 def test_run_folder_holds_one_artifact_per_stage_of_the_table(write_config):
     cfg = load_config(write_config(ROLL))
     run_all(cfg)
-    names = set(os.listdir(cfg["output"])) - {".sake.lock", ".sake-cache"}  # the run cache: sakecli/run_cache.py
+    names = set(os.listdir(cfg["output"])) - {".sake.lock", ".sake-cache"}  # the run cache: sakecli/run/cache.py
     assert names == {"graph.h5", "neighborhoods.h5", "local.h5", "assemble.h5", "embedding.h5"}
     assert names == {SCHEMAS[stage.schema].file for stage in STAGE_TABLE}
 
@@ -189,7 +190,7 @@ def test_run_folder_holds_one_artifact_per_stage_of_the_table(write_config):
 
 
 def _write(tmp_path, stage, datasets, attrs):
-    from sakecli.artifacts import write_artifact
+    from sakecli.io.hdf5 import write_artifact
 
     return write_artifact(str(tmp_path / f"{stage}.h5"), stage, datasets, attrs)
 
@@ -251,11 +252,11 @@ def test_documented_artifact_table_matches_the_declared_schemas():
 
 
 def test_the_attributes_the_front_ends_read_are_declared():
-    import sakecli.cli
-    import sakecli.plot
+    import sakecli.cli.main
+    import sakecli.cli.plot
 
     declared = {a.name for schema in SCHEMAS.values() for a in schema.attrs}
-    for module in (sakecli.cli, sakecli.plot):
+    for module in (sakecli.cli.main, sakecli.cli.plot):
         text = open(module.__file__, encoding="utf-8").read()
         read = set(re.findall(r"attrs(?:\.get\(|\[)[\"']([A-Za-z_]\w*)[\"']", text))
         for names in re.findall(r"for key in \(([^)]*)\):\s*\n\s*if key in art\.attrs", text):
@@ -289,8 +290,8 @@ def test_every_config_key_is_declared_by_exactly_one_stage_or_neutral():
 def test_every_embedding_option_is_one_parameter_row():
     # besides the data source and the output, the config keys are the parameter table's, and each key's
     # schema entry (types, default, help) is generated from its row: a new option is one row
-    from sakecli.config import _with_params, param_entry
     from sakecli.params import PARAMS, Param
+    from sakecli.run.config import _with_params, param_entry
 
     rows = {p.key: p for p in PARAMS if p.key is not None}
     options = [key for key in config_keys() if key != "output" and not key.startswith("data.")]
@@ -535,8 +536,8 @@ def test_module_digest_is_the_hash_of_the_module_source():
 
 
 def _bar_deform_config(tmp_path, angle=30.0, refine=0):
-    from sakecli.core.mesh import bar_mesh
-    from sakecli.mesh_io import write_geometry
+    from sakecli.core.deform.mesh import bar_mesh
+    from sakecli.io.mesh import write_geometry
 
     mesh = tmp_path / "bar.off"
     if not mesh.exists():
@@ -561,7 +562,7 @@ def deform_actions(result):
 
 
 def test_deform_reruns_only_the_steps_whose_inputs_changed(tmp_path):
-    from sakecli.deform_stage import DEFORM_STAGES, run_deform, validate_deform
+    from sakecli.run.deform import DEFORM_STAGES, run_deform, validate_deform
 
     quiet = Reporter(quiet=True)
     first = run_deform(validate_deform(_bar_deform_config(tmp_path)), quiet)
@@ -584,7 +585,7 @@ def test_deform_reruns_only_the_steps_whose_inputs_changed(tmp_path):
 
 
 def test_deform_mesh_file_is_rewritten_when_missing(tmp_path):
-    from sakecli.deform_stage import run_deform, validate_deform
+    from sakecli.run.deform import run_deform, validate_deform
 
     quiet = Reporter(quiet=True)
     first = run_deform(validate_deform(_bar_deform_config(tmp_path)), quiet)
@@ -596,8 +597,8 @@ def test_deform_mesh_file_is_rewritten_when_missing(tmp_path):
 
 
 def test_every_deform_config_key_is_declared_by_one_step_or_neutral():
-    from sakecli.deform_stage import DEFORM_NEUTRAL, DEFORM_STAGES
-    from sakecli.deform_stage import SCHEMA as DEFORM_SCHEMA
+    from sakecli.run.deform import DEFORM_NEUTRAL, DEFORM_STAGES
+    from sakecli.run.deform import SCHEMA as DEFORM_SCHEMA
 
     declared = [key for stage in DEFORM_STAGES for key in stage.params] + list(DEFORM_NEUTRAL)
     assert sorted(declared) == sorted(config_keys(DEFORM_SCHEMA) + ["handles", "frames"])
@@ -648,30 +649,34 @@ def test_every_module_the_stages_run_is_in_some_stage_code_fingerprint():
     # the config before it is hashed), the parameter table's wording of messages, errors, the package version,
     # content digests
     bookkeeping = {
-        "sakecli.artifacts",
-        "sakecli.config",
-        "sakecli.digest",
+        "sakecli.io.hdf5",
+        "sakecli.run.config",
+        "sakecli.io.digest",
         "sakecli.errors",
         "sakecli.core.errors",
         "sakecli.params",
         "sakecli._version",
-        "sakecli.run_cache",
-        "sakecli.stage_table",
-        "sakecli.compile_notice",
+        "sakecli.run.cache",
+        "sakecli.run.table",
+        "sakecli.core.kernels.jit",
         "sakecli.extras",
     }  # a line on stderr; the missing-extra message
-    missing = sakecli_imports("sakecli.stages") - declared - bookkeeping
+    missing = sakecli_imports("sakecli.run.runner") - declared - bookkeeping
     assert not missing, f"modules run by the stages but in no stage's code: {sorted(missing)}"
 
 
 def test_every_module_the_deform_steps_run_is_in_some_step_code_fingerprint():
-    from sakecli.deform_stage import DEFORM_STAGES
+    from sakecli.run.deform import DEFORM_STAGES
 
     declared = {name for stage in DEFORM_STAGES for name in stage.code}
     # the geometry the steps compute with: every core module and mesh I/O that deform_stage reaches without
     # going through the embedding's stages (whose runner it shares)
-    reached = sakecli_imports("sakecli.deform_stage") - sakecli_imports("sakecli.stages") - {"sakecli.stages"}
-    computing = {name for name in reached if name.startswith("sakecli.core.") or name == "sakecli.mesh_io"}
-    assert {"sakecli.core.multilaplacian", "sakecli.core.refine", "sakecli.core.poles"} <= computing
+    reached = sakecli_imports("sakecli.run.deform") - sakecli_imports("sakecli.run.runner") - {"sakecli.run.runner"}
+    computing = {name for name in reached if name.startswith("sakecli.core.") or name == "sakecli.io.mesh"}
+    assert {
+        "sakecli.core.deform.multilaplacian",
+        "sakecli.core.deform.refine",
+        "sakecli.core.deform.poles",
+    } <= computing
     missing = computing - declared
     assert not missing, f"modules run by sake deform but in no step's code: {sorted(missing)}"

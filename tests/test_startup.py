@@ -15,7 +15,7 @@ HEAVY = ("sklearn", "numba", "dask", "scipy.sparse.linalg", "matplotlib", "plotl
 
 PROBE = """
 import json, sys
-from sakecli.cli import main
+from sakecli.cli.main import main
 try:
     main({args!r}, standalone_mode=True)
 except SystemExit as exc:
@@ -40,7 +40,7 @@ def probe(args, cwd):
 
 
 def test_import_of_the_cli_leaves_the_numerical_stack_out():
-    code = f"import sys, sakecli.cli; print([m for m in {HEAVY!r} if m in sys.modules])"
+    code = f"import sys, sakecli.cli.main; print([m for m in {HEAVY!r} if m in sys.modules])"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "[]"
@@ -64,7 +64,7 @@ def test_a_refused_config_imports_no_numerical_library(tmp_path, body, message):
 
 
 def test_help_and_inspect_import_no_numerical_library(tmp_path):
-    from sakecli.artifacts import write_artifact
+    from sakecli.io.hdf5 import write_artifact
 
     code, loaded, _ = probe(["--help"], tmp_path)
     assert (code, loaded) == (0, [])
@@ -83,8 +83,8 @@ def test_help_and_inspect_import_no_numerical_library(tmp_path):
 def test_every_stage_has_its_command_in_order():
     import click
 
-    from sakecli.cli import add_stage_commands, main
-    from sakecli.stage_table import STAGE_TABLE, Stage
+    from sakecli.cli.main import add_stage_commands, main
+    from sakecli.run.table import STAGE_TABLE, Stage
 
     assert all(main.commands[s.name].help == s.help and s.help for s in STAGE_TABLE)
     # a new row of the table gets its command by itself

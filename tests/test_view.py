@@ -11,7 +11,7 @@ import re
 import numpy as np
 import pytest
 
-from sakecli.artifacts import read_artifact
+from sakecli.io.hdf5 import read_artifact
 
 from . import browser
 from .test_deform import bar_config
@@ -35,10 +35,10 @@ def runs(tmp_path_factory):
     import imageio.v3 as iio
     from click.testing import CliRunner
 
-    from sakecli.cli import main
-    from sakecli.core.mesh import bar_mesh
-    from sakecli.data.render import faces_images
-    from sakecli.mesh_io import write_geometry
+    from paper.render import faces_images
+    from sakecli.cli.main import main
+    from sakecli.core.deform.mesh import bar_mesh
+    from sakecli.io.mesh import write_geometry
 
     runner = CliRunner()
 
@@ -149,7 +149,7 @@ def test_image_run_page_holds_a_thumbnail_and_name_per_image(runs):
 
 
 def test_thumbnails_shrink_then_thin_out_to_stay_within_the_budget():
-    from sakecli.view_page import THUMBNAIL_MIN_SIDE, thumbnails
+    from sakecli.cli.view import THUMBNAIL_MIN_SIDE, thumbnails
 
     images = np.random.default_rng(0).integers(0, 255, (40, 64, 64), dtype=np.uint8)  # noise: poorly compressed
     full, _ = thumbnails(images)
@@ -213,7 +213,7 @@ def test_view_from_python_takes_the_estimators_fitted_attributes(tmp_path):
     # points at or above the flag distortion are marked (by their drawn rows)
     import base64
 
-    from sakecli.view_page import FLAG_DISTORTION
+    from sakecli.cli.view import FLAG_DISTORTION
 
     distortion = np.where(np.arange(50) % 10 == 0, FLAG_DISTORTION, FLAG_DISTORTION / 2)
     data = sakecli.view(np.random.default_rng(1).normal(size=(50, 2)), distortion=distortion)._page_data

@@ -3,7 +3,7 @@
 import numpy as np
 import scipy.sparse as sp
 
-from .assemble_kernels import assemble_rows
+from .kernels.assemble import assemble_rows
 
 
 def regular_layout(index, basis):

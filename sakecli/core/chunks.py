@@ -1,6 +1,6 @@
 """Row chunks in this process: the engine the numerical core runs chunked work on unless given another.
 
-:mod:`sakecli.engine` adds the Dask engine with the same ``map_chunks``
+:mod:`sakecli.run.engine` adds the Dask engine with the same ``map_chunks``
 interface; the chunks and the arithmetic are the same whichever engine runs
 them.
 """

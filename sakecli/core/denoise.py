@@ -50,7 +50,7 @@ together, and pull the fit there: measured on the roll (n = 20,000, sigma =
 0.5, m = 120) the projected points were 0.8 to 1.9 sigma^2 / R closer to the
 roll's axis than the clean ones, which shortens the lengths around the roll.
 Each projection subtracts the first-order part of that bias
-(:func:`sakecli.core.denoise_kernels.project_patch_point`), which removes a
+(:func:`sakecli.core.kernels.denoise.project_patch_point`), which removes a
 quarter of it on a cylinder; rigid_error over affine_error without / with it,
 at the patches above, seeds 0-2: n = 20,000, sigma 0.28 1.04-1.32 / 1.01-1.13,
 sigma 0.5 1.32-1.45 / 1.06-1.14; n = 2000, sigma 0.28 1.01-1.04 / 1.03-1.16,
@@ -60,9 +60,9 @@ sigma 0.5 1.07-1.10 / 1.03-1.37 (affine_error within 10% either way).
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from . import denoise_kernels as _kernels
-from .denoise_kernels import COVARIANCE_MAX_DIM
 from .graph import NearestIndex
+from .kernels import denoise as _kernels
+from .kernels.denoise import COVARIANCE_MAX_DIM
 
 #: the constant A of the patch radius (module docstring)
 RADIUS_CONSTANT = 1.41
@@ -174,7 +174,7 @@ def projection_weights(P, d, scale=None, iterations=ROBUST_ITERATIONS):
 
 def patch_fits(X, members, d):
     """:func:`patch_fit` of the patches ``X[members]`` (s, m), compiled
-    (:func:`sakecli.core.denoise_kernels.quadratic_patch_fits`; :func:`patch_fit` is its oracle)."""
+    (:func:`sakecli.core.kernels.denoise.quadratic_patch_fits`; :func:`patch_fit` is its oracle)."""
     return _kernels.quadratic_patch_fits(
         np.ascontiguousarray(X, np.float64), np.ascontiguousarray(members, np.int64), int(d)
     )
@@ -305,7 +305,7 @@ def patch_radius(density, curvature, d):
 def mls_project(X, members, d, scale=None, debias=True):
     """The MLS projection of every point onto the quadratic fit of its patch.
 
-    Compiled, one patch at a time (:func:`sakecli.core.denoise_kernels.mls_project_points`; the numpy
+    Compiled, one patch at a time (:func:`sakecli.core.kernels.denoise.mls_project_points`; the numpy
     form :func:`mls_project_batched` is its oracle).
 
     Parameters
@@ -315,7 +315,7 @@ def mls_project(X, members, d, scale=None, debias=True):
     d : int
     scale : float, optional, the noise sigma: a reweighted fit (:func:`projection_weights`)
     debias : bool, remove the curvature bias of normal noise
-        (:func:`sakecli.core.denoise_kernels.project_patch_point`)
+        (:func:`sakecli.core.kernels.denoise.project_patch_point`)
 
     Returns
     -------

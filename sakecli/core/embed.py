@@ -13,11 +13,11 @@ Every step runs as ``store.step(name, params, inputs, compute)``: ``params``
 are the resolved values of the options the step's result depends on,
 ``inputs`` the names of the earlier results it reads (``"data"`` is the data),
 and ``compute()`` returns its ``(datasets, attrs)`` — exactly the fields of
-its artifact schema (:data:`sakecli.artifacts.SCHEMAS`), or, for a streamed
+its artifact schema (:data:`sakecli.io.hdf5.SCHEMAS`), or, for a streamed
 step, writes them through the writer it is given.  The store decides whether
 to compute: the estimator's :class:`MemoryStore` always does (and keeps the
 results of one call, so the best attempt is not recomputed); the command
-line's store (:class:`sakecli.stages.ArtifactStore`) checkpoints each step to
+line's store (:class:`sakecli.run.runner.ArtifactStore`) checkpoints each step to
 an HDF5 artifact and skips a step whose artifact is fresh.  Both get the same
 results from the same code, so their embeddings are bit-identical.
 """
@@ -81,7 +81,7 @@ class StepResult:
     """The result of one step: ``datasets`` and ``attrs`` named as its artifact schema's fields.
 
     A fresh artifact read back by the command line's store
-    (:class:`sakecli.artifacts.Artifact`) has the same two members, so every
+    (:class:`sakecli.io.hdf5.Artifact`) has the same two members, so every
     step reads its inputs the same way whichever store ran them.
     """
 
@@ -238,7 +238,7 @@ def embed_points(
     X : (n, D) array or memory map
     opts : :class:`sakecli.params.EmbedOptions` (any object with its attributes)
     store : the store the steps run in (default: a :class:`MemoryStore`)
-    engine : where the chunked work runs (:mod:`sakecli.engine`); default this process
+    engine : where the chunked work runs (:mod:`sakecli.run.engine`); default this process
     report : reporter with log, warn (message templates naming options by ``{config.key}``), progress and
         solver_progress (default :class:`Silent`)
     truth : (n, d') array, optional; the solve step records affine_error and rigid_error against it

@@ -18,7 +18,7 @@ subset that samples the manifold densely enough for a good proximity graph:
    distance 0 from itself and keeps its solved coordinate.
 
 Each chunk's placement depends only on the chunk and the landmark fit, so the
-chunks can run anywhere (:mod:`sakecli.engine`) and give the same bits.
+chunks can run anywhere (:mod:`sakecli.run.engine`) and give the same bits.
 
 What is checked: the self-check of :mod:`sakecli.core.selfcheck` (distortion,
 folds, foreign neighbours, the spectral map before the isometric finish) and
@@ -163,7 +163,7 @@ def row_blocks(X, rows=None):
     """(start, X[start:stop] as float64) for consecutive blocks of X's rows.
 
     ``rows`` defaults to ``X.block_rows()`` where X has it (a
-    :class:`sakecli.data.sources.RowSource`), else :data:`BLOCK_ROWS`.
+    :class:`sakecli.io.sources.RowSource`), else :data:`BLOCK_ROWS`.
     """
     n = X.shape[0]
     rows = rows or (X.block_rows() if hasattr(X, "block_rows") else BLOCK_ROWS)
@@ -401,7 +401,7 @@ def chunk_bounds(n, chunk_size):
 
 
 #: placement rows per neighbourhood of ``local.chunk_size`` (:func:`placement_rows`): a placed row holds
-#: O(k + K) numbers in the compiled pass (:mod:`sakecli.core.placement_kernels`), not a local step's
+#: O(k + K) numbers in the compiled pass (:mod:`sakecli.core.kernels.placement`), not a local step's
 #: (K+1)^2 Gram block, and every chunk costs a kNN call, a kernel launch and its threads' wait.  Measured
 #: (1,000,000 points, 50,000 landmarks, 2 cores shared, load 2-3): 4,096 rows per chunk 20 us of CPU per
 #: point, 65,536 rows 14 us.
@@ -441,14 +441,14 @@ def place_points(X, fit, chunk_size=65536, engine=None, progress=None, out=None,
     fit : :class:`LandmarkFit`
     chunk_size : int, rows per chunk (the working set is O(chunk (k + K)); the front ends take
         :func:`placement_rows` of ``local.chunk_size``)
-    engine : :class:`sakecli.engine.LocalEngine` or ``DaskEngine``, where the chunks run (default in-process)
+    engine : :class:`sakecli.run.engine.LocalEngine` or ``DaskEngine``, where the chunks run (default in-process)
     progress : callable ``progress(done, total)``, optional
     out : dict of preallocated arrays Z (n, d'), mds_residual (n,), nearest (n,), snapped (n,), optional
         (e.g. memory maps: nothing of size n is then held here)
     sink : callable ``sink(start, stop, result)``, optional: each chunk's result (a dict as :func:`place_chunk`)
         handed on in row order instead of being gathered (e.g. appended to an HDF5 file); nothing of size n
         is held here
-    source : picklable row source (:class:`sakecli.data.sources.RowSource`) of the same rows as X, optional:
+    source : picklable row source (:class:`sakecli.io.sources.RowSource`) of the same rows as X, optional:
         a Dask engine's tasks read their rows from it (the client sends none; default X where X is one)
     store : str, optional, a Zarr store (folder) that receives the rows where they are computed: every
         task writes its rows of :data:`PLACED` there itself (:func:`create_store`) and returns only a

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .local_kernels import local_geometry_kernel
+from .kernels.local import local_geometry_kernel
 
 #: relative singular value below which an edge direction is taken as missing
 DEGENERATE_TOL = 1e-8
@@ -236,7 +236,7 @@ class LocalProblem:
 
 def unfold_chunk(members, problem):
     """:func:`local_geometry` of a chunk of neighbourhoods (c, m) of a :class:`LocalProblem`: a pure
-    function of its arguments, so it can run anywhere (:mod:`sakecli.engine`) and give the same bits."""
+    function of its arguments, so it can run anywhere (:mod:`sakecli.run.engine`) and give the same bits."""
     from threadpoolctl import threadpool_limits
 
     members = np.asarray(members, np.int64)

@@ -3,8 +3,8 @@
 import numba
 import numpy as np
 
-from .dijkstra import bounded_dijkstra
 from .errors import ParameterError
+from .kernels.dijkstra import bounded_dijkstra
 from .limits import check_neighborhood_size, minimum_neighborhood_size  # noqa: F401 (the rule: here)
 
 

@@ -32,9 +32,9 @@ import scipy.sparse as sp
 from threadpoolctl import threadpool_limits
 
 from . import denoise as _denoise
-from .dijkstra import bounded_dijkstra_seeded
+from .kernels.dijkstra import bounded_dijkstra_seeded
+from .kernels.local import placement_kernel
 from .local import point_set_grams
-from .local_kernels import placement_kernel
 from .precomputed import shortest_per_row
 
 
@@ -312,7 +312,7 @@ def place_chunk(
     X_new, X_train, graph, Z, nbrs, k, K, d, correction=True, snap=True, smooth=False, patch=0, arrays=None
 ):
     """Out-of-sample coordinates of one chunk of new points: its kNN seeds, then the steps of
-    :func:`transform_chunk` in one compiled pass per point (:func:`sakecli.core.placement_kernels.place_kernel`;
+    :func:`transform_chunk` in one compiled pass per point (:func:`sakecli.core.kernels.placement.place_kernel`;
     the same steps as :func:`knn_seeds` then :func:`transform_chunk`, equal to rounding).
 
     Parameters
@@ -325,8 +325,8 @@ def place_chunk(
     -------
     dict as :func:`transform_chunk`, plus seed_nodes (c, k) and seed_dists (c, k)
     """
+    from .kernels.placement import place_kernel
     from .native import call_interruptibly
-    from .placement_kernels import place_kernel
 
     if patch:
         X_new = projected_onto_fit(X_new, X_train, nbrs, patch, d)
@@ -401,7 +401,7 @@ def graph_arrays(graph):
     )
 
 
-#: work blocks per numba thread of :func:`sakecli.core.placement_kernels.place_kernel`
+#: work blocks per numba thread of :func:`sakecli.core.kernels.placement.place_kernel`
 BLOCKS_PER_THREAD = 4
 _scratch = threading.local()
 #: made once per process: the BLAS thread limiter and the kNN query threads
@@ -409,7 +409,7 @@ _blas = {}
 
 
 def search_scratch(m, c):
-    """(marks, best, base): the scratch of :func:`sakecli.core.placement_kernels.place_kernel` for a graph of
+    """(marks, best, base): the scratch of :func:`sakecli.core.kernels.placement.place_kernel` for a graph of
     m nodes and a chunk of c points, kept per thread (a Dask worker's tasks run side by side) and reused by
     its next chunks: base is above every stamp used before, so nothing is cleared."""
     blocks = max(1, min(c, BLOCKS_PER_THREAD * numba.get_num_threads()))
