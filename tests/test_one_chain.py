@@ -21,9 +21,9 @@ from sakecli import SAKE
 from sakecli.cli.main import main
 from sakecli.core import embed, pipeline
 from sakecli.data import generators as gen
-from sakecli.io.hdf5 import SCHEMAS
+from sakecli.io.schema import SCHEMAS
 from sakecli.params import BY_KEY, OPTION_KEYS, EmbedOptions
-from sakecli.run import runner as stages
+from sakecli.run import store, table
 
 PACKAGE = os.path.dirname(sakecli.__file__)
 
@@ -109,12 +109,12 @@ def test_each_step_resolves_what_its_stage_declares():
 
     X, _ = gen.swiss_roll(300, seed=0)
     embed.embed_points(X, EmbedOptions(), store=Recording())
-    for stage in stages.STAGE_TABLE:
+    for stage in table.STAGE_TABLE:
         declared = {key for key in stage.params if not key.startswith("data.")}
         assert seen[stage.name][0] == declared, stage.name
         assert seen[stage.name][1] == set(stage.inputs), stage.name
         assert embed.step_inputs(stage.name) == stage.inputs
-    assert tuple(seen) == stages.STAGES == embed.STEPS
+    assert tuple(seen) == store.STAGES == embed.STEPS
 
 
 def test_the_options_are_the_table():
@@ -204,7 +204,7 @@ def test_a_new_option_is_one_row_plus_the_code_that_uses_it(monkeypatch, tmp_pat
 
     from sakecli import params
     from sakecli.run import config
-    from sakecli.run.runner import STAGE
+    from sakecli.run.store import STAGE
 
     row = params.Param("local.dummy", "dummy", "real", 0.5, low=0.0, doc="a dummy option")
     monkeypatch.setattr(params, "PARAMS", params.PARAMS + (row,))
@@ -219,23 +219,21 @@ def test_a_new_option_is_one_row_plus_the_code_that_uses_it(monkeypatch, tmp_pat
     assert options().local_dummy == 0.5 and options.from_values({"local.dummy": 2.0}).local_dummy == 2.0
     # declared by its stage, the value the chain hands over is part of that stage's hash
     local = STAGE["local"]
-    table = {
+    stages_table = {
         **STAGE,
-        "local": stages.Stage(
-            local.name, local.inputs, local.params + (row.key,), local.code, local.schema, local.help
-        ),
+        "local": table.Stage(local.name, local.inputs, local.params + (row.key,), local.code, local.schema, local.help),
     }
 
     class Data:
         checksum = "data"
 
-    store = stages.CheckpointStore({"output": str(tmp_path)}, table)
-    store.fingerprint = lambda: "data"
-    store._hashes.update(graph="g", neighborhoods="n")
+    checkpoints = store.CheckpointStore({"output": str(tmp_path)}, stages_table)
+    checkpoints.fingerprint = lambda: "data"
+    checkpoints._hashes.update(graph="g", neighborhoods="n")
     inputs = {"data": None, "graph": Data(), "neighborhoods": Data()}
     base = {"local.correction": True, "local.smooth": False}
-    one = store.step_hash("local", {**base, row.key: 0.5}, inputs)[0]
-    two = store.step_hash("local", {**base, row.key: 2.0}, inputs)[0]
+    one = checkpoints.step_hash("local", {**base, row.key: 0.5}, inputs)[0]
+    two = checkpoints.step_hash("local", {**base, row.key: 2.0}, inputs)[0]
     assert one != two
     with pytest.raises(KeyError):  # an option no stage declares cannot be handed to a step
-        stages.CheckpointStore({"output": str(tmp_path)}, STAGE).step_hash("local", {**base, row.key: 0.5}, inputs)
+        store.CheckpointStore({"output": str(tmp_path)}, STAGE).step_hash("local", {**base, row.key: 0.5}, inputs)

@@ -385,7 +385,7 @@ def test_transform_output_may_replace_its_own_earlier_result(sake, file_run, tmp
 
 
 def test_only_temporary_files_sakecli_made_are_removed(sake, write_config, tmp_path):
-    from sakecli.io.hdf5 import MAGIC, TEMP_TAG
+    from sakecli.io.safety import MAGIC, TEMP_TAG
 
     user = tmp_path / "userdir"
     user.mkdir()
@@ -661,7 +661,7 @@ def _deform_config(tmp_path, **extra):
 def test_sigint_during_an_artifact_write_is_never_swallowed(sake, write_config, tmp_path, done_run, monkeypatch):
     import sakecli.io.hdf5 as art
 
-    real = art._GuardedFile._write_bytes
+    real = art.GuardedFile._write_bytes
     calls = []
 
     def interrupted(self, data):
@@ -670,7 +670,7 @@ def test_sigint_during_an_artifact_write_is_never_swallowed(sake, write_config, 
             os.kill(os.getpid(), signal.SIGINT)  # arrives while HDF5 is inside a write
         return real(self, data)
 
-    monkeypatch.setattr(art._GuardedFile, "_write_bytes", interrupted)
+    monkeypatch.setattr(art.GuardedFile, "_write_bytes", interrupted)
     res = sake("run", write_config(ROLL), "--force")
     assert res.exit_code == 130 and "Interrupted" in res.output, res.output
     monkeypatch.undo()
@@ -681,21 +681,22 @@ def test_sigint_during_an_artifact_write_is_never_swallowed(sake, write_config, 
 def test_an_interrupt_inside_a_native_callback_waits_for_sakecli_code(monkeypatch):
     import types
 
-    from sakecli.cli.main import main as cli
+    from sakecli.cli import signals
 
     def frame(path, back=None):
         return types.SimpleNamespace(f_code=types.SimpleNamespace(co_filename=path, co_name="f"), f_back=back)
 
-    monkeypatch.setattr(cli, "INTERRUPT_RETRY_SECONDS", 30.0)
+    monkeypatch.setattr(signals, "INTERRUPT_RETRY_SECONDS", 30.0)
     ours = frame(os.path.join(os.sep, "x", "sakecli", "core", "local.py"))
     assert (
-        cli._interrupt(signal.SIGINT, frame(os.path.join(os.sep, "x", "numba", "core", "serialize.py"), ours)) is None
+        signals.interrupt(signal.SIGINT, frame(os.path.join(os.sep, "x", "numba", "core", "serialize.py"), ours))
+        is None
     )  # inside numba's cache loader: not raised there
-    assert cli._retry_pending and signal.getitimer(signal.ITIMER_REAL)[0] > 0
-    assert cli._interrupt(signal.SIGALRM, frame(os.path.join(os.sep, "lib", "weakref.py"), ours)) is None
+    assert signals.retry_pending and signal.getitimer(signal.ITIMER_REAL)[0] > 0
+    assert signals.interrupt(signal.SIGALRM, frame(os.path.join(os.sep, "lib", "weakref.py"), ours)) is None
     with pytest.raises(KeyboardInterrupt):
-        cli._interrupt(signal.SIGALRM, ours)  # the retry, back in sakecli's code
-    assert not cli._retry_pending and signal.getitimer(signal.ITIMER_REAL)[0] == 0
+        signals.interrupt(signal.SIGALRM, ours)  # the retry, back in sakecli's code
+    assert not signals.retry_pending and signal.getitimer(signal.ITIMER_REAL)[0] == 0
 
 
 @pytest.mark.slow
@@ -957,7 +958,7 @@ def _count_writes(monkeypatch, fail_at=None):
     """Patch the writer's file handle: record the file of every write; raise ENOSPC at write ``fail_at``."""
     import sakecli.io.hdf5 as art
 
-    real = art._GuardedFile._write_bytes
+    real = art.GuardedFile._write_bytes
     files = []
 
     def write(self, data):
@@ -966,7 +967,7 @@ def _count_writes(monkeypatch, fail_at=None):
             raise OSError(errno.ENOSPC, "No space left on device")
         return real(self, data)
 
-    monkeypatch.setattr(art._GuardedFile, "_write_bytes", write)
+    monkeypatch.setattr(art.GuardedFile, "_write_bytes", write)
     return files
 
 

@@ -96,7 +96,7 @@ def test_plot_never_overwrites_a_foreign_png(sake, roll_run, tmp_path):
 def test_plot_never_overwrites_an_input_image_of_the_run(sake, write_config, tmp_path):
     from PIL import Image, PngImagePlugin
 
-    from sakecli.io.hdf5 import PNG_MARKER, is_sakecli_png
+    from sakecli.io.safety import PNG_MARKER, is_sakecli_png
 
     _images(str(tmp_path / "imgs"))
     # one image of the set carries the mark of sake plot's figures: it is still the run's input
@@ -334,28 +334,29 @@ def test_an_interrupt_after_the_summary_exits_130_with_one_line(write_config, tm
 
 
 def test_an_interrupt_inside_hdf5s_write_callback_is_retried(monkeypatch):
-    """HDF5 writes through artifacts._GuardedFile also from finalizers, where a raised interrupt is
+    """HDF5 writes through safety.GuardedFile also from finalizers, where a raised interrupt is
     swallowed ('Exception ignored') and the run went on: the interrupt waits for sakecli's code."""
     import types
 
-    from sakecli.cli.main import main as cli
-    from sakecli.io import hdf5 as artifacts
+    from sakecli.cli import main as cli
+    from sakecli.cli import signals
+    from sakecli.io import safety
 
     def frame(code, back=None):
         return types.SimpleNamespace(
             f_code=types.SimpleNamespace(co_filename=code.co_filename, co_name=code.co_name), f_back=back
         )
 
-    monkeypatch.setattr(cli, "INTERRUPT_RETRY_SECONDS", 30.0)
+    monkeypatch.setattr(signals, "INTERRUPT_RETRY_SECONDS", 30.0)
     ours = frame(cli.print_summary.__code__)
-    write = frame(artifacts._GuardedFile.write.__code__, ours)
+    write = frame(safety.GuardedFile.write.__code__, ours)
     try:
         try:
-            assert cli._interrupt(signal.SIGINT, write) is None and cli._retry_pending
+            assert signals.interrupt(signal.SIGINT, write) is None and signals.retry_pending
         except KeyboardInterrupt:
             pytest.fail("the interrupt was raised inside HDF5's write callback")
         with pytest.raises(KeyboardInterrupt):
-            cli._interrupt(signal.SIGALRM, ours)
+            signals.interrupt(signal.SIGALRM, ours)
     finally:
-        cli._stop_retry()
-    assert not cli._retry_pending
+        signals.stop_retry()
+    assert not signals.retry_pending

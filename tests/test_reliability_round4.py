@@ -153,7 +153,8 @@ def test_a_user_file_that_mentions_the_marker_is_never_replaced(sake, write_conf
 
 def test_an_edit_in_place_that_keeps_size_and_mtime_is_verified(write_config, tmp_path):
     from sakecli.run.config import load_config
-    from sakecli.run.runner import Reporter, run_all
+    from sakecli.run.report import Reporter
+    from sakecli.run.runner import run_all
 
     cfg = load_config(write_config(ROLL))
     run_all(cfg, reporter=Reporter(quiet=True))

@@ -8,9 +8,10 @@ import numpy as np
 
 from sakecli.io import hdf5 as artifacts
 from sakecli.run import cache as run_cache
-from sakecli.run import runner as stages
+from sakecli.run import store
 from sakecli.run.config import load_config
-from sakecli.run.runner import Reporter, run_all
+from sakecli.run.report import Reporter
+from sakecli.run.runner import run_all
 
 ROLL = {
     "data": {"generator": "swiss_roll", "n": 600, "seed": 0},
@@ -76,8 +77,8 @@ def test_an_unchanged_run_folder_is_not_reread(write_config, monkeypatch):
     path = write_config(ROLL)
     _run(path)
     reads = []
-    real = stages.read_artifact
-    monkeypatch.setattr(stages, "read_artifact", lambda *a, **k: reads.append(a[0]) or real(*a, **k))
+    real = store.read_artifact
+    monkeypatch.setattr(store, "read_artifact", lambda *a, **k: reads.append(a[0]) or real(*a, **k))
     report, run = _run(path)
     assert set(actions(report).values()) == {"skipped"}
     assert reads == []  # every artifact is as it was verified: provenance and attributes only
@@ -120,8 +121,8 @@ def test_a_foreign_or_damaged_verification_record_is_ignored(write_config):
 def test_editing_the_solve_code_reruns_only_the_solve(write_config, monkeypatch):
     path = write_config(ROLL)
     _run(path)
-    real = stages.module_digest
-    monkeypatch.setattr(stages, "module_digest", lambda name: "edited" if name == "sakecli.core.solve" else real(name))
+    real = store.module_digest
+    monkeypatch.setattr(store, "module_digest", lambda name: "edited" if name == "sakecli.core.solve" else real(name))
     report, _ = _run(path)
     assert actions(report) == {
         "graph": "skipped",

@@ -12,10 +12,14 @@ import scipy.io
 
 from sakecli import SAKE
 from sakecli.data.generators import swiss_roll
-from sakecli.io.hdf5 import SCHEMAS, read_artifact
-from sakecli.run import runner as stages
+from sakecli.io.hdf5 import read_artifact
+from sakecli.io.schema import SCHEMAS
+from sakecli.run import store
 from sakecli.run.config import SCHEMA, load_config
-from sakecli.run.runner import NEUTRAL, STAGE, STAGE_TABLE, STAGES, Reporter, run_all
+from sakecli.run.report import Reporter
+from sakecli.run.runner import run_all
+from sakecli.run.store import STAGE, STAGES
+from sakecli.run.table import NEUTRAL, STAGE_TABLE
 
 from .conftest import snapshot
 
@@ -414,7 +418,7 @@ def config_in_cwd(raw, *overrides):
 def test_the_changes_cover_every_result_changing_key():
     assert sorted(CHANGES) == sorted(set(config_keys()) - set(NEUTRAL))
     for key, (_, _, first) in CHANGES.items():
-        assert key in stages.STAGE[first].params
+        assert key in store.STAGE[first].params
 
 
 @pytest.mark.parametrize("key", sorted(CHANGES))
@@ -503,12 +507,12 @@ def test_dim_1_after_a_dim_2_run_reruns_the_graph(write_config, tmp_path):
 def test_changed_code_of_one_stage_makes_it_and_later_stages_stale(write_config, monkeypatch):
     cfg = load_config(write_config(ROLL))
     run_all(cfg, reporter=Reporter(quiet=True))
-    real = stages.module_digest
+    real = store.module_digest
 
     def edited(name):
         return "edited" if name == "sakecli.core.assemble" else real(name)
 
-    monkeypatch.setattr(stages, "module_digest", edited)
+    monkeypatch.setattr(store, "module_digest", edited)
     report, _ = run_all(cfg, reporter=Reporter(quiet=True))
     assert actions(report) == {
         "graph": "skipped",
@@ -528,8 +532,8 @@ def test_module_digest_is_the_hash_of_the_module_source():
 
     with open(module.__file__, "rb") as fh:
         expected = hashlib.blake2b(fh.read(), digest_size=16).hexdigest()
-    assert stages.module_digest("sakecli.core.assemble") == expected
-    assert stages.code_fingerprint("assemble") != stages.code_fingerprint("local")
+    assert store.module_digest("sakecli.core.assemble") == expected
+    assert store.code_fingerprint("assemble") != store.code_fingerprint("local")
 
 
 # -- sake deform: its steps are stages too ---------------------------------------------------------------
@@ -650,6 +654,8 @@ def test_every_module_the_stages_run_is_in_some_stage_code_fingerprint():
     # content digests
     bookkeeping = {
         "sakecli.io.hdf5",
+        "sakecli.io.schema",
+        "sakecli.io.safety",
         "sakecli.run.config",
         "sakecli.io.digest",
         "sakecli.errors",
@@ -658,6 +664,8 @@ def test_every_module_the_stages_run_is_in_some_stage_code_fingerprint():
         "sakecli._version",
         "sakecli.run.cache",
         "sakecli.run.table",
+        "sakecli.run.store",
+        "sakecli.run.report",
         "sakecli.core.kernels.jit",
         "sakecli.extras",
     }  # a line on stderr; the missing-extra message

@@ -12,6 +12,15 @@ from .._version import __version__
 from ..errors import SakeError
 from ..run.config import load_config
 from ..run.table import STAGE_TABLE
+from .signals import (
+    INTERRUPTED,
+    INTERRUPTS,
+    console_interrupt,
+    console_state,
+    exit_now_if_native_calls_run,
+    interrupt,
+    stop_retry,
+)
 
 # the stage layer (h5py, scipy, numba, ...) is imported by the commands that run stages, so that
 # `sake --help`, `sake inspect` and a refused config start at once (tests/test_startup.py)
@@ -36,88 +45,6 @@ def _fail(message):
     sys.exit(2)
 
 
-#: code an interrupt must not unwind: callbacks that native code makes into Python (numba's cache
-#: loader, llvmlite's object cache, h5py); a KeyboardInterrupt raised there crashes the process
-NATIVE_CALLBACK_PATHS = tuple(os.sep + name + os.sep for name in ("numba", "llvmlite", "h5py"))
-#: code run by the garbage collector, where an exception is printed and dropped ("Exception ignored")
-GC_CALLBACK_FILES = ("weakref.py", "_weakrefset.py")
-#: how soon an interrupt that arrived inside such a callback is tried again
-INTERRUPT_RETRY_SECONDS = 0.05
-
-
-def _in_native_callback(frame):
-    """True when the Python stack holds a frame of a native library's callback or of a finalizer."""
-    # HDF5 calls back into sakecli.io.hdf5 only once that module writes (it is loaded with the stage layer)
-    artifacts = sys.modules.get(__package__ + ".artifacts")
-    HDF5_CALLBACKS = artifacts.HDF5_CALLBACKS if artifacts is not None else frozenset()
-    while frame is not None:
-        path, name = frame.f_code.co_filename, frame.f_code.co_name
-        if (
-            any(part in path for part in NATIVE_CALLBACK_PATHS)
-            or name == "__del__"
-            or os.path.basename(path) in GC_CALLBACK_FILES
-            or (path, name) in HDF5_CALLBACKS
-        ):
-            return True
-        frame = frame.f_back
-    return False
-
-
-#: the exit of the console command (:func:`console_main`): has the command returned, has an interrupt
-#: arrived
-_console = {"finished": False, "caught": False}
-#: set while an interrupt waits to be retried (the SIGALRM timer is then ours)
-_retry_pending = []
-
-
-def _interrupt(signum, frame):
-    """SIGINT and SIGTERM unwind like Ctrl-C (a half-written temporary file is removed), but only from
-    sakecli's own code: inside a native library's callback the interrupt is retried a moment later."""
-    _console["caught"] = True  # counted even when the command ends before the retry
-    if _in_native_callback(frame):
-        if not _retry_pending:
-            _retry_pending.append(signal.signal(signal.SIGALRM, _interrupt))
-        signal.setitimer(signal.ITIMER_REAL, INTERRUPT_RETRY_SECONDS)
-        return
-    _stop_retry()
-    raise KeyboardInterrupt
-
-
-def _stop_retry():
-    """Cancel a pending retry and give SIGALRM back."""
-    if _retry_pending:
-        signal.setitimer(signal.ITIMER_REAL, 0)
-        old = _retry_pending.pop()
-        signal.signal(signal.SIGALRM, old if old is not None else signal.SIG_DFL)
-
-
-#: the one line of an interrupted `sake` (exit code 130)
-INTERRUPTED = "Interrupted: finished artifacts are kept; `sake run` continues from them."
-#: the signals that interrupt `sake`
-INTERRUPTS = (signal.SIGINT, signal.SIGTERM)
-
-
-def _console_interrupt(signum, frame):
-    """SIGINT / SIGTERM outside a command: an interrupt as :func:`_interrupt` until the command has
-    returned; after that only counted (the exit code becomes 130), so nothing is raised into the code
-    that runs while the process winds down."""
-    _console["caught"] = True
-    if not _console["finished"]:
-        _interrupt(signum, frame)
-
-
-def _exit_now_if_native_calls_run(code):
-    """End the process at once when an interrupted compiled call still runs (see core/native.py): a normal
-    exit would wait for it.  Everything sakecli opened is closed by now and its temporary files are gone."""
-    from ..core.native import abandoned_calls
-
-    if abandoned_calls():
-        _stop_retry()
-        sys.stdout.flush()
-        sys.stderr.flush()
-        os._exit(code)
-
-
 def handle_errors(fn):
     """Turn user errors into 'Error: ...' on stderr and exit code 2."""
 
@@ -125,7 +52,7 @@ def handle_errors(fn):
     def wrapper(*args, **kwargs):
         from ..core.native import end_on_signal_in_gil_calls
 
-        old = {sig: signal.signal(sig, _interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
+        old = {sig: signal.signal(sig, interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
         end_on_signal_in_gil_calls(True)
         try:
             return fn(*args, **kwargs)
@@ -133,7 +60,7 @@ def handle_errors(fn):
             _fail(str(exc))
         except KeyboardInterrupt:
             click.echo(INTERRUPTED, err=True)
-            _exit_now_if_native_calls_run(130)
+            exit_now_if_native_calls_run(130)
             sys.exit(130)
         except MemoryError:
             _fail("out of memory; lower local.chunk_size or use fewer points")
@@ -143,9 +70,9 @@ def handle_errors(fn):
             where = f" '{exc.filename}'" if exc.filename else ""
             _fail(f"cannot access{where}: {exc.strerror or exc}")
         finally:
-            _console["finished"] = True
+            console_state["finished"] = True
             end_on_signal_in_gil_calls(False)
-            _stop_retry()
+            stop_retry()
             for sig, handler in old.items():
                 signal.signal(sig, handler if handler is not None else signal.SIG_DFL)
 
@@ -255,7 +182,8 @@ def run(config, quiet, overrides, force, verify, scheduler):
     if scheduler is not None:  # an empty address is refused by the config check, not taken for none
         overrides = tuple(overrides) + ("engine.kind=dask", f"engine.scheduler='{scheduler}'")
     cfg = load_config(config, overrides)
-    from ..run.runner import Reporter, run_all
+    from ..run.report import Reporter
+    from ..run.runner import run_all
 
     _, r = run_all(cfg, force=force, reporter=Reporter(quiet), on_stage=_stage_line, verify=verify)
     print_summary(r)
@@ -290,7 +218,8 @@ def _stage_command(group, stage, doc):
     @handle_errors
     def command(config, quiet, overrides):
         cfg = load_config(config, overrides)
-        from ..run.runner import Reporter, run_stage
+        from ..run.report import Reporter
+        from ..run.runner import run_stage
 
         art, seconds = run_stage(cfg, stage, Reporter(quiet))
         _echo(f"{stage:14s} ran      {seconds:8.2f} s   -> {art.path}")
@@ -337,7 +266,7 @@ def inspect(file):
 @handle_errors
 def transform(config, quiet, overrides, data_path, out_path):
     """Place new points into the fitted embedding of CONFIG without refitting."""
-    from ..run.runner import Reporter
+    from ..run.report import Reporter
     from ..run.transform import transform_file
 
     cfg = load_config(config, overrides)
@@ -356,7 +285,7 @@ def transform(config, quiet, overrides, data_path, out_path):
 @handle_errors
 def dimension(config, quiet, overrides, max_dim):
     """Estimate the intrinsic dimension of CONFIG's data, with the evidence."""
-    from ..run.transform import describe_dimension, dimension_of
+    from ..run.dimension import describe_dimension, dimension_of
 
     cfg = load_config(config, overrides)
     _echo("\n".join(describe_dimension(dimension_of(cfg, max_dim))))
@@ -368,7 +297,7 @@ def dimension(config, quiet, overrides, max_dim):
 def deform(config, quiet, overrides):
     """Deform a mesh or point set from moved handles (deform.h5 + the deformed mesh)."""
     from ..run.deform import load_deform_config, run_deform
-    from ..run.runner import Reporter
+    from ..run.report import Reporter
 
     cfg = load_deform_config(config, overrides)
     r = run_deform(cfg, Reporter(quiet))
@@ -498,7 +427,7 @@ def console_main(args=None):
     An interrupt (SIGINT, SIGTERM) at any moment before the process ends gives
     exit code 130 and the one line :data:`INTERRUPTED`.  Inside a command
     :func:`handle_errors` handles it; once the command has returned an
-    interrupt is only counted (:func:`_console_interrupt`), both signals are
+    interrupt is only counted (:func:`console_interrupt`), both signals are
     then blocked, the output is flushed and the exit handlers run, a signal
     that arrived meanwhile turns the exit code into 130, and the process ends
     by ``os._exit``: the interpreter's own teardown (about a second of
@@ -506,13 +435,13 @@ def console_main(args=None):
     is not run.
     """
     for sig in INTERRUPTS:
-        signal.signal(sig, _console_interrupt)
+        signal.signal(sig, console_interrupt)
     said = False
     try:
         try:
             code = main.main(args, standalone_mode=False)
         finally:
-            _console["finished"] = True
+            console_state["finished"] = True
     except SystemExit as exc:
         code = exc.code
         said = code == 130  # handle_errors printed the line
@@ -520,15 +449,15 @@ def console_main(args=None):
         exc.show()
         code = exc.exit_code
     except (KeyboardInterrupt, click.Abort):
-        _console["finished"] = _console["caught"] = True
+        console_state["finished"] = console_state["caught"] = True
         code = 130
     signal.pthread_sigmask(signal.SIG_BLOCK, INTERRUPTS)  # from here an interrupt waits to be counted
-    _console["finished"] = True
-    _stop_retry()
+    console_state["finished"] = True
+    stop_retry()
     code = code if isinstance(code, int) else (0 if code is None else 1)
     _flush()
     atexit._run_exitfuncs()
-    if _console["caught"] or set(INTERRUPTS) & signal.sigpending():
+    if console_state["caught"] or set(INTERRUPTS) & signal.sigpending():
         if not said:
             click.echo(INTERRUPTED, err=True)
         code = 130

@@ -36,10 +36,10 @@ def save(fig, path):
     """Write a figure without time-stamped metadata, through a temporary file, and close it.
 
     The format follows the extension (PNG without one); a PNG carries the text
-    chunk :data:`sakecli.io.hdf5.PNG_MARKER`, by which ``sake plot`` knows
+    chunk :data:`sakecli.io.safety.PNG_MARKER`, by which ``sake plot`` knows
     the files it may replace.  A folder that cannot be written is a clear error.
     """
-    from ..io.hdf5 import PNG_MARKER, open_temp
+    from ..io.safety import PNG_MARKER, open_temp
 
     tmp = None
     kind = os.path.splitext(path)[1][1:].lower() or "png"
@@ -70,9 +70,9 @@ def check_png_output(out, protected=None):
 
     Raises
     ------
-    SakeError (through :func:`sakecli.io.hdf5.check_target`, the file-safety rule of every writer)
+    SakeError (through :func:`sakecli.io.safety.check_target`, the file-safety rule of every writer)
     """
-    from ..io.hdf5 import check_target, is_sakecli_png
+    from ..io.safety import check_target, is_sakecli_png
 
     if os.path.splitext(out)[1].lower() != ".png":
         raise SakeError(f"-o '{out}': `sake plot` writes PNG images; give a file name ending in .png")

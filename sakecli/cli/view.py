@@ -44,7 +44,7 @@ COLORSCALE = "Viridis"
 #: the colour keys of an embedding.h5 (besides truth[j] and a file of values)
 ARTIFACT_COLORS = ("truth", "distortion", "mds_residual", "relative_position_error", "component")
 #: first bytes of every page: the marker that lets `sake view` replace a page it wrote, and only that
-from ..io.hdf5 import PAGE_HEAD  # noqa: E402 (the page's first line; sakecli.io.hdf5 knows it as the marker)
+from ..io.safety import PAGE_HEAD  # noqa: E402 (the page's first line; sakecli.io.hdf5 knows it as the marker)
 
 #: rings of the marked (folded or distorted) points and of a clicked neighbourhood (WebGL draws an open
 #: symbol in its marker colour)
@@ -66,7 +66,7 @@ class ViewFigure(go.Figure):
 
     def save(self, path):
         """Write the page to ``path`` (through a temporary file); returns the path."""
-        from ..io.hdf5 import check_target, open_temp
+        from ..io.safety import check_target, open_temp
 
         tmp = None
         try:
@@ -791,7 +791,7 @@ def _deform_of_artifact(art, folder):
 
 def check_html_output(out, inputs=()):
     """Refuse an output that is not .html, is an input, or is a file sakecli did not write."""
-    from ..io.hdf5 import check_target
+    from ..io.safety import check_target
 
     if os.path.splitext(out)[1].lower() not in (".html", ".htm"):
         raise SakeError(f"-o '{out}': `sake view` writes an HTML page; give a file name ending in .html")

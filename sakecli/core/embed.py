@@ -13,11 +13,11 @@ Every step runs as ``store.step(name, params, inputs, compute)``: ``params``
 are the resolved values of the options the step's result depends on,
 ``inputs`` the names of the earlier results it reads (``"data"`` is the data),
 and ``compute()`` returns its ``(datasets, attrs)`` — exactly the fields of
-its artifact schema (:data:`sakecli.io.hdf5.SCHEMAS`), or, for a streamed
+its artifact schema (:data:`sakecli.io.schema.SCHEMAS`), or, for a streamed
 step, writes them through the writer it is given.  The store decides whether
 to compute: the estimator's :class:`MemoryStore` always does (and keeps the
 results of one call, so the best attempt is not recomputed); the command
-line's store (:class:`sakecli.run.runner.ArtifactStore`) checkpoints each step to
+line's store (:class:`sakecli.run.store.ArtifactStore`) checkpoints each step to
 an HDF5 artifact and skips a step whose artifact is fresh.  Both get the same
 results from the same code, so their embeddings are bit-identical.
 """

@@ -160,7 +160,7 @@ def write_geometry(path, V, F=None):
     ext = os.path.splitext(path)[1].lower()
     folder = os.path.dirname(os.path.abspath(path))
     os.makedirs(folder, exist_ok=True)
-    from .hdf5 import open_temp
+    from .safety import open_temp
 
     tmp = None
     try:

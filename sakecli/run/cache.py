@@ -33,16 +33,8 @@ import re
 import stat
 
 from ..errors import SakeError
-from ..io.hdf5 import (
-    MAGIC,
-    TEMP_TAG,
-    is_own_temp,
-    is_regular_file,
-    link_temp,
-    open_temp,
-    read_provenance,
-    read_small_file,
-)
+from ..io.hdf5 import read_provenance
+from ..io.safety import MAGIC, TEMP_TAG, is_own_temp, is_regular_file, link_temp, open_temp, read_small_file
 
 #: the cache folder inside a run folder
 FOLDER = ".sake-cache"

@@ -35,11 +35,16 @@ from ..core.deform.metrics import edge_length_change, mesh_volume
 from ..core.deform.options import OPTIONS, option_error
 from ..errors import ArtifactError, ConfigError
 from ..io.digest import file_digest, hasher
-from ..io.hdf5 import SCHEMAS, _from_attr, check_target, read_artifact, read_provenance, same_file
+from ..io.hdf5 import read_artifact, read_provenance
 from ..io.loaders import COORDINATE_HIGH
 from ..io.mesh import read_geometry, write_geometry
+from ..io.safety import check_target, same_file
+from ..io.schema import SCHEMAS, decode_attr
 from .config import check_section, config_hash, merge, read_yaml, schema_defaults, shown
-from .runner import CheckpointStore, Reporter, Stage, code_fingerprint, config_value, output_lock
+from .report import Reporter
+from .runner import output_lock
+from .store import CheckpointStore, code_fingerprint, config_value
+from .table import Stage
 
 ARTIFACT = SCHEMAS["deform"].file
 
@@ -604,7 +609,7 @@ def _recorded_frame_files(path):
             value = f.attrs.get("frames_written")
     except (ArtifactError, OSError, KeyError):
         return []
-    value = _from_attr(value) if value is not None else []
+    value = decode_attr(value) if value is not None else []
     return [str(v) for v in value] if isinstance(value, list) else []
 
 

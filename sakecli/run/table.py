@@ -21,11 +21,11 @@ class Stage:
         The config keys (dotted) whose resolved values its result depends on.
         Every config key is declared by exactly one stage, or in :data:`NEUTRAL`;
         a later stage that also reads it depends on it through this stage's
-        hash, which is part of its own (see :meth:`sakecli.run.runner.CheckpointStore.step_hash`).
+        hash, which is part of its own (see :meth:`sakecli.run.store.CheckpointStore.step_hash`).
     code : tuple of str
         Modules whose source is the stage's code fingerprint.
     schema : str
-        Name of its artifact schema in :data:`sakecli.io.hdf5.SCHEMAS`.
+        Name of its artifact schema in :data:`sakecli.io.schema.SCHEMAS`.
     help : str
         The help of its command (``sake <name>``), for the stages of the embedding.
     """

@@ -1,4 +1,4 @@
-"""Stage-layer helpers for `sake transform` and `sake dimension`.
+"""``sake transform``: new points placed into a fitted run without recomputing it.
 
 `transform` places new points into a fitted run without recomputing it: it
 reads the run's verified artifacts (graph.h5, neighborhoods.h5, embedding.h5,
@@ -11,16 +11,14 @@ import os
 import numpy as np
 
 from ..core import pipeline
-from ..core.dimension import estimate_dimension
 from ..core.quality import affine_error
 from ..core.transform import transform_points
 from ..errors import ArtifactError, DataError
-from ..io.hdf5 import check_target, read_provenance, write_artifact
+from ..io.hdf5 import read_provenance, write_artifact
 from ..io.loaders import load_data
-from .runner import STAGES, recall
-
-#: graph valence and neighborhood size of the dimension's Q test when the config leaves them unset
-DIMENSION_K = 8
+from ..io.safety import check_target
+from .runner import recall
+from .store import STAGES
 
 
 def _new_data(path):
@@ -168,39 +166,4 @@ def transform_file(cfg, data_path, out_path, reporter=None, config_path=None):
     return out_path, datasets, attrs
 
 
-def dimension_of(cfg, max_dim=None):
-    """Intrinsic-dimension estimate of a config's data (see :func:`sakecli.core.dimension.estimate_dimension`)."""
-    ds = load_data(cfg["data"])
-    k = cfg["graph"]["k"] or DIMENSION_K
-    K = cfg["neighborhoods"]["K"] or 2 * k
-    try:
-        return estimate_dimension(ds.X, k=k, K=K, max_dim=max_dim, correction=cfg["local"]["correction"])
-    except ValueError as exc:
-        raise DataError(str(exc)) from None
-
-
-def describe_dimension(res):
-    """Text lines: the estimate and the evidence for it."""
-    per_k = res["mle_per_k"]
-    lines = [
-        f"mle            {res['mle']:.2f}  (Levina-Bickel, {per_k.min():.2f} to {per_k.max():.2f} over "
-        f"{per_k.size} neighbour counts)",
-        f"local pca      {res['pca']}  (cumulative variance "
-        + " ".join(f"{v:.3f}" for v in res["pca_cumulative"])
-        + ")",
-    ]
-    if res["q"] is not None:
-        lines.append(
-            f"q test         {res['q']}  (median relative position error per d: "
-            + "  ".join(f"d={d}: {e:.2e}" for d, e in zip(res["q_candidates"], res["q_errors"]))
-            + ")"
-        )
-        for d, w in zip(res["q_candidates"], res["q_eigenvalues"]):
-            lines.append(f"  eigenvalues of Q_{d} / mean diag   " + " ".join(f"{v:.2e}" for v in w))
-    else:
-        lines.append(f"q test         -  ({res['q_note']})")
-    lines.append(f"dimension      {res['estimate']}")
-    return lines
-
-
-__all__ = ["fitted", "transform_file", "dimension_of", "describe_dimension"]
+__all__ = ["fitted", "transform_file"]

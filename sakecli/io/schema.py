@@ -1,0 +1,430 @@
+"""The artifacts' schemas: each stage's datasets and attributes, their shapes and kinds, and the file it writes."""
+
+import json
+import os
+import re
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import ArtifactError
+
+
+@dataclass(frozen=True)
+class Field:
+    """One dataset of an artifact.
+
+    Attributes
+    ----------
+    name : str
+    kind : {'float', 'int', 'bytes'}
+        float64, a signed integer type, or fixed-length bytes.
+    shape : tuple of str
+        One entry per axis: a size symbol shared by the artifact's datasets
+        (``"n"``), a symbol plus or minus a number (``"K+1"``), a number
+        (``"3"``), or ``"*"`` for any size.
+    doc : str
+    optional : bool
+        Written only in some runs (ground truth, refinement, ...).
+    """
+
+    name: str
+    kind: str
+    shape: tuple
+    doc: str
+    optional: bool = False
+
+
+@dataclass(frozen=True)
+class Attr:
+    """One user attribute of an artifact (any JSON-able value)."""
+
+    name: str
+    doc: str
+    optional: bool = False
+
+
+@dataclass(frozen=True)
+class Schema:
+    """The layout of one artifact: its file name, datasets and attributes."""
+
+    file: str
+    datasets: tuple
+    attrs: tuple
+
+    @property
+    def required(self):
+        """Names of the datasets every artifact of this schema holds."""
+        return tuple(f.name for f in self.datasets if not f.optional)
+
+    def field(self, name):
+        """The :class:`Field` called ``name``."""
+        for f in self.datasets:
+            if f.name == name:
+                return f
+        raise KeyError(name)
+
+    def layout(self, name, **sizes):
+        """(shape, dtype) of a dataset for the given size symbols, e.g. ``layout("Y", n=10, m=13, d=2)``."""
+        f = self.field(name)
+        return tuple(_axis_size(axis, sizes) for axis in f.shape), _KIND_DTYPE[f.kind]
+
+
+_KIND_DTYPE = {"float": np.float64, "int": np.int64, "bytes": np.bytes_}
+
+
+_KIND_LETTERS = {"float": "f", "int": "iu", "bytes": "S"}
+
+
+_AXIS = re.compile(r"^([A-Za-z_]\w*)([+-]\d+)?$")
+
+
+def _axis_size(axis, sizes):
+    """The size an axis entry of :class:`Field` names, given the symbols' sizes (None for '*' or unknown)."""
+    if axis == "*":
+        return None
+    if axis.isdigit():
+        return int(axis)
+    symbol, offset = _AXIS.match(axis).groups()
+    if symbol not in sizes:
+        return None
+    return sizes[symbol] + int(offset or 0)
+
+
+def check_layout(stage, shapes, dtypes, attrs):
+    """Raise ArtifactError unless datasets (name -> shape, dtype) and attribute names fit ``SCHEMAS[stage]``.
+
+    Every required dataset is there, nothing undeclared is, each dtype is of
+    its field's kind and each shape has its field's axes, with every size
+    symbol standing for one size across the artifact.
+    """
+    schema = SCHEMAS[stage]
+    declared = {f.name for f in schema.datasets}
+    problems = [f"dataset '{name}' is not in the schema" for name in shapes if name not in declared]
+    problems += [f"dataset '{name}' is missing" for name in schema.required if name not in shapes]
+    names = {a.name for a in schema.attrs}
+    problems += [f"attribute '{name}' is not in the schema" for name in attrs if name not in names]
+    problems += [f"attribute '{a.name}' is missing" for a in schema.attrs if not a.optional and a.name not in attrs]
+    sizes = {}
+    for f in schema.datasets:
+        if f.name not in shapes:
+            continue
+        shape, kind = tuple(shapes[f.name]), np.dtype(dtypes[f.name]).kind
+        if kind not in _KIND_LETTERS[f.kind]:
+            problems.append(f"dataset '{f.name}' has dtype {np.dtype(dtypes[f.name])}, not {f.kind}")
+        if len(shape) != len(f.shape):
+            problems.append(f"dataset '{f.name}' has shape {shape}, not ({', '.join(f.shape)})")
+            continue
+        for axis, size in zip(f.shape, shape):
+            if axis == "*" or axis.isdigit():
+                if axis.isdigit() and int(axis) != size:
+                    problems.append(f"dataset '{f.name}' has shape {shape}, not ({', '.join(f.shape)})")
+                continue
+            symbol, offset = _AXIS.match(axis).groups()
+            value = size - int(offset or 0)
+            if sizes.setdefault(symbol, (value, f.name))[0] != value:
+                problems.append(
+                    f"dataset '{f.name}' has {axis} = {size} where '{sizes[symbol][1]}' has "
+                    f"{symbol} = {sizes[symbol][0]}"
+                )
+    if problems:
+        raise ArtifactError(f"the {stage} artifact does not fit its schema: {'; '.join(problems)}")
+
+
+_N = ("n",)
+
+
+#: stage -> the layout of its artifact (the table of artifacts in docs/guide/stages.md is checked against these)
+SCHEMAS = {
+    "graph": Schema(
+        "graph.h5",
+        (
+            Field("unique_rows", "int", ("m",), "the input row kept for each distinct point"),
+            Field(
+                "inverse", "int", _N, "the distinct point of each input row (-1: dropped, graph.components: largest)"
+            ),
+            Field("labels", "int", ("m",), "component of each distinct point (0 = the largest)"),
+            Field("knn_indices", "int", ("m", "k"), "k nearest neighbours"),
+            Field("knn_distances", "float", ("m", "k"), "their distances"),
+            Field("graph_indptr", "int", ("m+1",), "symmetric proximity graph, CSR"),
+            Field("graph_indices", "int", ("e",), "symmetric proximity graph, CSR"),
+            Field("graph_data", "float", ("e",), "symmetric proximity graph, CSR: edge lengths"),
+            Field(
+                "gram", "float", ("m", "m"), "centred Gram matrix of the distinct points (huge D only)", optional=True
+            ),
+            Field("landmark_rows", "int", ("l",), "landmark mode: the input rows the graph is built on", optional=True),
+            Field(
+                "denoised",
+                "float",
+                ("m", "p"),
+                "noisy data: the distinct points projected onto their manifold "
+                "(graph.denoise), on which every later stage measures lengths; in principal coordinates "
+                "(p of them) where those were taken",
+                optional=True,
+            ),
+            Field(
+                "principal_mean", "float", ("D",), "noisy huge-D data: the mean of the distinct points", optional=True
+            ),
+            Field(
+                "principal_basis",
+                "float",
+                ("D", "p"),
+                "noisy huge-D data: the principal directions above the "
+                "noise; a point's principal coordinates are (x - principal_mean) @ principal_basis",
+                optional=True,
+            ),
+        ),
+        (
+            Attr("n_input", "input rows"),
+            Attr("n_points", "distinct points"),
+            Attr("n_duplicates", "merged rows"),
+            Attr("n_edges", "graph edges"),
+            Attr("component_sizes", "sizes of the graph's components, largest first"),
+            Attr("k", "the valence used"),
+            Attr("default_K", "the K a null neighborhoods.K means"),
+            Attr("noise_level", "noise share of the 90th percentile of the quadratic patch fits' residual fractions"),
+            Attr("denoise_patch", "points per patch of the projection (0: not projected)", optional=True),
+            Attr("noise_sigma", "the noise sigma measured for the projection (NaN: not projected)", optional=True),
+            Attr(
+                "placement_patch",
+                "points per patch new points are projected onto before placement (0: none)",
+                optional=True,
+            ),
+            Attr("ambient_dim", "D"),
+            Attr("landmarks", "landmark mode: number of landmarks", optional=True),
+            Attr("n_data", "landmark mode: input rows, landmarks or not", optional=True),
+        ),
+    ),
+    "neighborhoods": Schema(
+        "neighborhoods.h5",
+        (
+            Field("index", "int", ("n", "m"), "geodesic neighborhoods, column 0 the point (m = K + 1)"),
+            Field("distance", "float", ("n", "m"), "their graph distances"),
+        ),
+        (Attr("K", "the neighborhood size used"),),
+    ),
+    "local": Schema(
+        "local.h5",
+        (
+            Field("Y", "float", ("n", "m", "d"), "local MDS coordinates"),
+            Field("basis", "float", ("n", "m-1", "d"), "affine-kernel basis"),
+            Field("rank", "int", _N, "rank of each edge matrix"),
+            Field("mds_residual", "float", _N, "residual of each local MDS"),
+        ),
+        (
+            Attr("n_degenerate", "neighborhoods of rank < dim"),
+            Attr("n_pairs_without_local_path", "pairs with no path inside their neighborhood"),
+            Attr("mean_mds_residual", "mean of mds_residual"),
+        ),
+    ),
+    "assemble": Schema(
+        "assemble.h5",
+        (
+            Field("data", "float", ("nnz",), "Q, CSR"),
+            Field("indices", "int", ("nnz",), "Q, CSR"),
+            Field("indptr", "int", ("n+1",), "Q, CSR"),
+            Field("shape", "int", ("2",), "Q's shape"),
+        ),
+        (Attr("nnz", "stored entries of Q"),),
+    ),
+    "solve": Schema(
+        "embedding.h5",
+        (
+            Field("Z", "float", ("r", "d"), "the embedding, one row per input row that gets a coordinate"),
+            Field("input_rows", "int", ("r",), "those input rows (all unless graph.components: largest)"),
+            Field("eigenvalues", "float", ("modes",), "the lowest eigenvalues of Q v = lambda N v"),
+            Field("eigenvectors", "float", ("m", "modes"), "their eigenvectors, one row per distinct point"),
+            Field("metric", "float", ("*", "*"), "the selection metric of the chosen modes"),
+            Field("metric_spectrum", "float", ("*",), "its eigenvalues"),
+            Field("mds_residual", "float", ("r",), "local MDS residual of each row's point"),
+            Field("relative_position_error", "float", ("r",), "affine error of each neighborhood in Z"),
+            Field("distortion", "float", ("r",), "self-check: distortion of each point's local map"),
+            Field("truth", "float", ("r", "*"), "the ground truth, when the data have one", optional=True),
+            Field("names", "bytes", ("r",), "point names (images: file names)", optional=True),
+            Field(
+                "landmark_rows",
+                "int",
+                ("l",),
+                "landmark mode: the input rows solved for (the others placed)",
+                optional=True,
+            ),
+            Field(
+                "nearest_landmark",
+                "int",
+                ("r",),
+                "landmark mode: each row's nearest distinct landmark (the graph's points)",
+                optional=True,
+            ),
+        ),
+        (
+            Attr("n_solves", "factor solves of the eigensolver"),
+            Attr("factorization", "the factorization used"),
+            Attr("metric_residual", "residual of the metric fit"),
+            Attr("selection_ambiguity", "mu_{d+1} / mu_d"),
+            Attr("modes", "eigenvectors searched"),
+            Attr("spectral_gap", "lambda_{d+1} / lambda_d"),
+            Attr("selected_modes", "'first' or 'metric'"),
+            Attr("mean_mds_residual", "mean local MDS residual"),
+            Attr("mean_relative_position_error", "mean of relative_position_error"),
+            Attr("check_distortion", "self-check: median distortion"),
+            Attr("check_folded", "self-check: folded fraction"),
+            Attr("check_foreign", "self-check: fraction with foreign neighbours"),
+            Attr("check_local_residual", "self-check: local residual"),
+            Attr("check_failures", "self-check failures (empty: passed)"),
+            Attr("suggested_neighbors", "(k, K) pairs to try after a failed self-check"),
+            Attr("affine_error", "against the ground truth", optional=True),
+            Attr("rigid_error", "against the ground truth", optional=True),
+            Attr("image_folder", "the images' folder, for the thumbnails of sake plot", optional=True),
+            Attr("landmarks", "landmark mode: number of landmarks", optional=True),
+            Attr("n_snapped", "landmark mode: rows placed at a landmark they equal", optional=True),
+        ),
+    ),
+    # written where the user asks (sake transform -o FILE); the name is only a default
+    "transform": Schema(
+        "transform.h5",
+        (
+            Field("Z", "float", ("n", "d"), "coordinates of the new points"),
+            Field("neighbors", "int", ("n", "*"), "their neighborhoods among the training points"),
+            Field("weights", "float", ("n", "*"), "the weights of the affine placement"),
+            Field("mds_residual", "float", _N, "local MDS residual of each new neighborhood"),
+            Field("snapped", "int", _N, "1 where a new point equals a training point"),
+            Field("truth", "float", ("n", "*"), "the new points' ground truth, when given", optional=True),
+        ),
+        (
+            Attr("n_points", "new points"),
+            Attr("n_snapped", "new points equal to a training point"),
+            Attr("k", "the fit's k"),
+            Attr("K", "the fit's K"),
+            Attr("run", "the fitted run's folder"),
+            Attr("data", "the new points' file"),
+            Attr(
+                "affine_error_training_frame", "error in the affine frame fitted on the training points", optional=True
+            ),
+            Attr("affine_error", "against the new points' ground truth", optional=True),
+        ),
+    ),
+    # the steps of `sake deform` (sakecli.run.deform)
+    "deform_neighborhoods": Schema(
+        "deform_neighborhoods.h5",
+        (
+            Field("P", "float", ("p", "3"), "normalized rest positions: the samples, then the inside poles"),
+            Field("centre", "float", ("3",), "the normalization's centre"),
+            Field("nb_ptr", "int", ("n+1",), "the samples' neighborhoods, ragged"),
+            Field("nb_idx", "int", ("*",), "the samples' neighborhoods, ragged"),
+            Field("pole_ptr", "int", ("poles+1",), "the poles' neighborhoods, ragged (global indices)"),
+            Field("pole_idx", "int", ("*",), "the poles' neighborhoods, ragged (global indices)"),
+            Field("pole_radii", "float", ("poles",), "the poles' medial radii (normalized)"),
+        ),
+        (Attr("diag", "the normalization's bounding-box diagonal"), Attr("seconds", "time of the step")),
+    ),
+    "deform_spectral": Schema(
+        "deform_spectral.h5",
+        (
+            Field("positions", "float", ("p", "3"), "spectral positions, normalized (samples, then poles)"),
+            Field("affine", "float", ("3", "4"), "the fitted affine map, normalized frame"),
+            Field("eigenvalues", "float", ("3",), "the eigenvalues of q2, q3, q4"),
+            Field("handle_residual", "float", ("h",), "distance of each handle to its target, normalized"),
+        ),
+        (
+            Attr("timings", "seconds per phase"),
+            Attr("factorization", "the factorization used"),
+            Attr("diagnostics", "sizes of Q and the eigensolver's counts"),
+        ),
+    ),
+    "deform": Schema(
+        "deform.h5",
+        (
+            Field("positions", "float", ("n", "3"), "the deformed positions"),
+            Field("handle_indices", "int", ("h",), "the handle vertices"),
+            Field("handle_targets", "float", ("h", "3"), "their targets"),
+            Field("handle_group", "int", ("h",), "the handle group of each"),
+            Field("handle_residual", "float", ("h",), "distance to the target (of the bounding-box diagonal)"),
+            Field("group_residual", "float", ("g",), "the largest of each group"),
+            Field("eigenvalues", "float", ("4",), "the lowest eigenvalues of Q, the constant's first"),
+            Field("poles", "float", ("poles", "3"), "deformed inside poles"),
+            Field("rest_poles", "float", ("poles", "3"), "their rest positions"),
+            Field("spectral_positions", "float", ("n", "3"), "before the refinement", optional=True),
+            Field("spectral_handle_residual", "float", ("h",), "before the refinement", optional=True),
+            Field(
+                "frame_positions", "float", ("frames", "n", "3"), "the deformed positions of every frame", optional=True
+            ),
+            Field(
+                "frame_state",
+                "float",
+                ("frames", "p", "3"),
+                "every frame's pose, normalized (samples, then poles): where the next frame starts",
+                optional=True,
+            ),
+            Field("frame_targets", "float", ("frames", "h", "3"), "the handle targets of every frame", optional=True),
+            Field(
+                "frame_residual",
+                "float",
+                ("frames",),
+                "the largest handle error of each frame (of the diagonal)",
+                optional=True,
+            ),
+            Field("frame_seconds", "float", ("frames",), "time of each frame's update", optional=True),
+            Field(
+                "frame_start",
+                "int",
+                ("frames",),
+                "1 where a frame started from the spectral solution, 0 from the previous frame",
+                optional=True,
+            ),
+        ),
+        (
+            Attr("n_vertices", "vertices"),
+            Attr("n_faces", "faces (0: a point set)"),
+            Attr("n_handles", "handles"),
+            Attr("groups", "handle group names"),
+            Attr("max_handle_residual", "of handle_residual"),
+            Attr("bbox_diagonal", "the input's bounding-box diagonal"),
+            Attr("n_poles", "inside poles"),
+            Attr("eigensolver_iterations", "block iterations"),
+            Attr("timings", "seconds per phase"),
+            Attr("mesh_file", "the deformed geometry's file name inside output"),
+            Attr("edge_length_rms", "RMS relative edge-length change (meshes)", optional=True),
+            Attr("volume_change", "relative volume change (closed meshes)", optional=True),
+            Attr("n_frames", "frames of the sequence", optional=True),
+            Attr(
+                "frame_hashes",
+                "what each frame depends on (reruns reuse the frames whose hash is unchanged)",
+                optional=True,
+            ),
+            Attr("frame_files", "the frames' mesh files, relative to output", optional=True),
+            Attr(
+                "frames_written",
+                "every frame mesh `sake deform` wrote into output, also of earlier, longer "
+                "sequences (it may replace them)",
+                optional=True,
+            ),
+            Attr(
+                "frames_ran", "frames computed by the run that wrote this file (the others were reused)", optional=True
+            ),
+            Attr("frame_edge_length_rms", "RMS relative edge-length change of each frame (meshes)", optional=True),
+        ),
+    ),
+}
+
+
+def artifact_path(output, stage):
+    """Path of a stage's artifact inside the run folder."""
+    return os.path.join(output, SCHEMAS[stage].file)
+
+
+def encode_attr(value):
+    """An attribute value as HDF5 stores it: dicts, lists, tuples and None as ``json:`` text."""
+    if isinstance(value, (dict, list, tuple)) or value is None:
+        return "json:" + json.dumps(value, default=str)
+    return value
+
+
+def decode_attr(value):
+    """The value :func:`encode_attr` stored: text decoded, ``json:`` parsed, numpy scalars as Python's."""
+    if isinstance(value, bytes):
+        value = value.decode()
+    if isinstance(value, str) and value.startswith("json:"):
+        return json.loads(value[5:])
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
