@@ -50,8 +50,11 @@ ESTIMATOR_CASES = [
     ("noisy roll", "swiss_roll", {"n": 1200, "seed": 2, "noise": 0.3}, {}),
 ]
 
-#: attributes that record where, when and by which code an artifact was made, not what it holds
-PROVENANCE = {"_config_hash", "_inputs", "_version"}
+#: attributes that record where, when, how fast and by which code an artifact was made, not what it holds (the
+#: checksum covers the timings; every other entry it covers is compared one by one)
+PROVENANCE = {"_config_hash", "_inputs", "_version", "_checksum", "timings", "seconds", "frame_hashes"}
+#: datasets of seconds measured
+TIMINGS = {"frame_seconds"}
 
 WORKER = r"""
 import json, os, sys
@@ -127,18 +130,23 @@ def run_tree(tree, root, full, log):
         log(res.stderr[-1500:])
 
 
-def _h5_items(path):
-    """{name: (kind, value)} of every dataset and non-provenance attribute of an HDF5 file."""
+def _h5_items(path, root):
+    """{name: (kind, value)} of every dataset and non-provenance attribute of an HDF5 file (paths under
+    ``root`` written relative to it)."""
     import h5py
 
     items = {}
     with h5py.File(path, "r") as f:
 
         def visit(name, obj):
-            if isinstance(obj, h5py.Dataset):
+            if isinstance(obj, h5py.Dataset) and name not in TIMINGS:
                 items[name] = ("dataset", obj[()])
             for key, value in obj.attrs.items():
                 if key not in PROVENANCE:
+                    if isinstance(value, bytes):
+                        value = value.decode(errors="replace")
+                    if isinstance(value, str):
+                        value = value.replace(root, "<root>")
                     items[f"{name}@{key}"] = ("attr", value)
 
         visit("/", f)
@@ -170,7 +178,7 @@ def compare(old_root, new_root):
                 continue
             compared += 1
             if name.endswith(".h5"):
-                a, b = _h5_items(old), _h5_items(new)
+                a, b = _h5_items(old, old_root), _h5_items(new, new_root)
                 for key in sorted(set(a) | set(b)):
                     if key not in a or key not in b:
                         diffs.append(f"{rel}:{key}: only in {'this tree' if key in b else 'the other'}")
@@ -193,15 +201,17 @@ def main(argv=None):
     parser.add_argument("--against", required=True, help="the commit to compare this working tree with")
     parser.add_argument("--full", action="store_true", help="run the configs as shipped, not shrunk")
     parser.add_argument("--keep", help="keep the outputs in this folder")
+    parser.add_argument("--compare", action="store_true", help="only compare the outputs kept in --keep")
     args = parser.parse_args(argv)
     log = lambda text: print(text, file=sys.stderr, flush=True)
     work = args.keep or tempfile.mkdtemp(prefix="sake-bits-")
-    old_tree = os.path.join(work, "tree")
-    unpack(args.against, old_tree)
-    log(f"{args.against}:")
-    run_tree(old_tree, os.path.join(work, "old"), args.full, log)
-    log("this tree:")
-    run_tree(REPO, os.path.join(work, "new"), args.full, log)
+    if not args.compare:
+        old_tree = os.path.join(work, "tree")
+        unpack(args.against, old_tree)
+        log(f"{args.against}:")
+        run_tree(old_tree, os.path.join(work, "old"), args.full, log)
+        log("this tree:")
+        run_tree(REPO, os.path.join(work, "new"), args.full, log)
     compared, diffs = compare(os.path.join(work, "old"), os.path.join(work, "new"))
     for line in diffs:
         print(line)

@@ -7,10 +7,10 @@ import h5py
 import numpy as np
 import pytest
 
-from sakecli.core import embed
 from sakecli.core import landmarks as L
 from sakecli.data.generators import swiss_roll
 from sakecli.errors import SakeError
+from sakecli.io import zarr_rows
 from sakecli.run import engine as _engine
 
 from .conftest import landmark_fit_of, snapshot
@@ -78,15 +78,15 @@ def test_sake_run_on_a_local_cluster_writes_the_in_process_embedding(sake, write
     with h5py.File(tmp_path / "run" / "local.h5") as f:
         local_Y = f["Y"][:]
     written = []
-    real = L.stored_chunks
-    monkeypatch.setattr(L, "stored_chunks", lambda w: written.append(w) or real(w))
+    real = zarr_rows.stored_chunks
+    monkeypatch.setattr(zarr_rows, "stored_chunks", lambda w: written.append(w) or real(w))
     res = sake(
         "run", write_config({**ROLL, "engine": {"kind": "dask", "workers": 2}, "local": {"chunk_size": 100}}), "--force"
     )
     assert res.exit_code == 0, res.output
     # the workers wrote the placed rows into the run folder themselves; read back, then removed
-    assert written and written[0]["store"] == str(tmp_path / "run" / embed.PLACED_ROWS_STORE)
-    assert len(written[0]["digests"]) == len(written[0]["bounds"]) > 1 and not os.path.exists(written[0]["store"])
+    assert written and written[0]["store"].path == str(tmp_path / "run" / zarr_rows.PLACED_ROWS_STORE)
+    assert len(written[0]["digests"]) == len(written[0]["bounds"]) > 1 and not os.path.exists(written[0]["store"].path)
     assert "unfolding 600 neighborhoods on a local Dask cluster of 2 workers" in res.output
     assert "placing 3000 points from 600 landmarks (a local Dask cluster of 2 workers)" in res.output
     with h5py.File(tmp_path / "run" / "local.h5") as f:  # the local stage's chunks ran as tasks too
@@ -131,12 +131,12 @@ def test_the_full_solve_s_local_stage_runs_on_the_cluster_with_the_same_bits(sak
 
 def test_rows_read_back_from_the_workers_store_are_checked_against_what_they_wrote(problem, tmp_path):
     X, fit, want = problem
-    written = L.place_points(X, fit, chunk_size=250, store=str(tmp_path / "rows.zarr"))
-    got = list(L.stored_chunks(written))
+    written = L.place_points(X, fit, chunk_size=250, store=zarr_rows.ZarrRows(str(tmp_path / "rows.zarr")))
+    got = list(zarr_rows.stored_chunks(written))
     assert [a for a, _, _ in got] == [a for a, _ in written["bounds"]]
     assert np.array_equal(np.concatenate([p["Z"] for _, _, p in got]), want["Z"])
     # a worker that wrote into a folder of its own host: the client reads other rows, and says why
     zarr = pytest.importorskip("zarr")
     zarr.open_group(str(tmp_path / "rows.zarr"), mode="r+")["Z"][300:310] = 0.0
     with pytest.raises(SakeError, match="storage every worker sees at the same path"):
-        list(L.stored_chunks(written))
+        list(zarr_rows.stored_chunks(written))

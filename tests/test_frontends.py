@@ -180,7 +180,7 @@ def test_a_process_that_compiles_a_kernel_says_so_once():
 
     script = textwrap.dedent("""
         from numba import njit
-        from sakecli.cli.compile_kernels import announce_first_compile
+        from sakecli.core.kernels.jit import announce_first_compile
 
         announce_first_compile()
 

@@ -13,6 +13,7 @@ from sakecli.core import landmarks as L
 from sakecli.data.generators import swiss_roll
 from sakecli.errors import DataError
 from sakecli.io import loaders, sources
+from sakecli.io.zarr_rows import ZarrRows
 
 from .conftest import landmark_fit_of
 
@@ -159,7 +160,7 @@ def test_placement_into_a_sink_or_a_zarr_store_gives_the_gathered_rows(tmp_path,
     for key in want:
         assert np.array_equal(np.concatenate([res[key] for _, _, res in got]), want[key])
     source = loaders.load_data(_write(tmp_path, roll, "npy"), lazy=True).X
-    res = L.place_points(source, fit, chunk_size=500, store=str(tmp_path / "Z.zarr"))
+    res = L.place_points(source, fit, chunk_size=500, store=ZarrRows(str(tmp_path / "Z.zarr")))
     assert res["n_snapped"] == int(want["snapped"].sum())
     group = zarr.open_group(str(tmp_path / "Z.zarr"), mode="r")
     for key in want:
@@ -183,7 +184,7 @@ def test_dask_tasks_read_their_rows_from_the_file_and_give_the_in_process_bits(t
     source = loaders.load_data(_write(tmp_path, roll, "hdf5"), lazy=True).X
     with DaskEngine(workers=2) as engine:
         got = L.place_points(_NoRows(roll.shape), fit, chunk_size=500, engine=engine, source=source)
-        stored = L.place_points(source, fit, chunk_size=500, engine=engine, store=str(tmp_path / "Z.zarr"))
+        stored = L.place_points(source, fit, chunk_size=500, engine=engine, store=ZarrRows(str(tmp_path / "Z.zarr")))
     for key in want:
         assert np.array_equal(got[key], want[key]), key
     group = zarr.open_group(str(tmp_path / "Z.zarr"), mode="r")

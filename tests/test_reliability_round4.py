@@ -634,9 +634,10 @@ def _row_store(path, n=300, chunk=100):
     from types import SimpleNamespace
 
     from sakecli.core import landmarks as L
+    from sakecli.io import zarr_rows
 
     rng = np.random.default_rng(0)
-    L.create_store(str(path), n, SimpleNamespace(Z=np.zeros((1, 2))), chunk)
+    zarr_rows.create_store(str(path), n, SimpleNamespace(Z=np.zeros((1, 2))), chunk)
     import zarr
 
     group = zarr.open_group(str(path), mode="r+")
@@ -652,21 +653,21 @@ def _row_store(path, n=300, chunk=100):
             group[key][start : start + chunk] = placed[key]
         bounds.append((start, start + chunk))
         digests.append(L.placed_digest(placed))
-    return {"store": str(path), "bounds": bounds, "digests": digests}
+    return {"store": zarr_rows.ZarrRows(str(path)), "bounds": bounds, "digests": digests}
 
 
 def test_a_damaged_row_store_chunk_ends_in_the_digest_refusal(tmp_path):
-    from sakecli.core import landmarks as L
     from sakecli.errors import SakeError
+    from sakecli.io.zarr_rows import stored_chunks
 
     written = _row_store(tmp_path / ".placed-rows.zarr")
-    assert len(list(L.stored_chunks(written))) == 3
+    assert len(list(stored_chunks(written))) == 3
     chunk = tmp_path / ".placed-rows.zarr" / "Z" / "c" / "1" / "0"
     data = bytearray(chunk.read_bytes())
     data[0] ^= 0xFF  # one flipped byte, in the frame's magic number: Zstd refuses to decode it
     chunk.write_bytes(bytes(data))
     with pytest.raises(SakeError, match="rows 100:200 the Dask workers wrote"):
-        list(L.stored_chunks(written))
+        list(stored_chunks(written))
 
 
 def test_a_stale_row_store_of_a_killed_client_is_removed_on_rerun(sake, write_config, tmp_path):

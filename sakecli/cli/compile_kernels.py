@@ -17,7 +17,7 @@ import os
 import threading
 import time
 
-from ..core.kernels.jit import _announce, _is_sakecli_kernel, announce_first_compile  # noqa: F401 (re-exported)
+from ..core.kernels.jit import is_sakecli_kernel, notice_state
 
 #: the modules of :mod:`sakecli.core` that hold compiled kernels
 KERNEL_MODULES = (
@@ -182,7 +182,7 @@ class _CompileTimes:
             def on_end(self, ev):
                 stack = times._stack()
                 started = stack.pop()
-                if not stack and _is_sakecli_kernel(ev.data):
+                if not stack and is_sakecli_kernel(ev.data):
                     py_func = ev.data["dispatcher"].py_func
                     name = f"{py_func.__module__.rsplit('.', 1)[-1]}.{py_func.__name__}"
                     times.seconds[name] = times.seconds.get(name, 0.0) + time.perf_counter() - started
@@ -212,7 +212,7 @@ def compile_all(report=None):
     ``report(line)`` gets one line per group of work: its seconds and the kernels it compiled.
     """
     report = report or (lambda line: None)
-    _announce["said"] = True  # this is the compilation the line would announce
+    notice_state["said"] = True  # this is the compilation the line would announce
     report(f"numba cache    {cache_folder()}")
     start = time.perf_counter()
     seen = {}

@@ -23,8 +23,6 @@ results from the same code, so their embeddings are bit-identical.
 """
 
 import functools
-import os
-import shutil
 import time
 from dataclasses import dataclass, field
 
@@ -53,10 +51,6 @@ LARGE = 50000
 
 #: the local step says what it costs when its estimate (core.local.local_cpu_seconds) is above this
 LONG_LOCAL_SECONDS = 600
-
-#: the Zarr folder, in the run's output folder, that a distributed engine's workers write the placed rows into
-#: (read back chunk by chunk into embedding.h5, then removed)
-PLACED_ROWS_STORE = ".placed-rows.zarr"
 
 
 def neighbor_candidates(d, noisy):
@@ -708,13 +702,12 @@ class _Chain:
         return datasets, attrs
 
     def rows_store(self):
-        """Where a distributed engine's workers write the placed rows themselves (a Zarr folder in the run's
-        output folder, read back chunk by chunk and removed after), or None: the rows come back with the
-        tasks (in process, or a store without a folder)."""
-        output = getattr(self.store, "output", None)
-        if not getattr(self.engine, "writes_rows", False) or output is None:
+        """Where a distributed engine's workers keep the placed rows themselves (the store's row store, handed in
+        by the front end), or None: the rows come back with the tasks."""
+        row_store = getattr(self.store, "row_store", None)
+        if row_store is None or not getattr(self.engine, "writes_rows", False):
             return None
-        return os.path.join(os.path.abspath(output), PLACED_ROWS_STORE)
+        return row_store()
 
     def suggested_neighbors(self, out):
         """Other (k, K) pairs to try after a failed self-check (:func:`neighbor_candidates`)."""
@@ -791,7 +784,7 @@ class _Chain:
             )
         finally:
             if rows_store is not None:
-                shutil.rmtree(rows_store, ignore_errors=True)
+                rows_store.remove()
         attrs = {"landmarks": int(rows.size), "n_snapped": snapped[0]}
         if truth is not None:  # from the rows as written, in chunks
 

@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import transform as _transform
-from .errors import ParameterError, SakeError
+from .errors import ParameterError
 from .graph import NearestIndex
 
 #: ``landmarks: auto`` on a manifold of dimension d <= 2: landmark mode from this many points ...
@@ -450,15 +450,17 @@ def place_points(X, fit, chunk_size=65536, engine=None, progress=None, out=None,
         is held here
     source : picklable row source (:class:`sakecli.io.sources.RowSource`) of the same rows as X, optional:
         a Dask engine's tasks read their rows from it (the client sends none; default X where X is one)
-    store : str, optional, a Zarr store (folder) that receives the rows where they are computed: every
-        task writes its rows of :data:`PLACED` there itself (:func:`create_store`) and returns only a
-        summary; with ``sink`` too, each chunk is then read back from the store, checked against the digest
-        its task returned (:func:`stored_chunks`) and handed on
+    store : row store, optional, where the rows are kept as they are computed (the front end hands it in,
+        :class:`sakecli.io.zarr_rows.ZarrRows`): ``store.create(n, fit, chunk_rows)`` before the tasks,
+        every task ``store.place_into(X_chunk, store.shared(fit), start, stop)`` writes its rows of
+        :data:`PLACED` there itself and returns only (snapped count, :func:`placed_digest`); with ``sink``
+        too, ``store.read_back(written)`` yields each chunk back, checked against its task's digest, and it
+        is handed on
 
     Returns
     -------
     dict of arrays as :func:`place_chunk` for all n rows (``out`` when given); with ``sink``: None; with
-    ``store`` alone: {"store": the path, "n_snapped": int, "bounds": [(start, stop)], "digests": [str]} (a
+    ``store`` alone: {"store": the store, "n_snapped": int, "bounds": [(start, stop)], "digests": [str]} (a
     digest per chunk, :func:`placed_digest`)
     """
     from .chunks import LocalEngine, in_order
@@ -467,10 +469,10 @@ def place_points(X, fit, chunk_size=65536, engine=None, progress=None, out=None,
     bounds = chunk_bounds(n, placement_chunk_size(chunk_size, fit))
     engine = engine or LocalEngine()
     if store is not None:
-        create_store(store, n, fit, bounds[0][1] - bounds[0][0] if bounds else 1)
+        store.create(n, fit, bounds[0][1] - bounds[0][0] if bounds else 1)
         summaries = {}
         engine.map_chunks(
-            place_chunk_into, X, bounds, (fit, store), summaries.__setitem__, progress, source=source, rows=True
+            store.place_into, X, bounds, store.shared(fit), summaries.__setitem__, progress, source=source, rows=True
         )
         written = {
             "store": store,
@@ -480,7 +482,7 @@ def place_points(X, fit, chunk_size=65536, engine=None, progress=None, out=None,
         }
         if sink is None:
             return written
-        for start, stop, placed in stored_chunks(written):
+        for start, stop, placed in store.read_back(written):
             sink(start, stop, placed)
         return None
     if sink is None:
@@ -495,41 +497,6 @@ def place_points(X, fit, chunk_size=65536, engine=None, progress=None, out=None,
     return None if sink is not None else out
 
 
-#: the attribute (name, value) of the root group of every store :func:`create_store` makes
-ROW_STORE_MARKER = ("sakecli", "sakecli-placed-rows-1")
-
-
-def create_store(path, n, fit, chunk_rows):
-    """A Zarr store at ``path`` with the arrays of :data:`PLACED` for n rows, chunked by ``chunk_rows`` rows
-    (one placement chunk per storage chunk, so tasks write apart)."""
-    import zarr
-
-    group = zarr.open_group(store=path, mode="w")
-    group.attrs[ROW_STORE_MARKER[0]] = ROW_STORE_MARKER[1]  # by which a later run knows a stale one as its own
-    for key, (dtype, cols) in PLACED.items():
-        shape = (n, fit.Z.shape[1]) if cols else (n,)
-        create = getattr(group, "create_array", None) or group.create_dataset  # zarr 3, zarr 2
-        create(key, shape=shape, dtype=dtype, chunks=(chunk_rows,) + shape[1:])
-    return group
-
-
-def place_chunk_into(X_chunk, shared, start, stop):
-    """:func:`place_chunk` of rows start:stop, written into the Zarr store of ``shared = (fit, store)``.
-
-    Returns
-    -------
-    (int, str): the chunk's snapped points and :func:`placed_digest` of its rows
-    """
-    import zarr
-
-    fit, store = shared
-    res = place_chunk(X_chunk, fit)
-    group = zarr.open_group(store=store, mode="r+")
-    for key in PLACED:
-        group[key][start:stop] = res[key]
-    return int(res["snapped"].sum()), placed_digest(res)
-
-
 def placed_digest(placed):
     """Digest of a chunk's arrays of :data:`PLACED` (16-byte blake2b of their bytes, in that order)."""
     import hashlib
@@ -538,32 +505,6 @@ def placed_digest(placed):
     for key in PLACED:
         h.update(np.ascontiguousarray(placed[key]).tobytes())
     return h.hexdigest()
-
-
-def stored_chunks(written):
-    """(start, stop, {name: rows}) of each chunk of a store the tasks wrote (:func:`place_points` with
-    ``store``), read back in row order, one chunk at a time, each checked against its task's digest.
-
-    Raises
-    ------
-    SakeError when a chunk read back is not the one its task wrote: the workers wrote into a folder the
-    client does not see (each host its own disk).
-    """
-    import zarr
-
-    group = zarr.open_group(store=written["store"], mode="r")
-    for (start, stop), digest in zip(written["bounds"], written["digests"]):
-        try:
-            placed = {key: group[key][start:stop] for key in PLACED}
-        except Exception:  # a damaged chunk: its codec's error (Zstd, ...), any type; the same refusal
-            placed = None
-        if placed is None or placed_digest(placed) != digest:
-            raise SakeError(
-                f"the rows {start}:{stop} the Dask workers wrote into '{written['store']}' are not the "
-                f"ones read back here: the workers write into the output folder, so it must be on "
-                f"storage every worker sees at the same path (as data.path), or set engine.kind: local"
-            )
-        yield start, stop, placed
 
 
 def keep_landmark_coordinates(placed, rows, Z_landmarks, inverse):

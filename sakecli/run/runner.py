@@ -12,6 +12,7 @@ from ..io.safety import (
     read_small_file,
     remove_own_temps,
 )
+from ..io.zarr_rows import remove_stale_row_store
 from .config import config_hash
 from .report import announce_compilation
 from .store import (
@@ -55,30 +56,6 @@ def output_lock(output):
         raise
     finally:
         fh.close()
-
-
-def remove_stale_row_store(output):
-    """Remove the workers' row folder a killed run left in ``output`` (:data:`sakecli.core.embed.PLACED_ROWS_STORE`):
-    a real folder (not a link) whose Zarr group carries :data:`sakecli.core.landmarks.ROW_STORE_MARKER`."""
-    import json
-    import shutil
-
-    from ..core.embed import PLACED_ROWS_STORE
-    from ..core.landmarks import ROW_STORE_MARKER
-
-    path = os.path.join(output, PLACED_ROWS_STORE)
-    if os.path.islink(path) or not os.path.isdir(path):
-        return
-    raw = read_small_file(os.path.join(path, "zarr.json"), 1 << 16) or read_small_file(
-        os.path.join(path, ".zattrs"), 1 << 16
-    )
-    try:
-        meta = json.loads(raw.decode()) if raw is not None else {}
-    except (ValueError, UnicodeDecodeError):
-        return
-    attrs = meta.get("attributes", meta) if isinstance(meta, dict) else {}
-    if isinstance(attrs, dict) and attrs.get(ROW_STORE_MARKER[0]) == ROW_STORE_MARKER[1]:
-        shutil.rmtree(path, ignore_errors=True)
 
 
 def _remove_created(output, lock, folder):

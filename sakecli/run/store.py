@@ -28,6 +28,7 @@ from ..io.safety import (
 )
 from ..io.schema import SCHEMAS
 from ..io.sources import is_source
+from ..io.zarr_rows import row_store_in
 from ..params import OPTION_KEYS, EmbedOptions, check_settings
 from .cache import FOLDER as RUN_CACHE_FOLDER
 from .cache import RunCache
@@ -335,6 +336,10 @@ class ArtifactStore(CheckpointStore):
         """The :class:`sakecli.params.EmbedOptions` of the config."""
         values = config_values(self.cfg)
         return EmbedOptions.from_values({key: values[key] for key in OPTION_KEYS})
+
+    def row_store(self):
+        """Where a distributed engine's workers write the placed rows: a Zarr folder in the output folder."""
+        return row_store_in(self.output)
 
     # -- the chain -------------------------------------------------------
     def embed(self, stop_after=None, retry=True, engine=None):

@@ -10,7 +10,7 @@ import numpy as np
 from numba import njit, prange
 
 from ..native import kernel
-from .local import _cholesky_solve_into
+from .local import cholesky_solve_into
 
 #: above this ambient dimension a patch's PCA frame comes from an SVD of the patch, below from its covariance
 COVARIANCE_MAX_DIM = 32
@@ -125,7 +125,7 @@ def _spd_solve(A, B):
         for e in range(c + 1, p):
             L[c, e] = 0.0
     X = B.copy()
-    _cholesky_solve_into(L, X)
+    cholesky_solve_into(L, X)
     return X
 
 

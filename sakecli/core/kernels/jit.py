@@ -16,11 +16,11 @@ COLD_CACHE_LINE = (
 #: measured with /usr/bin/time on a 2-core machine; benchmarks/results/first_fit.md)
 COMPILE_SECONDS = "up to about 160 s of CPU time"
 
-_announce = {"installed": False, "said": False}
+notice_state = {"installed": False, "said": False}
 _announce_lock = threading.Lock()
 
 
-def _is_sakecli_kernel(data):
+def is_sakecli_kernel(data):
     """True for a cached sakecli kernel; not for a function made inside another (the CLI's signal waiter in
     :mod:`sakecli.core.native` closes over its foreign functions, so numba compiles it in every process)."""
     func = getattr((data or {}).get("dispatcher"), "py_func", None)
@@ -32,16 +32,16 @@ def announce_first_compile(stream=None):
     """From now on, print :data:`COLD_CACHE_LINE` once on ``stream`` (stderr) when this process compiles a
     sakecli kernel that numba's cache did not hold.  Idempotent; costs nothing while the cache is warm."""
     with _announce_lock:
-        if _announce["installed"]:
+        if notice_state["installed"]:
             return
-        _announce["installed"] = True
+        notice_state["installed"] = True
     from numba.core import event
 
     class Listener(event.Listener):
         def on_start(self, ev):
-            if _announce["said"] or not _is_sakecli_kernel(ev.data):
+            if notice_state["said"] or not is_sakecli_kernel(ev.data):
                 return
-            _announce["said"] = True
+            notice_state["said"] = True
             print(COLD_CACHE_LINE.format(seconds=COMPILE_SECONDS), file=stream or sys.stderr, flush=True)
 
         def on_end(self, ev):

@@ -180,19 +180,19 @@ def _curvature_gram_into(T, N, C, work):
     for a in range(n_cols):
         for b in range(n_cols):
             X1[a, b] = B[a, b]
-    _cholesky_solve_into(L, X1)
+    cholesky_solve_into(L, X1)
     off = 1 + d
     for a in range(n_cols):
         for b in range(off, n_cols):
             X2[a, b] = X1[b, a]
-    _cholesky_solve_into(L, X2, off)  # only the second-order columns are read
+    cholesky_solve_into(L, X2, off)  # only the second-order columns are read
     for a in range(q):
         for b in range(q):
             C[a, b] = 0.5 * (X2[off + a, off + b] + X2[off + b, off + a])
 
 
 @njit(cache=True)
-def _cholesky_solve_into(L, X, first=0):
+def cholesky_solve_into(L, X, first=0):
     """X <- the solution X' of L L^T X' = X for a lower-triangular L (p x p) and X (p x r), in place
     (columns from ``first`` on; the others are left as they are)."""
     p, r = X.shape
@@ -409,7 +409,7 @@ def _neighborhood_sqdist(gram, adj, d, correction, smooth, sqdist, T):
     m = gram.shape[0]
     q = d * (d + 1) // 2
     _tangent(gram, d, T)
-    return _sqdist_from_tangent(
+    return sqdist_from_tangent(
         gram,
         adj,
         T,
@@ -429,7 +429,7 @@ def _neighborhood_sqdist(gram, adj, d, correction, smooth, sqdist, T):
 
 
 @njit(cache=True)
-def _sqdist_from_tangent(
+def sqdist_from_tangent(
     gram, adj, T, correction, smooth, sqdist, N, dist, pred, path, proj, curv, direction, phi, work
 ):
     """:func:`_neighborhood_sqdist` from the tangent coordinates T (m x d), in caller-provided scratch:
@@ -501,7 +501,7 @@ def local_squared_distances(members, gram, indptr, indices, d, correction, smoot
 
 
 @njit(cache=True)
-def _orthonormalize(Z):
+def orthonormalize(Z):
     """Modified Gram-Schmidt on the columns of Z (m x d), in place; False if they are dependent."""
     m, d = Z.shape
     for c in range(d):
@@ -541,7 +541,7 @@ def _top_eigenpairs(B, d, start, vals, vecs, maxiter=60, tol=1e-13):
     if normB == 0.0:
         return False
     Qm = start.copy()
-    if not _orthonormalize(Qm):
+    if not orthonormalize(Qm):
         return False
     for _ in range(maxiter):
         Z = B @ Qm
@@ -571,7 +571,7 @@ def _top_eigenpairs(B, d, start, vals, vecs, maxiter=60, tol=1e-13):
                     vecs[a, c] = acc
             return True
         Qm = Z
-        if not _orthonormalize(Qm):
+        if not orthonormalize(Qm):
             return False
     return False
 

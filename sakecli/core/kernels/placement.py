@@ -5,7 +5,7 @@ local unfolding and affine weights (:mod:`sakecli.core.transform`, steps 1-4).
 :func:`sakecli.core.transform.new_point_neighborhoods`, :func:`sakecli.core.local.point_set_grams` and
 :func:`sakecli.core.kernels.local.placement_kernel` do one after the other, with
 the same steps (the search is :func:`sakecli.core.kernels.dijkstra.seeded_search`, the
-local distances :func:`sakecli.core.kernels.local._sqdist_from_tangent`), but
+local distances :func:`sakecli.core.kernels.local.sqdist_from_tangent`), but
 in scratch held once per work block and with the small symmetric
 eigenproblems (the tangent plane's r x r with r <= D, the Rayleigh-Ritz d x d
 of the local MDS, the affine weights' d x d) solved by Jacobi rotations
@@ -17,7 +17,7 @@ import numpy as np
 from numba import njit, prange
 
 from .dijkstra import search_capacity, seeded_search
-from .local import _orthonormalize, _sqdist_from_tangent, curvature_scratch
+from .local import curvature_scratch, orthonormalize, sqdist_from_tangent
 
 #: Jacobi sweeps at most (a 3 x 3 converges in 3-4)
 JACOBI_SWEEPS = 30
@@ -152,7 +152,7 @@ def top_eigenpairs(B, d, start, vals, vecs, Q, Zb, H, w, V, S, maxiter=60, tol=1
     for a in range(m):
         for c in range(d):
             Q[a, c] = start[a, c]
-    if not _orthonormalize(Q):
+    if not orthonormalize(Q):
         return False
     for _ in range(maxiter):
         for a in range(m):
@@ -198,7 +198,7 @@ def top_eigenpairs(B, d, start, vals, vecs, Q, Zb, H, w, V, S, maxiter=60, tol=1
         for a in range(m):
             for c in range(d):
                 Q[a, c] = Zb[a, c]
-        if not _orthonormalize(Q):
+        if not orthonormalize(Q):
             return False
     return False
 
@@ -485,7 +485,7 @@ def place_kernel(
             neighborhood_gram(X_new[r], points, neighbors[r], P, gram)
             seeded_adjacency(base + i, neighbors[r], seeds[r], indptr, indices, adj, stamp, pos)
             tangent_coordinates(gram, d, T, L, diag, Hr, wr, Vr, Sr)
-            n_disc[r] = _sqdist_from_tangent(
+            n_disc[r] = sqdist_from_tangent(
                 gram, adj, T, correction, smooth, sq, N, dist, pred, path, proj, curv, direction, phi, work
             )
             residual[r] = local_mds(sq, d, Y, T, B, vals, vecs, Q, Zb, H, w, V, S)
