@@ -4,7 +4,7 @@
 
 The frames are a default `sakecli.Deformer`'s: the bottom 8% of the bunny pinned, the top 8% sheared
 sideways by 15% of its height over the sequence (benchmarks/bench_deform_motions.py's shear).  The page
-is written as `sake view` writes it (sakecli.cli.view.deform_frames_view), and its size is reported
+is written as `sake view` writes it (sakecli.cli.deform_view.deform_frames_view), and its size is reported
 with the share of the frames' block.
 """
 
@@ -16,7 +16,7 @@ import time
 import numpy as np
 from bench_deform_motions import end_groups, load_shape, motion
 
-from sakecli.cli.view import deform_frames_view
+from sakecli.cli.deform_view import deform_frames_view
 from sakecli.core.deform import deformer as core
 
 

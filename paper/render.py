@@ -18,6 +18,7 @@ import os
 
 import numpy as np
 
+import sakecli.data
 from sakecli.core.deform.mesh import vertex_normals
 from sakecli.io.mesh import read_geometry
 
@@ -35,7 +36,7 @@ __all__ = [
     "lightstage_images",
 ]
 
-MESH_DIR = os.path.join(os.path.dirname(__file__), "meshes")
+MESH_DIR = os.path.join(os.path.dirname(sakecli.data.__file__), "meshes")  # the meshes shipped with the package
 
 
 # --------------------------------------------------------------------------- meshes

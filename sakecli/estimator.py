@@ -207,6 +207,7 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
 
     def __init__(
         self,
+        *,
         n_components=2,
         n_neighbors=None,
         n_geodesic_neighbors=None,

@@ -400,3 +400,9 @@ def test_fits_the_core_cannot_make_are_refused_naming_the_parameter():
     # neighborhoods of 4 points along a line that do not overlap: the embedding is not determined
     with pytest.raises(ValueError, match="do not overlap enough .* raise n_geodesic_neighbors"):
         SAKE(n_components=1, n_neighbors=20, n_geodesic_neighbors=3).fit(X[:, :1])
+
+
+def test_the_parameters_are_keyword_only_as_in_scikit_learn():
+    with pytest.raises(TypeError):
+        SAKE(3)
+    assert SAKE(n_components=3).n_components == 3

@@ -374,7 +374,7 @@ def plot(artifact, out_path, color, rest_path):
 @handle_errors
 def view(run, out_path, color):
     """One self-contained interactive HTML page of an embedding (2-D/3-D) or a deformation."""
-    from .view import write_view
+    from .view_run import write_view
 
     _echo(f"view           {write_view(run, out_path, color)}")
 

@@ -19,10 +19,11 @@ import io
 import json
 import math
 import os
+from importlib import resources
 
 import numpy as np
 
-from ..errors import ArtifactError, SakeError
+from ..errors import SakeError
 from ..extras import require
 
 go = require("plotly.graph_objects", "view", "sake view")
@@ -88,11 +89,11 @@ class ViewFigure(go.Figure):
 # arrays in, figure out
 
 
-def _b64(arr, dtype):
+def b64(arr, dtype):
     return base64.b64encode(np.ascontiguousarray(arr, dtype=dtype).tobytes()).decode("ascii")
 
 
-def _gz64(arr, dtype):
+def gz64(arr, dtype):
     return base64.b64encode(gzip.compress(np.ascontiguousarray(arr, dtype=dtype).tobytes(), 6, mtime=0)).decode("ascii")
 
 
@@ -223,16 +224,16 @@ def view(
         "shown": int(rows.size),
         "color": color,
         "notes": notes,
-        "rows": _b64(rows, "<i4"),
-        "colors": {k: _b64(v[rows], "<f4") for k, v in colors.items()},
+        "rows": b64(rows, "<i4"),
+        "colors": {k: b64(v[rows], "<f4") for k, v in colors.items()},
         "names": [str(names[i]) for i in rows] if names is not None else None,
         "checks": _checks_table(checks),
     }
     marked = np.flatnonzero(distortion[rows] >= FLAG_DISTORTION) if distortion is not None else np.zeros(0, int)
-    data["marked"] = _b64(marked, "<i4")
+    data["marked"] = b64(marked, "<i4")
     if neighbors is not None:
         nb = _neighbour_rows(neighbors, rows, n)
-        data["neighbors"] = _gz64(nb, "<i4")
+        data["neighbors"] = gz64(nb, "<i4")
         data["K"] = int(nb.shape[1] - 1)
     if images is not None:
         data["thumbnails"], note = thumbnails([images[i] for i in rows], thumbnail_budget)
@@ -410,392 +411,8 @@ def thumbnails(images, budget=THUMBNAIL_BUDGET, side=THUMBNAIL_SIDE):
 # deformations
 
 
-def deform_view(rest, deformed, faces=None, handle_indices=(), handle_group=None, groups=(), title=None):
-    """Rest and deformed shape side by side in 3-D (rotate each), handles marked by group.
-
-    Parameters
-    ----------
-    rest, deformed : (n, 3) arrays
-    faces : (f, 3) int triangles, optional (None: a point set)
-    handle_indices : (h,) int, handle_group : (h,) int group of each, groups : names of the groups
-    title : str, optional
-
-    Returns
-    -------
-    ViewFigure
-    """
-    from plotly.subplots import make_subplots
-
-    rest, deformed = np.asarray(rest, float), np.asarray(deformed, float)
-    if rest.shape != deformed.shape or rest.ndim != 2 or rest.shape[1] != 3:
-        raise ValueError(f"rest and deformed must both be (n, 3), got {rest.shape} and {deformed.shape}")
-    hi = np.asarray(handle_indices, np.int64)
-    hg = np.zeros(hi.size, np.int64) if handle_group is None else np.asarray(handle_group, np.int64)
-    fig = make_subplots(
-        rows=1,
-        cols=2,
-        specs=[[{"type": "scene"}, {"type": "scene"}]],
-        subplot_titles=("rest", "deformed"),
-        horizontal_spacing=0.02,
-    )
-    fig = ViewFigure(fig, page_data={"n": int(rest.shape[0]), "dim": 3, "deform": True, "notes": [], "checks": None})
-    for col, V in ((1, rest), (2, deformed)):
-        if faces is not None and len(faces):
-            F = np.asarray(faces, np.int64)
-            fig.add_trace(
-                go.Mesh3d(
-                    x=V[:, 0],
-                    y=V[:, 1],
-                    z=V[:, 2],
-                    i=F[:, 0],
-                    j=F[:, 1],
-                    k=F[:, 2],
-                    color="#c9cfdf",
-                    name="surface",
-                    showlegend=col == 1,
-                    hoverinfo="skip",
-                    lighting=dict(ambient=0.55, diffuse=0.7, specular=0.1),
-                    lightposition=dict(x=1000, y=2000, z=3000),
-                ),
-                row=1,
-                col=col,
-            )
-        else:
-            fig.add_trace(
-                go.Scatter3d(
-                    x=V[:, 0],
-                    y=V[:, 1],
-                    z=V[:, 2],
-                    mode="markers",
-                    name="points",
-                    marker=dict(size=2, color="#7f8ca8"),
-                    showlegend=col == 1,
-                    hovertemplate="x %{x:.4g}<br>y %{y:.4g}<br>z %{z:.4g}<extra></extra>",
-                ),
-                row=1,
-                col=col,
-            )
-        for g in np.unique(hg):
-            sel = hi[hg == g]
-            name = str(groups[g]) if g < len(groups) else f"group {g}"
-            fig.add_trace(
-                go.Scatter3d(
-                    x=V[sel, 0],
-                    y=V[sel, 1],
-                    z=V[sel, 2],
-                    mode="markers",
-                    name=f"handle '{name}' ({sel.size})",
-                    legendgroup=f"h{g}",
-                    showlegend=col == 1,
-                    marker=dict(size=3, color=HANDLE_COLORS[g % len(HANDLE_COLORS)]),
-                    hovertemplate=f"handle {html.escape(name)}<extra></extra>",
-                ),
-                row=1,
-                col=col,
-            )
-    fig.update_layout(
-        title=dict(text=html.escape(title or "SAKE deformation"), x=0.01),
-        template="plotly_white",
-        margin=dict(l=0, r=0, t=60, b=0),
-        legend=dict(orientation="h", y=-0.02),
-        scene=dict(aspectmode="data", camera=DEFORM_CAMERA),
-        scene2=dict(aspectmode="data", camera=DEFORM_CAMERA),
-    )
-    return fig
-
-
-def deform_frames_view(rest, frames, faces=None, handle_indices=(), handle_group=None, groups=(), title=None, fps=10):
-    """The rest shape beside a frame sequence, with a timeline slider and a play button over every frame.
-
-    The right panel is :func:`deform_view`'s deformed shape at frame 1; the page moves its mesh (or points)
-    and its handle markers to the frame the slider or the play button picks.  The frames travel in the page
-    as one gzipped block of 16-bit coordinates over the frames' bounding box (at most 1/131,070 of its side
-    off: far below a pixel), decoded once in the browser.
-
-    Parameters
-    ----------
-    rest : (n, 3), frames : (f, n, 3)
-    faces, handle_indices, handle_group, groups, title : as for :func:`deform_view`
-    fps : frames per second of the play button
-
-    Returns
-    -------
-    ViewFigure
-    """
-    frames = np.asarray(frames, float)
-    rest = np.asarray(rest, float)
-    if frames.ndim != 3 or frames.shape[1:] != rest.shape or not len(frames):
-        raise ValueError(f"frames must be (f, n, 3) with the rest shape's n, got {frames.shape} for {rest.shape}")
-    if not np.isfinite(frames).all():
-        raise ValueError("frames hold NaN or infinite coordinates")
-    fig = deform_view(rest, frames[0], faces, handle_indices, handle_group, groups, title)
-    hi = np.asarray(handle_indices, np.int64)
-    hg = np.zeros(hi.size, np.int64) if handle_group is None else np.asarray(handle_group, np.int64)
-    kinds = np.unique(hg)
-    lo, top = frames.min(axis=(0, 1)), frames.max(axis=(0, 1))
-    scale = np.where(top > lo, (top - lo) / 65535.0, 1.0)
-    q = np.rint((frames - lo) / scale).astype("<u2")
-    per_panel = 1 + kinds.size  # deform_view's traces of one panel: the shape, then one per handle group
-    fig._page_data["frames"] = {
-        "count": int(len(frames)),
-        "n": int(rest.shape[0]),
-        "fps": float(fps),
-        "lo": [float(v) for v in lo],
-        "scale": [float(v) for v in scale],
-        "positions": _gz64(q, "<u2"),
-        "shape_trace": per_panel,
-        "handle_traces": [[per_panel + 1 + k, _b64(hi[hg == g], "<i4")] for k, g in enumerate(kinds)],
-    }
-    fig.layout.annotations[1].text = f"frame 1 of {len(frames)}"
-    return fig
-
-
-#: both shapes seen from the same distant corner, so that tall shapes fit their panel
-DEFORM_CAMERA = dict(eye=dict(x=2.4, y=2.4, z=1.5))
-
-
 # ---------------------------------------------------------------------------------------------------
 # artifacts in
-
-
-def _artifact_of(path):
-    """(embedding.h5 or deform.h5 path, stage) of a run folder or an artifact."""
-    from ..io.hdf5 import read_provenance
-
-    if os.path.isdir(path):
-        for name, stage in (("embedding.h5", "solve"), ("deform.h5", "deform")):
-            if os.path.isfile(os.path.join(path, name)):
-                return os.path.join(path, name), stage
-        raise SakeError(
-            f"'{path}' holds neither embedding.h5 nor deform.h5: give a run folder after `sake run` "
-            f"or `sake deform`, or one of those files"
-        )
-    if not os.path.exists(path):
-        raise SakeError(f"'{path}' does not exist")
-    stage = read_provenance(path)["stage"]
-    if stage not in ("solve", "deform"):
-        raise ArtifactError(
-            f"'{path}' is a '{stage}' artifact; `sake view` shows embedding.h5 or deform.h5 (or their run folder)"
-        )
-    return path, stage
-
-
-def view_path(path, color=None, max_points=None):
-    """The view of a run folder or artifact (embedding.h5 or deform.h5).
-
-    Parameters
-    ----------
-    path : str
-    color : str, optional: truth, truth[j], distortion, mds_residual, relative_position_error,
-        component, or a .npy/.csv/.txt file of one value per point
-    max_points : int, optional (default :data:`MAX_POINTS`)
-
-    Returns
-    -------
-    ViewFigure, and the files it read (list of str)
-    """
-    from ..io.hdf5 import read_artifact
-
-    art_path, stage = _artifact_of(path)
-    art = read_artifact(art_path, stage)
-    folder = os.path.dirname(os.path.abspath(art_path))
-    if stage == "deform":
-        if color is not None:
-            raise SakeError("--color applies to embeddings; a deformation view colours its handles by group")
-        return _deform_of_artifact(art, folder), [art_path]
-    n = art["Z"].shape[0]
-    colors = _artifact_colors(art, folder)
-    key, user = _resolve_color(color, colors, n)
-    if user is not None:
-        colors = {key: user, **colors}
-    neighbors, note = _run_neighbourhoods(art, folder)
-    names = (
-        [s.decode("utf-8", "replace") if isinstance(s, bytes) else str(s) for s in art["names"]]
-        if "names" in art.datasets
-        else None
-    )
-    images = _run_images(art, names)
-    checks = {k[len("check_") :]: v for k, v in art.attrs.items() if k.startswith("check_")}
-    checks.update({k: art.attrs[k] for k in ("spectral_gap", "affine_error", "rigid_error") if k in art.attrs})
-    checks["ambiguity"] = art.attrs.get("selection_ambiguity")
-    run = os.path.basename(folder)
-    title = f"{run}: {n:,} points in {art['Z'].shape[1]}-D" + (
-        f", {art.attrs['landmarks']:,} landmarks" if "landmarks" in art.attrs else ""
-    )
-    notes = [note] if note else []
-    if images is None and names is not None and art.attrs.get("image_folder"):
-        notes.append(f"no thumbnails: the image folder '{art.attrs['image_folder']}' is gone or changed")
-    fig = view(
-        art["Z"],
-        images=images,
-        color=key,
-        names=names,
-        distortion=art["distortion"],
-        neighbors=neighbors,
-        colors=colors,
-        checks=checks,
-        title=title,
-        notes=notes,
-        max_points=max_points,
-    )
-    return fig, [art_path]
-
-
-def _artifact_colors(art, folder):
-    """Colour options of an embedding.h5: every truth column, the per-point datasets, the component."""
-    colors = {}
-    U = art.datasets.get("truth")
-    if U is not None:
-        U = np.asarray(U, float).reshape(U.shape[0], -1)
-        for j in range(U.shape[1]):
-            colors[f"truth[{j}]"] = U[:, j]
-    for key in ("distortion", "mds_residual", "relative_position_error"):
-        colors[key] = np.asarray(art[key], float)
-    labels = _component_labels(art, folder)
-    if labels is not None:
-        colors["component"] = labels
-    return colors
-
-
-def _resolve_color(color, colors, n):
-    """(colour key, values read from a user file or None) for --color."""
-    if color is None:
-        return ("truth[0]" if "truth[0]" in colors else "distortion"), None
-    if color == "truth":
-        color = "truth[0]"
-    if color in colors:
-        return color, None
-    ext = os.path.splitext(color)[1].lower()
-    if ext in (".npy", ".csv", ".txt") or os.path.isfile(color):
-        return os.path.basename(color), _read_values(color, n)
-    raise SakeError(
-        f"--color '{color}': no such colour; choose one of {', '.join(colors)} or a .npy/.csv/.txt "
-        f"file with one value per point"
-    )
-
-
-def _read_values(path, n):
-    """One float per point from a .npy or text file (a clear error otherwise)."""
-    if not os.path.isfile(path):
-        raise SakeError(f"--color file '{path}' does not exist")
-    try:
-        v = (
-            np.load(path, allow_pickle=False)
-            if path.lower().endswith(".npy")
-            else np.loadtxt(path, delimiter="," if path.lower().endswith(".csv") else None, ndmin=1)
-        )
-        v = np.asarray(v, dtype=float)
-    except (OSError, ValueError, EOFError) as exc:
-        raise SakeError(f"--color file '{path}' cannot be read as numbers: {exc}") from None
-    if v.ndim == 2 and v.shape[1] == 1:
-        v = v[:, 0]
-    if v.ndim != 1 or v.shape[0] != n:
-        raise SakeError(f"--color file '{path}' holds shape {v.shape}; it needs one value per point ({n})")
-    return v
-
-
-def _graph_and_neighbourhoods(folder, art):
-    """graph.h5 and neighborhoods.h5 of the run when they are the ones embedding.h5 was built from."""
-    from ..io.hdf5 import read_artifact
-
-    arts = {}
-    for stage, name in (("graph", "graph.h5"), ("neighborhoods", "neighborhoods.h5")):
-        path = os.path.join(folder, name)
-        if not os.path.isfile(path):
-            return None
-        arts[stage] = read_artifact(path, stage)
-        if arts[stage].checksum not in art.provenance["inputs"].values():
-            return None
-    return arts
-
-
-def _component_labels(art, folder):
-    arts = _graph_and_neighbourhoods(folder, art)
-    if arts is None or "landmark_rows" in arts["graph"].datasets:
-        return None
-    g = arts["graph"]
-    return np.asarray(g["labels"], float)[g["inverse"][art["input_rows"]]]
-
-
-def _run_neighbourhoods(art, folder):
-    """(n_rows, K + 1) neighbourhoods in Z's rows (-1 at placed points), and a note when there are none."""
-    arts = _graph_and_neighbourhoods(folder, art)
-    if arts is None:
-        return None, "no neighbourhoods: graph.h5 / neighborhoods.h5 are missing or not this embedding's"
-    g, index = arts["graph"], np.asarray(arts["neighborhoods"]["index"], np.int64)
-    input_rows = np.asarray(art["input_rows"], np.int64)
-    n_input = int(g.attrs.get("n_data", g.attrs["n_input"]))
-    z_row = np.full(n_input, -1, np.int64)
-    z_row[input_rows] = np.arange(input_rows.size)
-    base = np.asarray(g["landmark_rows"], np.int64) if "landmark_rows" in g.datasets else None
-    members = z_row[
-        np.asarray(g["unique_rows"], np.int64)[index]
-    ]  # (m, K + 1): Z rows of each distinct point's neighbourhood
-    of_input = np.full(n_input, -1, np.int64)  # the distinct point of each input row
-    if base is None:
-        of_input = np.asarray(g["inverse"], np.int64)
-    else:
-        of_input[base] = g["inverse"]
-    u = of_input[input_rows]
-    out = np.where(u[:, None] >= 0, members[np.maximum(u, 0)], -1)
-    out[:, 0] = np.arange(input_rows.size)  # a placed point has only itself
-    note = None
-    if base is not None:
-        note = (
-            f"landmark run: clicking one of the {base.size:,} landmarks highlights its neighbourhood; the "
-            f"other points were placed from the landmarks and have none"
-        )
-    return out, note
-
-
-def _run_images(art, names):
-    """The image files of an image run, when its folder still holds them."""
-    from .plot import artifact_images
-
-    if names is None or artifact_images(art) is None:
-        return None
-    return [os.path.join(art.attrs["image_folder"], name) for name in names]
-
-
-def _deform_of_artifact(art, folder):
-    from ..io.hdf5 import read_artifact
-    from ..io.mesh import read_geometry
-
-    V = np.asarray(art["positions"], float)
-    path = os.path.join(folder, "deform_neighborhoods.h5")
-    if not os.path.isfile(path):
-        raise SakeError(f"'{path}' is missing: `sake view` takes the rest shape from it; rerun `sake deform`")
-    nb = read_artifact(path, "deform_neighborhoods")
-    rest = np.asarray(nb["P"], float)[: V.shape[0]] * float(nb.attrs["diag"]) + np.asarray(nb["centre"], float)
-    faces = None
-    mesh_file = art.attrs.get("mesh_file")
-    if art.attrs.get("n_faces") and mesh_file and os.path.isfile(os.path.join(folder, mesh_file)):
-        _, faces = read_geometry(os.path.join(folder, mesh_file))
-    groups = list(art.attrs.get("groups") or [])
-    if "frame_positions" in art.datasets:
-        frames = np.asarray(art["frame_positions"], float)
-        residual = np.asarray(art["frame_residual"], float) if "frame_residual" in art.datasets else np.nan
-        title = (
-            f"{os.path.basename(folder)}: {V.shape[0]:,} {'vertices' if faces is not None else 'points'}, "
-            f"{len(frames)} frames, max handle residual {np.max(residual):.1e}"
-        )
-        return deform_frames_view(
-            rest, frames, faces, art["handle_indices"], art.datasets.get("handle_group"), groups, title
-        )
-    title = (
-        f"{os.path.basename(folder)}: {V.shape[0]:,} {'vertices' if faces is not None else 'points'}, "
-        f"max handle residual {art.attrs.get('max_handle_residual', float('nan')):.1e}"
-    )
-    return deform_view(rest, V, faces, art["handle_indices"], art.datasets.get("handle_group"), groups, title)
-
-
-def check_html_output(out, inputs=()):
-    """Refuse an output that is not .html, is an input, or is a file sakecli did not write."""
-    from ..io.safety import check_target
-
-    if os.path.splitext(out)[1].lower() not in (".html", ".htm"):
-        raise SakeError(f"-o '{out}': `sake view` writes an HTML page; give a file name ending in .html")
-    check_target(out, {p: "an input of the view" for p in inputs})
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -807,6 +424,11 @@ def _script_json(value):
     return json.dumps(value, separators=(",", ":")).replace("</", "<\\/")
 
 
+def _page_part(name):
+    """A part of the page shipped as package data (``sakecli/cli/page/``): its style, body and script."""
+    return resources.files("sakecli.cli").joinpath("page", name).read_text(encoding="utf-8")
+
+
 def page_html(fig, data):
     """The page: plotly.js, the figure, the page's data and its script, in one HTML file."""
     from plotly.offline import get_plotlyjs
@@ -814,235 +436,9 @@ def page_html(fig, data):
     title = html.escape(str(fig.layout.title.text or "SAKE view"))
     return (
         PAGE_HEAD + f'<html lang="en"><head><meta charset="utf-8"><title>{title}</title>'
-        f"<style>{PAGE_CSS}</style></head><body>\n{PAGE_BODY}\n"
+        f"<style>{_page_part('view.css')}</style></head><body>\n{_page_part('body.html')}\n"
         f"<script>{get_plotlyjs()}</script>\n"
         f'<script id="sake-figure" type="application/json">{fig.to_json()}</script>\n'
         f'<script id="sake-data" type="application/json">{_script_json(data)}</script>\n'
-        f"<script>{PAGE_JS}</script>\n</body></html>\n"
+        f"<script>{_page_part('view.js')}</script>\n</body></html>\n"
     )
-
-
-PAGE_CSS = """
-body{font:13px/1.35 system-ui,sans-serif;margin:0;color:#222}
-#sake-notes{padding:4px 10px;color:#444} #sake-notes div{margin:1px 0}
-#sake-main{display:flex;height:calc(100vh - 40px);min-height:420px}
-#sake-plot{flex:1;min-width:300px}
-#sake-side{width:270px;padding:8px;border-left:1px solid #ddd;overflow:auto}
-#sake-side h3{font-size:13px;margin:10px 0 4px}
-#sake-thumb{max-width:128px;image-rendering:pixelated;display:none;border:1px solid #ccc}
-#sake-timeline{display:none;padding:4px 10px;align-items:center;gap:8px}
-#sake-timeline input{flex:1;max-width:640px} #sake-play{min-width:56px}
-table{border-collapse:collapse} td{padding:1px 6px 1px 0} .bad{color:#c00;font-weight:600}
-"""
-
-PAGE_BODY = """<div id="sake-notes"></div>
-<div id="sake-timeline"><button id="sake-play" type="button">play</button>
-<input id="sake-frame" type="range" min="1" max="1" step="1" value="1"> <span id="sake-frame-label"></span></div>
-<div id="sake-main"><div id="sake-plot"></div><div id="sake-side">
-<label id="sake-color-label">colour <select id="sake-color"></select></label>
-<h3>point</h3><div id="sake-hover"><img id="sake-thumb" alt=""><div id="sake-hover-text">hover a point</div></div>
-<h3>neighbourhood</h3><div id="sake-selection" data-count="0">click a point</div>
-<h3>self-check</h3><div id="sake-check">not given</div>
-</div></div>"""
-
-PAGE_JS = r"""
-(function () {
-  "use strict";
-  const marks = window.sakeMarks = {script: performance.now()};  // ms from navigation, for benchmarks
-  const D = JSON.parse(document.getElementById("sake-data").textContent);
-  const fig = JSON.parse(document.getElementById("sake-figure").textContent);
-  marks.parsed = performance.now();
-  const gd = document.getElementById("sake-plot");
-  const TYPES = {f4: Float32Array, f8: Float64Array, i1: Int8Array, u1: Uint8Array, i2: Int16Array,
-                 u2: Uint16Array, i4: Int32Array, u4: Uint32Array};
-  function bytes(s) {
-    const bin = atob(s), out = new Uint8Array(bin.length);
-    for (let i = 0; i < bin.length; i++) out[i] = bin.charCodeAt(i);
-    return out;
-  }
-  function typed(s, T) { return new T(bytes(s).buffer); }
-  async function gunzip(s, T) {
-    const stream = new Blob([bytes(s)]).stream().pipeThrough(new DecompressionStream("gzip"));
-    return new T(await new Response(stream).arrayBuffer());
-  }
-  // plotly's base64 arrays as typed arrays, so that the page and plotly share them
-  function decode(v) {
-    if (v && typeof v === "object" && !Array.isArray(v)) {
-      if (typeof v.bdata === "string" && TYPES[v.dtype] && !v.shape) return typed(v.bdata, TYPES[v.dtype]);
-      for (const k of Object.keys(v)) v[k] = decode(v[k]);
-    } else if (Array.isArray(v)) { for (let i = 0; i < v.length; i++) v[i] = decode(v[i]); }
-    return v;
-  }
-  fig.data = decode(fig.data);
-  if (D.deform) document.getElementById("sake-side").style.display = "none";
-  const notes = document.getElementById("sake-notes");
-  for (const line of D.notes || []) { const div = document.createElement("div"); div.textContent = line; notes.appendChild(div); }
-  const main = fig.data[0], three = D.dim === 3;
-  const rows = D.rows ? typed(D.rows, Int32Array) : null;
-  const marked = D.marked ? typed(D.marked, Int32Array) : new Int32Array(0);
-  const colors = {};
-  for (const k of Object.keys(D.colors || {})) colors[k] = typed(D.colors[k], Float32Array);
-  let neighbors = null, members = new Int32Array(0);
-  const esc = s => String(s).replace(/[&<>"]/g, c => ({"&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;"}[c]));
-  const fmt = v => (v === undefined || v === null || Number.isNaN(v)) ? "n/a" : Number(v).toPrecision(4);
-
-  // the drawn row of a hovered or clicked point
-  function drawnRow(pt) {
-    if (pt.curveNumber === 0) return pt.pointNumber;
-    if (pt.curveNumber === 1) return marked[pt.pointNumber];
-    if (pt.curveNumber === 2) return members[pt.pointNumber];
-    return -1;
-  }
-  function describe(s) {
-    const index = rows ? rows[s] : s;
-    const lines = ["index " + index];
-    if (D.names) lines.push("name " + esc(D.names[s]));
-    const c = [main.x[s], main.y[s]].concat(three ? [main.z[s]] : []);
-    lines.push("coordinates " + c.map(fmt).join(", "));
-    if (colors.distortion) lines.push("distortion " + fmt(colors.distortion[s]));
-    if (D.color !== "distortion" && colors[D.color]) lines.push(esc(D.color) + " " + fmt(colors[D.color][s]));
-    return lines;
-  }
-  function onHover(ev) {
-    if (D.deform || !ev.points || !ev.points.length) return;
-    const s = drawnRow(ev.points[0]);
-    if (s < 0) return;
-    const box = document.getElementById("sake-hover-text");
-    box.innerHTML = describe(s).map(l => "<div>" + l + "</div>").join("");
-    box.dataset.row = String(s);
-    box.dataset.index = String(rows ? rows[s] : s);
-    const img = document.getElementById("sake-thumb");
-    const uri = D.thumbnails ? D.thumbnails[s] : null;
-    if (uri) { img.src = uri; img.style.display = "block"; img.dataset.row = String(s); }
-    else { img.removeAttribute("src"); img.style.display = "none"; delete img.dataset.row; }
-  }
-  function select(s) {
-    const out = document.getElementById("sake-selection");
-    let list = [s];
-    if (neighbors) {
-      list = [];
-      for (let j = 0; j <= D.K; j++) { const m = neighbors[s * (D.K + 1) + j]; if (m >= 0) list.push(m); }
-    }
-    members = Int32Array.from(list);
-    const pick = a => Float32Array.from(members, m => a[m]);
-    const upd = {x: [pick(main.x)], y: [pick(main.y)]};
-    if (three) upd.z = [pick(main.z)];
-    Plotly.restyle(gd, upd, [2]);
-    out.dataset.count = String(members.length);
-    out.dataset.row = String(s);
-    const index = rows ? rows[s] : s;
-    out.textContent = neighbors
-      ? "point " + index + ": " + members.length + " of its K + 1 = " + (D.K + 1) + " neighbourhood members highlighted"
-        + (members.length < D.K + 1 ? " (the others are not drawn, or it is a placed point)" : "")
-      : "point " + index + " (no neighbourhoods in this view)";
-  }
-  function onClick(ev) {
-    if (D.deform || !ev.points || !ev.points.length) return;
-    const s = drawnRow(ev.points[0]);
-    if (s >= 0) window.sake.select(s);
-  }
-  function colorSelector() {
-    const sel = document.getElementById("sake-color");
-    const keys = Object.keys(colors);
-    if (!keys.length) { document.getElementById("sake-color-label").style.display = "none"; return; }
-    for (const k of keys) { const o = document.createElement("option"); o.value = k; o.textContent = k; sel.appendChild(o); }
-    sel.value = D.color;
-    sel.addEventListener("change", () => {
-      D.color = sel.value;
-      Plotly.restyle(gd, {"marker.color": [colors[sel.value]], "marker.colorbar.title.text": sel.value}, [0]);
-    });
-  }
-  function checkPanel() {
-    const C = D.checks, el = document.getElementById("sake-check");
-    if (!C) return;
-    let h = "<table><tr><td>figure</td><td>value</td><td>limit</td></tr>";
-    for (const [name, v, lim, bad] of C.rows)
-      h += "<tr" + (bad ? ' class="bad"' : "") + "><td>" + esc(name) + "</td><td>" + fmt(v) + "</td><td>" + fmt(lim) + "</td></tr>";
-    for (const [name, v] of C.extra) h += "<tr><td>" + esc(name) + "</td><td>" + fmt(v) + "</td><td></td></tr>";
-    h += "</table>";
-    h += C.failures.length ? C.failures.map(f => '<div class="bad">' + esc(f) + "</div>").join("")
-                           : "<div>passed</div>";
-    h += "<div>marked: " + marked.length + " drawn points with distortion &ge; log 2 / 2 (every folded point)</div>";
-    el.innerHTML = h;
-  }
-  // the pixel position of a drawn row inside the plot element (2-D), for tests and tools
-  function pixelOf(s) {
-    const fl = gd._fullLayout;
-    return [fl.xaxis._offset + fl.xaxis.l2p(main.x[s]), fl.yaxis._offset + fl.yaxis.l2p(main.y[s])];
-  }
-  // a frames run: the slider and the play button move the deformed panel's shape and handles
-  let frameData = null, playing = null;
-  function showFrame(k) {
-    const F = D.frames, n = F.n;
-    k = Math.max(1, Math.min(F.count, Math.round(k)));
-    const base = (k - 1) * n * 3, xyz = [new Float32Array(n), new Float32Array(n), new Float32Array(n)];
-    for (let i = 0; i < n; i++)
-      for (let a = 0; a < 3; a++) xyz[a][i] = F.lo[a] + F.scale[a] * frameData[base + 3 * i + a];
-    const traces = [F.shape_trace], upd = {x: [xyz[0]], y: [xyz[1]], z: [xyz[2]]};
-    for (const [trace, rows] of handleRows) {
-      traces.push(trace);
-      for (let a = 0; a < 3; a++) upd["xyz"[a]].push(Float32Array.from(rows, r => xyz[a][r]));
-    }
-    const label = "frame " + k + " of " + F.count;
-    document.getElementById("sake-frame").value = String(k);
-    document.getElementById("sake-frame-label").textContent = label;
-    window.sake.frame = k;
-    return Plotly.restyle(gd, upd, traces).then(() => Plotly.relayout(gd, {"annotations[1].text": label}));
-  }
-  let handleRows = [];
-  function timeline(q) {
-    frameData = q;
-    marks.frames = performance.now();
-    handleRows = D.frames.handle_traces.map(([trace, rows]) => [trace, typed(rows, Int32Array)]);
-    const bar = document.getElementById("sake-timeline"), slider = document.getElementById("sake-frame");
-    const button = document.getElementById("sake-play");
-    bar.style.display = "flex";
-    slider.max = String(D.frames.count);
-    document.getElementById("sake-frame-label").textContent = "frame 1 of " + D.frames.count;
-    slider.addEventListener("input", () => { stop(); showFrame(Number(slider.value)); });
-    function stop() { if (playing) { clearTimeout(playing); playing = null; button.textContent = "play"; } }
-    function tick() {
-      const next = window.sake.frame >= D.frames.count ? 1 : window.sake.frame + 1;
-      showFrame(next).then(() => { if (playing) playing = setTimeout(tick, 1000 / D.frames.fps); });
-    }
-    button.addEventListener("click", () => {
-      if (playing) { stop(); return; }
-      button.textContent = "pause";
-      playing = setTimeout(tick, 0);
-    });
-  }
-  const config = {responsive: true, displaylogo: false, scrollZoom: true};
-  marks.decoded = performance.now();
-  Plotly.newPlot(gd, fig.data, fig.layout, config).then(() => {
-    marks.plotted = performance.now();
-    gd.on("plotly_hover", onHover);
-    gd.on("plotly_click", onClick);
-    colorSelector();
-    checkPanel();
-    // the neighbourhoods are decoded once the figure is up; a click before that waits for them
-    const loaded = D.neighbors ? gunzip(D.neighbors, Int32Array).then(a => { neighbors = a; marks.neighbors = performance.now(); })
-                   : D.frames ? gunzip(D.frames.positions, Uint16Array).then(timeline)
-                   : Promise.resolve();
-    window.sake = {data: D, gd: gd, pixelOf: pixelOf, loaded: loaded, frame: 1,
-                   select: s => loaded.then(() => select(s)),
-                   showFrame: k => loaded.then(() => showFrame(k))};
-    requestAnimationFrame(() => requestAnimationFrame(() => {
-      window.sakeReady = performance.now();
-      document.body.dataset.ready = "1";
-    }));
-  }).catch(err => { console.error("sake view: " + err); });
-})();
-"""
-
-
-def write_view(path, out=None, color=None, max_points=None):
-    """`sake view`: write the page of a run folder or artifact; returns the page's path.
-
-    Everything is read and checked before the page is written; the page replaces only a page
-    sakecli wrote, never an input or another file.
-    """
-    art_path, _ = _artifact_of(path)
-    out = out or os.path.join(os.path.dirname(os.path.abspath(art_path)), "view.html")
-    check_html_output(out, (art_path, color if color and os.path.isfile(color) else None))
-    fig, _ = view_path(art_path, color, max_points)
-    return fig.save(out)

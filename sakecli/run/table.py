@@ -38,7 +38,7 @@ class Stage:
     help: str = ""
 
 
-_DATA_KEYS = (
+DATA_KEYS = (
     "data.path",
     "data.dataset",
     "data.truth",
@@ -57,7 +57,7 @@ STAGE_TABLE = (
     Stage(
         "graph",
         ("data",),
-        _DATA_KEYS + ("dim", "graph.k", "graph.algorithm", "graph.components", "graph.denoise", "solve.landmarks"),
+        DATA_KEYS + ("dim", "graph.k", "graph.algorithm", "graph.components", "graph.denoise", "solve.landmarks"),
         (
             "sakecli.core.graph",
             "sakecli.core.denoise",
