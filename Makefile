@@ -42,7 +42,7 @@ test-all:
 figures:
 	cd "$(ROOT)" && $(PYTHON) -m paper.figures --out figures
 
-# a few figures on small inputs (also run by tests/test_figures.py)
+# a few figures on small inputs (also run by tests/cli/test_figures.py)
 figures-smoke:
 	cd "$(ROOT)" && $(PYTHON) -m paper.figures --smoke --out figures/smoke
 

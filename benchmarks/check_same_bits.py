@@ -24,7 +24,7 @@ import numpy as np
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
-#: overrides that keep each run small (the same as tests/test_shipped_configs.py)
+#: overrides that keep each run small (the same as tests/run/test_shipped_configs.py)
 SMALLER = {
     "demo_swiss_roll.yaml": ["data.n=400"],
     "fig02_flat_patch.yaml": ["data.n=300"],
@@ -70,7 +70,7 @@ for name, generator, args, params in cases:
 
 
 def blob_images(folder, n, size=12, seed=0):
-    """n small grayscale PNGs of a Gaussian blob at random positions (as tests/test_shipped_configs.py)."""
+    """n small grayscale PNGs of a Gaussian blob at random positions (as tests/run/test_shipped_configs.py)."""
     import imageio.v3 as iio
 
     os.makedirs(folder)

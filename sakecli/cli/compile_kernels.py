@@ -31,7 +31,7 @@ KERNEL_MODULES = (
 )
 
 #: kernels no front end calls: the reference implementations the tests check the compiled placement against
-#: (:func:`sakecli.core.transform.transform_chunk`, tests/test_placement_kernels.py)
+#: (:func:`sakecli.core.transform.transform_chunk`, tests/core/test_placement_kernels.py)
 REFERENCE_KERNELS = (
     "kernels.local._seeded_adjacency",
     "kernels.local._affine_weights",

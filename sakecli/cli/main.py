@@ -23,7 +23,7 @@ from .signals import (
 )
 
 # the stage layer (h5py, scipy, numba, ...) is imported by the commands that run stages, so that
-# `sake --help`, `sake inspect` and a refused config start at once (tests/test_startup.py)
+# `sake --help`, `sake inspect` and a refused config start at once (tests/cli/test_startup.py)
 
 
 def _echo(text):

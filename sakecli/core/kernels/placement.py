@@ -10,7 +10,7 @@ in scratch held once per work block and with the small symmetric
 eigenproblems (the tangent plane's r x r with r <= D, the Rayleigh-Ritz d x d
 of the local MDS, the affine weights' d x d) solved by Jacobi rotations
 instead of LAPACK calls: per point that was most of the time.  Results agree
-with the step-by-step path to rounding (tests/test_placement_kernels.py).
+with the step-by-step path to rounding (tests/core/test_placement_kernels.py).
 """
 
 import numpy as np

@@ -16,7 +16,7 @@ from sakecli.cli.main import main
 from sakecli.data.generators import swiss_roll
 from sakecli.run.runner import NEIGHBORS_MEMORY
 
-from .conftest import snapshot
+from ..conftest import snapshot
 
 # -- the (k, K) pair remembered after a failed self-check ------------------------------------------------------------
 

@@ -1,7 +1,7 @@
 """Reliability, round four (issue 31): no write through a planted link, no silent hole in the data, nothing of
 the user's counted as sakecli's, a closed stdout or a vanished input named, every signal honoured.
 
-The signals (M1) are in tests/test_reliability_runtime.py beside the earlier ones.
+The signals (M1) are in tests/run/test_reliability_runtime.py beside the earlier ones.
 """
 
 import errno
@@ -19,7 +19,7 @@ from hypothesis import strategies as st
 from sakecli.data.generators import swiss_roll
 from sakecli.io import hdf5 as art
 
-from .conftest import snapshot
+from ..conftest import snapshot
 
 ROLL = {
     "data": {"generator": "swiss_roll", "n": 400, "seed": 0},
@@ -290,7 +290,7 @@ def test_a_cache_that_cannot_be_written_leaves_the_run_and_the_cache_consistent(
 # refused (exit 2) where the file is the command's output, and the file is left alone (the command ends as it
 # would, exit 0) where it is the run cache's; at a temporary name the command ends as it would, through another
 # temporary name.  The neighbour memory (.sake-neighbors.json) has its own sweep of special files in
-# tests/test_reliability_runtime.py (test_a_special_or_huge_file_at_the_memory_s_name_is_never_read).
+# tests/run/test_reliability_runtime.py (test_a_special_or_huge_file_at_the_memory_s_name_is_never_read).
 
 #: written path -> (the command that writes it, the exit code with a file planted at its final name)
 WRITTEN = {
@@ -694,7 +694,7 @@ def test_an_interrupt_during_a_placement_chunk_is_not_waited_for(monkeypatch):
     from sakecli.core import landmarks, native
     from sakecli.core.kernels import placement as placement_kernels
 
-    from .conftest import landmark_fit_of
+    from ..conftest import landmark_fit_of
 
     X, _ = swiss_roll(1500, seed=0)
     fit = landmark_fit_of(X, 10, 14)

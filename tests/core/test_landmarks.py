@@ -13,7 +13,7 @@ from sakecli.core.quality import affine_error
 from sakecli.data.generators import swiss_roll
 from sakecli.errors import ParameterError
 
-from .conftest import landmark_fit_of, snapshot
+from ..conftest import landmark_fit_of, snapshot
 
 
 def test_resolve_landmarks_counts_and_refusals():

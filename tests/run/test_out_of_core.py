@@ -15,7 +15,7 @@ from sakecli.errors import DataError
 from sakecli.io import loaders, sources
 from sakecli.io.zarr_rows import ZarrRows
 
-from .conftest import landmark_fit_of
+from ..conftest import landmark_fit_of
 
 zarr = pytest.importorskip("zarr")
 

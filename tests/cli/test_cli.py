@@ -6,7 +6,7 @@ import numpy as np
 
 from sakecli.data.generators import swiss_roll
 
-from .conftest import snapshot
+from ..conftest import snapshot
 
 ROLL = {
     "data": {"generator": "swiss_roll", "n": 600, "seed": 0},

@@ -11,7 +11,7 @@ import yaml
 
 from sakecli.cli.main import HELP_SECTIONS, main
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
 def test_init_writes_a_commented_config_that_runs(sake, tmp_path):

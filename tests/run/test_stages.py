@@ -21,7 +21,7 @@ from sakecli.run.runner import run_all
 from sakecli.run.store import STAGE, STAGES
 from sakecli.run.table import NEUTRAL, STAGE_TABLE
 
-from .conftest import snapshot
+from ..conftest import snapshot
 
 ROLL = {
     "data": {"generator": "swiss_roll", "n": 800, "seed": 0},
@@ -228,7 +228,9 @@ def test_the_writer_refuses_an_artifact_that_does_not_fit_its_schema(tmp_path):
 
 def _documented_artifact_rows():
     """{stage: (file, backticked names of the 'holds' cell)} of the user guide's table of stages and artifacts."""
-    text = open(os.path.join(os.path.dirname(__file__), "..", "docs", "guide", "stages.md"), encoding="utf-8").read()
+    text = open(
+        os.path.join(os.path.dirname(__file__), "..", "..", "docs", "guide", "stages.md"), encoding="utf-8"
+    ).read()
     section = text.split("## What each stage writes", 1)[1].split("\n## ", 1)[0]
     rows = {}
     for line in section.splitlines():
@@ -656,6 +658,7 @@ def test_every_module_the_stages_run_is_in_some_stage_code_fingerprint():
         "sakecli.io.hdf5",
         "sakecli.io.schema",
         "sakecli.io.safety",
+        "sakecli.io.zarr_rows",  # the workers' rows kept and read back; their numbers are core.landmarks'
         "sakecli.run.config",
         "sakecli.io.digest",
         "sakecli.errors",

@@ -12,7 +12,7 @@ from sakecli import SAKE
 from sakecli.data.generators import swiss_roll
 from sakecli.params import PARAMS
 
-from .conftest import snapshot
+from ..conftest import snapshot
 
 ROLL = {"dim": 2, "graph": {"k": 10}, "neighborhoods": {"K": 12}}
 #: estimator names that are not also the last part of a config key
@@ -161,7 +161,7 @@ def test_same_images_as_npy_and_png_give_bit_identical_z(sake, tmp_path):
 def test_digits_cli_defaults_lay_the_two_components_side_by_side(sake, tmp_path):
     from sklearn.datasets import load_digits
 
-    from .test_sklearn import component_layout
+    from ..test_sklearn import component_layout
 
     np.save(tmp_path / "digits.npy", load_digits().data)
     res = sake("run", write(str(tmp_path), {"output": "run", "data": {"path": "digits.npy"}, "graph": {"k": 6}}), "-q")

@@ -234,7 +234,7 @@ def test_small_image_folder_end_to_end(tmp_path, sake, write_config):
 def test_data_script_writes_h5_with_params(tmp_path):
     import importlib.util
 
-    here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    here = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     spec = importlib.util.spec_from_file_location(
         "make_synthetic", os.path.join(here, "data_scripts", "make_synthetic.py")
     )

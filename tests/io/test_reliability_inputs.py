@@ -18,7 +18,7 @@ from sakecli.core import pipeline
 from sakecli.data.generators import swiss_roll
 from sakecli.errors import SakeWarning
 
-from .conftest import snapshot
+from ..conftest import snapshot
 
 ROLL = {
     "data": {"generator": "swiss_roll", "n": 500, "seed": 0},
@@ -26,7 +26,7 @@ ROLL = {
     "graph": {"k": 10},
     "neighborhoods": {"K": 12},
 }
-REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
 def _refused(res, *needles):

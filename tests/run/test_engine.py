@@ -13,7 +13,7 @@ from sakecli.errors import SakeError
 from sakecli.io import zarr_rows
 from sakecli.run import engine as _engine
 
-from .conftest import landmark_fit_of, snapshot
+from ..conftest import landmark_fit_of, snapshot
 
 pytest.importorskip("distributed")
 

@@ -18,7 +18,7 @@ from sakecli.data.generators import swiss_roll
 
 pytest.importorskip("distributed")
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 #: hang guard of every wait (seconds); the whole test takes a few
 GUARD = 240
 

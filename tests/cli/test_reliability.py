@@ -23,7 +23,7 @@ from sakecli.core import solve as solve_mod
 from sakecli.data.generators import flat_patch, swiss_roll
 from sakecli.run.config import MAX_CONFIG_VALUES, expanded_size
 
-from .conftest import snapshot
+from ..conftest import snapshot
 
 ROLL = {
     "data": {"generator": "swiss_roll", "n": 500, "seed": 0},

@@ -14,7 +14,7 @@ from sakecli.core.deform.options import OPTIONS
 from sakecli.io.mesh import read_geometry
 from sakecli.run.deform import SCHEMA, load_deform_config
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
 @pytest.fixture(scope="module")

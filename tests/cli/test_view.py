@@ -13,10 +13,10 @@ import pytest
 
 from sakecli.io.hdf5 import read_artifact
 
-from . import browser
-from .test_deform import bar_config
+from .. import browser
+from ..core.test_deform import bar_config
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
 def run(sake, folder, name, cfg):

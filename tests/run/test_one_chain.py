@@ -65,7 +65,7 @@ CASES = [
 
 @pytest.mark.parametrize("name, data, params, settings, candidates", CASES, ids=[c[0] for c in CASES])
 def test_the_estimator_and_sake_run_give_the_same_bits(name, data, params, settings, candidates, tmp_path, monkeypatch):
-    if candidates is not None:  # the first pair fails its self-check on this data (tests/test_axes.py)
+    if candidates is not None:  # the first pair fails its self-check on this data (tests/core/test_axes.py)
         monkeypatch.setattr(pipeline, "default_neighbors", lambda d, noisy: candidates[0])
         monkeypatch.setattr(embed, "neighbor_candidates", lambda d, noisy: list(candidates))
     X, _ = data()

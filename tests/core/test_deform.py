@@ -17,7 +17,7 @@ from sakecli.errors import DataError
 from sakecli.io.hdf5 import read_artifact
 from sakecli.io.mesh import read_geometry, write_geometry
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 MESHES = os.path.join(ROOT, "data", "meshes")
 ARC_RADIUS = 4 / (2 * np.pi / 3)
 ARC_END = np.array([ARC_RADIUS * (1 - np.cos(2 * np.pi / 3)), 0.0, ARC_RADIUS * np.sin(2 * np.pi / 3)])
