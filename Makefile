@@ -2,7 +2,7 @@ PYTHON ?= python3
 # this Makefile's folder: every target runs there, so `make -C path` and `make -f path/Makefile` work from anywhere
 ROOT := $(patsubst %/,%,$(dir $(abspath $(lastword $(MAKEFILE_LIST)))))
 
-.PHONY: install install-fast demo test test-all figures figures-smoke bench bench-scale bench-huge bench-ooc bench-landmark-quality bench-quality bench-noise bench-noise-shapes bench-random bench-golden data data-synthetic data-faces data-lightstage bench-images bench-view bench-deform-motions bench-frames-page bench-startup bench-rerun bench-landmark-seeds docs bench-first-fit lint clean
+.PHONY: install install-fast demo test test-all figures figures-smoke bench bench-scale bench-huge bench-ooc bench-landmark-quality bench-quality bench-noise bench-noise-shapes bench-random check-bits bench-golden data data-synthetic data-faces data-lightstage bench-images bench-view bench-deform-motions bench-frames-page bench-startup bench-rerun bench-landmark-seeds docs bench-first-fit lint clean
 
 # the package with every extra and the contributors' tools (tests, lint, docs), then (best effort) the fast
 # sparse Cholesky, then every numba kernel compiled once (cached for every later process)
@@ -90,6 +90,11 @@ bench-random:
 # listing every case more than 20% worse
 bench-golden:
 	cd "$(ROOT)" && $(PYTHON) benchmarks/check_golden.py
+
+# every shipped config, the estimator's cases and every deform config give the same bits as commit AGAINST
+# (shrunk as the tests shrink them; FULL=1 as shipped): exit 1 listing each difference
+check-bits:
+	cd "$(ROOT)" && $(PYTHON) benchmarks/check_same_bits.py --against $(or $(AGAINST),HEAD) $(if $(FULL),--full)
 
 # generated inputs: synthetic HDF5 files and the rendered image stand-ins (faces, light stage)
 data: data-synthetic data-faces data-lightstage

@@ -131,7 +131,7 @@ def local_geometry(gram, members, graph, d, correction=True, smooth=False, tol=D
 
     For each neighborhood P_i: PCA tangent plane, shortest paths inside the
     induced subgraph with the geodesic curvature correction (§2.3; exact on
-    flat data, see local_kernels._corrected_length), classical MDS into R^d, and an
+    flat data, see kernels/local._corrected_length), classical MDS into R^d, and an
     orthonormal basis V_d of the row space of the edge matrix E_i (§2.4), so
     that L_i^T L_i = B^T (I_K - V_d V_d^T) B with B = [1, -I_K]: the paper's
     sum over the K - d kernel vectors w^p, without computing them.

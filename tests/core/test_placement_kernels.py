@@ -1,4 +1,4 @@
-"""The compiled placement pass (core/placement_kernels.py) against the step-by-step placement and its helpers."""
+"""The compiled placement pass (core/kernels/placement.py) against the step-by-step placement and its helpers."""
 
 import numpy as np
 import pytest

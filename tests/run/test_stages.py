@@ -680,7 +680,7 @@ def test_every_module_the_deform_steps_run_is_in_some_step_code_fingerprint():
     from sakecli.run.deform import DEFORM_STAGES
 
     declared = {name for stage in DEFORM_STAGES for name in stage.code}
-    # the geometry the steps compute with: every core module and mesh I/O that deform_stage reaches without
+    # the geometry the steps compute with: every core module and mesh I/O that run/deform.py reaches without
     # going through the embedding's stages (whose runner it shares)
     reached = sakecli_imports("sakecli.run.deform") - sakecli_imports("sakecli.run.runner") - {"sakecli.run.runner"}
     computing = {name for name in reached if name.startswith("sakecli.core.") or name == "sakecli.io.mesh"}

@@ -16,9 +16,9 @@ and reported errors are relative to the diagonal.
 This module holds the driver: the input checks and the three steps the
 stages of ``sake deform`` checkpoint (:func:`deform_neighborhoods`,
 :func:`deform_spectral`, :func:`deform_refine`).  The parts live beside it:
-:mod:`.surface_neighborhoods`, :mod:`.poles`, :mod:`.multilaplacian` (Q),
-:mod:`.deform_solve` (eigenvectors and affine fit), :mod:`.refine`,
-:mod:`.deform_metrics` and :mod:`.mesh`.
+:mod:`.neighborhoods`, :mod:`.poles`, :mod:`.multilaplacian` (Q),
+:mod:`.solve` (eigenvectors and affine fit), :mod:`.refine`,
+:mod:`.metrics` and :mod:`.mesh`.
 """
 
 import time
@@ -42,7 +42,7 @@ DEFAULT_K = 12
 #: fewest handle points: with 4 or fewer the 3 x 4 affine fit interpolates any eigenvectors exactly and
 #: the multi-Laplacians H_h have (almost) trivial kernels (§4.3), so the result is not controlled
 MIN_HANDLES = 5
-#: every deformation option and its default (the rows of :mod:`.deform_options`)
+#: every deformation option and its default (the rows of :mod:`.options`)
 DEFAULT_OPTIONS = {o.name: o.default for o in _OPTIONS}
 #: largest coordinate of a vertex or a target (the deform config's bound, that of the embedding's inputs): the
 #: products of the neighborhoods' fits overflow float64 beyond it (1e300 ended in a numba SystemError)
