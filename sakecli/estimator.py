@@ -12,7 +12,7 @@ from sklearn.utils.validation import check_is_fitted
 
 from . import params as _params
 from .core import embed as _embed
-from .core import pipeline
+from .core import policy, steps
 from .core import precomputed as _precomputed
 from .core import transform as _transform
 from .core.graph import choose_knn_algorithm, merge_duplicates
@@ -29,7 +29,7 @@ except ImportError:  # pragma: no cover
 
 METRICS = _params.METRICS
 #: sparse input with coordinates is densified up to this many bytes (the local stage needs Gram blocks)
-SPARSE_DENSE_MAX_BYTES = pipeline.GLOBAL_GRAM_MAX_BYTES
+SPARSE_DENSE_MAX_BYTES = policy.GLOBAL_GRAM_MAX_BYTES
 #: median relative edge-length error above which a precomputed-graph embedding is reported as folded.
 #: Measured on kNN distance graphs (S-curve n = 1500 k = 12, Swiss roll n = 1500 k = 10, flat patch
 #: n = 800 k = 10): SAKE from the graph 0.020 / 0.030 / 0.029 (affine_error 0.013 / 0.018 / 0.020),
@@ -134,7 +134,7 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         the measured curvature), and the projection is embedded with the
         clean defaults of k and K; the samples themselves are not changed.
         Not for the huge-D path of one global Gram matrix (image collections),
-        ``n_components`` >= 3 or 'precomputed' (``sakecli.core.pipeline.denoises``).  'none' embeds noisy samples as given, with the
+        ``n_components`` >= 3 or 'precomputed' (``sakecli.core.policy.denoises``).  'none' embeds noisy samples as given, with the
         noisy defaults.
 
     Attributes
@@ -148,7 +148,7 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
     noise_level_ : float or None
         90th percentile of the fraction of each kNN patch's variance off a quadratic graph
         over its top n_components PCA plane; above
-        ``sakecli.core.pipeline.NOISE_THRESHOLD`` the data count as noisy,
+        ``sakecli.core.policy.NOISE_THRESHOLD`` the data count as noisy,
         which sets the default k and K.  None with 'precomputed'.
     noise_sigma_ : float
         The normal noise sigma measured for the projection (``denoise``),
@@ -389,12 +389,12 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
 
     def _report_components(self, k, sizes):
         if len(sizes) > 1:
-            _warn(pipeline.disconnected_warning(k, sizes))
+            _warn(policy.disconnected_warning(k, sizes))
 
     def _report_small(self, index, labels, K):
-        small = pipeline.small_components(index, labels, K)
+        small = steps.small_components(index, labels, K)
         if small:
-            _warn(pipeline.small_components_warning(small, K))
+            _warn(policy.small_components_warning(small, K))
 
     def _seed(self):
         return 0 if self.random_state is None else int(self.random_state)

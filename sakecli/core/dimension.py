@@ -168,13 +168,13 @@ def q_evidence(X, graph, index, candidates, correction=True):
     eigenvalues : list of (d,) arrays, the d lowest non-constant eigenvalues of each Q_d,
         divided by mean(diag Q_d)
     """
-    from . import pipeline
+    from . import steps
     from .solve import lowest_eigenvectors, relative_position_error
 
     errors, values = [], []
     for d in candidates:
-        loc = pipeline.step_local(X, index, graph, int(d), correction)
-        Q = pipeline.step_assemble(index, loc["basis"])
+        loc = steps.step_local(X, index, graph, int(d), correction)
+        Q = steps.step_assemble(index, loc["basis"])
         # the paper's embedding (eigenvectors 2..d+1, §2.6), scaled to entries of order one
         w, V, _ = lowest_eigenvectors(Q, int(d))
         V = V * np.sqrt(V.shape[0])

@@ -32,7 +32,7 @@ import scipy.sparse as sp
 from . import denoise as _denoise
 from . import graph as _graph
 from . import landmarks as _landmarks
-from . import pipeline
+from . import policy, steps
 from . import precomputed as _precomputed
 from .chunks import in_order
 from .errors import ParameterError, SakeError
@@ -56,12 +56,12 @@ LONG_LOCAL_SECONDS = 600
 def neighbor_candidates(d, noisy):
     """(k, K) pairs tried in order when k and K are not given: the defaults, then a wider and a tighter pair.
 
-    The defaults (:func:`pipeline.default_neighbors`) passed the self-check on
+    The defaults (:func:`policy.default_neighbors`) passed the self-check on
     every dataset measured; the alternatives are for data they do not suit:
     a larger k and K for sparse or uneven sampling, and K = k (the most local
     unfoldings) where neighborhoods straddle a fold of the manifold.
     """
-    k, K = pipeline.default_neighbors(d, noisy)
+    k, K = policy.default_neighbors(d, noisy)
     wider = (k + 4, (K // k) * (k + 4))
     tighter = (k + 2, k + 2)
     return [(k, K), wider, tighter][:MAX_CANDIDATES]
@@ -202,11 +202,11 @@ class Embedding:
     def proximity_graph(self):
         """The CSR proximity graph of the distinct points."""
         g = self.graph
-        return pipeline.graph_from_arrays(g["graph_indptr"], g["graph_indices"], g["graph_data"])
+        return steps.graph_from_arrays(g["graph_indptr"], g["graph_indices"], g["graph_data"])
 
     def noisy(self):
-        """The noisy policy of the graph step's points (:func:`pipeline.embeds_as_noisy`)."""
-        return pipeline.embeds_as_noisy(self.graph.attrs["noise_level"], "denoised" in self.graph.datasets)
+        """The noisy policy of the graph step's points (:func:`policy.embeds_as_noisy`)."""
+        return policy.embeds_as_noisy(self.graph.attrs["noise_level"], "denoised" in self.graph.datasets)
 
 
 # -- the chain ---------------------------------------------------------------------------------------------
@@ -279,7 +279,7 @@ def landmark_rows(X, opts, memo=None):
 
 def landmark_selection(X, d):
     """How the landmarks of X are selected: :data:`sakecli.core.landmarks.DEFAULT_SELECTION`, or at random
-    when a sample of X is noisy (:func:`sakecli.core.pipeline.sampled_noise_level`).
+    when a sample of X is noisy (:func:`sakecli.core.policy.sampled_noise_level`).
 
     One point per voxel keeps, on a sheet thickened by noise, one point per cell across the thickness
     too: the landmarks fill the noisy slab evenly instead of crowding at the surface (the Swiss roll,
@@ -290,7 +290,7 @@ def landmark_selection(X, d):
     if (
         method == "voxel"
         and X.shape[1] <= _landmarks.VOXEL_MAX_DIM
-        and pipeline.is_noisy(pipeline.sampled_noise_level(X, d))
+        and policy.is_noisy(policy.sampled_noise_level(X, d))
     ):  # (above, the voxels select at random)
         return "random"
     return method
@@ -394,7 +394,7 @@ class _Chain:
     def _later_steps(self, out):
         """(name, params, compute, streamed) of the steps after the graph."""
         opts = self.opts
-        modes = pipeline.default_modes(opts.dim) if opts.solve_modes is None else opts.solve_modes
+        modes = policy.default_modes(opts.dim) if opts.solve_modes is None else opts.solve_modes
         method = opts.solve_method
         if method == "auto":
             from .solve import cholmod_available
@@ -438,14 +438,14 @@ class _Chain:
             report.log(f"  nearest neighbours of {X.shape[0]} points in R^{X.shape[1]}")
         distinct = self.duplicates[0]
         gram = None  # huge D, few points: one Gram matrix serves the kNN, the noise level and the local step
-        if pipeline.use_global_gram(distinct.size, X.shape[1]):
+        if policy.use_global_gram(distinct.size, X.shape[1]):
             gram = centred_gram(X[distinct])
         # the graph records the default K; the neighborhoods step takes K from the setting or from it
         default_K, noise, knn = None, None, None
 
         def resolved(points, gram):
             """(k, default K, noise level, kNN) of the distinct rows of ``points``, from the data."""
-            return pipeline.resolve_neighbors(
+            return policy.resolve_neighbors(
                 points[distinct],
                 d,
                 None,
@@ -464,7 +464,7 @@ class _Chain:
         if gram is not None and opts.graph_denoise == "auto" and self.rows is None:
             if noise is None:
                 noise = resolved(X, gram)[2]
-            if pipeline.is_noisy(noise):  # noisy huge-D points: their principal coordinates from here on
+            if policy.is_noisy(noise):  # noisy huge-D points: their principal coordinates from here on
                 principal = _denoise.principal_subspace(X[distinct], gram, d)
                 X, gram, default_K, noise, knn = (np.asarray(X) - principal[0]) @ principal[1], None, None, None, None
                 report.log(
@@ -473,7 +473,7 @@ class _Chain:
                 )
                 if resolve:
                     k, default_K, noise, knn = resolved(X, None)
-        res = pipeline.step_graph(
+        res = steps.step_graph(
             X,
             k,
             opts.graph_algorithm,
@@ -496,8 +496,8 @@ class _Chain:
             projected = X[res["unique_rows"]] if projected is None else projected
         placement = res.pop("placement_patch")
         if default_K is None:
-            default_K = pipeline.default_geodesic_K(
-                k, pipeline.embeds_as_noisy(noise, projected is not None), d, distinct.size
+            default_K = policy.default_geodesic_K(
+                k, policy.embeds_as_noisy(noise, projected is not None), d, distinct.size
             )
         shown_K = K or default_K
         how = (
@@ -506,8 +506,7 @@ class _Chain:
             else ""
         )
         report.log(
-            f"  noise level {noise:.1e} ({'noisy' if pipeline.is_noisy(noise) else 'clean'}{how}): "
-            f"k = {k}, K = {shown_K}"
+            f"  noise level {noise:.1e} ({'noisy' if policy.is_noisy(noise) else 'clean'}{how}): k = {k}, K = {shown_K}"
         )
         if projected is not None:
             res["denoised"] = projected
@@ -527,7 +526,7 @@ class _Chain:
                 f"points get no coordinate"
             )
         elif len(sizes) > 1:
-            report.warn(pipeline.disconnected_warning(k, sizes))
+            report.warn(policy.disconnected_warning(k, sizes))
         res.update(graph_indptr=G.indptr.astype(np.int64), graph_indices=G.indices.astype(np.int64), graph_data=G.data)
         extra = {}
         if self.rows is not None:  # rows of the data from here on; inverse stays over the landmarks
@@ -555,10 +554,10 @@ class _Chain:
         graph = out.proximity_graph()
         if graph.shape[0] >= LARGE:
             self.report.log(f"  bounded Dijkstra from {graph.shape[0]} points (K = {out.K})")
-        res = pipeline.step_neighborhoods(graph, out.K, pad_small=self.opts.graph_components == "each")
-        small = pipeline.small_components(res["index"], out.graph["labels"], out.K)
+        res = steps.step_neighborhoods(graph, out.K, pad_small=self.opts.graph_components == "each")
+        small = steps.small_components(res["index"], out.graph["labels"], out.K)
         if small:
-            self.report.warn(pipeline.small_components_warning(small, out.K))
+            self.report.warn(policy.small_components_warning(small, out.K))
         return res, {"K": out.K}
 
     def local_step(self, out, writer):
@@ -603,7 +602,7 @@ class _Chain:
                 report.progress("local"),
             )
         else:
-            pipeline.step_local(
+            steps.step_local(
                 points,
                 index,
                 out.proximity_graph(),
@@ -645,7 +644,7 @@ class _Chain:
             if v0 is not None:
                 report.log("  eigensolver started from the previous embedding")
         report.log(f"  factorizing Q ({Q.shape[0]} x {Q.shape[0]}, {Q.nnz} nonzeros)")
-        res = pipeline.step_solve_components(
+        res = steps.step_solve_components(
             Q,
             index,
             loc["Y"],
@@ -672,7 +671,7 @@ class _Chain:
             "selected_modes": res["selected"],
             "mean_mds_residual": float(loc["mds_residual"].mean()),
             "mean_relative_position_error": float(res["relative_position_error"].mean()),
-            **pipeline.check_attrs(res["check"]),
+            **steps.check_attrs(res["check"]),
             "suggested_neighbors": self.suggested_neighbors(out) if failures else [],
             **self.solve_attrs,
         }
@@ -849,7 +848,7 @@ def assemble_step(index, basis, report):
     """The sparse quadratic form Q of the neighborhoods; (datasets, attrs) of the assemble schema."""
     if index.shape[0] >= LARGE:
         report.log(f"  assembling Q from {index.shape[0]} neighborhoods of {index.shape[1]} points")
-    Q = pipeline.step_assemble(index, basis)
+    Q = steps.step_assemble(index, basis)
     return {
         "data": Q.data,
         "indices": Q.indices.astype(np.int64),
@@ -881,17 +880,17 @@ def embed_precomputed(
     Returns
     -------
     dict with graph (the symmetric distance graph of the distinct rows), unique_rows, inverse, labels,
-    component_sizes, neighborhoods, local, solve (:func:`pipeline.step_solve_components`), k (the valence
+    component_sizes, neighborhoods, local, solve (:func:`steps.step_solve_components`), k (the valence
     shown to the user), K, edge_stretch (:func:`precomputed.edge_stretch` of the output)
     """
-    k0, K0 = pipeline.default_neighbors(d, noisy=False)
+    k0, K0 = policy.default_neighbors(d, noisy=False)
     if not sp.issparse(D):  # a dense matrix stores every pair: keep the k nearest
         k = k0 if k is None else k
         D = sp.csr_matrix(np.where(np.eye(*D.shape, dtype=bool), 0.0, D))
     G, unique_rows, inverse = _precomputed.distance_graph(D, k)
     _graph.check_distinct_points(G.shape[0], d)
     K = (K0 if k is None else K0 * int(k) // k0) if K is None else K
-    count, labels, sizes = pipeline.ranked_components(G)
+    count, labels, sizes = steps.ranked_components(G)
     k_shown = int(np.diff(G.indptr).min()) if k is None else int(k)
     if count > 1 and components == "refuse":
         raise ParameterError(
@@ -899,11 +898,11 @@ def embed_precomputed(
             f"{_graph.describe_components(sizes)}; store more neighbours, or set "
             f"{{graph.components}} = 'each' to embed each piece"
         )
-    nb = pipeline.step_neighborhoods(G, K, pad_small=components == "each")
+    nb = steps.step_neighborhoods(G, K, pad_small=components == "each")
     loc = _precomputed.step_local_precomputed(nb["index"], G, d, chunk_size)
-    Q = pipeline.step_assemble(nb["index"], loc["basis"])
+    Q = steps.step_assemble(nb["index"], loc["basis"])
     # the paper's d lowest modes, scaled on the exact edge lengths (core/precomputed.py)
-    res = pipeline.step_solve_components(
+    res = steps.step_solve_components(
         Q,
         nb["index"],
         loc["Y"],

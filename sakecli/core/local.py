@@ -240,7 +240,7 @@ def unfold_chunk(members, problem):
     from threadpoolctl import threadpool_limits
 
     members = np.asarray(members, np.int64)
-    with threadpool_limits(1):  # as pipeline.step_local
+    with threadpool_limits(1):  # as steps.step_local
         return local_geometry(
             gram_blocks(problem.points, members), members, problem.graph, problem.d, problem.correction, problem.smooth
         )

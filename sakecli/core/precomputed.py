@@ -86,9 +86,9 @@ from scipy.sparse.csgraph import connected_components, dijkstra
 
 from . import assemble as _assemble
 from . import isometric as _isometric
-from . import pipeline as _pipeline
 from . import selfcheck as _selfcheck
 from . import solve as _solve
+from . import steps as _steps
 from .errors import DataError, ParameterError
 from .local import center_gram, local_geometry, local_in_chunks
 from .native import kernel
@@ -372,7 +372,7 @@ def finish_geodesic_start(graph, index, Y, basis, d, mds_residual=None, rescale=
 
     Returns
     -------
-    dict with Z (n, d), alignment_energy (as :func:`sakecli.core.pipeline.step_solve` reports it),
+    dict with Z (n, d), alignment_energy (as :func:`sakecli.core.steps.step_solve` reports it),
     check (:func:`selfcheck.check_embedding`), relative_position_error (n,)
     """
     N = _assemble.local_variance_form(index)
@@ -405,7 +405,7 @@ def prefer_geodesic_start(
 
     Returns
     -------
-    the dict ``res`` of :func:`sakecli.core.pipeline.step_solve_components`, updated; ``selected`` is
+    the dict ``res`` of :func:`sakecli.core.steps.step_solve_components`, updated; ``selected`` is
     'geodesic' where the geodesic start was kept for component 0
     """
     if labels.size == 0 or labels.max() == 0:
@@ -447,7 +447,7 @@ def prefer_geodesic_start(
         parts.append((rows, part))
         failures += kept
     Z = np.empty_like(res["Z"])
-    for (rows, _), placed in zip(parts, _pipeline.layout_components([part for _, part in parts])):
+    for (rows, _), placed in zip(parts, _steps.layout_components([part for _, part in parts])):
         Z[rows] = placed
     out.update(Z=Z, relative_position_error=rpe, check=dict(check0, per_point_distortion=distortion, failures=failures))
     return out
@@ -509,7 +509,7 @@ def polish_on_edges(res, graph, labels, index, Y, basis, mds_residual=None, resc
 
     Returns
     -------
-    the dict ``res`` of :func:`sakecli.core.pipeline.step_solve_components`, its Z, check and
+    the dict ``res`` of :func:`sakecli.core.steps.step_solve_components`, its Z, check and
     relative_position_error updated where polished; ``polished`` True or False
     """
     Z = stress_polish(res["Z"], graph, method) if rescale and (labels.size == 0 or labels.max() == 0) else None
@@ -532,7 +532,7 @@ MISFIT_LIMIT = 0.05
 def too_sparse_failure(res):
     """The self-check failure of an embedding whose local unfoldings do not fit together ([] if they do).
 
-    ``res`` : the dict of :func:`sakecli.core.pipeline.step_solve_components` (its ``alignment_energy``).
+    ``res`` : the dict of :func:`sakecli.core.steps.step_solve_components` (its ``alignment_energy``).
     Measured on kNN graphs (module docstring): 1500 points of the S-curve, Swiss roll, flat patch,
     helix band and noisy S-curve at 10-30 neighbours misfit by at most 0.030 and were embedded more
     accurately than by Isomap (but for the roll at 30, whose graph short-cuts between the sheets and

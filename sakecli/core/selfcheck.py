@@ -23,7 +23,7 @@ the identity-normalized problem, the roll without the geodesic correction)
 distortion 0.07-3.7, folded 0.005-1.0, foreign 0.06-1.0, and the local
 residual 0.39-0.66 where dim is too low (good: at most 0.05).  The isometric
 finish can hide a failure locally (a folded box: distortion 0.21 before,
-0.04 after), so :func:`sakecli.core.pipeline.step_solve` checks the spectral
+0.04 after), so :func:`sakecli.core.steps.step_solve` checks the spectral
 map as well as the output.
 """
 
@@ -37,7 +37,7 @@ FOREIGN_LIMIT = 0.05
 FOLD_RATIO = 0.5
 #: median local MDS residual above which dim is taken as below the data's dimension
 MDS_RESIDUAL_LIMIT = 0.1
-#: selection ambiguity (see :func:`sakecli.core.pipeline.selection_ambiguity`) above which to warn
+#: selection ambiguity (see :func:`sakecli.core.policy.selection_ambiguity`) above which to warn
 AMBIGUITY_LIMIT = 0.5
 CHUNK = 65536
 

@@ -187,7 +187,7 @@ def transform_chunk(X_new, X_train, graph, Z, seed_nodes, seed_dists, K, d, corr
     d : int, intrinsic dimension of the local unfolding
     correction : bool, geodesic curvature correction (§2.3)
     snap : bool, a point at distance 0 from a training point takes that point's coordinate
-    smooth : bool, the fit's local smoothing (:func:`sakecli.core.pipeline.step_local`), so the new
+    smooth : bool, the fit's local smoothing (:func:`sakecli.core.steps.step_local`), so the new
         neighborhoods are unfolded exactly like the training ones
 
     Returns
@@ -197,7 +197,7 @@ def transform_chunk(X_new, X_train, graph, Z, seed_nodes, seed_dists, K, d, corr
     """
     index = new_point_neighborhoods(graph, seed_nodes, seed_dists, K)
     P = np.concatenate([np.asarray(X_new)[:, None, :], X_train[index]], axis=1)
-    with threadpool_limits(1):  # small LAPACK calls inside the kernel (as pipeline.step_local)
+    with threadpool_limits(1):  # small LAPACK calls inside the kernel (as steps.step_local)
         Znew, weights, residual, n_disc = placement_kernel(
             point_set_grams(P),
             index,
@@ -335,7 +335,7 @@ def place_chunk(
     candidates = knn_candidates(nbrs, X_new[order], k)
     indptr, indices, lengths = graph_arrays(graph) if arrays is None else arrays
     marks, best, base = search_scratch(indptr.size - 1, X_new.shape[0])
-    with one_blas_thread():  # the rare full eigensolve inside the kernel (as pipeline.step_local)
+    with one_blas_thread():  # the rare full eigensolve inside the kernel (as steps.step_local)
         # in a thread of its own (:func:`sakecli.core.native.call_interruptibly`): a placement chunk of the default
         # 65,536 rows takes about a second (more under load, and its first call loads the compiled kernel), which
         # an interrupt no longer waits for; the thread costs ~6 ms a chunk

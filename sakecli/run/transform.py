@@ -10,7 +10,7 @@ import os
 
 import numpy as np
 
-from ..core import pipeline
+from ..core import steps
 from ..core.quality import affine_error
 from ..core.transform import transform_points
 from ..errors import ArtifactError, DataError
@@ -83,7 +83,7 @@ def fitted(run):
     X = g["denoised"] if "denoised" in g.datasets else ds.X[rows]  # the points the fit measured lengths on
     return {
         "X": X,
-        "graph": pipeline.graph_from_arrays(g["graph_indptr"], g["graph_indices"], g["graph_data"]),
+        "graph": steps.graph_from_arrays(g["graph_indptr"], g["graph_indices"], g["graph_data"]),
         "Z": emb["Z"][rows],
         "k": int(g.attrs["k"]),
         "K": int(nb.attrs["K"]),

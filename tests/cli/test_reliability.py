@@ -438,13 +438,13 @@ def test_switching_to_each_with_a_component_smaller_than_K_embeds_it(sake, write
 
 
 def test_error_in_a_later_stage_puts_the_replaced_artifacts_back(sake, write_config, tmp_path, done_run, monkeypatch):
-    from sakecli.core import pipeline
+    from sakecli.core import steps
     from sakecli.errors import SolverError
 
     def fail(*a, **k):
         raise SolverError("the eigensolver failed")
 
-    monkeypatch.setattr(pipeline, "step_solve_components", fail)
+    monkeypatch.setattr(steps, "step_solve_components", fail)
     res = sake("run", write_config({**ROLL, "neighborhoods": {"K": 14}}))  # three stages rewritten, then solve fails
     assert res.exit_code == 2 and "the eigensolver failed" in res.output
     assert snapshot(str(tmp_path / "run")) == done_run
@@ -1432,12 +1432,12 @@ def test_small_problems_repeat_bit_for_bit_and_dense_matches_lanczos(monkeypatch
         runs = [SAKE().fit_transform(X) for _ in range(4)]
     assert all(np.array_equal(Z, runs[0]) for Z in runs[1:])
     # above DENSE_MAX Lanczos: the same lowest pairs as the dense solve, N-orthonormal, zero-sum
-    from sakecli.core import assemble, embed, pipeline
+    from sakecli.core import assemble, embed, steps
     from sakecli.params import EmbedOptions
 
     X, _ = swiss_roll(1200, seed=1)
     r = embed.embed_points(X, EmbedOptions.from_values({"graph.k": 10, "neighborhoods.K": 20}), stop_after="local")
-    Q = pipeline.step_assemble(r.neighborhoods["index"], r.local["basis"])
+    Q = steps.step_assemble(r.neighborhoods["index"], r.local["basis"])
     N = assemble.local_variance_form(r.neighborhoods["index"])
     w, V, info = solve_mod.lowest_eigenvectors(Q, 4, normalization=N)
     assert info["method"] != "dense"

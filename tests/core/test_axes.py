@@ -155,10 +155,10 @@ def test_cli_is_silent_on_a_good_run(tmp_path):
 def test_a_failed_default_pair_is_replaced_by_the_next_candidate(monkeypatch):
     # the rolled 3-box, seed 1, fails its self-check at (15, 30) (affine_error 0.2): made the first candidate,
     # the estimator must move on to a pair that passes instead of returning the failed embedding
-    from sakecli.core import embed, pipeline
+    from sakecli.core import embed, policy
 
     X, U = gen.rolled_box(2000, seed=1)
-    monkeypatch.setattr(pipeline, "default_neighbors", lambda d, noisy: (15, 30))
+    monkeypatch.setattr(policy, "default_neighbors", lambda d, noisy: (15, 30))
     monkeypatch.setattr(embed, "neighbor_candidates", lambda d, noisy: [(15, 30), (12, 24)])
     Z, model = _fit(X, 3)  # no SakeWarning: the kept pair passed
     assert [t[:2] for t in model.tried_neighbors_] == [(15, 30), (12, 24)]
@@ -170,9 +170,9 @@ def test_a_failed_default_pair_is_replaced_by_the_next_candidate(monkeypatch):
 def test_sake_run_tries_the_next_pair_and_remembers_it(tmp_path, monkeypatch):
     # the rolled 3-box, seed 1, fails at (15, 30): made the default, `sake run` must move on to (12, 24),
     # keep it, and serve the next run from its artifacts
-    from sakecli.core import embed, pipeline
+    from sakecli.core import embed, policy
 
-    monkeypatch.setattr(pipeline, "default_neighbors", lambda d, noisy: (15, 30))
+    monkeypatch.setattr(policy, "default_neighbors", lambda d, noisy: (15, 30))
     monkeypatch.setattr(embed, "neighbor_candidates", lambda d, noisy: [(15, 30), (12, 24)])
     X, U = gen.rolled_box(2000, seed=1)
     np.save(tmp_path / "box.npy", X)

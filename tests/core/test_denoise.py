@@ -8,7 +8,7 @@ import pytest
 
 from sakecli import SAKE
 from sakecli.core import denoise as dn
-from sakecli.core import pipeline
+from sakecli.core import policy
 from sakecli.core.graph import knn
 from sakecli.core.quality import affine_error
 from sakecli.data import generators as gen
@@ -69,11 +69,11 @@ def test_the_projection_puts_a_noisy_roll_back_near_the_roll():
 def test_noisy_points_get_the_clean_defaults_after_the_projection_and_the_noisy_ones_without():
     X, U = gen.swiss_roll_gaussian_noise(1500, seed=0, noise=0.28)
     model = SAKE().fit(X)
-    assert pipeline.is_noisy(model.noise_level_)
-    assert (model.n_neighbors_, model.n_geodesic_neighbors_) == pipeline.default_neighbors(2, noisy=False)
+    assert policy.is_noisy(model.noise_level_)
+    assert (model.n_neighbors_, model.n_geodesic_neighbors_) == policy.default_neighbors(2, noisy=False)
     assert model.denoise_patch_ >= dn.min_patch(2) and abs(model.noise_sigma_ / 0.28 - 1) < 0.15
     raw = SAKE(denoise="none").fit(X)
-    assert (raw.n_neighbors_, raw.n_geodesic_neighbors_) == pipeline.default_neighbors(2, noisy=True)
+    assert (raw.n_neighbors_, raw.n_geodesic_neighbors_) == policy.default_neighbors(2, noisy=True)
     assert raw.denoise_patch_ == 0 and np.isnan(raw.noise_sigma_)
     clean = SAKE().fit(gen.swiss_roll(800, seed=0)[0])
     assert clean.denoise_patch_ == 0  # clean data are never projected
@@ -264,25 +264,25 @@ def test_noisy_data_get_random_landmarks_and_clean_data_voxel_ones():
     assert embed.landmark_selection(clean, 2) == "voxel" and embed.landmark_selection(noisy, 2) == "random"
     assert np.array_equal(embed.landmark_rows(noisy, opts), landmarks.random_landmarks(60000, count, 0))
     assert np.array_equal(embed.landmark_rows(clean, opts), landmarks.voxel_landmarks(clean, count, 0))
-    assert pipeline.sampled_noise_level(noisy, 2) > pipeline.NOISE_THRESHOLD > pipeline.sampled_noise_level(clean, 2)
+    assert policy.sampled_noise_level(noisy, 2) > policy.NOISE_THRESHOLD > policy.sampled_noise_level(clean, 2)
 
 
 def test_the_noise_share_splits_curvature_from_noise_by_how_the_residual_grows():
-    assert pipeline.noise_share(0.5, 2) == 1.0 and pipeline.noise_share(0.55, 2) > 0.95  # noise: the fraction halves
-    assert pipeline.noise_share(5.5, 2) == 0.0  # third-order terms: it grows as r^4
-    assert 0.0 < pipeline.noise_share(1.5, 3) < 1.0
+    assert policy.noise_share(0.5, 2) == 1.0 and policy.noise_share(0.55, 2) > 0.95  # noise: the fraction halves
+    assert policy.noise_share(5.5, 2) == 0.0  # third-order terms: it grows as r^4
+    assert 0.0 < policy.noise_share(1.5, 3) < 1.0
 
 
 @pytest.mark.parametrize("seed", [0, 1])
 def test_a_strongly_curved_clean_sheet_is_not_taken_for_noisy(seed):
     X, U = gen.wavy_sheet(2000, seed=seed)
-    raw = pipeline._patch_residual_percentile(X, np.arange(2000), knn(X, 12)[0], 2, None, 4096)
-    assert raw > pipeline.NOISE_THRESHOLD  # the raw residual alone calls it noisy
+    raw = policy._patch_residual_percentile(X, np.arange(2000), knn(X, 12)[0], 2, None, 4096)
+    assert raw > policy.NOISE_THRESHOLD  # the raw residual alone calls it noisy
     model = SAKE().fit(X)
-    assert model.noise_level_ < pipeline.NOISE_THRESHOLD and model.denoise_patch_ == 0
+    assert model.noise_level_ < policy.NOISE_THRESHOLD and model.denoise_patch_ == 0
     assert affine_error(model.embedding_, U) < 2e-3  # projected as noisy: 2.4e-3 - 2.7e-3
     noisy = SAKE().fit(gen.wavy_sheet(2000, seed=seed, amplitude=1.5, frequency=2.0, noise=0.01)[0])
-    assert noisy.noise_level_ > 10 * pipeline.NOISE_THRESHOLD and noisy.denoise_patch_ > 0
+    assert noisy.noise_level_ > 10 * policy.NOISE_THRESHOLD and noisy.denoise_patch_ > 0
 
 
 def test_noisy_images_are_embedded_in_their_principal_coordinates_in_one_attempt():
@@ -292,7 +292,7 @@ def test_noisy_images_are_embedded_in_their_principal_coordinates_in_one_attempt
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # no self-check warning on the noisy collection
         model = SAKE().fit(noisy)
-    assert pipeline.use_global_gram(800, noisy.shape[1]) and model.fit_points_.shape[1] < 30
+    assert policy.use_global_gram(800, noisy.shape[1]) and model.fit_points_.shape[1] < 30
     assert len(model.tried_neighbors_) == 1
     assert affine_error(model.embedding_, U) < 1.3 * affine_error(clean_fit.embedding_, U)
     new, _ = gen.texture_crops(50, seed=5, size=12, noise=0.1)  # placed by their own principal coordinates

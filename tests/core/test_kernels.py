@@ -6,15 +6,15 @@ from scipy.sparse.csgraph import dijkstra
 
 from sakecli.core import graph as g
 from sakecli.core import local as lo
-from sakecli.core import pipeline
+from sakecli.core import steps
 from sakecli.core.assemble import assemble_q
 from sakecli.data.generators import flat_patch, swiss_roll
 
 
 def _build(X, k, K, d=2, correction=True):
-    gr = pipeline.step_graph(X, k)
-    nb = pipeline.step_neighborhoods(gr["graph"], K)
-    loc = pipeline.step_local(X[gr["unique_rows"]], nb["index"], gr["graph"], d, correction)
+    gr = steps.step_graph(X, k)
+    nb = steps.step_neighborhoods(gr["graph"], K)
+    loc = steps.step_local(X[gr["unique_rows"]], nb["index"], gr["graph"], d, correction)
     return gr, nb, loc
 
 
@@ -27,9 +27,9 @@ def _block(basis):
 
 def test_bounded_dijkstra_matches_full_dijkstra():
     X, _ = swiss_roll(400, seed=3)
-    gr = pipeline.step_graph(X, 8)
+    gr = steps.step_graph(X, 8)
     K = 20
-    nb = pipeline.step_neighborhoods(gr["graph"], K)
+    nb = steps.step_neighborhoods(gr["graph"], K)
     full = dijkstra(gr["graph"], directed=False)
     assert np.all(nb["index"][:, 0] == np.arange(400))
     expected = np.sort(full, axis=1)[:, : K + 1]
@@ -54,7 +54,7 @@ def test_affine_kernel_invariants_on_curved_data():
 def test_q_annihilates_constants_and_is_psd():
     X, _ = swiss_roll(300, seed=2)
     _, nb, loc = _build(X, 10, 16)
-    Q = pipeline.step_assemble(nb["index"], loc["basis"])
+    Q = steps.step_assemble(nb["index"], loc["basis"])
     assert abs(Q - Q.T).max() < 1e-12
     assert np.abs(Q @ np.ones(300)).max() < 1e-12
     assert np.linalg.eigvalsh(Q.toarray()).min() > -1e-10
@@ -63,7 +63,7 @@ def test_q_annihilates_constants_and_is_psd():
 def test_assembly_equals_sum_of_selected_blocks():
     X, _ = swiss_roll(120, seed=4)
     _, nb, loc = _build(X, 8, 12)
-    Q = pipeline.step_assemble(nb["index"], loc["basis"]).toarray()
+    Q = steps.step_assemble(nb["index"], loc["basis"]).toarray()
     dense = np.zeros((120, 120))
     for i, members in enumerate(nb["index"]):
         dense[np.ix_(members, members)] += _block(loc["basis"][i])
@@ -89,8 +89,8 @@ def test_weighted_ragged_assembly():
 @pytest.mark.parametrize("k,K", [(8, 16), (10, 20), (8, 24), (15, 30)])
 def test_correction_is_exact_on_flat_patch_for_every_pair(k, K):
     X, U = flat_patch(600, seed=5)
-    gr = pipeline.step_graph(X, k)
-    nb = pipeline.step_neighborhoods(gr["graph"], K)
+    gr = steps.step_graph(X, k)
+    nb = steps.step_neighborhoods(gr["graph"], K)
     members = nb["index"]
     gram = lo.gram_blocks(X, members)
     from sakecli.core.kernels.local import local_squared_distances

@@ -4,23 +4,24 @@ import subprocess
 import sys
 import textwrap
 
-from sakecli.core import pipeline
+from sakecli.core import local as core_local
+from sakecli.core import steps
 from sakecli.data.generators import swiss_roll
 
 
 def test_local_stage_works_in_chunks(monkeypatch):
     X, _ = swiss_roll(1000, seed=0)
-    g = pipeline.step_graph(X, 10)
-    nb = pipeline.step_neighborhoods(g["graph"], 12)
+    g = steps.step_graph(X, 10)
+    nb = steps.step_neighborhoods(g["graph"], 12)
     sizes = []
-    real = pipeline._local.local_geometry
+    real = core_local.local_geometry
 
     def spy(gram, members, *a, **k):
         sizes.append(gram.shape)
         return real(gram, members, *a, **k)
 
-    monkeypatch.setattr(pipeline._local, "local_geometry", spy)
-    pipeline.step_local(X, nb["index"], g["graph"], 2, chunk_size=128)
+    monkeypatch.setattr(core_local, "local_geometry", spy)
+    steps.step_local(X, nb["index"], g["graph"], 2, chunk_size=128)
     assert max(s[0] for s in sizes) == 128 and sum(s[0] for s in sizes) == 1000
     assert all(s[1:] == (13, 13) for s in sizes)  # O(chunk K^2) working set, never n x n
 

@@ -65,7 +65,7 @@ def test_normalized_eigenproblem_keeps_a_short_axis_among_the_lowest_modes():
     # height-5 roll (aspect 18:1): with the identity normalization the height sorts above harmonics of
     # the long axis; with the local variance form both affine functions are the two lowest modes
     from sakecli.core import assemble, solve
-    from sakecli.core import pipeline as pl
+    from sakecli.core import steps as pl
 
     X, U = gen.swiss_roll(2000, seed=0, height=5)
     g = pl.step_graph(X, 8)
@@ -84,12 +84,12 @@ def test_normalized_eigenproblem_keeps_a_short_axis_among_the_lowest_modes():
 def test_sparse_noise_on_a_dense_roll_counts_as_noise():
     # 10% of 50,000 points moved off the roll: the clean points' patches no longer reach them, so the
     # median patch is clean (3.8e-11) although the data are not; the noise level is a high percentile
-    from sakecli.core import pipeline
+    from sakecli.core import policy
 
     X, _ = gen.swiss_roll_sparse_noise(n=50000)
-    k, K, noise = pipeline.resolve_neighbors(X, 2, denoise="none")
-    assert noise > 10 * pipeline.NOISE_THRESHOLD and (k, K) == pipeline.default_neighbors(2, noisy=True)
+    k, K, noise = policy.resolve_neighbors(X, 2, denoise="none")
+    assert noise > 10 * policy.NOISE_THRESHOLD and (k, K) == policy.default_neighbors(2, noisy=True)
     # projected onto the roll first (graph.denoise: auto), the points take the clean defaults
-    assert pipeline.resolve_neighbors(X, 2)[:2] == pipeline.default_neighbors(2, noisy=False)
+    assert policy.resolve_neighbors(X, 2)[:2] == policy.default_neighbors(2, noisy=False)
     for clean in (gen.swiss_roll(50000, seed=0)[0], gen.swiss_roll(2000, seed=3, height=3.0)[0]):
-        assert pipeline.resolve_neighbors(clean, 2)[2] < pipeline.NOISE_THRESHOLD / 5
+        assert policy.resolve_neighbors(clean, 2)[2] < policy.NOISE_THRESHOLD / 5

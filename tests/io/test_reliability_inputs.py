@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from sakecli import SAKE
-from sakecli.core import pipeline
+from sakecli.core import policy, steps
 from sakecli.data.generators import swiss_roll
 from sakecli.errors import SakeWarning
 
@@ -218,8 +218,9 @@ def no_stage_runs(monkeypatch):
     def forbidden(*args, **kwargs):
         raise AssertionError("a pipeline step ran before the settings were refused")
 
-    for name in ("resolve_neighbors", "step_graph", "step_neighborhoods", "step_local"):
-        monkeypatch.setattr(pipeline, name, forbidden)
+    monkeypatch.setattr(policy, "resolve_neighbors", forbidden)
+    for name in ("step_graph", "step_neighborhoods", "step_local"):
+        monkeypatch.setattr(steps, name, forbidden)
 
 
 @pytest.mark.parametrize("overrides, params, n, cli_says, api_says", BOTH_REFUSE)

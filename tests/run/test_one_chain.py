@@ -19,7 +19,7 @@ from click.testing import CliRunner
 import sakecli
 from sakecli import SAKE
 from sakecli.cli.main import main
-from sakecli.core import embed, pipeline
+from sakecli.core import embed, policy
 from sakecli.data import generators as gen
 from sakecli.io.schema import SCHEMAS
 from sakecli.params import BY_KEY, OPTION_KEYS, EmbedOptions
@@ -66,7 +66,7 @@ CASES = [
 @pytest.mark.parametrize("name, data, params, settings, candidates", CASES, ids=[c[0] for c in CASES])
 def test_the_estimator_and_sake_run_give_the_same_bits(name, data, params, settings, candidates, tmp_path, monkeypatch):
     if candidates is not None:  # the first pair fails its self-check on this data (tests/core/test_axes.py)
-        monkeypatch.setattr(pipeline, "default_neighbors", lambda d, noisy: candidates[0])
+        monkeypatch.setattr(policy, "default_neighbors", lambda d, noisy: candidates[0])
         monkeypatch.setattr(embed, "neighbor_candidates", lambda d, noisy: list(candidates))
     X, _ = data()
     np.save(tmp_path / "X.npy", X)
@@ -185,13 +185,13 @@ def test_the_core_imports_nothing_above_it_and_no_module_imports_itself_back():
 
 
 def test_the_chain_is_written_out_only_in_core_embed():
-    steps = re.compile(r"\bstep_(graph|neighborhoods|local|assemble|solve(_components)?)\(|pipeline\._")
-    allowed = {"core/embed.py", "core/pipeline.py", "core/dimension.py"}  # the chain; the steps; the Q test
+    steps = re.compile(r"\bstep_(graph|neighborhoods|local|assemble|solve(_components)?)\(|steps\._")
+    allowed = {"core/embed.py", "core/dimension.py"}  # the chain; the Q test (and the steps themselves, core/steps/)
     found = []
     for folder, _, files in os.walk(PACKAGE):
         for f in files:
             rel = os.path.relpath(os.path.join(folder, f), PACKAGE)
-            if f.endswith(".py") and rel not in allowed:
+            if f.endswith(".py") and rel not in allowed and not rel.startswith("core/steps"):
                 for i, line in enumerate(open(os.path.join(folder, f)), 1):
                     if steps.search(line) and not line.lstrip().startswith("def "):
                         found.append(f"{rel}:{i}: {line.strip()}")

@@ -527,6 +527,26 @@ def test_changed_code_of_one_stage_makes_it_and_later_stages_stale(write_config,
     assert reasons[3] == "its config or code changed"
 
 
+@pytest.mark.parametrize(
+    "module, first",
+    [
+        ("sakecli.core.steps.graph", "graph"),
+        ("sakecli.core.steps.neighborhoods", "neighborhoods"),
+        ("sakecli.core.steps.local", "local"),
+        ("sakecli.core.steps.assemble", "assemble"),
+        ("sakecli.core.steps.solve", "solve"),
+    ],
+)
+def test_editing_a_step_module_reruns_that_step_and_the_later_ones_only(module, first, write_config, monkeypatch):
+    cfg = load_config(write_config(ROLL))
+    run_all(cfg, reporter=Reporter(quiet=True))
+    real = store.module_digest
+    monkeypatch.setattr(store, "module_digest", lambda name: "edited" if name == module else real(name))
+    report, _ = run_all(cfg, reporter=Reporter(quiet=True))
+    order = list(STAGES)
+    assert actions(report) == {s: "ran" if order.index(s) >= order.index(first) else "skipped" for s in order}
+
+
 def test_module_digest_is_the_hash_of_the_module_source():
     import hashlib
 
