@@ -43,6 +43,9 @@ KEEP = 3
 #: the verification record in the cache folder, and the most bytes of it that are read
 VERIFIED = "verified.json"
 VERIFIED_BYTES = 1 << 16
+#: the record of the (k, K) pair a run kept after the defaults failed the self-check
+#: (:func:`sakecli.run.runner.recall`)
+NEIGHBORS = "neighbors.json"
 #: the name of an entry: the stage and its hash (at most its first 40 hex digits)
 _ENTRY = re.compile(r"^([a-z_]+)-([0-9a-f]{1,40})\.h5$")
 
@@ -159,19 +162,50 @@ class RunCache:
         if signature is None or not self._usable(create=True):
             return
         records[os.path.basename(path)] = [*signature, checksum]
-        target = os.path.join(self.folder, VERIFIED)
+        self._write_record(VERIFIED, records)
+
+    def _write_record(self, name, fields):
+        """Write the record ``name`` of the cache folder atomically with the marker field; a file the cache
+        did not write is left as it is (and nothing is remembered), as after a full disk or a read-only
+        folder (nothing remembered, everything verified or searched again next time)."""
+        target = os.path.join(self.folder, name)
         if os.path.lexists(target) and not _is_own_record(target):
-            return  # a file the cache did not write: left as it is (and nothing is remembered)
+            return
         tmp = None
         try:
             fd, tmp = open_temp(target)
             with open(fd, "w") as fh:
-                json.dump({"_magic": MAGIC, **records}, fh)
+                json.dump({"_magic": MAGIC, **fields}, fh)
+            if os.path.lexists(target) and not _is_own_record(target):  # nothing foreign appeared meanwhile
+                return
             os.replace(tmp, target)
-        except OSError:  # a full disk, a read-only folder: nothing remembered, everything verified next time
+        except OSError:
+            pass
+        finally:
             if tmp is not None:
                 with contextlib.suppress(OSError):
-                    os.remove(tmp)
+                    if os.path.lexists(tmp):
+                        os.remove(tmp)
+
+    # -- the (k, K) pair a run kept -----------------------------------------------
+    def neighbors(self):
+        """The fields of the (k, K) record (:data:`NEIGHBORS`) when it is the cache's, else None."""
+        if not self._usable():
+            return None
+        record = _parse(os.path.join(self.folder, NEIGHBORS))
+        return record if record is not None and record.get("_magic") == MAGIC else None
+
+    def remember_neighbors(self, fields):
+        """Record the (k, K) pair a run kept (``fields``: what :func:`sakecli.run.runner.recall` checks)."""
+        if self._usable(create=True):
+            self._write_record(NEIGHBORS, fields)
+
+    def forget_neighbors(self):
+        """Remove the (k, K) record when it is the cache's."""
+        path = os.path.join(self.folder, NEIGHBORS)
+        if self._usable() and os.path.lexists(path) and _is_own_record(path):
+            with contextlib.suppress(OSError):
+                os.remove(path)
 
     def _records(self):
         if self._verified is None:
@@ -233,9 +267,10 @@ def _is_own_record(path):
 
 
 def _is_own_record_temp(folder, name):
-    """True for a temporary verification file of a killed run (its name and its ``_magic`` field)."""
+    """True for a temporary record file of a killed run (its name and its ``_magic`` field)."""
     return (
-        name.startswith(f".{VERIFIED}{TEMP_TAG}") and (_parse(os.path.join(folder, name)) or {}).get("_magic") == MAGIC
+        any(name.startswith(f".{record}{TEMP_TAG}") for record in (VERIFIED, NEIGHBORS))
+        and (_parse(os.path.join(folder, name)) or {}).get("_magic") == MAGIC
     )
 
 

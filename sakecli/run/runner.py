@@ -8,11 +8,11 @@ import time
 from ..errors import SakeError
 from ..io.safety import (
     is_regular_file,
-    open_temp,
-    read_small_file,
     remove_own_temps,
 )
 from ..io.zarr_rows import remove_stale_row_store
+from .cache import FOLDER as RUN_CACHE_FOLDER
+from .cache import NEIGHBORS, RunCache
 from .config import config_hash
 from .report import announce_compilation
 from .store import (
@@ -135,11 +135,6 @@ def _execute(store, stop_after=None, retry=True):
 
 
 #: file in the run folder naming the (k, K) pair that a failed self-check led to, for one config and data
-NEIGHBORS_MEMORY = ".sake-neighbors.json"
-#: the most bytes of NEIGHBORS_MEMORY that are read (sakecli writes about 300); a longer file is not sakecli's
-NEIGHBORS_MEMORY_BYTES = 4096
-
-
 def _memory_key(cfg):
     return config_hash({key: value for key, value in cfg.items() if key != "output"})
 
@@ -150,24 +145,18 @@ def _with_neighbors(cfg, k, K):
 
 
 def _memory_digest(memory):
-    """Digest over every field of a NEIGHBORS_MEMORY record but the digest itself."""
+    """Digest over every field of a (k, K) record but the digest itself and the marker."""
     from ..io.digest import json_digest
 
-    return json_digest("sakecli-neighbors", {key: value for key, value in memory.items() if key != "digest"})
+    return json_digest(
+        "sakecli-neighbors", {key: value for key, value in memory.items() if key not in ("digest", "_magic")}
+    )
 
 
-def _read_memory(path):
-    """The record in NEIGHBORS_MEMORY when it is intact (sakecli's marker and a matching digest), else None."""
-    import json
-
-    from ..io.safety import MAGIC
-
-    raw = read_small_file(path, NEIGHBORS_MEMORY_BYTES)
-    try:
-        memory = json.loads(raw.decode()) if raw is not None else None
-    except (ValueError, UnicodeDecodeError):
-        return None
-    if not isinstance(memory, dict) or memory.get("_magic") != MAGIC or memory.get("digest") != _memory_digest(memory):
+def _read_memory(cache):
+    """The run cache's (k, K) record when it is intact (the cache's marker and a matching digest), else None."""
+    memory = cache.neighbors()
+    if memory is None or memory.get("digest") != _memory_digest(memory):
         return None
     pair = (memory.get("k"), memory.get("K"))
     if not all(type(v) is int and 1 <= v < 2**31 for v in pair):  # noqa: E721 (bool is not a count)
@@ -179,7 +168,7 @@ def recall(cfg, reporter=None, verify=False):
     """An :class:`ArtifactStore` of cfg, with the (k, K) pair an earlier run chose after a failed self-check when there is one.
 
     The remembered pair is used only when it is provably what sakecli chose
-    for this config and this data: the record in :data:`NEIGHBORS_MEMORY` is
+    for this config and this data: the run cache's record (:meth:`RunCache.neighbors`) is
     intact (its digest), names this config and the data's current
     fingerprint, and the embedding it names is in the folder and fresh for
     that pair (rehashed with ``verify``, as `sake run --verify` does).  Anything else (a changed data file, an edited, foreign,
@@ -189,7 +178,7 @@ def recall(cfg, reporter=None, verify=False):
     run = ArtifactStore(cfg, reporter)
     if cfg["graph"]["k"] is not None or cfg["neighborhoods"]["K"] is not None:
         return run
-    memory = _read_memory(os.path.join(cfg["output"], NEIGHBORS_MEMORY))
+    memory = _read_memory(RunCache(cfg["output"]))
     if memory is None or memory.get("config") != _memory_key(cfg):
         return run
     try:
@@ -204,47 +193,21 @@ def recall(cfg, reporter=None, verify=False):
         return run
     chosen.reporter.log(
         f"  (k, K) = ({memory['k']}, {memory['K']}), kept by an earlier run after the defaults "
-        f"failed the self-check ({NEIGHBORS_MEMORY}; --force chooses again)"
+        f"failed the self-check (the run cache's {RUN_CACHE_FOLDER}/{NEIGHBORS}; --force chooses again)"
     )
     return chosen
 
 
-def _owned_memory(path):
-    """True when NEIGHBORS_MEMORY may be written over: absent, or a regular file of sakecli's JSON record
-    (its ``_magic`` field; a damaged record of sakecli's, no longer JSON, is left alone as a foreign file is)."""
-    import json
-
-    from ..io.safety import MAGIC
-
-    if not os.path.lexists(path):
-        return True
-    raw = read_small_file(path, NEIGHBORS_MEMORY_BYTES)
-    try:
-        memory = json.loads(raw.decode()) if raw is not None else None
-    except (ValueError, UnicodeDecodeError):
-        return False
-    return isinstance(memory, dict) and memory.get("_magic") == MAGIC  # the marker field, not a substring
-
-
 def _remember_neighbors(cfg, run, pair):
-    """Record the pair chosen for cfg and its data in NEIGHBORS_MEMORY atomically (``pair`` None: forget it).
+    """Record the pair chosen for cfg and its data in the run cache (``pair`` None: forget it).
 
-    ``run`` holds the chosen embedding, whose checksum the record names.  A
-    file of that name that sakecli did not write is left alone.
+    ``run`` holds the chosen embedding, whose checksum the record names.
     """
-    import json
-
-    from ..io.safety import MAGIC
-
-    path = os.path.join(cfg["output"], NEIGHBORS_MEMORY)
-    if not _owned_memory(path):
-        return
+    cache = RunCache(cfg["output"])
     if pair is None:
-        with contextlib.suppress(FileNotFoundError):
-            os.remove(path)
+        cache.forget_neighbors()
         return
     memory = {
-        "_magic": MAGIC,
         "config": _memory_key(cfg),
         "data": run.fingerprint(),
         "k": int(pair[0]),
@@ -252,14 +215,4 @@ def _remember_neighbors(cfg, run, pair):
         "embedding": run.load("solve").checksum,
     }
     memory["digest"] = _memory_digest(memory)
-    fd, tmp = open_temp(path)
-    try:
-        with open(fd, "w") as fh:
-            json.dump(memory, fh)
-        if not _owned_memory(path):  # nothing foreign appeared at the name meanwhile
-            return
-        os.replace(tmp, path)
-    finally:
-        with contextlib.suppress(OSError):
-            if os.path.lexists(tmp):
-                os.remove(tmp)
+    cache.remember_neighbors(memory)

@@ -1312,8 +1312,8 @@ def _plant_remembered_state(folder, draw):
     kind = draw.pick(["none"] * 6 + ["junk", "fifo", "dir", "pair", "huge"])
     if kind == "none":
         return
-    (folder / "run").mkdir(exist_ok=True)
-    path = folder / "run" / ".sake-neighbors.json"
+    (folder / "run" / ".sake-cache").mkdir(parents=True, exist_ok=True)
+    path = folder / "run" / ".sake-cache" / "neighbors.json"
     if kind == "junk":
         path.write_bytes(b"\x00{not json")
     elif kind == "fifo":

@@ -289,7 +289,7 @@ def test_a_cache_that_cannot_be_written_leaves_the_run_and_the_cache_consistent(
 # temporary name it is written through first: never followed, never replaced.  At a final name the command is
 # refused (exit 2) where the file is the command's output, and the file is left alone (the command ends as it
 # would, exit 0) where it is the run cache's; at a temporary name the command ends as it would, through another
-# temporary name.  The neighbour memory (.sake-neighbors.json) has its own sweep of special files in
+# temporary name.  The neighbour memory (.sake-cache/neighbors.json) has its own sweep of special files in
 # tests/run/test_reliability_runtime.py (test_a_special_or_huge_file_at_the_memory_s_name_is_never_read).
 
 #: written path -> (the command that writes it, the exit code with a file planted at its final name)

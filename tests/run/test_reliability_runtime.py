@@ -14,7 +14,7 @@ from click.testing import CliRunner
 
 from sakecli.cli.main import main
 from sakecli.data.generators import swiss_roll
-from sakecli.run.runner import NEIGHBORS_MEMORY
+from sakecli.run.cache import FOLDER, NEIGHBORS
 
 from ..conftest import snapshot
 
@@ -74,7 +74,8 @@ def searched(searched_folder):
             shutil.copytree(root / name, root / f"{name}.saved", symlinks=True)
         shutil.rmtree(root / name)
         shutil.copytree(root / f"{name}.saved", root / name, symlinks=True)
-    path = root / "run" / NEIGHBORS_MEMORY
+    path = root / "run" / FOLDER / NEIGHBORS
+    assert not (root / "run" / ".sake-neighbors.json").exists()  # the record is the run cache's, no side file
     return root, path, json.loads(path.read_text()), searched_folder[1]
 
 
