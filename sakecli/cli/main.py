@@ -9,9 +9,9 @@ import sys
 import click
 
 from .._version import __version__
+from ..core.steps import STEPS
 from ..errors import SakeError
 from ..run.config import load_config
-from ..run.table import STAGE_TABLE
 from .signals import (
     INTERRUPTED,
     INTERRUPTS,
@@ -118,7 +118,7 @@ def print_summary(run):
 
 #: the sections of `sake --help`, in order, each with its commands in order (every command is in one)
 HELP_SECTIONS = (
-    ("Pipeline (run, or one stage at a time in this order)", ("run",) + tuple(stage.name for stage in STAGE_TABLE)),
+    ("Pipeline (run, or one stage at a time in this order)", ("run",) + tuple(stage.name for stage in STEPS)),
     ("Tools", ("transform", "dimension", "deform")),
     ("Look at results", ("inspect", "plot", "view")),
     ("Setup", ("init", "info", "compile")),
@@ -208,7 +208,7 @@ def warn_about_result(art, suggest=True):
 
 
 def add_stage_commands(group, table):
-    """One command ``sake <name>`` per stage of ``table`` (:data:`sakecli.run.table.STAGE_TABLE`), in order."""
+    """One command ``sake <name>`` per stage of ``table`` (:data:`sakecli.core.steps.STEPS`), in order."""
     for stage in table:
         _stage_command(group, stage.name, stage.help)
 
@@ -230,7 +230,7 @@ def _stage_command(group, stage, doc):
     return group.command(name=stage)(command)
 
 
-add_stage_commands(main, STAGE_TABLE)
+add_stage_commands(main, STEPS)
 
 
 @main.command()

@@ -39,12 +39,11 @@ from .errors import ParameterError, SakeError
 from .local import LocalProblem, centred_gram, local_cpu_seconds, neighborhoods_per_call, unfold_chunk
 from .neighborhoods import check_neighborhood_size
 from .quality import affine_error, affine_error_chunked, rigid_error, rigid_error_chunked
+from .steps import STEP, STEP_NAMES
 
 #: at most this many (k, K) pairs are tried when the self-check fails
 MAX_CANDIDATES = 3
 
-#: the steps, in order (each reads only the data and the steps before it)
-STEPS = ("graph", "neighborhoods", "local", "assemble", "solve")
 
 #: steps print what they start on inputs at least this large (they take seconds or more)
 LARGE = 50000
@@ -148,7 +147,7 @@ class MemoryStore:
 
         Parameters
         ----------
-        name : str, one of :data:`STEPS`
+        name : str, one of :data:`sakecli.core.steps.STEP_NAMES`
         params : dict, {config key: resolved value} the result depends on
         inputs : dict, {input name: its StepResult, or None for the data}
         compute : callable; ``compute()`` -> (datasets, attrs), or for a streamed step ``compute(writer)`` -> attrs
@@ -238,7 +237,7 @@ def embed_points(
     truth : (n, d') array, optional; the solve step records affine_error and rigid_error against it
     names : (n,) array of names, optional; recorded per row by the solve step
     solve_attrs : dict, optional; more attributes of the solve step's result
-    stop_after : str, optional; the last step to run (default: all of :data:`STEPS`)
+    stop_after : str, optional; the last step to run (default: all of :data:`sakecli.core.steps.STEP_NAMES`)
     retry : bool, try the other candidate pairs when k and K are not given and the self-check fails
 
     Returns
@@ -383,9 +382,9 @@ class _Chain:
         out.k = int(out.graph.attrs["k"])
         out.K = int(K_set or out.graph.attrs["default_K"])
         for name, params, compute, streamed in self._later_steps(out):
-            if stop_after is not None and STEPS.index(name) > STEPS.index(stop_after):
+            if stop_after is not None and STEP_NAMES.index(name) > STEP_NAMES.index(stop_after):
                 break
-            inputs = {s: (None if s == "data" else getattr(out, s)) for s in _INPUTS[name]}
+            inputs = {s: (None if s == "data" else getattr(out, s)) for s in STEP[name].inputs}
             setattr(out, name, store.step(name, params, inputs, compute, streamed))
         if out.solve is not None:
             out.tried = [(out.k, out.K, list(out.solve.attrs["check_failures"]))]
@@ -406,7 +405,7 @@ class _Chain:
                 "local",
                 {"local.correction": opts.local_correction, "local.smooth": opts.local_smooth},
                 lambda writer: self.local_step(out, writer),
-                True,
+                STEP["local"].streamed,
             ),
             ("assemble", {}, lambda: assemble_step(out.neighborhoods["index"], out.local["basis"], self.report), False),
             (
@@ -827,21 +826,6 @@ def local_layout(n, m, d):
         "rank": ((n,), np.int64),
         "mds_residual": ((n,), np.float64),
     }
-
-
-#: what each step reads ("data" is the input data itself)
-_INPUTS = {
-    "graph": ("data",),
-    "neighborhoods": ("graph",),
-    "local": ("data", "graph", "neighborhoods"),
-    "assemble": ("neighborhoods", "local"),
-    "solve": ("data", "graph", "neighborhoods", "local", "assemble"),
-}
-
-
-def step_inputs(name):
-    """The inputs of step ``name``: ``"data"`` and the earlier steps it reads."""
-    return _INPUTS[name]
 
 
 def assemble_step(index, basis, report):

@@ -33,6 +33,7 @@ from ..core.deform import deformer as core
 from ..core.deform.mesh import mesh_edges
 from ..core.deform.metrics import edge_length_change, mesh_volume
 from ..core.deform.options import OPTIONS, option_error
+from ..core.steps import Step
 from ..errors import ArtifactError, ConfigError
 from ..io.digest import file_digest, hasher
 from ..io.hdf5 import read_artifact, read_provenance
@@ -44,7 +45,6 @@ from .config import check_section, config_hash, merge, read_yaml, schema_default
 from .report import Reporter
 from .runner import output_lock
 from .store import CheckpointStore, code_fingerprint, config_value
-from .table import Stage
 
 ARTIFACT = SCHEMAS["deform"].file
 
@@ -525,7 +525,7 @@ def frame_targets(V, cfg, H, group):
 #: the steps of `sake deform`, each with an artifact in the output folder; a step reruns when its resolved
 #: parameters, its code or an input changed ("input" is the input file)
 DEFORM_STAGES = (
-    Stage(
+    Step(
         "deform_neighborhoods",
         ("input",),
         ("neighborhoods.K", "neighborhoods.rings", "poles", "solve.seed"),
@@ -541,7 +541,7 @@ DEFORM_STAGES = (
         ),
         "deform_neighborhoods",
     ),
-    Stage(
+    Step(
         "deform_spectral",
         ("deform_neighborhoods",),
         ("handles", "weights.handle", "weights.constraint", "weights.volume", "solve.tol"),
@@ -559,7 +559,7 @@ DEFORM_STAGES = (
         ),
         "deform_spectral",
     ),
-    Stage(
+    Step(
         "deform",
         ("input", "deform_neighborhoods", "deform_spectral"),
         ("refine", "weights.bending", "mesh_out", "frames"),
@@ -675,8 +675,8 @@ class DeformRun(CheckpointStore):
         self.frames_ran = None
 
     def path(self, stage):
-        """The artifact path of a step (given by name or as its :class:`Stage`)."""
-        return super().path(stage.name if isinstance(stage, Stage) else stage)
+        """The artifact path of a step (given by name or as its :class:`sakecli.core.steps.Step`)."""
+        return super().path(stage.name if isinstance(stage, Step) else stage)
 
     def geometry(self):
         """(V, F) of the input, checked together with the handles (no file is written before)."""

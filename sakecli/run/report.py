@@ -6,7 +6,6 @@ import sys
 import time
 
 from ..params import word
-from .table import DATA_KEYS, NEUTRAL, STAGE_TABLE, Stage  # noqa: F401 (the table, declared apart)
 
 
 def say(text, stream=None):

@@ -5,6 +5,7 @@ import fcntl
 import os
 import time
 
+from ..core.steps import STEP_NAMES
 from ..errors import SakeError
 from ..io.safety import (
     is_regular_file,
@@ -16,7 +17,6 @@ from .cache import NEIGHBORS, RunCache
 from .config import config_hash
 from .report import announce_compilation
 from .store import (
-    STAGES,
     ArtifactStore,
     LazyEngine,
     Rollback,
@@ -104,13 +104,13 @@ def run_all(cfg, force=False, reporter=None, on_stage=None, verify=False):
     auto = cfg["graph"]["k"] is None and cfg["neighborhoods"]["K"] is None
     with output_lock(cfg["output"]):
         store = ArtifactStore(cfg, reporter) if force else recall(cfg, reporter, verify)
-        store.force = set(STAGES) if force else set()
+        store.force = set(STEP_NAMES) if force else set()
         store.on_stage, store.verify = on_stage, verify
         emb = _execute(store)
         if auto and store.cfg is cfg and store.computed:
             first = emb.tried[0][:2]
             _remember_neighbors(cfg, store, (emb.k, emb.K) if (emb.k, emb.K) != tuple(first) else None)
-    return [store.report[stage] for stage in STAGES if stage in store.report], store
+    return [store.report[stage] for stage in STEP_NAMES if stage in store.report], store
 
 
 def _execute(store, stop_after=None, retry=True):
@@ -119,10 +119,10 @@ def _execute(store, stop_after=None, retry=True):
     The preflight runs before any line is printed or any file written, unless
     every stage is fresh; on an error every artifact the run replaced is put back.
     """
-    if store.force or store.status(stop_after or STAGES[-1])[0] != "fresh":
+    if store.force or store.status(stop_after or STEP_NAMES[-1])[0] != "fresh":
         store.preflight()
         announce_compilation(store.reporter)
-    rollback = Rollback([store.path(stage) for stage in STAGES])
+    rollback = Rollback([store.path(stage) for stage in STEP_NAMES])
     engine = LazyEngine(store.cfg["engine"])
     try:
         return store.embed(stop_after=stop_after, retry=retry, engine=engine)

@@ -3,7 +3,7 @@
 A stage is fresh when its artifact exists, verifies against its checksum, was written by this package version,
 its recorded inputs (data fingerprint, input artifacts' checksums) equal the current ones, and it carries the
 stage's current hash (:meth:`ArtifactStore.config_hash`: the resolved values of the keys it declares in
-:data:`sakecli.run.table.STAGE_TABLE`, its code fingerprint, its inputs' checksums and hashes)."""
+:data:`sakecli.core.steps.STEPS`, its code fingerprint, its inputs' checksums and hashes)."""
 
 import contextlib
 import functools
@@ -16,6 +16,7 @@ import numpy as np
 from .._version import __version__
 from ..core.graph import merge_duplicates
 from ..core.landmarks import resolve_landmarks
+from ..core.steps import STEP, STEP_NAMES, Step
 from ..errors import ArtifactError, DataError, SakeError
 from ..io.digest import file_digest
 from ..io.hdf5 import Artifact, ArtifactWriter, read_artifact, read_artifact_lazily, read_provenance, write_artifact
@@ -35,12 +36,6 @@ from .cache import RunCache
 from .config import config_hash, config_values
 from .engine import check_scheduler, is_distributed, make_engine, require_dask
 from .report import Reporter
-from .table import STAGE_TABLE, Stage
-
-STAGES = tuple(s.name for s in STAGE_TABLE)
-
-
-STAGE = {s.name: s for s in STAGE_TABLE}
 
 
 def config_value(cfg, key):
@@ -63,9 +58,9 @@ def module_digest(name):
 def code_fingerprint(stage):
     """Hash of the source of the modules a stage runs: editing any of them makes the stage stale.
 
-    ``stage`` is a name in :data:`STAGE_TABLE` or a :class:`Stage`.
+    ``stage`` is a name in :data:`STEPS` or a :class:`sakecli.core.steps.Step`.
     """
-    modules = stage.code if isinstance(stage, Stage) else STAGE[stage].code
+    modules = stage.code if isinstance(stage, Step) else STEP[stage].code
     return config_hash(*[(name, module_digest(name)) for name in modules])
 
 
@@ -128,7 +123,7 @@ class CheckpointStore:
     ----------
     cfg : the validated config
     reporter : :class:`Reporter`
-    table : {name: :class:`Stage`}, the steps; an input that is not a step is the data (its :meth:`fingerprint`)
+    table : {name: :class:`sakecli.core.steps.Step`}, the steps; an input that is not a step is the data (its :meth:`fingerprint`)
     force : set of stage names computed even when fresh
     target : str or None; set, only that stage is computed and the stages before it must be fresh
     computed : bool, whether this store computed or restored a step (rather than finding it fresh)
@@ -205,7 +200,7 @@ class CheckpointStore:
         """(the hash a fresh artifact of ``name`` carries, {input: its data fingerprint or checksum}).
 
         It covers the resolved values of the config keys the stage declares in
-        :data:`STAGE_TABLE` (``params`` as the chain resolved them; a declared
+        :data:`STEPS` (``params`` as the chain resolved them; a declared
         key the chain does not resolve, such as the data section's, as the
         config gives it), the fingerprint of the stage's code, and for each
         input the data fingerprint, or the input artifact's checksum and hash;
@@ -214,7 +209,7 @@ class CheckpointStore:
         declared = self.table[name].params
         undeclared = set(params) - set(declared)
         if undeclared:
-            raise KeyError(f"stage {name} does not declare {sorted(undeclared)} in STAGE_TABLE")
+            raise KeyError(f"stage {name} does not declare {sorted(undeclared)} in STEPS")
         values = {key: params[key] if key in params else config_value(self.cfg, key) for key in declared}
         names = self.table[name].inputs
         current = {i: inputs[i].checksum if i in self.table else self.fingerprint() for i in names}
@@ -310,7 +305,7 @@ class ArtifactStore(CheckpointStore):
     """
 
     def __init__(self, cfg, reporter=None):
-        super().__init__(cfg, STAGE, reporter)
+        super().__init__(cfg, STEP, reporter)
         self._dataset = None
         self.landmark_memo = {}  # count -> the landmark rows of this config's data (selected once per store)
 
@@ -432,7 +427,7 @@ class ArtifactStore(CheckpointStore):
     def check_targets(self):
         """Refuse before anything is written when an artifact's name holds an input or a foreign file."""
         inputs = self.input_files()
-        for stage in STAGES:
+        for stage in STEP_NAMES:
             path = self.path(stage)
             for other, what in inputs.items():
                 if same_file(path, other):

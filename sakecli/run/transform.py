@@ -12,13 +12,13 @@ import numpy as np
 
 from ..core import steps
 from ..core.quality import affine_error
+from ..core.steps import STEP_NAMES
 from ..core.transform import transform_points
 from ..errors import ArtifactError, DataError
 from ..io.hdf5 import read_provenance, write_artifact
 from ..io.loaders import load_data
 from ..io.safety import check_target
 from .runner import recall
-from .store import STAGES
 
 
 def _new_data(path):
@@ -44,7 +44,7 @@ def check_transform_output(run, out_path, data_path, config_path=None):
     if config_path:
         protected[config_path] = "the config file"
     protected.update({path: "the training data of the run" for path in run.input_files()})
-    protected.update({run.path(stage): f"the run's {os.path.basename(run.path(stage))}" for stage in STAGES})
+    protected.update({run.path(stage): f"the run's {os.path.basename(run.path(stage))}" for stage in STEP_NAMES})
     check_target(out_path, protected)
     if os.path.lexists(out_path) and _stage_of(out_path) not in ("transform", None):
         raise ArtifactError(

@@ -84,11 +84,11 @@ def test_every_stage_has_its_command_in_order():
     import click
 
     from sakecli.cli.main import add_stage_commands, main
-    from sakecli.run.table import STAGE_TABLE, Stage
+    from sakecli.core.steps import STEPS, Step
 
-    assert all(main.commands[s.name].help == s.help and s.help for s in STAGE_TABLE)
+    assert all(main.commands[s.name].help == s.help and s.help for s in STEPS)
     # a new row of the table gets its command by itself
     group = click.Group()
-    add_stage_commands(group, STAGE_TABLE + (Stage("smooth", ("solve",), (), (), "solve", "Smooth Z."),))
-    assert list(group.commands) == [s.name for s in STAGE_TABLE] + ["smooth"]
+    add_stage_commands(group, STEPS + (Step("smooth", ("solve",), (), (), "solve", "Smooth Z."),))
+    assert list(group.commands) == [s.name for s in STEPS] + ["smooth"]
     assert group.commands["smooth"].help == "Smooth Z."

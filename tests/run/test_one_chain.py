@@ -20,10 +20,11 @@ import sakecli
 from sakecli import SAKE
 from sakecli.cli.main import main
 from sakecli.core import embed, policy
+from sakecli.core import steps as table
 from sakecli.data import generators as gen
 from sakecli.io.schema import SCHEMAS
 from sakecli.params import BY_KEY, OPTION_KEYS, EmbedOptions
-from sakecli.run import store, table
+from sakecli.run import store
 
 PACKAGE = os.path.dirname(sakecli.__file__)
 
@@ -109,12 +110,11 @@ def test_each_step_resolves_what_its_stage_declares():
 
     X, _ = gen.swiss_roll(300, seed=0)
     embed.embed_points(X, EmbedOptions(), store=Recording())
-    for stage in table.STAGE_TABLE:
+    for stage in table.STEPS:
         declared = {key for key in stage.params if not key.startswith("data.")}
         assert seen[stage.name][0] == declared, stage.name
         assert seen[stage.name][1] == set(stage.inputs), stage.name
-        assert embed.step_inputs(stage.name) == stage.inputs
-    assert tuple(seen) == store.STAGES == embed.STEPS
+    assert tuple(seen) == table.STEP_NAMES
 
 
 def test_the_options_are_the_table():
@@ -203,8 +203,8 @@ def test_a_new_option_is_one_row_plus_the_code_that_uses_it(monkeypatch, tmp_pat
     import copy
 
     from sakecli import params
+    from sakecli.core.steps import STEP
     from sakecli.run import config
-    from sakecli.run.store import STAGE
 
     row = params.Param("local.dummy", "dummy", "real", 0.5, low=0.0, doc="a dummy option")
     monkeypatch.setattr(params, "PARAMS", params.PARAMS + (row,))
@@ -218,10 +218,10 @@ def test_a_new_option_is_one_row_plus_the_code_that_uses_it(monkeypatch, tmp_pat
     options = params._options_class()
     assert options().local_dummy == 0.5 and options.from_values({"local.dummy": 2.0}).local_dummy == 2.0
     # declared by its stage, the value the chain hands over is part of that stage's hash
-    local = STAGE["local"]
+    local = STEP["local"]
     stages_table = {
-        **STAGE,
-        "local": table.Stage(local.name, local.inputs, local.params + (row.key,), local.code, local.schema, local.help),
+        **STEP,
+        "local": table.Step(local.name, local.inputs, local.params + (row.key,), local.code, local.schema, local.help),
     }
 
     class Data:
@@ -236,4 +236,4 @@ def test_a_new_option_is_one_row_plus_the_code_that_uses_it(monkeypatch, tmp_pat
     two = checkpoints.step_hash("local", {**base, row.key: 2.0}, inputs)[0]
     assert one != two
     with pytest.raises(KeyError):  # an option no stage declares cannot be handed to a step
-        store.CheckpointStore({"output": str(tmp_path)}, STAGE).step_hash("local", {**base, row.key: 0.5}, inputs)
+        store.CheckpointStore({"output": str(tmp_path)}, STEP).step_hash("local", {**base, row.key: 0.5}, inputs)

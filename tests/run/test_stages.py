@@ -11,6 +11,7 @@ import pytest
 import scipy.io
 
 from sakecli import SAKE
+from sakecli.core.steps import NEUTRAL, STEP, STEP_NAMES, STEPS
 from sakecli.data.generators import swiss_roll
 from sakecli.io.hdf5 import read_artifact
 from sakecli.io.schema import SCHEMAS
@@ -18,8 +19,6 @@ from sakecli.run import store
 from sakecli.run.config import SCHEMA, load_config
 from sakecli.run.report import Reporter
 from sakecli.run.runner import run_all
-from sakecli.run.store import STAGE, STAGES
-from sakecli.run.table import NEUTRAL, STAGE_TABLE
 
 from ..conftest import snapshot
 
@@ -187,7 +186,7 @@ def test_run_folder_holds_one_artifact_per_stage_of_the_table(write_config):
     run_all(cfg)
     names = set(os.listdir(cfg["output"])) - {".sake.lock", ".sake-cache"}  # the run cache: sakecli/run/cache.py
     assert names == {"graph.h5", "neighborhoods.h5", "local.h5", "assemble.h5", "embedding.h5"}
-    assert names == {SCHEMAS[stage.schema].file for stage in STAGE_TABLE}
+    assert names == {SCHEMAS[stage.schema].file for stage in STEPS}
 
 
 # -- artifact schemas: declared once, enforced by the writer, documented from the declaration ---------------
@@ -242,9 +241,9 @@ def _documented_artifact_rows():
 
 def test_documented_artifact_table_matches_the_declared_schemas():
     rows = _documented_artifact_rows()
-    assert set(rows) == set(STAGES)
+    assert set(rows) == set(STEP_NAMES)
     for stage, (file, names) in rows.items():
-        schema = SCHEMAS[STAGE[stage].schema]
+        schema = SCHEMAS[STEP[stage].schema]
         assert file == schema.file, stage
         datasets = {f.name for f in schema.datasets}
         attrs = {a.name for a in schema.attrs}
@@ -286,7 +285,7 @@ def config_keys(schema=SCHEMA, prefix=""):
 
 
 def test_every_config_key_is_declared_by_exactly_one_stage_or_neutral():
-    declared = [key for stage in STAGE_TABLE for key in stage.params] + list(NEUTRAL)
+    declared = [key for stage in STEPS for key in stage.params] + list(NEUTRAL)
     keys = config_keys()
     for key in keys:
         assert declared.count(key) == 1, f"config key {key} is declared {declared.count(key)} times"
@@ -314,9 +313,9 @@ def test_every_embedding_option_is_one_parameter_row():
 
 
 def test_stages_read_only_the_data_and_earlier_stages():
-    for position, stage in enumerate(STAGE_TABLE):
+    for position, stage in enumerate(STEPS):
         for name in stage.inputs:
-            assert name == "data" or STAGES.index(name) < position, (stage.name, name)
+            assert name == "data" or STEP_NAMES.index(name) < position, (stage.name, name)
 
 
 def _h5_data(path, seed):
@@ -420,7 +419,7 @@ def config_in_cwd(raw, *overrides):
 def test_the_changes_cover_every_result_changing_key():
     assert sorted(CHANGES) == sorted(set(config_keys()) - set(NEUTRAL))
     for key, (_, _, first) in CHANGES.items():
-        assert key in store.STAGE[first].params
+        assert key in STEP[first].params
 
 
 @pytest.mark.parametrize("key", sorted(CHANGES))
@@ -429,8 +428,8 @@ def test_changing_a_key_reruns_its_stage_and_every_later_one_only(key, full_runs
     shutil.copytree(full_runs[base], tmp_path / "copy")
     monkeypatch.chdir(tmp_path / "copy")
     report, _ = run_all(config_in_cwd(BASE[base], f"{key}={value}"), reporter=Reporter(quiet=True))
-    position = STAGES.index(first)
-    assert actions(report) == {s: "ran" if i >= position else "skipped" for i, s in enumerate(STAGES)}
+    position = STEP_NAMES.index(first)
+    assert actions(report) == {s: "ran" if i >= position else "skipped" for i, s in enumerate(STEP_NAMES)}
 
 
 def test_neutral_keys_rerun_nothing(full_runs, tmp_path, monkeypatch):
@@ -543,7 +542,7 @@ def test_editing_a_step_module_reruns_that_step_and_the_later_ones_only(module, 
     real = store.module_digest
     monkeypatch.setattr(store, "module_digest", lambda name: "edited" if name == module else real(name))
     report, _ = run_all(cfg, reporter=Reporter(quiet=True))
-    order = list(STAGES)
+    order = list(STEP_NAMES)
     assert actions(report) == {s: "ran" if order.index(s) >= order.index(first) else "skipped" for s in order}
 
 
@@ -670,7 +669,7 @@ def _source_of(name):
 
 
 def test_every_module_the_stages_run_is_in_some_stage_code_fingerprint():
-    declared = {name for stage in STAGE_TABLE for name in stage.code}
+    declared = {name for stage in STEPS for name in stage.code}
     # bookkeeping that changes no result bit: artifact I/O, config parsing (its defaults are resolved into
     # the config before it is hashed), the parameter table's wording of messages, errors, the package version,
     # content digests
@@ -686,7 +685,7 @@ def test_every_module_the_stages_run_is_in_some_stage_code_fingerprint():
         "sakecli.params",
         "sakecli._version",
         "sakecli.run.cache",
-        "sakecli.run.table",
+        "sakecli.core.steps",
         "sakecli.run.store",
         "sakecli.run.report",
         "sakecli.core.kernels.jit",
