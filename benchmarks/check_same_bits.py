@@ -23,22 +23,9 @@ import tempfile
 import numpy as np
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-
-#: overrides that keep each run small (the same as tests/run/test_shipped_configs.py)
-SMALLER = {
-    "demo_swiss_roll.yaml": ["data.n=400"],
-    "fig02_flat_patch.yaml": ["data.n=300"],
-    "fig03_s_shape_hole.yaml": ["data.n=400"],
-    "fig04_spherical_cap.yaml": ["data.params.n_rings=6"],
-    "fig05_swiss_roll_irregular.yaml": ["data.n=400"],
-    "fig06_two_bumps.yaml": ["data.params.n_side=16"],
-    "fig07_swiss_roll_sparse_noise.yaml": ["data.n=400"],
-    "fig08_swiss_roll_gaussian_noise.yaml": ["data.n=400", "neighborhoods.K=40"],
-    "fig10_s_shape_variable_density.yaml": ["data.n=400"],
-    "fig15_s_curve_2d.yaml": ["data.n=300"],
-    "scale_swiss_roll_1m.yaml": ["data.n=2000"],
-}
-IMAGE_FOLDERS = {"fig11_faces.yaml": "faces", "fig12_lightstage.yaml": "lightstage"}
+sys.path.insert(0, REPO)
+# the configs shrunk as the tests shrink them, and the tests' small image folders
+from tests.run.test_shipped_configs import IMAGE_FOLDERS, SMALLER, blob_images  # noqa: E402
 
 #: the estimator's cases: (name, generator, its arguments, SAKE parameters)
 ESTIMATOR_CASES = [
@@ -67,19 +54,6 @@ for name, generator, args, params in cases:
     Z = SAKE(**params).fit_transform(X)
     np.save(os.path.join(out, name.replace(" ", "_").replace("/", "_") + ".npy"), Z)
 """
-
-
-def blob_images(folder, n, size=12, seed=0):
-    """n small grayscale PNGs of a Gaussian blob at random positions (as tests/run/test_shipped_configs.py)."""
-    import imageio.v3 as iio
-
-    os.makedirs(folder)
-    rng = np.random.default_rng(seed)
-    centres = rng.uniform(3, size - 3, (n, 2))
-    yy, xx = np.mgrid[:size, :size]
-    for i, (cy, cx) in enumerate(centres):
-        img = np.exp(-((yy - cy) ** 2 + (xx - cx) ** 2) / 8.0)
-        iio.imwrite(os.path.join(folder, f"img_{i:03d}.png"), (255 * img).astype(np.uint8))
 
 
 def unpack(commit, folder):
