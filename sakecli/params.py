@@ -247,11 +247,6 @@ def parameter_constraints():
     return {p.name: sklearn_constraint(p) for p in PARAMS if p.name is not None}
 
 
-def estimator_defaults():
-    """{estimator name: default}."""
-    return {p.name: p.default for p in PARAMS if p.name is not None}
-
-
 def config_range_error(key, value):
     """Why a config value is out of its row's range or options (None when it is fine).
 

@@ -11,7 +11,6 @@ own ``numba:compile`` event, which fires only when the cache has no code for a
 call, so the check costs nothing).
 """
 
-import glob
 import importlib
 import os
 import threading
@@ -243,9 +242,3 @@ def compile_all(report=None):
     cached, total = cached_kernels()
     report(f"cached         {cached} of {total} kernels")
     return time.perf_counter() - start
-
-
-def stale_cache_files():
-    """Cache files of sakecli's kernels in :func:`cache_folder` (for a clean recompilation)."""
-    folder = cache_folder()
-    return sorted(glob.glob(os.path.join(folder, "*.nbi")) + glob.glob(os.path.join(folder, "*.nbc")))

@@ -505,22 +505,3 @@ def placed_digest(placed):
     for key in PLACED:
         h.update(np.ascontiguousarray(placed[key]).tobytes())
     return h.hexdigest()
-
-
-def keep_landmark_coordinates(placed, rows, Z_landmarks, inverse):
-    """The landmark rows keep the landmark solve's coordinates (in place).
-
-    A landmark row placed from the landmarks is snapped to its own point
-    already when the fit holds the rows as given; where the landmarks were
-    projected (:mod:`sakecli.core.denoise`) it is not equal to any fitted
-    point, so its coordinate is set here.
-
-    Parameters
-    ----------
-    placed : dict of :func:`place_points` over every row (Z, snapped are changed)
-    rows : (l,) the landmark rows
-    Z_landmarks : (m, d') the embedding of the distinct landmarks
-    inverse : (l,) the distinct landmark of each landmark row
-    """
-    placed["Z"][rows] = Z_landmarks[inverse]
-    placed["snapped"][rows] = True

@@ -174,7 +174,10 @@ def knn_seeds(nbrs, X_train, X_new, k):
 
 
 def transform_chunk(X_new, X_train, graph, Z, seed_nodes, seed_dists, K, d, correction=True, snap=True, smooth=False):
-    """Out-of-sample coordinates of a chunk of new points (see the module docstring).
+    """Out-of-sample coordinates of a chunk of new points (see the module docstring), step by step.
+
+    No front end calls it: it is the oracle the compiled one-pass placement (:func:`place_chunk`) is
+    tested against (tests/core/test_placement_kernels.py), written out in numpy.
 
     Parameters
     ----------

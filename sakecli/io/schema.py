@@ -1,7 +1,6 @@
 """The artifacts' schemas: each stage's datasets and attributes, their shapes and kinds, and the file it writes."""
 
 import json
-import os
 import re
 from dataclasses import dataclass
 
@@ -405,11 +404,6 @@ SCHEMAS = {
         ),
     ),
 }
-
-
-def artifact_path(output, stage):
-    """Path of a stage's artifact inside the run folder."""
-    return os.path.join(output, SCHEMAS[stage].file)
 
 
 def encode_attr(value):
