@@ -146,13 +146,22 @@ def test_deformer_defaults_are_the_animation_mode(small_bar):
     assert edge_length_change(V, Z, E) < 0.8 * edge_length_change(V, spectral, E)
 
 
-def test_deformer_jump_starts_spectral_and_refuses_bad_targets(small_bar):
+def test_deformer_jump_keeps_the_start_of_lower_energy_and_refuses_bad_targets(small_bar):
+    from sakecli.core.deform import FROM_SCRATCH_REFINE
+
     V, F = small_bar
     bottom, top = ends(V)
     H = np.r_[bottom, top]
     d = sakecli.Deformer(V, H, faces=F, refine=3)
-    d.update(bend(V, bottom, top, 90))
-    assert d.info["start"] == "spectral"
+    Z = d.update(bend(V, bottom, top, 90))
+    energies = d.info["start_energies"]
+    assert d.info["start"] == min(energies, key=energies.get)
+    assert d.info["iterations"] == 3 * FROM_SCRATCH_REFINE
+    # the kept pose is the one that start gives on its own
+    again = sakecli.Deformer(V, H, faces=F, refine=3 * FROM_SCRATCH_REFINE)
+    assert np.allclose(again.update(bend(V, bottom, top, 90), start=d.info["start"]), Z)
+    d.update(bend(V, bottom, top, 91))
+    assert d.info["start"] == "previous" and d.info["iterations"] == 3
     with pytest.raises(ValueError, match="handle targets must be"):
         d.update(V[:3])
     with pytest.raises(ValueError, match="NaN"):

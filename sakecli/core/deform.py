@@ -261,6 +261,10 @@ def deform(
 #: a frame whose handles move farther than this (of the bounding-box diagonal) from the previous pose starts
 #: from the spectral solution; a nearer one from the previous pose (start="auto" of :meth:`Deformer.update`)
 WARM_JUMP = 0.1
+#: a frame from scratch, the first update of a :class:`Deformer` (from the rest shape) or a jump farther than
+#: :data:`WARM_JUMP`, runs this many times ``refine`` iterations (start="auto"): its start is far from its pose,
+#: where the next frames start one small step from theirs (benchmarks/results/deform_motions_notes.md)
+FROM_SCRATCH_REFINE = 5
 
 
 class Deformer:
@@ -298,7 +302,8 @@ class Deformer:
     ----------
     pose : (n + m, 3) the current pose in the normalized frame (samples, then poles); the rest shape
         before the first update; may be set to resume a sequence
-    frames : int, updates so far
+    frames : int, updates so far (the first, from the rest shape, runs :data:`FROM_SCRATCH_REFINE` times
+        ``refine`` iterations); set it with ``pose`` to resume a sequence
     info : dict, the diagnostics of the last update (those of :func:`deform`'s ``return_info``; a
         warm-started pose has no spectral entries and ``start`` = 'previous')
     """
@@ -350,8 +355,10 @@ class Deformer:
         start : {'auto', 'spectral', 'previous'}
             'spectral': the spectral solution of these targets, then ``refine`` iterations (:func:`deform`);
             'previous': the previous pose, then ``refine`` accelerated iterations (needs refine > 0);
-            'auto': 'previous' when refining and no handle moves farther than :data:`WARM_JUMP` of the
-            diagonal, else 'spectral'.
+            'auto': without refinement 'spectral'; else 'previous' when no handle moves farther than
+            :data:`WARM_JUMP` of the diagonal, else both starts, keeping the refined pose of the lower surface
+            energy (``info['start']`` says which; ``info['start_energies']`` both); the first update and a jump
+            run :data:`FROM_SCRATCH_REFINE` times ``refine`` iterations.
 
         Returns
         -------
@@ -360,46 +367,65 @@ class Deformer:
         T = check_targets(targets, self.handles.size)
         if start not in ("auto", "spectral", "previous"):
             raise DataError(f"start must be auto, spectral or previous, got {start!r}")
+        o = self.options
+        iterations = o["refine"]
         if start == "auto":
             start = self.start_for(T)
-        o, rest = self.options, self.rest
+            if iterations and (self.frames == 0 or start == "spectral"):
+                iterations *= FROM_SCRATCH_REFINE
+            if iterations and start == "spectral":
+                start = "lower energy"
+        if start == "previous" and not iterations:
+            raise DataError("start='previous' needs refine > 0: without refinement every pose is the spectral solution")
         if start == "previous":
-            if not o["refine"]:
-                raise DataError(
-                    "start='previous' needs refine > 0: without refinement every pose is the spectral solution"
-                )
-            t0 = time.perf_counter()
-            Tn = _unit_frame(rest, T)
-            positions = self.refiner.run(self.pose, Tn, o["refine"], anderson=ANDERSON_DEPTH)
-            final = {
-                "positions": positions,
-                "handle_residual": np.linalg.norm(positions[self.handles] - Tn, axis=1),
-                "refined": True,
-                "seconds": time.perf_counter() - t0,
-            }
-            self.info = warm_info(rest, final)
+            final, self.info = self._from_previous(T, iterations)
+        elif start == "spectral":
+            final, self.info = self._from_spectral(T, iterations)
         else:
-            # the first spectral pose in one pass (what deform returns); the next ones keep their rest part
-            cache = self._spectral_cache if self._spectral_updates else None
-            spectral = deform_spectral(
-                rest, self.handles, T, o["w_H"], o["w_c"], o["w_v"], o["seed"], o["tol"], cache=cache
-            )
-            self._spectral_updates += 1
-            final = deform_refine(
-                rest,
-                spectral,
-                self.faces,
-                self.handles,
-                T,
-                o["refine"],
-                o["w_v"],
-                o["w_b"],
-                refiner=self.refiner if o["refine"] else None,
-            )
-            self.info = {**deform_info(rest, spectral, final), "start": "spectral"}
+            # a jump: the spectral start suits a pose far from the previous one (a large turn of a handle), the
+            # previous pose a large move it can follow (ARAP's warm start); the refined pose of lower energy wins
+            warm, spectral = self._from_previous(T, iterations), self._from_spectral(T, iterations)
+            energies = [self.refiner.energy(c[0]["positions"]) for c in (warm, spectral)]
+            final, self.info = warm if energies[0] <= energies[1] else spectral
+            self.info["start_energies"] = {"previous": energies[0], "spectral": energies[1]}
         self.pose = final["positions"]
         self.frames += 1
-        return in_input_frame(rest, self.pose)
+        return in_input_frame(self.rest, self.pose)
+
+    def _from_previous(self, T, iterations):
+        """The previous pose with the handles at ``T``, then ``iterations`` accelerated iterations: (final, info)."""
+        t0 = time.perf_counter()
+        Tn = _unit_frame(self.rest, T)
+        positions = self.refiner.run(self.pose, Tn, iterations, anderson=ANDERSON_DEPTH)
+        final = {
+            "positions": positions,
+            "handle_residual": np.linalg.norm(positions[self.handles] - Tn, axis=1),
+            "refined": True,
+            "seconds": time.perf_counter() - t0,
+        }
+        return final, {**warm_info(self.rest, final), "iterations": iterations}
+
+    def _from_spectral(self, T, iterations):
+        """The spectral solution of ``T``, then ``iterations`` plain iterations (:func:`deform`): (final, info)."""
+        o, rest = self.options, self.rest
+        # the first spectral pose in one pass (what deform returns); the next ones keep their rest part
+        cache = self._spectral_cache if self._spectral_updates else None
+        spectral = deform_spectral(
+            rest, self.handles, T, o["w_H"], o["w_c"], o["w_v"], o["seed"], o["tol"], cache=cache
+        )
+        self._spectral_updates += 1
+        final = deform_refine(
+            rest,
+            spectral,
+            self.faces,
+            self.handles,
+            T,
+            iterations,
+            o["w_v"],
+            o["w_b"],
+            refiner=self.refiner if iterations else None,
+        )
+        return final, {**deform_info(rest, spectral, final), "start": "spectral", "iterations": iterations}
 
 
 def _animation_options(options):

@@ -208,6 +208,18 @@ def _rotated_rhs(i, j, w, d, R, rhs):
             rhs[b, p] += r
 
 
+@njit(cache=True)
+def _surface_energy(i, j, w, d, Z, R):
+    # sum_(i,j) w_ij |(z_j - z_i) - R_i (x_j - x_i)|^2
+    s = 0.0
+    for e in range(i.size):
+        a, b = i[e], j[e]
+        for p in range(3):
+            r = Z[b, p] - Z[a, p] - (R[a, p, 0] * d[e, 0] + R[a, p, 1] * d[e, 1] + R[a, p, 2] * d[e, 2])
+            s += w[e] * r * r
+    return s
+
+
 #: Anderson acceleration keeps this many previous iterates (Peng et al. 2018 use 5 for local/global solvers)
 ANDERSON_DEPTH = 5
 
@@ -279,6 +291,12 @@ class Refiner:
             _add_neighbour_rotations(self.i, self.j, self.w, self._R, 2.0 * self.bending, self._S)
         self._R = best_rotations(self._S)
         return self._R
+
+    def energy(self, Z):
+        """The surface energy of positions Z with their best rotations (the bending term left out)."""
+        Z = np.ascontiguousarray(Z, np.float64)
+        _covariances(self.i, self.j, self.w, self.d, Z, self._S)
+        return float(_surface_energy(self.i, self.j, self.w, self.d, Z, best_rotations(self._S)))
 
     def step(self, Z, fixed_targets):
         """One local + global iteration; returns the new Z."""
