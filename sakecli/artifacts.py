@@ -436,6 +436,12 @@ SCHEMAS = {
                 "frames_ran", "frames computed by the run that wrote this file (the others were reused)", optional=True
             ),
             Attr("frame_edge_length_rms", "RMS relative edge-length change of each frame (meshes)", optional=True),
+            Attr(
+                "mesh_digests",
+                "file name (relative to output) -> digest of the bytes `sake deform` wrote there: the deformed "
+                "mesh and every frame mesh of frames_written; a file at such a name is its own only with that digest",
+                optional=True,
+            ),
         ),
     ),
 }

@@ -36,9 +36,9 @@ from .core.deform_metrics import edge_length_change, mesh_volume
 from .core.deform_options import OPTIONS, option_error
 from .core.mesh import mesh_edges
 from .data.loaders import COORDINATE_HIGH
-from .digest import file_digest, hasher
+from .digest import bytes_digest, file_digest, hasher
 from .errors import ArtifactError, ConfigError
-from .mesh_io import read_geometry, write_geometry
+from .mesh_io import geometry_bytes, read_geometry, write_geometry
 from .stages import CheckpointStore, Reporter, Stage, code_fingerprint, config_value, output_lock
 
 ARTIFACT = SCHEMAS["deform"].file
@@ -592,6 +592,31 @@ def _recorded_mesh_file(path):
     return value.decode() if isinstance(value, bytes) else value
 
 
+def _recorded_mesh_digests(path):
+    """The ``mesh_digests`` a deform.h5 records: file name (relative to output) -> digest of the bytes `sake
+    deform` wrote there; None when the deform.h5 has no such record (written before it was kept) or there is
+    no readable deform artifact."""
+    import h5py
+
+    try:
+        if read_provenance(path)["stage"] != "deform":
+            return None
+        with h5py.File(path, "r") as f:
+            value = f.attrs.get("mesh_digests")
+    except (ArtifactError, OSError, KeyError):
+        return None
+    value = _from_attr(value) if value is not None else None
+    return {str(k): str(v) for k, v in value.items()} if isinstance(value, dict) else None
+
+
+def _ours(file, name, digests):
+    """Whether the regular file ``file`` holds the bytes `sake deform` recorded writing at ``name``: its digest
+    is the recorded one (a deform.h5 without digests, from before they were kept: the recorded name decides)."""
+    if digests is None:
+        return True
+    return name in digests and file_digest(file) == digests[name]
+
+
 def _recorded_frame_files(path):
     """The ``frames_written`` a deform.h5 records: every frame mesh `sake deform` wrote into its folder (empty
     when there is no readable deform artifact)."""
@@ -613,7 +638,8 @@ def check_deform_outputs(cfg, paths, mesh_path, frame_paths=()):
 
     ``paths`` are the artifacts of the deform steps, the last one deform.h5; an
     existing deformed mesh may be replaced only when that deform.h5 records it
-    as its own.
+    as its own: its name, and the digest of the bytes written there (a user's
+    file put at that name is not ours, whatever its name).
     """
     protected = {cfg["input"]: "the input geometry (input)"}
     for g in cfg["handles"]:
@@ -631,7 +657,8 @@ def check_deform_outputs(cfg, paths, mesh_path, frame_paths=()):
     if os.path.lexists(mesh_path):
         if not os.path.isfile(mesh_path) or os.path.islink(mesh_path):
             raise ArtifactError(f"'{mesh_path}' exists and is not a regular file; choose another mesh_out")
-        if _recorded_mesh_file(path) != os.path.basename(mesh_path):
+        name = os.path.basename(mesh_path)
+        if _recorded_mesh_file(path) != name or not _ours(mesh_path, name, _recorded_mesh_digests(path)):
             raise ArtifactError(
                 f"'{mesh_path}' exists and was not written by `sake deform` into this folder; "
                 f"sakecli never overwrites a file it did not write: move it away or choose "
@@ -642,11 +669,14 @@ def check_deform_outputs(cfg, paths, mesh_path, frame_paths=()):
         if os.path.lexists(folder) and (not os.path.isdir(folder) or os.path.islink(folder)):
             raise ArtifactError(f"'{folder}' exists and is not a folder; move it away (the frames' meshes go there)")
         recorded = set(_recorded_frame_files(path))
+        digests = _recorded_mesh_digests(path)
         for frame in frame_paths:
+            name = os.path.relpath(frame, os.path.dirname(path))
             if os.path.lexists(frame) and (
-                os.path.relpath(frame, os.path.dirname(path)) not in recorded
+                name not in recorded
                 or not os.path.isfile(frame)
                 or os.path.islink(frame)
+                or not _ours(frame, name, digests)
             ):
                 raise ArtifactError(
                     f"'{frame}' exists and was not written by `sake deform` into this folder; "
@@ -668,6 +698,7 @@ class DeformRun(CheckpointStore):
         self._handles = None
         self._frame_targets = None
         self.frames_ran = None
+        self.mesh_bytes = {}  # file name (relative to output) -> the bytes to write there, made by the last step
 
     def path(self, stage):
         """The artifact path of a step (given by name or as its :class:`Stage`)."""
@@ -792,10 +823,21 @@ class DeformRun(CheckpointStore):
         info = core.deform_info(rest, spectral, final)
         datasets, attrs = _deform_result(self.cfg, V, F, H, T, group, Z, info)
         attrs["mesh_file"] = self.resolved("mesh_out")
+        # the bytes of every mesh this step writes, made here so that deform.h5 records their digests
+        self.mesh_bytes = {attrs["mesh_file"]: geometry_bytes(attrs["mesh_file"], Z, F)}
+        digests = {}
         if self.cfg["frames"] is not None:
             frames, frame_attrs = self._run_frames(V, F, H, rest)
             datasets.update(frames)
             attrs.update(frame_attrs)
+            # the frames of an earlier sequence keep their recorded digests, the reused ones too
+            digests = _recorded_mesh_digests(self.path(DEFORM_STAGE["deform"])) or {}
+            digests = {name: d for name, d in digests.items() if name in frame_attrs["frames_written"]}
+            ran = self.frames_ran
+            for f, name in enumerate(frame_attrs["frame_files"]):
+                if f >= len(frame_attrs["frame_files"]) - ran or name not in digests:
+                    self.mesh_bytes[name] = geometry_bytes(name, frames["frame_positions"][f], F)
+        attrs["mesh_digests"] = {**digests, **{name: bytes_digest(b) for name, b in self.mesh_bytes.items()}}
         return datasets, attrs
 
     def _frame_chain(self):
@@ -927,15 +969,16 @@ def _deform_result(cfg, V, F, H, T, group, Z, info):
 DEFORM_STAGE = {s.name: s for s in DEFORM_STAGES}
 
 
-def _write_frames(out, art, F, ran):
-    """Write the frames' meshes: the last ``ran`` frames (computed now) and any missing one."""
+def _write_frames(out, art, F, ran, mesh_bytes):
+    """Write the frames' meshes: the last ``ran`` frames (computed now) and any missing one (``mesh_bytes``:
+    the bytes the last step made for them)."""
     files = list(art.attrs["frame_files"])
     os.makedirs(os.path.join(out, FRAME_FOLDER), exist_ok=True)
     first = len(files) - ran
     for f, name in enumerate(files):
         path = os.path.join(out, name)
         if f >= first or not os.path.exists(path):
-            write_geometry(path, art["frame_positions"][f], F)
+            write_geometry(path, art["frame_positions"][f], F, data=mesh_bytes.get(name))
 
 
 def run_deform(cfg, reporter=None):
@@ -972,9 +1015,9 @@ def run_deform(cfg, reporter=None):
         art = run._results["deform"]
         mesh_path = os.path.join(out, art.attrs["mesh_file"])
         if steps[-1][1] == "ran" or not os.path.exists(mesh_path):
-            write_geometry(mesh_path, art["positions"], F)
+            write_geometry(mesh_path, art["positions"], F, data=run.mesh_bytes.get(art.attrs["mesh_file"]))
         if "frame_positions" in art.datasets:
-            _write_frames(out, art, F, run.frames_ran if steps[-1][1] == "ran" else 0)
+            _write_frames(out, art, F, run.frames_ran if steps[-1][1] == "ran" else 0, run.mesh_bytes)
     return {
         "path": run.path(DEFORM_STAGES[-1]),
         "mesh_path": mesh_path,

@@ -29,6 +29,13 @@ def file_digest(path):
     return feed_file(hasher(), path).hexdigest()
 
 
+def bytes_digest(data):
+    """Hex digest of bytes (the same as :func:`file_digest` of a file holding them)."""
+    h = hasher()
+    h.update(data)
+    return h.hexdigest()
+
+
 def text_digest(text):
     """Hex digest of a string (UTF-8)."""
     h = hasher()

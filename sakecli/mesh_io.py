@@ -148,7 +148,40 @@ def _read_mesh(path, ext):
     return V, F
 
 
-def write_geometry(path, V, F=None):
+def geometry_bytes(path, V, F=None):
+    """The bytes :func:`write_geometry` writes for this geometry at ``path`` (its extension picks the format).
+
+    Parameters
+    ----------
+    path : str
+    V : (n, 3)
+    F : (f, 3) int, optional
+
+    Returns
+    -------
+    bytes
+    """
+    import io
+
+    ext = os.path.splitext(path)[1].lower()
+    if ext == ".npy":
+        buffer = io.BytesIO()
+        np.save(buffer, np.asarray(V, np.float64))
+        return buffer.getvalue()
+    if ext in MESH_EXTENSIONS:
+        trimesh = _trimesh()
+        if F is None:
+            if ext != ".ply":
+                raise DataError(f"a point set can be written as .ply or .npy, not '{ext}'")
+            geom = trimesh.PointCloud(np.asarray(V, np.float64))
+        else:
+            geom = trimesh.Trimesh(np.asarray(V, np.float64), np.asarray(F, np.int64), process=False)
+        data = geom.export(file_type=ext[1:])
+        return data.encode() if isinstance(data, str) else data
+    raise DataError(f"unsupported output format '{ext}'; use .obj, .off, .ply or .npy")
+
+
+def write_geometry(path, V, F=None, data=None):
     """Write a mesh (OBJ, OFF, PLY) or a point set (.npy, .ply) with the same vertex order.
 
     Parameters
@@ -156,35 +189,29 @@ def write_geometry(path, V, F=None):
     path : str
     V : (n, 3)
     F : (f, 3) int, optional
+    data : bytes, optional
+        What :func:`geometry_bytes` gives for these arguments, when the caller made it already.
+
+    Returns
+    -------
+    str, the digest of the bytes written (:func:`sakecli.digest.bytes_digest`)
     """
+    from .artifacts import open_temp
+    from .digest import bytes_digest
+
     ext = os.path.splitext(path)[1].lower()
+    data = geometry_bytes(path, V, F) if data is None else data
     folder = os.path.dirname(os.path.abspath(path))
     os.makedirs(folder, exist_ok=True)
-    from .artifacts import open_temp
-
     tmp = None
     try:
-        if ext == ".npy":
-            fd, tmp = open_temp(path, ext)
-            with open(fd, "wb") as fh:
-                np.save(fh, np.asarray(V, np.float64))
-        elif ext in MESH_EXTENSIONS:
-            trimesh = _trimesh()
-            if F is None:
-                if ext != ".ply":
-                    raise DataError(f"a point set can be written as .ply or .npy, not '{ext}'")
-                geom = trimesh.PointCloud(np.asarray(V, np.float64))
-            else:
-                geom = trimesh.Trimesh(np.asarray(V, np.float64), np.asarray(F, np.int64), process=False)
-            data = geom.export(file_type=ext[1:])
-            fd, tmp = open_temp(path, ext)
-            with open(fd, "wb") as fh:
-                fh.write(data.encode() if isinstance(data, str) else data)
-        else:
-            raise DataError(f"unsupported output format '{ext}'; use .obj, .off, .ply or .npy")
+        fd, tmp = open_temp(path, ext)
+        with open(fd, "wb") as fh:
+            fh.write(data)
         os.replace(tmp, path)
     except OSError as exc:
         raise DataError(f"cannot write '{path}': {exc.strerror or exc}") from None
     finally:
         if tmp is not None and os.path.lexists(tmp):
             os.remove(tmp)
+    return bytes_digest(data)

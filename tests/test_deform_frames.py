@@ -245,6 +245,30 @@ def test_cli_frames_rerun_and_change(sake, write_config, tmp_path, small_bar):
     assert np.array_equal(again["frame_positions"], art["frame_positions"])
 
 
+def test_cli_a_users_mesh_at_a_written_name_is_refused_on_a_rerun(sake, write_config, tmp_path, small_bar):
+    """A file is the deform step's own only with the digest deform.h5 records for its name: a valid mesh of the
+    user's put at a frame's or the deformed mesh's name is refused (exit 2) when the step would run again and
+    write there, and stays as it was; the step's own files are replaced as before."""
+    import shutil
+
+    cfg = frames_config(tmp_path, small_bar)
+    assert sake("deform", write_config(cfg), "-q").exit_code == 0
+    run = tmp_path / "run"
+    for name in ("frames/deformed_0002.off", "deformed.off"):
+        planted = run / name
+        shutil.copyfile(run / "frames" / "deformed_0001.off", planted)  # a mesh, at a name deform.h5 records
+        mine = planted.read_bytes()
+        cfg["refine"] = 4  # every frame is computed again
+        res = sake("deform", write_config(cfg))
+        assert res.exit_code == 2 and "was not written by `sake deform`" in res.output, res.output
+        assert planted.read_bytes() == mine
+        planted.unlink()
+    res = sake("deform", write_config(cfg), "-q")
+    assert res.exit_code == 0, res.output
+    cfg["refine"] = 5
+    assert sake("deform", write_config(cfg), "-q").exit_code == 0  # its own files, replaced
+
+
 def test_cli_frames_interpolated_count(sake, write_config, tmp_path, small_bar):
     from sakecli.artifacts import read_artifact
 

@@ -309,18 +309,15 @@ FAST_SWEEP = {
     ("run/.sake-cache/verified.json", "link", "final"),
     ("deform/frames/deformed_0002.off", "link", "temporary"),
 }
-#: a mesh `sake deform` wrote is known by its name in deform.h5 (frames_written, mesh_file), not by its content:
-#: a user's file put under that name is taken for the mesh (left alone while the step is fresh, replaced when
-#: it runs again); the mesh formats carry no marker, so a fix records each mesh's digest in deform.h5
-MESH_BY_NAME = pytest.mark.xfail(strict=True, reason="a deformed mesh is owned by its recorded name, not content")
+#: a mesh `sake deform` wrote is known by its name in deform.h5 (mesh_file, frames_written) and by the digest of
+#: the bytes it wrote there (mesh_digests): a user's file put under that name is refused, not taken for the mesh
 SWEEP = [
     pytest.param(
         path,
         planted,
         where,
         id=f"{path}-{planted}-{where}",
-        marks=(() if (path, planted, where) in FAST_SWEEP else (pytest.mark.slow,))
-        + ((MESH_BY_NAME,) if path.endswith(".off") and (planted, where) == ("foreign", "final") else ()),
+        marks=() if (path, planted, where) in FAST_SWEEP else (pytest.mark.slow,),
     )
     for path in WRITTEN
     for planted in ("link", "foreign")
