@@ -884,8 +884,8 @@ class DeformRun(CheckpointStore):
             start[:reuse] = ["spectral" if s else "previous" for s in old["frame_start"][:reuse]]
         if reuse < len(chain):
             deformer = core.Deformer.from_rest(rest, H, F, **self.options())
-            if reuse:  # resumed: the pose and the count of the frames before (a first frame runs longer)
-                deformer.pose, deformer.frames = state[reuse - 1].copy(), reuse
+            if reuse:  # resumed after the reused frames, as the uninterrupted sequence goes on
+                deformer.resume(state[max(reuse - 2, 0) : reuse])
             for f in range(reuse, len(chain)):
                 t0 = time.perf_counter()
                 deformer.update(targets[f])

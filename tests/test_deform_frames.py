@@ -172,6 +172,28 @@ def test_deformer_jump_keeps_the_start_of_lower_energy_and_refuses_bad_targets(s
         sakecli.Deformer(V, H, faces=F, refin=3)
 
 
+def test_deformer_continues_a_steady_motion_and_resumes_as_it_goes_on(small_bar):
+    """A warm frame starts from the previous pose moved on by the share of its last change the handles repeat:
+    all of it in a steady bend, none where the handles turn back; resume() goes on as the sequence would."""
+    V, F = small_bar
+    bottom, top = ends(V)
+    H = np.r_[bottom, top]
+    targets = [bend(V, bottom, top, a) for a in (6, 12, 18, 24, 18)]
+    d = sakecli.Deformer(V, H, faces=F)
+    poses, alphas = [], []
+    for T in targets:
+        d.update(T)
+        poses.append(d.pose)
+        alphas.append(d.info.get("extrapolation"))
+    assert alphas[0] == 0.0  # from the rest shape: no change before it to go on with
+    assert alphas[1:4] == pytest.approx([1.0, 1.0, 1.0], abs=0.01)  # steady steps of the top
+    assert alphas[4] == 0.0  # the handles turn back
+    again = sakecli.Deformer(V, H, faces=F)
+    again.resume(poses[:3])
+    assert np.array_equal(again.update(targets[3]), core.in_input_frame(d.rest, poses[3]))
+    assert again.info["extrapolation"] == alphas[3]
+
+
 def test_bending_term_keeps_the_bent_bar_round():
     # the shipped arc bend without poles: the surface energy alone flattens the tube further at every
     # iteration (0.70 -> 0.40 -> 0.11); with the bending term the section gets rounder instead

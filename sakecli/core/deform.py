@@ -265,6 +265,10 @@ WARM_JUMP = 0.1
 #: :data:`WARM_JUMP`, runs this many times ``refine`` iterations (start="auto"): its start is far from its pose,
 #: where the next frames start one small step from theirs (benchmarks/results/deform_motions_notes.md)
 FROM_SCRATCH_REFINE = 5
+#: a warm-started frame whose surface energy still falls by more than this share over two iterations after
+#: ``refine`` iterations goes on, up to FROM_SCRATCH_REFINE times ``refine`` in all (a frame a larger step from the
+#: one before: a random walk's large step)
+STILL_FALLING = 0.1
 
 
 class Deformer:
@@ -329,6 +333,7 @@ class Deformer:
         self._refiner = None
         self._spectral_cache = {}
         self._spectral_updates = 0
+        self._before = None  # (the pose before the last update, the pose it gave)
 
     @property
     def refiner(self):
@@ -388,6 +393,7 @@ class Deformer:
             energies = [self.refiner.energy(c[0]["positions"]) for c in (warm, spectral)]
             final, self.info = warm if energies[0] <= energies[1] else spectral
             self.info["start_energies"] = {"previous": energies[0], "spectral": energies[1]}
+        self._before = (self.pose, final["positions"])
         self.pose = final["positions"]
         self.frames += 1
         return in_input_frame(self.rest, self.pose)
@@ -396,14 +402,42 @@ class Deformer:
         """The previous pose with the handles at ``T``, then ``iterations`` accelerated iterations: (final, info)."""
         t0 = time.perf_counter()
         Tn = _unit_frame(self.rest, T)
-        positions = self.refiner.run(self.pose, Tn, iterations, anderson=ANDERSON_DEPTH)
+        more = (FROM_SCRATCH_REFINE - 1) * self.options["refine"] if self.options["refine"] == iterations else 0
+        start, alpha = self._predicted(Tn)
+        positions = self.refiner.run(start, Tn, iterations, anderson=ANDERSON_DEPTH, more=more, until=STILL_FALLING)
+        iterations = self.refiner.last_iterations
         final = {
             "positions": positions,
             "handle_residual": np.linalg.norm(positions[self.handles] - Tn, axis=1),
             "refined": True,
             "seconds": time.perf_counter() - t0,
         }
-        return final, {**warm_info(self.rest, final), "iterations": iterations}
+        return final, {**warm_info(self.rest, final), "iterations": iterations, "extrapolation": alpha}
+
+    def _predicted(self, Tn):
+        """The start of a warm frame: the previous pose moved on by the share of its last change that the
+        handles repeat (alpha = the handles' new step projected on their last one, within [0, 1]): a steady
+        motion (a twist, a bend) continues, a new direction (a random walk) starts from the previous pose.
+
+        Returns (start, alpha)."""
+        before = self._before
+        if before is None or before[1] is not self.pose:  # no earlier pose, or ``pose`` was set since
+            return self.pose, 0.0
+        last = self.pose - before[0]
+        step_last = last[self.handles]
+        step_now = Tn - self.pose[self.handles]
+        norm = float(np.sum(step_last * step_last))
+        if norm <= 0.0:
+            return self.pose, 0.0
+        alpha = min(max(float(np.sum(step_now * step_last)) / norm, 0.0), 1.0)
+        return (self.pose + alpha * last if alpha > 0.0 else self.pose), alpha
+
+    def resume(self, poses):
+        """Go on from the last of ``poses`` (k, n + m, 3), the poses of the first k frames of a sequence (their
+        :attr:`pose` values): the next update is the one an uninterrupted sequence makes next."""
+        poses = np.asarray(poses, np.float64)
+        self.pose, self.frames = poses[-1].copy(), len(poses)
+        self._before = (poses[-2].copy(), self.pose) if len(poses) > 1 else None
 
     def _from_spectral(self, T, iterations):
         """The spectral solution of ``T``, then ``iterations`` plain iterations (:func:`deform`): (final, info)."""

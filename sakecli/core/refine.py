@@ -307,7 +307,7 @@ class Refiner:
         out[self.free] = self.solve(np.asfortranarray(self._rhs[self.free] - self.L_fc @ fixed_targets))
         return out
 
-    def run(self, Z, fixed_targets, iterations, anderson=0):
+    def run(self, Z, fixed_targets, iterations, anderson=0, more=0, until=0.0):
         """``iterations`` local/global steps from Z (handles set to their targets first).
 
         With ``anderson`` = m > 0 the steps are Anderson-accelerated: each new
@@ -315,18 +315,25 @@ class Refiner:
         residuals (result - iterate) combine to the smallest one; when the
         residual grows the history restarts from a plain step.  The first
         local step fits the rotations without the bending term (the result
-        depends on Z alone, not on earlier calls).
+        depends on Z alone, not on earlier calls).  With ``more`` > 0 (and
+        Anderson) up to ``more`` further steps follow while the surface energy
+        still falls: the run stops at the first step from ``iterations`` on
+        whose iterate has an energy less than ``until`` (relative) below the
+        one two steps before.  ``last_iterations`` holds the count run.
 
         Returns
         -------
         (n, 3) positions after the last step
         """
         with _one_blas_thread():  # 3-column solves and vector sums: one BLAS thread is faster, never oversubscribed
-            return self._run(np.array(Z, dtype=np.float64), fixed_targets, int(iterations), int(anderson))
+            return self._run(
+                np.array(Z, dtype=np.float64), fixed_targets, int(iterations), int(anderson), int(more), float(until)
+            )
 
-    def _run(self, Z, fixed_targets, iterations, anderson):
+    def _run(self, Z, fixed_targets, iterations, anderson, more=0, until=0.0):
         Z[self.fixed] = fixed_targets
         self._R = None
+        self.last_iterations = iterations
         if not anderson:
             for _ in range(iterations):
                 Z = self.step(Z, fixed_targets)
@@ -336,10 +343,21 @@ class Refiner:
         dF, dG = [], []  # differences of the last (at most anderson) consecutive residuals and step results
         f_prev = g_prev = None
         last = np.inf
-        for it in range(iterations):
+        energies = []
+        most = iterations + max(more, 0)
+        for it in range(most):
             Z[free] = x.reshape(-1, 3)
             g = self.step(Z, fixed_targets)[free].ravel()
-            if it == iterations - 1:
+            if it == most - 1:
+                x = g
+                break
+            if more and it >= iterations - 3:  # the energy of this iterate (its rotations are those of the step)
+                energies.append(float(_surface_energy(self.i, self.j, self.w, self.d, Z, self._R)))
+                # two steps, not one: an accelerated step may raise the energy a little before the next lowers it
+                if len(energies) >= 3 and it >= iterations - 1 and energies[-3] - energies[-1] <= until * energies[-1]:
+                    x = g
+                    break
+            elif it == iterations - 1:
                 x = g
                 break
             f = g - x
@@ -358,6 +376,7 @@ class Refiner:
                 x = g - anderson_mix(np.array(dF), np.array(dG), f)
             else:
                 x = g
+        self.last_iterations = it + 1
         Z[free] = x.reshape(-1, 3)
         return Z
 
