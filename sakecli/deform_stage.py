@@ -692,7 +692,8 @@ class DeformRun(CheckpointStore):
     """
 
     def __init__(self, cfg, reporter=None):
-        super().__init__(cfg, DEFORM_STAGE, reporter)
+        self.stages = DEFORM_STAGES if cfg["frames"] is None else DEFORM_FRAME_STAGES
+        super().__init__(cfg, {s.name: s for s in self.stages}, reporter)
         self.use_cache = False
         self._geometry = None
         self._handles = None
@@ -760,11 +761,11 @@ class DeformRun(CheckpointStore):
 
     def run(self):
         """Run every step that is missing or stale. Returns [(step, 'ran' | 'skipped', seconds, reason)]."""
-        for stage in DEFORM_STAGES:
+        for stage in self.stages:
             params = {key: self.resolved(key) for key in stage.params}
             inputs = {name: self._results.get(name) for name in stage.inputs}
             self.step(stage.name, params, inputs, getattr(self, f"_run_{stage.name}"))
-        return [self.report[stage.name] for stage in DEFORM_STAGES]
+        return [self.report[stage.name] for stage in self.stages]
 
     def rest(self):
         """The first step's result as :func:`sakecli.core.deform.deform_neighborhoods` returns it."""
@@ -812,6 +813,8 @@ class DeformRun(CheckpointStore):
 
     def _run_deform(self):
         V, F = self.geometry()
+        if self.cfg["frames"] is not None:
+            return self._run_deform_frames(V, F)
         H, T, group = self.handles()
         rest, spectral = self.rest(), self.spectral()
         w = self.cfg["weights"]
@@ -825,18 +828,38 @@ class DeformRun(CheckpointStore):
         attrs["mesh_file"] = self.resolved("mesh_out")
         # the bytes of every mesh this step writes, made here so that deform.h5 records their digests
         self.mesh_bytes = {attrs["mesh_file"]: geometry_bytes(attrs["mesh_file"], Z, F)}
-        digests = {}
-        if self.cfg["frames"] is not None:
-            frames, frame_attrs = self._run_frames(V, F, H, rest)
-            datasets.update(frames)
-            attrs.update(frame_attrs)
-            # the frames of an earlier sequence keep their recorded digests, the reused ones too
-            digests = _recorded_mesh_digests(self.path(DEFORM_STAGE["deform"])) or {}
-            digests = {name: d for name, d in digests.items() if name in frame_attrs["frames_written"]}
-            ran = self.frames_ran
-            for f, name in enumerate(frame_attrs["frame_files"]):
-                if f >= len(frame_attrs["frame_files"]) - ran or name not in digests:
-                    self.mesh_bytes[name] = geometry_bytes(name, frames["frame_positions"][f], F)
+        attrs["mesh_digests"] = {name: bytes_digest(b) for name, b in self.mesh_bytes.items()}
+        return datasets, attrs
+
+    def _run_deform_frames(self, V, F):
+        """The last step of a config with ``frames``: every frame, and as the pose (mesh_out) the last one's."""
+        H, _, group = self.handles()
+        rest = self.rest()
+        frames, frame_attrs = self._run_frames(V, F, H, rest)
+        T = frames["frame_targets"][-1]
+        state = frames["frame_state"][-1]
+        final = {
+            "positions": state,
+            "handle_residual": np.linalg.norm(state[H] - core._unit_frame(rest, T), axis=1),
+            "seconds": float(np.sum(frames["frame_seconds"])),
+        }
+        info = core.warm_info(rest, final)
+        info["timings"] = {"neighborhoods": rest["seconds"], "frames": final["seconds"]}
+        info["iterations"] = 0  # no eigensolve of a single pose
+        Z = frames["frame_positions"][-1]
+        datasets, attrs = _deform_result(self.cfg, V, F, H, T, group, Z, info)
+        datasets.update(frames)
+        attrs.update(frame_attrs)
+        attrs["mesh_file"] = self.resolved("mesh_out")
+        # the bytes of every mesh this step writes, made here so that deform.h5 records their digests; the
+        # frames of an earlier sequence keep their recorded digests, the reused ones too
+        self.mesh_bytes = {attrs["mesh_file"]: geometry_bytes(attrs["mesh_file"], Z, F)}
+        digests = _recorded_mesh_digests(self.path("deform")) or {}
+        digests = {name: d for name, d in digests.items() if name in frame_attrs["frames_written"]}
+        first = len(frame_attrs["frame_files"]) - self.frames_ran
+        for f, name in enumerate(frame_attrs["frame_files"]):
+            if f >= first or name not in digests:
+                self.mesh_bytes[name] = geometry_bytes(name, frames["frame_positions"][f], F)
         attrs["mesh_digests"] = {**digests, **{name: bytes_digest(b) for name, b in self.mesh_bytes.items()}}
         return datasets, attrs
 
@@ -861,7 +884,7 @@ class DeformRun(CheckpointStore):
     def _previous_frames(self):
         """(hashes, datasets) of the frames of the deform.h5 in output, or ([], {}) when there is none."""
         try:
-            old = read_artifact(self.path(DEFORM_STAGE["deform"]), "deform")
+            old = read_artifact(self.path("deform"), "deform")
         except ArtifactError:
             return [], {}
         if "frame_state" not in old.datasets:
@@ -903,7 +926,7 @@ class DeformRun(CheckpointStore):
             "frame_seconds": seconds,
             "frame_start": np.array([s == "spectral" for s in start], np.int64),
         }
-        written = set(_recorded_frame_files(self.path(DEFORM_STAGE["deform"]))) | set(self.frame_files())
+        written = set(_recorded_frame_files(self.path("deform"))) | set(self.frame_files())
         attrs = {
             "n_frames": len(chain),
             "frame_hashes": chain,
@@ -939,11 +962,12 @@ def _deform_result(cfg, V, F, H, T, group, Z, info):
         "handle_group": group,
         "handle_residual": res,
         "group_residual": group_res,
-        "eigenvalues": info["eigenvalues"],
         "poles": info["poles"],
         "rest_poles": info["rest_poles"],
     }
-    if cfg["refine"]:
+    if "eigenvalues" in info:  # a single pose's spectral solve (none with frames)
+        datasets["eigenvalues"] = info["eigenvalues"]
+    if cfg["refine"] and "spectral" in info:
         datasets["spectral_positions"] = info["spectral"]
         datasets["spectral_handle_residual"] = info["spectral_handle_residual"]
     attrs = {
@@ -967,6 +991,20 @@ def _deform_result(cfg, V, F, H, T, group, Z, info):
 
 
 DEFORM_STAGE = {s.name: s for s in DEFORM_STAGES}
+
+#: the steps of a config with ``frames``: the frame sequence needs no spectral solve of the pose of ``handles``
+#: (its Deformer solves the spectral starts it takes), so the last step plays the frames from the first step's
+#: neighborhoods and its pose, the one written as mesh_out, is the last frame's
+DEFORM_FRAME_STAGES = (
+    DEFORM_STAGE["deform_neighborhoods"],
+    Stage(
+        "deform",
+        ("input", "deform_neighborhoods"),
+        DEFORM_STAGE["deform_spectral"].params + DEFORM_STAGE["deform"].params,
+        tuple(dict.fromkeys(DEFORM_STAGE["deform_spectral"].code + DEFORM_STAGE["deform"].code)),
+        "deform",
+    ),
+)
 
 
 def _write_frames(out, art, F, ran, mesh_bytes):
@@ -999,7 +1037,7 @@ def run_deform(cfg, reporter=None):
     out = cfg["output"]
     mesh_path = os.path.join(out, run.resolved("mesh_out"))
     frame_paths = [os.path.join(out, name) for name in run.frame_files()] if cfg["frames"] is not None else []
-    check_deform_outputs(cfg, [run.path(stage) for stage in DEFORM_STAGES], mesh_path, frame_paths)
+    check_deform_outputs(cfg, [run.path(stage) for stage in run.stages], mesh_path, frame_paths)
     V, F = run.geometry()
     H = run.handles()[0]
     reporter.log(
@@ -1010,7 +1048,7 @@ def run_deform(cfg, reporter=None):
     if note:
         reporter.log(note)
     with output_lock(out):
-        check_deform_outputs(cfg, [run.path(stage) for stage in DEFORM_STAGES], mesh_path, frame_paths)
+        check_deform_outputs(cfg, [run.path(stage) for stage in run.stages], mesh_path, frame_paths)
         steps = run.run()
         art = run._results["deform"]
         mesh_path = os.path.join(out, art.attrs["mesh_file"])
@@ -1019,7 +1057,7 @@ def run_deform(cfg, reporter=None):
         if "frame_positions" in art.datasets:
             _write_frames(out, art, F, run.frames_ran if steps[-1][1] == "ran" else 0, run.mesh_bytes)
     return {
-        "path": run.path(DEFORM_STAGES[-1]),
+        "path": run.path(run.stages[-1]),
         "mesh_path": mesh_path,
         "datasets": art.datasets,
         "attrs": art.attrs,

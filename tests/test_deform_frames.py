@@ -255,7 +255,7 @@ def test_cli_frames_rerun_and_change(sake, write_config, tmp_path, small_bar):
     res = sake("deform", write_config(cfg))
     assert res.exit_code == 0, res.output
     assert "2 computed, 3 reused" in res.output
-    assert "deform_neighborhoods  skipped" in res.output and "deform_spectral       skipped" in res.output
+    assert "deform_neighborhoods  skipped" in res.output and "deform_spectral" not in res.output
     assert [p.stat().st_mtime_ns for p in files[:3]] == stamps[:3]
     new = read_artifact(str(tmp_path / "run" / "deform.h5"), "deform")
     assert np.array_equal(new["frame_positions"][:3], art["frame_positions"][:3])
@@ -265,6 +265,40 @@ def test_cli_frames_rerun_and_change(sake, write_config, tmp_path, small_bar):
     assert "2 computed, 3 reused" in sake("deform", write_config(cfg)).output
     again = read_artifact(str(tmp_path / "run" / "deform.h5"), "deform")
     assert np.array_equal(again["frame_positions"], art["frame_positions"])
+
+
+def test_cli_frames_solve_no_single_pose(sake, write_config, tmp_path, small_bar, monkeypatch):
+    """A frames config does not solve the pose of ``handles``, which nothing uses: no deform_spectral step or
+    deform_spectral.h5, no spectral solve or refinement besides the frames' own updates (counted), and the
+    mesh_out file and deform.h5's pose are the last frame's."""
+    from sakecli.artifacts import read_artifact
+    from sakecli.core import refine
+
+    calls = {"spectral": 0, "refine": 0}
+    spectral, run = core.deform_spectral, refine.Refiner.run
+
+    def counted_spectral(*args, **kwargs):
+        calls["spectral"] += 1
+        return spectral(*args, **kwargs)
+
+    def counted_run(self, *args, **kwargs):
+        calls["refine"] += 1
+        return run(self, *args, **kwargs)
+
+    monkeypatch.setattr(core, "deform_spectral", counted_spectral)
+    monkeypatch.setattr(refine.Refiner, "run", counted_run)
+    cfg = frames_config(tmp_path, small_bar)  # five frames, steps of 10 degrees: every frame warm-started
+    res = sake("deform", write_config(cfg))
+    assert res.exit_code == 0, res.output
+    assert "deform_spectral" not in res.output and not (tmp_path / "run" / "deform_spectral.h5").exists()
+    assert calls == {"spectral": 0, "refine": 5}
+    art = read_artifact(str(tmp_path / "run" / "deform.h5"), "deform")
+    assert list(art["frame_start"]) == [0] * 5
+    assert np.array_equal(art["positions"], art["frame_positions"][-1])
+    assert np.array_equal(art["handle_targets"], art["frame_targets"][-1])
+    assert "eigenvalues" not in art.datasets and art.attrs["eigensolver_iterations"] == 0
+    mesh = read_geometry(str(tmp_path / "run" / "deformed.off"))[0]
+    assert np.abs(mesh - art["frame_positions"][-1]).max() < 1e-6
 
 
 def test_cli_a_users_mesh_at_a_written_name_is_refused_on_a_rerun(sake, write_config, tmp_path, small_bar):
