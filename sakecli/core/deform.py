@@ -290,8 +290,13 @@ class Deformer:
 
     The defaults are the animation mode: ``refine`` defaults to
     :data:`~sakecli.core.deform_options.ANIMATION_REFINE` iterations per
-    update, so ``update`` starts from the previous pose unless a handle
-    jumps (:data:`WARM_JUMP`).  :func:`deform` (one pose, nothing before
+    update, so ``update`` starts from the previous pose, moved on along
+    its last change as far as the handles repeat it; the first update and
+    a jump farther than :data:`WARM_JUMP` (solved from the previous pose
+    and from the spectral solution, the lower energy kept) run
+    :data:`FROM_SCRATCH_REFINE` times as many iterations, and a frame
+    whose energy still falls fast after ``refine`` iterations goes on
+    (:data:`STILL_FALLING`).  :func:`deform` (one pose, nothing before
     it) defaults to no refinement instead: its result is the paper's
     spectral solution, and a pose from scratch needs many more iterations
     than a small step from the previous pose does.
