@@ -199,7 +199,7 @@ def play(V, F, H, targets, igl, options, point_set=False, arap=ARAP_ITERATIONS):
             methods[f"ARAP-{iters}"] = {"setup": time.perf_counter() - t0}
     for m in methods.values():
         m["seconds"], m["poses"] = [], []
-    starts = []
+    starts, iterations = [], []
     for T in targets:
         for name, step in steps.items():
             t0 = time.perf_counter()
@@ -207,7 +207,9 @@ def play(V, F, H, targets, igl, options, point_set=False, arap=ARAP_ITERATIONS):
             methods[name]["seconds"].append(time.perf_counter() - t0)
             methods[name]["poses"].append(Z)
         starts.append(deformer.info.get("start", "spectral"))
+        iterations.append(deformer.info.get("iterations"))
     methods["SAKE"]["starts"] = starts
+    methods["SAKE"]["iterations"] = iterations
     return methods
 
 
@@ -236,6 +238,7 @@ def sequence_row(shape, motion_name, V, F, H, targets, methods):
         if shape == "tube":
             stats[name]["roundness_last"] = tube_roundness(V, m["poses"][-1])
     stats["SAKE"]["starts"] = methods["SAKE"]["starts"]
+    stats["SAKE"]["iterations"] = methods["SAKE"]["iterations"]
     return {
         "shape": shape,
         "motion": motion_name,
@@ -260,9 +263,9 @@ def verdict(row):
 def table(rows):
     lines = [
         "| shape | motion | n | frames (spectral starts) | SAKE median ms | ARAP-10 / 50 / 200 median ms | "
-        "time SAKE / ARAP-10 | worst-frame RMS: SAKE / ARAP-10 / 50 / 200 | RMS SAKE / ARAP-50 (worst frame) | "
+        "time SAKE / ARAP-10 | slowest frame ms SAKE / ARAP-10 | SAKE iterations per frame | worst-frame RMS: SAKE / ARAP-10 / 50 / 200 | RMS SAKE / ARAP-50 (worst frame) | "
         "max abs volume change SAKE / ARAP-50 | max handle error SAKE | tube roundness, last: SAKE / ARAP-50 |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for row in rows:
         s, v = row["stats"], verdict(row)
@@ -272,7 +275,9 @@ def table(rows):
         worst = " / ".join(f"{max(m['rms']):.4f}" if m else "–" for m in [sake] + arap)
         spectral = sum(1 for x in sake["starts"] if x == "spectral")
         tr = "–" if v["time_ratio"] is None else f"{v['time_ratio']:.2f}"
-        rr = "–" if v["rms_ratio"] is None else f"{v['rms_ratio']:.2f}"
+        rr = "–" if v["rms_ratio"] is None else f"{v['rms_ratio']:.3f}"
+        slowest = f"{1000 * max(sake['seconds']):.0f}" + (f" / {1000 * max(arap[0]['seconds']):.0f}" if arap[0] else "")
+        its = " ".join(str(i) for i in sake.get("iterations", []))
         vol = f"{100 * max(abs(x) for x in sake['volume']):.1f}%"
         if arap[1]:
             vol += f" / {100 * max(abs(x) for x in arap[1]['volume']):.1f}%"
@@ -281,7 +286,7 @@ def table(rows):
             rnd = f"{sake['roundness_last']:.2f}" + (f" / {arap[1]['roundness_last']:.2f}" if arap[1] else "")
         lines.append(
             f"| {row['shape']} | {row['motion']} | {row['n']} | {row['frames']} ({spectral}) | "
-            f"{1000 * sake['median_s']:.0f} | {times} | {tr} | {worst} | {rr} | {vol} | "
+            f"{1000 * sake['median_s']:.0f} | {times} | {tr} | {slowest} | {its} | {worst} | {rr} | {vol} | "
             f"{max(sake['handle']):.1e} | {rnd} |"
         )
     return lines
