@@ -258,6 +258,11 @@ def deform(
     return (Z, deformer.info) if return_info else Z
 
 
+#: CHOLMOD's fill-reducing ordering of Q - sigma I: AMD, whose analysis of the bunny's Q (10,002 points, 455,054
+#: nonzeros) took 0.03-0.07 s against METIS's 0.23-0.32 s for 2% more fill, the larger part of one pose's
+#: factorization (benchmarks/results/deform_motions_notes.md)
+Q_ORDERING = "amd"
+
 #: a frame whose handles move farther than this (of the bounding-box diagonal) from the previous pose starts
 #: from the spectral solution; a nearer one from the previous pose (start="auto" of :meth:`Deformer.update`)
 WARM_JUMP = 0.1
@@ -568,7 +573,10 @@ def deform_spectral(rest, H, T, w_H=5.0, w_c=1.0, w_v=1.0, seed=0, tol=1e-10, ca
     timings["build"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     solve, factor_method = factorize_shifted(
-        Q, default_shift(Q, intrinsic_dim=None), symbolic=None if cache is None else cache.setdefault("symbolic", {})
+        Q,
+        default_shift(Q, intrinsic_dim=None),
+        symbolic=None if cache is None else cache.setdefault("symbolic", {}),
+        ordering=Q_ORDERING,
     )
     timings["factor"] = time.perf_counter() - t0
     t0 = time.perf_counter()

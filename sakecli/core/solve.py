@@ -60,14 +60,15 @@ def cholmod_available():
     return True
 
 
-def factorize(A, method="auto", symbolic=None):
+def factorize(A, method="auto", symbolic=None, ordering=None):
     """A solve function x -> A^{-1} x for a sparse SPD matrix.
 
     ``auto`` takes CHOLMOD (supernodal Cholesky, scikit-sparse) when it imports,
     else SuperLU in symmetric mode; both are exact direct solvers.  ``symbolic``,
     a dict the caller keeps, holds CHOLMOD's symbolic analysis (the fill-reducing
     ordering, the supernodes) of the last matrix; a matrix with the same sparsity
-    pattern reuses it and pays only the numeric factorization.
+    pattern reuses it and pays only the numeric factorization.  ``ordering``:
+    CHOLMOD's fill-reducing ordering (default :data:`CHOLMOD_ORDERING`).
 
     Returns
     -------
@@ -83,13 +84,15 @@ def factorize(A, method="auto", symbolic=None):
     if method in ("auto", "cholmod") and cholmod_available():
         from sksparse.cholmod import CholmodError, CholmodNotPositiveDefiniteError, cholesky
 
+        ordering = CHOLMOD_ORDERING if ordering is None else ordering
         try:
             if symbolic is not None:
                 A = sp.csc_matrix(A)
-                return call_interruptibly(_reanalyzed(A, symbolic).cholesky, A, holds_gil=True), "cholmod"
+                analysis = _reanalyzed(A, symbolic, ordering)
+                return call_interruptibly(analysis.cholesky, A, holds_gil=True), "cholmod"
             try:
                 factor = call_interruptibly(
-                    cholesky, sp.csc_matrix(A), mode="supernodal", ordering_method=CHOLMOD_ORDERING, holds_gil=True
+                    cholesky, sp.csc_matrix(A), mode="supernodal", ordering_method=ordering, holds_gil=True
                 )
             except CholmodNotPositiveDefiniteError:
                 raise
@@ -115,7 +118,7 @@ def untied_neighborhoods():
     )
 
 
-def _reanalyzed(A, symbolic):
+def _reanalyzed(A, symbolic, ordering=CHOLMOD_ORDERING):
     """CHOLMOD's symbolic analysis of csc A: the one in ``symbolic`` when A has its pattern, else a new one."""
     from sksparse.cholmod import CholmodError, analyze
 
@@ -128,9 +131,7 @@ def _reanalyzed(A, symbolic):
         or not np.array_equal(pattern[1], A.indices)
     ):
         try:
-            analysis = call_interruptibly(
-                analyze, A, mode="supernodal", ordering_method=CHOLMOD_ORDERING, holds_gil=True
-            )
+            analysis = call_interruptibly(analyze, A, mode="supernodal", ordering_method=ordering, holds_gil=True)
         except CholmodError:  # a CHOLMOD built without METIS: its default ordering
             analysis = call_interruptibly(analyze, A, mode="supernodal", holds_gil=True)
         symbolic.update(pattern=(A.indptr.copy(), A.indices.copy()), analysis=analysis)
@@ -168,9 +169,9 @@ def default_shift(Q, intrinsic_dim=2, normalization=None):
     return min(rel, -1e-13) * scale
 
 
-def factorize_shifted(Q, sigma, method="auto", symbolic=None):
+def factorize_shifted(Q, sigma, method="auto", symbolic=None, ordering=None):
     """:func:`factorize` of Q - sigma I: (solve, method used)."""
-    return factorize(Q - sigma * sp.identity(Q.shape[0], format="csr"), method, symbolic)
+    return factorize(Q - sigma * sp.identity(Q.shape[0], format="csr"), method, symbolic, ordering)
 
 
 def lowest_eigenvectors(
