@@ -339,7 +339,13 @@ SCHEMAS = {
             Field("handle_group", "int", ("h",), "the handle group of each"),
             Field("handle_residual", "float", ("h",), "distance to the target (of the bounding-box diagonal)"),
             Field("group_residual", "float", ("g",), "the largest of each group"),
-            Field("eigenvalues", "float", ("4",), "the lowest eigenvalues of Q, the constant's first"),
+            Field(
+                "eigenvalues",
+                "float",
+                ("4",),
+                "the lowest eigenvalues of Q, the constant's first (a single pose; none with frames)",
+                optional=True,
+            ),
             Field("poles", "float", ("poles", "3"), "deformed inside poles"),
             Field("rest_poles", "float", ("poles", "3"), "their rest positions"),
             Field("spectral_positions", "float", ("n", "3"), "before the refinement", optional=True),
@@ -379,7 +385,7 @@ SCHEMAS = {
             Attr("max_handle_residual", "of handle_residual"),
             Attr("bbox_diagonal", "the input's bounding-box diagonal"),
             Attr("n_poles", "inside poles"),
-            Attr("eigensolver_iterations", "block iterations"),
+            Attr("eigensolver_iterations", "block iterations (0 with frames: no single pose is solved)"),
             Attr("timings", "seconds per phase"),
             Attr("mesh_file", "the deformed geometry's file name inside output"),
             Attr("edge_length_rms", "RMS relative edge-length change (meshes)", optional=True),
@@ -401,6 +407,12 @@ SCHEMAS = {
                 "frames_ran", "frames computed by the run that wrote this file (the others were reused)", optional=True
             ),
             Attr("frame_edge_length_rms", "RMS relative edge-length change of each frame (meshes)", optional=True),
+            Attr(
+                "mesh_digests",
+                "file name (relative to output) -> digest of the bytes `sake deform` wrote there: the deformed "
+                "mesh and every frame mesh of frames_written; a file at such a name is its own only with that digest",
+                optional=True,
+            ),
         ),
     ),
 }

@@ -35,10 +35,10 @@ from ..core.deform.metrics import edge_length_change, mesh_volume
 from ..core.deform.options import OPTIONS, option_error
 from ..core.steps import Step
 from ..errors import ArtifactError, ConfigError
-from ..io.digest import file_digest, hasher
+from ..io.digest import bytes_digest, file_digest, hasher
 from ..io.hdf5 import read_artifact, read_provenance
 from ..io.loaders import COORDINATE_HIGH
-from ..io.mesh import read_geometry, write_geometry
+from ..io.mesh import geometry_bytes, read_geometry, write_geometry
 from ..io.safety import check_target, same_file
 from ..io.schema import SCHEMAS, decode_attr
 from .config import check_section, config_hash, merge, read_yaml, schema_defaults, shown
@@ -597,6 +597,31 @@ def _recorded_mesh_file(path):
     return value.decode() if isinstance(value, bytes) else value
 
 
+def _recorded_mesh_digests(path):
+    """The ``mesh_digests`` a deform.h5 records: file name (relative to output) -> digest of the bytes `sake
+    deform` wrote there; None when the deform.h5 has no such record (written before it was kept) or there is
+    no readable deform artifact."""
+    import h5py
+
+    try:
+        if read_provenance(path)["stage"] != "deform":
+            return None
+        with h5py.File(path, "r") as f:
+            value = f.attrs.get("mesh_digests")
+    except (ArtifactError, OSError, KeyError):
+        return None
+    value = decode_attr(value) if value is not None else None
+    return {str(k): str(v) for k, v in value.items()} if isinstance(value, dict) else None
+
+
+def _ours(file, name, digests):
+    """Whether the regular file ``file`` holds the bytes `sake deform` recorded writing at ``name``: its digest
+    is the recorded one (a deform.h5 without digests, from before they were kept: the recorded name decides)."""
+    if digests is None:
+        return True
+    return name in digests and file_digest(file) == digests[name]
+
+
 def _recorded_frame_files(path):
     """The ``frames_written`` a deform.h5 records: every frame mesh `sake deform` wrote into its folder (empty
     when there is no readable deform artifact)."""
@@ -618,7 +643,8 @@ def check_deform_outputs(cfg, paths, mesh_path, frame_paths=()):
 
     ``paths`` are the artifacts of the deform steps, the last one deform.h5; an
     existing deformed mesh may be replaced only when that deform.h5 records it
-    as its own.
+    as its own: its name, and the digest of the bytes written there (a user's
+    file put at that name is not ours, whatever its name).
     """
     protected = {cfg["input"]: "the input geometry (input)"}
     for g in cfg["handles"]:
@@ -636,7 +662,8 @@ def check_deform_outputs(cfg, paths, mesh_path, frame_paths=()):
     if os.path.lexists(mesh_path):
         if not os.path.isfile(mesh_path) or os.path.islink(mesh_path):
             raise ArtifactError(f"'{mesh_path}' exists and is not a regular file; choose another mesh_out")
-        if _recorded_mesh_file(path) != os.path.basename(mesh_path):
+        name = os.path.basename(mesh_path)
+        if _recorded_mesh_file(path) != name or not _ours(mesh_path, name, _recorded_mesh_digests(path)):
             raise ArtifactError(
                 f"'{mesh_path}' exists and was not written by `sake deform` into this folder; "
                 f"sakecli never overwrites a file it did not write: move it away or choose "
@@ -647,11 +674,14 @@ def check_deform_outputs(cfg, paths, mesh_path, frame_paths=()):
         if os.path.lexists(folder) and (not os.path.isdir(folder) or os.path.islink(folder)):
             raise ArtifactError(f"'{folder}' exists and is not a folder; move it away (the frames' meshes go there)")
         recorded = set(_recorded_frame_files(path))
+        digests = _recorded_mesh_digests(path)
         for frame in frame_paths:
+            name = os.path.relpath(frame, os.path.dirname(path))
             if os.path.lexists(frame) and (
-                os.path.relpath(frame, os.path.dirname(path)) not in recorded
+                name not in recorded
                 or not os.path.isfile(frame)
                 or os.path.islink(frame)
+                or not _ours(frame, name, digests)
             ):
                 raise ArtifactError(
                     f"'{frame}' exists and was not written by `sake deform` into this folder; "
@@ -667,12 +697,14 @@ class DeformRun(CheckpointStore):
     """
 
     def __init__(self, cfg, reporter=None):
-        super().__init__(cfg, DEFORM_STAGE, reporter)
+        self.stages = DEFORM_STAGES if cfg["frames"] is None else DEFORM_FRAME_STAGES
+        super().__init__(cfg, {s.name: s for s in self.stages}, reporter)
         self.use_cache = False
         self._geometry = None
         self._handles = None
         self._frame_targets = None
         self.frames_ran = None
+        self.mesh_bytes = {}  # file name (relative to output) -> the bytes to write there, made by the last step
 
     def path(self, stage):
         """The artifact path of a step (given by name or as its :class:`sakecli.core.steps.Step`)."""
@@ -734,11 +766,11 @@ class DeformRun(CheckpointStore):
 
     def run(self):
         """Run every step that is missing or stale. Returns [(step, 'ran' | 'skipped', seconds, reason)]."""
-        for stage in DEFORM_STAGES:
+        for stage in self.stages:
             params = {key: self.resolved(key) for key in stage.params}
             inputs = {name: self._results.get(name) for name in stage.inputs}
             self.step(stage.name, params, inputs, getattr(self, f"_run_{stage.name}"))
-        return [self.report[stage.name] for stage in DEFORM_STAGES]
+        return [self.report[stage.name] for stage in self.stages]
 
     def rest(self):
         """The first step's result as :func:`sakecli.core.deform.deformer.deform_neighborhoods` returns it."""
@@ -786,6 +818,8 @@ class DeformRun(CheckpointStore):
 
     def _run_deform(self):
         V, F = self.geometry()
+        if self.cfg["frames"] is not None:
+            return self._run_deform_frames(V, F)
         H, T, group = self.handles()
         rest, spectral = self.rest(), self.spectral()
         w = self.cfg["weights"]
@@ -797,10 +831,41 @@ class DeformRun(CheckpointStore):
         info = core.deform_info(rest, spectral, final)
         datasets, attrs = _deform_result(self.cfg, V, F, H, T, group, Z, info)
         attrs["mesh_file"] = self.resolved("mesh_out")
-        if self.cfg["frames"] is not None:
-            frames, frame_attrs = self._run_frames(V, F, H, rest)
-            datasets.update(frames)
-            attrs.update(frame_attrs)
+        # the bytes of every mesh this step writes, made here so that deform.h5 records their digests
+        self.mesh_bytes = {attrs["mesh_file"]: geometry_bytes(attrs["mesh_file"], Z, F)}
+        attrs["mesh_digests"] = {name: bytes_digest(b) for name, b in self.mesh_bytes.items()}
+        return datasets, attrs
+
+    def _run_deform_frames(self, V, F):
+        """The last step of a config with ``frames``: every frame, and as the pose (mesh_out) the last one's."""
+        H, _, group = self.handles()
+        rest = self.rest()
+        frames, frame_attrs = self._run_frames(V, F, H, rest)
+        T = frames["frame_targets"][-1]
+        state = frames["frame_state"][-1]
+        final = {
+            "positions": state,
+            "handle_residual": np.linalg.norm(state[H] - core._unit_frame(rest, T), axis=1),
+            "seconds": float(np.sum(frames["frame_seconds"])),
+        }
+        info = core.warm_info(rest, final)
+        info["timings"] = {"neighborhoods": rest["seconds"], "frames": final["seconds"]}
+        info["iterations"] = 0  # no eigensolve of a single pose
+        Z = frames["frame_positions"][-1]
+        datasets, attrs = _deform_result(self.cfg, V, F, H, T, group, Z, info)
+        datasets.update(frames)
+        attrs.update(frame_attrs)
+        attrs["mesh_file"] = self.resolved("mesh_out")
+        # the bytes of every mesh this step writes, made here so that deform.h5 records their digests; the
+        # frames of an earlier sequence keep their recorded digests, the reused ones too
+        self.mesh_bytes = {attrs["mesh_file"]: geometry_bytes(attrs["mesh_file"], Z, F)}
+        digests = _recorded_mesh_digests(self.path("deform")) or {}
+        digests = {name: d for name, d in digests.items() if name in frame_attrs["frames_written"]}
+        first = len(frame_attrs["frame_files"]) - self.frames_ran
+        for f, name in enumerate(frame_attrs["frame_files"]):
+            if f >= first or name not in digests:
+                self.mesh_bytes[name] = geometry_bytes(name, frames["frame_positions"][f], F)
+        attrs["mesh_digests"] = {**digests, **{name: bytes_digest(b) for name, b in self.mesh_bytes.items()}}
         return datasets, attrs
 
     def _frame_chain(self):
@@ -824,7 +889,7 @@ class DeformRun(CheckpointStore):
     def _previous_frames(self):
         """(hashes, datasets) of the frames of the deform.h5 in output, or ([], {}) when there is none."""
         try:
-            old = read_artifact(self.path(DEFORM_STAGE["deform"]), "deform")
+            old = read_artifact(self.path("deform"), "deform")
         except ArtifactError:
             return [], {}
         if "frame_state" not in old.datasets:
@@ -847,8 +912,8 @@ class DeformRun(CheckpointStore):
             start[:reuse] = ["spectral" if s else "previous" for s in old["frame_start"][:reuse]]
         if reuse < len(chain):
             deformer = core.Deformer.from_rest(rest, H, F, **self.options())
-            if reuse:
-                deformer.pose = state[reuse - 1].copy()
+            if reuse:  # resumed after the reused frames, as the uninterrupted sequence goes on
+                deformer.resume(state[max(reuse - 2, 0) : reuse])
             for f in range(reuse, len(chain)):
                 t0 = time.perf_counter()
                 deformer.update(targets[f])
@@ -866,7 +931,7 @@ class DeformRun(CheckpointStore):
             "frame_seconds": seconds,
             "frame_start": np.array([s == "spectral" for s in start], np.int64),
         }
-        written = set(_recorded_frame_files(self.path(DEFORM_STAGE["deform"]))) | set(self.frame_files())
+        written = set(_recorded_frame_files(self.path("deform"))) | set(self.frame_files())
         attrs = {
             "n_frames": len(chain),
             "frame_hashes": chain,
@@ -902,11 +967,12 @@ def _deform_result(cfg, V, F, H, T, group, Z, info):
         "handle_group": group,
         "handle_residual": res,
         "group_residual": group_res,
-        "eigenvalues": info["eigenvalues"],
         "poles": info["poles"],
         "rest_poles": info["rest_poles"],
     }
-    if cfg["refine"]:
+    if "eigenvalues" in info:  # a single pose's spectral solve (none with frames)
+        datasets["eigenvalues"] = info["eigenvalues"]
+    if cfg["refine"] and "spectral" in info:
         datasets["spectral_positions"] = info["spectral"]
         datasets["spectral_handle_residual"] = info["spectral_handle_residual"]
     attrs = {
@@ -931,16 +997,31 @@ def _deform_result(cfg, V, F, H, T, group, Z, info):
 
 DEFORM_STAGE = {s.name: s for s in DEFORM_STAGES}
 
+#: the steps of a config with ``frames``: the frame sequence needs no spectral solve of the pose of ``handles``
+#: (its Deformer solves the spectral starts it takes), so the last step plays the frames from the first step's
+#: neighborhoods and its pose, the one written as mesh_out, is the last frame's
+DEFORM_FRAME_STAGES = (
+    DEFORM_STAGE["deform_neighborhoods"],
+    Step(
+        "deform",
+        ("input", "deform_neighborhoods"),
+        DEFORM_STAGE["deform_spectral"].params + DEFORM_STAGE["deform"].params,
+        tuple(dict.fromkeys(DEFORM_STAGE["deform_spectral"].code + DEFORM_STAGE["deform"].code)),
+        "deform",
+    ),
+)
 
-def _write_frames(out, art, F, ran):
-    """Write the frames' meshes: the last ``ran`` frames (computed now) and any missing one."""
+
+def _write_frames(out, art, F, ran, mesh_bytes):
+    """Write the frames' meshes: the last ``ran`` frames (computed now) and any missing one (``mesh_bytes``:
+    the bytes the last step made for them)."""
     files = list(art.attrs["frame_files"])
     os.makedirs(os.path.join(out, FRAME_FOLDER), exist_ok=True)
     first = len(files) - ran
     for f, name in enumerate(files):
         path = os.path.join(out, name)
         if f >= first or not os.path.exists(path):
-            write_geometry(path, art["frame_positions"][f], F)
+            write_geometry(path, art["frame_positions"][f], F, data=mesh_bytes.get(name))
 
 
 def run_deform(cfg, reporter=None):
@@ -961,7 +1042,7 @@ def run_deform(cfg, reporter=None):
     out = cfg["output"]
     mesh_path = os.path.join(out, run.resolved("mesh_out"))
     frame_paths = [os.path.join(out, name) for name in run.frame_files()] if cfg["frames"] is not None else []
-    check_deform_outputs(cfg, [run.path(stage) for stage in DEFORM_STAGES], mesh_path, frame_paths)
+    check_deform_outputs(cfg, [run.path(stage) for stage in run.stages], mesh_path, frame_paths)
     V, F = run.geometry()
     H = run.handles()[0]
     reporter.log(
@@ -972,16 +1053,16 @@ def run_deform(cfg, reporter=None):
     if note:
         reporter.log(note)
     with output_lock(out):
-        check_deform_outputs(cfg, [run.path(stage) for stage in DEFORM_STAGES], mesh_path, frame_paths)
+        check_deform_outputs(cfg, [run.path(stage) for stage in run.stages], mesh_path, frame_paths)
         steps = run.run()
         art = run._results["deform"]
         mesh_path = os.path.join(out, art.attrs["mesh_file"])
         if steps[-1][1] == "ran" or not os.path.exists(mesh_path):
-            write_geometry(mesh_path, art["positions"], F)
+            write_geometry(mesh_path, art["positions"], F, data=run.mesh_bytes.get(art.attrs["mesh_file"]))
         if "frame_positions" in art.datasets:
-            _write_frames(out, art, F, run.frames_ran if steps[-1][1] == "ran" else 0)
+            _write_frames(out, art, F, run.frames_ran if steps[-1][1] == "ran" else 0, run.mesh_bytes)
     return {
-        "path": run.path(DEFORM_STAGES[-1]),
+        "path": run.path(run.stages[-1]),
         "mesh_path": mesh_path,
         "datasets": art.datasets,
         "attrs": art.attrs,

@@ -659,7 +659,7 @@ def _deform_config(tmp_path, **extra):
 
 
 def test_sigint_during_an_artifact_write_is_never_swallowed(sake, write_config, tmp_path, done_run, monkeypatch):
-    import sakecli.io.hdf5 as art
+    import sakecli.io.safety as art
 
     real = art.GuardedFile._write_bytes
     calls = []
@@ -956,7 +956,7 @@ def test_transform_places_a_single_new_point(sake, file_run, tmp_path):
 
 def _count_writes(monkeypatch, fail_at=None):
     """Patch the writer's file handle: record the file of every write; raise ENOSPC at write ``fail_at``."""
-    import sakecli.io.hdf5 as art
+    import sakecli.io.safety as art
 
     real = art.GuardedFile._write_bytes
     files = []

@@ -146,13 +146,22 @@ def test_deformer_defaults_are_the_animation_mode(small_bar):
     assert edge_length_change(V, Z, E) < 0.8 * edge_length_change(V, spectral, E)
 
 
-def test_deformer_jump_starts_spectral_and_refuses_bad_targets(small_bar):
+def test_deformer_jump_keeps_the_start_of_lower_energy_and_refuses_bad_targets(small_bar):
+    from sakecli.core.deform.deformer import FROM_SCRATCH_REFINE
+
     V, F = small_bar
     bottom, top = ends(V)
     H = np.r_[bottom, top]
     d = sakecli.Deformer(V, H, faces=F, refine=3)
-    d.update(bend(V, bottom, top, 90))
-    assert d.info["start"] == "spectral"
+    Z = d.update(bend(V, bottom, top, 90))
+    energies = d.info["start_energies"]
+    assert d.info["start"] == min(energies, key=energies.get)
+    assert d.info["iterations"] == 3 * FROM_SCRATCH_REFINE
+    # the kept pose is the one that start gives on its own
+    again = sakecli.Deformer(V, H, faces=F, refine=3 * FROM_SCRATCH_REFINE)
+    assert np.allclose(again.update(bend(V, bottom, top, 90), start=d.info["start"]), Z)
+    d.update(bend(V, bottom, top, 91))
+    assert d.info["start"] == "previous" and d.info["iterations"] == 3
     with pytest.raises(ValueError, match="handle targets must be"):
         d.update(V[:3])
     with pytest.raises(ValueError, match="NaN"):
@@ -161,6 +170,28 @@ def test_deformer_jump_starts_spectral_and_refuses_bad_targets(small_bar):
         sakecli.Deformer(V, H, faces=F, refine=0).update(V[H], start="previous")
     with pytest.raises(TypeError, match="unknown deformation option 'refin'"):
         sakecli.Deformer(V, H, faces=F, refin=3)
+
+
+def test_deformer_continues_a_steady_motion_and_resumes_as_it_goes_on(small_bar):
+    """A warm frame starts from the previous pose moved on by the share of its last change the handles repeat:
+    all of it in a steady bend, none where the handles turn back; resume() goes on as the sequence would."""
+    V, F = small_bar
+    bottom, top = ends(V)
+    H = np.r_[bottom, top]
+    targets = [bend(V, bottom, top, a) for a in (6, 12, 18, 24, 18)]
+    d = sakecli.Deformer(V, H, faces=F)
+    poses, alphas = [], []
+    for T in targets:
+        d.update(T)
+        poses.append(d.pose)
+        alphas.append(d.info.get("extrapolation"))
+    assert alphas[0] == 0.0  # from the rest shape: no change before it to go on with
+    assert alphas[1:4] == pytest.approx([1.0, 1.0, 1.0], abs=0.01)  # steady steps of the top
+    assert alphas[4] == 0.0  # the handles turn back
+    again = sakecli.Deformer(V, H, faces=F)
+    again.resume(poses[:3])
+    assert np.array_equal(again.update(targets[3]), core.in_input_frame(d.rest, poses[3]))
+    assert again.info["extrapolation"] == alphas[3]
 
 
 def test_bending_term_keeps_the_bent_bar_round():
@@ -224,7 +255,7 @@ def test_cli_frames_rerun_and_change(sake, write_config, tmp_path, small_bar):
     res = sake("deform", write_config(cfg))
     assert res.exit_code == 0, res.output
     assert "2 computed, 3 reused" in res.output
-    assert "deform_neighborhoods  skipped" in res.output and "deform_spectral       skipped" in res.output
+    assert "deform_neighborhoods  skipped" in res.output and "deform_spectral" not in res.output
     assert [p.stat().st_mtime_ns for p in files[:3]] == stamps[:3]
     new = read_artifact(str(tmp_path / "run" / "deform.h5"), "deform")
     assert np.array_equal(new["frame_positions"][:3], art["frame_positions"][:3])
@@ -234,6 +265,64 @@ def test_cli_frames_rerun_and_change(sake, write_config, tmp_path, small_bar):
     assert "2 computed, 3 reused" in sake("deform", write_config(cfg)).output
     again = read_artifact(str(tmp_path / "run" / "deform.h5"), "deform")
     assert np.array_equal(again["frame_positions"], art["frame_positions"])
+
+
+def test_cli_frames_solve_no_single_pose(sake, write_config, tmp_path, small_bar, monkeypatch):
+    """A frames config does not solve the pose of ``handles``, which nothing uses: no deform_spectral step or
+    deform_spectral.h5, no spectral solve or refinement besides the frames' own updates (counted), and the
+    mesh_out file and deform.h5's pose are the last frame's."""
+    from sakecli.core.deform import refine
+    from sakecli.io.hdf5 import read_artifact
+
+    calls = {"spectral": 0, "refine": 0}
+    spectral, run = core.deform_spectral, refine.Refiner.run
+
+    def counted_spectral(*args, **kwargs):
+        calls["spectral"] += 1
+        return spectral(*args, **kwargs)
+
+    def counted_run(self, *args, **kwargs):
+        calls["refine"] += 1
+        return run(self, *args, **kwargs)
+
+    monkeypatch.setattr(core, "deform_spectral", counted_spectral)
+    monkeypatch.setattr(refine.Refiner, "run", counted_run)
+    cfg = frames_config(tmp_path, small_bar)  # five frames, steps of 10 degrees: every frame warm-started
+    res = sake("deform", write_config(cfg))
+    assert res.exit_code == 0, res.output
+    assert "deform_spectral" not in res.output and not (tmp_path / "run" / "deform_spectral.h5").exists()
+    assert calls == {"spectral": 0, "refine": 5}
+    art = read_artifact(str(tmp_path / "run" / "deform.h5"), "deform")
+    assert list(art["frame_start"]) == [0] * 5
+    assert np.array_equal(art["positions"], art["frame_positions"][-1])
+    assert np.array_equal(art["handle_targets"], art["frame_targets"][-1])
+    assert "eigenvalues" not in art.datasets and art.attrs["eigensolver_iterations"] == 0
+    mesh = read_geometry(str(tmp_path / "run" / "deformed.off"))[0]
+    assert np.abs(mesh - art["frame_positions"][-1]).max() < 1e-6
+
+
+def test_cli_a_users_mesh_at_a_written_name_is_refused_on_a_rerun(sake, write_config, tmp_path, small_bar):
+    """A file is the deform step's own only with the digest deform.h5 records for its name: a valid mesh of the
+    user's put at a frame's or the deformed mesh's name is refused (exit 2) when the step would run again and
+    write there, and stays as it was; the step's own files are replaced as before."""
+    import shutil
+
+    cfg = frames_config(tmp_path, small_bar)
+    assert sake("deform", write_config(cfg), "-q").exit_code == 0
+    run = tmp_path / "run"
+    for name in ("frames/deformed_0002.off", "deformed.off"):
+        planted = run / name
+        shutil.copyfile(run / "frames" / "deformed_0001.off", planted)  # a mesh, at a name deform.h5 records
+        mine = planted.read_bytes()
+        cfg["refine"] = 4  # every frame is computed again
+        res = sake("deform", write_config(cfg))
+        assert res.exit_code == 2 and "was not written by `sake deform`" in res.output, res.output
+        assert planted.read_bytes() == mine
+        planted.unlink()
+    res = sake("deform", write_config(cfg), "-q")
+    assert res.exit_code == 0, res.output
+    cfg["refine"] = 5
+    assert sake("deform", write_config(cfg), "-q").exit_code == 0  # its own files, replaced
 
 
 def test_cli_frames_interpolated_count(sake, write_config, tmp_path, small_bar):

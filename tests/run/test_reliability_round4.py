@@ -18,6 +18,7 @@ from hypothesis import strategies as st
 
 from sakecli.data.generators import swiss_roll
 from sakecli.io import hdf5 as art
+from sakecli.io import safety
 
 from ..conftest import snapshot
 
@@ -57,17 +58,17 @@ def test_temporary_names_are_unpredictable_and_created_exclusively(tmp_path, vic
     import tempfile
 
     target = str(tmp_path / "graph.h5")
-    planted = tmp_path / f".graph.h5{art.TEMP_TAG}planted1"
+    planted = tmp_path / f".graph.h5{safety.TEMP_TAG}planted1"
     planted.symlink_to(victim)
     names = iter(["planted1", "fresh001"])
     monkeypatch.setattr(tempfile, "_get_candidate_names", lambda: names)  # the next name is the planted one
-    fd, tmp = art.open_temp(target)
+    fd, tmp = safety.open_temp(target)
     os.write(fd, b"x")
     os.close(fd)
-    assert os.path.basename(tmp) == f".graph.h5{art.TEMP_TAG}fresh001" and os.path.islink(planted)
+    assert os.path.basename(tmp) == f".graph.h5{safety.TEMP_TAG}fresh001" and os.path.islink(planted)
     assert victim.read_text() == "the user's own file\n"
     monkeypatch.undo()
-    a, b = art.open_temp(target), art.open_temp(target)
+    a, b = safety.open_temp(target), safety.open_temp(target)
     for fd, _ in (a, b):
         os.close(fd)
     assert a[1] != b[1] and str(os.getpid()) not in os.path.basename(a[1])
@@ -84,7 +85,7 @@ def test_links_at_the_old_predictable_temporary_names_are_never_written_through(
     assert sake("view", str(run)).exit_code == 0
     assert victim.read_text() == "the user's own file\n"
     for name in names:
-        assert art.is_regular_file(run / name) and not os.path.islink(run / name)
+        assert safety.is_regular_file(run / name) and not os.path.islink(run / name)
 
 
 def test_an_artifact_that_is_a_link_is_refused_even_when_fresh(sake, write_config, tmp_path):
@@ -126,13 +127,13 @@ def test_a_user_file_that_mentions_the_marker_is_never_replaced(sake, write_conf
     cfg = write_config(ROLL)
     assert sake("run", cfg, "-q").exit_code == 0
     notes = tmp_path / "notes.html"
-    notes.write_text(f"<p>my notes on sakecli: every file starts with {art.MAGIC}</p>\n")
+    notes.write_text(f"<p>my notes on sakecli: every file starts with {safety.MAGIC}</p>\n")
     before = _bytes(notes)
     _refused(sake("view", str(tmp_path / "run"), "-o", str(notes)), "never overwrites a file it did not write")
     data = tmp_path / "new.npy"
     np.save(data, swiss_roll(50, seed=3)[0])
     report = tmp_path / "report.h5"
-    report.write_bytes(b"my report " + art.MAGIC.encode() + b" " * 2000)
+    report.write_bytes(b"my report " + safety.MAGIC.encode() + b" " * 2000)
     _refused(sake("transform", cfg, "--data", str(data), "-o", str(report)), "never overwrites")
     assert _bytes(notes) == before and _bytes(report).startswith(b"my report")
     # sakecli's own page and result are still replaced
@@ -141,10 +142,10 @@ def test_a_user_file_that_mentions_the_marker_is_never_replaced(sake, write_conf
     assert sake("view", str(tmp_path / "run"), "-o", str(page)).exit_code == 0
     out = tmp_path / "t.h5"
     assert sake("transform", cfg, "--data", str(data), "-o", str(out)).exit_code == 0
-    assert _bytes(out).startswith(art.HEAD_MARKER)
+    assert _bytes(out).startswith(safety.HEAD_MARKER)
     with open(out, "r+b") as fh:  # damaged: HDF5 cannot open it, the marker at the head still says whose it is
         fh.truncate(1000)
-    assert art.is_sakecli_file(str(out))
+    assert safety.is_sakecli_file(str(out))
     assert sake("transform", cfg, "--data", str(data), "-o", str(out)).exit_code == 0
 
 
@@ -222,7 +223,7 @@ def test_a_closed_stdout_never_aborts_a_run(write_config, tmp_path):
     err = proc.stderr.read().decode()
     assert proc.wait(timeout=300) == 0, err
     assert "Error" not in err and "Broken pipe" not in err
-    assert art.is_regular_file(tmp_path / "run" / "embedding.h5")
+    assert safety.is_regular_file(tmp_path / "run" / "embedding.h5")
 
 
 # -- M15: a truth of another width -----------------------------------------------------------------------------
@@ -275,7 +276,7 @@ def test_a_cache_that_cannot_be_written_leaves_the_run_and_the_cache_consistent(
     res = sake("run", cfg, "-q")
     assert res.exit_code == 0, res.output
     cache = tmp_path / "run" / ".sake-cache"
-    assert not [n for n in os.listdir(cache) if art.TEMP_TAG in n or n.endswith(".h5")]  # nothing half-made
+    assert not [n for n in os.listdir(cache) if safety.TEMP_TAG in n or n.endswith(".h5")]  # nothing half-made
     monkeypatch.undo()
     report = sake("run", cfg)
     assert report.exit_code == 0 and report.output.count("skipped") == 5, report.output
@@ -310,18 +311,15 @@ FAST_SWEEP = {
     ("run/.sake-cache/verified.json", "link", "final"),
     ("deform/frames/deformed_0002.off", "link", "temporary"),
 }
-#: a mesh `sake deform` wrote is known by its name in deform.h5 (frames_written, mesh_file), not by its content:
-#: a user's file put under that name is taken for the mesh (left alone while the step is fresh, replaced when
-#: it runs again); the mesh formats carry no marker, so a fix records each mesh's digest in deform.h5
-MESH_BY_NAME = pytest.mark.xfail(strict=True, reason="a deformed mesh is owned by its recorded name, not content")
+#: a mesh `sake deform` wrote is known by its name in deform.h5 (mesh_file, frames_written) and by the digest of
+#: the bytes it wrote there (mesh_digests): a user's file put under that name is refused, not taken for the mesh
 SWEEP = [
     pytest.param(
         path,
         planted,
         where,
         id=f"{path}-{planted}-{where}",
-        marks=(() if (path, planted, where) in FAST_SWEEP else (pytest.mark.slow,))
-        + ((MESH_BY_NAME,) if path.endswith(".off") and (planted, where) == ("foreign", "final") else ()),
+        marks=() if (path, planted, where) in FAST_SWEEP else (pytest.mark.slow,),
     )
     for path in WRITTEN
     for planted in ("link", "foreign")
@@ -403,7 +401,7 @@ def test_planted_link_sweep(sweep_root, tmp_path, monkeypatch, path, planted, wh
     shutil.copytree(sweep_root, folder, symlinks=True)
     victim = tmp_path / "victim.txt"
     victim.write_text("the user's own file\n")
-    foreign = f"a user's notes that mention {art.MAGIC}\n"
+    foreign = f"a user's notes that mention {safety.MAGIC}\n"
     command, refused = WRITTEN[path]
     final = _planted_name(folder, path)
     if command == "run":  # the file is written again: the embedding is computed or restored
@@ -421,7 +419,7 @@ def test_planted_link_sweep(sweep_root, tmp_path, monkeypatch, path, planted, wh
         target = final
     else:  # written through the temporary name its first try draws
         suffix = final.suffix if final.suffix in (".off", ".obj", ".ply", ".npy") else ""
-        target = final.parent / f".{final.name}{art.TEMP_TAG}planted0{suffix}"
+        target = final.parent / f".{final.name}{safety.TEMP_TAG}planted0{suffix}"
         real = tempfile._get_candidate_names
 
         def names():  # every temporary name's first draw is the planted one, then tempfile's own
@@ -449,7 +447,7 @@ def test_planted_link_sweep(sweep_root, tmp_path, monkeypatch, path, planted, wh
     else:
         assert target.read_text() == foreign
     if where == "temporary":
-        assert art.is_regular_file(final) and not os.path.islink(final)  # written, through another name
+        assert safety.is_regular_file(final) and not os.path.islink(final)  # written, through another name
 
 
 # -- the property test on the new surfaces (issue 31, item 2) ----------------------------------------------------
@@ -525,12 +523,12 @@ def _damage_cache(folder, what, rng):
     elif what == "delete entry":
         entry.unlink()
     elif what == "empty cache file":
-        (cache / f".{entry.name}{art.TEMP_TAG}zzzzzzzz").write_bytes(b"")
+        (cache / f".{entry.name}{safety.TEMP_TAG}zzzzzzzz").write_bytes(b"")
     else:  # an artifact edited in place, its size and mtime kept
         path = folder / ARTIFACTS[int(rng.integers(len(ARTIFACTS)))]
         info = os.stat(path)
         data = bytearray(path.read_bytes())
-        at = int(rng.integers(art.USER_BLOCK, len(data)))
+        at = int(rng.integers(safety.USER_BLOCK, len(data)))
         data[at] ^= 1 << int(rng.integers(8))
         with open(path, "r+b") as fh:
             fh.write(bytes(data))

@@ -258,9 +258,22 @@ def deform(
     return (Z, deformer.info) if return_info else Z
 
 
+#: CHOLMOD's fill-reducing ordering of Q - sigma I: AMD, whose analysis of the bunny's Q (10,002 points, 455,054
+#: nonzeros) took 0.03-0.07 s against METIS's 0.23-0.32 s for 2% more fill, the larger part of one pose's
+#: factorization (benchmarks/results/deform_motions_notes.md)
+Q_ORDERING = "amd"
+
 #: a frame whose handles move farther than this (of the bounding-box diagonal) from the previous pose starts
 #: from the spectral solution; a nearer one from the previous pose (start="auto" of :meth:`Deformer.update`)
 WARM_JUMP = 0.1
+#: a frame from scratch, the first update of a :class:`Deformer` (from the rest shape) or a jump farther than
+#: :data:`WARM_JUMP`, runs this many times ``refine`` iterations (start="auto"): its start is far from its pose,
+#: where the next frames start one small step from theirs (benchmarks/results/deform_motions_notes.md)
+FROM_SCRATCH_REFINE = 5
+#: a warm-started frame whose surface energy still falls by more than this share over two iterations after
+#: ``refine`` iterations goes on, up to FROM_SCRATCH_REFINE times ``refine`` in all (a frame a larger step from the
+#: one before: a random walk's large step)
+STILL_FALLING = 0.1
 
 
 class Deformer:
@@ -282,8 +295,13 @@ class Deformer:
 
     The defaults are the animation mode: ``refine`` defaults to
     :data:`~sakecli.core.deform.options.ANIMATION_REFINE` iterations per
-    update, so ``update`` starts from the previous pose unless a handle
-    jumps (:data:`WARM_JUMP`).  :func:`deform` (one pose, nothing before
+    update, so ``update`` starts from the previous pose, moved on along
+    its last change as far as the handles repeat it; the first update and
+    a jump farther than :data:`WARM_JUMP` (solved from the previous pose
+    and from the spectral solution, the lower energy kept) run
+    :data:`FROM_SCRATCH_REFINE` times as many iterations, and a frame
+    whose energy still falls fast after ``refine`` iterations goes on
+    (:data:`STILL_FALLING`).  :func:`deform` (one pose, nothing before
     it) defaults to no refinement instead: its result is the paper's
     spectral solution, and a pose from scratch needs many more iterations
     than a small step from the previous pose does.
@@ -298,7 +316,8 @@ class Deformer:
     ----------
     pose : (n + m, 3) the current pose in the normalized frame (samples, then poles); the rest shape
         before the first update; may be set to resume a sequence
-    frames : int, updates so far
+    frames : int, updates so far (the first, from the rest shape, runs :data:`FROM_SCRATCH_REFINE` times
+        ``refine`` iterations); set it with ``pose`` to resume a sequence
     info : dict, the diagnostics of the last update (those of :func:`deform`'s ``return_info``; a
         warm-started pose has no spectral entries and ``start`` = 'previous')
     """
@@ -324,6 +343,7 @@ class Deformer:
         self._refiner = None
         self._spectral_cache = {}
         self._spectral_updates = 0
+        self._before = None  # (the pose before the last update, the pose it gave)
 
     @property
     def refiner(self):
@@ -350,8 +370,10 @@ class Deformer:
         start : {'auto', 'spectral', 'previous'}
             'spectral': the spectral solution of these targets, then ``refine`` iterations (:func:`deform`);
             'previous': the previous pose, then ``refine`` accelerated iterations (needs refine > 0);
-            'auto': 'previous' when refining and no handle moves farther than :data:`WARM_JUMP` of the
-            diagonal, else 'spectral'.
+            'auto': without refinement 'spectral'; else 'previous' when no handle moves farther than
+            :data:`WARM_JUMP` of the diagonal, else both starts, keeping the refined pose of the lower surface
+            energy (``info['start']`` says which; ``info['start_energies']`` both); the first update and a jump
+            run :data:`FROM_SCRATCH_REFINE` times ``refine`` iterations.
 
         Returns
         -------
@@ -360,46 +382,94 @@ class Deformer:
         T = check_targets(targets, self.handles.size)
         if start not in ("auto", "spectral", "previous"):
             raise DataError(f"start must be auto, spectral or previous, got {start!r}")
+        o = self.options
+        iterations = o["refine"]
         if start == "auto":
             start = self.start_for(T)
-        o, rest = self.options, self.rest
+            if iterations and (self.frames == 0 or start == "spectral"):
+                iterations *= FROM_SCRATCH_REFINE
+            if iterations and start == "spectral":
+                start = "lower energy"
+        if start == "previous" and not iterations:
+            raise DataError("start='previous' needs refine > 0: without refinement every pose is the spectral solution")
         if start == "previous":
-            if not o["refine"]:
-                raise DataError(
-                    "start='previous' needs refine > 0: without refinement every pose is the spectral solution"
-                )
-            t0 = time.perf_counter()
-            Tn = _unit_frame(rest, T)
-            positions = self.refiner.run(self.pose, Tn, o["refine"], anderson=ANDERSON_DEPTH)
-            final = {
-                "positions": positions,
-                "handle_residual": np.linalg.norm(positions[self.handles] - Tn, axis=1),
-                "refined": True,
-                "seconds": time.perf_counter() - t0,
-            }
-            self.info = warm_info(rest, final)
+            final, self.info = self._from_previous(T, iterations)
+        elif start == "spectral":
+            final, self.info = self._from_spectral(T, iterations)
         else:
-            # the first spectral pose in one pass (what deform returns); the next ones keep their rest part
-            cache = self._spectral_cache if self._spectral_updates else None
-            spectral = deform_spectral(
-                rest, self.handles, T, o["w_H"], o["w_c"], o["w_v"], o["seed"], o["tol"], cache=cache
-            )
-            self._spectral_updates += 1
-            final = deform_refine(
-                rest,
-                spectral,
-                self.faces,
-                self.handles,
-                T,
-                o["refine"],
-                o["w_v"],
-                o["w_b"],
-                refiner=self.refiner if o["refine"] else None,
-            )
-            self.info = {**deform_info(rest, spectral, final), "start": "spectral"}
+            # a jump: the spectral start suits a pose far from the previous one (a large turn of a handle), the
+            # previous pose a large move it can follow (ARAP's warm start); the refined pose of lower energy wins
+            warm, spectral = self._from_previous(T, iterations), self._from_spectral(T, iterations)
+            energies = [self.refiner.energy(c[0]["positions"]) for c in (warm, spectral)]
+            final, self.info = warm if energies[0] <= energies[1] else spectral
+            self.info["start_energies"] = {"previous": energies[0], "spectral": energies[1]}
+        self._before = (self.pose, final["positions"])
         self.pose = final["positions"]
         self.frames += 1
-        return in_input_frame(rest, self.pose)
+        return in_input_frame(self.rest, self.pose)
+
+    def _from_previous(self, T, iterations):
+        """The previous pose with the handles at ``T``, then ``iterations`` accelerated iterations: (final, info)."""
+        t0 = time.perf_counter()
+        Tn = _unit_frame(self.rest, T)
+        more = (FROM_SCRATCH_REFINE - 1) * self.options["refine"] if self.options["refine"] == iterations else 0
+        start, alpha = self._predicted(Tn)
+        positions = self.refiner.run(start, Tn, iterations, anderson=ANDERSON_DEPTH, more=more, until=STILL_FALLING)
+        iterations = self.refiner.last_iterations
+        final = {
+            "positions": positions,
+            "handle_residual": np.linalg.norm(positions[self.handles] - Tn, axis=1),
+            "refined": True,
+            "seconds": time.perf_counter() - t0,
+        }
+        return final, {**warm_info(self.rest, final), "iterations": iterations, "extrapolation": alpha}
+
+    def _predicted(self, Tn):
+        """The start of a warm frame: the previous pose moved on by the share of its last change that the
+        handles repeat (alpha = the handles' new step projected on their last one, within [0, 1]): a steady
+        motion (a twist, a bend) continues, a new direction (a random walk) starts from the previous pose.
+
+        Returns (start, alpha)."""
+        before = self._before
+        if before is None or before[1] is not self.pose:  # no earlier pose, or ``pose`` was set since
+            return self.pose, 0.0
+        last = self.pose - before[0]
+        step_last = last[self.handles]
+        step_now = Tn - self.pose[self.handles]
+        norm = float(np.sum(step_last * step_last))
+        if norm <= 0.0:
+            return self.pose, 0.0
+        alpha = min(max(float(np.sum(step_now * step_last)) / norm, 0.0), 1.0)
+        return (self.pose + alpha * last if alpha > 0.0 else self.pose), alpha
+
+    def resume(self, poses):
+        """Go on from the last of ``poses`` (k, n + m, 3), the poses of the first k frames of a sequence (their
+        :attr:`pose` values): the next update is the one an uninterrupted sequence makes next."""
+        poses = np.asarray(poses, np.float64)
+        self.pose, self.frames = poses[-1].copy(), len(poses)
+        self._before = (poses[-2].copy(), self.pose) if len(poses) > 1 else None
+
+    def _from_spectral(self, T, iterations):
+        """The spectral solution of ``T``, then ``iterations`` plain iterations (:func:`deform`): (final, info)."""
+        o, rest = self.options, self.rest
+        # the first spectral pose in one pass (what deform returns); the next ones keep their rest part
+        cache = self._spectral_cache if self._spectral_updates else None
+        spectral = deform_spectral(
+            rest, self.handles, T, o["w_H"], o["w_c"], o["w_v"], o["seed"], o["tol"], cache=cache
+        )
+        self._spectral_updates += 1
+        final = deform_refine(
+            rest,
+            spectral,
+            self.faces,
+            self.handles,
+            T,
+            iterations,
+            o["w_v"],
+            o["w_b"],
+            refiner=self.refiner if iterations else None,
+        )
+        return final, {**deform_info(rest, spectral, final), "start": "spectral", "iterations": iterations}
 
 
 def _animation_options(options):
@@ -503,7 +573,10 @@ def deform_spectral(rest, H, T, w_H=5.0, w_c=1.0, w_v=1.0, seed=0, tol=1e-10, ca
     timings["build"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     solve, factor_method = factorize_shifted(
-        Q, default_shift(Q, intrinsic_dim=None), symbolic=None if cache is None else cache.setdefault("symbolic", {})
+        Q,
+        default_shift(Q, intrinsic_dim=None),
+        symbolic=None if cache is None else cache.setdefault("symbolic", {}),
+        ordering=Q_ORDERING,
     )
     timings["factor"] = time.perf_counter() - t0
     t0 = time.perf_counter()
