@@ -46,6 +46,7 @@ import time
 import numpy as np
 
 from sakecli.core.deform import deformer as core
+from sakecli.core.deform import inputs as deform_inputs
 from sakecli.core.deform.mesh import bar_mesh, mesh_edges
 from sakecli.core.deform.metrics import edge_length_change, mesh_volume, section_roundness
 from sakecli.io.mesh import read_geometry
@@ -106,7 +107,7 @@ def farthest_points(V, count, seed):
 
 def random_rotation_step(rng, degrees):
     axis = rng.normal(size=3)
-    return core.rotation_matrix(axis, degrees)
+    return deform_inputs.rotation_matrix(axis, degrees)
 
 
 def motion(V, name, frames, seed):
@@ -147,9 +148,9 @@ def motion(V, name, frames, seed):
         if name == "shear":
             moved = V[top] + 0.15 * length * s * unit(thin)
         elif name == "twist":
-            moved = core.rigid_motion(V[top], unit(long), 90 * s, top_centre)
+            moved = deform_inputs.rigid_motion(V[top], unit(long), 90 * s, top_centre)
         elif name == "bend":
-            moved = core.rigid_motion(V[top], unit(mid), 60 * s, top_centre)
+            moved = deform_inputs.rigid_motion(V[top], unit(mid), 60 * s, top_centre)
         elif name == "stretch":
             moved = V[top] + 0.10 * length * s * unit(long)
         elif name == "wander":
@@ -296,7 +297,7 @@ def single_pose_rows(igl, repeat=3):
     """One pose from scratch on the bunny (configs/fig14_bunny.yaml's handles: base pinned, ears tilted 30
     degrees): ``sakecli.deform`` at its defaults against libigl's precomputation plus ARAP-10 from the rest
     pose, each the best of ``repeat`` after a warm-up, in one run."""
-    from sakecli.run.deform import load_deform_config, select_handles
+    from sakecli.run.deform_config import load_deform_config, select_handles
 
     cfg = load_deform_config(os.path.join(ROOT, "configs", "fig14_bunny.yaml"), [])
     V, F = read_geometry(cfg["input"])

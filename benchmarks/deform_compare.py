@@ -29,7 +29,7 @@ from sakecli.core.deform import deformer as core
 from sakecli.core.deform.mesh import mesh_edges
 from sakecli.core.deform.metrics import edge_length_change, mesh_volume, section_roundness
 from sakecli.io.mesh import read_geometry
-from sakecli.run.deform import load_deform_config, select_handles
+from sakecli.run.deform_config import load_deform_config, select_handles
 
 FRAME_CASES = (
     ("bunny", "configs/fig14_bunny.yaml", {"poles": 0, "refine": 12}),

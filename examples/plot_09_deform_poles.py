@@ -13,7 +13,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 import sakecli
-from sakecli.core.deform.deformer import rigid_motion
+from sakecli.core.deform.inputs import rigid_motion
 from sakecli.core.deform.mesh import bar_mesh, mesh_edges
 from sakecli.core.deform.metrics import edge_length_change, section_roundness
 

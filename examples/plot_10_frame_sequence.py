@@ -13,7 +13,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 import sakecli
-from sakecli.core.deform.deformer import rigid_motion
+from sakecli.core.deform.inputs import rigid_motion
 from sakecli.core.deform.mesh import bar_mesh
 
 V, F = bar_mesh(radius=0.5, length=4.0, segments=24)

@@ -487,7 +487,7 @@ class Driver:
         """Figs. 13, 14: deformations through `sake deform`, before/after with the handles marked."""
         from sakecli.io.hdf5 import read_artifact
         from sakecli.io.mesh import read_geometry
-        from sakecli.run.deform import load_deform_config
+        from sakecli.run.deform_config import load_deform_config
 
         spec = DEFORMS[fig_id]
         runs = spec["runs"][2:] if self.smoke else spec["runs"]

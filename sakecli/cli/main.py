@@ -296,7 +296,8 @@ def dimension(config, quiet, overrides, max_dim):
 @handle_errors
 def deform(config, quiet, overrides):
     """Deform a mesh or point set from moved handles (deform.h5 + the deformed mesh)."""
-    from ..run.deform import load_deform_config, run_deform
+    from ..run.deform import run_deform
+    from ..run.deform_config import load_deform_config
     from ..run.report import Reporter
 
     cfg = load_deform_config(config, overrides)

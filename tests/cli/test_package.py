@@ -27,7 +27,7 @@ def test_init_writes_a_commented_config_that_runs(sake, tmp_path):
         assert f["X"].shape == (2000, 3) and f["U"].shape == (2000, 2)
     assert f"sake run {folder / 'config.yaml'}" in res.output
     from sakecli.run.config import load_config
-    from sakecli.run.deform import load_deform_config
+    from sakecli.run.deform_config import load_deform_config
 
     assert load_config(str(folder / "config.yaml"), ())["output"] == str(folder / "run")
     assert load_deform_config(str(folder / "deform.yaml"), ())["input"] == str(folder / "bar.off")

@@ -8,6 +8,7 @@ import pytest
 
 import sakecli
 from sakecli.core.deform import deformer as core
+from sakecli.core.deform import inputs as deform_inputs
 from sakecli.core.deform.mesh import bar_mesh, mesh_edges, point_normals, vertex_normals
 from sakecli.core.deform.metrics import edge_length_change, mesh_volume, section_roundness
 from sakecli.core.deform.neighborhoods import MAX_ALL_HANDLES, handle_neighborhoods
@@ -41,7 +42,7 @@ def arc_bend(V):
     bottom, top = ends(V)
     H = np.r_[bottom, top]
     T = V[H].copy()
-    T[bottom.size :] = core.rigid_motion(V[top], (0, 1, 0), 120, (0, 0, 4), ARC_END - [0, 0, 4])
+    T[bottom.size :] = deform_inputs.rigid_motion(V[top], (0, 1, 0), 120, (0, 0, 4), ARC_END - [0, 0, 4])
     return H, T
 
 
@@ -49,7 +50,7 @@ def twist(V):
     bottom, top = ends(V)
     H = np.r_[bottom, top]
     T = V[H].copy()
-    T[bottom.size :] = core.rigid_motion(V[top], (0, 0, 1), 90, (0, 0, 4))
+    T[bottom.size :] = deform_inputs.rigid_motion(V[top], (0, 0, 1), 90, (0, 0, 4))
     return H, T
 
 
@@ -84,7 +85,7 @@ def test_identity_reproduces_input(small_bar, kind):
 def test_rigid_motion_reproduced(small_bar):
     V, F = small_bar
     H = np.r_[ends(V)]
-    moved = core.rigid_motion(V, (1, 2, 3), 40, (0, 0, 2), (1, -2, 0.5))
+    moved = deform_inputs.rigid_motion(V, (1, 2, 3), 40, (0, 0, 2), (1, -2, 0.5))
     Z = core.deform(V, H, moved[H], faces=F)
     assert np.abs(Z - moved).max() <= 1e-6
 
@@ -105,7 +106,7 @@ def test_bunny_two_groups_handle_error():
     base = np.flatnonzero(V[:, 1] < -0.47)
     ears = np.flatnonzero((V[:, 1] > 0.38) & (V[:, 0] < 0.1))
     H = np.r_[base, ears]
-    T = np.vstack([V[base], core.rigid_motion(V[ears], (0, 0, 1), -30, (-0.1, 0.25, 0))])
+    T = np.vstack([V[base], deform_inputs.rigid_motion(V[ears], (0, 0, 1), -30, (-0.1, 0.25, 0))])
     Z = core.deform(V, H, T, faces=F)
     assert np.linalg.norm(Z[H] - T, axis=1).max() / diag(V) <= 1e-3
 
@@ -116,7 +117,7 @@ def test_bunny_speed():
     base = np.flatnonzero(V[:, 1] < -0.47)
     ears = np.flatnonzero((V[:, 1] > 0.38) & (V[:, 0] < 0.1))
     H = np.r_[base, ears]
-    T = np.vstack([V[base], core.rigid_motion(V[ears], (0, 0, 1), -30, (-0.1, 0.25, 0))])
+    T = np.vstack([V[base], deform_inputs.rigid_motion(V[ears], (0, 0, 1), -30, (-0.1, 0.25, 0))])
     core.deform(V, H, T, faces=F)  # warm-up (numba cache, imports)
     best = np.inf
     for _ in range(5):  # best of 5: the machine may be shared
@@ -363,7 +364,7 @@ def test_cli_deform_writes_artifact_and_mesh(sake, write_config, tmp_path, bar_f
     # the same as the library call
     bottom, top = np.flatnonzero(V[:, 2] <= 0.1), np.flatnonzero(V[:, 2] >= 3.9)
     H = np.r_[bottom, top]
-    T = np.vstack([V[bottom], core.rigid_motion(V[top], (0, 0, 1), 30, (0, 0, 4), (0.1, 0, 0))])
+    T = np.vstack([V[bottom], deform_inputs.rigid_motion(V[top], (0, 0, 1), 30, (0, 0, 4), (0.1, 0, 0))])
     assert np.array_equal(np.sort(art["handle_indices"]), np.sort(H))
     Z = core.deform(V, H, T, faces=F, K=12)
     assert np.abs(Z - art["positions"]).max() < 1e-8
@@ -459,7 +460,7 @@ def test_mesh_io_roundtrip(tmp_path, small_bar):
 
 
 def test_shipped_configs_validate():
-    from sakecli.run.deform import load_deform_config
+    from sakecli.run.deform_config import load_deform_config
 
     for name in (
         "fig13_bar_bend",

@@ -8,11 +8,13 @@ import pytest
 
 import sakecli
 from sakecli.core.deform import deformer as core
+from sakecli.core.deform import inputs as deform_inputs
+from sakecli.core.deform import steps as deform_steps
 from sakecli.core.deform.mesh import bar_mesh, mesh_edges
 from sakecli.core.deform.metrics import edge_length_change, section_roundness
 from sakecli.core.deform.options import OPTIONS
 from sakecli.io.mesh import read_geometry
-from sakecli.run.deform import SCHEMA, load_deform_config
+from sakecli.run.deform_config import SCHEMA, load_deform_config
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
@@ -28,7 +30,7 @@ def ends(V):
 
 def bend(V, bottom, top, angle):
     """Targets of a bend of the bar's top by ``angle`` degrees about y through (0, 0, 4)."""
-    return np.vstack([V[bottom], core.rigid_motion(V[top], (0, 1, 0), angle, (0, 0, 4), (0.02 * angle, 0, 0))])
+    return np.vstack([V[bottom], deform_inputs.rigid_motion(V[top], (0, 1, 0), angle, (0, 0, 4), (0.02 * angle, 0, 0))])
 
 
 # -- the options: one table, the same rules in the API and the config ---------------------------------
@@ -190,14 +192,14 @@ def test_deformer_continues_a_steady_motion_and_resumes_as_it_goes_on(small_bar)
     assert alphas[4] == 0.0  # the handles turn back
     again = sakecli.Deformer(V, H, faces=F)
     again.resume(poses[:3])
-    assert np.array_equal(again.update(targets[3]), core.in_input_frame(d.rest, poses[3]))
+    assert np.array_equal(again.update(targets[3]), deform_steps.in_input_frame(d.rest, poses[3]))
     assert again.info["extrapolation"] == alphas[3]
 
 
 def test_bending_term_keeps_the_bent_bar_round():
     # the shipped arc bend without poles: the surface energy alone flattens the tube further at every
     # iteration (0.70 -> 0.40 -> 0.11); with the bending term the section gets rounder instead
-    from sakecli.run.deform import select_handles
+    from sakecli.run.deform_config import select_handles
 
     cfg = load_deform_config(os.path.join(ROOT, "configs", "fig13_bar_bend.yaml"))
     V, F = read_geometry(cfg["input"])
@@ -275,7 +277,7 @@ def test_cli_frames_solve_no_single_pose(sake, write_config, tmp_path, small_bar
     from sakecli.io.hdf5 import read_artifact
 
     calls = {"spectral": 0, "refine": 0}
-    spectral, run = core.deform_spectral, refine.Refiner.run
+    spectral, run = deform_steps.deform_spectral, refine.Refiner.run
 
     def counted_spectral(*args, **kwargs):
         calls["spectral"] += 1
@@ -285,7 +287,7 @@ def test_cli_frames_solve_no_single_pose(sake, write_config, tmp_path, small_bar
         calls["refine"] += 1
         return run(self, *args, **kwargs)
 
-    monkeypatch.setattr(core, "deform_spectral", counted_spectral)
+    monkeypatch.setattr(deform_steps, "deform_spectral", counted_spectral)
     monkeypatch.setattr(refine.Refiner, "run", counted_run)
     cfg = frames_config(tmp_path, small_bar)  # five frames, steps of 10 degrees: every frame warm-started
     res = sake("deform", write_config(cfg))
@@ -336,7 +338,7 @@ def test_cli_frames_interpolated_count(sake, write_config, tmp_path, small_bar):
     top = np.flatnonzero(V[:, 2] >= 3.8)
     H = art["handle_indices"]
     for f, angle in enumerate((20, 40, 60)):
-        expect = core.rigid_motion(V[top], (0, 1, 0), angle, (0, 0, 4))
+        expect = deform_inputs.rigid_motion(V[top], (0, 1, 0), angle, (0, 0, 4))
         got = art["frame_targets"][f][np.isin(H, top)]
         assert np.allclose(got, expect, atol=1e-12)
 
@@ -432,7 +434,9 @@ def test_sequence_with_poles_keeps_volume_at_every_frame():
         a = np.deg2rad(6.0 * k)
         r = 4.0 / a  # the arc of the bar's length turning a: the top's centre at its end, facing along it
         end = np.array([r * (1 - np.cos(a)), 0.0, r * np.sin(a)])
-        T = np.vstack([V[bottom], core.rigid_motion(V[top], (0, 1, 0), np.rad2deg(a), (0, 0, 4), end - [0, 0, 4])])
+        T = np.vstack(
+            [V[bottom], deform_inputs.rigid_motion(V[top], (0, 1, 0), np.rad2deg(a), (0, 0, 4), end - [0, 0, 4])]
+        )
         volumes.append(mesh_volume(d.update(T), F) / v0 - 1.0)
         assert d.info["start"] == "previous"
     assert np.max(np.abs(volumes)) <= 0.01, np.round(volumes, 4)

@@ -244,7 +244,7 @@ def test_a_named_truth_of_another_width_than_dim_is_refused(sake, write_config, 
 
 
 def test_a_long_frame_sequence_gets_one_size_note():
-    from sakecli.run.deform import frames_size_note
+    from sakecli.run.deform_config import frames_size_note
 
     note = frames_size_note(10_000, 3314, 40)  # the bar: about 1.6 GB
     assert "10000 frames of 3314 vertices" in note and "1.6 GB" in note and "frames.count" in note

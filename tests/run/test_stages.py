@@ -587,7 +587,8 @@ def deform_actions(result):
 
 
 def test_deform_reruns_only_the_steps_whose_inputs_changed(tmp_path):
-    from sakecli.run.deform import DEFORM_STAGES, run_deform, validate_deform
+    from sakecli.run.deform import DEFORM_STAGES, run_deform
+    from sakecli.run.deform_config import validate_deform
 
     quiet = Reporter(quiet=True)
     first = run_deform(validate_deform(_bar_deform_config(tmp_path)), quiet)
@@ -610,7 +611,8 @@ def test_deform_reruns_only_the_steps_whose_inputs_changed(tmp_path):
 
 
 def test_deform_mesh_file_is_rewritten_when_missing(tmp_path):
-    from sakecli.run.deform import run_deform, validate_deform
+    from sakecli.run.deform import run_deform
+    from sakecli.run.deform_config import validate_deform
 
     quiet = Reporter(quiet=True)
     first = run_deform(validate_deform(_bar_deform_config(tmp_path)), quiet)
@@ -623,7 +625,7 @@ def test_deform_mesh_file_is_rewritten_when_missing(tmp_path):
 
 def test_every_deform_config_key_is_declared_by_one_step_or_neutral():
     from sakecli.run.deform import DEFORM_NEUTRAL, DEFORM_STAGES
-    from sakecli.run.deform import SCHEMA as DEFORM_SCHEMA
+    from sakecli.run.deform_config import SCHEMA as DEFORM_SCHEMA
 
     declared = [key for stage in DEFORM_STAGES for key in stage.params] + list(DEFORM_NEUTRAL)
     assert sorted(declared) == sorted(config_keys(DEFORM_SCHEMA) + ["handles", "frames"])

@@ -13,12 +13,12 @@ Everything here is pure: arrays in, arrays out.  Coordinates are scaled so
 that the bounding-box diagonal is 1 before anything is built, so tolerances
 and reported errors are relative to the diagonal.
 
-This module holds the driver: the input checks and the three steps the
-stages of ``sake deform`` checkpoint (:func:`deform_neighborhoods`,
-:func:`deform_spectral`, :func:`deform_refine`).  The parts live beside it:
-:mod:`.neighborhoods`, :mod:`.poles`, :mod:`.multilaplacian` (Q),
-:mod:`.solve` (eigenvectors and affine fit), :mod:`.refine`,
-:mod:`.metrics` and :mod:`.mesh`.
+This module holds the driver: :func:`deform` (one pose) and :class:`Deformer` (a
+sequence of poses).  The parts live beside it: :mod:`.inputs` (the checks and
+rigid motions), :mod:`.steps` (the three steps the stages of ``sake deform``
+checkpoint), :mod:`.neighborhoods`, :mod:`.poles`, :mod:`.multilaplacian` (Q),
+:mod:`.solve` (eigenvectors and affine fit), :mod:`.refine`, :mod:`.metrics`
+and :mod:`.mesh`.
 """
 
 import time
@@ -26,173 +26,19 @@ import time
 import numpy as np
 
 from ..errors import DataError
-from ..graph import COORDINATE_HIGH
-from ..solve import default_shift, factorize_shifted
-from .mesh import point_normals, vertex_normals
-from .multilaplacian import deformation_q
-from .neighborhoods import check_connected, knn_neighborhoods, ragged, ring_neighborhoods
+from . import steps
+from .inputs import (
+    check_geometry,
+    check_inputs,
+    check_targets,
+)
 from .options import ANIMATION_REFINE, SINGLE_POSE_REFINE, check_options
 from .options import OPTIONS as _OPTIONS
-from .poles import inside_poles, pole_neighborhoods
-from .refine import ANDERSON_DEPTH, Refiner, refine_pairs, truss_pairs
-from .solve import affine_fit, lowest_block
+from .refine import ANDERSON_DEPTH
+from .steps import deform_info, in_input_frame, unit_frame, warm_info
 
-#: default number of nearest neighbours of each point (paper §2.2: k = 4d, K in [k, 8k])
-DEFAULT_K = 12
-#: fewest handle points: with 4 or fewer the 3 x 4 affine fit interpolates any eigenvectors exactly and
-#: the multi-Laplacians H_h have (almost) trivial kernels (§4.3), so the result is not controlled
-MIN_HANDLES = 5
 #: every deformation option and its default (the rows of :mod:`.options`)
 DEFAULT_OPTIONS = {o.name: o.default for o in _OPTIONS}
-#: largest coordinate of a vertex or a target (the deform config's bound, that of the embedding's inputs): the
-#: products of the neighborhoods' fits overflow float64 beyond it (1e300 ended in a numba SystemError)
-MAX_COORDINATE = COORDINATE_HIGH
-
-
-# ---------------------------------------------------------------------------
-# small helpers
-# ---------------------------------------------------------------------------
-
-
-def normalize(X):
-    """Centre of the bounding box and its diagonal: X_n = (X - centre) / diag.
-
-    Returns
-    -------
-    centre : (3,), diag : float
-    """
-    lo, hi = X.min(axis=0), X.max(axis=0)
-    diag = float(np.linalg.norm(hi - lo))
-    return (lo + hi) / 2.0, (diag if diag > 0 else 1.0)
-
-
-def rotation_matrix(axis, angle_deg):
-    """3 x 3 rotation by ``angle_deg`` degrees about ``axis`` (right-hand rule)."""
-    axis = np.asarray(axis, float)
-    axis = axis / np.linalg.norm(axis)
-    t = np.deg2rad(angle_deg)
-    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-    return np.eye(3) + np.sin(t) * K + (1 - np.cos(t)) * K @ K
-
-
-def rigid_motion(X, axis=(0, 0, 1), angle=0.0, center=(0, 0, 0), translate=(0, 0, 0)):
-    """Rotate X (c, 3) by ``angle`` degrees about ``axis`` through ``center``, then translate."""
-    R = rotation_matrix(axis, angle)
-    c = np.asarray(center, float)
-    return (X - c) @ R.T + c + np.asarray(translate, float)
-
-
-# ---------------------------------------------------------------------------
-# the whole deformation
-# ---------------------------------------------------------------------------
-
-
-def real_coordinates(values, what):
-    """``values`` as a float64 array; DataError for complex, object or other non-numeric values (the deform
-    config's wording), which ``np.asarray(..., float64)`` would convert silently (dropping an imaginary part)
-    or with NumPy's own message."""
-    A = np.asarray(values)
-    if np.iscomplexobj(A):
-        raise DataError(f"{what} must be real numbers, got complex values (dtype {A.dtype}); give the real coordinates")
-    if A.dtype == object or not np.issubdtype(A.dtype, np.number):
-        raise DataError(f"{what} must be real numbers, got dtype {A.dtype}; give a float array")
-    return A.astype(np.float64, copy=False)
-
-
-def check_magnitude(A, what):
-    """DataError when coordinates exceed :data:`MAX_COORDINATE` (the deform config's wording)."""
-    largest = float(np.abs(A).max()) if A.size else 0.0
-    if largest > MAX_COORDINATE:
-        raise DataError(
-            f"{what} reach {largest:.3g}; coordinates must be at most {MAX_COORDINATE:.0e} "
-            f"(rescale them, e.g. divide by {largest:.0e})"
-        )
-
-
-def check_geometry(vertices, handle_indices, faces=None):
-    """Validate the rest geometry and the handle vertices; raise DataError with a fix otherwise.
-
-    Returns
-    -------
-    X (n, 3) float64, handles (h,) int64, faces (f, 3) int64 or None
-    """
-    X = real_coordinates(vertices, "vertices")
-    if X.ndim != 2 or X.shape[1] != 3:
-        raise DataError(f"vertices must be an (n, 3) array of 3D points, got shape {X.shape}")
-    n = X.shape[0]
-    bad = ~np.isfinite(X).all(axis=1)
-    if np.any(bad):
-        raise DataError(
-            f"{int(bad.sum())} vertices have NaN or infinite coordinates (first: vertex "
-            f"{int(np.flatnonzero(bad)[0])}); repair or remove them"
-        )
-    check_magnitude(X, "vertices")
-    H = np.asarray(handle_indices)
-    if H.ndim != 1 or (H.size and not np.issubdtype(H.dtype, np.integer)):
-        raise DataError("handle indices must be a 1-D array of integer vertex indices")
-    H = H.astype(np.int64)
-    out = (H < 0) | (H >= n)
-    if np.any(out):
-        raise DataError(
-            f"handle index {int(H[out][0])} is out of range: the input has {n} vertices (indices 0..{n - 1})"
-        )
-    if np.unique(H).size != H.size:
-        raise DataError("a vertex is listed twice among the handles; give each handle vertex once")
-    if H.size < MIN_HANDLES:
-        raise DataError(
-            f"{H.size} handle vertices are too few: the 3 x 4 affine map of §4.2 would fit them exactly "
-            f"whatever the rest does; give at least {MIN_HANDLES} handle vertices, not all in one plane "
-            f"(a handle is usually a region: a box or a sphere)"
-        )
-    rest = X[H] - X[H].mean(axis=0)
-    s = np.linalg.svd(rest, compute_uv=False)
-    if s[-1] <= 1e-9 * max(s[0], 1e-300):
-        raise DataError(
-            "the handle vertices all lie in one plane (or on a line), so the deformation across "
-            "it is undetermined; add a handle vertex off that plane"
-        )
-    F = None
-    if faces is not None:
-        F = np.asarray(faces)
-        if F.ndim != 2 or F.shape[1] != 3:
-            raise DataError(
-                f"faces must be an (f, 3) array of triangles, got shape {F.shape}; triangulate polygons first"
-            )
-        if F.size and not np.issubdtype(F.dtype, np.integer):
-            raise DataError("faces must hold integer vertex indices")
-        F = F.astype(np.int64)
-        wrong = (F < 0) | (F >= n)
-        if np.any(wrong):
-            f = int(np.flatnonzero(wrong.any(axis=1))[0])
-            raise DataError(f"face {f} uses vertex index {int(F[wrong][0])}, out of range for {n} vertices")
-    if n < 8:
-        raise DataError(f"{n} points are too few to deform; give at least 8")
-    return X, H, F
-
-
-def check_targets(handle_targets, h):
-    """Validate the (h, 3) handle targets; raise DataError otherwise. Returns them as float64."""
-    T = real_coordinates(handle_targets, "handle targets")
-    if T.shape != (h, 3):
-        raise DataError(f"handle targets must be ({h}, 3), one 3D target per handle, got {T.shape}")
-    if not np.isfinite(T).all():
-        raise DataError("handle targets contain NaN or infinite values")
-    check_magnitude(T, "handle targets")
-    return T
-
-
-def check_inputs(vertices, handle_indices, handle_targets, faces=None):
-    """Validate the inputs of :func:`deform` (:func:`check_geometry`, :func:`check_targets`).
-
-    Returns
-    -------
-    X (n, 3) float64, handles (h,) int64, targets (h, 3) float64, faces (f, 3) int64 or None
-    """
-    H = np.asarray(handle_indices)
-    if H.ndim == 1:
-        check_targets(handle_targets, H.size)
-    X, H, F = check_geometry(vertices, H, faces)
-    return X, H, check_targets(handle_targets, H.size), F
 
 
 def deform(
@@ -258,11 +104,6 @@ def deform(
     return (Z, deformer.info) if return_info else Z
 
 
-#: CHOLMOD's fill-reducing ordering of Q - sigma I: AMD, whose analysis of the bunny's Q (10,002 points, 455,054
-#: nonzeros) took 0.03-0.07 s against METIS's 0.23-0.32 s for 2% more fill, the larger part of one pose's
-#: factorization (benchmarks/results/deform_motions_notes.md)
-Q_ORDERING = "amd"
-
 #: a frame whose handles move farther than this (of the bounding-box diagonal) from the previous pose starts
 #: from the spectral solution; a nearer one from the previous pose (start="auto" of :meth:`Deformer.update`)
 WARM_JUMP = 0.1
@@ -325,7 +166,7 @@ class Deformer:
     def __init__(self, vertices, handle_indices, faces=None, **options):
         opts = _animation_options(options)
         X, H, F = check_geometry(vertices, handle_indices, faces)
-        rest = deform_neighborhoods(X, F, opts["K"], opts["rings"], opts["poles"], opts["seed"])
+        rest = steps.deform_neighborhoods(X, F, opts["K"], opts["rings"], opts["poles"], opts["seed"])
         self._setup(rest, H, F, opts)
 
     @classmethod
@@ -350,7 +191,9 @@ class Deformer:
         """The refinement's :class:`~sakecli.core.deform.refine.Refiner`, made on first use."""
         if self._refiner is None:
             t0 = time.perf_counter()
-            self._refiner = make_refiner(self.rest, self.faces, self.handles, self.options["w_v"], self.options["w_b"])
+            self._refiner = steps.make_refiner(
+                self.rest, self.faces, self.handles, self.options["w_v"], self.options["w_b"]
+            )
             self.setup_seconds = time.perf_counter() - t0
         return self._refiner
 
@@ -358,7 +201,7 @@ class Deformer:
         """'spectral' or 'previous': where ``update(targets, start='auto')`` starts."""
         if not self.options["refine"]:
             return "spectral"
-        jump = np.linalg.norm(_unit_frame(self.rest, targets) - self.pose[self.handles], axis=1).max()
+        jump = np.linalg.norm(unit_frame(self.rest, targets) - self.pose[self.handles], axis=1).max()
         return "previous" if jump <= WARM_JUMP else "spectral"
 
     def update(self, targets, start="auto"):
@@ -411,7 +254,7 @@ class Deformer:
     def _from_previous(self, T, iterations):
         """The previous pose with the handles at ``T``, then ``iterations`` accelerated iterations: (final, info)."""
         t0 = time.perf_counter()
-        Tn = _unit_frame(self.rest, T)
+        Tn = unit_frame(self.rest, T)
         more = (FROM_SCRATCH_REFINE - 1) * self.options["refine"] if self.options["refine"] == iterations else 0
         start, alpha = self._predicted(Tn)
         positions = self.refiner.run(start, Tn, iterations, anderson=ANDERSON_DEPTH, more=more, until=STILL_FALLING)
@@ -454,11 +297,11 @@ class Deformer:
         o, rest = self.options, self.rest
         # the first spectral pose in one pass (what deform returns); the next ones keep their rest part
         cache = self._spectral_cache if self._spectral_updates else None
-        spectral = deform_spectral(
+        spectral = steps.deform_spectral(
             rest, self.handles, T, o["w_H"], o["w_c"], o["w_v"], o["seed"], o["tol"], cache=cache
         )
         self._spectral_updates += 1
-        final = deform_refine(
+        final = steps.deform_refine(
             rest,
             spectral,
             self.faces,
@@ -486,192 +329,3 @@ def _known(options):
     if unknown:
         raise TypeError(f"unknown deformation option {unknown[0]!r}; the options are {', '.join(DEFAULT_OPTIONS)}")
     return options
-
-
-def _unit_frame(rest, points):
-    """Points in the normalized frame of :func:`deform_neighborhoods` (centre 0, unit bounding-box diagonal)."""
-    return (points - rest["centre"]) / rest["diag"]
-
-
-def in_input_frame(rest, positions):
-    """The samples' rows of normalized positions (samples, then poles), in the input's coordinates."""
-    return positions[: rest["nb_ptr"].size - 1] * rest["diag"] + rest["centre"]
-
-
-def deform_neighborhoods(X, faces=None, K=None, rings=None, poles=0, seed=0):
-    """First step of :func:`deform`: the rest shape's neighborhoods and inside poles (no handles needed).
-
-    Parameters are those of :func:`deform` (X and faces checked by :func:`check_inputs`).
-
-    Returns
-    -------
-    dict with centre (3,), diag (float): the normalization; P (n + m, 3) the normalized rest positions of
-    the samples, then of the m inside poles; nb_ptr, nb_idx: the samples' neighborhoods; pole_ptr,
-    pole_idx: the poles' neighborhoods (ragged, global indices); pole_radii (m,); seconds
-    """
-    t0 = time.perf_counter()
-    n = X.shape[0]
-    centre, diag = normalize(X)
-    Xn = (X - centre) / diag
-    if rings is not None:
-        if faces is None:
-            raise DataError("neighborhoods by mesh rings need faces; give faces or use K nearest neighbours")
-        surface = ring_neighborhoods(n, faces, int(rings))
-    else:
-        K = DEFAULT_K if K is None else int(K)  # K >= 4 and rings >= 1: checked with the options
-        if K >= n:
-            raise DataError(f"K = {K} nearest neighbours needs more than {K} points; the input has {n}")
-        surface = knn_neighborhoods(Xn, K)
-    check_connected(n, *surface, f"{K} nearest neighbours" if rings is None else f"{int(rings)} mesh rings")
-    P, pole_nb, pole_radii = Xn, [], np.zeros(0)
-    if poles:
-        # a mesh gives outward normals and a winding-number inside test; a point set, oriented PCA normals
-        normals = vertex_normals(Xn, faces) if faces is not None else point_normals(Xn)
-        pts, pole_radii, contacts = inside_poles(Xn, normals, int(poles), faces=faces, seed=seed)
-        if len(pts):
-            P = np.vstack([Xn, pts])
-            pole_nb = pole_neighborhoods(pts, pole_radii, contacts, n)
-    pole_ptr, pole_idx = ragged(pole_nb)
-    return {
-        "centre": centre,
-        "diag": diag,
-        "P": P,
-        "nb_ptr": surface[0],
-        "nb_idx": surface[1],
-        "pole_ptr": pole_ptr,
-        "pole_idx": pole_idx,
-        "pole_radii": pole_radii,
-        "seconds": time.perf_counter() - t0,
-    }
-
-
-def _pole_lists(rest):
-    """The poles' neighborhoods of :func:`deform_neighborhoods` as a list of arrays."""
-    ptr, idx = rest["pole_ptr"], rest["pole_idx"]
-    return [idx[ptr[p] : ptr[p + 1]] for p in range(ptr.size - 1)]
-
-
-def deform_spectral(rest, H, T, w_H=5.0, w_c=1.0, w_v=1.0, seed=0, tol=1e-10, cache=None):
-    """Second step of :func:`deform`: Q of Eq. (2), its factorization, the eigenvectors and the affine fit.
-
-    ``cache`` (a dict kept by a caller across targets, the other arguments unchanged) keeps what does not
-    depend on the targets: the rest part of Q, the handles' neighborhoods and the symbolic analysis of the
-    factorization (Q's sparsity pattern is the same for every targets).
-
-    Returns
-    -------
-    dict with positions (n + m, 3) normalized (samples, then poles), affine (3, 4) the fitted map in the
-    normalized frame, eigenvalues (3,), handle_residual (h,) normalized, timings {build, factor,
-    eigensolve}, factorization, diagnostics (the sizes of :func:`deformation_q`, the solver counts of
-    :func:`lowest_block`)
-    """
-    timings = {}
-    t0 = time.perf_counter()
-    P = rest["P"]
-    Tn = _unit_frame(rest, T)
-    Q, qinfo = deformation_q(P, (rest["nb_ptr"], rest["nb_idx"]), H, Tn, _pole_lists(rest), w_H, w_c, w_v, cache)
-    timings["build"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    solve, factor_method = factorize_shifted(
-        Q,
-        default_shift(Q, intrinsic_dim=None),
-        symbolic=None if cache is None else cache.setdefault("symbolic", {}),
-        ordering=Q_ORDERING,
-    )
-    timings["factor"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    values, vectors, sinfo = lowest_block(Q, 3, P, seed=seed, tol=tol, solve=solve)
-    Zn, A = affine_fit(vectors, H, Tn)
-    timings["eigensolve"] = time.perf_counter() - t0
-    return {
-        "positions": Zn,
-        "affine": A,
-        "eigenvalues": values,
-        "handle_residual": np.linalg.norm(Zn[H] - Tn, axis=1),
-        "timings": timings,
-        "factorization": factor_method,
-        "diagnostics": {**qinfo, **sinfo},
-    }
-
-
-def make_refiner(rest, faces, H, w_v=1.0, w_b=0.0):
-    """The :class:`~sakecli.core.deform.refine.Refiner` of a rest shape: its pairs (mesh edges or neighborhoods) and
-    the poles' trusses (pole -> skeletal neighbours and contacts, weighted ``w_v`` x the mean pair weight)."""
-    P = rest["P"]
-    n = rest["nb_ptr"].size - 1
-    pairs, wts = refine_pairs(P[:n], faces, rest["nb_ptr"], rest["nb_idx"])
-    pole_nb = _pole_lists(rest)
-    if pole_nb:
-        tp, tw = truss_pairs(pole_nb, w_v * float(np.mean(wts)))
-        pairs, wts = np.r_[pairs, tp], np.r_[wts, tw]
-    return Refiner(P, pairs, wts, H, bending=w_b)
-
-
-def deform_refine(rest, spectral, faces, H, T, refine=0, w_v=1.0, w_b=0.0, refiner=None):
-    """Last step of :func:`deform`: ``refine`` rigidity iterations from the spectral result (none: a copy).
-
-    ``refiner`` is the :func:`make_refiner` of these arguments when the caller keeps one.
-
-    Returns
-    -------
-    dict with positions (n + m, 3) normalized, handle_residual (h,) normalized, refined (bool), seconds
-    """
-    if not refine:
-        return {
-            "positions": spectral["positions"],
-            "handle_residual": spectral["handle_residual"],
-            "refined": False,
-            "seconds": 0.0,
-        }
-    t0 = time.perf_counter()
-    Tn = _unit_frame(rest, T)
-    ref = refiner if refiner is not None else make_refiner(rest, faces, H, w_v, w_b)
-    Zr = ref.run(spectral["positions"], Tn, int(refine))
-    return {
-        "positions": Zr,
-        "handle_residual": np.linalg.norm(Zr[H] - Tn, axis=1),
-        "refined": True,
-        "seconds": time.perf_counter() - t0,
-    }
-
-
-def deform_info(rest, spectral, final):
-    """The diagnostics dict of :func:`deform` (``return_info``) from its three steps, in the input's frame."""
-    n = rest["nb_ptr"].size - 1
-    centre, diag = rest["centre"], rest["diag"]
-    # the fitted affine map in the input's coordinates: spectral z = A_in [1, q]
-    A_in = spectral["affine"] * diag
-    A_in[:, 0] += centre
-    timings = {"neighborhoods": rest["seconds"], **spectral["timings"]}
-    if final["refined"]:
-        timings["refine"] = final["seconds"]
-    return {
-        "poles": final["positions"][n:] * diag + centre,
-        "rest_poles": rest["P"][n:] * diag + centre,
-        "pole_radii": rest["pole_radii"] * diag,
-        "eigenvalues": np.r_[0.0, spectral["eigenvalues"]],
-        "handle_residual": final["handle_residual"],
-        "spectral_handle_residual": spectral["handle_residual"],
-        "spectral": in_input_frame(rest, spectral["positions"]),
-        "affine": A_in,
-        "timings": timings,
-        "diag": diag,
-        "factorization": spectral["factorization"],
-        **spectral["diagnostics"],
-    }
-
-
-def warm_info(rest, final):
-    """The diagnostics of a pose warm-started from the previous one (no spectral solve), in the input's frame."""
-    n = rest["nb_ptr"].size - 1
-    centre, diag = rest["centre"], rest["diag"]
-    return {
-        "poles": final["positions"][n:] * diag + centre,
-        "rest_poles": rest["P"][n:] * diag + centre,
-        "pole_radii": rest["pole_radii"] * diag,
-        "handle_residual": final["handle_residual"],
-        "timings": {"refine": final["seconds"]},
-        "diag": diag,
-        "n_poles": int(rest["pole_ptr"].size - 1),
-        "start": "previous",
-    }
