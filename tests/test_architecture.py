@@ -30,7 +30,6 @@ LONG = {
     "core/kernels/local.py": "the compiled local geometry: its kernels share scratch buffers and inline each other",
     # the splits these await are named in the closing note of the tree's issue (steps as declared units)
     "core/embed.py": "the chain and its step bodies, until the steps are declared units (core/steps/)",
-    "io/loaders.py": "every data source of a config",
 }
 #: names that mean a file or a folder is touched
 PATH_MODULES = {"shutil", "zarr", "tempfile", "glob", "pathlib", "h5py"}

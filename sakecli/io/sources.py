@@ -5,7 +5,7 @@ A :class:`RowSource` stands for the (n, D) point matrix of a file without
 holding it: it answers ``shape`` and ``dtype``, row slices ``X[a:b]``, row
 lists ``X[rows]`` (any order) and ``np.asarray(X)`` (the whole matrix), each
 read from the file when asked.  Blocks are read as float64 (float32 kept, as
-:func:`sakecli.io.loaders.check_points` does), so a block of the source and
+:func:`sakecli.io.checks.check_points` does), so a block of the source and
 the same rows of the loaded array are the same numbers.
 
 It pickles as a small descriptor (format, absolute path, dataset name and the

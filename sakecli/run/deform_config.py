@@ -10,8 +10,8 @@ import numpy as np
 
 from ..core.deform import inputs as deform_inputs
 from ..core.deform.options import OPTIONS, option_error
+from ..core.graph import COORDINATE_HIGH
 from ..errors import ConfigError
-from ..io.loaders import COORDINATE_HIGH
 from .config import check_section, merge, read_yaml, schema_defaults, shown
 from .store import config_value
 
