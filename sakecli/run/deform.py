@@ -36,7 +36,7 @@ from ..core.deform.mesh import mesh_edges
 from ..core.deform.metrics import edge_length_change, mesh_volume
 from ..core.deform.options import OPTIONS
 from ..core.steps import Step
-from ..errors import ArtifactError, ConfigError
+from ..errors import ArtifactError, ConfigError, SakeError
 from ..io.digest import bytes_digest, file_digest, hasher
 from ..io.hdf5 import read_artifact
 from ..io.mesh import geometry_bytes, read_geometry, write_geometry
@@ -58,7 +58,7 @@ from .deform_outputs import (
 )
 from .report import Reporter
 from .runner import output_lock
-from .store import CheckpointStore, code_fingerprint, config_value
+from .store import CheckpointStore, Rollback, code_fingerprint, config_value
 
 ARTIFACT = SCHEMAS["deform"].file
 
@@ -500,13 +500,21 @@ def run_deform(cfg, reporter=None):
         reporter.log(note)
     with output_lock(out):
         check_deform_outputs(cfg, [run.path(stage) for stage in run.stages], mesh_path, frame_paths)
-        steps = run.run()
-        art = run._results["deform"]
-        mesh_path = os.path.join(out, art.attrs["mesh_file"])
-        if steps[-1][1] == "ran" or not os.path.exists(mesh_path):
-            write_geometry(mesh_path, art["positions"], F, data=run.mesh_bytes.get(art.attrs["mesh_file"]))
-        if "frame_positions" in art.datasets:
-            _write_frames(out, art, F, run.frames_ran if steps[-1][1] == "ran" else 0, run.mesh_bytes)
+        # as the embedding's runner: a run that ends in an error puts back what it had replaced
+        rollback = Rollback([run.path(stage) for stage in run.stages] + [mesh_path, *frame_paths])
+        try:
+            steps = run.run()
+            art = run.load("deform")
+            mesh_path = os.path.join(out, art.attrs["mesh_file"])
+            if steps[-1][1] == "ran" or not os.path.exists(mesh_path):
+                write_geometry(mesh_path, art["positions"], F, data=run.mesh_bytes.get(art.attrs["mesh_file"]))
+            if "frame_positions" in art.datasets:
+                _write_frames(out, art, F, run.frames_ran if steps[-1][1] == "ran" else 0, run.mesh_bytes)
+        except SakeError:
+            rollback.restore()
+            raise
+        finally:
+            rollback.discard()
     return {
         "path": run.path(run.stages[-1]),
         "mesh_path": mesh_path,

@@ -9,6 +9,7 @@ import pytest
 import sakecli
 from sakecli.core.deform import deformer as core
 from sakecli.core.deform import inputs as deform_inputs
+from sakecli.core.deform import steps as deform_steps
 from sakecli.core.deform.mesh import bar_mesh, mesh_edges, point_normals, vertex_normals
 from sakecli.core.deform.metrics import edge_length_change, mesh_volume, section_roundness
 from sakecli.core.deform.neighborhoods import MAX_ALL_HANDLES, handle_neighborhoods
@@ -368,6 +369,30 @@ def test_cli_deform_writes_artifact_and_mesh(sake, write_config, tmp_path, bar_f
     assert np.array_equal(np.sort(art["handle_indices"]), np.sort(H))
     Z = core.deform(V, H, T, faces=F, K=12)
     assert np.abs(Z - art["positions"]).max() < 1e-8
+
+
+def test_a_failing_deform_run_puts_back_the_artifacts_and_the_mesh_it_replaced(
+    sake, write_config, tmp_path, bar_file, monkeypatch
+):
+    from sakecli.errors import SolverError
+
+    assert sake("deform", write_config(bar_config(bar_file)), "-q").exit_code == 0
+    run = tmp_path / "run"
+    before = {p.name: p.read_bytes() for p in run.iterdir() if p.is_file() and not p.name.startswith(".")}
+    real = deform_steps.deform_refine
+    calls = []
+
+    def fails_after_writing(*a, **k):
+        calls.append(1)
+        raise SolverError("the refinement failed")
+
+    monkeypatch.setattr(deform_steps, "deform_refine", fails_after_writing)
+    changed = bar_config(bar_file, neighborhoods={"K": 14})  # every step reruns; the first two are rewritten
+    res = sake("deform", write_config(changed), "-q")
+    assert res.exit_code == 2 and "the refinement failed" in res.output and calls
+    after = {p.name: p.read_bytes() for p in run.iterdir() if p.is_file() and not p.name.startswith(".")}
+    assert after == before
+    monkeypatch.setattr(deform_steps, "deform_refine", real)
 
 
 def test_cli_point_set_and_indices(sake, write_config, tmp_path, small_bar):
