@@ -175,7 +175,10 @@ SCHEMAS = {
         (
             Field("unique_rows", "int", ("m",), "the input row kept for each distinct point"),
             Field(
-                "inverse", "int", _N, "the distinct point of each input row (-1: dropped, graph.components: largest)"
+                "inverse",
+                "int",
+                _N,
+                "the distinct point of each input row (-1: dropped, graph.components: largest, or an outlier)",
             ),
             Field("labels", "int", ("m",), "component of each distinct point (0 = the largest)"),
             Field("knn_indices", "int", ("m", "k"), "k nearest neighbours"),
@@ -187,6 +190,13 @@ SCHEMAS = {
                 "gram", "float", ("m", "m"), "centred Gram matrix of the distinct points (huge D only)", optional=True
             ),
             Field("landmark_rows", "int", ("l",), "landmark mode: the input rows the graph is built on", optional=True),
+            Field(
+                "outlier",
+                "int",
+                _N,
+                "1 where the input row lies off the manifold (graph.outliers): left out of the graph (inverse -1)",
+                optional=True,
+            ),
             Field(
                 "denoised",
                 "float",
@@ -227,6 +237,12 @@ SCHEMAS = {
             Attr("ambient_dim", "D"),
             Attr("landmarks", "landmark mode: number of landmarks", optional=True),
             Attr("n_data", "landmark mode: input rows, landmarks or not", optional=True),
+            Attr("n_outliers", "input rows left out as outliers (graph.outliers)", optional=True),
+            Attr(
+                "outliers",
+                "graph.outliers: what the solve makes of their rows (place, nan; keep: none found)",
+                optional=True,
+            ),
         ),
     ),
     "neighborhoods": Schema(
@@ -311,6 +327,7 @@ SCHEMAS = {
             Attr("image_folder", "the images' folder, for the thumbnails of sake plot", optional=True),
             Attr("landmarks", "landmark mode: number of landmarks", optional=True),
             Attr("n_snapped", "landmark mode: rows placed at a landmark they equal", optional=True),
+            Attr("n_outliers", "rows left out of the solve as outliers, placed or NaN (graph.outliers)", optional=True),
         ),
     ),
     # written where the user asks (sake transform -o FILE); the name is only a default

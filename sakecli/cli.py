@@ -171,6 +171,7 @@ def _stage_line(stage, action, seconds, reason):
 
 def print_summary(run):
     """Final lines of `sake run`: the embedding and its errors against ground truth."""
+
     art = run.load("solve")
     rows, cols = art.shape("Z")  # not read: a landmark run's Z may be large
     lines = [
@@ -183,10 +184,20 @@ def print_summary(run):
         f"{art.attrs['check_folded']:.3f}, foreign neighbours {art.attrs['check_foreign']:.3f}, spectral gap "
         f"{art.attrs['spectral_gap']:.3g} ({'passed' if not art.attrs['check_failures'] else 'FAILED'})",
     ]
+    if art.attrs.get("n_outliers"):
+        lines.append(
+            f"outliers       {art.attrs['n_outliers']} input rows lie off the manifold: left out of the graph and the "
+            f"solve, their rows of Z {OUTLIER_ROWS[run.load('graph').attrs.get('outliers', 'place')]} (graph.outliers; graph.h5 "
+            f"'outlier')"
+        )
     for key in ("affine_error", "rigid_error"):
         if key in art.attrs:
             lines.append(f"{key:14s} {art.attrs[key]:.3e}")
     _echo("\n".join(lines))
+
+
+#: what the summary says of the outliers' rows, by graph.outliers
+OUTLIER_ROWS = {"place": "placed by the out-of-sample map", "nan": "NaN", "keep": "embedded"}
 
 
 #: the sections of `sake --help`, in order, each with its commands in order (every command is in one)

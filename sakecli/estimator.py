@@ -136,6 +136,18 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         Not for the huge-D path of one global Gram matrix (image collections),
         ``n_components`` >= 3 or 'precomputed' (``sakecli.core.pipeline.denoises``).  'none' embeds noisy samples as given, with the
         noisy defaults.
+    outliers : {'place', 'nan', 'keep'}, default='place'
+        Samples that lie off the manifold (background clutter, far-moved
+        samples; :mod:`sakecli.core.outliers`) are found from the data, left
+        out of the graph, the local unfoldings and the solve, and reported in
+        ``outliers_``.  'place': their rows of the embedding are placed by the
+        out-of-sample map (what ``transform`` gives them); 'nan': their rows
+        are NaN; 'keep': they are not looked for.  Nothing is flagged on clean
+        or Gaussian-noisy samples of a manifold (the fit is then the same,
+        bit for bit, as with 'keep'), below 250 distinct samples (d = 2), with
+        'precomputed' or on the huge-D path of one global Gram matrix (image
+        collections).  In landmark mode only the landmarks are screened, and
+        every sample is placed from the landmark solve.
 
     Attributes
     ----------
@@ -201,6 +213,9 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
     nbrs_ : NearestNeighbors on ``fit_points_`` (None with 'precomputed')
     landmark_rows_ : ndarray of shape (n_landmarks,) or None
         The training rows embedded by the landmark solve (None for the full solve).
+    outliers_ : ndarray of shape (n_samples,), bool
+        The samples found to lie off the manifold and left out of the fit (``outliers``); their
+        ``component_labels_`` are -1, their ``distortion_`` and ``relative_position_error_`` NaN.
     """
 
     _parameter_constraints = _params.parameter_constraints()
@@ -222,6 +237,7 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         neighbors_algorithm="auto",
         landmarks="auto",
         denoise="auto",
+        outliers="place",
     ):
         self.n_components = n_components
         self.n_neighbors = n_neighbors
@@ -234,6 +250,7 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         self.metric = metric
         self.smooth = smooth
         self.denoise = denoise
+        self.outliers = outliers
         self.modes = modes
         self.components = components
         self.neighbors_algorithm = neighbors_algorithm
@@ -314,8 +331,14 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
             "ambiguity": float(attrs["selection_ambiguity"]),
             "failures": list(attrs["check_failures"]),
         }
-        # landmark mode: a placed row is in the component of its nearest landmark
-        labels = g["labels"][sol["nearest_landmark"] if emb.landmark_rows is not None else g["inverse"]]
+        # landmark mode: a placed row is in the component of its nearest landmark; an outlier in none (-1)
+        if emb.landmark_rows is not None:
+            labels = g["labels"][sol["nearest_landmark"]]
+        else:
+            labels = np.where(g["inverse"] >= 0, g["labels"][g["inverse"]], -1)
+        self.outliers_ = np.zeros(X.shape[0], bool)
+        if "outlier" in g.datasets:
+            self.outliers_[g["landmark_rows"] if emb.landmark_rows is not None else slice(None)] = g["outlier"] > 0
         self._store(
             sol["Z"],
             sol["eigenvalues"],
@@ -445,6 +468,7 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         self.fit_points_ = None
         self.nbrs_ = None
         self.landmark_rows_ = None
+        self.outliers_ = np.zeros(X.shape[0], bool)  # not looked for in a distance graph
         self._known_rows, self._principal = None, None
 
     def fit_transform(self, X, y=None):

@@ -126,6 +126,16 @@ PARAMS = (
         "measured, then embedded with the clean defaults; core/denoise.py) or none",
     ),
     Param(
+        "graph.outliers",
+        "outliers",
+        "str",
+        "place",
+        options=("place", "nan", "keep"),
+        doc="points that lie off the manifold (clutter, far samples; core/outliers.py): place (found, left out of "
+        "the graph and the fit, then placed by the out-of-sample map), nan (found, left out, their rows NaN) or "
+        "keep (not looked for)",
+    ),
+    Param(
         "neighborhoods.K",
         "n_geodesic_neighbors",
         "int",

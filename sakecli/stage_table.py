@@ -57,9 +57,19 @@ STAGE_TABLE = (
     Stage(
         "graph",
         ("data",),
-        _DATA_KEYS + ("dim", "graph.k", "graph.algorithm", "graph.components", "graph.denoise", "solve.landmarks"),
+        _DATA_KEYS
+        + (
+            "dim",
+            "graph.k",
+            "graph.algorithm",
+            "graph.components",
+            "graph.denoise",
+            "graph.outliers",
+            "solve.landmarks",
+        ),
         (
             "sakecli.core.graph",
+            "sakecli.core.outliers",
             "sakecli.core.denoise",
             "sakecli.core.denoise_kernels",
             "sakecli.core.local",

@@ -363,6 +363,7 @@ CHANGES = {
     "graph.algorithm": ("generator", "brute", "graph"),
     "graph.components": ("generator", "largest", "graph"),
     "graph.denoise": ("generator", "none", "graph"),
+    "graph.outliers": ("generator", "nan", "graph"),
     "neighborhoods.K": ("generator", "16", "neighborhoods"),
     "local.correction": ("generator", "false", "local"),
     "local.smooth": ("generator", "true", "local"),

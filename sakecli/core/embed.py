@@ -34,8 +34,10 @@ import scipy.sparse as sp
 from . import denoise as _denoise
 from . import graph as _graph
 from . import landmarks as _landmarks
+from . import outliers as _outliers
 from . import pipeline
 from . import precomputed as _precomputed
+from . import transform as _transform
 from .chunks import in_order
 from .errors import ParameterError, SakeError
 from .local import LocalProblem, centred_gram, local_cpu_seconds, neighborhoods_per_call, unfold_chunk
@@ -53,6 +55,9 @@ LARGE = 50000
 
 #: the local step says what it costs when its estimate (core.local.local_cpu_seconds) is above this
 LONG_LOCAL_SECONDS = 600
+
+#: what becomes of the outliers' rows, by graph.outliers (the line of the graph step)
+OUTLIER_PLACEMENT = {"place": "placed by the out-of-sample map", "nan": "their rows NaN"}
 
 #: the Zarr folder, in the run's output folder, that a distributed engine's workers write the placed rows into
 #: (read back chunk by chunk into embedding.h5, then removed)
@@ -380,6 +385,7 @@ class _Chain:
                 "graph.algorithm": opts.graph_algorithm,
                 "graph.components": opts.graph_components,
                 "graph.denoise": opts.graph_denoise,
+                "graph.outliers": opts.graph_outliers,
                 "solve.landmarks": landmarks,
             },
             {"data": None},
@@ -442,10 +448,19 @@ class _Chain:
         X, d = self.points, opts.dim
         if X.shape[0] >= LARGE:
             report.log(f"  nearest neighbours of {X.shape[0]} points in R^{X.shape[1]}")
-        distinct = self.duplicates[0]
+        duplicates = self.duplicates
         gram = None  # huge D, few points: one Gram matrix serves the kNN, the noise level and the local step
-        if pipeline.use_global_gram(distinct.size, X.shape[1]):
-            gram = centred_gram(X[distinct])
+        if pipeline.use_global_gram(duplicates[0].size, X.shape[1]):
+            gram = centred_gram(X[duplicates[0]])
+        outlier = self.outliers(duplicates, gram is not None)
+        if outlier.any():  # left out from here on, as the rows graph.components: largest drops
+            duplicates = _outliers.without(duplicates, outlier)
+            report.log(
+                f"  outliers: {int(np.sum(outlier))} of {outlier.size} distinct points lie off the manifold: left "
+                f"out of the graph, {OUTLIER_PLACEMENT[opts.graph_outliers]} (graph.outliers = "
+                f"{opts.graph_outliers})"
+            )
+        distinct = duplicates[0]
         # the graph records the default K; the neighborhoods step takes K from the setting or from it
         default_K, noise, knn = None, None, None
 
@@ -486,7 +501,7 @@ class _Chain:
             opts.graph_components,
             gram=gram,
             d=d,
-            duplicates=self.duplicates,
+            duplicates=duplicates,
             measure_noise=noise is None,
             knn=knn,
             noise=noise,
@@ -535,6 +550,7 @@ class _Chain:
         elif len(sizes) > 1:
             report.warn(pipeline.disconnected_warning(k, sizes))
         res.update(graph_indptr=G.indptr.astype(np.int64), graph_indices=G.indices.astype(np.int64), graph_data=G.data)
+        res["outlier"] = outlier[self.duplicates[1]].astype(np.int64)
         extra = {}
         if self.rows is not None:  # rows of the data from here on; inverse stays over the landmarks
             res["unique_rows"] = self.rows[res["unique_rows"]]
@@ -554,7 +570,17 @@ class _Chain:
             "noise_sigma": float(sigma),
             "placement_patch": int(placement),
             "ambient_dim": int(X.shape[1]),
+            "n_outliers": int(res["outlier"].sum()),
+            "outliers": opts.graph_outliers,  # (the solve step places their rows or leaves them NaN by it)
         }
+
+    def outliers(self, duplicates, huge):
+        """(m,) bool: the distinct points of :attr:`points` that lie off the manifold (:mod:`sakecli.core.outliers`);
+        none when ``graph.outliers`` is 'keep' or on the huge-D path of one Gram matrix (``huge``)."""
+        m = duplicates[0].size
+        if self.opts.graph_outliers == "keep" or huge:
+            return np.zeros(m, bool)
+        return _outliers.detect(self.points[duplicates[0]], self.opts.dim, self.opts.graph_algorithm)
 
     def neighborhoods_step(self, out):
         """Geodesic K-neighborhoods of the graph's points; (datasets, attrs) of the neighborhoods schema."""
@@ -688,7 +714,10 @@ class _Chain:
                 writer.put(name, value)
             return {**attrs, **self.place_from_landmarks(out, res, writer)}
         inverse = out.graph["inverse"]
-        rows = np.flatnonzero(inverse >= 0)  # input rows that get a coordinate (all unless components: largest)
+        outlier = out.graph["outlier"].astype(bool) if "outlier" in out.graph.datasets else np.zeros(inverse.size, bool)
+        # input rows that get a coordinate: all unless graph.components: largest (the outliers' by their own)
+        rows = np.flatnonzero((inverse >= 0) | outlier)
+        embedded = inverse[rows] >= 0
         inverse = inverse[rows]
         datasets = {
             "Z": res["Z"][inverse],
@@ -698,14 +727,44 @@ class _Chain:
             "relative_position_error": res["relative_position_error"][inverse],
             "distortion": res["check"]["per_point_distortion"][inverse],
         }
+        if not embedded.all():
+            apart = rows[~embedded]
+            for name in ("Z", "mds_residual", "relative_position_error", "distortion"):
+                datasets[name][~embedded] = np.nan
+            if out.graph.attrs.get("outliers", "place") == "place":  # graph.outliers, as the graph step saw it
+                placed = self.place_outliers(out, res["Z"], apart)
+                datasets["Z"][~embedded], datasets["mds_residual"][~embedded] = placed["Z"], placed["mds_residual"]
+            attrs["n_outliers"] = int(apart.size)
         if self.truth is not None:
             U = np.asarray(self.truth)[rows]
             datasets["truth"] = U
-            attrs["affine_error"] = affine_error(datasets["Z"], U)
-            attrs["rigid_error"] = rigid_error(datasets["Z"], U)
+            # against the rows the solve embedded (the outliers' truth, if any, is not on the manifold)
+            attrs["affine_error"] = affine_error(datasets["Z"][embedded], U[embedded])
+            attrs["rigid_error"] = rigid_error(datasets["Z"][embedded], U[embedded])
         if self.names is not None:
             datasets["names"] = np.asarray(self.names, dtype="S")[rows]
         return datasets, attrs
+
+    def place_outliers(self, out, Z, rows):
+        """The out-of-sample placement (:func:`sakecli.core.transform.transform_points`) of the input ``rows``
+        left out as outliers, from the embedding Z of the graph's distinct points: what ``SAKE.transform``
+        gives the same rows."""
+        opts = self.opts
+        points = out.points(self.X)
+        return _transform.transform_points(
+            self.X[rows],
+            points,
+            out.proximity_graph(),
+            Z,
+            _graph.NearestIndex(points, opts.graph_algorithm),
+            out.k,
+            out.K,
+            opts.dim,
+            opts.local_correction,
+            opts.local_chunk_size,
+            smooth=opts.local_smooth,
+            patch=max(int(out.graph.attrs.get("placement_patch", 0)), _denoise.min_patch(opts.dim)),
+        )
 
     def rows_store(self):
         """Where a distributed engine's workers write the placed rows themselves (a Zarr folder in the run's
@@ -734,10 +793,11 @@ class _Chain:
         """
         opts, X, rows = self.opts, self.X, out.landmark_rows
         n, Z_landmarks = X.shape[0], res["Z"]
-        inverse = out.graph["inverse"]  # the distinct landmark of each landmark row
+        inverse = out.graph["inverse"]  # the distinct landmark of each landmark row (-1: left out, an outlier)
+        solved = inverse >= 0
         on_landmarks = {
-            "relative_position_error": res["relative_position_error"][inverse],
-            "distortion": res["check"]["per_point_distortion"][inverse],
+            "relative_position_error": np.where(solved, res["relative_position_error"][inverse], np.nan),
+            "distortion": np.where(solved, res["check"]["per_point_distortion"][inverse], np.nan),
         }
         layout = {
             "Z": ((n, Z_landmarks.shape[1]), np.float64),
@@ -759,9 +819,11 @@ class _Chain:
 
         def sink(start, stop, placed):
             lo, hi = np.searchsorted(rows, [start, stop])
-            here = rows[lo:hi] - start  # the landmark rows of this chunk keep their solved coordinates
+            # the landmark rows of this chunk keep their solved coordinates (a landmark left out as an outlier
+            # keeps its placed one)
+            here = rows[lo:hi][solved[lo:hi]] - start
             Z = placed["Z"]
-            Z[here] = Z_landmarks[inverse[lo:hi]]
+            Z[here] = Z_landmarks[inverse[lo:hi][solved[lo:hi]]]
             snapped[0] += int(placed["snapped"].sum()) + int(np.sum(~placed["snapped"][here]))
             chunk = {
                 "Z": Z,
@@ -771,7 +833,7 @@ class _Chain:
             }
             for name, values in on_landmarks.items():
                 full = np.full(stop - start, np.nan)
-                full[here] = values[lo:hi]
+                full[here] = values[lo:hi][solved[lo:hi]]
                 chunk[name] = full
             if truth is not None:
                 chunk["truth"] = np.asarray(truth[start:stop], np.float64)
@@ -793,6 +855,8 @@ class _Chain:
             if rows_store is not None:
                 shutil.rmtree(rows_store, ignore_errors=True)
         attrs = {"landmarks": int(rows.size), "n_snapped": snapped[0]}
+        if "outlier" in out.graph.datasets and out.graph["outlier"].any():
+            attrs["n_outliers"] = int(out.graph["outlier"].sum())  # landmarks left out of the solve, then placed
         if truth is not None:  # from the rows as written, in chunks
 
             def read(start, stop):
