@@ -625,12 +625,28 @@ def view_path(path, color=None, max_points=None):
     notes = [note] if note else []
     if images is None and names is not None and art.attrs.get("image_folder"):
         notes.append(f"no thumbnails: the image folder '{art.attrs['image_folder']}' is gone or changed")
+    Z = np.asarray(art["Z"])
+    outlier = _outlier_rows(art, folder)
+    if outlier is not None and outlier.any():
+        colors["outlier"] = outlier.astype(float)
+        notes.append(
+            f"{int(outlier.sum()):,} points lie off the manifold and were left out of the fit (graph.outliers): "
+            f"colour 'outlier' shows them"
+        )
+    drawn = np.flatnonzero(np.isfinite(Z).all(axis=1))
+    if drawn.size < n:  # the outliers' rows of graph.outliers = nan: no coordinate to draw
+        notes.append(f"{n - drawn.size:,} rows without a coordinate (NaN: outliers, graph.outliers = nan) not drawn")
+        Z, colors, names, images, art_distortion, neighbors = _only_rows(
+            drawn, Z, colors, names, images, art["distortion"], neighbors
+        )
+    else:
+        art_distortion = art["distortion"]
     fig = view(
-        art["Z"],
+        Z,
         images=images,
         color=key,
         names=names,
-        distortion=art["distortion"],
+        distortion=art_distortion,
         neighbors=neighbors,
         colors=colors,
         checks=checks,
@@ -639,6 +655,36 @@ def view_path(path, color=None, max_points=None):
         max_points=max_points,
     )
     return fig, [art_path]
+
+
+def _outlier_rows(art, folder):
+    """(rows of Z,) bool: the rows the graph left out as outliers (graph.h5 'outlier'), or None."""
+    arts = _graph_and_neighbourhoods(folder, art)
+    if arts is None or "outlier" not in arts["graph"].datasets:
+        return None
+    g = arts["graph"]
+    flags = np.asarray(g["outlier"]) > 0
+    if "landmark_rows" in g.datasets:  # one flag per landmark row
+        full = np.zeros(int(g.attrs["n_data"]), bool)
+        full[np.asarray(g["landmark_rows"], np.int64)] = flags
+        flags = full
+    return flags[np.asarray(art["input_rows"], np.int64)]
+
+
+def _only_rows(rows, Z, colors, names, images, distortion, neighbors):
+    """What :func:`view` is given, cut down to ``rows`` of Z (neighbourhoods renumbered, -1 for the others)."""
+    number = np.full(Z.shape[0], -1, np.int64)
+    number[rows] = np.arange(rows.size)
+    if neighbors is not None:
+        neighbors = np.where(neighbors[rows] >= 0, number[np.maximum(neighbors[rows], 0)], -1)
+    return (
+        Z[rows],
+        {key: np.asarray(value)[rows] for key, value in colors.items()},
+        None if names is None else [names[i] for i in rows],
+        None if images is None else [images[i] for i in rows],
+        np.asarray(distortion)[rows],
+        neighbors,
+    )
 
 
 def _artifact_colors(art, folder):
@@ -714,7 +760,8 @@ def _component_labels(art, folder):
     if arts is None or "landmark_rows" in arts["graph"].datasets:
         return None
     g = arts["graph"]
-    return np.asarray(g["labels"], float)[g["inverse"][art["input_rows"]]]
+    inverse = np.asarray(g["inverse"], np.int64)[art["input_rows"]]
+    return np.where(inverse >= 0, np.asarray(g["labels"], float)[inverse], -1.0)  # -1: left out (an outlier)
 
 
 def _run_neighbourhoods(art, folder):

@@ -120,3 +120,20 @@ def test_graph_h5_holds_the_outlier_dataset_and_the_run_says_so(sake, write_conf
     with h5py.File(tmp_path / "run" / "embedding.h5", "r") as fh:
         Z, rows = fh["Z"][()], fh["input_rows"][()]
     assert np.isnan(Z[flagged[rows]]).all() and np.isfinite(Z[~flagged[rows]]).all()
+
+
+def test_sake_view_shows_the_outliers_and_leaves_their_nan_rows_out(sake, write_config, tmp_path):
+    pytest.importorskip("plotly")
+    from .test_view import page_data
+
+    X, _, inlier = cluttered_roll()
+    np.save(tmp_path / "points.npy", X)
+    path = write_config({"data": {"path": "points.npy"}, "dim": 2, "graph": {"outliers": "nan"}})
+    assert sake("run", path, "--quiet").exit_code == 0
+    res = sake("view", str(tmp_path / "run"), "-o", str(tmp_path / "view.html"))
+    assert res.exit_code == 0, res.output
+    data = page_data(tmp_path / "view.html")
+    assert "outlier" in data["colors"]
+    n_out = int(np.sum(~inlier))
+    assert data["n"] < X.shape[0] and any("not drawn" in note for note in data["notes"])
+    assert any("off the manifold" in note for note in data["notes"]), (data["notes"], n_out)
