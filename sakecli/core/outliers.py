@@ -22,7 +22,11 @@ fraction of their patch's radius.  For each distinct point x (:func:`scores`):
    point far off has a patch as wide as its distance to the manifold);
 3. x is flagged when o > max(:data:`NOISE_SIGMAS` s, :data:`RADIUS_FRACTION` h)
    (both times the spread of the fit's prediction at x over that at a
-   typical neighbour, large past a border), or when its own patch radius is
+   typical neighbour, large past a border), when its own patch's spread is
+   :data:`STRADDLE` times the manifold's noise there (its patch holds two
+   parts of the manifold: a sample of Student t noise moved halfway to the
+   next layer of a roll, which joined the two layers in the graph and folded
+   the whole embedding, affine_error 0.94), or when its own patch radius is
    :data:`SPARSE_RADIUS` times the median one (a point where nothing on the
    manifold is near).
 
@@ -36,8 +40,8 @@ clutter; clean shapes at most 0.85, every shipped generator and 80 clean
 random manifolds of ``benchmarks/random_manifolds.py``) or the points are noisy
 (:func:`sakecli.core.pipeline.noise_level`, which tells noise from curvature),
 where s is the noise and the test alone decides: Gaussian noise stays below
-6.1 s at n = 50,000 (NOISE_SIGMAS = 9), heavy tails and sparse noise go
-beyond.  On data the gate closes on, detection returns no outliers and the
+6.1 s at n = 50,000 (NOISE_SIGMAS = 9) and its patches' spread below 2.7 times
+the manifold's (STRADDLE = 3.5), heavy tails and sparse noise go beyond.  On data the gate closes on, detection returns no outliers and the
 embedding is the one of ``graph.outliers = 'keep'``, bit for bit.
 
 Once open, the test is run again :data:`PASSES` times with the neighbours
@@ -70,6 +74,10 @@ NOISE_SIGMAS = 9.0
 RADIUS_FRACTION = 0.05
 #: a patch radius this many times the median one: the point lies where nothing else on the manifold does
 SPARSE_RADIUS = 6.0
+#: a patch whose own spread is this many times the manifold's noise there holds two parts of the manifold
+#: (a point between two layers of a roll): the point is on neither (Gaussian noise: at most 2.65, n up to
+#: 50,000; the Student t sample between two layers: 3.9)
+STRADDLE = 3.5
 #: the gate on clean data: outliers are looked for only where a point that passes the test lies this many
 #: patch radii off its neighbours' fit (module docstring)
 GATE_RADIUS = 1.0
@@ -152,6 +160,7 @@ def scores(X, d, among=None, algorithm="auto", k=None):
     radius : (n,) the manifold's patch radius there
     spread : (n,) the fit's spread at the point over that at a typical neighbour
     own_radius : (n,) the distance to the point's k-th neighbour
+    own_sigma : (n,) its own patch's noise sigma (leave-one-out, as sigma's)
     """
     n = X.shape[0]
     among = np.arange(n) if among is None else np.asarray(among)
@@ -165,7 +174,7 @@ def scores(X, d, among=None, algorithm="auto", k=None):
         offset[rows], sigma[rows], spread[rows] = _scores_chunk(X, rows, members[rows], distances[rows], d)
     # the manifold's noise and patch radius there are those of the neighbours' own patches (a point off the
     # manifold has a patch of whatever lies around it, two layers of a roll, as wide as its distance to it)
-    return offset, np.median(sigma[members], axis=1), np.median(radius[members], axis=1), spread, radius
+    return offset, np.median(sigma[members], axis=1), np.median(radius[members], axis=1), spread, radius, sigma
 
 
 def _without_self(ind, dist, k):
@@ -179,14 +188,15 @@ def _without_self(ind, dist, k):
     return members, dist[keep].reshape(n, k)
 
 
-def flagged(offset, sigma, radius, spread, own_radius, relax=None):
+def flagged(offset, sigma, radius, spread, own_radius, own_sigma, relax=None):
     """The outlier mask of the scores (module docstring); where ``relax`` (bool mask) holds, the thresholds
     are :data:`HYSTERESIS` times lower (a point flagged at the pass before stays flagged unless it is now
     well inside: two clutter points in each other's patch would otherwise be flagged at every other pass)."""
     factor = 1.0 if relax is None else np.where(relax, HYSTERESIS, 1.0)
     far = offset > np.maximum(NOISE_SIGMAS * sigma, RADIUS_FRACTION * radius) * spread * factor
     sparse = own_radius > SPARSE_RADIUS * np.median(own_radius) * factor
-    return far | sparse
+    straddles = own_sigma > np.maximum(STRADDLE * sigma, RADIUS_FRACTION * radius) * factor
+    return far | sparse | straddles
 
 
 def detect(X, d, algorithm="auto"):
