@@ -146,8 +146,7 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         or Gaussian-noisy samples of a manifold (the fit is then the same,
         bit for bit, as with 'keep'), below 250 distinct samples (d = 2), with
         'precomputed' or on the huge-D path of one global Gram matrix (image
-        collections).  In landmark mode only the landmarks are screened, and
-        every sample is placed from the landmark solve.
+        collections), or in landmark mode.
 
     Attributes
     ----------

@@ -576,9 +576,15 @@ class _Chain:
 
     def outliers(self, duplicates, huge):
         """(m,) bool: the distinct points of :attr:`points` that lie off the manifold (:mod:`sakecli.core.outliers`);
-        none when ``graph.outliers`` is 'keep' or on the huge-D path of one Gram matrix (``huge``)."""
+        none when ``graph.outliers`` is 'keep', on the huge-D path of one Gram matrix (``huge``) or in landmark
+        mode.
+
+        Not in landmark mode: left out of the landmarks, the flagged points of sparse noise (10% of 50,000
+        points moved by U(-1, 1)) took the landmarks below the noise threshold, so that they were not
+        projected and neither were the rows placed from them (affine_error 9.7e-3 against 2.0e-4).
+        """
         m = duplicates[0].size
-        if self.opts.graph_outliers == "keep" or huge:
+        if self.opts.graph_outliers == "keep" or huge or self.rows is not None:
             return np.zeros(m, bool)
         return _outliers.detect(self.points[duplicates[0]], self.opts.dim, self.opts.graph_algorithm)
 
