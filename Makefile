@@ -2,7 +2,7 @@ PYTHON ?= python3
 # this Makefile's folder: every target runs there, so `make -C path` and `make -f path/Makefile` work from anywhere
 ROOT := $(patsubst %/,%,$(dir $(abspath $(lastword $(MAKEFILE_LIST)))))
 
-.PHONY: install install-fast demo test test-all figures figures-smoke bench bench-scale bench-huge bench-ooc bench-landmark-quality bench-quality bench-noise bench-noise-shapes bench-random bench-golden data data-synthetic data-faces data-lightstage bench-images bench-view bench-deform-motions bench-frames-page bench-startup bench-rerun bench-landmark-seeds docs bench-first-fit lint clean
+.PHONY: install install-fast demo test test-all figures figures-smoke bench bench-scale bench-huge bench-ooc bench-landmark-quality bench-quality bench-noise bench-noise-shapes bench-outliers bench-random bench-golden data data-synthetic data-faces data-lightstage bench-images bench-view bench-deform-motions bench-frames-page bench-startup bench-rerun bench-landmark-seeds docs bench-first-fit lint clean
 
 # the package with every extra and the contributors' tools (tests, lint, docs), then (best effort) the fast
 # sparse Cholesky, then every numba kernel compiled once (cached for every later process)
@@ -79,6 +79,11 @@ bench-noise:
 # noisy shapes bench-noise does not tune on (isotropic, heavy-tailed, a 3-manifold) against Isomap
 bench-noise-shapes:
 	cd "$(ROOT)" && $(PYTHON) benchmarks/bench_noise_shapes.py -o benchmarks/results/noise_shapes.md
+
+# the Swiss roll with 0 / 3 / 10 % clutter and with Student t (nu = 2, 3) against Gaussian normal noise: SAKE's
+# defaults (outliers found and left out) and outliers=keep against Isomap and LTSA, seeds 0-2; a few minutes
+bench-outliers:
+	cd "$(ROOT)" && $(PYTHON) benchmarks/bench_outliers.py -o benchmarks/results/outliers.md
 
 # held out: SAKE at its defaults against Isomap and LTSA on 200 random manifolds (sheets, flat tori, 3-boxes; random
 # density, noise, clutter) drawn from SEED (default: the time, printed); about an hour on 2 cores; not in CI
