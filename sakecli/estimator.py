@@ -141,7 +141,9 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         samples; :mod:`sakecli.core.outliers`) are found from the data, left
         out of the graph, the local unfoldings and the solve, and reported in
         ``outliers_``.  'place': their rows of the embedding are placed by the
-        out-of-sample map (what ``transform`` gives them); 'nan': their rows
+        out-of-sample map of ``transform``, each projected onto the fitted
+        points' manifold first (``transform`` of the same rows projects them
+        only where the fit was projected, so it may differ); 'nan': their rows
         are NaN; 'keep': they are not looked for.  Nothing is flagged on clean
         or Gaussian-noisy samples of a manifold (the fit is then the same,
         bit for bit, as with 'keep'), below 250 distinct samples (d = 2), with

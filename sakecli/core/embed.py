@@ -753,8 +753,9 @@ class _Chain:
 
     def place_outliers(self, out, Z, rows):
         """The out-of-sample placement (:func:`sakecli.core.transform.transform_points`) of the input ``rows``
-        left out as outliers, from the embedding Z of the graph's distinct points: what ``SAKE.transform``
-        gives the same rows."""
+        left out as outliers, from the embedding Z of the graph's distinct points, each projected onto the
+        fit of its nearest points first (at least :func:`sakecli.core.denoise.min_patch` of them: placed as
+        given, the sparse-noise roll's flagged points raised its affine_error from 5.3e-4 to 1.7e-3)."""
         opts = self.opts
         points = out.points(self.X)
         return _transform.transform_points(
