@@ -95,7 +95,7 @@ def min_patch(d):
     return 4 * quadratic_terms(d)
 
 
-def _pca_frames(P, weights=None):
+def pca_frames(P, weights=None):
     """Centre (c, 1, D) and principal directions (c, D, r), largest first, of each patch (c, m, D).
 
     With ``weights`` (c, m) the weighted centre and directions.  Below
@@ -113,14 +113,14 @@ def _pca_frames(P, weights=None):
 
 
 def _tangent_frames(P, d, weights=None):
-    """Centred patches in their PCA frames (:func:`_pca_frames`): tangent (c, m, d) and normal (c, m, r)
+    """Centred patches in their PCA frames (:func:`pca_frames`): tangent (c, m, d) and normal (c, m, r)
     coordinates."""
-    mean, frame = _pca_frames(P, weights)
+    mean, frame = pca_frames(P, weights)
     coords = (P - mean) @ frame
     return coords[:, :, :d], coords[:, :, d:]
 
 
-def _design(T):
+def design_matrix(T):
     """The quadratic design of tangent coordinates T (c, m, d): (c, m, p) columns 1, t, t_i t_j (i <= j)."""
     c, m, d = T.shape
     F = np.empty((c, m, quadratic_terms(d)))
@@ -136,7 +136,7 @@ def _design(T):
 
 def _design_basis(T):
     """Orthonormal basis (c, m, p) of the quadratic functions of the tangent coordinates T (c, m, d)."""
-    return np.linalg.qr(_design(T))
+    return np.linalg.qr(design_matrix(T))
 
 
 def projection_weights(P, d, scale=None, iterations=ROBUST_ITERATIONS):
@@ -159,14 +159,14 @@ def projection_weights(P, d, scale=None, iterations=ROBUST_ITERATIONS):
     """
     w = np.ones(P.shape[:2])
     T, N = _tangent_frames(P, d)
-    F = _design(T)
+    F = design_matrix(T)
     for _ in range(iterations if scale else 0):
         FW = F * w[:, :, None]
         coef = np.linalg.solve(np.swapaxes(FW, 1, 2) @ F, np.swapaxes(FW, 1, 2) @ N)
         residual = np.sqrt(np.sum((N - F @ coef) ** 2, axis=2))
         w = 1.0 / (1.0 + (residual / (ROBUST_SCALE * scale)) ** 2)
         T, N = _tangent_frames(P, d, w)  # the plane too, from the weighted points: outliers tilt it
-        F = _design(T)
+        F = design_matrix(T)
     FW = F * w[:, :, None]
     coef = np.linalg.solve(np.swapaxes(FW, 1, 2) @ F, F[:, 0, :, None])
     return (FW @ coef)[:, :, 0]
@@ -386,12 +386,12 @@ def project_onto(P, x, d):
     its tangent coordinates kept (as :func:`mls_project` moves a point of the patch itself)
     """
     P = np.asarray(P, np.float64)
-    mean, frame = _pca_frames(P)
+    mean, frame = pca_frames(P)
     coords = (P - mean) @ frame
-    F = _design(coords[:, :, :d])
+    F = design_matrix(coords[:, :, :d])
     coef = np.linalg.solve(np.swapaxes(F, 1, 2) @ F, np.swapaxes(F, 1, 2) @ coords[:, :, d:])
     t = (np.asarray(x, np.float64)[:, None, :] - mean) @ frame[:, :, :d]  # (c, 1, d) tangent coordinates
-    normal = _design(t) @ coef  # (c, 1, r) the fitted heights there
+    normal = design_matrix(t) @ coef  # (c, 1, r) the fitted heights there
     return (mean + np.concatenate([t, normal], axis=2) @ np.swapaxes(frame, 1, 2))[:, 0, :]
 
 

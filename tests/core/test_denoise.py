@@ -25,7 +25,7 @@ def test_projection_weights_are_the_hat_matrix_row_of_the_quadratic_fit(rng):
     # oracle: least squares of each patch's normal coordinates on the quadratic design, by lstsq
     T, N = dn._tangent_frames(P, 2)
     for c in range(P.shape[0]):
-        F = dn._design(T[c : c + 1])[0]
+        F = dn.design_matrix(T[c : c + 1])[0]
         coef, *_ = np.linalg.lstsq(F, N[c], rcond=None)
         fitted_normal = F[0] @ coef
         mean = P[c].mean(axis=0)

@@ -65,9 +65,19 @@ STEPS = (
     Step(
         "graph",
         ("data",),
-        DATA_KEYS + ("dim", "graph.k", "graph.algorithm", "graph.components", "graph.denoise", "solve.landmarks"),
+        DATA_KEYS
+        + (
+            "dim",
+            "graph.k",
+            "graph.algorithm",
+            "graph.components",
+            "graph.denoise",
+            "graph.outliers",
+            "solve.landmarks",
+        ),
         (
             "sakecli.core.graph",
+            "sakecli.core.outliers",
             "sakecli.core.denoise",
             "sakecli.core.kernels.denoise",
             "sakecli.core.local",
@@ -75,6 +85,7 @@ STEPS = (
             "sakecli.core.policy",
             "sakecli.core.landmarks",
             "sakecli.io.loaders",
+            "sakecli.io.checks",
             "sakecli.io.sources",
             "sakecli.io.images",
             "sakecli.data.generators",
