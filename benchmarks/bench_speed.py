@@ -32,7 +32,8 @@ def measure_one(method, n):
     X, U = swiss_roll(n, seed=0)
     out = {"method": method, "n": n}
     if method == "SAKE":
-        from sakecli.core.embed import MemoryStore, embed_points
+        from sakecli.core.embed import embed_points
+        from sakecli.core.store import MemoryStore
         from sakecli.params import EmbedOptions
 
         start = time.perf_counter()

@@ -15,6 +15,7 @@ from .core import embed as _embed
 from .core import policy, steps
 from .core import precomputed as _precomputed
 from .core import transform as _transform
+from .core.embed_precomputed import embed_precomputed
 from .core.graph import choose_knn_algorithm, merge_duplicates
 from .core.kernels.jit import announce_first_compile
 from .errors import DataError, SakeError, SakeWarning
@@ -372,7 +373,7 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         return _params.EmbedOptions.from_values(values)
 
     def _solve_options(self):
-        """Keyword arguments of :func:`sakecli.core.embed.embed_precomputed`'s solve."""
+        """Keyword arguments of :func:`sakecli.core.embed_precomputed.embed_precomputed`'s solve."""
         return {"rescale": self.rescale, "seed": self._seed(), "tol": float(self.tol), "modes": self.modes}
 
     def _store(
@@ -425,7 +426,7 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
 
     def _fit_precomputed(self, X):
         X = _validate_data(self, X, accept_sparse="csr", dtype=[np.float64, np.float32], ensure_min_samples=2)
-        out = _embed.embed_precomputed(
+        out = embed_precomputed(
             X,
             self.n_components,
             self.n_neighbors,

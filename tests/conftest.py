@@ -52,7 +52,8 @@ def rng():
 
 def landmark_fit_of(X, k, K):
     """The LandmarkFit of the full embedding of the rows X (landmarks) at (k, K), as the chain builds it."""
-    from sakecli.core.embed import embed_points, landmark_fit
+    from sakecli.core.embed import embed_points
+    from sakecli.core.landmarks import landmark_fit
     from sakecli.params import EmbedOptions
 
     opts = EmbedOptions.from_values({"graph.k": k, "neighborhoods.K": K, "solve.landmarks": "none"})

@@ -23,7 +23,6 @@ results from the same code, so their embeddings are bit-identical.
 """
 
 import functools
-import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -34,14 +33,15 @@ from . import graph as _graph
 from . import landmarks as _landmarks
 from . import outliers as _outliers
 from . import policy, steps
-from . import precomputed as _precomputed
 from . import transform as _transform
 from .chunks import in_order
-from .errors import ParameterError, SakeError
+from .errors import SakeError
+from .landmarks import landmark_fit, landmark_rows
 from .local import LocalProblem, centred_gram, local_cpu_seconds, neighborhoods_per_call, unfold_chunk
 from .neighborhoods import check_neighborhood_size
 from .quality import affine_error, affine_error_chunked, rigid_error, rigid_error_chunked
 from .steps import STEP, STEP_NAMES
+from .store import MemoryStore, Silent
 
 #: at most this many (k, K) pairs are tried when the self-check fails
 MAX_CANDIDATES = 3
@@ -72,107 +72,6 @@ def neighbor_candidates(d, noisy):
 
 
 # -- results and stores ------------------------------------------------------------------------------------
-
-
-@dataclass
-class StepResult:
-    """The result of one step: ``datasets`` and ``attrs`` named as its artifact schema's fields.
-
-    A fresh artifact read back by the command line's store
-    (:class:`sakecli.io.hdf5.Artifact`) has the same two members, so every
-    step reads its inputs the same way whichever store ran them.
-    """
-
-    datasets: dict
-    attrs: dict
-
-    def __getitem__(self, name):
-        return self.datasets[name]
-
-
-class MemoryWriter:
-    """The writer a streamed step is given by :class:`MemoryStore`: rows gathered into arrays."""
-
-    def __init__(self):
-        self.datasets = {}
-        self._rows = {}
-
-    def create(self, name, shape, dtype):
-        self.datasets[name] = np.empty(tuple(int(v) for v in shape), dtype)
-        self._rows[name] = 0
-
-    def append(self, name, block):
-        start = self._rows[name]
-        block = np.asarray(block)
-        self.datasets[name][start : start + block.shape[0]] = block
-        self._rows[name] = start + block.shape[0]
-
-    def put(self, name, array):
-        self.datasets[name] = np.asarray(array)
-
-    def read(self, name, start, stop):
-        """Rows start:stop of a dataset already appended."""
-        return self.datasets[name][start:stop]
-
-
-class Silent:
-    """The reporter of a front end that prints nothing (the estimator words its warnings itself)."""
-
-    def log(self, message):
-        pass
-
-    def warn(self, message):
-        pass
-
-    def progress(self, label):
-        return None
-
-    def solver_progress(self):
-        return None
-
-
-class MemoryStore:
-    """The store of an in-memory embedding: every step is computed, nothing is written.
-
-    Results are kept for the one call they belong to, keyed by step, params and
-    inputs, so that going back to an earlier attempt of the (k, K) retry costs
-    nothing.
-    """
-
-    def __init__(self):
-        self._results = {}
-        self.seconds = {}  # step -> wall seconds of its latest computation
-
-    #: whether a step of this call was computed or restored rather than found as an earlier call left it
-    #: (always, here); with none, the (k, K) retry is not run again: the result is the one an earlier call kept
-    computed = True
-
-    def step(self, name, params, inputs, compute, streamed=False):
-        """The result of step ``name``: computed once per (params, inputs).
-
-        Parameters
-        ----------
-        name : str, one of :data:`sakecli.core.steps.STEP_NAMES`
-        params : dict, {config key: resolved value} the result depends on
-        inputs : dict, {input name: its StepResult, or None for the data}
-        compute : callable; ``compute()`` -> (datasets, attrs), or for a streamed step ``compute(writer)`` -> attrs
-        streamed : bool, the step writes its datasets row block by row block through a writer
-        """
-        key = (name, repr(sorted(params.items())), tuple(id(v) for v in inputs.values()))
-        if key not in self._results:
-            start = time.perf_counter()
-            if streamed:
-                writer = MemoryWriter()
-                attrs = compute(writer)
-                self._results[key] = StepResult(writer.datasets, attrs)
-            else:
-                self._results[key] = StepResult(*compute())
-            self.seconds[name] = time.perf_counter() - start
-        return self._results[key]
-
-    def warm_start(self, n):
-        """No previous embedding to start the eigensolver from."""
-        return None
 
 
 @dataclass
@@ -262,42 +161,6 @@ def embed_points(
     if result.solve is None or not retry or pair != (None, None) or not store.computed:
         return result  # (nothing computed: every step was fresh, the answer an earlier call kept)
     return _retried(context, result)
-
-
-def landmark_rows(X, opts, memo=None):
-    """The rows of X the landmark solve embeds (:mod:`sakecli.core.landmarks`), or None for the full solve.
-
-    ``memo`` (a dict, optional) keeps the selection for the count: a front end that checks its settings,
-    or its artifacts' freshness, before it embeds the same X passes the same dict and selects once.
-    """
-    count = _landmarks.resolve_landmarks(opts.solve_landmarks, X.shape[0], opts.dim)
-    if count is None:
-        return None
-    if memo is not None and count in memo:
-        return memo[count]
-    rows = _landmarks.select_landmarks(X, count, _landmarks.SELECTION_SEED, landmark_selection(X, opts.dim))
-    if memo is not None:
-        memo[count] = rows
-    return rows
-
-
-def landmark_selection(X, d):
-    """How the landmarks of X are selected: :data:`sakecli.core.landmarks.DEFAULT_SELECTION`, or at random
-    when a sample of X is noisy (:func:`sakecli.core.policy.sampled_noise_level`).
-
-    One point per voxel keeps, on a sheet thickened by noise, one point per cell across the thickness
-    too: the landmarks fill the noisy slab evenly instead of crowding at the surface (the Swiss roll,
-    200,000 points, sigma = 0.5: noise sigma measured on the voxel landmarks 0.67, and the self-check
-    failed on seeds 0-2 with affine_error 2.0e-2, 7.3e-2, 0.37); a random subset keeps the noise as it is.
-    """
-    method = _landmarks.DEFAULT_SELECTION
-    if (
-        method == "voxel"
-        and X.shape[1] <= _landmarks.VOXEL_MAX_DIM
-        and policy.is_noisy(policy.sampled_noise_level(X, d))
-    ):  # (above, the voxels select at random)
-        return "random"
-    return method
 
 
 def _retried(context, first):
@@ -865,30 +728,6 @@ class _Chain:
         return attrs
 
 
-def landmark_fit(emb, X, Z, opts):
-    """The :class:`sakecli.core.landmarks.LandmarkFit` of an embedding of landmarks.
-
-    Parameters
-    ----------
-    emb : :class:`Embedding` whose graph step ran on rows of X
-    X : (n, D) the data
-    Z : (m, d') the embedding of the graph's distinct points
-    opts : the options of the embedding
-    """
-    return _landmarks.LandmarkFit(
-        emb.points(X),
-        emb.proximity_graph(),
-        Z,
-        emb.k,
-        _landmarks.placement_neighbors(emb.k, emb.K, emb.noisy()),
-        opts.dim,
-        opts.local_correction,
-        opts.local_smooth,
-        opts.graph_algorithm,
-        int(emb.graph.attrs.get("placement_patch", 0)),
-    )
-
-
 def local_layout(n, m, d):
     """{dataset: (shape, dtype)} of the local step's result for n neighborhoods of m = K + 1 points in R^d."""
     return {
@@ -910,86 +749,3 @@ def assemble_step(index, basis, report):
         "indptr": Q.indptr.astype(np.int64),
         "shape": np.asarray(Q.shape, np.int64),
     }, {"nnz": int(Q.nnz)}
-
-
-def embed_precomputed(
-    D, d, k=None, K=None, components="each", chunk_size=4096, rescale=True, seed=0, tol=0.0, modes=None, method="auto"
-):
-    """The embedding of a distance graph (``metric='precomputed'``) into R^d.
-
-    The local unfoldings come from the graph's own distances
-    (:mod:`sakecli.core.precomputed`), the solve takes the paper's d lowest
-    modes, and the final scale is fitted on the exact edge lengths.
-
-    Parameters
-    ----------
-    D : (n, n) sparse matrix of distances (stored entries are edges) or dense array (every pair; the k
-        nearest of each row are kept)
-    d : int
-    k : int, optional; neighbours kept per row (default: all stored ones; a dense D keeps the default k)
-    K : int, optional; geodesic neighbourhood size (default scaled with k as for points)
-    components : {'each', 'refuse'}; a disconnected graph is embedded piece by piece, or refused
-    modes : int, optional; modes searched (default d: the paper's d lowest)
-    chunk_size, rescale, seed, tol, method : as for :func:`embed_points`
-
-    Returns
-    -------
-    dict with graph (the symmetric distance graph of the distinct rows), unique_rows, inverse, labels,
-    component_sizes, neighborhoods, local, solve (:func:`steps.step_solve_components`), k (the valence
-    shown to the user), K, edge_stretch (:func:`precomputed.edge_stretch` of the output)
-    """
-    k0, K0 = policy.default_neighbors(d, noisy=False)
-    if not sp.issparse(D):  # a dense matrix stores every pair: keep the k nearest
-        k = k0 if k is None else k
-        D = sp.csr_matrix(np.where(np.eye(*D.shape, dtype=bool), 0.0, D))
-    G, unique_rows, inverse = _precomputed.distance_graph(D, k)
-    _graph.check_distinct_points(G.shape[0], d)
-    K = (K0 if k is None else K0 * int(k) // k0) if K is None else K
-    count, labels, sizes = steps.ranked_components(G)
-    k_shown = int(np.diff(G.indptr).min()) if k is None else int(k)
-    if count > 1 and components == "refuse":
-        raise ParameterError(
-            f"the precomputed distance graph is disconnected: "
-            f"{_graph.describe_components(sizes)}; store more neighbours, or set "
-            f"{{graph.components}} = 'each' to embed each piece"
-        )
-    nb = steps.step_neighborhoods(G, K, pad_small=components == "each")
-    loc = _precomputed.step_local_precomputed(nb["index"], G, d, chunk_size)
-    Q = steps.step_assemble(nb["index"], loc["basis"])
-    # the paper's d lowest modes, scaled on the exact edge lengths (core/precomputed.py)
-    res = steps.step_solve_components(
-        Q,
-        nb["index"],
-        loc["Y"],
-        loc["basis"],
-        d,
-        labels,
-        edges=_precomputed.regular_edges(G),
-        mds_residual=loc["mds_residual"],
-        check_spectral=False,
-        rescale=rescale,
-        seed=seed,
-        tol=tol,
-        modes=d if modes is None else modes,
-        method=method,
-    )
-    res = _precomputed.prefer_geodesic_start(
-        res, G, labels, nb["index"], loc["Y"], loc["basis"], d, loc["mds_residual"], rescale, method, seed
-    )
-    res = _precomputed.polish_on_edges(
-        res, G, labels, nb["index"], loc["Y"], loc["basis"], loc["mds_residual"], rescale, method
-    )
-    res["check"]["failures"] = res["check"]["failures"] + _precomputed.too_sparse_failure(res)
-    return {
-        "graph": G,
-        "unique_rows": unique_rows,
-        "inverse": inverse,
-        "labels": labels,
-        "component_sizes": sizes,
-        "neighborhoods": nb,
-        "local": loc,
-        "solve": res,
-        "k": k_shown,
-        "K": int(K),
-        "edge_stretch": _precomputed.edge_stretch(res["Z"], G),
-    }

@@ -31,7 +31,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import policy
 from . import transform as _transform
+from .chunks import in_order
 from .errors import ParameterError
 from .graph import NearestIndex
 
@@ -463,7 +465,7 @@ def place_points(X, fit, chunk_size=65536, engine=None, progress=None, out=None,
     ``store`` alone: {"store": the store, "n_snapped": int, "bounds": [(start, stop)], "digests": [str]} (a
     digest per chunk, :func:`placed_digest`)
     """
-    from .chunks import LocalEngine, in_order
+    from .chunks import LocalEngine
 
     n = X.shape[0]
     bounds = chunk_bounds(n, placement_chunk_size(chunk_size, fit))
@@ -505,3 +507,61 @@ def placed_digest(placed):
     for key in PLACED:
         h.update(np.ascontiguousarray(placed[key]).tobytes())
     return h.hexdigest()
+
+
+def landmark_rows(X, opts, memo=None):
+    """The rows of X the landmark solve embeds (:mod:`sakecli.core.landmarks`), or None for the full solve.
+
+    ``memo`` (a dict, optional) keeps the selection for the count: a front end that checks its settings,
+    or its artifacts' freshness, before it embeds the same X passes the same dict and selects once.
+    """
+    count = resolve_landmarks(opts.solve_landmarks, X.shape[0], opts.dim)
+    if count is None:
+        return None
+    if memo is not None and count in memo:
+        return memo[count]
+    rows = select_landmarks(X, count, SELECTION_SEED, landmark_selection(X, opts.dim))
+    if memo is not None:
+        memo[count] = rows
+    return rows
+
+
+def landmark_selection(X, d):
+    """How the landmarks of X are selected: :data:`sakecli.core.landmarks.DEFAULT_SELECTION`, or at random
+    when a sample of X is noisy (:func:`sakecli.core.policy.sampled_noise_level`).
+
+    One point per voxel keeps, on a sheet thickened by noise, one point per cell across the thickness
+    too: the landmarks fill the noisy slab evenly instead of crowding at the surface (the Swiss roll,
+    200,000 points, sigma = 0.5: noise sigma measured on the voxel landmarks 0.67, and the self-check
+    failed on seeds 0-2 with affine_error 2.0e-2, 7.3e-2, 0.37); a random subset keeps the noise as it is.
+    """
+    method = DEFAULT_SELECTION
+    if (
+        method == "voxel" and X.shape[1] <= VOXEL_MAX_DIM and policy.is_noisy(policy.sampled_noise_level(X, d))
+    ):  # (above, the voxels select at random)
+        return "random"
+    return method
+
+
+def landmark_fit(emb, X, Z, opts):
+    """The :class:`sakecli.core.landmarks.LandmarkFit` of an embedding of landmarks.
+
+    Parameters
+    ----------
+    emb : :class:`Embedding` whose graph step ran on rows of X
+    X : (n, D) the data
+    Z : (m, d') the embedding of the graph's distinct points
+    opts : the options of the embedding
+    """
+    return LandmarkFit(
+        emb.points(X),
+        emb.proximity_graph(),
+        Z,
+        emb.k,
+        placement_neighbors(emb.k, emb.K, emb.noisy()),
+        opts.dim,
+        opts.local_correction,
+        opts.local_smooth,
+        opts.graph_algorithm,
+        int(emb.graph.attrs.get("placement_patch", 0)),
+    )

@@ -380,7 +380,7 @@ class ArtifactStore(CheckpointStore):
     # -- before anything is written ------------------------------------------
     def preflight(self):
         """Check the data against the config before anything is written (clear errors, exit 2)."""
-        from ..core.embed import landmark_rows
+        from ..core.landmarks import landmark_rows
 
         if is_distributed(self.cfg["engine"]["kind"], self.cfg["engine"]["scheduler"]):
             require_dask()  # before the data are read: a missing extra is said first

@@ -200,13 +200,14 @@ def test_patches_among_candidates_are_the_exact_patches_when_nothing_moved(rng):
 def test_the_retry_reuses_the_projection_instead_of_projecting_again(monkeypatch):
     # the projection does not depend on k: the (k, K) retry's other pairs take the first attempt's
     from sakecli.core import embed
+    from sakecli.core import store as core_store
     from sakecli.params import EmbedOptions
 
     X, _ = gen.swiss_roll_gaussian_noise(1500, seed=3, noise=0.28)
     calls = []
     original = dn.denoise
     monkeypatch.setattr(dn, "denoise", lambda *a, **k: calls.append(1) or original(*a, **k))
-    chain = embed._Chain(X, None, EmbedOptions(), embed.MemoryStore(), None, embed.Silent(), None, None, {})
+    chain = embed._Chain(X, None, EmbedOptions(), core_store.MemoryStore(), None, core_store.Silent(), None, None, {})
     first = chain.attempt((None, None), stop_after="graph")
     other = chain.attempt((12, None), stop_after="graph")
     assert len(calls) == 1 and other.k == 12
@@ -254,16 +255,16 @@ def test_a_degenerate_patch_is_projected_without_an_error(rng):
 
 
 def test_noisy_data_get_random_landmarks_and_clean_data_voxel_ones():
-    from sakecli.core import embed, landmarks
+    from sakecli.core import landmarks
     from sakecli.params import EmbedOptions
 
     opts = EmbedOptions()
     count = landmarks.resolve_landmarks("auto", 60000, 2)
     clean, _ = gen.swiss_roll(60000, seed=1)
     noisy, _ = gen.swiss_roll_gaussian_noise(60000, seed=1, noise=0.3)
-    assert embed.landmark_selection(clean, 2) == "voxel" and embed.landmark_selection(noisy, 2) == "random"
-    assert np.array_equal(embed.landmark_rows(noisy, opts), landmarks.random_landmarks(60000, count, 0))
-    assert np.array_equal(embed.landmark_rows(clean, opts), landmarks.voxel_landmarks(clean, count, 0))
+    assert landmarks.landmark_selection(clean, 2) == "voxel" and landmarks.landmark_selection(noisy, 2) == "random"
+    assert np.array_equal(landmarks.landmark_rows(noisy, opts), landmarks.random_landmarks(60000, count, 0))
+    assert np.array_equal(landmarks.landmark_rows(clean, opts), landmarks.voxel_landmarks(clean, count, 0))
     assert policy.sampled_noise_level(noisy, 2) > policy.NOISE_THRESHOLD > policy.sampled_noise_level(clean, 2)
 
 

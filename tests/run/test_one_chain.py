@@ -21,6 +21,7 @@ from sakecli import SAKE
 from sakecli.cli.main import main
 from sakecli.core import embed, policy
 from sakecli.core import steps as table
+from sakecli.core import store as core_store
 from sakecli.data import generators as gen
 from sakecli.io.schema import SCHEMAS
 from sakecli.params import BY_KEY, OPTION_KEYS, EmbedOptions
@@ -103,7 +104,7 @@ def test_each_step_resolves_what_its_stage_declares():
     """The params the chain hands the store are the keys the stage table declares (the data's aside)."""
     seen = {}
 
-    class Recording(embed.MemoryStore):
+    class Recording(core_store.MemoryStore):
         def step(self, name, params, inputs, compute, streamed=False):
             seen[name] = (set(params), set(inputs))
             return super().step(name, params, inputs, compute, streamed)
@@ -186,7 +187,8 @@ def test_the_core_imports_nothing_above_it_and_no_module_imports_itself_back():
 
 def test_the_chain_is_written_out_only_in_core_embed():
     steps = re.compile(r"\bstep_(graph|neighborhoods|local|assemble|solve(_components)?)\(|steps\._")
-    allowed = {"core/embed.py", "core/dimension.py"}  # the chain; the Q test (and the steps themselves, core/steps/)
+    # the chain; the Q test; the storeless chain of metric='precomputed' (and the steps themselves, core/steps/)
+    allowed = {"core/embed.py", "core/dimension.py", "core/embed_precomputed.py"}
     found = []
     for folder, _, files in os.walk(PACKAGE):
         for f in files:

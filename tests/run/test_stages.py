@@ -680,6 +680,7 @@ def test_every_module_the_stages_run_is_in_some_stage_code_fingerprint():
         "sakecli.io.hdf5",
         "sakecli.io.schema",
         "sakecli.io.safety",
+        "sakecli.core.store",  # the estimator's MemoryStore (the command line's is sakecli.run.store)
         "sakecli.io.zarr_rows",  # the workers' rows kept and read back; their numbers are core.landmarks'
         "sakecli.run.config",
         "sakecli.io.digest",
