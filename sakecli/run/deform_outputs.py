@@ -9,34 +9,31 @@ from ..io.safety import check_target, same_file
 from ..io.schema import decode_attr
 
 
-def recorded_mesh_file(path):
-    """The ``mesh_file`` a deform.h5 records (None when there is no readable deform artifact)."""
+def _deform_attr(path, name):
+    """The attribute ``name`` a deform.h5 records, decoded (None when there is none or no readable deform
+    artifact)."""
     import h5py
 
     try:
         if read_provenance(path)["stage"] != "deform":
             return None
         with h5py.File(path, "r") as f:
-            value = f.attrs.get("mesh_file")
+            value = f.attrs.get(name)
     except (ArtifactError, OSError, KeyError):
         return None
-    return value.decode() if isinstance(value, bytes) else value
+    return decode_attr(value) if value is not None else None
+
+
+def recorded_mesh_file(path):
+    """The ``mesh_file`` a deform.h5 records (None when there is no readable deform artifact)."""
+    return _deform_attr(path, "mesh_file")
 
 
 def recorded_mesh_digests(path):
     """The ``mesh_digests`` a deform.h5 records: file name (relative to output) -> digest of the bytes `sake
     deform` wrote there; None when the deform.h5 has no such record (written before it was kept) or there is
     no readable deform artifact."""
-    import h5py
-
-    try:
-        if read_provenance(path)["stage"] != "deform":
-            return None
-        with h5py.File(path, "r") as f:
-            value = f.attrs.get("mesh_digests")
-    except (ArtifactError, OSError, KeyError):
-        return None
-    value = decode_attr(value) if value is not None else None
+    value = _deform_attr(path, "mesh_digests")
     return {str(k): str(v) for k, v in value.items()} if isinstance(value, dict) else None
 
 
@@ -51,16 +48,7 @@ def _ours(file, name, digests):
 def recorded_frame_files(path):
     """The ``frames_written`` a deform.h5 records: every frame mesh `sake deform` wrote into its folder (empty
     when there is no readable deform artifact)."""
-    import h5py
-
-    try:
-        if read_provenance(path)["stage"] != "deform":
-            return []
-        with h5py.File(path, "r") as f:
-            value = f.attrs.get("frames_written")
-    except (ArtifactError, OSError, KeyError):
-        return []
-    value = decode_attr(value) if value is not None else []
+    value = _deform_attr(path, "frames_written")
     return [str(v) for v in value] if isinstance(value, list) else []
 
 
