@@ -28,8 +28,6 @@ UTILITIES = {"sakecli", "sakecli._version", "sakecli.errors", "sakecli.extras", 
 MAX_LINES = 600
 LONG = {
     "core/kernels/local.py": "the compiled local geometry: its kernels share scratch buffers and inline each other",
-    # the splits these await are named in the closing note of the tree's issue (steps as declared units)
-    "core/embed.py": "the chain and its step bodies, until the steps are declared units (core/steps/)",
 }
 #: names that mean a file or a folder is touched
 PATH_MODULES = {"shutil", "zarr", "tempfile", "glob", "pathlib", "h5py"}

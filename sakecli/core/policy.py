@@ -346,3 +346,9 @@ def spectral_failures_reported(spectral_check):
     if spectral_check["distortion"] <= SPECTRAL_DISTORTION_LIMIT:
         failures = [f for f in failures if not f.startswith("the output distorts")]
     return failures
+
+
+#: steps print what they start on inputs at least this large (they take seconds or more)
+LARGE = 50000
+#: the local step says what it costs when its estimate (core.local.local_cpu_seconds) is above this
+LONG_LOCAL_SECONDS = 600

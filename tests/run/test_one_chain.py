@@ -95,7 +95,7 @@ def test_the_estimator_and_sake_run_give_the_same_bits(name, data, params, setti
 def test_the_local_layout_is_the_local_schema():
     n, m, d = 7, 5, 2
     schema = {name: SCHEMAS["local"].layout(name, n=n, m=m, d=d) for name in SCHEMAS["local"].required}
-    assert {k: (s, np.dtype(t)) for k, (s, t) in embed.local_layout(n, m, d).items()} == {
+    assert {k: (s, np.dtype(t)) for k, (s, t) in table.local_layout(n, m, d).items()} == {
         k: (s, np.dtype(t)) for k, (s, t) in schema.items()
     }
 

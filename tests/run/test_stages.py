@@ -547,6 +547,16 @@ def test_editing_a_step_module_reruns_that_step_and_the_later_ones_only(module, 
     assert actions(report) == {s: "ran" if order.index(s) >= order.index(first) else "skipped" for s in order}
 
 
+def test_editing_the_chain_reruns_nothing(write_config, monkeypatch):
+    # core/embed.py is the loop over the steps; what it decides reaches each step's hash as its parameters
+    cfg = load_config(write_config(ROLL))
+    run_all(cfg, reporter=Reporter(quiet=True))
+    real = store.module_digest
+    monkeypatch.setattr(store, "module_digest", lambda name: "edited" if name == "sakecli.core.embed" else real(name))
+    report, _ = run_all(cfg, reporter=Reporter(quiet=True))
+    assert set(actions(report).values()) == {"skipped"}
+
+
 def test_module_digest_is_the_hash_of_the_module_source():
     import hashlib
 
@@ -680,6 +690,7 @@ def test_every_module_the_stages_run_is_in_some_stage_code_fingerprint():
         "sakecli.io.hdf5",
         "sakecli.io.schema",
         "sakecli.io.safety",
+        "sakecli.core.embed",  # the loop over the steps: what it decides, (k, K) and the landmarks, is each step's params
         "sakecli.core.store",  # the estimator's MemoryStore (the command line's is sakecli.run.store)
         "sakecli.io.zarr_rows",  # the workers' rows kept and read back; their numbers are core.landmarks'
         "sakecli.run.config",

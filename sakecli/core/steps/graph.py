@@ -7,8 +7,15 @@ from .. import denoise as _denoise
 from .. import graph as _graph
 from .. import local as _local
 from .. import neighborhoods as _neighborhoods
+from .. import outliers as _outliers
+from .. import policy, steps
 from ..errors import ParameterError
-from ..policy import denoises, noise_level, noise_probe, use_global_gram
+from ..local import centred_gram
+from ..neighborhoods import check_neighborhood_size
+from ..policy import LARGE, denoises, noise_level, noise_probe, use_global_gram
+
+#: what becomes of the outliers' rows, by graph.outliers (the line of the graph step)
+OUTLIER_PLACEMENT = {"place": "placed by the out-of-sample map", "nan": "their rows NaN"}
 
 
 def step_graph(
@@ -161,3 +168,151 @@ def small_components(index, labels, K):
     for c in np.unique(labels[sizes < K]):
         out.append((int(np.sum(labels == c)), int(sizes[labels == c].max())))
     return out
+
+
+def compute_graph(chain, k, K):
+    """The proximity graph of the distinct points (landmarks), resolving k and the default K from the data.
+
+    Returns (datasets, attrs) of the graph schema.
+    """
+    opts, report = chain.opts, chain.report
+    X, d = chain.points, opts.dim
+    if X.shape[0] >= LARGE:
+        report.log(f"  nearest neighbours of {X.shape[0]} points in R^{X.shape[1]}")
+    duplicates = chain.duplicates
+    gram = None  # huge D, few points: one Gram matrix serves the kNN, the noise level and the local step
+    if policy.use_global_gram(duplicates[0].size, X.shape[1]):
+        gram = centred_gram(X[duplicates[0]])
+    outlier = flag_outliers(chain, duplicates, gram is not None)
+    if outlier.any():  # left out from here on, as the rows graph.components: largest drops
+        duplicates = _outliers.without(duplicates, outlier)
+        report.log(
+            f"  outliers: {int(np.sum(outlier))} of {outlier.size} distinct points lie off the manifold: left "
+            f"out of the graph, {OUTLIER_PLACEMENT[opts.graph_outliers]} (graph.outliers = "
+            f"{opts.graph_outliers})"
+        )
+    distinct = duplicates[0]
+    # the graph records the default K; the neighborhoods step takes K from the setting or from it
+    default_K, noise, knn = None, None, None
+
+    def resolved(points, gram):
+        """(k, default K, noise level, kNN) of the distinct rows of ``points``, from the data."""
+        return policy.resolve_neighbors(
+            points[distinct],
+            d,
+            None,
+            None,
+            opts.graph_algorithm,
+            gram=gram,
+            distinct=True,
+            return_knn=True,
+            denoise=opts.graph_denoise,
+        )
+
+    resolve = k is None
+    if resolve:
+        k, default_K, noise, knn = resolved(X, gram)
+    principal = None
+    if gram is not None and opts.graph_denoise == "auto" and chain.rows is None:
+        if noise is None:
+            noise = resolved(X, gram)[2]
+        if policy.is_noisy(noise):  # noisy huge-D points: their principal coordinates from here on
+            principal = _denoise.principal_subspace(X[distinct], gram, d)
+            X, gram, default_K, noise, knn = (np.asarray(X) - principal[0]) @ principal[1], None, None, None, None
+            report.log(
+                f"  noisy points in R^{principal[1].shape[0]}: {principal[1].shape[1]} principal "
+                f"coordinates above the noise"
+            )
+            if resolve:
+                k, default_K, noise, knn = resolved(X, None)
+    res = steps.step_graph(
+        X,
+        k,
+        opts.graph_algorithm,
+        opts.graph_components,
+        gram=gram,
+        d=d,
+        duplicates=duplicates,
+        measure_noise=noise is None,
+        knn=knn,
+        noise=noise,
+        denoise=opts.graph_denoise,
+        projected=chain.projected,
+    )
+    noise = res.pop("noise")
+    projected, patch, sigma = res.pop("points"), res.pop("denoise_patch"), res.pop("noise_sigma")
+    if projected is not None:
+        chain.projected = (projected, patch, sigma)
+    if principal is not None:
+        res["principal_mean"], res["principal_basis"] = principal
+        projected = X[res["unique_rows"]] if projected is None else projected
+    placement = res.pop("placement_patch")
+    if default_K is None:
+        default_K = policy.default_geodesic_K(k, policy.embeds_as_noisy(noise, projected is not None), d, distinct.size)
+    shown_K = K or default_K
+    how = (
+        f", projected onto the manifold (patches of {patch} points, noise sigma {sigma:.2g})"
+        if projected is not None
+        else ""
+    )
+    report.log(
+        f"  noise level {noise:.1e} ({'noisy' if policy.is_noisy(noise) else 'clean'}{how}): k = {k}, K = {shown_K}"
+    )
+    if projected is not None:
+        res["denoised"] = projected
+    if res["gram"] is None:
+        res.pop("gram")
+    G = res.pop("graph")
+    sizes = res.pop("component_sizes")
+    check_neighborhood_size(shown_K, d)
+    n, m = X.shape[0], res["unique_rows"].size
+    inverse = res["inverse"]
+    n_dup = n - int(np.unique(inverse[inverse >= 0]).size) - int(np.sum(inverse < 0))
+    if n_dup:
+        report.log(f"  merged {n_dup} duplicate points; every input row keeps a coordinate")
+    if len(sizes) > 1 and opts.graph_components == "largest":
+        report.warn(
+            f"the graph has {_graph.describe_components(sizes)}: embedding only the largest; the other "
+            f"points get no coordinate"
+        )
+    elif len(sizes) > 1:
+        report.warn(policy.disconnected_warning(k, sizes))
+    res.update(graph_indptr=G.indptr.astype(np.int64), graph_indices=G.indices.astype(np.int64), graph_data=G.data)
+    res["outlier"] = outlier[chain.duplicates[1]].astype(np.int64)
+    extra = {}
+    if chain.rows is not None:  # rows of the data from here on; inverse stays over the landmarks
+        res["unique_rows"] = chain.rows[res["unique_rows"]]
+        res["landmark_rows"] = chain.rows
+        extra = {"landmarks": int(chain.rows.size), "n_data": int(chain.X.shape[0])}
+    return res, {
+        **extra,
+        "n_input": n,
+        "n_points": m,
+        "n_duplicates": n_dup,
+        "n_edges": int(G.nnz // 2),
+        "component_sizes": [int(c) for c in sizes],
+        "k": int(k),
+        "default_K": int(default_K),
+        "noise_level": noise,
+        "denoise_patch": int(patch),
+        "noise_sigma": float(sigma),
+        "placement_patch": int(placement),
+        "ambient_dim": int(X.shape[1]),
+        "n_outliers": int(res["outlier"].sum()),
+        "outliers": opts.graph_outliers,  # (the solve step places their rows or leaves them NaN by it)
+    }
+
+
+def flag_outliers(chain, duplicates, huge):
+    """(m,) bool: the distinct points of :attr:`points` that lie off the manifold (:mod:`sakecli.core.outliers`);
+    none when ``graph.outliers`` is 'keep', on the huge-D path of one Gram matrix (``huge``) or in landmark
+    mode.
+
+    Not in landmark mode: left out of the landmarks, the flagged points of sparse noise (10% of 50,000
+    points moved by U(-1, 1)) took the landmarks below the noise threshold, so that they were not
+    projected and neither were the rows placed from them (affine_error 9.7e-3 against 2.0e-4).
+    """
+    m = duplicates[0].size
+    if chain.opts.graph_outliers == "keep" or huge or chain.rows is not None:
+        return np.zeros(m, bool)
+    return _outliers.detect(chain.points[duplicates[0]], chain.opts.dim, chain.opts.graph_algorithm)

@@ -1,11 +1,17 @@
 """The local step (paper §2.3-2.4): every neighborhood unfolded, its affine-kernel basis and MDS residual."""
 
+import numpy as np
 from threadpoolctl import threadpool_limits
 
+from .. import landmarks as _landmarks
 from .. import local as _local
 from .. import neighborhoods as _neighborhoods
+from .. import steps
+from ..chunks import in_order
 from ..errors import ParameterError
-from ..policy import use_global_gram
+from ..local import LocalProblem, local_cpu_seconds, neighborhoods_per_call, unfold_chunk
+from ..neighborhoods import check_neighborhood_size
+from ..policy import LONG_LOCAL_SECONDS, use_global_gram
 
 
 def step_local(
@@ -46,3 +52,76 @@ def step_local(
 
     with threadpool_limits(1):  # small LAPACK calls inside the kernel: one BLAS thread is faster (docs/design.md)
         return _local.local_in_chunks(index, d, unfold, chunk_size, progress, sink)
+
+
+def compute_local(chain, out, writer):
+    """Local unfoldings of every neighborhood, written through ``writer`` chunk by chunk; returns the attrs."""
+    opts, report = chain.opts, chain.report
+    index = out.neighborhoods["index"]
+    d = opts.dim
+    n, m = index.shape
+    gram = out.graph.datasets.get("gram")
+    shapes = local_layout(n, m, d)
+    for name, (shape, dtype) in shapes.items():
+        writer.create(name, shape, dtype)
+    totals = {"n_degenerate": 0, "n_disc": 0, "residual": 0.0}
+
+    def sink(start, stop, res):
+        for name in shapes:
+            writer.append(name, res[name])
+        totals["n_degenerate"] += int(np.sum(res["rank"] < d))
+        totals["n_disc"] += int(res["n_disconnected"].sum())
+        totals["residual"] += float(res["mds_residual"].sum())
+
+    cpu = local_cpu_seconds(n, m)
+    if cpu > LONG_LOCAL_SECONDS:
+        report.log(
+            f"  note: the local stage is O(n K^3): about {cpu / 60:.0f} CPU-minutes for {n} "
+            f"neighbourhoods of K + 1 = {m} points; a smaller neighborhoods.K costs far less "
+            f"(the default here is {int(out.graph.attrs['default_K'])})"
+        )
+    points = out.points(chain.X) if gram is None else None
+    if gram is None and getattr(chain.engine, "distributed", False):
+        # the neighbourhoods as chunked tasks (a precomputed Gram matrix stays here: it is n x n)
+        problem = LocalProblem(points, out.proximity_graph(), d, opts.local_correction, opts.local_smooth)
+        check_neighborhood_size(m - 1, d)
+        report.log(f"  unfolding {n} neighborhoods on {chain.engine.where}")
+        bounds = _landmarks.chunk_bounds(n, neighborhoods_per_call(opts.local_chunk_size, m))
+        chain.engine.map_chunks(
+            unfold_chunk,
+            index,
+            bounds,
+            problem,
+            in_order(lambda i, res: sink(*bounds[i], res)),
+            report.progress("local"),
+        )
+    else:
+        steps.step_local(
+            points,
+            index,
+            out.proximity_graph(),
+            d,
+            opts.local_correction,
+            opts.local_chunk_size,
+            report.progress("local"),
+            opts.local_smooth,
+            gram,
+            sink=sink,
+        )
+    if totals["n_degenerate"]:
+        report.log(f"  {totals['n_degenerate']} degenerate neighborhoods (rank < dim): they constrain fewer directions")
+    return {
+        "n_degenerate": totals["n_degenerate"],
+        "n_pairs_without_local_path": totals["n_disc"],
+        "mean_mds_residual": totals["residual"] / max(n, 1),
+    }
+
+
+def local_layout(n, m, d):
+    """{dataset: (shape, dtype)} of the local step's result for n neighborhoods of m = K + 1 points in R^d."""
+    return {
+        "Y": ((n, m, d), np.float64),
+        "basis": ((n, m - 1, d), np.float64),
+        "rank": ((n,), np.int64),
+        "mds_residual": ((n,), np.float64),
+    }

@@ -1,12 +1,20 @@
 """The solve step (paper §2.6): the lowest eigenvectors of Q, the isometric finish, the self-check, per component."""
 
 import numpy as np
+import scipy.sparse as sp
 
 from .. import assemble as _assemble
+from .. import denoise as _denoise
+from .. import graph as _graph
 from .. import isometric as _isometric
+from .. import landmarks as _landmarks
 from .. import selfcheck as _selfcheck
 from .. import solve as _solve
+from .. import steps
+from .. import transform as _transform
+from ..landmarks import landmark_fit
 from ..policy import default_modes, selection_ambiguity, spectral_failures_reported, spectral_gap
+from ..quality import affine_error, affine_error_chunked, rigid_error, rigid_error_chunked
 
 #: alignment sweeps given to every candidate before the best one is finished
 PROBE_SWEEPS = 3
@@ -246,3 +254,210 @@ def layout_components(parts):
             z = z + right + np.eye(z.shape[1])[0] * gap
         out.append(z)
     return out
+
+
+def compute_solve(chain, out, writer=None):
+    """The embedding from Q; (datasets, attrs) of the solve schema.
+
+    In landmark mode (``writer`` given) every row is placed from the
+    landmark embedding and its rows are written through ``writer`` chunk
+    by chunk as they are placed (:meth:`place_from_landmarks`); the attrs
+    are returned.
+    """
+    opts, report = chain.opts, chain.report
+    a = out.assemble
+    Q = sp.csr_matrix((a["data"], a["indices"], a["indptr"]), shape=tuple(a["shape"]))
+    loc = out.local
+    index = out.neighborhoods["index"]
+    labels = out.graph["labels"]
+    v0 = None
+    if opts.solve_warm_start and labels.max() == 0:
+        v0 = chain.store.warm_start(Q.shape[0])
+        if v0 is not None:
+            report.log("  eigensolver started from the previous embedding")
+    report.log(f"  factorizing Q ({Q.shape[0]} x {Q.shape[0]}, {Q.nnz} nonzeros)")
+    res = steps.step_solve_components(
+        Q,
+        index,
+        loc["Y"],
+        loc["basis"],
+        opts.dim,
+        labels,
+        rescale=opts.solve_rescale,
+        seed=opts.solve_seed,
+        tol=opts.solve_tol,
+        v0=v0,
+        modes=opts.solve_modes,
+        method=opts.solve_method,
+        progress=report.solver_progress(),
+        mds_residual=loc["mds_residual"],
+    )
+    failures = res["check"]["failures"]
+    attrs = {
+        "n_solves": res["n_solves"],
+        "factorization": res["factorization"],
+        "metric_residual": res["metric_residual"],
+        "selection_ambiguity": res["ambiguity"],
+        "modes": int(res["eigenvalues"].size),
+        "spectral_gap": res["spectral_gap"],
+        "selected_modes": res["selected"],
+        "mean_mds_residual": float(loc["mds_residual"].mean()),
+        "mean_relative_position_error": float(res["relative_position_error"].mean()),
+        **steps.check_attrs(res["check"]),
+        "suggested_neighbors": chain.suggested_neighbors(out) if failures else [],
+        **chain.solve_attrs,
+    }
+    spectral = {name: res[name] for name in ("eigenvalues", "eigenvectors", "metric", "metric_spectrum")}
+    if writer is not None:
+        for name, value in spectral.items():
+            writer.put(name, value)
+        return {**attrs, **place_from_landmarks(chain, out, res, writer)}
+    inverse = out.graph["inverse"]
+    outlier = out.graph["outlier"].astype(bool) if "outlier" in out.graph.datasets else np.zeros(inverse.size, bool)
+    # input rows that get a coordinate: all unless graph.components: largest (the outliers' by their own)
+    rows = np.flatnonzero((inverse >= 0) | outlier)
+    embedded = inverse[rows] >= 0
+    inverse = inverse[rows]
+    datasets = {
+        "Z": res["Z"][inverse],
+        "input_rows": rows,
+        **spectral,
+        "mds_residual": loc["mds_residual"][inverse],
+        "relative_position_error": res["relative_position_error"][inverse],
+        "distortion": res["check"]["per_point_distortion"][inverse],
+    }
+    if not embedded.all():
+        apart = rows[~embedded]
+        for name in ("Z", "mds_residual", "relative_position_error", "distortion"):
+            datasets[name][~embedded] = np.nan
+        if out.graph.attrs.get("outliers", "place") == "place":  # graph.outliers, as the graph step saw it
+            placed = place_outliers(chain, out, res["Z"], apart)
+            datasets["Z"][~embedded], datasets["mds_residual"][~embedded] = placed["Z"], placed["mds_residual"]
+        attrs["n_outliers"] = int(apart.size)
+    if chain.truth is not None:
+        U = np.asarray(chain.truth)[rows]
+        datasets["truth"] = U
+        # against the rows the solve embedded (the outliers' truth, if any, is not on the manifold)
+        attrs["affine_error"] = affine_error(datasets["Z"][embedded], U[embedded])
+        attrs["rigid_error"] = rigid_error(datasets["Z"][embedded], U[embedded])
+    if chain.names is not None:
+        datasets["names"] = np.asarray(chain.names, dtype="S")[rows]
+    return datasets, attrs
+
+
+def place_outliers(chain, out, Z, rows):
+    """The out-of-sample placement (:func:`sakecli.core.transform.transform_points`) of the input ``rows``
+    left out as outliers, from the embedding Z of the graph's distinct points, each projected onto the
+    fit of its nearest points first (at least :func:`sakecli.core.denoise.min_patch` of them: placed as
+    given, the sparse-noise roll's flagged points raised its affine_error from 5.3e-4 to 1.7e-3)."""
+    opts = chain.opts
+    points = out.points(chain.X)
+    return _transform.transform_points(
+        chain.X[rows],
+        points,
+        out.proximity_graph(),
+        Z,
+        _graph.NearestIndex(points, opts.graph_algorithm),
+        out.k,
+        out.K,
+        opts.dim,
+        opts.local_correction,
+        opts.local_chunk_size,
+        smooth=opts.local_smooth,
+        patch=max(int(out.graph.attrs.get("placement_patch", 0)), _denoise.min_patch(opts.dim)),
+    )
+
+
+def rows_store(chain):
+    """Where a distributed engine's workers keep the placed rows themselves (the store's row store, handed in
+    by the front end), or None: the rows come back with the tasks."""
+    row_store = getattr(chain.store, "row_store", None)
+    if row_store is None or not getattr(chain.engine, "writes_rows", False):
+        return None
+    return row_store()
+
+
+def place_from_landmarks(chain, out, res, writer):
+    """Landmark mode: every input row placed from the landmark solve ``res``, written chunk by chunk.
+
+    Z and mds_residual come from the placement (a landmark row keeps its
+    solved coordinate), relative_position_error and distortion are the
+    landmark solve's at the landmarks' rows and NaN elsewhere; with ground
+    truth its rows and the errors (in chunks, :mod:`sakecli.core.quality`),
+    with names theirs.  Nothing of size n is held: each chunk is written as
+    it is placed.  Returns the attributes.
+    """
+    opts, X, rows = chain.opts, chain.X, out.landmark_rows
+    n, Z_landmarks = X.shape[0], res["Z"]
+    inverse = out.graph["inverse"]  # the distinct landmark of each landmark row (-1: left out, an outlier)
+    solved = inverse >= 0
+    on_landmarks = {
+        "relative_position_error": np.where(solved, res["relative_position_error"][inverse], np.nan),
+        "distortion": np.where(solved, res["check"]["per_point_distortion"][inverse], np.nan),
+    }
+    layout = {
+        "Z": ((n, Z_landmarks.shape[1]), np.float64),
+        "input_rows": ((n,), np.int64),
+        "mds_residual": ((n,), np.float64),
+        "nearest_landmark": ((n,), np.int64),
+        **{name: ((n,), np.float64) for name in on_landmarks},
+    }
+    truth = None if chain.truth is None else chain.truth
+    if truth is not None:
+        layout["truth"] = ((n,) + tuple(np.shape(truth)[1:]), np.float64)
+    names = None if chain.names is None else np.asarray(chain.names, dtype="S")
+    if names is not None:
+        layout["names"] = ((n,), names.dtype)
+    for name, (shape, dtype) in layout.items():
+        writer.create(name, shape, dtype)
+    writer.put("landmark_rows", rows)
+    snapped = [0]
+
+    def sink(start, stop, placed):
+        lo, hi = np.searchsorted(rows, [start, stop])
+        # the landmark rows of this chunk keep their solved coordinates (a landmark left out as an outlier
+        # keeps its placed one)
+        here = rows[lo:hi][solved[lo:hi]] - start
+        Z = placed["Z"]
+        Z[here] = Z_landmarks[inverse[lo:hi][solved[lo:hi]]]
+        snapped[0] += int(placed["snapped"].sum()) + int(np.sum(~placed["snapped"][here]))
+        chunk = {
+            "Z": Z,
+            "input_rows": np.arange(start, stop),
+            "mds_residual": placed["mds_residual"],
+            "nearest_landmark": placed["nearest"],
+        }
+        for name, values in on_landmarks.items():
+            full = np.full(stop - start, np.nan)
+            full[here] = values[lo:hi][solved[lo:hi]]
+            chunk[name] = full
+        if truth is not None:
+            chunk["truth"] = np.asarray(truth[start:stop], np.float64)
+        if names is not None:
+            chunk["names"] = names[start:stop]
+        for name in layout:
+            writer.append(name, chunk[name])
+
+    fit = landmark_fit(out, X, Z_landmarks, opts)
+    where = getattr(chain.engine, "where", "this process")
+    chain.report.log(f"  placing {n} points from {rows.size} landmarks ({where})")
+    rows_per_chunk = _landmarks.placement_rows(opts.local_chunk_size)
+    row_store = rows_store(chain)
+    try:
+        _landmarks.place_points(
+            X, fit, rows_per_chunk, chain.engine, chain.report.progress("placement"), sink=sink, store=row_store
+        )
+    finally:
+        if row_store is not None:
+            row_store.remove()
+    attrs = {"landmarks": int(rows.size), "n_snapped": snapped[0]}
+    if "outlier" in out.graph.datasets and out.graph["outlier"].any():
+        attrs["n_outliers"] = int(out.graph["outlier"].sum())  # landmarks left out of the solve, then placed
+    if truth is not None:  # from the rows as written, in chunks
+
+        def read(start, stop):
+            return writer.read("Z", start, stop), np.asarray(truth[start:stop], np.float64)
+
+        attrs["affine_error"] = affine_error_chunked(read, n)
+        attrs["rigid_error"] = rigid_error_chunked(read, n)
+    return attrs
