@@ -45,7 +45,7 @@ COLORSCALE = "Viridis"
 #: the colour keys of an embedding.h5 (besides truth[j] and a file of values)
 ARTIFACT_COLORS = ("truth", "distortion", "mds_residual", "relative_position_error", "component")
 #: first bytes of every page: the marker that lets `sake view` replace a page it wrote, and only that
-from ..io.safety import PAGE_HEAD  # noqa: E402 (the page's first line; sakecli.io.hdf5 knows it as the marker)
+from ..io.safety import PAGE_HEAD  # noqa: E402 (the page's first line; sakecli.io.safety knows it as the marker)
 
 #: rings of the marked (folded or distorted) points and of a clicked neighbourhood (WebGL draws an open
 #: symbol in its marker colour)

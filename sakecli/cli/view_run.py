@@ -5,7 +5,7 @@ import os
 import numpy as np
 
 from ..errors import ArtifactError, SakeError
-from .deform_view import deform_frames_view, deform_view  # MOVED
+from .deform_view import deform_frames_view, deform_view
 from .view import view
 
 

@@ -134,8 +134,8 @@ def _execute(store, stop_after=None, retry=True):
         rollback.discard()
 
 
-#: file in the run folder naming the (k, K) pair that a failed self-check led to, for one config and data
 def _memory_key(cfg):
+    """The key of the (k, K) record: the config's hash without its output folder."""
     return config_hash({key: value for key, value in cfg.items() if key != "output"})
 
 

@@ -5,7 +5,8 @@ keys its result depends on, the modules whose source is its code fingerprint, it
 help.  Only data: importing this package costs nothing (the command line builds one command per step
 from it before it loads the numerical stack); the step functions (each a pure function of arrays;
 ``progress`` is an optional callable ``progress(done, total)`` for long loops) are imported from their
-modules on first use.  The chain that runs them, and its policy, is :mod:`sakecli.core.embed`.
+modules on first use.  The chain, and the step bodies too, call them through this package, so each has
+one place to be looked up (and replaced in a test).  The chain that runs them is :mod:`sakecli.core.embed`.
 """
 
 from dataclasses import dataclass
