@@ -90,7 +90,7 @@ rows = L.select_landmarks(X, count)
 Xl = np.asarray(X[rows])
 opts = EmbedOptions.from_values({"solve.landmarks": "none"})
 res = embed_points(Xl, opts)
-fit = landmark_fit(res, Xl, res.solve["Z"][res.graph["unique_rows"]], opts)
+fit = landmark_fit(res, Xl, res.solve.Z[res.graph.unique_rows], opts)
 with h5py.File("Z.h5", "w") as f:
     Z = f.create_dataset("Z", (X.shape[0], fit.Z.shape[1]), np.float64)
     start = time.perf_counter()

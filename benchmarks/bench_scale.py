@@ -184,7 +184,7 @@ def selection_row(n, count, method):
         "n": n,
         "seconds": time.perf_counter() - start,
         "peak_rss_gib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
-        "affine_error": affine_error(out.solve["Z"], U),
+        "affine_error": affine_error(out.solve.Z, U),
         "landmarks": count,
     }
 

@@ -43,9 +43,9 @@ def measure_one(method, n):
         )
         out["seconds"] = time.perf_counter() - start
         out["stages"] = store.seconds
-        out["factorization"] = result.solve.attrs["factorization"]
-        out["n_solves"] = result.solve.attrs["n_solves"]
-        Z = result.solve["Z"]
+        out["factorization"] = result.solve.factorization
+        out["n_solves"] = result.solve.n_solves
+        Z = result.solve.Z
     else:
         from paper.compare import run_peer
 

@@ -319,52 +319,51 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         _params.check_settings(self._settings(), n=merge_duplicates(X)[0].size, D=X.shape[1])
         emb = _embed.embed_points(X, self._options())  # the chain and its policy (core/embed.py)
         g, nb, sol = emb.graph, emb.neighborhoods, emb.solve
-        self.noise_level_ = float(g.attrs["noise_level"])
-        self.noise_sigma_, self.denoise_patch_ = float(g.attrs["noise_sigma"]), int(g.attrs["denoise_patch"])
-        self.placement_patch_ = int(g.attrs["placement_patch"])
+        self.noise_level_ = float(g.noise_level)
+        self.noise_sigma_, self.denoise_patch_ = float(g.noise_sigma), int(g.denoise_patch)
+        self.placement_patch_ = int(g.placement_patch)
         self.tried_neighbors_ = emb.tried
-        self._report_components(emb.k, g.attrs["component_sizes"])
-        self._report_small(nb["index"], g["labels"], emb.K)
-        attrs = sol.attrs
+        self._report_components(emb.k, g.component_sizes)
+        self._report_small(nb.index, g.labels, emb.K)
         check = {
-            "distortion": attrs["check_distortion"],
-            "folded": attrs["check_folded"],
-            "foreign": attrs["check_foreign"],
-            "local_residual": attrs["check_local_residual"],
-            "ambiguity": float(attrs["selection_ambiguity"]),
-            "failures": list(attrs["check_failures"]),
+            "distortion": sol.check_distortion,
+            "folded": sol.check_folded,
+            "foreign": sol.check_foreign,
+            "local_residual": sol.check_local_residual,
+            "ambiguity": float(sol.selection_ambiguity),
+            "failures": list(sol.check_failures),
         }
         # landmark mode: a placed row is in the component of its nearest landmark; an outlier in none (-1)
         if emb.landmark_rows is not None:
-            labels = g["labels"][sol["nearest_landmark"]]
+            labels = g.labels[sol.nearest_landmark]
         else:
-            labels = np.where(g["inverse"] >= 0, g["labels"][g["inverse"]], -1)
+            labels = np.where(g.inverse >= 0, g.labels[g.inverse], -1)
         self.outliers_ = np.zeros(X.shape[0], bool)
-        if "outlier" in g.datasets:
-            self.outliers_[g["landmark_rows"] if emb.landmark_rows is not None else slice(None)] = g["outlier"] > 0
+        if g.has("outlier"):
+            self.outliers_[g.landmark_rows if emb.landmark_rows is not None else slice(None)] = g.outlier > 0
         self._store(
-            sol["Z"],
-            sol["eigenvalues"],
+            sol.Z,
+            sol.eigenvalues,
             check,
-            attrs["spectral_gap"],
-            sol["mds_residual"],
-            sol["relative_position_error"],
-            sol["distortion"],
-            emb.proximity_graph(),
-            g["unique_rows"],
-            g.attrs["component_sizes"],
+            sol.spectral_gap,
+            sol.mds_residual,
+            sol.relative_position_error,
+            sol.distortion,
+            g.proximity_graph,
+            g.unique_rows,
+            g.component_sizes,
             labels,
         )
         self.landmark_rows_ = emb.landmark_rows
         self.n_neighbors_, self.n_geodesic_neighbors_ = emb.k, emb.K
-        self.fit_points_ = emb.points(X)
-        self._principal = (g["principal_mean"], g["principal_basis"]) if "principal_basis" in g.datasets else None
+        self.fit_points_ = g.points(X)
+        self._principal = (g.principal_mean, g.principal_basis) if g.has("principal_basis") else None
         self.nbrs_ = NearestNeighbors(algorithm=choose_knn_algorithm(X.shape[1], self.neighbors_algorithm)).fit(
             self.fit_points_
         )
         # landmark fits and projected points are not the training rows: transform gives a training row its
         # fitted coordinate by equality (core/transform.py)
-        self._known_rows = X if emb.landmark_rows is not None or "denoised" in g.datasets else None
+        self._known_rows = X if emb.landmark_rows is not None or g.has("denoised") else None
 
     def _options(self):
         """The :class:`sakecli.params.EmbedOptions` of the parameters."""

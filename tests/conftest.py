@@ -58,4 +58,4 @@ def landmark_fit_of(X, k, K):
 
     opts = EmbedOptions.from_values({"graph.k": k, "neighborhoods.K": K, "solve.landmarks": "none"})
     emb = embed_points(X, opts)
-    return landmark_fit(emb, X, emb.solve["Z"][emb.graph["unique_rows"]], opts)
+    return landmark_fit(emb, X, emb.solve.Z[emb.graph.unique_rows], opts)

@@ -99,27 +99,26 @@ def _stage_line(stage, action, seconds, reason):
 def print_summary(run):
     """Final lines of `sake run`: the embedding and its errors against ground truth."""
 
-    art = run.load("solve")
-    rows, cols = art.shape("Z")  # not read: a landmark run's Z may be large
+    sol = run.load("solve")
+    rows, cols = sol.shape_of("Z")  # not read: a landmark run's Z may be large
     lines = [
         f"embedding      {run.path('solve')}  Z {rows} x {cols}",
-        "eigenvalues    " + " ".join(f"{v:.3e}" for v in art["eigenvalues"]),
-        f"diagnostics    mds_residual {art.attrs['mean_mds_residual']:.2e} (mean), relative_position_error "
-        f"{art.attrs['mean_relative_position_error']:.2e} (mean), selection ambiguity "
-        f"{art.attrs['selection_ambiguity']:.2f}",
-        f"self-check     distortion {art.attrs['check_distortion']:.2e} (median), folded "
-        f"{art.attrs['check_folded']:.3f}, foreign neighbours {art.attrs['check_foreign']:.3f}, spectral gap "
-        f"{art.attrs['spectral_gap']:.3g} ({'passed' if not art.attrs['check_failures'] else 'FAILED'})",
+        "eigenvalues    " + " ".join(f"{v:.3e}" for v in sol.eigenvalues),
+        f"diagnostics    mds_residual {sol.mean_mds_residual:.2e} (mean), relative_position_error "
+        f"{sol.mean_relative_position_error:.2e} (mean), selection ambiguity {sol.selection_ambiguity:.2f}",
+        f"self-check     distortion {sol.check_distortion:.2e} (median), folded {sol.check_folded:.3f}, foreign "
+        f"neighbours {sol.check_foreign:.3f}, spectral gap {sol.spectral_gap:.3g} "
+        f"({'passed' if not sol.check_failures else 'FAILED'})",
     ]
-    if art.attrs.get("n_outliers"):
+    if sol.n_outliers:
         lines.append(
-            f"outliers       {art.attrs['n_outliers']} input rows lie off the manifold: left out of the graph and the "
-            f"solve, their rows of Z {OUTLIER_ROWS[run.load('graph').attrs.get('outliers', 'place')]} (graph.outliers; graph.h5 "
+            f"outliers       {sol.n_outliers} input rows lie off the manifold: left out of the graph and the "
+            f"solve, their rows of Z {OUTLIER_ROWS[run.load('graph').outliers or 'place']} (graph.outliers; graph.h5 "
             f"'outlier')"
         )
     for key in ("affine_error", "rigid_error"):
-        if key in art.attrs:
-            lines.append(f"{key:14s} {art.attrs[key]:.3e}")
+        if sol.has(key):
+            lines.append(f"{key:14s} {getattr(sol, key):.3e}")
     _echo("\n".join(lines))
 
 
@@ -203,13 +202,13 @@ def run(config, quiet, overrides, force, verify, scheduler):
     warn_about_result(r.load("solve"), suggest=not auto)
 
 
-def warn_about_result(art, suggest=True):
-    """The self-check's failures of an embedding.h5 on stderr: never silenced by --quiet."""
-    failures = art.attrs.get("check_failures") or []
+def warn_about_result(sol, suggest=True):
+    """The self-check's failures of an embedding (its solve result) on stderr: never silenced by --quiet."""
+    failures = sol.check_failures or []
     for failure in failures:
         click.echo(f"warning: {failure}", err=True)
     if failures:
-        pairs = (art.attrs.get("suggested_neighbors") or []) if suggest else []
+        pairs = (sol.suggested_neighbors or []) if suggest else []
         tries = " or ".join(f"--set graph.k={k} --set neighborhoods.K={K}" for k, K in pairs)
         click.echo(
             "warning: this embedding failed its self-check (embedding.h5 attrs check_*, per-point "
@@ -232,10 +231,10 @@ def _stage_command(group, stage, doc):
         from ..run.report import Reporter
         from ..run.runner import run_stage
 
-        art, seconds = run_stage(cfg, stage, Reporter(quiet))
-        _echo(f"{stage:14s} ran      {seconds:8.2f} s   -> {art.path}")
+        result, seconds = run_stage(cfg, stage, Reporter(quiet))
+        _echo(f"{stage:14s} ran      {seconds:8.2f} s   -> {result.artifact.path}")
         if stage == "solve":
-            warn_about_result(art)
+            warn_about_result(result)
 
     command.__doc__ = doc
     return group.command(name=stage)(command)

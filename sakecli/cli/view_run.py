@@ -45,39 +45,40 @@ def view_path(path, color=None, max_points=None):
     -------
     ViewFigure, and the files it read (list of str)
     """
-    from ..io.hdf5 import read_artifact
+    from ..io.hdf5 import read_artifact, read_result
 
     art_path, stage = _artifact_of(path)
-    art = read_artifact(art_path, stage)
     folder = os.path.dirname(os.path.abspath(art_path))
     if stage == "deform":
         if color is not None:
             raise SakeError("--color applies to embeddings; a deformation view colours its handles by group")
-        return _deform_of_artifact(art, folder), [art_path]
-    n = art["Z"].shape[0]
-    colors = _artifact_colors(art, folder)
+        return _deform_of_artifact(read_artifact(art_path, stage), folder), [art_path]
+    sol = read_result(art_path, stage)
+    Z = np.asarray(sol.Z)
+    n = Z.shape[0]
+    fit = _graph_and_neighbourhoods(folder, sol)
+    colors = _artifact_colors(sol, fit)
     key, user = _resolve_color(color, colors, n)
     if user is not None:
         colors = {key: user, **colors}
-    neighbors, note = _run_neighbourhoods(art, folder)
+    neighbors, note = _run_neighbourhoods(sol, fit)
     names = (
-        [s.decode("utf-8", "replace") if isinstance(s, bytes) else str(s) for s in art["names"]]
-        if "names" in art.datasets
+        [s.decode("utf-8", "replace") if isinstance(s, bytes) else str(s) for s in sol.names]
+        if sol.has("names")
         else None
     )
-    images = _run_images(art, names)
-    checks = {k[len("check_") :]: v for k, v in art.attrs.items() if k.startswith("check_")}
-    checks.update({k: art.attrs[k] for k in ("spectral_gap", "affine_error", "rigid_error") if k in art.attrs})
-    checks["ambiguity"] = art.attrs.get("selection_ambiguity")
+    images = _run_images(sol, names)
+    checks = {k[len("check_") :]: v for k, v in sol.attrs().items() if k.startswith("check_")}
+    checks.update({k: getattr(sol, k) for k in ("spectral_gap", "affine_error", "rigid_error") if sol.has(k)})
+    checks["ambiguity"] = sol.selection_ambiguity
     run = os.path.basename(folder)
-    title = f"{run}: {n:,} points in {art['Z'].shape[1]}-D" + (
-        f", {art.attrs['landmarks']:,} landmarks" if "landmarks" in art.attrs else ""
+    title = f"{run}: {n:,} points in {Z.shape[1]}-D" + (
+        f", {sol.landmarks:,} landmarks" if sol.has("landmarks") else ""
     )
     notes = [note] if note else []
-    if images is None and names is not None and art.attrs.get("image_folder"):
-        notes.append(f"no thumbnails: the image folder '{art.attrs['image_folder']}' is gone or changed")
-    Z = np.asarray(art["Z"])
-    outlier = _outlier_rows(art, folder)
+    if images is None and names is not None and sol.image_folder:
+        notes.append(f"no thumbnails: the image folder '{sol.image_folder}' is gone or changed")
+    outlier = _outlier_rows(sol, fit)
     if outlier is not None and outlier.any():
         colors["outlier"] = outlier.astype(float)
         notes.append(
@@ -88,10 +89,10 @@ def view_path(path, color=None, max_points=None):
     if drawn.size < n:  # the outliers' rows of graph.outliers = nan: no coordinate to draw
         notes.append(f"{n - drawn.size:,} rows without a coordinate (NaN: outliers, graph.outliers = nan) not drawn")
         Z, colors, names, images, art_distortion, neighbors = _only_rows(
-            drawn, Z, colors, names, images, art["distortion"], neighbors
+            drawn, Z, colors, names, images, sol.distortion, neighbors
         )
     else:
-        art_distortion = art["distortion"]
+        art_distortion = sol.distortion
     fig = view(
         Z,
         images=images,
@@ -108,18 +109,17 @@ def view_path(path, color=None, max_points=None):
     return fig, [art_path]
 
 
-def _outlier_rows(art, folder):
+def _outlier_rows(sol, fit):
     """(rows of Z,) bool: the rows the graph left out as outliers (graph.h5 'outlier'), or None."""
-    arts = _graph_and_neighbourhoods(folder, art)
-    if arts is None or "outlier" not in arts["graph"].datasets:
+    if fit is None or not fit[0].has("outlier"):
         return None
-    g = arts["graph"]
-    flags = np.asarray(g["outlier"]) > 0
-    if "landmark_rows" in g.datasets:  # one flag per landmark row
-        full = np.zeros(int(g.attrs["n_data"]), bool)
-        full[np.asarray(g["landmark_rows"], np.int64)] = flags
+    g = fit[0]
+    flags = np.asarray(g.outlier) > 0
+    if g.has("landmark_rows"):  # one flag per landmark row
+        full = np.zeros(int(g.n_data), bool)
+        full[np.asarray(g.landmark_rows, np.int64)] = flags
         flags = full
-    return flags[np.asarray(art["input_rows"], np.int64)]
+    return flags[np.asarray(sol.input_rows, np.int64)]
 
 
 def _only_rows(rows, Z, colors, names, images, distortion, neighbors):
@@ -138,17 +138,16 @@ def _only_rows(rows, Z, colors, names, images, distortion, neighbors):
     )
 
 
-def _artifact_colors(art, folder):
-    """Colour options of an embedding.h5: every truth column, the per-point datasets, the component."""
+def _artifact_colors(sol, fit):
+    """Colour options of an embedding: every truth column, the per-point datasets, the component."""
     colors = {}
-    U = art.datasets.get("truth")
-    if U is not None:
-        U = np.asarray(U, float).reshape(U.shape[0], -1)
+    if sol.has("truth"):
+        U = np.asarray(sol.truth, float).reshape(sol.truth.shape[0], -1)
         for j in range(U.shape[1]):
             colors[f"truth[{j}]"] = U[:, j]
     for key in ("distortion", "mds_residual", "relative_position_error"):
-        colors[key] = np.asarray(art[key], float)
-    labels = _component_labels(art, folder)
+        colors[key] = np.asarray(getattr(sol, key), float)
+    labels = _component_labels(sol, fit)
     if labels is not None:
         colors["component"] = labels
     return colors
@@ -191,49 +190,47 @@ def _read_values(path, n):
     return v
 
 
-def _graph_and_neighbourhoods(folder, art):
-    """graph.h5 and neighborhoods.h5 of the run when they are the ones embedding.h5 was built from."""
-    from ..io.hdf5 import read_artifact
+def _graph_and_neighbourhoods(folder, sol):
+    """(graph, neighborhoods) results of the run when they are the ones the embedding was built from, or None."""
+    from ..io.hdf5 import read_result
 
-    arts = {}
+    found = []
     for stage, name in (("graph", "graph.h5"), ("neighborhoods", "neighborhoods.h5")):
         path = os.path.join(folder, name)
         if not os.path.isfile(path):
             return None
-        arts[stage] = read_artifact(path, stage)
-        if arts[stage].checksum not in art.provenance["inputs"].values():
+        found.append(read_result(path, stage))
+        if found[-1].checksum not in sol.artifact.provenance["inputs"].values():
             return None
-    return arts
+    return tuple(found)
 
 
-def _component_labels(art, folder):
-    arts = _graph_and_neighbourhoods(folder, art)
-    if arts is None or "landmark_rows" in arts["graph"].datasets:
+def _component_labels(sol, fit):
+    if fit is None or fit[0].has("landmark_rows"):
         return None
-    g = arts["graph"]
-    inverse = np.asarray(g["inverse"], np.int64)[art["input_rows"]]
-    return np.where(inverse >= 0, np.asarray(g["labels"], float)[inverse], -1.0)  # -1: left out (an outlier)
+    g = fit[0]
+    inverse = np.asarray(g.inverse, np.int64)[sol.input_rows]
+    return np.where(inverse >= 0, np.asarray(g.labels, float)[inverse], -1.0)  # -1: left out (an outlier)
 
 
-def _run_neighbourhoods(art, folder):
+def _run_neighbourhoods(sol, fit):
     """(n_rows, K + 1) neighbourhoods in Z's rows (-1 at placed points), and a note when there are none."""
-    arts = _graph_and_neighbourhoods(folder, art)
-    if arts is None:
+    if fit is None:
         return None, "no neighbourhoods: graph.h5 / neighborhoods.h5 are missing or not this embedding's"
-    g, index = arts["graph"], np.asarray(arts["neighborhoods"]["index"], np.int64)
-    input_rows = np.asarray(art["input_rows"], np.int64)
-    n_input = int(g.attrs.get("n_data", g.attrs["n_input"]))
+    g, index = fit[0], np.asarray(fit[1].index, np.int64)
+    input_rows = np.asarray(sol.input_rows, np.int64)
+    n_input = int(g.n_data if g.has("n_data") else g.n_input)
     z_row = np.full(n_input, -1, np.int64)
     z_row[input_rows] = np.arange(input_rows.size)
-    base = np.asarray(g["landmark_rows"], np.int64) if "landmark_rows" in g.datasets else None
+    base = np.asarray(g.landmark_rows, np.int64) if g.has("landmark_rows") else None
     members = z_row[
-        np.asarray(g["unique_rows"], np.int64)[index]
+        np.asarray(g.unique_rows, np.int64)[index]
     ]  # (m, K + 1): Z rows of each distinct point's neighbourhood
     of_input = np.full(n_input, -1, np.int64)  # the distinct point of each input row
     if base is None:
-        of_input = np.asarray(g["inverse"], np.int64)
+        of_input = np.asarray(g.inverse, np.int64)
     else:
-        of_input[base] = g["inverse"]
+        of_input[base] = g.inverse
     u = of_input[input_rows]
     out = np.where(u[:, None] >= 0, members[np.maximum(u, 0)], -1)
     out[:, 0] = np.arange(input_rows.size)  # a placed point has only itself
@@ -246,13 +243,13 @@ def _run_neighbourhoods(art, folder):
     return out, note
 
 
-def _run_images(art, names):
+def _run_images(sol, names):
     """The image files of an image run, when its folder still holds them."""
     from .plot import artifact_images
 
-    if names is None or artifact_images(art) is None:
+    if names is None or artifact_images(sol.artifact) is None:
         return None
-    return [os.path.join(art.attrs["image_folder"], name) for name in names]
+    return [os.path.join(sol.image_folder, name) for name in names]
 
 
 def _deform_of_artifact(art, folder):

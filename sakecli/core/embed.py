@@ -13,13 +13,15 @@ Every step runs as ``store.step(name, params, inputs, compute)``: ``params``
 are the resolved values of the options the step's result depends on,
 ``inputs`` the names of the earlier results it reads (``"data"`` is the data),
 and ``compute()`` returns its ``(datasets, attrs)`` — exactly the fields of
-its artifact schema (:data:`sakecli.io.schema.SCHEMAS`), or, for a streamed
-step, writes them through the writer it is given.  The store decides whether
-to compute: the estimator's :class:`MemoryStore` always does (and keeps the
-results of one call, so the best attempt is not recomputed); the command
-line's store (:class:`sakecli.run.store.ArtifactStore`) checkpoints each step to
-an HDF5 artifact and skips a step whose artifact is fresh.  Both get the same
-results from the same code, so their embeddings are bit-identical.
+its result class (:data:`sakecli.core.steps.results.RESULTS`), or, for a
+streamed step, writes them through the writer it is given.  The store decides
+whether to compute, and hands back the step's typed result: the estimator's
+:class:`MemoryStore` always computes (and keeps the results of one call, so the
+best attempt is not recomputed); the command line's store
+(:class:`sakecli.run.store.ArtifactStore`) checkpoints each step to an HDF5
+artifact and skips a step whose artifact is fresh, its result then read from
+the file as it is used.  Both get the same results from the same code, so their
+embeddings are bit-identical.
 """
 
 import functools
@@ -62,8 +64,8 @@ class Embedding:
 
     Attributes
     ----------
-    graph, neighborhoods, local, assemble, solve : StepResult (or the store's artifacts); the steps after
-        ``stop_after`` are None
+    graph, neighborhoods, local, assemble, solve : the steps' results (:mod:`sakecli.core.steps.results`);
+        the steps after ``stop_after`` are None
     k, K : int, the pair used
     tried : list of (k, K, failures), every pair tried, in order
     landmark_rows : (l,) int64 rows of X the landmark solve embedded, or None (the full solve)
@@ -78,20 +80,6 @@ class Embedding:
     K: int = 0
     tried: list = field(default_factory=list)
     landmark_rows: object = None
-
-    def points(self, X):
-        """(m, D) the distinct points lengths were measured on: projected when the graph step denoised them."""
-        g = self.graph
-        return g["denoised"] if "denoised" in g.datasets else np.asarray(X[g["unique_rows"]])
-
-    def proximity_graph(self):
-        """The CSR proximity graph of the distinct points."""
-        g = self.graph
-        return steps.graph_from_arrays(g["graph_indptr"], g["graph_indices"], g["graph_data"])
-
-    def noisy(self):
-        """The noisy policy of the graph step's points (:func:`policy.embeds_as_noisy`)."""
-        return policy.embeds_as_noisy(self.graph.attrs["noise_level"], "denoised" in self.graph.datasets)
 
 
 # -- the chain ---------------------------------------------------------------------------------------------
@@ -149,7 +137,7 @@ def _retried(context, first):
     """The (k, K) retry: the suggested pairs in turn while the self-check fails; the best attempt is kept."""
     attempts = [first]
     current = first  # the attempt whose results the store holds last
-    for k, K in first.solve.attrs.get("suggested_neighbors") or []:
+    for k, K in first.solve.suggested_neighbors or []:
         if not attempts[-1].tried[-1][2]:
             break
         context.report.warn(f"self-check failed at (k, K) = {tuple(attempts[-1].tried[-1][:2])}; trying ({k}, {K})")
@@ -168,8 +156,7 @@ def _retried(context, first):
 
 def _score(attempt):
     """Fewer self-check failures, then lower median distortion."""
-    attrs = attempt.solve.attrs
-    return len(attrs["check_failures"]), float(attrs["check_distortion"])
+    return len(attempt.solve.check_failures), float(attempt.solve.check_distortion)
 
 
 @dataclass
@@ -229,16 +216,16 @@ class _Chain:
             {"data": None},
             lambda: steps.compute_graph(self, k_set, K_set),
         )
-        out.landmark_rows = out.graph["landmark_rows"] if self.count is not None else None
-        out.k = int(out.graph.attrs["k"])
-        out.K = int(K_set or out.graph.attrs["default_K"])
+        out.landmark_rows = out.graph.landmark_rows if self.count is not None else None
+        out.k = int(out.graph.k)
+        out.K = int(K_set or out.graph.default_K)
         for name, params, compute, streamed in self._later_steps(out):
             if stop_after is not None and STEP_NAMES.index(name) > STEP_NAMES.index(stop_after):
                 break
             inputs = {s: (None if s == "data" else getattr(out, s)) for s in STEP[name].inputs}
             setattr(out, name, store.step(name, params, inputs, compute, streamed))
         if out.solve is not None:
-            out.tried = [(out.k, out.K, list(out.solve.attrs["check_failures"]))]
+            out.tried = [(out.k, out.K, list(out.solve.check_failures))]
         return out
 
     def _later_steps(self, out):
@@ -261,7 +248,7 @@ class _Chain:
             (
                 "assemble",
                 {},
-                lambda: steps.compute_assemble(out.neighborhoods["index"], out.local["basis"], self.report),
+                lambda: steps.compute_assemble(out.neighborhoods.index, out.local.basis, self.report),
                 False,
             ),
             (
@@ -285,6 +272,6 @@ class _Chain:
 
     def suggested_neighbors(self, out):
         """Other (k, K) pairs to try after a failed self-check (:func:`neighbor_candidates`)."""
-        n = int(out.graph.attrs["n_points"])
-        pairs = neighbor_candidates(self.opts.dim, out.noisy())
+        n = int(out.graph.n_points)
+        pairs = neighbor_candidates(self.opts.dim, out.graph.noisy)
         return [list(p) for p in pairs if tuple(p) != (out.k, out.K) and p[1] < n]

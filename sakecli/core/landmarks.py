@@ -554,14 +554,14 @@ def landmark_fit(emb, X, Z, opts):
     opts : the options of the embedding
     """
     return LandmarkFit(
-        emb.points(X),
-        emb.proximity_graph(),
+        emb.graph.points(X),
+        emb.graph.proximity_graph,
         Z,
         emb.k,
-        placement_neighbors(emb.k, emb.K, emb.noisy()),
+        placement_neighbors(emb.k, emb.K, emb.graph.noisy),
         opts.dim,
         opts.local_correction,
         opts.local_smooth,
         opts.graph_algorithm,
-        int(emb.graph.attrs.get("placement_patch", 0)),
+        int(emb.graph.placement_patch or 0),
     )

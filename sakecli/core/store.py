@@ -4,25 +4,10 @@ The command line's store (:class:`sakecli.run.store.ArtifactStore`) has the same
 neither makes a decision about the embedding (:mod:`sakecli.core.embed` does)."""
 
 import time
-from dataclasses import dataclass
 
 import numpy as np
 
-
-@dataclass
-class StepResult:
-    """The result of one step: ``datasets`` and ``attrs`` named as its artifact schema's fields.
-
-    A fresh artifact read back by the command line's store
-    (:class:`sakecli.io.hdf5.Artifact`) has the same two members, so every
-    step reads its inputs the same way whichever store ran them.
-    """
-
-    datasets: dict
-    attrs: dict
-
-    def __getitem__(self, name):
-        return self.datasets[name]
+from .steps.results import RESULTS
 
 
 class MemoryWriter:
@@ -89,7 +74,7 @@ class MemoryStore:
         ----------
         name : str, one of :data:`sakecli.core.steps.STEP_NAMES`
         params : dict, {config key: resolved value} the result depends on
-        inputs : dict, {input name: its StepResult, or None for the data}
+        inputs : dict, {input name: its result (:mod:`sakecli.core.steps.results`), or None for the data}
         compute : callable; ``compute()`` -> (datasets, attrs), or for a streamed step ``compute(writer)`` -> attrs
         streamed : bool, the step writes its datasets row block by row block through a writer
         """
@@ -99,9 +84,9 @@ class MemoryStore:
             if streamed:
                 writer = MemoryWriter()
                 attrs = compute(writer)
-                self._results[key] = StepResult(writer.datasets, attrs)
+                self._results[key] = RESULTS[name].from_parts(writer.datasets, attrs)
             else:
-                self._results[key] = StepResult(*compute())
+                self._results[key] = RESULTS[name].from_parts(*compute())
             self.seconds[name] = time.perf_counter() - start
         return self._results[key]
 

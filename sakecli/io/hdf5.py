@@ -18,6 +18,7 @@ import h5py
 import numpy as np
 
 from .._version import __version__
+from ..core.steps.results import RESULTS
 from ..errors import ArtifactError
 from .digest import hasher
 from .safety import (
@@ -425,6 +426,9 @@ class LazyDatasets(Mapping):
         except (OSError, KeyError, ValueError, TypeError, AttributeError, RuntimeError) as exc:
             raise ArtifactError(f"'{self.path}' is damaged and cannot be read ({exc}); rerun its stage") from None
 
+    def __contains__(self, name):
+        return name in self._names  # without reading it
+
     def __iter__(self):
         return iter(self._names)
 
@@ -453,6 +457,18 @@ def read_artifact_lazily(path, stage):
     if missing:
         raise ArtifactError(f"'{path}' lacks datasets {missing}; rerun its stage")
     return Artifact(path, stage, LazyDatasets(path, names), attrs, prov)
+
+
+def typed_result(art):
+    """The typed result (:mod:`sakecli.core.steps.results`) over an artifact of a step of the embedding, its
+    datasets read when first used; any other artifact as it is."""
+    cls = RESULTS.get(art.stage)
+    return art if cls is None else cls.lazily(art.datasets, art.attrs, art)
+
+
+def read_result(path, stage):
+    """The verified artifact at ``path`` as its step's typed result (:func:`typed_result`)."""
+    return typed_result(read_artifact(path, stage))
 
 
 def describe(path):

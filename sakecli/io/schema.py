@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..core.steps.results import ATTR, DATASET, RESULTS
 from ..errors import ArtifactError
 
 
@@ -133,168 +134,23 @@ def check_layout(stage, shapes, dtypes, attrs):
 _N = ("n",)
 
 
+def _from_result(step, file):
+    """The schema of a step of the embedding, from the fields of its result (:mod:`sakecli.core.steps.results`)."""
+    cls = RESULTS[step]
+    return Schema(
+        file,
+        tuple(
+            Field(f.name, f.metadata["kind"], f.metadata["shape"], f.metadata["doc"], f.metadata["optional"])
+            for f in cls.entries(DATASET)
+        ),
+        tuple(Attr(f.name, f.metadata["doc"], f.metadata["optional"]) for f in cls.entries(ATTR)),
+    )
+
+
 #: stage -> the layout of its artifact (the table of artifacts in docs/guide/stages.md is checked against these)
 SCHEMAS = {
-    "graph": Schema(
-        "graph.h5",
-        (
-            Field("unique_rows", "int", ("m",), "the input row kept for each distinct point"),
-            Field(
-                "inverse",
-                "int",
-                _N,
-                "the distinct point of each input row (-1: dropped, graph.components: largest, or an outlier)",
-            ),
-            Field("labels", "int", ("m",), "component of each distinct point (0 = the largest)"),
-            Field("knn_indices", "int", ("m", "k"), "k nearest neighbours"),
-            Field("knn_distances", "float", ("m", "k"), "their distances"),
-            Field("graph_indptr", "int", ("m+1",), "symmetric proximity graph, CSR"),
-            Field("graph_indices", "int", ("e",), "symmetric proximity graph, CSR"),
-            Field("graph_data", "float", ("e",), "symmetric proximity graph, CSR: edge lengths"),
-            Field(
-                "gram", "float", ("m", "m"), "centred Gram matrix of the distinct points (huge D only)", optional=True
-            ),
-            Field("landmark_rows", "int", ("l",), "landmark mode: the input rows the graph is built on", optional=True),
-            Field(
-                "outlier",
-                "int",
-                _N,
-                "1 where the input row lies off the manifold (graph.outliers): left out of the graph (inverse -1)",
-                optional=True,
-            ),
-            Field(
-                "denoised",
-                "float",
-                ("m", "p"),
-                "noisy data: the distinct points projected onto their manifold "
-                "(graph.denoise), on which every later stage measures lengths; in principal coordinates "
-                "(p of them) where those were taken",
-                optional=True,
-            ),
-            Field(
-                "principal_mean", "float", ("D",), "noisy huge-D data: the mean of the distinct points", optional=True
-            ),
-            Field(
-                "principal_basis",
-                "float",
-                ("D", "p"),
-                "noisy huge-D data: the principal directions above the "
-                "noise; a point's principal coordinates are (x - principal_mean) @ principal_basis",
-                optional=True,
-            ),
-        ),
-        (
-            Attr("n_input", "input rows"),
-            Attr("n_points", "distinct points"),
-            Attr("n_duplicates", "merged rows"),
-            Attr("n_edges", "graph edges"),
-            Attr("component_sizes", "sizes of the graph's components, largest first"),
-            Attr("k", "the valence used"),
-            Attr("default_K", "the K a null neighborhoods.K means"),
-            Attr("noise_level", "noise share of the 90th percentile of the quadratic patch fits' residual fractions"),
-            Attr("denoise_patch", "points per patch of the projection (0: not projected)", optional=True),
-            Attr("noise_sigma", "the noise sigma measured for the projection (NaN: not projected)", optional=True),
-            Attr(
-                "placement_patch",
-                "points per patch new points are projected onto before placement (0: none)",
-                optional=True,
-            ),
-            Attr("ambient_dim", "D"),
-            Attr("landmarks", "landmark mode: number of landmarks", optional=True),
-            Attr("n_data", "landmark mode: input rows, landmarks or not", optional=True),
-            Attr("n_outliers", "input rows left out as outliers (graph.outliers)", optional=True),
-            Attr(
-                "outliers",
-                "graph.outliers: what the solve makes of their rows (place, nan; keep: none found)",
-                optional=True,
-            ),
-        ),
-    ),
-    "neighborhoods": Schema(
-        "neighborhoods.h5",
-        (
-            Field("index", "int", ("n", "m"), "geodesic neighborhoods, column 0 the point (m = K + 1)"),
-            Field("distance", "float", ("n", "m"), "their graph distances"),
-        ),
-        (Attr("K", "the neighborhood size used"),),
-    ),
-    "local": Schema(
-        "local.h5",
-        (
-            Field("Y", "float", ("n", "m", "d"), "local MDS coordinates"),
-            Field("basis", "float", ("n", "m-1", "d"), "affine-kernel basis"),
-            Field("rank", "int", _N, "rank of each edge matrix"),
-            Field("mds_residual", "float", _N, "residual of each local MDS"),
-        ),
-        (
-            Attr("n_degenerate", "neighborhoods of rank < dim"),
-            Attr("n_pairs_without_local_path", "pairs with no path inside their neighborhood"),
-            Attr("mean_mds_residual", "mean of mds_residual"),
-        ),
-    ),
-    "assemble": Schema(
-        "assemble.h5",
-        (
-            Field("data", "float", ("nnz",), "Q, CSR"),
-            Field("indices", "int", ("nnz",), "Q, CSR"),
-            Field("indptr", "int", ("n+1",), "Q, CSR"),
-            Field("shape", "int", ("2",), "Q's shape"),
-        ),
-        (Attr("nnz", "stored entries of Q"),),
-    ),
-    "solve": Schema(
-        "embedding.h5",
-        (
-            Field("Z", "float", ("r", "d"), "the embedding, one row per input row that gets a coordinate"),
-            Field("input_rows", "int", ("r",), "those input rows (all unless graph.components: largest)"),
-            Field("eigenvalues", "float", ("modes",), "the lowest eigenvalues of Q v = lambda N v"),
-            Field("eigenvectors", "float", ("m", "modes"), "their eigenvectors, one row per distinct point"),
-            Field("metric", "float", ("*", "*"), "the selection metric of the chosen modes"),
-            Field("metric_spectrum", "float", ("*",), "its eigenvalues"),
-            Field("mds_residual", "float", ("r",), "local MDS residual of each row's point"),
-            Field("relative_position_error", "float", ("r",), "affine error of each neighborhood in Z"),
-            Field("distortion", "float", ("r",), "self-check: distortion of each point's local map"),
-            Field("truth", "float", ("r", "*"), "the ground truth, when the data have one", optional=True),
-            Field("names", "bytes", ("r",), "point names (images: file names)", optional=True),
-            Field(
-                "landmark_rows",
-                "int",
-                ("l",),
-                "landmark mode: the input rows solved for (the others placed)",
-                optional=True,
-            ),
-            Field(
-                "nearest_landmark",
-                "int",
-                ("r",),
-                "landmark mode: each row's nearest distinct landmark (the graph's points)",
-                optional=True,
-            ),
-        ),
-        (
-            Attr("n_solves", "factor solves of the eigensolver"),
-            Attr("factorization", "the factorization used"),
-            Attr("metric_residual", "residual of the metric fit"),
-            Attr("selection_ambiguity", "mu_{d+1} / mu_d"),
-            Attr("modes", "eigenvectors searched"),
-            Attr("spectral_gap", "lambda_{d+1} / lambda_d"),
-            Attr("selected_modes", "'first' or 'metric'"),
-            Attr("mean_mds_residual", "mean local MDS residual"),
-            Attr("mean_relative_position_error", "mean of relative_position_error"),
-            Attr("check_distortion", "self-check: median distortion"),
-            Attr("check_folded", "self-check: folded fraction"),
-            Attr("check_foreign", "self-check: fraction with foreign neighbours"),
-            Attr("check_local_residual", "self-check: local residual"),
-            Attr("check_failures", "self-check failures (empty: passed)"),
-            Attr("suggested_neighbors", "(k, K) pairs to try after a failed self-check"),
-            Attr("affine_error", "against the ground truth", optional=True),
-            Attr("rigid_error", "against the ground truth", optional=True),
-            Attr("image_folder", "the images' folder, for the thumbnails of sake plot", optional=True),
-            Attr("landmarks", "landmark mode: number of landmarks", optional=True),
-            Attr("n_snapped", "landmark mode: rows placed at a landmark they equal", optional=True),
-            Attr("n_outliers", "rows left out of the solve as outliers, placed or NaN (graph.outliers)", optional=True),
-        ),
-    ),
+    **{step: _from_result(step, f"{step}.h5") for step in ("graph", "neighborhoods", "local", "assemble")},
+    "solve": _from_result("solve", "embedding.h5"),
     # written where the user asks (sake transform -o FILE); the name is only a default
     "transform": Schema(
         "transform.h5",

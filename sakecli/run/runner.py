@@ -70,7 +70,7 @@ def _remove_created(output, lock, folder):
 def run_stage(cfg, stage, reporter=None):
     """Run one stage: the chain up to ``stage``, whose earlier stages must be fresh (else the error names them).
 
-    No (k, K) retry (that is `sake run`'s).  Returns (artifact, seconds).
+    No (k, K) retry (that is `sake run`'s).  Returns (its result, seconds).
     """
     with output_lock(cfg["output"]):
         start = time.perf_counter()

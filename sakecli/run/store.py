@@ -19,7 +19,15 @@ from ..core.landmarks import resolve_landmarks
 from ..core.steps import STEP, STEP_NAMES, Step
 from ..errors import ArtifactError, DataError, SakeError
 from ..io.digest import file_digest
-from ..io.hdf5 import Artifact, ArtifactWriter, read_artifact, read_artifact_lazily, read_provenance, write_artifact
+from ..io.hdf5 import (
+    Artifact,
+    ArtifactWriter,
+    read_artifact,
+    read_artifact_lazily,
+    read_provenance,
+    typed_result,
+    write_artifact,
+)
 from ..io.loaders import data_fingerprint, load_data
 from ..io.safety import (
     check_target,
@@ -144,7 +152,7 @@ class CheckpointStore:
         self.on_stage = None
         self._check_only = False
         self._fingerprint = None
-        self._results = {}  # stage -> the artifact the chain got last
+        self._results = {}  # stage -> the result (:mod:`sakecli.core.steps.results`) or artifact the chain got last
         self._hashes = {}  # stage -> the hash of that artifact
         self._verified = {}  # (path, checksum) -> Artifact read and verified in this process
         self.cache = RunCache(self.output)
@@ -159,10 +167,14 @@ class CheckpointStore:
         return os.path.join(self.output, SCHEMAS[self.table[stage].schema].file)
 
     def load(self, stage):
-        """The verified artifact of a stage: the one the chain got last, else the file as it is."""
+        """The verified result of a stage: the one the chain got last, else the file's as it is.
+
+        A step of the embedding gives its typed result (:data:`sakecli.core.steps.results.RESULTS`), any
+        other its :class:`sakecli.io.hdf5.Artifact`.
+        """
         if stage in self._results:
             return self._results[stage]
-        return read_artifact(self.path(stage), self.table[stage].schema)
+        return typed_result(read_artifact(self.path(stage), self.table[stage].schema))
 
     def config_hash(self, stage):
         """The hash of ``stage``'s artifact as the chain met it last (after :meth:`status` or a run)."""
@@ -190,11 +202,11 @@ class CheckpointStore:
             art, action = self._write(name, h, current, compute, streamed), "ran"
             reason = "forced" if name in self.force else reason
             self.computed = True
-        self._results[name], self._hashes[name] = art, h
+        self._results[name], self._hashes[name] = typed_result(art), h
         self.report[name] = (name, action, time.perf_counter() - start, reason)
         if self.on_stage is not None and not self._check_only:
             self.on_stage(*self.report[name])
-        return art
+        return self._results[name]
 
     def step_hash(self, name, params, inputs):
         """(the hash a fresh artifact of ``name`` carries, {input: its data fingerprint or checksum}).

@@ -10,7 +10,6 @@ import os
 
 import numpy as np
 
-from ..core import steps
 from ..core.quality import affine_error
 from ..core.steps import STEP_NAMES
 from ..core.transform import transform_points
@@ -78,21 +77,18 @@ def fitted(run):
     g = run.load("graph")
     nb = run.load("neighborhoods")
     emb = run.load("solve")
-    rows = g["unique_rows"]
+    rows = g.unique_rows
     ds = run.dataset()
-    X = g["denoised"] if "denoised" in g.datasets else ds.X[rows]  # the points the fit measured lengths on
     return {
-        "X": X,
-        "graph": steps.graph_from_arrays(g["graph_indptr"], g["graph_indices"], g["graph_data"]),
-        "Z": emb["Z"][rows],
-        "k": int(g.attrs["k"]),
-        "K": int(nb.attrs["K"]),
+        "X": g.points(ds.X),  # the points the fit measured lengths on
+        "graph": g.proximity_graph,
+        "Z": emb.Z[rows],
+        "k": int(g.k),
+        "K": int(nb.K),
         "truth": None if ds.U is None else np.asarray(ds.U, float)[rows],
-        "patch": int(g.attrs.get("placement_patch", 0)),
-        "principal": ((g["principal_mean"], g["principal_basis"]) if "principal_basis" in g.datasets else None),
-        "known": (
-            (ds.X[emb["input_rows"]], emb["Z"]) if "landmark_rows" in emb.datasets or "denoised" in g.datasets else None
-        ),
+        "patch": int(g.placement_patch or 0),
+        "principal": (g.principal_mean, g.principal_basis) if g.has("principal_basis") else None,
+        "known": (ds.X[emb.input_rows], emb.Z) if emb.has("landmark_rows") or g.has("denoised") else None,
         "checksums": {s: run.load(s).checksum for s in ("graph", "neighborhoods", "solve")},
     }
 

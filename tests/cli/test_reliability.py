@@ -1437,8 +1437,8 @@ def test_small_problems_repeat_bit_for_bit_and_dense_matches_lanczos(monkeypatch
 
     X, _ = swiss_roll(1200, seed=1)
     r = embed.embed_points(X, EmbedOptions.from_values({"graph.k": 10, "neighborhoods.K": 20}), stop_after="local")
-    Q = steps.step_assemble(r.neighborhoods["index"], r.local["basis"])
-    N = assemble.local_variance_form(r.neighborhoods["index"])
+    Q = steps.step_assemble(r.neighborhoods.index, r.local.basis)
+    N = assemble.local_variance_form(r.neighborhoods.index)
     w, V, info = solve_mod.lowest_eigenvectors(Q, 4, normalization=N)
     assert info["method"] != "dense"
     wd, Vd, infod = solve_mod._dense_lowest(Q, 4, N)

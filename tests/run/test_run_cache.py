@@ -32,7 +32,7 @@ def _run(path, *overrides, **kw):
 def test_toggling_a_key_back_recomputes_nothing(write_config):
     path = write_config(ROLL)
     _, first = _run(path, "local.smooth=true")
-    Z = first.load("solve")["Z"]
+    Z = first.load("solve").Z
     report, _ = _run(path, "local.smooth=false")
     assert actions(report)["local"] == "ran"
     report, again = _run(path, "local.smooth=true")
@@ -43,7 +43,7 @@ def test_toggling_a_key_back_recomputes_nothing(write_config):
         "assemble": "restored",
         "solve": "restored",
     }
-    assert again.load("solve")["Z"].tobytes() == Z.tobytes()
+    assert again.load("solve").Z.tobytes() == Z.tobytes()
     report, _ = _run(path, "local.smooth=true", force=True)  # --force computes, cache or not
     assert set(actions(report).values()) == {"ran"}
 
@@ -61,7 +61,7 @@ def test_a_damaged_cache_entry_is_computed_again(write_config):
         fh.write(data[: len(data) // 2])
     report, again = _run(path)
     assert actions(report)["solve"] == "ran"
-    assert again.load("solve")["Z"].tobytes() == first.load("solve")["Z"].tobytes()
+    assert again.load("solve").Z.tobytes() == first.load("solve").Z.tobytes()
 
 
 def test_the_cache_keeps_a_bounded_number_of_entries_per_stage(write_config):
@@ -82,7 +82,7 @@ def test_an_unchanged_run_folder_is_not_reread(write_config, monkeypatch):
     report, run = _run(path)
     assert set(actions(report).values()) == {"skipped"}
     assert reads == []  # every artifact is as it was verified: provenance and attributes only
-    assert run.load("solve")["Z"].shape == (600, 2)  # datasets are still there when asked for
+    assert run.load("solve").Z.shape == (600, 2)  # datasets are still there when asked for
     report, _ = _run(path, verify=True)  # sake run --verify rehashes them all
     assert set(actions(report).values()) == {"skipped"} and len(reads) == 5
 

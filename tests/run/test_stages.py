@@ -154,7 +154,7 @@ def test_modified_dataset_fails_checksum(write_config):
 def test_api_equals_cli_bit_for_bit(write_config):
     cfg = load_config(write_config(ROLL))
     _, run = run_all(cfg)
-    Z_cli = run.load("solve")["Z"]
+    Z_cli = run.load("solve").Z
     X, _ = swiss_roll(800, seed=0)
     Z_api = SAKE(n_components=2, n_neighbors=10, n_geodesic_neighbors=14).fit_transform(X)
     assert Z_api.tobytes() == Z_cli.tobytes()
@@ -165,7 +165,7 @@ def test_same_config_gives_same_Z_bit_for_bit(write_config, tmp_path):
     b = load_config(write_config({**ROLL, "output": str(tmp_path / "b")}, name="b.yaml"))
     _, ra = run_all(a)
     _, rb = run_all(b)
-    assert ra.load("solve")["Z"].tobytes() == rb.load("solve")["Z"].tobytes()
+    assert ra.load("solve").Z.tobytes() == rb.load("solve").Z.tobytes()
 
 
 def test_duplicates_are_merged_and_mapped_back(write_config, tmp_path):
@@ -175,10 +175,10 @@ def test_duplicates_are_merged_and_mapped_back(write_config, tmp_path):
     np.save(data, X)
     cfg = load_config(write_config({**ROLL, "data": {"path": str(data)}}))
     _, run = run_all(cfg)
-    Z = run.load("solve")["Z"]
+    Z = run.load("solve").Z
     assert Z.shape == (520, 2)
     np.testing.assert_array_equal(Z[500:], Z[:20])
-    assert run.load("graph").attrs["n_duplicates"] == 20
+    assert run.load("graph").n_duplicates == 20
 
 
 def test_run_folder_holds_one_artifact_per_stage_of_the_table(write_config):
@@ -460,7 +460,7 @@ def fresh_run(write_config, tmp_path, raw):
 def test_local_smooth_after_a_default_run_reruns_local(write_config, tmp_path):
     path = write_config(DEFAULTS)
     _, plain = run_all(load_config(path), reporter=Reporter(quiet=True))
-    Z_plain = plain.load("solve")["Z"]
+    Z_plain = plain.load("solve").Z
     report, run = run_all(load_config(path, ["local.smooth=true"]), reporter=Reporter(quiet=True))
     assert actions(report) == {
         "graph": "skipped",
@@ -470,21 +470,21 @@ def test_local_smooth_after_a_default_run_reruns_local(write_config, tmp_path):
         "solve": "ran",
     }
     fresh = fresh_run(write_config, tmp_path, {**DEFAULTS, "local": {"smooth": True}})
-    assert run.load("solve")["Z"].tobytes() == fresh.load("solve")["Z"].tobytes()
-    assert not np.array_equal(run.load("solve")["Z"], Z_plain)  # smoothing changes the embedding
+    assert run.load("solve").Z.tobytes() == fresh.load("solve").Z.tobytes()
+    assert not np.array_equal(run.load("solve").Z, Z_plain)  # smoothing changes the embedding
 
 
 def test_K_null_after_K_30_uses_the_default_K_of_a_fresh_run(write_config, tmp_path):
     path = write_config({**DEFAULTS, "neighborhoods": {"K": 30}})
     _, run30 = run_all(load_config(path), reporter=Reporter(quiet=True))
-    assert run30.load("neighborhoods")["index"].shape == (400, 31)
+    assert run30.load("neighborhoods").index.shape == (400, 31)
     report, run = run_all(load_config(path, ["neighborhoods.K=null"]), reporter=Reporter(quiet=True))
     assert actions(report)["graph"] == "skipped" and actions(report)["neighborhoods"] == "ran"
     fresh = fresh_run(write_config, tmp_path, DEFAULTS)
-    index = run.load("neighborhoods")["index"]
-    assert index.shape == fresh.load("neighborhoods")["index"].shape
-    assert index.shape[1] - 1 == fresh.load("graph").attrs["default_K"] != 30
-    assert run.load("solve")["Z"].tobytes() == fresh.load("solve")["Z"].tobytes()
+    index = run.load("neighborhoods").index
+    assert index.shape == fresh.load("neighborhoods").index.shape
+    assert index.shape[1] - 1 == fresh.load("graph").default_K != 30
+    assert run.load("solve").Z.tobytes() == fresh.load("solve").Z.tobytes()
 
 
 def test_dim_1_after_a_dim_2_run_reruns_the_graph(write_config, tmp_path):
@@ -492,15 +492,15 @@ def test_dim_1_after_a_dim_2_run_reruns_the_graph(write_config, tmp_path):
     patch = {"data": {"generator": "flat_patch", "n": 400, "seed": 0}, "dim": 2}
     path = write_config(patch)
     _, run2 = run_all(load_config(path), reporter=Reporter(quiet=True))
-    k2 = run2.load("graph").attrs["k"]
+    k2 = run2.load("graph").k
     report, run = run_all(load_config(path, ["dim=1"]), reporter=Reporter(quiet=True))
     assert set(actions(report).values()) == {"ran"}
     fresh = fresh_run(write_config, tmp_path, {**patch, "dim": 1})
-    assert fresh.load("graph").attrs["k"] != k2
+    assert fresh.load("graph").k != k2
     for key in ("k", "default_K", "noise_level"):
-        assert run.load("graph").attrs[key] == fresh.load("graph").attrs[key]
-    assert run.load("solve")["Z"].shape == (400, 1)
-    assert run.load("solve")["Z"].tobytes() == fresh.load("solve")["Z"].tobytes()
+        assert getattr(run.load("graph"), key) == getattr(fresh.load("graph"), key)
+    assert run.load("solve").Z.shape == (400, 1)
+    assert run.load("solve").Z.tobytes() == fresh.load("solve").Z.tobytes()
 
 
 # -- the code fingerprint --------------------------------------------------------------------------------

@@ -7,6 +7,7 @@ from it before it loads the numerical stack); the step functions (each a pure fu
 ``progress`` is an optional callable ``progress(done, total)`` for long loops) are imported from their
 modules on first use.  The chain, and the step bodies too, call them through this package, so each has
 one place to be looked up (and replaced in a test).  The chain that runs them is :mod:`sakecli.core.embed`.
+What each step gives is its typed result, declared in :mod:`sakecli.core.steps.results` (``RESULTS[name]``).
 """
 
 from dataclasses import dataclass
@@ -29,7 +30,8 @@ class Step:
     code : tuple of str
         Modules whose source is the stage's code fingerprint.
     schema : str
-        Name of its artifact schema in :data:`sakecli.io.schema.SCHEMAS`.
+        Name of its artifact schema in :data:`sakecli.io.schema.SCHEMAS` (for the embedding's steps, generated
+        from the fields of its result class, :data:`sakecli.core.steps.results.RESULTS`).
     help : str
         The help of its command (``sake <name>``), for the stages of the embedding.
     streamed : bool
@@ -83,6 +85,7 @@ STEPS = (
             "sakecli.core.kernels.denoise",
             "sakecli.core.local",
             "sakecli.core.steps.graph",
+            "sakecli.core.steps.results",
             "sakecli.core.neighborhoods",
             "sakecli.core.policy",
             "sakecli.core.landmarks",
@@ -105,6 +108,7 @@ STEPS = (
             "sakecli.core.native",
             "sakecli.core.limits",
             "sakecli.core.steps.neighborhoods",
+            "sakecli.core.steps.results",
             "sakecli.core.policy",
         ),
         "neighborhoods",
@@ -119,6 +123,7 @@ STEPS = (
             "sakecli.core.kernels.local",
             "sakecli.core.native",
             "sakecli.core.steps.local",
+            "sakecli.core.steps.results",
             "sakecli.core.landmarks",
             "sakecli.core.neighborhoods",
             "sakecli.core.policy",
@@ -133,7 +138,12 @@ STEPS = (
         "assemble",
         ("neighborhoods", "local"),
         (),
-        ("sakecli.core.assemble", "sakecli.core.kernels.assemble", "sakecli.core.steps.assemble"),
+        (
+            "sakecli.core.assemble",
+            "sakecli.core.kernels.assemble",
+            "sakecli.core.steps.assemble",
+            "sakecli.core.steps.results",
+        ),
         "assemble",
         "Assemble the sparse quadratic form Q (assemble.h5).",
     ),
@@ -148,6 +158,7 @@ STEPS = (
             "sakecli.core.selfcheck",
             "sakecli.core.quality",
             "sakecli.core.steps.solve",
+            "sakecli.core.steps.results",
             "sakecli.core.graph",
             "sakecli.core.policy",
             "sakecli.core.landmarks",
@@ -205,6 +216,12 @@ _FUNCTIONS = {
     "PROBE_SWEEPS": "solve",
     "METRIC_GAP": "solve",
     "COMPONENT_GAP": "solve",
+    "RESULTS": "results",
+    "GraphResult": "results",
+    "NeighborhoodsResult": "results",
+    "LocalResult": "results",
+    "AssembleResult": "results",
+    "SolveResult": "results",
 }
 
 

@@ -57,10 +57,10 @@ def step_local(
 def compute_local(chain, out, writer):
     """Local unfoldings of every neighborhood, written through ``writer`` chunk by chunk; returns the attrs."""
     opts, report = chain.opts, chain.report
-    index = out.neighborhoods["index"]
+    index = out.neighborhoods.index
     d = opts.dim
     n, m = index.shape
-    gram = out.graph.datasets.get("gram")
+    gram = out.graph.gram
     shapes = local_layout(n, m, d)
     for name, (shape, dtype) in shapes.items():
         writer.create(name, shape, dtype)
@@ -78,12 +78,12 @@ def compute_local(chain, out, writer):
         report.log(
             f"  note: the local stage is O(n K^3): about {cpu / 60:.0f} CPU-minutes for {n} "
             f"neighbourhoods of K + 1 = {m} points; a smaller neighborhoods.K costs far less "
-            f"(the default here is {int(out.graph.attrs['default_K'])})"
+            f"(the default here is {out.graph.default_K})"
         )
-    points = out.points(chain.X) if gram is None else None
+    points = out.graph.points(chain.X) if gram is None else None
     if gram is None and getattr(chain.engine, "distributed", False):
         # the neighbourhoods as chunked tasks (a precomputed Gram matrix stays here: it is n x n)
-        problem = LocalProblem(points, out.proximity_graph(), d, opts.local_correction, opts.local_smooth)
+        problem = LocalProblem(points, out.graph.proximity_graph, d, opts.local_correction, opts.local_smooth)
         check_neighborhood_size(m - 1, d)
         report.log(f"  unfolding {n} neighborhoods on {chain.engine.where}")
         bounds = _landmarks.chunk_bounds(n, neighborhoods_per_call(opts.local_chunk_size, m))
@@ -99,7 +99,7 @@ def compute_local(chain, out, writer):
         steps.step_local(
             points,
             index,
-            out.proximity_graph(),
+            out.graph.proximity_graph,
             d,
             opts.local_correction,
             opts.local_chunk_size,

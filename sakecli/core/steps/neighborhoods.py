@@ -17,11 +17,11 @@ def step_neighborhoods(graph, K, pad_small=False):
 
 def compute_neighborhoods(chain, out):
     """Geodesic K-neighborhoods of the graph's points; (datasets, attrs) of the neighborhoods schema."""
-    graph = out.proximity_graph()
+    graph = out.graph.proximity_graph
     if graph.shape[0] >= LARGE:
         chain.report.log(f"  bounded Dijkstra from {graph.shape[0]} points (K = {out.K})")
     res = steps.step_neighborhoods(graph, out.K, pad_small=chain.opts.graph_components == "each")
-    small = steps.small_components(res["index"], out.graph["labels"], out.K)
+    small = steps.small_components(res["index"], out.graph.labels, out.K)
     if small:
         chain.report.warn(policy.small_components_warning(small, out.K))
     return res, {"K": out.K}

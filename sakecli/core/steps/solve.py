@@ -266,10 +266,10 @@ def compute_solve(chain, out, writer=None):
     """
     opts, report = chain.opts, chain.report
     a = out.assemble
-    Q = sp.csr_matrix((a["data"], a["indices"], a["indptr"]), shape=tuple(a["shape"]))
+    Q = sp.csr_matrix((a.data, a.indices, a.indptr), shape=tuple(a.shape))
     loc = out.local
-    index = out.neighborhoods["index"]
-    labels = out.graph["labels"]
+    index = out.neighborhoods.index
+    labels = out.graph.labels
     v0 = None
     if opts.solve_warm_start and labels.max() == 0:
         v0 = chain.store.warm_start(Q.shape[0])
@@ -279,8 +279,8 @@ def compute_solve(chain, out, writer=None):
     res = steps.step_solve_components(
         Q,
         index,
-        loc["Y"],
-        loc["basis"],
+        loc.Y,
+        loc.basis,
         opts.dim,
         labels,
         rescale=opts.solve_rescale,
@@ -290,7 +290,7 @@ def compute_solve(chain, out, writer=None):
         modes=opts.solve_modes,
         method=opts.solve_method,
         progress=report.solver_progress(),
-        mds_residual=loc["mds_residual"],
+        mds_residual=loc.mds_residual,
     )
     failures = res["check"]["failures"]
     attrs = {
@@ -301,7 +301,7 @@ def compute_solve(chain, out, writer=None):
         "modes": int(res["eigenvalues"].size),
         "spectral_gap": res["spectral_gap"],
         "selected_modes": res["selected"],
-        "mean_mds_residual": float(loc["mds_residual"].mean()),
+        "mean_mds_residual": float(loc.mds_residual.mean()),
         "mean_relative_position_error": float(res["relative_position_error"].mean()),
         **steps.check_attrs(res["check"]),
         "suggested_neighbors": chain.suggested_neighbors(out) if failures else [],
@@ -312,8 +312,8 @@ def compute_solve(chain, out, writer=None):
         for name, value in spectral.items():
             writer.put(name, value)
         return {**attrs, **place_from_landmarks(chain, out, res, writer)}
-    inverse = out.graph["inverse"]
-    outlier = out.graph["outlier"].astype(bool) if "outlier" in out.graph.datasets else np.zeros(inverse.size, bool)
+    inverse = out.graph.inverse
+    outlier = out.graph.outlier.astype(bool) if out.graph.has("outlier") else np.zeros(inverse.size, bool)
     # input rows that get a coordinate: all unless graph.components: largest (the outliers' by their own)
     rows = np.flatnonzero((inverse >= 0) | outlier)
     embedded = inverse[rows] >= 0
@@ -322,7 +322,7 @@ def compute_solve(chain, out, writer=None):
         "Z": res["Z"][inverse],
         "input_rows": rows,
         **spectral,
-        "mds_residual": loc["mds_residual"][inverse],
+        "mds_residual": loc.mds_residual[inverse],
         "relative_position_error": res["relative_position_error"][inverse],
         "distortion": res["check"]["per_point_distortion"][inverse],
     }
@@ -330,7 +330,7 @@ def compute_solve(chain, out, writer=None):
         apart = rows[~embedded]
         for name in ("Z", "mds_residual", "relative_position_error", "distortion"):
             datasets[name][~embedded] = np.nan
-        if out.graph.attrs.get("outliers", "place") == "place":  # graph.outliers, as the graph step saw it
+        if (out.graph.outliers or "place") == "place":  # graph.outliers, as the graph step saw it
             placed = place_outliers(chain, out, res["Z"], apart)
             datasets["Z"][~embedded], datasets["mds_residual"][~embedded] = placed["Z"], placed["mds_residual"]
         attrs["n_outliers"] = int(apart.size)
@@ -351,11 +351,11 @@ def place_outliers(chain, out, Z, rows):
     fit of its nearest points first (at least :func:`sakecli.core.denoise.min_patch` of them: placed as
     given, the sparse-noise roll's flagged points raised its affine_error from 5.3e-4 to 1.7e-3)."""
     opts = chain.opts
-    points = out.points(chain.X)
+    points = out.graph.points(chain.X)
     return _transform.transform_points(
         chain.X[rows],
         points,
-        out.proximity_graph(),
+        out.graph.proximity_graph,
         Z,
         _graph.NearestIndex(points, opts.graph_algorithm),
         out.k,
@@ -364,7 +364,7 @@ def place_outliers(chain, out, Z, rows):
         opts.local_correction,
         opts.local_chunk_size,
         smooth=opts.local_smooth,
-        patch=max(int(out.graph.attrs.get("placement_patch", 0)), _denoise.min_patch(opts.dim)),
+        patch=max(int(out.graph.placement_patch or 0), _denoise.min_patch(opts.dim)),
     )
 
 
@@ -389,7 +389,7 @@ def place_from_landmarks(chain, out, res, writer):
     """
     opts, X, rows = chain.opts, chain.X, out.landmark_rows
     n, Z_landmarks = X.shape[0], res["Z"]
-    inverse = out.graph["inverse"]  # the distinct landmark of each landmark row (-1: left out, an outlier)
+    inverse = out.graph.inverse  # the distinct landmark of each landmark row (-1: left out, an outlier)
     solved = inverse >= 0
     on_landmarks = {
         "relative_position_error": np.where(solved, res["relative_position_error"][inverse], np.nan),
@@ -451,8 +451,8 @@ def place_from_landmarks(chain, out, res, writer):
         if row_store is not None:
             row_store.remove()
     attrs = {"landmarks": int(rows.size), "n_snapped": snapped[0]}
-    if "outlier" in out.graph.datasets and out.graph["outlier"].any():
-        attrs["n_outliers"] = int(out.graph["outlier"].sum())  # landmarks left out of the solve, then placed
+    if out.graph.has("outlier") and out.graph.outlier.any():
+        attrs["n_outliers"] = int(out.graph.outlier.sum())  # landmarks left out of the solve, then placed
     if truth is not None:  # from the rows as written, in chunks
 
         def read(start, stop):
