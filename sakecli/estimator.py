@@ -15,7 +15,6 @@ from .core import embed as _embed
 from .core import policy, steps
 from .core import precomputed as _precomputed
 from .core import transform as _transform
-from .core.embed_precomputed import embed_precomputed
 from .core.graph import choose_knn_algorithm, merge_duplicates
 from .core.kernels.jit import announce_first_compile
 from .errors import DataError, SakeError, SakeWarning
@@ -31,13 +30,6 @@ except ImportError:  # pragma: no cover
 METRICS = _params.METRICS
 #: sparse input with coordinates is densified up to this many bytes (the local stage needs Gram blocks)
 SPARSE_DENSE_MAX_BYTES = policy.GLOBAL_GRAM_MAX_BYTES
-#: median relative edge-length error above which a precomputed-graph embedding is reported as folded.
-#: Measured on kNN distance graphs (S-curve n = 1500 k = 12, Swiss roll n = 1500 k = 10, flat patch
-#: n = 800 k = 10): SAKE from the graph 0.020 / 0.030 / 0.029 (affine_error 0.013 / 0.018 / 0.020),
-#: Isomap on the same graph 0.090 / 0.109 / 0.073 (affine_error 0.016 / 0.027 / 0.025); the S-curve
-#: collapsed onto a curve by the plain lowest eigenvectors of Q (the solver before the normalized
-#: eigenproblem) 0.26 (affine_error 0.23).
-PRECOMPUTED_STRETCH_WARNING = 0.12
 
 
 @contextlib.contextmanager
@@ -288,16 +280,9 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         """
         with _estimator_errors():  # the rules between parameters, shared with the config (sakecli/params.py)
             _params.check_settings(self._settings())
-        if self.metric == "precomputed" and self.landmarks not in ("auto", "none"):
-            raise ValueError(
-                f"landmarks = {self.landmarks} needs point coordinates; with metric='precomputed' set landmarks='none'"
-            )
         announce_first_compile()  # one line on stderr if this process compiles a kernel (a cold numba cache)
         with _estimator_errors():
-            if self.metric == "precomputed":
-                self._fit_precomputed(X)
-            else:
-                self._fit_points(X)
+            self._fit(X)
         self._n_features_out = self.n_components
         return self
 
@@ -313,13 +298,15 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
             )
         return X.toarray()
 
-    def _fit_points(self, X):
+    def _fit(self, X):
         X = _validate_data(self, X, accept_sparse="csr", dtype=[np.float64, np.float32], ensure_min_samples=2)
-        X = self._dense_points(X)
-        _params.check_settings(self._settings(), n=merge_duplicates(X)[0].size, D=X.shape[1])
+        precomputed = self.metric == "precomputed"
+        if not precomputed:  # (a distance graph's distinct rows are counted by its graph step)
+            X = self._dense_points(X)
+            _params.check_settings(self._settings(), n=merge_duplicates(X)[0].size, D=X.shape[1])
         emb = _embed.embed_points(X, self._options())  # the chain and its policy (core/embed.py)
         g, nb, sol = emb.graph, emb.neighborhoods, emb.solve
-        self.noise_level_ = float(g.noise_level)
+        self.noise_level_ = None if precomputed else float(g.noise_level)
         self.noise_sigma_, self.denoise_patch_ = float(g.noise_sigma), int(g.denoise_patch)
         self.placement_patch_ = int(g.placement_patch)
         self.tried_neighbors_ = emb.tried
@@ -356,6 +343,9 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         )
         self.landmark_rows_ = emb.landmark_rows
         self.n_neighbors_, self.n_geodesic_neighbors_ = emb.k, emb.K
+        if precomputed:
+            self._fit_graph_only(g, sol)
+            return
         self.fit_points_ = g.points(X)
         self._principal = (g.principal_mean, g.principal_basis) if g.has("principal_basis") else None
         self.nbrs_ = NearestNeighbors(algorithm=choose_knn_algorithm(X.shape[1], self.neighbors_algorithm)).fit(
@@ -365,15 +355,22 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
         # fitted coordinate by equality (core/transform.py)
         self._known_rows = X if emb.landmark_rows is not None or g.has("denoised") else None
 
+    def _fit_graph_only(self, g, sol):
+        """What a fit of a distance graph has instead of points: how far it stretches the graph's edges."""
+        self._distinct_of_row = g.inverse
+        self.edge_stretch_ = float(sol.edge_stretch)
+        folded = policy.folded_graph_warning(self.edge_stretch_)
+        if folded:
+            _warn(folded)
+        self.fit_points_ = None
+        self.nbrs_ = None
+        self._known_rows, self._principal = None, None
+
     def _options(self):
         """The :class:`sakecli.params.EmbedOptions` of the parameters."""
         values = {key: value for key, value in self._settings().items() if key in _params.OPTION_KEYS}
         values.update({"solve.seed": self._seed(), "solve.tol": float(self.tol)})
         return _params.EmbedOptions.from_values(values)
-
-    def _solve_options(self):
-        """Keyword arguments of :func:`sakecli.core.embed_precomputed.embed_precomputed`'s solve."""
-        return {"rescale": self.rescale, "seed": self._seed(), "tol": float(self.tol), "modes": self.modes}
 
     def _store(
         self,
@@ -422,56 +419,6 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
 
     def _seed(self):
         return 0 if self.random_state is None else int(self.random_state)
-
-    def _fit_precomputed(self, X):
-        X = _validate_data(self, X, accept_sparse="csr", dtype=[np.float64, np.float32], ensure_min_samples=2)
-        out = embed_precomputed(
-            X,
-            self.n_components,
-            self.n_neighbors,
-            self.n_geodesic_neighbors,
-            self.components,
-            self.chunk_size,
-            **self._solve_options(),
-        )
-        G, labels, sizes, res, loc = out["graph"], out["labels"], out["component_sizes"], out["solve"], out["local"]
-        k_shown, K = out["k"], out["K"]
-        self._report_components(k_shown, sizes)
-        self._report_small(out["neighborhoods"]["index"], labels, K)
-        inverse, unique_rows = out["inverse"], out["unique_rows"]
-        self.noise_level_ = None
-        self.noise_sigma_, self.denoise_patch_, self.placement_patch_ = float("nan"), 0, 0
-        check = {key: value for key, value in res["check"].items() if key != "per_point_distortion"}
-        self._store(
-            res["Z"][inverse],
-            res["eigenvalues"],
-            check,
-            res["spectral_gap"],
-            loc["mds_residual"][inverse],
-            res["relative_position_error"][inverse],
-            res["check"]["per_point_distortion"][inverse],
-            G,
-            unique_rows,
-            sizes,
-            labels[inverse],
-        )
-        self.tried_neighbors_ = [(k_shown, K, list(res["check"]["failures"]))]  # one pair: the graph's own
-        self._distinct_of_row = inverse
-        self.edge_stretch_ = out["edge_stretch"]
-        if self.edge_stretch_ > PRECOMPUTED_STRETCH_WARNING:
-            _warn(
-                f"the embedding folds the precomputed graph: its edges are {100 * self.edge_stretch_:.0f}% "
-                f"longer or shorter than the given distances (median); with distances only the local "
-                f"unfoldings are biased. Fit the coordinates instead when you have them, or compare with "
-                f"sklearn.manifold.Isomap on the same graph"
-            )
-        self.n_neighbors_ = k_shown
-        self.n_geodesic_neighbors_ = K
-        self.fit_points_ = None
-        self.nbrs_ = None
-        self.landmark_rows_ = None
-        self.outliers_ = np.zeros(X.shape[0], bool)  # not looked for in a distance graph
-        self._known_rows, self._principal = None, None
 
     def fit_transform(self, X, y=None):
         """Fit and return the embedding (n_samples, n_components)."""

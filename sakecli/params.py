@@ -99,6 +99,18 @@ PARAMS = (
         doc="proximity-graph valence (default from the data's noise level: max(8, 4*dim) clean, max(15, 4*dim) noisy)",
     ),
     Param(
+        "graph.metric",
+        "metric",
+        "str",
+        "euclidean",
+        options=METRICS,
+        doc="what the data are: euclidean (one point a row) or precomputed (an n x n distance graph: a sparse "
+        "matrix in a .npz file (scipy.sparse.save_npz) whose stored entries are edge lengths, or a square .npy "
+        "of every pairwise distance, of which the graph.k nearest a row are kept); with precomputed, "
+        "graph.denoise, graph.outliers and graph.algorithm do not apply, and the solve takes the dim lowest "
+        "modes unless solve.modes says otherwise",
+    ),
+    Param(
         "graph.algorithm",
         "neighbors_algorithm",
         "str",
@@ -227,7 +239,6 @@ PARAMS = (
         doc="dask: address of a running scheduler (tcp://host:8786, tls://host:port or host:port) instead of a "
         "LocalCluster",
     ),
-    Param(None, "metric", "str", "euclidean", options=METRICS),
 )
 
 BY_KEY = {p.key: p for p in PARAMS if p.key is not None}
@@ -305,6 +316,18 @@ def check_settings(values, n=None, D=None):
     """
     d = values.get("dim", BY_KEY["dim"].default)
     k, K, modes = (values.get(key) for key in ("graph.k", "neighborhoods.K", "solve.modes"))
+    if values.get("graph.metric") == "precomputed":
+        landmarks = values.get("solve.landmarks", BY_KEY["solve.landmarks"].default)
+        if landmarks not in ("auto", "none"):
+            raise ParameterError(
+                f"{{solve.landmarks}} = {landmarks} needs point coordinates; with {{graph.metric}} = "
+                f"'precomputed' set {{solve.landmarks}} to 'none'"
+            )
+        if values.get("graph.components") == "largest":
+            raise ParameterError(
+                "{graph.components} = 'largest' needs point coordinates; with {graph.metric} = 'precomputed' "
+                "set it to 'each' or 'refuse'"
+            )
     if K is not None:
         check_neighborhood_size(K, d)
     if modes is not None and modes < d:

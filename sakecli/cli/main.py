@@ -116,6 +116,8 @@ def print_summary(run):
             f"solve, their rows of Z {OUTLIER_ROWS[run.load('graph').outliers or 'place']} (graph.outliers; graph.h5 "
             f"'outlier')"
         )
+    if sol.has("edge_stretch"):
+        lines.append(f"edge_stretch   {sol.edge_stretch:.3e}  (median relative change of the distance graph's edges)")
     for key in ("affine_error", "rigid_error"):
         if sol.has(key):
             lines.append(f"{key:14s} {getattr(sol, key):.3e}")
@@ -204,9 +206,14 @@ def run(config, quiet, overrides, force, verify, scheduler):
 
 def warn_about_result(sol, suggest=True):
     """The self-check's failures of an embedding (its solve result) on stderr: never silenced by --quiet."""
+    from ..core.policy import folded_graph_warning
+
     failures = sol.check_failures or []
     for failure in failures:
         click.echo(f"warning: {failure}", err=True)
+    folded = folded_graph_warning(sol.edge_stretch) if sol.has("edge_stretch") else None
+    if folded:
+        click.echo(f"warning: {folded}", err=True)
     if failures:
         pairs = (sol.suggested_neighbors or []) if suggest else []
         tries = " or ".join(f"--set graph.k={k} --set neighborhoods.K={K}" for k, K in pairs)

@@ -102,7 +102,9 @@ def embed_points(
 
     Parameters
     ----------
-    X : (n, D) array or memory map
+    X : (n, D) array or memory map; with ``opts.graph_metric == 'precomputed'`` an (n, n) distance graph
+        (a sparse matrix whose stored entries are edge lengths, or a dense array of every pair;
+        :mod:`sakecli.core.steps.precomputed`)
     opts : :class:`sakecli.params.EmbedOptions` (any object with its attributes)
     store : the store the steps run in (default: a :class:`MemoryStore`)
     engine : where the chunked work runs (:mod:`sakecli.run.engine`); default this process
@@ -120,7 +122,7 @@ def embed_points(
     """
     store = MemoryStore() if store is None else store
     report = Silent() if report is None else report
-    count = _landmarks.resolve_landmarks(opts.solve_landmarks, X.shape[0], opts.dim)
+    count = _landmarks.landmark_count(opts, X.shape[0])
     if count is not None:
         report.log(
             f"  landmark mode: {count} of {X.shape[0]} points embedded, the others placed from them (solve.landmarks)"
@@ -206,6 +208,7 @@ class _Chain:
             "graph",
             {
                 "dim": opts.dim,
+                "graph.metric": opts.graph_metric,
                 "graph.k": k_set,
                 "graph.algorithm": opts.graph_algorithm,
                 "graph.components": opts.graph_components,
@@ -231,7 +234,7 @@ class _Chain:
     def _later_steps(self, out):
         """(name, params, compute, streamed) of the steps after the graph."""
         opts = self.opts
-        modes = policy.default_modes(opts.dim) if opts.solve_modes is None else opts.solve_modes
+        modes = policy.default_modes(opts.dim, out.graph.precomputed) if opts.solve_modes is None else opts.solve_modes
         method = opts.solve_method
         if method == "auto":
             from .solve import cholmod_available

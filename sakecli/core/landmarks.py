@@ -509,13 +509,20 @@ def placed_digest(placed):
     return h.hexdigest()
 
 
+def landmark_count(opts, n):
+    """The landmarks of n input rows under ``opts`` (None: the full solve, always for a distance graph)."""
+    if opts.graph_metric == "precomputed":  # no coordinates to select or place from
+        return None
+    return resolve_landmarks(opts.solve_landmarks, n, opts.dim)
+
+
 def landmark_rows(X, opts, memo=None):
     """The rows of X the landmark solve embeds (:mod:`sakecli.core.landmarks`), or None for the full solve.
 
     ``memo`` (a dict, optional) keeps the selection for the count: a front end that checks its settings,
     or its artifacts' freshness, before it embeds the same X passes the same dict and selects once.
     """
-    count = resolve_landmarks(opts.solve_landmarks, X.shape[0], opts.dim)
+    count = landmark_count(opts, X.shape[0])
     if count is None:
         return None
     if memo is not None and count in memo:

@@ -313,9 +313,10 @@ def selection_ambiguity(metric_spectrum, d):
     return float(max(metric_spectrum[d], 0.0) / metric_spectrum[d - 1])
 
 
-def default_modes(d):
-    """Eigenvectors searched for the embedding subspace: d + 2 (see :func:`sakecli.core.steps.step_solve`)."""
-    return d + 2
+def default_modes(d, precomputed=False):
+    """Eigenvectors searched for the embedding subspace: d + 2 (see :func:`sakecli.core.steps.step_solve`);
+    of a precomputed distance graph the paper's d lowest (:mod:`sakecli.core.precomputed`)."""
+    return d if precomputed else d + 2
 
 
 def spectral_gap(values, d):
@@ -352,3 +353,24 @@ def spectral_failures_reported(spectral_check):
 LARGE = 50000
 #: the local step says what it costs when its estimate (core.local.local_cpu_seconds) is above this
 LONG_LOCAL_SECONDS = 600
+
+
+#: median relative edge-length error above which a precomputed-graph embedding is reported as folded.
+#: Measured on kNN distance graphs (S-curve n = 1500 k = 12, Swiss roll n = 1500 k = 10, flat patch
+#: n = 800 k = 10): SAKE from the graph 0.020 / 0.030 / 0.029 (affine_error 0.013 / 0.018 / 0.020),
+#: Isomap on the same graph 0.090 / 0.109 / 0.073 (affine_error 0.016 / 0.027 / 0.025); the S-curve
+#: collapsed onto a curve by the plain lowest eigenvectors of Q (the solver before the normalized
+#: eigenproblem) 0.26 (affine_error 0.23).
+PRECOMPUTED_STRETCH_WARNING = 0.12
+
+
+def folded_graph_warning(edge_stretch):
+    """The warning about an embedding of a precomputed graph that stretches its edges by more than
+    :data:`PRECOMPUTED_STRETCH_WARNING` (median), or None."""
+    if not edge_stretch > PRECOMPUTED_STRETCH_WARNING:
+        return None
+    return (
+        f"the embedding folds the precomputed graph: its edges are {100 * edge_stretch:.0f}% longer or shorter "
+        f"than the given distances (median); with distances only the local unfoldings are biased. Fit the "
+        f"coordinates instead when you have them, or compare with sklearn.manifold.Isomap on the same graph"
+    )

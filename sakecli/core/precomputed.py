@@ -301,9 +301,12 @@ def local_geometry_from_graph(members, graph, d):
     return local_geometry(edge_gram_blocks(members, graph), members, graph, d, correction=False)
 
 
-def step_local_precomputed(index, graph, d, chunk_size=4096):
-    """:func:`local_geometry_from_graph` over all neighborhoods, in chunks (:func:`local.local_in_chunks`)."""
-    return local_in_chunks(index, d, lambda members: local_geometry_from_graph(members, graph, d), chunk_size)
+def step_local_precomputed(index, graph, d, chunk_size=4096, progress=None, sink=None):
+    """:func:`local_geometry_from_graph` over all neighborhoods, in chunks (:func:`local.local_in_chunks`;
+    ``progress`` and ``sink`` are its own)."""
+    return local_in_chunks(
+        index, d, lambda members: local_geometry_from_graph(members, graph, d), chunk_size, progress, sink
+    )
 
 
 #: landmarks of the geodesic start (:func:`geodesic_start`), one Dijkstra run each.  The finish sets the

@@ -408,11 +408,16 @@ def _load_file(cfg, min_points=2, lazy=False):
         X, U, names = _load_h5(path, cfg, lazy)
     elif ext == ".mat":
         X, U, names = _load_mat(path, cfg)
+    elif ext == ".npz":
+        X = load_distance_graph(path, min_points)
     else:
         raise DataError(
-            f"data file '{path}' has an unknown extension '{ext}'; use .npy, .csv, .h5/.hdf5, .zarr or .mat"
+            f"data file '{path}' has an unknown extension '{ext}'; use .npy, .csv, .h5/.hdf5, .zarr, .mat, or .npz "
+            f"(a sparse distance graph, with graph.metric: precomputed)"
         )
     what = f"data file '{path}'"
+    if ext == ".npz":
+        return Dataset(X, None, [], data_fingerprint(cfg), f"distance graph {path}", None)
     X = check_source(X, what, min_points) if isinstance(X, RowSource) else check_points(X, what, min_points)
     if U is not None:
         checked = check_truth_source if isinstance(U, RowSource) else check_truth
@@ -424,6 +429,30 @@ def _load_file(cfg, min_points=2, lazy=False):
         )
     source = X if isinstance(X, RowSource) else _row_source(path, ext, cfg, X)
     return Dataset(X, U, names, data_fingerprint(cfg), f"file {path}", source)
+
+
+def load_distance_graph(path, min_points=2):
+    """The (n, n) sparse distance graph of a .npz file written by ``scipy.sparse.save_npz``, as CSR.
+
+    Its stored entries are edge lengths (their values are checked where the graph is built,
+    :func:`sakecli.core.precomputed.distance_graph`).
+    """
+    import scipy.sparse as sp
+
+    try:
+        A = sp.load_npz(path)
+    except (OSError, ValueError, KeyError, EOFError):
+        raise DataError(
+            f"cannot read '{path}' as a sparse matrix: a distance graph is read from the .npz file that "
+            f"scipy.sparse.save_npz writes"
+        ) from None
+    if A.ndim != 2 or A.shape[0] != A.shape[1]:
+        raise DataError(f"the distance graph in '{path}' must be square (n x n), got shape {A.shape}")
+    if A.shape[0] < min_points:
+        raise DataError(f"the distance graph in '{path}' has {A.shape[0]} rows; at least {min_points} are needed")
+    if A.dtype.kind not in "fiu":
+        raise DataError(f"the distance graph in '{path}' holds {A.dtype} values, not real distances")
+    return sp.csr_matrix(A, dtype=np.float64)
 
 
 def _row_source(path, ext, cfg, X):

@@ -15,7 +15,7 @@ import numpy as np
 
 from .._version import __version__
 from ..core.graph import merge_duplicates
-from ..core.landmarks import resolve_landmarks
+from ..core.landmarks import landmark_count
 from ..core.steps import STEP, STEP_NAMES, Step
 from ..errors import ArtifactError, DataError, SakeError
 from ..io.digest import file_digest
@@ -330,10 +330,7 @@ class ArtifactStore(CheckpointStore):
     def dataset(self):
         if self._dataset is None:
             ds = load_data(self.cfg["data"], lazy=None)  # a large point file stays in it (sakecli/io/sources.py)
-            if (
-                is_source(ds.X)
-                and resolve_landmarks(self.cfg["solve"]["landmarks"], ds.X.shape[0], self.cfg["dim"]) is None
-            ):
+            if is_source(ds.X) and landmark_count(self.options(), ds.X.shape[0]) is None:
                 ds.X = np.asarray(ds.X)  # the full solve holds every point
             self._dataset = ds
             self._fingerprint = self._dataset.fingerprint
@@ -398,6 +395,10 @@ class ArtifactStore(CheckpointStore):
             require_dask()  # before the data are read: a missing extra is said first
         X = self.dataset().X
         self.check_truth_width()
+        if self.check_distance_graph(X):
+            check_settings(config_values(self.cfg), n=X.shape[0])
+            self.check_targets()
+            return
         rows = landmark_rows(X, self.options(), self.landmark_memo)
         if rows is not None and self.cfg["graph"]["components"] == "largest":
             raise DataError(
@@ -411,6 +412,33 @@ class ArtifactStore(CheckpointStore):
         if self.cfg["engine"]["scheduler"]:
             check_scheduler(self.cfg["engine"]["scheduler"])  # a Dask scheduler answers, or exit 2 now
         self.check_targets()
+
+    def check_distance_graph(self, X):
+        """True when the data are a distance graph (``graph.metric: precomputed``); refuse data that are
+        not one under that metric, and a sparse matrix under the other."""
+        import scipy.sparse as sp
+
+        data, precomputed = self.cfg["data"], self.cfg["graph"]["metric"] == "precomputed"
+        if sp.issparse(X) and not precomputed:
+            raise DataError(
+                f"'{data.get('path')}' is a sparse matrix: a distance graph, not points; set graph.metric: "
+                f"precomputed to embed it"
+            )
+        if not precomputed:
+            return False
+        if data.get("generator") or data.get("images"):
+            raise DataError(
+                "graph.metric: precomputed embeds a distance graph from data.path (a sparse .npz written by "
+                "scipy.sparse.save_npz, or a square .npy, .h5 or .mat of every pairwise distance), not the "
+                f"points of {'data.generator' if data.get('generator') else 'data.images'}; set graph.metric: "
+                f"euclidean, or give the distances in data.path"
+            )
+        if X.shape[0] != X.shape[1]:
+            raise DataError(
+                f"graph.metric: precomputed needs an n x n matrix of distances; '{data.get('path')}' holds "
+                f"{X.shape[0]} x {X.shape[1]}: set graph.metric: euclidean to embed its rows as points"
+            )
+        return True
 
     def check_truth_width(self):
         """Refuse a ground truth the config names (``data.truth``) whose columns are not ``dim``: its

@@ -75,6 +75,12 @@ def fitted(run):
             f"the fitted embedding of this config is {state} ({reason}); run `sake run CONFIG` before `sake transform`"
         )
     g = run.load("graph")
+    if g.precomputed:
+        raise DataError(
+            "sake transform places new points by their coordinates, and this run embedded a distance graph "
+            "(graph.metric: precomputed); place new rows from their distances to the training rows with "
+            "sakecli.SAKE(metric='precomputed').fit(...).transform(...)"
+        )
     nb = run.load("neighborhoods")
     emb = run.load("solve")
     rows = g.unique_rows

@@ -211,7 +211,7 @@ def test_the_retry_reuses_the_projection_instead_of_projecting_again(monkeypatch
     first = chain.attempt((None, None), stop_after="graph")
     other = chain.attempt((12, None), stop_after="graph")
     assert len(calls) == 1 and other.k == 12
-    assert np.array_equal(first.graph["denoised"], other.graph["denoised"])
+    assert np.array_equal(first.graph.denoised, other.graph.denoised)
 
 
 def test_the_debiased_projection_of_a_noisy_cylinder_shrinks_it_less(rng):

@@ -187,8 +187,8 @@ def test_the_core_imports_nothing_above_it_and_no_module_imports_itself_back():
 
 def test_the_chain_is_written_out_only_in_core_embed():
     steps = re.compile(r"\bstep_(graph|neighborhoods|local|assemble|solve(_components)?)\(|steps\._")
-    # the chain; the Q test; the storeless chain of metric='precomputed' (and the steps themselves, core/steps/)
-    allowed = {"core/embed.py", "core/dimension.py", "core/embed_precomputed.py"}
+    # the chain; the Q test (and the steps themselves, core/steps/, a distance graph's too)
+    allowed = {"core/embed.py", "core/dimension.py"}
     found = []
     for folder, _, files in os.walk(PACKAGE):
         for f in files:

@@ -349,6 +349,8 @@ BASE = {
     "h5": {"data": {"path": "a.h5", "dataset": "X", "truth": "U"}, "graph": {"k": 10}, "neighborhoods": {"K": 14}},
     "mat": {"data": {"path": "a.mat", "variable": "X"}, "graph": {"k": 10}, "neighborhoods": {"K": 14}},
     "images": {"data": {"images": "imgs"}, "graph": {"k": 10}, "neighborhoods": {"K": 14}},
+    # a square matrix of distances: rows of points (euclidean) or a distance graph (precomputed)
+    "square": {"data": {"path": "d.npy"}, "graph": {"k": 10}, "neighborhoods": {"K": 14}},
 }
 
 #: result-changing config key -> (base, new value as YAML, the first stage it changes), written out independently
@@ -365,6 +367,7 @@ CHANGES = {
     "data.seed": ("generator", "1", "graph"),
     "data.noise": ("generator", "0.01", "graph"),
     "dim": ("generator", "1", "graph"),
+    "graph.metric": ("square", "precomputed", "graph"),
     "graph.k": ("generator", "11", "graph"),
     "graph.algorithm": ("generator", "brute", "graph"),
     "graph.components": ("generator", "largest", "graph"),
@@ -397,6 +400,9 @@ def full_runs(tmp_path_factory):
         elif name == "images":
             _image_folder(folder / "imgs", 0)
             _image_folder(folder / "imgs2", 1)
+        elif name == "square":
+            X = swiss_roll(300, seed=0, height=5.0)[0]
+            np.save(folder / "d.npy", np.linalg.norm(X[:, None] - X[None], axis=2))
         cwd = os.getcwd()
         os.chdir(folder)
         try:

@@ -1,4 +1,5 @@
-"""The steps of the embedding, declared once; one module a step: graph, neighborhoods, local, assemble, solve.
+"""The steps of the embedding, declared once; one module a step: graph, neighborhoods, local, assemble, solve
+(and precomputed, the graph and solve of a distance graph).
 
 :data:`STEPS` is the one table of the steps (a stage each of `sake run`): what each reads, the config
 keys its result depends on, the modules whose source is its code fingerprint, its artifact schema, its
@@ -71,6 +72,7 @@ STEPS = (
         DATA_KEYS
         + (
             "dim",
+            "graph.metric",
             "graph.k",
             "graph.algorithm",
             "graph.components",
@@ -85,6 +87,8 @@ STEPS = (
             "sakecli.core.kernels.denoise",
             "sakecli.core.local",
             "sakecli.core.steps.graph",
+            "sakecli.core.steps.precomputed",
+            "sakecli.core.precomputed",
             "sakecli.core.steps.results",
             "sakecli.core.neighborhoods",
             "sakecli.core.policy",
@@ -123,6 +127,7 @@ STEPS = (
             "sakecli.core.kernels.local",
             "sakecli.core.native",
             "sakecli.core.steps.local",
+            "sakecli.core.precomputed",
             "sakecli.core.steps.results",
             "sakecli.core.landmarks",
             "sakecli.core.neighborhoods",
@@ -158,6 +163,7 @@ STEPS = (
             "sakecli.core.selfcheck",
             "sakecli.core.quality",
             "sakecli.core.steps.solve",
+            "sakecli.core.steps.precomputed",
             "sakecli.core.steps.results",
             "sakecli.core.graph",
             "sakecli.core.policy",
@@ -216,6 +222,8 @@ _FUNCTIONS = {
     "PROBE_SWEEPS": "solve",
     "METRIC_GAP": "solve",
     "COMPONENT_GAP": "solve",
+    "compute_graph_precomputed": "precomputed",
+    "solve_precomputed": "precomputed",
     "RESULTS": "results",
     "GraphResult": "results",
     "NeighborhoodsResult": "results",

@@ -175,6 +175,8 @@ def compute_graph(chain, k, K):
 
     Returns (datasets, attrs) of the graph schema.
     """
+    if chain.opts.graph_metric == "precomputed":  # a distance graph, not points
+        return steps.compute_graph_precomputed(chain, k, K)
     opts, report = chain.opts, chain.report
     X, d = chain.points, opts.dim
     if X.shape[0] >= LARGE:

@@ -12,6 +12,7 @@ from ..errors import ParameterError
 from ..local import LocalProblem, local_cpu_seconds, neighborhoods_per_call, unfold_chunk
 from ..neighborhoods import check_neighborhood_size
 from ..policy import LONG_LOCAL_SECONDS, use_global_gram
+from ..precomputed import step_local_precomputed
 
 
 def step_local(
@@ -80,8 +81,12 @@ def compute_local(chain, out, writer):
             f"neighbourhoods of K + 1 = {m} points; a smaller neighborhoods.K costs far less "
             f"(the default here is {out.graph.default_K})"
         )
-    points = out.graph.points(chain.X) if gram is None else None
-    if gram is None and getattr(chain.engine, "distributed", False):
+    points = out.graph.points(chain.X) if gram is None and not out.graph.precomputed else None
+    if out.graph.precomputed:  # unfolded from the graph's own distances (core/precomputed.py), in this process
+        step_local_precomputed(
+            index, out.graph.proximity_graph, d, opts.local_chunk_size, report.progress("local"), sink
+        )
+    elif gram is None and getattr(chain.engine, "distributed", False):
         # the neighbourhoods as chunked tasks (a precomputed Gram matrix stays here: it is n x n)
         problem = LocalProblem(points, out.graph.proximity_graph, d, opts.local_correction, opts.local_smooth)
         check_neighborhood_size(m - 1, d)

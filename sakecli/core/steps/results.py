@@ -167,8 +167,8 @@ class GraphResult(Result):
         "int", "n", "the distinct point of each input row (-1: dropped, graph.components: largest, or an outlier)"
     )
     labels: np.ndarray = dataset("int", "m", "component of each distinct point (0 = the largest)")
-    knn_indices: np.ndarray = dataset("int", "m k", "k nearest neighbours")
-    knn_distances: np.ndarray = dataset("float", "m k", "their distances")
+    knn_indices: np.ndarray = dataset("int", "m k", "k nearest neighbours (none of a precomputed graph)", optional=True)
+    knn_distances: np.ndarray = dataset("float", "m k", "their distances", optional=True)
     graph_indptr: np.ndarray = dataset("int", "m+1", "symmetric proximity graph, CSR")
     graph_indices: np.ndarray = dataset("int", "e", "symmetric proximity graph, CSR")
     graph_data: np.ndarray = dataset("float", "e", "symmetric proximity graph, CSR: edge lengths")
@@ -219,6 +219,12 @@ class GraphResult(Result):
     outliers: str = attr(
         "graph.outliers: what the solve makes of their rows (place, nan; keep: none found)", optional=True
     )
+    metric: str = attr("graph.metric: 'precomputed' when the data were a distance graph", optional=True)
+
+    @property
+    def precomputed(self):
+        """Whether the data were a distance graph (``graph.metric: precomputed``), not points."""
+        return self.metric == "precomputed"
 
     @functools.cached_property
     def noisy(self):
@@ -319,3 +325,6 @@ class SolveResult(Result):
     landmarks: int = attr("landmark mode: number of landmarks", optional=True)
     n_snapped: int = attr("landmark mode: rows placed at a landmark they equal", optional=True)
     n_outliers: int = attr("rows left out of the solve as outliers, placed or NaN (graph.outliers)", optional=True)
+    edge_stretch: float = attr(
+        "a precomputed graph: median relative change of its edge lengths in Z (core/precomputed.py)", optional=True
+    )

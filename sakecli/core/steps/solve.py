@@ -276,22 +276,26 @@ def compute_solve(chain, out, writer=None):
         if v0 is not None:
             report.log("  eigensolver started from the previous embedding")
     report.log(f"  factorizing Q ({Q.shape[0]} x {Q.shape[0]}, {Q.nnz} nonzeros)")
-    res = steps.step_solve_components(
-        Q,
-        index,
-        loc.Y,
-        loc.basis,
-        opts.dim,
-        labels,
-        rescale=opts.solve_rescale,
-        seed=opts.solve_seed,
-        tol=opts.solve_tol,
-        v0=v0,
-        modes=opts.solve_modes,
-        method=opts.solve_method,
-        progress=report.solver_progress(),
-        mds_residual=loc.mds_residual,
-    )
+    precomputed = out.graph.precomputed
+    if precomputed:
+        res = steps.solve_precomputed(Q, out, opts, report.solver_progress())
+    else:
+        res = steps.step_solve_components(
+            Q,
+            index,
+            loc.Y,
+            loc.basis,
+            opts.dim,
+            labels,
+            rescale=opts.solve_rescale,
+            seed=opts.solve_seed,
+            tol=opts.solve_tol,
+            v0=v0,
+            modes=opts.solve_modes,
+            method=opts.solve_method,
+            progress=report.solver_progress(),
+            mds_residual=loc.mds_residual,
+        )
     failures = res["check"]["failures"]
     attrs = {
         "n_solves": res["n_solves"],
@@ -304,9 +308,12 @@ def compute_solve(chain, out, writer=None):
         "mean_mds_residual": float(loc.mds_residual.mean()),
         "mean_relative_position_error": float(res["relative_position_error"].mean()),
         **steps.check_attrs(res["check"]),
-        "suggested_neighbors": chain.suggested_neighbors(out) if failures else [],
+        # a precomputed graph is embedded at its own k (its neighbours are the ones stored)
+        "suggested_neighbors": chain.suggested_neighbors(out) if failures and not precomputed else [],
         **chain.solve_attrs,
     }
+    if precomputed:
+        attrs["edge_stretch"] = res["edge_stretch"]
     spectral = {name: res[name] for name in ("eigenvalues", "eigenvectors", "metric", "metric_spectrum")}
     if writer is not None:
         for name, value in spectral.items():
