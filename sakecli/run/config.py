@@ -74,7 +74,7 @@ def param_entry(param):
     return _KIND_TYPES[param.kind] + words + ((type(None),) if param.optional else ()), param.default, param.doc
 
 
-def _with_params(schema, params):
+def with_params(schema, params):
     """``schema`` with the entry of every row of ``params`` that has a config key, at that key."""
     for param in params:
         node = schema
@@ -89,7 +89,7 @@ def _with_params(schema, params):
 
 # key -> (allowed types, default, help).  Nested dicts are sections.  The keys that change an embedding
 # come from the parameter table (sakecli/params.py); only the data source and the output are declared here.
-SCHEMA = _with_params(
+SCHEMA = with_params(
     {
         "output": ((str,), None, "folder for this run's artifacts (required)"),
         "data": {

@@ -212,7 +212,7 @@ def test_a_new_option_is_one_row_plus_the_code_that_uses_it(monkeypatch, tmp_pat
     monkeypatch.setattr(params, "PARAMS", params.PARAMS + (row,))
     monkeypatch.setitem(params.BY_KEY, row.key, row)
     monkeypatch.setattr(params, "OPTION_KEYS", params.OPTION_KEYS + (row.key,))
-    schema = config._with_params(copy.deepcopy({k: v for k, v in config.SCHEMA.items()}), [row])
+    schema = config.with_params(copy.deepcopy({k: v for k, v in config.SCHEMA.items()}), [row])
     assert schema["local"]["dummy"] == ((int, float), 0.5, "a dummy option")
     assert config.param_entry(row)[1] == 0.5
     assert params.sklearn_constraint(row)[0].is_satisfied_by(0.7)

@@ -296,7 +296,7 @@ def test_every_embedding_option_is_one_parameter_row():
     # besides the data source and the output, the config keys are the parameter table's, and each key's
     # schema entry (types, default, help) is generated from its row: a new option is one row
     from sakecli.params import PARAMS, Param
-    from sakecli.run.config import _with_params, param_entry
+    from sakecli.run.config import param_entry, with_params
 
     rows = {p.key: p for p in PARAMS if p.key is not None}
     options = [key for key in config_keys() if key != "output" and not key.startswith("data.")]
@@ -307,9 +307,9 @@ def test_every_embedding_option_is_one_parameter_row():
             node = node[part]
         assert node == param_entry(param), key
     row = Param("local.example", None, "int", 3, low=1, doc="an example")
-    assert _with_params({"local": {}}, [row]) == {"local": {"example": ((int,), 3, "an example")}}
+    assert with_params({"local": {}}, [row]) == {"local": {"example": ((int,), 3, "an example")}}
     with pytest.raises(ValueError, match="declared both"):
-        _with_params({"local": {"example": ((int,), 3, "")}}, [row])
+        with_params({"local": {"example": ((int,), 3, "")}}, [row])
 
 
 def test_stages_read_only_the_data_and_earlier_stages():
