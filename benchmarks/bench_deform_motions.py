@@ -45,7 +45,7 @@ import time
 
 import numpy as np
 
-from sakecli.core.deform import deformer as core
+import sakecli
 from sakecli.core.deform import inputs as deform_inputs
 from sakecli.core.deform.mesh import bar_mesh, mesh_edges
 from sakecli.core.deform.metrics import edge_length_change, mesh_volume, section_roundness
@@ -180,7 +180,7 @@ def play(V, F, H, targets, igl, options, point_set=False, arap=ARAP_ITERATIONS):
     """Every method over the frames in lockstep. Returns {method: {setup, seconds[], poses[]}}."""
     methods = {}
     t0 = time.perf_counter()
-    deformer = core.Deformer(V, H, faces=None if point_set else F, **options)
+    deformer = sakecli.Deformer(V, H, faces=None if point_set else F, **options)
     deformer.refiner  # noqa: B018 (the refinement's factorization belongs to the setup)
     steps = {"SAKE": deformer.update}
     methods["SAKE"] = {"setup": time.perf_counter() - t0}
@@ -306,8 +306,8 @@ def single_pose_rows(igl, repeat=3):
     diag = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
     v0 = mesh_volume(V, F)
     runs = [
-        ("sakecli.deform, defaults (spectral)", lambda: core.deform(V, H, T, faces=F)),
-        ("sakecli.deform, refine=10", lambda: core.deform(V, H, T, faces=F, refine=10)),
+        ("sakecli.deform, defaults (spectral)", lambda: sakecli.deform(V, H, T, faces=F)),
+        ("sakecli.deform, refine=10", lambda: sakecli.deform(V, H, T, faces=F, refine=10)),
     ]
     if igl is not None:
         for iters in (10, 50):
@@ -386,7 +386,7 @@ def main():
     options = parse_options(args.option)
     V0, F0 = load_shape("tube")
     H0 = np.concatenate(end_groups(V0))
-    core.Deformer(V0, H0, faces=F0, refine=2).update(V0[H0])  # warm-up (numba, imports)
+    sakecli.Deformer(V0, H0, faces=F0, refine=2).update(V0[H0])  # warm-up (numba, imports)
     rows = []
     t_all = time.perf_counter()
     for shape in args.shapes:

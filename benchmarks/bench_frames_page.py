@@ -16,8 +16,8 @@ import time
 import numpy as np
 from bench_deform_motions import end_groups, load_shape, motion
 
+import sakecli
 from sakecli.cli.deform_view import deform_frames_view
-from sakecli.core.deform import deformer as core
 
 
 def main():
@@ -27,7 +27,7 @@ def main():
     args = ap.parse_args()
     V, F = load_shape("bunny")
     H, targets = motion(V, "shear", args.frames, 0)
-    d = core.Deformer(V, H, faces=F)
+    d = sakecli.Deformer(V, H, faces=F)
     t0 = time.perf_counter()
     frames = np.stack([d.update(T) for T in targets])
     solve = time.perf_counter() - t0

@@ -25,11 +25,13 @@ import time
 
 import numpy as np
 
-from sakecli.core.deform import deformer as core
+import sakecli
 from sakecli.core.deform.mesh import mesh_edges
 from sakecli.core.deform.metrics import edge_length_change, mesh_volume, section_roundness
 from sakecli.io.mesh import read_geometry
+from sakecli.params import DEFORM_PARAMS
 from sakecli.run.deform_config import load_deform_config, select_handles
+from sakecli.run.store import config_value
 
 FRAME_CASES = (
     ("bunny", "configs/fig14_bunny.yaml", {"poles": 0, "refine": 12}),
@@ -85,17 +87,8 @@ def _load(path, over):
 
 
 def _options(cfg, **extra):
-    w = cfg["weights"]
-    return {
-        "K": cfg["neighborhoods"]["K"],
-        "poles": cfg["poles"],
-        "refine": cfg["refine"],
-        "w_H": w["handle"],
-        "w_c": w["constraint"],
-        "w_v": w["volume"],
-        "w_b": w["bending"],
-        **extra,
-    }
+    """The deformation options of a deform config, by their API names (the rows of sakecli/params.py)."""
+    return {**{p.name: config_value(cfg, p.key) for p in DEFORM_PARAMS}, **extra}
 
 
 def single_pose_rows(args, igl):
@@ -109,9 +102,9 @@ def single_pose_rows(args, igl):
         diag = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
         ring = mid_ring(V, name)
         runs = [("SAKE spectral", 0)] + [(f"SAKE + refine {r}", r) for r in args.refine]
-        core.deform(V, H, T, faces=F, **_options(cfg))  # warm-up (numba, imports)
+        sakecli.deform(V, H, T, faces=F, **_options(cfg))  # warm-up (numba, imports)
         for label, refine in runs:
-            t, Z = best_time(lambda: core.deform(V, H, T, faces=F, **_options(cfg, refine=refine)), args.repeat)
+            t, Z = best_time(lambda: sakecli.deform(V, H, T, faces=F, **_options(cfg, refine=refine)), args.repeat)
             rows.append(_row(name, label, t, measures(V, F, Z, H, T, diag, ring)))
             print(rows[-1], flush=True)
         if name == "bar bend":
@@ -160,7 +153,7 @@ def roundness_rows(iterations):
     for w_b in (0.0, 1.0, 5.0):
         cells = []
         for r in iterations:
-            Z = core.deform(V, H, T, faces=F, **_options(cfg, refine=r, w_b=w_b))
+            Z = sakecli.deform(V, H, T, faces=F, **_options(cfg, refine=r, w_b=w_b))
             cells.append(
                 f"{section_roundness(Z[ring]):.3f} / {edge_length_change(V, Z, E):.4f} / "
                 f"{100 * (mesh_volume(Z, F) / mesh_volume(V, F) - 1):+.1f}%"
@@ -197,10 +190,10 @@ def frame_rows(frames, igl, repeat):
         ring = mid_ring(V, name)
         targets = frame_targets(V, cfg, frames)
         runs = {}
-        core.Deformer(V, H, faces=F, **_options(cfg)).update(targets[0])  # warm-up (numba, imports)
+        sakecli.Deformer(V, H, faces=F, **_options(cfg)).update(targets[0])  # warm-up (numba, imports)
 
         def sake_setup():
-            deformer = core.Deformer(V, H, faces=F, **_options(cfg))
+            deformer = sakecli.Deformer(V, H, faces=F, **_options(cfg))
             deformer.refiner  # noqa: B018 (the refinement's factorization belongs to the setup)
             return deformer.update
 

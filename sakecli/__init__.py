@@ -16,12 +16,12 @@ def __getattr__(name):
 
         return SAKE
     if name in ("deform", "Deformer"):
-        from .core.deform import deformer as deform
+        from . import deformation
         from .core.kernels.jit import announce_first_compile
 
         announce_first_compile()
 
-        return getattr(deform, name)
+        return getattr(deformation, name)
     if name == "view":
         from .cli.view import view
 

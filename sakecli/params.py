@@ -1,4 +1,4 @@
-"""The parameters that change an embedding, in both front ends' names.
+"""The parameters that change an embedding or a deformation, in every front end's names.
 
 One row per parameter: its config key (``graph.k``), its name in the
 scikit-learn estimator (``n_neighbors``), its constraint, its default and
@@ -9,8 +9,15 @@ validation checks the same ranges and options, and an error raised by the
 numerical core names a parameter by its config key inside braces
 (:class:`sakecli.errors.ParameterError`) so that each front end can word it
 in its own names.  A new option is one row here plus the code that uses it.
+
+The deformation's rows (:data:`DEFORM_PARAMS`) are a second table of the same
+rows: their API keyword (``w_H``) and their deform config key
+(``weights.handle``).  ``sakecli.deform``, ``sakecli.Deformer`` and the deform
+config (``sake deform``) check values by them (:func:`deform_option_error`),
+and each hands the core a :class:`DeformOptions` generated from them.
 """
 
+import math
 import re
 from dataclasses import dataclass
 from functools import cache
@@ -18,7 +25,7 @@ from numbers import Integral, Real
 
 from .core.errors import CONFIG_WORDS
 from .core.limits import FACTORIZATIONS, MAX_SEED, check_neighborhood_size, minimum_neighborhood_size  # noqa: F401 (the table's limits)
-from .errors import ParameterError
+from .errors import DataError, ParameterError, ParameterTypeError
 
 
 @cache
@@ -57,6 +64,8 @@ class Param:
         Allowed values for 'str'; for 'int', words accepted beside the integers.
     optional : bool
         None is allowed (chosen from the data).
+    open_low : bool
+        ``low`` itself is refused (a positive weight; the deformation's rows).
     estimator_options : tuple of str, optional
         Options the estimator accepts when they differ from ``options``.
     estimator_optional : bool
@@ -73,6 +82,7 @@ class Param:
     high: object = None
     options: tuple = ()
     optional: bool = False
+    open_low: bool = False
     estimator_options: tuple = ()
     estimator_optional: bool = False
     doc: str = ""
@@ -383,34 +393,175 @@ def option_field(key):
 
 
 class _Options:
-    """Methods of :class:`EmbedOptions`."""
+    """Methods of the generated options classes (:class:`EmbedOptions`, :class:`DeformOptions`); ``FIELDS``
+    maps each config key to its field."""
 
     @classmethod
     def from_values(cls, values):
         """The options of {config key: value}; a key not given takes its row's default, an unknown key is an error."""
-        unknown = set(values) - set(OPTION_KEYS)
+        unknown = set(values) - set(cls.FIELDS)
         if unknown:
-            raise KeyError(f"not embedding options: {sorted(unknown)}")
-        return cls(**{option_field(key): value for key, value in values.items()})
+            raise KeyError(f"not {cls.WHAT} options: {sorted(unknown)}")
+        return cls(**{cls.FIELDS[key]: value for key, value in values.items()})
 
     def values(self):
         """{config key: value} of every option."""
-        return {key: getattr(self, option_field(key)) for key in OPTION_KEYS}
+        return {key: getattr(self, name) for key, name in self.FIELDS.items()}
+
+
+def _make_options(name, rows, field_name, what, doc):
+    """A frozen dataclass with one field per row (``field_name(row)``, the row's default)."""
+    from dataclasses import field, make_dataclass
+
+    fields = {row.key: field_name(row) for row in rows}
+    cls = make_dataclass(
+        name,
+        [(fields[row.key], object, field(default=row.default)) for row in rows],
+        bases=(_Options,),
+        frozen=True,
+        namespace={"FIELDS": fields, "WHAT": what},
+    )
+    cls.__module__ = __name__
+    cls.__doc__ = doc
+    return cls
 
 
 def _options_class():
     """The frozen dataclass of the embedding's options, one field per row of :data:`OPTION_KEYS`."""
-    from dataclasses import field, make_dataclass
-
-    fields = [(option_field(key), object, field(default=BY_KEY[key].default)) for key in OPTION_KEYS]
-    cls = make_dataclass("EmbedOptions", fields, bases=(_Options,), frozen=True)
-    cls.__module__ = __name__
-    cls.__doc__ = (
+    return _make_options(
+        "EmbedOptions",
+        [BY_KEY[key] for key in OPTION_KEYS],
+        lambda row: option_field(row.key),
+        "embedding",
         "The options of an embedding (:func:`sakecli.core.embed.embed_points`), generated from "
         ":data:`PARAMS`: one field per config key outside the engine section, ``graph.k`` as "
-        "``graph_k``; built by the estimator and by the config loader alike."
+        "``graph_k``; built by the estimator and by the config loader alike.",
     )
-    return cls
 
 
 EmbedOptions = _options_class()
+
+
+# -- the deformation's options ---------------------------------------------------------------------
+
+#: largest weight of Eq. (2) or of the bending term: 1e300 overflowed the quadratic form (w_c: "array must
+#: not contain infs or NaNs" from the eigensolver); up to 1e12 every weight gave a finite pose (bar bend)
+MAX_WEIGHT = 1e12
+
+
+def _weight(key, name, default, doc, positive=True):
+    return Param(key, name, "real", default, low=0.0, open_low=positive, high=MAX_WEIGHT, doc=doc)
+
+
+#: the options of :func:`sakecli.deform`, :class:`sakecli.Deformer` and the deform config: ``key`` the deform
+#: config key, ``name`` the API keyword
+DEFORM_PARAMS = (
+    Param(
+        "neighborhoods.K", "K", "int", None, low=4, optional=True, doc="nearest neighbours of each point (default 12)"
+    ),
+    Param(
+        "neighborhoods.rings",
+        "rings",
+        "int",
+        None,
+        low=1,
+        optional=True,
+        doc="use the vertices within this many mesh rings instead of K nearest",
+    ),
+    _weight("weights.handle", "w_H", 5.0, "w_H: weight of the handles' own neighborhoods (Eq. 2)"),
+    _weight("weights.constraint", "w_c", 1.0, "w_c: weight of the handle-to-handle constraints H_h"),
+    _weight("weights.volume", "w_v", 1.0, "w_v: weight of the inside poles' neighborhoods"),
+    _weight(
+        "weights.bending",
+        "w_b",
+        0.0,
+        "w_b: bending stiffness of the refinement (smooth rotations; 0 = surface ARAP; about 10 keeps a "
+        "bent tube round without poles)",
+        positive=False,
+    ),
+    Param(
+        "poles",
+        "poles",
+        "int",
+        0,
+        low=0,
+        doc="number of inside poles added for volume rigidity (closed shapes; 0 = none)",
+    ),
+    Param(
+        "refine",
+        "refine",
+        "int",
+        None,
+        low=0,
+        optional=True,
+        doc="local/global rigidity iterations: after the spectral solve of one pose (default 0: the paper's "
+        "spectral result), and per frame of a sequence, warm-started from the previous frame (default "
+        "ANIMATION_REFINE of sakecli.core.deform.deformer)",
+    ),
+    Param("solve.seed", "seed", "int", 0, low=0, high=MAX_SEED, doc="seed of the eigensolver's random start vector"),
+    Param("solve.tol", "tol", "real", 1e-10, low=0.0, open_low=True, doc="eigensolver residual tolerance"),
+)
+
+DEFORM_BY_NAME = {p.name: p for p in DEFORM_PARAMS}
+#: every deformation option's API keyword and default
+DEFORM_DEFAULTS = {p.name: p.default for p in DEFORM_PARAMS}
+
+DeformOptions = _make_options(
+    "DeformOptions",
+    DEFORM_PARAMS,
+    lambda row: row.name,
+    "deformation",
+    "The options of a deformation (:class:`sakecli.core.deform.deformer.Deformer`), generated from "
+    ":data:`DEFORM_PARAMS`: one field per row, named by its API keyword (``w_H``); built by "
+    ":func:`deform_options` for the API and from the deform config by ``sake deform``.",
+)
+
+
+def _number(x):
+    return str(x) if isinstance(x, int) else f"{x:g}"
+
+
+def deform_option_error(param, value, label):
+    """Why ``value`` is out of a deformation row's range (None when it is fine); the type is not checked here.
+
+    ``label`` names the option in the message (``"w_H"`` or ``"config key 'weights.handle'"``).
+    """
+    if value is None:
+        return None if param.optional else f"{label} must be given, got None"
+    if isinstance(value, float) and not math.isfinite(value):
+        return f"{label} must be a finite number, got {value}"
+    if param.low is not None and (value < param.low or (param.open_low and value == param.low)):
+        return f"{label} must be {'greater than' if param.open_low else 'at least'} {_number(param.low)}, got {value}"
+    if param.high is not None and value > param.high:
+        return f"{label} must be at most {_number(param.high)}, got {value}"
+    return None
+
+
+def deform_options(values):
+    """The :class:`DeformOptions` of the API's keywords {name: value}, checked in their order by
+    :data:`DEFORM_PARAMS` and made plain Python numbers; a name not given takes its row's default.
+
+    Raises
+    ------
+    TypeError for a name that is no deformation option; ParameterTypeError (a TypeError) for a value of the
+    wrong type, DataError (a ValueError) for one out of range or not finite; the message names the keyword
+    and the allowed range.
+    """
+    unknown = sorted(set(values) - set(DEFORM_BY_NAME))
+    if unknown:
+        raise TypeError(f"unknown deformation option {unknown[0]!r}; the options are {', '.join(DEFORM_BY_NAME)}")
+    out = {}
+    for name, value in values.items():
+        param = DEFORM_BY_NAME[name]
+        if value is not None:
+            if isinstance(value, bool) or not isinstance(value, Integral if param.kind == "int" else Real):
+                wanted = "an integer" if param.kind == "int" else "a number"
+                raise ParameterTypeError(
+                    f"{name} must be {wanted}{' or None' if param.optional else ''}, got {value!r}"
+                )
+            value = int(value) if param.kind == "int" else float(value)
+        why = deform_option_error(param, value, name)
+        if why:
+            raise DataError(why)
+        out[name] = value
+    return DeformOptions(**out)

@@ -2,8 +2,8 @@
 
 Layers, lowest first: ``core`` (numerics: arrays in, arrays out) and ``data`` (the synthetic generators) <
 ``io`` (files) < ``run`` (configs, the store, the runner) < ``cli`` (the command, its plots and pages).  A
-module imports only its own layer and the ones below; the estimator sits on the core alone; the
-top-level utilities (``errors``, ``_version``, ``extras``, ``params``) are open to every layer above the
+module imports only its own layer and the ones below; the front ends of the library, the estimator and
+the deformation's API (``deformation``), sit on the core alone; the top-level utilities (``errors``, ``_version``, ``extras``, ``params``) are open to every layer above the
 core, and the core imports none of them.
 """
 
@@ -21,7 +21,7 @@ ROOT = os.path.dirname(PACKAGE)
 #: the layers' ranks: a module may import its own rank and any lower one
 RANK = {"core": 0, "data": 1, "io": 2, "run": 3, "cli": 4}
 #: the modules at the top of the package (each its own role)
-TOP_LEVEL = {"__init__", "__main__", "_version", "errors", "extras", "params", "estimator"}
+TOP_LEVEL = {"__init__", "__main__", "_version", "errors", "extras", "params", "estimator", "deformation"}
 #: top-level modules every layer above the core may import
 UTILITIES = {"sakecli", "sakecli._version", "sakecli.errors", "sakecli.extras", "sakecli.params"}
 #: the longest a module may be, and the ones that are longer with the reason
@@ -104,14 +104,11 @@ def test_the_core_imports_nothing_outside_the_core():
     assert not outside, "the core imports:\n" + "\n".join(sorted(outside))
 
 
-def test_the_estimator_sits_on_the_core():
+@pytest.mark.parametrize("front", ["sakecli.estimator", "sakecli.deformation"])
+def test_the_estimator_and_the_deformation_api_sit_on_the_core(front):
     allowed = {"core", "data"}
-    wrong = sorted(
-        t
-        for t in _imports("sakecli.estimator", MODULES["sakecli.estimator"])
-        if _layer(t) in RANK and _layer(t) not in allowed
-    )
-    assert not wrong, f"the estimator imports {wrong}"
+    wrong = sorted(t for t in _imports(front, MODULES[front]) if _layer(t) in RANK and _layer(t) not in allowed)
+    assert not wrong, f"{front} imports {wrong}"
 
 
 def test_nothing_below_the_command_line_imports_it():

@@ -34,13 +34,13 @@ from ..core.deform import inputs as deform_inputs
 from ..core.deform import steps as deform_steps
 from ..core.deform.mesh import mesh_edges
 from ..core.deform.metrics import edge_length_change, mesh_volume
-from ..core.deform.options import OPTIONS
 from ..core.steps import Step
 from ..errors import ArtifactError, ConfigError, SakeError
 from ..io.digest import bytes_digest, file_digest, hasher
 from ..io.hdf5 import read_artifact
 from ..io.mesh import geometry_bytes, read_geometry, write_geometry
 from ..io.schema import SCHEMAS
+from ..params import DEFORM_PARAMS, DeformOptions
 from .config import config_hash
 from .deform_config import (
     FRAME_FOLDER,
@@ -74,7 +74,6 @@ DEFORM_STAGES = (
             "sakecli.core.deform.deformer",
             "sakecli.core.deform.steps",
             "sakecli.core.deform.inputs",
-            "sakecli.core.deform.options",
             "sakecli.core.deform.neighborhoods",
             "sakecli.core.deform.poles",
             "sakecli.core.deform.mesh",
@@ -114,7 +113,6 @@ DEFORM_STAGES = (
             "sakecli.core.deform.deformer",
             "sakecli.core.deform.steps",
             "sakecli.core.deform.inputs",
-            "sakecli.core.deform.options",
             "sakecli.core.deform.refine",
             "sakecli.core.deform.mesh",
             "sakecli.core.deform.metrics",
@@ -135,6 +133,8 @@ DEFORM_NEUTRAL = {
 
 class DeformRun(CheckpointStore):
     """The steps of one deform config (:data:`DEFORM_STAGES`), checkpointed by the embedding's runner.
+
+    Each step hands the core's steps the config's :class:`DeformOptions`.
 
     Not in the run cache: the deform step writes mesh files beside its
     artifact, which a restored artifact would not bring back.
@@ -217,7 +217,7 @@ class DeformRun(CheckpointStore):
         return [self.report[stage.name] for stage in self.stages]
 
     def rest(self):
-        """The first step's result as :func:`sakecli.core.deform.deformer.deform_neighborhoods` returns it."""
+        """The first step's result as :func:`sakecli.core.deform.steps.deform_neighborhoods` returns it."""
         art = self._results["deform_neighborhoods"]
         return {
             **{name: art[name] for name in SCHEMAS["deform_neighborhoods"].required},
@@ -226,7 +226,7 @@ class DeformRun(CheckpointStore):
         }
 
     def spectral(self):
-        """The second step's result as :func:`sakecli.core.deform.deformer.deform_spectral` returns it."""
+        """The second step's result as :func:`sakecli.core.deform.steps.deform_spectral` returns it."""
         art = self._results["deform_spectral"]
         return {
             **{name: art[name] for name in SCHEMAS["deform_spectral"].required},
@@ -235,10 +235,7 @@ class DeformRun(CheckpointStore):
 
     def _run_deform_neighborhoods(self):
         V, F = self.geometry()
-        nb = self.cfg["neighborhoods"]
-        rest = deform_steps.deform_neighborhoods(
-            V, F, nb["K"], nb["rings"], self.cfg["poles"], self.cfg["solve"]["seed"]
-        )
+        rest = deform_steps.deform_neighborhoods(V, F, self.options())
         m = rest["pole_ptr"].size - 1
         if self.cfg["poles"] and m < self.cfg["poles"]:
             self.reporter.log(f"  {m} of the {self.cfg['poles']} inside poles asked for passed the filters")
@@ -247,17 +244,7 @@ class DeformRun(CheckpointStore):
 
     def _run_deform_spectral(self):
         H, T, _ = self.handles()
-        w = self.cfg["weights"]
-        res = deform_steps.deform_spectral(
-            self.rest(),
-            H,
-            T,
-            w["handle"],
-            w["constraint"],
-            w["volume"],
-            self.cfg["solve"]["seed"],
-            self.cfg["solve"]["tol"],
-        )
+        res = deform_steps.deform_spectral(self.rest(), H, T, self.options())
         datasets = {name: res[name] for name in SCHEMAS["deform_spectral"].required}
         diagnostics = {k: (v.item() if isinstance(v, np.generic) else v) for k, v in res["diagnostics"].items()}
         return datasets, {"timings": res["timings"], "factorization": res["factorization"], "diagnostics": diagnostics}
@@ -268,10 +255,9 @@ class DeformRun(CheckpointStore):
             return self._run_deform_frames(V, F)
         H, T, group = self.handles()
         rest, spectral = self.rest(), self.spectral()
-        w = self.cfg["weights"]
         refine = self.cfg["refine"]
         final = deform_steps.deform_refine(
-            rest, spectral, F, H, T, core.SINGLE_POSE_REFINE if refine is None else refine, w["volume"], w["bending"]
+            rest, spectral, F, H, T, core.SINGLE_POSE_REFINE if refine is None else refine, self.options()
         )
         Z = deform_steps.in_input_frame(rest, final["positions"])
         info = deform_steps.deform_info(rest, spectral, final)
@@ -317,7 +303,7 @@ class DeformRun(CheckpointStore):
     def _frame_chain(self):
         """The hash of each frame: what its pose depends on (the rest shape, the options, its targets and the
         frame before it, from which it starts)."""
-        options = {o.key: config_value(self.cfg, o.key) for o in OPTIONS}
+        options = self.options().values()
         code = [code_fingerprint(DEFORM_STAGE[name]) for name in ("deform_spectral", "deform")]  # both starts
         h = config_hash(
             "deform_frames",
@@ -357,7 +343,7 @@ class DeformRun(CheckpointStore):
             seconds[:reuse] = old["frame_seconds"][:reuse]
             start[:reuse] = ["spectral" if s else "previous" for s in old["frame_start"][:reuse]]
         if reuse < len(chain):
-            deformer = core.Deformer.from_rest(rest, H, F, **self.options())
+            deformer = core.Deformer(rest, H, F, self.options())  # the chain of sakecli.Deformer
             if reuse:  # resumed after the reused frames, as the uninterrupted sequence goes on
                 deformer.resume(state[max(reuse - 2, 0) : reuse])
             for f in range(reuse, len(chain)):
@@ -391,8 +377,9 @@ class DeformRun(CheckpointStore):
         return datasets, attrs
 
     def options(self):
-        """The deformation options of the config, by their API names."""
-        return {o.name: config_value(self.cfg, o.key) for o in OPTIONS}
+        """The config's :class:`DeformOptions` (its values checked by the config's validation, by the rows that
+        check the API's)."""
+        return DeformOptions.from_values({p.key: config_value(self.cfg, p.key) for p in DEFORM_PARAMS})
 
 
 def _digest(arr):

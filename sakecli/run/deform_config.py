@@ -9,34 +9,18 @@ import os
 import numpy as np
 
 from ..core.deform import inputs as deform_inputs
-from ..core.deform.options import OPTIONS, option_error
 from ..core.graph import COORDINATE_HIGH
 from ..errors import ConfigError
-from .config import check_section, merge, read_yaml, schema_defaults, shown
+from ..params import DEFORM_PARAMS, deform_option_error
+from .config import check_section, merge, read_yaml, schema_defaults, shown, with_params
 from .store import config_value
 
 _NUMBER = (int, float)
 
 
-def _option_entry(option):
-    """The config schema entry (allowed types, default, help) of a deformation option row."""
-    types = (int,) if option.kind == "int" else _NUMBER
-    return types + ((type(None),) if option.optional else ()), option.default, option.doc
-
-
-def _with_options(schema):
-    """``schema`` with the entry of every deformation option (:mod:`sakecli.core.deform.options`) at its key."""
-    for option in OPTIONS:
-        node = schema
-        *sections, name = option.key.split(".")
-        for section in sections:
-            node = node.setdefault(section, {})
-        node[name] = _option_entry(option)
-    return schema
-
-
-#: the deform config's keys: the options of the numerical core come from its table of options
-SCHEMA = _with_options(
+#: the deform config's keys: the deformation's options come from their rows (sakecli/params.py,
+#: :data:`~sakecli.params.DEFORM_PARAMS`), as the embedding config's come from the embedding's
+SCHEMA = with_params(
     {
         "output": ((str,), None, "folder for deform.h5 and the deformed mesh (required)"),
         "input": ((str,), None, "mesh (.obj, .off, .ply) or point set (.npy, .ply) to deform (required)"),
@@ -44,7 +28,8 @@ SCHEMA = _with_options(
         "neighborhoods": {},
         "weights": {},
         "solve": {},
-    }
+    },
+    DEFORM_PARAMS,
 )
 
 
@@ -319,8 +304,8 @@ def validate_deform(raw):
     nb = cfg["neighborhoods"]
     if nb["K"] is not None and nb["rings"] is not None:
         raise ConfigError("give either neighborhoods.K or neighborhoods.rings, not both")
-    for option in OPTIONS:
-        why = option_error(option, config_value(cfg, option.key), f"config key '{option.key}'")
+    for param in DEFORM_PARAMS:  # the ranges of the rows, as sakecli.deform and sakecli.Deformer check them
+        why = deform_option_error(param, config_value(cfg, param.key), f"config key '{param.key}'")
         if why:
             raise ConfigError(why)
     return cfg

@@ -7,7 +7,6 @@ import numpy as np
 import pytest
 
 import sakecli
-from sakecli.core.deform import deformer as core
 from sakecli.core.deform import inputs as deform_inputs
 from sakecli.core.deform import steps as deform_steps
 from sakecli.core.deform.mesh import bar_mesh, mesh_edges, point_normals, vertex_normals
@@ -79,7 +78,7 @@ def test_identity_reproduces_input(small_bar, kind):
     V, F = small_bar
     H = np.r_[ends(V)]
     kw = {"faces": F, "rings": 2} if kind == "rings" else {"faces": F} if kind == "knn" else {}
-    Z = core.deform(V, H, V[H], **kw)
+    Z = sakecli.deform(V, H, V[H], **kw)
     assert np.abs(Z - V).max() <= 1e-8
 
 
@@ -87,7 +86,7 @@ def test_rigid_motion_reproduced(small_bar):
     V, F = small_bar
     H = np.r_[ends(V)]
     moved = deform_inputs.rigid_motion(V, (1, 2, 3), 40, (0, 0, 2), (1, -2, 0.5))
-    Z = core.deform(V, H, moved[H], faces=F)
+    Z = sakecli.deform(V, H, moved[H], faces=F)
     assert np.abs(Z - moved).max() <= 1e-6
 
 
@@ -95,7 +94,7 @@ def test_rigid_motion_reproduced(small_bar):
 def test_bar_handle_error(bar, motion):
     V, F = bar
     H, T = motion(V)
-    Z, info = core.deform(V, H, T, faces=F, return_info=True)
+    Z, info = sakecli.deform(V, H, T, faces=F, return_info=True)
     err = np.linalg.norm(Z[H] - T, axis=1).max() / diag(V)
     assert err <= 1e-3
     assert np.allclose(info["handle_residual"], np.linalg.norm(Z[H] - T, axis=1) / diag(V))
@@ -108,7 +107,7 @@ def test_bunny_two_groups_handle_error():
     ears = np.flatnonzero((V[:, 1] > 0.38) & (V[:, 0] < 0.1))
     H = np.r_[base, ears]
     T = np.vstack([V[base], deform_inputs.rigid_motion(V[ears], (0, 0, 1), -30, (-0.1, 0.25, 0))])
-    Z = core.deform(V, H, T, faces=F)
+    Z = sakecli.deform(V, H, T, faces=F)
     assert np.linalg.norm(Z[H] - T, axis=1).max() / diag(V) <= 1e-3
 
 
@@ -119,10 +118,10 @@ def test_bunny_speed():
     ears = np.flatnonzero((V[:, 1] > 0.38) & (V[:, 0] < 0.1))
     H = np.r_[base, ears]
     T = np.vstack([V[base], deform_inputs.rigid_motion(V[ears], (0, 0, 1), -30, (-0.1, 0.25, 0))])
-    core.deform(V, H, T, faces=F)  # warm-up (numba cache, imports)
+    sakecli.deform(V, H, T, faces=F)  # warm-up (numba cache, imports)
     best = np.inf
     for _ in range(5):  # best of 5: the machine may be shared
-        _, info = core.deform(V, H, T, faces=F, return_info=True)
+        _, info = sakecli.deform(V, H, T, faces=F, return_info=True)
         t = info["timings"]
         best = min(best, t["build"] + t["factor"] + t["eigensolve"])
     assert best <= 0.5
@@ -131,7 +130,7 @@ def test_bunny_speed():
 def test_arc_bend_with_poles_keeps_volume_and_section(bar):
     V, F = bar
     H, T = arc_bend(V)
-    Z, info = core.deform(V, H, T, faces=F, poles=20, refine=20, return_info=True)
+    Z, info = sakecli.deform(V, H, T, faces=F, poles=20, refine=20, return_info=True)
     assert info["n_poles"] == 20
     # the poles sit on the axis segment of the bar's medial axis
     assert np.all(np.linalg.norm(info["rest_poles"][:, :2], axis=1) < 0.05)
@@ -144,7 +143,7 @@ def test_point_set_poles(bar):
     # no faces: normals are estimated and oriented, the inside test uses them
     V, F = bar
     H, T = arc_bend(V)
-    Z, info = core.deform(V, H, T, poles=20, refine=20, return_info=True)
+    Z, info = sakecli.deform(V, H, T, poles=20, refine=20, return_info=True)
     assert info["n_poles"] == 20
     assert np.all(np.linalg.norm(info["rest_poles"][:, :2], axis=1) < 0.05)
     assert abs(mesh_volume(Z, F) / mesh_volume(V, F) - 1) <= 0.05
@@ -173,8 +172,8 @@ def test_refine_makes_edges_more_rigid(bar):
     V, F = bar
     H, T = arc_bend(V)
     E = mesh_edges(F)
-    spectral = core.deform(V, H, T, faces=F)
-    refined = core.deform(V, H, T, faces=F, refine=20)
+    spectral = sakecli.deform(V, H, T, faces=F)
+    refined = sakecli.deform(V, H, T, faces=F, refine=20)
     assert edge_length_change(V, refined, E) < 0.8 * edge_length_change(V, spectral, E)
     assert np.abs(refined[H] - T).max() <= 1e-9
 
@@ -191,9 +190,9 @@ def test_refine_against_libigl_arap(bar):
     igl.arap_precomputation(V, F, 3, H.astype(np.int32), data)
     U = igl.arap_solve(T, data, V.copy())
     t_arap = time.perf_counter() - t0
-    core.deform(V, H, T, faces=F, refine=1)
+    sakecli.deform(V, H, T, faces=F, refine=1)
     t0 = time.perf_counter()
-    Z = core.deform(V, H, T, faces=F, refine=50)
+    Z = sakecli.deform(V, H, T, faces=F, refine=50)
     t_sake = time.perf_counter() - t0
     assert edge_length_change(V, Z, E) <= 1.1 * edge_length_change(V, U, E)
     assert t_sake < t_arap
@@ -242,20 +241,20 @@ def test_api_errors(small_bar):
     V, F = small_bar
     H = np.r_[ends(V)]
     with pytest.raises(DataError, match="out of range"):
-        core.deform(V, np.r_[H, len(V)], np.vstack([V[H], [0, 0, 0]]))
+        sakecli.deform(V, np.r_[H, len(V)], np.vstack([V[H], [0, 0, 0]]))
     bad = V.copy()
     bad[3, 1] = np.nan
     with pytest.raises(DataError, match="NaN"):
-        core.deform(bad, H, V[H])
+        sakecli.deform(bad, H, V[H])
     with pytest.raises(DataError, match="too few"):
-        core.deform(V, H[:4], V[H[:4]])
+        sakecli.deform(V, H[:4], V[H[:4]])
     flat = np.flatnonzero(V[:, 2] == 0)
     with pytest.raises(DataError, match="plane"):
-        core.deform(V, flat, V[flat])
+        sakecli.deform(V, flat, V[flat])
     with pytest.raises(DataError, match="triangles"):
-        core.deform(V, H, V[H], faces=np.zeros((3, 4), int))
+        sakecli.deform(V, H, V[H], faces=np.zeros((3, 4), int))
     with pytest.raises(DataError, match="out of range"):
-        core.deform(V, H, V[H], faces=np.array([[0, 1, len(V)]]))
+        sakecli.deform(V, H, V[H], faces=np.array([[0, 1, len(V)]]))
 
 
 # the deform config's words for each bad value (sakecli/run/deform.py): the API says the same
@@ -280,17 +279,17 @@ def test_api_refuses_overflowing_complex_and_object_values(small_bar, what, spoi
     V_in, T_in = (V, spoil(T)) if what == "targets" else (spoil(V), T)
     label = "handle targets" if what == "targets" else "vertices"
     with pytest.raises(DataError, match=f"{label} (must be|reach|contain)") as err:
-        core.deform(V_in, H, T_in, faces=F, refine=2)
+        sakecli.deform(V_in, H, T_in, faces=F, refine=2)
     assert message in str(err.value)
     if what == "targets":
-        deformer = core.Deformer(V, H, faces=F, refine=2)
+        deformer = sakecli.Deformer(V, H, faces=F, refine=2)
         deformer.update(T)
         with pytest.raises(DataError, match=message.replace("(", r"\(")):
             deformer.update(T_in)
         assert deformer.frames == 1  # the refused update changed nothing
     else:
         with pytest.raises(DataError, match=message):
-            core.Deformer(V_in, H, faces=F)
+            sakecli.Deformer(V_in, H, faces=F)
 
 
 @pytest.mark.parametrize("offset", [0.0, 0.01], ids=["coincident", "near"])
@@ -302,12 +301,12 @@ def test_unused_vertices_of_a_mesh_follow_their_neighbours(small_bar, offset):
     H = np.r_[bottom, top]
     T = np.vstack([V[bottom], V[top] + [0.3, 0.0, 0.0]])
     V2 = np.vstack([V, np.tile(V[40] + [offset, 0.0, 0.0], (50, 1))])
-    Z = core.deform(V2, H, T, faces=F, refine=5)
+    Z = sakecli.deform(V2, H, T, faces=F, refine=5)
     assert np.isfinite(Z).all()
     moved = np.linalg.norm(Z[len(V) :] - Z[40], axis=1)
     assert moved.max() <= offset + 0.01  # the stray points kept their place beside vertex 40
     assert np.linalg.norm(Z[40] - V[40]) > 0.02  # which moved with the bar
-    deformer = core.Deformer(V2, H, faces=F, refine=5)
+    deformer = sakecli.Deformer(V2, H, faces=F, refine=5)
     deformer.update(T)
     assert np.isfinite(deformer.update(T + [0.01, 0.0, 0.0])).all()
 
@@ -318,7 +317,7 @@ def test_disconnected_neighborhoods_refused(small_bar):
     both = np.vstack([V, far])
     H = np.r_[ends(V)]
     with pytest.raises(DataError, match="pieces"):
-        core.deform(both, np.r_[H, H + len(V)], both[np.r_[H, H + len(V)]])
+        sakecli.deform(both, np.r_[H, H + len(V)], both[np.r_[H, H + len(V)]])
 
 
 # -- the command ---------------------------------------------------------------
@@ -367,7 +366,7 @@ def test_cli_deform_writes_artifact_and_mesh(sake, write_config, tmp_path, bar_f
     H = np.r_[bottom, top]
     T = np.vstack([V[bottom], deform_inputs.rigid_motion(V[top], (0, 0, 1), 30, (0, 0, 4), (0.1, 0, 0))])
     assert np.array_equal(np.sort(art["handle_indices"]), np.sort(H))
-    Z = core.deform(V, H, T, faces=F, K=12)
+    Z = sakecli.deform(V, H, T, faces=F, K=12)
     assert np.abs(Z - art["positions"]).max() < 1e-8
 
 

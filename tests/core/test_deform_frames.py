@@ -7,13 +7,12 @@ import numpy as np
 import pytest
 
 import sakecli
-from sakecli.core.deform import deformer as core
 from sakecli.core.deform import inputs as deform_inputs
 from sakecli.core.deform import steps as deform_steps
 from sakecli.core.deform.mesh import bar_mesh, mesh_edges
 from sakecli.core.deform.metrics import edge_length_change, section_roundness
-from sakecli.core.deform.options import OPTIONS
 from sakecli.io.mesh import read_geometry
+from sakecli.params import DEFORM_DEFAULTS, DEFORM_PARAMS, DeformOptions
 from sakecli.run.deform_config import SCHEMA, load_deform_config
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -66,7 +65,7 @@ def test_api_refuses_what_the_config_refuses(small_bar, name, value, error, mess
 def test_config_refuses_the_same_values(sake, write_config, tmp_path, small_bar, name, value, error, message):
     V, F = small_bar
     np.save(tmp_path / "bar.npy", V)
-    key = {o.name: o.key for o in OPTIONS}[name]
+    key = {p.name: p.key for p in DEFORM_PARAMS}[name]
     cfg = {"input": "bar.npy", "handles": [{"name": "bottom", "box": {"min": [-1, -1, -1], "max": [1, 1, 0.2]}}]}
     path = write_config(cfg)
     shown = {math.nan: ".nan", math.inf: ".inf"}.get(value, repr(value) if isinstance(value, str) else value)
@@ -89,12 +88,13 @@ def test_negative_seed_is_refused_before_anything_is_written(sake, write_config,
     assert not os.path.exists(tmp_path / "run")
 
 
-def test_option_rows_feed_the_config_schema():
-    for option in OPTIONS:
-        section, _, name = option.key.rpartition(".")
+def test_option_rows_feed_the_config_schema_and_the_options():
+    for param in DEFORM_PARAMS:
+        section, _, name = param.key.rpartition(".")
         entry = (SCHEMA[section] if section else SCHEMA)[name]
-        assert entry[1] == option.default and entry[2] == option.doc
-    assert set(core.DEFAULT_OPTIONS) == {o.name for o in OPTIONS}
+        assert entry[1] == param.default and entry[2] == param.doc
+    assert DeformOptions().values() == {p.key: p.default for p in DEFORM_PARAMS}
+    assert DEFORM_DEFAULTS == {p.name: p.default for p in DEFORM_PARAMS}
 
 
 # -- the Deformer ----------------------------------------------------------------------------------
@@ -131,13 +131,13 @@ def test_deformer_frames_follow_the_targets_warm(small_bar):
 def test_deformer_defaults_are_the_animation_mode(small_bar):
     """refine left out: a Deformer refines every frame (ANIMATION_REFINE iterations) from the previous pose, as
     rigid as warm-started ARAP; sakecli.deform (one pose) keeps the spectral solution."""
-    from sakecli.core.deform.options import ANIMATION_REFINE
+    from sakecli.core.deform.deformer import ANIMATION_REFINE
 
     V, F = small_bar
     bottom, top = ends(V)
     H = np.r_[bottom, top]
     d = sakecli.Deformer(V, H, faces=F)
-    assert d.options["refine"] == ANIMATION_REFINE > 0
+    assert d.options.refine == ANIMATION_REFINE > 0
     E = mesh_edges(F)
     for k in range(1, 5):
         Z = d.update(bend(V, bottom, top, 8 * k))

@@ -13,95 +13,57 @@ Everything here is pure: arrays in, arrays out.  Coordinates are scaled so
 that the bounding-box diagonal is 1 before anything is built, so tolerances
 and reported errors are relative to the diagonal.
 
-This module holds the driver: :func:`deform` (one pose) and :class:`Deformer` (a
-sequence of poses).  The parts live beside it: :mod:`.inputs` (the checks and
-rigid motions), :mod:`.steps` (the three steps the stages of ``sake deform``
-checkpoint), :mod:`.neighborhoods`, :mod:`.poles`, :mod:`.multilaplacian` (Q),
+This module holds the chain of :func:`sakecli.deform` and
+:class:`sakecli.Deformer`: :class:`Deformer` (a sequence of poses over the
+three steps of :mod:`.steps`) and :func:`deform_pose` (one pose).  It knows
+no option table: it receives the
+options as one object of checked values (``sakecli.params.DeformOptions``,
+made by :func:`sakecli.deform`, :class:`sakecli.Deformer` and the deform
+config from the rows of ``sakecli/params.py``).  The parts live beside it:
+:mod:`.inputs` (the checks and rigid motions), :mod:`.steps`,
+:mod:`.neighborhoods`, :mod:`.poles`, :mod:`.multilaplacian` (Q),
 :mod:`.solve` (eigenvectors and affine fit), :mod:`.refine`, :mod:`.metrics`
 and :mod:`.mesh`.
 """
 
+import dataclasses
 import time
 
 import numpy as np
 
 from ..errors import DataError
 from . import steps
-from .inputs import (
-    check_geometry,
-    check_inputs,
-    check_targets,
-)
-from .options import ANIMATION_REFINE, SINGLE_POSE_REFINE, check_options
-from .options import OPTIONS as _OPTIONS
+from .inputs import check_targets
 from .refine import ANDERSON_DEPTH
 from .steps import deform_info, in_input_frame, unit_frame, warm_info
 
-#: every deformation option and its default (the rows of :mod:`.options`)
-DEFAULT_OPTIONS = {o.name: o.default for o in _OPTIONS}
+#: refinement iterations per frame of a sequence (a :class:`sakecli.Deformer`'s ``update``, a config's ``frames``)
+#: when ``refine`` is not given: Anderson-accelerated from the previous frame, chosen by the motion suite
+#: (benchmarks/bench_deform_motions.py) as the largest budget whose median frame is no slower than warm libigl
+#: ARAP-10 on every motion and shape of the suite
+ANIMATION_REFINE = 10
+#: refinement iterations of one pose (:func:`sakecli.deform`, a config without ``frames``) when ``refine`` is not
+#: given: none, the spectral solution of the paper
+SINGLE_POSE_REFINE = 0
 
 
-def deform(
-    vertices,
-    handle_indices,
-    handle_targets,
-    faces=None,
-    K=None,
-    rings=None,
-    poles=0,
-    w_H=5.0,
-    w_c=1.0,
-    w_v=1.0,
-    w_b=0.0,
-    refine=0,
-    seed=0,
-    tol=1e-10,
-    return_info=False,
-):
-    """Deform a mesh or point set so that the handles reach their targets (paper §4).
-
-    One pose of a :class:`Deformer` (its spectral start): for a sequence of poses
-    make a :class:`Deformer` and call its ``update``.
+def deform_pose(X, H, T, faces, options):
+    """One pose from the rest shape (what :func:`sakecli.deform` returns): the spectral solution of the targets,
+    then ``options.refine`` refinement iterations (None: :data:`SINGLE_POSE_REFINE`).
 
     Parameters
     ----------
-    vertices : (n, 3) rest positions
-    handle_indices : (h,) int, the handle vertices (h >= 5, not coplanar)
-    handle_targets : (h, 3) their target positions
-    faces : (f, 3) int, optional triangle mesh (used by ``rings``, ``poles`` and ``refine``)
-    K : int >= 4, nearest neighbours of each point (default 12); ignored with ``rings``
-    rings : int >= 1, optional, use the vertices within this many mesh rings instead
-    poles : int >= 0, number of inside poles to add for volume rigidity (0 = none); a point set must sample a
-        closed surface (its normals are estimated and oriented)
-    w_H, w_c, w_v : positive weights of Eq. (2)
-    w_b : float >= 0, bending stiffness of the refinement (:class:`sakecli.core.deform.refine.Refiner`)
-    refine : int >= 0, local/global rigidity iterations after the spectral solve (default, and None: 0, the
-        paper's spectral result; refinement is beyond the paper: 10 iterations bring the bunny's edge-length
-        RMS from 0.046 to 0.021, ARAP-10's, at about a third more time, benchmarks/deform_compare.md)
-    seed : int >= 0, seed of the eigensolver's random start vectors
-    tol : positive float, eigensolver residual tolerance
-    return_info : bool, also return a dict of diagnostics
-
-    The options are checked by the rows of :mod:`sakecli.core.deform.options` (the deform config's rules).
+    X, H, T, faces : checked by :func:`~sakecli.core.deform.inputs.check_inputs`
+    options : the deformation's options (``sakecli.params.DeformOptions``), checked
 
     Returns
     -------
-    Z : (n, 3) deformed positions; with ``return_info`` also a dict with
-    ``poles`` (m, 3) deformed pole positions (``rest_poles``, ``pole_radii`` their rest state;
-    m < ``poles`` when fewer poles pass the filters), ``eigenvalues`` (4,) of Q (constant first;
-    coordinates scaled to a unit diagonal), ``handle_residual`` (h,) (relative to the bounding-box
-    diagonal; after refinement when refining, ``spectral_handle_residual`` before), ``spectral``
-    (n, 3) the result before refinement, ``affine`` (3, 4) the fitted map A (spectral z = A [1, q]),
-    ``timings`` (seconds per phase), and the eigensolver's iterations and residual.
+    (Z, info): the deformed positions (n, 3) and the diagnostics of :func:`sakecli.deform`'s ``return_info``
     """
-    refine = SINGLE_POSE_REFINE if refine is None else refine
-    options = check_options(
-        K=K, rings=rings, poles=poles, w_H=w_H, w_c=w_c, w_v=w_v, w_b=w_b, refine=refine, seed=seed, tol=tol
-    )
-    X, H, T, F = check_inputs(vertices, handle_indices, handle_targets, faces)
-    deformer = Deformer(X, H, F, **options)
+    options = dataclasses.replace(options, refine=SINGLE_POSE_REFINE if options.refine is None else options.refine)
+    deformer = Deformer(steps.deform_neighborhoods(X, faces, options), H, faces, options)
     Z = deformer.update(T, start="spectral")
-    return (Z, deformer.info) if return_info else Z
+    return Z, deformer.info
 
 
 #: a frame whose handles move farther than this (of the bounding-box diagonal) from the previous pose starts
@@ -118,66 +80,24 @@ STILL_FALLING = 0.1
 
 
 class Deformer:
-    """A reusable deformation: the setup once, then one cheap ``update(targets)`` per pose.
+    """The chain of a sequence of poses: the setup once, then one ``update(targets)`` per pose.
 
-    The setup does what does not depend on the targets: the input checks, the
-    neighborhoods and inside poles (:func:`deform_neighborhoods`) and, on the
-    first refinement, the refinement's pairs, weights and factorization
-    (:class:`sakecli.core.deform.refine.Refiner`).  ``update`` starts either from the
-    spectral solution of the new targets (Q of Eq. 2 with their handle term,
-    its factorization, the eigenvectors and the affine fit, then ``refine``
-    plain iterations: what :func:`deform` returns; from the second spectral
-    update on, the rest part of Q, the handles' neighborhoods and the
-    factorization's symbolic analysis are kept), or from the previous pose
-    with the handles moved to the new targets, followed by ``refine``
-    Anderson-accelerated local/global iterations (no Q at all: the handle
-    term is what changes with the targets).  A warm-started pose depends on
-    the poses before it, as warm-started ARAP does.
-
-    The defaults are the animation mode: ``refine`` defaults to
-    :data:`~sakecli.core.deform.options.ANIMATION_REFINE` iterations per
-    update, so ``update`` starts from the previous pose, moved on along
-    its last change as far as the handles repeat it; the first update and
-    a jump farther than :data:`WARM_JUMP` (solved from the previous pose
-    and from the spectral solution, the lower energy kept) run
-    :data:`FROM_SCRATCH_REFINE` times as many iterations, and a frame
-    whose energy still falls fast after ``refine`` iterations goes on
-    (:data:`STILL_FALLING`).  :func:`deform` (one pose, nothing before
-    it) defaults to no refinement instead: its result is the paper's
-    spectral solution, and a pose from scratch needs many more iterations
-    than a small step from the previous pose does.
+    What it does, and its attributes ``pose``, ``frames`` and ``info``, is what :class:`sakecli.Deformer` (the
+    API over it, which checks the inputs and the options and makes the rest shape) documents.
 
     Parameters
     ----------
-    vertices : (n, 3), handle_indices : (h,), faces : (f, 3) optional
-    **options : the options of :func:`deform` (K, rings, poles, w_H, w_c, w_v, w_b, refine, seed, tol);
-        ``refine`` (None or left out: ANIMATION_REFINE) counts the iterations of every update
-
-    Attributes
-    ----------
-    pose : (n + m, 3) the current pose in the normalized frame (samples, then poles); the rest shape
-        before the first update; may be set to resume a sequence
-    frames : int, updates so far (the first, from the rest shape, runs :data:`FROM_SCRATCH_REFINE` times
-        ``refine`` iterations); set it with ``pose`` to resume a sequence
-    info : dict, the diagnostics of the last update (those of :func:`deform`'s ``return_info``; a
-        warm-started pose has no spectral entries and ``start`` = 'previous')
+    rest : dict, the first step's result (:func:`~.steps.deform_neighborhoods`)
+    handle_indices : (h,) int
+    faces : (f, 3) int or None
+    options : the deformation's options (``sakecli.params.DeformOptions``), checked; ``refine`` None:
+        :data:`ANIMATION_REFINE` iterations per update (``options`` keeps the resolved value)
     """
 
-    def __init__(self, vertices, handle_indices, faces=None, **options):
-        opts = _animation_options(options)
-        X, H, F = check_geometry(vertices, handle_indices, faces)
-        rest = steps.deform_neighborhoods(X, F, opts["K"], opts["rings"], opts["poles"], opts["seed"])
-        self._setup(rest, H, F, opts)
-
-    @classmethod
-    def from_rest(cls, rest, handle_indices, faces=None, **options):
-        """A Deformer over the result of :func:`deform_neighborhoods` (the inputs already checked)."""
-        self = cls.__new__(cls)
-        self._setup(rest, np.asarray(handle_indices, np.int64), faces, _animation_options(options))
-        return self
-
-    def _setup(self, rest, H, F, opts):
-        self.rest, self.handles, self.faces, self.options = rest, H, F, opts
+    def __init__(self, rest, handle_indices, faces, options):
+        if options.refine is None:
+            options = dataclasses.replace(options, refine=ANIMATION_REFINE)
+        self.rest, self.handles, self.faces, self.options = rest, np.asarray(handle_indices, np.int64), faces, options
         self.pose = rest["P"].copy()
         self.frames = 0
         self.info = None
@@ -191,15 +111,13 @@ class Deformer:
         """The refinement's :class:`~sakecli.core.deform.refine.Refiner`, made on first use."""
         if self._refiner is None:
             t0 = time.perf_counter()
-            self._refiner = steps.make_refiner(
-                self.rest, self.faces, self.handles, self.options["w_v"], self.options["w_b"]
-            )
+            self._refiner = steps.make_refiner(self.rest, self.faces, self.handles, self.options)
             self.setup_seconds = time.perf_counter() - t0
         return self._refiner
 
     def start_for(self, targets):
         """'spectral' or 'previous': where ``update(targets, start='auto')`` starts."""
-        if not self.options["refine"]:
+        if not self.options.refine:
             return "spectral"
         jump = np.linalg.norm(unit_frame(self.rest, targets) - self.pose[self.handles], axis=1).max()
         return "previous" if jump <= WARM_JUMP else "spectral"
@@ -211,7 +129,7 @@ class Deformer:
         ----------
         targets : (h, 3)
         start : {'auto', 'spectral', 'previous'}
-            'spectral': the spectral solution of these targets, then ``refine`` iterations (:func:`deform`);
+            'spectral': the spectral solution of these targets, then ``refine`` iterations (:func:`sakecli.deform`);
             'previous': the previous pose, then ``refine`` accelerated iterations (needs refine > 0);
             'auto': without refinement 'spectral'; else 'previous' when no handle moves farther than
             :data:`WARM_JUMP` of the diagonal, else both starts, keeping the refined pose of the lower surface
@@ -225,8 +143,7 @@ class Deformer:
         T = check_targets(targets, self.handles.size)
         if start not in ("auto", "spectral", "previous"):
             raise DataError(f"start must be auto, spectral or previous, got {start!r}")
-        o = self.options
-        iterations = o["refine"]
+        iterations = self.options.refine
         if start == "auto":
             start = self.start_for(T)
             if iterations and (self.frames == 0 or start == "spectral"):
@@ -255,7 +172,8 @@ class Deformer:
         """The previous pose with the handles at ``T``, then ``iterations`` accelerated iterations: (final, info)."""
         t0 = time.perf_counter()
         Tn = unit_frame(self.rest, T)
-        more = (FROM_SCRATCH_REFINE - 1) * self.options["refine"] if self.options["refine"] == iterations else 0
+        refine = self.options.refine
+        more = (FROM_SCRATCH_REFINE - 1) * refine if refine == iterations else 0
         start, alpha = self._predicted(Tn)
         positions = self.refiner.run(start, Tn, iterations, anderson=ANDERSON_DEPTH, more=more, until=STILL_FALLING)
         iterations = self.refiner.last_iterations
@@ -293,39 +211,12 @@ class Deformer:
         self._before = (poses[-2].copy(), self.pose) if len(poses) > 1 else None
 
     def _from_spectral(self, T, iterations):
-        """The spectral solution of ``T``, then ``iterations`` plain iterations (:func:`deform`): (final, info)."""
+        """The spectral solution of ``T``, then ``iterations`` plain iterations (:func:`deform_pose`): (final, info)."""
         o, rest = self.options, self.rest
         # the first spectral pose in one pass (what deform returns); the next ones keep their rest part
         cache = self._spectral_cache if self._spectral_updates else None
-        spectral = steps.deform_spectral(
-            rest, self.handles, T, o["w_H"], o["w_c"], o["w_v"], o["seed"], o["tol"], cache=cache
-        )
+        spectral = steps.deform_spectral(rest, self.handles, T, o, cache=cache)
         self._spectral_updates += 1
-        final = steps.deform_refine(
-            rest,
-            spectral,
-            self.faces,
-            self.handles,
-            T,
-            iterations,
-            o["w_v"],
-            o["w_b"],
-            refiner=self.refiner if iterations else None,
-        )
+        refiner = self.refiner if iterations else None
+        final = steps.deform_refine(rest, spectral, self.faces, self.handles, T, iterations, o, refiner=refiner)
         return final, {**deform_info(rest, spectral, final), "start": "spectral", "iterations": iterations}
-
-
-def _animation_options(options):
-    """The checked options of a :class:`Deformer`: the defaults, ``refine`` :data:`ANIMATION_REFINE` unless given."""
-    opts = check_options(**{**DEFAULT_OPTIONS, **_known(options)})
-    if opts["refine"] is None:
-        opts["refine"] = ANIMATION_REFINE
-    return opts
-
-
-def _known(options):
-    """Refuse keywords that are not deformation options (TypeError, as Python does)."""
-    unknown = sorted(set(options) - set(DEFAULT_OPTIONS))
-    if unknown:
-        raise TypeError(f"unknown deformation option {unknown[0]!r}; the options are {', '.join(DEFAULT_OPTIONS)}")
-    return options

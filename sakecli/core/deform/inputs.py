@@ -138,7 +138,7 @@ def check_targets(handle_targets, h):
 
 
 def check_inputs(vertices, handle_indices, handle_targets, faces=None):
-    """Validate the inputs of :func:`deform` (:func:`check_geometry`, :func:`check_targets`).
+    """Validate the inputs of :func:`sakecli.deform` (:func:`check_geometry`, :func:`check_targets`).
 
     Returns
     -------

@@ -1,4 +1,12 @@
-"""The three steps of a deformation that ``sake deform`` checkpoints: the rest shape's neighborhoods and poles, the spectral pose (Q of Eq. 2, its lowest eigenvectors, the affine fit to the handles) and its refinement."""
+"""The three steps of a deformation: the rest shape's neighborhoods and poles, the spectral pose (Q of Eq. 2, its
+lowest eigenvectors, the affine fit to the handles) and its refinement.
+
+:class:`~sakecli.core.deform.deformer.Deformer` runs them for :func:`sakecli.deform` and :class:`sakecli.Deformer`;
+``sake deform`` runs the same functions one by one, each under its checkpoint.  Each takes the deformation's
+options as one object (``sakecli.params.DeformOptions``, or anything with its fields: ``K``, ``rings``, ``poles``,
+``w_H``, ``w_c``, ``w_v``, ``w_b``, ``refine``, ``seed``, ``tol``), its values already checked, and reads the
+fields it uses.
+"""
 
 import time
 
@@ -34,10 +42,13 @@ def in_input_frame(rest, positions):
     return positions[: rest["nb_ptr"].size - 1] * rest["diag"] + rest["centre"]
 
 
-def deform_neighborhoods(X, faces=None, K=None, rings=None, poles=0, seed=0):
-    """First step of :func:`deform`: the rest shape's neighborhoods and inside poles (no handles needed).
+def deform_neighborhoods(X, faces, options):
+    """First step: the rest shape's neighborhoods and inside poles (no handles needed).
 
-    Parameters are those of :func:`deform` (X and faces checked by :func:`check_inputs`).
+    Parameters
+    ----------
+    X : (n, 3) and faces : (f, 3) or None, checked by :func:`~sakecli.core.deform.inputs.check_geometry`
+    options : the deformation's options (``K``, ``rings``, ``poles`` and ``seed`` used)
 
     Returns
     -------
@@ -49,6 +60,7 @@ def deform_neighborhoods(X, faces=None, K=None, rings=None, poles=0, seed=0):
     n = X.shape[0]
     centre, diag = normalize(X)
     Xn = (X - centre) / diag
+    K, rings, poles = options.K, options.rings, options.poles
     if rings is not None:
         if faces is None:
             raise DataError("neighborhoods by mesh rings need faces; give faces or use K nearest neighbours")
@@ -63,7 +75,7 @@ def deform_neighborhoods(X, faces=None, K=None, rings=None, poles=0, seed=0):
     if poles:
         # a mesh gives outward normals and a winding-number inside test; a point set, oriented PCA normals
         normals = vertex_normals(Xn, faces) if faces is not None else point_normals(Xn)
-        pts, pole_radii, contacts = inside_poles(Xn, normals, int(poles), faces=faces, seed=seed)
+        pts, pole_radii, contacts = inside_poles(Xn, normals, int(poles), faces=faces, seed=options.seed)
         if len(pts):
             P = np.vstack([Xn, pts])
             pole_nb = pole_neighborhoods(pts, pole_radii, contacts, n)
@@ -87,8 +99,9 @@ def pole_lists(rest):
     return [idx[ptr[p] : ptr[p + 1]] for p in range(ptr.size - 1)]
 
 
-def deform_spectral(rest, H, T, w_H=5.0, w_c=1.0, w_v=1.0, seed=0, tol=1e-10, cache=None):
-    """Second step of :func:`deform`: Q of Eq. (2), its factorization, the eigenvectors and the affine fit.
+def deform_spectral(rest, H, T, options, cache=None):
+    """Second step: Q of Eq. (2), its factorization, the eigenvectors and the affine fit (``w_H``, ``w_c``,
+    ``w_v``, ``seed`` and ``tol`` of the options used).
 
     ``cache`` (a dict kept by a caller across targets, the other arguments unchanged) keeps what does not
     depend on the targets: the rest part of Q, the handles' neighborhoods and the symbolic analysis of the
@@ -105,7 +118,9 @@ def deform_spectral(rest, H, T, w_H=5.0, w_c=1.0, w_v=1.0, seed=0, tol=1e-10, ca
     t0 = time.perf_counter()
     P = rest["P"]
     Tn = unit_frame(rest, T)
-    Q, qinfo = deformation_q(P, (rest["nb_ptr"], rest["nb_idx"]), H, Tn, pole_lists(rest), w_H, w_c, w_v, cache)
+    Q, qinfo = deformation_q(
+        P, (rest["nb_ptr"], rest["nb_idx"]), H, Tn, pole_lists(rest), options.w_H, options.w_c, options.w_v, cache
+    )
     timings["build"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     solve, factor_method = factorize_shifted(
@@ -116,7 +131,7 @@ def deform_spectral(rest, H, T, w_H=5.0, w_c=1.0, w_v=1.0, seed=0, tol=1e-10, ca
     )
     timings["factor"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    values, vectors, sinfo = lowest_block(Q, 3, P, seed=seed, tol=tol, solve=solve)
+    values, vectors, sinfo = lowest_block(Q, 3, P, seed=options.seed, tol=options.tol, solve=solve)
     Zn, A = affine_fit(vectors, H, Tn)
     timings["eigensolve"] = time.perf_counter() - t0
     return {
@@ -130,21 +145,22 @@ def deform_spectral(rest, H, T, w_H=5.0, w_c=1.0, w_v=1.0, seed=0, tol=1e-10, ca
     }
 
 
-def make_refiner(rest, faces, H, w_v=1.0, w_b=0.0):
+def make_refiner(rest, faces, H, options):
     """The :class:`~sakecli.core.deform.refine.Refiner` of a rest shape: its pairs (mesh edges or neighborhoods) and
-    the poles' trusses (pole -> skeletal neighbours and contacts, weighted ``w_v`` x the mean pair weight)."""
+    the poles' trusses (pole -> skeletal neighbours and contacts, weighted ``w_v`` x the mean pair weight), bending
+    stiffness ``w_b``."""
     P = rest["P"]
     n = rest["nb_ptr"].size - 1
     pairs, wts = refine_pairs(P[:n], faces, rest["nb_ptr"], rest["nb_idx"])
     pole_nb = pole_lists(rest)
     if pole_nb:
-        tp, tw = truss_pairs(pole_nb, w_v * float(np.mean(wts)))
+        tp, tw = truss_pairs(pole_nb, options.w_v * float(np.mean(wts)))
         pairs, wts = np.r_[pairs, tp], np.r_[wts, tw]
-    return Refiner(P, pairs, wts, H, bending=w_b)
+    return Refiner(P, pairs, wts, H, bending=options.w_b)
 
 
-def deform_refine(rest, spectral, faces, H, T, refine=0, w_v=1.0, w_b=0.0, refiner=None):
-    """Last step of :func:`deform`: ``refine`` rigidity iterations from the spectral result (none: a copy).
+def deform_refine(rest, spectral, faces, H, T, iterations, options, refiner=None):
+    """Last step: ``iterations`` rigidity iterations from the spectral result (none: a copy).
 
     ``refiner`` is the :func:`make_refiner` of these arguments when the caller keeps one.
 
@@ -152,7 +168,7 @@ def deform_refine(rest, spectral, faces, H, T, refine=0, w_v=1.0, w_b=0.0, refin
     -------
     dict with positions (n + m, 3) normalized, handle_residual (h,) normalized, refined (bool), seconds
     """
-    if not refine:
+    if not iterations:
         return {
             "positions": spectral["positions"],
             "handle_residual": spectral["handle_residual"],
@@ -161,8 +177,8 @@ def deform_refine(rest, spectral, faces, H, T, refine=0, w_v=1.0, w_b=0.0, refin
         }
     t0 = time.perf_counter()
     Tn = unit_frame(rest, T)
-    ref = refiner if refiner is not None else make_refiner(rest, faces, H, w_v, w_b)
-    Zr = ref.run(spectral["positions"], Tn, int(refine))
+    ref = refiner if refiner is not None else make_refiner(rest, faces, H, options)
+    Zr = ref.run(spectral["positions"], Tn, int(iterations))
     return {
         "positions": Zr,
         "handle_residual": np.linalg.norm(Zr[H] - Tn, axis=1),
@@ -172,7 +188,8 @@ def deform_refine(rest, spectral, faces, H, T, refine=0, w_v=1.0, w_b=0.0, refin
 
 
 def deform_info(rest, spectral, final):
-    """The diagnostics dict of :func:`deform` (``return_info``) from its three steps, in the input's frame."""
+    """The diagnostics dict of one pose (:func:`sakecli.deform`'s ``return_info``, deform.h5's) from the three
+    steps, in the input's frame."""
     n = rest["nb_ptr"].size - 1
     centre, diag = rest["centre"], rest["diag"]
     # the fitted affine map in the input's coordinates: spectral z = A_in [1, q]
