@@ -134,7 +134,8 @@ DEFORM_NEUTRAL = {
 class DeformRun(CheckpointStore):
     """The steps of one deform config (:data:`DEFORM_STAGES`), checkpointed by the embedding's runner.
 
-    Each step hands the core's steps the config's :class:`DeformOptions`.
+    Each step calls the core's chain (:mod:`sakecli.core.deform.deformer` and its steps, what
+    :func:`sakecli.deform` and :class:`sakecli.Deformer` run) with the config's :class:`DeformOptions`.
 
     Not in the run cache: the deform step writes mesh files beside its
     artifact, which a restored artifact would not bring back.
@@ -203,10 +204,9 @@ class DeformRun(CheckpointStore):
             if self.cfg["frames"] is None:
                 return None
             return [_digest(self.frame_targets()), self.frame_files()]
-        value = config_value(self.cfg, key)
-        if key == "neighborhoods.K" and value is None and self.cfg["neighborhoods"]["rings"] is None:
-            return deform_steps.DEFAULT_K
-        return value
+        if key == "neighborhoods.K":
+            return deform_steps.nearest_count(self.options())
+        return config_value(self.cfg, key)
 
     def run(self):
         """Run every step that is missing or stale. Returns [(step, 'ran' | 'skipped', seconds, reason)]."""
@@ -255,12 +255,10 @@ class DeformRun(CheckpointStore):
             return self._run_deform_frames(V, F)
         H, T, group = self.handles()
         rest, spectral = self.rest(), self.spectral()
-        refine = self.cfg["refine"]
-        final = deform_steps.deform_refine(
-            rest, spectral, F, H, T, core.SINGLE_POSE_REFINE if refine is None else refine, self.options()
-        )
+        # the last step of sakecli.deform's pose (core.deform_pose), from the checkpointed spectral pose
+        options = self.options()
+        final, info = core.finish_pose(rest, spectral, F, H, T, core.pose_iterations(options), options)
         Z = deform_steps.in_input_frame(rest, final["positions"])
-        info = deform_steps.deform_info(rest, spectral, final)
         datasets, attrs = _deform_result(self.cfg, V, F, H, T, group, Z, info)
         attrs["mesh_file"] = self.resolved("mesh_out")
         # the bytes of every mesh this step writes, made here so that deform.h5 records their digests

@@ -13,10 +13,10 @@ Everything here is pure: arrays in, arrays out.  Coordinates are scaled so
 that the bounding-box diagonal is 1 before anything is built, so tolerances
 and reported errors are relative to the diagonal.
 
-This module holds the chain of :func:`sakecli.deform` and
-:class:`sakecli.Deformer`: :class:`Deformer` (a sequence of poses over the
-three steps of :mod:`.steps`) and :func:`deform_pose` (one pose).  It knows
-no option table: it receives the
+This module holds the chain that every front end runs: :class:`Deformer` (a
+sequence of poses over the three steps of :mod:`.steps`), :func:`deform_pose`
+(one pose) and :func:`finish_pose` (the last step of one pose, which ``sake
+deform`` checkpoints apart).  It knows no option table: it receives the
 options as one object of checked values (``sakecli.params.DeformOptions``,
 made by :func:`sakecli.deform`, :class:`sakecli.Deformer` and the deform
 config from the rows of ``sakecli/params.py``).  The parts live beside it:
@@ -47,9 +47,14 @@ ANIMATION_REFINE = 10
 SINGLE_POSE_REFINE = 0
 
 
+def pose_iterations(options):
+    """The refinement iterations of one pose: ``options.refine``, None: :data:`SINGLE_POSE_REFINE`."""
+    return SINGLE_POSE_REFINE if options.refine is None else options.refine
+
+
 def deform_pose(X, H, T, faces, options):
     """One pose from the rest shape (what :func:`sakecli.deform` returns): the spectral solution of the targets,
-    then ``options.refine`` refinement iterations (None: :data:`SINGLE_POSE_REFINE`).
+    then :func:`pose_iterations` refinement iterations.
 
     Parameters
     ----------
@@ -60,10 +65,18 @@ def deform_pose(X, H, T, faces, options):
     -------
     (Z, info): the deformed positions (n, 3) and the diagnostics of :func:`sakecli.deform`'s ``return_info``
     """
-    options = dataclasses.replace(options, refine=SINGLE_POSE_REFINE if options.refine is None else options.refine)
+    options = dataclasses.replace(options, refine=pose_iterations(options))
     deformer = Deformer(steps.deform_neighborhoods(X, faces, options), H, faces, options)
     Z = deformer.update(T, start="spectral")
     return Z, deformer.info
+
+
+def finish_pose(rest, spectral, faces, H, T, iterations, options, refiner=None):
+    """The last step of a pose from its spectral solution (:func:`~.steps.deform_refine`) and the pose's
+    diagnostics (:func:`~.steps.deform_info`): (final, info).  ``refiner`` is the caller's
+    :func:`~.steps.make_refiner` of these arguments, when it keeps one."""
+    final = steps.deform_refine(rest, spectral, faces, H, T, iterations, options, refiner=refiner)
+    return final, deform_info(rest, spectral, final)
 
 
 #: a frame whose handles move farther than this (of the bounding-box diagonal) from the previous pose starts
@@ -218,5 +231,5 @@ class Deformer:
         spectral = steps.deform_spectral(rest, self.handles, T, o, cache=cache)
         self._spectral_updates += 1
         refiner = self.refiner if iterations else None
-        final = steps.deform_refine(rest, spectral, self.faces, self.handles, T, iterations, o, refiner=refiner)
-        return final, {**deform_info(rest, spectral, final), "start": "spectral", "iterations": iterations}
+        final, info = finish_pose(rest, spectral, self.faces, self.handles, T, iterations, o, refiner=refiner)
+        return final, {**info, "start": "spectral", "iterations": iterations}

@@ -42,6 +42,13 @@ def in_input_frame(rest, positions):
     return positions[: rest["nb_ptr"].size - 1] * rest["diag"] + rest["centre"]
 
 
+def nearest_count(options):
+    """The K of the nearest-neighbour neighborhoods: ``options.K``, None: :data:`DEFAULT_K`; None with ``rings``."""
+    if options.rings is not None:
+        return None
+    return DEFAULT_K if options.K is None else int(options.K)
+
+
 def deform_neighborhoods(X, faces, options):
     """First step: the rest shape's neighborhoods and inside poles (no handles needed).
 
@@ -60,13 +67,12 @@ def deform_neighborhoods(X, faces, options):
     n = X.shape[0]
     centre, diag = normalize(X)
     Xn = (X - centre) / diag
-    K, rings, poles = options.K, options.rings, options.poles
+    rings, poles, K = options.rings, options.poles, nearest_count(options)  # K >= 4, rings >= 1: checked
     if rings is not None:
         if faces is None:
             raise DataError("neighborhoods by mesh rings need faces; give faces or use K nearest neighbours")
         surface = ring_neighborhoods(n, faces, int(rings))
     else:
-        K = DEFAULT_K if K is None else int(K)  # K >= 4 and rings >= 1: checked with the options
         if K >= n:
             raise DataError(f"K = {K} nearest neighbours needs more than {K} points; the input has {n}")
         surface = knn_neighborhoods(Xn, K)
