@@ -17,7 +17,7 @@ from ..errors import ArtifactError, DataError
 from ..io.hdf5 import read_provenance, write_artifact
 from ..io.loaders import load_data
 from ..io.safety import check_target
-from .runner import recall
+from .runner import output_lock, recall
 
 
 def _new_data(path):
@@ -103,7 +103,8 @@ def transform_file(cfg, data_path, out_path, reporter=None, config_path=None):
     """Embed the points of ``data_path`` into the fitted run of ``cfg`` and write ``out_path``.
 
     ``out_path`` must not be an input (the new points, the training data,
-    ``config_path``), an artifact of the run, or a file sakecli did not write.
+    ``config_path``), an artifact of the run, or a file sakecli did not write.  The run folder is locked
+    meanwhile, as by every `sake` that works in it (:func:`sakecli.run.runner.output_lock`).
 
     Returns
     -------
@@ -111,61 +112,64 @@ def transform_file(cfg, data_path, out_path, reporter=None, config_path=None):
     """
     from ..core.graph import NearestIndex
 
-    run = recall(cfg, reporter)
-    check_transform_output(run, out_path, data_path, config_path)
-    fit = fitted(run)
-    new = _new_data(data_path)
-    X_new = new.X
-    width = fit["X"].shape[1] if fit["principal"] is None else fit["principal"][0].size
-    if X_new.shape[1] != width:
-        raise DataError(f"'{data_path}' has {X_new.shape[1]} coordinates per point but the run was fitted on {width}")
-    nbrs = NearestIndex(fit["X"], threads=1)  # the placement splits the queries over its threads
-    try:
-        res = transform_points(
-            X_new,
-            fit["X"],
-            fit["graph"],
-            fit["Z"],
-            nbrs,
-            fit["k"],
-            fit["K"],
-            cfg["dim"],
-            cfg["local"]["correction"],
-            cfg["local"]["chunk_size"],
-            smooth=cfg["local"]["smooth"],
-            patch=fit["patch"],
-            known=fit["known"],
-            principal=fit["principal"],
-        )
-    except ValueError as exc:
-        raise DataError(str(exc)) from None
-    datasets = {
-        "Z": res["Z"],
-        "neighbors": res["neighbors"],
-        "weights": res["weights"],
-        "mds_residual": res["mds_residual"],
-        "snapped": res["snapped"].astype(np.int8),
-    }
-    attrs = {
-        "n_points": int(X_new.shape[0]),
-        "n_snapped": int(res["snapped"].sum()),
-        "k": fit["k"],
-        "K": fit["K"],
-        "run": os.path.abspath(cfg["output"]),
-        "data": os.path.abspath(data_path),
-    }
-    if new.U is not None and fit["truth"] is not None and new.U.shape[1] == fit["truth"].shape[1]:
-        # the affine frame fitted on the training points, applied to the new ones
-        A = np.column_stack([fit["Z"], np.ones(fit["Z"].shape[0])])
-        B = np.linalg.lstsq(A, fit["truth"], rcond=None)[0]
-        U = np.asarray(new.U, float)
-        pred = np.column_stack([res["Z"], np.ones(res["Z"].shape[0])]) @ B
-        datasets["truth"] = U
-        attrs["affine_error_training_frame"] = float(np.linalg.norm(pred - U) / np.linalg.norm(U - U.mean(0)))
-        attrs["affine_error"] = affine_error(res["Z"], U)
-    inputs = {"data": new.fingerprint, **fit["checksums"]}
-    write_artifact(out_path, "transform", datasets, attrs, run.config_hash("solve"), inputs)
-    return out_path, datasets, attrs
+    with output_lock(cfg["output"]):  # no `sake run` rewrites the fitted run while it is read
+        run = recall(cfg, reporter)
+        check_transform_output(run, out_path, data_path, config_path)
+        fit = fitted(run)
+        new = _new_data(data_path)
+        X_new = new.X
+        width = fit["X"].shape[1] if fit["principal"] is None else fit["principal"][0].size
+        if X_new.shape[1] != width:
+            raise DataError(
+                f"'{data_path}' has {X_new.shape[1]} coordinates per point but the run was fitted on {width}"
+            )
+        nbrs = NearestIndex(fit["X"], threads=1)  # the placement splits the queries over its threads
+        try:
+            res = transform_points(
+                X_new,
+                fit["X"],
+                fit["graph"],
+                fit["Z"],
+                nbrs,
+                fit["k"],
+                fit["K"],
+                cfg["dim"],
+                cfg["local"]["correction"],
+                cfg["local"]["chunk_size"],
+                smooth=cfg["local"]["smooth"],
+                patch=fit["patch"],
+                known=fit["known"],
+                principal=fit["principal"],
+            )
+        except ValueError as exc:
+            raise DataError(str(exc)) from None
+        datasets = {
+            "Z": res["Z"],
+            "neighbors": res["neighbors"],
+            "weights": res["weights"],
+            "mds_residual": res["mds_residual"],
+            "snapped": res["snapped"].astype(np.int8),
+        }
+        attrs = {
+            "n_points": int(X_new.shape[0]),
+            "n_snapped": int(res["snapped"].sum()),
+            "k": fit["k"],
+            "K": fit["K"],
+            "run": os.path.abspath(cfg["output"]),
+            "data": os.path.abspath(data_path),
+        }
+        if new.U is not None and fit["truth"] is not None and new.U.shape[1] == fit["truth"].shape[1]:
+            # the affine frame fitted on the training points, applied to the new ones
+            A = np.column_stack([fit["Z"], np.ones(fit["Z"].shape[0])])
+            B = np.linalg.lstsq(A, fit["truth"], rcond=None)[0]
+            U = np.asarray(new.U, float)
+            pred = np.column_stack([res["Z"], np.ones(res["Z"].shape[0])]) @ B
+            datasets["truth"] = U
+            attrs["affine_error_training_frame"] = float(np.linalg.norm(pred - U) / np.linalg.norm(U - U.mean(0)))
+            attrs["affine_error"] = affine_error(res["Z"], U)
+        inputs = {"data": new.fingerprint, **fit["checksums"]}
+        write_artifact(out_path, "transform", datasets, attrs, run.config_hash("solve"), inputs)
+        return out_path, datasets, attrs
 
 
 __all__ = ["fitted", "transform_file"]

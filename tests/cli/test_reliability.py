@@ -376,6 +376,15 @@ def test_transform_output_never_replaces_an_input_or_foreign_file(sake, file_run
     assert snapshot(run) == run_before
 
 
+def test_transform_refuses_while_another_sake_works_in_the_run_folder(sake, file_run, tmp_path):
+    cfg, _, new = file_run
+    run_before = snapshot(str(tmp_path / "run"))
+    with open(tmp_path / "run" / ".sake.lock", "a+") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)  # a `sake run` rewriting the fitted artifacts
+        _refused(sake("transform", cfg, "--data", new, "-o", str(tmp_path / "t.h5")), "another sake process")
+    assert not os.path.exists(tmp_path / "t.h5") and snapshot(str(tmp_path / "run")) == run_before
+
+
 def test_transform_output_may_replace_its_own_earlier_result(sake, file_run, tmp_path):
     cfg, _, new = file_run
     out = str(tmp_path / "t.h5")
