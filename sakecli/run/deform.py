@@ -137,19 +137,23 @@ class DeformRun(CheckpointStore):
     Each step calls the core's chain (:mod:`sakecli.core.deform.deformer` and its steps, what
     :func:`sakecli.deform` and :class:`sakecli.Deformer` run) with the config's :class:`DeformOptions`.
 
-    Not in the run cache: the deform step writes mesh files beside its
-    artifact, which a restored artifact would not bring back.
+    The first two steps are in the run cache (:mod:`sakecli.run.cache`): going back to earlier
+    handles or weights restores their artifacts.  The last step is not: it writes mesh files beside
+    its artifact, which a restored artifact would not bring back.
     """
 
     def __init__(self, cfg, reporter=None):
         self.stages = DEFORM_STAGES if cfg["frames"] is None else DEFORM_FRAME_STAGES
         super().__init__(cfg, {s.name: s for s in self.stages}, reporter)
-        self.use_cache = False
         self._geometry = None
         self._handles = None
         self._frame_targets = None
         self.frames_ran = None
         self.mesh_bytes = {}  # file name (relative to output) -> the bytes to write there, made by the last step
+
+    def cached(self, name):
+        """The run cache keeps the steps before the last (whose mesh files it would not bring back)."""
+        return self.use_cache and name != "deform"
 
     def path(self, stage):
         """The artifact path of a step (given by name or as its :class:`sakecli.core.steps.Step`)."""

@@ -194,7 +194,7 @@ class CheckpointStore:
                 f"stage '{self.target}' needs a fresh {SCHEMAS[self.table[name].schema].file}, which is {state} "
                 f"({reason}); run `sake {name} CONFIG` first, or `sake run CONFIG`"
             )
-        elif self.use_cache and name not in self.force and self._restored(name, h, current):
+        elif self.cached(name) and name not in self.force and self._restored(name, h, current):
             art, action = self._read(self.path(name), self.table[name].schema), "restored"
             reason = f"{reason}; an earlier run's artifact for these settings ({RUN_CACHE_FOLDER})"
             self.computed = True  # what the folder held changed: not simply the answer an earlier run kept
@@ -207,6 +207,10 @@ class CheckpointStore:
         if self.on_stage is not None and not self._check_only:
             self.on_stage(*self.report[name])
         return self._results[name]
+
+    def cached(self, name):
+        """Whether step ``name`` is restored from and kept in the run cache (:attr:`use_cache`)."""
+        return self.use_cache
 
     def step_hash(self, name, params, inputs):
         """(the hash a fresh artifact of ``name`` carries, {input: its data fingerprint or checksum}).
@@ -302,7 +306,7 @@ class CheckpointStore:
             prov = {"stage": stage, "version": __version__, "config_hash": h, "inputs": inputs, "checksum": digest}
             art = Artifact(path, self.table[stage].schema, datasets, attrs, prov)
         self._verified[(os.path.abspath(path), art.checksum)] = art
-        if self.use_cache:
+        if self.cached(stage):
             self.cache.keep(stage, h, path)
         self.cache.record_verified(path, art.checksum)
         return art

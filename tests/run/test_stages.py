@@ -620,6 +620,10 @@ def test_deform_reruns_only_the_steps_whose_inputs_changed(tmp_path):
     refined = run_deform(validate_deform(_bar_deform_config(tmp_path, angle=60.0, refine=2)), quiet)
     assert deform_actions(refined) == {"deform_neighborhoods": "skipped", "deform_spectral": "skipped", "deform": "ran"}
     assert [s.name for s in DEFORM_STAGES] == list(deform_actions(refined))
+    # back to the first handles: the spectral step's artifact for them comes back from the run cache
+    back = run_deform(validate_deform(_bar_deform_config(tmp_path)), quiet)
+    assert deform_actions(back) == {"deform_neighborhoods": "skipped", "deform_spectral": "restored", "deform": "ran"}
+    assert snapshot(tmp_path / "deform")["deformed.off"] == artifacts["deformed.off"]
     # the kept steps give what a fresh run gives, bit for bit
     fresh_cfg = {**_bar_deform_config(tmp_path, angle=60.0, refine=2), "output": str(tmp_path / "fresh")}
     fresh = run_deform(validate_deform(fresh_cfg), quiet)
