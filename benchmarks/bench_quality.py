@@ -71,6 +71,7 @@ def _helix_band(n, seed, turns=2.0, radius=2.0, rise=0.6, width=2.0):
 PRECOMPUTED_SHAPES = {
     "S-curve": _s_curve,
     "Swiss roll": lambda n, seed: gen.swiss_roll(n, seed=seed),
+    "thin cone strip": lambda n, seed: gen.cone_strip(n, seed=seed),
 }
 #: shapes the precomputed policy was not tuned on (reported, not tuned)
 PRECOMPUTED_UNTUNED = {

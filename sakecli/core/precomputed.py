@@ -394,14 +394,30 @@ def finish_geodesic_start(graph, index, Y, basis, d, mds_residual=None, rescale=
     }
 
 
+#: the geodesic start is kept unless its finish misfits the local unfoldings by more than this factor of the
+#: spectral one's.  The unfoldings of a graph are biased where a neighbourhood barely spans the manifold
+#: (a thin strip: its width a few edges), and there the spectral map that fits them best is bent.  Measured
+#: (kNN graphs, n = 1500, k = 10, 13): thin cone strips of aspect 15-24, the geodesic finish's misfit 1.3-2.8
+#: times the spectral one's with 1.3-7x lower affine_error (the spectral 1.3-2.4x Isomap's); graphs that
+#: short-cut between the sheets of a roll (k = 30), the geodesic finish folded and 25-59 times the misfit;
+#: on the S-curve and the roll at k = 10-20 both finishes agree or the geodesic one fits better.
+GEODESIC_PREFERENCE = 3.0
+
+
+def _prefers_geodesic(geodesic_energy, spectral_energy):
+    """Whether the geodesic start's finish is kept over the spectral one (:data:`GEODESIC_PREFERENCE`)."""
+    return geodesic_energy < GEODESIC_PREFERENCE * spectral_energy
+
+
 def prefer_geodesic_start(
     res, graph, labels, index, Y, basis, d, mds_residual=None, rescale=True, method="auto", seed=0
 ):
-    """The result of :func:`finish_geodesic_start` in place of the spectral one ``res`` where it fits better.
+    """The result of :func:`finish_geodesic_start` in place of the spectral one ``res`` unless it fits far worse.
 
-    Better is a lower alignment energy (misfit to the local unfoldings).  The
-    spectral one is kept where the geodesic start is the worse one (e.g. a
-    graph whose long paths short-cut between the sheets of a roll).  Each
+    Worse is a higher alignment energy (misfit to the local unfoldings), by more
+    than :data:`GEODESIC_PREFERENCE` times: the spectral one is kept where the
+    geodesic start is the wrong one (a graph whose long paths short-cut between
+    the sheets of a roll).  Each
     connected component (``labels``, 0 the largest) is decided on its own;
     there the spectral output is finished once more to give it an energy of
     its own, and a component of no more than K + 1 points keeps it.
@@ -413,7 +429,11 @@ def prefer_geodesic_start(
     """
     if labels.size == 0 or labels.max() == 0:
         alt = finish_geodesic_start(graph, index, Y, basis, d, mds_residual, rescale, method, seed)
-        return dict(res, selected="geodesic", **alt) if alt["alignment_energy"] < res["alignment_energy"] else res
+        return (
+            dict(res, selected="geodesic", **alt)
+            if _prefers_geodesic(alt["alignment_energy"], res["alignment_energy"])
+            else res
+        )
     out = dict(res)
     rpe = np.array(res["relative_position_error"], float)
     distortion = np.array(res["check"]["per_point_distortion"], float)
@@ -440,7 +460,7 @@ def prefer_geodesic_start(
             spectral = _isometric.align_to_local(
                 part, sub_index, sub_Y, _assemble.local_variance_form(sub_index), method=method
             )[1]["energy"]
-            if alt["alignment_energy"] < spectral:
+            if _prefers_geodesic(alt["alignment_energy"], spectral):
                 part, rpe[rows] = alt["Z"], alt["relative_position_error"]
                 distortion[rows] = alt["check"]["per_point_distortion"]
                 kept = [f"component {c} ({rows.size} points): {f}" for f in alt["check"]["failures"]]

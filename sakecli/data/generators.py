@@ -212,6 +212,27 @@ def wavy_sheet(n=2000, seed=0, length=10.0, width=3.0, amplitude=3.5, frequency=
     return X, np.column_stack([u, t])
 
 
+def cone_strip(n=1500, seed=0, half_angle=0.4, radii=(4.0, 4.3), turn=0.6):
+    """A thin strip of a cone (developable; aspect about 20 at the defaults), uniform in area.
+
+    The strip is the annular sector radii[0] <= r <= radii[1] of the cone's unrolled plane, wound ``turn``
+    of the way around the cone of that half angle (in radians); U is the unrolled plane's coordinates.
+
+    Returns
+    -------
+    X : (n, 3)
+    U : (n, 2)
+    """
+    rng = np.random.default_rng(seed)
+    r = np.sqrt(rng.uniform(radii[0] ** 2, radii[1] ** 2, n))
+    p = rng.uniform(0.0, turn * 2 * np.pi * np.sin(half_angle), n)
+    theta = p / np.sin(half_angle)
+    ring = r * np.sin(half_angle)
+    return np.c_[ring * np.cos(theta), ring * np.sin(theta), r * np.cos(half_angle)], np.c_[
+        r * np.cos(p), r * np.sin(p)
+    ]
+
+
 def texture_crops(n=2000, seed=0, size=16, shift=8.0, noise=0.0, waves=12):
     """Crops of a smooth random texture (a sum of plane waves) at random 2-D sub-pixel shifts: an image manifold.
 

@@ -17,7 +17,7 @@ from sklearn.neighbors import kneighbors_graph
 from sakecli import SAKE
 from sakecli.core.precomputed import landmark_mds, maxmin_landmarks, stress_polish
 from sakecli.core.quality import affine_error, rigid_error
-from sakecli.data.generators import flat_patch, swiss_roll
+from sakecli.data.generators import cone_strip, flat_patch, swiss_roll
 from sakecli.errors import SakeWarning
 
 
@@ -71,6 +71,20 @@ def test_short_cut_graph_keeps_the_spectral_start():
     assert affine_error(model.embedding_, U) < 0.05 < isomap_error(A, 30, U)
     assert not any("too sparse" in m for m in messages)
     assert stress_polish(model.embedding_, model.graph_) is None  # 23% of its edges short-cut: no polish
+
+
+@pytest.mark.parametrize("k", [10, 13])
+def test_a_thin_strip_keeps_the_geodesic_start_and_beats_isomap(k):
+    # the graph's unfoldings of a strip a few edges wide are biased: the spectral map fits them better
+    # than the geodesic start's finish does (by 1.3-1.6x here) and is bent (affine_error 0.20 at k = 10,
+    # 2.4x Isomap's, when the better fit was kept)
+    X, U = cone_strip(1500, seed=0)
+    A = kneighbors_graph(X, k, mode="distance")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", SakeWarning)
+        model = SAKE(metric="precomputed").fit(A)
+    iso = affine_error(Isomap(n_neighbors=k - 1, metric="precomputed").fit_transform(A), U)
+    assert affine_error(model.embedding_, U) < 0.7 * iso
 
 
 def test_stress_polish_restores_the_exact_edge_lengths():
