@@ -4,6 +4,14 @@ geodesic curvature correction, local MDS and the affine-kernel (edge) basis.
 Each kernel is a pure function over arrays, parallel over neighborhoods (``prange``)
 writing disjoint outputs, so results do not depend on the number of threads.
 Ties are broken by node index, so every kernel is deterministic.
+
+The compiled placement (:mod:`sakecli.core.kernels.placement`) calls the pieces written here instead of
+writing them again: the seed edges of a new point, the sort by key, the pivoted Cholesky and the tangent
+coordinates from it, the stopping rule of the subspace iteration, the double centring and the MDS
+coordinates, the affine weights from an eigendecomposition, the weighted sum of fitted coordinates and the
+loop products (:func:`cross_into`, :func:`gram_into`).  Those sum in scalars in a fixed order, so a piece
+gives the same bits in either kernel; where this module calls LAPACK or BLAS (the eigensolves, ``@``) the
+placement has loops and Jacobi rotations of its own.
 """
 
 import numpy as np
@@ -41,8 +49,14 @@ def _seeded_adjacency(neighbors, seeds, indptr, indices, adj):
     members[0] = -1
     members[1:] = neighbors
     _local_adjacency(members, indptr, indices, adj, 1)
+    join_to_seeds(neighbors, seeds, adj)
+
+
+@njit(cache=True)
+def join_to_seeds(neighbors, seeds, adj):
+    """Row and column 0 of the adjacency of {x} ∪ neighbors: x joined to the neighbours that are its ``seeds``."""
     adj[0, 0] = False
-    for a in range(1, m):
+    for a in range(1, neighbors.size + 1):
         joined = False
         for s in range(seeds.size):
             if seeds[s] == neighbors[a - 1]:
@@ -144,27 +158,11 @@ def _curvature_gram_into(T, N, C, work):
     X2 = work[2 * mp + 4 * pp : 2 * mp + 5 * pp].reshape((n_cols, n_cols))
     _quadratic_design_into(T, A)
     # C = [(A^T A)^{-1} A^T N A (A^T A)^{-1}] restricted to the second-order rows and columns, through a
-    # small Cholesky factor of A^T A (no per-neighborhood SVD: this runs once per neighborhood).  Each sum
-    # runs over the points in order from 0 in a scalar (G is symmetric: its upper half is mirrored)
+    # small Cholesky factor of A^T A (no per-neighborhood SVD: this runs once per neighborhood)
     L[:, :] = 0.0
-    for a in range(m):
-        for c in range(n_cols):
-            acc = 0.0
-            for b in range(m):
-                acc += N[a, b] * A[b, c]
-            NA[a, c] = acc
-    for c in range(n_cols):
-        for e in range(n_cols):
-            if e >= c:
-                acc = 0.0
-                for a in range(m):
-                    acc += A[a, c] * A[a, e]
-                G[c, e] = acc
-                G[e, c] = acc
-            acc = 0.0
-            for a in range(m):
-                acc += A[a, c] * NA[a, e]
-            B[c, e] = acc
+    cross_into(N.T, A, NA, m, m, n_cols)  # N A
+    gram_into(A, G, m, n_cols)
+    cross_into(A, NA, B, m, n_cols, n_cols)
     for a in range(n_cols):
         for b in range(a + 1):
             acc = G[a, b]
@@ -189,6 +187,30 @@ def _curvature_gram_into(T, N, C, work):
     for a in range(q):
         for b in range(q):
             C[a, b] = 0.5 * (X2[off + a, off + b] + X2[off + b, off + a])
+
+
+@njit(cache=True)
+def cross_into(A, B, C, n, p, q):
+    """C[:p, :q] = A[:n, :p]^T B[:n, :q], each sum over the n rows in a scalar from 0 in order (no BLAS: the
+    same bits in every kernel that calls it; a product A B is ``cross_into(A.T, B, ...)``)."""
+    for c in range(p):
+        for e in range(q):
+            acc = 0.0
+            for a in range(n):
+                acc += A[a, c] * B[a, e]
+            C[c, e] = acc
+
+
+@njit(cache=True)
+def gram_into(A, C, n, p):
+    """C[:p, :p] = A[:n, :p]^T A[:n, :p] as :func:`cross_into` (the same bits), its upper half mirrored."""
+    for c in range(p):
+        for e in range(c, p):
+            acc = 0.0
+            for a in range(n):
+                acc += A[a, c] * A[a, e]
+            C[c, e] = acc
+            C[e, c] = acc
 
 
 @njit(cache=True)
@@ -235,6 +257,21 @@ def _arc_factor(direction, length, curv, phi):
         for b in range(q):
             kappa2 += phi[a] * curv[a, b] * phi[b]
     return 1.0 + 4.0 * max(kappa2, 0.0) * length * length / 24.0
+
+
+@njit(cache=True)
+def sort_by_key(keys, values, n):
+    """The first n ``keys`` ascending and ``values`` along, in place: a stable insertion sort (no allocation)."""
+    for r in range(1, n):
+        key = keys[r]
+        v = values[r]
+        j = r - 1
+        while j >= 0 and keys[j] > key:
+            keys[j + 1] = keys[j]
+            values[j + 1] = values[j]
+            j -= 1
+        keys[j + 1] = key
+        values[j + 1] = v
 
 
 @njit(cache=True)
@@ -292,17 +329,7 @@ def _corrected_length(p, q, gram, normal_gram, tangent, pred, path, proj, curv, 
         path[n_keep] = v
         proj[n_keep] = s
         n_keep += 1
-    # insertion sort by projection (paths are a handful of vertices; stable, no allocation)
-    for r in range(1, n_keep):
-        key = proj[r]
-        v = path[r]
-        j = r - 1
-        while j >= 0 and proj[j] > key:
-            proj[j + 1] = proj[j]
-            path[j + 1] = path[j]
-            j -= 1
-        proj[j + 1] = key
-        path[j + 1] = v
+    sort_by_key(proj, path, n_keep)  # by projection (paths are a handful of vertices)
     total = 0.0
     for r in range(n_keep - 1):
         a = path[r]
@@ -331,13 +358,26 @@ def _tangent(gram, d, T):
     """
     m = gram.shape[0]
     L = np.zeros((m, m))
-    diag = np.empty(m)
+    r = pivoted_cholesky(gram, m, L, np.empty(m))
+    if r == 0:
+        T[:, :] = 0.0
+        return
+    F = np.ascontiguousarray(L[:, :r])
+    w, V = np.linalg.eigh(F.T @ F)
+    tangent_from_factor(L, r, V, T)
+
+
+@njit(cache=True)
+def pivoted_cholesky(gram, max_rank, L, diag):
+    """Columns 0..r-1 of L (m, >= r) with L L^T = gram to the numerical rank r (at most ``max_rank``), pivoting
+    on the largest remaining diagonal (kept in ``diag``, (m,)); returns r."""
+    m = gram.shape[0]
     total = 0.0
     for a in range(m):
         diag[a] = gram[a, a]
         total += max(gram[a, a], 0.0)
     r = 0
-    while r < m:
+    while r < m and r < max_rank:
         j = 0
         for a in range(1, m):
             if diag[a] > diag[j]:
@@ -354,18 +394,22 @@ def _tangent(gram, d, T):
             diag[a] -= L[a, r] * L[a, r]
         diag[j] = 0.0
         r += 1
+    return r
+
+
+@njit(cache=True)
+def tangent_from_factor(L, r, V, T):
+    """T (m x d) = L[:, :r] times the top d eigenvectors (columns of V (r x r), ascending eigenvalues) of
+    L[:, :r]^T L[:, :r]; the columns past r are zero."""
+    m, d = T.shape
     for a in range(m):
         for c in range(d):
             T[a, c] = 0.0
-    if r == 0:
-        return
-    F = np.ascontiguousarray(L[:, :r])
-    w, V = np.linalg.eigh(F.T @ F)
     for c in range(min(d, r)):
         for a in range(m):
             acc = 0.0
             for e in range(r):
-                acc += F[a, e] * V[e, r - 1 - c]
+                acc += L[a, e] * V[e, r - 1 - c]
             T[a, c] = acc
 
 
@@ -523,6 +567,49 @@ def orthonormalize(Z):
 
 
 @njit(cache=True)
+def frobenius_norm(B):
+    """||B||_F of a square B, the squares added row by row in a scalar."""
+    m = B.shape[0]
+    acc = 0.0
+    for a in range(m):
+        for b in range(m):
+            acc += B[a, b] * B[a, b]
+    return np.sqrt(acc)
+
+
+@njit(cache=True)
+def ritz_step(Q, Z, theta, S, d, tol, vals, vecs):
+    """The stopping rule of a subspace iteration sweep: Z = B Q (m x d), the Ritz values ``theta`` ascending and
+    vectors S (d x d) of Q^T Z.  When every top pair has ||B v - theta v|| <= tol sqrt(m) it writes them,
+    largest first, into ``vals`` (d,) and ``vecs`` (m, d) and returns 1, or -1 if a Ritz value is negative;
+    else 0 (sweep again)."""
+    m = Q.shape[0]
+    worst = 0.0  # residual of the Ritz pairs (ascending theta -> take them from the top)
+    for c in range(d):
+        col = d - 1 - c
+        for a in range(m):
+            v = 0.0
+            bv = 0.0
+            for e in range(d):
+                v += Q[a, e] * S[e, col]
+                bv += Z[a, e] * S[e, col]
+            worst = max(worst, abs(bv - theta[col] * v))
+    if not worst <= tol * np.sqrt(m):  # (a NaN residual sweeps again)
+        return 0
+    if theta[0] < 0.0:
+        return -1
+    for c in range(d):
+        col = d - 1 - c
+        vals[c] = theta[col]
+        for a in range(m):
+            acc = 0.0
+            for e in range(d):
+                acc += Q[a, e] * S[e, col]
+            vecs[a, c] = acc
+    return 1
+
+
+@njit(cache=True)
 def _top_eigenpairs(B, d, start, vals, vecs, maxiter=60, tol=1e-13):
     """Top d eigenpairs of the symmetric B by subspace iteration from ``start`` (m x d).
 
@@ -532,12 +619,7 @@ def _top_eigenpairs(B, d, start, vals, vecs, maxiter=60, tol=1e-13):
     Ritz value is negative (a negative eigenvalue of larger magnitude than the
     wanted ones) or the start is degenerate.
     """
-    m = B.shape[0]
-    normB = 0.0
-    for a in range(m):
-        for b in range(m):
-            normB += B[a, b] * B[a, b]
-    normB = np.sqrt(normB)
+    normB = frobenius_norm(B)
     if normB == 0.0:
         return False
     Qm = start.copy()
@@ -547,29 +629,9 @@ def _top_eigenpairs(B, d, start, vals, vecs, maxiter=60, tol=1e-13):
         Z = B @ Qm
         H = Qm.T @ Z
         theta, S = np.linalg.eigh(0.5 * (H + H.T))
-        # residual of the Ritz pairs (ascending theta -> take them from the top)
-        worst = 0.0
-        for c in range(d):
-            col = d - 1 - c
-            for a in range(m):
-                v = 0.0
-                bv = 0.0
-                for e in range(d):
-                    v += Qm[a, e] * S[e, col]
-                    bv += Z[a, e] * S[e, col]
-                worst = max(worst, abs(bv - theta[col] * v))
-        if worst <= tol * normB * np.sqrt(m):
-            if theta[0] < 0.0:
-                return False
-            for c in range(d):
-                col = d - 1 - c
-                vals[c] = theta[col]
-                for a in range(m):
-                    acc = 0.0
-                    for e in range(d):
-                        acc += Qm[a, e] * S[e, col]
-                    vecs[a, c] = acc
-            return True
+        state = ritz_step(Qm, Z, theta, S, d, tol * normB, vals, vecs)
+        if state != 0:
+            return state > 0
         Qm = Z
         if not orthonormalize(Qm):
             return False
@@ -587,11 +649,26 @@ def _local_mds(sqdist, d, Y, start):
     to the answer, with a full eigensolve as the fallback.
     """
     m = sqdist.shape[0]
-    B = -0.5 * sqdist
-    row = np.empty(m)
+    B = np.empty((m, m))
+    energy = double_centre(sqdist, B, np.empty(m))
+    vals = np.empty(d)
+    vecs = np.empty((m, d))
+    found = _top_eigenpairs(B, d, start, vals, vecs)
+    return mds_coordinates(B, found, vals, vecs, Y, energy)
+
+
+@njit(cache=True)
+def double_centre(sqdist, B, row):
+    """B (m x m) = -J sqdist J / 2 (J the centring matrix), through the row means (into ``row``, (m,));
+    returns ||B||_F^2."""
+    m = sqdist.shape[0]
     total = 0.0
     for a in range(m):
-        row[a] = B[a].mean()
+        acc = 0.0
+        for b in range(m):
+            B[a, b] = -0.5 * sqdist[a, b]
+            acc += B[a, b]
+        row[a] = acc / m
         total += row[a]
     total /= m
     energy = 0.0
@@ -599,9 +676,15 @@ def _local_mds(sqdist, d, Y, start):
         for b in range(m):
             B[a, b] = B[a, b] - row[a] - row[b] + total
             energy += B[a, b] * B[a, b]
-    vals = np.empty(d)
-    vecs = np.empty((m, d))
-    if not _top_eigenpairs(B, d, start, vals, vecs):
+    return energy
+
+
+@njit(cache=True)
+def mds_coordinates(B, found, vals, vecs, Y, energy):
+    """Y (m x d) from the top d eigenpairs of B (``vals``, ``vecs``; a full eigensolve when not ``found``), and
+    the relative rank-d residual given ``energy`` = ||B||_F^2 (:func:`_local_mds`)."""
+    m, d = Y.shape
+    if not found:
         w, V = np.linalg.eigh(B)
         for c in range(d):
             vals[c] = w[m - 1 - c]
@@ -691,27 +774,42 @@ def _affine_weights(Y, weights, rcond=1e-10):
     as numpy.linalg.pinv).
     """
     m, d = Y.shape
+    centre = np.empty(d)
+    A = np.empty((m - 1, d))
+    centre_neighbours(Y, centre, A)
+    lam, V = np.linalg.eigh(A.T @ A)
+    weights_from_eigh(Y, centre, A, lam, V, rcond, np.empty(d), weights)
+
+
+@njit(cache=True)
+def centre_neighbours(Y, centre, A):
+    """The mean ``centre`` (d,) of the neighbours Y[1:] and A (K x d) = Y[1:] - centre (:func:`_affine_weights`)."""
+    m, d = Y.shape
     K = m - 1
-    centre = np.zeros(d)
-    for j in range(1, m):
-        for c in range(d):
-            centre[c] += Y[j, c]
     for c in range(d):
-        centre[c] /= K
-    A = np.empty((K, d))
+        acc = 0.0
+        for j in range(1, m):
+            acc += Y[j, c]
+        centre[c] = acc / K
     for j in range(K):
         for c in range(d):
             A[j, c] = Y[j + 1, c] - centre[c]
-    a0 = Y[0] - centre
-    lam, V = np.linalg.eigh(A.T @ A)
+
+
+@njit(cache=True)
+def weights_from_eigh(Y, centre, A, lam, V, rcond, coef, weights):
+    """``weights`` (K,) = 1/K + A (A^T A)^+ (Y[0] - centre) from the eigenpairs ``lam`` (ascending), V of
+    A^T A (:func:`_affine_weights`), with ``coef`` (d,) scratch."""
+    K, d = A.shape
     top = max(lam[d - 1], 0.0)
-    coef = np.zeros(d)  # (A^T A)^+ a0
+    for c in range(d):
+        coef[c] = 0.0  # (A^T A)^+ a0
     for e in range(d):
         if lam[e] <= rcond * rcond * top or lam[e] <= 0.0:
             continue
         proj = 0.0
         for c in range(d):
-            proj += V[c, e] * a0[c]
+            proj += V[c, e] * (Y[0, c] - centre[c])
         for c in range(d):
             coef[c] += V[c, e] * proj / lam[e]
     for j in range(K):
@@ -760,12 +858,18 @@ def placement_kernel(gram, neighbors, seeds, indptr, indices, Z, d, correction, 
         n_disc[i] = _neighborhood_sqdist(gram[i], adj, d, correction, smooth, S, T)
         residual[i] = _local_mds(S, d, Y, T)
         _affine_weights(Y, weights[i])
-        for e in range(out_dim):
-            acc = 0.0
-            for j in range(K):
-                acc += weights[i, j] * Z[neighbors[i, j], e]
-            Znew[i, e] = acc
+        apply_weights(weights[i], neighbors[i], Z, Znew[i])
     return Znew, weights, residual, n_disc
+
+
+@njit(cache=True)
+def apply_weights(weights, neighbors, Z, out):
+    """out (d',) = sum_j weights[j] Z[neighbors[j]], each coordinate summed in order from 0."""
+    for e in range(Z.shape[1]):
+        acc = 0.0
+        for j in range(neighbors.size):
+            acc += weights[j] * Z[neighbors[j], e]
+        out[e] = acc
 
 
 @kernel(parallel=True)

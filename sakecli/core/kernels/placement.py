@@ -4,20 +4,41 @@ local unfolding and affine weights (:mod:`sakecli.core.transform`, steps 1-4).
 :func:`place_kernel` does for a chunk what :func:`sakecli.core.transform.knn_seeds`,
 :func:`sakecli.core.transform.new_point_neighborhoods`, :func:`sakecli.core.local.point_set_grams` and
 :func:`sakecli.core.kernels.local.placement_kernel` do one after the other, with
-the same steps (the search is :func:`sakecli.core.kernels.dijkstra.seeded_search`, the
-local distances :func:`sakecli.core.kernels.local.sqdist_from_tangent`), but
+the same steps, most of them the same compiled code (the search is
+:func:`sakecli.core.kernels.dijkstra.seeded_search`, the local distances
+:func:`sakecli.core.kernels.local.sqdist_from_tangent`; the pivoted Cholesky, the
+Ritz stopping rule, the double centring, the affine weights and the other
+pieces named in :mod:`sakecli.core.kernels.local`'s docstring come from there), but
 in scratch held once per work block and with the small symmetric
 eigenproblems (the tangent plane's r x r with r <= D, the Rayleigh-Ritz d x d
 of the local MDS, the affine weights' d x d) solved by Jacobi rotations
-instead of LAPACK calls: per point that was most of the time.  Results agree
-with the step-by-step path to rounding (tests/core/test_placement_kernels.py).
+(:func:`sym_eig`) and their products by loops instead of LAPACK and BLAS calls:
+per point that was most of the time.  Results agree with the step-by-step
+path to rounding (tests/core/test_placement_kernels.py).
 """
 
 import numpy as np
 from numba import njit, prange
 
 from .dijkstra import search_capacity, seeded_search
-from .local import curvature_scratch, orthonormalize, sqdist_from_tangent
+from .local import (
+    apply_weights,
+    centre_neighbours,
+    cross_into,
+    curvature_scratch,
+    double_centre,
+    frobenius_norm,
+    gram_into,
+    join_to_seeds,
+    mds_coordinates,
+    orthonormalize,
+    pivoted_cholesky,
+    ritz_step,
+    sort_by_key,
+    sqdist_from_tangent,
+    tangent_from_factor,
+    weights_from_eigh,
+)
 
 #: Jacobi sweeps at most (a 3 x 3 converges in 3-4)
 JACOBI_SWEEPS = 30
@@ -94,46 +115,13 @@ def tangent_coordinates(gram, d, T, L, diag, H, w, V, S):
     eigenvectors of L^T L), in scratch L (m, m), diag (m,), H, V, S (>= D, >= D), w (>= D,); r is at most
     H's size."""
     m = gram.shape[0]
-    total = 0.0
-    for a in range(m):
-        diag[a] = gram[a, a]
-        total += max(gram[a, a], 0.0)
-    r = 0
-    while r < m and r < H.shape[0]:
-        j = 0
-        for a in range(1, m):
-            if diag[a] > diag[j]:
-                j = a
-        if diag[j] <= 1e-14 * total or diag[j] <= 0.0:
-            break
-        inv = 1.0 / np.sqrt(diag[j])
-        for a in range(m):
-            acc = gram[a, j]
-            for c in range(r):
-                acc -= L[a, c] * L[j, c]
-            L[a, r] = acc * inv
-        for a in range(m):
-            diag[a] -= L[a, r] * L[a, r]
-        diag[j] = 0.0
-        r += 1
-    for a in range(m):
-        for c in range(d):
-            T[a, c] = 0.0
+    r = pivoted_cholesky(gram, H.shape[0], L, diag)
     if r == 0:
+        T[:, :] = 0.0
         return
-    for a in range(r):
-        for b in range(r):
-            acc = 0.0
-            for e in range(m):
-                acc += L[e, a] * L[e, b]
-            H[a, b] = acc
+    gram_into(L, H, m, r)
     sym_eig(H, r, w, V, S)
-    for c in range(min(d, r)):
-        for a in range(m):
-            acc = 0.0
-            for e in range(r):
-                acc += L[a, e] * V[e, r - 1 - c]
-            T[a, c] = acc
+    tangent_from_factor(L, r, V, T)
 
 
 @njit(cache=True)
@@ -142,11 +130,7 @@ def top_eigenpairs(B, d, start, vals, vecs, Q, Zb, H, w, V, S, maxiter=60, tol=1
     (:func:`sakecli.core.kernels.local._top_eigenpairs`, same sweeps and stopping rule), in scratch
     Q, Zb (m, d), H, V, S (d, d), w (d,).  Returns False where that returns False."""
     m = B.shape[0]
-    normB = 0.0
-    for a in range(m):
-        for b in range(m):
-            normB += B[a, b] * B[a, b]
-    normB = np.sqrt(normB)
+    normB = frobenius_norm(B)
     if normB == 0.0:
         return False
     for a in range(m):
@@ -155,46 +139,17 @@ def top_eigenpairs(B, d, start, vals, vecs, Q, Zb, H, w, V, S, maxiter=60, tol=1
     if not orthonormalize(Q):
         return False
     for _ in range(maxiter):
-        for a in range(m):
-            for c in range(d):
-                acc = 0.0
-                for b in range(m):
-                    acc += B[a, b] * Q[b, c]
-                Zb[a, c] = acc
-        for c in range(d):
-            for e in range(d):
-                acc = 0.0
-                for a in range(m):
-                    acc += Q[a, c] * Zb[a, e]
-                H[c, e] = acc
+        cross_into(B.T, Q, Zb, m, m, d)  # B Q
+        cross_into(Q, Zb, H, m, d, d)
         for c in range(d):
             for e in range(c + 1, d):
                 mean = 0.5 * (H[c, e] + H[e, c])
                 H[c, e] = mean
                 H[e, c] = mean
         sym_eig(H, d, w, V, S)
-        worst = 0.0
-        for c in range(d):
-            col = d - 1 - c
-            for a in range(m):
-                v = 0.0
-                bv = 0.0
-                for e in range(d):
-                    v += Q[a, e] * V[e, col]
-                    bv += Zb[a, e] * V[e, col]
-                worst = max(worst, abs(bv - w[col] * v))
-        if worst <= tol * normB * np.sqrt(m):
-            if w[0] < 0.0:
-                return False
-            for c in range(d):
-                col = d - 1 - c
-                vals[c] = w[col]
-                for a in range(m):
-                    acc = 0.0
-                    for e in range(d):
-                        acc += Q[a, e] * V[e, col]
-                    vecs[a, c] = acc
-            return True
+        state = ritz_step(Q, Zb, w, V, d, tol * normB, vals, vecs)
+        if state != 0:
+            return state > 0
         for a in range(m):
             for c in range(d):
                 Q[a, c] = Zb[a, c]
@@ -208,36 +163,9 @@ def local_mds(sqdist, d, Y, start, B, vals, vecs, Q, Zb, H, w, V, S):
     """Classical MDS of one neighborhood into Y (m x d), returning the relative rank-d residual
     (:func:`sakecli.core.kernels.local._local_mds`), in scratch B (m, m), vals (d,), vecs (m, d) and that of
     :func:`top_eigenpairs`; the full eigensolve stays the fallback."""
-    m = sqdist.shape[0]
-    total = 0.0
-    for a in range(m):
-        acc = 0.0
-        for b in range(m):
-            B[a, b] = -0.5 * sqdist[a, b]
-            acc += B[a, b]
-        vals[0] = acc / m  # row mean, kept in Zb's first column below
-        Zb[a, 0] = vals[0]
-        total += vals[0]
-    total /= m
-    energy = 0.0
-    for a in range(m):
-        for b in range(m):
-            B[a, b] = B[a, b] - Zb[a, 0] - Zb[b, 0] + total
-            energy += B[a, b] * B[a, b]
-    if not top_eigenpairs(B, d, start, vals, vecs, Q, Zb, H, w, V, S):
-        ev, EV = np.linalg.eigh(B)
-        for c in range(d):
-            vals[c] = ev[m - 1 - c]
-            for a in range(m):
-                vecs[a, c] = EV[a, m - 1 - c]
-    kept = 0.0
-    for c in range(d):
-        lam = max(vals[c], 0.0)
-        kept += lam * lam
-        scale = np.sqrt(lam)
-        for a in range(m):
-            Y[a, c] = vecs[a, c] * scale
-    return np.sqrt(max(energy - kept, 0.0) / max(energy, 1e-300))
+    energy = double_centre(sqdist, B, Zb[:, 0])  # the row means in Zb's first column
+    found = top_eigenpairs(B, d, start, vals, vecs, Q, Zb, H, w, V, S)
+    return mds_coordinates(B, found, vals, vecs, Y, energy)
 
 
 @njit(cache=True)
@@ -245,38 +173,10 @@ def affine_weights(Y, weights, A, H, w, V, S, centre, coef, rcond=1e-10):
     """Minimum-norm affine weights of the centre Y[0] over Y[1:] (:func:`sakecli.core.kernels.local._affine_weights`)
     into ``weights`` (K,), in scratch A (K, d), H, V, S (d, d), w, centre, coef (d,)."""
     m, d = Y.shape
-    K = m - 1
-    for c in range(d):
-        acc = 0.0
-        for j in range(1, m):
-            acc += Y[j, c]
-        centre[c] = acc / K
-    for j in range(K):
-        for c in range(d):
-            A[j, c] = Y[j + 1, c] - centre[c]
-    for c in range(d):
-        for e in range(d):
-            acc = 0.0
-            for j in range(K):
-                acc += A[j, c] * A[j, e]
-            H[c, e] = acc
+    centre_neighbours(Y, centre, A)
+    gram_into(A, H, m - 1, d)
     sym_eig(H, d, w, V, S)
-    top = max(w[d - 1], 0.0)
-    for c in range(d):
-        coef[c] = 0.0
-    for e in range(d):
-        if w[e] <= rcond * rcond * top or w[e] <= 0.0:
-            continue
-        proj = 0.0
-        for c in range(d):
-            proj += V[c, e] * (Y[0, c] - centre[c])
-        for c in range(d):
-            coef[c] += V[c, e] * proj / w[e]
-    for j in range(K):
-        acc = 1.0 / K
-        for c in range(d):
-            acc += A[j, c] * coef[c]
-        weights[j] = acc
+    weights_from_eigh(Y, centre, A, w, V, rcond, coef, weights)
 
 
 @njit(cache=True)
@@ -292,16 +192,7 @@ def exact_seeds(x, ind, points, seeds, dists):
             acc += diff * diff
         dists[j] = np.sqrt(acc)
         seeds[j] = ind[j]
-    for j in range(1, k):  # stable insertion sort
-        key = dists[j]
-        v = seeds[j]
-        i = j - 1
-        while i >= 0 and dists[i] > key:
-            dists[i + 1] = dists[i]
-            seeds[i + 1] = seeds[i]
-            i -= 1
-        dists[i + 1] = key
-        seeds[i + 1] = v
+    sort_by_key(dists, seeds, k)
 
 
 @njit(cache=True)
@@ -326,13 +217,7 @@ def seeded_adjacency(s, neighbors, seeds, indptr, indices, adj, stamp, pos):
             u = indices[t]
             if stamp[u] == s:
                 adj[a + 1, pos[u]] = True
-    for a in range(1, m):
-        joined = False
-        for t in range(seeds.size):
-            if seeds[t] == neighbors[a - 1]:
-                joined = True
-        adj[0, a] = joined
-        adj[a, 0] = joined
+    join_to_seeds(neighbors, seeds, adj)
 
 
 @njit(cache=True)
@@ -490,9 +375,5 @@ def place_kernel(
             )
             residual[r] = local_mds(sq, d, Y, T, B, vals, vecs, Q, Zb, H, w, V, S)
             affine_weights(Y, weights[r], A, H, w, V, S, centre, coef)
-            for e in range(out_dim):
-                acc = 0.0
-                for j in range(K):
-                    acc += weights[r, j] * Z[neighbors[r, j], e]
-                Znew[r, e] = acc
+            apply_weights(weights[r], neighbors[r], Z, Znew[r])
     return seeds, seed_dists, neighbors, Znew, weights, residual, n_disc, count
