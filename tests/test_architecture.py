@@ -27,7 +27,8 @@ UTILITIES = {"sakecli", "sakecli._version", "sakecli.errors", "sakecli.extras", 
 #: the longest a module may be, and the ones that are longer with the reason
 MAX_LINES = 600
 LONG = {
-    "core/kernels/local.py": "the compiled local geometry: its kernels share scratch buffers and inline each other",
+    "core/kernels/local.py": "the compiled local geometry and the pieces the compiled placement calls: its kernels "
+    "share scratch buffers and inline each other",
 }
 #: names that mean a file or a folder is touched
 PATH_MODULES = {"shutil", "zarr", "tempfile", "glob", "pathlib", "h5py"}
