@@ -236,13 +236,7 @@ def neighborhood_gram(x, points, neighbors, P, gram):
         mean = acc / m
         for a in range(m):
             P[a, e] -= mean
-    for a in range(m):
-        for b in range(a + 1):
-            acc = 0.0
-            for e in range(D):
-                acc += P[a, e] * P[b, e]
-            gram[a, b] = acc
-            gram[b, a] = acc
+    gram_into(P.T, gram, D, m)  # P P^T
 
 
 # compiled as the kernels of :mod:`sakecli.core.native`, called through call_interruptibly by
