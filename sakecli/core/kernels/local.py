@@ -11,7 +11,9 @@ coordinates from it, the stopping rule of the subspace iteration, the double cen
 coordinates, the affine weights from an eigendecomposition, the weighted sum of fitted coordinates and the
 loop products (:func:`cross_into`, :func:`gram_into`).  Those sum in scalars in a fixed order, so a piece
 gives the same bits in either kernel; where this module calls LAPACK or BLAS (the eigensolves, ``@``) the
-placement has loops and Jacobi rotations of its own.
+placement has loops and Jacobi rotations of its own.  The pieces are ``inline="always"``: numba writes
+them into each caller instead of compiling, caching and linking each one as a function of its own (and
+once more for every array layout it is called with).
 """
 
 import numpy as np
@@ -52,7 +54,7 @@ def _seeded_adjacency(neighbors, seeds, indptr, indices, adj):
     join_to_seeds(neighbors, seeds, adj)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def join_to_seeds(neighbors, seeds, adj):
     """Row and column 0 of the adjacency of {x} ∪ neighbors: x joined to the neighbours that are its ``seeds``."""
     adj[0, 0] = False
@@ -189,7 +191,7 @@ def _curvature_gram_into(T, N, C, work):
             C[a, b] = 0.5 * (X2[off + a, off + b] + X2[off + b, off + a])
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def cross_into(A, B, C, n, p, q):
     """C[:p, :q] = A[:n, :p]^T B[:n, :q], each sum over the n rows in a scalar from 0 in order (no BLAS: the
     same bits in every kernel that calls it; a product A B is ``cross_into(A.T, B, ...)``)."""
@@ -201,7 +203,7 @@ def cross_into(A, B, C, n, p, q):
             C[c, e] = acc
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def gram_into(A, C, n, p):
     """C[:p, :p] = A[:n, :p]^T A[:n, :p] as :func:`cross_into` (the same bits), its upper half mirrored."""
     for c in range(p):
@@ -259,7 +261,7 @@ def _arc_factor(direction, length, curv, phi):
     return 1.0 + 4.0 * max(kappa2, 0.0) * length * length / 24.0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def sort_by_key(keys, values, n):
     """The first n ``keys`` ascending and ``values`` along, in place: a stable insertion sort (no allocation)."""
     for r in range(1, n):
@@ -367,7 +369,7 @@ def _tangent(gram, d, T):
     tangent_from_factor(L, r, V, T)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def pivoted_cholesky(gram, max_rank, L, diag):
     """Columns 0..r-1 of L (m, >= r) with L L^T = gram to the numerical rank r (at most ``max_rank``), pivoting
     on the largest remaining diagonal (kept in ``diag``, (m,)); returns r."""
@@ -397,7 +399,7 @@ def pivoted_cholesky(gram, max_rank, L, diag):
     return r
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def tangent_from_factor(L, r, V, T):
     """T (m x d) = L[:, :r] times the top d eigenvectors (columns of V (r x r), ascending eigenvalues) of
     L[:, :r]^T L[:, :r]; the columns past r are zero."""
@@ -566,7 +568,7 @@ def orthonormalize(Z):
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def frobenius_norm(B):
     """||B||_F of a square B, the squares added row by row in a scalar."""
     m = B.shape[0]
@@ -577,7 +579,7 @@ def frobenius_norm(B):
     return np.sqrt(acc)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def ritz_step(Q, Z, theta, S, d, tol, vals, vecs):
     """The stopping rule of a subspace iteration sweep: Z = B Q (m x d), the Ritz values ``theta`` ascending and
     vectors S (d x d) of Q^T Z.  When every top pair has ||B v - theta v|| <= tol sqrt(m) it writes them,
@@ -657,7 +659,7 @@ def _local_mds(sqdist, d, Y, start):
     return mds_coordinates(B, found, vals, vecs, Y, energy)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def double_centre(sqdist, B, row):
     """B (m x m) = -J sqdist J / 2 (J the centring matrix), through the row means (into ``row``, (m,));
     returns ||B||_F^2."""
@@ -679,7 +681,7 @@ def double_centre(sqdist, B, row):
     return energy
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def mds_coordinates(B, found, vals, vecs, Y, energy):
     """Y (m x d) from the top d eigenpairs of B (``vals``, ``vecs``; a full eigensolve when not ``found``), and
     the relative rank-d residual given ``energy`` = ||B||_F^2 (:func:`_local_mds`)."""
@@ -781,7 +783,7 @@ def _affine_weights(Y, weights, rcond=1e-10):
     weights_from_eigh(Y, centre, A, lam, V, rcond, np.empty(d), weights)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def centre_neighbours(Y, centre, A):
     """The mean ``centre`` (d,) of the neighbours Y[1:] and A (K x d) = Y[1:] - centre (:func:`_affine_weights`)."""
     m, d = Y.shape
@@ -796,7 +798,7 @@ def centre_neighbours(Y, centre, A):
             A[j, c] = Y[j + 1, c] - centre[c]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def weights_from_eigh(Y, centre, A, lam, V, rcond, coef, weights):
     """``weights`` (K,) = 1/K + A (A^T A)^+ (Y[0] - centre) from the eigenpairs ``lam`` (ascending), V of
     A^T A (:func:`_affine_weights`), with ``coef`` (d,) scratch."""
@@ -862,7 +864,7 @@ def placement_kernel(gram, neighbors, seeds, indptr, indices, Z, d, correction, 
     return Znew, weights, residual, n_disc
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def apply_weights(weights, neighbors, Z, out):
     """out (d',) = sum_j weights[j] Z[neighbors[j]], each coordinate summed in order from 0."""
     for e in range(Z.shape[1]):
