@@ -22,6 +22,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__)))) 
 from paper.compare import PEERS, run_peer, run_sake
 from sakecli.core.quality import affine_error, rigid_error
 from sakecli.data import generators as gen
+from sakecli.data import shapes
 from sakecli.errors import SakeWarning
 
 #: why SAKE may not have the lowest affine_error on a dataset (printed under the table when it does not)
@@ -71,7 +72,7 @@ def _helix_band(n, seed, turns=2.0, radius=2.0, rise=0.6, width=2.0):
 PRECOMPUTED_SHAPES = {
     "S-curve": _s_curve,
     "Swiss roll": lambda n, seed: gen.swiss_roll(n, seed=seed),
-    "thin cone strip": lambda n, seed: gen.cone_strip(n, seed=seed),
+    "thin cone strip": lambda n, seed: shapes.cone_strip(n, seed=seed),
 }
 #: shapes the precomputed policy was not tuned on (reported, not tuned)
 PRECOMPUTED_UNTUNED = {

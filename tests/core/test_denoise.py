@@ -12,6 +12,7 @@ from sakecli.core import policy
 from sakecli.core.graph import knn
 from sakecli.core.quality import affine_error
 from sakecli.data import generators as gen
+from sakecli.data import shapes
 
 
 def _patches(X, m):
@@ -276,19 +277,19 @@ def test_the_noise_share_splits_curvature_from_noise_by_how_the_residual_grows()
 
 @pytest.mark.parametrize("seed", [0, 1])
 def test_a_strongly_curved_clean_sheet_is_not_taken_for_noisy(seed):
-    X, U = gen.wavy_sheet(2000, seed=seed)
+    X, U = shapes.wavy_sheet(2000, seed=seed)
     raw = policy._patch_residual_percentile(X, np.arange(2000), knn(X, 12)[0], 2, None, 4096)
     assert raw > policy.NOISE_THRESHOLD  # the raw residual alone calls it noisy
     model = SAKE().fit(X)
     assert model.noise_level_ < policy.NOISE_THRESHOLD and model.denoise_patch_ == 0
     assert affine_error(model.embedding_, U) < 2e-3  # projected as noisy: 2.4e-3 - 2.7e-3
-    noisy = SAKE().fit(gen.wavy_sheet(2000, seed=seed, amplitude=1.5, frequency=2.0, noise=0.01)[0])
+    noisy = SAKE().fit(shapes.wavy_sheet(2000, seed=seed, amplitude=1.5, frequency=2.0, noise=0.01)[0])
     assert noisy.noise_level_ > 10 * policy.NOISE_THRESHOLD and noisy.denoise_patch_ > 0
 
 
 def test_noisy_images_are_embedded_in_their_principal_coordinates_in_one_attempt():
-    X, U = gen.texture_crops(800, seed=0, size=12)
-    noisy, _ = gen.texture_crops(800, seed=0, size=12, noise=0.1)
+    X, U = shapes.texture_crops(800, seed=0, size=12)
+    noisy, _ = shapes.texture_crops(800, seed=0, size=12, noise=0.1)
     clean_fit = SAKE().fit(X)
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # no self-check warning on the noisy collection
@@ -296,6 +297,6 @@ def test_noisy_images_are_embedded_in_their_principal_coordinates_in_one_attempt
     assert policy.use_global_gram(800, noisy.shape[1]) and model.fit_points_.shape[1] < 30
     assert len(model.tried_neighbors_) == 1
     assert affine_error(model.embedding_, U) < 1.3 * affine_error(clean_fit.embedding_, U)
-    new, _ = gen.texture_crops(50, seed=5, size=12, noise=0.1)  # placed by their own principal coordinates
+    new, _ = shapes.texture_crops(50, seed=5, size=12, noise=0.1)  # placed by their own principal coordinates
     assert model.transform(new).shape == (50, 2)
     assert np.array_equal(model.transform(noisy[:5]), model.embedding_[:5])

@@ -8,6 +8,7 @@ from sakecli import SAKE
 from sakecli.core import outliers
 from sakecli.core.quality import affine_error
 from sakecli.data import generators as gen
+from sakecli.data import shapes
 
 
 def cluttered_roll(n=1200, fraction=0.05, seed=0):
@@ -40,7 +41,7 @@ def test_clutter_is_flagged_with_precision_and_recall_above_0_9():
         lambda: gen.swiss_roll(400, seed=0),  # coarse against its curvature: borders off their fits
         lambda: gen.swiss_roll_irregular(seed=2),
         lambda: gen.s_shape(seed=0),
-        lambda: gen.wavy_sheet(seed=0),
+        lambda: shapes.wavy_sheet(seed=0),
         lambda: gen.rolled_box(seed=1),
         lambda: gen.swiss_roll_gaussian_noise(seed=0),  # noise on the manifold is not clutter
         lambda: gen.s_shape(seed=0, noise=0.1),
