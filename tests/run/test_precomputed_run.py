@@ -46,6 +46,7 @@ def test_sake_run_of_a_sparse_distance_graph_gives_the_estimators_bits(graph_fol
     again = sake("run", "pre.yaml")
     assert again.exit_code == 0 and again.output.count("skipped") == 5
     assert sake("view", "runs/pre.yaml", "-o", "page.html").exit_code == 0
+    assert sake("plot", "runs/pre.yaml/embedding.h5").exit_code == 0
 
 
 def test_a_dense_square_matrix_keeps_the_k_nearest_of_each_row(graph_folder, sake):

@@ -74,6 +74,7 @@ class Result:
 
         Raises KeyError when a required entry is missing or an entry is not declared.
         """
+        cls._check_names(datasets, attrs)
         values = {f.name: value for f, value in cls._values(datasets, attrs, ATTR)}
         values.update({f.name: value for f, value in cls._values(datasets, attrs, DATASET)})
         out = cls(**values)
@@ -87,10 +88,10 @@ class Result:
 
         Its names are known without reading; each dataset is read on first use of its field, then kept.
         """
+        cls._check_names(datasets, attrs)
         out = object.__new__(cls)
         for f, value in cls._values(datasets, attrs, ATTR):
             object.__setattr__(out, f.name, value)
-        cls._check_names(datasets, attrs)
         for f in cls.entries(DATASET):
             if f.name not in datasets:
                 if not f.metadata["optional"]:
@@ -104,7 +105,6 @@ class Result:
     @classmethod
     def _values(cls, datasets, attrs, kind):
         """(field, value) of every entry of one kind; None for an absent optional one."""
-        cls._check_names(datasets, attrs)
         source = datasets if kind == DATASET else attrs
         for f in cls.entries(kind):
             if f.name in source:
@@ -144,10 +144,6 @@ class Result:
     def checksum(self):
         """The checksum of its artifact (None in memory)."""
         return None if self.artifact is None else self.artifact.checksum
-
-    def datasets(self):
-        """{name: array} of the datasets it holds (each read, if it was not)."""
-        return {f.name: getattr(self, f.name) for f in self.entries(DATASET) if self.has(f.name)}
 
     def attrs(self):
         """{name: value} of the attributes it holds."""
