@@ -181,3 +181,57 @@ def test_the_readme_architecture_names_every_package_of_the_tree():
     packages = {os.path.basename(os.path.dirname(p)) for p in MODULES.values() if p.endswith("__init__.py")}
     missing = sorted(p for p in packages if p + "/" not in section.group(1))
     assert not missing, f"README's Architecture does not name {missing}"
+
+
+def _sakecli_imports(path, package):
+    """(line, module, name or None) of every import of sakecli in the file at ``path``; ``package`` is the
+    dotted package the file sits in (relative imports resolve against it), or None outside the package."""
+    found = []
+    for node in ast.walk(ast.parse(open(path, encoding="utf-8").read())):
+        if isinstance(node, ast.Import):
+            found += [(node.lineno, a.name, None) for a in node.names if a.name.split(".")[0] == "sakecli"]
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                if package is None:
+                    continue
+                base = package.split(".")[: len(package.split(".")) - node.level + 1]
+                module = ".".join(base + ([node.module] if node.module else []))
+            else:
+                module = node.module or ""
+            if module.split(".")[0] == "sakecli":
+                found += [(node.lineno, module, a.name) for a in node.names if a.name != "*"]
+    return found
+
+
+def _repository_python_files():
+    """{path: dotted package or None} of every Python file of the repository (the package, tests, benchmarks,
+    data scripts, docs)."""
+    files = {}
+    for folder, dirs, names in os.walk(ROOT):
+        dirs[:] = [d for d in dirs if not d.startswith((".", "_")) and d not in {"build", "dist", "node_modules"}]
+        rel = os.path.relpath(folder, ROOT)
+        package = None if rel.split(os.sep)[0] != "sakecli" else rel.replace(os.sep, ".")
+        files.update({os.path.join(folder, n): package for n in names if n.endswith(".py")})
+    return files
+
+
+def test_every_import_of_sakecli_in_the_repository_resolves():
+    """A moved or renamed function breaks the imports that name it, also the ones inside a function body
+    (``sake compile``, the benchmarks), which run only when that code runs."""
+    import importlib
+
+    broken = []
+    for path, package in sorted(_repository_python_files().items()):
+        for line, module, name in _sakecli_imports(path, package):
+            where = f"{os.path.relpath(path, ROOT)}:{line}"
+            try:
+                found = importlib.import_module(module)
+            except ImportError as exc:
+                broken.append(f"{where} {module}: {exc}")
+                continue
+            if name is not None and not hasattr(found, name):
+                try:
+                    importlib.import_module(f"{module}.{name}")
+                except ImportError:
+                    broken.append(f"{where} {module} has no {name}")
+    assert not broken, "imports that fail:\n" + "\n".join(broken)

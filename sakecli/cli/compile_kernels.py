@@ -138,8 +138,8 @@ def _deform_workloads():
     """(label, callable) of the work that reaches every kernel of the deformation."""
     import numpy as np
 
-    from ..core.deform.deformer import deform
     from ..core.deform.mesh import bar_mesh
+    from ..deformation import deform
 
     V, F = bar_mesh(segments=12)
     bottom = np.flatnonzero(V[:, 2] < 0.2)
