@@ -319,23 +319,23 @@ def deform(config, quiet, overrides):
 
     cfg = load_deform_config(config, overrides)
     r = run_deform(cfg, Reporter(quiet))
-    a = r["attrs"]
+    res = r["result"]
     for step, action, seconds, reason in r["steps"]:
         _echo(f"{step:21s} {action:8s} {seconds:8.2f} s   ({reason})")
     lines = [
         f"deform         {r['path']}",
         f"mesh           {r['mesh_path']}",
-        f"handle error   {a['max_handle_residual']:.3e} (of the bounding-box diagonal)",
-        "timings        " + "  ".join(f"{k} {v:.3f} s" for k, v in a["timings"].items()),
+        f"handle error   {res.max_handle_residual:.3e} (of the bounding-box diagonal)",
+        "timings        " + "  ".join(f"{k} {v:.3f} s" for k, v in res.timings.items()),
     ]
     for key in ("edge_length_rms", "volume_change"):
-        if key in a:
-            lines.append(f"{key:14s} {a[key]:+.4f}")
-    if "n_frames" in a:
+        if res.has(key):
+            lines.append(f"{key:14s} {getattr(res, key):+.4f}")
+    if res.frames:
         lines.append(
-            f"frames         {a['n_frames']} in {os.path.join(cfg['output'], 'frames')} "
-            f"({r['frames_ran']} computed, {a['n_frames'] - r['frames_ran']} reused; largest handle error "
-            f"{max(r['datasets']['frame_residual']):.3e})"
+            f"frames         {res.n_frames} in {os.path.join(cfg['output'], 'frames')} "
+            f"({r['frames_ran']} computed, {res.n_frames - r['frames_ran']} reused; largest handle error "
+            f"{max(res.frame_residual):.3e})"
         )
     _echo("\n".join(lines))
 

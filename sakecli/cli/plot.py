@@ -79,19 +79,17 @@ def check_png_output(out, protected=None):
     check_target(out, protected, owned=is_sakecli_png, foreign="is not a figure that `sake plot` wrote")
 
 
-def plot_inputs(path, art, rest=None):
-    """{path: description} of the files a plot of ``art`` must never write over.
+def plot_inputs(path, res, rest=None):
+    """{path: description} of the files a plot of ``res`` (a typed result) must never write over.
 
     The artifact, the ``--rest`` geometry, and what the run read: the image
     folder of an embedding of images, the new points of a transform.h5.
     """
     protected = {path: "the artifact drawn", rest: "the --rest input"}
-    folder = art.attrs.get("image_folder") if art.stage == "solve" else None  # embeddings of images only
-    if folder:
-        protected[folder] = "the run's image folder"
-    data = art.attrs.get("data") if art.stage == "transform" else None
-    if data:
-        protected[data] = "the transform's new points"
+    if res.step == "solve" and res.image_folder:  # embeddings of images only
+        protected[res.image_folder] = "the run's image folder"
+    if res.step == "transform" and res.data:
+        protected[res.data] = "the transform's new points"
     return {p: what for p, what in protected.items() if p}
 
 
@@ -430,7 +428,8 @@ def embedding_figure(Z, c, title=None, colorbar_label=None):
 
 
 def _read_any(path):
-    from ..io.hdf5 import read_artifact, read_provenance
+    """The typed result of the embedding.h5, transform.h5 or deform.h5 at ``path``."""
+    from ..io.hdf5 import read_provenance, read_result
 
     if not os.path.exists(path):
         raise SakeError(f"'{path}' does not exist")
@@ -439,7 +438,7 @@ def _read_any(path):
         raise ArtifactError(
             f"'{path}' is a '{stage}' artifact; `sake plot` draws embedding.h5 (solve), transform.h5 or deform.h5"
         )
-    return read_artifact(path, stage)
+    return read_result(path, stage)
 
 
 def plot_artifact(path, out=None, color="truth", rest=None):
@@ -459,29 +458,27 @@ def plot_artifact(path, out=None, color="truth", rest=None):
     if color not in COLORS:
         raise SakeError(f"unknown colour '{color}'; choose one of {', '.join(COLORS)}")
     out = out or os.path.splitext(path)[0] + ".png"
-    art = _read_any(path)
-    check_png_output(out, plot_inputs(path, art, rest))
-    if art.stage == "deform":
-        return save(_deform_artifact_figure(art, path, rest), out)
-    Z = art["Z"]
+    res = _read_any(path)
+    check_png_output(out, plot_inputs(path, res, rest))
+    if res.step == "deform":
+        return save(_deform_figure_of(res, path, rest), out)
     if color == "truth":
-        c, label = truth_or_distortion(art)
+        c, label = truth_or_distortion(res)
     else:
-        if color not in art.datasets:
+        if not res.has(color):
             raise SakeError(
                 f"'{path}' has no '{color}' dataset; colour by one of "
-                f"{', '.join(k for k in COLORS if k in art.datasets or k == 'truth')}"
+                f"{', '.join(k for k in COLORS if k == 'truth' or res.has(k))}"
             )
-        c = np.asarray(art[color], float)
-        label = color
+        c, label = np.asarray(getattr(res, color), float), color
     parts = [os.path.basename(os.path.dirname(os.path.abspath(path))) + "/" + os.path.basename(path)]
     for key in ("affine_error", "rigid_error"):
-        if key in art.attrs:
-            parts.append(f"{key} {art.attrs[key]:.2e}")
-    fig = embedding_figure(Z, c, parts[0] + "\n" + "  ".join(parts[1:]), label)
-    images = artifact_images(art)
-    if images is not None and Z.shape[1] == 2:
-        thumbnails(fig.axes[0], Z, images, spread_picks(Z, min(THUMBNAILS, Z.shape[0])), zoom=0.5)
+        if res.has(key):
+            parts.append(f"{key} {getattr(res, key):.2e}")
+    fig = embedding_figure(res.Z, c, parts[0] + "\n" + "  ".join(parts[1:]), label)
+    images = artifact_images(res)
+    if images is not None and res.Z.shape[1] == 2:
+        thumbnails(fig.axes[0], res.Z, images, spread_picks(res.Z, min(THUMBNAILS, res.Z.shape[0])), zoom=0.5)
     return save(fig, out)
 
 
@@ -489,28 +486,30 @@ def plot_artifact(path, out=None, color="truth", rest=None):
 THUMBNAILS = 12
 
 
-def truth_or_distortion(art):
-    """Colour values and label for an embedding: ground truth when stored, else the local distortion.
+def truth_or_distortion(res):
+    """Colour values and label for an embedding or a transform (its typed result): ground truth when stored,
+    else the local distortion.
 
     Without truth the points are coloured by ``relative_position_error`` (how far
     each neighbourhood's embedded shape is from its local unfolding), or by
     ``mds_residual`` for a transform.h5.
     """
-    U = art.datasets.get("truth")
-    if U is not None:
-        return color_values(U, art["Z"].shape[0]), "truth[:, 0]"
+    n = res.shape_of("Z")[0]
+    if res.has("truth"):
+        return color_values(res.truth, n), "truth[:, 0]"
     for key in ("relative_position_error", "mds_residual"):
-        if key in art.datasets:
-            return np.asarray(art[key], float), f"{key} (no ground truth)"
-    return np.zeros(art["Z"].shape[0]), "no ground truth"
+        if res.has(key):
+            return np.asarray(getattr(res, key), float), f"{key} (no ground truth)"
+    return np.zeros(n), "no ground truth"
 
 
-def artifact_images(art, size=48):
-    """i -> thumbnail of the i-th embedded image, when the run embedded an image folder still on disk."""
-    folder = art.attrs.get("image_folder") if art.stage == "solve" else None
-    if not folder or "names" not in art.datasets or not os.path.isdir(folder):
+def artifact_images(res, size=48):
+    """i -> thumbnail of the i-th embedded image, when the run (a solve result) embedded an image folder still
+    on disk; else None."""
+    folder = res.image_folder if res.step == "solve" else None
+    if not folder or not res.has("names") or not os.path.isdir(folder):
         return None
-    names = [n.decode() if isinstance(n, bytes) else str(n) for n in art["names"]]
+    names = [n.decode() if isinstance(n, bytes) else str(n) for n in res.names]
     if not all(os.path.isfile(os.path.join(folder, n)) for n in names):
         return None
     return lambda i: thumbnail(os.path.join(folder, names[i]), size)
@@ -527,15 +526,15 @@ def thumbnail(path, size):
     return img[::step, ::step]
 
 
-def _deform_artifact_figure(art, path, rest_path):
+def _deform_figure_of(res, path, rest_path):
+    """The figure of a deform.h5 (its typed result), the rest shape from ``rest_path`` when given."""
     from ..io.mesh import read_geometry
 
     folder = os.path.dirname(os.path.abspath(path))
-    Z = art["positions"]
+    Z = res.positions
     faces = None
-    mesh_file = art.attrs.get("mesh_file")
-    if mesh_file and os.path.exists(os.path.join(folder, mesh_file)):
-        _, faces = read_geometry(os.path.join(folder, mesh_file))
+    if res.mesh_file and os.path.exists(os.path.join(folder, res.mesh_file)):
+        _, faces = read_geometry(os.path.join(folder, res.mesh_file))
     rest = None
     if rest_path is not None:
         rest, rest_faces = read_geometry(rest_path)
@@ -545,8 +544,7 @@ def _deform_artifact_figure(art, path, rest_path):
                 f"the input the deformation was computed from"
             )
         faces = rest_faces if rest_faces is not None else faces
-    group = art.datasets.get("handle_group", np.zeros(art["handle_indices"].size, np.int64))
-    title = f"{os.path.basename(folder)}: max handle residual {art.attrs.get('max_handle_residual', float('nan')):.1e}"
+    title = f"{os.path.basename(folder)}: max handle residual {res.max_handle_residual:.1e}"
     return deform_figure(
-        rest, Z, faces, art["handle_indices"], group, art["handle_targets"], suptitle=title, max_faces=60000
+        rest, Z, faces, res.handle_indices, res.handle_group, res.handle_targets, suptitle=title, max_faces=60000
     )

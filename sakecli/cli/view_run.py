@@ -45,14 +45,14 @@ def view_path(path, color=None, max_points=None):
     -------
     ViewFigure, and the files it read (list of str)
     """
-    from ..io.hdf5 import read_artifact, read_result
+    from ..io.hdf5 import read_result
 
     art_path, stage = _artifact_of(path)
     folder = os.path.dirname(os.path.abspath(art_path))
     if stage == "deform":
         if color is not None:
             raise SakeError("--color applies to embeddings; a deformation view colours its handles by group")
-        return _deform_of_artifact(read_artifact(art_path, stage), folder), [art_path]
+        return _deform_of_artifact(read_result(art_path, stage), folder), [art_path]
     sol = read_result(art_path, stage)
     Z = np.asarray(sol.Z)
     n = Z.shape[0]
@@ -247,41 +247,40 @@ def _run_images(sol, names):
     """The image files of an image run, when its folder still holds them."""
     from .plot import artifact_images
 
-    if names is None or artifact_images(sol.artifact) is None:
+    if names is None or artifact_images(sol) is None:
         return None
     return [os.path.join(sol.image_folder, name) for name in names]
 
 
-def _deform_of_artifact(art, folder):
-    from ..io.hdf5 import read_artifact
+def _deform_of_artifact(res, folder):
+    """The page of a deform.h5 (its :class:`sakecli.core.deform.results.DeformResult`), the rest shape from
+    the folder's deform_neighborhoods.h5."""
+    from ..io.hdf5 import read_result
     from ..io.mesh import read_geometry
 
-    V = np.asarray(art["positions"], float)
+    V = np.asarray(res.positions, float)
     path = os.path.join(folder, "deform_neighborhoods.h5")
     if not os.path.isfile(path):
         raise SakeError(f"'{path}' is missing: `sake view` takes the rest shape from it; rerun `sake deform`")
-    nb = read_artifact(path, "deform_neighborhoods")
-    rest = np.asarray(nb["P"], float)[: V.shape[0]] * float(nb.attrs["diag"]) + np.asarray(nb["centre"], float)
+    nb = read_result(path, "deform_neighborhoods")
+    rest = np.asarray(nb.P, float)[: V.shape[0]] * float(nb.diag) + np.asarray(nb.centre, float)
     faces = None
-    mesh_file = art.attrs.get("mesh_file")
-    if art.attrs.get("n_faces") and mesh_file and os.path.isfile(os.path.join(folder, mesh_file)):
-        _, faces = read_geometry(os.path.join(folder, mesh_file))
-    groups = list(art.attrs.get("groups") or [])
-    if "frame_positions" in art.datasets:
-        frames = np.asarray(art["frame_positions"], float)
-        residual = np.asarray(art["frame_residual"], float) if "frame_residual" in art.datasets else np.nan
+    if res.n_faces and res.mesh_file and os.path.isfile(os.path.join(folder, res.mesh_file)):
+        _, faces = read_geometry(os.path.join(folder, res.mesh_file))
+    groups = list(res.groups or [])
+    if res.frames:
+        frames = np.asarray(res.frame_positions, float)
+        residual = np.nan if res.frame_residual is None else np.asarray(res.frame_residual, float)
         title = (
             f"{os.path.basename(folder)}: {V.shape[0]:,} {'vertices' if faces is not None else 'points'}, "
             f"{len(frames)} frames, max handle residual {np.max(residual):.1e}"
         )
-        return deform_frames_view(
-            rest, frames, faces, art["handle_indices"], art.datasets.get("handle_group"), groups, title
-        )
+        return deform_frames_view(rest, frames, faces, res.handle_indices, res.handle_group, groups, title)
     title = (
         f"{os.path.basename(folder)}: {V.shape[0]:,} {'vertices' if faces is not None else 'points'}, "
-        f"max handle residual {art.attrs.get('max_handle_residual', float('nan')):.1e}"
+        f"max handle residual {res.max_handle_residual:.1e}"
     )
-    return deform_view(rest, V, faces, art["handle_indices"], art.datasets.get("handle_group"), groups, title)
+    return deform_view(rest, V, faces, res.handle_indices, res.handle_group, groups, title)
 
 
 def check_html_output(out, inputs=()):

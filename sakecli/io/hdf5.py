@@ -460,10 +460,9 @@ def read_artifact_lazily(path, stage):
 
 
 def typed_result(art):
-    """The typed result (:mod:`sakecli.core.steps.results`) over an artifact of a step of the embedding, its
-    datasets read when first used; any other artifact as it is."""
-    cls = RESULTS.get(art.stage)
-    return art if cls is None else cls.lazily(art.datasets, art.attrs, art)
+    """The typed result (:data:`sakecli.core.steps.results.RESULTS`) over an artifact, its datasets read when
+    first used."""
+    return RESULTS[art.stage].lazily(art.datasets, art.attrs, art)
 
 
 def read_result(path, stage):

@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..core.deform import results as deform_results  # noqa: F401  (declares the deformation's results)
 from ..core.steps.results import ATTR, DATASET, RESULTS
 from ..errors import ArtifactError
 
@@ -131,11 +132,9 @@ def check_layout(stage, shapes, dtypes, attrs):
         raise ArtifactError(f"the {stage} artifact does not fit its schema: {'; '.join(problems)}")
 
 
-_N = ("n",)
-
-
 def _from_result(step, file):
-    """The schema of a step of the embedding, from the fields of its result (:mod:`sakecli.core.steps.results`)."""
+    """The schema of a step's artifact, from the fields of its result (:mod:`sakecli.core.steps.results`,
+    :mod:`sakecli.core.deform.results`)."""
     cls = RESULTS[step]
     return Schema(
         file,
@@ -152,142 +151,9 @@ SCHEMAS = {
     **{step: _from_result(step, f"{step}.h5") for step in ("graph", "neighborhoods", "local", "assemble")},
     "solve": _from_result("solve", "embedding.h5"),
     # written where the user asks (sake transform -o FILE); the name is only a default
-    "transform": Schema(
-        "transform.h5",
-        (
-            Field("Z", "float", ("n", "d"), "coordinates of the new points"),
-            Field("neighbors", "int", ("n", "*"), "their neighborhoods among the training points"),
-            Field("weights", "float", ("n", "*"), "the weights of the affine placement"),
-            Field("mds_residual", "float", _N, "local MDS residual of each new neighborhood"),
-            Field("snapped", "int", _N, "1 where a new point equals a training point"),
-            Field("truth", "float", ("n", "*"), "the new points' ground truth, when given", optional=True),
-        ),
-        (
-            Attr("n_points", "new points"),
-            Attr("n_snapped", "new points equal to a training point"),
-            Attr("k", "the fit's k"),
-            Attr("K", "the fit's K"),
-            Attr("run", "the fitted run's folder"),
-            Attr("data", "the new points' file"),
-            Attr(
-                "affine_error_training_frame", "error in the affine frame fitted on the training points", optional=True
-            ),
-            Attr("affine_error", "against the new points' ground truth", optional=True),
-        ),
-    ),
+    "transform": _from_result("transform", "transform.h5"),
     # the steps of `sake deform` (sakecli.run.deform)
-    "deform_neighborhoods": Schema(
-        "deform_neighborhoods.h5",
-        (
-            Field("P", "float", ("p", "3"), "normalized rest positions: the samples, then the inside poles"),
-            Field("centre", "float", ("3",), "the normalization's centre"),
-            Field("nb_ptr", "int", ("n+1",), "the samples' neighborhoods, ragged"),
-            Field("nb_idx", "int", ("*",), "the samples' neighborhoods, ragged"),
-            Field("pole_ptr", "int", ("poles+1",), "the poles' neighborhoods, ragged (global indices)"),
-            Field("pole_idx", "int", ("*",), "the poles' neighborhoods, ragged (global indices)"),
-            Field("pole_radii", "float", ("poles",), "the poles' medial radii (normalized)"),
-        ),
-        (Attr("diag", "the normalization's bounding-box diagonal"), Attr("seconds", "time of the step")),
-    ),
-    "deform_spectral": Schema(
-        "deform_spectral.h5",
-        (
-            Field("positions", "float", ("p", "3"), "spectral positions, normalized (samples, then poles)"),
-            Field("affine", "float", ("3", "4"), "the fitted affine map, normalized frame"),
-            Field("eigenvalues", "float", ("3",), "the eigenvalues of q2, q3, q4"),
-            Field("handle_residual", "float", ("h",), "distance of each handle to its target, normalized"),
-        ),
-        (
-            Attr("timings", "seconds per phase"),
-            Attr("factorization", "the factorization used"),
-            Attr("diagnostics", "sizes of Q and the eigensolver's counts"),
-        ),
-    ),
-    "deform": Schema(
-        "deform.h5",
-        (
-            Field("positions", "float", ("n", "3"), "the deformed positions"),
-            Field("handle_indices", "int", ("h",), "the handle vertices"),
-            Field("handle_targets", "float", ("h", "3"), "their targets"),
-            Field("handle_group", "int", ("h",), "the handle group of each"),
-            Field("handle_residual", "float", ("h",), "distance to the target (of the bounding-box diagonal)"),
-            Field("group_residual", "float", ("g",), "the largest of each group"),
-            Field(
-                "eigenvalues",
-                "float",
-                ("4",),
-                "the lowest eigenvalues of Q, the constant's first (a single pose; none with frames)",
-                optional=True,
-            ),
-            Field("poles", "float", ("poles", "3"), "deformed inside poles"),
-            Field("rest_poles", "float", ("poles", "3"), "their rest positions"),
-            Field("spectral_positions", "float", ("n", "3"), "before the refinement", optional=True),
-            Field("spectral_handle_residual", "float", ("h",), "before the refinement", optional=True),
-            Field(
-                "frame_positions", "float", ("frames", "n", "3"), "the deformed positions of every frame", optional=True
-            ),
-            Field(
-                "frame_state",
-                "float",
-                ("frames", "p", "3"),
-                "every frame's pose, normalized (samples, then poles): where the next frame starts",
-                optional=True,
-            ),
-            Field("frame_targets", "float", ("frames", "h", "3"), "the handle targets of every frame", optional=True),
-            Field(
-                "frame_residual",
-                "float",
-                ("frames",),
-                "the largest handle error of each frame (of the diagonal)",
-                optional=True,
-            ),
-            Field("frame_seconds", "float", ("frames",), "time of each frame's update", optional=True),
-            Field(
-                "frame_start",
-                "int",
-                ("frames",),
-                "1 where a frame started from the spectral solution, 0 from the previous frame",
-                optional=True,
-            ),
-        ),
-        (
-            Attr("n_vertices", "vertices"),
-            Attr("n_faces", "faces (0: a point set)"),
-            Attr("n_handles", "handles"),
-            Attr("groups", "handle group names"),
-            Attr("max_handle_residual", "of handle_residual"),
-            Attr("bbox_diagonal", "the input's bounding-box diagonal"),
-            Attr("n_poles", "inside poles"),
-            Attr("eigensolver_iterations", "block iterations (0 with frames: no single pose is solved)"),
-            Attr("timings", "seconds per phase"),
-            Attr("mesh_file", "the deformed geometry's file name inside output"),
-            Attr("edge_length_rms", "RMS relative edge-length change (meshes)", optional=True),
-            Attr("volume_change", "relative volume change (closed meshes)", optional=True),
-            Attr("n_frames", "frames of the sequence", optional=True),
-            Attr(
-                "frame_hashes",
-                "what each frame depends on (reruns reuse the frames whose hash is unchanged)",
-                optional=True,
-            ),
-            Attr("frame_files", "the frames' mesh files, relative to output", optional=True),
-            Attr(
-                "frames_written",
-                "every frame mesh `sake deform` wrote into output, also of earlier, longer "
-                "sequences (it may replace them)",
-                optional=True,
-            ),
-            Attr(
-                "frames_ran", "frames computed by the run that wrote this file (the others were reused)", optional=True
-            ),
-            Attr("frame_edge_length_rms", "RMS relative edge-length change of each frame (meshes)", optional=True),
-            Attr(
-                "mesh_digests",
-                "file name (relative to output) -> digest of the bytes `sake deform` wrote there: the deformed "
-                "mesh and every frame mesh of frames_written; a file at such a name is its own only with that digest",
-                optional=True,
-            ),
-        ),
-    ),
+    **{step: _from_result(step, f"{step}.h5") for step in ("deform_neighborhoods", "deform_spectral", "deform")},
 }
 
 

@@ -37,7 +37,7 @@ from ..core.deform.metrics import edge_length_change, mesh_volume
 from ..core.steps import Step
 from ..errors import ArtifactError, ConfigError, SakeError
 from ..io.digest import bytes_digest, file_digest, hasher
-from ..io.hdf5 import read_artifact
+from ..io.hdf5 import read_result
 from ..io.mesh import geometry_bytes, read_geometry, write_geometry
 from ..io.schema import SCHEMAS
 from ..params import DEFORM_PARAMS, DeformOptions
@@ -222,20 +222,11 @@ class DeformRun(CheckpointStore):
 
     def rest(self):
         """The first step's result as :func:`sakecli.core.deform.steps.deform_neighborhoods` returns it."""
-        art = self._results["deform_neighborhoods"]
-        return {
-            **{name: art[name] for name in SCHEMAS["deform_neighborhoods"].required},
-            "diag": art.attrs["diag"],
-            "seconds": art.attrs["seconds"],
-        }
+        return self._results["deform_neighborhoods"].as_dict()
 
     def spectral(self):
         """The second step's result as :func:`sakecli.core.deform.steps.deform_spectral` returns it."""
-        art = self._results["deform_spectral"]
-        return {
-            **{name: art[name] for name in SCHEMAS["deform_spectral"].required},
-            **{key: art.attrs[key] for key in ("timings", "factorization", "diagnostics")},
-        }
+        return self._results["deform_spectral"].as_dict()
 
     def _run_deform_neighborhoods(self):
         V, F = self.geometry()
@@ -323,12 +314,12 @@ class DeformRun(CheckpointStore):
     def _previous_frames(self):
         """(hashes, datasets) of the frames of the deform.h5 in output, or ([], {}) when there is none."""
         try:
-            old = read_artifact(self.path("deform"), "deform")
+            old = read_result(self.path("deform"), "deform")
         except ArtifactError:
-            return [], {}
-        if "frame_state" not in old.datasets:
-            return [], {}
-        return list(old.attrs.get("frame_hashes", [])), old.datasets
+            return [], None
+        if not old.has("frame_state"):
+            return [], None
+        return list(old.frame_hashes or []), old
 
     def _run_frames(self, V, F, H, rest):
         """Every frame's pose, reusing the leading frames of the previous deform.h5 whose hashes still match."""
@@ -341,9 +332,9 @@ class DeformRun(CheckpointStore):
         seconds = np.zeros(len(chain))
         start = [""] * len(chain)
         if reuse:
-            state[:reuse] = old["frame_state"][:reuse]
-            seconds[:reuse] = old["frame_seconds"][:reuse]
-            start[:reuse] = ["spectral" if s else "previous" for s in old["frame_start"][:reuse]]
+            state[:reuse] = old.frame_state[:reuse]
+            seconds[:reuse] = old.frame_seconds[:reuse]
+            start[:reuse] = ["spectral" if s else "previous" for s in old.frame_start[:reuse]]
         if reuse < len(chain):
             deformer = core.Deformer(rest, H, F, self.options())  # the chain of sakecli.Deformer
             if reuse:  # resumed after the reused frames, as the uninterrupted sequence goes on
@@ -447,16 +438,16 @@ DEFORM_FRAME_STAGES = (
 )
 
 
-def _write_frames(out, art, F, ran, mesh_bytes):
-    """Write the frames' meshes: the last ``ran`` frames (computed now) and any missing one (``mesh_bytes``:
-    the bytes the last step made for them)."""
-    files = list(art.attrs["frame_files"])
+def _write_frames(out, res, F, ran, mesh_bytes):
+    """Write the frames' meshes of ``res`` (the deform step's result): the last ``ran`` frames (computed now)
+    and any missing one (``mesh_bytes``: the bytes the last step made for them)."""
+    files = list(res.frame_files)
     os.makedirs(os.path.join(out, FRAME_FOLDER), exist_ok=True)
     first = len(files) - ran
     for f, name in enumerate(files):
         path = os.path.join(out, name)
         if f >= first or not os.path.exists(path):
-            write_geometry(path, art["frame_positions"][f], F, data=mesh_bytes.get(name))
+            write_geometry(path, res.frame_positions[f], F, data=mesh_bytes.get(name))
 
 
 def run_deform(cfg, reporter=None):
@@ -464,8 +455,8 @@ def run_deform(cfg, reporter=None):
 
     Returns
     -------
-    dict with path, mesh_path, datasets, attrs, seconds, steps (list of (step, 'ran' | 'skipped',
-    seconds, reason))
+    dict with path, mesh_path, result (the deform step's :class:`sakecli.core.deform.results.DeformResult`),
+    seconds, steps (list of (step, 'ran' | 'skipped' | 'restored', seconds, reason)), frames_ran
     """
     reporter = reporter or Reporter()
     if not reporter.quiet:
@@ -493,12 +484,12 @@ def run_deform(cfg, reporter=None):
         rollback = Rollback([run.path(stage) for stage in run.stages] + [mesh_path, *frame_paths])
         try:
             steps = run.run()
-            art = run.load("deform")
-            mesh_path = os.path.join(out, art.attrs["mesh_file"])
+            res = run.load("deform")
+            mesh_path = os.path.join(out, res.mesh_file)
             if steps[-1][1] == "ran" or not os.path.exists(mesh_path):
-                write_geometry(mesh_path, art["positions"], F, data=run.mesh_bytes.get(art.attrs["mesh_file"]))
-            if "frame_positions" in art.datasets:
-                _write_frames(out, art, F, run.frames_ran if steps[-1][1] == "ran" else 0, run.mesh_bytes)
+                write_geometry(mesh_path, res.positions, F, data=run.mesh_bytes.get(res.mesh_file))
+            if res.frames:
+                _write_frames(out, res, F, run.frames_ran if steps[-1][1] == "ran" else 0, run.mesh_bytes)
         except SakeError:
             rollback.restore()
             raise
@@ -507,8 +498,7 @@ def run_deform(cfg, reporter=None):
     return {
         "path": run.path(run.stages[-1]),
         "mesh_path": mesh_path,
-        "datasets": art.datasets,
-        "attrs": art.attrs,
+        "result": res,
         "seconds": time.perf_counter() - start,
         "steps": steps,
         "frames_ran": run.frames_ran if steps[-1][1] == "ran" else 0,

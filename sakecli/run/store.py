@@ -152,7 +152,7 @@ class CheckpointStore:
         self.on_stage = None
         self._check_only = False
         self._fingerprint = None
-        self._results = {}  # stage -> the result (:mod:`sakecli.core.steps.results`) or artifact the chain got last
+        self._results = {}  # stage -> the typed result (:mod:`sakecli.core.steps.results`) the chain got last
         self._hashes = {}  # stage -> the hash of that artifact
         self._verified = {}  # (path, checksum) -> Artifact read and verified in this process
         self.cache = RunCache(self.output)
@@ -169,8 +169,7 @@ class CheckpointStore:
     def load(self, stage):
         """The verified result of a stage: the one the chain got last, else the file's as it is.
 
-        A step of the embedding gives its typed result (:data:`sakecli.core.steps.results.RESULTS`), any
-        other its :class:`sakecli.io.hdf5.Artifact`.
+        Its typed result (:data:`sakecli.core.steps.results.RESULTS`), over the artifact file.
         """
         if stage in self._results:
             return self._results[stage]

@@ -253,17 +253,17 @@ def test_plot_without_truth_colours_by_distortion_and_shows_thumbnails(sake, tmp
     import imageio.v3 as iio
 
     from sakecli.cli import plot
-    from sakecli.io.hdf5 import read_artifact
+    from sakecli.io.hdf5 import read_result
 
     (tmp_path / "png").mkdir()
     for i, img in enumerate(_binary_images()):
         iio.imwrite(tmp_path / "png" / f"img{i:04d}.png", img * 255)
     cfg = {"output": "run", "data": {"images": "png"}, "dim": 2, "graph": {"k": 8}, "neighborhoods": {"K": 16}}
     assert sake("run", write(str(tmp_path), cfg), "-q").exit_code == 0
-    art = read_artifact(str(tmp_path / "run" / "embedding.h5"), "solve")
-    c, label = plot.truth_or_distortion(art)
+    sol = read_result(str(tmp_path / "run" / "embedding.h5"), "solve")
+    c, label = plot.truth_or_distortion(sol)
     assert label == "relative_position_error (no ground truth)"
-    assert np.array_equal(c, art["relative_position_error"]) and np.ptp(c) > 0
+    assert np.array_equal(c, sol.relative_position_error) and np.ptp(c) > 0
     drawn = []
     monkeypatch.setattr(plot, "save", lambda fig, out: drawn.append(fig) or out)
     res = sake("plot", str(tmp_path / "run" / "embedding.h5"))

@@ -16,10 +16,13 @@ from sakecli.run.config import load_config
 from sakecli.run.runner import run_all
 
 
-def test_every_step_has_a_result_class_whose_fields_are_its_schemas_entries_in_order():
-    assert set(RESULTS) == set(STEP_NAMES)
-    for step in STEPS:
-        cls, schema = RESULTS[step.name], SCHEMAS[step.schema]
+def test_every_artifact_has_a_result_class_whose_fields_are_its_schemas_entries_in_order():
+    # the embedding's steps, sake transform's artifact and the deformation's steps
+    assert {step.name: step.schema for step in STEPS} == {name: name for name in STEP_NAMES}
+    others = {"transform", "deform_neighborhoods", "deform_spectral", "deform"}
+    assert set(RESULTS) == set(SCHEMAS) == set(STEP_NAMES) | others
+    for name, cls in RESULTS.items():
+        schema = SCHEMAS[name]
         assert dataclasses.is_dataclass(cls) and cls.__dataclass_params__.frozen
         assert [f.name for f in cls.entries(DATASET)] == [f.name for f in schema.datasets]
         assert [f.name for f in cls.entries(ATTR)] == [a.name for a in schema.attrs]

@@ -627,8 +627,8 @@ def test_deform_reruns_only_the_steps_whose_inputs_changed(tmp_path):
     # the kept steps give what a fresh run gives, bit for bit
     fresh_cfg = {**_bar_deform_config(tmp_path, angle=60.0, refine=2), "output": str(tmp_path / "fresh")}
     fresh = run_deform(validate_deform(fresh_cfg), quiet)
-    assert refined["datasets"]["positions"].tobytes() == fresh["datasets"]["positions"].tobytes()
-    assert not np.array_equal(refined["datasets"]["positions"], first["datasets"]["positions"])
+    assert refined["result"].positions.tobytes() == fresh["result"].positions.tobytes()
+    assert not np.array_equal(refined["result"].positions, first["result"].positions)
 
 
 def test_deform_mesh_file_is_rewritten_when_missing(tmp_path):

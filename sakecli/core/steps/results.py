@@ -149,6 +149,10 @@ class Result:
         """{name: value} of the attributes it holds."""
         return {f.name: getattr(self, f.name) for f in self.entries(ATTR) if self.has(f.name)}
 
+    def as_dict(self):
+        """{name: value} of every entry it holds, datasets (read, when lazy) and attributes."""
+        return {f.name: getattr(self, f.name) for f in fields(self) if self.has(f.name)}
+
     def __repr__(self):
         shapes = ", ".join(f"{f.name}{self.shape_of(f.name)}" for f in self.entries(DATASET) if self.has(f.name))
         return f"<{type(self).__name__} {shapes}>"
@@ -324,3 +328,23 @@ class SolveResult(Result):
     edge_stretch: float = attr(
         "a precomputed graph: median relative change of its edge lengths in Z (core/precomputed.py)", optional=True
     )
+
+
+@result_class("transform")
+class TransformResult(Result):
+    """New points placed in a fitted run's embedding (``sake transform``, transform.h5)."""
+
+    Z: np.ndarray = dataset("float", "n d", "coordinates of the new points")
+    neighbors: np.ndarray = dataset("int", "n *", "their neighborhoods among the training points")
+    weights: np.ndarray = dataset("float", "n *", "the weights of the affine placement")
+    mds_residual: np.ndarray = dataset("float", "n", "local MDS residual of each new neighborhood")
+    snapped: np.ndarray = dataset("int", "n", "1 where a new point equals a training point")
+    truth: np.ndarray = dataset("float", "n *", "the new points' ground truth, when given", optional=True)
+    n_points: int = attr("new points")
+    n_snapped: int = attr("new points equal to a training point")
+    k: int = attr("the fit's k")
+    K: int = attr("the fit's K")
+    run: str = attr("the fitted run's folder")
+    data: str = attr("the new points' file")
+    affine_error_training_frame: float = attr("error in the affine frame fitted on the training points", optional=True)
+    affine_error: float = attr("against the new points' ground truth", optional=True)
