@@ -137,9 +137,10 @@ class DeformRun(CheckpointStore):
     Each step calls the core's chain (:mod:`sakecli.core.deform.deformer` and its steps, what
     :func:`sakecli.deform` and :class:`sakecli.Deformer` run) with the config's :class:`DeformOptions`.
 
-    The first two steps are in the run cache (:mod:`sakecli.run.cache`): going back to earlier
-    handles or weights restores their artifacts.  The last step is not: it writes mesh files beside
-    its artifact, which a restored artifact would not bring back.
+    Every step of a single pose is in the run cache (:mod:`sakecli.run.cache`): going back to earlier
+    handles or weights restores their artifacts, and the deformed mesh is written again from the restored
+    deform.h5.  The last step of a frame sequence is not: it keeps the frames it can reuse itself, and the
+    frame meshes it records as written are those of this folder's history, not of the cached run's.
     """
 
     def __init__(self, cfg, reporter=None):
@@ -152,8 +153,8 @@ class DeformRun(CheckpointStore):
         self.mesh_bytes = {}  # file name (relative to output) -> the bytes to write there, made by the last step
 
     def cached(self, name):
-        """The run cache keeps the steps before the last (whose mesh files it would not bring back)."""
-        return self.use_cache and name != "deform"
+        """The run cache keeps every step but the last one of a frame sequence (see the class docstring)."""
+        return self.use_cache and (name != "deform" or self.cfg["frames"] is None)
 
     def path(self, stage):
         """The artifact path of a step (given by name or as its :class:`sakecli.core.steps.Step`)."""
@@ -213,7 +214,8 @@ class DeformRun(CheckpointStore):
         return config_value(self.cfg, key)
 
     def run(self):
-        """Run every step that is missing or stale. Returns [(step, 'ran' | 'skipped', seconds, reason)]."""
+        """Run every step that is missing or stale. Returns [(step, 'ran' | 'skipped' | 'restored', seconds,
+        reason)]."""
         for stage in self.stages:
             params = {key: self.resolved(key) for key in stage.params}
             inputs = {name: self._results.get(name) for name in stage.inputs}
@@ -450,6 +452,15 @@ def _write_frames(out, res, F, ran, mesh_bytes):
             write_geometry(path, res.frame_positions[f], F, data=mesh_bytes.get(name))
 
 
+def _restored_mesh_written(mesh_path, res, F):
+    """Write the mesh of a deform.h5 the run cache restored; whether its bytes are the ones it records."""
+    data = geometry_bytes(mesh_path, res.positions, F)
+    if bytes_digest(data) != (res.mesh_digests or {}).get(res.mesh_file):
+        return False
+    write_geometry(mesh_path, res.positions, F, data=data)
+    return True
+
+
 def run_deform(cfg, reporter=None):
     """Run the steps of a checked deform config that are missing or stale; write the deformed geometry.
 
@@ -486,6 +497,12 @@ def run_deform(cfg, reporter=None):
             steps = run.run()
             res = run.load("deform")
             mesh_path = os.path.join(out, res.mesh_file)
+            if steps[-1][1] == "restored" and not _restored_mesh_written(mesh_path, res, F):
+                # the cached deform.h5 records bytes this environment writes otherwise (a new mesh library):
+                # compute the step, so that the artifact records the mesh written beside it
+                run.force.add("deform")
+                steps = steps[:-1] + run.run()[-1:]
+                res = run.load("deform")
             if steps[-1][1] == "ran" or not os.path.exists(mesh_path):
                 write_geometry(mesh_path, res.positions, F, data=run.mesh_bytes.get(res.mesh_file))
             if res.frames:

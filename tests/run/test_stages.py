@@ -620,15 +620,39 @@ def test_deform_reruns_only_the_steps_whose_inputs_changed(tmp_path):
     refined = run_deform(validate_deform(_bar_deform_config(tmp_path, angle=60.0, refine=2)), quiet)
     assert deform_actions(refined) == {"deform_neighborhoods": "skipped", "deform_spectral": "skipped", "deform": "ran"}
     assert [s.name for s in DEFORM_STAGES] == list(deform_actions(refined))
-    # back to the first handles: the spectral step's artifact for them comes back from the run cache
+    # back to the first handles: the steps' artifacts for them come back from the run cache, and the mesh
+    # is written again from the restored deform.h5, the same bytes
     back = run_deform(validate_deform(_bar_deform_config(tmp_path)), quiet)
-    assert deform_actions(back) == {"deform_neighborhoods": "skipped", "deform_spectral": "restored", "deform": "ran"}
-    assert snapshot(tmp_path / "deform")["deformed.off"] == artifacts["deformed.off"]
+    assert deform_actions(back) == {
+        "deform_neighborhoods": "skipped",
+        "deform_spectral": "restored",
+        "deform": "restored",
+    }
+    assert snapshot(tmp_path / "deform") == artifacts
     # the kept steps give what a fresh run gives, bit for bit
     fresh_cfg = {**_bar_deform_config(tmp_path, angle=60.0, refine=2), "output": str(tmp_path / "fresh")}
     fresh = run_deform(validate_deform(fresh_cfg), quiet)
     assert refined["result"].positions.tobytes() == fresh["result"].positions.tobytes()
     assert not np.array_equal(refined["result"].positions, first["result"].positions)
+
+
+def test_a_restored_deform_whose_mesh_this_environment_writes_otherwise_is_computed_again(tmp_path, monkeypatch):
+    from sakecli.io.digest import bytes_digest
+    from sakecli.io.hdf5 import read_result
+    from sakecli.run import deform as deform_run
+    from sakecli.run.deform import run_deform
+    from sakecli.run.deform_config import validate_deform
+
+    quiet = Reporter(quiet=True)
+    run_deform(validate_deform(_bar_deform_config(tmp_path)), quiet)
+    run_deform(validate_deform(_bar_deform_config(tmp_path, angle=60.0)), quiet)
+    written = deform_run.geometry_bytes
+    monkeypatch.setattr(deform_run, "geometry_bytes", lambda *a: written(*a) + b"# another library\n")
+    back = run_deform(validate_deform(_bar_deform_config(tmp_path)), quiet)
+    assert deform_actions(back)["deform"] == "ran"
+    res = read_result(back["path"], "deform")
+    mesh = open(back["mesh_path"], "rb").read()
+    assert mesh.endswith(b"# another library\n") and res.mesh_digests[res.mesh_file] == bytes_digest(mesh)
 
 
 def test_deform_mesh_file_is_rewritten_when_missing(tmp_path):
