@@ -2,7 +2,7 @@
 Intrinsic dimension: how many coordinates?
 ==========================================
 
-Before embedding, the target dimension d has to be chosen. :func:`sakecli.core.dimension.estimate_dimension`
+Before embedding, the target dimension d has to be chosen. :func:`sakecli.estimate_dimension`
 (``sake dimension CONFIG`` on the command line) gives an estimate with its evidence: the
 Levina-Bickel maximum-likelihood estimate, the spectrum of local PCA, and a test on Q itself (each
 candidate d is embedded and judged by how well the result keeps the local unfoldings). Here a helix
@@ -12,7 +12,7 @@ candidate d is embedded and judged by how well the result keeps the local unfold
 import matplotlib.pyplot as plt
 import numpy as np
 
-from sakecli.core.dimension import estimate_dimension
+from sakecli import estimate_dimension
 from sakecli.data.generators import helix, rolled_box, swiss_roll
 
 datasets = {

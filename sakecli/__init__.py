@@ -11,10 +11,10 @@ from ._version import __version__
 
 def __getattr__(name):
     # lazy: `import sakecli` stays cheap for the CLI
-    if name == "SAKE":
-        from .estimator import SAKE
+    if name in ("SAKE", "estimate_dimension"):
+        from . import estimator
 
-        return SAKE
+        return getattr(estimator, name)
     if name in ("deform", "Deformer"):
         from . import deformation
         from .core.kernels.jit import announce_first_compile
@@ -29,4 +29,4 @@ def __getattr__(name):
     raise AttributeError(name)
 
 
-__all__ = ["SAKE", "deform", "Deformer", "view", "__version__"]
+__all__ = ["SAKE", "estimate_dimension", "deform", "Deformer", "view", "__version__"]

@@ -498,3 +498,36 @@ class SAKE(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
                 )["Z"]
             )
         return np.concatenate(out) if out else np.empty((0, Z.shape[1]))
+
+
+def estimate_dimension(X, *, max_dim=None, **params):
+    """The intrinsic dimension of the points X, with the evidence.
+
+    Three estimates and a vote (:func:`sakecli.core.dimension.estimate_dimension`): Levina-Bickel's
+    maximum likelihood, local PCA, and the test on Q, which embeds X in each candidate dimension as
+    ``SAKE(**params)`` would (``n_neighbors`` left None: 8, ``n_geodesic_neighbors``: twice that) and
+    judges how well the result keeps the local unfoldings.  ``sake dimension CONFIG`` is the same on a
+    config's data.
+
+    Parameters
+    ----------
+    X : array-like of shape (n_samples, n_features)
+    max_dim : int, optional, the largest dimension considered (default min(n_features, 6))
+    **params : the parameters of :class:`SAKE` (``n_components`` is not used)
+
+    Returns
+    -------
+    dict with ``estimate`` (int) and the evidence: ``mle``, ``pca``, ``q`` (None when the test was
+    skipped, ``q_note`` says why), ``q_candidates``, ``q_errors``, ``q_eigenvalues``, ``pca_cumulative``, ...
+    """
+    from .core.dimension import estimate_dimension as _estimate
+
+    if max_dim is not None and (not isinstance(max_dim, (int, np.integer)) or max_dim < 1):
+        raise ValueError(f"max_dim must be a positive integer, got {max_dim!r}")
+    est = SAKE(**params)
+    est._validate_params()  # each parameter's range, as fit checks it
+    with _estimator_errors():
+        _params.check_settings(est._settings())
+    X = np.asarray(_validate_data(est, X, dtype=np.float64, ensure_min_samples=2))
+    with _estimator_errors():
+        return _estimate(X, est._options(), max_dim=max_dim)

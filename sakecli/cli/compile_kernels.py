@@ -120,8 +120,9 @@ def _embedding_workloads():
 
     def dimension():
         from ..core.dimension import estimate_dimension
+        from ..params import EmbedOptions
 
-        estimate_dimension(np.ascontiguousarray(X[:600]))
+        estimate_dimension(np.ascontiguousarray(X[:600]), EmbedOptions())
 
     return [
         ("embedding: graph, neighborhoods, local, assemble, isometric finish", clean),
@@ -139,7 +140,7 @@ def _deform_workloads():
     import numpy as np
 
     from ..core.deform.mesh import bar_mesh
-    from ..deformation import deform
+    from ..deformation import Deformer, deform
 
     V, F = bar_mesh(segments=12)
     bottom = np.flatnonzero(V[:, 2] < 0.2)
@@ -156,10 +157,17 @@ def _deform_workloads():
     def bending():
         deform(V, H, T, faces=F, refine=2, w_b=1.0)
 
+    def frames():
+        # a jump from the rest shape, then a small step: both starts, their energies, the accelerated refinement
+        deformer = Deformer(V, H, faces=F, poles=8)
+        for t in (0.3, 0.32):
+            deformer.update(np.concatenate([V[bottom], V[top] + [t, 0.0, 0.0]]))
+
     return [
         ("deform a mesh: poles, refine", mesh),
         ("deform a point set: poles, refine", points),
         ("deform with bending stiffness", bending),
+        ("deform frames: Deformer updates", frames),
     ]
 
 

@@ -25,6 +25,8 @@ The estimate is the value at least two of the three agree on, or the MLE's
 rounding otherwise.
 """
 
+from dataclasses import replace
+
 import numpy as np
 
 from .local import gram_blocks
@@ -35,6 +37,8 @@ MLE_RANGE = (10, 20)
 Q_THRESHOLD = 0.15
 #: local PCA: the leading d directions must hold this fraction of the local variance
 PCA_FRACTION = 0.9
+#: graph valence of the Q test when the options leave ``graph.k`` unset (its K then twice that)
+DIMENSION_K = 8
 
 
 def mle_dimension(distances, k_range=MLE_RANGE):
@@ -152,49 +156,69 @@ def vote(mle, pca, q):
     return m
 
 
-def q_evidence(X, graph, index, candidates, correction=True):
+def q_evidence(X, candidates, options):
     """Embed in each candidate dimension and measure how affine the result is in every neighbourhood.
+
+    Each candidate runs the embedding's chain (:func:`sakecli.core.embed.embed_points`) up to its assemble
+    step, at ``options`` with ``dim = d``, in one store (a step whose parameters do not change with d is
+    computed once).  :func:`estimate_dimension` turns the graph step's projection of noisy points and its
+    outlier removal off: both fit d-dimensional patches, and below the true dimension they flatten the
+    data onto a d-manifold, which then passes the test (measured on the 2-D S-curve band: the median
+    error at d = 1 fell from 0.33 to 0.10, under the threshold).
 
     Parameters
     ----------
-    X : (n, D) distinct points
-    graph : CSR proximity graph
-    index : (n, K+1) geodesic neighborhoods
+    X : (n, D) points
     candidates : ints, each < D and < K
+    options : :class:`sakecli.params.EmbedOptions` (k and K set)
 
     Returns
     -------
     errors : (c,) median relative position error of the d-dimensional embedding
     eigenvalues : list of (d,) arrays, the d lowest non-constant eigenvalues of each Q_d,
         divided by mean(diag Q_d)
+    note : str, why the test was skipped ('' when it ran: then ``errors`` has one entry per candidate)
     """
-    from . import steps
+    from .embed import embed_points
     from .solve import lowest_eigenvectors, relative_position_error
+    from .store import MemoryStore
 
+    store = MemoryStore()
     errors, values = [], []
     for d in candidates:
-        loc = steps.step_local(X, index, graph, int(d), correction)
-        Q = steps.step_assemble(index, loc["basis"])
+        out = embed_points(X, replace(options, dim=int(d)), store=store, stop_after="assemble", retry=False)
+        sizes = out.graph.component_sizes
+        if len(sizes) > 1:
+            from .graph import describe_components
+
+            k = out.graph.k
+            return (
+                np.zeros(0),
+                [],
+                f"skipped: the proximity graph (k = {k}) is disconnected ({describe_components(sizes)})",
+            )
+        Q = out.assemble.Q
         # the paper's embedding (eigenvectors 2..d+1, §2.6), scaled to entries of order one
         w, V, _ = lowest_eigenvectors(Q, int(d))
         V = V * np.sqrt(V.shape[0])
         values.append(w / np.mean(Q.diagonal()))
-        errors.append(float(np.median(relative_position_error(V, index, loc["basis"]))))
-    return np.asarray(errors), values
+        errors.append(float(np.median(relative_position_error(V, out.neighborhoods.index, out.local.basis))))
+    return np.asarray(errors), values, ""
 
 
-def estimate_dimension(X, k=8, K=16, max_dim=None, k_range=MLE_RANGE, n_pca=None, correction=True, use_q=True):
+def estimate_dimension(X, options, max_dim=None, k_range=MLE_RANGE, n_pca=None, use_q=True):
     """Estimate the intrinsic dimension of a point set, with the evidence.
 
     Parameters
     ----------
     X : (n, D) points
-    k, K : int, proximity-graph valence and geodesic neighborhood size for the Q test
+    options : :class:`sakecli.params.EmbedOptions`, the embedding's options the Q test runs the chain with
+        (:func:`q_evidence`; no projection of noisy points, no outlier removal); its ``graph_k`` and
+        ``neighborhoods_K`` unset take :data:`DIMENSION_K` and twice that (the candidates d are below K)
     max_dim : int, largest dimension considered (default min(D, 6))
     k_range : (int, int), neighbour counts of the MLE
     n_pca : int, neighbours of each local PCA (default k_range[1])
-    correction : bool, geodesic correction in the Q test
-    use_q : bool, compute the Q spectra (one eigensolve per candidate)
+    use_q : bool, run the Q test (one embedding up to Q and one eigensolve per candidate)
 
     Returns
     -------
@@ -207,7 +231,6 @@ def estimate_dimension(X, k=8, K=16, max_dim=None, k_range=MLE_RANGE, n_pca=None
         eigenvalues of Q_d / mean(diag Q_d)), q_note : str (why the Q test was skipped)
     """
     from . import graph as _graph
-    from . import neighborhoods as _neighborhoods
 
     X = np.asarray(X)
     unique_rows, _ = _graph.merge_duplicates(X)
@@ -221,21 +244,17 @@ def estimate_dimension(X, k=8, K=16, max_dim=None, k_range=MLE_RANGE, n_pca=None
     members = np.concatenate([np.arange(n)[:, None], ind[:, :n_pca]], axis=1)
     spectrum = local_pca_spectrum(gram_blocks(Xu, members, chunk=2048))
     pca, pca_cumulative = pca_dimension(spectrum, max_dim)
+    k = int(options.graph_k or DIMENSION_K)
+    K = int(options.neighborhoods_K or 2 * k)
     candidates = np.arange(1, min(max_dim, D - 1, K - 1) + 1) if use_q else np.arange(0)
     q, q_errors, q_values = None, np.zeros(0), []
     q_note = "" if candidates.size else "no candidate d below the ambient dimension and K"
     if candidates.size:
-        G = _graph.symmetric_graph(*_graph.knn(Xu, k))
-        count, _, sizes = _graph.components(G)
-        if count > 1:
-            q_note = f"skipped: the proximity graph (k = {k}) is disconnected ({_graph.describe_components(sizes)})"
+        options = replace(options, graph_k=k, neighborhoods_K=K, graph_denoise="none", graph_outliers="keep")
+        q_errors, q_values, q_note = q_evidence(Xu, candidates, options)
+        if not q_note:
+            q = min(q_dimension(q_errors, candidates), max_dim)
         else:
-            index, _ = _neighborhoods.geodesic_neighborhoods(G, K)
-            q_errors, q_values = q_evidence(Xu, G, index, candidates, correction)
-            q = q_dimension(q_errors, candidates)
-            if q > max_dim:
-                q = max_dim
-        if q is None:
             candidates = np.arange(0)
     return {
         "estimate": vote(mle, pca, q),

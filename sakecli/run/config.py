@@ -17,7 +17,7 @@ import yaml
 from ..errors import ConfigError, ParameterError
 from ..io.digest import json_digest
 from ..params import BY_KEY as CONFIG_PARAMS
-from ..params import check_settings, config_range_error
+from ..params import OPTION_KEYS, EmbedOptions, check_settings, config_range_error
 from .engine import is_distributed, scheduler_error, workers_error
 
 #: a config file larger than this is refused unread
@@ -293,6 +293,12 @@ def config_values(cfg):
             node = node[part]
         out[key] = node
     return out
+
+
+def embed_options(cfg):
+    """The :class:`sakecli.params.EmbedOptions` of a validated config."""
+    values = config_values(cfg)
+    return EmbedOptions.from_values({key: values[key] for key in OPTION_KEYS})
 
 
 def _check_engine(ecfg):

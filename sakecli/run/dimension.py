@@ -3,18 +3,15 @@
 from ..core.dimension import estimate_dimension
 from ..errors import DataError
 from ..io.loaders import load_data
-
-#: graph valence and neighborhood size of the dimension's Q test when the config leaves them unset
-DIMENSION_K = 8
+from .config import embed_options
 
 
 def dimension_of(cfg, max_dim=None):
-    """Intrinsic-dimension estimate of a config's data (see :func:`sakecli.core.dimension.estimate_dimension`)."""
+    """Intrinsic-dimension estimate of a config's data (see :func:`sakecli.core.dimension.estimate_dimension`):
+    its Q test embeds them with the config's options, as `sake run` would."""
     ds = load_data(cfg["data"])
-    k = cfg["graph"]["k"] or DIMENSION_K
-    K = cfg["neighborhoods"]["K"] or 2 * k
     try:
-        return estimate_dimension(ds.X, k=k, K=K, max_dim=max_dim, correction=cfg["local"]["correction"])
+        return estimate_dimension(ds.X, embed_options(cfg), max_dim=max_dim)
     except ValueError as exc:
         raise DataError(str(exc)) from None
 

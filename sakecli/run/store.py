@@ -38,10 +38,10 @@ from ..io.safety import (
 from ..io.schema import SCHEMAS
 from ..io.sources import is_source
 from ..io.zarr_rows import row_store_in
-from ..params import OPTION_KEYS, EmbedOptions, check_settings
+from ..params import check_settings
 from .cache import FOLDER as RUN_CACHE_FOLDER
 from .cache import RunCache
-from .config import config_hash, config_values
+from .config import config_hash, config_values, embed_options
 from .engine import check_scheduler, is_distributed, make_engine, require_dask
 from .report import Reporter
 
@@ -341,8 +341,7 @@ class ArtifactStore(CheckpointStore):
 
     def options(self):
         """The :class:`sakecli.params.EmbedOptions` of the config."""
-        values = config_values(self.cfg)
-        return EmbedOptions.from_values({key: values[key] for key in OPTION_KEYS})
+        return embed_options(self.cfg)
 
     def row_store(self):
         """Where a distributed engine's workers write the placed rows: a Zarr folder in the output folder."""

@@ -98,14 +98,16 @@ def test_compile_reports_each_group_and_the_cache(monkeypatch):
 
 
 @pytest.mark.slow
-def test_compile_command_reaches_every_kernel(sake):
-    res = sake("compile")
-    assert res.exit_code == 0, res.output
-    for label in ("embedding", "denoise", "landmark placement", "transform", "precomputed", "deform"):
-        assert f"compiled       {label}" in res.output
-    from sakecli.cli.compile_kernels import cached_kernels
-
-    cached, total = cached_kernels()
+def test_compile_command_reaches_every_kernel_from_an_empty_cache(tmp_path):
+    # an empty cache: a kernel only the tests reach would be cached by them, and pass unseen
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path))
+    res = subprocess.run([sys.executable, "-m", "sakecli", "compile"], capture_output=True, text=True, env=env)
+    assert res.returncode == 0, res.stderr
+    for label in ("embedding", "denoise", "landmark placement", "transform", "precomputed", "deform", "frames"):
+        assert f"compiled       {label}" in res.stdout
+    script = "from sakecli.cli.compile_kernels import cached_kernels\nprint(*cached_kernels())"
+    counts = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env, timeout=120)
+    cached, total = map(int, counts.stdout.split())
     assert cached == total, f"{total - cached} kernels the workloads do not reach"
 
 

@@ -8,6 +8,7 @@ import pytest
 from sakecli.core.dimension import estimate_dimension, mle_dimension, pca_dimension, q_dimension, vote
 from sakecli.core.graph import knn
 from sakecli.data import generators
+from sakecli.params import EmbedOptions
 
 #: generators whose intrinsic dimension is not U's column count: s_curve_2d is the paper's
 #: "2D S-shaped pointset" (Fig. 15), a band of width 0.3 in R^2 whose ground truth is only its arc length
@@ -27,7 +28,7 @@ def test_dimension_of_every_generator(name):
     expected = EXPECTED.get(name, None if U is None else np.asarray(U).reshape(len(X), -1).shape[1])
     if expected is None:
         pytest.skip(f"{name} has no ground truth")
-    res = estimate_dimension(X)
+    res = estimate_dimension(X, EmbedOptions())
     assert res["estimate"] == expected, {k: res[k] for k in ("mle", "pca", "q", "q_errors")}
 
 
@@ -41,7 +42,7 @@ def test_a_3d_solid_bent_into_r5_built_here():
     u = rng.uniform(size=(1500, 3)) * [3.0, 2.0, 1.0]
     X = np.column_stack([np.cos(u[:, 0]), np.sin(u[:, 0]), u[:, 1], u[:, 2], np.zeros(1500)])
     R, _ = np.linalg.qr(rng.standard_normal((5, 5)))
-    res = estimate_dimension(X @ R.T)
+    res = estimate_dimension(X @ R.T, EmbedOptions())
     assert res["estimate"] == 3
     assert list(res["q_candidates"]) == [1, 2, 3, 4]
     assert res["q_errors"][1] > 0.15 > res["q_errors"][2]
@@ -78,3 +79,21 @@ def test_cli_dimension(write_config, sake):
     assert lines[-1].split() == ["dimension", "2"]
     assert any(line.startswith("mle") for line in lines) and any(line.startswith("q test") for line in lines)
     assert sake("dimension", cfg, "--max-dim", "1").output.strip().splitlines()[-1].split() == ["dimension", "1"]
+
+
+def test_the_public_estimate_takes_the_estimators_parameters_for_its_q_test():
+    import sakecli
+
+    X = generators.swiss_roll(800, seed=0)[0]
+    res = sakecli.estimate_dimension(X)
+    assert res["estimate"] == 2 and res["q"] == 2
+    same = estimate_dimension(X, EmbedOptions())
+    assert res["q_errors"].tobytes() == same["q_errors"].tobytes()  # the core's, at SAKE's defaults
+    wider = sakecli.estimate_dimension(X, n_neighbors=12, max_dim=3)
+    assert list(wider["q_candidates"]) == [1, 2] and wider["q_errors"].tobytes() != res["q_errors"].tobytes()
+    with pytest.raises(ValueError, match="n_neighbors"):
+        sakecli.estimate_dimension(X, n_neighbors=0)
+    with pytest.raises(ValueError, match="max_dim"):
+        sakecli.estimate_dimension(X, max_dim=0)
+    with pytest.raises(TypeError):
+        sakecli.estimate_dimension(X, not_a_parameter=1)

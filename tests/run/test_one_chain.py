@@ -187,8 +187,9 @@ def test_the_core_imports_nothing_above_it_and_no_module_imports_itself_back():
 
 def test_the_chain_is_written_out_only_in_core_embed():
     steps = re.compile(r"\bstep_(graph|neighborhoods|local|assemble|solve(_components)?)\(|steps\._")
-    # the chain; the Q test (and the steps themselves, core/steps/, a distance graph's too)
-    allowed = {"core/embed.py", "core/dimension.py"}
+    # the chain (and the steps themselves, core/steps/, a distance graph's too); the Q test of
+    # core/dimension.py runs the chain
+    allowed = {"core/embed.py"}
     found = []
     for folder, _, files in os.walk(PACKAGE):
         for f in files:

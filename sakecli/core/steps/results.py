@@ -282,6 +282,13 @@ class AssembleResult(Result):
     shape: np.ndarray = dataset("int", "2", "Q's shape")
     nnz: int = attr("stored entries of Q")
 
+    @functools.cached_property
+    def Q(self):
+        """The (m, m) CSR global quadratic form Q (§2.5)."""
+        import scipy.sparse as sp
+
+        return sp.csr_matrix((self.data, self.indices, self.indptr), shape=tuple(self.shape))
+
 
 @result_class("solve")
 class SolveResult(Result):

@@ -1,7 +1,6 @@
 """The solve step (paper §2.6): the lowest eigenvectors of Q, the isometric finish, the self-check, per component."""
 
 import numpy as np
-import scipy.sparse as sp
 
 from .. import assemble as _assemble
 from .. import denoise as _denoise
@@ -265,8 +264,7 @@ def compute_solve(chain, out, writer=None):
     are returned.
     """
     opts, report = chain.opts, chain.report
-    a = out.assemble
-    Q = sp.csr_matrix((a.data, a.indices, a.indptr), shape=tuple(a.shape))
+    Q = out.assemble.Q
     loc = out.local
     index = out.neighborhoods.index
     labels = out.graph.labels
