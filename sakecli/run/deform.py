@@ -35,7 +35,7 @@ from ..core.deform import steps as deform_steps
 from ..core.deform.mesh import mesh_edges
 from ..core.deform.metrics import edge_length_change, mesh_volume
 from ..core.steps import Step
-from ..errors import ArtifactError, ConfigError, SakeError
+from ..errors import ArtifactError, ConfigError
 from ..io.digest import bytes_digest, file_digest, hasher
 from ..io.hdf5 import read_result
 from ..io.mesh import geometry_bytes, read_geometry, write_geometry
@@ -57,8 +57,8 @@ from .deform_outputs import (
     recorded_mesh_digests,
 )
 from .report import Reporter
-from .runner import output_lock
-from .store import CheckpointStore, Rollback, code_fingerprint, config_value
+from .runner import output_lock, rolled_back_on_error
+from .store import CheckpointStore, code_fingerprint, config_value
 
 ARTIFACT = SCHEMAS["deform"].file
 
@@ -491,9 +491,8 @@ def run_deform(cfg, reporter=None):
         reporter.log(note)
     with output_lock(out):
         check_deform_outputs(cfg, [run.path(stage) for stage in run.stages], mesh_path, frame_paths)
-        # as the embedding's runner: a run that ends in an error puts back what it had replaced
-        rollback = Rollback([run.path(stage) for stage in run.stages] + [mesh_path, *frame_paths])
-        try:
+        # as the embedding's runs: a run that ends in an error puts back what it had replaced
+        with rolled_back_on_error([run.path(stage) for stage in run.stages] + [mesh_path, *frame_paths]):
             steps = run.run()
             res = run.load("deform")
             mesh_path = os.path.join(out, res.mesh_file)
@@ -507,11 +506,6 @@ def run_deform(cfg, reporter=None):
                 write_geometry(mesh_path, res.positions, F, data=run.mesh_bytes.get(res.mesh_file))
             if res.frames:
                 _write_frames(out, res, F, run.frames_ran if steps[-1][1] == "ran" else 0, run.mesh_bytes)
-        except SakeError:
-            rollback.restore()
-            raise
-        finally:
-            rollback.discard()
     return {
         "path": run.path(run.stages[-1]),
         "mesh_path": mesh_path,

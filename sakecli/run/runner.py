@@ -122,15 +122,28 @@ def _execute(store, stop_after=None, retry=True):
     if store.force or store.status(stop_after or STEP_NAMES[-1])[0] != "fresh":
         store.preflight()
         announce_compilation(store.reporter)
-    rollback = Rollback([store.path(stage) for stage in STEP_NAMES])
     engine = LazyEngine(store.cfg["engine"])
     try:
-        return store.embed(stop_after=stop_after, retry=retry, engine=engine)
+        with rolled_back_on_error([store.path(stage) for stage in STEP_NAMES]):
+            return store.embed(stop_after=stop_after, retry=retry, engine=engine)
+    finally:
+        engine.close()
+
+
+@contextlib.contextmanager
+def rolled_back_on_error(paths):
+    """Put back every file of ``paths`` that the block replaced or created, when it ends in a SakeError.
+
+    Every pipeline's runs go through it (the embedding's :func:`_execute`, `sake deform`'s
+    :func:`sakecli.run.deform.run_deform`): a failed run leaves the folder as it found it.
+    """
+    rollback = Rollback(paths)
+    try:
+        yield
     except SakeError:
         rollback.restore()
         raise
     finally:
-        engine.close()
         rollback.discard()
 
 
