@@ -25,6 +25,7 @@ from ..io.hdf5 import (
     read_artifact,
     read_artifact_lazily,
     read_provenance,
+    read_result,
     typed_result,
     write_artifact,
 )
@@ -383,7 +384,7 @@ class ArtifactStore(CheckpointStore):
         if not os.path.exists(self.path("solve")):
             return None
         try:
-            old = read_artifact(self.path("solve"), "solve")["eigenvectors"]
+            old = read_result(self.path("solve"), "solve").eigenvectors
         except ArtifactError:
             return None
         return old.sum(axis=1) if old.shape[0] == n else None
