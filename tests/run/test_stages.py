@@ -256,18 +256,24 @@ def test_documented_artifact_table_matches_the_declared_schemas():
             ), (stage, name)
 
 
-def test_the_attributes_the_front_ends_read_are_declared():
+def test_the_entries_the_front_ends_read_are_declared():
     import sakecli.cli.main
     import sakecli.cli.plot
+    import sakecli.cli.view_run
+    from sakecli.core.steps.results import RESULTS
 
-    declared = {a.name for schema in SCHEMAS.values() for a in schema.attrs}
-    for module in (sakecli.cli.main, sakecli.cli.plot):
+    declared = {e.name for schema in SCHEMAS.values() for e in schema.attrs + schema.datasets}
+    # what a result has beside its entries: the methods and derived facts of its class
+    members = {name for cls in RESULTS.values() for name in dir(cls) if not name.startswith("_")} | {"artifact"}
+    for module in (sakecli.cli.main, sakecli.cli.plot, sakecli.cli.view_run):
         text = open(module.__file__, encoding="utf-8").read()
-        read = set(re.findall(r"attrs(?:\.get\(|\[)[\"']([A-Za-z_]\w*)[\"']", text))
-        for names in re.findall(r"for key in \(([^)]*)\):\s*\n\s*if key in art\.attrs", text):
+        read = set(re.findall(r"\b(?:res|sol|nb)\.([A-Za-z_]\w*)", text))
+        read |= set(re.findall(r"\.has\([\"']([A-Za-z_]\w*)[\"']\)", text))
+        read |= set(re.findall(r"attrs(?:\.get\(|\[)[\"']([A-Za-z_]\w*)[\"']", text))
+        for names in re.findall(r"for key in \(([^)]*)\):\s*\n\s*if (?:res|sol)\.has\(key\)", text):
             read |= set(re.findall(r"[\"'](\w+)[\"']", names))
-        assert read, module.__name__
-        assert read <= declared, (module.__name__, sorted(read - declared))
+        assert read - members, module.__name__
+        assert read <= declared | members, (module.__name__, sorted(read - declared - members))
 
 
 # -- the stage table: every config key has one place ---------------------------------------------------
@@ -723,6 +729,7 @@ def test_every_module_the_stages_run_is_in_some_stage_code_fingerprint():
     bookkeeping = {
         "sakecli.io.hdf5",
         "sakecli.io.schema",
+        "sakecli.core.deform.results",  # the deformation's artifacts, declared (as io.schema, no numbers)
         "sakecli.io.safety",
         "sakecli.core.embed",  # the loop over the steps: what it decides, (k, K) and the landmarks, is each step's params
         "sakecli.core.store",  # the estimator's MemoryStore (the command line's is sakecli.run.store)
