@@ -214,17 +214,40 @@ def parse_override(text):
 
 
 def apply_overrides(raw, overrides):
-    """Apply ``--set`` overrides to a raw (unvalidated) config mapping."""
+    """Apply ``--set`` overrides to a raw (unvalidated) config mapping.
+
+    A key's parts name mapping keys, or the entries of a list by their index from 0
+    (``handles.1.motion.angle=30``: the second handle group's angle).
+    """
     raw = copy.deepcopy(raw)
     for text in overrides:
         parts, value = parse_override(text)
         node = raw
-        for part in parts[:-1]:
-            if not isinstance(node.get(part), dict):
+        for depth, part in enumerate(parts[:-1]):
+            if isinstance(node, list):
+                node = node[_list_index(node, part, parts[:depth])]
+                continue
+            if not isinstance(node.get(part), (dict, list)):
                 node[part] = {}
             node = node[part]
-        node[parts[-1]] = value
+        if isinstance(node, list):
+            node[_list_index(node, parts[-1], parts[:-1])] = value
+        else:
+            node[parts[-1]] = value
     return raw
+
+
+def _list_index(entries, part, path):
+    """The index ``part`` names in the list at config key ``path`` (a ConfigError unless it is one)."""
+    key = ".".join(path)
+    if not part.isdigit() or int(part) >= len(entries):
+        raise ConfigError(
+            f"--set {key}.{part}: '{key}' is a list of {len(entries)} entries; name one by its index, "
+            f"0 to {len(entries) - 1}"
+            if entries
+            else f"--set {key}.{part}: '{key}' is an empty list; give it entries in the config file"
+        )
+    return int(part)
 
 
 def validate(raw):

@@ -766,3 +766,19 @@ def test_every_module_the_deform_steps_run_is_in_some_step_code_fingerprint():
     } <= computing
     missing = computing - declared
     assert not missing, f"modules run by sake deform but in no step's code: {sorted(missing)}"
+
+
+def test_set_names_a_list_entry_by_its_index_and_refuses_any_other_part(tmp_path):
+    import yaml
+
+    from sakecli.errors import ConfigError
+    from sakecli.run.deform_config import load_deform_config
+
+    path = tmp_path / "deform.yaml"
+    path.write_text(yaml.safe_dump(_bar_deform_config(tmp_path)))
+    cfg = load_deform_config(str(path), ["handles.1.motion.angle=60", "handles.0.name=base"])
+    assert cfg["handles"][1]["motion"]["angle"] == 60 and cfg["handles"][1]["name"] == "top"
+    assert cfg["handles"][0]["name"] == "base" and list(cfg["handles"][1]["motion"]["axis"]) == [0, 1, 0]
+    for part in ("2", "top", "-1"):
+        with pytest.raises(ConfigError, match=r"'handles' is a list of 2 entries; name one by its index, 0 to 1"):
+            load_deform_config(str(path), [f"handles.{part}.motion.angle=60"])
