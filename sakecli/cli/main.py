@@ -118,6 +118,11 @@ def print_summary(run):
         )
     if sol.has("edge_stretch"):
         lines.append(f"edge_stretch   {sol.edge_stretch:.3e}  (median relative change of the distance graph's edges)")
+    if sol.has("spectral_failures"):
+        lines.append(
+            f"finish         started from the graph's geodesic distances: the spectral start's output failed "
+            f"{len(sol.spectral_failures)} checks (median distortion {sol.spectral_distortion:.2e})"
+        )
     for key in ("affine_error", "rigid_error"):
         if sol.has(key):
             lines.append(f"{key:14s} {getattr(sol, key):.3e}")

@@ -157,8 +157,9 @@ def _retried(context, first):
 
 
 def _score(attempt):
-    """Fewer self-check failures, then lower median distortion."""
-    return len(attempt.solve.check_failures), float(attempt.solve.check_distortion)
+    """Fewer self-check failures, then lower median distortion (of the spectral start's output: the pair kept
+    is the one that serves the spectral solve best; core/geodesic.py may then finish it from another start)."""
+    return len(attempt.solve.retry_failures), float(attempt.solve.retry_distortion)
 
 
 @dataclass
@@ -228,7 +229,7 @@ class _Chain:
             inputs = {s: (None if s == "data" else getattr(out, s)) for s in STEP[name].inputs}
             setattr(out, name, store.step(name, params, inputs, compute, streamed))
         if out.solve is not None:
-            out.tried = [(out.k, out.K, list(out.solve.check_failures))]
+            out.tried = [(out.k, out.K, list(out.solve.retry_failures))]
         return out
 
     def _later_steps(self, out):

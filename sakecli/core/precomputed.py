@@ -82,7 +82,7 @@ unfoldings, folded from the start, dominate), so it is not used.
 import numpy as np
 import scipy.sparse as sp
 from numba import prange
-from scipy.sparse.csgraph import connected_components, dijkstra
+from scipy.sparse.csgraph import connected_components
 
 from . import assemble as _assemble
 from . import isometric as _isometric
@@ -90,6 +90,7 @@ from . import selfcheck as _selfcheck
 from . import solve as _solve
 from . import steps as _steps
 from .errors import DataError, ParameterError
+from .geodesic import finish_geodesic_start
 from .local import center_gram, local_geometry, local_in_chunks
 from .native import kernel
 
@@ -309,91 +310,6 @@ def step_local_precomputed(index, graph, d, chunk_size=4096, progress=None, sink
     )
 
 
-#: landmarks of the geodesic start (:func:`geodesic_start`), one Dijkstra run each.  The finish sets the
-#: accuracy, not the count: affine_error over the S-curve and Swiss roll (n = 1500, k = 10, 13, 20, seeds
-#: 0-2), median / worst, 16: 0.0058 / 0.0123, 32: 0.0057 / 0.0125, 128: 0.0056 / 0.0123, 512: 0.0055 /
-#: 0.0124; those 18 fits took 5.9, 7.8, 13.2 and 33.1 s.  32 landmarks take 2.5 s at n = 100,000.
-GEODESIC_LANDMARKS = 32
-
-
-def maxmin_landmarks(graph, count, seed=0):
-    """``count`` spread nodes of a connected graph by farthest-point sampling on its shortest paths.
-
-    Parameters
-    ----------
-    graph : (n, n) CSR with edge lengths, connected
-    count : int
-    seed : int, picks the first node
-
-    Returns
-    -------
-    rows : (L,) int64, L = min(count, n); distances : (L, n) float64, shortest-path lengths from each
-    """
-    n = graph.shape[0]
-    count = min(int(count), n)
-    rows = np.empty(count, np.int64)
-    distances = np.empty((count, n))
-    rows[0] = np.random.default_rng(seed).integers(n)
-    nearest = np.full(n, np.inf)
-    for j in range(count):
-        distances[j] = dijkstra(graph, directed=False, indices=int(rows[j]))
-        nearest = np.minimum(nearest, distances[j])
-        if j + 1 < count:
-            rows[j + 1] = int(np.argmax(nearest))
-    return rows, distances
-
-
-def landmark_mds(rows, distances, d):
-    """Landmark MDS (de Silva and Tenenbaum 2004): classical MDS of the landmarks, every node triangulated.
-
-    Parameters
-    ----------
-    rows : (L,) landmark nodes; distances : (L, n) shortest-path lengths from them; d : int
-
-    Returns
-    -------
-    (n, d) float64, centred
-    """
-    S = distances[:, rows] ** 2
-    S = 0.5 * (S + S.T)
-    B = -0.5 * center_gram(S[None])[0]
-    w, V = np.linalg.eigh(B)
-    w, V = w[::-1][:d], V[:, ::-1][:, :d]
-    w = np.maximum(w, 1e-300)
-    # x = -1/2 L^# (delta_x - mean delta), with L^# the pseudo-inverse of the landmark coordinates
-    Z = -0.5 * ((distances**2 - S.mean(axis=1, keepdims=True)).T @ (V / np.sqrt(w)))
-    return Z - Z.mean(axis=0)
-
-
-def geodesic_start(graph, d, count=GEODESIC_LANDMARKS, seed=0):
-    """A start for the isometric finish from the graph's long-range distances (:func:`landmark_mds`)."""
-    return landmark_mds(*maxmin_landmarks(graph, count, seed), d)
-
-
-def finish_geodesic_start(graph, index, Y, basis, d, mds_residual=None, rescale=True, method="auto", seed=0):
-    """The isometric finish started from :func:`geodesic_start`, scaled on the exact edge lengths.
-
-    Returns
-    -------
-    dict with Z (n, d), alignment_energy (as :func:`sakecli.core.steps.step_solve` reports it),
-    check (:func:`selfcheck.check_embedding`), relative_position_error (n,)
-    """
-    N = _assemble.local_variance_form(index)
-    Z, info = _isometric.align_to_local(geodesic_start(graph, d, seed=seed), index, Y, N, method=method)
-    if rescale:
-        Z = _solve.metric_map(Z, _solve.fit_metric_edges(Z, *regular_edges(graph))[0], d)
-    check = _selfcheck.check_embedding(Z, index, Y, mds_residual)
-    if not rescale:  # as step_solve: checked at the local scale, returned in unit-variance principal axes
-        Z = _solve.principal_axes(Z)
-        Z = Z / np.sqrt(np.mean(Z * Z, axis=0))
-    return {
-        "Z": Z,
-        "alignment_energy": info["energy"],
-        "check": check,
-        "relative_position_error": _solve.relative_position_error(Z, index, basis),
-    }
-
-
 #: the geodesic start is kept unless its finish misfits the local unfoldings by more than this factor of the
 #: spectral one's.  The unfoldings of a graph are biased where a neighbourhood barely spans the manifold
 #: (a thin strip: its width a few edges), and there the spectral map that fits them best is bent.  Measured
@@ -428,7 +344,9 @@ def prefer_geodesic_start(
     'geodesic' where the geodesic start was kept for component 0
     """
     if labels.size == 0 or labels.max() == 0:
-        alt = finish_geodesic_start(graph, index, Y, basis, d, mds_residual, rescale, method, seed)
+        alt = finish_geodesic_start(
+            graph, index, Y, basis, d, mds_residual, rescale, method, seed, regular_edges(graph)
+        )
         return (
             dict(res, selected="geodesic", **alt)
             if _prefers_geodesic(alt["alignment_energy"], res["alignment_energy"])
@@ -446,8 +364,9 @@ def prefer_geodesic_start(
             local = np.full(labels.size, -1, np.int64)
             local[rows] = np.arange(rows.size)
             sub_index, sub_Y = local[index[rows]], Y[rows]
+            sub_graph = graph[rows][:, rows].tocsr()
             alt = finish_geodesic_start(
-                graph[rows][:, rows].tocsr(),
+                sub_graph,
                 sub_index,
                 sub_Y,
                 basis[rows],
@@ -456,6 +375,7 @@ def prefer_geodesic_start(
                 rescale,
                 method,
                 seed,
+                regular_edges(sub_graph),
             )
             spectral = _isometric.align_to_local(
                 part, sub_index, sub_Y, _assemble.local_variance_form(sub_index), method=method

@@ -40,6 +40,8 @@ MDS_RESIDUAL_LIMIT = 0.1
 #: selection ambiguity (see :func:`sakecli.core.policy.selection_ambiguity`) above which to warn
 AMBIGUITY_LIMIT = 0.5
 CHUNK = 65536
+#: the prefix of a failure of the spectral map itself, before the isometric finish (a solve reports both)
+BEFORE_FINISH = "before the isometric finish, "
 
 #: (figure, limit, message(value, limit)): one row per way an embedding can fail
 CHECKS = (

@@ -160,6 +160,7 @@ STEPS = (
             "sakecli.core.solve",
             "sakecli.core.assemble",
             "sakecli.core.isometric",
+            "sakecli.core.geodesic",
             "sakecli.core.selfcheck",
             "sakecli.core.quality",
             "sakecli.core.steps.solve",

@@ -317,7 +317,10 @@ class SolveResult(Result):
     selection_ambiguity: float = attr("mu_{d+1} / mu_d")
     modes: int = attr("eigenvectors searched")
     spectral_gap: float = attr("lambda_{d+1} / lambda_d")
-    selected_modes: str = attr("'first' or 'metric'")
+    selected_modes: str = attr(
+        "'first' or 'metric' (the spectral start), or 'geodesic' (the finish's start from the graph's geodesic "
+        "distances, core/geodesic.py)"
+    )
     mean_mds_residual: float = attr("mean local MDS residual")
     mean_relative_position_error: float = attr("mean of relative_position_error")
     check_distortion: float = attr("self-check: median distortion")
@@ -335,6 +338,24 @@ class SolveResult(Result):
     edge_stretch: float = attr(
         "a precomputed graph: median relative change of its edge lengths in Z (core/precomputed.py)", optional=True
     )
+    spectral_failures: list = attr(
+        "the geodesic start kept (selected_modes 'geodesic'): the self-check failures of the spectral start's "
+        "output, which the (k, K) retry compares",
+        optional=True,
+    )
+    spectral_distortion: float = attr(
+        "the geodesic start kept: the median distortion of the spectral start's output", optional=True
+    )
+
+    @property
+    def retry_failures(self):
+        """The self-check failures the (k, K) retry judges this result by: the spectral start's output's."""
+        return self.check_failures if self.spectral_failures is None else self.spectral_failures
+
+    @property
+    def retry_distortion(self):
+        """The median distortion the (k, K) retry breaks ties by: the spectral start's output's."""
+        return self.check_distortion if self.spectral_distortion is None else self.spectral_distortion
 
 
 @result_class("transform")

@@ -11,6 +11,7 @@ from .. import selfcheck as _selfcheck
 from .. import solve as _solve
 from .. import steps
 from .. import transform as _transform
+from ..geodesic import rescued_by_geodesic_start
 from ..landmarks import landmark_fit
 from ..policy import default_modes, selection_ambiguity, spectral_failures_reported, spectral_gap
 from ..quality import affine_error, affine_error_chunked, rigid_error, rigid_error_chunked
@@ -133,7 +134,7 @@ def step_solve(
     # 1.44, spectral gap 1.2) and the finish repairs it (affine_error 0.013, Isomap 0.016)
     if check_spectral:
         check["failures"] = check["failures"] + [
-            f"before the isometric finish, {f}" for f in spectral_failures_reported(spectral_check)
+            f"{_selfcheck.BEFORE_FINISH}{f}" for f in spectral_failures_reported(spectral_check)
         ]
     if not rescale:
         Z = _solve.principal_axes(best["spectral"])
@@ -294,7 +295,21 @@ def compute_solve(chain, out, writer=None):
             progress=report.solver_progress(),
             mds_residual=loc.mds_residual,
         )
-    failures = res["check"]["failures"]
+        if res["check"]["failures"] and labels.max() == 0:  # failed: the finish from the geodesic start too
+            report.log("  self-check failed: finishing from the graph's geodesic distances as well")
+            res = rescued_by_geodesic_start(
+                res,
+                out.graph.proximity_graph,
+                index,
+                loc.Y,
+                loc.basis,
+                opts.dim,
+                loc.mds_residual,
+                opts.solve_rescale,
+                opts.solve_method,
+                opts.solve_seed,
+            )
+    failures = res.get("spectral_failures", res["check"]["failures"])  # what the (k, K) retry compares
     attrs = {
         "n_solves": res["n_solves"],
         "factorization": res["factorization"],
@@ -312,6 +327,9 @@ def compute_solve(chain, out, writer=None):
     }
     if precomputed:
         attrs["edge_stretch"] = res["edge_stretch"]
+    if "spectral_failures" in res:  # the finish's geodesic start was kept (core/geodesic.py)
+        attrs["spectral_failures"] = list(res["spectral_failures"])
+        attrs["spectral_distortion"] = float(res["spectral_distortion"])
     spectral = {name: res[name] for name in ("eigenvalues", "eigenvectors", "metric", "metric_spectrum")}
     if writer is not None:
         for name, value in spectral.items():
