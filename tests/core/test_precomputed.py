@@ -15,7 +15,8 @@ from sklearn.manifold import Isomap
 from sklearn.neighbors import kneighbors_graph
 
 from sakecli import SAKE
-from sakecli.core.precomputed import landmark_mds, maxmin_landmarks, stress_polish
+from sakecli.core.geodesic import landmark_mds, maxmin_landmarks
+from sakecli.core.precomputed import stress_polish
 from sakecli.core.quality import affine_error, rigid_error
 from sakecli.data.generators import flat_patch, swiss_roll
 from sakecli.data.shapes import cone_strip
