@@ -117,16 +117,13 @@ def rescued_by_geodesic_start(res, graph, index, Y, basis, d, mds_residual=None,
     """A failed spectral result of points replaced by the finish from :func:`geodesic_start` when that fits
     the unfoldings better.
 
-    The finish aligns to the local unfoldings from wherever it starts, so the start that ends nearer them is
-    the better map, unless it trades a folded region for failed checks elsewhere: the geodesic result is
-    kept when its alignment energy is below :data:`RESCUE_MARGIN` times the spectral one's and it fails
-    no more of the output's checks than the spectral output does (the spectral map's own failures,
-    :data:`sakecli.core.selfcheck.BEFORE_FINISH`, do not count: the geodesic start has no spectral map).  Measured on the 29
-    random manifolds (``benchmarks/bench_random.py``) whose embedding failed the self-check: kept on 2,
-    a rolled 3-box under Student-t noise with clutter (affine_error 0.64 -> 0.14; Isomap 0.25) and a
-    torus patch with 10% clutter (0.11 -> 0.014; Isomap 0.12); every case where the geodesic finish was
-    worse fails the rule (a rolled sheet's: energy 0.45 times the spectral one's, 3.2x the error, but two
-    failed checks against none).
+    The finish aligns to the local unfoldings from wherever it starts, so the start that ends nearer them
+    is the better map, unless it trades a folded region for failed checks elsewhere.  The geodesic result
+    is kept when its alignment energy is below :data:`RESCUE_MARGIN` times the spectral one's and it fails
+    no more of the output's checks than the spectral output does; the spectral map's own failures
+    (:data:`sakecli.core.selfcheck.BEFORE_FINISH`) do not count, as the geodesic start has no spectral
+    map.  Neither test alone separates the better start on the random manifolds that failed the check
+    (``docs/guide/selfcheck.md``, ``benchmarks/results/random_final.md``).
 
     Parameters
     ----------
