@@ -103,7 +103,7 @@ def test_compile_command_reaches_every_kernel_from_an_empty_cache(tmp_path):
     env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path))
     res = subprocess.run([sys.executable, "-m", "sakecli", "compile"], capture_output=True, text=True, env=env)
     assert res.returncode == 0, res.stderr
-    for label in ("embedding", "denoise", "landmark placement", "transform", "precomputed", "deform", "frames"):
+    for label in ("embedding", "denoise", "landmark placement", "transform", "precomputed", "deform", "deform frames"):
         assert f"compiled       {label}" in res.stdout
     script = "from sakecli.cli.compile_kernels import cached_kernels\nprint(*cached_kernels())"
     counts = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env, timeout=120)
