@@ -314,7 +314,7 @@ class DeformRun(CheckpointStore):
         return chain
 
     def _previous_frames(self):
-        """(hashes, datasets) of the frames of the deform.h5 in output, or ([], {}) when there is none."""
+        """(hashes, its DeformResult) of the frames of the deform.h5 in output, or ([], None) when there is none."""
         try:
             old = read_result(self.path("deform"), "deform")
         except ArtifactError:
