@@ -225,7 +225,10 @@ def apply_overrides(raw, overrides):
         node = raw
         for depth, part in enumerate(parts[:-1]):
             if isinstance(node, list):
-                node = node[_list_index(node, part, parts[:depth])]
+                index = _list_index(node, part, parts[:depth])
+                if not isinstance(node[index], (dict, list)):
+                    node[index] = {}  # as a mapping's value is replaced: the validation then names the key
+                node = node[index]
                 continue
             if not isinstance(node.get(part), (dict, list)):
                 node[part] = {}

@@ -782,3 +782,6 @@ def test_set_names_a_list_entry_by_its_index_and_refuses_any_other_part(tmp_path
     for part in ("2", "top", "-1"):
         with pytest.raises(ConfigError, match=r"'handles' is a list of 2 entries; name one by its index, 0 to 1"):
             load_deform_config(str(path), [f"handles.{part}.motion.angle=60"])
+    # a part below a number of a list: refused by the validation, naming the key, as below a mapping's number
+    with pytest.raises(ConfigError, match=r"box.max' must be a list of 3 numbers"):
+        load_deform_config(str(path), ["handles.0.box.max.2.x=1"])
