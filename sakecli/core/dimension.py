@@ -29,6 +29,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from .errors import ParameterError
 from .local import gram_blocks
 
 #: neighbour ranks averaged by the MLE (Levina & Bickel's suggested range)
@@ -232,6 +233,11 @@ def estimate_dimension(X, options, max_dim=None, k_range=MLE_RANGE, n_pca=None, 
     """
     from . import graph as _graph
 
+    if options.graph_metric == "precomputed":
+        raise ParameterError(
+            "the intrinsic dimension is measured on point coordinates, and {graph.metric} = 'precomputed' gives "
+            "distances only: estimate it from the points, with {graph.metric} = 'euclidean'"
+        )
     X = np.asarray(X)
     unique_rows, _ = _graph.merge_duplicates(X)
     Xu = X[unique_rows]

@@ -97,3 +97,19 @@ def test_the_public_estimate_takes_the_estimators_parameters_for_its_q_test():
         sakecli.estimate_dimension(X, max_dim=0)
     with pytest.raises(TypeError):
         sakecli.estimate_dimension(X, not_a_parameter=1)
+    with pytest.raises(ValueError, match="metric = 'precomputed' gives distances only"):
+        sakecli.estimate_dimension(X, metric="precomputed")
+
+
+def test_cli_dimension_refuses_a_distance_graph(write_config, sake, tmp_path):
+    import scipy.sparse as sp
+
+    from sakecli.core.graph import knn
+
+    X = generators.swiss_roll(300, seed=0)[0]
+    ind, dist = knn(X, 8)
+    A = sp.csr_matrix((dist.ravel(), ind.ravel(), np.arange(0, ind.size + 1, 8)), shape=(300, 300))
+    sp.save_npz(tmp_path / "graph.npz", A)
+    cfg = write_config({"data": {"path": str(tmp_path / "graph.npz")}, "graph": {"metric": "precomputed"}})
+    result = sake("dimension", cfg)
+    assert result.exit_code == 2 and "graph.metric = 'precomputed' gives distances only" in result.output
